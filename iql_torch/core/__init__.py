@@ -1,0 +1,15 @@
+"""The functional core: small pure functions over batched tensors.
+
+Everything here imports torch alone. The TorchRL shell (``iql_torch.envs``,
+``iql_torch.modules``) and the fused trainer (``iql_torch.train``) both call these
+functions, so each rule has exactly one implementation.
+
+Modules:
+
+* :mod:`~iql_torch.core.rng` -- counter-based per-env random numbers.
+* :mod:`~iql_torch.core.grid` -- actions, transition tables, the grid step, rewards.
+* :mod:`~iql_torch.core.explore` -- epsilon schedules, the heuristic rule set, action selection.
+* :mod:`~iql_torch.core.td` -- Q-learning, SARSA and Expected-SARSA targets and updates.
+* :mod:`~iql_torch.core.backtrack` -- the memory matrix and the batched reverse sweep.
+* :mod:`~iql_torch.core.tracking` -- visit counts, path hashes and the paper's stop rule.
+"""

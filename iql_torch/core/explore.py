@@ -1,0 +1,306 @@
+"""Exploration: epsilon schedules, the heuristic rule set and action selection.
+
+One function, :func:`select_actions`, chooses every action in the library (TorchRL
+modules and the fused trainer alike). Its randomness comes in as uniform numbers drawn
+by :mod:`iql_torch.core.rng`, so it is itself a pure function.
+
+**Staged exploration (the paper's Alg. 1).** Per env:
+
+* stage 1 -- the first ``heuristic_episodes`` episodes: epsilon = 1, every action is a
+  random action drawn by the heuristic;
+* stage 2 -- epsilon follows its schedule (the paper: eps0 / i in episode i);
+* stage 3 -- once the same path has reached the goal ``repeat`` times in a row,
+  epsilon is frozen at ``eps_final`` (very low).
+
+With probability 1 - epsilon the action is the greedy one. Otherwise, following Alg. 1,
+if the current state has been repeated fewer than 3 times in this episode the action is
+drawn by the heuristic rule set, else uniformly among the legal actions.
+
+**The heuristic rule set (a reconstruction).** The text of the paper's rules a)-c) is
+lost; only d) "else a = a-1 / a / a+1" survives. Our default reconstruction, with a_g the
+heading that points most directly at the goal:
+
+a) a_g; b) a_g - 1 or a_g + 1; c) a_g - 2 or a_g + 2; d) a_prev - 1, a_prev or a_prev + 1.
+
+The first rule that offers a legal move wins and its legal moves are drawn uniformly;
+if none does, any legal move is drawn. Rules are plain functions of a
+:class:`HeuristicContext` returning a bool mask [B, A], so users can plug in their own
+(:class:`HeuristicRules`).
+
+Example:
+    >>> import torch
+    >>> ctx = HeuristicContext(row=torch.tensor([2]), col=torch.tensor([2]),
+    ...     goal_row=torch.tensor([0]), goal_col=torch.tensor([4]),
+    ...     prev_action=torch.tensor([0]), legal=torch.ones(1, 8, dtype=torch.bool), n_actions=8)
+    >>> HeuristicRules.default()(ctx).nonzero()[:, 1].tolist()   # goal is to the NE
+    [1]
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, NamedTuple, Sequence
+
+import torch
+
+from .grid import circular_distance
+from .rng import choose_index
+
+__all__ = [
+    "Schedule",
+    "SCHEDULES",
+    "epsilon_at",
+    "HeuristicContext",
+    "HeuristicRules",
+    "goal_heading",
+    "toward_goal",
+    "keep_heading",
+    "masked_argmax",
+    "select_actions",
+    "REPEAT_LIMIT",
+]
+
+#: Alg. 1: a state repeated fewer than this many times gets a heuristic random action.
+REPEAT_LIMIT = 3
+
+# schedule kinds (int codes so one batch can mix them)
+SCHEDULES = {"constant": 0, "linear": 1, "multiplicative": 2, "inverse": 3}
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """An epsilon schedule over episodes i = 1, 2, ...
+
+    * ``constant``: eps0
+    * ``linear``: eps0 -> eps_min linearly over ``decay`` episodes
+    * ``multiplicative``: max(eps_min, eps0 * decay ** (i - 1))
+    * ``inverse``: max(eps_min, eps0 / i) -- the paper's Alg. 1 ("eps = eps / i")
+
+    Example:
+        >>> Schedule("inverse", eps0=1.0).value(4)
+        0.25
+        >>> Schedule("multiplicative", eps0=1.0, eps_min=0.01, decay=0.995).value(1)
+        1.0
+    """
+
+    kind: str = "multiplicative"
+    eps0: float = 1.0
+    eps_min: float = 0.01
+    decay: float = 0.995
+
+    def __post_init__(self):
+        if self.kind not in SCHEDULES:
+            raise ValueError(f"unknown epsilon schedule {self.kind!r}; choose from {sorted(SCHEDULES)}")
+        if not (0.0 <= self.eps_min <= 1.0 and 0.0 <= self.eps0 <= 1.0):
+            raise ValueError(f"eps0 and eps_min must lie in [0, 1], got {self.eps0}, {self.eps_min}")
+        if self.kind == "linear" and self.decay < 1:
+            raise ValueError("a linear schedule's decay is its length in episodes (>= 1)")
+
+    def as_tensor(self) -> torch.Tensor:
+        """float32 [4]: (kind code, eps0, eps_min, decay)."""
+        return torch.tensor([SCHEDULES[self.kind], self.eps0, self.eps_min, self.decay], dtype=torch.float32)
+
+    def value(self, episode: int) -> float:
+        """Epsilon in episode ``episode`` (1-based), as a float."""
+        return float(epsilon_at(self.as_tensor().unsqueeze(0), torch.tensor([episode]))[0])
+
+
+def epsilon_at(params: torch.Tensor, episode: torch.Tensor) -> torch.Tensor:
+    """Per-env epsilon for episode index ``episode`` (1-based) from [B, 4] schedule params.
+
+    Computed in float64 and returned as float32.
+
+    Example:
+        >>> p = torch.stack([Schedule("inverse").as_tensor(), Schedule("constant", eps0=0.1).as_tensor()])
+        >>> epsilon_at(p, torch.tensor([2, 2])).tolist()
+        [0.5, 0.10000000149011612]
+    """
+    p = params.to(torch.float64)
+    kind, eps0, eps_min, decay = p.unbind(-1)
+    i = episode.to(torch.float64).clamp_min(1.0)
+    lin = eps0 - (eps0 - eps_min) * ((i - 1.0) / decay.clamp_min(1.0)).clamp_max(1.0)
+    mult = eps0 * torch.pow(decay, i - 1.0)
+    inv = eps0 / i
+    eps = torch.where(kind == 0, eps0, torch.where(kind == 1, lin, torch.where(kind == 2, mult, inv)))
+    eps = torch.where(kind == 0, eps, torch.maximum(eps, eps_min))
+    return eps.to(torch.float32)
+
+
+class HeuristicContext(NamedTuple):
+    """What a heuristic rule may look at, all batched over envs (int64 [B] unless noted).
+
+    ``legal`` is the bool [B, A] mask of legal moves; ``prev_action`` the previous
+    heading in this episode (at an episode's start, the goal heading).
+    """
+
+    row: torch.Tensor
+    col: torch.Tensor
+    goal_row: torch.Tensor
+    goal_col: torch.Tensor
+    prev_action: torch.Tensor
+    legal: torch.Tensor
+    n_actions: int
+
+
+HeuristicRule = Callable[[HeuristicContext], torch.Tensor]
+
+
+def goal_heading(row, col, goal_row, goal_col, n_actions: int) -> torch.Tensor:
+    """The heading (0 .. A-1) pointing most directly from (row, col) at the goal.
+
+    Angles are measured counter-clockwise from east with north = row - 1 and rounded to
+    the nearest heading.
+
+    Example:
+        >>> goal_heading(torch.tensor([5, 5]), torch.tensor([5, 5]), torch.tensor([0, 9]),
+        ...              torch.tensor([5, 9]), 8).tolist()   # north, then south-east
+        [2, 7]
+    """
+    dy = (row - goal_row).to(torch.float64)  # up is positive
+    dx = (goal_col - col).to(torch.float64)
+    ang = torch.atan2(dy, dx)
+    k = torch.round(ang / (2 * math.pi / n_actions)).long()
+    return k % n_actions
+
+
+def toward_goal(offset: int) -> HeuristicRule:
+    """Rule: the headings exactly ``offset`` steps from the goal heading.
+
+    Example:
+        >>> ctx = HeuristicContext(torch.tensor([0]), torch.tensor([0]), torch.tensor([0]),
+        ...     torch.tensor([3]), torch.tensor([0]), torch.ones(1, 8, dtype=torch.bool), 8)
+        >>> toward_goal(1)(ctx).nonzero()[:, 1].tolist()
+        [1, 7]
+    """
+
+    def rule(ctx: HeuristicContext) -> torch.Tensor:
+        a_g = goal_heading(ctx.row, ctx.col, ctx.goal_row, ctx.goal_col, ctx.n_actions)
+        a = torch.arange(ctx.n_actions, device=ctx.legal.device)
+        return circular_distance(a.unsqueeze(0), a_g.unsqueeze(-1), ctx.n_actions) == offset
+
+    rule.__name__ = f"toward_goal({offset})"
+    return rule
+
+
+def keep_heading(spread: int = 1) -> HeuristicRule:
+    """Rule d): headings within ``spread`` of the previous one (a-1 / a / a+1).
+
+    Example:
+        >>> ctx = HeuristicContext(torch.tensor([0]), torch.tensor([0]), torch.tensor([0]),
+        ...     torch.tensor([3]), torch.tensor([0]), torch.ones(1, 8, dtype=torch.bool), 8)
+        >>> keep_heading()(ctx).nonzero()[:, 1].tolist()
+        [0, 1, 7]
+    """
+
+    def rule(ctx: HeuristicContext) -> torch.Tensor:
+        a = torch.arange(ctx.n_actions, device=ctx.legal.device)
+        return circular_distance(a.unsqueeze(0), ctx.prev_action.unsqueeze(-1), ctx.n_actions) <= spread
+
+    rule.__name__ = f"keep_heading({spread})"
+    return rule
+
+
+class HeuristicRules:
+    """An ordered, pluggable rule set: the first rule offering a legal move decides.
+
+    Calling it returns the bool [B, A] candidate mask (a subset of ``ctx.legal``; all
+    legal moves where no rule applies). The random choice among candidates is made by
+    :func:`select_actions`.
+
+    Example:
+        >>> rules = HeuristicRules([keep_heading(0)])          # always keep heading
+        >>> legal = torch.tensor([[False] + [True] * 7])        # east is blocked
+        >>> ctx = HeuristicContext(torch.tensor([1]), torch.tensor([1]), torch.tensor([1]),
+        ...     torch.tensor([3]), torch.tensor([0]), legal, 8)
+        >>> rules(ctx).sum().item()                              # falls back to all legal
+        7
+    """
+
+    def __init__(self, rules: Sequence[HeuristicRule]):
+        self.rules = list(rules)
+        if not all(callable(r) for r in self.rules):
+            raise TypeError("every heuristic rule must be callable(HeuristicContext) -> bool [B, A]")
+
+    @classmethod
+    def default(cls) -> "HeuristicRules":
+        """Our reconstruction of the paper's rules a)-d) (see the module docstring)."""
+        return cls([toward_goal(0), toward_goal(1), toward_goal(2), keep_heading(1)])
+
+    def __call__(self, ctx: HeuristicContext) -> torch.Tensor:
+        legal = ctx.legal
+        out = torch.zeros_like(legal)
+        found = torch.zeros(legal.shape[:-1], dtype=torch.bool, device=legal.device)
+        for rule in self.rules:
+            m = rule(ctx)
+            if m.shape != legal.shape or m.dtype != torch.bool:
+                raise ValueError(
+                    f"heuristic rule {getattr(rule, '__name__', rule)!r} returned {m.dtype} {tuple(m.shape)}, "
+                    f"expected bool {tuple(legal.shape)}"
+                )
+            m = m & legal & ~found.unsqueeze(-1)
+            out |= m
+            found |= m.any(-1)
+        return torch.where(found.unsqueeze(-1), out, legal)
+
+    def __repr__(self) -> str:
+        return f"HeuristicRules([{', '.join(getattr(r, '__name__', repr(r)) for r in self.rules)}])"
+
+
+def masked_argmax(q: torch.Tensor, legal: torch.Tensor) -> torch.Tensor:
+    """Greedy action among legal ones; ties go to the lowest action index.
+
+    Rows with no legal action fall back to the unmasked argmax.
+
+    Example:
+        >>> masked_argmax(torch.tensor([[1.0, 3.0, 3.0]]), torch.tensor([[True, True, True]])).item()
+        1
+        >>> masked_argmax(torch.tensor([[1.0, 3.0, 3.0]]), torch.tensor([[True, False, False]])).item()
+        0
+    """
+    any_legal = legal.any(-1, keepdim=True)
+    m = legal | ~any_legal
+    return q.masked_fill(~m, float("-inf")).argmax(-1)
+
+
+def select_actions(
+    q: torch.Tensor,
+    legal: torch.Tensor,
+    eps: torch.Tensor,
+    u_explore: torch.Tensor,
+    u_choice: torch.Tensor,
+    heuristic: torch.Tensor | None = None,
+    use_heuristic: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Epsilon-greedy selection with optional heuristic random actions (Alg. 1).
+
+    Args:
+        q: action values [B, A].
+        legal: bool [B, A]; greedy and random actions are drawn among legal moves.
+        eps: float [B], per-env epsilon.
+        u_explore, u_choice: float [B] uniforms (lanes EXPLORE and CHOICE).
+        heuristic: bool [B, A] heuristic candidates (from :class:`HeuristicRules`).
+        use_heuristic: bool [B], where a random action is drawn from ``heuristic``
+            instead of all legal moves (IQL envs whose state was repeated < 3 times).
+
+    Returns:
+        ``(action, explored)``: int64 [B] actions and bool [B] whether they were random.
+
+    Example:
+        >>> q = torch.tensor([[0.0, 1.0, 0.0, 0.0]]); legal = torch.ones(1, 4, dtype=torch.bool)
+        >>> select_actions(q, legal, torch.tensor([0.1]), torch.tensor([0.5]), torch.tensor([0.0]))[0].item()
+        1
+        >>> select_actions(q, legal, torch.tensor([0.9]), torch.tensor([0.5]), torch.tensor([0.0]))[0].item()
+        0
+    """
+    greedy = masked_argmax(q, legal)
+    explored = u_explore < eps
+    cand = legal
+    if heuristic is not None:
+        if use_heuristic is None:
+            cand = heuristic
+        else:
+            cand = torch.where(use_heuristic.unsqueeze(-1), heuristic, legal)
+    cand = cand | ~cand.any(-1, keepdim=True)  # never an empty candidate set
+    random_action = choose_index(cand, u_choice)
+    return torch.where(explored, random_action, greedy), explored

@@ -1,0 +1,327 @@
+"""Grid dynamics as pure batched functions: headings, transition tables, the step, rewards.
+
+Coordinates: public APIs use a cell as (x, y) = (column, row), (0, 0) upper-left, as in
+Moving AI files. Inside, a cell is a flat index ``row * width + col``.
+
+Actions are headings numbered counter-clockwise from east, so ``a - 1`` and ``a + 1``
+(mod A) are the neighbouring headings:
+
+* 8 actions: 0 E, 1 NE, 2 N, 3 NW, 4 W, 5 SW, 6 S, 7 SE (k * 45 degrees);
+* 4 actions: 0 E, 1 N, 2 W, 3 S (k * 90 degrees).
+
+"North" is up, i.e. towards row 0. A blocked or off-grid move leaves the agent in place
+(a *bump*). With ``corner_cutting=False`` (Moving AI's rule, the default) a diagonal move
+is legal only if both orthogonal cells it passes are free.
+
+The step is a table lookup: :func:`build_tables` precomputes, for each map, the next
+cell of every (cell, action) pair, so the batched step is one gather however many envs
+share or differ in their maps.
+
+Example:
+    >>> import torch
+    >>> obstacles = torch.tensor([[False, False], [False, True]])
+    >>> tables = build_tables(obstacles)
+    >>> cell = torch.tensor([0]); action = torch.tensor([7])  # SE into the blocked cell
+    >>> nxt, bumped, moved = step_cells(tables, torch.tensor([0]), cell, action)
+    >>> nxt.item(), bumped.item()
+    (0, True)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+__all__ = [
+    "SQRT2",
+    "action_deltas",
+    "move_lengths",
+    "GridTables",
+    "build_tables",
+    "step_cells",
+    "legal_actions",
+    "slip_actions",
+    "RewardConfig",
+    "REWARD_PRESETS",
+    "reward_params",
+    "transition_reward",
+    "circular_distance",
+]
+
+SQRT2 = math.sqrt(2.0)
+
+# (d_row, d_col) per heading, counter-clockwise from east; north is row - 1.
+_DELTAS = {
+    8: ((0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1), (1, 0), (1, 1)),
+    4: ((0, 1), (-1, 0), (0, -1), (1, 0)),
+}
+
+
+def _check_n_actions(n_actions: int) -> None:
+    if n_actions not in _DELTAS:
+        raise ValueError(f"n_actions must be 4 or 8, got {n_actions}")
+
+
+def action_deltas(n_actions: int = 8, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Row and column offsets of each heading, as two int64 tensors [A].
+
+    Example:
+        >>> dr, dc = action_deltas(8)
+        >>> (dr[2].item(), dc[2].item())  # north: one row up
+        (-1, 0)
+    """
+    _check_n_actions(n_actions)
+    d = torch.tensor(_DELTAS[n_actions], dtype=torch.int64, device=device)
+    return d[:, 0], d[:, 1]
+
+
+def move_lengths(n_actions: int = 8, device=None, dtype=torch.float32) -> torch.Tensor:
+    """Euclidean length of each heading's move: 1 straight, sqrt(2) diagonal.
+
+    Example:
+        >>> move_lengths(8)[:2]
+        tensor([1.0000, 1.4142])
+    """
+    dr, dc = action_deltas(n_actions, device)
+    return torch.where((dr != 0) & (dc != 0), SQRT2, 1.0).to(dtype)
+
+
+def circular_distance(a: torch.Tensor, b: torch.Tensor, n_actions: int) -> torch.Tensor:
+    """Number of heading steps between headings ``a`` and ``b`` (0 .. A/2).
+
+    Example:
+        >>> circular_distance(torch.tensor([0, 7]), torch.tensor([7, 2]), 8)
+        tensor([1, 3])
+    """
+    d = (a - b) % n_actions
+    return torch.minimum(d, n_actions - d)
+
+
+@dataclass(frozen=True)
+class GridTables:
+    """Precomputed dynamics of one or more maps (M maps, S = H * W cells, A actions).
+
+    Attributes:
+        next_cell: int64 [M, S, A], the cell reached by each move (itself on a bump).
+        legal: bool [M, S, A], whether the move changes cell (False for bumps and for
+            every move out of a blocked cell).
+        free: bool [M, S], the passable cells.
+        height, width, n_actions, corner_cutting: the grid's shape and move rule.
+
+    Example:
+        >>> t = build_tables(torch.zeros(3, 3, dtype=torch.bool))
+        >>> t.next_cell.shape, int(t.legal[0, 4].sum())
+        (torch.Size([1, 9, 8]), 8)
+    """
+
+    next_cell: torch.Tensor
+    legal: torch.Tensor
+    free: torch.Tensor
+    height: int
+    width: int
+    n_actions: int
+    corner_cutting: bool
+
+    @property
+    def n_maps(self) -> int:
+        return self.next_cell.shape[0]
+
+    @property
+    def n_cells(self) -> int:
+        return self.height * self.width
+
+    @property
+    def device(self) -> torch.device:
+        return self.next_cell.device
+
+    def to(self, device) -> "GridTables":
+        """The same tables on another device."""
+        return GridTables(
+            self.next_cell.to(device), self.legal.to(device), self.free.to(device),
+            self.height, self.width, self.n_actions, self.corner_cutting,
+        )
+
+
+def build_tables(
+    obstacles: torch.Tensor, n_actions: int = 8, corner_cutting: bool = False
+) -> GridTables:
+    """Transition tables for one map [H, W] or a stack of maps [M, H, W] (True = blocked).
+
+    Example:
+        >>> obs = torch.tensor([[False, True], [False, False]])
+        >>> t = build_tables(obs)            # from (0,0) NE/E are blocked, SE cuts a corner
+        >>> t.legal[0, 0].nonzero().flatten().tolist()
+        [6]
+        >>> build_tables(obs, corner_cutting=True).legal[0, 0].nonzero().flatten().tolist()
+        [6, 7]
+    """
+    _check_n_actions(n_actions)
+    if not isinstance(obstacles, torch.Tensor) or obstacles.dtype != torch.bool:
+        raise TypeError("obstacles must be a bool tensor [H, W] or [M, H, W] (True = blocked)")
+    if obstacles.dim() == 2:
+        obstacles = obstacles.unsqueeze(0)
+    if obstacles.dim() != 3 or obstacles.shape[1] == 0 or obstacles.shape[2] == 0:
+        raise ValueError(f"obstacles must have shape [H, W] or [M, H, W], got {tuple(obstacles.shape)}")
+    m, h, w = obstacles.shape
+    device = obstacles.device
+    free = ~obstacles
+    # pad with a blocked border so off-grid targets read as blocked
+    pad = torch.zeros(m, h + 2, w + 2, dtype=torch.bool, device=device)
+    pad[:, 1:-1, 1:-1] = free
+    rows = torch.arange(h, device=device).view(h, 1).expand(h, w)
+    cols = torch.arange(w, device=device).view(1, w).expand(h, w)
+    dr, dc = action_deltas(n_actions, device)
+    legal = torch.empty(m, h, w, n_actions, dtype=torch.bool, device=device)
+    for a in range(n_actions):
+        r, c = int(dr[a]), int(dc[a])
+        ok = pad[:, 1 + r : 1 + r + h, 1 + c : 1 + c + w] & free
+        if r != 0 and c != 0 and not corner_cutting:
+            ok = ok & pad[:, 1 + r : 1 + r + h, 1 : 1 + w] & pad[:, 1 : 1 + h, 1 + c : 1 + c + w]
+        legal[..., a] = ok
+    here = (rows * w + cols).unsqueeze(-1)  # [H, W, 1]
+    target = here + (dr * w + dc).view(1, 1, n_actions)
+    next_cell = torch.where(legal, target.unsqueeze(0), here.unsqueeze(0))
+    return GridTables(
+        next_cell.reshape(m, h * w, n_actions).contiguous(),
+        legal.reshape(m, h * w, n_actions).contiguous(),
+        free.reshape(m, h * w).contiguous(),
+        h, w, n_actions, corner_cutting,
+    )
+
+
+def legal_actions(tables: GridTables, map_index: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
+    """Bool [B, A] mask of the moves that change cell, for each env's (map, cell).
+
+    Example:
+        >>> t = build_tables(torch.zeros(2, 2, dtype=torch.bool))
+        >>> legal_actions(t, torch.tensor([0]), torch.tensor([0])).nonzero()[:, 1].tolist()
+        [0, 6, 7]
+    """
+    return tables.legal[map_index, cell]
+
+
+def step_cells(
+    tables: GridTables, map_index: torch.Tensor, cell: torch.Tensor, action: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One deterministic move for each env.
+
+    Args:
+        tables: from :func:`build_tables`.
+        map_index: int64 [B], which map each env uses (zeros for a shared map).
+        cell, action: int64 [B].
+
+    Returns:
+        ``(next_cell, bumped, moved_length)``: the new cell, whether the move was blocked,
+        and the Euclidean length actually travelled (0 on a bump).
+
+    Example:
+        >>> t = build_tables(torch.zeros(3, 3, dtype=torch.bool))
+        >>> nxt, bumped, length = step_cells(t, torch.tensor([0, 0]), torch.tensor([4, 0]), torch.tensor([1, 4]))
+        >>> nxt.tolist(), bumped.tolist()   # centre NE -> (row 0, col 2); corner W -> bump
+        ([2, 0], [False, True])
+    """
+    a_n = tables.n_actions
+    flat = (map_index * tables.n_cells + cell) * a_n + action
+    nxt = tables.next_cell.view(-1)[flat]
+    bumped = ~tables.legal.view(-1)[flat]
+    length = move_lengths(a_n, cell.device)[action].masked_fill(bumped, 0.0)
+    return nxt, bumped, length
+
+
+def slip_actions(
+    action: torch.Tensor, slip_prob: torch.Tensor, u_slip: torch.Tensor, u_dir: torch.Tensor, n_actions: int
+) -> torch.Tensor:
+    """Stochastic moves: with probability ``slip_prob`` the heading turns to a neighbour.
+
+    The executed heading is ``a - 1`` if ``u_dir < 0.5`` else ``a + 1`` (mod A) when
+    ``u_slip < slip_prob``, and ``a`` otherwise.
+
+    Example:
+        >>> slip_actions(torch.tensor([0, 0]), torch.tensor([1.0, 0.0]), torch.tensor([0.3, 0.3]),
+        ...              torch.tensor([0.2, 0.2]), 8).tolist()
+        [7, 0]
+    """
+    turn = torch.where(u_dir < 0.5, -1, 1)
+    return torch.where(u_slip < slip_prob, (action + turn) % n_actions, action)
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Per-transition rewards: ``straight`` or ``diagonal`` for the attempted move, plus
+    ``bump`` when the move is blocked, plus ``goal`` on reaching the goal.
+
+    Presets (see :data:`REWARD_PRESETS`):
+
+    * ``octile``: -1 straight, -sqrt(2) diagonal, -5 extra on a bump, 0 at the goal.
+      Every return is minus the octile length travelled (plus bump penalties), so the
+      return-maximising path is the octile-shortest path (for gamma -> 1; with
+      gamma = 0.99 the optimum is the same on all shipped maps, see docs).
+    * ``paper``: +1 at the goal, -0.01 per move (straight or diagonal alike), -1 on a bump:
+      the goal reward, bump penalty and small step cost the paper describes. With gamma < 1
+      it prefers the path with fewest moves.
+
+    Example:
+        >>> RewardConfig.preset("octile").diagonal
+        -1.4142135623730951
+    """
+
+    goal: float = 0.0
+    straight: float = -1.0
+    diagonal: float = -SQRT2
+    bump: float = -5.0
+
+    @staticmethod
+    def preset(name: "str | RewardConfig") -> "RewardConfig":
+        """Look a preset up by name (``"octile"`` or ``"paper"``); a config passes through."""
+        if isinstance(name, RewardConfig):
+            return name
+        try:
+            return REWARD_PRESETS[name]
+        except KeyError:
+            raise ValueError(f"unknown reward preset {name!r}; choose from {sorted(REWARD_PRESETS)}") from None
+
+    def as_tensor(self, device=None) -> torch.Tensor:
+        """float32 [4]: (goal, straight, diagonal, bump)."""
+        return torch.tensor([self.goal, self.straight, self.diagonal, self.bump], dtype=torch.float32, device=device)
+
+
+REWARD_PRESETS = {
+    "octile": RewardConfig(goal=0.0, straight=-1.0, diagonal=-SQRT2, bump=-5.0),
+    "paper": RewardConfig(goal=1.0, straight=-0.01, diagonal=-0.01, bump=-1.0),
+}
+
+
+def reward_params(configs, batch: int, device=None) -> torch.Tensor:
+    """float32 [B, 4] reward parameters from one config/preset name or one per env.
+
+    Example:
+        >>> reward_params(["octile", "paper"], 2)[:, 0].tolist()
+        [0.0, 1.0]
+    """
+    if isinstance(configs, (str, RewardConfig)):
+        configs = [configs] * batch
+    configs = list(configs)
+    if len(configs) != batch:
+        raise ValueError(f"got {len(configs)} reward configs for a batch of {batch}")
+    return torch.stack([RewardConfig.preset(c).as_tensor() for c in configs]).to(device)
+
+
+def transition_reward(
+    params: torch.Tensor, action: torch.Tensor, bumped: torch.Tensor, reached: torch.Tensor, n_actions: int
+) -> torch.Tensor:
+    """Reward of each env's transition from its [B, 4] parameters (see :class:`RewardConfig`).
+
+    ``action`` is the executed heading (after any slip).
+
+    Example:
+        >>> p = reward_params("octile", 2)
+        >>> transition_reward(p, torch.tensor([1, 0]), torch.tensor([False, True]),
+        ...                   torch.tensor([False, False]), 8)
+        tensor([-1.4142, -6.0000])
+    """
+    diag = (action % 2 == 1) if n_actions == 8 else torch.zeros_like(bumped)
+    r = torch.where(diag, params[:, 2], params[:, 1])
+    r = r + params[:, 3] * bumped.to(r.dtype)
+    return r + params[:, 0] * reached.to(r.dtype)
