@@ -31,8 +31,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
+
+from .rng import Lane, choose_index, uniform
 
 __all__ = [
     "SQRT2",
@@ -48,6 +51,9 @@ __all__ = [
     "reward_params",
     "transition_reward",
     "circular_distance",
+    "Transition",
+    "transition",
+    "draw_cells",
 ]
 
 SQRT2 = math.sqrt(2.0)
@@ -325,3 +331,65 @@ def transition_reward(
     r = torch.where(diag, params[:, 2], params[:, 1])
     r = r + params[:, 3] * bumped.to(r.dtype)
     return r + params[:, 0] * reached.to(r.dtype)
+
+
+class Transition(NamedTuple):
+    """The outcome of one batched grid step (all [B]).
+
+    ``executed`` is the heading actually moved (after a slip), ``moved`` the Euclidean
+    length travelled (0 on a bump), ``terminated`` whether the goal was reached.
+    """
+
+    next_cell: torch.Tensor
+    reward: torch.Tensor
+    terminated: torch.Tensor
+    bumped: torch.Tensor
+    moved: torch.Tensor
+    executed: torch.Tensor
+
+
+def transition(
+    tables: GridTables,
+    map_index: torch.Tensor,
+    cell: torch.Tensor,
+    action: torch.Tensor,
+    goal_cell: torch.Tensor,
+    reward_params: torch.Tensor,
+    slip_prob: "torch.Tensor | None",
+    seed: torch.Tensor,
+    counter: torch.Tensor,
+) -> Transition:
+    """The whole environment step: slip, move, reward, termination.
+
+    This is the single implementation of the grid's dynamics; ``GridWorldEnv._step``
+    and the fused trainer both call it. ``slip_prob=None`` skips the slip draws (the
+    deterministic grid). Slip draws use lanes SLIP and SLIP_DIR at ``counter``.
+
+    Example:
+        >>> t = build_tables(torch.zeros(1, 3, dtype=torch.bool))
+        >>> z = torch.zeros(1, dtype=torch.int64)
+        >>> out = transition(t, z, z, z, torch.tensor([1]), reward_params("octile", 1), None, z, z)
+        >>> out.next_cell.item(), out.reward.item(), out.terminated.item()
+        (1, -1.0, True)
+    """
+    executed = action
+    if slip_prob is not None:
+        executed = slip_actions(
+            action, slip_prob, uniform(seed, counter, Lane.SLIP), uniform(seed, counter, Lane.SLIP_DIR),
+            tables.n_actions,
+        )
+    nxt, bumped, moved = step_cells(tables, map_index, cell, executed)
+    reached = nxt == goal_cell
+    reward = transition_reward(reward_params, executed, bumped, reached, tables.n_actions)
+    return Transition(nxt, reward, reached, bumped, moved, executed)
+
+
+def draw_cells(candidates: torch.Tensor, seed: torch.Tensor, counter: torch.Tensor) -> torch.Tensor:
+    """A random cell per env among the True entries of ``candidates`` [B, S] (lane START).
+
+    Example:
+        >>> m = torch.tensor([[False, False, True, False]])
+        >>> draw_cells(m, torch.tensor([0]), torch.tensor([0])).item()
+        2
+    """
+    return choose_index(candidates, uniform(seed, counter, Lane.START))
