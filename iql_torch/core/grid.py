@@ -374,10 +374,9 @@ def transition(
     """
     executed = action
     if slip_prob is not None:
-        executed = slip_actions(
-            action, slip_prob, uniform(seed, counter, Lane.SLIP), uniform(seed, counter, Lane.SLIP_DIR),
-            tables.n_actions,
-        )
+        lanes = torch.tensor([int(Lane.SLIP), int(Lane.SLIP_DIR)], device=seed.device)
+        u = uniform(seed.unsqueeze(-1), counter.unsqueeze(-1), lanes)
+        executed = slip_actions(action, slip_prob, u[:, 0], u[:, 1], tables.n_actions)
     nxt, bumped, moved = step_cells(tables, map_index, cell, executed)
     reached = nxt == goal_cell
     reward = transition_reward(reward_params, executed, bumped, reached, tables.n_actions)

@@ -56,13 +56,15 @@ def _mix32(x: torch.Tensor) -> torch.Tensor:
     return x ^ (x >> 16)
 
 
-def uniform(seed: torch.Tensor, counter: torch.Tensor, lane: int) -> torch.Tensor:
+def uniform(seed: torch.Tensor, counter: torch.Tensor, lane) -> torch.Tensor:
     """Uniform floats in [0, 1), one per element, from (seed, counter, lane).
 
     Args:
         seed: int64 tensor of per-env seeds.
         counter: int64 tensor (broadcastable with ``seed``) of per-env step counters.
-        lane: a :class:`Lane` (or small int) naming the purpose of the draw.
+        lane: a :class:`Lane` (or small int) naming the purpose of the draw, or an int64
+            tensor of lanes broadcastable with seed and counter (several lanes in one
+            call: ``uniform(seed[:, None], counter[:, None], lanes)`` gives [B, L]).
 
     Returns:
         float32 tensor on ``seed``'s device.
@@ -71,13 +73,17 @@ def uniform(seed: torch.Tensor, counter: torch.Tensor, lane: int) -> torch.Tenso
         >>> u = uniform(torch.tensor([3]), torch.tensor([0]), Lane.CHOICE)
         >>> u.dtype, u.shape
         (torch.float32, torch.Size([1]))
+        >>> both = uniform(torch.tensor([[3]]), torch.tensor([[0]]), torch.tensor([int(Lane.EXPLORE), int(Lane.CHOICE)]))
+        >>> bool(both[0, 1] == u[0])
+        True
     """
     if seed.dtype != torch.int64 or counter.dtype != torch.int64:
         raise TypeError(
             f"uniform() needs int64 seed and counter, got {seed.dtype} and {counter.dtype}"
         )
     seed = (seed ^ (seed >> 32)) & _M32
-    k = _mix32(((counter >> 32) + (int(lane) + 1) * _GOLD) & _M32)
+    lane = lane + 1 if isinstance(lane, torch.Tensor) else int(lane) + 1
+    k = _mix32(((counter >> 32) + lane * _GOLD) & _M32)
     h = _mix32((counter & _M32) ^ k)
     h = _mix32(h ^ seed)
     return (h >> 8).to(torch.float32) * (1.0 / (1 << 24))

@@ -84,10 +84,13 @@ def expected_sarsa_target(reward, next_q, next_legal, eps, gamma, terminated) ->
         ...     torch.tensor([False])).item()
         3.0
     """
+    # The expectation is formed in float64, where a sum of a few float32 values is exact
+    # whatever the summation order, so every device and a sequential reference agree.
     m = next_legal | ~next_legal.any(-1, keepdim=True)
-    n = m.sum(-1).to(next_q.dtype)
-    mean = next_q.masked_fill(~m, 0.0).sum(-1) / n
-    value = (1.0 - eps) * masked_max(next_q, m) + eps * mean
+    q64 = next_q.to(torch.float64)
+    mean = q64.masked_fill(~m, 0.0).sum(-1) / m.sum(-1)
+    e64 = torch.as_tensor(eps, device=next_q.device).to(torch.float64)
+    value = ((1.0 - e64) * masked_max(q64, m) + e64 * mean).to(next_q.dtype)
     return _bootstrap(reward, value, gamma, terminated)
 
 

@@ -1,0 +1,253 @@
+"""The fused batched trainer: the same core functions, called directly on tensors.
+
+:class:`FusedTrainer` runs a whole batch of tabular learners (any mix of CQL, SARSA,
+IQL and ablations, seeds, maps, starts and goals) in lockstep with no TensorDict work
+per step. It calls exactly the functions the TorchRL shell calls
+(:func:`~iql_torch.core.grid.transition`, :class:`~iql_torch.agent.Explorer`,
+:class:`~iql_torch.agent.TDLearner`, :class:`~iql_torch.agent.EpisodeTracker`), so for
+the same seeds both drivers give identical Q-tables and metrics.
+
+Envs that reach the goal with backtracking on wait, masked, until enough of them are
+waiting, and are then swept together; waiting does not change an env's own numbers
+because its random stream is keyed by its own step counter.
+
+Example:
+    >>> import torch
+    >>> from iql_torch.problem import GridProblem
+    >>> p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=2)
+    >>> res = FusedTrainer(p, ["cql", "iql"], TrainSettings(max_episodes=300), seed=0).run()
+    >>> res.greedy.reached.tolist()
+    [True, True]
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Sequence
+
+import torch
+
+from .agent import AlgoConfig, EpisodeTracker, Explorer, GreedyPaths, TDLearner, greedy_paths, init_q, resolve_algos
+from .core.explore import HeuristicRules
+from .core.grid import transition
+from .problem import GridProblem
+
+__all__ = ["TrainSettings", "TrainResult", "FusedTrainer", "per_env_seeds"]
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Run-level settings shared by every env of a batch.
+
+    Attributes:
+        max_episodes: the episode budget per env (failure if not converged by then).
+        repeat: the stop rule's count of identical successful paths (the paper: 10).
+        stop_on_converge: an env that converged stops learning (the paper's rule).
+        history: record steps and success of every episode (for the figures).
+        sweep_fraction: the fused trainer sweeps waiting envs once this share of the
+            live envs is waiting (or all are); only speed depends on it.
+
+    Example:
+        >>> TrainSettings().max_episodes
+        3000
+    """
+
+    max_episodes: int = 3000
+    repeat: int = 10
+    stop_on_converge: bool = True
+    history: bool = True
+    sweep_fraction: float = 0.25
+
+    def __post_init__(self):
+        if self.max_episodes < 1 or self.repeat < 1:
+            raise ValueError("max_episodes and repeat must be >= 1")
+        if not 0.0 <= self.sweep_fraction <= 1.0:
+            raise ValueError(f"sweep_fraction must lie in [0, 1], got {self.sweep_fraction}")
+
+
+def per_env_seeds(seed, batch: int, device=None) -> torch.Tensor:
+    """int64 [B] seeds: ``seed + arange(B)`` for an int, or the given per-env seeds.
+
+    Example:
+        >>> per_env_seeds(10, 3).tolist()
+        [10, 11, 12]
+    """
+    if isinstance(seed, int):
+        return (seed + torch.arange(batch, dtype=torch.int64)).to(device)
+    t = torch.as_tensor(seed).flatten()
+    if t.is_floating_point() or t.numel() != batch:
+        raise ValueError(f"seeds must be an int or {batch} integers, got {seed!r}")
+    return t.to(torch.int64).to(device)
+
+
+@dataclass
+class TrainResult:
+    """What a training run produced, per env.
+
+    Attributes:
+        q: the final Q-tables [B, S, A].
+        algos: the env's algorithm names.
+        metrics: per-env tensors: ``converged``, ``converged_episode`` (-1 if not),
+            ``episodes`` (run), ``successes``, ``total_steps``, ``repeated_moves`` and
+            ``repeated_octile`` (the last successful path, i.e. the repeated one at
+            convergence), and ``steps_history`` / ``success_history`` [B, E] if recorded.
+        greedy: :class:`~iql_torch.agent.GreedyPaths` of the final greedy policies.
+        wall_time: seconds of training (without the final rollout).
+    """
+
+    q: torch.Tensor
+    algos: list[str]
+    metrics: dict[str, torch.Tensor]
+    greedy: GreedyPaths
+    wall_time: float
+    settings: dict = field(default_factory=dict)
+
+
+class FusedTrainer:
+    """Train a batch of tabular learners in one fused loop.
+
+    Args:
+        problem: the batch of grid problems (:class:`~iql_torch.problem.GridProblem`).
+        algos: a name (``"cql"``, ``"sarsa"``, ``"iql"``, ablation names), an
+            :class:`~iql_torch.agent.AlgoConfig`, or one per env.
+        settings: :class:`TrainSettings`.
+        seed: an int (env b gets ``seed + b``) or per-env seeds.
+        rules: the heuristic rule set (default: the reconstruction of the paper's).
+
+    Example:
+        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
+        >>> t = FusedTrainer(p, "iql", TrainSettings(max_episodes=50), seed=1)
+        >>> r = t.run()
+        >>> bool(r.metrics["converged"][0]), r.greedy.moves.tolist()
+        (True, [2])
+    """
+
+    def __init__(
+        self,
+        problem: GridProblem,
+        algos: "str | AlgoConfig | Sequence[str | AlgoConfig]" = "iql",
+        settings: TrainSettings | None = None,
+        seed=0,
+        rules: HeuristicRules | None = None,
+    ):
+        self.problem = problem
+        self.settings = settings or TrainSettings()
+        b, dev = problem.batch, problem.device
+        self.configs = resolve_algos(algos, b)
+        self.seed = per_env_seeds(seed, b, dev)
+        self.q = init_q(self.configs, problem.n_cells, problem.n_actions, dev)
+        self.explorer = Explorer(self.configs, problem.n_actions, rules, dev)
+        self.learner = TDLearner(self.configs, int(problem.max_steps.max()), dev)
+        s = self.settings
+        self.tracker = EpisodeTracker(
+            b, problem.n_cells, problem.width, problem.n_actions, s.max_episodes, s.repeat,
+            s.stop_on_converge, s.history, dev,
+        )
+        self.cell = torch.zeros(b, dtype=torch.int64, device=dev)
+        self.t = torch.zeros(b, dtype=torch.int64, device=dev)
+        self.counter = torch.zeros(b, dtype=torch.int64, device=dev)
+        self.waiting = torch.zeros(b, dtype=torch.bool, device=dev)
+        self.rows = torch.arange(b, device=dev)
+        self.steps_done = 0
+        self.wall_time = 0.0
+        self._reset(torch.ones(b, dtype=torch.bool, device=dev))
+
+    # -- one implementation of the episode boundary -------------------------------
+    def _reset(self, mask: torch.Tensor) -> None:
+        p = self.problem
+        self.cell = torch.where(mask, p.reset_cells(mask, self.seed, self.counter), self.cell)
+        self.t.masked_fill_(mask, 0)
+        self.tracker.start(mask, self.cell, p.goal_cell)
+        self.learner.forget(mask)
+
+    def _sweep(self) -> None:
+        rows = self.waiting.nonzero().flatten()
+        self.learner.sweep(self.q, rows, self.problem.tables.legal, self.problem.map_index)
+        mask = self.waiting.clone()
+        self.waiting.zero_()
+        self._reset(mask & ~self.tracker.finished)
+
+    def step(self) -> None:
+        """Advance every live, non-waiting env by one step."""
+        p, tr = self.problem, self.tracker
+        act = ~tr.finished & ~self.waiting
+        cell = self.cell
+        legal = p.tables.legal[p.map_index, cell]
+        eps = self.explorer.epsilon(tr.episode, tr.converged)
+        a = self.explorer.select(
+            self.q[self.rows, cell], legal, cell, p.goal_cell, p.width, tr.prev_action, tr.visits_here, eps,
+            self.seed, self.counter,
+        )
+        self.learner.apply_pending(self.q, act, cell, a)
+        out = transition(p.tables, p.map_index, cell, a, p.goal_cell, p.reward, p.slip_prob, self.seed, self.counter)
+        inc = act.to(torch.int64)
+        self.t += inc
+        self.counter += inc
+        term = out.terminated
+        trunc = (self.t >= p.max_steps) & ~term
+        next_legal = p.tables.legal[p.map_index, out.next_cell]
+        self.learner.observe(self.q, act, cell, a, out.reward, out.next_cell, term, trunc, next_legal, eps)
+        tr.step(act, a, out.next_cell, out.moved)
+        self.cell = torch.where(act, out.next_cell, cell)
+        done = act & (term | trunc)
+        self.steps_done += 1
+        if not bool(done.any()):  # most steps end no episode: skip the bookkeeping
+            return
+        tr.end(done, term)
+        wait = done & term & self.learner.backtrack
+        self.waiting |= wait
+        self._reset(done & ~wait & ~tr.finished)
+
+    def run(self, max_steps: int | None = None, progress: Callable[["FusedTrainer"], None] | None = None,
+            check_every: int = 32) -> TrainResult:
+        """Train until every env has finished (or ``max_steps`` lockstep steps).
+
+        ``progress``, if given, is called every ``check_every`` steps.
+        """
+        start = time.perf_counter()
+        frac = self.settings.sweep_fraction
+        any_bt = self.learner.any_backtrack
+        n = 0
+        live = int((~self.tracker.finished).sum())
+        while live > 0 and (max_steps is None or n < max_steps):
+            self.step()
+            n += 1
+            if any_bt:
+                n_wait = int(self.waiting.sum())
+                if n_wait and n_wait >= max(1.0, frac * live) or (n_wait and n_wait == live):
+                    self._sweep()
+            if n % check_every == 0:
+                live = int((~self.tracker.finished).sum())
+                if progress is not None:
+                    progress(self)
+        if any_bt and bool(self.waiting.any()):
+            self._sweep()
+        self.wall_time += time.perf_counter() - start
+        return self.result()
+
+    @property
+    def done(self) -> bool:
+        """Whether every env has finished learning."""
+        return bool(self.tracker.finished.all()) and not bool(self.waiting.any())
+
+    def result(self) -> TrainResult:
+        """Metrics of the run so far and greedy rollouts of the current Q-tables."""
+        tr = self.tracker
+        m = {
+            "converged": tr.converged.clone(),
+            "converged_episode": tr.converged_episode.clone(),
+            "episodes": tr.episodes_run.clone(),
+            "successes": tr.successes.clone(),
+            "total_steps": tr.total_steps.clone(),
+            "repeated_moves": tr.last_moves.clone(),
+            "repeated_octile": tr.last_octile.clone(),
+        }
+        if tr.history:
+            m["steps_history"] = tr.steps_history.clone()
+            m["success_history"] = tr.success_history.clone()
+        start = self.problem.start_cell
+        if bool((start < 0).any()):
+            start = torch.where(start < 0, self.cell, start)
+        greedy = greedy_paths(self.q, self.problem, start)
+        return TrainResult(self.q.clone(), [c.name for c in self.configs], m, greedy, self.wall_time, asdict(self.settings))
