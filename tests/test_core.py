@@ -1,0 +1,290 @@
+"""The functional core against hand-computed values."""
+
+import math
+
+import pytest
+import torch
+
+from iql_torch.core.backtrack import ChainMemory, reverse_steps, reverse_sweep
+from iql_torch.core.explore import (
+    HeuristicContext,
+    HeuristicRules,
+    Schedule,
+    epsilon_at,
+    goal_heading,
+    keep_heading,
+    masked_argmax,
+    select_actions,
+    toward_goal,
+)
+from iql_torch.core.grid import build_tables, transition, reward_params
+from iql_torch.core.rng import Lane, choose_index, uniform, uniform_scalar
+from iql_torch.core.td import expected_sarsa_target, masked_max, q_learning_target, sarsa_target, td_update
+from iql_torch.core.tracking import PathHash, Streak, count_visit
+
+T, F = True, False
+
+
+# ----------------------------------------------------------------------------- rng
+def test_uniform_matches_scalar_reference_and_is_in_range():
+    seed = torch.tensor([0, 1, 2**40 + 7, 123456789])
+    counter = torch.tensor([0, 5, 2**33 + 1, 99])
+    for lane in Lane:
+        u = uniform(seed, counter, lane)
+        assert u.dtype == torch.float32 and bool(((u >= 0) & (u < 1)).all())
+        for i in range(4):
+            assert float(u[i]) == uniform_scalar(int(seed[i]), int(counter[i]), lane)
+
+
+def test_uniform_streams_differ_by_seed_counter_and_lane_and_look_uniform():
+    n = 20000
+    a = uniform(torch.zeros(n, dtype=torch.long), torch.arange(n), Lane.EXPLORE)
+    b = uniform(torch.ones(n, dtype=torch.long), torch.arange(n), Lane.EXPLORE)
+    c = uniform(torch.zeros(n, dtype=torch.long), torch.arange(n), Lane.CHOICE)
+    assert (a != b).float().mean() > 0.99 and (a != c).float().mean() > 0.99
+    for u in (a, b, c):
+        assert abs(u.mean().item() - 0.5) < 0.01
+        hist = torch.histc(u, bins=10, min=0, max=1) / n
+        assert bool(((hist - 0.1).abs() < 0.01).all())
+    # neighbouring seeds are uncorrelated
+    assert abs(torch.corrcoef(torch.stack([a, b]))[0, 1].item()) < 0.03
+
+
+def test_uniform_with_lane_tensor_equals_separate_calls():
+    s, c = torch.tensor([4, 9]), torch.tensor([10, 11])
+    both = uniform(s[:, None], c[:, None], torch.tensor([0, 3]))
+    assert torch.equal(both[:, 0], uniform(s, c, 0)) and torch.equal(both[:, 1], uniform(s, c, 3))
+
+
+def test_uniform_rejects_wrong_dtype():
+    with pytest.raises(TypeError, match="int64"):
+        uniform(torch.tensor([1.0]), torch.tensor([0]), 0)
+
+
+def test_choose_index_picks_kth_candidate():
+    m = torch.tensor([[F, T, F, T, T], [T, F, F, F, F], [F, F, F, F, F]])
+    assert choose_index(m, torch.tensor([0.0, 0.5, 0.5])).tolist() == [1, 0, 0]
+    assert choose_index(m, torch.tensor([0.34, 0.99, 0.1])).tolist() == [3, 0, 0]
+    assert choose_index(m, torch.tensor([0.9999, 0.0, 0.0])).tolist() == [4, 0, 0]
+
+
+# ----------------------------------------------------------------------------- grid
+def test_transition_reward_and_termination_by_hand():
+    obs = torch.zeros(3, 3, dtype=torch.bool)
+    t = build_tables(obs)
+    z = torch.zeros(3, dtype=torch.long)
+    cell = torch.tensor([4, 4, 0])
+    action = torch.tensor([1, 0, 4])  # NE -> cell 2 (goal), E -> 5, W from corner -> bump
+    out = transition(t, z, cell, action, torch.tensor([2, 2, 2]), reward_params("octile", 3), None, z, z)
+    assert out.next_cell.tolist() == [2, 5, 0]
+    assert out.terminated.tolist() == [T, F, F]
+    assert out.bumped.tolist() == [F, F, T]
+    assert torch.allclose(out.reward, torch.tensor([-math.sqrt(2), -1.0, -6.0]))
+    assert torch.allclose(out.moved, torch.tensor([math.sqrt(2), 1.0, 0.0]))
+    paper = transition(t, z, cell, action, torch.tensor([2, 2, 2]), reward_params("paper", 3), None, z, z)
+    assert torch.allclose(paper.reward, torch.tensor([1.0 - 0.01, -0.01, -1.01]))
+
+
+# ----------------------------------------------------------------------------- td
+def test_q_learning_bootstraps_through_truncation_not_termination():
+    r = torch.tensor([-1.0, -1.0])
+    nq = torch.tensor([[-3.0, -2.0], [-3.0, -2.0]])
+    legal = torch.ones(2, 2, dtype=torch.bool)
+    g = torch.tensor([0.9, 0.9])
+    # env 0 truncated (terminated=False) bootstraps, env 1 reached the goal does not
+    tgt = q_learning_target(r, nq, legal, g, torch.tensor([F, T]))
+    assert torch.allclose(tgt, torch.tensor([-1.0 + 0.9 * -2.0, -1.0]))
+
+
+def test_max_is_over_legal_actions_only():
+    nq = torch.tensor([[0.0, -4.0, -2.0]])
+    legal = torch.tensor([[F, T, T]])
+    assert masked_max(nq, legal).item() == -2.0
+    tgt = q_learning_target(torch.tensor([-1.0]), nq, legal, torch.tensor([1.0]), torch.tensor([F]))
+    assert tgt.item() == -3.0
+
+
+def test_sarsa_and_expected_sarsa_by_hand():
+    assert sarsa_target(torch.tensor([-1.0]), torch.tensor([-5.0]), torch.tensor([0.5]), torch.tensor([F])).item() == -3.5
+    assert sarsa_target(torch.tensor([-1.0]), torch.tensor([-5.0]), torch.tensor([0.5]), torch.tensor([T])).item() == -1.0
+    nq = torch.tensor([[-1.0, -3.0, -100.0]])
+    legal = torch.tensor([[T, T, F]])
+    # eps = 0.5: greedy -1 w.p. 0.75, -3 w.p. 0.25 -> -1.5; target -1 + 1 * -1.5
+    e = expected_sarsa_target(torch.tensor([-1.0]), nq, legal, torch.tensor([0.5]), torch.tensor([1.0]), torch.tensor([F]))
+    assert e.item() == pytest.approx(-2.5)
+    assert td_update(torch.tensor([-2.0]), torch.tensor([-4.0]), torch.tensor([0.25])).item() == -2.5
+
+
+# ----------------------------------------------------------------------------- explore
+def test_schedules_by_hand():
+    assert Schedule("inverse", 1.0, 0.0).value(5) == pytest.approx(0.2)
+    assert Schedule("multiplicative", 1.0, 0.01, 0.5).value(3) == pytest.approx(0.25)
+    assert Schedule("multiplicative", 1.0, 0.3, 0.5).value(3) == pytest.approx(0.3)
+    assert Schedule("linear", 1.0, 0.2, 4).value(3) == pytest.approx(0.6)
+    assert Schedule("linear", 1.0, 0.2, 4).value(50) == pytest.approx(0.2)
+    assert Schedule("constant", 0.3).value(1000) == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="unknown epsilon schedule"):
+        Schedule("cosine")
+    p = torch.stack([Schedule("inverse").as_tensor(), Schedule("linear", 1.0, 0.0, 2).as_tensor()])
+    assert epsilon_at(p, torch.tensor([4, 2])).tolist() == [0.25, 0.5]
+
+
+@pytest.mark.parametrize(
+    "dx,dy,expected",
+    [(3, 0, 0), (3, -3, 1), (0, -2, 2), (-1, -1, 3), (-4, 0, 4), (-2, 2, 5), (0, 1, 6), (5, 5, 7), (5, -1, 0), (5, -3, 1)],
+)
+def test_goal_heading_points_at_the_goal(dx, dy, expected):
+    r, c = torch.tensor([10]), torch.tensor([10])
+    assert goal_heading(r, c, r + dy, c + dx, 8).item() == expected
+
+
+def test_goal_heading_4_actions():
+    r, c = torch.tensor([5]), torch.tensor([5])
+    assert goal_heading(r, c, r - 3, c + 1, 4).item() == 1  # mostly north
+    assert goal_heading(r, c, r + 1, c - 4, 4).item() == 2  # mostly west
+
+
+def _ctx(legal, goal_dxdy=(3, 0), prev=0):
+    legal = torch.tensor([legal])
+    r, c = torch.tensor([5]), torch.tensor([5])
+    return HeuristicContext(r, c, r + goal_dxdy[1], c + goal_dxdy[0], torch.tensor([prev]), legal, 8)
+
+
+def test_default_heuristic_tiers_by_hand():
+    rules = HeuristicRules.default()
+    allowed = [T] * 8
+    assert rules(_ctx(allowed)).nonzero()[:, 1].tolist() == [0]  # a) goal heading (east)
+    no_e = [F] + [T] * 7
+    assert rules(_ctx(no_e)).nonzero()[:, 1].tolist() == [1, 7]  # b) a_g +- 1
+    only_far = [F, F, T, T, T, T, T, F]
+    assert rules(_ctx(only_far)).nonzero()[:, 1].tolist() == [2, 6]  # c) a_g +- 2
+    back = [F, F, F, T, T, T, F, F]  # only the backward headings; d) keeps the previous heading
+    assert rules(_ctx(back, prev=4)).nonzero()[:, 1].tolist() == [3, 4, 5]
+    assert rules(_ctx([F, F, F, F, T, F, F, F], prev=0)).nonzero()[:, 1].tolist() == [4]  # fallback: any legal
+
+
+def test_custom_rules_plug_in_and_are_validated():
+    rules = HeuristicRules([toward_goal(4)])  # always head away from the goal
+    assert rules(_ctx([T] * 8)).nonzero()[:, 1].tolist() == [4]
+    bad = HeuristicRules([lambda ctx: torch.ones(1, 3, dtype=torch.bool)])
+    with pytest.raises(ValueError, match="expected bool"):
+        bad(_ctx([T] * 8))
+    with pytest.raises(TypeError):
+        HeuristicRules([3])
+    assert keep_heading(0)(_ctx([T] * 8, prev=5)).nonzero()[:, 1].tolist() == [5]
+
+
+def test_masked_argmax_ties_and_mask():
+    q = torch.tensor([[1.0, 5.0, 5.0, 0.0], [9.0, 1.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    legal = torch.tensor([[T, T, T, T], [F, T, T, T], [F, F, F, F]])
+    assert masked_argmax(q, legal).tolist() == [1, 1, 0]
+
+
+def test_select_actions_explore_branch_uses_heuristic_only_where_asked():
+    q = torch.zeros(2, 8)
+    q[:, 3] = 1.0
+    legal = torch.ones(2, 8, dtype=torch.bool)
+    heur = torch.zeros(2, 8, dtype=torch.bool)
+    heur[:, 6] = True
+    eps = torch.tensor([1.0, 1.0])
+    a, explored = select_actions(q, legal, eps, torch.tensor([0.2, 0.2]), torch.tensor([0.0, 0.0]), heur,
+                                 torch.tensor([T, F]))
+    assert a.tolist() == [6, 0] and explored.tolist() == [T, T]
+    a, explored = select_actions(q, legal, torch.tensor([0.1, 0.1]), torch.tensor([0.2, 0.05]),
+                                 torch.tensor([0.99, 0.99]), heur, torch.tensor([T, F]))
+    assert a.tolist() == [3, 7] and explored.tolist() == [F, T]
+
+
+# ----------------------------------------------------------------------------- backtrack
+def _corridor_chain(mem, row, cells, reward=-1.0):
+    n = mem.length.shape[0]
+    for s in cells:
+        mask = torch.zeros(n, dtype=torch.bool)
+        mask[row] = True
+        mem.append(mask, torch.full((n,), s), torch.zeros(n, dtype=torch.long), torch.full((n,), reward))
+
+
+def test_reverse_sweep_hand_computed():
+    # corridor 0 -> 1 -> 2 -> goal 3, one action, alpha 0.5, gamma 0.9, r = -1
+    mem = ChainMemory.empty(1, 8)
+    _corridor_chain(mem, 0, [0, 1, 2])
+    q = torch.zeros(1, 4, 1)
+    legal = torch.ones(1, 4, 1, dtype=torch.bool)
+    reverse_sweep(q, mem, torch.tensor([0]), legal, torch.tensor([0]), 0.5, 0.9)
+    q2 = 0.5 * -1.0
+    q1 = 0.5 * (-1.0 + 0.9 * q2)
+    q0 = 0.5 * (-1.0 + 0.9 * q1)
+    assert q[0, :3, 0].tolist() == pytest.approx([q0, q1, q2])
+
+
+def test_reverse_sweep_with_loops_visits_repeated_pairs_in_reverse_order():
+    # chain 0 -> 1 -> 0 -> 1 -> goal: (1,0) is updated twice, the later occurrence first
+    mem = ChainMemory.empty(1, 8)
+    _corridor_chain(mem, 0, [0, 1, 0, 1])
+    q = torch.zeros(1, 3, 1)
+    legal = torch.ones(1, 3, 1, dtype=torch.bool)
+    reverse_sweep(q, mem, torch.tensor([0]), legal, torch.tensor([0]), 0.5, 1.0)
+    q1 = -0.5  # k=3, terminal
+    q0 = 0.5 * (-1 + q1)  # k=2
+    q1 = q1 + 0.5 * (-1 + q0 - q1)  # k=1
+    q0 = q0 + 0.5 * (-1 + q1 - q0)  # k=0
+    assert q[0, 0, 0].item() == pytest.approx(q0) and q[0, 1, 0].item() == pytest.approx(q1)
+
+
+def test_batched_sweep_equals_one_env_at_a_time():
+    torch.manual_seed(0)
+    b, s, a, cap = 5, 12, 4, 30
+    mem = ChainMemory.empty(b, cap)
+    lengths = [3, 17, 1, 30, 9]
+    for i, n in enumerate(lengths):
+        for _ in range(n):
+            mask = torch.zeros(b, dtype=torch.bool)
+            mask[i] = True
+            mem.append(mask, torch.randint(0, s, (b,)), torch.randint(0, a, (b,)), -torch.rand(b))
+    legal = torch.rand(1, s, a) > 0.3
+    q0 = torch.randn(b, s, a)
+    batched = q0.clone()
+    reverse_sweep(batched, mem, torch.tensor([0, 1, 3, 4, 2]), legal, torch.zeros(b, dtype=torch.long), 0.3, 0.95)
+    single = q0.clone()
+    for i in range(b):
+        reverse_sweep(single, mem, torch.tensor([i]), legal, torch.zeros(b, dtype=torch.long), 0.3, 0.95)
+    assert torch.equal(batched, single)
+    # rows not selected are untouched
+    part = q0.clone()
+    reverse_sweep(part, mem, torch.tensor([1]), legal, torch.zeros(b, dtype=torch.long), 0.3, 0.95)
+    assert torch.equal(part[[0, 2, 3, 4]], q0[[0, 2, 3, 4]])
+
+
+def test_reverse_steps_order_and_flags():
+    mem = ChainMemory.empty(2, 5)
+    _corridor_chain(mem, 0, [4, 5, 6])
+    _corridor_chain(mem, 1, [9])
+    steps = list(reverse_steps(mem, torch.tensor([0, 1])))
+    assert [st.active.tolist() for st in steps] == [[T, F], [T, F], [T, T]]
+    assert [st.last.tolist() for st in steps] == [[T, F], [F, F], [F, T]]
+    assert steps[0].state[0].item() == 6 and steps[2].state.tolist() == [4, 9]
+    assert steps[1].next_state[0].item() == 6
+
+
+# ----------------------------------------------------------------------------- tracking
+def test_path_hash_and_streak():
+    h = PathHash.empty(3)
+    m = torch.ones(3, dtype=torch.bool)
+    h.reset(m, torch.tensor([0, 0, 0]))
+    for cells in ([1, 1, 2], [2, 2, 1]):
+        h.push(m, torch.tensor(cells))
+    assert h.h1[0] == h.h1[1] and h.h1[0] != h.h1[2] and h.length.tolist() == [3, 3, 3]
+    st = Streak.empty(1)
+    one = torch.tensor([T])
+    path_a, path_b = PathHash.empty(1), PathHash.empty(1)
+    path_a.reset(one, torch.tensor([1]))
+    path_b.reset(one, torch.tensor([2]))
+    seq = [(path_a, T), (path_a, T), (path_b, T), (path_b, T), (path_b, F), (path_b, T)]
+    counts = [st.end_episode(one, p, torch.tensor([r])).item() for p, r in seq]
+    assert counts == [1, 2, 1, 2, 0, 1]
+
+
+def test_count_visit():
+    v = torch.zeros(2, 3, dtype=torch.int32)
+    assert count_visit(v, torch.tensor([T, F]), torch.tensor([1, 1])).tolist() == [1, 0]
+    assert count_visit(v, torch.tensor([T, T]), torch.tensor([1, 2])).tolist() == [2, 1]
