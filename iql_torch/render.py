@@ -1,0 +1,261 @@
+"""Pictures of grid maps, agents and paths: RGB arrays, PNG files and ASCII art.
+
+The colours follow the paper's Fig. 2: free cells white, obstacles black, the start a red
+dot, the goal a yellow square. The agent is a blue cell and each path is a polyline through
+the centres of its cells, in its own colour (see :data:`PATH_COLOURS`).
+
+Cells are given as ``(x, y) = (column, row)``, ``(0, 0)`` upper-left, as everywhere in
+the public API. A map may be a :class:`~iql_torch.maps.GridMap` (anything with an
+``obstacles`` attribute), a bool tensor or a bool numpy array ``[H, W]`` (True = blocked).
+
+Example:
+    >>> import torch
+    >>> obstacles = torch.tensor([[False, True], [False, False]])
+    >>> print(render_ascii(obstacles, start=(0, 0), goal=(1, 1)))
+    S#
+    .G
+    >>> render_rgb(obstacles, scale=4).shape
+    (8, 8, 3)
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Iterable
+
+import numpy as np
+import torch
+
+__all__ = [
+    "FREE",
+    "OBSTACLE",
+    "START",
+    "GOAL",
+    "AGENT",
+    "PATH_COLOURS",
+    "render_rgb",
+    "render_ascii",
+    "save_png",
+]
+
+FREE = (255, 255, 255)
+OBSTACLE = (0, 0, 0)
+START = (220, 20, 20)
+GOAL = (255, 215, 0)
+AGENT = (0, 0, 255)
+#: One colour per path, cycled; none of them is white, black, the start red, the goal
+#: yellow or the agent blue.
+PATH_COLOURS = (
+    (0, 160, 0),
+    (255, 128, 0),
+    (200, 0, 200),
+    (0, 180, 200),
+    (120, 60, 180),
+    (140, 86, 75),
+    (227, 119, 194),
+    (128, 128, 0),
+    (127, 127, 127),
+    (0, 110, 110),
+)
+_GRID_LINE = (200, 200, 200)
+
+
+def _obstacles(grid_map_or_obstacles) -> np.ndarray:
+    """Bool numpy [H, W] from a GridMap, a bool tensor or a bool array."""
+    obs = getattr(grid_map_or_obstacles, "obstacles", grid_map_or_obstacles)
+    if isinstance(obs, torch.Tensor):
+        if obs.dtype != torch.bool:
+            raise TypeError(f"obstacles must be a bool tensor (True = blocked), got {obs.dtype}")
+        obs = obs.detach().cpu().numpy()
+    else:
+        obs = np.asarray(obs)
+        if obs.dtype != np.bool_:
+            raise TypeError(f"obstacles must be a bool array (True = blocked), got {obs.dtype}")
+    if obs.ndim != 2 or obs.shape[0] == 0 or obs.shape[1] == 0:
+        raise ValueError(f"obstacles must have shape [H, W], got {tuple(obs.shape)}")
+    return obs
+
+
+def _xy(cell, name: str, height: int, width: int) -> tuple[int, int] | None:
+    """An (x, y) pair of ints, checked to lie on the grid."""
+    if cell is None:
+        return None
+    if isinstance(cell, torch.Tensor):
+        cell = cell.detach().cpu().reshape(-1).tolist()
+    cell = tuple(cell)
+    if len(cell) != 2:
+        raise ValueError(f"{name} must be an (x, y) pair, got {cell!r}")
+    x, y = (int(v) for v in cell)
+    if not (0 <= x < width and 0 <= y < height):
+        raise ValueError(f"{name} (x, y) = ({x}, {y}) is off the {width}x{height} grid")
+    return x, y
+
+
+def _is_pair(item) -> bool:
+    if isinstance(item, torch.Tensor):
+        return item.dim() == 0
+    return isinstance(item, (int, np.integer))
+
+
+def _paths(paths, height: int, width: int) -> list[list[tuple[int, int]]]:
+    """A list of paths (each a list of (x, y)); a single path is accepted as well."""
+    if paths is None:
+        return []
+    if isinstance(paths, (torch.Tensor, np.ndarray)):
+        arr = paths.detach().cpu().numpy() if isinstance(paths, torch.Tensor) else paths
+        if arr.ndim == 2:
+            arr = arr[None]
+        if arr.ndim != 3 or arr.shape[-1] != 2:
+            raise ValueError(f"a path array must have shape [L, 2] or [P, L, 2], got {arr.shape}")
+        paths = arr.tolist()
+    paths = list(paths)
+    # a single path [(x, y), ...] rather than a list of paths
+    if paths and len(paths[0]) == 2 and all(_is_pair(v) for v in paths[0]):
+        paths = [paths]
+    out = []
+    for p, path in enumerate(paths):
+        if isinstance(path, torch.Tensor):
+            path = path.detach().cpu().tolist()
+        out.append([_xy(c, f"paths[{p}] cell", height, width) for c in path])
+    return out
+
+
+def render_rgb(
+    grid_map_or_obstacles,
+    *,
+    agent=None,
+    start=None,
+    goal=None,
+    paths: Iterable | None = None,
+    scale: int = 16,
+    grid_lines: bool = False,
+) -> np.ndarray:
+    """An RGB picture of a map, ``uint8 [H * scale, W * scale, 3]``.
+
+    Args:
+        grid_map_or_obstacles: a GridMap or a bool ``[H, W]`` tensor/array (True = blocked).
+        agent: (x, y) of the agent, drawn as a blue cell (on top of everything).
+        start: (x, y), drawn as a red dot (a red cell when ``scale < 3``), over the paths.
+        goal: (x, y), drawn as a yellow cell, over the paths.
+        paths: a list of paths, each a sequence of (x, y) cells (a single path is also
+            accepted), drawn as polylines through the cell centres, one colour per path
+            from :data:`PATH_COLOURS`. A one-cell path is drawn as a dot.
+        scale: pixels per cell side.
+        grid_lines: draw light grey cell borders.
+
+    Example:
+        >>> import torch
+        >>> obs = torch.tensor([[False, True, False]])
+        >>> img = render_rgb(obs, goal=(2, 0), scale=2)
+        >>> img.shape, img[0, 0].tolist(), img[0, 2].tolist(), img[0, 4].tolist()
+        ((2, 6, 3), [255, 255, 255], [0, 0, 0], [255, 215, 0])
+    """
+    from PIL import Image, ImageDraw
+
+    obs = _obstacles(grid_map_or_obstacles)
+    scale = int(scale)
+    if scale < 1:
+        raise ValueError(f"scale must be >= 1, got {scale}")
+    h, w = obs.shape
+    agent = _xy(agent, "agent", h, w)
+    start = _xy(start, "start", h, w)
+    goal = _xy(goal, "goal", h, w)
+    paths = _paths(paths, h, w)
+
+    cells = np.where(obs[..., None], np.array(OBSTACLE, np.uint8), np.array(FREE, np.uint8))
+    rgb = np.repeat(np.repeat(cells.astype(np.uint8), scale, axis=0), scale, axis=1)
+
+    def fill(cell, colour):
+        x, y = cell
+        rgb[y * scale : (y + 1) * scale, x * scale : (x + 1) * scale] = colour
+
+    image = Image.fromarray(rgb)
+    draw = ImageDraw.Draw(image)
+    if grid_lines and scale >= 4:
+        for x in range(1, w):
+            draw.line([(x * scale, 0), (x * scale, h * scale - 1)], fill=_GRID_LINE)
+        for y in range(1, h):
+            draw.line([(0, y * scale), (w * scale - 1, y * scale)], fill=_GRID_LINE)
+    half = scale // 2
+    width = max(1, scale // 4)
+    for p, path in enumerate(paths):
+        colour = PATH_COLOURS[p % len(PATH_COLOURS)]
+        pts = [(x * scale + half, y * scale + half) for x, y in path]
+        if len(pts) == 1:
+            r = max(0, width // 2)
+            (cx, cy), = pts
+            draw.rectangle([cx - r, cy - r, cx + r, cy + r], fill=colour)
+        elif pts:
+            draw.line(pts, fill=colour, width=width, joint="curve")
+    if goal is not None:
+        x, y = goal
+        draw.rectangle([x * scale, y * scale, (x + 1) * scale - 1, (y + 1) * scale - 1], fill=GOAL)
+    if start is not None and scale < 3:
+        x, y = start
+        draw.rectangle([x * scale, y * scale, (x + 1) * scale - 1, (y + 1) * scale - 1], fill=START)
+    elif start is not None:
+        x, y = start
+        inset = scale * 0.2
+        draw.ellipse(
+            [x * scale + inset, y * scale + inset, (x + 1) * scale - 1 - inset, (y + 1) * scale - 1 - inset],
+            fill=START,
+        )
+    rgb = np.array(image, dtype=np.uint8)
+    if agent is not None:
+        fill(agent, AGENT)
+    return rgb
+
+
+def render_ascii(
+    grid_map_or_obstacles,
+    *,
+    agent=None,
+    start=None,
+    goal=None,
+    paths: Iterable | None = None,
+) -> str:
+    """ASCII picture of a map: ``#`` obstacle, ``.`` free, ``*`` path cell, ``S`` start,
+    ``G`` goal, ``A`` agent (later ones win where they overlap). Rows are joined by
+    newlines, with no trailing newline.
+
+    Example:
+        >>> import torch
+        >>> obs = torch.tensor([[False, False, False], [True, True, False]])
+        >>> print(render_ascii(obs, start=(0, 0), goal=(2, 1), paths=[[(0, 0), (1, 0), (2, 1)]]))
+        S*.
+        ##G
+    """
+    obs = _obstacles(grid_map_or_obstacles)
+    h, w = obs.shape
+    agent = _xy(agent, "agent", h, w)
+    start = _xy(start, "start", h, w)
+    goal = _xy(goal, "goal", h, w)
+    chars = [["#" if b else "." for b in row] for row in obs.tolist()]
+    for path in _paths(paths, h, w):
+        for x, y in path:
+            chars[y][x] = "*"
+    for cell, ch in ((start, "S"), (goal, "G"), (agent, "A")):
+        if cell is not None:
+            chars[cell[1]][cell[0]] = ch
+    return "\n".join("".join(row) for row in chars)
+
+
+def save_png(path: str | os.PathLike, rgb: np.ndarray) -> str:
+    """Write an RGB ``uint8 [H, W, 3]`` array (e.g. from :func:`render_rgb`) to a PNG file.
+
+    Returns the path as a string.
+
+    Example:
+        >>> import tempfile, os, torch
+        >>> f = os.path.join(tempfile.mkdtemp(), "map.png")
+        >>> save_png(f, render_rgb(torch.zeros(2, 3, dtype=torch.bool), scale=4)) == f
+        True
+    """
+    from PIL import Image
+
+    rgb = np.asarray(rgb)
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[-1] != 3:
+        raise ValueError(f"rgb must be a uint8 array [H, W, 3], got {rgb.dtype} {rgb.shape}")
+    path = os.fspath(path)
+    Image.fromarray(rgb).save(path, format="PNG")
+    return path
