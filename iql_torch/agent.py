@@ -353,6 +353,9 @@ class TDLearner:
         configs: one :class:`AlgoConfig` per env.
         memory_capacity: the longest chain to keep (the step cap); only allocated if
             some env uses backtracking.
+        record: keep the chains here (the fused trainer). The TorchRL pipeline passes
+            False: its ``Backtracking`` transform records them and hands them to
+            :meth:`sweep`.
 
     Example:
         >>> learner = TDLearner([ALGOS["cql"]], memory_capacity=10)
@@ -364,7 +367,7 @@ class TDLearner:
         -0.10000000149011612
     """
 
-    def __init__(self, configs: Sequence[AlgoConfig], memory_capacity: int, device=None):
+    def __init__(self, configs: Sequence[AlgoConfig], memory_capacity: int, device=None, record: bool = True):
         b = len(configs)
         self.alpha = _vec(configs, "alpha", torch.float32, device)
         self.gamma = _vec(configs, "gamma", torch.float32, device)
@@ -372,7 +375,8 @@ class TDLearner:
         self.backtrack = _vec(configs, "backtracking", torch.bool, device)
         self.any_sarsa = bool((self.rule == UPDATE_RULES["sarsa"]).any())
         self.any_backtrack = bool(self.backtrack.any())
-        self.memory = ChainMemory.empty(b, memory_capacity if self.any_backtrack else 1, device)
+        self.record = record and self.any_backtrack
+        self.memory = ChainMemory.empty(b, memory_capacity, device) if self.record else None
         self.pending = torch.zeros(b, dtype=torch.bool, device=device)
         self.pending_state = torch.zeros(b, dtype=torch.int64, device=device)
         self.pending_action = torch.zeros(b, dtype=torch.int64, device=device)
@@ -430,22 +434,29 @@ class TDLearner:
             now = mask
         old = q[rows, cell, action]
         q[rows, cell, action] = torch.where(now, td_update(old, target, self.alpha), old)
-        if self.any_backtrack:
+        if self.record:
             self.memory.append(mask & self.backtrack, cell, action, reward)
 
-    def sweep(self, q: torch.Tensor, rows: torch.Tensor, legal_table: torch.Tensor, map_index: torch.Tensor) -> None:
-        """Reverse-sweep the chains of envs ``rows`` (int64 [N]) and clear their memory."""
+    def sweep(
+        self, q: torch.Tensor, rows: torch.Tensor, legal_table: torch.Tensor, map_index: torch.Tensor,
+        memory: ChainMemory | None = None,
+    ) -> None:
+        """Reverse-sweep the chains of envs ``rows`` (int64 [N]) and clear them.
+
+        ``memory`` defaults to the learner's own chains.
+        """
+        memory = self.memory if memory is None else memory
         if rows.numel() == 0:
             return
-        reverse_sweep(q, self.memory, rows, legal_table, map_index, self.alpha, self.gamma)
+        reverse_sweep(q, memory, rows, legal_table, map_index, self.alpha, self.gamma)
         clear = torch.zeros_like(self.pending)
         clear[rows] = True
-        self.memory.clear(clear)
+        memory.clear(clear)
 
     def forget(self, mask: torch.Tensor) -> None:
         """Drop chains and pending updates of envs whose episode ended without a sweep."""
         self.pending &= ~mask
-        if self.any_backtrack:
+        if self.record:
             self.memory.clear(mask)
 
 
