@@ -33,7 +33,7 @@ from .core.explore import HeuristicRules
 from .core.grid import transition
 from .problem import GridProblem
 
-__all__ = ["TrainSettings", "TrainResult", "FusedTrainer", "per_env_seeds"]
+__all__ = ["TrainSettings", "TrainResult", "FusedTrainer", "per_env_seeds", "make_result"]
 
 
 @dataclass(frozen=True)
@@ -233,21 +233,30 @@ class FusedTrainer:
 
     def result(self) -> TrainResult:
         """Metrics of the run so far and greedy rollouts of the current Q-tables."""
-        tr = self.tracker
-        m = {
-            "converged": tr.converged.clone(),
-            "converged_episode": tr.converged_episode.clone(),
-            "episodes": tr.episodes_run.clone(),
-            "successes": tr.successes.clone(),
-            "total_steps": tr.total_steps.clone(),
-            "repeated_moves": tr.last_moves.clone(),
-            "repeated_octile": tr.last_octile.clone(),
-        }
-        if tr.history:
-            m["steps_history"] = tr.steps_history.clone()
-            m["success_history"] = tr.success_history.clone()
-        start = self.problem.start_cell
-        if bool((start < 0).any()):
-            start = torch.where(start < 0, self.cell, start)
-        greedy = greedy_paths(self.q, self.problem, start)
-        return TrainResult(self.q.clone(), [c.name for c in self.configs], m, greedy, self.wall_time, asdict(self.settings))
+        return make_result(self.q, self.configs, self.tracker, self.problem, self.cell, self.wall_time, self.settings)
+
+
+def make_result(q, configs, tracker: EpisodeTracker, problem: GridProblem, cell, wall_time: float,
+                settings: TrainSettings) -> TrainResult:
+    """Assemble a :class:`TrainResult` (shared by every driver, so all report alike).
+
+    Random-start envs are rolled out greedily from their current cell.
+    """
+    tr = tracker
+    m = {
+        "converged": tr.converged.clone(),
+        "converged_episode": tr.converged_episode.clone(),
+        "episodes": tr.episodes_run.clone(),
+        "successes": tr.successes.clone(),
+        "total_steps": tr.total_steps.clone(),
+        "repeated_moves": tr.last_moves.clone(),
+        "repeated_octile": tr.last_octile.clone(),
+    }
+    if tr.history:
+        m["steps_history"] = tr.steps_history.clone()
+        m["success_history"] = tr.success_history.clone()
+    start = problem.start_cell
+    if bool((start < 0).any()):
+        start = torch.where(start < 0, cell, start)
+    greedy = greedy_paths(q, problem, start)
+    return TrainResult(q.clone(), [c.name for c in configs], m, greedy, wall_time, asdict(settings))
