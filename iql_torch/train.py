@@ -114,6 +114,9 @@ class FusedTrainer:
         settings: :class:`TrainSettings`.
         seed: an int (env b gets ``seed + b``) or per-env seeds.
         rules: the heuristic rule set (default: the reconstruction of the paper's).
+        backend: ``"torch"`` (the lockstep loop over core functions), ``"native"``
+            (a compiled per-env loop, CPU only, same numbers) or ``"auto"`` (native when
+            it is available and supports the run, else torch).
 
     Example:
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
@@ -130,7 +133,12 @@ class FusedTrainer:
         settings: TrainSettings | None = None,
         seed=0,
         rules: HeuristicRules | None = None,
+        backend: str = "auto",
     ):
+        if backend not in ("auto", "torch", "native"):
+            raise ValueError(f"backend must be 'auto', 'torch' or 'native', got {backend!r}")
+        self.backend = backend
+        self.rules = rules
         self.problem = problem
         self.settings = settings or TrainSettings()
         b, dev = problem.batch, problem.device
@@ -225,6 +233,57 @@ class FusedTrainer:
             self._sweep()
         self.wall_time += time.perf_counter() - start
         return self.result()
+
+    # -- checkpoints ----------------------------------------------------------------
+    def _stateful(self) -> dict:
+        tr, ln = self.tracker, self.learner
+        parts = {"trainer": self, "tracker": tr, "path": tr.path, "streak": tr.streak, "learner": ln}
+        if ln.memory is not None:
+            parts["memory"] = ln.memory
+        return parts
+
+    _SKIP = {"backend", "rules", "problem", "explorer", "learner", "tracker", "rows", "seed", "configs", "settings", "path", "streak",
+             "memory", "alpha", "gamma", "rule", "backtrack", "_rows"}
+
+    def state_dict(self) -> dict:
+        """Everything that changes during training (Q-table, episode state, RNG counters).
+
+        Together with the same problem, configs, settings and seeds it resumes a run to
+        exactly the numbers of an uninterrupted one (the random streams are keyed by the
+        per-env step counters, which are part of the state).
+
+        Example:
+            >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
+            >>> a = FusedTrainer(p, "iql", seed=0); _ = a.run(max_steps=20)
+            >>> b = FusedTrainer(p, "iql", seed=0); b.load_state_dict(a.state_dict())
+            >>> bool(torch.equal(a.q, b.q)) and a.steps_done == b.steps_done
+            True
+        """
+        out = {"steps_done": self.steps_done, "wall_time": self.wall_time, "seed": self.seed.clone()}
+        for name, obj in self._stateful().items():
+            for k, v in vars(obj).items():
+                if isinstance(v, torch.Tensor) and k not in self._SKIP:
+                    out[f"{name}.{k}"] = v.clone()
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` output (shapes and seeds must match this trainer)."""
+        if not torch.equal(state["seed"].to(self.seed.device), self.seed):
+            raise ValueError("checkpoint seeds differ from this trainer's seeds")
+        expected = set(self.state_dict())
+        if set(state) != expected:
+            raise ValueError(f"checkpoint keys do not match: missing {sorted(expected - set(state))}, "
+                             f"unexpected {sorted(set(state) - expected)}")
+        for name, obj in self._stateful().items():
+            for k, v in vars(obj).items():
+                key = f"{name}.{k}"
+                if isinstance(v, torch.Tensor) and key in state:
+                    if state[key].shape != v.shape or state[key].dtype != v.dtype:
+                        raise ValueError(f"checkpoint entry {key}: {state[key].dtype} {tuple(state[key].shape)} "
+                                         f"does not match {v.dtype} {tuple(v.shape)}")
+                    v.copy_(state[key])
+        self.steps_done = int(state["steps_done"])
+        self.wall_time = float(state["wall_time"])
 
     @property
     def done(self) -> bool:
