@@ -1,0 +1,861 @@
+"""A batched grid-world path-planning environment: a thin TorchRL shell over the core.
+
+Every rule lives in :mod:`iql_torch.core`: a step is :func:`~iql_torch.core.grid.transition`
+(slip, move by table lookup, reward, termination) on tables from
+:func:`~iql_torch.core.grid.build_tables`, a random start is
+:func:`~iql_torch.core.grid.draw_cells`, and all randomness comes from each env's own
+``(seed, counter)`` stream (:mod:`iql_torch.core.rng`) -- the same calls, on the same
+streams, as the fused trainer's (:attr:`GridWorldEnv.problem` hands it this batch). This
+module only keeps the state, validates the inputs and speaks TorchRL.
+
+Example:
+    >>> import torch
+    >>> from torchrl.envs.utils import check_env_specs
+    >>> obstacles = torch.zeros(4, 5, dtype=torch.bool)
+    >>> obstacles[1:3, 2] = True                       # a wall in column 2
+    >>> env = GridWorldEnv(obstacles, starts=(0, 0), goals=[(4, 0), (4, 3)])
+    >>> env.batch_size
+    torch.Size([2])
+    >>> check_env_specs(env)
+    >>> td = env.reset()
+    >>> td["position"].tolist(), td["goal"].tolist()
+    ([[0, 0], [0, 0]], [[4, 0], [4, 3]])
+    >>> td["action"] = torch.tensor([0, 7])            # east, south-east
+    >>> out = env.step(td)["next"]
+    >>> out["position"].tolist(), out["reward"].flatten().tolist()
+    ([[1, 0], [1, 1]], [-1.0, -1.4142135381698608])
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import numbers
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from iql_torch.core import grid as _grid
+from iql_torch.maps import EndpointError
+
+__all__ = ["GridWorldEnv"]
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+def _is_int(v) -> bool:
+    if isinstance(v, torch.Tensor):
+        return v.dim() == 0 and not v.dtype.is_floating_point and not v.dtype.is_complex and v.dtype != torch.bool
+    return isinstance(v, (numbers.Integral, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _check_int_tensor(t: torch.Tensor, name: str) -> None:
+    if t.dtype.is_floating_point or t.dtype.is_complex or t.dtype == torch.bool:
+        raise TypeError(f"{name} must hold integers, got dtype {t.dtype}")
+
+
+def _map_obstacles(m, name: str) -> tuple[torch.Tensor, str | None]:
+    """The obstacle tensor (bool, True = blocked) and the name of one map-like input."""
+    obs = getattr(m, "obstacles", m)
+    if isinstance(obs, np.ndarray):
+        obs = torch.from_numpy(obs.copy())
+    if not isinstance(obs, torch.Tensor):
+        raise TypeError(
+            f"{name} must be a GridMap, a bool tensor [H, W] / [B, H, W] or a list of GridMaps, "
+            f"got {type(m).__name__}"
+        )
+    if obs.dtype != torch.bool:
+        raise TypeError(f"{name} obstacles must be a bool tensor (True = blocked), got dtype {obs.dtype}")
+    return obs, getattr(m, "name", None)
+
+
+def _parse_maps(grid_map, device) -> tuple[torch.Tensor, list]:
+    """Obstacles [M, H, W] and map names from a GridMap, tensor or list of maps."""
+    if isinstance(grid_map, (list, tuple)):
+        if len(grid_map) == 0:
+            raise ValueError("grid_map: got an empty list of maps")
+        parts = [_map_obstacles(m, f"grid_map[{i}]") for i, m in enumerate(grid_map)]
+        shape = None
+        for i, (obs, _) in enumerate(parts):
+            if obs.dim() != 2:
+                raise ValueError(f"grid_map[{i}] must be a single [H, W] map, got shape {tuple(obs.shape)}")
+            if shape is None:
+                shape = obs.shape
+            elif obs.shape != shape:
+                raise ValueError(
+                    f"grid_map: all maps must have the same height and width; grid_map[0] is "
+                    f"{tuple(shape)} but grid_map[{i}] is {tuple(obs.shape)}"
+                )
+        obstacles = torch.stack([obs.to(device) for obs, _ in parts])
+        names = [n for _, n in parts]
+    else:
+        obstacles, name = _map_obstacles(grid_map, "grid_map")
+        if obstacles.dim() == 2:
+            obstacles = obstacles.unsqueeze(0)
+        if obstacles.dim() != 3:
+            raise ValueError(f"grid_map must have shape [H, W] or [B, H, W], got {tuple(obstacles.shape)}")
+        obstacles = obstacles.to(device)
+        names = [name] * obstacles.shape[0]
+    if obstacles.shape[1] == 0 or obstacles.shape[2] == 0:
+        raise ValueError(f"grid_map must be non-empty, got shape {tuple(obstacles.shape[1:])}")
+    return obstacles.contiguous(), names
+
+
+def _parse_xy(value, name: str, device) -> torch.Tensor | None:
+    """int64 [n, 2] (x, y) cells from a pair, a list of pairs or a tensor [2] / [n, 2]."""
+    if value is None:
+        return None
+    if isinstance(value, np.ndarray):
+        value = torch.from_numpy(value.copy())
+    if isinstance(value, torch.Tensor):
+        _check_int_tensor(value, name)
+        t = value.to(device=device, dtype=torch.int64)
+        if t.dim() == 1:
+            t = t.unsqueeze(0)
+        if t.dim() != 2 or t.shape[-1] != 2 or t.shape[0] == 0:
+            raise ValueError(f"{name} must be a tensor [2] or [B, 2] of (x, y) cells, got shape {tuple(value.shape)}")
+        return t
+    if not isinstance(value, (list, tuple)):
+        raise TypeError(f"{name} must be an (x, y) tuple, a list of them or an int64 tensor [B, 2], got {type(value).__name__}")
+    scalars = [isinstance(v, (numbers.Number, np.number)) or (isinstance(v, torch.Tensor) and v.dim() == 0) for v in value]
+    if len(value) == 2 and all(scalars):
+        if not all(_is_int(v) for v in value):
+            raise TypeError(f"{name} must be a pair of integers (x, y), got {tuple(value)!r}")
+        items = [value]
+    else:
+        items = list(value)
+    if not items:
+        raise ValueError(f"{name}: got an empty list of cells")
+    rows = []
+    for i, item in enumerate(items):
+        if isinstance(item, torch.Tensor):
+            _check_int_tensor(item, f"{name}[{i}]")
+            item = item.reshape(-1).tolist()
+        if isinstance(item, np.ndarray):
+            item = item.reshape(-1).tolist()
+        if not isinstance(item, (list, tuple)) or len(item) != 2:
+            raise ValueError(f"{name}[{i}] must be an (x, y) pair, got {item!r}")
+        if not all(_is_int(v) for v in item):
+            raise TypeError(f"{name}[{i}] must be a pair of integers (x, y), got {item!r}")
+        rows.append((int(item[0]), int(item[1])))
+    return torch.tensor(rows, dtype=torch.int64, device=device)
+
+
+def _parse_per_env(value, name: str, dtype: torch.dtype, device) -> torch.Tensor:
+    """A 1-D tensor [n] from a scalar (n = 1), a sequence or a tensor."""
+    if isinstance(value, np.ndarray):
+        value = torch.from_numpy(value.copy())
+    if isinstance(value, torch.Tensor):
+        if dtype == torch.int64:
+            _check_int_tensor(value, name)
+        elif value.dtype == torch.bool or value.dtype.is_complex:
+            raise TypeError(f"{name} must hold real numbers, got dtype {value.dtype}")
+        t = value.to(device=device, dtype=dtype).reshape(-1) if value.dim() <= 1 else None
+        if t is None or t.numel() == 0:
+            raise ValueError(f"{name} must be a scalar or a 1-D tensor [B], got shape {tuple(value.shape)}")
+        return t
+    items = list(value) if isinstance(value, (list, tuple)) else [value]
+    if not items:
+        raise ValueError(f"{name}: got an empty list")
+    for v in items:
+        ok = _is_int(v) if dtype == torch.int64 else (isinstance(v, (numbers.Real, np.number)) and not isinstance(v, (bool, np.bool_)))
+        if not ok:
+            kind = "an integer" if dtype == torch.int64 else "a number"
+            raise TypeError(f"{name} must be {kind} or a list/tensor of them, got {v!r}")
+    return torch.tensor([float(v) if dtype != torch.int64 else int(v) for v in items], dtype=dtype, device=device)
+
+
+def _first(mask: torch.Tensor) -> int:
+    return int(mask.nonzero()[0, 0])
+
+
+# --------------------------------------------------------------------------- the env
+
+
+class _State:
+    """The mutable per-env state (a plain slots object: cheap to update every step)."""
+
+    __slots__ = ("cell", "t", "seed", "counter", "episode_start")
+
+    def to(self, device) -> None:
+        for name in self.__slots__:
+            setattr(self, name, getattr(self, name).to(device))
+
+
+class GridWorldEnv(EnvBase):
+    """A batch of B grid-world path-planning tasks (TorchRL :class:`~torchrl.envs.EnvBase`).
+
+    Each env moves an agent on an occupancy grid from a start cell to a goal cell with 8
+    (or 4) headings numbered counter-clockwise from east (see :mod:`iql_torch.core.grid`).
+    A blocked, off-grid or (with ``corner_cutting=False``) corner-cutting move is a *bump*:
+    the agent stays and pays the bump penalty. An episode terminates on reaching the goal
+    and is truncated after ``max_steps`` steps.
+
+    The env is stateful (like most batched simulators): it keeps each env's cell, step
+    count ``t`` and random stream ``(rng_seed, rng_counter)``, exposed as read-only
+    properties. ``reset()`` honours TorchRL's ``"_reset"`` mask (only the selected envs
+    are reset) and ``step()`` a ``"_step"`` mask (unselected envs neither move nor advance
+    their counters; they report reward 0 and done False).
+
+    Args:
+        grid_map: a :class:`~iql_torch.maps.GridMap` or a bool tensor ``[H, W]`` (True =
+            blocked) shared by all envs, or a bool tensor ``[B, H, W]`` / a list of B
+            GridMaps of the same size, one per env.
+        starts: one ``(x, y)`` for all envs, a list of B of them or an integer tensor
+            ``[B, 2]``. ``None`` (default): a random start every episode, uniform over the
+            free cells, other than the goal, from which the goal is reachable.
+        goals: like ``starts`` (required).
+        batch_size: the number of envs B (an int or a 1-D size). Defaults to the number of
+            maps / starts / goals / per-env settings given; single values are broadcast.
+        n_actions: 8 (default) or 4.
+        corner_cutting: allow a diagonal move past a blocked orthogonal neighbour.
+        reward: a preset name (``"octile"``, ``"paper"``), a
+            :class:`~iql_torch.core.grid.RewardConfig`, a list of B of them, or a float
+            tensor ``[4]`` / ``[B, 4]`` of (goal, straight, diagonal, bump).
+        max_steps: steps before truncation, an int or one per env; default ``4 * H * W``.
+        slip_prob: probability that a move turns to a neighbouring heading, a float or
+            one per env (default 0: deterministic).
+        seed: env b's random stream is seeded ``seed + b`` (see :meth:`set_seed`).
+        device: where all buffers live; defaults to the map tensor's device, else CPU.
+
+    Raises:
+        iql_torch.maps.EndpointError: a start or goal is off the grid or on an obstacle,
+            a start equals its goal, the goal is unreachable from the start, or (random
+            starts) no cell can reach the goal. The message names the env, the endpoint
+            and its (x, y).
+        TypeError, ValueError: inputs of the wrong type, dtype or shape, or batch sizes
+            that do not match (the message names the argument).
+
+    Observations (all with leading batch dim B):
+
+    * ``"observation"``: int64 ``[B]``, the flat cell ``y * W + x`` (``Categorical(H * W)``);
+    * ``"position"``, ``"goal"``: int64 ``[B, 2]``, the agent's and the goal's (x, y);
+    * ``"action_mask"``: bool ``[B, A]``, the moves that change cell (never a bump). A cell
+      with no legal move at all gets an all-True mask so masked sampling never breaks;
+      the env's validation means an agent can never actually stand on such a cell;
+    * ``"rng"``: int64 ``[B, 2]``, ``(rng_seed, rng_counter)``, the key exploration modules
+      pass to :func:`~iql_torch.core.rng.uniform` to draw the same numbers as a fused
+      trainer;
+    * ``"moved"``: float32 ``[B]``, the Euclidean length moved by the last step (0 on a
+      bump and at reset).
+
+    The step also emits ``"reward"`` float32 ``[B, 1]`` and ``"done"``, ``"terminated"``,
+    ``"truncated"`` bool ``[B, 1]``. The action is ``"action"``, int64 ``[B]`` in
+    ``[0, A)`` (``Categorical(A)``; actions outside ``[0, A)`` are not checked). Every
+    heading is allowed, an illegal one is a bump, so the action spec is unmasked and
+    ``env.rand_action()`` draws all A headings. For masked sampling, wrap the env in
+    TorchRL's ``ActionMask()`` transform (``TransformedEnv(env, ActionMask())``), which
+    masks the action spec with ``"action_mask"`` at every step, or read the key in the
+    policy. (A mask kept in the env's own spec would go stale in the copies that
+    ``RandomPolicy`` and collectors take of it.)
+
+    Random numbers: ``rng_counter[b]`` counts env b's steps since seeding. A step draws
+    its slip numbers ``uniform(rng_seed, rng_counter, Lane.SLIP / Lane.SLIP_DIR)`` with the
+    counter *before* the step, then increments the counter of every stepped env. A reset
+    to a random start draws ``uniform(rng_seed, rng_counter, Lane.START)`` with the current
+    counter and does not increment it.
+
+    Example:
+        >>> import torch
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> obstacles = torch.zeros(3, 3, dtype=torch.bool)
+        >>> env = GridWorldEnv(obstacles, starts=(0, 0), goals=(2, 2), batch_size=4)
+        >>> check_env_specs(env)
+        >>> td = env.reset()
+        >>> td["action"] = torch.full((4,), 7)           # south-east, twice
+        >>> td = env.step(td)["next"]
+        >>> td["action"] = torch.full((4,), 7)
+        >>> out = env.step(td)["next"]
+        >>> out["position"][0].tolist(), out["terminated"].all().item()
+        ([2, 2], True)
+        >>> rollout = env.rollout(50, break_when_any_done=False)
+        >>> rollout.batch_size
+        torch.Size([4, 50])
+    """
+
+    _action_key_name = "action"
+
+    def __init__(
+        self,
+        grid_map,
+        starts=None,
+        goals=None,
+        batch_size=None,
+        *,
+        n_actions: int = 8,
+        corner_cutting: bool = False,
+        reward="octile",
+        max_steps=None,
+        slip_prob=0.0,
+        seed: int = 0,
+        device=None,
+    ):
+        if goals is None:
+            raise ValueError("goals is required: one (x, y), a list of B of them or a tensor [B, 2]")
+        if n_actions not in (4, 8) or isinstance(n_actions, bool):
+            raise ValueError(f"n_actions must be 4 or 8, got {n_actions!r}")
+        if device is None:
+            obs_src = getattr(grid_map, "obstacles", grid_map)
+            device = obs_src.device if isinstance(obs_src, torch.Tensor) else torch.device("cpu")
+        device = torch.device(device)
+
+        obstacles, names = _parse_maps(grid_map, device)
+        n_maps, height, width = obstacles.shape
+        n_cells = height * width
+        starts_xy = _parse_xy(starts, "starts", device)
+        goals_xy = _parse_xy(goals, "goals", device)
+
+        if isinstance(reward, torch.Tensor):
+            reward_t = reward.to(device=device, dtype=torch.float32)
+            if reward_t.dim() == 1:
+                reward_t = reward_t.unsqueeze(0)
+            if reward_t.dim() != 2 or reward_t.shape[-1] != 4:
+                raise ValueError(f"reward tensor must have shape [4] or [B, 4], got {tuple(reward.shape)}")
+            n_reward = reward_t.shape[0]
+        elif isinstance(reward, (str, _grid.RewardConfig)):
+            reward_t, n_reward = None, 1
+        elif isinstance(reward, (list, tuple)):
+            if not reward:
+                raise ValueError("reward: got an empty list")
+            reward_t, n_reward = None, len(reward)
+        else:
+            raise TypeError(
+                f"reward must be a preset name, a RewardConfig, a list of them or a tensor [B, 4], got {type(reward).__name__}"
+            )
+        max_steps_t = None if max_steps is None else _parse_per_env(max_steps, "max_steps", torch.int64, device)
+        slip_t = _parse_per_env(slip_prob, "slip_prob", torch.float32, device)
+
+        counts = {
+            "grid_map": n_maps,
+            "starts": None if starts_xy is None else starts_xy.shape[0],
+            "goals": goals_xy.shape[0],
+            "reward": n_reward,
+            "max_steps": None if max_steps_t is None else max_steps_t.numel(),
+            "slip_prob": slip_t.numel(),
+        }
+        if batch_size is None:
+            n_envs = max(n for n in counts.values() if n is not None)
+        else:
+            size = torch.Size([batch_size]) if isinstance(batch_size, numbers.Integral) else torch.Size(batch_size)
+            if len(size) != 1 or size[0] < 1:
+                raise ValueError(f"batch_size must be a positive int or a 1-D size, got {batch_size!r}")
+            n_envs = size[0]
+        for name, n in counts.items():
+            if n is not None and n not in (1, n_envs):
+                raise ValueError(f"{name}: got {n} entries for a batch of {n_envs} envs")
+        B = n_envs
+
+        map_index = (
+            torch.arange(B, device=device) if n_maps > 1 else torch.zeros(B, dtype=torch.int64, device=device)
+        )
+        names = [names[i] for i in map_index.tolist()]
+        goals_xy = goals_xy.expand(B, 2).contiguous()
+        starts_xy = None if starts_xy is None else starts_xy.expand(B, 2).contiguous()
+
+        # ---- endpoint validation (construction only; loops and syncs are fine here)
+        def where(b):
+            return f"env {b}" + (f" (map {names[b]!r})" if names[b] else "")
+
+        def check_on_grid(xy, which):
+            x, y = xy[:, 0], xy[:, 1]
+            off = (x < 0) | (x >= width) | (y < 0) | (y >= height)
+            if off.any():
+                b = _first(off)
+                raise EndpointError(
+                    f"{where(b)}: {which} (x, y) = ({int(x[b])}, {int(y[b])}) is off the {width}x{height} grid",
+                    endpoint=which, cell=(int(x[b]), int(y[b])),
+                )
+            blocked = obstacles[map_index, y, x]
+            if blocked.any():
+                b = _first(blocked)
+                raise EndpointError(
+                    f"{where(b)}: {which} (x, y) = ({int(x[b])}, {int(y[b])}) is on an obstacle",
+                    endpoint=which, cell=(int(x[b]), int(y[b])),
+                )
+
+        check_on_grid(goals_xy, "goal")
+        if starts_xy is not None:
+            check_on_grid(starts_xy, "start")
+        goal_cell = goals_xy[:, 1] * width + goals_xy[:, 0]
+
+        # reachability, once per distinct (map, goal) pair
+        from iql_torch import planning
+
+        key = map_index * n_cells + goal_cell
+        uniq, group = torch.unique(key, return_inverse=True)
+        g_map, g_cell = uniq // n_cells, uniq % n_cells
+        g_goal = torch.stack((g_cell % width, g_cell // width), -1)
+        reach = torch.zeros(len(uniq), n_cells, dtype=torch.bool, device=device)
+        for m in torch.unique(g_map).tolist():  # planning works one map at a time
+            rows = (g_map == m).nonzero().squeeze(-1)
+            dist = planning.distance_to_goal(
+                obstacles[m].cpu(), g_goal[rows].cpu(), diagonal=(n_actions == 8), corner_cutting=corner_cutting
+            )
+            reach[rows] = torch.isfinite(dist).reshape(len(rows), n_cells).to(device)
+        reach &= ~obstacles[g_map].reshape(-1, n_cells)
+
+        if starts_xy is not None:
+            start_cell = starts_xy[:, 1] * width + starts_xy[:, 0]
+            same = start_cell == goal_cell
+            if same.any():
+                b = _first(same)
+                raise EndpointError(
+                    f"{where(b)}: start (x, y) = {tuple(starts_xy[b].tolist())} is the goal itself",
+                    endpoint="start", cell=tuple(starts_xy[b].tolist()),
+                )
+            ok = reach[group, start_cell]
+            if not ok.all():
+                b = _first(~ok)
+                raise EndpointError(
+                    f"{where(b)}: goal (x, y) = {tuple(goals_xy[b].tolist())} is unreachable from "
+                    f"start (x, y) = {tuple(starts_xy[b].tolist())}",
+                    endpoint="goal", cell=tuple(goals_xy[b].tolist()),
+                )
+            start_cand = None
+        else:
+            start_cell = None
+            start_cand = reach.clone()
+            start_cand[torch.arange(len(uniq), device=device), g_cell] = False
+            empty = ~start_cand.any(-1)[group]
+            if empty.any():
+                b = _first(empty)
+                raise EndpointError(
+                    f"{where(b)}: no free cell can reach the goal (x, y) = {tuple(goals_xy[b].tolist())}, "
+                    f"so there is no random start",
+                    endpoint="goal", cell=tuple(goals_xy[b].tolist()),
+                )
+
+        if reward_t is None:
+            cfgs = reward if isinstance(reward, (str, _grid.RewardConfig)) else list(reward) * (B if len(reward) == 1 else 1)
+            reward_t = _grid.reward_params(cfgs, B, device)
+        reward_t = reward_t.expand(B, 4).contiguous()
+        if max_steps_t is None:
+            max_steps_t = torch.full((B,), 4 * n_cells, dtype=torch.int64, device=device)
+        max_steps_t = max_steps_t.expand(B).contiguous()
+        if (max_steps_t < 1).any():
+            raise ValueError(f"max_steps must be >= 1, got {max_steps_t.tolist()}")
+        slip_t = slip_t.expand(B).contiguous()
+        if not ((slip_t >= 0) & (slip_t <= 1)).all():
+            raise ValueError(f"slip_prob must lie in [0, 1], got {slip_t.tolist()}")
+        if not _is_int(seed):
+            raise TypeError(f"seed must be an int, got {seed!r}")
+
+        tables = _grid.build_tables(obstacles, n_actions, corner_cutting)
+
+        super().__init__(device=device, batch_size=torch.Size([B]))
+        self._obstacles = obstacles
+        self._map_names = names
+        self._tables = tables
+        # the same tables with an all-True row for cells without any legal move, so the
+        # emitted action mask is never empty (read through core.grid.legal_actions)
+        self._mask_tables = dataclasses.replace(
+            tables, legal=tables.legal | ~tables.legal.any(-1, keepdim=True)
+        )
+        self._map_index = map_index
+        self._n_actions = n_actions
+        self._corner_cutting = bool(corner_cutting)
+        self._height, self._width = height, width
+        self._goal_xy = goals_xy
+        self._goal_cell = goal_cell
+        self._start_xy = starts_xy
+        self._start_cell = start_cell
+        self._start_cand = start_cand
+        self._start_group = group
+        self._reward_params = reward_t
+        self._max_steps = max_steps_t
+        self._slip_prob = slip_t
+        self._any_slip = bool((slip_t > 0).any())
+        rows = torch.arange(n_cells, device=device)
+        self._xy_table = torch.stack((rows % width, rows // width), -1)
+        self._s = _State()
+        self._s.seed = int(seed) + torch.arange(B, dtype=torch.int64, device=device)
+        self._s.counter = torch.zeros(B, dtype=torch.int64, device=device)
+        self._s.t = torch.zeros(B, dtype=torch.int64, device=device)
+        self._s.cell = self._start_cell if start_cell is not None else self._draw_starts(None)
+        self._s.episode_start = self._s.cell
+        self._make_specs()
+
+    # ------------------------------------------------------------------ specs
+
+    def _make_specs(self) -> None:
+        B, A, S = self.batch_size[0], self._n_actions, self.n_cells
+        dev = self.device
+        high = torch.tensor([self._width - 1, self._height - 1], dtype=torch.int64, device=dev).expand(B, 2)
+        xy_spec = Bounded(low=torch.zeros_like(high), high=high, shape=(B, 2), dtype=torch.int64, device=dev)
+        self.observation_spec = Composite(
+            observation=Categorical(n=S, shape=(B,), dtype=torch.int64, device=dev),
+            position=xy_spec,
+            goal=xy_spec.clone(),
+            action_mask=Binary(n=A, shape=(B, A), dtype=torch.bool, device=dev),
+            rng=Unbounded(shape=(B, 2), dtype=torch.int64, device=dev),
+            moved=Bounded(low=0.0, high=_grid.SQRT2, shape=(B,), dtype=torch.float32, device=dev),
+            shape=(B,),
+            device=dev,
+        )
+        # unmasked on purpose: RandomPolicy (what a collector builds for policy=None)
+        # clones the spec, and a clone's mask would go stale and bias it. Masked sampling
+        # comes from TorchRL's ActionMask() transform, which reads "action_mask".
+        self.action_spec = Categorical(n=A, shape=(B,), dtype=torch.int64, device=dev)
+        self.reward_spec = Unbounded(shape=(B, 1), dtype=torch.float32, device=dev)
+        done = Categorical(n=2, shape=(B, 1), dtype=torch.bool, device=dev)
+        self.full_done_spec = Composite(
+            done=done, terminated=done.clone(), truncated=done.clone(), shape=(B,), device=dev
+        )
+
+    # ------------------------------------------------------------------ core plumbing
+
+    def _action_mask(self, cell: torch.Tensor) -> torch.Tensor:
+        return _grid.legal_actions(self._mask_tables, self._map_index, cell)
+
+    def _draw_starts(self, mask: torch.Tensor | None) -> torch.Tensor:
+        """Random start cells for the envs in ``mask`` (all if None); others keep their cell."""
+        if mask is None:
+            return _grid.draw_cells(self._start_cand[self._start_group], self._s.seed, self._s.counter)
+        idx = mask.nonzero().squeeze(-1)
+        cell = self._s.cell.clone()
+        cell[idx] = _grid.draw_cells(
+            self._start_cand[self._start_group[idx]], self._s.seed[idx], self._s.counter[idx]
+        )
+        return cell
+
+    def _observe(self, cell: torch.Tensor, moved: torch.Tensor, source: dict) -> TensorDict:
+        source["observation"] = cell.clone()
+        source["position"] = self._xy_table[cell]
+        source["goal"] = self._goal_xy.clone()  # never hand out the env's own buffers
+        source["action_mask"] = self._action_mask(cell)
+        source["rng"] = torch.stack((self._s.seed, self._s.counter), -1)
+        source["moved"] = moved
+        return TensorDict(source, batch_size=self.batch_size, device=self.device)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        if mask is not None:
+            mask = mask.reshape(self.batch_size)
+        if self._start_cell is not None:
+            new = self._start_cell
+        else:
+            new = self._draw_starts(mask)
+        if mask is None:
+            self._s.cell = new
+            self._s.t = torch.zeros_like(self._s.t)
+            self._s.episode_start = new
+        else:
+            self._s.cell = torch.where(mask, new, self._s.cell)
+            self._s.t = self._s.t.masked_fill(mask, 0)
+            self._s.episode_start = torch.where(mask, new, self._s.episode_start)
+        z = self._s.t.new_zeros((self.batch_size[0], 1), dtype=torch.bool)
+        return self._observe(
+            self._s.cell,
+            torch.zeros_like(self._slip_prob),
+            {"done": z, "terminated": z.clone(), "truncated": z.clone()},
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(self._action_key_name).reshape(-1)
+        cell = self._s.cell
+        out = _grid.transition(
+            self._tables, self._map_index, cell, action, self._goal_cell, self._reward_params,
+            self._slip_prob if self._any_slip else None, self._s.seed, self._s.counter,
+        )
+        nxt, reward, reached, moved = out.next_cell, out.reward, out.terminated, out.moved
+        t = self._s.t + 1
+        counter = self._s.counter + 1
+        stepped = tensordict.get("_step", None)
+        if stepped is not None:  # partial step: the others stand still
+            stepped = stepped.reshape(-1)
+            nxt = torch.where(stepped, nxt, cell)
+            t = torch.where(stepped, t, self._s.t)
+            counter = torch.where(stepped, counter, self._s.counter)
+            reward = reward.masked_fill(~stepped, 0.0)
+            moved = moved.masked_fill(~stepped, 0.0)
+            reached = reached & stepped
+            truncated = (t >= self._max_steps) & ~reached & stepped
+        else:
+            truncated = (t >= self._max_steps) & ~reached
+        self._s.cell, self._s.t, self._s.counter = nxt, t, counter
+        done = reached | truncated
+        return self._observe(
+            nxt,
+            moved,
+            {
+                "reward": reward.unsqueeze(-1),
+                "done": done.unsqueeze(-1),
+                "terminated": reached.unsqueeze(-1),
+                "truncated": truncated.unsqueeze(-1),
+            },
+        )
+
+    # ------------------------------------------------------------------ seeding
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            return
+        if not _is_int(seed):
+            raise TypeError(f"seed must be an int, got {seed!r}")
+        B = self.batch_size[0]
+        self.set_seeds(int(seed) + torch.arange(B, dtype=torch.int64, device=self.device))
+
+    def set_seed(self, seed: int | None = None, static_seed: bool = False) -> int | None:
+        """Seed env b's random stream with ``seed + b`` and reset all counters to 0.
+
+        So env b of a batch seeded ``s`` draws exactly what a single env seeded ``s + b``
+        draws. ``seed=None`` leaves the streams as they are. Returns the next free seed,
+        ``seed + B`` (``seed`` itself with ``static_seed=True``), for the next env created.
+        The current episode's cells are kept; call :meth:`reset` to start afresh.
+
+        Example:
+            >>> import torch
+            >>> env = GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), goals=(2, 2), batch_size=3)
+            >>> env.set_seed(10)
+            13
+            >>> env.rng_seed.tolist(), env.rng_counter.tolist()
+            ([10, 11, 12], [0, 0, 0])
+        """
+        self._set_seed(seed)
+        if seed is None or static_seed:
+            return seed
+        return int(seed) + self.batch_size[0]
+
+    def set_seeds(self, seeds) -> None:
+        """Set explicit per-env seeds (an int tensor or list ``[B]``) and reset the counters.
+
+        Example:
+            >>> import torch
+            >>> env = GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), goals=(2, 2), batch_size=2)
+            >>> env.set_seeds(torch.tensor([7, 3]))
+            >>> env.rng_seed.tolist()
+            [7, 3]
+        """
+        seeds = _parse_per_env(seeds, "seeds", torch.int64, self.device)
+        B = self.batch_size[0]
+        if seeds.numel() != B:
+            raise ValueError(f"seeds: got {seeds.numel()} seeds for a batch of {B} envs")
+        self._s.seed = seeds.clone()
+        self._s.counter = torch.zeros(B, dtype=torch.int64, device=self.device)
+
+    # ------------------------------------------------------------------ device
+
+    def to(self, device) -> "GridWorldEnv":
+        """Move the env (specs, tables and state) to ``device``.
+
+        Example:
+            >>> import torch
+            >>> env = GridWorldEnv(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
+            >>> env.to("cpu").cell.device.type
+            'cpu'
+        """
+        device = torch.device(device)
+        out = super().to(device)
+        for name, value in list(vars(self).items()):
+            if isinstance(value, torch.Tensor):
+                self.__dict__[name] = value.to(device)
+        self._s.to(device)
+        self._tables = self._tables.to(device)
+        self._mask_tables = self._mask_tables.to(device)
+        return out
+
+    # ------------------------------------------------------------------ read-only views
+
+    @property
+    def tables(self) -> _grid.GridTables:
+        """The transition tables of the M distinct maps (:class:`~iql_torch.core.grid.GridTables`)."""
+        return self._tables
+
+    @property
+    def map_index(self) -> torch.Tensor:
+        """int64 [B]: which of :attr:`tables`' maps each env uses (zeros for a shared map)."""
+        return self._map_index
+
+    @property
+    def obstacles(self) -> torch.Tensor:
+        """bool [M, H, W]: the distinct maps (True = blocked)."""
+        return self._obstacles
+
+    @property
+    def height(self) -> int:
+        return self._height
+
+    @property
+    def width(self) -> int:
+        return self._width
+
+    @property
+    def n_cells(self) -> int:
+        return self._height * self._width
+
+    @property
+    def n_actions(self) -> int:
+        return self._n_actions
+
+    @property
+    def corner_cutting(self) -> bool:
+        return self._corner_cutting
+
+    @property
+    def cell(self) -> torch.Tensor:
+        """int64 [B]: each env's current flat cell ``y * W + x``."""
+        return self._s.cell
+
+    @property
+    def position(self) -> torch.Tensor:
+        """int64 [B, 2]: each env's current (x, y)."""
+        return self._xy_table[self._s.cell]
+
+    @property
+    def t(self) -> torch.Tensor:
+        """int64 [B]: steps taken in the current episode."""
+        return self._s.t
+
+    @property
+    def rng_seed(self) -> torch.Tensor:
+        """int64 [B]: each env's random-stream seed."""
+        return self._s.seed
+
+    @property
+    def rng_counter(self) -> torch.Tensor:
+        """int64 [B]: each env's steps since seeding (the random-stream counter)."""
+        return self._s.counter
+
+    @property
+    def goal_cell(self) -> torch.Tensor:
+        """int64 [B]: each env's goal as a flat cell."""
+        return self._goal_cell
+
+    @property
+    def goal_xy(self) -> torch.Tensor:
+        """int64 [B, 2]: each env's goal (x, y)."""
+        return self._goal_xy
+
+    @property
+    def start_cell(self) -> torch.Tensor | None:
+        """int64 [B]: each env's fixed start cell, or None for random starts."""
+        return self._start_cell
+
+    @property
+    def start_xy(self) -> torch.Tensor | None:
+        """int64 [B, 2]: each env's fixed start (x, y), or None for random starts."""
+        return self._start_xy
+
+    @property
+    def episode_start_cell(self) -> torch.Tensor:
+        """int64 [B]: the cell each env's current episode started from."""
+        return self._s.episode_start
+
+    @property
+    def start_candidates(self) -> torch.Tensor | None:
+        """bool [B, S]: the cells a random start is drawn from (None for fixed starts).
+
+        A reset draws ``choose_index(start_candidates, uniform(rng_seed, rng_counter, Lane.START))``.
+        """
+        if self._start_cand is None:
+            return None
+        return self._start_cand[self._start_group]
+
+    @property
+    def problem(self):
+        """The same batch as a :class:`~iql_torch.problem.GridProblem` (for the fused trainer).
+
+        It shares this env's tables and buffers; its ``start_cell`` is -1 for random starts.
+
+        Example:
+            >>> import torch
+            >>> env = GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=2)
+            >>> p = env.problem
+            >>> p.batch, p.start_cell.tolist(), p.goal_cell.tolist()
+            (2, [0, 0], [8, 8])
+        """
+        from iql_torch.problem import GridProblem
+
+        B = self.batch_size[0]
+        start = self._start_cell
+        if start is None:
+            start = torch.full((B,), -1, dtype=torch.int64, device=self.device)
+        return GridProblem(
+            tables=self._tables,
+            map_index=self._map_index,
+            start_cell=start,
+            goal_cell=self._goal_cell,
+            start_candidates=self.start_candidates,
+            reward=self._reward_params,
+            max_steps=self._max_steps,
+            slip_prob=self._slip_prob if self._any_slip else None,
+            map_names=[n if n else f"map{int(m)}" for n, m in zip(self._map_names, self._map_index.tolist())],
+        )
+
+    @property
+    def reward_params(self) -> torch.Tensor:
+        """float32 [B, 4]: (goal, straight, diagonal, bump) per env (see ``core.grid.reward_params``)."""
+        return self._reward_params
+
+    @property
+    def max_steps(self) -> torch.Tensor:
+        """int64 [B]: the truncation horizon of each env."""
+        return self._max_steps
+
+    @property
+    def slip_prob(self) -> torch.Tensor:
+        """float32 [B]: each env's slip probability."""
+        return self._slip_prob
+
+    # ------------------------------------------------------------------ helpers
+
+    def cell_to_xy(self, cell) -> torch.Tensor:
+        """(x, y) int64 ``[..., 2]`` of flat cells ``[...]``.
+
+        Example:
+            >>> import torch
+            >>> env = GridWorldEnv(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1))
+            >>> env.cell_to_xy(torch.tensor([4])).tolist()
+            [[1, 1]]
+        """
+        cell = torch.as_tensor(cell, dtype=torch.int64, device=self.device)
+        return torch.stack((cell % self._width, cell // self._width), -1)
+
+    def xy_to_cell(self, xy) -> torch.Tensor:
+        """Flat cells ``y * W + x`` (int64 ``[...]``) of (x, y) pairs ``[..., 2]``.
+
+        Example:
+            >>> import torch
+            >>> env = GridWorldEnv(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1))
+            >>> env.xy_to_cell([[1, 1], [2, 0]]).tolist()
+            [4, 2]
+        """
+        xy = torch.as_tensor(xy, dtype=torch.int64, device=self.device)
+        if xy.shape[-1:] != (2,):
+            raise ValueError(f"xy must have shape [..., 2], got {tuple(xy.shape)}")
+        return xy[..., 1] * self._width + xy[..., 0]
+
+    def render(self, index: int = 0, mode: str = "rgb", paths=None, **kwargs):
+        """Picture of env ``index``: its map, agent, episode start and goal, plus ``paths``.
+
+        ``mode="rgb"`` returns :func:`iql_torch.render.render_rgb`'s uint8 array (extra
+        keyword arguments such as ``scale`` are passed on), ``mode="ascii"`` a string from
+        :func:`iql_torch.render.render_ascii`.
+
+        Example:
+            >>> import torch
+            >>> env = GridWorldEnv(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1))
+            >>> print(env.render(mode="ascii"))
+            A..
+            ..G
+        """
+        from iql_torch import render as _render
+
+        B = self.batch_size[0]
+        if not 0 <= index < B:
+            raise IndexError(f"index {index} is out of range for a batch of {B} envs")
+        obstacles = self._obstacles[self._map_index[index]]
+        cells = dict(
+            agent=self.cell_to_xy(self._s.cell[index]).tolist(),
+            start=self.cell_to_xy(self._s.episode_start[index]).tolist(),
+            goal=self._goal_xy[index].tolist(),
+            paths=paths,
+        )
+        if mode == "rgb":
+            return _render.render_rgb(obstacles, **cells, **kwargs)
+        if mode == "ascii":
+            return _render.render_ascii(obstacles, **cells, **kwargs)
+        raise ValueError(f"mode must be 'rgb' or 'ascii', got {mode!r}")
