@@ -36,6 +36,7 @@ from .core.explore import (
     goal_heading,
     select_actions,
 )
+from .core.grid import _lanes
 from .core.rng import Lane, uniform
 from .core.td import UPDATE_RULES, expected_sarsa_target, q_learning_target, sarsa_target, td_update
 from .core.tracking import PathHash, Streak, count_visit
@@ -186,7 +187,7 @@ class Explorer:
         self.heuristic_episodes = _vec(configs, "heuristic_episodes", torch.int64, device)
         self.eps_final = _vec(configs, "eps_final", torch.float32, device)
         self.any_heuristic = bool(self.heuristic.any())
-        self._lanes = torch.tensor([int(Lane.EXPLORE), int(Lane.CHOICE)], device=device)
+        self._lanes = _lanes(device, Lane.EXPLORE, Lane.CHOICE)
 
     def stage(self, episode: torch.Tensor, converged: torch.Tensor) -> torch.Tensor:
         """Each env's stage (1, 2 or 3); envs without staging are always in stage 2."""

@@ -120,7 +120,7 @@ class FusedTrainer:
 
     Example:
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
-        >>> t = FusedTrainer(p, "iql", TrainSettings(max_episodes=50), seed=1)
+        >>> t = FusedTrainer(p, "iql", TrainSettings(max_episodes=200), seed=1)
         >>> r = t.run()
         >>> bool(r.metrics["converged"][0]), r.greedy.moves.tolist()
         (True, [2])

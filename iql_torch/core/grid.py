@@ -115,6 +115,8 @@ class GridTables:
             every move out of a blocked cell).
         free: bool [M, S], the passable cells.
         height, width, n_actions, corner_cutting: the grid's shape and move rule.
+        lengths: float32 [A], each heading's move length (kept here so the step builds
+            no host tensor, which would sync a GPU stream every step).
 
     Example:
         >>> t = build_tables(torch.zeros(3, 3, dtype=torch.bool))
@@ -129,6 +131,11 @@ class GridTables:
     width: int
     n_actions: int
     corner_cutting: bool
+    lengths: torch.Tensor | None = None
+
+    def __post_init__(self):
+        if self.lengths is None:
+            object.__setattr__(self, "lengths", move_lengths(self.n_actions, self.next_cell.device))
 
     @property
     def n_maps(self) -> int:
@@ -146,7 +153,7 @@ class GridTables:
         """The same tables on another device."""
         return GridTables(
             self.next_cell.to(device), self.legal.to(device), self.free.to(device),
-            self.height, self.width, self.n_actions, self.corner_cutting,
+            self.height, self.width, self.n_actions, self.corner_cutting, self.lengths.to(device),
         )
 
 
@@ -222,6 +229,9 @@ def step_cells(
         ``(next_cell, bumped, moved_length)``: the new cell, whether the move was blocked,
         and the Euclidean length actually travelled (0 on a bump).
 
+    Actions must lie in [0, A): they are not checked here, to keep the step free of
+    host syncs (``GridWorldEnv`` and the trainers only produce valid ones).
+
     Example:
         >>> t = build_tables(torch.zeros(3, 3, dtype=torch.bool))
         >>> nxt, bumped, length = step_cells(t, torch.tensor([0, 0]), torch.tensor([4, 0]), torch.tensor([1, 4]))
@@ -232,7 +242,7 @@ def step_cells(
     flat = (map_index * tables.n_cells + cell) * a_n + action
     nxt = tables.next_cell.view(-1)[flat]
     bumped = ~tables.legal.view(-1)[flat]
-    length = move_lengths(a_n, cell.device)[action].masked_fill(bumped, 0.0)
+    length = tables.lengths[action].masked_fill(bumped, 0.0)
     return nxt, bumped, length
 
 
@@ -348,6 +358,18 @@ class Transition(NamedTuple):
     executed: torch.Tensor
 
 
+_LANES: dict = {}
+
+
+def _lanes(device, *lanes: int) -> torch.Tensor:
+    """A cached int64 tensor of lanes per device (no host-to-device copy per step)."""
+    key = (str(device), lanes)
+    t = _LANES.get(key)
+    if t is None:
+        t = _LANES[key] = torch.tensor([int(x) for x in lanes], dtype=torch.int64, device=device)
+    return t
+
+
 def transition(
     tables: GridTables,
     map_index: torch.Tensor,
@@ -374,8 +396,7 @@ def transition(
     """
     executed = action
     if slip_prob is not None:
-        lanes = torch.tensor([int(Lane.SLIP), int(Lane.SLIP_DIR)], device=seed.device)
-        u = uniform(seed.unsqueeze(-1), counter.unsqueeze(-1), lanes)
+        u = uniform(seed.unsqueeze(-1), counter.unsqueeze(-1), _lanes(seed.device, Lane.SLIP, Lane.SLIP_DIR))
         executed = slip_actions(action, slip_prob, u[:, 0], u[:, 1], tables.n_actions)
     nxt, bumped, moved = step_cells(tables, map_index, cell, executed)
     reached = nxt == goal_cell
