@@ -299,7 +299,8 @@ def make_result(q, configs, tracker: EpisodeTracker, problem: GridProblem, cell,
                 settings: TrainSettings) -> TrainResult:
     """Assemble a :class:`TrainResult` (shared by every driver, so all report alike).
 
-    Random-start envs are rolled out greedily from their current cell.
+    Random-start envs are rolled out greedily from their lowest-numbered start
+    candidate (a fixed, driver-independent choice).
     """
     tr = tracker
     m = {
@@ -316,6 +317,6 @@ def make_result(q, configs, tracker: EpisodeTracker, problem: GridProblem, cell,
         m["success_history"] = tr.success_history.clone()
     start = problem.start_cell
     if bool((start < 0).any()):
-        start = torch.where(start < 0, cell, start)
+        start = torch.where(start < 0, problem.start_candidates.to(torch.int8).argmax(-1), start)
     greedy = greedy_paths(q, problem, start)
     return TrainResult(q.clone(), [c.name for c in configs], m, greedy, wall_time, asdict(settings))

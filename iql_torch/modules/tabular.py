@@ -1,0 +1,100 @@
+"""The batched Q-table as a TensorDict module."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from ..agent import AlgoConfig, init_q, resolve_algos
+
+__all__ = ["QTable", "TabularQ"]
+
+
+class QTable(nn.Module):
+    """A batched table Q[b, s, a] read at each env's own state.
+
+    ``forward(observation)`` takes int64 [B] (or [B, T]) cell indices and returns
+    [B, A] (or [B, T, A]) action values from each env's own table. The table is a
+    buffer (not a parameter: it is learned by TD updates, not gradients), so it follows
+    ``.to(device)`` and ``state_dict()``.
+
+    Example:
+        >>> qt = QTable(torch.arange(2 * 3 * 2, dtype=torch.float32).view(2, 3, 2))
+        >>> qt(torch.tensor([2, 0])).tolist()
+        [[4.0, 5.0], [6.0, 7.0]]
+    """
+
+    def __init__(self, table: torch.Tensor):
+        super().__init__()
+        if table.dim() != 3 or not table.is_floating_point():
+            raise ValueError(f"a Q-table must be a float tensor [B, S, A], got {table.dtype} {tuple(table.shape)}")
+        self.register_buffer("table", table)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        b, s, _ = self.table.shape
+        if observation.dtype != torch.int64:
+            raise TypeError(f"QTable needs int64 cell indices, got {observation.dtype}")
+        if observation.shape[:1] != (b,):
+            raise ValueError(f"observation batch {tuple(observation.shape)} does not match the table's batch {b}")
+        rows = torch.arange(b, device=observation.device).view((b,) + (1,) * (observation.dim() - 1))
+        return self.table[rows.expand_as(observation), observation]
+
+
+class TabularQ(TensorDictModule):
+    """``observation -> action_value`` from a batched Q-table [B, S, A].
+
+    Plugs into TorchRL's ``QValueModule`` / ``QValueActor`` and into the exploration
+    modules of :mod:`iql_torch.modules.exploration`.
+
+    Args:
+        table: the Q-table [B, S, A] (shared, not copied: the fused trainer and the
+            TorchRL learner update it in place).
+        in_keys, out_keys: default ``["observation"]`` and ``["action_value"]``.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> q = TabularQ.create(["cql", "iql"], n_cells=4, n_actions=8)
+        >>> td = q(TensorDict({"observation": torch.tensor([0, 3])}, batch_size=[2]))
+        >>> td["action_value"].shape
+        torch.Size([2, 8])
+    """
+
+    def __init__(self, table: torch.Tensor, in_keys=("observation",), out_keys=("action_value",)):
+        super().__init__(QTable(table), in_keys=list(in_keys), out_keys=list(out_keys))
+
+    @classmethod
+    def create(cls, algos, n_cells: int, n_actions: int, batch: int | None = None, device=None) -> "TabularQ":
+        """A fresh table initialised with each config's ``q_init``."""
+        configs = resolve_algos(algos, batch or (1 if isinstance(algos, (str, AlgoConfig)) else len(algos)))
+        return cls(init_q(configs, n_cells, n_actions, device))
+
+    @property
+    def table(self) -> torch.Tensor:
+        """The Q-table tensor [B, S, A] (the live buffer)."""
+        return self.module.table
+
+    def save(self, path) -> None:
+        """Write the table to ``path`` (atomically: a temporary file, then a rename)."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save({"format": "iql_torch.TabularQ/1", "table": self.table.detach().cpu()}, tmp)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path, device=None) -> "TabularQ":
+        """Read a table written by :meth:`save`.
+
+        Example:
+            >>> import tempfile, os
+            >>> q = TabularQ(torch.ones(1, 2, 4))
+            >>> f = os.path.join(tempfile.mkdtemp(), "q.pt"); q.save(f)
+            >>> TabularQ.load(f).table.sum().item()
+            8.0
+        """
+        data = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(data, dict) or data.get("format") != "iql_torch.TabularQ/1":
+            raise ValueError(f"{path}: not a TabularQ file written by TabularQ.save")
+        return cls(data["table"].to(device))

@@ -1,0 +1,153 @@
+"""The TorchRL-native pipeline: modules, transforms, Collector; same numbers as the fused driver."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type
+from torchrl.modules import QValueModule
+
+from iql_torch.agent import ALGOS
+from iql_torch.envs import GridWorldEnv
+from iql_torch.modules import (
+    Backtracking,
+    EpsilonGreedy,
+    StagedExploration,
+    TabularQ,
+    make_pipeline,
+    train_torchrl,
+)
+from iql_torch.core.explore import Schedule
+from iql_torch.train import FusedTrainer, TrainSettings
+
+MAZE = torch.tensor(
+    [[0, 0, 0, 0, 0, 0], [0, 1, 1, 0, 1, 0], [0, 0, 1, 0, 0, 0], [1, 0, 0, 0, 1, 0], [0, 0, 1, 0, 0, 0]],
+    dtype=torch.bool,
+)
+
+
+def assert_same(r1, r2):
+    assert torch.equal(r1.q, r2.q), (r1.q - r2.q).abs().max()
+    assert r1.metrics.keys() == r2.metrics.keys()
+    for k in r1.metrics:
+        assert torch.equal(r1.metrics[k], r2.metrics[k]), k
+    assert torch.equal(r1.greedy.cells, r2.greedy.cells)
+
+
+def test_torchrl_driver_equals_fused_driver_for_every_algorithm():
+    algos = ["cql", "sarsa", "iql", "iql-no-heuristic", "iql-no-backtracking",
+             ALGOS["iql"].replace(q_init=-20.0, alpha=0.5), ALGOS["sarsa"].replace(update="expected_sarsa")]
+    env = GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), batch_size=[len(algos)])
+    s = TrainSettings(max_episodes=40, repeat=3)
+    r_torchrl = train_torchrl(env, algos, s, seed=3)
+    r_fused = FusedTrainer(env.problem, algos, s, seed=3).run()
+    assert_same(r_torchrl, r_fused)
+    assert bool(r_fused.metrics["converged"].any())
+
+
+def test_torchrl_driver_equals_fused_with_random_starts_slip_and_truncation():
+    algos = ["iql", "sarsa", "cql"]
+    env = GridWorldEnv(MAZE, starts=None, goals=[(5, 4), (0, 0), (5, 0)], slip_prob=0.1, max_steps=12, reward="paper")
+    s = TrainSettings(max_episodes=25, repeat=2, stop_on_converge=False)
+    r_torchrl = train_torchrl(env, algos, s, seed=[9, 4, 1])
+    r_fused = FusedTrainer(env.problem, algos, s, seed=[9, 4, 1]).run()
+    assert_same(r_torchrl, r_fused)
+
+
+def test_transformed_env_specs_and_rollout():
+    env = GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), batch_size=[3])
+    pipe = make_pipeline(env, ["cql", "iql", "sarsa"])
+    check_env_specs(pipe.env)
+    td = pipe.env.rollout(30, pipe.policy, break_when_any_done=False)
+    assert td.shape == (3, 30)
+    for key in ("episode", "converged", "visits", "prev_action", "learning", "action_value"):
+        assert key in td.keys(), key
+    # the policy only takes legal moves
+    legal = td["action_mask"].gather(-1, td["action"].unsqueeze(-1)).squeeze(-1)
+    assert bool(legal.all())
+    # visits counts the current cell within the episode: the first step of an episode sees 1
+    assert (td["visits"][:, 0] == 1).all()
+
+
+def test_tabular_q_with_torchrl_qvalue_module_and_deterministic_exploration():
+    table = torch.zeros(2, 4, 3)
+    table[0, 1] = torch.tensor([0.0, 2.0, 2.0])  # tie -> lowest index
+    table[1, 3] = torch.tensor([5.0, 9.0, 1.0])
+    q = TabularQ(table)
+    head = QValueModule(action_space="categorical", action_mask_key="action_mask")
+    td = TensorDict({"observation": torch.tensor([1, 3]), "action_mask": torch.tensor([[T, T, T], [T, F, T]])},
+                    batch_size=[2])
+    out = head(q(td))
+    assert out["action"].tolist() == [1, 0]
+    eg = EpsilonGreedy(Schedule("constant", eps0=1.0), batch=2, width=2, n_actions=4)
+    td = TensorDict({"action_value": torch.tensor([[0.0, 3.0, 0.0, 0.0]] * 2),
+                     "action_mask": torch.ones(2, 4, dtype=torch.bool), "observation": torch.tensor([0, 0]),
+                     "goal": torch.tensor([[1, 1]] * 2), "rng": torch.tensor([[0, 0], [1, 0]]),
+                     "episode": torch.tensor([1, 1]), "converged": torch.tensor([F, F]),
+                     "visits": torch.tensor([1, 1]), "prev_action": torch.tensor([0, 0])}, batch_size=[2])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        assert eg(td.clone())["action"].tolist() == [1, 1]  # greedy under DETERMINISTIC
+    with set_exploration_type(ExplorationType.RANDOM):
+        random_actions = eg(td.clone())["action"]
+    from iql_torch.core.rng import uniform
+    expect = (uniform(torch.tensor([0, 1]), torch.tensor([0, 0]), 1) * 4).long()
+    assert random_actions.tolist() == expect.tolist()
+
+
+T, F = True, False
+
+
+def test_tabular_q_save_load_and_errors(tmp_path):
+    q = TabularQ.create(["cql", ALGOS["iql"].replace(q_init=-3.0)], n_cells=5, n_actions=8)
+    assert q.table[1].unique().tolist() == [-3.0]
+    f = tmp_path / "q.pt"
+    q.save(f)
+    assert torch.equal(TabularQ.load(f).table, q.table)
+    torch.save({"x": 1}, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="not a TabularQ file"):
+        TabularQ.load(tmp_path / "bad.pt")
+    with pytest.raises(TypeError, match="int64"):
+        q(TensorDict({"observation": torch.tensor([0.0, 1.0])}, batch_size=[2]))
+    with pytest.raises(ValueError, match="batch"):
+        q(TensorDict({"observation": torch.tensor([0, 1, 2])}, batch_size=[3]))
+
+
+def test_staged_exploration_uses_the_heuristic_in_stage_one():
+    m = StagedExploration(batch=1, width=5)
+    td = TensorDict({"action_value": torch.zeros(1, 8), "action_mask": torch.ones(1, 8, dtype=torch.bool),
+                     "observation": torch.tensor([12]), "goal": torch.tensor([[4, 0]]),  # NE of the centre
+                     "rng": torch.tensor([[0, 0]]), "episode": torch.tensor([1]), "converged": torch.tensor([F]),
+                     "visits": torch.tensor([1]), "prev_action": torch.tensor([0])}, batch_size=[1])
+    with set_exploration_type(ExplorationType.RANDOM):
+        for counter in range(20):
+            td["rng"] = torch.tensor([[0, counter]])
+            assert m(td.clone())["action"].item() == 1  # rule a): the goal heading, every time
+        td["visits"] = torch.tensor([4])  # repeated 3 times: uniform random instead
+        seen = {m(td.set("rng", torch.tensor([[0, c]])).clone())["action"].item() for c in range(50)}
+    assert len(seen) > 4
+
+
+def test_backtracking_transform_hands_reverse_chains_to_a_learner():
+    env = GridWorldEnv(torch.zeros(1, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 0), batch_size=[1])
+    pipe = make_pipeline(env, ALGOS["iql"].replace(heuristic=False, q_init=0.0))
+    bt = pipe.backtracking
+    td = pipe.env.reset()
+    for a in (0, 0, 0):  # east x3 reaches the goal
+        td["action"] = torch.tensor([a])
+        td = pipe.env.step(td)
+        if not td["next", "done"].any():
+            td = td["next"]
+    assert bt.ready.tolist() == [True]
+    rows = bt.pop_ready()
+    chain = [(st.state.item(), st.action.item(), st.reward.item(), st.last.item()) for st in bt.reverse_batches(rows)]
+    assert chain == [(2, 0, -1.0, True), (1, 0, -1.0, False), (0, 0, -1.0, False)]
+    with pytest.raises(ValueError, match="Backtracking transform"):
+        from iql_torch.modules import TabularLearner
+        TabularLearner(pipe.q, pipe.configs, env.tables, env.map_index, pipe.exploration, None)
+
+
+def test_learner_rejects_multi_step_batches():
+    env = GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), batch_size=[2])
+    pipe = make_pipeline(env, "cql")
+    td = pipe.env.rollout(3, pipe.policy)
+    with pytest.raises(ValueError, match="one step per batch"):
+        pipe.learner.update(td)
