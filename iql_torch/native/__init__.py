@@ -1,0 +1,236 @@
+"""A native (C++) per-env trainer that gives the same numbers as :class:`~iql_torch.train.FusedTrainer`.
+
+The pure-torch fused trainer advances a whole batch in lockstep and pays a few hundred
+microseconds of operator overhead per step. Here each env is instead trained to
+completion on its own by a compiled loop (``fused.cpp``) with its Q-table in cache,
+envs spread over threads (``torch.get_num_threads()``). Because every random draw is
+keyed by the env's own step counter (:mod:`iql_torch.core.rng`) and the float32
+arithmetic is done op by op in the torch code's order, the Q-tables and all metrics are
+bit-identical to the torch trainer's -- whatever the batch, the thread count or the
+order envs run in.
+
+The extension is JIT-compiled on first use with ``torch.utils.cpp_extension.load`` into
+``$IQL_TORCH_NATIVE_DIR`` (default ``~/.cache/iql_torch/native``) and registered as the
+operator ``torch.ops.iql_torch_native.train``.
+
+Supported: everything the fused trainer runs on the CPU with the default heuristic rule
+set or any rule set built from :func:`~iql_torch.core.explore.toward_goal` and
+:func:`~iql_torch.core.explore.keep_heading`. Anything else (other rules, a non-CPU
+problem) raises :class:`NotImplementedError` so callers can fall back to torch.
+
+Example:
+    >>> import torch
+    >>> from iql_torch.problem import GridProblem
+    >>> from iql_torch.train import TrainSettings
+    >>> p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=2)
+    >>> if available():
+    ...     res = train_native(p, ["cql", "iql"], TrainSettings(max_episodes=300), seeds=0)
+    ...     print(res.greedy.reached.tolist())
+    ... else:
+    ...     print([True, True])
+    [True, True]
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Sequence
+
+import torch
+
+from ..agent import AlgoConfig, resolve_algos
+from ..core.explore import SCHEDULES, HeuristicRules, keep_heading, toward_goal
+from ..core.td import UPDATE_RULES
+from ..problem import GridProblem
+from ..train import TrainResult, TrainSettings, make_result, per_env_seeds
+
+__all__ = ["available", "load_error", "train_native", "rule_table", "build_dir"]
+
+_SOURCE = Path(__file__).with_name("fused.cpp")
+# -fopenmp: at::parallel_for's OpenMP backend is inlined from the headers (without it, serial);
+# the extension then shares the libgomp.so.1 torch has already loaded.
+_FLAGS = ["-O3", "-ffp-contract=off", "-fno-fast-math", "-fopenmp"]
+_lock = threading.Lock()
+_state: dict = {"loaded": False, "error": None}
+
+
+def build_dir() -> Path:
+    """Where the extension is built and cached (``$IQL_TORCH_NATIVE_DIR`` or ``~/.cache/iql_torch/native``).
+
+    Example:
+        >>> isinstance(build_dir(), Path)
+        True
+    """
+    env = os.environ.get("IQL_TORCH_NATIVE_DIR")
+    return Path(env) if env else Path.home() / ".cache" / "iql_torch" / "native"
+
+
+def _load() -> None:
+    with _lock:
+        if _state["loaded"] or _state["error"] is not None:
+            return
+        try:
+            from torch.utils.cpp_extension import load
+
+            d = build_dir()
+            d.mkdir(parents=True, exist_ok=True)
+            load(
+                name="iql_torch_native",
+                sources=[str(_SOURCE)],
+                extra_cflags=_FLAGS,
+                extra_ldflags=["-fopenmp"],
+                build_directory=str(d),
+                is_python_module=False,
+                verbose=bool(os.environ.get("IQL_TORCH_NATIVE_VERBOSE")),
+            )
+            torch.ops.iql_torch_native.train  # noqa: B018 -- resolves the op or raises
+            _state["loaded"] = True
+        except Exception as e:  # compile or load failure: remember it, never raise from available()
+            _state["error"] = e
+
+
+def available() -> bool:
+    """Whether the native trainer can be used (compiles and loads it on first call).
+
+    Never raises; a failure is cached, see :func:`load_error`.
+
+    Example:
+        >>> isinstance(available(), bool)
+        True
+    """
+    _load()
+    return _state["loaded"]
+
+
+def load_error() -> BaseException | None:
+    """The exception that made :func:`available` return False (None if it loaded).
+
+    Example:
+        >>> load_error() is None or isinstance(load_error(), BaseException)
+        True
+    """
+    return _state["error"]
+
+
+def rule_table(rules: HeuristicRules | None) -> torch.Tensor:
+    """int64 [R, 2] (kind, parameter) of a heuristic rule set the native code can run.
+
+    Kind 0 is ``toward_goal(parameter)``, kind 1 is ``keep_heading(parameter)``; ``None``
+    means the default rule set.
+
+    Raises:
+        NotImplementedError: a rule that is not one of those two factories' rules.
+
+    Example:
+        >>> rule_table(None).tolist()
+        [[0, 0], [0, 1], [0, 2], [1, 1]]
+    """
+    if rules is None:
+        rules = HeuristicRules.default()
+    seq = rules.rules if isinstance(rules, HeuristicRules) else list(rules)
+    codes = {toward_goal(0).__code__: (0, "offset"), keep_heading(0).__code__: (1, "spread")}
+    out = []
+    for r in seq:
+        code = getattr(r, "__code__", None)
+        if code not in codes or r.__closure__ is None:
+            raise NotImplementedError(
+                f"the native trainer runs only toward_goal/keep_heading rules, not {getattr(r, '__name__', r)!r}; "
+                "use the torch backend for custom heuristics"
+            )
+        kind, var = codes[code]
+        cells = dict(zip(code.co_freevars, r.__closure__))
+        out.append((kind, int(cells[var].cell_contents)))
+    return torch.tensor(out, dtype=torch.int64).reshape(-1, 2)
+
+
+def _algo_tensors(configs: Sequence[AlgoConfig]) -> tuple[torch.Tensor, torch.Tensor]:
+    ints = [
+        [UPDATE_RULES[c.update], int(c.backtracking), int(c.heuristic), int(c.staged), int(c.heuristic_episodes)]
+        for c in configs
+    ]
+    floats = [
+        [c.alpha, c.gamma, c.q_init, c.eps_final, SCHEDULES[c.schedule.kind], c.schedule.eps0, c.schedule.eps_min,
+         c.schedule.decay]
+        for c in configs
+    ]
+    return torch.tensor(ints, dtype=torch.int64).reshape(-1, 5), torch.tensor(floats, dtype=torch.float32).reshape(-1, 8)
+
+
+def _cpu_long(t: torch.Tensor) -> torch.Tensor:
+    return t.to(torch.int64).contiguous()
+
+
+def train_native(
+    problem: GridProblem,
+    configs: "str | AlgoConfig | Sequence[str | AlgoConfig]" = "iql",
+    settings: TrainSettings | None = None,
+    seeds=0,
+    rules: HeuristicRules | None = None,
+) -> TrainResult:
+    """Train every env of ``problem`` to completion natively; the same result as ``FusedTrainer(...).run()``.
+
+    Args:
+        problem: a CPU :class:`~iql_torch.problem.GridProblem`.
+        configs: algorithm name(s) or :class:`~iql_torch.agent.AlgoConfig` (one, or one per env).
+        settings: :class:`~iql_torch.train.TrainSettings` (``sweep_fraction`` is irrelevant here).
+        seeds: an int (env b gets ``seeds + b``) or per-env int seeds.
+        rules: the heuristic rule set (None: the default); only ``toward_goal`` /
+            ``keep_heading`` rules are supported.
+
+    Returns:
+        a :class:`~iql_torch.train.TrainResult` with the same fields, dtypes and values
+        as the torch trainer's (``wall_time`` is the native training time).
+
+    Raises:
+        NotImplementedError: the native path cannot run this (non-CPU problem, custom
+            heuristic rules, more than 8 actions) -- fall back to the torch trainer.
+        RuntimeError: the extension failed to build (see :func:`load_error`).
+
+    Example:
+        >>> from iql_torch.problem import GridProblem
+        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
+        >>> if available():
+        ...     r = train_native(p, "iql", TrainSettings(max_episodes=200), seeds=1)
+        ...     print(bool(r.metrics["converged"][0]), r.greedy.moves.tolist())
+        ... else:
+        ...     print(True, [2])
+        True [2]
+    """
+    settings = settings or TrainSettings()
+    if problem.device.type != "cpu" or problem.tables.device.type != "cpu":
+        raise NotImplementedError(f"the native trainer runs on the CPU; the problem is on {problem.device}")
+    if problem.n_actions not in (4, 8):
+        raise NotImplementedError(f"the native trainer supports 4 or 8 actions, got {problem.n_actions}")
+    b = problem.batch
+    cfgs = resolve_algos(configs, b)
+    seed_t = per_env_seeds(seeds, b).cpu().contiguous()
+    table = rule_table(rules)
+    if not available():
+        raise RuntimeError(f"the native trainer is not available: {load_error()!r}")
+    algo_i, algo_f = _algo_tensors(cfgs)
+    t = problem.tables
+    cands = problem.start_candidates
+    if cands is not None:
+        cands = cands.to(torch.bool).contiguous()
+    slip = problem.slip_prob
+    if slip is not None:
+        slip = slip.to(torch.float32).contiguous()
+    start = time.perf_counter()
+    q, stats, octile, steps_h, succ_h = torch.ops.iql_torch_native.train(
+        _cpu_long(t.next_cell), t.legal.to(torch.bool).contiguous(), _cpu_long(problem.map_index),
+        _cpu_long(problem.start_cell), _cpu_long(problem.goal_cell), cands,
+        problem.reward.to(torch.float32).contiguous(), _cpu_long(problem.max_steps), slip, seed_t,
+        algo_i, algo_f, table, int(problem.width), int(settings.max_episodes), int(settings.repeat),
+        bool(settings.stop_on_converge), bool(settings.history),
+    )
+    wall = time.perf_counter() - start
+    tracker = SimpleNamespace(  # what make_result reads of an EpisodeTracker
+        converged=stats[:, 0].to(torch.bool), converged_episode=stats[:, 1], episodes_run=stats[:, 2],
+        successes=stats[:, 3], total_steps=stats[:, 4], last_moves=stats[:, 5], last_octile=octile,
+        history=bool(settings.history), steps_history=steps_h, success_history=succ_h,
+    )
+    return make_result(q, cfgs, tracker, problem, stats[:, 6].clone(), wall, settings)

@@ -1,0 +1,629 @@
+// Native per-env trainer for iql_torch: the same numbers as the pure-torch FusedTrainer.
+//
+// Each env is trained to completion on its own (no lockstep), with its Q-table in cache,
+// following tests/reference.py step for step. Randomness is the library's counter-based
+// hash (core/rng.py) keyed by the env's own step counter, so the result of an env does
+// not depend on the batch, on the thread count or on the order envs are run in.
+//
+// Float32 arithmetic is op-by-op IEEE (build with -ffp-contract=off -fno-fast-math), in
+// the same operation order as the torch code:
+//   reward   = ((diag ? p_diag : p_straight) + p_bump * bumped) + p_goal * reached
+//   target   = r + gamma * max_legal Q(s')        (r + 0 at the goal)
+//   Q(s, a) += alpha * (target - Q(s, a))
+//   epsilon schedules in double, cast to float; Expected-SARSA expectation in double.
+//
+// Registered as torch.ops.iql_torch_native.train (see iql_torch/native/__init__.py).
+
+#include <ATen/Parallel.h>
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/full.h>
+#include <ATen/ops/zeros.h>
+#include <torch/library.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <limits>
+#include <optional>
+#include <tuple>
+#include <vector>
+
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
+namespace {
+
+constexpr uint64_t M32 = 0xFFFFFFFFull;
+constexpr uint64_t MUL = 0x45D9F3Bull;
+constexpr int64_t GOLD = 0x9E3779B;
+enum Lane { EXPLORE = 0, CHOICE = 1, SLIP = 2, SLIP_DIR = 3, START = 4 };
+
+constexpr uint64_t P1 = 1000003ull, M1 = 2147483647ull;
+constexpr uint64_t P2 = 999983ull, M2 = 2147483629ull;
+
+constexpr int RULE_Q_LEARNING = 0, RULE_SARSA = 1, RULE_EXPECTED_SARSA = 2;
+constexpr int REPEAT_LIMIT = 3;
+
+inline uint64_t mix32(uint64_t x) {
+  x ^= x >> 16;
+  x = (x * MUL) & M32;
+  x ^= x >> 16;
+  x = (x * MUL) & M32;
+  return x ^ (x >> 16);
+}
+
+// uniform(seed, counter, lane) of core/rng.py for one env.
+struct Rng {
+  uint64_t seed32;
+  int64_t hi = -1;
+  uint64_t k[5];
+
+  explicit Rng(int64_t seed) : seed32(static_cast<uint64_t>((seed ^ (seed >> 32)) & static_cast<int64_t>(M32))) {}
+
+  inline float operator()(int64_t counter, int lane) {
+    const int64_t h_hi = counter >> 32;
+    if (h_hi != hi) {
+      hi = h_hi;
+      for (int l = 0; l < 5; ++l)
+        k[l] = mix32(static_cast<uint64_t>((h_hi + static_cast<int64_t>(l + 1) * GOLD) & static_cast<int64_t>(M32)));
+    }
+    uint64_t h = mix32((static_cast<uint64_t>(counter) & M32) ^ k[lane]);
+    h = mix32(h ^ seed32);
+    return static_cast<float>(static_cast<int64_t>(h >> 8)) * (1.0f / 16777216.0f);
+  }
+};
+
+inline int popc(uint32_t m) { return __builtin_popcount(m); }
+inline int ctz(uint32_t m) { return __builtin_ctz(m); }
+
+// choose_index: the int(float(u) * float(n))-th set bit (clamped to n - 1), n > 0.
+inline int choose_bit(uint32_t mask, float u) {
+  const int n = popc(mask);
+  int64_t k = static_cast<int64_t>(u * static_cast<float>(n));
+  if (k > n - 1) k = n - 1;
+  while (k-- > 0) mask &= mask - 1;
+  return ctz(mask);
+}
+
+constexpr float NEG_INF = -std::numeric_limits<float>::infinity();
+
+// The per-env working Q-table holds -inf in the illegal slots of every cell that has a
+// legal move (those slots are never updated: greedy, random and heuristic actions are all
+// legal there), so the masked argmax / max of torch (masked_fill(-inf), then argmax with
+// the lowest index on ties / amax) are plain ones here. The slots are restored at the end.
+
+// argmax over A (4 or 8) values, ties to the lowest index (-0.0 == +0.0, as in torch).
+template <int A>
+inline int argmax_row(const float* q) {
+#if defined(__SSE2__)
+  if constexpr (A == 8) {
+    const __m128 lo = _mm_loadu_ps(q), hi = _mm_loadu_ps(q + 4);
+    __m128 m = _mm_max_ps(lo, hi);
+    m = _mm_max_ps(m, _mm_shuffle_ps(m, m, _MM_SHUFFLE(2, 3, 0, 1)));
+    m = _mm_max_ps(m, _mm_shuffle_ps(m, m, _MM_SHUFFLE(1, 0, 3, 2)));
+    const int bits = _mm_movemask_ps(_mm_cmpeq_ps(lo, m)) | (_mm_movemask_ps(_mm_cmpeq_ps(hi, m)) << 4);
+    return ctz(static_cast<uint32_t>(bits));
+  } else if constexpr (A == 4) {
+    const __m128 v = _mm_loadu_ps(q);
+    __m128 m = _mm_max_ps(v, _mm_shuffle_ps(v, v, _MM_SHUFFLE(2, 3, 0, 1)));
+    m = _mm_max_ps(m, _mm_shuffle_ps(m, m, _MM_SHUFFLE(1, 0, 3, 2)));
+    return ctz(static_cast<uint32_t>(_mm_movemask_ps(_mm_cmpeq_ps(v, m))));
+  }
+#endif
+  int best = 0;
+  for (int a = 1; a < A; ++a)
+    if (q[a] > q[best]) best = a;
+  return best;
+}
+
+// max over A values.
+template <int A>
+inline float max_row(const float* q) {
+#if defined(__SSE2__)
+  if constexpr (A == 8) {
+    __m128 m = _mm_max_ps(_mm_loadu_ps(q), _mm_loadu_ps(q + 4));
+    m = _mm_max_ps(m, _mm_shuffle_ps(m, m, _MM_SHUFFLE(2, 3, 0, 1)));
+    m = _mm_max_ps(m, _mm_shuffle_ps(m, m, _MM_SHUFFLE(1, 0, 3, 2)));
+    return _mm_cvtss_f32(m);
+  } else if constexpr (A == 4) {
+    const __m128 v = _mm_loadu_ps(q);
+    __m128 m = _mm_max_ps(v, _mm_shuffle_ps(v, v, _MM_SHUFFLE(2, 3, 0, 1)));
+    m = _mm_max_ps(m, _mm_shuffle_ps(m, m, _MM_SHUFFLE(1, 0, 3, 2)));
+    return _mm_cvtss_f32(m);
+  }
+#endif
+  float m = q[0];
+  for (int a = 1; a < A; ++a) m = q[a] > m ? q[a] : m;
+  return m;
+}
+
+// (1 - eps) * max + eps * mean over the legal actions, in double, cast to float.
+inline float expected_value(const float* q, uint32_t m, float eps) {
+  double mx = -std::numeric_limits<double>::infinity();
+  double sum = 0.0;
+  const int n = popc(m);
+  while (m) {
+    const double v = static_cast<double>(q[ctz(m)]);
+    if (v > mx) mx = v;
+    sum += v;
+    m &= m - 1;
+  }
+  const double mean = sum / static_cast<double>(n);
+  const double e = static_cast<double>(eps);
+  return static_cast<float>((1.0 - e) * mx + e * mean);
+}
+
+inline int circ(int a, int b, int n) {
+  int d = ((a - b) % n + n) % n;
+  return std::min(d, n - d);
+}
+
+// core.explore.goal_heading: double atan2, round half to even, mod A.
+inline int goal_heading(int64_t cell, int64_t goal, int64_t w, int na) {
+  const int64_t r = cell / w, c = cell % w, gr = goal / w, gc = goal % w;
+  const double ang = std::atan2(static_cast<double>(r - gr), static_cast<double>(gc - c));
+  const double step = 2.0 * M_PI / static_cast<double>(na);
+  const int64_t k = static_cast<int64_t>(std::nearbyint(ang / step));
+  return static_cast<int>(((k % na) + na) % na);
+}
+
+struct Algo {
+  int rule;
+  bool backtracking, heuristic, staged;
+  int64_t heuristic_episodes;
+  float alpha, gamma, q_init, eps_final;
+  float kind, eps0, eps_min, decay;  // the schedule's float32 [4] as core.explore
+};
+
+// Explorer.epsilon for one env: stages, then epsilon_at in double, cast to float.
+inline float epsilon(const Algo& g, int64_t episode, bool converged) {
+  if (g.staged && converged) return g.eps_final;
+  if (g.staged && episode <= g.heuristic_episodes) return 1.0f;
+  const double kind = g.kind, e0 = g.eps0, emin = g.eps_min, dec = g.decay;
+  const double i = std::max(static_cast<double>(episode), 1.0);
+  double eps;
+  if (kind == 0.0) return static_cast<float>(e0);
+  if (kind == 1.0)
+    eps = e0 - (e0 - emin) * std::min((i - 1.0) / std::max(dec, 1.0), 1.0);
+  else if (kind == 2.0)
+    eps = e0 * std::pow(dec, i - 1.0);
+  else
+    eps = e0 / i;
+  eps = std::max(eps, emin);
+  return static_cast<float>(eps);
+}
+
+struct Shared {
+  int64_t S, A, W, E;
+  const int32_t* next;    // [M, S, A]
+  const uint8_t* lmask;   // [M, S] legal bits
+  std::vector<uint32_t> rule_mask;  // [R, A] candidate bits per reference heading
+  std::vector<int> rule_ref;        // 0: goal heading, 1: previous action
+  int64_t max_episodes, repeat;
+  bool stop_on_converge, history;
+};
+
+struct EnvIn {
+  int64_t map, start, goal, max_steps, seed;
+  float rp[4];  // goal, straight, diagonal, bump
+  float slip;
+  const bool* cands;  // [S] or nullptr
+  Algo algo;
+};
+
+struct EnvOut {
+  float* q;
+  int32_t* steps_hist;
+  bool* succ_hist;
+  int64_t converged, converged_episode, episodes, successes, total_steps, last_moves, final_cell;
+  double last_octile;
+};
+
+struct Scratch {
+  std::vector<int32_t> visits;
+  std::vector<int8_t> heading;
+  std::vector<int32_t> start_cells;
+  std::vector<int32_t> mem_s;
+  std::vector<uint8_t> mem_a;
+  std::vector<float> mem_r;
+};
+
+template <int A>
+void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
+  const int64_t S = sh.S, W = sh.W;
+  const uint32_t all = (1u << A) - 1u;
+  const int32_t* nxt = sh.next + in.map * S * A;
+  const uint8_t* lm_tab = sh.lmask + in.map * S;
+  const Algo& g = in.algo;
+  const float alpha = g.alpha, gamma = g.gamma;
+  const float p_goal = in.rp[0], p_straight = in.rp[1], p_diag = in.rp[2], p_bump = in.rp[3];
+  const float diag_len_f = static_cast<float>(std::sqrt(2.0));
+  const double diag_len = static_cast<double>(diag_len_f);
+  const bool slips = in.slip > 0.0f;
+  const bool heur = g.heuristic;
+  const bool bt = g.backtracking;
+  const int R = static_cast<int>(sh.rule_ref.size());
+
+  float* Q = out.q;
+  for (int64_t c = 0; c < S; ++c) {
+    const uint32_t m = lm_tab[c] ? lm_tab[c] : all;
+    for (int a = 0; a < A; ++a) Q[c * A + a] = ((m >> a) & 1u) ? g.q_init : NEG_INF;
+  }
+  Rng rng(in.seed);
+
+  if (heur) {
+    sc.visits.assign(S, 0);
+    sc.heading.assign(S, -1);
+  }
+  auto heading = [&](int64_t c) -> int {
+    int8_t h = sc.heading[c];
+    if (h < 0) {
+      h = static_cast<int8_t>(goal_heading(c, in.goal, W, A));
+      sc.heading[c] = h;
+    }
+    return h;
+  };
+  if (in.start < 0) {
+    sc.start_cells.clear();
+    for (int64_t c = 0; c < S; ++c)
+      if (in.cands[c]) sc.start_cells.push_back(static_cast<int32_t>(c));
+  }
+  if (bt) {
+    const size_t cap = static_cast<size_t>(std::min<int64_t>(in.max_steps, 1 << 16));
+    sc.mem_s.resize(cap);
+    sc.mem_a.resize(cap);
+    sc.mem_r.resize(cap);
+  }
+
+  int64_t counter = 0, episode = 1;
+  bool converged = false;
+  int64_t conv_ep = -1, streak = 0;
+  uint64_t sh1 = 0, sh2 = 0;
+  int64_t slen = 0;
+  int64_t last_moves = -1, successes = 0, total = 0;
+  double last_oct = std::numeric_limits<double>::quiet_NaN();
+  int64_t cell = 0;
+
+  while (true) {
+    // ---- reset (GridProblem.reset_cells, EpisodeTracker.start)
+    if (in.start >= 0) {
+      cell = in.start;
+    } else {
+      const int64_t n = static_cast<int64_t>(sc.start_cells.size());
+      if (n == 0) {
+        cell = 0;
+      } else {
+        int64_t k = static_cast<int64_t>(rng(counter, START) * static_cast<float>(n));
+        if (k > n - 1) k = n - 1;
+        cell = sc.start_cells[k];
+      }
+    }
+    int prev = 0;
+    int64_t vh = 1;
+    if (heur) {
+      std::fill(sc.visits.begin(), sc.visits.end(), 0);
+      sc.visits[cell] = 1;
+      prev = heading(cell);
+    }
+    uint64_t h1 = static_cast<uint64_t>(cell + 1) % M1, h2 = static_cast<uint64_t>(cell + 1) % M2;
+    int64_t plen = 1;
+    int64_t t = 0;
+    double oct = 0.0;
+    bool pending = false;
+    int64_t ps = 0;
+    int pa = 0;
+    float pr = 0.0f;
+    size_t mlen = 0;
+    const float eps = epsilon(g, episode, converged);
+    bool reached = false;
+
+    // ---- steps
+    while (true) {
+      const uint32_t lm = lm_tab[cell];
+      float* qrow = Q + cell * A;
+      int a;
+      if (rng(counter, EXPLORE) < eps) {
+        uint32_t cand = lm;
+        if (heur && vh - 1 < REPEAT_LIMIT) {
+          const int ag = heading(cell);
+          for (int r = 0; r < R; ++r) {
+            const int ref = sh.rule_ref[r] == 0 ? ag : prev;
+            const uint32_t m = sh.rule_mask[r * A + ref] & lm;
+            if (m) {
+              cand = m;
+              break;
+            }
+          }
+        }
+        if (!cand) cand = all;
+        a = choose_bit(cand, rng(counter, CHOICE));
+      } else {
+        a = argmax_row<A>(qrow);
+      }
+      if (pending) {  // SARSA's deferred update
+        const float target = pr + gamma * qrow[a];
+        float& qo = Q[ps * A + pa];
+        qo = qo + alpha * (target - qo);
+        pending = false;
+      }
+      int ex = a;
+      if (slips && rng(counter, SLIP) < in.slip) {
+        const int turn = rng(counter, SLIP_DIR) < 0.5f ? -1 : 1;
+        ex = ((a + turn) % A + A) % A;
+      }
+      const int64_t nc = nxt[cell * A + ex];
+      const bool bumped = !((lm >> ex) & 1u);
+      reached = nc == in.goal;
+      const bool is_diag = (A == 8) && (ex & 1);
+      float r = is_diag ? p_diag : p_straight;
+      r = r + p_bump * static_cast<float>(bumped);
+      r = r + p_goal * static_cast<float>(reached);
+      ++counter;
+      ++t;
+      const bool trunc = (t >= in.max_steps) && !reached;
+      const uint32_t nlm0 = lm_tab[nc];
+      const uint32_t nlm = nlm0 ? nlm0 : all;
+      const float* nq = Q + nc * A;
+      float target;
+      bool now = true;
+      if (g.rule == RULE_SARSA) {
+        if (reached) {
+          target = r;
+        } else if (trunc) {
+          target = r + gamma * expected_value(nq, nlm, eps);
+        } else {
+          now = false;
+          pending = true;
+          ps = cell;
+          pa = a;
+          pr = r;
+          target = 0.0f;
+        }
+      } else if (g.rule == RULE_EXPECTED_SARSA) {
+        target = reached ? r + 0.0f : r + gamma * expected_value(nq, nlm, eps);
+      } else {
+        target = reached ? r + 0.0f : r + gamma * max_row<A>(nq);
+      }
+      if (now) {
+        float& qo = qrow[a];
+        qo = qo + alpha * (target - qo);
+      }
+      if (bt) {
+        if (mlen == sc.mem_s.size()) {
+          sc.mem_s.resize(2 * mlen + 1);
+          sc.mem_a.resize(2 * mlen + 1);
+          sc.mem_r.resize(2 * mlen + 1);
+        }
+        sc.mem_s[mlen] = static_cast<int32_t>(cell);
+        sc.mem_a[mlen] = static_cast<uint8_t>(a);
+        sc.mem_r[mlen] = r;
+        ++mlen;
+      }
+      prev = a;
+      if (heur) vh = ++sc.visits[nc];
+      h1 = (h1 * P1 + static_cast<uint64_t>(nc + 1)) % M1;
+      h2 = (h2 * P2 + static_cast<uint64_t>(nc + 1)) % M2;
+      ++plen;
+      ++total;
+      oct += bumped ? 0.0 : (is_diag ? diag_len : 1.0);
+      cell = nc;
+      if (reached || trunc) break;
+    }
+
+    // ---- episode end: reverse sweep (Alg. 2), stop rule, metrics
+    if (reached && bt && mlen > 0) {
+      for (size_t k = mlen; k-- > 0;) {
+        float target;
+        if (k == mlen - 1) {
+          target = sc.mem_r[k] + 0.0f;
+        } else {
+          target = sc.mem_r[k] + gamma * max_row<A>(Q + static_cast<int64_t>(sc.mem_s[k + 1]) * A);
+        }
+        float& qo = Q[static_cast<int64_t>(sc.mem_s[k]) * A + sc.mem_a[k]];
+        qo = qo + alpha * (target - qo);
+      }
+    }
+    const bool same = h1 == sh1 && h2 == sh2 && plen == slen && streak > 0;
+    streak = reached ? (same ? streak + 1 : 1) : 0;
+    if (reached) {
+      sh1 = h1;
+      sh2 = h2;
+      slen = plen;
+      last_moves = t;
+      last_oct = oct;
+      ++successes;
+    }
+    const bool newly = !converged && streak >= sh.repeat;
+    if (newly) {
+      converged = true;
+      conv_ep = episode;
+    }
+    if (sh.history) {
+      const int64_t col = std::min(episode - 1, sh.E - 1);
+      out.steps_hist[col] = static_cast<int32_t>(t);
+      out.succ_hist[col] = reached;
+    }
+    if (episode >= sh.max_episodes || (newly && sh.stop_on_converge)) break;
+    ++episode;
+  }
+  for (int64_t c = 0; c < S; ++c) {  // the illegal slots were never updated: back to q_init
+    const uint32_t m = lm_tab[c] ? lm_tab[c] : all;
+    for (int a = 0; a < A; ++a)
+      if (!((m >> a) & 1u)) Q[c * A + a] = g.q_init;
+  }
+  out.converged = converged;
+  out.converged_episode = conv_ep;
+  out.episodes = episode;
+  out.successes = successes;
+  out.total_steps = total;
+  out.last_moves = last_moves;
+  out.final_cell = cell;
+  out.last_octile = last_oct;
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> train(
+    const at::Tensor& next_cell, const at::Tensor& legal, const at::Tensor& map_index, const at::Tensor& start_cell,
+    const at::Tensor& goal_cell, const std::optional<at::Tensor>& start_candidates, const at::Tensor& reward,
+    const at::Tensor& max_steps, const std::optional<at::Tensor>& slip_prob, const at::Tensor& seeds,
+    const at::Tensor& algo_int, const at::Tensor& algo_float, const at::Tensor& rules, int64_t width,
+    int64_t max_episodes, int64_t repeat, bool stop_on_converge, bool history) {
+  TORCH_CHECK(next_cell.dim() == 3 && legal.sizes() == next_cell.sizes(), "next_cell and legal must be [M, S, A]");
+  const int64_t M = next_cell.size(0), S = next_cell.size(1), A = next_cell.size(2);
+  TORCH_CHECK(A == 4 || A == 8, "the native trainer supports 4 or 8 actions, got ", A);
+  TORCH_CHECK(width >= 1 && S % width == 0, "width must divide the number of cells");
+  const int64_t B = goal_cell.size(0);
+  auto chk = [&](const at::Tensor& t, at::ScalarType dt, std::vector<int64_t> shape, const char* name) {
+    TORCH_CHECK(t.device().is_cpu(), name, " must be on the CPU");
+    TORCH_CHECK(t.scalar_type() == dt, name, " has dtype ", t.scalar_type(), ", expected ", dt);
+    TORCH_CHECK(t.sizes() == at::IntArrayRef(shape), name, " has shape ", t.sizes(), ", expected ", at::IntArrayRef(shape));
+    TORCH_CHECK(t.is_contiguous(), name, " must be contiguous");
+  };
+  chk(next_cell, at::kLong, {M, S, A}, "next_cell");
+  chk(legal, at::kBool, {M, S, A}, "legal");
+  chk(map_index, at::kLong, {B}, "map_index");
+  chk(start_cell, at::kLong, {B}, "start_cell");
+  chk(goal_cell, at::kLong, {B}, "goal_cell");
+  chk(reward, at::kFloat, {B, 4}, "reward");
+  chk(max_steps, at::kLong, {B}, "max_steps");
+  chk(seeds, at::kLong, {B}, "seeds");
+  chk(algo_int, at::kLong, {B, 5}, "algo_int");
+  chk(algo_float, at::kFloat, {B, 8}, "algo_float");
+  TORCH_CHECK(rules.dim() == 2 && rules.size(1) == 2, "rules must be [R, 2]");
+  chk(rules, at::kLong, {rules.size(0), 2}, "rules");
+  if (start_candidates.has_value()) chk(*start_candidates, at::kBool, {B, S}, "start_candidates");
+  if (slip_prob.has_value()) chk(*slip_prob, at::kFloat, {B}, "slip_prob");
+  TORCH_CHECK(max_episodes >= 1 && repeat >= 1, "max_episodes and repeat must be >= 1");
+
+  // tables: int32 next cells and legal bitmasks per (map, cell)
+  const int64_t* nc64 = next_cell.data_ptr<int64_t>();
+  const bool* lg = legal.data_ptr<bool>();
+  std::vector<int32_t> next32(static_cast<size_t>(M * S * A));
+  std::vector<uint8_t> lmask(static_cast<size_t>(M * S));
+  for (int64_t i = 0; i < M * S; ++i) {
+    uint32_t m = 0;
+    for (int64_t a = 0; a < A; ++a) {
+      const int64_t v = nc64[i * A + a];
+      TORCH_CHECK(v >= 0 && v < S, "next_cell out of range");
+      next32[i * A + a] = static_cast<int32_t>(v);
+      if (lg[i * A + a]) m |= 1u << a;
+    }
+    lmask[i] = static_cast<uint8_t>(m);
+  }
+
+  Shared sh;
+  sh.S = S;
+  sh.A = A;
+  sh.W = width;
+  sh.E = max_episodes;
+  sh.next = next32.data();
+  sh.lmask = lmask.data();
+  sh.max_episodes = max_episodes;
+  sh.repeat = repeat;
+  sh.stop_on_converge = stop_on_converge;
+  sh.history = history;
+  const int64_t R = rules.size(0);
+  const int64_t* rl = rules.data_ptr<int64_t>();
+  sh.rule_mask.assign(static_cast<size_t>(R * A), 0u);
+  for (int64_t r = 0; r < R; ++r) {
+    const int64_t kind = rl[2 * r], param = rl[2 * r + 1];
+    TORCH_CHECK(kind == 0 || kind == 1, "rule kind must be 0 (toward_goal) or 1 (keep_heading)");
+    sh.rule_ref.push_back(static_cast<int>(kind));
+    for (int h = 0; h < A; ++h) {
+      uint32_t m = 0;
+      for (int a = 0; a < A; ++a) {
+        const int d = circ(a, h, static_cast<int>(A));
+        if (kind == 0 ? d == param : d <= param) m |= 1u << a;
+      }
+      sh.rule_mask[r * A + h] = m;
+    }
+  }
+
+  const int64_t* mi = map_index.data_ptr<int64_t>();
+  const int64_t* st = start_cell.data_ptr<int64_t>();
+  const int64_t* gc = goal_cell.data_ptr<int64_t>();
+  const float* rw = reward.data_ptr<float>();
+  const int64_t* ms = max_steps.data_ptr<int64_t>();
+  const int64_t* sd = seeds.data_ptr<int64_t>();
+  const int64_t* ai = algo_int.data_ptr<int64_t>();
+  const float* af = algo_float.data_ptr<float>();
+  const bool* cands = start_candidates.has_value() ? start_candidates->data_ptr<bool>() : nullptr;
+  const float* slip = slip_prob.has_value() ? slip_prob->data_ptr<float>() : nullptr;
+  for (int64_t b = 0; b < B; ++b) {
+    TORCH_CHECK(mi[b] >= 0 && mi[b] < M, "env ", b, ": map_index out of range");
+    TORCH_CHECK(gc[b] >= 0 && gc[b] < S, "env ", b, ": goal_cell out of range");
+    TORCH_CHECK(st[b] < S, "env ", b, ": start_cell out of range");
+    TORCH_CHECK(st[b] >= 0 || cands != nullptr, "env ", b, ": a random start needs start_candidates");
+    TORCH_CHECK(ms[b] >= 1, "env ", b, ": max_steps must be >= 1");
+    TORCH_CHECK(ai[b * 5] >= 0 && ai[b * 5] <= 2, "env ", b, ": unknown update rule");
+  }
+
+  auto fopt = at::TensorOptions().device(at::kCPU);
+  at::Tensor q = at::empty({B, S, A}, fopt.dtype(at::kFloat));
+  at::Tensor stats = at::empty({B, 7}, fopt.dtype(at::kLong));
+  at::Tensor octile = at::empty({B}, fopt.dtype(at::kDouble));
+  const int64_t EH = history ? max_episodes : 0;
+  at::Tensor steps_hist = at::zeros({B, EH}, fopt.dtype(at::kInt));
+  at::Tensor succ_hist = at::zeros({B, EH}, fopt.dtype(at::kBool));
+  float* qp = q.data_ptr<float>();
+  int64_t* sp = stats.data_ptr<int64_t>();
+  double* op = octile.data_ptr<double>();
+  int32_t* shp = steps_hist.data_ptr<int32_t>();
+  bool* ssp = succ_hist.data_ptr<bool>();
+
+  std::atomic<int64_t> next_env{0};
+  const int64_t n_workers = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), B));
+  at::parallel_for(0, n_workers, 1, [&](int64_t w0, int64_t w1) {
+    for (int64_t w = w0; w < w1; ++w) {
+      Scratch sc;
+      for (int64_t b = next_env.fetch_add(1); b < B; b = next_env.fetch_add(1)) {
+        EnvIn in;
+        in.map = mi[b];
+        in.start = st[b];
+        in.goal = gc[b];
+        in.max_steps = ms[b];
+        in.seed = sd[b];
+        for (int i = 0; i < 4; ++i) in.rp[i] = rw[b * 4 + i];
+        in.slip = slip ? slip[b] : 0.0f;
+        in.cands = cands ? cands + b * S : nullptr;
+        const int64_t* ib = ai + b * 5;
+        const float* fb = af + b * 8;
+        in.algo = Algo{static_cast<int>(ib[0]), ib[1] != 0, ib[2] != 0, ib[3] != 0, ib[4],
+                       fb[0], fb[1], fb[2], fb[3], fb[4], fb[5], fb[6], fb[7]};
+        EnvOut out;
+        out.q = qp + b * S * A;
+        out.steps_hist = shp + b * EH;
+        out.succ_hist = ssp + b * EH;
+        if (A == 8)
+          run_env<8>(sh, in, out, sc);
+        else
+          run_env<4>(sh, in, out, sc);
+        int64_t* s = sp + b * 7;
+        s[0] = out.converged;
+        s[1] = out.converged_episode;
+        s[2] = out.episodes;
+        s[3] = out.successes;
+        s[4] = out.total_steps;
+        s[5] = out.last_moves;
+        s[6] = out.final_cell;
+        op[b] = out.last_octile;
+      }
+    }
+  });
+  return {q, stats, octile, steps_hist, succ_hist};
+}
+
+}  // namespace
+
+TORCH_LIBRARY(iql_torch_native, m) {
+  m.def(
+      "train(Tensor next_cell, Tensor legal, Tensor map_index, Tensor start_cell, Tensor goal_cell, "
+      "Tensor? start_candidates, Tensor reward, Tensor max_steps, Tensor? slip_prob, Tensor seeds, "
+      "Tensor algo_int, Tensor algo_float, Tensor rules, int width, int max_episodes, int repeat, "
+      "bool stop_on_converge, bool history) -> (Tensor, Tensor, Tensor, Tensor, Tensor)");
+}
+
+TORCH_LIBRARY_IMPL(iql_torch_native, CPU, m) { m.impl("train", &train); }

@@ -1,0 +1,205 @@
+"""The native (C++) per-env trainer against the pure-torch FusedTrainer: bit-identical
+Q-tables and metrics on tiny hand-made maps, independence of batch and thread count,
+and clean refusals of what the native path does not run."""
+
+import math
+
+import pytest
+import torch
+
+torch.set_num_threads(1)
+
+from iql_torch import native  # noqa: E402
+from iql_torch.agent import ABLATIONS, ALGOS, AlgoConfig  # noqa: E402
+from iql_torch.core.explore import HeuristicRules, Schedule, keep_heading, toward_goal  # noqa: E402
+from iql_torch.core.grid import build_tables, reward_params  # noqa: E402
+from iql_torch.problem import GridProblem  # noqa: E402
+from iql_torch.train import FusedTrainer, TrainSettings  # noqa: E402
+
+pytestmark = pytest.mark.skipif(not native.available(), reason=f"native trainer unavailable: {native.load_error()!r}")
+
+ESARSA = AlgoConfig(name="esarsa", update="expected_sarsa")
+ALL = list(ALGOS.values()) + list(ABLATIONS.values()) + [ESARSA]
+
+
+def grid(*rows: str) -> torch.Tensor:
+    """Bool obstacles from strings: '#' blocked; rows top to bottom."""
+    return torch.tensor([[c == "#" for c in r] for r in rows])
+
+
+MAP_A = grid(
+    "......",
+    ".##...",
+    "...#..",
+    ".#....",
+    "......",
+)
+MAP_B = grid(
+    "......",
+    "...#..",
+    ".#.#..",
+    ".#....",
+    "......",
+)
+
+
+def cell(x: int, y: int, w: int = 6) -> int:
+    return y * w + x
+
+
+def problem(obs, n_actions=8, cc=False, starts=None, goals=None, batch=1, max_steps=60, slip=None,
+            reward="octile", random_start=None):
+    """A GridProblem built directly from tables. ``starts``/``goals``: cells (one or per env)."""
+    t = build_tables(obs, n_actions, cc)
+    per_env = lambda v: torch.as_tensor(v, dtype=torch.int64).expand(batch).clone()  # noqa: E731
+    m = t.n_maps
+    map_index = torch.arange(batch) % m
+    goal = per_env(goals)
+    start = per_env(starts)
+    cands = None
+    if random_start is not None:
+        rs = torch.as_tensor(random_start, dtype=torch.bool).expand(batch)
+        start = torch.where(rs, -1, start)
+        cands = t.free[map_index].clone()
+        cands[torch.arange(batch), goal] = False
+    slip_t = None if slip is None else torch.as_tensor(slip, dtype=torch.float32).expand(batch).clone()
+    return GridProblem(t, map_index, start, goal, cands, reward_params(reward, batch),
+                       per_env(max_steps), slip_t, ["m"] * m)
+
+
+def assert_same(r1, r2):
+    assert r1.algos == r2.algos
+    assert r1.q.dtype == r2.q.dtype == torch.float32
+    assert torch.equal(r1.q, r2.q), f"Q differs in envs {(r1.q != r2.q).flatten(1).any(1).nonzero().flatten().tolist()}"
+    assert r1.metrics.keys() == r2.metrics.keys()
+    for k, a in r1.metrics.items():
+        b = r2.metrics[k]
+        assert a.dtype == b.dtype and a.shape == b.shape, k
+        if a.is_floating_point():
+            assert torch.equal(a.isnan(), b.isnan()), k
+            assert torch.equal(a.nan_to_num(), b.nan_to_num()), k
+        else:
+            assert torch.equal(a, b), f"{k}: {a.tolist()} != {b.tolist()}"
+    for f in ("cells", "reached", "moves", "octile"):
+        assert torch.equal(getattr(r1.greedy, f), getattr(r2.greedy, f)), f
+    assert r1.settings == r2.settings
+
+
+def both(p, algos, settings, seed=0, rules=None):
+    r1 = FusedTrainer(p, algos, settings, seed=seed, rules=rules, backend="torch").run()
+    r2 = native.train_native(p, algos, settings, seed, rules=rules)
+    assert_same(r1, r2)
+    return r2
+
+
+def test_all_algorithms_8_actions_no_corner_cutting():
+    n = len(ALL)
+    p = problem(MAP_A, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=n, max_steps=60)
+    r = both(p, ALL, TrainSettings(max_episodes=120, repeat=3), seed=11)
+    assert bool(r.metrics["converged"].any())  # the stop rule fires for some, stage 3 runs
+    assert bool((r.metrics["success_history"].sum(1) > 0).all())
+
+
+def test_all_algorithms_4_actions_corner_cutting_slip_no_stop():
+    n = len(ALL)
+    p = problem(MAP_A, 4, True, starts=cell(0, 4), goals=cell(5, 0), batch=n, max_steps=50, slip=0.2)
+    both(p, ALL, TrainSettings(max_episodes=80, stop_on_converge=False, repeat=3), seed=5)
+
+
+def test_random_starts_per_env_maps_and_goals_8_actions_corner_cutting():
+    obs = torch.stack([MAP_A, MAP_B])
+    algos = ["iql", "cql", "sarsa", ESARSA, "iql-no-heuristic", "iql"]
+    goals = [cell(5, 4), cell(0, 0), cell(4, 2), cell(2, 0), cell(5, 0), cell(0, 4)]
+    starts = [cell(0, 0), cell(5, 4), -1, -1, cell(0, 4), -1]
+    rs = [s < 0 for s in starts]
+    p = problem(obs, 8, True, starts=[max(s, 0) for s in starts], goals=goals, batch=6, max_steps=40,
+                slip=[0.0, 0.1, 0.0, 0.3, 0.0, 0.1], random_start=rs)
+    assert p.start_cell.tolist()[2] == -1 and p.map_index.tolist() == [0, 1, 0, 1, 0, 1]
+    both(p, algos, TrainSettings(max_episodes=60, repeat=3), seed=[3, 1, 4, 1, 5, 9])
+
+
+def test_truncations_and_no_history():
+    # a step cap below the shortest path: every episode truncates (SARSA's truncation bootstrap)
+    p = problem(MAP_B, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=len(ALL), max_steps=4)
+    r = both(p, ALL, TrainSettings(max_episodes=40, history=False), seed=2)
+    assert "steps_history" not in r.metrics
+    assert int(r.metrics["successes"].sum()) == 0 and bool((r.metrics["repeated_moves"] == -1).all())
+    assert bool(r.metrics["repeated_octile"].isnan().all())
+    # a cap near the shortest path: a mix of truncations and successes
+    p = problem(MAP_B, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=len(ALL), max_steps=9)
+    both(p, ALL, TrainSettings(max_episodes=60), seed=8)
+
+
+def test_schedules_stages_and_hyperparameters():
+    cfgs = [
+        ALGOS["iql"].replace(name="lin", schedule=Schedule("linear", 0.9, 0.05, 30.0), heuristic_episodes=3),
+        ALGOS["iql"].replace(name="const", schedule=Schedule("constant", 0.3, 0.0, 1.0), eps_final=0.2),
+        ALGOS["cql"].replace(name="mult", schedule=Schedule("multiplicative", 1.0, 0.2, 0.9), q_init=-1.0),
+        ALGOS["sarsa"].replace(name="inv", schedule=Schedule("inverse", 0.8, 0.1, 1.0), alpha=1.0, gamma=1.0),
+        ESARSA.replace(name="es-lin", schedule=Schedule("linear", 1.0, 0.0, 10.0), q_init=0.5, gamma=0.9),
+        ALGOS["iql"].replace(name="h0", heuristic_episodes=0, alpha=0.5, q_init=-2.0),
+    ]
+    n = len(cfgs)
+    p = problem(MAP_A, 8, False, starts=cell(0, 2), goals=cell(5, 1), batch=n, max_steps=30, reward="paper")
+    both(p, cfgs, TrainSettings(max_episodes=70, repeat=2), seed=21)
+    p = problem(MAP_B, 4, False, starts=cell(0, 2), goals=cell(5, 1), batch=n, max_steps=30, slip=0.15)
+    both(p, cfgs, TrainSettings(max_episodes=50, repeat=1, stop_on_converge=False), seed=22)
+
+
+def test_mixed_rewards_per_env():
+    p = problem(MAP_A, 8, True, starts=cell(0, 0), goals=cell(5, 4), batch=4, max_steps=40)
+    p.reward = reward_params(["octile", "paper", "octile", "paper"], 4)
+    both(p, ["cql", "sarsa", "iql", ESARSA], TrainSettings(max_episodes=60))
+
+
+def test_supported_custom_rule_sets():
+    p = problem(MAP_A, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=3, max_steps=40)
+    rules = HeuristicRules([keep_heading(0), toward_goal(3), toward_goal(1)])
+    both(p, ["iql", "iql-no-backtracking", "iql"], TrainSettings(max_episodes=40), seed=4, rules=rules)
+    both(p, ["iql", "cql", "iql"], TrainSettings(max_episodes=30), seed=4, rules=HeuristicRules([]))
+
+
+def test_independent_of_batch_composition_and_threads():
+    algos = ["iql", "cql", "sarsa", ESARSA, "iql-no-heuristic", "iql-cql-epsilon"] * 2
+    n = len(algos)
+    p = problem(MAP_A, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=n, max_steps=50, slip=0.1)
+    s = TrainSettings(max_episodes=80)
+    seeds = torch.arange(n) * 7 + 100
+    full = native.train_native(p, algos, s, seeds)
+    old = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        two = native.train_native(p, algos, s, seeds)
+    finally:
+        torch.set_num_threads(old)
+    assert_same(full, two)
+    for b in (0, 3, n - 1):
+        pb = problem(MAP_A, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=1, max_steps=50, slip=0.1)
+        alone = native.train_native(pb, [algos[b]], s, seeds[b : b + 1])
+        assert torch.equal(alone.q[0], full.q[b])
+        for k, v in full.metrics.items():
+            assert torch.equal(alone.metrics[k][0].nan_to_num(), v[b].nan_to_num()), k
+    # reversed batch order gives the reversed results
+    rev = native.train_native(p, algos[::-1], s, seeds.flip(0))
+    assert torch.equal(rev.q.flip(0), full.q)
+
+
+def test_refuses_what_it_cannot_run():
+    p = problem(MAP_A, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=1)
+    custom = HeuristicRules([lambda ctx: ctx.legal])
+    with pytest.raises(NotImplementedError, match="toward_goal"):
+        native.train_native(p, "iql", TrainSettings(max_episodes=5), 0, rules=custom)
+    with pytest.raises(NotImplementedError, match="CPU"):
+        native.train_native(p.to("meta"), "iql", TrainSettings(max_episodes=5), 0)
+    with pytest.raises(ValueError):
+        native.train_native(p, "nope", TrainSettings(max_episodes=5), 0)
+
+
+def test_paper_scale_iql_converges_to_a_short_path():
+    obs = torch.zeros(12, 12, dtype=torch.bool)
+    obs[3:9, 6] = True
+    p = problem(obs, 8, False, starts=cell(1, 5, 12), goals=cell(10, 6, 12), batch=3, max_steps=4 * 144)
+    r = native.train_native(p, ["iql", "iql", "cql"], TrainSettings(max_episodes=3000), seeds=0)
+    assert bool(r.metrics["converged"][:2].all())
+    assert bool(r.greedy.reached[:2].all())
+    assert float(r.greedy.octile[:2].max()) < 9 + 3 * math.sqrt(2) + 1e-6 + 2.0
