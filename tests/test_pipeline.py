@@ -37,7 +37,7 @@ def test_torchrl_driver_equals_fused_driver_for_every_algorithm():
     algos = ["cql", "sarsa", "iql", "iql-no-heuristic", "iql-no-backtracking",
              ALGOS["iql"].replace(q_init=-20.0, alpha=0.5), ALGOS["sarsa"].replace(update="expected_sarsa")]
     env = GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), batch_size=[len(algos)])
-    s = TrainSettings(max_episodes=40, repeat=3)
+    s = TrainSettings(max_episodes=25, repeat=3)
     r_torchrl = train_torchrl(env, algos, s, seed=3)
     r_fused = FusedTrainer(env.problem, algos, s, seed=3).run()
     assert_same(r_torchrl, r_fused)

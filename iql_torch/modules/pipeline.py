@@ -131,7 +131,7 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
     Example:
         >>> from iql_torch.envs import GridWorldEnv
         >>> env = GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=[1])
-        >>> res = train_torchrl(env, "iql", TrainSettings(max_episodes=50), seed=1)
+        >>> res = train_torchrl(env, "iql", TrainSettings(max_episodes=200), seed=1)
         >>> res.greedy.moves.tolist()
         [2]
     """
