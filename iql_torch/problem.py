@@ -2,8 +2,9 @@
 
 :class:`GridProblem` is what both drivers run on: the maps' transition tables, each
 env's map, start (fixed, or random per episode), goal, rewards, step cap and slip
-probability. ``GridWorldEnv`` is a TorchRL shell around one; the fused trainer uses it
-directly.
+probability. :meth:`GridProblem.build` is the one place where these inputs are parsed
+and validated; ``GridWorldEnv`` is a TorchRL shell around a GridProblem and the fused
+trainer uses one directly.
 
 Example:
     >>> import torch
@@ -16,81 +17,156 @@ Example:
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
-from typing import Sequence
 
+import numpy as np
 import torch
 
-from .core.grid import GridTables, build_tables, draw_cells, reward_params
+from .core import grid as _grid
+from .core.grid import GridTables, draw_cells
 
-__all__ = ["GridProblem", "as_xy_tensor"]
-
-
-def _obstacle_stack(grid_map) -> tuple[torch.Tensor, list[str]]:
-    """[M, H, W] bool obstacles and names from a GridMap, a tensor or a list of maps."""
-    from .maps import GridMap
-
-    if isinstance(grid_map, GridMap):
-        return grid_map.obstacles.unsqueeze(0), [grid_map.name]
-    if isinstance(grid_map, torch.Tensor):
-        if grid_map.dtype != torch.bool:
-            raise TypeError(f"an obstacle tensor must be bool (True = blocked), got {grid_map.dtype}")
-        if grid_map.dim() == 2:
-            return grid_map.unsqueeze(0), ["tensor"]
-        if grid_map.dim() == 3:
-            return grid_map, [f"tensor[{i}]" for i in range(grid_map.shape[0])]
-        raise ValueError(f"an obstacle tensor must be [H, W] or [B, H, W], got {tuple(grid_map.shape)}")
-    if isinstance(grid_map, (list, tuple)) and grid_map and all(isinstance(g, GridMap) for g in grid_map):
-        shapes = {tuple(g.obstacles.shape) for g in grid_map}
-        if len(shapes) != 1:
-            raise ValueError(f"per-env maps must share one height and width, got {sorted(shapes)}")
-        return torch.stack([g.obstacles for g in grid_map]), [g.name for g in grid_map]
-    raise TypeError(f"grid_map must be a GridMap, a bool tensor or a list of GridMaps, got {type(grid_map).__name__}")
+__all__ = ["GridProblem"]
 
 
-def as_xy_tensor(points, name: str, batch: int | None = None) -> torch.Tensor:
-    """int64 [N, 2] (x, y) from one (x, y) pair, a list of pairs or a tensor.
+# --------------------------------------------------------------------------- parsing
 
-    Example:
-        >>> as_xy_tensor((1, 2), "start").tolist(), as_xy_tensor([(1, 2), (3, 4)], "goal").shape
-        ([[1, 2]], torch.Size([2, 2]))
-    """
-    if isinstance(points, torch.Tensor):
-        t = points
-        if t.is_floating_point() or t.dtype == torch.bool or t.is_complex():
-            raise TypeError(f"{name} must hold integer (x, y) cells, got dtype {t.dtype}")
+
+def _is_int(v) -> bool:
+    if isinstance(v, torch.Tensor):
+        return v.dim() == 0 and not v.dtype.is_floating_point and not v.dtype.is_complex and v.dtype != torch.bool
+    return isinstance(v, (numbers.Integral, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _check_int_tensor(t: torch.Tensor, name: str) -> None:
+    if t.dtype.is_floating_point or t.dtype.is_complex or t.dtype == torch.bool:
+        raise TypeError(f"{name} must hold integers, got dtype {t.dtype}")
+
+
+def _map_obstacles(m, name: str) -> tuple[torch.Tensor, str | None]:
+    """The obstacle tensor (bool, True = blocked) and the name of one map-like input."""
+    obs = getattr(m, "obstacles", m)
+    if isinstance(obs, np.ndarray):
+        obs = torch.from_numpy(obs.copy())
+    if not isinstance(obs, torch.Tensor):
+        raise TypeError(
+            f"{name} must be a GridMap, a bool tensor [H, W] / [B, H, W] or a list of GridMaps, "
+            f"got {type(m).__name__}"
+        )
+    if obs.dtype != torch.bool:
+        raise TypeError(f"{name} obstacles must be a bool tensor (True = blocked), got dtype {obs.dtype}")
+    return obs, getattr(m, "name", None)
+
+
+def _parse_maps(grid_map, device) -> tuple[torch.Tensor, list]:
+    """Obstacles [M, H, W] and map names from a GridMap, tensor or list of maps."""
+    if isinstance(grid_map, (list, tuple)):
+        if len(grid_map) == 0:
+            raise ValueError("grid_map: got an empty list of maps")
+        parts = [_map_obstacles(m, f"grid_map[{i}]") for i, m in enumerate(grid_map)]
+        shape = None
+        for i, (obs, _) in enumerate(parts):
+            if obs.dim() != 2:
+                raise ValueError(f"grid_map[{i}] must be a single [H, W] map, got shape {tuple(obs.shape)}")
+            if shape is None:
+                shape = obs.shape
+            elif obs.shape != shape:
+                raise ValueError(
+                    f"grid_map: all maps must have the same height and width; grid_map[0] is "
+                    f"{tuple(shape)} but grid_map[{i}] is {tuple(obs.shape)}"
+                )
+        obstacles = torch.stack([obs.to(device) for obs, _ in parts])
+        names = [n for _, n in parts]
     else:
-        try:
-            t = torch.as_tensor(points)
-        except (TypeError, ValueError) as e:
-            raise TypeError(f"{name} must be an (x, y) pair, a list of them or an int tensor [N, 2]: {e}") from None
-        if t.is_floating_point() or t.dtype == torch.bool:
-            raise TypeError(f"{name} must hold integer (x, y) cells, got {points!r}")
-    t = t.to(torch.int64).cpu()
-    if t.dim() == 1:
-        t = t.unsqueeze(0)
-    if t.dim() != 2 or t.shape[-1] != 2:
-        raise ValueError(f"{name} must be (x, y) pairs of shape [N, 2], got shape {tuple(t.shape)}")
-    if batch is not None and t.shape[0] not in (1, batch):
-        raise ValueError(f"{name} has {t.shape[0]} entries for a batch of {batch}")
-    return t
+        obstacles, name = _map_obstacles(grid_map, "grid_map")
+        if obstacles.dim() == 2:
+            obstacles = obstacles.unsqueeze(0)
+        if obstacles.dim() != 3:
+            raise ValueError(f"grid_map must have shape [H, W] or [B, H, W], got {tuple(obstacles.shape)}")
+        obstacles = obstacles.to(device)
+        names = [name] * obstacles.shape[0]
+    if obstacles.shape[1] == 0 or obstacles.shape[2] == 0:
+        raise ValueError(f"grid_map must be non-empty, got shape {tuple(obstacles.shape[1:])}")
+    return obstacles.contiguous(), names
 
 
-def _per_env(value, name: str, batch: int, dtype) -> torch.Tensor:
-    t = torch.as_tensor(value, dtype=dtype).flatten().cpu()
-    if t.numel() == 1:
-        t = t.expand(batch).clone()
-    if t.numel() != batch:
-        raise ValueError(f"{name} has {t.numel()} entries for a batch of {batch}")
-    return t
+def _parse_xy(value, name: str, device) -> torch.Tensor | None:
+    """int64 [n, 2] (x, y) cells from a pair, a list of pairs or a tensor [2] / [n, 2]."""
+    if value is None:
+        return None
+    if isinstance(value, np.ndarray):
+        value = torch.from_numpy(value.copy())
+    if isinstance(value, torch.Tensor):
+        _check_int_tensor(value, name)
+        t = value.to(device=device, dtype=torch.int64)
+        if t.dim() == 1:
+            t = t.unsqueeze(0)
+        if t.dim() != 2 or t.shape[-1] != 2 or t.shape[0] == 0:
+            raise ValueError(f"{name} must be a tensor [2] or [B, 2] of (x, y) cells, got shape {tuple(value.shape)}")
+        return t
+    if not isinstance(value, (list, tuple)):
+        raise TypeError(f"{name} must be an (x, y) tuple, a list of them or an int64 tensor [B, 2], got {type(value).__name__}")
+    scalars = [isinstance(v, (numbers.Number, np.number)) or (isinstance(v, torch.Tensor) and v.dim() == 0) for v in value]
+    if len(value) == 2 and all(scalars):
+        if not all(_is_int(v) for v in value):
+            raise TypeError(f"{name} must be a pair of integers (x, y), got {tuple(value)!r}")
+        items = [value]
+    else:
+        items = list(value)
+    if not items:
+        raise ValueError(f"{name}: got an empty list of cells")
+    rows = []
+    for i, item in enumerate(items):
+        if isinstance(item, torch.Tensor):
+            _check_int_tensor(item, f"{name}[{i}]")
+            item = item.reshape(-1).tolist()
+        if isinstance(item, np.ndarray):
+            item = item.reshape(-1).tolist()
+        if not isinstance(item, (list, tuple)) or len(item) != 2:
+            raise ValueError(f"{name}[{i}] must be an (x, y) pair, got {item!r}")
+        if not all(_is_int(v) for v in item):
+            raise TypeError(f"{name}[{i}] must be a pair of integers (x, y), got {item!r}")
+        rows.append((int(item[0]), int(item[1])))
+    return torch.tensor(rows, dtype=torch.int64, device=device)
+
+
+def _parse_per_env(value, name: str, dtype: torch.dtype, device) -> torch.Tensor:
+    """A 1-D tensor [n] from a scalar (n = 1), a sequence or a tensor."""
+    if isinstance(value, np.ndarray):
+        value = torch.from_numpy(value.copy())
+    if isinstance(value, torch.Tensor):
+        if dtype == torch.int64:
+            _check_int_tensor(value, name)
+        elif value.dtype == torch.bool or value.dtype.is_complex:
+            raise TypeError(f"{name} must hold real numbers, got dtype {value.dtype}")
+        t = value.to(device=device, dtype=dtype).reshape(-1) if value.dim() <= 1 else None
+        if t is None or t.numel() == 0:
+            raise ValueError(f"{name} must be a scalar or a 1-D tensor [B], got shape {tuple(value.shape)}")
+        return t
+    items = list(value) if isinstance(value, (list, tuple)) else [value]
+    if not items:
+        raise ValueError(f"{name}: got an empty list")
+    for v in items:
+        ok = _is_int(v) if dtype == torch.int64 else (isinstance(v, (numbers.Real, np.number)) and not isinstance(v, (bool, np.bool_)))
+        if not ok:
+            kind = "an integer" if dtype == torch.int64 else "a number"
+            raise TypeError(f"{name} must be {kind} or a list/tensor of them, got {v!r}")
+    return torch.tensor([float(v) if dtype != torch.int64 else int(v) for v in items], dtype=dtype, device=device)
+
+
+def _first(mask: torch.Tensor) -> int:
+    return int(mask.nonzero()[0, 0])
+
+
 
 
 @dataclass
 class GridProblem:
-    """Batched start/goal problems on one or more maps.
+    """Batched start/goal problems on one or more maps (B envs, M maps, S = H * W cells).
 
     Attributes:
         tables: the maps' :class:`~iql_torch.core.grid.GridTables`.
+        obstacles: bool [M, H, W], the distinct maps (True = blocked).
         map_index: int64 [B], each env's map.
         start_cell: int64 [B]; -1 where the start is drawn at random per episode.
         goal_cell: int64 [B].
@@ -99,10 +175,11 @@ class GridProblem:
         reward: float32 [B, 4] reward parameters (see ``RewardConfig``).
         max_steps: int64 [B] step cap per episode.
         slip_prob: float32 [B], or None for deterministic moves.
-        map_names: the maps' names.
+        map_names: each env's map name (None where the map had none).
     """
 
     tables: GridTables
+    obstacles: torch.Tensor
     map_index: torch.Tensor
     start_cell: torch.Tensor
     goal_cell: torch.Tensor
@@ -110,7 +187,7 @@ class GridProblem:
     reward: torch.Tensor
     max_steps: torch.Tensor
     slip_prob: torch.Tensor | None
-    map_names: list[str]
+    map_names: list
 
     @property
     def batch(self) -> int:
@@ -136,23 +213,25 @@ class GridProblem:
     def n_actions(self) -> int:
         return self.tables.n_actions
 
+    @property
+    def random_start(self) -> bool:
+        """Whether some env draws its start at random."""
+        return self.start_candidates is not None
+
     def cell_to_xy(self, cell: torch.Tensor) -> torch.Tensor:
-        """(x, y) int64 [..., 2] of flat cells."""
+        """(x, y) int64 [..., 2] of flat cells.
+
+        Example:
+            >>> p = GridProblem.build(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1))
+            >>> p.cell_to_xy(torch.tensor([4])).tolist()
+            [[1, 1]]
+        """
         return torch.stack([cell % self.width, torch.div(cell, self.width, rounding_mode="floor")], -1)
-
-    def xy_to_cell(self, xy: torch.Tensor) -> torch.Tensor:
-        """Flat cells of (x, y) int64 [..., 2]."""
-        return xy[..., 1] * self.width + xy[..., 0]
-
-    def obstacles(self, index: int = 0) -> torch.Tensor:
-        """The bool [H, W] obstacle grid env ``index`` runs on."""
-        m = int(self.map_index[index])
-        return ~self.tables.free[m].view(self.height, self.width).cpu()
 
     def reset_cells(self, mask: torch.Tensor, seed: torch.Tensor, counter: torch.Tensor) -> torch.Tensor:
         """Start cells of a new episode (random ones drawn on lane START at ``counter``).
 
-        Only the ``mask`` rows are meaningful; others get their fixed start (or junk).
+        Only the ``mask`` rows are meaningful; the others get their fixed start (or junk).
         """
         if self.start_candidates is None:
             return self.start_cell
@@ -163,7 +242,7 @@ class GridProblem:
         """The same problem on another device."""
         mv = lambda t: None if t is None else t.to(device)  # noqa: E731
         return GridProblem(
-            self.tables.to(device), mv(self.map_index), mv(self.start_cell), mv(self.goal_cell),
+            self.tables.to(device), mv(self.obstacles), mv(self.map_index), mv(self.start_cell), mv(self.goal_cell),
             mv(self.start_candidates), mv(self.reward), mv(self.max_steps), mv(self.slip_prob), list(self.map_names),
         )
 
@@ -173,7 +252,7 @@ class GridProblem:
         grid_map,
         starts=None,
         goals=None,
-        batch_size: int | Sequence[int] | None = None,
+        batch_size=None,
         *,
         n_actions: int = 8,
         corner_cutting: bool = False,
@@ -182,88 +261,175 @@ class GridProblem:
         slip_prob=0.0,
         device=None,
     ) -> "GridProblem":
-        """Validate and assemble a batch (see ``GridWorldEnv`` for the arguments).
+        """Parse and validate a batch (see ``GridWorldEnv`` for the arguments).
 
         Raises:
-            EndpointError: a start or goal off the grid, on an obstacle, or a goal that
-                cannot be reached from its start (or from anywhere, for random starts).
-            TypeError, ValueError: wrong types, shapes or batch sizes.
+            EndpointError: a start or goal off the grid or on an obstacle, a start equal
+                to its goal, a goal unreachable from its start, or (random starts) no cell
+                that can reach the goal. The message names the env, the endpoint and (x, y).
+            TypeError, ValueError: wrong types, dtypes, shapes or batch sizes (the message
+                names the argument).
         """
         from .maps import EndpointError
-        from .planning import distance_to_goal
 
         if goals is None:
-            raise ValueError("goals is required: one (x, y) for all envs or one per env")
-        obstacles, names = _obstacle_stack(grid_map)
-        obstacles = obstacles.cpu()
-        n_maps, h, w = obstacles.shape
-        goals_t = as_xy_tensor(goals, "goals")
-        starts_t = None if starts is None else as_xy_tensor(starts, "starts")
-        sizes = {"maps": n_maps, "goals": goals_t.shape[0]}
-        if starts_t is not None:
-            sizes["starts"] = starts_t.shape[0]
-        if batch_size is not None:
-            bs = [batch_size] if isinstance(batch_size, int) else list(batch_size)
-            if len(bs) != 1 or bs[0] < 1:
-                raise ValueError(f"batch_size must be one positive int, got {batch_size}")
-            batch = bs[0]
-        else:
-            batch = max(sizes.values())
-        for k, v in sizes.items():
-            if v not in (1, batch):
-                raise ValueError(f"{k} has {v} entries for a batch of {batch}")
-        map_index = torch.zeros(batch, dtype=torch.int64) if n_maps == 1 else torch.arange(batch)
-        goals_t = goals_t.expand(batch, 2)
+            raise ValueError("goals is required: one (x, y), a list of B of them or a tensor [B, 2]")
+        if n_actions not in (4, 8) or isinstance(n_actions, bool):
+            raise ValueError(f"n_actions must be 4 or 8, got {n_actions!r}")
+        if device is None:
+            obs_src = getattr(grid_map, "obstacles", grid_map)
+            device = obs_src.device if isinstance(obs_src, torch.Tensor) else torch.device("cpu")
+        device = torch.device(device)
 
-        def check_xy(xy, what, i):
-            x, y = int(xy[0]), int(xy[1])
-            if not (0 <= x < w and 0 <= y < h):
-                raise EndpointError(f"env {i}: {what} (x={x}, y={y}) is off the {w}x{h} grid")
-            if bool(obstacles[int(map_index[i]), y, x]):
-                raise EndpointError(f"env {i}: {what} (x={x}, y={y}) is on an obstacle")
+        obstacles, names = _parse_maps(grid_map, device)
+        n_maps, height, width = obstacles.shape
+        n_cells = height * width
+        starts_xy = _parse_xy(starts, "starts", device)
+        goals_xy = _parse_xy(goals, "goals", device)
 
-        for i in range(batch):
-            check_xy(goals_t[i], "goal", i)
-        # distances to each distinct (map, goal)
-        keys = sorted({(int(map_index[i]), int(goals_t[i, 0]), int(goals_t[i, 1])) for i in range(batch)})
-        dist = {}
-        for m in sorted({k[0] for k in keys}):
-            gl = [(k[1], k[2]) for k in keys if k[0] == m]
-            d = distance_to_goal(obstacles[m], gl, corner_cutting=corner_cutting, diagonal=(n_actions == 8))
-            for j, g in enumerate(gl):
-                dist[(m,) + g] = d[j]
-        goal_cell = goals_t[:, 1] * w + goals_t[:, 0]
-        candidates = None
-        if starts_t is None:
-            start_cell = torch.full((batch,), -1, dtype=torch.int64)
-            candidates = torch.zeros(batch, h * w, dtype=torch.bool)
-            for i in range(batch):
-                d = dist[(int(map_index[i]), int(goals_t[i, 0]), int(goals_t[i, 1]))]
-                c = torch.isfinite(d).flatten()
-                c[goal_cell[i]] = False
-                if not bool(c.any()):
-                    raise EndpointError(f"env {i}: goal {tuple(goals_t[i].tolist())} cannot be reached from any other cell")
-                candidates[i] = c
+        if isinstance(reward, torch.Tensor):
+            reward_t = reward.to(device=device, dtype=torch.float32)
+            if reward_t.dim() == 1:
+                reward_t = reward_t.unsqueeze(0)
+            if reward_t.dim() != 2 or reward_t.shape[-1] != 4:
+                raise ValueError(f"reward tensor must have shape [4] or [B, 4], got {tuple(reward.shape)}")
+            n_reward = reward_t.shape[0]
+        elif isinstance(reward, (str, _grid.RewardConfig)):
+            reward_t, n_reward = None, 1
+        elif isinstance(reward, (list, tuple)):
+            if not reward:
+                raise ValueError("reward: got an empty list")
+            reward_t, n_reward = None, len(reward)
         else:
-            starts_t = starts_t.expand(batch, 2)
-            for i in range(batch):
-                check_xy(starts_t[i], "start", i)
-                d = dist[(int(map_index[i]), int(goals_t[i, 0]), int(goals_t[i, 1]))]
-                if not bool(torch.isfinite(d[starts_t[i, 1], starts_t[i, 0]])):
-                    raise EndpointError(
-                        f"env {i}: goal {tuple(goals_t[i].tolist())} is unreachable from start {tuple(starts_t[i].tolist())}"
-                    )
-            start_cell = starts_t[:, 1] * w + starts_t[:, 0]
-        steps = _per_env(4 * h * w if max_steps is None else max_steps, "max_steps", batch, torch.int64)
-        if bool((steps < 1).any()):
-            raise ValueError(f"max_steps must be >= 1, got {steps.tolist()}")
-        slip = _per_env(slip_prob, "slip_prob", batch, torch.float32)
-        if bool(((slip < 0) | (slip > 1)).any()):
-            raise ValueError(f"slip_prob must lie in [0, 1], got {slip.tolist()}")
-        problem = cls(
-            build_tables(obstacles, n_actions, corner_cutting),
-            map_index, start_cell, goal_cell, candidates,
-            reward_params(reward, batch),
-            steps, slip if bool((slip > 0).any()) else None, names,
+            raise TypeError(
+                f"reward must be a preset name, a RewardConfig, a list of them or a tensor [B, 4], got {type(reward).__name__}"
+            )
+        max_steps_t = None if max_steps is None else _parse_per_env(max_steps, "max_steps", torch.int64, device)
+        slip_t = _parse_per_env(slip_prob, "slip_prob", torch.float32, device)
+
+        counts = {
+            "grid_map": n_maps,
+            "starts": None if starts_xy is None else starts_xy.shape[0],
+            "goals": goals_xy.shape[0],
+            "reward": n_reward,
+            "max_steps": None if max_steps_t is None else max_steps_t.numel(),
+            "slip_prob": slip_t.numel(),
+        }
+        if batch_size is None:
+            n_envs = max(n for n in counts.values() if n is not None)
+        else:
+            size = torch.Size([batch_size]) if isinstance(batch_size, numbers.Integral) else torch.Size(batch_size)
+            if len(size) != 1 or size[0] < 1:
+                raise ValueError(f"batch_size must be a positive int or a 1-D size, got {batch_size!r}")
+            n_envs = size[0]
+        for name, n in counts.items():
+            if n is not None and n not in (1, n_envs):
+                raise ValueError(f"{name}: got {n} entries for a batch of {n_envs} envs")
+        B = n_envs
+
+        map_index = (
+            torch.arange(B, device=device) if n_maps > 1 else torch.zeros(B, dtype=torch.int64, device=device)
         )
-        return problem.to(device) if device is not None else problem
+        names = [names[i] for i in map_index.tolist()]
+        goals_xy = goals_xy.expand(B, 2).contiguous()
+        starts_xy = None if starts_xy is None else starts_xy.expand(B, 2).contiguous()
+
+        # ---- endpoint validation (construction only; loops and syncs are fine here)
+        def where(b):
+            return f"env {b}" + (f" (map {names[b]!r})" if names[b] else "")
+
+        def check_on_grid(xy, which):
+            x, y = xy[:, 0], xy[:, 1]
+            off = (x < 0) | (x >= width) | (y < 0) | (y >= height)
+            if off.any():
+                b = _first(off)
+                raise EndpointError(
+                    f"{where(b)}: {which} (x, y) = ({int(x[b])}, {int(y[b])}) is off the {width}x{height} grid",
+                    endpoint=which, cell=(int(x[b]), int(y[b])),
+                )
+            blocked = obstacles[map_index, y, x]
+            if blocked.any():
+                b = _first(blocked)
+                raise EndpointError(
+                    f"{where(b)}: {which} (x, y) = ({int(x[b])}, {int(y[b])}) is on an obstacle",
+                    endpoint=which, cell=(int(x[b]), int(y[b])),
+                )
+
+        check_on_grid(goals_xy, "goal")
+        if starts_xy is not None:
+            check_on_grid(starts_xy, "start")
+        goal_cell = goals_xy[:, 1] * width + goals_xy[:, 0]
+
+        # reachability, once per distinct (map, goal) pair
+        from iql_torch import planning
+
+        key = map_index * n_cells + goal_cell
+        uniq, group = torch.unique(key, return_inverse=True)
+        g_map, g_cell = uniq // n_cells, uniq % n_cells
+        g_goal = torch.stack((g_cell % width, g_cell // width), -1)
+        reach = torch.zeros(len(uniq), n_cells, dtype=torch.bool, device=device)
+        for m in torch.unique(g_map).tolist():  # planning works one map at a time
+            rows = (g_map == m).nonzero().squeeze(-1)
+            dist = planning.distance_to_goal(
+                obstacles[m].cpu(), g_goal[rows].cpu(), diagonal=(n_actions == 8), corner_cutting=corner_cutting
+            )
+            reach[rows] = torch.isfinite(dist).reshape(len(rows), n_cells).to(device)
+        reach &= ~obstacles[g_map].reshape(-1, n_cells)
+
+        if starts_xy is not None:
+            start_cell = starts_xy[:, 1] * width + starts_xy[:, 0]
+            same = start_cell == goal_cell
+            if same.any():
+                b = _first(same)
+                raise EndpointError(
+                    f"{where(b)}: start (x, y) = {tuple(starts_xy[b].tolist())} is the goal itself",
+                    endpoint="start", cell=tuple(starts_xy[b].tolist()),
+                )
+            ok = reach[group, start_cell]
+            if not ok.all():
+                b = _first(~ok)
+                raise EndpointError(
+                    f"{where(b)}: goal (x, y) = {tuple(goals_xy[b].tolist())} is unreachable from "
+                    f"start (x, y) = {tuple(starts_xy[b].tolist())}",
+                    endpoint="goal", cell=tuple(goals_xy[b].tolist()),
+                )
+            start_cand = None
+        else:
+            start_cell = None
+            start_cand = reach.clone()
+            start_cand[torch.arange(len(uniq), device=device), g_cell] = False
+            empty = ~start_cand.any(-1)[group]
+            if empty.any():
+                b = _first(empty)
+                raise EndpointError(
+                    f"{where(b)}: no free cell can reach the goal (x, y) = {tuple(goals_xy[b].tolist())}, "
+                    f"so there is no random start",
+                    endpoint="goal", cell=tuple(goals_xy[b].tolist()),
+                )
+
+        if reward_t is None:
+            cfgs = reward if isinstance(reward, (str, _grid.RewardConfig)) else list(reward) * (B if len(reward) == 1 else 1)
+            reward_t = _grid.reward_params(cfgs, B, device)
+        reward_t = reward_t.expand(B, 4).contiguous()
+        if max_steps_t is None:
+            max_steps_t = torch.full((B,), 4 * n_cells, dtype=torch.int64, device=device)
+        max_steps_t = max_steps_t.expand(B).contiguous()
+        if (max_steps_t < 1).any():
+            raise ValueError(f"max_steps must be >= 1, got {max_steps_t.tolist()}")
+        slip_t = slip_t.expand(B).contiguous()
+        if not ((slip_t >= 0) & (slip_t <= 1)).all():
+            raise ValueError(f"slip_prob must lie in [0, 1], got {slip_t.tolist()}")
+
+        start_full = start_cell if start_cell is not None else torch.full((B,), -1, dtype=torch.int64, device=device)
+        return cls(
+            tables=_grid.build_tables(obstacles, n_actions, corner_cutting),
+            obstacles=obstacles,
+            map_index=map_index,
+            start_cell=start_full,
+            goal_cell=goal_cell,
+            start_candidates=None if start_cand is None else start_cand[group],
+            reward=reward_t,
+            max_steps=max_steps_t,
+            slip_prob=slip_t if bool((slip_t > 0).any()) else None,
+            map_names=names,
+        )

@@ -68,7 +68,9 @@ def problem(blocked_list, starts, goals, *, n_actions=8, cc=False, reward="octil
             cand[i, reachable(blocked_list[int(map_index[i])], g, n_actions, cc)] = True
     steps = torch.full((b,), max_steps or 4 * h * w)
     slip_t = torch.full((b,), float(slip)) if slip > 0 else None
-    return GridProblem(tables, map_index, start_cell, goal_cell, cand, reward_params(reward, b), steps, slip_t, ["m"])
+    return GridProblem(tables=tables, obstacles=obs, map_index=map_index, start_cell=start_cell, goal_cell=goal_cell,
+                       start_candidates=cand, reward=reward_params(reward, b), max_steps=steps, slip_prob=slip_t,
+                       map_names=["m"] * b)
 
 
 def check_against_reference(p, blocked_list, starts, goals, algos, settings, seed, *, n_actions=8, cc=False,

@@ -29,147 +29,16 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import numbers
 
-import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from iql_torch.core import grid as _grid
-from iql_torch.maps import EndpointError
+from iql_torch.problem import GridProblem, _is_int, _parse_per_env
 
 __all__ = ["GridWorldEnv"]
-
-
-# --------------------------------------------------------------------------- parsing
-
-
-def _is_int(v) -> bool:
-    if isinstance(v, torch.Tensor):
-        return v.dim() == 0 and not v.dtype.is_floating_point and not v.dtype.is_complex and v.dtype != torch.bool
-    return isinstance(v, (numbers.Integral, np.integer)) and not isinstance(v, (bool, np.bool_))
-
-
-def _check_int_tensor(t: torch.Tensor, name: str) -> None:
-    if t.dtype.is_floating_point or t.dtype.is_complex or t.dtype == torch.bool:
-        raise TypeError(f"{name} must hold integers, got dtype {t.dtype}")
-
-
-def _map_obstacles(m, name: str) -> tuple[torch.Tensor, str | None]:
-    """The obstacle tensor (bool, True = blocked) and the name of one map-like input."""
-    obs = getattr(m, "obstacles", m)
-    if isinstance(obs, np.ndarray):
-        obs = torch.from_numpy(obs.copy())
-    if not isinstance(obs, torch.Tensor):
-        raise TypeError(
-            f"{name} must be a GridMap, a bool tensor [H, W] / [B, H, W] or a list of GridMaps, "
-            f"got {type(m).__name__}"
-        )
-    if obs.dtype != torch.bool:
-        raise TypeError(f"{name} obstacles must be a bool tensor (True = blocked), got dtype {obs.dtype}")
-    return obs, getattr(m, "name", None)
-
-
-def _parse_maps(grid_map, device) -> tuple[torch.Tensor, list]:
-    """Obstacles [M, H, W] and map names from a GridMap, tensor or list of maps."""
-    if isinstance(grid_map, (list, tuple)):
-        if len(grid_map) == 0:
-            raise ValueError("grid_map: got an empty list of maps")
-        parts = [_map_obstacles(m, f"grid_map[{i}]") for i, m in enumerate(grid_map)]
-        shape = None
-        for i, (obs, _) in enumerate(parts):
-            if obs.dim() != 2:
-                raise ValueError(f"grid_map[{i}] must be a single [H, W] map, got shape {tuple(obs.shape)}")
-            if shape is None:
-                shape = obs.shape
-            elif obs.shape != shape:
-                raise ValueError(
-                    f"grid_map: all maps must have the same height and width; grid_map[0] is "
-                    f"{tuple(shape)} but grid_map[{i}] is {tuple(obs.shape)}"
-                )
-        obstacles = torch.stack([obs.to(device) for obs, _ in parts])
-        names = [n for _, n in parts]
-    else:
-        obstacles, name = _map_obstacles(grid_map, "grid_map")
-        if obstacles.dim() == 2:
-            obstacles = obstacles.unsqueeze(0)
-        if obstacles.dim() != 3:
-            raise ValueError(f"grid_map must have shape [H, W] or [B, H, W], got {tuple(obstacles.shape)}")
-        obstacles = obstacles.to(device)
-        names = [name] * obstacles.shape[0]
-    if obstacles.shape[1] == 0 or obstacles.shape[2] == 0:
-        raise ValueError(f"grid_map must be non-empty, got shape {tuple(obstacles.shape[1:])}")
-    return obstacles.contiguous(), names
-
-
-def _parse_xy(value, name: str, device) -> torch.Tensor | None:
-    """int64 [n, 2] (x, y) cells from a pair, a list of pairs or a tensor [2] / [n, 2]."""
-    if value is None:
-        return None
-    if isinstance(value, np.ndarray):
-        value = torch.from_numpy(value.copy())
-    if isinstance(value, torch.Tensor):
-        _check_int_tensor(value, name)
-        t = value.to(device=device, dtype=torch.int64)
-        if t.dim() == 1:
-            t = t.unsqueeze(0)
-        if t.dim() != 2 or t.shape[-1] != 2 or t.shape[0] == 0:
-            raise ValueError(f"{name} must be a tensor [2] or [B, 2] of (x, y) cells, got shape {tuple(value.shape)}")
-        return t
-    if not isinstance(value, (list, tuple)):
-        raise TypeError(f"{name} must be an (x, y) tuple, a list of them or an int64 tensor [B, 2], got {type(value).__name__}")
-    scalars = [isinstance(v, (numbers.Number, np.number)) or (isinstance(v, torch.Tensor) and v.dim() == 0) for v in value]
-    if len(value) == 2 and all(scalars):
-        if not all(_is_int(v) for v in value):
-            raise TypeError(f"{name} must be a pair of integers (x, y), got {tuple(value)!r}")
-        items = [value]
-    else:
-        items = list(value)
-    if not items:
-        raise ValueError(f"{name}: got an empty list of cells")
-    rows = []
-    for i, item in enumerate(items):
-        if isinstance(item, torch.Tensor):
-            _check_int_tensor(item, f"{name}[{i}]")
-            item = item.reshape(-1).tolist()
-        if isinstance(item, np.ndarray):
-            item = item.reshape(-1).tolist()
-        if not isinstance(item, (list, tuple)) or len(item) != 2:
-            raise ValueError(f"{name}[{i}] must be an (x, y) pair, got {item!r}")
-        if not all(_is_int(v) for v in item):
-            raise TypeError(f"{name}[{i}] must be a pair of integers (x, y), got {item!r}")
-        rows.append((int(item[0]), int(item[1])))
-    return torch.tensor(rows, dtype=torch.int64, device=device)
-
-
-def _parse_per_env(value, name: str, dtype: torch.dtype, device) -> torch.Tensor:
-    """A 1-D tensor [n] from a scalar (n = 1), a sequence or a tensor."""
-    if isinstance(value, np.ndarray):
-        value = torch.from_numpy(value.copy())
-    if isinstance(value, torch.Tensor):
-        if dtype == torch.int64:
-            _check_int_tensor(value, name)
-        elif value.dtype == torch.bool or value.dtype.is_complex:
-            raise TypeError(f"{name} must hold real numbers, got dtype {value.dtype}")
-        t = value.to(device=device, dtype=dtype).reshape(-1) if value.dim() <= 1 else None
-        if t is None or t.numel() == 0:
-            raise ValueError(f"{name} must be a scalar or a 1-D tensor [B], got shape {tuple(value.shape)}")
-        return t
-    items = list(value) if isinstance(value, (list, tuple)) else [value]
-    if not items:
-        raise ValueError(f"{name}: got an empty list")
-    for v in items:
-        ok = _is_int(v) if dtype == torch.int64 else (isinstance(v, (numbers.Real, np.number)) and not isinstance(v, (bool, np.bool_)))
-        if not ok:
-            kind = "an integer" if dtype == torch.int64 else "a number"
-            raise TypeError(f"{name} must be {kind} or a list/tensor of them, got {v!r}")
-    return torch.tensor([float(v) if dtype != torch.int64 else int(v) for v in items], dtype=dtype, device=device)
-
-
-def _first(mask: torch.Tensor) -> int:
-    return int(mask.nonzero()[0, 0])
 
 
 # --------------------------------------------------------------------------- the env
@@ -293,181 +162,42 @@ class GridWorldEnv(EnvBase):
         seed: int = 0,
         device=None,
     ):
-        if goals is None:
-            raise ValueError("goals is required: one (x, y), a list of B of them or a tensor [B, 2]")
-        if n_actions not in (4, 8) or isinstance(n_actions, bool):
-            raise ValueError(f"n_actions must be 4 or 8, got {n_actions!r}")
-        if device is None:
-            obs_src = getattr(grid_map, "obstacles", grid_map)
-            device = obs_src.device if isinstance(obs_src, torch.Tensor) else torch.device("cpu")
-        device = torch.device(device)
-
-        obstacles, names = _parse_maps(grid_map, device)
-        n_maps, height, width = obstacles.shape
-        n_cells = height * width
-        starts_xy = _parse_xy(starts, "starts", device)
-        goals_xy = _parse_xy(goals, "goals", device)
-
-        if isinstance(reward, torch.Tensor):
-            reward_t = reward.to(device=device, dtype=torch.float32)
-            if reward_t.dim() == 1:
-                reward_t = reward_t.unsqueeze(0)
-            if reward_t.dim() != 2 or reward_t.shape[-1] != 4:
-                raise ValueError(f"reward tensor must have shape [4] or [B, 4], got {tuple(reward.shape)}")
-            n_reward = reward_t.shape[0]
-        elif isinstance(reward, (str, _grid.RewardConfig)):
-            reward_t, n_reward = None, 1
-        elif isinstance(reward, (list, tuple)):
-            if not reward:
-                raise ValueError("reward: got an empty list")
-            reward_t, n_reward = None, len(reward)
-        else:
-            raise TypeError(
-                f"reward must be a preset name, a RewardConfig, a list of them or a tensor [B, 4], got {type(reward).__name__}"
-            )
-        max_steps_t = None if max_steps is None else _parse_per_env(max_steps, "max_steps", torch.int64, device)
-        slip_t = _parse_per_env(slip_prob, "slip_prob", torch.float32, device)
-
-        counts = {
-            "grid_map": n_maps,
-            "starts": None if starts_xy is None else starts_xy.shape[0],
-            "goals": goals_xy.shape[0],
-            "reward": n_reward,
-            "max_steps": None if max_steps_t is None else max_steps_t.numel(),
-            "slip_prob": slip_t.numel(),
-        }
-        if batch_size is None:
-            n_envs = max(n for n in counts.values() if n is not None)
-        else:
-            size = torch.Size([batch_size]) if isinstance(batch_size, numbers.Integral) else torch.Size(batch_size)
-            if len(size) != 1 or size[0] < 1:
-                raise ValueError(f"batch_size must be a positive int or a 1-D size, got {batch_size!r}")
-            n_envs = size[0]
-        for name, n in counts.items():
-            if n is not None and n not in (1, n_envs):
-                raise ValueError(f"{name}: got {n} entries for a batch of {n_envs} envs")
-        B = n_envs
-
-        map_index = (
-            torch.arange(B, device=device) if n_maps > 1 else torch.zeros(B, dtype=torch.int64, device=device)
+        problem = GridProblem.build(
+            grid_map, starts, goals, batch_size, n_actions=n_actions, corner_cutting=corner_cutting,
+            reward=reward, max_steps=max_steps, slip_prob=slip_prob, device=device,
         )
-        names = [names[i] for i in map_index.tolist()]
-        goals_xy = goals_xy.expand(B, 2).contiguous()
-        starts_xy = None if starts_xy is None else starts_xy.expand(B, 2).contiguous()
-
-        # ---- endpoint validation (construction only; loops and syncs are fine here)
-        def where(b):
-            return f"env {b}" + (f" (map {names[b]!r})" if names[b] else "")
-
-        def check_on_grid(xy, which):
-            x, y = xy[:, 0], xy[:, 1]
-            off = (x < 0) | (x >= width) | (y < 0) | (y >= height)
-            if off.any():
-                b = _first(off)
-                raise EndpointError(
-                    f"{where(b)}: {which} (x, y) = ({int(x[b])}, {int(y[b])}) is off the {width}x{height} grid",
-                    endpoint=which, cell=(int(x[b]), int(y[b])),
-                )
-            blocked = obstacles[map_index, y, x]
-            if blocked.any():
-                b = _first(blocked)
-                raise EndpointError(
-                    f"{where(b)}: {which} (x, y) = ({int(x[b])}, {int(y[b])}) is on an obstacle",
-                    endpoint=which, cell=(int(x[b]), int(y[b])),
-                )
-
-        check_on_grid(goals_xy, "goal")
-        if starts_xy is not None:
-            check_on_grid(starts_xy, "start")
-        goal_cell = goals_xy[:, 1] * width + goals_xy[:, 0]
-
-        # reachability, once per distinct (map, goal) pair
-        from iql_torch import planning
-
-        key = map_index * n_cells + goal_cell
-        uniq, group = torch.unique(key, return_inverse=True)
-        g_map, g_cell = uniq // n_cells, uniq % n_cells
-        g_goal = torch.stack((g_cell % width, g_cell // width), -1)
-        reach = torch.zeros(len(uniq), n_cells, dtype=torch.bool, device=device)
-        for m in torch.unique(g_map).tolist():  # planning works one map at a time
-            rows = (g_map == m).nonzero().squeeze(-1)
-            dist = planning.distance_to_goal(
-                obstacles[m].cpu(), g_goal[rows].cpu(), diagonal=(n_actions == 8), corner_cutting=corner_cutting
-            )
-            reach[rows] = torch.isfinite(dist).reshape(len(rows), n_cells).to(device)
-        reach &= ~obstacles[g_map].reshape(-1, n_cells)
-
-        if starts_xy is not None:
-            start_cell = starts_xy[:, 1] * width + starts_xy[:, 0]
-            same = start_cell == goal_cell
-            if same.any():
-                b = _first(same)
-                raise EndpointError(
-                    f"{where(b)}: start (x, y) = {tuple(starts_xy[b].tolist())} is the goal itself",
-                    endpoint="start", cell=tuple(starts_xy[b].tolist()),
-                )
-            ok = reach[group, start_cell]
-            if not ok.all():
-                b = _first(~ok)
-                raise EndpointError(
-                    f"{where(b)}: goal (x, y) = {tuple(goals_xy[b].tolist())} is unreachable from "
-                    f"start (x, y) = {tuple(starts_xy[b].tolist())}",
-                    endpoint="goal", cell=tuple(goals_xy[b].tolist()),
-                )
-            start_cand = None
-        else:
-            start_cell = None
-            start_cand = reach.clone()
-            start_cand[torch.arange(len(uniq), device=device), g_cell] = False
-            empty = ~start_cand.any(-1)[group]
-            if empty.any():
-                b = _first(empty)
-                raise EndpointError(
-                    f"{where(b)}: no free cell can reach the goal (x, y) = {tuple(goals_xy[b].tolist())}, "
-                    f"so there is no random start",
-                    endpoint="goal", cell=tuple(goals_xy[b].tolist()),
-                )
-
-        if reward_t is None:
-            cfgs = reward if isinstance(reward, (str, _grid.RewardConfig)) else list(reward) * (B if len(reward) == 1 else 1)
-            reward_t = _grid.reward_params(cfgs, B, device)
-        reward_t = reward_t.expand(B, 4).contiguous()
-        if max_steps_t is None:
-            max_steps_t = torch.full((B,), 4 * n_cells, dtype=torch.int64, device=device)
-        max_steps_t = max_steps_t.expand(B).contiguous()
-        if (max_steps_t < 1).any():
-            raise ValueError(f"max_steps must be >= 1, got {max_steps_t.tolist()}")
-        slip_t = slip_t.expand(B).contiguous()
-        if not ((slip_t >= 0) & (slip_t <= 1)).all():
-            raise ValueError(f"slip_prob must lie in [0, 1], got {slip_t.tolist()}")
         if not _is_int(seed):
             raise TypeError(f"seed must be an int, got {seed!r}")
-
-        tables = _grid.build_tables(obstacles, n_actions, corner_cutting)
+        device = problem.device
+        B, tables = problem.batch, problem.tables
+        height, width, n_cells = tables.height, tables.width, tables.n_cells
+        fixed = not problem.random_start
+        start_cell = problem.start_cell if fixed else None
+        slip_t = problem.slip_prob if problem.slip_prob is not None else torch.zeros(B, device=device)
 
         super().__init__(device=device, batch_size=torch.Size([B]))
-        self._obstacles = obstacles
-        self._map_names = names
+        self._problem = problem
+        self._obstacles = problem.obstacles
+        self._map_names = problem.map_names
         self._tables = tables
         # the same tables with an all-True row for cells without any legal move, so the
         # emitted action mask is never empty (read through core.grid.legal_actions)
         self._mask_tables = dataclasses.replace(
             tables, legal=tables.legal | ~tables.legal.any(-1, keepdim=True)
         )
-        self._map_index = map_index
+        self._map_index = problem.map_index
         self._n_actions = n_actions
         self._corner_cutting = bool(corner_cutting)
         self._height, self._width = height, width
-        self._goal_xy = goals_xy
-        self._goal_cell = goal_cell
-        self._start_xy = starts_xy
+        self._goal_cell = problem.goal_cell
+        self._goal_xy = problem.cell_to_xy(problem.goal_cell)
         self._start_cell = start_cell
-        self._start_cand = start_cand
-        self._start_group = group
-        self._reward_params = reward_t
-        self._max_steps = max_steps_t
+        self._start_xy = None if start_cell is None else problem.cell_to_xy(start_cell)
+        self._start_cand = problem.start_candidates
+        self._reward_params = problem.reward
+        self._max_steps = problem.max_steps
         self._slip_prob = slip_t
-        self._any_slip = bool((slip_t > 0).any())
+        self._any_slip = problem.slip_prob is not None
         rows = torch.arange(n_cells, device=device)
         self._xy_table = torch.stack((rows % width, rows // width), -1)
         self._s = _State()
@@ -513,12 +243,10 @@ class GridWorldEnv(EnvBase):
     def _draw_starts(self, mask: torch.Tensor | None) -> torch.Tensor:
         """Random start cells for the envs in ``mask`` (all if None); others keep their cell."""
         if mask is None:
-            return _grid.draw_cells(self._start_cand[self._start_group], self._s.seed, self._s.counter)
+            return _grid.draw_cells(self._start_cand, self._s.seed, self._s.counter)
         idx = mask.nonzero().squeeze(-1)
         cell = self._s.cell.clone()
-        cell[idx] = _grid.draw_cells(
-            self._start_cand[self._start_group[idx]], self._s.seed[idx], self._s.counter[idx]
-        )
+        cell[idx] = _grid.draw_cells(self._start_cand[idx], self._s.seed[idx], self._s.counter[idx])
         return cell
 
     def _observe(self, cell: torch.Tensor, moved: torch.Tensor, source: dict) -> TensorDict:
@@ -653,7 +381,8 @@ class GridWorldEnv(EnvBase):
             if isinstance(value, torch.Tensor):
                 self.__dict__[name] = value.to(device)
         self._s.to(device)
-        self._tables = self._tables.to(device)
+        self._problem = self._problem.to(device)
+        self._tables = self._problem.tables
         self._mask_tables = self._mask_tables.to(device)
         return out
 
@@ -750,15 +479,15 @@ class GridWorldEnv(EnvBase):
 
         A reset draws ``choose_index(start_candidates, uniform(rng_seed, rng_counter, Lane.START))``.
         """
-        if self._start_cand is None:
-            return None
-        return self._start_cand[self._start_group]
+        return self._start_cand
 
     @property
     def problem(self):
         """The same batch as a :class:`~iql_torch.problem.GridProblem` (for the fused trainer).
 
-        It shares this env's tables and buffers; its ``start_cell`` is -1 for random starts.
+        The env is a shell around it: the problem was built (and validated) by
+        :meth:`GridProblem.build` and shares its tables and buffers with the env; its
+        ``start_cell`` is -1 for random starts.
 
         Example:
             >>> import torch
@@ -767,23 +496,7 @@ class GridWorldEnv(EnvBase):
             >>> p.batch, p.start_cell.tolist(), p.goal_cell.tolist()
             (2, [0, 0], [8, 8])
         """
-        from iql_torch.problem import GridProblem
-
-        B = self.batch_size[0]
-        start = self._start_cell
-        if start is None:
-            start = torch.full((B,), -1, dtype=torch.int64, device=self.device)
-        return GridProblem(
-            tables=self._tables,
-            map_index=self._map_index,
-            start_cell=start,
-            goal_cell=self._goal_cell,
-            start_candidates=self.start_candidates,
-            reward=self._reward_params,
-            max_steps=self._max_steps,
-            slip_prob=self._slip_prob if self._any_slip else None,
-            map_names=[n if n else f"map{int(m)}" for n, m in zip(self._map_names, self._map_index.tolist())],
-        )
+        return self._problem
 
     @property
     def reward_params(self) -> torch.Tensor:
