@@ -1,0 +1,190 @@
+"""Benchmark a learner on the rows of a Moving AI scenario file (``iql-torch bench-maps``).
+
+Each of the first N rows of a ``.scen`` file becomes one batch element (its own start and
+goal on the shared map, seed ``seed + row``); the whole batch trains at once. Per row the
+report gives the learned greedy path (moves and octile length), the exact optimum from the
+planner (which should equal the file's ``optimal_length``), whether the greedy path reached
+the goal and when the stop rule fired; overall, the success rate and the mean relative
+optimality gap ``octile / optimum - 1`` over the successful rows.
+
+Example:
+    >>> res = run_bench(map_spec="empty-8-8", rows=3, episodes=400)
+    >>> res["overall"]["rows"], [r["optimum_matches_scen"] for r in res["rows"]]
+    (3, [True, True, True])
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Callable
+
+__all__ = ["resolve_bench_inputs", "run_bench", "format_bench"]
+
+
+def resolve_bench_inputs(map_spec=None, scen=None):
+    """``(grid_map, scenarios, map_source, scen_source)`` from a map and/or a scenario file.
+
+    * ``scen`` only: the map named in its first row, looked up beside the file, then
+      among the shipped maps;
+    * ``map_spec`` only: the map's own scenarios (shipped, or a ``.scen`` beside it);
+    * both: the given pair (sizes and endpoints are checked against the map).
+
+    Example:
+        >>> m, sc, _, _ = resolve_bench_inputs("random-32-32-10")
+        >>> m.width, len(sc) > 0
+        (32, True)
+    """
+    from .maps import load_scenarios
+    from .reproduce import _scen_beside, resolve_map
+
+    if map_spec is None and scen is None:
+        raise ValueError("give --scen FILE and/or --map MAP")
+    scen_path = None
+    if scen is not None:
+        scen_path = Path(scen)
+        if not scen_path.is_file():
+            from .maps import shipped_path
+
+            try:
+                scen_path = shipped_path(str(scen))
+            except FileNotFoundError:
+                raise FileNotFoundError(f"no scenario file {scen}") from None
+    if map_spec is None:
+        rows = load_scenarios(scen_path)
+        if not rows:
+            raise ValueError(f"{scen_path}: no scenario rows")
+        cand = scen_path.with_name(Path(rows[0].map_name.replace("\\", "/")).name)
+        map_spec = str(cand) if cand.is_file() else rows[0].map_stem
+    grid_map, own, map_source = resolve_map(map_spec)
+    if scen_path is None:
+        if not own:
+            raise ValueError(f"map {grid_map.name!r} has no scenario file beside it: give --scen FILE")
+        p = Path(map_source) if not map_source.startswith("shipped:") else None
+        scen_source = str(_scen_beside(p)) if p is not None else f"shipped:{grid_map.name}"
+        return grid_map, own, map_source, scen_source
+    return grid_map, load_scenarios(scen_path, grid_map), map_source, str(scen_path)
+
+
+def run_bench(
+    map_spec=None,
+    scen=None,
+    rows: int = 10,
+    algo: str = "iql",
+    episodes: int = 3000,
+    seed: int = 0,
+    *,
+    repeat: int = 10,
+    alpha: float = 0.1,
+    gamma: float = 0.99,
+    q_init: float = 0.0,
+    reward: str = "octile",
+    max_steps: int | None = None,
+    device: str = "cpu",
+    backend: str = "auto",
+    progress: "Callable[[float, str], None] | None" = None,
+) -> dict:
+    """Train ``algo`` on the first ``rows`` scenarios as one batch; per-row and overall results.
+
+    Returns a JSON-ready dict: ``settings``, ``map``, ``rows`` (one dict per scenario row)
+    and ``overall`` (``success_rate``, ``mean_gap`` over successful rows, ...).
+    """
+    import torch
+
+    from .planning import path_length, shortest_path_lengths
+    from .problem import GridProblem
+    from .reproduce import algo_configs, environment_info, train_batch
+    from .train import TrainSettings
+
+    if rows < 1:
+        raise ValueError(f"rows must be >= 1, got {rows}")
+    t0 = time.perf_counter()
+    grid_map, scenarios, map_source, scen_source = resolve_bench_inputs(map_spec, scen)
+    sc = scenarios[:rows]
+    if not sc:
+        raise ValueError(f"{scen_source}: no scenario rows")
+    n = len(sc)
+    starts = [s.start for s in sc]
+    goals = [s.goal for s in sc]
+    problem = GridProblem.build(grid_map, starts=starts, goals=goals, reward=reward, max_steps=max_steps, device=device)
+    opt = shortest_path_lengths(grid_map, starts, goals).tolist()
+    cfgs = algo_configs([algo] * n, alpha, gamma, q_init)
+    seeds = [seed + i for i in range(n)]
+    batch = train_batch(problem, cfgs, TrainSettings(max_episodes=episodes, repeat=repeat), seeds, backend=backend,
+                        progress=progress, chunks=1 if progress is None else min(n, 4))
+    res = batch.result
+    g, m = res.greedy, res.metrics
+    out_rows = []
+    for i, s in enumerate(sc):
+        reached = bool(g.reached[i])
+        octile = float(path_length(g.path(i, grid_map.width))) if reached else None  # exact float64
+        gap = (octile / opt[i] - 1.0) if reached and opt[i] > 0 else (0.0 if reached else None)
+        if gap is not None and abs(gap) < 1e-12:  # rounding between two float64 sums
+            gap = 0.0
+        out_rows.append({
+            "row": i, "bucket": s.bucket, "start": list(s.start), "goal": list(s.goal), "seed": seeds[i],
+            "scen_optimal": s.optimal_length, "optimum": opt[i],
+            "optimum_matches_scen": math.isclose(opt[i], s.optimal_length, rel_tol=0, abs_tol=1e-4),
+            "reached": reached, "moves": int(g.moves[i]) if reached else None, "octile": octile, "gap": gap,
+            "converged": bool(m["converged"][i]),
+            "converged_episode": int(m["converged_episode"][i]) if bool(m["converged"][i]) else None,
+            "episodes": int(m["episodes"][i]), "env_steps": int(m["total_steps"][i]),
+        })
+    ok = [r for r in out_rows if r["reached"]]
+    overall = {
+        "rows": n,
+        "successes": len(ok),
+        "success_rate": len(ok) / n,
+        "mean_gap": (sum(r["gap"] for r in ok) / len(ok)) if ok else None,
+        "optimal_rows": sum(1 for r in ok if r["gap"] is not None and r["gap"] < 1e-6),
+        "converged": sum(r["converged"] for r in out_rows),
+        "optimum_matches_scen": sum(r["optimum_matches_scen"] for r in out_rows),
+        "batch_wall_s": batch.wall_time,
+        "total_s": time.perf_counter() - t0,
+    }
+    return {
+        "format": "iql_torch.bench-maps/1",
+        "settings": {"algo": algo, "rows": n, "episodes": episodes, "seed": seed, "repeat": repeat, "alpha": alpha,
+                     "gamma": gamma, "q_init": q_init, "reward": reward, "max_steps": int(problem.max_steps.max()),
+                     "device": str(device), "backend": batch.backend},
+        "map": {"name": grid_map.name, "source": map_source, "scen": scen_source, "width": grid_map.width,
+                "height": grid_map.height, "blocked_fraction": grid_map.blocked_fraction},
+        "rows": out_rows,
+        "overall": overall,
+        "environment": environment_info(str(device), batch.backend),
+    }
+
+
+def format_bench(res: dict) -> str:
+    """A plain-text table of :func:`run_bench` output, with the overall line.
+
+    Example:
+        >>> res = {"map": {"name": "m", "scen": "m.scen"}, "settings": {"algo": "iql", "episodes": 9, "backend": "torch"},
+        ...        "rows": [{"row": 0, "start": [0, 0], "goal": [1, 0], "moves": 1, "octile": 1.0, "optimum": 1.0,
+        ...                  "scen_optimal": 1.0, "reached": True, "gap": 0.0, "converged_episode": 12}],
+        ...        "overall": {"rows": 1, "successes": 1, "success_rate": 1.0, "mean_gap": 0.0, "optimal_rows": 1,
+        ...                    "converged": 1, "batch_wall_s": 0.01}}
+        >>> print(format_bench(res).splitlines()[-1])
+        success 1/1 (100.0%), mean optimality gap 0.00% over successful rows, 1 optimal, 1 converged; batch 0.01 s on torch
+    """
+    head = ["row", "start", "goal", "moves", "octile", "optimum", "scen", "reached", "gap", "conv. ep."]
+    lines = []
+    for r in res["rows"]:
+        lines.append([
+            str(r["row"]), f"{r['start'][0]},{r['start'][1]}", f"{r['goal'][0]},{r['goal'][1]}",
+            "–" if r["moves"] is None else str(r["moves"]), "–" if r["octile"] is None else f"{r['octile']:.3f}",
+            f"{r['optimum']:.3f}", f"{r['scen_optimal']:.3f}", "yes" if r["reached"] else "no",
+            "–" if r["gap"] is None else f"{100 * r['gap']:.2f}%",
+            "–" if r["converged_episode"] is None else str(r["converged_episode"]),
+        ])
+    widths = [max(len(x) for x in col) for col in zip(head, *lines)]
+    fmt = lambda row: "  ".join(c.rjust(w) for c, w in zip(row, widths))  # noqa: E731
+    o, s = res["overall"], res["settings"]
+    gap = "–" if o["mean_gap"] is None else f"{100 * o['mean_gap']:.2f}%"
+    title = f"{s['algo']} on {res['map']['name']} ({res['map']['scen']}), up to {s['episodes']} episodes per row"
+    return "\n".join([title, fmt(head), fmt(["-" * w for w in widths])] + [fmt(x) for x in lines] + [
+        f"success {o['successes']}/{o['rows']} ({100 * o['success_rate']:.1f}%), mean optimality gap {gap} over "
+        f"successful rows, {o['optimal_rows']} optimal, {o['converged']} converged; batch {o['batch_wall_s']:.2f} s "
+        f"on {s['backend']}"
+    ])

@@ -1,0 +1,535 @@
+"""The ``iql-torch`` command line.
+
+Commands:
+
+* ``iql-torch reproduce`` -- the paper's Table I and Figs. 2-5: 30 paired seeds each of
+  CQL, SARSA and IQL (and, with ``--ablations``, four ablations) in ONE batched run on the
+  reconstructed 25x25 map; writes tables, ``results.json``, ``config.toml`` and figures.
+* ``iql-torch train`` -- one algorithm on one start/goal, optionally with checkpoints
+  (``--checkpoint FILE --checkpoint-every STEPS``) and ``--resume``.
+* ``iql-torch bench-maps`` -- the first N rows of a Moving AI scenario file as one batch;
+  learned path vs the exact optimum per row.
+* ``iql-torch demo`` -- a few seconds of IQL on a shipped map, the learned path as ASCII.
+
+Every option can also come from ``--config FILE`` (TOML; YAML if PyYAML is installed):
+built-in defaults < config file < explicit flags. Bad arguments or files print one line,
+``iql-torch: error: ...``, and exit with status 2.
+
+Example:
+    >>> main(["reproduce", "--seeds", "0"])
+    2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+__all__ = ["main", "build_parser", "resolve_options"]
+
+PROG = "iql-torch"
+COMMANDS = ("reproduce", "train", "bench-maps", "demo")
+
+
+class UsageError(Exception):
+    """A bad command line or config value (reported as one line, exit status 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage dump
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+# ----------------------------------------------------------------------------- value converters
+# Each accepts a command-line string or a value from a config file.
+def _int(lo: int | None = None):
+    def conv(v):
+        if isinstance(v, bool) or isinstance(v, float):
+            raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}")
+        try:
+            x = int(v)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}") from None
+        if lo is not None and x < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {x}")
+        return x
+
+    conv.__name__ = "int"
+    return conv
+
+
+def _float(lo: float | None = None, hi: float | None = None, lo_open: bool = False):
+    def conv(v):
+        if isinstance(v, bool):
+            raise argparse.ArgumentTypeError(f"expected a number, got {v!r}")
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from None
+        if x != x or (lo is not None and (x < lo or (lo_open and x == lo))) or (hi is not None and x > hi):
+            rng = f"{'(' if lo_open else '['}{lo}, {hi}]"
+            raise argparse.ArgumentTypeError(f"must lie in {rng}, got {v!r}")
+        return x
+
+    conv.__name__ = "float"
+    return conv
+
+
+def _choice(*choices: str):
+    def conv(v):
+        if not isinstance(v, str) or v not in choices:
+            raise argparse.ArgumentTypeError(f"choose from {', '.join(choices)}; got {v!r}")
+        return v
+
+    conv.__name__ = "choice"
+    return conv
+
+
+def _xy(v):
+    """``"X,Y"`` or ``[x, y]`` -> (x, y)."""
+    parts = v.replace(" ", "").split(",") if isinstance(v, str) else v
+    try:
+        if len(parts) != 2 or any(isinstance(p, (bool, float)) for p in parts):
+            raise ValueError
+        return int(parts[0]), int(parts[1])
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected a cell X,Y (two integers), got {v!r}") from None
+
+
+def _names(v):
+    """``"a,b"`` or ``["a", "b"]`` -> ("a", "b")."""
+    items = [s.strip() for s in v.split(",")] if isinstance(v, str) else v
+    if not isinstance(items, (list, tuple)) or not items or not all(isinstance(s, str) and s for s in items):
+        raise argparse.ArgumentTypeError(f"expected comma-separated names, got {v!r}")
+    return tuple(items)
+
+
+def _str(v):
+    if not isinstance(v, (str, os.PathLike)):
+        raise argparse.ArgumentTypeError(f"expected a string, got {v!r}")
+    return os.fspath(v)
+
+
+def _bool(v):
+    if isinstance(v, bool):
+        return v
+    raise argparse.ArgumentTypeError(f"expected true or false, got {v!r}")
+
+
+# ----------------------------------------------------------------------------- options
+@dataclass
+class Opt:
+    """One option: its flag, converter, default and help (flags: store_true options)."""
+
+    flag: str
+    conv: Callable[[Any], Any]
+    default: Any
+    help: str
+    flag_only: bool = False  # a store_true switch
+    hidden: bool = False
+    metavar: str | None = None
+    config: bool = True  # may come from a config file
+
+    @property
+    def dest(self) -> str:
+        return self.flag.lstrip("-").replace("-", "_")
+
+
+def _hyper(episodes_default: int = 3000) -> list[Opt]:
+    return [
+        Opt("--episodes", _int(1), episodes_default, "episode budget per run", metavar="E"),
+        Opt("--repeat", _int(1), 10, "stop rule: this many identical successful paths in a row", metavar="N"),
+        Opt("--alpha", _float(0.0, 1.0, lo_open=True), 0.1, "learning rate (the cql-2x-alpha ablation uses twice it)"),
+        Opt("--gamma", _float(0.0, 1.0), 0.99, "discount (gamma = 1 breaks the stop rule on open grids: see docs)"),
+        Opt("--q-init", _float(), 0.0, "initial Q value (0 is optimistic under negative rewards)", metavar="Q0"),
+        Opt("--reward", _choice("octile", "paper"), "octile", "reward preset: octile (-1 / -sqrt2 per move, -5 bump) "
+            "or paper (+1 goal, -0.01 move, -1 bump)"),
+        Opt("--max-steps", _int(1), None, "step cap per episode (default 4*H*W)", metavar="N"),
+        Opt("--device", _str, "cpu", "torch device of the batch"),
+        Opt("--backend", _choice("auto", "torch", "native"), "auto",
+            "auto: the compiled native trainer when it builds (CPU), else torch; numbers are identical"),
+        Opt("--threads", _int(1), None, "torch / native threads (default: torch's)", metavar="N"),
+        Opt("--quiet", _bool, False, "no progress bar", flag_only=True),
+    ]
+
+
+def _where() -> list[Opt]:
+    return [
+        Opt("--map", _str, None, "a shipped map name (see envs/) or a path to a .map / ASCII map file", metavar="MAP"),
+        Opt("--start", _xy, None, "start cell X,Y (default: the first row of the map's .scen)", metavar="X,Y"),
+        Opt("--goal", _xy, None, "goal cell X,Y", metavar="X,Y"),
+    ]
+
+
+def _options() -> dict[str, list[Opt]]:
+    rep = _where() + [
+        Opt("--seeds", _int(1), 30, "runs per algorithm; run i of every algorithm uses seed SEED+i", metavar="N"),
+        Opt("--seed", _int(), 0, "base seed"),
+        Opt("--algos", _names, ("cql", "sarsa", "iql"), "comma-separated algorithms", metavar="A,B"),
+        Opt("--ablations", _bool, False, "also run IQL without backtracking / without the heuristic / with CQL's "
+            "epsilon, and CQL with twice the learning rate, in the same batch", flag_only=True),
+        Opt("--out", _str, "results/reproduce", "output folder", metavar="DIR"),
+        Opt("--chunks", _int(1), 1, "native backend: sub-batches per algorithm (progress only; same numbers)", metavar="K"),
+        Opt("--no-figures", _bool, False, "skip the PNG figures", flag_only=True),
+    ] + _hyper()
+    train = _where() + [
+        Opt("--algo", _str, "iql", "algorithm: cql, sarsa, iql or an ablation name"),
+        Opt("--scen", _str, None, "take start and goal from this .scen file (with --row)", metavar="FILE"),
+        Opt("--row", _int(0), 0, "0-based row of --scen", metavar="N"),
+        Opt("--seeds", _int(1), 5, "runs (seeds SEED..SEED+N-1), trained as one batch", metavar="N"),
+        Opt("--seed", _int(), 0, "base seed"),
+        Opt("--out", _str, "results/train", "output folder", metavar="DIR"),
+        Opt("--checkpoint", _str, None, "write a checkpoint here (forces the torch backend)", metavar="FILE"),
+        Opt("--checkpoint-every", _int(1), 20000, "lockstep steps between checkpoints", metavar="STEPS"),
+        Opt("--resume", _bool, False, "continue from --checkpoint (its config must match)", flag_only=True),
+        Opt("--stop-after", _int(1), None, "stop after this many steps (simulates an interruption)", hidden=True),
+    ] + _hyper()
+    bench = [
+        Opt("--map", _str, None, "a shipped map name or a .map path (default: the map named in --scen)", metavar="MAP"),
+        Opt("--scen", _str, None, "scenario file (default: the shipped map's)", metavar="FILE"),
+        Opt("--rows", _int(1), 10, "use the first N scenario rows (one batch element each)", metavar="N"),
+        Opt("--algo", _str, "iql", "algorithm"),
+        Opt("--seed", _int(), 0, "base seed (row i uses SEED+i)"),
+        Opt("--json", _str, None, "also write the results as JSON here", metavar="FILE"),
+    ] + _hyper()
+    demo = [
+        Opt("--map", _str, "paper-25-25", "a shipped map name or a map path", metavar="MAP"),
+        Opt("--start", _xy, None, "start cell X,Y", metavar="X,Y"),
+        Opt("--goal", _xy, None, "goal cell X,Y", metavar="X,Y"),
+        Opt("--seed", _int(), 0, "seed"),
+    ] + _hyper()
+    return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo}
+
+
+OPTIONS = _options()
+
+_HELP = {
+    "reproduce": "the paper's Table I and Figs. 2-5 in one batched run",
+    "train": "train one configuration (checkpoints, resume)",
+    "bench-maps": "learned path vs optimum on the rows of a .scen file",
+    "demo": "a few seconds of IQL on a shipped map, printed as ASCII",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (every option's default is left out, so explicit flags can be told apart)."""
+    top = _Parser(prog=PROG, description="Batched tabular Q-learning path planning: CQL, SARSA and the paper's IQL.")
+    sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in COMMANDS:
+        p = sub.add_parser(name, help=_HELP[name], description=_HELP[name],
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        p.add_argument("--config", type=_str, default=argparse.SUPPRESS, metavar="FILE",
+                       help="TOML (or YAML) config file: defaults < config < flags")
+        for o in OPTIONS[name]:
+            shown = f"{o.help} (default: {o.default})" if o.default not in (None, False) else o.help
+            h = argparse.SUPPRESS if o.hidden else shown
+            if o.flag_only:
+                p.add_argument(o.flag, action="store_true", default=argparse.SUPPRESS, help=h)
+            else:
+                p.add_argument(o.flag, type=o.conv, default=argparse.SUPPRESS, help=h, metavar=o.metavar)
+        p.formatter_class = argparse.HelpFormatter
+    return top
+
+
+def resolve_options(command: str, explicit: dict, config_path: str | None = None) -> tuple[dict, list[str]]:
+    """Merge defaults < config file < explicit flags for one command.
+
+    Returns the options dict and which keys came from the config file. Flat keys that
+    only another command knows are ignored (one file may serve several commands); keys
+    no command knows, and any unknown key in a ``[command]`` table, are errors.
+
+    Example:
+        >>> opts, _ = resolve_options("reproduce", {"seeds": 3})
+        >>> opts["seeds"], opts["episodes"], opts["algos"]
+        (3, 3000, ('cql', 'sarsa', 'iql'))
+    """
+    from .config import load_config_file, normalise_keys, section_for
+
+    specs = {o.dest: o for o in OPTIONS[command]}
+    opts = {k: o.default for k, o in specs.items()}
+    from_file = []
+    if config_path is not None:
+        raw = load_config_file(config_path)
+        data = section_for(raw, command, set(COMMANDS))
+        elsewhere = {o.dest for c in COMMANDS if c != command for o in OPTIONS[c]}
+        own_table = raw.get(command)
+        own = normalise_keys(own_table) if isinstance(own_table, dict) else {}
+        for k, v in data.items():
+            if k not in specs and k in elsewhere and k not in own:
+                continue  # a flat key meant for another command
+            if k not in specs or not specs[k].config:
+                known = ", ".join(sorted(s for s in specs if specs[s].config and not specs[s].hidden))
+                raise ValueError(f"{config_path}: unknown option {k!r} for '{command}' (known: {known})")
+            try:
+                opts[k] = specs[k].conv(v)
+            except argparse.ArgumentTypeError as e:
+                raise ValueError(f"{config_path}: option {k}: {e}") from None
+            from_file.append(k)
+    opts.update(explicit)
+    return opts, from_file
+
+
+# ----------------------------------------------------------------------------- helpers
+def _err(msg: str) -> int:
+    sys.stderr.write(f"{PROG}: error: {msg}\n")
+    return 2
+
+
+def _note(msg: str, quiet: bool = False) -> None:
+    if not quiet:
+        sys.stderr.write(f"{PROG}: {msg}\n")
+
+
+def _threads(opts: dict) -> None:
+    if opts.get("threads"):
+        import torch
+
+        torch.set_num_threads(int(opts["threads"]))
+
+
+def _settings(opts: dict, **over):
+    from .reproduce import ReproduceSettings
+
+    keys = ("map", "start", "goal", "seeds", "seed", "algos", "ablations", "episodes", "repeat", "alpha", "gamma",
+            "q_init", "reward", "max_steps", "device", "backend", "chunks")
+    kw = {k: opts[k] for k in keys if k in opts}
+    kw.update(over)
+    return ReproduceSettings(**kw)
+
+
+def _saved_config(opts: dict) -> dict:
+    """The effective options as TOML-able values (tuples -> lists), without run-only switches."""
+    out = {}
+    for k, v in opts.items():
+        if k in ("quiet", "stop_after", "resume"):
+            continue
+        out[k.replace("_", "-")] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def _print_path(rep, index: int) -> None:
+    from .render import render_ascii
+
+    g = rep.batch.result.greedy
+    path = g.path(index, rep.grid_map.width)
+    print(render_ascii(rep.grid_map, start=rep.start, goal=rep.goal, paths=[path]))
+
+
+# ----------------------------------------------------------------------------- commands
+def cmd_reproduce(opts: dict, from_file: list[str]) -> int:
+    from .reproduce import ProgressBar, format_table, run_reproduction, write_outputs
+
+    _threads(opts)
+    settings = _settings(opts, map=opts["map"] or "paper-25-25")
+    bar = ProgressBar("reproduce", quiet=opts["quiet"])
+    rep = run_reproduction(settings, progress=bar)
+    bar.close()
+    cfg = _saved_config({**opts, "map": settings.as_dict()["map"]})
+    files = write_outputs(rep, opts["out"], config=cfg, figures=not opts["no_figures"])
+    t = rep.timing
+    print(f"{rep.grid_map.name}: start {tuple(rep.start)}, goal {tuple(rep.goal)}, optimum {rep.optimum['octile']:.3f} "
+          f"({rep.optimum['moves']} moves); {settings.seeds} seeds x {len(settings.algo_names())} algorithms in one "
+          f"batch on {rep.batch.backend} ({settings.device})")
+    print(format_table(rep, rep.summary, markdown=False))
+    if rep.ablation_summary:
+        print()
+        print(format_table(rep, rep.ablation_summary, markdown=False))
+    print(f"batch training wall time {t['batch_wall_s']:.2f} s ({t['per_run_amortized_s'] * 1000:.1f} ms per run, "
+          f"amortized); total {t['total_s']:.1f} s")
+    print(f"wrote {len(files)} files to {opts['out']}/: {', '.join(p.name for p in files)}")
+    return 0
+
+
+def _train_endpoints(opts: dict):
+    """Map, start and goal for train: --start/--goal, or --scen row --row, or the map's own .scen."""
+    from .maps import load_scenarios
+    from .reproduce import resolve_map
+
+    map_spec = opts["map"]
+    scen = None
+    if opts["scen"] is not None:
+        scen_path = Path(opts["scen"])
+        if not scen_path.is_file():
+            raise FileNotFoundError(f"no scenario file {scen_path}")
+        if map_spec is None:
+            first = load_scenarios(scen_path)
+            if not first:
+                raise ValueError(f"{scen_path}: no scenario rows")
+            cand = scen_path.with_name(Path(first[0].map_name.replace("\\", "/")).name)
+            map_spec = str(cand) if cand.is_file() else first[0].map_stem
+    if map_spec is None:
+        map_spec = "paper-25-25"
+    grid_map, own_scen, source = resolve_map(map_spec)
+    if opts["scen"] is not None:
+        if opts["start"] is not None or opts["goal"] is not None:
+            raise ValueError("give --scen/--row or --start/--goal, not both")
+        scen = load_scenarios(opts["scen"], grid_map)
+        if opts["row"] >= len(scen):
+            raise ValueError(f"--row {opts['row']} is past the end of {opts['scen']} ({len(scen)} rows)")
+        sc = scen[opts["row"]]
+        return grid_map, source, sc.start, sc.goal
+    if opts["start"] is None and opts["goal"] is None and own_scen:
+        if opts["row"] >= len(own_scen):
+            raise ValueError(f"--row {opts['row']} is past the end of the map's scenarios ({len(own_scen)} rows)")
+        return grid_map, source, own_scen[opts["row"]].start, own_scen[opts["row"]].goal
+    return grid_map, source, opts["start"], opts["goal"]
+
+
+def cmd_train(opts: dict, from_file: list[str]) -> int:
+    from .reproduce import (
+        ProgressBar, finish, format_table, load_checkpoint, prepare, results_dict, train_batch, train_checkpointed,
+        _clean, _write_atomic,
+    )
+    from .config import write_toml
+
+    if opts["resume"] and opts["checkpoint"] is None:
+        raise ValueError("--resume needs --checkpoint FILE")
+    _threads(opts)
+    grid_map, source, start, goal = _train_endpoints(opts)
+    backend = opts["backend"]
+    if opts["checkpoint"] is not None and backend != "torch":
+        _note(f"checkpointing needs the torch backend; using it (not {backend})", opts["quiet"])
+        backend = "torch"
+    settings = _settings(opts, map=grid_map, start=start, goal=goal, algos=(opts["algo"],), ablations=False,
+                         backend=backend)
+    prep = prepare(settings)
+    prep.map_source = source
+    bar = ProgressBar("train", quiet=opts["quiet"])
+    if opts["checkpoint"] is not None:
+        ck = Path(opts["checkpoint"])
+        if ck.exists() and not opts["resume"]:
+            raise ValueError(f"checkpoint {ck} exists: pass --resume to continue it, or remove it")
+        run_config = {**prep.run_config(), "map": grid_map.name, "command": "train"}
+        if opts["resume"]:
+            load_checkpoint(ck)  # a clear error for a missing or foreign file before any work
+        result, trainer = train_checkpointed(
+            prep.problem, prep.configs, prep.train_settings, prep.seeds, checkpoint=ck,
+            every=opts["checkpoint_every"], run_config=run_config, resume=opts["resume"],
+            stop_after=opts["stop_after"], progress=bar,
+        )
+        bar.close()
+        if result is None:
+            print(f"stopped after {trainer.steps_done} steps; checkpoint {ck} written "
+                  f"(continue with the same options and --resume)")
+            return 0
+        from .reproduce import BatchRun
+
+        batch = BatchRun(result, "torch", result.wall_time, [(list(range(prep.problem.batch)), result.wall_time)])
+    else:
+        batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=backend,
+                            progress=bar, groups=prep.groups, chunks=1 if opts["quiet"] else 4)
+        bar.close()
+    rep = finish(prep, batch)
+    out = Path(opts["out"])
+    out.mkdir(parents=True, exist_ok=True)
+    data = results_dict(rep)
+    data["format"] = "iql_torch.train/1"
+    _write_atomic(out / "results.json", json.dumps(_clean(data), indent=1) + "\n")
+    write_toml(out / "config.toml", _saved_config({**opts, "map": source.removeprefix("shipped:")}),
+               header="effective configuration of 'iql-torch train' (defaults < config file < flags)")
+    print(f"{grid_map.name}: {opts['algo']}, start {tuple(start)}, goal {tuple(goal)}, optimum "
+          f"{rep.optimum['octile']:.3f} ({rep.optimum['moves']} moves); {settings.seeds} seeds on {batch.backend}")
+    print(format_table(rep, rep.summary, markdown=False))
+    print(f"greedy path of seed {settings.seed}:")
+    _print_path(rep, 0)
+    print(f"wrote {out / 'results.json'}")
+    return 0
+
+
+def cmd_bench_maps(opts: dict, from_file: list[str]) -> int:
+    from .bench_maps import format_bench, run_bench
+
+    from .reproduce import ProgressBar
+
+    _threads(opts)
+    bar = ProgressBar("bench-maps", quiet=opts["quiet"])
+    res = run_bench(
+        map_spec=opts["map"], scen=opts["scen"], rows=opts["rows"], algo=opts["algo"], episodes=opts["episodes"],
+        seed=opts["seed"], repeat=opts["repeat"], alpha=opts["alpha"], gamma=opts["gamma"], q_init=opts["q_init"],
+        reward=opts["reward"], max_steps=opts["max_steps"], device=opts["device"], backend=opts["backend"],
+        progress=bar,
+    )
+    bar.close()
+    print(format_bench(res))
+    if opts["json"]:
+        p = Path(opts["json"])
+        if p.parent and not p.parent.exists():
+            p.parent.mkdir(parents=True, exist_ok=True)
+        from .reproduce import _clean
+
+        p.write_text(json.dumps(_clean(res), indent=1) + "\n", encoding="utf-8")
+        print(f"wrote {p}")
+    return 0
+
+
+def cmd_demo(opts: dict, from_file: list[str]) -> int:
+    from .reproduce import ProgressBar, finish, prepare, train_batch
+
+    _threads(opts)
+    settings = _settings(opts, seeds=1, algos=("iql",), ablations=False)
+    prep = prepare(settings)
+    bar = ProgressBar("demo", quiet=opts["quiet"])
+    batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=opts["backend"],
+                        progress=bar)
+    bar.close()
+    rep = finish(prep, batch)
+    r = rep.runs[0]
+    conv = f"converged at episode {r['converged_episode']}" if r["converged"] else f"not converged in {r['episodes']} episodes"
+    got = (f"{r['greedy_moves']} moves, length {r['greedy_octile']:.3f}" if r["greedy_reached"]
+           else "the greedy path does not reach the goal")
+    print(f"IQL on {rep.grid_map.name} ({rep.grid_map.width}x{rep.grid_map.height}), seed {settings.seed}: {conv} "
+          f"in {batch.wall_time:.2f} s on {batch.backend}; learned path: {got} "
+          f"(optimum {rep.optimum['octile']:.3f}, {rep.optimum['moves']} moves)")
+    _print_path(rep, 0)
+    return 0
+
+
+_COMMANDS = {"reproduce": cmd_reproduce, "train": cmd_train, "bench-maps": cmd_bench_maps, "demo": cmd_demo}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit status (0 ok, 2 bad arguments or files).
+
+    Example:
+        >>> main(["train", "--alpha", "2"])
+        2
+    """
+    from .maps import EndpointError, MapFormatError
+
+    parser = build_parser()
+    try:
+        ns = parser.parse_args(argv)
+    except UsageError as e:
+        return _err(str(e))
+    except SystemExit as e:  # --help
+        return int(e.code or 0)
+    if ns.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    explicit = {k: v for k, v in vars(ns).items() if k not in ("command", "config")}
+    try:
+        opts, from_file = resolve_options(ns.command, explicit, getattr(ns, "config", None))
+        return _COMMANDS[ns.command](opts, from_file)
+    except (MapFormatError, EndpointError) as e:
+        return _err(str(e))
+    except FileNotFoundError as e:
+        return _err(str(e) if not e.filename else f"{e.filename}: {e.strerror or e}")
+    except OSError as e:
+        return _err(f"{e.filename + ': ' if e.filename else ''}{e.strerror or e}")
+    except KeyError as e:
+        return _err(f"unknown key {e.args[0]!r}" if e.args else "unknown key")
+    except (ValueError, TypeError, NotImplementedError) as e:
+        return _err(str(e).splitlines()[0] if str(e) else type(e).__name__)
+    except KeyboardInterrupt:
+        sys.stderr.write(f"\n{PROG}: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

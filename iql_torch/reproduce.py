@@ -1,0 +1,1224 @@
+"""Reproduce the paper's Table I and Figs. 2-5 in one batched run.
+
+``iql-torch reproduce`` (see :mod:`iql_torch.cli`) is a thin shell over this module:
+
+* :class:`ReproduceSettings` -- every setting of a reproduction (map, seeds, algorithms,
+  hyperparameters, backend);
+* :func:`run_reproduction` -- builds ONE :class:`~iql_torch.problem.GridProblem` of
+  ``seeds x algorithms`` envs (seed ``base + i`` for run i of every algorithm, so runs
+  are paired across algorithms), trains it with :func:`train_batch`, and returns a
+  :class:`Reproduction` with every per-run number and the per-algorithm summaries;
+* :func:`write_outputs` -- ``table1.md`` / ``table1.csv`` (and ``ablations.md`` /
+  ``.csv``), ``results.json``, ``config.toml``, ``history.npz`` and the figures
+  ``fig2_paths.png`` and ``fig3_5_steps.png``.
+
+:func:`train_batch` is the one place that picks the backend. The native backend trains
+each env to completion in a compiled loop and takes no progress callbacks, so for
+progress the batch is split into a few sub-batches (by default one per algorithm) run one
+after another; envs are independent (each env's random stream is keyed by its own seed
+and step counter), so the numbers are identical to one unsplit run, on either backend.
+
+Example:
+    >>> import torch
+    >>> from iql_torch.maps import GridMap
+    >>> s = ReproduceSettings(map=GridMap(torch.zeros(5, 5, dtype=torch.bool), name="open-5"),
+    ...                       start=(0, 0), goal=(4, 4), seeds=2, episodes=200, algos=("cql", "iql"))
+    >>> rep = run_reproduction(s)
+    >>> [row["algo"] for row in rep.summary], rep.optimum["moves"]
+    (['cql', 'iql'], 4)
+    >>> [r["seed"] for r in rep.runs if r["algo"] == "iql"]
+    [0, 1]
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+import torch
+
+from .agent import ABLATIONS, ALGOS, AlgoConfig, greedy_paths, resolve_algos
+from .config import write_toml
+from .problem import GridProblem
+from .train import FusedTrainer, TrainResult, TrainSettings, per_env_seeds
+
+__all__ = [
+    "PAPER_TABLE1",
+    "DEFAULT_ALPHA",
+    "ReproduceSettings",
+    "Reproduction",
+    "BatchRun",
+    "ProgressBar",
+    "resolve_map",
+    "algo_configs",
+    "subset_problem",
+    "resolve_backend",
+    "train_batch",
+    "optimum",
+    "run_records",
+    "summarise",
+    "prepare",
+    "finish",
+    "run_reproduction",
+    "write_outputs",
+    "format_table",
+    "save_checkpoint",
+    "load_checkpoint",
+    "train_checkpointed",
+    "environment_info",
+]
+
+#: the paper's Table I (its own 25x25 map, Python 3.6, one run after another)
+PAPER_TABLE1 = {
+    "cql": {"final_path": 21.5, "episodes": 1654, "time_s": 545.2},
+    "sarsa": {"final_path": 23.2, "episodes": None, "time_s": 1532.0},  # "failed"
+    "iql": {"final_path": 21.4, "episodes": 650, "time_s": 205.3},
+}
+
+#: the learning rate the shipped configs use; ``--alpha`` rescales every config by alpha / this
+DEFAULT_ALPHA = ALGOS["cql"].alpha
+MAIN_ALGOS = ("cql", "sarsa", "iql")
+
+
+# ----------------------------------------------------------------------------- settings
+@dataclass
+class ReproduceSettings:
+    """Every setting of one reproduction run (the CLI's options, less output and verbosity).
+
+    Attributes:
+        map: a shipped map name (``"paper-25-25"``), a path to a ``.map`` / ASCII file,
+            or a :class:`~iql_torch.maps.GridMap`.
+        start, goal: ``(x, y)``; default: the first row of the map's ``.scen`` file.
+        seeds: runs per algorithm; run i of every algorithm uses seed ``seed + i``.
+        seed: the base seed.
+        algos: algorithm names (``cql``, ``sarsa``, ``iql`` or an ablation name).
+        ablations: also run the four :data:`~iql_torch.agent.ABLATIONS` in the same batch.
+        episodes: the episode budget per run (the paper: 3000).
+        repeat: the stop rule: this many identical successful paths in a row (the paper: 10).
+        alpha: learning rate. Configs whose own alpha differs from the default (the
+            ``cql-2x-alpha`` ablation) keep their ratio to it.
+        gamma, q_init: discount and initial Q value of every algorithm.
+        reward: ``"octile"`` or ``"paper"`` (see :class:`~iql_torch.core.grid.RewardConfig`).
+        max_steps: the step cap per episode (None: 4 * H * W).
+        device: torch device of the batch.
+        backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`train_batch`).
+        chunks: sub-batches per algorithm for progress on the native backend (numbers
+            do not depend on it).
+
+    Example:
+        >>> ReproduceSettings(seeds=3, ablations=True).algo_names()
+        ['cql', 'sarsa', 'iql', 'iql-no-backtracking', 'iql-no-heuristic', 'iql-cql-epsilon', 'cql-2x-alpha']
+    """
+
+    map: object = "paper-25-25"
+    start: tuple[int, int] | None = None
+    goal: tuple[int, int] | None = None
+    seeds: int = 30
+    seed: int = 0
+    algos: Sequence[str] = MAIN_ALGOS
+    ablations: bool = False
+    episodes: int = 3000
+    repeat: int = 10
+    alpha: float = DEFAULT_ALPHA
+    gamma: float = 0.99
+    q_init: float = 0.0
+    reward: str = "octile"
+    max_steps: int | None = None
+    device: str = "cpu"
+    backend: str = "auto"
+    chunks: int = 1
+
+    def __post_init__(self):
+        self.algos = tuple(self.algos)
+        if self.seeds < 1:
+            raise ValueError(f"seeds must be >= 1, got {self.seeds}")
+        if self.episodes < 1 or self.repeat < 1:
+            raise ValueError(f"episodes and repeat must be >= 1, got {self.episodes}, {self.repeat}")
+        if not self.algos:
+            raise ValueError("give at least one algorithm")
+        if self.backend not in ("auto", "torch", "native"):
+            raise ValueError(f"backend must be auto, torch or native, got {self.backend!r}")
+        if self.chunks < 1:
+            raise ValueError(f"chunks must be >= 1, got {self.chunks}")
+        known = {**ALGOS, **ABLATIONS}
+        for a in self.algo_names():
+            if a not in known:
+                raise ValueError(f"unknown algorithm {a!r}; choose from {', '.join(known)}")
+        if len(set(self.algo_names())) != len(self.algo_names()):
+            raise ValueError(f"an algorithm is listed twice: {', '.join(self.algo_names())}")
+
+    def algo_names(self) -> list[str]:
+        """The batch's algorithms in order (``algos`` then, with ``ablations``, the ablations)."""
+        names = list(self.algos)
+        if self.ablations:
+            names += [a for a in ABLATIONS if a not in names]
+        return names
+
+    def as_dict(self) -> dict:
+        """Plain, JSON/TOML-friendly values (the map by name or path)."""
+        d = dataclasses.asdict(self)
+        d["map"] = getattr(self.map, "name", None) if not isinstance(self.map, (str, os.PathLike)) else os.fspath(self.map)
+        d["algos"] = list(self.algos)
+        for k in ("start", "goal"):
+            d[k] = None if d[k] is None else list(d[k])
+        return d
+
+
+# ----------------------------------------------------------------------------- maps
+def _scen_beside(path: Path) -> Path | None:
+    stem = path.stem if path.suffix == ".map" else path.name
+    for name in (f"{stem}.scen", f"{path.name}.scen", f"{stem}-random-1.scen", f"{stem}-even-1.scen"):
+        p = path.with_name(name)
+        if p.is_file():
+            return p
+    return None
+
+
+def resolve_map(spec) -> tuple[object, list, str]:
+    """``(grid_map, scenarios, source)`` for a shipped name, a map file path or a GridMap.
+
+    A path's scenarios come from a ``.scen`` beside it (``<stem>.scen``,
+    ``<name>.scen``, ``<stem>-random-1.scen`` or ``<stem>-even-1.scen``); ``[]`` if none.
+
+    Raises:
+        FileNotFoundError: neither a shipped name nor an existing file.
+        MapFormatError: a malformed map or scenario file.
+
+    Example:
+        >>> m, scen, src = resolve_map("paper-25-25")
+        >>> (m.width, m.height, scen[0].start, src)
+        (25, 25, (2, 2), 'shipped:paper-25-25')
+    """
+    from .maps import GridMap, load_map, load_scenarios, load_shipped, shipped_names
+
+    if isinstance(spec, GridMap):
+        return spec, [], f"GridMap:{spec.name}"
+    s = os.fspath(spec)
+    p = Path(s)
+    looks_like_path = p.suffix in (".map", ".txt", ".ascii") or os.sep in s or "/" in s
+    if p.is_file():
+        grid_map = load_map(p)
+        scen = _scen_beside(p)
+        return grid_map, (load_scenarios(scen, grid_map) if scen else []), str(p)
+    if not looks_like_path:
+        try:
+            grid_map, scen = load_shipped(s)
+            return grid_map, scen, f"shipped:{s}"
+        except FileNotFoundError:
+            pass
+    raise FileNotFoundError(
+        f"map {s!r} is neither an existing file nor a shipped map (shipped: "
+        f"{', '.join(n for n in shipped_names() if not n.endswith('.scen'))})"
+    )
+
+
+def map_digest(grid_map) -> str:
+    """A short SHA-256 of a map's obstacle grid (to tell maps apart in checkpoints and results).
+
+    Example:
+        >>> import torch
+        >>> from iql_torch.maps import GridMap
+        >>> len(map_digest(GridMap(torch.zeros(2, 3, dtype=torch.bool))))
+        16
+    """
+    obs = grid_map.obstacles.to(torch.uint8).numpy()
+    h = hashlib.sha256(f"{obs.shape[0]}x{obs.shape[1]}:".encode() + obs.tobytes())
+    return h.hexdigest()[:16]
+
+
+def endpoints(grid_map, scenarios, start=None, goal=None) -> tuple[tuple[int, int], tuple[int, int]]:
+    """Start and goal: the given ones, else the first scenario row's.
+
+    Example:
+        >>> from iql_torch.maps import load_shipped
+        >>> endpoints(*load_shipped("paper-25-25"))
+        ((2, 2), (17, 17))
+    """
+    if (start is None) != (goal is None):
+        raise ValueError("give both --start and --goal, or neither (to use the map's first scenario row)")
+    if start is None:
+        if not scenarios:
+            raise ValueError(f"map {grid_map.name!r} has no .scen file beside it: give --start X,Y and --goal X,Y")
+        return tuple(scenarios[0].start), tuple(scenarios[0].goal)
+    return tuple(int(v) for v in start), tuple(int(v) for v in goal)
+
+
+def optimum(grid_map, start, goal) -> dict:
+    """The exact octile shortest path (no corner cutting) from the planner.
+
+    Returns ``{"octile", "moves", "path"}`` (path as ``[[x, y], ...]``).
+
+    Example:
+        >>> import torch
+        >>> from iql_torch.maps import GridMap
+        >>> o = optimum(GridMap(torch.zeros(3, 3, dtype=torch.bool)), (0, 0), (2, 1))
+        >>> round(o["octile"], 4), o["moves"]
+        (2.4142, 2)
+    """
+    from .planning import path_length, shortest_path
+
+    path = shortest_path(grid_map, tuple(start), tuple(goal))
+    if path is None:
+        raise ValueError(f"goal {tuple(goal)} is unreachable from start {tuple(start)}")
+    path = [tuple(int(v) for v in c) for c in path]
+    return {"octile": float(path_length(path)), "moves": len(path) - 1, "path": [list(c) for c in path]}
+
+
+# ----------------------------------------------------------------------------- algorithms
+def algo_configs(names: Iterable[str], alpha: float = DEFAULT_ALPHA, gamma: float = 0.99,
+                 q_init: float = 0.0) -> list[AlgoConfig]:
+    """The named configs with the run's hyperparameters applied.
+
+    ``alpha`` replaces the default learning rate; a config with a different one (the
+    ``cql-2x-alpha`` control) keeps its ratio, so it always learns twice as fast as CQL.
+
+    Example:
+        >>> [c.alpha for c in algo_configs(["cql", "cql-2x-alpha"], alpha=0.05)]
+        [0.05, 0.1]
+    """
+    out = []
+    for c in resolve_algos(list(names), len(list(names))):
+        a = min(1.0, alpha * (c.alpha / DEFAULT_ALPHA))
+        out.append(c.replace(alpha=a, gamma=gamma, q_init=q_init))
+    return out
+
+
+# ----------------------------------------------------------------------------- training
+def subset_problem(problem: GridProblem, index) -> GridProblem:
+    """The envs ``index`` of a problem as a problem of their own (sharing the map tables).
+
+    Example:
+        >>> import torch
+        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=[(0, 0), (1, 0), (2, 0)], goals=(2, 2))
+        >>> subset_problem(p, [2, 0]).start_cell.tolist()
+        [2, 0]
+    """
+    idx = torch.as_tensor(index, dtype=torch.int64, device=problem.device)
+    b = problem.batch
+    changes = {}
+    for f in dataclasses.fields(problem):
+        if f.name in ("tables", "obstacles"):  # shared by every env
+            continue
+        v = getattr(problem, f.name)
+        if isinstance(v, torch.Tensor) and v.dim() > 0 and v.shape[0] == b:
+            changes[f.name] = v[idx]
+        elif isinstance(v, list) and len(v) == b:  # per-env labels
+            changes[f.name] = [v[int(i)] for i in idx.tolist()]
+    return dataclasses.replace(problem, **changes)
+
+
+def resolve_backend(backend: str, problem: GridProblem) -> str:
+    """``"native"`` or ``"torch"``: what ``backend`` means for this problem.
+
+    ``auto`` is native when the extension builds and the problem is on the CPU.
+
+    Raises:
+        ValueError: ``native`` was asked for and cannot run (with the reason).
+
+    Example:
+        >>> import torch
+        >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
+        >>> resolve_backend("torch", p)
+        'torch'
+    """
+    if backend not in ("auto", "torch", "native"):
+        raise ValueError(f"backend must be auto, torch or native, got {backend!r}")
+    if backend == "torch":
+        return "torch"
+    from . import native
+
+    cpu = problem.device.type == "cpu"
+    if backend == "auto":
+        return "native" if cpu and native.available() else "torch"
+    if not cpu:
+        raise ValueError(f"the native backend runs on the CPU; the batch is on {problem.device} (use --backend torch)")
+    if not native.available():
+        raise ValueError(f"the native backend is not available here: {native.load_error()!r} (use --backend torch)")
+    return "native"
+
+
+@dataclass
+class BatchRun:
+    """One trained batch: the result, the backend used and per-sub-batch wall times.
+
+    Attributes:
+        result: the :class:`~iql_torch.train.TrainResult` of the whole batch.
+        backend: ``"native"`` or ``"torch"``.
+        wall_time: training seconds of the whole batch (sum over sub-batches).
+        chunk_times: ``[(env indices, seconds), ...]``, one per sub-batch.
+    """
+
+    result: TrainResult
+    backend: str
+    wall_time: float
+    chunk_times: list = field(default_factory=list)
+
+    def wall_per_env(self, index: Iterable[int]) -> float:
+        """Seconds per env over envs ``index``: their sub-batches' time / their envs.
+
+        With one sub-batch this is the batch's time / B for every env (amortized).
+        """
+        want = set(int(i) for i in index)
+        t = n = 0.0
+        for envs, secs in self.chunk_times:
+            k = len(want.intersection(envs))
+            if k:
+                t += secs * k / len(envs)
+                n += k
+        return t / n if n else float("nan")
+
+
+def _split(groups: Sequence[Sequence[int]], per_group: int) -> list[list[int]]:
+    out = []
+    for g in groups:
+        g = list(g)
+        k = max(1, min(per_group, len(g)))
+        size = math.ceil(len(g) / k)
+        out += [g[i : i + size] for i in range(0, len(g), size)]
+    return out
+
+
+def train_batch(
+    problem: GridProblem,
+    configs: "Sequence[AlgoConfig | str]",
+    settings: TrainSettings,
+    seeds,
+    *,
+    backend: str = "auto",
+    progress: "Callable[[float, str], None] | None" = None,
+    groups: Sequence[Sequence[int]] | None = None,
+    chunks: int = 1,
+) -> BatchRun:
+    """Train a batch on the chosen backend; identical numbers on either.
+
+    Args:
+        problem, configs, settings, seeds: as for :class:`~iql_torch.train.FusedTrainer`.
+        backend: ``auto`` / ``torch`` / ``native`` (see :func:`resolve_backend`).
+        progress: ``progress(fraction, text)``, called now and then.
+        groups: env index groups (e.g. one per algorithm); on the native backend each
+            group is run as ``chunks`` sub-batches, one after another, which gives
+            progress and per-group wall times. Default: one group.
+        chunks: sub-batches per group (native only).
+
+    Example:
+        >>> import torch
+        >>> p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=4)
+        >>> s = TrainSettings(max_episodes=100)
+        >>> a = train_batch(p, ["iql"] * 4, s, 0, backend="torch")
+        >>> b = train_batch(p, ["iql"] * 4, s, 0, groups=[[0, 1], [2, 3]])
+        >>> bool(torch.equal(a.result.q, b.result.q))
+        True
+    """
+    b = problem.batch
+    cfgs = resolve_algos(list(configs) if not isinstance(configs, (str, AlgoConfig)) else configs, b)
+    seed_t = per_env_seeds(seeds, b).cpu()
+    used = resolve_backend(backend, problem)
+    if used == "torch":
+        trainer = FusedTrainer(problem, cfgs, settings, seed=seed_t.tolist(), backend="torch")
+        cb = None
+        if progress is not None:
+            progress(0.0, "")
+
+            def cb(tr):
+                progress(*_torch_progress(tr))
+
+        res = trainer.run(progress=cb, check_every=64)
+        if progress is not None:
+            progress(1.0, _done_text(res.metrics["converged"], b))
+        return BatchRun(res, "torch", res.wall_time, [(list(range(b)), res.wall_time)])
+
+    from .native import train_native
+
+    parts = _split(groups if groups is not None else [list(range(b))], chunks)
+    if sorted(i for p in parts for i in p) != list(range(b)):
+        raise ValueError("groups must cover every env exactly once")
+    results, times, done = [], [], 0
+    converged = 0
+    if progress is not None:
+        progress(0.0, f"runs 0/{b}")
+    for part in parts:
+        sub = subset_problem(problem, part)
+        t0 = time.perf_counter()
+        r = train_native(sub, [cfgs[i] for i in part], settings, seeds=seed_t[part].tolist())
+        times.append((part, time.perf_counter() - t0))
+        results.append((part, r))
+        done += len(part)
+        converged += int(r.metrics["converged"].sum())
+        if progress is not None:
+            progress(done / b, f"runs {done}/{b}, converged {converged}")
+    res = _merge(problem, cfgs, settings, results, sum(t for _, t in times))
+    return BatchRun(res, "native", res.wall_time, times)
+
+
+def _torch_progress(trainer: FusedTrainer) -> tuple[float, str]:
+    tr = trainer.tracker
+    e = tr.max_episodes
+    frac = torch.where(tr.finished, 1.0, (tr.episode - 1).clamp(0, e).to(torch.float64) / e)
+    done = int(tr.finished.sum())
+    return float(frac.mean()), f"runs finished {done}/{tr.finished.numel()}, converged {int(tr.converged.sum())}"
+
+
+def _done_text(converged: torch.Tensor, b: int) -> str:
+    return f"runs {b}/{b}, converged {int(converged.sum())}"
+
+
+def _merge(problem, cfgs, settings, results, wall) -> TrainResult:
+    """One TrainResult from sub-batch results (in env order), greedy rollouts redone on the whole batch."""
+    b = problem.batch
+    order = torch.empty(b, dtype=torch.int64)
+    pos = 0
+    for part, _ in results:
+        order[torch.as_tensor(part)] = torch.arange(pos, pos + len(part))
+        pos += len(part)
+    q = torch.cat([r.q for _, r in results])[order]
+    metrics = {k: torch.cat([r.metrics[k] for _, r in results])[order] for k in results[0][1].metrics}
+    greedy = greedy_paths(q, problem)
+    return TrainResult(q, [c.name for c in cfgs], metrics, greedy, wall, dataclasses.asdict(settings))
+
+
+# ----------------------------------------------------------------------------- progress
+class ProgressBar:
+    """A plain-text progress bar on stderr (no dependency).
+
+    On a terminal it redraws one line; otherwise (a log file, a pipe) it prints at most
+    ``lines`` lines in all (at evenly spaced fractions). ``quiet`` prints nothing.
+
+    Example:
+        >>> import io
+        >>> out = io.StringIO()
+        >>> bar = ProgressBar("demo", stream=out, lines=2)
+        >>> for f in (0.0, 0.3, 0.6, 1.0):
+        ...     bar(f, "working")
+        >>> bar.close()
+        >>> print(out.getvalue().count("\\n") <= 3)
+        True
+    """
+
+    def __init__(self, label: str = "", *, stream=None, quiet: bool = False, width: int = 28, lines: int = 4):
+        self.label = label
+        self.stream = stream if stream is not None else sys.stderr
+        self.quiet = quiet
+        self.width = width
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.lines = max(1, lines)
+        self.start = None
+        self._next = 0.0
+        self._last = -1.0
+        self._drawn = False
+
+    def __call__(self, fraction: float, text: str = "") -> None:
+        if self.quiet:
+            return
+        f = min(1.0, max(0.0, float(fraction)))
+        if self.start is None:
+            self.start = time.perf_counter()
+        secs = time.perf_counter() - self.start
+        if self.tty:
+            filled = int(round(f * self.width))
+            bar = "#" * filled + "." * (self.width - filled)
+            line = f"\r{self.label} [{bar}] {f * 100:5.1f}% {secs:6.1f}s {text}"
+            self.stream.write(line[: 160].ljust(100))
+            self.stream.flush()
+            self._drawn = True
+        elif f >= self._next or (f >= 1.0 and self._last < 1.0):
+            self.stream.write(f"{self.label} {f * 100:5.1f}% {secs:7.1f}s {text}\n")
+            self.stream.flush()
+            self._next = (math.floor(f * self.lines) + 1) / self.lines
+        self._last = f
+
+    def close(self) -> None:
+        """End the bar's line (terminal) so later output starts on a new line."""
+        if self.tty and self._drawn and not self.quiet:
+            self.stream.write("\n")
+            self.stream.flush()
+        self._drawn = False
+
+
+# ----------------------------------------------------------------------------- records
+def _f(x) -> float | None:
+    x = float(x)
+    return None if math.isnan(x) else x
+
+
+def run_records(result: TrainResult, seeds: Sequence[int], width: int, opt_octile: float) -> list[dict]:
+    """One dict per env: the algorithm, its seed and every per-run number.
+
+    ``greedy_*`` are the greedy rollout of the final Q-table; ``repeated_*`` the last
+    successful path of learning (the repeated one for a converged run).
+    """
+    from .planning import path_length
+
+    m, g = result.metrics, result.greedy
+    out = []
+    for i, name in enumerate(result.algos):
+        reached = bool(g.reached[i])
+        # exact float64 length of the path (the rollout sums float32 step lengths)
+        oct_ = float(path_length(g.path(i, width))) if reached else float(g.octile[i])
+        out.append({
+            "algo": name,
+            "seed": int(seeds[i]),
+            "converged": bool(m["converged"][i]),
+            "converged_episode": int(m["converged_episode"][i]) if bool(m["converged"][i]) else None,
+            "episodes": int(m["episodes"][i]),
+            "successes": int(m["successes"][i]),
+            "total_steps": int(m["total_steps"][i]),
+            "repeated_moves": int(m["repeated_moves"][i]) if int(m["repeated_moves"][i]) >= 0 else None,
+            "repeated_octile": _f(m["repeated_octile"][i]),
+            "greedy_reached": reached,
+            "greedy_moves": int(g.moves[i]) if reached else None,
+            "greedy_octile": oct_ if reached else None,
+            "greedy_optimal": reached and abs(oct_ - opt_octile) < 1e-9 * max(1.0, opt_octile),
+            "greedy_path": [list(c) for c in g.path(i, width)] if reached else None,
+        })
+    return out
+
+
+def _mean_std(xs) -> tuple[float | None, float | None]:
+    xs = [float(x) for x in xs if x is not None]
+    if not xs:
+        return None, None
+    return statistics.fmean(xs), (statistics.stdev(xs) if len(xs) > 1 else None)
+
+
+def summarise(records: Sequence[dict], names: Sequence[str]) -> list[dict]:
+    """Per algorithm: means and sample standard deviations over its runs.
+
+    Final-path numbers are over runs whose greedy rollout reached the goal; repeated-path
+    numbers and the convergence episode over converged runs.
+
+    Example:
+        >>> recs = [{"algo": "a", "greedy_reached": True, "greedy_moves": 3, "greedy_octile": 3.5,
+        ...          "greedy_optimal": True, "converged": True, "converged_episode": 10, "repeated_moves": 3,
+        ...          "repeated_octile": 3.5, "episodes": 10, "total_steps": 99}]
+        >>> s = summarise(recs, ["a"])[0]
+        >>> s["runs"], s["final_octile_mean"], s["final_octile_std"], s["converged"]
+        (1, 3.5, None, 1)
+    """
+    out = []
+    for name in names:
+        rs = [r for r in records if r["algo"] == name]
+        ok = [r for r in rs if r["greedy_reached"]]
+        conv = [r for r in rs if r["converged"]]
+        row = {"algo": name, "runs": len(rs), "greedy_success": len(ok),
+               "greedy_optimal": sum(r["greedy_optimal"] for r in rs), "converged": len(conv)}
+        for key, src, pool in (
+            ("final_moves", "greedy_moves", ok), ("final_octile", "greedy_octile", ok),
+            ("repeated_moves", "repeated_moves", conv), ("repeated_octile", "repeated_octile", conv),
+            ("converged_episode", "converged_episode", conv), ("episodes", "episodes", rs),
+            ("env_steps", "total_steps", rs),
+        ):
+            row[f"{key}_mean"], row[f"{key}_std"] = _mean_std(r[src] for r in pool)
+        out.append(row)
+    return out
+
+
+# ----------------------------------------------------------------------------- the run
+@dataclass
+class Reproduction:
+    """Everything a reproduction produced.
+
+    Attributes:
+        settings: the :class:`ReproduceSettings`.
+        grid_map, start, goal, map_source: the problem.
+        optimum: the planner's shortest path (:func:`optimum`).
+        batch: the :class:`BatchRun` (Q-tables, metrics, histories, wall times).
+        seeds: per-env seeds.
+        runs: :func:`run_records` output, one per env (algorithm-major).
+        summary: :func:`summarise` output for the main algorithms, ``ablation_summary``
+            for the ablations (empty without them).
+        timing: ``batch_wall_s`` (training, all envs), ``per_run_amortized_s`` (that / B),
+            ``per_algo_s`` (per algorithm: its sub-batch time / its runs; equal to the
+            amortized time when the batch ran unsplit), ``total_s`` (with setup and rollouts).
+    """
+
+    settings: ReproduceSettings
+    grid_map: object
+    start: tuple
+    goal: tuple
+    map_source: str
+    optimum: dict
+    batch: BatchRun
+    seeds: list
+    runs: list
+    summary: list
+    ablation_summary: list
+    timing: dict
+    max_steps: int = 0
+
+
+@dataclass
+class Prepared:
+    """A reproduction's batch, built but not trained (see :func:`prepare`).
+
+    Env ``a * seeds + i`` runs algorithm ``names[a]`` with seed ``settings.seed + i``.
+    """
+
+    settings: ReproduceSettings
+    grid_map: object
+    scenarios: list
+    map_source: str
+    start: tuple
+    goal: tuple
+    names: list
+    configs: list
+    seeds: list
+    problem: GridProblem
+    optimum: dict
+    train_settings: TrainSettings
+    groups: list
+    t_start: float = field(default_factory=time.perf_counter)
+
+    def run_config(self) -> dict:
+        """The settings that determine the numbers (for checkpoints): no device, backend or chunks."""
+        d = self.settings.as_dict()
+        for k in ("device", "backend", "chunks"):
+            d.pop(k, None)
+        d.update(map_sha256_16=map_digest(self.grid_map), start=list(self.start), goal=list(self.goal),
+                 max_steps=int(self.problem.max_steps.max()))
+        return d
+
+
+def prepare(settings: ReproduceSettings) -> Prepared:
+    """Resolve the map and endpoints, build the one batched problem and the planner optimum.
+
+    Example:
+        >>> p = prepare(ReproduceSettings(map="empty-8-8", seeds=2, algos=("cql", "iql")))
+        >>> p.problem.batch, p.names, p.seeds
+        (4, ['cql', 'iql'], [0, 1, 0, 1])
+    """
+    grid_map, scen, source = resolve_map(settings.map)
+    start, goal = endpoints(grid_map, scen, settings.start, settings.goal)
+    names = settings.algo_names()
+    n = settings.seeds
+    cfgs = algo_configs([a for a in names for _ in range(n)], settings.alpha, settings.gamma, settings.q_init)
+    seeds = [settings.seed + i for _ in names for i in range(n)]
+    problem = GridProblem.build(
+        grid_map, starts=start, goals=goal, batch_size=len(cfgs), reward=settings.reward,
+        max_steps=settings.max_steps, device=settings.device,
+    )
+    opt = optimum(grid_map, start, goal)
+    ts = TrainSettings(max_episodes=settings.episodes, repeat=settings.repeat)
+    groups = [list(range(k * n, (k + 1) * n)) for k in range(len(names))]
+    return Prepared(settings, grid_map, scen, source, start, goal, names, cfgs, seeds, problem, opt, ts, groups)
+
+
+def finish(prep: Prepared, batch: BatchRun) -> Reproduction:
+    """Per-run records, per-algorithm summaries and timings of a trained batch."""
+    runs = run_records(batch.result, prep.seeds, prep.grid_map.width, prep.optimum["octile"])
+    main = [a for a in prep.names if a not in ABLATIONS]
+    abl = [a for a in prep.names if a in ABLATIONS]
+    timing = {
+        "batch_wall_s": batch.wall_time,
+        "per_run_amortized_s": batch.wall_time / len(prep.configs),
+        "per_algo_s": {a: batch.wall_per_env(g) for a, g in zip(prep.names, prep.groups)},
+        "total_s": time.perf_counter() - prep.t_start,
+        "sub_batches": len(batch.chunk_times),
+    }
+    return Reproduction(prep.settings, prep.grid_map, prep.start, prep.goal, prep.map_source, prep.optimum, batch,
+                        prep.seeds, runs, summarise(runs, main), summarise(runs, abl), timing,
+                        int(prep.problem.max_steps.max()))
+
+
+def run_reproduction(settings: ReproduceSettings, progress: "Callable[[float, str], None] | None" = None) -> Reproduction:
+    """Build the batch (seeds x algorithms envs, see :func:`prepare`), train it, and summarise."""
+    prep = prepare(settings)
+    batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=settings.backend,
+                        progress=progress, groups=prep.groups, chunks=settings.chunks)
+    return finish(prep, batch)
+
+
+# ----------------------------------------------------------------------------- outputs
+def _fmt(mean, std=None, digits=2) -> str:
+    if mean is None:
+        return "–"
+    s = f"{mean:.{digits}f}"
+    if std is not None:
+        s += f" ± {std:.{digits}f}"
+    return s
+
+
+TABLE_COLUMNS = [
+    "algo", "runs", "greedy_success", "greedy_optimal", "final_moves_mean", "final_moves_std", "final_octile_mean",
+    "final_octile_std", "repeated_moves_mean", "repeated_moves_std", "repeated_octile_mean", "repeated_octile_std",
+    "optimum_moves", "optimum_octile", "converged", "converged_episode_mean", "converged_episode_std",
+    "episodes_mean", "env_steps_mean", "time_per_run_s", "batch_wall_s",
+]
+
+
+def table_rows(rep: Reproduction, summary: Sequence[dict]) -> list[dict]:
+    """Rows of ``table1.csv`` / ``ablations.csv`` (:data:`TABLE_COLUMNS`)."""
+    rows = []
+    for s in summary:
+        r = {k: s.get(k) for k in TABLE_COLUMNS}
+        r["optimum_moves"] = rep.optimum["moves"]
+        r["optimum_octile"] = rep.optimum["octile"]
+        r["time_per_run_s"] = rep.timing["per_algo_s"][s["algo"]]
+        r["batch_wall_s"] = rep.timing["batch_wall_s"]
+        rows.append(r)
+    return rows
+
+
+def format_table(rep: Reproduction, summary: Sequence[dict], *, markdown: bool = True, paper: bool = False) -> str:
+    """The summary as a Markdown (or plain) table; ``paper`` adds the paper's Table I columns."""
+    n = rep.settings.seeds
+    head = ["Algorithm", "Final path, moves", "Final path, octile", "Repeated path at conv., octile",
+            "Optimal runs", "Episodes at convergence", "Converged", "Greedy success", "Time / run"]
+    if paper:
+        head += ["Paper: path", "Paper: episodes", "Paper: time"]
+    rows = []
+    for s in summary:
+        row = [
+            s["algo"], _fmt(s["final_moves_mean"], s["final_moves_std"]), _fmt(s["final_octile_mean"], s["final_octile_std"]),
+            _fmt(s["repeated_octile_mean"], s["repeated_octile_std"]), f"{s['greedy_optimal']}/{n}",
+            _fmt(s["converged_episode_mean"], s["converged_episode_std"], 0), f"{s['converged']}/{n}",
+            f"{s['greedy_success']}/{n}", f"{rep.timing['per_algo_s'][s['algo']] * 1000:.1f} ms",
+        ]
+        if paper:
+            p = PAPER_TABLE1.get(s["algo"])
+            row += ([f"{p['final_path']}", "failed" if p["episodes"] is None else f"{p['episodes']}", f"{p['time_s']} s"]
+                    if p else ["", "", ""])
+        rows.append(row)
+    if not markdown:
+        widths = [max(len(str(r[i])) for r in [head] + rows) for i in range(len(head))]
+        fmt = lambda r: "  ".join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip()  # noqa: E731
+        return "\n".join([fmt(head), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows])
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _markdown_doc(rep: Reproduction, summary, title: str, paper: bool) -> str:
+    s, t, o = rep.settings, rep.timing, rep.optimum
+    m = rep.grid_map
+    lines = [
+        f"# {title}", "",
+        f"Map `{m.name}` ({m.width}x{m.height}, {100 * m.blocked_fraction:.1f}% blocked), start {tuple(rep.start)}, "
+        f"goal {tuple(rep.goal)}; exact optimum (planner, octile, no corner cutting): **{o['octile']:.3f}** "
+        f"({o['moves']} moves).",
+        f"{s.seeds} runs per algorithm (seeds {s.seed}..{s.seed + s.seeds - 1}, paired across algorithms), "
+        f"up to {s.episodes} episodes, stop rule: the same successful path {s.repeat} times in a row; "
+        f"alpha {s.alpha}, gamma {s.gamma}, Q0 {s.q_init}, reward `{s.reward}`.",
+        "",
+        format_table(rep, summary, paper=paper),
+        "",
+        "- *Final path*: the greedy rollout of the final Q-table, mean ± sample std over the runs whose rollout "
+        "reached the goal (*Greedy success*). *Optimal runs*: rollouts whose octile length equals the optimum.",
+        "- *Repeated path at conv.*: the path repeated when the stop rule fired (converged runs only); it can differ "
+        "from the final greedy path because learning continues during the repeats.",
+        "- *Episodes at convergence*: mean ± std over converged runs; *Converged*: runs whose stop rule fired "
+        f"within {s.episodes} episodes.",
+        f"- *Time / run* is amortized: one batched run of all {len(rep.runs)} envs took {t['batch_wall_s']:.2f} s "
+        f"on `{rep.batch.backend}` ({s.device}); "
+        + ("each algorithm's time is its own sub-batch's time / its runs." if t["sub_batches"] > 1
+           else "the batch time is divided by the number of runs."),
+    ]
+    if paper:
+        lines.append("- *Paper* columns: the paper's Table I (its own map, Python 3.6, one run at a time); its "
+                     "path length unit is not stated.")
+    return "\n".join(lines) + "\n"
+
+
+def _write_csv(path: Path, rows: Sequence[dict]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=TABLE_COLUMNS, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if v is None else (f"{v:.6g}" if isinstance(v, float) else v)) for k, v in r.items()})
+    path.write_text(buf.getvalue(), encoding="utf-8")
+
+
+def _git_commit() -> str | None:
+    try:
+        here = Path(__file__).resolve().parent
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
+        return out.stdout.strip() or None if out.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def environment_info(device: str, backend: str) -> dict:
+    """Versions and machine facts recorded with every result.
+
+    Example:
+        >>> sorted(environment_info("cpu", "torch"))[:3]
+        ['backend', 'device', 'git_commit']
+    """
+    try:
+        import torchrl
+        trl = torchrl.__version__
+    except Exception:  # pragma: no cover - torchrl is a dependency, but never fail a report on it
+        trl = None
+    return {
+        "iql_torch": _pkg_version(),
+        "torch": torch.__version__,
+        "torchrl": trl,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "device": str(device),
+        "backend": backend,
+        "threads": torch.get_num_threads(),
+        "git_commit": _git_commit(),
+    }
+
+
+def _pkg_version() -> str | None:
+    try:
+        from importlib.metadata import version
+        return version("iql_torch")
+    except Exception:
+        return None
+
+
+def results_dict(rep: Reproduction) -> dict:
+    """The content of ``results.json`` (timings only under ``"timing"``)."""
+    s = rep.settings
+    m = rep.grid_map
+    return {
+        "format": "iql_torch.reproduce/1",
+        "settings": {**s.as_dict(), "algo_names": s.algo_names(), "max_steps_effective": rep.max_steps},
+        "algo_configs": {a: _config_dict(c) for a, c in zip(s.algo_names(), algo_configs(s.algo_names(), s.alpha, s.gamma, s.q_init))},
+        "map": {"name": m.name, "source": rep.map_source, "width": m.width, "height": m.height,
+                "blocked_fraction": m.blocked_fraction, "sha256_16": map_digest(m),
+                "start": list(rep.start), "goal": list(rep.goal)},
+        "optimum": rep.optimum,
+        "summary": rep.summary,
+        "ablation_summary": rep.ablation_summary,
+        "runs": rep.runs,
+        "environment": environment_info(s.device, rep.batch.backend),
+        "timing": rep.timing,
+    }
+
+
+def _config_dict(c: AlgoConfig) -> dict:
+    d = dataclasses.asdict(c)
+    return d
+
+
+def _clean(obj):
+    """JSON-safe: NaN/inf -> None, tuples -> lists."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def write_outputs(rep: Reproduction, out_dir, *, config: dict | None = None, figures: bool = True,
+                  fig_seed_index: int = 0) -> list[Path]:
+    """Write tables, ``results.json``, ``config.toml``, ``history.npz`` and figures into ``out_dir``.
+
+    ``config`` is the effective configuration to save (default: the settings).
+    Returns the written paths.
+    """
+    import numpy as np
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    paper = rep.grid_map.name == "paper-25-25"
+    _write_atomic(out / "table1.md", _markdown_doc(rep, rep.summary, "Table I (reproduction)", paper))
+    _write_csv(out / "table1.csv", table_rows(rep, rep.summary))
+    written += [out / "table1.md", out / "table1.csv"]
+    if rep.ablation_summary:
+        _write_atomic(out / "ablations.md", _markdown_doc(rep, rep.ablation_summary, "Ablations", False))
+        _write_csv(out / "ablations.csv", table_rows(rep, rep.ablation_summary))
+        written += [out / "ablations.md", out / "ablations.csv"]
+    _write_atomic(out / "results.json", json.dumps(_clean(results_dict(rep)), indent=1) + "\n")
+    written.append(out / "results.json")
+    cfg = config if config is not None else rep.settings.as_dict()
+    write_toml(out / "config.toml", cfg, header="effective configuration (defaults < config file < flags)\n"
+               "rerun with: iql-torch reproduce --config config.toml")
+    written.append(out / "config.toml")
+    m = rep.batch.result.metrics
+    if "steps_history" in m:
+        np.savez_compressed(
+            out / "history.npz", steps=m["steps_history"].numpy(), success=m["success_history"].numpy(),
+            episodes=m["episodes"].numpy(), algos=np.array(rep.batch.result.algos), seeds=np.array(rep.seeds),
+        )
+        written.append(out / "history.npz")
+    if figures:
+        written.append(plot_paths(rep, out / "fig2_paths.png", seed_index=fig_seed_index))
+        main = [a for a in rep.settings.algo_names() if a not in ABLATIONS]
+        written.append(plot_steps(rep, out / "fig3_5_steps.png", main, seed_index=fig_seed_index))
+        abl = [a for a in rep.settings.algo_names() if a in ABLATIONS]
+        if abl:
+            written.append(plot_steps(rep, out / "fig_ablations_steps.png", abl, seed_index=fig_seed_index))
+    return written
+
+
+# ----------------------------------------------------------------------------- figures
+def _figure(width: float, height: float):
+    """A matplotlib Figure drawn by the Agg canvas (no pyplot, no global backend change)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _colour(k: int):
+    from .render import PATH_COLOURS
+
+    return tuple(c / 255 for c in PATH_COLOURS[k % len(PATH_COLOURS)])
+
+
+def _env_index(rep: Reproduction, algo: str, seed_index: int) -> int:
+    return rep.settings.algo_names().index(algo) * rep.settings.seeds + seed_index
+
+
+def plot_paths(rep: Reproduction, path, algos: Sequence[str] | None = None, seed_index: int = 0) -> Path:
+    """Fig. 2: the map with each algorithm's greedy path of one seed, and the planner's optimum.
+
+    Start red dot, goal yellow square (as in the paper); paths are drawn slightly offset
+    from each other so that identical paths stay visible.
+    """
+    import numpy as np
+
+    from .render import START, GOAL, render_rgb
+
+    m = rep.grid_map
+    algos = [a for a in rep.settings.algo_names() if a not in ABLATIONS] if algos is None else list(algos)
+    seed_index = min(max(0, seed_index), rep.settings.seeds - 1)
+    g = rep.batch.result.greedy
+    fig = _figure(6.4, 6.4 * m.height / m.width + 0.9)
+    ax = fig.add_subplot()
+    ax.imshow(render_rgb(m, scale=1), extent=(-0.5, m.width - 0.5, m.height - 0.5, -0.5), interpolation="nearest")
+    ax.set_xticks(np.arange(-0.5, m.width, 1), minor=True)
+    ax.set_yticks(np.arange(-0.5, m.height, 1), minor=True)
+    ax.grid(which="minor", color="#c8c8c8", lw=0.3)
+    ax.tick_params(which="both", length=0, labelsize=7)
+    opt = np.array(rep.optimum["path"])
+    ax.plot(opt[:, 0], opt[:, 1], color="0.35", lw=1.2, ls="--",
+            label=f"optimum (planner): {rep.optimum['moves']} moves, {rep.optimum['octile']:.2f}")
+    k_n = len(algos)
+    for k, algo in enumerate(algos):
+        i = _env_index(rep, algo, seed_index)
+        cells = np.array(g.path(i, m.width), dtype=float)
+        off = (k - (k_n - 1) / 2) * 0.14
+        label = (f"{algo}: {int(g.moves[i])} moves, {float(g.octile[i]):.2f}" if bool(g.reached[i])
+                 else f"{algo}: greedy rollout does not reach the goal")
+        ax.plot(cells[:, 0] + off, cells[:, 1] + off, color=_colour(k), lw=2.0, alpha=0.9, label=label)
+    (sx, sy), (gx, gy) = rep.start, rep.goal
+    ax.plot([sx], [sy], "o", color=tuple(c / 255 for c in START), ms=10, mec="k", mew=0.8, zorder=5)
+    ax.plot([gx], [gy], "s", color=tuple(c / 255 for c in GOAL), ms=11, mec="k", mew=0.8, zorder=5)
+    ax.set_title(f"{m.name}: greedy paths of the final Q-tables, seed {rep.settings.seed + seed_index}", fontsize=10)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.03), ncol=2, fontsize=8, frameon=False)
+    path = Path(path)
+    fig.savefig(path, bbox_inches="tight")
+    return path
+
+
+def _moving_average(v, w: int):
+    """Centred moving average of a 1-D array (shorter windows at the ends)."""
+    import numpy as np
+
+    if w <= 1:
+        return v
+    c = np.concatenate([[0.0], np.cumsum(v)])
+    i = np.arange(len(v))
+    lo, hi = np.maximum(0, i - w // 2), np.minimum(len(v), i + (w - w // 2))
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
+def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 0, smooth: int | None = None) -> Path:
+    """Figs. 3-5: steps per episode for each algorithm: mean and 10-90 percentile band over
+    runs, one run's raw curve, and how many runs are still learning.
+
+    A run that converged stops (the paper's stop rule), so it contributes only up to its
+    last episode; late in training the mean and band are over the runs still learning.
+    The mean and band are smoothed over ``smooth`` episodes (default: 1/150 of the
+    longest run); the one-run curve is raw, as in the paper's figures.
+    """
+    import numpy as np
+
+    m = rep.batch.result.metrics
+    hist = m["steps_history"].numpy()
+    eps = m["episodes"].numpy()
+    n = rep.settings.seeds
+    seed_index = min(max(0, seed_index), n - 1)
+    fig = _figure(7.0, 2.5 * len(algos) + 0.6)
+    axes = [fig.add_subplot(len(algos), 1, k + 1) for k in range(len(algos))]
+    for k, (algo, ax) in enumerate(zip(algos, axes)):
+        pos = rep.settings.algo_names().index(algo)
+        idx = np.arange(pos * n, (pos + 1) * n)
+        e_max = max(1, int(eps[idx].max()))
+        h = hist[idx, :e_max].astype(float)
+        alive = np.arange(e_max)[None, :] < eps[idx][:, None]
+        h[~alive] = np.nan
+        x = np.arange(1, e_max + 1)
+        with np.errstate(all="ignore"):
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean = np.nanmean(h, 0)
+                lo, hi = np.nanpercentile(h, [10, 90], 0)
+        c = _colour(k)
+        w = smooth if smooth is not None else max(1, e_max // 150)
+        mean, lo, hi = (_moving_average(v, w) for v in (mean, lo, hi))
+        sm = f" ({w}-episode moving average)" if w > 1 else ""
+        ax.fill_between(x, np.maximum(lo, 1), np.maximum(hi, 1), color=c, alpha=0.3, lw=0,
+                        label=f"10-90 percentile{sm}")
+        ax.plot(x, np.maximum(mean, 1), color=c, lw=1.2, label=f"mean{sm}")
+        i = pos * n + seed_index
+        ax.plot(np.arange(1, eps[i] + 1), np.maximum(hist[i, : eps[i]], 1), color="k", lw=0.3, alpha=0.35,
+                label=f"seed {rep.settings.seed + seed_index} (raw)")
+        ax.axhline(rep.optimum["moves"], color="0.3", lw=0.6, ls=":", label=f"optimum, {rep.optimum['moves']} moves")
+        ax.set_yscale("log")
+        ax.set_ylabel("steps")
+        ax.set_xlim(1, e_max)
+        s = next((r for r in rep.summary + rep.ablation_summary if r["algo"] == algo), None)
+        conv = f"{s['converged']}/{n} converged" if s else ""
+        if s and s["converged_episode_mean"] is not None:
+            conv += f", mean episode {s['converged_episode_mean']:.0f}"
+        ax.set_title(f"{algo}: {conv}", fontsize=9)
+        tw = ax.twinx()
+        tw.plot(x, alive.sum(0), color="0.55", lw=0.8, drawstyle="steps-post")
+        tw.set_ylim(0, n * 1.05)
+        tw.set_ylabel("runs learning", color="0.45", fontsize=8)
+        tw.tick_params(labelsize=7, colors="0.45")
+        ax.tick_params(labelsize=7)
+        if k == 0:
+            ax.legend(fontsize=7, loc="upper right", ncol=2, frameon=False)
+    axes[-1].set_xlabel("episode")
+    fig.text(0.01, 0.005, "Runs stop at convergence (the paper's stop rule), so each contributes only up to its last "
+             "episode;\nlate episodes are averaged over the runs still learning (grey line, right axis).",
+             fontsize=7, va="bottom")
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    path = Path(path)
+    fig.savefig(path)
+    return path
+
+
+# ----------------------------------------------------------------------------- checkpoints
+CHECKPOINT_FORMAT = "iql_torch.train-checkpoint/1"
+
+
+def save_checkpoint(path, trainer: FusedTrainer, config: dict) -> Path:
+    """Write the trainer's ``state_dict()`` and the run's config atomically (tmp file, then rename).
+
+    Example:
+        >>> import tempfile, torch
+        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
+        >>> t = FusedTrainer(p, "iql", backend="torch"); _ = t.run(max_steps=5)
+        >>> f = save_checkpoint(Path(tempfile.mkdtemp()) / "ck.pt", t, {"algo": "iql"})
+        >>> load_checkpoint(f)["state"]["steps_done"]
+        5
+    """
+    path = Path(path)
+    if path.parent and not path.parent.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"format": CHECKPOINT_FORMAT, "config": config, "state": trainer.state_dict()}, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(path) -> dict:
+    """Read a checkpoint written by :func:`save_checkpoint` (ValueError if it is not one)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises several types for a bad file
+        raise ValueError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not an iql-torch train checkpoint")
+    return data
+
+
+def check_checkpoint_config(saved: dict, current: dict, path="checkpoint") -> None:
+    """Raise ValueError naming every setting that differs between a checkpoint and this run.
+
+    Example:
+        >>> check_checkpoint_config({"alpha": 0.1}, {"alpha": 0.2}, "ck.pt")
+        Traceback (most recent call last):
+        ...
+        ValueError: ck.pt was written by a different run: alpha is 0.1 there and 0.2 now
+    """
+    diffs = [f"{k} is {saved.get(k)!r} there and {current.get(k)!r} now"
+             for k in sorted(set(saved) | set(current)) if saved.get(k) != current.get(k)]
+    if diffs:
+        raise ValueError(f"{path} was written by a different run: {'; '.join(diffs)}")
+
+
+def train_checkpointed(
+    problem: GridProblem,
+    configs,
+    settings: TrainSettings,
+    seeds,
+    *,
+    checkpoint,
+    every: int,
+    run_config: dict,
+    resume: bool = False,
+    stop_after: int | None = None,
+    progress: "Callable[[float, str], None] | None" = None,
+) -> tuple[TrainResult | None, FusedTrainer]:
+    """Train on the torch backend, writing a checkpoint every ``every`` lockstep steps.
+
+    With ``resume`` the trainer starts from ``checkpoint`` (whose config must equal
+    ``run_config``); the final numbers equal an uninterrupted run's exactly.
+    ``stop_after`` stops after that many steps in this call (an interruption, for tests);
+    the result is then None.
+
+    Example:
+        >>> import tempfile, torch
+        >>> p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3))
+        >>> s = TrainSettings(max_episodes=80); ck = Path(tempfile.mkdtemp()) / "ck.pt"
+        >>> r0, _ = train_checkpointed(p, ["iql"], s, 0, checkpoint=ck, every=50, run_config={}, stop_after=120)
+        >>> r1, _ = train_checkpointed(p, ["iql"], s, 0, checkpoint=ck, every=50, run_config={}, resume=True)
+        >>> ref = FusedTrainer(p, "iql", s, seed=0, backend="torch").run()
+        >>> r0 is None, bool(torch.equal(r1.q, ref.q))
+        (True, True)
+    """
+    if every < 1:
+        raise ValueError(f"checkpoint-every must be >= 1 step, got {every}")
+    trainer = FusedTrainer(problem, configs, settings, seed=per_env_seeds(seeds, problem.batch).tolist(), backend="torch")
+    if resume:
+        data = load_checkpoint(checkpoint)
+        check_checkpoint_config(data["config"], run_config, checkpoint)
+        trainer.load_state_dict(data["state"])
+    cb = None
+    if progress is not None:
+        def cb(tr):
+            progress(*_torch_progress(tr))
+        cb(trainer)
+    done_here = 0
+    while not trainer.done:
+        n = every if stop_after is None else min(every, stop_after - done_here)
+        if n <= 0:
+            break
+        before = trainer.steps_done
+        trainer.run(max_steps=n, progress=cb)
+        done_here += trainer.steps_done - before
+        save_checkpoint(checkpoint, trainer, run_config)
+    if not trainer.done:
+        return None, trainer
+    save_checkpoint(checkpoint, trainer, run_config)
+    if progress is not None:
+        progress(1.0, _done_text(trainer.tracker.converged, problem.batch))
+    return trainer.result(), trainer
