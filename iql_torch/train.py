@@ -159,6 +159,7 @@ class FusedTrainer:
         self.rows = torch.arange(b, device=dev)
         self.steps_done = 0
         self.wall_time = 0.0
+        self.native_result: TrainResult | None = None
         self._reset(torch.ones(b, dtype=torch.bool, device=dev))
 
     # -- one implementation of the episode boundary -------------------------------
@@ -177,7 +178,9 @@ class FusedTrainer:
         self._reset(mask & ~self.tracker.finished)
 
     def step(self) -> None:
-        """Advance every live, non-waiting env by one step."""
+        """Advance every live, non-waiting env by one step (the torch loop)."""
+        if self.native_result is not None:
+            raise RuntimeError("this trainer already ran natively; its step-by-step state is not available")
         p, tr = self.problem, self.tracker
         act = ~tr.finished & ~self.waiting
         cell = self.cell
@@ -211,8 +214,17 @@ class FusedTrainer:
             check_every: int = 32) -> TrainResult:
         """Train until every env has finished (or ``max_steps`` lockstep steps).
 
-        ``progress``, if given, is called every ``check_every`` steps.
+        ``progress``, if given, is called every ``check_every`` steps of the torch loop.
+        With ``backend="auto"`` a fresh trainer asked to run to the end on the CPU uses the
+        native loop when it is available (same numbers, no progress calls); partial runs
+        (``max_steps``), resumed runs and other devices use the torch loop.
         """
+        if self.steps_done == 0 and max_steps is None and self.backend != "torch":
+            res = self._run_native()
+            if res is not None:
+                return res
+        if self.native_result is not None:
+            raise RuntimeError("this trainer already ran natively; its step-by-step state is not available")
         start = time.perf_counter()
         frac = self.settings.sweep_fraction
         any_bt = self.learner.any_backtrack
@@ -234,6 +246,22 @@ class FusedTrainer:
         self.wall_time += time.perf_counter() - start
         return self.result()
 
+    def _run_native(self) -> TrainResult | None:
+        from . import native
+
+        if self.backend == "auto" and (self.problem.device.type != "cpu" or not native.available()):
+            return None
+        try:
+            res = native.train_native(self.problem, self.configs, self.settings, self.seed, self.rules)
+        except NotImplementedError:
+            if self.backend == "native":
+                raise
+            return None
+        self.q.copy_(res.q)
+        self.wall_time = res.wall_time
+        self.native_result = res
+        return res
+
     # -- checkpoints ----------------------------------------------------------------
     def _stateful(self) -> dict:
         tr, ln = self.tracker, self.learner
@@ -242,7 +270,7 @@ class FusedTrainer:
             parts["memory"] = ln.memory
         return parts
 
-    _SKIP = {"backend", "rules", "problem", "explorer", "learner", "tracker", "rows", "seed", "configs", "settings", "path", "streak",
+    _SKIP = {"native_result", "backend", "rules", "problem", "explorer", "learner", "tracker", "rows", "seed", "configs", "settings", "path", "streak",
              "memory", "alpha", "gamma", "rule", "backtrack", "_rows"}
 
     def state_dict(self) -> dict:

@@ -75,7 +75,7 @@ def problem(blocked_list, starts, goals, *, n_actions=8, cc=False, reward="octil
 
 def check_against_reference(p, blocked_list, starts, goals, algos, settings, seed, *, n_actions=8, cc=False,
                             reward="octile", max_steps=None, slip=0.0):
-    res = FusedTrainer(p, algos, settings, seed=seed).run()
+    res = FusedTrainer(p, algos, settings, seed=seed, backend="torch").run()
     configs = resolve_algos(algos, p.batch)
     for b, c in enumerate(configs):
         blocked = blocked_list[b if len(blocked_list) > 1 else 0]
@@ -143,8 +143,8 @@ def test_four_actions_corner_cutting_per_env_maps_and_no_stop():
 def test_env_alone_equals_env_in_a_batch():
     starts, goals = [(0, 0)] * 4, [(5, 4)] * 4
     batch = FusedTrainer(problem([MAZE], starts, goals), ["cql", "iql", "sarsa", "iql"],
-                         TrainSettings(max_episodes=60), seed=[5, 6, 7, 8]).run()
-    alone = FusedTrainer(problem([MAZE], starts[:1], goals[:1]), "iql", TrainSettings(max_episodes=60), seed=[8]).run()
+                         TrainSettings(max_episodes=60), seed=[5, 6, 7, 8], backend="torch").run()
+    alone = FusedTrainer(problem([MAZE], starts[:1], goals[:1]), "iql", TrainSettings(max_episodes=60), seed=[8], backend="torch").run()
     assert torch.equal(batch.q[3], alone.q[0])
     assert batch.metrics["converged_episode"][3] == alone.metrics["converged_episode"][0]
 
@@ -153,7 +153,8 @@ def test_sweep_timing_does_not_change_results():
     starts, goals = [(0, 0)] * 6, [(5, 4)] * 6
     algos = ["iql", "cql", "iql", "sarsa", "iql", "iql-no-heuristic"]
     runs = [
-        FusedTrainer(problem([MAZE], starts, goals), algos, TrainSettings(max_episodes=60, sweep_fraction=f), seed=2).run()
+        FusedTrainer(problem([MAZE], starts, goals), algos, TrainSettings(max_episodes=60, sweep_fraction=f), seed=2,
+                     backend="torch").run()
         for f in (0.0, 1.0)
     ]
     for r in runs[1:]:
@@ -214,3 +215,16 @@ def test_config_validation():
     with pytest.raises(ValueError, match="backtracking"):
         AlgoConfig(update="sarsa", backtracking=True)
     assert ALGOS["iql"].replace(schedule={"eps0": 0.5}).schedule == Schedule("inverse", 0.5, 0.0, 1.0)
+
+
+def test_auto_backend_gives_the_torch_numbers():
+    starts, goals = [(0, 0)] * 3, [(5, 4)] * 3
+    p = problem([MAZE], starts, goals)
+    s = TrainSettings(max_episodes=80, repeat=3)
+    auto = FusedTrainer(p, ["cql", "iql", "sarsa"], s, seed=4, backend="auto").run()
+    ref = FusedTrainer(p, ["cql", "iql", "sarsa"], s, seed=4, backend="torch").run()
+    assert torch.equal(auto.q, ref.q)
+    for k in ref.metrics:
+        assert torch.equal(auto.metrics[k], ref.metrics[k]), k
+    with pytest.raises(ValueError, match="backend"):
+        FusedTrainer(p, "cql", s, backend="cuda")

@@ -39,7 +39,7 @@ def test_torchrl_driver_equals_fused_driver_for_every_algorithm():
     env = GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), batch_size=[len(algos)])
     s = TrainSettings(max_episodes=25, repeat=3)
     r_torchrl = train_torchrl(env, algos, s, seed=3)
-    r_fused = FusedTrainer(env.problem, algos, s, seed=3).run()
+    r_fused = FusedTrainer(env.problem, algos, s, seed=3, backend="torch").run()
     assert_same(r_torchrl, r_fused)
     assert bool(r_fused.metrics["converged"].any())
 
@@ -49,7 +49,7 @@ def test_torchrl_driver_equals_fused_with_random_starts_slip_and_truncation():
     env = GridWorldEnv(MAZE, starts=None, goals=[(5, 4), (0, 0), (5, 0)], slip_prob=0.1, max_steps=12, reward="paper")
     s = TrainSettings(max_episodes=25, repeat=2, stop_on_converge=False)
     r_torchrl = train_torchrl(env, algos, s, seed=[9, 4, 1])
-    r_fused = FusedTrainer(env.problem, algos, s, seed=[9, 4, 1]).run()
+    r_fused = FusedTrainer(env.problem, algos, s, seed=[9, 4, 1], backend="torch").run()
     assert_same(r_torchrl, r_fused)
 
 
