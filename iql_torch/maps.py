@@ -592,12 +592,13 @@ def load_map(path: PathLike) -> GridMap:
     return _parse_movingai(lines, label=str(path), name=path.stem)
 
 
-def load_ascii(path_or_text: PathLike) -> tuple[GridMap, Cell | None, Cell | None]:
+def load_ascii(path_or_text: Union[PathLike, Sequence[str]]) -> tuple[GridMap, Cell | None, Cell | None]:
     """Load the plain ASCII format; returns ``(grid_map, start, goal)``.
 
     ``start``/``goal`` are the ``S``/``G`` markers (``None`` if absent).  The
     argument is read as a file when it is a ``Path`` or a one-line string naming
-    an existing file; otherwise it is the map text itself.
+    an existing file; a list of strings is taken as the rows; any other string
+    is the map text itself.
 
     Example:
         >>> m, s, g = load_ascii(["; a comment", "S..", ".#G"])

@@ -384,7 +384,19 @@ def _region_bound(dr: torch.Tensor, dc: torch.Tensor, diagonal: bool) -> torch.T
     return out
 
 
-def _fill_region(graph, region, fresh, col_target, t_row, t_col, p_row, p_col, pair_col, upper, max_cols):  # noqa: ANN001
+def _fill_region(
+    graph: _Graph,
+    region: torch.Tensor,
+    fresh: torch.Tensor,
+    col_target: torch.Tensor,
+    t_row: torch.Tensor,
+    t_col: torch.Tensor,
+    p_row: torch.Tensor,
+    p_col: torch.Tensor,
+    pair_col: torch.Tensor,
+    upper: torch.Tensor,
+    max_cols: int,
+) -> torch.Tensor:
     """Set ``region[:, j]`` for the ``fresh`` columns j: cells c with h(s, c) + h(c, t) <= U
     for some pair (s, t) of column j, U being the pair's current (upper bound) value.
 
@@ -404,8 +416,10 @@ def _fill_region(graph, region, fresh, col_target, t_row, t_col, p_row, p_col, p
         tgt = col_target[block.cpu()]
         tr, tc = t_row[tgt].to(dev).float(), t_col[tgt].to(dev).float()
         h_t = _region_bound((r - tr.view(1, -1, 1)).abs_(), (c - tc.view(1, -1, 1)).abs_(), graph.diagonal)
-        if int(sel.numel()) == int(block.numel()) and bool((local[pair_col[sel]] == torch.arange(sel.numel(), device=dev)).all()):
-            # one pair per column, in column order (the common case)
+        one_each = int(sel.numel()) == int(block.numel()) and bool(
+            (local[pair_col[sel]] == torch.arange(sel.numel(), device=dev)).all()
+        )
+        if one_each:  # one pair per column, in column order (the common case)
             u = (upper[sel] * (1.0 + 1e-5) + margin).float().view(1, -1, 1)
             h_t += _region_bound((r - p_row[sel].float().view(1, -1, 1)).abs_(),
                                  (c - p_col[sel].float().view(1, -1, 1)).abs_(), graph.diagonal)
@@ -450,16 +464,23 @@ def distance_to_goal(
     height, width = obstacles.shape
     cells = _as_cells(goals, "goals", height, width)
     n = int(cells.shape[0])
-    out = torch.full((n, height, width), _INF, dtype=torch.float64, device=obstacles.device)
     free_goal = ~obstacles.cpu()[cells[:, 1], cells[:, 0]]
     if n and bool(free_goal.any()):
-        unique, inverse = torch.unique(cells[free_goal], dim=0, return_inverse=True)
+        wanted = cells[free_goal]
+        targets, inverse = torch.unique(wanted, dim=0, return_inverse=True)
+        distinct = targets.shape[0] == wanted.shape[0]
+        if distinct:  # keep the caller's order
+            targets, inverse = wanted, torch.arange(wanted.shape[0])
         graph = _Graph.build(obstacles, diagonal, corner_cutting)
-        fields = _solve(graph, unique)
+        fields = _solve(graph, targets)
         if graph.transposed:
             fields = fields.transpose(1, 2)
+        if distinct and bool(free_goal.all()):
+            return fields.to(dtype).contiguous()  # no extra copy
+        out = torch.full((n, height, width), _INF, dtype=torch.float64, device=obstacles.device)
         out[free_goal.to(out.device)] = fields[inverse.to(fields.device)]
-    return out.to(dtype)
+        return out.to(dtype)
+    return torch.full((n, height, width), _INF, dtype=dtype, device=obstacles.device)
 
 
 def shortest_path_lengths(
