@@ -32,12 +32,13 @@ Example:
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Sequence, Union
 
 import torch
 
-from .maps import EndpointError, GridMap
+from .maps import EndpointError, GridMap, _as_cell
 
 __all__ = [
     "SQRT2",
@@ -79,7 +80,9 @@ def _as_cells(cells: object, what: str, height: int, width: int) -> torch.Tensor
         t = t.long()
     else:
         seq = list(cells)  # type: ignore[call-overload]
-        if len(seq) == 2 and all(isinstance(v, int) or (isinstance(v, torch.Tensor) and v.ndim == 0) for v in seq):
+        if len(seq) == 2 and all(
+            isinstance(v, numbers.Integral) or (isinstance(v, torch.Tensor) and v.ndim == 0) for v in seq
+        ):
             seq = [seq]  # a single (x, y)
         rows = []
         for i, c in enumerate(seq):
@@ -593,12 +596,7 @@ def shortest_path(
 
 
 def _endpoint(cell: object, what: str) -> Cell:
-    t = cell.tolist() if isinstance(cell, torch.Tensor) else cell
-    try:
-        x, y = t  # type: ignore[misc]
-        return int(x), int(y)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what} must be an (x, y) pair of integers, got {cell!r}") from None
+    return _as_cell(cell, what)
 
 
 def path_length(

@@ -9,6 +9,7 @@ import math
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -144,6 +145,8 @@ def test_input_forms_dtype_and_duplicates():
     assert torch.equal(a, b) and torch.equal(a[0], a[2])
     single = distance_to_goal(m, (6, 8))
     assert single.shape == (1, 9, 7) and torch.equal(single[0], a[1])
+    assert torch.equal(distance_to_goal(m, np.array(goals)), a)
+    assert torch.equal(distance_to_goal(m, np.array([6, 8]))[0], a[1])
     assert distance_to_goal(m.obstacles, goals).equal(a)
     f32 = distance_to_goal(m, goals, dtype=torch.float32)
     assert f32.dtype == torch.float32 and torch.allclose(f32, a.float())
@@ -209,6 +212,8 @@ def test_shortest_path_endpoint_errors():
         shortest_path(m, (0, 0), (5, 0))
     with pytest.raises(EndpointError, match="start"):
         shortest_path(m, (-1, 0), (0, 0))
+    with pytest.raises(ValueError, match="pair of integers"):
+        shortest_path(m, (0.5, 0), (0, 0))
 
 
 def test_shortest_path_corner_cutting():
