@@ -168,7 +168,8 @@ def _where() -> list[Opt]:
 
 
 def _options() -> dict[str, list[Opt]]:
-    rep = _where() + [
+    rep = [Opt("--map", _str, "paper-25-25", "a shipped map name (see envs/) or a path to a .map / ASCII map file",
+               metavar="MAP")] + _where()[1:] + [
         Opt("--seeds", _int(1), 30, "runs per algorithm; run i of every algorithm uses seed SEED+i", metavar="N"),
         Opt("--seed", _int(), 0, "base seed"),
         Opt("--algos", _names, ("cql", "sarsa", "iql"), "comma-separated algorithms", metavar="A,B"),
@@ -222,18 +223,17 @@ def build_parser() -> argparse.ArgumentParser:
     top = _Parser(prog=PROG, description="Batched tabular Q-learning path planning: CQL, SARSA and the paper's IQL.")
     sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
-        p = sub.add_parser(name, help=_HELP[name], description=_HELP[name],
-                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        p = sub.add_parser(name, help=_HELP[name], description=_HELP[name])
         p.add_argument("--config", type=_str, default=argparse.SUPPRESS, metavar="FILE",
                        help="TOML (or YAML) config file: defaults < config < flags")
         for o in OPTIONS[name]:
-            shown = f"{o.help} (default: {o.default})" if o.default not in (None, False) else o.help
+            d = ",".join(o.default) if isinstance(o.default, tuple) else o.default
+            shown = o.help if d is None or d is False else f"{o.help} (default: {d})"
             h = argparse.SUPPRESS if o.hidden else shown
             if o.flag_only:
                 p.add_argument(o.flag, action="store_true", default=argparse.SUPPRESS, help=h)
             else:
                 p.add_argument(o.flag, type=o.conv, default=argparse.SUPPRESS, help=h, metavar=o.metavar)
-        p.formatter_class = argparse.HelpFormatter
     return top
 
 
@@ -326,7 +326,7 @@ def cmd_reproduce(opts: dict, from_file: list[str]) -> int:
     from .reproduce import ProgressBar, format_table, run_reproduction, write_outputs
 
     _threads(opts)
-    settings = _settings(opts, map=opts["map"] or "paper-25-25")
+    settings = _settings(opts)
     bar = ProgressBar("reproduce", quiet=opts["quiet"])
     rep = run_reproduction(settings, progress=bar)
     bar.close()

@@ -788,7 +788,7 @@ def format_table(rep: Reproduction, summary: Sequence[dict], *, markdown: bool =
         ]
         if paper:
             p = PAPER_TABLE1.get(s["algo"])
-            row += ([f"{p['final_path']}", "failed" if p["episodes"] is None else f"{p['episodes']}", f"{p['time_s']} s"]
+            row += ([f"{p['final_path']}", "failed" if p["episodes"] is None else f"{p['episodes']}", f"{p['time_s']:g} s"]
                     if p else ["", "", ""])
         rows.append(row)
     if not markdown:
@@ -871,6 +871,7 @@ def environment_info(device: str, backend: str) -> dict:
         "backend": backend,
         "threads": torch.get_num_threads(),
         "git_commit": _git_commit(),
+        "git_dirty": _git_dirty(),
     }
 
 
@@ -878,7 +879,23 @@ def _pkg_version() -> str | None:
     try:
         from importlib.metadata import version
         return version("iql_torch")
+    except Exception:  # not installed: a source checkout on PYTHONPATH
+        pass
+    try:
+        from .config import loads_toml
+
+        return loads_toml((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]["version"]
     except Exception:
+        return None
+
+
+def _git_dirty() -> bool | None:
+    try:
+        here = Path(__file__).resolve().parent
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here, capture_output=True,
+                             text=True, timeout=5)
+        return bool(out.stdout.strip()) if out.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
         return None
 
 
