@@ -2,6 +2,7 @@
 Q-tables and metrics on tiny hand-made maps, independence of batch and thread count,
 and clean refusals of what the native path does not run."""
 
+import dataclasses
 import math
 
 import pytest
@@ -63,8 +64,17 @@ def problem(obs, n_actions=8, cc=False, starts=None, goals=None, batch=1, max_st
         cands = t.free[map_index].clone()
         cands[torch.arange(batch), goal] = False
     slip_t = None if slip is None else torch.as_tensor(slip, dtype=torch.float32).expand(batch).clone()
-    return GridProblem(t, map_index, start, goal, cands, reward_params(reward, batch),
-                       per_env(max_steps), slip_t, ["m"] * m)
+    return grid_problem(t, map_index=map_index, start_cell=start, goal_cell=goal, start_candidates=cands,
+                        reward=reward_params(reward, batch), max_steps=per_env(max_steps), slip_prob=slip_t)
+
+
+def grid_problem(tables, **fields) -> GridProblem:
+    """A GridProblem straight from tables and per-env tensors (whatever optional fields it has)."""
+    names = {f.name for f in dataclasses.fields(GridProblem)}
+    if "obstacles" in names:
+        fields["obstacles"] = ~tables.free.view(tables.n_maps, tables.height, tables.width)
+    fields.setdefault("map_names", ["m"] * tables.n_maps)
+    return GridProblem(tables=tables, **{k: v for k, v in fields.items() if k in names})
 
 
 def assert_same(r1, r2):

@@ -44,6 +44,7 @@ import torch
 
 from ..agent import AlgoConfig, resolve_algos
 from ..core.explore import SCHEDULES, HeuristicRules, keep_heading, toward_goal
+from ..core.grid import build_tables, step_cells
 from ..core.td import UPDATE_RULES
 from ..problem import GridProblem
 from ..train import TrainResult, TrainSettings, make_result, per_env_seeds
@@ -160,6 +161,14 @@ def _algo_tensors(configs: Sequence[AlgoConfig]) -> tuple[torch.Tensor, torch.Te
     return torch.tensor(ints, dtype=torch.int64).reshape(-1, 5), torch.tensor(floats, dtype=torch.float32).reshape(-1, 8)
 
 
+def _move_lengths(n_actions: int) -> torch.Tensor:
+    """float64 [A]: what ``step_cells`` reports as moved per heading, as the tracker sums it."""
+    t = build_tables(torch.zeros(3, 3, dtype=torch.bool), n_actions)
+    a = torch.arange(n_actions)
+    moved = step_cells(t, torch.zeros_like(a), torch.full_like(a, 4), a)[2]
+    return moved.to(torch.float64).contiguous()
+
+
 def _cpu_long(t: torch.Tensor) -> torch.Tensor:
     return t.to(torch.int64).contiguous()
 
@@ -224,7 +233,7 @@ def train_native(
         _cpu_long(t.next_cell), t.legal.to(torch.bool).contiguous(), _cpu_long(problem.map_index),
         _cpu_long(problem.start_cell), _cpu_long(problem.goal_cell), cands,
         problem.reward.to(torch.float32).contiguous(), _cpu_long(problem.max_steps), slip, seed_t,
-        algo_i, algo_f, table, int(problem.width), int(settings.max_episodes), int(settings.repeat),
+        algo_i, algo_f, table, _move_lengths(problem.n_actions), int(problem.width), int(settings.max_episodes), int(settings.repeat),
         bool(settings.stop_on_converge), bool(settings.history),
     )
     wall = time.perf_counter() - start

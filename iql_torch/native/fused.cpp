@@ -120,6 +120,33 @@ inline int argmax_row(const float* q) {
   return best;
 }
 
+// argmax_row and the max itself, from one reduction.
+template <int A>
+inline int argmax_max_row(const float* q, float& mx) {
+#if defined(__SSE2__)
+  if constexpr (A == 8) {
+    const __m128 lo = _mm_loadu_ps(q), hi = _mm_loadu_ps(q + 4);
+    __m128 m = _mm_max_ps(lo, hi);
+    m = _mm_max_ps(m, _mm_shuffle_ps(m, m, _MM_SHUFFLE(2, 3, 0, 1)));
+    m = _mm_max_ps(m, _mm_shuffle_ps(m, m, _MM_SHUFFLE(1, 0, 3, 2)));
+    mx = _mm_cvtss_f32(m);
+    const int bits = _mm_movemask_ps(_mm_cmpeq_ps(lo, m)) | (_mm_movemask_ps(_mm_cmpeq_ps(hi, m)) << 4);
+    return ctz(static_cast<uint32_t>(bits));
+  } else if constexpr (A == 4) {
+    const __m128 v = _mm_loadu_ps(q);
+    __m128 m = _mm_max_ps(v, _mm_shuffle_ps(v, v, _MM_SHUFFLE(2, 3, 0, 1)));
+    m = _mm_max_ps(m, _mm_shuffle_ps(m, m, _MM_SHUFFLE(1, 0, 3, 2)));
+    mx = _mm_cvtss_f32(m);
+    return ctz(static_cast<uint32_t>(_mm_movemask_ps(_mm_cmpeq_ps(v, m))));
+  }
+#endif
+  int best = 0;
+  for (int a = 1; a < A; ++a)
+    if (q[a] > q[best]) best = a;
+  mx = q[best];
+  return best;
+}
+
 // max over A values.
 template <int A>
 inline float max_row(const float* q) {
@@ -201,6 +228,7 @@ struct Shared {
   int64_t S, A, W, E;
   const int32_t* next;    // [M, S, A]
   const uint8_t* lmask;   // [M, S] legal bits
+  const double* move_len;  // [A]
   std::vector<uint32_t> rule_mask;  // [R, A] candidate bits per reference heading
   std::vector<int> rule_ref;        // 0: goal heading, 1: previous action
   int64_t max_episodes, repeat;
@@ -232,7 +260,7 @@ struct Scratch {
   std::vector<float> mem_r;
 };
 
-template <int A>
+template <int A, int RULE, bool HEUR>
 void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
   const int64_t S = sh.S, W = sh.W;
   const uint32_t all = (1u << A) - 1u;
@@ -241,10 +269,10 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
   const Algo& g = in.algo;
   const float alpha = g.alpha, gamma = g.gamma;
   const float p_goal = in.rp[0], p_straight = in.rp[1], p_diag = in.rp[2], p_bump = in.rp[3];
-  const float diag_len_f = static_cast<float>(std::sqrt(2.0));
-  const double diag_len = static_cast<double>(diag_len_f);
+  double len[A];  // the length step_cells reports for each heading, as the tracker sums it
+  for (int a = 0; a < A; ++a) len[a] = sh.move_len[a];
   const bool slips = in.slip > 0.0f;
-  const bool heur = g.heuristic;
+  constexpr bool heur = HEUR;
   const bool bt = g.backtracking;
   const int R = static_cast<int>(sh.rule_ref.size());
 
@@ -318,6 +346,7 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
     int pa = 0;
     float pr = 0.0f;
     size_t mlen = 0;
+    int greedy_next = -1;  // argmax of Q(cell) when still valid (Q-learning: from the last target)
     const float eps = epsilon(g, episode, converged);
     bool reached = false;
 
@@ -342,7 +371,7 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
         if (!cand) cand = all;
         a = choose_bit(cand, rng(counter, CHOICE));
       } else {
-        a = argmax_row<A>(qrow);
+        a = greedy_next >= 0 ? greedy_next : argmax_row<A>(qrow);
       }
       if (pending) {  // SARSA's deferred update
         const float target = pr + gamma * qrow[a];
@@ -370,7 +399,8 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
       const float* nq = Q + nc * A;
       float target;
       bool now = true;
-      if (g.rule == RULE_SARSA) {
+      int am = -1;
+      if constexpr (RULE == RULE_SARSA) {
         if (reached) {
           target = r;
         } else if (trunc) {
@@ -383,10 +413,16 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
           pr = r;
           target = 0.0f;
         }
-      } else if (g.rule == RULE_EXPECTED_SARSA) {
+      } else if constexpr (RULE == RULE_EXPECTED_SARSA) {
         target = reached ? r + 0.0f : r + gamma * expected_value(nq, nlm, eps);
       } else {
-        target = reached ? r + 0.0f : r + gamma * max_row<A>(nq);
+        if (reached) {
+          target = r + 0.0f;
+        } else {
+          float mx;
+          am = argmax_max_row<A>(nq, mx);
+          target = r + gamma * mx;
+        }
       }
       if (now) {
         float& qo = qrow[a];
@@ -408,13 +444,15 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
       h1 = (h1 * P1 + static_cast<uint64_t>(nc + 1)) % M1;
       h2 = (h2 * P2 + static_cast<uint64_t>(nc + 1)) % M2;
       ++plen;
-      ++total;
-      oct += bumped ? 0.0 : (is_diag ? diag_len : 1.0);
+      oct += bumped ? 0.0 : len[ex];
+      // the row of nc is unchanged since its argmax was taken unless this step updated it
+      greedy_next = nc != cell ? am : -1;
       cell = nc;
       if (reached || trunc) break;
     }
 
     // ---- episode end: reverse sweep (Alg. 2), stop rule, metrics
+    total += t;
     if (reached && bt && mlen > 0) {
       for (size_t k = mlen; k-- > 0;) {
         float target;
@@ -465,11 +503,34 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
   out.last_octile = last_oct;
 }
 
+template <int A>
+void dispatch_a(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
+  const bool h = in.algo.heuristic;
+  switch (in.algo.rule) {
+    case RULE_SARSA:
+      return h ? run_env<A, RULE_SARSA, true>(sh, in, out, sc) : run_env<A, RULE_SARSA, false>(sh, in, out, sc);
+    case RULE_EXPECTED_SARSA:
+      return h ? run_env<A, RULE_EXPECTED_SARSA, true>(sh, in, out, sc)
+               : run_env<A, RULE_EXPECTED_SARSA, false>(sh, in, out, sc);
+    default:
+      return h ? run_env<A, RULE_Q_LEARNING, true>(sh, in, out, sc)
+               : run_env<A, RULE_Q_LEARNING, false>(sh, in, out, sc);
+  }
+}
+
+void dispatch(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
+  if (sh.A == 8)
+    dispatch_a<8>(sh, in, out, sc);
+  else
+    dispatch_a<4>(sh, in, out, sc);
+}
+
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> train(
     const at::Tensor& next_cell, const at::Tensor& legal, const at::Tensor& map_index, const at::Tensor& start_cell,
     const at::Tensor& goal_cell, const std::optional<at::Tensor>& start_candidates, const at::Tensor& reward,
     const at::Tensor& max_steps, const std::optional<at::Tensor>& slip_prob, const at::Tensor& seeds,
-    const at::Tensor& algo_int, const at::Tensor& algo_float, const at::Tensor& rules, int64_t width,
+    const at::Tensor& algo_int, const at::Tensor& algo_float, const at::Tensor& rules, const at::Tensor& move_len,
+    int64_t width,
     int64_t max_episodes, int64_t repeat, bool stop_on_converge, bool history) {
   TORCH_CHECK(next_cell.dim() == 3 && legal.sizes() == next_cell.sizes(), "next_cell and legal must be [M, S, A]");
   const int64_t M = next_cell.size(0), S = next_cell.size(1), A = next_cell.size(2);
@@ -494,6 +555,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> train(
   chk(algo_float, at::kFloat, {B, 8}, "algo_float");
   TORCH_CHECK(rules.dim() == 2 && rules.size(1) == 2, "rules must be [R, 2]");
   chk(rules, at::kLong, {rules.size(0), 2}, "rules");
+  chk(move_len, at::kDouble, {A}, "move_len");
   if (start_candidates.has_value()) chk(*start_candidates, at::kBool, {B, S}, "start_candidates");
   if (slip_prob.has_value()) chk(*slip_prob, at::kFloat, {B}, "slip_prob");
   TORCH_CHECK(max_episodes >= 1 && repeat >= 1, "max_episodes and repeat must be >= 1");
@@ -521,6 +583,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> train(
   sh.E = max_episodes;
   sh.next = next32.data();
   sh.lmask = lmask.data();
+  sh.move_len = move_len.data_ptr<double>();
   sh.max_episodes = max_episodes;
   sh.repeat = repeat;
   sh.stop_on_converge = stop_on_converge;
@@ -597,10 +660,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> train(
         out.q = qp + b * S * A;
         out.steps_hist = shp + b * EH;
         out.succ_hist = ssp + b * EH;
-        if (A == 8)
-          run_env<8>(sh, in, out, sc);
-        else
-          run_env<4>(sh, in, out, sc);
+        dispatch(sh, in, out, sc);
         int64_t* s = sp + b * 7;
         s[0] = out.converged;
         s[1] = out.converged_episode;
@@ -622,7 +682,7 @@ TORCH_LIBRARY(iql_torch_native, m) {
   m.def(
       "train(Tensor next_cell, Tensor legal, Tensor map_index, Tensor start_cell, Tensor goal_cell, "
       "Tensor? start_candidates, Tensor reward, Tensor max_steps, Tensor? slip_prob, Tensor seeds, "
-      "Tensor algo_int, Tensor algo_float, Tensor rules, int width, int max_episodes, int repeat, "
+      "Tensor algo_int, Tensor algo_float, Tensor rules, Tensor move_len, int width, int max_episodes, int repeat, "
       "bool stop_on_converge, bool history) -> (Tensor, Tensor, Tensor, Tensor, Tensor)");
 }
 
