@@ -122,10 +122,10 @@ def test_random_starts_per_env_maps_and_goals_8_actions_corner_cutting():
     goals = [cell(5, 4), cell(0, 0), cell(4, 2), cell(2, 0), cell(5, 0), cell(0, 4)]
     starts = [cell(0, 0), cell(5, 4), -1, -1, cell(0, 4), -1]
     rs = [s < 0 for s in starts]
-    p = problem(obs, 8, True, starts=[max(s, 0) for s in starts], goals=goals, batch=6, max_steps=40,
-                slip=[0.0, 0.1, 0.0, 0.3, 0.0, 0.1], random_start=rs)
+    p = problem(obs, 8, True, starts=[max(s, 0) for s in starts], goals=goals, batch=6,
+                max_steps=[40, 25, 60, 12, 40, 30], slip=[0.0, 0.1, 0.0, 0.3, 0.0, 0.1], random_start=rs)
     assert p.start_cell.tolist()[2] == -1 and p.map_index.tolist() == [0, 1, 0, 1, 0, 1]
-    both(p, algos, TrainSettings(max_episodes=60, repeat=3), seed=[3, 1, 4, 1, 5, 9])
+    both(p, algos, TrainSettings(max_episodes=60, repeat=3), seed=[3, -1, 4, 2**40 + 1, -(2**62), 9])
 
 
 def test_truncations_and_no_history():
@@ -135,6 +135,12 @@ def test_truncations_and_no_history():
     assert "steps_history" not in r.metrics
     assert int(r.metrics["successes"].sum()) == 0 and bool((r.metrics["repeated_moves"] == -1).all())
     assert bool(r.metrics["repeated_octile"].isnan().all())
+    # a start walled in (no legal move): greedy and random actions over all actions, bumps only
+    walled = grid(".#....", "##....", "......")
+    p = problem(walled, 8, False, starts=cell(0, 0), goals=cell(5, 2), batch=len(ALL), max_steps=7)
+    assert not bool(p.tables.legal[0, 0].any())
+    r = both(p, ALL, TrainSettings(max_episodes=10), seed=1)
+    assert int(r.metrics["successes"].sum()) == 0
     # a cap near the shortest path: a mix of truncations and successes
     p = problem(MAP_B, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=len(ALL), max_steps=9)
     both(p, ALL, TrainSettings(max_episodes=60), seed=8)
