@@ -415,10 +415,10 @@ def train_batch(
 
     Example:
         >>> import torch
-        >>> p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=4)
-        >>> s = TrainSettings(max_episodes=100)
-        >>> a = train_batch(p, ["iql"] * 4, s, 0, backend="torch")
-        >>> b = train_batch(p, ["iql"] * 4, s, 0, groups=[[0, 1], [2, 3]])
+        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=3)
+        >>> s = TrainSettings(max_episodes=20)
+        >>> a = train_batch(p, ["iql", "cql", "sarsa"], s, 0, backend="torch")
+        >>> b = train_batch(p, ["iql", "cql", "sarsa"], s, 0, groups=[[0], [1, 2]])
         >>> bool(torch.equal(a.result.q, b.result.q))
         True
     """
@@ -856,9 +856,10 @@ def environment_info(device: str, backend: str) -> dict:
         >>> sorted(environment_info("cpu", "torch"))[:3]
         ['backend', 'device', 'git_commit']
     """
-    try:
-        import torchrl
-        trl = torchrl.__version__
+    try:  # the installed version, without importing torchrl (slow to import)
+        from importlib.metadata import version
+
+        trl = version("torchrl")
     except Exception:  # pragma: no cover - torchrl is a dependency, but never fail a report on it
         trl = None
     return {
@@ -1204,9 +1205,9 @@ def train_checkpointed(
 
     Example:
         >>> import tempfile, torch
-        >>> p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3))
-        >>> s = TrainSettings(max_episodes=80); ck = Path(tempfile.mkdtemp()) / "ck.pt"
-        >>> r0, _ = train_checkpointed(p, ["iql"], s, 0, checkpoint=ck, every=50, run_config={}, stop_after=120)
+        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
+        >>> s = TrainSettings(max_episodes=20); ck = Path(tempfile.mkdtemp()) / "ck.pt"
+        >>> r0, _ = train_checkpointed(p, ["iql"], s, 0, checkpoint=ck, every=25, run_config={}, stop_after=60)
         >>> r1, _ = train_checkpointed(p, ["iql"], s, 0, checkpoint=ck, every=50, run_config={}, resume=True)
         >>> ref = FusedTrainer(p, "iql", s, seed=0, backend="torch").run()
         >>> r0 is None, bool(torch.equal(r1.q, ref.q))
