@@ -996,6 +996,22 @@ def _figure(width: float, height: float):
     return fig
 
 
+def _save_png(fig, path, **kw) -> Path:
+    """Save a figure as a small palette PNG (256 colours; Pillow ships with matplotlib)."""
+    path = Path(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", **kw)
+    try:
+        from PIL import Image
+
+        buf.seek(0)
+        img = Image.open(buf).convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+        img.save(path, format="PNG", optimize=True)
+    except ImportError:  # pragma: no cover
+        path.write_bytes(buf.getvalue())
+    return path
+
+
 def _colour(k: int):
     from .render import PATH_COLOURS
 
@@ -1043,9 +1059,7 @@ def plot_paths(rep: Reproduction, path, algos: Sequence[str] | None = None, seed
     ax.plot([gx], [gy], "s", color=tuple(c / 255 for c in GOAL), ms=11, mec="k", mew=0.8, zorder=5)
     ax.set_title(f"{m.name}: greedy paths of the final Q-tables, seed {rep.settings.seed + seed_index}", fontsize=10)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.03), ncol=2, fontsize=8, frameon=False)
-    path = Path(path)
-    fig.savefig(path, bbox_inches="tight")
-    return path
+    return _save_png(fig, path, bbox_inches="tight")
 
 
 def _moving_average(v, w: int):
@@ -1125,9 +1139,7 @@ def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 
              "episode;\nlate episodes are averaged over the runs still learning (grey line, right axis).",
              fontsize=7, va="bottom")
     fig.tight_layout(rect=(0, 0.05, 1, 1))
-    path = Path(path)
-    fig.savefig(path)
-    return path
+    return _save_png(fig, path)
 
 
 # ----------------------------------------------------------------------------- checkpoints
