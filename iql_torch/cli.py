@@ -116,6 +116,28 @@ def _str(v):
     return os.fspath(v)
 
 
+def _device(v):
+    """A torch device string that exists here (``cpu``, ``cuda``, ``cuda:1``, ``mps``)."""
+    import torch
+
+    if not isinstance(v, str):
+        raise argparse.ArgumentTypeError(f"expected a device name, got {v!r}")
+    try:
+        d = torch.device(v)
+    except (RuntimeError, ValueError):
+        raise argparse.ArgumentTypeError(f"unknown device {v!r} (e.g. cpu, cuda, cuda:1)") from None
+    if d.type == "cuda":
+        if not torch.cuda.is_available():
+            raise argparse.ArgumentTypeError(f"{v!r}: CUDA is not available in this torch build or machine")
+        if d.index is not None and d.index >= torch.cuda.device_count():
+            raise argparse.ArgumentTypeError(f"{v!r}: only {torch.cuda.device_count()} CUDA device(s) here")
+    elif d.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        raise argparse.ArgumentTypeError(f"{v!r}: MPS is not available here")
+    elif d.type not in ("cpu", "cuda", "mps"):
+        raise argparse.ArgumentTypeError(f"unsupported device {v!r} (use cpu, cuda or mps)")
+    return v
+
+
 def _bool(v):
     if isinstance(v, bool):
         return v
@@ -151,7 +173,7 @@ def _hyper(episodes_default: int = 3000) -> list[Opt]:
         Opt("--reward", _choice("octile", "paper"), "octile", "reward preset: octile (-1 / -sqrt2 per move, -5 bump) "
             "or paper (+1 goal, -0.01 move, -1 bump)"),
         Opt("--max-steps", _int(1), None, "step cap per episode (default 4*H*W)", metavar="N"),
-        Opt("--device", _str, "cpu", "torch device of the batch"),
+        Opt("--device", _device, "cpu", "torch device of the batch (the native backend is CPU only)"),
         Opt("--backend", _choice("auto", "torch", "native"), "auto",
             "auto: the compiled native trainer when it builds (CPU), else torch; numbers are identical"),
         Opt("--threads", _int(1), None, "torch / native threads (default: torch's)", metavar="N"),

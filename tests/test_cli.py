@@ -143,6 +143,7 @@ def one_error_line(rc, out, err):
     (["reproduce", "--seeds", "0"], "--seeds"),
     (["reproduce", "--alpha", "2"], "--alpha"),
     (["reproduce", "--backend", "gpu"], "--backend"),
+    (["reproduce", "--device", "tpu9"], "--device"),
     (["reproduce", "--start", "1;2"], "--start"),
     (["reproduce", "--map", "no-such-map"], "no-such-map"),
     (["reproduce", "--map", "empty-8-8", "--start", "9,9", "--goal", "1,1"], "off the"),
