@@ -228,3 +228,26 @@ def test_auto_backend_gives_the_torch_numbers():
         assert torch.equal(auto.metrics[k], ref.metrics[k]), k
     with pytest.raises(ValueError, match="backend"):
         FusedTrainer(p, "cql", s, backend="cuda")
+
+
+def test_discounted_optimum_on_the_paper_map_is_the_shortest_path():
+    """The reproduction's premise: with gamma = 0.99 the octile reward's best path is the planner's."""
+    from iql_torch.agent import greedy_paths
+    from iql_torch.maps import load_shipped
+
+    grid, scen = load_shipped("paper-25-25")
+    p = GridProblem.build(grid, starts=scen[0].start, goals=scen[0].goal)
+    t = p.tables
+    diag = torch.arange(8) % 2 == 1
+    r = torch.where(diag, p.reward[0, 2], p.reward[0, 1]).double()  # [A]
+    v = torch.zeros(t.n_cells, dtype=torch.float64)
+    goal = int(p.goal_cell[0])
+    for _ in range(10 * t.n_cells):  # value iteration to a fixed point
+        q = (r + 0.99 * v[t.next_cell[0]]).masked_fill(~t.legal[0], float("-inf"))
+        new = q.amax(-1).masked_fill(~t.free[0], 0.0)
+        new[goal] = 0.0
+        if torch.equal(new, v):
+            break
+        v = new
+    g = greedy_paths(q.float().unsqueeze(0), p)
+    assert bool(g.reached[0]) and g.octile[0].item() == pytest.approx(scen[0].optimal_length, abs=1e-5)
