@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import statistics
 import time
 from collections import deque
@@ -96,8 +97,8 @@ def main():
         raise SystemExit(f"native trainer unavailable: {native.load_error()!r}")
     obs, tables, goal = paper_map()
     print(f"map 25x25, {int(obs.sum())} obstacles ({obs.float().mean():.0%}), start {START}, goal {goal}, "
-          f"{GOAL_MOVES} moves apart")
-    reps = 3 if not args.quick else 1
+          f"{GOAL_MOVES} moves apart; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    reps = 5 if not args.quick else 1
     print(f"{'algo':6} {'B':>5} | {'native 1 thr':>13} {'native 2 thr':>13} | {'torch 1 thr':>12} | {'ratio':>6}")
     for algo in ("cql", "sarsa", "iql"):
         for b in (1, 32, 1024):
