@@ -37,26 +37,13 @@ def resolve_bench_inputs(map_spec=None, scen=None):
         (32, True)
     """
     from .maps import load_scenarios
-    from .reproduce import _scen_beside, resolve_map
+    from .reproduce import _scen_beside, map_spec_for_scen, resolve_map, resolve_scen
 
     if map_spec is None and scen is None:
         raise ValueError("give --scen FILE and/or --map MAP")
-    scen_path = None
-    if scen is not None:
-        scen_path = Path(scen)
-        if not scen_path.is_file():
-            from .maps import shipped_path
-
-            try:
-                scen_path = shipped_path(str(scen))
-            except FileNotFoundError:
-                raise FileNotFoundError(f"no scenario file {scen}") from None
+    scen_path = None if scen is None else resolve_scen(scen)
     if map_spec is None:
-        rows = load_scenarios(scen_path)
-        if not rows:
-            raise ValueError(f"{scen_path}: no scenario rows")
-        cand = scen_path.with_name(Path(rows[0].map_name.replace("\\", "/")).name)
-        map_spec = str(cand) if cand.is_file() else rows[0].map_stem
+        map_spec = map_spec_for_scen(scen_path)
     grid_map, own, map_source = resolve_map(map_spec)
     if scen_path is None:
         if not own:

@@ -371,27 +371,21 @@ def cmd_reproduce(opts: dict, from_file: list[str]) -> int:
 def _train_endpoints(opts: dict):
     """Map, start and goal for train: --start/--goal, or --scen row --row, or the map's own .scen."""
     from .maps import load_scenarios
-    from .reproduce import resolve_map
+    from .reproduce import map_spec_for_scen, resolve_map, resolve_scen
 
     map_spec = opts["map"]
     scen = None
     if opts["scen"] is not None:
-        scen_path = Path(opts["scen"])
-        if not scen_path.is_file():
-            raise FileNotFoundError(f"no scenario file {scen_path}")
+        scen_path = resolve_scen(opts["scen"])
         if map_spec is None:
-            first = load_scenarios(scen_path)
-            if not first:
-                raise ValueError(f"{scen_path}: no scenario rows")
-            cand = scen_path.with_name(Path(first[0].map_name.replace("\\", "/")).name)
-            map_spec = str(cand) if cand.is_file() else first[0].map_stem
+            map_spec = map_spec_for_scen(scen_path)
     if map_spec is None:
         map_spec = "paper-25-25"
     grid_map, own_scen, source = resolve_map(map_spec)
     if opts["scen"] is not None:
         if opts["start"] is not None or opts["goal"] is not None:
             raise ValueError("give --scen/--row or --start/--goal, not both")
-        scen = load_scenarios(opts["scen"], grid_map)
+        scen = load_scenarios(scen_path, grid_map)
         if opts["row"] >= len(scen):
             raise ValueError(f"--row {opts['row']} is past the end of {opts['scen']} ({len(scen)} rows)")
         sc = scen[opts["row"]]

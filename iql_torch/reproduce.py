@@ -225,6 +225,46 @@ def resolve_map(spec) -> tuple[object, list, str]:
     )
 
 
+def resolve_scen(scen) -> Path:
+    """The path of a scenario file given as a path or a shipped file name.
+
+    Raises:
+        FileNotFoundError: neither an existing file nor a shipped scenario file.
+
+    Example:
+        >>> resolve_scen("empty-8-8-even-1.scen").name
+        'empty-8-8-even-1.scen'
+    """
+    from .maps import shipped_path
+
+    p = Path(scen)
+    if p.is_file():
+        return p
+    try:
+        return shipped_path(str(scen))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"no scenario file {scen}") from None
+
+
+def map_spec_for_scen(scen_path: Path) -> str:
+    """The map a scenario file is for: the file its first row names, beside it, else that map's shipped name.
+
+    Raises:
+        ValueError: the scenario file has no rows.
+
+    Example:
+        >>> Path(map_spec_for_scen(resolve_scen("empty-8-8-even-1.scen"))).name
+        'empty-8-8.map'
+    """
+    from .maps import load_scenarios
+
+    rows = load_scenarios(scen_path)
+    if not rows:
+        raise ValueError(f"{scen_path}: no scenario rows")
+    cand = scen_path.with_name(Path(rows[0].map_name.replace("\\", "/")).name)
+    return str(cand) if cand.is_file() else rows[0].map_stem
+
+
 def map_digest(grid_map) -> str:
     """A short SHA-256 of a map's obstacle grid (to tell maps apart in checkpoints and results).
 
