@@ -85,7 +85,9 @@ def expected_sarsa_target(reward, next_q, next_legal, eps, gamma, terminated) ->
         3.0
     """
     # The expectation is formed in float64, where a sum of a few float32 values is exact
-    # whatever the summation order, so every device and a sequential reference agree.
+    # whatever the summation order (as long as their magnitudes lie within ~2**29 of each
+    # other, always the case for Q-values here), so every device and a sequential
+    # reference agree.
     m = next_legal | ~next_legal.any(-1, keepdim=True)
     q64 = next_q.to(torch.float64)
     mean = q64.masked_fill(~m, 0.0).sum(-1) / m.sum(-1)
