@@ -98,7 +98,8 @@ def td_step(s, g, a, r, s2, terminal, net_for_target):
     opt.step()
 
 
-collector = Collector(tenv, policy, frames_per_batch=B, total_frames=B * args.steps)
+collector = Collector(tenv, policy, frames_per_batch=B, total_frames=B * args.steps,
+                      auto_register_policy_transforms=False)
 goal_t = torch.tensor([GOAL] * B)
 sweeps = 0
 for i, td in enumerate(collector):

@@ -33,7 +33,8 @@ print(pipe.env.transform)
 print(pipe.policy)
 
 # 3. collect one step of every env per batch and learn from it online
-collector = Collector(pipe.env, pipe.policy, frames_per_batch=env.batch_size[0], total_frames=-1)
+collector = Collector(pipe.env, pipe.policy, frames_per_batch=env.batch_size[0], total_frames=-1,
+                      auto_register_policy_transforms=False)  # the tabular policy needs no InitTracker
 for i, td in enumerate(collector):
     pipe.learner.update(td)  # TD updates, then reverse sweeps of chains that reached the goal
     if bool(pipe.tracking.tracker.finished.all()):

@@ -143,7 +143,9 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
     base_env.set_seeds(per_env_seeds(seed, b, base_env.device))
     pipe = make_pipeline(base_env, algos, settings, rules)
     start = time.perf_counter()
-    collector = Collector(pipe.env, pipe.policy, frames_per_batch=b, total_frames=-1)
+    # the tabular policy needs no InitTracker or primers: say so, rather than let TorchRL guess
+    collector = Collector(pipe.env, pipe.policy, frames_per_batch=b, total_frames=-1,
+                          auto_register_policy_transforms=False)
     try:
         for i, td in enumerate(collector):
             pipe.learner.update(td)
