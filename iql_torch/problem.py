@@ -411,6 +411,8 @@ class GridProblem:
             cfgs = reward if isinstance(reward, (str, _grid.RewardConfig)) else list(reward) * (B if len(reward) == 1 else 1)
             reward_t = _grid.reward_params(cfgs, B, device)
         reward_t = reward_t.expand(B, 4).contiguous()
+        if not bool(torch.isfinite(reward_t).all()):
+            raise ValueError(f"reward values must be finite, got {reward_t.unique().tolist()}")
         if max_steps_t is None:
             max_steps_t = torch.full((B,), 4 * n_cells, dtype=torch.int64, device=device)
         max_steps_t = max_steps_t.expand(B).contiguous()

@@ -756,3 +756,27 @@ def test_property_optimal_path_return_is_minus_its_length(h, w, density, map_see
         ret += out["reward"].item()
         assert flags(out, "terminated") == [k == len(path) - 2]
     assert ret == pytest.approx(-planning.path_length(path), rel=1e-5, abs=1e-4)
+
+
+def test_out_of_range_and_non_integer_actions_are_rejected():
+    env = GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), starts=(1, 1), goals=(2, 2), batch_size=[2])
+    td = env.reset()
+    for bad, err in ((torch.tensor([0, -1]), "env 1: action -1"), (torch.tensor([8, 0]), "env 0: action 8")):
+        td["action"] = bad
+        with pytest.raises(ValueError, match=err):
+            env.step(td)
+    td["action"] = torch.tensor([0.0, 1.0])
+    with pytest.raises(TypeError, match="integer headings"):
+        env.step(td)
+    env4 = GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), starts=(1, 1), goals=(2, 2), n_actions=4)
+    td = env4.reset()
+    td["action"] = torch.tensor([4])
+    with pytest.raises(ValueError, match=r"\[0, 4\)"):
+        env4.step(td)
+    assert env4.cell.tolist() == [4]  # nothing moved
+
+
+def test_non_finite_rewards_are_rejected():
+    with pytest.raises(ValueError, match="finite"):
+        GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2),
+                     reward=torch.tensor([0.0, float("nan"), -1.4, -5.0]))

@@ -151,3 +151,28 @@ def test_learner_rejects_multi_step_batches():
     td = pipe.env.rollout(3, pipe.policy)
     with pytest.raises(ValueError, match="one step per batch"):
         pipe.learner.update(td)
+
+
+@pytest.mark.parametrize("n_actions,cc", [(4, False), (8, True)])
+def test_torchrl_driver_equals_fused_with_4_actions_corner_cutting_and_per_env_maps(n_actions, cc):
+    maze2 = MAZE.clone()
+    maze2[2, 3] = True
+    maps = torch.stack([MAZE, maze2, MAZE])
+    algos = ["iql", "cql", ALGOS["sarsa"].replace(q_init=-5.0)]
+    env = GridWorldEnv(maps, starts=[(0, 0), (0, 4), (5, 0)], goals=[(5, 4), (5, 4), (0, 4)], n_actions=n_actions,
+                       corner_cutting=cc)
+    s = TrainSettings(max_episodes=15, repeat=3)
+    assert_same(train_torchrl(env, algos, s, seed=5), FusedTrainer(env.problem, algos, s, seed=5, backend="torch").run())
+
+
+def test_tabular_q_inside_torchrl_qvalue_actor():
+    from torchrl.modules import QValueActor
+
+    env = GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), batch_size=[2])
+    q = TabularQ.create("cql", n_cells=env.n_cells, n_actions=8, batch=2)
+    q.table[0, 0, 6] = 1.0  # env 0 prefers south at the start; env 1 ties -> lowest legal (east)
+    actor = QValueActor(q.module, in_keys=["observation"], spec=env.action_spec_unbatched, action_space="categorical",
+                        action_mask_key="action_mask")
+    td = actor(env.reset())
+    assert td["action"].tolist() == [6, 0]
+    assert td["action_value"].shape == (2, 8)

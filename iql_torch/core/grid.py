@@ -229,8 +229,9 @@ def step_cells(
         ``(next_cell, bumped, moved_length)``: the new cell, whether the move was blocked,
         and the Euclidean length actually travelled (0 on a bump).
 
-    Actions must lie in [0, A): they are not checked here, to keep the step free of
-    host syncs (``GridWorldEnv`` and the trainers only produce valid ones).
+    Actions must lie in [0, A). They are not checked here, to keep the step free of host
+    syncs: ``GridWorldEnv`` checks what users send, and the trainers only produce valid
+    ones.
 
     Example:
         >>> t = build_tables(torch.zeros(3, 3, dtype=torch.bool))

@@ -113,7 +113,8 @@ class GridWorldEnv(EnvBase):
 
     The step also emits ``"reward"`` float32 ``[B, 1]`` and ``"done"``, ``"terminated"``,
     ``"truncated"`` bool ``[B, 1]``. The action is ``"action"``, int64 ``[B]`` in
-    ``[0, A)`` (``Categorical(A)``; actions outside ``[0, A)`` are not checked). Every
+    ``[0, A)`` (``Categorical(A)``; other values raise a ``ValueError`` naming the env, on
+    an accelerator through an asynchronous device assert). Every
     heading is allowed, an illegal one is a bump, so the action spec is unmasked and
     ``env.rand_action()`` draws all A headings. For masked sampling, wrap the env in
     TorchRL's ``ActionMask()`` transform (``TransformedEnv(env, ActionMask())``), which
@@ -281,8 +282,24 @@ class GridWorldEnv(EnvBase):
             {"done": z, "terminated": z.clone(), "truncated": z.clone()},
         )
 
+    def _check_actions(self, action: torch.Tensor) -> None:
+        """Reject non-integer or out-of-range actions (a wrong index would read another row of the tables)."""
+        if action.dtype.is_floating_point or action.dtype == torch.bool or action.dtype.is_complex:
+            raise TypeError(f"actions must be integer headings in [0, {self._n_actions}), got dtype {action.dtype}")
+        if action.shape != (self.batch_size[0],):
+            raise ValueError(f"expected one action per env, shape ({self.batch_size[0]},), got {tuple(action.shape)}")
+        bad = (action < 0) | (action >= self._n_actions)
+        if action.device.type == "cpu":
+            if bool(bad.any()):
+                b = int(bad.nonzero()[0, 0])
+                raise ValueError(f"env {b}: action {int(action[b])} is not a heading in [0, {self._n_actions})")
+        else:  # no host sync on accelerators: the check fails the stream asynchronously
+            torch._assert_async(~bad.any(), f"actions must lie in [0, {self._n_actions})")
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(self._action_key_name).reshape(-1)
+        action = tensordict.get(self._action_key_name)
+        action = action.reshape(-1) if action.dim() > 1 else action
+        self._check_actions(action)
         cell = self._s.cell
         out = _grid.transition(
             self._tables, self._map_index, cell, action, self._goal_cell, self._reward_params,
