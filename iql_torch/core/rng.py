@@ -10,7 +10,9 @@ code exactly.
 
 The hash is three rounds of a 32-bit integer mixer evaluated in int64 arithmetic with
 multipliers below 2**31, so no intermediate product overflows. Outputs are multiples of
-2**-24 in [0, 1), exactly representable in float32.
+2**-24 in [0, 1), exactly representable in float32. Seeds are folded to 32 bits
+(``seed ^ (seed >> 32)``), so use seeds in [0, 2**32): two seeds that fold to the same
+value share a stream (0 and 2**32 + 1, for instance).
 
 Example:
     >>> import torch
