@@ -88,9 +88,11 @@ def run_bench(
         raise ValueError(f"rows must be >= 1, got {rows}")
     t0 = time.perf_counter()
     grid_map, scenarios, map_source, scen_source = resolve_bench_inputs(map_spec, scen)
-    sc = scenarios[:rows]
-    if not sc:
+    if not scenarios:
         raise ValueError(f"{scen_source}: no scenario rows")
+    if rows > len(scenarios):
+        raise ValueError(f"--rows {rows} is more than the {len(scenarios)} rows of {scen_source}")
+    sc = scenarios[:rows]
     n = len(sc)
     starts = [s.start for s in sc]
     goals = [s.goal for s in sc]

@@ -154,6 +154,7 @@ def one_error_line(rc, out, err):
     (["train", "--map", "empty-8-8", "--row", "99"], "row"),
     (["bench-maps"], "--scen"),
     (["bench-maps", "--scen", "/nonexistent.scen"], "nonexistent"),
+    (["bench-maps", "--scen", "empty-8-8-even-1.scen", "--rows", "9999"], "more than the 32 rows"),
     (["frobnicate"], "frobnicate"),
 ])
 def test_bad_arguments_give_one_line_and_status_2(capsys, argv, needle):
