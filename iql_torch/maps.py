@@ -30,7 +30,6 @@ from __future__ import annotations
 import importlib.resources
 import math
 import re
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence, Union
@@ -49,6 +48,7 @@ __all__ = [
     "shipped_path",
     "shipped_names",
     "load_shipped",
+    "scenario_file_beside",
 ]
 
 PathLike = Union[str, Path]
@@ -408,39 +408,14 @@ class GridMap:
 
 
 def _reachable(free: torch.Tensor, start: Cell, goal: Cell, *, corner_cutting: bool) -> bool:
-    """Breadth-first search: is ``goal`` connected to ``start`` through free cells?
+    """Is ``goal`` connected to ``start`` through free cells? (The planner decides.)"""
+    from .planning import distance_to_goal
 
-    Without corner cutting, diagonal moves connect nothing that two orthogonal
-    moves do not, so 4-connectivity is used; with corner cutting, 8-connectivity.
-    """
-    height, width = free.shape
-    sx, sy = start
-    gx, gy = goal
-    flat = free.flatten().tolist()
-    s, g = sy * width + sx, gy * width + gx
-    if not (flat[s] and flat[g]):
+    (sx, sy), (gx, gy) = start, goal
+    if not (bool(free[sy, sx]) and bool(free[gy, gx])):
         return False
-    if s == g:
-        return True
-    seen = bytearray(height * width)
-    seen[s] = 1
-    queue = deque([s])
-    steps = [(1, 0), (-1, 0), (0, 1), (0, -1)]
-    if corner_cutting:
-        steps += [(1, 1), (1, -1), (-1, 1), (-1, -1)]
-    while queue:
-        c = queue.popleft()
-        cy, cx = divmod(c, width)
-        for dx, dy in steps:
-            nx, ny = cx + dx, cy + dy
-            if 0 <= nx < width and 0 <= ny < height:
-                n = ny * width + nx
-                if flat[n] and not seen[n]:
-                    if n == g:
-                        return True
-                    seen[n] = 1
-                    queue.append(n)
-    return False
+    d = distance_to_goal(~free, [goal], corner_cutting=corner_cutting)
+    return bool(torch.isfinite(d[0, sy, sx]))
 
 
 # --------------------------------------------------------------------- parsing
@@ -826,12 +801,30 @@ def shipped_path(name: str) -> Path:
     raise FileNotFoundError(f"no shipped map or scenario named {name!r}; available: {', '.join(shipped_names())}")
 
 
+def scenario_file_beside(map_path) -> Path | None:
+    """The scenario file that goes with a map file, or None.
+
+    Looks next to the map for ``<stem>.scen``, ``<stem>.map.scen``, ``<stem>-random-1.scen``
+    and ``<stem>-even-1.scen``, in that order (Moving AI's and this library's names).
+
+    Example:
+        >>> scenario_file_beside(shipped_path("empty-8-8.map")).name
+        'empty-8-8-even-1.scen'
+    """
+    path = Path(map_path)
+    stem = path.stem if path.suffix == ".map" else path.name
+    for name in (f"{stem}.scen", f"{stem}.map.scen", f"{stem}-random-1.scen", f"{stem}-even-1.scen"):
+        candidate = path.with_name(name)
+        if candidate.is_file():
+            return candidate
+    return None
+
+
 def load_shipped(name: str) -> tuple[GridMap, list[Scenario]]:
     """Load a shipped map and its scenarios.
 
-    The scenarios come from ``<stem>.scen``, ``<stem>-random-1.scen``,
-    ``<stem>-even-1.scen`` or ``<stem>.map.scen`` next to the map (the first that
-    exists; an empty list if none), checked against the map.
+    The scenarios come from the file :func:`scenario_file_beside` finds next to the map
+    (an empty list if none), checked against the map.
 
     Example:
         >>> m, scen = load_shipped("random-32-32-10")
@@ -841,8 +834,5 @@ def load_shipped(name: str) -> tuple[GridMap, list[Scenario]]:
     stem = name[: -len(".map")] if name.endswith(".map") else name
     map_path = shipped_path(stem + ".map")
     grid_map = load_map(map_path)
-    for scen_name in (f"{stem}.scen", f"{stem}-random-1.scen", f"{stem}-even-1.scen", f"{stem}.map.scen"):
-        scen_path = map_path.with_name(scen_name)
-        if scen_path.is_file():
-            return grid_map, load_scenarios(scen_path, grid_map)
-    return grid_map, []
+    scen_path = scenario_file_beside(map_path)
+    return grid_map, ([] if scen_path is None else load_scenarios(scen_path, grid_map))
