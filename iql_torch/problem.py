@@ -176,6 +176,12 @@ class GridProblem:
         max_steps: int64 [B] step cap per episode.
         slip_prob: float32 [B], or None for deterministic moves.
         map_names: each env's map name (None where the map had none).
+
+    Example:
+        >>> obstacles = torch.zeros(3, 4, dtype=torch.bool); obstacles[1, 1:3] = True
+        >>> p = GridProblem.build(obstacles, starts=None, goals=[(3, 2), (0, 0)], slip_prob=[0.0, 0.1])
+        >>> p.batch, p.random_start, p.start_candidates.sum(-1).tolist(), p.slip_prob.tolist()
+        (2, True, [9, 9], [0.0, 0.10000000149011612])
     """
 
     tables: GridTables

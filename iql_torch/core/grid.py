@@ -349,6 +349,13 @@ class Transition(NamedTuple):
 
     ``executed`` is the heading actually moved (after a slip), ``moved`` the Euclidean
     length travelled (0 on a bump), ``terminated`` whether the goal was reached.
+
+    Example:
+        >>> t = build_tables(torch.zeros(2, 2, dtype=torch.bool))
+        >>> z = torch.zeros(1, dtype=torch.int64)
+        >>> out = transition(t, z, z, torch.tensor([7]), torch.tensor([3]), reward_params("octile", 1), None, z, z)
+        >>> out.next_cell.item(), out.terminated.item(), out.executed.item()
+        (3, True, 7)
     """
 
     next_cell: torch.Tensor

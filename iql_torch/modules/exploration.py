@@ -35,6 +35,13 @@ class Exploration(TensorDictModuleBase):
 
     In keys: ``action_value``, ``action_mask``, ``observation``, ``goal``, ``rng``,
     ``episode``, ``converged``, ``visits``, ``prev_action``. Out key: ``action``.
+
+    Example:
+        >>> ex = Exploration(["cql", "iql"], width=5)
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({"episode": torch.tensor([1, 4]), "converged": torch.tensor([False, False])}, [2])
+        >>> ex.epsilon(td).tolist()            # CQL: 0.995 ** 0; IQL: stage 2, 1 / 4
+        [1.0, 0.25]
     """
 
     def __init__(

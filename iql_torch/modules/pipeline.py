@@ -41,6 +41,15 @@ class TabularLearner:
         backtracking: the env's :class:`Backtracking` transform, if any env sweeps.
 
     ``update(td)`` takes what the collector yields, [B] or [B, 1].
+
+    Example:
+        >>> from iql_torch.envs import GridWorldEnv
+        >>> env = GridWorldEnv(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
+        >>> pipe = make_pipeline(env, "cql")
+        >>> td = pipe.env.step(pipe.env.reset().set("action", torch.tensor([0])))  # east
+        >>> pipe.learner.update(td)
+        >>> pipe.q.table[0, 0, 0].item()   # 0 + 0.1 * (-1 + 0.99 * 0 - 0)
+        -0.10000000149011612
     """
 
     def __init__(self, q: TabularQ, configs: Sequence[AlgoConfig], tables, map_index, exploration: Exploration,
@@ -77,7 +86,14 @@ class TabularLearner:
 
 @dataclass
 class Pipeline:
-    """The assembled TorchRL pieces (see :func:`make_pipeline`)."""
+    """The assembled TorchRL pieces (see :func:`make_pipeline`).
+
+    Example:
+        >>> from iql_torch.envs import GridWorldEnv
+        >>> pipe = make_pipeline(GridWorldEnv(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1)), "iql")
+        >>> type(pipe.env).__name__, pipe.backtracking is not None, pipe.q.table.shape
+        ('TransformedEnv', True, torch.Size([1, 4, 8]))
+    """
 
     env: TransformedEnv
     policy: TensorDictSequential
