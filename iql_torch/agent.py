@@ -27,10 +27,13 @@ from typing import Sequence
 import torch
 
 from .core.backtrack import ChainMemory, reverse_sweep
+from .core.bits import bit_tables, choose_bits, pack, unpack
 from .core.explore import (
     REPEAT_LIMIT,
     HeuristicContext,
     HeuristicRules,
+    HeuristicTable,
+    GoalHeadings,
     Schedule,
     epsilon_at,
     goal_heading,
@@ -233,17 +236,70 @@ class Explorer:
         action, _ = select_actions(q_values, legal, eps, u[:, 0], u[:, 1], heur, use)
         return action
 
+    # -- the same choice on bit sets (the fused trainer's fast path) -------------------
+    def heuristic_table(self, height: int, width: int, goal_cell: torch.Tensor,
+                        headings: GoalHeadings | None = None) -> HeuristicTable | None:
+        """The rule set tabulated for this grid and these goals (None if it cannot be)."""
+        if not self.any_heuristic:
+            return None
+        return HeuristicTable.build(self.rules, self.n_actions, height, width, goal_cell, headings)
+
+    def select_bits(
+        self,
+        q_values: torch.Tensor,
+        legal_bits: torch.Tensor,
+        cell: torch.Tensor,
+        goal_cell: torch.Tensor,
+        width: int,
+        prev_action: torch.Tensor,
+        visits: torch.Tensor | None,
+        eps: torch.Tensor,
+        seed: torch.Tensor,
+        counter: torch.Tensor,
+        table: HeuristicTable | None = None,
+    ) -> torch.Tensor:
+        """:meth:`select` with the legal moves as uint8 bit sets [B] (:mod:`iql_torch.core.bits`).
+
+        Exactly the actions :meth:`select` chooses for ``unpack(legal_bits)``; ``table``
+        (from :meth:`heuristic_table`) replaces the rule calls by lookups.
+        """
+        bt = bit_tables(self.n_actions, q_values.device)
+        # max(-1).indices is argmax (the first maximum) and faster on the CPU
+        greedy = (q_values + bt.neg(legal_bits)).max(-1).indices
+        cand = legal_bits
+        if self.any_heuristic:
+            if table is not None:
+                heur = table(cell, prev_action, legal_bits)
+            else:
+                ctx = HeuristicContext(
+                    torch.div(cell, width, rounding_mode="floor"), cell % width,
+                    torch.div(goal_cell, width, rounding_mode="floor"), goal_cell % width,
+                    prev_action, unpack(legal_bits, self.n_actions), self.n_actions,
+                )
+                heur = pack(self.rules(ctx))
+            cand = torch.where(self.heuristic & (visits - 1 < REPEAT_LIMIT), heur, legal_bits)
+        u = uniform(seed.unsqueeze(-1), counter.unsqueeze(-1), self._lanes)
+        return torch.where(u[:, 0] < eps, choose_bits(cand, u[:, 1], self.n_actions), greedy)
+
 
 class EpisodeTracker:
     """Per-env episode bookkeeping and metrics: visits, path identity, the stop rule.
 
     State (all [B] unless noted): ``episode`` (1-based index of the current episode),
-    ``visits`` int32 [B, S] (this episode), ``prev_action``, ``moves`` and ``octile``
+    ``visits`` [B, S] (this episode; int16 when ``max_visits`` fits, else int32; None
+    with ``count_visits=False``), ``visits_here`` (visits to the current cell, int64),
+    ``prev_action``, ``moves`` and ``octile``
     (this episode's steps and Euclidean length), ``converged``, ``converged_episode``
     (-1 if never), ``finished`` (stopped learning: converged with ``stop_on_converge``,
     or out of episodes), ``last_moves`` / ``last_octile`` (the last successful path),
     ``successes``; and, if ``history`` is on, ``steps_history`` int32 [B, E] and
     ``success_history`` bool [B, E].
+
+    ``count_visits=False`` skips the visit counts (a batch without heuristic
+    exploration never reads them): ``visits`` is None and ``visits_here`` stays 0.
+    ``max_visits`` bounds a count (the step cap + 1) so that the counts can be int16.
+    ``headings`` (:class:`~iql_torch.core.explore.GoalHeadings` for the envs' fixed
+    goals) looks the start headings up instead of computing them.
 
     Example:
         >>> tr = EpisodeTracker(1, n_cells=3, width=3, n_actions=8, max_episodes=5, repeat=2)
@@ -268,6 +324,9 @@ class EpisodeTracker:
         stop_on_converge: bool = True,
         history: bool = True,
         device=None,
+        count_visits: bool = True,
+        max_visits: int | None = None,
+        headings: GoalHeadings | None = None,
     ):
         if max_episodes < 1 or repeat < 1:
             raise ValueError(f"max_episodes and repeat must be >= 1, got {max_episodes}, {repeat}")
@@ -275,7 +334,11 @@ class EpisodeTracker:
         self.max_episodes, self.repeat, self.stop_on_converge = max_episodes, repeat, stop_on_converge
         i64 = lambda: torch.zeros(batch, dtype=torch.int64, device=device)  # noqa: E731
         self.episode = i64() + 1
-        self.visits = torch.zeros(batch, n_cells, dtype=torch.int32, device=device)
+        small = max_visits is not None and max_visits <= torch.iinfo(torch.int16).max
+        vdt = torch.int16 if small else torch.int32
+        self.visits = torch.zeros(batch, n_cells, dtype=vdt, device=device) if count_visits else None
+        self._base = torch.arange(batch, device=device) * n_cells  # row offsets into visits.view(-1)
+        self._headings = headings
         self.visits_here = i64()
         self.prev_action = i64()
         self.moves = i64()
@@ -296,12 +359,18 @@ class EpisodeTracker:
 
     def start(self, mask: torch.Tensor, cell: torch.Tensor, goal_cell: torch.Tensor) -> None:
         """Begin an episode at ``cell`` for the envs where ``mask`` is True."""
-        m2 = mask.unsqueeze(-1)
-        self.visits.masked_fill_(m2, 0)
-        count_visit(self.visits, mask, cell)
-        self.visits_here.copy_(torch.where(mask, 1, self.visits_here))
-        w = self.width
-        a_g = goal_heading(cell // w, cell % w, goal_cell // w, goal_cell % w, self.n_actions)
+        if self.visits is not None:
+            if self.visits.device.type == "cpu":  # clear only the rows that start (no sync on the CPU)
+                self.visits.index_fill_(0, mask.nonzero().flatten(), 0)
+            else:
+                self.visits.masked_fill_(mask.unsqueeze(-1), 0)
+            count_visit(self.visits, mask, cell, self._base)
+            self.visits_here.copy_(torch.where(mask, 1, self.visits_here))
+        if self._headings is not None:
+            a_g = self._headings(cell)
+        else:
+            w = self.width
+            a_g = goal_heading(cell // w, cell % w, goal_cell // w, goal_cell % w, self.n_actions)
         self.prev_action.copy_(torch.where(mask, a_g, self.prev_action))
         self.moves.masked_fill_(mask, 0)
         self.octile.masked_fill_(mask, 0.0)
@@ -310,10 +379,13 @@ class EpisodeTracker:
     def step(self, mask: torch.Tensor, action: torch.Tensor, next_cell: torch.Tensor, moved: torch.Tensor) -> None:
         """Record one step (chosen ``action``, new cell, length moved) for ``mask`` envs."""
         self.prev_action.copy_(torch.where(mask, action, self.prev_action))
-        self.visits_here.copy_(torch.where(mask, count_visit(self.visits, mask, next_cell).to(torch.int64), self.visits_here))
+        if self.visits is not None:
+            count = count_visit(self.visits, mask, next_cell, self._base)
+            self.visits_here.copy_(torch.where(mask, count.to(torch.int64), self.visits_here))
         self.path.push(mask, next_cell)
-        self.moves += mask.to(torch.int64)
-        self.total_steps += mask.to(torch.int64)
+        inc = mask.to(torch.int64)
+        self.moves += inc
+        self.total_steps += inc
         self.octile += torch.where(mask, moved.to(torch.float64), 0.0)
 
     def end(self, mask: torch.Tensor, reached: torch.Tensor) -> torch.Tensor:
@@ -331,10 +403,11 @@ class EpisodeTracker:
         self.last_octile.copy_(torch.where(ok, self.octile, self.last_octile))
         self.successes += ok.to(torch.int64)
         if self.history:
-            rows = torch.arange(mask.shape[0], device=mask.device)
-            col = (self.episode - 1).clamp_max(self.max_episodes - 1)
-            self.steps_history[rows, col] = torch.where(mask, self.moves.to(torch.int32), self.steps_history[rows, col])
-            self.success_history[rows, col] = torch.where(mask, reached, self.success_history[rows, col])
+            e = self.max_episodes
+            flat = torch.arange(mask.shape[0], device=mask.device) * e + (self.episode - 1).clamp_max(e - 1)
+            steps, succ = self.steps_history.view(-1), self.success_history.view(-1)
+            steps[flat] = torch.where(mask, self.moves.to(torch.int32), steps[flat])
+            succ[flat] = torch.where(mask, reached, succ[flat])
         out_of_budget = mask & (self.episode >= self.max_episodes)
         stop = newly if self.stop_on_converge else torch.zeros_like(newly)
         self.finished |= out_of_budget | stop
@@ -368,31 +441,67 @@ class TDLearner:
         -0.10000000149011612
     """
 
-    def __init__(self, configs: Sequence[AlgoConfig], memory_capacity: int, device=None, record: bool = True):
+    def __init__(self, configs: Sequence[AlgoConfig], memory_capacity: int, device=None, record: bool = True,
+                 n_cells: int | None = None):
         b = len(configs)
         self.alpha = _vec(configs, "alpha", torch.float32, device)
         self.gamma = _vec(configs, "gamma", torch.float32, device)
         self.rule = torch.tensor([UPDATE_RULES[c.update] for c in configs], dtype=torch.int64, device=device)
         self.backtrack = _vec(configs, "backtracking", torch.bool, device)
         self.any_sarsa = bool((self.rule == UPDATE_RULES["sarsa"]).any())
+        self.any_expected = bool((self.rule == UPDATE_RULES["expected_sarsa"]).any())
         self.any_backtrack = bool(self.backtrack.any())
         self.record = record and self.any_backtrack
-        self.memory = ChainMemory.empty(b, memory_capacity, device) if self.record else None
+        self.memory = ChainMemory.empty(b, memory_capacity, device, n_cells) if self.record else None
         self.pending = torch.zeros(b, dtype=torch.bool, device=device)
         self.pending_state = torch.zeros(b, dtype=torch.int64, device=device)
         self.pending_action = torch.zeros(b, dtype=torch.int64, device=device)
         self.pending_reward = torch.zeros(b, dtype=torch.float32, device=device)
         self._rows = torch.arange(b, device=device)
+        self._is_sarsa = self.rule == UPDATE_RULES["sarsa"]
+        self._is_expected = self.rule == UPDATE_RULES["expected_sarsa"]
+        self._base: dict = {}
+
+    def _row_base(self, q: torch.Tensor) -> torch.Tensor:
+        """``arange(B) * S``: each env's first row in ``q.view(-1, A)``."""
+        s = q.shape[1]
+        t = self._base.get(s)
+        if t is None:
+            t = self._base[s] = self._rows * s
+        return t
+
+    def rows_at(self, q: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
+        """``q[b, cell[b]]`` for every env, [B, A]."""
+        if q.is_contiguous():
+            return q.view(-1, q.shape[-1]).index_select(0, self._row_base(q) + cell)
+        return q[self._rows, cell]
+
+    def _sa(self, q: torch.Tensor, cell: torch.Tensor, action: torch.Tensor):
+        """Flat indices of ``(b, cell[b], action[b])`` in ``q.view(-1)`` (None if q is not contiguous)."""
+        if not q.is_contiguous():
+            return None
+        return (self._row_base(q) + cell) * q.shape[-1] + action
+
+    def _get(self, q, flat, cell, action):
+        return q.view(-1)[flat] if flat is not None else q[self._rows, cell, action]
+
+    def _put(self, q, flat, cell, action, value) -> None:
+        if flat is not None:
+            q.view(-1)[flat] = value
+        else:
+            q[self._rows, cell, action] = value
 
     def apply_pending(self, q: torch.Tensor, mask: torch.Tensor, cell: torch.Tensor, action: torch.Tensor) -> None:
         """SARSA's deferred update of (s, a) with the next action ``action`` now chosen at ``cell``."""
         if not self.any_sarsa:
             return
         m = mask & self.pending
-        rows = self._rows
-        target = sarsa_target(self.pending_reward, q[rows, cell, action], self.gamma, torch.zeros_like(m))
-        old = q[rows, self.pending_state, self.pending_action]
-        q[rows, self.pending_state, self.pending_action] = torch.where(m, td_update(old, target, self.alpha), old)
+        q_next = self._get(q, self._sa(q, cell, action), cell, action)
+        target = sarsa_target(self.pending_reward, q_next, self.gamma, torch.zeros_like(m))
+        ps, pa = self.pending_state, self.pending_action
+        flat = self._sa(q, ps, pa)
+        old = self._get(q, flat, ps, pa)
+        self._put(q, flat, ps, pa, torch.where(m, td_update(old, target, self.alpha), old))
         self.pending &= ~m
 
     def observe(
@@ -405,8 +514,10 @@ class TDLearner:
         next_cell: torch.Tensor,
         terminated: torch.Tensor,
         truncated: torch.Tensor,
-        next_legal: torch.Tensor,
+        next_legal: torch.Tensor | None,
         eps: torch.Tensor,
+        next_bits: torch.Tensor | None = None,
+        q_sa: torch.Tensor | None = None,
     ) -> None:
         """Learn from one transition for the envs where ``mask`` is True (in place).
 
@@ -415,14 +526,27 @@ class TDLearner:
         and a truncation (where the episode's next action is never chosen, so it
         bootstraps with the Expected-SARSA value of the next state). Backtracking envs
         also append the transition to their chain.
+
+        The fused trainer's fast path may give the next state's legal moves as uint8 bit
+        sets ``next_bits`` [B] instead of ``next_legal`` bool [B, A], and ``q_sa``, the
+        current ``Q(s, a)`` when it already has it (same numbers either way).
         """
-        rows = self._rows
-        next_q = q[rows, next_cell]
-        t_q = q_learning_target(reward, next_q, next_legal, self.gamma, terminated)
-        t_e = expected_sarsa_target(reward, next_q, next_legal, eps, self.gamma, terminated)
-        is_sarsa = self.rule == UPDATE_RULES["sarsa"]
-        target = torch.where(self.rule == UPDATE_RULES["expected_sarsa"], t_e, t_q)
+        next_q = self.rows_at(q, next_cell)
+        if next_bits is not None:
+            bt = bit_tables(q.shape[-1], q.device)
+            best = (next_q + bt.neg(next_bits)).amax(-1)  # masked_max, exactly (see core.bits)
+            t_q = reward + torch.where(terminated, torch.zeros_like(best), self.gamma * best)
+            if self.any_sarsa or self.any_expected:
+                next_legal = bt.members[next_bits.to(torch.int64)]
+        else:
+            t_q = q_learning_target(reward, next_q, next_legal, self.gamma, terminated)
+        target = t_q
+        if self.any_sarsa or self.any_expected:
+            t_e = expected_sarsa_target(reward, next_q, next_legal, eps, self.gamma, terminated)
+            if self.any_expected:
+                target = torch.where(self._is_expected, t_e, t_q)
         if self.any_sarsa:
+            is_sarsa = self._is_sarsa
             target = torch.where(is_sarsa & terminated, reward, target)
             target = torch.where(is_sarsa & ~terminated & truncated, t_e, target)
             defer = mask & is_sarsa & ~terminated & ~truncated
@@ -433,8 +557,9 @@ class TDLearner:
             now = mask & ~defer
         else:
             now = mask
-        old = q[rows, cell, action]
-        q[rows, cell, action] = torch.where(now, td_update(old, target, self.alpha), old)
+        flat = self._sa(q, cell, action)
+        old = q_sa if q_sa is not None else self._get(q, flat, cell, action)
+        self._put(q, flat, cell, action, torch.where(now, td_update(old, target, self.alpha), old))
         if self.record:
             self.memory.append(mask & self.backtrack, cell, action, reward)
 

@@ -24,12 +24,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
+from types import SimpleNamespace
 from typing import Callable, Sequence
 
 import torch
 
 from .agent import AlgoConfig, EpisodeTracker, Explorer, GreedyPaths, TDLearner, greedy_paths, init_q, resolve_algos
-from .core.explore import HeuristicRules
+from .core.bits import pack
+from .core.explore import GoalHeadings, HeuristicRules
 from .core.grid import transition
 from .problem import GridProblem
 
@@ -117,6 +119,15 @@ class FusedTrainer:
         backend: ``"torch"`` (the lockstep loop over core functions), ``"native"``
             (a compiled per-env loop, CPU only, same numbers) or ``"auto"`` (native when
             it is available and supports the run, else torch).
+        sync_every: how the torch loop talks to the host. ``0``: after every step it
+            asks whether an episode ended (a host sync; cheap on the CPU) and books it at
+            once. ``k >= 1``: no per-step sync; envs whose episode ended wait, masked,
+            and are booked together every ``k`` steps, and :meth:`run` checks for sweeps
+            and termination every ``check_every`` steps (what a GPU wants). Waiting does
+            not change an env's numbers (its random stream is keyed by its own step
+            counter), so every setting gives the same final results; only the lockstep
+            position of each env after a partial run differs. Default: 0 on the CPU, 8
+            elsewhere.
 
     Example:
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
@@ -134,9 +145,15 @@ class FusedTrainer:
         seed=0,
         rules: HeuristicRules | None = None,
         backend: str = "auto",
+        sync_every: int | None = None,
     ):
         if backend not in ("auto", "torch", "native"):
             raise ValueError(f"backend must be 'auto', 'torch' or 'native', got {backend!r}")
+        if sync_every is None:
+            sync_every = 0 if problem.device.type == "cpu" else 8
+        if int(sync_every) != sync_every or sync_every < 0:
+            raise ValueError(f"sync_every must be an int >= 0, got {sync_every!r}")
+        self.sync_every = int(sync_every)
         self.backend = backend
         self.rules = rules
         self.problem = problem
@@ -146,17 +163,29 @@ class FusedTrainer:
         self.seed = per_env_seeds(seed, b, dev)
         self.q = init_q(self.configs, problem.n_cells, problem.n_actions, dev)
         self.explorer = Explorer(self.configs, problem.n_actions, rules, dev)
-        self.learner = TDLearner(self.configs, int(problem.max_steps.max()), dev)
+        cap = int(problem.max_steps.max())
+        self.learner = TDLearner(self.configs, cap, dev, n_cells=problem.n_cells)
         s = self.settings
+        t = problem.tables
+        headings = GoalHeadings(t.n_actions, t.height, t.width, problem.goal_cell)
         self.tracker = EpisodeTracker(
             b, problem.n_cells, problem.width, problem.n_actions, s.max_episodes, s.repeat,
-            s.stop_on_converge, s.history, dev,
+            s.stop_on_converge, s.history, dev, count_visits=self.explorer.any_heuristic, max_visits=cap + 1,
+            headings=headings,
         )
         self.cell = torch.zeros(b, dtype=torch.int64, device=dev)
         self.t = torch.zeros(b, dtype=torch.int64, device=dev)
         self.counter = torch.zeros(b, dtype=torch.int64, device=dev)
         self.waiting = torch.zeros(b, dtype=torch.bool, device=dev)
+        self.ended = torch.zeros(b, dtype=torch.bool, device=dev)  # episode over, not booked yet (sync_every > 0)
+        self.ended_term = torch.zeros(b, dtype=torch.bool, device=dev)  # ... and it ended at the goal
         self.rows = torch.arange(b, device=dev)
+        self._fast = SimpleNamespace(  # lookup tables of the step (not state: no tensors at the top level)
+            legal_bits=pack(t.legal).view(-1),  # [M * S] legal moves as bit sets
+            map_base=None if t.n_maps == 1 else problem.map_index * t.n_cells,
+            heuristic=self.explorer.heuristic_table(t.height, t.width, problem.goal_cell, headings),
+            eps=None,  # epsilon, cached between episode ends
+        )
         self.steps_done = 0
         self.wall_time = 0.0
         self.native_result: TrainResult | None = None
@@ -177,38 +206,61 @@ class FusedTrainer:
         self.waiting.zero_()
         self._reset(mask & ~self.tracker.finished)
 
+    def _end(self, done: torch.Tensor, term: torch.Tensor) -> None:
+        """Book the episode ends ``done`` (``term``: at the goal): stop rule, sweep queue, reset."""
+        tr = self.tracker
+        tr.end(done, term)
+        self._fast.eps = None  # episode indices and stages changed
+        wait = done & term & self.learner.backtrack
+        self.waiting |= wait
+        self._reset(done & ~wait & ~tr.finished)
+
+    def _book_ended(self) -> None:
+        """Book the episode ends that wait for it (``sync_every > 0``); no host sync."""
+        self._end(self.ended, self.ended_term)
+        self.ended.zero_()
+        self.ended_term.zero_()
+
     def step(self) -> None:
         """Advance every live, non-waiting env by one step (the torch loop)."""
         if self.native_result is not None:
             raise RuntimeError("this trainer already ran natively; its step-by-step state is not available")
-        p, tr = self.problem, self.tracker
-        act = ~tr.finished & ~self.waiting
+        p, tr, ln, f = self.problem, self.tracker, self.learner, self._fast
+        act = ~(tr.finished | self.waiting | self.ended)
         cell = self.cell
-        legal = p.tables.legal[p.map_index, cell]
-        eps = self.explorer.epsilon(tr.episode, tr.converged)
-        a = self.explorer.select(
-            self.q[self.rows, cell], legal, cell, p.goal_cell, p.width, tr.prev_action, tr.visits_here, eps,
-            self.seed, self.counter,
+        bits = f.legal_bits[cell if f.map_base is None else f.map_base + cell]
+        if f.eps is None:
+            f.eps = self.explorer.epsilon(tr.episode, tr.converged)
+        eps = f.eps
+        q_row = ln.rows_at(self.q, cell)
+        a = self.explorer.select_bits(
+            q_row, bits, cell, p.goal_cell, p.width, tr.prev_action, tr.visits_here, eps, self.seed, self.counter,
+            f.heuristic,
         )
-        self.learner.apply_pending(self.q, act, cell, a)
+        ln.apply_pending(self.q, act, cell, a)
         out = transition(p.tables, p.map_index, cell, a, p.goal_cell, p.reward, p.slip_prob, self.seed, self.counter)
         inc = act.to(torch.int64)
         self.t += inc
         self.counter += inc
         term = out.terminated
         trunc = (self.t >= p.max_steps) & ~term
-        next_legal = p.tables.legal[p.map_index, out.next_cell]
-        self.learner.observe(self.q, act, cell, a, out.reward, out.next_cell, term, trunc, next_legal, eps)
-        tr.step(act, a, out.next_cell, out.moved)
-        self.cell = torch.where(act, out.next_cell, cell)
+        nxt = out.next_cell
+        next_bits = f.legal_bits[nxt if f.map_base is None else f.map_base + nxt]
+        # Q(s, a) as read before the step; SARSA's deferred update may have changed it since
+        q_sa = None if ln.any_sarsa else q_row.gather(1, a.unsqueeze(1)).squeeze(1)
+        ln.observe(self.q, act, cell, a, out.reward, nxt, term, trunc, None, eps, next_bits=next_bits, q_sa=q_sa)
+        tr.step(act, a, nxt, out.moved)
+        self.cell = torch.where(act, nxt, cell)
         done = act & (term | trunc)
         self.steps_done += 1
-        if not bool(done.any()):  # most steps end no episode: skip the bookkeeping
+        if self.sync_every == 0:
+            if bool(done.any()):  # most steps end no episode: skip the bookkeeping
+                self._end(done, term)
             return
-        tr.end(done, term)
-        wait = done & term & self.learner.backtrack
-        self.waiting |= wait
-        self._reset(done & ~wait & ~tr.finished)
+        self.ended |= done
+        self.ended_term |= done & term
+        if self.steps_done % self.sync_every == 0:
+            self._book_ended()
 
     def run(self, max_steps: int | None = None, progress: Callable[["FusedTrainer"], None] | None = None,
             check_every: int = 32) -> TrainResult:
@@ -225,15 +277,27 @@ class FusedTrainer:
                 return res
         if self.native_result is not None:
             raise RuntimeError("this trainer already ran natively; its step-by-step state is not available")
+        self.advance(max_steps, progress, check_every)
+        return self.result()
+
+    def advance(self, max_steps: int | None = None, progress: Callable[["FusedTrainer"], None] | None = None,
+                check_every: int = 32) -> int:
+        """:meth:`run` without the final :meth:`result` (the torch loop only); returns the steps taken.
+
+        Sweeps waiting envs as :meth:`run` does, and any still waiting at the end.
+        """
+        if self.native_result is not None:
+            raise RuntimeError("this trainer already ran natively; its step-by-step state is not available")
         start = time.perf_counter()
         frac = self.settings.sweep_fraction
         any_bt = self.learner.any_backtrack
+        every_step = self.sync_every == 0
         n = 0
         live = int((~self.tracker.finished).sum())
         while live > 0 and (max_steps is None or n < max_steps):
             self.step()
             n += 1
-            if any_bt:
+            if any_bt and (every_step or n % check_every == 0):
                 n_wait = int(self.waiting.sum())
                 if n_wait and n_wait >= max(1.0, frac * live) or (n_wait and n_wait == live):
                     self._sweep()
@@ -241,10 +305,12 @@ class FusedTrainer:
                 live = int((~self.tracker.finished).sum())
                 if progress is not None:
                     progress(self)
+        if not every_step:
+            self._book_ended()
         if any_bt and bool(self.waiting.any()):
             self._sweep()
         self.wall_time += time.perf_counter() - start
-        return self.result()
+        return n
 
     def _run_native(self) -> TrainResult | None:
         from . import native
@@ -290,7 +356,7 @@ class FusedTrainer:
         out = {"steps_done": self.steps_done, "wall_time": self.wall_time, "seed": self.seed.clone()}
         for name, obj in self._stateful().items():
             for k, v in vars(obj).items():
-                if isinstance(v, torch.Tensor) and k not in self._SKIP:
+                if isinstance(v, torch.Tensor) and k not in self._SKIP and not k.startswith("_"):
                     out[f"{name}.{k}"] = v.clone()
         return out
 
@@ -312,6 +378,7 @@ class FusedTrainer:
                     v.copy_(state[key])
         self.steps_done = int(state["steps_done"])
         self.wall_time = float(state["wall_time"])
+        self._fast.eps = None
 
     @property
     def done(self) -> bool:

@@ -32,6 +32,7 @@ from typing import Iterator, NamedTuple
 
 import torch
 
+from .bits import MAX_ACTIONS, bit_tables, pack
 from .td import masked_max, td_update
 
 __all__ = ["ChainMemory", "ReverseStep", "reverse_steps", "reverse_sweep"]
@@ -39,19 +40,25 @@ __all__ = ["ChainMemory", "ReverseStep", "reverse_steps", "reverse_sweep"]
 
 @dataclass
 class ChainMemory:
-    """Per-env transition chains (the paper's memory matrix M), [B, L] buffers.
+    """Per-env transition chains (the paper's memory matrix M), [B, L + 1] buffers.
 
     Attributes:
-        states: int64 [B, L] cells s_t.
-        actions: int64 [B, L] actions a_t.
-        rewards: float32 [B, L] rewards r_{t+1}.
+        states: [B, L + 1] cells s_t, int16 when the grid has at most 32767 cells (pass
+            ``n_cells``), else int32.
+        actions: int8 [B, L + 1] actions a_t.
+        rewards: float32 [B, L + 1] rewards r_{t+1}.
         length: int64 [B] number of stored transitions.
+
+    Column L is scratch: :meth:`append` sends the writes of masked-out envs there, so an
+    append is three scatters and nothing else. Compact dtypes matter at scale: with
+    B = 65536 and L = 2500 the chains take 1.1 GB instead of 3.3 GB in int64.
+    :func:`reverse_steps` hands out int64 states and actions.
 
     Example:
         >>> m = ChainMemory.empty(2, 3)
         >>> m.append(torch.tensor([True, False]), torch.tensor([4, 5]), torch.tensor([1, 1]), torch.tensor([-1.0, -1.0]))
-        >>> m.length.tolist()
-        [1, 0]
+        >>> m.length.tolist(), m.capacity, m.states[0, 0].item()
+        ([1, 0], 3, 4)
     """
 
     states: torch.Tensor
@@ -60,32 +67,36 @@ class ChainMemory:
     length: torch.Tensor
 
     @classmethod
-    def empty(cls, batch: int, capacity: int, device=None) -> "ChainMemory":
+    def empty(cls, batch: int, capacity: int, device=None, n_cells: int | None = None) -> "ChainMemory":
         """Zeroed memory for ``batch`` envs and chains of up to ``capacity`` transitions."""
         if capacity < 1:
             raise ValueError(f"memory capacity must be >= 1, got {capacity}")
+        small = n_cells is not None and n_cells <= torch.iinfo(torch.int16).max
+        shape = (batch, capacity + 1)
         return cls(
-            torch.zeros(batch, capacity, dtype=torch.int64, device=device),
-            torch.zeros(batch, capacity, dtype=torch.int64, device=device),
-            torch.zeros(batch, capacity, dtype=torch.float32, device=device),
+            torch.zeros(shape, dtype=torch.int16 if small else torch.int32, device=device),
+            torch.zeros(shape, dtype=torch.int8, device=device),
+            torch.zeros(shape, dtype=torch.float32, device=device),
             torch.zeros(batch, dtype=torch.int64, device=device),
         )
 
     @property
     def capacity(self) -> int:
-        return self.states.shape[1]
+        return self.states.shape[1] - 1
 
     def append(self, mask: torch.Tensor, state, action, reward) -> None:
         """Store one transition for the envs where ``mask`` is True (in place).
 
-        Raises if a chain would exceed the capacity (the step cap bounds an episode).
+        A chain never exceeds the capacity (the step cap bounds an episode); a longer
+        one would keep overwriting its last entry.
         """
+        width = self.states.shape[1]
         rows = torch.arange(self.length.shape[0], device=self.length.device)
-        pos = self.length.clamp_max(self.capacity - 1)
-        keep = ~mask
-        self.states[rows, pos] = torch.where(keep, self.states[rows, pos], state)
-        self.actions[rows, pos] = torch.where(keep, self.actions[rows, pos], action)
-        self.rewards[rows, pos] = torch.where(keep, self.rewards[rows, pos], reward.to(self.rewards.dtype))
+        pos = torch.where(mask, self.length.clamp_max(width - 2), width - 1)
+        flat = rows * width + pos
+        self.states.view(-1)[flat] = state.to(self.states.dtype)
+        self.actions.view(-1)[flat] = action.to(self.actions.dtype)
+        self.rewards.view(-1)[flat] = reward.to(self.rewards.dtype)
         self.length += mask.to(self.length.dtype)
 
     def clear(self, mask: torch.Tensor) -> None:
@@ -126,16 +137,14 @@ def reverse_steps(memory: ChainMemory, rows: torch.Tensor) -> Iterator[ReverseSt
         return
     lengths = memory.length[rows]
     longest = int(lengths.max())
-    cap = memory.capacity
     for k in range(longest - 1, -1, -1):
-        kn = min(k + 1, cap - 1)
         yield ReverseStep(
             rows,
             k < lengths,
-            memory.states[rows, k],
-            memory.actions[rows, k],
+            memory.states[rows, k].long(),
+            memory.actions[rows, k].long(),
             memory.rewards[rows, k],
-            memory.states[rows, kn],
+            memory.states[rows, k + 1].long(),  # column L is scratch: always a valid index
             lengths == k + 1,
         )
 
@@ -158,16 +167,53 @@ def reverse_sweep(
         legal: bool [M, S, A] legal-move table (``GridTables.legal``).
         map_index: int64 [B] each env's map.
         alpha, gamma: floats or per-env float [B] tensors.
+
+    The chains are sorted longest first, so that at chain position k the chains still
+    active are a prefix: each position updates only those (the work is the total length
+    of the chains, not N times the longest). One host sync per call reads the lengths.
     """
     if rows.numel() == 0:
+        return
+    n_actions = q.shape[-1]
+    lengths = memory.length[rows]
+    order = torch.argsort(lengths, descending=True, stable=True)
+    rows, lengths = rows[order], lengths[order]
+    host = lengths.tolist()
+    longest = host[0]
+    if longest == 0:
         return
     alpha = torch.as_tensor(alpha, dtype=q.dtype, device=q.device).expand(q.shape[0])[rows]
     gamma = torch.as_tensor(gamma, dtype=q.dtype, device=q.device).expand(q.shape[0])[rows]
     maps = map_index[rows]
-    for st in reverse_steps(memory, rows):
-        next_q = q[rows, st.next_state]
-        target = st.reward + torch.where(
-            st.last, torch.zeros_like(st.reward), gamma * masked_max(next_q, legal[maps, st.next_state])
-        )
-        old = q[rows, st.state, st.action]
-        q[rows, st.state, st.action] = torch.where(st.active, td_update(old, target, alpha), old)
+    states = memory.states[rows, : longest + 1]  # the chains, compact, [N, longest + 1]
+    actions = memory.actions[rows, :longest]
+    rewards = memory.rewards[rows, :longest]
+    flat_q = q.view(-1) if q.is_contiguous() else None
+    if n_actions <= MAX_ACTIONS:  # [M * S] bit sets: a masked max is then a gather and an add
+        legal_bits, bt = pack(legal).view(-1), bit_tables(n_actions, q.device)
+    else:
+        legal2 = legal.reshape(-1, n_actions)
+    q_row = rows * q.shape[1]
+    m_row = maps * legal.shape[1]
+    n, total = 0, len(host)
+    for k in range(longest - 1, -1, -1):
+        while n < total and host[n] > k:  # the chains long enough to have position k: a prefix
+            n += 1
+        s = states[:n, k].long()
+        a = actions[:n, k].long()
+        nxt = states[:n, k + 1].long()
+        r = rewards[:n, k]
+        if flat_q is not None:
+            next_q = flat_q.view(-1, n_actions).index_select(0, q_row[:n] + nxt)
+        else:
+            next_q = q[rows[:n], nxt]
+        if n_actions <= MAX_ACTIONS:
+            best = (next_q + bt.neg(legal_bits[m_row[:n] + nxt])).amax(-1)  # masked_max, exactly
+        else:
+            best = masked_max(next_q, legal2.index_select(0, m_row[:n] + nxt))
+        target = r + torch.where(lengths[:n] == k + 1, torch.zeros_like(r), gamma[:n] * best)
+        if flat_q is not None:
+            sa = (q_row[:n] + s) * n_actions + a
+            flat_q[sa] = td_update(flat_q[sa], target, alpha[:n])
+        else:
+            q[rows[:n], s, a] = td_update(q[rows[:n], s, a], target, alpha[:n])

@@ -53,6 +53,8 @@ __all__ = [
     "epsilon_at",
     "HeuristicContext",
     "HeuristicRules",
+    "HeuristicTable",
+    "GoalHeadings",
     "goal_heading",
     "toward_goal",
     "keep_heading",
@@ -180,6 +182,7 @@ def toward_goal(offset: int) -> HeuristicRule:
         return circular_distance(a.unsqueeze(0), a_g.unsqueeze(-1), ctx.n_actions) == offset
 
     rule.__name__ = f"toward_goal({offset})"
+    rule.heading_only = True  # looks only at the goal heading (lets HeuristicTable tabulate it)
     return rule
 
 
@@ -198,6 +201,7 @@ def keep_heading(spread: int = 1) -> HeuristicRule:
         return circular_distance(a.unsqueeze(0), ctx.prev_action.unsqueeze(-1), ctx.n_actions) <= spread
 
     rule.__name__ = f"keep_heading({spread})"
+    rule.heading_only = True  # looks only at the previous heading
     return rule
 
 
@@ -243,8 +247,101 @@ class HeuristicRules:
             found |= m.any(-1)
         return torch.where(found.unsqueeze(-1), out, legal)
 
+    @property
+    def heading_only(self) -> bool:
+        """Whether every rule looks only at the goal heading, the previous heading and the
+        legal moves (rules from :func:`toward_goal` and :func:`keep_heading`), so that the
+        set can be tabulated (:class:`HeuristicTable`)."""
+        return all(getattr(r, "heading_only", False) for r in self.rules)
+
     def __repr__(self) -> str:
         return f"HeuristicRules([{', '.join(getattr(r, '__name__', repr(r)) for r in self.rules)}])"
+
+
+class GoalHeadings:
+    """:func:`goal_heading` from each cell to each env's fixed goal, by lookup.
+
+    The heading depends only on the offset from the cell to the goal, so one table over
+    the (2H - 1) * (2W - 1) offsets, filled by :func:`goal_heading` itself, serves every
+    env: a call is two gathers and an add instead of a float64 ``atan2``.
+
+    Example:
+        >>> g = GoalHeadings(8, height=5, width=5, goal_cell=torch.tensor([4, 20]))
+        >>> cell = torch.tensor([20, 4])
+        >>> g(cell).tolist() == goal_heading(cell // 5, cell % 5, torch.tensor([0, 4]), torch.tensor([4, 0]), 8).tolist()
+        True
+    """
+
+    def __init__(self, n_actions: int, height: int, width: int, goal_cell: torch.Tensor):
+        dev = goal_cell.device
+        rows, cols = 2 * height - 1, 2 * width - 1
+        off_r = torch.arange(-(height - 1), height).view(-1, 1).expand(rows, cols)  # row - goal_row
+        off_c = torch.arange(-(width - 1), width).view(1, -1).expand(rows, cols)  # goal_col - col
+        z = torch.zeros_like(off_r)
+        self.table = goal_heading(off_r, z, z, off_c, n_actions).flatten().to(dev)
+        cells = torch.arange(height * width, device=dev)
+        self.cell_key = torch.div(cells, width, rounding_mode="floor") * cols - cells % width
+        gr, gc = torch.div(goal_cell, width, rounding_mode="floor"), goal_cell % width
+        self.goal_key = ((height - 1 - gr) * cols + gc + (width - 1)).to(torch.int64)
+
+    def __call__(self, cell: torch.Tensor) -> torch.Tensor:
+        """int64 [B]: the goal heading at each env's ``cell``."""
+        return self.table[self.cell_key[cell] + self.goal_key]
+
+
+class HeuristicTable:
+    """A :class:`HeuristicRules` set as two lookup tables, for the fused trainer.
+
+    For rule sets that look only at the goal heading, the previous heading and the legal
+    moves (:attr:`HeuristicRules.heading_only`), the candidate set is a function of
+    ``(goal heading, previous heading, legal set)``: 8 * 8 * 256 entries, tabulated once by
+    calling the rules themselves; the goal heading comes from :class:`GoalHeadings`. A
+    step then costs a few gathers instead of the rules' [B, A] tensor work, with exactly
+    the same candidate sets.
+
+    Use :meth:`build`, which returns None for rule sets it cannot tabulate.
+
+    Example:
+        >>> import torch
+        >>> from iql_torch.core.bits import pack, unpack
+        >>> t = HeuristicTable.build(HeuristicRules.default(), 8, height=5, width=5, goal_cell=torch.tensor([4]))
+        >>> legal = torch.ones(1, 8, dtype=torch.bool)
+        >>> unpack(t(torch.tensor([20]), torch.tensor([0]), pack(legal)), 8).nonzero()[:, 1].tolist()  # goal NE
+        [1]
+    """
+
+    def __init__(self, table: torch.Tensor, headings: GoalHeadings, n_actions: int):
+        self.table, self.headings, self.n_actions = table, headings, n_actions
+
+    @classmethod
+    def build(cls, rules: "HeuristicRules", n_actions: int, height: int, width: int,
+              goal_cell: torch.Tensor, headings: GoalHeadings | None = None) -> "HeuristicTable | None":
+        """Tables for ``rules`` on an H x W grid with per-env goals ``goal_cell`` [B] (None if
+        the rules are not :attr:`~HeuristicRules.heading_only` or there are more than 8 actions)."""
+        from .bits import MAX_ACTIONS, pack, unpack
+        from .grid import action_deltas
+
+        if not isinstance(rules, HeuristicRules) or not rules.heading_only or n_actions > MAX_ACTIONS:
+            return None
+        a = n_actions
+        # every (goal heading g, previous heading p, legal set l): a cell two steps from the goal along g
+        dr, dc = action_deltas(a)
+        g, p, legal = torch.meshgrid(torch.arange(a), torch.arange(a), torch.arange(256), indexing="ij")
+        g, p, legal = g.flatten(), p.flatten(), legal.flatten()
+        row = torch.full_like(g, 2)
+        col = torch.full_like(g, 2)
+        ctx = HeuristicContext(row, col, row + 2 * dr[g], col + 2 * dc[g], p, unpack(legal, a), a)
+        if not torch.equal(goal_heading(ctx.row, ctx.col, ctx.goal_row, ctx.goal_col, a), g):
+            raise AssertionError("synthetic goal headings do not round-trip")  # pragma: no cover
+        table = pack(rules(ctx)).to(goal_cell.device)
+        if headings is None:
+            headings = GoalHeadings(a, height, width, goal_cell)
+        return cls(table, headings, a)
+
+    def __call__(self, cell: torch.Tensor, prev_action: torch.Tensor, legal_bits: torch.Tensor) -> torch.Tensor:
+        """uint8 [B] candidate sets: exactly ``pack(rules(ctx))`` for these cells."""
+        key = (self.headings(cell) * self.n_actions + prev_action) * 256 + legal_bits.to(torch.int64)
+        return self.table[key]
 
 
 def masked_argmax(q: torch.Tensor, legal: torch.Tensor) -> torch.Tensor:

@@ -103,18 +103,28 @@ class Streak:
         return self.count
 
 
-def count_visit(visits: torch.Tensor, mask: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
+def count_visit(visits: torch.Tensor, mask: torch.Tensor, cell: torch.Tensor,
+                base: torch.Tensor | None = None) -> torch.Tensor:
     """Count a visit to ``cell`` for the envs where ``mask`` is True; returns the new count.
 
     ``visits`` is int [B, S], reset per episode by the caller. The returned count
-    includes this visit, so a state seen for the first time returns 1.
+    includes this visit, so a state seen for the first time returns 1. ``base``, the
+    row offsets ``arange(B) * S``, may be passed in to save building them.
 
     Example:
         >>> v = torch.zeros(1, 4, dtype=torch.int32)
         >>> [count_visit(v, torch.tensor([True]), torch.tensor([2])).item() for _ in range(2)]
         [1, 2]
     """
-    rows = torch.arange(visits.shape[0], device=visits.device)
-    new = visits[rows, cell] + mask.to(visits.dtype)
-    visits[rows, cell] = new
+    if not visits.is_contiguous():
+        rows = torch.arange(visits.shape[0], device=visits.device)
+        new = visits[rows, cell] + mask.to(visits.dtype)
+        visits[rows, cell] = new
+        return new
+    if base is None:
+        base = torch.arange(visits.shape[0], device=visits.device) * visits.shape[1]
+    flat = base + cell
+    v = visits.view(-1)
+    new = v[flat] + mask.to(visits.dtype)
+    v[flat] = new
     return new
