@@ -1,7 +1,8 @@
 """Benchmark a learner on the rows of a Moving AI scenario file (``iql-torch bench-maps``).
 
 Each of the first N rows of a ``.scen`` file becomes one batch element (its own start and
-goal on the shared map, seed ``seed + row``); the whole batch trains at once. Per row the
+goal on the shared map, seed ``seed + row``); the whole batch is one batched run (one
+native call on the native backend, so its progress shows the start and the end). Per row the
 report gives the learned greedy path (moves and octile length), the exact optimum from the
 planner (which should equal the file's ``optimal_length``), whether the greedy path reached
 the goal and when the stop rule fired; overall, the success rate and the mean relative
@@ -28,7 +29,8 @@ def resolve_bench_inputs(map_spec=None, scen=None):
 
     * ``scen`` only: the map named in its first row, looked up beside the file, then
       among the shipped maps;
-    * ``map_spec`` only: the map's own scenarios (shipped, or a ``.scen`` beside it);
+    * ``map_spec`` only: the map's own scenarios (shipped, or a ``.scen`` beside it, or
+      for an ASCII map without one, the row its ``S`` and ``G`` markers make);
     * both: the given pair (sizes and endpoints are checked against the map).
 
     Example:
@@ -49,7 +51,11 @@ def resolve_bench_inputs(map_spec=None, scen=None):
         if not own:
             raise ValueError(f"map {grid_map.name!r} has no scenario file beside it: give --scen FILE")
         p = Path(map_source) if not map_source.startswith("shipped:") else None
-        scen_source = str(_scen_beside(p)) if p is not None else f"shipped:{grid_map.name}"
+        if p is None:
+            scen_source = f"shipped:{grid_map.name}"
+        else:
+            beside = _scen_beside(p)
+            scen_source = str(beside) if beside is not None else f"{map_source} (S/G markers)"
         return grid_map, own, map_source, scen_source
     return grid_map, load_scenarios(scen_path, grid_map), map_source, str(scen_path)
 
@@ -76,6 +82,13 @@ def run_bench(
 
     Returns a JSON-ready dict: ``settings``, ``map``, ``rows`` (one dict per scenario row)
     and ``overall`` (``success_rate``, ``mean_gap`` over successful rows, ...).
+
+    Example:
+        >>> res = run_bench(map_spec="empty-8-8", rows=2, episodes=200)
+        >>> [(r["start"], r["goal"], r["optimum"], r["reached"]) for r in res["rows"]]
+        [([0, 0], [1, 0], 1.0, True), ([5, 3], [5, 6], 3.0, True)]
+        >>> res["overall"]["success_rate"], res["map"]["scen"]
+        (1.0, 'shipped:empty-8-8')
     """
     import torch
 
@@ -101,7 +114,7 @@ def run_bench(
     cfgs = algo_configs([algo] * n, alpha, gamma, q_init)
     seeds = [seed + i for i in range(n)]
     batch = train_batch(problem, cfgs, TrainSettings(max_episodes=episodes, repeat=repeat), seeds, backend=backend,
-                        progress=progress, chunks=1 if progress is None else min(n, 4))
+                        progress=progress)  # one batched run
     res = batch.result
     g, m = res.greedy, res.metrics
     out_rows = []

@@ -12,8 +12,12 @@ Commands:
 * ``iql-torch demo`` -- a few seconds of IQL on a shipped map, the learned path as ASCII.
 
 Every option can also come from ``--config FILE`` (TOML; YAML if PyYAML is installed):
-built-in defaults < config file < explicit flags. Bad arguments or files print one line,
-``iql-torch: error: ...``, and exit with status 2.
+built-in defaults < config file < explicit flags; ``reproduce`` and ``train`` save the
+effective options as ``config.toml`` and the given file verbatim as ``config_used.<suffix>``.
+Bad arguments or files (a ValueError, e.g. :class:`~iql_torch.config.ConfigError`,
+:class:`~iql_torch.maps.MapFormatError`, :class:`~iql_torch.maps.EndpointError`, or an
+OSError) print one line, ``iql-torch: error: ...``, and exit with status 2; anything else
+is a bug and raises with its traceback.
 
 Example:
     >>> main(["reproduce", "--seeds", "0"])
@@ -26,7 +30,6 @@ import argparse
 import json
 import os
 import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -38,7 +41,14 @@ COMMANDS = ("reproduce", "train", "bench-maps", "demo")
 
 
 class UsageError(Exception):
-    """A bad command line or config value (reported as one line, exit status 2)."""
+    """A bad command line (reported as one line, exit status 2).
+
+    Example:
+        >>> build_parser().parse_args(["reproduce", "--seeds", "x"])
+        Traceback (most recent call last):
+        ...
+        iql_torch.cli.UsageError: argument --seeds: expected an integer, got 'x' (see 'iql-torch reproduce --help')
+    """
 
 
 class _Parser(argparse.ArgumentParser):
@@ -95,7 +105,7 @@ def _xy(v):
     """``"X,Y"`` or ``[x, y]`` -> (x, y)."""
     parts = v.replace(" ", "").split(",") if isinstance(v, str) else v
     try:
-        if len(parts) != 2 or any(isinstance(p, (bool, float)) for p in parts):
+        if not isinstance(parts, (list, tuple)) or len(parts) != 2 or any(isinstance(p, (bool, float)) for p in parts):
             raise ValueError
         return int(parts[0]), int(parts[1])
     except (TypeError, ValueError):
@@ -147,7 +157,13 @@ def _bool(v):
 # ----------------------------------------------------------------------------- options
 @dataclass
 class Opt:
-    """One option: its flag, converter, default and help (flags: store_true options)."""
+    """One option: its flag, converter, default and help (``flag_only``: a store_true switch).
+
+    Example:
+        >>> o = Opt("--q-init", float, 0.0, "initial Q value")
+        >>> o.dest, o.conv("-1")
+        ('q_init', -1.0)
+    """
 
     flag: str
     conv: Callable[[Any], Any]
@@ -160,6 +176,12 @@ class Opt:
 
     @property
     def dest(self) -> str:
+        """The option's key in the options dict and in config files (``--q-init`` -> ``q_init``).
+
+        Example:
+            >>> Opt("--max-steps", int, None, "step cap").dest
+            'max_steps'
+        """
         return self.flag.lstrip("-").replace("-", "_")
 
 
@@ -198,7 +220,9 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--ablations", _bool, False, "also run IQL without backtracking / without the heuristic / with CQL's "
             "epsilon, and CQL with twice the learning rate, in the same batch", flag_only=True),
         Opt("--out", _str, "results/reproduce", "output folder", metavar="DIR"),
-        Opt("--chunks", _int(1), 1, "native backend: sub-batches per algorithm (progress only; same numbers)", metavar="K"),
+        Opt("--chunks", _int(1), 1, "native backend: train the batch as K sub-batches one after another, for "
+            "progress (1: one native call); a multiple of the number of algorithms also times each algorithm; "
+            "the numbers do not depend on it", metavar="K"),
         Opt("--no-figures", _bool, False, "skip the PNG figures", flag_only=True),
     ] + _hyper()
     train = _where() + [
@@ -230,6 +254,7 @@ def _options() -> dict[str, list[Opt]]:
     return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo}
 
 
+#: every command's options, in --help order
 OPTIONS = _options()
 
 _HELP = {
@@ -241,7 +266,12 @@ _HELP = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (every option's default is left out, so explicit flags can be told apart)."""
+    """The argument parser (every option's default is left out, so explicit flags can be told apart).
+
+    Example:
+        >>> vars(build_parser().parse_args(["reproduce", "--seeds", "3"]))
+        {'command': 'reproduce', 'seeds': 3}
+    """
     top = _Parser(prog=PROG, description="Batched tabular Q-learning path planning: CQL, SARSA and the paper's IQL.")
     sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
@@ -264,14 +294,15 @@ def resolve_options(command: str, explicit: dict, config_path: str | None = None
 
     Returns the options dict and which keys came from the config file. Flat keys that
     only another command knows are ignored (one file may serve several commands); keys
-    no command knows, and any unknown key in a ``[command]`` table, are errors.
+    no command knows, any unknown key in a ``[command]`` table, and bad values are
+    :class:`~iql_torch.config.ConfigError`.
 
     Example:
         >>> opts, _ = resolve_options("reproduce", {"seeds": 3})
         >>> opts["seeds"], opts["episodes"], opts["algos"]
         (3, 3000, ('cql', 'sarsa', 'iql'))
     """
-    from .config import load_config_file, normalise_keys, section_for
+    from .config import ConfigError, load_config_file, normalise_keys, section_for
 
     specs = {o.dest: o for o in OPTIONS[command]}
     opts = {k: o.default for k, o in specs.items()}
@@ -287,11 +318,11 @@ def resolve_options(command: str, explicit: dict, config_path: str | None = None
                 continue  # a flat key meant for another command
             if k not in specs or not specs[k].config:
                 known = ", ".join(sorted(s for s in specs if specs[s].config and not specs[s].hidden))
-                raise ValueError(f"{config_path}: unknown option {k!r} for '{command}' (known: {known})")
+                raise ConfigError(f"{config_path}: unknown option {k!r} for '{command}' (known: {known})")
             try:
                 opts[k] = specs[k].conv(v)
             except argparse.ArgumentTypeError as e:
-                raise ValueError(f"{config_path}: option {k}: {e}") from None
+                raise ConfigError(f"{config_path}: option {k}: {e}") from None
             from_file.append(k)
     opts.update(explicit)
     return opts, from_file
@@ -344,8 +375,8 @@ def _print_path(rep, index: int) -> None:
 
 
 # ----------------------------------------------------------------------------- commands
-def cmd_reproduce(opts: dict, from_file: list[str]) -> int:
-    from .reproduce import ProgressBar, format_table, run_reproduction, write_outputs
+def _cmd_reproduce(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    from .reproduce import ProgressBar, _plural, format_table, run_reproduction, write_outputs
 
     _threads(opts)
     settings = _settings(opts)
@@ -353,25 +384,27 @@ def cmd_reproduce(opts: dict, from_file: list[str]) -> int:
     rep = run_reproduction(settings, progress=bar)
     bar.close()
     cfg = _saved_config({**opts, "map": settings.as_dict()["map"]})
-    files = write_outputs(rep, opts["out"], config=cfg, figures=not opts["no_figures"])
+    files = write_outputs(rep, opts["out"], config=cfg, figures=not opts["no_figures"], config_file=config_file)
     t = rep.timing
+    k = t["sub_batches"]
+    how = "in one batched run" if k == 1 else f"in {k} sub-batches, one after another,"
     print(f"{rep.grid_map.name}: start {tuple(rep.start)}, goal {tuple(rep.goal)}, optimum {rep.optimum['octile']:.3f} "
-          f"({rep.optimum['moves']} moves); {settings.seeds} seeds x {len(settings.algo_names())} algorithms in one "
-          f"batch on {rep.batch.backend} ({settings.device})")
+          f"({_plural(rep.optimum['moves'], 'move')}); {_plural(settings.seeds, 'seed')} x "
+          f"{_plural(len(settings.algo_names()), 'algorithm')} {how} on {rep.batch.backend} ({settings.device})")
     print(format_table(rep, rep.summary, markdown=False))
     if rep.ablation_summary:
         print()
         print(format_table(rep, rep.ablation_summary, markdown=False))
     print(f"batch training wall time {t['batch_wall_s']:.2f} s ({t['per_run_amortized_s'] * 1000:.1f} ms per run, "
           f"amortized); total {t['total_s']:.1f} s")
-    print(f"wrote {len(files)} files to {opts['out']}/: {', '.join(p.name for p in files)}")
+    print(f"wrote {_plural(len(files), 'file')} to {opts['out']}/: {', '.join(p.name for p in files)}")
     return 0
 
 
 def _train_endpoints(opts: dict):
     """Map, start and goal for train: --start/--goal, or --scen row --row, or the map's own .scen."""
     from .maps import load_scenarios
-    from .reproduce import map_spec_for_scen, resolve_map, resolve_scen
+    from .reproduce import _plural, map_spec_for_scen, resolve_map, resolve_scen
 
     map_spec = opts["map"]
     scen = None
@@ -387,20 +420,21 @@ def _train_endpoints(opts: dict):
             raise ValueError("give --scen/--row or --start/--goal, not both")
         scen = load_scenarios(scen_path, grid_map)
         if opts["row"] >= len(scen):
-            raise ValueError(f"--row {opts['row']} is past the end of {opts['scen']} ({len(scen)} rows)")
+            raise ValueError(f"--row {opts['row']} is past the end of {opts['scen']} ({_plural(len(scen), 'row')})")
         sc = scen[opts["row"]]
         return grid_map, source, sc.start, sc.goal
     if opts["start"] is None and opts["goal"] is None and own_scen:
         if opts["row"] >= len(own_scen):
-            raise ValueError(f"--row {opts['row']} is past the end of the map's scenarios ({len(own_scen)} rows)")
+            raise ValueError(f"--row {opts['row']} is past the end of the map's scenarios "
+                             f"({_plural(len(own_scen), 'row')})")
         return grid_map, source, own_scen[opts["row"]].start, own_scen[opts["row"]].goal
     return grid_map, source, opts["start"], opts["goal"]
 
 
-def cmd_train(opts: dict, from_file: list[str]) -> int:
+def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     from .reproduce import (
         ProgressBar, finish, format_table, load_checkpoint, prepare, results_dict, train_batch, train_checkpointed,
-        _clean, _write_atomic,
+        _clean, _copy_config_file, _plural, _write_atomic,
     )
     from .config import write_toml
 
@@ -439,7 +473,7 @@ def cmd_train(opts: dict, from_file: list[str]) -> int:
         batch = BatchRun(result, "torch", result.wall_time, [(list(range(prep.problem.batch)), result.wall_time)])
     else:
         batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=backend,
-                            progress=bar, groups=prep.groups, chunks=1 if opts["quiet"] else 4)
+                            progress=bar)  # one batched run
         bar.close()
     rep = finish(prep, batch)
     out = Path(opts["out"])
@@ -447,10 +481,14 @@ def cmd_train(opts: dict, from_file: list[str]) -> int:
     data = results_dict(rep)
     data["format"] = "iql_torch.train/1"
     _write_atomic(out / "results.json", json.dumps(_clean(data), indent=1) + "\n")
-    write_toml(out / "config.toml", _saved_config({**opts, "map": source.removeprefix("shipped:")}),
-               header="effective configuration of 'iql-torch train' (defaults < config file < flags)")
+    header = "effective configuration of 'iql-torch train' (defaults < config file < flags)"
+    if config_file is not None:
+        header += f"\nthe config file given, {config_file[0]}, is copied verbatim as " \
+                  f"{_copy_config_file(out, *config_file).name}"
+    write_toml(out / "config.toml", _saved_config({**opts, "map": source.removeprefix("shipped:")}), header=header)
     print(f"{grid_map.name}: {opts['algo']}, start {tuple(start)}, goal {tuple(goal)}, optimum "
-          f"{rep.optimum['octile']:.3f} ({rep.optimum['moves']} moves); {settings.seeds} seeds on {batch.backend}")
+          f"{rep.optimum['octile']:.3f} ({_plural(rep.optimum['moves'], 'move')}); "
+          f"{_plural(settings.seeds, 'seed')} in one batch on {batch.backend}")
     print(format_table(rep, rep.summary, markdown=False))
     print(f"greedy path of seed {settings.seed}:")
     _print_path(rep, 0)
@@ -458,7 +496,7 @@ def cmd_train(opts: dict, from_file: list[str]) -> int:
     return 0
 
 
-def cmd_bench_maps(opts: dict, from_file: list[str]) -> int:
+def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     from .bench_maps import format_bench, run_bench
 
     from .reproduce import ProgressBar
@@ -484,8 +522,8 @@ def cmd_bench_maps(opts: dict, from_file: list[str]) -> int:
     return 0
 
 
-def cmd_demo(opts: dict, from_file: list[str]) -> int:
-    from .reproduce import ProgressBar, finish, prepare, train_batch
+def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    from .reproduce import ProgressBar, _plural, finish, prepare, train_batch
 
     _threads(opts)
     settings = _settings(opts, seeds=1, algos=("iql",), ablations=False)
@@ -496,28 +534,30 @@ def cmd_demo(opts: dict, from_file: list[str]) -> int:
     bar.close()
     rep = finish(prep, batch)
     r = rep.runs[0]
-    conv = f"converged at episode {r['converged_episode']}" if r["converged"] else f"not converged in {r['episodes']} episodes"
-    got = (f"{r['greedy_moves']} moves, length {r['greedy_octile']:.3f}" if r["greedy_reached"]
+    conv = (f"converged at episode {r['converged_episode']}" if r["converged"]
+            else f"not converged in {_plural(r['episodes'], 'episode')}")
+    got = (f"{_plural(r['greedy_moves'], 'move')}, length {r['greedy_octile']:.3f}" if r["greedy_reached"]
            else "the greedy path does not reach the goal")
     print(f"IQL on {rep.grid_map.name} ({rep.grid_map.width}x{rep.grid_map.height}), seed {settings.seed}: {conv} "
           f"in {batch.wall_time:.2f} s on {batch.backend}; learned path: {got} "
-          f"(optimum {rep.optimum['octile']:.3f}, {rep.optimum['moves']} moves)")
+          f"(optimum {rep.optimum['octile']:.3f}, {_plural(rep.optimum['moves'], 'move')})")
     _print_path(rep, 0)
     return 0
 
 
-_COMMANDS = {"reproduce": cmd_reproduce, "train": cmd_train, "bench-maps": cmd_bench_maps, "demo": cmd_demo}
+_COMMANDS = {"reproduce": _cmd_reproduce, "train": _cmd_train, "bench-maps": _cmd_bench_maps, "demo": _cmd_demo}
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status (0 ok, 2 bad arguments or files).
 
+    User errors (bad flags, config files, maps, endpoints; unreadable files) print one
+    line and return 2; any other exception is a bug and propagates with its traceback.
+
     Example:
         >>> main(["train", "--alpha", "2"])
         2
     """
-    from .maps import EndpointError, MapFormatError
-
     parser = build_parser()
     try:
         ns = parser.parse_args(argv)
@@ -529,18 +569,17 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     explicit = {k: v for k, v in vars(ns).items() if k not in ("command", "config")}
+    config_path = getattr(ns, "config", None)
     try:
-        opts, from_file = resolve_options(ns.command, explicit, getattr(ns, "config", None))
-        return _COMMANDS[ns.command](opts, from_file)
-    except (MapFormatError, EndpointError) as e:
-        return _err(str(e))
+        opts, _ = resolve_options(ns.command, explicit, config_path)
+        # the file as used, saved verbatim beside the results
+        config_file = None if config_path is None else (config_path, Path(config_path).read_bytes())
+        return _COMMANDS[ns.command](opts, config_file)
     except FileNotFoundError as e:
         return _err(str(e) if not e.filename else f"{e.filename}: {e.strerror or e}")
     except OSError as e:
         return _err(f"{e.filename + ': ' if e.filename else ''}{e.strerror or e}")
-    except KeyError as e:
-        return _err(f"unknown key {e.args[0]!r}" if e.args else "unknown key")
-    except (ValueError, TypeError, NotImplementedError) as e:
+    except ValueError as e:  # ConfigError, MapFormatError, EndpointError and the library's other checks
         return _err(str(e).splitlines()[0] if str(e) else type(e).__name__)
     except KeyboardInterrupt:
         sys.stderr.write(f"\n{PROG}: interrupted\n")

@@ -37,22 +37,36 @@ else:  # pragma: no cover - Python 3.10
     except ImportError:  # pragma: no cover
         _toml = None
 
-__all__ = ["load_config_file", "loads_toml", "dump_toml", "write_toml", "section_for", "normalise_keys"]
+__all__ = ["ConfigError", "load_config_file", "loads_toml", "dump_toml", "write_toml", "section_for", "normalise_keys"]
+
+
+class ConfigError(ValueError):
+    """A config file that cannot be used: unreadable as TOML/YAML, not a table of options,
+    or (raised by :func:`iql_torch.cli.resolve_options`) an unknown option or a bad value.
+
+    A ValueError, so ``except ValueError`` still catches it; the CLI prints it as one line.
+
+    Example:
+        >>> loads_toml("seeds = = 3")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        iql_torch.config.ConfigError: invalid TOML: ...
+    """
 
 
 def loads_toml(text: str) -> dict:
-    """Parse TOML text (ValueError with the parser's message on bad input).
+    """Parse TOML text (:class:`ConfigError` with the parser's message on bad input).
 
     Example:
         >>> loads_toml('a = 1\\n[b]\\nc = "x"')
         {'a': 1, 'b': {'c': 'x'}}
     """
     if _toml is None:  # pragma: no cover
-        raise ValueError("reading TOML on Python 3.10 needs tomli: pip install tomli")
+        raise ConfigError("reading TOML on Python 3.10 needs tomli: pip install tomli")
     try:
         return _toml.loads(text)
     except _toml.TOMLDecodeError as e:
-        raise ValueError(f"invalid TOML: {e}") from None
+        raise ConfigError(f"invalid TOML: {e}") from None
 
 
 def load_config_file(path: str | os.PathLike) -> dict:
@@ -60,8 +74,8 @@ def load_config_file(path: str | os.PathLike) -> dict:
 
     Raises:
         OSError: the file cannot be read.
-        ValueError: it does not parse, its top level is not a table, or it is YAML and
-            PyYAML is not installed.
+        ConfigError: it is not UTF-8 text, it does not parse, its top level is not a
+            table, or it is YAML and PyYAML is not installed.
 
     Example:
         >>> import tempfile, pathlib
@@ -71,24 +85,27 @@ def load_config_file(path: str | os.PathLike) -> dict:
         {'seeds': 3}
     """
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
     if path.suffix.lower() in (".yaml", ".yml"):
         try:
             import yaml
         except ImportError:
-            raise ValueError(f"{path}: reading YAML needs PyYAML (pip install pyyaml); or write the config as TOML") from None
+            raise ConfigError(f"{path}: reading YAML needs PyYAML (pip install pyyaml); or write the config as TOML") from None
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as e:
-            raise ValueError(f"{path}: invalid YAML: {str(e).splitlines()[0]}") from None
+            raise ConfigError(f"{path}: invalid YAML: {str(e).splitlines()[0]}") from None
         data = {} if data is None else data
     else:
         try:
             data = loads_toml(text)
-        except ValueError as e:
-            raise ValueError(f"{path}: {e}") from None
+        except ConfigError as e:
+            raise ConfigError(f"{path}: {e}") from None
     if not isinstance(data, dict):
-        raise ValueError(f"{path}: the top level of a config file must be a table of options, got {type(data).__name__}")
+        raise ConfigError(f"{path}: the top level of a config file must be a table of options, got {type(data).__name__}")
     return data
 
 

@@ -12,11 +12,15 @@
   ``.csv``), ``results.json``, ``config.toml``, ``history.npz`` and the figures
   ``fig2_paths.png`` and ``fig3_5_steps.png``.
 
-:func:`train_batch` is the one place that picks the backend. The native backend trains
-each env to completion in a compiled loop and takes no progress callbacks, so for
-progress the batch is split into a few sub-batches (by default one per algorithm) run one
-after another; envs are independent (each env's random stream is keyed by its own seed
-and step counter), so the numbers are identical to one unsplit run, on either backend.
+:func:`train_batch` is the one place that picks the backend. By default the whole batch
+is ONE batched run on every backend: one lockstep :class:`~iql_torch.train.FusedTrainer`
+on torch, one native call on the native backend. The native trainer trains each env to
+completion in a compiled loop and takes no progress callbacks, so its progress shows only
+the start and the end, unless ``chunks`` (``--chunks K``) asks for K sub-batches run one
+after another. Envs are independent (each env's random stream is keyed by its own seed
+and step counter), so the numbers are identical however the batch is split, on either
+backend. Each algorithm's own wall time is known only when its runs had sub-batches of
+their own; otherwise the reported time per run is the batch time / the runs (amortized).
 
 Example:
     >>> import torch
@@ -90,6 +94,7 @@ PAPER_TABLE1 = {
 
 #: the learning rate the shipped configs use; ``--alpha`` rescales every config by alpha / this
 DEFAULT_ALPHA = ALGOS["cql"].alpha
+#: the paper's three algorithms, the default of ``--algos``
 MAIN_ALGOS = ("cql", "sarsa", "iql")
 
 
@@ -115,8 +120,11 @@ class ReproduceSettings:
         max_steps: the step cap per episode (None: 4 * H * W).
         device: torch device of the batch.
         backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`train_batch`).
-        chunks: sub-batches per algorithm for progress on the native backend (numbers
-            do not depend on it).
+        chunks: native backend: train the batch as this many sub-batches, one after
+            another (1, the default: one native call for the whole batch). A multiple of
+            the number of algorithms splits each algorithm's runs evenly, which also
+            measures each algorithm's own wall time; other values cut the batch into
+            contiguous parts. The numbers do not depend on it; the torch backend ignores it.
 
     Example:
         >>> ReproduceSettings(seeds=3, ablations=True).algo_names()
@@ -161,14 +169,25 @@ class ReproduceSettings:
             raise ValueError(f"an algorithm is listed twice: {', '.join(self.algo_names())}")
 
     def algo_names(self) -> list[str]:
-        """The batch's algorithms in order (``algos`` then, with ``ablations``, the ablations)."""
+        """The batch's algorithms in order (``algos`` then, with ``ablations``, the ablations).
+
+        Example:
+            >>> ReproduceSettings(algos=("iql", "cql")).algo_names()
+            ['iql', 'cql']
+        """
         names = list(self.algos)
         if self.ablations:
             names += [a for a in ABLATIONS if a not in names]
         return names
 
     def as_dict(self) -> dict:
-        """Plain, JSON/TOML-friendly values (the map by name or path)."""
+        """Plain, JSON/TOML-friendly values (the map by name or path).
+
+        Example:
+            >>> d = ReproduceSettings(map="empty-8-8", start=(0, 0), goal=(3, 2)).as_dict()
+            >>> d["map"], d["start"], d["algos"]
+            ('empty-8-8', [0, 0], ['cql', 'sarsa', 'iql'])
+        """
         d = dataclasses.asdict(self)
         d["map"] = getattr(self.map, "name", None) if not isinstance(self.map, (str, os.PathLike)) else os.fspath(self.map)
         d["algos"] = list(self.algos)
@@ -179,19 +198,37 @@ class ReproduceSettings:
 
 # ----------------------------------------------------------------------------- maps
 def _scen_beside(path: Path) -> Path | None:
-    stem = path.stem if path.suffix == ".map" else path.name
-    for name in (f"{stem}.scen", f"{path.name}.scen", f"{stem}-random-1.scen", f"{stem}-even-1.scen"):
-        p = path.with_name(name)
-        if p.is_file():
-            return p
-    return None
+    from .maps import scenario_file_beside  # the one rule for which .scen goes with a map
+
+    return scenario_file_beside(path)
+
+
+def _marker_scenario(path: Path, grid_map):
+    """A one-row scenario from an ASCII map's ``S`` and ``G`` markers, or None.
+
+    None for a Moving AI file, and for an ASCII file without both markers.
+    """
+    from .maps import Scenario, load_ascii
+    from .planning import shortest_path_lengths
+
+    text = path.read_text(encoding="utf-8", errors="replace")
+    first = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")
+    if first.lower().startswith("type"):  # a Moving AI header: load_map read it as one
+        return None
+    _, start, goal = load_ascii(path)
+    if start is None or goal is None:
+        return None
+    length = float(shortest_path_lengths(grid_map, [start], [goal])[0])
+    return Scenario(0, path.name, grid_map.width, grid_map.height, start, goal, length)
 
 
 def resolve_map(spec) -> tuple[object, list, str]:
     """``(grid_map, scenarios, source)`` for a shipped name, a map file path or a GridMap.
 
-    A path's scenarios come from a ``.scen`` beside it (``<stem>.scen``,
-    ``<name>.scen``, ``<stem>-random-1.scen`` or ``<stem>-even-1.scen``); ``[]`` if none.
+    A path's scenarios come from the ``.scen`` file beside it (see
+    :func:`~iql_torch.maps.scenario_file_beside`). An ASCII map with no ``.scen`` beside
+    it but with ``S`` and ``G`` markers gets one scenario row from them (its
+    ``optimal_length`` from the planner); otherwise the scenarios are ``[]``.
 
     Raises:
         FileNotFoundError: neither a shipped name nor an existing file.
@@ -201,6 +238,12 @@ def resolve_map(spec) -> tuple[object, list, str]:
         >>> m, scen, src = resolve_map("paper-25-25")
         >>> (m.width, m.height, scen[0].start, src)
         (25, 25, (2, 2), 'shipped:paper-25-25')
+        >>> import tempfile
+        >>> f = Path(tempfile.mkdtemp()) / "tiny.txt"
+        >>> _ = f.write_text("S..\\n.#.\\n..G\\n")
+        >>> m, scen, _ = resolve_map(f)
+        >>> scen[0].start, scen[0].goal, round(scen[0].optimal_length, 3)
+        ((0, 0), (2, 2), 4.0)
     """
     from .maps import GridMap, load_map, load_scenarios, load_shipped, shipped_names
 
@@ -212,7 +255,10 @@ def resolve_map(spec) -> tuple[object, list, str]:
     if p.is_file():
         grid_map = load_map(p)
         scen = _scen_beside(p)
-        return grid_map, (load_scenarios(scen, grid_map) if scen else []), str(p)
+        if scen is not None:
+            return grid_map, load_scenarios(scen, grid_map), str(p)
+        marked = _marker_scenario(p, grid_map)
+        return grid_map, ([] if marked is None else [marked]), str(p)
     if not looks_like_path:
         try:
             grid_map, scen = load_shipped(s)
@@ -286,12 +332,15 @@ def endpoints(grid_map, scenarios, start=None, goal=None) -> tuple[tuple[int, in
         >>> from iql_torch.maps import load_shipped
         >>> endpoints(*load_shipped("paper-25-25"))
         ((2, 2), (17, 17))
+        >>> endpoints(*load_shipped("paper-25-25"), start=(0, 0), goal=(3, 2))
+        ((0, 0), (3, 2))
     """
     if (start is None) != (goal is None):
         raise ValueError("give both --start and --goal, or neither (to use the map's first scenario row)")
     if start is None:
         if not scenarios:
-            raise ValueError(f"map {grid_map.name!r} has no .scen file beside it: give --start X,Y and --goal X,Y")
+            raise ValueError(f"map {grid_map.name!r} has no scenario (no .scen file beside it, and no S and G "
+                             "markers if it is an ASCII map): give --start X,Y and --goal X,Y")
         return tuple(scenarios[0].start), tuple(scenarios[0].goal)
     return tuple(int(v) for v in start), tuple(int(v) for v in goal)
 
@@ -398,7 +447,13 @@ class BatchRun:
         result: the :class:`~iql_torch.train.TrainResult` of the whole batch.
         backend: ``"native"`` or ``"torch"``.
         wall_time: training seconds of the whole batch (sum over sub-batches).
-        chunk_times: ``[(env indices, seconds), ...]``, one per sub-batch.
+        chunk_times: ``[(env indices, seconds), ...]``, one per sub-batch (one entry when
+            the batch ran as one batched run).
+
+    Example:
+        >>> r = BatchRun(None, "native", 3.0, [([0, 1], 1.0), ([2, 3], 2.0)])
+        >>> r.wall_per_env([2, 3]), r.own_wall_per_env([0, 1]), r.own_wall_per_env([1, 2])
+        (1.0, 0.5, None)
     """
 
     result: TrainResult
@@ -407,9 +462,13 @@ class BatchRun:
     chunk_times: list = field(default_factory=list)
 
     def wall_per_env(self, index: Iterable[int]) -> float:
-        """Seconds per env over envs ``index``: their sub-batches' time / their envs.
+        """Seconds per env over envs ``index``: their sub-batches' time, shared out per env.
 
         With one sub-batch this is the batch's time / B for every env (amortized).
+
+        Example:
+            >>> BatchRun(None, "torch", 2.0, [([0, 1, 2, 3], 2.0)]).wall_per_env([0])
+            0.5
         """
         want = set(int(i) for i in index)
         t = n = 0.0
@@ -420,14 +479,41 @@ class BatchRun:
                 n += k
         return t / n if n else float("nan")
 
+    def own_wall_per_env(self, index: Iterable[int]) -> float | None:
+        """Seconds per env of envs ``index`` when they were trained on their own, else None.
+
+        "On their own": every sub-batch holding one of them holds none of the other envs;
+        the result is then those sub-batches' time / the envs (a measured time). None when
+        they shared a sub-batch with other envs (e.g. one batched run of several
+        algorithms), where only the amortized :meth:`wall_per_env` is known.
+
+        Example:
+            >>> r = BatchRun(None, "native", 3.0, [([0, 1, 2, 3], 3.0)])
+            >>> r.own_wall_per_env([0, 1]), r.own_wall_per_env([0, 1, 2, 3])
+            (None, 0.75)
+        """
+        want = set(int(i) for i in index)
+        t = 0.0
+        for envs, secs in self.chunk_times:
+            hit = want.intersection(envs)
+            if hit and len(hit) != len(envs):
+                return None
+            if hit:
+                t += secs
+        return t / len(want) if want else None
+
 
 def _split(groups: Sequence[Sequence[int]], per_group: int) -> list[list[int]]:
+    """Each group cut into ``per_group`` contiguous parts (fewer for a small group), sizes within one."""
     out = []
     for g in groups:
         g = list(g)
+        if not g:
+            continue
         k = max(1, min(per_group, len(g)))
-        size = math.ceil(len(g) / k)
-        out += [g[i : i + size] for i in range(0, len(g), size)]
+        q, r = divmod(len(g), k)
+        cuts = [i * q + min(i, r) for i in range(k + 1)]
+        out += [g[cuts[i] : cuts[i + 1]] for i in range(k)]
     return out
 
 
@@ -450,8 +536,10 @@ def train_batch(
         progress: ``progress(fraction, text)``, called now and then.
         groups: env index groups (e.g. one per algorithm); on the native backend each
             group is run as ``chunks`` sub-batches, one after another, which gives
-            progress and per-group wall times. Default: one group.
-        chunks: sub-batches per group (native only).
+            progress and per-group wall times. Default: one group of all envs, so with
+            ``chunks=1`` the whole batch is one native call (progress: start and end).
+        chunks: sub-batches per group (native only; the torch backend always trains
+            the batch as one lockstep run and reports progress as it goes).
 
     Example:
         >>> import torch
@@ -488,7 +576,8 @@ def train_batch(
     results, times, done = [], [], 0
     converged = 0
     if progress is not None:
-        progress(0.0, f"runs 0/{b}")
+        progress(0.0, f"runs 0/{b}" + (" (one native call: no progress until it returns)" if len(parts) == 1 else
+                                       f" ({len(parts)} native sub-batches)"))
     for part in parts:
         sub = subset_problem(problem, part)
         t0 = time.perf_counter()
@@ -580,7 +669,11 @@ class ProgressBar:
         self._last = f
 
     def close(self) -> None:
-        """End the bar's line (terminal) so later output starts on a new line."""
+        """End the bar's line (terminal) so later output starts on a new line.
+
+        Example:
+            >>> ProgressBar("demo", quiet=True).close()  # nothing drawn, nothing to end
+        """
         if self.tty and self._drawn and not self.quiet:
             self.stream.write("\n")
             self.stream.flush()
@@ -598,6 +691,14 @@ def run_records(result: TrainResult, seeds: Sequence[int], width: int, opt_octil
 
     ``greedy_*`` are the greedy rollout of the final Q-table; ``repeated_*`` the last
     successful path of learning (the repeated one for a converged run).
+
+    Example:
+        >>> import torch
+        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1), batch_size=2)
+        >>> b = train_batch(p, ["iql", "cql"], TrainSettings(max_episodes=100), [7, 7], backend="torch")
+        >>> r = run_records(b.result, [7, 7], 3, 1 + 2 ** 0.5)
+        >>> [(x["algo"], x["seed"], x["greedy_moves"], x["greedy_optimal"]) for x in r]
+        [('iql', 7, 2, True), ('cql', 7, 2, True)]
     """
     from .planning import path_length
 
@@ -680,8 +781,19 @@ class Reproduction:
         summary: :func:`summarise` output for the main algorithms, ``ablation_summary``
             for the ablations (empty without them).
         timing: ``batch_wall_s`` (training, all envs), ``per_run_amortized_s`` (that / B),
-            ``per_algo_s`` (per algorithm: its sub-batch time / its runs; equal to the
-            amortized time when the batch ran unsplit), ``total_s`` (with setup and rollouts).
+            ``per_algo_s`` (per algorithm: its own sub-batches' time / its runs, or None
+            where its runs shared a sub-batch with other algorithms' -- by default the
+            whole batch is one run, so it is None whenever there are two or more
+            algorithms), ``sub_batches`` (1: one batched run) and ``total_s`` (with setup
+            and rollouts).
+
+    Example:
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30))
+        >>> rep.timing["sub_batches"], rep.timing["per_algo_s"]
+        (1, {'cql': None, 'sarsa': None, 'iql': None})
+        >>> seconds, basis = rep.time_per_run("iql")
+        >>> seconds == rep.timing["per_run_amortized_s"], basis
+        (True, 'batch')
     """
 
     settings: ReproduceSettings
@@ -698,12 +810,33 @@ class Reproduction:
     timing: dict
     max_steps: int = 0
 
+    def time_per_run(self, algo: str) -> tuple[float, str]:
+        """``(seconds, basis)``: ``algo``'s time per run and what it is.
+
+        ``basis`` is ``"algorithm"`` when its runs had sub-batches of their own (their
+        time / its runs), else ``"batch"`` (the batch time / all runs: amortized).
+
+        Example:
+            >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, chunks=3))
+            >>> native = rep.batch.backend == "native"  # the torch backend ignores chunks
+            >>> rep.time_per_run("cql")[1] == ("algorithm" if native else "batch")
+            True
+        """
+        own = self.timing["per_algo_s"].get(algo)
+        return (own, "algorithm") if own is not None else (self.timing["per_run_amortized_s"], "batch")
+
 
 @dataclass
 class Prepared:
     """A reproduction's batch, built but not trained (see :func:`prepare`).
 
-    Env ``a * seeds + i`` runs algorithm ``names[a]`` with seed ``settings.seed + i``.
+    Env ``a * seeds + i`` runs algorithm ``names[a]`` with seed ``settings.seed + i``;
+    ``groups[a]`` lists algorithm ``a``'s envs.
+
+    Example:
+        >>> p = prepare(ReproduceSettings(map="empty-8-8", seeds=2, algos=("cql", "iql")))
+        >>> p.groups, p.start, p.goal
+        ([[0, 1], [2, 3]], (0, 0), (1, 0))
     """
 
     settings: ReproduceSettings
@@ -722,7 +855,13 @@ class Prepared:
     t_start: float = field(default_factory=time.perf_counter)
 
     def run_config(self) -> dict:
-        """The settings that determine the numbers (for checkpoints): no device, backend or chunks."""
+        """The settings that determine the numbers (for checkpoints): no device, backend or chunks.
+
+        Example:
+            >>> c = prepare(ReproduceSettings(map="empty-8-8", seeds=2, algos=("iql",))).run_config()
+            >>> "backend" in c, c["start"], c["goal"], c["max_steps"]
+            (False, [0, 0], [1, 0], 256)
+        """
         d = self.settings.as_dict()
         for k in ("device", "backend", "chunks"):
             d.pop(k, None)
@@ -756,14 +895,22 @@ def prepare(settings: ReproduceSettings) -> Prepared:
 
 
 def finish(prep: Prepared, batch: BatchRun) -> Reproduction:
-    """Per-run records, per-algorithm summaries and timings of a trained batch."""
+    """Per-run records, per-algorithm summaries and timings of a trained batch.
+
+    Example:
+        >>> prep = prepare(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, algos=("iql",)))
+        >>> batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend="torch")
+        >>> rep = finish(prep, batch)
+        >>> rep.summary[0]["algo"], rep.summary[0]["runs"], rep.time_per_run("iql")[1]
+        ('iql', 2, 'algorithm')
+    """
     runs = run_records(batch.result, prep.seeds, prep.grid_map.width, prep.optimum["octile"])
     main = [a for a in prep.names if a not in ABLATIONS]
     abl = [a for a in prep.names if a in ABLATIONS]
     timing = {
         "batch_wall_s": batch.wall_time,
         "per_run_amortized_s": batch.wall_time / len(prep.configs),
-        "per_algo_s": {a: batch.wall_per_env(g) for a, g in zip(prep.names, prep.groups)},
+        "per_algo_s": {a: batch.own_wall_per_env(g) for a, g in zip(prep.names, prep.groups)},
         "total_s": time.perf_counter() - prep.t_start,
         "sub_batches": len(batch.chunk_times),
     }
@@ -773,11 +920,35 @@ def finish(prep: Prepared, batch: BatchRun) -> Reproduction:
 
 
 def run_reproduction(settings: ReproduceSettings, progress: "Callable[[float, str], None] | None" = None) -> Reproduction:
-    """Build the batch (seeds x algorithms envs, see :func:`prepare`), train it, and summarise."""
+    """Build the batch (seeds x algorithms envs, see :func:`prepare`), train it, and summarise.
+
+    The batch is one batched run (``settings.chunks`` 1) or ``chunks`` sub-batches on the
+    native backend (see :class:`ReproduceSettings`); ``progress(fraction, text)`` is
+    called now and then.
+
+    Example:
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30))
+        >>> len(rep.runs), [s["algo"] for s in rep.summary], rep.optimum["moves"]
+        (6, ['cql', 'sarsa', 'iql'], 1)
+    """
     prep = prepare(settings)
+    groups, per_group = _chunking(prep.groups, settings.chunks)
     batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=settings.backend,
-                        progress=progress, groups=prep.groups, chunks=settings.chunks)
+                        progress=progress, groups=groups, chunks=per_group)
     return finish(prep, batch)
+
+
+def _chunking(groups: list, chunks: int) -> tuple[list | None, int]:
+    """``(groups, chunks per group)`` for :func:`train_batch` from a total sub-batch count.
+
+    1: one batch; a multiple of the number of algorithms: each algorithm's runs split
+    evenly; anything else: contiguous parts of the whole batch.
+    """
+    if chunks <= 1:
+        return None, 1
+    if chunks % len(groups) == 0:
+        return groups, chunks // len(groups)
+    return None, chunks
 
 
 # ----------------------------------------------------------------------------- outputs
@@ -790,29 +961,55 @@ def _fmt(mean, std=None, digits=2) -> str:
     return s
 
 
+def _plural(n: int, noun: str) -> str:
+    """``"1 move"``, ``"2 moves"``."""
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
+#: the columns of ``table1.csv`` / ``ablations.csv``; ``time_per_run_basis`` says what
+#: ``time_per_run_s`` is: ``algorithm`` (its own sub-batches' time / its runs) or ``batch``
+#: (the whole batch's time / all runs, amortized)
 TABLE_COLUMNS = [
     "algo", "runs", "greedy_success", "greedy_optimal", "final_moves_mean", "final_moves_std", "final_octile_mean",
     "final_octile_std", "repeated_moves_mean", "repeated_moves_std", "repeated_octile_mean", "repeated_octile_std",
     "optimum_moves", "optimum_octile", "converged", "converged_episode_mean", "converged_episode_std",
-    "episodes_mean", "env_steps_mean", "time_per_run_s", "batch_wall_s",
+    "episodes_mean", "env_steps_mean", "time_per_run_s", "time_per_run_basis", "batch_wall_s",
 ]
 
 
 def table_rows(rep: Reproduction, summary: Sequence[dict]) -> list[dict]:
-    """Rows of ``table1.csv`` / ``ablations.csv`` (:data:`TABLE_COLUMNS`)."""
+    """Rows of ``table1.csv`` / ``ablations.csv`` (:data:`TABLE_COLUMNS`).
+
+    Example:
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30))
+        >>> row = table_rows(rep, rep.summary)[2]
+        >>> row["algo"], row["runs"], row["optimum_moves"], row["time_per_run_basis"]
+        ('iql', 2, 1, 'batch')
+    """
     rows = []
     for s in summary:
         r = {k: s.get(k) for k in TABLE_COLUMNS}
         r["optimum_moves"] = rep.optimum["moves"]
         r["optimum_octile"] = rep.optimum["octile"]
-        r["time_per_run_s"] = rep.timing["per_algo_s"][s["algo"]]
+        r["time_per_run_s"], r["time_per_run_basis"] = rep.time_per_run(s["algo"])
         r["batch_wall_s"] = rep.timing["batch_wall_s"]
         rows.append(r)
     return rows
 
 
 def format_table(rep: Reproduction, summary: Sequence[dict], *, markdown: bool = True, paper: bool = False) -> str:
-    """The summary as a Markdown (or plain) table; ``paper`` adds the paper's Table I columns."""
+    """The summary as a Markdown (or plain) table; ``paper`` adds the paper's Table I columns.
+
+    *Time / run* is the algorithm's own time per run where it was measured (its runs had
+    sub-batches of their own), else the batch time / all runs, marked ``(amortized)``.
+
+    Example:
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, algos=("iql",)))
+        >>> format_table(rep, rep.summary, markdown=False).splitlines()[0].split("  ")[:3]
+        ['Algorithm', 'Final path, moves', 'Final path, octile']
+        >>> format_table(rep, rep.summary).splitlines()[2].split(" | ")[:3]  # one of the 2 rollouts reached the goal
+        ['| iql', '1.00', '1.00']
+    """
     n = rep.settings.seeds
     head = ["Algorithm", "Final path, moves", "Final path, octile", "Repeated path at conv., octile",
             "Optimal runs", "Episodes at convergence", "Converged", "Greedy success", "Time / run"]
@@ -824,7 +1021,7 @@ def format_table(rep: Reproduction, summary: Sequence[dict], *, markdown: bool =
             s["algo"], _fmt(s["final_moves_mean"], s["final_moves_std"]), _fmt(s["final_octile_mean"], s["final_octile_std"]),
             _fmt(s["repeated_octile_mean"], s["repeated_octile_std"]), f"{s['greedy_optimal']}/{n}",
             _fmt(s["converged_episode_mean"], s["converged_episode_std"], 0), f"{s['converged']}/{n}",
-            f"{s['greedy_success']}/{n}", f"{rep.timing['per_algo_s'][s['algo']] * 1000:.1f} ms",
+            f"{s['greedy_success']}/{n}", _time_cell(*rep.time_per_run(s["algo"])),
         ]
         if paper:
             p = PAPER_TABLE1.get(s["algo"])
@@ -840,16 +1037,39 @@ def format_table(rep: Reproduction, summary: Sequence[dict], *, markdown: bool =
     return "\n".join(lines)
 
 
+def _time_cell(seconds: float, basis: str) -> str:
+    return f"{seconds * 1000:.1f} ms" + (" (amortized)" if basis == "batch" else "")
+
+
+def _timing_note(rep: Reproduction, summary) -> str:
+    """Which way the batch was trained, and what *Time / run* therefore is."""
+    t, b, s = rep.timing, len(rep.runs), rep.settings
+    k = t["sub_batches"]
+    how = (f"one batched run of all {b} runs" if k == 1 else
+           f"{k} sub-batches run one after another (`--chunks {k}`; the numbers do not depend on the split)")
+    bases = {rep.time_per_run(r["algo"])[1] for r in summary}
+    if bases == {"algorithm"}:
+        what = ("*Time / run* is each algorithm's own training time / its runs (its runs were trained together, "
+                "so this too is shared out over them).")
+    elif bases == {"batch"}:
+        what = f"*Time / run* is amortized: the batch time / the {b} runs, the same for every algorithm."
+    else:
+        what = ("*Time / run* is each algorithm's own training time / its runs where its runs had sub-batches of "
+                f"their own, else (marked *amortized*) the batch time / the {b} runs.")
+    return f"- Training took {t['batch_wall_s']:.2f} s on `{rep.batch.backend}` ({s.device}) as {how}. {what}"
+
+
 def _markdown_doc(rep: Reproduction, summary, title: str, paper: bool) -> str:
-    s, t, o = rep.settings, rep.timing, rep.optimum
+    s, o = rep.settings, rep.optimum
     m = rep.grid_map
     lines = [
         f"# {title}", "",
         f"Map `{m.name}` ({m.width}x{m.height}, {100 * m.blocked_fraction:.1f}% blocked), start {tuple(rep.start)}, "
         f"goal {tuple(rep.goal)}; exact optimum (planner, octile, no corner cutting): **{o['octile']:.3f}** "
-        f"({o['moves']} moves).",
-        f"{s.seeds} runs per algorithm (seeds {s.seed}..{s.seed + s.seeds - 1}, paired across algorithms), "
-        f"up to {s.episodes} episodes, stop rule: the same successful path {s.repeat} times in a row; "
+        f"({_plural(o['moves'], 'move')}).",
+        f"{_plural(s.seeds, 'run')} per algorithm (seeds {s.seed}..{s.seed + s.seeds - 1}, paired across algorithms), "
+        f"up to {_plural(s.episodes, 'episode')}, stop rule: the same successful path {_plural(s.repeat, 'time')} "
+        "in a row; "
         f"alpha {s.alpha}, gamma {s.gamma}, Q0 {s.q_init}, reward `{s.reward}`.",
         "",
         format_table(rep, summary, paper=paper),
@@ -859,11 +1079,8 @@ def _markdown_doc(rep: Reproduction, summary, title: str, paper: bool) -> str:
         "- *Repeated path at conv.*: the path repeated when the stop rule fired (converged runs only); it can differ "
         "from the final greedy path because learning continues during the repeats.",
         "- *Episodes at convergence*: mean ± std over converged runs; *Converged*: runs whose stop rule fired "
-        f"within {s.episodes} episodes.",
-        f"- *Time / run* is amortized: one batched run of all {len(rep.runs)} envs took {t['batch_wall_s']:.2f} s "
-        f"on `{rep.batch.backend}` ({s.device}); "
-        + ("each algorithm's time is its own sub-batch's time / its runs." if t["sub_batches"] > 1
-           else "the batch time is divided by the number of runs."),
+        f"within {_plural(s.episodes, 'episode')}.",
+        _timing_note(rep, summary),
     ]
     if paper:
         lines.append("- *Paper* columns: the paper's Table I (its own map, Python 3.6, one run at a time); its "
@@ -941,7 +1158,14 @@ def _git_dirty() -> bool | None:
 
 
 def results_dict(rep: Reproduction) -> dict:
-    """The content of ``results.json`` (timings only under ``"timing"``)."""
+    """The content of ``results.json`` (timings only under ``"timing"``).
+
+    Example:
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, algos=("iql",)))
+        >>> d = results_dict(rep)
+        >>> d["format"], d["map"]["start"], d["map"]["goal"], len(d["runs"])
+        ('iql_torch.reproduce/1', [0, 0], [1, 0], 2)
+    """
     s = rep.settings
     m = rep.grid_map
     return {
@@ -982,12 +1206,33 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _copy_config_file(out: Path, name: str, content: bytes) -> Path:
+    """Write a config file's bytes as ``out / config_used<suffix>`` (atomically)."""
+    path = out / f"config_used{Path(name).suffix or '.toml'}"
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(content)
+    os.replace(tmp, path)
+    return path
+
+
 def write_outputs(rep: Reproduction, out_dir, *, config: dict | None = None, figures: bool = True,
-                  fig_seed_index: int = 0) -> list[Path]:
+                  fig_seed_index: int = 0, config_file: "tuple[str, bytes] | None" = None) -> list[Path]:
     """Write tables, ``results.json``, ``config.toml``, ``history.npz`` and figures into ``out_dir``.
 
     ``config`` is the effective configuration to save (default: the settings).
-    Returns the written paths.
+    ``config_file`` is ``(name, content)`` of the config file the run was given (read
+    when the run started); it is copied verbatim as ``config_used<suffix of name>``
+    (``config_used.toml`` for a name without a suffix). Returns the written paths.
+
+    Example:
+        >>> import tempfile
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30))
+        >>> files = write_outputs(rep, tempfile.mkdtemp(), config_file=("my.yaml", b"seeds: 2\\n"))
+        >>> [f.name for f in files]  # doctest: +NORMALIZE_WHITESPACE
+        ['table1.md', 'table1.csv', 'results.json', 'config_used.yaml', 'config.toml', 'history.npz',
+         'fig2_paths.png', 'fig3_5_steps.png']
+        >>> files[3].read_bytes()
+        b'seeds: 2\\n'
     """
     import numpy as np
 
@@ -1004,9 +1249,13 @@ def write_outputs(rep: Reproduction, out_dir, *, config: dict | None = None, fig
         written += [out / "ablations.md", out / "ablations.csv"]
     _write_atomic(out / "results.json", json.dumps(_clean(results_dict(rep)), indent=1) + "\n")
     written.append(out / "results.json")
+    header = "effective configuration (defaults < config file < flags)\nrerun with: iql-torch reproduce --config config.toml"
+    if config_file is not None:
+        used = _copy_config_file(out, *config_file)
+        written.append(used)
+        header += f"\nthe config file given, {config_file[0]}, is copied verbatim as {used.name}"
     cfg = config if config is not None else rep.settings.as_dict()
-    write_toml(out / "config.toml", cfg, header="effective configuration (defaults < config file < flags)\n"
-               "rerun with: iql-torch reproduce --config config.toml")
+    write_toml(out / "config.toml", cfg, header=header)
     written.append(out / "config.toml")
     m = rep.batch.result.metrics
     if "steps_history" in m:
@@ -1066,7 +1315,14 @@ def plot_paths(rep: Reproduction, path, algos: Sequence[str] | None = None, seed
     """Fig. 2: the map with each algorithm's greedy path of one seed, and the planner's optimum.
 
     Start red dot, goal yellow square (as in the paper); paths are drawn slightly offset
-    from each other so that identical paths stay visible.
+    from each other so that identical paths stay visible. Returns the PNG's path.
+
+    Example:
+        >>> import tempfile
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30))
+        >>> png = plot_paths(rep, Path(tempfile.mkdtemp()) / "paths.png", algos=["iql"])
+        >>> png.read_bytes()[:4]
+        b'\\x89PNG'
     """
     import numpy as np
 
@@ -1085,13 +1341,13 @@ def plot_paths(rep: Reproduction, path, algos: Sequence[str] | None = None, seed
     ax.tick_params(which="both", length=0, labelsize=7)
     opt = np.array(rep.optimum["path"])
     ax.plot(opt[:, 0], opt[:, 1], color="0.35", lw=1.2, ls="--",
-            label=f"optimum (planner): {rep.optimum['moves']} moves, {rep.optimum['octile']:.2f}")
+            label=f"optimum (planner): {_plural(rep.optimum['moves'], 'move')}, {rep.optimum['octile']:.2f}")
     k_n = len(algos)
     for k, algo in enumerate(algos):
         i = _env_index(rep, algo, seed_index)
         cells = np.array(g.path(i, m.width), dtype=float)
         off = (k - (k_n - 1) / 2) * 0.14
-        label = (f"{algo}: {int(g.moves[i])} moves, {float(g.octile[i]):.2f}" if bool(g.reached[i])
+        label = (f"{algo}: {_plural(int(g.moves[i]), 'move')}, {float(g.octile[i]):.2f}" if bool(g.reached[i])
                  else f"{algo}: greedy rollout does not reach the goal")
         ax.plot(cells[:, 0] + off, cells[:, 1] + off, color=_colour(k), lw=2.0, alpha=0.9, label=label)
     (sx, sy), (gx, gy) = rep.start, rep.goal
@@ -1121,7 +1377,14 @@ def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 
     A run that converged stops (the paper's stop rule), so it contributes only up to its
     last episode; late in training the mean and band are over the runs still learning.
     The mean and band are smoothed over ``smooth`` episodes (default: 1/150 of the
-    longest run); the one-run curve is raw, as in the paper's figures.
+    longest run); the one-run curve is raw, as in the paper's figures. Returns the PNG's path.
+
+    Example:
+        >>> import tempfile
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30))
+        >>> png = plot_steps(rep, Path(tempfile.mkdtemp()) / "steps.png", ["cql", "iql"])
+        >>> png.name, png.stat().st_size > 0
+        ('steps.png', True)
     """
     import numpy as np
 
@@ -1157,7 +1420,8 @@ def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 
         i = pos * n + seed_index
         ax.plot(np.arange(1, eps[i] + 1), np.maximum(hist[i, : eps[i]], 1), color="k", lw=0.3, alpha=0.35,
                 label=f"seed {rep.settings.seed + seed_index} (raw)")
-        ax.axhline(rep.optimum["moves"], color="0.3", lw=0.6, ls=":", label=f"optimum, {rep.optimum['moves']} moves")
+        ax.axhline(rep.optimum["moves"], color="0.3", lw=0.6, ls=":",
+                   label=f"optimum, {_plural(rep.optimum['moves'], 'move')}")
         ax.set_yscale("log")
         ax.set_ylabel("steps")
         ax.set_xlim(1, e_max)
@@ -1207,7 +1471,19 @@ def save_checkpoint(path, trainer: FusedTrainer, config: dict) -> Path:
 
 
 def load_checkpoint(path) -> dict:
-    """Read a checkpoint written by :func:`save_checkpoint` (ValueError if it is not one)."""
+    """Read a checkpoint written by :func:`save_checkpoint` (ValueError if it is not one).
+
+    Returns ``{"format", "config", "state"}``. FileNotFoundError if there is no file.
+
+    Example:
+        >>> import tempfile
+        >>> bad = Path(tempfile.mkdtemp()) / "ck.pt"
+        >>> _ = bad.write_text("not a checkpoint")
+        >>> load_checkpoint(bad)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: ...ck.pt: not a readable checkpoint (...)
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")

@@ -14,9 +14,10 @@ import torch
 
 torch.set_num_threads(1)
 
+from iql_torch import native  # noqa: E402
 from iql_torch.agent import ABLATIONS  # noqa: E402
-from iql_torch.cli import main, resolve_options  # noqa: E402
-from iql_torch.config import load_config_file  # noqa: E402
+from iql_torch.cli import COMMANDS, OPTIONS, main, resolve_options  # noqa: E402
+from iql_torch.config import ConfigError, load_config_file  # noqa: E402
 from iql_torch.reproduce import TABLE_COLUMNS  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,6 +59,10 @@ def test_reproduce_writes_every_file_with_the_right_columns(tiny_run):
     assert all(r["runs"] == "2" and r["optimum_moves"] == "3" for r in rows)
     md = (tiny_run / "table1.md").read_text()
     assert "| Algorithm | Final path, moves |" in md and "amortized" in md
+    # by default all 14 runs are one batched run on either backend, so every time is batch time / runs
+    assert "as one batched run of all 14 runs" in md and "sub-batches" not in md
+    assert all(r["time_per_run_basis"] == "batch" for r in rows)
+    assert not list(tiny_run.glob("config_used*"))  # no --config, no copy
     res = json.loads((tiny_run / "results.json").read_text())
     assert len(res["runs"]) == 2 * 7
     assert res["settings"]["seeds"] == 2 and res["settings"]["episodes"] == 60
@@ -237,3 +242,157 @@ def test_demo_prints_the_path(capsys):
 def test_help_exits_zero(capsys):
     assert main(["reproduce", "--help"])== 0
     assert "--ablations" in capsys.readouterr().out
+
+
+def test_chunks_split_the_batch_and_time_each_algorithm(tmp_path, capsys):
+    a, b = tmp_path / "one", tmp_path / "split"
+    assert run_cli(capsys, "reproduce", *TINY, "--no-figures", "--out", str(a))[0] == 0
+    assert run_cli(capsys, "reproduce", *TINY, "--no-figures", "--chunks", "3", "--out", str(b))[0] == 0
+    ra, rb = (json.loads((d / "results.json").read_text()) for d in (a, b))
+    assert ra["runs"] == rb["runs"] and ra["summary"] == rb["summary"]  # the split changes no number
+    with open(b / "table1.csv") as f:
+        rows = list(csv.DictReader(f))
+    md = (b / "table1.md").read_text()
+    if rb["environment"]["backend"] == "native":
+        assert rb["timing"]["sub_batches"] == 3 and all(v is not None for v in rb["timing"]["per_algo_s"].values())
+        assert "as 3 sub-batches run one after another" in md and "each algorithm's own training time" in md
+        assert [r["time_per_run_basis"] for r in rows] == ["algorithm"] * 3
+    else:  # the torch backend always trains one lockstep batch
+        assert rb["timing"]["sub_batches"] == 1 and [r["time_per_run_basis"] for r in rows] == ["batch"] * 3
+
+
+def test_summary_pluralises_one_move_and_one_seed(tmp_path, capsys):
+    # empty-8-8's first scenario row is (0, 0) -> (1, 0): a 1-move optimum
+    rc, out, err = run_cli(capsys, "reproduce", "--map", "empty-8-8", "--seeds", "1", "--algos", "iql",
+                           "--episodes", "30", "--quiet", "--no-figures", "--out", str(tmp_path))
+    assert rc == 0, err
+    assert "optimum 1.000 (1 move); 1 seed x 1 algorithm in one batched run" in out
+    assert "1 moves" not in out and "1 seeds" not in out and "1 algorithms" not in out
+    md = (tmp_path / "table1.md").read_text()
+    assert "(1 move)." in md and "1 run per algorithm" in md and "1 moves" not in md
+    rc, out, err = run_cli(capsys, "demo", "--map", "empty-8-8", "--episodes", "30", "--quiet")
+    assert rc == 0, err
+    assert "(optimum 1.000, 1 move)" in out and "1 moves" not in out
+
+
+ASCII_MAP = "; an ASCII map with start and goal markers\nS....\n.##..\n...#G\n"
+
+
+def test_ascii_map_markers_give_start_and_goal(tmp_path, capsys):
+    amap = tmp_path / "marked.txt"
+    amap.write_text(ASCII_MAP)
+    short = ["--seeds", "2", "--episodes", "40", "--quiet", "--no-figures"]
+    out = tmp_path / "out"
+    rc, o, err = run_cli(capsys, "reproduce", "--map", str(amap), *short, "--out", str(out))
+    assert rc == 0, err
+    res = json.loads((out / "results.json").read_text())
+    assert (res["map"]["start"], res["map"]["goal"], res["map"]["source"]) == ([0, 0], [4, 2], str(amap))
+    assert "start (0, 0), goal (4, 2)" in o
+    # explicit --start/--goal win over the markers
+    out2 = tmp_path / "out2"
+    assert run_cli(capsys, "reproduce", "--map", str(amap), "--start", "1,0", "--goal", "4,0", *short,
+                   "--out", str(out2))[0] == 0
+    res2 = json.loads((out2 / "results.json").read_text())
+    assert (res2["map"]["start"], res2["map"]["goal"]) == ([1, 0], [4, 0])
+    # train and bench-maps see the markers too (as the map's one scenario row)
+    rc, o, err = run_cli(capsys, "train", "--map", str(amap), "--seeds", "1", "--episodes", "40", "--quiet",
+                         "--out", str(tmp_path / "t"))
+    assert rc == 0, err
+    assert "start (0, 0), goal (4, 2)" in o
+    rc, o, err = run_cli(capsys, "bench-maps", "--map", str(amap), "--rows", "1", "--episodes", "40", "--quiet")
+    assert rc == 0, err
+    assert "S/G markers" in o
+    # a .map file in ASCII form works the same way
+    amap2 = tmp_path / "marked.map"
+    amap2.write_text(ASCII_MAP.split("\n", 1)[1])
+    assert run_cli(capsys, "reproduce", "--map", str(amap2), *short, "--out", str(tmp_path / "out3"))[0] == 0
+    # a .scen file beside the map is still what the map's scenarios are
+    (tmp_path / "marked.txt.scen").write_text("version 1\n0\tmarked.txt\t5\t3\t1\t0\t4\t0\t3.00000000\n")
+    out4 = tmp_path / "out4"
+    assert run_cli(capsys, "reproduce", "--map", str(amap), *short, "--out", str(out4))[0] == 0
+    assert json.loads((out4 / "results.json").read_text())["map"]["start"] == [1, 0]
+    # without both markers (and no .scen), start and goal must be given
+    half = tmp_path / "half.txt"
+    half.write_text("S...\n....\n")
+    assert "S and G markers" in one_error_line(*run_cli(capsys, "reproduce", "--map", str(half), *short))
+
+
+def test_the_config_file_is_copied_verbatim_beside_the_results(tmp_path, capsys):
+    text = '# my settings, comments and all\nseeds = 2\nepisodes = 30\nmap = "empty-8-8"\n\n[reproduce]\nalgos = ["iql"]\n'
+    cfg = tmp_path / "mine.toml"
+    cfg.write_text(text)
+    out = tmp_path / "out"
+    rc, o, err = run_cli(capsys, "reproduce", "--config", str(cfg), "--quiet", "--no-figures", "--out", str(out))
+    assert rc == 0, err
+    assert (out / "config_used.toml").read_bytes() == cfg.read_bytes()
+    assert "config_used.toml" in o and "config_used.toml" in (out / "config.toml").read_text()
+    assert load_config_file(out / "config.toml")["seeds"] == 2   # the effective config is still there
+    # rerunning from the copy, into the same folder, keeps it
+    assert run_cli(capsys, "reproduce", "--config", str(out / "config_used.toml"), "--quiet", "--no-figures",
+                   "--out", str(out))[0] == 0
+    assert (out / "config_used.toml").read_text() == text
+    # the suffix is kept (no suffix: .toml); train saves it too
+    for name, want in (("mine.conf", "config_used.conf"), ("mine", "config_used.toml")):
+        f = tmp_path / name
+        f.write_text(text)
+        t = tmp_path / f"train-{name}"
+        assert run_cli(capsys, "train", "--config", str(f), "--quiet", "--out", str(t))[0] == 0
+        assert (t / want).read_text() == text and (t / "config.toml").is_file()
+
+
+def test_config_errors_are_config_errors(tmp_path, capsys):
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text("sedes = 3\n")
+    with pytest.raises(ConfigError, match="sedes"):
+        resolve_options("reproduce", {}, str(unknown))
+    bad = tmp_path / "bad.toml"
+    bad.write_text("seeds = = 3\n")
+    with pytest.raises(ConfigError, match="bad.toml"):
+        load_config_file(bad)
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"seeds = 3\n\xff\xfe\n")
+    assert "UTF-8" in one_error_line(*run_cli(capsys, "reproduce", "--config", str(binary)))
+
+
+HOSTILE = [{"a": 1, "b": 2}, {"x": [1]}, [1, 2], [[1], [2]], ["x", "y"], [], "x", "", "1,2,3", -1, 0, 2.5,
+           float("nan"), True, None]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_any_config_value_is_accepted_or_a_config_error(monkeypatch, command):
+    """No value in a config file reaches the commands unchecked or escapes as a non-user error."""
+    import iql_torch.config as config
+
+    for opt in OPTIONS[command]:
+        for value in HOSTILE:
+            monkeypatch.setattr(config, "load_config_file", lambda path, _v=value, _k=opt.dest: {_k: _v})
+            try:
+                resolve_options(command, {}, "c.toml")
+            except ConfigError:
+                pass
+
+
+@pytest.mark.parametrize("exc", [KeyError("oops"), TypeError("oops"), AttributeError("oops")])
+def test_programming_errors_raise_instead_of_looking_like_user_errors(tmp_path, monkeypatch, capsys, exc):
+    import iql_torch.reproduce as reproduce
+
+    def broken(*args, **kwargs):
+        raise exc
+
+    monkeypatch.setattr(reproduce, "run_reproduction", broken)
+    with pytest.raises(type(exc), match="oops"):
+        main(["reproduce", *TINY, "--no-figures", "--out", str(tmp_path)])
+    assert "error" not in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not native.available(), reason="native backend unavailable")
+def test_native_progress_shows_start_and_end_of_the_one_call(tmp_path, capsys):
+    import io
+
+    from iql_torch.reproduce import ProgressBar, ReproduceSettings, run_reproduction
+
+    stream = io.StringIO()
+    bar = ProgressBar("reproduce", stream=stream)
+    run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, backend="native"), progress=bar)
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 2 and "one native call" in lines[0] and "100.0%" in lines[1]

@@ -210,3 +210,36 @@ def test_settings_validation():
         ReproduceSettings(algos=("iql", "iql"))
     with pytest.raises(ValueError, match="seeds"):
         ReproduceSettings(seeds=0)
+
+
+@pytest.mark.skipif(not native.available(), reason="native backend unavailable")
+def test_native_reproduction_is_one_call_by_default_and_chunks_give_the_same_numbers():
+    base = dict(map=OPEN5, start=(0, 0), goal=(4, 3), seeds=3, episodes=60, backend="native")
+    seen = []
+    one = run_reproduction(ReproduceSettings(**base), progress=lambda f, t: seen.append(f))
+    assert one.timing["sub_batches"] == 1 and [c[0] for c in one.batch.chunk_times] == [list(range(9))]
+    assert seen == [0.0, 1.0]  # one native call: start and end
+    assert one.timing["per_algo_s"] == {"cql": None, "sarsa": None, "iql": None}  # not measured
+    assert {one.time_per_run(a) for a in ("cql", "sarsa", "iql")} == {(one.timing["per_run_amortized_s"], "batch")}
+    per_algo = run_reproduction(ReproduceSettings(**base, chunks=3))
+    assert [c[0] for c in per_algo.batch.chunk_times] == [[0, 1, 2], [3, 4, 5], [6, 7, 8]]
+    assert all(per_algo.time_per_run(a)[1] == "algorithm" for a in ("cql", "sarsa", "iql"))
+    six = run_reproduction(ReproduceSettings(**base, chunks=6))
+    assert six.timing["sub_batches"] == 6 and all(v is not None for v in six.timing["per_algo_s"].values())
+    mixed = run_reproduction(ReproduceSettings(**base, chunks=4))  # contiguous: [0-2] [3-4] [5-6] [7-8]
+    assert mixed.timing["sub_batches"] == 4
+    assert [mixed.time_per_run(a)[1] for a in ("cql", "sarsa", "iql")] == ["algorithm", "batch", "batch"]
+    for r in (per_algo, six, mixed):
+        assert_same_result(one.batch.result, r.batch.result)
+        assert r.runs == one.runs and r.summary == one.summary
+
+
+def test_own_wall_time_only_where_measured():
+    from iql_torch.reproduce import BatchRun
+
+    b = BatchRun(None, "native", 6.0, [([0, 1, 2], 3.0), ([3, 4], 1.0), ([5, 6], 2.0)])
+    assert b.own_wall_per_env([0, 1, 2]) == 1.0
+    assert b.own_wall_per_env([3, 4, 5, 6]) == 0.75
+    assert b.own_wall_per_env([3, 4, 5]) is None           # shares [5, 6] with env 6
+    assert b.wall_per_env([5]) == 1.0                        # the amortized share is always known
+    assert BatchRun(None, "torch", 4.0, [(list(range(4)), 4.0)]).own_wall_per_env([0, 1]) is None
