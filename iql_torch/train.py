@@ -62,8 +62,10 @@ class TrainSettings:
     sweep_fraction: float = 0.25
 
     def __post_init__(self):
-        if self.max_episodes < 1 or self.repeat < 1:
-            raise ValueError("max_episodes and repeat must be >= 1")
+        for name in ("max_episodes", "repeat"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
         if not 0.0 <= self.sweep_fraction <= 1.0:
             raise ValueError(f"sweep_fraction must lie in [0, 1], got {self.sweep_fraction}")
 
@@ -75,10 +77,14 @@ def per_env_seeds(seed, batch: int, device=None) -> torch.Tensor:
         >>> per_env_seeds(10, 3).tolist()
         [10, 11, 12]
     """
-    if isinstance(seed, int):
-        return (seed + torch.arange(batch, dtype=torch.int64)).to(device)
+    import numbers
+
+    if isinstance(seed, numbers.Integral) and not isinstance(seed, bool):
+        return (int(seed) + torch.arange(batch, dtype=torch.int64)).to(device)
+    if isinstance(seed, bool):
+        raise ValueError(f"a seed must be an integer, got {seed!r}")
     t = torch.as_tensor(seed).flatten()
-    if t.is_floating_point() or t.numel() != batch:
+    if t.is_floating_point() or t.dtype == torch.bool or t.is_complex() or t.numel() != batch:
         raise ValueError(f"seeds must be an int or {batch} integers, got {seed!r}")
     return t.to(torch.int64).to(device)
 

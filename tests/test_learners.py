@@ -251,3 +251,19 @@ def test_discounted_optimum_on_the_paper_map_is_the_shortest_path():
         v = new
     g = greedy_paths(q.float().unsqueeze(0), p)
     assert bool(g.reached[0]) and g.octile[0].item() == pytest.approx(scen[0].optimal_length, abs=1e-5)
+
+
+def test_settings_and_seed_validation():
+    with pytest.raises(ValueError, match="max_episodes must be an int"):
+        TrainSettings(max_episodes=2.5)
+    with pytest.raises(ValueError, match="repeat must be an int"):
+        TrainSettings(repeat=0)
+    with pytest.raises(ValueError, match="decay must lie in"):
+        Schedule("multiplicative", decay=-0.5)
+    from iql_torch.train import per_env_seeds
+    import numpy as np
+
+    assert per_env_seeds(np.int64(3), 2).tolist() == [3, 4]
+    for bad in (True, torch.tensor([True, False]), [0.5, 1.5], [1, 2, 3]):
+        with pytest.raises(ValueError, match="seed"):
+            per_env_seeds(bad, 2)

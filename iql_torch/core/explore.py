@@ -98,6 +98,8 @@ class Schedule:
             raise ValueError(f"eps0 and eps_min must lie in [0, 1], got {self.eps0}, {self.eps_min}")
         if self.kind == "linear" and self.decay < 1:
             raise ValueError("a linear schedule's decay is its length in episodes (>= 1)")
+        if self.kind == "multiplicative" and not 0.0 < self.decay <= 1.0:
+            raise ValueError(f"a multiplicative schedule's decay must lie in (0, 1], got {self.decay}")
 
     def as_tensor(self) -> torch.Tensor:
         """float32 [4]: (kind code, eps0, eps_min, decay)."""
