@@ -360,11 +360,13 @@ class EpisodeTracker:
     def start(self, mask: torch.Tensor, cell: torch.Tensor, goal_cell: torch.Tensor) -> None:
         """Begin an episode at ``cell`` for the envs where ``mask`` is True."""
         if self.visits is not None:
-            if self.visits.device.type == "cpu":  # clear only the rows that start (no sync on the CPU)
-                self.visits.index_fill_(0, mask.nonzero().flatten(), 0)
+            if self.visits.device.type == "cpu":  # touch only the rows that start (a sync is cheap on the CPU)
+                rows = mask.nonzero().flatten()
+                self.visits.index_fill_(0, rows, 0)
+                self.visits.view(-1)[self._base[rows] + cell[rows]] = 1  # = count_visit on cleared rows
             else:
                 self.visits.masked_fill_(mask.unsqueeze(-1), 0)
-            count_visit(self.visits, mask, cell, self._base)
+                count_visit(self.visits, mask, cell, self._base)
             self.visits_here.copy_(torch.where(mask, 1, self.visits_here))
         if self._headings is not None:
             a_g = self._headings(cell)
@@ -536,19 +538,25 @@ class TDLearner:
             bt = bit_tables(q.shape[-1], q.device)
             best = (next_q + bt.neg(next_bits)).amax(-1)  # masked_max, exactly (see core.bits)
             t_q = reward + torch.where(terminated, torch.zeros_like(best), self.gamma * best)
-            if self.any_sarsa or self.any_expected:
-                next_legal = bt.members[next_bits.to(torch.int64)]
+            next_legal = bt.members[next_bits.to(torch.int64)] if self.any_sarsa or self.any_expected else None
         else:
             t_q = q_learning_target(reward, next_q, next_legal, self.gamma, terminated)
         target = t_q
-        if self.any_sarsa or self.any_expected:
+        # Expected SARSA's value: every step for Expected SARSA, only at truncations for SARSA
+        # (on the CPU, where asking is cheap, it is skipped on steps without one)
+        need_e = self.any_expected or (
+            self.any_sarsa and (q.device.type != "cpu" or bool((truncated & self._is_sarsa & mask).any()))
+        )
+        t_e = None
+        if need_e:
             t_e = expected_sarsa_target(reward, next_q, next_legal, eps, self.gamma, terminated)
             if self.any_expected:
                 target = torch.where(self._is_expected, t_e, t_q)
         if self.any_sarsa:
             is_sarsa = self._is_sarsa
             target = torch.where(is_sarsa & terminated, reward, target)
-            target = torch.where(is_sarsa & ~terminated & truncated, t_e, target)
+            if t_e is not None:
+                target = torch.where(is_sarsa & ~terminated & truncated, t_e, target)
             defer = mask & is_sarsa & ~terminated & ~truncated
             self.pending |= defer
             self.pending_state.copy_(torch.where(defer, cell, self.pending_state))

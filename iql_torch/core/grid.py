@@ -338,7 +338,7 @@ def transition_reward(
         ...                   torch.tensor([False, False]), 8)
         tensor([-1.4142, -6.0000])
     """
-    diag = (action % 2 == 1) if n_actions == 8 else torch.zeros_like(bumped)
+    diag = (action & 1).bool() if n_actions == 8 else torch.zeros_like(bumped)  # odd headings (actions >= 0)
     r = torch.where(diag, params[:, 2], params[:, 1])
     r = r + params[:, 3] * bumped.to(r.dtype)
     return r + params[:, 0] * reached.to(r.dtype)
