@@ -21,6 +21,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -94,8 +95,11 @@ class AlgoConfig:
             raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
         if not 0.0 <= self.eps_final <= 1.0:
             raise ValueError(f"eps_final must lie in [0, 1], got {self.eps_final}")
-        if self.heuristic_episodes < 0:
-            raise ValueError(f"heuristic_episodes must be >= 0, got {self.heuristic_episodes}")
+        if isinstance(self.heuristic_episodes, bool) or not isinstance(self.heuristic_episodes, int) \
+                or self.heuristic_episodes < 0:
+            raise ValueError(f"heuristic_episodes must be an int >= 0, got {self.heuristic_episodes!r}")
+        if not math.isfinite(self.q_init):
+            raise ValueError(f"q_init must be finite, got {self.q_init}")
         if self.backtracking and self.update != "q_learning":
             raise ValueError("backtracking sweeps use the Q-learning update; set update='q_learning'")
 
@@ -603,6 +607,12 @@ class GreedyPaths:
         reached: whether the goal was reached.
         moves: moves taken until the goal (or the rollout cap).
         octile: Euclidean length of those moves.
+
+    Example:
+        >>> g = GreedyPaths(torch.tensor([[0, 1, 2, 2]]), torch.tensor([True]), torch.tensor([2]),
+        ...                 torch.tensor([2.0], dtype=torch.float64))
+        >>> g.path(0, width=3)
+        [(0, 0), (1, 0), (2, 0)]
     """
 
     cells: torch.Tensor

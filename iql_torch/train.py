@@ -102,6 +102,12 @@ class TrainResult:
             convergence), and ``steps_history`` / ``success_history`` [B, E] if recorded.
         greedy: :class:`~iql_torch.agent.GreedyPaths` of the final greedy policies.
         wall_time: seconds of training (without the final rollout).
+
+    Example:
+        >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
+        >>> r = FusedTrainer(p, "iql", TrainSettings(max_episodes=5), backend="torch").run()
+        >>> r.algos, sorted(r.metrics)[:3], r.q.shape
+        (['iql'], ['converged', 'converged_episode', 'episodes'], torch.Size([1, 4, 8]))
     """
 
     q: torch.Tensor
@@ -402,6 +408,13 @@ def make_result(q, configs, tracker: EpisodeTracker, problem: GridProblem, cell,
 
     Random-start envs are rolled out greedily from their lowest-numbered start
     candidate (a fixed, driver-independent choice).
+
+    Example:
+        >>> p = GridProblem.build(torch.zeros(1, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 0))
+        >>> t = FusedTrainer(p, "cql", TrainSettings(max_episodes=3), backend="torch")
+        >>> r = make_result(t.q, t.configs, t.tracker, p, t.cell, 0.0, t.settings)   # before training
+        >>> r.metrics["episodes"].tolist(), r.greedy.reached.tolist()
+        ([0], [True])
     """
     tr = tracker
     m = {

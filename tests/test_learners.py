@@ -267,3 +267,10 @@ def test_settings_and_seed_validation():
     for bad in (True, torch.tensor([True, False]), [0.5, 1.5], [1, 2, 3]):
         with pytest.raises(ValueError, match="seed"):
             per_env_seeds(bad, 2)
+
+
+def test_algo_config_rejects_non_integer_stage_and_non_finite_q0():
+    with pytest.raises(ValueError, match="heuristic_episodes"):
+        AlgoConfig(heuristic_episodes=1.5)
+    with pytest.raises(ValueError, match="q_init"):
+        AlgoConfig(q_init=float("nan"))

@@ -109,6 +109,13 @@ class ReverseStep(NamedTuple):
 
     ``active`` marks chains long enough to have this position; ``last`` marks the final
     transition of a chain (whose next state is the goal: terminal, no bootstrap).
+
+    Example:
+        >>> m = ChainMemory.empty(1, 4)
+        >>> m.append(torch.tensor([True]), torch.tensor([5]), torch.tensor([2]), torch.tensor([-1.0]))
+        >>> st = next(reverse_steps(m, torch.tensor([0])))
+        >>> st.state.tolist(), st.action.tolist(), st.last.tolist()
+        ([5], [2], [True])
     """
 
     rows: torch.Tensor
@@ -171,6 +178,14 @@ def reverse_sweep(
     The chains are sorted longest first, so that at chain position k the chains still
     active are a prefix: each position updates only those (the work is the total length
     of the chains, not N times the longest). One host sync per call reads the lengths.
+
+    Example:
+        >>> m = ChainMemory.empty(2, 4)
+        >>> m.append(torch.tensor([True, True]), torch.tensor([0, 1]), torch.tensor([0, 0]), torch.tensor([-1.0, -2.0]))
+        >>> q = torch.zeros(2, 2, 1)
+        >>> reverse_sweep(q, m, torch.tensor([1]), torch.ones(1, 2, 1, dtype=torch.bool), torch.zeros(2, dtype=torch.long), 0.5, 0.9)
+        >>> q[:, :, 0].tolist()      # only env 1's chain was swept: Q(1, 0) = 0.5 * -2
+        [[0.0, 0.0], [0.0, -1.0]]
     """
     if rows.numel() == 0:
         return

@@ -136,6 +136,12 @@ class HeuristicContext(NamedTuple):
 
     ``legal`` is the bool [B, A] mask of legal moves; ``prev_action`` the previous
     heading in this episode (at an episode's start, the goal heading).
+
+    Example:
+        >>> ctx = HeuristicContext(torch.tensor([3]), torch.tensor([0]), torch.tensor([3]), torch.tensor([5]),
+        ...                        torch.tensor([0]), torch.ones(1, 8, dtype=torch.bool), 8)
+        >>> toward_goal(0)(ctx).nonzero()[:, 1].tolist()     # the goal is due east
+        [0]
     """
 
     row: torch.Tensor
