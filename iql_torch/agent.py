@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -156,8 +157,37 @@ def resolve_algos(algos: "str | AlgoConfig | Sequence[str | AlgoConfig]", batch:
     return out
 
 
+_DISTINCT: list = [[], None, None]  # the last (copy of the configs, distinct configs, index tensor)
+
+
+def _distinct(configs) -> tuple[list, torch.Tensor]:
+    """The distinct config objects of ``configs`` and each env's index into them."""
+    last = _DISTINCT[0]
+    if len(last) == len(configs) and all(map(operator.is_, last, configs)):
+        return _DISTINCT[1], _DISTINCT[2]
+    index: dict = {}
+    uniq: list = []
+    idx = []
+    for c in configs:
+        k = index.get(id(c))
+        if k is None:
+            k = index[id(c)] = len(uniq)
+            uniq.append(c)
+        idx.append(k)
+    out = (uniq, torch.tensor(idx, dtype=torch.int64))
+    _DISTINCT[:] = [list(configs), *out]
+    return out
+
+
+def _per_env(configs, row, dtype, device) -> torch.Tensor:
+    """``torch.tensor([row(c) for c in configs])``, built once per distinct config object
+    (a batch of a million envs usually holds a handful of configs)."""
+    uniq, idx = _distinct(configs)
+    return torch.tensor([row(c) for c in uniq], dtype=dtype)[idx].to(device)
+
+
 def _vec(configs, attr, dtype, device):
-    return torch.tensor([getattr(c, attr) for c in configs], dtype=dtype, device=device)
+    return _per_env(configs, lambda c: getattr(c, attr), dtype, device)
 
 
 def init_q(configs: Sequence[AlgoConfig], n_cells: int, n_actions: int, device=None) -> torch.Tensor:
@@ -188,7 +218,7 @@ class Explorer:
     def __init__(self, configs: Sequence[AlgoConfig], n_actions: int, rules: HeuristicRules | None = None, device=None):
         self.n_actions = n_actions
         self.rules = rules if rules is not None else HeuristicRules.default()
-        self.schedule = torch.stack([c.schedule.as_tensor() for c in configs]).to(device)
+        self.schedule = _per_env(configs, lambda c: c.schedule.as_tensor().tolist(), torch.float32, device)
         self.staged = _vec(configs, "staged", torch.bool, device)
         self.heuristic = _vec(configs, "heuristic", torch.bool, device)
         self.heuristic_episodes = _vec(configs, "heuristic_episodes", torch.int64, device)
@@ -452,7 +482,7 @@ class TDLearner:
         b = len(configs)
         self.alpha = _vec(configs, "alpha", torch.float32, device)
         self.gamma = _vec(configs, "gamma", torch.float32, device)
-        self.rule = torch.tensor([UPDATE_RULES[c.update] for c in configs], dtype=torch.int64, device=device)
+        self.rule = _per_env(configs, lambda c: UPDATE_RULES[c.update], torch.int64, device)
         self.backtrack = _vec(configs, "backtracking", torch.bool, device)
         self.any_sarsa = bool((self.rule == UPDATE_RULES["sarsa"]).any())
         self.any_expected = bool((self.rule == UPDATE_RULES["expected_sarsa"]).any())

@@ -318,11 +318,14 @@ def reward_params(configs, batch: int, device=None) -> torch.Tensor:
         [0.0, 1.0]
     """
     if isinstance(configs, (str, RewardConfig)):
-        configs = [configs] * batch
+        return RewardConfig.preset(configs).as_tensor().expand(batch, 4).contiguous().to(device)
     configs = list(configs)
     if len(configs) != batch:
         raise ValueError(f"got {len(configs)} reward configs for a batch of {batch}")
-    return torch.stack([RewardConfig.preset(c).as_tensor() for c in configs]).to(device)
+    rows: dict = {}  # one tensor row per distinct config (batches are large, configs few)
+    idx = [rows.setdefault(RewardConfig.preset(c), len(rows)) for c in configs]
+    table = torch.stack([c.as_tensor() for c in rows])
+    return table[torch.tensor(idx, dtype=torch.int64)].to(device)
 
 
 def transition_reward(
