@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/throughput.py [--quick] [--json FILE] [--device cpu|cuda] [--batches 1,32,...]
-                                    [--algos cql,sarsa,iql] [--sections plain,torch,native,torchrl,reproduce,thp]
+                                    [--algos cql,sarsa,iql] [--sections plain,torch,native,torchrl,reproduce,env]
 
 Prints a table and (``--json``) writes ``{"machine": {...}, "records": [...]}`` with one record
 per measurement: ``section, algo, driver, batch, device, env_steps_per_s`` (median over
@@ -16,7 +16,7 @@ problem; step cap 4 * H * W = 2500), octile rewards, seed 0, every env the same 
 
 * ``plain``: ``benchmarks/plain_loop.py``, one env at a time in plain Python (floats,
   lists, ``random``), run to the stop rule or 3000 episodes: the baseline.
-* ``torch``: ``FusedTrainer(backend="torch")``; after ``WARM`` lockstep steps, a timed
+* ``torch``: ``FusedTrainer(backend="torch")``; after ``WARM`` (+5) lockstep steps, a timed
   :meth:`~iql_torch.train.FusedTrainer.advance` of N steps (N sized to ~``--target`` s),
   counting the env-steps actually taken (live, non-waiting envs; reverse sweeps included
   for IQL). Training from scratch, so this is the early, long-episode phase.
@@ -29,8 +29,10 @@ problem; step cap 4 * H * W = 2500), octile rewards, seed 0, every env the same 
   loop), one env step per batch.
 * ``reproduce``: wall time of ``iql-torch reproduce --quiet --no-figures`` (90 runs) as a
   subprocess, and of ``--backend torch`` at a reduced episode budget.
-* ``thp``: the torch loop at the largest batch sizes in a subprocess with
-  ``THP_MEM_ALLOC_ENABLE=1`` (transparent huge pages for torch's CPU allocations).
+* ``env``: the torch loop (CQL, IQL) at B >= 16384 in fresh processes with allocator
+  settings: ``THP_MEM_ALLOC_ENABLE=1`` (transparent huge pages for torch's CPU
+  allocations), glibc ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_`` (keep freed
+  memory, so the step's temporaries do not page-fault).
 
 Memory: on CUDA, ``torch.cuda.max_memory_allocated`` over the measurement minus what was
 allocated before; on the CPU, the peak of the process's resident set (sampled every 2 ms
@@ -175,6 +177,28 @@ def bench_plain(algos, repeats):
     return out
 
 
+def advance(tr: FusedTrainer, n: int) -> None:
+    """``tr.advance(n)``; for trainers older than ``advance`` (before/after comparisons with
+    ``PYTHONPATH=<old checkout>``), the same loop: ``run()``'s without the final result."""
+    if hasattr(tr, "advance"):
+        tr.advance(n)
+        return
+    frac, any_bt = tr.settings.sweep_fraction, tr.learner.any_backtrack
+    live = int((~tr.tracker.finished).sum())
+    for i in range(n):
+        if live == 0:
+            break
+        tr.step()
+        if any_bt:
+            n_wait = int(tr.waiting.sum())
+            if n_wait and (n_wait >= max(1.0, frac * live) or n_wait == live):
+                tr._sweep()
+        if (i + 1) % 32 == 0:
+            live = int((~tr.tracker.finished).sum())
+    if any_bt and bool(tr.waiting.any()):
+        tr._sweep()
+
+
 def bench_torch(algos, batches, device, repeats, target):
     out = []
     for algo in algos:
@@ -185,16 +209,16 @@ def bench_torch(algos, batches, device, repeats, target):
                 with PeakMem(device) as pm:
                     p = problem(b, device)
                     tr = FusedTrainer(p, algo, TrainSettings(max_episodes=TORCH_EPISODES), seed=0, backend="torch")
-                    sync(device)
-                    t0 = time.perf_counter()
-                    tr.advance(WARM)
-                    sync(device)
-                    warm = time.perf_counter() - t0
-                    if n is None:
-                        n = int(min(20000, max(5, target / max(warm / WARM, 1e-6))))
+                    advance(tr, WARM)  # first calls: table set-up, first touch of the Q-table
+                    if n is None:  # size the timed window from a few more steps
+                        sync(device)
+                        t0 = time.perf_counter()
+                        advance(tr, 5)
+                        sync(device)
+                        n = int(min(20000, max(5, target / max((time.perf_counter() - t0) / 5, 1e-6))))
                     s0 = int(tr.tracker.total_steps.sum())
                     t0 = time.perf_counter()
-                    tr.advance(n)
+                    advance(tr, n)
                     sync(device)
                     dt = time.perf_counter() - t0
                     steps = int(tr.tracker.total_steps.sum()) - s0
@@ -354,21 +378,34 @@ def bench_reproduce(repeats, quick):
     return out
 
 
-def bench_thp(batches, repeats, target):
-    """The torch loop at large B with THP_MEM_ALLOC_ENABLE=1 (set before torch is imported)."""
+#: allocator settings measured by the ``env`` section (each in a fresh process: they act at start-up)
+ENV_VARIANTS = {
+    "THP": {"THP_MEM_ALLOC_ENABLE": "1"},
+    "malloc": {"MALLOC_MMAP_THRESHOLD_": str(2**30), "MALLOC_TRIM_THRESHOLD_": str(2**34)},
+}
+
+
+def bench_env(batches, repeats, target):
+    """The torch loop at large B under allocator settings (environment variables read at start-up).
+
+    THP_MEM_ALLOC_ENABLE=1: torch backs large CPU allocations with transparent huge pages
+    (fewer TLB misses on the random Q-table and chain accesses). MALLOC_*: glibc keeps
+    freed memory instead of returning it to the OS, so the step's temporaries stop
+    page-faulting on every allocation.
+    """
     out = []
-    with tempfile.TemporaryDirectory() as d:
-        f = Path(d) / "thp.json"
-        cmd = [sys.executable, __file__, "--sections", "torch", "--algos", "cql,iql", "--batches",
-               ",".join(map(str, batches)), "--repeats", str(repeats), "--target", str(target), "--json", str(f),
-               "--no-table-header", "--torch-threads", str(torch.get_num_threads())]
-        env = dict(os.environ, THP_MEM_ALLOC_ENABLE="1")
-        subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
-        for r in json.loads(f.read_text())["records"]:
-            r["section"], r["driver"] = "thp", "fused-torch+THP"
-            r["note"] += "; THP_MEM_ALLOC_ENABLE=1"
-            out.append(r)
-            print_row(r)
+    for name, env_vars in ENV_VARIANTS.items():
+        with tempfile.TemporaryDirectory() as d:
+            f = Path(d) / "env.json"
+            cmd = [sys.executable, __file__, "--sections", "torch", "--algos", "cql,iql", "--batches",
+                   ",".join(map(str, batches)), "--repeats", str(repeats), "--target", str(target), "--json", str(f),
+                   "--no-table-header", "--torch-threads", str(torch.get_num_threads())]
+            subprocess.run(cmd, check=True, env=dict(os.environ, **env_vars), stdout=subprocess.DEVNULL)
+            for r in json.loads(f.read_text())["records"]:
+                r["section"], r["driver"] = "env", f"fused-torch+{name}"
+                r["note"] += "; " + " ".join(f"{k}={v}" for k, v in env_vars.items())
+                out.append(r)
+                print_row(r)
     return out
 
 
@@ -420,8 +457,8 @@ def main(argv=None) -> int:
     ap.add_argument("--batches", help="comma-separated batch sizes (default 1,32,1024,16384,65536)")
     ap.add_argument("--torchrl-batches", help="batch sizes of the TorchRL rows (default: --batches plus 4096)")
     ap.add_argument("--algos", default=",".join(ALGOS))
-    ap.add_argument("--sections", help="comma-separated: plain,torch,native,torchrl,reproduce,thp (default: all "
-                                       "that apply to the device)")
+    ap.add_argument("--sections", help="comma-separated: plain,torch,native,torchrl,reproduce,env (default: all "
+                                       "that apply to the device; quick: no env)")
     ap.add_argument("--repeats", type=int, help="repeats per measurement (default 3, quick 1)")
     ap.add_argument("--target", type=float, help="seconds per timed measurement (default 1.0, quick 0.25)")
     ap.add_argument("--threads", type=int, help="native trainer threads (default: torch's, i.e. all cores)")
@@ -447,7 +484,7 @@ def main(argv=None) -> int:
         batches = [1, 1024, 16384] if quick else list(BATCHES)
     default_sections = ["plain", "torch", "torchrl"]
     if device.type == "cpu":
-        default_sections += ["native", "reproduce"] + ([] if quick else ["thp"])
+        default_sections += ["native", "reproduce"] + ([] if quick else ["env"])
     sections = args.sections.split(",") if args.sections else default_sections
 
     if not args.no_table_header:
@@ -477,9 +514,9 @@ def main(argv=None) -> int:
         records += bench_torchrl(rb, device, repeats, target)
     if "reproduce" in sections and device.type == "cpu":
         records += bench_reproduce(repeats, quick)
-    if "thp" in sections and device.type == "cpu" and os.environ.get("THP_MEM_ALLOC_ENABLE") != "1":
+    if "env" in sections and device.type == "cpu":
         big = [b for b in batches if b >= 16384] or batches[-1:]
-        records += bench_thp(big, repeats, target)
+        records += bench_env(big, repeats, target)
 
     base = {r["algo"]: r["env_steps_per_s"] for r in records if r["section"] == "plain"}
     for r in records:
@@ -491,7 +528,7 @@ def main(argv=None) -> int:
     if not args.no_table_header and records:
         print("\nsummary (median env-steps/s, x = ratio to the plain Python loop of the same algorithm):")
         for r in records:
-            if r["section"] in ("torch", "native", "torchrl", "thp"):
+            if r["section"] in ("torch", "native", "torchrl", "env"):
                 print_row(r)
     if args.json:
         out = {"machine": machine(), "map": MAP, "args": vars(args), "records": records}
