@@ -32,7 +32,7 @@ import torch
 from .agent import AlgoConfig, EpisodeTracker, Explorer, GreedyPaths, TDLearner, greedy_paths, init_q, resolve_algos
 from .core.bits import pack
 from .core.explore import GoalHeadings, HeuristicRules
-from .core.grid import transition
+from .core.grid import transition, truncated
 from .problem import GridProblem
 
 __all__ = ["TrainSettings", "TrainResult", "FusedTrainer", "per_env_seeds", "make_result"]
@@ -255,7 +255,7 @@ class FusedTrainer:
         self.t += inc
         self.counter += inc
         term = out.terminated
-        trunc = (self.t >= p.max_steps) & ~term
+        trunc = truncated(self.t, p.max_steps, term)
         nxt = out.next_cell
         next_bits = f.legal_bits[nxt if f.map_base is None else f.map_base + nxt]
         # Q(s, a) as read before the step; SARSA's deferred update may have changed it since

@@ -54,6 +54,7 @@ __all__ = [
     "Transition",
     "transition",
     "draw_cells",
+    "truncated",
 ]
 
 SQRT2 = math.sqrt(2.0)
@@ -413,6 +414,16 @@ def transition(
     reached = nxt == goal_cell
     reward = transition_reward(reward_params, executed, bumped, reached, tables.n_actions)
     return Transition(nxt, reward, reached, bumped, moved, executed)
+
+
+def truncated(t: torch.Tensor, max_steps: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:
+    """The step cap: an episode that did not reach its goal by ``max_steps`` steps is truncated.
+
+    Example:
+        >>> truncated(torch.tensor([3, 3, 2]), torch.tensor([3, 3, 3]), torch.tensor([False, True, False])).tolist()
+        [True, False, False]
+    """
+    return (t >= max_steps) & ~terminated
 
 
 def draw_cells(candidates: torch.Tensor, seed: torch.Tensor, counter: torch.Tensor) -> torch.Tensor:

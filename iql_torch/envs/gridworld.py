@@ -317,9 +317,9 @@ class GridWorldEnv(EnvBase):
             reward = reward.masked_fill(~stepped, 0.0)
             moved = moved.masked_fill(~stepped, 0.0)
             reached = reached & stepped
-            truncated = (t >= self._max_steps) & ~reached & stepped
+            truncated = _grid.truncated(t, self._max_steps, reached) & stepped
         else:
-            truncated = (t >= self._max_steps) & ~reached
+            truncated = _grid.truncated(t, self._max_steps, reached)
         self._s.cell, self._s.t, self._s.counter = nxt, t, counter
         done = reached | truncated
         return self._observe(
