@@ -1,13 +1,15 @@
 """Check that a device gives exactly the CPU's numbers (used by ``benchmarks/gpu.sh``).
 
-Usage: ``python benchmarks/check_device.py --device cuda [--json FILE]``
+Usage: ``python benchmarks/check_device.py --device cuda [--capture cuda-graph,compile] [--json FILE]``
 
 Trains one small mixed batch (CQL, SARSA, Expected SARSA, IQL and its ablations; random
 starts, slip, truncations, per-env goals) with the torch loop on the CPU (``sync_every=0``,
 the per-step host check) and on ``--device`` with ``sync_every=8`` (the default off the
-CPU: no per-step host sync) and ``sync_every=1``, and compares Q-tables, every metric and the greedy
-paths with ``torch.equal``. Also steps ``GridWorldEnv`` on both devices with the same
-actions and compares what it emits. ``--device cpu`` runs the same code paths on the CPU
+CPU: no per-step host sync) and ``sync_every=1``, and with ``--capture`` the captured blocks
+(``cuda-graph``: a recorded CUDA graph; ``compile``: ``torch.compile``, on CUDA with CUDA
+graphs), and compares Q-tables, every metric and the greedy paths with ``torch.equal``.
+Also steps ``GridWorldEnv`` on both devices with the same actions and compares what it
+emits. ``--device cpu`` runs the same code paths on the CPU
 (a smoke test of the script and of the sync-free loop). Exit status 1 on any difference.
 """
 
@@ -94,6 +96,9 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, default=48, help="envs in the trained batch (default 48)")
     ap.add_argument("--episodes", type=int, default=30)
     ap.add_argument("--json", help="write the outcome here")
+    ap.add_argument("--capture", default="",
+                    help="comma-separated FusedTrainer capture modes to check too (cuda-graph, compile)")
+    ap.add_argument("--compile-backend", default="inductor", help="torch.compile backend for --capture compile")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     dev = torch.device(args.device)
@@ -106,13 +111,16 @@ def main(argv=None) -> int:
     t_cpu = time.perf_counter() - t0
     outcome = {"device": str(dev), "batch": args.batch, "episodes": args.episodes, "checks": {}}
     ok = True
-    for sync_every in (8, 1):  # 8: the default off the CPU
+    runs = [(8, None), (1, None)]  # 8: the default off the CPU
+    for capture in args.capture.split(",") if args.capture else []:
+        runs.append((8, capture))
+    for sync_every, capture in runs:
         t0 = time.perf_counter()
         got = FusedTrainer(problem(dev, args.batch), algos, settings, seed=3, backend="torch",
-                           sync_every=sync_every).run()
+                           sync_every=sync_every, capture=capture, compile_backend=args.compile_backend).run()
         dt = time.perf_counter() - t0
         bad = compare(ref, got)
-        name = f"fused torch on {dev} (sync_every={sync_every})"
+        name = f"fused torch on {dev} (sync_every={sync_every}" + (f", capture={capture})" if capture else ")")
         outcome["checks"][name] = {"equal": not bad, "differs": bad, "seconds": dt}
         print(f"{'PASS' if not bad else 'FAIL'}  {name} == cpu (sync_every=0): "
               f"{'identical Q, metrics and greedy paths' if not bad else 'differs in ' + ', '.join(bad)} "

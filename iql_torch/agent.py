@@ -387,6 +387,9 @@ class EpisodeTracker:
         self.successes = i64()
         self.total_steps = i64()
         self.history = history
+        # may start() read a mask on the host? True on the CPU (cheap there); the fused trainer's
+        # sync-free mode sets it False so that a step never waits for the device
+        self.host_sync = torch.device(device or "cpu").type == "cpu"
         if history:
             self.steps_history = torch.zeros(batch, max_episodes, dtype=torch.int32, device=device)
             self.success_history = torch.zeros(batch, max_episodes, dtype=torch.bool, device=device)
@@ -394,7 +397,7 @@ class EpisodeTracker:
     def start(self, mask: torch.Tensor, cell: torch.Tensor, goal_cell: torch.Tensor) -> None:
         """Begin an episode at ``cell`` for the envs where ``mask`` is True."""
         if self.visits is not None:
-            if self.visits.device.type == "cpu":  # touch only the rows that start (a sync is cheap on the CPU)
+            if self.host_sync:  # touch only the rows that start (a host sync)
                 rows = mask.nonzero().flatten()
                 self.visits.index_fill_(0, rows, 0)
                 self.visits.view(-1)[self._base[rows] + cell[rows]] = 1  # = count_visit on cleared rows
@@ -497,6 +500,8 @@ class TDLearner:
         self._is_sarsa = self.rule == UPDATE_RULES["sarsa"]
         self._is_expected = self.rule == UPDATE_RULES["expected_sarsa"]
         self._base: dict = {}
+        # may observe() read a mask on the host to skip work? (see EpisodeTracker.host_sync)
+        self.host_sync = torch.device(device or "cpu").type == "cpu"
 
     def _row_base(self, q: torch.Tensor) -> torch.Tensor:
         """``arange(B) * S``: each env's first row in ``q.view(-1, A)``."""
@@ -577,9 +582,9 @@ class TDLearner:
             t_q = q_learning_target(reward, next_q, next_legal, self.gamma, terminated)
         target = t_q
         # Expected SARSA's value: every step for Expected SARSA, only at truncations for SARSA
-        # (on the CPU, where asking is cheap, it is skipped on steps without one)
+        # (with host_sync, i.e. on the CPU where asking is cheap, skipped on steps without one)
         need_e = self.any_expected or (
-            self.any_sarsa and (q.device.type != "cpu" or bool((truncated & self._is_sarsa & mask).any()))
+            self.any_sarsa and (not self.host_sync or bool((truncated & self._is_sarsa & mask).any()))
         )
         t_e = None
         if need_e:

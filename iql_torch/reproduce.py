@@ -1447,7 +1447,7 @@ def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 
 
 
 # ----------------------------------------------------------------------------- checkpoints
-CHECKPOINT_FORMAT = "iql_torch.train-checkpoint/2"  # 2: compact chain/visit dtypes and the ended/ended_term state
+CHECKPOINT_FORMAT = "iql_torch.train-checkpoint/3"  # 2: compact chain/visit dtypes, ended flags; 3: sweep_pos
 
 
 def save_checkpoint(path, trainer: FusedTrainer, config: dict) -> Path:

@@ -24,12 +24,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
-from types import SimpleNamespace
 from typing import Callable, Sequence
 
 import torch
 
 from .agent import AlgoConfig, EpisodeTracker, Explorer, GreedyPaths, TDLearner, greedy_paths, init_q, resolve_algos
+from .core.backtrack import sweep_position
 from .core.bits import pack
 from .core.explore import GoalHeadings, HeuristicRules
 from .core.grid import transition, truncated
@@ -118,6 +118,13 @@ class TrainResult:
     settings: dict = field(default_factory=dict)
 
 
+class _StepTables:
+    """The step's lookup tables and its epsilon cache (a plain class: torch.compile traces its setattr)."""
+
+    def __init__(self, **tables):
+        self.__dict__.update(tables)
+
+
 class FusedTrainer:
     """Train a batch of tabular learners in one fused loop.
 
@@ -133,13 +140,25 @@ class FusedTrainer:
             it is available and supports the run, else torch).
         sync_every: how the torch loop talks to the host. ``0``: after every step it
             asks whether an episode ended (a host sync; cheap on the CPU) and books it at
-            once. ``k >= 1``: no per-step sync; envs whose episode ended wait, masked,
-            and are booked together every ``k`` steps, and :meth:`run` checks for sweeps
-            and termination every ``check_every`` steps (what a GPU wants). Waiting does
-            not change an env's numbers (its random stream is keyed by its own step
-            counter), so every setting gives the same final results; only the lockstep
-            position of each env after a partial run differs. Default: 0 on the CPU, 8
-            elsewhere.
+            once; envs that reached the goal with backtracking wait and are swept
+            together by :func:`~iql_torch.core.backtrack.reverse_sweep`. ``k >= 1`` (the
+            sync-free mode): no step reads anything on the host; envs whose episode ended
+            wait, masked, and are booked together every ``k`` steps; an env that reached
+            the goal sweeps its chain one position per step
+            (:func:`~iql_torch.core.backtrack.sweep_position`) while the others act; and
+            :meth:`run` only checks for termination every ``check_every`` steps (what a
+            GPU wants). Waiting does not change an env's numbers (its random stream is
+            keyed by its own step counter), so every setting gives the same final
+            results; only the lockstep position of each env after a partial run differs.
+            Default: 0 on the CPU, 8 elsewhere.
+        capture: how the sync-free mode runs its blocks of ``sync_every`` steps (and the
+            booking that ends each): ``None`` (eager), ``"cuda-graph"`` (recorded once
+            into a ``torch.cuda.CUDAGraph`` and replayed: CUDA only) or ``"compile"``
+            (``torch.compile(fullgraph=True)`` of the block; on CUDA with
+            ``mode="reduce-overhead"``, i.e. CUDA graphs of the fused kernels). Needs
+            ``sync_every >= 1``; same numbers as eager.
+        compile_backend: the ``torch.compile`` backend for ``capture="compile"``
+            (default ``"inductor"``; ``"eager"`` only checks that a block traces whole).
 
     Example:
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
@@ -158,14 +177,25 @@ class FusedTrainer:
         rules: HeuristicRules | None = None,
         backend: str = "auto",
         sync_every: int | None = None,
+        capture: str | None = None,
+        compile_backend: str = "inductor",
     ):
         if backend not in ("auto", "torch", "native"):
             raise ValueError(f"backend must be 'auto', 'torch' or 'native', got {backend!r}")
         if sync_every is None:
             sync_every = 0 if problem.device.type == "cpu" else 8
-        if int(sync_every) != sync_every or sync_every < 0:
+        if isinstance(sync_every, bool) or int(sync_every) != sync_every or sync_every < 0:
             raise ValueError(f"sync_every must be an int >= 0, got {sync_every!r}")
+        if capture not in (None, "cuda-graph", "compile"):
+            raise ValueError(f"capture must be None, 'cuda-graph' or 'compile', got {capture!r}")
+        if capture is not None and sync_every == 0:
+            raise ValueError(f"capture={capture!r} needs the sync-free mode: pass sync_every >= 1")
+        if capture == "cuda-graph" and problem.device.type != "cuda":
+            raise ValueError(f"capture='cuda-graph' needs a CUDA problem, this one is on {problem.device}")
         self.sync_every = int(sync_every)
+        self.capture, self.compile_backend = capture, compile_backend
+        self._graph: Callable[[], None] | None = None  # the captured block, built on first use
+        self._addresses: list | None = None  # (owner, name, tensor) the captured block reads and writes
         self.backend = backend
         self.rules = rules
         self.problem = problem
@@ -192,7 +222,12 @@ class FusedTrainer:
         self.ended = torch.zeros(b, dtype=torch.bool, device=dev)  # episode over, not booked yet (sync_every > 0)
         self.ended_term = torch.zeros(b, dtype=torch.bool, device=dev)  # ... and it ended at the goal
         self.rows = torch.arange(b, device=dev)
-        self._fast = SimpleNamespace(  # lookup tables of the step (not state: no tensors at the top level)
+        host_sync = self.sync_every == 0
+        self.tracker.host_sync = self.learner.host_sync = host_sync
+        # sync-free mode: backtracking envs sweep in the lockstep, one chain position per step
+        self.inline_sweeps = not host_sync and self.learner.any_backtrack
+        self.sweep_pos = torch.full((b,), -1, dtype=torch.int64, device=dev)  # -1: no sweep in progress
+        self._fast = _StepTables(  # lookup tables of the step (not state: no tensors at the top level)
             legal_bits=pack(t.legal).view(-1),  # [M * S] legal moves as bit sets
             map_base=None if t.n_maps == 1 else problem.map_index * t.n_cells,
             heuristic=self.explorer.heuristic_table(t.height, t.width, problem.goal_cell, headings),
@@ -218,25 +253,65 @@ class FusedTrainer:
         self.waiting.zero_()
         self._reset(mask & ~self.tracker.finished)
 
-    def _end(self, done: torch.Tensor, term: torch.Tensor) -> None:
-        """Book the episode ends ``done`` (``term``: at the goal): stop rule, sweep queue, reset."""
+    def _end(self, done: torch.Tensor, term: torch.Tensor, swept: torch.Tensor | None = None) -> None:
+        """Book the episode ends ``done`` (``term``: at the goal): stop rule, sweep queue, reset.
+
+        ``swept`` (sync-free mode): envs whose sweep is over; they start again too.
+        """
         tr = self.tracker
         tr.end(done, term)
         self._fast.eps = None  # episode indices and stages changed
         wait = done & term & self.learner.backtrack
         self.waiting |= wait
-        self._reset(done & ~wait & ~tr.finished)
+        restart = done & ~wait
+        if swept is not None:
+            restart |= swept
+        if self.inline_sweeps:  # start at the chain's last transition
+            self.sweep_pos = torch.where(wait, self.learner.memory.length - 1, self.sweep_pos)
+        self._reset(restart & ~tr.finished)
 
     def _book_ended(self) -> None:
-        """Book the episode ends that wait for it (``sync_every > 0``); no host sync."""
-        self._end(self.ended, self.ended_term)
+        """Book the episode ends and finished sweeps that wait for it (``sync_every > 0``); no host sync."""
+        swept = None
+        if self.inline_sweeps:  # (a swept env waited the whole block: it cannot also have ended)
+            swept = self.waiting & (self.sweep_pos < 0)
+            self.learner.memory.clear(swept)
+            self.waiting &= ~swept
+        self._end(self.ended, self.ended_term, swept)
         self.ended.zero_()
         self.ended_term.zero_()
 
+    def _sweep_inline(self) -> None:
+        """One chain position of every sweep in progress (the sync-free mode's backtracking)."""
+        ln, f = self.learner, self._fast
+        sw = self.waiting & (self.sweep_pos >= 0)
+        sweep_position(self.q, ln.memory, self.sweep_pos.clamp_min(0), sw, f.legal_bits,
+                       f.map_base, ln.alpha, ln.gamma)
+        self.sweep_pos = self.sweep_pos - sw.to(torch.int64)
+
     def step(self) -> None:
-        """Advance every live, non-waiting env by one step (the torch loop)."""
+        """Advance every live, non-waiting env by one step (the torch loop).
+
+        In the sync-free mode, envs that sweep do one position of their sweep instead.
+        """
         if self.native_result is not None:
             raise RuntimeError("this trainer already ran natively; its step-by-step state is not available")
+        self._step()
+        self.steps_done += 1
+        if self.sync_every == 0:
+            if bool(self.ended.any()):  # most steps end no episode: skip the bookkeeping
+                self._end(self.ended, self.ended_term)
+                self.ended.zero_()
+                self.ended_term.zero_()
+        elif self.steps_done % self.sync_every == 0:
+            self._book_ended()
+        if self._addresses is not None:
+            self._restore_addresses()
+
+    def _step(self) -> None:
+        """The tensor work of one step: no host sync (with ``sync_every >= 1``), no Python counters."""
+        if self.inline_sweeps:
+            self._sweep_inline()
         p, tr, ln, f = self.problem, self.tracker, self.learner, self._fast
         act = ~(tr.finished | self.waiting | self.ended)
         cell = self.cell
@@ -264,15 +339,78 @@ class FusedTrainer:
         tr.step(act, a, nxt, out.moved)
         self.cell = torch.where(act, nxt, cell)
         done = act & (term | trunc)
-        self.steps_done += 1
-        if self.sync_every == 0:
-            if bool(done.any()):  # most steps end no episode: skip the bookkeeping
-                self._end(done, term)
-            return
         self.ended |= done
         self.ended_term |= done & term
-        if self.steps_done % self.sync_every == 0:
-            self._book_ended()
+
+    # -- the sync-free block, eager or captured ----------------------------------------
+    def _block(self) -> None:
+        """``sync_every`` steps and the booking that ends them, with every state tensor
+        written back into the tensor object it started in (fixed addresses, what a CUDA
+        graph replays)."""
+        self._fast.eps = None
+        for _ in range(self.sync_every):
+            self._step()
+        self._book_ended()
+        self._restore_addresses()
+
+    def _state_tensors(self) -> list:
+        out = []
+        for obj in self._stateful().values():
+            for k, v in vars(obj).items():
+                if isinstance(v, torch.Tensor):
+                    out.append((obj, k, v))
+        return out
+
+    def _restore_addresses(self) -> None:
+        """Move state that an eager step rebound back into the captured tensors."""
+        for owner, name, t in self._addresses:
+            new = getattr(owner, name)
+            if new is not t:
+                t.copy_(new)
+                setattr(owner, name, t)
+        self._fast.eps = None
+
+    def _run_block(self) -> None:
+        """Advance one block of ``sync_every`` steps with the captured block (built on first use)."""
+        if self._addresses is None:
+            self._addresses = self._state_tensors()
+        if self._graph is None:
+            self._graph = self._build_graph()  # may itself run the first block(s) eagerly
+            if self._graph is None:
+                self.steps_done += self.sync_every
+                return
+        self._graph()
+        self.steps_done += self.sync_every
+
+    def _build_graph(self):
+        """The captured block; ``None`` while still warming up (that call ran a block eagerly).
+
+        Warm-up blocks run eagerly first (one before compiling, two before recording a CUDA
+        graph, on a side stream as CUDA graphs want), so that the lazily built lookup
+        caches exist before the capture and are not rebuilt inside it.
+        """
+        cuda = self.problem.device.type == "cuda"
+        self._warm = getattr(self, "_warm", 0)
+        if self._warm < (1 if self.capture == "compile" else 2):
+            self._warm += 1
+            if not cuda:
+                self._block()
+                return None
+            stream = torch.cuda.Stream()
+            stream.wait_stream(torch.cuda.current_stream())
+            with torch.cuda.stream(stream):
+                self._block()
+            torch.cuda.current_stream().wait_stream(stream)
+            return None
+        if self.capture == "compile":
+            for _, _, t in self._addresses:  # in-place writes to fixed tensors, allowed under CUDA graphs
+                torch._dynamo.mark_static_address(t)
+            kw = {"mode": "reduce-overhead"} if cuda and self.compile_backend == "inductor" else {}
+            return torch.compile(self._block, fullgraph=True, dynamic=False, backend=self.compile_backend, **kw)
+        graph = torch.cuda.CUDAGraph()  # capture == "cuda-graph": record one block; a replay runs it
+        with torch.cuda.graph(graph):
+            self._block()
+        return graph.replay
 
     def run(self, max_steps: int | None = None, progress: Callable[["FusedTrainer"], None] | None = None,
             check_every: int = 32) -> TrainResult:
@@ -301,15 +439,22 @@ class FusedTrainer:
         if self.native_result is not None:
             raise RuntimeError("this trainer already ran natively; its step-by-step state is not available")
         start = time.perf_counter()
+        if self.sync_every == 0:
+            n = self._advance_host(max_steps, progress, check_every)
+        else:
+            n = self._advance_sync_free(max_steps, progress, check_every)
+        self.wall_time += time.perf_counter() - start
+        return n
+
+    def _advance_host(self, max_steps, progress, check_every) -> int:
         frac = self.settings.sweep_fraction
         any_bt = self.learner.any_backtrack
-        every_step = self.sync_every == 0
         n = 0
         live = int((~self.tracker.finished).sum())
         while live > 0 and (max_steps is None or n < max_steps):
             self.step()
             n += 1
-            if any_bt and (every_step or n % check_every == 0):
+            if any_bt:
                 n_wait = int(self.waiting.sum())
                 if n_wait and n_wait >= max(1.0, frac * live) or (n_wait and n_wait == live):
                     self._sweep()
@@ -317,11 +462,39 @@ class FusedTrainer:
                 live = int((~self.tracker.finished).sum())
                 if progress is not None:
                     progress(self)
-        if not every_step:
-            self._book_ended()
         if any_bt and bool(self.waiting.any()):
             self._sweep()
-        self.wall_time += time.perf_counter() - start
+        return n
+
+    def _live(self) -> int:
+        """Envs still learning or sweeping (a host sync)."""
+        return int((~self.tracker.finished | self.waiting).sum())
+
+    def _advance_sync_free(self, max_steps, progress, check_every) -> int:
+        k = self.sync_every
+        n = 0
+        live = self._live()
+        while live > 0 and (max_steps is None or n < max_steps):
+            left = None if max_steps is None else max_steps - n
+            if self.capture is not None and self.steps_done % k == 0 and (left is None or left >= k):
+                self._run_block()  # k steps in one captured call
+                n += k
+                crossed = (n - k) // check_every != n // check_every
+            else:
+                self.step()
+                n += 1
+                crossed = n % check_every == 0
+            if crossed:
+                live = self._live()
+                if progress is not None:
+                    progress(self)
+        # book what ended since the last booking and finish the sweeps in progress
+        self._book_ended()
+        while self.inline_sweeps and bool((self.waiting & (self.sweep_pos >= 0)).any()):
+            self._sweep_inline()
+        self._book_ended()
+        if self._addresses is not None:
+            self._restore_addresses()
         return n
 
     def _run_native(self) -> TrainResult | None:

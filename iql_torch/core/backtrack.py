@@ -35,7 +35,7 @@ import torch
 from .bits import MAX_ACTIONS, bit_tables, pack
 from .td import masked_max, td_update
 
-__all__ = ["ChainMemory", "ReverseStep", "reverse_steps", "reverse_sweep"]
+__all__ = ["ChainMemory", "ReverseStep", "reverse_steps", "reverse_sweep", "sweep_position"]
 
 
 @dataclass
@@ -218,17 +218,88 @@ def reverse_sweep(
         a = actions[:n, k].long()
         nxt = states[:n, k + 1].long()
         r = rewards[:n, k]
-        if flat_q is not None:
-            next_q = flat_q.view(-1, n_actions).index_select(0, q_row[:n] + nxt)
-        else:
-            next_q = q[rows[:n], nxt]
+        last = lengths[:n] == k + 1
+        if flat_q is not None and n_actions <= MAX_ACTIONS:
+            _chain_update(flat_q, n_actions, q_row[:n], s, a, r, nxt, last, legal_bits[m_row[:n] + nxt], bt,
+                          alpha[:n], gamma[:n])
+            continue
+        next_q = flat_q.view(-1, n_actions).index_select(0, q_row[:n] + nxt) if flat_q is not None else q[rows[:n], nxt]
         if n_actions <= MAX_ACTIONS:
             best = (next_q + bt.neg(legal_bits[m_row[:n] + nxt])).amax(-1)  # masked_max, exactly
         else:
             best = masked_max(next_q, legal2.index_select(0, m_row[:n] + nxt))
-        target = r + torch.where(lengths[:n] == k + 1, torch.zeros_like(r), gamma[:n] * best)
+        target = r + torch.where(last, torch.zeros_like(r), gamma[:n] * best)
         if flat_q is not None:
             sa = (q_row[:n] + s) * n_actions + a
             flat_q[sa] = td_update(flat_q[sa], target, alpha[:n])
         else:
             q[rows[:n], s, a] = td_update(q[rows[:n], s, a], target, alpha[:n])
+
+
+def _chain_update(flat_q, n_actions, q_row, s, a, r, nxt, last, next_bits, bt, alpha, gamma, active=None) -> None:
+    """One backtracking update per env: ``Q(s, a) += alpha (r + gamma max_legal Q(s', .) - Q(s, a))``.
+
+    The rule shared by :func:`reverse_sweep` and :func:`sweep_position`. ``flat_q`` is the
+    contiguous Q-table viewed flat, ``q_row`` each env's first row in it, ``last`` marks
+    the chain's final transition (no bootstrap), ``next_bits`` the legal moves at ``s'``
+    as bit sets. With ``active``, inactive envs write their own ``Q(s, a)`` back unchanged.
+    """
+    next_q = flat_q.view(-1, n_actions).index_select(0, q_row + nxt)
+    best = (next_q + bt.neg(next_bits)).amax(-1)  # masked_max, exactly (see core.bits)
+    target = r + torch.where(last, torch.zeros_like(r), gamma * best)
+    sa = (q_row + s) * n_actions + a
+    old = flat_q[sa]
+    new = td_update(old, target, alpha)
+    flat_q[sa] = new if active is None else torch.where(active, new, old)
+
+
+def sweep_position(
+    q: torch.Tensor,
+    memory: ChainMemory,
+    pos: torch.Tensor,
+    active: torch.Tensor,
+    legal_bits: torch.Tensor,
+    map_row: torch.Tensor | None,
+    alpha: torch.Tensor,
+    gamma: torch.Tensor,
+) -> None:
+    """One position of every env's reverse sweep at once, each env at its own ``pos`` (in place).
+
+    The sync-free form of :func:`reverse_sweep`: an env that sweeps calls this with
+    ``pos`` = its chain length - 1, then - 2, ... down to 0, one call per lockstep step,
+    while the other envs of the batch act; the updates are exactly those of
+    :func:`reverse_sweep`. Shapes never depend on the data and nothing is read on the
+    host, so the call can be captured in a CUDA graph or compiled.
+
+    Args:
+        q: the contiguous batched Q-table [B, S, A] (A <= 8), updated in place.
+        memory: the chains.
+        pos: int64 [B] chain position of each env (any valid column where inactive).
+        active: bool [B] envs that sweep now (the others leave Q unchanged).
+        legal_bits: uint8 [M * S] legal moves as bit sets (:func:`~iql_torch.core.bits.pack`).
+        map_row: int64 [B] ``map_index * S``, or None for a single map.
+        alpha, gamma: float [B].
+
+    Example:
+        >>> m = ChainMemory.empty(1, 4)
+        >>> for s in (0, 1, 2):   # the corridor 0 -> 1 -> 2 -> 3 (goal) of the module example
+        ...     m.append(torch.tensor([True]), torch.tensor([s]), torch.tensor([0]), torch.tensor([-1.0]))
+        >>> q, bits = torch.zeros(1, 4, 1), pack(torch.ones(1, 4, 1, dtype=torch.bool)).view(-1)
+        >>> for k in (2, 1, 0):
+        ...     sweep_position(q, m, torch.tensor([k]), torch.tensor([True]), bits, None,
+        ...                    torch.tensor([0.5]), torch.tensor([1.0]))
+        >>> q[0, :3, 0].tolist()
+        [-0.875, -0.75, -0.5]
+    """
+    if not q.is_contiguous() or q.shape[-1] > MAX_ACTIONS:
+        raise ValueError(f"sweep_position needs a contiguous Q-table with at most {MAX_ACTIONS} actions")
+    n_actions, width = q.shape[-1], memory.states.shape[1]
+    rows = torch.arange(q.shape[0], device=q.device)
+    flat = rows * width + pos
+    s = memory.states.view(-1)[flat].long()
+    nxt = memory.states.view(-1)[flat + 1].long()  # column L is scratch: always a valid index
+    a = memory.actions.view(-1)[flat].long()
+    r = memory.rewards.view(-1)[flat]
+    bits = legal_bits[nxt if map_row is None else map_row + nxt]
+    _chain_update(q.view(-1), n_actions, rows * q.shape[1], s, a, r, nxt, memory.length == pos + 1, bits,
+                  bit_tables(n_actions, q.device), alpha, gamma, active)

@@ -1,0 +1,150 @@
+"""The sync-free loop: in-lockstep reverse sweeps and captured blocks give the host loop's numbers.
+
+``sweep_position`` (one chain position per env per call) against ``reverse_sweep`` and a
+hand-computed chain; ``FusedTrainer(sync_every=k, capture="compile")`` traced whole by
+``torch.compile(fullgraph=True)`` (which fails on any host sync, ``.item()``, ``bool()``
+or data-dependent shape inside a block: the property a CUDA graph needs) against the
+default host loop. ``capture="cuda-graph"`` needs CUDA; ``benchmarks/check_device.py``
+checks it (and ``compile`` with inductor) on a GPU.
+"""
+
+import pytest
+import torch
+
+from iql_torch.core.backtrack import ChainMemory, reverse_sweep, sweep_position
+from iql_torch.core.bits import pack
+from iql_torch.problem import GridProblem
+from iql_torch.train import FusedTrainer, TrainSettings
+
+from test_fast_path import ALGO_MIX, _mixed_problem
+
+
+def _random_chains(batch, n_cells, n_actions, capacity, gen):
+    mem = ChainMemory.empty(batch, capacity, n_cells=n_cells)
+    lengths = torch.randint(1, capacity + 1, (batch,), generator=gen)
+    for k in range(capacity):
+        m = k < lengths
+        mem.append(m, torch.randint(0, n_cells, (batch,), generator=gen),
+                   torch.randint(0, n_actions, (batch,), generator=gen), torch.randn(batch, generator=gen))
+    return mem, lengths
+
+
+@pytest.mark.parametrize("n_actions", [4, 8])
+def test_sweep_position_per_env_pointers_equal_reverse_sweep(n_actions):
+    gen = torch.Generator().manual_seed(0)
+    b, s, cap = 9, 12, 7
+    legal = torch.rand(2, s, n_actions, generator=gen) < 0.6  # two maps
+    map_index = torch.tensor([0, 1] * 4 + [1])
+    mem, lengths = _random_chains(b, s, n_actions, cap, gen)
+    q0 = torch.randn(b, s, n_actions, generator=gen).round(decimals=1)
+    alpha = torch.rand(b, generator=gen) * 0.5 + 0.1
+    gamma = torch.rand(b, generator=gen) * 0.2 + 0.8
+    swept = torch.tensor([0, 2, 3, 5, 6, 8])
+
+    want = q0.clone()
+    reverse_sweep(want, mem, swept, legal, map_index, alpha, gamma)
+
+    got = q0.clone()
+    sweeping = torch.zeros(b, dtype=torch.bool)
+    sweeping[swept] = True
+    # every env at its own position: sweeps start at different lockstep steps
+    start_delay = torch.arange(b) % 3
+    pos = torch.where(sweeping, mem.length - 1, -1)
+    for step in range(cap + 3):
+        active = sweeping & (pos >= 0) & (step >= start_delay)
+        sweep_position(got, mem, pos.clamp_min(0), active, pack(legal).view(-1), map_index * s, alpha, gamma)
+        pos = pos - active.long()
+    assert bool((pos[swept] == -1).all())
+    assert torch.equal(got, want)
+    assert torch.equal(got[~sweeping], q0[~sweeping])  # untouched
+
+
+def test_sweep_position_on_a_hand_computed_chain():
+    # corridor 0 -> 1 -> 2 (goal), one action, reward -1 a move, alpha 0.5, gamma 0.5 (exact in float32)
+    mem = ChainMemory.empty(1, 3)
+    for cell in (0, 1):
+        mem.append(torch.tensor([True]), torch.tensor([cell]), torch.tensor([0]), torch.tensor([-1.0]))
+    q = torch.zeros(1, 3, 1)
+    bits = pack(torch.ones(1, 3, 1, dtype=torch.bool)).view(-1)
+    for k in (1, 0):
+        sweep_position(q, mem, torch.tensor([k]), torch.tensor([True]), bits, None, torch.tensor([0.5]),
+                       torch.tensor([0.5]))
+    # Q(1) = 0.5 * -1 (last: no bootstrap); Q(0) = 0.5 * (-1 + 0.5 * -0.5) = -0.625
+    assert q[0, :, 0].tolist() == [-0.625, -0.5, 0.0]
+
+
+def test_sweep_position_rejects_a_non_contiguous_table():
+    mem = ChainMemory.empty(1, 2)
+    q = torch.zeros(1, 8, 3).transpose(1, 2)
+    with pytest.raises(ValueError, match="contiguous"):
+        sweep_position(q, mem, torch.tensor([0]), torch.tensor([True]), torch.zeros(3, dtype=torch.uint8), None,
+                       torch.tensor([0.1]), torch.tensor([0.9]))
+
+
+def _host_reference():
+    p = _mixed_problem()
+    s = TrainSettings(max_episodes=40, repeat=3)
+    return p, s, FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch").run()
+
+
+def _assert_same(got, ref):
+    assert torch.equal(got.q, ref.q)
+    for k in ref.metrics:
+        a, b = got.metrics[k], ref.metrics[k]
+        assert torch.equal(a.nan_to_num(-7.0), b.nan_to_num(-7.0)) if a.is_floating_point() else torch.equal(a, b), k
+    assert torch.equal(got.greedy.cells, ref.greedy.cells)
+
+
+@pytest.mark.parametrize("backend", ["eager", "aot_eager"])
+def test_compiled_block_traces_whole_and_gives_the_host_loops_numbers(backend):
+    torch._dynamo.reset()
+    p, s, ref = _host_reference()
+    t = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=4, capture="compile",
+                     compile_backend=backend)
+    got = t.run(check_every=16)
+    assert t._graph is not None  # fullgraph=True: a graph break (a host sync) would have raised
+    _assert_same(got, ref)
+    assert not t.waiting.any() and t.done
+
+
+def test_partial_captured_runs_mix_blocks_and_single_steps_and_resume_exactly():
+    torch._dynamo.reset()
+    p, s, ref = _host_reference()
+    t = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=4, capture="compile",
+                     compile_backend="eager")
+    assert t.advance(7) == 7  # one warm-up block, then single steps: 7 is not a multiple of 4
+    assert t.advance(30) == 30  # three eager steps to realign, then captured blocks
+    state = t.state_dict()
+    assert "trainer.sweep_pos" in state
+    u = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch")  # resumed in the host loop
+    u.load_state_dict(state)
+    _assert_same(u.run(), ref)
+    _assert_same(t.run(), ref)
+
+
+def test_sync_free_mode_sweeps_in_the_lockstep():
+    p = GridProblem.build(torch.zeros(1, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 0))
+    t = FusedTrainer(p, "iql-no-heuristic", TrainSettings(max_episodes=50), seed=0, backend="torch",
+                     sync_every=1)
+    assert t.inline_sweeps
+    while not bool(t.waiting.any()):  # first episode reaches the goal: its chain waits
+        t.step()
+    n = int(t.learner.memory.length[0])
+    assert int(t.sweep_pos[0]) == n - 1
+    for k in range(n):  # one chain position per step, no env step meanwhile
+        before = int(t.counter[0])
+        t.step()
+        assert int(t.counter[0]) == before
+    assert not bool(t.waiting.any()) and int(t.learner.memory.length[0]) == 0
+
+
+def test_capture_validation():
+    p = _mixed_problem()
+    with pytest.raises(ValueError, match="sync_every >= 1"):
+        FusedTrainer(p, "cql", capture="compile")
+    with pytest.raises(ValueError, match="CUDA"):
+        FusedTrainer(p, "cql", sync_every=8, capture="cuda-graph")
+    with pytest.raises(ValueError, match="capture must be"):
+        FusedTrainer(p, "cql", sync_every=8, capture="graphs")
+    with pytest.raises(ValueError, match="sync_every"):
+        FusedTrainer(p, "cql", sync_every=True)
