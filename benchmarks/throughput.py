@@ -16,10 +16,14 @@ problem; step cap 4 * H * W = 2500), octile rewards, seed 0, every env the same 
 
 * ``plain``: ``benchmarks/plain_loop.py``, one env at a time in plain Python (floats,
   lists, ``random``), run to the stop rule or 3000 episodes: the baseline.
-* ``torch``: ``FusedTrainer(backend="torch")``; after ``WARM`` (+5) lockstep steps, a timed
-  :meth:`~iql_torch.train.FusedTrainer.advance` of N steps (N sized to ~``--target`` s),
-  counting the env-steps actually taken (live, non-waiting envs; reverse sweeps included
-  for IQL). Training from scratch, so this is the early, long-episode phase.
+* ``torch``: ``FusedTrainer(backend="torch")`` in each ``--torch-modes`` mode (``host``:
+  ``sync_every=0``; ``sync8``: sync-free blocks of 8 steps with in-lockstep sweeps;
+  ``cuda-graph`` / ``compile``: those blocks captured, see ``FusedTrainer(capture=...)``);
+  after ``WARM`` (at least 4 blocks, which include the capture; its time is the record's
+  ``warmup_s``) and 4 more blocks, a timed :meth:`~iql_torch.train.FusedTrainer.advance`
+  of N steps (N sized to ~``--target`` s), counting the env-steps actually taken (live,
+  non-waiting envs; reverse sweeps included for IQL). Training from scratch, so this is
+  the early, long-episode phase.
 * ``native``: ``FusedTrainer(backend="native")`` trains to completion with an episode
   budget per batch size (``NATIVE_EPISODES``); env-steps from ``metrics["total_steps"]``,
   time = the native call.
@@ -199,23 +203,41 @@ def advance(tr: FusedTrainer, n: int) -> None:
         tr._sweep()
 
 
-def bench_torch(algos, batches, device, repeats, target):
+# the torch loop's modes: FusedTrainer keyword arguments and the driver name of the records
+TORCH_MODES = {
+    "host": ({"sync_every": 0}, "fused-torch"),  # the CPU default: a host check after every step
+    "sync8": ({"sync_every": 8}, "fused-torch/sync8"),  # the default off the CPU: sync-free blocks of 8
+    "cuda-graph": ({"sync_every": 8, "capture": "cuda-graph"}, "fused-torch/cuda-graph"),
+    "compile": ({"sync_every": 8, "capture": "compile"}, "fused-torch/compile"),
+}
+
+
+def bench_torch(algos, batches, device, repeats, target, mode="host"):
     out = []
+    kwargs, driver = TORCH_MODES[mode]
+    k = max(1, kwargs["sync_every"])
+    warm = -(-max(WARM, 4 * k) // k) * k  # whole blocks: warm-up blocks, the capture / compile
     for algo in algos:
         for b in batches:
             rates, secs, mems = [], [], []
             n = None
+            setup = []
             for _ in range(repeats):
                 with PeakMem(device) as pm:
                     p = problem(b, device)
-                    tr = FusedTrainer(p, algo, TrainSettings(max_episodes=TORCH_EPISODES), seed=0, backend="torch")
-                    advance(tr, WARM)  # first calls: table set-up, first touch of the Q-table
-                    if n is None:  # size the timed window from a few more steps
-                        sync(device)
+                    tr = FusedTrainer(p, algo, TrainSettings(max_episodes=TORCH_EPISODES), seed=0, backend="torch",
+                                      **kwargs)
+                    t_setup = time.perf_counter()
+                    advance(tr, warm)  # first calls: table set-up, first touch of the Q-table, capture
+                    sync(device)
+                    setup.append(time.perf_counter() - t_setup)
+                    if n is None:  # size the timed window from a few more blocks
                         t0 = time.perf_counter()
-                        advance(tr, 5)
+                        advance(tr, 4 * k)
                         sync(device)
-                        n = int(min(20000, max(5, target / max((time.perf_counter() - t0) / 5, 1e-6))))
+                        per_step = max((time.perf_counter() - t0) / (4 * k), 1e-6)
+                        n = int(min(20000, max(5, target / per_step)))
+                        n = -(-n // k) * k
                     s0 = int(tr.tracker.total_steps.sum())
                     t0 = time.perf_counter()
                     advance(tr, n)
@@ -227,8 +249,9 @@ def bench_torch(algos, batches, device, repeats, target):
                 mems.append(pm.peak_mb)
                 st = state_mb(tr)
                 del tr, p
-            out.append(record("torch", algo, "fused-torch", b, device, rates, secs, steps, mem=max(mems), state=st,
-                              lockstep_steps=n, note=f"{n} lockstep steps after {WARM} warm-up steps, from scratch"))
+            out.append(record("torch", algo, driver, b, device, rates, secs, steps, mem=max(mems), state=st,
+                              lockstep_steps=n, mode=mode, warmup_s=statistics.median(setup),
+                              note=f"{n} lockstep steps after {warm} warm-up steps, from scratch"))
             print_row(out[-1])
     return out
 
@@ -465,6 +488,8 @@ def main(argv=None) -> int:
     ap.add_argument("--torch-threads", type=int, default=1,
                     help="intra-op threads of the torch loop and TorchRL rows (default 1: on 2 shared cores two "
                          "OpenMP threads run the small per-step ops 4x slower)")
+    ap.add_argument("--torch-modes", help="comma-separated modes of the torch loop: " + ", ".join(TORCH_MODES)
+                    + " (default: host on the CPU, sync8 elsewhere); cuda-graph needs CUDA")
     ap.add_argument("--no-table-header", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore", category=FutureWarning)  # TorchRL's Collector notices
@@ -498,10 +523,15 @@ def main(argv=None) -> int:
         records += bench_plain(algos, repeats if not quick else 1)
         for r in records:
             print_row(r)
+    modes = args.torch_modes.split(",") if args.torch_modes else ["host" if device.type == "cpu" else "sync8"]
+    for mode in modes:
+        if mode not in TORCH_MODES:
+            raise SystemExit(f"--torch-modes: unknown mode {mode!r} (one of {', '.join(TORCH_MODES)})")
     if "torch" in sections:
         tb = sorted(set(batches) | (set(EXTRA_TORCH_BATCHES) if not quick and not args.batches else set()))
-        records += bench_torch(["cql"], tb, device, repeats, target) if "cql" in algos else []
-        records += bench_torch([a for a in algos if a != "cql"], batches, device, repeats, target)
+        for mode in modes:
+            records += bench_torch(["cql"], tb, device, repeats, target, mode) if "cql" in algos else []
+            records += bench_torch([a for a in algos if a != "cql"], batches, device, repeats, target, mode)
     if "native" in sections and device.type == "cpu":
         torch.set_num_threads(native_threads)
         records += bench_native(algos, batches, repeats)

@@ -247,11 +247,25 @@ class FusedTrainer:
         self.learner.forget(mask)
 
     def _sweep(self) -> None:
-        rows = self.waiting.nonzero().flatten()
+        """Sweep every waiting env (the host loop's batched sweep) and start them again.
+
+        ``sweep_pos`` says where each waiting env's sweep stands (the same in both modes):
+        its chain length - 1 if not begun, a smaller position if the sync-free mode left it
+        part-way (a checkpoint or a mode change: continued position by position), -1 if
+        done (it only needs its reset).
+        """
+        w = self.waiting.clone()
+        mem = self.learner.memory
+        partial = w & (self.sweep_pos >= 0) & (self.sweep_pos != mem.length - 1)
+        if bool(partial.any()):
+            while bool((partial & (self.sweep_pos >= 0)).any()):
+                self._sweep_inline(partial)
+        rows = (w & (self.sweep_pos >= 0)).nonzero().flatten()
         self.learner.sweep(self.q, rows, self.problem.tables.legal, self.problem.map_index)
-        mask = self.waiting.clone()
+        mem.clear(w)
+        self.sweep_pos.masked_fill_(w, -1)
         self.waiting.zero_()
-        self._reset(mask & ~self.tracker.finished)
+        self._reset(w & ~self.tracker.finished)
 
     def _end(self, done: torch.Tensor, term: torch.Tensor, swept: torch.Tensor | None = None) -> None:
         """Book the episode ends ``done`` (``term``: at the goal): stop rule, sweep queue, reset.
@@ -266,7 +280,7 @@ class FusedTrainer:
         restart = done & ~wait
         if swept is not None:
             restart |= swept
-        if self.inline_sweeps:  # start at the chain's last transition
+        if self.learner.any_backtrack:  # its sweep starts at the chain's last transition
             self.sweep_pos = torch.where(wait, self.learner.memory.length - 1, self.sweep_pos)
         self._reset(restart & ~tr.finished)
 
@@ -281,10 +295,13 @@ class FusedTrainer:
         self.ended.zero_()
         self.ended_term.zero_()
 
-    def _sweep_inline(self) -> None:
-        """One chain position of every sweep in progress (the sync-free mode's backtracking)."""
+    def _sweep_inline(self, mask: torch.Tensor | None = None) -> None:
+        """One chain position of every sweep in progress (of ``mask`` envs if given): the
+        sync-free mode's backtracking."""
         ln, f = self.learner, self._fast
         sw = self.waiting & (self.sweep_pos >= 0)
+        if mask is not None:
+            sw &= mask
         sweep_position(self.q, ln.memory, self.sweep_pos.clamp_min(0), sw, f.legal_bits,
                        f.map_base, ln.alpha, ln.gamma)
         self.sweep_pos = self.sweep_pos - sw.to(torch.int64)
@@ -434,7 +451,10 @@ class FusedTrainer:
                 check_every: int = 32) -> int:
         """:meth:`run` without the final :meth:`result` (the torch loop only); returns the steps taken.
 
-        Sweeps waiting envs as :meth:`run` does, and any still waiting at the end.
+        The host loop (``sync_every=0``) sweeps waiting envs as :meth:`run` does, and any
+        still waiting at the end. The sync-free loop books what ended at the end, and
+        leaves sweeps in progress (``waiting``, ``sweep_pos``) for the next call: they are
+        part of the state, and either loop continues them exactly.
         """
         if self.native_result is not None:
             raise RuntimeError("this trainer already ran natively; its step-by-step state is not available")
@@ -488,10 +508,7 @@ class FusedTrainer:
                 live = self._live()
                 if progress is not None:
                     progress(self)
-        # book what ended since the last booking and finish the sweeps in progress
-        self._book_ended()
-        while self.inline_sweeps and bool((self.waiting & (self.sweep_pos >= 0)).any()):
-            self._sweep_inline()
+        # book what ended since the last booking (sweeps in progress go on in the next call)
         self._book_ended()
         if self._addresses is not None:
             self._restore_addresses()

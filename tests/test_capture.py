@@ -107,6 +107,23 @@ def test_compiled_block_traces_whole_and_gives_the_host_loops_numbers(backend):
     assert not t.waiting.any() and t.done
 
 
+@pytest.mark.parametrize("first, then", [(4, 0), (0, 4), (1, 3)])
+def test_checkpoints_move_between_loops_mid_sweep(first, then):
+    # stop while chains are part-swept (sync-free) or queued (host loop); resume in the other loop
+    p, s, ref = _host_reference()
+    t = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=first)
+    for _ in range(400):
+        t.step()
+        if first and bool(((t.sweep_pos >= 0) & (t.sweep_pos != t.learner.memory.length - 1)).any()):
+            break
+        if not first and bool(t.waiting.any()):
+            break
+    assert bool(t.waiting.any())
+    u = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=then)
+    u.load_state_dict(t.state_dict())
+    _assert_same(u.run(), ref)
+
+
 def test_partial_captured_runs_mix_blocks_and_single_steps_and_resume_exactly():
     torch._dynamo.reset()
     p, s, ref = _host_reference()
