@@ -687,7 +687,9 @@ def greedy_paths(q: torch.Tensor, problem, start_cell: torch.Tensor | None = Non
     reached = cell == problem.goal_cell
     moves = torch.zeros_like(cell)
     octile = torch.zeros(cell.shape, dtype=torch.float64, device=cell.device)
-    cells = [cell.clone()]
+    cells = torch.empty(cell.shape[0], cap + 1, dtype=cell.dtype, device=cell.device)  # filled column by column
+    cells[:, 0] = cell
+    n = 1
     for _ in range(cap):
         if bool(reached.all()):
             break
@@ -699,5 +701,6 @@ def greedy_paths(q: torch.Tensor, problem, start_cell: torch.Tensor | None = Non
         moves += go.to(moves.dtype)
         octile += torch.where(go, moved.to(torch.float64), 0.0)
         reached |= cell == problem.goal_cell
-        cells.append(cell.clone())
-    return GreedyPaths(torch.stack(cells, 1), reached, moves, octile)
+        cells[:, n] = cell
+        n += 1
+    return GreedyPaths(cells if n == cap + 1 else cells[:, :n].clone(), reached, moves, octile)

@@ -203,8 +203,28 @@ class FusedTrainer:
         b, dev = problem.batch, problem.device
         self.configs = resolve_algos(algos, b)
         self.seed = per_env_seeds(seed, b, dev)
-        self.q = init_q(self.configs, problem.n_cells, problem.n_actions, dev)
         self.explorer = Explorer(self.configs, problem.n_actions, rules, dev)
+        self.steps_done = 0
+        self.wall_time = 0.0
+        self.native_result: TrainResult | None = None
+        # the torch loop's state (Q-table, chains, tracker: up to GBs at large B) is built
+        # on first use (__getattr__), so a run handed to the native backend never holds it
+
+    _LAZY = frozenset({"q", "learner", "tracker", "cell", "t", "counter", "waiting", "ended", "ended_term", "rows",
+                       "inline_sweeps", "sweep_pos", "_fast"})
+
+    def __getattr__(self, name):
+        if name in FusedTrainer._LAZY and not self.__dict__.get("_built", False) and "problem" in self.__dict__:
+            self._build_state()
+            return getattr(self, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def _build_state(self) -> None:
+        """Allocate the torch loop's state and start every env's first episode."""
+        self._built = True
+        problem, b, dev = self.problem, self.problem.batch, self.problem.device
+        if "q" not in self.__dict__:
+            self.q = init_q(self.configs, problem.n_cells, problem.n_actions, dev)
         cap = int(problem.max_steps.max())
         self.learner = TDLearner(self.configs, cap, dev, n_cells=problem.n_cells)
         s = self.settings
@@ -233,9 +253,6 @@ class FusedTrainer:
             heuristic=self.explorer.heuristic_table(t.height, t.width, problem.goal_cell, headings),
             eps=None,  # epsilon, cached between episode ends
         )
-        self.steps_done = 0
-        self.wall_time = 0.0
-        self.native_result: TrainResult | None = None
         self._reset(torch.ones(b, dtype=torch.bool, device=dev))
 
     # -- one implementation of the episode boundary -------------------------------
@@ -525,7 +542,7 @@ class FusedTrainer:
             if self.backend == "native":
                 raise
             return None
-        self.q.copy_(res.q)
+        self.q = res.q
         self.wall_time = res.wall_time
         self.native_result = res
         return res
@@ -585,19 +602,24 @@ class FusedTrainer:
     @property
     def done(self) -> bool:
         """Whether every env has finished learning."""
+        if self.native_result is not None:
+            return True
         return bool(self.tracker.finished.all()) and not bool(self.waiting.any())
 
     def result(self) -> TrainResult:
         """Metrics of the run so far and greedy rollouts of the current Q-tables."""
+        if self.native_result is not None:
+            return self.native_result
         return make_result(self.q, self.configs, self.tracker, self.problem, self.cell, self.wall_time, self.settings)
 
 
 def make_result(q, configs, tracker: EpisodeTracker, problem: GridProblem, cell, wall_time: float,
-                settings: TrainSettings) -> TrainResult:
+                settings: TrainSettings, copy: bool = True) -> TrainResult:
     """Assemble a :class:`TrainResult` (shared by every driver, so all report alike).
 
     Random-start envs are rolled out greedily from their lowest-numbered start
-    candidate (a fixed, driver-independent choice).
+    candidate (a fixed, driver-independent choice). ``copy=False`` hands the given
+    tensors over instead of cloning them (a driver whose state ends with the run).
 
     Example:
         >>> p = GridProblem.build(torch.zeros(1, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 0))
@@ -607,20 +629,21 @@ def make_result(q, configs, tracker: EpisodeTracker, problem: GridProblem, cell,
         ([0], [True])
     """
     tr = tracker
+    keep = (lambda t: t.clone()) if copy else (lambda t: t)  # noqa: E731
     m = {
-        "converged": tr.converged.clone(),
-        "converged_episode": tr.converged_episode.clone(),
-        "episodes": tr.episodes_run.clone(),
-        "successes": tr.successes.clone(),
-        "total_steps": tr.total_steps.clone(),
-        "repeated_moves": tr.last_moves.clone(),
-        "repeated_octile": tr.last_octile.clone(),
+        "converged": keep(tr.converged),
+        "converged_episode": keep(tr.converged_episode),
+        "episodes": keep(tr.episodes_run),
+        "successes": keep(tr.successes),
+        "total_steps": keep(tr.total_steps),
+        "repeated_moves": keep(tr.last_moves),
+        "repeated_octile": keep(tr.last_octile),
     }
     if tr.history:
-        m["steps_history"] = tr.steps_history.clone()
-        m["success_history"] = tr.success_history.clone()
+        m["steps_history"] = keep(tr.steps_history)
+        m["success_history"] = keep(tr.success_history)
     start = problem.start_cell
     if bool((start < 0).any()):
         start = torch.where(start < 0, problem.start_candidates.to(torch.int8).argmax(-1), start)
     greedy = greedy_paths(q, problem, start)
-    return TrainResult(q.clone(), [c.name for c in configs], m, greedy, wall_time, asdict(settings))
+    return TrainResult(keep(q), [c.name for c in configs], m, greedy, wall_time, asdict(settings))

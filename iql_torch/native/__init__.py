@@ -237,9 +237,10 @@ def train_native(
         bool(settings.stop_on_converge), bool(settings.history),
     )
     wall = time.perf_counter() - start
+    col = lambda i: stats[:, i].contiguous()  # noqa: E731
     tracker = SimpleNamespace(  # what make_result reads of an EpisodeTracker
-        converged=stats[:, 0].to(torch.bool), converged_episode=stats[:, 1], episodes_run=stats[:, 2],
-        successes=stats[:, 3], total_steps=stats[:, 4], last_moves=stats[:, 5], last_octile=octile,
+        converged=stats[:, 0].to(torch.bool), converged_episode=col(1), episodes_run=col(2),
+        successes=col(3), total_steps=col(4), last_moves=col(5), last_octile=octile,
         history=bool(settings.history), steps_history=steps_h, success_history=succ_h,
     )
-    return make_result(q, cfgs, tracker, problem, stats[:, 6].clone(), wall, settings)
+    return make_result(q, cfgs, tracker, problem, stats[:, 6], wall, settings, copy=False)
