@@ -77,6 +77,7 @@ def run_bench(
     device: str = "cpu",
     backend: str = "auto",
     progress: "Callable[[float, str], None] | None" = None,
+    capture: str = "none",
 ) -> dict:
     """Train ``algo`` on the first ``rows`` scenarios as one batch; per-row and overall results.
 
@@ -114,7 +115,7 @@ def run_bench(
     cfgs = algo_configs([algo] * n, alpha, gamma, q_init)
     seeds = [seed + i for i in range(n)]
     batch = train_batch(problem, cfgs, TrainSettings(max_episodes=episodes, repeat=repeat), seeds, backend=backend,
-                        progress=progress)  # one batched run
+                        progress=progress, capture=capture)  # one batched run
     res = batch.result
     g, m = res.greedy, res.metrics
     out_rows = []

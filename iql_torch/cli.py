@@ -198,6 +198,9 @@ def _hyper(episodes_default: int = 3000) -> list[Opt]:
         Opt("--device", _device, "cpu", "torch device of the batch (the native backend is CPU only)"),
         Opt("--backend", _choice("auto", "torch", "native"), "auto",
             "auto: the compiled native trainer when it builds (CPU), else torch; numbers are identical"),
+        Opt("--capture", _choice("none", "cuda-graph", "compile"), "none",
+            "torch backend: run sync-free blocks of 8 steps as a CUDA graph (CUDA only) or torch.compile'd "
+            "(minutes to compile); selects the torch backend; numbers are identical"),
         Opt("--threads", _int(1), None, "torch / native threads (default: torch's)", metavar="N"),
         Opt("--quiet", _bool, False, "no progress bar", flag_only=True),
     ]
@@ -350,7 +353,7 @@ def _settings(opts: dict, **over):
     from .reproduce import ReproduceSettings
 
     keys = ("map", "start", "goal", "seeds", "seed", "algos", "ablations", "episodes", "repeat", "alpha", "gamma",
-            "q_init", "reward", "max_steps", "device", "backend", "chunks")
+            "q_init", "reward", "max_steps", "device", "backend", "chunks", "capture")
     kw = {k: opts[k] for k in keys if k in opts}
     kw.update(over)
     return ReproduceSettings(**kw)
@@ -461,7 +464,7 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
         result, trainer = train_checkpointed(
             prep.problem, prep.configs, prep.train_settings, prep.seeds, checkpoint=ck,
             every=opts["checkpoint_every"], run_config=run_config, resume=opts["resume"],
-            stop_after=opts["stop_after"], progress=bar,
+            stop_after=opts["stop_after"], progress=bar, capture=opts["capture"],
         )
         bar.close()
         if result is None:
@@ -473,7 +476,7 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
         batch = BatchRun(result, "torch", result.wall_time, [(list(range(prep.problem.batch)), result.wall_time)])
     else:
         batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=backend,
-                            progress=bar)  # one batched run
+                            progress=bar, capture=opts["capture"])  # one batched run
         bar.close()
     rep = finish(prep, batch)
     out = Path(opts["out"])
@@ -507,7 +510,7 @@ def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) 
         map_spec=opts["map"], scen=opts["scen"], rows=opts["rows"], algo=opts["algo"], episodes=opts["episodes"],
         seed=opts["seed"], repeat=opts["repeat"], alpha=opts["alpha"], gamma=opts["gamma"], q_init=opts["q_init"],
         reward=opts["reward"], max_steps=opts["max_steps"], device=opts["device"], backend=opts["backend"],
-        progress=bar,
+        progress=bar, capture=opts["capture"],
     )
     bar.close()
     print(format_bench(res))
@@ -530,7 +533,7 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
     prep = prepare(settings)
     bar = ProgressBar("demo", quiet=opts["quiet"])
     batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=opts["backend"],
-                        progress=bar)
+                        progress=bar, capture=opts["capture"])
     bar.close()
     rep = finish(prep, batch)
     r = rep.runs[0]

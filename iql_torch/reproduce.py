@@ -125,6 +125,10 @@ class ReproduceSettings:
             the number of algorithms splits each algorithm's runs evenly, which also
             measures each algorithm's own wall time; other values cut the batch into
             contiguous parts. The numbers do not depend on it; the torch backend ignores it.
+        capture: ``"none"``, ``"cuda-graph"`` or ``"compile"``: the torch backend runs
+            sync-free blocks of 8 steps captured (see
+            :class:`~iql_torch.train.FusedTrainer`); same numbers. Anything but
+            ``"none"`` selects the torch backend under ``backend="auto"``.
 
     Example:
         >>> ReproduceSettings(seeds=3, ablations=True).algo_names()
@@ -148,6 +152,7 @@ class ReproduceSettings:
     device: str = "cpu"
     backend: str = "auto"
     chunks: int = 1
+    capture: str = "none"
 
     def __post_init__(self):
         self.algos = tuple(self.algos)
@@ -161,6 +166,7 @@ class ReproduceSettings:
             raise ValueError(f"backend must be auto, torch or native, got {self.backend!r}")
         if self.chunks < 1:
             raise ValueError(f"chunks must be >= 1, got {self.chunks}")
+        capture_kwargs(self.capture, self.backend)  # validates
         known = {**ALGOS, **ABLATIONS}
         for a in self.algo_names():
             if a not in known:
@@ -439,6 +445,22 @@ def resolve_backend(backend: str, problem: GridProblem) -> str:
     return "native"
 
 
+def capture_kwargs(capture: str, backend: str = "auto") -> dict:
+    """:class:`~iql_torch.train.FusedTrainer` keywords for a ``--capture`` choice (``{}`` for none).
+
+    Example:
+        >>> capture_kwargs("none"), capture_kwargs("cuda-graph")
+        ({}, {'sync_every': 8, 'capture': 'cuda-graph'})
+    """
+    if capture not in ("none", "cuda-graph", "compile"):
+        raise ValueError(f"capture must be none, cuda-graph or compile, got {capture!r}")
+    if capture == "none":
+        return {}
+    if backend == "native":
+        raise ValueError(f"capture={capture} is a torch-backend mode; the backend is native")
+    return {"sync_every": 8, "capture": capture}
+
+
 @dataclass
 class BatchRun:
     """One trained batch: the result, the backend used and per-sub-batch wall times.
@@ -527,6 +549,7 @@ def train_batch(
     progress: "Callable[[float, str], None] | None" = None,
     groups: Sequence[Sequence[int]] | None = None,
     chunks: int = 1,
+    capture: str = "none",
 ) -> BatchRun:
     """Train a batch on the chosen backend; identical numbers on either.
 
@@ -540,6 +563,9 @@ def train_batch(
             ``chunks=1`` the whole batch is one native call (progress: start and end).
         chunks: sub-batches per group (native only; the torch backend always trains
             the batch as one lockstep run and reports progress as it goes).
+        capture: ``"none"``, or ``"cuda-graph"`` / ``"compile"``: the torch backend in
+            the sync-free mode (blocks of 8 steps) with captured blocks; ``backend="auto"``
+            then means torch.
 
     Example:
         >>> import torch
@@ -553,9 +579,10 @@ def train_batch(
     b = problem.batch
     cfgs = resolve_algos(list(configs) if not isinstance(configs, (str, AlgoConfig)) else configs, b)
     seed_t = per_env_seeds(seeds, b).cpu()
-    used = resolve_backend(backend, problem)
+    graph = capture_kwargs(capture, backend)
+    used = resolve_backend("torch" if graph else backend, problem)
     if used == "torch":
-        trainer = FusedTrainer(problem, cfgs, settings, seed=seed_t.tolist(), backend="torch")
+        trainer = FusedTrainer(problem, cfgs, settings, seed=seed_t.tolist(), backend="torch", **graph)
         cb = None
         if progress is not None:
             progress(0.0, "")
@@ -855,7 +882,7 @@ class Prepared:
     t_start: float = field(default_factory=time.perf_counter)
 
     def run_config(self) -> dict:
-        """The settings that determine the numbers (for checkpoints): no device, backend or chunks.
+        """The settings that determine the numbers (for checkpoints): no device, backend, chunks, capture.
 
         Example:
             >>> c = prepare(ReproduceSettings(map="empty-8-8", seeds=2, algos=("iql",))).run_config()
@@ -863,7 +890,7 @@ class Prepared:
             (False, [0, 0], [1, 0], 256)
         """
         d = self.settings.as_dict()
-        for k in ("device", "backend", "chunks"):
+        for k in ("device", "backend", "chunks", "capture"):
             d.pop(k, None)
         d.update(map_sha256_16=map_digest(self.grid_map), start=list(self.start), goal=list(self.goal),
                  max_steps=int(self.problem.max_steps.max()))
@@ -934,7 +961,7 @@ def run_reproduction(settings: ReproduceSettings, progress: "Callable[[float, st
     prep = prepare(settings)
     groups, per_group = _chunking(prep.groups, settings.chunks)
     batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=settings.backend,
-                        progress=progress, groups=groups, chunks=per_group)
+                        progress=progress, groups=groups, chunks=per_group, capture=settings.capture)
     return finish(prep, batch)
 
 
@@ -1523,6 +1550,7 @@ def train_checkpointed(
     resume: bool = False,
     stop_after: int | None = None,
     progress: "Callable[[float, str], None] | None" = None,
+    capture: str = "none",
 ) -> tuple[TrainResult | None, FusedTrainer]:
     """Train on the torch backend, writing a checkpoint every ``every`` lockstep steps.
 
@@ -1543,7 +1571,8 @@ def train_checkpointed(
     """
     if every < 1:
         raise ValueError(f"checkpoint-every must be >= 1 step, got {every}")
-    trainer = FusedTrainer(problem, configs, settings, seed=per_env_seeds(seeds, problem.batch).tolist(), backend="torch")
+    trainer = FusedTrainer(problem, configs, settings, seed=per_env_seeds(seeds, problem.batch).tolist(), backend="torch",
+                           **capture_kwargs(capture, "torch"))
     if resume:
         data = load_checkpoint(checkpoint)
         check_checkpoint_config(data["config"], run_config, checkpoint)

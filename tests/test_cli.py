@@ -5,6 +5,7 @@ seeds and few episodes, so the whole file runs in seconds."""
 import csv
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -161,6 +162,10 @@ def one_error_line(rc, out, err):
     (["bench-maps", "--scen", "/nonexistent.scen"], "nonexistent"),
     (["bench-maps", "--scen", "empty-8-8-even-1.scen", "--rows", "9999"], "more than the 32 rows"),
     (["frobnicate"], "frobnicate"),
+    (["reproduce", "--capture", "graphs"], "--capture"),
+    (["reproduce", "--map", "empty-8-8", "--seeds", "1", "--capture", "cuda-graph"], "needs a CUDA problem"),
+    (["reproduce", "--capture", "compile", "--backend", "native"], "torch-backend mode"),
+    (["train", "--map", "empty-8-8", "--seeds", "1", "--capture", "cuda-graph"], "needs a CUDA problem"),
 ])
 def test_bad_arguments_give_one_line_and_status_2(capsys, argv, needle):
     line = one_error_line(*run_cli(capsys, *argv))
@@ -237,6 +242,26 @@ def test_demo_prints_the_path(capsys):
                            "--episodes", "80", "--quiet")
     assert rc == 0, err
     assert "IQL on empty-8-8" in out and "S" in out and "G" in out
+
+
+def test_demo_runs_sync_free_blocks_through_torch_compile(capsys, monkeypatch):
+    # --capture selects the torch backend in blocks of 8; torch.compile is patched to its
+    # trace-only backend so that the test does not wait minutes for inductor
+    real, calls = torch.compile, []
+
+    def trace_only(fn, **kw):
+        calls.append(kw)
+        return real(fn, **{**kw, "backend": "eager"})
+
+    argv = ("demo", "--map", "empty-8-8", "--start", "0,0", "--goal", "3,2", "--episodes", "80", "--quiet")
+    ref = run_cli(capsys, *argv, "--backend", "torch")
+    torch._dynamo.reset()
+    monkeypatch.setattr(torch, "compile", trace_only)
+    got = run_cli(capsys, *argv, "--capture", "compile")
+    assert got[0] == 0, got[2]
+    assert calls and calls[0]["fullgraph"] is True
+    no_time = lambda out: re.sub(r"in [0-9.]+ s on", "in _ s on", out)  # noqa: E731
+    assert no_time(got[1]) == no_time(ref[1]) and "on torch" in got[1], (got[1], ref[1])
 
 
 def test_help_exits_zero(capsys):
