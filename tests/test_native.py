@@ -219,3 +219,17 @@ def test_paper_scale_iql_converges_to_a_short_path():
     assert bool(r.metrics["converged"][:2].all())
     assert bool(r.greedy.reached[:2].all())
     assert float(r.greedy.octile[:2].max()) < 9 + 3 * math.sqrt(2) + 1e-6 + 2.0
+
+
+def test_a_native_run_never_builds_the_torch_loops_state():
+    p = GridProblem.build(MAP_A, starts=(0, 0), goals=(5, 4), batch_size=3)
+    s = TrainSettings(max_episodes=60)
+    t = FusedTrainer(p, ["cql", "iql", "sarsa"], s, seed=4)
+    res = t.run()
+    assert t.native_result is res and t.result() is res and t.done
+    assert not {"tracker", "learner", "cell"} & set(vars(t))  # chains, history, visits: never allocated
+    assert t.q is res.q  # handed over, not copied
+    ref = FusedTrainer(p, ["cql", "iql", "sarsa"], s, seed=4, backend="torch")
+    assert "q" not in vars(ref)
+    assert ref.q.shape == (3, p.n_cells, 8) and "tracker" in vars(ref)  # first access builds the state
+    assert torch.equal(ref.run().q, res.q)
