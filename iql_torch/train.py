@@ -242,10 +242,14 @@ class FusedTrainer:
         self.ended = torch.zeros(b, dtype=torch.bool, device=dev)  # episode over, not booked yet (sync_every > 0)
         self.ended_term = torch.zeros(b, dtype=torch.bool, device=dev)  # ... and it ended at the goal
         self.rows = torch.arange(b, device=dev)
-        host_sync = self.sync_every == 0
+        sync_free = self.sync_every > 0
+        # may the tracker and learner read a mask on the host? Never in a captured block or on
+        # an accelerator in the sync-free mode; on the CPU it is cheap, and a reset then
+        # touches only the rows that start (sync-free or not: the loop itself never asks)
+        host_sync = not sync_free or (dev.type == "cpu" and self.capture is None)
         self.tracker.host_sync = self.learner.host_sync = host_sync
         # sync-free mode: backtracking envs sweep in the lockstep, one chain position per step
-        self.inline_sweeps = not host_sync and self.learner.any_backtrack
+        self.inline_sweeps = sync_free and self.learner.any_backtrack
         self.sweep_pos = torch.full((b,), -1, dtype=torch.int64, device=dev)  # -1: no sweep in progress
         self._fast = _StepTables(  # lookup tables of the step (not state: no tensors at the top level)
             legal_bits=pack(t.legal).view(-1),  # [M * S] legal moves as bit sets

@@ -165,3 +165,41 @@ def test_capture_validation():
         FusedTrainer(p, "cql", sync_every=8, capture="graphs")
     with pytest.raises(ValueError, match="sync_every"):
         FusedTrainer(p, "cql", sync_every=True)
+
+
+def test_captured_blocks_keep_every_state_tensor_at_its_address():
+    # what a CUDA graph replay relies on: a block reads and writes the same storage each time
+    torch._dynamo.reset()
+    p, s, _ = _host_reference()
+    t = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=4, capture="compile",
+                     compile_backend="eager")
+    t.advance(4)  # the warm-up block fixes the addresses
+    before = {(type(o).__name__, k): v.data_ptr() for o, k, v in t._state_tensors()}
+    assert len(before) > 20 and ("FusedTrainer", "q") in before and ("FusedTrainer", "sweep_pos") in before
+    reachable = _tensor_attributes(t)
+    assert len(reachable) > 60 and "t._fast.legal_bits" in reachable
+    for _ in range(3):
+        t.advance(4)
+        t.step()  # an eager step in between is moved back too
+        t.advance(3)
+        assert {(type(o).__name__, k): v.data_ptr() for o, k, v in t._state_tensors()} == before
+    # and no tensor anywhere in the trainer (tables, caches, the problem) was swapped for another
+    after = _tensor_attributes(t)
+    assert {k: v for k, v in after.items() if k in reachable} == reachable
+
+
+def _tensor_attributes(obj, path="t", seen=None, depth=0) -> dict:
+    """``{attribute path: id}`` of every tensor reachable through attributes, dicts and lists."""
+    seen = set() if seen is None else seen
+    out = {}
+    if id(obj) in seen or depth > 4:
+        return out
+    seen.add(id(obj))
+    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, (list, tuple)) else (
+        vars(obj).items() if hasattr(obj, "__dict__") else ())
+    for k, v in items:
+        if isinstance(v, torch.Tensor):
+            out[f"{path}.{k}"] = id(v)
+        elif isinstance(v, (dict, list, tuple)) or type(v).__module__.startswith("iql_torch"):
+            out.update(_tensor_attributes(v, f"{path}.{k}", seen, depth + 1))
+    return out
