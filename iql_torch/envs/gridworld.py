@@ -242,13 +242,13 @@ class GridWorldEnv(EnvBase):
         return _grid.legal_actions(self._mask_tables, self._map_index, cell)
 
     def _draw_starts(self, mask: torch.Tensor | None) -> torch.Tensor:
-        """Random start cells for the envs in ``mask`` (all if None); others keep their cell."""
-        if mask is None:
-            return _grid.draw_cells(self._start_cand, self._s.seed, self._s.counter)
-        idx = mask.nonzero().squeeze(-1)
-        cell = self._s.cell.clone()
-        cell[idx] = _grid.draw_cells(self._start_cand[idx], self._s.seed[idx], self._s.counter[idx])
-        return cell
+        """Start cells for the envs in ``mask`` (all if None); others keep their cell.
+
+        The one draw of :meth:`GridProblem.reset_cells` (what the fused trainer calls), made
+        for every row and selected by mask: no host sync, the same cells.
+        """
+        drawn = self._problem.reset_cells(mask, self._s.seed, self._s.counter)
+        return drawn if mask is None else torch.where(mask, drawn, self._s.cell)
 
     def _observe(self, cell: torch.Tensor, moved: torch.Tensor, source: dict) -> TensorDict:
         source["observation"] = cell.clone()
