@@ -42,6 +42,7 @@ from .core.explore import (
     select_actions,
 )
 from .core.grid import _lanes
+from .core.inplace import put_
 from .core.rng import Lane, uniform
 from .core.td import UPDATE_RULES, expected_sarsa_target, q_learning_target, sarsa_target, td_update
 from .core.tracking import PathHash, Streak, count_visit
@@ -443,10 +444,12 @@ class EpisodeTracker:
         self.successes += ok.to(torch.int64)
         if self.history:
             e = self.max_episodes
-            flat = torch.arange(mask.shape[0], device=mask.device) * e + (self.episode - 1).clamp_max(e - 1)
-            steps, succ = self.steps_history.view(-1), self.success_history.view(-1)
-            steps[flat] = torch.where(mask, self.moves.to(torch.int32), steps[flat])
-            succ[flat] = torch.where(mask, reached, succ[flat])
+            rows = torch.arange(mask.shape[0], device=mask.device)
+            col = (self.episode - 1).clamp_max(e - 1)
+            flat = rows * e + col
+            steps, succ = self.steps_history, self.success_history
+            put_(steps, (rows, col), torch.where(mask, self.moves.to(torch.int32), steps.view(-1)[flat]), flat)
+            put_(succ, (rows, col), torch.where(mask, reached, succ.view(-1)[flat]), flat)
         out_of_budget = mask & (self.episode >= self.max_episodes)
         stop = newly if self.stop_on_converge else torch.zeros_like(newly)
         self.finished |= out_of_budget | stop
@@ -527,10 +530,7 @@ class TDLearner:
         return q.view(-1)[flat] if flat is not None else q[self._rows, cell, action]
 
     def _put(self, q, flat, cell, action, value) -> None:
-        if flat is not None:
-            q.view(-1)[flat] = value
-        else:
-            q[self._rows, cell, action] = value
+        put_(q, (self._rows, cell, action), value, flat)
 
     def apply_pending(self, q: torch.Tensor, mask: torch.Tensor, cell: torch.Tensor, action: torch.Tensor) -> None:
         """SARSA's deferred update of (s, a) with the next action ``action`` now chosen at ``cell``."""

@@ -12,4 +12,5 @@ Modules:
 * :mod:`~iql_torch.core.td` -- Q-learning, SARSA and Expected-SARSA targets and updates.
 * :mod:`~iql_torch.core.backtrack` -- the memory matrix and the batched reverse sweep.
 * :mod:`~iql_torch.core.tracking` -- visit counts, path hashes and the paper's stop rule.
+* :mod:`~iql_torch.core.inplace` -- the scattered in-place write (eager- and compile-friendly).
 """

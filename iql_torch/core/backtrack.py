@@ -33,6 +33,7 @@ from typing import Iterator, NamedTuple
 import torch
 
 from .bits import MAX_ACTIONS, bit_tables, pack
+from .inplace import put_
 from .td import masked_max, td_update
 
 __all__ = ["ChainMemory", "ReverseStep", "reverse_steps", "reverse_sweep", "sweep_position"]
@@ -94,9 +95,9 @@ class ChainMemory:
         rows = torch.arange(self.length.shape[0], device=self.length.device)
         pos = torch.where(mask, self.length.clamp_max(width - 2), width - 1)
         flat = rows * width + pos
-        self.states.view(-1)[flat] = state.to(self.states.dtype)
-        self.actions.view(-1)[flat] = action.to(self.actions.dtype)
-        self.rewards.view(-1)[flat] = reward.to(self.rewards.dtype)
+        put_(self.states, (rows, pos), state.to(self.states.dtype), flat)
+        put_(self.actions, (rows, pos), action.to(self.actions.dtype), flat)
+        put_(self.rewards, (rows, pos), reward.to(self.rewards.dtype), flat)
         self.length += mask.to(self.length.dtype)
 
     def clear(self, mask: torch.Tensor) -> None:
@@ -220,7 +221,7 @@ def reverse_sweep(
         r = rewards[:n, k]
         last = lengths[:n] == k + 1
         if flat_q is not None and n_actions <= MAX_ACTIONS:
-            _chain_update(flat_q, n_actions, q_row[:n], s, a, r, nxt, last, legal_bits[m_row[:n] + nxt], bt,
+            _chain_update(q, rows[:n], q_row[:n], s, a, r, nxt, last, legal_bits[m_row[:n] + nxt], bt,
                           alpha[:n], gamma[:n])
             continue
         next_q = flat_q.view(-1, n_actions).index_select(0, q_row[:n] + nxt) if flat_q is not None else q[rows[:n], nxt]
@@ -236,21 +237,24 @@ def reverse_sweep(
             q[rows[:n], s, a] = td_update(q[rows[:n], s, a], target, alpha[:n])
 
 
-def _chain_update(flat_q, n_actions, q_row, s, a, r, nxt, last, next_bits, bt, alpha, gamma, active=None) -> None:
+def _chain_update(q, rows, q_row, s, a, r, nxt, last, next_bits, bt, alpha, gamma, active=None) -> None:
     """One backtracking update per env: ``Q(s, a) += alpha (r + gamma max_legal Q(s', .) - Q(s, a))``.
 
-    The rule shared by :func:`reverse_sweep` and :func:`sweep_position`. ``flat_q`` is the
-    contiguous Q-table viewed flat, ``q_row`` each env's first row in it, ``last`` marks
-    the chain's final transition (no bootstrap), ``next_bits`` the legal moves at ``s'``
-    as bit sets. With ``active``, inactive envs write their own ``Q(s, a)`` back unchanged.
+    The rule shared by :func:`reverse_sweep` and :func:`sweep_position`. ``q`` is the
+    contiguous Q-table [B, S, A], ``rows`` the envs updated and ``q_row`` = ``rows * S``,
+    ``last`` marks the chain's final transition (no bootstrap), ``next_bits`` the legal
+    moves at ``s'`` as bit sets. With ``active``, inactive envs write their own
+    ``Q(s, a)`` back unchanged.
     """
+    n_actions = q.shape[-1]
+    flat_q = q.view(-1)
     next_q = flat_q.view(-1, n_actions).index_select(0, q_row + nxt)
     best = (next_q + bt.neg(next_bits)).amax(-1)  # masked_max, exactly (see core.bits)
     target = r + torch.where(last, torch.zeros_like(r), gamma * best)
     sa = (q_row + s) * n_actions + a
     old = flat_q[sa]
     new = td_update(old, target, alpha)
-    flat_q[sa] = new if active is None else torch.where(active, new, old)
+    put_(q, (rows, s, a), new if active is None else torch.where(active, new, old), sa)
 
 
 def sweep_position(
@@ -301,5 +305,5 @@ def sweep_position(
     a = memory.actions.view(-1)[flat].long()
     r = memory.rewards.view(-1)[flat]
     bits = legal_bits[nxt if map_row is None else map_row + nxt]
-    _chain_update(q.view(-1), n_actions, rows * q.shape[1], s, a, r, nxt, memory.length == pos + 1, bits,
+    _chain_update(q, rows, rows * q.shape[1], s, a, r, nxt, memory.length == pos + 1, bits,
                   bit_tables(n_actions, q.device), alpha, gamma, active)

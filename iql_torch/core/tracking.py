@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import torch
 
+from .inplace import put_
+
 __all__ = ["PathHash", "Streak", "count_visit"]
 
 _P1, _M1 = 1_000_003, 2_147_483_647
@@ -121,10 +123,10 @@ def count_visit(visits: torch.Tensor, mask: torch.Tensor, cell: torch.Tensor,
         new = visits[rows, cell] + mask.to(visits.dtype)
         visits[rows, cell] = new
         return new
+    rows = torch.arange(visits.shape[0], device=visits.device)
     if base is None:
-        base = torch.arange(visits.shape[0], device=visits.device) * visits.shape[1]
+        base = rows * visits.shape[1]
     flat = base + cell
-    v = visits.view(-1)
-    new = v[flat] + mask.to(visits.dtype)
-    v[flat] = new
+    new = visits.view(-1)[flat] + mask.to(visits.dtype)
+    put_(visits, (rows, cell), new, flat)
     return new
