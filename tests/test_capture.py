@@ -203,3 +203,43 @@ def _tensor_attributes(obj, path="t", seen=None, depth=0) -> dict:
         elif isinstance(v, (dict, list, tuple)) or type(v).__module__.startswith("iql_torch"):
             out.update(_tensor_attributes(v, f"{path}.{k}", seen, depth + 1))
     return out
+
+
+def test_inductor_writes_state_in_place_without_copying_it():
+    # a write through a view of a graph input makes inductor copy the whole tensor in and out;
+    # core.inplace.put_ writes on the tensor itself under torch.compile (at B = 2^20 the Q-table is 21 GB)
+    import re
+
+    from torch._inductor.utils import run_and_get_code
+
+    from iql_torch.core.tracking import count_visit
+
+    torch._dynamo.reset()
+    b, s, a = 64, 2000, 8
+    q = torch.zeros(b, s, a)
+    mem = ChainMemory.empty(b, 1999)
+    visits = torch.zeros(b, s, dtype=torch.int32)
+    rows = torch.arange(b)
+
+    def write(cell, act):  # two steps: the second reads what the first wrote, as in a block
+        from iql_torch.core.inplace import put_
+
+        for _ in range(2):
+            r = q.view(-1, a).index_select(0, rows * s + cell)
+            flat = (rows * s + cell) * a + act
+            put_(q, (rows, cell, act), r.gather(1, act.unsqueeze(1)).squeeze(1) + 1.0, flat)
+            mem.append(cell > 3, cell + mem.states.view(-1)[rows * 2000], act, torch.ones(b))
+            count_visit(visits, cell > 0, cell)
+
+    cell, act = (rows * 7) % s, rows % a
+    try:
+        _, codes = run_and_get_code(torch.compile(write, fullgraph=True), cell, act)
+    except Exception as e:  # no C++ toolchain for inductor's CPU backend
+        pytest.skip(f"inductor unavailable: {type(e).__name__}: {e}")
+    code = "\n".join(codes)
+    for n in (b * s * a, b * 2000, b * s):  # a full pass over Q, a chain buffer, the visit counts
+        assert not re.search(rf"< ?static_cast<int64_t>\({n}L\)", code), n
+    want = torch.zeros(b, s, a)
+    want[rows, cell, act] = 2.0
+    assert torch.equal(q, want) and int(mem.length.sum()) == 2 * int((cell > 3).sum())
+    assert visits[rows, cell].tolist() == (2 * (cell > 0).int()).tolist()
