@@ -118,6 +118,25 @@ class TrainResult:
     settings: dict = field(default_factory=dict)
 
 
+def _reachable_tensors(obj, seen: set | None = None, depth: int = 0) -> list:
+    """Every tensor reachable from ``obj`` through attributes, dicts and lists of this package's objects."""
+    seen = set() if seen is None else seen
+    if id(obj) in seen or depth > 5:
+        return []
+    seen.add(id(obj))
+    if isinstance(obj, torch.Tensor):
+        return [obj]
+    if isinstance(obj, dict):
+        items = list(obj.values())
+    elif isinstance(obj, (list, tuple)):
+        items = list(obj)
+    elif type(obj).__module__.startswith("iql_torch") and hasattr(obj, "__dict__"):
+        items = list(vars(obj).values())
+    else:
+        return []
+    return [t for v in items for t in _reachable_tensors(v, seen, depth + 1)]
+
+
 class _StepTables:
     """The step's lookup tables and its epsilon cache (a plain class: torch.compile traces its setattr)."""
 
@@ -155,8 +174,9 @@ class FusedTrainer:
             booking that ends each): ``None`` (eager), ``"cuda-graph"`` (recorded once
             into a ``torch.cuda.CUDAGraph`` and replayed: CUDA only) or ``"compile"``
             (``torch.compile(fullgraph=True)`` of the block; on CUDA with
-            ``mode="reduce-overhead"``, i.e. CUDA graphs of the fused kernels). Needs
-            ``sync_every >= 1``; same numbers as eager.
+            ``mode="reduce-overhead"``, i.e. CUDA graphs of the fused kernels; one
+            compile per batch shape, minutes on a CPU). Needs ``sync_every >= 1``; same
+            numbers as eager.
         compile_backend: the ``torch.compile`` backend for ``capture="compile"``
             (default ``"inductor"``; ``"eager"`` only checks that a block traces whole).
 
@@ -441,7 +461,9 @@ class FusedTrainer:
             torch.cuda.current_stream().wait_stream(stream)
             return None
         if self.capture == "compile":
-            for _, _, t in self._addresses:  # in-place writes to fixed tensors, allowed under CUDA graphs
+            # fixed addresses: the state's in-place writes are allowed under CUDA graphs, and no
+            # input (state, tables, per-env settings) is copied into the graph on each replay
+            for t in _reachable_tensors(self):
                 torch._dynamo.mark_static_address(t)
             kw = {"mode": "reduce-overhead"} if cuda and self.compile_backend == "inductor" else {}
             return torch.compile(self._block, fullgraph=True, dynamic=False, backend=self.compile_backend, **kw)
