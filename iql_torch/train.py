@@ -215,7 +215,7 @@ class FusedTrainer:
         self.sync_every = int(sync_every)
         self.capture, self.compile_backend = capture, compile_backend
         self._graph: Callable[[], None] | None = None  # the captured block, built on first use
-        self._addresses: list | None = None  # (owner, name, tensor) the captured block reads and writes
+        self._addresses: list | None = None  # _state_tensors() when the captured block was built
         self.backend = backend
         self.rules = rules
         self.problem = problem
@@ -298,9 +298,8 @@ class FusedTrainer:
         w = self.waiting.clone()
         mem = self.learner.memory
         partial = w & (self.sweep_pos >= 0) & (self.sweep_pos != mem.length - 1)
-        if bool(partial.any()):
-            while bool((partial & (self.sweep_pos >= 0)).any()):
-                self._sweep_inline(partial)
+        while bool((partial & (self.sweep_pos >= 0)).any()):
+            self._sweep_inline(partial)
         rows = (w & (self.sweep_pos >= 0)).nonzero().flatten()
         self.learner.sweep(self.q, rows, self.problem.tables.legal, self.problem.map_index)
         mem.clear(w)
@@ -412,16 +411,13 @@ class FusedTrainer:
         self._restore_addresses()
 
     def _state_tensors(self) -> list:
-        out = []
-        for obj in self._stateful().values():
-            for k, v in vars(obj).items():
-                if isinstance(v, torch.Tensor):
-                    out.append((obj, k, v))
-        return out
+        """``(owner, attribute, tensor, checkpoint key)`` of every tensor of the training state."""
+        return [(obj, k, v, f"{name}.{k}") for name, obj in self._stateful().items()
+                for k, v in vars(obj).items() if isinstance(v, torch.Tensor)]
 
     def _restore_addresses(self) -> None:
         """Move state that an eager step rebound back into the captured tensors."""
-        for owner, name, t in self._addresses:
+        for owner, name, t, _ in self._addresses:
             new = getattr(owner, name)
             if new is not t:
                 t.copy_(new)
@@ -599,10 +595,9 @@ class FusedTrainer:
             True
         """
         out = {"steps_done": self.steps_done, "wall_time": self.wall_time, "seed": self.seed.clone()}
-        for name, obj in self._stateful().items():
-            for k, v in vars(obj).items():
-                if isinstance(v, torch.Tensor) and k not in self._SKIP and not k.startswith("_"):
-                    out[f"{name}.{k}"] = v.clone()
+        for _, k, v, key in self._state_tensors():
+            if k not in self._SKIP and not k.startswith("_"):
+                out[key] = v.clone()
         return out
 
     def load_state_dict(self, state: dict) -> None:
@@ -613,14 +608,12 @@ class FusedTrainer:
         if set(state) != expected:
             raise ValueError(f"checkpoint keys do not match: missing {sorted(expected - set(state))}, "
                              f"unexpected {sorted(set(state) - expected)}")
-        for name, obj in self._stateful().items():
-            for k, v in vars(obj).items():
-                key = f"{name}.{k}"
-                if isinstance(v, torch.Tensor) and key in state:
-                    if state[key].shape != v.shape or state[key].dtype != v.dtype:
-                        raise ValueError(f"checkpoint entry {key}: {state[key].dtype} {tuple(state[key].shape)} "
-                                         f"does not match {v.dtype} {tuple(v.shape)}")
-                    v.copy_(state[key])
+        for _, _, v, key in self._state_tensors():
+            if key in state:
+                if state[key].shape != v.shape or state[key].dtype != v.dtype:
+                    raise ValueError(f"checkpoint entry {key}: {state[key].dtype} {tuple(state[key].shape)} "
+                                     f"does not match {v.dtype} {tuple(v.shape)}")
+                v.copy_(state[key])
         self.steps_done = int(state["steps_done"])
         self.wall_time = float(state["wall_time"])
         self._fast.eps = None

@@ -174,15 +174,15 @@ def test_captured_blocks_keep_every_state_tensor_at_its_address():
     t = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=4, capture="compile",
                      compile_backend="eager")
     t.advance(4)  # the warm-up block fixes the addresses
-    before = {(type(o).__name__, k): v.data_ptr() for o, k, v in t._state_tensors()}
-    assert len(before) > 20 and ("FusedTrainer", "q") in before and ("FusedTrainer", "sweep_pos") in before
+    before = {key: v.data_ptr() for _, _, v, key in t._state_tensors()}
+    assert len(before) > 20 and "trainer.q" in before and "trainer.sweep_pos" in before
     reachable = _tensor_attributes(t)
     assert len(reachable) > 60 and "t._fast.legal_bits" in reachable
     for _ in range(3):
         t.advance(4)
         t.step()  # an eager step in between is moved back too
         t.advance(3)
-        assert {(type(o).__name__, k): v.data_ptr() for o, k, v in t._state_tensors()} == before
+        assert {key: v.data_ptr() for _, _, v, key in t._state_tensors()} == before
     # and no tensor anywhere in the trainer (tables, caches, the problem) was swapped for another
     after = _tensor_attributes(t)
     assert {k: v for k, v in after.items() if k in reachable} == reachable
