@@ -388,8 +388,8 @@ class EpisodeTracker:
         self.successes = i64()
         self.total_steps = i64()
         self.history = history
-        # may start() read a mask on the host? True on the CPU (cheap there); the fused trainer's
-        # sync-free mode sets it False so that a step never waits for the device
+        # may start() read a mask on the host? True on the CPU (cheap there); the fused trainer
+        # sets it False where a step must never wait for the host (captured blocks, accelerators)
         self.host_sync = torch.device(device or "cpu").type == "cpu"
         if history:
             self.steps_history = torch.zeros(batch, max_episodes, dtype=torch.int32, device=device)
