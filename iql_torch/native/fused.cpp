@@ -94,31 +94,8 @@ constexpr float NEG_INF = -std::numeric_limits<float>::infinity();
 // legal there), so the masked argmax / max of torch (masked_fill(-inf), then argmax with
 // the lowest index on ties / amax) are plain ones here. The slots are restored at the end.
 
-// argmax over A (4 or 8) values, ties to the lowest index (-0.0 == +0.0, as in torch).
-template <int A>
-inline int argmax_row(const float* q) {
-#if defined(__SSE2__)
-  if constexpr (A == 8) {
-    const __m128 lo = _mm_loadu_ps(q), hi = _mm_loadu_ps(q + 4);
-    __m128 m = _mm_max_ps(lo, hi);
-    m = _mm_max_ps(m, _mm_shuffle_ps(m, m, _MM_SHUFFLE(2, 3, 0, 1)));
-    m = _mm_max_ps(m, _mm_shuffle_ps(m, m, _MM_SHUFFLE(1, 0, 3, 2)));
-    const int bits = _mm_movemask_ps(_mm_cmpeq_ps(lo, m)) | (_mm_movemask_ps(_mm_cmpeq_ps(hi, m)) << 4);
-    return ctz(static_cast<uint32_t>(bits));
-  } else if constexpr (A == 4) {
-    const __m128 v = _mm_loadu_ps(q);
-    __m128 m = _mm_max_ps(v, _mm_shuffle_ps(v, v, _MM_SHUFFLE(2, 3, 0, 1)));
-    m = _mm_max_ps(m, _mm_shuffle_ps(m, m, _MM_SHUFFLE(1, 0, 3, 2)));
-    return ctz(static_cast<uint32_t>(_mm_movemask_ps(_mm_cmpeq_ps(v, m))));
-  }
-#endif
-  int best = 0;
-  for (int a = 1; a < A; ++a)
-    if (q[a] > q[best]) best = a;
-  return best;
-}
-
-// argmax_row and the max itself, from one reduction.
+// argmax over A (4 or 8) values, ties to the lowest index (-0.0 == +0.0, as in torch),
+// and the max itself, from one reduction.
 template <int A>
 inline int argmax_max_row(const float* q, float& mx) {
 #if defined(__SSE2__)
@@ -143,6 +120,13 @@ inline int argmax_max_row(const float* q, float& mx) {
     if (q[a] > q[best]) best = a;
   mx = q[best];
   return best;
+}
+
+// argmax alone (the unused max is optimised away).
+template <int A>
+inline int argmax_row(const float* q) {
+  float mx;
+  return argmax_max_row<A>(q, mx);
 }
 
 // max over A values.
