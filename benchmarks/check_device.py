@@ -22,9 +22,9 @@ import time
 
 import torch
 
-from iql_torch.agent import ALGOS
-from iql_torch.maps import GridMap
-from iql_torch.problem import GridProblem
+from iql_torch.learn import ALGOS
+from iql_torch.world import GridMap
+from iql_torch.world import GridProblem
 from iql_torch.train import FusedTrainer, TrainSettings
 
 MAP = """\
@@ -63,7 +63,7 @@ def compare(a, b) -> list[str]:
 
 
 def check_env(device, batch: int, steps: int = 300) -> list[str]:
-    from iql_torch.envs import GridWorldEnv
+    from iql_torch.rl import GridWorldEnv
 
     grid = GridMap.from_ascii(MAP)
     envs = [GridWorldEnv(grid, goals=(9, 6), batch_size=batch, slip_prob=0.1, max_steps=40, device=d)
@@ -126,7 +126,7 @@ def main(argv=None) -> int:
               f"{'identical Q, metrics and greedy paths' if not bad else 'differs in ' + ', '.join(bad)} "
               f"[{dt:.1f} s vs {t_cpu:.1f} s on cpu]")
         ok &= not bad
-    from iql_torch import native
+    from iql_torch.train import native
 
     if native.available():
         nat = FusedTrainer(problem("cpu", args.batch), algos, settings, seed=3, backend="native").run()

@@ -15,9 +15,9 @@ from collections import deque
 
 import torch
 
-from iql_torch import native
+from iql_torch.train import native
 from iql_torch.core.grid import build_tables, reward_params
-from iql_torch.problem import GridProblem
+from iql_torch.world import GridProblem
 from iql_torch.train import FusedTrainer, TrainSettings
 
 H = W = 25

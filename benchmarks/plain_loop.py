@@ -7,7 +7,7 @@ bit-exact reference; it emulates float32 with numpy scalars and is several times
 Used by ``throughput.py`` for the "plain" rows and the ratios.
 
 Example:
-    >>> from iql_torch.maps import load_shipped
+    >>> from iql_torch.world import load_shipped
     >>> grid, sc = load_shipped("paper-25-25")
     >>> out = run_plain(grid.obstacles.tolist(), sc[0].start, sc[0].goal, "iql", seed=0, max_episodes=50)
     >>> out["episodes"] <= 50 and out["total_steps"] > 0

@@ -19,8 +19,8 @@ import time
 import torch
 
 import iql_torch.train as train_mod
-from iql_torch.maps import load_shipped
-from iql_torch.problem import GridProblem
+from iql_torch.world import load_shipped
+from iql_torch.world import GridProblem
 from iql_torch.train import FusedTrainer, TrainSettings
 
 

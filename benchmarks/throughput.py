@@ -66,8 +66,8 @@ sys.path.insert(0, str(HERE))
 
 from plain_loop import run_plain  # noqa: E402
 
-from iql_torch.maps import load_shipped  # noqa: E402
-from iql_torch.problem import GridProblem  # noqa: E402
+from iql_torch.world import load_shipped  # noqa: E402
+from iql_torch.world import GridProblem  # noqa: E402
 from iql_torch.train import FusedTrainer, TrainSettings  # noqa: E402
 
 MAP = "paper-25-25"
@@ -257,7 +257,7 @@ def bench_torch(algos, batches, device, repeats, target, mode="host"):
 
 
 def bench_native(algos, batches, repeats):
-    from iql_torch import native
+    from iql_torch.train import native
 
     if not native.available():
         print(f"native trainer unavailable: {native.load_error()!r}")
@@ -287,8 +287,8 @@ def bench_torchrl(batches, device, repeats, target):
     from tensordict import TensorDict  # noqa: F401
     from torchrl.collectors import Collector
 
-    from iql_torch.envs import GridWorldEnv
-    from iql_torch.modules import make_pipeline
+    from iql_torch.rl import GridWorldEnv
+    from iql_torch.rl import make_pipeline
 
     grid, scen = load_shipped(MAP)
     out = []

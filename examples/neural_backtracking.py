@@ -27,10 +27,10 @@ from torchrl.envs import Compose, TransformedEnv
 
 from iql_torch.core.explore import Schedule, masked_argmax
 from iql_torch.core.grid import step_cells
-from iql_torch.envs import GridWorldEnv
-from iql_torch.maps import GridMap
-from iql_torch.modules import Backtracking, EpisodeTracking, EpsilonGreedy
-from iql_torch.planning import shortest_path_lengths
+from iql_torch.rl import GridWorldEnv
+from iql_torch.world import GridMap
+from iql_torch.rl import Backtracking, EpisodeTracking, EpsilonGreedy
+from iql_torch.world import shortest_path_lengths
 from iql_torch.train import TrainSettings
 
 parser = argparse.ArgumentParser()

@@ -10,12 +10,12 @@ runs in ONE batch. The same thing, with files and figures, is ``iql-torch reprod
 import argparse
 import statistics
 
-from iql_torch.agent import ALGOS
-from iql_torch.maps import load_shipped
-from iql_torch.planning import path_length, shortest_path
-from iql_torch.problem import GridProblem
-from iql_torch.render import render_ascii
-from iql_torch.reproduce import train_batch
+from iql_torch.learn import ALGOS
+from iql_torch.world import load_shipped
+from iql_torch.world import path_length, shortest_path
+from iql_torch.world import GridProblem
+from iql_torch.world import render_ascii
+from iql_torch.train import train_batch
 from iql_torch.train import TrainSettings
 
 parser = argparse.ArgumentParser()

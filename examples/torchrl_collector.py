@@ -10,10 +10,10 @@ import torch
 from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from iql_torch.agent import ALGOS
-from iql_torch.envs import GridWorldEnv
-from iql_torch.maps import load_shipped
-from iql_torch.modules import make_pipeline
+from iql_torch.learn import ALGOS
+from iql_torch.rl import GridWorldEnv
+from iql_torch.world import load_shipped
+from iql_torch.rl import make_pipeline
 from iql_torch.train import FusedTrainer, TrainSettings
 
 torch.set_num_threads(1)

@@ -13,7 +13,7 @@ import torch
 
 from iql_torch.core.backtrack import ChainMemory, reverse_sweep, sweep_position
 from iql_torch.core.bits import pack
-from iql_torch.problem import GridProblem
+from iql_torch.world import GridProblem
 from iql_torch.train import FusedTrainer, TrainSettings
 
 from test_fast_path import ALGO_MIX, _mixed_problem

@@ -15,11 +15,11 @@ import torch
 
 torch.set_num_threads(1)
 
-from iql_torch import native  # noqa: E402
-from iql_torch.agent import ABLATIONS  # noqa: E402
+from iql_torch.train import native  # noqa: E402
+from iql_torch.learn import ABLATIONS  # noqa: E402
 from iql_torch.cli import COMMANDS, OPTIONS, main, resolve_options  # noqa: E402
-from iql_torch.config import ConfigError, load_config_file  # noqa: E402
-from iql_torch.reproduce import TABLE_COLUMNS  # noqa: E402
+from iql_torch.experiments import ConfigError, load_config_file  # noqa: E402
+from iql_torch.experiments import TABLE_COLUMNS  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--map", "empty-8-8", "--start", "0,0", "--goal", "3,2", "--seeds", "2", "--episodes", "60", "--quiet"]
@@ -386,7 +386,7 @@ HOSTILE = [{"a": 1, "b": 2}, {"x": [1]}, [1, 2], [[1], [2]], ["x", "y"], [], "x"
 @pytest.mark.parametrize("command", COMMANDS)
 def test_any_config_value_is_accepted_or_a_config_error(monkeypatch, command):
     """No value in a config file reaches the commands unchecked or escapes as a non-user error."""
-    import iql_torch.config as config
+    import iql_torch.experiments as config
 
     for opt in OPTIONS[command]:
         for value in HOSTILE:
@@ -399,7 +399,7 @@ def test_any_config_value_is_accepted_or_a_config_error(monkeypatch, command):
 
 @pytest.mark.parametrize("exc", [KeyError("oops"), TypeError("oops"), AttributeError("oops")])
 def test_programming_errors_raise_instead_of_looking_like_user_errors(tmp_path, monkeypatch, capsys, exc):
-    import iql_torch.reproduce as reproduce
+    import iql_torch.experiments as reproduce
 
     def broken(*args, **kwargs):
         raise exc
@@ -414,7 +414,7 @@ def test_programming_errors_raise_instead_of_looking_like_user_errors(tmp_path, 
 def test_native_progress_shows_start_and_end_of_the_one_call(tmp_path, capsys):
     import io
 
-    from iql_torch.reproduce import ProgressBar, ReproduceSettings, run_reproduction
+    from iql_torch.experiments import ProgressBar, ReproduceSettings, run_reproduction
 
     stream = io.StringIO()
     bar = ProgressBar("reproduce", stream=stream)

@@ -11,11 +11,11 @@ from hypothesis import strategies as st  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 from torchrl.envs.utils import RandomPolicy, check_env_specs  # noqa: E402
 
-from iql_torch import planning  # noqa: E402
+from iql_torch.world import planner as planning  # noqa: E402
 from iql_torch.core.grid import SQRT2, RewardConfig, action_deltas, slip_actions  # noqa: E402
 from iql_torch.core.rng import Lane, choose_index, uniform  # noqa: E402
-from iql_torch.envs import GridWorldEnv  # noqa: E402
-from iql_torch.maps import EndpointError, GridMap  # noqa: E402
+from iql_torch.rl import GridWorldEnv  # noqa: E402
+from iql_torch.world import EndpointError, GridMap  # noqa: E402
 
 E, NE, N, NW, W, SW, S, SE = range(8)
 E4, N4, W4, S4 = range(4)

@@ -10,7 +10,7 @@ import math
 import pytest
 import torch
 
-from iql_torch.agent import ALGOS, Explorer
+from iql_torch.learn import ALGOS, Explorer
 from iql_torch.core.backtrack import ChainMemory, reverse_sweep
 from iql_torch.core.bits import bit_tables, choose_bits, pack, unpack
 from iql_torch.core.explore import (
@@ -25,7 +25,7 @@ from iql_torch.core.explore import (
 )
 from iql_torch.core.rng import choose_index
 from iql_torch.core.td import masked_max
-from iql_torch.problem import GridProblem
+from iql_torch.world import GridProblem
 from iql_torch.train import FusedTrainer, TrainSettings
 
 ALL_SETS = torch.arange(256)

@@ -9,7 +9,7 @@ def test_core_and_fused_trainer_do_not_import_torchrl_or_tensordict():
         "import sys\n"
         "import iql_torch.core.rng, iql_torch.core.grid, iql_torch.core.explore, iql_torch.core.td\n"
         "import iql_torch.core.backtrack, iql_torch.core.tracking\n"
-        "import iql_torch.agent, iql_torch.problem, iql_torch.train, iql_torch.maps, iql_torch.planning\n"
+        "import iql_torch.learn, iql_torch.world, iql_torch.train\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('torchrl', 'tensordict'))\n"
         "print(','.join(bad))\n"
     )
@@ -18,6 +18,6 @@ def test_core_and_fused_trainer_do_not_import_torchrl_or_tensordict():
 
 
 def test_the_shell_does_use_torchrl():
-    code = "import sys, iql_torch.envs, iql_torch.modules; print('torchrl' in sys.modules)"
+    code = "import sys, iql_torch.rl; print('torchrl' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "True"

@@ -11,10 +11,10 @@ from collections import deque
 import pytest
 import torch
 
-from iql_torch.agent import ABLATIONS, ALGOS, AlgoConfig, EpisodeTracker, resolve_algos
+from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig, EpisodeTracker, resolve_algos
 from iql_torch.core.explore import Schedule
 from iql_torch.core.grid import build_tables, reward_params
-from iql_torch.problem import GridProblem
+from iql_torch.world import GridProblem
 from iql_torch.train import FusedTrainer, TrainSettings
 
 from reference import RefGrid, run_reference
@@ -198,7 +198,7 @@ def test_tracker_failure_at_budget_and_stage_three():
         tr.step(m, torch.tensor([0]), torch.tensor([1]), torch.tensor([1.0]))
         tr.end(m, torch.tensor([i == 1]))  # fail, succeed, fail
     assert tr.finished.item() and not tr.converged.item() and tr.episodes_run.item() == 3
-    from iql_torch.agent import Explorer
+    from iql_torch.learn import Explorer
     ex = Explorer([ALGOS["iql"], ALGOS["cql"]], 8)
     conv = torch.tensor([True, True])
     assert ex.stage(torch.tensor([50, 50]), conv).tolist() == [3, 2]
@@ -232,8 +232,8 @@ def test_auto_backend_gives_the_torch_numbers():
 
 def test_discounted_optimum_on_the_paper_map_is_the_shortest_path():
     """The reproduction's premise: with gamma = 0.99 the octile reward's best path is the planner's."""
-    from iql_torch.agent import greedy_paths
-    from iql_torch.maps import load_shipped
+    from iql_torch.learn import greedy_paths
+    from iql_torch.world import load_shipped
 
     grid, scen = load_shipped("paper-25-25")
     p = GridProblem.build(grid, starts=scen[0].start, goals=scen[0].goal)

@@ -1,4 +1,4 @@
-"""iql_torch.maps: map and scenario formats, errors with file and line, GridMap,
+"""iql_torch.world.maps: map and scenario formats, errors with file and line, GridMap,
 random maps, endpoint checks and the shipped data."""
 
 import math
@@ -13,20 +13,8 @@ torch.set_num_threads(1)
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from iql_torch.maps import (  # noqa: E402
-    EndpointError,
-    GridMap,
-    MapFormatError,
-    Scenario,
-    load_ascii,
-    load_map,
-    load_scenarios,
-    load_shipped,
-    save_scenarios,
-    shipped_names,
-    shipped_path,
-)
-from iql_torch.planning import distance_to_goal, neighbor_moves, shortest_path_lengths  # noqa: E402
+from iql_torch.world import EndpointError, GridMap, MapFormatError, Scenario, load_ascii, load_map, load_scenarios, load_shipped, save_scenarios, shipped_names, shipped_path
+from iql_torch.world import distance_to_goal, neighbor_moves, shortest_path_lengths  # noqa: E402
 
 SHIPPED_MAPS = [
     "empty-8-8",

@@ -10,11 +10,11 @@ import torch
 
 torch.set_num_threads(1)
 
-from iql_torch import native  # noqa: E402
-from iql_torch.agent import ABLATIONS, ALGOS, AlgoConfig  # noqa: E402
+from iql_torch.train import native  # noqa: E402
+from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig  # noqa: E402
 from iql_torch.core.explore import HeuristicRules, Schedule, keep_heading, toward_goal  # noqa: E402
 from iql_torch.core.grid import build_tables, reward_params  # noqa: E402
-from iql_torch.problem import GridProblem  # noqa: E402
+from iql_torch.world import GridProblem  # noqa: E402
 from iql_torch.train import FusedTrainer, TrainSettings  # noqa: E402
 
 pytestmark = pytest.mark.skipif(not native.available(), reason=f"native trainer unavailable: {native.load_error()!r}")

@@ -6,16 +6,9 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type
 from torchrl.modules import QValueModule
 
-from iql_torch.agent import ALGOS
-from iql_torch.envs import GridWorldEnv
-from iql_torch.modules import (
-    Backtracking,
-    EpsilonGreedy,
-    StagedExploration,
-    TabularQ,
-    make_pipeline,
-    train_torchrl,
-)
+from iql_torch.learn import ALGOS
+from iql_torch.rl import GridWorldEnv
+from iql_torch.rl import Backtracking, EpsilonGreedy, StagedExploration, TabularQ, make_pipeline, train_torchrl
 from iql_torch.core.explore import Schedule
 from iql_torch.train import FusedTrainer, TrainSettings
 
@@ -141,7 +134,7 @@ def test_backtracking_transform_hands_reverse_chains_to_a_learner():
     chain = [(st.state.item(), st.action.item(), st.reward.item(), st.last.item()) for st in bt.reverse_batches(rows)]
     assert chain == [(2, 0, -1.0, True), (1, 0, -1.0, False), (0, 0, -1.0, False)]
     with pytest.raises(ValueError, match="Backtracking transform"):
-        from iql_torch.modules import TabularLearner
+        from iql_torch.rl import TabularLearner
         TabularLearner(pipe.q, pipe.configs, env.tables, env.map_index, pipe.exploration, None)
 
 

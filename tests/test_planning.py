@@ -1,4 +1,4 @@
-"""iql_torch.planning: exact shortest paths.
+"""iql_torch.world.planner: exact shortest paths.
 
 Ground truth: every row of every Moving AI scenario file (shared maps, incl. the
 256x256 Boston map) and of the shipped ones; a plain heapq Dijkstra on random
@@ -18,16 +18,10 @@ torch.set_num_threads(1)
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from iql_torch import planning  # noqa: E402
-from iql_torch.maps import EndpointError, GridMap, load_map, load_scenarios, load_shipped, shipped_names  # noqa: E402
-from iql_torch.planning import (  # noqa: E402
-    SQRT2,
-    distance_to_goal,
-    octile_distance,
-    path_length,
-    shortest_path,
-    shortest_path_lengths,
-)
+from iql_torch.world import planner as planning  # noqa: E402
+from iql_torch.world import EndpointError, GridMap, load_map, load_scenarios, load_shipped, shipped_names  # noqa: E402
+from iql_torch.core.grid import SQRT2
+from iql_torch.world import distance_to_goal, octile_distance, path_length, shortest_path, shortest_path_lengths
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "maps"
 INF = math.inf

@@ -8,17 +8,7 @@ torch.set_num_threads(1)
 
 from PIL import Image  # noqa: E402
 
-from iql_torch.render import (  # noqa: E402
-    AGENT,
-    FREE,
-    GOAL,
-    OBSTACLE,
-    PATH_COLOURS,
-    START,
-    render_ascii,
-    render_rgb,
-    save_png,
-)
+from iql_torch.world import AGENT, FREE, GOAL, OBSTACLE, PATH_COLOURS, START, render_ascii, render_rgb, save_png
 
 OBS = torch.tensor(
     [

@@ -11,24 +11,14 @@ import torch
 
 torch.set_num_threads(1)
 
-from iql_torch import native  # noqa: E402
-from iql_torch.agent import ABLATIONS  # noqa: E402
+from iql_torch.train import native  # noqa: E402
+from iql_torch.learn import ABLATIONS  # noqa: E402
 from iql_torch.cli import main  # noqa: E402
-from iql_torch.config import dump_toml, loads_toml  # noqa: E402
-from iql_torch.maps import GridMap  # noqa: E402
-from iql_torch.problem import GridProblem  # noqa: E402
-from iql_torch.reproduce import (  # noqa: E402
-    ProgressBar,
-    ReproduceSettings,
-    algo_configs,
-    load_checkpoint,
-    prepare,
-    run_reproduction,
-    subset_problem,
-    summarise,
-    train_batch,
-    train_checkpointed,
-)
+from iql_torch.experiments import dump_toml, loads_toml  # noqa: E402
+from iql_torch.world import GridMap  # noqa: E402
+from iql_torch.world import GridProblem  # noqa: E402
+from iql_torch.experiments import ProgressBar, ReproduceSettings, algo_configs, prepare, run_reproduction, summarise
+from iql_torch.train import load_checkpoint, subset_problem, train_batch, train_checkpointed
 from iql_torch.train import FusedTrainer, TrainSettings  # noqa: E402
 
 OPEN5 = GridMap(torch.zeros(5, 5, dtype=torch.bool), name="open-5")
@@ -235,7 +225,7 @@ def test_native_reproduction_is_one_call_by_default_and_chunks_give_the_same_num
 
 
 def test_own_wall_time_only_where_measured():
-    from iql_torch.reproduce import BatchRun
+    from iql_torch.train import BatchRun
 
     b = BatchRun(None, "native", 6.0, [([0, 1, 2], 3.0), ([3, 4], 1.0), ([5, 6], 2.0)])
     assert b.own_wall_per_env([0, 1, 2]) == 1.0

@@ -19,12 +19,12 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.envs import Compose, TransformedEnv
 
-from ..agent import AlgoConfig, TDLearner, resolve_algos
-from ..core.explore import HeuristicRules
-from ..train import TrainResult, TrainSettings, make_result
-from .exploration import Exploration
-from .tabular import TabularQ
-from .transforms import Backtracking, EpisodeTracking
+from iql_torch.learn import AlgoConfig, TDLearner, resolve_algos
+from iql_torch.core.explore import HeuristicRules
+from iql_torch.train import TrainResult, TrainSettings, make_result
+from iql_torch.rl.exploration import Exploration
+from iql_torch.rl.tabular import TabularQ
+from iql_torch.rl.transforms import Backtracking, EpisodeTracking
 
 __all__ = ["TabularLearner", "Pipeline", "make_pipeline", "train_torchrl"]
 
@@ -43,7 +43,7 @@ class TabularLearner:
     ``update(td)`` takes what the collector yields, [B] or [B, 1].
 
     Example:
-        >>> from iql_torch.envs import GridWorldEnv
+        >>> from iql_torch.rl import GridWorldEnv
         >>> env = GridWorldEnv(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
         >>> pipe = make_pipeline(env, "cql")
         >>> td = pipe.env.step(pipe.env.reset().set("action", torch.tensor([0])))  # east
@@ -89,7 +89,7 @@ class Pipeline:
     """The assembled TorchRL pieces (see :func:`make_pipeline`).
 
     Example:
-        >>> from iql_torch.envs import GridWorldEnv
+        >>> from iql_torch.rl import GridWorldEnv
         >>> pipe = make_pipeline(GridWorldEnv(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1)), "iql")
         >>> type(pipe.env).__name__, pipe.backtracking is not None, pipe.q.table.shape
         ('TransformedEnv', True, torch.Size([1, 4, 8]))
@@ -111,7 +111,7 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
     """Wrap a ``GridWorldEnv`` with the tracking / backtracking transforms and build the policy.
 
     Example:
-        >>> from iql_torch.envs import GridWorldEnv
+        >>> from iql_torch.rl import GridWorldEnv
         >>> env = GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=[2])
         >>> pipe = make_pipeline(env, ["cql", "iql"])
         >>> td = pipe.env.rollout(5, pipe.policy, break_when_any_done=False)
@@ -145,7 +145,7 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
     one step per batch and hands it to the :class:`TabularLearner`.
 
     Example:
-        >>> from iql_torch.envs import GridWorldEnv
+        >>> from iql_torch.rl import GridWorldEnv
         >>> env = GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=[1])
         >>> res = train_torchrl(env, "iql", TrainSettings(max_episodes=200), seed=1)
         >>> res.greedy.moves.tolist()
@@ -153,7 +153,7 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
     """
     from torchrl.collectors import Collector
 
-    from ..train import per_env_seeds
+    from iql_torch.train import per_env_seeds
 
     b = base_env.batch_size[0]
     base_env.set_seeds(per_env_seeds(seed, b, base_env.device))

@@ -388,7 +388,7 @@ class GridMap:
             >>> m.check_endpoints((0, 0), (2, 0))
             Traceback (most recent call last):
             ...
-            iql_torch.maps.EndpointError: goal (2, 0) is unreachable from start (0, 0) on map 'ascii'
+            iql_torch.world.maps.EndpointError: goal (2, 0) is unreachable from start (0, 0) on map 'ascii'
         """
         s = _as_cell(start, "start")
         g = _as_cell(goal, "goal")
@@ -409,7 +409,7 @@ class GridMap:
 
 def _reachable(free: torch.Tensor, start: Cell, goal: Cell, *, corner_cutting: bool) -> bool:
     """Is ``goal`` connected to ``start`` through free cells? (The planner decides.)"""
-    from .planning import distance_to_goal
+    from iql_torch.world.planner import distance_to_goal
 
     (sx, sy), (gx, gy) = start, goal
     if not (bool(free[sy, sx]) and bool(free[gy, gx])):

@@ -1,10 +1,10 @@
 """Exploration as policy modules over action values (like TorchRL's ``EGreedyModule``).
 
-Both modules call :class:`iql_torch.agent.Explorer`, the one implementation of action
+Both modules call :class:`iql_torch.learn.agent.Explorer`, the one implementation of action
 selection that the fused trainer uses too. They read the per-env random-stream key
-``"rng"`` written by :class:`~iql_torch.envs.GridWorldEnv`, and the episode state
+``"rng"`` written by :class:`~iql_torch.rl.GridWorldEnv`, and the episode state
 (``"episode"``, ``"converged"``, ``"visits"``, ``"prev_action"``) written by the
-:class:`~iql_torch.modules.transforms.EpisodeTracking` transform. Under
+:class:`~iql_torch.rl.transforms.EpisodeTracking` transform. Under
 ``ExplorationType.DETERMINISTIC`` (or MODE / MEAN) they act greedily.
 """
 
@@ -17,8 +17,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
-from ..agent import ALGOS, AlgoConfig, Explorer, resolve_algos
-from ..core.explore import HeuristicRules, Schedule, masked_argmax
+from iql_torch.learn import ALGOS, AlgoConfig, Explorer, resolve_algos
+from iql_torch.core.explore import HeuristicRules, Schedule, masked_argmax
 
 __all__ = ["Exploration", "EpsilonGreedy", "StagedExploration"]
 
@@ -27,7 +27,7 @@ class Exploration(TensorDictModuleBase):
     """Epsilon-greedy / staged action selection for a batch of tabular learners.
 
     Args:
-        algos: one name or :class:`~iql_torch.agent.AlgoConfig`, or one per env.
+        algos: one name or :class:`~iql_torch.learn.agent.AlgoConfig`, or one per env.
         batch: the number of envs (needed when ``algos`` is a single one).
         width: the grid's width (to turn ``"goal"`` (x, y) into a cell).
         n_actions: 4 or 8.

@@ -14,8 +14,8 @@ Commands:
 Every option can also come from ``--config FILE`` (TOML; YAML if PyYAML is installed):
 built-in defaults < config file < explicit flags; ``reproduce`` and ``train`` save the
 effective options as ``config.toml`` and the given file verbatim as ``config_used.<suffix>``.
-Bad arguments or files (a ValueError, e.g. :class:`~iql_torch.config.ConfigError`,
-:class:`~iql_torch.maps.MapFormatError`, :class:`~iql_torch.maps.EndpointError`, or an
+Bad arguments or files (a ValueError, e.g. :class:`~iql_torch.experiments.ConfigError`,
+:class:`~iql_torch.world.maps.MapFormatError`, :class:`~iql_torch.world.maps.EndpointError`, or an
 OSError) print one line, ``iql-torch: error: ...``, and exit with status 2; anything else
 is a bug and raises with its traceback.
 
@@ -47,7 +47,7 @@ class UsageError(Exception):
         >>> build_parser().parse_args(["reproduce", "--seeds", "x"])
         Traceback (most recent call last):
         ...
-        iql_torch.cli.UsageError: argument --seeds: expected an integer, got 'x' (see 'iql-torch reproduce --help')
+        iql_torch.cli.main.UsageError: argument --seeds: expected an integer, got 'x' (see 'iql-torch reproduce --help')
     """
 
 
@@ -298,14 +298,14 @@ def resolve_options(command: str, explicit: dict, config_path: str | None = None
     Returns the options dict and which keys came from the config file. Flat keys that
     only another command knows are ignored (one file may serve several commands); keys
     no command knows, any unknown key in a ``[command]`` table, and bad values are
-    :class:`~iql_torch.config.ConfigError`.
+    :class:`~iql_torch.experiments.ConfigError`.
 
     Example:
         >>> opts, _ = resolve_options("reproduce", {"seeds": 3})
         >>> opts["seeds"], opts["episodes"], opts["algos"]
         (3, 3000, ('cql', 'sarsa', 'iql'))
     """
-    from .config import ConfigError, load_config_file, normalise_keys, section_for
+    from iql_torch.experiments import ConfigError, load_config_file, normalise_keys, section_for
 
     specs = {o.dest: o for o in OPTIONS[command]}
     opts = {k: o.default for k, o in specs.items()}
@@ -350,7 +350,7 @@ def _threads(opts: dict) -> None:
 
 
 def _settings(opts: dict, **over):
-    from .reproduce import ReproduceSettings
+    from iql_torch.experiments import ReproduceSettings
 
     keys = ("map", "start", "goal", "seeds", "seed", "algos", "ablations", "episodes", "repeat", "alpha", "gamma",
             "q_init", "reward", "max_steps", "device", "backend", "chunks", "capture")
@@ -370,7 +370,7 @@ def _saved_config(opts: dict) -> dict:
 
 
 def _print_path(rep, index: int) -> None:
-    from .render import render_ascii
+    from iql_torch.world import render_ascii
 
     g = rep.batch.result.greedy
     path = g.path(index, rep.grid_map.width)
@@ -379,7 +379,8 @@ def _print_path(rep, index: int) -> None:
 
 # ----------------------------------------------------------------------------- commands
 def _cmd_reproduce(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
-    from .reproduce import ProgressBar, _plural, format_table, run_reproduction, write_outputs
+    from iql_torch.experiments import ProgressBar, format_table, run_reproduction, write_outputs
+    from iql_torch.experiments.reproduce import _plural
 
     _threads(opts)
     settings = _settings(opts)
@@ -406,8 +407,9 @@ def _cmd_reproduce(opts: dict, config_file: "tuple[str, bytes] | None" = None) -
 
 def _train_endpoints(opts: dict):
     """Map, start and goal for train: --start/--goal, or --scen row --row, or the map's own .scen."""
-    from .maps import load_scenarios
-    from .reproduce import _plural, map_spec_for_scen, resolve_map, resolve_scen
+    from iql_torch.world import load_scenarios
+    from iql_torch.experiments import map_spec_for_scen, resolve_map, resolve_scen
+    from iql_torch.experiments.reproduce import _plural
 
     map_spec = opts["map"]
     scen = None
@@ -435,11 +437,10 @@ def _train_endpoints(opts: dict):
 
 
 def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
-    from .reproduce import (
-        ProgressBar, finish, format_table, load_checkpoint, prepare, results_dict, train_batch, train_checkpointed,
-        _clean, _copy_config_file, _plural, _write_atomic,
-    )
-    from .config import write_toml
+    from iql_torch.experiments import ProgressBar, finish, format_table, prepare, results_dict
+    from iql_torch.train import load_checkpoint, train_batch, train_checkpointed
+    from iql_torch.experiments.reproduce import _clean, _copy_config_file, _plural, _write_atomic
+    from iql_torch.experiments import write_toml
 
     if opts["resume"] and opts["checkpoint"] is None:
         raise ValueError("--resume needs --checkpoint FILE")
@@ -471,7 +472,7 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
             print(f"stopped after {trainer.steps_done} steps; checkpoint {ck} written "
                   f"(continue with the same options and --resume)")
             return 0
-        from .reproduce import BatchRun
+        from iql_torch.train import BatchRun
 
         batch = BatchRun(result, "torch", result.wall_time, [(list(range(prep.problem.batch)), result.wall_time)])
     else:
@@ -500,9 +501,9 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
 
 
 def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
-    from .bench_maps import format_bench, run_bench
+    from iql_torch.experiments import format_bench, run_bench
 
-    from .reproduce import ProgressBar
+    from iql_torch.experiments import ProgressBar
 
     _threads(opts)
     bar = ProgressBar("bench-maps", quiet=opts["quiet"])
@@ -518,7 +519,7 @@ def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) 
         p = Path(opts["json"])
         if p.parent and not p.parent.exists():
             p.parent.mkdir(parents=True, exist_ok=True)
-        from .reproduce import _clean
+        from iql_torch.experiments.reproduce import _clean
 
         p.write_text(json.dumps(_clean(res), indent=1) + "\n", encoding="utf-8")
         print(f"wrote {p}")
@@ -526,7 +527,9 @@ def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) 
 
 
 def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
-    from .reproduce import ProgressBar, _plural, finish, prepare, train_batch
+    from iql_torch.experiments import ProgressBar, finish, prepare
+    from iql_torch.train import train_batch
+    from iql_torch.experiments.reproduce import _plural
 
     _threads(opts)
     settings = _settings(opts, seeds=1, algos=("iql",), ablations=False)

@@ -3,8 +3,8 @@
 :class:`FusedTrainer` runs a whole batch of tabular learners (any mix of CQL, SARSA,
 IQL and ablations, seeds, maps, starts and goals) in lockstep with no TensorDict work
 per step. It calls exactly the functions the TorchRL shell calls
-(:func:`~iql_torch.core.grid.transition`, :class:`~iql_torch.agent.Explorer`,
-:class:`~iql_torch.agent.TDLearner`, :class:`~iql_torch.agent.EpisodeTracker`), so for
+(:func:`~iql_torch.core.grid.transition`, :class:`~iql_torch.learn.agent.Explorer`,
+:class:`~iql_torch.learn.agent.TDLearner`, :class:`~iql_torch.learn.agent.EpisodeTracker`), so for
 the same seeds both drivers give identical Q-tables and metrics.
 
 Envs that reach the goal with backtracking on wait, masked, until enough of them are
@@ -13,7 +13,7 @@ because its random stream is keyed by its own step counter.
 
 Example:
     >>> import torch
-    >>> from iql_torch.problem import GridProblem
+    >>> from iql_torch.world import GridProblem
     >>> p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=2)
     >>> res = FusedTrainer(p, ["cql", "iql"], TrainSettings(max_episodes=300), seed=0).run()
     >>> res.greedy.reached.tolist()
@@ -28,12 +28,12 @@ from typing import Callable, Sequence
 
 import torch
 
-from .agent import AlgoConfig, EpisodeTracker, Explorer, GreedyPaths, TDLearner, greedy_paths, init_q, resolve_algos
-from .core.backtrack import sweep_position
-from .core.bits import pack
-from .core.explore import GoalHeadings, HeuristicRules
-from .core.grid import transition, truncated
-from .problem import GridProblem
+from iql_torch.learn import AlgoConfig, EpisodeTracker, Explorer, GreedyPaths, TDLearner, greedy_paths, init_q, resolve_algos
+from iql_torch.core.backtrack import sweep_position
+from iql_torch.core.bits import pack
+from iql_torch.core.explore import GoalHeadings, HeuristicRules
+from iql_torch.core.grid import transition, truncated
+from iql_torch.world import GridProblem
 
 __all__ = ["TrainSettings", "TrainResult", "FusedTrainer", "per_env_seeds", "make_result"]
 
@@ -100,7 +100,7 @@ class TrainResult:
             ``episodes`` (run), ``successes``, ``total_steps``, ``repeated_moves`` and
             ``repeated_octile`` (the last successful path, i.e. the repeated one at
             convergence), and ``steps_history`` / ``success_history`` [B, E] if recorded.
-        greedy: :class:`~iql_torch.agent.GreedyPaths` of the final greedy policies.
+        greedy: :class:`~iql_torch.learn.agent.GreedyPaths` of the final greedy policies.
         wall_time: seconds of training (without the final rollout).
 
     Example:
@@ -148,9 +148,9 @@ class FusedTrainer:
     """Train a batch of tabular learners in one fused loop.
 
     Args:
-        problem: the batch of grid problems (:class:`~iql_torch.problem.GridProblem`).
+        problem: the batch of grid problems (:class:`~iql_torch.world.problem.GridProblem`).
         algos: a name (``"cql"``, ``"sarsa"``, ``"iql"``, ablation names), an
-            :class:`~iql_torch.agent.AlgoConfig`, or one per env.
+            :class:`~iql_torch.learn.agent.AlgoConfig`, or one per env.
         settings: :class:`TrainSettings`.
         seed: an int (env b gets ``seed + b``) or per-env seeds.
         rules: the heuristic rule set (default: the reconstruction of the paper's).

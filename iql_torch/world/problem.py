@@ -8,7 +8,7 @@ trainer uses one directly.
 
 Example:
     >>> import torch
-    >>> from iql_torch.maps import GridMap
+    >>> from iql_torch.world import GridMap
     >>> m = GridMap.from_ascii("....\\n.##.\\n....")
     >>> p = GridProblem.build(m, starts=[(0, 0), (3, 0)], goals=(3, 2))
     >>> p.batch, p.goal_cell.tolist(), p.start_cell.tolist()
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .core import grid as _grid
-from .core.grid import GridTables, draw_cells
+from iql_torch.core import grid as _grid
+from iql_torch.core.grid import GridTables, draw_cells
 
 __all__ = ["GridProblem"]
 
@@ -276,7 +276,7 @@ class GridProblem:
             TypeError, ValueError: wrong types, dtypes, shapes or batch sizes (the message
                 names the argument).
         """
-        from .maps import EndpointError
+        from iql_torch.world.maps import EndpointError
 
         if goals is None:
             raise ValueError("goals is required: one (x, y), a list of B of them or a tensor [B, 2]")
@@ -367,7 +367,7 @@ class GridProblem:
         goal_cell = goals_xy[:, 1] * width + goals_xy[:, 0]
 
         # reachability, once per distinct (map, goal) pair
-        from iql_torch import planning
+        from iql_torch.world import planner as planning
 
         key = map_index * n_cells + goal_cell
         uniq, group = torch.unique(key, return_inverse=True)

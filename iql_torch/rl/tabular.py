@@ -8,7 +8,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from ..agent import AlgoConfig, init_q, resolve_algos
+from iql_torch.learn import AlgoConfig, init_q, resolve_algos
 
 __all__ = ["QTable", "TabularQ"]
 
@@ -47,7 +47,7 @@ class TabularQ(TensorDictModule):
     """``observation -> action_value`` from a batched Q-table [B, S, A].
 
     Plugs into TorchRL's ``QValueModule`` / ``QValueActor`` and into the exploration
-    modules of :mod:`iql_torch.modules.exploration`.
+    modules of :mod:`iql_torch.rl.exploration`.
 
     Args:
         table: the Q-table [B, S, A] (shared, not copied: the fused trainer and the

@@ -8,10 +8,11 @@
 
 from .exploration import EpsilonGreedy, Exploration, StagedExploration
 from .pipeline import Pipeline, TabularLearner, make_pipeline, train_torchrl
+from .env import GridWorldEnv
 from .tabular import QTable, TabularQ
 from .transforms import Backtracking, EpisodeTracking
 
 __all__ = [
-    "QTable", "TabularQ", "Exploration", "EpsilonGreedy", "StagedExploration", "EpisodeTracking", "Backtracking",
+    "GridWorldEnv", "QTable", "TabularQ", "Exploration", "EpsilonGreedy", "StagedExploration", "EpisodeTracking", "Backtracking",
     "TabularLearner", "Pipeline", "make_pipeline", "train_torchrl",
 ]

@@ -2,7 +2,7 @@
 
 State lives per batch element and is reset by the ``_reset`` mask, like TorchRL's
 ``StepCounter``. Both transforms are thin shells over the torch-only
-:class:`~iql_torch.agent.EpisodeTracker` and :class:`~iql_torch.core.backtrack.ChainMemory`
+:class:`~iql_torch.learn.agent.EpisodeTracker` and :class:`~iql_torch.core.backtrack.ChainMemory`
 that the fused trainer uses too.
 """
 
@@ -15,8 +15,8 @@ from tensordict import TensorDictBase
 from torchrl.data import Binary, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from ..agent import EpisodeTracker
-from ..core.backtrack import ChainMemory, ReverseStep, reverse_steps
+from iql_torch.learn import EpisodeTracker
+from iql_torch.core.backtrack import ChainMemory, ReverseStep, reverse_steps
 
 __all__ = ["EpisodeTracking", "Backtracking"]
 
@@ -45,7 +45,7 @@ class EpisodeTracking(Transform):
         max_episodes, repeat, stop_on_converge, history: see ``TrainSettings``.
 
     Example:
-        >>> from iql_torch.envs import GridWorldEnv
+        >>> from iql_torch.rl import GridWorldEnv
         >>> from torchrl.envs import TransformedEnv
         >>> base = GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=[2])
         >>> env = TransformedEnv(base, EpisodeTracking.for_env(base))
@@ -63,7 +63,7 @@ class EpisodeTracking(Transform):
     @classmethod
     def for_env(cls, env, settings=None) -> "EpisodeTracking":
         """Sized for ``env`` (a ``GridWorldEnv``), with ``TrainSettings`` (default ones)."""
-        from ..train import TrainSettings
+        from iql_torch.train import TrainSettings
 
         s = settings or TrainSettings()
         return cls(env.batch_size[0], env.n_cells, env.width, env.n_actions, max_episodes=s.max_episodes,

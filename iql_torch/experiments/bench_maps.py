@@ -38,8 +38,8 @@ def resolve_bench_inputs(map_spec=None, scen=None):
         >>> m.width, len(sc) > 0
         (32, True)
     """
-    from .maps import load_scenarios
-    from .reproduce import _scen_beside, map_spec_for_scen, resolve_map, resolve_scen
+    from iql_torch.world import load_scenarios
+    from iql_torch.experiments.reproduce import _scen_beside, map_spec_for_scen, resolve_map, resolve_scen
 
     if map_spec is None and scen is None:
         raise ValueError("give --scen FILE and/or --map MAP")
@@ -93,10 +93,12 @@ def run_bench(
     """
     import torch
 
-    from .planning import path_length, shortest_path_lengths
-    from .problem import GridProblem
-    from .reproduce import algo_configs, environment_info, train_batch
-    from .train import TrainSettings
+    from iql_torch.world import path_length, shortest_path_lengths
+    from iql_torch.world import GridProblem
+    from iql_torch.train import train_batch
+
+    from .reproduce import algo_configs, environment_info
+    from iql_torch.train import TrainSettings
 
     if rows < 1:
         raise ValueError(f"rows must be >= 1, got {rows}")

@@ -36,7 +36,8 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from iql_torch.core import grid as _grid
-from iql_torch.problem import GridProblem, _is_int, _parse_per_env
+from iql_torch.world import GridProblem
+from iql_torch.world.problem import _is_int, _parse_per_env
 
 __all__ = ["GridWorldEnv"]
 
@@ -70,7 +71,7 @@ class GridWorldEnv(EnvBase):
     their counters; they report reward 0 and done False).
 
     Args:
-        grid_map: a :class:`~iql_torch.maps.GridMap` or a bool tensor ``[H, W]`` (True =
+        grid_map: a :class:`~iql_torch.world.maps.GridMap` or a bool tensor ``[H, W]`` (True =
             blocked) shared by all envs, or a bool tensor ``[B, H, W]`` / a list of B
             GridMaps of the same size, one per env.
         starts: one ``(x, y)`` for all envs, a list of B of them or an integer tensor
@@ -91,7 +92,7 @@ class GridWorldEnv(EnvBase):
         device: where all buffers live; defaults to the map tensor's device, else CPU.
 
     Raises:
-        iql_torch.maps.EndpointError: a start or goal is off the grid or on an obstacle,
+        iql_torch.world.maps.EndpointError: a start or goal is off the grid or on an obstacle,
             a start equals its goal, the goal is unreachable from the start, or (random
             starts) no cell can reach the goal. The message names the env, the endpoint
             and its (x, y).
@@ -500,7 +501,7 @@ class GridWorldEnv(EnvBase):
 
     @property
     def problem(self):
-        """The same batch as a :class:`~iql_torch.problem.GridProblem` (for the fused trainer).
+        """The same batch as a :class:`~iql_torch.world.problem.GridProblem` (for the fused trainer).
 
         The env is a shell around it: the problem was built (and validated) by
         :meth:`GridProblem.build` and shares its tables and buffers with the env; its
@@ -561,9 +562,9 @@ class GridWorldEnv(EnvBase):
     def render(self, index: int = 0, mode: str = "rgb", paths=None, **kwargs):
         """Picture of env ``index``: its map, agent, episode start and goal, plus ``paths``.
 
-        ``mode="rgb"`` returns :func:`iql_torch.render.render_rgb`'s uint8 array (extra
+        ``mode="rgb"`` returns :func:`iql_torch.world.render.render_rgb`'s uint8 array (extra
         keyword arguments such as ``scale`` are passed on), ``mode="ascii"`` a string from
-        :func:`iql_torch.render.render_ascii`.
+        :func:`iql_torch.world.render.render_ascii`.
 
         Example:
             >>> import torch
@@ -572,7 +573,7 @@ class GridWorldEnv(EnvBase):
             A..
             ..G
         """
-        from iql_torch import render as _render
+        from iql_torch.world import render as _render
 
         B = self.batch_size[0]
         if not 0 <= index < B:

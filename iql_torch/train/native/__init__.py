@@ -20,7 +20,7 @@ problem) raises :class:`NotImplementedError` so callers can fall back to torch.
 
 Example:
     >>> import torch
-    >>> from iql_torch.problem import GridProblem
+    >>> from iql_torch.world import GridProblem
     >>> from iql_torch.train import TrainSettings
     >>> p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=2)
     >>> if available():
@@ -42,12 +42,12 @@ from typing import Sequence
 
 import torch
 
-from ..agent import AlgoConfig, resolve_algos
-from ..core.explore import SCHEDULES, HeuristicRules, keep_heading, toward_goal
-from ..core.grid import build_tables, step_cells
-from ..core.td import UPDATE_RULES
-from ..problem import GridProblem
-from ..train import TrainResult, TrainSettings, make_result, per_env_seeds
+from iql_torch.learn import AlgoConfig, resolve_algos
+from iql_torch.core.explore import SCHEDULES, HeuristicRules, keep_heading, toward_goal
+from iql_torch.core.grid import build_tables, step_cells
+from iql_torch.core.td import UPDATE_RULES
+from iql_torch.world import GridProblem
+from ..loop import TrainResult, TrainSettings, make_result, per_env_seeds
 
 __all__ = ["available", "load_error", "train_native", "rule_table", "build_dir"]
 
@@ -183,8 +183,8 @@ def train_native(
     """Train every env of ``problem`` to completion natively; the same result as ``FusedTrainer(...).run()``.
 
     Args:
-        problem: a CPU :class:`~iql_torch.problem.GridProblem`.
-        configs: algorithm name(s) or :class:`~iql_torch.agent.AlgoConfig` (one, or one per env).
+        problem: a CPU :class:`~iql_torch.world.problem.GridProblem`.
+        configs: algorithm name(s) or :class:`~iql_torch.learn.agent.AlgoConfig` (one, or one per env).
         settings: :class:`~iql_torch.train.TrainSettings` (``sweep_fraction`` is irrelevant here).
         seeds: an int (env b gets ``seeds + b``) or per-env int seeds.
         rules: the heuristic rule set (None: the default); only ``toward_goal`` /
@@ -200,7 +200,7 @@ def train_native(
         RuntimeError: the extension failed to build (see :func:`load_error`).
 
     Example:
-        >>> from iql_torch.problem import GridProblem
+        >>> from iql_torch.world import GridProblem
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
         >>> if available():
         ...     r = train_native(p, "iql", TrainSettings(max_episodes=200), seeds=1)

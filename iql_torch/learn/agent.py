@@ -10,7 +10,7 @@ ablation) can sit side by side in one batch:
   backtracking memory with its reverse sweep.
 
 The fused trainer (:mod:`iql_torch.train`) calls them directly on tensors; the TorchRL
-shell (:mod:`iql_torch.modules`) wraps the same objects as modules and transforms.
+shell (:mod:`iql_torch.rl`) wraps the same objects as modules and transforms.
 
 Example:
     >>> cfgs = [ALGOS["cql"], ALGOS["iql"]]
@@ -28,9 +28,9 @@ from typing import Sequence
 
 import torch
 
-from .core.backtrack import ChainMemory, reverse_sweep
-from .core.bits import bit_tables, choose_bits, pack, unpack
-from .core.explore import (
+from iql_torch.core.backtrack import ChainMemory, reverse_sweep
+from iql_torch.core.bits import bit_tables, choose_bits, pack, unpack
+from iql_torch.core.explore import (
     REPEAT_LIMIT,
     HeuristicContext,
     HeuristicRules,
@@ -41,11 +41,11 @@ from .core.explore import (
     goal_heading,
     select_actions,
 )
-from .core.grid import _lanes
-from .core.inplace import put_
-from .core.rng import Lane, uniform
-from .core.td import UPDATE_RULES, expected_sarsa_target, q_learning_target, sarsa_target, td_update
-from .core.tracking import PathHash, Streak, count_visit
+from iql_torch.core.grid import _lanes
+from iql_torch.core.inplace import put_
+from iql_torch.core.rng import Lane, uniform
+from iql_torch.core.td import UPDATE_RULES, expected_sarsa_target, q_learning_target, sarsa_target, td_update
+from iql_torch.core.tracking import PathHash, Streak, count_visit
 
 __all__ = [
     "AlgoConfig", "ALGOS", "ABLATIONS", "resolve_algos", "init_q", "Explorer", "EpisodeTracker", "TDLearner",
@@ -668,15 +668,15 @@ def greedy_paths(q: torch.Tensor, problem, start_cell: torch.Tensor | None = Non
     loops forever, so the rollout is capped at ``min(max_steps, S)`` moves.
 
     Example:
-        >>> from iql_torch.problem import GridProblem
+        >>> from iql_torch.world import GridProblem
         >>> p = GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
         >>> q = torch.zeros(1, 3, 8); q[0, :, 0] = 1.0      # always east
         >>> g = greedy_paths(q, p)
         >>> g.reached.tolist(), g.moves.tolist(), g.path(0, 3)
         ([True], [2], [(0, 0), (1, 0), (2, 0)])
     """
-    from .core.explore import masked_argmax
-    from .core.grid import step_cells
+    from iql_torch.core.explore import masked_argmax
+    from iql_torch.core.grid import step_cells
 
     tables = problem.tables
     cell = (problem.start_cell if start_cell is None else start_cell).clone()

@@ -21,7 +21,7 @@ optimal path.  Finished goals are dropped from the batch; goals are processed in
 memory-bounded chunks.
 
 Example:
-    >>> from iql_torch.maps import GridMap
+    >>> from iql_torch.world import GridMap
     >>> m = GridMap.from_ascii("...\\n.#.\\n...")
     >>> shortest_path_lengths(m, [(0, 0)], [(2, 2)]).tolist()
     [4.0]
@@ -38,7 +38,7 @@ from typing import Sequence, Union
 
 import torch
 
-from .maps import EndpointError, GridMap, _as_cell
+from iql_torch.world.maps import EndpointError, GridMap, _as_cell
 
 __all__ = [
     "SQRT2",
@@ -456,7 +456,7 @@ def distance_to_goal(
     obstacles' device, returned as ``dtype``.
 
     Example:
-        >>> from iql_torch.maps import GridMap
+        >>> from iql_torch.world import GridMap
         >>> d = distance_to_goal(GridMap.from_ascii("..\\n#."), [(0, 0)])
         >>> d[0].tolist()
         [[0.0, 1.0], [inf, 2.0]]
@@ -501,7 +501,7 @@ def shortest_path_lengths(
     endpoint is on an obstacle); ValueError for bad shapes or off-grid cells.
 
     Example:
-        >>> from iql_torch.maps import GridMap
+        >>> from iql_torch.world import GridMap
         >>> m = GridMap.from_ascii("....\\n.##.\\n....")
         >>> shortest_path_lengths(m, [(0, 0), (0, 0)], [(3, 2), (0, 0)]).tolist()
         [5.0, 0.0]
@@ -549,7 +549,7 @@ def shortest_path(
     an obstacle, or the goal is unreachable.
 
     Example:
-        >>> from iql_torch.maps import GridMap
+        >>> from iql_torch.world import GridMap
         >>> m = GridMap.from_ascii("...\\n##.\\n...")
         >>> p = shortest_path(m, (0, 0), (0, 2))  # no corner cutting around the wall's end
         >>> p, path_length(p)

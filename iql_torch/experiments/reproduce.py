@@ -4,7 +4,7 @@
 
 * :class:`ReproduceSettings` -- every setting of a reproduction (map, seeds, algorithms,
   hyperparameters, backend);
-* :func:`run_reproduction` -- builds ONE :class:`~iql_torch.problem.GridProblem` of
+* :func:`run_reproduction` -- builds ONE :class:`~iql_torch.world.problem.GridProblem` of
   ``seeds x algorithms`` envs (seed ``base + i`` for run i of every algorithm, so runs
   are paired across algorithms), trains it with :func:`train_batch`, and returns a
   :class:`Reproduction` with every per-run number and the per-algorithm summaries;
@@ -24,7 +24,7 @@ their own; otherwise the reported time per run is the batch time / the runs (amo
 
 Example:
     >>> import torch
-    >>> from iql_torch.maps import GridMap
+    >>> from iql_torch.world import GridMap
     >>> s = ReproduceSettings(map=GridMap(torch.zeros(5, 5, dtype=torch.bool), name="open-5"),
     ...                       start=(0, 0), goal=(4, 4), seeds=2, episodes=200, algos=("cql", "iql"))
     >>> rep = run_reproduction(s)
@@ -54,23 +54,19 @@ from typing import Callable, Iterable, Sequence
 
 import torch
 
-from .agent import ABLATIONS, ALGOS, AlgoConfig, greedy_paths, resolve_algos
-from .config import write_toml
-from .problem import GridProblem
-from .train import FusedTrainer, TrainResult, TrainSettings, per_env_seeds
+from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig, greedy_paths, resolve_algos
+from iql_torch.experiments.configfile import write_toml
+from iql_torch.world import GridProblem
+from iql_torch.train import BatchRun, FusedTrainer, TrainResult, TrainSettings, capture_kwargs, per_env_seeds, resolve_backend, train_batch
 
 __all__ = [
     "PAPER_TABLE1",
     "DEFAULT_ALPHA",
     "ReproduceSettings",
     "Reproduction",
-    "BatchRun",
     "ProgressBar",
     "resolve_map",
     "algo_configs",
-    "subset_problem",
-    "resolve_backend",
-    "train_batch",
     "optimum",
     "run_records",
     "summarise",
@@ -79,9 +75,6 @@ __all__ = [
     "run_reproduction",
     "write_outputs",
     "format_table",
-    "save_checkpoint",
-    "load_checkpoint",
-    "train_checkpointed",
     "environment_info",
 ]
 
@@ -105,12 +98,12 @@ class ReproduceSettings:
 
     Attributes:
         map: a shipped map name (``"paper-25-25"``), a path to a ``.map`` / ASCII file,
-            or a :class:`~iql_torch.maps.GridMap`.
+            or a :class:`~iql_torch.world.maps.GridMap`.
         start, goal: ``(x, y)``; default: the first row of the map's ``.scen`` file.
         seeds: runs per algorithm; run i of every algorithm uses seed ``seed + i``.
         seed: the base seed.
         algos: algorithm names (``cql``, ``sarsa``, ``iql`` or an ablation name).
-        ablations: also run the four :data:`~iql_torch.agent.ABLATIONS` in the same batch.
+        ablations: also run the four :data:`~iql_torch.learn.agent.ABLATIONS` in the same batch.
         episodes: the episode budget per run (the paper: 3000).
         repeat: the stop rule: this many identical successful paths in a row (the paper: 10).
         alpha: learning rate. Configs whose own alpha differs from the default (the
@@ -204,7 +197,7 @@ class ReproduceSettings:
 
 # ----------------------------------------------------------------------------- maps
 def _scen_beside(path: Path) -> Path | None:
-    from .maps import scenario_file_beside  # the one rule for which .scen goes with a map
+    from iql_torch.world import scenario_file_beside  # the one rule for which .scen goes with a map
 
     return scenario_file_beside(path)
 
@@ -214,8 +207,8 @@ def _marker_scenario(path: Path, grid_map):
 
     None for a Moving AI file, and for an ASCII file without both markers.
     """
-    from .maps import Scenario, load_ascii
-    from .planning import shortest_path_lengths
+    from iql_torch.world import Scenario, load_ascii
+    from iql_torch.world import shortest_path_lengths
 
     text = path.read_text(encoding="utf-8", errors="replace")
     first = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")
@@ -232,7 +225,7 @@ def resolve_map(spec) -> tuple[object, list, str]:
     """``(grid_map, scenarios, source)`` for a shipped name, a map file path or a GridMap.
 
     A path's scenarios come from the ``.scen`` file beside it (see
-    :func:`~iql_torch.maps.scenario_file_beside`). An ASCII map with no ``.scen`` beside
+    :func:`~iql_torch.world.maps.scenario_file_beside`). An ASCII map with no ``.scen`` beside
     it but with ``S`` and ``G`` markers gets one scenario row from them (its
     ``optimal_length`` from the planner); otherwise the scenarios are ``[]``.
 
@@ -251,7 +244,7 @@ def resolve_map(spec) -> tuple[object, list, str]:
         >>> scen[0].start, scen[0].goal, round(scen[0].optimal_length, 3)
         ((0, 0), (2, 2), 4.0)
     """
-    from .maps import GridMap, load_map, load_scenarios, load_shipped, shipped_names
+    from iql_torch.world import GridMap, load_map, load_scenarios, load_shipped, shipped_names
 
     if isinstance(spec, GridMap):
         return spec, [], f"GridMap:{spec.name}"
@@ -287,7 +280,7 @@ def resolve_scen(scen) -> Path:
         >>> resolve_scen("empty-8-8-even-1.scen").name
         'empty-8-8-even-1.scen'
     """
-    from .maps import shipped_path
+    from iql_torch.world import shipped_path
 
     p = Path(scen)
     if p.is_file():
@@ -308,7 +301,7 @@ def map_spec_for_scen(scen_path: Path) -> str:
         >>> Path(map_spec_for_scen(resolve_scen("empty-8-8-even-1.scen"))).name
         'empty-8-8.map'
     """
-    from .maps import load_scenarios
+    from iql_torch.world import load_scenarios
 
     rows = load_scenarios(scen_path)
     if not rows:
@@ -322,7 +315,7 @@ def map_digest(grid_map) -> str:
 
     Example:
         >>> import torch
-        >>> from iql_torch.maps import GridMap
+        >>> from iql_torch.world import GridMap
         >>> len(map_digest(GridMap(torch.zeros(2, 3, dtype=torch.bool))))
         16
     """
@@ -335,7 +328,7 @@ def endpoints(grid_map, scenarios, start=None, goal=None) -> tuple[tuple[int, in
     """Start and goal: the given ones, else the first scenario row's.
 
     Example:
-        >>> from iql_torch.maps import load_shipped
+        >>> from iql_torch.world import load_shipped
         >>> endpoints(*load_shipped("paper-25-25"))
         ((2, 2), (17, 17))
         >>> endpoints(*load_shipped("paper-25-25"), start=(0, 0), goal=(3, 2))
@@ -358,12 +351,12 @@ def optimum(grid_map, start, goal) -> dict:
 
     Example:
         >>> import torch
-        >>> from iql_torch.maps import GridMap
+        >>> from iql_torch.world import GridMap
         >>> o = optimum(GridMap(torch.zeros(3, 3, dtype=torch.bool)), (0, 0), (2, 1))
         >>> round(o["octile"], 4), o["moves"]
         (2.4142, 2)
     """
-    from .planning import path_length, shortest_path
+    from iql_torch.world import path_length, shortest_path
 
     path = shortest_path(grid_map, tuple(start), tuple(goal))
     if path is None:
@@ -389,260 +382,6 @@ def algo_configs(names: Iterable[str], alpha: float = DEFAULT_ALPHA, gamma: floa
         a = min(1.0, alpha * (c.alpha / DEFAULT_ALPHA))
         out.append(c.replace(alpha=a, gamma=gamma, q_init=q_init))
     return out
-
-
-# ----------------------------------------------------------------------------- training
-def subset_problem(problem: GridProblem, index) -> GridProblem:
-    """The envs ``index`` of a problem as a problem of their own (sharing the map tables).
-
-    Example:
-        >>> import torch
-        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=[(0, 0), (1, 0), (2, 0)], goals=(2, 2))
-        >>> subset_problem(p, [2, 0]).start_cell.tolist()
-        [2, 0]
-    """
-    idx = torch.as_tensor(index, dtype=torch.int64, device=problem.device)
-    b = problem.batch
-    changes = {}
-    for f in dataclasses.fields(problem):
-        if f.name in ("tables", "obstacles"):  # shared by every env
-            continue
-        v = getattr(problem, f.name)
-        if isinstance(v, torch.Tensor) and v.dim() > 0 and v.shape[0] == b:
-            changes[f.name] = v[idx]
-        elif isinstance(v, list) and len(v) == b:  # per-env labels
-            changes[f.name] = [v[int(i)] for i in idx.tolist()]
-    return dataclasses.replace(problem, **changes)
-
-
-def resolve_backend(backend: str, problem: GridProblem) -> str:
-    """``"native"`` or ``"torch"``: what ``backend`` means for this problem.
-
-    ``auto`` is native when the extension builds and the problem is on the CPU.
-
-    Raises:
-        ValueError: ``native`` was asked for and cannot run (with the reason).
-
-    Example:
-        >>> import torch
-        >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
-        >>> resolve_backend("torch", p)
-        'torch'
-    """
-    if backend not in ("auto", "torch", "native"):
-        raise ValueError(f"backend must be auto, torch or native, got {backend!r}")
-    if backend == "torch":
-        return "torch"
-    from . import native
-
-    cpu = problem.device.type == "cpu"
-    if backend == "auto":
-        return "native" if cpu and native.available() else "torch"
-    if not cpu:
-        raise ValueError(f"the native backend runs on the CPU; the batch is on {problem.device} (use --backend torch)")
-    if not native.available():
-        raise ValueError(f"the native backend is not available here: {native.load_error()!r} (use --backend torch)")
-    return "native"
-
-
-def capture_kwargs(capture: str, backend: str = "auto") -> dict:
-    """:class:`~iql_torch.train.FusedTrainer` keywords for a ``--capture`` choice (``{}`` for none).
-
-    Example:
-        >>> capture_kwargs("none"), capture_kwargs("cuda-graph")
-        ({}, {'sync_every': 8, 'capture': 'cuda-graph'})
-    """
-    if capture not in ("none", "cuda-graph", "compile"):
-        raise ValueError(f"capture must be none, cuda-graph or compile, got {capture!r}")
-    if capture == "none":
-        return {}
-    if backend == "native":
-        raise ValueError(f"capture={capture} is a torch-backend mode; the backend is native")
-    return {"sync_every": 8, "capture": capture}
-
-
-@dataclass
-class BatchRun:
-    """One trained batch: the result, the backend used and per-sub-batch wall times.
-
-    Attributes:
-        result: the :class:`~iql_torch.train.TrainResult` of the whole batch.
-        backend: ``"native"`` or ``"torch"``.
-        wall_time: training seconds of the whole batch (sum over sub-batches).
-        chunk_times: ``[(env indices, seconds), ...]``, one per sub-batch (one entry when
-            the batch ran as one batched run).
-
-    Example:
-        >>> r = BatchRun(None, "native", 3.0, [([0, 1], 1.0), ([2, 3], 2.0)])
-        >>> r.wall_per_env([2, 3]), r.own_wall_per_env([0, 1]), r.own_wall_per_env([1, 2])
-        (1.0, 0.5, None)
-    """
-
-    result: TrainResult
-    backend: str
-    wall_time: float
-    chunk_times: list = field(default_factory=list)
-
-    def wall_per_env(self, index: Iterable[int]) -> float:
-        """Seconds per env over envs ``index``: their sub-batches' time, shared out per env.
-
-        With one sub-batch this is the batch's time / B for every env (amortized).
-
-        Example:
-            >>> BatchRun(None, "torch", 2.0, [([0, 1, 2, 3], 2.0)]).wall_per_env([0])
-            0.5
-        """
-        want = set(int(i) for i in index)
-        t = n = 0.0
-        for envs, secs in self.chunk_times:
-            k = len(want.intersection(envs))
-            if k:
-                t += secs * k / len(envs)
-                n += k
-        return t / n if n else float("nan")
-
-    def own_wall_per_env(self, index: Iterable[int]) -> float | None:
-        """Seconds per env of envs ``index`` when they were trained on their own, else None.
-
-        "On their own": every sub-batch holding one of them holds none of the other envs;
-        the result is then those sub-batches' time / the envs (a measured time). None when
-        they shared a sub-batch with other envs (e.g. one batched run of several
-        algorithms), where only the amortized :meth:`wall_per_env` is known.
-
-        Example:
-            >>> r = BatchRun(None, "native", 3.0, [([0, 1, 2, 3], 3.0)])
-            >>> r.own_wall_per_env([0, 1]), r.own_wall_per_env([0, 1, 2, 3])
-            (None, 0.75)
-        """
-        want = set(int(i) for i in index)
-        t = 0.0
-        for envs, secs in self.chunk_times:
-            hit = want.intersection(envs)
-            if hit and len(hit) != len(envs):
-                return None
-            if hit:
-                t += secs
-        return t / len(want) if want else None
-
-
-def _split(groups: Sequence[Sequence[int]], per_group: int) -> list[list[int]]:
-    """Each group cut into ``per_group`` contiguous parts (fewer for a small group), sizes within one."""
-    out = []
-    for g in groups:
-        g = list(g)
-        if not g:
-            continue
-        k = max(1, min(per_group, len(g)))
-        q, r = divmod(len(g), k)
-        cuts = [i * q + min(i, r) for i in range(k + 1)]
-        out += [g[cuts[i] : cuts[i + 1]] for i in range(k)]
-    return out
-
-
-def train_batch(
-    problem: GridProblem,
-    configs: "Sequence[AlgoConfig | str]",
-    settings: TrainSettings,
-    seeds,
-    *,
-    backend: str = "auto",
-    progress: "Callable[[float, str], None] | None" = None,
-    groups: Sequence[Sequence[int]] | None = None,
-    chunks: int = 1,
-    capture: str = "none",
-) -> BatchRun:
-    """Train a batch on the chosen backend; identical numbers on either.
-
-    Args:
-        problem, configs, settings, seeds: as for :class:`~iql_torch.train.FusedTrainer`.
-        backend: ``auto`` / ``torch`` / ``native`` (see :func:`resolve_backend`).
-        progress: ``progress(fraction, text)``, called now and then.
-        groups: env index groups (e.g. one per algorithm); on the native backend each
-            group is run as ``chunks`` sub-batches, one after another, which gives
-            progress and per-group wall times. Default: one group of all envs, so with
-            ``chunks=1`` the whole batch is one native call (progress: start and end).
-        chunks: sub-batches per group (native only; the torch backend always trains
-            the batch as one lockstep run and reports progress as it goes).
-        capture: ``"none"``, or ``"cuda-graph"`` / ``"compile"``: the torch backend in
-            the sync-free mode (blocks of 8 steps) with captured blocks; ``backend="auto"``
-            then means torch.
-
-    Example:
-        >>> import torch
-        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=3)
-        >>> s = TrainSettings(max_episodes=20)
-        >>> a = train_batch(p, ["iql", "cql", "sarsa"], s, 0, backend="torch")
-        >>> b = train_batch(p, ["iql", "cql", "sarsa"], s, 0, groups=[[0], [1, 2]])
-        >>> bool(torch.equal(a.result.q, b.result.q))
-        True
-    """
-    b = problem.batch
-    cfgs = resolve_algos(list(configs) if not isinstance(configs, (str, AlgoConfig)) else configs, b)
-    seed_t = per_env_seeds(seeds, b).cpu()
-    graph = capture_kwargs(capture, backend)
-    used = resolve_backend("torch" if graph else backend, problem)
-    if used == "torch":
-        trainer = FusedTrainer(problem, cfgs, settings, seed=seed_t.tolist(), backend="torch", **graph)
-        cb = None
-        if progress is not None:
-            progress(0.0, "")
-
-            def cb(tr):
-                progress(*_torch_progress(tr))
-
-        res = trainer.run(progress=cb, check_every=64)
-        if progress is not None:
-            progress(1.0, _done_text(res.metrics["converged"], b))
-        return BatchRun(res, "torch", res.wall_time, [(list(range(b)), res.wall_time)])
-
-    from .native import train_native
-
-    parts = _split(groups if groups is not None else [list(range(b))], chunks)
-    if sorted(i for p in parts for i in p) != list(range(b)):
-        raise ValueError("groups must cover every env exactly once")
-    results, times, done = [], [], 0
-    converged = 0
-    if progress is not None:
-        progress(0.0, f"runs 0/{b}" + (" (one native call: no progress until it returns)" if len(parts) == 1 else
-                                       f" ({len(parts)} native sub-batches)"))
-    for part in parts:
-        sub = subset_problem(problem, part)
-        t0 = time.perf_counter()
-        r = train_native(sub, [cfgs[i] for i in part], settings, seeds=seed_t[part].tolist())
-        times.append((part, time.perf_counter() - t0))
-        results.append((part, r))
-        done += len(part)
-        converged += int(r.metrics["converged"].sum())
-        if progress is not None:
-            progress(done / b, f"runs {done}/{b}, converged {converged}")
-    res = _merge(problem, cfgs, settings, results, sum(t for _, t in times))
-    return BatchRun(res, "native", res.wall_time, times)
-
-
-def _torch_progress(trainer: FusedTrainer) -> tuple[float, str]:
-    tr = trainer.tracker
-    e = tr.max_episodes
-    frac = torch.where(tr.finished, 1.0, (tr.episode - 1).clamp(0, e).to(torch.float64) / e)
-    done = int(tr.finished.sum())
-    return float(frac.mean()), f"runs finished {done}/{tr.finished.numel()}, converged {int(tr.converged.sum())}"
-
-
-def _done_text(converged: torch.Tensor, b: int) -> str:
-    return f"runs {b}/{b}, converged {int(converged.sum())}"
-
-
-def _merge(problem, cfgs, settings, results, wall) -> TrainResult:
-    """One TrainResult from sub-batch results (in env order), greedy rollouts redone on the whole batch."""
-    b = problem.batch
-    order = torch.empty(b, dtype=torch.int64)
-    pos = 0
-    for part, _ in results:
-        order[torch.as_tensor(part)] = torch.arange(pos, pos + len(part))
-        pos += len(part)
-    q = torch.cat([r.q for _, r in results])[order]
-    metrics = {k: torch.cat([r.metrics[k] for _, r in results])[order] for k in results[0][1].metrics}
-    greedy = greedy_paths(q, problem)
-    return TrainResult(q, [c.name for c in cfgs], metrics, greedy, wall, dataclasses.asdict(settings))
 
 
 # ----------------------------------------------------------------------------- progress
@@ -727,7 +466,7 @@ def run_records(result: TrainResult, seeds: Sequence[int], width: int, opt_octil
         >>> [(x["algo"], x["seed"], x["greedy_moves"], x["greedy_optimal"]) for x in r]
         [('iql', 7, 2, True), ('cql', 7, 2, True)]
     """
-    from .planning import path_length
+    from iql_torch.world import path_length
 
     m, g = result.metrics, result.greedy
     out = []
@@ -1167,7 +906,7 @@ def _pkg_version() -> str | None:
     except Exception:  # not installed: a source checkout on PYTHONPATH
         pass
     try:
-        from .config import loads_toml
+        from iql_torch.experiments.configfile import loads_toml
 
         return loads_toml((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]["version"]
     except Exception:
@@ -1329,7 +1068,7 @@ def _save_png(fig, path, **kw) -> Path:
 
 
 def _colour(k: int):
-    from .render import PATH_COLOURS
+    from iql_torch.world import PATH_COLOURS
 
     return tuple(c / 255 for c in PATH_COLOURS[k % len(PATH_COLOURS)])
 
@@ -1353,7 +1092,7 @@ def plot_paths(rep: Reproduction, path, algos: Sequence[str] | None = None, seed
     """
     import numpy as np
 
-    from .render import START, GOAL, render_rgb
+    from iql_torch.world import START, GOAL, render_rgb
 
     m = rep.grid_map
     algos = [a for a in rep.settings.algo_names() if a not in ABLATIONS] if algos is None else list(algos)
@@ -1471,129 +1210,3 @@ def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 
              fontsize=7, va="bottom")
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     return _save_png(fig, path)
-
-
-# ----------------------------------------------------------------------------- checkpoints
-CHECKPOINT_FORMAT = "iql_torch.train-checkpoint/3"  # 2: compact chain/visit dtypes, ended flags; 3: sweep_pos
-
-
-def save_checkpoint(path, trainer: FusedTrainer, config: dict) -> Path:
-    """Write the trainer's ``state_dict()`` and the run's config atomically (tmp file, then rename).
-
-    Example:
-        >>> import tempfile, torch
-        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
-        >>> t = FusedTrainer(p, "iql", backend="torch"); _ = t.run(max_steps=5)
-        >>> f = save_checkpoint(Path(tempfile.mkdtemp()) / "ck.pt", t, {"algo": "iql"})
-        >>> load_checkpoint(f)["state"]["steps_done"]
-        5
-    """
-    path = Path(path)
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": CHECKPOINT_FORMAT, "config": config, "state": trainer.state_dict()}, tmp)
-    os.replace(tmp, path)
-    return path
-
-
-def load_checkpoint(path) -> dict:
-    """Read a checkpoint written by :func:`save_checkpoint` (ValueError if it is not one).
-
-    Returns ``{"format", "config", "state"}``. FileNotFoundError if there is no file.
-
-    Example:
-        >>> import tempfile
-        >>> bad = Path(tempfile.mkdtemp()) / "ck.pt"
-        >>> _ = bad.write_text("not a checkpoint")
-        >>> load_checkpoint(bad)  # doctest: +ELLIPSIS
-        Traceback (most recent call last):
-        ...
-        ValueError: ...ck.pt: not a readable checkpoint (...)
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises several types for a bad file
-        raise ValueError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not an iql-torch train checkpoint")
-    return data
-
-
-def check_checkpoint_config(saved: dict, current: dict, path="checkpoint") -> None:
-    """Raise ValueError naming every setting that differs between a checkpoint and this run.
-
-    Example:
-        >>> check_checkpoint_config({"alpha": 0.1}, {"alpha": 0.2}, "ck.pt")
-        Traceback (most recent call last):
-        ...
-        ValueError: ck.pt was written by a different run: alpha is 0.1 there and 0.2 now
-    """
-    diffs = [f"{k} is {saved.get(k)!r} there and {current.get(k)!r} now"
-             for k in sorted(set(saved) | set(current)) if saved.get(k) != current.get(k)]
-    if diffs:
-        raise ValueError(f"{path} was written by a different run: {'; '.join(diffs)}")
-
-
-def train_checkpointed(
-    problem: GridProblem,
-    configs,
-    settings: TrainSettings,
-    seeds,
-    *,
-    checkpoint,
-    every: int,
-    run_config: dict,
-    resume: bool = False,
-    stop_after: int | None = None,
-    progress: "Callable[[float, str], None] | None" = None,
-    capture: str = "none",
-) -> tuple[TrainResult | None, FusedTrainer]:
-    """Train on the torch backend, writing a checkpoint every ``every`` lockstep steps.
-
-    With ``resume`` the trainer starts from ``checkpoint`` (whose config must equal
-    ``run_config``); the final numbers equal an uninterrupted run's exactly.
-    ``stop_after`` stops after that many steps in this call (an interruption, for tests);
-    the result is then None.
-
-    Example:
-        >>> import tempfile, torch
-        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
-        >>> s = TrainSettings(max_episodes=20); ck = Path(tempfile.mkdtemp()) / "ck.pt"
-        >>> r0, _ = train_checkpointed(p, ["iql"], s, 0, checkpoint=ck, every=25, run_config={}, stop_after=60)
-        >>> r1, _ = train_checkpointed(p, ["iql"], s, 0, checkpoint=ck, every=50, run_config={}, resume=True)
-        >>> ref = FusedTrainer(p, "iql", s, seed=0, backend="torch").run()
-        >>> r0 is None, bool(torch.equal(r1.q, ref.q))
-        (True, True)
-    """
-    if every < 1:
-        raise ValueError(f"checkpoint-every must be >= 1 step, got {every}")
-    trainer = FusedTrainer(problem, configs, settings, seed=per_env_seeds(seeds, problem.batch).tolist(), backend="torch",
-                           **capture_kwargs(capture, "torch"))
-    if resume:
-        data = load_checkpoint(checkpoint)
-        check_checkpoint_config(data["config"], run_config, checkpoint)
-        trainer.load_state_dict(data["state"])
-    cb = None
-    if progress is not None:
-        def cb(tr):
-            progress(*_torch_progress(tr))
-        cb(trainer)
-    done_here = 0
-    while not trainer.done:
-        n = every if stop_after is None else min(every, stop_after - done_here)
-        if n <= 0:
-            break
-        before = trainer.steps_done
-        trainer.run(max_steps=n, progress=cb)
-        done_here += trainer.steps_done - before
-        save_checkpoint(checkpoint, trainer, run_config)
-    if not trainer.done:
-        return None, trainer
-    save_checkpoint(checkpoint, trainer, run_config)
-    if progress is not None:
-        progress(1.0, _done_text(trainer.tracker.converged, problem.batch))
-    return trainer.result(), trainer

@@ -1,0 +1,273 @@
+"""Train a batch on the chosen backend: the ONE place that picks torch or native.
+
+* :func:`resolve_backend` -- what ``auto`` / ``torch`` / ``native`` means for a problem;
+* :func:`capture_kwargs` -- the trainer keywords of a ``--capture`` choice;
+* :func:`train_batch` -- train a batch (as one run or in sub-batches) and return a
+  :class:`BatchRun` with the result and per-sub-batch wall times.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Sequence
+
+import torch
+
+from iql_torch.learn import AlgoConfig, greedy_paths, resolve_algos
+from iql_torch.world import GridProblem
+
+from .loop import FusedTrainer, TrainResult, TrainSettings, per_env_seeds
+
+def subset_problem(problem: GridProblem, index) -> GridProblem:
+    """The envs ``index`` of a problem as a problem of their own (sharing the map tables).
+
+    Example:
+        >>> import torch
+        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=[(0, 0), (1, 0), (2, 0)], goals=(2, 2))
+        >>> subset_problem(p, [2, 0]).start_cell.tolist()
+        [2, 0]
+    """
+    idx = torch.as_tensor(index, dtype=torch.int64, device=problem.device)
+    b = problem.batch
+    changes = {}
+    for f in dataclasses.fields(problem):
+        if f.name in ("tables", "obstacles"):  # shared by every env
+            continue
+        v = getattr(problem, f.name)
+        if isinstance(v, torch.Tensor) and v.dim() > 0 and v.shape[0] == b:
+            changes[f.name] = v[idx]
+        elif isinstance(v, list) and len(v) == b:  # per-env labels
+            changes[f.name] = [v[int(i)] for i in idx.tolist()]
+    return dataclasses.replace(problem, **changes)
+
+
+def resolve_backend(backend: str, problem: GridProblem) -> str:
+    """``"native"`` or ``"torch"``: what ``backend`` means for this problem.
+
+    ``auto`` is native when the extension builds and the problem is on the CPU.
+
+    Raises:
+        ValueError: ``native`` was asked for and cannot run (with the reason).
+
+    Example:
+        >>> import torch
+        >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
+        >>> resolve_backend("torch", p)
+        'torch'
+    """
+    if backend not in ("auto", "torch", "native"):
+        raise ValueError(f"backend must be auto, torch or native, got {backend!r}")
+    if backend == "torch":
+        return "torch"
+    from . import native
+
+    cpu = problem.device.type == "cpu"
+    if backend == "auto":
+        return "native" if cpu and native.available() else "torch"
+    if not cpu:
+        raise ValueError(f"the native backend runs on the CPU; the batch is on {problem.device} (use --backend torch)")
+    if not native.available():
+        raise ValueError(f"the native backend is not available here: {native.load_error()!r} (use --backend torch)")
+    return "native"
+
+
+def capture_kwargs(capture: str, backend: str = "auto") -> dict:
+    """:class:`~iql_torch.train.FusedTrainer` keywords for a ``--capture`` choice (``{}`` for none).
+
+    Example:
+        >>> capture_kwargs("none"), capture_kwargs("cuda-graph")
+        ({}, {'sync_every': 8, 'capture': 'cuda-graph'})
+    """
+    if capture not in ("none", "cuda-graph", "compile"):
+        raise ValueError(f"capture must be none, cuda-graph or compile, got {capture!r}")
+    if capture == "none":
+        return {}
+    if backend == "native":
+        raise ValueError(f"capture={capture} is a torch-backend mode; the backend is native")
+    return {"sync_every": 8, "capture": capture}
+
+
+@dataclass
+class BatchRun:
+    """One trained batch: the result, the backend used and per-sub-batch wall times.
+
+    Attributes:
+        result: the :class:`~iql_torch.train.TrainResult` of the whole batch.
+        backend: ``"native"`` or ``"torch"``.
+        wall_time: training seconds of the whole batch (sum over sub-batches).
+        chunk_times: ``[(env indices, seconds), ...]``, one per sub-batch (one entry when
+            the batch ran as one batched run).
+
+    Example:
+        >>> r = BatchRun(None, "native", 3.0, [([0, 1], 1.0), ([2, 3], 2.0)])
+        >>> r.wall_per_env([2, 3]), r.own_wall_per_env([0, 1]), r.own_wall_per_env([1, 2])
+        (1.0, 0.5, None)
+    """
+
+    result: TrainResult
+    backend: str
+    wall_time: float
+    chunk_times: list = field(default_factory=list)
+
+    def wall_per_env(self, index: Iterable[int]) -> float:
+        """Seconds per env over envs ``index``: their sub-batches' time, shared out per env.
+
+        With one sub-batch this is the batch's time / B for every env (amortized).
+
+        Example:
+            >>> BatchRun(None, "torch", 2.0, [([0, 1, 2, 3], 2.0)]).wall_per_env([0])
+            0.5
+        """
+        want = set(int(i) for i in index)
+        t = n = 0.0
+        for envs, secs in self.chunk_times:
+            k = len(want.intersection(envs))
+            if k:
+                t += secs * k / len(envs)
+                n += k
+        return t / n if n else float("nan")
+
+    def own_wall_per_env(self, index: Iterable[int]) -> float | None:
+        """Seconds per env of envs ``index`` when they were trained on their own, else None.
+
+        "On their own": every sub-batch holding one of them holds none of the other envs;
+        the result is then those sub-batches' time / the envs (a measured time). None when
+        they shared a sub-batch with other envs (e.g. one batched run of several
+        algorithms), where only the amortized :meth:`wall_per_env` is known.
+
+        Example:
+            >>> r = BatchRun(None, "native", 3.0, [([0, 1, 2, 3], 3.0)])
+            >>> r.own_wall_per_env([0, 1]), r.own_wall_per_env([0, 1, 2, 3])
+            (None, 0.75)
+        """
+        want = set(int(i) for i in index)
+        t = 0.0
+        for envs, secs in self.chunk_times:
+            hit = want.intersection(envs)
+            if hit and len(hit) != len(envs):
+                return None
+            if hit:
+                t += secs
+        return t / len(want) if want else None
+
+
+def _split(groups: Sequence[Sequence[int]], per_group: int) -> list[list[int]]:
+    """Each group cut into ``per_group`` contiguous parts (fewer for a small group), sizes within one."""
+    out = []
+    for g in groups:
+        g = list(g)
+        if not g:
+            continue
+        k = max(1, min(per_group, len(g)))
+        q, r = divmod(len(g), k)
+        cuts = [i * q + min(i, r) for i in range(k + 1)]
+        out += [g[cuts[i] : cuts[i + 1]] for i in range(k)]
+    return out
+
+
+def train_batch(
+    problem: GridProblem,
+    configs: "Sequence[AlgoConfig | str]",
+    settings: TrainSettings,
+    seeds,
+    *,
+    backend: str = "auto",
+    progress: "Callable[[float, str], None] | None" = None,
+    groups: Sequence[Sequence[int]] | None = None,
+    chunks: int = 1,
+    capture: str = "none",
+) -> BatchRun:
+    """Train a batch on the chosen backend; identical numbers on either.
+
+    Args:
+        problem, configs, settings, seeds: as for :class:`~iql_torch.train.FusedTrainer`.
+        backend: ``auto`` / ``torch`` / ``native`` (see :func:`resolve_backend`).
+        progress: ``progress(fraction, text)``, called now and then.
+        groups: env index groups (e.g. one per algorithm); on the native backend each
+            group is run as ``chunks`` sub-batches, one after another, which gives
+            progress and per-group wall times. Default: one group of all envs, so with
+            ``chunks=1`` the whole batch is one native call (progress: start and end).
+        chunks: sub-batches per group (native only; the torch backend always trains
+            the batch as one lockstep run and reports progress as it goes).
+        capture: ``"none"``, or ``"cuda-graph"`` / ``"compile"``: the torch backend in
+            the sync-free mode (blocks of 8 steps) with captured blocks; ``backend="auto"``
+            then means torch.
+
+    Example:
+        >>> import torch
+        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=3)
+        >>> s = TrainSettings(max_episodes=20)
+        >>> a = train_batch(p, ["iql", "cql", "sarsa"], s, 0, backend="torch")
+        >>> b = train_batch(p, ["iql", "cql", "sarsa"], s, 0, groups=[[0], [1, 2]])
+        >>> bool(torch.equal(a.result.q, b.result.q))
+        True
+    """
+    b = problem.batch
+    cfgs = resolve_algos(list(configs) if not isinstance(configs, (str, AlgoConfig)) else configs, b)
+    seed_t = per_env_seeds(seeds, b).cpu()
+    graph = capture_kwargs(capture, backend)
+    used = resolve_backend("torch" if graph else backend, problem)
+    if used == "torch":
+        trainer = FusedTrainer(problem, cfgs, settings, seed=seed_t.tolist(), backend="torch", **graph)
+        cb = None
+        if progress is not None:
+            progress(0.0, "")
+
+            def cb(tr):
+                progress(*_torch_progress(tr))
+
+        res = trainer.run(progress=cb, check_every=64)
+        if progress is not None:
+            progress(1.0, _done_text(res.metrics["converged"], b))
+        return BatchRun(res, "torch", res.wall_time, [(list(range(b)), res.wall_time)])
+
+    from .native import train_native
+
+    parts = _split(groups if groups is not None else [list(range(b))], chunks)
+    if sorted(i for p in parts for i in p) != list(range(b)):
+        raise ValueError("groups must cover every env exactly once")
+    results, times, done = [], [], 0
+    converged = 0
+    if progress is not None:
+        progress(0.0, f"runs 0/{b}" + (" (one native call: no progress until it returns)" if len(parts) == 1 else
+                                       f" ({len(parts)} native sub-batches)"))
+    for part in parts:
+        sub = subset_problem(problem, part)
+        t0 = time.perf_counter()
+        r = train_native(sub, [cfgs[i] for i in part], settings, seeds=seed_t[part].tolist())
+        times.append((part, time.perf_counter() - t0))
+        results.append((part, r))
+        done += len(part)
+        converged += int(r.metrics["converged"].sum())
+        if progress is not None:
+            progress(done / b, f"runs {done}/{b}, converged {converged}")
+    res = _merge(problem, cfgs, settings, results, sum(t for _, t in times))
+    return BatchRun(res, "native", res.wall_time, times)
+
+
+def _torch_progress(trainer: FusedTrainer) -> tuple[float, str]:
+    tr = trainer.tracker
+    e = tr.max_episodes
+    frac = torch.where(tr.finished, 1.0, (tr.episode - 1).clamp(0, e).to(torch.float64) / e)
+    done = int(tr.finished.sum())
+    return float(frac.mean()), f"runs finished {done}/{tr.finished.numel()}, converged {int(tr.converged.sum())}"
+
+
+def _done_text(converged: torch.Tensor, b: int) -> str:
+    return f"runs {b}/{b}, converged {int(converged.sum())}"
+
+
+def _merge(problem, cfgs, settings, results, wall) -> TrainResult:
+    """One TrainResult from sub-batch results (in env order), greedy rollouts redone on the whole batch."""
+    b = problem.batch
+    order = torch.empty(b, dtype=torch.int64)
+    pos = 0
+    for part, _ in results:
+        order[torch.as_tensor(part)] = torch.arange(pos, pos + len(part))
+        pos += len(part)
+    q = torch.cat([r.q for _, r in results])[order]
+    metrics = {k: torch.cat([r.metrics[k] for _, r in results])[order] for k in results[0][1].metrics}
+    greedy = greedy_paths(q, problem)
+    return TrainResult(q, [c.name for c in cfgs], metrics, greedy, wall, dataclasses.asdict(settings))
