@@ -1,10 +1,15 @@
 """The speed baseline: one env at a time in plain Python, the way a paper author writes it.
 
-CQL, SARSA and IQL (heuristic exploration + backtracking sweep) with the library's rules
-(moves, octile rewards, stop rule, epsilon schedules, heuristic a)-d)), but with Python
-floats, ``random.Random`` and lists: lean, not bit-exact (``tests/reference.py`` is the
-bit-exact reference; it emulates float32 with numpy scalars and is several times slower).
-Used by ``throughput.py`` for the "plain" rows and the ratios.
+CQL, SARSA and IQL (heuristic exploration + backtracking sweep) with the library's rules:
+moves without corner cutting, octile rewards with the bump penalty, the step cap 4*H*W,
+the stop rule, the epsilon schedules, heuristic rules a)-d) in their first 3 visits, lowest-
+index greedy ties, and SARSA's Expected-SARSA bootstrap at a truncation. Where it differs,
+on purpose: Python floats (float64) instead of float32, and ``random.Random(seed)`` instead
+of the library's counter-based per-env streams, so its numbers follow the same distribution
+but not the same draws (``tests/reference.py`` is the bit-exact reference; it emulates
+float32 with numpy scalars and is several times slower). ``tests/test_plain_loop.py``
+checks that the two agree in distribution. Used by ``throughput.py`` for the "plain" rows
+and the ratios.
 
 Example:
     >>> from iql_torch.world import load_shipped
@@ -42,13 +47,27 @@ def _tables(blocked):
     return nxt, legal
 
 
+def expected_value(qrow, legal_actions, eps: float) -> float:
+    """``(1 - eps) * max + eps * mean`` of Q over the legal actions: SARSA's bootstrap at a truncation.
+
+    Example:
+        >>> expected_value([1.0, 3.0, 0.0], [0, 1], 0.5)
+        2.5
+    """
+    vals = [qrow[b] for b in legal_actions]
+    return (1.0 - eps) * max(vals) + eps * sum(vals) / len(vals)
+
+
 def run_plain(blocked, start, goal, algo: str, *, seed: int = 0, max_episodes: int = 3000, repeat: int = 10,
-              alpha: float = 0.1, gamma: float = 0.99) -> dict:
-    """Train one env to the paper's stop rule or ``max_episodes``; returns counts."""
+              alpha: float = 0.1, gamma: float = 0.99, max_steps: int | None = None) -> dict:
+    """Train one env to the paper's stop rule or ``max_episodes``; returns counts.
+
+    ``max_steps``: the step cap per episode (default ``4 * H * W``, the library's).
+    """
     h, w = len(blocked), len(blocked[0])
     nxt, legal = _tables(blocked)
     n_cells = h * w
-    max_steps = 4 * n_cells
+    max_steps = max_steps or 4 * n_cells
     rng = random.Random(seed)
     q = [[0.0] * 8 for _ in range(n_cells)]
     s0, g = start[1] * w + start[0], goal[1] * w + goal[0]
@@ -91,13 +110,17 @@ def run_plain(blocked, start, goal, algo: str, *, seed: int = 0, max_episodes: i
             t += 1
             reached = n == g
             trunc = t >= max_steps and not reached
-            if sarsa and not reached and not trunc:
+            a2 = None
+            if reached:
+                target = r
+            elif sarsa and not trunc:
                 a2 = choose(n, a)
-                q[cell][a] += alpha * (r + gamma * q[n][a2] - q[cell][a])
+                target = r + gamma * q[n][a2]
+            elif sarsa:  # truncated: no next action is taken, bootstrap on its expectation
+                target = r + gamma * expected_value(q[n], legal[n], eps)
             else:
-                target = r if reached else r + gamma * max(q[n][b] for b in legal[n])
-                q[cell][a] += alpha * (target - q[cell][a])
-                a2 = None
+                target = r + gamma * max(q[n][b] for b in legal[n])
+            q[cell][a] += alpha * (target - q[cell][a])
             if iql:
                 memory.append((cell, a, r))
             prev = a
