@@ -1,6 +1,8 @@
 """The functional core against hand-computed values."""
 
+import dataclasses
 import math
+import pickle
 
 import pytest
 import torch
@@ -9,15 +11,15 @@ from iql_torch.core.backtrack import ChainMemory, reverse_steps, reverse_sweep
 from iql_torch.core.explore import (
     HeuristicContext,
     HeuristicRules,
+    KeepHeading,
     Schedule,
+    TowardGoal,
     epsilon_at,
     goal_heading,
-    keep_heading,
     masked_argmax,
     select_actions,
-    toward_goal,
 )
-from iql_torch.core.grid import build_tables, transition, reward_params
+from iql_torch.core.grid import build_tables, circular_distance, transition, reward_params
 from iql_torch.core.rng import Lane, choose_index, uniform, uniform_scalar
 from iql_torch.core.td import expected_sarsa_target, masked_max, q_learning_target, sarsa_target, td_update
 from iql_torch.core.tracking import PathHash, Streak, count_visit
@@ -164,14 +166,149 @@ def test_default_heuristic_tiers_by_hand():
 
 
 def test_custom_rules_plug_in_and_are_validated():
-    rules = HeuristicRules([toward_goal(4)])  # always head away from the goal
+    rules = HeuristicRules([TowardGoal(4)])  # always head away from the goal
     assert rules(_ctx([T] * 8)).nonzero()[:, 1].tolist() == [4]
     bad = HeuristicRules([lambda ctx: torch.ones(1, 3, dtype=torch.bool)])
     with pytest.raises(ValueError, match="expected bool"):
         bad(_ctx([T] * 8))
     with pytest.raises(TypeError):
         HeuristicRules([3])
-    assert keep_heading(0)(_ctx([T] * 8, prev=5)).nonzero()[:, 1].tolist() == [5]
+    assert KeepHeading(0)(_ctx([T] * 8, prev=5)).nonzero()[:, 1].tolist() == [5]
+
+
+def _heads(rule, ctx):
+    return rule(ctx).nonzero()[:, 1].tolist()
+
+
+def test_rule_objects_by_hand():
+    east = _ctx([T] * 8)  # goal straight east: a_g = 0
+    assert _heads(TowardGoal(0), east) == [0]
+    assert _heads(TowardGoal(1), east) == [1, 7]
+    assert _heads(TowardGoal(2), east) == [2, 6]
+    assert _heads(TowardGoal(4), east) == [4]
+    assert _heads(TowardGoal(5), east) == []  # no heading is 5 steps away on 8 headings
+    assert _heads(TowardGoal(1), _ctx([T] * 8, goal_dxdy=(-2, 2))) == [4, 6]  # a_g = 5 (south-west)
+    assert _heads(KeepHeading(1), _ctx([T] * 8, prev=0)) == [0, 1, 7]
+    assert _heads(KeepHeading(), _ctx([T] * 8, prev=5)) == [4, 5, 6]
+    assert _heads(KeepHeading(2), _ctx([T] * 8, prev=7)) == [0, 1, 5, 6, 7]
+    # the raw masks ignore legality (HeuristicRules intersects them with the legal moves)
+    assert _heads(TowardGoal(0), _ctx([F] * 8)) == [0]
+    r = torch.tensor([5])
+    four = HeuristicContext(r, r, r, r + 3, torch.tensor([3]), torch.ones(1, 4, dtype=torch.bool), 4)
+    assert _heads(TowardGoal(1), four) == [1, 3] and _heads(KeepHeading(1), four) == [0, 2, 3]
+
+
+def _old_toward_goal(offset):  # the closure factories the rule objects replaced, verbatim
+    def rule(ctx):
+        a_g = goal_heading(ctx.row, ctx.col, ctx.goal_row, ctx.goal_col, ctx.n_actions)
+        a = torch.arange(ctx.n_actions, device=ctx.legal.device)
+        return circular_distance(a.unsqueeze(0), a_g.unsqueeze(-1), ctx.n_actions) == offset
+
+    return rule
+
+
+def _old_keep_heading(spread=1):
+    def rule(ctx):
+        a = torch.arange(ctx.n_actions, device=ctx.legal.device)
+        return circular_distance(a.unsqueeze(0), ctx.prev_action.unsqueeze(-1), ctx.n_actions) <= spread
+
+    return rule
+
+
+@pytest.mark.parametrize("n_actions", [4, 8])
+def test_rule_objects_give_the_old_closures_masks(n_actions):
+    g = torch.Generator().manual_seed(5)
+    b = 500
+    row, col, gr, gc = torch.randint(0, 9, (4, b), generator=g)
+    ctx = HeuristicContext(row, col, gr, gc, torch.randint(0, n_actions, (b,), generator=g),
+                           torch.rand(b, n_actions, generator=g) < 0.5, n_actions)
+    for k in range(n_actions):
+        assert torch.equal(TowardGoal(k)(ctx), _old_toward_goal(k)(ctx)), k
+        assert torch.equal(KeepHeading(k)(ctx), _old_keep_heading(k)(ctx)), k
+    old = HeuristicRules([_old_toward_goal(0), _old_toward_goal(1), _old_toward_goal(2), _old_keep_heading(1)])
+    assert torch.equal(HeuristicRules.default()(ctx), old(ctx))
+
+
+def test_rule_objects_are_values():
+    assert TowardGoal(1) == TowardGoal(offset=1) and hash(TowardGoal(1)) == hash(TowardGoal(1))
+    assert TowardGoal(1) != TowardGoal(2) and TowardGoal(1) != KeepHeading(1)
+    assert KeepHeading() == KeepHeading(1) and len({KeepHeading(), KeepHeading(1), KeepHeading(0)}) == 2
+    assert repr(TowardGoal(2)) == "TowardGoal(offset=2)" and repr(KeepHeading()) == "KeepHeading(spread=1)"
+    d = HeuristicRules.default()
+    assert d.rules == (TowardGoal(0), TowardGoal(1), TowardGoal(2), KeepHeading(1))
+    assert d == HeuristicRules.default() and hash(d) == hash(HeuristicRules.default())
+    assert HeuristicRules([TowardGoal(0)]) == HeuristicRules((TowardGoal(0),)) != d
+    assert d.heading_only and not HeuristicRules([TowardGoal(0), lambda ctx: ctx.legal]).heading_only
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        TowardGoal(1).offset = 2
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        d.rules = ()
+    for bad in (1.5, True, "1", None):
+        with pytest.raises(TypeError):
+            TowardGoal(bad)
+    with pytest.raises(ValueError):
+        KeepHeading(-1)
+    assert TowardGoal(torch.tensor(2)).offset == 2 and type(TowardGoal(torch.tensor(2)).offset) is int
+
+
+def _north(ctx):  # a module-level custom rule pickles by reference
+    return torch.zeros_like(ctx.legal).index_fill_(1, torch.tensor([2]), True)
+
+
+def test_rules_and_explorer_pickle():
+    for obj in (TowardGoal(0), TowardGoal(3), KeepHeading(), KeepHeading(0), HeuristicRules.default(),
+                HeuristicRules([]), HeuristicRules([_north, KeepHeading(2)])):
+        back = pickle.loads(pickle.dumps(obj))
+        assert back == obj and type(back) is type(obj) and hash(back) == hash(obj)
+    ctx = _ctx([F, T, T, F, T, T, T, T], goal_dxdy=(2, -2), prev=3)
+    d = HeuristicRules.default()
+    assert torch.equal(pickle.loads(pickle.dumps(d))(ctx), d(ctx))
+
+    from iql_torch.learn import ALGOS, Explorer
+
+    ex = Explorer([ALGOS["iql"], ALGOS["cql"], ALGOS["iql"]], 8)
+    back = pickle.loads(pickle.dumps(ex))
+    assert back.rules == HeuristicRules.default()
+    cell, goal = torch.tensor([0, 5, 14]), torch.tensor([15, 15, 15])
+    legal = torch.tensor([[T, F, T, T, F, T, T, T]] * 3)
+    args = (cell, goal, 4, torch.tensor([0, 3, 6]), torch.tensor([1, 2, 4]), torch.ones(3),
+            torch.arange(3), torch.zeros(3, dtype=torch.int64))
+    q = torch.zeros(3, 8)
+    for counter in range(5):
+        args = args[:-1] + (torch.full((3,), counter),)
+        assert torch.equal(back.select(q, legal, *args), ex.select(q, legal, *args))
+
+
+def test_native_rule_table_reads_the_rule_objects():
+    from iql_torch.train.native import rule_table
+
+    assert rule_table(HeuristicRules.default()).tolist() == [[0, 0], [0, 1], [0, 2], [1, 1]]
+    assert rule_table(None).tolist() == [[0, 0], [0, 1], [0, 2], [1, 1]]
+    assert rule_table([KeepHeading(0), TowardGoal(3)]).tolist() == [[1, 0], [0, 3]]
+    assert rule_table(HeuristicRules([])).shape == (0, 2)
+
+    class Sneaky(TowardGoal):  # a subclass may compute anything: not the native rule
+        pass
+
+    for custom, name in ((_north, "_north"), (lambda ctx: ctx.legal, "<lambda>"), (Sneaky(0), "Sneaky(offset=0)")):
+        with pytest.raises(NotImplementedError, match="torch backend") as e:
+            rule_table(HeuristicRules([TowardGoal(0), custom]))
+        assert name in str(e.value) and "TowardGoal/KeepHeading" in str(e.value)
+
+
+def test_auto_backend_runs_custom_rules_on_torch():
+    from iql_torch.train import FusedTrainer, TrainSettings
+    from iql_torch.world import GridProblem
+
+    p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=2)
+    s = TrainSettings(max_episodes=20, repeat=2)
+    rules = HeuristicRules([_north, TowardGoal(1)])
+    auto = FusedTrainer(p, "iql", s, seed=3, rules=rules, backend="auto")
+    res = auto.run()
+    ref = FusedTrainer(p, "iql", s, seed=3, rules=rules, backend="torch").run()
+    assert auto.native_result is None and torch.equal(res.q, ref.q)
+    with pytest.raises(NotImplementedError, match="_north"):
+        FusedTrainer(p, "iql", s, seed=3, rules=rules, backend="native").run()
 
 
 def test_masked_argmax_ties_and_mask():

@@ -18,10 +18,10 @@ from iql_torch.core.explore import (
     HeuristicContext,
     HeuristicRules,
     HeuristicTable,
+    KeepHeading,
+    TowardGoal,
     goal_heading,
-    keep_heading,
     masked_argmax,
-    toward_goal,
 )
 from iql_torch.core.rng import choose_index
 from iql_torch.core.td import masked_max
@@ -70,7 +70,7 @@ def test_goal_headings_and_heuristic_table_match_the_rules(n_actions):
     legal[:20] = False  # no legal move at all
     gh = GoalHeadings(n_actions, h, w, goal)
     assert torch.equal(gh(cell), goal_heading(cell // w, cell % w, goal // w, goal % w, n_actions))
-    for rules in (HeuristicRules.default(), HeuristicRules([keep_heading(0), toward_goal(3)]), HeuristicRules([])):
+    for rules in (HeuristicRules.default(), HeuristicRules([KeepHeading(0), TowardGoal(3)]), HeuristicRules([])):
         table = HeuristicTable.build(rules, n_actions, h, w, goal)
         ctx = HeuristicContext(cell // w, cell % w, goal // w, goal % w, prev, legal, n_actions)
         assert torch.equal(table(cell, prev, pack(legal)), pack(rules(ctx))), rules
@@ -80,7 +80,7 @@ def test_custom_rules_are_not_tabulated_but_still_selected_exactly():
     def north(ctx):
         return torch.zeros_like(ctx.legal).index_fill_(1, torch.tensor([2]), True)
 
-    rules = HeuristicRules([north, toward_goal(0)])
+    rules = HeuristicRules([north, TowardGoal(0)])
     assert not rules.heading_only and HeuristicTable.build(rules, 8, 4, 4, torch.tensor([3])) is None
     ex = Explorer([ALGOS["iql"]] * 64, 8, rules)
     torch.manual_seed(2)

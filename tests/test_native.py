@@ -12,7 +12,7 @@ torch.set_num_threads(1)
 
 from iql_torch.train import native  # noqa: E402
 from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig  # noqa: E402
-from iql_torch.core.explore import HeuristicRules, Schedule, keep_heading, toward_goal  # noqa: E402
+from iql_torch.core.explore import HeuristicRules, KeepHeading, Schedule, TowardGoal  # noqa: E402
 from iql_torch.core.grid import build_tables, reward_params  # noqa: E402
 from iql_torch.world import GridProblem  # noqa: E402
 from iql_torch.train import FusedTrainer, TrainSettings  # noqa: E402
@@ -170,7 +170,7 @@ def test_mixed_rewards_per_env():
 
 def test_supported_custom_rule_sets():
     p = problem(MAP_A, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=3, max_steps=40)
-    rules = HeuristicRules([keep_heading(0), toward_goal(3), toward_goal(1)])
+    rules = HeuristicRules([KeepHeading(0), TowardGoal(3), TowardGoal(1)])
     both(p, ["iql", "iql-no-backtracking", "iql"], TrainSettings(max_episodes=40), seed=4, rules=rules)
     both(p, ["iql", "cql", "iql"], TrainSettings(max_episodes=30), seed=4, rules=HeuristicRules([]))
 
@@ -203,7 +203,7 @@ def test_independent_of_batch_composition_and_threads():
 def test_refuses_what_it_cannot_run():
     p = problem(MAP_A, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=1)
     custom = HeuristicRules([lambda ctx: ctx.legal])
-    with pytest.raises(NotImplementedError, match="toward_goal"):
+    with pytest.raises(NotImplementedError, match="TowardGoal"):
         native.train_native(p, "iql", TrainSettings(max_episodes=5), 0, rules=custom)
     with pytest.raises(NotImplementedError, match="CPU"):
         native.train_native(p.to("meta"), "iql", TrainSettings(max_episodes=5), 0)

@@ -23,9 +23,11 @@ heading that points most directly at the goal:
 a) a_g; b) a_g - 1 or a_g + 1; c) a_g - 2 or a_g + 2; d) a_prev - 1, a_prev or a_prev + 1.
 
 The first rule that offers a legal move wins and its legal moves are drawn uniformly;
-if none does, any legal move is drawn. Rules are plain functions of a
-:class:`HeuristicContext` returning a bool mask [B, A], so users can plug in their own
-(:class:`HeuristicRules`).
+if none does, any legal move is drawn. A rule is any callable of a
+:class:`HeuristicContext` returning a bool mask [B, A]; the built-in ones are small
+frozen dataclasses (:class:`TowardGoal` for a)-c), :class:`KeepHeading` for d)), so a
+rule set (:class:`HeuristicRules`) compares, hashes and pickles, and users can plug in
+their own functions.
 
 Example:
     >>> import torch
@@ -39,8 +41,9 @@ Example:
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
-from typing import Callable, NamedTuple, Sequence
+from typing import Callable, ClassVar, NamedTuple
 
 import torch
 
@@ -56,8 +59,8 @@ __all__ = [
     "HeuristicTable",
     "GoalHeadings",
     "goal_heading",
-    "toward_goal",
-    "keep_heading",
+    "TowardGoal",
+    "KeepHeading",
     "masked_argmax",
     "select_actions",
     "REPEAT_LIMIT",
@@ -140,7 +143,7 @@ class HeuristicContext(NamedTuple):
     Example:
         >>> ctx = HeuristicContext(torch.tensor([3]), torch.tensor([0]), torch.tensor([3]), torch.tensor([5]),
         ...                        torch.tensor([0]), torch.ones(1, 8, dtype=torch.bool), 8)
-        >>> toward_goal(0)(ctx).nonzero()[:, 1].tolist()     # the goal is due east
+        >>> TowardGoal(0)(ctx).nonzero()[:, 1].tolist()      # the goal is due east
         [0]
     """
 
@@ -174,70 +177,123 @@ def goal_heading(row, col, goal_row, goal_col, n_actions: int) -> torch.Tensor:
     return k % n_actions
 
 
-def toward_goal(offset: int) -> HeuristicRule:
-    """Rule: the headings exactly ``offset`` steps from the goal heading.
+def _rule_name(rule) -> str:
+    """A rule's name for messages: a function's ``__name__``, else its ``repr``."""
+    return getattr(rule, "__name__", None) or repr(rule)
+
+
+def _non_negative_int(name: str, value) -> int:
+    if isinstance(value, bool):
+        raise TypeError(f"{name} must be an int, got {value!r}")
+    try:
+        value = operator.index(value)
+    except TypeError:
+        raise TypeError(f"{name} must be an int, got {value!r}") from None
+    if value < 0:
+        raise ValueError(f"{name} must be >= 0, got {value}")
+    return value
+
+
+@dataclass(frozen=True)
+class TowardGoal:
+    """Rule: the headings exactly ``offset`` steps from the goal heading a_g.
+
+    ``TowardGoal(0)`` is rule a) (a_g itself), ``TowardGoal(1)`` rule b) (a_g - 1 or
+    a_g + 1), ``TowardGoal(2)`` rule c). Calling it on a :class:`HeuristicContext` gives
+    the bool [B, A] mask of those headings (legal or not; :class:`HeuristicRules`
+    intersects with the legal moves). A frozen dataclass: comparable, hashable and
+    picklable, and the native trainer reads its ``offset``.
 
     Example:
         >>> ctx = HeuristicContext(torch.tensor([0]), torch.tensor([0]), torch.tensor([0]),
         ...     torch.tensor([3]), torch.tensor([0]), torch.ones(1, 8, dtype=torch.bool), 8)
-        >>> toward_goal(1)(ctx).nonzero()[:, 1].tolist()
+        >>> TowardGoal(1)(ctx).nonzero()[:, 1].tolist()      # the goal is due east
         [1, 7]
+        >>> TowardGoal(1)
+        TowardGoal(offset=1)
     """
 
-    def rule(ctx: HeuristicContext) -> torch.Tensor:
+    offset: int
+
+    #: looks only at the goal heading (lets :class:`HeuristicTable` tabulate it)
+    heading_only: ClassVar[bool] = True
+
+    def __post_init__(self):
+        object.__setattr__(self, "offset", _non_negative_int("TowardGoal.offset", self.offset))
+
+    def __call__(self, ctx: HeuristicContext) -> torch.Tensor:
         a_g = goal_heading(ctx.row, ctx.col, ctx.goal_row, ctx.goal_col, ctx.n_actions)
         a = torch.arange(ctx.n_actions, device=ctx.legal.device)
-        return circular_distance(a.unsqueeze(0), a_g.unsqueeze(-1), ctx.n_actions) == offset
-
-    rule.__name__ = f"toward_goal({offset})"
-    rule.heading_only = True  # looks only at the goal heading (lets HeuristicTable tabulate it)
-    return rule
+        return circular_distance(a.unsqueeze(0), a_g.unsqueeze(-1), ctx.n_actions) == self.offset
 
 
-def keep_heading(spread: int = 1) -> HeuristicRule:
-    """Rule d): headings within ``spread`` of the previous one (a-1 / a / a+1).
+@dataclass(frozen=True)
+class KeepHeading:
+    """Rule d): the headings within ``spread`` of the previous one (a-1 / a / a+1).
+
+    A frozen dataclass like :class:`TowardGoal`; the native trainer reads its ``spread``.
 
     Example:
         >>> ctx = HeuristicContext(torch.tensor([0]), torch.tensor([0]), torch.tensor([0]),
         ...     torch.tensor([3]), torch.tensor([0]), torch.ones(1, 8, dtype=torch.bool), 8)
-        >>> keep_heading()(ctx).nonzero()[:, 1].tolist()
+        >>> KeepHeading()(ctx).nonzero()[:, 1].tolist()     # previous heading: east
         [0, 1, 7]
+        >>> KeepHeading(0) == KeepHeading(spread=0), KeepHeading(0)
+        (True, KeepHeading(spread=0))
     """
 
-    def rule(ctx: HeuristicContext) -> torch.Tensor:
+    spread: int = 1
+
+    #: looks only at the previous heading (lets :class:`HeuristicTable` tabulate it)
+    heading_only: ClassVar[bool] = True
+
+    def __post_init__(self):
+        object.__setattr__(self, "spread", _non_negative_int("KeepHeading.spread", self.spread))
+
+    def __call__(self, ctx: HeuristicContext) -> torch.Tensor:
         a = torch.arange(ctx.n_actions, device=ctx.legal.device)
-        return circular_distance(a.unsqueeze(0), ctx.prev_action.unsqueeze(-1), ctx.n_actions) <= spread
-
-    rule.__name__ = f"keep_heading({spread})"
-    rule.heading_only = True  # looks only at the previous heading
-    return rule
+        return circular_distance(a.unsqueeze(0), ctx.prev_action.unsqueeze(-1), ctx.n_actions) <= self.spread
 
 
+@dataclass(frozen=True)
 class HeuristicRules:
     """An ordered, pluggable rule set: the first rule offering a legal move decides.
 
-    Calling it returns the bool [B, A] candidate mask (a subset of ``ctx.legal``; all
+    ``rules`` is any sequence of callables ``HeuristicContext -> bool [B, A]`` (kept as a
+    tuple): :class:`TowardGoal` and :class:`KeepHeading` objects, or your own functions.
+    Calling the set returns the bool [B, A] candidate mask (a subset of ``ctx.legal``; all
     legal moves where no rule applies). The random choice among candidates is made by
-    :func:`select_actions`.
+    :func:`select_actions`. A frozen dataclass: comparable, hashable and picklable when
+    its rules are (the built-in rules always are; so is a module-level function).
 
     Example:
-        >>> rules = HeuristicRules([keep_heading(0)])          # always keep heading
+        >>> rules = HeuristicRules([KeepHeading(0)])            # always keep heading
         >>> legal = torch.tensor([[False] + [True] * 7])        # east is blocked
         >>> ctx = HeuristicContext(torch.tensor([1]), torch.tensor([1]), torch.tensor([1]),
         ...     torch.tensor([3]), torch.tensor([0]), legal, 8)
         >>> rules(ctx).sum().item()                              # falls back to all legal
         7
+        >>> rules
+        HeuristicRules(rules=(KeepHeading(spread=0),))
     """
 
-    def __init__(self, rules: Sequence[HeuristicRule]):
-        self.rules = list(rules)
-        if not all(callable(r) for r in self.rules):
+    rules: tuple
+
+    def __post_init__(self):
+        rules = tuple(self.rules)
+        if not all(callable(r) for r in rules):
             raise TypeError("every heuristic rule must be callable(HeuristicContext) -> bool [B, A]")
+        object.__setattr__(self, "rules", rules)
 
     @classmethod
     def default(cls) -> "HeuristicRules":
-        """Our reconstruction of the paper's rules a)-d) (see the module docstring)."""
-        return cls([toward_goal(0), toward_goal(1), toward_goal(2), keep_heading(1)])
+        """Our reconstruction of the paper's rules a)-d) (see the module docstring).
+
+        Example:
+            >>> HeuristicRules.default().rules
+            (TowardGoal(offset=0), TowardGoal(offset=1), TowardGoal(offset=2), KeepHeading(spread=1))
+        """
+        return cls((TowardGoal(0), TowardGoal(1), TowardGoal(2), KeepHeading(1)))
 
     def __call__(self, ctx: HeuristicContext) -> torch.Tensor:
         legal = ctx.legal
@@ -247,7 +303,7 @@ class HeuristicRules:
             m = rule(ctx)
             if m.shape != legal.shape or m.dtype != torch.bool:
                 raise ValueError(
-                    f"heuristic rule {getattr(rule, '__name__', rule)!r} returned {m.dtype} {tuple(m.shape)}, "
+                    f"heuristic rule {_rule_name(rule)!r} returned {m.dtype} {tuple(m.shape)}, "
                     f"expected bool {tuple(legal.shape)}"
                 )
             m = m & legal & ~found.unsqueeze(-1)
@@ -258,12 +314,14 @@ class HeuristicRules:
     @property
     def heading_only(self) -> bool:
         """Whether every rule looks only at the goal heading, the previous heading and the
-        legal moves (rules from :func:`toward_goal` and :func:`keep_heading`), so that the
-        set can be tabulated (:class:`HeuristicTable`)."""
-        return all(getattr(r, "heading_only", False) for r in self.rules)
+        legal moves (:class:`TowardGoal` and :class:`KeepHeading`, or any rule with a true
+        ``heading_only`` attribute), so that the set can be tabulated (:class:`HeuristicTable`).
 
-    def __repr__(self) -> str:
-        return f"HeuristicRules([{', '.join(getattr(r, '__name__', repr(r)) for r in self.rules)}])"
+        Example:
+            >>> HeuristicRules.default().heading_only, HeuristicRules([lambda ctx: ctx.legal]).heading_only
+            (True, False)
+        """
+        return all(getattr(r, "heading_only", False) for r in self.rules)
 
 
 class GoalHeadings:

@@ -14,8 +14,8 @@ The extension is JIT-compiled on first use with ``torch.utils.cpp_extension.load
 operator ``torch.ops.iql_torch_native.train``.
 
 Supported: everything the fused trainer runs on the CPU with the default heuristic rule
-set or any rule set built from :func:`~iql_torch.core.explore.toward_goal` and
-:func:`~iql_torch.core.explore.keep_heading`. Anything else (other rules, a non-CPU
+set or any rule set built from :class:`~iql_torch.core.explore.TowardGoal` and
+:class:`~iql_torch.core.explore.KeepHeading`. Anything else (other rules, a non-CPU
 problem) raises :class:`NotImplementedError` so callers can fall back to torch.
 
 Example:
@@ -43,7 +43,7 @@ from typing import Sequence
 import torch
 
 from iql_torch.learn import AlgoConfig, resolve_algos
-from iql_torch.core.explore import SCHEDULES, HeuristicRules, keep_heading, toward_goal
+from iql_torch.core.explore import SCHEDULES, HeuristicRules, KeepHeading, TowardGoal
 from iql_torch.core.grid import build_tables, step_cells
 from iql_torch.core.td import UPDATE_RULES
 from iql_torch.world import GridProblem
@@ -120,31 +120,34 @@ def load_error() -> BaseException | None:
 def rule_table(rules: HeuristicRules | None) -> torch.Tensor:
     """int64 [R, 2] (kind, parameter) of a heuristic rule set the native code can run.
 
-    Kind 0 is ``toward_goal(parameter)``, kind 1 is ``keep_heading(parameter)``; ``None``
-    means the default rule set.
+    Kind 0 is :class:`~iql_torch.core.explore.TowardGoal` (parameter: ``offset``), kind 1
+    :class:`~iql_torch.core.explore.KeepHeading` (parameter: ``spread``); ``None`` means
+    the default rule set.
 
     Raises:
-        NotImplementedError: a rule that is not one of those two factories' rules.
+        NotImplementedError: any other rule (e.g. a custom function): use the torch backend.
 
     Example:
         >>> rule_table(None).tolist()
         [[0, 0], [0, 1], [0, 2], [1, 1]]
+        >>> rule_table(HeuristicRules([KeepHeading(0), TowardGoal(3)])).tolist()
+        [[1, 0], [0, 3]]
     """
     if rules is None:
         rules = HeuristicRules.default()
     seq = rules.rules if isinstance(rules, HeuristicRules) else list(rules)
-    codes = {toward_goal(0).__code__: (0, "offset"), keep_heading(0).__code__: (1, "spread")}
     out = []
     for r in seq:
-        code = getattr(r, "__code__", None)
-        if code not in codes or r.__closure__ is None:
+        # exact types: a subclass may compute something else in __call__
+        if type(r) is TowardGoal:
+            out.append((0, r.offset))
+        elif type(r) is KeepHeading:
+            out.append((1, r.spread))
+        else:
             raise NotImplementedError(
-                f"the native trainer runs only toward_goal/keep_heading rules, not {getattr(r, '__name__', r)!r}; "
+                f"the native trainer runs only TowardGoal/KeepHeading rules, not {getattr(r, '__name__', None) or r!r}; "
                 "use the torch backend for custom heuristics"
             )
-        kind, var = codes[code]
-        cells = dict(zip(code.co_freevars, r.__closure__))
-        out.append((kind, int(cells[var].cell_contents)))
     return torch.tensor(out, dtype=torch.int64).reshape(-1, 2)
 
 
@@ -187,8 +190,8 @@ def train_native(
         configs: algorithm name(s) or :class:`~iql_torch.learn.agent.AlgoConfig` (one, or one per env).
         settings: :class:`~iql_torch.train.TrainSettings` (``sweep_fraction`` is irrelevant here).
         seeds: an int (env b gets ``seeds + b``) or per-env int seeds.
-        rules: the heuristic rule set (None: the default); only ``toward_goal`` /
-            ``keep_heading`` rules are supported.
+        rules: the heuristic rule set (None: the default); only ``TowardGoal`` /
+            ``KeepHeading`` rules are supported.
 
     Returns:
         a :class:`~iql_torch.train.TrainResult` with the same fields, dtypes and values
