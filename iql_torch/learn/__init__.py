@@ -1,4 +1,35 @@
-"""Learning rules as batched objects: algorithm configs, the explorer, the episode tracker,
-the TD learner and greedy paths (torch only)."""
+"""Learning rules as batched objects (torch only).
 
-from .agent import ABLATIONS, ALGOS, AlgoConfig, EpisodeTracker, Explorer, GreedyPaths, TDLearner, greedy_paths, init_q, resolve_algos
+Three small classes carry everything a batched tabular learner needs between steps,
+each built from one :class:`AlgoConfig` per env, so CQL, SARSA and IQL (and any
+ablation) can sit side by side in one batch:
+
+* :class:`Explorer` -- epsilon schedule, stages and heuristic: chooses actions.
+* :class:`EpisodeTracker` -- visit counts, path identity, the stop rule and metrics.
+* :class:`TDLearner` -- online TD updates (Q-learning, SARSA, Expected SARSA) and the
+  backtracking memory with its reverse sweep.
+
+:func:`greedy_paths` rolls the learned greedy policies out. The fused trainer
+(:mod:`iql_torch.train`) calls these objects directly on tensors; the TorchRL shell
+(:mod:`iql_torch.rl`) wraps the same objects as modules and transforms.
+
+Modules: ``algos`` (:class:`AlgoConfig`, :data:`ALGOS`, :data:`ABLATIONS`,
+:func:`resolve_algos`, :func:`init_q`), ``explorer``, ``tracker``, ``td_learner``,
+``greedy``.
+
+Example:
+    >>> cfgs = [ALGOS["cql"], ALGOS["iql"]]
+    >>> Explorer(cfgs, n_actions=8).staged.tolist()
+    [False, True]
+"""
+
+from .algos import ABLATIONS, ALGOS, AlgoConfig, init_q, resolve_algos
+from .explorer import Explorer
+from .greedy import GreedyPaths, greedy_paths
+from .td_learner import TDLearner
+from .tracker import EpisodeTracker
+
+__all__ = [
+    "AlgoConfig", "ALGOS", "ABLATIONS", "resolve_algos", "init_q", "Explorer", "EpisodeTracker", "TDLearner",
+    "GreedyPaths", "greedy_paths",
+]

@@ -1,0 +1,196 @@
+"""Algorithm configs: :class:`AlgoConfig`, the named configs and per-env vectors of their fields.
+
+:class:`AlgoConfig` is the one place where the algorithms' defaults live (its field
+defaults, and the named configs :data:`ALGOS` / :data:`ABLATIONS` built from them).
+The learners turn a list of B configs into per-env tensors with :func:`per_env` and
+:func:`per_env_field`, which look at each distinct config object once.
+
+Example:
+    >>> ALGOS["cql"].alpha, ALGOS["cql"].gamma, ALGOS["iql"].eps_final
+    (0.1, 0.99, 0.001)
+    >>> per_env_field(resolve_algos(["cql", "iql"], 2), "backtracking", torch.bool, None).tolist()
+    [False, True]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import operator
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import torch
+
+from iql_torch.core.explore import Schedule
+from iql_torch.core.td import UPDATE_RULES
+
+__all__ = ["AlgoConfig", "ALGOS", "ABLATIONS", "resolve_algos", "init_q", "per_env", "per_env_field"]
+
+
+@dataclass(frozen=True)
+class AlgoConfig:
+    """One learner's settings; its field defaults are the algorithms' defaults (classic
+    Q-learning's config, ``ALGOS["cql"]``) and the one place they are written down.
+
+    Attributes:
+        name: a label for reports.
+        update: ``"q_learning"``, ``"sarsa"`` or ``"expected_sarsa"``.
+        backtracking: keep the episode's chain and sweep it in reverse at the goal (IQL).
+        heuristic: random actions drawn by the heuristic rule set while a state has been
+            repeated fewer than 3 times in the episode (IQL).
+        staged: the paper's stages: epsilon 1 for ``heuristic_episodes`` episodes, then
+            the schedule, then ``eps_final`` once the stop rule has fired.
+        schedule: the epsilon schedule.
+        heuristic_episodes: stage 1's length in episodes (``staged`` configs).
+        eps_final: epsilon in stage 3 (``staged`` configs).
+        alpha, gamma: learning rate and discount.
+        q_init: initial Q value (0 is optimistic under the negative ``octile`` rewards).
+
+    Example:
+        >>> ALGOS["iql"].schedule.kind, ALGOS["cql"].schedule.kind
+        ('inverse', 'multiplicative')
+        >>> ALGOS["cql"].replace(alpha=0.2).alpha
+        0.2
+    """
+
+    name: str = "cql"
+    update: str = "q_learning"
+    backtracking: bool = False
+    heuristic: bool = False
+    staged: bool = False
+    schedule: Schedule = field(default_factory=lambda: Schedule("multiplicative", 1.0, 0.01, 0.995))
+    heuristic_episodes: int = 1
+    eps_final: float = 0.0
+    alpha: float = 0.1
+    gamma: float = 0.99
+    q_init: float = 0.0
+
+    def __post_init__(self):
+        if self.update not in UPDATE_RULES:
+            raise ValueError(f"unknown update rule {self.update!r}; choose from {sorted(UPDATE_RULES)}")
+        if not 0.0 < self.alpha <= 1.0:
+            raise ValueError(f"alpha must lie in (0, 1], got {self.alpha}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
+        if not 0.0 <= self.eps_final <= 1.0:
+            raise ValueError(f"eps_final must lie in [0, 1], got {self.eps_final}")
+        if isinstance(self.heuristic_episodes, bool) or not isinstance(self.heuristic_episodes, int) \
+                or self.heuristic_episodes < 0:
+            raise ValueError(f"heuristic_episodes must be an int >= 0, got {self.heuristic_episodes!r}")
+        if not math.isfinite(self.q_init):
+            raise ValueError(f"q_init must be finite, got {self.q_init}")
+        if self.backtracking and self.update != "q_learning":
+            raise ValueError("backtracking sweeps use the Q-learning update; set update='q_learning'")
+
+    def replace(self, **changes) -> "AlgoConfig":
+        """A copy with some fields changed (``schedule`` may be given as a dict of its fields).
+
+        Example:
+            >>> ALGOS["iql"].replace(name="iql-slow", schedule={"eps0": 0.5}).schedule.eps0
+            0.5
+        """
+        if isinstance(changes.get("schedule"), dict):
+            changes["schedule"] = dataclasses.replace(self.schedule, **changes["schedule"])
+        return dataclasses.replace(self, **changes)
+
+
+_CQL = AlgoConfig(name="cql")
+_IQL = AlgoConfig(
+    name="iql", backtracking=True, heuristic=True, staged=True,
+    schedule=Schedule("inverse", eps0=1.0, eps_min=0.0, decay=1.0), eps_final=0.001,
+)
+
+#: the paper's three algorithms
+ALGOS: dict[str, AlgoConfig] = {
+    "cql": _CQL,
+    "sarsa": _CQL.replace(name="sarsa", update="sarsa"),
+    "iql": _IQL,
+}
+
+#: ablations of IQL (and a CQL control) for ``iql-torch reproduce --ablations``
+ABLATIONS: dict[str, AlgoConfig] = {
+    "iql-no-backtracking": _IQL.replace(name="iql-no-backtracking", backtracking=False),
+    "iql-no-heuristic": _IQL.replace(name="iql-no-heuristic", heuristic=False),
+    "iql-cql-epsilon": _IQL.replace(name="iql-cql-epsilon", schedule=_CQL.schedule),
+    "cql-2x-alpha": _CQL.replace(name="cql-2x-alpha", alpha=2 * _CQL.alpha),
+}
+
+
+def resolve_algos(algos: "str | AlgoConfig | Sequence[str | AlgoConfig]", batch: int) -> list[AlgoConfig]:
+    """One config per env from a name, a config, or a list of B of them.
+
+    Example:
+        >>> [c.name for c in resolve_algos(["cql", "iql"], 2)]
+        ['cql', 'iql']
+    """
+    if isinstance(algos, (str, AlgoConfig)):
+        algos = [algos] * batch
+    out = []
+    for a in algos:
+        if isinstance(a, str):
+            table = {**ALGOS, **ABLATIONS}
+            if a not in table:
+                raise ValueError(f"unknown algorithm {a!r}; choose from {sorted(table)}")
+            a = table[a]
+        elif not isinstance(a, AlgoConfig):
+            raise TypeError(f"an algorithm must be a name or an AlgoConfig, got {type(a).__name__}")
+        out.append(a)
+    if len(out) != batch:
+        raise ValueError(f"got {len(out)} algorithm configs for a batch of {batch}")
+    return out
+
+
+_DISTINCT: list = [[], None, None]  # the last (copy of the configs, distinct configs, index tensor)
+
+
+def _distinct(configs) -> tuple[list, torch.Tensor]:
+    """The distinct config objects of ``configs`` and each env's index into them."""
+    last = _DISTINCT[0]
+    if len(last) == len(configs) and all(map(operator.is_, last, configs)):
+        return _DISTINCT[1], _DISTINCT[2]
+    index: dict = {}
+    uniq: list = []
+    idx = []
+    for c in configs:
+        k = index.get(id(c))
+        if k is None:
+            k = index[id(c)] = len(uniq)
+            uniq.append(c)
+        idx.append(k)
+    out = (uniq, torch.tensor(idx, dtype=torch.int64))
+    _DISTINCT[:] = [list(configs), *out]
+    return out
+
+
+def per_env(configs, row, dtype, device) -> torch.Tensor:
+    """``torch.tensor([row(c) for c in configs])``, built once per distinct config object
+    (a batch of a million envs usually holds a handful of configs).
+
+    Example:
+        >>> per_env([ALGOS["cql"]] * 3, lambda c: [c.alpha, c.gamma], torch.float64, None).shape
+        torch.Size([3, 2])
+    """
+    uniq, idx = _distinct(configs)
+    return torch.tensor([row(c) for c in uniq], dtype=dtype)[idx].to(device)
+
+
+def per_env_field(configs, attr, dtype, device) -> torch.Tensor:
+    """Each env's config field ``attr`` as a [B] tensor (:func:`per_env` of ``getattr``).
+
+    Example:
+        >>> per_env_field([ALGOS["cql"], ALGOS["iql"]], "q_init", torch.float32, None).tolist()
+        [0.0, 0.0]
+    """
+    return per_env(configs, lambda c: getattr(c, attr), dtype, device)
+
+
+def init_q(configs: Sequence[AlgoConfig], n_cells: int, n_actions: int, device=None) -> torch.Tensor:
+    """A fresh batched Q-table [B, S, A] filled with each config's ``q_init``.
+
+    Example:
+        >>> init_q([ALGOS["cql"].replace(q_init=-1.0)], 4, 8).unique().tolist()
+        [-1.0]
+    """
+    q0 = per_env_field(configs, "q_init", torch.float32, device)
+    return q0.view(-1, 1, 1).expand(len(configs), n_cells, n_actions).contiguous()

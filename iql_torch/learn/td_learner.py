@@ -1,0 +1,239 @@
+"""The TD learner: online TD updates (Q-learning, SARSA, Expected SARSA) and the
+backtracking memory with its reverse sweep, per env.
+
+Example:
+    >>> from iql_torch.learn import ALGOS
+    >>> TDLearner([ALGOS["cql"], ALGOS["iql"]], memory_capacity=10).backtrack.tolist()
+    [False, True]
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+
+from iql_torch.core.backtrack import ChainMemory, reverse_sweep
+from iql_torch.core.bits import bit_tables
+from iql_torch.core.inplace import put_
+from iql_torch.core.td import UPDATE_RULES, expected_sarsa_target, q_learning_target, sarsa_target, td_update
+from .algos import AlgoConfig, per_env, per_env_field
+
+__all__ = ["TDLearner"]
+
+
+class TDLearner:
+    """Online TD updates and the backtracking memory for a batch of tabular learners.
+
+    Args:
+        configs: one :class:`AlgoConfig` per env.
+        memory_capacity: the longest chain to keep (the step cap); only allocated if
+            some env uses backtracking.
+        record: keep the chains here (the fused trainer). The TorchRL pipeline passes
+            False: its ``Backtracking`` transform records them and hands them to
+            :meth:`sweep`.
+
+    Example:
+        >>> from iql_torch.learn import ALGOS
+        >>> learner = TDLearner([ALGOS["cql"]], memory_capacity=10)
+        >>> q = torch.zeros(1, 2, 1); legal = torch.ones(1, 2, 1, dtype=torch.bool)
+        >>> m = torch.tensor([True]); z = torch.tensor([0])
+        >>> learner.observe(q, m, z, z, torch.tensor([-1.0]), torch.tensor([1]), torch.tensor([True]),
+        ...                 torch.tensor([False]), legal[0, [1]], torch.tensor([0.1]))
+        >>> q[0, 0, 0].item()
+        -0.10000000149011612
+    """
+
+    def __init__(self, configs: Sequence[AlgoConfig], memory_capacity: int, device=None, record: bool = True,
+                 n_cells: int | None = None):
+        b = len(configs)
+        self.alpha = per_env_field(configs, "alpha", torch.float32, device)
+        self.gamma = per_env_field(configs, "gamma", torch.float32, device)
+        self.rule = per_env(configs, lambda c: UPDATE_RULES[c.update], torch.int64, device)
+        self.backtrack = per_env_field(configs, "backtracking", torch.bool, device)
+        self.any_sarsa = bool((self.rule == UPDATE_RULES["sarsa"]).any())
+        self.any_expected = bool((self.rule == UPDATE_RULES["expected_sarsa"]).any())
+        self.any_backtrack = bool(self.backtrack.any())
+        self.record = record and self.any_backtrack
+        self.memory = ChainMemory.empty(b, memory_capacity, device, n_cells) if self.record else None
+        self.pending = torch.zeros(b, dtype=torch.bool, device=device)
+        self.pending_state = torch.zeros(b, dtype=torch.int64, device=device)
+        self.pending_action = torch.zeros(b, dtype=torch.int64, device=device)
+        self.pending_reward = torch.zeros(b, dtype=torch.float32, device=device)
+        self._rows = torch.arange(b, device=device)
+        self._is_sarsa = self.rule == UPDATE_RULES["sarsa"]
+        self._is_expected = self.rule == UPDATE_RULES["expected_sarsa"]
+        self._base: dict = {}
+        # may observe() read a mask on the host to skip work? (see EpisodeTracker.host_sync)
+        self.host_sync = torch.device(device or "cpu").type == "cpu"
+
+    def _row_base(self, q: torch.Tensor) -> torch.Tensor:
+        """``arange(B) * S``: each env's first row in ``q.view(-1, A)``."""
+        s = q.shape[1]
+        t = self._base.get(s)
+        if t is None:
+            t = self._base[s] = self._rows * s
+        return t
+
+    def rows_at(self, q: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
+        """``q[b, cell[b]]`` for every env, [B, A].
+
+        Example:
+            >>> from iql_torch.learn import ALGOS
+            >>> q = torch.arange(12.0).view(2, 3, 2)
+            >>> TDLearner([ALGOS["cql"]] * 2, memory_capacity=1).rows_at(q, torch.tensor([2, 0])).tolist()
+            [[4.0, 5.0], [6.0, 7.0]]
+        """
+        if q.is_contiguous():
+            return q.view(-1, q.shape[-1]).index_select(0, self._row_base(q) + cell)
+        return q[self._rows, cell]
+
+    def _sa(self, q: torch.Tensor, cell: torch.Tensor, action: torch.Tensor):
+        """Flat indices of ``(b, cell[b], action[b])`` in ``q.view(-1)`` (None if q is not contiguous)."""
+        if not q.is_contiguous():
+            return None
+        return (self._row_base(q) + cell) * q.shape[-1] + action
+
+    def _get(self, q, flat, cell, action):
+        return q.view(-1)[flat] if flat is not None else q[self._rows, cell, action]
+
+    def _put(self, q, flat, cell, action, value) -> None:
+        put_(q, (self._rows, cell, action), value, flat)
+
+    def apply_pending(self, q: torch.Tensor, mask: torch.Tensor, cell: torch.Tensor, action: torch.Tensor) -> None:
+        """SARSA's deferred update of (s, a) with the next action ``action`` now chosen at ``cell``.
+
+        Example:
+            >>> from iql_torch.learn import ALGOS
+            >>> ln = TDLearner([ALGOS["sarsa"]], memory_capacity=1)
+            >>> q = torch.zeros(1, 2, 2); q[0, 1, 0] = -2.0
+            >>> m, no = torch.tensor([True]), torch.tensor([False])
+            >>> ln.observe(q, m, torch.tensor([0]), torch.tensor([1]), torch.tensor([-1.0]), torch.tensor([1]),
+            ...            no, no, torch.ones(1, 2, dtype=torch.bool), torch.tensor([0.0]))
+            >>> q[0, 0, 1].item(), ln.pending.tolist()       # deferred until the next action
+            (0.0, [True])
+            >>> ln.apply_pending(q, m, torch.tensor([1]), torch.tensor([0]))   # 0.1 * (-1 + 0.99 * -2)
+            >>> round(q[0, 0, 1].item(), 6), ln.pending.tolist()
+            (-0.298, [False])
+        """
+        if not self.any_sarsa:
+            return
+        m = mask & self.pending
+        q_next = self._get(q, self._sa(q, cell, action), cell, action)
+        target = sarsa_target(self.pending_reward, q_next, self.gamma, torch.zeros_like(m))
+        ps, pa = self.pending_state, self.pending_action
+        flat = self._sa(q, ps, pa)
+        old = self._get(q, flat, ps, pa)
+        self._put(q, flat, ps, pa, torch.where(m, td_update(old, target, self.alpha), old))
+        self.pending &= ~m
+
+    def observe(
+        self,
+        q: torch.Tensor,
+        mask: torch.Tensor,
+        cell: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        next_cell: torch.Tensor,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor,
+        next_legal: torch.Tensor | None,
+        eps: torch.Tensor,
+        next_bits: torch.Tensor | None = None,
+        q_sa: torch.Tensor | None = None,
+    ) -> None:
+        """Learn from one transition for the envs where ``mask`` is True (in place).
+
+        Q-learning and Expected SARSA update now; SARSA defers its update until the next
+        action is chosen (:meth:`apply_pending`), except at a termination (no bootstrap)
+        and a truncation (where the episode's next action is never chosen, so it
+        bootstraps with the Expected-SARSA value of the next state). Backtracking envs
+        also append the transition to their chain.
+
+        The fused trainer's fast path may give the next state's legal moves as uint8 bit
+        sets ``next_bits`` [B] instead of ``next_legal`` bool [B, A], and ``q_sa``, the
+        current ``Q(s, a)`` when it already has it (same numbers either way).
+        """
+        next_q = self.rows_at(q, next_cell)
+        if next_bits is not None:
+            bt = bit_tables(q.shape[-1], q.device)
+            best = (next_q + bt.neg(next_bits)).amax(-1)  # masked_max, exactly (see core.bits)
+            t_q = reward + torch.where(terminated, torch.zeros_like(best), self.gamma * best)
+            next_legal = bt.members[next_bits.to(torch.int64)] if self.any_sarsa or self.any_expected else None
+        else:
+            t_q = q_learning_target(reward, next_q, next_legal, self.gamma, terminated)
+        target = t_q
+        # Expected SARSA's value: every step for Expected SARSA, only at truncations for SARSA
+        # (with host_sync, i.e. on the CPU where asking is cheap, skipped on steps without one)
+        need_e = self.any_expected or (
+            self.any_sarsa and (not self.host_sync or bool((truncated & self._is_sarsa & mask).any()))
+        )
+        t_e = None
+        if need_e:
+            t_e = expected_sarsa_target(reward, next_q, next_legal, eps, self.gamma, terminated)
+            if self.any_expected:
+                target = torch.where(self._is_expected, t_e, t_q)
+        if self.any_sarsa:
+            is_sarsa = self._is_sarsa
+            target = torch.where(is_sarsa & terminated, reward, target)
+            if t_e is not None:
+                target = torch.where(is_sarsa & ~terminated & truncated, t_e, target)
+            defer = mask & is_sarsa & ~terminated & ~truncated
+            self.pending |= defer
+            self.pending_state.copy_(torch.where(defer, cell, self.pending_state))
+            self.pending_action.copy_(torch.where(defer, action, self.pending_action))
+            self.pending_reward.copy_(torch.where(defer, reward, self.pending_reward))
+            now = mask & ~defer
+        else:
+            now = mask
+        flat = self._sa(q, cell, action)
+        old = q_sa if q_sa is not None else self._get(q, flat, cell, action)
+        self._put(q, flat, cell, action, torch.where(now, td_update(old, target, self.alpha), old))
+        if self.record:
+            self.memory.append(mask & self.backtrack, cell, action, reward)
+
+    def sweep(
+        self, q: torch.Tensor, rows: torch.Tensor, legal_table: torch.Tensor, map_index: torch.Tensor,
+        memory: ChainMemory | None = None,
+    ) -> None:
+        """Reverse-sweep the chains of envs ``rows`` (int64 [N]) and clear them.
+
+        ``memory`` defaults to the learner's own chains.
+
+        Example:
+            >>> from iql_torch.learn import ALGOS
+            >>> ln = TDLearner([ALGOS["iql"]], memory_capacity=4)
+            >>> q = torch.zeros(1, 3, 1); legal = torch.ones(1, 3, 1, dtype=torch.bool)
+            >>> for s in (0, 1):   # 0 -> 1 -> 2 (the goal), reward -1 a step
+            ...     ln.observe(q, torch.tensor([True]), torch.tensor([s]), torch.tensor([0]), torch.tensor([-1.0]),
+            ...                torch.tensor([s + 1]), torch.tensor([s == 1]), torch.tensor([False]),
+            ...                legal[0, [s + 1]], torch.tensor([0.0]))
+            >>> ln.memory.length.tolist()
+            [2]
+            >>> ln.sweep(q, torch.tensor([0]), legal, torch.tensor([0]))   # last transition first
+            >>> [round(v, 5) for v in q[0, :, 0].tolist()], ln.memory.length.tolist()
+            ([-0.20881, -0.19, 0.0], [0])
+        """
+        memory = self.memory if memory is None else memory
+        if rows.numel() == 0:
+            return
+        reverse_sweep(q, memory, rows, legal_table, map_index, self.alpha, self.gamma)
+        clear = torch.zeros_like(self.pending)
+        clear[rows] = True
+        memory.clear(clear)
+
+    def forget(self, mask: torch.Tensor) -> None:
+        """Drop chains and pending updates of envs whose episode ended without a sweep.
+
+        Example:
+            >>> from iql_torch.learn import ALGOS
+            >>> ln = TDLearner([ALGOS["iql"]], memory_capacity=4)
+            >>> q = torch.zeros(1, 2, 1); z, m = torch.tensor([0]), torch.tensor([True])
+            >>> ln.observe(q, m, z, z, torch.tensor([-1.0]), torch.tensor([1]), torch.tensor([False]),
+            ...            torch.tensor([True]), torch.ones(1, 1, dtype=torch.bool), torch.tensor([0.0]))
+            >>> ln.memory.length.tolist(), (ln.forget(m), ln.memory.length.tolist())[1]
+            ([1], [0])
+        """
+        self.pending &= ~mask
+        if self.record:
+            self.memory.clear(mask)
