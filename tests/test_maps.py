@@ -1,5 +1,5 @@
-"""iql_torch.world.maps: map and scenario formats, errors with file and line, GridMap,
-random maps, endpoint checks and the shipped data."""
+"""iql_torch.world's maps (errors, formats, gridmap, scenarios, shipped): map and scenario
+formats, errors with file and line, GridMap, random maps, endpoint checks and the shipped data."""
 
 import math
 import pickle

@@ -1,11 +1,29 @@
 """The world: grid maps, their file formats and scenarios, shipped data, the exact planner,
-the batched problem definition and rendering (torch and numpy only)."""
+the batched problem definition and rendering (torch and numpy only).
 
-from .maps import (
-    ASCII_BLOCKED, ASCII_FREE, ASCII_MARKERS, MOVINGAI_BLOCKED, MOVINGAI_FREE, EndpointError, GridMap, MapFormatError,
-    Scenario, load_ascii, load_map, load_scenarios, load_shipped, save_scenarios, scenario_file_beside, shipped_names,
-    shipped_path,
-)
+Modules, lowest first:
+
+* ``errors``: :class:`MapFormatError` and :class:`EndpointError`.
+* ``validate``: input checks shared by the modules.
+* ``formats``: the Moving AI ``.map`` and plain ASCII text formats (characters, parsers).
+* ``gridmap``: :class:`GridMap` (ASCII / ``.map`` text, random maps, reachability), :func:`load_map`, :func:`load_ascii`.
+* ``scenarios``: :class:`Scenario` rows of ``.scen`` files, :func:`load_scenarios`, :func:`save_scenarios`.
+* ``shipped``: the maps and scenarios shipped in ``envs/`` (:func:`load_shipped`, :func:`shipped_path`, ...).
+* ``planner``: exact shortest paths (:func:`distance_to_goal`, :func:`shortest_path_lengths`, ...).
+* ``problem``: :class:`GridProblem`, a batch of start/goal problems as tensors.
+* ``render``: RGB arrays, PNG files and ASCII art of maps, agents and paths.
+
+Example:
+    >>> from iql_torch.world import GridMap, shortest_path_lengths
+    >>> shortest_path_lengths(GridMap.from_ascii("..\\n#."), [(0, 0)], [(1, 1)]).tolist()
+    [2.0]
+"""
+
+from .errors import EndpointError, MapFormatError
+from .formats import ASCII_BLOCKED, ASCII_FREE, ASCII_MARKERS, MOVINGAI_BLOCKED, MOVINGAI_FREE
+from .gridmap import GridMap, load_ascii, load_map
 from .planner import distance_to_goal, neighbor_moves, octile_distance, path_length, shortest_path, shortest_path_lengths
 from .problem import GridProblem
 from .render import AGENT, FREE, GOAL, OBSTACLE, PATH_COLOURS, START, render_ascii, render_rgb, save_png
+from .scenarios import Scenario, load_scenarios, save_scenarios
+from .shipped import load_shipped, scenario_file_beside, shipped_names, shipped_path

@@ -38,7 +38,9 @@ from typing import Sequence, Union
 
 import torch
 
-from iql_torch.world.maps import EndpointError, GridMap, _as_cell
+from .errors import EndpointError
+from .gridmap import GridMap
+from .validate import _as_cell
 
 __all__ = [
     "SQRT2",

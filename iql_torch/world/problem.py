@@ -26,6 +26,9 @@ import torch
 from iql_torch.core import grid as _grid
 from iql_torch.core.grid import GridTables, draw_cells
 
+from .errors import EndpointError
+from .planner import distance_to_goal
+
 __all__ = ["GridProblem"]
 
 
@@ -276,8 +279,6 @@ class GridProblem:
             TypeError, ValueError: wrong types, dtypes, shapes or batch sizes (the message
                 names the argument).
         """
-        from iql_torch.world.maps import EndpointError
-
         if goals is None:
             raise ValueError("goals is required: one (x, y), a list of B of them or a tensor [B, 2]")
         if n_actions not in (4, 8) or isinstance(n_actions, bool):
@@ -367,8 +368,6 @@ class GridProblem:
         goal_cell = goals_xy[:, 1] * width + goals_xy[:, 0]
 
         # reachability, once per distinct (map, goal) pair
-        from iql_torch.world import planner as planning
-
         key = map_index * n_cells + goal_cell
         uniq, group = torch.unique(key, return_inverse=True)
         g_map, g_cell = uniq // n_cells, uniq % n_cells
@@ -376,7 +375,7 @@ class GridProblem:
         reach = torch.zeros(len(uniq), n_cells, dtype=torch.bool, device=device)
         for m in torch.unique(g_map).tolist():  # planning works one map at a time
             rows = (g_map == m).nonzero().squeeze(-1)
-            dist = planning.distance_to_goal(
+            dist = distance_to_goal(
                 obstacles[m].cpu(), g_goal[rows].cpu(), diagonal=(n_actions == 8), corner_cutting=corner_cutting
             )
             reach[rows] = torch.isfinite(dist).reshape(len(rows), n_cells).to(device)

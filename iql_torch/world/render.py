@@ -5,7 +5,7 @@ dot, the goal a yellow square. The agent is a blue cell and each path is a polyl
 the centres of its cells, in its own colour (see :data:`PATH_COLOURS`).
 
 Cells are given as ``(x, y) = (column, row)``, ``(0, 0)`` upper-left, as everywhere in
-the public API. A map may be a :class:`~iql_torch.world.maps.GridMap` (anything with an
+the public API. A map may be a :class:`~iql_torch.world.gridmap.GridMap` (anything with an
 ``obstacles`` attribute), a bool tensor or a bool numpy array ``[H, W]`` (True = blocked).
 
 Example:

@@ -1,0 +1,428 @@
+"""Grid maps: :class:`GridMap` (an occupancy grid), its files and random maps.
+
+Coordinates: a cell is ``(x, y) = (column, row)`` with ``(0, 0)`` the upper-left
+corner, in every public function.  Tensors are indexed ``[row, col]`` and the flat
+cell index is ``row * width + col``.  :func:`load_map` reads Moving AI ``.map`` and
+plain ASCII files, :func:`load_ascii` the ASCII format with its ``S``/``G`` markers
+(both formats: :mod:`iql_torch.world.formats`); :meth:`GridMap.save` writes ``.map``.
+Whether a goal can be reached (:meth:`GridMap.check_endpoints`, :meth:`GridMap.random`)
+is decided by a connected-component labelling of the free cells, here, without the planner.
+
+Example:
+    >>> m, start, goal = load_ascii("S.#\\n..G")
+    >>> (m.height, m.width, start, goal)
+    (2, 3, (0, 0), (2, 1))
+    >>> m.is_free(2, 0)
+    False
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence, Union
+
+import torch
+
+from .errors import EndpointError
+from .formats import _is_ascii_file, _parse_ascii, _parse_movingai
+from .validate import _as_cell
+
+__all__ = ["GridMap", "load_map", "load_ascii"]
+
+PathLike = Union[str, Path]
+Cell = tuple[int, int]
+
+
+@dataclass(frozen=True, eq=False)
+class GridMap:
+    """A static occupancy grid.
+
+    ``obstacles`` is a CPU bool tensor ``[height, width]`` (True = blocked); it is
+    copied on construction and must not be modified afterwards.  Two maps are
+    equal when their names and obstacle grids are equal; maps are hashable.
+
+    Example:
+        >>> m = GridMap(torch.tensor([[False, True], [False, False]]), name="tiny")
+        >>> (m.height, m.width, m.n_cells, m.is_free(1, 0), m.cell_index(1, 1), m.cell_xy(3))
+        (2, 2, 4, False, 3, (1, 1))
+        >>> print(m.to_ascii(), end="")
+        .#
+        ..
+    """
+
+    obstacles: torch.Tensor
+    name: str = "map"
+    _hash: int = field(default=0, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        obs = torch.as_tensor(self.obstacles)
+        if obs.ndim != 2 or obs.shape[0] == 0 or obs.shape[1] == 0:
+            raise ValueError(f"obstacles must be a non-empty 2-D grid, got shape {tuple(obs.shape)}")
+        if obs.dtype != torch.bool:
+            if obs.is_floating_point() or obs.is_complex() or not bool(((obs == 0) | (obs == 1)).all()):
+                raise ValueError("obstacles must be a bool tensor (or integers 0/1)")
+            obs = obs != 0
+        obs = obs.detach().to(device="cpu").clone().contiguous()
+        object.__setattr__(self, "obstacles", obs)
+        object.__setattr__(self, "name", str(self.name))
+        object.__setattr__(self, "_hash", hash((self.name, tuple(obs.shape), obs.numpy().tobytes())))
+
+    # ------------------------------------------------------------------ basics
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, GridMap):
+            return NotImplemented
+        return (
+            self.name == other.name
+            and self.obstacles.shape == other.obstacles.shape
+            and bool(torch.equal(self.obstacles, other.obstacles))
+        )
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    def __repr__(self) -> str:
+        return (
+            f"GridMap(name={self.name!r}, height={self.height}, width={self.width}, "
+            f"blocked={int(self.obstacles.sum())})"
+        )
+
+    @property
+    def height(self) -> int:
+        """Number of rows."""
+        return int(self.obstacles.shape[0])
+
+    @property
+    def width(self) -> int:
+        """Number of columns."""
+        return int(self.obstacles.shape[1])
+
+    @property
+    def n_cells(self) -> int:
+        """``height * width``."""
+        return self.height * self.width
+
+    @property
+    def free(self) -> torch.Tensor:
+        """Bool tensor ``[H, W]``, True where passable (a new tensor)."""
+        return ~self.obstacles
+
+    @property
+    def n_free(self) -> int:
+        """Number of passable cells."""
+        return self.n_cells - int(self.obstacles.sum())
+
+    @property
+    def blocked_fraction(self) -> float:
+        """Fraction of cells that are blocked."""
+        return float(self.obstacles.sum()) / self.n_cells
+
+    def in_bounds(self, x: int, y: int) -> bool:
+        """True when ``(x, y)`` lies on the grid.
+
+        Example:
+            >>> GridMap.from_ascii("..").in_bounds(2, 0)
+            False
+        """
+        return 0 <= x < self.width and 0 <= y < self.height
+
+    def is_free(self, x: int, y: int) -> bool:
+        """True when ``(x, y)`` is on the grid and passable (False off the grid).
+
+        Example:
+            >>> GridMap.from_ascii(".#").is_free(0, 0)
+            True
+        """
+        return self.in_bounds(x, y) and not bool(self.obstacles[y, x])
+
+    def cell_index(self, x: int, y: int) -> int:
+        """Flat index ``y * width + x`` of cell ``(x, y)`` (ValueError off the grid).
+
+        Example:
+            >>> GridMap.from_ascii("...\\n...").cell_index(2, 1)
+            5
+        """
+        if not self.in_bounds(x, y):
+            raise ValueError(f"cell ({x}, {y}) is outside the {self.width}x{self.height} map {self.name!r}")
+        return y * self.width + x
+
+    def cell_xy(self, index: int) -> Cell:
+        """Cell ``(x, y)`` of a flat index (ValueError when out of range).
+
+        Example:
+            >>> GridMap.from_ascii("...\\n...").cell_xy(5)
+            (2, 1)
+        """
+        index = int(index)
+        if not 0 <= index < self.n_cells:
+            raise ValueError(f"cell index {index} is outside [0, {self.n_cells}) for map {self.name!r}")
+        return (index % self.width, index // self.width)
+
+    # ----------------------------------------------------------------- writing
+    def to_ascii(self, start: Cell | None = None, goal: Cell | None = None) -> str:
+        """The map in the plain ASCII format (``.`` free, ``#`` blocked), one row per line.
+
+        Optional ``start``/``goal`` cells are drawn as ``S``/``G``.
+
+        Example:
+            >>> print(GridMap.from_ascii("..\\n#.").to_ascii(start=(0, 0), goal=(1, 1)), end="")
+            S.
+            #G
+        """
+        rows = [["#" if b else "." for b in row] for row in self.obstacles.tolist()]
+        for cell, mark in ((start, "S"), (goal, "G")):
+            if cell is not None:
+                x, y = _as_cell(cell, mark)
+                if not self.is_free(x, y):
+                    raise EndpointError(
+                        f"{'start' if mark == 'S' else 'goal'} ({x}, {y}) is not a free cell",
+                        endpoint="start" if mark == "S" else "goal",
+                        cell=(x, y),
+                    )
+                rows[y][x] = mark
+        return "".join("".join(r) + "\n" for r in rows)
+
+    def to_movingai(self) -> str:
+        """The map as Moving AI ``.map`` text (``.`` free, ``@`` blocked).
+
+        Example:
+            >>> print(GridMap.from_ascii(".#").to_movingai(), end="")
+            type octile
+            height 1
+            width 2
+            map
+            .@
+        """
+        rows = ("".join("@" if b else "." for b in row) for row in self.obstacles.tolist())
+        return f"type octile\nheight {self.height}\nwidth {self.width}\nmap\n" + "".join(r + "\n" for r in rows)
+
+    def save(self, path: PathLike) -> Path:
+        """Write the map in the Moving AI ``.map`` format; returns the path.
+
+        Example:
+            >>> import tempfile, os
+            >>> p = GridMap.from_ascii(".#\\n..", name="t").save(os.path.join(tempfile.mkdtemp(), "t.map"))
+            >>> load_map(p) == GridMap.from_ascii(".#\\n..", name="t")
+            True
+        """
+        path = Path(path)
+        path.write_text(self.to_movingai(), encoding="ascii")
+        return path
+
+    # ------------------------------------------------------------ construction
+    @classmethod
+    def from_ascii(cls, text: str, name: str = "ascii") -> "GridMap":
+        """Parse the plain ASCII format (``S``/``G`` markers become free cells).
+
+        Use :func:`load_ascii` to also get the marked start and goal.
+
+        Example:
+            >>> GridMap.from_ascii("S#\\n.G").blocked_fraction
+            0.25
+        """
+        return cls(_parse_ascii(text.splitlines(), label=name)[0], name=name)
+
+    @classmethod
+    def random(
+        cls,
+        height: int,
+        width: int,
+        density: float,
+        seed: int,
+        *,
+        start: Cell | None = None,
+        goal: Cell | None = None,
+        corner_cutting: bool = False,
+        max_tries: int = 100,
+    ) -> "GridMap":
+        """A random map: each cell blocked independently with probability ``density``.
+
+        ``start`` (default ``(0, 0)``) and ``goal`` (default ``(width-1, height-1)``)
+        are kept free, and the map is re-drawn (from the same seeded
+        ``torch.Generator``) until the goal is reachable from the start under
+        8-connected moves without corner cutting (with it if ``corner_cutting``).
+        Deterministic for a given seed.  Raises RuntimeError after ``max_tries``
+        failed draws, EndpointError when an endpoint is off the grid.
+
+        Example:
+            >>> m = GridMap.random(10, 12, 0.3, seed=7)
+            >>> m == GridMap.random(10, 12, 0.3, seed=7), m.is_free(0, 0), m.is_free(11, 9)
+            (True, True, True)
+        """
+        height, width = int(height), int(width)
+        if height < 1 or width < 1:
+            raise ValueError(f"height and width must be positive, got {height}x{width}")
+        if not 0.0 <= float(density) <= 1.0:
+            raise ValueError(f"density must be in [0, 1], got {density}")
+        if max_tries < 1:
+            raise ValueError(f"max_tries must be >= 1, got {max_tries}")
+        s = _as_cell((0, 0) if start is None else start, "start")
+        g = _as_cell((width - 1, height - 1) if goal is None else goal, "goal")
+        for what, (x, y) in (("start", s), ("goal", g)):
+            if not (0 <= x < width and 0 <= y < height):
+                raise EndpointError(
+                    f"{what} ({x}, {y}) is outside the {width}x{height} map", endpoint=what, cell=(x, y)
+                )
+        gen = torch.Generator().manual_seed(int(seed))
+        name = f"random-{height}-{width}-{density:g}-seed{seed}"
+        for _ in range(max_tries):
+            obstacles = torch.rand((height, width), generator=gen) < float(density)
+            obstacles[s[1], s[0]] = False
+            obstacles[g[1], g[0]] = False
+            if _reachable(~obstacles, s, g, corner_cutting=corner_cutting):
+                return cls(obstacles, name=name)
+        raise RuntimeError(
+            f"could not draw a {height}x{width} map with density {density} in which goal {g} is "
+            f"reachable from start {s} after {max_tries} tries"
+        )
+
+    # -------------------------------------------------------------- endpoints
+    def check_endpoints(self, start: Cell, goal: Cell, *, corner_cutting: bool = False) -> None:
+        """Raise EndpointError unless ``start`` and ``goal`` are free and connected.
+
+        Connectivity is under 8-connected moves without corner cutting (which
+        connects exactly the same cells as 4-connected moves), or with corner
+        cutting when ``corner_cutting`` is True.
+
+        Example:
+            >>> m = GridMap.from_ascii(".#.")
+            >>> m.check_endpoints((0, 0), (0, 0))
+            >>> m.check_endpoints((0, 0), (2, 0))
+            Traceback (most recent call last):
+            ...
+            iql_torch.world.errors.EndpointError: goal (2, 0) is unreachable from start (0, 0) on map 'ascii'
+        """
+        s = _as_cell(start, "start")
+        g = _as_cell(goal, "goal")
+        for what, (x, y) in (("start", s), ("goal", g)):
+            if not self.in_bounds(x, y):
+                raise EndpointError(
+                    f"{what} ({x}, {y}) is outside the {self.width}x{self.height} map {self.name!r}",
+                    endpoint=what,
+                    cell=(x, y),
+                )
+            if bool(self.obstacles[y, x]):
+                raise EndpointError(f"{what} ({x}, {y}) is on an obstacle", endpoint=what, cell=(x, y))
+        if not _reachable(self.free, s, g, corner_cutting=corner_cutting):
+            raise EndpointError(
+                f"goal {g} is unreachable from start {s} on map {self.name!r}", endpoint="goal", cell=g
+            )
+
+
+def _reachable(free: torch.Tensor, start: Cell, goal: Cell, *, corner_cutting: bool) -> bool:
+    """Is ``goal`` connected to ``start`` through free cells (``free`` [H, W] bool)?"""
+    (sx, sy), (gx, gy) = start, goal
+    if not (bool(free[sy, sx]) and bool(free[gy, gx])):
+        return False
+    labels = _component_labels(free, corner_cutting=corner_cutting)
+    return bool(labels[sy, sx] == labels[gy, gx])
+
+
+def _component_labels(free: torch.Tensor, *, corner_cutting: bool = False) -> torch.Tensor:
+    """Connected components of the free cells: int64 [H, W], -1 on blocked cells.
+
+    Two free cells share a label iff one reaches the other by 8-connected moves
+    without corner cutting (a diagonal needs both orthogonal cells free, so this
+    connects exactly what 4-connected moves connect), or with corner cutting (a
+    diagonal needs only its target free).  A label is the index of a row run of free
+    cells (the smallest in its component).  Union-find over the row runs, batched:
+    every round hooks, for all edges between different roots at once, the larger
+    root onto the smaller, then jumps pointers to the roots; an edge whose ends share a
+    root is dropped for good.  Rounds grow about with the log of the component sizes
+    (about a second for a 2000x2000 map), not with path lengths.
+
+    Example:
+        >>> free = GridMap.from_ascii(".#.\\n#..").free
+        >>> _component_labels(free).tolist()
+        [[0, -1, 1], [-1, 1, 1]]
+        >>> _component_labels(free, corner_cutting=True).tolist()
+        [[0, -1, 0], [-1, 0, 0]]
+    """
+    free = free.to(device="cpu", dtype=torch.bool)
+    height, width = free.shape
+    left_free = torch.zeros_like(free)
+    left_free[:, 1:] = free[:, :-1]
+    run_start = free & ~left_free
+    n_runs = int(run_start.sum())
+    run = (torch.cumsum(run_start.reshape(-1), 0) - 1).view(height, width)  # each free cell's row run
+    up, down = free[:-1], free[1:]
+    vertical = up & down  # (x, y)-(x, y+1); one edge per overlap of two runs is enough
+    first = vertical.clone()
+    first[:, 1:] &= ~vertical[:, :-1]
+    ends = [(run[:-1][first], run[1:][first])]
+    if corner_cutting:  # diagonals that no orthogonal pair of moves already connects
+        a = up[:, :-1] & down[:, 1:] & ~up[:, 1:] & ~down[:, :-1]  # (x, y)-(x+1, y+1)
+        b = up[:, 1:] & down[:, :-1] & ~up[:, :-1] & ~down[:, 1:]  # (x+1, y)-(x, y+1)
+        ends += [(run[:-1, :-1][a], run[1:, 1:][a]), (run[:-1, 1:][b], run[1:, :-1][b])]
+    u = torch.cat([e[0] for e in ends])
+    v = torch.cat([e[1] for e in ends])
+    parent = torch.arange(max(n_runs, 1))
+    while u.numel():
+        pu, pv = parent.index_select(0, u), parent.index_select(0, v)
+        apart = pu != pv
+        if not bool(apart.any()):
+            break
+        u, v, pu, pv = u[apart], v[apart], pu[apart], pv[apart]
+        parent.scatter_reduce_(0, torch.maximum(pu, pv), torch.minimum(pu, pv), "amin")
+        while True:  # pointer jumping until every run points at its root
+            jumped = parent.index_select(0, parent)
+            if torch.equal(jumped, parent):
+                break
+            parent = jumped
+    return torch.where(free, parent.index_select(0, run.clamp(min=0).reshape(-1)).view(height, width), -1)
+
+
+# --------------------------------------------------------------------- loading
+def load_map(path: PathLike) -> GridMap:
+    """Load a map file; ``name`` is the file stem.
+
+    Moving AI format unless the file is ASCII: ``.txt``/``.ascii`` files, and
+    files whose first non-blank line is not a ``type ...`` header (for ``.map``
+    files: whose first line is already a row of ``.#@SG``).  Raises
+    MapFormatError (file and line) on malformed input.  ASCII ``S``/``G`` markers
+    are dropped; use :func:`load_ascii` to keep them.
+
+    Example:
+        >>> from iql_torch.world import shipped_path
+        >>> m = load_map(shipped_path("empty-8-8"))
+        >>> (m.name, m.height, m.width, m.n_free)
+        ('empty-8-8', 8, 8, 64)
+    """
+    path = Path(path)
+    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    if _is_ascii_file(path, lines):
+        return GridMap(_parse_ascii(lines, label=str(path))[0], name=path.stem)
+    return GridMap(_parse_movingai(lines, label=str(path)), name=path.stem)
+
+
+def load_ascii(path_or_text: Union[PathLike, Sequence[str]]) -> tuple[GridMap, Cell | None, Cell | None]:
+    """Load the plain ASCII format; returns ``(grid_map, start, goal)``.
+
+    ``start``/``goal`` are the ``S``/``G`` markers (``None`` if absent).  The
+    argument is read as a file when it is a ``Path`` or a one-line string naming
+    an existing file; a list of strings is taken as the rows; any other string
+    is the map text itself.
+
+    Example:
+        >>> m, s, g = load_ascii(["; a comment", "S..", ".#G"])
+        >>> (m.name, s, g, m.blocked_fraction)
+        ('ascii', (0, 0), (2, 1), 0.16666666666666666)
+    """
+    if isinstance(path_or_text, (list, tuple)):
+        lines, label, name = [str(s) for s in path_or_text], "ascii", "ascii"
+    elif isinstance(path_or_text, Path) or (
+        isinstance(path_or_text, str) and "\n" not in path_or_text and _is_file(path_or_text)
+    ):
+        path = Path(path_or_text)
+        lines, label, name = path.read_text(encoding="utf-8", errors="replace").splitlines(), str(path), path.stem
+    else:
+        lines, label, name = str(path_or_text).splitlines(), "ascii", "ascii"
+    obstacles, start, goal = _parse_ascii(lines, label=label)
+    return GridMap(obstacles, name=name), start, goal
+
+
+def _is_file(text: str) -> bool:
+    try:
+        return Path(text).is_file()
+    except (OSError, ValueError):
+        return False

@@ -1,0 +1,112 @@
+"""The maps and scenario files shipped with the library (the ``envs/`` folder) and how
+a map finds its scenario file.
+
+Example:
+    >>> m, scen = load_shipped("empty-8-8")
+    >>> (m.n_free, shipped_path("empty-8-8").name, scenario_file_beside(shipped_path("empty-8-8")).name)
+    (64, 'empty-8-8.map', 'empty-8-8-even-1.scen')
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+from pathlib import Path
+
+from .gridmap import GridMap, load_map
+from .scenarios import Scenario, load_scenarios
+
+__all__ = ["shipped_names", "shipped_path", "scenario_file_beside", "load_shipped"]
+
+
+def _shipped_dirs() -> list[Path]:
+    dirs: list[Path] = []
+    source = Path(__file__).resolve().parents[2] / "envs"  # the checkout: iql_torch/world/shipped.py -> envs/
+    if source.is_dir():
+        dirs.append(source)
+    try:
+        res = importlib.resources.files("iql_torch._envs")
+    except (ModuleNotFoundError, TypeError):
+        res = None
+    if res is not None:
+        try:
+            installed = Path(str(res))
+        except (TypeError, ValueError):
+            installed = None
+        if installed is not None and installed.is_dir() and installed.resolve() not in [d.resolve() for d in dirs]:
+            dirs.append(installed)
+    return dirs
+
+
+def shipped_names() -> list[str]:
+    """Names of the shipped maps (stems) and scenario files (full names), sorted.
+
+    Example:
+        >>> "paper-25-25" in shipped_names()
+        True
+    """
+    names: set[str] = set()
+    for d in _shipped_dirs():
+        for p in d.iterdir():
+            if p.suffix == ".map":
+                names.add(p.stem)
+            elif p.suffix == ".scen":
+                names.add(p.name)
+    return sorted(names)
+
+
+def shipped_path(name: str) -> Path:
+    """Path of a file shipped with the library (the ``envs/`` folder).
+
+    ``name`` is a map stem (``"paper-25-25"`` -> its ``.map``) or a full file name
+    (``"random-32-32-10-random-1.scen"``).  Looks in the source checkout's
+    ``envs/`` first, then in the installed package ``iql_torch._envs``.  Raises
+    FileNotFoundError listing the available names.
+
+    Example:
+        >>> shipped_path("maze-32-32-2").name
+        'maze-32-32-2.map'
+    """
+    candidates = [name] if Path(name).suffix in (".map", ".scen", ".md", ".txt") else [name + ".map", name]
+    for d in _shipped_dirs():
+        for c in candidates:
+            p = d / c
+            if p.is_file():
+                return p
+    raise FileNotFoundError(f"no shipped map or scenario named {name!r}; available: {', '.join(shipped_names())}")
+
+
+def scenario_file_beside(map_path) -> Path | None:
+    """The scenario file that goes with a map file, or None.
+
+    Looks next to the map for ``<stem>.scen``, ``<stem>.map.scen``, ``<stem>-random-1.scen``
+    and ``<stem>-even-1.scen``, in that order (Moving AI's and this library's names).
+
+    Example:
+        >>> scenario_file_beside(shipped_path("empty-8-8.map")).name
+        'empty-8-8-even-1.scen'
+    """
+    path = Path(map_path)
+    stem = path.stem if path.suffix == ".map" else path.name
+    for name in (f"{stem}.scen", f"{stem}.map.scen", f"{stem}-random-1.scen", f"{stem}-even-1.scen"):
+        candidate = path.with_name(name)
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def load_shipped(name: str) -> tuple[GridMap, list[Scenario]]:
+    """Load a shipped map and its scenarios.
+
+    The scenarios come from the file :func:`scenario_file_beside` finds next to the map
+    (an empty list if none), checked against the map.
+
+    Example:
+        >>> m, scen = load_shipped("random-32-32-10")
+        >>> (m.name, len(scen) > 0, scen[0].map_stem)
+        ('random-32-32-10', True, 'random-32-32-10')
+    """
+    stem = name[: -len(".map")] if name.endswith(".map") else name
+    map_path = shipped_path(stem + ".map")
+    grid_map = load_map(map_path)
+    scen_path = scenario_file_beside(map_path)
+    return grid_map, ([] if scen_path is None else load_scenarios(scen_path, grid_map))
