@@ -4,7 +4,7 @@ the batched problem definition and rendering (torch and numpy only).
 Modules, lowest first:
 
 * ``errors``: :class:`MapFormatError` and :class:`EndpointError`.
-* ``validate``: input checks shared by the modules.
+* ``validate``: input checks shared with the env (:func:`is_int`, :func:`parse_per_env`).
 * ``formats``: the Moving AI ``.map`` and plain ASCII text formats (characters, parsers).
 * ``gridmap``: :class:`GridMap` (ASCII / ``.map`` text, random maps, reachability), :func:`load_map`, :func:`load_ascii`.
 * ``scenarios``: :class:`Scenario` rows of ``.scen`` files, :func:`load_scenarios`, :func:`save_scenarios`.
@@ -27,3 +27,4 @@ from .problem import GridProblem
 from .render import AGENT, FREE, GOAL, OBSTACLE, PATH_COLOURS, START, render_ascii, render_rgb, save_png
 from .scenarios import Scenario, load_scenarios, save_scenarios
 from .shipped import load_shipped, scenario_file_beside, shipped_names, shipped_path
+from .validate import is_int, parse_per_env

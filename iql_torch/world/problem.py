@@ -28,22 +28,12 @@ from iql_torch.core.grid import GridTables, draw_cells
 
 from .errors import EndpointError
 from .planner import distance_to_goal
+from .validate import _check_int_tensor, is_int, parse_per_env
 
 __all__ = ["GridProblem"]
 
 
 # --------------------------------------------------------------------------- parsing
-
-
-def _is_int(v) -> bool:
-    if isinstance(v, torch.Tensor):
-        return v.dim() == 0 and not v.dtype.is_floating_point and not v.dtype.is_complex and v.dtype != torch.bool
-    return isinstance(v, (numbers.Integral, np.integer)) and not isinstance(v, (bool, np.bool_))
-
-
-def _check_int_tensor(t: torch.Tensor, name: str) -> None:
-    if t.dtype.is_floating_point or t.dtype.is_complex or t.dtype == torch.bool:
-        raise TypeError(f"{name} must hold integers, got dtype {t.dtype}")
 
 
 def _map_obstacles(m, name: str) -> tuple[torch.Tensor, str | None]:
@@ -111,7 +101,7 @@ def _parse_xy(value, name: str, device) -> torch.Tensor | None:
         raise TypeError(f"{name} must be an (x, y) tuple, a list of them or an int64 tensor [B, 2], got {type(value).__name__}")
     scalars = [isinstance(v, (numbers.Number, np.number)) or (isinstance(v, torch.Tensor) and v.dim() == 0) for v in value]
     if len(value) == 2 and all(scalars):
-        if not all(_is_int(v) for v in value):
+        if not all(is_int(v) for v in value):
             raise TypeError(f"{name} must be a pair of integers (x, y), got {tuple(value)!r}")
         items = [value]
     else:
@@ -127,40 +117,14 @@ def _parse_xy(value, name: str, device) -> torch.Tensor | None:
             item = item.reshape(-1).tolist()
         if not isinstance(item, (list, tuple)) or len(item) != 2:
             raise ValueError(f"{name}[{i}] must be an (x, y) pair, got {item!r}")
-        if not all(_is_int(v) for v in item):
+        if not all(is_int(v) for v in item):
             raise TypeError(f"{name}[{i}] must be a pair of integers (x, y), got {item!r}")
         rows.append((int(item[0]), int(item[1])))
     return torch.tensor(rows, dtype=torch.int64, device=device)
 
 
-def _parse_per_env(value, name: str, dtype: torch.dtype, device) -> torch.Tensor:
-    """A 1-D tensor [n] from a scalar (n = 1), a sequence or a tensor."""
-    if isinstance(value, np.ndarray):
-        value = torch.from_numpy(value.copy())
-    if isinstance(value, torch.Tensor):
-        if dtype == torch.int64:
-            _check_int_tensor(value, name)
-        elif value.dtype == torch.bool or value.dtype.is_complex:
-            raise TypeError(f"{name} must hold real numbers, got dtype {value.dtype}")
-        t = value.to(device=device, dtype=dtype).reshape(-1) if value.dim() <= 1 else None
-        if t is None or t.numel() == 0:
-            raise ValueError(f"{name} must be a scalar or a 1-D tensor [B], got shape {tuple(value.shape)}")
-        return t
-    items = list(value) if isinstance(value, (list, tuple)) else [value]
-    if not items:
-        raise ValueError(f"{name}: got an empty list")
-    for v in items:
-        ok = _is_int(v) if dtype == torch.int64 else (isinstance(v, (numbers.Real, np.number)) and not isinstance(v, (bool, np.bool_)))
-        if not ok:
-            kind = "an integer" if dtype == torch.int64 else "a number"
-            raise TypeError(f"{name} must be {kind} or a list/tensor of them, got {v!r}")
-    return torch.tensor([float(v) if dtype != torch.int64 else int(v) for v in items], dtype=dtype, device=device)
-
-
 def _first(mask: torch.Tensor) -> int:
     return int(mask.nonzero()[0, 0])
-
-
 
 
 @dataclass
@@ -200,26 +164,32 @@ class GridProblem:
 
     @property
     def batch(self) -> int:
+        """Number of envs B."""
         return self.goal_cell.shape[0]
 
     @property
     def device(self) -> torch.device:
+        """The device of every tensor."""
         return self.goal_cell.device
 
     @property
     def width(self) -> int:
+        """Map width W (columns)."""
         return self.tables.width
 
     @property
     def height(self) -> int:
+        """Map height H (rows)."""
         return self.tables.height
 
     @property
     def n_cells(self) -> int:
+        """Cells per map, S = H * W."""
         return self.tables.n_cells
 
     @property
     def n_actions(self) -> int:
+        """Moves per cell: 4 or 8."""
         return self.tables.n_actions
 
     @property
@@ -241,6 +211,15 @@ class GridProblem:
         """Start cells of a new episode (random ones drawn on lane START at ``counter``).
 
         Only the ``mask`` rows are meaningful; the others get their fixed start (or junk).
+
+        Example:
+            >>> p = GridProblem.build(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1))
+            >>> p.reset_cells(torch.tensor([True]), torch.tensor([0]), torch.tensor([0])).tolist()
+            [0]
+            >>> q = GridProblem.build(torch.zeros(2, 3, dtype=torch.bool), goals=(2, 1))
+            >>> cell = q.reset_cells(torch.tensor([True]), torch.tensor([0]), torch.tensor([0]))
+            >>> bool(q.start_candidates[0, cell].item()), cell.item() != 5
+            (True, True)
         """
         if self.start_candidates is None:
             return self.start_cell
@@ -248,7 +227,12 @@ class GridProblem:
         return torch.where(self.start_cell >= 0, self.start_cell, drawn)
 
     def to(self, device) -> "GridProblem":
-        """The same problem on another device."""
+        """The same problem on another device.
+
+        Example:
+            >>> GridProblem.build(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1)).to("cpu").device
+            device(type='cpu')
+        """
         mv = lambda t: None if t is None else t.to(device)  # noqa: E731
         return GridProblem(
             self.tables.to(device), mv(self.obstacles), mv(self.map_index), mv(self.start_cell), mv(self.goal_cell),
@@ -271,6 +255,16 @@ class GridProblem:
         device=None,
     ) -> "GridProblem":
         """Parse and validate a batch (see ``GridWorldEnv`` for the arguments).
+
+        Example:
+            >>> obstacles = torch.zeros(2, 3, dtype=torch.bool)
+            >>> p = GridProblem.build(obstacles, starts=(0, 0), goals=[(2, 1), (1, 1)], max_steps=10)
+            >>> p.batch, p.goal_cell.tolist(), p.max_steps.tolist()
+            (2, [5, 4], [10, 10])
+            >>> GridProblem.build(obstacles, starts=(0, 0), goals=(0, 0))
+            Traceback (most recent call last):
+            ...
+            iql_torch.world.errors.EndpointError: env 0: start (x, y) = (0, 0) is the goal itself
 
         Raises:
             EndpointError: a start or goal off the grid or on an obstacle, a start equal
@@ -311,8 +305,8 @@ class GridProblem:
             raise TypeError(
                 f"reward must be a preset name, a RewardConfig, a list of them or a tensor [B, 4], got {type(reward).__name__}"
             )
-        max_steps_t = None if max_steps is None else _parse_per_env(max_steps, "max_steps", torch.int64, device)
-        slip_t = _parse_per_env(slip_prob, "slip_prob", torch.float32, device)
+        max_steps_t = None if max_steps is None else parse_per_env(max_steps, "max_steps", torch.int64, device)
+        slip_t = parse_per_env(slip_prob, "slip_prob", torch.float32, device)
 
         counts = {
             "grid_map": n_maps,
