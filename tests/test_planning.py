@@ -18,7 +18,7 @@ torch.set_num_threads(1)
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from iql_torch.world import planner as planning  # noqa: E402
+from iql_torch.world import solver  # noqa: E402
 from iql_torch.world import EndpointError, GridMap, load_map, load_scenarios, load_shipped, shipped_names  # noqa: E402
 from iql_torch.core.grid import SQRT2
 from iql_torch.world import distance_to_goal, octile_distance, path_length, shortest_path, shortest_path_lengths
@@ -307,7 +307,7 @@ def test_small_batches_stream_through_the_same_results(monkeypatch):
     starts, goals = [s.start for s in scen], [s.goal for s in scen]
     full = shortest_path_lengths(m, starts, goals)
     fields = distance_to_goal(m, goals[:40])
-    monkeypatch.setattr(planning, "_CHUNK_ELEMENTS", 7 * 32 * 32)  # 7 columns at a time
+    monkeypatch.setattr(solver, "_CHUNK_ELEMENTS", 7 * 32 * 32)  # 7 columns at a time
     assert torch.equal(shortest_path_lengths(m, starts, goals), full)
     assert torch.equal(distance_to_goal(m, goals[:40]), fields)
     # repeated goals with several starts each

@@ -9,6 +9,7 @@ Modules, lowest first:
 * ``gridmap``: :class:`GridMap` (ASCII / ``.map`` text, random maps, reachability), :func:`load_map`, :func:`load_ascii`.
 * ``scenarios``: :class:`Scenario` rows of ``.scen`` files, :func:`load_scenarios`, :func:`save_scenarios`.
 * ``shipped``: the maps and scenarios shipped in ``envs/`` (:func:`load_shipped`, :func:`shipped_path`, ...).
+* ``solver``: the planner's engine (batched Gauss-Seidel sweeps of the Bellman equations).
 * ``planner``: exact shortest paths (:func:`distance_to_goal`, :func:`shortest_path_lengths`, ...).
 * ``problem``: :class:`GridProblem`, a batch of start/goal problems as tensors.
 * ``render``: RGB arrays, PNG files and ASCII art of maps, agents and paths.
