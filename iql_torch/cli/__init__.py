@@ -1,3 +1,17 @@
-"""The ``iql-torch`` command line."""
+"""The ``iql-torch`` command line (``python -m iql_torch.cli`` runs it too).
 
-from .main import COMMANDS, OPTIONS, PROG, Opt, UsageError, build_parser, main, resolve_options
+Modules, lowest first:
+
+* ``options`` -- every command's options (:data:`OPTIONS`), the parser and defaults < config < flags;
+* ``commands`` -- the commands themselves (:func:`run_command`);
+* ``main`` -- :func:`main`: parse, resolve, run, and one error line with exit status 2.
+
+Example:
+    >>> opts, _ = resolve_options("bench-maps", {"scen": "empty-8-8-even-1.scen"})
+    >>> opts["rows"], opts["scen"], main(["bench-maps", "--rows", "0"])
+    (10, 'empty-8-8-even-1.scen', 2)
+"""
+
+from .commands import run_command
+from .main import main
+from .options import COMMANDS, OPTIONS, PROG, Opt, UsageError, build_parser, resolve_options

@@ -1,11 +1,31 @@
-"""Experiments: the paper's reproduction (settings, run, records, tables, figures), bench-maps
-and config files."""
+"""Experiments: the paper's reproduction, bench-maps and config files.
+
+Modules, lowest first:
+
+* ``settings`` -- :class:`ReproduceSettings`, the paper's Table I, where the defaults come from;
+* ``inputs`` -- the map, its scenarios, start and goal, and the planner's optimum;
+* ``records`` -- per-run records and per-algorithm summaries of a trained batch;
+* ``run`` -- build the one batch, train it, gather the results (:func:`run_reproduction`);
+* ``progress`` -- :class:`ProgressBar`, a plain-text progress bar;
+* ``tables`` -- the tables (Markdown, plain text, CSV) and the text around them;
+* ``figures`` -- Fig. 2 (greedy paths) and Figs. 3-5 (steps per episode);
+* ``configfile`` -- read TOML/YAML config files, write TOML;
+* ``outputs`` -- ``results.json`` and every other file a run writes, atomically;
+* ``bench_maps`` -- a learner on the rows of a Moving AI scenario file.
+
+Example:
+    >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, algos=("iql",)))
+    >>> results_dict(rep)["format"], plural(rep.optimum["moves"], "move")
+    ('iql_torch.reproduce/1', '1 move')
+"""
 
 from .bench_maps import format_bench, resolve_bench_inputs, run_bench
 from .configfile import ConfigError, dump_toml, load_config_file, loads_toml, normalise_keys, section_for, write_toml
-from .reproduce import (
-    DEFAULT_ALPHA, MAIN_ALGOS, PAPER_TABLE1, TABLE_COLUMNS, Prepared, ProgressBar, ReproduceSettings, Reproduction,
-    algo_configs, endpoints, environment_info, finish, format_table, map_digest, map_spec_for_scen, optimum, plot_paths,
-    plot_steps, prepare, resolve_map, resolve_scen, results_dict, run_records, run_reproduction, summarise, table_rows,
-    write_outputs,
-)
+from .figures import plot_paths, plot_steps
+from .inputs import endpoints, map_digest, map_spec_for_scen, optimum, resolve_map, resolve_scen
+from .outputs import copy_config_file, environment_info, json_clean, results_dict, write_atomic, write_outputs
+from .progress import ProgressBar
+from .records import run_records, summarise
+from .run import Prepared, Reproduction, algo_configs, finish, prepare, run_reproduction
+from .settings import DEFAULT_ALPHA, MAIN_ALGOS, PAPER_TABLE1, ReproduceSettings, dataclass_defaults
+from .tables import TABLE_COLUMNS, csv_text, format_table, markdown_report, plural, table_rows

@@ -21,6 +21,16 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from iql_torch.train import TrainSettings, train_batch
+from iql_torch.world import GridProblem, load_scenarios, path_length, scenario_file_beside, shortest_path_lengths
+
+from .inputs import map_spec_for_scen, resolve_map, resolve_scen
+from .outputs import environment_info
+from .run import algo_configs
+from .settings import ReproduceSettings, dataclass_defaults
+
+_DEFAULTS = dataclass_defaults(ReproduceSettings)  # episodes, repeat, alpha, gamma, q_init, ... as reproduce's
+
 __all__ = ["resolve_bench_inputs", "run_bench", "format_bench"]
 
 
@@ -38,9 +48,6 @@ def resolve_bench_inputs(map_spec=None, scen=None):
         >>> m.width, len(sc) > 0
         (32, True)
     """
-    from iql_torch.world import load_scenarios
-    from iql_torch.experiments.reproduce import _scen_beside, map_spec_for_scen, resolve_map, resolve_scen
-
     if map_spec is None and scen is None:
         raise ValueError("give --scen FILE and/or --map MAP")
     scen_path = None if scen is None else resolve_scen(scen)
@@ -54,7 +61,7 @@ def resolve_bench_inputs(map_spec=None, scen=None):
         if p is None:
             scen_source = f"shipped:{grid_map.name}"
         else:
-            beside = _scen_beside(p)
+            beside = scenario_file_beside(p)
             scen_source = str(beside) if beside is not None else f"{map_source} (S/G markers)"
         return grid_map, own, map_source, scen_source
     return grid_map, load_scenarios(scen_path, grid_map), map_source, str(scen_path)
@@ -65,24 +72,26 @@ def run_bench(
     scen=None,
     rows: int = 10,
     algo: str = "iql",
-    episodes: int = 3000,
+    episodes: int = _DEFAULTS["episodes"],
     seed: int = 0,
     *,
-    repeat: int = 10,
-    alpha: float = 0.1,
-    gamma: float = 0.99,
-    q_init: float = 0.0,
-    reward: str = "octile",
+    repeat: int = _DEFAULTS["repeat"],
+    alpha: float = _DEFAULTS["alpha"],
+    gamma: float = _DEFAULTS["gamma"],
+    q_init: float = _DEFAULTS["q_init"],
+    reward: str = _DEFAULTS["reward"],
     max_steps: int | None = None,
-    device: str = "cpu",
-    backend: str = "auto",
+    device: str = _DEFAULTS["device"],
+    backend: str = _DEFAULTS["backend"],
     progress: "Callable[[float, str], None] | None" = None,
-    capture: str = "none",
+    capture: str = _DEFAULTS["capture"],
 ) -> dict:
     """Train ``algo`` on the first ``rows`` scenarios as one batch; per-row and overall results.
 
     Returns a JSON-ready dict: ``settings``, ``map``, ``rows`` (one dict per scenario row)
-    and ``overall`` (``success_rate``, ``mean_gap`` over successful rows, ...).
+    and ``overall`` (``success_rate``, ``mean_gap`` over successful rows, ...). The
+    hyperparameters default to :class:`~iql_torch.experiments.ReproduceSettings`' (which
+    reads them from the config dataclasses).
 
     Example:
         >>> res = run_bench(map_spec="empty-8-8", rows=2, episodes=200)
@@ -91,15 +100,6 @@ def run_bench(
         >>> res["overall"]["success_rate"], res["map"]["scen"]
         (1.0, 'shipped:empty-8-8')
     """
-    import torch
-
-    from iql_torch.world import path_length, shortest_path_lengths
-    from iql_torch.world import GridProblem
-    from iql_torch.train import train_batch
-
-    from .reproduce import algo_configs, environment_info
-    from iql_torch.train import TrainSettings
-
     if rows < 1:
         raise ValueError(f"rows must be >= 1, got {rows}")
     t0 = time.perf_counter()

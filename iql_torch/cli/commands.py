@@ -1,0 +1,253 @@
+"""The commands behind ``iql-torch``: each takes the resolved options and prints its report.
+
+:func:`run_command` runs one by name. The library calls are looked up when a command runs
+(imports inside the functions), so that tests can patch them on :mod:`iql_torch.experiments`.
+
+Example:
+    >>> from iql_torch.cli import resolve_options
+    >>> opts, _ = resolve_options("demo", {"map": "empty-8-8", "episodes": 30, "quiet": True})
+    >>> run_command("demo", opts)  # doctest: +ELLIPSIS
+    IQL on empty-8-8 ...
+    0
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from iql_torch.experiments import ReproduceSettings, dataclass_defaults
+
+from .options import COMMANDS, PROG
+
+__all__ = ["run_command"]
+
+_REP = dataclass_defaults(ReproduceSettings)
+
+
+def _note(msg: str, quiet: bool = False) -> None:
+    if not quiet:
+        sys.stderr.write(f"{PROG}: {msg}\n")
+
+
+def _threads(opts: dict) -> None:
+    if opts.get("threads"):
+        import torch
+
+        torch.set_num_threads(int(opts["threads"]))
+
+
+def _settings(opts: dict, **over):
+    keys = ("map", "start", "goal", "seeds", "seed", "algos", "ablations", "episodes", "repeat", "alpha", "gamma",
+            "q_init", "reward", "max_steps", "device", "backend", "chunks", "capture")
+    kw = {k: opts[k] for k in keys if k in opts}
+    kw.update(over)
+    return ReproduceSettings(**kw)
+
+
+def _saved_config(opts: dict) -> dict:
+    """The effective options as TOML-able values (tuples -> lists), without run-only switches."""
+    out = {}
+    for k, v in opts.items():
+        if k in ("quiet", "stop_after", "resume"):
+            continue
+        out[k.replace("_", "-")] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def _print_path(rep, index: int) -> None:
+    from iql_torch.world import render_ascii
+
+    g = rep.batch.result.greedy
+    path = g.path(index, rep.grid_map.width)
+    print(render_ascii(rep.grid_map, start=rep.start, goal=rep.goal, paths=[path]))
+
+
+# ----------------------------------------------------------------------------- commands
+def _cmd_reproduce(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    from iql_torch.experiments import ProgressBar, format_table, plural, run_reproduction, write_outputs
+
+    _threads(opts)
+    settings = _settings(opts)
+    bar = ProgressBar("reproduce", quiet=opts["quiet"])
+    rep = run_reproduction(settings, progress=bar)
+    bar.close()
+    cfg = _saved_config({**opts, "map": settings.as_dict()["map"]})
+    files = write_outputs(rep, opts["out"], config=cfg, figures=not opts["no_figures"], config_file=config_file)
+    t = rep.timing
+    k = t["sub_batches"]
+    how = "in one batched run" if k == 1 else f"in {k} sub-batches, one after another,"
+    print(f"{rep.grid_map.name}: start {tuple(rep.start)}, goal {tuple(rep.goal)}, optimum {rep.optimum['octile']:.3f} "
+          f"({plural(rep.optimum['moves'], 'move')}); {plural(settings.seeds, 'seed')} x "
+          f"{plural(len(settings.algo_names()), 'algorithm')} {how} on {rep.batch.backend} ({settings.device})")
+    print(format_table(rep, rep.summary, markdown=False))
+    if rep.ablation_summary:
+        print()
+        print(format_table(rep, rep.ablation_summary, markdown=False))
+    print(f"batch training wall time {t['batch_wall_s']:.2f} s ({t['per_run_amortized_s'] * 1000:.1f} ms per run, "
+          f"amortized); total {t['total_s']:.1f} s")
+    print(f"wrote {plural(len(files), 'file')} to {opts['out']}/: {', '.join(p.name for p in files)}")
+    return 0
+
+
+def _train_endpoints(opts: dict):
+    """Map, start and goal for train: --start/--goal, or --scen row --row, or the map's own .scen."""
+    from iql_torch.experiments import map_spec_for_scen, plural, resolve_map, resolve_scen
+    from iql_torch.world import load_scenarios
+
+    map_spec = opts["map"]
+    scen = None
+    if opts["scen"] is not None:
+        scen_path = resolve_scen(opts["scen"])
+        if map_spec is None:
+            map_spec = map_spec_for_scen(scen_path)
+    if map_spec is None:
+        map_spec = _REP["map"]
+    grid_map, own_scen, source = resolve_map(map_spec)
+    if opts["scen"] is not None:
+        if opts["start"] is not None or opts["goal"] is not None:
+            raise ValueError("give --scen/--row or --start/--goal, not both")
+        scen = load_scenarios(scen_path, grid_map)
+        if opts["row"] >= len(scen):
+            raise ValueError(f"--row {opts['row']} is past the end of {opts['scen']} ({plural(len(scen), 'row')})")
+        sc = scen[opts["row"]]
+        return grid_map, source, sc.start, sc.goal
+    if opts["start"] is None and opts["goal"] is None and own_scen:
+        if opts["row"] >= len(own_scen):
+            raise ValueError(f"--row {opts['row']} is past the end of the map's scenarios "
+                             f"({plural(len(own_scen), 'row')})")
+        return grid_map, source, own_scen[opts["row"]].start, own_scen[opts["row"]].goal
+    return grid_map, source, opts["start"], opts["goal"]
+
+
+def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    from iql_torch.experiments import (
+        ProgressBar, copy_config_file, finish, format_table, json_clean, plural, prepare, results_dict, write_atomic,
+        write_toml,
+    )
+    from iql_torch.train import BatchRun, load_checkpoint, train_batch, train_checkpointed
+
+    if opts["resume"] and opts["checkpoint"] is None:
+        raise ValueError("--resume needs --checkpoint FILE")
+    _threads(opts)
+    grid_map, source, start, goal = _train_endpoints(opts)
+    backend = opts["backend"]
+    if opts["checkpoint"] is not None and backend != "torch":
+        _note(f"checkpointing needs the torch backend; using it (not {backend})", opts["quiet"])
+        backend = "torch"
+    settings = _settings(opts, map=grid_map, start=start, goal=goal, algos=(opts["algo"],), ablations=False,
+                         backend=backend)
+    prep = prepare(settings)
+    prep.map_source = source
+    bar = ProgressBar("train", quiet=opts["quiet"])
+    if opts["checkpoint"] is not None:
+        ck = Path(opts["checkpoint"])
+        if ck.exists() and not opts["resume"]:
+            raise ValueError(f"checkpoint {ck} exists: pass --resume to continue it, or remove it")
+        run_config = {**prep.run_config(), "map": grid_map.name, "command": "train"}
+        if opts["resume"]:
+            load_checkpoint(ck)  # a clear error for a missing or foreign file before any work
+        result, trainer = train_checkpointed(
+            prep.problem, prep.configs, prep.train_settings, prep.seeds, checkpoint=ck,
+            every=opts["checkpoint_every"], run_config=run_config, resume=opts["resume"],
+            stop_after=opts["stop_after"], progress=bar, capture=opts["capture"],
+        )
+        bar.close()
+        if result is None:
+            print(f"stopped after {trainer.steps_done} steps; checkpoint {ck} written "
+                  f"(continue with the same options and --resume)")
+            return 0
+        batch = BatchRun(result, "torch", result.wall_time, [(list(range(prep.problem.batch)), result.wall_time)])
+    else:
+        batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=backend,
+                            progress=bar, capture=opts["capture"])  # one batched run
+        bar.close()
+    rep = finish(prep, batch)
+    out = Path(opts["out"])
+    out.mkdir(parents=True, exist_ok=True)
+    data = results_dict(rep)
+    data["format"] = "iql_torch.train/1"
+    write_atomic(out / "results.json", json.dumps(json_clean(data), indent=1) + "\n")
+    header = "effective configuration of 'iql-torch train' (defaults < config file < flags)"
+    if config_file is not None:
+        header += f"\nthe config file given, {config_file[0]}, is copied verbatim as " \
+                  f"{copy_config_file(out, *config_file).name}"
+    write_toml(out / "config.toml", _saved_config({**opts, "map": source.removeprefix("shipped:")}), header=header)
+    print(f"{grid_map.name}: {opts['algo']}, start {tuple(start)}, goal {tuple(goal)}, optimum "
+          f"{rep.optimum['octile']:.3f} ({plural(rep.optimum['moves'], 'move')}); "
+          f"{plural(settings.seeds, 'seed')} in one batch on {batch.backend}")
+    print(format_table(rep, rep.summary, markdown=False))
+    print(f"greedy path of seed {settings.seed}:")
+    _print_path(rep, 0)
+    print(f"wrote {out / 'results.json'}")
+    return 0
+
+
+def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    from iql_torch.experiments import ProgressBar, format_bench, json_clean, run_bench
+
+    _threads(opts)
+    bar = ProgressBar("bench-maps", quiet=opts["quiet"])
+    res = run_bench(
+        map_spec=opts["map"], scen=opts["scen"], rows=opts["rows"], algo=opts["algo"], episodes=opts["episodes"],
+        seed=opts["seed"], repeat=opts["repeat"], alpha=opts["alpha"], gamma=opts["gamma"], q_init=opts["q_init"],
+        reward=opts["reward"], max_steps=opts["max_steps"], device=opts["device"], backend=opts["backend"],
+        progress=bar, capture=opts["capture"],
+    )
+    bar.close()
+    print(format_bench(res))
+    if opts["json"]:
+        p = Path(opts["json"])
+        if p.parent and not p.parent.exists():
+            p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(json_clean(res), indent=1) + "\n", encoding="utf-8")
+        print(f"wrote {p}")
+    return 0
+
+
+def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    from iql_torch.experiments import ProgressBar, finish, plural, prepare
+    from iql_torch.train import train_batch
+
+    _threads(opts)
+    settings = _settings(opts, seeds=1, algos=("iql",), ablations=False)
+    prep = prepare(settings)
+    bar = ProgressBar("demo", quiet=opts["quiet"])
+    batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=opts["backend"],
+                        progress=bar, capture=opts["capture"])
+    bar.close()
+    rep = finish(prep, batch)
+    r = rep.runs[0]
+    conv = (f"converged at episode {r['converged_episode']}" if r["converged"]
+            else f"not converged in {plural(r['episodes'], 'episode')}")
+    got = (f"{plural(r['greedy_moves'], 'move')}, length {r['greedy_octile']:.3f}" if r["greedy_reached"]
+           else "the greedy path does not reach the goal")
+    print(f"IQL on {rep.grid_map.name} ({rep.grid_map.width}x{rep.grid_map.height}), seed {settings.seed}: {conv} "
+          f"in {batch.wall_time:.2f} s on {batch.backend}; learned path: {got} "
+          f"(optimum {rep.optimum['octile']:.3f}, {plural(rep.optimum['moves'], 'move')})")
+    _print_path(rep, 0)
+    return 0
+
+
+_COMMANDS = {"reproduce": _cmd_reproduce, "train": _cmd_train, "bench-maps": _cmd_bench_maps, "demo": _cmd_demo}
+
+
+def run_command(command: str, opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    """Run one command with its resolved options (:func:`~iql_torch.cli.resolve_options`); returns 0.
+
+    ``config_file`` is ``(name, content)`` of the config file given, saved verbatim beside
+    the results by ``reproduce`` and ``train``. User errors raise (ValueError, OSError);
+    :func:`~iql_torch.cli.main` turns them into one line and exit status 2.
+
+    Example:
+        >>> from iql_torch.cli import resolve_options
+        >>> opts, _ = resolve_options("demo", {"map": "empty-8-8", "episodes": 30, "backend": "torch", "quiet": True})
+        >>> run_command("demo", opts)  # doctest: +ELLIPSIS
+        IQL on empty-8-8 (8x8), seed 0: ... on torch; learned path: 1 move, length 1.000 (optimum 1.000, 1 move)
+        ...
+        0
+    """
+    if command not in _COMMANDS:
+        raise ValueError(f"unknown command {command!r}; choose from {', '.join(COMMANDS)}")
+    return _COMMANDS[command](opts, config_file)

@@ -1,0 +1,333 @@
+"""The command line's options: one table of :class:`Opt` per command, the parser, and the
+merge of defaults < config file < explicit flags.
+
+Every default is read from where it is defined, never written again here: the
+hyperparameters' from :class:`~iql_torch.experiments.ReproduceSettings` (which reads
+them from :data:`~iql_torch.learn.ALGOS` and :class:`~iql_torch.train.TrainSettings`),
+bench-maps' own from :func:`~iql_torch.experiments.run_bench`; ``--help`` shows them.
+
+Example:
+    >>> from iql_torch.train import TrainSettings
+    >>> opts, _ = resolve_options("train", {})
+    >>> opts["episodes"] == TrainSettings().max_episodes, opts["algo"]
+    (True, 'iql')
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import os
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from iql_torch.experiments import ReproduceSettings, dataclass_defaults, run_bench
+
+__all__ = ["PROG", "COMMANDS", "UsageError", "Opt", "OPTIONS", "build_parser", "resolve_options"]
+
+#: the program's name in messages and ``--help``
+PROG = "iql-torch"
+#: the commands, in ``--help`` order
+COMMANDS = ("reproduce", "train", "bench-maps", "demo")
+
+
+class UsageError(Exception):
+    """A bad command line (reported as one line, exit status 2).
+
+    Example:
+        >>> build_parser().parse_args(["reproduce", "--seeds", "x"])
+        Traceback (most recent call last):
+        ...
+        iql_torch.cli.options.UsageError: argument --seeds: expected an integer, got 'x' (see 'iql-torch reproduce --help')
+    """
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage dump
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+# ----------------------------------------------------------------------------- value converters
+# Each accepts a command-line string or a value from a config file.
+def _int(lo: int | None = None):
+    def conv(v):
+        if isinstance(v, bool) or isinstance(v, float):
+            raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}")
+        try:
+            x = int(v)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}") from None
+        if lo is not None and x < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {x}")
+        return x
+
+    conv.__name__ = "int"
+    return conv
+
+
+def _float(lo: float | None = None, hi: float | None = None, lo_open: bool = False):
+    def conv(v):
+        if isinstance(v, bool):
+            raise argparse.ArgumentTypeError(f"expected a number, got {v!r}")
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from None
+        if x != x or (lo is not None and (x < lo or (lo_open and x == lo))) or (hi is not None and x > hi):
+            rng = f"{'(' if lo_open else '['}{lo}, {hi}]"
+            raise argparse.ArgumentTypeError(f"must lie in {rng}, got {v!r}")
+        return x
+
+    conv.__name__ = "float"
+    return conv
+
+
+def _choice(*choices: str):
+    def conv(v):
+        if not isinstance(v, str) or v not in choices:
+            raise argparse.ArgumentTypeError(f"choose from {', '.join(choices)}; got {v!r}")
+        return v
+
+    conv.__name__ = "choice"
+    return conv
+
+
+def _xy(v):
+    """``"X,Y"`` or ``[x, y]`` -> (x, y)."""
+    parts = v.replace(" ", "").split(",") if isinstance(v, str) else v
+    try:
+        if not isinstance(parts, (list, tuple)) or len(parts) != 2 or any(isinstance(p, (bool, float)) for p in parts):
+            raise ValueError
+        return int(parts[0]), int(parts[1])
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected a cell X,Y (two integers), got {v!r}") from None
+
+
+def _names(v):
+    """``"a,b"`` or ``["a", "b"]`` -> ("a", "b")."""
+    items = [s.strip() for s in v.split(",")] if isinstance(v, str) else v
+    if not isinstance(items, (list, tuple)) or not items or not all(isinstance(s, str) and s for s in items):
+        raise argparse.ArgumentTypeError(f"expected comma-separated names, got {v!r}")
+    return tuple(items)
+
+
+def _str(v):
+    if not isinstance(v, (str, os.PathLike)):
+        raise argparse.ArgumentTypeError(f"expected a string, got {v!r}")
+    return os.fspath(v)
+
+
+def _device(v):
+    """A torch device string that exists here (``cpu``, ``cuda``, ``cuda:1``, ``mps``)."""
+    import torch
+
+    if not isinstance(v, str):
+        raise argparse.ArgumentTypeError(f"expected a device name, got {v!r}")
+    try:
+        d = torch.device(v)
+    except (RuntimeError, ValueError):
+        raise argparse.ArgumentTypeError(f"unknown device {v!r} (e.g. cpu, cuda, cuda:1)") from None
+    if d.type == "cuda":
+        if not torch.cuda.is_available():
+            raise argparse.ArgumentTypeError(f"{v!r}: CUDA is not available in this torch build or machine")
+        if d.index is not None and d.index >= torch.cuda.device_count():
+            raise argparse.ArgumentTypeError(f"{v!r}: only {torch.cuda.device_count()} CUDA device(s) here")
+    elif d.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        raise argparse.ArgumentTypeError(f"{v!r}: MPS is not available here")
+    elif d.type not in ("cpu", "cuda", "mps"):
+        raise argparse.ArgumentTypeError(f"unsupported device {v!r} (use cpu, cuda or mps)")
+    return v
+
+
+def _bool(v):
+    if isinstance(v, bool):
+        return v
+    raise argparse.ArgumentTypeError(f"expected true or false, got {v!r}")
+
+
+# ----------------------------------------------------------------------------- options
+@dataclass
+class Opt:
+    """One option: its flag, converter, default and help (``flag_only``: a store_true switch).
+
+    Example:
+        >>> o = Opt("--q-init", float, 0.0, "initial Q value")
+        >>> o.dest, o.conv("-1")
+        ('q_init', -1.0)
+    """
+
+    flag: str
+    conv: Callable[[Any], Any]
+    default: Any
+    help: str
+    flag_only: bool = False  # a store_true switch
+    hidden: bool = False
+    metavar: str | None = None
+    config: bool = True  # may come from a config file
+
+    @property
+    def dest(self) -> str:
+        """The option's key in the options dict and in config files (``--q-init`` -> ``q_init``).
+
+        Example:
+            >>> Opt("--max-steps", int, None, "step cap").dest
+            'max_steps'
+        """
+        return self.flag.lstrip("-").replace("-", "_")
+
+
+# Defaults are read, not written: the hyperparameters' from the config dataclasses (via
+# ReproduceSettings, which reads ALGOS["cql"] and TrainSettings), bench-maps' own from run_bench.
+_REP = dataclass_defaults(ReproduceSettings)
+_BENCH = {k: p.default for k, p in inspect.signature(run_bench).parameters.items()}
+
+
+def _hyper() -> list[Opt]:
+    return [
+        Opt("--episodes", _int(1), _REP["episodes"], "episode budget per run", metavar="E"),
+        Opt("--repeat", _int(1), _REP["repeat"], "stop rule: this many identical successful paths in a row",
+            metavar="N"),
+        Opt("--alpha", _float(0.0, 1.0, lo_open=True), _REP["alpha"],
+            "learning rate (the cql-2x-alpha ablation uses twice it)"),
+        Opt("--gamma", _float(0.0, 1.0), _REP["gamma"],
+            "discount (gamma = 1 breaks the stop rule on open grids: see docs)"),
+        Opt("--q-init", _float(), _REP["q_init"], "initial Q value (0 is optimistic under negative rewards)",
+            metavar="Q0"),
+        Opt("--reward", _choice("octile", "paper"), _REP["reward"], "reward preset: octile (-1 / -sqrt2 per move, "
+            "-5 bump) or paper (+1 goal, -0.01 move, -1 bump)"),
+        Opt("--max-steps", _int(1), _REP["max_steps"], "step cap per episode (default 4*H*W)", metavar="N"),
+        Opt("--device", _device, _REP["device"], "torch device of the batch (the native backend is CPU only)"),
+        Opt("--backend", _choice("auto", "torch", "native"), _REP["backend"],
+            "auto: the compiled native trainer when it builds (CPU), else torch; numbers are identical"),
+        Opt("--capture", _choice("none", "cuda-graph", "compile"), _REP["capture"],
+            "torch backend: run sync-free blocks of 8 steps as a CUDA graph (CUDA only) or torch.compile'd "
+            "(minutes to compile); selects the torch backend; numbers are identical"),
+        Opt("--threads", _int(1), None, "torch / native threads (default: torch's)", metavar="N"),
+        Opt("--quiet", _bool, False, "no progress bar", flag_only=True),
+    ]
+
+
+def _where() -> list[Opt]:
+    return [
+        Opt("--map", _str, None, "a shipped map name (see envs/) or a path to a .map / ASCII map file", metavar="MAP"),
+        Opt("--start", _xy, None, "start cell X,Y (default: the first row of the map's .scen)", metavar="X,Y"),
+        Opt("--goal", _xy, None, "goal cell X,Y", metavar="X,Y"),
+    ]
+
+
+def _options() -> dict[str, list[Opt]]:
+    rep = [Opt("--map", _str, _REP["map"], "a shipped map name (see envs/) or a path to a .map / ASCII map file",
+               metavar="MAP")] + _where()[1:] + [
+        Opt("--seeds", _int(1), _REP["seeds"], "runs per algorithm; run i of every algorithm uses seed SEED+i",
+            metavar="N"),
+        Opt("--seed", _int(), _REP["seed"], "base seed"),
+        Opt("--algos", _names, tuple(_REP["algos"]), "comma-separated algorithms", metavar="A,B"),
+        Opt("--ablations", _bool, _REP["ablations"], "also run IQL without backtracking / without the heuristic / "
+            "with CQL's epsilon, and CQL with twice the learning rate, in the same batch", flag_only=True),
+        Opt("--out", _str, "results/reproduce", "output folder", metavar="DIR"),
+        Opt("--chunks", _int(1), _REP["chunks"], "native backend: train the batch as K sub-batches one after "
+            "another, for progress (1: one native call); a multiple of the number of algorithms also times each "
+            "algorithm; the numbers do not depend on it", metavar="K"),
+        Opt("--no-figures", _bool, False, "skip the PNG figures", flag_only=True),
+    ] + _hyper()
+    train = _where() + [
+        Opt("--algo", _str, "iql", "algorithm: cql, sarsa, iql or an ablation name"),
+        Opt("--scen", _str, None, "take start and goal from this .scen file (with --row)", metavar="FILE"),
+        Opt("--row", _int(0), 0, "0-based row of --scen", metavar="N"),
+        Opt("--seeds", _int(1), 5, "runs (seeds SEED..SEED+N-1), trained as one batch", metavar="N"),
+        Opt("--seed", _int(), _REP["seed"], "base seed"),
+        Opt("--out", _str, "results/train", "output folder", metavar="DIR"),
+        Opt("--checkpoint", _str, None, "write a checkpoint here (forces the torch backend)", metavar="FILE"),
+        Opt("--checkpoint-every", _int(1), 20000, "lockstep steps between checkpoints", metavar="STEPS"),
+        Opt("--resume", _bool, False, "continue from --checkpoint (its config must match)", flag_only=True),
+        Opt("--stop-after", _int(1), None, "stop after this many steps (simulates an interruption)", hidden=True),
+    ] + _hyper()
+    bench = [
+        Opt("--map", _str, None, "a shipped map name or a .map path (default: the map named in --scen)", metavar="MAP"),
+        Opt("--scen", _str, None, "scenario file (default: the shipped map's)", metavar="FILE"),
+        Opt("--rows", _int(1), _BENCH["rows"], "use the first N scenario rows (one batch element each)", metavar="N"),
+        Opt("--algo", _str, _BENCH["algo"], "algorithm"),
+        Opt("--seed", _int(), _BENCH["seed"], "base seed (row i uses SEED+i)"),
+        Opt("--json", _str, None, "also write the results as JSON here", metavar="FILE"),
+    ] + _hyper()
+    demo = [
+        Opt("--map", _str, _REP["map"], "a shipped map name or a map path", metavar="MAP"),
+        Opt("--start", _xy, None, "start cell X,Y", metavar="X,Y"),
+        Opt("--goal", _xy, None, "goal cell X,Y", metavar="X,Y"),
+        Opt("--seed", _int(), _REP["seed"], "seed"),
+    ] + _hyper()
+    return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo}
+
+
+#: every command's options, in --help order
+OPTIONS = _options()
+
+_HELP = {
+    "reproduce": "the paper's Table I and Figs. 2-5 in one batched run",
+    "train": "train one configuration (checkpoints, resume)",
+    "bench-maps": "learned path vs optimum on the rows of a .scen file",
+    "demo": "a few seconds of IQL on a shipped map, printed as ASCII",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (every option's default is left out, so explicit flags can be told apart).
+
+    Example:
+        >>> vars(build_parser().parse_args(["reproduce", "--seeds", "3"]))
+        {'command': 'reproduce', 'seeds': 3}
+    """
+    top = _Parser(prog=PROG, description="Batched tabular Q-learning path planning: CQL, SARSA and the paper's IQL.")
+    sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in COMMANDS:
+        p = sub.add_parser(name, help=_HELP[name], description=_HELP[name])
+        p.add_argument("--config", type=_str, default=argparse.SUPPRESS, metavar="FILE",
+                       help="TOML (or YAML) config file: defaults < config < flags")
+        for o in OPTIONS[name]:
+            d = ",".join(o.default) if isinstance(o.default, tuple) else o.default
+            shown = o.help if d is None or d is False else f"{o.help} (default: {d})"
+            h = argparse.SUPPRESS if o.hidden else shown
+            if o.flag_only:
+                p.add_argument(o.flag, action="store_true", default=argparse.SUPPRESS, help=h)
+            else:
+                p.add_argument(o.flag, type=o.conv, default=argparse.SUPPRESS, help=h, metavar=o.metavar)
+    return top
+
+
+def resolve_options(command: str, explicit: dict, config_path: str | None = None) -> tuple[dict, list[str]]:
+    """Merge defaults < config file < explicit flags for one command.
+
+    Returns the options dict and which keys came from the config file. Flat keys that
+    only another command knows are ignored (one file may serve several commands); keys
+    no command knows, any unknown key in a ``[command]`` table, and bad values are
+    :class:`~iql_torch.experiments.ConfigError`.
+
+    Example:
+        >>> opts, _ = resolve_options("reproduce", {"seeds": 3})
+        >>> opts["seeds"], opts["episodes"] == ReproduceSettings().episodes, opts["algos"]
+        (3, True, ('cql', 'sarsa', 'iql'))
+    """
+    from iql_torch.experiments import ConfigError, load_config_file, normalise_keys, section_for
+
+    specs = {o.dest: o for o in OPTIONS[command]}
+    opts = {k: o.default for k, o in specs.items()}
+    from_file = []
+    if config_path is not None:
+        raw = load_config_file(config_path)
+        data = section_for(raw, command, set(COMMANDS))
+        elsewhere = {o.dest for c in COMMANDS if c != command for o in OPTIONS[c]}
+        own_table = raw.get(command)
+        own = normalise_keys(own_table) if isinstance(own_table, dict) else {}
+        for k, v in data.items():
+            if k not in specs and k in elsewhere and k not in own:
+                continue  # a flat key meant for another command
+            if k not in specs or not specs[k].config:
+                known = ", ".join(sorted(s for s in specs if specs[s].config and not specs[s].hidden))
+                raise ConfigError(f"{config_path}: unknown option {k!r} for '{command}' (known: {known})")
+            try:
+                opts[k] = specs[k].conv(v)
+            except argparse.ArgumentTypeError as e:
+                raise ConfigError(f"{config_path}: option {k}: {e}") from None
+            from_file.append(k)
+    opts.update(explicit)
+    return opts, from_file

@@ -1,0 +1,197 @@
+"""The reproduction's figures, drawn with matplotlib's Agg canvas (no pyplot, no global state).
+
+* :func:`plot_paths` -- Fig. 2: the map with each algorithm's greedy path and the optimum;
+* :func:`plot_steps` -- Figs. 3-5: steps per episode over the runs of each algorithm.
+
+Example:
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from iql_torch.experiments import ReproduceSettings, run_reproduction
+    >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, algos=("cql", "iql")))
+    >>> [p.name for p in (plot_paths(rep, Path(tempfile.mkdtemp()) / "a.png"),
+    ...                   plot_steps(rep, Path(tempfile.mkdtemp()) / "b.png", ["iql"]))]
+    ['a.png', 'b.png']
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Sequence
+
+from iql_torch.learn import ABLATIONS
+from iql_torch.world import GOAL, PATH_COLOURS, START, render_rgb
+
+from .run import Reproduction
+from .tables import plural
+
+__all__ = ["plot_paths", "plot_steps"]
+
+
+def _figure(width: float, height: float):
+    """A matplotlib Figure drawn by the Agg canvas (no pyplot, no global backend change)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save_png(fig, path, **kw) -> Path:
+    """Save a figure as a small palette PNG (256 colours; Pillow ships with matplotlib)."""
+    path = Path(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", **kw)
+    try:
+        from PIL import Image
+
+        buf.seek(0)
+        img = Image.open(buf).convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+        img.save(path, format="PNG", optimize=True)
+    except ImportError:  # pragma: no cover
+        path.write_bytes(buf.getvalue())
+    return path
+
+
+def _colour(k: int):
+    return tuple(c / 255 for c in PATH_COLOURS[k % len(PATH_COLOURS)])
+
+
+def _env_index(rep: Reproduction, algo: str, seed_index: int) -> int:
+    return rep.settings.algo_names().index(algo) * rep.settings.seeds + seed_index
+
+
+def plot_paths(rep: Reproduction, path, algos: Sequence[str] | None = None, seed_index: int = 0) -> Path:
+    """Fig. 2: the map with each algorithm's greedy path of one seed, and the planner's optimum.
+
+    Start red dot, goal yellow square (as in the paper); paths are drawn slightly offset
+    from each other so that identical paths stay visible. Returns the PNG's path.
+
+    Example:
+        >>> import tempfile
+        >>> from iql_torch.experiments import ReproduceSettings, run_reproduction
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30))
+        >>> png = plot_paths(rep, Path(tempfile.mkdtemp()) / "paths.png", algos=["iql"])
+        >>> png.read_bytes()[:4]
+        b'\\x89PNG'
+    """
+    import numpy as np
+
+    m = rep.grid_map
+    algos = [a for a in rep.settings.algo_names() if a not in ABLATIONS] if algos is None else list(algos)
+    seed_index = min(max(0, seed_index), rep.settings.seeds - 1)
+    g = rep.batch.result.greedy
+    fig = _figure(6.4, 6.4 * m.height / m.width + 0.9)
+    ax = fig.add_subplot()
+    ax.imshow(render_rgb(m, scale=1), extent=(-0.5, m.width - 0.5, m.height - 0.5, -0.5), interpolation="nearest")
+    ax.set_xticks(np.arange(-0.5, m.width, 1), minor=True)
+    ax.set_yticks(np.arange(-0.5, m.height, 1), minor=True)
+    ax.grid(which="minor", color="#c8c8c8", lw=0.3)
+    ax.tick_params(which="both", length=0, labelsize=7)
+    opt = np.array(rep.optimum["path"])
+    ax.plot(opt[:, 0], opt[:, 1], color="0.35", lw=1.2, ls="--",
+            label=f"optimum (planner): {plural(rep.optimum['moves'], 'move')}, {rep.optimum['octile']:.2f}")
+    k_n = len(algos)
+    for k, algo in enumerate(algos):
+        i = _env_index(rep, algo, seed_index)
+        cells = np.array(g.path(i, m.width), dtype=float)
+        off = (k - (k_n - 1) / 2) * 0.14
+        label = (f"{algo}: {plural(int(g.moves[i]), 'move')}, {float(g.octile[i]):.2f}" if bool(g.reached[i])
+                 else f"{algo}: greedy rollout does not reach the goal")
+        ax.plot(cells[:, 0] + off, cells[:, 1] + off, color=_colour(k), lw=2.0, alpha=0.9, label=label)
+    (sx, sy), (gx, gy) = rep.start, rep.goal
+    ax.plot([sx], [sy], "o", color=tuple(c / 255 for c in START), ms=10, mec="k", mew=0.8, zorder=5)
+    ax.plot([gx], [gy], "s", color=tuple(c / 255 for c in GOAL), ms=11, mec="k", mew=0.8, zorder=5)
+    ax.set_title(f"{m.name}: greedy paths of the final Q-tables, seed {rep.settings.seed + seed_index}", fontsize=10)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.03), ncol=2, fontsize=8, frameon=False)
+    return _save_png(fig, path, bbox_inches="tight")
+
+
+def _moving_average(v, w: int):
+    """Centred moving average of a 1-D array (shorter windows at the ends)."""
+    import numpy as np
+
+    if w <= 1:
+        return v
+    c = np.concatenate([[0.0], np.cumsum(v)])
+    i = np.arange(len(v))
+    lo, hi = np.maximum(0, i - w // 2), np.minimum(len(v), i + (w - w // 2))
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
+def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 0, smooth: int | None = None) -> Path:
+    """Figs. 3-5: steps per episode for each algorithm: mean and 10-90 percentile band over
+    runs, one run's raw curve, and how many runs are still learning.
+
+    A run that converged stops (the paper's stop rule), so it contributes only up to its
+    last episode; late in training the mean and band are over the runs still learning.
+    The mean and band are smoothed over ``smooth`` episodes (default: 1/150 of the
+    longest run); the one-run curve is raw, as in the paper's figures. Returns the PNG's path.
+
+    Example:
+        >>> import tempfile
+        >>> from iql_torch.experiments import ReproduceSettings, run_reproduction
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30))
+        >>> png = plot_steps(rep, Path(tempfile.mkdtemp()) / "steps.png", ["cql", "iql"])
+        >>> png.name, png.stat().st_size > 0
+        ('steps.png', True)
+    """
+    import numpy as np
+
+    m = rep.batch.result.metrics
+    hist = m["steps_history"].numpy()
+    eps = m["episodes"].numpy()
+    n = rep.settings.seeds
+    seed_index = min(max(0, seed_index), n - 1)
+    fig = _figure(7.0, 2.5 * len(algos) + 0.6)
+    axes = [fig.add_subplot(len(algos), 1, k + 1) for k in range(len(algos))]
+    for k, (algo, ax) in enumerate(zip(algos, axes)):
+        pos = rep.settings.algo_names().index(algo)
+        idx = np.arange(pos * n, (pos + 1) * n)
+        e_max = max(1, int(eps[idx].max()))
+        h = hist[idx, :e_max].astype(float)
+        alive = np.arange(e_max)[None, :] < eps[idx][:, None]
+        h[~alive] = np.nan
+        x = np.arange(1, e_max + 1)
+        with np.errstate(all="ignore"):
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean = np.nanmean(h, 0)
+                lo, hi = np.nanpercentile(h, [10, 90], 0)
+        c = _colour(k)
+        w = smooth if smooth is not None else max(1, e_max // 150)
+        mean, lo, hi = (_moving_average(v, w) for v in (mean, lo, hi))
+        sm = f" ({w}-episode moving average)" if w > 1 else ""
+        ax.fill_between(x, np.maximum(lo, 1), np.maximum(hi, 1), color=c, alpha=0.3, lw=0,
+                        label=f"10-90 percentile{sm}")
+        ax.plot(x, np.maximum(mean, 1), color=c, lw=1.2, label=f"mean{sm}")
+        i = pos * n + seed_index
+        ax.plot(np.arange(1, eps[i] + 1), np.maximum(hist[i, : eps[i]], 1), color="k", lw=0.3, alpha=0.35,
+                label=f"seed {rep.settings.seed + seed_index} (raw)")
+        ax.axhline(rep.optimum["moves"], color="0.3", lw=0.6, ls=":",
+                   label=f"optimum, {plural(rep.optimum['moves'], 'move')}")
+        ax.set_yscale("log")
+        ax.set_ylabel("steps")
+        ax.set_xlim(1, e_max)
+        s = next((r for r in rep.summary + rep.ablation_summary if r["algo"] == algo), None)
+        conv = f"{s['converged']}/{n} converged" if s else ""
+        if s and s["converged_episode_mean"] is not None:
+            conv += f", mean episode {s['converged_episode_mean']:.0f}"
+        ax.set_title(f"{algo}: {conv}", fontsize=9)
+        tw = ax.twinx()
+        tw.plot(x, alive.sum(0), color="0.55", lw=0.8, drawstyle="steps-post")
+        tw.set_ylim(0, n * 1.05)
+        tw.set_ylabel("runs learning", color="0.45", fontsize=8)
+        tw.tick_params(labelsize=7, colors="0.45")
+        ax.tick_params(labelsize=7)
+        if k == 0:
+            ax.legend(fontsize=7, loc="upper right", ncol=2, frameon=False)
+    axes[-1].set_xlabel("episode")
+    fig.text(0.01, 0.005, "Runs stop at convergence (the paper's stop rule), so each contributes only up to its last "
+             "episode;\nlate episodes are averaged over the runs still learning (grey line, right axis).",
+             fontsize=7, va="bottom")
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    return _save_png(fig, path)

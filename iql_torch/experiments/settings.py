@@ -1,0 +1,171 @@
+"""The settings of a reproduction, the paper's Table I, and where every default comes from.
+
+Defaults live in ONE place, the config dataclasses below this room: the learning rate,
+discount and initial Q value in :data:`~iql_torch.learn.ALGOS` (its ``cql`` entry, which
+every shipped config shares), the episode budget and the stop rule in
+:class:`~iql_torch.train.TrainSettings`. :class:`ReproduceSettings` reads them at import
+time (:func:`dataclass_defaults`), and the command line reads its defaults from
+:class:`ReproduceSettings`, so changing a default there changes it everywhere.
+
+Example:
+    >>> from iql_torch.train import TrainSettings
+    >>> ReproduceSettings().episodes == TrainSettings().max_episodes
+    True
+    >>> ReproduceSettings().alpha == DEFAULT_ALPHA == ALGOS["cql"].alpha
+    True
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+from iql_torch.learn import ABLATIONS, ALGOS
+from iql_torch.train import TrainSettings, capture_kwargs
+
+__all__ = ["PAPER_TABLE1", "DEFAULT_ALPHA", "MAIN_ALGOS", "ReproduceSettings", "dataclass_defaults"]
+
+#: the paper's Table I (its own 25x25 map, Python 3.6, one run after another)
+PAPER_TABLE1 = {
+    "cql": {"final_path": 21.5, "episodes": 1654, "time_s": 545.2},
+    "sarsa": {"final_path": 23.2, "episodes": None, "time_s": 1532.0},  # "failed"
+    "iql": {"final_path": 21.4, "episodes": 650, "time_s": 205.3},
+}
+
+#: the learning rate the shipped configs use; ``--alpha`` rescales every config by alpha / this
+DEFAULT_ALPHA = ALGOS["cql"].alpha
+#: the paper's three algorithms, the default of ``--algos``
+MAIN_ALGOS = ("cql", "sarsa", "iql")
+
+
+def dataclass_defaults(cls) -> dict[str, Any]:
+    """The default of every field of a dataclass (``default_factory`` called), by field name.
+
+    Fields without a default are left out. This is how defaults are read from the one
+    place they are written (the config dataclasses) instead of being written again.
+
+    Example:
+        >>> from iql_torch.train import TrainSettings
+        >>> d = dataclass_defaults(TrainSettings)
+        >>> d["max_episodes"] == TrainSettings().max_episodes, d["repeat"] == TrainSettings().repeat
+        (True, True)
+    """
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            out[f.name] = f.default_factory()
+    return out
+
+
+_TRAIN = dataclass_defaults(TrainSettings)
+_ALGO = ALGOS["cql"]  # the shipped configs' alpha, gamma and q_init
+
+
+@dataclass
+class ReproduceSettings:
+    """Every setting of one reproduction run (the CLI's options, less output and verbosity).
+
+    Attributes:
+        map: a shipped map name (``"paper-25-25"``), a path to a ``.map`` / ASCII file,
+            or a :class:`~iql_torch.world.GridMap`.
+        start, goal: ``(x, y)``; default: the first row of the map's ``.scen`` file.
+        seeds: runs per algorithm; run i of every algorithm uses seed ``seed + i``.
+        seed: the base seed.
+        algos: algorithm names (``cql``, ``sarsa``, ``iql`` or an ablation name).
+        ablations: also run the four :data:`~iql_torch.learn.ABLATIONS` in the same batch.
+        episodes: the episode budget per run (the paper: 3000; default
+            :class:`~iql_torch.train.TrainSettings`' ``max_episodes``).
+        repeat: the stop rule: this many identical successful paths in a row (the paper:
+            10; default :class:`~iql_torch.train.TrainSettings`' ``repeat``).
+        alpha: learning rate (default :data:`DEFAULT_ALPHA`). Configs whose own alpha
+            differs from the default (the ``cql-2x-alpha`` ablation) keep their ratio to it.
+        gamma, q_init: discount and initial Q value of every algorithm (default: the
+            shipped configs', ``ALGOS["cql"]``).
+        reward: ``"octile"`` or ``"paper"`` (see :class:`~iql_torch.core.grid.RewardConfig`).
+        max_steps: the step cap per episode (None: 4 * H * W).
+        device: torch device of the batch.
+        backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`~iql_torch.train.train_batch`).
+        chunks: native backend: train the batch as this many sub-batches, one after
+            another (1, the default: one native call for the whole batch). A multiple of
+            the number of algorithms splits each algorithm's runs evenly, which also
+            measures each algorithm's own wall time; other values cut the batch into
+            contiguous parts. The numbers do not depend on it; the torch backend ignores it.
+        capture: ``"none"``, ``"cuda-graph"`` or ``"compile"``: the torch backend runs
+            sync-free blocks of 8 steps captured (see
+            :class:`~iql_torch.train.FusedTrainer`); same numbers. Anything but
+            ``"none"`` selects the torch backend under ``backend="auto"``.
+
+    Example:
+        >>> ReproduceSettings(seeds=3, ablations=True).algo_names()
+        ['cql', 'sarsa', 'iql', 'iql-no-backtracking', 'iql-no-heuristic', 'iql-cql-epsilon', 'cql-2x-alpha']
+    """
+
+    map: object = "paper-25-25"
+    start: tuple[int, int] | None = None
+    goal: tuple[int, int] | None = None
+    seeds: int = 30
+    seed: int = 0
+    algos: Sequence[str] = MAIN_ALGOS
+    ablations: bool = False
+    episodes: int = _TRAIN["max_episodes"]
+    repeat: int = _TRAIN["repeat"]
+    alpha: float = DEFAULT_ALPHA
+    gamma: float = _ALGO.gamma
+    q_init: float = _ALGO.q_init
+    reward: str = "octile"
+    max_steps: int | None = None
+    device: str = "cpu"
+    backend: str = "auto"
+    chunks: int = 1
+    capture: str = "none"
+
+    def __post_init__(self):
+        self.algos = tuple(self.algos)
+        if self.seeds < 1:
+            raise ValueError(f"seeds must be >= 1, got {self.seeds}")
+        if self.episodes < 1 or self.repeat < 1:
+            raise ValueError(f"episodes and repeat must be >= 1, got {self.episodes}, {self.repeat}")
+        if not self.algos:
+            raise ValueError("give at least one algorithm")
+        if self.backend not in ("auto", "torch", "native"):
+            raise ValueError(f"backend must be auto, torch or native, got {self.backend!r}")
+        if self.chunks < 1:
+            raise ValueError(f"chunks must be >= 1, got {self.chunks}")
+        capture_kwargs(self.capture, self.backend)  # validates
+        known = {**ALGOS, **ABLATIONS}
+        for a in self.algo_names():
+            if a not in known:
+                raise ValueError(f"unknown algorithm {a!r}; choose from {', '.join(known)}")
+        if len(set(self.algo_names())) != len(self.algo_names()):
+            raise ValueError(f"an algorithm is listed twice: {', '.join(self.algo_names())}")
+
+    def algo_names(self) -> list[str]:
+        """The batch's algorithms in order (``algos`` then, with ``ablations``, the ablations).
+
+        Example:
+            >>> ReproduceSettings(algos=("iql", "cql")).algo_names()
+            ['iql', 'cql']
+        """
+        names = list(self.algos)
+        if self.ablations:
+            names += [a for a in ABLATIONS if a not in names]
+        return names
+
+    def as_dict(self) -> dict:
+        """Plain, JSON/TOML-friendly values (the map by name or path).
+
+        Example:
+            >>> d = ReproduceSettings(map="empty-8-8", start=(0, 0), goal=(3, 2)).as_dict()
+            >>> d["map"], d["start"], d["algos"]
+            ('empty-8-8', [0, 0], ['cql', 'sarsa', 'iql'])
+        """
+        d = dataclasses.asdict(self)
+        d["map"] = getattr(self.map, "name", None) if not isinstance(self.map, (str, os.PathLike)) else os.fspath(self.map)
+        d["algos"] = list(self.algos)
+        for k in ("start", "goal"):
+            d[k] = None if d[k] is None else list(d[k])
+        return d
