@@ -10,17 +10,15 @@ runs in ONE batch. The same thing, with files and figures, is ``iql-torch reprod
 import argparse
 import statistics
 
+from iql_torch.experiments import MAIN_ALGOS, PAPER_TABLE1, ReproduceSettings
 from iql_torch.learn import ALGOS
-from iql_torch.world import load_shipped
-from iql_torch.world import path_length, shortest_path
-from iql_torch.world import GridProblem
-from iql_torch.world import render_ascii
-from iql_torch.train import train_batch
-from iql_torch.train import TrainSettings
+from iql_torch.train import TrainSettings, train_batch
+from iql_torch.world import GridProblem, load_shipped, path_length, render_ascii, shortest_path
 
+# the defaults are the library's: 30 seeds (ReproduceSettings), 3000 episodes (TrainSettings)
 parser = argparse.ArgumentParser()
-parser.add_argument("--seeds", type=int, default=30, help="runs per algorithm")
-parser.add_argument("--episodes", type=int, default=3000, help="episode budget per run")
+parser.add_argument("--seeds", type=int, default=ReproduceSettings().seeds, help="runs per algorithm")
+parser.add_argument("--episodes", type=int, default=TrainSettings().max_episodes, help="episode budget per run")
 parser.add_argument("--backend", default="auto", help="auto | torch | native (same numbers)")
 args = parser.parse_args()
 
@@ -32,23 +30,25 @@ print(f"{grid_map.name}: start {start}, goal {goal}, optimum {path_length(best):
 
 # 2. One batch: env k * seeds + i runs algorithm k with seed i, so run i of every
 #    algorithm sees the same seed (paired runs).
-algos = ["cql", "sarsa", "iql"]
-configs = [ALGOS[a] for a in algos for _ in range(args.seeds)]  # alpha 0.1, gamma 0.99, Q0 0
+algos = list(MAIN_ALGOS)  # cql, sarsa, iql
+configs = [ALGOS[a] for a in algos for _ in range(args.seeds)]  # the shipped alpha, gamma and Q0
 seeds = [i for _ in algos for i in range(args.seeds)]
 problem = GridProblem.build(grid_map, starts=start, goals=goal, batch_size=len(configs))  # octile rewards
 
-# 3. Train everything at once. The stop rule: the same successful path 10 times in a row.
+# 3. Train everything at once. The stop rule (TrainSettings' repeat, 10 as in the paper):
+#    the same successful path 10 times in a row.
 #    (FusedTrainer(problem, configs, settings, seed=seeds).run() is the pure-torch path.)
 #    On the native backend each algorithm's runs form one sub-batch (`groups`), which gives
 #    per-algorithm times; the numbers are the same however the batch is split.
-settings = TrainSettings(max_episodes=args.episodes, repeat=10)
+settings = TrainSettings(max_episodes=args.episodes)
 groups = [list(range(k * args.seeds, (k + 1) * args.seeds)) for k in range(len(algos))]
 batch = train_batch(problem, configs, settings, seeds, backend=args.backend, groups=groups)
 result = batch.result
 print(f"trained {len(configs)} runs in {batch.wall_time:.2f} s on the {batch.backend} backend")
 
 # 4. Table I: final path of the greedy policy, episodes at convergence, time per run.
-paper = {"cql": ("21.5", "1654", "545.2 s"), "sarsa": ("23.2", "failed", "1532 s"), "iql": ("21.4", "650", "205.3 s")}
+paper = {a: (f"{p['final_path']}", "failed" if p["episodes"] is None else f"{p['episodes']}", f"{p['time_s']:g} s")
+         for a, p in PAPER_TABLE1.items()}
 print(f"{'':6} {'path (moves)':>13} {'path (octile)':>14} {'episodes':>14} {'conv.':>6} {'ms/run':>7}   paper")
 for k, algo in enumerate(algos):
     idx = range(k * args.seeds, (k + 1) * args.seeds)

@@ -1,6 +1,6 @@
 """The ``iql-torch`` command line: end-to-end reproduce, determinism, ablations, config
-precedence, one-line errors with exit status 2, bench-maps and demo. Tiny maps, few
-seeds and few episodes, so the whole file runs in seconds."""
+precedence, defaults read from the config dataclasses, one-line errors with exit status 2,
+bench-maps and demo. Tiny maps, few seeds and few episodes, so the whole file runs in seconds."""
 
 import csv
 import json
@@ -15,11 +15,10 @@ import torch
 
 torch.set_num_threads(1)
 
-from iql_torch.train import native  # noqa: E402
-from iql_torch.learn import ABLATIONS  # noqa: E402
-from iql_torch.cli import COMMANDS, OPTIONS, main, resolve_options  # noqa: E402
-from iql_torch.experiments import ConfigError, load_config_file  # noqa: E402
-from iql_torch.experiments import TABLE_COLUMNS  # noqa: E402
+from iql_torch.train import TrainSettings, native  # noqa: E402
+from iql_torch.learn import ABLATIONS, ALGOS  # noqa: E402
+from iql_torch.cli import COMMANDS, OPTIONS, build_parser, main, resolve_options  # noqa: E402
+from iql_torch.experiments import TABLE_COLUMNS, ConfigError, ReproduceSettings, load_config_file  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--map", "empty-8-8", "--start", "0,0", "--goal", "3,2", "--seeds", "2", "--episodes", "60", "--quiet"]
@@ -48,10 +47,12 @@ def tiny_run(tmp_path_factory):
 
 
 def test_reproduce_writes_every_file_with_the_right_columns(tiny_run):
-    for name in ("table1.md", "table1.csv", "ablations.md", "ablations.csv", "results.json", "config.toml",
-                 "history.npz", "fig2_paths.png", "fig3_5_steps.png"):
-        assert (tiny_run / name).is_file(), name
-    for png in ("fig2_paths.png", "fig3_5_steps.png"):
+    pngs = ["fig2_paths.png", "fig3_5_steps.png", "fig_ablations_steps.png"]
+    want = ["table1.md", "table1.csv", "ablations.md", "ablations.csv", "results.json", "config.toml",
+            "history.npz", *pngs]
+    # every file, and nothing else: no config_used* without --config, no .tmp left by the atomic writes
+    assert sorted(p.name for p in tiny_run.iterdir()) == sorted(want)
+    for png in pngs:
         assert (tiny_run / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with open(tiny_run / "table1.csv") as f:
         rows = list(csv.DictReader(f))
@@ -63,7 +64,6 @@ def test_reproduce_writes_every_file_with_the_right_columns(tiny_run):
     # by default all 14 runs are one batched run on either backend, so every time is batch time / runs
     assert "as one batched run of all 14 runs" in md and "sub-batches" not in md
     assert all(r["time_per_run_basis"] == "batch" for r in rows)
-    assert not list(tiny_run.glob("config_used*"))  # no --config, no copy
     res = json.loads((tiny_run / "results.json").read_text())
     assert len(res["runs"]) == 2 * 7
     assert res["settings"]["seeds"] == 2 and res["settings"]["episodes"] == 60
@@ -85,6 +85,9 @@ def test_ablations_have_their_own_table(tiny_run):
     assert list(rows[0]) == TABLE_COLUMNS
     res = json.loads((tiny_run / "results.json").read_text())
     assert [s["algo"] for s in res["ablation_summary"]] == list(ABLATIONS)
+    assert [s["algo"] for s in res["summary"]] == ["cql", "sarsa", "iql"]  # not in the main table
+    assert (tiny_run / "ablations.md").read_text().startswith("# Ablations\n")
+    assert "iql-no-heuristic" not in (tiny_run / "table1.md").read_text()
     assert res["algo_configs"]["cql-2x-alpha"]["alpha"] == pytest.approx(2 * res["algo_configs"]["cql"]["alpha"])
     assert res["algo_configs"]["iql-no-backtracking"]["backtracking"] is False
     assert "iql-no-heuristic" in (tiny_run / "ablations.md").read_text()
@@ -103,7 +106,17 @@ def test_reproduce_is_deterministic(tmp_path, capsys):
 def test_reproduce_prints_a_summary(tmp_path, capsys):
     rc, out, err = run_cli(capsys, "reproduce", *TINY, "--algos", "iql", "--no-figures", "--out", str(tmp_path))
     assert rc == 0
-    assert "Algorithm" in out and "iql" in out and "amortized" in out
+    lines = out.splitlines()
+    assert lines[0].startswith("empty-8-8: start (0, 0), goal (3, 2), optimum 3.828 (3 moves); 2 seeds x 1 algorithm "
+                               "in one batched run on ")
+    assert lines[1].startswith("Algorithm  Final path, moves") and set(lines[2]) <= {"-", " "}
+    cells = re.split(r"  +", lines[3])
+    assert cells[0] == "iql" and len(cells) == 9 and cells[7].endswith("/2"), cells  # 9 columns; greedy success of 2
+    assert re.fullmatch(r"batch training wall time [0-9.]+ s \([0-9.]+ ms per run, amortized\); total [0-9.]+ s",
+                        lines[4]), lines[4]
+    assert lines[5] == (f"wrote 5 files to {tmp_path}/: table1.md, table1.csv, results.json, config.toml, "
+                        "history.npz")
+    assert len(lines) == 6
     assert err == ""  # --quiet
 
 
@@ -115,8 +128,8 @@ def test_config_file_precedence(tmp_path, capsys):
     assert opts["seeds"] == 2                      # flag beats file
     assert opts["episodes"] == 40 and opts["alpha"] == 0.2 and opts["q_init"] == -1.0   # file beats default
     assert opts["repeat"] == 5 and opts["algos"] == ("cql", "iql") and opts["goal"] == (3, 2)
-    assert opts["gamma"] == 0.99                   # default
-    assert "episodes" in from_file
+    assert opts["gamma"] == ALGOS["cql"].gamma     # default
+    assert sorted(from_file) == ["algos", "alpha", "episodes", "goal", "map", "q_init", "repeat", "seeds", "start"]
     assert resolve_options("train", {}, str(cfg))[0]["repeat"] == 7
     out = tmp_path / "out"
     assert run_cli(capsys, "reproduce", "--config", str(cfg), "--seeds", "2", "--no-figures", "--quiet",
@@ -219,6 +232,7 @@ def test_console_script_exit_status_without_traceback():
                        text=True, env=env, timeout=120)
     assert p.returncode == 2
     assert p.stderr.strip().startswith("iql-torch: error:") and len(p.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in p.stderr and "--seeds" in p.stderr and p.stdout == ""
 
 
 def test_bench_maps_optimum_matches_the_scen(tmp_path, capsys):
@@ -239,9 +253,17 @@ def test_bench_maps_optimum_matches_the_scen(tmp_path, capsys):
 
 def test_demo_prints_the_path(capsys):
     rc, out, err = run_cli(capsys, "demo", "--map", "empty-8-8", "--start", "0,0", "--goal", "3,2",
-                           "--episodes", "80", "--quiet")
+                           "--episodes", "400", "--quiet")
     assert rc == 0, err
-    assert "IQL on empty-8-8" in out and "S" in out and "G" in out
+    head, *grid = out.splitlines()
+    assert head.startswith("IQL on empty-8-8 (8x8), seed 0: converged at episode ")
+    assert "learned path: 3 moves, length 3.828 (optimum 3.828, 3 moves)" in head
+    # the map as ASCII: S at (0, 0), G at (3, 2), and the 2 cells between them on the learned path
+    assert len(grid) == 8 and all(len(row) == 8 for row in grid)
+    assert grid[0][0] == "S" and grid[2][3] == "G"
+    path = [(x, y) for y, row in enumerate(grid) for x, c in enumerate(row) if c not in ".SG"]
+    assert len(path) == 2 and all(max(abs(x - px), abs(y - py)) == 1
+                                  for (x, y), (px, py) in zip(path + [(3, 2)], [(0, 0)] + path))
 
 
 def test_demo_runs_sync_free_blocks_through_torch_compile(capsys, monkeypatch):
@@ -265,8 +287,83 @@ def test_demo_runs_sync_free_blocks_through_torch_compile(capsys, monkeypatch):
 
 
 def test_help_exits_zero(capsys):
-    assert main(["reproduce", "--help"])== 0
+    assert main(["reproduce", "--help"]) == 0
     assert "--ablations" in capsys.readouterr().out
+
+
+HYPER_DEFAULTS = {"alpha": ALGOS["cql"].alpha, "gamma": ALGOS["cql"].gamma, "q_init": ALGOS["cql"].q_init,
+                  "episodes": TrainSettings().max_episodes, "repeat": TrainSettings().repeat}
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_cli_defaults_are_the_config_dataclasses_defaults(command):
+    ns = build_parser().parse_args([command])
+    assert vars(ns) == {"command": command}  # no option given: every value below is a default
+    opts, from_file = resolve_options(command, {})
+    assert from_file == []
+    assert {k: opts[k] for k in HYPER_DEFAULTS} == HYPER_DEFAULTS
+    rep = ReproduceSettings()
+    shared = {"seed", "reward", "max_steps", "device", "backend", "capture"}
+    shared |= {"reproduce": {"map", "seeds", "algos", "ablations", "chunks"}, "demo": {"map"}}.get(command, set())
+    assert shared <= set(opts)
+    for k in shared:
+        assert opts[k] == getattr(rep, k), k
+
+
+def help_blocks(text: str) -> dict:
+    """``--help`` output as {flag: its whole entry, wrapped lines joined}."""
+    blocks, flag = {}, None
+    for line in text.splitlines():
+        m = re.match(r"  (--[a-z-]+)", line)
+        if m:
+            flag = m.group(1)
+            blocks[flag] = line
+        elif flag and line.startswith("     "):
+            blocks[flag] += " " + line.strip()
+        else:
+            flag = None
+    return blocks
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_shows_the_defaults(capsys, monkeypatch, command):
+    monkeypatch.setenv("COLUMNS", "300")
+    assert main([command, "--help"]) == 0
+    blocks = help_blocks(capsys.readouterr().out)
+    for k, v in HYPER_DEFAULTS.items():
+        assert f"(default: {v})" in blocks["--" + k.replace("_", "-")], (k, blocks)
+    for o in OPTIONS[command]:
+        if o.hidden:
+            assert o.flag not in blocks
+        elif o.default is None or o.default is False:  # nothing to show: the help as written
+            assert blocks[o.flag].endswith(o.help), blocks[o.flag]
+        else:
+            d = ",".join(o.default) if isinstance(o.default, tuple) else o.default
+            assert blocks[o.flag].endswith(f"(default: {d})"), blocks[o.flag]
+
+
+def test_a_default_changed_in_the_dataclasses_changes_everywhere():
+    # a fresh interpreter: change the defaults where they are defined, then import the rest
+    code = """if True:
+        import dataclasses, io, contextlib
+        from iql_torch.learn import ALGOS
+        from iql_torch.train import TrainSettings
+        TrainSettings.__dataclass_fields__["max_episodes"].default = 1234
+        ALGOS["cql"] = dataclasses.replace(ALGOS["cql"], gamma=0.875)
+        from iql_torch.experiments import ReproduceSettings
+        from iql_torch.cli import main, resolve_options
+        s = ReproduceSettings()
+        opts = resolve_options("bench-maps", {})[0]
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            main(["train", "--help"])
+        print(s.episodes, s.gamma, opts["episodes"], opts["gamma"], "(default: 1234)" in out.getvalue(),
+              "(default: 0.875)" in out.getvalue())
+    """
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), "COLUMNS": "300"}
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["1234", "0.875", "1234", "0.875", "True", "True"]
 
 
 def test_chunks_split_the_batch_and_time_each_algorithm(tmp_path, capsys):
@@ -324,13 +421,20 @@ def test_ascii_map_markers_give_start_and_goal(tmp_path, capsys):
                          "--out", str(tmp_path / "t"))
     assert rc == 0, err
     assert "start (0, 0), goal (4, 2)" in o
-    rc, o, err = run_cli(capsys, "bench-maps", "--map", str(amap), "--rows", "1", "--episodes", "40", "--quiet")
+    js = tmp_path / "bench.json"
+    rc, o, err = run_cli(capsys, "bench-maps", "--map", str(amap), "--rows", "1", "--episodes", "40", "--quiet",
+                         "--json", str(js))
     assert rc == 0, err
     assert "S/G markers" in o
+    bench = json.loads(js.read_text())
+    assert bench["map"]["scen"] == f"{amap} (S/G markers)"
+    assert [(r["start"], r["goal"]) for r in bench["rows"]] == [([0, 0], [4, 2])]
     # a .map file in ASCII form works the same way
     amap2 = tmp_path / "marked.map"
     amap2.write_text(ASCII_MAP.split("\n", 1)[1])
     assert run_cli(capsys, "reproduce", "--map", str(amap2), *short, "--out", str(tmp_path / "out3"))[0] == 0
+    res3 = json.loads((tmp_path / "out3" / "results.json").read_text())
+    assert (res3["map"]["start"], res3["map"]["goal"], res3["map"]["source"]) == ([0, 0], [4, 2], str(amap2))
     # a .scen file beside the map is still what the map's scenarios are
     (tmp_path / "marked.txt.scen").write_text("version 1\n0\tmarked.txt\t5\t3\t1\t0\t4\t0\t3.00000000\n")
     out4 = tmp_path / "out4"
@@ -376,6 +480,8 @@ def test_config_errors_are_config_errors(tmp_path, capsys):
         load_config_file(bad)
     binary = tmp_path / "binary.toml"
     binary.write_bytes(b"seeds = 3\n\xff\xfe\n")
+    with pytest.raises(ConfigError, match="UTF-8"):
+        load_config_file(binary)
     assert "UTF-8" in one_error_line(*run_cli(capsys, "reproduce", "--config", str(binary)))
 
 
@@ -389,12 +495,19 @@ def test_any_config_value_is_accepted_or_a_config_error(monkeypatch, command):
     import iql_torch.experiments as config
 
     for opt in OPTIONS[command]:
+        rejected = 0
         for value in HOSTILE:
             monkeypatch.setattr(config, "load_config_file", lambda path, _v=value, _k=opt.dest: {_k: _v})
             try:
-                resolve_options(command, {}, "c.toml")
-            except ConfigError:
-                pass
+                opts, from_file = resolve_options(command, {}, "c.toml")
+            except ConfigError as e:
+                assert "c.toml" in str(e) and opt.dest in str(e)
+                rejected += 1
+                continue
+            # accepted: it went through the option's converter, which accepts its own output unchanged
+            assert from_file == [opt.dest]
+            assert opts[opt.dest] == opt.conv(value) and opt.conv(opts[opt.dest]) == opts[opt.dest]
+        assert rejected, opt.flag  # a table is never an option's value (and the patched file was read)
 
 
 @pytest.mark.parametrize("exc", [KeyError("oops"), TypeError("oops"), AttributeError("oops")])

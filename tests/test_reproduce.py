@@ -12,7 +12,7 @@ import torch
 torch.set_num_threads(1)
 
 from iql_torch.train import native  # noqa: E402
-from iql_torch.learn import ABLATIONS  # noqa: E402
+from iql_torch.learn import ABLATIONS, ALGOS  # noqa: E402
 from iql_torch.cli import main  # noqa: E402
 from iql_torch.experiments import dump_toml, loads_toml  # noqa: E402
 from iql_torch.world import GridMap  # noqa: E402
@@ -104,7 +104,7 @@ def test_checkpoint_resume_equals_an_uninterrupted_run(tmp_path):
     assert load_checkpoint(ck)["state"]["steps_done"] == 300
     r1, t1 = train_checkpointed(p, algos, s, seeds, checkpoint=ck, every=500, run_config={"x": 1}, resume=True,
                                 stop_after=200)  # a second interruption
-    assert r1 is None
+    assert r1 is None and t1.steps_done == 500 and load_checkpoint(ck)["state"]["steps_done"] == 500
     r2, t2 = train_checkpointed(p, algos, s, seeds, checkpoint=ck, every=500, run_config={"x": 1}, resume=True)
     assert t2.done
     assert_same_result(ref, r2)
@@ -122,7 +122,7 @@ def test_cli_train_resume_matches_uninterrupted(tmp_path, capsys):
     assert "stopped after 200 steps" in out and not (tmp_path / "a" / "results.json").exists()
     # resuming with a different setting is refused
     assert main(base + ["--alpha", "0.3", "--checkpoint", str(ck), "--resume"]) == 2
-    assert "alpha is 0.1 there and 0.3 now" in capsys.readouterr().err
+    assert f"alpha is {ALGOS['cql'].alpha} there and 0.3 now" in capsys.readouterr().err  # the default alpha there
     # starting over onto an existing checkpoint is refused too
     assert main(base + ["--checkpoint", str(ck)]) == 2
     assert "--resume" in capsys.readouterr().err
@@ -200,6 +200,14 @@ def test_settings_validation():
         ReproduceSettings(algos=("iql", "iql"))
     with pytest.raises(ValueError, match="seeds"):
         ReproduceSettings(seeds=0)
+    with pytest.raises(ValueError, match="episodes and repeat"):
+        ReproduceSettings(repeat=0)
+    with pytest.raises(ValueError, match="backend"):
+        ReproduceSettings(backend="gpu")
+    with pytest.raises(ValueError, match="chunks"):
+        ReproduceSettings(chunks=0)
+    with pytest.raises(ValueError, match="at least one"):
+        ReproduceSettings(algos=())
 
 
 @pytest.mark.skipif(not native.available(), reason="native backend unavailable")
