@@ -39,9 +39,7 @@ def _threads(opts: dict) -> None:
 
 
 def _settings(opts: dict, **over):
-    keys = ("map", "start", "goal", "seeds", "seed", "algos", "ablations", "episodes", "repeat", "alpha", "gamma",
-            "q_init", "reward", "max_steps", "device", "backend", "chunks", "capture")
-    kw = {k: opts[k] for k in keys if k in opts}
+    kw = {k: opts[k] for k in _REP if k in opts}  # the options that are ReproduceSettings fields
     kw.update(over)
     return ReproduceSettings(**kw)
 
