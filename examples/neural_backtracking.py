@@ -59,7 +59,7 @@ GAMMA = 0.99
 
 env = GridWorldEnv(GRID, starts=START, goals=GOAL, batch_size=[B], seed=args.seed)
 tracking = EpisodeTracking.for_env(env, TrainSettings(max_episodes=10**6, stop_on_converge=False, history=False))
-backtracking = Backtracking(torch.ones(B, dtype=torch.bool), capacity=int(env.max_steps.max()))
+backtracking = Backtracking(torch.ones(B, dtype=torch.bool), capacity=int(env.problem.max_steps.max()))
 tenv = TransformedEnv(env, Compose(tracking, backtracking))
 
 
@@ -83,7 +83,7 @@ opt = torch.optim.Adam(qnet.parameters(), lr=1e-3)
 q_module = TensorDictModule(qnet, in_keys=["observation", "goal"], out_keys=["action_value"])
 explore = EpsilonGreedy(Schedule("multiplicative", eps0=1.0, eps_min=0.05, decay=0.97), batch=B, width=W)
 policy = TensorDictSequential(q_module, explore)
-legal_table = env.tables.legal
+legal_table = env.problem.tables.legal
 
 
 def td_step(s, g, a, r, s2, terminal, net_for_target):
@@ -126,7 +126,7 @@ length, reached = 0.0, False
 with torch.no_grad():
     for _ in range(S):
         a = masked_argmax(qnet(cell, goal_t[:1]), legal_table[0, cell])
-        cell, bumped, moved = step_cells(env.tables, torch.zeros(1, dtype=torch.long), cell, a)
+        cell, bumped, moved = step_cells(env.problem.tables, torch.zeros(1, dtype=torch.long), cell, a)
         length += float(moved)
         if int(cell) == GOAL[1] * W + GOAL[0]:
             reached = True

@@ -15,7 +15,7 @@ from iql_torch.world import planner as planning  # noqa: E402
 from iql_torch.core.grid import SQRT2, RewardConfig, action_deltas, slip_actions  # noqa: E402
 from iql_torch.core.rng import Lane, choose_index, uniform  # noqa: E402
 from iql_torch.rl import GridWorldEnv  # noqa: E402
-from iql_torch.world import EndpointError, GridMap  # noqa: E402
+from iql_torch.world import EndpointError, GridMap, GridProblem  # noqa: E402
 
 E, NE, N, NW, W, SW, S, SE = range(8)
 E4, N4, W4, S4 = range(4)
@@ -143,7 +143,7 @@ def test_per_env_rewards_and_custom_config():
     custom = RewardConfig(goal=10.0, straight=-2.0, diagonal=-3.0, bump=-7.0)
     env = GridWorldEnv(open_grid(2, 3), starts=(0, 0), goals=(2, 1), reward=["octile", "paper", custom])
     expect = torch.tensor([[0, -1, -SQRT2, -5], [1, -0.01, -0.01, -1], [10, -2, -3, -7]])
-    assert torch.allclose(env.reward_params, expect)
+    assert torch.allclose(env.problem.reward, expect)
     env.reset()
     out = step(env, N)
     assert reward(out) == pytest.approx([-6, -1.01, -9])
@@ -176,7 +176,7 @@ def test_truncation_at_max_steps_and_not_when_goal_on_last_step():
     assert flags(out, "truncated") == [True, False]
     assert flags(out, "terminated") == [False, True]
     assert flags(out, "done") == [True, True]
-    assert env.t.tolist() == [3, 3]
+    assert env.state.t.tolist() == [3, 3]
 
 
 def test_per_env_max_steps():
@@ -184,8 +184,8 @@ def test_per_env_max_steps():
     env.reset()
     assert flags(step(env, W), "truncated") == [True, False]
     env.reset()
-    assert env.max_steps.tolist() == [1, 2]
-    assert GridWorldEnv(open_grid(3, 4), starts=(0, 0), goals=(3, 0)).max_steps.tolist() == [4 * 12]
+    assert env.problem.max_steps.tolist() == [1, 2]
+    assert GridWorldEnv(open_grid(3, 4), starts=(0, 0), goals=(3, 0)).problem.max_steps.tolist() == [4 * 12]
 
 
 def test_partial_reset_leaves_others_untouched():
@@ -193,22 +193,22 @@ def test_partial_reset_leaves_others_untouched():
     env.reset()
     step(env, E)
     step(env, S)
-    assert env.position.tolist() == [[1, 1]] * 3
-    counters = env.rng_counter.clone()
+    assert env.cell_to_xy(env.state.cell).tolist() == [[1, 1]] * 3
+    counters = env.state.rng_counter.clone()
     td = TensorDict(
         {"_reset": torch.tensor([[True], [False], [True]]), "done": torch.zeros(3, 1, dtype=torch.bool)},
         batch_size=[3],
     )
     out = env._reset(td)
     assert out["position"].tolist() == [[0, 0], [1, 1], [0, 0]]
-    assert env.t.tolist() == [0, 2, 0]
-    assert env.rng_counter.tolist() == counters.tolist()  # a reset draws no step numbers
+    assert env.state.t.tolist() == [0, 2, 0]
+    assert env.state.rng_counter.tolist() == counters.tolist()  # a reset draws no step numbers
     assert not out["done"].any()
     # through the public reset too
     step(env, E)
     out = env.reset(TensorDict({"_reset": torch.tensor([[False], [True], [False]])}, batch_size=[3]))
-    assert env.position.tolist() == [[1, 0], [0, 0], [1, 0]]
-    assert env.t.tolist() == [1, 0, 1]
+    assert env.cell_to_xy(env.state.cell).tolist() == [[1, 0], [0, 0], [1, 0]]
+    assert env.state.t.tolist() == [1, 0, 1]
 
 
 def test_partial_step_mask():
@@ -218,7 +218,7 @@ def test_partial_step_mask():
     out = env._step(td)
     assert out["position"].tolist() == [[1, 0], [0, 0]]
     assert reward(out) == pytest.approx([-1.0, 0.0])
-    assert env.t.tolist() == [1, 0] and env.rng_counter.tolist() == [1, 0]
+    assert env.state.t.tolist() == [1, 0] and env.state.rng_counter.tolist() == [1, 0]
 
 
 # --------------------------------------------------------------------------- observations
@@ -237,8 +237,8 @@ def test_observations_xy_and_flat_cell():
     assert td["observation"].tolist() == [0 * 5 + 4, 2 * 5 + 0]
     assert td["moved"].tolist() == [0.0, 0.0]
     assert td["rng"].tolist() == [[0, 0], [1, 0]]
-    assert env.goal_cell.tolist() == [2 * 5 + 3, 1 * 5 + 4]
-    assert env.start_cell.tolist() == [4, 10]
+    assert env.problem.goal_cell.tolist() == [2 * 5 + 3, 1 * 5 + 4]
+    assert env.problem.start_cell.tolist() == [4, 10]
     out = step(env, [SW, NE])
     assert out["position"].tolist() == [[3, 1], [0, 2]]  # env 1's NE hits the block at (1, 1)
     assert out["observation"].tolist() == env.xy_to_cell(out["position"]).tolist()
@@ -293,7 +293,7 @@ def test_per_env_maps_and_goals_in_one_batch():
         "...",
     )
     env = GridWorldEnv(torch.stack([a, b]), starts=(0, 0), goals=[(2, 0), (2, 1)])
-    assert env.map_index.tolist() == [0, 1] and env.tables.n_maps == 2
+    assert env.problem.map_index.tolist() == [0, 1] and env.problem.tables.n_maps == 2
     env.reset()
     out = step(env, E)
     assert out["position"].tolist() == [[1, 0], [0, 0]]
@@ -301,10 +301,10 @@ def test_per_env_maps_and_goals_in_one_batch():
     # a list of GridMaps works the same
     env2 = GridWorldEnv([GridMap.from_ascii("...\n..."), GridMap.from_ascii(".#.\n...")], starts=(0, 0), goals=(2, 1))
     assert env2.batch_size == torch.Size([2])
-    assert env2.obstacles.tolist() == torch.stack([a, b]).tolist()
+    assert env2.problem.obstacles.tolist() == torch.stack([a, b]).tolist()
     # a shared map has a single table
     env3 = GridWorldEnv(a, starts=(0, 0), goals=(2, 1), batch_size=4)
-    assert env3.tables.n_maps == 1 and env3.map_index.tolist() == [0] * 4
+    assert env3.problem.tables.n_maps == 1 and env3.problem.map_index.tolist() == [0] * 4
 
 
 def test_gridmap_input_and_render():
@@ -415,21 +415,31 @@ def test_batch_mismatch_names_the_argument():
         GridWorldEnv(obs, starts=(0, 0), goals=(2, 2), batch_size=(2, 3))
     # singletons broadcast
     env = GridWorldEnv(obs, starts=[(0, 0)], goals=[(2, 2), (2, 1), (2, 0)], reward=["paper"])
-    assert env.batch_size == torch.Size([3]) and env.start_cell.tolist() == [0, 0, 0]
+    assert env.batch_size == torch.Size([3]) and env.problem.start_cell.tolist() == [0, 0, 0]
 
 
-def test_problem_view_for_the_fused_trainer():
+def test_the_env_is_a_shell_around_its_problem():
     obs = grid("....", ".#..")
-    env = GridWorldEnv(obs, goals=[(3, 1), (0, 0)], slip_prob=0.2, max_steps=9, reward=["octile", "paper"])
+    kwargs = dict(goals=[(3, 1), (0, 0)], slip_prob=0.2, max_steps=9, reward=["octile", "paper"])
+    env = GridWorldEnv(obs, **kwargs)
     p = env.problem
-    assert p.tables is env.tables and p.map_index is env.map_index
+    assert isinstance(p, GridProblem)
+    built = GridProblem.build(obs, **kwargs)  # the same validation and description
+    for name in ("obstacles", "map_index", "start_cell", "goal_cell", "start_candidates", "reward", "max_steps",
+                 "slip_prob"):
+        assert torch.equal(getattr(p, name), getattr(built, name)), name
     assert p.start_cell.tolist() == [-1, -1] and p.goal_cell.tolist() == [7, 0]
-    assert torch.equal(p.start_candidates, env.start_candidates)
     assert p.max_steps.tolist() == [9, 9] and p.slip_prob.tolist() == pytest.approx([0.2, 0.2])
-    assert torch.equal(p.reward, env.reward_params)
+    assert (env.height, env.width, env.n_cells, env.n_actions) == (p.height, p.width, p.n_cells, p.n_actions)
+    # the env keeps no copies of the problem's fields: only the problem and its own state
+    copied = {"_tables", "_goal_cell", "_goal_xy", "_start_cell", "_reward_params", "_max_steps", "_slip_prob",
+              "_map_index", "_obstacles", "_start_cand"}
+    assert not copied & set(vars(env))
+    with pytest.raises(AttributeError):
+        env.problem = built  # read-only
     # a reset there draws the same start cells as a reset here
     mask = torch.ones(2, dtype=torch.bool)
-    assert p.reset_cells(mask, env.rng_seed, env.rng_counter).tolist() == env.reset()["observation"].tolist()
+    assert p.reset_cells(mask, env.state.rng_seed, env.state.rng_counter).tolist() == env.reset()["observation"].tolist()
     fixed = GridWorldEnv(obs, starts=(0, 0), goals=(3, 1)).problem
     assert fixed.start_cell.tolist() == [0] and fixed.start_candidates is None and fixed.slip_prob is None
 
@@ -437,7 +447,7 @@ def test_problem_view_for_the_fused_trainer():
 def test_inputs_move_to_the_env_device():
     env = GridWorldEnv(open_grid(3, 3), starts=torch.tensor([[0, 0]]), goals=(2, 2), device="cpu")
     assert env.device == torch.device("cpu")
-    assert all(t.device.type == "cpu" for t in (env.cell, env.goal_cell, env.tables.next_cell))
+    assert all(t.device.type == "cpu" for t in (env.state.cell, env.problem.goal_cell, env.problem.tables.next_cell))
     assert env.to("cpu") is env
 
 
@@ -492,7 +502,7 @@ def test_rollout_stops_and_auto_resets():
     term = r["next", "terminated"].squeeze(-1)
     assert (r["next", "position"][term] == 2).all()
     assert (r["next", "truncated"].squeeze(-1) <= ~term).all()
-    assert env.goal_xy.tolist() == [[2, 2]] * 4  # buffers untouched by TorchRL's in-place updates
+    assert env.cell_to_xy(env.problem.goal_cell).tolist() == [[2, 2]] * 4  # buffers untouched by TorchRL's in-place updates
 
 
 @pytest.mark.parametrize("random_policy", [False, True])
@@ -532,7 +542,7 @@ def test_slip_follows_the_random_number_protocol():
     env.reset()
     action = torch.arange(64) % 8
     for _ in range(3):
-        seed, counter, cell = env.rng_seed.clone(), env.rng_counter.clone(), env.cell.clone()
+        seed, counter, cell = env.state.rng_seed.clone(), env.state.rng_counter.clone(), env.state.cell.clone()
         executed = slip_actions(
             action, torch.full((64,), 0.5), uniform(seed, counter, Lane.SLIP), uniform(seed, counter, Lane.SLIP_DIR), 8
         )
@@ -541,7 +551,7 @@ def test_slip_follows_the_random_number_protocol():
         expect = torch.stack((xy[:, 0] + dc[executed], xy[:, 1] + dr[executed]), -1).clamp(0, 4)
         out = step(env, action)
         assert out["position"].tolist() == expect.tolist()
-        assert env.rng_counter.tolist() == (counter + 1).tolist()
+        assert env.state.rng_counter.tolist() == (counter + 1).tolist()
         assert out["rng"][:, 1].tolist() == (counter + 1).tolist()
         env.reset()
 
@@ -565,7 +575,7 @@ def test_random_starts_are_free_reachable_and_never_the_goal():
     )  # the column x = 4, rows 0-1, is cut off from the goal (0, 0)
     B = 300
     env = GridWorldEnv(obs, goals=(0, 0), batch_size=B, max_steps=3)
-    assert env.start_cell is None
+    assert env.problem.random_start and env.problem.start_cell.tolist() == [-1] * B
     allowed = {(x, y) for y in range(3) for x in range(5) if not obs[y, x]} - {(4, 0), (4, 1), (0, 0)}
     seen = set()
     for _ in range(4):
@@ -576,7 +586,7 @@ def test_random_starts_are_free_reachable_and_never_the_goal():
         for _ in range(3):
             step(env, E)
     assert seen == allowed  # every candidate shows up
-    cand = env.start_candidates
+    cand = env.problem.start_candidates
     assert cand.shape == (B, 15) and cand.sum(-1).tolist() == [len(allowed)] * B
 
 
@@ -584,14 +594,14 @@ def test_random_start_protocol_and_partial_reset():
     env = GridWorldEnv(open_grid(4, 4), goals=(3, 3), batch_size=6, seed=5)
     step(env, E)
     step(env, E)
-    seed, counter = env.rng_seed, env.rng_counter
-    expect = choose_index(env.start_candidates, uniform(seed, counter, Lane.START))
-    before = env.cell.clone()
+    seed, counter = env.state.rng_seed, env.state.rng_counter
+    expect = choose_index(env.problem.start_candidates, uniform(seed, counter, Lane.START))
+    before = env.state.cell.clone()
     mask = torch.tensor([True, False, True, False, False, True])
     env.reset(TensorDict({"_reset": mask.unsqueeze(-1)}, batch_size=[6]))
-    assert env.cell.tolist() == torch.where(mask, expect, before).tolist()
-    assert env.episode_start_cell[mask].tolist() == expect[mask].tolist()
-    assert env.rng_counter.tolist() == counter.tolist()
+    assert env.state.cell.tolist() == torch.where(mask, expect, before).tolist()
+    assert env.state.episode_start[mask].tolist() == expect[mask].tolist()
+    assert env.state.rng_counter.tolist() == counter.tolist()
 
 
 # --------------------------------------------------------------------------- seeding
@@ -633,7 +643,7 @@ def test_same_seed_same_episodes():
 
 def test_envs_in_a_batch_get_distinct_streams():
     env = _slippery(4, seed=7)
-    assert env.rng_seed.tolist() == [7, 8, 9, 10]
+    assert env.state.rng_seed.tolist() == [7, 8, 9, 10]
     actions = torch.full((60, 4), E)
     traj = _trajectory(env, actions)
     for i in range(4):
@@ -773,7 +783,7 @@ def test_out_of_range_and_non_integer_actions_are_rejected():
     td["action"] = torch.tensor([4])
     with pytest.raises(ValueError, match=r"\[0, 4\)"):
         env4.step(td)
-    assert env4.cell.tolist() == [4]  # nothing moved
+    assert env4.state.cell.tolist() == [4]  # nothing moved
 
 
 def test_non_finite_rewards_are_rejected():

@@ -135,7 +135,7 @@ def test_backtracking_transform_hands_reverse_chains_to_a_learner():
     assert chain == [(2, 0, -1.0, True), (1, 0, -1.0, False), (0, 0, -1.0, False)]
     with pytest.raises(ValueError, match="Backtracking transform"):
         from iql_torch.rl import TabularLearner
-        TabularLearner(pipe.q, pipe.configs, env.tables, env.map_index, pipe.exploration, None)
+        TabularLearner(pipe.q, pipe.configs, env.problem.tables, env.problem.map_index, pipe.exploration, None)
 
 
 def test_learner_rejects_multi_step_batches():

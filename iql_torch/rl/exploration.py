@@ -1,11 +1,12 @@
 """Exploration as policy modules over action values (like TorchRL's ``EGreedyModule``).
 
-Both modules call :class:`iql_torch.learn.agent.Explorer`, the one implementation of action
+The modules call :class:`iql_torch.learn.Explorer`, the one implementation of action
 selection that the fused trainer uses too. They read the per-env random-stream key
 ``"rng"`` written by :class:`~iql_torch.rl.GridWorldEnv`, and the episode state
 (``"episode"``, ``"converged"``, ``"visits"``, ``"prev_action"``) written by the
-:class:`~iql_torch.rl.transforms.EpisodeTracking` transform. Under
-``ExplorationType.DETERMINISTIC`` (or MODE / MEAN) they act greedily.
+:class:`~iql_torch.rl.EpisodeTracking` transform; ``in_keys`` / ``out_keys`` rename them
+(see :mod:`iql_torch.rl.keys`). Under ``ExplorationType.DETERMINISTIC`` (or MODE / MEAN)
+they act greedily.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 from iql_torch.learn import ALGOS, AlgoConfig, Explorer, resolve_algos
 from iql_torch.core.explore import HeuristicRules, Schedule, masked_argmax
 
+from .keys import resolve_keys
+
 __all__ = ["Exploration", "EpsilonGreedy", "StagedExploration"]
 
 
@@ -32,9 +35,10 @@ class Exploration(TensorDictModuleBase):
         width: the grid's width (to turn ``"goal"`` (x, y) into a cell).
         n_actions: 4 or 8.
         rules: the heuristic rule set for configs with ``heuristic=True``.
-
-    In keys: ``action_value``, ``action_mask``, ``observation``, ``goal``, ``rng``,
-    ``episode``, ``converged``, ``visits``, ``prev_action``. Out key: ``action``.
+        in_keys: the keys read, for the roles :attr:`IN_ROLES` = ``("action_value",
+            "action_mask", "observation", "goal", "rng", "episode", "converged", "visits",
+            "prev_action")``; default: the role names.
+        out_keys: the key written, for the role ``"action"``; default ``["action"]``.
 
     Example:
         >>> ex = Exploration(["cql", "iql"], width=5)
@@ -42,7 +46,13 @@ class Exploration(TensorDictModuleBase):
         >>> td = TensorDict({"episode": torch.tensor([1, 4]), "converged": torch.tensor([False, False])}, [2])
         >>> ex.epsilon(td).tolist()            # CQL: 0.995 ** 0; IQL: stage 2, 1 / 4
         [1.0, 0.25]
+        >>> Exploration("cql", batch=2, width=5, in_keys={"visits": "n_visits"}, out_keys="move").out_keys
+        ['move']
     """
+
+    IN_ROLES = ("action_value", "action_mask", "observation", "goal", "rng", "episode", "converged", "visits",
+                "prev_action")
+    OUT_ROLES = ("action",)
 
     def __init__(
         self,
@@ -52,8 +62,9 @@ class Exploration(TensorDictModuleBase):
         width: int,
         n_actions: int = 8,
         rules: HeuristicRules | None = None,
-        action_key: str = "action",
         device=None,
+        in_keys=None,
+        out_keys=None,
     ):
         super().__init__()
         if batch is None:
@@ -63,27 +74,43 @@ class Exploration(TensorDictModuleBase):
         self.configs = resolve_algos(algos, batch)
         self.explorer = Explorer(self.configs, n_actions, rules, device)
         self.width = width
-        self.in_keys = [
-            "action_value", "action_mask", "observation", "goal", "rng", "episode", "converged", "visits", "prev_action",
-        ]
-        self.out_keys = [action_key]
-        self.action_key = action_key
+        self._set_keys(in_keys, out_keys)
+
+    def _set_keys(self, in_keys, out_keys) -> None:
+        self.in_keys = resolve_keys(self.IN_ROLES, in_keys, f"{type(self).__name__} in_keys")
+        self.out_keys = resolve_keys(self.OUT_ROLES, out_keys, f"{type(self).__name__} out_keys")
+        self._in = dict(zip(self.IN_ROLES, self.in_keys))
+
+    @property
+    def action_key(self):
+        """The key the chosen action is written to (``out_keys[0]``)."""
+        return self.out_keys[0]
 
     def epsilon(self, td: TensorDictBase) -> torch.Tensor:
-        """Each env's current epsilon, read off the episode state in ``td``."""
-        return self.explorer.epsilon(td.get("episode"), td.get("converged"))
+        """Each env's current epsilon, read off the episode state in ``td``.
+
+        Example:
+            >>> from tensordict import TensorDict
+            >>> ex = Exploration("iql", batch=2, width=3)       # stage 3 after convergence: eps_final
+            >>> td = TensorDict({"episode": torch.tensor([10, 10]), "converged": torch.tensor([False, True])}, [2])
+            >>> [round(e, 3) for e in ex.epsilon(td).tolist()]
+            [0.1, 0.001]
+        """
+        return self.explorer.epsilon(td.get(self._in["episode"]), td.get(self._in["converged"]))
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        q = td.get("action_value")
-        legal = td.get("action_mask")
+        """Write each env's action into ``td`` (greedy under a deterministic exploration type)."""
+        k = self._in
+        q = td.get(k["action_value"])
+        legal = td.get(k["action_mask"])
         if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN):
             td.set(self.action_key, masked_argmax(q, legal))
             return td
-        goal = td.get("goal")
-        rng = td.get("rng")
+        goal = td.get(k["goal"])
+        rng = td.get(k["rng"])
         action = self.explorer.select(
-            q, legal, td.get("observation"), goal[..., 1] * self.width + goal[..., 0], self.width,
-            td.get("prev_action"), td.get("visits"), self.epsilon(td), rng[..., 0], rng[..., 1],
+            q, legal, td.get(k["observation"]), goal[..., 1] * self.width + goal[..., 0], self.width,
+            td.get(k["prev_action"]), td.get(k["visits"]), self.epsilon(td), rng[..., 0], rng[..., 1],
         )
         td.set(self.action_key, action)
         return td
@@ -104,9 +131,11 @@ class EpsilonGreedy(Exploration):
         [1, 0]
     """
 
-    def __init__(self, schedule: Schedule | None = None, *, batch: int, width: int, n_actions: int = 8, device=None):
+    def __init__(self, schedule: Schedule | None = None, *, batch: int, width: int, n_actions: int = 8, device=None,
+                 in_keys=None, out_keys=None):
         cfg = ALGOS["cql"] if schedule is None else ALGOS["cql"].replace(schedule=schedule)
-        super().__init__(cfg, batch=batch, width=width, n_actions=n_actions, device=device)
+        super().__init__(cfg, batch=batch, width=width, n_actions=n_actions, device=device, in_keys=in_keys,
+                         out_keys=out_keys)
 
 
 class StagedExploration(Exploration):
@@ -124,8 +153,10 @@ class StagedExploration(Exploration):
     """
 
     def __init__(self, config: AlgoConfig | None = None, *, batch: int, width: int, n_actions: int = 8,
+                 in_keys=None, out_keys=None,
                  rules: HeuristicRules | None = None, device=None):
         cfg = ALGOS["iql"] if config is None else config
         if not cfg.staged:
             cfg = cfg.replace(staged=True)
         super().__init__(cfg, batch=batch, width=width, n_actions=n_actions, rules=rules, device=device)
+        self._set_keys(in_keys, out_keys)

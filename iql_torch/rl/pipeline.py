@@ -19,12 +19,14 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.envs import Compose, TransformedEnv
 
-from iql_torch.learn import AlgoConfig, TDLearner, resolve_algos
 from iql_torch.core.explore import HeuristicRules
-from iql_torch.train import TrainResult, TrainSettings, make_result
-from iql_torch.rl.exploration import Exploration
-from iql_torch.rl.tabular import TabularQ
-from iql_torch.rl.transforms import Backtracking, EpisodeTracking
+from iql_torch.learn import AlgoConfig, TDLearner, resolve_algos
+from iql_torch.train import TrainResult, TrainSettings, make_result, per_env_seeds
+
+from .exploration import Exploration
+from .keys import resolve_keys
+from .tabular import TabularQ
+from .transforms import Backtracking, EpisodeTracking
 
 __all__ = ["TabularLearner", "Pipeline", "make_pipeline", "train_torchrl"]
 
@@ -35,10 +37,14 @@ class TabularLearner:
     Args:
         q: the :class:`TabularQ` whose table is updated in place.
         configs: one ``AlgoConfig`` per env.
-        tables, map_index: the env's ``GridTables`` and map index (for legal moves in
-            the sweep).
+        tables, map_index: the env's ``GridTables`` and map index (``env.problem.tables``,
+            ``env.problem.map_index``: legal moves in the sweep).
         exploration: the policy's exploration module (for Expected-SARSA's epsilon).
         backtracking: the env's :class:`Backtracking` transform, if any env sweeps.
+        in_keys: the keys read, for the roles :attr:`IN_ROLES` = ``("observation",
+            "action", "learning", "reward", "terminated", "truncated", "action_mask")``
+            (the last four and the next observation from ``"next"``); default: the role
+            names (see :mod:`iql_torch.rl.keys`).
 
     ``update(td)`` takes what the collector yields, [B] or [B, 1].
 
@@ -52,16 +58,21 @@ class TabularLearner:
         -0.10000000149011612
     """
 
+    IN_ROLES = ("observation", "action", "learning", "reward", "terminated", "truncated", "action_mask")
+
     def __init__(self, q: TabularQ, configs: Sequence[AlgoConfig], tables, map_index, exploration: Exploration,
-                 backtracking: Backtracking | None = None):
+                 backtracking: Backtracking | None = None, *, in_keys=None):
         self.q, self.tables, self.map_index = q, tables, map_index
         self.exploration, self.backtracking = exploration, backtracking
+        self.in_keys = resolve_keys(self.IN_ROLES, in_keys, "TabularLearner in_keys")
+        self._in = dict(zip(self.IN_ROLES, self.in_keys))
         self.learner = TDLearner(configs, 1, q.table.device, record=False)
         if self.learner.any_backtrack and backtracking is None:
             raise ValueError("some configs use backtracking: pass the env's Backtracking transform")
 
     def update(self, td: TensorDictBase) -> None:
-        b = self.q.table.shape[0]
+        """Learn from one collected step of every env (TD updates, then any reverse sweeps)."""
+        b, k = self.q.table.shape[0], self._in
         if td.batch_dims == 2:
             if td.shape[1] != 1:
                 raise ValueError(
@@ -71,13 +82,13 @@ class TabularLearner:
         if td.shape != (b,):
             raise ValueError(f"expected a batch of {b} transitions, got {tuple(td.shape)}")
         q = self.q.table
-        s, a, live = td.get("observation"), td.get("action"), td.get("learning")
+        s, a, live = td.get(k["observation"]), td.get(k["action"]), td.get(k["learning"])
         nxt = td.get("next")
         eps = self.exploration.epsilon(td)
         self.learner.apply_pending(q, live, s, a)
         self.learner.observe(
-            q, live, s, a, nxt.get("reward").reshape(b), nxt.get("observation"), nxt.get("terminated").reshape(b),
-            nxt.get("truncated").reshape(b), nxt.get("action_mask"), eps,
+            q, live, s, a, nxt.get(k["reward"]).reshape(b), nxt.get(k["observation"]),
+            nxt.get(k["terminated"]).reshape(b), nxt.get(k["truncated"]).reshape(b), nxt.get(k["action_mask"]), eps,
         )
         if self.backtracking is not None:
             rows = self.backtracking.pop_ready()
@@ -128,12 +139,13 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
     record = torch.tensor([c.backtracking for c in configs], device=dev)
     transforms = [tracking]
     backtracking = None
+    problem = base_env.problem
     if bool(record.any()):
-        backtracking = Backtracking(record, int(base_env.max_steps.max()))
+        backtracking = Backtracking(record, int(problem.max_steps.max()))
         transforms.append(backtracking)
     env = TransformedEnv(base_env, Compose(*transforms))
     policy = TensorDictSequential(q, exploration)
-    learner = TabularLearner(q, configs, base_env.tables, base_env.map_index, exploration, backtracking)
+    learner = TabularLearner(q, configs, problem.tables, problem.map_index, exploration, backtracking)
     return Pipeline(env, policy, q, exploration, tracking, backtracking, learner, configs, settings)
 
 
@@ -153,8 +165,6 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
     """
     from torchrl.collectors import Collector
 
-    from iql_torch.train import per_env_seeds
-
     b = base_env.batch_size[0]
     base_env.set_seeds(per_env_seeds(seed, b, base_env.device))
     pipe = make_pipeline(base_env, algos, settings, rules)
@@ -170,5 +180,5 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
     finally:
         collector.shutdown()
     wall = time.perf_counter() - start
-    problem = base_env.problem
-    return make_result(pipe.q.table, pipe.configs, pipe.tracking.tracker, problem, base_env.cell, wall, pipe.settings)
+    return make_result(pipe.q.table, pipe.configs, pipe.tracking.tracker, base_env.problem, base_env.state.cell, wall,
+                       pipe.settings)

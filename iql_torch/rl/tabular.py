@@ -1,4 +1,4 @@
-"""The batched Q-table as a TensorDict module."""
+"""The batched Q-table as a TensorDict module (:class:`TabularQ`, over :class:`QTable`)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from iql_torch.learn import AlgoConfig, init_q, resolve_algos
+
+from .keys import resolve_keys
 
 __all__ = ["QTable", "TabularQ"]
 
@@ -34,6 +36,7 @@ class QTable(nn.Module):
         self.register_buffer("table", table)
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        """Action values ``[B, A]`` (or ``[B, T, A]``) at the cells ``observation``."""
         b, s, _ = self.table.shape
         if observation.dtype != torch.int64:
             raise TypeError(f"QTable needs int64 cell indices, got {observation.dtype}")
@@ -52,7 +55,8 @@ class TabularQ(TensorDictModule):
     Args:
         table: the Q-table [B, S, A] (shared, not copied: the fused trainer and the
             TorchRL learner update it in place).
-        in_keys, out_keys: default ``["observation"]`` and ``["action_value"]``.
+        in_keys, out_keys: the keys read and written, for the roles ``("observation",)``
+            and ``("action_value",)`` (see :mod:`iql_torch.rl.keys`); default: the role names.
 
     Example:
         >>> from tensordict import TensorDict
@@ -60,16 +64,27 @@ class TabularQ(TensorDictModule):
         >>> td = q(TensorDict({"observation": torch.tensor([0, 3])}, batch_size=[2]))
         >>> td["action_value"].shape
         torch.Size([2, 8])
+        >>> TabularQ(q.table, in_keys=["cell"], out_keys={"action_value": "q"}).out_keys
+        ['q']
     """
 
-    def __init__(self, table: torch.Tensor, in_keys=("observation",), out_keys=("action_value",)):
-        super().__init__(QTable(table), in_keys=list(in_keys), out_keys=list(out_keys))
+    def __init__(self, table: torch.Tensor, in_keys=None, out_keys=None):
+        super().__init__(QTable(table), in_keys=resolve_keys(("observation",), in_keys, "TabularQ in_keys"),
+                         out_keys=resolve_keys(("action_value",), out_keys, "TabularQ out_keys"))
 
     @classmethod
-    def create(cls, algos, n_cells: int, n_actions: int, batch: int | None = None, device=None) -> "TabularQ":
-        """A fresh table initialised with each config's ``q_init``."""
+    def create(cls, algos, n_cells: int, n_actions: int, batch: int | None = None, device=None,
+               **keys) -> "TabularQ":
+        """A fresh table initialised with each config's ``q_init`` (``keys``: ``in_keys`` / ``out_keys``).
+
+        Example:
+            >>> from iql_torch.learn import ALGOS
+            >>> q = TabularQ.create(["cql", ALGOS["iql"].replace(q_init=-2.0)], n_cells=3, n_actions=4)
+            >>> q.table.shape, q.table[:, 0, 0].tolist()
+            (torch.Size([2, 3, 4]), [0.0, -2.0])
+        """
         configs = resolve_algos(algos, batch or (1 if isinstance(algos, (str, AlgoConfig)) else len(algos)))
-        return cls(init_q(configs, n_cells, n_actions, device))
+        return cls(init_q(configs, n_cells, n_actions, device), **keys)
 
     @property
     def table(self) -> torch.Tensor:
@@ -77,7 +92,7 @@ class TabularQ(TensorDictModule):
         return self.module.table
 
     def save(self, path) -> None:
-        """Write the table to ``path`` (atomically: a temporary file, then a rename)."""
+        """Write the table to ``path`` (atomically: a temporary file, then a rename; see :meth:`load`)."""
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp")
         torch.save({"format": "iql_torch.TabularQ/1", "table": self.table.detach().cpu()}, tmp)

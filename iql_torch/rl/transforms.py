@@ -2,8 +2,9 @@
 
 State lives per batch element and is reset by the ``_reset`` mask, like TorchRL's
 ``StepCounter``. Both transforms are thin shells over the torch-only
-:class:`~iql_torch.learn.agent.EpisodeTracker` and :class:`~iql_torch.core.backtrack.ChainMemory`
-that the fused trainer uses too.
+:class:`~iql_torch.learn.EpisodeTracker` and :class:`~iql_torch.core.backtrack.ChainMemory`
+that the fused trainer uses too. Both declare the keys they read (``in_keys``) and write
+(``out_keys``); pass ``in_keys`` / ``out_keys`` to rename them (see :mod:`iql_torch.rl.keys`).
 """
 
 from __future__ import annotations
@@ -15,12 +16,12 @@ from tensordict import TensorDictBase
 from torchrl.data import Binary, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from iql_torch.learn import EpisodeTracker
 from iql_torch.core.backtrack import ChainMemory, ReverseStep, reverse_steps
+from iql_torch.learn import EpisodeTracker
+
+from .keys import resolve_keys
 
 __all__ = ["EpisodeTracking", "Backtracking"]
-
-_KEYS = ("episode", "converged", "visits", "prev_action", "learning")
 
 
 def _mask(td: TensorDictBase | None, batch: int, device) -> torch.Tensor:
@@ -43,6 +44,11 @@ class EpisodeTracking(Transform):
     Args:
         batch, n_cells, width, n_actions: the env's sizes.
         max_episodes, repeat, stop_on_converge, history: see ``TrainSettings``.
+        in_keys: the keys read, for the roles :attr:`IN_ROLES` = ``("observation",
+            "goal", "action", "moved", "done", "terminated")`` (``goal`` an (x, y) pair;
+            ``moved`` the step's length, zero on a bump); default: the role names.
+        out_keys: the keys written, for :attr:`OUT_ROLES` = ``("episode", "converged",
+            "visits", "prev_action", "learning")``; default: the role names.
 
     Example:
         >>> from iql_torch.rl import GridWorldEnv
@@ -51,59 +57,81 @@ class EpisodeTracking(Transform):
         >>> env = TransformedEnv(base, EpisodeTracking.for_env(base))
         >>> env.reset()["episode"].tolist()
         [1, 1]
+        >>> EpisodeTracking.for_env(base, out_keys={"visits": "n_visits"}).out_keys
+        ['episode', 'converged', 'n_visits', 'prev_action', 'learning']
     """
 
+    IN_ROLES = ("observation", "goal", "action", "moved", "done", "terminated")
+    OUT_ROLES = ("episode", "converged", "visits", "prev_action", "learning")
+
     def __init__(self, batch: int, n_cells: int, width: int, n_actions: int, *, max_episodes: int = 3000,
-                 repeat: int = 10, stop_on_converge: bool = True, history: bool = True, device=None):
-        super().__init__(in_keys=[], out_keys=list(_KEYS))
+                 repeat: int = 10, stop_on_converge: bool = True, history: bool = True, device=None,
+                 in_keys=None, out_keys=None):
+        ins = resolve_keys(self.IN_ROLES, in_keys, "EpisodeTracking in_keys")
+        outs = resolve_keys(self.OUT_ROLES, out_keys, "EpisodeTracking out_keys")
+        super().__init__(in_keys=ins, out_keys=outs)
+        self._in, self._out = dict(zip(self.IN_ROLES, ins)), dict(zip(self.OUT_ROLES, outs))
         self.batch, self.width, self.n_actions = batch, width, n_actions
         self.tracker = EpisodeTracker(batch, n_cells, width, n_actions, max_episodes, repeat, stop_on_converge,
                                       history, device)
 
     @classmethod
-    def for_env(cls, env, settings=None) -> "EpisodeTracking":
-        """Sized for ``env`` (a ``GridWorldEnv``), with ``TrainSettings`` (default ones)."""
+    def for_env(cls, env, settings=None, **keys) -> "EpisodeTracking":
+        """Sized for ``env`` (a ``GridWorldEnv``), with ``TrainSettings`` (default ones).
+
+        ``keys``: ``in_keys`` / ``out_keys``, passed on.
+
+        Example:
+            >>> from iql_torch.rl import GridWorldEnv
+            >>> from iql_torch.train import TrainSettings
+            >>> env = GridWorldEnv(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1), batch_size=3)
+            >>> t = EpisodeTracking.for_env(env, TrainSettings(max_episodes=5))
+            >>> t.batch, t.tracker.max_episodes
+            (3, 5)
+        """
         from iql_torch.train import TrainSettings
 
         s = settings or TrainSettings()
         return cls(env.batch_size[0], env.n_cells, env.width, env.n_actions, max_episodes=s.max_episodes,
-                   repeat=s.repeat, stop_on_converge=s.stop_on_converge, history=s.history, device=env.device)
+                   repeat=s.repeat, stop_on_converge=s.stop_on_converge, history=s.history, device=env.device,
+                   **keys)
 
     def _write(self, td: TensorDictBase) -> TensorDictBase:
-        tr = self.tracker
-        td.set("episode", tr.episode.clone())
-        td.set("converged", tr.converged.clone())
-        td.set("visits", tr.visits_here.clone())
-        td.set("prev_action", tr.prev_action.clone())
-        td.set("learning", ~tr.finished)
+        tr, k = self.tracker, self._out
+        td.set(k["episode"], tr.episode.clone())
+        td.set(k["converged"], tr.converged.clone())
+        td.set(k["visits"], tr.visits_here.clone())
+        td.set(k["prev_action"], tr.prev_action.clone())
+        td.set(k["learning"], ~tr.finished)
         return td
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        tr = self.tracker
+        tr, k = self.tracker, self._in
         mask = _mask(tensordict, self.batch, tr.episode.device) & ~tr.finished
-        goal = tensordict_reset.get("goal")
-        tr.start(mask, tensordict_reset.get("observation"), goal[..., 1] * self.width + goal[..., 0])
+        goal = tensordict_reset.get(k["goal"])
+        tr.start(mask, tensordict_reset.get(k["observation"]), goal[..., 1] * self.width + goal[..., 0])
         return self._write(tensordict_reset)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        tr = self.tracker
+        tr, k = self.tracker, self._in
         live = ~tr.finished
-        tr.step(live, tensordict.get("action"), next_tensordict.get("observation"), next_tensordict.get("moved"))
-        done = next_tensordict.get("done").reshape(self.batch) & live
+        tr.step(live, tensordict.get(k["action"]), next_tensordict.get(k["observation"]), next_tensordict.get(k["moved"]))
+        done = next_tensordict.get(k["done"]).reshape(self.batch) & live
         if bool(done.any()):
-            tr.end(done, next_tensordict.get("terminated").reshape(self.batch))
+            tr.end(done, next_tensordict.get(k["terminated"]).reshape(self.batch))
         return self._write(next_tensordict)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        b, dev = (self.batch,), observation_spec.device
-        observation_spec["episode"] = Unbounded(shape=b, dtype=torch.int64, device=dev)
-        observation_spec["converged"] = Binary(n=self.batch, shape=b, dtype=torch.bool, device=dev)
-        observation_spec["visits"] = Unbounded(shape=b, dtype=torch.int64, device=dev)
-        observation_spec["prev_action"] = Categorical(n=self.n_actions, shape=b, dtype=torch.int64, device=dev)
-        observation_spec["learning"] = Binary(n=self.batch, shape=b, dtype=torch.bool, device=dev)
+        b, dev, k = (self.batch,), observation_spec.device, self._out
+        observation_spec[k["episode"]] = Unbounded(shape=b, dtype=torch.int64, device=dev)
+        observation_spec[k["converged"]] = Binary(n=self.batch, shape=b, dtype=torch.bool, device=dev)
+        observation_spec[k["visits"]] = Unbounded(shape=b, dtype=torch.int64, device=dev)
+        observation_spec[k["prev_action"]] = Categorical(n=self.n_actions, shape=b, dtype=torch.int64, device=dev)
+        observation_spec[k["learning"]] = Binary(n=self.batch, shape=b, dtype=torch.bool, device=dev)
         return observation_spec
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """A no-op: the transform acts on env steps and resets only (``_step``, ``_reset``)."""
         return tensordict
 
 
@@ -121,33 +149,41 @@ class Backtracking(Transform):
     (``frames_per_batch`` = batch size; :class:`TabularLearner` checks it).
 
     Args:
-        record: bool [B], which envs keep chains (True for all by default).
+        record: bool [B], which envs keep chains.
         capacity: the longest chain (the env's step cap).
+        in_keys: the keys read, for the roles :attr:`IN_ROLES` = ``("observation",
+            "action", "reward", "terminated", "learning")`` (reward and terminated from
+            ``"next"``; ``learning`` is optional: all envs record where it is absent);
+            default: the role names. The transform writes nothing (``out_keys == []``).
 
     Example:
         >>> t = Backtracking(torch.tensor([True, False]), capacity=8)
-        >>> t.memory.length.tolist(), t.pop_ready().tolist()
-        ([0, 0], [])
+        >>> t.memory.length.tolist(), t.pop_ready().tolist(), t.in_keys[:2]
+        ([0, 0], [], ['observation', 'action'])
     """
 
-    def __init__(self, record: torch.Tensor, capacity: int):
-        super().__init__(in_keys=[], out_keys=[])
+    IN_ROLES = ("observation", "action", "reward", "terminated", "learning")
+
+    def __init__(self, record: torch.Tensor, capacity: int, *, in_keys=None):
+        ins = resolve_keys(self.IN_ROLES, in_keys, "Backtracking in_keys")
+        super().__init__(in_keys=ins, out_keys=[])
+        self._in = dict(zip(self.IN_ROLES, ins))
         self.record = record.to(torch.bool)
         b = self.record.shape[0]
         self.memory = ChainMemory.empty(b, capacity, self.record.device)
         self.ready = torch.zeros(b, dtype=torch.bool, device=self.record.device)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        b = self.record.shape[0]
-        learning = tensordict.get("learning", None)
+        b, k = self.record.shape[0], self._in
+        learning = tensordict.get(k["learning"], None)
         rec = self.record if learning is None else self.record & learning.reshape(b)
         if bool(self.ready.any()):
             # nobody swept these chains (a plain rollout, no learner): their episodes are over
             self.memory.clear(self.ready)
             self.ready.zero_()
-        self.memory.append(rec, tensordict.get("observation"), tensordict.get("action"),
-                           next_tensordict.get("reward").reshape(b))
-        self.ready |= rec & next_tensordict.get("terminated").reshape(b)
+        self.memory.append(rec, tensordict.get(k["observation"]), tensordict.get(k["action"]),
+                           next_tensordict.get(k["reward"]).reshape(b))
+        self.ready |= rec & next_tensordict.get(k["terminated"]).reshape(b)
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
@@ -155,14 +191,34 @@ class Backtracking(Transform):
         return tensordict_reset
 
     def pop_ready(self) -> torch.Tensor:
-        """int64 [N] envs whose chain ended at the goal and awaits its sweep; marks them taken."""
+        """int64 [N] envs whose chain ended at the goal and awaits its sweep; marks them taken.
+
+        Example:
+            >>> from iql_torch.rl import GridWorldEnv
+            >>> from torchrl.envs import TransformedEnv
+            >>> base = GridWorldEnv(torch.zeros(1, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 0), batch_size=2)
+            >>> t = Backtracking(torch.tensor([True, False]), capacity=4)
+            >>> env = TransformedEnv(base, t)
+            >>> _ = env.step(env.reset().set("action", torch.tensor([0, 0])))   # both reach the goal
+            >>> t.pop_ready().tolist(), t.pop_ready().tolist()                # env 1 does not record
+            ([0], [])
+        """
         rows = self.ready.nonzero().flatten()
         self.ready.zero_()
         return rows
 
     def reverse_batches(self, rows: torch.Tensor) -> Iterator[ReverseStep]:
-        """The chains of ``rows`` as batched transitions, last one first (see ``reverse_steps``)."""
+        """The chains of ``rows`` as batched transitions, last one first (see ``reverse_steps``).
+
+        Example:
+            >>> t = Backtracking(torch.tensor([True]), capacity=4)
+            >>> for s in (3, 4):
+            ...     t.memory.append(torch.tensor([True]), torch.tensor([s]), torch.tensor([0]), torch.tensor([-1.0]))
+            >>> [(st.state.item(), st.last.item()) for st in t.reverse_batches(torch.tensor([0]))]
+            [(4, True), (3, False)]
+        """
         return reverse_steps(self.memory, rows)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """A no-op: the transform acts on env steps and resets only (``_step``, ``_reset``)."""
         return tensordict
