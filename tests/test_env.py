@@ -674,6 +674,55 @@ def test_set_seeds_explicit():
         env.set_seeds([1, 2, 3])
 
 
+def test_reset_with_seed_is_set_seed_then_reset():
+    actions = torch.randint(0, 8, (40, 3), generator=torch.Generator().manual_seed(3))
+    expect = _trajectory(_slippery(3, seed=42), actions)
+    env = _slippery(3, seed=0)
+    _trajectory(env, actions)  # move the streams on
+    td = env.reset(seed=42)  # EnvBase.reset hands its keywords to _reset: honoured, not dropped
+    assert env.state.rng_seed.tolist() == [42, 43, 44] and env.state.rng_counter.tolist() == [0, 0, 0]
+    assert td["observation"].tolist() == _slippery(3, seed=42).reset()["observation"].tolist()
+    out = []
+    for a in actions:
+        td["action"] = a
+        _, td = env.step_and_maybe_reset(td)
+        out.append(td["position"].clone())
+    assert torch.equal(torch.stack(out), expect)
+    # per-env seeds, and through a TransformedEnv (which forwards the keyword to the base env)
+    from torchrl.envs import StepCounter, TransformedEnv
+
+    env.reset(seed=[5, 9, 7])
+    assert env.state.rng_seed.tolist() == [5, 9, 7]
+    TransformedEnv(env, StepCounter()).reset(seed=1)
+    assert env.state.rng_seed.tolist() == [1, 2, 3]
+    # what cannot be honoured is refused
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=2.5)
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=[1, 2])
+    with pytest.raises(TypeError, match="unexpected keyword arguments \\['options'\\]"):
+        env.reset(options={})
+
+
+def test_shape_errors_name_the_shape_given():
+    env = GridWorldEnv(open_grid(3, 3), starts=(0, 0), goals=(2, 2), batch_size=2)
+    td = env.reset()
+    with pytest.raises(ValueError, match=r"batch_size.*\(2, 3\)"):
+        GridWorldEnv(open_grid(3, 3), starts=(0, 0), goals=(2, 2), batch_size=(2, 3))
+    with pytest.raises(RuntimeError, match=r"torch.Size\(\[3\]\)"):  # TorchRL's own check of the td's batch
+        env.reset(TensorDict({}, batch_size=[3]))
+    with pytest.raises(ValueError, match=r"'_reset' must have shape \(2,\) or \(2, 1\).*got \(2, 3\)"):
+        env.reset(TensorDict({"_reset": torch.ones(2, 3, dtype=torch.bool)}, batch_size=[2]))
+    td["action"] = torch.zeros(2, 2, dtype=torch.int64)
+    with pytest.raises(ValueError, match=r"'action' must have shape \(2,\) or \(2, 1\).*got \(2, 2\)"):
+        env.step(td)
+    td["action"] = torch.zeros(2, 1, dtype=torch.int64)  # [B, 1] is fine
+    td["_step"] = torch.ones(2, 4, dtype=torch.bool)
+    with pytest.raises(ValueError, match=r"'_step' must have shape.*got \(2, 4\)"):
+        env.step(td)
+    assert env.state.t.tolist() == [0, 0]  # nothing moved
+
+
 # --------------------------------------------------------------------------- properties
 
 

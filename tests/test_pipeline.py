@@ -1,14 +1,20 @@
 """The TorchRL-native pipeline: modules, transforms, Collector; same numbers as the fused driver."""
 
+import pickle
+
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type
 from torchrl.modules import QValueModule
 
-from iql_torch.learn import ALGOS
+from iql_torch.learn import ALGOS, resolve_algos
 from iql_torch.rl import GridWorldEnv
-from iql_torch.rl import Backtracking, EpsilonGreedy, StagedExploration, TabularQ, make_pipeline, train_torchrl
+from iql_torch.rl import (
+    Backtracking, EpisodeTracking, EpsilonGreedy, Exploration, StagedExploration, TabularLearner, TabularQ, make_pipeline,
+    train_torchrl,
+)
 from iql_torch.core.explore import Schedule
 from iql_torch.train import FusedTrainer, TrainSettings
 
@@ -134,7 +140,6 @@ def test_backtracking_transform_hands_reverse_chains_to_a_learner():
     chain = [(st.state.item(), st.action.item(), st.reward.item(), st.last.item()) for st in bt.reverse_batches(rows)]
     assert chain == [(2, 0, -1.0, True), (1, 0, -1.0, False), (0, 0, -1.0, False)]
     with pytest.raises(ValueError, match="Backtracking transform"):
-        from iql_torch.rl import TabularLearner
         TabularLearner(pipe.q, pipe.configs, env.problem.tables, env.problem.map_index, pipe.exploration, None)
 
 
@@ -169,3 +174,119 @@ def test_tabular_q_inside_torchrl_qvalue_actor():
     td = actor(env.reset())
     assert td["action"].tolist() == [6, 0]
     assert td["action_value"].shape == (2, 8)
+
+
+# --------------------------------------------------------------------------- pickling and worker processes
+
+CLOSURES = pytest.mark.xfail(
+    strict=True, raises=(AttributeError, pickle.PicklingError, TypeError),
+    reason="heuristic rules are closures until the rule dataclasses land",
+)
+
+
+def _pieces() -> dict:
+    env = GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), batch_size=[2], slip_prob=0.1)
+    pipe = make_pipeline(env, ["cql", "iql"])
+    return {
+        "GridWorldEnv": env, "TabularQ": pipe.q, "EpisodeTracking": pipe.tracking, "Backtracking": pipe.backtracking,
+        "EpsilonGreedy": EpsilonGreedy(batch=2, width=6), "StagedExploration": StagedExploration(batch=2, width=6),
+        "policy": pipe.policy, "TransformedEnv": pipe.env,
+    }
+
+
+def _policy_input(env) -> TensorDict:
+    td = env.reset()
+    td.update({"action_value": torch.tensor([[0.0, 1.0] + [0.0] * 6] * 2), "episode": torch.tensor([1, 1]),
+               "converged": torch.tensor([F, F]), "visits": torch.tensor([1, 1]), "prev_action": torch.tensor([0, 0])})
+    return td
+
+
+@pytest.mark.parametrize("name", [
+    "GridWorldEnv", "TabularQ", "EpisodeTracking", "Backtracking", "TransformedEnv",
+    pytest.param("EpsilonGreedy", marks=CLOSURES), pytest.param("StagedExploration", marks=CLOSURES),
+    pytest.param("policy", marks=CLOSURES),
+])
+def test_pickles(name):
+    pieces = _pieces()
+    obj = pieces[name]
+    clone = pickle.loads(pickle.dumps(obj))
+    assert type(clone) is type(obj)
+    if name in ("GridWorldEnv", "TransformedEnv"):  # the copy steps exactly like the original
+        a, b = [(torch.manual_seed(0), e.rollout(30, break_when_any_done=False))[1] for e in (obj, clone)]
+        assert (a == b).all()
+    elif name == "TabularQ":
+        assert torch.equal(clone.table, obj.table) and clone.in_keys == obj.in_keys
+    elif name in ("EpisodeTracking", "Backtracking"):
+        assert clone.in_keys == obj.in_keys and clone.out_keys == obj.out_keys
+        assert torch.equal(clone.tracker.episode if name == "EpisodeTracking" else clone.ready,
+                           obj.tracker.episode if name == "EpisodeTracking" else obj.ready)
+    else:
+        td = _policy_input(pieces["GridWorldEnv"]) if name != "policy" else pieces["GridWorldEnv"].reset()
+        if name == "policy":
+            td = pieces["EpisodeTracking"]._reset(td, td)
+        with set_exploration_type(ExplorationType.RANDOM):
+            assert torch.equal(clone(td.clone())["action"], obj(td.clone())["action"])
+
+
+@pytest.mark.slow  # about 25 s on 2 shared cores: each spawned worker imports torch and TorchRL
+@pytest.mark.parametrize("policy", [pytest.param("iql", marks=CLOSURES), "greedy"])
+def test_multi_process_collector_runs_the_pipeline(policy):
+    """Two worker processes (TorchRL's default start method, spawn) each step a copy of the pipeline's env."""
+    from torchrl.collectors import MultiSyncCollector
+
+    env = GridWorldEnv(torch.zeros(3, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 2), batch_size=[2])
+    pipe = make_pipeline(env, ["cql", "iql"])
+    if policy == "iql":
+        actor = pipe.policy
+    else:  # the same Q-table read greedily by TorchRL's own head
+        actor = TensorDictSequential(pipe.q, QValueModule(action_space="categorical", action_mask_key="action_mask"))
+    collector = MultiSyncCollector([pipe.env, pipe.env], actor, frames_per_batch=8, total_frames=24, num_threads=1,
+                                   auto_register_policy_transforms=False)
+    try:
+        batches = list(collector)
+    finally:
+        collector.shutdown()
+    assert len(batches) == 3
+    for td in batches:
+        assert td.shape == (2, 2, 2)  # workers, envs, steps
+        assert (td["visits"] >= 1).all() and td["episode"].min() >= 1
+        legal = td["action_mask"].gather(-1, td["action"].unsqueeze(-1))
+        assert legal.all()
+
+
+def test_renamed_keys_flow_through_modules_transforms_and_learner():
+    from torchrl.collectors import Collector
+    from torchrl.envs import Compose, RenameTransform, TransformedEnv
+
+    algos, s, n = ["iql", "sarsa"], TrainSettings(max_episodes=10, repeat=3), 120
+    # the default names
+    ref_env = GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), batch_size=[2], seed=4)
+    ref = make_pipeline(ref_env, algos, s)
+    # "observation" -> "cell", the tracker's "visits" -> "n_visits" and "episode" -> ("stats", "episode"),
+    # the Q-values -> "q"
+    base = GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), batch_size=[2], seed=4)
+    configs = resolve_algos(algos, 2)
+    tracking = EpisodeTracking.for_env(base, s, in_keys={"observation": "cell"},
+                                       out_keys={"visits": "n_visits", "episode": ("stats", "episode")})
+    record = torch.tensor([c.backtracking for c in configs])
+    bt = Backtracking(record, int(base.problem.max_steps.max()), in_keys={"observation": "cell"})
+    env = TransformedEnv(base, Compose(RenameTransform(["observation"], ["cell"]), tracking, bt))
+    q = TabularQ.create(configs, base.n_cells, base.n_actions, in_keys=["cell"], out_keys=["q"])
+    ex = Exploration(configs, width=base.width, in_keys={
+        "action_value": "q", "observation": "cell", "visits": "n_visits", "episode": ("stats", "episode")})
+    policy = TensorDictSequential(q, ex)
+    assert set(policy.in_keys) >= {"cell", "n_visits", ("stats", "episode")} and "observation" not in policy.in_keys
+    learner = TabularLearner(q, configs, base.problem.tables, base.problem.map_index, ex, bt,
+                             in_keys={"observation": "cell"})
+    for e, p, lrn in ((ref.env, ref.policy, ref.learner), (env, policy, learner)):
+        c = Collector(e, p, frames_per_batch=2, total_frames=n, auto_register_policy_transforms=False)
+        for td in c:
+            lrn.update(td)
+        c.shutdown()
+    assert "n_visits" in td.keys() and "visits" not in td.keys() and ("stats", "episode") in td.keys(True)
+    assert "observation" not in td.keys() and "q" in td.keys()
+    assert torch.equal(q.table, ref.q.table)  # renaming changes no number
+    assert (q.table != 0).any()
+    check_env_specs(env)
+    with pytest.raises(KeyError):  # a module left on the default names no longer finds its inputs
+        TensorDictSequential(q, StagedExploration(batch=2, width=base.width))(env.reset())

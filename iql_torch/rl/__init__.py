@@ -1,18 +1,40 @@
-"""The TorchRL shell: TensorDict modules, transforms and the Collector-based driver.
+"""The TorchRL shell: the env, TensorDict modules, transforms and the Collector-based driver.
 
-* :class:`TabularQ` -- the batched Q-table as a ``TensorDictModule``.
-* :class:`EpsilonGreedy`, :class:`StagedExploration` -- exploration in the policy.
-* :class:`EpisodeTracking`, :class:`Backtracking` -- env-side per-env state.
-* :func:`make_pipeline`, :func:`train_torchrl`, :class:`TabularLearner` -- the driver.
+Modules:
+
+* :mod:`~iql_torch.rl.env` -- :class:`GridWorldEnv`, a batched TorchRL ``EnvBase`` around a
+  :class:`~iql_torch.world.GridProblem`, and its state snapshot :class:`EnvState`.
+* :mod:`~iql_torch.rl.tabular` -- :class:`TabularQ` (over :class:`QTable`), the batched
+  Q-table as a ``TensorDictModule``.
+* :mod:`~iql_torch.rl.exploration` -- :class:`Exploration`, :class:`EpsilonGreedy`,
+  :class:`StagedExploration`: action selection in the policy.
+* :mod:`~iql_torch.rl.transforms` -- :class:`EpisodeTracking`, :class:`Backtracking`:
+  env-side per-env state.
+* :mod:`~iql_torch.rl.pipeline` -- :func:`make_pipeline`, :class:`Pipeline`,
+  :class:`TabularLearner`, :func:`train_torchrl`: the driver.
+* :mod:`~iql_torch.rl.keys` -- how every piece above names (and renames) the keys it
+  reads and writes (``in_keys`` / ``out_keys``).
+
+The env, :class:`TabularQ` and the transforms pickle, so they run in TorchRL's
+multi-process collectors; the exploration modules (and so the pipeline's policy) do too
+once their heuristic rules pickle (the default rules are closures today).
+
+Example:
+    >>> import torch
+    >>> from iql_torch.rl import GridWorldEnv, make_pipeline
+    >>> env = GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=2)
+    >>> pipe = make_pipeline(env, ["cql", "iql"])
+    >>> pipe.env.rollout(4, pipe.policy, break_when_any_done=False).shape
+    torch.Size([2, 4])
 """
 
+from .env import EnvState, GridWorldEnv
 from .exploration import EpsilonGreedy, Exploration, StagedExploration
 from .pipeline import Pipeline, TabularLearner, make_pipeline, train_torchrl
-from .env import GridWorldEnv
 from .tabular import QTable, TabularQ
 from .transforms import Backtracking, EpisodeTracking
 
 __all__ = [
-    "GridWorldEnv", "QTable", "TabularQ", "Exploration", "EpsilonGreedy", "StagedExploration", "EpisodeTracking", "Backtracking",
-    "TabularLearner", "Pipeline", "make_pipeline", "train_torchrl",
+    "GridWorldEnv", "EnvState", "QTable", "TabularQ", "Exploration", "EpsilonGreedy", "StagedExploration",
+    "EpisodeTracking", "Backtracking", "TabularLearner", "Pipeline", "make_pipeline", "train_torchrl",
 ]

@@ -96,21 +96,21 @@ class Exploration(TensorDictModuleBase):
             >>> [round(e, 3) for e in ex.epsilon(td).tolist()]
             [0.1, 0.001]
         """
-        return self.explorer.epsilon(td.get(self._in["episode"]), td.get(self._in["converged"]))
+        return self.explorer.epsilon(td[self._in["episode"]], td[self._in["converged"]])
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         """Write each env's action into ``td`` (greedy under a deterministic exploration type)."""
         k = self._in
-        q = td.get(k["action_value"])
-        legal = td.get(k["action_mask"])
+        q = td[k["action_value"]]
+        legal = td[k["action_mask"]]
         if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN):
             td.set(self.action_key, masked_argmax(q, legal))
             return td
-        goal = td.get(k["goal"])
-        rng = td.get(k["rng"])
+        goal = td[k["goal"]]
+        rng = td[k["rng"]]
         action = self.explorer.select(
-            q, legal, td.get(k["observation"]), goal[..., 1] * self.width + goal[..., 0], self.width,
-            td.get(k["prev_action"]), td.get(k["visits"]), self.epsilon(td), rng[..., 0], rng[..., 1],
+            q, legal, td[k["observation"]], goal[..., 1] * self.width + goal[..., 0], self.width,
+            td[k["prev_action"]], td[k["visits"]], self.epsilon(td), rng[..., 0], rng[..., 1],
         )
         td.set(self.action_key, action)
         return td

@@ -82,13 +82,13 @@ class TabularLearner:
         if td.shape != (b,):
             raise ValueError(f"expected a batch of {b} transitions, got {tuple(td.shape)}")
         q = self.q.table
-        s, a, live = td.get(k["observation"]), td.get(k["action"]), td.get(k["learning"])
-        nxt = td.get("next")
+        s, a, live = td[k["observation"]], td[k["action"]], td[k["learning"]]
+        nxt = td["next"]
         eps = self.exploration.epsilon(td)
         self.learner.apply_pending(q, live, s, a)
         self.learner.observe(
-            q, live, s, a, nxt.get(k["reward"]).reshape(b), nxt.get(k["observation"]),
-            nxt.get(k["terminated"]).reshape(b), nxt.get(k["truncated"]).reshape(b), nxt.get(k["action_mask"]), eps,
+            q, live, s, a, nxt[k["reward"]].reshape(b), nxt[k["observation"]],
+            nxt[k["terminated"]].reshape(b), nxt[k["truncated"]].reshape(b), nxt[k["action_mask"]], eps,
         )
         if self.backtracking is not None:
             rows = self.backtracking.pop_ready()

@@ -108,17 +108,17 @@ class EpisodeTracking(Transform):
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         tr, k = self.tracker, self._in
         mask = _mask(tensordict, self.batch, tr.episode.device) & ~tr.finished
-        goal = tensordict_reset.get(k["goal"])
-        tr.start(mask, tensordict_reset.get(k["observation"]), goal[..., 1] * self.width + goal[..., 0])
+        goal = tensordict_reset[k["goal"]]
+        tr.start(mask, tensordict_reset[k["observation"]], goal[..., 1] * self.width + goal[..., 0])
         return self._write(tensordict_reset)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         tr, k = self.tracker, self._in
         live = ~tr.finished
-        tr.step(live, tensordict.get(k["action"]), next_tensordict.get(k["observation"]), next_tensordict.get(k["moved"]))
-        done = next_tensordict.get(k["done"]).reshape(self.batch) & live
+        tr.step(live, tensordict[k["action"]], next_tensordict[k["observation"]], next_tensordict[k["moved"]])
+        done = next_tensordict[k["done"]].reshape(self.batch) & live
         if bool(done.any()):
-            tr.end(done, next_tensordict.get(k["terminated"]).reshape(self.batch))
+            tr.end(done, next_tensordict[k["terminated"]].reshape(self.batch))
         return self._write(next_tensordict)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -181,9 +181,9 @@ class Backtracking(Transform):
             # nobody swept these chains (a plain rollout, no learner): their episodes are over
             self.memory.clear(self.ready)
             self.ready.zero_()
-        self.memory.append(rec, tensordict.get(k["observation"]), tensordict.get(k["action"]),
-                           next_tensordict.get(k["reward"]).reshape(b))
-        self.ready |= rec & next_tensordict.get(k["terminated"]).reshape(b)
+        self.memory.append(rec, tensordict[k["observation"]], tensordict[k["action"]],
+                           next_tensordict[k["reward"]].reshape(b))
+        self.ready |= rec & next_tensordict[k["terminated"]].reshape(b)
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
