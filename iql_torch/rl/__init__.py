@@ -4,6 +4,8 @@ Modules:
 
 * :mod:`~iql_torch.rl.env` -- :class:`GridWorldEnv`, a batched TorchRL ``EnvBase`` around a
   :class:`~iql_torch.world.GridProblem`, and its state snapshot :class:`EnvState`.
+* :mod:`~iql_torch.rl.specs` -- the env's specs and the keys it reads and emits
+  (:func:`grid_specs`, :class:`GridSpecs`).
 * :mod:`~iql_torch.rl.tabular` -- :class:`TabularQ` (over :class:`QTable`), the batched
   Q-table as a ``TensorDictModule``.
 * :mod:`~iql_torch.rl.exploration` -- :class:`Exploration`, :class:`EpsilonGreedy`,
@@ -31,10 +33,12 @@ Example:
 from .env import EnvState, GridWorldEnv
 from .exploration import EpsilonGreedy, Exploration, StagedExploration
 from .pipeline import Pipeline, TabularLearner, make_pipeline, train_torchrl
+from .specs import GridSpecs, grid_specs
 from .tabular import QTable, TabularQ
 from .transforms import Backtracking, EpisodeTracking
 
 __all__ = [
-    "GridWorldEnv", "EnvState", "QTable", "TabularQ", "Exploration", "EpsilonGreedy", "StagedExploration",
-    "EpisodeTracking", "Backtracking", "TabularLearner", "Pipeline", "make_pipeline", "train_torchrl",
+    "GridWorldEnv", "EnvState", "GridSpecs", "grid_specs", "QTable", "TabularQ", "Exploration", "EpsilonGreedy",
+    "StagedExploration", "EpisodeTracking", "Backtracking", "TabularLearner", "Pipeline", "make_pipeline",
+    "train_torchrl",
 ]

@@ -36,12 +36,13 @@ from typing import NamedTuple
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from iql_torch.core import grid as _grid
 from iql_torch.train import per_env_seeds
 from iql_torch.world import GridProblem, render_ascii, render_rgb
+
+from .specs import grid_specs
 
 __all__ = ["EnvState", "GridWorldEnv"]
 
@@ -118,29 +119,9 @@ class GridWorldEnv(EnvBase):
             that do not match (the message names the argument). All of these come from
             :meth:`GridProblem.build <iql_torch.world.GridProblem.build>`.
 
-    Observations (all with leading batch dim B):
-
-    * ``"observation"``: int64 ``[B]``, the flat cell ``y * W + x`` (``Categorical(H * W)``);
-    * ``"position"``, ``"goal"``: int64 ``[B, 2]``, the agent's and the goal's (x, y);
-    * ``"action_mask"``: bool ``[B, A]``, the moves that change cell (never a bump). A cell
-      with no legal move at all gets an all-True mask so masked sampling never breaks;
-      the env's validation means an agent can never actually stand on such a cell;
-    * ``"rng"``: int64 ``[B, 2]``, ``(rng_seed, rng_counter)``, the key exploration modules
-      pass to :func:`~iql_torch.core.rng.uniform` to draw the same numbers as a fused
-      trainer;
-    * ``"moved"``: float32 ``[B]``, the Euclidean length moved by the last step (0 on a
-      bump and at reset).
-
-    The step also emits ``"reward"`` float32 ``[B, 1]`` and ``"done"``, ``"terminated"``,
-    ``"truncated"`` bool ``[B, 1]``. The action is ``"action"``, int64 ``[B]`` (or
-    ``[B, 1]``) in ``[0, A)`` (``Categorical(A)``; other values raise a ``ValueError``
-    naming the env, on an accelerator through an asynchronous device assert). Every
-    heading is allowed, an illegal one is a bump, so the action spec is unmasked and
-    ``env.rand_action()`` draws all A headings. For masked sampling, wrap the env in
-    TorchRL's ``ActionMask()`` transform (``TransformedEnv(env, ActionMask())``), which
-    masks the action spec with ``"action_mask"`` at every step, or read the key in the
-    policy. (A mask kept in the env's own spec would go stale in the copies that
-    ``RandomPolicy`` and collectors take of it.)
+    Observations, reward, done flags and the action: see :mod:`iql_torch.rl.specs`. An
+    action outside ``[0, A)`` raises a ``ValueError`` naming the env (on an accelerator,
+    through an asynchronous device assert); a bad shape one naming the shape given.
 
     Random numbers: ``rng_counter[b]`` counts env b's steps since seeding. A step draws
     its slip numbers ``uniform(rng_seed, rng_counter, Lane.SLIP / Lane.SLIP_DIR)`` with the
@@ -201,7 +182,8 @@ class GridWorldEnv(EnvBase):
         zeros = torch.zeros(B, dtype=torch.int64, device=dev)
         cell = problem.reset_cells(None, seeds, zeros)
         self._state = EnvState(cell=cell, t=zeros, rng_seed=seeds, rng_counter=zeros, episode_start=cell)
-        self._make_specs()
+        specs = grid_specs(B, problem.height, problem.width, problem.n_actions, dev)
+        self.observation_spec, self.action_spec, self.reward_spec, self.full_done_spec = specs
 
     def _derive(self) -> None:
         """Lookups derived from the problem (never copies of its fields)."""
@@ -263,32 +245,6 @@ class GridWorldEnv(EnvBase):
     def n_actions(self) -> int:
         """The number of headings A (8 or 4)."""
         return self._problem.n_actions
-
-    # ------------------------------------------------------------------ specs
-
-    def _make_specs(self) -> None:
-        B, A, S, dev = self.batch_size[0], self.n_actions, self.n_cells, self.device
-        high = torch.tensor([self.width - 1, self.height - 1], dtype=torch.int64, device=dev).expand(B, 2)
-        xy_spec = Bounded(low=torch.zeros_like(high), high=high, shape=(B, 2), dtype=torch.int64, device=dev)
-        self.observation_spec = Composite(
-            observation=Categorical(n=S, shape=(B,), dtype=torch.int64, device=dev),
-            position=xy_spec,
-            goal=xy_spec.clone(),
-            action_mask=Binary(n=A, shape=(B, A), dtype=torch.bool, device=dev),
-            rng=Unbounded(shape=(B, 2), dtype=torch.int64, device=dev),
-            moved=Bounded(low=0.0, high=_grid.SQRT2, shape=(B,), dtype=torch.float32, device=dev),
-            shape=(B,),
-            device=dev,
-        )
-        # unmasked on purpose: RandomPolicy (what a collector builds for policy=None)
-        # clones the spec, and a clone's mask would go stale and bias it. Masked sampling
-        # comes from TorchRL's ActionMask() transform, which reads "action_mask".
-        self.action_spec = Categorical(n=A, shape=(B,), dtype=torch.int64, device=dev)
-        self.reward_spec = Unbounded(shape=(B, 1), dtype=torch.float32, device=dev)
-        done = Categorical(n=2, shape=(B, 1), dtype=torch.bool, device=dev)
-        self.full_done_spec = Composite(
-            done=done, terminated=done.clone(), truncated=done.clone(), shape=(B,), device=dev
-        )
 
     # ------------------------------------------------------------------ reset and step
 
