@@ -228,22 +228,46 @@ class GridWorldEnv(EnvBase):
 
     @property
     def height(self) -> int:
-        """The grid's height H (rows)."""
+        """The grid's height H (rows).
+
+        Example:
+            >>> import torch
+            >>> GridWorldEnv(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1)).height
+            2
+        """
         return self._problem.height
 
     @property
     def width(self) -> int:
-        """The grid's width W (columns); a cell ``(x, y)`` is ``y * W + x``."""
+        """The grid's width W (columns); a cell ``(x, y)`` is ``y * W + x``.
+
+        Example:
+            >>> import torch
+            >>> GridWorldEnv(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1)).width
+            3
+        """
         return self._problem.width
 
     @property
     def n_cells(self) -> int:
-        """``H * W``, the size of the ``"observation"`` space."""
+        """``H * W``, the size of the ``"observation"`` space.
+
+        Example:
+            >>> import torch
+            >>> GridWorldEnv(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1)).n_cells
+            6
+        """
         return self._problem.n_cells
 
     @property
     def n_actions(self) -> int:
-        """The number of headings A (8 or 4)."""
+        """The number of headings A (8 or 4).
+
+        Example:
+            >>> import torch
+            >>> GridWorldEnv(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1), n_actions=4).n_actions
+            4
+        """
         return self._problem.n_actions
 
     # ------------------------------------------------------------------ reset and step

@@ -83,7 +83,12 @@ class Exploration(TensorDictModuleBase):
 
     @property
     def action_key(self):
-        """The key the chosen action is written to (``out_keys[0]``)."""
+        """The key the chosen action is written to (``out_keys[0]``).
+
+        Example:
+            >>> EpsilonGreedy(batch=1, width=3, out_keys=["move"]).action_key
+            'move'
+        """
         return self.out_keys[0]
 
     def epsilon(self, td: TensorDictBase) -> torch.Tensor:
@@ -99,7 +104,18 @@ class Exploration(TensorDictModuleBase):
         return self.explorer.epsilon(td[self._in["episode"]], td[self._in["converged"]])
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        """Write each env's action into ``td`` (greedy under a deterministic exploration type)."""
+        """Write each env's action into ``td`` (greedy under a deterministic exploration type).
+
+        Example:
+            >>> from tensordict import TensorDict
+            >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
+            >>> m = EpsilonGreedy(batch=1, width=3, n_actions=4)
+            >>> td = TensorDict({"action_value": torch.tensor([[0., 0., 5., 1.]]),
+            ...                  "action_mask": torch.tensor([[True, True, False, True]])}, [1])
+            >>> with set_exploration_type(ExplorationType.DETERMINISTIC):
+            ...     m(td)["action"].tolist()                 # the best legal move
+            [3]
+        """
         k = self._in
         q = td[k["action_value"]]
         legal = td[k["action_mask"]]

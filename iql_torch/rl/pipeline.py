@@ -71,7 +71,15 @@ class TabularLearner:
             raise ValueError("some configs use backtracking: pass the env's Backtracking transform")
 
     def update(self, td: TensorDictBase) -> None:
-        """Learn from one collected step of every env (TD updates, then any reverse sweeps)."""
+        """Learn from one collected step of every env (TD updates, then any reverse sweeps).
+
+        Example:
+            >>> from iql_torch.rl import GridWorldEnv
+            >>> pipe = make_pipeline(GridWorldEnv(torch.zeros(1, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 0)), "iql")
+            >>> pipe.learner.update(pipe.env.step(pipe.env.reset().set("action", torch.tensor([0]))))
+            >>> round(pipe.q.table[0, 0, 0].item(), 4)   # at the goal: TD update -0.1, then the sweep's -0.09
+            -0.19
+        """
         b, k = self.q.table.shape[0], self._in
         if td.batch_dims == 2:
             if td.shape[1] != 1:

@@ -35,7 +35,13 @@ __all__ = ["GridSpecs", "grid_specs"]
 
 
 class GridSpecs(NamedTuple):
-    """The four specs an env sets (``observation_spec``, ``action_spec``, ``reward_spec``, ``full_done_spec``)."""
+    """The four specs an env sets (``observation_spec``, ``action_spec``, ``reward_spec``, ``full_done_spec``).
+
+    Example:
+        >>> obs, action, reward, done = grid_specs(1, height=2, width=2, n_actions=4)
+        >>> action.space.n, reward.shape
+        (4, torch.Size([1, 1]))
+    """
 
     observation: Composite
     action: TensorSpec

@@ -36,7 +36,12 @@ class QTable(nn.Module):
         self.register_buffer("table", table)
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        """Action values ``[B, A]`` (or ``[B, T, A]``) at the cells ``observation``."""
+        """Action values ``[B, A]`` (or ``[B, T, A]``) at the cells ``observation``.
+
+        Example:
+            >>> QTable(torch.arange(8.0).view(1, 4, 2))(torch.tensor([[3, 0]])).tolist()
+            [[[6.0, 7.0], [0.0, 1.0]]]
+        """
         b, s, _ = self.table.shape
         if observation.dtype != torch.int64:
             raise TypeError(f"QTable needs int64 cell indices, got {observation.dtype}")
@@ -88,11 +93,25 @@ class TabularQ(TensorDictModule):
 
     @property
     def table(self) -> torch.Tensor:
-        """The Q-table tensor [B, S, A] (the live buffer)."""
+        """The Q-table tensor [B, S, A] (the live buffer: writes to it change the module).
+
+        Example:
+            >>> q = TabularQ(torch.zeros(1, 2, 4))
+            >>> q.table[0, 1, 3] = 2.0
+            >>> q.module(torch.tensor([1])).tolist()
+            [[0.0, 0.0, 0.0, 2.0]]
+        """
         return self.module.table
 
     def save(self, path) -> None:
-        """Write the table to ``path`` (atomically: a temporary file, then a rename; see :meth:`load`)."""
+        """Write the table to ``path`` (atomically: a temporary file, then a rename).
+
+        Example:
+            >>> import tempfile, os
+            >>> f = os.path.join(tempfile.mkdtemp(), "q.pt")
+            >>> TabularQ(torch.ones(1, 2, 4)).save(f); os.path.exists(f)
+            True
+        """
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp")
         torch.save({"format": "iql_torch.TabularQ/1", "table": self.table.detach().cpu()}, tmp)

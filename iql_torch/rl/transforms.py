@@ -122,6 +122,16 @@ class EpisodeTracking(Transform):
         return self._write(next_tensordict)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        """Add the specs of the keys written (:attr:`out_keys`) to the env's observation spec.
+
+        Example:
+            >>> from iql_torch.rl import GridWorldEnv
+            >>> from torchrl.envs import TransformedEnv
+            >>> base = GridWorldEnv(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
+            >>> spec = TransformedEnv(base, EpisodeTracking.for_env(base)).observation_spec
+            >>> spec["visits"].dtype, spec["prev_action"].space.n
+            (torch.int64, 8)
+        """
         b, dev, k = (self.batch,), observation_spec.device, self._out
         observation_spec[k["episode"]] = Unbounded(shape=b, dtype=torch.int64, device=dev)
         observation_spec[k["converged"]] = Binary(n=self.batch, shape=b, dtype=torch.bool, device=dev)
