@@ -178,12 +178,6 @@ def test_tabular_q_inside_torchrl_qvalue_actor():
 
 # --------------------------------------------------------------------------- pickling and worker processes
 
-CLOSURES = pytest.mark.xfail(
-    strict=True, raises=(AttributeError, pickle.PicklingError, TypeError),
-    reason="heuristic rules are closures until the rule dataclasses land",
-)
-
-
 def _pieces() -> dict:
     env = GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), batch_size=[2], slip_prob=0.1)
     pipe = make_pipeline(env, ["cql", "iql"])
@@ -202,9 +196,8 @@ def _policy_input(env) -> TensorDict:
 
 
 @pytest.mark.parametrize("name", [
-    "GridWorldEnv", "TabularQ", "EpisodeTracking", "Backtracking", "TransformedEnv",
-    pytest.param("EpsilonGreedy", marks=CLOSURES), pytest.param("StagedExploration", marks=CLOSURES),
-    pytest.param("policy", marks=CLOSURES),
+    "GridWorldEnv", "TabularQ", "EpisodeTracking", "Backtracking", "TransformedEnv", "EpsilonGreedy",
+    "StagedExploration", "policy",
 ])
 def test_pickles(name):
     pieces = _pieces()
@@ -229,7 +222,7 @@ def test_pickles(name):
 
 
 @pytest.mark.slow  # about 25 s on 2 shared cores: each spawned worker imports torch and TorchRL
-@pytest.mark.parametrize("policy", [pytest.param("iql", marks=CLOSURES), "greedy"])
+@pytest.mark.parametrize("policy", ["iql", "greedy"])
 def test_multi_process_collector_runs_the_pipeline(policy):
     """Two worker processes (TorchRL's default start method, spawn) each step a copy of the pipeline's env."""
     from torchrl.collectors import MultiSyncCollector
