@@ -1,8 +1,34 @@
 """pytest set-up shared by tests/ and the doctests in iql_torch/.
 
-One thread: two OpenMP threads on two shared cores can stall badly.
+* One thread: two OpenMP threads on two shared cores can stall badly.
+* Tests marked ``slow`` (long statistical or end-to-end checks, compile tests) are skipped
+  in the default run, which stays a few minutes; ``--run-slow`` (or ``CI=true``, as CI
+  sets it, or ``IQL_TORCH_SLOW=1``) runs them too.
 """
 
+import os
+
+import pytest
 import torch
 
 torch.set_num_threads(1)
+
+
+def pytest_addoption(parser):
+    parser.addoption("--run-slow", action="store_true", default=False,
+                     help="also run the tests marked slow (CI=true or IQL_TORCH_SLOW=1 do the same)")
+
+
+def _run_slow(config) -> bool:
+    if config.getoption("--run-slow"):
+        return True
+    return any(os.environ.get(k, "").lower() in ("1", "true", "yes") for k in ("CI", "IQL_TORCH_SLOW"))
+
+
+def pytest_collection_modifyitems(config, items):
+    if _run_slow(config):
+        return
+    skip = pytest.mark.skip(reason="slow: run with --run-slow (CI runs it)")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
