@@ -14,7 +14,7 @@ import torch
 from iql_torch.core.backtrack import ChainMemory, reverse_sweep, sweep_position
 from iql_torch.core.bits import pack
 from iql_torch.world import GridProblem
-from iql_torch.train import FusedTrainer, TrainSettings
+from iql_torch.train import FusedTrainer, Phase, TrainSettings
 
 from test_fast_path import ALGO_MIX, _mixed_problem
 
@@ -102,9 +102,9 @@ def test_compiled_block_traces_whole_and_gives_the_host_loops_numbers(backend):
     t = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=4, capture="compile",
                      compile_backend=backend)
     got = t.run(check_every=16)
-    assert t._graph is not None  # fullgraph=True: a graph break (a host sync) would have raised
+    assert t._captured.captured  # fullgraph=True: a graph break (a host sync) would have raised
     _assert_same(got, ref)
-    assert not t.waiting.any() and t.done
+    assert t.done and bool((t.state.phase == Phase.FINISHED).all())
 
 
 @pytest.mark.parametrize("first, then", [(4, 0), (0, 4), (1, 3)])
@@ -114,11 +114,12 @@ def test_checkpoints_move_between_loops_mid_sweep(first, then):
     t = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=first)
     for _ in range(400):
         t.step()
-        if first and bool(((t.sweep_pos >= 0) & (t.sweep_pos != t.learner.memory.length - 1)).any()):
-            break
-        if not first and bool(t.waiting.any()):
-            break
-    assert bool(t.waiting.any())
+        sweeping = t.state.phase == Phase.SWEEPING
+        if first and bool((sweeping & (t.state.sweep_pos != t.learner.memory.length - 1)).any()):
+            break  # part-swept
+        if not first and bool(sweeping.any()):
+            break  # queued
+    assert bool((t.state.phase == Phase.SWEEPING).any())
     u = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=then)
     u.load_state_dict(t.state_dict())
     _assert_same(u.run(), ref)
@@ -132,7 +133,7 @@ def test_partial_captured_runs_mix_blocks_and_single_steps_and_resume_exactly():
     assert t.advance(7) == 7  # one warm-up block, then single steps: 7 is not a multiple of 4
     assert t.advance(30) == 30  # three eager steps to realign, then captured blocks
     state = t.state_dict()
-    assert "trainer.sweep_pos" in state
+    assert "sweep_pos" in state and "phase" in state
     u = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch")  # resumed in the host loop
     u.load_state_dict(state)
     _assert_same(u.run(), ref)
@@ -144,15 +145,16 @@ def test_sync_free_mode_sweeps_in_the_lockstep():
     t = FusedTrainer(p, "iql-no-heuristic", TrainSettings(max_episodes=50), seed=0, backend="torch",
                      sync_every=1)
     assert t.inline_sweeps
-    while not bool(t.waiting.any()):  # first episode reaches the goal: its chain waits
+    s = t.build()
+    while int(s.phase[0]) != Phase.SWEEPING:  # first episode reaches the goal: its chain waits
         t.step()
     n = int(t.learner.memory.length[0])
-    assert int(t.sweep_pos[0]) == n - 1
+    assert int(s.sweep_pos[0]) == n - 1
     for k in range(n):  # one chain position per step, no env step meanwhile
-        before = int(t.counter[0])
+        before = int(s.counter[0])
         t.step()
-        assert int(t.counter[0]) == before
-    assert not bool(t.waiting.any()) and int(t.learner.memory.length[0]) == 0
+        assert int(s.counter[0]) == before
+    assert int(s.phase[0]) == Phase.ACTING and int(t.learner.memory.length[0]) == 0
 
 
 def test_capture_validation():
@@ -174,15 +176,15 @@ def test_captured_blocks_keep_every_state_tensor_at_its_address():
     t = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=4, capture="compile",
                      compile_backend="eager")
     t.advance(4)  # the warm-up block fixes the addresses
-    before = {key: v.data_ptr() for _, _, v, key in t._state_tensors()}
-    assert len(before) > 20 and "trainer.q" in before and "trainer.sweep_pos" in before
+    before = {key: v.data_ptr() for key, _, _, v in t.state.tensors()}
+    assert len(before) > 20 and {"q", "phase", "sweep_pos", "tracker.episode", "learner.memory.states"} <= set(before)
     reachable = _tensor_attributes(t)
-    assert len(reachable) > 60 and "t._fast.legal_bits" in reachable
+    assert len(reachable) > 60 and "t._tables.legal_bits" in reachable
     for _ in range(3):
         t.advance(4)
         t.step()  # an eager step in between is moved back too
         t.advance(3)
-        assert {key: v.data_ptr() for _, _, v, key in t._state_tensors()} == before
+        assert {key: v.data_ptr() for key, _, _, v in t.state.tensors()} == before
     # and no tensor anywhere in the trainer (tables, caches, the problem) was swapped for another
     after = _tensor_attributes(t)
     assert {k: v for k, v in after.items() if k in reachable} == reachable

@@ -162,7 +162,7 @@ def test_advance_and_checkpoint_state_skip_private_caches():
     t = FusedTrainer(p, ALGO_MIX, TrainSettings(max_episodes=20), seed=0, backend="torch")
     assert t.advance(50) == 50
     keys = t.state_dict()
-    assert not any(k.split(".")[1].startswith("_") for k in keys if "." in k)
+    assert not any(part.startswith("_") for k in keys for part in k.split("."))
     u = FusedTrainer(p, ALGO_MIX, TrainSettings(max_episodes=20), seed=0, backend="torch")
     u.load_state_dict(keys)
     ra, rb = t.run(), u.run()

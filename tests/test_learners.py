@@ -15,7 +15,7 @@ from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig, EpisodeTracker, resolv
 from iql_torch.core.explore import Schedule
 from iql_torch.core.grid import build_tables, reward_params
 from iql_torch.world import GridProblem
-from iql_torch.train import FusedTrainer, TrainSettings
+from iql_torch.train import FusedTrainer, Phase, TrainSettings
 
 from reference import RefGrid, run_reference
 
@@ -180,7 +180,7 @@ def test_converged_env_stops_learning_while_others_go_on():
     t = FusedTrainer(problem([OPEN], starts, goals), ["iql", "cql"], TrainSettings(max_episodes=3000), seed=0)
     while not bool(t.tracker.finished[0]):
         t.step()
-        if bool(t.waiting.any()):
+        if bool((t.state.phase == Phase.SWEEPING).any()):  # host loop: sweep at once
             t._sweep()
     q_frozen = t.q[0].clone()
     assert not bool(t.tracker.finished[1])

@@ -226,10 +226,12 @@ def test_a_native_run_never_builds_the_torch_loops_state():
     s = TrainSettings(max_episodes=60)
     t = FusedTrainer(p, ["cql", "iql", "sarsa"], s, seed=4)
     res = t.run()
-    assert t.native_result is res and t.result() is res and t.done
-    assert not {"tracker", "learner", "cell"} & set(vars(t))  # chains, history, visits: never allocated
-    assert t.q is res.q  # handed over, not copied
+    assert t.native_result is res and t.result() is res and t.done and t.run() is res
+    assert t.state is None  # Q-table, chains, history, visits: never allocated
+    assert t.q is res.q and t.wall_time == res.wall_time  # handed over, not copied
+    with pytest.raises(RuntimeError, match="natively"):
+        t.step()
     ref = FusedTrainer(p, ["cql", "iql", "sarsa"], s, seed=4, backend="torch")
-    assert "q" not in vars(ref)
-    assert ref.q.shape == (3, p.n_cells, 8) and "tracker" in vars(ref)  # first access builds the state
+    assert ref.state is None
+    assert ref.q.shape == (3, p.n_cells, 8) and ref.state is not None  # first access builds the state
     assert torch.equal(ref.run().q, res.q)

@@ -1,6 +1,32 @@
-"""Training drivers: the fused torch loop, captured blocks, checkpoints, the native backend
-and the ONE place that picks a backend (torch only)."""
+"""Training drivers (torch only): the fused torch loop, captured blocks, checkpoints, the
+native backend and the ONE place that picks a backend.
 
-from .batch import BatchRun, capture_kwargs, resolve_backend, subset_problem, train_batch
+Modules, lowest first (a module imports only those before it):
+
+* :mod:`.settings` -- :class:`TrainSettings` (the run's defaults), :func:`per_env_seeds`,
+  :data:`SYNC_EVERY`, :data:`CHECK_EVERY`;
+* :mod:`.results` -- :class:`TrainResult` and :func:`make_result` (every driver reports alike);
+* :mod:`.native` -- the compiled per-env trainer (:func:`~.native.train_native`);
+* :mod:`.backend` -- :func:`resolve_backend` (torch or native) and :func:`capture_kwargs`;
+* :mod:`.state` -- :class:`LoopState` (the torch loop's state, its checkpoint) and :class:`Phase`;
+* :mod:`.capture` -- captured sync-free blocks (CUDA graphs, ``torch.compile``);
+* :mod:`.loop` -- :class:`FusedTrainer`, the lockstep torch loop;
+* :mod:`.batch` -- :func:`train_batch` (a batch on the chosen backend, in sub-batches);
+* :mod:`.checkpoint` -- checkpoint files and :func:`train_checkpointed`.
+
+Example:
+    >>> import torch
+    >>> from iql_torch.world import GridProblem
+    >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=2)
+    >>> r = FusedTrainer(p, ["cql", "iql"], TrainSettings(max_episodes=200), seed=0).run()
+    >>> r.greedy.reached.tolist()
+    [True, True]
+"""
+
+from .backend import capture_kwargs, resolve_backend
+from .batch import BatchRun, subset_problem, train_batch
 from .checkpoint import CHECKPOINT_FORMAT, check_checkpoint_config, load_checkpoint, save_checkpoint, train_checkpointed
-from .loop import FusedTrainer, TrainResult, TrainSettings, make_result, per_env_seeds
+from .loop import FusedTrainer
+from .results import TrainResult, make_result
+from .settings import CHECK_EVERY, SYNC_EVERY, TrainSettings, per_env_seeds
+from .state import LoopState, Phase

@@ -1,9 +1,8 @@
-"""Train a batch on the chosen backend: the ONE place that picks torch or native.
+"""Train a batch on the backend :func:`~iql_torch.train.resolve_backend` picks.
 
-* :func:`resolve_backend` -- what ``auto`` / ``torch`` / ``native`` means for a problem;
-* :func:`capture_kwargs` -- the trainer keywords of a ``--capture`` choice;
 * :func:`train_batch` -- train a batch (as one run or in sub-batches) and return a
-  :class:`BatchRun` with the result and per-sub-batch wall times.
+  :class:`BatchRun` with the result and per-sub-batch wall times;
+* :func:`subset_problem` -- some envs of a problem as a problem of their own.
 """
 
 from __future__ import annotations
@@ -18,7 +17,14 @@ import torch
 from iql_torch.learn import AlgoConfig, greedy_paths, resolve_algos
 from iql_torch.world import GridProblem
 
-from .loop import FusedTrainer, TrainResult, TrainSettings, per_env_seeds
+from .backend import capture_kwargs, resolve_backend
+from .loop import FusedTrainer
+from .native import train_native
+from .results import TrainResult
+from .settings import TrainSettings, per_env_seeds
+
+__all__ = ["BatchRun", "train_batch", "subset_problem"]
+
 
 def subset_problem(problem: GridProblem, index) -> GridProblem:
     """The envs ``index`` of a problem as a problem of their own (sharing the map tables).
@@ -41,52 +47,6 @@ def subset_problem(problem: GridProblem, index) -> GridProblem:
         elif isinstance(v, list) and len(v) == b:  # per-env labels
             changes[f.name] = [v[int(i)] for i in idx.tolist()]
     return dataclasses.replace(problem, **changes)
-
-
-def resolve_backend(backend: str, problem: GridProblem) -> str:
-    """``"native"`` or ``"torch"``: what ``backend`` means for this problem.
-
-    ``auto`` is native when the extension builds and the problem is on the CPU.
-
-    Raises:
-        ValueError: ``native`` was asked for and cannot run (with the reason).
-
-    Example:
-        >>> import torch
-        >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
-        >>> resolve_backend("torch", p)
-        'torch'
-    """
-    if backend not in ("auto", "torch", "native"):
-        raise ValueError(f"backend must be auto, torch or native, got {backend!r}")
-    if backend == "torch":
-        return "torch"
-    from . import native
-
-    cpu = problem.device.type == "cpu"
-    if backend == "auto":
-        return "native" if cpu and native.available() else "torch"
-    if not cpu:
-        raise ValueError(f"the native backend runs on the CPU; the batch is on {problem.device} (use --backend torch)")
-    if not native.available():
-        raise ValueError(f"the native backend is not available here: {native.load_error()!r} (use --backend torch)")
-    return "native"
-
-
-def capture_kwargs(capture: str, backend: str = "auto") -> dict:
-    """:class:`~iql_torch.train.FusedTrainer` keywords for a ``--capture`` choice (``{}`` for none).
-
-    Example:
-        >>> capture_kwargs("none"), capture_kwargs("cuda-graph")
-        ({}, {'sync_every': 8, 'capture': 'cuda-graph'})
-    """
-    if capture not in ("none", "cuda-graph", "compile"):
-        raise ValueError(f"capture must be none, cuda-graph or compile, got {capture!r}")
-    if capture == "none":
-        return {}
-    if backend == "native":
-        raise ValueError(f"capture={capture} is a torch-backend mode; the backend is native")
-    return {"sync_every": 8, "capture": capture}
 
 
 @dataclass
@@ -192,8 +152,8 @@ def train_batch(
         chunks: sub-batches per group (native only; the torch backend always trains
             the batch as one lockstep run and reports progress as it goes).
         capture: ``"none"``, or ``"cuda-graph"`` / ``"compile"``: the torch backend in
-            the sync-free mode (blocks of 8 steps) with captured blocks; ``backend="auto"``
-            then means torch.
+            the sync-free mode (blocks of :data:`~iql_torch.train.SYNC_EVERY` steps) with
+            captured blocks; ``backend="auto"`` then means torch.
 
     Example:
         >>> import torch
@@ -222,8 +182,6 @@ def train_batch(
         if progress is not None:
             progress(1.0, _done_text(res.metrics["converged"], b))
         return BatchRun(res, "torch", res.wall_time, [(list(range(b)), res.wall_time)])
-
-    from .native import train_native
 
     parts = _split(groups if groups is not None else [list(range(b))], chunks)
     if sorted(i for p in parts for i in p) != list(range(b)):

@@ -10,10 +10,16 @@ import torch
 
 from iql_torch.world import GridProblem
 
-from .batch import _done_text, _torch_progress, capture_kwargs
-from .loop import FusedTrainer, TrainResult, TrainSettings, per_env_seeds
+from .backend import capture_kwargs
+from .batch import _done_text, _torch_progress
+from .loop import FusedTrainer
+from .results import TrainResult
+from .settings import TrainSettings, per_env_seeds
 
-CHECKPOINT_FORMAT = "iql_torch.train-checkpoint/3"  # 2: compact chain/visit dtypes, ended flags; 3: sweep_pos
+__all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint", "check_checkpoint_config", "train_checkpointed"]
+
+# 2: compact chain/visit dtypes, ended flags; 3: sweep_pos; 4: the LoopState fields (one phase per env)
+CHECKPOINT_FORMAT = "iql_torch.train-checkpoint/4"
 
 
 def save_checkpoint(path, trainer: FusedTrainer, config: dict) -> Path:

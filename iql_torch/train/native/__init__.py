@@ -47,9 +47,10 @@ from iql_torch.core.explore import SCHEDULES, HeuristicRules, keep_heading, towa
 from iql_torch.core.grid import build_tables, step_cells
 from iql_torch.core.td import UPDATE_RULES
 from iql_torch.world import GridProblem
-from ..loop import TrainResult, TrainSettings, make_result, per_env_seeds
+from ..results import TrainResult, make_result
+from ..settings import TrainSettings, per_env_seeds
 
-__all__ = ["available", "load_error", "train_native", "rule_table", "build_dir"]
+__all__ = ["available", "load_error", "train_native", "rule_table", "build_dir", "unsupported"]
 
 _SOURCE = Path(__file__).with_name("fused.cpp")
 # -fopenmp: at::parallel_for's OpenMP backend is inlined from the headers (without it, serial);
@@ -173,6 +174,30 @@ def _cpu_long(t: torch.Tensor) -> torch.Tensor:
     return t.to(torch.int64).contiguous()
 
 
+def unsupported(problem: GridProblem, rules: HeuristicRules | None = None) -> str | None:
+    """Why the native trainer cannot run this batch (None if it can), without building it.
+
+    It runs CPU problems with 4 or 8 actions and the heuristic rule sets
+    :func:`rule_table` encodes; :func:`train_native` raises NotImplementedError with
+    this reason, :func:`~iql_torch.train.resolve_backend` falls back to torch on it.
+
+    Example:
+        >>> from iql_torch.world import GridProblem
+        >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
+        >>> unsupported(p) is None, unsupported(p.to("meta"))
+        (True, 'the native trainer runs on the CPU; the problem is on meta')
+    """
+    if problem.device.type != "cpu" or problem.tables.device.type != "cpu":
+        return f"the native trainer runs on the CPU; the problem is on {problem.device}"
+    if problem.n_actions not in (4, 8):
+        return f"the native trainer supports 4 or 8 actions, got {problem.n_actions}"
+    try:
+        rule_table(rules)
+    except NotImplementedError as e:
+        return str(e)
+    return None
+
+
 def train_native(
     problem: GridProblem,
     configs: "str | AlgoConfig | Sequence[str | AlgoConfig]" = "iql",
@@ -210,10 +235,9 @@ def train_native(
         True [2]
     """
     settings = settings or TrainSettings()
-    if problem.device.type != "cpu" or problem.tables.device.type != "cpu":
-        raise NotImplementedError(f"the native trainer runs on the CPU; the problem is on {problem.device}")
-    if problem.n_actions not in (4, 8):
-        raise NotImplementedError(f"the native trainer supports 4 or 8 actions, got {problem.n_actions}")
+    why = unsupported(problem, rules)
+    if why is not None:
+        raise NotImplementedError(why)
     b = problem.batch
     cfgs = resolve_algos(configs, b)
     seed_t = per_env_seeds(seeds, b).cpu().contiguous()

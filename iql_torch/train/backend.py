@@ -1,0 +1,84 @@
+"""The ONE place that picks a backend: :func:`resolve_backend` (torch or native).
+
+:class:`~iql_torch.train.FusedTrainer` (its ``backend=`` argument) and
+:func:`~iql_torch.train.train_batch` both ask :func:`resolve_backend`;
+:func:`capture_kwargs` turns a ``--capture`` choice into the torch loop's keywords.
+
+Example:
+    >>> import torch
+    >>> from iql_torch.world import GridProblem
+    >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
+    >>> resolve_backend("auto", p.to("meta")), capture_kwargs("compile")
+    ('torch', {'sync_every': 8, 'capture': 'compile'})
+"""
+
+from __future__ import annotations
+
+from iql_torch.core.explore import HeuristicRules
+from iql_torch.world import GridProblem
+
+from .native import available, load_error, unsupported
+from .settings import SYNC_EVERY
+
+__all__ = ["resolve_backend", "capture_kwargs", "BACKENDS", "CAPTURES"]
+
+BACKENDS = ("auto", "torch", "native")
+"""The backend names: ``torch`` (the lockstep loop), ``native`` (the compiled per-env loop), ``auto``."""
+
+CAPTURES = ("none", "cuda-graph", "compile")
+"""The ``--capture`` choices of the torch loop's sync-free blocks."""
+
+
+def resolve_backend(backend: str, problem: GridProblem, rules: HeuristicRules | None = None) -> str:
+    """``"native"`` or ``"torch"``: what ``backend`` means for this problem (and rule set).
+
+    ``torch`` is torch. ``auto`` is native when the native trainer can run the batch
+    (a CPU problem, 4 or 8 actions, a rule set it encodes: see
+    :func:`~iql_torch.train.native.unsupported`) and its extension builds here; else
+    torch (same numbers). ``native`` is native or an error.
+
+    Raises:
+        ValueError: an unknown name, or ``native`` was asked for and cannot run (with the reason).
+
+    Example:
+        >>> import torch
+        >>> from iql_torch.core.explore import HeuristicRules
+        >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
+        >>> resolve_backend("torch", p), resolve_backend("auto", p, HeuristicRules([lambda ctx: ctx.legal]))
+        ('torch', 'torch')
+        >>> resolve_backend("native", p.to("meta"))
+        Traceback (most recent call last):
+        ...
+        ValueError: the native trainer runs on the CPU; the problem is on meta (use --backend torch)
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be auto, torch or native, got {backend!r}")
+    if backend == "torch":
+        return "torch"
+    why = unsupported(problem, rules)
+    if why is None and not available():
+        why = f"the native backend is not available here: {load_error()!r}"
+    if why is None:
+        return "native"
+    if backend == "auto":
+        return "torch"
+    raise ValueError(f"{why} (use --backend torch)")
+
+
+def capture_kwargs(capture: str, backend: str = "auto") -> dict:
+    """:class:`~iql_torch.train.FusedTrainer` keywords for a ``--capture`` choice (``{}`` for none).
+
+    A captured run is the torch loop's sync-free mode in blocks of
+    :data:`~iql_torch.train.SYNC_EVERY` steps.
+
+    Example:
+        >>> capture_kwargs("none"), capture_kwargs("cuda-graph")
+        ({}, {'sync_every': 8, 'capture': 'cuda-graph'})
+    """
+    if capture not in CAPTURES:
+        raise ValueError(f"capture must be none, cuda-graph or compile, got {capture!r}")
+    if capture == "none":
+        return {}
+    if backend == "native":
+        raise ValueError(f"capture={capture} is a torch-backend mode; the backend is native")
+    return {"sync_every": SYNC_EVERY, "capture": capture}

@@ -1,0 +1,98 @@
+"""What a training run produced: :class:`TrainResult`, assembled alike by every driver.
+
+Example:
+    >>> import torch
+    >>> from iql_torch.learn import EpisodeTracker, resolve_algos
+    >>> from iql_torch.world import GridProblem
+    >>> p = GridProblem.build(torch.zeros(1, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 0))
+    >>> tr = EpisodeTracker(1, p.n_cells, p.width, p.n_actions, max_episodes=3)
+    >>> q = torch.zeros(1, p.n_cells, p.n_actions)
+    >>> r = make_result(q, resolve_algos("cql", 1), tr, p, p.start_cell, 0.0, TrainSettings(max_episodes=3))
+    >>> r.algos, r.metrics["episodes"].tolist(), r.greedy.reached.tolist()
+    (['cql'], [0], [True])
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+
+from iql_torch.learn import GreedyPaths, greedy_paths
+from iql_torch.world import GridProblem
+
+from .settings import TrainSettings
+
+__all__ = ["TrainResult", "make_result"]
+
+
+@dataclass
+class TrainResult:
+    """What a training run produced, per env.
+
+    Attributes:
+        q: the final Q-tables [B, S, A].
+        algos: the env's algorithm names.
+        metrics: per-env tensors: ``converged``, ``converged_episode`` (-1 if not),
+            ``episodes`` (run), ``successes``, ``total_steps``, ``repeated_moves`` and
+            ``repeated_octile`` (the last successful path, i.e. the repeated one at
+            convergence), and ``steps_history`` / ``success_history`` [B, E] if recorded.
+        greedy: :class:`~iql_torch.learn.agent.GreedyPaths` of the final greedy policies.
+        wall_time: seconds of training (without the final rollout).
+        settings: the run's :class:`~iql_torch.train.TrainSettings` as a dict.
+
+    Example:
+        >>> from iql_torch.world import GridProblem
+        >>> from iql_torch.train import FusedTrainer
+        >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
+        >>> r = FusedTrainer(p, "iql", TrainSettings(max_episodes=5), backend="torch").run()
+        >>> r.algos, sorted(r.metrics)[:3], r.q.shape
+        (['iql'], ['converged', 'converged_episode', 'episodes'], torch.Size([1, 4, 8]))
+    """
+
+    q: torch.Tensor
+    algos: list[str]
+    metrics: dict[str, torch.Tensor]
+    greedy: GreedyPaths
+    wall_time: float
+    settings: dict = field(default_factory=dict)
+
+
+def make_result(q, configs, tracker, problem: GridProblem, cell, wall_time: float,
+                settings: TrainSettings, copy: bool = True) -> TrainResult:
+    """Assemble a :class:`TrainResult` (shared by every driver, so all report alike).
+
+    ``tracker`` is an :class:`~iql_torch.learn.agent.EpisodeTracker` or anything with
+    its metric attributes (the native driver passes its own). Random-start envs are
+    rolled out greedily from their lowest-numbered start candidate (a fixed,
+    driver-independent choice). ``copy=False`` hands the given tensors over instead of
+    cloning them (a driver whose state ends with the run).
+
+    Example:
+        >>> from iql_torch.learn import EpisodeTracker, resolve_algos
+        >>> p = GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
+        >>> q = torch.zeros(1, 3, 8); q[0, :, 0] = 1.0  # always east
+        >>> tr = EpisodeTracker(1, 3, 3, 8, max_episodes=4, history=False)
+        >>> r = make_result(q, resolve_algos("iql", 1), tr, p, p.start_cell, 1.5, TrainSettings(max_episodes=4))
+        >>> r.greedy.moves.tolist(), "steps_history" in r.metrics, r.settings["max_episodes"]
+        ([2], False, 4)
+    """
+    tr = tracker
+    keep = (lambda t: t.clone()) if copy else (lambda t: t)  # noqa: E731
+    m = {
+        "converged": keep(tr.converged),
+        "converged_episode": keep(tr.converged_episode),
+        "episodes": keep(tr.episodes_run),
+        "successes": keep(tr.successes),
+        "total_steps": keep(tr.total_steps),
+        "repeated_moves": keep(tr.last_moves),
+        "repeated_octile": keep(tr.last_octile),
+    }
+    if tr.history:
+        m["steps_history"] = keep(tr.steps_history)
+        m["success_history"] = keep(tr.success_history)
+    start = problem.start_cell
+    if bool((start < 0).any()):
+        start = torch.where(start < 0, problem.start_candidates.to(torch.int8).argmax(-1), start)
+    greedy = greedy_paths(q, problem, start)
+    return TrainResult(keep(q), [c.name for c in configs], m, greedy, wall_time, asdict(settings))
