@@ -25,7 +25,7 @@ import torch
 from iql_torch.learn import ALGOS
 from iql_torch.world import GridMap
 from iql_torch.world import GridProblem
-from iql_torch.train import FusedTrainer, TrainSettings
+from iql_torch.train import SYNC_EVERY, FusedTrainer, TrainSettings
 
 MAP = """\
 ..........
@@ -111,9 +111,9 @@ def main(argv=None) -> int:
     t_cpu = time.perf_counter() - t0
     outcome = {"device": str(dev), "batch": args.batch, "episodes": args.episodes, "checks": {}}
     ok = True
-    runs = [(8, None), (1, None)]  # 8: the default off the CPU
+    runs = [(SYNC_EVERY, None), (1, None)]  # SYNC_EVERY: the default off the CPU
     for capture in args.capture.split(",") if args.capture else []:
-        runs.append((8, capture))
+        runs.append((SYNC_EVERY, capture))
     for sync_every, capture in runs:
         t0 = time.perf_counter()
         got = FusedTrainer(problem(dev, args.batch), algos, settings, seed=3, backend="torch",

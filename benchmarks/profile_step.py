@@ -18,7 +18,7 @@ import time
 
 import torch
 
-import iql_torch.train as train_mod
+import iql_torch.train.loop as loop_mod
 from iql_torch.world import load_shipped
 from iql_torch.world import GridProblem
 from iql_torch.train import FusedTrainer, TrainSettings
@@ -69,12 +69,12 @@ def main(argv=None) -> int:
     wrap(tr, "step", "whole step")
     wrap(tr.explorer, "select_bits", "select actions (eps-greedy, heuristic)")
     wrap(tr.learner, "apply_pending", "SARSA deferred update")
-    wrap(train_mod, "transition", "transition (move, reward)")
+    wrap(loop_mod, "transition", "transition (move, reward)")
     wrap(tr.learner, "observe", "TD update (+ chain append)")
     if tr.learner.memory is not None:
         wrap(tr.learner.memory, "append", "  of which: chain append")
     wrap(tr.tracker, "step", "episode tracking (visits, path hash)")
-    wrap(tr, "_end", "episode ends + resets")
+    wrap(tr, "_book", "episode ends + resets")
     wrap(tr, "_sweep", "reverse sweeps")
     s0 = int(tr.tracker.total_steps.sum())
     sync()

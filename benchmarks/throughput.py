@@ -137,13 +137,12 @@ class PeakMem:
 
 
 def state_mb(trainer: FusedTrainer) -> float:
-    """Bytes of the trainer's tensors (state, Q, memory), in MB."""
+    """Bytes of the trainer's state tensors (Q, episode state, chains, history), in MB."""
     seen, total = set(), 0
-    for obj in trainer._stateful().values():
-        for v in vars(obj).values():
-            if isinstance(v, torch.Tensor) and v.data_ptr() not in seen:
-                seen.add(v.data_ptr())
-                total += v.numel() * v.element_size()
+    for _, _, _, v in trainer.build().tensors():
+        if v.data_ptr() not in seen:
+            seen.add(v.data_ptr())
+            total += v.numel() * v.element_size()
     return total / 2**20
 
 

@@ -235,3 +235,27 @@ def test_a_native_run_never_builds_the_torch_loops_state():
     assert ref.state is None
     assert ref.q.shape == (3, p.n_cells, 8) and ref.state is not None  # first access builds the state
     assert torch.equal(ref.run().q, res.q)
+
+
+def test_one_backend_choice_for_the_trainer_and_batches():
+    from iql_torch.train import NativeUnavailable, resolve_backend, train_batch
+
+    p = GridProblem.build(MAP_A, starts=(0, 0), goals=(5, 4), batch_size=2)
+    custom = HeuristicRules([lambda ctx: ctx.legal])
+    s = TrainSettings(max_episodes=30)
+    assert resolve_backend("auto", p) == "native" and resolve_backend("auto", p, custom) == "torch"
+    assert resolve_backend("auto", p.to("meta")) == "torch" and resolve_backend("torch", p) == "torch"
+    for bad in ((p, custom), (p.to("meta"), None)):
+        with pytest.raises(NotImplementedError):  # ... and a ValueError, for the CLI
+            resolve_backend("native", *bad)
+        with pytest.raises(ValueError):
+            resolve_backend("native", *bad)
+    with pytest.raises(NativeUnavailable, match="use --backend torch"):
+        FusedTrainer(p, ["iql", "cql"], s, seed=1, rules=custom, backend="native").run()
+    auto = FusedTrainer(p, ["iql", "cql"], s, seed=1, rules=custom)  # custom rules: auto falls back to torch
+    got = auto.run()
+    assert auto.native_result is None and auto.state is not None
+    assert_same(got, FusedTrainer(p, ["iql", "cql"], s, seed=1, rules=custom, backend="torch").run())
+    native_run = FusedTrainer(p, ["iql", "cql"], s, seed=1)
+    assert_same(native_run.run(), train_batch(p, ["iql", "cql"], s, 1, backend="auto").result)
+    assert native_run.native_result is not None

@@ -7,7 +7,8 @@ Modules, lowest first (a module imports only those before it):
   :data:`SYNC_EVERY`, :data:`CHECK_EVERY`;
 * :mod:`.results` -- :class:`TrainResult` and :func:`make_result` (every driver reports alike);
 * :mod:`.native` -- the compiled per-env trainer (:func:`~.native.train_native`);
-* :mod:`.backend` -- :func:`resolve_backend` (torch or native) and :func:`capture_kwargs`;
+* :mod:`.backend` -- :func:`resolve_backend` (torch or native), :func:`capture_kwargs`,
+  :class:`NativeUnavailable`;
 * :mod:`.state` -- :class:`LoopState` (the torch loop's state, its checkpoint) and :class:`Phase`;
 * :mod:`.capture` -- captured sync-free blocks (CUDA graphs, ``torch.compile``);
 * :mod:`.loop` -- :class:`FusedTrainer`, the lockstep torch loop;
@@ -23,7 +24,7 @@ Example:
     [True, True]
 """
 
-from .backend import capture_kwargs, resolve_backend
+from .backend import NativeUnavailable, capture_kwargs, resolve_backend
 from .batch import BatchRun, subset_problem, train_batch
 from .checkpoint import CHECKPOINT_FORMAT, check_checkpoint_config, load_checkpoint, save_checkpoint, train_checkpointed
 from .loop import FusedTrainer

@@ -20,13 +20,25 @@ from iql_torch.world import GridProblem
 from .native import available, load_error, unsupported
 from .settings import SYNC_EVERY
 
-__all__ = ["resolve_backend", "capture_kwargs", "BACKENDS", "CAPTURES"]
+__all__ = ["resolve_backend", "capture_kwargs", "NativeUnavailable", "BACKENDS", "CAPTURES"]
 
 BACKENDS = ("auto", "torch", "native")
 """The backend names: ``torch`` (the lockstep loop), ``native`` (the compiled per-env loop), ``auto``."""
 
 CAPTURES = ("none", "cuda-graph", "compile")
 """The ``--capture`` choices of the torch loop's sync-free blocks."""
+
+
+class NativeUnavailable(ValueError, NotImplementedError):
+    """``backend="native"`` was asked for and cannot run here (the message says why).
+
+    A ValueError (a usage error: the CLI reports it as one) and a NotImplementedError
+    (what :func:`~iql_torch.train.native.train_native` raises for a batch it does not run).
+
+    Example:
+        >>> issubclass(NativeUnavailable, ValueError) and issubclass(NativeUnavailable, NotImplementedError)
+        True
+    """
 
 
 def resolve_backend(backend: str, problem: GridProblem, rules: HeuristicRules | None = None) -> str:
@@ -38,7 +50,8 @@ def resolve_backend(backend: str, problem: GridProblem, rules: HeuristicRules | 
     torch (same numbers). ``native`` is native or an error.
 
     Raises:
-        ValueError: an unknown name, or ``native`` was asked for and cannot run (with the reason).
+        ValueError: an unknown name.
+        NativeUnavailable: ``native`` was asked for and cannot run (with the reason).
 
     Example:
         >>> import torch
@@ -49,7 +62,7 @@ def resolve_backend(backend: str, problem: GridProblem, rules: HeuristicRules | 
         >>> resolve_backend("native", p.to("meta"))
         Traceback (most recent call last):
         ...
-        ValueError: the native trainer runs on the CPU; the problem is on meta (use --backend torch)
+        iql_torch.train.backend.NativeUnavailable: the native trainer runs on the CPU; the problem is on meta (use --backend torch)
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be auto, torch or native, got {backend!r}")
@@ -62,7 +75,7 @@ def resolve_backend(backend: str, problem: GridProblem, rules: HeuristicRules | 
         return "native"
     if backend == "auto":
         return "torch"
-    raise ValueError(f"{why} (use --backend torch)")
+    raise NativeUnavailable(f"{why} (use --backend torch)")
 
 
 def capture_kwargs(capture: str, backend: str = "auto") -> dict:

@@ -5,7 +5,7 @@ Example:
     >>> from iql_torch.learn import EpisodeTracker, resolve_algos
     >>> from iql_torch.world import GridProblem
     >>> p = GridProblem.build(torch.zeros(1, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 0))
-    >>> tr = EpisodeTracker(1, p.n_cells, p.width, p.n_actions, max_episodes=3)
+    >>> tr = EpisodeTracker(1, p.n_cells, p.width, p.n_actions, max_episodes=3, repeat=10)
     >>> q = torch.zeros(1, p.n_cells, p.n_actions)
     >>> r = make_result(q, resolve_algos("cql", 1), tr, p, p.start_cell, 0.0, TrainSettings(max_episodes=3))
     >>> r.algos, r.metrics["episodes"].tolist(), r.greedy.reached.tolist()
@@ -72,7 +72,7 @@ def make_result(q, configs, tracker, problem: GridProblem, cell, wall_time: floa
         >>> from iql_torch.learn import EpisodeTracker, resolve_algos
         >>> p = GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
         >>> q = torch.zeros(1, 3, 8); q[0, :, 0] = 1.0  # always east
-        >>> tr = EpisodeTracker(1, 3, 3, 8, max_episodes=4, history=False)
+        >>> tr = EpisodeTracker(1, 3, 3, 8, max_episodes=4, repeat=10, history=False)
         >>> r = make_result(q, resolve_algos("iql", 1), tr, p, p.start_cell, 1.5, TrainSettings(max_episodes=4))
         >>> r.greedy.moves.tolist(), "steps_history" in r.metrics, r.settings["max_episodes"]
         ([2], False, 4)
