@@ -1,15 +1,130 @@
-"""The functional core and the fused trainer import torch alone; TorchRL stays in the shell."""
+"""The package's rooms and the rule of which may import which.
 
+``core < world < learn < train < rl < experiments < cli``: a module imports only its own
+room and the rooms below it. Across rooms it goes through the room's package (its public
+names), except ``core``, whose submodules are its API. No import cycles, counting the
+imports inside functions too. The core, world, learn and train rooms import torch (and
+numpy) alone: TorchRL stays in ``rl``.
+"""
+
+import ast
 import subprocess
 import sys
+from pathlib import Path
+
+import pytest
+
+PKG = Path(__file__).resolve().parents[1] / "iql_torch"
+ROOMS = ["core", "world", "learn", "train", "rl", "experiments", "cli"]
+RANK = {r: i for i, r in enumerate(ROOMS)}
+MAX_LINES = 500
 
 
-def test_core_and_fused_trainer_do_not_import_torchrl_or_tensordict():
+def _modules() -> dict[str, Path]:
+    out = {}
+    for p in sorted(PKG.rglob("*.py")):
+        rel = p.relative_to(PKG.parent).with_suffix("")
+        parts = list(rel.parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = p
+    return out
+
+
+def _imports(name: str, path: Path) -> list[tuple[str, int]]:
+    """Every iql_torch module ``name`` imports (anywhere in the file), with its line."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    is_pkg = path.name == "__init__.py"
+    base = name.split(".") if is_pkg else name.split(".")[:-1]
+    mods = _modules()
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [(a.name, node.lineno) for a in node.names if a.name.startswith("iql_torch")]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                anchor = base[: len(base) - (node.level - 1)]
+                mod = ".".join(anchor + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            if not mod.startswith("iql_torch"):
+                continue
+            found.append((mod, node.lineno))
+            for a in node.names:  # `from pkg import submodule`
+                if f"{mod}.{a.name}" in mods:
+                    found.append((f"{mod}.{a.name}", node.lineno))
+    return found
+
+
+def _room(mod: str) -> str | None:
+    parts = mod.split(".")
+    return parts[1] if len(parts) > 1 and parts[1] in RANK else None
+
+
+def test_every_module_is_in_a_room():
+    loose = [m for m in _modules() if m != "iql_torch" and _room(m) is None and m != "iql_torch._envs"]
+    assert loose == [], f"modules outside the rooms {ROOMS}: {loose}"
+
+
+def test_rooms_import_only_rooms_below_them_through_their_packages():
+    bad = []
+    for name, path in _modules().items():
+        me = _room(name)
+        if me is None:
+            continue
+        for mod, line in _imports(name, path):
+            other = _room(mod)
+            where = f"{path.relative_to(PKG.parent)}:{line}"
+            if mod == "iql_torch":
+                bad.append(f"{where}: imports the top-level package")
+            elif other is None:
+                continue
+            elif RANK[other] > RANK[me]:
+                bad.append(f"{where}: {me} imports {mod} (a higher room)")
+            elif other != me and other != "core" and mod != f"iql_torch.{other}":
+                bad.append(f"{where}: imports {mod}; across rooms use iql_torch.{other}")
+            elif other == me and mod == f"iql_torch.{me}" and not path.name == "__init__.py":
+                bad.append(f"{where}: imports its own room's package; import the sibling module")
+    assert bad == [], "\n".join(bad)
+
+
+def test_no_import_cycles_lazy_ones_included():
+    mods = _modules()
+    graph = {n: sorted({m for m, _ in _imports(n, p) if m in mods and m != n}) for n, p in mods.items()}
+    # a package imports its submodules; a submodule's import of a sibling resolves through the package
+    # only for the names it asks for, so edges go module -> module as written.
+    state, stack, cycles = {}, [], []
+
+    def visit(n):
+        state[n] = 1
+        stack.append(n)
+        for m in graph[n]:
+            if state.get(m) == 1:
+                cycles.append(stack[stack.index(m):] + [m])
+            elif m not in state:
+                visit(m)
+        stack.pop()
+        state[n] = 2
+
+    for n in graph:
+        if n not in state:
+            visit(n)
+    assert cycles == [], "import cycles:\n" + "\n".join(" -> ".join(c) for c in cycles)
+
+
+@pytest.mark.parametrize("name", sorted(_modules()))
+def test_no_module_over_500_lines(name):
+    n = len(_modules()[name].read_text(encoding="utf-8").splitlines())
+    assert n <= MAX_LINES, f"{name} has {n} lines (split it: at most ~{MAX_LINES})"
+
+
+def test_torch_only_rooms_do_not_import_torchrl_or_tensordict():
     code = (
         "import sys\n"
         "import iql_torch.core.rng, iql_torch.core.grid, iql_torch.core.explore, iql_torch.core.td\n"
         "import iql_torch.core.backtrack, iql_torch.core.tracking\n"
-        "import iql_torch.learn, iql_torch.world, iql_torch.train\n"
+        "import iql_torch.world, iql_torch.learn, iql_torch.train, iql_torch.train.native\n"
+        "from iql_torch import FusedTrainer, GridProblem, load_shipped\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('torchrl', 'tensordict'))\n"
         "print(','.join(bad))\n"
     )
