@@ -16,7 +16,7 @@ from iql_torch.core.bits import pack
 from iql_torch.world import GridProblem
 from iql_torch.train import FusedTrainer, Phase, TrainSettings
 
-from test_fast_path import ALGO_MIX, _mixed_problem
+from helpers import ALGO_MIX, MIXED_SEED, MIXED_SETTINGS, assert_same_result, mixed_problem
 
 
 def _random_chains(batch, n_cells, n_actions, capacity, gen):
@@ -81,37 +81,26 @@ def test_sweep_position_rejects_a_non_contiguous_table():
                        torch.tensor([0.1]), torch.tensor([0.9]))
 
 
-def _host_reference():
-    p = _mixed_problem()
-    s = TrainSettings(max_episodes=40, repeat=3)
-    return p, s, FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch").run()
+def _trainer(**kw) -> FusedTrainer:
+    """A trainer of the mixed batch, the ``mixed_host_run`` fixture's inputs (torch backend)."""
+    return FusedTrainer(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch", **kw)
 
 
-def _assert_same(got, ref):
-    assert torch.equal(got.q, ref.q)
-    for k in ref.metrics:
-        a, b = got.metrics[k], ref.metrics[k]
-        assert torch.equal(a.nan_to_num(-7.0), b.nan_to_num(-7.0)) if a.is_floating_point() else torch.equal(a, b), k
-    assert torch.equal(got.greedy.cells, ref.greedy.cells)
-
-
+@pytest.mark.slow  # 10-20 s on 2 shared cores: tracing the block
 @pytest.mark.parametrize("backend", ["eager", "aot_eager"])
-def test_compiled_block_traces_whole_and_gives_the_host_loops_numbers(backend):
+def test_compiled_block_traces_whole_and_gives_the_host_loops_numbers(backend, mixed_host_run):
     torch._dynamo.reset()
-    p, s, ref = _host_reference()
-    t = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=4, capture="compile",
-                     compile_backend=backend)
+    t = _trainer(sync_every=4, capture="compile", compile_backend=backend)
     got = t.run(check_every=16)
     assert t._captured.captured  # fullgraph=True: a graph break (a host sync) would have raised
-    _assert_same(got, ref)
+    assert_same_result(got, mixed_host_run)
     assert t.done and bool((t.state.phase == Phase.FINISHED).all())
 
 
 @pytest.mark.parametrize("first, then", [(4, 0), (0, 4), (1, 3)])
-def test_checkpoints_move_between_loops_mid_sweep(first, then):
+def test_checkpoints_move_between_loops_mid_sweep(first, then, mixed_host_run):
     # stop while chains are part-swept (sync-free) or queued (host loop); resume in the other loop
-    p, s, ref = _host_reference()
-    t = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=first)
+    t = _trainer(sync_every=first)
     for _ in range(400):
         t.step()
         sweeping = t.state.phase == Phase.SWEEPING
@@ -120,24 +109,23 @@ def test_checkpoints_move_between_loops_mid_sweep(first, then):
         if not first and bool(sweeping.any()):
             break  # queued
     assert bool((t.state.phase == Phase.SWEEPING).any())
-    u = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=then)
+    u = _trainer(sync_every=then)
     u.load_state_dict(t.state_dict())
-    _assert_same(u.run(), ref)
+    assert_same_result(u.run(), mixed_host_run)
 
 
-def test_partial_captured_runs_mix_blocks_and_single_steps_and_resume_exactly():
+@pytest.mark.slow  # about 20 s on 2 shared cores: tracing, then two runs to the end
+def test_partial_captured_runs_mix_blocks_and_single_steps_and_resume_exactly(mixed_host_run):
     torch._dynamo.reset()
-    p, s, ref = _host_reference()
-    t = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=4, capture="compile",
-                     compile_backend="eager")
+    t = _trainer(sync_every=4, capture="compile", compile_backend="eager")
     assert t.advance(7) == 7  # one warm-up block, then single steps: 7 is not a multiple of 4
     assert t.advance(30) == 30  # three eager steps to realign, then captured blocks
     state = t.state_dict()
     assert "sweep_pos" in state and "phase" in state
-    u = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch")  # resumed in the host loop
+    u = _trainer()  # resumed in the host loop
     u.load_state_dict(state)
-    _assert_same(u.run(), ref)
-    _assert_same(t.run(), ref)
+    assert_same_result(u.run(), mixed_host_run)
+    assert_same_result(t.run(), mixed_host_run)
 
 
 def test_sync_free_mode_sweeps_in_the_lockstep():
@@ -158,7 +146,7 @@ def test_sync_free_mode_sweeps_in_the_lockstep():
 
 
 def test_capture_validation():
-    p = _mixed_problem()
+    p = mixed_problem()
     with pytest.raises(ValueError, match="sync_every >= 1"):
         FusedTrainer(p, "cql", capture="compile")
     with pytest.raises(ValueError, match="CUDA"):
@@ -169,12 +157,11 @@ def test_capture_validation():
         FusedTrainer(p, "cql", sync_every=True)
 
 
+@pytest.mark.slow  # 6-8 s on 2 shared cores: tracing the block (a compile test)
 def test_captured_blocks_keep_every_state_tensor_at_its_address():
     # what a CUDA graph replay relies on: a block reads and writes the same storage each time
     torch._dynamo.reset()
-    p, s, _ = _host_reference()
-    t = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=4, capture="compile",
-                     compile_backend="eager")
+    t = _trainer(sync_every=4, capture="compile", compile_backend="eager")
     t.advance(4)  # the warm-up block fixes the addresses
     before = {key: v.data_ptr() for key, _, _, v in t.state.tensors()}
     assert len(before) > 20 and {"q", "phase", "sweep_pos", "tracker.episode", "learner.memory.states"} <= set(before)
@@ -207,6 +194,16 @@ def _tensor_attributes(obj, path="t", seen=None, depth=0) -> dict:
     return out
 
 
+def _inductor_runs_here() -> str | None:
+    """Why inductor's CPU backend cannot compile a trivial function here (no C++ toolchain), or None."""
+    try:
+        torch.compile(lambda x: x + 1, backend="inductor", fullgraph=True)(torch.zeros(3))
+    except Exception as e:  # noqa: BLE001 -- any failure of the trivial case is the toolchain's
+        return f"{type(e).__name__}: {e}"
+    return None
+
+
+@pytest.mark.slow  # 9-20 s on 2 shared cores: inductor generates and builds C++ (less with a warm cache)
 def test_inductor_writes_state_in_place_without_copying_it():
     # a write through a view of a graph input makes inductor copy the whole tensor in and out;
     # core.inplace.put_ writes on the tensor itself under torch.compile (at B = 2^20 the Q-table is 21 GB)
@@ -234,10 +231,11 @@ def test_inductor_writes_state_in_place_without_copying_it():
             count_visit(visits, cell > 0, cell)
 
     cell, act = (rows * 7) % s, rows % a
-    try:
-        _, codes = run_and_get_code(torch.compile(write, fullgraph=True), cell, act)
-    except Exception as e:  # no C++ toolchain for inductor's CPU backend
-        pytest.skip(f"inductor unavailable: {type(e).__name__}: {e}")
+    why = _inductor_runs_here()
+    if why is not None:
+        pytest.skip(f"inductor unavailable: {why}")
+    # no catch-all here: a graph break (fullgraph=True) or a failed build of this code fails the test
+    _, codes = run_and_get_code(torch.compile(write, fullgraph=True), cell, act)
     code = "\n".join(codes)
     for n in (b * s * a, b * 2000, b * s):  # a full pass over Q, a chain buffer, the visit counts
         assert not re.search(rf"< ?static_cast<int64_t>\({n}L\)", code), n

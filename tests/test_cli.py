@@ -266,6 +266,7 @@ def test_demo_prints_the_path(capsys):
                                   for (x, y), (px, py) in zip(path + [(3, 2)], [(0, 0)] + path))
 
 
+@pytest.mark.slow  # about 12 s on 2 shared cores: tracing the block
 def test_demo_runs_sync_free_blocks_through_torch_compile(capsys, monkeypatch):
     # --capture selects the torch backend in blocks of 8; torch.compile is patched to its
     # trace-only backend so that the test does not wait minutes for inductor

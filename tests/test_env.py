@@ -17,13 +17,10 @@ from iql_torch.core.rng import Lane, choose_index, uniform  # noqa: E402
 from iql_torch.rl import GridWorldEnv  # noqa: E402
 from iql_torch.world import EndpointError, GridMap, GridProblem  # noqa: E402
 
+from helpers import grid  # noqa: E402
+
 E, NE, N, NW, W, SW, S, SE = range(8)
 E4, N4, W4, S4 = range(4)
-
-
-def grid(*rows: str) -> torch.Tensor:
-    """Bool obstacles from strings: '#' blocked, anything else free; rows top to bottom."""
-    return torch.tensor([[c == "#" for c in r] for r in rows])
 
 
 def open_grid(h: int, w: int) -> torch.Tensor:

@@ -5,8 +5,6 @@ the tabulated heuristic against the rule calls, the sorted reverse sweep against
 one, and ``sync_every`` (the GPU-friendly, sync-free bookkeeping) against the default.
 """
 
-import math
-
 import pytest
 import torch
 
@@ -25,8 +23,9 @@ from iql_torch.core.explore import (
 )
 from iql_torch.core.rng import choose_index
 from iql_torch.core.td import masked_max
-from iql_torch.world import GridProblem
-from iql_torch.train import FusedTrainer, TrainSettings
+from iql_torch.train import FusedTrainer
+
+from helpers import ALGO_MIX, MIXED_SEED, MIXED_SETTINGS, assert_same_result, mixed_problem
 
 ALL_SETS = torch.arange(256)
 
@@ -128,42 +127,28 @@ def test_compact_chain_memory_and_sorted_sweep_equal_a_plain_sweep():
     assert torch.equal(got[2], q0[2])  # not swept
 
 
-def _mixed_problem():
-    obs = torch.zeros(5, 6, dtype=torch.bool)
-    obs[1, 1:4] = True
-    obs[3, 2:5] = True
-    return GridProblem.build(obs, starts=None, goals=[(5, 4), (0, 4), (5, 0), (2, 2)] * 3, slip_prob=0.1)
-
-
-ALGO_MIX = ["cql", "sarsa", "iql", "iql-no-heuristic", "iql-no-backtracking", "cql-2x-alpha",
-            ALGOS["cql"].replace(name="esarsa", update="expected_sarsa"), "iql", "sarsa", "iql", "cql", "iql"]
-
-
 @pytest.mark.parametrize("sync_every", [1, 3, 8])
-def test_sync_free_bookkeeping_gives_the_same_results(sync_every):
-    p = _mixed_problem()
-    s = TrainSettings(max_episodes=40, repeat=3)
-    ref = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch").run()
-    got = FusedTrainer(p, ALGO_MIX, s, seed=11, backend="torch", sync_every=sync_every).run(check_every=5)
-    assert torch.equal(got.q, ref.q)
-    for k in ref.metrics:
-        assert torch.equal(got.metrics[k], ref.metrics[k]), k
+def test_sync_free_bookkeeping_gives_the_same_results(sync_every, mixed_host_run):
+    got = FusedTrainer(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch",
+                       sync_every=sync_every).run(check_every=5)
+    assert_same_result(got, mixed_host_run)
 
 
 def test_sync_every_validation_and_default():
-    p = _mixed_problem()
+    p = mixed_problem()
     assert FusedTrainer(p, "cql").sync_every == 0
     with pytest.raises(ValueError, match="sync_every"):
         FusedTrainer(p, "cql", sync_every=-1)
 
 
-def test_advance_and_checkpoint_state_skip_private_caches():
-    p = _mixed_problem()
-    t = FusedTrainer(p, ALGO_MIX, TrainSettings(max_episodes=20), seed=0, backend="torch")
-    assert t.advance(50) == 50
+def test_advance_and_checkpoint_state_skip_private_caches(mixed_host_run):
+    p = mixed_problem()
+    t = FusedTrainer(p, ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch")
+    assert t.advance(50) == 50 and t.steps_done == 50 and not t.done
     keys = t.state_dict()
     assert not any(part.startswith("_") for k in keys for part in k.split("."))
-    u = FusedTrainer(p, ALGO_MIX, TrainSettings(max_episodes=20), seed=0, backend="torch")
+    u = FusedTrainer(p, ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch")
     u.load_state_dict(keys)
-    ra, rb = t.run(), u.run()
-    assert torch.equal(ra.q, rb.q) and math.isclose(float(ra.metrics["episodes"].sum()), float(rb.metrics["episodes"].sum()))
+    assert u.steps_done == 50
+    # resumed from step 50, it ends where the uninterrupted run ends
+    assert_same_result(u.run(), mixed_host_run)

@@ -17,15 +17,10 @@ from iql_torch.core.grid import build_tables, reward_params
 from iql_torch.world import GridProblem
 from iql_torch.train import FusedTrainer, Phase, TrainSettings
 
+import helpers
 from reference import RefGrid, run_reference
 
-MAZE = [
-    [0, 0, 0, 0, 0, 0],
-    [0, 1, 1, 0, 1, 0],
-    [0, 0, 1, 0, 0, 0],
-    [1, 0, 0, 0, 1, 0],
-    [0, 0, 1, 0, 0, 0],
-]
+MAZE = helpers.MAZE.int().tolist()  # lists of 0/1: the reference's input
 OPEN = [[0] * 5 for _ in range(4)]
 REWARDS = {"octile": (0.0, -1.0, -math.sqrt(2), -5.0), "paper": (1.0, -0.01, -0.01, -1.0)}
 
@@ -146,7 +141,13 @@ def test_env_alone_equals_env_in_a_batch():
                          TrainSettings(max_episodes=60), seed=[5, 6, 7, 8], backend="torch").run()
     alone = FusedTrainer(problem([MAZE], starts[:1], goals[:1]), "iql", TrainSettings(max_episodes=60), seed=[8], backend="torch").run()
     assert torch.equal(batch.q[3], alone.q[0])
-    assert batch.metrics["converged_episode"][3] == alone.metrics["converged_episode"][0]
+    for k, v in batch.metrics.items():  # every metric, its history included
+        assert torch.equal(v[3].nan_to_num(-7.0), alone.metrics[k][0].nan_to_num(-7.0)), k
+    n = alone.greedy.cells.shape[1]  # the batch pads its paths to its longest one
+    assert torch.equal(batch.greedy.cells[3, :n], alone.greedy.cells[0])
+    assert bool((batch.greedy.cells[3, n:] == alone.greedy.cells[0, -1]).all())
+    for f in ("reached", "moves", "octile"):
+        assert torch.equal(getattr(batch.greedy, f)[3], getattr(alone.greedy, f)[0]), f
 
 
 def test_sweep_timing_does_not_change_results():
@@ -177,17 +178,22 @@ def test_iql_learns_the_optimal_path_on_an_open_grid():
 
 def test_converged_env_stops_learning_while_others_go_on():
     starts, goals = [(0, 0)] * 2, [(4, 3)] * 2
-    t = FusedTrainer(problem([OPEN], starts, goals), ["iql", "cql"], TrainSettings(max_episodes=3000), seed=0)
+    t = FusedTrainer(problem([OPEN], starts, goals), ["iql", "cql"], TrainSettings(max_episodes=3000), seed=0,
+                     backend="torch")
     while not bool(t.tracker.finished[0]):
-        t.step()
-        if bool((t.state.phase == Phase.SWEEPING).any()):  # host loop: sweep at once
-            t._sweep()
-    q_frozen = t.q[0].clone()
-    assert not bool(t.tracker.finished[1])
-    for _ in range(200):
-        t.step()
-    assert torch.equal(t.q[0], q_frozen)
-    assert not torch.equal(t.q[1], t.q[1] * 0)
+        t.advance(1)  # the host loop: one step, and a waiting sweep done at once
+    s = t.state
+    assert bool(t.tracker.converged[0]) and int(s.phase[0]) == Phase.FINISHED
+    assert not bool(t.tracker.finished[1]) and int(s.phase[1]) == Phase.ACTING
+    q_frozen, q_other = t.q[0].clone(), t.q[1].clone()
+    counter, episodes = s.counter.clone(), t.tracker.episode.clone()
+    assert t.advance(200) == 200
+    assert not bool(t.tracker.finished[1])  # the other env learned all along
+    assert torch.equal(t.q[0], q_frozen)  # not one entry of the converged env's table moved
+    assert int(s.counter[0]) == int(counter[0]) and int(t.tracker.episode[0]) == int(episodes[0])
+    assert int(s.counter[1]) == int(counter[1]) + 200  # 200 more steps of the other env ...
+    assert not torch.equal(t.q[1], q_other)  # ... and its Q-table changed
+    assert int((t.q[1] != q_other).sum()) > 1
 
 
 def test_tracker_failure_at_budget_and_stage_three():

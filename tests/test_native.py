@@ -17,15 +17,12 @@ from iql_torch.core.grid import build_tables, reward_params  # noqa: E402
 from iql_torch.world import GridProblem  # noqa: E402
 from iql_torch.train import FusedTrainer, TrainSettings  # noqa: E402
 
+from helpers import assert_same_result as assert_same, grid  # noqa: E402
+
 pytestmark = pytest.mark.skipif(not native.available(), reason=f"native trainer unavailable: {native.load_error()!r}")
 
 ESARSA = AlgoConfig(name="esarsa", update="expected_sarsa")
 ALL = list(ALGOS.values()) + list(ABLATIONS.values()) + [ESARSA]
-
-
-def grid(*rows: str) -> torch.Tensor:
-    """Bool obstacles from strings: '#' blocked; rows top to bottom."""
-    return torch.tensor([[c == "#" for c in r] for r in rows])
 
 
 MAP_A = grid(
@@ -75,24 +72,6 @@ def grid_problem(tables, **fields) -> GridProblem:
         fields["obstacles"] = ~tables.free.view(tables.n_maps, tables.height, tables.width)
     fields.setdefault("map_names", ["m"] * tables.n_maps)
     return GridProblem(tables=tables, **{k: v for k, v in fields.items() if k in names})
-
-
-def assert_same(r1, r2):
-    assert r1.algos == r2.algos
-    assert r1.q.dtype == r2.q.dtype == torch.float32
-    assert torch.equal(r1.q, r2.q), f"Q differs in envs {(r1.q != r2.q).flatten(1).any(1).nonzero().flatten().tolist()}"
-    assert r1.metrics.keys() == r2.metrics.keys()
-    for k, a in r1.metrics.items():
-        b = r2.metrics[k]
-        assert a.dtype == b.dtype and a.shape == b.shape, k
-        if a.is_floating_point():
-            assert torch.equal(a.isnan(), b.isnan()), k
-            assert torch.equal(a.nan_to_num(), b.nan_to_num()), k
-        else:
-            assert torch.equal(a, b), f"{k}: {a.tolist()} != {b.tolist()}"
-    for f in ("cells", "reached", "moves", "octile"):
-        assert torch.equal(getattr(r1.greedy, f), getattr(r2.greedy, f)), f
-    assert r1.settings == r2.settings
 
 
 def both(p, algos, settings, seed=0, rules=None):

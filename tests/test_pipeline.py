@@ -18,18 +18,7 @@ from iql_torch.rl import (
 from iql_torch.core.explore import Schedule
 from iql_torch.train import FusedTrainer, TrainSettings
 
-MAZE = torch.tensor(
-    [[0, 0, 0, 0, 0, 0], [0, 1, 1, 0, 1, 0], [0, 0, 1, 0, 0, 0], [1, 0, 0, 0, 1, 0], [0, 0, 1, 0, 0, 0]],
-    dtype=torch.bool,
-)
-
-
-def assert_same(r1, r2):
-    assert torch.equal(r1.q, r2.q), (r1.q - r2.q).abs().max()
-    assert r1.metrics.keys() == r2.metrics.keys()
-    for k in r1.metrics:
-        assert torch.equal(r1.metrics[k], r2.metrics[k]), k
-    assert torch.equal(r1.greedy.cells, r2.greedy.cells)
+from helpers import MAZE, assert_same_result as assert_same
 
 
 def test_torchrl_driver_equals_fused_driver_for_every_algorithm():
