@@ -54,8 +54,9 @@ def mixed_host_run() -> TrainResult:
     return FusedTrainer(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch").run()
 
 
-def assert_same_result(r1: TrainResult, r2: TrainResult) -> None:
-    """Q-tables, every metric (NaN where NaN), the greedy paths, names and settings all equal."""
+def assert_same_result(r1: TrainResult, r2: TrainResult, *, settings: bool = True) -> None:
+    """Q-tables, every metric (NaN where NaN), the greedy paths, names and (unless
+    ``settings=False``) the settings all equal."""
     assert r1.algos == r2.algos
     assert r1.q.dtype == r2.q.dtype == torch.float32
     assert torch.equal(r1.q, r2.q), f"Q differs in envs {(r1.q != r2.q).flatten(1).any(1).nonzero().flatten().tolist()}"
@@ -70,4 +71,5 @@ def assert_same_result(r1: TrainResult, r2: TrainResult) -> None:
             assert torch.equal(a, b), f"{k}: {a.tolist()} != {b.tolist()}"
     for f in ("cells", "reached", "moves", "octile"):
         assert torch.equal(getattr(r1.greedy, f), getattr(r2.greedy, f)), f
-    assert r1.settings == r2.settings
+    if settings:
+        assert r1.settings == r2.settings

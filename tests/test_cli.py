@@ -247,7 +247,11 @@ def test_bench_maps_optimum_matches_the_scen(tmp_path, capsys):
         assert r["optimum_matches_scen"]
         assert set(r) >= {"reached", "moves", "octile", "gap", "converged_episode"}
     o = res["overall"]
-    assert o["rows"] == 3 and 0.0 <= o["success_rate"] <= 1.0 and o["optimum_matches_scen"] == 3
+    assert o["rows"] == 3 and o["optimum_matches_scen"] == 3
+    reached = [r for r in res["rows"] if r["reached"]]  # the overall figures are those of the rows
+    assert o["successes"] == len(reached) and o["success_rate"] == len(reached) / 3
+    for r in reached:  # a reached row's path is no shorter than the optimum, its gap measured against it
+        assert r["octile"] >= r["optimum"] - 1e-9 and r["gap"] == pytest.approx(r["octile"] / r["optimum"] - 1.0)
     assert "success" in out.splitlines()[-2] and "optimum" in out
 
 

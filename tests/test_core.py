@@ -171,7 +171,7 @@ def test_custom_rules_plug_in_and_are_validated():
     bad = HeuristicRules([lambda ctx: torch.ones(1, 3, dtype=torch.bool)])
     with pytest.raises(ValueError, match="expected bool"):
         bad(_ctx([T] * 8))
-    with pytest.raises(TypeError):
+    with pytest.raises(TypeError, match="must be callable"):
         HeuristicRules([3])
     assert KeepHeading(0)(_ctx([T] * 8, prev=5)).nonzero()[:, 1].tolist() == [5]
 
@@ -244,9 +244,9 @@ def test_rule_objects_are_values():
     with pytest.raises(dataclasses.FrozenInstanceError):
         d.rules = ()
     for bad in (1.5, True, "1", None):
-        with pytest.raises(TypeError):
+        with pytest.raises(TypeError, match=rf"offset must be an int, got {bad!r}"):
             TowardGoal(bad)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="spread must be >= 0, got -1"):
         KeepHeading(-1)
     assert TowardGoal(torch.tensor(2)).offset == 2 and type(TowardGoal(torch.tensor(2)).offset) is int
 

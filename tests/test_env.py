@@ -313,7 +313,7 @@ def test_gridmap_input_and_render():
     assert env.render(mode="ascii") == "SA#\n..G"
     img = env.render(scale=2)
     assert img.shape == (4, 6, 3) and img.dtype.name == "uint8"
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="mode must be 'rgb' or 'ascii', got 'svg'"):
         env.render(mode="svg")
 
 
@@ -354,7 +354,7 @@ def test_unreachable_goal():
         ".#",
         "#.",
     )
-    with pytest.raises(EndpointError):
+    with pytest.raises(EndpointError, match=r"goal .*\(1, 1\) is unreachable from start"):
         GridWorldEnv(obs, starts=(0, 0), goals=(1, 1))
     GridWorldEnv(obs, starts=(0, 0), goals=(1, 1), corner_cutting=True)
     # random starts need at least one cell that reaches the goal
@@ -558,7 +558,8 @@ def test_per_env_slip_prob():
     for _ in range(5):
         env.reset()
         out = step(env, N)
-        assert out["position"][0].tolist() == [2, 1] and out["position"][1].tolist() != [2, 1]
+        assert out["position"][0].tolist() == [2, 1]  # never slips: north
+        assert out["position"][1].tolist() in ([1, 1], [3, 1])  # always slips: NW or NE
 
 
 # --------------------------------------------------------------------------- random starts

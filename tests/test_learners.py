@@ -18,6 +18,7 @@ from iql_torch.world import GridProblem
 from iql_torch.train import FusedTrainer, Phase, TrainSettings
 
 import helpers
+from helpers import assert_same_result
 from reference import RefGrid, run_reference
 
 MAZE = helpers.MAZE.int().tolist()  # lists of 0/1: the reference's input
@@ -150,6 +151,7 @@ def test_env_alone_equals_env_in_a_batch():
         assert torch.equal(getattr(batch.greedy, f)[3], getattr(alone.greedy, f)[0]), f
 
 
+@pytest.mark.slow  # about 10 s on 2 cores: two runs to the budget
 def test_sweep_timing_does_not_change_results():
     starts, goals = [(0, 0)] * 6, [(5, 4)] * 6
     algos = ["iql", "cql", "iql", "sarsa", "iql", "iql-no-heuristic"]
@@ -158,10 +160,8 @@ def test_sweep_timing_does_not_change_results():
                      backend="torch").run()
         for f in (0.0, 1.0)
     ]
-    for r in runs[1:]:
-        assert torch.equal(r.q, runs[0].q)
-        for k in runs[0].metrics:
-            assert torch.equal(r.metrics[k], runs[0].metrics[k]), k
+    assert runs[0].settings["sweep_fraction"] == 0.0 and runs[1].settings["sweep_fraction"] == 1.0
+    assert_same_result(runs[1], runs[0], settings=False)  # the one setting that differs
 
 
 def test_iql_learns_the_optimal_path_on_an_open_grid():
@@ -226,12 +226,10 @@ def test_config_validation():
 def test_auto_backend_gives_the_torch_numbers():
     starts, goals = [(0, 0)] * 3, [(5, 4)] * 3
     p = problem([MAZE], starts, goals)
-    s = TrainSettings(max_episodes=80, repeat=3)
+    s = TrainSettings(max_episodes=30, repeat=3)  # tests/test_native.py checks the two backends at length
     auto = FusedTrainer(p, ["cql", "iql", "sarsa"], s, seed=4, backend="auto").run()
     ref = FusedTrainer(p, ["cql", "iql", "sarsa"], s, seed=4, backend="torch").run()
-    assert torch.equal(auto.q, ref.q)
-    for k in ref.metrics:
-        assert torch.equal(auto.metrics[k], ref.metrics[k]), k
+    assert_same_result(auto, ref)
     with pytest.raises(ValueError, match="backend"):
         FusedTrainer(p, "cql", s, backend="cuda")
 

@@ -14,7 +14,7 @@ from iql_torch.train import native  # noqa: E402
 from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig  # noqa: E402
 from iql_torch.core.explore import HeuristicRules, KeepHeading, Schedule, TowardGoal  # noqa: E402
 from iql_torch.core.grid import build_tables, reward_params  # noqa: E402
-from iql_torch.world import GridProblem  # noqa: E402
+from iql_torch.world import GridProblem, shortest_path_lengths  # noqa: E402
 from iql_torch.train import FusedTrainer, TrainSettings  # noqa: E402
 
 from helpers import assert_same_result as assert_same, grid  # noqa: E402
@@ -186,18 +186,22 @@ def test_refuses_what_it_cannot_run():
         native.train_native(p, "iql", TrainSettings(max_episodes=5), 0, rules=custom)
     with pytest.raises(NotImplementedError, match="CPU"):
         native.train_native(p.to("meta"), "iql", TrainSettings(max_episodes=5), 0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="unknown algorithm 'nope'"):
         native.train_native(p, "nope", TrainSettings(max_episodes=5), 0)
 
 
-def test_paper_scale_iql_converges_to_a_short_path():
+def test_paper_scale_iql_converges_to_the_shortest_path():
     obs = torch.zeros(12, 12, dtype=torch.bool)
     obs[3:9, 6] = True
     p = problem(obs, 8, False, starts=cell(1, 5, 12), goals=cell(10, 6, 12), batch=3, max_steps=4 * 144)
     r = native.train_native(p, ["iql", "iql", "cql"], TrainSettings(max_episodes=3000), seeds=0)
     assert bool(r.metrics["converged"][:2].all())
     assert bool(r.greedy.reached[:2].all())
-    assert float(r.greedy.octile[:2].max()) < 9 + 3 * math.sqrt(2) + 1e-6 + 2.0
+    # the planner's optimum around the wall: 7 diagonals and 2 straight moves, no corner cut
+    optimum = float(shortest_path_lengths(obs, [(1, 5)], [(10, 6)])[0])
+    assert optimum == pytest.approx(7 * math.sqrt(2) + 2)
+    assert r.greedy.octile[:2].tolist() == pytest.approx([optimum] * 2, abs=1e-5)
+    assert r.greedy.moves[:2].tolist() == [9, 9]
 
 
 def test_a_native_run_never_builds_the_torch_loops_state():
@@ -224,10 +228,10 @@ def test_one_backend_choice_for_the_trainer_and_batches():
     s = TrainSettings(max_episodes=30)
     assert resolve_backend("auto", p) == "native" and resolve_backend("auto", p, custom) == "torch"
     assert resolve_backend("auto", p.to("meta")) == "torch" and resolve_backend("torch", p) == "torch"
-    for bad in ((p, custom), (p.to("meta"), None)):
-        with pytest.raises(NotImplementedError):  # ... and a ValueError, for the CLI
+    for bad, why in (((p, custom), "not '<lambda>'"), ((p.to("meta"), None), "on the CPU; the problem is on meta")):
+        with pytest.raises(NotImplementedError, match=why):  # ... and a ValueError, for the CLI
             resolve_backend("native", *bad)
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match="use --backend torch"):
             resolve_backend("native", *bad)
     with pytest.raises(NativeUnavailable, match="use --backend torch"):
         FusedTrainer(p, ["iql", "cql"], s, seed=1, rules=custom, backend="native").run()

@@ -21,6 +21,7 @@ from iql_torch.train import FusedTrainer, TrainSettings
 from helpers import MAZE, assert_same_result as assert_same
 
 
+@pytest.mark.slow  # about 12 s on 2 cores: the TorchRL driver steps 7 envs in Python; the two below stay in the default run
 def test_torchrl_driver_equals_fused_driver_for_every_algorithm():
     algos = ["cql", "sarsa", "iql", "iql-no-heuristic", "iql-no-backtracking",
              ALGOS["iql"].replace(q_init=-20.0, alpha=0.5), ALGOS["sarsa"].replace(update="expected_sarsa")]

@@ -21,21 +21,10 @@ from iql_torch.experiments import ProgressBar, ReproduceSettings, algo_configs, 
 from iql_torch.train import load_checkpoint, subset_problem, train_batch, train_checkpointed
 from iql_torch.train import FusedTrainer, TrainSettings  # noqa: E402
 
+from helpers import assert_same_result  # noqa: E402
+
 OPEN5 = GridMap(torch.zeros(5, 5, dtype=torch.bool), name="open-5")
 WALL = GridMap.from_ascii("......\n.##...\n...#..\n.#....\n......", name="wall")
-
-
-def assert_same_result(a, b):
-    assert a.algos == b.algos
-    assert torch.equal(a.q, b.q)
-    assert a.metrics.keys() == b.metrics.keys()
-    for k in a.metrics:
-        x, y = a.metrics[k], b.metrics[k]
-        if x.is_floating_point():
-            assert torch.equal(x.nan_to_num(-7.0), y.nan_to_num(-7.0)), k
-        else:
-            assert torch.equal(x, y), k
-    assert torch.equal(a.greedy.cells, b.greedy.cells) and torch.equal(a.greedy.reached, b.greedy.reached)
 
 
 def test_one_batch_of_seeds_times_algorithms_with_paired_seeds():
@@ -89,7 +78,8 @@ def test_torch_progress_callback_reaches_one():
     r = train_batch(_problem(2), ["iql", "cql"], TrainSettings(max_episodes=15), 0, backend="torch",
                     progress=lambda f, t: seen.append(f))
     assert seen[0] == 0.0 and seen[-1] == 1.0 and all(0.0 <= f <= 1.0 for f in seen)
-    assert r.result.metrics["episodes"].tolist() == [15, 15] or bool(r.result.metrics["converged"].any())
+    m = r.result.metrics  # the last call came when every env had finished: its budget run out, or converged
+    assert bool(((m["episodes"] == 15) | m["converged"]).all())
 
 
 def test_checkpoint_resume_equals_an_uninterrupted_run(tmp_path):
