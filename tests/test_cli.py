@@ -247,7 +247,11 @@ def test_bench_maps_optimum_matches_the_scen(tmp_path, capsys):
         assert r["optimum_matches_scen"]
         assert set(r) >= {"reached", "moves", "octile", "gap", "converged_episode"}
     o = res["overall"]
-    assert o["rows"] == 3 and 0.0 <= o["success_rate"] <= 1.0 and o["optimum_matches_scen"] == 3
+    assert o["rows"] == 3 and o["optimum_matches_scen"] == 3
+    reached = [r for r in res["rows"] if r["reached"]]  # the overall figures are those of the rows
+    assert o["successes"] == len(reached) and o["success_rate"] == len(reached) / 3
+    for r in reached:  # a reached row's path is no shorter than the optimum, its gap measured against it
+        assert r["octile"] >= r["optimum"] - 1e-9 and r["gap"] == pytest.approx(r["octile"] / r["optimum"] - 1.0)
     assert "success" in out.splitlines()[-2] and "optimum" in out
 
 
@@ -266,6 +270,7 @@ def test_demo_prints_the_path(capsys):
                                   for (x, y), (px, py) in zip(path + [(3, 2)], [(0, 0)] + path))
 
 
+@pytest.mark.slow  # about 12 s on 2 shared cores: tracing the block
 def test_demo_runs_sync_free_blocks_through_torch_compile(capsys, monkeypatch):
     # --capture selects the torch backend in blocks of 8; torch.compile is patched to its
     # trace-only backend so that the test does not wait minutes for inductor
