@@ -48,8 +48,15 @@ class _Parser(argparse.ArgumentParser):
 
 
 # ----------------------------------------------------------------------------- value converters
-# Each accepts a command-line string or a value from a config file.
-def _int(lo: int | None = None):
+# Each accepts a command-line string or a value from a config file; ``conv.kind`` says which
+# TOML types a config file may give (numbers must be numbers there, not strings).
+#: the range of every integer option: what the int64 tensors and the native code hold
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+
+
+def _int(lo: int | None = None, hi: int = INT64_MAX):
+    lo_ = INT64_MIN if lo is None else lo
+
     def conv(v):
         if isinstance(v, bool) or isinstance(v, float):
             raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}")
@@ -57,11 +64,14 @@ def _int(lo: int | None = None):
             x = int(v)
         except (TypeError, ValueError):
             raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}") from None
-        if lo is not None and x < lo:
-            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {x}")
+        if x < lo_:
+            raise argparse.ArgumentTypeError(f"must be >= {lo_}, got {x}")
+        if x > hi:
+            raise argparse.ArgumentTypeError(f"must be <= {hi}, got {x}")
         return x
 
     conv.__name__ = "int"
+    conv.kind = "int"
     return conv
 
 
@@ -79,6 +89,7 @@ def _float(lo: float | None = None, hi: float | None = None, lo_open: bool = Fal
         return x
 
     conv.__name__ = "float"
+    conv.kind = "float"
     return conv
 
 
@@ -98,9 +109,12 @@ def _xy(v):
     try:
         if not isinstance(parts, (list, tuple)) or len(parts) != 2 or any(isinstance(p, (bool, float)) for p in parts):
             raise ValueError
-        return int(parts[0]), int(parts[1])
+        x, y = int(parts[0]), int(parts[1])
     except (TypeError, ValueError):
         raise argparse.ArgumentTypeError(f"expected a cell X,Y (two integers), got {v!r}") from None
+    if not all(INT64_MIN <= c <= INT64_MAX for c in (x, y)):
+        raise argparse.ArgumentTypeError(f"a cell's coordinates must fit in int64, got {v!r}")
+    return x, y
 
 
 def _names(v):

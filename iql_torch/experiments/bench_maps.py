@@ -100,8 +100,13 @@ def run_bench(
         >>> res["overall"]["success_rate"], res["map"]["scen"]
         (1.0, 'shipped:empty-8-8')
     """
+    for name, v in (("rows", rows), ("episodes", episodes), ("seed", seed), ("repeat", repeat), ("max_steps", max_steps)):
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not -(2**63) <= v < 2**63):
+            raise ValueError(f"{name} must be an integer in the int64 range, got {v!r}")
     if rows < 1:
         raise ValueError(f"rows must be >= 1, got {rows}")
+    if seed + rows - 1 >= 2**63:
+        raise ValueError(f"seed {seed} + rows {rows} - 1 is past the int64 range of seeds")
     t0 = time.perf_counter()
     grid_map, scenarios, map_source, scen_source = resolve_bench_inputs(map_spec, scen)
     if not scenarios:

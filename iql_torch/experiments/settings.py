@@ -125,6 +125,14 @@ class ReproduceSettings:
 
     def __post_init__(self):
         self.algos = tuple(self.algos)
+        for name in ("seeds", "seed", "episodes", "repeat", "chunks", "max_steps"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not -(2**63) <= v < 2**63):
+                raise ValueError(f"{name} must be an integer in the int64 range, got {v!r}")
+        if self.seed + self.seeds - 1 >= 2**63:
+            raise ValueError(f"seed {self.seed} + seeds {self.seeds} - 1 is past the int64 range of seeds")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
         if self.seeds < 1:
             raise ValueError(f"seeds must be >= 1, got {self.seeds}")
         if self.episodes < 1 or self.repeat < 1:

@@ -28,7 +28,7 @@ from iql_torch.core.grid import GridTables, draw_cells
 
 from .errors import EndpointError
 from .planner import distance_to_goal
-from .validate import _check_int_tensor, is_int, parse_per_env
+from .validate import INT64_MAX, INT64_MIN, _check_int_tensor, is_int, parse_per_env
 
 __all__ = ["GridProblem"]
 
@@ -119,6 +119,8 @@ def _parse_xy(value, name: str, device) -> torch.Tensor | None:
             raise ValueError(f"{name}[{i}] must be an (x, y) pair, got {item!r}")
         if not all(is_int(v) for v in item):
             raise TypeError(f"{name}[{i}] must be a pair of integers (x, y), got {item!r}")
+        if not all(INT64_MIN <= int(v) <= INT64_MAX for v in item):
+            raise ValueError(f"{name}[{i}]: coordinates must fit in int64, got {tuple(item)!r}")
         rows.append((int(item[0]), int(item[1])))
     return torch.tensor(rows, dtype=torch.int64, device=device)
 

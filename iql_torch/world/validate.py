@@ -21,6 +21,8 @@ import torch
 __all__ = ["is_int", "parse_per_env"]
 
 Cell = tuple[int, int]
+#: the range of an int64 tensor entry
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 
 
 def is_int(v) -> bool:
@@ -72,6 +74,8 @@ def parse_per_env(value, name: str, dtype: torch.dtype, device) -> torch.Tensor:
         if not ok:
             kind = "an integer" if dtype == torch.int64 else "a number"
             raise TypeError(f"{name} must be {kind} or a list/tensor of them, got {v!r}")
+        if dtype == torch.int64 and not INT64_MIN <= int(v) <= INT64_MAX:
+            raise ValueError(f"{name} must fit in int64, got {int(v)}")
     return torch.tensor([float(v) if dtype != torch.int64 else int(v) for v in items], dtype=dtype, device=device)
 
 

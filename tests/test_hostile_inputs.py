@@ -1,0 +1,102 @@
+"""Hostile inputs, as a table: each case is a command line (and the small files it reads)
+with the one-line error it must give (exit status 2, ``iql-torch: error: ...``, no
+traceback), or, in ACCEPTED, what a correct run prints. The next finding is one line here.
+
+In a case's argv, ``{d}`` is the case's own temporary folder; FILES name the files written
+there first (text, bytes, or FIFO for a named pipe)."""
+
+import os
+import shlex
+
+import pytest
+import torch
+
+torch.set_num_threads(1)
+
+from iql_torch.cli import main  # noqa: E402
+
+BIG = "99999999999999999999"  # > 2**64
+I64 = str(2**63 - 1)
+TINY = "--map empty-8-8 --start 0,0 --goal 3,2 --seeds 1 --episodes 30 --quiet --backend torch --out {d}/o"
+FIFO = object()  # FILES value: a named pipe
+
+# (case id, argv, {file name: content}, substring of the one-line error)
+ERRORS = [
+    # 1. integers beyond int64, named by their option
+    ("episodes-huge", f"train {TINY} --episodes {BIG}", {}, "argument --episodes: must be <= 9223372036854775807"),
+    ("repeat-huge", f"train {TINY} --repeat {BIG}", {}, "argument --repeat: must be <="),
+    ("seed-huge", f"train {TINY} --seed {BIG}", {}, "argument --seed: must be <="),
+    ("seed-tiny", f"train {TINY} --seed -{BIG}", {}, "argument --seed: must be >= -9223372036854775808"),
+    ("max-steps-huge", f"train {TINY} --max-steps {BIG}", {}, "argument --max-steps: must be <="),
+    ("seeds-huge", f"reproduce {TINY} --seeds {BIG}", {}, "argument --seeds: must be <="),
+    ("rows-huge", f"bench-maps --map empty-8-8 --quiet --rows {BIG}", {}, "argument --rows: must be <="),
+    ("chunks-huge", f"reproduce {TINY} --chunks {BIG}", {}, "argument --chunks: must be <="),
+    ("row-huge", f"train --map empty-8-8 --quiet --row {BIG}", {}, "argument --row: must be <="),
+    ("checkpoint-every-huge", f"train {TINY} --checkpoint-every {BIG}", {}, "argument --checkpoint-every: must be <="),
+    ("start-huge", f"train {TINY} --start {BIG},0", {}, "argument --start: a cell's coordinates must fit in int64"),
+    ("seed-plus-seeds", f"train {TINY} --seed {I64} --seeds 2", {}, "past the int64 range of seeds"),
+    ("episodes-huge-config", "train --config {d}/c.toml", {"c.toml": f"episodes = {BIG}\n"},
+     "option episodes: must be <= 9223372036854775807"),
+    ("max-steps-huge-config", "train --config {d}/c.toml", {"c.toml": f"max-steps = {I64}1\n"},
+     "option max_steps: must be <="),
+]
+
+# (case id, argv, files, substring of stdout): inputs that must run, and run right
+ACCEPTED = [
+    ("seed-int64-max", f"train {TINY} --seed {I64}", {}, "1 seed in one batch"),
+    ("seed-int64-min", f"train {TINY} --seed -{2**63} --seeds 2", {}, "2 seeds in one batch"),
+]
+
+
+def _files(d, files):
+    for name, content in files.items():
+        p = d / name
+        if content is FIFO:
+            os.mkfifo(p)
+        elif isinstance(content, bytes):
+            p.write_bytes(content)
+        else:
+            p.write_text(content, encoding="utf-8")
+
+
+def _run(capsys, tmp_path, argv, files):
+    _files(tmp_path, files)
+    rc = main(shlex.split(argv.format(d=tmp_path)))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.mark.parametrize("case,argv,files,expect", ERRORS, ids=[c[0] for c in ERRORS])
+def test_hostile_input_gives_one_clear_line(capsys, tmp_path, case, argv, files, expect):
+    rc, out, err = _run(capsys, tmp_path, argv, files)
+    assert rc == 2, (case, out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("iql-torch: error: "), err
+    assert expect in lines[0], lines[0]
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("case,argv,files,expect", ACCEPTED, ids=[c[0] for c in ACCEPTED])
+def test_edge_input_is_accepted(capsys, tmp_path, case, argv, files, expect):
+    rc, out, err = _run(capsys, tmp_path, argv, files)
+    assert rc == 0, (case, err)
+    assert expect in out, out
+
+
+def test_api_constructors_name_an_integer_beyond_int64():
+    from iql_torch.experiments import ReproduceSettings, run_bench
+    from iql_torch.world import GridProblem
+
+    for name in ("seeds", "seed", "episodes", "repeat", "chunks", "max_steps"):
+        with pytest.raises(ValueError, match=f"^{name} must be an integer in the int64 range"):
+            ReproduceSettings(**{name: 2**64})
+    with pytest.raises(ValueError, match="past the int64 range"):
+        ReproduceSettings(seed=2**63 - 1, seeds=2)
+    ReproduceSettings(seed=2**63 - 1, seeds=1)  # the last seed that fits
+    free = torch.zeros(2, 3, dtype=torch.bool)
+    with pytest.raises(ValueError, match="max_steps must fit in int64"):
+        GridProblem.build(free, starts=(0, 0), goals=(2, 1), max_steps=2**63)
+    with pytest.raises(ValueError, match=r"starts\[0\]: coordinates must fit in int64"):
+        GridProblem.build(free, starts=(2**64, 0), goals=(2, 1))
+    with pytest.raises(ValueError, match="^episodes must be an integer in the int64 range"):
+        run_bench(map_spec="empty-8-8", rows=1, episodes=2**64)
