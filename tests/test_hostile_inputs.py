@@ -5,15 +5,24 @@ traceback), or, in ACCEPTED, what a correct run prints. The next finding is one 
 In a case's argv, ``{d}`` is the case's own temporary folder; FILES name the files written
 there first (text, bytes, or FIFO for a named pipe)."""
 
+import errno
 import os
+import resource
 import shlex
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
 
 torch.set_num_threads(1)
 
+import iql_torch.experiments as experiments  # noqa: E402
 from iql_torch.cli import main  # noqa: E402
+from iql_torch.experiments import atomic  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 BIG = "99999999999999999999"  # > 2**64
 I64 = str(2**63 - 1)
@@ -37,6 +46,14 @@ ERRORS = [
     ("seed-plus-seeds", f"train {TINY} --seed {I64} --seeds 2", {}, "past the int64 range of seeds"),
     ("episodes-huge-config", "train --config {d}/c.toml", {"c.toml": f"episodes = {BIG}\n"},
      "option episodes: must be <= 9223372036854775807"),
+    # 2. output targets, checked before any training
+    ("out-is-file", f"reproduce {TINY} --out {{d}}/f", {"f": "x"}, "/f is a file, not a folder"),
+    ("out-under-file", f"reproduce {TINY} --out {{d}}/f/out", {"f": "x"}, "/f is a file, not a folder"),
+    ("out-unwritable", f"reproduce {TINY} --out /proc/iql_out", {}, "--out /proc/iql_out: cannot write in /proc"),
+    ("json-is-dir", "bench-maps --map empty-8-8 --rows 1 --quiet --json {d}", {}, "is a folder, not a file"),
+    ("json-under-file", "bench-maps --map empty-8-8 --rows 1 --quiet --json {d}/f/r.json", {"f": "x"},
+     "/f is a file, not a folder"),
+    ("json-unwritable", "bench-maps --map empty-8-8 --rows 1 --quiet --json /proc/r.json", {}, "cannot write in /proc"),
     ("max-steps-huge-config", "train --config {d}/c.toml", {"c.toml": f"max-steps = {I64}1\n"},
      "option max_steps: must be <="),
 ]
@@ -100,3 +117,58 @@ def test_api_constructors_name_an_integer_beyond_int64():
         GridProblem.build(free, starts=(2**64, 0), goals=(2, 1))
     with pytest.raises(ValueError, match="^episodes must be an integer in the int64 range"):
         run_bench(map_spec="empty-8-8", rows=1, episodes=2**64)
+
+
+def test_output_targets_are_checked_before_training(capsys, tmp_path, monkeypatch):
+    def no_training(*a, **k):
+        raise AssertionError("trained before checking the output target")
+
+    monkeypatch.setattr(experiments, "run_reproduction", no_training)
+    monkeypatch.setattr(experiments, "run_bench", no_training)
+    (tmp_path / "f").write_text("x")
+    for argv in (f"reproduce {TINY} --out {{d}}/f/o", "bench-maps --map empty-8-8 --json {d} --quiet"):
+        rc, _, err = _run(capsys, tmp_path, argv, {})
+        assert rc == 2 and "not a" in err, err
+
+
+def _leftovers(d):
+    return sorted(p.name for p in Path(d).rglob("*") if p.name.endswith(".tmp") or p.name.startswith("."))
+
+
+def test_a_failed_write_names_the_file_and_leaves_no_temporary(capsys, tmp_path, monkeypatch):
+    real = atomic._write_all
+    failed = []
+
+    def full_disk(fd, data):
+        name = os.readlink(f"/proc/self/fd/{fd}")
+        if ".table1.md." in name or ".r.json." in name:
+            failed.append(name)
+            raise OSError(errno.EFBIG, "File too large")
+        real(fd, data)
+
+    monkeypatch.setattr(atomic, "_write_all", full_disk)
+    out = tmp_path / "o"
+    (tmp_path / "o").mkdir()
+    (out / "table1.md").write_text("old\n")
+    rc, _, err = _run(capsys, tmp_path, f"reproduce {TINY} --no-figures", {})
+    assert rc == 2 and failed
+    assert err == f"iql-torch: error: cannot write {out}/table1.md: File too large\n"
+    assert (out / "table1.md").read_text() == "old\n"  # the old file is kept
+    assert _leftovers(tmp_path) == []
+    rc, _, err = _run(capsys, tmp_path, "bench-maps --map empty-8-8 --rows 1 --episodes 20 --quiet --json {d}/r.json", {})
+    assert rc == 2 and err == f"iql-torch: error: cannot write {tmp_path}/r.json: File too large\n"
+    assert _leftovers(tmp_path) == [] and not (tmp_path / "r.json").exists()
+
+
+def test_a_file_size_limit_gives_one_line_and_no_temporary(tmp_path):
+    """A real failing write: ``ulimit -f`` (RLIMIT_FSIZE) of 2 KiB, so results.json cannot be written."""
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (2048, 2048))
+
+    out = tmp_path / "o"
+    argv = [sys.executable, "-m", "iql_torch.cli", "reproduce", *shlex.split(TINY.format(d=tmp_path)), "--no-figures"]
+    r = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, preexec_fn=limit, timeout=300,
+                       env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert r.returncode == 2, r.stderr
+    assert r.stderr == f"iql-torch: error: cannot write {out}/results.json: File too large\n"
+    assert sorted(p.name for p in out.iterdir()) == ["table1.csv", "table1.md"]  # written before it; no .tmp

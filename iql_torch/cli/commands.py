@@ -64,8 +64,9 @@ def _print_path(rep, index: int) -> None:
 
 # ----------------------------------------------------------------------------- commands
 def _cmd_reproduce(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
-    from iql_torch.experiments import ProgressBar, format_table, plural, run_reproduction, write_outputs
+    from iql_torch.experiments import ProgressBar, check_out_dir, format_table, plural, run_reproduction, write_outputs
 
+    check_out_dir(opts["out"], "--out")  # before any training
     _threads(opts)
     settings = _settings(opts)
     bar = ProgressBar("reproduce", quiet=opts["quiet"])
@@ -183,8 +184,10 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
 
 
 def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
-    from iql_torch.experiments import ProgressBar, format_bench, json_clean, run_bench
+    from iql_torch.experiments import ProgressBar, check_out_file, format_bench, json_clean, run_bench, write_atomic
 
+    if opts["json"]:
+        check_out_file(opts["json"], "--json")  # before any training
     _threads(opts)
     bar = ProgressBar("bench-maps", quiet=opts["quiet"])
     res = run_bench(
@@ -197,9 +200,11 @@ def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) 
     print(format_bench(res))
     if opts["json"]:
         p = Path(opts["json"])
-        if p.parent and not p.parent.exists():
+        try:
             p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps(json_clean(res), indent=1) + "\n", encoding="utf-8")
+        except OSError as e:
+            raise type(e)(e.errno, f"--json {p}: cannot make its folder: {e.strerror or e}") from None
+        write_atomic(p, json.dumps(json_clean(res), indent=1) + "\n")
         print(f"wrote {p}")
     return 0
 

@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         config_file = None if config_path is None else (config_path, Path(config_path).read_bytes())
         return run_command(ns.command, opts, config_file)
     except FileNotFoundError as e:
-        return _err(str(e) if not e.filename else f"{e.filename}: {e.strerror or e}")
+        return _err(f"{e.filename}: {e.strerror or e}" if e.filename else (e.strerror or str(e)))
     except OSError as e:
         return _err(f"{e.filename + ': ' if e.filename else ''}{e.strerror or e}")
     except ValueError as e:  # ConfigError, MapFormatError, EndpointError and the library's other checks

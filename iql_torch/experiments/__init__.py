@@ -2,6 +2,7 @@
 
 Modules, lowest first:
 
+* ``atomic`` -- atomic file writes, output targets checked before a run;
 * ``settings`` -- :class:`ReproduceSettings`, the paper's Table I, where the defaults come from;
 * ``inputs`` -- the map, its scenarios, start and goal, and the planner's optimum;
 * ``records`` -- per-run records and per-algorithm summaries of a trained batch;
@@ -19,11 +20,12 @@ Example:
     ('iql_torch.reproduce/1', '1 move')
 """
 
+from .atomic import check_out_dir, check_out_file, write_atomic
 from .bench_maps import format_bench, resolve_bench_inputs, run_bench
 from .configfile import ConfigError, dump_toml, load_config_file, loads_toml, normalise_keys, section_for, write_toml
 from .figures import plot_paths, plot_steps
 from .inputs import endpoints, map_digest, map_spec_for_scen, optimum, resolve_map, resolve_scen
-from .outputs import copy_config_file, environment_info, json_clean, results_dict, write_atomic, write_outputs
+from .outputs import copy_config_file, environment_info, json_clean, results_dict, write_outputs
 from .progress import ProgressBar
 from .records import run_records, summarise
 from .run import Prepared, Reproduction, algo_configs, finish, prepare, run_reproduction

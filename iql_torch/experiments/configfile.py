@@ -29,6 +29,8 @@ import sys
 from pathlib import Path
 from typing import Any, Mapping
 
+from .atomic import write_atomic
+
 if sys.version_info >= (3, 11):
     import tomllib as _toml
 else:  # pragma: no cover - Python 3.10
@@ -232,8 +234,4 @@ def write_toml(path: str | os.PathLike, data: Mapping[str, Any], header: str | N
         >>> p.read_text()
         'x = 1.5\\n'
     """
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(dump_toml(data, header), encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    return write_atomic(path, dump_toml(data, header))

@@ -22,6 +22,7 @@ from typing import Sequence
 from iql_torch.learn import ABLATIONS
 from iql_torch.world import GOAL, PATH_COLOURS, START, render_rgb
 
+from .atomic import write_atomic
 from .run import Reproduction
 from .tables import plural
 
@@ -48,10 +49,11 @@ def _save_png(fig, path, **kw) -> Path:
 
         buf.seek(0)
         img = Image.open(buf).convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
-        img.save(path, format="PNG", optimize=True)
+        buf = io.BytesIO()
+        img.save(buf, format="PNG", optimize=True)
     except ImportError:  # pragma: no cover
-        path.write_bytes(buf.getvalue())
-    return path
+        pass
+    return write_atomic(path, buf.getvalue())
 
 
 def _colour(k: int):

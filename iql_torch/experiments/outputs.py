@@ -4,7 +4,10 @@ and the figures, each file written atomically.
 * :func:`write_outputs` -- every file into one folder;
 * :func:`results_dict` -- the content of ``results.json`` (format ``iql_torch.reproduce/1``),
   made JSON-safe by :func:`json_clean`; :func:`environment_info` -- versions and machine;
-* :func:`write_atomic`, :func:`copy_config_file` -- the atomic writes the commands share.
+* :func:`copy_config_file` -- the config file given, saved verbatim beside the results.
+
+Every file is written by :func:`~iql_torch.experiments.atomic.write_atomic` (a failure
+names the file and leaves no temporary file).
 
 Example:
     >>> import json, tempfile
@@ -19,6 +22,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import math
 import os
@@ -30,13 +34,14 @@ import torch
 
 from iql_torch.learn import ABLATIONS
 
+from .atomic import write_atomic
 from .configfile import loads_toml, write_toml
 from .figures import plot_paths, plot_steps
 from .inputs import map_digest
 from .run import Reproduction, algo_configs
 from .tables import csv_text, markdown_report, table_rows
 
-__all__ = ["results_dict", "environment_info", "write_outputs", "json_clean", "write_atomic", "copy_config_file"]
+__all__ = ["results_dict", "environment_info", "write_outputs", "json_clean", "copy_config_file"]
 
 
 def _git_commit() -> str | None:
@@ -143,28 +148,6 @@ def json_clean(obj):
     return obj
 
 
-def write_atomic(path, data: "str | bytes") -> Path:
-    """Write text (UTF-8) or bytes to ``path`` atomically: into ``<path>.tmp``, then renamed.
-
-    A reader never sees a half-written file, and an interrupted write leaves the old one.
-    Returns the path.
-
-    Example:
-        >>> import tempfile
-        >>> p = write_atomic(Path(tempfile.mkdtemp()) / "a.txt", "hello\\n")
-        >>> p.read_text(), sorted(f.name for f in p.parent.iterdir())
-        ('hello\\n', ['a.txt'])
-    """
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    if isinstance(data, bytes):
-        tmp.write_bytes(data)
-    else:
-        tmp.write_text(data, encoding="utf-8")
-    os.replace(tmp, path)
-    return path
-
-
 def copy_config_file(out_dir, name: str, content: bytes) -> Path:
     """Save the bytes of the config file a run was given, verbatim, as ``out_dir / config_used<suffix>``.
 
@@ -205,7 +188,10 @@ def write_outputs(rep: Reproduction, out_dir, *, config: dict | None = None, fig
     import numpy as np
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise type(e)(e.errno, f"cannot make the output folder {out}: {e.strerror or e}") from None
     written = []
     paper = rep.grid_map.name == "paper-25-25"
     write_atomic(out / "table1.md", markdown_report(rep, rep.summary, "Table I (reproduction)", paper))
@@ -227,10 +213,12 @@ def write_outputs(rep: Reproduction, out_dir, *, config: dict | None = None, fig
     written.append(out / "config.toml")
     m = rep.batch.result.metrics
     if "steps_history" in m:
+        buf = io.BytesIO()
         np.savez_compressed(
-            out / "history.npz", steps=m["steps_history"].numpy(), success=m["success_history"].numpy(),
+            buf, steps=m["steps_history"].numpy(), success=m["success_history"].numpy(),
             episodes=m["episodes"].numpy(), algos=np.array(rep.batch.result.algos), seeds=np.array(rep.seeds),
         )
+        write_atomic(out / "history.npz", buf.getvalue())
         written.append(out / "history.npz")
     if figures:
         written.append(plot_paths(rep, out / "fig2_paths.png", seed_index=fig_seed_index))
