@@ -56,11 +56,30 @@ ERRORS = [
     ("json-unwritable", "bench-maps --map empty-8-8 --rows 1 --quiet --json /proc/r.json", {}, "cannot write in /proc"),
     ("max-steps-huge-config", "train --config {d}/c.toml", {"c.toml": f"max-steps = {I64}1\n"},
      "option max_steps: must be <="),
+    # 3. config files: public options only, typed values, regular files of a bounded size
+    ("config-stop-after", "train --config {d}/c.toml", {"c.toml": "stop-after = 5\n"}, "unknown option 'stop_after'"),
+    ("config-alpha-string", "train --config {d}/c.toml", {"c.toml": 'alpha = "0.1"\n'},
+     "option alpha: expected a number, got the string '0.1'"),
+    ("config-episodes-string", "reproduce --config {d}/c.toml", {"c.toml": 'episodes = "30"\n'},
+     "option episodes: expected an integer, got the string '30'"),
+    ("config-seeds-float", "reproduce --config {d}/c.toml", {"c.toml": "seeds = 2.0\n"},
+     "option seeds: expected an integer, got 2.0"),
+    ("config-gamma-bool", "train --config {d}/c.toml", {"c.toml": "gamma = true\n"},
+     "option gamma: expected a number, got bool True"),
+    ("config-quiet-string", "train --config {d}/c.toml", {"c.toml": 'quiet = "yes"\n'},
+     "option quiet: expected true or false"),
+    ("config-fifo", "train --config {d}/c.toml", {"c.toml": FIFO}, "must be a regular file, not a FIFO"),
+    ("config-dev-zero", "train --config /dev/zero", {}, "/dev/zero: a config file must be a regular file, not a"),
+    ("config-folder", "train --config {d}", {}, "must be a regular file, not a folder"),
+    ("config-too-big", "train --config {d}/c.toml", {"c.toml": "# " + "x" * (1 << 20) + "\n"},
+     "a config file must be at most 1048576 bytes"),
 ]
 
 # (case id, argv, files, substring of stdout): inputs that must run, and run right
 ACCEPTED = [
     ("seed-int64-max", f"train {TINY} --seed {I64}", {}, "1 seed in one batch"),
+    ("config-alpha-int", f"train {TINY} --config {{d}}/c.toml", {"c.toml": "alpha = 1\nepisodes = 20\n"},
+     "1 seed in one batch"),
     ("seed-int64-min", f"train {TINY} --seed -{2**63} --seeds 2", {}, "2 seeds in one batch"),
 ]
 

@@ -28,7 +28,8 @@ Example:
 from __future__ import annotations
 
 import sys
-from pathlib import Path
+
+from iql_torch.experiments import read_config_bytes
 
 from .commands import run_command
 from .options import PROG, UsageError, build_parser, resolve_options
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         opts, _ = resolve_options(ns.command, explicit, config_path)
         # the file as used, saved verbatim beside the results
-        config_file = None if config_path is None else (config_path, Path(config_path).read_bytes())
+        config_file = None if config_path is None else (config_path, read_config_bytes(config_path))
         return run_command(ns.command, opts, config_file)
     except FileNotFoundError as e:
         return _err(f"{e.filename}: {e.strerror or e}" if e.filename else (e.strerror or str(e)))

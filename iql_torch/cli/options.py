@@ -254,7 +254,8 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--checkpoint", _str, None, "write a checkpoint here (forces the torch backend)", metavar="FILE"),
         Opt("--checkpoint-every", _int(1), 20000, "lockstep steps between checkpoints", metavar="STEPS"),
         Opt("--resume", _bool, False, "continue from --checkpoint (its config must match)", flag_only=True),
-        Opt("--stop-after", _int(1), None, "stop after this many steps (simulates an interruption)", hidden=True),
+        Opt("--stop-after", _int(1), None, "stop after this many steps (simulates an interruption)", hidden=True,
+            config=False),
     ] + _hyper()
     bench = [
         Opt("--map", _str, None, "a shipped map name or a .map path (default: the map named in --scen)", metavar="MAP"),
@@ -335,9 +336,14 @@ def resolve_options(command: str, explicit: dict, config_path: str | None = None
         for k, v in data.items():
             if k not in specs and k in elsewhere and k not in own:
                 continue  # a flat key meant for another command
-            if k not in specs or not specs[k].config:
+            if k not in specs or not specs[k].config or specs[k].hidden:
                 known = ", ".join(sorted(s for s in specs if specs[s].config and not specs[s].hidden))
                 raise ConfigError(f"{config_path}: unknown option {k!r} for '{command}' (known: {known})")
+            kind = getattr(specs[k].conv, "kind", None)
+            if kind in ("int", "float") and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                want = "an integer" if kind == "int" else "a number"
+                got = f"the string {v!r}" if isinstance(v, str) else f"{type(v).__name__} {v!r}"
+                raise ConfigError(f"{config_path}: option {k}: expected {want}, got {got}")
             try:
                 opts[k] = specs[k].conv(v)
             except argparse.ArgumentTypeError as e:

@@ -22,7 +22,10 @@ Example:
 
 from .atomic import check_out_dir, check_out_file, write_atomic
 from .bench_maps import format_bench, resolve_bench_inputs, run_bench
-from .configfile import ConfigError, dump_toml, load_config_file, loads_toml, normalise_keys, section_for, write_toml
+from .configfile import (
+    MAX_CONFIG_BYTES, ConfigError, dump_toml, load_config_file, loads_toml, normalise_keys, read_config_bytes,
+    section_for, write_toml,
+)
 from .figures import plot_paths, plot_steps
 from .inputs import endpoints, map_digest, map_spec_for_scen, optimum, resolve_map, resolve_scen
 from .outputs import copy_config_file, environment_info, json_clean, results_dict, write_outputs

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import stat
 import sys
 from pathlib import Path
 from typing import Any, Mapping
@@ -39,7 +40,7 @@ else:  # pragma: no cover - Python 3.10
     except ImportError:  # pragma: no cover
         _toml = None
 
-__all__ = ["ConfigError", "load_config_file", "loads_toml", "dump_toml", "write_toml", "section_for", "normalise_keys"]
+__all__ = ["ConfigError", "MAX_CONFIG_BYTES", "read_config_bytes", "load_config_file", "loads_toml", "dump_toml", "write_toml", "section_for", "normalise_keys"]
 
 
 class ConfigError(ValueError):
@@ -71,12 +72,43 @@ def loads_toml(text: str) -> dict:
         raise ConfigError(f"invalid TOML: {e}") from None
 
 
+#: the largest config file read (a config file is a few lines; this stops /dev/zero-like inputs)
+MAX_CONFIG_BYTES = 1 << 20
+
+
+def read_config_bytes(path: str | os.PathLike) -> bytes:
+    """The bytes of a config file: a regular file (not a FIFO, device or folder) of at most
+    :data:`MAX_CONFIG_BYTES`, so a wrong path fails at once instead of blocking or filling memory.
+
+    Raises:
+        OSError: the file cannot be read. ConfigError: not a regular file, or too large.
+
+    Example:
+        >>> read_config_bytes("/dev/zero")
+        Traceback (most recent call last):
+        ...
+        iql_torch.experiments.configfile.ConfigError: /dev/zero: a config file must be a regular file, not a character device
+    """
+    path = Path(path)
+    st = os.stat(path)
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a folder" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode)
+                else "a character device" if stat.S_ISCHR(st.st_mode) else "a block device"
+                if stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "a special file")
+        raise ConfigError(f"{path}: a config file must be a regular file, not {kind}")
+    with open(path, "rb") as f:
+        data = f.read(MAX_CONFIG_BYTES + 1)
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{path}: a config file must be at most {MAX_CONFIG_BYTES} bytes")
+    return data
+
+
 def load_config_file(path: str | os.PathLike) -> dict:
     """Read a config file into a dict: TOML, or YAML for ``.yaml`` / ``.yml`` names.
 
     Raises:
         OSError: the file cannot be read.
-        ConfigError: it is not UTF-8 text, it does not parse, its top level is not a
+        ConfigError: it is not a regular file (:func:`read_config_bytes`), not UTF-8 text, it does not parse, its top level is not a
             table, or it is YAML and PyYAML is not installed.
 
     Example:
@@ -88,7 +120,7 @@ def load_config_file(path: str | os.PathLike) -> dict:
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_config_bytes(path).decode("utf-8")
     except UnicodeDecodeError as e:
         raise ConfigError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
     if path.suffix.lower() in (".yaml", ".yml"):
