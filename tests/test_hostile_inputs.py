@@ -6,6 +6,7 @@ In a case's argv, ``{d}`` is the case's own temporary folder; FILES name the fil
 there first (text, bytes, or FIFO for a named pipe)."""
 
 import errno
+import json
 import os
 import resource
 import shlex
@@ -28,6 +29,16 @@ BIG = "99999999999999999999"  # > 2**64
 I64 = str(2**63 - 1)
 TINY = "--map empty-8-8 --start 0,0 --goal 3,2 --seeds 1 --episodes 30 --quiet --backend torch --out {d}/o"
 FIFO = object()  # FILES value: a named pipe
+MAP5 = "type octile\nheight 5\nwidth 5\nmap\n" + ".....\n" * 5  # m.map: an empty 5x5 Moving AI map
+
+
+def scen(*rows, name="m.map"):
+    """A version-1 .scen of rows (sx, sy, gx, gy, optimal_length) on a 5x5 map called ``name``."""
+    return "version 1\n" + "".join(f"0\t{name}\t5\t5\t{a}\t{b}\t{c}\t{d}\t{o}\n" for a, b, c, d, o in rows)
+
+
+SQ2 = 2**0.5
+BENCH = "bench-maps --map {d}/m.map --scen {d}/s.scen --episodes 60 --quiet --backend torch"
 
 # (case id, argv, {file name: content}, substring of the one-line error)
 ERRORS = [
@@ -73,6 +84,17 @@ ERRORS = [
     ("config-folder", "train --config {d}", {}, "must be a regular file, not a folder"),
     ("config-too-big", "train --config {d}/c.toml", {"c.toml": "# " + "x" * (1 << 20) + "\n"},
      "a config file must be at most 1048576 bytes"),
+    # 4. scenario files: --strict makes a disagreeing optimal_length or another map's name an error
+    ("scen-length-strict", BENCH + " --rows 1 --strict", {"m.map": MAP5, "s.scen": scen((0, 0, 3, 3, 99))},
+     "s.scen row 0: optimal_length 99 differs from the map's shortest path 4.2426; --strict makes this an error"),
+    ("scen-other-map-strict", BENCH + " --rows 1 --strict",
+     {"m.map": MAP5, "s.scen": scen((0, 0, 3, 3, 3 * SQ2), name="maps/other.map")},
+     "s.scen: its rows name map 'other', not the map used, 'm'; --strict"),
+    ("scen-two-problems-strict", BENCH + " --rows 2 --strict",
+     {"m.map": MAP5, "s.scen": scen((0, 0, 3, 3, 99), (0, 0, 1, 0, 7), name="o.map")}, "(and 2 more)"),
+    ("train-start-is-goal", "train --map empty-8-8 --start 1,1 --goal 1,1 --quiet", {}, "is the goal itself"),
+    ("train-scen-start-is-goal", "train --map {d}/m.map --scen {d}/s.scen --quiet",
+     {"m.map": MAP5, "s.scen": scen((2, 2, 2, 2, 0))}, "is the goal itself"),
 ]
 
 # (case id, argv, files, substring of stdout): inputs that must run, and run right
@@ -80,6 +102,13 @@ ACCEPTED = [
     ("seed-int64-max", f"train {TINY} --seed {I64}", {}, "1 seed in one batch"),
     ("config-alpha-int", f"train {TINY} --config {{d}}/c.toml", {"c.toml": "alpha = 1\nepisodes = 20\n"},
      "1 seed in one batch"),
+    ("scen-length-warns", BENCH + " --rows 1", {"m.map": MAP5, "s.scen": scen((0, 0, 3, 3, 99))},
+     "warning: {d}/s.scen row 0: optimal_length 99 differs from the map's shortest path 4.2426"),
+    ("scen-trivial-rows", BENCH + " --rows 3", {"m.map": MAP5, "s.scen": scen((1, 1, 1, 1, 0), (0, 0, 1, 0, 1),
+                                                                              (4, 4, 4, 4, 0))},
+     "success 0/1 (0.0%), mean optimality gap"),
+    ("scen-only-trivial", BENCH + " --rows 1", {"m.map": MAP5, "s.scen": scen((1, 1, 1, 1, 0))},
+     "1 trivial row (start = goal, 0 moves, not trained)"),
     ("seed-int64-min", f"train {TINY} --seed -{2**63} --seeds 2", {}, "2 seeds in one batch"),
 ]
 
@@ -116,7 +145,7 @@ def test_hostile_input_gives_one_clear_line(capsys, tmp_path, case, argv, files,
 def test_edge_input_is_accepted(capsys, tmp_path, case, argv, files, expect):
     rc, out, err = _run(capsys, tmp_path, argv, files)
     assert rc == 0, (case, err)
-    assert expect in out, out
+    assert expect.format(d=tmp_path) in out, out
 
 
 def test_api_constructors_name_an_integer_beyond_int64():
@@ -191,3 +220,48 @@ def test_a_file_size_limit_gives_one_line_and_no_temporary(tmp_path):
     assert r.returncode == 2, r.stderr
     assert r.stderr == f"iql-torch: error: cannot write {out}/results.json: File too large\n"
     assert sorted(p.name for p in out.iterdir()) == ["table1.csv", "table1.md"]  # written before it; no .tmp
+
+
+def test_scenario_warnings_show_on_stderr_in_the_table_and_in_the_json(capsys, tmp_path):
+    files = {"m.map": MAP5, "s.scen": scen((0, 0, 3, 3, 99), (0, 0, 1, 0, 1), name="o.map")}
+    rc, out, err = _run(capsys, tmp_path, BENCH + " --rows 2 --json {d}/r.json", files)
+    assert rc == 0, err
+    want = [f"{tmp_path}/s.scen: its rows name map 'o', not the map used, 'm'",
+            f"{tmp_path}/s.scen row 0: optimal_length 99 differs from the map's shortest path 4.2426"]
+    assert err.splitlines() == [f"iql-torch: warning: {w}" for w in want]
+    assert [ln for ln in out.splitlines() if ln.startswith("warning: ")] == [f"warning: {w}" for w in want]
+    table = out.splitlines()[3:5]
+    assert table[0].split()[6:8] == ["99.000", "!"] and table[1].split()[6] == "1.000" and "!" not in table[1]
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert res["warnings"] == want and res["overall"]["warnings"] == 2
+    assert [r["warning"] for r in res["rows"]] == [want[1].split(": ", 1)[1], None]
+    assert [r["optimum_matches_scen"] for r in res["rows"]] == [False, True]
+
+
+def test_rows_whose_start_is_the_goal_are_trivially_solved_and_not_trained(capsys, tmp_path):
+    files = {"m.map": MAP5, "s.scen": scen((1, 1, 1, 1, 0), (0, 0, 1, 0, 1), (4, 4, 4, 4, 0), (0, 0, 3, 3, 3 * SQ2))}
+    rc, out, err = _run(capsys, tmp_path, BENCH + " --rows 4 --seed 5 --json {d}/r.json", files)
+    assert rc == 0 and err == "", err
+    res = json.loads((tmp_path / "r.json").read_text())
+    rows = res["rows"]
+    assert [r["trained"] for r in rows] == [False, True, False, True]
+    assert [r["seed"] for r in rows] == [5, 6, 7, 8]  # row i keeps seed SEED + i
+    for r in (rows[0], rows[2]):
+        assert (r["reached"], r["moves"], r["octile"], r["gap"], r["episodes"], r["env_steps"]) == (True, 0, 0.0, 0.0, 0, 0)
+        assert r["optimum"] == 0.0 and r["optimum_matches_scen"] and r["converged_episode"] is None
+    assert rows[1]["env_steps"] > 0 and rows[3]["optimum"] == pytest.approx(3 * SQ2) and rows[3]["env_steps"] > 0
+    o = res["overall"]
+    assert (o["rows"], o["trained_rows"], o["trivial_rows"], o["warnings"]) == (4, 2, 2, 0)
+    assert o["success_rate"] == o["successes"] / 2
+    lines = out.splitlines()
+    assert lines[3].split()[-1] == "trivial" and lines[5].split()[-1] == "trivial"
+    assert "; 2 trivial rows (start = goal, 0 moves, not trained)" in lines[-2]
+    # each trained row is trained exactly as a file of that row alone, with the same seed, trains it
+    from iql_torch.experiments import run_bench
+
+    for i in (1, 3):
+        (tmp_path / "t.scen").write_text(scen(files["s.scen"].splitlines()[i + 1].split("\t")[4:8] + [rows[i]["scen_optimal"]]))
+        ref = run_bench(map_spec=str(tmp_path / "m.map"), scen=str(tmp_path / "t.scen"), rows=1, episodes=60,
+                        seed=5 + i, backend="torch")["rows"][0]
+        keys = ("env_steps", "episodes", "converged_episode", "reached", "moves", "octile")
+        assert [ref[k] for k in keys] == [rows[i][k] for k in keys]

@@ -194,9 +194,11 @@ def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) 
         map_spec=opts["map"], scen=opts["scen"], rows=opts["rows"], algo=opts["algo"], episodes=opts["episodes"],
         seed=opts["seed"], repeat=opts["repeat"], alpha=opts["alpha"], gamma=opts["gamma"], q_init=opts["q_init"],
         reward=opts["reward"], max_steps=opts["max_steps"], device=opts["device"], backend=opts["backend"],
-        progress=bar, capture=opts["capture"],
+        progress=bar, capture=opts["capture"], strict=opts["strict"],
     )
     bar.close()
+    for w in res["warnings"]:
+        _note(f"warning: {w}")
     print(format_bench(res))
     if opts["json"]:
         p = Path(opts["json"])

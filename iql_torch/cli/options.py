@@ -264,6 +264,8 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--algo", _str, _BENCH["algo"], "algorithm"),
         Opt("--seed", _int(), _BENCH["seed"], "base seed (row i uses SEED+i)"),
         Opt("--json", _str, None, "also write the results as JSON here", metavar="FILE"),
+        Opt("--strict", _bool, _BENCH["strict"], "a scenario file naming another map, or an optimal_length the map's "
+            "shortest path disagrees with, is an error (default: a warning)", flag_only=True),
     ] + _hyper()
     demo = [
         Opt("--map", _str, _REP["map"], "a shipped map name or a map path", metavar="MAP"),

@@ -21,7 +21,7 @@ Example:
 """
 
 from .atomic import check_out_dir, check_out_file, write_atomic
-from .bench_maps import format_bench, resolve_bench_inputs, run_bench
+from .bench_maps import format_bench, resolve_bench_inputs, run_bench, scenario_warnings
 from .configfile import (
     MAX_CONFIG_BYTES, ConfigError, dump_toml, load_config_file, loads_toml, normalise_keys, read_config_bytes,
     section_for, write_toml,

@@ -31,7 +31,7 @@ from .settings import ReproduceSettings, dataclass_defaults
 
 _DEFAULTS = dataclass_defaults(ReproduceSettings)  # episodes, repeat, alpha, gamma, q_init, ... as reproduce's
 
-__all__ = ["resolve_bench_inputs", "run_bench", "format_bench"]
+__all__ = ["resolve_bench_inputs", "run_bench", "format_bench", "scenario_warnings"]
 
 
 def resolve_bench_inputs(map_spec=None, scen=None):
@@ -85,13 +85,18 @@ def run_bench(
     backend: str = _DEFAULTS["backend"],
     progress: "Callable[[float, str], None] | None" = None,
     capture: str = _DEFAULTS["capture"],
+    strict: bool = False,
 ) -> dict:
     """Train ``algo`` on the first ``rows`` scenarios as one batch; per-row and overall results.
 
-    Returns a JSON-ready dict: ``settings``, ``map``, ``rows`` (one dict per scenario row)
-    and ``overall`` (``success_rate``, ``mean_gap`` over successful rows, ...). The
-    hyperparameters default to :class:`~iql_torch.experiments.ReproduceSettings`' (which
-    reads them from the config dataclasses).
+    Returns a JSON-ready dict: ``settings``, ``map``, ``warnings`` (:func:`scenario_warnings`:
+    rows naming another map, an ``optimal_length`` the planner disagrees with), ``rows`` (one
+    dict per scenario row, with its own ``warning``) and ``overall`` (``success_rate`` and
+    ``mean_gap`` over the trained rows, ...). A row whose start is its goal is solved
+    trivially (0 moves, ``trained`` False) and not trained. ``strict``: any warning is a
+    ValueError, before training. The hyperparameters default to
+    :class:`~iql_torch.experiments.ReproduceSettings`' (which reads them from the config
+    dataclasses).
 
     Example:
         >>> res = run_bench(map_spec="empty-8-8", rows=2, episodes=200)
@@ -117,53 +122,110 @@ def run_bench(
     n = len(sc)
     starts = [s.start for s in sc]
     goals = [s.goal for s in sc]
-    problem = GridProblem.build(grid_map, starts=starts, goals=goals, reward=reward, max_steps=max_steps, device=device)
     opt = shortest_path_lengths(grid_map, starts, goals).tolist()
-    cfgs = algo_configs([algo] * n, alpha, gamma, q_init)
+    warnings, row_warn = scenario_warnings(grid_map, sc, opt, scen_source)
+    if strict and warnings:
+        more = f" (and {len(warnings) - 1} more)" if len(warnings) > 1 else ""
+        raise ValueError(f"{warnings[0]}{more}; --strict makes this an error")
     seeds = [seed + i for i in range(n)]
-    batch = train_batch(problem, cfgs, TrainSettings(max_episodes=episodes, repeat=repeat), seeds, backend=backend,
-                        progress=progress, capture=capture)  # one batched run
-    res = batch.result
-    g, m = res.greedy, res.metrics
+    todo = [i for i in range(n) if starts[i] != goals[i]]  # start == goal: trivially solved, not trained
+    cap = max_steps
+    if todo:
+        problem = GridProblem.build(grid_map, starts=[starts[i] for i in todo], goals=[goals[i] for i in todo],
+                                    reward=reward, max_steps=max_steps, device=device)
+        cfgs = algo_configs([algo] * len(todo), alpha, gamma, q_init)
+        batch = train_batch(problem, cfgs, TrainSettings(max_episodes=episodes, repeat=repeat),
+                            [seeds[i] for i in todo], backend=backend, progress=progress, capture=capture)  # one batch
+        g, m = batch.result.greedy, batch.result.metrics
+        cap, backend_used, wall = int(problem.max_steps.max()), batch.backend, batch.wall_time
+    else:
+        cap = 4 * grid_map.width * grid_map.height if max_steps is None else max_steps
+        backend_used, wall = "none", 0.0
+    k_of = {i: k for k, i in enumerate(todo)}
     out_rows = []
     for i, s in enumerate(sc):
-        reached = bool(g.reached[i])
-        octile = float(path_length(g.path(i, grid_map.width))) if reached else None  # exact float64
-        gap = (octile / opt[i] - 1.0) if reached and opt[i] > 0 else (0.0 if reached else None)
+        common = {"row": i, "bucket": s.bucket, "start": list(s.start), "goal": list(s.goal), "seed": seeds[i],
+                  "scen_optimal": s.optimal_length, "optimum": opt[i],
+                  "optimum_matches_scen": _lengths_match(opt[i], s.optimal_length), "warning": row_warn[i]}
+        if i not in k_of:
+            out_rows.append({**common, "trained": False, "reached": True, "moves": 0, "octile": 0.0, "gap": 0.0,
+                             "converged": False, "converged_episode": None, "episodes": 0, "env_steps": 0})
+            continue
+        k = k_of[i]
+        reached = bool(g.reached[k])
+        octile = float(path_length(g.path(k, grid_map.width))) if reached else None  # exact float64
+        gap = (octile / opt[i] - 1.0) if reached else None
         if gap is not None and abs(gap) < 1e-12:  # rounding between two float64 sums
             gap = 0.0
         out_rows.append({
-            "row": i, "bucket": s.bucket, "start": list(s.start), "goal": list(s.goal), "seed": seeds[i],
-            "scen_optimal": s.optimal_length, "optimum": opt[i],
-            "optimum_matches_scen": math.isclose(opt[i], s.optimal_length, rel_tol=0, abs_tol=1e-4),
-            "reached": reached, "moves": int(g.moves[i]) if reached else None, "octile": octile, "gap": gap,
-            "converged": bool(m["converged"][i]),
-            "converged_episode": int(m["converged_episode"][i]) if bool(m["converged"][i]) else None,
-            "episodes": int(m["episodes"][i]), "env_steps": int(m["total_steps"][i]),
+            **common, "trained": True, "reached": reached, "moves": int(g.moves[k]) if reached else None,
+            "octile": octile, "gap": gap, "converged": bool(m["converged"][k]),
+            "converged_episode": int(m["converged_episode"][k]) if bool(m["converged"][k]) else None,
+            "episodes": int(m["episodes"][k]), "env_steps": int(m["total_steps"][k]),
         })
-    ok = [r for r in out_rows if r["reached"]]
+    trained = [r for r in out_rows if r["trained"]]
+    ok = [r for r in trained if r["reached"]]
     overall = {
         "rows": n,
+        "trained_rows": len(trained),
+        "trivial_rows": n - len(trained),
         "successes": len(ok),
-        "success_rate": len(ok) / n,
+        "success_rate": len(ok) / len(trained) if trained else None,
         "mean_gap": (sum(r["gap"] for r in ok) / len(ok)) if ok else None,
         "optimal_rows": sum(1 for r in ok if r["gap"] is not None and r["gap"] < 1e-6),
         "converged": sum(r["converged"] for r in out_rows),
         "optimum_matches_scen": sum(r["optimum_matches_scen"] for r in out_rows),
-        "batch_wall_s": batch.wall_time,
+        "warnings": len(warnings),
+        "batch_wall_s": wall,
         "total_s": time.perf_counter() - t0,
     }
     return {
         "format": "iql_torch.bench-maps/1",
         "settings": {"algo": algo, "rows": n, "episodes": episodes, "seed": seed, "repeat": repeat, "alpha": alpha,
-                     "gamma": gamma, "q_init": q_init, "reward": reward, "max_steps": int(problem.max_steps.max()),
-                     "device": str(device), "backend": batch.backend},
+                     "gamma": gamma, "q_init": q_init, "reward": reward, "max_steps": cap, "device": str(device),
+                     "backend": backend_used, "strict": strict},
         "map": {"name": grid_map.name, "source": map_source, "scen": scen_source, "width": grid_map.width,
                 "height": grid_map.height, "blocked_fraction": grid_map.blocked_fraction},
+        "warnings": warnings,
         "rows": out_rows,
         "overall": overall,
-        "environment": environment_info(str(device), batch.backend),
+        "environment": environment_info(str(device), backend_used),
     }
+
+
+def _lengths_match(planned: float, stated: float) -> bool:
+    return math.isclose(planned, stated, rel_tol=1e-6, abs_tol=1e-4)
+
+
+def scenario_warnings(grid_map, scenarios, optimum, scen_source: str = "scenario file") -> tuple[list[str], list]:
+    """What is wrong but usable in scenario rows: a map name other than ``grid_map``'s, and an
+    ``optimal_length`` that differs from the planner's ``optimum`` (one float per row).
+
+    Returns ``(warnings, per_row)``: the warning lines, and per row its own warning or None.
+
+    Example:
+        >>> import torch
+        >>> from iql_torch.world import GridMap, Scenario
+        >>> m = GridMap(torch.zeros(1, 3, dtype=torch.bool), name="line")
+        >>> w, per_row = scenario_warnings(m, [Scenario(0, "other.map", 3, 1, (0, 0), (2, 0), 99.0)], [2.0], "x.scen")
+        >>> print("\\n".join(w))
+        x.scen: its rows name map 'other', not the map used, 'line'
+        x.scen row 0: optimal_length 99 differs from the map's shortest path 2.0000
+        >>> per_row
+        ["optimal_length 99 differs from the map's shortest path 2.0000"]
+    """
+    out, per_row = [], []
+    others = sorted({s.map_stem for s in scenarios} - {grid_map.name})
+    if others:
+        out.append(f"{scen_source}: its rows name map {', '.join(repr(o) for o in others)}, not the map used, "
+                   f"{grid_map.name!r}")
+    for i, (s, o) in enumerate(zip(scenarios, optimum)):
+        w = None if _lengths_match(o, s.optimal_length) else (
+            f"optimal_length {s.optimal_length:g} differs from the map's shortest path {o:.4f}")
+        per_row.append(w)
+        if w is not None:
+            out.append(f"{scen_source} row {i}: {w}")
+    return out, per_row
 
 
 def format_bench(res: dict) -> str:
@@ -181,20 +243,27 @@ def format_bench(res: dict) -> str:
     head = ["row", "start", "goal", "moves", "octile", "optimum", "scen", "reached", "gap", "conv. ep."]
     lines = []
     for r in res["rows"]:
+        conv = "trivial" if r.get("trained", True) is False else (
+            "–" if r["converged_episode"] is None else str(r["converged_episode"]))
         lines.append([
             str(r["row"]), f"{r['start'][0]},{r['start'][1]}", f"{r['goal'][0]},{r['goal'][1]}",
             "–" if r["moves"] is None else str(r["moves"]), "–" if r["octile"] is None else f"{r['octile']:.3f}",
-            f"{r['optimum']:.3f}", f"{r['scen_optimal']:.3f}", "yes" if r["reached"] else "no",
-            "–" if r["gap"] is None else f"{100 * r['gap']:.2f}%",
-            "–" if r["converged_episode"] is None else str(r["converged_episode"]),
+            f"{r['optimum']:.3f}", f"{r['scen_optimal']:.3f}" + (" !" if r.get("warning") else ""),
+            "yes" if r["reached"] else "no", "–" if r["gap"] is None else f"{100 * r['gap']:.2f}%", conv,
         ])
     widths = [max(len(x) for x in col) for col in zip(head, *lines)]
     fmt = lambda row: "  ".join(c.rjust(w) for c, w in zip(row, widths))  # noqa: E731
     o, s = res["overall"], res["settings"]
     gap = "–" if o["mean_gap"] is None else f"{100 * o['mean_gap']:.2f}%"
     title = f"{s['algo']} on {res['map']['name']} ({res['map']['scen']}), up to {s['episodes']} episodes per row"
-    return "\n".join([title, fmt(head), fmt(["-" * w for w in widths])] + [fmt(x) for x in lines] + [
-        f"success {o['successes']}/{o['rows']} ({100 * o['success_rate']:.1f}%), mean optimality gap {gap} over "
-        f"successful rows, {o['optimal_rows']} optimal, {o['converged']} converged; batch {o['batch_wall_s']:.2f} s "
-        f"on {s['backend']}"
-    ])
+    n_tr = o.get("trained_rows", o["rows"])
+    rate = "–" if o["success_rate"] is None else f"{100 * o['success_rate']:.1f}%"
+    trivial = o.get("trivial_rows", 0)
+    tail = [f"success {o['successes']}/{n_tr} ({rate}), mean optimality gap {gap} over successful rows, "
+            f"{o['optimal_rows']} optimal, {o['converged']} converged; batch {o['batch_wall_s']:.2f} s on {s['backend']}"
+            + (f"; {trivial} trivial row{'s' if trivial != 1 else ''} (start = goal, 0 moves, not trained)"
+               if trivial else "")]
+    warn = [f"warning: {w}" for w in res.get("warnings", [])]
+    if any(r.get("warning") for r in res["rows"]):
+        warn.append("(! marks a row whose scen optimum differs from the map's)")
+    return "\n".join([title, fmt(head), fmt(["-" * w for w in widths])] + [fmt(x) for x in lines] + tail + warn)
