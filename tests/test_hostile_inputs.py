@@ -20,6 +20,7 @@ import torch
 torch.set_num_threads(1)
 
 import iql_torch.experiments as experiments  # noqa: E402
+from iql_torch.train import native  # noqa: E402
 from iql_torch.cli import main  # noqa: E402
 from iql_torch.experiments import atomic  # noqa: E402
 
@@ -95,6 +96,11 @@ ERRORS = [
     ("train-start-is-goal", "train --map empty-8-8 --start 1,1 --goal 1,1 --quiet", {}, "is the goal itself"),
     ("train-scen-start-is-goal", "train --map {d}/m.map --scen {d}/s.scen --quiet",
      {"m.map": MAP5, "s.scen": scen((2, 2, 2, 2, 0))}, "is the goal itself"),
+    # 5. smaller: a cell with a minus sign reaches the map's check (argparse alone took it for an option)
+    ("start-negative", "train --map empty-8-8 --start -1,0 --goal 3,2 --quiet", {}, "start (x, y) = (-1, 0) is off the 8x8"),
+    ("goal-negative", "train --map empty-8-8 --start 1,0 --goal -3,-2 --quiet", {}, "goal (x, y) = (-3, -2) is off the"),
+    ("start-one-number", "train --map empty-8-8 --start -1 --goal 3,2 --quiet", {},
+     "argument --start: expected a cell X,Y (two integers), got '-1'"),
 ]
 
 # (case id, argv, files, substring of stdout): inputs that must run, and run right
@@ -109,6 +115,10 @@ ACCEPTED = [
      "success 0/1 (0.0%), mean optimality gap"),
     ("scen-only-trivial", BENCH + " --rows 1", {"m.map": MAP5, "s.scen": scen((1, 1, 1, 1, 0))},
      "1 trivial row (start = goal, 0 moves, not trained)"),
+    ("bom-map", f"train {TINY} --map {{d}}/b.map --goal 3,3", {"b.map": "\ufeff" + MAP5}, "b: iql, start (0, 0)"),
+    ("bom-ascii", f"train {TINY} --map {{d}}/a.txt --goal 2,2", {"a.txt": "\ufeff...\n.#.\n...\n"}, "a: iql, start (0, 0)"),
+    ("bom-scen", BENCH + " --rows 1", {"m.map": MAP5, "s.scen": "\ufeff" + scen((0, 0, 3, 3, 3 * SQ2))}, "success "),
+    ("start-negative-glued", f"train {TINY} --start=0,0", {}, "start (0, 0), goal (3, 2)"),
     ("seed-int64-min", f"train {TINY} --seed -{2**63} --seeds 2", {}, "2 seeds in one batch"),
 ]
 
@@ -265,3 +275,51 @@ def test_rows_whose_start_is_the_goal_are_trivially_solved_and_not_trained(capsy
                         seed=5 + i, backend="torch")["rows"][0]
         keys = ("env_steps", "episodes", "converged_episode", "reached", "moves", "octile")
         assert [ref[k] for k in keys] == [rows[i][k] for k in keys]
+
+
+def test_the_native_build_folder_is_keyed_by_source_hash_and_torch_version(tmp_path, monkeypatch):
+    import hashlib
+
+    monkeypatch.setenv("IQL_TORCH_NATIVE_DIR", str(tmp_path))
+    src = tmp_path / "fused.cpp"
+    src.write_bytes(b"int a;")
+    monkeypatch.setattr(native, "_SOURCE", src)
+    a = native.build_dir()
+    assert a.parent == tmp_path
+    assert a.name.startswith(hashlib.sha256(b"int a;" + "\0".join(native._FLAGS).encode()).hexdigest()[:16] + "-torch")
+    assert native.build_dir() == a  # stable
+    src.write_bytes(b"int b;")
+    b = native.build_dir()
+    monkeypatch.setattr(native.torch, "__version__", "9.9.9+cu999")
+    c = native.build_dir()
+    assert len({a, b, c}) == 3 and a.name[16:] == b.name[16:] and b.name[:16] == c.name[:16]
+    assert "-torch9.9.9_cu999-" in c.name
+
+
+def test_the_native_build_goes_to_a_temporary_folder_then_is_renamed(tmp_path, monkeypatch):
+    from torch.utils import cpp_extension
+
+    d = tmp_path / "key"
+    used = []
+
+    def fake_load(name, sources, build_directory, **kw):
+        bd = Path(build_directory)
+        used.append(bd)
+        want = ".key.build-" if len(used) < 3 else ".other.build-"
+        assert bd.parent == tmp_path and bd.name.startswith(want) and (len(used) > 1 or not d.exists())
+        (bd / native._LIB).write_bytes(f"build {len(used)}".encode())
+        if len(used) == 3:
+            raise RuntimeError("compiler failed")
+
+    monkeypatch.setattr(cpp_extension, "load", fake_load)
+    native._build(d)
+    assert (d / native._LIB).read_bytes() == b"build 1" and [p.name for p in tmp_path.iterdir()] == ["key"]
+    # a process that finishes second loses the rename: the first build stays, its folder goes
+    monkeypatch.setattr(native.os, "rename", lambda a, b: (_ for _ in ()).throw(OSError(39, "Directory not empty")))
+    native._build(d)
+    assert (d / native._LIB).read_bytes() == b"build 1" and [p.name for p in tmp_path.iterdir()] == ["key"]
+    monkeypatch.undo()
+    monkeypatch.setattr(cpp_extension, "load", fake_load)
+    with pytest.raises(RuntimeError, match="compiler failed"):  # a failed build leaves nothing behind
+        native._build(tmp_path / "other")
+    assert [p.name for p in tmp_path.iterdir()] == ["key"] and len(used) == 3

@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 import inspect
 import os
+import re
+import sys
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -42,9 +44,23 @@ class UsageError(Exception):
     """
 
 
+_NEGATIVE_CELL = re.compile(r"^-\d+\s*,\s*-?\d+$")
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, no usage dump
         raise UsageError(f"{message} (see '{self.prog} --help')")
+
+    def parse_known_args(self, args=None, namespace=None):
+        # argparse takes "-1,0" for an option: glue a cell that starts with a minus to its flag
+        args = list(sys.argv[1:] if args is None else args)
+        out = []
+        for a in args:
+            if out and out[-1] in ("--start", "--goal") and _NEGATIVE_CELL.match(a):
+                out[-1] = f"{out[-1]}={a}"
+            else:
+                out.append(a)
+        return super().parse_known_args(out, namespace)
 
 
 # ----------------------------------------------------------------------------- value converters

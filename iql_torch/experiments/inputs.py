@@ -35,7 +35,7 @@ def _marker_scenario(path: Path, grid_map):
 
     None for a Moving AI file, and for an ASCII file without both markers.
     """
-    text = path.read_text(encoding="utf-8", errors="replace")
+    text = path.read_text(encoding="utf-8-sig", errors="replace")
     first = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")
     if first.lower().startswith("type"):  # a Moving AI header: load_map read it as one
         return None

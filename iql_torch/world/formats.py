@@ -43,12 +43,20 @@ ASCII_MARKERS = frozenset("SG")
 
 
 # --------------------------------------------------------------------- parsing
+def _strip_bom(lines: Sequence[str]) -> Sequence[str]:
+    """The lines without a UTF-8 byte order mark at the start of the first (editors on Windows write one)."""
+    if lines and lines[0].startswith("\ufeff"):
+        return [lines[0][1:], *lines[1:]]
+    return lines
+
+
 def _parse_ascii(lines: Sequence[str], *, label: str) -> tuple[torch.Tensor, Cell | None, Cell | None]:
     """Parse plain ASCII map lines: ``(obstacles [H, W] bool, start, goal)``; errors name ``label``."""
     rows: list[list[bool]] = []
     start: Cell | None = None
     goal: Cell | None = None
     first_line = 0
+    lines = _strip_bom(lines)
     for lineno, raw in enumerate(lines, start=1):
         line = raw.rstrip()
         if not line or line.lstrip().startswith(";"):
@@ -103,6 +111,7 @@ def _header_int(label: str, lineno: int, line: str, key: str) -> int:
 
 def _parse_movingai(lines: Sequence[str], *, label: str) -> torch.Tensor:
     """Parse Moving AI ``.map`` lines: obstacles [H, W] bool; errors name ``label`` and the 1-based line."""
+    lines = _strip_bom(lines)
     n = len(lines)
     i = 0
     while i < n and not lines[i].strip():

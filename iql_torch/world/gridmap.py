@@ -389,7 +389,7 @@ def load_map(path: PathLike) -> GridMap:
         ('empty-8-8', 8, 8, 64)
     """
     path = Path(path)
-    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    lines = path.read_text(encoding="utf-8-sig", errors="replace").splitlines()
     if _is_ascii_file(path, lines):
         return GridMap(_parse_ascii(lines, label=str(path))[0], name=path.stem)
     return GridMap(_parse_movingai(lines, label=str(path)), name=path.stem)
@@ -414,7 +414,7 @@ def load_ascii(path_or_text: Union[PathLike, Sequence[str]]) -> tuple[GridMap, C
         isinstance(path_or_text, str) and "\n" not in path_or_text and _is_file(path_or_text)
     ):
         path = Path(path_or_text)
-        lines, label, name = path.read_text(encoding="utf-8", errors="replace").splitlines(), str(path), path.stem
+        lines, label, name = path.read_text(encoding="utf-8-sig", errors="replace").splitlines(), str(path), path.stem
     else:
         lines, label, name = str(path_or_text).splitlines(), "ascii", "ascii"
     obstacles, start, goal = _parse_ascii(lines, label=label)

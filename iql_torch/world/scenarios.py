@@ -105,7 +105,7 @@ def load_scenarios(path: PathLike, grid_map: GridMap | None = None) -> list[Scen
     """
     path = Path(path)
     label = str(path)
-    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    lines = path.read_text(encoding="utf-8-sig", errors="replace").splitlines()
     tab_style = False
     out: list[Scenario] = []
     seen_data = False

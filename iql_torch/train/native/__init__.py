@@ -10,8 +10,9 @@ bit-identical to the torch trainer's -- whatever the batch, the thread count or 
 order envs run in.
 
 The extension is JIT-compiled on first use with ``torch.utils.cpp_extension.load`` into
-``$IQL_TORCH_NATIVE_DIR`` (default ``~/.cache/iql_torch/native``) and registered as the
-operator ``torch.ops.iql_torch_native.train``.
+a folder of ``$IQL_TORCH_NATIVE_DIR`` (default ``~/.cache/iql_torch/native``) keyed by the
+source hash and the torch version (:func:`build_dir`; built in a temporary folder, then
+renamed), and registered as the operator ``torch.ops.iql_torch_native.train``.
 
 Supported: everything the fused trainer runs on the CPU with the default heuristic rule
 set or any rule set built from :class:`~iql_torch.core.explore.TowardGoal` and
@@ -33,7 +34,12 @@ Example:
 
 from __future__ import annotations
 
+import hashlib
 import os
+import re
+import shutil
+import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -60,15 +66,56 @@ _lock = threading.Lock()
 _state: dict = {"loaded": False, "error": None}
 
 
+_LIB = "iql_torch_native.so"  # what torch.utils.cpp_extension.load names the library
+
+
 def build_dir() -> Path:
-    """Where the extension is built and cached (``$IQL_TORCH_NATIVE_DIR`` or ``~/.cache/iql_torch/native``).
+    """Where the extension is built and cached: one folder per build key under
+    ``$IQL_TORCH_NATIVE_DIR`` (default ``~/.cache/iql_torch/native``).
+
+    The key is a hash of ``fused.cpp`` and the compiler flags, the torch version and the
+    Python tag, so checkouts with other sources or another torch never rebuild (or load)
+    each other's library.
 
     Example:
-        >>> isinstance(build_dir(), Path)
-        True
+        >>> d = build_dir()
+        >>> d.parent.name in ("native", os.path.basename(os.environ.get("IQL_TORCH_NATIVE_DIR", ""))), "-torch" in d.name
+        (True, True)
     """
     env = os.environ.get("IQL_TORCH_NATIVE_DIR")
-    return Path(env) if env else Path.home() / ".cache" / "iql_torch" / "native"
+    root = Path(env) if env else Path.home() / ".cache" / "iql_torch" / "native"
+    h = hashlib.sha256(_SOURCE.read_bytes() + "\0".join(_FLAGS).encode()).hexdigest()[:16]
+    tag = re.sub(r"[^A-Za-z0-9._-]", "_", f"{h}-torch{torch.__version__}-{sys.implementation.cache_tag}")
+    return root / tag
+
+
+def _build(d: Path) -> None:
+    """Compile the extension into a fresh temporary folder beside ``d`` (loading it), then
+    rename that folder to ``d``: a reader never sees a half-built ``d``, and two processes
+    building at once never share a folder (the second rename loses and its folder is removed)."""
+    from torch.utils.cpp_extension import load
+
+    d.parent.mkdir(parents=True, exist_ok=True)
+    tmp: Path | None = Path(tempfile.mkdtemp(dir=d.parent, prefix=f".{d.name}.build-"))
+    try:
+        load(
+            name="iql_torch_native",
+            sources=[str(_SOURCE)],
+            extra_cflags=_FLAGS,
+            extra_ldflags=["-fopenmp"],
+            build_directory=str(tmp),
+            is_python_module=False,
+            verbose=bool(os.environ.get("IQL_TORCH_NATIVE_VERBOSE")),
+        )
+        try:
+            os.chmod(tmp, 0o755)  # mkdtemp's 0700, as a plain mkdir would make it
+            os.rename(tmp, d)
+            tmp = None
+        except OSError:  # another process published this key first: keep its build
+            pass
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _load() -> None:
@@ -76,19 +123,11 @@ def _load() -> None:
         if _state["loaded"] or _state["error"] is not None:
             return
         try:
-            from torch.utils.cpp_extension import load
-
             d = build_dir()
-            d.mkdir(parents=True, exist_ok=True)
-            load(
-                name="iql_torch_native",
-                sources=[str(_SOURCE)],
-                extra_cflags=_FLAGS,
-                extra_ldflags=["-fopenmp"],
-                build_directory=str(d),
-                is_python_module=False,
-                verbose=bool(os.environ.get("IQL_TORCH_NATIVE_VERBOSE")),
-            )
+            if (d / _LIB).is_file():
+                torch.ops.load_library(str(d / _LIB))
+            else:
+                _build(d)
             torch.ops.iql_torch_native.train  # noqa: B018 -- resolves the op or raises
             _state["loaded"] = True
         except Exception as e:  # compile or load failure: remember it, never raise from available()
