@@ -323,3 +323,78 @@ def test_the_native_build_goes_to_a_temporary_folder_then_is_renamed(tmp_path, m
     with pytest.raises(RuntimeError, match="compiler failed"):  # a failed build leaves nothing behind
         native._build(tmp_path / "other")
     assert [p.name for p in tmp_path.iterdir()] == ["key"] and len(used) == 3
+
+
+def _old_greedy(q, problem):
+    """The rollout as it was: one step per iteration up to S steps, whatever the envs do."""
+    from iql_torch.core.explore import masked_argmax
+    from iql_torch.core.grid import step_cells
+
+    t = problem.tables
+    cell = problem.start_cell.clone()
+    rows = torch.arange(q.shape[0])
+    reached = cell == problem.goal_cell
+    moves = torch.zeros_like(cell)
+    octile = torch.zeros(cell.shape, dtype=torch.float64)
+    cols = [cell]
+    for _ in range(t.n_cells):
+        if bool(reached.all()):
+            break
+        a = masked_argmax(q[rows, cell], t.legal[problem.map_index, cell])
+        nxt, _, moved = step_cells(t, problem.map_index, cell, a)
+        go = ~reached
+        cell = torch.where(go, nxt, cell)
+        moves += go.to(moves.dtype)
+        octile += torch.where(go, moved.to(torch.float64), 0.0)
+        reached |= cell == problem.goal_cell
+        cols.append(cell)
+    return torch.stack(cols, 1), reached, moves, octile
+
+
+def test_greedy_rollout_stops_at_a_loop_and_matches_the_full_rollout_where_it_reaches():
+    from iql_torch.learn import greedy_paths
+    from iql_torch.world import GridMap, GridProblem
+
+    m = GridMap.random(12, 9, 0.2, seed=3)
+    free = [(x, y) for y in range(9) for x in range(12) if m.is_free(x, y)]
+    g = torch.Generator().manual_seed(0)
+    pick = lambda: free[int(torch.randint(len(free), (1,), generator=g))]  # noqa: E731
+    pairs = [(pick(), pick()) for _ in range(64)]
+    pairs = [(s, t) for s, t in pairs if s != t]
+    from iql_torch.world import shortest_path_lengths
+
+    ok = torch.isfinite(shortest_path_lengths(m, [s for s, _ in pairs], [t for _, t in pairs]))
+    pairs = [p for p, k in zip(pairs, ok.tolist()) if k]
+    p = GridProblem.build(m, starts=[s for s, _ in pairs], goals=[t for _, t in pairs])
+    # Q: a noisy "toward the goal" table, so some rollouts reach and some loop
+    dist = torch.stack([torch.tensor([abs(x - t[0]) + abs(y - t[1]) for y in range(9) for x in range(12)])
+                        for _, t in pairs]).float()
+    nxt = p.tables.next_cell[0]  # [S, A]
+    q = -dist[:, nxt] + 1.5 * torch.rand(len(pairs), *nxt.shape, generator=g)
+    new = greedy_paths(q, p)
+    cells, reached, moves, octile = _old_greedy(q, p)
+    assert 0 < int(reached.sum()) < len(pairs)  # both kinds are exercised
+    assert torch.equal(new.reached, reached)
+    r = reached
+    assert torch.equal(new.moves[r], moves[r]) and torch.equal(new.octile[r], octile[r])  # bit for bit
+    for b in r.nonzero().flatten().tolist():
+        assert new.path(b, 12) == [(int(c) % 12, int(c) // 12) for c in cells[b, : int(moves[b]) + 1]]
+    # each looping rollout stops at its first revisit: its path has exactly one repeated cell, the last
+    for b in (~r).nonzero().flatten().tolist():
+        path = new.path(b, 12)
+        assert len(set(path)) == len(path) - 1 and path[-1] in path[:-1]
+    assert new.cells.shape[1] == int(new.moves.max()) + 1 < cells.shape[1]
+    # the env's step cap bounds the rollout
+    capped = GridProblem.build(m, starts=[s for s, _ in pairs], goals=[t for _, t in pairs], max_steps=2)
+    c = greedy_paths(q, capped)
+    assert int(c.moves.max()) <= 2 and torch.equal(c.reached, reached & (moves <= 2))
+
+
+def test_a_wide_map_is_printed_only_on_request(capsys, tmp_path):
+    files = {"w.txt": "SG" + "." * 98 + "\n" + "." * 100 + "\n"}
+    argv = "demo --map {d}/w.txt --episodes 20 --max-steps 50 --quiet --backend torch"
+    rc, out, err = _run(capsys, tmp_path, argv, files)
+    assert rc == 0, err
+    assert out.splitlines()[1:] == ["(the 100x2 map is wider than 80 columns: not printed; --print-map prints it)"]
+    rc, out, err = _run(capsys, tmp_path, argv + " --print-map", {})
+    assert rc == 0 and len(out.splitlines()) > 2 and max(len(ln) for ln in out.splitlines()[1:]) >= 100

@@ -54,12 +54,21 @@ def _saved_config(opts: dict) -> dict:
     return out
 
 
-def _print_path(rep, index: int) -> None:
+#: maps wider than this are printed only on request (--print-map)
+PRINT_MAP_COLUMNS = 80
+
+
+def _print_path(rep, index: int, print_map: bool = False) -> None:
     from iql_torch.world import render_ascii
 
+    m = rep.grid_map
+    if m.width > PRINT_MAP_COLUMNS and not print_map:
+        print(f"(the {m.width}x{m.height} map is wider than {PRINT_MAP_COLUMNS} columns: not printed; "
+              f"--print-map prints it)")
+        return
     g = rep.batch.result.greedy
-    path = g.path(index, rep.grid_map.width)
-    print(render_ascii(rep.grid_map, start=rep.start, goal=rep.goal, paths=[path]))
+    path = g.path(index, m.width)
+    print(render_ascii(m, start=rep.start, goal=rep.goal, paths=[path]))
 
 
 # ----------------------------------------------------------------------------- commands
@@ -231,7 +240,7 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
     print(f"IQL on {rep.grid_map.name} ({rep.grid_map.width}x{rep.grid_map.height}), seed {settings.seed}: {conv} "
           f"in {batch.wall_time:.2f} s on {batch.backend}; learned path: {got} "
           f"(optimum {rep.optimum['octile']:.3f}, {plural(rep.optimum['moves'], 'move')})")
-    _print_path(rep, 0)
+    _print_path(rep, 0, opts["print_map"])
     return 0
 
 

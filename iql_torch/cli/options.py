@@ -288,6 +288,8 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--start", _xy, None, "start cell X,Y", metavar="X,Y"),
         Opt("--goal", _xy, None, "goal cell X,Y", metavar="X,Y"),
         Opt("--seed", _int(), _REP["seed"], "seed"),
+        Opt("--print-map", _bool, False, "print the map with the path even when it is wider than 80 columns",
+            flag_only=True),
     ] + _hyper()
     return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo}
 

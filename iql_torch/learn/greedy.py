@@ -25,7 +25,7 @@ class GreedyPaths:
     Attributes:
         cells: int64 [B, T+1] visited cells, padded with the last cell.
         reached: whether the goal was reached.
-        moves: moves taken until the goal (or the rollout cap).
+        moves: moves taken until the goal (or the first revisit of a cell, or the step cap).
         octile: Euclidean length of those moves.
 
     Example:
@@ -54,42 +54,50 @@ class GreedyPaths:
 
 
 def greedy_paths(q: torch.Tensor, problem, start_cell: torch.Tensor | None = None, max_steps: int | None = None) -> GreedyPaths:
-    """Follow the greedy (legal, lowest-index tie-break) policy of each env's Q-table.
+    """Follow the greedy (legal, lowest-index tie-break) policy of each env's Q-table, all envs at once.
 
-    A deterministic policy on a finite grid that has not reached the goal after S steps
-    loops forever, so the rollout is capped at ``min(max_steps, S)`` moves.
+    The greedy moves are deterministic, so a rollout that comes back to a cell it has
+    visited loops forever: each env stops at the goal, at its first revisit, or at its step
+    cap ``min(problem.max_steps, max_steps, S)``, whichever comes first, and the loop ends
+    when every env has stopped. The cost is one batched step per move of the longest
+    rollout (not S steps), and the memory ``B * S`` bits of visited cells plus the path.
 
     Example:
         >>> from iql_torch.world import GridProblem
-        >>> p = GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
-        >>> q = torch.zeros(1, 3, 8); q[0, :, 0] = 1.0      # always east
+        >>> p = GridProblem.build(torch.zeros(1, 4, dtype=torch.bool), starts=[(0, 0), (1, 0)], goals=(3, 0))
+        >>> q = torch.zeros(2, 4, 8); q[:, :, 0] = 1.0      # always east
         >>> g = greedy_paths(q, p)
-        >>> g.reached.tolist(), g.moves.tolist(), g.path(0, 3)
-        ([True], [2], [(0, 0), (1, 0), (2, 0)])
+        >>> g.reached.tolist(), g.moves.tolist(), g.path(0, 4), g.cells.shape
+        ([True, True], [3, 2], [(0, 0), (1, 0), (2, 0), (3, 0)], torch.Size([2, 4]))
+        >>> q[:, :, 0] = 0.0; q[:, :, 4] = 1.0                # west, east at the wall: a loop, stopped at once
+        >>> g = greedy_paths(q, p)
+        >>> g.reached.tolist(), g.moves.tolist(), g.path(1, 4)
+        ([False, False], [2, 2], [(1, 0), (0, 0), (1, 0)])
     """
     tables = problem.tables
     cell = (problem.start_cell if start_cell is None else start_cell).clone()
     if bool((cell < 0).any()):
         raise ValueError("greedy_paths needs fixed starts: pass start_cell for random-start problems")
-    cap = tables.n_cells if max_steps is None else min(max_steps, tables.n_cells)
-    rows = torch.arange(q.shape[0], device=q.device)
+    B, S = cell.shape[0], tables.n_cells
+    cap = problem.max_steps.to(cell.device).clamp(max=S if max_steps is None else min(max_steps, S))
+    rows = torch.arange(B, device=q.device)
     reached = cell == problem.goal_cell
     moves = torch.zeros_like(cell)
     octile = torch.zeros(cell.shape, dtype=torch.float64, device=cell.device)
-    cells = torch.empty(cell.shape[0], cap + 1, dtype=cell.dtype, device=cell.device)  # filled column by column
-    cells[:, 0] = cell
-    n = 1
-    for _ in range(cap):
-        if bool(reached.all()):
-            break
+    visited = torch.zeros(B, S, dtype=torch.bool, device=cell.device)
+    visited[rows, cell] = True
+    active = ~reached & (cap > 0)
+    cols = [cell]
+    while bool(active.any()):
         legal = tables.legal[problem.map_index, cell]
         a = masked_argmax(q[rows, cell], legal)
         nxt, _, moved = step_cells(tables, problem.map_index, cell, a)
-        go = ~reached
-        cell = torch.where(go, nxt, cell)
-        moves += go.to(moves.dtype)
-        octile += torch.where(go, moved.to(torch.float64), 0.0)
-        reached |= cell == problem.goal_cell
-        cells[:, n] = cell
-        n += 1
-    return GreedyPaths(cells if n == cap + 1 else cells[:, :n].clone(), reached, moves, octile)
+        cell = torch.where(active, nxt, cell)
+        moves += active.to(moves.dtype)
+        octile += torch.where(active, moved.to(torch.float64), 0.0)
+        reached |= active & (cell == problem.goal_cell)
+        looped = visited[rows, cell]
+        visited[rows, cell] = True
+        active &= ~reached & ~looped & (moves < cap)
+        cols.append(cell)
+    return GreedyPaths(torch.stack(cols, 1), reached, moves, octile)
