@@ -398,3 +398,25 @@ def test_a_wide_map_is_printed_only_on_request(capsys, tmp_path):
     assert out.splitlines()[1:] == ["(the 100x2 map is wider than 80 columns: not printed; --print-map prints it)"]
     rc, out, err = _run(capsys, tmp_path, argv + " --print-map", {})
     assert rc == 0 and len(out.splitlines()) > 2 and max(len(ln) for ln in out.splitlines()[1:]) >= 100
+
+
+def test_atomic_writes_keep_links_and_never_replace_a_device(tmp_path):
+    real = tmp_path / "real.json"
+    real.write_text("old")
+    link = tmp_path / "link.json"
+    link.symlink_to(real)
+    atomic.write_atomic(link, "new")
+    assert link.is_symlink() and real.read_text() == "new"
+    atomic.write_atomic("/dev/null", "x")  # written in place: /dev/null stays a device
+    assert Path("/dev/null").is_char_device()
+    with pytest.raises(IsADirectoryError, match="cannot write .*: is a folder"):
+        atomic.write_atomic(tmp_path, "x")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.json", "real.json"]
+
+
+def test_json_to_dev_stdout_is_written_in_place(capfd, tmp_path):
+    rc = main(["bench-maps", "--map", "empty-8-8", "--rows", "1", "--episodes", "20", "--quiet", "--json", "/dev/stdout"])
+    out, err = capfd.readouterr()
+    assert rc == 0, err
+    assert out.startswith("iql on empty-8-8") and '"format": "iql_torch.bench-maps/1"' in out  # table, then JSON
+    assert out.rstrip().endswith("wrote /dev/stdout")

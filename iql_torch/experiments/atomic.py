@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import errno
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -33,7 +34,8 @@ def write_atomic(path, data: "str | bytes") -> Path:
     """Write text (UTF-8) or bytes to ``path`` atomically: a temporary file beside it, then a rename.
 
     A reader never sees a half-written file, and a failed write leaves the old one and no
-    temporary file. Returns the path.
+    temporary file. A symbolic link keeps pointing at its (replaced) file; a device or a
+    pipe (``/dev/null``, ``/dev/stdout``) is written in place, never replaced. Returns the path.
 
     Raises:
         OSError: ``cannot write PATH: <reason>`` (e.g. ``File too large``, ``No space left on device``).
@@ -50,15 +52,32 @@ def write_atomic(path, data: "str | bytes") -> Path:
     """
     path = Path(path)
     raw = data if isinstance(data, bytes) else data.encode("utf-8")
+    target = Path(os.path.realpath(path)) if path.is_symlink() else path  # replace the link's file, not the link
+    if _in_place(path) or (target.exists() and not target.is_file()):
+        if target.is_dir():
+            raise IsADirectoryError(errno.EISDIR, f"cannot write {path}: is a folder")
+        try:  # a device or a pipe (/dev/null, /dev/stdout): a stream, appended to in place, never replaced
+            own = _STREAMS.get(os.fspath(path))
+            if own is not None:  # this process's own stdout / stderr: through it, in order with what it printed
+                stream = getattr(sys, own)
+                stream.flush()
+                stream.buffer.write(raw) if hasattr(stream, "buffer") else stream.write(raw.decode("utf-8"))
+                stream.flush()
+                return path
+            with open(target, "ab") as f:
+                f.write(raw)
+        except OSError as e:
+            raise type(e)(e.errno, f"cannot write {path}: {e.strerror or e}") from None
+        return path
     tmp = None
     try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
         try:
             _write_all(fd, raw)
         finally:
             os.close(fd)
         os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
+        os.replace(tmp, target)
         tmp = None
     except OSError as e:
         raise type(e)(e.errno, f"cannot write {path}: {e.strerror or e}") from None
@@ -69,6 +88,14 @@ def write_atomic(path, data: "str | bytes") -> Path:
             except OSError:
                 pass
     return path
+
+
+_STREAMS = {"/dev/stdout": "stdout", "/proc/self/fd/1": "stdout", "/dev/stderr": "stderr", "/proc/self/fd/2": "stderr"}
+
+
+def _in_place(path: Path) -> bool:
+    """/dev/... and /proc/... (/dev/stdout, /proc/self/fd/1) are streams, even where they resolve to a file."""
+    return path.absolute().parts[1:2] in (("dev",), ("proc",))
 
 
 def _umask() -> int:
@@ -131,7 +158,9 @@ def check_out_file(path, what: str = "--json") -> Path:
     path = Path(path)
     if path.is_dir():
         raise IsADirectoryError(errno.EISDIR, f"{what} {path}: is a folder, not a file")
-    base = _first_existing(path.parent)
+    if path.exists() and (_in_place(path) or not path.is_file()):
+        return path  # a device or a pipe (/dev/stdout): written in place
+    base = _first_existing(Path(os.path.realpath(path)).parent)
     if not base.is_dir():
         raise NotADirectoryError(errno.ENOTDIR, f"{what} {path}: {base} is a file, not a folder")
     _writable_dir(base, f"{what} {path}")
