@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import math
 import os
 import re
 import sys
@@ -44,7 +45,8 @@ class UsageError(Exception):
     """
 
 
-_NEGATIVE_CELL = re.compile(r"^-\d+\s*,\s*-?\d+$")
+# a value that starts with a minus sign: a number, -inf / -nan, or a cell such as -1,0
+_NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -52,11 +54,12 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see '{self.prog} --help')")
 
     def parse_known_args(self, args=None, namespace=None):
-        # argparse takes "-1,0" for an option: glue a cell that starts with a minus to its flag
+        # argparse takes "-1,0", "-1e3" or "-inf" for an option: glue such a value to its flag
         args = list(sys.argv[1:] if args is None else args)
+        takes_value = {o.flag for opts in OPTIONS.values() for o in opts if not o.flag_only}
         out = []
         for a in args:
-            if out and out[-1] in ("--start", "--goal") and _NEGATIVE_CELL.match(a):
+            if out and out[-1] in takes_value and _NEGATIVE_VALUE.match(a):
                 out[-1] = f"{out[-1]}={a}"
             else:
                 out.append(a)
@@ -99,7 +102,9 @@ def _float(lo: float | None = None, hi: float | None = None, lo_open: bool = Fal
             x = float(v)
         except (TypeError, ValueError):
             raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from None
-        if x != x or (lo is not None and (x < lo or (lo_open and x == lo))) or (hi is not None and x > hi):
+        if not math.isfinite(x):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {v!r}")
+        if (lo is not None and (x < lo or (lo_open and x == lo))) or (hi is not None and x > hi):
             rng = f"{'(' if lo_open else '['}{lo}, {hi}]"
             raise argparse.ArgumentTypeError(f"must lie in {rng}, got {v!r}")
         return x
