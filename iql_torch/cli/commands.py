@@ -54,18 +54,28 @@ def _saved_config(opts: dict) -> dict:
     return out
 
 
-def _print_path(rep, index: int) -> None:
+#: maps wider than this are printed only on request (--print-map)
+PRINT_MAP_COLUMNS = 80
+
+
+def _print_path(rep, index: int, print_map: bool = False) -> None:
     from iql_torch.world import render_ascii
 
+    m = rep.grid_map
+    if m.width > PRINT_MAP_COLUMNS and not print_map:
+        print(f"(the {m.width}x{m.height} map is wider than {PRINT_MAP_COLUMNS} columns: not printed; "
+              f"--print-map prints it)")
+        return
     g = rep.batch.result.greedy
-    path = g.path(index, rep.grid_map.width)
-    print(render_ascii(rep.grid_map, start=rep.start, goal=rep.goal, paths=[path]))
+    path = g.path(index, m.width)
+    print(render_ascii(m, start=rep.start, goal=rep.goal, paths=[path]))
 
 
 # ----------------------------------------------------------------------------- commands
 def _cmd_reproduce(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
-    from iql_torch.experiments import ProgressBar, format_table, plural, run_reproduction, write_outputs
+    from iql_torch.experiments import ProgressBar, check_out_dir, format_table, plural, run_reproduction, write_outputs
 
+    check_out_dir(opts["out"], "--out")  # before any training
     _threads(opts)
     settings = _settings(opts)
     bar = ProgressBar("reproduce", quiet=opts["quiet"])
@@ -183,23 +193,29 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
 
 
 def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
-    from iql_torch.experiments import ProgressBar, format_bench, json_clean, run_bench
+    from iql_torch.experiments import ProgressBar, check_out_file, format_bench, json_clean, run_bench, write_atomic
 
+    if opts["json"]:
+        check_out_file(opts["json"], "--json")  # before any training
     _threads(opts)
     bar = ProgressBar("bench-maps", quiet=opts["quiet"])
     res = run_bench(
         map_spec=opts["map"], scen=opts["scen"], rows=opts["rows"], algo=opts["algo"], episodes=opts["episodes"],
         seed=opts["seed"], repeat=opts["repeat"], alpha=opts["alpha"], gamma=opts["gamma"], q_init=opts["q_init"],
         reward=opts["reward"], max_steps=opts["max_steps"], device=opts["device"], backend=opts["backend"],
-        progress=bar, capture=opts["capture"],
+        progress=bar, capture=opts["capture"], strict=opts["strict"],
     )
     bar.close()
+    for w in res["warnings"]:
+        _note(f"warning: {w}")
     print(format_bench(res))
     if opts["json"]:
         p = Path(opts["json"])
-        if p.parent and not p.parent.exists():
+        try:
             p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps(json_clean(res), indent=1) + "\n", encoding="utf-8")
+        except OSError as e:
+            raise type(e)(e.errno, f"--json {p}: cannot make its folder: {e.strerror or e}") from None
+        write_atomic(p, json.dumps(json_clean(res), indent=1) + "\n")
         print(f"wrote {p}")
     return 0
 
@@ -224,7 +240,7 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
     print(f"IQL on {rep.grid_map.name} ({rep.grid_map.width}x{rep.grid_map.height}), seed {settings.seed}: {conv} "
           f"in {batch.wall_time:.2f} s on {batch.backend}; learned path: {got} "
           f"(optimum {rep.optimum['octile']:.3f}, {plural(rep.optimum['moves'], 'move')})")
-    _print_path(rep, 0)
+    _print_path(rep, 0, opts["print_map"])
     return 0
 
 

@@ -17,7 +17,10 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import math
 import os
+import re
+import sys
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -42,14 +45,37 @@ class UsageError(Exception):
     """
 
 
+# a value that starts with a minus sign: a number, -inf / -nan, or a cell such as -1,0
+_NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, no usage dump
         raise UsageError(f"{message} (see '{self.prog} --help')")
 
+    def parse_known_args(self, args=None, namespace=None):
+        # argparse takes "-1,0", "-1e3" or "-inf" for an option: glue such a value to its flag
+        args = list(sys.argv[1:] if args is None else args)
+        takes_value = {o.flag for opts in OPTIONS.values() for o in opts if not o.flag_only}
+        out = []
+        for a in args:
+            if out and out[-1] in takes_value and _NEGATIVE_VALUE.match(a):
+                out[-1] = f"{out[-1]}={a}"
+            else:
+                out.append(a)
+        return super().parse_known_args(out, namespace)
+
 
 # ----------------------------------------------------------------------------- value converters
-# Each accepts a command-line string or a value from a config file.
-def _int(lo: int | None = None):
+# Each accepts a command-line string or a value from a config file; ``conv.kind`` says which
+# TOML types a config file may give (numbers must be numbers there, not strings).
+#: the range of every integer option: what the int64 tensors and the native code hold
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+
+
+def _int(lo: int | None = None, hi: int = INT64_MAX):
+    lo_ = INT64_MIN if lo is None else lo
+
     def conv(v):
         if isinstance(v, bool) or isinstance(v, float):
             raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}")
@@ -57,11 +83,14 @@ def _int(lo: int | None = None):
             x = int(v)
         except (TypeError, ValueError):
             raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}") from None
-        if lo is not None and x < lo:
-            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {x}")
+        if x < lo_:
+            raise argparse.ArgumentTypeError(f"must be >= {lo_}, got {x}")
+        if x > hi:
+            raise argparse.ArgumentTypeError(f"must be <= {hi}, got {x}")
         return x
 
     conv.__name__ = "int"
+    conv.kind = "int"
     return conv
 
 
@@ -73,12 +102,15 @@ def _float(lo: float | None = None, hi: float | None = None, lo_open: bool = Fal
             x = float(v)
         except (TypeError, ValueError):
             raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from None
-        if x != x or (lo is not None and (x < lo or (lo_open and x == lo))) or (hi is not None and x > hi):
+        if not math.isfinite(x):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {v!r}")
+        if (lo is not None and (x < lo or (lo_open and x == lo))) or (hi is not None and x > hi):
             rng = f"{'(' if lo_open else '['}{lo}, {hi}]"
             raise argparse.ArgumentTypeError(f"must lie in {rng}, got {v!r}")
         return x
 
     conv.__name__ = "float"
+    conv.kind = "float"
     return conv
 
 
@@ -98,9 +130,12 @@ def _xy(v):
     try:
         if not isinstance(parts, (list, tuple)) or len(parts) != 2 or any(isinstance(p, (bool, float)) for p in parts):
             raise ValueError
-        return int(parts[0]), int(parts[1])
+        x, y = int(parts[0]), int(parts[1])
     except (TypeError, ValueError):
         raise argparse.ArgumentTypeError(f"expected a cell X,Y (two integers), got {v!r}") from None
+    if not all(INT64_MIN <= c <= INT64_MAX for c in (x, y)):
+        raise argparse.ArgumentTypeError(f"a cell's coordinates must fit in int64, got {v!r}")
+    return x, y
 
 
 def _names(v):
@@ -240,7 +275,8 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--checkpoint", _str, None, "write a checkpoint here (forces the torch backend)", metavar="FILE"),
         Opt("--checkpoint-every", _int(1), 20000, "lockstep steps between checkpoints", metavar="STEPS"),
         Opt("--resume", _bool, False, "continue from --checkpoint (its config must match)", flag_only=True),
-        Opt("--stop-after", _int(1), None, "stop after this many steps (simulates an interruption)", hidden=True),
+        Opt("--stop-after", _int(1), None, "stop after this many steps (simulates an interruption)", hidden=True,
+            config=False),
     ] + _hyper()
     bench = [
         Opt("--map", _str, None, "a shipped map name or a .map path (default: the map named in --scen)", metavar="MAP"),
@@ -249,12 +285,16 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--algo", _str, _BENCH["algo"], "algorithm"),
         Opt("--seed", _int(), _BENCH["seed"], "base seed (row i uses SEED+i)"),
         Opt("--json", _str, None, "also write the results as JSON here", metavar="FILE"),
+        Opt("--strict", _bool, _BENCH["strict"], "a scenario file naming another map, or an optimal_length the map's "
+            "shortest path disagrees with, is an error (default: a warning)", flag_only=True),
     ] + _hyper()
     demo = [
         Opt("--map", _str, _REP["map"], "a shipped map name or a map path", metavar="MAP"),
         Opt("--start", _xy, None, "start cell X,Y", metavar="X,Y"),
         Opt("--goal", _xy, None, "goal cell X,Y", metavar="X,Y"),
         Opt("--seed", _int(), _REP["seed"], "seed"),
+        Opt("--print-map", _bool, False, "print the map with the path even when it is wider than 80 columns",
+            flag_only=True),
     ] + _hyper()
     return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo}
 
@@ -321,9 +361,14 @@ def resolve_options(command: str, explicit: dict, config_path: str | None = None
         for k, v in data.items():
             if k not in specs and k in elsewhere and k not in own:
                 continue  # a flat key meant for another command
-            if k not in specs or not specs[k].config:
+            if k not in specs or not specs[k].config or specs[k].hidden:
                 known = ", ".join(sorted(s for s in specs if specs[s].config and not specs[s].hidden))
                 raise ConfigError(f"{config_path}: unknown option {k!r} for '{command}' (known: {known})")
+            kind = getattr(specs[k].conv, "kind", None)
+            if kind in ("int", "float") and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                want = "an integer" if kind == "int" else "a number"
+                got = f"the string {v!r}" if isinstance(v, str) else f"{type(v).__name__} {v!r}"
+                raise ConfigError(f"{config_path}: option {k}: expected {want}, got {got}")
             try:
                 opts[k] = specs[k].conv(v)
             except argparse.ArgumentTypeError as e:
