@@ -2,10 +2,12 @@
 
 Usage::
 
-    python benchmarks/throughput.py [--quick] [--json FILE] [--device cpu|cuda] [--batches 1,32,...]
+    python benchmarks/throughput.py [--quick] [--json [FILE]] [--device cpu|cuda] [--batches 1,32,...]
                                     [--algos cql,sarsa,iql] [--sections plain,torch,native,torchrl,reproduce,env]
 
-Prints a table and (``--json``) writes ``{"machine": {...}, "records": [...]}`` with one record
+Prints a table and (``--json FILE``; ``--json`` alone: a new, time-stamped file under
+``benchmarks/results/``; an existing file there, or any file git tracks, is never
+overwritten) writes ``{"machine": {...}, "records": [...]}`` with one record
 per measurement: ``section, algo, driver, batch, device, env_steps_per_s`` (median over
 repeats), ``rates`` (every repeat), ``repeats, threads, seconds`` (median wall time of the
 timed part), ``env_steps``, ``peak_mem_mb``, ``state_mb``, ``ratio_vs_baseline`` (against
@@ -62,6 +64,7 @@ from pathlib import Path
 import torch
 
 HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
 sys.path.insert(0, str(HERE))
 
 from plain_loop import run_plain  # noqa: E402
@@ -471,10 +474,54 @@ def machine() -> dict:
     return info
 
 
+def _tracked(path: Path) -> bool:
+    try:
+        return subprocess.run(["git", "ls-files", "--error-unmatch", path.name], cwd=path.resolve().parent,
+                              capture_output=True).returncode == 0
+    except OSError:  # no git: nothing is tracked
+        return False
+
+
+def json_target(arg: str | None, *, results: Path = RESULTS, now: float | None = None) -> Path | None:
+    """Where ``--json`` writes: ``None`` (no ``--json``), a new time-stamped file under
+    ``results`` (``--json`` alone), or the given path, unless that would overwrite a
+    measurement record (an existing file under ``results``, or a file git tracks).
+
+    Example:
+        >>> import tempfile
+        >>> d = Path(tempfile.mkdtemp())
+        >>> json_target("", results=d, now=0).name
+        'throughput-19700101-000000.json'
+        >>> (d / "old.json").write_text("{}")
+        2
+        >>> json_target(str(d / "old.json"), results=d)
+        Traceback (most recent call last):
+        ...
+        SystemExit: --json: old.json is a measurement record (under results/ or tracked by git); write a new file
+    """
+    if arg is None:
+        return None
+    if arg == "":
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(time.time() if now is None else now))
+        path = results / f"throughput-{stamp}.json"
+        n = 1
+        while path.exists():
+            n += 1
+            path = results / f"throughput-{stamp}-{n}.json"
+        return path
+    path = Path(arg)
+    if path.exists() and (path.resolve().parent == results.resolve() or _tracked(path)):
+        raise SystemExit(f"--json: {path.name} is a measurement record (under results/ or tracked by git); "
+                         "write a new file")
+    return path
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="one repeat, fewer sizes, short runs (< 1 min on 2 cores)")
-    ap.add_argument("--json", help="write the records here")
+    ap.add_argument("--json", nargs="?", const="", metavar="FILE",
+                    help="write the records to FILE (alone: a new file under benchmarks/results/); never "
+                         "overwrites a file there or one git tracks")
     ap.add_argument("--device", default="cpu", help="device of the torch loop and TorchRL rows (default cpu)")
     ap.add_argument("--batches", help="comma-separated batch sizes (default 1,32,1024,16384,65536)")
     ap.add_argument("--torchrl-batches", help="batch sizes of the TorchRL rows (default: --batches plus 4096)")
@@ -491,6 +538,7 @@ def main(argv=None) -> int:
                     + " (default: host on the CPU, sync8 elsewhere); cuda-graph needs CUDA")
     ap.add_argument("--no-table-header", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    json_path = json_target(args.json)
     warnings.filterwarnings("ignore", category=FutureWarning)  # TorchRL's Collector notices
 
     native_threads = args.threads or torch.get_num_threads()
@@ -559,10 +607,11 @@ def main(argv=None) -> int:
         for r in records:
             if r["section"] in ("torch", "native", "torchrl", "env"):
                 print_row(r)
-    if args.json:
+    if json_path is not None:
         out = {"machine": machine(), "map": MAP, "args": vars(args), "records": records}
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=1, default=float))
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(out, indent=1, default=float))
+        print(f"records written to {json_path}")
     return 0
 
 
