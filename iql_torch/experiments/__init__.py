@@ -21,7 +21,7 @@ Example:
 
 from .bench_maps import format_bench, resolve_bench_inputs, run_bench
 from .configfile import ConfigError, dump_toml, load_config_file, loads_toml, normalise_keys, section_for, write_toml
-from .figures import plot_paths, plot_steps
+from .figures import paths_figure, plot_paths, plot_steps, steps_figure
 from .inputs import endpoints, map_digest, map_spec_for_scen, optimum, resolve_map, resolve_scen
 from .outputs import copy_config_file, environment_info, json_clean, results_dict, write_atomic, write_outputs
 from .progress import ProgressBar

@@ -1,7 +1,8 @@
 """The reproduction's figures, drawn with matplotlib's Agg canvas (no pyplot, no global state).
 
 * :func:`plot_paths` -- Fig. 2: the map with each algorithm's greedy path and the optimum;
-* :func:`plot_steps` -- Figs. 3-5: steps per episode over the runs of each algorithm.
+* :func:`plot_steps` -- Figs. 3-5: steps per episode over the runs of each algorithm;
+* :func:`paths_figure`, :func:`steps_figure` -- the same as matplotlib ``Figure`` objects.
 
 Example:
     >>> import tempfile
@@ -25,7 +26,7 @@ from iql_torch.world import GOAL, PATH_COLOURS, START, render_rgb
 from .run import Reproduction
 from .tables import plural
 
-__all__ = ["plot_paths", "plot_steps"]
+__all__ = ["paths_figure", "plot_paths", "plot_steps", "steps_figure"]
 
 
 def _figure(width: float, height: float):
@@ -54,7 +55,9 @@ def _save_png(fig, path, **kw) -> Path:
     return path
 
 
-def _colour(k: int):
+def _algo_colour(rep: Reproduction, algo: str):
+    """An algorithm's colour, the same in every figure (by its place in the batch)."""
+    k = rep.settings.algo_names().index(algo)
     return tuple(c / 255 for c in PATH_COLOURS[k % len(PATH_COLOURS)])
 
 
@@ -76,6 +79,19 @@ def plot_paths(rep: Reproduction, path, algos: Sequence[str] | None = None, seed
         >>> png.read_bytes()[:4]
         b'\\x89PNG'
     """
+    return _save_png(paths_figure(rep, algos, seed_index), path, bbox_inches="tight")
+
+
+def paths_figure(rep: Reproduction, algos: Sequence[str] | None = None, seed_index: int = 0):
+    """The matplotlib ``Figure`` that :func:`plot_paths` saves (to inspect or save otherwise).
+
+    Example:
+        >>> from iql_torch.experiments import ReproduceSettings, run_reproduction
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30))
+        >>> ax, = paths_figure(rep).axes
+        >>> ax.get_xlabel(), ax.get_ylabel(), len(ax.get_legend().get_texts())
+        ('x (column)', 'y (row)', 4)
+    """
     import numpy as np
 
     m = rep.grid_map
@@ -90,22 +106,30 @@ def plot_paths(rep: Reproduction, path, algos: Sequence[str] | None = None, seed
     ax.grid(which="minor", color="#c8c8c8", lw=0.3)
     ax.tick_params(which="both", length=0, labelsize=7)
     opt = np.array(rep.optimum["path"])
-    ax.plot(opt[:, 0], opt[:, 1], color="0.35", lw=1.2, ls="--",
-            label=f"optimum (planner): {plural(rep.optimum['moves'], 'move')}, {rep.optimum['octile']:.2f}")
+    # the optimum as a wide pale band under the paths: a path that follows it stays visible on top
+    ax.plot(opt[:, 0], opt[:, 1], color="0.5", lw=9, alpha=0.35, solid_capstyle="round", solid_joinstyle="round",
+            zorder=2, label=f"optimum (planner): {plural(rep.optimum['moves'], 'move')}, {rep.optimum['octile']:.2f}")
     k_n = len(algos)
     for k, algo in enumerate(algos):
         i = _env_index(rep, algo, seed_index)
         cells = np.array(g.path(i, m.width), dtype=float)
         off = (k - (k_n - 1) / 2) * 0.14
-        label = (f"{algo}: {plural(int(g.moves[i]), 'move')}, {float(g.octile[i]):.2f}" if bool(g.reached[i])
-                 else f"{algo}: greedy rollout does not reach the goal")
-        ax.plot(cells[:, 0] + off, cells[:, 1] + off, color=_colour(k), lw=2.0, alpha=0.9, label=label)
+        reached = bool(g.reached[i])
+        label = (f"{algo}: {plural(int(g.moves[i]), 'move')}, {float(g.octile[i]):.2f}" if reached
+                 else f"{algo}: greedy rollout does not reach the goal (x: where it ends)")
+        colour = _algo_colour(rep, algo)
+        ax.plot(cells[:, 0] + off, cells[:, 1] + off, color=colour, lw=1.8, alpha=0.95, zorder=3, label=label)
+        if not reached:
+            ax.plot([cells[-1, 0] + off], [cells[-1, 1] + off], "x", color=colour, ms=9, mew=2.2, zorder=4)
     (sx, sy), (gx, gy) = rep.start, rep.goal
     ax.plot([sx], [sy], "o", color=tuple(c / 255 for c in START), ms=10, mec="k", mew=0.8, zorder=5)
     ax.plot([gx], [gy], "s", color=tuple(c / 255 for c in GOAL), ms=11, mec="k", mew=0.8, zorder=5)
-    ax.set_title(f"{m.name}: greedy paths of the final Q-tables, seed {rep.settings.seed + seed_index}", fontsize=10)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.03), ncol=2, fontsize=8, frameon=False)
-    return _save_png(fig, path, bbox_inches="tight")
+    ax.set_xlabel("x (column)", fontsize=8)
+    ax.set_ylabel("y (row)", fontsize=8)
+    ax.set_title(f"{m.name}: greedy paths of the final Q-tables, seed {rep.settings.seed + seed_index}\n"
+                 "start: red dot, goal: yellow square", fontsize=10)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=1, fontsize=8, frameon=False)
+    return fig
 
 
 def _moving_average(v, w: int):
@@ -120,14 +144,17 @@ def _moving_average(v, w: int):
     return (c[hi] - c[lo]) / (hi - lo)
 
 
-def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 0, smooth: int | None = None) -> Path:
+def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 0, smooth: int | None = None,
+               references: Sequence[str] = ()) -> Path:
     """Figs. 3-5: steps per episode for each algorithm: mean and 10-90 percentile band over
     runs, one run's raw curve, and how many runs are still learning.
 
-    A run that converged stops (the paper's stop rule), so it contributes only up to its
-    last episode; late in training the mean and band are over the runs still learning.
-    The mean and band are smoothed over ``smooth`` episodes (default: 1/150 of the
-    longest run); the one-run curve is raw, as in the paper's figures. Returns the PNG's path.
+    One panel per algorithm, ``references`` first (e.g. IQL and CQL above their ablations,
+    titled "reference"), all on the same episode axis; the legend sits above the panels. A run
+    that converged stops (the paper's stop rule), so it contributes only up to its last
+    episode; late in training the mean and band are over the runs still learning. The mean
+    and band are smoothed over ``smooth`` episodes (default: 1/150 of the longest run); the
+    one-run curve is raw, as in the paper's figures. Returns the PNG's path.
 
     Example:
         >>> import tempfile
@@ -137,61 +164,87 @@ def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 
         >>> png.name, png.stat().st_size > 0
         ('steps.png', True)
     """
+    fig = steps_figure(rep, algos, seed_index, smooth, references)
+    return _save_png(fig, path)
+
+
+def steps_figure(rep: Reproduction, algos: Sequence[str], seed_index: int = 0, smooth: int | None = None,
+                 references: Sequence[str] = ()):
+    """The matplotlib ``Figure`` that :func:`plot_steps` saves (to inspect or save otherwise).
+
+    Example:
+        >>> from iql_torch.experiments import ReproduceSettings, run_reproduction
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30))
+        >>> fig = steps_figure(rep, ["sarsa"], references=["cql", "iql"])
+        >>> [ax.get_title().split(":")[0] for ax in fig.axes if ax.get_title()]
+        ['cql (reference)', 'iql (reference)', 'sarsa']
+    """
+    import warnings
+
     import numpy as np
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     m = rep.batch.result.metrics
     hist = m["steps_history"].numpy()
     eps = m["episodes"].numpy()
     n = rep.settings.seeds
+    names = rep.settings.algo_names()
+    panels = [(a, True) for a in references] + [(a, False) for a in algos]
+    for a, _ in panels:
+        if a not in names:
+            raise ValueError(f"plot_steps: {a!r} is not an algorithm of this reproduction ({', '.join(names)})")
     seed_index = min(max(0, seed_index), n - 1)
-    fig = _figure(7.0, 2.5 * len(algos) + 0.6)
-    axes = [fig.add_subplot(len(algos), 1, k + 1) for k in range(len(algos))]
-    for k, (algo, ax) in enumerate(zip(algos, axes)):
-        pos = rep.settings.algo_names().index(algo)
-        idx = np.arange(pos * n, (pos + 1) * n)
+    rows = [np.arange(names.index(a) * n, (names.index(a) + 1) * n) for a, _ in panels]
+    e_all = max(1, max(int(eps[idx].max()) for idx in rows))  # one episode axis for every panel
+    w = smooth if smooth is not None else max(1, e_all // 150)
+    per = 2.5 if len(panels) <= 3 else 2.0
+    fig = _figure(7.0, per * len(panels) + 1.2)
+    axes = []
+    for k, ((algo, ref), idx) in enumerate(zip(panels, rows)):
+        ax = fig.add_subplot(len(panels), 1, k + 1, sharex=axes[0] if axes else None)
+        axes.append(ax)
         e_max = max(1, int(eps[idx].max()))
         h = hist[idx, :e_max].astype(float)
         alive = np.arange(e_max)[None, :] < eps[idx][:, None]
         h[~alive] = np.nan
         x = np.arange(1, e_max + 1)
-        with np.errstate(all="ignore"):
-            import warnings
-
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mean = np.nanmean(h, 0)
-                lo, hi = np.nanpercentile(h, [10, 90], 0)
-        c = _colour(k)
-        w = smooth if smooth is not None else max(1, e_max // 150)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(h, 0)
+            lo, hi = np.nanpercentile(h, [10, 90], 0)
+        c = _algo_colour(rep, algo)
         mean, lo, hi = (_moving_average(v, w) for v in (mean, lo, hi))
-        sm = f" ({w}-episode moving average)" if w > 1 else ""
-        ax.fill_between(x, np.maximum(lo, 1), np.maximum(hi, 1), color=c, alpha=0.3, lw=0,
-                        label=f"10-90 percentile{sm}")
-        ax.plot(x, np.maximum(mean, 1), color=c, lw=1.2, label=f"mean{sm}")
-        i = pos * n + seed_index
-        ax.plot(np.arange(1, eps[i] + 1), np.maximum(hist[i, : eps[i]], 1), color="k", lw=0.3, alpha=0.35,
-                label=f"seed {rep.settings.seed + seed_index} (raw)")
-        ax.axhline(rep.optimum["moves"], color="0.3", lw=0.6, ls=":",
-                   label=f"optimum, {plural(rep.optimum['moves'], 'move')}")
+        ax.fill_between(x, np.maximum(lo, 1), np.maximum(hi, 1), color=c, alpha=0.3, lw=0)
+        ax.plot(x, np.maximum(mean, 1), color=c, lw=1.2)
+        i = names.index(algo) * n + seed_index
+        ax.plot(np.arange(1, eps[i] + 1), np.maximum(hist[i, : eps[i]], 1), color="k", lw=0.3, alpha=0.35)
+        ax.axhline(rep.optimum["moves"], color="0.3", lw=0.6, ls=":")
         ax.set_yscale("log")
         ax.set_ylabel("steps")
-        ax.set_xlim(1, e_max)
+        ax.set_xlim(1, e_all)
         s = next((r for r in rep.summary + rep.ablation_summary if r["algo"] == algo), None)
         conv = f"{s['converged']}/{n} converged" if s else ""
         if s and s["converged_episode_mean"] is not None:
             conv += f", mean episode {s['converged_episode_mean']:.0f}"
-        ax.set_title(f"{algo}: {conv}", fontsize=9)
+        ax.set_title(f"{algo}{' (reference)' if ref else ''}: {conv}", fontsize=9)
         tw = ax.twinx()
         tw.plot(x, alive.sum(0), color="0.55", lw=0.8, drawstyle="steps-post")
         tw.set_ylim(0, n * 1.05)
         tw.set_ylabel("runs learning", color="0.45", fontsize=8)
         tw.tick_params(labelsize=7, colors="0.45")
         ax.tick_params(labelsize=7)
-        if k == 0:
-            ax.legend(fontsize=7, loc="upper right", ncol=2, frameon=False)
+    sm = f" ({w}-episode moving average)" if w > 1 else ""
+    handles = [Patch(color="0.5", alpha=0.3, lw=0, label=f"10-90 percentile over the runs{sm}"),
+               Line2D([], [], color="0.3", lw=1.2, label=f"mean{sm}"),
+               Line2D([], [], color="k", lw=0.5, alpha=0.5, label=f"seed {rep.settings.seed + seed_index} (raw)"),
+               Line2D([], [], color="0.3", lw=0.6, ls=":", label=f"optimum, {plural(rep.optimum['moves'], 'move')}"),
+               Line2D([], [], color="0.55", lw=0.8, label="runs still learning (right axis)")]
+    top = 0.5 / (per * len(panels) + 1.2)  # room for the legend above the first panel
+    fig.legend(handles=handles, loc="upper center", ncol=3, fontsize=7, frameon=False, bbox_to_anchor=(0.5, 1.0))
     axes[-1].set_xlabel("episode")
     fig.text(0.01, 0.005, "Runs stop at convergence (the paper's stop rule), so each contributes only up to its last "
              "episode;\nlate episodes are averaged over the runs still learning (grey line, right axis).",
              fontsize=7, va="bottom")
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
-    return _save_png(fig, path)
+    fig.tight_layout(rect=(0, 0.45 / (per * len(panels) + 1.2), 1, 1 - top))
+    return fig

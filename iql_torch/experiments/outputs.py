@@ -238,5 +238,7 @@ def write_outputs(rep: Reproduction, out_dir, *, config: dict | None = None, fig
         written.append(plot_steps(rep, out / "fig3_5_steps.png", main, seed_index=fig_seed_index))
         abl = [a for a in rep.settings.algo_names() if a in ABLATIONS]
         if abl:
-            written.append(plot_steps(rep, out / "fig_ablations_steps.png", abl, seed_index=fig_seed_index))
+            refs = [a for a in ("iql", "cql") if a in main]  # reference panels above the ablations
+            written.append(plot_steps(rep, out / "fig_ablations_steps.png", abl, seed_index=fig_seed_index,
+                                      references=refs))
     return written
