@@ -3,17 +3,17 @@
 Trains CQL and IQL side by side on a shipped Moving AI map with TorchRL pieces only, then
 checks that the fused trainer gives exactly the same Q-tables for the same seeds.
 
-    python examples/torchrl_collector.py
+    .venv/bin/python examples/torchrl_collector.py     # progress on stderr, then the checks
 """
 
 import torch
 from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from iql_torch.experiments import ProgressBar
 from iql_torch.learn import ALGOS
-from iql_torch.rl import GridWorldEnv
+from iql_torch.rl import GridWorldEnv, make_pipeline
 from iql_torch.world import load_shipped
-from iql_torch.rl import make_pipeline
 from iql_torch.train import FusedTrainer, TrainSettings
 
 torch.set_num_threads(1)
@@ -25,7 +25,8 @@ env = GridWorldEnv(grid, starts=[r.start for r in rows], goals=[r.goal for r in 
 env.set_seed(0)  # env b draws from the stream seeded 0 + b
 
 # 2. the pipeline: TransformedEnv(EpisodeTracking, Backtracking) + TabularQ -> Exploration
-# alpha = 0.5 (not the paper's 0.1) so that this demo converges in well under a minute
+# alpha = 0.5 (not the paper's 0.1) so that this demo converges within 800 episodes; the whole
+# script took 120 s on a 2-core shared VM with other jobs running (a Collector step costs ~10 ms)
 algos = [ALGOS["cql"].replace(alpha=0.5)] * 2 + [ALGOS["iql"].replace(alpha=0.5)] * 2
 settings = TrainSettings(max_episodes=800)
 pipe = make_pipeline(env, algos, settings)
@@ -35,12 +36,18 @@ print(pipe.policy)
 # 3. collect one step of every env per batch and learn from it online
 collector = Collector(pipe.env, pipe.policy, frames_per_batch=env.batch_size[0], total_frames=-1,
                       auto_register_policy_transforms=False)  # the tabular policy needs no InitTracker
+tracker = pipe.tracking.tracker
+bar = ProgressBar("collector", lines=10)  # on stderr: the episode budget used, averaged over the envs
 for i, td in enumerate(collector):
     pipe.learner.update(td)  # TD updates, then reverse sweeps of chains that reached the goal
-    if bool(pipe.tracking.tracker.finished.all()):
+    if bool(tracker.finished.all()):
         break
+    if i % 500 == 0:
+        used = torch.where(tracker.finished, 1.0, (tracker.episode - 1) / settings.max_episodes)
+        bar(float(used.mean()), f"batch {i}, runs finished {int(tracker.finished.sum())}/{len(rows)}")
+bar(1.0, f"batch {i + 1}, runs finished {int(tracker.finished.sum())}/{len(rows)}")
+bar.close()
 collector.shutdown()
-tracker = pipe.tracking.tracker
 print(f"{i + 1} collector batches; converged at episode {tracker.converged_episode.tolist()}")
 
 # 4. the greedy policy, evaluated with TorchRL's exploration switch

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -158,24 +158,38 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
 
 
 def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, *, seed=0,
-                  rules: HeuristicRules | None = None, max_batches: int | None = None) -> TrainResult:
+                  rules: HeuristicRules | None = None, max_batches: int | None = None,
+                  progress: Callable[[float, str], None] | None = None, progress_every: int = 250) -> TrainResult:
     """Train with a TorchRL ``Collector`` until every env has finished.
 
     Seeds the env first (env b gets ``seed + b``, or pass per-env seeds), then collects
-    one step per batch and hands it to the :class:`TabularLearner`.
+    one step per batch and hands it to the :class:`TabularLearner`. ``progress``, if given,
+    is called as ``progress(fraction, text)`` at the start, every ``progress_every``
+    batches and at the end (``iql_torch.experiments.ProgressBar`` is one); the fraction is
+    the mean over envs of the episode budget used (1 for a finished env).
 
     Example:
         >>> from iql_torch.rl import GridWorldEnv
         >>> env = GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=[1])
-        >>> res = train_torchrl(env, "iql", TrainSettings(max_episodes=200), seed=1)
-        >>> res.greedy.moves.tolist()
-        [2]
+        >>> seen = []
+        >>> res = train_torchrl(env, "iql", TrainSettings(max_episodes=200), seed=1,
+        ...                     progress=lambda f, text: seen.append((f, text)), progress_every=5)
+        >>> res.greedy.moves.tolist(), seen[0], seen[-1]
+        ([2], (0.0, 'runs finished 0/1, converged 0'), (1.0, 'runs finished 1/1, converged 1'))
+        >>> fractions = [f for f, _ in seen]
+        >>> len(fractions) > 3 and fractions == sorted(fractions) and 0 < fractions[2] < 1
+        True
     """
     from torchrl.collectors import Collector
 
+    if progress_every < 1:
+        raise ValueError(f"train_torchrl: progress_every must be >= 1, got {progress_every}")
     b = base_env.batch_size[0]
     base_env.set_seeds(per_env_seeds(seed, b, base_env.device))
     pipe = make_pipeline(base_env, algos, settings, rules)
+    tracker = pipe.tracking.tracker
+    if progress is not None:
+        progress(*_progress(tracker))
     start = time.perf_counter()
     # the tabular policy needs no InitTracker or primers: say so, rather than let TorchRL guess
     collector = Collector(pipe.env, pipe.policy, frames_per_batch=b, total_frames=-1,
@@ -183,10 +197,22 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
     try:
         for i, td in enumerate(collector):
             pipe.learner.update(td)
-            if bool(pipe.tracking.tracker.finished.all()) or (max_batches is not None and i + 1 >= max_batches):
+            if bool(tracker.finished.all()) or (max_batches is not None and i + 1 >= max_batches):
                 break
+            if progress is not None and (i + 1) % progress_every == 0:
+                progress(*_progress(tracker))
     finally:
         collector.shutdown()
     wall = time.perf_counter() - start
-    return make_result(pipe.q.table, pipe.configs, pipe.tracking.tracker, base_env.problem, base_env.state.cell, wall,
+    if progress is not None:
+        progress(*_progress(tracker))
+    return make_result(pipe.q.table, pipe.configs, tracker, base_env.problem, base_env.state.cell, wall,
                        pipe.settings)
+
+
+def _progress(tracker) -> tuple[float, str]:
+    """(fraction of the episode budget used, mean over envs; a finished env counts 1, text)."""
+    e = tracker.max_episodes
+    frac = torch.where(tracker.finished, 1.0, (tracker.episode - 1).clamp(0, e).to(torch.float64) / e)
+    return float(frac.mean()), (f"runs finished {int(tracker.finished.sum())}/{tracker.finished.numel()}, "
+                                f"converged {int(tracker.converged.sum())}")
