@@ -14,7 +14,8 @@
 #    merged), nvidia-smi.txt and summary.txt.
 #
 # Environment: PYTHON (default .venv/bin/python if present, else python), DEVICE (default
-# cuda), SMOKE=1 (tiny sizes: a few seconds; with DEVICE=cpu it tests this script on a CPU),
+# cuda), SMOKE=1 (tiny sizes; with DEVICE=cpu it tests this script on a CPU: 146 s on a 2-core
+# shared VM with other jobs running, mostly Python start-ups and the plain-Python baseline),
 # COMPILE=1 (also check and time capture="compile", torch.compile with inductor and CUDA
 # graphs, CQL at B = 2^20 only: compiling takes minutes, beyond the 5-minute budget).
 set -euo pipefail

@@ -2,8 +2,8 @@
 
 Usage::
 
-    python benchmarks/throughput.py [--quick] [--json [FILE]] [--device cpu|cuda] [--batches 1,32,...]
-                                    [--algos cql,sarsa,iql] [--sections plain,torch,native,torchrl,reproduce,env]
+    .venv/bin/python benchmarks/throughput.py [--quick] [--json [FILE]] [--device cpu|cuda] [--batches 1,32,...]
+                                              [--algos cql,sarsa,iql] [--sections plain,torch,native,torchrl,reproduce,env]
 
 Prints a table and (``--json FILE``; ``--json`` alone: a new, time-stamped file under
 ``benchmarks/results/``; an existing file there, or any file git tracks, is never
@@ -518,7 +518,8 @@ def json_target(arg: str | None, *, results: Path = RESULTS, now: float | None =
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="one repeat, fewer sizes, short runs (< 1 min on 2 cores)")
+    ap.add_argument("--quick", action="store_true", help="one repeat, B = 1 and 1024 only, short runs, no env section (131 s on a 2-core "
+                         "shared VM with other jobs running)")
     ap.add_argument("--json", nargs="?", const="", metavar="FILE",
                     help="write the records to FILE (alone: a new file under benchmarks/results/); never "
                          "overwrites a file there or one git tracks")
@@ -553,7 +554,7 @@ def main(argv=None) -> int:
     if args.batches:
         batches = [int(x) for x in args.batches.split(",")]
     else:
-        batches = [1, 1024, 16384] if quick else list(BATCHES)
+        batches = [1, 1024] if quick else list(BATCHES)
     default_sections = ["plain", "torch", "torchrl"]
     if device.type == "cpu":
         default_sections += ["native", "reproduce"] + ([] if quick else ["env"])

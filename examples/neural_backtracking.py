@@ -9,10 +9,11 @@ chain comes back from ``Backtracking.reverse_batches`` last transition first, an
 position gets one gradient step towards ``r + gamma * max_a Q(s', a)`` computed with the
 just-updated network, so the goal's reward travels back along the chain in one sweep.
 
-    python examples/neural_backtracking.py [--steps 2000] [--no-backtracking]
+    .venv/bin/python examples/neural_backtracking.py [--steps 2000] [--no-backtracking]
 
-Seen here (2-core CPU, seed 0, 2000 batches of 16 env-steps): with backtracking the greedy
-path is optimal (12.83) after about 50 s; without it, after the same number of env steps,
+Seen here (seed 0, 2000 batches of 16 env-steps): with backtracking the greedy path is
+optimal (12.83) at the end (the run took 162 s on a 2-core shared VM with other jobs
+running; the time depends on the machine); without it, after the same number of env steps,
 the greedy policy does not reach the goal yet.
 """
 

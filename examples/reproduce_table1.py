@@ -3,8 +3,8 @@
 30 seeds each of CQL, SARSA and IQL on the reconstructed 25x25 map of the paper, all 90
 runs in ONE batch. The same thing, with files and figures, is ``iql-torch reproduce``.
 
-    python examples/reproduce_table1.py                 # the paper's setting
-    python examples/reproduce_table1.py --seeds 5 --episodes 1000   # a quick look
+    .venv/bin/python examples/reproduce_table1.py                 # the paper's setting (21 s here)
+    .venv/bin/python examples/reproduce_table1.py --seeds 5 --episodes 1000   # a quick look
 """
 
 import argparse
