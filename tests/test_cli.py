@@ -524,13 +524,15 @@ def test_programming_errors_raise_instead_of_looking_like_user_errors(tmp_path, 
 
 
 @pytest.mark.skipif(not native.available(), reason="native backend unavailable")
-def test_native_progress_shows_start_and_end_of_the_one_call(tmp_path, capsys):
+def test_native_progress_shows_each_chunk_of_episodes(tmp_path, capsys):
     import io
 
     from iql_torch.experiments import ProgressBar, ReproduceSettings, run_reproduction
 
     stream = io.StringIO()
     bar = ProgressBar("reproduce", stream=stream)
-    run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, backend="native"), progress=bar)
+    run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=300, q_init=-9.0, backend="native"),
+                     progress=bar)
     lines = stream.getvalue().splitlines()
-    assert len(lines) == 2 and "one native call" in lines[0] and "100.0%" in lines[1]
+    assert "0.0%" in lines[0] and "100.0%" in lines[-1]
+    assert any("episode 64/300" in line for line in lines[1:-1])  # the first chunk's end

@@ -116,8 +116,8 @@ def test_cli_train_resume_matches_uninterrupted(tmp_path, capsys):
     base = ["train", "--map", "empty-8-8", "--start", "0,0", "--goal", "3,2", "--algo", "iql", "--seeds", "2",
             "--episodes", "25", "--quiet"]
     ck = tmp_path / "ck.pt"
-    assert main(base + ["--checkpoint", str(ck), "--checkpoint-every", "100", "--stop-after", "200",
-                        "--out", str(tmp_path / "a")]) == 0
+    assert main(base + ["--backend", "torch", "--checkpoint", str(ck), "--checkpoint-every", "100", "--stop-after",
+                        "200", "--out", str(tmp_path / "a")]) == 0
     out = capsys.readouterr().out
     assert "stopped after 200 steps" in out and not (tmp_path / "a" / "results.json").exists()
     # resuming with a different setting is refused
@@ -216,7 +216,7 @@ def test_native_reproduction_is_one_call_by_default_and_chunks_give_the_same_num
     seen = []
     one = run_reproduction(ReproduceSettings(**base), progress=lambda f, t: seen.append(f))
     assert one.timing["sub_batches"] == 1 and [c[0] for c in one.batch.chunk_times] == [list(range(9))]
-    assert seen == [0.0, 1.0]  # one native call: start and end
+    assert seen[0] == 0.0 and seen[-1] == 1.0 and seen == sorted(seen)  # one native run: progress per chunk
     assert one.timing["per_algo_s"] == {"cql": None, "sarsa": None, "iql": None}  # not measured
     assert {one.time_per_run(a) for a in ("cql", "sarsa", "iql")} == {(one.timing["per_run_amortized_s"], "batch")}
     per_algo = run_reproduction(ReproduceSettings(**base, chunks=3))

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from iql_torch.experiments import ReproduceSettings, dataclass_defaults
 
-from .options import COMMANDS, PROG
+from .options import COMMANDS, OPTIONS, PROG
 
 __all__ = ["run_command"]
 
@@ -119,44 +119,82 @@ def _train_endpoints(opts: dict):
     return grid_map, source, opts["start"], opts["goal"]
 
 
+DEFAULT_CHECKPOINT_EVERY = 20000
+"""``train --checkpoint-every``'s default: steps between two checkpoints."""
+
+
+def _checkpoint_path(opts: dict) -> "Path | None":
+    """--checkpoint, or OUT/checkpoint.pt with --checkpoint-every or --resume alone; None: no checkpoints."""
+    if opts["checkpoint"] is not None:
+        return Path(opts["checkpoint"])
+    if opts["resume"] or opts["checkpoint_every"] is not None:
+        return Path(opts["out"]) / "checkpoint.pt"
+    return None
+
+
+def _resume_command(opts: dict, ck: Path) -> str:
+    """The command line that continues this train run: its non-default options, --checkpoint and --resume."""
+    import shlex
+
+    args = [sys.executable, "-m", "iql_torch.cli", "train"]
+    for o in OPTIONS["train"]:
+        v = opts.get(o.dest)
+        if o.hidden or o.dest in ("checkpoint", "resume") or v is None or v == o.default:
+            continue
+        if o.flag_only:
+            args.append(o.flag)
+        else:
+            args += [o.flag, ",".join(map(str, v)) if isinstance(v, (tuple, list)) else str(v)]
+    return shlex.join(args + ["--checkpoint", str(ck), "--resume"])
+
+
 def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     from iql_torch.experiments import (
         ProgressBar, copy_config_file, finish, format_table, json_clean, plural, prepare, results_dict, write_atomic,
         write_toml,
     )
-    from iql_torch.train import BatchRun, load_checkpoint, train_batch, train_checkpointed
+    from iql_torch.train import BatchRun, NativeRun, TrainingInterrupted, load_checkpoint, train_batch, train_checkpointed
 
-    if opts["resume"] and opts["checkpoint"] is None:
-        raise ValueError("--resume needs --checkpoint FILE")
     _threads(opts)
+    ck_path = _checkpoint_path(opts)
     grid_map, source, start, goal = _train_endpoints(opts)
     backend = opts["backend"]
-    if opts["checkpoint"] is not None and backend != "torch":
-        _note(f"checkpointing needs the torch backend; using it (not {backend})", opts["quiet"])
-        backend = "torch"
     settings = _settings(opts, map=grid_map, start=start, goal=goal, algos=(opts["algo"],), ablations=False,
                          backend=backend)
     prep = prepare(settings)
     prep.map_source = source
     bar = ProgressBar("train", quiet=opts["quiet"])
-    if opts["checkpoint"] is not None:
-        ck = Path(opts["checkpoint"])
+    if ck_path is not None:
+        ck = ck_path
+        if ck.is_dir():
+            raise ValueError(f"--checkpoint {ck} is a directory; give a file name (e.g. {ck / 'checkpoint.pt'})")
         if ck.exists() and not opts["resume"]:
             raise ValueError(f"checkpoint {ck} exists: pass --resume to continue it, or remove it")
         run_config = {**prep.run_config(), "map": grid_map.name, "command": "train"}
         if opts["resume"]:
-            load_checkpoint(ck)  # a clear error for a missing or foreign file before any work
-        result, trainer = train_checkpointed(
-            prep.problem, prep.configs, prep.train_settings, prep.seeds, checkpoint=ck,
-            every=opts["checkpoint_every"], run_config=run_config, resume=opts["resume"],
-            stop_after=opts["stop_after"], progress=bar, capture=opts["capture"],
-        )
+            if not ck.exists():
+                raise ValueError(f"no checkpoint at {ck} to resume (--resume continues --checkpoint FILE, "
+                                 "default OUT/checkpoint.pt)")
+            load_checkpoint(ck)  # a clear error for a damaged or foreign file before any work
+        try:
+            result, trainer = train_checkpointed(
+                prep.problem, prep.configs, prep.train_settings, prep.seeds, checkpoint=ck,
+                every=opts["checkpoint_every"] or DEFAULT_CHECKPOINT_EVERY, run_config=run_config,
+                resume=opts["resume"], stop_after=opts["stop_after"], progress=bar, capture=opts["capture"],
+                backend=backend,
+            )
+        except TrainingInterrupted as e:
+            bar.close()
+            sys.stderr.write(f"\n{PROG}: interrupted after {e.steps_done} steps; checkpoint {e.checkpoint} written; "
+                             f"continue with:\n  {_resume_command(opts, ck)}\n")
+            return 130
         bar.close()
         if result is None:
-            print(f"stopped after {trainer.steps_done} steps; checkpoint {ck} written "
-                  f"(continue with the same options and --resume)")
+            print(f"stopped after {trainer.steps_done} steps; checkpoint {ck} written; continue with:\n"
+                  f"  {_resume_command(opts, ck)}")
             return 0
-        batch = BatchRun(result, "torch", result.wall_time, [(list(range(prep.problem.batch)), result.wall_time)])
+        used = "native" if isinstance(trainer, NativeRun) else "torch"
+        batch = BatchRun(result, used, result.wall_time, [(list(range(prep.problem.batch)), result.wall_time)])
     else:
         batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=backend,
                             progress=bar, capture=opts["capture"])  # one batched run

@@ -237,9 +237,11 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--seeds", _int(1), 5, "runs (seeds SEED..SEED+N-1), trained as one batch", metavar="N"),
         Opt("--seed", _int(), _REP["seed"], "base seed"),
         Opt("--out", _str, "results/train", "output folder", metavar="DIR"),
-        Opt("--checkpoint", _str, None, "write a checkpoint here (forces the torch backend)", metavar="FILE"),
-        Opt("--checkpoint-every", _int(1), 20000, "lockstep steps between checkpoints", metavar="STEPS"),
-        Opt("--resume", _bool, False, "continue from --checkpoint (its config must match)", flag_only=True),
+        Opt("--checkpoint", _str, None, "write a checkpoint here, on either backend (default with --checkpoint-every "
+            "or --resume: OUT/checkpoint.pt); Ctrl-C writes a last one", metavar="FILE"),
+        Opt("--checkpoint-every", _int(1), None, "steps between checkpoints (default 20000; native: at the first "
+            "chunk of episodes past it)", metavar="STEPS"),
+        Opt("--resume", _bool, False, "continue from --checkpoint (its config and backend must match)", flag_only=True),
         Opt("--stop-after", _int(1), None, "stop after this many steps (simulates an interruption)", hidden=True),
     ] + _hyper()
     bench = [

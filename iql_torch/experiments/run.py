@@ -11,8 +11,7 @@
 :func:`~iql_torch.train.train_batch` is the one place that picks the backend. By default
 the whole batch is ONE batched run on every backend: one lockstep
 :class:`~iql_torch.train.FusedTrainer` on torch, one native call on the native backend.
-The native trainer trains each env to completion in a compiled loop and takes no progress
-callbacks, so its progress shows only the start and the end, unless ``chunks``
+The native trainer runs in chunks of episodes and reports progress after each; ``chunks``
 (``--chunks K``) asks for K sub-batches run one after another. Envs are independent (each
 env's random stream is keyed by its own seed and step counter), so the numbers are
 identical however the batch is split, on either backend. Each algorithm's own wall time is

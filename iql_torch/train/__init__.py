@@ -6,14 +6,15 @@ Modules, lowest first (a module imports only those before it):
 * :mod:`.settings` -- :class:`TrainSettings` (the run's defaults), :func:`per_env_seeds`,
   :data:`SYNC_EVERY`, :data:`CHECK_EVERY`;
 * :mod:`.results` -- :class:`TrainResult` and :func:`make_result` (every driver reports alike);
-* :mod:`.native` -- the compiled per-env trainer (:func:`~.native.train_native`);
+* :mod:`.native` -- the compiled per-env trainer (:func:`~.native.train_native`, :class:`NativeRun`: in
+  chunks of episodes, its state in and out);
 * :mod:`.backend` -- :func:`resolve_backend` (torch or native), :func:`capture_kwargs`,
   :class:`NativeUnavailable`;
 * :mod:`.state` -- :class:`LoopState` (the torch loop's state, its checkpoint) and :class:`Phase`;
 * :mod:`.capture` -- captured sync-free blocks (CUDA graphs, ``torch.compile``);
 * :mod:`.loop` -- :class:`FusedTrainer`, the lockstep torch loop;
 * :mod:`.batch` -- :func:`train_batch` (a batch on the chosen backend, in sub-batches);
-* :mod:`.checkpoint` -- checkpoint files and :func:`train_checkpointed`.
+* :mod:`.checkpoint` -- checkpoint files of either backend and :func:`train_checkpointed`.
 
 Example:
     >>> import torch
@@ -26,8 +27,11 @@ Example:
 
 from .backend import NativeUnavailable, capture_kwargs, resolve_backend
 from .batch import BatchRun, subset_problem, train_batch
-from .checkpoint import CHECKPOINT_FORMAT, check_checkpoint_config, load_checkpoint, save_checkpoint, train_checkpointed
+from .checkpoint import (
+    CHECKPOINT_FORMAT, TrainingInterrupted, check_checkpoint_config, load_checkpoint, save_checkpoint, train_checkpointed,
+)
 from .loop import FusedTrainer
+from .native import NativeRun
 from .results import TrainResult, make_result
 from .settings import CHECK_EVERY, SYNC_EVERY, TrainSettings, per_env_seeds
 from .state import LoopState, Phase

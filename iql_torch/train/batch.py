@@ -19,7 +19,7 @@ from iql_torch.world import GridProblem
 
 from .backend import capture_kwargs, resolve_backend
 from .loop import FusedTrainer
-from .native import train_native
+from .native import NativeRun
 from .results import TrainResult
 from .settings import TrainSettings, per_env_seeds
 
@@ -147,8 +147,8 @@ def train_batch(
         progress: ``progress(fraction, text)``, called now and then.
         groups: env index groups (e.g. one per algorithm); on the native backend each
             group is run as ``chunks`` sub-batches, one after another, which gives
-            progress and per-group wall times. Default: one group of all envs, so with
-            ``chunks=1`` the whole batch is one native call (progress: start and end).
+            per-group wall times. Default: one group of all envs, so with ``chunks=1``
+            the whole batch is one native run (progress after each chunk of episodes).
         chunks: sub-batches per group (native only; the torch backend always trains
             the batch as one lockstep run and reports progress as it goes).
         capture: ``"none"``, or ``"cuda-graph"`` / ``"compile"``: the torch backend in
@@ -189,12 +189,18 @@ def train_batch(
     results, times, done = [], [], 0
     converged = 0
     if progress is not None:
-        progress(0.0, f"runs 0/{b}" + (" (one native call: no progress until it returns)" if len(parts) == 1 else
-                                       f" ({len(parts)} native sub-batches)"))
+        progress(0.0, f"runs 0/{b}" + ("" if len(parts) == 1 else f" ({len(parts)} native sub-batches)"))
     for part in parts:
         sub = subset_problem(problem, part)
         t0 = time.perf_counter()
-        r = train_native(sub, [cfgs[i] for i in part], settings, seeds=seed_t[part].tolist())
+        run = NativeRun(sub, [cfgs[i] for i in part], settings, seeds=seed_t[part].tolist())
+        on_chunk = None
+        if progress is not None:
+            def on_chunk(nr, done=done, converged=converged, n=len(part)):
+                fin, conv = int((nr.column("finished") != 0).sum()), int((nr.column("converged") != 0).sum())
+                progress((done + nr.progress() * n) / b, f"episode {nr.episodes_done}/{settings.max_episodes}, "
+                         f"runs finished {done + fin}/{b}, converged {converged + conv}")
+        r = run.run(on_chunk)
         times.append((part, time.perf_counter() - t0))
         results.append((part, r))
         done += len(part)

@@ -1,8 +1,18 @@
-"""Checkpoints of the torch loop: atomic writes, format checks and checkpointed training."""
+"""Checkpoints of either backend: atomic writes, format checks and checkpointed training.
+
+A checkpoint holds one backend's state: the torch loop's (:meth:`FusedTrainer.state_dict`)
+or the native run's (:meth:`~iql_torch.train.native.NativeRun.state_dict`); the other
+backend refuses it. :func:`train_checkpointed` trains on either, writes a checkpoint every
+so many steps, and on Ctrl-C writes a last one and raises :class:`TrainingInterrupted`.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
+import threading
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -10,42 +20,86 @@ import torch
 
 from iql_torch.world import GridProblem
 
-from .backend import capture_kwargs
+from .backend import capture_kwargs, resolve_backend
 from .batch import _done_text, _torch_progress
 from .loop import FusedTrainer
+from .native import NativeRun
 from .results import TrainResult
 from .settings import TrainSettings, per_env_seeds
 
-__all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint", "check_checkpoint_config", "train_checkpointed"]
+__all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint", "check_checkpoint_config", "train_checkpointed",
+           "TrainingInterrupted"]
 
-# 2: compact chain/visit dtypes, ended flags; 3: sweep_pos; 4: the LoopState fields (one phase per env)
-CHECKPOINT_FORMAT = "iql_torch.train-checkpoint/4"
+# 2: compact chain/visit dtypes, ended flags; 3: sweep_pos; 4: the LoopState fields (one phase per env);
+# 5: the backend ("torch" or "native") and the native run's state
+CHECKPOINT_FORMAT = "iql_torch.train-checkpoint/5"
+
+NATIVE_FIRST_CHUNK = 8
+"""Episodes of the first chunk of a checkpointed native run; later chunks double while one takes under 0.5 s."""
+
+TORCH_PIECE = 256
+"""Lockstep steps of the torch loop between two progress calls (and Ctrl-C checks) of :func:`train_checkpointed`."""
 
 
-def save_checkpoint(path, trainer: FusedTrainer, config: dict) -> Path:
-    """Write the trainer's ``state_dict()`` and the run's config atomically (tmp file, then rename).
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped :func:`train_checkpointed`; a checkpoint of the state was written first.
+
+    Attributes: ``checkpoint`` (its path) and ``steps_done`` (steps trained so far).
+
+    Example:
+        >>> e = TrainingInterrupted(Path("ck.pt"), 120)
+        >>> isinstance(e, KeyboardInterrupt), str(e)
+        (True, 'interrupted after 120 steps; checkpoint ck.pt written')
+    """
+
+    def __init__(self, checkpoint: Path, steps_done: int):
+        super().__init__(f"interrupted after {steps_done} steps; checkpoint {checkpoint} written")
+        self.checkpoint, self.steps_done = checkpoint, steps_done
+
+
+def _backend_of(trainer) -> str:
+    return "native" if isinstance(trainer, NativeRun) else "torch"
+
+
+def save_checkpoint(path, trainer: "FusedTrainer | NativeRun", config: dict) -> Path:
+    """Write the trainer's ``state_dict()``, its backend and the run's config atomically.
+
+    The file is written beside ``path`` under a temporary name, then renamed; a failed
+    write removes the temporary file and raises OSError naming ``path``.
 
     Example:
         >>> import tempfile, torch
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
         >>> t = FusedTrainer(p, "iql", backend="torch"); _ = t.run(max_steps=5)
         >>> f = save_checkpoint(Path(tempfile.mkdtemp()) / "ck.pt", t, {"algo": "iql"})
-        >>> load_checkpoint(f)["state"]["steps_done"]
-        5
+        >>> d = load_checkpoint(f); d["backend"], d["state"]["steps_done"]
+        ('torch', 5)
     """
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(21, "is a directory, not a checkpoint file", str(path))
     if path.parent and not path.parent.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": CHECKPOINT_FORMAT, "config": config, "state": trainer.state_dict()}, tmp)
-    os.replace(tmp, path)
+    data = {"format": CHECKPOINT_FORMAT, "backend": _backend_of(trainer), "config": config,
+            "state": trainer.state_dict()}
+    try:
+        torch.save(data, tmp)
+        os.replace(tmp, path)
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if isinstance(e, OSError):
+            raise OSError(e.errno, f"could not write the checkpoint ({e.strerror or e})", str(path)) from None
+        raise
     return path
 
 
 def load_checkpoint(path) -> dict:
     """Read a checkpoint written by :func:`save_checkpoint` (ValueError if it is not one).
 
-    Returns ``{"format", "config", "state"}``. FileNotFoundError if there is no file.
+    Returns ``{"format", "backend", "config", "state"}``. FileNotFoundError if there is
+    no file, IsADirectoryError for a directory.
 
     Example:
         >>> import tempfile
@@ -57,6 +111,8 @@ def load_checkpoint(path) -> dict:
         ValueError: ...ck.pt: not a readable checkpoint (...)
     """
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(21, "is a directory, not a checkpoint file (give the checkpoint's file name)", str(path))
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
     try:
@@ -64,7 +120,12 @@ def load_checkpoint(path) -> dict:
     except Exception as e:  # torch raises several types for a bad file
         raise ValueError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not an iql-torch train checkpoint")
+        old = isinstance(data, dict) and str(data.get("format", "")).startswith("iql_torch.train-checkpoint/")
+        raise ValueError(f"{path}: not an iql-torch train checkpoint" +
+                         (f" of this version ({data['format']}, expected {CHECKPOINT_FORMAT})" if old else ""))
+    if data.get("backend") not in ("torch", "native") or not isinstance(data.get("state"), dict) \
+            or not isinstance(data.get("config"), dict):
+        raise ValueError(f"{path}: a damaged checkpoint (backend, config or state missing)")
     return data
 
 
@@ -83,6 +144,34 @@ def check_checkpoint_config(saved: dict, current: dict, path="checkpoint") -> No
         raise ValueError(f"{path} was written by a different run: {'; '.join(diffs)}")
 
 
+@contextlib.contextmanager
+def _deferred_sigint():
+    """Ctrl-C (SIGINT) sets a flag instead of raising, so training stops between two chunks
+    with a consistent state; a second Ctrl-C raises at once. Yields the flag (a list)."""
+    flag: list = []
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is not \
+            signal.default_int_handler:
+        yield flag
+        return
+
+    def handler(signum, frame):
+        if flag:
+            raise KeyboardInterrupt
+        flag.append(signum)
+
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _native_text(run: NativeRun) -> str:
+    f, c = run.column("finished"), run.column("converged")
+    return (f"episode {run.episodes_done}/{run.settings.max_episodes}, runs finished {int((f != 0).sum())}/{f.numel()}, "
+            f"converged {int((c != 0).sum())}")
+
+
 def train_checkpointed(
     problem: GridProblem,
     configs,
@@ -96,13 +185,21 @@ def train_checkpointed(
     stop_after: int | None = None,
     progress: "Callable[[float, str], None] | None" = None,
     capture: str = "none",
-) -> tuple[TrainResult | None, FusedTrainer]:
-    """Train on the torch backend, writing a checkpoint every ``every`` lockstep steps.
+    backend: str = "torch",
+) -> "tuple[TrainResult | None, FusedTrainer | NativeRun]":
+    """Train on either backend, writing a checkpoint every ``every`` steps; exact resume.
 
-    With ``resume`` the trainer starts from ``checkpoint`` (whose config must equal
-    ``run_config``); the final numbers equal an uninterrupted run's exactly.
-    ``stop_after`` stops after that many steps in this call (an interruption, for tests);
-    the result is then None.
+    ``backend``: ``torch`` (the lockstep loop; ``every`` counts lockstep steps, progress
+    every :data:`TORCH_PIECE` steps), ``native`` (chunks of episodes that double from
+    :data:`NATIVE_FIRST_CHUNK` while one takes under half a second; a checkpoint at the first chunk end
+    after ``every`` more steps of the busiest env; progress per chunk) or ``auto``
+    (:func:`~iql_torch.train.resolve_backend`; on ``resume``, the checkpoint's backend).
+    With ``resume`` the run starts from ``checkpoint`` (whose config must equal
+    ``run_config`` and whose backend must be this one); the final numbers equal an
+    uninterrupted run's exactly, on either backend. ``stop_after`` stops once that many
+    steps were taken in this call (an interruption, for tests); the result is then None.
+    Ctrl-C, or a KeyboardInterrupt raised by ``progress``, writes a checkpoint of the
+    state after the last chunk and raises :class:`TrainingInterrupted`.
 
     Example:
         >>> import tempfile, torch
@@ -114,31 +211,68 @@ def train_checkpointed(
         >>> r0 is None, bool(torch.equal(r1.q, ref.q))
         (True, True)
     """
-    if every < 1:
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ValueError(f"checkpoint-every must be >= 1 step, got {every}")
-    trainer = FusedTrainer(problem, configs, settings, seed=per_env_seeds(seeds, problem.batch).tolist(), backend="torch",
-                           **capture_kwargs(capture, "torch"))
+    data = None
     if resume:
         data = load_checkpoint(checkpoint)
         check_checkpoint_config(data["config"], run_config, checkpoint)
+        if backend == "auto":
+            backend = data["backend"]
+    used = resolve_backend("torch" if capture != "none" else backend, problem)
+    if data is not None and data["backend"] != used:
+        raise ValueError(f"{checkpoint} was written by the {data['backend']} backend; this run uses {used} "
+                         f"(resume it with --backend {data['backend']})")
+    seed_list = per_env_seeds(seeds, problem.batch).tolist()
+    if used == "native":
+        trainer = NativeRun(problem, configs, settings, seed_list)
+    else:
+        trainer = FusedTrainer(problem, configs, settings, seed=seed_list, backend="torch",
+                               **capture_kwargs(capture, "torch"))
+    if data is not None:
         trainer.load_state_dict(data["state"])
-    cb = None
-    if progress is not None:
-        def cb(tr):
-            progress(*_torch_progress(tr))
-        cb(trainer)
-    done_here = 0
-    while not trainer.done:
-        n = every if stop_after is None else min(every, stop_after - done_here)
-        if n <= 0:
-            break
-        before = trainer.steps_done
-        trainer.run(max_steps=n, progress=cb)
-        done_here += trainer.steps_done - before
-        save_checkpoint(checkpoint, trainer, run_config)
+    report = (lambda: None) if progress is None else (  # noqa: E731
+        (lambda: progress(trainer.progress(), _native_text(trainer))) if used == "native"
+        else (lambda: progress(*_torch_progress(trainer))))
+    begin = saved = trainer.steps_done
+    on_disk = data is not None  # a checkpoint of this run is on disk
+    chunk = NATIVE_FIRST_CHUNK
+    consistent = True  # False while a chunk runs: a KeyboardInterrupt then may leave a half-done step
+    with _deferred_sigint() as sigint:
+        try:
+            report()
+            while not trainer.done:
+                if stop_after is not None and trainer.steps_done - begin >= stop_after:
+                    break
+                consistent = False
+                if used == "native":
+                    t0 = time.perf_counter()
+                    trainer.advance(chunk)
+                    if time.perf_counter() - t0 < 0.5:
+                        chunk *= 2
+                else:
+                    n = min(TORCH_PIECE, every - (trainer.steps_done - saved))
+                    if stop_after is not None:
+                        n = min(n, stop_after - (trainer.steps_done - begin))
+                    trainer.advance(max(n, 1))
+                consistent = True
+                if trainer.steps_done - saved >= every:
+                    save_checkpoint(checkpoint, trainer, run_config)
+                    saved, on_disk = trainer.steps_done, True
+                report()
+                if sigint:
+                    raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            if consistent:
+                save_checkpoint(checkpoint, trainer, run_config)
+                saved, on_disk = trainer.steps_done, True
+            if not on_disk:
+                raise
+            raise TrainingInterrupted(Path(checkpoint), saved) from None
+    save_checkpoint(checkpoint, trainer, run_config)
     if not trainer.done:
         return None, trainer
-    save_checkpoint(checkpoint, trainer, run_config)
+    res = trainer.result()
     if progress is not None:
-        progress(1.0, _done_text(trainer.tracker.converged, problem.batch))
-    return trainer.result(), trainer
+        progress(1.0, _done_text(res.metrics["converged"], problem.batch))
+    return res, trainer

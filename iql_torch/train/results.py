@@ -36,7 +36,8 @@ class TrainResult:
         metrics: per-env tensors: ``converged``, ``converged_episode`` (-1 if not),
             ``episodes`` (run), ``successes``, ``total_steps``, ``repeated_moves`` and
             ``repeated_octile`` (the last successful path, i.e. the repeated one at
-            convergence), and ``steps_history`` / ``success_history`` [B, E] if recorded.
+            convergence), and ``steps_history`` / ``success_history`` [B, E] if recorded (E: the most
+            episodes any env ran).
         greedy: :class:`~iql_torch.learn.agent.GreedyPaths` of the final greedy policies.
         wall_time: seconds of training (without the final rollout).
         settings: the run's :class:`~iql_torch.train.TrainSettings` as a dict.
@@ -88,9 +89,10 @@ def make_result(q, configs, tracker, problem: GridProblem, cell, wall_time: floa
         "repeated_moves": keep(tr.last_moves),
         "repeated_octile": keep(tr.last_octile),
     }
-    if tr.history:
-        m["steps_history"] = keep(tr.steps_history)
-        m["success_history"] = keep(tr.success_history)
+    if tr.history:  # [B, the most episodes any env ran]: storage past that is empty, whatever the driver
+        n = int(m["episodes"].max()) if m["episodes"].numel() else 0
+        m["steps_history"] = keep(tr.steps_history[:, :n].contiguous())
+        m["success_history"] = keep(tr.success_history[:, :n].contiguous())
     start = problem.start_cell
     if bool((start < 0).any()):
         start = torch.where(start < 0, problem.start_candidates.to(torch.int8).argmax(-1), start)

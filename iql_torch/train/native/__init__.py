@@ -1,8 +1,8 @@
 """A native (C++) per-env trainer that gives the same numbers as :class:`~iql_torch.train.FusedTrainer`.
 
 The pure-torch fused trainer advances a whole batch in lockstep and pays a few hundred
-microseconds of operator overhead per step. Here each env is instead trained to
-completion on its own by a compiled loop (``fused.cpp``) with its Q-table in cache,
+microseconds of operator overhead per step. Here each env is instead trained on
+its own by a compiled loop (``fused.cpp``) with its Q-table in cache,
 envs spread over threads (``torch.get_num_threads()``). Because every random draw is
 keyed by the env's own step counter (:mod:`iql_torch.core.rng`) and the float32
 arithmetic is done op by op in the torch code's order, the Q-tables and all metrics are
@@ -17,6 +17,9 @@ Supported: everything the fused trainer runs on the CPU with the default heurist
 set or any rule set built from :class:`~iql_torch.core.explore.TowardGoal` and
 :class:`~iql_torch.core.explore.KeepHeading`. Anything else (other rules, a non-CPU
 problem) raises :class:`NotImplementedError` so callers can fall back to torch.
+
+:class:`NativeRun` runs in chunks of episodes and hands its state (tensors) in and out:
+progress between chunks, checkpoints (:meth:`NativeRun.state_dict`) and exact resume.
 
 Example:
     >>> import torch
@@ -42,7 +45,7 @@ from typing import Sequence
 
 import torch
 
-from iql_torch.learn import AlgoConfig, resolve_algos
+from iql_torch.learn import AlgoConfig, init_q, resolve_algos
 from iql_torch.core.explore import SCHEDULES, HeuristicRules, KeepHeading, TowardGoal
 from iql_torch.core.grid import build_tables, step_cells
 from iql_torch.core.td import UPDATE_RULES
@@ -50,7 +53,8 @@ from iql_torch.world import GridProblem
 from ..results import TrainResult, make_result
 from ..settings import TrainSettings, per_env_seeds
 
-__all__ = ["available", "load_error", "train_native", "rule_table", "build_dir", "unsupported"]
+__all__ = ["available", "load_error", "train_native", "NativeRun", "STATE_COLUMNS", "rule_table", "build_dir",
+           "unsupported"]
 
 _SOURCE = Path(__file__).with_name("fused.cpp")
 # -fopenmp: at::parallel_for's OpenMP backend is inlined from the headers (without it, serial);
@@ -201,6 +205,200 @@ def unsupported(problem: GridProblem, rules: HeuristicRules | None = None) -> st
     return None
 
 
+STATE_COLUMNS = ("converged", "converged_episode", "episode", "successes", "total_steps", "last_moves", "cell",
+                 "finished", "counter", "streak", "path_hash1", "path_hash2", "path_length")
+"""The columns of :attr:`NativeRun.state` (int64 [B, 13]): what an env carries from one episode to the next.
+``episode`` is the next episode to run (the last one run once ``finished``), as the torch tracker counts."""
+
+_COL = {k: i for i, k in enumerate(STATE_COLUMNS)}
+FIRST_CHUNK = 64
+"""Episodes of a :class:`NativeRun`'s first chunk in :meth:`NativeRun.run`; later chunks double."""
+
+
+class NativeRun:
+    """A native training run in chunks of episodes, its state held as tensors.
+
+    :meth:`advance` runs every unfinished env through the next ``episodes`` episodes (one
+    call of the compiled loop); :meth:`run` advances to the end in chunks that double
+    (the history grows with the episodes actually run). The state (:meth:`state_dict`:
+    Q-tables, the per-env :data:`STATE_COLUMNS`, the last octile lengths, the history so
+    far) goes in and out between chunks, so a run stopped after any chunk and resumed
+    with :meth:`load_state_dict` ends bit-identical to an uninterrupted one (and to the
+    torch trainer). Arguments as for :func:`train_native`.
+
+    Attributes:
+        q: float32 [B, S, A] Q-tables; state: int64 [B, 13] (:data:`STATE_COLUMNS`);
+        octile: float64 [B] length of the last successful path (NaN if none);
+        episodes_done: episodes every unfinished env has run (the chunk frontier);
+        wall_time: seconds spent in the compiled loop.
+
+    Example:
+        >>> from iql_torch.world import GridProblem
+        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=2)
+        >>> s = TrainSettings(max_episodes=40)
+        >>> if available():
+        ...     a = NativeRun(p, ["cql", "iql"], s, seeds=3); _ = a.advance(7)
+        ...     b = NativeRun(p, ["cql", "iql"], s, seeds=3); b.load_state_dict(a.state_dict())
+        ...     ok = bool(torch.equal(b.run().q, train_native(p, ["cql", "iql"], s, seeds=3).q))
+        ...     print(a.episodes_done, ok)
+        ... else:
+        ...     print(7, True)
+        7 True
+    """
+
+    def __init__(self, problem: GridProblem, configs: "str | AlgoConfig | Sequence[str | AlgoConfig]" = "iql",
+                 settings: TrainSettings | None = None, seeds=0, rules: HeuristicRules | None = None):
+        self.settings = settings = settings or TrainSettings()
+        why = unsupported(problem, rules)
+        if why is not None:
+            raise NotImplementedError(why)
+        self.problem = problem
+        b = problem.batch
+        self.configs = cfgs = resolve_algos(configs, b)
+        seed_t = per_env_seeds(seeds, b).cpu().contiguous()
+        table = rule_table(rules)
+        if not available():
+            raise RuntimeError(f"the native trainer is not available: {load_error()!r}")
+        algo_i, algo_f = _algo_tensors(cfgs)
+        t = problem.tables
+        cands = problem.start_candidates
+        if cands is not None:
+            cands = cands.to(torch.bool).contiguous()
+        slip = problem.slip_prob
+        if slip is not None:
+            slip = slip.to(torch.float32).contiguous()
+        self._inputs = (
+            _cpu_long(t.next_cell), t.legal.to(torch.bool).contiguous(), _cpu_long(problem.map_index),
+            _cpu_long(problem.start_cell), _cpu_long(problem.goal_cell), cands,
+            problem.reward.to(torch.float32).contiguous(), _cpu_long(problem.max_steps), slip, seed_t,
+            algo_i, algo_f, table, _move_lengths(problem.n_actions), int(problem.width), int(settings.max_episodes),
+            int(settings.repeat), bool(settings.stop_on_converge), bool(settings.history),
+        )
+        self.q = init_q(cfgs, problem.n_cells, problem.n_actions, "cpu")
+        self.state = torch.zeros(b, len(STATE_COLUMNS), dtype=torch.int64)
+        self.state[:, _COL["converged_episode"]] = -1
+        self.state[:, _COL["last_moves"]] = -1
+        self.state[:, _COL["episode"]] = 1
+        self.octile = torch.full((b,), float("nan"), dtype=torch.float64)
+        self.episodes_done = 0
+        self.wall_time = 0.0
+        self._hist: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    def column(self, name: str) -> torch.Tensor:
+        """The [B] column ``name`` of :data:`STATE_COLUMNS` (a view of :attr:`state`)."""
+        return self.state[:, _COL[name]]
+
+    @property
+    def done(self) -> bool:
+        """Whether every env has finished (converged and stopped, or out of episodes)."""
+        return bool(self.column("finished").all())
+
+    @property
+    def episodes_run(self) -> torch.Tensor:
+        """int64 [B] episodes each env has completed (as the torch tracker counts them)."""
+        ep = self.column("episode")
+        return torch.where(self.column("finished") != 0, ep, ep - 1)
+
+    @property
+    def steps_done(self) -> int:
+        """The most env-steps any env has taken (what the torch loop's lockstep steps count)."""
+        return int(self.column("total_steps").max()) if self.problem.batch else 0
+
+    def progress(self) -> float:
+        """The share of the run done: finished envs count 1, the others episodes run / budget."""
+        e = self.settings.max_episodes
+        frac = torch.where(self.column("finished") != 0, 1.0, self.episodes_run.to(torch.float64) / e)
+        return float(frac.mean()) if frac.numel() else 1.0
+
+    def advance(self, episodes: int) -> int:
+        """Run every unfinished env through the next ``episodes`` episodes (fewer at the budget's end).
+
+        Returns the episodes the frontier moved (0 when done).
+        """
+        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+            raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+        if self.done:
+            return 0
+        first = self.episodes_done + 1
+        last = min(self.settings.max_episodes, self.episodes_done + episodes)
+        t0 = time.perf_counter()
+        steps, succ = torch.ops.iql_torch_native.train(*self._inputs, self.q, self.state, self.octile, first, last)
+        self.wall_time += time.perf_counter() - t0
+        if self.settings.history:
+            self._hist.append((steps, succ))
+        self.episodes_done = last
+        return last - first + 1
+
+    def run(self, on_chunk=None) -> TrainResult:
+        """Advance to the end in chunks of :data:`FIRST_CHUNK` episodes, doubling; the :meth:`result`.
+
+        ``on_chunk(run)``, if given, is called after each chunk (progress, checkpoints); a
+        chunk stops doubling once it takes over half a second then, so calls stay frequent.
+        """
+        n = FIRST_CHUNK
+        while not self.done:
+            t0 = time.perf_counter()
+            self.advance(n)
+            if on_chunk is not None:
+                on_chunk(self)
+                if time.perf_counter() - t0 > 0.5:
+                    continue
+            n *= 2
+        return self.result()
+
+    def history(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """int32 / bool [B, episodes_done]: steps and success of every episode run so far (0 / False after an env's end)."""
+        b = self.problem.batch
+        if not self._hist:
+            return torch.zeros(b, 0, dtype=torch.int32), torch.zeros(b, 0, dtype=torch.bool)
+        if len(self._hist) > 1:
+            self._hist = [(torch.cat([h for h, _ in self._hist], 1), torch.cat([h for _, h in self._hist], 1))]
+        return self._hist[0]
+
+    def result(self) -> TrainResult:
+        """The :class:`~iql_torch.train.TrainResult` of the run (as the torch trainer's, once done)."""
+        steps_h, succ_h = self.history() if self.settings.history else (None, None)
+        col = lambda k: self.column(k).clone()  # noqa: E731
+        tracker = SimpleNamespace(  # what make_result reads of an EpisodeTracker
+            converged=self.column("converged") != 0, converged_episode=col("converged_episode"),
+            episodes_run=self.episodes_run, successes=col("successes"), total_steps=col("total_steps"),
+            last_moves=col("last_moves"), last_octile=self.octile.clone(),
+            history=bool(self.settings.history), steps_history=steps_h, success_history=succ_h,
+        )
+        return make_result(self.q, self.configs, tracker, self.problem, col("cell"), self.wall_time, self.settings)
+
+    def state_dict(self) -> dict:
+        """Clones of the state: ``q``, ``state``, ``octile``, the history so far, ``episodes_done``, ``wall_time``."""
+        steps_h, succ_h = self.history()
+        return {"q": self.q.clone(), "state": self.state.clone(), "octile": self.octile.clone(),
+                "steps_history": steps_h.clone(), "success_history": succ_h.clone(),
+                "episodes_done": int(self.episodes_done), "wall_time": float(self.wall_time)}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue from :meth:`state_dict` output (keys, dtypes and shapes checked; see
+        :func:`~iql_torch.train.check_native_state` for the ranges)."""
+        expected = {"q", "state", "octile", "steps_history", "success_history", "episodes_done", "wall_time"}
+        if set(state) != expected:
+            raise ValueError(f"checkpoint keys do not match: missing {sorted(expected - set(state))}, "
+                             f"unexpected {sorted(set(state) - expected)}")
+        b, n = self.problem.batch, int(state["episodes_done"])
+        h = n if self.settings.history else 0
+        want = {"q": (self.q.dtype, tuple(self.q.shape)), "state": (torch.int64, tuple(self.state.shape)),
+                "octile": (torch.float64, (b,)), "steps_history": (torch.int32, (b, h)),
+                "success_history": (torch.bool, (b, h))}
+        for k, (dt, shape) in want.items():
+            v = state[k]
+            if not isinstance(v, torch.Tensor) or v.dtype != dt or tuple(v.shape) != shape:
+                got = f"{v.dtype} {tuple(v.shape)}" if isinstance(v, torch.Tensor) else type(v).__name__
+                raise ValueError(f"checkpoint entry {k}: {got} does not match {dt} {shape}")
+        self.q = state["q"].clone().contiguous()
+        self.state = state["state"].clone().contiguous()
+        self.octile = state["octile"].clone().contiguous()
+        self._hist = [(state["steps_history"].clone(), state["success_history"].clone())] if h else []
+        self.episodes_done = n
+        self.wall_time = float(state["wall_time"])
+
+
 def train_native(
     problem: GridProblem,
     configs: "str | AlgoConfig | Sequence[str | AlgoConfig]" = "iql",
@@ -209,6 +407,8 @@ def train_native(
     rules: HeuristicRules | None = None,
 ) -> TrainResult:
     """Train every env of ``problem`` to completion natively; the same result as ``FusedTrainer(...).run()``.
+
+    A :class:`NativeRun` run to its end (in chunks of episodes that double).
 
     Args:
         problem: a CPU :class:`~iql_torch.world.problem.GridProblem`.
@@ -237,37 +437,4 @@ def train_native(
         ...     print(True, [2])
         True [2]
     """
-    settings = settings or TrainSettings()
-    why = unsupported(problem, rules)
-    if why is not None:
-        raise NotImplementedError(why)
-    b = problem.batch
-    cfgs = resolve_algos(configs, b)
-    seed_t = per_env_seeds(seeds, b).cpu().contiguous()
-    table = rule_table(rules)
-    if not available():
-        raise RuntimeError(f"the native trainer is not available: {load_error()!r}")
-    algo_i, algo_f = _algo_tensors(cfgs)
-    t = problem.tables
-    cands = problem.start_candidates
-    if cands is not None:
-        cands = cands.to(torch.bool).contiguous()
-    slip = problem.slip_prob
-    if slip is not None:
-        slip = slip.to(torch.float32).contiguous()
-    start = time.perf_counter()
-    q, stats, octile, steps_h, succ_h = torch.ops.iql_torch_native.train(
-        _cpu_long(t.next_cell), t.legal.to(torch.bool).contiguous(), _cpu_long(problem.map_index),
-        _cpu_long(problem.start_cell), _cpu_long(problem.goal_cell), cands,
-        problem.reward.to(torch.float32).contiguous(), _cpu_long(problem.max_steps), slip, seed_t,
-        algo_i, algo_f, table, _move_lengths(problem.n_actions), int(problem.width), int(settings.max_episodes), int(settings.repeat),
-        bool(settings.stop_on_converge), bool(settings.history),
-    )
-    wall = time.perf_counter() - start
-    col = lambda i: stats[:, i].contiguous()  # noqa: E731
-    tracker = SimpleNamespace(  # what make_result reads of an EpisodeTracker
-        converged=stats[:, 0].to(torch.bool), converged_episode=col(1), episodes_run=col(2),
-        successes=col(3), total_steps=col(4), last_moves=col(5), last_octile=octile,
-        history=bool(settings.history), steps_history=steps_h, success_history=succ_h,
-    )
-    return make_result(q, cfgs, tracker, problem, stats[:, 6], wall, settings, copy=False)
+    return NativeRun(problem, configs, settings, seeds, rules).run()

@@ -1,6 +1,8 @@
 // Native per-env trainer for iql_torch: the same numbers as the pure-torch FusedTrainer.
 //
-// Each env is trained to completion on its own (no lockstep), with its Q-table in cache,
+// Each env is trained on its own (no lockstep), with its Q-table in cache, from the state
+// it was left in (Q, the int64 state row of ST_* columns, the last octile) up to a given
+// episode (a chunk: the state goes back to Python in between, for progress and checkpoints),
 // following tests/reference.py step for step. Randomness is the library's counter-based
 // hash (core/rng.py) keyed by the env's own step counter, so the result of an env does
 // not depend on the batch, on the thread count or on the order envs are run in.
@@ -225,12 +227,19 @@ struct EnvIn {
   Algo algo;
 };
 
+// the columns of the int64 [B, ST_N] state: what an env carries from one episode to the next
+enum StateCol {
+  ST_CONVERGED = 0, ST_CONV_EP, ST_EPISODE, ST_SUCCESSES, ST_TOTAL, ST_LAST_MOVES, ST_CELL, ST_FINISHED,
+  ST_COUNTER, ST_STREAK, ST_SH1, ST_SH2, ST_SLEN, ST_N
+};
+
 struct EnvOut {
-  float* q;
-  int32_t* steps_hist;
+  float* q;             // [S, A], updated in place
+  int64_t* st;          // [ST_N], updated in place
+  double* last_octile;  // updated in place
+  int32_t* steps_hist;  // [last - first + 1]: episodes first..last
   bool* succ_hist;
-  int64_t converged, converged_episode, episodes, successes, total_steps, last_moves, final_cell;
-  double last_octile;
+  int64_t first, last;
 };
 
 struct Scratch {
@@ -258,10 +267,13 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
   const bool bt = g.backtracking;
   const int R = static_cast<int>(sh.rule_ref.size());
 
+  int64_t* st = out.st;
+  if (st[ST_FINISHED] || st[ST_EPISODE] > out.last) return;
   float* Q = out.q;
   for (int64_t c = 0; c < S; ++c) {
     const uint32_t m = lm_tab[c] ? lm_tab[c] : all;
-    for (int a = 0; a < A; ++a) Q[c * A + a] = ((m >> a) & 1u) ? g.q_init : NEG_INF;
+    for (int a = 0; a < A; ++a)
+      if (!((m >> a) & 1u)) Q[c * A + a] = NEG_INF;
   }
   Rng rng(in.seed);
 
@@ -289,14 +301,14 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
     sc.mem_r.resize(cap);
   }
 
-  int64_t counter = 0, episode = 1;
-  bool converged = false;
-  int64_t conv_ep = -1, streak = 0;
-  uint64_t sh1 = 0, sh2 = 0;
-  int64_t slen = 0;
-  int64_t last_moves = -1, successes = 0, total = 0;
-  double last_oct = std::numeric_limits<double>::quiet_NaN();
-  int64_t cell = 0;
+  int64_t counter = st[ST_COUNTER], episode = st[ST_EPISODE];
+  bool converged = st[ST_CONVERGED] != 0, finished = false;
+  int64_t conv_ep = st[ST_CONV_EP], streak = st[ST_STREAK];
+  uint64_t sh1 = static_cast<uint64_t>(st[ST_SH1]), sh2 = static_cast<uint64_t>(st[ST_SH2]);
+  int64_t slen = st[ST_SLEN];
+  int64_t last_moves = st[ST_LAST_MOVES], successes = st[ST_SUCCESSES], total = st[ST_TOTAL];
+  double last_oct = *out.last_octile;
+  int64_t cell = st[ST_CELL];
 
   while (true) {
     // ---- reset (GridProblem.reset_cells, EpisodeTracker.start)
@@ -463,26 +475,36 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
       conv_ep = episode;
     }
     if (sh.history) {
-      const int64_t col = std::min(episode - 1, sh.E - 1);
+      const int64_t col = episode - out.first;  // first <= episode <= last (checked by train)
       out.steps_hist[col] = static_cast<int32_t>(t);
       out.succ_hist[col] = reached;
     }
-    if (episode >= sh.max_episodes || (newly && sh.stop_on_converge)) break;
+    if (episode >= sh.max_episodes || (newly && sh.stop_on_converge)) {
+      finished = true;
+      break;
+    }
     ++episode;
+    if (episode > out.last) break;
   }
   for (int64_t c = 0; c < S; ++c) {  // the illegal slots were never updated: back to q_init
     const uint32_t m = lm_tab[c] ? lm_tab[c] : all;
     for (int a = 0; a < A; ++a)
       if (!((m >> a) & 1u)) Q[c * A + a] = g.q_init;
   }
-  out.converged = converged;
-  out.converged_episode = conv_ep;
-  out.episodes = episode;
-  out.successes = successes;
-  out.total_steps = total;
-  out.last_moves = last_moves;
-  out.final_cell = cell;
-  out.last_octile = last_oct;
+  st[ST_CONVERGED] = converged;
+  st[ST_CONV_EP] = conv_ep;
+  st[ST_EPISODE] = episode;
+  st[ST_SUCCESSES] = successes;
+  st[ST_TOTAL] = total;
+  st[ST_LAST_MOVES] = last_moves;
+  st[ST_CELL] = cell;
+  st[ST_FINISHED] = finished;
+  st[ST_COUNTER] = counter;
+  st[ST_STREAK] = streak;
+  st[ST_SH1] = static_cast<int64_t>(sh1);
+  st[ST_SH2] = static_cast<int64_t>(sh2);
+  st[ST_SLEN] = slen;
+  *out.last_octile = last_oct;
 }
 
 template <int A>
@@ -507,13 +529,17 @@ void dispatch(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
     dispatch_a<4>(sh, in, out, sc);
 }
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> train(
+// Advance every unfinished env from its state (q, state, octile: updated in place) through
+// episode `last` at most; returns the history of episodes first..last ([B, last - first + 1],
+// zeros where an env ran no such episode; [B, 0] without history).
+std::tuple<at::Tensor, at::Tensor> train(
     const at::Tensor& next_cell, const at::Tensor& legal, const at::Tensor& map_index, const at::Tensor& start_cell,
     const at::Tensor& goal_cell, const std::optional<at::Tensor>& start_candidates, const at::Tensor& reward,
     const at::Tensor& max_steps, const std::optional<at::Tensor>& slip_prob, const at::Tensor& seeds,
     const at::Tensor& algo_int, const at::Tensor& algo_float, const at::Tensor& rules, const at::Tensor& move_len,
     int64_t width,
-    int64_t max_episodes, int64_t repeat, bool stop_on_converge, bool history) {
+    int64_t max_episodes, int64_t repeat, bool stop_on_converge, bool history, const at::Tensor& q,
+    const at::Tensor& state, const at::Tensor& octile, int64_t first, int64_t last) {
   TORCH_CHECK(next_cell.dim() == 3 && legal.sizes() == next_cell.sizes(), "next_cell and legal must be [M, S, A]");
   const int64_t M = next_cell.size(0), S = next_cell.size(1), A = next_cell.size(2);
   TORCH_CHECK(A == 4 || A == 8, "the native trainer supports 4 or 8 actions, got ", A);
@@ -541,6 +567,10 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> train(
   if (start_candidates.has_value()) chk(*start_candidates, at::kBool, {B, S}, "start_candidates");
   if (slip_prob.has_value()) chk(*slip_prob, at::kFloat, {B}, "slip_prob");
   TORCH_CHECK(max_episodes >= 1 && repeat >= 1, "max_episodes and repeat must be >= 1");
+  TORCH_CHECK(first >= 1 && first <= last && last <= max_episodes, "need 1 <= first <= last <= max_episodes");
+  chk(q, at::kFloat, {B, S, A}, "q");
+  chk(state, at::kLong, {B, ST_N}, "state");
+  chk(octile, at::kDouble, {B}, "octile");
 
   // tables: int32 next cells and legal bitmasks per (map, cell)
   const int64_t* nc64 = next_cell.data_ptr<int64_t>();
@@ -605,16 +635,19 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> train(
     TORCH_CHECK(ms[b] >= 1, "env ", b, ": max_steps must be >= 1");
     TORCH_CHECK(ai[b * 5] >= 0 && ai[b * 5] <= 2, "env ", b, ": unknown update rule");
   }
+  int64_t* sp = state.data_ptr<int64_t>();
+  for (int64_t b = 0; b < B; ++b) {
+    const int64_t* s = sp + b * ST_N;
+    TORCH_CHECK(s[ST_FINISHED] || (s[ST_EPISODE] >= first && s[ST_EPISODE] <= max_episodes),
+                "env ", b, ": its next episode ", s[ST_EPISODE], " is not in ", first, "..", max_episodes);
+    TORCH_CHECK(s[ST_CELL] >= 0 && s[ST_CELL] < S && s[ST_COUNTER] >= 0, "env ", b, ": state out of range");
+  }
 
   auto fopt = at::TensorOptions().device(at::kCPU);
-  at::Tensor q = at::empty({B, S, A}, fopt.dtype(at::kFloat));
-  at::Tensor stats = at::empty({B, 7}, fopt.dtype(at::kLong));
-  at::Tensor octile = at::empty({B}, fopt.dtype(at::kDouble));
-  const int64_t EH = history ? max_episodes : 0;
+  const int64_t EH = history ? last - first + 1 : 0;
   at::Tensor steps_hist = at::zeros({B, EH}, fopt.dtype(at::kInt));
   at::Tensor succ_hist = at::zeros({B, EH}, fopt.dtype(at::kBool));
   float* qp = q.data_ptr<float>();
-  int64_t* sp = stats.data_ptr<int64_t>();
   double* op = octile.data_ptr<double>();
   int32_t* shp = steps_hist.data_ptr<int32_t>();
   bool* ssp = succ_hist.data_ptr<bool>();
@@ -640,22 +673,17 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> train(
                        fb[0], fb[1], fb[2], fb[3], fb[4], fb[5], fb[6], fb[7]};
         EnvOut out;
         out.q = qp + b * S * A;
+        out.st = sp + b * ST_N;
+        out.last_octile = op + b;
         out.steps_hist = shp + b * EH;
         out.succ_hist = ssp + b * EH;
+        out.first = first;
+        out.last = last;
         dispatch(sh, in, out, sc);
-        int64_t* s = sp + b * 7;
-        s[0] = out.converged;
-        s[1] = out.converged_episode;
-        s[2] = out.episodes;
-        s[3] = out.successes;
-        s[4] = out.total_steps;
-        s[5] = out.last_moves;
-        s[6] = out.final_cell;
-        op[b] = out.last_octile;
       }
     }
   });
-  return {q, stats, octile, steps_hist, succ_hist};
+  return {steps_hist, succ_hist};
 }
 
 }  // namespace
@@ -665,7 +693,8 @@ TORCH_LIBRARY(iql_torch_native, m) {
       "train(Tensor next_cell, Tensor legal, Tensor map_index, Tensor start_cell, Tensor goal_cell, "
       "Tensor? start_candidates, Tensor reward, Tensor max_steps, Tensor? slip_prob, Tensor seeds, "
       "Tensor algo_int, Tensor algo_float, Tensor rules, Tensor move_len, int width, int max_episodes, int repeat, "
-      "bool stop_on_converge, bool history) -> (Tensor, Tensor, Tensor, Tensor, Tensor)");
+      "bool stop_on_converge, bool history, Tensor(a!) q, Tensor(b!) state, Tensor(c!) octile, int first, "
+      "int last) -> (Tensor, Tensor)");
 }
 
 TORCH_LIBRARY_IMPL(iql_torch_native, CPU, m) { m.impl("train", &train); }

@@ -1,0 +1,112 @@
+"""Checkpoints on both backends: exact resume of the native run (interrupted anywhere, any
+number of times), progress per chunk, Ctrl-C writes a checkpoint and the --resume command,
+cross-backend refusals, atomic writes and validation of loaded checkpoints."""
+
+import json
+import shlex
+
+import pytest
+import torch
+
+torch.set_num_threads(1)
+
+from iql_torch.cli import main  # noqa: E402
+from iql_torch.train import native  # noqa: E402
+from iql_torch.train import (  # noqa: E402
+    FusedTrainer, NativeRun, TrainingInterrupted, TrainSettings, load_checkpoint, train_checkpointed,
+)
+from iql_torch.world import GridProblem  # noqa: E402
+
+needs_native = pytest.mark.skipif(not native.available(), reason=f"native trainer unavailable: {native.load_error()!r}")
+
+WALL = torch.tensor([[c == "#" for c in r] for r in ("......", ".##...", "...#..", ".#....", "......")])
+ALGOS = ["iql", "cql", "sarsa", "iql-no-backtracking"]
+SEEDS = [4, 5, 6, 7]
+
+
+def _problem(b=4, **kw):
+    return GridProblem.build(WALL, starts=(0, 0), goals=(5, 4), batch_size=b, max_steps=40, **kw)
+
+
+def assert_same_result(a, b):
+    assert a.algos == b.algos
+    assert torch.equal(a.q, b.q)
+    assert a.metrics.keys() == b.metrics.keys()
+    for k in a.metrics:
+        x, y = a.metrics[k], b.metrics[k]
+        assert x.dtype == y.dtype and x.shape == y.shape, k
+        if x.is_floating_point():
+            assert torch.equal(x.nan_to_num(-7.0), y.nan_to_num(-7.0)), k
+        else:
+            assert torch.equal(x, y), k
+    assert torch.equal(a.greedy.cells, b.greedy.cells) and torch.equal(a.greedy.reached, b.greedy.reached)
+
+
+@needs_native
+@pytest.mark.parametrize("cuts", [(1, 5), (13, 2), (3, 40)])
+def test_native_run_resumed_twice_equals_an_uninterrupted_run_and_the_torch_loop(cuts):
+    p, s = _problem(), TrainSettings(max_episodes=60, repeat=3)
+    ref = native.train_native(p, ALGOS, s, SEEDS)
+    torch_ref = FusedTrainer(p, ALGOS, s, seed=SEEDS, backend="torch").run()
+    assert_same_result(ref, torch_ref)
+    a = NativeRun(p, ALGOS, s, SEEDS)
+    a.advance(cuts[0])
+    b = NativeRun(p, ALGOS, s, SEEDS)  # a fresh process, from the first interruption
+    b.load_state_dict(a.state_dict())
+    assert b.episodes_done == cuts[0] and b.steps_done == a.steps_done > 0
+    b.advance(cuts[1])
+    c = NativeRun(p, ALGOS, s, SEEDS)
+    c.load_state_dict(b.state_dict())
+    res = c.run()
+    assert_same_result(ref, res)
+    # a state taken mid-run holds what the env carries: counters and step totals grow
+    assert bool((b.column("counter") >= a.column("counter")).all())
+    assert torch.equal(b.column("counter"), b.column("total_steps"))
+
+
+@needs_native
+def test_native_history_grows_with_the_episodes_run_not_the_budget():
+    p = _problem(2)
+    r = native.train_native(p, ["iql", "iql"], TrainSettings(max_episodes=2**31 - 1, repeat=3), [1, 2])
+    n = int(r.metrics["episodes"].max())
+    assert bool(r.metrics["converged"].all()) and n < 500
+    assert r.metrics["steps_history"].shape == (2, n) and r.metrics["success_history"].shape == (2, n)
+    # the same columns as a run with a budget just large enough
+    small = native.train_native(p, ["iql", "iql"], TrainSettings(max_episodes=n, repeat=3), [1, 2])
+    assert torch.equal(small.metrics["steps_history"], r.metrics["steps_history"])
+
+
+@needs_native
+def test_train_checkpointed_native_stops_and_resumes_exactly(tmp_path):
+    p, s = _problem(), TrainSettings(max_episodes=80, repeat=3)
+    ref = native.train_native(p, ALGOS, s, SEEDS)
+    ck = tmp_path / "ck.pt"
+    r0, t0 = train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck, every=50, run_config={"x": 1}, stop_after=200,
+                                backend="native")
+    assert r0 is None and isinstance(t0, NativeRun) and 200 <= t0.steps_done and not t0.done
+    d = load_checkpoint(ck)
+    assert d["backend"] == "native" and d["state"]["episodes_done"] == t0.episodes_done
+    r1, t1 = train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck, every=50, run_config={"x": 1}, stop_after=1,
+                                resume=True, backend="auto")  # auto: the checkpoint's backend
+    assert r1 is None and t1.episodes_done > t0.episodes_done
+    seen = []
+    r2, t2 = train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck, every=50, run_config={"x": 1}, resume=True,
+                                backend="native", progress=lambda f, t: seen.append((f, t)))
+    assert t2.done
+    assert_same_result(ref, r2)
+    assert seen[-1][0] == 1.0 and len(seen) >= 3 and all("episode" in t for _, t in seen[:-1])
+    assert [f for f, _ in seen] == sorted(f for f, _ in seen)
+
+
+@needs_native
+def test_a_checkpoint_of_one_backend_is_refused_by_the_other(tmp_path):
+    p, s = _problem(), TrainSettings(max_episodes=30)
+    ck_n, ck_t = tmp_path / "n.pt", tmp_path / "t.pt"
+    train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_n, every=10, run_config={}, stop_after=30, backend="native")
+    train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_t, every=10, run_config={}, stop_after=30, backend="torch")
+    with pytest.raises(ValueError, match="written by the native backend; this run uses torch .*--backend native"):
+        train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_n, every=10, run_config={}, resume=True, backend="torch")
+    with pytest.raises(ValueError, match="written by the torch backend; this run uses native .*--backend torch"):
+        train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_t, every=10, run_config={}, resume=True, backend="native")
+    r, t = train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_t, every=10, run_config={}, resume=True, backend="auto")
+    assert isinstance(t, FusedTrainer) and t.done
