@@ -110,3 +110,84 @@ def test_a_checkpoint_of_one_backend_is_refused_by_the_other(tmp_path):
         train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_t, every=10, run_config={}, resume=True, backend="native")
     r, t = train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_t, every=10, run_config={}, resume=True, backend="auto")
     assert isinstance(t, FusedTrainer) and t.done
+
+
+TRAIN = ["train", "--map", "empty-8-8", "--start", "0,0", "--goal", "6,5", "--algo", "iql", "--seeds", "3",
+         "--episodes", "400", "--q-init", "-3", "--quiet"]
+
+
+class _RaisingBar:
+    """A ProgressBar stand-in that raises KeyboardInterrupt (or sends SIGINT) at its ``at``-th call."""
+
+    calls = 0
+    at = 3
+    signal = False
+
+    def __init__(self, *a, **k):
+        pass
+
+    def __call__(self, fraction, text=""):
+        type(self).calls += 1
+        if type(self).calls == type(self).at:
+            if type(self).signal:
+                import os
+                import signal
+
+                os.kill(os.getpid(), signal.SIGINT)  # a real Ctrl-C: deferred to the chunk's end
+            else:
+                raise KeyboardInterrupt
+
+    def close(self):
+        pass
+
+
+def _resume_args(err: str) -> list[str]:
+    line = err.strip().splitlines()[-1]
+    args = shlex.split(line)
+    assert args[1:4] == ["-m", "iql_torch.cli", "train"], line
+    return args[3:]
+
+
+@needs_native
+@pytest.mark.parametrize("backend, at, real_signal", [("native", 3, False), ("native", 5, True), ("torch", 4, False)])
+def test_ctrl_c_writes_a_checkpoint_and_prints_the_resume_command(tmp_path, capsys, monkeypatch, backend, at,
+                                                                  real_signal):
+    import iql_torch.experiments as experiments
+
+    train = TRAIN + ["--backend", backend] + (["--episodes", "60"] if backend == "torch" else [])
+    ref_out = tmp_path / "ref"
+    assert main(train + ["--out", str(ref_out)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "run"
+    monkeypatch.setattr(_RaisingBar, "calls", 0)
+    monkeypatch.setattr(_RaisingBar, "at", at)
+    monkeypatch.setattr(_RaisingBar, "signal", real_signal)
+    with monkeypatch.context() as m:
+        m.setattr(experiments, "ProgressBar", _RaisingBar)
+        assert main(train + ["--checkpoint-every", "100000", "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    ck = out / "checkpoint.pt"  # the default checkpoint path: under --out
+    assert "interrupted after" in err and f"checkpoint {ck} written" in err and ck.is_file()
+    assert not (out / "results.json").exists() and not (out / "checkpoint.pt.tmp").exists()
+    d = load_checkpoint(ck)
+    assert d["backend"] == backend
+    unfinished = (d["state"]["state"][:, 7] == 0) if backend == "native" else (d["state"]["phase"] != 1)
+    assert bool(unfinished.any())  # stopped mid-run
+    args = _resume_args(err)
+    assert args[-3:] == ["--checkpoint", str(ck), "--resume"] and "--episodes" in args and "--q-init" in args
+    assert main(args) == 0
+    a = json.loads((ref_out / "results.json").read_text())
+    b = json.loads((out / "results.json").read_text())
+    assert a["runs"] == b["runs"] and a["summary"] == b["summary"]
+
+
+def test_default_checkpoint_paths_and_a_directory(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(TRAIN + ["--episodes", "30", "--checkpoint-every", "50", "--out", str(out)]) == 0
+    assert (out / "checkpoint.pt").is_file() and (out / "results.json").is_file()
+    capsys.readouterr()
+    assert main(TRAIN + ["--episodes", "30", "--resume", "--out", str(tmp_path / "none")]) == 2
+    assert "no checkpoint at" in capsys.readouterr().err
+    assert main(TRAIN + ["--episodes", "30", "--checkpoint", str(tmp_path), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path} is a directory" in err and len(err.strip().splitlines()) == 1
