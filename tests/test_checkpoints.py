@@ -191,3 +191,19 @@ def test_default_checkpoint_paths_and_a_directory(tmp_path, capsys):
     assert main(TRAIN + ["--episodes", "30", "--checkpoint", str(tmp_path), "--resume"]) == 2
     err = capsys.readouterr().err
     assert f"{tmp_path} is a directory" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("backend", ["native", "torch"])
+def test_threads_beyond_the_machine_are_capped_with_a_note(tmp_path, capsys, backend):
+    from iql_torch.train import bounded_threads, usable_cpus
+
+    cap = usable_cpus()
+    try:
+        assert main(["train", "--map", "empty-8-8", "--episodes", "20", "--seeds", "2", "--backend", backend,
+                     "--threads", "100000", "--quiet", "--out", str(tmp_path)]) == 0
+        err = capsys.readouterr().err
+        assert f"--threads 100000 is more than the {cap} CPU(s) this process may use; using {cap}" in err
+        assert torch.get_num_threads() == cap
+    finally:
+        torch.set_num_threads(1)
+    assert bounded_threads(None) == (1, None) and bounded_threads(cap) == (cap, None)

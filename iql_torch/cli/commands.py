@@ -32,10 +32,16 @@ def _note(msg: str, quiet: bool = False) -> None:
 
 
 def _threads(opts: dict) -> None:
-    if opts.get("threads"):
-        import torch
+    """Set torch's (and the native trainer's) threads: --threads, or DEFAULT_THREADS; at most the usable CPUs."""
+    import torch
 
-        torch.set_num_threads(int(opts["threads"]))
+    from iql_torch.train import bounded_threads
+
+    n, note = bounded_threads(opts.get("threads"))
+    if note:
+        _note(note)
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)
 
 
 def _settings(opts: dict, **over):

@@ -4,7 +4,7 @@ native backend and the ONE place that picks a backend.
 Modules, lowest first (a module imports only those before it):
 
 * :mod:`.settings` -- :class:`TrainSettings` (the run's defaults), :func:`per_env_seeds`,
-  :data:`SYNC_EVERY`, :data:`CHECK_EVERY`;
+  :data:`SYNC_EVERY`, :data:`CHECK_EVERY`, :func:`bounded_threads`;
 * :mod:`.results` -- :class:`TrainResult` and :func:`make_result` (every driver reports alike);
 * :mod:`.native` -- the compiled per-env trainer (:func:`~.native.train_native`, :class:`NativeRun`: in
   chunks of episodes, its state in and out);
@@ -33,5 +33,7 @@ from .checkpoint import (
 from .loop import FusedTrainer
 from .native import NativeRun
 from .results import TrainResult, make_result
-from .settings import CHECK_EVERY, SYNC_EVERY, TrainSettings, per_env_seeds
+from .settings import (
+    CHECK_EVERY, DEFAULT_THREADS, SYNC_EVERY, TrainSettings, bounded_threads, per_env_seeds, usable_cpus,
+)
 from .state import LoopState, Phase

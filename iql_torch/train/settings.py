@@ -2,7 +2,8 @@
 
 :class:`TrainSettings` is the one home of the run's settings (episode budget, stop rule,
 history, sweep timing); :data:`SYNC_EVERY` and :data:`CHECK_EVERY` are the torch loop's
-defaults for how often it talks to the host.
+defaults for how often it talks to the host; :func:`bounded_threads` picks a thread count
+the machine has (:data:`DEFAULT_THREADS` unless asked).
 
 Example:
     >>> TrainSettings(max_episodes=50).repeat, SYNC_EVERY, per_env_seeds(7, 2).tolist()
@@ -12,11 +13,13 @@ Example:
 from __future__ import annotations
 
 import numbers
+import os
 from dataclasses import dataclass
 
 import torch
 
-__all__ = ["TrainSettings", "per_env_seeds", "SYNC_EVERY", "CHECK_EVERY"]
+__all__ = ["TrainSettings", "per_env_seeds", "SYNC_EVERY", "CHECK_EVERY", "DEFAULT_THREADS", "usable_cpus",
+           "bounded_threads"]
 
 SYNC_EVERY = 8
 """The sync-free mode's block length: steps between two bookings of episode ends. The
@@ -25,6 +28,47 @@ torch loop's default ``sync_every`` off the CPU, and the block of a captured run
 
 CHECK_EVERY = 32
 """Steps between two termination checks (and progress calls) of the torch loop's ``run``."""
+
+
+DEFAULT_THREADS = 1
+"""The command line's thread count when none is asked for. Measured (``benchmarks/threads.py``,
+paper-25-25, IQL, B = 5 and 90 on a shared, loaded 2-core VM): 1 thread was faster than 2 on
+both backends (native 1.2-1.7x, torch 3-10x: two OpenMP threads on two busy cores stall)."""
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask; ``os.cpu_count()`` where unknown).
+
+    Example:
+        >>> usable_cpus() >= 1
+        True
+    """
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def bounded_threads(requested: int | None = None) -> tuple[int, str | None]:
+    """``(threads, note)``: ``requested`` (None: :data:`DEFAULT_THREADS`) capped at :func:`usable_cpus`;
+    ``note`` says so when it was capped (else None).
+
+    Example:
+        >>> n, note = bounded_threads(10**6)
+        >>> n == usable_cpus(), note.startswith("--threads 1000000 is more than")
+        (True, True)
+        >>> bounded_threads(0)
+        Traceback (most recent call last):
+        ...
+        ValueError: --threads must be an int >= 1, got 0
+    """
+    n = DEFAULT_THREADS if requested is None else requested
+    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
+        raise ValueError(f"--threads must be an int >= 1, got {requested!r}")
+    cap = usable_cpus()
+    if n <= cap:
+        return int(n), None
+    return cap, f"--threads {n} is more than the {cap} CPU(s) this process may use; using {cap}"
 
 
 @dataclass(frozen=True)
