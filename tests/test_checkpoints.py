@@ -207,3 +207,121 @@ def test_threads_beyond_the_machine_are_capped_with_a_note(tmp_path, capsys, bac
     finally:
         torch.set_num_threads(1)
     assert bounded_threads(None) == (1, None) and bounded_threads(cap) == (cap, None)
+
+
+def _state_bytes(tensors) -> int:
+    return sum(t.numel() * t.element_size() for t in tensors)
+
+
+@pytest.mark.parametrize("backend", ["torch", "native"])
+def test_the_memory_estimate_matches_the_state_allocated(backend):
+    from iql_torch.experiments import ReproduceSettings, prepare
+    from iql_torch.train import estimate_memory
+
+    if backend == "native" and not native.available():
+        pytest.skip("native trainer unavailable")
+    prep = prepare(ReproduceSettings(map="paper-25-25", seeds=3, algos=("iql", "cql")))
+    p, s = prep.problem, prep.train_settings
+    est = estimate_memory(p, s, backend)
+    if backend == "torch":
+        t = FusedTrainer(p, prep.configs, s, seed=prep.seeds, backend="torch")
+        measured = _state_bytes(v for _, _, _, v in t.build().tensors())
+        state_est = est["total"]
+    else:
+        r = NativeRun(p, prep.configs, s, prep.seeds)
+        r.advance(64)
+        measured = _state_bytes([r.q, r.state, r.octile, *r.history()])
+        measured += p.tables.n_maps * p.n_cells * (p.n_actions * 4 + 1)  # the C++ copy of the step tables
+        state_est = est["total"] - est["chains"] - est["visits"]  # those two: per-thread C++ scratch
+    measured += p.batch * p.n_cells * p.n_actions * 4  # the result's copy of the Q-tables
+    assert measured <= state_est <= 1.3 * measured, (measured, est)
+
+
+def test_a_run_beyond_the_memory_is_refused_in_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("IQL_TORCH_MAX_MEMORY", "1M")
+    assert main(["train", "--map", "paper-25-25", "--seeds", "200", "--quiet", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "this run needs about" in err and "--seeds" in err, err
+    assert "1.05 MB is available (IQL_TORCH_MAX_MEMORY)" in err
+
+
+@pytest.mark.parametrize("backend", ["native", "torch"])
+def test_a_huge_episode_budget_with_an_early_stop_allocates_little(tmp_path, capsys, backend):
+    import resource
+
+    if backend == "native" and not native.available():
+        pytest.skip("native trainer unavailable")
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB
+    assert main(["train", "--map", "empty-8-8", "--start", "0,0", "--goal", "2,1", "--repeat", "3", "--seeds", "1",
+                 "--backend", backend,
+                 "--episodes", "2147483648", "--quiet", "--out", str(tmp_path)]) == 0
+    grown = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+    assert grown < 200_000, f"the peak RSS grew by {grown} KiB"  # the up-front history would be 10 GB
+    run = json.loads((tmp_path / "results.json").read_text())["runs"][0]
+    assert run["converged"] and run["episodes"] < 1000
+
+
+def _tamper(ck, change):
+    d = torch.load(ck, weights_only=True)
+    change(d["state"])
+    torch.save(d, ck)
+
+
+
+TAMPER = [  # backend, change, what the error names
+    ("torch", lambda st: st["cell"].__setitem__(1, 999), "entry cell is 999 at flat index 1"),
+    ("torch", lambda st: st["q"].view(-1).__setitem__(7, float("nan")), "entry q holds nan at flat index 7"),
+    ("torch", lambda st: st.__setitem__("steps_done", -5), "entry steps_done is -5"),
+    ("torch", lambda st: st["learner.memory.actions"].__setitem__((0, 0), 9), "entry learner.memory.actions is 9"),
+    ("torch", lambda st: st["phase"].__setitem__(0, 7), "entry phase is 7"),
+    ("torch", lambda st: st.__setitem__("q", st["q"].double()), "entry q: torch.float64"),
+    ("native", lambda st: st["state"].__setitem__((2, 6), -3), "entry state[:, 6] (cell) is -3"),
+    ("native", lambda st: st["q"].view(-1).__setitem__(3, float("inf")), "entry q holds inf"),
+    ("native", lambda st: st["state"].__setitem__((0, 8), -5), "(counter) is -5"),
+    ("native", lambda st: st.__setitem__("episodes_done", -5), "entry episodes_done is -5"),
+    ("native", lambda st: st["steps_history"].__setitem__((0, 0), -1), "entry steps_history is -1"),
+    ("native", lambda st: st.__setitem__("octile", st["octile"][:2]), "entry octile: torch.float64 (2,)"),
+]
+
+
+@pytest.mark.parametrize("backend, change, named", TAMPER)
+def test_a_tampered_checkpoint_is_refused_naming_the_entry(tmp_path, backend, change, named):
+    if backend == "native" and not native.available():
+        pytest.skip("native trainer unavailable")
+    p, s = _problem(), TrainSettings(max_episodes=40)
+    ck = tmp_path / "ck.pt"
+    train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck, every=1000, run_config={}, stop_after=40, backend=backend)
+    _tamper(ck, change)
+    with pytest.raises(ValueError) as e:
+        train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck, every=1000, run_config={}, resume=True, backend=backend)
+    msg = str(e.value)
+    assert named in msg and str(ck) in msg and "\n" not in msg, msg
+
+
+def test_cli_reports_a_tampered_checkpoint_in_one_line(tmp_path, capsys):
+    base = TRAIN + ["--episodes", "60", "--backend", "torch", "--out", str(tmp_path)]
+    assert main(base + ["--checkpoint-every", "50", "--stop-after", "100"]) == 0
+    _tamper(tmp_path / "checkpoint.pt", lambda st: st["q"].view(-1).__setitem__(0, float("nan")))
+    capsys.readouterr()
+    assert main(base + ["--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "checkpoint entry q holds nan" in err
+
+
+def test_a_failed_checkpoint_write_names_the_path_and_leaves_no_temporary(tmp_path, monkeypatch, capsys):
+    def full(obj, f, *a, **k):
+        with open(f, "wb") as fh:
+            fh.write(b"partial")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(torch, "save", full)
+    ck = tmp_path / "ck.pt"
+    with pytest.raises(OSError, match="could not write the checkpoint") as e:
+        train_checkpointed(_problem(), ALGOS, TrainSettings(max_episodes=20), SEEDS, checkpoint=ck, every=10,
+                           run_config={}, backend="torch")
+    assert e.value.filename == str(ck) and "No space left" in str(e.value)
+    assert list(tmp_path.iterdir()) == []
+    assert main(TRAIN + ["--episodes", "20", "--checkpoint", str(ck), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith(f"{ck}: could not write the checkpoint (No space left on device)") and "\n" not in err
+    assert not (tmp_path / "ck.pt.tmp").exists() and not ck.exists()

@@ -27,9 +27,9 @@ from .algos import ABLATIONS, ALGOS, AlgoConfig, init_q, resolve_algos
 from .explorer import Explorer
 from .greedy import GreedyPaths, greedy_paths
 from .td_learner import TDLearner
-from .tracker import EpisodeTracker
+from .tracker import HISTORY_CHUNK, EpisodeTracker, MemoryLimitError
 
 __all__ = [
-    "AlgoConfig", "ALGOS", "ABLATIONS", "resolve_algos", "init_q", "Explorer", "EpisodeTracker", "TDLearner",
+    "AlgoConfig", "ALGOS", "ABLATIONS", "resolve_algos", "init_q", "Explorer", "EpisodeTracker", "HISTORY_CHUNK", "MemoryLimitError", "TDLearner",
     "GreedyPaths", "greedy_paths",
 ]

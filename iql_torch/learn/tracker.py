@@ -14,7 +14,21 @@ from iql_torch.core.explore import GoalHeadings, goal_heading
 from iql_torch.core.inplace import put_
 from iql_torch.core.tracking import PathHash, Streak, count_visit
 
-__all__ = ["EpisodeTracker"]
+__all__ = ["EpisodeTracker", "HISTORY_CHUNK", "MemoryLimitError"]
+
+
+class MemoryLimitError(ValueError, MemoryError):
+    """A run would need more memory than there is (the message names the options that drive it).
+
+    A MemoryError, and a ValueError: a usage error the command line reports in one line.
+
+    Example:
+        >>> issubclass(MemoryLimitError, MemoryError) and issubclass(MemoryLimitError, ValueError)
+        True
+    """
+
+HISTORY_CHUNK = 64
+"""Episodes of history a tracker stores at first (its storage then doubles as episodes run)."""
 
 
 class EpisodeTracker:
@@ -27,8 +41,11 @@ class EpisodeTracker:
     (this episode's steps and Euclidean length), ``converged``, ``converged_episode``
     (-1 if never), ``finished`` (stopped learning: converged with ``stop_on_converge``,
     or out of episodes), ``last_moves`` / ``last_octile`` (the last successful path),
-    ``successes``; and, if ``history`` is on, ``steps_history`` int32 [B, E] and
-    ``success_history`` bool [B, E].
+    ``successes``; and, if ``history`` is on, ``steps_history`` int32 [B, H] and
+    ``success_history`` bool [B, H]: the first H episodes, where the storage H grows
+    with the episodes run (from :data:`HISTORY_CHUNK`, doubling, up to E), so a huge
+    budget with an early stop costs little. Where the tracker may not read the host
+    (``host_sync`` False: captured blocks, accelerators) it holds all E at once.
 
     ``max_episodes`` (the episode budget) and ``repeat`` (the stop rule: the same path to
     the goal ``repeat`` times in a row) are training settings, with their defaults in
@@ -91,12 +108,53 @@ class EpisodeTracker:
         self.successes = i64()
         self.total_steps = i64()
         self.history = history
+        if history:
+            h = min(max_episodes, HISTORY_CHUNK)
+            self.steps_history = torch.zeros(batch, h, dtype=torch.int32, device=device)
+            self.success_history = torch.zeros(batch, h, dtype=torch.bool, device=device)
         # may start() read a mask on the host? True on the CPU (cheap there); the fused trainer
         # sets it False where a step must never wait for the host (captured blocks, accelerators)
         self.host_sync = torch.device(device or "cpu").type == "cpu"
-        if history:
-            self.steps_history = torch.zeros(batch, max_episodes, dtype=torch.int32, device=device)
-            self.success_history = torch.zeros(batch, max_episodes, dtype=torch.bool, device=device)
+
+    @property
+    def host_sync(self) -> bool:
+        """May the tracker read a mask on the host (a sync)? Set False, it first stores the whole history."""
+        return self._host_sync
+
+    @host_sync.setter
+    def host_sync(self, value: bool) -> None:
+        self._host_sync = bool(value)
+        if not value and self.history:
+            self.set_history_capacity(self.max_episodes)
+
+    @property
+    def history_capacity(self) -> int:
+        """Episodes the history storage holds now (0 without history)."""
+        return self.steps_history.shape[1] if self.history else 0
+
+    def set_history_capacity(self, n: int) -> None:
+        """Store the first ``n`` episodes' history (``n`` <= E; at least the episodes run): kept, zeros after.
+
+        Example:
+            >>> tr = EpisodeTracker(1, n_cells=2, width=2, n_actions=4, max_episodes=500, repeat=1)
+            >>> tr.history_capacity, (tr.set_history_capacity(200), tr.history_capacity)[1]
+            (64, 200)
+        """
+        if not self.history or n == self.history_capacity:
+            return
+        if not 1 <= n <= self.max_episodes:
+            raise ValueError(f"history capacity must lie in 1..{self.max_episodes}, got {n}")
+        b, old = self.steps_history.shape
+        keep = min(old, n)
+        try:
+            steps = torch.zeros(b, n, dtype=torch.int32, device=self.steps_history.device)
+            succ = torch.zeros(b, n, dtype=torch.bool, device=self.steps_history.device)
+        except RuntimeError as e:  # the allocator's "can't allocate"
+            raise MemoryLimitError(f"the per-episode history of {b} runs x {n} episodes ({b * n * 5 / 1e9:.2f} GB) does "
+                              f"not fit in memory: lower --episodes or --seeds ({str(e).splitlines()[0]})") from None
+        steps[:, :keep] = self.steps_history[:, :keep]
+        succ[:, :keep] = self.success_history[:, :keep]
+        self.steps_history, self.success_history = steps, succ
 
     def start(self, mask: torch.Tensor, cell: torch.Tensor, goal_cell: torch.Tensor) -> None:
         """Begin an episode at ``cell`` for the envs where ``mask`` is True.
@@ -164,7 +222,12 @@ class EpisodeTracker:
         self.last_octile.copy_(torch.where(ok, self.octile, self.last_octile))
         self.successes += ok.to(torch.int64)
         if self.history:
-            e = self.max_episodes
+            e = self.history_capacity
+            if e < self.max_episodes:  # host_sync: room for the furthest episode, doubling
+                need = int(self.episode.max())
+                if need > e:
+                    self.set_history_capacity(min(self.max_episodes, max(need, 2 * e)))
+                    e = self.history_capacity
             rows = torch.arange(mask.shape[0], device=mask.device)
             col = (self.episode - 1).clamp_max(e - 1)
             flat = rows * e + col

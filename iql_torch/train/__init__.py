@@ -4,7 +4,7 @@ native backend and the ONE place that picks a backend.
 Modules, lowest first (a module imports only those before it):
 
 * :mod:`.settings` -- :class:`TrainSettings` (the run's defaults), :func:`per_env_seeds`,
-  :data:`SYNC_EVERY`, :data:`CHECK_EVERY`, :func:`bounded_threads`;
+  :data:`SYNC_EVERY`, :data:`CHECK_EVERY`, :func:`bounded_threads`, :func:`check_memory`;
 * :mod:`.results` -- :class:`TrainResult` and :func:`make_result` (every driver reports alike);
 * :mod:`.native` -- the compiled per-env trainer (:func:`~.native.train_native`, :class:`NativeRun`: in
   chunks of episodes, its state in and out);
@@ -29,11 +29,13 @@ from .backend import NativeUnavailable, capture_kwargs, resolve_backend
 from .batch import BatchRun, subset_problem, train_batch
 from .checkpoint import (
     CHECKPOINT_FORMAT, TrainingInterrupted, check_checkpoint_config, load_checkpoint, save_checkpoint, train_checkpointed,
+    validate_state,
 )
 from .loop import FusedTrainer
 from .native import NativeRun
 from .results import TrainResult, make_result
 from .settings import (
-    CHECK_EVERY, DEFAULT_THREADS, SYNC_EVERY, TrainSettings, bounded_threads, per_env_seeds, usable_cpus,
+    CHECK_EVERY, DEFAULT_THREADS, SYNC_EVERY, TrainSettings, available_memory, bounded_threads, check_memory,
+    estimate_memory, per_env_seeds, usable_cpus,
 )
 from .state import LoopState, Phase

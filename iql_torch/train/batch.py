@@ -21,7 +21,7 @@ from .backend import capture_kwargs, resolve_backend
 from .loop import FusedTrainer
 from .native import NativeRun
 from .results import TrainResult
-from .settings import TrainSettings, per_env_seeds
+from .settings import TrainSettings, check_memory, per_env_seeds
 
 __all__ = ["BatchRun", "train_batch", "subset_problem"]
 
@@ -155,6 +155,10 @@ def train_batch(
             the sync-free mode (blocks of :data:`~iql_torch.train.SYNC_EVERY` steps) with
             captured blocks; ``backend="auto"`` then means torch.
 
+    Raises:
+        MemoryLimitError: the run's estimated memory exceeds what is available
+            (:func:`~iql_torch.train.check_memory`), before anything is allocated.
+
     Example:
         >>> import torch
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=3)
@@ -169,6 +173,7 @@ def train_batch(
     seed_t = per_env_seeds(seeds, b).cpu()
     graph = capture_kwargs(capture, backend)
     used = resolve_backend("torch" if graph else backend, problem)
+    check_memory(problem, settings, used, torch.get_num_threads())
     if used == "torch":
         trainer = FusedTrainer(problem, cfgs, settings, seed=seed_t.tolist(), backend="torch", **graph)
         cb = None

@@ -23,12 +23,12 @@ from iql_torch.world import GridProblem
 from .backend import capture_kwargs, resolve_backend
 from .batch import _done_text, _torch_progress
 from .loop import FusedTrainer
-from .native import NativeRun
+from .native import STATE_COLUMNS, NativeRun
 from .results import TrainResult
-from .settings import TrainSettings, per_env_seeds
+from .settings import TrainSettings, check_memory, per_env_seeds
 
 __all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint", "check_checkpoint_config", "train_checkpointed",
-           "TrainingInterrupted"]
+           "TrainingInterrupted", "validate_state"]
 
 # 2: compact chain/visit dtypes, ended flags; 3: sweep_pos; 4: the LoopState fields (one phase per env);
 # 5: the backend ("torch" or "native") and the native run's state
@@ -144,6 +144,94 @@ def check_checkpoint_config(saved: dict, current: dict, path="checkpoint") -> No
         raise ValueError(f"{path} was written by a different run: {'; '.join(diffs)}")
 
 
+# (lowest, highest) of a checkpoint's integer entries; "S": cells, "A": actions, "E": episodes, "L": chain slots;
+# entries not named here are >= 0 (integers) or finite (floats)
+_TORCH_RANGES = {
+    "cell": (0, "S-1"), "phase": (0, 5), "sweep_pos": (-1, "L"), "tracker.episode": (1, "E"),
+    "tracker.prev_action": (0, "A-1"), "tracker.converged_episode": (-1, "E"), "tracker.last_moves": (-1, None),
+    "tracker.path.h1": (0, None), "learner.memory.states": (0, "S-1"), "learner.memory.actions": (0, "A-1"),
+    "learner.memory.length": (0, "L"), "learner.pending_state": (0, "S-1"), "learner.pending_action": (0, "A-1"),
+    "learner.rule": (0, 2),
+}
+_NATIVE_RANGES = {
+    "converged": (0, 1), "converged_episode": (-1, "E"), "episode": (1, "E"), "last_moves": (-1, None),
+    "cell": (0, "S-1"), "finished": (0, 1),
+}
+_NAN_OK = {"tracker.last_octile", "octile"}  # NaN: no successful path yet
+
+
+def _check_tensor(path, key: str, v: torch.Tensor, lo, hi) -> None:
+    if v.dtype == torch.bool or v.numel() == 0:
+        return
+    if v.is_floating_point():
+        bad = ~torch.isfinite(v)
+        if key in _NAN_OK:
+            bad &= ~torch.isnan(v)
+        if bool(bad.any()):
+            i = int(bad.flatten().nonzero()[0])
+            raise ValueError(f"{path}: checkpoint entry {key} holds {float(v.flatten()[i])} at flat index {i} "
+                             f"(Q-tables and rewards must be finite): a damaged or edited file")
+        return
+    flat = v.flatten().to(torch.int64)
+    bad = flat < lo if hi is None else (flat < lo) | (flat > hi)
+    if bool(bad.any()):
+        i = int(bad.nonzero()[0])
+        want = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+        raise ValueError(f"{path}: checkpoint entry {key} is {int(flat[i])} at flat index {i}, outside its range "
+                         f"({want}): a damaged or edited file")
+
+
+def validate_state(backend: str, state: dict, problem: GridProblem, settings: TrainSettings, path="checkpoint") -> None:
+    """Raise ValueError naming the first entry of a loaded checkpoint state out of range.
+
+    Every tensor: floats finite (Q-tables, rewards; NaN allowed where it means "none yet"),
+    integers within their range (cells within the map, actions, phases, episodes within the
+    budget, counters >= 0); ``steps_done`` / ``episodes_done`` >= 0; ``wall_time`` finite.
+    Dtypes and shapes are checked by the trainer's ``load_state_dict``.
+
+    Example:
+        >>> import torch
+        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
+        >>> t = FusedTrainer(p, "iql", backend="torch"); _ = t.run(max_steps=5)
+        >>> st = t.state_dict(); st["cell"][0] = 9
+        >>> validate_state("torch", st, p, TrainSettings(), "ck.pt")
+        Traceback (most recent call last):
+        ...
+        ValueError: ck.pt: checkpoint entry cell is 9 at flat index 0, outside its range (in 0..8): a damaged or edited file
+    """
+    s, a, e = problem.n_cells, problem.n_actions, settings.max_episodes
+    cap = int(problem.max_steps.max()) if problem.batch else 1
+    sizes = {"S-1": s - 1, "A-1": a - 1, "E": e, "L": cap + 1}
+    size = lambda h: sizes.get(h, h)  # noqa: E731 -- a name, or a number / None as it is
+    for k in ("steps_done", "episodes_done"):
+        if k in state:
+            v = state[k]
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (k == "episodes_done" and v > e):
+                raise ValueError(f"{path}: checkpoint entry {k} is {v!r}, not an int in 0..{'' if k == 'steps_done' else e}"
+                                 f": a damaged or edited file")
+    w = state.get("wall_time")
+    if not isinstance(w, (int, float)) or isinstance(w, bool) or not w >= 0 or w == float("inf"):
+        raise ValueError(f"{path}: checkpoint entry wall_time is {w!r}, not a finite number >= 0")
+    for k, v in state.items():
+        if not isinstance(v, torch.Tensor) or k == "seed":  # seeds: any int64, compared with the run's on load
+            continue
+        if backend == "native" and k == "state":
+            if v.dim() != 2 or v.shape[1] != len(STATE_COLUMNS):
+                continue  # load_state_dict names the shape
+            for j, name in enumerate(STATE_COLUMNS):
+                lo, hi = _NATIVE_RANGES.get(name, (0, None))
+                _check_tensor(path, f"state[:, {j}] ({name})", v[:, j], lo, size(hi))
+            unfinished = v[:, STATE_COLUMNS.index("finished")] == 0
+            nxt = v[:, STATE_COLUMNS.index("episode")][unfinished]
+            done = state.get("episodes_done")
+            if isinstance(done, int) and bool((nxt != done + 1).any()):
+                raise ValueError(f"{path}: checkpoint entry state (episode) disagrees with episodes_done {done}: "
+                                 "a damaged or edited file")
+            continue
+        lo, hi = (_TORCH_RANGES if backend == "torch" else {}).get(k, (0, None))
+        _check_tensor(path, k, v, lo, size(hi))
+
+
 @contextlib.contextmanager
 def _deferred_sigint():
     """Ctrl-C (SIGINT) sets a flag instead of raising, so training stops between two chunks
@@ -223,6 +311,7 @@ def train_checkpointed(
     if data is not None and data["backend"] != used:
         raise ValueError(f"{checkpoint} was written by the {data['backend']} backend; this run uses {used} "
                          f"(resume it with --backend {data['backend']})")
+    check_memory(problem, settings, used, torch.get_num_threads())
     seed_list = per_env_seeds(seeds, problem.batch).tolist()
     if used == "native":
         trainer = NativeRun(problem, configs, settings, seed_list)
@@ -230,7 +319,11 @@ def train_checkpointed(
         trainer = FusedTrainer(problem, configs, settings, seed=seed_list, backend="torch",
                                **capture_kwargs(capture, "torch"))
     if data is not None:
-        trainer.load_state_dict(data["state"])
+        validate_state(used, data["state"], problem, settings, checkpoint)
+        try:
+            trainer.load_state_dict(data["state"])
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{checkpoint}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
     report = (lambda: None) if progress is None else (  # noqa: E731
         (lambda: progress(trainer.progress(), _native_text(trainer))) if used == "native"
         else (lambda: progress(*_torch_progress(trainer))))

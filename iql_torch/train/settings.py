@@ -3,7 +3,8 @@
 :class:`TrainSettings` is the one home of the run's settings (episode budget, stop rule,
 history, sweep timing); :data:`SYNC_EVERY` and :data:`CHECK_EVERY` are the torch loop's
 defaults for how often it talks to the host; :func:`bounded_threads` picks a thread count
-the machine has (:data:`DEFAULT_THREADS` unless asked).
+the machine has (:data:`DEFAULT_THREADS` unless asked); :func:`check_memory` refuses a run
+whose estimated memory (:func:`estimate_memory`) exceeds :func:`available_memory`.
 
 Example:
     >>> TrainSettings(max_episodes=50).repeat, SYNC_EVERY, per_env_seeds(7, 2).tolist()
@@ -18,8 +19,10 @@ from dataclasses import dataclass
 
 import torch
 
+from iql_torch.learn import HISTORY_CHUNK, MemoryLimitError
+
 __all__ = ["TrainSettings", "per_env_seeds", "SYNC_EVERY", "CHECK_EVERY", "DEFAULT_THREADS", "usable_cpus",
-           "bounded_threads"]
+           "bounded_threads", "estimate_memory", "available_memory", "check_memory"]
 
 SYNC_EVERY = 8
 """The sync-free mode's block length: steps between two bookings of episode ends. The
@@ -122,3 +125,128 @@ def per_env_seeds(seed, batch: int, device=None) -> torch.Tensor:
     if t.is_floating_point() or t.dtype == torch.bool or t.is_complex() or t.numel() != batch:
         raise ValueError(f"seeds must be an int or {batch} integers, got {seed!r}")
     return t.to(torch.int64).to(device)
+
+
+
+
+def estimate_memory(problem, settings: TrainSettings, backend: str, threads: int = 1) -> dict[str, int]:
+    """Bytes a run allocates to train ``problem`` on ``backend`` (``torch`` / ``native``), by part.
+
+    Parts: ``q`` (Q-tables, and the result's copy), ``chains`` (backtracking memory: torch
+    per env, native per thread), ``visits`` (per-episode visit counts), ``history`` (the
+    first chunk of per-episode history; it grows with the episodes run, see
+    :class:`~iql_torch.learn.EpisodeTracker`), ``per_env`` (counters, metrics),
+    ``tables`` (the native trainer's own copy of the step tables) and ``total``.
+
+    Example:
+        >>> import torch
+        >>> from iql_torch.world import GridProblem
+        >>> p = GridProblem.build(torch.zeros(10, 10, dtype=torch.bool), starts=(0, 0), goals=(9, 9), batch_size=4)
+        >>> m = estimate_memory(p, TrainSettings(), "torch")
+        >>> m["q"] == 2 * 4 * 100 * 8 * 4, m["total"] == sum(v for k, v in m.items() if k != "total")
+        (True, True)
+    """
+    b, s, a = problem.batch, problem.n_cells, problem.n_actions
+    m = problem.tables.n_maps
+    cap = int(problem.max_steps.max()) if b else 1
+    h = min(settings.max_episodes, HISTORY_CHUNK) if settings.history else 0
+    small_cells = s <= 32767
+    out = {"q": 2 * b * s * a * 4, "history": b * h * 5}
+    if backend == "torch":
+        out["chains"] = b * (cap + 1) * ((2 if small_cells else 4) + 1 + 4)
+        out["visits"] = b * s * (2 if cap + 1 <= 32767 else 4)
+        out["per_env"] = b * 40 * 8
+        out["tables"] = 0
+    else:
+        w = max(1, min(threads, b))
+        out["chains"] = w * min(cap, 1 << 16) * 9
+        out["visits"] = w * s * 9  # visits, headings and start cells of each thread
+        out["per_env"] = b * 16 * 8
+        out["tables"] = m * s * (a * 4 + 1)
+    out["total"] = sum(out.values())
+    return out
+
+
+def _read_int(path: str) -> int | None:
+    try:
+        with open(path, encoding="ascii") as f:
+            v = f.read().strip()
+    except OSError:
+        return None
+    return int(v) if v.isdigit() else None
+
+
+def _parse_bytes(text: str) -> int:
+    t = text.strip().upper().removesuffix("B")
+    mult = {"K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}.get(t[-1:], 1)
+    try:
+        v = float(t[:-1] if mult > 1 else t)
+    except ValueError:
+        raise ValueError(f"IQL_TORCH_MAX_MEMORY must be a size like 2G or 500M, got {text!r}") from None
+    if not v > 0:
+        raise ValueError(f"IQL_TORCH_MAX_MEMORY must be positive, got {text!r}")
+    return int(v * mult)
+
+
+def available_memory() -> tuple[int | None, str]:
+    """``(bytes, source)``: what a run may allocate; None where nothing is known.
+
+    The least of ``$IQL_TORCH_MAX_MEMORY`` (e.g. ``2G``), ``MemAvailable`` of
+    ``/proc/meminfo`` and the cgroup's ``memory.max`` less ``memory.current``.
+
+    Example:
+        >>> n, where = available_memory()
+        >>> n is None or n > 0
+        True
+    """
+    found: list[tuple[int, str]] = []
+    env = os.environ.get("IQL_TORCH_MAX_MEMORY")
+    if env:
+        found.append((_parse_bytes(env), "IQL_TORCH_MAX_MEMORY"))
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    found.append((int(line.split()[1]) * 1024, "MemAvailable in /proc/meminfo"))
+    except (OSError, ValueError, IndexError):
+        pass
+    lim, cur = _read_int("/sys/fs/cgroup/memory.max"), _read_int("/sys/fs/cgroup/memory.current")
+    if lim is not None and cur is not None:
+        found.append((max(0, lim - cur), "the cgroup's memory.max"))
+    if not found:
+        return None, "unknown"
+    return min(found)
+
+
+def _gb(n: int) -> str:
+    return f"{n / 1e9:.2f} GB" if n >= 1e7 else f"{n / 1e6:.2f} MB"
+
+
+_DRIVERS = {"q": "--seeds, the algorithms and the map's size", "chains": "--seeds and --max-steps",
+            "visits": "--seeds and the map's size", "history": "--seeds", "per_env": "--seeds",
+            "tables": "the map's size"}
+
+
+def check_memory(problem, settings: TrainSettings, backend: str, threads: int = 1,
+                 limit: int | None = None) -> dict[str, int]:
+    """Raise :class:`~iql_torch.learn.MemoryLimitError` (one line: the estimate, what is
+    available, the options that drive it) if :func:`estimate_memory` exceeds ``limit``
+    (bytes; default :func:`available_memory`); else return the estimate.
+
+    Example:
+        >>> import torch
+        >>> from iql_torch.world import GridProblem
+        >>> p = GridProblem.build(torch.zeros(10, 10, dtype=torch.bool), starts=(0, 0), goals=(9, 9), batch_size=4)
+        >>> check_memory(p, TrainSettings(), "torch", limit=1000)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        iql_torch.learn.tracker.MemoryLimitError: this run needs about 0.04 MB (q-tables 0.03 MB, ...) but 0.00 MB is available (the limit given): lower --seeds, the algorithms and the map's size
+    """
+    est = estimate_memory(problem, settings, backend, threads)
+    avail, where = (limit, "the limit given") if limit is not None else available_memory()
+    if avail is not None and est["total"] > avail:
+        parts = sorted(((v, k) for k, v in est.items() if k != "total" and v), reverse=True)
+        text = ", ".join(f"{'q-tables' if k == 'q' else k.replace('_', ' ')} {_gb(v)}" for v, k in parts)
+        raise MemoryLimitError(f"this run needs about {_gb(est['total'])} ({text}) but {_gb(avail)} is available ({where}): "
+                          f"lower {_DRIVERS[parts[0][1]]}")
+    return est

@@ -182,6 +182,9 @@ class LoopState:
     def load_state_dict(self, state: dict) -> None:
         """Copy :meth:`state_dict` output into this state (same keys, shapes and dtypes), in place."""
         expected = set(self.state_dict())
+        saved = state.get("tracker.steps_history")
+        if isinstance(saved, torch.Tensor) and saved.dim() == 2 and self.tracker.history:
+            self.tracker.set_history_capacity(saved.shape[1])  # the history storage grows as episodes run
         if set(state) != expected:
             raise ValueError(f"checkpoint keys do not match: missing {sorted(expected - set(state))}, "
                              f"unexpected {sorted(set(state) - expected)}")

@@ -45,13 +45,13 @@ from typing import Sequence
 
 import torch
 
-from iql_torch.learn import AlgoConfig, init_q, resolve_algos
+from iql_torch.learn import AlgoConfig, MemoryLimitError, init_q, resolve_algos
 from iql_torch.core.explore import SCHEDULES, HeuristicRules, KeepHeading, TowardGoal
 from iql_torch.core.grid import build_tables, step_cells
 from iql_torch.core.td import UPDATE_RULES
 from iql_torch.world import GridProblem
 from ..results import TrainResult, make_result
-from ..settings import TrainSettings, per_env_seeds
+from ..settings import TrainSettings, available_memory, per_env_seeds
 
 __all__ = ["available", "load_error", "train_native", "NativeRun", "STATE_COLUMNS", "rule_table", "build_dir",
            "unsupported"]
@@ -321,6 +321,13 @@ class NativeRun:
             return 0
         first = self.episodes_done + 1
         last = min(self.settings.max_episodes, self.episodes_done + episodes)
+        need = self.problem.batch * (last - first + 1) * 5 * 2 if self.settings.history else 0  # + the concatenation
+        if need > 1 << 26:
+            avail, where = available_memory()
+            if avail is not None and need > avail:
+                raise MemoryLimitError(
+                    f"the per-episode history of {self.problem.batch} runs x {last - first + 1} more episodes needs "
+                    f"{need / 1e9:.2f} GB but {avail / 1e9:.2f} GB is available ({where}): lower --episodes or --seeds")
         t0 = time.perf_counter()
         steps, succ = torch.ops.iql_torch_native.train(*self._inputs, self.q, self.state, self.octile, first, last)
         self.wall_time += time.perf_counter() - t0
