@@ -19,9 +19,9 @@ from iql_torch.world import GridProblem
 
 from .backend import capture_kwargs, resolve_backend
 from .loop import FusedTrainer
-from .native import train_native
+from .native import NativeRun
 from .results import TrainResult
-from .settings import TrainSettings, per_env_seeds
+from .settings import TrainSettings, check_memory, per_env_seeds
 
 __all__ = ["BatchRun", "train_batch", "subset_problem"]
 
@@ -147,13 +147,17 @@ def train_batch(
         progress: ``progress(fraction, text)``, called now and then.
         groups: env index groups (e.g. one per algorithm); on the native backend each
             group is run as ``chunks`` sub-batches, one after another, which gives
-            progress and per-group wall times. Default: one group of all envs, so with
-            ``chunks=1`` the whole batch is one native call (progress: start and end).
+            per-group wall times. Default: one group of all envs, so with ``chunks=1``
+            the whole batch is one native run (progress after each chunk of episodes).
         chunks: sub-batches per group (native only; the torch backend always trains
             the batch as one lockstep run and reports progress as it goes).
         capture: ``"none"``, or ``"cuda-graph"`` / ``"compile"``: the torch backend in
             the sync-free mode (blocks of :data:`~iql_torch.train.SYNC_EVERY` steps) with
             captured blocks; ``backend="auto"`` then means torch.
+
+    Raises:
+        MemoryLimitError: the run's estimated memory exceeds what is available
+            (:func:`~iql_torch.train.check_memory`), before anything is allocated.
 
     Example:
         >>> import torch
@@ -169,6 +173,7 @@ def train_batch(
     seed_t = per_env_seeds(seeds, b).cpu()
     graph = capture_kwargs(capture, backend)
     used = resolve_backend("torch" if graph else backend, problem)
+    check_memory(problem, settings, used, torch.get_num_threads())
     if used == "torch":
         trainer = FusedTrainer(problem, cfgs, settings, seed=seed_t.tolist(), backend="torch", **graph)
         cb = None
@@ -189,12 +194,18 @@ def train_batch(
     results, times, done = [], [], 0
     converged = 0
     if progress is not None:
-        progress(0.0, f"runs 0/{b}" + (" (one native call: no progress until it returns)" if len(parts) == 1 else
-                                       f" ({len(parts)} native sub-batches)"))
+        progress(0.0, f"runs 0/{b}" + ("" if len(parts) == 1 else f" ({len(parts)} native sub-batches)"))
     for part in parts:
         sub = subset_problem(problem, part)
         t0 = time.perf_counter()
-        r = train_native(sub, [cfgs[i] for i in part], settings, seeds=seed_t[part].tolist())
+        run = NativeRun(sub, [cfgs[i] for i in part], settings, seeds=seed_t[part].tolist())
+        on_chunk = None
+        if progress is not None:
+            def on_chunk(nr, done=done, converged=converged, n=len(part)):
+                fin, conv = int((nr.column("finished") != 0).sum()), int((nr.column("converged") != 0).sum())
+                progress((done + nr.progress() * n) / b, f"episode {nr.episodes_done}/{settings.max_episodes}, "
+                         f"runs finished {done + fin}/{b}, converged {converged + conv}")
+        r = run.run(on_chunk)
         times.append((part, time.perf_counter() - t0))
         results.append((part, r))
         done += len(part)

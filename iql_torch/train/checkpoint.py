@@ -1,8 +1,18 @@
-"""Checkpoints of the torch loop: atomic writes, format checks and checkpointed training."""
+"""Checkpoints of either backend: atomic writes, format checks and checkpointed training.
+
+A checkpoint holds one backend's state: the torch loop's (:meth:`FusedTrainer.state_dict`)
+or the native run's (:meth:`~iql_torch.train.native.NativeRun.state_dict`); the other
+backend refuses it. :func:`train_checkpointed` trains on either, writes a checkpoint every
+so many steps, and on Ctrl-C writes a last one and raises :class:`TrainingInterrupted`.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
+import threading
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -10,42 +20,86 @@ import torch
 
 from iql_torch.world import GridProblem
 
-from .backend import capture_kwargs
+from .backend import capture_kwargs, resolve_backend
 from .batch import _done_text, _torch_progress
 from .loop import FusedTrainer
+from .native import STATE_COLUMNS, NativeRun
 from .results import TrainResult
-from .settings import TrainSettings, per_env_seeds
+from .settings import TrainSettings, check_memory, per_env_seeds
 
-__all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint", "check_checkpoint_config", "train_checkpointed"]
+__all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint", "check_checkpoint_config", "train_checkpointed",
+           "TrainingInterrupted", "validate_state"]
 
-# 2: compact chain/visit dtypes, ended flags; 3: sweep_pos; 4: the LoopState fields (one phase per env)
-CHECKPOINT_FORMAT = "iql_torch.train-checkpoint/4"
+# 2: compact chain/visit dtypes, ended flags; 3: sweep_pos; 4: the LoopState fields (one phase per env);
+# 5: the backend ("torch" or "native") and the native run's state
+CHECKPOINT_FORMAT = "iql_torch.train-checkpoint/5"
+
+NATIVE_FIRST_CHUNK = 8
+"""Episodes of the first chunk of a checkpointed native run; later chunks double while one takes under 0.5 s."""
+
+TORCH_PIECE = 256
+"""Lockstep steps of the torch loop between two progress calls (and Ctrl-C checks) of :func:`train_checkpointed`."""
 
 
-def save_checkpoint(path, trainer: FusedTrainer, config: dict) -> Path:
-    """Write the trainer's ``state_dict()`` and the run's config atomically (tmp file, then rename).
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped :func:`train_checkpointed`; a checkpoint of the state was written first.
+
+    Attributes: ``checkpoint`` (its path) and ``steps_done`` (steps trained so far).
+
+    Example:
+        >>> e = TrainingInterrupted(Path("ck.pt"), 120)
+        >>> isinstance(e, KeyboardInterrupt), str(e)
+        (True, 'interrupted after 120 steps; checkpoint ck.pt written')
+    """
+
+    def __init__(self, checkpoint: Path, steps_done: int):
+        super().__init__(f"interrupted after {steps_done} steps; checkpoint {checkpoint} written")
+        self.checkpoint, self.steps_done = checkpoint, steps_done
+
+
+def _backend_of(trainer) -> str:
+    return "native" if isinstance(trainer, NativeRun) else "torch"
+
+
+def save_checkpoint(path, trainer: "FusedTrainer | NativeRun", config: dict) -> Path:
+    """Write the trainer's ``state_dict()``, its backend and the run's config atomically.
+
+    The file is written beside ``path`` under a temporary name, then renamed; a failed
+    write removes the temporary file and raises OSError naming ``path``.
 
     Example:
         >>> import tempfile, torch
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
         >>> t = FusedTrainer(p, "iql", backend="torch"); _ = t.run(max_steps=5)
         >>> f = save_checkpoint(Path(tempfile.mkdtemp()) / "ck.pt", t, {"algo": "iql"})
-        >>> load_checkpoint(f)["state"]["steps_done"]
-        5
+        >>> d = load_checkpoint(f); d["backend"], d["state"]["steps_done"]
+        ('torch', 5)
     """
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(21, "is a directory, not a checkpoint file", str(path))
     if path.parent and not path.parent.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": CHECKPOINT_FORMAT, "config": config, "state": trainer.state_dict()}, tmp)
-    os.replace(tmp, path)
+    data = {"format": CHECKPOINT_FORMAT, "backend": _backend_of(trainer), "config": config,
+            "state": trainer.state_dict()}
+    try:
+        torch.save(data, tmp)
+        os.replace(tmp, path)
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if isinstance(e, OSError):
+            raise OSError(e.errno, f"could not write the checkpoint ({e.strerror or e})", str(path)) from None
+        raise
     return path
 
 
 def load_checkpoint(path) -> dict:
     """Read a checkpoint written by :func:`save_checkpoint` (ValueError if it is not one).
 
-    Returns ``{"format", "config", "state"}``. FileNotFoundError if there is no file.
+    Returns ``{"format", "backend", "config", "state"}``. FileNotFoundError if there is
+    no file, IsADirectoryError for a directory.
 
     Example:
         >>> import tempfile
@@ -57,6 +111,8 @@ def load_checkpoint(path) -> dict:
         ValueError: ...ck.pt: not a readable checkpoint (...)
     """
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(21, "is a directory, not a checkpoint file (give the checkpoint's file name)", str(path))
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
     try:
@@ -64,7 +120,12 @@ def load_checkpoint(path) -> dict:
     except Exception as e:  # torch raises several types for a bad file
         raise ValueError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not an iql-torch train checkpoint")
+        old = isinstance(data, dict) and str(data.get("format", "")).startswith("iql_torch.train-checkpoint/")
+        raise ValueError(f"{path}: not an iql-torch train checkpoint" +
+                         (f" of this version ({data['format']}, expected {CHECKPOINT_FORMAT})" if old else ""))
+    if data.get("backend") not in ("torch", "native") or not isinstance(data.get("state"), dict) \
+            or not isinstance(data.get("config"), dict):
+        raise ValueError(f"{path}: a damaged checkpoint (backend, config or state missing)")
     return data
 
 
@@ -83,6 +144,122 @@ def check_checkpoint_config(saved: dict, current: dict, path="checkpoint") -> No
         raise ValueError(f"{path} was written by a different run: {'; '.join(diffs)}")
 
 
+# (lowest, highest) of a checkpoint's integer entries; "S": cells, "A": actions, "E": episodes, "L": chain slots;
+# entries not named here are >= 0 (integers) or finite (floats)
+_TORCH_RANGES = {
+    "cell": (0, "S-1"), "phase": (0, 5), "sweep_pos": (-1, "L"), "tracker.episode": (1, "E"),
+    "tracker.prev_action": (0, "A-1"), "tracker.converged_episode": (-1, "E"), "tracker.last_moves": (-1, None),
+    "tracker.path.h1": (0, None), "learner.memory.states": (0, "S-1"), "learner.memory.actions": (0, "A-1"),
+    "learner.memory.length": (0, "L"), "learner.pending_state": (0, "S-1"), "learner.pending_action": (0, "A-1"),
+    "learner.rule": (0, 2),
+}
+_NATIVE_RANGES = {
+    "converged": (0, 1), "converged_episode": (-1, "E"), "episode": (1, "E"), "last_moves": (-1, None),
+    "cell": (0, "S-1"), "finished": (0, 1),
+}
+_NAN_OK = {"tracker.last_octile", "octile"}  # NaN: no successful path yet
+
+
+def _check_tensor(path, key: str, v: torch.Tensor, lo, hi) -> None:
+    if v.dtype == torch.bool or v.numel() == 0:
+        return
+    if v.is_floating_point():
+        bad = ~torch.isfinite(v)
+        if key in _NAN_OK:
+            bad &= ~torch.isnan(v)
+        if bool(bad.any()):
+            i = int(bad.flatten().nonzero()[0])
+            raise ValueError(f"{path}: checkpoint entry {key} holds {float(v.flatten()[i])} at flat index {i} "
+                             f"(Q-tables and rewards must be finite): a damaged or edited file")
+        return
+    flat = v.flatten().to(torch.int64)
+    bad = flat < lo if hi is None else (flat < lo) | (flat > hi)
+    if bool(bad.any()):
+        i = int(bad.nonzero()[0])
+        want = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+        raise ValueError(f"{path}: checkpoint entry {key} is {int(flat[i])} at flat index {i}, outside its range "
+                         f"({want}): a damaged or edited file")
+
+
+def validate_state(backend: str, state: dict, problem: GridProblem, settings: TrainSettings, path="checkpoint") -> None:
+    """Raise ValueError naming the first entry of a loaded checkpoint state out of range.
+
+    Every tensor: floats finite (Q-tables, rewards; NaN allowed where it means "none yet"),
+    integers within their range (cells within the map, actions, phases, episodes within the
+    budget, counters >= 0); ``steps_done`` / ``episodes_done`` >= 0; ``wall_time`` finite.
+    Dtypes and shapes are checked by the trainer's ``load_state_dict``.
+
+    Example:
+        >>> import torch
+        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
+        >>> t = FusedTrainer(p, "iql", backend="torch"); _ = t.run(max_steps=5)
+        >>> st = t.state_dict(); st["cell"][0] = 9
+        >>> validate_state("torch", st, p, TrainSettings(), "ck.pt")
+        Traceback (most recent call last):
+        ...
+        ValueError: ck.pt: checkpoint entry cell is 9 at flat index 0, outside its range (in 0..8): a damaged or edited file
+    """
+    s, a, e = problem.n_cells, problem.n_actions, settings.max_episodes
+    cap = int(problem.max_steps.max()) if problem.batch else 1
+    sizes = {"S-1": s - 1, "A-1": a - 1, "E": e, "L": cap + 1}
+    size = lambda h: sizes.get(h, h)  # noqa: E731 -- a name, or a number / None as it is
+    for k in ("steps_done", "episodes_done"):
+        if k in state:
+            v = state[k]
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (k == "episodes_done" and v > e):
+                raise ValueError(f"{path}: checkpoint entry {k} is {v!r}, not an int in 0..{'' if k == 'steps_done' else e}"
+                                 f": a damaged or edited file")
+    w = state.get("wall_time")
+    if not isinstance(w, (int, float)) or isinstance(w, bool) or not w >= 0 or w == float("inf"):
+        raise ValueError(f"{path}: checkpoint entry wall_time is {w!r}, not a finite number >= 0")
+    for k, v in state.items():
+        if not isinstance(v, torch.Tensor) or k == "seed":  # seeds: any int64, compared with the run's on load
+            continue
+        if backend == "native" and k == "state":
+            if v.dim() != 2 or v.shape[1] != len(STATE_COLUMNS):
+                continue  # load_state_dict names the shape
+            for j, name in enumerate(STATE_COLUMNS):
+                lo, hi = _NATIVE_RANGES.get(name, (0, None))
+                _check_tensor(path, f"state[:, {j}] ({name})", v[:, j], lo, size(hi))
+            unfinished = v[:, STATE_COLUMNS.index("finished")] == 0
+            nxt = v[:, STATE_COLUMNS.index("episode")][unfinished]
+            done = state.get("episodes_done")
+            if isinstance(done, int) and bool((nxt != done + 1).any()):
+                raise ValueError(f"{path}: checkpoint entry state (episode) disagrees with episodes_done {done}: "
+                                 "a damaged or edited file")
+            continue
+        lo, hi = (_TORCH_RANGES if backend == "torch" else {}).get(k, (0, None))
+        _check_tensor(path, k, v, lo, size(hi))
+
+
+@contextlib.contextmanager
+def _deferred_sigint():
+    """Ctrl-C (SIGINT) sets a flag instead of raising, so training stops between two chunks
+    with a consistent state; a second Ctrl-C raises at once. Yields the flag (a list)."""
+    flag: list = []
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is not \
+            signal.default_int_handler:
+        yield flag
+        return
+
+    def handler(signum, frame):
+        if flag:
+            raise KeyboardInterrupt
+        flag.append(signum)
+
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _native_text(run: NativeRun) -> str:
+    f, c = run.column("finished"), run.column("converged")
+    return (f"episode {run.episodes_done}/{run.settings.max_episodes}, runs finished {int((f != 0).sum())}/{f.numel()}, "
+            f"converged {int((c != 0).sum())}")
+
+
 def train_checkpointed(
     problem: GridProblem,
     configs,
@@ -96,13 +273,21 @@ def train_checkpointed(
     stop_after: int | None = None,
     progress: "Callable[[float, str], None] | None" = None,
     capture: str = "none",
-) -> tuple[TrainResult | None, FusedTrainer]:
-    """Train on the torch backend, writing a checkpoint every ``every`` lockstep steps.
+    backend: str = "torch",
+) -> "tuple[TrainResult | None, FusedTrainer | NativeRun]":
+    """Train on either backend, writing a checkpoint every ``every`` steps; exact resume.
 
-    With ``resume`` the trainer starts from ``checkpoint`` (whose config must equal
-    ``run_config``); the final numbers equal an uninterrupted run's exactly.
-    ``stop_after`` stops after that many steps in this call (an interruption, for tests);
-    the result is then None.
+    ``backend``: ``torch`` (the lockstep loop; ``every`` counts lockstep steps, progress
+    every :data:`TORCH_PIECE` steps), ``native`` (chunks of episodes that double from
+    :data:`NATIVE_FIRST_CHUNK` while one takes under half a second; a checkpoint at the first chunk end
+    after ``every`` more steps of the busiest env; progress per chunk) or ``auto``
+    (:func:`~iql_torch.train.resolve_backend`; on ``resume``, the checkpoint's backend).
+    With ``resume`` the run starts from ``checkpoint`` (whose config must equal
+    ``run_config`` and whose backend must be this one); the final numbers equal an
+    uninterrupted run's exactly, on either backend. ``stop_after`` stops once that many
+    steps were taken in this call (an interruption, for tests); the result is then None.
+    Ctrl-C, or a KeyboardInterrupt raised by ``progress``, writes a checkpoint of the
+    state after the last chunk and raises :class:`TrainingInterrupted`.
 
     Example:
         >>> import tempfile, torch
@@ -114,31 +299,73 @@ def train_checkpointed(
         >>> r0 is None, bool(torch.equal(r1.q, ref.q))
         (True, True)
     """
-    if every < 1:
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ValueError(f"checkpoint-every must be >= 1 step, got {every}")
-    trainer = FusedTrainer(problem, configs, settings, seed=per_env_seeds(seeds, problem.batch).tolist(), backend="torch",
-                           **capture_kwargs(capture, "torch"))
+    data = None
     if resume:
         data = load_checkpoint(checkpoint)
         check_checkpoint_config(data["config"], run_config, checkpoint)
-        trainer.load_state_dict(data["state"])
-    cb = None
-    if progress is not None:
-        def cb(tr):
-            progress(*_torch_progress(tr))
-        cb(trainer)
-    done_here = 0
-    while not trainer.done:
-        n = every if stop_after is None else min(every, stop_after - done_here)
-        if n <= 0:
-            break
-        before = trainer.steps_done
-        trainer.run(max_steps=n, progress=cb)
-        done_here += trainer.steps_done - before
-        save_checkpoint(checkpoint, trainer, run_config)
+        if backend == "auto":
+            backend = data["backend"]
+    used = resolve_backend("torch" if capture != "none" else backend, problem)
+    if data is not None and data["backend"] != used:
+        raise ValueError(f"{checkpoint} was written by the {data['backend']} backend; this run uses {used} "
+                         f"(resume it with --backend {data['backend']})")
+    check_memory(problem, settings, used, torch.get_num_threads())
+    seed_list = per_env_seeds(seeds, problem.batch).tolist()
+    if used == "native":
+        trainer = NativeRun(problem, configs, settings, seed_list)
+    else:
+        trainer = FusedTrainer(problem, configs, settings, seed=seed_list, backend="torch",
+                               **capture_kwargs(capture, "torch"))
+    if data is not None:
+        validate_state(used, data["state"], problem, settings, checkpoint)
+        try:
+            trainer.load_state_dict(data["state"])
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{checkpoint}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+    report = (lambda: None) if progress is None else (  # noqa: E731
+        (lambda: progress(trainer.progress(), _native_text(trainer))) if used == "native"
+        else (lambda: progress(*_torch_progress(trainer))))
+    begin = saved = trainer.steps_done
+    on_disk = data is not None  # a checkpoint of this run is on disk
+    chunk = NATIVE_FIRST_CHUNK
+    consistent = True  # False while a chunk runs: a KeyboardInterrupt then may leave a half-done step
+    with _deferred_sigint() as sigint:
+        try:
+            report()
+            while not trainer.done:
+                if stop_after is not None and trainer.steps_done - begin >= stop_after:
+                    break
+                consistent = False
+                if used == "native":
+                    t0 = time.perf_counter()
+                    trainer.advance(chunk)
+                    if time.perf_counter() - t0 < 0.5:
+                        chunk *= 2
+                else:
+                    n = min(TORCH_PIECE, every - (trainer.steps_done - saved))
+                    if stop_after is not None:
+                        n = min(n, stop_after - (trainer.steps_done - begin))
+                    trainer.advance(max(n, 1))
+                consistent = True
+                if trainer.steps_done - saved >= every:
+                    save_checkpoint(checkpoint, trainer, run_config)
+                    saved, on_disk = trainer.steps_done, True
+                report()
+                if sigint:
+                    raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            if consistent:
+                save_checkpoint(checkpoint, trainer, run_config)
+                saved, on_disk = trainer.steps_done, True
+            if not on_disk:
+                raise
+            raise TrainingInterrupted(Path(checkpoint), saved) from None
+    save_checkpoint(checkpoint, trainer, run_config)
     if not trainer.done:
         return None, trainer
-    save_checkpoint(checkpoint, trainer, run_config)
+    res = trainer.result()
     if progress is not None:
-        progress(1.0, _done_text(trainer.tracker.converged, problem.batch))
-    return trainer.result(), trainer
+        progress(1.0, _done_text(res.metrics["converged"], problem.batch))
+    return res, trainer
