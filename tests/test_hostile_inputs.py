@@ -61,6 +61,7 @@ ERRORS = [
     # 2. output targets, checked before any training
     ("out-is-file", f"reproduce {TINY} --out {{d}}/f", {"f": "x"}, "/f is a file, not a folder"),
     ("out-under-file", f"reproduce {TINY} --out {{d}}/f/out", {"f": "x"}, "/f is a file, not a folder"),
+    ("train-out-is-file", "train --map empty-8-8 --episodes 3 --quiet --out {d}/f", {"f": "x"}, "/f is a file, not a folder"),
     ("out-unwritable", f"reproduce {TINY} --out /proc/iql_out", {}, "--out /proc/iql_out: cannot write in /proc"),
     ("json-is-dir", "bench-maps --map empty-8-8 --rows 1 --quiet --json {d}", {}, "is a folder, not a file"),
     ("json-under-file", "bench-maps --map empty-8-8 --rows 1 --quiet --json {d}/f/r.json", {"f": "x"},
@@ -139,7 +140,8 @@ ERRORS = [
     ("config-unknown-key", "train --config {d}/c.toml", {"c.toml": "[train]\nbogus = 1\n"}, "unknown option 'bogus'"),
     ("config-missing", "train --config {d}/none.toml", {}, "none.toml"),
     ("config-not-utf8", "train --config {d}/c.toml", {"c.toml": b"seeds = 3 # \xff\n"}, "not a UTF-8 text file"),
-    ("resume-without-checkpoint", "train --map empty-8-8 --resume --quiet", {}, "--resume needs --checkpoint"),
+    ("resume-without-checkpoint", "train --map empty-8-8 --resume --quiet --out {d}/o", {},
+     "checkpoint.pt to resume (--resume continues --checkpoint FILE, default OUT/checkpoint.pt)"),
     ("no-command-option", "train --bogus", {}, "unrecognized arguments: --bogus"),
 ]
 
@@ -216,6 +218,12 @@ def test_api_constructors_name_an_integer_beyond_int64():
         GridProblem.build(free, starts=(2**64, 0), goals=(2, 1))
     with pytest.raises(ValueError, match="^episodes must be an integer in the int64 range"):
         run_bench(map_spec="empty-8-8", rows=1, episodes=2**64)
+    from iql_torch.train import TrainSettings
+
+    for name in ("max_episodes", "repeat"):
+        with pytest.raises(ValueError, match=f"^{name} must be <= {2**63 - 1}"):
+            TrainSettings(**{name: 2**63})
+    assert TrainSettings(max_episodes=2**63 - 1).max_episodes == 2**63 - 1
 
 
 def test_output_targets_are_checked_before_training(capsys, tmp_path, monkeypatch):

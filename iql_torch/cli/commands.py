@@ -166,12 +166,13 @@ def _resume_command(opts: dict, ck: Path) -> str:
 
 def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     from iql_torch.experiments import (
-        ProgressBar, copy_config_file, finish, format_table, json_clean, plural, prepare, results_dict, write_atomic,
-        write_toml,
+        ProgressBar, check_out_dir, copy_config_file, finish, format_table, json_clean, plural, prepare, results_dict,
+        write_atomic, write_toml,
     )
     from iql_torch.train import BatchRun, NativeRun, TrainingInterrupted, load_checkpoint, train_batch, train_checkpointed
 
     _threads(opts)
+    check_out_dir(opts["out"], "--out")  # before any training, not after it
     ck_path = _checkpoint_path(opts)
     grid_map, source, start, goal = _train_endpoints(opts)
     backend = opts["backend"]

@@ -262,7 +262,7 @@ def _options() -> dict[str, list[Opt]]:
             "with CQL's epsilon, and CQL with twice the learning rate, in the same batch", flag_only=True),
         Opt("--out", _str, "results/reproduce", "output folder", metavar="DIR"),
         Opt("--chunks", _int(1), _REP["chunks"], "native backend: train the batch as K sub-batches one after "
-            "another, for progress (1: one native call); a multiple of the number of algorithms also times each "
+            "another (1: the whole batch as one native run); a multiple of the number of algorithms also times each "
             "algorithm; the numbers do not depend on it", metavar="K"),
         Opt("--no-figures", _bool, False, "skip the PNG figures", flag_only=True),
     ] + _hyper()

@@ -8,7 +8,7 @@
 * :func:`finish` -- a trained batch's records, summaries and timings: a :class:`Reproduction`;
 * :func:`run_reproduction` -- the two around :func:`~iql_torch.train.train_batch`.
 
-:func:`~iql_torch.train.train_batch` is the one place that picks the backend. By default
+:func:`~iql_torch.train.resolve_backend` is the one place that picks the backend. By default
 the whole batch is ONE batched run on every backend: one lockstep
 :class:`~iql_torch.train.FusedTrainer` on torch, one native call on the native backend.
 The native trainer runs in chunks of episodes and reports progress after each; ``chunks``

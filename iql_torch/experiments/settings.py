@@ -90,7 +90,7 @@ class ReproduceSettings:
         device: torch device of the batch.
         backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`~iql_torch.train.train_batch`).
         chunks: native backend: train the batch as this many sub-batches, one after
-            another (1, the default: one native call for the whole batch). A multiple of
+            another (1, the default: the whole batch as one native run, in chunks of episodes). A multiple of
             the number of algorithms splits each algorithm's runs evenly, which also
             measures each algorithm's own wall time; other values cut the batch into
             contiguous parts. The numbers do not depend on it; the torch backend ignores it.

@@ -30,7 +30,7 @@ class Exploration(TensorDictModuleBase):
     """Epsilon-greedy / staged action selection for a batch of tabular learners.
 
     Args:
-        algos: one name or :class:`~iql_torch.learn.agent.AlgoConfig`, or one per env.
+        algos: one name or :class:`~iql_torch.learn.AlgoConfig`, or one per env.
         batch: the number of envs (needed when ``algos`` is a single one).
         width: the grid's width (to turn ``"goal"`` (x, y) into a cell).
         n_actions: 4 or 8.

@@ -14,7 +14,7 @@ from typing import Callable, Iterable, Sequence
 
 import torch
 
-from iql_torch.learn import AlgoConfig, greedy_paths, resolve_algos
+from iql_torch.learn import AlgoConfig, GreedyPaths, resolve_algos
 from iql_torch.world import GridProblem
 
 from .backend import capture_kwargs, resolve_backend
@@ -229,14 +229,32 @@ def _done_text(converged: torch.Tensor, b: int) -> str:
 
 
 def _merge(problem, cfgs, settings, results, wall) -> TrainResult:
-    """One TrainResult from sub-batch results (in env order), greedy rollouts redone on the whole batch."""
+    """One TrainResult from sub-batch results, in env order.
+
+    An env's numbers and its greedy rollout do not depend on its batch, so the pieces are
+    put together as they are: per-episode histories padded with zeros (episodes not run)
+    to the widest, greedy paths padded with each path's last cell.
+    """
+    if len(results) == 1 and results[0][0] == list(range(problem.batch)):
+        r = results[0][1]
+        return TrainResult(r.q, [c.name for c in cfgs], r.metrics, r.greedy, wall, dataclasses.asdict(settings))
     b = problem.batch
     order = torch.empty(b, dtype=torch.int64)
     pos = 0
     for part, _ in results:
         order[torch.as_tensor(part)] = torch.arange(pos, pos + len(part))
         pos += len(part)
+
+    def cat(ts: list[torch.Tensor], edge: bool = False) -> torch.Tensor:
+        if ts[0].dim() > 1:  # [n, T]: pad each to the widest T
+            w = max(t.shape[1] for t in ts)
+            ts = [torch.cat([t, (t[:, -1:] if edge else torch.zeros_like(t[:, :1])).expand(-1, w - t.shape[1])], 1)
+                  for t in ts]
+        return torch.cat(ts)[order]
+
     q = torch.cat([r.q for _, r in results])[order]
-    metrics = {k: torch.cat([r.metrics[k] for _, r in results])[order] for k in results[0][1].metrics}
-    greedy = greedy_paths(q, problem)
+    metrics = {k: cat([r.metrics[k] for _, r in results]) for k in results[0][1].metrics}
+    gs = [r.greedy for _, r in results]
+    greedy = GreedyPaths(cat([g.cells for g in gs], edge=True), cat([g.reached for g in gs]),
+                         cat([g.moves for g in gs]), cat([g.octile for g in gs]))
     return TrainResult(q, [c.name for c in cfgs], metrics, greedy, wall, dataclasses.asdict(settings))

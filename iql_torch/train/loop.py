@@ -3,8 +3,8 @@
 :class:`FusedTrainer` runs a whole batch of tabular learners (any mix of CQL, SARSA,
 IQL and ablations, seeds, maps, starts and goals) in lockstep with no TensorDict work
 per step. It calls exactly the functions the TorchRL shell calls
-(:func:`~iql_torch.core.grid.transition`, :class:`~iql_torch.learn.agent.Explorer`,
-:class:`~iql_torch.learn.agent.TDLearner`, :class:`~iql_torch.learn.agent.EpisodeTracker`), so for
+(:func:`~iql_torch.core.grid.transition`, :class:`~iql_torch.learn.Explorer`,
+:class:`~iql_torch.learn.TDLearner`, :class:`~iql_torch.learn.EpisodeTracker`), so for
 the same seeds both drivers give identical Q-tables and metrics. Its state is one
 :class:`~iql_torch.train.LoopState`; each env's :class:`~iql_torch.train.Phase` says
 whether it acts, waits for its booking or its sweep, or has finished.
@@ -57,7 +57,7 @@ class FusedTrainer:
     Args:
         problem: the batch of grid problems (:class:`~iql_torch.world.problem.GridProblem`).
         algos: a name (``"cql"``, ``"sarsa"``, ``"iql"``, ablation names), an
-            :class:`~iql_torch.learn.agent.AlgoConfig`, or one per env.
+            :class:`~iql_torch.learn.AlgoConfig`, or one per env.
         settings: :class:`~iql_torch.train.TrainSettings`.
         seed: an int (env b gets ``seed + b``) or per-env seeds.
         rules: the heuristic rule set (default: the reconstruction of the paper's).
@@ -170,12 +170,12 @@ class FusedTrainer:
 
     @property
     def tracker(self) -> EpisodeTracker:
-        """The state's :class:`~iql_torch.learn.agent.EpisodeTracker` (episode indices, metrics, stop rule)."""
+        """The state's :class:`~iql_torch.learn.EpisodeTracker` (episode indices, metrics, stop rule)."""
         return self.build().tracker
 
     @property
     def learner(self) -> TDLearner:
-        """The state's :class:`~iql_torch.learn.agent.TDLearner` (pending updates, chains)."""
+        """The state's :class:`~iql_torch.learn.TDLearner` (pending updates, chains)."""
         return self.build().learner
 
     @property

@@ -38,7 +38,7 @@ class TrainResult:
             ``repeated_octile`` (the last successful path, i.e. the repeated one at
             convergence), and ``steps_history`` / ``success_history`` [B, E] if recorded (E: the most
             episodes any env ran).
-        greedy: :class:`~iql_torch.learn.agent.GreedyPaths` of the final greedy policies.
+        greedy: :class:`~iql_torch.learn.GreedyPaths` of the final greedy policies.
         wall_time: seconds of training (without the final rollout).
         settings: the run's :class:`~iql_torch.train.TrainSettings` as a dict.
 
@@ -63,7 +63,7 @@ def make_result(q, configs, tracker, problem: GridProblem, cell, wall_time: floa
                 settings: TrainSettings, copy: bool = True) -> TrainResult:
     """Assemble a :class:`TrainResult` (shared by every driver, so all report alike).
 
-    ``tracker`` is an :class:`~iql_torch.learn.agent.EpisodeTracker` or anything with
+    ``tracker`` is an :class:`~iql_torch.learn.EpisodeTracker` or anything with
     its metric attributes (the native driver passes its own). Random-start envs are
     rolled out greedily from their lowest-numbered start candidate (a fixed,
     driver-independent choice). ``copy=False`` hands the given tensors over instead of

@@ -106,6 +106,8 @@ class TrainSettings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+            if v > 2**63 - 1:
+                raise ValueError(f"{name} must be <= {2**63 - 1} (int64), got {v}")
         if not 0.0 <= self.sweep_fraction <= 1.0:
             raise ValueError(f"sweep_fraction must lie in [0, 1], got {self.sweep_fraction}")
 

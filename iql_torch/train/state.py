@@ -90,9 +90,9 @@ class LoopState:
         phase: int8 [B] :class:`Phase` of each env.
         sweep_pos: int64 [B] the next chain position of a ``SWEEPING`` env's sweep
             (-1 elsewhere).
-        tracker: the :class:`~iql_torch.learn.agent.EpisodeTracker` (visits, path
+        tracker: the :class:`~iql_torch.learn.EpisodeTracker` (visits, path
             identity, the stop rule, metrics).
-        learner: the :class:`~iql_torch.learn.agent.TDLearner` (SARSA's pending update,
+        learner: the :class:`~iql_torch.learn.TDLearner` (SARSA's pending update,
             the backtracking chains; its per-env step sizes ride along).
         steps_done: lockstep steps taken.
         wall_time: seconds spent training.

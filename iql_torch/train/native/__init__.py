@@ -458,7 +458,7 @@ def train_native(
 
     Args:
         problem: a CPU :class:`~iql_torch.world.problem.GridProblem`.
-        configs: algorithm name(s) or :class:`~iql_torch.learn.agent.AlgoConfig` (one, or one per env).
+        configs: algorithm name(s) or :class:`~iql_torch.learn.AlgoConfig` (one, or one per env).
         settings: :class:`~iql_torch.train.TrainSettings` (``sweep_fraction`` is irrelevant here).
         seeds: an int (env b gets ``seeds + b``) or per-env int seeds.
         rules: the heuristic rule set (None: the default); only ``TowardGoal`` /

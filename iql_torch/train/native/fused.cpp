@@ -605,7 +605,7 @@ std::tuple<at::Tensor, at::Tensor> train(
   sh.rule_mask.assign(static_cast<size_t>(R * A), 0u);
   for (int64_t r = 0; r < R; ++r) {
     const int64_t kind = rl[2 * r], param = rl[2 * r + 1];
-    TORCH_CHECK(kind == 0 || kind == 1, "rule kind must be 0 (toward_goal) or 1 (keep_heading)");
+    TORCH_CHECK(kind == 0 || kind == 1, "rule kind must be 0 (TowardGoal) or 1 (KeepHeading)");
     sh.rule_ref.push_back(static_cast<int>(kind));
     for (int h = 0; h < A; ++h) {
       uint32_t m = 0;
