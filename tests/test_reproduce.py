@@ -231,3 +231,22 @@ def test_own_wall_time_only_where_measured():
     assert b.own_wall_per_env([3, 4, 5]) is None           # shares [5, 6] with env 6
     assert b.wall_per_env([5]) == 1.0                        # the amortized share is always known
     assert BatchRun(None, "torch", 4.0, [(list(range(4)), 4.0)]).own_wall_per_env([0, 1]) is None
+
+
+@pytest.mark.skipif(not native.available(), reason="native trainer unavailable")
+def test_sub_batches_that_ran_different_episode_counts_merge_into_the_one_batch_result():
+    """IQL converges early, CQL runs its whole budget: their sub-batches' histories differ in width."""
+    from iql_torch.world import load_shipped
+
+    grid, rows = load_shipped("empty-8-8")
+    p = GridProblem.build(grid, starts=rows[0].start, goals=rows[0].goal, batch_size=4)
+    algos, s = ["iql", "cql", "iql", "cql"], TrainSettings(max_episodes=400)
+    one = train_batch(p, algos, s, 0, backend="native").result
+    parts = train_batch(p, algos, s, 0, backend="native", groups=[[0, 2], [1, 3]]).result
+    torch_run = train_batch(p, algos, s, 0, backend="torch").result
+    iql_eps, cql_eps = parts.metrics["episodes"][[0, 2]], parts.metrics["episodes"][[1, 3]]
+    assert int(iql_eps.max()) < int(cql_eps.max())  # the two sub-batches' histories differ in width
+    assert parts.metrics["steps_history"].shape == (4, int(cql_eps.max()))
+    assert bool((parts.metrics["steps_history"][0, int(iql_eps[0]):] == 0).all())  # episodes not run
+    assert_same_result(one, parts)
+    assert_same_result(one, torch_run)
