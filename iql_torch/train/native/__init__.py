@@ -131,7 +131,14 @@ def _load() -> None:
             if (d / _LIB).is_file():
                 torch.ops.load_library(str(d / _LIB))
             else:
+                if not os.environ.get("IQL_TORCH_QUIET_BUILD"):
+                    print(f"iql_torch: compiling the native trainer (once, about half a minute; cached in {d})",
+                          file=sys.stderr, flush=True)
+                t0 = time.perf_counter()
                 _build(d)
+                if not os.environ.get("IQL_TORCH_QUIET_BUILD"):
+                    print(f"iql_torch: native trainer compiled in {time.perf_counter() - t0:.0f} s", file=sys.stderr,
+                          flush=True)
             torch.ops.iql_torch_native.train  # noqa: B018 -- resolves the op or raises
             _state["loaded"] = True
         except Exception as e:  # compile or load failure: remember it, never raise from available()
