@@ -207,6 +207,7 @@ def test_threads_beyond_the_machine_are_capped_with_a_note(tmp_path, capsys, bac
     finally:
         torch.set_num_threads(1)
     assert bounded_threads(None) == (1, None) and bounded_threads(cap) == (cap, None)
+    assert bounded_threads(None, "native") == (cap, None)
 
 
 def _state_bytes(tensors) -> int:

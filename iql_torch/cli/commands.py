@@ -32,12 +32,18 @@ def _note(msg: str, quiet: bool = False) -> None:
 
 
 def _threads(opts: dict) -> None:
-    """Set torch's (and the native trainer's) threads: --threads, or DEFAULT_THREADS; at most the usable CPUs."""
+    """Set torch's (and the native trainer's) threads: --threads, or the backend's DEFAULT_THREADS; at most
+    the usable CPUs."""
     import torch
 
-    from iql_torch.train import bounded_threads
+    from iql_torch.train import bounded_threads, native
 
-    n, note = bounded_threads(opts.get("threads"))
+    backend = opts.get("backend", "auto")
+    if opts.get("capture", "none") != "none" or str(opts.get("device", "cpu")) != "cpu":
+        backend = "torch"
+    elif backend == "auto" and opts.get("threads") is None:
+        backend = "native" if native.available() else "torch"
+    n, note = bounded_threads(opts.get("threads"), "native" if backend == "native" else "torch")
     if note:
         _note(note)
     if torch.get_num_threads() != n:

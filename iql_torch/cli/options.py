@@ -237,8 +237,8 @@ def _hyper() -> list[Opt]:
         Opt("--capture", _choice("none", "cuda-graph", "compile"), _REP["capture"],
             "torch backend: run sync-free blocks of 8 steps as a CUDA graph (CUDA only) or torch.compile'd "
             "(minutes to compile); selects the torch backend; numbers are identical"),
-        Opt("--threads", _int(1), None, "torch / native threads, at most the CPUs usable (default 1: faster "
-            "than 2 on both backends where measured, benchmarks/threads.py)", metavar="N"),
+        Opt("--threads", _int(1), None, "torch / native threads, at most the CPUs usable (default: every usable "
+            "CPU on the native backend, 1 on torch, as measured by benchmarks/threads.py)", metavar="N"),
         Opt("--quiet", _bool, False, "no progress bar", flag_only=True),
     ]
 

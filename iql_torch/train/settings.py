@@ -33,10 +33,15 @@ CHECK_EVERY = 32
 """Steps between two termination checks (and progress calls) of the torch loop's ``run``."""
 
 
-DEFAULT_THREADS = 1
-"""The command line's thread count when none is asked for. Measured (``benchmarks/threads.py``,
-paper-25-25, IQL, B = 5 and 90 on a shared, loaded 2-core VM): 1 thread was faster than 2 on
-both backends (native 1.2-1.7x, torch 3-10x: two OpenMP threads on two busy cores stall)."""
+DEFAULT_THREADS = {"native": None, "torch": 1}
+"""The command line's thread count per backend when none is asked for (None: every usable
+CPU). Measured with ``benchmarks/threads.py`` (paper-25-25, IQL) on a 2-core VM:
+
+* native, quiet machine (load < 1): 2 threads 1.6-1.9x faster than 1 (B = 5 / 90 / 1024:
+  45 / 59 / 61 against 29 / 31 / 33 M env-steps/s); the same VM loaded by other jobs (load
+  4-6): 1 thread 1.2x faster. The native loop's envs are independent, so it gets every CPU;
+* torch: 2 threads never faster (B = 90 / 1024: equal; B = 5: 0.85x quiet, up to 10x
+  slower loaded: two OpenMP threads on two busy cores stall), so 1."""
 
 
 def usable_cpus() -> int:
@@ -52,20 +57,26 @@ def usable_cpus() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def bounded_threads(requested: int | None = None) -> tuple[int, str | None]:
-    """``(threads, note)``: ``requested`` (None: :data:`DEFAULT_THREADS`) capped at :func:`usable_cpus`;
-    ``note`` says so when it was capped (else None).
+def bounded_threads(requested: int | None = None, backend: str = "torch") -> tuple[int, str | None]:
+    """``(threads, note)``: ``requested`` (None: ``backend``'s :data:`DEFAULT_THREADS`) capped
+    at :func:`usable_cpus`; ``note`` says so when it was capped (else None).
 
     Example:
         >>> n, note = bounded_threads(10**6)
         >>> n == usable_cpus(), note.startswith("--threads 1000000 is more than")
         (True, True)
+        >>> bounded_threads(None, "torch"), bounded_threads(None, "native") == (usable_cpus(), None)
+        ((1, None), True)
         >>> bounded_threads(0)
         Traceback (most recent call last):
         ...
         ValueError: --threads must be an int >= 1, got 0
     """
-    n = DEFAULT_THREADS if requested is None else requested
+    if requested is None:
+        if backend not in DEFAULT_THREADS:
+            raise ValueError(f"backend must be one of {sorted(DEFAULT_THREADS)}, got {backend!r}")
+        requested = DEFAULT_THREADS[backend] or usable_cpus()
+    n = requested
     if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
         raise ValueError(f"--threads must be an int >= 1, got {requested!r}")
     cap = usable_cpus()
