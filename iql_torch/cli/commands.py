@@ -36,13 +36,13 @@ def _threads(opts: dict) -> None:
     the usable CPUs."""
     import torch
 
-    from iql_torch.train import bounded_threads, native
+    from iql_torch.train import bounded_threads, native_available
 
     backend = opts.get("backend", "auto")
     if opts.get("capture", "none") != "none" or str(opts.get("device", "cpu")) != "cpu":
         backend = "torch"
     elif backend == "auto" and opts.get("threads") is None:
-        backend = "native" if native.available() else "torch"
+        backend = "native" if native_available() else "torch"
     n, note = bounded_threads(opts.get("threads"), "native" if backend == "native" else "torch")
     if note:
         _note(note)

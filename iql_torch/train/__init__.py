@@ -33,6 +33,7 @@ from .checkpoint import (
 )
 from .loop import FusedTrainer
 from .native import NativeRun
+from .native import available as native_available
 from .results import TrainResult, make_result
 from .settings import (
     CHECK_EVERY, DEFAULT_THREADS, SYNC_EVERY, TrainSettings, available_memory, bounded_threads, check_memory,
