@@ -59,7 +59,7 @@ class AlgoConfig:
     backtracking: bool = False
     heuristic: bool = False
     staged: bool = False
-    schedule: Schedule = field(default_factory=lambda: Schedule("multiplicative", 1.0, 0.01, 0.995))
+    schedule: Schedule = field(default_factory=Schedule)  # the Schedule dataclass holds its defaults
     heuristic_episodes: int = 1
     eps_final: float = 0.0
     alpha: float = 0.1
