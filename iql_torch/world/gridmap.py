@@ -314,11 +314,11 @@ def _reachable(free: torch.Tensor, start: Cell, goal: Cell, *, corner_cutting: b
     (sx, sy), (gx, gy) = start, goal
     if not (bool(free[sy, sx]) and bool(free[gy, gx])):
         return False
-    labels = _component_labels(free, corner_cutting=corner_cutting)
+    labels = component_labels(free, corner_cutting=corner_cutting)
     return bool(labels[sy, sx] == labels[gy, gx])
 
 
-def _component_labels(free: torch.Tensor, *, corner_cutting: bool = False) -> torch.Tensor:
+def component_labels(free: torch.Tensor, *, corner_cutting: bool = False) -> torch.Tensor:
     """Connected components of the free cells: int64 [H, W], -1 on blocked cells.
 
     Two free cells share a label iff one reaches the other by 8-connected moves
@@ -333,9 +333,9 @@ def _component_labels(free: torch.Tensor, *, corner_cutting: bool = False) -> to
 
     Example:
         >>> free = GridMap.from_ascii(".#.\\n#..").free
-        >>> _component_labels(free).tolist()
+        >>> component_labels(free).tolist()
         [[0, -1, 1], [-1, 1, 1]]
-        >>> _component_labels(free, corner_cutting=True).tolist()
+        >>> component_labels(free, corner_cutting=True).tolist()
         [[0, -1, 0], [-1, 0, 0]]
     """
     free = free.to(device="cpu", dtype=torch.bool)

@@ -27,7 +27,7 @@ from iql_torch.core import grid as _grid
 from iql_torch.core.grid import GridTables, draw_cells
 
 from .errors import EndpointError
-from .planner import distance_to_goal
+from .gridmap import component_labels
 from .validate import INT64_MAX, INT64_MIN, _check_int_tensor, is_int, parse_per_env
 
 __all__ = ["GridProblem"]
@@ -367,14 +367,12 @@ class GridProblem:
         key = map_index * n_cells + goal_cell
         uniq, group = torch.unique(key, return_inverse=True)
         g_map, g_cell = uniq // n_cells, uniq % n_cells
-        g_goal = torch.stack((g_cell % width, g_cell // width), -1)
         reach = torch.zeros(len(uniq), n_cells, dtype=torch.bool, device=device)
-        for m in torch.unique(g_map).tolist():  # planning works one map at a time
+        for m in torch.unique(g_map).tolist():  # one labelling of each map serves all its goals
             rows = (g_map == m).nonzero().squeeze(-1)
-            dist = distance_to_goal(
-                obstacles[m].cpu(), g_goal[rows].cpu(), diagonal=(n_actions == 8), corner_cutting=corner_cutting
-            )
-            reach[rows] = torch.isfinite(dist).reshape(len(rows), n_cells).to(device)
+            # 4 moves connect what 8 moves without corner cutting connect; corner cutting needs diagonals
+            labels = component_labels(~obstacles[m].cpu(), corner_cutting=corner_cutting and n_actions == 8).view(-1)
+            reach[rows] = (labels == labels[g_cell[rows].cpu()].unsqueeze(-1)).to(device)
         reach &= ~obstacles[g_map].reshape(-1, n_cells)
 
         if starts_xy is not None:
