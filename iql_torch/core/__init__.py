@@ -1,7 +1,7 @@
 """The functional core: small pure functions over batched tensors.
 
-Everything here imports torch alone. The TorchRL shell (``iql_torch.rl``,
-``iql_torch.rl``) and the fused trainer (``iql_torch.train``) both call these
+Everything here imports torch alone. The TorchRL shell (``iql_torch.rl``)
+and the fused trainer (``iql_torch.train``) both call these
 functions, so each rule has exactly one implementation.
 
 Modules:

@@ -181,7 +181,7 @@ class LoopState:
 
     def load_state_dict(self, state: dict) -> None:
         """Copy :meth:`state_dict` output into this state (same keys, shapes and dtypes), in place."""
-        expected = set(self.state_dict())
+        expected = {name for name, _ in self._scalars()} | {key for key, *_ in self.tensors()}  # no clones
         saved = state.get("tracker.steps_history")
         if isinstance(saved, torch.Tensor) and saved.dim() == 2 and self.tracker.history:
             self.tracker.set_history_capacity(saved.shape[1])  # the history storage grows as episodes run

@@ -252,7 +252,7 @@ def shortest_path(
     """
     if not isinstance(grid_map, GridMap):
         grid_map = GridMap(_obstacles_of(grid_map))
-    (sx, sy), (gx, gy) = _endpoint(start, "start"), _endpoint(goal, "goal")
+    (sx, sy), (gx, gy) = _as_cell(start, "start"), _as_cell(goal, "goal")
     for what, (x, y) in (("start", (sx, sy)), ("goal", (gx, gy))):
         if not grid_map.in_bounds(x, y):
             raise EndpointError(
@@ -288,10 +288,6 @@ def shortest_path(
     return path
 
 
-def _endpoint(cell: object, what: str) -> Cell:
-    return _as_cell(cell, what)
-
-
 def path_length(
     path: Sequence[Cell],
     *,
@@ -313,7 +309,7 @@ def path_length(
         ...
         ValueError: path step 0 -> 1 from (0, 0) to (2, 0) is not a move to a neighbouring cell
     """
-    cells = [_endpoint(c, f"path[{i}]") for i, c in enumerate(path)]
+    cells = [_as_cell(c, f"path[{i}]") for i, c in enumerate(path)]
     if not cells:
         raise ValueError("path is empty")
     free = grid_map.free.tolist() if grid_map is not None else None

@@ -429,7 +429,7 @@ class NativeRun:
 
     def load_state_dict(self, state: dict) -> None:
         """Continue from :meth:`state_dict` output (keys, dtypes and shapes checked; see
-        :func:`~iql_torch.train.check_native_state` for the ranges)."""
+        :func:`~iql_torch.train.validate_state` for the ranges)."""
         expected = {"q", "state", "octile", "steps_history", "success_history", "episodes_done", "wall_time"}
         if set(state) != expected:
             raise ValueError(f"checkpoint keys do not match: missing {sorted(expected - set(state))}, "
