@@ -326,3 +326,15 @@ def test_a_failed_checkpoint_write_names_the_path_and_leaves_no_temporary(tmp_pa
     err = capsys.readouterr().err.strip()
     assert err.endswith(f"{ck}: could not write the checkpoint (No space left on device)") and "\n" not in err
     assert not (tmp_path / "ck.pt.tmp").exists() and not ck.exists()
+
+
+def test_checkpointed_training_refuses_a_capture_mode_on_the_native_backend(tmp_path):
+    """As train_batch does: a captured run is the torch loop, so asking for native too is an error."""
+    from iql_torch.train import train_batch
+
+    p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
+    for run in (lambda: train_batch(p, ["iql"], TrainSettings(max_episodes=5), 0, backend="native", capture="compile"),
+                lambda: train_checkpointed(p, ["iql"], TrainSettings(max_episodes=5), 0, checkpoint=tmp_path / "ck.pt",
+                                           every=10, run_config={}, backend="native", capture="compile")):
+        with pytest.raises(ValueError, match="capture=compile is a torch-backend mode; the backend is native"):
+            run()

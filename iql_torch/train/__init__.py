@@ -25,7 +25,7 @@ Example:
     [True, True]
 """
 
-from .backend import NativeUnavailable, capture_kwargs, resolve_backend
+from .backend import NativeUnavailable, capture_kwargs, plan_run, resolve_backend
 from .batch import BatchRun, subset_problem, train_batch
 from .checkpoint import (
     CHECKPOINT_FORMAT, TrainingInterrupted, check_checkpoint_config, load_checkpoint, save_checkpoint, train_checkpointed,

@@ -18,9 +18,11 @@ from iql_torch.core.explore import HeuristicRules
 from iql_torch.world import GridProblem
 
 from .native import available, load_error, unsupported
-from .settings import SYNC_EVERY
+import torch
 
-__all__ = ["resolve_backend", "capture_kwargs", "NativeUnavailable", "BACKENDS", "CAPTURES"]
+from .settings import SYNC_EVERY, TrainSettings, check_memory
+
+__all__ = ["resolve_backend", "capture_kwargs", "plan_run", "NativeUnavailable", "BACKENDS", "CAPTURES"]
 
 BACKENDS = ("auto", "torch", "native")
 """The backend names: ``torch`` (the lockstep loop), ``native`` (the compiled per-env loop), ``auto``."""
@@ -95,3 +97,24 @@ def capture_kwargs(capture: str, backend: str = "auto") -> dict:
     if backend == "native":
         raise ValueError(f"capture={capture} is a torch-backend mode; the backend is native")
     return {"sync_every": SYNC_EVERY, "capture": capture}
+
+
+def plan_run(problem: GridProblem, settings: TrainSettings, backend: str = "auto", capture: str = "none") -> tuple[str, dict]:
+    """``(backend used, FusedTrainer capture keywords)`` for a run, after its memory check.
+
+    What :func:`~iql_torch.train.train_batch` and :func:`~iql_torch.train.train_checkpointed`
+    both decide: a capture mode means the torch loop (and is an error with
+    ``backend="native"``), else :func:`resolve_backend`; then
+    :func:`~iql_torch.train.check_memory` refuses a run that does not fit.
+
+    Example:
+        >>> import torch
+        >>> from iql_torch.world import GridProblem
+        >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
+        >>> plan_run(p, TrainSettings(), "torch"), plan_run(p, TrainSettings(), "auto", "compile")[0]
+        (('torch', {}), 'torch')
+    """
+    graph = capture_kwargs(capture, backend)
+    used = resolve_backend("torch" if graph else backend, problem)
+    check_memory(problem, settings, used, torch.get_num_threads())
+    return used, graph

@@ -17,11 +17,11 @@ import torch
 from iql_torch.learn import AlgoConfig, GreedyPaths, resolve_algos
 from iql_torch.world import GridProblem
 
-from .backend import capture_kwargs, resolve_backend
+from .backend import plan_run
 from .loop import FusedTrainer
 from .native import NativeRun
 from .results import TrainResult
-from .settings import TrainSettings, check_memory, per_env_seeds
+from .settings import TrainSettings, per_env_seeds
 
 __all__ = ["BatchRun", "train_batch", "subset_problem"]
 
@@ -171,9 +171,7 @@ def train_batch(
     b = problem.batch
     cfgs = resolve_algos(list(configs) if not isinstance(configs, (str, AlgoConfig)) else configs, b)
     seed_t = per_env_seeds(seeds, b).cpu()
-    graph = capture_kwargs(capture, backend)
-    used = resolve_backend("torch" if graph else backend, problem)
-    check_memory(problem, settings, used, torch.get_num_threads())
+    used, graph = plan_run(problem, settings, backend, capture)
     if used == "torch":
         trainer = FusedTrainer(problem, cfgs, settings, seed=seed_t.tolist(), backend="torch", **graph)
         cb = None

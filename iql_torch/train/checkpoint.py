@@ -20,12 +20,12 @@ import torch
 
 from iql_torch.world import GridProblem
 
-from .backend import capture_kwargs, resolve_backend
+from .backend import plan_run
 from .batch import _done_text, _torch_progress
 from .loop import FusedTrainer
 from .native import STATE_COLUMNS, NativeRun
 from .results import TrainResult
-from .settings import TrainSettings, check_memory, per_env_seeds
+from .settings import TrainSettings, per_env_seeds
 
 __all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint", "check_checkpoint_config", "train_checkpointed",
            "TrainingInterrupted", "validate_state"]
@@ -305,19 +305,17 @@ def train_checkpointed(
     if resume:
         data = load_checkpoint(checkpoint)
         check_checkpoint_config(data["config"], run_config, checkpoint)
-        if backend == "auto":
+        if backend == "auto" and capture == "none":  # a captured run is the torch loop
             backend = data["backend"]
-    used = resolve_backend("torch" if capture != "none" else backend, problem)
+    used, graph = plan_run(problem, settings, backend, capture)
     if data is not None and data["backend"] != used:
         raise ValueError(f"{checkpoint} was written by the {data['backend']} backend; this run uses {used} "
                          f"(resume it with --backend {data['backend']})")
-    check_memory(problem, settings, used, torch.get_num_threads())
     seed_list = per_env_seeds(seeds, problem.batch).tolist()
     if used == "native":
         trainer = NativeRun(problem, configs, settings, seed_list)
     else:
-        trainer = FusedTrainer(problem, configs, settings, seed=seed_list, backend="torch",
-                               **capture_kwargs(capture, "torch"))
+        trainer = FusedTrainer(problem, configs, settings, seed=seed_list, backend="torch", **graph)
     if data is not None:
         validate_state(used, data["state"], problem, settings, checkpoint)
         try:
