@@ -11,6 +11,7 @@ Modules:
 * :mod:`~iql_torch.core.explore` -- epsilon schedules, the heuristic rule set, action selection.
 * :mod:`~iql_torch.core.td` -- Q-learning, SARSA and Expected-SARSA targets and updates.
 * :mod:`~iql_torch.core.backtrack` -- the memory matrix and the batched reverse sweep.
+* :mod:`~iql_torch.core.ebu` -- Episodic Backward Update targets over padded episodes (neural learners).
 * :mod:`~iql_torch.core.tracking` -- visit counts, path hashes and the paper's stop rule.
 * :mod:`~iql_torch.core.inplace` -- the scattered in-place write (eager- and compile-friendly).
 """

@@ -14,6 +14,14 @@ Modules:
   env-side per-env state.
 * :mod:`~iql_torch.rl.pipeline` -- :func:`make_pipeline`, :class:`Pipeline`,
   :class:`TabularLearner`, :func:`train_torchrl`: the driver.
+* :mod:`~iql_torch.rl.episodes` -- :func:`split_chains`, :func:`pad_chains`: whole episodes
+  out of the flat chains layout.
+* :mod:`~iql_torch.rl.nets` -- :class:`GoalMLP`, :class:`OneHotQ`: Q-networks writing
+  ``action_value``.
+* :mod:`~iql_torch.rl.losses` -- :func:`dqn_loss` (TorchRL's ``DQNLoss`` over the legal
+  actions, :func:`masked_q_actor`), :class:`EBULoss`, :func:`transition_buffer`,
+  :func:`episode_buffer`.
+* :mod:`~iql_torch.rl.neural` -- :class:`NeuralLearner`: DQN / EBU updates from chains.
 * :mod:`~iql_torch.rl.keys` -- how every piece above names (and renames) the keys it
   reads and writes (``in_keys`` / ``out_keys``).
 
@@ -31,7 +39,11 @@ Example:
 """
 
 from .env import EnvState, GridWorldEnv
+from .episodes import pad_chains, split_chains
 from .exploration import EpsilonGreedy, Exploration, StagedExploration
+from .losses import EBULoss, dqn_loss, episode_buffer, masked_q_actor, transition_buffer
+from .nets import GoalMLP, GoalMLPNet, OneHotQ, OneHotQNet
+from .neural import NeuralLearner
 from .pipeline import Pipeline, TabularLearner, make_pipeline, train_torchrl
 from .specs import GridSpecs, grid_specs
 from .tabular import QTable, TabularQ
@@ -40,5 +52,6 @@ from .transforms import Backtracking, EpisodeTracking
 __all__ = [
     "GridWorldEnv", "EnvState", "GridSpecs", "grid_specs", "QTable", "TabularQ", "Exploration", "EpsilonGreedy",
     "StagedExploration", "EpisodeTracking", "Backtracking", "TabularLearner", "Pipeline", "make_pipeline",
-    "train_torchrl",
+    "train_torchrl", "split_chains", "pad_chains", "GoalMLP", "GoalMLPNet", "OneHotQ", "OneHotQNet", "masked_q_actor",
+    "dqn_loss", "EBULoss", "transition_buffer", "episode_buffer", "NeuralLearner",
 ]
