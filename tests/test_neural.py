@@ -237,7 +237,7 @@ def _chains_for_learning():
     return [_episode(env, s, i) for i, s in enumerate(seqs)]
 
 
-@pytest.mark.parametrize("algo,target", [("ebu", 3), ("dqn", 0.2)])
+@pytest.mark.parametrize("algo,target", [("ebu", 4), ("dqn", 0.2)])
 def test_learner_resume_is_exact(algo, target):
     torch.manual_seed(0)
     eps = _chains_for_learning()
@@ -277,5 +277,20 @@ def test_learner_resume_is_exact(algo, target):
     for k in sa:
         assert torch.equal(sa[k], sc[k]), k
     assert a.updates == c.updates == 6
+    assert c.buffer._rng is c.generator  # still sampling from the learner's own generator
+    assert torch.equal(a.generator.get_state(), c.generator.get_state())
     weights = [k for k in sa if k.endswith("weight") and "target" not in k]
     assert weights and not any(torch.equal(sa[k], make(0).loss.state_dict()[k]) for k in weights)  # it learned
+
+
+def test_hard_target_update_every_n_updates():
+    ln = NeuralLearner(OneHotQ(12, 8), 8, algo="ebu", gamma=0.9, beta=0.5, lr=0.1, optimizer="sgd", batch_size=1,
+                       capacity=4, max_len=8, target_update=2, seed=0)
+    ln.extend(_episode(_env(), PATH, 0))
+    online = lambda: list(ln.loss.value_network_params.values(True, True))[0]  # noqa: E731
+    target = lambda: list(ln.loss.target_value_network_params.values(True, True))[0]  # noqa: E731
+    seen = []
+    for _ in range(4):
+        ln.update()
+        seen.append(torch.equal(online(), target()))
+    assert seen == [False, True, False, True]

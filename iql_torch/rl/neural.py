@@ -63,8 +63,9 @@ class NeuralLearner:
         capacity: replay capacity, in the same units (default: 100000 transitions for dqn,
             1000 episodes for ebu; the storage is allocated whole on the first ``extend``).
         max_len: the episode length items are padded to (ebu; e.g. the env's step cap).
-        target_update: int = hard update every that many updates; float in (0, 1) = soft
-            update with that ``tau`` (``SoftUpdate(tau=...)``).
+        target_update: int n = the target net becomes a copy of the online net after every
+            n-th update (``HardUpdate``); a float in (0, 1) = a soft update after every update,
+            ``target <- (1 - tau) target + tau online`` (``SoftUpdate(tau=...)``).
         double_dqn: DQN's double-Q target (dqn only).
         reduction: ``"mean"`` (DQNLoss's squared error mean; default for dqn) or, for ebu,
             ``"sum"`` (default: ``0.5 * sum``) / ``"mean"``.
@@ -86,7 +87,7 @@ class NeuralLearner:
             raise ValueError(f"NeuralLearner: algo='ebu' needs max_len >= 1 (the padded episode length), got {max_len}")
         if double_dqn and algo != "dqn":
             raise ValueError("NeuralLearner: double_dqn applies to algo='dqn' only")
-        self.algo, self.net, self.max_len, self.updates = algo, net, max_len, 0
+        self.algo, self.net, self.max_len, self.batch_size, self.updates = algo, net, max_len, batch_size, 0
         if capacity is None:
             capacity = 100_000 if algo == "dqn" else 1_000
         self.generator = torch.Generator(device="cpu").manual_seed(int(seed))
@@ -99,7 +100,8 @@ class NeuralLearner:
         if isinstance(target_update, bool) or target_update <= 0:
             raise ValueError(f"NeuralLearner: target_update must be an int >= 1 or a float in (0, 1), got {target_update}")
         if isinstance(target_update, int):
-            self.target = HardUpdate(self.loss, value_network_update_interval=target_update)
+            # TorchRL's HardUpdate copies on the call after its counter reaches the interval
+            self.target = HardUpdate(self.loss, value_network_update_interval=target_update - 1)
         elif target_update < 1:
             self.target = SoftUpdate(self.loss, tau=float(target_update))
         else:
@@ -134,7 +136,7 @@ class NeuralLearner:
 
     def ready(self) -> bool:
         """Whether the buffer holds at least one batch."""
-        return len(self.buffer) >= self.buffer._batch_size
+        return len(self.buffer) >= self.batch_size
 
     def update(self) -> float:
         """One step: sample a batch, one optimizer step on the loss, then the target update; the loss value.
@@ -196,7 +198,9 @@ class NeuralLearner:
         self.loss.load_state_dict(state["loss"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.buffer.load_state_dict(state["buffer"])
+        # ReplayBuffer.load_state_dict installs a new generator of its own: keep sampling from ours
         self.generator.set_state(state["generator"])
+        self.buffer.set_rng(self.generator)
         if state["target_counter"] is not None:
             self.target.counter = state["target_counter"]
         self.updates = int(state["updates"])
