@@ -182,7 +182,7 @@ def _dqn_net():
 
 @pytest.mark.parametrize("double", [False, True])
 def test_dqn_loss_takes_the_legal_max(double):
-    loss = dqn_loss(_dqn_net(), 3, gamma=0.5, double_dqn=double, reduction="sum")
+    loss = dqn_loss(_dqn_net(), gamma=0.5, double_dqn=double, reduction="sum")
     target = list(loss.target_value_network_params.values(True, True))
     assert len(target) == 1
     target[0].data[1] = torch.tensor([12.0, 7.0, 11.0])  # the target net differs at s' = 1 only
@@ -204,15 +204,15 @@ def test_every_module_pickles():
     td = TensorDict({"observation": torch.tensor([0, 5]), "position": torch.tensor([[0, 0], [1, 1]]),
                      "goal": torch.tensor([[3, 2], [3, 2]]), "action_mask": torch.ones(2, 8, dtype=torch.bool)}, [2])
     mods = [GoalMLP(3, 4, 8, hidden=(8,)), OneHotQ(12, 8, init=None), OneHotQ(12, 8, goal_width=4, bias=True),
-            masked_q_actor(OneHotQ(12, 8, init=None), 8)]
+            masked_q_actor(OneHotQ(12, 8, init=None))]
     for m in mods:
         m2 = pickle.loads(pickle.dumps(m))
         torch.testing.assert_close(m2(td.clone())["action_value"], m(td.clone())["action_value"], rtol=0, atol=0)
-    for loss in (EBULoss(GoalMLP(3, 4, 8, hidden=(8,)), 0.9, 0.5), dqn_loss(OneHotQ(12, 8, init=None), 8, 0.9)):
+    for loss in (EBULoss(GoalMLP(3, 4, 8, hidden=(8,)), 0.9, 0.5), dqn_loss(OneHotQ(12, 8, init=None), 0.9)):
         loss2 = pickle.loads(pickle.dumps(loss))
         for a, b in zip(loss.state_dict().values(), loss2.state_dict().values()):
             assert torch.equal(a, b)
-    ln = pickle.loads(pickle.dumps(NeuralLearner(OneHotQ(12, 8), 8, algo="ebu", max_len=4)))
+    ln = pickle.loads(pickle.dumps(NeuralLearner(OneHotQ(12, 8), algo="ebu", max_len=4)))
     assert ln.algo == "ebu"
 
 
@@ -244,7 +244,7 @@ def test_learner_resume_is_exact(algo, target):
 
     def make(seed):
         torch.manual_seed(seed)
-        return NeuralLearner(GoalMLP(3, 4, 8, hidden=(16,)), 8, algo=algo, gamma=0.9, beta=0.5, lr=0.01,
+        return NeuralLearner(GoalMLP(3, 4, 8, hidden=(16,)), algo=algo, gamma=0.9, beta=0.5, lr=0.01,
                              batch_size=2, capacity=50, max_len=8, target_update=target, seed=7)
 
     def feed(ln, i):
@@ -284,7 +284,7 @@ def test_learner_resume_is_exact(algo, target):
 
 
 def test_hard_target_update_every_n_updates():
-    ln = NeuralLearner(OneHotQ(12, 8), 8, algo="ebu", gamma=0.9, beta=0.5, lr=0.1, optimizer="sgd", batch_size=1,
+    ln = NeuralLearner(OneHotQ(12, 8), algo="ebu", gamma=0.9, beta=0.5, lr=0.1, optimizer="sgd", batch_size=1,
                        capacity=4, max_len=8, target_update=2, seed=0)
     ln.extend(_episode(_env(), PATH, 0))
     online = lambda: list(ln.loss.value_network_params.values(True, True))[0]  # noqa: E731
@@ -294,3 +294,13 @@ def test_hard_target_update_every_n_updates():
         ln.update()
         seen.append(torch.equal(online(), target()))
     assert seen == [False, True, False, True]
+
+
+def test_learner_stores_what_the_loss_reads():
+    ln = NeuralLearner(GoalMLP(3, 4, 8, hidden=(4,)), algo="dqn", batch_size=1)
+    chains = _episode(_env(), PATH, 0)
+    ln.extend(chains)
+    stored = set(ln.buffer.sample().keys(True, True))
+    assert ("next", "reward") in stored and "position" in stored and "rng" not in stored and "observation" not in stored
+    with pytest.raises(KeyError, match="goal"):
+        ln.extend(chains.exclude("goal"))

@@ -44,7 +44,7 @@ from iql_torch.core.ebu import ebu_targets
 __all__ = ["masked_q_actor", "dqn_loss", "EBULoss", "transition_buffer", "episode_buffer"]
 
 
-def masked_q_actor(net: TensorDictModuleBase, n_actions: int, action_value_key: NestedKey = "action_value",
+def masked_q_actor(net: TensorDictModuleBase, action_value_key: NestedKey = "action_value",
                    action_mask_key: NestedKey = "action_mask", action_key: NestedKey = "action") -> TensorDictSequential:
     """``net`` followed by a masked ``QValueModule``: writes masked values, the greedy legal action and its value.
 
@@ -52,7 +52,7 @@ def masked_q_actor(net: TensorDictModuleBase, n_actions: int, action_value_key: 
         >>> from tensordict import TensorDict
         >>> from iql_torch.rl.nets import OneHotQ
         >>> net = OneHotQ(2, 3, init=None); net.module.weight.data[:] = torch.tensor([[5.0, 1.0, 2.0], [0.0, 0.0, 0.0]])
-        >>> td = masked_q_actor(net, 3)(TensorDict({"observation": torch.tensor([0]),
+        >>> td = masked_q_actor(net)(TensorDict({"observation": torch.tensor([0]),
         ...                                         "action_mask": torch.tensor([[False, True, True]])}, [1]))
         >>> td["action"].tolist(), td["chosen_action_value"].flatten().tolist()
         ([2], [2.0])
@@ -62,18 +62,18 @@ def masked_q_actor(net: TensorDictModuleBase, n_actions: int, action_value_key: 
     return TensorDictSequential(net, qv)
 
 
-def dqn_loss(net: TensorDictModuleBase, n_actions: int, gamma: float, double_dqn: bool = False,
+def dqn_loss(net: TensorDictModuleBase, gamma: float, double_dqn: bool = False,
              delay_value: bool = True, loss_function: str = "l2", reduction: str = "mean",
              action_mask_key: NestedKey = "action_mask") -> DQNLoss:
     """``DQNLoss`` over :func:`masked_q_actor` (``net``): one-step targets with a max over legal actions.
 
     Example:
         >>> from iql_torch.rl.nets import OneHotQ
-        >>> loss = dqn_loss(OneHotQ(4, 2), n_actions=2, gamma=0.5)
+        >>> loss = dqn_loss(OneHotQ(4, 2), gamma=0.5)
         >>> loss.action_space, loss.double_dqn
         ('categorical', False)
     """
-    actor = masked_q_actor(net, n_actions, action_mask_key=action_mask_key)
+    actor = masked_q_actor(net, action_mask_key=action_mask_key)
     loss = DQNLoss(actor, loss_function=loss_function, delay_value=delay_value, double_dqn=double_dqn,
                    action_space="categorical", reduction=reduction)
     loss.make_value_estimator(gamma=gamma)

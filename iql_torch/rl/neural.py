@@ -4,7 +4,7 @@ The intended loop (a driver's job; none lives here)::
 
     env = TransformedEnv(GridWorldEnv(...), Compose(EpisodeTracking(...), bt := Backtracking(...)))
     net = GoalMLP(env.height, env.width, env.n_actions)
-    learner = NeuralLearner(net, env.n_actions, algo="ebu", gamma=0.99, beta=0.5, seed=0)
+    learner = NeuralLearner(net, algo="ebu", gamma=0.99, beta=0.5, seed=0)
     policy = TensorDictSequential(net, EpsilonGreedy(...))      # or masked_q_actor(net) + exploration
     for td in Collector(env, policy, frames_per_batch=..., total_frames=...):
         learner.extend(bt(td))              # the episodes that ended in this batch (chains)
@@ -29,7 +29,7 @@ save/load + ``k / 2`` to the bit on the same device. Not covered: the global tor
 Example:
     >>> import torch
     >>> from iql_torch.rl.nets import OneHotQ
-    >>> learner = NeuralLearner(OneHotQ(4, 2), n_actions=2, algo="ebu", gamma=0.9, beta=1.0, lr=0.5,
+    >>> learner = NeuralLearner(OneHotQ(4, 2), algo="ebu", gamma=0.9, beta=1.0, lr=0.5,
     ...                         batch_size=1, max_len=3, seed=0)
     >>> learner.ready()
     False
@@ -55,7 +55,6 @@ class NeuralLearner:
 
     Args:
         net: a module writing ``"action_value"`` (:mod:`iql_torch.rl.nets`).
-        n_actions: A.
         algo: ``"dqn"`` or ``"ebu"``.
         gamma, beta: discount; EBU's diffusion factor (``"ebu"`` only).
         lr: learning rate; ``optimizer``: ``"sgd"`` (plain, no momentum) or ``"adam"``.
@@ -70,17 +69,22 @@ class NeuralLearner:
         reduction: ``"mean"`` (DQNLoss's squared error mean; default for dqn) or, for ebu,
             ``"sum"`` (default: ``0.5 * sum``) / ``"mean"``.
         seed: the sampling generator's seed.
+        store_keys: the keys kept in the buffer: ``"loss"`` (default: what the loss reads,
+            plus ``episode_id`` and ``chain_step``, and ``env_index`` where present; chains
+            lacking one are an error naming it), ``None`` (every key of the chains, e.g. ``"visits"`` [N, S]
+            too: large) or a list of keys.
 
     Example:
         >>> from iql_torch.rl.nets import OneHotQ
-        >>> NeuralLearner(OneHotQ(4, 2), 2, algo="dqn", gamma=0.9).algo
+        >>> NeuralLearner(OneHotQ(4, 2), algo="dqn", gamma=0.9).algo
         'dqn'
     """
 
-    def __init__(self, net: TensorDictModuleBase, n_actions: int, algo: str = "ebu", gamma: float = 0.99,
+    def __init__(self, net: TensorDictModuleBase, algo: str = "ebu", gamma: float = 0.99,
                  beta: float = 0.5, lr: float = 1e-3, optimizer: str = "adam", batch_size: int = 32,
                  capacity: int | None = None, max_len: int | None = None, target_update: float = 100,
-                 double_dqn: bool = False, reduction: str | None = None, seed: int = 0, device=None):
+                 double_dqn: bool = False, reduction: str | None = None, seed: int = 0, device=None,
+                 store_keys="loss"):
         if algo not in ("dqn", "ebu"):
             raise ValueError(f"NeuralLearner: algo must be 'dqn' or 'ebu', got {algo!r}")
         if algo == "ebu" and (max_len is None or max_len < 1):
@@ -92,7 +96,7 @@ class NeuralLearner:
             capacity = 100_000 if algo == "dqn" else 1_000
         self.generator = torch.Generator(device="cpu").manual_seed(int(seed))
         if algo == "dqn":
-            self.loss = dqn_loss(net, n_actions, gamma, double_dqn=double_dqn, reduction=reduction or "mean")
+            self.loss = dqn_loss(net, gamma, double_dqn=double_dqn, reduction=reduction or "mean")
             self.buffer = transition_buffer(capacity, batch_size, self.generator, device)
         else:
             self.loss = EBULoss(net, gamma, beta, reduction=reduction or "sum")
@@ -106,6 +110,9 @@ class NeuralLearner:
             self.target = SoftUpdate(self.loss, tau=float(target_update))
         else:
             raise ValueError(f"NeuralLearner: target_update must be an int >= 1 or a float in (0, 1), got {target_update}")
+        if isinstance(store_keys, str) and store_keys == "loss":
+            store_keys = [k for k in self.loss.in_keys if k != "mask"] + ["episode_id", "chain_step"]
+        self.store_keys = None if store_keys is None else list(dict.fromkeys(store_keys))
         params = list(self.loss.value_network_params.values(True, True))
         if optimizer == "sgd":
             self.optimizer = torch.optim.SGD(params, lr=lr)
@@ -120,7 +127,7 @@ class NeuralLearner:
         Example:
             >>> from iql_torch.rl.nets import OneHotQ
             >>> from tensordict import TensorDict
-            >>> ln = NeuralLearner(OneHotQ(4, 1), 1, algo="dqn", batch_size=2)
+            >>> ln = NeuralLearner(OneHotQ(4, 1), algo="dqn", batch_size=2, store_keys=None)
             >>> ln.extend(TensorDict({"observation": torch.tensor([0, 1]), "episode_id": torch.tensor([0, 0]),
             ...                       "chain_step": torch.tensor([0, 1])}, [2])); len(ln.buffer)
             2
@@ -129,6 +136,11 @@ class NeuralLearner:
             raise ValueError(f"NeuralLearner.extend needs chains [N], got batch size {tuple(chains.batch_size)}")
         if chains.batch_size[0] == 0:
             return
+        if self.store_keys is not None:
+            missing = [k for k in self.store_keys if k not in chains.keys(True)]
+            if missing:
+                raise KeyError(f"NeuralLearner.extend: the chains lack the keys {missing} (store_keys)")
+            chains = chains.select(*self.store_keys, *(k for k in _CHAIN_KEYS if k in chains.keys()))
         if self.algo == "ebu":
             self.buffer.extend(pad_chains(chains, self.max_len))
         else:
@@ -144,7 +156,7 @@ class NeuralLearner:
         Example:
             >>> from iql_torch.rl.nets import OneHotQ
             >>> from tensordict import TensorDict
-            >>> ln = NeuralLearner(OneHotQ(3, 1), 1, algo="ebu", gamma=1.0, beta=1.0, lr=1.0,
+            >>> ln = NeuralLearner(OneHotQ(3, 1), algo="ebu", gamma=1.0, beta=1.0, lr=1.0,
             ...                    optimizer="sgd", batch_size=1, max_len=2)
             >>> ln.extend(TensorDict({"observation": torch.tensor([0, 1]), "action": torch.tensor([0, 0]),
             ...     "episode_id": torch.tensor([0, 0]), "chain_step": torch.tensor([0, 1]),
@@ -186,8 +198,8 @@ class NeuralLearner:
 
         Example:
             >>> from iql_torch.rl.nets import OneHotQ
-            >>> a = NeuralLearner(OneHotQ(4, 2), 2, algo="dqn", seed=1)
-            >>> b = NeuralLearner(OneHotQ(4, 2, init=None), 2, algo="dqn", seed=2)
+            >>> a = NeuralLearner(OneHotQ(4, 2), algo="dqn", seed=1)
+            >>> b = NeuralLearner(OneHotQ(4, 2, init=None), algo="dqn", seed=2)
             >>> b.load_state_dict(a.state_dict()); torch.equal(b.net.module.weight, a.net.module.weight)
             True
         """
