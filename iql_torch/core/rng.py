@@ -48,6 +48,9 @@ class Lane(enum.IntEnum):
     SLIP = 2  #: whether a stochastic move slips
     SLIP_DIR = 3  #: to which neighbouring heading it slips
     START = 4  #: a random start cell at reset
+    PAIR = 5  #: a (start, goal) pair of a pool at reset (the goal, for all-pairs pools)
+    PAIR_START = 6  #: the start in the drawn goal's component (all-pairs pools)
+    SPLIT = 7  #: the hash ranking pairs in world.split_pairs (keyed by the pair, not a step)
 
 
 def _mix32(x: torch.Tensor) -> torch.Tensor:

@@ -3,7 +3,7 @@
 Every rule lives in :mod:`iql_torch.core`: a step is :func:`~iql_torch.core.grid.transition`
 (slip, move by table lookup, reward, termination) on the tables of the env's
 :class:`~iql_torch.world.GridProblem`, a random start is
-:meth:`GridProblem.reset_cells <iql_torch.world.GridProblem.reset_cells>`, and all
+:meth:`GridProblem.reset_episode <iql_torch.world.GridProblem.reset_episode>`, and all
 randomness comes from each env's own ``(seed, counter)`` stream (:mod:`iql_torch.core.rng`)
 -- the same calls, on the same streams, as the fused trainer's (:attr:`GridWorldEnv.problem`
 hands it this batch). The problem is the one description of the batch (maps, starts,
@@ -53,7 +53,8 @@ class EnvState(NamedTuple):
     ``cell``: each env's current flat cell ``y * W + x``; ``t``: steps taken in the
     current episode; ``rng_seed``, ``rng_counter``: each env's random-stream key (the
     counter counts the env's steps since seeding); ``episode_start``: the cell the
-    current episode started from. The env never writes into these tensors (it replaces
+    current episode started from; ``goal``: the current episode's goal cell (fixed, or
+    drawn with the start from a pool of pairs). The env never writes into these tensors (it replaces
     them), so a snapshot stays as it was taken.
 
     Example:
@@ -69,6 +70,7 @@ class EnvState(NamedTuple):
     rng_seed: torch.Tensor
     rng_counter: torch.Tensor
     episode_start: torch.Tensor
+    goal: torch.Tensor
 
 
 class GridWorldEnv(EnvBase):
@@ -95,7 +97,13 @@ class GridWorldEnv(EnvBase):
         starts: one ``(x, y)`` for all envs, a list of B of them or an integer tensor
             ``[B, 2]``. ``None`` (default): a random start every episode, uniform over the
             free cells, other than the goal, from which the goal is reachable.
-        goals: like ``starts`` (required).
+        goals: like ``starts``. ``starts=None, goals=None``: a random (start, goal) pair
+            every episode among all valid pairs of the map (see ``pairs``).
+        pairs: a pool of (start, goal) pairs, an integer tensor ``[P, 2, 2]`` of (x, y)
+            (or ``[P, 2]`` of flat cells); every reset draws one pair uniformly for each
+            env (instead of ``starts`` / ``goals``). Both pool kinds need one map shared
+            by all envs; they run in this env only (not the fused trainer). See
+            :class:`iql_torch.world.pairs.PairPool` for the exact distributions.
         batch_size: the number of envs B (an int or a 1-D size). Defaults to the number of
             maps / starts / goals / per-env settings given; single values are broadcast.
         n_actions: 8 (default) or 4.
@@ -127,7 +135,9 @@ class GridWorldEnv(EnvBase):
     its slip numbers ``uniform(rng_seed, rng_counter, Lane.SLIP / Lane.SLIP_DIR)`` with the
     counter *before* the step, then increments the counter of every stepped env. A reset
     to a random start draws ``uniform(rng_seed, rng_counter, Lane.START)`` with the current
-    counter and does not increment it.
+    counter and does not increment it; so does a pair draw (lanes ``Lane.PAIR`` and
+    ``Lane.PAIR_START``), whose goal then holds for the episode (``state.goal``, the
+    ``"goal"`` key, the termination and :meth:`render`).
 
     The public surface beyond TorchRL's is small: :attr:`problem`, :attr:`state`, the
     sizes :attr:`height`, :attr:`width`, :attr:`n_cells`, :attr:`n_actions`,
@@ -169,10 +179,11 @@ class GridWorldEnv(EnvBase):
         slip_prob=0.0,
         seed=0,
         device=None,
+        pairs=None,
     ):
         problem = GridProblem.build(
             grid_map, starts, goals, batch_size, n_actions=n_actions, corner_cutting=corner_cutting,
-            reward=reward, max_steps=max_steps, slip_prob=slip_prob, device=device,
+            reward=reward, max_steps=max_steps, slip_prob=slip_prob, device=device, pairs=pairs,
         )
         super().__init__(device=problem.device, batch_size=torch.Size([problem.batch]))
         self._problem = problem
@@ -180,8 +191,8 @@ class GridWorldEnv(EnvBase):
         B, dev = problem.batch, problem.device
         seeds = per_env_seeds(seed, B, dev)
         zeros = torch.zeros(B, dtype=torch.int64, device=dev)
-        cell = problem.reset_cells(None, seeds, zeros)
-        self._state = EnvState(cell=cell, t=zeros, rng_seed=seeds, rng_counter=zeros, episode_start=cell)
+        cell, goal = problem.reset_episode(None, seeds, zeros)
+        self._state = EnvState(cell=cell, t=zeros, rng_seed=seeds, rng_counter=zeros, episode_start=cell, goal=goal)
         specs = grid_specs(B, problem.height, problem.width, problem.n_actions, dev)
         self.observation_spec, self.action_spec, self.reward_spec, self.full_done_spec = specs
 
@@ -286,7 +297,7 @@ class GridWorldEnv(EnvBase):
         s, p = self._state, self._problem
         source["observation"] = cell.clone()
         source["position"] = self._xy[cell]
-        source["goal"] = self._xy[p.goal_cell]  # a gather: never hands out the problem's buffers
+        source["goal"] = self._xy[s.goal]  # a gather: never hands out the state's buffers
         source["action_mask"] = _grid.legal_actions(self._mask_tables, p.map_index, cell)
         source["rng"] = torch.stack((s.rng_seed, s.rng_counter), -1)
         source["moved"] = moved
@@ -299,15 +310,16 @@ class GridWorldEnv(EnvBase):
             self.set_seed(seed)
         mask = self._per_env(tensordict, "_reset")
         s = self._state
-        new = self._problem.reset_cells(mask, s.rng_seed, s.rng_counter)
+        new, new_goal = self._problem.reset_episode(mask, s.rng_seed, s.rng_counter)
         if mask is None:
-            cell, t, start = new, torch.zeros_like(s.t), new
+            cell, t, start, goal = new, torch.zeros_like(s.t), new, new_goal
         else:
             mask = mask.to(torch.bool)
             cell = torch.where(mask, new, s.cell)
             t = s.t.masked_fill(mask, 0)
             start = torch.where(mask, new, s.episode_start)
-        self._state = s._replace(cell=cell, t=t, episode_start=start)
+            goal = torch.where(mask, new_goal, s.goal)
+        self._state = s._replace(cell=cell, t=t, episode_start=start, goal=goal)
         z = t.new_zeros((self.batch_size[0], 1), dtype=torch.bool)
         moved = torch.zeros(self.batch_size, dtype=torch.float32, device=self.device)
         return self._observe(cell, moved, {"done": z, "terminated": z.clone(), "truncated": z.clone()})
@@ -332,7 +344,7 @@ class GridWorldEnv(EnvBase):
         self._check_actions(action)
         s, p = self._state, self._problem
         out = _grid.transition(
-            p.tables, p.map_index, s.cell, action, p.goal_cell, p.reward, p.slip_prob, s.rng_seed, s.rng_counter,
+            p.tables, p.map_index, s.cell, action, s.goal, p.reward, p.slip_prob, s.rng_seed, s.rng_counter,
         )
         nxt, reward, reached, moved = out.next_cell, out.reward, out.terminated, out.moved
         t = s.t + 1
@@ -472,7 +484,7 @@ class GridWorldEnv(EnvBase):
         cells = dict(
             agent=self._xy[s.cell[index]].tolist(),
             start=self._xy[s.episode_start[index]].tolist(),
-            goal=self._xy[p.goal_cell[index]].tolist(),
+            goal=self._xy[s.goal[index]].tolist(),
             paths=paths,
         )
         obstacles = p.obstacles[p.map_index[index]]

@@ -114,6 +114,7 @@ def plan_run(problem: GridProblem, settings: TrainSettings, backend: str = "auto
         >>> plan_run(p, TrainSettings(), "torch"), plan_run(p, TrainSettings(), "auto", "compile")[0]
         (('torch', {}), 'torch')
     """
+    problem.check_fixed_goals("train_batch")
     graph = capture_kwargs(capture, backend)
     used = resolve_backend("torch" if graph else backend, problem)
     check_memory(problem, settings, used, torch.get_num_threads())

@@ -109,6 +109,7 @@ class FusedTrainer:
     ):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be 'auto', 'torch' or 'native', got {backend!r}")
+        problem.check_fixed_goals("the fused trainer")
         if sync_every is None:
             sync_every = 0 if problem.device.type == "cpu" else SYNC_EVERY
         if isinstance(sync_every, bool) or int(sync_every) != sync_every or sync_every < 0:

@@ -11,6 +11,7 @@ Modules, lowest first:
 * ``shipped``: the maps and scenarios shipped in ``envs/`` (:func:`load_shipped`, :func:`shipped_path`, ...).
 * ``solver``: the planner's engine (batched Gauss-Seidel sweeps of the Bellman equations).
 * ``planner``: exact shortest paths (:func:`distance_to_goal`, :func:`shortest_path_lengths`, ...).
+* ``pairs``: :class:`PairPool` (per-episode (start, goal) pairs), :func:`all_pairs`, :func:`split_pairs`.
 * ``problem``: :class:`GridProblem`, a batch of start/goal problems as tensors.
 * ``render``: RGB arrays, PNG files and ASCII art of maps, agents and paths.
 
@@ -24,6 +25,7 @@ from .errors import EndpointError, MapFormatError
 from .formats import ASCII_BLOCKED, ASCII_FREE, ASCII_MARKERS, MOVINGAI_BLOCKED, MOVINGAI_FREE
 from .gridmap import GridMap, load_ascii, load_map
 from .planner import distance_to_goal, neighbor_moves, octile_distance, path_length, shortest_path, shortest_path_lengths
+from .pairs import PairPool, all_pairs, split_pairs
 from .problem import GridProblem
 from .render import AGENT, FREE, GOAL, OBSTACLE, PATH_COLOURS, START, render_ascii, render_rgb, save_png
 from .scenarios import Scenario, load_scenarios, save_scenarios

@@ -27,7 +27,7 @@ from iql_torch.core import grid as _grid
 from iql_torch.core.grid import GridTables, draw_cells
 
 from .errors import EndpointError
-from .gridmap import component_labels
+from .pairs import PairPool, fixed_endpoints
 from .validate import INT64_MAX, INT64_MIN, _check_int_tensor, is_int, parse_per_env
 
 __all__ = ["GridProblem"]
@@ -138,13 +138,16 @@ class GridProblem:
         obstacles: bool [M, H, W], the distinct maps (True = blocked).
         map_index: int64 [B], each env's map.
         start_cell: int64 [B]; -1 where the start is drawn at random per episode.
-        goal_cell: int64 [B].
+        goal_cell: int64 [B]; -1 for all envs when the pairs come from ``pair_pool``.
         start_candidates: bool [B, S] cells a random start may be (free, reaching the
             goal, not the goal), or None when every start is fixed.
         reward: float32 [B, 4] reward parameters (see ``RewardConfig``).
         max_steps: int64 [B] step cap per episode.
         slip_prob: float32 [B], or None for deterministic moves.
         map_names: each env's map name (None where the map had none).
+        pair_pool: a :class:`~iql_torch.world.pairs.PairPool` when every episode draws
+            its own (start, goal) pair (``pairs=...``, or ``starts=None, goals=None``),
+            else None (fixed goals).
 
     Example:
         >>> obstacles = torch.zeros(3, 4, dtype=torch.bool); obstacles[1, 1:3] = True
@@ -163,6 +166,7 @@ class GridProblem:
     max_steps: torch.Tensor
     slip_prob: torch.Tensor | None
     map_names: list
+    pair_pool: PairPool | None = None
 
     @property
     def batch(self) -> int:
@@ -199,6 +203,26 @@ class GridProblem:
         """Whether some env draws its start at random."""
         return self.start_candidates is not None
 
+    @property
+    def random_goal(self) -> bool:
+        """Whether every episode draws its (start, goal) pair from :attr:`pair_pool`."""
+        return self.pair_pool is not None
+
+    def check_fixed_goals(self, who: str) -> None:
+        """Raise ``NotImplementedError`` if this problem draws its goals per episode.
+
+        Example:
+            >>> GridProblem.build(torch.zeros(1, 3, dtype=torch.bool)).check_fixed_goals("the fused trainer")
+            Traceback (most recent call last):
+            ...
+            NotImplementedError: the fused trainer runs problems with fixed goals only; a pool of (start, goal) pairs (pairs=..., or starts=None with goals=None) runs in the TorchRL env GridWorldEnv only, for now
+        """
+        if self.pair_pool is not None:
+            raise NotImplementedError(
+                f"{who} runs problems with fixed goals only; a pool of (start, goal) pairs (pairs=..., or starts=None "
+                f"with goals=None) runs in the TorchRL env GridWorldEnv only, for now"
+            )
+
     def cell_to_xy(self, cell: torch.Tensor) -> torch.Tensor:
         """(x, y) int64 [..., 2] of flat cells.
 
@@ -228,6 +252,21 @@ class GridProblem:
         drawn = draw_cells(self.start_candidates, seed, counter)
         return torch.where(self.start_cell >= 0, self.start_cell, drawn)
 
+    def reset_episode(self, mask, seed: torch.Tensor, counter: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(start, goal) cells [B] of a new episode: :meth:`reset_cells` and the fixed goals,
+        or a pair drawn from :attr:`pair_pool` (lanes PAIR / PAIR_START at ``counter``).
+
+        Only the ``mask`` rows are meaningful. The fixed goals come back as a copy.
+
+        Example:
+            >>> p = GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), pairs=[[(0, 0), (2, 0)]])
+            >>> [t.tolist() for t in p.reset_episode(None, torch.tensor([5]), torch.tensor([0]))]
+            [[0], [2]]
+        """
+        if self.pair_pool is not None:
+            return self.pair_pool.draw(seed, counter)
+        return self.reset_cells(mask, seed, counter), self.goal_cell.clone()
+
     def to(self, device) -> "GridProblem":
         """The same problem on another device.
 
@@ -239,6 +278,7 @@ class GridProblem:
         return GridProblem(
             self.tables.to(device), mv(self.obstacles), mv(self.map_index), mv(self.start_cell), mv(self.goal_cell),
             mv(self.start_candidates), mv(self.reward), mv(self.max_steps), mv(self.slip_prob), list(self.map_names),
+            None if self.pair_pool is None else self.pair_pool.to(device),
         )
 
     @classmethod
@@ -255,8 +295,13 @@ class GridProblem:
         max_steps=None,
         slip_prob=0.0,
         device=None,
+        pairs=None,
     ) -> "GridProblem":
         """Parse and validate a batch (see ``GridWorldEnv`` for the arguments).
+
+        ``pairs`` (a pool of (start, goal) pairs, :class:`~iql_torch.world.pairs.PairPool`)
+        or ``starts=None, goals=None`` (every valid pair) make each episode draw its pair;
+        both need one map shared by all envs.
 
         Example:
             >>> obstacles = torch.zeros(2, 3, dtype=torch.bool)
@@ -275,8 +320,12 @@ class GridProblem:
             TypeError, ValueError: wrong types, dtypes, shapes or batch sizes (the message
                 names the argument).
         """
-        if goals is None:
-            raise ValueError("goals is required: one (x, y), a list of B of them or a tensor [B, 2]")
+        if pairs is not None and (starts is not None or goals is not None):
+            raise ValueError("pass either pairs=... or starts/goals, not both")
+        if goals is None and starts is not None:
+            raise ValueError("goals is required with starts: one (x, y), a list of B of them or a tensor [B, 2] "
+                             "(or starts=None and goals=None for a random pair each episode, or pairs=...)")
+        pooled = goals is None
         if n_actions not in (4, 8) or isinstance(n_actions, bool):
             raise ValueError(f"n_actions must be 4 or 8, got {n_actions!r}")
         if device is None:
@@ -313,7 +362,7 @@ class GridProblem:
         counts = {
             "grid_map": n_maps,
             "starts": None if starts_xy is None else starts_xy.shape[0],
-            "goals": goals_xy.shape[0],
+            "goals": None if goals_xy is None else goals_xy.shape[0],
             "reward": n_reward,
             "max_steps": None if max_steps_t is None else max_steps_t.numel(),
             "slip_prob": slip_t.numel(),
@@ -334,7 +383,10 @@ class GridProblem:
             torch.arange(B, device=device) if n_maps > 1 else torch.zeros(B, dtype=torch.int64, device=device)
         )
         names = [names[i] for i in map_index.tolist()]
-        goals_xy = goals_xy.expand(B, 2).contiguous()
+        if pooled and n_maps > 1:
+            raise NotImplementedError(
+                f"pairs=... or starts=None with goals=None need one map shared by all envs, got {n_maps} maps"
+            )
         starts_xy = None if starts_xy is None else starts_xy.expand(B, 2).contiguous()
 
         # ---- endpoint validation (construction only; loops and syncs are fine here)
@@ -358,53 +410,20 @@ class GridProblem:
                     endpoint=which, cell=(int(x[b]), int(y[b])),
                 )
 
-        check_on_grid(goals_xy, "goal")
-        if starts_xy is not None:
-            check_on_grid(starts_xy, "start")
-        goal_cell = goals_xy[:, 1] * width + goals_xy[:, 0]
-
-        # reachability, once per distinct (map, goal) pair
-        key = map_index * n_cells + goal_cell
-        uniq, group = torch.unique(key, return_inverse=True)
-        g_map, g_cell = uniq // n_cells, uniq % n_cells
-        reach = torch.zeros(len(uniq), n_cells, dtype=torch.bool, device=device)
-        for m in torch.unique(g_map).tolist():  # one labelling of each map serves all its goals
-            rows = (g_map == m).nonzero().squeeze(-1)
-            # 4 moves connect what 8 moves without corner cutting connect; corner cutting needs diagonals
-            labels = component_labels(~obstacles[m].cpu(), corner_cutting=corner_cutting and n_actions == 8).view(-1)
-            reach[rows] = (labels == labels[g_cell[rows].cpu()].unsqueeze(-1)).to(device)
-        reach &= ~obstacles[g_map].reshape(-1, n_cells)
-
-        if starts_xy is not None:
-            start_cell = starts_xy[:, 1] * width + starts_xy[:, 0]
-            same = start_cell == goal_cell
-            if same.any():
-                b = _first(same)
-                raise EndpointError(
-                    f"{where(b)}: start (x, y) = {tuple(starts_xy[b].tolist())} is the goal itself",
-                    endpoint="start", cell=tuple(starts_xy[b].tolist()),
-                )
-            ok = reach[group, start_cell]
-            if not ok.all():
-                b = _first(~ok)
-                raise EndpointError(
-                    f"{where(b)}: goal (x, y) = {tuple(goals_xy[b].tolist())} is unreachable from "
-                    f"start (x, y) = {tuple(starts_xy[b].tolist())}",
-                    endpoint="goal", cell=tuple(goals_xy[b].tolist()),
-                )
+        if pooled:
+            pool = PairPool.build(obstacles[0], pairs, n_actions=n_actions, corner_cutting=corner_cutting)
+            start_cell = goal_cell = torch.full((B,), -1, dtype=torch.int64, device=device)
             start_cand = None
         else:
-            start_cell = None
-            start_cand = reach.clone()
-            start_cand[torch.arange(len(uniq), device=device), g_cell] = False
-            empty = ~start_cand.any(-1)[group]
-            if empty.any():
-                b = _first(empty)
-                raise EndpointError(
-                    f"{where(b)}: no free cell can reach the goal (x, y) = {tuple(goals_xy[b].tolist())}, "
-                    f"so there is no random start",
-                    endpoint="goal", cell=tuple(goals_xy[b].tolist()),
-                )
+            pool = None
+            goals_xy = goals_xy.expand(B, 2).contiguous()
+            check_on_grid(goals_xy, "goal")
+            if starts_xy is not None:
+                check_on_grid(starts_xy, "start")
+            start_cell, start_cand, group = fixed_endpoints(
+                obstacles, map_index, starts_xy, goals_xy, n_actions, corner_cutting, where)
+            goal_cell = goals_xy[:, 1] * width + goals_xy[:, 0]
+            start_cand = None if start_cand is None else start_cand[group]
 
         if reward_t is None:
             cfgs = reward if isinstance(reward, (str, _grid.RewardConfig)) else list(reward) * (B if len(reward) == 1 else 1)
@@ -428,9 +447,10 @@ class GridProblem:
             map_index=map_index,
             start_cell=start_full,
             goal_cell=goal_cell,
-            start_candidates=None if start_cand is None else start_cand[group],
+            start_candidates=start_cand,
             reward=reward_t,
             max_steps=max_steps_t,
             slip_prob=slip_t if bool((slip_t > 0).any()) else None,
             map_names=names,
+            pair_pool=pool,
         )

@@ -295,6 +295,7 @@ class NativeRun:
     def __init__(self, problem: GridProblem, configs: "str | AlgoConfig | Sequence[str | AlgoConfig]" = "iql",
                  settings: TrainSettings | None = None, seeds=0, rules: HeuristicRules | None = None):
         self.settings = settings = settings or TrainSettings()
+        problem.check_fixed_goals("the native loop")
         why = unsupported(problem, rules)
         if why is not None:
             raise NotImplementedError(why)
