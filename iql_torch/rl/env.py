@@ -124,7 +124,8 @@ class GridWorldEnv(EnvBase):
             starts) no cell can reach the goal. The message names the env, the endpoint
             and its (x, y).
         TypeError, ValueError: inputs of the wrong type, dtype or shape, or batch sizes
-            that do not match (the message names the argument). All of these come from
+            that do not match (the message names the argument); NotImplementedError: a pool
+            of pairs on several maps. All of these come from
             :meth:`GridProblem.build <iql_torch.world.GridProblem.build>`.
 
     Observations, reward, done flags and the action: see :mod:`iql_torch.rl.specs`. An

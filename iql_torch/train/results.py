@@ -93,6 +93,7 @@ def make_result(q, configs, tracker, problem: GridProblem, cell, wall_time: floa
         n = int(m["episodes"].max()) if m["episodes"].numel() else 0
         m["steps_history"] = keep(tr.steps_history[:, :n].contiguous())
         m["success_history"] = keep(tr.success_history[:, :n].contiguous())
+    problem.check_fixed_goals("a TrainResult (greedy paths to each env's goal)")
     start = problem.start_cell
     if bool((start < 0).any()):
         start = torch.where(start < 0, problem.start_candidates.to(torch.int8).argmax(-1), start)

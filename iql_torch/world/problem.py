@@ -200,8 +200,8 @@ class GridProblem:
 
     @property
     def random_start(self) -> bool:
-        """Whether some env draws its start at random."""
-        return self.start_candidates is not None
+        """Whether some env draws its start at random (``starts=None``, or a pool of pairs)."""
+        return self.start_candidates is not None or self.pair_pool is not None
 
     @property
     def random_goal(self) -> bool:
@@ -319,6 +319,7 @@ class GridProblem:
                 that can reach the goal. The message names the env, the endpoint and (x, y).
             TypeError, ValueError: wrong types, dtypes, shapes or batch sizes (the message
                 names the argument).
+            NotImplementedError: a pool of pairs with several maps.
         """
         if pairs is not None and (starts is not None or goals is not None):
             raise ValueError("pass either pairs=... or starts/goals, not both")
