@@ -272,6 +272,8 @@ def test_split_samples_when_there_are_too_many_pairs():
         split_pairs(m, n_eval=5, max_pairs=50)
     with pytest.raises(ValueError, match="more than max_pairs"):
         all_pairs(m, max_pairs=50)
+    with pytest.raises(ValueError, match="n_eval \\+ n_train = 55 is more than max_pairs=50"):
+        split_pairs(m, n_eval=10, n_train=45, max_pairs=50)
     train, held = split_pairs(m, n_eval=10, seed=1, n_train=40, max_pairs=50)
     keys = [tuple(map(tuple, p)) for p in torch.cat((train, held)).tolist()]
     assert len(keys) == len(set(keys)) == 50

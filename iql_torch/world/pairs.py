@@ -406,6 +406,8 @@ def split_pairs(grid_map, n_eval: int, seed: int = 0, *, n_train: int | None = N
         if n_train is None:
             raise ValueError(f"the map has {total} valid pairs, more than max_pairs={max_pairs}: pass n_train "
                              f"to sample that many training pairs")
+        if want > max_pairs:
+            raise ValueError(f"n_eval + n_train = {want} is more than max_pairs={max_pairs}")
         pool = PairPool(None, cells, first, size)
         found = torch.empty(0, 2, dtype=torch.int64)
         counter = 0
