@@ -115,21 +115,24 @@ def test_staged_exploration_uses_the_heuristic_in_stage_one():
     assert len(seen) > 4
 
 
-def test_backtracking_transform_hands_reverse_chains_to_a_learner():
+def test_backtracking_hands_whole_chains_to_a_learner():
     env = GridWorldEnv(torch.zeros(1, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 0), batch_size=[1])
     pipe = make_pipeline(env, ALGOS["iql"].replace(heuristic=False, q_init=0.0))
     bt = pipe.backtracking
     td = pipe.env.reset()
+    got = []
     for a in (0, 0, 0):  # east x3 reaches the goal
         td["action"] = torch.tensor([a])
         td = pipe.env.step(td)
-        if not td["next", "done"].any():
-            td = td["next"]
-    assert bt.ready.tolist() == [True]
-    rows = bt.pop_ready()
-    chain = [(st.state.item(), st.action.item(), st.reward.item(), st.last.item()) for st in bt.reverse_batches(rows)]
-    assert chain == [(2, 0, -1.0, True), (1, 0, -1.0, False), (0, 0, -1.0, False)]
-    with pytest.raises(ValueError, match="Backtracking transform"):
+        got.append(bt(td))
+        td = td["next"]
+    assert [c.shape[0] for c in got] == [0, 0, 3]  # kept inside until the episode ended
+    chain = got[-1]
+    assert chain["observation"].tolist() == [0, 1, 2] and chain["action"].tolist() == [0, 0, 0]
+    assert chain["next", "reward"].flatten().tolist() == [-1.0, -1.0, -1.0]
+    assert chain["next", "terminated"].flatten().tolist() == [False, False, True]
+    assert int(bt.length[0]) == 0
+    with pytest.raises(ValueError, match="Backtracking"):
         TabularLearner(pipe.q, pipe.configs, env.problem.tables, env.problem.map_index, pipe.exploration, None)
 
 
@@ -201,8 +204,8 @@ def test_pickles(name):
         assert torch.equal(clone.table, obj.table) and clone.in_keys == obj.in_keys
     elif name in ("EpisodeTracking", "Backtracking"):
         assert clone.in_keys == obj.in_keys and clone.out_keys == obj.out_keys
-        assert torch.equal(clone.tracker.episode if name == "EpisodeTracking" else clone.ready,
-                           obj.tracker.episode if name == "EpisodeTracking" else obj.ready)
+        assert torch.equal(clone.tracker.episode if name == "EpisodeTracking" else clone.length,
+                           obj.tracker.episode if name == "EpisodeTracking" else obj.length)
     else:
         td = _policy_input(pieces["GridWorldEnv"]) if name != "policy" else pieces["GridWorldEnv"].reset()
         if name == "policy":
@@ -252,8 +255,8 @@ def test_renamed_keys_flow_through_modules_transforms_and_learner():
     tracking = EpisodeTracking.for_env(base, s, in_keys={"observation": "cell"},
                                        out_keys={"visits": "n_visits", "episode": ("stats", "episode")})
     record = torch.tensor([c.backtracking for c in configs])
-    bt = Backtracking(record, int(base.problem.max_steps.max()), in_keys={"observation": "cell"})
-    env = TransformedEnv(base, Compose(RenameTransform(["observation"], ["cell"]), tracking, bt))
+    bt = Backtracking(2, int(base.problem.max_steps.max()), record)
+    env = TransformedEnv(base, Compose(RenameTransform(["observation"], ["cell"]), tracking))
     q = TabularQ.create(configs, base.n_cells, base.n_actions, in_keys=["cell"], out_keys=["q"])
     ex = Exploration(configs, width=base.width, in_keys={
         "action_value": "q", "observation": "cell", "visits": "n_visits", "episode": ("stats", "episode")})

@@ -10,10 +10,15 @@ Modules:
   Q-table as a ``TensorDictModule``.
 * :mod:`~iql_torch.rl.exploration` -- :class:`Exploration`, :class:`EpsilonGreedy`,
   :class:`StagedExploration`: action selection in the policy.
-* :mod:`~iql_torch.rl.transforms` -- :class:`EpisodeTracking`, :class:`Backtracking`:
-  env-side per-env state.
-* :mod:`~iql_torch.rl.pipeline` -- :func:`make_pipeline`, :class:`Pipeline`,
-  :class:`TabularLearner`, :func:`train_torchrl`: the driver.
+* :mod:`~iql_torch.rl.transforms` -- :class:`EpisodeTracking`: env-side per-env episode state.
+* :mod:`~iql_torch.rl.chains` -- :class:`Backtracking`: applied to collected data (``chains =
+  bt(td)``, main process), it returns every ended episode whole as a flat TensorDict
+  (``episode_id``, ``env_index``, ``chain_step`` added) for a replay buffer or a learner.
+* :mod:`~iql_torch.rl.pipeline` -- :func:`make_pipeline` (any Q module writing
+  ``action_value``: the table or a network), :class:`Pipeline`, :class:`TabularLearner`
+  (TD updates, then the reverse sweep of the chains), :func:`train_torchrl`: the driver.
+* :mod:`~iql_torch.rl.actors` -- :class:`QValueActor`, TorchRL's ``QValueActor`` that also
+  takes the env's batched ``env.action_spec``.
 * :mod:`~iql_torch.rl.keys` -- how every piece above names (and renames) the keys it
   reads and writes (``in_keys`` / ``out_keys``).
 
@@ -26,19 +31,25 @@ Example:
     >>> from iql_torch.rl import GridWorldEnv, make_pipeline
     >>> env = GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=2)
     >>> pipe = make_pipeline(env, ["cql", "iql"])
-    >>> pipe.env.rollout(4, pipe.policy, break_when_any_done=False).shape
+    >>> td = pipe.env.rollout(4, pipe.policy, break_when_any_done=False)
+    >>> td.shape
     torch.Size([2, 4])
+    >>> chains = pipe.backtracking(td)       # env 1 (IQL) records; ended episodes come out whole
+    >>> sorted(set(chains["env_index"].tolist())) in ([], [1])
+    True
 """
 
+from .actors import QValueActor
+from .chains import Backtracking
 from .env import EnvState, GridWorldEnv
 from .exploration import EpsilonGreedy, Exploration, StagedExploration
 from .pipeline import Pipeline, TabularLearner, make_pipeline, train_torchrl
 from .specs import GridSpecs, grid_specs
 from .tabular import QTable, TabularQ
-from .transforms import Backtracking, EpisodeTracking
+from .transforms import EpisodeTracking
 
 __all__ = [
     "GridWorldEnv", "EnvState", "GridSpecs", "grid_specs", "QTable", "TabularQ", "Exploration", "EpsilonGreedy",
     "StagedExploration", "EpisodeTracking", "Backtracking", "TabularLearner", "Pipeline", "make_pipeline",
-    "train_torchrl",
+    "train_torchrl", "QValueActor",
 ]

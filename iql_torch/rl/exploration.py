@@ -21,9 +21,14 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 from iql_torch.learn import ALGOS, AlgoConfig, Explorer, resolve_algos
 from iql_torch.core.explore import HeuristicRules, Schedule, masked_argmax
 
-from .keys import resolve_keys
+from .keys import require_keys, resolve_keys
 
 __all__ = ["Exploration", "EpsilonGreedy", "StagedExploration"]
+
+# who writes each role's key (named in the error when a key is missing)
+_WRITERS = {"action_value": "the Q module (TabularQ or a network writing 'action_value')", "action_mask": "GridWorldEnv",
+            "observation": "GridWorldEnv", "goal": "GridWorldEnv", "rng": "GridWorldEnv", "episode": "EpisodeTracking",
+            "converged": "EpisodeTracking", "visits": "EpisodeTracking", "prev_action": "EpisodeTracking"}
 
 
 class Exploration(TensorDictModuleBase):
@@ -80,6 +85,10 @@ class Exploration(TensorDictModuleBase):
         self.in_keys = resolve_keys(self.IN_ROLES, in_keys, f"{type(self).__name__} in_keys")
         self.out_keys = resolve_keys(self.OUT_ROLES, out_keys, f"{type(self).__name__} out_keys")
         self._in = dict(zip(self.IN_ROLES, self.in_keys))
+        self._writers = {self._in[r]: w for r, w in _WRITERS.items()}
+
+    def _require(self, td: TensorDictBase, roles) -> None:
+        require_keys(td, [self._in[r] for r in roles], type(self).__name__, self._writers)
 
     @property
     def action_key(self):
@@ -101,6 +110,7 @@ class Exploration(TensorDictModuleBase):
             >>> [round(e, 3) for e in ex.epsilon(td).tolist()]
             [0.1, 0.001]
         """
+        self._require(td, ("episode", "converged"))
         return self.explorer.epsilon(td[self._in["episode"]], td[self._in["converged"]])
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
@@ -117,9 +127,11 @@ class Exploration(TensorDictModuleBase):
             [3]
         """
         k = self._in
+        greedy = exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN)
+        self._require(td, ("action_value", "action_mask") if greedy else self.IN_ROLES)
         q = td[k["action_value"]]
         legal = td[k["action_mask"]]
-        if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN):
+        if greedy:
             td.set(self.action_key, masked_argmax(q, legal))
             return td
         goal = td[k["goal"]]

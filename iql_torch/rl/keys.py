@@ -14,7 +14,7 @@ from typing import Mapping, Sequence
 
 from tensordict.utils import NestedKey, unravel_key
 
-__all__ = ["resolve_keys"]
+__all__ = ["resolve_keys", "require_keys"]
 
 
 def resolve_keys(roles: Sequence[str], keys: "Sequence[NestedKey] | Mapping[str, NestedKey] | None",
@@ -47,3 +47,32 @@ def resolve_keys(roles: Sequence[str], keys: "Sequence[NestedKey] | Mapping[str,
     if len(keys) != len(roles):
         raise ValueError(f"{what}: expected {len(roles)} keys, one for each of {list(roles)}, got {len(keys)}: {keys}")
     return [unravel_key(k) for k in keys]
+
+
+def require_keys(td, keys: Sequence[NestedKey], module: str, writer: "str | Mapping[NestedKey, str] | None" = None) -> None:
+    """Raise a ``KeyError`` naming the first of ``keys`` missing from ``td``, ``module`` and who writes it.
+
+    ``writer``: the piece that writes the keys (one name, or a mapping key -> name); the
+    message then says to add it.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> require_keys(TensorDict({"visits": 1}), ["visits"], "StagedExploration")
+        >>> require_keys(TensorDict({}), ["visits"], "StagedExploration", writer="EpisodeTracking")
+        Traceback (most recent call last):
+        ...
+        KeyError: "StagedExploration needs key 'visits' (written by EpisodeTracking): add EpisodeTracking to the env's transforms"
+    """
+    for key in keys:
+        if td.get(key, None) is None:
+            who = writer.get(key) if isinstance(writer, Mapping) else writer
+            shown = key if isinstance(key, str) else tuple(key)
+            if who is None:
+                raise KeyError(f"{module} needs key {shown!r}, which the tensordict lacks")
+            if who == "EpisodeTracking":
+                hint = "add EpisodeTracking to the env's transforms"
+            elif who == "GridWorldEnv":
+                hint = "pass what a GridWorldEnv's reset/step (or a collector) produced"
+            else:
+                hint = f"run it before {module}"
+            raise KeyError(f"{module} needs key {shown!r} (written by {who}): {hint}")

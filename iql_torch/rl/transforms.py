@@ -1,27 +1,25 @@
-"""Env-side transforms: per-env episode state and the backtracking memory.
+"""The env-side transform: per-env episode state (:class:`EpisodeTracking`).
 
 State lives per batch element and is reset by the ``_reset`` mask, like TorchRL's
-``StepCounter``. Both transforms are thin shells over the torch-only
-:class:`~iql_torch.learn.EpisodeTracker` and :class:`~iql_torch.core.backtrack.ChainMemory`
-that the fused trainer uses too. Both declare the keys they read (``in_keys``) and write
-(``out_keys``); pass ``in_keys`` / ``out_keys`` to rename them (see :mod:`iql_torch.rl.keys`).
+``StepCounter``. The transform is a thin shell over the torch-only
+:class:`~iql_torch.learn.EpisodeTracker` that the fused trainer uses too. It declares the
+keys it reads (``in_keys``) and writes (``out_keys``); pass ``in_keys`` / ``out_keys`` to
+rename them (see :mod:`iql_torch.rl.keys`). The reverse chains are no env transform: see
+:class:`~iql_torch.rl.chains.Backtracking`, applied to collected data.
 """
 
 from __future__ import annotations
-
-from typing import Iterator
 
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Binary, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from iql_torch.core.backtrack import ChainMemory, ReverseStep, reverse_steps
 from iql_torch.learn import EpisodeTracker
 
 from .keys import resolve_keys
 
-__all__ = ["EpisodeTracking", "Backtracking"]
+__all__ = ["EpisodeTracking"]
 
 
 def _mask(td: TensorDictBase | None, batch: int, device) -> torch.Tensor:
@@ -139,95 +137,6 @@ class EpisodeTracking(Transform):
         observation_spec[k["prev_action"]] = Categorical(n=self.n_actions, shape=b, dtype=torch.int64, device=dev)
         observation_spec[k["learning"]] = Binary(n=self.batch, shape=b, dtype=torch.bool, device=dev)
         return observation_spec
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """A no-op: the transform acts on env steps and resets only (``_step``, ``_reset``)."""
-        return tensordict
-
-
-class Backtracking(Transform):
-    """Keeps each env's chain of (s, a, r) (the memory matrix M) for the reverse sweep.
-
-    On every step, envs that record (``record`` mask, and still ``learning``) append
-    ``(observation, action, next reward)``; an env whose episode terminates at the goal
-    becomes *ready*. A learner takes the ready envs with :meth:`pop_ready`, sweeps their
-    chains in reverse (a tabular learner: ``TDLearner.sweep(..., memory=t.memory)``; a
-    neural one: :meth:`reverse_batches`, last transition first) and clears them. Chains
-    of truncated episodes are dropped at reset; a ready chain survives the env's
-    auto-reset until it has been swept, or is dropped at the next step if nobody swept
-    it (a rollout without a learner). A learner must therefore run after every step
-    (``frames_per_batch`` = batch size; :class:`TabularLearner` checks it).
-
-    Args:
-        record: bool [B], which envs keep chains.
-        capacity: the longest chain (the env's step cap).
-        in_keys: the keys read, for the roles :attr:`IN_ROLES` = ``("observation",
-            "action", "reward", "terminated", "learning")`` (reward and terminated from
-            ``"next"``; ``learning`` is optional: all envs record where it is absent);
-            default: the role names. The transform writes nothing (``out_keys == []``).
-
-    Example:
-        >>> t = Backtracking(torch.tensor([True, False]), capacity=8)
-        >>> t.memory.length.tolist(), t.pop_ready().tolist(), t.in_keys[:2]
-        ([0, 0], [], ['observation', 'action'])
-    """
-
-    IN_ROLES = ("observation", "action", "reward", "terminated", "learning")
-
-    def __init__(self, record: torch.Tensor, capacity: int, *, in_keys=None):
-        ins = resolve_keys(self.IN_ROLES, in_keys, "Backtracking in_keys")
-        super().__init__(in_keys=ins, out_keys=[])
-        self._in = dict(zip(self.IN_ROLES, ins))
-        self.record = record.to(torch.bool)
-        b = self.record.shape[0]
-        self.memory = ChainMemory.empty(b, capacity, self.record.device)
-        self.ready = torch.zeros(b, dtype=torch.bool, device=self.record.device)
-
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        b, k = self.record.shape[0], self._in
-        learning = tensordict.get(k["learning"], None)
-        rec = self.record if learning is None else self.record & learning.reshape(b)
-        if bool(self.ready.any()):
-            # nobody swept these chains (a plain rollout, no learner): their episodes are over
-            self.memory.clear(self.ready)
-            self.ready.zero_()
-        self.memory.append(rec, tensordict[k["observation"]], tensordict[k["action"]],
-                           next_tensordict[k["reward"]].reshape(b))
-        self.ready |= rec & next_tensordict[k["terminated"]].reshape(b)
-        return next_tensordict
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        self.memory.clear(_mask(tensordict, self.record.shape[0], self.record.device) & ~self.ready)
-        return tensordict_reset
-
-    def pop_ready(self) -> torch.Tensor:
-        """int64 [N] envs whose chain ended at the goal and awaits its sweep; marks them taken.
-
-        Example:
-            >>> from iql_torch.rl import GridWorldEnv
-            >>> from torchrl.envs import TransformedEnv
-            >>> base = GridWorldEnv(torch.zeros(1, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 0), batch_size=2)
-            >>> t = Backtracking(torch.tensor([True, False]), capacity=4)
-            >>> env = TransformedEnv(base, t)
-            >>> _ = env.step(env.reset().set("action", torch.tensor([0, 0])))   # both reach the goal
-            >>> t.pop_ready().tolist(), t.pop_ready().tolist()                # env 1 does not record
-            ([0], [])
-        """
-        rows = self.ready.nonzero().flatten()
-        self.ready.zero_()
-        return rows
-
-    def reverse_batches(self, rows: torch.Tensor) -> Iterator[ReverseStep]:
-        """The chains of ``rows`` as batched transitions, last one first (see ``reverse_steps``).
-
-        Example:
-            >>> t = Backtracking(torch.tensor([True]), capacity=4)
-            >>> for s in (3, 4):
-            ...     t.memory.append(torch.tensor([True]), torch.tensor([s]), torch.tensor([0]), torch.tensor([-1.0]))
-            >>> [(st.state.item(), st.last.item()) for st in t.reverse_batches(torch.tensor([0]))]
-            [(4, True), (3, False)]
-        """
-        return reverse_steps(self.memory, rows)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """A no-op: the transform acts on env steps and resets only (``_step``, ``_reset``)."""
