@@ -2,10 +2,10 @@
 
 The tabular pieces carry over unchanged: the batched ``GridWorldEnv``, the
 ``EpisodeTracking`` transform (episode index, visit counts for the exploration module) and
-the ``Backtracking`` transform (the memory matrix M). Only the Q-table is swapped for a
-small goal-conditioned network. Learning is online DQN (a target network, one gradient
-step per collected batch) plus the backtracking sweep: when an env reaches the goal, its
-chain comes back from ``Backtracking.reverse_batches`` last transition first, and each
+``Backtracking`` (the memory matrix M, applied to the collected data). Only the Q-table is
+swapped for a small goal-conditioned network. Learning is online DQN (a target network, one
+gradient step per collected batch) plus the backtracking sweep: when an env reaches the goal,
+its whole chain comes back from ``Backtracking``, is swept last transition first, and each
 position gets one gradient step towards ``r + gamma * max_a Q(s', a)`` computed with the
 just-updated network, so the goal's reward travels back along the chain in one sweep.
 
@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
-from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs import TransformedEnv
 
 from iql_torch.core.explore import Schedule, masked_argmax
 from iql_torch.core.grid import step_cells
@@ -61,7 +61,7 @@ GAMMA = 0.99
 env = GridWorldEnv(GRID, starts=START, goals=GOAL, batch_size=[B], seed=args.seed)
 tracking = EpisodeTracking.for_env(env, TrainSettings(max_episodes=10**6, stop_on_converge=False, history=False))
 backtracking = Backtracking(torch.ones(B, dtype=torch.bool), capacity=int(env.problem.max_steps.max()))
-tenv = TransformedEnv(env, Compose(tracking, backtracking))
+tenv = TransformedEnv(env, tracking)
 
 
 class QNet(nn.Module):
@@ -104,19 +104,21 @@ collector = Collector(tenv, policy, frames_per_batch=B, total_frames=B * args.st
 goal_t = torch.tensor([GOAL] * B)
 sweeps = 0
 for i, td in enumerate(collector):
+    chains = backtracking(td)  # the episodes that ended in this batch, whole
     td = td[:, 0]
     nxt = td["next"]
     # online DQN step on this batch of transitions
     td_step(td["observation"], td["goal"], td["action"], nxt["reward"].squeeze(-1), nxt["observation"],
             nxt["terminated"].squeeze(-1), target)
     # backtracking: sweep finished chains in reverse with the current network
-    rows = backtracking.pop_ready()
-    if not args.no_backtracking and rows.numel():
-        for st in backtracking.reverse_batches(rows):
-            m = st.active
-            td_step(st.state[m], goal_t[rows][m], st.action[m], st.reward[m], st.next_state[m], st.last[m], qnet)
-        sweeps += rows.numel()
-    backtracking.memory.clear(torch.isin(torch.arange(B), rows))
+    goal_ids = chains["episode_id"][chains["next", "terminated"].reshape(-1)]
+    if not args.no_backtracking and goal_ids.numel():
+        c = chains[torch.isin(chains["episode_id"], goal_ids)]
+        for k in range(int(c["chain_step"].max()), -1, -1):  # one chain position at a time, last first
+            m = c["chain_step"] == k
+            td_step(c["observation"][m], c["goal"][m], c["action"][m], c["next", "reward"][m].reshape(-1),
+                    c["next", "observation"][m], c["next", "terminated"][m].reshape(-1), qnet)
+        sweeps += goal_ids.numel()
     if i % 200 == 0:
         target.load_state_dict(qnet.state_dict())
 collector.shutdown()

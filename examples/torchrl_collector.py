@@ -24,7 +24,8 @@ rows = scenarios[4:8]
 env = GridWorldEnv(grid, starts=[r.start for r in rows], goals=[r.goal for r in rows], reward="octile")
 env.set_seed(0)  # env b draws from the stream seeded 0 + b
 
-# 2. the pipeline: TransformedEnv(EpisodeTracking, Backtracking) + TabularQ -> Exploration
+# 2. the pipeline: TransformedEnv(EpisodeTracking) + TabularQ -> Exploration, and Backtracking,
+# which cuts the collected data into whole episodes (the chains the learner sweeps)
 # alpha = 0.5 (not the paper's 0.1) so that this demo converges within 800 episodes; the whole
 # script took 120 s on a 2-core shared VM with other jobs running (a Collector step costs ~10 ms)
 algos = [ALGOS["cql"].replace(alpha=0.5)] * 2 + [ALGOS["iql"].replace(alpha=0.5)] * 2
@@ -39,7 +40,8 @@ collector = Collector(pipe.env, pipe.policy, frames_per_batch=env.batch_size[0],
 tracker = pipe.tracking.tracker
 bar = ProgressBar("collector", lines=10)  # on stderr: the episode budget used, averaged over the envs
 for i, td in enumerate(collector):
-    pipe.learner.update(td)  # TD updates, then reverse sweeps of chains that reached the goal
+    chains = pipe.learner.update(td)  # TD updates, then reverse sweeps of chains that reached the goal
+    # (chains: every episode that ended in this batch, whole, e.g. for ReplayBuffer.extend)
     if bool(tracker.finished.all()):
         break
     if i % 500 == 0:
