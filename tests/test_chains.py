@@ -248,3 +248,19 @@ def test_multi_sync_collector_chains_all_reach_the_learner():
     # consistent env indices: within a chain every step starts where the last one ended
     same = data["episode_id"][1:] == data["episode_id"][:-1]
     assert torch.equal(data["next", "observation"][:-1][same], data["observation"][1:][same])
+
+
+def test_new_modules_pickle():
+    from torchrl.modules import EGreedyModule
+
+    env = GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), batch_size=[2])
+    q = TabularQ.create("cql", n_cells=env.n_cells, n_actions=8, batch=2)
+    q.table[1, 0, 6] = 1.0
+    actor = QValueActor(q, spec=env.action_spec, action_space="categorical", action_mask_key="action_mask")
+    clone = pickle.loads(pickle.dumps(actor))
+    assert type(clone) is QValueActor and clone(env.reset())["action"].tolist() == [0, 6]
+    pipe = make_pipeline(env, "cql", exploration=EGreedyModule(env.full_action_spec, eps_init=0.0, eps_end=0.0,
+                                                               action_mask_key="action_mask"))
+    policy = pickle.loads(pickle.dumps(pipe.policy))
+    td = pipe.env.reset()
+    assert torch.equal(policy(td.clone())["action"], pipe.policy(td.clone())["action"])

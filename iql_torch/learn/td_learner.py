@@ -30,8 +30,8 @@ class TDLearner:
         memory_capacity: the longest chain to keep (the step cap); only allocated if
             some env uses backtracking.
         record: keep the chains here (the fused trainer). The TorchRL pipeline passes
-            False: its ``Backtracking`` transform records them and hands them to
-            :meth:`sweep`.
+            False: its ``Backtracking`` module cuts them from the collected data and the
+            ``TabularLearner`` hands them to :meth:`sweep`.
 
     Example:
         >>> from iql_torch.learn import ALGOS
