@@ -101,7 +101,24 @@ class Backtracking(Transform):
         return td.reshape(b, td.shape[-1])
 
     def _allocate(self, step: TensorDictBase) -> None:
-        self.buffer = step.unsqueeze(1).expand(self.batch, self.capacity + 1).clone()
+        self._set_buffer(step.unsqueeze(1).expand(self.batch, self.capacity + 1).clone())
+
+    def _set_buffer(self, buffer: TensorDictBase) -> None:
+        self.buffer = buffer
+        self._keys = list(buffer.keys(True, True))
+        self._leaves = [buffer.get(k) for k in self._keys]  # written in place, leaf by leaf (fast)
+        self._empty = None
+
+    def __getstate__(self):
+        state = super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__.copy()
+        state = dict(state)
+        state.pop("_leaves", None)  # views of the buffer: rebuilt on unpickling
+        return state
+
+    def __setstate__(self, state):
+        super().__setstate__(state) if hasattr(super(), "__setstate__") else self.__dict__.update(state)
+        if self.__dict__.get("buffer") is not None:
+            self._set_buffer(self.buffer)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """The episodes that ended in ``tensordict`` ([B] or [B, T], time order), whole; [N] (N may be 0).
@@ -122,18 +139,14 @@ class Backtracking(Transform):
         td = self._as_env_time(tensordict)
         if self.buffer is None:
             self._allocate(td[:, 0])
-        keys = set(self.buffer.keys(True, True))
-        out = []
-        for t in range(td.shape[1]):
-            step = td[:, t]
-            missing = keys - set(step.keys(True, True))
-            if missing:
-                raise KeyError(f"Backtracking: the collected transitions lack keys {sorted(map(str, missing))} "
-                               "that earlier calls had (collect the same keys every time)")
-            out.append(self._record(step.select(*keys)))
+        out = [c for t in range(td.shape[1]) if (c := self._record(td[:, t])) is not None]
+        if not out:
+            if self._empty is None:
+                self._empty = self._gather(torch.zeros(0, dtype=torch.int64, device=self.length.device))
+            return self._empty.clone()
         return torch.cat(out) if len(out) > 1 else out[0]
 
-    def _record(self, step: TensorDictBase) -> TensorDictBase:
+    def _record(self, step: TensorDictBase) -> TensorDictBase | None:
         b, cap, k = self.batch, self.capacity, self._in
         learning = step.get(k["learning"], None)
         rec = self.record if learning is None else self.record & learning.reshape(b).to(torch.bool)
@@ -143,11 +156,19 @@ class Backtracking(Transform):
             raise ValueError(f"Backtracking: env {env}'s episode is longer than capacity={cap}; "
                              "give the env's step cap (int(env.problem.max_steps.max()))")
         rows = torch.arange(b, device=self.length.device)
-        self.buffer[rows, torch.where(rec, self.length, cap)] = step
+        pos = torch.where(rec, self.length, cap)  # column cap: scratch for envs that do not record
+        for key, leaf in zip(self._keys, self._leaves):
+            value = step.get(key, None)
+            if value is None:
+                raise KeyError(f"Backtracking: the collected transitions lack key {key!r} that earlier calls "
+                               "had (collect the same keys every time)")
+            leaf[rows, pos] = value
         self.length += rec.to(torch.int64)
         done = step["next", k["done"]].reshape(b).to(torch.bool)
+        if not bool(done.any()):
+            return None
         ended = (done & rec & (self.length > 0)).nonzero().flatten()
-        chains = self._gather(ended)
+        chains = self._gather(ended) if ended.numel() else None
         self.length.masked_fill_(done, 0)
         self.episodes += done.to(torch.int64)
         return chains
@@ -180,7 +201,7 @@ class Backtracking(Transform):
             data = TensorDict({}, batch_size=[self.batch, self.capacity + 1], device=self.length.device)
             for key, value in flat.items():
                 data.set(key if len(key) > 1 else key[0], value.to(self.length.device))
-            self.buffer = data
+            self._set_buffer(data)
         rest = {k: v for k, v in state_dict.items() if k not in mine}
         super()._load_from_state_dict(rest, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                                       error_msgs)
