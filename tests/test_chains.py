@@ -264,3 +264,11 @@ def test_new_modules_pickle():
     policy = pickle.loads(pickle.dumps(pipe.policy))
     td = pipe.env.reset()
     assert torch.equal(policy(td.clone())["action"], pipe.policy(td.clone())["action"])
+
+
+def test_backtracking_moves_with_to():
+    env, td = _random_rollout(steps=5)
+    bt = Backtracking(3, capacity=7)
+    bt(td)
+    moved = bt.to("meta")
+    assert moved.buffer.device == torch.device("meta") and moved.length.device == torch.device("meta")

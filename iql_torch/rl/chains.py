@@ -109,15 +109,20 @@ class Backtracking(Transform):
         self._leaves = [buffer.get(k) for k in self._keys]  # written in place, leaf by leaf (fast)
         self._empty = None
 
+    def _apply(self, fn, *args, **kwargs):
+        out = super()._apply(fn, *args, **kwargs)  # the registered buffers (record, length, episodes)
+        if self.buffer is not None and self.buffer.device != self.length.device:
+            self._set_buffer(self.buffer.to(self.length.device))  # .to(device) moves the chains too
+        return out
+
     def __getstate__(self):
-        state = super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__.copy()
-        state = dict(state)
+        state = super().__getstate__()  # Transform's: a copy of __dict__
         state.pop("_leaves", None)  # views of the buffer: rebuilt on unpickling
         return state
 
     def __setstate__(self, state):
-        super().__setstate__(state) if hasattr(super(), "__setstate__") else self.__dict__.update(state)
-        if self.__dict__.get("buffer") is not None:
+        super().__setstate__(state)
+        if self.buffer is not None:
             self._set_buffer(self.buffer)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
