@@ -146,11 +146,11 @@ class TabularLearner:
         if chains.shape[0] == 0:
             return
         k, mem = self._in, self._memory
-        env = chains[self.backtracking._out["env_index"]]
-        pos = chains[self.backtracking._out["chain_step"]]
-        ends = chains["next", k["terminated"]].reshape(-1) & chains["next", "done"].reshape(-1)
-        goal_eps = chains[self.backtracking._out["episode_id"]][ends]
-        take = torch.isin(chains[self.backtracking._out["episode_id"]], goal_eps)
+        id_key, env_key, step_key = self.backtracking.out_keys
+        done_key = self.backtracking.in_keys[0]
+        env, pos, ids = chains[env_key], chains[step_key], chains[id_key]
+        ends = chains["next", k["terminated"]].reshape(-1) & chains["next", done_key].reshape(-1)
+        take = torch.isin(ids, ids[ends])  # the whole chains that ended at the goal
         if not bool(take.any()):
             return
         env, pos = env[take], pos[take]
@@ -158,6 +158,9 @@ class TabularLearner:
         mem.actions[env, pos] = chains[k["action"]][take].to(mem.actions.dtype)
         mem.rewards[env, pos] = chains["next", k["reward"]][take].reshape(-1).to(mem.rewards.dtype)
         rows = env[pos == 0]
+        if rows.unique().numel() != rows.numel():
+            raise ValueError("TabularLearner: the chains hold two goal episodes of one env; pass the chains of "
+                             "this one step (Backtracking's output for this td)")
         mem.length.index_put_((env,), torch.ones_like(env), accumulate=True)
         self.learner.sweep(self.q.table, rows, self.tables.legal, self.map_index, memory=mem)
 
