@@ -1,6 +1,6 @@
 """The package's rooms and the rule of which may import which.
 
-``core < world < learn < train < rl < experiments < cli``: a module imports only its own
+``core < world < learn < train < viz < rl < experiments < cli``: a module imports only its own
 room and the rooms below it. Across rooms it goes through the room's package (its public
 names), except ``core``, whose submodules are its API. No import cycles, counting the
 imports inside functions too. The core, world, learn and train rooms import torch (and
@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "iql_torch"
-ROOMS = ["core", "world", "learn", "train", "rl", "experiments", "cli"]
+ROOMS = ["core", "world", "learn", "train", "viz", "rl", "experiments", "cli"]
 RANK = {r: i for i, r in enumerate(ROOMS)}
 MAX_LINES = 500
 
@@ -123,7 +123,7 @@ def test_torch_only_rooms_do_not_import_torchrl_or_tensordict():
         "import sys\n"
         "import iql_torch.core.rng, iql_torch.core.grid, iql_torch.core.explore, iql_torch.core.td\n"
         "import iql_torch.core.backtrack, iql_torch.core.tracking\n"
-        "import iql_torch.world, iql_torch.learn, iql_torch.train, iql_torch.train.native\n"
+        "import iql_torch.world, iql_torch.learn, iql_torch.train, iql_torch.train.native, iql_torch.viz\n"
         "from iql_torch import FusedTrainer, GridProblem, load_shipped\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('torchrl', 'tensordict'))\n"
         "print(','.join(bad))\n"

@@ -1,0 +1,39 @@
+"""Pictures of what a learner learned (matplotlib and Pillow; torch only, no TorchRL).
+
+Modules, lowest first:
+
+* ``values`` -- :func:`action_values` (any value source: a Q-table ``[S, A]`` / ``[B, S, A]``,
+  a result, or a callable ``cells -> action values``), :func:`state_values` (max over the
+  legal actions), :func:`greedy_actions` (masked argmax, lowest index on ties);
+* ``figures`` -- :func:`heatmap_figure`, :func:`arrows_figure`, :func:`visits_figure`,
+  :func:`path_figure` (learned path vs the planner's optimum), one panel per env, and
+  :func:`save_figure` (PNG or SVG);
+* ``animate`` -- :func:`episode_gif`, :func:`learning_snapshots`, :func:`learning_gif`,
+  :func:`save_gif`, :func:`visit_counts`.
+
+The room sits above ``train`` (it re-runs one env for the learning snapshots) and below
+``rl``: a TorchRL module is drawn through a callable, so TorchRL is never imported here.
+
+Example:
+    >>> import torch
+    >>> from iql_torch.train import FusedTrainer, TrainSettings
+    >>> from iql_torch.world import GridProblem
+    >>> p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3))
+    >>> r = FusedTrainer(p, "iql", TrainSettings(max_episodes=100), seed=0).run()
+    >>> greedy_actions(r, p)[0, 3, 3].item(), tuple(state_values(r, p).shape)   # no action at the goal
+    (-1, (1, 4, 4))
+    >>> fig = heatmap_figure(r, p)
+"""
+
+from .animate import Snapshot, episode_gif, learning_gif, learning_snapshots, save_gif, visit_counts
+from .figures import (
+    PANEL_INCHES, arrows_figure, env_endpoints, heatmap_figure, new_figure, optimal_path, path_figure, save_figure,
+    visits_figure,
+)
+from .values import action_values, env_list, greedy_actions, state_values
+
+__all__ = [
+    "action_values", "state_values", "greedy_actions", "env_list", "new_figure", "save_figure", "heatmap_figure",
+    "arrows_figure", "visits_figure", "path_figure", "env_endpoints", "optimal_path", "PANEL_INCHES",
+    "episode_gif", "learning_snapshots", "learning_gif", "save_gif", "visit_counts", "Snapshot",
+]
