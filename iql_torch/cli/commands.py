@@ -20,6 +20,7 @@ from pathlib import Path
 from iql_torch.experiments import ReproduceSettings, dataclass_defaults
 
 from .options import COMMANDS, OPTIONS, PROG
+from .render import cmd_render
 
 __all__ = ["run_command"]
 
@@ -244,17 +245,21 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
 
 
 def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
-    from iql_torch.experiments import ProgressBar, check_out_file, format_bench, json_clean, run_bench, write_atomic
+    from iql_torch.experiments import (
+        ProgressBar, check_out_dir, check_out_file, format_bench, json_clean, run_bench, write_atomic,
+    )
 
     if opts["json"]:
         check_out_file(opts["json"], "--json")  # before any training
+    if opts["figures"]:
+        check_out_dir(opts["figures"], "--figures")
     _threads(opts)
     bar = ProgressBar("bench-maps", quiet=opts["quiet"])
     res = run_bench(
         map_spec=opts["map"], scen=opts["scen"], rows=opts["rows"], algo=opts["algo"], episodes=opts["episodes"],
         seed=opts["seed"], repeat=opts["repeat"], alpha=opts["alpha"], gamma=opts["gamma"], q_init=opts["q_init"],
         reward=opts["reward"], max_steps=opts["max_steps"], device=opts["device"], backend=opts["backend"],
-        progress=bar, capture=opts["capture"], strict=opts["strict"],
+        progress=bar, capture=opts["capture"], strict=opts["strict"], keep_paths=opts["figures"] is not None,
     )
     bar.close()
     for w in res["warnings"]:
@@ -266,8 +271,13 @@ def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) 
             p.parent.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise type(e)(e.errno, f"--json {p}: cannot make its folder: {e.strerror or e}") from None
-        write_atomic(p, json.dumps(json_clean(res), indent=1) + "\n")
+        write_atomic(p, json.dumps(json_clean({k: v for k, v in res.items() if k != "paths"}), indent=1) + "\n")
         print(f"wrote {p}")
+    if opts["figures"]:
+        from iql_torch.experiments import plot_bench_paths, resolve_bench_inputs
+
+        files = plot_bench_paths(res, resolve_bench_inputs(opts["map"], opts["scen"])[0], opts["figures"])
+        print(f"wrote {len(files)} figures to {opts['figures']}/ (learned path vs optimum per row)")
     return 0
 
 
@@ -295,7 +305,8 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
     return 0
 
 
-_COMMANDS = {"reproduce": _cmd_reproduce, "train": _cmd_train, "bench-maps": _cmd_bench_maps, "demo": _cmd_demo}
+_COMMANDS = {"reproduce": _cmd_reproduce, "train": _cmd_train, "bench-maps": _cmd_bench_maps, "demo": _cmd_demo,
+             "render": cmd_render}
 
 
 def run_command(command: str, opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:

@@ -25,13 +25,14 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from iql_torch.experiments import ReproduceSettings, dataclass_defaults, run_bench
+from iql_torch.viz import learning_snapshots
 
 __all__ = ["PROG", "COMMANDS", "UsageError", "Opt", "OPTIONS", "build_parser", "resolve_options"]
 
 #: the program's name in messages and ``--help``
 PROG = "iql-torch"
 #: the commands, in ``--help`` order
-COMMANDS = ("reproduce", "train", "bench-maps", "demo")
+COMMANDS = ("reproduce", "train", "bench-maps", "demo", "render")
 
 
 class UsageError(Exception):
@@ -146,6 +147,20 @@ def _names(v):
     return tuple(items)
 
 
+def _indices(v):
+    """``"0,3"``, ``3`` or ``[0, 3]`` -> (0, 3): env indices (ints >= 0)."""
+    items = [s.strip() for s in v.split(",")] if isinstance(v, str) else [v] if isinstance(v, int) else v
+    try:
+        if not isinstance(items, (list, tuple)) or not items or any(isinstance(i, (bool, float)) for i in items):
+            raise ValueError
+        out = tuple(int(i) for i in items)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected comma-separated env indices, got {v!r}") from None
+    if any(i < 0 for i in out):
+        raise argparse.ArgumentTypeError(f"env indices must be >= 0, got {v!r}")
+    return out
+
+
 def _str(v):
     if not isinstance(v, (str, os.PathLike)):
         raise argparse.ArgumentTypeError(f"expected a string, got {v!r}")
@@ -215,6 +230,7 @@ class Opt:
 # ReproduceSettings, which reads ALGOS["cql"] and TrainSettings), bench-maps' own from run_bench.
 _REP = dataclass_defaults(ReproduceSettings)
 _BENCH = {k: p.default for k, p in inspect.signature(run_bench).parameters.items()}
+_SNAP = {k: p.default for k, p in inspect.signature(learning_snapshots).parameters.items()}
 
 
 def _hyper() -> list[Opt]:
@@ -299,7 +315,24 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--print-map", _bool, False, "print the map with the path even when it is wider than 80 columns",
             flag_only=True),
     ] + _hyper()
-    return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo}
+    bench.insert(1 + next(i for i, o in enumerate(bench) if o.flag == "--json"), Opt("--figures", _str, None, "draw each row's learned path against the optimum, one PNG per row "
+                        "in this folder", metavar="DIR"))
+    render = [
+        Opt("--run", _str, None, "a folder written by reproduce or train (its results.json): the run is trained "
+            "again from it, exactly (the saved runs keep no Q-tables)", metavar="DIR"),
+        Opt("--checkpoint", _str, None, "a train checkpoint: its Q-tables as they are", metavar="FILE"),
+        Opt("--what", _choice("heatmap", "arrows", "paths", "episode", "learning"), "heatmap",
+            "heatmap: state values; arrows: greedy actions; paths: learned path vs optimum (PNG or SVG); "
+            "episode: the greedy episode; learning: values and greedy path every --every episodes (GIF)"),
+        Opt("--out", _str, None, "the picture to write (.png / .svg, or .gif for episode and learning)",
+            metavar="FILE"),
+        Opt("--envs", _indices, (0,), "envs of the batch to draw, one panel each (episode and learning: one env; "
+            "reproduce runs are algorithm-major: env a*seeds+i is run i of algorithm a)", metavar="I,J"),
+        Opt("--every", _int(1), _SNAP["every"], "learning: episodes between two frames", metavar="N"),
+        Opt("--map", _str, None, "--checkpoint: the map, where its name is not a shipped map's", metavar="MAP"),
+        Opt("--quiet", _bool, False, "no progress notes", flag_only=True),
+    ]
+    return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo, "render": render}
 
 
 #: every command's options, in --help order
@@ -310,6 +343,7 @@ _HELP = {
     "train": "train one configuration (checkpoints, resume)",
     "bench-maps": "learned path vs optimum on the rows of a .scen file",
     "demo": "a few seconds of IQL on a shipped map, printed as ASCII",
+    "render": "pictures of a saved run: value heatmap, policy arrows, paths, episode and learning GIFs",
 }
 
 
@@ -327,7 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--config", type=_str, default=argparse.SUPPRESS, metavar="FILE",
                        help="TOML (or YAML) config file: defaults < config < flags")
         for o in OPTIONS[name]:
-            d = ",".join(o.default) if isinstance(o.default, tuple) else o.default
+            d = ",".join(map(str, o.default)) if isinstance(o.default, tuple) else o.default
             shown = o.help if d is None or d is False else f"{o.help} (default: {d})"
             h = argparse.SUPPRESS if o.hidden else shown
             if o.flag_only:

@@ -86,6 +86,7 @@ def run_bench(
     progress: "Callable[[float, str], None] | None" = None,
     capture: str = _DEFAULTS["capture"],
     strict: bool = False,
+    keep_paths: bool = False,
 ) -> dict:
     """Train ``algo`` on the first ``rows`` scenarios as one batch; per-row and overall results.
 
@@ -96,7 +97,8 @@ def run_bench(
     trivially (0 moves, ``trained`` False) and not trained. ``strict``: any warning is a
     ValueError, before training. The hyperparameters default to
     :class:`~iql_torch.experiments.ReproduceSettings`' (which reads them from the config
-    dataclasses).
+    dataclasses). ``keep_paths`` adds ``paths``: each row's greedy path as (x, y) cells
+    (``[start]`` for a trivial row; not JSON output, for figures).
 
     Example:
         >>> res = run_bench(map_spec="empty-8-8", rows=2, episodes=200)
@@ -179,7 +181,7 @@ def run_bench(
         "batch_wall_s": wall,
         "total_s": time.perf_counter() - t0,
     }
-    return {
+    out = {
         "format": "iql_torch.bench-maps/1",
         "settings": {"algo": algo, "rows": n, "episodes": episodes, "seed": seed, "repeat": repeat, "alpha": alpha,
                      "gamma": gamma, "q_init": q_init, "reward": reward, "max_steps": cap, "device": str(device),
@@ -191,6 +193,9 @@ def run_bench(
         "overall": overall,
         "environment": environment_info(str(device), backend_used),
     }
+    if keep_paths:
+        out["paths"] = [g.path(k_of[i], grid_map.width) if i in k_of else [tuple(s.start)] for i, s in enumerate(sc)]
+    return out
 
 
 def _lengths_match(planned: float, stated: float) -> bool:

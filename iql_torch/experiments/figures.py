@@ -2,7 +2,10 @@
 
 * :func:`plot_paths` -- Fig. 2: the map with each algorithm's greedy path and the optimum;
 * :func:`plot_steps` -- Figs. 3-5: steps per episode over the runs of each algorithm;
-* :func:`paths_figure`, :func:`steps_figure` -- the same as matplotlib ``Figure`` objects.
+* :func:`paths_figure`, :func:`steps_figure` -- the same as matplotlib ``Figure`` objects;
+* :func:`plot_policies` -- the value heatmap and the greedy arrows of one seed of each
+  algorithm (:mod:`iql_torch.viz`);
+* :func:`plot_bench_paths` -- bench-maps: each row's learned path against the optimum.
 
 Example:
     >>> import tempfile
@@ -21,13 +24,14 @@ from pathlib import Path
 from typing import Sequence
 
 from iql_torch.learn import ABLATIONS
-from iql_torch.world import GOAL, PATH_COLOURS, START, render_rgb
+from iql_torch.viz import arrows_figure, heatmap_figure, path_figure
+from iql_torch.world import GOAL, PATH_COLOURS, START, GridProblem, render_rgb
 
 from .atomic import write_atomic
 from .run import Reproduction
 from .tables import plural
 
-__all__ = ["paths_figure", "plot_paths", "plot_steps", "steps_figure"]
+__all__ = ["paths_figure", "plot_paths", "plot_steps", "steps_figure", "plot_policies", "plot_bench_paths"]
 
 
 def _figure(width: float, height: float):
@@ -250,3 +254,50 @@ def steps_figure(rep: Reproduction, algos: Sequence[str], seed_index: int = 0, s
              fontsize=7, va="bottom")
     fig.tight_layout(rect=(0, 0.45 / (per * len(panels) + 1.2), 1, 1 - top))
     return fig
+
+
+def plot_policies(rep: Reproduction, out_dir, seed_index: int = 0) -> list[Path]:
+    """``fig_values.png`` (state values, max over legal actions of Q, with the greedy path) and
+    ``fig_policy.png`` (the greedy action per cell) of seed ``seed_index`` of every algorithm,
+    one panel each, in ``out_dir``. Returns the two paths.
+
+    Example:
+        >>> import tempfile
+        >>> from iql_torch.experiments import ReproduceSettings, run_reproduction
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, algos=("cql", "iql")))
+        >>> [p.name for p in plot_policies(rep, tempfile.mkdtemp())]
+        ['fig_values.png', 'fig_policy.png']
+    """
+    names = rep.settings.algo_names()
+    seed_index = min(max(0, seed_index), rep.settings.seeds - 1)
+    envs = [_env_index(rep, a, seed_index) for a in names]
+    labels = [f"{a}, seed {rep.settings.seed + seed_index}" for a in names]
+    problem = GridProblem.build(rep.grid_map, starts=rep.start, goals=rep.goal, batch_size=len(rep.runs))
+    q = rep.batch.result.q
+    out = Path(out_dir)
+    return [_save_png(heatmap_figure(q, problem, envs, labels=labels), out / "fig_values.png"),
+            _save_png(arrows_figure(q, problem, envs, labels=labels), out / "fig_policy.png")]
+
+
+def plot_bench_paths(res: dict, grid_map, out_dir) -> list[Path]:
+    """One PNG per row of a :func:`~iql_torch.experiments.run_bench` result (run with
+    ``keep_paths=True``): the row's learned greedy path against the planner's optimum,
+    ``row000.png``, ``row001.png``, ... in ``out_dir``. Returns the paths.
+
+    Example:
+        >>> import tempfile
+        >>> from iql_torch.experiments import resolve_bench_inputs, run_bench
+        >>> res = run_bench(map_spec="empty-8-8", rows=2, episodes=50, keep_paths=True)
+        >>> [p.name for p in plot_bench_paths(res, resolve_bench_inputs("empty-8-8")[0], tempfile.mkdtemp())]
+        ['row000.png', 'row001.png']
+    """
+    if "paths" not in res:
+        raise ValueError("plot_bench_paths: the result has no paths (run run_bench with keep_paths=True)")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for row, path in zip(res["rows"], res["paths"]):
+        p = GridProblem.build(grid_map, starts=tuple(row["start"]), goals=tuple(row["goal"]))
+        label = f"{res['map']['name']} row {row['row']} ({res['settings']['algo']}, seed {row['seed']})"
+        files.append(_save_png(path_figure(p, learned=[path], labels=[label]), out / f"row{row['row']:03d}.png"))
+    return files

@@ -1,5 +1,5 @@
 """What a reproduction writes: ``results.json``, the tables, ``config.toml``, ``history.npz``
-and the figures, each file written atomically.
+and the figures (Figs. 2-5, the value heatmap and the greedy arrows), each file written atomically.
 
 * :func:`write_outputs` -- every file into one folder;
 * :func:`results_dict` -- the content of ``results.json`` (format ``iql_torch.reproduce/1``),
@@ -36,7 +36,7 @@ from iql_torch.learn import ABLATIONS
 
 from .atomic import write_atomic
 from .configfile import loads_toml, write_toml
-from .figures import plot_paths, plot_steps
+from .figures import plot_paths, plot_policies, plot_steps
 from .inputs import map_digest
 from .run import Reproduction, algo_configs
 from .tables import csv_text, markdown_report, table_rows
@@ -181,7 +181,7 @@ def write_outputs(rep: Reproduction, out_dir, *, config: dict | None = None, fig
         >>> files = write_outputs(rep, tempfile.mkdtemp(), config_file=("my.yaml", b"seeds: 2\\n"))
         >>> [f.name for f in files]  # doctest: +NORMALIZE_WHITESPACE
         ['table1.md', 'table1.csv', 'results.json', 'config_used.yaml', 'config.toml', 'history.npz',
-         'fig2_paths.png', 'fig3_5_steps.png']
+         'fig2_paths.png', 'fig3_5_steps.png', 'fig_values.png', 'fig_policy.png']
         >>> files[3].read_bytes()
         b'seeds: 2\\n'
     """
@@ -229,4 +229,5 @@ def write_outputs(rep: Reproduction, out_dir, *, config: dict | None = None, fig
             refs = [a for a in ("iql", "cql") if a in main]  # reference panels above the ablations
             written.append(plot_steps(rep, out / "fig_ablations_steps.png", abl, seed_index=fig_seed_index,
                                       references=refs))
+        written += plot_policies(rep, out, seed_index=fig_seed_index)  # value heatmap and greedy arrows
     return written

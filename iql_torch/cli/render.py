@@ -1,0 +1,195 @@
+"""``iql-torch render``: pictures of a saved run (:func:`cmd_render`), and the inputs it draws from.
+
+A saved run (``reproduce`` / ``train --out DIR``) keeps its settings and per-run records in
+``results.json`` but no Q-tables, so :func:`run_from_results` trains it again: the numbers
+are a function of the settings and seeds (on either backend), and the re-run's records
+are checked against the saved ones. A checkpoint (``train --checkpoint FILE``) holds the
+Q-tables themselves (:func:`run_from_checkpoint`).
+
+Example:
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> d = Path(tempfile.mkdtemp())
+    >>> from iql_torch.cli import main
+    >>> main(["train", "--map", "empty-8-8", "--episodes", "20", "--seeds", "2", "--out", str(d), "--quiet"])
+    ... # doctest: +ELLIPSIS
+    empty-8-8: iql, ...
+    0
+    >>> src = run_from_results(d)
+    >>> src.problem.batch, src.labels
+    (2, ['iql, seed 0', 'iql, seed 1'])
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from iql_torch.experiments import ReproduceSettings
+
+from .options import PROG
+
+__all__ = ["RunSource", "run_from_results", "run_from_checkpoint", "cmd_render"]
+
+_KEEP = ("start", "goal", "seeds", "seed", "algos", "ablations", "episodes", "repeat", "alpha", "gamma", "q_init",
+         "reward", "max_steps")  # the settings that determine the numbers
+
+
+@dataclass
+class RunSource:
+    """What ``render`` draws from: the prepared batch (``prep``: problem, configs, seeds,
+    train settings), its Q-tables ``q`` [B, S, A] (None: not trained yet) and a label per env.
+
+    Example:
+        >>> RunSource(None, None, ["iql, seed 0"]).labels
+        ['iql, seed 0']
+    """
+
+    prep: object
+    q: "torch.Tensor | None"
+    labels: list
+
+    @property
+    def problem(self):
+        """The batch's :class:`~iql_torch.world.GridProblem`."""
+        return self.prep.problem
+
+
+def _labels(prep) -> list[str]:
+    return [f"{c.name}, seed {s}" for c, s in zip(prep.configs, prep.seeds)]
+
+
+def _check_digest(prep, want, where: str) -> None:
+    from iql_torch.experiments import map_digest
+
+    if want is not None and map_digest(prep.grid_map) != want:
+        raise ValueError(f"{where}: the map {prep.grid_map.name!r} is not the one the run used (its obstacles "
+                         f"differ); give the run's map with --map")
+
+
+def run_from_results(run_dir, *, train: bool = True, progress=None) -> RunSource:
+    """The run saved in ``run_dir/results.json``, prepared and (``train``) trained again.
+
+    ValueError when the folder has no readable ``results.json``, its map is not found, or
+    the re-run's per-run records differ from the saved ones.
+
+    Example:
+        >>> import tempfile
+        >>> run_from_results(tempfile.mkdtemp())  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: --run ...: no results.json there (give a folder written by reproduce or train)
+    """
+    from iql_torch.experiments import finish, json_clean, prepare
+    from iql_torch.train import train_batch
+
+    run_dir = Path(run_dir)
+    f = run_dir / "results.json"
+    if not f.is_file():
+        raise ValueError(f"--run {run_dir}: no results.json there (give a folder written by reproduce or train)")
+    try:
+        data = json.loads(f.read_text())
+        s, m = data["settings"], data["map"]
+        kw = {k: (tuple(s[k]) if isinstance(s[k], list) else s[k]) for k in _KEEP if k in s}
+        source = str(m["source"]).removeprefix("shipped:")
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{f}: not a results.json of reproduce or train ({type(e).__name__}: {e})") from None
+    prep = prepare(ReproduceSettings(map=source, **kw))
+    _check_digest(prep, m.get("sha256_16"), str(f))
+    if not train:
+        return RunSource(prep, None, _labels(prep))
+    batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, progress=progress)
+    rep = finish(prep, batch)
+    if json.loads(json.dumps(json_clean(rep.runs))) != data.get("runs"):
+        raise ValueError(f"{f}: training the run again gave other per-run records than the saved ones "
+                         "(another version of iql_torch, or an edited file)")
+    return RunSource(prep, batch.result.q, _labels(prep))
+
+
+def run_from_checkpoint(path, map_spec=None) -> RunSource:
+    """The Q-tables of a ``train`` checkpoint with the batch they belong to.
+
+    ``map_spec`` names the map where the checkpoint's (its name) is not a shipped map.
+
+    Example:
+        >>> import tempfile
+        >>> run_from_checkpoint(Path(tempfile.mkdtemp()) / "none.pt")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        FileNotFoundError: no checkpoint at .../none.pt
+    """
+    from iql_torch.experiments import prepare
+    from iql_torch.train import load_checkpoint
+
+    data = load_checkpoint(path)
+    cfg = data["config"]
+    kw = {k: (tuple(cfg[k]) if isinstance(cfg[k], list) else cfg[k]) for k in _KEEP if k in cfg}
+    prep = prepare(ReproduceSettings(map=map_spec or cfg.get("map"), **kw))
+    _check_digest(prep, cfg.get("map_sha256_16"), f"--checkpoint {path}")
+    q = data["state"].get("q")
+    want = (prep.problem.batch, prep.problem.n_cells, prep.problem.n_actions)
+    if not isinstance(q, torch.Tensor) or tuple(q.shape) != want:
+        raise ValueError(f"--checkpoint {path}: its Q-table is {getattr(q, 'shape', q)!r}, not {want}")
+    return RunSource(prep, q, _labels(prep))
+
+
+_SUFFIXES = {"heatmap": (".png", ".svg"), "arrows": (".png", ".svg"), "paths": (".png", ".svg"),
+             "episode": (".gif",), "learning": (".gif",)}
+
+
+def cmd_render(opts: dict, config_file=None) -> int:
+    """Run ``iql-torch render`` with resolved options; returns 0.
+
+    Example:
+        >>> from iql_torch.cli import resolve_options
+        >>> opts, _ = resolve_options("render", {"out": "x.png"})
+        >>> cmd_render(opts)
+        Traceback (most recent call last):
+        ...
+        ValueError: give --run DIR or --checkpoint FILE
+    """
+    import iql_torch.viz as viz
+    from iql_torch.experiments import ProgressBar, check_out_file
+
+    what = opts["what"]
+    if (opts["run"] is None) == (opts["checkpoint"] is None):
+        raise ValueError("give --run DIR or --checkpoint FILE" + (", not both" if opts["run"] else ""))
+    if opts["out"] is None:
+        raise ValueError(f"give --out FILE ({' or '.join(_SUFFIXES[what])})")
+    out = Path(opts["out"])
+    if out.suffix.lower() not in _SUFFIXES[what]:
+        raise ValueError(f"--out {out}: --what {what} writes {' or '.join(_SUFFIXES[what])}")
+    check_out_file(out, "--out")  # before any training
+    envs = list(opts["envs"])
+    if what in ("episode", "learning") and len(envs) != 1:
+        raise ValueError(f"--what {what} draws one env; give one index with --envs")
+    bar = ProgressBar("render", quiet=opts["quiet"])
+    if opts["checkpoint"] is not None:
+        src = run_from_checkpoint(opts["checkpoint"], opts["map"])
+    else:
+        src = run_from_results(opts["run"], train=what != "learning", progress=bar)
+    bar.close()
+    p = src.problem.to("cpu")
+    envs = viz.env_list(envs, p.batch)
+    labels = [src.labels[b] for b in envs]
+    if what == "heatmap":
+        viz.save_figure(viz.heatmap_figure(src.q, p, envs, labels=labels), out)
+    elif what == "arrows":
+        viz.save_figure(viz.arrows_figure(src.q, p, envs, labels=labels), out)
+    elif what == "paths":
+        viz.save_figure(viz.path_figure(p, envs, source=src.q, labels=labels), out)
+    elif what == "episode":
+        viz.episode_gif(src.q, p, out, envs[0])
+    else:
+        prep = src.prep
+        snaps = viz.learning_snapshots(p, prep.configs, prep.train_settings, prep.seeds, envs[0], opts["every"])
+        viz.learning_gif(snaps, p, out, envs[0], label=labels[0])
+        if not opts["quiet"]:
+            sys.stderr.write(f"{PROG}: env {envs[0]} trained again on its own, a frame every {opts['every']} "
+                             f"episodes ({len(snaps)} frames)\n")
+    print(f"wrote {out} ({what} of {'; '.join(labels)})")
+    return 0
