@@ -47,7 +47,7 @@ def tiny_run(tmp_path_factory):
 
 
 def test_reproduce_writes_every_file_with_the_right_columns(tiny_run):
-    pngs = ["fig2_paths.png", "fig3_5_steps.png", "fig_ablations_steps.png"]
+    pngs = ["fig2_paths.png", "fig3_5_steps.png", "fig_ablations_steps.png", "fig_values.png", "fig_policy.png"]
     want = ["table1.md", "table1.csv", "ablations.md", "ablations.csv", "results.json", "config.toml",
             "history.npz", *pngs]
     # every file, and nothing else: no config_used* without --config, no .tmp left by the atomic writes

@@ -52,11 +52,28 @@ class RunSource:
     prep: object
     q: "torch.Tensor | None"
     labels: list
+    records: "list | None" = None  # the saved per-run records (results.json's "runs")
+    where: str = "results.json"
 
     @property
     def problem(self):
         """The batch's :class:`~iql_torch.world.GridProblem`."""
         return self.prep.problem
+
+    def train(self, progress=None) -> "torch.Tensor":
+        """Train the prepared batch again; its Q-tables (``q``), after checking that the
+        re-run's per-run records equal the saved ``records`` (ValueError if not)."""
+        from iql_torch.experiments import finish, json_clean
+        from iql_torch.train import train_batch
+
+        prep = self.prep
+        batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, progress=progress)
+        runs = json.loads(json.dumps(json_clean(finish(prep, batch).runs)))
+        if self.records is not None and runs != self.records:
+            raise ValueError(f"{self.where}: training the run again gave other per-run records than the saved "
+                             "ones (another version of iql_torch, or an edited file)")
+        self.q = batch.result.q
+        return self.q
 
 
 def _labels(prep) -> list[str]:
@@ -74,8 +91,9 @@ def _check_digest(prep, want, where: str) -> None:
 def run_from_results(run_dir, *, train: bool = True, progress=None) -> RunSource:
     """The run saved in ``run_dir/results.json``, prepared and (``train``) trained again.
 
-    ValueError when the folder has no readable ``results.json``, its map is not found, or
-    the re-run's per-run records differ from the saved ones.
+    ValueError when the folder has no readable ``results.json`` or its map is not found;
+    :meth:`RunSource.train` (called here with ``train``) when the re-run's per-run records
+    differ from the saved ones.
 
     Example:
         >>> import tempfile
@@ -84,8 +102,7 @@ def run_from_results(run_dir, *, train: bool = True, progress=None) -> RunSource
         ...
         ValueError: --run ...: no results.json there (give a folder written by reproduce or train)
     """
-    from iql_torch.experiments import finish, json_clean, prepare
-    from iql_torch.train import train_batch
+    from iql_torch.experiments import prepare
 
     run_dir = Path(run_dir)
     f = run_dir / "results.json"
@@ -100,14 +117,10 @@ def run_from_results(run_dir, *, train: bool = True, progress=None) -> RunSource
         raise ValueError(f"{f}: not a results.json of reproduce or train ({type(e).__name__}: {e})") from None
     prep = prepare(ReproduceSettings(map=source, **kw))
     _check_digest(prep, m.get("sha256_16"), str(f))
-    if not train:
-        return RunSource(prep, None, _labels(prep))
-    batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, progress=progress)
-    rep = finish(prep, batch)
-    if json.loads(json.dumps(json_clean(rep.runs))) != data.get("runs"):
-        raise ValueError(f"{f}: training the run again gave other per-run records than the saved ones "
-                         "(another version of iql_torch, or an edited file)")
-    return RunSource(prep, batch.result.q, _labels(prep))
+    src = RunSource(prep, None, _labels(prep), data.get("runs"), str(f))
+    if train:
+        src.train(progress)
+    return src
 
 
 def run_from_checkpoint(path, map_spec=None) -> RunSource:
@@ -167,14 +180,16 @@ def cmd_render(opts: dict, config_file=None) -> int:
     envs = list(opts["envs"])
     if what in ("episode", "learning") and len(envs) != 1:
         raise ValueError(f"--what {what} draws one env; give one index with --envs")
-    bar = ProgressBar("render", quiet=opts["quiet"])
     if opts["checkpoint"] is not None:
         src = run_from_checkpoint(opts["checkpoint"], opts["map"])
     else:
-        src = run_from_results(opts["run"], train=what != "learning", progress=bar)
-    bar.close()
+        src = run_from_results(opts["run"], train=False)
     p = src.problem.to("cpu")
-    envs = viz.env_list(envs, p.batch)
+    envs = viz.env_list(envs, p.batch)  # before any training
+    if src.q is None and what != "learning":
+        bar = ProgressBar("render", quiet=opts["quiet"])
+        src.train(bar)
+        bar.close()
     labels = [src.labels[b] for b in envs]
     if what == "heatmap":
         viz.save_figure(viz.heatmap_figure(src.q, p, envs, labels=labels), out)
