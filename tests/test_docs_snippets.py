@@ -25,7 +25,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]  # the site's pages, subfolders too
 RUN = {"python", "sh", "bash"}
 KNOWN = RUN | {"text", "toml"}
 FENCE = re.compile(r"^```(\S*)\s*$")

@@ -126,7 +126,7 @@ def _labels(labels, envs) -> list[str]:
 
 def _panels(problem: GridProblem, n: int, extra: float = 0.0, panel: float = PANEL_INCHES):
     """A figure with ``n`` panels in a grid (each ``panel`` inches wide, plus ``extra`` for a colour bar)."""
-    cols = min(n, math.ceil(math.sqrt(n)))
+    cols = n if n <= 3 else math.ceil(math.sqrt(n))  # up to three in a row, then a square-ish grid
     rows = math.ceil(n / cols)
     h = panel * problem.height / problem.width
     fig = new_figure(cols * (panel + extra), rows * (h + 0.45))
