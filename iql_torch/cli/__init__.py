@@ -3,6 +3,7 @@
 Modules, lowest first:
 
 * ``options`` -- every command's options (:data:`OPTIONS`), the parser and defaults < config < flags;
+* ``render`` -- ``iql-torch render`` and the saved runs it draws from (:func:`~iql_torch.cli.render.cmd_render`);
 * ``commands`` -- the commands themselves (:func:`run_command`);
 * ``main`` -- :func:`main`: parse, resolve, run, and one error line with exit status 2.
 

@@ -11,6 +11,8 @@ The options of every command are in :mod:`~iql_torch.cli.options`, the commands 
 * ``iql-torch bench-maps`` -- the first N rows of a Moving AI scenario file as one batch;
   learned path vs the exact optimum per row.
 * ``iql-torch demo`` -- a few seconds of IQL on a shipped map, the learned path as ASCII.
+* ``iql-torch render`` -- pictures of a saved run (``--run DIR``, trained again from its
+  ``results.json``) or checkpoint: value heatmap, policy arrows, paths, episode and learning GIFs.
 
 Every option can also come from ``--config FILE`` (TOML; YAML if PyYAML is installed):
 built-in defaults < config file < explicit flags; ``reproduce`` and ``train`` save the

@@ -315,8 +315,9 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--print-map", _bool, False, "print the map with the path even when it is wider than 80 columns",
             flag_only=True),
     ] + _hyper()
-    bench.insert(1 + next(i for i, o in enumerate(bench) if o.flag == "--json"), Opt("--figures", _str, None, "draw each row's learned path against the optimum, one PNG per row "
-                        "in this folder", metavar="DIR"))
+    figures = Opt("--figures", _str, None, "draw each row's learned path against the optimum, one PNG per row in "
+                  "this folder", metavar="DIR")
+    bench.insert(1 + next(i for i, o in enumerate(bench) if o.flag == "--json"), figures)
     render = [
         Opt("--run", _str, None, "a folder written by reproduce or train (its results.json): the run is trained "
             "again from it, exactly (the saved runs keep no Q-tables)", metavar="DIR"),
