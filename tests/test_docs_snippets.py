@@ -155,3 +155,15 @@ def test_block_runs(block: Block, tmp_path: Path):
     assert proc.returncode == 0, (
         f"{block.name} exited with {proc.returncode}\n--- code\n{block.code}--- stdout\n"
         f"{proc.stdout[-3000:]}\n--- stderr\n{proc.stderr[-3000:]}")
+
+
+def test_the_site_lists_every_page_and_has_an_api_page_per_room():
+    """mkdocs.yml's nav names every page of docs/ (a page left out is a --strict warning in CI),
+    and each room of the package has its API reference page."""
+    nav = set(re.findall(r"^\s*-\s*[^:]+:\s*(\S+\.md)\s*$", (ROOT / "mkdocs.yml").read_text(), re.MULTILINE))
+    pages = {str(p.relative_to(ROOT / "docs")) for p in (ROOT / "docs").rglob("*.md")}
+    assert nav == pages, f"in docs/ but not in the nav: {sorted(pages - nav)}; in the nav only: {sorted(nav - pages)}"
+    rooms = sorted(p.parent.name for p in (ROOT / "iql_torch").glob("*/__init__.py"))
+    for room in rooms:
+        page = ROOT / "docs" / "api" / f"{room}.md"
+        assert page.is_file() and f"::: iql_torch.{room}" in page.read_text(), f"no API page for iql_torch.{room}"
