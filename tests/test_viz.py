@@ -206,6 +206,18 @@ def test_render_errors_are_one_line_and_status_2(train_run, tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert needle in err and err.count("\n") == 1, err
+    moved = tmp_path / "moved"  # a run on a map file that is not where it was
+    moved.mkdir()
+    d = json.loads((train_run / "results.json").read_text())
+    d["map"]["source"] = str(tmp_path / "gone.map")
+    (moved / "results.json").write_text(json.dumps(d))
+    assert main(["render", "--run", str(moved), "--out", str(tmp_path / "x.png"), "--quiet"]) == 2
+    assert "not found from here; give it with --map" in capsys.readouterr().err
+    assert main(["render", "--run", str(moved), "--map", "empty-8-8", "--out", str(tmp_path / "x.png"),
+                 "--quiet"]) == 0
+    assert main(["render", "--run", str(moved), "--map", "empty-16-16", "--out", str(tmp_path / "x.png"),
+                 "--quiet"]) == 2
+    assert "not the one the run used" in capsys.readouterr().err
     edited = tmp_path / "edited"
     edited.mkdir()
     d = json.loads((train_run / "results.json").read_text())

@@ -330,7 +330,8 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--envs", _indices, (0,), "envs of the batch to draw, one panel each (episode and learning: one env; "
             "reproduce runs are algorithm-major: env a*seeds+i is run i of algorithm a)", metavar="I,J"),
         Opt("--every", _int(1), _SNAP["every"], "learning: episodes between two frames", metavar="N"),
-        Opt("--map", _str, None, "--checkpoint: the map, where its name is not a shipped map's", metavar="MAP"),
+        Opt("--map", _str, None, "the run's map, where the name or path it was given is not found from here",
+            metavar="MAP"),
         Opt("--quiet", _bool, False, "no progress notes", flag_only=True),
     ]
     return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo, "render": render}

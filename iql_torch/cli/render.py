@@ -88,10 +88,12 @@ def _check_digest(prep, want, where: str) -> None:
                          f"differ); give the run's map with --map")
 
 
-def run_from_results(run_dir, *, train: bool = True, progress=None) -> RunSource:
+def run_from_results(run_dir, *, train: bool = True, progress=None, map_spec=None) -> RunSource:
     """The run saved in ``run_dir/results.json``, prepared and (``train``) trained again.
 
-    ValueError when the folder has no readable ``results.json`` or its map is not found;
+    ``map_spec`` names the map where the saved one (a shipped name or a path, as given to
+    the run) is not found from here. ValueError when the folder has no readable
+    ``results.json`` or its map is not found (or is not the run's: the digests differ);
     :meth:`RunSource.train` (called here with ``train``) when the re-run's per-run records
     differ from the saved ones.
 
@@ -115,7 +117,12 @@ def run_from_results(run_dir, *, train: bool = True, progress=None) -> RunSource
         source = str(m["source"]).removeprefix("shipped:")
     except (ValueError, KeyError, TypeError) as e:
         raise ValueError(f"{f}: not a results.json of reproduce or train ({type(e).__name__}: {e})") from None
-    prep = prepare(ReproduceSettings(map=source, **kw))
+    try:
+        prep = prepare(ReproduceSettings(map=map_spec or source, **kw))
+    except FileNotFoundError:
+        if map_spec is not None:
+            raise
+        raise ValueError(f"{f}: the run's map {source!r} is not found from here; give it with --map") from None
     _check_digest(prep, m.get("sha256_16"), str(f))
     src = RunSource(prep, None, _labels(prep), data.get("runs"), str(f))
     if train:
@@ -183,7 +190,7 @@ def cmd_render(opts: dict, config_file=None) -> int:
     if opts["checkpoint"] is not None:
         src = run_from_checkpoint(opts["checkpoint"], opts["map"])
     else:
-        src = run_from_results(opts["run"], train=False)
+        src = run_from_results(opts["run"], train=False, map_spec=opts["map"])
     p = src.problem.to("cpu")
     envs = viz.env_list(envs, p.batch)  # before any training
     if src.q is None and what != "learning":
