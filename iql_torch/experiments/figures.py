@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Sequence
 
 from iql_torch.learn import ABLATIONS
-from iql_torch.viz import arrows_figure, heatmap_figure, path_figure
+from iql_torch.viz import arrows_figure, heatmap_figure, new_figure, path_figure
 from iql_torch.world import GOAL, PATH_COLOURS, START, GridProblem, render_rgb
 
 from .atomic import write_atomic
@@ -35,13 +35,8 @@ __all__ = ["paths_figure", "plot_paths", "plot_steps", "steps_figure", "plot_pol
 
 
 def _figure(width: float, height: float):
-    """A matplotlib Figure drawn by the Agg canvas (no pyplot, no global backend change)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height), dpi=100)
-    FigureCanvasAgg(fig)
-    return fig
+    """A matplotlib Figure drawn by the Agg canvas, at 100 dpi, laid out by the caller."""
+    return new_figure(width, height, 100, layout=None)
 
 
 def _save_png(fig, path, **kw) -> Path:

@@ -41,8 +41,9 @@ PANEL_INCHES = 4.0
 """Width of one panel in inches (at 100 dpi: 400 pixels)."""
 
 
-def new_figure(width: float, height: float, dpi: int = 100):
-    """A matplotlib ``Figure`` of ``width x height`` inches on its own Agg canvas (no pyplot).
+def new_figure(width: float, height: float, dpi: int = 100, layout: "str | None" = "constrained"):
+    """A matplotlib ``Figure`` of ``width x height`` inches on its own Agg canvas (no pyplot,
+    no global backend change); ``layout`` is matplotlib's layout engine (None: none).
 
     Example:
         >>> fig = new_figure(3, 2)
@@ -52,7 +53,7 @@ def new_figure(width: float, height: float, dpi: int = 100):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, height), dpi=dpi, layout="constrained")
+    fig = Figure(figsize=(width, height), dpi=dpi, layout=layout)
     FigureCanvasAgg(fig)
     return fig
 
