@@ -238,3 +238,16 @@ def test_render_draws_a_reproduce_run_and_bench_maps_draws_its_rows(tmp_path, ca
     assert main(["bench-maps", "--map", "empty-8-8", "--rows", "3", "--episodes", "30", "--quiet",
                  "--figures", str(tmp_path / "figs")]) == 0
     assert sorted(f.name for f in (tmp_path / "figs").iterdir()) == ["row000.png", "row001.png", "row002.png"]
+
+
+def test_random_starts_draw_values_and_arrows_but_no_single_episode(tmp_path, table):
+    p = GridProblem.build(_obstacles(), starts=None, goals=(4, 3))
+    want, acts = _expected(table, (4, 3))
+    ax = viz.heatmap_figure(table, p).axes[0]  # no greedy path drawn: no fixed start
+    assert np.array_equal(np.where(ax.images[0].get_array().mask, np.nan, ax.images[0].get_array().data),
+                          np.array(want), equal_nan=True)
+    assert viz.greedy_actions(table, p)[0].tolist() == acts
+    with pytest.raises(ValueError, match="no single greedy episode"):
+        viz.episode_gif(table, p, tmp_path / "e.gif")
+    with pytest.raises(ValueError, match="no single greedy path"):
+        viz.path_figure(p, source=table)

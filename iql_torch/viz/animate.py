@@ -171,7 +171,7 @@ def episode_gif(source, problem: GridProblem, path, env: int = 0, *, cells=None,
     if cells is None:
         g = _greedy(q, problem)
         if g is None:
-            raise ValueError("episode_gif: a random-start problem has no single greedy episode; give cells=")
+            raise ValueError("episode_gif: a problem with random starts or goals has no single greedy episode; give cells=")
         cells = g.path(b, problem.width)
     cells = [tuple(int(v) for v in c) for c in cells]
     if not cells:

@@ -81,8 +81,9 @@ def save_figure(fig, path, dpi: int | None = None) -> Path:
     return path
 
 
-def env_endpoints(problem: GridProblem, b: int) -> tuple[np.ndarray, tuple | None, tuple]:
-    """``(obstacles [H, W], start (x, y) or None for a random start, goal (x, y))`` of env ``b``.
+def env_endpoints(problem: GridProblem, b: int) -> tuple[np.ndarray, tuple | None, tuple | None]:
+    """``(obstacles [H, W], start (x, y), goal (x, y))`` of env ``b``; None for a start or goal
+    drawn per episode.
 
     Example:
         >>> import torch
@@ -94,7 +95,7 @@ def env_endpoints(problem: GridProblem, b: int) -> tuple[np.ndarray, tuple | Non
     w = problem.width
     obs = problem.obstacles[int(problem.map_index[b])].cpu().numpy()
     sc, gc = int(problem.start_cell[b]), int(problem.goal_cell[b])
-    return obs, (None if sc < 0 else (sc % w, sc // w)), (gc % w, gc // w)
+    return obs, (None if sc < 0 else (sc % w, sc // w)), (None if gc < 0 else (gc % w, gc // w))
 
 
 def optimal_path(problem: GridProblem, b: int) -> list | None:
@@ -107,7 +108,7 @@ def optimal_path(problem: GridProblem, b: int) -> list | None:
         [(0, 0), (1, 0), (2, 0)]
     """
     obs, start, goal = env_endpoints(problem, b)
-    if start is None:
+    if start is None or goal is None:
         return None
     try:
         return shortest_path(torch.from_numpy(obs), start, goal, diagonal=problem.n_actions == 8,
@@ -158,7 +159,8 @@ def _frame(ax, h: int, w: int, grid: bool = True) -> None:
 def _markers(ax, start, goal) -> None:
     if start is not None:
         ax.plot([start[0]], [start[1]], "o", color=_colour(START), ms=8, mec="k", mew=0.8, zorder=6)
-    ax.plot([goal[0]], [goal[1]], "s", color=_colour(GOAL), ms=9, mec="k", mew=0.8, zorder=6)
+    if goal is not None:
+        ax.plot([goal[0]], [goal[1]], "s", color=_colour(GOAL), ms=9, mec="k", mew=0.8, zorder=6)
 
 
 def _line(ax, path, colour, **kw) -> None:
@@ -168,8 +170,8 @@ def _line(ax, path, colour, **kw) -> None:
 
 
 def _greedy(q: torch.Tensor, problem: GridProblem):
-    """Greedy rollouts of [B, S, A] values (None for random-start problems)."""
-    if bool((problem.start_cell < 0).any()):
+    """Greedy rollouts of [B, S, A] values (None where a start or goal is drawn per episode)."""
+    if bool((problem.start_cell < 0).any()) or bool((problem.goal_cell < 0).any()):
         return None
     return greedy_paths(q, problem.to("cpu"))
 
@@ -310,7 +312,8 @@ def path_figure(problem: GridProblem, envs=None, *, source=None, learned=None, l
     if source is not None:
         g = _greedy(action_values(source, problem), problem)
         if g is None:
-            raise ValueError("path_figure: random-start problems have no single greedy path; give learned=")
+            raise ValueError("path_figure: a problem with random starts or goals has no single greedy path; "
+                             "give learned=")
         paths = [g.path(b, problem.width) for b in envs]
     else:
         paths = [[tuple(int(v) for v in c) for c in p] for p in learned]
@@ -325,7 +328,7 @@ def path_figure(problem: GridProblem, envs=None, *, source=None, learned=None, l
         if opt is not None:
             _line(ax, opt, "0.5", lw=9, alpha=0.35, solid_capstyle="round", solid_joinstyle="round", zorder=2,
                   label=f"optimum: {len(opt) - 1} moves, {path_length(opt):.2f}")
-        reached = bool(path) and tuple(path[-1]) == goal
+        reached = bool(path) and goal is not None and tuple(path[-1]) == goal
         text = f"{len(path) - 1} moves, {path_length(path):.2f}" if reached else "does not reach the goal (x)"
         _line(ax, path, colour, lw=1.8, zorder=3, label=f"learned: {text}")
         if path and not reached:

@@ -108,7 +108,7 @@ def state_values(source, problem: GridProblem) -> torch.Tensor:
 def greedy_actions(source, problem: GridProblem) -> torch.Tensor:
     """The greedy action of every cell, int64 ``[B, H, W]``: the masked argmax over legal
     moves, lowest index on ties (:func:`~iql_torch.core.explore.masked_argmax`, the rule
-    the learners act by); -1 on blocked cells, at the goal and where no move is legal.
+    the learners act by); -1 on blocked cells, at the (fixed) goal and where no move is legal.
 
     Headings are numbered counter-clockwise from east (8 actions: 0 E, 1 NE, 2 N, ... 7 SE).
 
@@ -124,7 +124,9 @@ def greedy_actions(source, problem: GridProblem) -> torch.Tensor:
     legal = _legal(problem)
     a = masked_argmax(q, legal)
     ok = legal.any(-1)
-    ok[torch.arange(problem.batch), problem.goal_cell.cpu()] = False
+    goal = problem.goal_cell.cpu()
+    fixed = goal >= 0  # a goal drawn per episode (-1) has no fixed cell
+    ok[torch.arange(problem.batch)[fixed], goal[fixed]] = False
     return torch.where(ok, a, -1).view(problem.batch, problem.height, problem.width)
 
 
