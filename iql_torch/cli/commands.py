@@ -295,7 +295,42 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
     return 0
 
 
-_COMMANDS = {"reproduce": _cmd_reproduce, "train": _cmd_train, "bench-maps": _cmd_bench_maps, "demo": _cmd_demo}
+# --- evaluate (additive block) ---
+def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    from iql_torch.experiments import (
+        check_out_file, evaluate_policy, format_evaluation, json_clean, load_policy, scenario_pool, write_atomic,
+    )
+    from iql_torch.world import parse_pool
+
+    if opts["checkpoint"] is None:
+        raise ValueError("evaluate needs --checkpoint FILE")
+    if opts["pool"] is not None and (opts["map"] is not None or opts["scen"] is not None or opts["rows"] is not None):
+        raise ValueError("give either --pool SPEC or --map/--scen [--rows], not both")
+    if opts["pool"] is None and opts["map"] is None and opts["scen"] is None:
+        raise ValueError("give --pool SPEC, or --map MAP and/or --scen FILE")
+    if opts["json"]:
+        check_out_file(opts["json"], "--json")
+    policy = load_policy(opts["checkpoint"], device=opts["device"])
+    n_actions = policy.config["n_actions"]
+    if opts["pool"] is not None:
+        pool = parse_pool(opts["pool"], n_actions=n_actions, pad=opts["pad"])
+        res = evaluate_policy(policy, pool, opts["episodes"], opts["seed"], max_steps=opts["max_steps"],
+                              device=opts["device"])
+    else:
+        pool = scenario_pool(opts["map"], opts["scen"], opts["rows"], n_actions=n_actions)
+        res = evaluate_policy(policy, pool, seed=0, max_steps=opts["max_steps"], device=opts["device"])
+    res["settings"]["checkpoint"] = str(opts["checkpoint"])
+    print(format_evaluation(res))
+    if opts["json"]:
+        p = Path(opts["json"])
+        p.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(p, json.dumps(json_clean(res), indent=1) + "\n")
+        print(f"wrote {p}")
+    return 0
+
+
+_COMMANDS = {"reproduce": _cmd_reproduce, "train": _cmd_train, "bench-maps": _cmd_bench_maps, "demo": _cmd_demo,
+             "evaluate": _cmd_evaluate}
 
 
 def run_command(command: str, opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:

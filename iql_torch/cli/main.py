@@ -11,6 +11,9 @@ The options of every command are in :mod:`~iql_torch.cli.options`, the commands 
 * ``iql-torch bench-maps`` -- the first N rows of a Moving AI scenario file as one batch;
   learned path vs the exact optimum per row.
 * ``iql-torch demo`` -- a few seconds of IQL on a shipped map, the learned path as ASCII.
+* ``iql-torch evaluate`` -- a saved map-conditioned policy (``--checkpoint FILE``) on the rows of
+  a scenario file (``--map``/``--scen``, ``--rows``) or on freshly drawn maps (``--pool
+  random:16x16:0.2 --episodes N --seed S``): success rate and optimality gap against the planner.
 
 Every option can also come from ``--config FILE`` (TOML; YAML if PyYAML is installed):
 built-in defaults < config file < explicit flags; ``reproduce`` and ``train`` save the

@@ -31,7 +31,7 @@ __all__ = ["PROG", "COMMANDS", "UsageError", "Opt", "OPTIONS", "build_parser", "
 #: the program's name in messages and ``--help``
 PROG = "iql-torch"
 #: the commands, in ``--help`` order
-COMMANDS = ("reproduce", "train", "bench-maps", "demo")
+COMMANDS = ("reproduce", "train", "bench-maps", "demo", "evaluate")
 
 
 class UsageError(Exception):
@@ -299,7 +299,23 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--print-map", _bool, False, "print the map with the path even when it is wider than 80 columns",
             flag_only=True),
     ] + _hyper()
-    return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo}
+    # --- evaluate (map-conditioned policies on map pools; additive block) ---
+    evaluate = [
+        Opt("--checkpoint", _str, None, "the policy file to judge (save_policy's format)", metavar="FILE"),
+        Opt("--map", _str, None, "a shipped map name or a .map path (its scenario rows, or --scen's)", metavar="MAP"),
+        Opt("--scen", _str, None, "scenario file (default: the map's own)", metavar="FILE"),
+        Opt("--rows", _int(1), None, "the first N scenario rows (default: all)", metavar="N"),
+        Opt("--pool", _str, None, "instead of --map: random:HxW:DENSITY (fresh random maps), a folder or a "
+            "comma-separated list of .map files (their .scen rows drawn at random)", metavar="SPEC"),
+        Opt("--pad", _bool, False, "--pool of map files: pad smaller maps to the largest with blocked cells",
+            flag_only=True),
+        Opt("--episodes", _int(1), 100, "--pool: episodes, one per env (env i seeded SEED+i)", metavar="N"),
+        Opt("--seed", _int(0), 0, "--pool: base seed"),
+        Opt("--max-steps", _int(1), None, "step cap per episode (default 4*H*W)", metavar="N"),
+        Opt("--device", _device, "cpu", "torch device"),
+        Opt("--json", _str, None, "also write the results as JSON here", metavar="FILE"),
+    ]
+    return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo, "evaluate": evaluate}
 
 
 #: every command's options, in --help order
@@ -310,6 +326,7 @@ _HELP = {
     "train": "train one configuration (checkpoints, resume)",
     "bench-maps": "learned path vs optimum on the rows of a .scen file",
     "demo": "a few seconds of IQL on a shipped map, printed as ASCII",
+    "evaluate": "a map-conditioned policy's greedy paths vs the planner on scenario rows or fresh random maps",
 }
 
 

@@ -51,6 +51,10 @@ class Lane(enum.IntEnum):
     PAIR = 5  #: a (start, goal) pair of a pool at reset (the goal, for all-pairs pools)
     PAIR_START = 6  #: the start in the drawn goal's component (all-pairs pools)
     SPLIT = 7  #: the hash ranking pairs in world.split_pairs (keyed by the pair, not a step)
+    MAP_CELL = 8  #: whether a cell of a random map is blocked (world.pools: keyed by the reset's counter and the cell)
+    MAP_GOAL = 9  #: the goal on a freshly drawn random map (world.pools)
+    MAP_START = 10  #: the start in the goal's component on a freshly drawn random map (world.pools)
+    MAP_ROW = 11  #: which (map, start, goal) row of a map-file pool a reset plays (world.pools)
 
 
 def _mix32(x: torch.Tensor) -> torch.Tensor:

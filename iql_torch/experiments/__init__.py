@@ -12,7 +12,8 @@ Modules, lowest first:
 * ``figures`` -- Fig. 2 (greedy paths) and Figs. 3-5 (steps per episode);
 * ``configfile`` -- read TOML/YAML config files, write TOML;
 * ``outputs`` -- ``results.json`` and every other file a run writes, atomically;
-* ``bench_maps`` -- a learner on the rows of a Moving AI scenario file.
+* ``bench_maps`` -- a learner on the rows of a Moving AI scenario file;
+* ``evaluate`` -- a map-conditioned policy on a map pool against the planner; policy files.
 
 Example:
     >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, algos=("iql",)))
@@ -26,6 +27,7 @@ from .configfile import (
     MAX_CONFIG_BYTES, ConfigError, dump_toml, load_config_file, loads_toml, normalise_keys, read_config_bytes,
     section_for, write_toml,
 )
+from .evaluate import POLICY_FORMAT, evaluate_policy, format_evaluation, load_policy, save_policy, scenario_pool
 from .figures import paths_figure, plot_paths, plot_steps, steps_figure
 from .inputs import endpoints, map_digest, map_spec_for_scen, optimum, resolve_map, resolve_scen
 from .outputs import copy_config_file, environment_info, json_clean, results_dict, write_outputs

@@ -14,6 +14,10 @@ Modules:
   out of the flat chains layout.
 * :mod:`~iql_torch.rl.nets` -- :class:`GoalMLP`, :class:`OneHotQ`: Q-networks writing
   ``action_value``.
+* :mod:`~iql_torch.rl.pool_env` -- :class:`MapPoolEnv`: envs that draw their map, start and
+  goal at every reset from a map pool, with the map as channels (:func:`map_channels`).
+* :mod:`~iql_torch.rl.planners` -- :class:`ConvQ`, :class:`VINQ` (:meth:`VINQ.planner`: hand-set
+  exact value iteration): map-conditioned Q-networks writing ``action_value``.
 * :mod:`~iql_torch.rl.losses` -- :func:`dqn_loss` (TorchRL's ``DQNLoss`` over the legal
   actions, :func:`masked_q_actor`), :class:`EBULoss`, :func:`transition_buffer`,
   :func:`episode_buffer`.
@@ -55,6 +59,8 @@ from .exploration import EpsilonGreedy, Exploration, StagedExploration
 from .losses import EBULoss, dqn_loss, episode_buffer, masked_q_actor, transition_buffer
 from .nets import GoalMLP, GoalMLPNet, OneHotQ, OneHotQNet
 from .neural import NeuralLearner
+from .planners import ConvQ, ConvQNet, VINQ, VINQNet
+from .pool_env import MapPoolEnv, map_channels
 from .pipeline import Pipeline, TabularLearner, make_pipeline, train_torchrl
 from .specs import GridSpecs, grid_specs
 from .tabular import QTable, TabularQ
@@ -65,4 +71,5 @@ __all__ = [
     "StagedExploration", "EpisodeTracking", "Backtracking", "TabularLearner", "Pipeline", "make_pipeline",
     "train_torchrl", "QValueActor", "split_chains", "pad_chains", "GoalMLP", "GoalMLPNet", "OneHotQ", "OneHotQNet",
     "masked_q_actor", "dqn_loss", "EBULoss", "transition_buffer", "episode_buffer", "NeuralLearner",
+    "MapPoolEnv", "map_channels", "ConvQ", "ConvQNet", "VINQ", "VINQNet",
 ]

@@ -12,6 +12,7 @@ Modules, lowest first:
 * ``solver``: the planner's engine (batched Gauss-Seidel sweeps of the Bellman equations).
 * ``planner``: exact shortest paths (:func:`distance_to_goal`, :func:`shortest_path_lengths`, ...).
 * ``pairs``: :class:`PairPool` (per-episode (start, goal) pairs), :func:`all_pairs`, :func:`split_pairs`.
+* ``pools``: map pools, each episode's (map, start, goal) (:class:`RandomMapPool`, :class:`MapFilePool`, :func:`parse_pool`).
 * ``problem``: :class:`GridProblem`, a batch of start/goal problems as tensors.
 * ``render``: RGB arrays, PNG files and ASCII art of maps, agents and paths.
 
@@ -26,6 +27,7 @@ from .formats import ASCII_BLOCKED, ASCII_FREE, ASCII_MARKERS, MOVINGAI_BLOCKED,
 from .gridmap import GridMap, load_ascii, load_map
 from .planner import distance_to_goal, neighbor_moves, octile_distance, path_length, shortest_path, shortest_path_lengths
 from .pairs import PairPool, all_pairs, split_pairs
+from .pools import MapFilePool, PoolDraw, RandomMapPool, parse_pool
 from .problem import GridProblem
 from .render import AGENT, FREE, GOAL, OBSTACLE, PATH_COLOURS, START, render_ascii, render_rgb, save_png
 from .scenarios import Scenario, load_scenarios, save_scenarios

@@ -148,6 +148,9 @@ class GridProblem:
         pair_pool: a :class:`~iql_torch.world.pairs.PairPool` when every episode draws
             its own (start, goal) pair (``pairs=...``, or ``starts=None, goals=None``),
             else None (fixed goals).
+        map_pool: a map pool (:mod:`iql_torch.world.pools`) when every episode draws its
+            map too (``MapPoolEnv``); then ``obstacles`` / ``tables`` hold each env's
+            current map (one per env) and change at its resets. Else None.
 
     Example:
         >>> obstacles = torch.zeros(3, 4, dtype=torch.bool); obstacles[1, 1:3] = True
@@ -167,6 +170,7 @@ class GridProblem:
     slip_prob: torch.Tensor | None
     map_names: list
     pair_pool: PairPool | None = None
+    map_pool: object | None = None
 
     @property
     def batch(self) -> int:
@@ -201,12 +205,12 @@ class GridProblem:
     @property
     def random_start(self) -> bool:
         """Whether some env draws its start at random (``starts=None``, or a pool of pairs)."""
-        return self.start_candidates is not None or self.pair_pool is not None
+        return self.start_candidates is not None or self.pair_pool is not None or self.map_pool is not None
 
     @property
     def random_goal(self) -> bool:
-        """Whether every episode draws its (start, goal) pair from :attr:`pair_pool`."""
-        return self.pair_pool is not None
+        """Whether every episode draws its (start, goal) pair from :attr:`pair_pool` (or :attr:`map_pool`)."""
+        return self.pair_pool is not None or self.map_pool is not None
 
     def check_fixed_goals(self, who: str) -> None:
         """Raise ``NotImplementedError`` if this problem draws its goals per episode.
@@ -217,6 +221,11 @@ class GridProblem:
             ...
             NotImplementedError: the fused trainer runs problems with fixed goals only; a pool of (start, goal) pairs (pairs=..., or starts=None with goals=None) runs in the TorchRL env GridWorldEnv only, for now
         """
+        if self.map_pool is not None:
+            raise NotImplementedError(
+                f"{who} runs problems with fixed maps and goals only; a map pool (every episode draws its map) runs "
+                f"in the TorchRL env MapPoolEnv only"
+            )
         if self.pair_pool is not None:
             raise NotImplementedError(
                 f"{who} runs problems with fixed goals only; a pool of (start, goal) pairs (pairs=..., or starts=None "
@@ -278,7 +287,7 @@ class GridProblem:
         return GridProblem(
             self.tables.to(device), mv(self.obstacles), mv(self.map_index), mv(self.start_cell), mv(self.goal_cell),
             mv(self.start_candidates), mv(self.reward), mv(self.max_steps), mv(self.slip_prob), list(self.map_names),
-            None if self.pair_pool is None else self.pair_pool.to(device),
+            None if self.pair_pool is None else self.pair_pool.to(device), self.map_pool,
         )
 
     @classmethod

@@ -1,0 +1,238 @@
+"""Judge a map-conditioned policy against the exact planner (``iql-torch evaluate``).
+
+:func:`evaluate_policy` plays one greedy episode per env of a
+:class:`~iql_torch.rl.MapPoolEnv` (freshly drawn random maps, or the rows of map files)
+and compares each path with the planner's optimum
+(:func:`~iql_torch.world.shortest_path_lengths`, the env's move rules). The result
+follows bench-maps' layout: ``rows`` (one record per episode) and ``overall``
+(``success_rate`` and ``mean_gap`` as fractions, the gap ``octile / optimum - 1`` over
+the successful rows, ``mean_steps`` and ``worst_steps`` over them too).
+:func:`save_policy` / :func:`load_policy` store a :class:`~iql_torch.rl.ConvQ` or
+:class:`~iql_torch.rl.VINQ` as a tagged file of plain tensors (read with
+``torch.load(weights_only=True)``).
+
+Example:
+    >>> from iql_torch.rl import VINQ
+    >>> res = evaluate_policy(VINQ.planner(8, k=40), "random:8x8:0.2", episodes=4, seed=0)
+    >>> res["overall"]["success_rate"], res["overall"]["mean_gap"]
+    (1.0, 0.0)
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import time
+from pathlib import Path
+
+import torch
+
+from iql_torch.rl import ConvQ, MapPoolEnv, VINQ
+from iql_torch.world import MapFilePool, parse_pool, shortest_path_lengths
+
+from .atomic import write_atomic
+from .bench_maps import resolve_bench_inputs
+
+__all__ = ["POLICY_FORMAT", "save_policy", "load_policy", "scenario_pool", "evaluate_policy", "format_evaluation"]
+
+POLICY_FORMAT = "iql_torch.policy/1"
+_NETS = {"conv": ConvQ, "vin": VINQ}
+
+
+def save_policy(net, path) -> Path:
+    """Write ``net`` (a :class:`~iql_torch.rl.ConvQ` or :class:`~iql_torch.rl.VINQ`) to ``path`` atomically.
+
+    The file holds a dict of plain data: ``format`` (:data:`POLICY_FORMAT`), ``net``
+    (``"conv"`` / ``"vin"``), ``config`` (the constructor keywords), ``in_keys``,
+    ``out_keys`` and the ``state_dict`` (CPU tensors). Returns the path.
+
+    Example:
+        >>> import tempfile
+        >>> p = save_policy(VINQ(8, k=3), Path(tempfile.mkdtemp()) / "vin.pt")
+        >>> type(load_policy(p)).__name__, load_policy(p).config["k"]
+        ('VINQ', 3)
+    """
+    kind = next((k for k, c in _NETS.items() if type(net) is c), None)
+    if kind is None:
+        raise TypeError(f"save_policy: net must be a ConvQ or a VINQ, got {type(net).__name__}")
+    buf = io.BytesIO()
+    torch.save({"format": POLICY_FORMAT, "net": kind, "config": net.config, "in_keys": list(net.in_keys),
+                "out_keys": list(net.out_keys),
+                "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}}, buf)
+    return write_atomic(path, buf.getvalue())
+
+
+def load_policy(path, device=None):
+    """The network :func:`save_policy` wrote to ``path`` (in eval mode, on ``device``).
+
+    Raises a ``ValueError`` naming the file for anything but a policy file of this format.
+
+    Example:
+        >>> import tempfile
+        >>> p = Path(tempfile.mkdtemp()) / "x.pt"
+        >>> _ = p.write_bytes(b"not a policy")
+        >>> load_policy(p)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: .../x.pt: not a policy file (...)
+    """
+    path = Path(path)
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file
+        raise ValueError(f"{path}: not a policy file ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})"
+                         ) from None
+    if not isinstance(obj, dict) or obj.get("format") != POLICY_FORMAT:
+        got = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
+        raise ValueError(f"{path}: not a policy file (format {got!r}, expected {POLICY_FORMAT!r})")
+    kind = obj.get("net")
+    if kind not in _NETS:
+        raise ValueError(f"{path}: unknown net {kind!r} (known: {sorted(_NETS)})")
+    try:
+        net = _NETS[kind](**obj["config"], in_keys=obj["in_keys"], out_keys=obj["out_keys"])
+        net.load_state_dict(obj["state_dict"])
+    except (KeyError, TypeError, RuntimeError) as e:
+        raise ValueError(f"{path}: a broken {kind} policy file ({type(e).__name__}: {e})") from None
+    return net.to(device).eval() if device is not None else net.eval()
+
+
+def scenario_pool(map_spec=None, scen=None, rows: int | None = None, *, n_actions: int = 8,
+                  corner_cutting: bool = False) -> MapFilePool:
+    """A :class:`~iql_torch.world.MapFilePool` that plays the first ``rows`` rows of a scenario
+    file once each (``pick="seed"``: env b seeded b plays row b); the map and scenarios are
+    found as bench-maps finds them (:func:`~iql_torch.experiments.resolve_bench_inputs`).
+    Rows whose start is the goal are left out.
+
+    Example:
+        >>> pool = scenario_pool("empty-8-8", rows=4)
+        >>> pool.names, pool.rows.shape[0], pool.pick
+        (('empty-8-8',), 4, 'seed')
+    """
+    if rows is not None and (isinstance(rows, bool) or not isinstance(rows, int) or rows < 1):
+        raise ValueError(f"rows must be an int >= 1, got {rows!r}")
+    grid_map, scenarios, _, scen_source = resolve_bench_inputs(map_spec, scen)
+    if rows is not None and rows > len(scenarios):
+        raise ValueError(f"--rows {rows} is more than the {len(scenarios)} rows of {scen_source}")
+    chosen = [s for s in scenarios[:rows] if s.start != s.goal]
+    if not chosen:
+        raise ValueError(f"{scen_source}: no row with its start apart from its goal")
+    return MapFilePool.from_maps([grid_map], [chosen], n_actions=n_actions, corner_cutting=corner_cutting, pick="seed")
+
+
+def _gap(octile: float, optimum: float) -> float:
+    gap = octile / optimum - 1.0
+    return 0.0 if abs(gap) < 1e-12 else gap  # rounding between two float64 sums
+
+
+@torch.no_grad()
+def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *, max_steps: int | None = None,
+                    reward="octile", device=None, value_key="action_value") -> dict:
+    """One greedy episode per env on a map pool; per-row and overall numbers against the planner.
+
+    Args:
+        policy: a module that reads the env's keys (``"map"``, ``"position"``, ...) and
+            writes ``value_key`` [B, A]; the action is the best legal one (lowest index on
+            ties).
+        pool: a map pool or a :func:`~iql_torch.world.parse_pool` spec. A
+            :class:`~iql_torch.world.MapFilePool` with ``pick="seed"`` plays each of its
+            rows once (``episodes`` defaults to their number, ``seed`` to 0: env b plays
+            row ``seed + b``).
+        episodes: the number of envs, one episode each (env b seeded ``seed + b``).
+        max_steps, reward, device: the env's (``max_steps`` default ``4 * H * W``).
+
+    Returns a JSON-ready dict: ``format``, ``settings``, ``rows`` (``row``, ``map``,
+    ``start``, ``goal``, ``seed``, ``optimum``, ``reached``, ``steps``, ``moves``,
+    ``octile``, ``gap``; unreached rows have None for the last four but ``steps``) and
+    ``overall`` (``rows``, ``successes``, ``success_rate``, ``mean_gap``, ``optimal_rows``,
+    ``mean_steps``, ``worst_steps``, ``total_s``).
+
+    Example:
+        >>> from iql_torch.rl import ConvQ
+        >>> res = evaluate_policy(ConvQ(8, channels=(4,)), "random:6x6:0.1", episodes=3, seed=1)
+        >>> len(res["rows"]), sorted(res["overall"])[:3]
+        (3, ['mean_gap', 'mean_steps', 'optimal_rows'])
+    """
+    t0 = time.perf_counter()
+    pool = parse_pool(pool)
+    if episodes is None:
+        if not (isinstance(pool, MapFilePool) and pool.pick == "seed"):
+            raise ValueError("episodes: give the number of episodes (only a MapFilePool with pick='seed' has a default)")
+        episodes = pool.rows.shape[0]
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    env = MapPoolEnv(pool, episodes, reward=reward, max_steps=max_steps, seed=seed, device=device)
+    td = env.reset()
+    p = env.problem
+    obstacles = p.obstacles.cpu().clone()
+    start, goal = env.state.cell.cpu(), env.state.goal.cpu()
+    B, W, cap = episodes, env.width, int(p.max_steps.max())
+    active = torch.ones(B, dtype=torch.bool, device=env.device)
+    reached = torch.zeros(B, dtype=torch.bool, device=env.device)
+    steps = torch.zeros(B, dtype=torch.int64, device=env.device)
+    straight = torch.zeros_like(steps)
+    diagonal = torch.zeros_like(steps)
+    for _ in range(cap):
+        out = policy(td.clone())
+        if value_key not in out.keys():
+            raise KeyError(f"evaluate_policy: the policy wrote no {value_key!r} (it wrote {sorted(out.keys())})")
+        q = out.get(value_key).masked_fill(~td["action_mask"], -math.inf)
+        td["action"] = q.argmax(-1)
+        td["_step"] = active
+        nxt = env.step(td)["next"]
+        moved = nxt["moved"]
+        steps += active.long()
+        straight += (active & (moved > 0) & (moved < 1.2)).long()
+        diagonal += (active & (moved > 1.2)).long()
+        reached |= active & nxt["terminated"].reshape(B)
+        active = active & ~nxt["done"].reshape(B)
+        td = nxt.exclude("_step")
+        if not bool(active.any()):
+            break
+    cc, diag = p.tables.corner_cutting, p.n_actions == 8
+    xy = lambda c: [int(c) % W, int(c) // W]  # noqa: E731
+    rows = []
+    for b in range(B):
+        s, g = xy(start[b]), xy(goal[b])
+        opt = float(shortest_path_lengths(obstacles[b], [s], [g], diagonal=diag, corner_cutting=cc)[0])
+        ok = bool(reached[b])
+        octile = float(straight[b]) + math.sqrt(2.0) * float(diagonal[b]) if ok else None
+        row = int(env.map_row[b])
+        rows.append({
+            "row": b, "map": pool.names[int(pool.rows[row, 0])] if row >= 0 else pool.spec,
+            "pool_row": row if row >= 0 else None, "start": s, "goal": g, "seed": seed + b, "optimum": opt,
+            "reached": ok, "steps": int(steps[b]), "moves": int(straight[b] + diagonal[b]) if ok else None,
+            "octile": octile, "gap": _gap(octile, opt) if ok else None,
+        })
+    ok = [r for r in rows if r["reached"]]
+    overall = {
+        "rows": B, "successes": len(ok), "success_rate": len(ok) / B,
+        "mean_gap": sum(r["gap"] for r in ok) / len(ok) if ok else None,
+        "optimal_rows": sum(1 for r in ok if r["gap"] < 1e-6),
+        "mean_steps": sum(r["steps"] for r in ok) / len(ok) if ok else None,
+        "worst_steps": max(r["steps"] for r in ok) if ok else None,
+        "total_s": time.perf_counter() - t0,
+    }
+    return {
+        "format": "iql_torch.evaluate/1",
+        "settings": {"pool": pool.spec, "episodes": B, "seed": seed, "max_steps": cap, "reward": str(reward),
+                     "n_actions": p.n_actions, "corner_cutting": cc, "greedy": "best legal action, lowest index on ties"},
+        "rows": rows,
+        "overall": overall,
+    }
+
+
+def format_evaluation(res: dict) -> str:
+    """A one-line summary of :func:`evaluate_policy`'s result.
+
+    Example:
+        >>> print(format_evaluation({"settings": {"pool": "random:8x8:0.2"}, "overall": {"rows": 4, "successes": 3,
+        ...       "success_rate": 0.75, "mean_gap": 0.01, "optimal_rows": 2, "mean_steps": 6.5, "worst_steps": 9}}))
+        random:8x8:0.2: success 3/4 (75.0%), mean optimality gap 1.00% over successful rows, 2 optimal; steps mean 6.5, worst 9
+    """
+    o = res["overall"]
+    gap = "–" if o["mean_gap"] is None else f"{100 * o['mean_gap']:.2f}%"
+    steps = "–" if o["mean_steps"] is None else f"mean {o['mean_steps']:.1f}, worst {o['worst_steps']}"
+    return (f"{res['settings']['pool']}: success {o['successes']}/{o['rows']} ({100 * o['success_rate']:.1f}%), "
+            f"mean optimality gap {gap} over successful rows, {o['optimal_rows']} optimal; steps {steps}")

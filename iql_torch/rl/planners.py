@@ -1,0 +1,268 @@
+"""Map-conditioned Q-networks writing ``"action_value"``: :class:`ConvQ` and :class:`VINQ`.
+
+Both read the map channels a :class:`~iql_torch.rl.MapPoolEnv` emits (``"map"``
+float32 ``[..., 3, H, W]``: obstacles, goal, agent) and the agent's ``"position"``
+(x, y), are fully convolutional (any map size, the weights do not depend on H or W) and
+read the action values out at the agent's cell. Leading batch dims ([B], [B, T]) are
+flattened and restored. They pickle, and :attr:`config` gives the constructor keywords
+(what ``save_policy`` stores beside the weights).
+
+* :class:`ConvQ`: a stack of 3x3 convolutions (the map framed by blocked cells) and a
+  1x1 convolution to ``n_actions`` channels.
+* :class:`VINQ`: a value-iteration network (Tamar et al., NeurIPS 2016): a reward image
+  ``R = f(map)``, then ``k`` iterations of ``Q = conv([R, V])``, ``V = max_q Q`` with the
+  same weights every iteration (``V`` starts at, and is padded off the map with,
+  ``pad_value``), and a linear head from the ``Q`` channels at the agent's cell to the
+  actions. :meth:`VINQ.planner` sets weights under which ``k`` iterations are exact value
+  iteration of the env's cost model.
+
+Example:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> td = TensorDict({"map": torch.zeros(2, 3, 5, 4), "position": torch.tensor([[0, 0], [3, 4]])}, [2])
+    >>> ConvQ(n_actions=8, channels=(8,))(td)["action_value"].shape
+    torch.Size([2, 8])
+    >>> VINQ(n_actions=4, k=3, hidden=4)(td)["action_value"].shape
+    torch.Size([2, 4])
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from iql_torch.core.grid import RewardConfig, action_deltas
+
+from .keys import resolve_keys
+
+__all__ = ["ConvQNet", "ConvQ", "VINQNet", "VINQ"]
+
+
+def _flatten(grid: torch.Tensor, position: torch.Tensor, who: str):
+    if grid.dim() < 4 or grid.shape[-3] != 3:
+        raise ValueError(f"{who}: the map must be channels [..., 3, H, W] (obstacles, goal, agent), got "
+                         f"{tuple(grid.shape)}")
+    lead = grid.shape[:-3]
+    if position.shape != (*lead, 2):
+        raise ValueError(f"{who}: position must be (x, y) [..., 2] with the map's leading dims {tuple(lead)}, got "
+                         f"{tuple(position.shape)}")
+    H, W = grid.shape[-2:]
+    return lead, grid.reshape(-1, 3, H, W).to(torch.float32), position.reshape(-1, 2).long()
+
+
+def _at(q: torch.Tensor, position: torch.Tensor, offset: int = 0) -> torch.Tensor:
+    """q [N, C, H', W'] read at (x, y) + offset of each row: [N, C]."""
+    n = torch.arange(q.shape[0], device=q.device)
+    return q[n, :, position[:, 1] + offset, position[:, 0] + offset]
+
+
+class ConvQNet(nn.Module):
+    """Fully convolutional ``Q(map, position, .)``: 3x3 convolutions with ReLU, then a 1x1 to the actions.
+
+    The map is framed by one ring of blocked cells first (obstacle channel 1), so the
+    edge of the map looks like a wall. ``channels``: the width of each 3x3 layer.
+
+    Example:
+        >>> net = ConvQNet(n_actions=4, channels=(6, 6))
+        >>> net(torch.zeros(2, 7, 3, 5, 5), torch.zeros(2, 7, 2, dtype=torch.long)).shape
+        torch.Size([2, 7, 4])
+    """
+
+    def __init__(self, n_actions: int = 8, channels: Sequence[int] = (32, 32, 32)):
+        super().__init__()
+        channels = [int(c) for c in channels]
+        if n_actions < 1 or not channels or min(channels) < 1:
+            raise ValueError(f"ConvQNet: n_actions >= 1 and at least one layer of >= 1 channels, got {n_actions}, "
+                             f"{channels}")
+        self.config = {"n_actions": int(n_actions), "channels": channels}
+        layers, d = [], 3
+        for c in channels:
+            layers += [nn.Conv2d(d, c, 3, padding=1), nn.ReLU()]
+            d = c
+        layers.append(nn.Conv2d(d, n_actions, 1))
+        self.body = nn.Sequential(*layers)
+
+    def forward(self, grid: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
+        """Action values [..., A] at ``position`` ((x, y) [..., 2]) on ``grid`` [..., 3, H, W]."""
+        lead, x, pos = _flatten(grid, position, "ConvQNet")
+        framed = F.pad(x, (1, 1, 1, 1))
+        framed[:, 0, 0, :] = 1.0
+        framed[:, 0, -1, :] = 1.0
+        framed[:, 0, :, 0] = 1.0
+        framed[:, 0, :, -1] = 1.0
+        q = self.body(framed)
+        return _at(q, pos, 1).reshape(*lead, -1)
+
+
+class VINQNet(nn.Module):
+    """A value-iteration network ``Q(map, position, .)`` (see the module docstring).
+
+    Args:
+        n_actions: the actions of the head.
+        k: value-iteration steps (at least the longest path, in moves, it should plan).
+        hidden: channels of the reward net's 3x3 layer (``R = conv1x1(relu(conv3x3(map)))``).
+        r_channels: channels of the reward image R.
+        q_channels: channels of Q (V is their max); default ``n_actions + 1``.
+        pad_value: V's value before the first iteration and off the map.
+
+    Example:
+        >>> net = VINQNet(n_actions=8, k=4, hidden=4)
+        >>> q, v = net.plan(torch.zeros(2, 3, 6, 5))
+        >>> q.shape, v.shape
+        (torch.Size([2, 9, 6, 5]), torch.Size([2, 6, 5]))
+    """
+
+    def __init__(self, n_actions: int = 8, k: int = 20, hidden: int = 16, r_channels: int = 2,
+                 q_channels: int | None = None, pad_value: float = -10.0):
+        super().__init__()
+        q_channels = n_actions + 1 if q_channels is None else int(q_channels)
+        for name, v in (("n_actions", n_actions), ("k", k), ("hidden", hidden), ("r_channels", r_channels),
+                        ("q_channels", q_channels)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"VINQNet: {name} must be an int >= 1, got {v!r}")
+        self.config = {"n_actions": n_actions, "k": k, "hidden": hidden, "r_channels": r_channels,
+                       "q_channels": q_channels, "pad_value": float(pad_value)}
+        self.k = k
+        self.reward = nn.Sequential(nn.Conv2d(3, hidden, 3, padding=1), nn.ReLU(), nn.Conv2d(hidden, r_channels, 1))
+        self.q = nn.Conv2d(r_channels + 1, q_channels, 3)  # no padding: R and V are padded by hand
+        self.head = nn.Linear(q_channels, n_actions)
+        self.register_buffer("pad_value", torch.tensor(float(pad_value)))
+
+    def plan(self, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(Q [N, q_channels, H, W], V [N, H, W])`` after ``k`` iterations, for maps [N, 3, H, W]."""
+        r = F.pad(self.reward(grid), (1, 1, 1, 1))
+        N, _, H, W = grid.shape
+        v = self.pad_value.expand(N, H, W)
+        inside = F.pad(torch.ones(H, W, dtype=torch.bool, device=grid.device), (1, 1, 1, 1))
+        q = None
+        for _ in range(self.k):
+            vp = torch.where(inside, F.pad(v, (1, 1, 1, 1)), self.pad_value)  # exact, and no host read
+            q = self.q(torch.cat((r, vp.unsqueeze(1)), 1))
+            v = q.max(1).values
+        return q, v
+
+    def forward(self, grid: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
+        """Action values [..., A] at ``position`` ((x, y) [..., 2]) on ``grid`` [..., 3, H, W]."""
+        lead, x, pos = _flatten(grid, position, "VINQNet")
+        q, _ = self.plan(x)
+        return self.head(_at(q, pos)).reshape(*lead, -1)
+
+    @torch.no_grad()
+    def set_planner_weights(self, corner_cutting: bool = False, reward="octile", big: float = 1e4) -> "VINQNet":
+        """Hand-set weights under which ``k`` iterations are exact value iteration (returns self).
+
+        The reward net passes obstacles ``o`` and goal ``g`` through (ReLU of 0/1) and makes
+        ``R0 = -big * o`` and ``R1 = big * g - big``. Action channel a (move (dr, dc)) is
+        ``Q_a(s) = R0(s) [+ R0 of the two cells a diagonal passes, without corner cutting]
+        + V(s + (dr, dc)) + r_a`` with ``r_a`` the reward's straight or diagonal term (minus
+        the move's cost); the last channel is ``R1``: 0 at the goal, ``-big`` elsewhere.
+        Off the map V is ``-big``. So V stays 0 at the goal, ``V_k(s)`` is minus the
+        cheapest path of at most ``k`` moves to the goal (``-big`` or below where none is),
+        and the head reads the action channels: ``action_value[a] = r_a + V_{k-1}(s + d_a)``
+        for a legal move, ``-big`` or below for a bump.
+
+        Needs ``hidden >= 3``, ``r_channels == 2``, ``q_channels == n_actions + 1``.
+        """
+        A = self.head.out_features
+        conv1, conv2 = self.reward[0], self.reward[2]
+        if conv1.out_channels < 3 or conv2.out_channels != 2 or self.q.out_channels != A + 1:
+            raise ValueError(f"set_planner_weights needs hidden >= 3, r_channels == 2 and q_channels == n_actions + 1 "
+                             f"= {A + 1}; got {conv1.out_channels}, {conv2.out_channels}, {self.q.out_channels}")
+        cfg = RewardConfig.preset(reward)
+        for p in self.parameters():
+            p.zero_()
+        for c in range(3):
+            conv1.weight[c, c, 1, 1] = 1.0
+        conv2.weight[0, 0, 0, 0] = -big
+        conv2.weight[1, 1, 0, 0] = big
+        conv2.bias[1] = -big
+        dr, dc = action_deltas(A)
+        for a in range(A):
+            r, c = int(dr[a]), int(dc[a])
+            w = self.q.weight[a]
+            w[2, 1 + r, 1 + c] = 1.0  # V of the target cell
+            w[0, 1, 1] = 1.0  # no move out of an obstacle
+            if r != 0 and c != 0 and not corner_cutting:
+                w[0, 1 + r, 1] = 1.0
+                w[0, 1, 1 + c] = 1.0
+            self.q.bias[a] = cfg.diagonal if (r != 0 and c != 0) else cfg.straight
+        self.q.weight[A, 1, 1, 1] = 1.0  # the terminal channel: R1
+        self.head.weight[:, :A] = torch.eye(A)
+        self.pad_value.fill_(-big)
+        return self
+
+
+class ConvQ(TensorDictModule):
+    """``(map, position) -> action_value`` through a :class:`ConvQNet`.
+
+    Args:
+        n_actions, channels: see :class:`ConvQNet`.
+        in_keys, out_keys: for the roles ``("map", "position")`` and ``("action_value",)``.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({"map": torch.zeros(4, 3, 6, 6), "position": torch.zeros(4, 2, dtype=torch.long)}, [4])
+        >>> ConvQ(8, channels=(4,))(td)["action_value"].shape
+        torch.Size([4, 8])
+    """
+
+    def __init__(self, n_actions: int = 8, channels: Sequence[int] = (32, 32, 32), in_keys=None, out_keys=None):
+        super().__init__(ConvQNet(n_actions, channels),
+                         in_keys=resolve_keys(("map", "position"), in_keys, "ConvQ in_keys"),
+                         out_keys=resolve_keys(("action_value",), out_keys, "ConvQ out_keys"))
+
+    @property
+    def config(self) -> dict:
+        """The constructor keywords of the network (``n_actions``, ``channels``)."""
+        return dict(self.module.config)
+
+
+class VINQ(TensorDictModule):
+    """``(map, position) -> action_value`` through a :class:`VINQNet`.
+
+    Args:
+        n_actions, k, hidden, r_channels, q_channels, pad_value: see :class:`VINQNet`.
+        in_keys, out_keys: for the roles ``("map", "position")`` and ``("action_value",)``.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({"map": torch.zeros(1, 3, 4, 4), "position": torch.zeros(1, 2, dtype=torch.long)}, [1])
+        >>> VINQ(8, k=5)(td)["action_value"].shape
+        torch.Size([1, 8])
+    """
+
+    def __init__(self, n_actions: int = 8, k: int = 20, hidden: int = 16, r_channels: int = 2,
+                 q_channels: int | None = None, pad_value: float = -10.0, in_keys=None, out_keys=None):
+        super().__init__(VINQNet(n_actions, k, hidden, r_channels, q_channels, pad_value),
+                         in_keys=resolve_keys(("map", "position"), in_keys, "VINQ in_keys"),
+                         out_keys=resolve_keys(("action_value",), out_keys, "VINQ out_keys"))
+
+    @property
+    def config(self) -> dict:
+        """The constructor keywords of the network."""
+        return dict(self.module.config)
+
+    @classmethod
+    def planner(cls, n_actions: int = 8, k: int = 64, *, corner_cutting: bool = False, reward="octile",
+                big: float = 1e4, **kwargs) -> "VINQ":
+        """A VIN with hand-set weights: exact value iteration of the env's costs (``k`` moves deep).
+
+        Greedy on its ``action_value`` is a shortest-path policy wherever the goal is at
+        most ``k - 1`` moves away (see :meth:`VINQNet.set_planner_weights`); a baseline
+        and a check of the evaluation. ``reward``: the env's (its straight and diagonal
+        terms are the costs); ``corner_cutting``: the env's rule.
+
+        Example:
+            >>> from tensordict import TensorDict
+            >>> grid = torch.zeros(1, 3, 3, 3); grid[0, 1, 2, 2] = 1.0      # goal at (2, 2)
+            >>> td = TensorDict({"map": grid, "position": torch.tensor([[0, 0]])}, [1])
+            >>> int(VINQ.planner(8, k=4)(td)["action_value"].argmax())   # south-east
+            7
+        """
+        m = cls(n_actions, k, hidden=3, r_channels=2, q_channels=n_actions + 1, pad_value=-big, **kwargs)
+        m.module.set_planner_weights(corner_cutting, reward, big)
+        return m
