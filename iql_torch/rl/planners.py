@@ -10,9 +10,9 @@ flattened and restored. They pickle, and :attr:`config` gives the constructor ke
 * :class:`ConvQ`: a stack of 3x3 convolutions (the map framed by blocked cells) and a
   1x1 convolution to ``n_actions`` channels.
 * :class:`VINQ`: a value-iteration network (Tamar et al., NeurIPS 2016): a reward image
-  ``R = f(map)``, then ``k`` iterations of ``Q = conv([R, V])``, ``V = max_q Q`` with the
-  same weights every iteration (``V`` starts at, and is padded off the map with,
-  ``pad_value``), and a linear head from the ``Q`` channels at the agent's cell to the
+  ``R = f(map)``, a first ``Q = conv([R, V])``, ``V = max_q Q`` from ``V = pad_value``
+  (what R alone gives; Tamar's ``q = conv(r)``), then ``k`` iterations of the same, with
+  the same weights every time (``V`` is padded off the map with ``pad_value``), and a linear head from the ``Q`` channels at the agent's cell to the
   actions. :meth:`VINQ.planner` sets weights under which ``k`` iterations are exact value
   iteration of the env's cost model.
 
@@ -103,7 +103,7 @@ class VINQNet(nn.Module):
 
     Args:
         n_actions: the actions of the head.
-        k: value-iteration steps (at least the longest path, in moves, it should plan).
+        k: value-iteration steps after the first pass (at least the longest path, in moves, it should plan).
         hidden: channels of the reward net's 3x3 layer (``R = conv1x1(relu(conv3x3(map)))``).
         r_channels: channels of the reward image R.
         q_channels: channels of Q (V is their max); default ``n_actions + 1``.
@@ -139,7 +139,7 @@ class VINQNet(nn.Module):
         v = self.pad_value.expand(N, H, W)
         inside = F.pad(torch.ones(H, W, dtype=torch.bool, device=grid.device), (1, 1, 1, 1))
         q = None
-        for _ in range(self.k):
+        for _ in range(self.k + 1):  # a first pass (what R alone gives: V is pad_value), then k iterations
             vp = torch.where(inside, F.pad(v, (1, 1, 1, 1)), self.pad_value)  # exact, and no host read
             q = self.q(torch.cat((r, vp.unsqueeze(1)), 1))
             v = q.max(1).values
@@ -163,7 +163,8 @@ class VINQNet(nn.Module):
         Off the map V is ``-big``. So V stays 0 at the goal, ``V_k(s)`` is minus the
         cheapest path of at most ``k`` moves to the goal (``-big`` or below where none is),
         and the head reads the action channels: ``action_value[a] = r_a + V_{k-1}(s + d_a)``
-        for a legal move, ``-big`` or below for a bump.
+        for a legal move, ``-big`` or below for a bump. (``V_0``, after the first pass, is 0
+        at the goal and ``-big`` elsewhere.)
 
         Needs ``hidden >= 3``, ``r_channels == 2``, ``q_channels == n_actions + 1``.
         """
@@ -252,7 +253,7 @@ class VINQ(TensorDictModule):
         """A VIN with hand-set weights: exact value iteration of the env's costs (``k`` moves deep).
 
         Greedy on its ``action_value`` is a shortest-path policy wherever the goal is at
-        most ``k - 1`` moves away (see :meth:`VINQNet.set_planner_weights`); a baseline
+        most ``k`` moves away (see :meth:`VINQNet.set_planner_weights`); a baseline
         and a check of the evaluation. ``reward``: the env's (its straight and diagonal
         terms are the costs); ``corner_cutting``: the env's rule.
 
