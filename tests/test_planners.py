@@ -266,3 +266,29 @@ def test_random_policy_on_a_corridor_matches_a_hand_count():
     assert r["steps"] == steps and r["reached"] == (at == 2)
     if r["reached"]:
         assert r["moves"] == steps and r["gap"] == pytest.approx(steps / 2 - 1)
+
+
+# ----------------------------------------------------------------------------- the command line
+def test_evaluate_command(tmp_path, capsys):
+    from iql_torch.cli import main
+
+    ck = save_policy(VINQ.planner(8, k=40), tmp_path / "vin.pt")
+    out = tmp_path / "res" / "e.json"
+    assert main(["evaluate", "--checkpoint", str(ck), "--pool", "random:8x8:0.2", "--episodes", "5", "--seed", "2",
+                 "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["overall"]["success_rate"] == 1.0 and res["overall"]["mean_gap"] == 0.0 and len(res["rows"]) == 5
+    assert res["settings"]["checkpoint"] == str(ck) and [r["seed"] for r in res["rows"]] == [2, 3, 4, 5, 6]
+    assert "success 5/5 (100.0%)" in capsys.readouterr().out
+    assert main(["evaluate", "--checkpoint", str(ck), "--map", "empty-8-8", "--rows", "4"]) == 0
+    assert "empty-8-8 (4 rows): success 4/4" in capsys.readouterr().out
+    for argv, msg in (
+        ([], "needs --checkpoint"),
+        (["--checkpoint", str(ck)], "give --pool SPEC, or --map"),
+        (["--checkpoint", str(ck), "--pool", "random:8x8:0.2", "--map", "empty-8-8"], "not both"),
+        (["--checkpoint", str(ck), "--pool", "random:8x8"], "expected random:HxW:DENSITY"),
+        (["--checkpoint", str(tmp_path / "none.pt"), "--pool", "random:8x8:0.1"], "none.pt"),
+        (["--checkpoint", str(ck), "--map", "empty-8-8", "--rows", "999"], "more than the"),
+    ):
+        assert main(["evaluate", *argv]) == 2
+        assert msg in capsys.readouterr().err, argv
