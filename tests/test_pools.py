@@ -109,7 +109,7 @@ def _check_current_map(env, td):
     p, W = env.problem, env.width
     for b in range(env.batch_size[0]):
         m = td["map"][b]
-        assert torch.equal(m[0].bool(), p.obstacles[b])
+        assert m.dtype == torch.bool and torch.equal(m[0], p.obstacles[b])
         gx, gy = td["goal"][b].tolist()
         ax, ay = td["position"][b].tolist()
         assert m[1].sum() == 1 and m[1, gy, gx] == 1 and m[2].sum() == 1 and m[2, ay, ax] == 1
@@ -140,8 +140,8 @@ def test_map_channels_and_tables_match_the_current_map():
     obs = torch.zeros(1, 2, 3, dtype=torch.bool)
     obs[0, 1, 0] = True
     ch = map_channels(obs, torch.tensor([5]), torch.tensor([1]))
-    assert ch[0, 0].tolist() == [[0, 0, 0], [1, 0, 0]]
-    assert ch[0, 1].tolist() == [[0, 0, 0], [0, 0, 1]] and ch[0, 2].tolist() == [[0, 1, 0], [0, 0, 0]]
+    assert ch[0, 0].int().tolist() == [[0, 0, 0], [1, 0, 0]]
+    assert ch[0, 1].int().tolist() == [[0, 0, 0], [0, 0, 1]] and ch[0, 2].int().tolist() == [[0, 1, 0], [0, 0, 0]]
 
 
 def test_reset_mask_redraws_only_the_selected_envs():
@@ -251,3 +251,20 @@ def test_parse_pool_specs_and_errors(tmp_path):
     (tmp_path / "lone.map").write_text((tmp_path / "empty-8-8.map").read_text())
     with pytest.raises(FileNotFoundError, match="no .scen file beside it"):
         parse_pool(str(tmp_path / "lone.map"))
+
+
+def test_pool_env_pickles_and_rolls_out_with_auto_resets():
+    import pickle
+
+    def replay(actions):
+        it = iter(actions)
+        return lambda td: td.set("action", next(it))
+
+    env = MapPoolEnv("random:6x6:0.2", batch_size=3, seed=4, max_steps=5)
+    copy = pickle.loads(pickle.dumps(env))
+    actions = [torch.tensor([k % 8, (3 * k) % 8, (5 * k + 1) % 8]) for k in range(12)]
+    a = env.rollout(12, replay(actions), break_when_any_done=False)
+    b = copy.rollout(12, replay(actions), break_when_any_done=False)
+    assert torch.equal(a["next", "map"], b["next", "map"]) and torch.equal(a["next", "reward"], b["next", "reward"])
+    assert int(a["next", "done"].sum()) >= 6  # truncated every 5 steps at the latest: reset, new maps drawn
+    assert len({tuple(m.flatten().tolist()) for m in a["map"][0, :, 0]}) >= 2

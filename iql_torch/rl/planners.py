@@ -1,7 +1,7 @@
 """Map-conditioned Q-networks writing ``"action_value"``: :class:`ConvQ` and :class:`VINQ`.
 
 Both read the map channels a :class:`~iql_torch.rl.MapPoolEnv` emits (``"map"``
-float32 ``[..., 3, H, W]``: obstacles, goal, agent) and the agent's ``"position"``
+bool ``[..., 3, H, W]``, or any 0/1 floats: obstacles, goal, agent) and the agent's ``"position"``
 (x, y), are fully convolutional (any map size, the weights do not depend on H or W) and
 read the action values out at the agent's cell. Leading batch dims ([B], [B, T]) are
 flattened and restored. They pickle, and :attr:`config` gives the constructor keywords
@@ -134,6 +134,7 @@ class VINQNet(nn.Module):
 
     def plan(self, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(Q [N, q_channels, H, W], V [N, H, W])`` after ``k`` iterations, for maps [N, 3, H, W]."""
+        grid = grid.to(self.q.weight.dtype)
         r = F.pad(self.reward(grid), (1, 1, 1, 1))
         N, _, H, W = grid.shape
         v = self.pad_value.expand(N, H, W)

@@ -9,8 +9,8 @@ batch seeded ``s`` is the single env seeded ``s + b``, map for map. The step is 
 env's (:func:`iql_torch.core.grid.transition` on those tables).
 
 Besides the base env's keys, every observation carries the map as channels, ``"map"``
-float32 ``[B, 3, H, W]``: obstacles (1 = blocked), the goal's cell, the agent's cell
-(:func:`map_channels`).
+bool ``[B, 3, H, W]``: obstacles (True = blocked), the goal's cell, the agent's cell
+(:func:`map_channels`; a ``Binary`` spec).
 
 Memory: the tables take ``B * H * W * A * 10`` bytes (int64 next cells, bool legal moves
 and the action-mask copy): 21 MB for 256 envs on 32x32 maps with 8 moves. A reset
@@ -26,8 +26,8 @@ Example:
     >>> env = MapPoolEnv("random:5x6:0.2", batch_size=3, seed=0)
     >>> check_env_specs(env)
     >>> td = env.reset(seed=0)                         # counters back to 0: the maps env was built with
-    >>> td["map"].shape, td["map"][:, 1].sum((1, 2)).tolist()
-    (torch.Size([3, 3, 5, 6]), [1.0, 1.0, 1.0])
+    >>> td["map"].shape, td["map"].dtype, td["map"][:, 1].sum((1, 2)).tolist()
+    (torch.Size([3, 3, 5, 6]), torch.bool, [1, 1, 1])
     >>> alone = MapPoolEnv("random:5x6:0.2", batch_size=1, seed=2).reset()
     >>> torch.equal(alone["map"][0], td["map"][2]), alone["goal"][0].tolist() == td["goal"][2].tolist()
     (True, True)
@@ -39,7 +39,7 @@ import dataclasses
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Bounded
+from torchrl.data import Binary
 from torchrl.envs import EnvBase
 
 from iql_torch.core.grid import build_tables
@@ -53,21 +53,22 @@ __all__ = ["MapPoolEnv", "map_channels"]
 
 
 def map_channels(obstacles: torch.Tensor, goal: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
-    """float32 [B, 3, H, W]: obstacles (1 = blocked), the goal's cell and the agent's cell.
+    """bool [B, 3, H, W]: obstacles (True = blocked), the goal's cell and the agent's cell.
 
-    ``obstacles`` bool [B, H, W]; ``goal``, ``cell`` flat cells int64 [B].
+    ``obstacles`` bool [B, H, W]; ``goal``, ``cell`` flat cells int64 [B]. (Bool, not float:
+    a quarter of the memory in a replay buffer; the networks convert it.)
 
     Example:
         >>> obs = torch.tensor([[[False, True], [False, False]]])
-        >>> map_channels(obs, torch.tensor([3]), torch.tensor([0])).tolist()
-        [[[[0.0, 1.0], [0.0, 0.0]], [[0.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [0.0, 0.0]]]]
+        >>> map_channels(obs, torch.tensor([3]), torch.tensor([0])).int().tolist()
+        [[[[0, 1], [0, 0]], [[0, 0], [0, 1]], [[1, 0], [0, 0]]]]
     """
     B, H, W = obstacles.shape
-    out = torch.zeros(B, 3, H * W, dtype=torch.float32, device=obstacles.device)
-    out[:, 0] = obstacles.reshape(B, H * W).to(torch.float32)
+    out = torch.zeros(B, 3, H * W, dtype=torch.bool, device=obstacles.device)
+    out[:, 0] = obstacles.reshape(B, H * W)
     rows = torch.arange(B, device=obstacles.device)
-    out[rows, 1, goal] = 1.0
-    out[rows, 2, cell] = 1.0
+    out[rows, 1, goal] = True
+    out[rows, 2, cell] = True
     return out.view(B, 3, H, W)
 
 
@@ -96,7 +97,7 @@ class MapPoolEnv(GridWorldEnv):
         >>> env = MapPoolEnv("random:4x4:0.0", batch_size=2, seed=5)
         >>> td = env.reset()
         >>> td["map"][:, 0].sum().item(), env.problem.obstacles.shape, env.problem.map_index.tolist()
-        (0.0, torch.Size([2, 4, 4]), [0, 1])
+        (0, torch.Size([2, 4, 4]), [0, 1])
     """
 
     def __init__(self, pool, batch_size: int = 1, *, reward="octile", max_steps=None, slip_prob=0.0, seed=0,
@@ -135,7 +136,7 @@ class MapPoolEnv(GridWorldEnv):
         self._map_row = d.row.to(dev)
         H = pool.height
         obs, self.action_spec, self.reward_spec, self.full_done_spec = grid_specs(B, H, W, pool.n_actions, dev)
-        obs[map_key] = Bounded(low=0.0, high=1.0, shape=(B, 3, H, W), dtype=torch.float32, device=dev)
+        obs[map_key] = Binary(n=W, shape=(B, 3, H, W), dtype=torch.bool, device=dev)
         self.observation_spec = obs
 
     # ------------------------------------------------------------------ views
