@@ -268,3 +268,28 @@ def test_pool_env_pickles_and_rolls_out_with_auto_resets():
     assert torch.equal(a["next", "map"], b["next", "map"]) and torch.equal(a["next", "reward"], b["next", "reward"])
     assert int(a["next", "done"].sum()) >= 6  # truncated every 5 steps at the latest: reset, new maps drawn
     assert len({tuple(m.flatten().tolist()) for m in a["map"][0, :, 0]}) >= 2
+
+
+def test_map_observation_transform_on_fixed_map_envs():
+    from torchrl.envs import TransformedEnv
+
+    from iql_torch.rl import MapObservation
+
+    maps = torch.zeros(2, 3, 4, dtype=torch.bool)
+    maps[0, 1, 1] = True
+    maps[1, 0, 2] = True
+    base = GridWorldEnv(maps, starts=[(0, 0), (0, 2)], goals=[(3, 2), (3, 0)])
+    env = TransformedEnv(base, MapObservation.for_env(base))
+    check_env_specs(env)
+    td = env.rollout(10, break_when_any_done=False)
+    for t in range(10):
+        for key in ("map",):
+            got = td["next", key][:, t]
+            want = map_channels(maps, base.xy_to_cell(td["next", "goal"][:, t]), base.xy_to_cell(td["next", "position"][:, t]))
+            assert torch.equal(got, want)
+    assert torch.equal(td["map"][:, 0, 0], maps)
+    pairs_env = GridWorldEnv(maps[0], pairs=[[(0, 0), (3, 2)], [(3, 0), (0, 2)]], batch_size=3)
+    tr = MapObservation.for_env(pairs_env)
+    assert torch.equal(tr.obstacles, maps[0].expand(3, 3, 4))
+    with pytest.raises(ValueError, match="emits its map channels itself"):
+        MapObservation.for_env(MapPoolEnv("random:3x3:0.1"))

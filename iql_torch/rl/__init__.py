@@ -15,7 +15,8 @@ Modules:
 * :mod:`~iql_torch.rl.nets` -- :class:`GoalMLP`, :class:`OneHotQ`: Q-networks writing
   ``action_value``.
 * :mod:`~iql_torch.rl.pool_env` -- :class:`MapPoolEnv`: envs that draw their map, start and
-  goal at every reset from a map pool, with the map as channels (:func:`map_channels`).
+  goal at every reset from a map pool, with the map as channels (:func:`map_channels`);
+  :class:`MapObservation`: the same channels for a fixed-map env, as a transform.
 * :mod:`~iql_torch.rl.planners` -- :class:`ConvQ`, :class:`VINQ` (:meth:`VINQ.planner`: hand-set
   exact value iteration): map-conditioned Q-networks writing ``action_value``.
 * :mod:`~iql_torch.rl.losses` -- :func:`dqn_loss` (TorchRL's ``DQNLoss`` over the legal
@@ -60,7 +61,7 @@ from .losses import EBULoss, dqn_loss, episode_buffer, masked_q_actor, transitio
 from .nets import GoalMLP, GoalMLPNet, OneHotQ, OneHotQNet
 from .neural import NeuralLearner
 from .planners import ConvQ, ConvQNet, VINQ, VINQNet
-from .pool_env import MapPoolEnv, map_channels
+from .pool_env import MapObservation, MapPoolEnv, map_channels
 from .pipeline import Pipeline, TabularLearner, make_pipeline, train_torchrl
 from .specs import GridSpecs, grid_specs
 from .tabular import QTable, TabularQ
@@ -71,5 +72,5 @@ __all__ = [
     "StagedExploration", "EpisodeTracking", "Backtracking", "TabularLearner", "Pipeline", "make_pipeline",
     "train_torchrl", "QValueActor", "split_chains", "pad_chains", "GoalMLP", "GoalMLPNet", "OneHotQ", "OneHotQNet",
     "masked_q_actor", "dqn_loss", "EBULoss", "transition_buffer", "episode_buffer", "NeuralLearner",
-    "MapPoolEnv", "map_channels", "ConvQ", "ConvQNet", "VINQ", "VINQNet",
+    "MapPoolEnv", "MapObservation", "map_channels", "ConvQ", "ConvQNet", "VINQ", "VINQNet",
 ]

@@ -40,16 +40,17 @@ import dataclasses
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Binary
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, Transform
 
 from iql_torch.core.grid import build_tables
 from iql_torch.train import per_env_seeds
 from iql_torch.world import GridProblem, MapFilePool, RandomMapPool, parse_pool
 
 from .env import EnvState, GridWorldEnv
+from .keys import resolve_keys
 from .specs import grid_specs
 
-__all__ = ["MapPoolEnv", "map_channels"]
+__all__ = ["MapPoolEnv", "MapObservation", "map_channels"]
 
 
 def map_channels(obstacles: torch.Tensor, goal: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
@@ -224,3 +225,70 @@ class MapPoolEnv(GridWorldEnv):
         self._map_counter = self._map_counter.to(device)
         self._map_row = self._map_row.to(device)
         return out
+
+
+class MapObservation(Transform):
+    """The map channels (:func:`map_channels`) for a fixed-map :class:`GridWorldEnv`, as a TorchRL transform.
+
+    So a map-conditioned network (:class:`~iql_torch.rl.ConvQ`, :class:`~iql_torch.rl.VINQ`)
+    runs on an env whose maps never change (one map, pools of pairs). It keeps each env's
+    map (``obstacles`` bool [B, H, W]) and writes ``"map"`` bool [B, 3, H, W] from the
+    ``"position"`` and ``"goal"`` of every reset and step. (:class:`MapPoolEnv` emits the
+    channels itself: its maps change.)
+
+    Args:
+        obstacles: bool [B, H, W], each env's map (:meth:`for_env` reads it off an env).
+        in_keys, out_keys: for the roles ``("position", "goal")`` and ``("map",)``.
+
+    Example:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> base = GridWorldEnv(torch.tensor([[False, True], [False, False]]), starts=(0, 0), goals=(1, 1), batch_size=2)
+        >>> env = TransformedEnv(base, MapObservation.for_env(base))
+        >>> check_env_specs(env)
+        >>> env.reset()["map"][0].int().tolist()
+        [[[0, 1], [0, 0]], [[0, 0], [0, 1]], [[1, 0], [0, 0]]]
+    """
+
+    def __init__(self, obstacles: torch.Tensor, in_keys=None, out_keys=None):
+        if not isinstance(obstacles, torch.Tensor) or obstacles.dtype != torch.bool or obstacles.dim() != 3:
+            raise TypeError("MapObservation: obstacles must be a bool tensor [B, H, W] (True = blocked)")
+        super().__init__(in_keys=resolve_keys(("position", "goal"), in_keys, "MapObservation in_keys"),
+                         out_keys=resolve_keys(("map",), out_keys, "MapObservation out_keys"))
+        self.register_buffer("obstacles", obstacles.clone())
+
+    @classmethod
+    def for_env(cls, env: GridWorldEnv, **keys) -> "MapObservation":
+        """The transform for ``env``'s maps (``env.problem.obstacles[env.problem.map_index]``).
+
+        Raises a ``ValueError`` for a :class:`MapPoolEnv` (its maps change; it emits the channels).
+        """
+        if isinstance(env, MapPoolEnv):
+            raise ValueError("MapObservation: a MapPoolEnv emits its map channels itself (its maps change)")
+        p = env.problem
+        return cls(p.obstacles[p.map_index], **keys)
+
+    def _write(self, td: TensorDictBase) -> TensorDictBase:
+        pos, goal = td.get(self.in_keys[0]), td.get(self.in_keys[1])
+        B, H, W = self.obstacles.shape
+        if pos.shape != (B, 2):
+            raise ValueError(f"MapObservation: {self.in_keys[0]!r} must be (x, y) [{B}, 2], got {tuple(pos.shape)}")
+        cell = pos[:, 1] * W + pos[:, 0]
+        return td.set(self.out_keys[0], map_channels(self.obstacles, goal[:, 1] * W + goal[:, 0], cell))
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._write(tensordict_reset)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._write(next_tensordict)
+
+    def transform_observation_spec(self, observation_spec):
+        """Add the ``"map"`` spec (``Binary``, bool [B, 3, H, W])."""
+        B, H, W = self.obstacles.shape
+        observation_spec[self.out_keys[0]] = Binary(n=W, shape=(B, 3, H, W), dtype=torch.bool,
+                                                    device=observation_spec.device)
+        return observation_spec
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The channels for a tensordict holding ``position`` and ``goal`` (outside an env)."""
+        return self._write(tensordict)
