@@ -292,3 +292,17 @@ def test_evaluate_command(tmp_path, capsys):
     ):
         assert main(["evaluate", *argv]) == 2
         assert msg in capsys.readouterr().err, argv
+
+
+def test_tabular_yardstick_is_bench_maps_on_the_same_rows():
+    from iql_torch.experiments import run_bench
+
+    vin = VINQ.planner(8, k=20)
+    res = evaluate_policy(vin, scenario_pool("empty-8-8", rows=5), tabular_episodes=300)
+    bench = run_bench(map_spec="empty-8-8", rows=5, episodes=300, seed=0)
+    for r, b in zip(res["rows"], bench["rows"], strict=True):
+        assert (r["start"], r["goal"]) == (b["start"], b["goal"])
+        t = r["tabular"]
+        assert (t["reached"], t["octile"], t["gap"], t["episodes"]) == (b["reached"], b["octile"], b["gap"], b["episodes"])
+    o = res["overall"]["tabular"]
+    assert (o["success_rate"], o["mean_gap"]) == (bench["overall"]["success_rate"], bench["overall"]["mean_gap"])

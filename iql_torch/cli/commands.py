@@ -315,10 +315,11 @@ def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) ->
     if opts["pool"] is not None:
         pool = parse_pool(opts["pool"], n_actions=n_actions, pad=opts["pad"])
         res = evaluate_policy(policy, pool, opts["episodes"], opts["seed"], max_steps=opts["max_steps"],
-                              device=opts["device"])
+                              device=opts["device"], tabular_episodes=opts["tabular_episodes"])
     else:
         pool = scenario_pool(opts["map"], opts["scen"], opts["rows"], n_actions=n_actions)
-        res = evaluate_policy(policy, pool, seed=0, max_steps=opts["max_steps"], device=opts["device"])
+        res = evaluate_policy(policy, pool, seed=0, max_steps=opts["max_steps"], device=opts["device"],
+                              tabular_episodes=opts["tabular_episodes"])
     res["settings"]["checkpoint"] = str(opts["checkpoint"])
     print(format_evaluation(res))
     if opts["json"]:

@@ -313,6 +313,8 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--seed", _int(0), 0, "--pool: base seed"),
         Opt("--max-steps", _int(1), None, "step cap per episode (default 4*H*W)", metavar="N"),
         Opt("--device", _device, "cpu", "torch device"),
+        Opt("--tabular-episodes", _int(1), None, "also train tabular IQL on each row's own map for up to E episodes "
+            "and report it beside the policy (a yardstick; default: skip)", metavar="E"),
         Opt("--json", _str, None, "also write the results as JSON here", metavar="FILE"),
     ]
     return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo, "evaluate": evaluate}

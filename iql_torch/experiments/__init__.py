@@ -27,7 +27,9 @@ from .configfile import (
     MAX_CONFIG_BYTES, ConfigError, dump_toml, load_config_file, loads_toml, normalise_keys, read_config_bytes,
     section_for, write_toml,
 )
-from .evaluate import POLICY_FORMAT, evaluate_policy, format_evaluation, load_policy, save_policy, scenario_pool
+from .evaluate import (
+    POLICY_FORMAT, evaluate_policy, format_evaluation, load_policy, save_policy, scenario_pool, tabular_yardstick,
+)
 from .figures import paths_figure, plot_paths, plot_steps, steps_figure
 from .inputs import endpoints, map_digest, map_spec_for_scen, optimum, resolve_map, resolve_scen
 from .outputs import copy_config_file, environment_info, json_clean, results_dict, write_outputs

@@ -28,12 +28,15 @@ from pathlib import Path
 import torch
 
 from iql_torch.rl import ConvQ, MapPoolEnv, VINQ
-from iql_torch.world import MapFilePool, parse_pool, shortest_path_lengths
+from iql_torch.train import TrainSettings, train_batch
+from iql_torch.world import GridProblem, MapFilePool, parse_pool, path_length, shortest_path_lengths
 
 from .atomic import write_atomic
 from .bench_maps import resolve_bench_inputs
+from .run import algo_configs
 
-__all__ = ["POLICY_FORMAT", "save_policy", "load_policy", "scenario_pool", "evaluate_policy", "format_evaluation"]
+__all__ = ["POLICY_FORMAT", "save_policy", "load_policy", "scenario_pool", "tabular_yardstick", "evaluate_policy",
+           "format_evaluation"]
 
 POLICY_FORMAT = "iql_torch.policy/1"
 _NETS = {"conv": ConvQ, "vin": VINQ}
@@ -126,9 +129,40 @@ def _gap(octile: float, optimum: float) -> float:
     return 0.0 if abs(gap) < 1e-12 else gap  # rounding between two float64 sums
 
 
+def tabular_yardstick(obstacles, starts, goals, optimum, *, episodes: int = 3000, seed: int = 0, algo: str = "iql",
+                      reward="octile", max_steps=None, n_actions: int = 8, corner_cutting: bool = False) -> list[dict]:
+    """A tabular learner trained on each row's own map, start and goal: its greedy path vs ``optimum``.
+
+    All rows train as one batch (:func:`~iql_torch.train.train_batch`, row i seeded
+    ``seed + i``, the reproduction's hyperparameters); ``obstacles`` bool [N, H, W],
+    ``starts`` / ``goals`` N (x, y) cells, ``optimum`` N lengths. Returns per row
+    ``reached``, ``octile``, ``gap`` (None when not reached) and ``episodes`` (trained).
+
+    Example:
+        >>> obs = torch.zeros(2, 4, 4, dtype=torch.bool)
+        >>> rows = tabular_yardstick(obs, [(0, 0), (3, 0)], [(3, 3), (0, 3)], [3 * 2 ** 0.5] * 2, episodes=300)
+        >>> [(r["reached"], r["gap"]) for r in rows]
+        [(True, 0.0), (True, 0.0)]
+    """
+    problem = GridProblem.build(obstacles, starts=[tuple(s) for s in starts], goals=[tuple(g) for g in goals],
+                                reward=reward, max_steps=max_steps, n_actions=n_actions, corner_cutting=corner_cutting)
+    n = problem.batch
+    batch = train_batch(problem, algo_configs([algo] * n), TrainSettings(max_episodes=episodes),
+                        [seed + i for i in range(n)])
+    g, m = batch.result.greedy, batch.result.metrics
+    out = []
+    for k in range(n):
+        ok = bool(g.reached[k])
+        octile = float(path_length(g.path(k, problem.width))) if ok else None
+        out.append({"reached": ok, "octile": octile, "gap": _gap(octile, optimum[k]) if ok else None,
+                    "episodes": int(m["episodes"][k])})
+    return out
+
+
 @torch.no_grad()
 def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *, max_steps: int | None = None,
-                    reward="octile", device=None, value_key="action_value") -> dict:
+                    reward="octile", device=None, value_key="action_value", tabular_episodes: int | None = None,
+                    tabular_algo: str = "iql") -> dict:
     """One greedy episode per env on a map pool; per-row and overall numbers against the planner.
 
     Args:
@@ -141,6 +175,9 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
             row ``seed + b``).
         episodes: the number of envs, one episode each (env b seeded ``seed + b``).
         max_steps, reward, device: the env's (``max_steps`` default ``4 * H * W``).
+        tabular_episodes: also train a tabular ``tabular_algo`` on each row's own map for
+            up to this many episodes (:func:`tabular_yardstick`) and report it beside the
+            policy (``rows[i]["tabular"]``, ``overall["tabular"]``); None: skip.
 
     Returns a JSON-ready dict: ``format``, ``settings``, ``rows`` (``row``, ``map``,
     ``start``, ``goal``, ``seed``, ``optimum``, ``reached``, ``steps``, ``moves``,
@@ -205,6 +242,12 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
             "reached": ok, "steps": int(steps[b]), "moves": int(straight[b] + diagonal[b]) if ok else None,
             "octile": octile, "gap": _gap(octile, opt) if ok else None,
         })
+    if tabular_episodes is not None:
+        tab = tabular_yardstick(obstacles, [r["start"] for r in rows], [r["goal"] for r in rows],
+                                [r["optimum"] for r in rows], episodes=tabular_episodes, seed=seed, algo=tabular_algo,
+                                reward=reward, max_steps=cap, n_actions=p.n_actions, corner_cutting=cc)
+        for r, t in zip(rows, tab):
+            r["tabular"] = t
     ok = [r for r in rows if r["reached"]]
     overall = {
         "rows": B, "successes": len(ok), "success_rate": len(ok) / B,
@@ -214,6 +257,11 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
         "worst_steps": max(r["steps"] for r in ok) if ok else None,
         "total_s": time.perf_counter() - t0,
     }
+    if tabular_episodes is not None:
+        t_ok = [r["tabular"] for r in rows if r["tabular"]["reached"]]
+        overall["tabular"] = {"algo": tabular_algo, "max_episodes": tabular_episodes, "successes": len(t_ok),
+                              "success_rate": len(t_ok) / B,
+                              "mean_gap": sum(t["gap"] for t in t_ok) / len(t_ok) if t_ok else None}
     return {
         "format": "iql_torch.evaluate/1",
         "settings": {"pool": pool.spec, "episodes": B, "seed": seed, "max_steps": cap, "reward": str(reward),
@@ -234,5 +282,11 @@ def format_evaluation(res: dict) -> str:
     o = res["overall"]
     gap = "–" if o["mean_gap"] is None else f"{100 * o['mean_gap']:.2f}%"
     steps = "–" if o["mean_steps"] is None else f"mean {o['mean_steps']:.1f}, worst {o['worst_steps']}"
-    return (f"{res['settings']['pool']}: success {o['successes']}/{o['rows']} ({100 * o['success_rate']:.1f}%), "
+    line = (f"{res['settings']['pool']}: success {o['successes']}/{o['rows']} ({100 * o['success_rate']:.1f}%), "
             f"mean optimality gap {gap} over successful rows, {o['optimal_rows']} optimal; steps {steps}")
+    t = o.get("tabular")
+    if t is not None:
+        t_gap = "–" if t["mean_gap"] is None else f"{100 * t['mean_gap']:.2f}%"
+        line += (f"\ntabular {t['algo']} trained on each row's map (up to {t['max_episodes']} episodes): success "
+                 f"{t['successes']}/{o['rows']} ({100 * t['success_rate']:.1f}%), mean optimality gap {t_gap}")
+    return line
