@@ -293,3 +293,18 @@ def test_map_observation_transform_on_fixed_map_envs():
     assert torch.equal(tr.obstacles, maps[0].expand(3, 3, 4))
     with pytest.raises(ValueError, match="emits its map channels itself"):
         MapObservation.for_env(MapPoolEnv("random:3x3:0.1"))
+
+
+def test_pool_env_runs_in_the_pipeline_with_a_map_network():
+    from iql_torch.rl import VINQ, make_pipeline
+
+    env = MapPoolEnv("random:6x6:0.2", batch_size=4, seed=0, max_steps=8)
+    pipe = make_pipeline(env, "iql", q_module=VINQ(8, k=6))
+    td = pipe.env.rollout(24, pipe.policy, break_when_any_done=False)
+    chains = pipe.backtracking(td)
+    assert chains.shape[0] > 0 and chains["map"].shape[1:] == (3, 6, 6)
+    # every recorded transition carries the map it was taken on, with the agent where the chain says
+    pos = chains["position"]
+    n = torch.arange(chains.shape[0])
+    assert chains["map"][n, 2, pos[:, 1], pos[:, 0]].all() and (chains["map"][:, 2].sum((1, 2)) == 1).all()
+    assert not chains["map"][n, 0, pos[:, 1], pos[:, 0]].any()  # never on an obstacle
