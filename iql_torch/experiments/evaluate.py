@@ -33,6 +33,7 @@ from iql_torch.world import GridProblem, MapFilePool, parse_pool, path_length, s
 
 from .atomic import write_atomic
 from .bench_maps import resolve_bench_inputs
+from .outputs import environment_info
 from .run import algo_configs
 
 __all__ = ["POLICY_FORMAT", "save_policy", "load_policy", "scenario_pool", "tabular_yardstick", "evaluate_policy",
@@ -183,7 +184,7 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
     ``start``, ``goal``, ``seed``, ``optimum``, ``reached``, ``steps``, ``moves``,
     ``octile``, ``gap``; unreached rows have None for the last four but ``steps``) and
     ``overall`` (``rows``, ``successes``, ``success_rate``, ``mean_gap``, ``optimal_rows``,
-    ``mean_steps``, ``worst_steps``, ``total_s``).
+    ``mean_steps``, ``worst_steps``, ``total_s``), and ``environment`` (versions, as bench-maps').
 
     Example:
         >>> from iql_torch.rl import ConvQ
@@ -268,6 +269,7 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
                      "n_actions": p.n_actions, "corner_cutting": cc, "greedy": "best legal action, lowest index on ties"},
         "rows": rows,
         "overall": overall,
+        "environment": environment_info(str(env.device), "torch"),
     }
 
 
