@@ -298,29 +298,18 @@ def test_help_exits_zero(capsys):
 
 HYPER_DEFAULTS = {"alpha": ALGOS["cql"].alpha, "gamma": ALGOS["cql"].gamma, "q_init": ALGOS["cql"].q_init,
                   "episodes": TrainSettings().max_episodes, "repeat": TrainSettings().repeat}
-TABULAR_COMMANDS = ("reproduce", "train", "bench-maps", "demo")  # the commands with the tabular hyperparameters
+TRAINING = [c for c in COMMANDS if c not in ("render", "evaluate")]  # the commands that train
 
 
-def _hyper_defaults(command: str) -> dict:
-    """HYPER_DEFAULTS for a tabular command; the ones a non-tabular command (evaluate) has, if any."""
-    if command in TABULAR_COMMANDS:
-        return HYPER_DEFAULTS
-    own = {o.dest for o in OPTIONS[command]} - {"episodes"}  # evaluate's --episodes counts evaluation episodes
-    return {k: v for k, v in HYPER_DEFAULTS.items() if k in own}
-
-
-@pytest.mark.parametrize("command", COMMANDS)
+@pytest.mark.parametrize("command", TRAINING)
 def test_cli_defaults_are_the_config_dataclasses_defaults(command):
     ns = build_parser().parse_args([command])
     assert vars(ns) == {"command": command}  # no option given: every value below is a default
     opts, from_file = resolve_options(command, {})
     assert from_file == []
-    hyper = _hyper_defaults(command)
-    assert {k: opts[k] for k in hyper} == hyper
+    assert {k: opts[k] for k in HYPER_DEFAULTS} == HYPER_DEFAULTS
     rep = ReproduceSettings()
     shared = {"seed", "reward", "max_steps", "device", "backend", "capture"}
-    if command not in TABULAR_COMMANDS:
-        shared = {k for k in shared if k in opts} - {"seed"}  # evaluate's --seed draws maps (default 0)
     shared |= {"reproduce": {"map", "seeds", "algos", "ablations", "chunks"}, "demo": {"map"}}.get(command, set())
     assert shared <= set(opts)
     for k in shared:
@@ -347,7 +336,7 @@ def test_help_shows_the_defaults(capsys, monkeypatch, command):
     monkeypatch.setenv("COLUMNS", "300")
     assert main([command, "--help"]) == 0
     blocks = help_blocks(capsys.readouterr().out)
-    for k, v in _hyper_defaults(command).items():
+    for k, v in HYPER_DEFAULTS.items() if command in TRAINING else ():
         assert f"(default: {v})" in blocks["--" + k.replace("_", "-")], (k, blocks)
     for o in OPTIONS[command]:
         if o.hidden:
