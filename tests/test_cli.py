@@ -298,7 +298,7 @@ def test_help_exits_zero(capsys):
 
 HYPER_DEFAULTS = {"alpha": ALGOS["cql"].alpha, "gamma": ALGOS["cql"].gamma, "q_init": ALGOS["cql"].q_init,
                   "episodes": TrainSettings().max_episodes, "repeat": TrainSettings().repeat}
-TRAINING = [c for c in COMMANDS if c != "render"]  # the commands that train (render draws a saved run)
+TRAINING = [c for c in COMMANDS if c not in ("render", "evaluate")]  # the commands that train
 
 
 def test_render_defaults_are_the_library_s():

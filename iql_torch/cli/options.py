@@ -32,7 +32,7 @@ __all__ = ["PROG", "COMMANDS", "UsageError", "Opt", "OPTIONS", "build_parser", "
 #: the program's name in messages and ``--help``
 PROG = "iql-torch"
 #: the commands, in ``--help`` order
-COMMANDS = ("reproduce", "train", "bench-maps", "demo", "render")
+COMMANDS = ("reproduce", "train", "bench-maps", "demo", "render", "evaluate")
 
 
 class UsageError(Exception):
@@ -334,7 +334,26 @@ def _options() -> dict[str, list[Opt]]:
             metavar="MAP"),
         Opt("--quiet", _bool, False, "no progress notes", flag_only=True),
     ]
-    return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo, "render": render}
+    # --- evaluate (map-conditioned policies on map pools; additive block) ---
+    evaluate = [
+        Opt("--checkpoint", _str, None, "the policy file to judge (save_policy's format)", metavar="FILE"),
+        Opt("--map", _str, None, "a shipped map name or a .map path (its scenario rows, or --scen's)", metavar="MAP"),
+        Opt("--scen", _str, None, "scenario file (default: the map's own)", metavar="FILE"),
+        Opt("--rows", _int(1), None, "the first N scenario rows (default: all)", metavar="N"),
+        Opt("--pool", _str, None, "instead of --map: random:HxW:DENSITY (fresh random maps), a folder or a "
+            "comma-separated list of .map files (their .scen rows drawn at random)", metavar="SPEC"),
+        Opt("--pad", _bool, False, "--pool of map files: pad smaller maps to the largest with blocked cells",
+            flag_only=True),
+        Opt("--episodes", _int(1), 100, "--pool: episodes, one per env (env i seeded SEED+i)", metavar="N"),
+        Opt("--seed", _int(0), 0, "--pool: base seed"),
+        Opt("--max-steps", _int(1), None, "step cap per episode (default 4*H*W)", metavar="N"),
+        Opt("--device", _device, "cpu", "torch device"),
+        Opt("--tabular-episodes", _int(1), None, "also train tabular IQL on each row's own map for up to E episodes "
+            "and report it beside the policy (a yardstick; default: skip)", metavar="E"),
+        Opt("--json", _str, None, "also write the results as JSON here", metavar="FILE"),
+    ]
+    return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo, "render": render,
+            "evaluate": evaluate}
 
 
 #: every command's options, in --help order
@@ -346,6 +365,7 @@ _HELP = {
     "bench-maps": "learned path vs optimum on the rows of a .scen file",
     "demo": "a few seconds of IQL on a shipped map, printed as ASCII",
     "render": "pictures of a saved run: value heatmap, policy arrows, paths, episode and learning GIFs",
+    "evaluate": "a map-conditioned policy's greedy paths vs the planner on scenario rows or fresh random maps",
 }
 
 
