@@ -25,7 +25,10 @@ import torch
 from iql_torch.core.explore import Schedule
 from iql_torch.core.td import UPDATE_RULES
 
-__all__ = ["AlgoConfig", "ALGOS", "ABLATIONS", "resolve_algos", "init_q", "per_env", "per_env_field"]
+__all__ = ["AlgoConfig", "ALGOS", "ABLATIONS", "Q_HEURISTICS", "resolve_algos", "per_env", "per_env_field"]
+
+#: the heuristic initialisations ``AlgoConfig.q_init`` may name (see :mod:`iql_torch.learn.qinit`)
+Q_HEURISTICS = ("octile", "exact")
 
 
 @dataclass(frozen=True)
@@ -45,7 +48,11 @@ class AlgoConfig:
         heuristic_episodes: stage 1's length in episodes (``staged`` configs).
         eps_final: epsilon in stage 3 (``staged`` configs).
         alpha, gamma: learning rate and discount.
-        q_init: initial Q value (0 is optimistic under the negative ``octile`` rewards).
+        q_init: initial Q value: a number (0, the default, is optimistic under the negative
+            ``octile`` rewards; ``"zero"`` is read as 0.0), or a heuristic table built from the
+            env's map and goal: ``"octile"`` (Q0 = -(move cost + discounted octile distance
+            of the next cell), an upper bound on the optimal Q) or ``"exact"`` (the same with
+            the planner's distances); see :mod:`iql_torch.learn.qinit`.
 
     Example:
         >>> ALGOS["iql"].schedule.kind, ALGOS["cql"].schedule.kind
@@ -64,7 +71,7 @@ class AlgoConfig:
     eps_final: float = 0.0
     alpha: float = 0.1
     gamma: float = 0.99
-    q_init: float = 0.0
+    q_init: "float | str" = 0.0
 
     def __post_init__(self):
         if self.update not in UPDATE_RULES:
@@ -78,7 +85,16 @@ class AlgoConfig:
         if isinstance(self.heuristic_episodes, bool) or not isinstance(self.heuristic_episodes, int) \
                 or self.heuristic_episodes < 0:
             raise ValueError(f"heuristic_episodes must be an int >= 0, got {self.heuristic_episodes!r}")
-        if not math.isfinite(self.q_init):
+        if isinstance(self.q_init, str):
+            if self.q_init == "zero":
+                object.__setattr__(self, "q_init", 0.0)
+            elif self.q_init not in Q_HEURISTICS:
+                raise ValueError(f"q_init must be a number, 'zero', {' or '.join(map(repr, Q_HEURISTICS))}, "
+                                 f"got {self.q_init!r}")
+        elif isinstance(self.q_init, bool) or not isinstance(self.q_init, (int, float)):
+            raise ValueError(f"q_init must be a number, 'zero', {' or '.join(map(repr, Q_HEURISTICS))}, "
+                             f"got {self.q_init!r}")
+        elif not math.isfinite(self.q_init):
             raise ValueError(f"q_init must be finite, got {self.q_init}")
         if self.backtracking and self.update != "q_learning":
             raise ValueError("backtracking sweeps use the Q-learning update; set update='q_learning'")
@@ -183,14 +199,3 @@ def per_env_field(configs, attr, dtype, device) -> torch.Tensor:
         [0.0, 0.0]
     """
     return per_env(configs, lambda c: getattr(c, attr), dtype, device)
-
-
-def init_q(configs: Sequence[AlgoConfig], n_cells: int, n_actions: int, device=None) -> torch.Tensor:
-    """A fresh batched Q-table [B, S, A] filled with each config's ``q_init``.
-
-    Example:
-        >>> init_q([ALGOS["cql"].replace(q_init=-1.0)], 4, 8).unique().tolist()
-        [-1.0]
-    """
-    q0 = per_env_field(configs, "q_init", torch.float32, device)
-    return q0.view(-1, 1, 1).expand(len(configs), n_cells, n_actions).contiguous()

@@ -141,7 +141,7 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
     b = base_env.batch_size[0]
     configs = resolve_algos(algos, b)
     dev = base_env.device
-    q = TabularQ.create(configs, base_env.n_cells, base_env.n_actions, device=dev)
+    q = TabularQ.create(configs, base_env.n_cells, base_env.n_actions, device=dev, problem=base_env.problem)
     exploration = Exploration(configs, batch=b, width=base_env.width, n_actions=base_env.n_actions, rules=rules, device=dev)
     tracking = EpisodeTracking.for_env(base_env, settings)
     record = torch.tensor([c.backtracking for c in configs], device=dev)

@@ -78,9 +78,10 @@ class TabularQ(TensorDictModule):
                          out_keys=resolve_keys(("action_value",), out_keys, "TabularQ out_keys"))
 
     @classmethod
-    def create(cls, algos, n_cells: int, n_actions: int, batch: int | None = None, device=None,
+    def create(cls, algos, n_cells: int, n_actions: int, batch: int | None = None, device=None, problem=None,
                **keys) -> "TabularQ":
-        """A fresh table initialised with each config's ``q_init`` (``keys``: ``in_keys`` / ``out_keys``).
+        """A fresh table initialised with each config's ``q_init`` (``keys``: ``in_keys`` / ``out_keys``;
+        a heuristic ``q_init`` such as ``"octile"`` needs the env's ``problem``).
 
         Example:
             >>> from iql_torch.learn import ALGOS
@@ -89,7 +90,7 @@ class TabularQ(TensorDictModule):
             (torch.Size([2, 3, 4]), [0.0, -2.0])
         """
         configs = resolve_algos(algos, batch or (1 if isinstance(algos, (str, AlgoConfig)) else len(algos)))
-        return cls(init_q(configs, n_cells, n_actions, device), **keys)
+        return cls(init_q(configs, n_cells, n_actions, device, problem=problem), **keys)
 
     @property
     def table(self) -> torch.Tensor:

@@ -140,7 +140,7 @@ class LoopState:
         )
         i64 = lambda: torch.zeros(b, dtype=torch.int64, device=dev)  # noqa: E731
         return cls(
-            q=init_q(configs, problem.n_cells, problem.n_actions, dev),
+            q=init_q(configs, problem.n_cells, problem.n_actions, dev, problem=problem),
             cell=i64(), t=i64(), counter=i64(),
             phase=torch.full((b,), int(Phase.ACTING), dtype=torch.int8, device=dev),
             sweep_pos=torch.full((b,), -1, dtype=torch.int64, device=dev),

@@ -51,7 +51,7 @@ from typing import Sequence
 
 import torch
 
-from iql_torch.learn import AlgoConfig, MemoryLimitError, init_q, resolve_algos
+from iql_torch.learn import AlgoConfig, MemoryLimitError, has_heuristic_init, illegal_slots, init_q, resolve_algos
 from iql_torch.core.explore import SCHEDULES, HeuristicRules, KeepHeading, TowardGoal
 from iql_torch.core.grid import build_tables, step_cells
 from iql_torch.core.td import UPDATE_RULES
@@ -208,7 +208,7 @@ def _algo_tensors(configs: Sequence[AlgoConfig]) -> tuple[torch.Tensor, torch.Te
         for c in configs
     ]
     floats = [
-        [c.alpha, c.gamma, c.q_init, c.eps_final, SCHEDULES[c.schedule.kind], c.schedule.eps0, c.schedule.eps_min,
+        [c.alpha, c.gamma, 0.0 if isinstance(c.q_init, str) else c.q_init, c.eps_final, SCHEDULES[c.schedule.kind], c.schedule.eps0, c.schedule.eps_min,
          c.schedule.decay]
         for c in configs
     ]
@@ -320,7 +320,9 @@ class NativeRun:
             algo_i, algo_f, table, _move_lengths(problem.n_actions), int(problem.width), int(settings.max_episodes),
             int(settings.repeat), bool(settings.stop_on_converge), bool(settings.history),
         )
-        self.q = init_q(cfgs, problem.n_cells, problem.n_actions, "cpu")
+        self.q = init_q(cfgs, problem.n_cells, problem.n_actions, "cpu", problem=problem)
+        # the compiled loop writes the scalar q_init into the illegal slots: a heuristic table's go back after each call
+        self._illegal_q0 = illegal_slots(problem, self.q) if has_heuristic_init(cfgs) else None
         self.state = torch.zeros(b, len(STATE_COLUMNS), dtype=torch.int64)
         self.state[:, _COL["converged_episode"]] = -1
         self.state[:, _COL["last_moves"]] = -1
@@ -376,6 +378,9 @@ class NativeRun:
                     f"{need / 1e9:.2f} GB but {avail / 1e9:.2f} GB is available ({where}): lower --episodes or --seeds")
         t0 = time.perf_counter()
         steps, succ = torch.ops.iql_torch_native.train(*self._inputs, self.q, self.state, self.octile, first, last)
+        if self._illegal_q0 is not None:
+            slots, values = self._illegal_q0
+            self.q.view(-1)[slots] = values
         self.wall_time += time.perf_counter() - t0
         if self.settings.history:
             self._hist.append((steps, succ))

@@ -1,0 +1,242 @@
+"""Heuristic initial Q-tables: ``AlgoConfig(q_init="octile")`` and ``q_init="exact"``.
+
+A heuristic initialisation sets, for every env b, cell s and heading a,
+
+    Q0(s, a) = r(s, a) + gamma * U(s')      (U(goal) = 0: reaching the goal ends the episode)
+
+where ``r(s, a)`` is the move's own reward (straight or diagonal, plus the bump penalty
+for a blocked move, which leaves ``s' = s``; plus the goal reward when ``s'`` is the
+goal) and ``U`` an upper bound on the optimal value V*. With the move's cost
+``c(s, a) = -r(s, a) >= 0`` and ``h = -U`` this is ``Q0 = -(c(s, a) + gamma h(s'))``;
+for gamma = 1 it is ``-(c(s, a) + h(s'))``. Every Q0 is an upper bound on the optimal
+Q*(s, a) of the env's reward config and discount (it is *optimistic*), so the greedy
+policy still explores what it has not disproved.
+
+**The undiscounted bound D.** Write ``cs = -straight``, ``cd = -diagonal`` (both must be
+> 0) and ``M = max(dx, dy)``, ``m = min(dx, dy)`` for the cell's offset from the goal.
+A path with ``n_s`` straight and ``n_d`` diagonal moves (bumps only add cost) covers the
+offset only if ``n_s + n_d >= M`` and ``n_s + 2 n_d >= M + m``; the cheapest such counts
+give the *octile* bound
+
+    D = min(cs (M - m) + cd m,  cd M,  cs (M + m))      (4 actions: D = cs (dx + dy))
+
+(the first term is the usual octile distance when ``cs <= cd <= 2 cs``). One move changes
+``M`` by at most 1 and ``M + m`` by at most 1 (straight) or 2 (diagonal), so
+``D(s) <= c(s, a) + D(s')`` for every move: D is admissible and consistent. The *exact*
+bound is ``max(D, k * d(s))`` with ``d`` the planner's shortest-path length (cost 1 / sqrt2)
+and ``k = min(cs, cd / sqrt2)`` (so ``k * d`` never exceeds a path's cost; with the
+``octile`` rewards it is the true cost to go); it falls back to D where the goal is
+unreachable.
+
+**The discounted form.** Every move costs at least ``c_min = min(cs, cd)`` (4 actions:
+``cs``). With ``[x] = (1 - gamma^x) / (1 - gamma)`` (``x`` itself at gamma = 1), take
+
+    h(s) = c_min [D(s) / c_min].
+
+*Claim:* ``h(s) <= c + gamma h(s')`` for every move of cost c. Proof: with
+``u = c / c_min >= 1`` and ``[u + v] = [u] + gamma^u [v]``, monotonicity of ``[.]`` and
+``D(s) <= c + D(s')`` give ``h(s) <= c_min [u] + gamma^u h(s')``; and ``[u] <= u`` and
+``gamma^u <= gamma`` for ``u >= 1``. Summing the claim along any trajectory
+``s_0, s_1, ..., s_k = goal`` gives ``sum_t gamma^t c_t >= h(s_0)``; a trajectory that never
+reaches the goal costs at least ``c_min / (1 - gamma) >= h(s_0)``. So h is a lower bound on
+the discounted cost of *every* policy (for gamma = 1 it is D). For the ``octile`` rewards
+(``c_min = 1``) it is the discounted return of ``D`` unit steps, ``(1 - gamma^D) / (1 - gamma)``:
+for an optimal path of k straight moves exactly its discounted cost. (The naive form, the
+discounted cost of the octile path itself, is *not* a bound for small gamma: two straight
+moves ``1 + gamma`` beat one diagonal ``sqrt2`` once gamma < sqrt2 - 1.)
+
+**The goal reward.** A positive goal reward ``g`` arrives after at least ``K`` moves
+(``K = M``, 4 actions ``dx + dy``), worth at most ``gamma^(K-1) g``, so
+``U(s) = -h(s) + gamma^(K(s)-1) max(g, 0)``.
+
+**Slips.** With a slip probability > 0 the executed heading may be ``a - 1`` or ``a + 1``;
+Q0(s, a) is then the largest of the three deterministic bounds.
+
+The tables are built in float64, one per distinct (map, goal, rewards, gamma, kind,
+slips), and rounded up to float32 (never below the float64 bound).
+
+Example:
+    >>> from iql_torch.world import GridProblem
+    >>> p = GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
+    >>> q = heuristic_q(p, [AlgoConfig(q_init="octile", gamma=1.0)])
+    >>> q[0, 0, 0].item(), q[0, 1, 0].item(), q[0, 0, 4].item()   # east, east at the goal, a bump west
+    (-2.0, -1.0, -8.0)
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+
+from iql_torch.world import distance_to_goal
+
+from .algos import ALGOS, Q_HEURISTICS, AlgoConfig, _distinct, per_env, per_env_field
+
+__all__ = ["init_q", "has_heuristic_init", "heuristic_q", "discounted_steps", "illegal_slots"]
+
+SQRT2 = math.sqrt(2.0)
+
+
+def discounted_steps(x: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``[x] = (1 - gamma^x) / (1 - gamma)``, the discounted count of x unit steps (``x`` at gamma = 1).
+
+    Example:
+        >>> discounted_steps(torch.tensor([0.0, 1.0, 2.0], dtype=torch.float64), 0.5).tolist()
+        [0.0, 1.0, 1.5]
+    """
+    if gamma == 1.0:
+        return x.clone()
+    return (1.0 - torch.pow(torch.as_tensor(gamma, dtype=x.dtype), x)) / (1.0 - gamma)
+
+
+def _costs(rp: list[float], n_actions: int, q_init: str) -> tuple[float, float, float, float]:
+    """(cs, cd, bump cost, goal reward) of a reward row, checked for a heuristic init."""
+    g, straight, diagonal, bump = rp
+    cs, cd, cb = -straight, -diagonal, -bump
+    if not (cs > 0 and (n_actions == 4 or cd > 0)):
+        raise ValueError(f"q_init={q_init!r} needs negative step rewards (straight {straight}, diagonal {diagonal}): "
+                         "the heuristic bounds the cost to go by the cheapest step")
+    if cb < 0:
+        raise ValueError(f"q_init={q_init!r} needs a bump reward <= 0, got {bump}: a rewarded bump makes "
+                         "the distance to the goal no bound on the return")
+    return cs, cd, cb, g
+
+
+def _table(tables, m: int, goal: int, rp: list[float], gamma: float, kind: str, slips: bool,
+           dist: torch.Tensor | None) -> torch.Tensor:
+    """float64 [S, A]: the initial Q of one (map, goal, rewards, gamma, kind, slips)."""
+    A, W, S = tables.n_actions, tables.width, tables.n_cells
+    cs, cd, cb, g = _costs(rp, A, kind)
+    cell = torch.arange(S, dtype=torch.int64)
+    dx = (cell % W - goal % W).abs().double()
+    dy = (cell // W - goal // W).abs().double()
+    if A == 8:
+        big, small = torch.maximum(dx, dy), torch.minimum(dx, dy)
+        d = torch.minimum(torch.minimum(cs * (big - small) + cd * small, cd * big), cs * (big + small))
+        k_moves, c_min = big, min(cs, cd)
+    else:
+        d = cs * (dx + dy)
+        k_moves, c_min = dx + dy, cs
+    if kind == "exact":
+        k = min(cs, cd / SQRT2) if A == 8 else cs
+        d = torch.where(torch.isfinite(dist), torch.maximum(d, k * dist), d)
+    u = -c_min * discounted_steps(d / c_min, gamma)
+    if g > 0:
+        u = u + torch.pow(torch.tensor(gamma, dtype=torch.float64), (k_moves - 1).clamp(min=0)) * g
+    nxt = tables.next_cell[m].cpu()
+    legal = tables.legal[m].cpu()
+    lengths = tables.lengths.cpu()
+    step = torch.where(lengths > 1.0, -cd, -cs).double() if A == 8 else torch.full((A,), -cs, dtype=torch.float64)
+    r = step.view(1, A) - cb * (~legal).double()
+    at_goal = nxt == goal
+    q = r + torch.where(at_goal, torch.full_like(r, g), gamma * u[nxt])
+    if slips:
+        q = torch.maximum(q, torch.maximum(torch.roll(q, 1, dims=1), torch.roll(q, -1, dims=1)))
+    return q
+
+
+def _round_up(q: torch.Tensor) -> torch.Tensor:
+    """float64 -> float32, never below the float64 value."""
+    q32 = q.to(torch.float32)
+    return torch.where(q32.double() < q, torch.nextafter(q32, torch.tensor(math.inf)), q32)
+
+
+def heuristic_q(problem, configs: Sequence[AlgoConfig], device=None) -> torch.Tensor:
+    """float32 [B, S, A] initial Q-tables of ``problem`` (a GridProblem): each config's scalar
+    ``q_init``, or the heuristic table of ``q_init="octile"`` / ``"exact"`` (see the module).
+
+    Example:
+        >>> from iql_torch.world import GridProblem
+        >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1), batch_size=2)
+        >>> q = heuristic_q(p, [AlgoConfig(q_init=-3.0), AlgoConfig(q_init="exact", gamma=1.0)])
+        >>> q[0, 0].unique().tolist(), round(q[1, 0, 7].item(), 4)   # the diagonal into the goal
+        ([-3.0], -1.4142)
+    """
+    configs = list(configs)
+    b, n_cells, n_actions = problem.batch, problem.n_cells, problem.n_actions
+    if len(configs) != b:
+        raise ValueError(f"got {len(configs)} algorithm configs for a batch of {b}")
+    dev = problem.device if device is None else device
+    scalar = per_env(configs, lambda c: 0.0 if isinstance(c.q_init, str) else c.q_init, torch.float32, None)
+    q = scalar.view(-1, 1, 1).expand(b, n_cells, n_actions).contiguous()
+    kinds = per_env(configs, lambda c: Q_HEURISTICS.index(c.q_init) if isinstance(c.q_init, str) else -1,
+                    torch.int64, None)
+    heur = (kinds >= 0).nonzero().flatten()
+    if heur.numel():
+        gamma = per_env(configs, lambda c: c.gamma, torch.float64, None)
+        slip = problem.slip_prob
+        slips = torch.zeros(b, dtype=torch.float64) if slip is None else (slip.cpu() > 0).double()
+        key = torch.stack([problem.map_index.cpu().double(), problem.goal_cell.cpu().double(), gamma,
+                           kinds.double(), slips], dim=1)
+        key = torch.cat([key, problem.reward.cpu().double()], dim=1)[heur]
+        uniq, inverse = torch.unique(key, dim=0, return_inverse=True)
+        rows = uniq.tolist()
+        dists: dict = {}
+        exact = sorted({(int(r[0]), int(r[1])) for r in rows if Q_HEURISTICS[int(r[3])] == "exact"})
+        for m in sorted({mm for mm, _ in exact}):
+            goals = [gc for mm, gc in exact if mm == m]
+            xy = [(gc % problem.width, gc // problem.width) for gc in goals]
+            field = distance_to_goal(problem.obstacles[m].cpu(), xy, diagonal=n_actions == 8,
+                                     corner_cutting=problem.tables.corner_cutting)
+            for gc, f in zip(goals, field):
+                dists[(m, gc)] = f.reshape(-1)
+        tabs = torch.stack([
+            _round_up(_table(problem.tables, int(r[0]), int(r[1]), r[5:9], r[2], Q_HEURISTICS[int(r[3])], r[4] > 0,
+                             dists.get((int(r[0]), int(r[1])))))
+            for r in rows
+        ])
+        q[heur] = tabs[inverse]
+    return q.to(dev)
+
+
+def has_heuristic_init(configs: Sequence[AlgoConfig]) -> bool:
+    """Whether any config's ``q_init`` names a heuristic table (``"octile"``, ``"exact"``).
+
+    Example:
+        >>> has_heuristic_init([ALGOS["cql"], ALGOS["iql"].replace(q_init="octile")]), has_heuristic_init([ALGOS["cql"]])
+        (True, False)
+    """
+    uniq, _ = _distinct(list(configs))
+    return any(isinstance(c.q_init, str) for c in uniq)
+
+
+def init_q(configs: Sequence[AlgoConfig], n_cells: int, n_actions: int, device=None, problem=None) -> torch.Tensor:
+    """A fresh batched Q-table [B, S, A] filled with each config's ``q_init``.
+
+    A heuristic ``q_init`` (``"octile"``, ``"exact"``) needs the ``problem`` (a GridProblem)
+    its table is built from (:func:`iql_torch.learn.qinit.heuristic_q`).
+
+    Example:
+        >>> init_q([ALGOS["cql"].replace(q_init=-1.0)], 4, 8).unique().tolist()
+        [-1.0]
+    """
+    if has_heuristic_init(configs):
+        if problem is None:
+            raise ValueError("a heuristic q_init ('octile', 'exact') needs the problem (its maps and goals): "
+                             "pass problem=")
+        if (problem.n_cells, problem.n_actions) != (n_cells, n_actions):
+            raise ValueError(f"problem has {problem.n_cells} cells x {problem.n_actions} actions, "
+                             f"not {n_cells} x {n_actions}")
+        return heuristic_q(problem, configs, device)
+    q0 = per_env_field(configs, "q_init", torch.float32, device)
+    return q0.view(-1, 1, 1).expand(len(configs), n_cells, n_actions).contiguous()
+
+
+def illegal_slots(problem, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(flat indices, values)`` of the entries of ``q`` [B, S, A] that hold an illegal move of a
+    cell with a legal one: the entries no learner updates (the native loop masks them by -inf
+    while it runs and writes the scalar ``q_init`` back; a heuristic table's values are put back
+    from here).
+
+    Example:
+        >>> from iql_torch.world import GridProblem
+        >>> p = GridProblem.build(torch.zeros(1, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 0))
+        >>> idx, val = illegal_slots(p, torch.arange(16.0).view(1, 2, 8))
+        >>> idx.tolist()   # cell 0: all but east; cell 1: all but west
+        [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 14, 15]
+    """
+    legal = problem.tables.legal.cpu()[problem.map_index.cpu()]
+    slots = (~legal & legal.any(-1, keepdim=True)).reshape(-1).nonzero().flatten()
+    return slots, q.reshape(-1)[slots].clone()
