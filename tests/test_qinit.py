@@ -175,3 +175,32 @@ def test_torchrl_pipeline_starts_from_the_heuristic_table():
     s = TrainSettings(max_episodes=3, repeat=3)
     assert_same(train_torchrl(env, algos, s, seed=2), FusedTrainer(env.problem, algos, s, seed=2, backend="torch").run())
 
+
+
+def test_cli_q_init_option_results_and_checkpoints_record_it(tmp_path, capsys):
+    import json
+
+    from iql_torch.cli import build_parser, main
+
+    parse = lambda *a: vars(build_parser().parse_args(["reproduce", *a]))["q_init"]  # noqa: E731
+    assert (parse("--q-init", "octile"), parse("--q-init", "zero"), parse("--q-init", "-3"), parse("--q-init", "exact")) \
+        == ("octile", 0.0, -3.0, "exact")
+    assert main(["reproduce", "--q-init", "manhattan"]) == 2
+    assert "--q-init: expected octile, exact, zero or a finite number, got 'manhattan'" in capsys.readouterr().err
+    tiny = ["--map", "empty-8-8", "--start", "0,0", "--goal", "3,2", "--episodes", "20", "--quiet"]
+    assert main(["reproduce", *tiny, "--seeds", "1", "--algos", "iql", "--q-init", "octile", "--no-figures",
+                 "--out", str(tmp_path / "rep")]) == 0
+    res = json.loads((tmp_path / "rep" / "results.json").read_text())
+    assert res["settings"]["q_init"] == "octile" and res["algo_configs"]["iql"]["q_init"] == "octile"
+    ck = tmp_path / "ck.pt"
+    assert main(["train", *tiny, "--q-init", "exact", "--checkpoint", str(ck), "--stop-after", "5",
+                 "--out", str(tmp_path / "tr")]) == 0
+    from iql_torch.train import load_checkpoint
+
+    assert load_checkpoint(ck)["config"]["q_init"] == "exact"
+    capsys.readouterr()
+    assert main(["train", *tiny, "--q-init", "octile", "--checkpoint", str(ck), "--resume",
+                 "--out", str(tmp_path / "tr")]) == 2
+    assert "q_init is 'exact' there and 'octile' now" in capsys.readouterr().err
+    assert main(["train", *tiny, "--q-init", "exact", "--checkpoint", str(ck), "--resume",
+                 "--out", str(tmp_path / "tr")]) == 0

@@ -249,6 +249,8 @@ def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) 
     if opts["json"]:
         check_out_file(opts["json"], "--json")  # before any training
     _threads(opts)
+    if opts["maps"] is not None:
+        return _bench_many(opts)
     bar = ProgressBar("bench-maps", quiet=opts["quiet"])
     res = run_bench(
         map_spec=opts["map"], scen=opts["scen"], rows=opts["rows"], algo=opts["algo"], episodes=opts["episodes"],
@@ -266,6 +268,36 @@ def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) 
             p.parent.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise type(e)(e.errno, f"--json {p}: cannot make its folder: {e.strerror or e}") from None
+        write_atomic(p, json.dumps(json_clean(res), indent=1) + "\n")
+        print(f"wrote {p}")
+    return 0
+
+
+def _bench_many(opts: dict) -> int:
+    """``bench-maps --maps``: one batch per map, a per-map table and totals."""
+    from iql_torch.experiments import ProgressBar, format_bench_maps, json_clean, run_bench_maps, write_atomic
+
+    bars = []
+
+    def progress_for(name):
+        bars.append(ProgressBar(f"bench-maps {Path(name).stem}", quiet=opts["quiet"]))
+        return bars[-1]
+
+    res = run_bench_maps(
+        opts["maps"], rows=opts["rows"], algo=opts["algo"], progress_for=progress_for, map_spec=opts["map"],
+        scen=opts["scen"], episodes=opts["episodes"], seed=opts["seed"], repeat=opts["repeat"], alpha=opts["alpha"],
+        gamma=opts["gamma"], q_init=opts["q_init"], reward=opts["reward"], max_steps=opts["max_steps"],
+        device=opts["device"], backend=opts["backend"], capture=opts["capture"], strict=opts["strict"],
+    )
+    for b in bars:
+        b.close()
+    for m in res["maps"]:
+        for w in m["warnings"]:
+            _note(f"warning: {w}")
+    print(format_bench_maps(res))
+    if opts["json"]:
+        p = Path(opts["json"])
+        p.parent.mkdir(parents=True, exist_ok=True)
         write_atomic(p, json.dumps(json_clean(res), indent=1) + "\n")
         print(f"wrote {p}")
     return 0

@@ -114,6 +114,16 @@ def _float(lo: float | None = None, hi: float | None = None, lo_open: bool = Fal
     return conv
 
 
+def _q_init(v):
+    """``--q-init``: ``octile``, ``exact``, ``zero`` (0.0) or a finite number (a number or a name in config files)."""
+    if isinstance(v, str) and v.strip().lower() in ("octile", "exact", "zero"):
+        return 0.0 if v.strip().lower() == "zero" else v.strip().lower()
+    try:
+        return _float()(v)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected octile, exact, zero or a finite number, got {v!r}") from None
+
+
 def _choice(*choices: str):
     def conv(v):
         if not isinstance(v, str) or v not in choices:
@@ -226,8 +236,9 @@ def _hyper() -> list[Opt]:
             "learning rate (the cql-2x-alpha ablation uses twice it)"),
         Opt("--gamma", _float(0.0, 1.0), _REP["gamma"],
             "discount (gamma = 1 breaks the stop rule on open grids: see docs)"),
-        Opt("--q-init", _float(), _REP["q_init"], "initial Q value (0 is optimistic under negative rewards)",
-            metavar="Q0"),
+        Opt("--q-init", _q_init, _REP["q_init"], "initial Q: a value (0 is optimistic under negative rewards), zero, "
+            "octile (-(move cost + discounted octile distance to the goal), an optimistic bound) or exact (the same "
+            "with the planner's distances)", metavar="octile|zero|VALUE|exact"),
         Opt("--reward", _choice("octile", "paper"), _REP["reward"], "reward preset: octile (-1 / -sqrt2 per move, "
             "-5 bump) or paper (+1 goal, -0.01 move, -1 bump)"),
         Opt("--max-steps", _int(1), _REP["max_steps"], "step cap per episode (default 4*H*W)", metavar="N"),
@@ -284,6 +295,8 @@ def _options() -> dict[str, list[Opt]]:
     bench = [
         Opt("--map", _str, None, "a shipped map name or a .map path (default: the map named in --scen)", metavar="MAP"),
         Opt("--scen", _str, None, "scenario file (default: the shipped map's)", metavar="FILE"),
+        Opt("--maps", _str, None, "several maps, one batch each, on their own .scen files: comma-separated files, "
+            "glob patterns ('envs/*.map') or shipped names; a per-map table and totals", metavar="GLOBS"),
         Opt("--rows", _int(1), _BENCH["rows"], "use the first N scenario rows (one batch element each)", metavar="N"),
         Opt("--algo", _str, _BENCH["algo"], "algorithm"),
         Opt("--seed", _int(), _BENCH["seed"], "base seed (row i uses SEED+i)"),

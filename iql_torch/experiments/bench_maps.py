@@ -78,7 +78,7 @@ def run_bench(
     repeat: int = _DEFAULTS["repeat"],
     alpha: float = _DEFAULTS["alpha"],
     gamma: float = _DEFAULTS["gamma"],
-    q_init: float = _DEFAULTS["q_init"],
+    q_init: "float | str" = _DEFAULTS["q_init"],
     reward: str = _DEFAULTS["reward"],
     max_steps: int | None = None,
     device: str = _DEFAULTS["device"],

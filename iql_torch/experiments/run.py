@@ -50,7 +50,7 @@ _ALGO = ALGOS["cql"]  # the shipped configs' gamma and q_init
 
 
 def algo_configs(names: Iterable[str], alpha: float = DEFAULT_ALPHA, gamma: float = _ALGO.gamma,
-                 q_init: float = _ALGO.q_init) -> list[AlgoConfig]:
+                 q_init: "float | str" = _ALGO.q_init) -> list[AlgoConfig]:
     """The named configs with the run's hyperparameters applied.
 
     ``alpha`` replaces the default learning rate; a config with a different one (the

@@ -22,7 +22,7 @@ import os
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from iql_torch.learn import ABLATIONS, ALGOS
+from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig
 from iql_torch.train import TrainSettings, capture_kwargs
 
 __all__ = ["PAPER_TABLE1", "DEFAULT_ALPHA", "MAIN_ALGOS", "ReproduceSettings", "dataclass_defaults"]
@@ -83,8 +83,9 @@ class ReproduceSettings:
             10; default :class:`~iql_torch.train.TrainSettings`' ``repeat``).
         alpha: learning rate (default :data:`DEFAULT_ALPHA`). Configs whose own alpha
             differs from the default (the ``cql-2x-alpha`` ablation) keep their ratio to it.
-        gamma, q_init: discount and initial Q value of every algorithm (default: the
-            shipped configs', ``ALGOS["cql"]``).
+        gamma, q_init: discount and initial Q of every algorithm (default: the shipped
+            configs', ``ALGOS["cql"]``); ``q_init`` is a number or ``"octile"`` / ``"exact"``
+            (a heuristic table, see :mod:`iql_torch.learn.qinit`; ``"zero"`` is 0.0).
         reward: ``"octile"`` or ``"paper"`` (see :class:`~iql_torch.core.grid.RewardConfig`).
         max_steps: the step cap per episode (None: 4 * H * W).
         device: torch device of the batch.
@@ -115,7 +116,7 @@ class ReproduceSettings:
     repeat: int = _TRAIN["repeat"]
     alpha: float = DEFAULT_ALPHA
     gamma: float = _ALGO.gamma
-    q_init: float = _ALGO.q_init
+    q_init: "float | str" = _ALGO.q_init
     reward: str = "octile"
     max_steps: int | None = None
     device: str = "cpu"
@@ -144,6 +145,7 @@ class ReproduceSettings:
         if self.chunks < 1:
             raise ValueError(f"chunks must be >= 1, got {self.chunks}")
         capture_kwargs(self.capture, self.backend)  # validates
+        self.q_init = AlgoConfig(q_init=self.q_init).q_init  # validates; "zero" -> 0.0
         known = {**ALGOS, **ABLATIONS}
         for a in self.algo_names():
             if a not in known:
