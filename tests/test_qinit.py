@@ -204,3 +204,22 @@ def test_cli_q_init_option_results_and_checkpoints_record_it(tmp_path, capsys):
     assert "q_init is 'exact' there and 'octile' now" in capsys.readouterr().err
     assert main(["train", *tiny, "--q-init", "exact", "--checkpoint", str(ck), "--resume",
                  "--out", str(tmp_path / "tr")]) == 0
+
+
+@pytest.mark.parametrize("backend", ["torch", "native"])
+def test_checkpoints_record_the_init_and_resume_it_exactly(tmp_path, backend):
+    from iql_torch.train import load_checkpoint, train_checkpointed
+
+    if backend == "native" and not native.available():
+        pytest.skip("native trainer unavailable")
+    p = GridProblem.build(MAZE, starts=[(0, 0), (0, 4)], goals=[(5, 4), (5, 0)])
+    algos = [ALGOS["iql"].replace(q_init="octile"), ALGOS["cql"].replace(q_init="exact")]
+    s = TrainSettings(max_episodes=30, repeat=3)
+    ck = tmp_path / "ck.pt"
+    r0, _ = train_checkpointed(p, algos, s, 1, checkpoint=ck, every=40, run_config={}, stop_after=60, backend=backend)
+    assert r0 is None and load_checkpoint(ck)["q_init"] == ["octile", "exact"]
+    with pytest.raises(ValueError, match=r"q_init \['octile', 'exact'\]; this run has \[0.0\]"):
+        train_checkpointed(p, ["iql", "cql"], s, 1, checkpoint=ck, every=40, run_config={}, resume=True,
+                           backend=backend)
+    r1, _ = train_checkpointed(p, algos, s, 1, checkpoint=ck, every=40, run_config={}, resume=True, backend=backend)
+    assert_same(r1, FusedTrainer(p, algos, s, seed=1, backend="torch").run())

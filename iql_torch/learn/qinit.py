@@ -182,12 +182,12 @@ def heuristic_q(problem, configs: Sequence[AlgoConfig], device=None) -> torch.Te
                                      corner_cutting=problem.tables.corner_cutting)
             for gc, f in zip(goals, field):
                 dists[(m, gc)] = f.reshape(-1)
-        tabs = torch.stack([
-            _round_up(_table(problem.tables, int(r[0]), int(r[1]), r[5:9], r[2], Q_HEURISTICS[int(r[3])], r[4] > 0,
-                             dists.get((int(r[0]), int(r[1])))))
-            for r in rows
-        ])
-        q[heur] = tabs[inverse]
+        members = torch.argsort(inverse, stable=True).split(torch.bincount(inverse, minlength=len(rows)).tolist())
+        for k, r in enumerate(rows):  # one table at a time, written into its envs' rows
+            m, gc = int(r[0]), int(r[1])
+            tab = _round_up(_table(problem.tables, m, gc, r[5:9], r[2], Q_HEURISTICS[int(r[3])], r[4] > 0,
+                                   dists.get((m, gc))))
+            q[heur[members[k]]] = tab
     return q.to(dev)
 
 

@@ -28,8 +28,8 @@ Example:
 from .backend import NativeUnavailable, capture_kwargs, plan_run, resolve_backend
 from .batch import BatchRun, subset_problem, train_batch
 from .checkpoint import (
-    CHECKPOINT_FORMAT, TrainingInterrupted, check_checkpoint_config, load_checkpoint, save_checkpoint, train_checkpointed,
-    validate_state,
+    CHECKPOINT_FORMAT, TrainingInterrupted, check_checkpoint_config, load_checkpoint, q_init_record, save_checkpoint,
+    train_checkpointed, validate_state,
 )
 from .loop import FusedTrainer
 from .native import NativeRun

@@ -18,6 +18,7 @@ from typing import Callable
 
 import torch
 
+from iql_torch.learn import resolve_algos
 from iql_torch.world import GridProblem
 
 from .backend import plan_run
@@ -28,7 +29,7 @@ from .results import TrainResult
 from .settings import TrainSettings, per_env_seeds
 
 __all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint", "check_checkpoint_config", "train_checkpointed",
-           "TrainingInterrupted", "validate_state"]
+           "TrainingInterrupted", "validate_state", "q_init_record"]
 
 # 2: compact chain/visit dtypes, ended flags; 3: sweep_pos; 4: the LoopState fields (one phase per env);
 # 5: the backend ("torch" or "native") and the native run's state
@@ -62,7 +63,8 @@ def _backend_of(trainer) -> str:
 
 
 def save_checkpoint(path, trainer: "FusedTrainer | NativeRun", config: dict) -> Path:
-    """Write the trainer's ``state_dict()``, its backend and the run's config atomically.
+    """Write the trainer's ``state_dict()``, its backend, the run's config and its configs' ``q_init``
+    (:func:`q_init_record`) atomically.
 
     The file is written beside ``path`` under a temporary name, then renamed; a failed
     write removes the temporary file and raises OSError naming ``path``.
@@ -82,7 +84,7 @@ def save_checkpoint(path, trainer: "FusedTrainer | NativeRun", config: dict) -> 
         path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     data = {"format": CHECKPOINT_FORMAT, "backend": _backend_of(trainer), "config": config,
-            "state": trainer.state_dict()}
+            "q_init": q_init_record(trainer.configs), "state": trainer.state_dict()}
     try:
         torch.save(data, tmp)
         os.replace(tmp, path)
@@ -95,10 +97,27 @@ def save_checkpoint(path, trainer: "FusedTrainer | NativeRun", config: dict) -> 
     return path
 
 
+def q_init_record(configs) -> list:
+    """The distinct ``q_init`` values of a run's configs, in order (what a checkpoint records of its
+    initial Q-tables: a heuristic table is rebuilt from it on resume, so it must not change).
+
+    Example:
+        >>> from iql_torch.learn import ALGOS
+        >>> q_init_record([ALGOS["cql"], ALGOS["iql"].replace(q_init="octile"), ALGOS["sarsa"]])
+        [0.0, 'octile']
+    """
+    out: list = []
+    for c in configs:
+        if not any(type(v) is type(c.q_init) and v == c.q_init for v in out):
+            out.append(c.q_init)
+    return out
+
+
 def load_checkpoint(path) -> dict:
     """Read a checkpoint written by :func:`save_checkpoint` (ValueError if it is not one).
 
-    Returns ``{"format", "backend", "config", "state"}``. FileNotFoundError if there is
+    Returns ``{"format", "backend", "config", "q_init", "state"}`` (no ``q_init`` in a file written
+    before it was recorded). FileNotFoundError if there is
     no file, IsADirectoryError for a directory.
 
     Example:
@@ -308,6 +327,10 @@ def train_checkpointed(
         if backend == "auto" and capture == "none":  # a captured run is the torch loop
             backend = data["backend"]
     used, graph = plan_run(problem, settings, backend, capture)
+    if data is not None and "q_init" in data:
+        now = q_init_record(resolve_algos(configs, problem.batch))
+        if data["q_init"] != now:
+            raise ValueError(f"{checkpoint} was written by a run with q_init {data['q_init']}; this run has {now}")
     if data is not None and data["backend"] != used:
         raise ValueError(f"{checkpoint} was written by the {data['backend']} backend; this run uses {used} "
                          f"(resume it with --backend {data['backend']})")
