@@ -25,26 +25,30 @@ def random_map(seed: int, h: int = 9, w: int = 10, p: float = 0.25) -> torch.Ten
     return torch.rand(h, w, generator=g) < p
 
 
-def q_star(problem: GridProblem, b: int, gamma: float, slip: float = 0.0, iters: int = 3000) -> torch.Tensor:
-    """Optimal Q [S, A] of env b by plain value iteration (float64), from the env's own rewards.
-
-    Starts from V = 0, above every value (the rewards are costs): the iterates decrease to V*.
-    """
-    t, m, goal = problem.tables, int(problem.map_index[b]), int(problem.goal_cell[b])
-    g, straight, diagonal, bump = problem.reward[b].double().tolist()
-    nxt, legal = t.next_cell[m], t.legal[m]
+def q_star(problem: GridProblem, gamma: float, slip: float = 0.0, iters: int = 5000) -> torch.Tensor:
+    """Optimal Q [B, S, A] of every env by plain value iteration (float64), from the envs' own rewards,
+    until the values of the cells that reach the goal stop changing (the others diverge at gamma = 1)."""
+    t = problem.tables
+    nxt, legal = t.next_cell[problem.map_index], t.legal[problem.map_index]  # [B, S, A]
+    goal = problem.goal_cell.view(-1, 1, 1)
+    g, straight, diagonal, bump = (problem.reward.double()[:, k].view(-1, 1, 1) for k in range(4))
     A = t.n_actions
-    step = torch.tensor([diagonal if (A == 8 and a % 2) else straight for a in range(A)], dtype=torch.float64)
-    r = step.view(1, A) + bump * (~legal).double() + g * (nxt == goal).double()
+    diag = torch.tensor([A == 8 and a % 2 == 1 for a in range(A)]).view(1, 1, A)
+    r = torch.where(diag, diagonal, straight) + bump * (~legal).double() + g * (nxt == goal).double()
     cont = (nxt != goal).double()
-    v = torch.zeros(t.n_cells, dtype=torch.float64)
+    reach = torch.stack([torch.isfinite(distance_to_goal(~t.free[m].view(t.height, t.width),
+                                                         [(int(gc) % t.width, int(gc) // t.width)])).reshape(-1)
+                         for m, gc in zip(problem.map_index.tolist(), problem.goal_cell.tolist())])
+    v = torch.zeros(nxt.shape[:2], dtype=torch.float64)
+    has_legal = legal.any(-1)
     for _ in range(iters):
-        qd = r + gamma * cont * v[nxt]          # deterministic Q of each executed heading
-        q = (1 - slip) * qd + slip / 2 * (torch.roll(qd, 1, 1) + torch.roll(qd, -1, 1)) if slip else qd
-        v_new = torch.where(legal.any(-1), q.masked_fill(~legal, -math.inf).max(-1).values, q.max(-1).values)
-        if torch.equal(v_new, v):
-            break
+        qd = r + gamma * cont * torch.gather(v, 1, nxt.flatten(1)).view_as(r)  # Q of each executed heading
+        q = (1 - slip) * qd + slip / 2 * (torch.roll(qd, 1, 2) + torch.roll(qd, -1, 2)) if slip else qd
+        v_new = torch.where(has_legal, q.masked_fill(~legal, -math.inf).max(-1).values, q.max(-1).values)
+        done = bool(((v_new - v).abs() <= 1e-13)[reach].all())
         v = v_new
+        if done:
+            break
     return q
 
 
@@ -66,7 +70,7 @@ def test_octile_init_with_gamma_1_on_an_open_3x3_is_minus_step_cost_minus_distan
     cost = torch.tensor([d32 if a % 2 else 1.0 for a in range(8)], dtype=torch.float64).view(1, 8) + 5.0 * (~legal)
     assert torch.allclose(q, -(cost + dist[nxt]), atol=1e-6)
     # and that is the optimal Q itself
-    assert torch.allclose(q, q_star(p, 0, 1.0), atol=1e-5)
+    assert torch.allclose(q, q_star(p, 1.0)[0], atol=1e-5)
 
 
 @pytest.mark.parametrize("gamma", [1.0, 0.99, 0.9])
@@ -80,10 +84,10 @@ def test_every_heuristic_init_is_optimistic_against_value_iteration(gamma, rewar
     assert len(goals) == 4
     p = GridProblem.build(m, starts=None, goals=goals, reward=reward)
     dist = distance_to_goal(obs, goals).reshape(len(goals), -1)
+    stars = q_star(p, gamma)
     for kind in ("octile", "exact"):
         q0 = heuristic_q(p, [AlgoConfig(q_init=kind, gamma=gamma)] * p.batch).double()
-        for b in range(p.batch):
-            qs = q_star(p, b, gamma)
+        for b, qs in enumerate(stars):
             ok = torch.isfinite(dist[b]).view(-1, 1).expand_as(qs) & torch.isfinite(qs)
             assert bool((q0[b][ok] >= qs[ok] - 1e-9).all()), (kind, b, float((qs - q0[b])[ok].max()))
             if kind == "exact" and gamma == 1.0 and reward == "octile":  # the exact init is Q* itself
@@ -97,10 +101,10 @@ def test_every_heuristic_init_is_optimistic_against_value_iteration(gamma, rewar
 @pytest.mark.parametrize("gamma", [0.99, 0.9])
 def test_heuristic_inits_stay_optimistic_with_slips(gamma):
     p = GridProblem.build(MAZE, starts=None, goals=[(5, 4), (0, 0)], slip_prob=0.2)
+    stars = q_star(p, gamma, slip=0.2)
     for kind in ("octile", "exact"):
         q0 = heuristic_q(p, [AlgoConfig(q_init=kind, gamma=gamma)] * 2).double()
-        for b in range(2):
-            qs = q_star(p, b, gamma, slip=0.2)
+        for b, qs in enumerate(stars):
             ok = torch.isfinite(qs)
             assert bool((q0[b][ok] >= qs[ok] - 1e-9).all()), kind
 
