@@ -119,7 +119,8 @@ def run_reference(blocked, start, goal, cfg, *, seed, max_episodes, repeat=10, s
     S = g.h * g.w
     max_steps = max_steps or 4 * S
     alpha, gamma = F(cfg["alpha"]), F(cfg["gamma"])
-    Q = [[F(cfg["q_init"])] * na for _ in range(S)]
+    # a scalar Q0, or a given initial table (``cfg["q_table"]``, S rows of A values: a heuristic init)
+    Q = [[F(x) for x in row] for row in cfg["q_table"]] if "q_table" in cfg else [[F(cfg["q_init"])] * na for _ in range(S)]
     goal_cell = goal[1] * w + goal[0]
     counter = 0
     episode = 1

@@ -227,3 +227,26 @@ def test_checkpoints_record_the_init_and_resume_it_exactly(tmp_path, backend):
                            backend=backend)
     r1, _ = train_checkpointed(p, algos, s, 1, checkpoint=ck, every=40, run_config={}, resume=True, backend=backend)
     assert_same(r1, FusedTrainer(p, algos, s, seed=1, backend="torch").run())
+
+
+def test_torch_loop_from_a_heuristic_table_equals_the_plain_reference():
+    """The plain sequential reference (tests/reference.py) started from the same table."""
+    from reference import run_reference
+
+    blocked = MAZE.int().tolist()
+    algos = [ALGOS[a].replace(q_init=k) for a in ("cql", "sarsa", "iql") for k in ("octile", "exact")]
+    p = GridProblem.build(MAZE, starts=(0, 0), goals=(5, 4), batch_size=len(algos))
+    s = TrainSettings(max_episodes=40, repeat=3)
+    res = FusedTrainer(p, algos, s, seed=5, backend="torch").run()
+    q0 = heuristic_q(p, algos)
+    for b, c in enumerate(algos):
+        sch = c.schedule
+        cfg = dict(alpha=c.alpha, gamma=c.gamma, q_init=None, q_table=q0[b].tolist(), update=c.update,
+                   backtracking=c.backtracking, heuristic=c.heuristic, staged=c.staged,
+                   heuristic_episodes=c.heuristic_episodes, eps_final=c.eps_final,
+                   schedule=(sch.kind, sch.eps0, sch.eps_min, sch.decay))
+        ref = run_reference(blocked, (0, 0), (5, 4), cfg, seed=5 + b, max_episodes=s.max_episodes, repeat=s.repeat)
+        q_ref = torch.tensor([[float(x) for x in row] for row in ref["q"]], dtype=torch.float32)
+        assert torch.equal(res.q[b], q_ref), (c.name, c.q_init)
+        assert res.metrics["total_steps"][b].item() == ref["total_steps"]
+        assert res.metrics["episodes"][b].item() == ref["episodes"]
