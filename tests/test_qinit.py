@@ -218,9 +218,9 @@ def test_checkpoints_record_the_init_and_resume_it_exactly(tmp_path, backend):
         pytest.skip("native trainer unavailable")
     p = GridProblem.build(MAZE, starts=[(0, 0), (0, 4)], goals=[(5, 4), (5, 0)])
     algos = [ALGOS["iql"].replace(q_init="octile"), ALGOS["cql"].replace(q_init="exact")]
-    s = TrainSettings(max_episodes=30, repeat=3)
+    s = TrainSettings(max_episodes=10, repeat=3)
     ck = tmp_path / "ck.pt"
-    r0, _ = train_checkpointed(p, algos, s, 1, checkpoint=ck, every=40, run_config={}, stop_after=60, backend=backend)
+    r0, _ = train_checkpointed(p, algos, s, 1, checkpoint=ck, every=20, run_config={}, stop_after=30, backend=backend)
     assert r0 is None and load_checkpoint(ck)["q_init"] == ["octile", "exact"]
     with pytest.raises(ValueError, match=r"q_init \['octile', 'exact'\]; this run has \[0.0\]"):
         train_checkpointed(p, ["iql", "cql"], s, 1, checkpoint=ck, every=40, run_config={}, resume=True,
