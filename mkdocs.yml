@@ -18,6 +18,7 @@ nav:
   - Reproduction: reproduction.md
   - Environment: environment.md
   - Performance: performance.md
+  - Larger maps: large-maps.md
   - API reference:
       - core: api/core.md
       - world: api/world.md

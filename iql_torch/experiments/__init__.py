@@ -13,6 +13,7 @@ Modules, lowest first:
 * ``configfile`` -- read TOML/YAML config files, write TOML;
 * ``outputs`` -- ``results.json`` and every other file a run writes, atomically;
 * ``bench_maps`` -- a learner on the rows of a Moving AI scenario file;
+* ``bench_multi`` -- the same on many maps at once (per-map records and totals).
 * ``evaluate`` -- a map-conditioned policy on a map pool against the planner; policy files.
 
 Example:
@@ -23,6 +24,7 @@ Example:
 
 from .atomic import check_out_dir, check_out_file, write_atomic
 from .bench_maps import format_bench, resolve_bench_inputs, run_bench, scenario_warnings
+from .bench_multi import expand_maps, format_bench_maps, run_bench_maps
 from .configfile import (
     MAX_CONFIG_BYTES, ConfigError, dump_toml, load_config_file, loads_toml, normalise_keys, read_config_bytes,
     section_for, write_toml,

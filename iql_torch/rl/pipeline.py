@@ -226,7 +226,8 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
     configs = resolve_algos(algos, b)
     dev = base_env.device
     if q_module is None:
-        q_module = TabularQ.create(configs, base_env.n_cells, base_env.n_actions, device=dev)
+        q_module = TabularQ.create(configs, base_env.n_cells, base_env.n_actions, device=dev,
+                                   problem=base_env.problem)
     elif not isinstance(q_module, TensorDictModuleBase):
         raise TypeError(f"make_pipeline: q_module must be a TensorDictModule writing 'action_value', got "
                         f"{type(q_module).__name__} (wrap a network: TensorDictModule(net, in_keys=[...], "
