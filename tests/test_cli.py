@@ -18,6 +18,7 @@ torch.set_num_threads(1)
 from iql_torch.train import TrainSettings, native  # noqa: E402
 from iql_torch.learn import ABLATIONS, ALGOS  # noqa: E402
 from iql_torch.cli import COMMANDS, OPTIONS, build_parser, main, resolve_options  # noqa: E402
+from iql_torch.cli.options import OWN_CONFIG_COMMANDS  # noqa: E402
 from iql_torch.experiments import TABLE_COLUMNS, ConfigError, ReproduceSettings, load_config_file  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -300,7 +301,7 @@ HYPER_DEFAULTS = {"alpha": ALGOS["cql"].alpha, "gamma": ALGOS["cql"].gamma, "q_i
                   "episodes": TrainSettings().max_episodes, "repeat": TrainSettings().repeat}
 
 
-@pytest.mark.parametrize("command", COMMANDS)
+@pytest.mark.parametrize("command", [c for c in COMMANDS if c not in OWN_CONFIG_COMMANDS])  # sweep: in its file
 def test_cli_defaults_are_the_config_dataclasses_defaults(command):
     ns = build_parser().parse_args([command])
     assert vars(ns) == {"command": command}  # no option given: every value below is a default
@@ -335,7 +336,7 @@ def test_help_shows_the_defaults(capsys, monkeypatch, command):
     monkeypatch.setenv("COLUMNS", "300")
     assert main([command, "--help"]) == 0
     blocks = help_blocks(capsys.readouterr().out)
-    for k, v in HYPER_DEFAULTS.items():
+    for k, v in HYPER_DEFAULTS.items() if command not in OWN_CONFIG_COMMANDS else ():  # sweep: in its file
         assert f"(default: {v})" in blocks["--" + k.replace("_", "-")], (k, blocks)
     for o in OPTIONS[command]:
         if o.hidden:

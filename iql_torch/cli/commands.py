@@ -295,7 +295,41 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
     return 0
 
 
-_COMMANDS = {"reproduce": _cmd_reproduce, "train": _cmd_train, "bench-maps": _cmd_bench_maps, "demo": _cmd_demo}
+# ----------------------------------------------------------------------------- sweep (additive block)
+def _cmd_sweep(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    """Run a sweep file's missing shards; the summary on stdout, failed shards on stderr (exit 1 if any)."""
+    from iql_torch.experiments import ProgressBar, format_sweep_summary, load_sweep, plural, run_sweep
+
+    if opts.get("config") is None:
+        raise ValueError("sweep needs its sweep file: iql-torch sweep --config SWEEP.toml (see docs/sweeps.md)")
+    spec = load_sweep(opts["config"])  # a bad file fails here, naming the key
+    bar = ProgressBar("sweep", quiet=opts["quiet"], lines=10)
+
+    def failed(f):
+        s = f["settings"]
+        _note(f"shard {f['id']} failed: map {f['map_path']} ({s['algo']}, seed {s['seed']}, rows "
+              f"{s['rows'][0]}..{s['rows'][1] - 1}, alpha {s['alpha']}, gamma {s['gamma']}, q_init {s['q_init']}, "
+              f"episodes {s['episodes']}): {f['error']}")
+
+    try:
+        res = run_sweep(spec, opts["out"], ray=opts["ray"], resume=opts["resume"], workers=opts["workers"],
+                        progress=bar, on_failure=failed)
+    except KeyboardInterrupt:
+        bar.close()
+        sys.stderr.write(f"\n{PROG}: interrupted; the finished shards are kept: continue with\n  {PROG} sweep "
+                         f"--config {opts['config']} --out {opts['out']} --resume\n")
+        return 130
+    bar.close()
+    for n in res.notes:
+        _note(n)
+    print(format_sweep_summary(res.summary))
+    print(f"{plural(res.shards, 'shard')}: {res.ran} run now, {res.reused} finished before, {len(res.failed)} failed; "
+          f"{plural(res.rows, 'row')} in {res.table} ({res.rows_per_s:.1f} rows/s); {res.wall_s:.1f} s")
+    return 1 if res.failed else 0
+
+
+_COMMANDS = {"reproduce": _cmd_reproduce, "train": _cmd_train, "bench-maps": _cmd_bench_maps, "demo": _cmd_demo,
+             "sweep": _cmd_sweep}
 
 
 def run_command(command: str, opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:

@@ -11,6 +11,9 @@ The options of every command are in :mod:`~iql_torch.cli.options`, the commands 
 * ``iql-torch bench-maps`` -- the first N rows of a Moving AI scenario file as one batch;
   learned path vs the exact optimum per row.
 * ``iql-torch demo`` -- a few seconds of IQL on a shipped map, the learned path as ASCII.
+* ``iql-torch sweep --config sweep.toml`` -- a grid of algorithms x hyperparameters x maps x
+  seeds, cut into shards run as Ray tasks (or in-process, ``--ray none``), resumable, into one
+  results table (see docs/sweeps.md).
 
 Every option can also come from ``--config FILE`` (TOML; YAML if PyYAML is installed):
 built-in defaults < config file < explicit flags; ``reproduce`` and ``train`` save the
@@ -32,7 +35,7 @@ import sys
 from iql_torch.experiments import read_config_bytes
 
 from .commands import run_command
-from .options import PROG, UsageError, build_parser, resolve_options
+from .options import OWN_CONFIG_COMMANDS, PROG, UsageError, build_parser, resolve_options
 
 __all__ = ["main"]
 
@@ -65,7 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     explicit = {k: v for k, v in vars(ns).items() if k not in ("command", "config")}
     config_path = getattr(ns, "config", None)
     try:
-        opts, _ = resolve_options(ns.command, explicit, config_path)
+        own = ns.command in OWN_CONFIG_COMMANDS  # its --config is its input (the sweep file), not options
+        opts, _ = resolve_options(ns.command, explicit, None if own else config_path)
+        if own:
+            opts["config"] = config_path
         # the file as used, saved verbatim beside the results
         config_file = None if config_path is None else (config_path, read_config_bytes(config_path))
         return run_command(ns.command, opts, config_file)

@@ -26,12 +26,12 @@ from typing import Any, Callable
 
 from iql_torch.experiments import ReproduceSettings, dataclass_defaults, run_bench
 
-__all__ = ["PROG", "COMMANDS", "UsageError", "Opt", "OPTIONS", "build_parser", "resolve_options"]
+__all__ = ["PROG", "COMMANDS", "OWN_CONFIG_COMMANDS", "UsageError", "Opt", "OPTIONS", "build_parser", "resolve_options"]
 
 #: the program's name in messages and ``--help``
 PROG = "iql-torch"
 #: the commands, in ``--help`` order
-COMMANDS = ("reproduce", "train", "bench-maps", "demo")
+COMMANDS = ("reproduce", "train", "bench-maps", "demo", "sweep")
 
 
 class UsageError(Exception):
@@ -299,7 +299,32 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--print-map", _bool, False, "print the map with the path even when it is wider than 80 columns",
             flag_only=True),
     ] + _hyper()
-    return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo}
+    return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo, **_sweep_options()}
+
+
+# ----------------------------------------------------------------------------- sweep (additive block)
+#: commands whose --config is their own input file, not a file of options (sweep: the sweep file)
+OWN_CONFIG_COMMANDS = ("sweep",)
+
+
+def _ray_target(v):
+    """``none``, ``local``, ``auto`` or a Ray cluster address (``HOST:PORT``, ``ray://HOST:PORT``)."""
+    if not isinstance(v, str) or not v.strip():
+        raise argparse.ArgumentTypeError(f"expected none, local, auto or a Ray address, got {v!r}")
+    return v.strip()
+
+
+def _sweep_options() -> dict[str, list[Opt]]:
+    return {"sweep": [
+        Opt("--ray", _ray_target, "local", "where the shards run: local (a Ray started here), auto (the running "
+            "cluster), a cluster ADDRESS, or none (in-process, no Ray needed)", metavar="WHERE"),
+        Opt("--out", _str, "results/sweep", "output folder (shards/, results.csv or .parquet, summary.csv)",
+            metavar="DIR"),
+        Opt("--resume", _bool, False, "finish the sweep in --out: only the shards missing there run", flag_only=True),
+        Opt("--workers", _int(1), None, "--ray local: the CPUs the local Ray starts with (default: all)",
+            metavar="N"),
+        Opt("--quiet", _bool, False, "no progress bar", flag_only=True),
+    ]}
 
 
 #: every command's options, in --help order
@@ -310,6 +335,7 @@ _HELP = {
     "train": "train one configuration (checkpoints, resume)",
     "bench-maps": "learned path vs optimum on the rows of a .scen file",
     "demo": "a few seconds of IQL on a shipped map, printed as ASCII",
+    "sweep": "a grid of algorithms x hyperparameters x maps x seeds from a sweep file, on Ray or in-process",
 }
 
 

@@ -12,7 +12,9 @@ Modules, lowest first:
 * ``figures`` -- Fig. 2 (greedy paths) and Figs. 3-5 (steps per episode);
 * ``configfile`` -- read TOML/YAML config files, write TOML;
 * ``outputs`` -- ``results.json`` and every other file a run writes, atomically;
-* ``bench_maps`` -- a learner on the rows of a Moving AI scenario file.
+* ``bench_maps`` -- a learner on the rows of a Moving AI scenario file;
+* ``sweep_spec`` -- a sweep file (grids of algorithms x hyperparameters x maps x seeds) and its shards;
+* ``sweep`` -- run a sweep's shards in-process or on Ray, resumably, into one results table.
 
 Example:
     >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, algos=("iql",)))
@@ -32,5 +34,10 @@ from .outputs import copy_config_file, environment_info, json_clean, results_dic
 from .progress import ProgressBar
 from .records import run_records, summarise
 from .run import Prepared, Reproduction, algo_configs, finish, prepare, run_reproduction
+from .sweep import (
+    RAY_MISSING, TABLE_COLUMNS_SWEEP, SweepResult, format_sweep_summary, import_ray, read_table, run_shard, run_sweep,
+    summarise_sweep,
+)
+from .sweep_spec import HYPER_KEYS, ROW_SEED_STRIDE, SHARD_FORMAT, Shard, SweepSpec, load_sweep, parse_sweep, plan_shards, shard_id
 from .settings import DEFAULT_ALPHA, MAIN_ALGOS, PAPER_TABLE1, ReproduceSettings, dataclass_defaults
 from .tables import TABLE_COLUMNS, csv_text, format_table, markdown_report, plural, table_rows

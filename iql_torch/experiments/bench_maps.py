@@ -86,6 +86,8 @@ def run_bench(
     progress: "Callable[[float, str], None] | None" = None,
     capture: str = _DEFAULTS["capture"],
     strict: bool = False,
+    first_row: int = 0,
+    overrides: "dict | None" = None,
 ) -> dict:
     """Train ``algo`` on the first ``rows`` scenarios as one batch; per-row and overall results.
 
@@ -94,7 +96,10 @@ def run_bench(
     dict per scenario row, with its own ``warning``) and ``overall`` (``success_rate`` and
     ``mean_gap`` over the trained rows, ...). A row whose start is its goal is solved
     trivially (0 moves, ``trained`` False) and not trained. ``strict``: any warning is a
-    ValueError, before training. The hyperparameters default to
+    ValueError, before training. ``first_row``: start at this 0-based row (row i still uses seed
+    ``seed + i``, so a row's numbers do not depend on where a run starts). ``overrides``: fields of
+    :class:`~iql_torch.learn.AlgoConfig` set after ``alpha``, ``gamma`` and ``q_init`` (e.g.
+    ``{"eps_final": 0.01, "schedule": {"eps0": 0.5}}``). The hyperparameters default to
     :class:`~iql_torch.experiments.ReproduceSettings`' (which reads them from the config
     dataclasses).
 
@@ -105,35 +110,41 @@ def run_bench(
         >>> res["overall"]["success_rate"], res["map"]["scen"]
         (1.0, 'shipped:empty-8-8')
     """
-    for name, v in (("rows", rows), ("episodes", episodes), ("seed", seed), ("repeat", repeat), ("max_steps", max_steps)):
+    for name, v in (("rows", rows), ("episodes", episodes), ("seed", seed), ("repeat", repeat), ("max_steps", max_steps),
+                    ("first_row", first_row)):
         if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not -(2**63) <= v < 2**63):
             raise ValueError(f"{name} must be an integer in the int64 range, got {v!r}")
     if rows < 1:
         raise ValueError(f"rows must be >= 1, got {rows}")
-    if seed + rows - 1 >= 2**63:
-        raise ValueError(f"seed {seed} + rows {rows} - 1 is past the int64 range of seeds")
+    if first_row < 0:
+        raise ValueError(f"first_row must be >= 0, got {first_row}")
+    if seed + first_row + rows - 1 >= 2**63:
+        raise ValueError(f"seed {seed} + rows {first_row + rows} - 1 is past the int64 range of seeds")
     t0 = time.perf_counter()
     grid_map, scenarios, map_source, scen_source = resolve_bench_inputs(map_spec, scen)
     if not scenarios:
         raise ValueError(f"{scen_source}: no scenario rows")
-    if rows > len(scenarios):
-        raise ValueError(f"--rows {rows} is more than the {len(scenarios)} rows of {scen_source}")
-    sc = scenarios[:rows]
+    if first_row + rows > len(scenarios):
+        past = f"--rows {rows}" if not first_row else f"rows {first_row}..{first_row + rows - 1}"
+        raise ValueError(f"{past}: more than the {len(scenarios)} rows of {scen_source}")
+    sc = scenarios[first_row:first_row + rows]
     n = len(sc)
     starts = [s.start for s in sc]
     goals = [s.goal for s in sc]
     opt = shortest_path_lengths(grid_map, starts, goals).tolist()
-    warnings, row_warn = scenario_warnings(grid_map, sc, opt, scen_source)
+    warnings, row_warn = scenario_warnings(grid_map, sc, opt, scen_source, first_row)
     if strict and warnings:
         more = f" (and {len(warnings) - 1} more)" if len(warnings) > 1 else ""
         raise ValueError(f"{warnings[0]}{more}; --strict makes this an error")
-    seeds = [seed + i for i in range(n)]
+    seeds = [seed + first_row + i for i in range(n)]
     todo = [i for i in range(n) if starts[i] != goals[i]]  # start == goal: trivially solved, not trained
     cap = max_steps
     if todo:
         problem = GridProblem.build(grid_map, starts=[starts[i] for i in todo], goals=[goals[i] for i in todo],
                                     reward=reward, max_steps=max_steps, device=device)
         cfgs = algo_configs([algo] * len(todo), alpha, gamma, q_init)
+        if overrides:
+            cfgs = [cfgs[0].replace(**overrides)] * len(todo)
         batch = train_batch(problem, cfgs, TrainSettings(max_episodes=episodes, repeat=repeat),
                             [seeds[i] for i in todo], backend=backend, progress=progress, capture=capture)  # one batch
         g, m = batch.result.greedy, batch.result.metrics
@@ -144,7 +155,7 @@ def run_bench(
     k_of = {i: k for k, i in enumerate(todo)}
     out_rows = []
     for i, s in enumerate(sc):
-        common = {"row": i, "bucket": s.bucket, "start": list(s.start), "goal": list(s.goal), "seed": seeds[i],
+        common = {"row": first_row + i, "bucket": s.bucket, "start": list(s.start), "goal": list(s.goal), "seed": seeds[i],
                   "scen_optimal": s.optimal_length, "optimum": opt[i],
                   "optimum_matches_scen": _lengths_match(opt[i], s.optimal_length), "warning": row_warn[i]}
         if i not in k_of:
@@ -197,9 +208,11 @@ def _lengths_match(planned: float, stated: float) -> bool:
     return math.isclose(planned, stated, rel_tol=1e-6, abs_tol=1e-4)
 
 
-def scenario_warnings(grid_map, scenarios, optimum, scen_source: str = "scenario file") -> tuple[list[str], list]:
+def scenario_warnings(grid_map, scenarios, optimum, scen_source: str = "scenario file",
+                      first_row: int = 0) -> tuple[list[str], list]:
     """What is wrong but usable in scenario rows: a map name other than ``grid_map``'s, and an
-    ``optimal_length`` that differs from the planner's ``optimum`` (one float per row).
+    ``optimal_length`` that differs from the planner's ``optimum`` (one float per row);
+    ``scenarios[0]`` is the file's row ``first_row``.
 
     Returns ``(warnings, per_row)``: the warning lines, and per row its own warning or None.
 
@@ -224,7 +237,7 @@ def scenario_warnings(grid_map, scenarios, optimum, scen_source: str = "scenario
             f"optimal_length {s.optimal_length:g} differs from the map's shortest path {o:.4f}")
         per_row.append(w)
         if w is not None:
-            out.append(f"{scen_source} row {i}: {w}")
+            out.append(f"{scen_source} row {first_row + i}: {w}")
     return out, per_row
 
 
