@@ -303,6 +303,8 @@ def _cmd_sweep(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
     if opts.get("config") is None:
         raise ValueError("sweep needs its sweep file: iql-torch sweep --config SWEEP.toml (see docs/sweeps.md)")
     spec = load_sweep(opts["config"])  # a bad file fails here, naming the key
+    if opts["ray"] == "none":  # in-process: this process's threads (Ray workers set their own)
+        _threads({"backend": spec.backend, "device": spec.device})
     bar = ProgressBar("sweep", quiet=opts["quiet"], lines=10)
 
     def failed(f):
