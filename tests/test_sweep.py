@@ -168,6 +168,22 @@ def test_a_sweep_killed_mid_run_resumes_to_the_uninterrupted_table(tmp_path):
     assert (out / "results.csv").read_bytes() == whole.table.read_bytes()
 
 
+def test_a_parquet_table_holds_the_csv_table_typed_and_resumes_to_the_same_bytes(reference, tmp_path):
+    pytest.importorskip("pyarrow", reason="pyarrow is not installed")
+    f, ref_out, _ = reference
+    pq = _write(tmp_path, f.read_text().replace('table = "csv"', 'table = "parquet"'))
+    res = run_sweep(pq, tmp_path / "out", ray="none")
+    assert res.table.name == "results.parquet"
+    typed, text = read_table(res.table), read_table(ref_out / "results.csv")
+    cell = lambda v: "" if v is None else ("true" if v else "false") if isinstance(v, bool) else (  # noqa: E731
+        repr(v) if isinstance(v, float) else str(v))
+    assert [{k: cell(v) for k, v in r.items()} for r in typed] == text
+    first = res.table.read_bytes()
+    next(iter((tmp_path / "out" / "shards").glob("*.json"))).unlink()
+    run_sweep(pq, tmp_path / "out", ray="none", resume=True)
+    assert res.table.read_bytes() == first
+
+
 # ----------------------------------------------------------------------------- failures and errors
 def test_a_malformed_map_is_reported_with_its_settings_and_the_others_finish(tmp_path, capsys):
     good = _copy_map(tmp_path / "maps")
@@ -235,6 +251,13 @@ def _ray():
     return pytest.importorskip("ray", reason="Ray is not installed (pip install iql_torch[ray])")
 
 
+@pytest.mark.skipif(os.environ.get("IQL_TORCH_REQUIRE_RAY", "") in ("", "0"), reason="IQL_TORCH_REQUIRE_RAY is not set")
+def test_ray_is_installed_where_it_is_required():
+    import importlib.util
+
+    assert importlib.util.find_spec("ray") is not None, "IQL_TORCH_REQUIRE_RAY=1 but Ray is missing: pip install -e '.[ray]'"
+
+
 @pytest.fixture(scope="module")
 def ray_cluster():
     """A local Ray with 2 CPUs for this module's Ray tests, shut down after them."""
@@ -290,3 +313,18 @@ def test_a_killed_ray_worker_fails_its_shard_and_resume_finishes_the_same_table(
     again = run_sweep(f, tmp_path / "out", ray="local", resume=True)
     assert (again.reused, again.ran, again.failed) == (7, 1, [])
     assert (tmp_path / "out" / "results.csv").read_bytes() == whole.table.read_bytes()
+
+
+def test_the_docs_ablation_sweep_file_plans_the_runs_it_says(tmp_path):
+    """docs/sweeps.md's sweep file: 7 algorithms x 2 alphas x 10 seeds x min(64, rows) of every shipped map."""
+    import re
+
+    from iql_torch.world import load_scenarios, scenario_file_beside, shipped_names
+
+    text = (ROOT / "docs" / "sweeps.md").read_text()
+    block = re.search(r"```toml\n(# docs: ablations.toml\n.*?)```", text, re.S).group(1)
+    shards = plan_shards(load_sweep(_write(tmp_path, block)))
+    maps = [n for n in shipped_names() if not n.endswith(".scen")]
+    counts = [min(64, len(load_scenarios(scenario_file_beside(shipped_path(m))))) for m in maps]
+    assert sum(s.n_rows for s in shards) == 7 * 2 * 10 * sum(counts) == 58380
+    assert len(shards) == 7 * 2 * 10 * sum(-(-n // 32) for n in counts) == 1960

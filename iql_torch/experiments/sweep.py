@@ -13,7 +13,8 @@ the others go on.
 Example:
     >>> import pathlib, tempfile
     >>> d = pathlib.Path(tempfile.mkdtemp())
-    >>> _ = (d / "s.toml").write_text('maps = ["shipped:empty-8-8"]\\nalgos = ["iql"]\\nrows = 2\\nepisodes = 200\\n')
+    >>> _ = (d / "s.toml").write_text('maps = ["shipped:empty-8-8"]\\nalgos = ["iql"]\\nrows = 2\\nepisodes = 200\\n'
+    ...                               'table = "csv"\\n')
     >>> res = run_sweep(d / "s.toml", d / "out", ray="none")
     >>> res.table.name, res.rows, [(r["algo"], r["map"], r["success"]) for r in res.summary]
     ('results.csv', 2, [('iql', 'empty-8-8', 1.0)])
@@ -245,7 +246,8 @@ def run_sweep(sweep, out, *, ray: str = "local", resume: bool = False, workers: 
         >>> import pathlib, tempfile
         >>> from iql_torch.experiments import parse_sweep
         >>> d = pathlib.Path(tempfile.mkdtemp())
-        >>> spec = parse_sweep({"maps": ["shipped:empty-8-8"], "rows": 2, "episodes": 100, "rows_per_shard": 1})
+        >>> spec = parse_sweep({"maps": ["shipped:empty-8-8"], "rows": 2, "episodes": 100, "rows_per_shard": 1,
+        ...                    "table": "csv"})
         >>> a = run_sweep(spec, d / "a", ray="none")
         >>> (d / "a" / "shards" / f"{plan_shards(spec)[1].id}.json").unlink()  # as if it never finished
         >>> b = run_sweep(spec, d / "a", ray="none", resume=True)
