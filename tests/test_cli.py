@@ -214,13 +214,8 @@ def test_bad_files_give_one_line_and_status_2(tmp_path, capsys):
     assert "ck.pt" in one_error_line(*run_cli(capsys, "train", *TINY, "--checkpoint", str(ck), "--resume"))
 
 
-def test_yaml_config_without_pyyaml_is_a_clear_error(tmp_path, capsys):
-    try:
-        import yaml  # noqa: F401
-    except ImportError:
-        pass
-    else:
-        pytest.skip("PyYAML is installed here")
+def test_yaml_config_without_pyyaml_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "yaml", None)  # as if PyYAML were missing (Ray, in CI, brings it)
     cfg = tmp_path / "c.yaml"
     cfg.write_text("seeds: 3\n")
     line = one_error_line(*run_cli(capsys, "reproduce", "--config", str(cfg)))

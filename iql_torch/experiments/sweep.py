@@ -258,6 +258,8 @@ def run_sweep(sweep, out, *, ray: str = "local", resume: bool = False, workers: 
     spec = sweep if isinstance(sweep, SweepSpec) else load_sweep(sweep)
     if not isinstance(ray, str) or not ray:
         raise ValueError(f"--ray: expected none, local, auto or an address, got {ray!r}")
+    if workers is not None and ray != "local":
+        raise ValueError(f"--workers {workers} sizes the local Ray (--ray local), not --ray {ray}")
     ray_mod = None if ray == "none" else import_ray()  # before any work
     out = check_out_dir(Path(out), "--out")
     shards = plan_shards(spec)

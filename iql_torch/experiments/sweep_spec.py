@@ -264,7 +264,7 @@ def _expand_maps(spec: SweepSpec) -> list[Path]:
             hits = [Path(h) for h in sorted(_glob.glob(os.path.join(spec.base, m)))]
         elif os.path.isfile(os.path.join(spec.base, m)):
             hits = [Path(spec.base, m)]
-        elif "/" not in m and os.sep not in m and m in shipped_names():
+        elif "/" not in m and os.sep not in m and m in shipped_names() and not m.endswith(".scen"):
             hits = [shipped_path(m)]
         else:
             raise _err(spec.source, "maps", f"{m!r} is neither a map file nor a shipped map name")
