@@ -121,6 +121,21 @@ def test_table_rows_are_bench_maps_rows_with_the_row_seeds(reference):
     assert s["mean_env_steps"] == sum(int(r["env_steps"]) for r in mine) / 6
 
 
+def test_algo_config_axes_reach_the_learner(tmp_path):
+    """An ``eps0`` axis: its own column, the shard's config, and the numbers of bench-maps with that override."""
+    spec = parse_sweep({"maps": ["shipped:empty-16-16"], "algos": ["cql"], "rows": 2, "episodes": 150,
+                        "eps0": [0.0, 1.0], "table": "csv"})
+    assert [s.settings["config"]["schedule"]["eps0"] for s in plan_shards(spec)] == [0.0, 1.0]
+    res = run_sweep(spec, tmp_path / "out", ray="none")
+    rows = read_table(res.table)
+    assert list(rows[0])[9] == "eps0" and [r["eps0"] for r in rows] == ["0.0", "0.0", "1.0", "1.0"]
+    for eps0 in (0.0, 1.0):
+        ref = run_bench(map_spec="empty-16-16", rows=2, algo="cql", episodes=150, overrides={"schedule": {"eps0": eps0}})
+        got = [r for r in rows if r["eps0"] == repr(eps0)]
+        assert [int(r["env_steps"]) for r in got] == [b["env_steps"] for b in ref["rows"]]
+    assert [r["env_steps"] for r in rows[:2]] != [r["env_steps"] for r in rows[2:]]
+
+
 # ----------------------------------------------------------------------------- resume
 def test_resume_after_a_crash_gives_the_same_table_bit_for_bit(reference, tmp_path):
     f, ref_out, ref = reference
@@ -147,7 +162,9 @@ def _cli(*args, **kw):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
-def test_a_sweep_killed_mid_run_resumes_to_the_uninterrupted_table(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, pytest.param(signal.SIGINT, marks=pytest.mark.slow)],
+                         ids=["killed", "ctrl-c"])
+def test_a_sweep_stopped_mid_run_resumes_to_the_uninterrupted_table(tmp_path, sig):
     f = _write(tmp_path, SLOW)
     whole = run_sweep(f, tmp_path / "whole", ray="none")
     out = tmp_path / "out"
@@ -155,8 +172,10 @@ def test_a_sweep_killed_mid_run_resumes_to_the_uninterrupted_table(tmp_path):
     deadline = time.monotonic() + 120
     while len(list((out / "shards").glob("*.json"))) < 2 and p.poll() is None and time.monotonic() < deadline:
         time.sleep(0.02)
-    p.send_signal(signal.SIGKILL)
-    p.communicate()
+    p.send_signal(sig)
+    _, err = p.communicate()
+    if sig == signal.SIGINT:  # Ctrl-C: the finished shards are kept, and the command says how to go on
+        assert p.returncode == 130 and "--resume" in err, err
     n_done = len(list((out / "shards").glob("*.json")))
     assert 2 <= n_done < 8 and not (out / "results.csv").exists() and (out / "results.partial.csv").exists()
     partial = read_table(out / "results.partial.csv")
