@@ -347,3 +347,9 @@ def test_the_docs_ablation_sweep_file_plans_the_runs_it_says(tmp_path):
     counts = [min(64, len(load_scenarios(scenario_file_beside(shipped_path(m))))) for m in maps]
     assert sum(s.n_rows for s in shards) == 7 * 2 * 10 * sum(counts) == 58380
     assert len(shards) == 7 * 2 * 10 * sum(-(-n // 32) for n in counts) == 1960
+
+
+def test_a_task_the_local_ray_cannot_place_is_a_clear_error(ray_cluster, tmp_path):
+    f = _write(tmp_path, SMALL + "[ray]\nnum_gpus = 1\n")
+    with pytest.raises(ValueError, match=r"\[ray\] num_gpus = 1: more than the 0 GPUs of the local Ray"):
+        run_sweep(f, tmp_path / "out", ray="local")

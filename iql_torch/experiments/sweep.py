@@ -356,8 +356,12 @@ def _run_on_ray(ray, address: str, workers, spec: SweepSpec, todo: list, handle)
                 "max_retries": spec.ray.get("max_retries", 3)}
         if "memory" in spec.ray:
             opts["memory"] = spec.ray["memory"]
+        have = ray.cluster_resources()
+        for k, name in (("num_cpus", "CPU"), ("num_gpus", "GPU")):
+            if address == "local" and opts[k] > have.get(name, 0):  # a local Ray cannot grow: the task would wait forever
+                raise ValueError(f"[ray] {k} = {opts[k]:g}: more than the {have.get(name, 0):g} {name}s of the local Ray")
         remote = ray.remote(_ray_task).options(**opts)
-        window = max(4, 4 * int(ray.cluster_resources().get("CPU", 1)))
+        window = max(4, 4 * int(have.get("CPU", 1)))
         queue, pending = list(todo), {}
         while queue or pending:
             while queue and len(pending) < window:
