@@ -78,6 +78,8 @@ def test_shard_ids_are_hashes_of_the_canonical_settings_stable_and_distinct(tmp_
         text = json.dumps(s.settings, sort_keys=True, separators=(",", ":"))
         assert s.id == hashlib.sha256(text.encode()).hexdigest()[:16]
     assert [s.settings["rows"] for s in shards[:2]] == [[0, 2], [2, 3]]
+    # a worker loads a shipped map by its name (its own install's copy), a file by its absolute path
+    assert sorted({s.map_path for s in shards}) == ["empty-16-16", "empty-8-8"]
     rep = ReproduceSettings()  # the hyperparameters a sweep file leaves out are reproduce's defaults
     assert all(s.hyper == {"alpha": rep.alpha, "gamma": rep.gamma, "q_init": rep.q_init, "episodes": 200,
                            "repeat": rep.repeat, "reward": rep.reward} for s in shards)
@@ -87,6 +89,7 @@ def test_shard_ids_are_hashes_of_the_canonical_settings_stable_and_distinct(tmp_
     # the same map file in two folders: one id; one byte changed: another id
     a, b = _copy_map(tmp_path / "a"), _copy_map(tmp_path / "b")
     ida = plan_shards(parse_sweep({"maps": [str(a)], "rows": 2}))[0].id
+    assert plan_shards(parse_sweep({"maps": [str(a)], "rows": 2}))[0].map_path == str(a.resolve())
     assert ida == plan_shards(parse_sweep({"maps": [str(b)], "rows": 2}))[0].id
     b.write_bytes(b.read_bytes() + b"\n")
     assert ida != plan_shards(parse_sweep({"maps": [str(b)], "rows": 2}))[0].id

@@ -254,27 +254,29 @@ def _file_hash(p: "Path | None") -> "str | None":
     return None if p is None else hashlib.sha256(p.read_bytes()).hexdigest()[:16]
 
 
-def _expand_maps(spec: SweepSpec) -> list[Path]:
+def _expand_maps(spec: SweepSpec) -> list[tuple[Path, str]]:
+    """``(path here, what a worker loads)`` per map: a shipped map by its name (its path differs between
+    installs), a file by its absolute path."""
     found, seen = [], set()
     for m in spec.maps:
         if m.startswith("shipped:"):
             names = [n for n in shipped_names() if not n.endswith(".scen")]
-            hits = [shipped_path(n) for n in sorted(n for n in names if fnmatch.fnmatch(n, m[8:]))]
+            hits = [(shipped_path(n), n) for n in sorted(n for n in names if fnmatch.fnmatch(n, m[8:]))]
         elif any(c in m for c in "*?["):
-            hits = [Path(h) for h in sorted(_glob.glob(os.path.join(spec.base, m)))]
+            hits = [(Path(h), None) for h in sorted(_glob.glob(os.path.join(spec.base, m)))]
         elif os.path.isfile(os.path.join(spec.base, m)):
-            hits = [Path(spec.base, m)]
+            hits = [(Path(spec.base, m), None)]
         elif "/" not in m and os.sep not in m and m in shipped_names() and not m.endswith(".scen"):
-            hits = [shipped_path(m)]
+            hits = [(shipped_path(m), m)]
         else:
             raise _err(spec.source, "maps", f"{m!r} is neither a map file nor a shipped map name")
         if not hits:
             raise _err(spec.source, "maps", f"{m!r} matches no file")
-        for h in hits:
+        for h, name in hits:
             r = h.resolve()
             if r not in seen:
                 seen.add(r)
-                found.append(r)
+                found.append((r, name or str(r)))
     return found
 
 
@@ -303,7 +305,8 @@ def shard_id(settings: dict) -> str:
 @dataclass(frozen=True)
 class Shard:
     """One batch of a sweep: ``settings`` (what the numbers depend on, hashed into ``id``), the
-    map's path here, and the axis values and AlgoConfig overrides to run it with.
+    map as a worker loads it (``map_path``: a shipped map's name, or a file's absolute path), and
+    the axis values and AlgoConfig overrides to run it with.
 
     Example:
         >>> s = Shard({"algo": "iql", "rows": [0, 2]}, "/m.map", {}, {})
@@ -350,23 +353,23 @@ def plan_shards(spec: SweepSpec) -> list[Shard]:
         ([[0, 2], [2, 4], [4, 5]], 7)
     """
     maps = []
-    for p in _expand_maps(spec):
+    for p, load_as in _expand_maps(spec):
         n = _row_count(p)
         want = (n or 1) if spec.rows is None else spec.rows if n is None else min(spec.rows, n)
         step = want if n is None else spec.rows_per_shard  # uncountable rows: one shard, to report the error once
-        maps.append((p, want, step, _file_hash(p), _file_hash(scenario_file_beside(p))))
+        maps.append((p, load_as, want, step, _file_hash(p), _file_hash(scenario_file_beside(p))))
     keys = set()
     out = []
     for algo, hp, over, cfg in _combos(spec, spec.source):
         run = {k: hp.get(k) for k in ("episodes", "repeat", "reward", "max_steps")}
         given = {k: hp[k] for k in spec.axes}
-        for path, n, step, msha, ssha in maps:
+        for path, load_as, n, step, msha, ssha in maps:
             for seed in spec.seeds:
                 for r0 in range(0, n, step):
                     settings = {"format": SHARD_FORMAT, "algo": algo, **_HYPER_DEFAULTS, **given, **run,
                                 "config": asdict(cfg), "map": path.stem, "map_sha256": msha, "scen_sha256": ssha,
                                 "seed": seed, "rows": [r0, min(n, r0 + step)]}
-                    sh = Shard(settings, str(path), {**_HYPER_DEFAULTS, **given}, over)
+                    sh = Shard(settings, load_as, {**_HYPER_DEFAULTS, **given}, over)
                     if sh.id not in keys:  # one map file reached twice (a copy of it elsewhere): one shard
                         keys.add(sh.id)
                         out.append(sh)
