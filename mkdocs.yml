@@ -19,6 +19,7 @@ nav:
   - Environment: environment.md
   - Performance: performance.md
   - Larger maps: large-maps.md
+  - Sweeps: sweeps.md
   - API reference:
       - core: api/core.md
       - world: api/world.md

@@ -213,13 +213,8 @@ def test_bad_files_give_one_line_and_status_2(tmp_path, capsys):
     assert "ck.pt" in one_error_line(*run_cli(capsys, "train", *TINY, "--checkpoint", str(ck), "--resume"))
 
 
-def test_yaml_config_without_pyyaml_is_a_clear_error(tmp_path, capsys):
-    try:
-        import yaml  # noqa: F401
-    except ImportError:
-        pass
-    else:
-        pytest.skip("PyYAML is installed here")
+def test_yaml_config_without_pyyaml_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "yaml", None)  # as if PyYAML were missing (Ray, in CI, brings it)
     cfg = tmp_path / "c.yaml"
     cfg.write_text("seeds: 3\n")
     line = one_error_line(*run_cli(capsys, "reproduce", "--config", str(cfg)))
@@ -298,7 +293,7 @@ def test_help_exits_zero(capsys):
 
 HYPER_DEFAULTS = {"alpha": ALGOS["cql"].alpha, "gamma": ALGOS["cql"].gamma, "q_init": ALGOS["cql"].q_init,
                   "episodes": TrainSettings().max_episodes, "repeat": TrainSettings().repeat}
-TRAINING = [c for c in COMMANDS if c not in ("render", "evaluate")]  # the commands that train
+TRAINING = [c for c in COMMANDS if c not in ("render", "evaluate", "sweep")]  # the commands that train (sweep: in its file)
 
 
 def test_render_defaults_are_the_library_s():
