@@ -201,10 +201,15 @@ class SweepResult:
     """What :func:`run_sweep` did.
 
     Attributes:
-        shards: shards in the plan; reused: finished before (``resume``); ran: run now;
-        failed: one dict per failed shard (``id``, ``map``, ``map_path``, ``settings``,
-        ``error``); table: the results table's path; rows: its rows; summary:
-        :func:`summarise_sweep`; wall_s: seconds; rows_per_s: rows run now / wall_s.
+        shards: shards in the plan.
+        reused: shards finished before (``resume``).
+        ran: shards run now.
+        failed: one dict per failed shard (``id``, ``map``, ``map_path``, ``settings``, ``error``).
+        table: the results table's path.
+        rows: its rows.
+        summary: :func:`summarise_sweep`.
+        wall_s: seconds.
+        rows_per_s: rows run now / wall_s.
 
     Example:
         >>> SweepResult(3, 1, 2, [], Path("r.csv"), 6, [], 2.0).rows_per_s

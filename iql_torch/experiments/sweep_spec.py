@@ -98,12 +98,18 @@ class SweepSpec:
     """A checked sweep file (:func:`load_sweep`).
 
     Attributes:
-        maps: the ``maps`` entries as written; algos: algorithm names; axes: hyperparameter
-        key -> tuple of values (one value: a tuple of one); rows: first N rows per map (None:
-        all); seeds: the seeds; rows_per_shard: rows per shard; backend, device: where a
-        shard trains (``device = "auto"``: CUDA where the worker has a GPU); table: ``auto``
-        (Parquet if pyarrow imports, else CSV), ``csv`` or ``parquet``; ray: task options;
-        base: the folder relative ``maps`` are read from; source: the file.
+        maps: the ``maps`` entries as written.
+        algos: algorithm names.
+        axes: hyperparameter key -> tuple of values (one value: a tuple of one).
+        rows: first N rows per map (None: all).
+        seeds: the seeds.
+        rows_per_shard: rows per shard.
+        backend: where a shard trains (with ``device``).
+        device: ``device = "auto"``: CUDA where the worker has a GPU.
+        table: ``auto`` (Parquet if pyarrow imports, else CSV), ``csv`` or ``parquet``.
+        ray: task options.
+        base: the folder relative ``maps`` are read from.
+        source: the file.
 
     Example:
         >>> parse_sweep({"maps": ["shipped:empty-8-8"], "seeds": 2}).seeds
