@@ -3,7 +3,7 @@
 Modules:
 
 * :mod:`~iql_torch.rl.env` -- :class:`GridWorldEnv`, a batched TorchRL ``EnvBase`` around a
-  :class:`~iql_torch.world.GridProblem`, and its state snapshot :class:`EnvState`.
+  :class:`~iql_torch.world.GridProblem`; :mod:`~iql_torch.rl.envstate`: its state snapshot :class:`EnvState`.
 * :mod:`~iql_torch.rl.specs` -- the env's specs and the keys it reads and emits
   (:func:`grid_specs`, :class:`GridSpecs`).
 * :mod:`~iql_torch.rl.tabular` -- :class:`TabularQ` (over :class:`QTable`), the batched
@@ -25,6 +25,10 @@ Modules:
 * :mod:`~iql_torch.rl.pipeline` -- :func:`make_pipeline` (any Q module writing
   ``action_value``: the table or a network), :class:`Pipeline`, :class:`TabularLearner`
   (TD updates, then the reverse sweep of the chains), :func:`train_torchrl`: the driver.
+* :mod:`~iql_torch.rl.evaluation` -- :func:`evaluate_greedy` (a policy on (start, goal) pairs
+  through ``env.rollout``: success rate, optimality gap), :func:`random_success_rate`.
+* :mod:`~iql_torch.rl.driver` -- :func:`train_neural` over :class:`NeuralSettings`: DQN, EBU or
+  neural IQL in a ``Collector``, evaluation on held-out pairs, loggers, checkpoints, exact resume.
 * :mod:`~iql_torch.rl.actors` -- :class:`QValueActor`, TorchRL's ``QValueActor`` that also
   takes the env's batched ``env.action_spec``.
 * :mod:`~iql_torch.rl.keys` -- how every piece above names (and renames) the keys it
@@ -51,7 +55,9 @@ from .actors import QValueActor
 from .chains import Backtracking
 from .env import EnvState, GridWorldEnv
 from .episodes import pad_chains, split_chains
-from .exploration import EpsilonGreedy, Exploration, StagedExploration
+from .driver import NeuralResult, NeuralSettings, train_neural
+from .evaluation import Evaluation, evaluate_greedy, random_policy, random_success_rate
+from .exploration import EpsilonGreedy, Exploration, FrameEpsilon, StagedExploration
 from .losses import EBULoss, dqn_loss, episode_buffer, masked_q_actor, transition_buffer
 from .nets import GoalMLP, GoalMLPNet, OneHotQ, OneHotQNet
 from .neural import NeuralLearner
@@ -65,4 +71,6 @@ __all__ = [
     "StagedExploration", "EpisodeTracking", "Backtracking", "TabularLearner", "Pipeline", "make_pipeline",
     "train_torchrl", "QValueActor", "split_chains", "pad_chains", "GoalMLP", "GoalMLPNet", "OneHotQ", "OneHotQNet",
     "masked_q_actor", "dqn_loss", "EBULoss", "transition_buffer", "episode_buffer", "NeuralLearner",
+    "FrameEpsilon", "Evaluation", "evaluate_greedy", "random_policy", "random_success_rate", "NeuralSettings",
+    "NeuralResult", "train_neural",
 ]

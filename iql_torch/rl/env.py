@@ -32,8 +32,6 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
-
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
@@ -42,35 +40,10 @@ from iql_torch.core import grid as _grid
 from iql_torch.train import per_env_seeds
 from iql_torch.world import GridProblem, render_ascii, render_rgb
 
+from .envstate import EnvState
 from .specs import grid_specs
 
 __all__ = ["EnvState", "GridWorldEnv"]
-
-
-class EnvState(NamedTuple):
-    """A snapshot of a :class:`GridWorldEnv`'s mutable state, all int64 ``[B]``.
-
-    ``cell``: each env's current flat cell ``y * W + x``; ``t``: steps taken in the
-    current episode; ``rng_seed``, ``rng_counter``: each env's random-stream key (the
-    counter counts the env's steps since seeding); ``episode_start``: the cell the
-    current episode started from; ``goal``: the current episode's goal cell (fixed, or
-    drawn with the start from a pool of pairs). The env never writes into these tensors (it replaces
-    them), so a snapshot stays as it was taken.
-
-    Example:
-        >>> import torch
-        >>> env = GridWorldEnv(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1), seed=4)
-        >>> s = env.state
-        >>> s.cell.tolist(), s.t.tolist(), s.rng_seed.tolist(), s.rng_counter.tolist()
-        ([0], [0], [4], [0])
-    """
-
-    cell: torch.Tensor
-    t: torch.Tensor
-    rng_seed: torch.Tensor
-    rng_counter: torch.Tensor
-    episode_start: torch.Tensor
-    goal: torch.Tensor
 
 
 class GridWorldEnv(EnvBase):
@@ -310,6 +283,9 @@ class GridWorldEnv(EnvBase):
         if seed is not None:  # EnvBase.reset forwards its keywords here
             self.set_seed(seed)
         mask = self._per_env(tensordict, "_reset")
+        pending, self._restored = getattr(self, "_restored", None), None
+        if pending is not None and mask is None:  # the first full reset after restore(): the state as is
+            return self._observe(self._state.cell, pending, self._no_done())
         s = self._state
         new, new_goal = self._problem.reset_episode(mask, s.rng_seed, s.rng_counter)
         if mask is None:
@@ -321,9 +297,34 @@ class GridWorldEnv(EnvBase):
             start = torch.where(mask, new, s.episode_start)
             goal = torch.where(mask, new_goal, s.goal)
         self._state = s._replace(cell=cell, t=t, episode_start=start, goal=goal)
-        z = t.new_zeros((self.batch_size[0], 1), dtype=torch.bool)
         moved = torch.zeros(self.batch_size, dtype=torch.float32, device=self.device)
-        return self._observe(cell, moved, {"done": z, "terminated": z.clone(), "truncated": z.clone()})
+        return self._observe(cell, moved, self._no_done())
+
+    def _no_done(self) -> dict:
+        z = torch.zeros((self.batch_size[0], 1), dtype=torch.bool, device=self.device)
+        return {"done": z, "terminated": z.clone(), "truncated": z.clone()}
+
+    def restore(self, state: EnvState, moved: torch.Tensor | None = None) -> None:
+        """Set the env's state to a snapshot (:attr:`state`, e.g. from a checkpoint) and resume from it.
+
+        The next full ``reset()`` (no ``"_reset"`` mask: what a ``Collector`` calls on start)
+        returns the restored state's observation (``moved``: each env's last step length,
+        default 0) without drawing an episode, so a collector built after it continues exactly.
+
+        Example:
+            >>> import torch
+            >>> env = GridWorldEnv(torch.zeros(1, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 0))
+            >>> _ = env.step(env.reset().set("action", torch.tensor([0])))
+            >>> snap = env.state
+            >>> env2 = GridWorldEnv(torch.zeros(1, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 0))
+            >>> env2.restore(snap)
+            >>> env2.reset()["position"].tolist(), env2.state.t.tolist()
+            ([[1, 0]], [1])
+        """
+        b = self.batch_size[0]
+        self._state = EnvState.checked(state, b, self.device)
+        moved = torch.zeros(b, device=self.device) if moved is None else torch.as_tensor(moved, device=self.device)
+        self._restored = moved.to(torch.float32).reshape(b).clone()
 
     def _check_actions(self, action: torch.Tensor) -> None:
         """Reject non-integer or out-of-range actions (a wrong index would read another row of the tables)."""

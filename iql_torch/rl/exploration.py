@@ -23,7 +23,7 @@ from iql_torch.core.explore import HeuristicRules, Schedule, masked_argmax
 
 from .keys import require_keys, resolve_keys
 
-__all__ = ["Exploration", "EpsilonGreedy", "StagedExploration"]
+__all__ = ["Exploration", "EpsilonGreedy", "StagedExploration", "FrameEpsilon"]
 
 # who writes each role's key (named in the error when a key is missing)
 _WRITERS = {"action_value": "the Q module (TabularQ or a network writing 'action_value')", "action_mask": "GridWorldEnv",
@@ -188,3 +188,51 @@ class StagedExploration(Exploration):
             cfg = cfg.replace(staged=True)
         super().__init__(cfg, batch=batch, width=width, n_actions=n_actions, rules=rules, device=device)
         self._set_keys(in_keys, out_keys)
+
+
+class FrameEpsilon(Exploration):
+    """Epsilon decaying linearly over each env's own steps: a schedule over frames (for networks).
+
+    ``eps = eps_start + (eps_end - eps_start) * min(1, steps / decay_steps)``, with
+    ``steps`` the env's step count since seeding (its ``"rng"`` counter, so nothing to
+    checkpoint). ``staged=True`` keeps the paper's stage 1 and heuristic random actions
+    (epsilon 1 in the first ``heuristic_episodes`` episodes, random moves drawn by the
+    heuristic rules while a state was repeated fewer than 3 times) but replaces the
+    per-episode ``eps0 / i`` of stage 2 and the stop rule's stage 3 by this schedule: a
+    network has no optimistic Q0 to keep exploring once epsilon is small, and with a
+    (start, goal) pair drawn per episode the stop rule (the same path 10 times) never fires.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> m = FrameEpsilon(1.0, 0.1, decay_steps=10, batch=3, width=4)
+        >>> td = TensorDict({"rng": torch.tensor([[0, 0], [0, 5], [0, 50]])}, [3])
+        >>> [round(e, 3) for e in m.epsilon(td).tolist()]
+        [1.0, 0.55, 0.1]
+        >>> s = FrameEpsilon(1.0, 0.1, decay_steps=10, staged=True, heuristic_episodes=2, batch=3, width=4)
+        >>> [round(e, 3) for e in s.epsilon(td.set("episode", torch.tensor([1, 2, 3]))).tolist()]
+        [1.0, 1.0, 0.1]
+    """
+
+    def __init__(self, eps_start: float = 1.0, eps_end: float = 0.05, decay_steps: float = 1000, *, staged: bool = False,
+                 heuristic_episodes: int = 1, batch: int, width: int, n_actions: int = 8,
+                 rules: HeuristicRules | None = None, device=None, in_keys=None, out_keys=None):
+        for name, v in (("eps_start", eps_start), ("eps_end", eps_end)):
+            if not 0.0 <= float(v) <= 1.0:
+                raise ValueError(f"FrameEpsilon: {name} must lie in [0, 1], got {v}")
+        if not float(decay_steps) > 0:
+            raise ValueError(f"FrameEpsilon: decay_steps must be > 0, got {decay_steps}")
+        cfg = ALGOS["iql"].replace(heuristic_episodes=int(heuristic_episodes)) if staged else ALGOS["cql"]
+        super().__init__(cfg, batch=batch, width=width, n_actions=n_actions, rules=rules, device=device,
+                         in_keys=in_keys, out_keys=out_keys)
+        self.eps_start, self.eps_end, self.decay_steps = float(eps_start), float(eps_end), float(decay_steps)
+        self.staged, self.heuristic_episodes = bool(staged), int(heuristic_episodes)
+
+    def epsilon(self, td: TensorDictBase) -> torch.Tensor:
+        """Each env's epsilon from its step count (and, staged, its episode index)."""
+        self._require(td, ("rng", "episode") if self.staged else ("rng",))
+        steps = td[self._in["rng"]][..., 1].to(torch.float64)
+        frac = (steps / self.decay_steps).clamp_max(1.0)
+        eps = self.eps_start + (self.eps_end - self.eps_start) * frac
+        if self.staged:
+            eps = torch.where(td[self._in["episode"]] <= self.heuristic_episodes, 1.0, eps)
+        return eps.to(torch.float32)

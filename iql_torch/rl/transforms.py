@@ -103,8 +103,35 @@ class EpisodeTracking(Transform):
         td.set(k["learning"], ~tr.finished)
         return td
 
+    def resume(self, tracker: EpisodeTracker) -> None:
+        """Continue from a saved tracker (e.g. ``copy.deepcopy(t.tracker)`` in a checkpoint).
+
+        The next full reset (no ``"_reset"`` mask, e.g. a ``Collector`` starting) then
+        writes the tracker's state as it is instead of starting episodes: use with
+        :meth:`GridWorldEnv.restore <iql_torch.rl.GridWorldEnv.restore>` for an exact resume.
+
+        Example:
+            >>> import copy
+            >>> from iql_torch.rl import GridWorldEnv
+            >>> from torchrl.envs import TransformedEnv
+            >>> base = GridWorldEnv(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
+            >>> t = EpisodeTracking.for_env(base); env = TransformedEnv(base, t)
+            >>> td = env.step(env.reset().set("action", torch.tensor([0])))
+            >>> saved, state = copy.deepcopy(t.tracker), base.state
+            >>> t2 = EpisodeTracking.for_env(base); env2 = TransformedEnv(base, t2)
+            >>> t2.resume(saved); base.restore(state)
+            >>> env2.reset()["visits"].tolist(), t2.tracker.moves.tolist()    # mid-episode, as saved
+            ([1], [1])
+        """
+        if not isinstance(tracker, EpisodeTracker) or tracker.episode.shape != (self.batch,):
+            raise ValueError(f"EpisodeTracking.resume needs an EpisodeTracker of batch {self.batch}")
+        self.tracker, self._resuming = tracker, True
+
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         tr, k = self.tracker, self._in
+        resuming, self._resuming = getattr(self, "_resuming", False), False
+        if resuming and (tensordict is None or tensordict.get("_reset", None) is None):
+            return self._write(tensordict_reset)
         mask = _mask(tensordict, self.batch, tr.episode.device) & ~tr.finished
         goal = tensordict_reset[k["goal"]]
         tr.start(mask, tensordict_reset[k["observation"]], goal[..., 1] * self.width + goal[..., 0])

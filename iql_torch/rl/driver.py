@@ -1,0 +1,510 @@
+"""The neural driver: :func:`train_neural` (DQN, EBU or neural IQL over a TorchRL ``Collector``).
+
+One dataclass holds the run (:class:`NeuralSettings`, CleanRL style). The loop::
+
+    env = TransformedEnv(GridWorldEnv(map, pairs=train_pairs), EpisodeTracking)   # a pair per episode
+    policy = make_pipeline(env, ..., q_module=net, exploration=FrameEpsilon(...)).policy
+    for td in Collector(env, policy, frames_per_batch, total_frames=-1):          # td [B, T]
+        learner.extend(backtracking(td))         # every ended episode, whole (chains)
+        for _ in range(updates_per_batch): learner.update()      # once the buffer holds a batch
+        every eval_every frames: the greedy policy on the held-out pairs (env.rollout)
+
+Checkpoints (``out/checkpoint.pt``, written atomically every ``checkpoint_every`` frames, at
+the end and on Ctrl-C) hold the learner (nets, optimizer, target, replay, sampler), the
+chains still running (:class:`Backtracking`), the episode tracker, the env's state and the
+global torch RNG: ``train_neural(resume=True)`` continues bit for bit (N frames = N/2,
+checkpoint, N/2 more, on the CPU). The checkpoint is a pickle (``torch.load(...,
+weights_only=False)``): load only your own.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import io
+import json
+import math
+import os
+import signal
+import threading
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import torch
+from torchrl.envs import TransformedEnv
+
+from iql_torch.train import TrainingInterrupted, TrainSettings
+from iql_torch.world import GridMap, load_map, load_scenarios, load_shipped, shipped_path, shortest_path_lengths, split_pairs
+
+from .chains import Backtracking
+from .env import EnvState, GridWorldEnv
+from .evaluation import evaluate_greedy, random_success_rate
+from .exploration import FrameEpsilon
+from .nets import GoalMLP, OneHotQ
+from .neural import NeuralLearner
+from .pipeline import make_pipeline
+
+__all__ = ["NeuralSettings", "NeuralResult", "train_neural", "CHECKPOINT_NAME", "NEURAL_CHECKPOINT_FORMAT"]
+
+NEURAL_CHECKPOINT_FORMAT = "iql_torch.train-neural/1"
+CHECKPOINT_NAME = "checkpoint.pt"
+# settings a resumed run may change (the rest must match the checkpoint's)
+_RESUMABLE = ("frames", "checkpoint_every", "eval_every")
+
+
+@dataclass
+class NeuralSettings:
+    """Every setting of a :func:`train_neural` run; the field defaults are the neural defaults.
+
+    Attributes:
+        map: a shipped map name (``"empty-8-8"``) or a ``.map`` file path.
+        scen: a ``.scen`` file (path or shipped name): its (start, goal) pairs are the pool
+            (``n_eval`` of them held out); None: every valid pair of the map
+            (:func:`iql_torch.world.split_pairs`).
+        n_eval, n_train, pairs_seed: the held-out pairs' count, the training pairs' count
+            (None: all the others) and the split's seed.
+        net: ``"mlp"`` (:class:`GoalMLP` over position and goal) or ``"onehot"``
+            (:class:`OneHotQ` over (cell, goal)); ``hidden``: the MLP's layer sizes.
+        algo: ``"dqn"``, ``"ebu"`` (the Episodic Backward Update) or ``"iql"`` (EBU with
+            staged exploration: neural IQL).
+        exploration: ``"egreedy"`` or ``"staged"``; None: staged for iql, egreedy otherwise.
+        frames: env steps in all (a multiple of ``frames_per_batch``); ``num_envs`` B;
+            ``frames_per_batch`` (a multiple of B: B envs x T steps per batch).
+        lr, optimizer, gamma, beta: learning rate, ``"adam"`` / ``"sgd"``, discount,
+            EBU's diffusion factor.
+        batch_size: transitions (dqn) or whole episodes (ebu, iql) per update; None: 64 / 4.
+        updates_per_batch: gradient steps per collected batch (once the buffer holds a batch).
+        target_update: an int n: copy the online net to the target every n updates; a
+            float in (0, 1): a soft update with that tau after every update.
+        capacity: replay capacity (transitions for dqn, episodes for ebu); None: the learner's.
+        double_dqn: DQN's double-Q target (dqn only).
+        eps_start, eps_end, eps_decay: epsilon falls linearly from eps_start to eps_end over
+            the first ``eps_decay`` fraction of the frames (:class:`FrameEpsilon`: a schedule
+            over each env's steps, not the paper's ``1 / episode``).
+        heuristic_episodes: staged exploration's stage 1 (epsilon 1) in episodes per env.
+        max_steps: the step cap of an episode; None: ``4 * (H + W)``.
+        eval_every: frames between evaluations (None: frames // 10); ``eval_max_steps``
+            the evaluation episodes' cap (None: max_steps).
+        n_actions, corner_cutting: the move rules.
+        seed: seeds the net's initialisation, env b's stream (``seed + b``) and the replay sampler.
+        device: where the env, nets and buffers live.
+        checkpoint_every: frames between checkpoints (None: at the end only; needs an out dir).
+
+    Example:
+        >>> s = NeuralSettings(algo="iql", frames=640)
+        >>> s.resolved_exploration(), s.resolved_batch_size()
+        ('staged', 4)
+        >>> NeuralSettings(algo="sarsa")
+        Traceback (most recent call last):
+        ...
+        ValueError: NeuralSettings.algo must be one of ['dqn', 'ebu', 'iql'], got 'sarsa'
+    """
+
+    map: str = "empty-8-8"
+    scen: str | None = None
+    n_eval: int = 64
+    n_train: int | None = None
+    pairs_seed: int = 0
+    net: str = "mlp"
+    hidden: tuple = (128, 128)
+    algo: str = "dqn"
+    exploration: str | None = None
+    frames: int = 40_000
+    num_envs: int = 16
+    frames_per_batch: int = 64
+    lr: float = 1e-3
+    optimizer: str = "adam"
+    gamma: float = 0.99
+    beta: float = 0.5
+    batch_size: int | None = None
+    updates_per_batch: int = 2
+    target_update: float = 200
+    capacity: int | None = None
+    double_dqn: bool = False
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    eps_decay: float = 0.5
+    heuristic_episodes: int = 1
+    max_steps: int | None = None
+    eval_every: int | None = None
+    eval_max_steps: int | None = None
+    n_actions: int = 8
+    corner_cutting: bool = False
+    seed: int = 0
+    device: str = "cpu"
+    checkpoint_every: int | None = None
+
+    def __post_init__(self):
+        self.hidden = tuple(self.hidden)
+        choices = {"net": ("mlp", "onehot"), "algo": ("dqn", "ebu", "iql"), "optimizer": ("adam", "sgd"),
+                   "exploration": (None, "egreedy", "staged")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                shown = [a for a in allowed if a is not None]
+                raise ValueError(f"NeuralSettings.{name} must be one of {shown}, got {getattr(self, name)!r}")
+        ints = {"n_eval": 1, "pairs_seed": None, "frames": 1, "num_envs": 1, "frames_per_batch": 1,
+                "updates_per_batch": 1, "heuristic_episodes": 0, "seed": None, "n_actions": 4}
+        opt_ints = {"n_train": 1, "batch_size": 1, "capacity": 1, "max_steps": 1, "eval_every": 1,
+                    "eval_max_steps": 1, "checkpoint_every": 1}
+        for name, lo in [*ints.items(), *opt_ints.items()]:
+            v = getattr(self, name)
+            if v is None and name in opt_ints:
+                continue
+            if isinstance(v, bool) or not isinstance(v, int) or (lo is not None and v < lo):
+                what = f"an int >= {lo}" if lo is not None else "an int"
+                raise ValueError(f"NeuralSettings.{name} must be {what}{' or None' if name in opt_ints else ''}, "
+                                 f"got {v!r}")
+        if self.n_actions not in (4, 8):
+            raise ValueError(f"NeuralSettings.n_actions must be 4 or 8, got {self.n_actions}")
+        if not self.hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in self.hidden):
+            raise ValueError(f"NeuralSettings.hidden must be one or more layer sizes >= 1, got {self.hidden!r}")
+        if self.frames_per_batch % self.num_envs:
+            raise ValueError(f"NeuralSettings.frames_per_batch ({self.frames_per_batch}) must be a multiple of "
+                             f"num_envs ({self.num_envs}): each batch is num_envs envs x T steps")
+        if self.frames % self.frames_per_batch:
+            raise ValueError(f"NeuralSettings.frames ({self.frames}) must be a multiple of frames_per_batch "
+                             f"({self.frames_per_batch})")
+        for name, lo, hi, lo_open in (("lr", 0.0, None, True), ("gamma", 0.0, 1.0, False), ("beta", 0.0, 1.0, False),
+                                      ("eps_start", 0.0, 1.0, False), ("eps_end", 0.0, 1.0, False),
+                                      ("eps_decay", 0.0, 1.0, True)):
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and \
+                (v > lo if lo_open else v >= lo) and (hi is None or v <= hi)
+            if not ok:
+                span = f"({lo}, {hi}]" if lo_open else f"[{lo}, {hi}]"
+                raise ValueError(f"NeuralSettings.{name} must lie in {span if hi is not None else '> 0'}, got {v!r}")
+        tu = self.target_update
+        if isinstance(tu, bool) or not isinstance(tu, (int, float)) or tu <= 0 or \
+                (isinstance(tu, float) and tu >= 1 and not tu.is_integer()):
+            raise ValueError(f"NeuralSettings.target_update must be an int >= 1 (hard update every n) or a float "
+                             f"in (0, 1) (soft update tau), got {tu!r}")
+        if isinstance(tu, float) and tu >= 1:
+            self.target_update = int(tu)
+        if self.double_dqn and self.algo != "dqn":
+            raise ValueError("NeuralSettings.double_dqn applies to algo='dqn' only")
+
+    def resolved_exploration(self) -> str:
+        """``exploration``, or its default: ``"staged"`` for iql, ``"egreedy"`` otherwise."""
+        return self.exploration or ("staged" if self.algo == "iql" else "egreedy")
+
+    def resolved_batch_size(self) -> int:
+        """``batch_size``, or its default: 64 transitions (dqn), 4 episodes (ebu, iql)."""
+        return self.batch_size or (64 if self.algo == "dqn" else 4)
+
+
+@dataclass
+class NeuralResult:
+    """What :func:`train_neural` reports (also written as ``results.json``).
+
+    ``curve``: ``[(frames, success, gap), ...]`` of the greedy policy on the held-out
+    pairs (gap: mean ``length / optimum - 1`` over the successes, nan if none);
+    ``random_success``: a uniformly random policy's success rate on the same pairs;
+    ``frames``, ``wall`` (seconds, resumed runs included), ``fps`` (frames / wall),
+    ``final_success``, ``final_gap``, ``updates`` and the ``settings`` (a dict).
+
+    Example:
+        >>> NeuralResult([(0, 0.0, float("nan")), (64, 0.5, 0.1)], 0.25, 64, 2.0, 32.0, 3, {}).final_success
+        0.5
+    """
+
+    curve: list
+    random_success: float
+    frames: int
+    wall: float
+    fps: float
+    updates: int
+    settings: dict
+    final_success: float = field(init=False)
+    final_gap: float = field(init=False)
+
+    def __post_init__(self):
+        last = self.curve[-1] if self.curve else (0, float("nan"), float("nan"))
+        self.final_success, self.final_gap = float(last[1]), float(last[2])
+
+    def to_json(self) -> dict:
+        """A JSON-ready dict (nan -> None)."""
+        fix = lambda v: None if isinstance(v, float) and math.isnan(v) else v  # noqa: E731
+        d = dataclasses.asdict(self)
+        d["curve"] = [[int(f), fix(float(s)), fix(float(g))] for f, s, g in self.curve]
+        d["final_gap"] = fix(d["final_gap"])
+        d["settings"] = {k: list(v) if isinstance(v, tuple) else v for k, v in self.settings.items()}
+        return d
+
+
+# ---------------------------------------------------------------------- inputs
+
+def _load_grid(name: str) -> GridMap:
+    p = Path(name)
+    if p.suffix == ".map" and p.is_file():
+        return load_map(p)
+    try:
+        return load_shipped(name)[0]
+    except FileNotFoundError as e:
+        raise ValueError(f"NeuralSettings.map: {name!r} is neither a .map file nor a shipped map ({e})") from None
+
+
+def make_pairs(settings: NeuralSettings, grid: GridMap) -> tuple[torch.Tensor, torch.Tensor]:
+    """(train, held-out) (start, goal) pairs [., 2, 2] of (x, y) for ``settings``.
+
+    Example:
+        >>> s = NeuralSettings(n_eval=10, frames=64)
+        >>> train, held_out = make_pairs(s, _load_grid(s.map))
+        >>> train.shape[0] + held_out.shape[0], held_out.shape    # 64 cells: 64 * 63 pairs
+        (4032, torch.Size([10, 2, 2]))
+    """
+    s = settings
+    if s.scen is None:
+        return split_pairs(grid, s.n_eval, s.pairs_seed, n_train=s.n_train, n_actions=s.n_actions,
+                           corner_cutting=s.corner_cutting)
+    path = Path(s.scen) if Path(s.scen).is_file() else shipped_path(s.scen)
+    rows = load_scenarios(path, grid)
+    pairs = torch.tensor([[sc.start, sc.goal] for sc in rows if sc.start != sc.goal], dtype=torch.int64)
+    need = s.n_eval + (s.n_train or 1)
+    if pairs.shape[0] < need:
+        raise ValueError(f"NeuralSettings.scen: {path.name} has {pairs.shape[0]} usable pairs, fewer than n_eval + "
+                         f"n_train = {need}")
+    order = torch.randperm(pairs.shape[0], generator=torch.Generator().manual_seed(s.pairs_seed))
+    pairs = pairs[order]
+    end = None if s.n_train is None else s.n_eval + s.n_train
+    return pairs[s.n_eval:end], pairs[:s.n_eval]
+
+
+def _make_net(s: NeuralSettings, grid: GridMap):
+    h, w = grid.height, grid.width
+    if s.net == "mlp":
+        return GoalMLP(h, w, s.n_actions, hidden=s.hidden)
+    return OneHotQ(h * w, s.n_actions, goal_width=w)
+
+
+# ---------------------------------------------------------------------- checkpoints
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _settings_dict(s: NeuralSettings) -> dict:
+    return dataclasses.asdict(s)
+
+
+def _load_checkpoint(path: Path, s: NeuralSettings) -> dict:
+    if not path.is_file():
+        raise FileNotFoundError(f"resume: no checkpoint at {path}")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # a truncated or foreign file
+        raise ValueError(f"resume: {path} is not a readable checkpoint ({type(e).__name__}: {e})") from None
+    if not isinstance(data, dict) or data.get("format") != NEURAL_CHECKPOINT_FORMAT:
+        raise ValueError(f"resume: {path} is not a train_neural checkpoint (format {NEURAL_CHECKPOINT_FORMAT})")
+    saved, now = data["settings"], _settings_dict(s)
+    diff = [k for k in now if k not in _RESUMABLE and saved.get(k) != now[k]]
+    if diff:
+        raise ValueError(f"resume: the settings differ from the checkpoint's in {diff} (saved: "
+                         f"{ {k: saved.get(k) for k in diff} }); only {list(_RESUMABLE)} may change")
+    return data
+
+
+@contextmanager
+def _deferred_sigint():
+    """Ctrl-C sets a flag (checked between batches) instead of raising mid-update; main thread only."""
+    hit = []
+    if threading.current_thread() is not threading.main_thread():
+        yield hit
+        return
+    old = signal.getsignal(signal.SIGINT)
+    signal.signal(signal.SIGINT, lambda signum, frame: hit.append(signum))
+    try:
+        yield hit
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+# ---------------------------------------------------------------------- the driver
+
+def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bool = False,
+                 progress: Callable[[float, str], None] | None = None, tensorboard: bool = False) -> NeuralResult:
+    """Train a Q-network with a TorchRL ``Collector``; evaluate it on held-out pairs (see the module docstring).
+
+    Args:
+        settings: the run (:class:`NeuralSettings`; default: the defaults).
+        out: a directory for ``results.json``, the CSV log (``log/scalars/*.csv``, TorchRL's
+            ``CSVLogger``), TensorBoard events (``tensorboard=True``, when installed) and
+            ``checkpoint.pt``; None: nothing is written (and no checkpoints).
+        resume: continue from ``out/checkpoint.pt`` (the same settings but ``frames``,
+            ``eval_every``, ``checkpoint_every``).
+        progress: called as ``progress(fraction, text)`` at the start, after every
+            evaluation and at the end (``iql_torch.experiments.ProgressBar`` is one).
+
+    Raises ``TrainingInterrupted`` (a ``KeyboardInterrupt``) on Ctrl-C, after writing a
+    checkpoint (with ``out``).
+
+    Example:
+        >>> r = train_neural(NeuralSettings(frames=256, num_envs=4, frames_per_batch=32, n_eval=8, eval_every=128,
+        ...                                 hidden=(16,), batch_size=8))
+        >>> [f for f, _, _ in r.curve], r.frames, 0.0 <= r.final_success <= 1.0
+        ([0, 128, 256], 256, True)
+    """
+    from torchrl.collectors import Collector
+
+    s = settings or NeuralSettings()
+    out = None if out is None else Path(out)
+    if (resume or s.checkpoint_every) and out is None:
+        raise ValueError("train_neural: resume and checkpoint_every need an out directory")
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    ck_path = None if out is None else out / CHECKPOINT_NAME
+    saved = _load_checkpoint(ck_path, s) if resume else None
+    dev = torch.device(s.device)
+    grid = _load_grid(s.map)
+    train_pairs, eval_pairs = make_pairs(s, grid)
+    h, w = grid.height, grid.width
+    max_steps = s.max_steps or 4 * (h + w)
+    eval_steps = s.eval_max_steps or max_steps
+    b = s.num_envs
+    rules = dict(n_actions=s.n_actions, corner_cutting=s.corner_cutting)
+
+    torch.manual_seed(s.seed)
+    base = GridWorldEnv(grid, pairs=train_pairs, batch_size=b, max_steps=max_steps, seed=s.seed, device=dev, **rules)
+    net = _make_net(s, grid).to(dev)
+    algo = "dqn" if s.algo == "dqn" else "ebu"
+    staged = s.resolved_exploration() == "staged"
+    explore = FrameEpsilon(s.eps_start, s.eps_end, max(1.0, s.eps_decay * s.frames / b), staged=staged,
+                           heuristic_episodes=s.heuristic_episodes, batch=b, width=w, n_actions=s.n_actions, device=dev)
+    tsettings = TrainSettings(max_episodes=2**62, stop_on_converge=False, history=False)
+    pipe = make_pipeline(base, "iql" if staged else "cql", tsettings, q_module=net, exploration=explore,
+                         backtracking=True)
+    bt = pipe.backtracking
+    learner = NeuralLearner(net, algo=algo, gamma=s.gamma, beta=s.beta, lr=s.lr, optimizer=s.optimizer,
+                            batch_size=s.resolved_batch_size(), capacity=s.capacity, max_len=max_steps,
+                            target_update=s.target_update, double_dqn=s.double_dqn, seed=s.seed, device=dev)
+    optimum = shortest_path_lengths(grid, eval_pairs[:, 0], eval_pairs[:, 1], diagonal=s.n_actions == 8,
+                                    corner_cutting=s.corner_cutting)
+    greedy = pipe.policy
+
+    def evaluate() -> tuple[float, float]:
+        ev = evaluate_greedy(grid, eval_pairs, greedy, max_steps=eval_steps, device=dev, optimum=optimum, **rules)
+        return ev.success, ev.gap
+
+    eval_every = s.eval_every or max(s.frames // 10, s.frames_per_batch)
+    frames, wall, curve = 0, 0.0, []
+    if saved is not None:
+        learner.load_state_dict(saved["learner"])
+        bt.load_state_dict(saved["backtracking"])
+        pipe.tracking.resume(saved["tracker"])
+        base.restore(EnvState(**saved["env_state"]), saved["moved"])
+        torch.set_rng_state(saved["torch_rng"])
+        frames, wall, curve = int(saved["frames"]), float(saved["wall"]), [tuple(c) for c in saved["curve"]]
+        random_rate = float(saved["random_success"])
+    else:
+        random_rate = random_success_rate(grid, eval_pairs, max_steps=eval_steps, seed=s.seed, repeats=4, **rules)
+        curve.append((0, *evaluate()))
+    loggers = _loggers(out, tensorboard)
+    if saved is None:
+        _log(loggers, curve[-1], 0, None)
+    moved = torch.zeros(b, device=dev)
+
+    def state() -> dict:
+        return {"format": NEURAL_CHECKPOINT_FORMAT, "settings": _settings_dict(s), "frames": frames, "wall": wall,
+                "curve": curve, "random_success": random_rate, "learner": learner.state_dict(),
+                "backtracking": bt.state_dict(), "tracker": copy.deepcopy(pipe.tracking.tracker),
+                "env_state": base.state._asdict(), "moved": moved.clone(), "torch_rng": torch.get_rng_state()}
+
+    def checkpoint() -> None:
+        if ck_path is not None:
+            buf = io.BytesIO()
+            torch.save(state(), buf)
+            _write_atomic(ck_path, buf.getvalue())
+
+    reported = [-1]
+
+    def report() -> None:
+        if progress is not None and reported[0] != frames:
+            reported[0] = frames
+            f, succ, gap = curve[-1]
+            progress(min(1.0, frames / s.frames), f"frames {frames}/{s.frames}, held-out success {succ:.2f} "
+                                                   f"(random {random_rate:.2f})")
+
+    report()
+    next_eval = (frames // eval_every + 1) * eval_every
+    ck_every = s.checkpoint_every
+    next_ck = None if ck_every is None else (frames // ck_every + 1) * ck_every
+    start = time.perf_counter()
+    collector = None
+    if frames < s.frames:
+        collector = Collector(pipe.env, pipe.policy, frames_per_batch=s.frames_per_batch, total_frames=-1,
+                              auto_register_policy_transforms=False, track_traj_ids=False)
+    try:
+        with _deferred_sigint() as sigint:
+            it = iter(collector) if collector is not None else iter(())
+            while frames < s.frames:
+                td = next(it)
+                learner.extend(bt(td))
+                if learner.ready():
+                    for _ in range(s.updates_per_batch):
+                        loss = learner.update()
+                    for lg in loggers:
+                        lg.log_scalar("loss", loss, step=frames + td.numel())
+                last = td[:, -1]["next"]
+                moved = torch.where(last["done"].reshape(b), 0.0, last["moved"].reshape(b))
+                frames += td.numel()
+                if frames >= next_eval or frames >= s.frames:
+                    curve.append((frames, *evaluate()))
+                    _log(loggers, curve[-1], frames, learner)
+                    next_eval = (frames // eval_every + 1) * eval_every
+                    report()
+                if next_ck is not None and frames >= next_ck and frames < s.frames:
+                    wall, start = wall + time.perf_counter() - start, time.perf_counter()
+                    checkpoint()
+                    next_ck = (frames // ck_every + 1) * ck_every
+                if sigint:
+                    wall, start = wall + time.perf_counter() - start, time.perf_counter()
+                    checkpoint()
+                    raise TrainingInterrupted(ck_path, frames)
+    finally:
+        if collector is not None:
+            collector.shutdown()
+    wall += time.perf_counter() - start
+    if curve[-1][0] != frames:
+        curve.append((frames, *evaluate()))
+    checkpoint()
+    result = NeuralResult(curve, random_rate, frames, wall, frames / wall if wall > 0 else float("nan"),
+                          learner.updates, _settings_dict(s))
+    if out is not None:
+        _write_atomic(out / "results.json", (json.dumps(result.to_json(), indent=2) + "\n").encode())
+    report()
+    return result
+
+
+def _loggers(out: Path | None, tensorboard: bool) -> list:
+    if out is None:
+        return []
+    from torchrl.record.loggers import CSVLogger
+
+    loggers = [CSVLogger("log", log_dir=str(out))]
+    if tensorboard:
+        try:
+            from torchrl.record.loggers import TensorboardLogger
+
+            loggers.append(TensorboardLogger("tb", log_dir=str(out)))
+        except (ImportError, ModuleNotFoundError, AttributeError) as e:
+            raise ValueError(f"tensorboard logging asked for but unavailable ({e}); pip install tensorboard") from None
+    return loggers
+
+
+def _log(loggers, point, frames: int, learner) -> None:
+    _, succ, gap = point
+    for lg in loggers:
+        lg.log_scalar("eval_success", succ, step=frames)
+        if not math.isnan(gap):
+            lg.log_scalar("eval_gap", gap, step=frames)
