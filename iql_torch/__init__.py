@@ -28,9 +28,9 @@ _LAZY = {
               "load_scenarios", "load_shipped", "shipped_names", "shortest_path", "shortest_path_lengths",
               "render_ascii", "render_rgb"),
     "learn": ("AlgoConfig", "ALGOS", "ABLATIONS"),
-    "train": ("FusedTrainer", "TrainSettings", "TrainResult", "train_batch"),
+    "train": ("FusedTrainer", "TrainSettings", "TrainResult", "train_batch", "NeuralSettings"),
     "rl": ("GridWorldEnv", "TabularQ", "EpsilonGreedy", "StagedExploration", "EpisodeTracking", "Backtracking",
-           "make_pipeline", "train_torchrl"),
+           "make_pipeline", "train_torchrl", "train_neural"),
     "experiments": ("ReproduceSettings", "run_reproduction", "write_outputs"),
 }
 _WHERE = {name: room for room, names in _LAZY.items() for name in names}

@@ -298,6 +298,62 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
 _COMMANDS = {"reproduce": _cmd_reproduce, "train": _cmd_train, "bench-maps": _cmd_bench_maps, "demo": _cmd_demo}
 
 
+# ----------------------------------------------------------------------------- train-neural (issue #10)
+_NEURAL_RENAMED = {"envs": "num_envs"}  # option -> NeuralSettings field
+_NEURAL_RUN_ONLY = ("out", "resume", "tensorboard", "threads", "quiet")
+
+
+def _neural_resume_command(opts: dict) -> str:
+    """The command line that continues this train-neural run: its non-default options and --resume."""
+    import shlex
+
+    args = [sys.executable, "-m", "iql_torch.cli", "train-neural"]
+    for o in OPTIONS["train-neural"]:
+        v = opts.get(o.dest)
+        if o.hidden or o.dest in ("resume", "quiet") or v is None or v == o.default:
+            continue
+        if o.flag_only:
+            args.append(o.flag)
+        else:
+            args += [o.flag, ",".join(map(str, v)) if isinstance(v, (tuple, list)) else str(v)]
+    return shlex.join(args + ["--resume"])
+
+
+def _cmd_train_neural(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    import torch
+
+    from iql_torch.experiments import ProgressBar, check_out_dir
+    from iql_torch.rl import NeuralSettings, train_neural
+    from iql_torch.train import TrainingInterrupted
+
+    torch.set_num_threads(opts["threads"])
+    out = check_out_dir(opts["out"], "--out")
+    fields = {_NEURAL_RENAMED.get(k, k): v for k, v in opts.items() if k not in _NEURAL_RUN_ONLY}
+    settings = NeuralSettings(**fields)
+    ck = Path(out) / "checkpoint.pt"
+    if ck.exists() and not opts["resume"]:
+        raise ValueError(f"checkpoint {ck} exists: pass --resume to continue it, or choose another --out")
+    bar = ProgressBar("train-neural", quiet=opts["quiet"])
+    try:
+        r = train_neural(settings, out, resume=opts["resume"], progress=bar, tensorboard=opts["tensorboard"])
+    except TrainingInterrupted as e:
+        bar.close()
+        sys.stderr.write(f"\n{PROG}: interrupted after {e.steps_done} frames; checkpoint {e.checkpoint} written; "
+                         f"continue with:\n  {_neural_resume_command(opts)}\n")
+        return 130
+    bar.close()
+    gap = "n/a" if r.final_gap != r.final_gap else f"{r.final_gap:.3f}"
+    print(f"{settings.map}: {settings.algo} ({settings.resolved_exploration()}), {settings.net} net, "
+          f"{r.frames} frames on {settings.num_envs} envs, {r.fps:.0f} frames/s ({r.wall:.1f} s)")
+    print(f"greedy success on {settings.n_eval} held-out pairs: {r.final_success:.3f} (random policy: "
+          f"{r.random_success:.3f}); mean optimality gap of the successes: {gap}")
+    print(f"wrote {Path(out) / 'results.json'}, {Path(out) / 'log'}, {ck}")
+    return 0
+
+
+_COMMANDS["train-neural"] = _cmd_train_neural
+
+
 def run_command(command: str, opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     """Run one command with its resolved options (:func:`~iql_torch.cli.resolve_options`); returns 0.
 

@@ -313,6 +313,97 @@ _HELP = {
 }
 
 
+
+# ----------------------------------------------------------------------------- train-neural (issue #10)
+# Its defaults are NeuralSettings' (iql_torch.train: torch-free, so no TorchRL import here).
+def _ints(v):
+    """``"128,128"`` or ``[128, 128]`` -> (128, 128): layer sizes >= 1."""
+    parts = v.replace(" ", "").split(",") if isinstance(v, str) else v
+    try:
+        if not isinstance(parts, (list, tuple)) or not parts or any(isinstance(p, (bool, float)) for p in parts):
+            raise ValueError
+        out = tuple(int(p) for p in parts)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {v!r}") from None
+    if any(h < 1 for h in out):
+        raise argparse.ArgumentTypeError(f"layer sizes must be >= 1, got {v!r}")
+    return out
+
+
+def _target(v):
+    """An int >= 1 (hard update every n) or a float in (0, 1) (soft update tau)."""
+    x = _float(0.0, lo_open=True)(v)
+    if x >= 1:
+        if not x.is_integer():
+            raise argparse.ArgumentTypeError(f"an int >= 1 (hard update) or a float in (0, 1) (tau), got {v!r}")
+        return int(x)
+    return x
+
+
+def _neural_options() -> list[Opt]:
+    from iql_torch.train import NeuralSettings
+
+    d = dataclass_defaults(NeuralSettings)
+    maybe = lambda conv: (lambda v: None if v in (None, "none", "None") else conv(v))  # noqa: E731
+    return [
+        Opt("--map", _str, d["map"], "a shipped map name or a .map path", metavar="MAP"),
+        Opt("--scen", _str, d["scen"], "take the (start, goal) pairs from this .scen file (default: every valid "
+            "pair of the map)", metavar="FILE"),
+        Opt("--n-eval", _int(1), d["n_eval"], "held-out (start, goal) pairs for the evaluation", metavar="N"),
+        Opt("--n-train", maybe(_int(1)), d["n_train"], "training pairs (default: all the others)", metavar="N"),
+        Opt("--pairs-seed", _int(), d["pairs_seed"], "seed of the train / held-out split"),
+        Opt("--net", _choice("mlp", "onehot"), d["net"], "Q-network: an MLP over position and goal, or one-hot "
+            "(cell, goal)"),
+        Opt("--hidden", _ints, d["hidden"], "the MLP's hidden layer sizes", metavar="H,H"),
+        Opt("--algo", _choice("dqn", "ebu", "iql"), d["algo"], "dqn, ebu (Episodic Backward Update) or iql "
+            "(EBU + staged exploration)"),
+        Opt("--exploration", maybe(_choice("egreedy", "staged")), d["exploration"], "egreedy or staged (default: "
+            "staged for iql, egreedy otherwise)"),
+        Opt("--frames", _int(1), d["frames"], "env steps in all", metavar="N"),
+        Opt("--envs", _int(1), d["num_envs"], "envs B stepped in lockstep", metavar="B"),
+        Opt("--frames-per-batch", _int(1), d["frames_per_batch"], "frames per collected batch (a multiple of B)",
+            metavar="N"),
+        Opt("--lr", _float(0.0, lo_open=True), d["lr"], "learning rate"),
+        Opt("--optimizer", _choice("adam", "sgd"), d["optimizer"], "optimizer"),
+        Opt("--gamma", _float(0.0, 1.0), d["gamma"], "discount"),
+        Opt("--beta", _float(0.0, 1.0), d["beta"], "EBU's diffusion factor (0: one-step DQN targets)"),
+        Opt("--batch-size", maybe(_int(1)), d["batch_size"], "transitions (dqn) or episodes (ebu, iql) per update "
+            "(default: 64 / 4)", metavar="N"),
+        Opt("--updates-per-batch", _int(1), d["updates_per_batch"], "gradient steps per collected batch",
+            metavar="N"),
+        Opt("--target-update", _target, d["target_update"], "an int n: hard target update every n updates; a "
+            "float in (0, 1): soft update tau", metavar="N|TAU"),
+        Opt("--capacity", maybe(_int(1)), d["capacity"], "replay capacity (transitions / episodes)", metavar="N"),
+        Opt("--double-dqn", _bool, d["double_dqn"], "double-DQN targets (dqn)", flag_only=True),
+        Opt("--eps-start", _float(0.0, 1.0), d["eps_start"], "epsilon at the start"),
+        Opt("--eps-end", _float(0.0, 1.0), d["eps_end"], "epsilon after the decay"),
+        Opt("--eps-decay", _float(0.0, 1.0, lo_open=True), d["eps_decay"], "fraction of the frames over which "
+            "epsilon falls linearly"),
+        Opt("--heuristic-episodes", _int(0), d["heuristic_episodes"], "staged: episodes of stage 1 (epsilon 1)",
+            metavar="N"),
+        Opt("--max-steps", maybe(_int(1)), d["max_steps"], "step cap per episode (default 4*(H+W))", metavar="N"),
+        Opt("--eval-every", maybe(_int(1)), d["eval_every"], "frames between evaluations (default frames/10)",
+            metavar="N"),
+        Opt("--eval-max-steps", maybe(_int(1)), d["eval_max_steps"], "step cap of an evaluation episode (default "
+            "--max-steps)", metavar="N"),
+        Opt("--seed", _int(), d["seed"], "seed (net init, env streams, replay sampling)"),
+        Opt("--device", _device, d["device"], "torch device"),
+        Opt("--checkpoint-every", maybe(_int(1)), d["checkpoint_every"], "frames between checkpoints (always one at "
+            "the end; Ctrl-C writes one too)", metavar="N"),
+        Opt("--out", _str, "results/train-neural", "output folder (results.json, log/, checkpoint.pt)", metavar="DIR"),
+        Opt("--resume", _bool, False, "continue from OUT/checkpoint.pt (same settings; --frames may grow)",
+            flag_only=True),
+        Opt("--tensorboard", _bool, False, "also log to TensorBoard (OUT/tb; needs tensorboard)", flag_only=True),
+        Opt("--threads", _int(1), 1, "torch threads", metavar="N"),
+        Opt("--quiet", _bool, False, "no progress bar", flag_only=True),
+    ]
+
+
+COMMANDS = (*COMMANDS, "train-neural")
+OPTIONS["train-neural"] = _neural_options()
+_HELP["train-neural"] = "train a Q-network (DQN, EBU, neural IQL) goal-conditioned; greedy success on held-out pairs"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (every option's default is left out, so explicit flags can be told apart).
 
@@ -327,7 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--config", type=_str, default=argparse.SUPPRESS, metavar="FILE",
                        help="TOML (or YAML) config file: defaults < config < flags")
         for o in OPTIONS[name]:
-            d = ",".join(o.default) if isinstance(o.default, tuple) else o.default
+            d = ",".join(map(str, o.default)) if isinstance(o.default, tuple) else o.default
             shown = o.help if d is None or d is False else f"{o.help} (default: {d})"
             h = argparse.SUPPRESS if o.hidden else shown
             if o.flag_only:

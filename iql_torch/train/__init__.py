@@ -3,6 +3,8 @@ native backend and the ONE place that picks a backend.
 
 Modules, lowest first (a module imports only those before it):
 
+* :mod:`.neural_settings` -- :class:`NeuralSettings`, the settings of the neural driver
+  (:func:`iql_torch.rl.train_neural`; torch-free, so the command line reads its defaults);
 * :mod:`.settings` -- :class:`TrainSettings` (the run's defaults), :func:`per_env_seeds`,
   :data:`SYNC_EVERY`, :data:`CHECK_EVERY`, :func:`bounded_threads`, :func:`check_memory`;
 * :mod:`.results` -- :class:`TrainResult` and :func:`make_result` (every driver reports alike);
@@ -33,6 +35,7 @@ from .checkpoint import (
 )
 from .loop import FusedTrainer
 from .native import NativeRun
+from .neural_settings import NeuralSettings
 from .native import available as native_available
 from .results import TrainResult, make_result
 from .settings import (

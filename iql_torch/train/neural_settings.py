@@ -1,0 +1,150 @@
+"""The settings of a neural run (:func:`iql_torch.rl.train_neural`): :class:`NeuralSettings`.
+
+Torch-free on purpose: the command line reads its ``train-neural`` defaults from here
+without importing TorchRL. The driver itself lives in :mod:`iql_torch.rl.driver`
+(``from iql_torch.rl import NeuralSettings`` is this class too).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+__all__ = ["NeuralSettings"]
+
+
+@dataclass
+class NeuralSettings:
+    """Every setting of a :func:`train_neural` run; the field defaults are the neural defaults.
+
+    Attributes:
+        map: a shipped map name (``"empty-8-8"``) or a ``.map`` file path.
+        scen: a ``.scen`` file (path or shipped name): its (start, goal) pairs are the pool
+            (``n_eval`` of them held out); None: every valid pair of the map
+            (:func:`iql_torch.world.split_pairs`).
+        n_eval, n_train, pairs_seed: the held-out pairs' count, the training pairs' count
+            (None: all the others) and the split's seed.
+        net: ``"mlp"`` (:class:`GoalMLP` over position and goal) or ``"onehot"``
+            (:class:`OneHotQ` over (cell, goal)); ``hidden``: the MLP's layer sizes.
+        algo: ``"dqn"``, ``"ebu"`` (the Episodic Backward Update) or ``"iql"`` (EBU with
+            staged exploration: neural IQL).
+        exploration: ``"egreedy"`` or ``"staged"``; None: staged for iql, egreedy otherwise.
+        frames: env steps in all (rounded up to whole batches); ``num_envs`` B;
+            ``frames_per_batch`` (a multiple of B: B envs x T steps per batch).
+        lr, optimizer, gamma, beta: learning rate, ``"adam"`` / ``"sgd"``, discount,
+            EBU's diffusion factor.
+        batch_size: transitions (dqn) or whole episodes (ebu, iql) per update; None: 64 / 4.
+        updates_per_batch: gradient steps per collected batch (once the buffer holds a batch).
+        target_update: an int n: copy the online net to the target every n updates; a
+            float in (0, 1): a soft update with that tau after every update.
+        capacity: replay capacity (transitions for dqn, episodes for ebu); None: the learner's.
+        double_dqn: DQN's double-Q target (dqn only).
+        eps_start, eps_end, eps_decay: epsilon falls linearly from eps_start to eps_end over
+            the first ``eps_decay`` fraction of the frames (:class:`FrameEpsilon`: a schedule
+            over each env's steps, not the paper's ``1 / episode``: see docs/neural.md).
+        heuristic_episodes: staged exploration's stage 1 (epsilon 1) in episodes per env.
+        max_steps: the step cap of an episode; None: ``4 * (H + W)``.
+        eval_every: frames between evaluations (None: frames // 10); ``eval_max_steps``
+            the evaluation episodes' cap (None: max_steps).
+        n_actions, corner_cutting: the move rules.
+        seed: seeds the net's initialisation, env b's stream (``seed + b``) and the replay sampler.
+        device: where the env, nets and buffers live.
+        checkpoint_every: frames between checkpoints (None: at the end only; needs an out dir).
+
+    Example:
+        >>> s = NeuralSettings(algo="iql", frames=640)
+        >>> s.resolved_exploration(), s.resolved_batch_size()
+        ('staged', 4)
+        >>> NeuralSettings(algo="sarsa")
+        Traceback (most recent call last):
+        ...
+        ValueError: NeuralSettings.algo must be one of ['dqn', 'ebu', 'iql'], got 'sarsa'
+    """
+
+    map: str = "empty-8-8"
+    scen: str | None = None
+    n_eval: int = 64
+    n_train: int | None = None
+    pairs_seed: int = 0
+    net: str = "mlp"
+    hidden: tuple = (128, 128)
+    algo: str = "dqn"
+    exploration: str | None = None
+    frames: int = 40_000
+    num_envs: int = 16
+    frames_per_batch: int = 64
+    lr: float = 1e-3
+    optimizer: str = "adam"
+    gamma: float = 0.99
+    beta: float = 0.5
+    batch_size: int | None = None
+    updates_per_batch: int = 2
+    target_update: float = 200
+    capacity: int | None = None
+    double_dqn: bool = False
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    eps_decay: float = 0.5
+    heuristic_episodes: int = 1
+    max_steps: int | None = None
+    eval_every: int | None = None
+    eval_max_steps: int | None = None
+    n_actions: int = 8
+    corner_cutting: bool = False
+    seed: int = 0
+    device: str = "cpu"
+    checkpoint_every: int | None = None
+
+    def __post_init__(self):
+        self.hidden = tuple(self.hidden)
+        choices = {"net": ("mlp", "onehot"), "algo": ("dqn", "ebu", "iql"), "optimizer": ("adam", "sgd"),
+                   "exploration": (None, "egreedy", "staged")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                shown = [a for a in allowed if a is not None]
+                raise ValueError(f"NeuralSettings.{name} must be one of {shown}, got {getattr(self, name)!r}")
+        ints = {"n_eval": 1, "pairs_seed": None, "frames": 1, "num_envs": 1, "frames_per_batch": 1,
+                "updates_per_batch": 1, "heuristic_episodes": 0, "seed": None, "n_actions": 4}
+        opt_ints = {"n_train": 1, "batch_size": 1, "capacity": 1, "max_steps": 1, "eval_every": 1,
+                    "eval_max_steps": 1, "checkpoint_every": 1}
+        for name, lo in [*ints.items(), *opt_ints.items()]:
+            v = getattr(self, name)
+            if v is None and name in opt_ints:
+                continue
+            if isinstance(v, bool) or not isinstance(v, int) or (lo is not None and v < lo):
+                what = f"an int >= {lo}" if lo is not None else "an int"
+                raise ValueError(f"NeuralSettings.{name} must be {what}{' or None' if name in opt_ints else ''}, "
+                                 f"got {v!r}")
+        if self.n_actions not in (4, 8):
+            raise ValueError(f"NeuralSettings.n_actions must be 4 or 8, got {self.n_actions}")
+        if not self.hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in self.hidden):
+            raise ValueError(f"NeuralSettings.hidden must be one or more layer sizes >= 1, got {self.hidden!r}")
+        if self.frames_per_batch % self.num_envs:
+            raise ValueError(f"NeuralSettings.frames_per_batch ({self.frames_per_batch}) must be a multiple of "
+                             f"num_envs ({self.num_envs}): each batch is num_envs envs x T steps")
+        for name, lo, hi, lo_open in (("lr", 0.0, None, True), ("gamma", 0.0, 1.0, False), ("beta", 0.0, 1.0, False),
+                                      ("eps_start", 0.0, 1.0, False), ("eps_end", 0.0, 1.0, False),
+                                      ("eps_decay", 0.0, 1.0, True)):
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and \
+                (v > lo if lo_open else v >= lo) and (hi is None or v <= hi)
+            if not ok:
+                span = f"({lo}, {hi}]" if lo_open else f"[{lo}, {hi}]"
+                raise ValueError(f"NeuralSettings.{name} must lie in {span if hi is not None else '> 0'}, got {v!r}")
+        tu = self.target_update
+        if isinstance(tu, bool) or not isinstance(tu, (int, float)) or tu <= 0 or \
+                (isinstance(tu, float) and tu >= 1 and not tu.is_integer()):
+            raise ValueError(f"NeuralSettings.target_update must be an int >= 1 (hard update every n) or a float "
+                             f"in (0, 1) (soft update tau), got {tu!r}")
+        if isinstance(tu, float) and tu >= 1:
+            self.target_update = int(tu)
+        if self.double_dqn and self.algo != "dqn":
+            raise ValueError("NeuralSettings.double_dqn applies to algo='dqn' only")
+
+    def resolved_exploration(self) -> str:
+        """``exploration``, or its default: ``"staged"`` for iql, ``"egreedy"`` otherwise."""
+        return self.exploration or ("staged" if self.algo == "iql" else "egreedy")
+
+    def resolved_batch_size(self) -> int:
+        """``batch_size``, or its default: 64 transitions (dqn), 4 episodes (ebu, iql)."""
+        return self.batch_size or (64 if self.algo == "dqn" else 4)
