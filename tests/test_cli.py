@@ -300,7 +300,7 @@ HYPER_DEFAULTS = {"alpha": ALGOS["cql"].alpha, "gamma": ALGOS["cql"].gamma, "q_i
                   "episodes": TrainSettings().max_episodes, "repeat": TrainSettings().repeat}
 
 
-@pytest.mark.parametrize("command", COMMANDS)
+@pytest.mark.parametrize("command", [c for c in COMMANDS if c != "train-neural"])  # its own: test_train_neural.py
 def test_cli_defaults_are_the_config_dataclasses_defaults(command):
     ns = build_parser().parse_args([command])
     assert vars(ns) == {"command": command}  # no option given: every value below is a default
@@ -335,7 +335,7 @@ def test_help_shows_the_defaults(capsys, monkeypatch, command):
     monkeypatch.setenv("COLUMNS", "300")
     assert main([command, "--help"]) == 0
     blocks = help_blocks(capsys.readouterr().out)
-    for k, v in HYPER_DEFAULTS.items():
+    for k, v in HYPER_DEFAULTS.items() if command != "train-neural" else ():  # tabular hyperparameters
         assert f"(default: {v})" in blocks["--" + k.replace("_", "-")], (k, blocks)
     for o in OPTIONS[command]:
         if o.hidden:
@@ -343,7 +343,7 @@ def test_help_shows_the_defaults(capsys, monkeypatch, command):
         elif o.default is None or o.default is False:  # nothing to show: the help as written
             assert blocks[o.flag].endswith(o.help), blocks[o.flag]
         else:
-            d = ",".join(o.default) if isinstance(o.default, tuple) else o.default
+            d = ",".join(map(str, o.default)) if isinstance(o.default, tuple) else o.default
             assert blocks[o.flag].endswith(f"(default: {d})"), blocks[o.flag]
 
 

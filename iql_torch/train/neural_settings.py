@@ -78,8 +78,8 @@ class NeuralSettings:
     gamma: float = 0.99
     beta: float = 0.5
     batch_size: int | None = None
-    updates_per_batch: int = 2
-    target_update: float = 200
+    updates_per_batch: int = 4
+    target_update: float = 100
     capacity: int | None = None
     double_dqn: bool = False
     eps_start: float = 1.0

@@ -1,0 +1,230 @@
+"""train_neural (issue #10): settings checks, files written, exact resume, evaluation, the CLI, learning."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+
+import pytest
+import torch
+
+from iql_torch.core.grid import step_cells
+from iql_torch.rl import (GridWorldEnv, NeuralSettings, OneHotQ, evaluate_greedy, masked_q_actor, random_success_rate,
+                          train_neural)
+from iql_torch.train import TrainingInterrupted
+from iql_torch.world import GridMap, distance_to_goal, load_shipped, split_pairs
+
+TINY = dict(frames=256, num_envs=4, frames_per_batch=32, n_eval=8, eval_every=128, hidden=(16,), max_steps=12)
+
+
+def _tiny(**kw) -> NeuralSettings:
+    kw = {**TINY, **kw}
+    kw.setdefault("batch_size", 8 if kw.get("algo", "dqn") == "dqn" else 2)
+    return NeuralSettings(**kw)
+
+
+def _same_curve(a, b) -> bool:
+    return len(a) == len(b) and all(
+        fa == fb and sa == sb and (ga == gb or (math.isnan(ga) and math.isnan(gb))) for (fa, sa, ga), (fb, sb, gb) in
+        zip(a, b))
+
+
+def _ck(path):
+    return torch.load(path / "checkpoint.pt", map_location="cpu", weights_only=False)
+
+
+# ---------------------------------------------------------------------- settings
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(algo="sarsa"), "algo"),
+    (dict(net="cnn"), "net"),
+    (dict(exploration="boltzmann"), "exploration"),
+    (dict(num_envs=0), "num_envs"),
+    (dict(num_envs=3, frames_per_batch=32), "multiple of num_envs"),
+    (dict(frames=0), "frames"),
+    (dict(target_update=1.5), "target_update"),
+    (dict(target_update=0), "target_update"),
+    (dict(algo="ebu", double_dqn=True), "double_dqn"),
+    (dict(hidden=()), "hidden"),
+    (dict(eps_decay=0.0), "eps_decay"),
+    (dict(gamma=1.5), "gamma"),
+    (dict(lr=-1.0), "lr"),
+    (dict(batch_size=0), "batch_size"),
+    (dict(n_actions=6), "n_actions"),
+])
+def test_settings_refuse_bad_values_naming_them(kw, words):
+    with pytest.raises(ValueError, match=words):
+        NeuralSettings(**kw)
+
+
+def test_settings_defaults_resolve():
+    assert NeuralSettings(algo="iql").resolved_exploration() == "staged"
+    assert NeuralSettings(algo="ebu").resolved_exploration() == "egreedy"
+    assert NeuralSettings(algo="dqn", exploration="staged").resolved_exploration() == "staged"
+    assert NeuralSettings(target_update=100.0).target_update == 100 and NeuralSettings(target_update=0.5).target_update == 0.5
+    with pytest.raises(ValueError, match="map"):
+        train_neural(_tiny(map="no-such-map"))
+
+
+# ---------------------------------------------------------------------- a run and its files
+
+def test_tiny_run_writes_results_csv_and_checkpoint(tmp_path):
+    seen = []
+    r = train_neural(_tiny(algo="iql"), tmp_path, progress=lambda f, t: seen.append(f))
+    assert [f for f, _, _ in r.curve] == [0, 128, 256] and r.frames == 256
+    assert seen[0] == 0.0 and seen[-1] == 1.0 and seen == sorted(seen)
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert data["frames"] == 256 and data["settings"]["algo"] == "iql" and len(data["curve"]) == 3
+    assert data["final_success"] == r.final_success and 0.0 <= r.random_success <= 1.0
+    rows = (tmp_path / "log" / "scalars" / "eval_success.csv").read_text().split()
+    assert [int(x.split(",")[0]) for x in rows] == [0, 128, 256]
+    ck = _ck(tmp_path)
+    assert ck["format"] == "iql_torch.train-neural/1" and ck["frames"] == 256
+    assert r.updates == ck["learner"]["updates"] > 0
+    with pytest.raises(ValueError, match="algo"):  # a resume with other settings names them
+        train_neural(_tiny(algo="dqn"), tmp_path, resume=True)
+
+
+@pytest.mark.parametrize("algo", ["dqn", "ebu"])
+def test_exact_resume(tmp_path, algo):
+    s = _tiny(algo=algo, frames=256)
+    a = train_neural(s, tmp_path / "a")
+    part = train_neural(s, tmp_path / "b", stop_after=100)  # the first batch boundary past it: 128
+    assert part.frames == 128 and _ck(tmp_path / "b")["frames"] == 128
+    b = train_neural(s, tmp_path / "b", resume=True)
+    assert b.frames == a.frames == 256 and b.updates == a.updates
+    assert _same_curve(a.curve, b.curve)
+    ca, cb = _ck(tmp_path / "a"), _ck(tmp_path / "b")
+    for k, v in ca["learner"]["loss"].items():  # online and target parameters
+        assert torch.equal(v, cb["learner"]["loss"][k]), k
+    for k, v in ca["env_state"].items():
+        assert torch.equal(v, cb["env_state"][k]), k
+    assert torch.equal(ca["tracker"].episode, cb["tracker"].episode)
+
+
+def test_ctrl_c_writes_a_checkpoint_that_resumes_exactly(tmp_path):
+    s = _tiny(frames=256)
+    a = train_neural(s, tmp_path / "a")
+
+    def interrupt(fraction, text):
+        if 0.3 < fraction < 0.5:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with pytest.raises(TrainingInterrupted) as e:
+        train_neural(s, tmp_path / "b", progress=interrupt)
+    assert e.value.checkpoint == tmp_path / "b" / "checkpoint.pt" and 0 < e.value.steps_done < 256
+    b = train_neural(s, tmp_path / "b", resume=True)
+    assert _same_curve(a.curve, b.curve)
+    ca, cb = _ck(tmp_path / "a"), _ck(tmp_path / "b")
+    assert all(torch.equal(v, cb["learner"]["loss"][k]) for k, v in ca["learner"]["loss"].items())
+
+
+# ---------------------------------------------------------------------- evaluation
+
+MAZE = GridMap.from_ascii("""
+.....
+.###.
+...#.
+.#...
+""")
+
+
+def test_evaluation_of_the_planners_policy_is_perfect():
+    """A one-hot Q set to minus the planner's cost-to-go picks optimal moves: success 1, gap 0."""
+    train, held = split_pairs(MAZE, n_eval=20, seed=1)
+    env = GridWorldEnv(MAZE, starts=(0, 0), goals=(4, 0))
+    s, w, a_n = env.n_cells, env.width, env.n_actions
+    cells = torch.arange(s)
+    goals_xy = torch.stack((cells % w, cells // w), -1)
+    dist = distance_to_goal(MAZE, goals_xy).reshape(s, s)  # [goal, cell]
+    net = OneHotQ(s, a_n, goal_width=w, init=-1e9)
+    for a in range(a_n):
+        nxt, bumped, moved = step_cells(env.problem.tables, torch.zeros(s, dtype=torch.int64), cells, torch.full((s,), a))
+        q = -(moved.to(torch.float64) + dist[:, nxt])  # [goal, cell]
+        q = torch.where(bumped.unsqueeze(0) | torch.isinf(q), -1e9, q)
+        net.module.weight.data.view(s, s, a_n)[:, :, a] = q.t().to(torch.float32)  # row = cell * S + goal
+    ev = evaluate_greedy(MAZE, held, masked_q_actor(net), max_steps=40)
+    assert ev.success == 1.0 and ev.reached.all()
+    assert ev.gap == pytest.approx(0.0, abs=1e-9)
+    assert torch.allclose(ev.length, ev.optimum)
+
+
+def test_evaluation_counts_a_policy_that_always_goes_east():
+    """East every step: exactly the pairs with the goal due east along a free row succeed."""
+    _, held = split_pairs(MAZE, n_eval=30, seed=2)
+    east = lambda td: td.set("action", torch.zeros(td.shape, dtype=torch.int64))  # noqa: E731
+    ev = evaluate_greedy(MAZE, held, east, max_steps=10)
+    free = ~MAZE.obstacles
+    want = []
+    for (sx, sy), (gx, gy) in held.tolist():
+        want.append(sy == gy and gx > sx and bool(free[sy, sx:gx + 1].all()))
+    assert ev.reached.tolist() == want
+    assert ev.success == pytest.approx(sum(want) / len(want))
+    assert ev.gap == pytest.approx(0.0) if any(want) else math.isnan(ev.gap)
+
+
+def test_random_success_rate():
+    corridor = GridMap.from_ascii("..")  # from (0, 0) the only legal move is east, onto the goal
+    assert random_success_rate(corridor, torch.tensor([[[0, 0], [1, 0]]]), max_steps=1, repeats=5) == 1.0
+    grid, _ = load_shipped("empty-8-8")
+    _, held = split_pairs(grid, n_eval=32, seed=0)
+    short, long = (random_success_rate(grid, held, max_steps=m, seed=3) for m in (2, 200))
+    assert short < long  # more steps, more random hits (a pair at distance > 2 cannot succeed in 2)
+    with pytest.raises(ValueError, match="pairs"):
+        random_success_rate(grid, torch.zeros(3, 2), max_steps=5)
+
+
+# ---------------------------------------------------------------------- the command line
+
+def test_cli_train_neural_defaults_are_neural_settings():
+    import dataclasses
+
+    from iql_torch.cli import build_parser, resolve_options
+
+    assert vars(build_parser().parse_args(["train-neural"])) == {"command": "train-neural"}
+    opts, _ = resolve_options("train-neural", {})
+    want = dataclasses.asdict(NeuralSettings())
+    got = {{"envs": "num_envs"}.get(k, k): v for k, v in opts.items()}
+    assert {k: got[k] for k in want} == want
+
+
+def test_cli_train_neural_end_to_end(tmp_path, capsys):
+    from iql_torch.cli import main
+
+    out = tmp_path / "run"
+    argv = ["train-neural", "--map", "empty-8-8", "--net", "onehot", "--algo", "ebu", "--frames", "128", "--envs", "4",
+            "--frames-per-batch", "32", "--n-eval", "8", "--max-steps", "12", "--batch-size", "2", "--seed", "1",
+            "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "greedy success on 8 held-out pairs" in text and "random policy" in text and "128 frames" in text
+    data = json.loads((out / "results.json").read_text())
+    assert data["settings"]["net"] == "onehot" and data["settings"]["num_envs"] == 4 and data["frames"] == 128
+    assert (out / "checkpoint.pt").is_file() and (out / "log" / "scalars" / "eval_success.csv").is_file()
+    assert main(argv) == 2  # the checkpoint exists: --resume or another --out
+    assert "--resume" in capsys.readouterr().err
+    assert main(argv + ["--resume", "--frames", "192"]) == 0
+    assert json.loads((out / "results.json").read_text())["frames"] == 192
+    assert main(["train-neural", "--algo", "sarsa"]) == 2
+
+
+# ---------------------------------------------------------------------- learning (slow)
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["dqn", "ebu"])
+def test_short_runs_beat_a_random_policy(algo):
+    """Over 3 seeds the greedy success on 64 held-out pairs of empty-8-8 beats a random policy's.
+
+    The random policy's rate is measured on the same pairs and step cap (4 episodes per
+    pair); the margin asks the learned rate to exceed it by 3 binomial standard errors.
+    """
+    rates, rand = [], None
+    for seed in range(3):
+        r = train_neural(NeuralSettings(algo=algo, frames=30_000, eval_every=30_000, seed=seed))
+        rates.append(r.final_success)
+        rand = r.random_success
+    n = 64 * 4
+    margin = 3 * math.sqrt(rand * (1 - rand) / n)
+    assert min(rates) > rand + margin, (rates, rand)
