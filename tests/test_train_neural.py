@@ -109,7 +109,7 @@ def test_ctrl_c_writes_a_checkpoint_that_resumes_exactly(tmp_path):
     a = train_neural(s, tmp_path / "a")
 
     def interrupt(fraction, text):
-        if 0.3 < fraction < 0.5:
+        if 0 < fraction < 1:  # the first evaluation, half-way
             os.kill(os.getpid(), signal.SIGINT)
 
     with pytest.raises(TrainingInterrupted) as e:

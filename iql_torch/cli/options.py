@@ -340,6 +340,20 @@ def _target(v):
     return x
 
 
+def _choice_int(*choices: int):
+    base = _int()
+
+    def conv(v):
+        x = base(v)
+        if x not in choices:
+            raise argparse.ArgumentTypeError(f"choose from {', '.join(map(str, choices))}; got {v!r}")
+        return x
+
+    conv.__name__ = "int"
+    conv.kind = "int"
+    return conv
+
+
 def _neural_options() -> list[Opt]:
     from iql_torch.train import NeuralSettings
 
@@ -386,6 +400,9 @@ def _neural_options() -> list[Opt]:
             metavar="N"),
         Opt("--eval-max-steps", maybe(_int(1)), d["eval_max_steps"], "step cap of an evaluation episode (default "
             "--max-steps)", metavar="N"),
+        Opt("--n-actions", _choice_int(4, 8), d["n_actions"], "moves: 8 headings or 4"),
+        Opt("--corner-cutting", _bool, d["corner_cutting"], "allow diagonal moves past a blocked neighbour",
+            flag_only=True),
         Opt("--seed", _int(), d["seed"], "seed (net init, env streams, replay sampling)"),
         Opt("--device", _device, d["device"], "torch device"),
         Opt("--checkpoint-every", maybe(_int(1)), d["checkpoint_every"], "frames between checkpoints (always one at "
