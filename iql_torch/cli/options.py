@@ -316,41 +316,33 @@ _HELP = {
 
 # ----------------------------------------------------------------------------- train-neural (issue #10)
 # Its defaults are NeuralSettings' (iql_torch.train: torch-free, so no TorchRL import here).
-def _ints(v):
-    """``"128,128"`` or ``[128, 128]`` -> (128, 128): layer sizes >= 1."""
-    parts = v.replace(" ", "").split(",") if isinstance(v, str) else v
-    try:
-        if not isinstance(parts, (list, tuple)) or not parts or any(isinstance(p, (bool, float)) for p in parts):
-            raise ValueError
-        out = tuple(int(p) for p in parts)
-    except (TypeError, ValueError):
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {v!r}") from None
-    if any(h < 1 for h in out):
-        raise argparse.ArgumentTypeError(f"layer sizes must be >= 1, got {v!r}")
-    return out
-
-
-def _target(v):
-    """An int >= 1 (hard update every n) or a float in (0, 1) (soft update tau)."""
-    x = _float(0.0, lo_open=True)(v)
-    if x >= 1:
-        if not x.is_integer():
-            raise argparse.ArgumentTypeError(f"an int >= 1 (hard update) or a float in (0, 1) (tau), got {v!r}")
-        return int(x)
-    return x
-
-
-def _choice_int(*choices: int):
-    base = _int()
-
+def _neural_conv(kind: str):
+    """Converters of train-neural's own value kinds: ``"sizes"`` (layer sizes), ``"target"``, ``"moves"`` (4 or 8)."""
     def conv(v):
-        x = base(v)
-        if x not in choices:
-            raise argparse.ArgumentTypeError(f"choose from {', '.join(map(str, choices))}; got {v!r}")
-        return x
+        if kind == "moves":
+            x = _int()(v)
+            if x not in (4, 8):
+                raise argparse.ArgumentTypeError(f"choose from 4, 8; got {v!r}")
+            return x
+        if kind == "target":  # an int >= 1 (hard update every n) or a float in (0, 1) (soft update tau)
+            x = _float(0.0, lo_open=True)(v)
+            if x >= 1 and not x.is_integer():
+                raise argparse.ArgumentTypeError(f"an int >= 1 (hard update) or a float in (0, 1) (tau), got {v!r}")
+            return int(x) if x >= 1 else x
+        parts = v.replace(" ", "").split(",") if isinstance(v, str) else v  # "sizes": "128,128" -> (128, 128)
+        try:
+            if not isinstance(parts, (list, tuple)) or not parts or any(isinstance(p, (bool, float)) for p in parts):
+                raise ValueError
+            out = tuple(int(p) for p in parts)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {v!r}") from None
+        if any(h < 1 for h in out):
+            raise argparse.ArgumentTypeError(f"layer sizes must be >= 1, got {v!r}")
+        return out
 
     conv.__name__ = "int"
-    conv.kind = "int"
+    if kind == "moves":
+        conv.kind = "int"
     return conv
 
 
@@ -358,55 +350,50 @@ def _neural_options() -> list[Opt]:
     from iql_torch.train import NeuralSettings
 
     d = dataclass_defaults(NeuralSettings)
-    maybe = lambda conv: (lambda v: None if v in (None, "none", "None") else conv(v))  # noqa: E731
-    return [
-        Opt("--map", _str, d["map"], "a shipped map name or a .map path", metavar="MAP"),
-        Opt("--scen", _str, d["scen"], "take the (start, goal) pairs from this .scen file (default: every valid "
-            "pair of the map)", metavar="FILE"),
-        Opt("--n-eval", _int(1), d["n_eval"], "held-out (start, goal) pairs for the evaluation", metavar="N"),
-        Opt("--n-train", maybe(_int(1)), d["n_train"], "training pairs (default: all the others)", metavar="N"),
-        Opt("--pairs-seed", _int(), d["pairs_seed"], "seed of the train / held-out split"),
-        Opt("--net", _choice("mlp", "onehot"), d["net"], "Q-network: an MLP over position and goal, or one-hot "
-            "(cell, goal)"),
-        Opt("--hidden", _ints, d["hidden"], "the MLP's hidden layer sizes", metavar="H,H"),
-        Opt("--algo", _choice("dqn", "ebu", "iql"), d["algo"], "dqn, ebu (Episodic Backward Update) or iql "
-            "(EBU + staged exploration)"),
-        Opt("--exploration", maybe(_choice("egreedy", "staged")), d["exploration"], "egreedy or staged (default: "
-            "staged for iql, egreedy otherwise)"),
-        Opt("--frames", _int(1), d["frames"], "env steps in all", metavar="N"),
-        Opt("--envs", _int(1), d["num_envs"], "envs B stepped in lockstep", metavar="B"),
-        Opt("--frames-per-batch", _int(1), d["frames_per_batch"], "frames per collected batch (a multiple of B)",
-            metavar="N"),
-        Opt("--lr", _float(0.0, lo_open=True), d["lr"], "learning rate"),
-        Opt("--optimizer", _choice("adam", "sgd"), d["optimizer"], "optimizer"),
-        Opt("--gamma", _float(0.0, 1.0), d["gamma"], "discount"),
-        Opt("--beta", _float(0.0, 1.0), d["beta"], "EBU's diffusion factor (0: one-step DQN targets)"),
-        Opt("--batch-size", maybe(_int(1)), d["batch_size"], "transitions (dqn) or episodes (ebu, iql) per update "
-            "(default: 64 / 4)", metavar="N"),
-        Opt("--updates-per-batch", _int(1), d["updates_per_batch"], "gradient steps per collected batch",
-            metavar="N"),
-        Opt("--target-update", _target, d["target_update"], "an int n: hard target update every n updates; a "
-            "float in (0, 1): soft update tau", metavar="N|TAU"),
-        Opt("--capacity", maybe(_int(1)), d["capacity"], "replay capacity (transitions / episodes)", metavar="N"),
-        Opt("--double-dqn", _bool, d["double_dqn"], "double-DQN targets (dqn)", flag_only=True),
-        Opt("--eps-start", _float(0.0, 1.0), d["eps_start"], "epsilon at the start"),
-        Opt("--eps-end", _float(0.0, 1.0), d["eps_end"], "epsilon after the decay"),
-        Opt("--eps-decay", _float(0.0, 1.0, lo_open=True), d["eps_decay"], "fraction of the frames over which "
-            "epsilon falls linearly"),
-        Opt("--heuristic-episodes", _int(0), d["heuristic_episodes"], "staged: episodes of stage 1 (epsilon 1)",
-            metavar="N"),
-        Opt("--max-steps", maybe(_int(1)), d["max_steps"], "step cap per episode (default 4*(H+W))", metavar="N"),
-        Opt("--eval-every", maybe(_int(1)), d["eval_every"], "frames between evaluations (default frames/10)",
-            metavar="N"),
-        Opt("--eval-max-steps", maybe(_int(1)), d["eval_max_steps"], "step cap of an evaluation episode (default "
-            "--max-steps)", metavar="N"),
-        Opt("--n-actions", _choice_int(4, 8), d["n_actions"], "moves: 8 headings or 4"),
-        Opt("--corner-cutting", _bool, d["corner_cutting"], "allow diagonal moves past a blocked neighbour",
-            flag_only=True),
-        Opt("--seed", _int(), d["seed"], "seed (net init, env streams, replay sampling)"),
-        Opt("--device", _device, d["device"], "torch device"),
-        Opt("--checkpoint-every", maybe(_int(1)), d["checkpoint_every"], "frames between checkpoints (always one at "
-            "the end; Ctrl-C writes one too)", metavar="N"),
+    n_int = lambda lo: (lambda v: None if v in (None, "none", "None") else _int(lo)(v))  # noqa: E731
+    rows = [  # flag (field), converter, help, metavar
+        ("--map", _str, "a shipped map name or a .map path", "MAP"),
+        ("--scen", _str, "take the (start, goal) pairs from this .scen (default: every valid pair)", "FILE"),
+        ("--n-eval", _int(1), "held-out (start, goal) pairs for the evaluation", "N"),
+        ("--n-train", n_int(1), "training pairs (default: all the others)", "N"),
+        ("--pairs-seed", _int(), "seed of the train / held-out split", None),
+        ("--net", _choice("mlp", "onehot"), "Q-network: an MLP over position and goal, or one-hot (cell, goal)", None),
+        ("--hidden", _neural_conv("sizes"), "the MLP's hidden layer sizes", "H,H"),
+        ("--algo", _choice("dqn", "ebu", "iql"), "dqn, ebu (Episodic Backward Update), iql (EBU + staged)", None),
+        ("--exploration", lambda v: None if v in (None, "none", "None") else _choice("egreedy", "staged")(v),
+         "egreedy or staged (default: staged for iql, egreedy otherwise)", None),
+        ("--frames", _int(1), "env steps in all", "N"),
+        ("--envs num_envs", _int(1), "envs B stepped in lockstep", "B"),
+        ("--frames-per-batch", _int(1), "frames per collected batch (a multiple of B)", "N"),
+        ("--lr", _float(0.0, lo_open=True), "learning rate", None),
+        ("--optimizer", _choice("adam", "sgd"), "optimizer", None),
+        ("--gamma", _float(0.0, 1.0), "discount", None),
+        ("--beta", _float(0.0, 1.0), "EBU's diffusion factor (0: one-step DQN targets)", None),
+        ("--batch-size", n_int(1), "transitions (dqn) / episodes (ebu, iql) per update (default: 64 / 4)", "N"),
+        ("--updates-per-batch", _int(1), "gradient steps per collected batch", "N"),
+        ("--target-update", _neural_conv("target"), "int n: hard target update every n; float in (0, 1): soft tau",
+         "N|TAU"),
+        ("--capacity", n_int(1), "replay capacity (transitions / episodes)", "N"),
+        ("--double-dqn", _bool, "double-DQN targets (dqn)", True),
+        ("--eps-start", _float(0.0, 1.0), "epsilon at the start", None),
+        ("--eps-end", _float(0.0, 1.0), "epsilon after the decay", None),
+        ("--eps-decay", _float(0.0, 1.0, lo_open=True), "fraction of the frames over which epsilon falls", None),
+        ("--heuristic-episodes", _int(0), "staged: episodes of stage 1 (epsilon 1)", "N"),
+        ("--max-steps", n_int(1), "step cap per episode (default 4*(H+W))", "N"),
+        ("--eval-every", n_int(1), "frames between evaluations (default frames/10)", "N"),
+        ("--eval-max-steps", n_int(1), "step cap of an evaluation episode (default --max-steps)", "N"),
+        ("--n-actions", _neural_conv("moves"), "moves: 8 headings or 4", None),
+        ("--corner-cutting", _bool, "allow diagonal moves past a blocked neighbour", True),
+        ("--seed", _int(), "seed (net init, env streams, replay sampling)", None),
+        ("--device", _device, "torch device", None),
+        ("--checkpoint-every", n_int(1), "frames between checkpoints (one at the end and on Ctrl-C anyway)", "N"),
+    ]
+    opts = []
+    for flag, conv, text, meta in rows:
+        flag, _, name = flag.partition(" ")
+        default = d[name or flag[2:].replace("-", "_")]
+        opts.append(Opt(flag, conv, default, text, flag_only=meta is True, metavar=None if meta is True else meta))
+    return opts + [
         Opt("--out", _str, "results/train-neural", "output folder (results.json, log/, checkpoint.pt)", metavar="DIR"),
         Opt("--resume", _bool, False, "continue from OUT/checkpoint.pt (same settings; --frames may grow)",
             flag_only=True),
@@ -418,7 +405,7 @@ def _neural_options() -> list[Opt]:
 
 COMMANDS = (*COMMANDS, "train-neural")
 OPTIONS["train-neural"] = _neural_options()
-_HELP["train-neural"] = "train a Q-network (DQN, EBU, neural IQL) goal-conditioned; greedy success on held-out pairs"
+_HELP["train-neural"] = "train a Q-network (DQN, EBU, neural IQL) on start/goal pairs; greedy success on held-out ones"
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -162,7 +162,7 @@ def _load_checkpoint(path: Path, s: NeuralSettings) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"resume: no checkpoint at {path}")
     try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
+        data = torch.load(path, weights_only=False)  # tensors back where they were saved (settings.device)
     except Exception as e:  # a truncated or foreign file
         raise ValueError(f"resume: {path} is not a readable checkpoint ({type(e).__name__}: {e})") from None
     if not isinstance(data, dict) or data.get("format") != NEURAL_CHECKPOINT_FORMAT:
@@ -276,7 +276,7 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
         curve.append((0, *evaluate()))
     loggers = _loggers(out, tensorboard)
     if saved is None:
-        _log(loggers, curve[-1], 0, None)
+        _log(loggers, curve[-1], 0)
     moved = torch.zeros(b, device=dev)
 
     def state() -> dict:
@@ -326,7 +326,7 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
                 frames += td.numel()
                 if frames >= next_eval or frames >= s.frames:
                     curve.append((frames, *evaluate()))
-                    _log(loggers, curve[-1], frames, learner)
+                    _log(loggers, curve[-1], frames)
                     next_eval = (frames // eval_every + 1) * eval_every
                     report()
                 if next_ck is not None and frames >= next_ck and frames < s.frames:
@@ -334,6 +334,8 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
                     checkpoint()
                     next_ck = (frames // ck_every + 1) * ck_every
                 if sigint:
+                    if ck_path is None:
+                        raise KeyboardInterrupt(f"interrupted after {frames} frames (no out directory: no checkpoint)")
                     wall, start = wall + time.perf_counter() - start, time.perf_counter()
                     checkpoint()
                     raise TrainingInterrupted(ck_path, frames)
@@ -368,7 +370,7 @@ def _loggers(out: Path | None, tensorboard: bool) -> list:
     return loggers
 
 
-def _log(loggers, point, frames: int, learner) -> None:
+def _log(loggers, point, frames: int) -> None:
     _, succ, gap = point
     for lg in loggers:
         lg.log_scalar("eval_success", succ, step=frames)
