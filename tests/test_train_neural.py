@@ -121,6 +121,19 @@ def test_ctrl_c_writes_a_checkpoint_that_resumes_exactly(tmp_path):
     assert all(torch.equal(v, cb["learner"]["loss"][k]) for k, v in ca["learner"]["loss"].items())
 
 
+def test_checkpoint_every(tmp_path):
+    seen = {}
+
+    def look(fraction, text):  # at the evaluation of frame 128 the last checkpoint is frame 64's
+        if (tmp_path / "checkpoint.pt").exists():
+            seen[fraction] = _ck(tmp_path)["frames"]
+
+    train_neural(_tiny(frames=192, eval_every=128, checkpoint_every=64), tmp_path, progress=look)
+    assert seen[128 / 192] == 64 and seen[1.0] == 128 and _ck(tmp_path)["frames"] == 192  # the last one at the end
+    with pytest.raises(ValueError, match="out directory"):
+        train_neural(_tiny(checkpoint_every=64))
+
+
 # ---------------------------------------------------------------------- evaluation
 
 MAZE = GridMap.from_ascii("""

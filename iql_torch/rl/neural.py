@@ -1,8 +1,8 @@
 """A neural Q-learner over the chains layout: :class:`NeuralLearner` (``algo="dqn"`` or ``"ebu"``).
 
-The intended loop (a driver's job; none lives here)::
+The intended loop (:func:`iql_torch.rl.train_neural` is this driver, with evaluation and checkpoints)::
 
-    env = TransformedEnv(GridWorldEnv(...), Compose(EpisodeTracking(...), bt := Backtracking(...)))
+    env = TransformedEnv(GridWorldEnv(...), EpisodeTracking(...)); bt = Backtracking(B, capacity=max_steps)
     net = GoalMLP(env.height, env.width, env.n_actions)
     learner = NeuralLearner(net, algo="ebu", gamma=0.99, beta=0.5, seed=0)
     policy = TensorDictSequential(net, EpsilonGreedy(...))      # or masked_q_actor(net) + exploration
