@@ -68,6 +68,24 @@ def test_settings_defaults_resolve():
         train_neural(_tiny(map="no-such-map"))
 
 
+def test_pairs_from_the_map_or_a_scenario_file():
+    from iql_torch.rl.driver import make_pairs
+    from iql_torch.world import load_scenarios, shipped_path
+
+    grid, _ = load_shipped("empty-8-8")
+    train, held = make_pairs(NeuralSettings(n_eval=10), grid)
+    assert held.shape == (10, 2, 2) and train.shape[0] == 64 * 63 - 10
+    seen = {tuple(p.flatten().tolist()) for p in train}
+    assert not any(tuple(p.flatten().tolist()) in seen for p in held)
+    rows = load_scenarios(shipped_path("empty-8-8-even-1.scen"), grid)
+    scen = {(r.start, r.goal) for r in rows if r.start != r.goal}
+    train, held = make_pairs(NeuralSettings(scen="empty-8-8-even-1.scen", n_eval=5, n_train=20), grid)
+    got = [(tuple(s), tuple(g)) for s, g in torch.cat((train, held)).tolist()]
+    assert held.shape[0] == 5 and train.shape[0] == 20 and len(set(got)) == 25 and set(got) <= scen
+    with pytest.raises(ValueError, match="scen"):
+        make_pairs(NeuralSettings(scen="empty-8-8-even-1.scen", n_eval=len(scen)), grid)
+
+
 # ---------------------------------------------------------------------- a run and its files
 
 def test_tiny_run_writes_results_csv_and_checkpoint(tmp_path):
