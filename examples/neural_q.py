@@ -8,7 +8,7 @@ greedy policy runs once from every held-out pair, pairs it never trained on, and
 script prints how often it reaches the goal (against a random policy) and how far its
 paths are from the planner's optimum.
 
-    .venv/bin/python examples/neural_q.py [--algo dqn|ebu] [--frames 60000] [--seed 0]
+    .venv/bin/python examples/neural_q.py [--algo dqn|ebu] [--frames 64000] [--seed 0]
 
 ``iql_torch.rl.train_neural`` (and ``iql-torch train-neural``) is this loop with
 checkpoints, exact resume, loggers and a progress bar.
@@ -26,7 +26,7 @@ from iql_torch.world import split_pairs
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--algo", choices=["dqn", "ebu"], default="dqn")
-parser.add_argument("--frames", type=int, default=60_000, help="env steps in all")
+parser.add_argument("--frames", type=int, default=64_000, help="env steps in all (a multiple of 64)")
 parser.add_argument("--seed", type=int, default=0)
 args = parser.parse_args()
 torch.set_num_threads(1)

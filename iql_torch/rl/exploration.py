@@ -198,9 +198,13 @@ class FrameEpsilon(Exploration):
     checkpoint). ``staged=True`` keeps the paper's stage 1 and heuristic random actions
     (epsilon 1 in the first ``heuristic_episodes`` episodes, random moves drawn by the
     heuristic rules while a state was repeated fewer than 3 times) but replaces the
-    per-episode ``eps0 / i`` of stage 2 and the stop rule's stage 3 by this schedule: a
-    network has no optimistic Q0 to keep exploring once epsilon is small, and with a
-    (start, goal) pair drawn per episode the stop rule (the same path 10 times) never fires.
+    per-episode ``eps0 / i`` of stage 2 and the stop rule's stage 3 by this schedule. Both
+    are tied to episodes of one fixed task: with a (start, goal) pair drawn per episode the
+    stop rule (the same path 10 times in a row) practically never fires, while with one
+    fixed pair the heuristic's goal-directed moves can fire it early (stage 3, epsilon
+    0.001) before the network has learned; and ``1 / i`` decays at a rate set by the
+    episode lengths. A schedule over frames gives a run the same exploration budget
+    whatever its episodes.
 
     Example:
         >>> from tensordict import TensorDict
