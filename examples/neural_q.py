@@ -10,6 +10,10 @@ paths are from the planner's optimum.
 
     .venv/bin/python examples/neural_q.py [--algo dqn|ebu] [--frames 64000] [--seed 0]
 
+Seen here (seed 0, the defaults): dqn 1.00 on the held-out pairs (random policy 0.41), mean
+optimality gap 0.081; ebu 1.00, gap 0.112; each run took 134-150 s on a 2-core shared VM
+with other jobs running (the time depends on the machine).
+
 ``iql_torch.rl.train_neural`` (and ``iql-torch train-neural``) is this loop with
 checkpoints, exact resume, loggers and a progress bar.
 """
