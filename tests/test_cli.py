@@ -293,7 +293,8 @@ def test_help_exits_zero(capsys):
 
 HYPER_DEFAULTS = {"alpha": ALGOS["cql"].alpha, "gamma": ALGOS["cql"].gamma, "q_init": ALGOS["cql"].q_init,
                   "episodes": TrainSettings().max_episodes, "repeat": TrainSettings().repeat}
-TRAINING = [c for c in COMMANDS if c not in ("render", "evaluate", "sweep")]  # the commands that train (sweep: in its file)
+TRAINING = [c for c in COMMANDS if c not in ("render", "evaluate", "sweep", "train-neural")]  # tabular training commands
+# (sweep: its hyperparameters are in its file; train-neural: its own defaults, tests/test_train_neural.py)
 
 
 def test_render_defaults_are_the_library_s():

@@ -408,6 +408,101 @@ _HELP = {
 }
 
 
+
+# ----------------------------------------------------------------------------- train-neural (issue #10)
+# Its defaults are NeuralSettings' (iql_torch.train: torch-free, so no TorchRL import here).
+def _neural_conv(kind: str):
+    """Converters of train-neural's own value kinds: ``"sizes"`` (layer sizes), ``"target"``, ``"moves"`` (4 or 8)."""
+    def conv(v):
+        if kind == "moves":
+            x = _int()(v)
+            if x not in (4, 8):
+                raise argparse.ArgumentTypeError(f"choose from 4, 8; got {v!r}")
+            return x
+        if kind == "target":  # an int >= 1 (hard update every n) or a float in (0, 1) (soft update tau)
+            x = _float(0.0, lo_open=True)(v)
+            if x >= 1 and not x.is_integer():
+                raise argparse.ArgumentTypeError(f"an int >= 1 (hard update) or a float in (0, 1) (tau), got {v!r}")
+            return int(x) if x >= 1 else x
+        parts = v.replace(" ", "").split(",") if isinstance(v, str) else v  # "sizes": "128,128" -> (128, 128)
+        try:
+            if not isinstance(parts, (list, tuple)) or not parts or any(isinstance(p, (bool, float)) for p in parts):
+                raise ValueError
+            out = tuple(int(p) for p in parts)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {v!r}") from None
+        if any(h < 1 for h in out):
+            raise argparse.ArgumentTypeError(f"layer sizes must be >= 1, got {v!r}")
+        return out
+
+    conv.__name__ = "int"
+    if kind == "moves":
+        conv.kind = "int"
+    return conv
+
+
+def _neural_options() -> list[Opt]:
+    from iql_torch.train import NeuralSettings
+
+    d = dataclass_defaults(NeuralSettings)
+    n_int = lambda lo: (lambda v: None if v in (None, "none", "None") else _int(lo)(v))  # noqa: E731
+    rows = [  # flag (field), converter, help, metavar
+        ("--map", _str, "a shipped map name or a .map path", "MAP"),
+        ("--scen", _str, "take the (start, goal) pairs from this .scen (default: every valid pair)", "FILE"),
+        ("--n-eval", _int(1), "held-out (start, goal) pairs for the evaluation", "N"),
+        ("--n-train", n_int(1), "training pairs (default: all the others)", "N"),
+        ("--pairs-seed", _int(), "seed of the train / held-out split", None),
+        ("--net", _choice("mlp", "onehot"), "Q-network: an MLP over position and goal, or one-hot (cell, goal)", None),
+        ("--hidden", _neural_conv("sizes"), "the MLP's hidden layer sizes", "H,H"),
+        ("--algo", _choice("dqn", "ebu", "iql"), "dqn, ebu (Episodic Backward Update), iql (EBU + staged)", None),
+        ("--exploration", lambda v: None if v in (None, "none", "None") else _choice("egreedy", "staged")(v),
+         "egreedy or staged (default: staged for iql, egreedy otherwise)", None),
+        ("--frames", _int(1), "env steps in all", "N"),
+        ("--envs num_envs", _int(1), "envs B stepped in lockstep", "B"),
+        ("--frames-per-batch", _int(1), "frames per collected batch (a multiple of B)", "N"),
+        ("--lr", _float(0.0, lo_open=True), "learning rate", None),
+        ("--optimizer", _choice("adam", "sgd"), "optimizer", None),
+        ("--gamma", _float(0.0, 1.0), "discount", None),
+        ("--beta", _float(0.0, 1.0), "EBU's diffusion factor (0: one-step DQN targets)", None),
+        ("--batch-size", n_int(1), "transitions (dqn) / episodes (ebu, iql) per update (default: 64 / 4)", "N"),
+        ("--updates-per-batch", _int(1), "gradient steps per collected batch", "N"),
+        ("--target-update", _neural_conv("target"), "int n: hard target update every n; float in (0, 1): soft tau",
+         "N|TAU"),
+        ("--capacity", n_int(1), "replay capacity (transitions / episodes)", "N"),
+        ("--double-dqn", _bool, "double-DQN targets (dqn)", True),
+        ("--eps-start", _float(0.0, 1.0), "epsilon at the start", None),
+        ("--eps-end", _float(0.0, 1.0), "epsilon after the decay", None),
+        ("--eps-decay", _float(0.0, 1.0, lo_open=True), "fraction of the frames over which epsilon falls", None),
+        ("--heuristic-episodes", _int(0), "staged: episodes of stage 1 (epsilon 1)", "N"),
+        ("--max-steps", n_int(1), "step cap per episode (default 4*(H+W))", "N"),
+        ("--eval-every", n_int(1), "frames between evaluations (default frames/10)", "N"),
+        ("--eval-max-steps", n_int(1), "step cap of an evaluation episode (default --max-steps)", "N"),
+        ("--n-actions", _neural_conv("moves"), "moves: 8 headings or 4", None),
+        ("--corner-cutting", _bool, "allow diagonal moves past a blocked neighbour", True),
+        ("--seed", _int(), "seed (net init, env streams, replay sampling)", None),
+        ("--device", _device, "torch device", None),
+        ("--checkpoint-every", n_int(1), "frames between checkpoints (one at the end and on Ctrl-C anyway)", "N"),
+    ]
+    opts = []
+    for flag, conv, text, meta in rows:
+        flag, _, name = flag.partition(" ")
+        default = d[name or flag[2:].replace("-", "_")]
+        opts.append(Opt(flag, conv, default, text, flag_only=meta is True, metavar=None if meta is True else meta))
+    return opts + [
+        Opt("--out", _str, "results/train-neural", "output folder (results.json, log/, checkpoint.pt)", metavar="DIR"),
+        Opt("--resume", _bool, False, "continue from OUT/checkpoint.pt (same settings; --frames may grow)",
+            flag_only=True),
+        Opt("--tensorboard", _bool, False, "also log to TensorBoard (OUT/tb; needs tensorboard)", flag_only=True),
+        Opt("--threads", _int(1), 1, "torch threads", metavar="N"),
+        Opt("--quiet", _bool, False, "no progress bar", flag_only=True),
+    ]
+
+
+COMMANDS = (*COMMANDS, "train-neural")
+OPTIONS["train-neural"] = _neural_options()
+_HELP["train-neural"] = "train a Q-network (DQN, EBU, neural IQL) on start/goal pairs; greedy success on held-out ones"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (every option's default is left out, so explicit flags can be told apart).
 
