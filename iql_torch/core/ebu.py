@@ -69,7 +69,8 @@ def ebu_targets(
 
     Args:
         next_q: float [E, L, A] target-net values at the next states ``s_{k+1}``.
-        action: int [E, L] the actions ``a_k`` taken (those at padding are ignored).
+        action: int [E, L] the actions ``a_k`` taken, in ``[0, A)`` on real transitions
+            (those at padding are ignored; one out of range is a ``ValueError``).
         reward: float [E, L] the rewards ``r_k``.
         next_legal: bool [E, L, A] legal actions at ``s_{k+1}`` (a row with none legal
             takes the max over all actions, as :func:`~iql_torch.core.td.masked_max`).
@@ -100,6 +101,13 @@ def ebu_targets(
                          f"{tuple(next_legal.shape)}")
     if mask.dtype != torch.bool or next_terminated.dtype != torch.bool:
         raise ValueError("ebu_targets: mask and next_terminated must be bool tensors")
+    if action.is_floating_point() or action.dtype == torch.bool:
+        raise ValueError(f"ebu_targets: action must be an integer tensor [E, L], got {action.dtype}")
+    off = mask & ((action < 0) | (action >= n_actions))
+    if bool(off.any()):  # a clamp below would silently pick another action's value
+        i, j = (int(v) for v in off.nonzero()[0])
+        raise ValueError(f"ebu_targets: action[{i}, {j}] = {int(action[i, j])} is not an action index in "
+                         f"[0, {n_actions}) (A = next_q.shape[-1])")
     gamma = _per_episode(gamma, e, next_q, "gamma")
     beta = _per_episode(beta, e, next_q, "beta")
     reward = reward.to(next_q.dtype)

@@ -88,7 +88,8 @@ class EBULoss(LossModule):
     ``("next", ...)``, the legal moves ``("next", "action_mask")``, ``("next",
     "terminated")`` and the rewards. The loss is ``0.5 * sum (Q - y)^2`` over real
     transitions (``reduction="sum"``, the default: with a one-hot net and SGD at lr = alpha
-    this is the tabular update) or its mean (``reduction="mean"``).
+    this is the tabular update) or, with ``reduction="mean"``, the mean of ``(Q - y)^2``
+    over real transitions (no factor 0.5).
 
     Args:
         value_network: a module writing ``"action_value"`` [E, L, A] (e.g.

@@ -142,7 +142,8 @@ class TabularLearner:
         return chains
 
     def _sweep(self, chains: TensorDictBase) -> None:
-        """Sweep the chains that ended at the goal, each env's own (one per env in one step)."""
+        """Sweep the chains that ended at the goal of the envs whose config backtracks, each
+        env's own (one per env in one step); the other envs' chains are only returned."""
         if chains.shape[0] == 0:
             return
         k, mem = self._in, self._memory
@@ -150,6 +151,7 @@ class TabularLearner:
         done_key = self.backtracking.in_keys[0]
         env, pos, ids = chains[env_key], chains[step_key], chains[id_key]
         ends = chains["next", k["terminated"]].reshape(-1) & chains["next", done_key].reshape(-1)
+        ends &= self.learner.backtrack[env]  # Backtracking(record every env) must not sweep a CQL / SARSA table
         take = torch.isin(ids, ids[ends])  # the whole chains that ended at the goal
         if not bool(take.any()):
             return

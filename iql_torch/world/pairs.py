@@ -43,13 +43,28 @@ _RES = 1 << 24  # uniform() draws are multiples of 2**-24
 MAX_ENUMERATE = 4_000_000  #: split_pairs enumerates at most this many pairs, else samples
 
 
-def _pick(u: torch.Tensor, n: torch.Tensor | int) -> torch.Tensor:
-    """``floor(u * n)`` exactly, in integers (u a multiple of 2**-24 in [0, 1))."""
+def pick_index(u: torch.Tensor, n: torch.Tensor | int) -> torch.Tensor:
+    """``floor(u * n)`` exactly, in integers (u a multiple of 2**-24 in [0, 1)): the index
+    in ``[0, n)`` that a :func:`~iql_torch.core.rng.uniform` draw picks (world-internal:
+    the pools' draws share it).
+
+    Example:
+        >>> pick_index(torch.tensor([0.0, 0.5, 1 - 2**-24]), 3).tolist()
+        [0, 1, 2]
+    """
     return torch.div((u * _RES).long() * n, _RES, rounding_mode="floor")
 
 
-def _labels(obstacles: torch.Tensor, n_actions: int, corner_cutting: bool) -> torch.Tensor:
-    """Flat component labels [S] of one map (-1 on obstacles), with the problem's move rules."""
+def move_labels(obstacles: torch.Tensor, n_actions: int, corner_cutting: bool) -> torch.Tensor:
+    """Flat component labels [S] of one map ``obstacles`` [H, W] (-1 on obstacles), with the
+    problem's move rules (world-internal: the one reachability rule of pairs and pools).
+
+    Example:
+        >>> move_labels(torch.tensor([[False, True], [True, False]]), 8, False).tolist()
+        [0, -1, -1, 1]
+        >>> move_labels(torch.tensor([[False, True], [True, False]]), 8, True).tolist()
+        [0, -1, -1, 0]
+    """
     return component_labels(~obstacles.cpu(), corner_cutting=corner_cutting and n_actions == 8).reshape(-1)
 
 
@@ -62,9 +77,16 @@ def _obstacles_of(grid_map) -> torch.Tensor:
     return obs
 
 
-def _components(labels: torch.Tensor):
-    """Cells of components with >= 2 cells, sorted by (label, cell), and per cell its
-    component's first index in that order and size."""
+def drawable_cells(labels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(cells, first, size)``: the cells of components with >= 2 cells, sorted by (label,
+    cell), and per cell its component's first index in that order and its size (each int64
+    [N]; world-internal: what the all-pairs and random-map draws pick from).
+
+    Example:
+        >>> cells, first, size = drawable_cells(torch.tensor([1, -1, 0, 1, 2, 0]))
+        >>> cells.tolist(), first.tolist(), size.tolist()
+        ([2, 5, 0, 3], [0, 0, 2, 2], [2, 2, 2, 2])
+    """
     cells = (labels >= 0).nonzero().squeeze(-1)
     lab = labels[cells]
     _, inverse, counts = torch.unique(lab, return_inverse=True, return_counts=True)
@@ -133,10 +155,10 @@ class PairPool:
         """
         u = uniform(seed, counter, Lane.PAIR)
         if self.pairs is not None:
-            row = self.pairs[_pick(u, self.pairs.shape[0])]
+            row = self.pairs[pick_index(u, self.pairs.shape[0])]
             return row[:, 0], row[:, 1]
-        i = _pick(u, self.cells.shape[0])
-        j = _pick(uniform(seed, counter, Lane.PAIR_START), self.size[i] - 1)
+        i = pick_index(u, self.cells.shape[0])
+        j = pick_index(uniform(seed, counter, Lane.PAIR_START), self.size[i] - 1)
         pos = self.first[i] + j
         pos = pos + (pos >= i).long()  # skip the goal itself
         return self.cells[pos], self.cells[i]
@@ -172,9 +194,9 @@ class PairPool:
         """
         height, width = obstacles.shape
         device = obstacles.device
-        labels = _labels(obstacles, n_actions, corner_cutting)
+        labels = move_labels(obstacles, n_actions, corner_cutting)
         if pairs is None:
-            cells, first, size = _components(labels)
+            cells, first, size = drawable_cells(labels)
             if cells.numel() == 0:
                 raise EndpointError("starts=None, goals=None: no two free cells of the map reach each other, so there is no pair")
             if cells.numel() >= _RES:
@@ -286,7 +308,7 @@ def fixed_endpoints(obstacles, map_index, starts_xy, goals_xy, n_actions, corner
     for m in torch.unique(g_map).tolist():  # one labelling of each map serves all its goals
         rows = (g_map == m).nonzero().squeeze(-1)
         # 4 moves connect what 8 moves without corner cutting connect; corner cutting needs diagonals
-        labels = _labels(obstacles[m], n_actions, corner_cutting)
+        labels = move_labels(obstacles[m], n_actions, corner_cutting)
         reach[rows] = (labels == labels[g_cell[rows].cpu()].unsqueeze(-1)).to(device)
     reach &= ~obstacles[g_map].reshape(-1, n_cells)
 
@@ -352,7 +374,7 @@ def all_pairs(grid_map, *, n_actions: int = 8, corner_cutting: bool = False, max
         [[[1, 1], [2, 0]], [[2, 1], [2, 0]], [[2, 0], [1, 1]], [[2, 1], [1, 1]], [[2, 0], [2, 1]], [[1, 1], [2, 1]]]
     """
     obs = _obstacles_of(grid_map)
-    cells, first, size = _components(_labels(obs, n_actions, corner_cutting))
+    cells, first, size = drawable_cells(move_labels(obs, n_actions, corner_cutting))
     total = int((size - 1).sum())
     if total > max_pairs:
         raise ValueError(f"the map has {total} valid pairs, more than max_pairs={max_pairs}; "
@@ -389,7 +411,7 @@ def split_pairs(grid_map, n_eval: int, seed: int = 0, *, n_train: int | None = N
             raise ValueError(f"{arg} must be an int >= 0, got {v!r}")
     obs = _obstacles_of(grid_map)
     width, n_cells = obs.shape[1], obs.numel()
-    cells, first, size = _components(_labels(obs, n_actions, corner_cutting))
+    cells, first, size = drawable_cells(move_labels(obs, n_actions, corner_cutting))
     total = int((size - 1).sum())
     want = n_eval + (n_train if n_train is not None else max(total - n_eval, 0))
     if total == 0:

@@ -48,7 +48,7 @@ import torch
 from iql_torch.core.rng import Lane, uniform
 
 from .gridmap import GridMap, load_map
-from .pairs import _components, _labels, _pick, check_pairs, parse_pairs
+from .pairs import check_pairs, drawable_cells, move_labels, parse_pairs, pick_index
 from .scenarios import load_scenarios
 from .shipped import scenario_file_beside
 
@@ -160,12 +160,12 @@ class RandomMapPool:
             obstacles[todo] = blocked
             left = []
             for j, b in enumerate(todo.tolist()):
-                comp, first, size = _components(_labels(blocked[j].view(H, W), self.n_actions, self.corner_cutting))
+                comp, first, size = drawable_cells(move_labels(blocked[j].view(H, W), self.n_actions, self.corner_cutting))
                 if comp.numel() == 0:
                     left.append(b)
                     continue
-                i = _pick(u_goal[b], comp.numel())
-                pos = first[i] + _pick(u_start[b], size[i] - 1)
+                i = pick_index(u_goal[b], comp.numel())
+                pos = first[i] + pick_index(u_start[b], size[i] - 1)
                 pos = pos + (pos >= i).long()  # skip the goal itself
                 goal[b], start[b] = comp[i], comp[pos]
             todo = torch.tensor(left, dtype=torch.int64, device=dev)
@@ -262,7 +262,7 @@ class MapFilePool:
                 raise ValueError(f"MapFilePool: map {i} {m.name!r} has no (start, goal) rows")
             name = f"rows of map {i} {m.name!r}"
             flat = parse_pairs(pairs, m.width, m.height, name)  # cells of the map's own size
-            check_pairs(flat, _labels(m.obstacles.cpu(), n_actions, corner_cutting), m.width, name)
+            check_pairs(flat, move_labels(m.obstacles.cpu(), n_actions, corner_cutting), m.width, name)
             x, y = flat % m.width, torch.div(flat, m.width, rounding_mode="floor")
             padded = y * W + x
             out.append(torch.cat((torch.full((flat.shape[0], 1), i, dtype=torch.int64), padded), 1))
@@ -306,7 +306,7 @@ class MapFilePool:
         if self.pick == "seed":
             row = torch.remainder(seed, R)
         else:
-            row = _pick(uniform(seed, counter, Lane.MAP_ROW), R)
+            row = pick_index(uniform(seed, counter, Lane.MAP_ROW), R)
         rows = self.rows.to(seed.device)[row]
         return PoolDraw(self.obstacles.to(seed.device)[rows[:, 0]], rows[:, 1], rows[:, 2], row)
 

@@ -1,0 +1,43 @@
+"""Regression tests for defects found in the review of the day's merges (hand-computed values)."""
+
+import pytest
+import torch
+
+from iql_torch.core.ebu import ebu_targets
+from iql_torch.rl import GridWorldEnv, make_pipeline
+
+
+def test_forced_backtracking_does_not_sweep_a_cql_table():
+    # make_pipeline(backtracking=True) records every env's chains (for a replay buffer) but a
+    # CQL env must keep its plain TD updates: 0 -> 1 -> 2 (goal) east, reward -1, alpha 0.1.
+    env = GridWorldEnv(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0), batch_size=[2])
+    pipe = make_pipeline(env, ["cql", "iql"], backtracking=True)
+    td = pipe.env.reset()
+    for _ in range(2):
+        td = pipe.env.step(td.set("action", torch.tensor([0, 0])))
+        chains = pipe.learner.update(td)
+        td = td["next"].clone()
+    assert chains.shape == (4,)  # both envs' chains are handed over
+    q = pipe.q.table[:, :, 0]
+    # CQL: Q(0,E) = 0.1 * -1 = -0.1; Q(1,E) = 0.1 * -1 = -0.1 (goal: no bootstrap)
+    assert q[0].tolist() == pytest.approx([-0.1, -0.1, 0.0])
+    # IQL: then the sweep, last transition first: Q(1,E) = -0.1 + 0.1 * (-1 + 0.1) = -0.19,
+    # Q(0,E) = -0.1 + 0.1 * (-1 + 0.99 * max(0, ...) + 0.1) = -0.19 (Q(1, other moves) = 0)
+    assert q[1].tolist() == pytest.approx([-0.19, -0.19, 0.0])
+
+
+def _one_episode(action):
+    q = torch.tensor([[[1.0, 2.0], [0.0, 0.0]]])
+    return (q, action, -torch.ones(1, 2), torch.ones(1, 2, 2, dtype=torch.bool),
+            torch.tensor([[False, True]]), torch.tensor([[True, True]]))
+
+
+def test_ebu_targets_refuse_an_action_out_of_range_on_a_real_transition():
+    with pytest.raises(ValueError, match=r"action\[0, 1\] = 2 is not an action index in \[0, 2\)"):
+        ebu_targets(*_one_episode(torch.tensor([[0, 2]])), gamma=1.0, beta=1.0)
+    with pytest.raises(ValueError, match="action must be an integer tensor"):
+        ebu_targets(*_one_episode(torch.tensor([[0.0, 1.0]])), gamma=1.0, beta=1.0)
+    # junk at padding is fine: mask off the second transition
+    q, a, r, legal, term, _ = _one_episode(torch.tensor([[1, 99]]))
+    y = ebu_targets(q, a, r, legal, term, torch.tensor([[True, False]]), gamma=1.0, beta=1.0)
+    assert y.tolist() == [[-1.0 + 2.0, 0.0]]  # r_0 + max(1, 2); nothing past the padding
