@@ -41,3 +41,15 @@ def test_ebu_targets_refuse_an_action_out_of_range_on_a_real_transition():
     q, a, r, legal, term, _ = _one_episode(torch.tensor([[1, 99]]))
     y = ebu_targets(q, a, r, legal, term, torch.tensor([[True, False]]), gamma=1.0, beta=1.0)
     assert y.tolist() == [[-1.0 + 2.0, 0.0]]  # r_0 + max(1, 2); nothing past the padding
+
+
+def test_heuristic_q_init_refuses_a_problem_with_goals_drawn_per_episode():
+    # goal_cell is -1 there: the table used to aim at the cell "-1" (x = W - 1, y = -1) silently
+    from iql_torch.learn import AlgoConfig, heuristic_q
+    from iql_torch.world import GridProblem
+
+    p = GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), starts=None, goals=None)
+    with pytest.raises(ValueError, match=r"q_init='octile' \(env 0\).*draws every episode's goal"):
+        heuristic_q(p, [AlgoConfig(q_init="octile", gamma=1.0)])
+    q = heuristic_q(p, [AlgoConfig(q_init=-2.0)])  # a scalar q_init is fine
+    assert q.unique().tolist() == [-2.0]

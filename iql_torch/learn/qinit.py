@@ -147,6 +147,9 @@ def heuristic_q(problem, configs: Sequence[AlgoConfig], device=None) -> torch.Te
     """float32 [B, S, A] initial Q-tables of ``problem`` (a GridProblem): each config's scalar
     ``q_init``, or the heuristic table of ``q_init="octile"`` / ``"exact"`` (see the module).
 
+    Raises a ``ValueError`` for a heuristic ``q_init`` on a problem whose goals are drawn
+    per episode (``problem.random_goal``: there is no one goal to aim the table at).
+
     Example:
         >>> from iql_torch.world import GridProblem
         >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1), batch_size=2)
@@ -164,6 +167,10 @@ def heuristic_q(problem, configs: Sequence[AlgoConfig], device=None) -> torch.Te
     kinds = per_env(configs, lambda c: Q_HEURISTICS.index(c.q_init) if isinstance(c.q_init, str) else -1,
                     torch.int64, None)
     heur = (kinds >= 0).nonzero().flatten()
+    if heur.numel() and problem.random_goal:
+        c = configs[int(heur[0])]
+        raise ValueError(f"q_init={c.q_init!r} (env {int(heur[0])}) builds a table towards each env's fixed goal, but "
+                         "this problem draws every episode's goal (a pool of pairs or maps): use a scalar q_init")
     if heur.numel():
         gamma = per_env(configs, lambda c: c.gamma, torch.float64, None)
         slip = problem.slip_prob
