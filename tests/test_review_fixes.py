@@ -53,3 +53,19 @@ def test_heuristic_q_init_refuses_a_problem_with_goals_drawn_per_episode():
         heuristic_q(p, [AlgoConfig(q_init="octile", gamma=1.0)])
     q = heuristic_q(p, [AlgoConfig(q_init=-2.0)])  # a scalar q_init is fine
     assert q.unique().tolist() == [-2.0]
+
+
+def test_map_networks_refuse_a_position_off_the_map():
+    # (-1, 0) used to read column W - 1 (the other side of the map) silently; (3, 0) an IndexError
+    from iql_torch.rl import ConvQ, VINQ
+    from iql_torch.rl.planners import ConvQNet
+
+    grid = torch.zeros(1, 3, 2, 3)
+    for x, y in ((-1, 0), (3, 0), (0, 2)):
+        with pytest.raises(ValueError, match=rf"position \(x, y\) = \({x}, {y}\) \(row 0\) is off the 3x2 map"):
+            ConvQNet(4, (2,))(grid, torch.tensor([[x, y]]))
+    from tensordict import TensorDict
+    td = TensorDict({"map": grid, "position": torch.tensor([[2, 1]])}, [1])
+    assert ConvQ(4, (2,))(td)["action_value"].shape == (1, 4) and VINQ(4, k=2)(td)["action_value"].shape == (1, 4)
+    with pytest.raises(ValueError, match="position must be integer"):
+        ConvQNet(4, (2,))(grid, torch.tensor([[0.0, 0.0]]))

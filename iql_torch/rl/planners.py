@@ -50,8 +50,18 @@ def _flatten(grid: torch.Tensor, position: torch.Tensor, who: str):
     if position.shape != (*lead, 2):
         raise ValueError(f"{who}: position must be (x, y) [..., 2] with the map's leading dims {tuple(lead)}, got "
                          f"{tuple(position.shape)}")
+    if position.is_floating_point() or position.dtype == torch.bool:
+        raise ValueError(f"{who}: position must be integer (x, y), got {position.dtype}")
     H, W = grid.shape[-2:]
-    return lead, grid.reshape(-1, 3, H, W).to(torch.float32), position.reshape(-1, 2).long()
+    pos = position.reshape(-1, 2).long()
+    off = (pos[:, 0] < 0) | (pos[:, 0] >= W) | (pos[:, 1] < 0) | (pos[:, 1] >= H)
+    if pos.device.type == "cpu":  # a negative index would silently read the other side of the map
+        if bool(off.any()):
+            i = int(off.nonzero()[0, 0])
+            raise ValueError(f"{who}: position (x, y) = {tuple(pos[i].tolist())} (row {i}) is off the {W}x{H} map")
+    else:  # no host sync on accelerators
+        torch._assert_async(~off.any(), f"{who}: a position is off the {W}x{H} map")
+    return lead, grid.reshape(-1, 3, H, W).to(torch.float32), pos
 
 
 def _at(q: torch.Tensor, position: torch.Tensor, offset: int = 0) -> torch.Tensor:
