@@ -34,7 +34,7 @@ from iql_torch.learn import resolve_algos
 from iql_torch.train import FusedTrainer, NativeRun, TrainSettings, per_env_seeds, resolve_backend, subset_problem
 from iql_torch.world import AGENT, GridProblem
 
-from .figures import PANEL_INCHES, _colour, _frame, _greedy, _markers, env_endpoints, new_figure
+from .figures import PANEL_INCHES, rgb_fraction, frame_axes, greedy_or_none, draw_endpoints, env_endpoints, new_figure
 from .values import action_values, env_list, state_values
 
 __all__ = ["save_gif", "visit_counts", "episode_gif", "learning_snapshots", "learning_gif", "Snapshot"]
@@ -111,12 +111,12 @@ class _Canvas:
         cm = matplotlib.colormaps[cmap].with_extremes(bad="black")
         self.im = ax.imshow(np.ma.masked_invalid(values), cmap=cm, vmin=vmin, vmax=vmax, interpolation="nearest",
                             extent=(-0.5, problem.width - 0.5, problem.height - 0.5, -0.5), zorder=0)
-        _frame(ax, problem.height, problem.width, grid=False)
+        frame_axes(ax, problem.height, problem.width, grid=False)
         self.fig.colorbar(self.im, ax=ax, shrink=0.85, label="V(s)")
         _, start, goal = env_endpoints(problem, b)
-        _markers(ax, start, goal)
+        draw_endpoints(ax, start, goal)
         (self.line,) = ax.plot([], [], color="white", lw=1.6, alpha=0.9, zorder=5)
-        (self.agent,) = ax.plot([], [], "o", color=_colour(AGENT), ms=9, mec="white", mew=1.0, zorder=7)
+        (self.agent,) = ax.plot([], [], "o", color=rgb_fraction(AGENT), ms=9, mec="white", mew=1.0, zorder=7)
         self.title = ax.set_title("", fontsize=8)
 
     def frame(self, title: str, path=None, agent=None, values=None) -> np.ndarray:
@@ -169,7 +169,7 @@ def episode_gif(source, problem: GridProblem, path, env: int = 0, *, cells=None,
         obs, _, _ = env_endpoints(problem, b)
         values = np.where(obs, np.nan, 0.0)
     if cells is None:
-        g = _greedy(q, problem)
+        g = greedy_or_none(q, problem)
         if g is None:
             raise ValueError("episode_gif: a problem with random starts or goals has no single greedy episode; give cells=")
         cells = g.path(b, problem.width)
@@ -264,7 +264,7 @@ def learning_gif(snapshots, problem: GridProblem, path, env: int = 0, *, fps: fl
     for s in snapshots:
         q = action_values(s.q, one)
         values.append(state_values(q, one)[0].numpy())
-        g = _greedy(q, one)
+        g = greedy_or_none(q, one)
         paths.append(None if g is None else (g.path(0, one.width), bool(g.reached[0])))
     lo, hi = _range(values)
     canvas = _Canvas(one, 0, values[0], lo, hi, panel, dpi, cmap)

@@ -136,17 +136,30 @@ def _panels(problem: GridProblem, n: int, extra: float = 0.0, panel: float = PAN
     return fig, axes
 
 
-def _colour(rgb) -> tuple:
+def rgb_fraction(rgb) -> tuple:
+    """A 0..255 RGB triple as matplotlib's 0..1 fractions (viz-internal: figures and animations share it).
+
+    Example:
+        >>> rgb_fraction((255, 0, 51))
+        (1.0, 0.0, 0.2)
+    """
     return tuple(c / 255 for c in rgb)
 
 
 def _draw_map(ax, obs: np.ndarray, grid: bool = True) -> None:
     h, w = obs.shape
     ax.imshow(render_rgb(obs, scale=1), extent=(-0.5, w - 0.5, h - 0.5, -0.5), interpolation="nearest", zorder=0)
-    _frame(ax, h, w, grid)
+    frame_axes(ax, h, w, grid)
 
 
-def _frame(ax, h: int, w: int, grid: bool = True) -> None:
+def frame_axes(ax, h: int, w: int, grid: bool = True) -> None:
+    """Limit ``ax`` to an ``h x w`` map, cell (x, y) at (x, y), y down; a cell grid up to 64 cells a side.
+
+    Example:
+        >>> ax = new_figure(2, 2).add_subplot()
+        >>> frame_axes(ax, 3, 4); [float(v) for v in (*ax.get_xlim(), *ax.get_ylim())]
+        [-0.5, 3.5, 2.5, -0.5]
+    """
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)
     if grid and max(h, w) <= 64:
@@ -156,11 +169,18 @@ def _frame(ax, h: int, w: int, grid: bool = True) -> None:
     ax.tick_params(which="both", length=0, labelsize=6)
 
 
-def _markers(ax, start, goal) -> None:
+def draw_endpoints(ax, start, goal) -> None:
+    """Mark ``start`` (a red dot) and ``goal`` (a yellow square), each an (x, y) or None (no marker).
+
+    Example:
+        >>> ax = new_figure(2, 2).add_subplot()
+        >>> draw_endpoints(ax, (0, 1), None); [l.get_xydata()[0].tolist() for l in ax.lines]
+        [[0.0, 1.0]]
+    """
     if start is not None:
-        ax.plot([start[0]], [start[1]], "o", color=_colour(START), ms=8, mec="k", mew=0.8, zorder=6)
+        ax.plot([start[0]], [start[1]], "o", color=rgb_fraction(START), ms=8, mec="k", mew=0.8, zorder=6)
     if goal is not None:
-        ax.plot([goal[0]], [goal[1]], "s", color=_colour(GOAL), ms=9, mec="k", mew=0.8, zorder=6)
+        ax.plot([goal[0]], [goal[1]], "s", color=rgb_fraction(GOAL), ms=9, mec="k", mew=0.8, zorder=6)
 
 
 def _line(ax, path, colour, **kw) -> None:
@@ -169,8 +189,16 @@ def _line(ax, path, colour, **kw) -> None:
         ax.plot(xy[:, 0], xy[:, 1], color=colour, **kw)
 
 
-def _greedy(q: torch.Tensor, problem: GridProblem):
-    """Greedy rollouts of [B, S, A] values (None where a start or goal is drawn per episode)."""
+def greedy_or_none(q: torch.Tensor, problem: GridProblem):
+    """Greedy rollouts of [B, S, A] values, or None when some start or goal is drawn per episode.
+
+    Example:
+        >>> p = GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
+        >>> greedy_or_none(torch.zeros(1, 3, 8), p).moves.tolist()
+        [2]
+        >>> greedy_or_none(torch.zeros(1, 3, 8), GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), goals=(2, 0))) is None
+        True
+    """
     if bool((problem.start_cell < 0).any()) or bool((problem.goal_cell < 0).any()):
         return None
     return greedy_paths(q, problem.to("cpu"))
@@ -198,7 +226,7 @@ def heatmap_figure(source, problem: GridProblem, envs=None, *, labels=None, path
     envs = env_list(envs, problem.batch)
     q = action_values(source, problem)
     v = state_values(q, problem)
-    g = _greedy(q, problem) if path else None
+    g = greedy_or_none(q, problem) if path else None
     fig, axes = _panels(problem, len(envs), extra=0.9, panel=panel)
     cm = matplotlib.colormaps[cmap].with_extremes(bad="black")
     for ax, b, label in zip(axes, envs, _labels(labels, envs)):
@@ -206,10 +234,10 @@ def heatmap_figure(source, problem: GridProblem, envs=None, *, labels=None, path
         vals = np.ma.masked_invalid(v[b].numpy())
         im = ax.imshow(vals, cmap=cm, extent=(-0.5, problem.width - 0.5, problem.height - 0.5, -0.5),
                        interpolation="nearest", zorder=0)
-        _frame(ax, problem.height, problem.width, grid=False)
+        frame_axes(ax, problem.height, problem.width, grid=False)
         if g is not None:
             _line(ax, g.path(b, problem.width), "white", lw=1.6, alpha=0.9, zorder=5)
-        _markers(ax, start, goal)
+        draw_endpoints(ax, start, goal)
         fig.colorbar(im, ax=ax, shrink=0.85, label="V(s)")
         ax.set_title(f"{label}: V(s) = max over legal a of Q(s, a)", fontsize=8)
     return fig
@@ -244,7 +272,7 @@ def arrows_figure(source, problem: GridProblem, envs=None, *, labels=None, panel
         ax.quiver(cols.numpy().astype(float), rows.numpy().astype(float), dc[heading].numpy().astype(float),
                   dr[heading].numpy().astype(float), angles="xy", scale_units="xy", scale=1.6, pivot="middle",
                   color="#1f4e9a", width=0.004 * max(1.0, 16 / max(problem.width, problem.height)), zorder=3)
-        _markers(ax, start, goal)
+        draw_endpoints(ax, start, goal)
         ax.set_title(f"{label}: greedy action per cell", fontsize=8)
     return fig
 
@@ -281,8 +309,8 @@ def visits_figure(counts, problem: GridProblem, envs=None, *, labels=None, cmap:
         vals = np.ma.masked_array(c[b].view(problem.height, problem.width).numpy(), mask=obs)
         im = ax.imshow(vals, cmap=cm, extent=(-0.5, problem.width - 0.5, problem.height - 0.5, -0.5),
                        interpolation="nearest", zorder=0)
-        _frame(ax, problem.height, problem.width, grid=False)
-        _markers(ax, start, goal)
+        frame_axes(ax, problem.height, problem.width, grid=False)
+        draw_endpoints(ax, start, goal)
         fig.colorbar(im, ax=ax, shrink=0.85, label="visits")
         ax.set_title(f"{label}: visits", fontsize=8)
     return fig
@@ -310,7 +338,7 @@ def path_figure(problem: GridProblem, envs=None, *, source=None, learned=None, l
     if (source is None) == (learned is None):
         raise ValueError("path_figure: give source (a value source) or learned (the paths), not both or neither")
     if source is not None:
-        g = _greedy(action_values(source, problem), problem)
+        g = greedy_or_none(action_values(source, problem), problem)
         if g is None:
             raise ValueError("path_figure: a problem with random starts or goals has no single greedy path; "
                              "give learned=")
@@ -320,7 +348,7 @@ def path_figure(problem: GridProblem, envs=None, *, source=None, learned=None, l
         if len(paths) != len(envs):
             raise ValueError(f"path_figure: {len(paths)} learned paths for {len(envs)} envs")
     fig, axes = _panels(problem, len(envs), panel=panel)
-    colour = _colour(PATH_COLOURS[0])
+    colour = rgb_fraction(PATH_COLOURS[0])
     for ax, b, label, path in zip(axes, envs, _labels(labels, envs), paths):
         obs, start, goal = env_endpoints(problem, b)
         _draw_map(ax, obs)
@@ -333,7 +361,7 @@ def path_figure(problem: GridProblem, envs=None, *, source=None, learned=None, l
         _line(ax, path, colour, lw=1.8, zorder=3, label=f"learned: {text}")
         if path and not reached:
             ax.plot([path[-1][0]], [path[-1][1]], "x", color=colour, ms=9, mew=2.2, zorder=4)
-        _markers(ax, start, goal)
+        draw_endpoints(ax, start, goal)
         ax.set_title(f"{label}: learned path vs optimum", fontsize=8)
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.02), fontsize=7, frameon=False)
     return fig
