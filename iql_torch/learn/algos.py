@@ -160,8 +160,16 @@ def resolve_algos(algos: "str | AlgoConfig | Sequence[str | AlgoConfig]", batch:
 _DISTINCT: list = [[], None, None]  # the last (copy of the configs, distinct configs, index tensor)
 
 
-def _distinct(configs) -> tuple[list, torch.Tensor]:
-    """The distinct config objects of ``configs`` and each env's index into them."""
+def distinct_configs(configs) -> tuple[list, torch.Tensor]:
+    """The distinct config objects of ``configs`` (by identity) and each env's index into them
+    (learn-internal: ``per_env`` and ``qinit`` share it; the last answer is cached).
+
+    Example:
+        >>> a, b = ALGOS["cql"], ALGOS["iql"]
+        >>> uniq, idx = distinct_configs([a, b, a])
+        >>> [c is a for c in uniq], idx.tolist()
+        ([True, False], [0, 1, 0])
+    """
     last = _DISTINCT[0]
     if len(last) == len(configs) and all(map(operator.is_, last, configs)):
         return _DISTINCT[1], _DISTINCT[2]
@@ -187,7 +195,7 @@ def per_env(configs, row, dtype, device) -> torch.Tensor:
         >>> per_env([ALGOS["cql"]] * 3, lambda c: [c.alpha, c.gamma], torch.float64, None).shape
         torch.Size([3, 2])
     """
-    uniq, idx = _distinct(configs)
+    uniq, idx = distinct_configs(configs)
     return torch.tensor([row(c) for c in uniq], dtype=dtype)[idx].to(device)
 
 

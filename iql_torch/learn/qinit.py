@@ -72,7 +72,7 @@ import torch
 
 from iql_torch.world import distance_to_goal
 
-from .algos import ALGOS, Q_HEURISTICS, AlgoConfig, _distinct, per_env, per_env_field
+from .algos import ALGOS, Q_HEURISTICS, AlgoConfig, distinct_configs, per_env, per_env_field
 
 __all__ = ["init_q", "has_heuristic_init", "heuristic_q", "discounted_steps", "illegal_slots"]
 
@@ -205,7 +205,7 @@ def has_heuristic_init(configs: Sequence[AlgoConfig]) -> bool:
         >>> has_heuristic_init([ALGOS["cql"], ALGOS["iql"].replace(q_init="octile")]), has_heuristic_init([ALGOS["cql"]])
         (True, False)
     """
-    uniq, _ = _distinct(list(configs))
+    uniq, _ = distinct_configs(list(configs))
     return any(isinstance(c.q_init, str) for c in uniq)
 
 
