@@ -69,3 +69,12 @@ def test_map_networks_refuse_a_position_off_the_map():
     assert ConvQ(4, (2,))(td)["action_value"].shape == (1, 4) and VINQ(4, k=2)(td)["action_value"].shape == (1, 4)
     with pytest.raises(ValueError, match="position must be integer"):
         ConvQNet(4, (2,))(grid, torch.tensor([[0.0, 0.0]]))
+
+
+@pytest.mark.parametrize("rows", ["2", 0, True, None])
+def test_bench_maps_multi_names_a_bad_rows(rows):
+    # a string used to die in `len(scenarios) < rows` with "'<' not supported between ..."
+    from iql_torch.experiments import run_bench_maps
+
+    with pytest.raises(ValueError, match=rf"rows must be an int >= 1, got {rows!r}"):
+        run_bench_maps("empty-8-8", rows=rows, episodes=10)

@@ -83,6 +83,8 @@ def run_bench_maps(
     if kwargs.get("map_spec") is not None or kwargs.get("scen") is not None:
         raise ValueError("give --maps, or --map / --scen for one map, not both")
     kwargs.pop("map_spec", None), kwargs.pop("scen", None)
+    if isinstance(rows, bool) or not isinstance(rows, int) or rows < 1:  # before it is compared with a row count
+        raise ValueError(f"rows must be an int >= 1, got {rows!r}")
     t0 = time.perf_counter()
     names = expand_maps(maps)
     for spec in names:  # every map and its scenarios, before any training
