@@ -2,8 +2,9 @@
 
 The intended loop (a driver's job; none lives here)::
 
-    env = TransformedEnv(GridWorldEnv(...), Compose(EpisodeTracking(...), bt := Backtracking(...)))
-    net = GoalMLP(env.height, env.width, env.n_actions)
+    env = TransformedEnv(GridWorldEnv(...), EpisodeTracking(...))
+    bt = Backtracking(batch=B, capacity=int(env.base_env.problem.max_steps.max()))  # not an env transform
+    net = GoalMLP(env.base_env.height, env.base_env.width, env.base_env.n_actions)
     learner = NeuralLearner(net, algo="ebu", gamma=0.99, beta=0.5, seed=0)
     policy = TensorDictSequential(net, EpsilonGreedy(...))      # or masked_q_actor(net) + exploration
     for td in Collector(env, policy, frames_per_batch=..., total_frames=...):
