@@ -78,3 +78,22 @@ def test_bench_maps_multi_names_a_bad_rows(rows):
 
     with pytest.raises(ValueError, match=rf"rows must be an int >= 1, got {rows!r}"):
         run_bench_maps("empty-8-8", rows=rows, episodes=10)
+
+
+def test_one_hot_q_refuses_cells_and_goals_off_the_table():
+    # OneHotQNet(4 cells of a 2x2 grid): cell -1 used to read row 3, goal x = 2 the next row's cell
+    from iql_torch.rl.nets import OneHotQNet
+
+    net = OneHotQNet(4, 1, init=None)
+    net.weight.data[:, 0] = torch.arange(4.0)
+    assert net(torch.tensor([3, 0])).flatten().tolist() == [3.0, 0.0]
+    with pytest.raises(ValueError, match=r"observation \(cell\) outside \[0, 4\)"):
+        net(torch.tensor([-1]))
+    g = OneHotQNet(4, 1, goal_width=2, init=None)
+    g.weight.data[:, 0] = torch.arange(16.0)
+    # cell 1 with goal (x, y) = (1, 1) = cell 3: row 1 * 4 + 3 = 7
+    assert g(torch.tensor([1]), torch.tensor([[1, 1]])).flatten().tolist() == [7.0]
+    with pytest.raises(ValueError, match="goal off the 2-wide grid"):
+        g(torch.tensor([1]), torch.tensor([[2, 0]]))
+    with pytest.raises(ValueError, match="goal_width must be the grid width"):
+        OneHotQNet(6, 1, goal_width=4)

@@ -120,6 +120,10 @@ class OneHotQNet(nn.Module):
         super().__init__()
         if n_cells < 1 or n_actions < 1:
             raise ValueError(f"OneHotQNet: n_cells and n_actions must be >= 1, got {n_cells}, {n_actions}")
+        if goal_width is not None and (isinstance(goal_width, bool) or not isinstance(goal_width, int)
+                                       or goal_width < 1 or n_cells % goal_width):
+            raise ValueError(f"OneHotQNet: goal_width must be the grid width, an int >= 1 dividing n_cells={n_cells}, "
+                             f"got {goal_width!r}")
         self.n_cells, self.goal_width = n_cells, goal_width
         d = n_cells * n_cells if goal_width is not None else n_cells
         lin = nn.Linear(d, n_actions, bias=bias)
@@ -135,11 +139,26 @@ class OneHotQNet(nn.Module):
         """Action values [..., A] at the cells ``observation`` (int64 [...]), for ``goal`` ((x, y) [..., 2])."""
         if observation.dtype != torch.int64:
             raise TypeError(f"OneHotQNet needs int64 cell indices, got {observation.dtype}")
+        S, W = self.n_cells, self.goal_width
+        off = (observation < 0) | (observation >= S)
+        what = f"an observation (cell) outside [0, {S})"
         idx = observation
-        if self.goal_width is not None:
+        if W is not None:
             if goal is None:
                 raise ValueError("OneHotQNet with goal_width needs the goal (x, y)")
-            idx = observation * self.n_cells + goal[..., 1] * self.goal_width + goal[..., 0]
+            if goal.shape != (*observation.shape, 2) or goal.is_floating_point():
+                raise ValueError(f"OneHotQNet: goal must be integer (x, y) {(*observation.shape, 2)}, got "
+                                 f"{goal.dtype} {tuple(goal.shape)}")
+            gx, gy = goal[..., 0].long(), goal[..., 1].long()
+            g = gy * W + gx
+            off = off | (gx < 0) | (gx >= W) | (g < 0) | (g >= S)
+            what += f" or a goal off the {W}-wide grid of {S} cells"
+            idx = observation * S + g
+        if observation.device.type == "cpu":  # a negative index would silently read another row
+            if bool(off.any()):
+                raise ValueError(f"OneHotQNet: {what}")
+        else:  # no host sync on accelerators
+            torch._assert_async(~off.any(), f"OneHotQNet: {what}")
         out = self.weight[idx]
         return out if self.bias is None else out + self.bias
 
