@@ -15,7 +15,7 @@ from iql_torch.core.rng import Lane, uniform  # noqa: E402
 from iql_torch.rl import GridWorldEnv, MapPoolEnv, map_channels  # noqa: E402
 from iql_torch.train import FusedTrainer, TrainSettings, train_batch  # noqa: E402
 from iql_torch.world import EndpointError, GridMap, MapFilePool, RandomMapPool, parse_pool, shipped_path, shortest_path_lengths  # noqa: E402,E501
-from iql_torch.world.gridmap import component_labels  # noqa: E402
+from iql_torch.world.pairs import drawable_cells, move_labels  # noqa: E402
 
 TINY = GridMap.from_ascii("....\n.#..", name="tiny")
 
@@ -79,8 +79,10 @@ def test_random_pool_cells_follow_the_documented_lane():
     d = pool.draw(seed, counter)
     key = (5 * 16 + 0) * 2**24 + torch.arange(12)
     expect = uniform(seed.expand(12), key, Lane.MAP_CELL) < 0.5
-    if bool(component_labels(~expect.view(3, 4)).ge(0).sum() >= 2):  # the first try was kept (a pair exists)
-        assert torch.equal(d.obstacles[0].flatten(), expect)
+    # this first try has two connected free cells, so it is kept (asserted: the test must not pass vacuously)
+    cells, _, _ = drawable_cells(move_labels(expect.view(3, 4), 8, False))
+    assert cells.numel() >= 2
+    assert torch.equal(d.obstacles[0].flatten(), expect)
 
 
 def test_random_pool_pairs_uniform_on_an_open_map():
