@@ -97,3 +97,16 @@ def test_one_hot_q_refuses_cells_and_goals_off_the_table():
         g(torch.tensor([1]), torch.tensor([[2, 0]]))
     with pytest.raises(ValueError, match="goal_width must be the grid width"):
         OneHotQNet(6, 1, goal_width=4)
+
+
+def test_visit_counts_and_episode_gif_refuse_cells_off_the_grid(tmp_path):
+    # visit_counts([(2, 0)], (2, 2)) used to count cell 2 = (0, 1): x wrapped into the next row
+    from iql_torch.viz import episode_gif, visit_counts
+    from iql_torch.world import GridProblem
+
+    assert visit_counts([(1, 0), (0, 1), (0, 1)], (2, 2)).tolist() == [0, 1, 2, 0]
+    with pytest.raises(ValueError, match=r"cells\[1\] = \(2, 0\) is off the 2x2 grid"):
+        visit_counts([(0, 0), (2, 0)], (2, 2))
+    p = GridProblem.build(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
+    with pytest.raises(ValueError, match=r"cells\[2\] = \(3, 0\) is not an \(x, y\) on the 3x2 grid"):
+        episode_gif(None, p, tmp_path / "e.gif", cells=[(0, 0), (1, 0), (3, 0)], dpi=30)

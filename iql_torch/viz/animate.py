@@ -89,7 +89,11 @@ def visit_counts(cells, n_cells: int) -> torch.Tensor:
     """
     if isinstance(n_cells, tuple):
         h, w = n_cells
-        cells = [int(y) * w + int(x) for x, y in cells]
+        xy = [(int(x), int(y)) for x, y in cells]
+        off = next((k for k, (x, y) in enumerate(xy) if not (0 <= x < w and 0 <= y < h)), None)
+        if off is not None:  # (W, 0) would count as cell (0, 1)
+            raise ValueError(f"visit_counts: cells[{off}] = {xy[off]} is off the {w}x{h} grid")
+        cells = [y * w + x for x, y in xy]
         n_cells = h * w
     c = torch.as_tensor(cells, dtype=torch.int64).reshape(-1)
     if c.numel() and (int(c.min()) < 0 or int(c.max()) >= n_cells):
@@ -176,6 +180,10 @@ def episode_gif(source, problem: GridProblem, path, env: int = 0, *, cells=None,
     cells = [tuple(int(v) for v in c) for c in cells]
     if not cells:
         raise ValueError("episode_gif: the episode has no cells")
+    H, W = problem.height, problem.width
+    off = next((k for k, c in enumerate(cells) if len(c) != 2 or not (0 <= c[0] < W and 0 <= c[1] < H)), None)
+    if off is not None:
+        raise ValueError(f"episode_gif: cells[{off}] = {cells[off]} is not an (x, y) on the {W}x{H} grid")
     lo, hi = _range([values])
     canvas = _Canvas(problem, b, values, lo, hi, panel, dpi, cmap)
     n = len(cells) - 1
