@@ -110,3 +110,13 @@ def test_visit_counts_and_episode_gif_refuse_cells_off_the_grid(tmp_path):
     p = GridProblem.build(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
     with pytest.raises(ValueError, match=r"cells\[2\] = \(3, 0\) is not an \(x, y\) on the 3x2 grid"):
         episode_gif(None, p, tmp_path / "e.gif", cells=[(0, 0), (1, 0), (3, 0)], dpi=30)
+
+
+def test_make_pipeline_names_a_bad_backtracking_argument():
+    env = GridWorldEnv(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
+    with pytest.raises(ValueError, match=r"backtracking=False, but env 0's config backtracks"):
+        make_pipeline(env, "iql", backtracking=False)
+    with pytest.raises(TypeError, match=r"backtracking must be None, True or False, got 'yes'"):
+        make_pipeline(env, "iql", backtracking="yes")
+    pipe = make_pipeline(env, "cql", backtracking=False)  # nothing to sweep: fine
+    assert pipe.backtracking is None and pipe.learner is not None

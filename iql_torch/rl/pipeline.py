@@ -208,7 +208,9 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
             ``algos``: epsilon-greedy or staged, heuristic rules included), or TorchRL's
             ``EGreedyModule`` (a greedy ``QValueModule`` is put before it).
         backtracking: build the :class:`Backtracking` chains module (default: if any
-            config backtracks; ``True`` records every env, e.g. for a neural learner).
+            config backtracks; ``True`` records every env, e.g. for a neural learner, while
+            only the backtracking configs' tables are swept; ``False``: none, an error when
+            a table's config backtracks).
 
     Example:
         >>> from iql_torch.rl import GridWorldEnv
@@ -248,7 +250,13 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
     else:
         policy = TensorDictSequential(q_module, exploration)
     tracking = EpisodeTracking.for_env(base_env, settings)
+    if backtracking not in (None, True, False):
+        raise TypeError(f"make_pipeline: backtracking must be None, True or False, got {backtracking!r}")
     record = torch.tensor([c.backtracking for c in configs], device=dev)
+    if backtracking is False and isinstance(q_module, TabularQ) and bool(record.any()):
+        b0 = int(record.nonzero()[0, 0])
+        raise ValueError(f"make_pipeline: backtracking=False, but env {b0}'s config backtracks (its reverse sweeps "
+                         "read the chains): leave backtracking at None, or pick a config without backtracking")
     if backtracking is True:
         record = torch.ones_like(record)
     chains = None
