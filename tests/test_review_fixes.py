@@ -120,3 +120,16 @@ def test_make_pipeline_names_a_bad_backtracking_argument():
         make_pipeline(env, "iql", backtracking="yes")
     pipe = make_pipeline(env, "cql", backtracking=False)  # nothing to sweep: fine
     assert pipe.backtracking is None and pipe.learner is not None
+
+
+def test_backtracking_first_call_without_steps_is_a_clear_error():
+    # [B, 0] on the first call used to be an IndexError from td[:, 0]; later ones return no chains
+    from iql_torch.rl import Backtracking
+
+    env = GridWorldEnv(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
+    td = env.rollout(2, lambda td: td.set("action", torch.tensor([0])), break_when_any_done=False)
+    bt = Backtracking(batch=1, capacity=4)
+    with pytest.raises(ValueError, match=r"at least one step, got \(1, 0\)"):
+        bt(td[:, :0])
+    assert bt(td)["chain_step"].tolist() == [0, 1]  # east, east: the goal
+    assert bt(td[:, :0]).shape == (0,)

@@ -143,6 +143,9 @@ class Backtracking(Transform):
         require_keys(tensordict, [("next", self._in["done"])], "Backtracking", writer="GridWorldEnv")
         td = self._as_env_time(tensordict)
         if self.buffer is None:
+            if td.shape[1] == 0:  # nothing to read the keys off
+                raise ValueError(f"Backtracking: the first transitions must hold at least one step, got "
+                                 f"{tuple(tensordict.shape)}")
             self._allocate(td[:, 0])
         out = [c for t in range(td.shape[1]) if (c := self._record(td[:, t])) is not None]
         if not out:
