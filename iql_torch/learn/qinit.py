@@ -72,7 +72,7 @@ import torch
 
 from iql_torch.world import distance_to_goal
 
-from .algos import ALGOS, Q_HEURISTICS, AlgoConfig, _distinct, per_env, per_env_field
+from .algos import ALGOS, Q_HEURISTICS, AlgoConfig, distinct_configs, per_env, per_env_field
 
 __all__ = ["init_q", "has_heuristic_init", "heuristic_q", "discounted_steps", "illegal_slots"]
 
@@ -147,6 +147,9 @@ def heuristic_q(problem, configs: Sequence[AlgoConfig], device=None) -> torch.Te
     """float32 [B, S, A] initial Q-tables of ``problem`` (a GridProblem): each config's scalar
     ``q_init``, or the heuristic table of ``q_init="octile"`` / ``"exact"`` (see the module).
 
+    Raises a ``ValueError`` for a heuristic ``q_init`` on a problem whose goals are drawn
+    per episode (``problem.random_goal``: there is no one goal to aim the table at).
+
     Example:
         >>> from iql_torch.world import GridProblem
         >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1), batch_size=2)
@@ -164,6 +167,10 @@ def heuristic_q(problem, configs: Sequence[AlgoConfig], device=None) -> torch.Te
     kinds = per_env(configs, lambda c: Q_HEURISTICS.index(c.q_init) if isinstance(c.q_init, str) else -1,
                     torch.int64, None)
     heur = (kinds >= 0).nonzero().flatten()
+    if heur.numel() and problem.random_goal:
+        c = configs[int(heur[0])]
+        raise ValueError(f"q_init={c.q_init!r} (env {int(heur[0])}) builds a table towards each env's fixed goal, but "
+                         "this problem draws every episode's goal (a pool of pairs or maps): use a scalar q_init")
     if heur.numel():
         gamma = per_env(configs, lambda c: c.gamma, torch.float64, None)
         slip = problem.slip_prob
@@ -198,7 +205,7 @@ def has_heuristic_init(configs: Sequence[AlgoConfig]) -> bool:
         >>> has_heuristic_init([ALGOS["cql"], ALGOS["iql"].replace(q_init="octile")]), has_heuristic_init([ALGOS["cql"]])
         (True, False)
     """
-    uniq, _ = _distinct(list(configs))
+    uniq, _ = distinct_configs(list(configs))
     return any(isinstance(c.q_init, str) for c in uniq)
 
 
