@@ -32,6 +32,19 @@ def _note(msg: str, quiet: bool = False) -> None:
         sys.stderr.write(f"{PROG}: {msg}\n")
 
 
+def _write_json(path, data: dict) -> None:
+    """Write ``data`` as JSON to ``path`` (``--json``), atomically, making its folder; say so."""
+    from iql_torch.experiments import json_clean, write_atomic
+
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise type(e)(e.errno, f"--json {p}: cannot make its folder: {e.strerror or e}") from None
+    write_atomic(p, json.dumps(json_clean(data), indent=1) + "\n")
+    print(f"wrote {p}")
+
+
 def _threads(opts: dict) -> None:
     """Set torch's (and the native trainer's) threads: --threads, or the backend's DEFAULT_THREADS; at most
     the usable CPUs."""
@@ -246,7 +259,7 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
 
 def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     from iql_torch.experiments import (
-        ProgressBar, check_out_dir, check_out_file, format_bench, json_clean, run_bench, write_atomic,
+        ProgressBar, check_out_dir, check_out_file, format_bench, run_bench,
     )
 
     if opts["json"]:
@@ -268,13 +281,7 @@ def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) 
         _note(f"warning: {w}")
     print(format_bench(res))
     if opts["json"]:
-        p = Path(opts["json"])
-        try:
-            p.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise type(e)(e.errno, f"--json {p}: cannot make its folder: {e.strerror or e}") from None
-        write_atomic(p, json.dumps(json_clean({k: v for k, v in res.items() if k != "paths"}), indent=1) + "\n")
-        print(f"wrote {p}")
+        _write_json(opts["json"], {k: v for k, v in res.items() if k != "paths"})
     if opts["figures"]:
         from iql_torch.experiments import plot_bench_paths, resolve_bench_inputs
 
@@ -285,7 +292,7 @@ def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) 
 
 def _bench_many(opts: dict) -> int:
     """``bench-maps --maps``: one batch per map, a per-map table and totals."""
-    from iql_torch.experiments import ProgressBar, format_bench_maps, json_clean, run_bench_maps, write_atomic
+    from iql_torch.experiments import ProgressBar, format_bench_maps, run_bench_maps
 
     bars = []
 
@@ -306,10 +313,7 @@ def _bench_many(opts: dict) -> int:
             _note(f"warning: {w}")
     print(format_bench_maps(res))
     if opts["json"]:
-        p = Path(opts["json"])
-        p.parent.mkdir(parents=True, exist_ok=True)
-        write_atomic(p, json.dumps(json_clean(res), indent=1) + "\n")
-        print(f"wrote {p}")
+        _write_json(opts["json"], res)
     return 0
 
 
@@ -340,7 +344,7 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
 # --- evaluate (additive block) ---
 def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     from iql_torch.experiments import (
-        check_out_file, evaluate_policy, format_evaluation, json_clean, load_policy, scenario_pool, write_atomic,
+        check_out_file, evaluate_policy, format_evaluation, load_policy, scenario_pool,
     )
     from iql_torch.world import parse_pool
 
@@ -365,10 +369,7 @@ def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) ->
     res["settings"]["checkpoint"] = str(opts["checkpoint"])
     print(format_evaluation(res))
     if opts["json"]:
-        p = Path(opts["json"])
-        p.parent.mkdir(parents=True, exist_ok=True)
-        write_atomic(p, json.dumps(json_clean(res), indent=1) + "\n")
-        print(f"wrote {p}")
+        _write_json(opts["json"], res)
     return 0
 
 

@@ -17,22 +17,23 @@ from __future__ import annotations
 
 import argparse
 import inspect
-import math
-import os
 import re
 import sys
-from dataclasses import dataclass
-from typing import Any, Callable
 
 from iql_torch.experiments import ReproduceSettings, dataclass_defaults, run_bench
 from iql_torch.viz import learning_snapshots
+
+from .values import (
+    Opt, bool_value, choice_value, device_value, float_value, indices_value, int_value,
+    names_value, neural_value, q_init_value, str_value, xy_value,
+)
 
 __all__ = ["PROG", "COMMANDS", "OWN_CONFIG_COMMANDS", "UsageError", "Opt", "OPTIONS", "build_parser", "resolve_options"]
 
 #: the program's name in messages and ``--help``
 PROG = "iql-torch"
 #: the commands, in ``--help`` order
-COMMANDS = ("reproduce", "train", "bench-maps", "demo", "render", "evaluate", "sweep")
+COMMANDS = ("reproduce", "train", "train-neural", "bench-maps", "demo", "render", "evaluate", "sweep")
 
 
 class UsageError(Exception):
@@ -67,175 +68,6 @@ class _Parser(argparse.ArgumentParser):
         return super().parse_known_args(out, namespace)
 
 
-# ----------------------------------------------------------------------------- value converters
-# Each accepts a command-line string or a value from a config file; ``conv.kind`` says which
-# TOML types a config file may give (numbers must be numbers there, not strings).
-#: the range of every integer option: what the int64 tensors and the native code hold
-INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
-
-
-def _int(lo: int | None = None, hi: int = INT64_MAX):
-    lo_ = INT64_MIN if lo is None else lo
-
-    def conv(v):
-        if isinstance(v, bool) or isinstance(v, float):
-            raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}")
-        try:
-            x = int(v)
-        except (TypeError, ValueError):
-            raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}") from None
-        if x < lo_:
-            raise argparse.ArgumentTypeError(f"must be >= {lo_}, got {x}")
-        if x > hi:
-            raise argparse.ArgumentTypeError(f"must be <= {hi}, got {x}")
-        return x
-
-    conv.__name__ = "int"
-    conv.kind = "int"
-    return conv
-
-
-def _float(lo: float | None = None, hi: float | None = None, lo_open: bool = False):
-    def conv(v):
-        if isinstance(v, bool):
-            raise argparse.ArgumentTypeError(f"expected a number, got {v!r}")
-        try:
-            x = float(v)
-        except (TypeError, ValueError):
-            raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from None
-        if not math.isfinite(x):
-            raise argparse.ArgumentTypeError(f"must be a finite number, got {v!r}")
-        if (lo is not None and (x < lo or (lo_open and x == lo))) or (hi is not None and x > hi):
-            rng = f"{'(' if lo_open else '['}{lo}, {hi}]"
-            raise argparse.ArgumentTypeError(f"must lie in {rng}, got {v!r}")
-        return x
-
-    conv.__name__ = "float"
-    conv.kind = "float"
-    return conv
-
-
-def _q_init(v):
-    """``--q-init``: ``octile``, ``exact``, ``zero`` (0.0) or a finite number (a number or a name in config files)."""
-    if isinstance(v, str) and v.strip().lower() in ("octile", "exact", "zero"):
-        return 0.0 if v.strip().lower() == "zero" else v.strip().lower()
-    try:
-        return _float()(v)
-    except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(f"expected octile, exact, zero or a finite number, got {v!r}") from None
-
-
-def _choice(*choices: str):
-    def conv(v):
-        if not isinstance(v, str) or v not in choices:
-            raise argparse.ArgumentTypeError(f"choose from {', '.join(choices)}; got {v!r}")
-        return v
-
-    conv.__name__ = "choice"
-    return conv
-
-
-def _xy(v):
-    """``"X,Y"`` or ``[x, y]`` -> (x, y)."""
-    parts = v.replace(" ", "").split(",") if isinstance(v, str) else v
-    try:
-        if not isinstance(parts, (list, tuple)) or len(parts) != 2 or any(isinstance(p, (bool, float)) for p in parts):
-            raise ValueError
-        x, y = int(parts[0]), int(parts[1])
-    except (TypeError, ValueError):
-        raise argparse.ArgumentTypeError(f"expected a cell X,Y (two integers), got {v!r}") from None
-    if not all(INT64_MIN <= c <= INT64_MAX for c in (x, y)):
-        raise argparse.ArgumentTypeError(f"a cell's coordinates must fit in int64, got {v!r}")
-    return x, y
-
-
-def _names(v):
-    """``"a,b"`` or ``["a", "b"]`` -> ("a", "b")."""
-    items = [s.strip() for s in v.split(",")] if isinstance(v, str) else v
-    if not isinstance(items, (list, tuple)) or not items or not all(isinstance(s, str) and s for s in items):
-        raise argparse.ArgumentTypeError(f"expected comma-separated names, got {v!r}")
-    return tuple(items)
-
-
-def _indices(v):
-    """``"0,3"``, ``3`` or ``[0, 3]`` -> (0, 3): env indices (ints >= 0)."""
-    items = [s.strip() for s in v.split(",")] if isinstance(v, str) else [v] if isinstance(v, int) else v
-    try:
-        if not isinstance(items, (list, tuple)) or not items or any(isinstance(i, (bool, float)) for i in items):
-            raise ValueError
-        out = tuple(int(i) for i in items)
-    except (TypeError, ValueError):
-        raise argparse.ArgumentTypeError(f"expected comma-separated env indices, got {v!r}") from None
-    if any(i < 0 for i in out):
-        raise argparse.ArgumentTypeError(f"env indices must be >= 0, got {v!r}")
-    return out
-
-
-def _str(v):
-    if not isinstance(v, (str, os.PathLike)):
-        raise argparse.ArgumentTypeError(f"expected a string, got {v!r}")
-    return os.fspath(v)
-
-
-def _device(v):
-    """A torch device string that exists here (``cpu``, ``cuda``, ``cuda:1``, ``mps``)."""
-    import torch
-
-    if not isinstance(v, str):
-        raise argparse.ArgumentTypeError(f"expected a device name, got {v!r}")
-    try:
-        d = torch.device(v)
-    except (RuntimeError, ValueError):
-        raise argparse.ArgumentTypeError(f"unknown device {v!r} (e.g. cpu, cuda, cuda:1)") from None
-    if d.type == "cuda":
-        if not torch.cuda.is_available():
-            raise argparse.ArgumentTypeError(f"{v!r}: CUDA is not available in this torch build or machine")
-        if d.index is not None and d.index >= torch.cuda.device_count():
-            raise argparse.ArgumentTypeError(f"{v!r}: only {torch.cuda.device_count()} CUDA device(s) here")
-    elif d.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
-        raise argparse.ArgumentTypeError(f"{v!r}: MPS is not available here")
-    elif d.type not in ("cpu", "cuda", "mps"):
-        raise argparse.ArgumentTypeError(f"unsupported device {v!r} (use cpu, cuda or mps)")
-    return v
-
-
-def _bool(v):
-    if isinstance(v, bool):
-        return v
-    raise argparse.ArgumentTypeError(f"expected true or false, got {v!r}")
-
-
-# ----------------------------------------------------------------------------- options
-@dataclass
-class Opt:
-    """One option: its flag, converter, default and help (``flag_only``: a store_true switch).
-
-    Example:
-        >>> o = Opt("--q-init", float, 0.0, "initial Q value")
-        >>> o.dest, o.conv("-1")
-        ('q_init', -1.0)
-    """
-
-    flag: str
-    conv: Callable[[Any], Any]
-    default: Any
-    help: str
-    flag_only: bool = False  # a store_true switch
-    hidden: bool = False
-    metavar: str | None = None
-    config: bool = True  # may come from a config file
-
-    @property
-    def dest(self) -> str:
-        """The option's key in the options dict and in config files (``--q-init`` -> ``q_init``).
-
-        Example:
-            >>> Opt("--max-steps", int, None, "step cap").dest
-            'max_steps'
-        """
-        return self.flag.lstrip("-").replace("-", "_")
-
-
 # Defaults are read, not written: the hyperparameters' from the config dataclasses (via
 # ReproduceSettings, which reads ALGOS["cql"] and TrainSettings), bench-maps' own from run_bench.
 _REP = dataclass_defaults(ReproduceSettings)
@@ -245,128 +77,128 @@ _SNAP = {k: p.default for k, p in inspect.signature(learning_snapshots).paramete
 
 def _hyper() -> list[Opt]:
     return [
-        Opt("--episodes", _int(1), _REP["episodes"], "episode budget per run", metavar="E"),
-        Opt("--repeat", _int(1), _REP["repeat"], "stop rule: this many identical successful paths in a row",
+        Opt("--episodes", int_value(1), _REP["episodes"], "episode budget per run", metavar="E"),
+        Opt("--repeat", int_value(1), _REP["repeat"], "stop rule: this many identical successful paths in a row",
             metavar="N"),
-        Opt("--alpha", _float(0.0, 1.0, lo_open=True), _REP["alpha"],
+        Opt("--alpha", float_value(0.0, 1.0, lo_open=True), _REP["alpha"],
             "learning rate (the cql-2x-alpha ablation uses twice it)"),
-        Opt("--gamma", _float(0.0, 1.0), _REP["gamma"],
+        Opt("--gamma", float_value(0.0, 1.0), _REP["gamma"],
             "discount (gamma = 1 breaks the stop rule on open grids: see docs)"),
-        Opt("--q-init", _q_init, _REP["q_init"], "initial Q: a value (0 is optimistic under negative rewards), zero, "
+        Opt("--q-init", q_init_value, _REP["q_init"], "initial Q: a value (0 is optimistic under negative rewards), zero, "
             "octile (-(move cost + discounted octile distance to the goal), an optimistic bound) or exact (the same "
             "with the planner's distances)", metavar="octile|zero|VALUE|exact"),
-        Opt("--reward", _choice("octile", "paper"), _REP["reward"], "reward preset: octile (-1 / -sqrt2 per move, "
+        Opt("--reward", choice_value("octile", "paper"), _REP["reward"], "reward preset: octile (-1 / -sqrt2 per move, "
             "-5 bump) or paper (+1 goal, -0.01 move, -1 bump)"),
-        Opt("--max-steps", _int(1), _REP["max_steps"], "step cap per episode (default 4*H*W)", metavar="N"),
-        Opt("--device", _device, _REP["device"], "torch device of the batch (the native backend is CPU only)"),
-        Opt("--backend", _choice("auto", "torch", "native"), _REP["backend"],
+        Opt("--max-steps", int_value(1), _REP["max_steps"], "step cap per episode (default 4*H*W)", metavar="N"),
+        Opt("--device", device_value, _REP["device"], "torch device of the batch (the native backend is CPU only)"),
+        Opt("--backend", choice_value("auto", "torch", "native"), _REP["backend"],
             "auto: the compiled native trainer when it builds (CPU), else torch; numbers are identical"),
-        Opt("--capture", _choice("none", "cuda-graph", "compile"), _REP["capture"],
+        Opt("--capture", choice_value("none", "cuda-graph", "compile"), _REP["capture"],
             "torch backend: run sync-free blocks of 8 steps as a CUDA graph (CUDA only) or torch.compile'd "
             "(minutes to compile); selects the torch backend; numbers are identical"),
-        Opt("--threads", _int(1), None, "torch / native threads, at most the CPUs usable (default: every usable "
+        Opt("--threads", int_value(1), None, "torch / native threads, at most the CPUs usable (default: every usable "
             "CPU on the native backend, 1 on torch, as measured by benchmarks/threads.py)", metavar="N"),
-        Opt("--quiet", _bool, False, "no progress bar", flag_only=True),
+        Opt("--quiet", bool_value, False, "no progress bar", flag_only=True),
     ]
 
 
 def _where() -> list[Opt]:
     return [
-        Opt("--map", _str, None, "a shipped map name (see envs/) or a path to a .map / ASCII map file", metavar="MAP"),
-        Opt("--start", _xy, None, "start cell X,Y (default: the first row of the map's .scen)", metavar="X,Y"),
-        Opt("--goal", _xy, None, "goal cell X,Y", metavar="X,Y"),
+        Opt("--map", str_value, None, "a shipped map name (see envs/) or a path to a .map / ASCII map file", metavar="MAP"),
+        Opt("--start", xy_value, None, "start cell X,Y (default: the first row of the map's .scen)", metavar="X,Y"),
+        Opt("--goal", xy_value, None, "goal cell X,Y", metavar="X,Y"),
     ]
 
 
 def _options() -> dict[str, list[Opt]]:
-    rep = [Opt("--map", _str, _REP["map"], "a shipped map name (see envs/) or a path to a .map / ASCII map file",
+    rep = [Opt("--map", str_value, _REP["map"], "a shipped map name (see envs/) or a path to a .map / ASCII map file",
                metavar="MAP")] + _where()[1:] + [
-        Opt("--seeds", _int(1), _REP["seeds"], "runs per algorithm; run i of every algorithm uses seed SEED+i",
+        Opt("--seeds", int_value(1), _REP["seeds"], "runs per algorithm; run i of every algorithm uses seed SEED+i",
             metavar="N"),
-        Opt("--seed", _int(), _REP["seed"], "base seed"),
-        Opt("--algos", _names, tuple(_REP["algos"]), "comma-separated algorithms", metavar="A,B"),
-        Opt("--ablations", _bool, _REP["ablations"], "also run IQL without backtracking / without the heuristic / "
+        Opt("--seed", int_value(), _REP["seed"], "base seed"),
+        Opt("--algos", names_value, tuple(_REP["algos"]), "comma-separated algorithms", metavar="A,B"),
+        Opt("--ablations", bool_value, _REP["ablations"], "also run IQL without backtracking / without the heuristic / "
             "with CQL's epsilon, and CQL with twice the learning rate, in the same batch", flag_only=True),
-        Opt("--out", _str, "results/reproduce", "output folder", metavar="DIR"),
-        Opt("--chunks", _int(1), _REP["chunks"], "native backend: train the batch as K sub-batches one after "
+        Opt("--out", str_value, "results/reproduce", "output folder", metavar="DIR"),
+        Opt("--chunks", int_value(1), _REP["chunks"], "native backend: train the batch as K sub-batches one after "
             "another (1: the whole batch as one native run); a multiple of the number of algorithms also times each "
             "algorithm; the numbers do not depend on it", metavar="K"),
-        Opt("--no-figures", _bool, False, "skip the PNG figures", flag_only=True),
+        Opt("--no-figures", bool_value, False, "skip the PNG figures", flag_only=True),
     ] + _hyper()
     train = _where() + [
-        Opt("--algo", _str, "iql", "algorithm: cql, sarsa, iql or an ablation name"),
-        Opt("--scen", _str, None, "take start and goal from this .scen file (with --row)", metavar="FILE"),
-        Opt("--row", _int(0), 0, "0-based row of --scen", metavar="N"),
-        Opt("--seeds", _int(1), 5, "runs (seeds SEED..SEED+N-1), trained as one batch", metavar="N"),
-        Opt("--seed", _int(), _REP["seed"], "base seed"),
-        Opt("--out", _str, "results/train", "output folder", metavar="DIR"),
-        Opt("--checkpoint", _str, None, "write a checkpoint here, on either backend (default with --checkpoint-every "
+        Opt("--algo", str_value, "iql", "algorithm: cql, sarsa, iql or an ablation name"),
+        Opt("--scen", str_value, None, "take start and goal from this .scen file (with --row)", metavar="FILE"),
+        Opt("--row", int_value(0), 0, "0-based row of --scen", metavar="N"),
+        Opt("--seeds", int_value(1), 5, "runs (seeds SEED..SEED+N-1), trained as one batch", metavar="N"),
+        Opt("--seed", int_value(), _REP["seed"], "base seed"),
+        Opt("--out", str_value, "results/train", "output folder", metavar="DIR"),
+        Opt("--checkpoint", str_value, None, "write a checkpoint here, on either backend (default with --checkpoint-every "
             "or --resume: OUT/checkpoint.pt); Ctrl-C writes a last one", metavar="FILE"),
-        Opt("--checkpoint-every", _int(1), None, "steps between checkpoints (default 20000; native: at the first "
+        Opt("--checkpoint-every", int_value(1), None, "steps between checkpoints (default 20000; native: at the first "
             "chunk of episodes past it)", metavar="STEPS"),
-        Opt("--resume", _bool, False, "continue from --checkpoint (its config and backend must match)", flag_only=True),
-        Opt("--stop-after", _int(1), None, "stop after this many steps (simulates an interruption)", hidden=True,
+        Opt("--resume", bool_value, False, "continue from --checkpoint (its config and backend must match)", flag_only=True),
+        Opt("--stop-after", int_value(1), None, "stop after this many steps (simulates an interruption)", hidden=True,
             config=False),
     ] + _hyper()
     bench = [
-        Opt("--map", _str, None, "a shipped map name or a .map path (default: the map named in --scen)", metavar="MAP"),
-        Opt("--scen", _str, None, "scenario file (default: the shipped map's)", metavar="FILE"),
-        Opt("--maps", _str, None, "several maps, one batch each, on their own .scen files: comma-separated files, "
+        Opt("--map", str_value, None, "a shipped map name or a .map path (default: the map named in --scen)", metavar="MAP"),
+        Opt("--scen", str_value, None, "scenario file (default: the shipped map's)", metavar="FILE"),
+        Opt("--maps", str_value, None, "several maps, one batch each, on their own .scen files: comma-separated files, "
             "glob patterns ('envs/*.map') or shipped names; a per-map table and totals", metavar="GLOBS"),
-        Opt("--rows", _int(1), _BENCH["rows"], "use the first N scenario rows (one batch element each)", metavar="N"),
-        Opt("--algo", _str, _BENCH["algo"], "algorithm"),
-        Opt("--seed", _int(), _BENCH["seed"], "base seed (row i uses SEED+i)"),
-        Opt("--json", _str, None, "also write the results as JSON here", metavar="FILE"),
-        Opt("--strict", _bool, _BENCH["strict"], "a scenario file naming another map, or an optimal_length the map's "
+        Opt("--rows", int_value(1), _BENCH["rows"], "use the first N scenario rows (one batch element each)", metavar="N"),
+        Opt("--algo", str_value, _BENCH["algo"], "algorithm"),
+        Opt("--seed", int_value(), _BENCH["seed"], "base seed (row i uses SEED+i)"),
+        Opt("--json", str_value, None, "also write the results as JSON here", metavar="FILE"),
+        Opt("--strict", bool_value, _BENCH["strict"], "a scenario file naming another map, or an optimal_length the map's "
             "shortest path disagrees with, is an error (default: a warning)", flag_only=True),
     ] + _hyper()
     demo = [
-        Opt("--map", _str, _REP["map"], "a shipped map name or a map path", metavar="MAP"),
-        Opt("--start", _xy, None, "start cell X,Y", metavar="X,Y"),
-        Opt("--goal", _xy, None, "goal cell X,Y", metavar="X,Y"),
-        Opt("--seed", _int(), _REP["seed"], "seed"),
-        Opt("--print-map", _bool, False, "print the map with the path even when it is wider than 80 columns",
+        Opt("--map", str_value, _REP["map"], "a shipped map name or a map path", metavar="MAP"),
+        Opt("--start", xy_value, None, "start cell X,Y", metavar="X,Y"),
+        Opt("--goal", xy_value, None, "goal cell X,Y", metavar="X,Y"),
+        Opt("--seed", int_value(), _REP["seed"], "seed"),
+        Opt("--print-map", bool_value, False, "print the map with the path even when it is wider than 80 columns",
             flag_only=True),
     ] + _hyper()
-    figures = Opt("--figures", _str, None, "draw each row's learned path against the optimum, one PNG per row in "
+    figures = Opt("--figures", str_value, None, "draw each row's learned path against the optimum, one PNG per row in "
                   "this folder", metavar="DIR")
     bench.insert(1 + next(i for i, o in enumerate(bench) if o.flag == "--json"), figures)
     render = [
-        Opt("--run", _str, None, "a folder written by reproduce or train (its results.json): the run is trained "
+        Opt("--run", str_value, None, "a folder written by reproduce or train (its results.json): the run is trained "
             "again from it, exactly (the saved runs keep no Q-tables)", metavar="DIR"),
-        Opt("--checkpoint", _str, None, "a train checkpoint: its Q-tables as they are", metavar="FILE"),
-        Opt("--what", _choice("heatmap", "arrows", "paths", "episode", "learning"), "heatmap",
+        Opt("--checkpoint", str_value, None, "a train checkpoint: its Q-tables as they are", metavar="FILE"),
+        Opt("--what", choice_value("heatmap", "arrows", "paths", "episode", "learning"), "heatmap",
             "heatmap: state values; arrows: greedy actions; paths: learned path vs optimum (PNG or SVG); "
             "episode: the greedy episode; learning: values and greedy path every --every episodes (GIF)"),
-        Opt("--out", _str, None, "the picture to write (.png / .svg, or .gif for episode and learning)",
+        Opt("--out", str_value, None, "the picture to write (.png / .svg, or .gif for episode and learning)",
             metavar="FILE"),
-        Opt("--envs", _indices, (0,), "envs of the batch to draw, one panel each (episode and learning: one env; "
+        Opt("--envs", indices_value, (0,), "envs of the batch to draw, one panel each (episode and learning: one env; "
             "reproduce runs are algorithm-major: env a*seeds+i is run i of algorithm a)", metavar="I,J"),
-        Opt("--every", _int(1), _SNAP["every"], "learning: episodes between two frames", metavar="N"),
-        Opt("--map", _str, None, "the run's map, where the name or path it was given is not found from here",
+        Opt("--every", int_value(1), _SNAP["every"], "learning: episodes between two frames", metavar="N"),
+        Opt("--map", str_value, None, "the run's map, where the name or path it was given is not found from here",
             metavar="MAP"),
-        Opt("--quiet", _bool, False, "no progress notes", flag_only=True),
+        Opt("--quiet", bool_value, False, "no progress notes", flag_only=True),
     ]
     # --- evaluate (map-conditioned policies on map pools; additive block) ---
     evaluate = [
-        Opt("--checkpoint", _str, None, "the policy file to judge (save_policy's format)", metavar="FILE"),
-        Opt("--map", _str, None, "a shipped map name or a .map path (its scenario rows, or --scen's)", metavar="MAP"),
-        Opt("--scen", _str, None, "scenario file (default: the map's own)", metavar="FILE"),
-        Opt("--rows", _int(1), None, "the first N scenario rows (default: all)", metavar="N"),
-        Opt("--pool", _str, None, "instead of --map: random:HxW:DENSITY (fresh random maps), a folder or a "
+        Opt("--checkpoint", str_value, None, "the policy file to judge (save_policy's format)", metavar="FILE"),
+        Opt("--map", str_value, None, "a shipped map name or a .map path (its scenario rows, or --scen's)", metavar="MAP"),
+        Opt("--scen", str_value, None, "scenario file (default: the map's own)", metavar="FILE"),
+        Opt("--rows", int_value(1), None, "the first N scenario rows (default: all)", metavar="N"),
+        Opt("--pool", str_value, None, "instead of --map: random:HxW:DENSITY (fresh random maps), a folder or a "
             "comma-separated list of .map files (their .scen rows drawn at random)", metavar="SPEC"),
-        Opt("--pad", _bool, False, "--pool of map files: pad smaller maps to the largest with blocked cells",
+        Opt("--pad", bool_value, False, "--pool of map files: pad smaller maps to the largest with blocked cells",
             flag_only=True),
-        Opt("--episodes", _int(1), 100, "--pool: episodes, one per env (env i seeded SEED+i)", metavar="N"),
-        Opt("--seed", _int(0), 0, "--pool: base seed"),
-        Opt("--max-steps", _int(1), None, "step cap per episode (default 4*H*W)", metavar="N"),
-        Opt("--device", _device, "cpu", "torch device"),
-        Opt("--tabular-episodes", _int(1), None, "also train tabular IQL on each row's own map for up to E episodes "
+        Opt("--episodes", int_value(1), 100, "--pool: episodes, one per env (env i seeded SEED+i)", metavar="N"),
+        Opt("--seed", int_value(0), 0, "--pool: base seed"),
+        Opt("--max-steps", int_value(1), None, "step cap per episode (default 4*H*W)", metavar="N"),
+        Opt("--device", device_value, "cpu", "torch device"),
+        Opt("--tabular-episodes", int_value(1), None, "also train tabular IQL on each row's own map for up to E episodes "
             "and report it beside the policy (a yardstick; default: skip)", metavar="E"),
-        Opt("--json", _str, None, "also write the results as JSON here", metavar="FILE"),
+        Opt("--json", str_value, None, "also write the results as JSON here", metavar="FILE"),
     ]
-    return {"reproduce": rep, "train": train, "bench-maps": bench, "demo": demo, "render": render,
-            "evaluate": evaluate, **_sweep_options()}
+    return {"reproduce": rep, "train": train, "train-neural": _neural_options(), "bench-maps": bench, "demo": demo,
+            "render": render, "evaluate": evaluate, **_sweep_options()}
 
 
 # ----------------------------------------------------------------------------- sweep (additive block)
@@ -385,102 +217,58 @@ def _sweep_options() -> dict[str, list[Opt]]:
     return {"sweep": [
         Opt("--ray", _ray_target, "local", "where the shards run: local (a Ray started here), auto (the running "
             "cluster), a cluster ADDRESS, or none (in-process, no Ray needed)", metavar="WHERE"),
-        Opt("--out", _str, "results/sweep", "output folder (shards/, results.csv or .parquet, summary.csv)",
+        Opt("--out", str_value, "results/sweep", "output folder (shards/, results.csv or .parquet, summary.csv)",
             metavar="DIR"),
-        Opt("--resume", _bool, False, "finish the sweep in --out: only the shards missing there run", flag_only=True),
-        Opt("--workers", _int(1), None, "--ray local: the CPUs the local Ray starts with (default: all)",
+        Opt("--resume", bool_value, False, "finish the sweep in --out: only the shards missing there run", flag_only=True),
+        Opt("--workers", int_value(1), None, "--ray local: the CPUs the local Ray starts with (default: all)",
             metavar="N"),
-        Opt("--quiet", _bool, False, "no progress bar", flag_only=True),
+        Opt("--quiet", bool_value, False, "no progress bar", flag_only=True),
     ]}
-
-
-#: every command's options, in --help order
-OPTIONS = _options()
-
-_HELP = {
-    "reproduce": "the paper's Table I and Figs. 2-5 in one batched run",
-    "train": "train one configuration (checkpoints, resume)",
-    "bench-maps": "learned path vs optimum on the rows of a .scen file",
-    "demo": "a few seconds of IQL on a shipped map, printed as ASCII",
-    "render": "pictures of a saved run: value heatmap, policy arrows, paths, episode and learning GIFs",
-    "evaluate": "a map-conditioned policy's greedy paths vs the planner on scenario rows or fresh random maps",
-    "sweep": "a grid of algorithms x hyperparameters x maps x seeds from a sweep file, on Ray or in-process",
-}
-
 
 
 # ----------------------------------------------------------------------------- train-neural (issue #10)
 # Its defaults are NeuralSettings' (iql_torch.train: torch-free, so no TorchRL import here).
-def _neural_conv(kind: str):
-    """Converters of train-neural's own value kinds: ``"sizes"`` (layer sizes), ``"target"``, ``"moves"`` (4 or 8)."""
-    def conv(v):
-        if kind == "moves":
-            x = _int()(v)
-            if x not in (4, 8):
-                raise argparse.ArgumentTypeError(f"choose from 4, 8; got {v!r}")
-            return x
-        if kind == "target":  # an int >= 1 (hard update every n) or a float in (0, 1) (soft update tau)
-            x = _float(0.0, lo_open=True)(v)
-            if x >= 1 and not x.is_integer():
-                raise argparse.ArgumentTypeError(f"an int >= 1 (hard update) or a float in (0, 1) (tau), got {v!r}")
-            return int(x) if x >= 1 else x
-        parts = v.replace(" ", "").split(",") if isinstance(v, str) else v  # "sizes": "128,128" -> (128, 128)
-        try:
-            if not isinstance(parts, (list, tuple)) or not parts or any(isinstance(p, (bool, float)) for p in parts):
-                raise ValueError
-            out = tuple(int(p) for p in parts)
-        except (TypeError, ValueError):
-            raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {v!r}") from None
-        if any(h < 1 for h in out):
-            raise argparse.ArgumentTypeError(f"layer sizes must be >= 1, got {v!r}")
-        return out
-
-    conv.__name__ = "int"
-    if kind == "moves":
-        conv.kind = "int"
-    return conv
-
 
 def _neural_options() -> list[Opt]:
     from iql_torch.train import NeuralSettings
 
     d = dataclass_defaults(NeuralSettings)
-    n_int = lambda lo: (lambda v: None if v in (None, "none", "None") else _int(lo)(v))  # noqa: E731
+    n_int = lambda lo: (lambda v: None if v in (None, "none", "None") else int_value(lo)(v))  # noqa: E731
     rows = [  # flag (field), converter, help, metavar
-        ("--map", _str, "a shipped map name or a .map path", "MAP"),
-        ("--scen", _str, "take the (start, goal) pairs from this .scen (default: every valid pair)", "FILE"),
-        ("--n-eval", _int(1), "held-out (start, goal) pairs for the evaluation", "N"),
+        ("--map", str_value, "a shipped map name or a .map path", "MAP"),
+        ("--scen", str_value, "take the (start, goal) pairs from this .scen (default: every valid pair)", "FILE"),
+        ("--n-eval", int_value(1), "held-out (start, goal) pairs for the evaluation", "N"),
         ("--n-train", n_int(1), "training pairs (default: all the others)", "N"),
-        ("--pairs-seed", _int(), "seed of the train / held-out split", None),
-        ("--net", _choice("mlp", "onehot"), "Q-network: an MLP over position and goal, or one-hot (cell, goal)", None),
-        ("--hidden", _neural_conv("sizes"), "the MLP's hidden layer sizes", "H,H"),
-        ("--algo", _choice("dqn", "ebu", "iql"), "dqn, ebu (Episodic Backward Update), iql (EBU + staged)", None),
-        ("--exploration", lambda v: None if v in (None, "none", "None") else _choice("egreedy", "staged")(v),
+        ("--pairs-seed", int_value(), "seed of the train / held-out split", None),
+        ("--net", choice_value("mlp", "onehot"), "Q-network: an MLP over position and goal, or one-hot (cell, goal)", None),
+        ("--hidden", neural_value("sizes"), "the MLP's hidden layer sizes", "H,H"),
+        ("--algo", choice_value("dqn", "ebu", "iql"), "dqn, ebu (Episodic Backward Update), iql (EBU + staged)", None),
+        ("--exploration", lambda v: None if v in (None, "none", "None") else choice_value("egreedy", "staged")(v),
          "egreedy or staged (default: staged for iql, egreedy otherwise)", None),
-        ("--frames", _int(1), "env steps in all", "N"),
-        ("--envs num_envs", _int(1), "envs B stepped in lockstep", "B"),
-        ("--frames-per-batch", _int(1), "frames per collected batch (a multiple of B)", "N"),
-        ("--lr", _float(0.0, lo_open=True), "learning rate", None),
-        ("--optimizer", _choice("adam", "sgd"), "optimizer", None),
-        ("--gamma", _float(0.0, 1.0), "discount", None),
-        ("--beta", _float(0.0, 1.0), "EBU's diffusion factor (0: one-step DQN targets)", None),
+        ("--frames", int_value(1), "env steps in all", "N"),
+        ("--envs num_envs", int_value(1), "envs B stepped in lockstep", "B"),
+        ("--frames-per-batch", int_value(1), "frames per collected batch (a multiple of B)", "N"),
+        ("--lr", float_value(0.0, lo_open=True), "learning rate", None),
+        ("--optimizer", choice_value("adam", "sgd"), "optimizer", None),
+        ("--gamma", float_value(0.0, 1.0), "discount", None),
+        ("--beta", float_value(0.0, 1.0), "EBU's diffusion factor (0: one-step DQN targets)", None),
         ("--batch-size", n_int(1), "transitions (dqn) / episodes (ebu, iql) per update (default: 64 / 4)", "N"),
-        ("--updates-per-batch", _int(1), "gradient steps per collected batch", "N"),
-        ("--target-update", _neural_conv("target"), "int n: hard target update every n; float in (0, 1): soft tau",
+        ("--updates-per-batch", int_value(1), "gradient steps per collected batch", "N"),
+        ("--target-update", neural_value("target"), "int n: hard target update every n; float in (0, 1): soft tau",
          "N|TAU"),
         ("--capacity", n_int(1), "replay capacity (transitions / episodes)", "N"),
-        ("--double-dqn", _bool, "double-DQN targets (dqn)", True),
-        ("--eps-start", _float(0.0, 1.0), "epsilon at the start", None),
-        ("--eps-end", _float(0.0, 1.0), "epsilon after the decay", None),
-        ("--eps-decay", _float(0.0, 1.0, lo_open=True), "fraction of the frames over which epsilon falls", None),
-        ("--heuristic-episodes", _int(0), "staged: episodes of stage 1 (epsilon 1)", "N"),
+        ("--double-dqn", bool_value, "double-DQN targets (dqn)", True),
+        ("--eps-start", float_value(0.0, 1.0), "epsilon at the start", None),
+        ("--eps-end", float_value(0.0, 1.0), "epsilon after the decay", None),
+        ("--eps-decay", float_value(0.0, 1.0, lo_open=True), "fraction of the frames over which epsilon falls", None),
+        ("--heuristic-episodes", int_value(0), "staged: episodes of stage 1 (epsilon 1)", "N"),
         ("--max-steps", n_int(1), "step cap per episode (default 4*(H+W))", "N"),
         ("--eval-every", n_int(1), "frames between evaluations (default frames/10)", "N"),
         ("--eval-max-steps", n_int(1), "step cap of an evaluation episode (default --max-steps)", "N"),
-        ("--n-actions", _neural_conv("moves"), "moves: 8 headings or 4", None),
-        ("--corner-cutting", _bool, "allow diagonal moves past a blocked neighbour", True),
-        ("--seed", _int(), "seed (net init, env streams, replay sampling)", None),
-        ("--device", _device, "torch device", None),
+        ("--n-actions", neural_value("moves"), "moves: 8 headings or 4", None),
+        ("--corner-cutting", bool_value, "allow diagonal moves past a blocked neighbour", True),
+        ("--seed", int_value(), "seed (net init, env streams, replay sampling)", None),
+        ("--device", device_value, "torch device", None),
         ("--checkpoint-every", n_int(1), "frames between checkpoints (one at the end and on Ctrl-C anyway)", "N"),
     ]
     opts = []
@@ -489,18 +277,28 @@ def _neural_options() -> list[Opt]:
         default = d[name or flag[2:].replace("-", "_")]
         opts.append(Opt(flag, conv, default, text, flag_only=meta is True, metavar=None if meta is True else meta))
     return opts + [
-        Opt("--out", _str, "results/train-neural", "output folder (results.json, log/, checkpoint.pt)", metavar="DIR"),
-        Opt("--resume", _bool, False, "continue from OUT/checkpoint.pt (same settings; --frames may grow)",
+        Opt("--out", str_value, "results/train-neural", "output folder (results.json, log/, checkpoint.pt)", metavar="DIR"),
+        Opt("--resume", bool_value, False, "continue from OUT/checkpoint.pt (same settings; --frames may grow)",
             flag_only=True),
-        Opt("--tensorboard", _bool, False, "also log to TensorBoard (OUT/tb; needs tensorboard)", flag_only=True),
-        Opt("--threads", _int(1), 1, "torch threads", metavar="N"),
-        Opt("--quiet", _bool, False, "no progress bar", flag_only=True),
+        Opt("--tensorboard", bool_value, False, "also log to TensorBoard (OUT/tb; needs tensorboard)", flag_only=True),
+        Opt("--threads", int_value(1), 1, "torch threads", metavar="N"),
+        Opt("--quiet", bool_value, False, "no progress bar", flag_only=True),
     ]
 
 
-COMMANDS = (*COMMANDS, "train-neural")
-OPTIONS["train-neural"] = _neural_options()
-_HELP["train-neural"] = "train a Q-network (DQN, EBU, neural IQL) on start/goal pairs; greedy success on held-out ones"
+#: every command's options, in --help order
+OPTIONS = _options()
+
+_HELP = {
+    "reproduce": "the paper's Table I and Figs. 2-5 in one batched run",
+    "train": "train one configuration (checkpoints, resume)",
+    "train-neural": "train a Q-network (DQN, EBU, neural IQL) on start/goal pairs; greedy success on held-out ones",
+    "bench-maps": "learned path vs optimum on the rows of a .scen file",
+    "demo": "a few seconds of IQL on a shipped map, printed as ASCII",
+    "render": "pictures of a saved run: value heatmap, policy arrows, paths, episode and learning GIFs",
+    "evaluate": "a map-conditioned policy's greedy paths vs the planner on scenario rows or fresh random maps",
+    "sweep": "a grid of algorithms x hyperparameters x maps x seeds from a sweep file, on Ray or in-process",
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -514,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
         p = sub.add_parser(name, help=_HELP[name], description=_HELP[name])
-        p.add_argument("--config", type=_str, default=argparse.SUPPRESS, metavar="FILE",
+        p.add_argument("--config", type=str_value, default=argparse.SUPPRESS, metavar="FILE",
                        help="TOML (or YAML) config file: defaults < config < flags")
         for o in OPTIONS[name]:
             d = ",".join(map(str, o.default)) if isinstance(o.default, tuple) else o.default

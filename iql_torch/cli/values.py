@@ -1,0 +1,222 @@
+"""The command line's value converters and :class:`Opt`, one option's description.
+
+Each converter accepts a command-line string or a value from a config file; ``conv.kind``
+says which TOML types a config file may give (numbers must be numbers there, not strings).
+:mod:`~iql_torch.cli.options` builds every command's option table from these.
+
+Example:
+    >>> int_value(1)("3"), float_value(0.0, 1.0)("0.5"), choice_value("mlp", "onehot")("mlp")
+    (3, 0.5, 'mlp')
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from dataclasses import dataclass
+from typing import Any, Callable
+
+__all__ = ["INT64_MIN", "INT64_MAX", "Opt", "int_value", "float_value", "q_init_value", "choice_value", "xy_value",
+           "names_value", "indices_value", "str_value", "device_value", "bool_value", "neural_value"]
+
+
+# Each accepts a command-line string or a value from a config file; ``conv.kind`` says which
+# TOML types a config file may give (numbers must be numbers there, not strings).
+#: the range of every integer option: what the int64 tensors and the native code hold
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+
+
+def int_value(lo: int | None = None, hi: int = INT64_MAX):
+    lo_ = INT64_MIN if lo is None else lo
+
+    def conv(v):
+        if isinstance(v, bool) or isinstance(v, float):
+            raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}")
+        try:
+            x = int(v)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}") from None
+        if x < lo_:
+            raise argparse.ArgumentTypeError(f"must be >= {lo_}, got {x}")
+        if x > hi:
+            raise argparse.ArgumentTypeError(f"must be <= {hi}, got {x}")
+        return x
+
+    conv.__name__ = "int"
+    conv.kind = "int"
+    return conv
+
+
+def float_value(lo: float | None = None, hi: float | None = None, lo_open: bool = False):
+    def conv(v):
+        if isinstance(v, bool):
+            raise argparse.ArgumentTypeError(f"expected a number, got {v!r}")
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from None
+        if not math.isfinite(x):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {v!r}")
+        if (lo is not None and (x < lo or (lo_open and x == lo))) or (hi is not None and x > hi):
+            rng = f"{'(' if lo_open else '['}{lo}, {hi}]"
+            raise argparse.ArgumentTypeError(f"must lie in {rng}, got {v!r}")
+        return x
+
+    conv.__name__ = "float"
+    conv.kind = "float"
+    return conv
+
+
+def q_init_value(v):
+    """``--q-init``: ``octile``, ``exact``, ``zero`` (0.0) or a finite number (a number or a name in config files)."""
+    if isinstance(v, str) and v.strip().lower() in ("octile", "exact", "zero"):
+        return 0.0 if v.strip().lower() == "zero" else v.strip().lower()
+    try:
+        return float_value()(v)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected octile, exact, zero or a finite number, got {v!r}") from None
+
+
+def choice_value(*choices: str):
+    def conv(v):
+        if not isinstance(v, str) or v not in choices:
+            raise argparse.ArgumentTypeError(f"choose from {', '.join(choices)}; got {v!r}")
+        return v
+
+    conv.__name__ = "choice"
+    return conv
+
+
+def xy_value(v):
+    """``"X,Y"`` or ``[x, y]`` -> (x, y)."""
+    parts = v.replace(" ", "").split(",") if isinstance(v, str) else v
+    try:
+        if not isinstance(parts, (list, tuple)) or len(parts) != 2 or any(isinstance(p, (bool, float)) for p in parts):
+            raise ValueError
+        x, y = int(parts[0]), int(parts[1])
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected a cell X,Y (two integers), got {v!r}") from None
+    if not all(INT64_MIN <= c <= INT64_MAX for c in (x, y)):
+        raise argparse.ArgumentTypeError(f"a cell's coordinates must fit in int64, got {v!r}")
+    return x, y
+
+
+def names_value(v):
+    """``"a,b"`` or ``["a", "b"]`` -> ("a", "b")."""
+    items = [s.strip() for s in v.split(",")] if isinstance(v, str) else v
+    if not isinstance(items, (list, tuple)) or not items or not all(isinstance(s, str) and s for s in items):
+        raise argparse.ArgumentTypeError(f"expected comma-separated names, got {v!r}")
+    return tuple(items)
+
+
+def indices_value(v):
+    """``"0,3"``, ``3`` or ``[0, 3]`` -> (0, 3): env indices (ints >= 0)."""
+    items = [s.strip() for s in v.split(",")] if isinstance(v, str) else [v] if isinstance(v, int) else v
+    try:
+        if not isinstance(items, (list, tuple)) or not items or any(isinstance(i, (bool, float)) for i in items):
+            raise ValueError
+        out = tuple(int(i) for i in items)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected comma-separated env indices, got {v!r}") from None
+    if any(i < 0 for i in out):
+        raise argparse.ArgumentTypeError(f"env indices must be >= 0, got {v!r}")
+    return out
+
+
+def str_value(v):
+    if not isinstance(v, (str, os.PathLike)):
+        raise argparse.ArgumentTypeError(f"expected a string, got {v!r}")
+    return os.fspath(v)
+
+
+def device_value(v):
+    """A torch device string that exists here (``cpu``, ``cuda``, ``cuda:1``, ``mps``)."""
+    import torch
+
+    if not isinstance(v, str):
+        raise argparse.ArgumentTypeError(f"expected a device name, got {v!r}")
+    try:
+        d = torch.device(v)
+    except (RuntimeError, ValueError):
+        raise argparse.ArgumentTypeError(f"unknown device {v!r} (e.g. cpu, cuda, cuda:1)") from None
+    if d.type == "cuda":
+        if not torch.cuda.is_available():
+            raise argparse.ArgumentTypeError(f"{v!r}: CUDA is not available in this torch build or machine")
+        if d.index is not None and d.index >= torch.cuda.device_count():
+            raise argparse.ArgumentTypeError(f"{v!r}: only {torch.cuda.device_count()} CUDA device(s) here")
+    elif d.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        raise argparse.ArgumentTypeError(f"{v!r}: MPS is not available here")
+    elif d.type not in ("cpu", "cuda", "mps"):
+        raise argparse.ArgumentTypeError(f"unsupported device {v!r} (use cpu, cuda or mps)")
+    return v
+
+
+def bool_value(v):
+    if isinstance(v, bool):
+        return v
+    raise argparse.ArgumentTypeError(f"expected true or false, got {v!r}")
+
+
+# ----------------------------------------------------------------------------- options
+@dataclass
+class Opt:
+    """One option: its flag, converter, default and help (``flag_only``: a store_true switch).
+
+    Example:
+        >>> o = Opt("--q-init", float, 0.0, "initial Q value")
+        >>> o.dest, o.conv("-1")
+        ('q_init', -1.0)
+    """
+
+    flag: str
+    conv: Callable[[Any], Any]
+    default: Any
+    help: str
+    flag_only: bool = False  # a store_true switch
+    hidden: bool = False
+    metavar: str | None = None
+    config: bool = True  # may come from a config file
+
+    @property
+    def dest(self) -> str:
+        """The option's key in the options dict and in config files (``--q-init`` -> ``q_init``).
+
+        Example:
+            >>> Opt("--max-steps", int, None, "step cap").dest
+            'max_steps'
+        """
+        return self.flag.lstrip("-").replace("-", "_")
+
+
+
+def neural_value(kind: str):
+    """Converters of train-neural's own value kinds: ``"sizes"`` (layer sizes), ``"target"``, ``"moves"`` (4 or 8)."""
+    def conv(v):
+        if kind == "moves":
+            x = int_value()(v)
+            if x not in (4, 8):
+                raise argparse.ArgumentTypeError(f"choose from 4, 8; got {v!r}")
+            return x
+        if kind == "target":  # an int >= 1 (hard update every n) or a float in (0, 1) (soft update tau)
+            x = float_value(0.0, lo_open=True)(v)
+            if x >= 1 and not x.is_integer():
+                raise argparse.ArgumentTypeError(f"an int >= 1 (hard update) or a float in (0, 1) (tau), got {v!r}")
+            return int(x) if x >= 1 else x
+        parts = v.replace(" ", "").split(",") if isinstance(v, str) else v  # "sizes": "128,128" -> (128, 128)
+        try:
+            if not isinstance(parts, (list, tuple)) or not parts or any(isinstance(p, (bool, float)) for p in parts):
+                raise ValueError
+            out = tuple(int(p) for p in parts)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {v!r}") from None
+        if any(h < 1 for h in out):
+            raise argparse.ArgumentTypeError(f"layer sizes must be >= 1, got {v!r}")
+        return out
+
+    conv.__name__ = "int"
+    if kind == "moves":
+        conv.kind = "int"
+    return conv
+
+
