@@ -457,9 +457,11 @@ def _cmd_train_neural(opts: dict, config_file: "tuple[str, bytes] | None" = None
         return 130
     bar.close()
     gap = "n/a" if r.final_gap != r.final_gap else f"{r.final_gap:.3f}"
-    print(f"{settings.map}: {settings.algo} ({settings.resolved_exploration()}), {settings.net} net, "
+    where = settings.map if settings.pool is None else f"pool {settings.pool}"
+    print(f"{where}: {settings.algo} ({settings.resolved_exploration()}), {settings.net} net, "
           f"{r.frames} frames on {settings.num_envs} envs, {r.fps:.0f} frames/s ({r.wall:.1f} s)")
-    print(f"greedy success on {settings.n_eval} held-out pairs: {r.final_success:.3f} (random policy: "
+    held = "pairs" if settings.pool is None else "maps"
+    print(f"greedy success on {settings.n_eval} held-out {held}: {r.final_success:.3f} (random policy: "
           f"{r.random_success:.3f}); mean optimality gap of the successes: {gap}")
     print(f"wrote {Path(out) / 'results.json'}, {Path(out) / 'log'}, {ck}")
     return 0

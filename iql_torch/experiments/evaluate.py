@@ -27,7 +27,7 @@ from pathlib import Path
 
 import torch
 
-from iql_torch.rl import ConvQ, MapPoolEnv, VINQ
+from iql_torch.rl import NEURAL_CHECKPOINT_FORMAT, ConvQ, MapPoolEnv, NeuralSettings, VINQ, make_net, path_gaps
 from iql_torch.train import TrainSettings, train_batch
 from iql_torch.world import GridProblem, MapFilePool, parse_pool, path_length, shortest_path_lengths
 
@@ -67,7 +67,11 @@ def save_policy(net, path) -> Path:
 
 
 def load_policy(path, device=None):
-    """The network :func:`save_policy` wrote to ``path`` (in eval mode, on ``device``).
+    """The network :func:`save_policy` wrote to ``path``, or a ``train-neural`` checkpoint's (in eval mode, on ``device``).
+
+    A ``train-neural`` checkpoint (``OUT/checkpoint.pt`` of a ``conv`` / ``vin`` run on a
+    pool) is a full pickle: it is unpickled (``weights_only=False``) only after the safe
+    load fails, and its net is rebuilt from the saved settings: load only your own.
 
     Raises a ``ValueError`` naming the file for anything but a policy file of this format.
 
@@ -86,8 +90,12 @@ def load_policy(path, device=None):
     except FileNotFoundError:
         raise
     except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file
-        raise ValueError(f"{path}: not a policy file ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})"
-                         ) from None
+        obj = _train_neural_checkpoint(path)
+        if obj is None:
+            raise ValueError(f"{path}: not a policy file ({type(e).__name__}: "
+                             f"{str(e).splitlines()[0] if str(e) else ''})") from None
+    if isinstance(obj, dict) and obj.get("format") == NEURAL_CHECKPOINT_FORMAT:
+        return _net_of_checkpoint(obj, path, device)
     if not isinstance(obj, dict) or obj.get("format") != POLICY_FORMAT:
         got = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
         raise ValueError(f"{path}: not a policy file (format {got!r}, expected {POLICY_FORMAT!r})")
@@ -99,6 +107,32 @@ def load_policy(path, device=None):
         net.load_state_dict(obj["state_dict"])
     except (KeyError, TypeError, RuntimeError) as e:
         raise ValueError(f"{path}: a broken {kind} policy file ({type(e).__name__}: {e})") from None
+    return net.to(device).eval() if device is not None else net.eval()
+
+
+def _train_neural_checkpoint(path: Path):
+    """A ``train-neural`` checkpoint's dict (a full pickle: load only your own), or None for another file."""
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception:  # noqa: BLE001 - not a checkpoint either
+        return None
+    return obj if isinstance(obj, dict) and obj.get("format") == NEURAL_CHECKPOINT_FORMAT else None
+
+
+def _net_of_checkpoint(obj: dict, path: Path, device=None):
+    """The online net of a ``train-neural`` checkpoint, rebuilt from its settings (conv / vin nets only)."""
+    try:
+        settings = NeuralSettings(**obj["settings"])
+        weights = obj["net"]
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{path}: a train-neural checkpoint without its settings or net weights (written before "
+                         f"they were saved? {type(e).__name__}: {e})") from None
+    if settings.net not in _NETS:
+        raise ValueError(f"{path}: a train-neural checkpoint of a {settings.net!r} net on one map: evaluate runs the "
+                         f"map-conditioned nets {sorted(_NETS)} (its held-out numbers are in results.json)")
+    pool = parse_pool(settings.pool, n_actions=settings.n_actions, corner_cutting=settings.corner_cutting)
+    net = make_net(settings, pool.height, pool.width)
+    net.load_state_dict(weights)
     return net.to(device).eval() if device is not None else net.eval()
 
 
@@ -126,8 +160,8 @@ def scenario_pool(map_spec=None, scen=None, rows: int | None = None, *, n_action
 
 
 def _gap(octile: float, optimum: float) -> float:
-    gap = octile / optimum - 1.0
-    return 0.0 if abs(gap) < 1e-12 else gap  # rounding between two float64 sums
+    """The gap rule of :func:`iql_torch.rl.path_gaps` (the one implementation) for one path of length ``octile``."""
+    return float(path_gaps([octile], [0], [optimum])[1][0])
 
 
 def tabular_yardstick(obstacles, starts, goals, optimum, *, episodes: int = 3000, seed: int = 0, algo: str = "iql",
@@ -235,7 +269,7 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
         s, g = xy(start[b]), xy(goal[b])
         opt = float(shortest_path_lengths(obstacles[b], [s], [g], diagonal=diag, corner_cutting=cc)[0])
         ok = bool(reached[b])
-        octile = float(straight[b]) + math.sqrt(2.0) * float(diagonal[b]) if ok else None
+        octile = float(path_gaps(straight[b:b + 1].cpu(), diagonal[b:b + 1].cpu(), [opt])[0][0]) if ok else None
         row = int(env.map_row[b])
         rows.append({
             "row": b, "map": pool.names[int(pool.rows[row, 0])] if row >= 0 else pool.spec,

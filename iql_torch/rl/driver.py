@@ -35,19 +35,24 @@ from typing import Callable
 
 import torch
 from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import ExplorationType
 
 from iql_torch.train import NeuralSettings, TrainingInterrupted, TrainSettings
-from iql_torch.world import GridMap, load_map, load_scenarios, load_shipped, shipped_path, shortest_path_lengths, split_pairs
+from iql_torch.world import (GridMap, load_map, load_scenarios, load_shipped, parse_pool, shipped_path,
+                             shortest_path_lengths, split_pairs)
 
 from .chains import Backtracking
 from .env import EnvState, GridWorldEnv
-from .evaluation import evaluate_greedy, random_success_rate
+from .evaluation import (EVAL_SEED_OFFSET, evaluate_greedy, evaluate_pool_greedy, pool_optimum, random_policy,
+                         random_success_rate)
 from .exploration import FrameEpsilon
 from .nets import GoalMLP, OneHotQ
 from .neural import NeuralLearner
 from .pipeline import make_pipeline
+from .planners import ConvQ, VINQ
+from .pool_env import MapPoolEnv
 
-__all__ = ["NeuralSettings", "NeuralResult", "train_neural", "CHECKPOINT_NAME", "NEURAL_CHECKPOINT_FORMAT"]
+__all__ = ["NeuralSettings", "NeuralResult", "train_neural", "make_net", "CHECKPOINT_NAME", "NEURAL_CHECKPOINT_FORMAT"]
 
 NEURAL_CHECKPOINT_FORMAT = "iql_torch.train-neural/1"
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -132,11 +137,20 @@ def make_pairs(settings: NeuralSettings, grid: GridMap) -> tuple[torch.Tensor, t
     return pairs[s.n_eval:end], pairs[:s.n_eval]
 
 
-def _make_net(s: NeuralSettings, grid: GridMap):
-    h, w = grid.height, grid.width
+def make_net(s: NeuralSettings, height: int, width: int):
+    """The Q-network of ``s.net`` for ``height x width`` maps (fresh weights from the global torch RNG).
+
+    Example:
+        >>> type(make_net(NeuralSettings(pool="random:8x8:0.2", net="vin", vin_k=5, frames=64), 8, 8)).__name__
+        'VINQ'
+    """
     if s.net == "mlp":
-        return GoalMLP(h, w, s.n_actions, hidden=s.hidden)
-    return OneHotQ(h * w, s.n_actions, goal_width=w)
+        return GoalMLP(height, width, s.n_actions, hidden=s.hidden)
+    if s.net == "conv":
+        return ConvQ(s.n_actions, channels=s.conv_channels)
+    if s.net == "vin":
+        return VINQ(s.n_actions, k=s.vin_k, hidden=s.vin_hidden)
+    return OneHotQ(height * width, s.n_actions, goal_width=width)
 
 
 # ---------------------------------------------------------------------- checkpoints
@@ -168,7 +182,8 @@ def _load_checkpoint(path: Path, s: NeuralSettings) -> dict:
     if not isinstance(data, dict) or data.get("format") != NEURAL_CHECKPOINT_FORMAT:
         raise ValueError(f"resume: {path} is not a train_neural checkpoint (format {NEURAL_CHECKPOINT_FORMAT})")
     saved, now = data["settings"], _settings_dict(s)
-    diff = [k for k in now if k not in _RESUMABLE and saved.get(k) != now[k]]
+    defaults = _settings_dict(NeuralSettings())  # a field added since the checkpoint was written: its default
+    diff = [k for k in now if k not in _RESUMABLE and saved.get(k, defaults[k]) != now[k]]
     if diff:
         raise ValueError(f"resume: the settings differ from the checkpoint's in {diff} (saved: "
                          f"{ {k: saved.get(k) for k in diff} }); only {list(_RESUMABLE)} may change")
@@ -231,17 +246,25 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
     ck_path = None if out is None else out / CHECKPOINT_NAME
     saved = _load_checkpoint(ck_path, s) if resume else None
     dev = torch.device(s.device)
-    grid = _load_grid(s.map)
-    train_pairs, eval_pairs = make_pairs(s, grid)
-    h, w = grid.height, grid.width
+    rules = dict(n_actions=s.n_actions, corner_cutting=s.corner_cutting)
+    pool = None if s.pool is None else parse_pool(s.pool, **rules)
+    if pool is None:
+        grid = _load_grid(s.map)
+        train_pairs, eval_pairs = make_pairs(s, grid)
+        h, w = grid.height, grid.width
+    else:
+        h, w = pool.height, pool.width
     max_steps = s.max_steps or 4 * (h + w)
     eval_steps = s.eval_max_steps or max_steps
     b = s.num_envs
-    rules = dict(n_actions=s.n_actions, corner_cutting=s.corner_cutting)
 
     torch.manual_seed(s.seed)
-    base = GridWorldEnv(grid, pairs=train_pairs, batch_size=b, max_steps=max_steps, seed=s.seed, device=dev, **rules)
-    net = _make_net(s, grid).to(dev)
+    if pool is None:
+        base = GridWorldEnv(grid, pairs=train_pairs, batch_size=b, max_steps=max_steps, seed=s.seed, device=dev,
+                            **rules)
+    else:
+        base = MapPoolEnv(pool, batch_size=b, max_steps=max_steps, seed=s.seed, device=dev)
+    net = make_net(s, h, w).to(dev)
     algo = "dqn" if s.algo == "dqn" else "ebu"
     staged = s.resolved_exploration() == "staged"
     explore = FrameEpsilon(s.eps_start, s.eps_end, max(1.0, s.eps_decay * s.frames / b), staged=staged,
@@ -253,13 +276,29 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
     learner = NeuralLearner(net, algo=algo, gamma=s.gamma, beta=s.beta, lr=s.lr, optimizer=s.optimizer,
                             batch_size=s.resolved_batch_size(), capacity=s.capacity, max_len=max_steps,
                             target_update=s.target_update, double_dqn=s.double_dqn, seed=s.seed, device=dev)
-    optimum = shortest_path_lengths(grid, eval_pairs[:, 0], eval_pairs[:, 1], diagonal=s.n_actions == 8,
-                                    corner_cutting=s.corner_cutting)
     greedy = pipe.policy
+    if pool is None:
+        optimum = shortest_path_lengths(grid, eval_pairs[:, 0], eval_pairs[:, 1], diagonal=s.n_actions == 8,
+                                        corner_cutting=s.corner_cutting)
+    else:  # held-out draws: env i seeded seed + EVAL_SEED_OFFSET + i, map counter 0 (no training env's stream)
+        eval_seed = s.seed + EVAL_SEED_OFFSET
+        optimum = pool_optimum(pool, episodes=s.n_eval, seed=eval_seed)
 
     def evaluate() -> tuple[float, float]:
-        ev = evaluate_greedy(grid, eval_pairs, greedy, max_steps=eval_steps, device=dev, optimum=optimum, **rules)
+        if pool is None:
+            ev = evaluate_greedy(grid, eval_pairs, greedy, max_steps=eval_steps, device=dev, optimum=optimum, **rules)
+        else:
+            ev = evaluate_pool_greedy(pool, greedy, episodes=s.n_eval, seed=eval_seed, max_steps=eval_steps,
+                                      device=dev, optimum=optimum)
         return ev.success, ev.gap
+
+    def random_rate_now() -> float:
+        if pool is None:
+            return random_success_rate(grid, eval_pairs, max_steps=eval_steps, seed=s.seed, repeats=4, **rules)
+        seeds = (eval_seed + torch.arange(s.n_eval)).repeat(4)
+        return evaluate_pool_greedy(pool, random_policy(s.seed), episodes=4 * s.n_eval, seed=seeds,
+                                    max_steps=eval_steps, device=dev, optimum=optimum.repeat(4),
+                                    exploration_type=ExplorationType.RANDOM).success
 
     eval_every = s.eval_every or max(s.frames // 10, s.frames_per_batch)
     frames, wall, curve = 0, 0.0, []
@@ -267,12 +306,15 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
         learner.load_state_dict(saved["learner"])
         bt.load_state_dict(saved["backtracking"])
         pipe.tracking.resume(saved["tracker"])
-        base.restore(EnvState(**saved["env_state"]), saved["moved"])
+        if pool is None:
+            base.restore(EnvState(**saved["env_state"]), saved["moved"])
+        else:
+            base.restore(EnvState(**saved["env_state"]), saved["moved"], map_counter=saved["map_counter"])
         torch.set_rng_state(saved["torch_rng"])
         frames, wall, curve = int(saved["frames"]), float(saved["wall"]), [tuple(c) for c in saved["curve"]]
         random_rate = float(saved["random_success"])
     else:
-        random_rate = random_success_rate(grid, eval_pairs, max_steps=eval_steps, seed=s.seed, repeats=4, **rules)
+        random_rate = random_rate_now()
         curve.append((0, *evaluate()))
     loggers = _loggers(out, tensorboard)
     if saved is None:
@@ -283,7 +325,9 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
         return {"format": NEURAL_CHECKPOINT_FORMAT, "settings": _settings_dict(s), "frames": frames, "wall": wall,
                 "curve": curve, "random_success": random_rate, "learner": learner.state_dict(),
                 "backtracking": bt.state_dict(), "tracker": copy.deepcopy(pipe.tracking.tracker),
-                "env_state": base.state._asdict(), "moved": moved.clone(), "torch_rng": torch.get_rng_state()}
+                "env_state": base.state._asdict(), "moved": moved.clone(), "torch_rng": torch.get_rng_state(),
+                "map_counter": None if pool is None else base.map_counter.clone(),
+                "net": {k: v.detach().clone() for k, v in net.state_dict().items()}}
 
     def checkpoint() -> None:
         if ck_path is not None:

@@ -1,10 +1,13 @@
-"""Greedy evaluation on (start, goal) pairs through ``env.rollout``: :func:`evaluate_greedy`, :func:`random_success_rate`.
+"""Greedy evaluation through ``env.rollout``: :func:`evaluate_greedy` (pairs on one map),
+:func:`evaluate_pool_greedy` (freshly drawn maps of a pool), :func:`random_success_rate`.
 
 A batched :class:`~iql_torch.rl.GridWorldEnv` with one env per pair (fixed start and
 goal) runs one episode each (``break_when_all_done``): an env succeeds when its episode
 terminates at the goal within ``max_steps``; its path length is the sum of its moves
 (``"moved"``: 1 straight, sqrt(2) diagonal, 0 on a bump) until then, and the gap is
 ``length / optimum - 1`` against the exact planner (:func:`iql_torch.world.shortest_path_lengths`).
+:func:`path_gaps` is that rule, the one implementation (``iql_torch.experiments.evaluate_policy``
+uses it too): the length is counted in float64 from the straight and diagonal moves.
 
 Example:
     >>> import torch
@@ -19,6 +22,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -27,8 +31,50 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from iql_torch.world import shortest_path_lengths
 
 from .env import GridWorldEnv
+from .pool_env import MapPoolEnv
 
-__all__ = ["Evaluation", "evaluate_greedy", "random_success_rate", "random_policy"]
+__all__ = ["Evaluation", "evaluate_greedy", "evaluate_pool_greedy", "random_success_rate", "random_policy",
+           "path_gaps", "pool_optimum", "EVAL_SEED_OFFSET"]
+
+#: held-out pool draws: evaluation env i of a run seeded s is seeded ``s + EVAL_SEED_OFFSET + i`` (map
+#: counter 0); training env b is seeded ``s + b``: the streams are disjoint while B < 2**40
+EVAL_SEED_OFFSET = 1 << 40
+
+
+def path_gaps(straight, diagonal, optimum) -> tuple[torch.Tensor, torch.Tensor]:
+    """(length, gap) float64 [E] of paths of ``straight`` + ``diagonal`` moves against ``optimum``.
+
+    The one rule of the optimality gap: ``length = straight + sqrt(2) * diagonal`` (float64),
+    ``gap = length / optimum - 1``, with ``|gap| < 1e-12`` (two float64 sums rounding
+    apart) set to 0.
+
+    Example:
+        >>> length, gap = path_gaps([2, 3], [1, 0], [2 + 2 ** 0.5, 2.0])
+        >>> [round(v, 4) for v in length.tolist()], gap.tolist()
+        ([3.4142, 3.0], [0.0, 0.5])
+    """
+    straight = torch.as_tensor(straight, dtype=torch.float64)
+    diagonal = torch.as_tensor(diagonal, dtype=torch.float64)
+    length = straight + math.sqrt(2.0) * diagonal
+    gap = length / torch.as_tensor(optimum, dtype=torch.float64) - 1.0
+    return length, torch.where(gap.abs() < 1e-12, 0.0, gap)
+
+
+def _score(td, e: int, optimum: torch.Tensor) -> Evaluation:
+    """Score the first episode of each of ``e`` envs of a rollout ``td`` [E, T] against ``optimum``."""
+    nxt = td["next"]
+    done = nxt["done"].reshape(e, -1)
+    before = (done.cumsum(1) - done.to(torch.int64)) == 0  # steps of the first episode (the later ones are copies)
+    reached = (nxt["terminated"].reshape(e, -1) & before).any(1).cpu()
+    moved = nxt["moved"].reshape(e, -1)
+    straight = (before & (moved > 0) & (moved < 1.2)).sum(1).cpu()
+    diagonal = (before & (moved > 1.2)).sum(1).cpu()
+    optimum = torch.as_tensor(optimum, dtype=torch.float64).cpu()
+    length, gap = path_gaps(straight, diagonal, optimum)
+    length = torch.where(reached, length, float("nan"))
+    gap = gap[reached]
+    return Evaluation(float(reached.to(torch.float64).mean()), float(gap.mean()) if gap.numel() else float("nan"),
+                      reached, length, optimum)
 
 
 @dataclass
@@ -90,20 +136,58 @@ def evaluate_greedy(grid_map, pairs, policy, *, max_steps: int, n_actions: int =
                        corner_cutting=corner_cutting, reward=reward, max_steps=max_steps, device=device)
     with torch.no_grad(), set_exploration_type(exploration_type):
         td = env.rollout(max_steps, policy, break_when_all_done=True, break_when_any_done=False)
-    nxt = td["next"]
-    done = nxt["done"].reshape(e, -1)
-    before = (done.cumsum(1) - done.to(torch.int64)) == 0  # steps of the first episode (the later ones are copies)
-    reached = (nxt["terminated"].reshape(e, -1) & before).any(1).cpu()
-    moved = nxt["moved"].reshape(e, -1).to(torch.float64)
-    length = torch.where(before, moved, 0.0).sum(1).cpu()
     if optimum is None:
         optimum = shortest_path_lengths(grid_map, pairs[:, 0], pairs[:, 1], diagonal=n_actions == 8,
                                         corner_cutting=corner_cutting)
-    optimum = torch.as_tensor(optimum, dtype=torch.float64).cpu()
-    length = torch.where(reached, length, float("nan"))
-    gap = (length / optimum - 1.0)[reached]
-    return Evaluation(float(reached.to(torch.float64).mean()), float(gap.mean()) if gap.numel() else float("nan"),
-                      reached, length, optimum)
+    return _score(td, e, optimum)
+
+
+def _optimum(env: MapPoolEnv) -> torch.Tensor:
+    """float64 [B]: the planner's shortest path length of each env's current map, start and goal."""
+    p, w = env.problem, env.width
+    obstacles, start, goal = p.obstacles.cpu(), env.state.cell.cpu(), env.state.goal.cpu()
+    xy = lambda c: (int(c) % w, int(c) // w)  # noqa: E731
+    return torch.cat([shortest_path_lengths(obstacles[i], [xy(start[i])], [xy(goal[i])], diagonal=p.n_actions == 8,
+                                            corner_cutting=p.tables.corner_cutting) for i in range(p.batch)])
+
+
+def pool_optimum(pool, *, episodes: int, seed) -> torch.Tensor:
+    """float64 [episodes]: the shortest path lengths of the draws :func:`evaluate_pool_greedy` plays.
+
+    Example:
+        >>> pool_optimum("random:4x4:0.0", episodes=2, seed=0).dtype
+        torch.float64
+    """
+    return _optimum(MapPoolEnv(pool, episodes, seed=seed))
+
+
+def evaluate_pool_greedy(pool, policy, *, episodes: int, seed, max_steps: int, reward="octile", device=None,
+                         exploration_type=ExplorationType.DETERMINISTIC,
+                         optimum: torch.Tensor | None = None) -> Evaluation:
+    """Run ``policy`` once on each of ``episodes`` fresh draws of a map pool; score as :func:`evaluate_greedy`.
+
+    Env i of a :class:`~iql_torch.rl.MapPoolEnv` seeded ``seed`` (an int: env i seeded
+    ``seed + i``; or ``episodes`` seeds) plays the map, start and goal it draws at counter 0.
+    ``optimum``: the draws' shortest path lengths if known (:attr:`Evaluation.optimum` of an
+    earlier call with the same pool and seeds); default: the planner's, map by map.
+
+    Example:
+        >>> from iql_torch.rl import VINQ, masked_q_actor
+        >>> planner = masked_q_actor(VINQ.planner(8, k=40))       # exact value iteration, greedy
+        >>> ev = evaluate_pool_greedy("random:6x6:0.2", planner, episodes=4, seed=0, max_steps=40)
+        >>> ev.success, ev.gap, ev.optimum.shape
+        (1.0, 0.0, torch.Size([4]))
+    """
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+        raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    env = MapPoolEnv(pool, episodes, reward=reward, max_steps=max_steps, seed=seed, device=device)
+    if optimum is None:
+        optimum = _optimum(env)
+    with torch.no_grad(), set_exploration_type(exploration_type):
+        td = env.rollout(max_steps, policy, break_when_all_done=True, break_when_any_done=False)
+    return _score(td, episodes, optimum)
 
 
 def random_policy(seed: int = 0):

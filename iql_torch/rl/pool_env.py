@@ -195,6 +195,9 @@ class MapPoolEnv(GridWorldEnv):
         if seed is not None:
             self.set_seed(seed)
         mask = self._per_env(tensordict, "_reset")
+        pending, self._restored = getattr(self, "_restored", None), None
+        if pending is not None and mask is None:  # the first full reset after restore(): the state as is
+            return self._observe(self._state.cell, pending, self._no_done())
         s = self._state
         B = self.batch_size[0]
         if mask is None:
@@ -213,6 +216,37 @@ class MapPoolEnv(GridWorldEnv):
         z = torch.zeros((B, 1), dtype=torch.bool, device=self.device)
         moved = torch.zeros(self.batch_size, dtype=torch.float32, device=self.device)
         return self._observe(cell, moved, {"done": z, "terminated": z.clone(), "truncated": z.clone()})
+
+    def restore(self, state: EnvState, moved: torch.Tensor | None = None, map_counter=None) -> None:
+        """Resume from a snapshot (:attr:`state` and :attr:`map_counter`, e.g. from a checkpoint).
+
+        As :meth:`GridWorldEnv.restore`, and each env's map is drawn again from its
+        ``(state.rng_seed, map_counter)`` (the draw is a pure function of the two), so its
+        map, file-pool row and move tables are the snapshot's. ``map_counter`` None: the
+        maps stay as they are (only right if they are the snapshot's).
+
+        Example:
+            >>> env = MapPoolEnv("random:5x5:0.3", batch_size=2, seed=3)
+            >>> td = env.reset()
+            >>> for _ in range(30):
+            ...     td = env.step_and_maybe_reset(td.set("action", td["action_mask"].float().argmax(-1)))[1]
+            >>> other = MapPoolEnv("random:5x5:0.3", batch_size=2, seed=3)
+            >>> other.restore(env.state, map_counter=env.map_counter)
+            >>> back = other.reset()
+            >>> torch.equal(back["map"], td["map"]), torch.equal(other.map_counter, env.map_counter)
+            (True, True)
+        """
+        super().restore(state, moved)
+        if map_counter is None:
+            return
+        counter = torch.as_tensor(map_counter, dtype=torch.int64).to(self.device).reshape(-1)
+        B = self.batch_size[0]
+        if counter.shape[0] != B:
+            raise ValueError(f"MapPoolEnv.restore: map_counter must hold {B} counters, got {counter.shape[0]}")
+        d = self._pool.draw(self._state.rng_seed.cpu(), counter.cpu())
+        self._install(torch.arange(B, device=self.device), d.obstacles.to(self.device))
+        self._map_counter = counter.clone()
+        self._map_row = d.row.to(self.device)
 
     def to(self, device) -> "MapPoolEnv":
         """Move the env (specs, problem, state and map bookkeeping) to ``device``.

@@ -24,8 +24,17 @@ class NeuralSettings:
             (:func:`iql_torch.world.split_pairs`).
         n_eval, n_train, pairs_seed: the held-out pairs' count, the training pairs' count
             (None: all the others) and the split's seed.
+        pool: None (train on ``map``'s pairs) or a map pool spec for
+            :func:`iql_torch.world.parse_pool` (``"random:16x16:0.2"``, a folder or a
+            comma-separated list of ``.map`` files): every env draws its map, start and goal at
+            each reset (:class:`MapPoolEnv`, env b seeded ``seed + b``); the evaluation runs
+            ``n_eval`` held-out draws (env i seeded ``seed + EVAL_SEED_OFFSET + i``, counter 0:
+            never a training draw). ``map``, ``scen``, ``n_train`` and ``pairs_seed`` are then unused.
         net: ``"mlp"`` (:class:`GoalMLP` over position and goal) or ``"onehot"``
-            (:class:`OneHotQ` over (cell, goal)); ``hidden``: the MLP's layer sizes.
+            (:class:`OneHotQ` over (cell, goal)) on a fixed map; ``"conv"`` (:class:`ConvQ`)
+            or ``"vin"`` (:class:`VINQ`) on a pool. ``hidden``: the MLP's layer sizes;
+            ``conv_channels``: ConvQ's 3x3 layers; ``vin_k``, ``vin_hidden``: VINQ's
+            iterations and reward-layer channels.
         algo: ``"dqn"``, ``"ebu"`` (the Episodic Backward Update) or ``"iql"`` (EBU with
             staged exploration: neural IQL).
         exploration: ``"egreedy"`` or ``"staged"``; None: staged for iql, egreedy otherwise.
@@ -66,8 +75,12 @@ class NeuralSettings:
     n_eval: int = 64
     n_train: int | None = None
     pairs_seed: int = 0
+    pool: str | None = None
     net: str = "mlp"
     hidden: tuple = (128, 128)
+    conv_channels: tuple = (32, 32, 32)
+    vin_k: int = 20
+    vin_hidden: int = 16
     algo: str = "dqn"
     exploration: str | None = None
     frames: int = 40_000
@@ -97,14 +110,16 @@ class NeuralSettings:
 
     def __post_init__(self):
         self.hidden = tuple(self.hidden)
-        choices = {"net": ("mlp", "onehot"), "algo": ("dqn", "ebu", "iql"), "optimizer": ("adam", "sgd"),
+        self.conv_channels = tuple(self.conv_channels)
+        choices = {"net": ("mlp", "onehot", "conv", "vin"), "algo": ("dqn", "ebu", "iql"), "optimizer": ("adam", "sgd"),
                    "exploration": (None, "egreedy", "staged")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 shown = [a for a in allowed if a is not None]
                 raise ValueError(f"NeuralSettings.{name} must be one of {shown}, got {getattr(self, name)!r}")
         ints = {"n_eval": 1, "pairs_seed": None, "frames": 1, "num_envs": 1, "frames_per_batch": 1,
-                "updates_per_batch": 1, "heuristic_episodes": 0, "seed": None, "n_actions": 4}
+                "updates_per_batch": 1, "heuristic_episodes": 0, "seed": None, "n_actions": 4, "vin_k": 1,
+                "vin_hidden": 1}
         opt_ints = {"n_train": 1, "batch_size": 1, "capacity": 1, "max_steps": 1, "eval_every": 1,
                     "eval_max_steps": 1, "checkpoint_every": 1}
         for name, lo in [*ints.items(), *opt_ints.items()]:
@@ -119,6 +134,19 @@ class NeuralSettings:
             raise ValueError(f"NeuralSettings.n_actions must be 4 or 8, got {self.n_actions}")
         if not self.hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in self.hidden):
             raise ValueError(f"NeuralSettings.hidden must be one or more layer sizes >= 1, got {self.hidden!r}")
+        if not self.conv_channels or any(isinstance(c, bool) or not isinstance(c, int) or c < 1
+                                         for c in self.conv_channels):
+            raise ValueError(f"NeuralSettings.conv_channels must be one or more channel counts >= 1, "
+                             f"got {self.conv_channels!r}")
+        if self.pool is not None and (not isinstance(self.pool, str) or not self.pool.strip()):
+            raise ValueError(f"NeuralSettings.pool must be None or a pool spec string (random:HxW:DENSITY, a folder "
+                             f"or comma-separated .map files), got {self.pool!r}")
+        if self.pool is not None and self.net in ("mlp", "onehot"):
+            raise ValueError(f"NeuralSettings: net={self.net!r} does not fit pool={self.pool!r} (its maps change "
+                             f"every episode): use net='conv' or net='vin' with a pool")
+        if self.pool is None and self.net in ("conv", "vin"):
+            raise ValueError(f"NeuralSettings: net={self.net!r} reads the map channels of a pool: give pool "
+                             f"(e.g. pool='random:16x16:0.2'), or use net='mlp' / 'onehot' on a fixed map")
         if self.frames_per_batch % self.num_envs:
             raise ValueError(f"NeuralSettings.frames_per_batch ({self.frames_per_batch}) must be a multiple of "
                              f"num_envs ({self.num_envs}): each batch is num_envs envs x T steps")
