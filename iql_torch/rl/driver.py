@@ -9,6 +9,12 @@ One dataclass holds the run (:class:`NeuralSettings`, CleanRL style). The loop::
         for _ in range(updates_per_batch): learner.update()      # once the buffer holds a batch
         every eval_every frames: the greedy policy on the held-out pairs (env.rollout)
 
+With ``settings.pool`` the env is a :class:`MapPoolEnv` (every reset draws a map, start and
+goal; ``net`` ``"conv"`` or ``"vin"``) and the evaluation plays ``n_eval`` held-out draws
+(:func:`evaluate_pool_greedy`, env i seeded ``seed + EVAL_SEED_OFFSET + i``: no training
+env's stream). The replay then stores the map channels per transition (``"map"`` and
+``("next", "map")``: ``6 * H * W`` bytes, allocated for the whole capacity at the first write).
+
 Checkpoints (``out/checkpoint.pt``, written atomically every ``checkpoint_every`` frames, at
 the end and on Ctrl-C) hold the learner (nets, optimizer, target, replay, sampler), the
 chains still running (:class:`Backtracking`), the episode tracker, the env's state and the

@@ -22,8 +22,8 @@ class NeuralSettings:
         scen: a ``.scen`` file (path or shipped name): its (start, goal) pairs are the pool
             (``n_eval`` of them held out); None: every valid pair of the map
             (:func:`iql_torch.world.split_pairs`).
-        n_eval, n_train, pairs_seed: the held-out pairs' count, the training pairs' count
-            (None: all the others) and the split's seed.
+        n_eval, n_train, pairs_seed: the held-out pairs' (or, on a pool, maps') count, the
+            training pairs' count (None: all the others) and the split's seed.
         pool: None (train on ``map``'s pairs) or a map pool spec for
             :func:`iql_torch.world.parse_pool` (``"random:16x16:0.2"``, a folder or a
             comma-separated list of ``.map`` files): every env draws its map, start and goal at
@@ -46,7 +46,9 @@ class NeuralSettings:
         updates_per_batch: gradient steps per collected batch (once the buffer holds a batch).
         target_update: an int n: copy the online net to the target every n updates; a
             float in (0, 1): a soft update with that tau after every update.
-        capacity: replay capacity (transitions for dqn, episodes for ebu); None: the learner's.
+        capacity: replay capacity (transitions for dqn, episodes for ebu); None: the learner's
+            (100 000 transitions, 1000 episodes). On a pool every stored transition holds
+            ``6 * H * W`` bytes of map channels: lower it for large maps.
         double_dqn: DQN's double-Q target (dqn only).
         eps_start, eps_end, eps_decay: epsilon falls linearly from eps_start to eps_end over
             the first ``eps_decay`` fraction of the frames (:class:`FrameEpsilon`: a schedule
