@@ -181,7 +181,8 @@ def _options() -> dict[str, list[Opt]]:
     ]
     # --- evaluate (map-conditioned policies on map pools; additive block) ---
     evaluate = [
-        Opt("--checkpoint", str_value, None, "the policy file to judge (save_policy's format)", metavar="FILE"),
+        Opt("--checkpoint", str_value, None,
+            "the policy to judge: a save_policy file or a train-neural checkpoint (conv/vin on a pool)", metavar="FILE"),
         Opt("--map", str_value, None, "a shipped map name or a .map path (its scenario rows, or --scen's)", metavar="MAP"),
         Opt("--scen", str_value, None, "scenario file (default: the map's own)", metavar="FILE"),
         Opt("--rows", int_value(1), None, "the first N scenario rows (default: all)", metavar="N"),
