@@ -181,7 +181,8 @@ def _options() -> dict[str, list[Opt]]:
     ]
     # --- evaluate (map-conditioned policies on map pools; additive block) ---
     evaluate = [
-        Opt("--checkpoint", str_value, None, "the policy file to judge (save_policy's format)", metavar="FILE"),
+        Opt("--checkpoint", str_value, None,
+            "the policy to judge: a save_policy file or a train-neural checkpoint (conv/vin on a pool)", metavar="FILE"),
         Opt("--map", str_value, None, "a shipped map name or a .map path (its scenario rows, or --scen's)", metavar="MAP"),
         Opt("--scen", str_value, None, "scenario file (default: the map's own)", metavar="FILE"),
         Opt("--rows", int_value(1), None, "the first N scenario rows (default: all)", metavar="N"),
@@ -240,8 +241,15 @@ def _neural_options() -> list[Opt]:
         ("--n-eval", int_value(1), "held-out (start, goal) pairs for the evaluation", "N"),
         ("--n-train", n_int(1), "training pairs (default: all the others)", "N"),
         ("--pairs-seed", int_value(), "seed of the train / held-out split", None),
-        ("--net", choice_value("mlp", "onehot"), "Q-network: an MLP over position and goal, or one-hot (cell, goal)", None),
+        ("--pool", lambda v: None if v in (None, "none", "None") else str_value(v),
+         "train on a map pool (random:HxW:DENSITY, a folder or comma-separated .map files; needs --net conv|vin); "
+         "held-out: fresh draws", "SPEC"),
+        ("--net", choice_value("mlp", "onehot", "conv", "vin"),
+         "Q-network: mlp (position, goal) or onehot (cell, goal) on one map; conv or vin (map channels) on a pool", None),
         ("--hidden", neural_value("sizes"), "the MLP's hidden layer sizes", "H,H"),
+        ("--conv-channels", neural_value("sizes"), "the conv net's 3x3 layer channels", "C,C"),
+        ("--vin-k", int_value(1), "the VIN's value-iteration steps", "K"),
+        ("--vin-hidden", int_value(1), "the VIN's reward-layer channels", "N"),
         ("--algo", choice_value("dqn", "ebu", "iql"), "dqn, ebu (Episodic Backward Update), iql (EBU + staged)", None),
         ("--exploration", lambda v: None if v in (None, "none", "None") else choice_value("egreedy", "staged")(v),
          "egreedy or staged (default: staged for iql, egreedy otherwise)", None),
