@@ -34,12 +34,12 @@ network and the same amount of learning.
 Warm-up: ``train_neural`` stores an episode's transitions once it has ended, so its first
 updates come only after the first episodes end (up to 128 steps per env); the stock loop
 stores every frame at once. To time both with their buffers ready, each driver first collects
-``max(1024, 64 B)`` frames (untimed; ``train_neural`` then checkpoints with ``stop_after``), then
-every repeat times ``--frames`` more frames: ``train_neural`` resumes from a copy of that
-checkpoint (``resume=True``; its reported wall time minus the warm-up's, which excludes
-building and loading but includes the one greedy evaluation of the 8 held-out pairs at
-the end of the timed part: ``eval_s`` in the record, measured separately, is what that
-costs), the stock loop just keeps collecting.
+``max(1024, 128 B)`` frames (untimed: every env has ended an episode by then;
+``train_neural`` then checkpoints with ``stop_after``), then every repeat times the next ``max(4096, 32 B)`` frames: ``train_neural`` resumes from a copy
+of that checkpoint (``resume=True, stop_after=...``; the time is its reported wall time minus
+the warm-up's, so building and loading are not counted), the stock loop just keeps
+collecting. Both plan for 10x more frames than they run (``horizon``), so epsilon anneals
+alike in both and no greedy evaluation of ``train_neural`` falls in the timed part.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ sys.path.insert(0, str(HERE))
 
 from throughput import json_target, machine  # noqa: E402
 
-from iql_torch.rl import GoalMLP, GridWorldEnv, NeuralSettings, evaluate_greedy, train_neural  # noqa: E402
+from iql_torch.rl import GoalMLP, GridWorldEnv, NeuralSettings, train_neural  # noqa: E402
 from iql_torch.rl.driver import make_pairs  # noqa: E402
 from iql_torch.world import load_shipped  # noqa: E402
 
@@ -85,8 +85,8 @@ def settings(batch: int, frames: int, seed: int = 0) -> NeuralSettings:
 
 
 def bench_train_neural(batch: int, warm: int, frames: int, repeats: int) -> dict:
-    total = warm + frames
-    s = settings(batch, total)
+    # the run is planned 10x longer than timed: no evaluation falls in the timed part (stop_after ends it)
+    s = settings(batch, horizon(warm, frames))
     rates, secs, upd = [], [], []
     with tempfile.TemporaryDirectory() as d:
         base = Path(d) / "warm"
@@ -94,22 +94,12 @@ def bench_train_neural(batch: int, warm: int, frames: int, repeats: int) -> dict
         for i in range(repeats):
             run = Path(d) / f"r{i}"
             shutil.copytree(base, run)
-            r = train_neural(s, run, resume=True)
+            r = train_neural(s, run, resume=True, stop_after=warm + frames)
             dt = r.wall - first.wall
             rates.append((r.frames - first.frames) / dt)
             secs.append(dt)
             upd.append(r.updates - first.updates)
-    # what the timed part's one greedy evaluation costs (same pairs, same step cap, the trained-size net)
-    grid = load_shipped(MAP)[0]
-    _, held = make_pairs(s, grid)
-    net = GoalMLP(grid.height, grid.width, 8, hidden=HIDDEN)
-    from iql_torch.rl import masked_q_actor
-
-    actor = masked_q_actor(net)
-    t0 = time.perf_counter()
-    evaluate_greedy(grid, held, actor, max_steps=MAX_STEPS)
-    eval_s = time.perf_counter() - t0
-    return record("train_neural", batch, rates, secs, frames, upd, eval_s=eval_s)
+    return record("train_neural", batch, rates, secs, frames, upd)
 
 
 def bench_torchrl(batch: int, warm: int, frames: int, repeats: int, seed: int = 0) -> dict:
@@ -119,7 +109,7 @@ def bench_torchrl(batch: int, warm: int, frames: int, repeats: int, seed: int = 
     from torchrl.modules import EGreedyModule, QValueActor
     from torchrl.objectives import DQNLoss, HardUpdate
 
-    s = settings(batch, warm + frames * repeats, seed)
+    s = settings(batch, horizon(warm, frames), seed)  # epsilon anneals over the same horizon as train_neural's
     grid = load_shipped(MAP)[0]
     train, _ = make_pairs(s, grid)
     torch.manual_seed(seed)
@@ -183,8 +173,13 @@ def record(driver: str, batch: int, rates, secs, frames: int, upd, **extra) -> d
             "threads": torch.get_num_threads(), **extra}
 
 
+def horizon(warm: int, frames: int) -> int:
+    """The frames both drivers plan for (their epsilon schedules): 10x the warm-up plus a timed part."""
+    return 10 * (warm + frames)
+
+
 def frames_for(batch: int, quick: bool) -> int:
-    n = max(2048, 16 * batch)  # at least 16 steps per env, 64 collector batches at B <= 32
+    n = max(4096, 32 * batch)  # at least 32 steps per env, 128 collector batches at B <= 32
     return n // 2 if quick else n
 
 
@@ -217,17 +212,19 @@ def main(argv=None) -> int:
     print_row(None)
     records = []
     for b in batches:
-        warm, frames = max(1024, b * 64), frames_for(b, args.quick)
+        warm, frames = max(1024, b * MAX_STEPS), frames_for(b, args.quick)
         base = bench_torchrl(b, warm, frames, repeats)
         print_row(base)
         ours = bench_train_neural(b, warm, frames, repeats)
         ours["ratio_vs_torchrl"] = ours["frames_per_s"] / base["frames_per_s"]
         print_row(ours)
+        if ours["updates"] != base["updates"]:
+            print(f"  note: B={b}: the drivers made {base['updates']} and {ours['updates']} updates in the timed part")
         records += [base, ours]
     workload = {"map": MAP, "pairs": f"split_pairs(n_eval={N_EVAL}, seed=0) training part, a pair per episode",
                 "max_steps": MAX_STEPS, "net": f"GoalMLP hidden={list(HIDDEN)}", "optimizer": "adam lr=1e-3",
                 "batch_size": BATCH_SIZE, "target_update": f"hard every {TARGET_UPDATE}",
-                "frames_per_update": FRAMES_PER_UPDATE, "warmup_frames": "max(1024, 64 B) (untimed)",
+                "frames_per_update": FRAMES_PER_UPDATE, "warmup_frames": "max(1024, 128 B) (untimed)",
                 "repeats": repeats}
     if target is not None:
         target.parent.mkdir(parents=True, exist_ok=True)

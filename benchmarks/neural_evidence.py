@@ -26,20 +26,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import statistics
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 
 #: shared by every run (NeuralSettings fields)
-COMMON = dict(map="random-32-32-10", n_eval=200, pairs_seed=0, net="mlp", hidden=(128, 128), frames=150_000,
+COMMON = dict(map="random-32-32-10", n_eval=200, pairs_seed=0, net="mlp", hidden=(128, 128), frames=250_000,
               num_envs=32, frames_per_batch=64, updates_per_batch=2, target_update=10, lr=1e-3, gamma=0.99,
-              beta=0.5, eps_start=1.0, eps_end=0.05, eps_decay=0.5, max_steps=128, eval_every=15_000)
+              beta=0.5, eps_start=1.0, eps_end=0.05, eps_decay=0.5, max_steps=128, eval_every=25_000)
 #: the four variants: (label, NeuralSettings overrides)
 VARIANTS = {
     "DQN": dict(algo="dqn", exploration="egreedy", batch_size=256),
@@ -98,13 +97,15 @@ def figure(records: list[dict], path: Path | None = None):
     Returns the matplotlib ``Figure`` (saved to ``path`` if given)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter
 
     variants = [v for v in VARIANTS if any(r["variant"] == v for r in records)]
     fig = Figure(figsize=(3.2 * len(variants), 3.4), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, len(variants), sharey=True, squeeze=False)[0]
     colors = ["tab:blue", "tab:orange", "tab:green", "tab:red"]
-    for ax, v, col in zip(axes, variants, colors):
+    for ax, v in zip(axes, variants):
+        col = colors[list(VARIANTS).index(v) % len(colors)]  # one colour per variant, whatever the subset
         rs = [r for r in records if r["variant"] == v]
         for r in rs:
             f = [p[0] for p in r["curve"]]
@@ -116,6 +117,7 @@ def figure(records: list[dict], path: Path | None = None):
         ax.axhline(statistics.mean(r["random_success"] for r in rs), color="k", ls="--", lw=1, label="random policy")
         ax.set_title(v, fontsize=10)
         ax.set_xlabel("env frames")
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:.0f}k" if x else "0"))
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper left")
@@ -132,6 +134,7 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", help="comma-separated subset of: " + ", ".join(VARIANTS))
     ap.add_argument("--jobs", type=int, default=2, help="runs at once (processes)")
     ap.add_argument("--frames", type=int, help=f"override frames (default {COMMON['frames']})")
+    ap.add_argument("--eval-every", type=int, help=f"override eval_every (default {COMMON['eval_every']})")
     ap.add_argument("--json", default=str(ROOT / "benchmarks/results/neural-evidence.json"))
     ap.add_argument("--figure", default=str(ROOT / "docs/figures/neural_success.png"))
     ap.add_argument("--plot-only", metavar="JSON", help="redraw the figure and table from a JSON written before")
@@ -146,7 +149,7 @@ def main(argv=None) -> int:
     if bad:
         raise SystemExit(f"--variants: unknown {bad}; choose from {list(VARIANTS)}")
     seeds = [int(s) for s in args.seeds.split(",")]
-    overrides = {} if args.frames is None else {"frames": args.frames}
+    overrides = {k: v for k, v in (("frames", args.frames), ("eval_every", args.eval_every)) if v is not None}
     jobs = [(v, s, overrides) for s in seeds for v in variants]
     sys.path.insert(0, str(HERE))
     from throughput import machine
@@ -154,20 +157,32 @@ def main(argv=None) -> int:
     info = machine()
     print(f"{len(jobs)} runs, {args.jobs} at a time; load average {info['load_average'][0]:.1f}", flush=True)
     t0 = time.perf_counter()
+    records: list[dict] = []
+    command = "benchmarks/neural_evidence.py " + " ".join(argv if argv is not None else sys.argv[1:])
+
+    def write(done: bool) -> None:  # after every run, so a cut-short grid keeps what it finished
+        order = {(v, s): i for i, (v, s, _) in enumerate(jobs)}
+        recs = sorted(records, key=lambda r: order[(r["variant"], r["seed"])])
+        out = {"machine": info, "settings": COMMON, "variants": VARIANTS, "seeds": seeds, "overrides": overrides,
+               "complete": done, "total_wall_s": time.perf_counter() - t0, "summary": summary(recs), "runs": recs,
+               "command": command}
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as ex:
-            records = list(ex.map(run_one, jobs))
+            for fut in as_completed([ex.submit(run_one, j) for j in jobs]):
+                records.append(fut.result())
+                write(False)
     else:
-        records = [run_one(j) for j in jobs]
+        for j in jobs:
+            records.append(run_one(j))
+            write(False)
+    write(True)
     total = time.perf_counter() - t0
     rows = summary(records)
     print_table(rows)
     print(f"total wall {total:.0f} s, CPU {sum(r['cpu_s'] for r in records):.0f} s")
-    out = {"machine": info, "settings": COMMON, "variants": VARIANTS, "seeds": seeds, "overrides": overrides,
-           "total_wall_s": total, "summary": rows, "runs": records,
-           "command": "benchmarks/neural_evidence.py " + " ".join(argv if argv is not None else sys.argv[1:])}
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(out, indent=1, default=lambda o: None if isinstance(o, float) and math.isnan(o) else o) + "\n")
     figure(records, Path(args.figure))
     print(f"wrote {args.json} and {args.figure}")
     return 0
