@@ -20,6 +20,7 @@ nav:
   - Performance: performance.md
   - Larger maps: large-maps.md
   - Sweeps: sweeps.md
+  - Neural Q-learning: neural.md
   - API reference:
       - core: api/core.md
       - world: api/world.md
