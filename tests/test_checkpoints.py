@@ -148,10 +148,20 @@ def _resume_args(err: str) -> list[str]:
     return args[3:]
 
 
+@pytest.fixture
+def python_sigint():
+    """Python's own Ctrl-C handler for the test (whatever an earlier test or the parent installed), then the old one."""
+    import signal
+
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
 @needs_native
-@pytest.mark.parametrize("backend, at, real_signal", [("native", 3, False), ("native", 5, True), ("torch", 4, False)])
+@pytest.mark.parametrize("backend, at, real_signal", [("native", 3, False), ("native", 2, True), ("torch", 4, False)])  # real Ctrl-C at call 2: after the first chunk, mid-run whatever the chunk timing (call 5 can be the final report)
 def test_ctrl_c_writes_a_checkpoint_and_prints_the_resume_command(tmp_path, capsys, monkeypatch, backend, at,
-                                                                  real_signal):
+                                                                  real_signal, python_sigint):
     import iql_torch.experiments as experiments
 
     train = TRAIN + ["--backend", backend] + (["--episodes", "60"] if backend == "torch" else [])

@@ -103,8 +103,8 @@ ERRORS = [
     ("start-one-number", "train --map empty-8-8 --start -1 --goal 3,2 --quiet", {},
      "argument --start: expected a cell X,Y (two integers), got '-1'"),
     # already clear before this table: kept so that they stay so
-    ("q-init-nan", "train --map empty-8-8 --q-init nan --quiet", {}, "argument --q-init: must be a finite number"),
-    ("q-init-inf", "train --map empty-8-8 --q-init -inf --quiet", {}, "argument --q-init: must be a finite number"),
+    ("q-init-nan", "train --map empty-8-8 --q-init nan --quiet", {}, "argument --q-init: expected octile, exact, zero or a finite number, got 'nan'"),
+    ("q-init-inf", "train --map empty-8-8 --q-init -inf --quiet", {}, "argument --q-init: expected octile, exact, zero or a finite number, got '-inf'"),
     ("alpha-nan-config", "train --config {d}/c.toml", {"c.toml": "alpha = nan\n"}, "option alpha: must be a finite"),
     ("gamma-above-1", "train --map empty-8-8 --gamma 1.5", {}, "argument --gamma: must lie in [0.0, 1.0]"),
     ("alpha-zero", "train --map empty-8-8 --alpha 0", {}, "argument --alpha: must lie in (0.0, 1.0]"),

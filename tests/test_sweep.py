@@ -161,8 +161,11 @@ def test_resume_after_a_crash_gives_the_same_table_bit_for_bit(reference, tmp_pa
 
 def _cli(*args, **kw):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    # the child gets the default Ctrl-C disposition whatever this process inherited (an ignored
+    # SIGINT survives exec, and then the child's Python would never raise KeyboardInterrupt)
     return subprocess.Popen([sys.executable, "-m", "iql_torch.cli", "sweep", *args], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), **kw)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, pytest.param(signal.SIGINT, marks=pytest.mark.slow)],
