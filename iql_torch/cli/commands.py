@@ -168,20 +168,25 @@ def _checkpoint_path(opts: dict) -> "Path | None":
     return None
 
 
-def _resume_command(opts: dict, ck: Path) -> str:
-    """The command line that continues this train run: its non-default options, --checkpoint and --resume."""
+def _command_line(command: str, opts: dict, skip: tuple[str, ...], tail: list[str]) -> str:
+    """``python -m iql_torch.cli COMMAND`` with the non-default options of ``opts`` (not ``skip``), then ``tail``."""
     import shlex
 
-    args = [sys.executable, "-m", "iql_torch.cli", "train"]
-    for o in OPTIONS["train"]:
+    args = [sys.executable, "-m", "iql_torch.cli", command]
+    for o in OPTIONS[command]:
         v = opts.get(o.dest)
-        if o.hidden or o.dest in ("checkpoint", "resume") or v is None or v == o.default:
+        if o.hidden or o.dest in skip or v is None or v == o.default:
             continue
         if o.flag_only:
             args.append(o.flag)
         else:
             args += [o.flag, ",".join(map(str, v)) if isinstance(v, (tuple, list)) else str(v)]
-    return shlex.join(args + ["--checkpoint", str(ck), "--resume"])
+    return shlex.join(args + tail)
+
+
+def _resume_command(opts: dict, ck: Path) -> str:
+    """The command line that continues this train run: its non-default options, --checkpoint and --resume."""
+    return _command_line("train", opts, ("checkpoint", "resume"), ["--checkpoint", str(ck), "--resume"])
 
 
 def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
@@ -419,18 +424,7 @@ _NEURAL_RUN_ONLY = ("out", "resume", "tensorboard", "threads", "quiet")
 
 def _neural_resume_command(opts: dict) -> str:
     """The command line that continues this train-neural run: its non-default options and --resume."""
-    import shlex
-
-    args = [sys.executable, "-m", "iql_torch.cli", "train-neural"]
-    for o in OPTIONS["train-neural"]:
-        v = opts.get(o.dest)
-        if o.hidden or o.dest in ("resume", "quiet") or v is None or v == o.default:
-            continue
-        if o.flag_only:
-            args.append(o.flag)
-        else:
-            args += [o.flag, ",".join(map(str, v)) if isinstance(v, (tuple, list)) else str(v)]
-    return shlex.join(args + ["--resume"])
+    return _command_line("train-neural", opts, ("resume", "quiet"), ["--resume"])
 
 
 def _cmd_train_neural(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
