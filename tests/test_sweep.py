@@ -168,8 +168,8 @@ def _cli(*args, **kw):
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), **kw)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, pytest.param(signal.SIGINT, marks=pytest.mark.slow)],
-                         ids=["killed", "ctrl-c"])
+@pytest.mark.slow  # two sweeps of 8 shards each (~10 s); the Ray tests also kill a worker mid-sweep
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["killed", "ctrl-c"])
 def test_a_sweep_stopped_mid_run_resumes_to_the_uninterrupted_table(tmp_path, sig):
     f = _write(tmp_path, SLOW)
     whole = run_sweep(f, tmp_path / "whole", ray="none")
