@@ -279,13 +279,18 @@ class GridWorldEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, *, seed=None, **kwargs) -> TensorDictBase:
         if kwargs:
-            raise TypeError(f"GridWorldEnv.reset() got unexpected keyword arguments {sorted(kwargs)}")
+            raise TypeError(f"{type(self).__name__}.reset() got unexpected keyword arguments {sorted(kwargs)}")
         if seed is not None:  # EnvBase.reset forwards its keywords here
             self.set_seed(seed)
         mask = self._per_env(tensordict, "_reset")
         pending, self._restored = getattr(self, "_restored", None), None
         if pending is not None and mask is None:  # the first full reset after restore(): the state as is
             return self._observe(self._state.cell, pending, self._no_done())
+        self._start_episodes(mask)  # then nobody has moved yet
+        return self._observe(self._state.cell, torch.zeros(self.batch_size, dtype=torch.float32, device=self.device), self._no_done())
+
+    def _start_episodes(self, mask: torch.Tensor | None) -> None:
+        """New episodes for the envs in ``mask`` (None: all): cell, step count, start and goal."""
         s = self._state
         new, new_goal = self._problem.reset_episode(mask, s.rng_seed, s.rng_counter)
         if mask is None:
@@ -297,8 +302,6 @@ class GridWorldEnv(EnvBase):
             start = torch.where(mask, new, s.episode_start)
             goal = torch.where(mask, new_goal, s.goal)
         self._state = s._replace(cell=cell, t=t, episode_start=start, goal=goal)
-        moved = torch.zeros(self.batch_size, dtype=torch.float32, device=self.device)
-        return self._observe(cell, moved, self._no_done())
 
     def _no_done(self) -> dict:
         z = torch.zeros((self.batch_size[0], 1), dtype=torch.bool, device=self.device)

@@ -189,15 +189,8 @@ class MapPoolEnv(GridWorldEnv):
         source[self._map_key] = map_channels(self._problem.obstacles, self._state.goal, cell)
         return super()._observe(cell, moved, source)
 
-    def _reset(self, tensordict: TensorDictBase | None = None, *, seed=None, **kwargs) -> TensorDictBase:
-        if kwargs:
-            raise TypeError(f"MapPoolEnv.reset() got unexpected keyword arguments {sorted(kwargs)}")
-        if seed is not None:
-            self.set_seed(seed)
-        mask = self._per_env(tensordict, "_reset")
-        pending, self._restored = getattr(self, "_restored", None), None
-        if pending is not None and mask is None:  # the first full reset after restore(): the state as is
-            return self._observe(self._state.cell, pending, self._no_done())
+    def _start_episodes(self, mask: torch.Tensor | None) -> None:
+        """New episodes for the envs in ``mask`` (None: all): a map, start and goal drawn for each."""
         s = self._state
         B = self.batch_size[0]
         if mask is None:
@@ -213,9 +206,6 @@ class MapPoolEnv(GridWorldEnv):
             self._map_counter = self._map_counter.index_put((idx,), s.rng_counter[idx])
             self._map_row = self._map_row.index_put((idx,), d.row.to(self.device))
         self._state = s._replace(cell=cell, t=t, episode_start=start, goal=goal)
-        z = torch.zeros((B, 1), dtype=torch.bool, device=self.device)
-        moved = torch.zeros(self.batch_size, dtype=torch.float32, device=self.device)
-        return self._observe(cell, moved, {"done": z, "terminated": z.clone(), "truncated": z.clone()})
 
     def restore(self, state: EnvState, moved: torch.Tensor | None = None, map_counter=None) -> None:
         """Resume from a snapshot (:attr:`state` and :attr:`map_counter`, e.g. from a checkpoint).
