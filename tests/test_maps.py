@@ -24,6 +24,7 @@ SHIPPED_MAPS = [
     "random-32-32-10",
     "room-32-32-4",
     "random-64-64-10",
+    "Boston_2_256",
     "paper-25-25",
 ]
 
@@ -438,7 +439,7 @@ def test_shipped_path_and_names():
     assert p.is_file() and p.suffix == ".scen"
     assert "random-32-32-10-random-1.scen" in names
     assert shipped_path("README.md").is_file()
-    assert not any(n.startswith("Boston") for n in names)
+    assert "Boston_2_256" in names and "Boston_2_256.map.scen" in names  # the 256x256 scale map
     with pytest.raises(FileNotFoundError, match="no shipped map or scenario named 'nope'.*paper-25-25"):
         shipped_path("nope")
 

@@ -351,8 +351,8 @@ def test_the_docs_ablation_sweep_file_plans_the_runs_it_says(tmp_path):
     shards = plan_shards(load_sweep(_write(tmp_path, block)))
     maps = [n for n in shipped_names() if not n.endswith(".scen")]
     counts = [min(64, len(load_scenarios(scenario_file_beside(shipped_path(m))))) for m in maps]
-    assert sum(s.n_rows for s in shards) == 7 * 2 * 10 * sum(counts) == 58380
-    assert len(shards) == 7 * 2 * 10 * sum(-(-n // 32) for n in counts) == 1960
+    assert sum(s.n_rows for s in shards) == 7 * 2 * 10 * sum(counts) == 67340
+    assert len(shards) == 7 * 2 * 10 * sum(-(-n // 32) for n in counts) == 2240
 
 
 def test_a_task_the_local_ray_cannot_place_is_a_clear_error(ray_cluster, tmp_path):
