@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from iql_torch.experiments import ReproduceSettings, dataclass_defaults
+from iql_torch.experiments import LEARNER_OPTIONS, ReproduceSettings, dataclass_defaults
 
 from .options import COMMANDS, OPTIONS, PROG
 from .render import cmd_render
@@ -68,6 +68,11 @@ def _settings(opts: dict, **over):
     kw = {k: opts[k] for k in _REP if k in opts}  # the options that are ReproduceSettings fields
     kw.update(over)
     return ReproduceSettings(**kw)
+
+
+def _learning(opts: dict) -> dict:
+    """The learner options and budgets of ``opts`` (what run_bench takes by name)."""
+    return {k: opts[k] for k in (*LEARNER_OPTIONS, "max_env_steps", "time_limit")}
 
 
 def _saved_config(opts: dict) -> dict:
@@ -280,6 +285,7 @@ def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) 
         seed=opts["seed"], repeat=opts["repeat"], alpha=opts["alpha"], gamma=opts["gamma"], q_init=opts["q_init"],
         reward=opts["reward"], max_steps=opts["max_steps"], device=opts["device"], backend=opts["backend"],
         progress=bar, capture=opts["capture"], strict=opts["strict"], keep_paths=opts["figures"] is not None,
+        **_learning(opts),
     )
     bar.close()
     for w in res["warnings"]:
@@ -310,6 +316,7 @@ def _bench_many(opts: dict) -> int:
         scen=opts["scen"], episodes=opts["episodes"], seed=opts["seed"], repeat=opts["repeat"], alpha=opts["alpha"],
         gamma=opts["gamma"], q_init=opts["q_init"], reward=opts["reward"], max_steps=opts["max_steps"],
         device=opts["device"], backend=opts["backend"], capture=opts["capture"], strict=opts["strict"],
+        **_learning(opts),
     )
     for b in bars:
         b.close()

@@ -25,7 +25,7 @@ from iql_torch.viz import learning_snapshots
 
 from .values import (
     Opt, bool_value, choice_value, device_value, float_value, indices_value, int_value,
-    names_value, neural_value, q_init_value, str_value, xy_value,
+    names_value, neural_value, q_init_value, shaping_value, str_value, xy_value,
 )
 
 __all__ = ["PROG", "COMMANDS", "OWN_CONFIG_COMMANDS", "UsageError", "Opt", "OPTIONS", "build_parser", "resolve_options"]
@@ -87,6 +87,20 @@ def _hyper() -> list[Opt]:
         Opt("--q-init", q_init_value, _REP["q_init"], "initial Q: a value (0 is optimistic under negative rewards), zero, "
             "octile (-(move cost + discounted octile distance to the goal), an optimistic bound) or exact (the same "
             "with the planner's distances)", metavar="octile|zero|VALUE|exact"),
+        Opt("--shaping", shaping_value, _REP["shaping"], "potential-based reward shaping with the octile or exact "
+            "bound as the potential (none: off); the same greedy policies as the matching initialisation",
+            metavar="none|octile|exact"),
+        Opt("--trace-lambda", float_value(0.0, 1.0), _REP["trace_lambda"], "Watkins Q(lambda) with replacing traces "
+            "(0: one-step Q-learning; Q-learning algorithms only)", metavar="L"),
+        Opt("--planning-steps", int_value(0), _REP["planning_steps"], "planning updates per real step from a learned "
+            "model of the visited transitions (0: none)", metavar="N"),
+        Opt("--planning", choice_value("prioritized", "random"), _REP["planning"], "what the planning updates pick: "
+            "prioritized sweeping (largest TD error first, then its predecessors) or random visited pairs (Dyna-Q)"),
+        Opt("--max-env-steps", int_value(1), _REP["max_env_steps"], "budget of env steps per run, over all its "
+            "episodes (default: none)", metavar="N"),
+        Opt("--time-limit", float_value(0.0, None, lo_open=True), _REP["time_limit"], "wall-clock budget of the "
+            "training, in seconds, for the whole batch (default: none; results then depend on the machine)",
+            metavar="SECONDS"),
         Opt("--reward", choice_value("octile", "paper"), _REP["reward"], "reward preset: octile (-1 / -sqrt2 per move, "
             "-5 bump) or paper (+1 goal, -0.01 move, -1 bump)"),
         Opt("--max-steps", int_value(1), _REP["max_steps"], "step cap per episode (default 4*H*W)", metavar="N"),

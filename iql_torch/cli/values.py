@@ -17,7 +17,7 @@ import os
 from dataclasses import dataclass
 from typing import Any, Callable
 
-__all__ = ["INT64_MIN", "INT64_MAX", "Opt", "int_value", "float_value", "q_init_value", "choice_value", "xy_value",
+__all__ = ["INT64_MIN", "INT64_MAX", "Opt", "int_value", "float_value", "q_init_value", "shaping_value", "choice_value", "xy_value",
            "names_value", "indices_value", "str_value", "device_value", "bool_value", "neural_value"]
 
 
@@ -76,6 +76,20 @@ def q_init_value(v):
         return float_value()(v)
     except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(f"expected octile, exact, zero or a finite number, got {v!r}") from None
+
+
+def shaping_value(v):
+    """``--shaping``: ``none`` (None, off), ``octile`` or ``exact`` (None also in config files).
+
+    Example:
+        >>> shaping_value("octile"), shaping_value("none"), shaping_value(None)
+        ('octile', None, None)
+    """
+    if v is None:
+        return None
+    if isinstance(v, str) and v.strip().lower() in ("none", "octile", "exact"):
+        return None if v.strip().lower() == "none" else v.strip().lower()
+    raise argparse.ArgumentTypeError(f"expected none, octile or exact, got {v!r}")
 
 
 def choice_value(*choices: str):

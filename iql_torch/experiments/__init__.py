@@ -45,5 +45,5 @@ from .sweep import (
     summarise_sweep,
 )
 from .sweep_spec import HYPER_KEYS, ROW_SEED_STRIDE, SHARD_FORMAT, Shard, SweepSpec, load_sweep, parse_sweep, plan_shards, shard_id
-from .settings import DEFAULT_ALPHA, MAIN_ALGOS, PAPER_TABLE1, ReproduceSettings, dataclass_defaults
+from .settings import DEFAULT_ALPHA, LEARNER_OPTIONS, MAIN_ALGOS, PAPER_TABLE1, ReproduceSettings, dataclass_defaults
 from .tables import TABLE_COLUMNS, csv_text, format_table, markdown_report, plural, table_rows

@@ -79,6 +79,12 @@ def run_bench(
     alpha: float = _DEFAULTS["alpha"],
     gamma: float = _DEFAULTS["gamma"],
     q_init: "float | str" = _DEFAULTS["q_init"],
+    shaping: "str | None" = _DEFAULTS["shaping"],
+    trace_lambda: float = _DEFAULTS["trace_lambda"],
+    planning_steps: int = _DEFAULTS["planning_steps"],
+    planning: str = _DEFAULTS["planning"],
+    max_env_steps: "int | None" = _DEFAULTS["max_env_steps"],
+    time_limit: "float | None" = _DEFAULTS["time_limit"],
     reward: str = _DEFAULTS["reward"],
     max_steps: int | None = None,
     device: str = _DEFAULTS["device"],
@@ -100,7 +106,10 @@ def run_bench(
     ValueError, before training. ``first_row``: start at this 0-based row (row i still uses seed
     ``seed + i``, so a row's numbers do not depend on where a run starts). ``overrides``: fields of
     :class:`~iql_torch.learn.AlgoConfig` set after ``alpha``, ``gamma`` and ``q_init`` (e.g.
-    ``{"eps_final": 0.01, "schedule": {"eps0": 0.5}}``). The hyperparameters default to
+    ``{"eps_final": 0.01, "schedule": {"eps0": 0.5}}``). ``shaping``, ``trace_lambda``,
+    ``planning_steps`` and ``planning`` are AlgoConfig fields too; ``max_env_steps`` (per row)
+    and ``time_limit`` (seconds, the whole batch) are budgets beside ``episodes`` (see
+    :class:`~iql_torch.train.TrainSettings`). The hyperparameters default to
     :class:`~iql_torch.experiments.ReproduceSettings`' (which reads them from the config
     dataclasses). ``keep_paths`` adds ``paths``: each row's greedy path as (x, y) cells
     (``[start]`` for a trivial row; not JSON output, for figures).
@@ -144,10 +153,12 @@ def run_bench(
     if todo:
         problem = GridProblem.build(grid_map, starts=[starts[i] for i in todo], goals=[goals[i] for i in todo],
                                     reward=reward, max_steps=max_steps, device=device)
-        cfgs = algo_configs([algo] * len(todo), alpha, gamma, q_init)
+        cfgs = algo_configs([algo] * len(todo), alpha, gamma, q_init, shaping=shaping, trace_lambda=trace_lambda,
+                            planning_steps=planning_steps, planning=planning)
         if overrides:
             cfgs = [cfgs[0].replace(**overrides)] * len(todo)
-        batch = train_batch(problem, cfgs, TrainSettings(max_episodes=episodes, repeat=repeat),
+        budget = TrainSettings(max_episodes=episodes, repeat=repeat, max_env_steps=max_env_steps, time_limit=time_limit)
+        batch = train_batch(problem, cfgs, budget,
                             [seeds[i] for i in todo], backend=backend, progress=progress, capture=capture)  # one batch
         g, m = batch.result.greedy, batch.result.metrics
         cap, backend_used, wall = int(problem.max_steps.max()), batch.backend, batch.wall_time
@@ -186,6 +197,7 @@ def run_bench(
         "success_rate": len(ok) / len(trained) if trained else None,
         "mean_gap": (sum(r["gap"] for r in ok) / len(ok)) if ok else None,
         "optimal_rows": sum(1 for r in ok if r["gap"] is not None and r["gap"] < 1e-6),
+        "within_1pct": sum(1 for r in ok if r["gap"] is not None and r["gap"] <= 0.01),
         "converged": sum(r["converged"] for r in out_rows),
         "optimum_matches_scen": sum(r["optimum_matches_scen"] for r in out_rows),
         "warnings": len(warnings),
@@ -195,7 +207,9 @@ def run_bench(
     out = {
         "format": "iql_torch.bench-maps/1",
         "settings": {"algo": algo, "rows": n, "episodes": episodes, "seed": seed, "repeat": repeat, "alpha": alpha,
-                     "gamma": gamma, "q_init": q_init, "reward": reward, "max_steps": cap, "device": str(device),
+                     "gamma": gamma, "q_init": q_init, "shaping": shaping, "trace_lambda": trace_lambda,
+                     "planning_steps": planning_steps, "planning": planning, "max_env_steps": max_env_steps,
+                     "time_limit": time_limit, "reward": reward, "max_steps": cap, "device": str(device),
                      "backend": backend_used, "strict": strict},
         "map": {"name": grid_map.name, "source": map_source, "scen": scen_source, "width": grid_map.width,
                 "height": grid_map.height, "blocked_fraction": grid_map.blocked_fraction},

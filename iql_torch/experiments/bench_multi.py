@@ -122,7 +122,7 @@ def _summary(res: dict) -> dict:
         "map": res["map"]["name"], "width": res["map"]["width"], "height": res["map"]["height"],
         "rows": o["rows"], "trained_rows": o["trained_rows"], "successes": o["successes"],
         "success_rate": o["success_rate"], "mean_gap": o["mean_gap"], "optimal_rows": o["optimal_rows"],
-        "converged": o["converged"], "env_steps": sum(r["env_steps"] for r in res["rows"]),
+        "within_1pct": o["within_1pct"], "converged": o["converged"], "env_steps": sum(r["env_steps"] for r in res["rows"]),
         "batch_wall_s": o["batch_wall_s"], "total_s": o["total_s"],
     }
 
@@ -139,6 +139,7 @@ def _totals(per_map: list[dict], results: list[dict]) -> dict:
         "success_rate": successes / trained if trained else None,
         "mean_gap": sum(gaps) / len(gaps) if gaps else None,
         "optimal_rows": sum(m["optimal_rows"] for m in per_map),
+        "within_1pct": sum(m["within_1pct"] for m in per_map),
         "converged": sum(m["converged"] for m in per_map),
         "env_steps": sum(m["env_steps"] for m in per_map),
         "batch_wall_s": sum(m["batch_wall_s"] for m in per_map),
@@ -150,19 +151,19 @@ def format_bench_maps(res: dict) -> str:
 
     Example:
         >>> m = {"map": "m", "width": 8, "height": 8, "rows": 2, "trained_rows": 2, "successes": 1,
-        ...      "success_rate": 0.5, "mean_gap": 0.01, "optimal_rows": 0, "converged": 1, "env_steps": 1234,
+        ...      "success_rate": 0.5, "mean_gap": 0.01, "optimal_rows": 0, "within_1pct": 1, "converged": 1, "env_steps": 1234,
         ...      "batch_wall_s": 0.5, "total_s": 0.6}
         >>> res = {"settings": {"algo": "iql", "episodes": 9, "backend": "native", "q_init": 0.0},
         ...        "per_map": [m], "totals": {**m, "maps": 1, "total_s": 0.7}}
         >>> print(format_bench_maps(res).splitlines()[-1])
-        total (1 map)           2      1/2  50.0%     1.00%      1,234     0.50     0.70
+        total (1 map)           2      1/2  50.0%          1     1.00%      1,234     0.50     0.70
     """
-    head = ["map", "size", "rows", "success", "rate", "mean gap", "env steps", "train s", "total s"]
+    head = ["map", "size", "rows", "success", "rate", "within 1%", "mean gap", "env steps", "train s", "total s"]
 
     def line(name, size, m):
         rate = "–" if m["success_rate"] is None else f"{100 * m['success_rate']:.1f}%"
         gap = "–" if m["mean_gap"] is None else f"{100 * m['mean_gap']:.2f}%"
-        return [name, size, str(m["rows"]), f"{m['successes']}/{m['trained_rows']}", rate, gap,
+        return [name, size, str(m["rows"]), f"{m['successes']}/{m['trained_rows']}", rate, str(m["within_1pct"]), gap,
                 f"{m['env_steps']:,}", f"{m['batch_wall_s']:.2f}", f"{m['total_s']:.2f}"]
 
     lines = [line(m["map"], f"{m['width']}x{m['height']}", m) for m in res["per_map"]]

@@ -50,20 +50,28 @@ _ALGO = ALGOS["cql"]  # the shipped configs' gamma and q_init
 
 
 def algo_configs(names: Iterable[str], alpha: float = DEFAULT_ALPHA, gamma: float = _ALGO.gamma,
-                 q_init: "float | str" = _ALGO.q_init) -> list[AlgoConfig]:
+                 q_init: "float | str" = _ALGO.q_init, **options) -> list[AlgoConfig]:
     """The named configs with the run's hyperparameters applied.
 
     ``alpha`` replaces the default learning rate; a config with a different one (the
     ``cql-2x-alpha`` control) keeps its ratio, so it always learns twice as fast as CQL.
+    ``options``: further :class:`~iql_torch.learn.AlgoConfig` fields set on every config
+    (:data:`~iql_torch.experiments.LEARNER_OPTIONS`: ``shaping``, ``trace_lambda``, ...).
+    One config object per distinct name (the learners build per-env tensors per object).
 
     Example:
         >>> [c.alpha for c in algo_configs(["cql", "cql-2x-alpha"], alpha=0.05)]
         [0.05, 0.1]
+        >>> algo_configs(["iql"], planning_steps=4)[0].planning_steps
+        4
     """
     out = []
+    made: dict = {}
     for c in resolve_algos(list(names), len(list(names))):
-        a = min(1.0, alpha * (c.alpha / DEFAULT_ALPHA))
-        out.append(c.replace(alpha=a, gamma=gamma, q_init=q_init))
+        if id(c) not in made:
+            a = min(1.0, alpha * (c.alpha / DEFAULT_ALPHA))
+            made[id(c)] = c.replace(alpha=a, gamma=gamma, q_init=q_init, **options)
+        out.append(made[id(c)])
     return out
 
 
@@ -182,14 +190,16 @@ def prepare(settings: ReproduceSettings) -> Prepared:
     start, goal = endpoints(grid_map, scen, settings.start, settings.goal)
     names = settings.algo_names()
     n = settings.seeds
-    cfgs = algo_configs([a for a in names for _ in range(n)], settings.alpha, settings.gamma, settings.q_init)
+    cfgs = algo_configs([a for a in names for _ in range(n)], settings.alpha, settings.gamma, settings.q_init,
+                        **settings.learner_options())
     seeds = [settings.seed + i for _ in names for i in range(n)]
     problem = GridProblem.build(
         grid_map, starts=start, goals=goal, batch_size=len(cfgs), reward=settings.reward,
         max_steps=settings.max_steps, device=settings.device,
     )
     opt = optimum(grid_map, start, goal)
-    ts = TrainSettings(max_episodes=settings.episodes, repeat=settings.repeat)
+    ts = TrainSettings(max_episodes=settings.episodes, repeat=settings.repeat, max_env_steps=settings.max_env_steps,
+                       time_limit=settings.time_limit)
     groups = [list(range(k * n, (k + 1) * n)) for k in range(len(names))]
     return Prepared(settings, grid_map, scen, source, start, goal, names, cfgs, seeds, problem, opt, ts, groups)
 

@@ -25,7 +25,7 @@ from typing import Any, Sequence
 from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig
 from iql_torch.train import TrainSettings, capture_kwargs
 
-__all__ = ["PAPER_TABLE1", "DEFAULT_ALPHA", "MAIN_ALGOS", "ReproduceSettings", "dataclass_defaults"]
+__all__ = ["PAPER_TABLE1", "DEFAULT_ALPHA", "MAIN_ALGOS", "LEARNER_OPTIONS", "ReproduceSettings", "dataclass_defaults"]
 
 #: the paper's Table I (its own 25x25 map, Python 3.6, one run after another)
 PAPER_TABLE1 = {
@@ -38,6 +38,8 @@ PAPER_TABLE1 = {
 DEFAULT_ALPHA = ALGOS["cql"].alpha
 #: the paper's three algorithms, the default of ``--algos``
 MAIN_ALGOS = ("cql", "sarsa", "iql")
+#: the AlgoConfig fields the commands set for every algorithm beside alpha, gamma and q_init
+LEARNER_OPTIONS = ("shaping", "trace_lambda", "planning_steps", "planning")
 
 
 def dataclass_defaults(cls) -> dict[str, Any]:
@@ -86,6 +88,12 @@ class ReproduceSettings:
         gamma, q_init: discount and initial Q of every algorithm (default: the shipped
             configs', ``ALGOS["cql"]``); ``q_init`` is a number or ``"octile"`` / ``"exact"``
             (a heuristic table, see :mod:`iql_torch.learn.qinit`; ``"zero"`` is 0.0).
+        shaping, trace_lambda, planning_steps, planning: the learners of larger maps, for
+            every algorithm (see :class:`~iql_torch.learn.AlgoConfig` and docs/large-maps.md):
+            potential-based reward shaping, Watkins Q(lambda), planning updates per real step
+            (``"prioritized"`` sweeping or ``"random"`` Dyna-Q).
+        max_env_steps, time_limit: budgets beside ``episodes``: env steps per run, and
+            wall-clock seconds for the whole batch (see :class:`~iql_torch.train.TrainSettings`).
         reward: ``"octile"`` or ``"paper"`` (see :class:`~iql_torch.core.grid.RewardConfig`).
         max_steps: the step cap per episode (None: 4 * H * W).
         device: torch device of the batch.
@@ -117,6 +125,12 @@ class ReproduceSettings:
     alpha: float = DEFAULT_ALPHA
     gamma: float = _ALGO.gamma
     q_init: "float | str" = _ALGO.q_init
+    shaping: "str | None" = _ALGO.shaping
+    trace_lambda: float = _ALGO.trace_lambda
+    planning_steps: int = _ALGO.planning_steps
+    planning: str = _ALGO.planning
+    max_env_steps: "int | None" = _TRAIN["max_env_steps"]
+    time_limit: "float | None" = _TRAIN["time_limit"]
     reward: str = "octile"
     max_steps: int | None = None
     device: str = "cpu"
@@ -146,12 +160,24 @@ class ReproduceSettings:
             raise ValueError(f"chunks must be >= 1, got {self.chunks}")
         capture_kwargs(self.capture, self.backend)  # validates
         self.q_init = AlgoConfig(q_init=self.q_init).q_init  # validates; "zero" -> 0.0
+        AlgoConfig(**self.learner_options())  # validates the learners' options
+        TrainSettings(max_env_steps=self.max_env_steps, time_limit=self.time_limit)  # validates the budgets
         known = {**ALGOS, **ABLATIONS}
         for a in self.algo_names():
             if a not in known:
                 raise ValueError(f"unknown algorithm {a!r}; choose from {', '.join(known)}")
         if len(set(self.algo_names())) != len(self.algo_names()):
             raise ValueError(f"an algorithm is listed twice: {', '.join(self.algo_names())}")
+
+    def learner_options(self) -> dict:
+        """The :class:`~iql_torch.learn.AlgoConfig` fields these settings give every algorithm
+        beside alpha, gamma and q_init (what :func:`~iql_torch.experiments.algo_configs` takes).
+
+        Example:
+            >>> ReproduceSettings(planning_steps=5).learner_options()["planning_steps"]
+            5
+        """
+        return {k: getattr(self, k) for k in LEARNER_OPTIONS}
 
     def algo_names(self) -> list[str]:
         """The batch's algorithms in order (``algos`` then, with ``ablations``, the ablations).

@@ -53,6 +53,12 @@ class AlgoConfig:
             env's map and goal: ``"octile"`` (Q0 = -(move cost + discounted octile distance
             of the next cell), an upper bound on the optimal Q) or ``"exact"`` (the same with
             the planner's distances); see :mod:`iql_torch.learn.qinit`.
+        shaping: potential-based reward shaping: None (off), ``"octile"`` or ``"exact"``
+            (the potential is the heuristic bound of that ``q_init`` kind).
+        trace_lambda: Watkins Q(lambda) with replacing traces (0: plain one-step updates).
+        planning_steps: planning updates per real step from a learned model (0: none).
+        planning: ``"prioritized"`` (prioritized sweeping) or ``"random"`` (Dyna-Q).
+        planning_threshold: the priority below which prioritized sweeping queues nothing.
 
     Example:
         >>> ALGOS["iql"].schedule.kind, ALGOS["cql"].schedule.kind
@@ -72,6 +78,11 @@ class AlgoConfig:
     alpha: float = 0.1
     gamma: float = 0.99
     q_init: "float | str" = 0.0
+    shaping: "str | None" = None
+    trace_lambda: float = 0.0
+    planning_steps: int = 0
+    planning: str = "prioritized"
+    planning_threshold: float = 1e-4
 
     def __post_init__(self):
         if self.update not in UPDATE_RULES:

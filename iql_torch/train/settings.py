@@ -96,6 +96,8 @@ class TrainSettings:
         history: record steps and success of every episode (for the figures).
         sweep_fraction: the torch loop sweeps waiting envs once this share of the
             live envs is waiting (or all are); only speed depends on it.
+        max_env_steps: per env, a budget of env steps over all its episodes (None: none).
+        time_limit: per batch, a budget of wall-clock seconds (None: none).
 
     Example:
         >>> TrainSettings().max_episodes
@@ -111,6 +113,8 @@ class TrainSettings:
     stop_on_converge: bool = True
     history: bool = True
     sweep_fraction: float = 0.25
+    max_env_steps: "int | None" = None
+    time_limit: "float | None" = None
 
     def __post_init__(self):
         for name in ("max_episodes", "repeat"):
