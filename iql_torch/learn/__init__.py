@@ -28,10 +28,11 @@ from .algos import ABLATIONS, ALGOS, Q_HEURISTICS, AlgoConfig, resolve_algos
 from .explorer import Explorer
 from .greedy import GreedyPaths, greedy_paths
 from .qinit import discounted_steps, has_heuristic_init, heuristic_q, illegal_slots, init_q
-from .td_learner import TDLearner
+from .td_learner import TDLearner, trace_tables
 from .tracker import HISTORY_CHUNK, EpisodeTracker, MemoryLimitError
 
 __all__ = [
     "AlgoConfig", "ALGOS", "ABLATIONS", "resolve_algos", "init_q", "Explorer", "EpisodeTracker", "HISTORY_CHUNK", "MemoryLimitError", "TDLearner",
     "GreedyPaths", "greedy_paths", "Q_HEURISTICS", "has_heuristic_init", "heuristic_q", "discounted_steps", "illegal_slots",
+    "trace_tables",
 ]

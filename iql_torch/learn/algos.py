@@ -53,6 +53,10 @@ class AlgoConfig:
             env's map and goal: ``"octile"`` (Q0 = -(move cost + discounted octile distance
             of the next cell), an upper bound on the optimal Q) or ``"exact"`` (the same with
             the planner's distances); see :mod:`iql_torch.learn.qinit`.
+        trace_lambda: Watkins Q(lambda) with replacing traces, in [0, 1] (Q-learning only;
+            0, the default, is plain Q-learning): each TD error also updates the
+            episode's earlier state-action pairs since the last exploratory action,
+            weighted ``(gamma * lambda) ** age``; see :mod:`iql_torch.core.traces`.
 
     Example:
         >>> ALGOS["iql"].schedule.kind, ALGOS["cql"].schedule.kind
@@ -72,6 +76,7 @@ class AlgoConfig:
     alpha: float = 0.1
     gamma: float = 0.99
     q_init: "float | str" = 0.0
+    trace_lambda: float = 0.0
 
     def __post_init__(self):
         if self.update not in UPDATE_RULES:
@@ -96,6 +101,13 @@ class AlgoConfig:
                              f"got {self.q_init!r}")
         elif not math.isfinite(self.q_init):
             raise ValueError(f"q_init must be finite, got {self.q_init}")
+        if isinstance(self.trace_lambda, bool) or not isinstance(self.trace_lambda, (int, float)) \
+                or not 0.0 <= self.trace_lambda <= 1.0:
+            raise ValueError(f"trace_lambda must be a number in [0, 1], got {self.trace_lambda!r}")
+        if self.trace_lambda > 0.0 and self.update != "q_learning":
+            raise ValueError(f"trace_lambda={self.trace_lambda} asks for Watkins Q(lambda) traces, a Q-learning "
+                             f"method (they are cut at exploratory actions); update={self.update!r} cannot use "
+                             "them: set update='q_learning' or trace_lambda=0")
         if self.backtracking and self.update != "q_learning":
             raise ValueError("backtracking sweeps use the Q-learning update; set update='q_learning'")
 

@@ -1,5 +1,6 @@
-"""The TD learner: online TD updates (Q-learning, SARSA, Expected SARSA) and the
-backtracking memory with its reverse sweep, per env.
+"""The TD learner: online TD updates (Q-learning, SARSA, Expected SARSA), Watkins
+Q(lambda) traces (:mod:`iql_torch.core.traces`) and the backtracking memory with its
+reverse sweep, per env.
 
 Example:
     >>> from iql_torch.learn import ALGOS
@@ -16,10 +17,32 @@ import torch
 from iql_torch.core.backtrack import ChainMemory, reverse_sweep
 from iql_torch.core.bits import bit_tables
 from iql_torch.core.inplace import put_
-from iql_torch.core.td import UPDATE_RULES, expected_sarsa_target, q_learning_target, sarsa_target, td_update
-from .algos import AlgoConfig, per_env, per_env_field
+from iql_torch.core.td import (
+    UPDATE_RULES, expected_sarsa_target, masked_max, q_learning_target, sarsa_target, td_update,
+)
+from iql_torch.core.traces import Trace, trace_step, trace_weights, trace_window
+from .algos import AlgoConfig, distinct_configs, per_env, per_env_field
 
-__all__ = ["TDLearner"]
+__all__ = ["TDLearner", "trace_tables"]
+
+
+def trace_tables(configs: Sequence[AlgoConfig], cap: int | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Each env's Watkins trace window (int64 [B], 0 without traces), its offset into the weight
+    tables (int64 [B]) and the tables, flat (float32, one row of the widest window per distinct
+    config): what the torch learner and the native trainer share.
+
+    Example:
+        >>> from iql_torch.learn import ALGOS
+        >>> w, off, tab = trace_tables([ALGOS["cql"], ALGOS["cql"].replace(gamma=0.5, trace_lambda=0.5)], 4)
+        >>> w.tolist(), off.tolist(), tab.tolist()
+        ([0, 4], [0, 4], [1.0, 0.0, 0.0, 0.0, 1.0, 0.25, 0.0625, 0.015625])
+    """
+    uniq, idx = distinct_configs(configs)
+    decay = [c.gamma * c.trace_lambda for c in uniq]
+    wins = [trace_window(d, cap) if c.trace_lambda > 0.0 else 0 for d, c in zip(decay, uniq)]
+    width = max(max(wins), 1)
+    weights = torch.cat([trace_weights(d, width) for d in decay])
+    return torch.tensor(wins, dtype=torch.int64)[idx], idx * width, weights
 
 
 class TDLearner:
@@ -32,6 +55,11 @@ class TDLearner:
         record: keep the chains here (the fused trainer). The TorchRL pipeline passes
             False: its ``Backtracking`` module cuts them from the collected data and the
             ``TabularLearner`` hands them to :meth:`sweep`.
+        n_cells: the number of cells (the chains' and the traces' bound; the traces need it).
+        trace_cap: the longest trace window (default ``memory_capacity``: the step cap);
+            only used if some env has ``trace_lambda > 0``. The traces (``trace``, a
+            :class:`~iql_torch.core.traces.Trace`; None without them) are checkpointed
+            with the learner.
 
     Example:
         >>> from iql_torch.learn import ALGOS
@@ -45,7 +73,7 @@ class TDLearner:
     """
 
     def __init__(self, configs: Sequence[AlgoConfig], memory_capacity: int, device=None, record: bool = True,
-                 n_cells: int | None = None):
+                 n_cells: int | None = None, trace_cap: int | None = None):
         b = len(configs)
         self.alpha = per_env_field(configs, "alpha", torch.float32, device)
         self.gamma = per_env_field(configs, "gamma", torch.float32, device)
@@ -66,6 +94,32 @@ class TDLearner:
         self._base: dict = {}
         # may observe() read a mask on the host to skip work? (see EpisodeTracker.host_sync)
         self.host_sync = torch.device(device or "cpu").type == "cpu"
+        self.any_trace = any(c.trace_lambda > 0.0 for c in distinct_configs(configs)[0])
+        self.trace: Trace | None = None
+        if self.any_trace:
+            self._init_traces(configs, memory_capacity if trace_cap is None else trace_cap, n_cells, device)
+
+    def _init_traces(self, configs, cap: int, n_cells: int | None, device) -> None:
+        """The traces' ring buffers and each env's window and weight table (constant)."""
+        if n_cells is None:
+            raise ValueError("TDLearner: Watkins traces (trace_lambda > 0) need n_cells")
+        window, offset, weights = trace_tables(configs, cap)
+        self._trace_w, self._trace_off = weights.to(device), offset.to(device)
+        self._trace_len = window.clamp_min(1).to(device)
+        self._is_trace = per_env(configs, lambda c: c.trace_lambda > 0.0, torch.bool, device)
+        self.trace = Trace.empty(len(configs), int(self._trace_len.max()), n_cells, device)
+
+    def _greedy(self, q, cell, old, q_here, legal_here, bits_here) -> torch.Tensor:
+        """Whether each env's action was greedy at ``cell``: ``Q(s, a) >= max_legal Q(s, .)``."""
+        row = q_here if q_here is not None else self.rows_at(q, cell)
+        if bits_here is not None:
+            best = (row + bit_tables(q.shape[-1], q.device).neg(bits_here)).amax(-1)
+        elif legal_here is not None:
+            best = masked_max(row, legal_here)
+        else:
+            raise ValueError("TDLearner.observe: Watkins traces need the legal moves at the current state "
+                             "(legal_here or bits_here) to tell greedy actions from exploratory ones")
+        return old >= best
 
     def _row_base(self, q: torch.Tensor) -> torch.Tensor:
         """``arange(B) * S``: each env's first row in ``q.view(-1, A)``."""
@@ -141,6 +195,9 @@ class TDLearner:
         eps: torch.Tensor,
         next_bits: torch.Tensor | None = None,
         q_sa: torch.Tensor | None = None,
+        legal_here: torch.Tensor | None = None,
+        bits_here: torch.Tensor | None = None,
+        q_here: torch.Tensor | None = None,
     ) -> None:
         """Learn from one transition for the envs where ``mask`` is True (in place).
 
@@ -153,6 +210,12 @@ class TDLearner:
         The fused trainer's fast path may give the next state's legal moves as uint8 bit
         sets ``next_bits`` [B] instead of ``next_legal`` bool [B, A], and ``q_sa``, the
         current ``Q(s, a)`` when it already has it (same numbers either way).
+
+        Watkins traces (envs with ``trace_lambda > 0``) also need the legal moves at the
+        current state, ``legal_here`` bool [B, A] or ``bits_here`` uint8 [B], and read
+        ``Q(s, .)`` (``q_here`` [B, A] if given) before the update to tell a greedy action
+        from an exploratory one (:func:`~iql_torch.core.traces.trace_step`); the trace of
+        an env is cleared when its episode ends here.
         """
         next_q = self.rows_at(q, next_cell)
         if next_bits is not None:
@@ -188,7 +251,11 @@ class TDLearner:
             now = mask
         flat = self._sa(q, cell, action)
         old = q_sa if q_sa is not None else self._get(q, flat, cell, action)
+        greedy = self._greedy(q, cell, old, q_here, legal_here, bits_here) if self.any_trace else None
         self._put(q, flat, cell, action, torch.where(now, td_update(old, target, self.alpha), old))
+        if self.any_trace:
+            trace_step(q, self.trace, mask & self._is_trace, cell, action, greedy, self.alpha * (target - old),
+                       self._trace_len, self._trace_w, self._trace_off, terminated | truncated)
         if self.record:
             self.memory.append(mask & self.backtrack, cell, action, reward)
 
@@ -223,7 +290,7 @@ class TDLearner:
         memory.clear(clear)
 
     def forget(self, mask: torch.Tensor) -> None:
-        """Drop chains and pending updates of envs whose episode ended without a sweep.
+        """Drop chains, traces and pending updates of envs whose episode ended without a sweep.
 
         Example:
             >>> from iql_torch.learn import ALGOS
@@ -235,5 +302,7 @@ class TDLearner:
             ([1], [0])
         """
         self.pending &= ~mask
+        if self.trace is not None:
+            self.trace.clear(mask)
         if self.record:
             self.memory.clear(mask)

@@ -55,6 +55,9 @@ class TabularLearner:
             "action", "learning", "reward", "terminated", "truncated", "action_mask")``
             (the last four and the next observation from ``"next"``); default: the role
             names (see :mod:`iql_torch.rl.keys`).
+        max_steps: the step cap, which bounds the Watkins traces' window (``trace_lambda >
+            0``; needed only if some ``gamma * trace_lambda`` is 1). The traces read the
+            legal moves of the current state from the root's ``action_mask``.
 
     ``update(td)`` takes what the collector yields, [B] or [B, 1], applies the TD updates,
     hands ``td`` to the :class:`Backtracking` (unless ``chains``, its output for this
@@ -74,7 +77,7 @@ class TabularLearner:
     IN_ROLES = ("observation", "action", "learning", "reward", "terminated", "truncated", "action_mask")
 
     def __init__(self, q: TabularQ, configs: Sequence[AlgoConfig], tables, map_index, exploration,
-                 backtracking: Backtracking | None = None, *, in_keys=None):
+                 backtracking: Backtracking | None = None, *, in_keys=None, max_steps: int | None = None):
         if not isinstance(q, TabularQ):
             raise TypeError(f"TabularLearner learns a TabularQ, got {type(q).__name__}: a network needs its own "
                             "learner (make_pipeline gives learner=None for it)")
@@ -82,7 +85,8 @@ class TabularLearner:
         self.exploration, self.backtracking = exploration, backtracking
         self.in_keys = resolve_keys(self.IN_ROLES, in_keys, "TabularLearner in_keys")
         self._in = dict(zip(self.IN_ROLES, self.in_keys))
-        self.learner = TDLearner(configs, 1, q.table.device, record=False)
+        self.learner = TDLearner(configs, 1, q.table.device, record=False, n_cells=q.table.shape[1],
+                                 trace_cap=max_steps)
         if self.learner.any_backtrack and backtracking is None:
             raise ValueError("some configs use backtracking: pass the pipeline's Backtracking (the chains module)")
         needs_eps = self.learner.any_expected or self.learner.any_sarsa
@@ -133,6 +137,7 @@ class TabularLearner:
         self.learner.observe(
             q, live, s, a, nxt[k["reward"]].reshape(b), nxt[k["observation"]],
             nxt[k["terminated"]].reshape(b), nxt[k["truncated"]].reshape(b), nxt[k["action_mask"]], eps,
+            legal_here=step.get(k["action_mask"], None) if self.learner.any_trace else None,
         )
         if self.backtracking is None:
             return chains
@@ -266,7 +271,8 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
     learner = None
     if isinstance(q_module, TabularQ):
         problem = base_env.problem
-        learner = TabularLearner(q_module, configs, problem.tables, problem.map_index, exploration, chains)
+        learner = TabularLearner(q_module, configs, problem.tables, problem.map_index, exploration, chains,
+                                 max_steps=int(problem.max_steps.max()))
     return Pipeline(env, policy, q_module, exploration, tracking, chains, learner, configs, settings)
 
 

@@ -170,7 +170,8 @@ _TORCH_RANGES = {
     "tracker.prev_action": (0, "A-1"), "tracker.converged_episode": (-1, "E"), "tracker.last_moves": (-1, None),
     "tracker.path.h1": (0, None), "learner.memory.states": (0, "S-1"), "learner.memory.actions": (0, "A-1"),
     "learner.memory.length": (0, "L"), "learner.pending_state": (0, "S-1"), "learner.pending_action": (0, "A-1"),
-    "learner.rule": (0, 2),
+    "learner.rule": (0, 2), "learner.trace.states": (0, "S-1"), "learner.trace.actions": (0, "A-1"),
+    "learner.trace.index": (-1, None), "learner.trace.enter": (-1, None),
 }
 _NATIVE_RANGES = {
     "converged": (0, 1), "converged_episode": (-1, "E"), "episode": (1, "E"), "last_moves": (-1, None),

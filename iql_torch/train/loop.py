@@ -311,7 +311,8 @@ class FusedTrainer:
         next_bits = f.legal_bits[nxt if f.map_base is None else f.map_base + nxt]
         # Q(s, a) as read before the step; SARSA's deferred update may have changed it since
         q_sa = None if ln.any_sarsa else q_row.gather(1, a.unsqueeze(1)).squeeze(1)
-        ln.observe(s.q, act, cell, a, out.reward, nxt, term, trunc, None, eps, next_bits=next_bits, q_sa=q_sa)
+        ln.observe(s.q, act, cell, a, out.reward, nxt, term, trunc, None, eps, next_bits=next_bits, q_sa=q_sa,
+                   bits_here=bits, q_here=q_row)
         tr.step(act, a, nxt, out.moved)
         s.cell = torch.where(act, nxt, cell)
         done = act & (term | trunc)

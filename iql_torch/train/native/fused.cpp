@@ -12,6 +12,8 @@
 //   reward   = ((diag ? p_diag : p_straight) + p_bump * bumped) + p_goal * reached
 //   target   = r + gamma * max_legal Q(s')        (r + 0 at the goal)
 //   Q(s, a) += alpha * (target - Q(s, a))
+//   Watkins traces (Q-learning, trace window L > 0): d = alpha * (target - Q(s, a)) as above,
+//   then Q(s_i, a_i) = Q(s_i, a_i) + d * w[age_i] for every live older entry (core/traces.py)
 //   epsilon schedules in double, cast to float; Expected-SARSA expectation in double.
 //
 // Registered as torch.ops.iql_torch_native.train (see iql_torch/native/__init__.py).
@@ -225,6 +227,8 @@ struct EnvIn {
   float slip;
   const bool* cands;  // [S] or nullptr
   Algo algo;
+  int64_t tlen;       // Watkins trace window (0: no traces)
+  const float* tw;    // [tlen] trace weights (gamma * lambda) ** age
 };
 
 // the columns of the int64 [B, ST_N] state: what an env carries from one episode to the next
@@ -249,6 +253,10 @@ struct Scratch {
   std::vector<int32_t> mem_s;
   std::vector<uint8_t> mem_a;
   std::vector<float> mem_r;
+  std::vector<int32_t> tr_s;   // the trace's ring buffer: states, actions, trace indices
+  std::vector<uint8_t> tr_a;
+  std::vector<int64_t> tr_i;
+  std::vector<int64_t> tr_enter;  // [S] the trace index at which each state last entered
 };
 
 template <int A, int RULE, bool HEUR>
@@ -293,6 +301,15 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
     sc.start_cells.clear();
     for (int64_t c = 0; c < S; ++c)
       if (in.cands[c]) sc.start_cells.push_back(static_cast<int32_t>(c));
+  }
+  const int64_t TL = RULE == RULE_Q_LEARNING ? in.tlen : 0;
+  const bool tr = TL > 0;
+  int64_t tn = 0, tstart = 0;  // the next trace index, the first live one
+  if (tr) {
+    sc.tr_s.assign(static_cast<size_t>(TL), 0);
+    sc.tr_a.assign(static_cast<size_t>(TL), 0);
+    sc.tr_i.assign(static_cast<size_t>(TL), -1);
+    sc.tr_enter.assign(static_cast<size_t>(S), -1);
   }
   if (bt) {
     const size_t cap = static_cast<size_t>(std::min<int64_t>(in.max_steps, 1 << 16));
@@ -343,6 +360,7 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
     int greedy_next = -1;  // argmax of Q(cell) when still valid (Q-learning: from the last target)
     const float eps = epsilon(g, episode, converged);
     bool reached = false;
+    tstart = tn;  // the trace is cleared at every episode end
 
     // ---- steps
     while (true) {
@@ -418,7 +436,26 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
           target = r + gamma * mx;
         }
       }
-      if (now) {
+      if (tr) {  // Watkins Q(lambda): Q-learning's update, then the trace's
+        float& qo = qrow[a];
+        if (qo < max_row<A>(qrow)) tstart = tn;  // not greedy: the trace is cut
+        const float d = alpha * (target - qo);
+        qo = qo + d;
+        sc.tr_enter[cell] = tn;  // replacing: older entries of this state leave
+        const int64_t slot = tn % TL;
+        sc.tr_s[slot] = static_cast<int32_t>(cell);
+        sc.tr_a[slot] = static_cast<uint8_t>(a);
+        sc.tr_i[slot] = tn;
+        const int64_t n_old = std::min<int64_t>(TL - 1, tn - tstart);
+        for (int64_t k = 1; k <= n_old; ++k) {
+          const int64_t j = (tn - k) % TL;
+          const int64_t sj = sc.tr_s[j];
+          if (sc.tr_enter[sj] != tn - k) continue;  // replaced by a later visit of its state
+          float& qj = Q[sj * A + sc.tr_a[j]];
+          qj = qj + d * in.tw[k];
+        }
+        ++tn;
+      } else if (now) {
         float& qo = qrow[a];
         qo = qo + alpha * (target - qo);
       }
@@ -440,7 +477,7 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
       ++plen;
       oct += bumped ? 0.0 : len[ex];
       // the row of nc is unchanged since its argmax was taken unless this step updated it
-      greedy_next = nc != cell ? am : -1;
+      greedy_next = nc != cell && !tr ? am : -1;  // (a trace may have updated any row)
       cell = nc;
       if (reached || trunc) break;
     }
@@ -539,7 +576,8 @@ std::tuple<at::Tensor, at::Tensor> train(
     const at::Tensor& algo_int, const at::Tensor& algo_float, const at::Tensor& rules, const at::Tensor& move_len,
     int64_t width,
     int64_t max_episodes, int64_t repeat, bool stop_on_converge, bool history, const at::Tensor& q,
-    const at::Tensor& state, const at::Tensor& octile, int64_t first, int64_t last) {
+    const at::Tensor& state, const at::Tensor& octile, int64_t first, int64_t last, const at::Tensor& trace_len,
+    const at::Tensor& trace_off, const at::Tensor& trace_w) {
   TORCH_CHECK(next_cell.dim() == 3 && legal.sizes() == next_cell.sizes(), "next_cell and legal must be [M, S, A]");
   const int64_t M = next_cell.size(0), S = next_cell.size(1), A = next_cell.size(2);
   TORCH_CHECK(A == 4 || A == 8, "the native trainer supports 4 or 8 actions, got ", A);
@@ -571,6 +609,10 @@ std::tuple<at::Tensor, at::Tensor> train(
   chk(q, at::kFloat, {B, S, A}, "q");
   chk(state, at::kLong, {B, ST_N}, "state");
   chk(octile, at::kDouble, {B}, "octile");
+  chk(trace_len, at::kLong, {B}, "trace_len");
+  chk(trace_off, at::kLong, {B}, "trace_off");
+  TORCH_CHECK(trace_w.dim() == 1, "trace_w must be 1-d");
+  chk(trace_w, at::kFloat, {trace_w.size(0)}, "trace_w");
 
   // tables: int32 next cells and legal bitmasks per (map, cell)
   const int64_t* nc64 = next_cell.data_ptr<int64_t>();
@@ -627,6 +669,9 @@ std::tuple<at::Tensor, at::Tensor> train(
   const float* af = algo_float.data_ptr<float>();
   const bool* cands = start_candidates.has_value() ? start_candidates->data_ptr<bool>() : nullptr;
   const float* slip = slip_prob.has_value() ? slip_prob->data_ptr<float>() : nullptr;
+  const int64_t* tl = trace_len.data_ptr<int64_t>();
+  const int64_t* to = trace_off.data_ptr<int64_t>();
+  const float* twp = trace_w.data_ptr<float>();
   for (int64_t b = 0; b < B; ++b) {
     TORCH_CHECK(mi[b] >= 0 && mi[b] < M, "env ", b, ": map_index out of range");
     TORCH_CHECK(gc[b] >= 0 && gc[b] < S, "env ", b, ": goal_cell out of range");
@@ -634,6 +679,8 @@ std::tuple<at::Tensor, at::Tensor> train(
     TORCH_CHECK(st[b] >= 0 || cands != nullptr, "env ", b, ": a random start needs start_candidates");
     TORCH_CHECK(ms[b] >= 1, "env ", b, ": max_steps must be >= 1");
     TORCH_CHECK(ai[b * 5] >= 0 && ai[b * 5] <= 2, "env ", b, ": unknown update rule");
+    TORCH_CHECK(tl[b] >= 0 && to[b] >= 0 && to[b] + tl[b] <= trace_w.size(0), "env ", b, ": trace table out of range");
+    TORCH_CHECK(tl[b] == 0 || ai[b * 5] == RULE_Q_LEARNING, "env ", b, ": Watkins traces need the Q-learning rule");
   }
   int64_t* sp = state.data_ptr<int64_t>();
   for (int64_t b = 0; b < B; ++b) {
@@ -671,6 +718,8 @@ std::tuple<at::Tensor, at::Tensor> train(
         const float* fb = af + b * 8;
         in.algo = Algo{static_cast<int>(ib[0]), ib[1] != 0, ib[2] != 0, ib[3] != 0, ib[4],
                        fb[0], fb[1], fb[2], fb[3], fb[4], fb[5], fb[6], fb[7]};
+        in.tlen = tl[b];
+        in.tw = twp + to[b];
         EnvOut out;
         out.q = qp + b * S * A;
         out.st = sp + b * ST_N;
@@ -694,7 +743,7 @@ TORCH_LIBRARY(iql_torch_native, m) {
       "Tensor? start_candidates, Tensor reward, Tensor max_steps, Tensor? slip_prob, Tensor seeds, "
       "Tensor algo_int, Tensor algo_float, Tensor rules, Tensor move_len, int width, int max_episodes, int repeat, "
       "bool stop_on_converge, bool history, Tensor(a!) q, Tensor(b!) state, Tensor(c!) octile, int first, "
-      "int last) -> (Tensor, Tensor)");
+      "int last, Tensor trace_len, Tensor trace_off, Tensor trace_w) -> (Tensor, Tensor)");
 }
 
 TORCH_LIBRARY_IMPL(iql_torch_native, CPU, m) { m.impl("train", &train); }
