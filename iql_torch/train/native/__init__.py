@@ -51,9 +51,7 @@ from typing import Sequence
 
 import torch
 
-from iql_torch.learn import (
-    AlgoConfig, MemoryLimitError, has_heuristic_init, illegal_slots, init_q, resolve_algos, trace_tables,
-)
+from iql_torch.learn import AlgoConfig, MemoryLimitError, has_heuristic_init, illegal_slots, init_q, resolve_algos, trace_tables
 from iql_torch.core.explore import SCHEDULES, HeuristicRules, KeepHeading, TowardGoal
 from iql_torch.core.grid import build_tables, step_cells
 from iql_torch.core.td import UPDATE_RULES
@@ -323,8 +321,7 @@ class NativeRun:
             algo_i, algo_f, table, _move_lengths(problem.n_actions), int(problem.width), int(settings.max_episodes),
             int(settings.repeat), bool(settings.stop_on_converge), bool(settings.history),
         )
-        # Watkins traces: the torch learner's windows and weight tables (the same step cap)
-        self._traces = tuple(x.contiguous() for x in trace_tables(cfgs, int(problem.max_steps.max()) if b else 1))
+        self._traces = trace_tables(cfgs, int(problem.max_steps.max()) if b else 1)  # Watkins traces: the torch learner's tables
         self.q = init_q(cfgs, problem.n_cells, problem.n_actions, "cpu", problem=problem)
         # the compiled loop writes the scalar q_init into the illegal slots: a heuristic table's go back after each call
         self._illegal_q0 = illegal_slots(problem, self.q) if has_heuristic_init(cfgs) else None
@@ -382,8 +379,7 @@ class NativeRun:
                     f"the per-episode history of {self.problem.batch} runs x {last - first + 1} more episodes needs "
                     f"{need / 1e9:.2f} GB but {avail / 1e9:.2f} GB is available ({where}): lower --episodes or --seeds")
         t0 = time.perf_counter()
-        steps, succ = torch.ops.iql_torch_native.train(*self._inputs, self.q, self.state, self.octile, first, last,
-                                                       *self._traces)
+        steps, succ = torch.ops.iql_torch_native.train(*self._inputs, self.q, self.state, self.octile, first, last, *self._traces)
         if self._illegal_q0 is not None:
             slots, values = self._illegal_q0
             self.q.view(-1)[slots] = values
