@@ -55,7 +55,10 @@ class AlgoConfig:
             the planner's distances); see :mod:`iql_torch.learn.qinit`.
         shaping: potential-based reward shaping: None (off), ``"octile"`` or ``"exact"``
             (the potential is the heuristic bound of that ``q_init`` kind).
-        trace_lambda: Watkins Q(lambda) with replacing traces (0: plain one-step updates).
+        trace_lambda: Watkins Q(lambda) with replacing traces, in [0, 1] (Q-learning only;
+            0, the default, is plain Q-learning): each TD error also updates the
+            episode's earlier state-action pairs since the last exploratory action,
+            weighted ``(gamma * lambda) ** age``; see :mod:`iql_torch.core.traces`.
         planning_steps: planning updates per real step from a learned model (0: none).
         planning: ``"prioritized"`` (prioritized sweeping) or ``"random"`` (Dyna-Q).
         planning_threshold: the priority below which prioritized sweeping queues nothing.
@@ -107,6 +110,13 @@ class AlgoConfig:
                              f"got {self.q_init!r}")
         elif not math.isfinite(self.q_init):
             raise ValueError(f"q_init must be finite, got {self.q_init}")
+        if isinstance(self.trace_lambda, bool) or not isinstance(self.trace_lambda, (int, float)) \
+                or not 0.0 <= self.trace_lambda <= 1.0:
+            raise ValueError(f"trace_lambda must be a number in [0, 1], got {self.trace_lambda!r}")
+        if self.trace_lambda > 0.0 and self.update != "q_learning":
+            raise ValueError(f"trace_lambda={self.trace_lambda} asks for Watkins Q(lambda) traces, a Q-learning "
+                             f"method (they are cut at exploratory actions); update={self.update!r} cannot use "
+                             "them: set update='q_learning' or trace_lambda=0")
         if self.backtracking and self.update != "q_learning":
             raise ValueError("backtracking sweeps use the Q-learning update; set update='q_learning'")
 
