@@ -15,7 +15,8 @@ ablation) can sit side by side in one batch:
 
 Modules: ``algos`` (:class:`AlgoConfig`, :data:`ALGOS`, :data:`ABLATIONS`,
 :func:`resolve_algos`), ``qinit`` (:func:`init_q`, :func:`heuristic_q`: scalar and
-heuristic initial Q-tables), ``explorer``, ``tracker``, ``td_learner``,
+heuristic initial Q-tables), ``shaping`` (:func:`potential_table`: the potential of
+reward shaping), ``explorer``, ``tracker``, ``td_learner``,
 ``greedy``.
 
 Example:
@@ -28,10 +29,12 @@ from .algos import ABLATIONS, ALGOS, Q_HEURISTICS, AlgoConfig, resolve_algos
 from .explorer import Explorer
 from .greedy import GreedyPaths, greedy_paths
 from .qinit import discounted_steps, has_heuristic_init, heuristic_q, illegal_slots, init_q
+from .shaping import has_shaping, potential_table
 from .td_learner import TDLearner
 from .tracker import HISTORY_CHUNK, EpisodeTracker, MemoryLimitError
 
 __all__ = [
     "AlgoConfig", "ALGOS", "ABLATIONS", "resolve_algos", "init_q", "Explorer", "EpisodeTracker", "HISTORY_CHUNK", "MemoryLimitError", "TDLearner",
     "GreedyPaths", "greedy_paths", "Q_HEURISTICS", "has_heuristic_init", "heuristic_q", "discounted_steps", "illegal_slots",
+    "potential_table", "has_shaping",
 ]

@@ -53,6 +53,9 @@ class AlgoConfig:
             env's map and goal: ``"octile"`` (Q0 = -(move cost + discounted octile distance
             of the next cell), an upper bound on the optimal Q) or ``"exact"`` (the same with
             the planner's distances); see :mod:`iql_torch.learn.qinit`.
+        shaping: potential-based reward shaping (None: off), the learner sees
+            ``r + gamma Phi(s') - Phi(s)`` (``Phi`` = 0 at the goal) with ``Phi`` the state-value
+            bound U of ``"octile"`` or ``"exact"``; see :mod:`iql_torch.learn.shaping`.
 
     Example:
         >>> ALGOS["iql"].schedule.kind, ALGOS["cql"].schedule.kind
@@ -72,6 +75,7 @@ class AlgoConfig:
     alpha: float = 0.1
     gamma: float = 0.99
     q_init: "float | str" = 0.0
+    shaping: "str | None" = None
 
     def __post_init__(self):
         if self.update not in UPDATE_RULES:
@@ -96,6 +100,8 @@ class AlgoConfig:
                              f"got {self.q_init!r}")
         elif not math.isfinite(self.q_init):
             raise ValueError(f"q_init must be finite, got {self.q_init}")
+        if self.shaping is not None and self.shaping not in Q_HEURISTICS:
+            raise ValueError(f"shaping must be None, {' or '.join(map(repr, Q_HEURISTICS))}, got {self.shaping!r}")
         if self.backtracking and self.update != "q_learning":
             raise ValueError("backtracking sweeps use the Q-learning update; set update='q_learning'")
 

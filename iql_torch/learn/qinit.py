@@ -74,7 +74,8 @@ from iql_torch.world import distance_to_goal
 
 from .algos import ALGOS, Q_HEURISTICS, AlgoConfig, distinct_configs, per_env, per_env_field
 
-__all__ = ["init_q", "has_heuristic_init", "heuristic_q", "discounted_steps", "illegal_slots"]
+__all__ = ["init_q", "has_heuristic_init", "heuristic_q", "discounted_steps", "illegal_slots", "value_bound",
+           "goal_distances"]
 
 SQRT2 = math.sqrt(2.0)
 
@@ -91,24 +92,34 @@ def discounted_steps(x: torch.Tensor, gamma: float) -> torch.Tensor:
     return (1.0 - torch.pow(torch.as_tensor(gamma, dtype=x.dtype), x)) / (1.0 - gamma)
 
 
-def _costs(rp: list[float], n_actions: int, q_init: str) -> tuple[float, float, float, float]:
-    """(cs, cd, bump cost, goal reward) of a reward row, checked for a heuristic init."""
+def _costs(rp: list[float], n_actions: int, q_init: str, option: str = "q_init") -> tuple[float, float, float, float]:
+    """(cs, cd, bump cost, goal reward) of a reward row, checked for a heuristic init (or ``option``)."""
     g, straight, diagonal, bump = rp
     cs, cd, cb = -straight, -diagonal, -bump
     if not (cs > 0 and (n_actions == 4 or cd > 0)):
-        raise ValueError(f"q_init={q_init!r} needs negative step rewards (straight {straight}, diagonal {diagonal}): "
+        raise ValueError(f"{option}={q_init!r} needs negative step rewards (straight {straight}, diagonal {diagonal}): "
                          "the heuristic bounds the cost to go by the cheapest step")
     if cb < 0:
-        raise ValueError(f"q_init={q_init!r} needs a bump reward <= 0, got {bump}: a rewarded bump makes "
+        raise ValueError(f"{option}={q_init!r} needs a bump reward <= 0, got {bump}: a rewarded bump makes "
                          "the distance to the goal no bound on the return")
     return cs, cd, cb, g
 
 
-def _table(tables, m: int, goal: int, rp: list[float], gamma: float, kind: str, slips: bool,
-           dist: torch.Tensor | None) -> torch.Tensor:
-    """float64 [S, A]: the initial Q of one (map, goal, rewards, gamma, kind, slips)."""
+def value_bound(tables, goal: int, rp: list[float], gamma: float, kind: str, dist: torch.Tensor | None,
+                option: str = "q_init") -> torch.Tensor:
+    """float64 [S]: the upper bound U(s) on the optimal value V* of one (map, goal, rewards, gamma,
+    kind) (see the module; ``tables`` a GridTables, ``rp`` the reward row (goal, straight,
+    diagonal, bump), ``dist`` the planner's distances [S] for ``kind="exact"``). ``option``
+    names the setting in the error for rewards the bound cannot handle.
+
+    Example:
+        >>> from iql_torch.world import GridProblem
+        >>> p = GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
+        >>> value_bound(p.tables, 2, [0.0, -1.0, -1.5, -1.0], 1.0, "octile", None).tolist()
+        [-2.0, -1.0, -0.0]
+    """
     A, W, S = tables.n_actions, tables.width, tables.n_cells
-    cs, cd, cb, g = _costs(rp, A, kind)
+    cs, cd, cb, g = _costs(rp, A, kind, option)
     cell = torch.arange(S, dtype=torch.int64)
     dx = (cell % W - goal % W).abs().double()
     dy = (cell // W - goal // W).abs().double()
@@ -125,6 +136,15 @@ def _table(tables, m: int, goal: int, rp: list[float], gamma: float, kind: str, 
     u = -c_min * discounted_steps(d / c_min, gamma)
     if g > 0:
         u = u + torch.pow(torch.tensor(gamma, dtype=torch.float64), (k_moves - 1).clamp(min=0)) * g
+    return u
+
+
+def _table(tables, m: int, goal: int, rp: list[float], gamma: float, kind: str, slips: bool,
+           dist: torch.Tensor | None) -> torch.Tensor:
+    """float64 [S, A]: the initial Q of one (map, goal, rewards, gamma, kind, slips)."""
+    A = tables.n_actions
+    u = value_bound(tables, goal, rp, gamma, kind, dist)
+    cs, cd, cb, g = _costs(rp, A, kind)
     nxt = tables.next_cell[m].cpu()
     legal = tables.legal[m].cpu()
     lengths = tables.lengths.cpu()
@@ -135,6 +155,28 @@ def _table(tables, m: int, goal: int, rp: list[float], gamma: float, kind: str, 
     if slips:
         q = torch.maximum(q, torch.maximum(torch.roll(q, 1, dims=1), torch.roll(q, -1, dims=1)))
     return q
+
+
+def goal_distances(problem, pairs) -> dict:
+    """``{(map, goal cell): float64 [S] planner distances}`` for the (map, goal) ``pairs`` of ``problem``
+    (``q_init="exact"`` and ``shaping="exact"`` read them; inf where the goal is unreachable).
+
+    Example:
+        >>> from iql_torch.world import GridProblem
+        >>> p = GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
+        >>> goal_distances(p, [(0, 2)])[(0, 2)].tolist()
+        [2.0, 1.0, 0.0]
+    """
+    dists: dict = {}
+    exact = sorted(set(pairs))
+    for m in sorted({mm for mm, _ in exact}):
+        goals = [gc for mm, gc in exact if mm == m]
+        xy = [(gc % problem.width, gc // problem.width) for gc in goals]
+        field = distance_to_goal(problem.obstacles[m].cpu(), xy, diagonal=problem.n_actions == 8,
+                                 corner_cutting=problem.tables.corner_cutting)
+        for gc, f in zip(goals, field):
+            dists[(m, gc)] = f.reshape(-1)
+    return dists
 
 
 def _round_up(q: torch.Tensor) -> torch.Tensor:
@@ -180,15 +222,7 @@ def heuristic_q(problem, configs: Sequence[AlgoConfig], device=None) -> torch.Te
         key = torch.cat([key, problem.reward.cpu().double()], dim=1)[heur]
         uniq, inverse = torch.unique(key, dim=0, return_inverse=True)
         rows = uniq.tolist()
-        dists: dict = {}
-        exact = sorted({(int(r[0]), int(r[1])) for r in rows if Q_HEURISTICS[int(r[3])] == "exact"})
-        for m in sorted({mm for mm, _ in exact}):
-            goals = [gc for mm, gc in exact if mm == m]
-            xy = [(gc % problem.width, gc // problem.width) for gc in goals]
-            field = distance_to_goal(problem.obstacles[m].cpu(), xy, diagonal=n_actions == 8,
-                                     corner_cutting=problem.tables.corner_cutting)
-            for gc, f in zip(goals, field):
-                dists[(m, gc)] = f.reshape(-1)
+        dists = goal_distances(problem, [(int(r[0]), int(r[1])) for r in rows if Q_HEURISTICS[int(r[3])] == "exact"])
         members = torch.argsort(inverse, stable=True).split(torch.bincount(inverse, minlength=len(rows)).tolist())
         for k, r in enumerate(rows):  # one table at a time, written into its envs' rows
             m, gc = int(r[0]), int(r[1])

@@ -18,6 +18,7 @@ from iql_torch.core.bits import bit_tables
 from iql_torch.core.inplace import put_
 from iql_torch.core.td import UPDATE_RULES, expected_sarsa_target, q_learning_target, sarsa_target, td_update
 from .algos import AlgoConfig, per_env, per_env_field
+from .shaping import has_shaping, potential_table, shaped_reward
 
 __all__ = ["TDLearner"]
 
@@ -32,6 +33,8 @@ class TDLearner:
         record: keep the chains here (the fused trainer). The TorchRL pipeline passes
             False: its ``Backtracking`` module cuts them from the collected data and the
             ``TabularLearner`` hands them to :meth:`sweep`.
+        problem: the GridProblem, needed when a config shapes its reward (``shaping``):
+            the potential is built from its maps and goals (:func:`~iql_torch.learn.shaping.potential_table`).
 
     Example:
         >>> from iql_torch.learn import ALGOS
@@ -45,7 +48,7 @@ class TDLearner:
     """
 
     def __init__(self, configs: Sequence[AlgoConfig], memory_capacity: int, device=None, record: bool = True,
-                 n_cells: int | None = None):
+                 n_cells: int | None = None, problem=None):
         b = len(configs)
         self.alpha = per_env_field(configs, "alpha", torch.float32, device)
         self.gamma = per_env_field(configs, "gamma", torch.float32, device)
@@ -66,6 +69,37 @@ class TDLearner:
         self._base: dict = {}
         # may observe() read a mask on the host to skip work? (see EpisodeTracker.host_sync)
         self.host_sync = torch.device(device or "cpu").type == "cpu"
+        # the shaping potential, flat [B * S] (None: no shaping); rebuilt from the problem, not checkpointed
+        self._phi = self._shaped = None
+        if has_shaping(configs):
+            if problem is None:
+                raise ValueError("reward shaping (AlgoConfig.shaping) needs the problem (its maps and goals): "
+                                 "pass problem=")
+            self._phi = potential_table(problem, configs, device).reshape(-1)
+            self._n_cells = problem.n_cells
+            self._shaped = per_env(configs, lambda c: c.shaping is not None, torch.bool, device)
+
+    def shape(self, reward: torch.Tensor, cell: torch.Tensor, next_cell: torch.Tensor, terminated: torch.Tensor,
+              env: torch.Tensor | None = None) -> torch.Tensor:
+        """The reward the learner learns from: ``(r + gamma Phi(s')) - Phi(s)`` for the envs whose
+        config shapes (``Phi(s') = 0`` at a termination), ``reward`` itself for the others.
+
+        ``env``: the env index of each entry (default: one entry per env, in order).
+
+        Example:
+            >>> from iql_torch.learn import ALGOS
+            >>> from iql_torch.world import GridProblem
+            >>> p = GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
+            >>> ln = TDLearner([ALGOS["cql"].replace(shaping="octile", gamma=0.5)], 1, problem=p)  # Phi = -1.5, -1, 0
+            >>> ln.shape(torch.tensor([-1.0]), torch.tensor([1]), torch.tensor([0]), torch.tensor([False])).tolist()  # away
+            [-0.75]
+        """
+        if self._phi is None:
+            return reward
+        env = self._rows if env is None else env
+        base = env * self._n_cells
+        here, nxt = self._phi[base + cell], self._phi[base + next_cell]
+        return torch.where(self._shaped[env], shaped_reward(reward, here, nxt, self.gamma[env], terminated), reward)
 
     def _row_base(self, q: torch.Tensor) -> torch.Tensor:
         """``arange(B) * S``: each env's first row in ``q.view(-1, A)``."""
@@ -152,8 +186,12 @@ class TDLearner:
 
         The fused trainer's fast path may give the next state's legal moves as uint8 bit
         sets ``next_bits`` [B] instead of ``next_legal`` bool [B, A], and ``q_sa``, the
-        current ``Q(s, a)`` when it already has it (same numbers either way).
+        current ``Q(s, a)`` when it already has it (same numbers either way). With shaping
+        (``AlgoConfig.shaping``) every update, the deferred one and the chain learn from the
+        shaped reward (:meth:`shape`).
         """
+        if self._phi is not None:
+            reward = self.shape(reward, cell, next_cell, terminated)
         next_q = self.rows_at(q, next_cell)
         if next_bits is not None:
             bt = bit_tables(q.shape[-1], q.device)

@@ -55,6 +55,9 @@ class TabularLearner:
             "action", "learning", "reward", "terminated", "truncated", "action_mask")``
             (the last four and the next observation from ``"next"``); default: the role
             names (see :mod:`iql_torch.rl.keys`).
+        problem: the env's ``GridProblem``, needed for reward shaping (``AlgoConfig.shaping``):
+            the TD updates and the swept chains learn from the shaped reward, the env's stays
+            unshaped.
 
     ``update(td)`` takes what the collector yields, [B] or [B, 1], applies the TD updates,
     hands ``td`` to the :class:`Backtracking` (unless ``chains``, its output for this
@@ -74,7 +77,7 @@ class TabularLearner:
     IN_ROLES = ("observation", "action", "learning", "reward", "terminated", "truncated", "action_mask")
 
     def __init__(self, q: TabularQ, configs: Sequence[AlgoConfig], tables, map_index, exploration,
-                 backtracking: Backtracking | None = None, *, in_keys=None):
+                 backtracking: Backtracking | None = None, *, in_keys=None, problem=None):
         if not isinstance(q, TabularQ):
             raise TypeError(f"TabularLearner learns a TabularQ, got {type(q).__name__}: a network needs its own "
                             "learner (make_pipeline gives learner=None for it)")
@@ -82,7 +85,7 @@ class TabularLearner:
         self.exploration, self.backtracking = exploration, backtracking
         self.in_keys = resolve_keys(self.IN_ROLES, in_keys, "TabularLearner in_keys")
         self._in = dict(zip(self.IN_ROLES, self.in_keys))
-        self.learner = TDLearner(configs, 1, q.table.device, record=False)
+        self.learner = TDLearner(configs, 1, q.table.device, record=False, problem=problem)
         if self.learner.any_backtrack and backtracking is None:
             raise ValueError("some configs use backtracking: pass the pipeline's Backtracking (the chains module)")
         needs_eps = self.learner.any_expected or self.learner.any_sarsa
@@ -158,7 +161,10 @@ class TabularLearner:
         env, pos = env[take], pos[take]
         mem.states[env, pos] = chains[k["observation"]][take].to(mem.states.dtype)
         mem.actions[env, pos] = chains[k["action"]][take].to(mem.actions.dtype)
-        mem.rewards[env, pos] = chains["next", k["reward"]][take].reshape(-1).to(mem.rewards.dtype)
+        reward = chains["next", k["reward"]][take].reshape(-1).to(mem.rewards.dtype)
+        mem.rewards[env, pos] = self.learner.shape(reward, chains[k["observation"]][take],
+                                                   chains["next", k["observation"]][take],
+                                                   chains["next", k["terminated"]][take].reshape(-1), env)
         rows = env[pos == 0]
         if rows.unique().numel() != rows.numel():
             raise ValueError("TabularLearner: the chains hold two goal episodes of one env; pass the chains of "
@@ -266,7 +272,8 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
     learner = None
     if isinstance(q_module, TabularQ):
         problem = base_env.problem
-        learner = TabularLearner(q_module, configs, problem.tables, problem.map_index, exploration, chains)
+        learner = TabularLearner(q_module, configs, problem.tables, problem.map_index, exploration, chains,
+                                 problem=problem)
     return Pipeline(env, policy, q_module, exploration, tracking, chains, learner, configs, settings)
 
 

@@ -145,7 +145,7 @@ class LoopState:
             phase=torch.full((b,), int(Phase.ACTING), dtype=torch.int8, device=dev),
             sweep_pos=torch.full((b,), -1, dtype=torch.int64, device=dev),
             tracker=tracker,
-            learner=TDLearner(configs, cap, dev, n_cells=problem.n_cells),
+            learner=TDLearner(configs, cap, dev, n_cells=problem.n_cells, problem=problem),
         )
 
     def tensors(self) -> list[Slot]:

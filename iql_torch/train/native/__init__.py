@@ -51,7 +51,8 @@ from typing import Sequence
 
 import torch
 
-from iql_torch.learn import AlgoConfig, MemoryLimitError, has_heuristic_init, illegal_slots, init_q, resolve_algos
+from iql_torch.learn import (AlgoConfig, MemoryLimitError, has_heuristic_init, has_shaping, illegal_slots, init_q,
+                             potential_table, resolve_algos)
 from iql_torch.core.explore import SCHEDULES, HeuristicRules, KeepHeading, TowardGoal
 from iql_torch.core.grid import build_tables, step_cells
 from iql_torch.core.td import UPDATE_RULES
@@ -203,16 +204,11 @@ def rule_table(rules: HeuristicRules | None) -> torch.Tensor:
 
 
 def _algo_tensors(configs: Sequence[AlgoConfig]) -> tuple[torch.Tensor, torch.Tensor]:
-    ints = [
-        [UPDATE_RULES[c.update], int(c.backtracking), int(c.heuristic), int(c.staged), int(c.heuristic_episodes)]
-        for c in configs
-    ]
-    floats = [
-        [c.alpha, c.gamma, 0.0 if isinstance(c.q_init, str) else c.q_init, c.eps_final, SCHEDULES[c.schedule.kind], c.schedule.eps0, c.schedule.eps_min,
-         c.schedule.decay]
-        for c in configs
-    ]
-    return torch.tensor(ints, dtype=torch.int64).reshape(-1, 5), torch.tensor(floats, dtype=torch.float32).reshape(-1, 8)
+    ints = [[UPDATE_RULES[c.update], int(c.backtracking), int(c.heuristic), int(c.staged), int(c.heuristic_episodes),
+             int(c.shaping is not None)] for c in configs]
+    floats = [[c.alpha, c.gamma, 0.0 if isinstance(c.q_init, str) else c.q_init, c.eps_final, SCHEDULES[c.schedule.kind],
+               c.schedule.eps0, c.schedule.eps_min, c.schedule.decay] for c in configs]
+    return torch.tensor(ints, dtype=torch.int64).reshape(-1, 6), torch.tensor(floats, dtype=torch.float32).reshape(-1, 8)
 
 
 def _move_lengths(n_actions: int) -> torch.Tensor:
@@ -320,6 +316,7 @@ class NativeRun:
             problem.reward.to(torch.float32).contiguous(), _cpu_long(problem.max_steps), slip, seed_t,
             algo_i, algo_f, table, _move_lengths(problem.n_actions), int(problem.width), int(settings.max_episodes),
             int(settings.repeat), bool(settings.stop_on_converge), bool(settings.history),
+            potential_table(problem, cfgs, "cpu").contiguous() if has_shaping(cfgs) else None,  # AlgoConfig.shaping
         )
         self.q = init_q(cfgs, problem.n_cells, problem.n_actions, "cpu", problem=problem)
         # the compiled loop writes the scalar q_init into the illegal slots: a heuristic table's go back after each call

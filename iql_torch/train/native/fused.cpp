@@ -10,6 +10,7 @@
 // Float32 arithmetic is op-by-op IEEE (build with -ffp-contract=off -fno-fast-math), in
 // the same operation order as the torch code:
 //   reward   = ((diag ? p_diag : p_straight) + p_bump * bumped) + p_goal * reached
+//   shaped   = (reward + gamma * (reached ? 0 : phi[s'])) - phi[s]   (AlgoConfig.shaping: learner.shape)
 //   target   = r + gamma * max_legal Q(s')        (r + 0 at the goal)
 //   Q(s, a) += alpha * (target - Q(s, a))
 //   epsilon schedules in double, cast to float; Expected-SARSA expectation in double.
@@ -186,6 +187,7 @@ struct Algo {
   int rule;
   bool backtracking, heuristic, staged;
   int64_t heuristic_episodes;
+  bool shaping;
   float alpha, gamma, q_init, eps_final;
   float kind, eps0, eps_min, decay;  // the schedule's float32 [4] as core.explore
 };
@@ -224,6 +226,7 @@ struct EnvIn {
   float rp[4];  // goal, straight, diagonal, bump
   float slip;
   const bool* cands;  // [S] or nullptr
+  const float* phi;   // [S] shaping potential, or nullptr (no shaping)
   Algo algo;
 };
 
@@ -385,6 +388,7 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
       float r = is_diag ? p_diag : p_straight;
       r = r + p_bump * static_cast<float>(bumped);
       r = r + p_goal * static_cast<float>(reached);
+      if (in.phi) r = (r + gamma * (reached ? 0.0f : in.phi[nc])) - in.phi[cell];  // the learner's reward
       ++counter;
       ++t;
       const bool trunc = (t >= in.max_steps) && !reached;
@@ -538,7 +542,8 @@ std::tuple<at::Tensor, at::Tensor> train(
     const at::Tensor& max_steps, const std::optional<at::Tensor>& slip_prob, const at::Tensor& seeds,
     const at::Tensor& algo_int, const at::Tensor& algo_float, const at::Tensor& rules, const at::Tensor& move_len,
     int64_t width,
-    int64_t max_episodes, int64_t repeat, bool stop_on_converge, bool history, const at::Tensor& q,
+    int64_t max_episodes, int64_t repeat, bool stop_on_converge, bool history,
+    const std::optional<at::Tensor>& potential, const at::Tensor& q,
     const at::Tensor& state, const at::Tensor& octile, int64_t first, int64_t last) {
   TORCH_CHECK(next_cell.dim() == 3 && legal.sizes() == next_cell.sizes(), "next_cell and legal must be [M, S, A]");
   const int64_t M = next_cell.size(0), S = next_cell.size(1), A = next_cell.size(2);
@@ -559,13 +564,14 @@ std::tuple<at::Tensor, at::Tensor> train(
   chk(reward, at::kFloat, {B, 4}, "reward");
   chk(max_steps, at::kLong, {B}, "max_steps");
   chk(seeds, at::kLong, {B}, "seeds");
-  chk(algo_int, at::kLong, {B, 5}, "algo_int");
+  chk(algo_int, at::kLong, {B, 6}, "algo_int");
   chk(algo_float, at::kFloat, {B, 8}, "algo_float");
   TORCH_CHECK(rules.dim() == 2 && rules.size(1) == 2, "rules must be [R, 2]");
   chk(rules, at::kLong, {rules.size(0), 2}, "rules");
   chk(move_len, at::kDouble, {A}, "move_len");
   if (start_candidates.has_value()) chk(*start_candidates, at::kBool, {B, S}, "start_candidates");
   if (slip_prob.has_value()) chk(*slip_prob, at::kFloat, {B}, "slip_prob");
+  if (potential.has_value()) chk(*potential, at::kFloat, {B, S}, "potential");
   TORCH_CHECK(max_episodes >= 1 && repeat >= 1, "max_episodes and repeat must be >= 1");
   TORCH_CHECK(first >= 1 && first <= last && last <= max_episodes, "need 1 <= first <= last <= max_episodes");
   chk(q, at::kFloat, {B, S, A}, "q");
@@ -627,13 +633,15 @@ std::tuple<at::Tensor, at::Tensor> train(
   const float* af = algo_float.data_ptr<float>();
   const bool* cands = start_candidates.has_value() ? start_candidates->data_ptr<bool>() : nullptr;
   const float* slip = slip_prob.has_value() ? slip_prob->data_ptr<float>() : nullptr;
+  const float* pot = potential.has_value() ? potential->data_ptr<float>() : nullptr;
   for (int64_t b = 0; b < B; ++b) {
     TORCH_CHECK(mi[b] >= 0 && mi[b] < M, "env ", b, ": map_index out of range");
     TORCH_CHECK(gc[b] >= 0 && gc[b] < S, "env ", b, ": goal_cell out of range");
     TORCH_CHECK(st[b] < S, "env ", b, ": start_cell out of range");
     TORCH_CHECK(st[b] >= 0 || cands != nullptr, "env ", b, ": a random start needs start_candidates");
     TORCH_CHECK(ms[b] >= 1, "env ", b, ": max_steps must be >= 1");
-    TORCH_CHECK(ai[b * 5] >= 0 && ai[b * 5] <= 2, "env ", b, ": unknown update rule");
+    TORCH_CHECK(ai[b * 6] >= 0 && ai[b * 6] <= 2, "env ", b, ": unknown update rule");
+    TORCH_CHECK(!ai[b * 6 + 5] || pot != nullptr, "env ", b, ": shaping needs the potential");
   }
   int64_t* sp = state.data_ptr<int64_t>();
   for (int64_t b = 0; b < B; ++b) {
@@ -667,10 +675,11 @@ std::tuple<at::Tensor, at::Tensor> train(
         for (int i = 0; i < 4; ++i) in.rp[i] = rw[b * 4 + i];
         in.slip = slip ? slip[b] : 0.0f;
         in.cands = cands ? cands + b * S : nullptr;
-        const int64_t* ib = ai + b * 5;
+        const int64_t* ib = ai + b * 6;
         const float* fb = af + b * 8;
-        in.algo = Algo{static_cast<int>(ib[0]), ib[1] != 0, ib[2] != 0, ib[3] != 0, ib[4],
+        in.algo = Algo{static_cast<int>(ib[0]), ib[1] != 0, ib[2] != 0, ib[3] != 0, ib[4], ib[5] != 0,
                        fb[0], fb[1], fb[2], fb[3], fb[4], fb[5], fb[6], fb[7]};
+        in.phi = in.algo.shaping ? pot + b * S : nullptr;
         EnvOut out;
         out.q = qp + b * S * A;
         out.st = sp + b * ST_N;
@@ -693,7 +702,7 @@ TORCH_LIBRARY(iql_torch_native, m) {
       "train(Tensor next_cell, Tensor legal, Tensor map_index, Tensor start_cell, Tensor goal_cell, "
       "Tensor? start_candidates, Tensor reward, Tensor max_steps, Tensor? slip_prob, Tensor seeds, "
       "Tensor algo_int, Tensor algo_float, Tensor rules, Tensor move_len, int width, int max_episodes, int repeat, "
-      "bool stop_on_converge, bool history, Tensor(a!) q, Tensor(b!) state, Tensor(c!) octile, int first, "
+      "bool stop_on_converge, bool history, Tensor? potential, Tensor(a!) q, Tensor(b!) state, Tensor(c!) octile, int first, "
       "int last) -> (Tensor, Tensor)");
 }
 
