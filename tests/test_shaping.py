@@ -140,6 +140,15 @@ def test_torch_loop_modes_agree_and_shaping_changes_only_the_shaped_envs():
     assert not any(torch.equal(r0.q[i], ru.q[i]) for i in range(5))
 
 
+@pytest.mark.slow  # about 15 s on 2 cores: tracing the sync-free block
+def test_captured_block_with_shaping_gives_the_host_loops_numbers():
+    p, algos = _mixed()
+    s = TrainSettings(max_episodes=10, repeat=3)
+    r0 = FusedTrainer(p, algos, s, seed=4, backend="torch").run()
+    assert_same(FusedTrainer(p, algos, s, seed=4, backend="torch", sync_every=4, capture="compile",
+                             compile_backend="eager").run(), r0)
+
+
 @pytest.mark.skipif(not native.available(), reason="native trainer unavailable")
 @pytest.mark.parametrize("n_actions", [8, 4])
 def test_native_equals_torch_with_shaping(n_actions):

@@ -52,6 +52,9 @@ moves ``1 + gamma`` beat one diagonal ``sqrt2`` once gamma < sqrt2 - 1.)
 **Slips.** With a slip probability > 0 the executed heading may be ``a - 1`` or ``a + 1``;
 Q0(s, a) is then the largest of the three deterministic bounds.
 
+The bound U (:func:`value_bound`) is also the potential of reward shaping
+(``AlgoConfig.shaping``, :mod:`iql_torch.learn.shaping`).
+
 The tables are built in float64, one per distinct (map, goal, rewards, gamma, kind,
 slips), and rounded up to float32 (never below the float64 bound).
 
