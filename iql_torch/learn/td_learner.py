@@ -90,8 +90,9 @@ class TDLearner:
             >>> from iql_torch.learn import ALGOS
             >>> from iql_torch.world import GridProblem
             >>> p = GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
-            >>> ln = TDLearner([ALGOS["cql"].replace(shaping="octile", gamma=0.5)], 1, problem=p)  # Phi = -1.5, -1, 0
-            >>> ln.shape(torch.tensor([-1.0]), torch.tensor([1]), torch.tensor([0]), torch.tensor([False])).tolist()  # away
+            >>> ln = TDLearner([ALGOS["cql"].replace(shaping="octile", gamma=0.5)], 1, problem=p)  # Phi -1.5, -1, 0
+            >>> # a step away from the goal, 1 -> 0: -1 + 0.5 * -1.5 - -1
+            >>> ln.shape(torch.tensor([-1.0]), torch.tensor([1]), torch.tensor([0]), torch.tensor([False])).tolist()
             [-0.75]
         """
         if self._phi is None:

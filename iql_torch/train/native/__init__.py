@@ -206,9 +206,10 @@ def rule_table(rules: HeuristicRules | None) -> torch.Tensor:
 def _algo_tensors(configs: Sequence[AlgoConfig]) -> tuple[torch.Tensor, torch.Tensor]:
     ints = [[UPDATE_RULES[c.update], int(c.backtracking), int(c.heuristic), int(c.staged), int(c.heuristic_episodes),
              int(c.shaping is not None)] for c in configs]
-    floats = [[c.alpha, c.gamma, 0.0 if isinstance(c.q_init, str) else c.q_init, c.eps_final, SCHEDULES[c.schedule.kind],
-               c.schedule.eps0, c.schedule.eps_min, c.schedule.decay] for c in configs]
-    return torch.tensor(ints, dtype=torch.int64).reshape(-1, 6), torch.tensor(floats, dtype=torch.float32).reshape(-1, 8)
+    floats = [[c.alpha, c.gamma, 0.0 if isinstance(c.q_init, str) else c.q_init, c.eps_final,
+               SCHEDULES[c.schedule.kind], c.schedule.eps0, c.schedule.eps_min, c.schedule.decay] for c in configs]
+    return (torch.tensor(ints, dtype=torch.int64).reshape(-1, 6),
+            torch.tensor(floats, dtype=torch.float32).reshape(-1, 8))
 
 
 def _move_lengths(n_actions: int) -> torch.Tensor:
