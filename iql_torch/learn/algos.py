@@ -53,8 +53,9 @@ class AlgoConfig:
             env's map and goal: ``"octile"`` (Q0 = -(move cost + discounted octile distance
             of the next cell), an upper bound on the optimal Q) or ``"exact"`` (the same with
             the planner's distances); see :mod:`iql_torch.learn.qinit`.
-        shaping: potential-based reward shaping: None (off), ``"octile"`` or ``"exact"``
-            (the potential is the heuristic bound of that ``q_init`` kind).
+        shaping: potential-based reward shaping (None: off), the learner sees
+            ``r + gamma Phi(s') - Phi(s)`` (``Phi`` = 0 at the goal) with ``Phi`` the state-value
+            bound U of ``"octile"`` or ``"exact"``; see :mod:`iql_torch.learn.shaping`.
         trace_lambda: Watkins Q(lambda) with replacing traces, in [0, 1] (Q-learning only;
             0, the default, is plain Q-learning): each TD error also updates the
             episode's earlier state-action pairs since the last exploratory action,
@@ -117,6 +118,8 @@ class AlgoConfig:
             raise ValueError(f"trace_lambda={self.trace_lambda} asks for Watkins Q(lambda) traces, a Q-learning "
                              f"method (they are cut at exploratory actions); update={self.update!r} cannot use "
                              "them: set update='q_learning' or trace_lambda=0")
+        if self.shaping is not None and self.shaping not in Q_HEURISTICS:
+            raise ValueError(f"shaping must be None, {' or '.join(map(repr, Q_HEURISTICS))}, got {self.shaping!r}")
         if self.backtracking and self.update != "q_learning":
             raise ValueError("backtracking sweeps use the Q-learning update; set update='q_learning'")
 

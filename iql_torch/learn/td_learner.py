@@ -22,6 +22,7 @@ from iql_torch.core.td import (
 )
 from iql_torch.core.traces import Trace, trace_step, trace_weights, trace_window
 from .algos import AlgoConfig, distinct_configs, per_env, per_env_field
+from .shaping import has_shaping, potential_table, shaped_reward
 
 __all__ = ["TDLearner", "trace_tables"]
 
@@ -60,6 +61,8 @@ class TDLearner:
             only used if some env has ``trace_lambda > 0``. The traces (``trace``, a
             :class:`~iql_torch.core.traces.Trace`; None without them) are checkpointed
             with the learner.
+        problem: the GridProblem, needed when a config shapes its reward (``shaping``):
+            the potential is built from its maps and goals (:func:`~iql_torch.learn.shaping.potential_table`).
 
     Example:
         >>> from iql_torch.learn import ALGOS
@@ -73,7 +76,7 @@ class TDLearner:
     """
 
     def __init__(self, configs: Sequence[AlgoConfig], memory_capacity: int, device=None, record: bool = True,
-                 n_cells: int | None = None, trace_cap: int | None = None):
+                 n_cells: int | None = None, trace_cap: int | None = None, problem=None):
         b = len(configs)
         self.alpha = per_env_field(configs, "alpha", torch.float32, device)
         self.gamma = per_env_field(configs, "gamma", torch.float32, device)
@@ -98,6 +101,15 @@ class TDLearner:
         self.trace: Trace | None = None
         if self.any_trace:
             self._init_traces(configs, memory_capacity if trace_cap is None else trace_cap, n_cells, device)
+        # the shaping potential, flat [B * S] (None: no shaping); rebuilt from the problem, not checkpointed
+        self._phi = self._shaped = None
+        if has_shaping(configs):
+            if problem is None:
+                raise ValueError("reward shaping (AlgoConfig.shaping) needs the problem (its maps and goals): "
+                                 "pass problem=")
+            self._phi = potential_table(problem, configs, device).reshape(-1)
+            self._n_cells = problem.n_cells
+            self._shaped = per_env(configs, lambda c: c.shaping is not None, torch.bool, device)
 
     def _init_traces(self, configs, cap: int, n_cells: int | None, device) -> None:
         """The traces' ring buffers and each env's window and weight table (constant)."""
@@ -120,6 +132,29 @@ class TDLearner:
             raise ValueError("TDLearner.observe: Watkins traces need the legal moves at the current state "
                              "(legal_here or bits_here) to tell greedy actions from exploratory ones")
         return old >= best
+
+    def shape(self, reward: torch.Tensor, cell: torch.Tensor, next_cell: torch.Tensor, terminated: torch.Tensor,
+              env: torch.Tensor | None = None) -> torch.Tensor:
+        """The reward the learner learns from: ``(r + gamma Phi(s')) - Phi(s)`` for the envs whose
+        config shapes (``Phi(s') = 0`` at a termination), ``reward`` itself for the others.
+
+        ``env``: the env index of each entry (default: one entry per env, in order).
+
+        Example:
+            >>> from iql_torch.learn import ALGOS
+            >>> from iql_torch.world import GridProblem
+            >>> p = GridProblem.build(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 0))
+            >>> ln = TDLearner([ALGOS["cql"].replace(shaping="octile", gamma=0.5)], 1, problem=p)  # Phi -1.5, -1, 0
+            >>> # a step away from the goal, 1 -> 0: -1 + 0.5 * -1.5 - -1
+            >>> ln.shape(torch.tensor([-1.0]), torch.tensor([1]), torch.tensor([0]), torch.tensor([False])).tolist()
+            [-0.75]
+        """
+        if self._phi is None:
+            return reward
+        env = self._rows if env is None else env
+        base = env * self._n_cells
+        here, nxt = self._phi[base + cell], self._phi[base + next_cell]
+        return torch.where(self._shaped[env], shaped_reward(reward, here, nxt, self.gamma[env], terminated), reward)
 
     def _row_base(self, q: torch.Tensor) -> torch.Tensor:
         """``arange(B) * S``: each env's first row in ``q.view(-1, A)``."""
@@ -216,7 +251,12 @@ class TDLearner:
         ``Q(s, .)`` (``q_here`` [B, A] if given) before the update to tell a greedy action
         from an exploratory one (:func:`~iql_torch.core.traces.trace_step`); the trace of
         an env is cleared when its episode ends here.
+        current ``Q(s, a)`` when it already has it (same numbers either way). With shaping
+        (``AlgoConfig.shaping``) every update, the deferred one and the chain learn from the
+        shaped reward (:meth:`shape`).
         """
+        if self._phi is not None:
+            reward = self.shape(reward, cell, next_cell, terminated)
         next_q = self.rows_at(q, next_cell)
         if next_bits is not None:
             bt = bit_tables(q.shape[-1], q.device)

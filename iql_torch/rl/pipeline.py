@@ -58,6 +58,9 @@ class TabularLearner:
         max_steps: the step cap, which bounds the Watkins traces' window (``trace_lambda >
             0``; needed only if some ``gamma * trace_lambda`` is 1). The traces read the
             legal moves of the current state from the root's ``action_mask``.
+        problem: the env's ``GridProblem``, needed for reward shaping (``AlgoConfig.shaping``):
+            the TD updates and the swept chains learn from the shaped reward, the env's stays
+            unshaped.
 
     ``update(td)`` takes what the collector yields, [B] or [B, 1], applies the TD updates,
     hands ``td`` to the :class:`Backtracking` (unless ``chains``, its output for this
@@ -77,7 +80,8 @@ class TabularLearner:
     IN_ROLES = ("observation", "action", "learning", "reward", "terminated", "truncated", "action_mask")
 
     def __init__(self, q: TabularQ, configs: Sequence[AlgoConfig], tables, map_index, exploration,
-                 backtracking: Backtracking | None = None, *, in_keys=None, max_steps: int | None = None):
+                 backtracking: Backtracking | None = None, *, in_keys=None, max_steps: int | None = None,
+                 problem=None):
         if not isinstance(q, TabularQ):
             raise TypeError(f"TabularLearner learns a TabularQ, got {type(q).__name__}: a network needs its own "
                             "learner (make_pipeline gives learner=None for it)")
@@ -86,7 +90,7 @@ class TabularLearner:
         self.in_keys = resolve_keys(self.IN_ROLES, in_keys, "TabularLearner in_keys")
         self._in = dict(zip(self.IN_ROLES, self.in_keys))
         self.learner = TDLearner(configs, 1, q.table.device, record=False, n_cells=q.table.shape[1],
-                                 trace_cap=max_steps)
+                                 trace_cap=max_steps, problem=problem)
         if self.learner.any_backtrack and backtracking is None:
             raise ValueError("some configs use backtracking: pass the pipeline's Backtracking (the chains module)")
         needs_eps = self.learner.any_expected or self.learner.any_sarsa
@@ -163,7 +167,10 @@ class TabularLearner:
         env, pos = env[take], pos[take]
         mem.states[env, pos] = chains[k["observation"]][take].to(mem.states.dtype)
         mem.actions[env, pos] = chains[k["action"]][take].to(mem.actions.dtype)
-        mem.rewards[env, pos] = chains["next", k["reward"]][take].reshape(-1).to(mem.rewards.dtype)
+        reward = chains["next", k["reward"]][take].reshape(-1).to(mem.rewards.dtype)
+        mem.rewards[env, pos] = self.learner.shape(reward, chains[k["observation"]][take],
+                                                   chains["next", k["observation"]][take],
+                                                   chains["next", k["terminated"]][take].reshape(-1), env)
         rows = env[pos == 0]
         if rows.unique().numel() != rows.numel():
             raise ValueError("TabularLearner: the chains hold two goal episodes of one env; pass the chains of "
@@ -272,7 +279,7 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
     if isinstance(q_module, TabularQ):
         problem = base_env.problem
         learner = TabularLearner(q_module, configs, problem.tables, problem.map_index, exploration, chains,
-                                 max_steps=int(problem.max_steps.max()))
+                                 max_steps=int(problem.max_steps.max()), problem=problem)
     return Pipeline(env, policy, q_module, exploration, tracking, chains, learner, configs, settings)
 
 
