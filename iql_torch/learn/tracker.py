@@ -55,6 +55,9 @@ class EpisodeTracker:
     ``max_visits`` bounds a count (the step cap + 1) so that the counts can be int16.
     ``headings`` (:class:`~iql_torch.core.explore.GoalHeadings` for the envs' fixed
     goals) looks the start headings up instead of computing them.
+    ``max_env_steps`` (None: none) is a per-env budget of steps over all episodes: the
+    step that spends it truncates its episode (:meth:`spends_budget`, for the driver's
+    truncation) and :meth:`end` then finishes the env, as out of episodes.
 
     Example:
         >>> tr = EpisodeTracker(1, n_cells=3, width=3, n_actions=8, max_episodes=5, repeat=2)
@@ -82,9 +85,13 @@ class EpisodeTracker:
         count_visits: bool = True,
         max_visits: int | None = None,
         headings: GoalHeadings | None = None,
+        max_env_steps: int | None = None,
     ):
         if max_episodes < 1 or repeat < 1:
             raise ValueError(f"max_episodes and repeat must be >= 1, got {max_episodes}, {repeat}")
+        if max_env_steps is not None and max_env_steps < 1:
+            raise ValueError(f"max_env_steps must be None or >= 1, got {max_env_steps}")
+        self.max_env_steps = max_env_steps
         self.width, self.n_actions = width, n_actions
         self.max_episodes, self.repeat, self.stop_on_converge = max_episodes, repeat, stop_on_converge
         i64 = lambda: torch.zeros(batch, dtype=torch.int64, device=device)  # noqa: E731
@@ -235,10 +242,27 @@ class EpisodeTracker:
             put_(steps, (rows, col), torch.where(mask, self.moves.to(torch.int32), steps.view(-1)[flat]), flat)
             put_(succ, (rows, col), torch.where(mask, reached, succ.view(-1)[flat]), flat)
         out_of_budget = mask & (self.episode >= self.max_episodes)
+        if self.max_env_steps is not None:
+            out_of_budget |= mask & (self.total_steps >= self.max_env_steps)
         stop = newly if self.stop_on_converge else torch.zeros_like(newly)
         self.finished |= out_of_budget | stop
         self.episode += (mask & ~self.finished).to(torch.int64)
         return newly
+
+    def spends_budget(self, terminated: torch.Tensor) -> torch.Tensor | None:
+        """bool [B]: the step about to be recorded spends the env's ``max_env_steps`` and does
+        not reach the goal, so it truncates the episode (None without a budget). Call it
+        before :meth:`step`; or the driver's truncation with it, like the step cap's.
+
+        Example:
+            >>> tr = EpisodeTracker(2, n_cells=2, width=2, n_actions=4, max_episodes=9, repeat=1, max_env_steps=3)
+            >>> tr.total_steps += torch.tensor([2, 1])
+            >>> tr.spends_budget(torch.tensor([False, False])).tolist(), tr.spends_budget(torch.tensor([True, False])).tolist()
+            ([True, False], [False, False])
+        """
+        if self.max_env_steps is None:
+            return None
+        return (self.total_steps >= self.max_env_steps - 1) & ~terminated
 
     @property
     def episodes_run(self) -> torch.Tensor:

@@ -28,7 +28,7 @@ from torchrl.modules import EGreedyModule, QValueModule
 from iql_torch.core.backtrack import ChainMemory
 from iql_torch.core.explore import HeuristicRules
 from iql_torch.learn import AlgoConfig, TDLearner, resolve_algos
-from iql_torch.train import TrainResult, TrainSettings, make_result, per_env_seeds
+from iql_torch.train import Deadline, TrainResult, TrainSettings, make_result, per_env_seeds
 
 from .chains import Backtracking
 from .exploration import Exploration
@@ -284,6 +284,9 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
     one); the fraction is the mean over envs of the episode budget used (1 for a finished
     env). ``q_module``: a :class:`TabularQ` to start from (default: a fresh table); a
     network is refused (this driver learns tables; use ``make_pipeline(q_module=...)``).
+    The settings' ``max_env_steps`` is :class:`EpisodeTracking`'s (the same numbers as the
+    fused trainer); their ``time_limit`` is checked after every batch (the result's
+    ``time_cut``, ``metrics["time_limited"]``).
 
     Example:
         >>> from iql_torch.rl import GridWorldEnv
@@ -311,6 +314,7 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
     if progress is not None:
         progress(*_progress(tracker))
     start = time.perf_counter()
+    deadline, cut = Deadline(pipe.settings.time_limit), False
     # the tabular policy needs no InitTracker or primers: say so, rather than let TorchRL guess
     collector = Collector(pipe.env, pipe.policy, frames_per_batch=b, total_frames=-1,
                           auto_register_policy_transforms=False)
@@ -318,6 +322,9 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
         for i, td in enumerate(collector):
             pipe.learner.update(td)
             if bool(tracker.finished.all()) or (max_batches is not None and i + 1 >= max_batches):
+                break
+            if deadline.over():
+                cut = True
                 break
             if progress is not None and (i + 1) % progress_every == 0:
                 progress(*_progress(tracker))
@@ -327,7 +334,7 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
     if progress is not None:
         progress(*_progress(tracker))
     return make_result(pipe.q.table, pipe.configs, tracker, base_env.problem, base_env.state.cell, wall,
-                       pipe.settings)
+                       pipe.settings, time_cut=cut)
 
 
 def _progress(tracker) -> tuple[float, str]:

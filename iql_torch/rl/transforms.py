@@ -41,7 +41,11 @@ class EpisodeTracking(Transform):
 
     Args:
         batch, n_cells, width, n_actions: the env's sizes.
-        max_episodes, repeat, stop_on_converge, history: see ``TrainSettings``.
+        max_episodes, repeat, stop_on_converge, history, max_env_steps: see ``TrainSettings``.
+            The env knows nothing of ``max_env_steps``: at the step that spends an env's
+            budget this transform sets its ``truncated`` and ``done`` (as ``StepCounter``
+            does), so the learner learns it as a truncation, the env finishes and
+            ``learning`` turns False (its later steps are not learned from).
         in_keys: the keys read, for the roles :attr:`IN_ROLES` = ``("observation",
             "goal", "action", "moved", "done", "terminated")`` (``goal`` an (x, y) pair;
             ``moved`` the step's length, zero on a bump); default: the role names.
@@ -64,14 +68,14 @@ class EpisodeTracking(Transform):
 
     def __init__(self, batch: int, n_cells: int, width: int, n_actions: int, *, max_episodes: int = 3000,
                  repeat: int = 10, stop_on_converge: bool = True, history: bool = True, device=None,
-                 in_keys=None, out_keys=None):
+                 in_keys=None, out_keys=None, max_env_steps: int | None = None):
         ins = resolve_keys(self.IN_ROLES, in_keys, "EpisodeTracking in_keys")
         outs = resolve_keys(self.OUT_ROLES, out_keys, "EpisodeTracking out_keys")
         super().__init__(in_keys=ins, out_keys=outs)
         self._in, self._out = dict(zip(self.IN_ROLES, ins)), dict(zip(self.OUT_ROLES, outs))
         self.batch, self.width, self.n_actions = batch, width, n_actions
         self.tracker = EpisodeTracker(batch, n_cells, width, n_actions, max_episodes, repeat, stop_on_converge,
-                                      history, device)
+                                      history, device, max_env_steps=max_env_steps)
 
     @classmethod
     def for_env(cls, env, settings=None, **keys) -> "EpisodeTracking":
@@ -92,7 +96,7 @@ class EpisodeTracking(Transform):
         s = settings or TrainSettings()
         return cls(env.batch_size[0], env.n_cells, env.width, env.n_actions, max_episodes=s.max_episodes,
                    repeat=s.repeat, stop_on_converge=s.stop_on_converge, history=s.history, device=env.device,
-                   **keys)
+                   max_env_steps=s.max_env_steps, **keys)
 
     def _write(self, td: TensorDictBase) -> TensorDictBase:
         tr, k = self.tracker, self._out
@@ -140,11 +144,24 @@ class EpisodeTracking(Transform):
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         tr, k = self.tracker, self._in
         live = ~tr.finished
+        term = next_tensordict[k["terminated"]].reshape(self.batch)
+        cut = tr.spends_budget(term)
         tr.step(live, tensordict[k["action"]], next_tensordict[k["observation"]], next_tensordict[k["moved"]])
+        if cut is not None:
+            self._truncate(next_tensordict, cut & live)
         done = next_tensordict[k["done"]].reshape(self.batch) & live
         if bool(done.any()):
             tr.end(done, next_tensordict[k["terminated"]].reshape(self.batch))
         return self._write(next_tensordict)
+
+    def _truncate(self, td: TensorDictBase, cut: torch.Tensor) -> None:
+        """Mark ``cut`` envs' step truncated and done (``done`` / ``truncated`` beside the
+        ``done`` key read, e.g. ``"done"`` and ``"truncated"``)."""
+        done_key = self._in["done"]
+        trunc_key = (done_key[:-1] + ("truncated",)) if isinstance(done_key, tuple) else "truncated"
+        for key in (done_key, trunc_key):
+            v = td.get(key)
+            td.set(key, v | cut.reshape(v.shape))
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         """Add the specs of the keys written (:attr:`out_keys`) to the env's observation spec.

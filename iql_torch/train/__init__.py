@@ -39,7 +39,7 @@ from .neural_settings import NeuralSettings
 from .native import available as native_available
 from .results import TrainResult, make_result
 from .settings import (
-    CHECK_EVERY, DEFAULT_THREADS, SYNC_EVERY, TrainSettings, available_memory, bounded_threads, check_memory,
+    CHECK_EVERY, DEFAULT_THREADS, SYNC_EVERY, Deadline, TrainSettings, available_memory, bounded_threads, check_memory,
     estimate_memory, per_env_seeds, usable_cpus,
 )
 from .state import LoopState, Phase

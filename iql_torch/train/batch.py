@@ -21,7 +21,7 @@ from .backend import plan_run
 from .loop import FusedTrainer
 from .native import NativeRun
 from .results import TrainResult
-from .settings import TrainSettings, per_env_seeds
+from .settings import Deadline, TrainSettings, per_env_seeds
 
 __all__ = ["BatchRun", "train_batch", "subset_problem"]
 
@@ -191,6 +191,7 @@ def train_batch(
         raise ValueError("groups must cover every env exactly once")
     results, times, done = [], [], 0
     converged = 0
+    deadline = Deadline(settings.time_limit)  # the batch's, over its sub-batches
     if progress is not None:
         progress(0.0, f"runs 0/{b}" + ("" if len(parts) == 1 else f" ({len(parts)} native sub-batches)"))
     for part in parts:
@@ -203,7 +204,7 @@ def train_batch(
                 fin, conv = int((nr.column("finished") != 0).sum()), int((nr.column("converged") != 0).sum())
                 progress((done + nr.progress() * n) / b, f"episode {nr.episodes_done}/{settings.max_episodes}, "
                          f"runs finished {done + fin}/{b}, converged {converged + conv}")
-        r = run.run(on_chunk)
+        r = run.run(on_chunk, time_left=None if deadline.limit is None else deadline.left())
         times.append((part, time.perf_counter() - t0))
         results.append((part, r))
         done += len(part)
@@ -235,7 +236,8 @@ def _merge(problem, cfgs, settings, results, wall) -> TrainResult:
     """
     if len(results) == 1 and results[0][0] == list(range(problem.batch)):
         r = results[0][1]
-        return TrainResult(r.q, [c.name for c in cfgs], r.metrics, r.greedy, wall, dataclasses.asdict(settings))
+        return TrainResult(r.q, [c.name for c in cfgs], r.metrics, r.greedy, wall, dataclasses.asdict(settings),
+                           r.time_cut)
     b = problem.batch
     order = torch.empty(b, dtype=torch.int64)
     pos = 0
@@ -246,8 +248,8 @@ def _merge(problem, cfgs, settings, results, wall) -> TrainResult:
     def cat(ts: list[torch.Tensor], edge: bool = False) -> torch.Tensor:
         if ts[0].dim() > 1:  # [n, T]: pad each to the widest T
             w = max(t.shape[1] for t in ts)
-            ts = [torch.cat([t, (t[:, -1:] if edge else torch.zeros_like(t[:, :1])).expand(-1, w - t.shape[1])], 1)
-                  for t in ts]
+            ts = [torch.cat([t, t[:, -1:].expand(-1, w - t.shape[1]) if edge else t.new_zeros(len(t), w - t.shape[1])], 1)
+                  for t in ts]  # (an empty history: a sub-batch the time limit never started)
         return torch.cat(ts)[order]
 
     q = torch.cat([r.q for _, r in results])[order]
@@ -255,4 +257,5 @@ def _merge(problem, cfgs, settings, results, wall) -> TrainResult:
     gs = [r.greedy for _, r in results]
     greedy = GreedyPaths(cat([g.cells for g in gs], edge=True), cat([g.reached for g in gs]),
                          cat([g.moves for g in gs]), cat([g.octile for g in gs]))
-    return TrainResult(q, [c.name for c in cfgs], metrics, greedy, wall, dataclasses.asdict(settings))
+    return TrainResult(q, [c.name for c in cfgs], metrics, greedy, wall, dataclasses.asdict(settings),
+                       any(r.time_cut for _, r in results))

@@ -39,7 +39,7 @@ from .backend import BACKENDS, resolve_backend
 from .capture import CAPTURE_MODES, CapturedBlock, held_tensors, pin, restore
 from .native import train_native
 from .results import TrainResult, make_result
-from .settings import CHECK_EVERY, SYNC_EVERY, TrainSettings, per_env_seeds
+from .settings import CHECK_EVERY, SYNC_EVERY, Deadline, TrainSettings, per_env_seeds
 from .state import LoopState, Phase, StepTables
 
 __all__ = ["FusedTrainer"]
@@ -136,6 +136,7 @@ class FusedTrainer:
         self._tables: StepTables | None = None  # the step's lookup tables, built with the state
         self._pins: list | None = None  # the state's storage, fixed when a block is first captured
         self._captured: CapturedBlock | None = None
+        self.time_cut = False  # the settings' time_limit stopped the run
 
     # -- the state ------------------------------------------------------------------
     def build(self) -> LoopState:
@@ -307,6 +308,8 @@ class FusedTrainer:
         s.counter += inc
         term = out.terminated
         trunc = truncated(s.t, p.max_steps, term)
+        if tr.max_env_steps is not None:  # the step that spends an env's budget truncates its episode
+            trunc = trunc | tr.spends_budget(term)
         nxt = out.next_cell
         next_bits = f.legal_bits[nxt if f.map_base is None else f.map_base + nxt]
         # Q(s, a) as read before the step; SARSA's deferred update may have changed it since
@@ -357,7 +360,7 @@ class FusedTrainer:
         A fresh run to the end goes to the backend :func:`~iql_torch.train.resolve_backend`
         picks (``auto``: native on the CPU when it can run the batch; same numbers, no
         progress calls); partial runs (``max_steps``) and resumed runs use the torch
-        loop. ``progress``, if given, is called every ``check_every`` steps of the torch loop.
+        loop. ``progress`` (if given) is called, and ``time_limit`` checked, every ``check_every`` torch steps.
 
         Example:
             >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
@@ -369,10 +372,9 @@ class FusedTrainer:
         """
         if self.native_result is not None and max_steps is None:
             return self.native_result
-        if self.steps_done == 0 and max_steps is None:
-            if resolve_backend(self.backend, self.problem, self.rules) == "native":
-                self.native_result = train_native(self.problem, self.configs, self.settings, self.seed, self.rules)
-                return self.native_result
+        if self.steps_done == 0 and max_steps is None and resolve_backend(self.backend, self.problem, self.rules) == "native":
+            self.native_result = train_native(self.problem, self.configs, self.settings, self.seed, self.rules)
+            return self.native_result
         self.advance(max_steps, progress, check_every)
         return self.result()
 
@@ -392,12 +394,20 @@ class FusedTrainer:
         """
         s = self.build()
         start = time.perf_counter()
+        self._deadline = Deadline(self.settings.time_limit, s.wall_time)
+        if self._over_time():
+            return 0
         if self.sync_every == 0:
             n = self._advance_host(max_steps, progress, check_every)
         else:
             n = self._advance_sync_free(max_steps, progress, check_every)
         s.wall_time += time.perf_counter() - start
         return n
+
+    def _over_time(self) -> bool:
+        """At a termination check with envs left: has the batch run past its time limit? (then it stops)"""
+        self.time_cut |= self._deadline.over()
+        return self.time_cut
 
     def _advance_host(self, max_steps, progress, check_every) -> int:
         s = self.state
@@ -417,18 +427,16 @@ class FusedTrainer:
                 live = int((~s.tracker.finished).sum())
                 if progress is not None:
                     progress(self)
+                if live and self._over_time():
+                    break
         if any_bt and bool(((s.phase == SWEEPING) | (s.phase == SWEPT)).any()):
             self._sweep()
         return n
 
-    def _live(self) -> int:
-        """Envs still learning or sweeping (a host sync)."""
-        return int((self.state.phase != FINISHED).sum())
-
     def _advance_sync_free(self, max_steps, progress, check_every) -> int:
         k = self.sync_every
         n = 0
-        live = self._live()
+        live = int((self.state.phase != FINISHED).sum())  # envs learning or sweeping
         while live > 0 and (max_steps is None or n < max_steps):
             left = None if max_steps is None else max_steps - n
             if self.capture is not None and self.state.steps_done % k == 0 and (left is None or left >= k):
@@ -440,9 +448,11 @@ class FusedTrainer:
                 n += 1
                 crossed = n % check_every == 0
             if crossed:
-                live = self._live()
+                live = int((self.state.phase != FINISHED).sum())  # envs learning or sweeping
                 if progress is not None:
                     progress(self)
+                if live and self._over_time():
+                    break
         # book what ended since the last booking (sweeps in progress go on in the next call)
         self._book()
         if self._pins is not None:
@@ -486,4 +496,5 @@ class FusedTrainer:
         if self.native_result is not None:
             return self.native_result
         s = self.build()
-        return make_result(s.q, self.configs, s.tracker, self.problem, s.cell, s.wall_time, self.settings)
+        return make_result(s.q, self.configs, s.tracker, self.problem, s.cell, s.wall_time, self.settings,
+                           time_cut=self.time_cut)

@@ -37,10 +37,12 @@ class TrainResult:
             ``episodes`` (run), ``successes``, ``total_steps``, ``repeated_moves`` and
             ``repeated_octile`` (the last successful path, i.e. the repeated one at
             convergence), and ``steps_history`` / ``success_history`` [B, E] if recorded (E: the most
-            episodes any env ran).
+            episodes any env ran); with a ``time_limit``, ``time_limited`` (bool: the env had
+            not finished when the time limit stopped the run).
         greedy: :class:`~iql_torch.learn.GreedyPaths` of the final greedy policies.
         wall_time: seconds of training (without the final rollout).
         settings: the run's :class:`~iql_torch.train.TrainSettings` as a dict.
+        time_cut: whether the time limit stopped the run (``settings["time_limit"]``).
 
     Example:
         >>> from iql_torch.world import GridProblem
@@ -57,17 +59,20 @@ class TrainResult:
     greedy: GreedyPaths
     wall_time: float
     settings: dict = field(default_factory=dict)
+    time_cut: bool = False
 
 
 def make_result(q, configs, tracker, problem: GridProblem, cell, wall_time: float,
-                settings: TrainSettings, copy: bool = True) -> TrainResult:
+                settings: TrainSettings, copy: bool = True, time_cut: bool = False) -> TrainResult:
     """Assemble a :class:`TrainResult` (shared by every driver, so all report alike).
 
     ``tracker`` is an :class:`~iql_torch.learn.EpisodeTracker` or anything with
     its metric attributes (the native driver passes its own). Random-start envs are
     rolled out greedily from their lowest-numbered start candidate (a fixed,
     driver-independent choice). ``copy=False`` hands the given tensors over instead of
-    cloning them (a driver whose state ends with the run).
+    cloning them (a driver whose state ends with the run). ``time_cut``: the time limit
+    stopped the run; with ``settings.time_limit`` the metric ``time_limited`` is then
+    the envs not ``tracker.finished`` (else all False).
 
     Example:
         >>> from iql_torch.learn import EpisodeTracker, resolve_algos
@@ -89,6 +94,8 @@ def make_result(q, configs, tracker, problem: GridProblem, cell, wall_time: floa
         "repeated_moves": keep(tr.last_moves),
         "repeated_octile": keep(tr.last_octile),
     }
+    if settings.time_limit is not None:
+        m["time_limited"] = ~tr.finished if time_cut else torch.zeros_like(tr.finished)
     if tr.history:  # [B, the most episodes any env ran]: storage past that is empty, whatever the driver
         n = int(m["episodes"].max()) if m["episodes"].numel() else 0
         m["steps_history"] = keep(tr.steps_history[:, :n].contiguous())
@@ -98,4 +105,4 @@ def make_result(q, configs, tracker, problem: GridProblem, cell, wall_time: floa
     if bool((start < 0).any()):
         start = torch.where(start < 0, problem.start_candidates.to(torch.int8).argmax(-1), start)
     greedy = greedy_paths(q, problem, start)
-    return TrainResult(keep(q), [c.name for c in configs], m, greedy, wall_time, asdict(settings))
+    return TrainResult(keep(q), [c.name for c in configs], m, greedy, wall_time, asdict(settings), time_cut)

@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import numbers
 import os
+import time
 from dataclasses import dataclass
 
 import torch
 
 from iql_torch.learn import HISTORY_CHUNK, MemoryLimitError
 
-__all__ = ["TrainSettings", "per_env_seeds", "SYNC_EVERY", "CHECK_EVERY", "DEFAULT_THREADS", "usable_cpus",
+__all__ = ["TrainSettings", "Deadline", "per_env_seeds", "SYNC_EVERY", "CHECK_EVERY", "DEFAULT_THREADS", "usable_cpus",
            "bounded_threads", "estimate_memory", "available_memory", "check_memory"]
 
 SYNC_EVERY = 8
@@ -96,6 +97,14 @@ class TrainSettings:
         history: record steps and success of every episode (for the figures).
         sweep_fraction: the torch loop sweeps waiting envs once this share of the
             live envs is waiting (or all are); only speed depends on it.
+        max_env_steps: a per-env budget of env steps over all its episodes (None: none).
+            The step that spends it truncates the running episode (as the step cap does:
+            no success, no sweep, unless that step reaches the goal) and the env
+            finishes, as out of episodes; the same numbers on every driver.
+        time_limit: wall-clock seconds of training per batch (None: none). Checked
+            between chunks (every ``check_every`` torch steps, native chunks of episodes,
+            TorchRL batches); envs not finished then are reported in
+            ``metrics["time_limited"]``. Not deterministic.
 
     Example:
         >>> TrainSettings().max_episodes
@@ -104,6 +113,10 @@ class TrainSettings:
         Traceback (most recent call last):
         ...
         ValueError: repeat must be an int >= 1, got 0
+        >>> TrainSettings(max_env_steps=0)
+        Traceback (most recent call last):
+        ...
+        ValueError: max_env_steps must be None or an int >= 1 (at most 2**62), got 0
     """
 
     max_episodes: int = 3000
@@ -111,6 +124,8 @@ class TrainSettings:
     stop_on_converge: bool = True
     history: bool = True
     sweep_fraction: float = 0.25
+    max_env_steps: int | None = None
+    time_limit: float | None = None
 
     def __post_init__(self):
         for name in ("max_episodes", "repeat"):
@@ -121,6 +136,38 @@ class TrainSettings:
                 raise ValueError(f"{name} must be <= {2**63 - 1} (int64), got {v}")
         if not 0.0 <= self.sweep_fraction <= 1.0:
             raise ValueError(f"sweep_fraction must lie in [0, 1], got {self.sweep_fraction}")
+        n = self.max_env_steps
+        if n is not None and (isinstance(n, bool) or not isinstance(n, numbers.Integral) or not 1 <= n <= 2**62):
+            raise ValueError(f"max_env_steps must be None or an int >= 1 (at most 2**62), got {n!r}")
+        t = self.time_limit
+        if t is not None and (isinstance(t, bool) or not isinstance(t, numbers.Real) or not 0 < t < float("inf")):
+            raise ValueError(f"time_limit must be None or a finite number of seconds > 0, got {t!r}")
+        if n is not None:
+            object.__setattr__(self, "max_env_steps", int(n))
+        if t is not None:
+            object.__setattr__(self, "time_limit", float(t))
+
+
+class Deadline:
+    """A batch's time limit: :meth:`over` once ``spent`` seconds (training before, e.g. a
+    resumed run's) plus the time since this was made exceed ``limit`` (None: never).
+
+    Example:
+        >>> Deadline(None).over(), Deadline(5.0, spent=6.0).over(), Deadline(60.0).over()
+        (False, True, False)
+    """
+
+    def __init__(self, limit: float | None, spent: float = 0.0):
+        self.limit = limit
+        self.t0 = time.perf_counter() - spent
+
+    def over(self) -> bool:
+        """Whether the training time so far exceeds the limit."""
+        return self.limit is not None and time.perf_counter() - self.t0 > self.limit
+
+    def left(self) -> float:
+        """Seconds left before the limit (inf without one; <= 0 once over)."""
+        return float("inf") if self.limit is None else self.limit - (time.perf_counter() - self.t0)
 
 
 def per_env_seeds(seed, batch: int, device=None) -> torch.Tensor:

@@ -136,7 +136,7 @@ class LoopState:
         tracker = EpisodeTracker(
             b, problem.n_cells, problem.width, problem.n_actions, s.max_episodes, s.repeat,
             s.stop_on_converge, s.history, dev, count_visits=count_visits, max_visits=cap + 1,
-            headings=headings,
+            headings=headings, max_env_steps=s.max_env_steps,
         )
         i64 = lambda: torch.zeros(b, dtype=torch.int64, device=dev)  # noqa: E731
         return cls(

@@ -52,12 +52,11 @@ from typing import Sequence
 import torch
 
 from iql_torch.learn import AlgoConfig, MemoryLimitError, has_heuristic_init, illegal_slots, init_q, resolve_algos
-from iql_torch.core.explore import SCHEDULES, HeuristicRules, KeepHeading, TowardGoal
-from iql_torch.core.grid import build_tables, step_cells
-from iql_torch.core.td import UPDATE_RULES
+from iql_torch.core.explore import HeuristicRules
 from iql_torch.world import GridProblem
 from ..results import TrainResult, make_result
-from ..settings import TrainSettings, available_memory, per_env_seeds
+from ..settings import Deadline, TrainSettings, available_memory, per_env_seeds
+from .inputs import _algo_tensors, _cpu_long, _move_lengths, rule_table, unsupported
 
 __all__ = ["available", "load_error", "train_native", "NativeRun", "STATE_COLUMNS", "rule_table", "build_dir",
            "unsupported"]
@@ -168,89 +167,6 @@ def load_error() -> BaseException | None:
     return _state["error"]
 
 
-def rule_table(rules: HeuristicRules | None) -> torch.Tensor:
-    """int64 [R, 2] (kind, parameter) of a heuristic rule set the native code can run.
-
-    Kind 0 is :class:`~iql_torch.core.explore.TowardGoal` (parameter: ``offset``), kind 1
-    :class:`~iql_torch.core.explore.KeepHeading` (parameter: ``spread``); ``None`` means
-    the default rule set.
-
-    Raises:
-        NotImplementedError: any other rule (e.g. a custom function): use the torch backend.
-
-    Example:
-        >>> rule_table(None).tolist()
-        [[0, 0], [0, 1], [0, 2], [1, 1]]
-        >>> rule_table(HeuristicRules([KeepHeading(0), TowardGoal(3)])).tolist()
-        [[1, 0], [0, 3]]
-    """
-    if rules is None:
-        rules = HeuristicRules.default()
-    seq = rules.rules if isinstance(rules, HeuristicRules) else list(rules)
-    out = []
-    for r in seq:
-        # exact types: a subclass may compute something else in __call__
-        if type(r) is TowardGoal:
-            out.append((0, r.offset))
-        elif type(r) is KeepHeading:
-            out.append((1, r.spread))
-        else:
-            raise NotImplementedError(
-                f"the native trainer runs only TowardGoal/KeepHeading rules, not {getattr(r, '__name__', None) or r!r}; "
-                "use the torch backend for custom heuristics"
-            )
-    return torch.tensor(out, dtype=torch.int64).reshape(-1, 2)
-
-
-def _algo_tensors(configs: Sequence[AlgoConfig]) -> tuple[torch.Tensor, torch.Tensor]:
-    ints = [
-        [UPDATE_RULES[c.update], int(c.backtracking), int(c.heuristic), int(c.staged), int(c.heuristic_episodes)]
-        for c in configs
-    ]
-    floats = [
-        [c.alpha, c.gamma, 0.0 if isinstance(c.q_init, str) else c.q_init, c.eps_final, SCHEDULES[c.schedule.kind], c.schedule.eps0, c.schedule.eps_min,
-         c.schedule.decay]
-        for c in configs
-    ]
-    return torch.tensor(ints, dtype=torch.int64).reshape(-1, 5), torch.tensor(floats, dtype=torch.float32).reshape(-1, 8)
-
-
-def _move_lengths(n_actions: int) -> torch.Tensor:
-    """float64 [A]: what ``step_cells`` reports as moved per heading, as the tracker sums it."""
-    t = build_tables(torch.zeros(3, 3, dtype=torch.bool), n_actions)
-    a = torch.arange(n_actions)
-    moved = step_cells(t, torch.zeros_like(a), torch.full_like(a, 4), a)[2]
-    return moved.to(torch.float64).contiguous()
-
-
-def _cpu_long(t: torch.Tensor) -> torch.Tensor:
-    return t.to(torch.int64).contiguous()
-
-
-def unsupported(problem: GridProblem, rules: HeuristicRules | None = None) -> str | None:
-    """Why the native trainer cannot run this batch (None if it can), without building it.
-
-    It runs CPU problems with 4 or 8 actions and the heuristic rule sets
-    :func:`rule_table` encodes; :func:`train_native` raises NotImplementedError with
-    this reason, :func:`~iql_torch.train.resolve_backend` falls back to torch on it.
-
-    Example:
-        >>> from iql_torch.world import GridProblem
-        >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
-        >>> unsupported(p) is None, unsupported(p.to("meta"))
-        (True, 'the native trainer runs on the CPU; the problem is on meta')
-    """
-    if problem.device.type != "cpu" or problem.tables.device.type != "cpu":
-        return f"the native trainer runs on the CPU; the problem is on {problem.device}"
-    if problem.n_actions not in (4, 8):
-        return f"the native trainer supports 4 or 8 actions, got {problem.n_actions}"
-    try:
-        rule_table(rules)
-    except NotImplementedError as e:
-        return str(e)
-    return None
-
-
 STATE_COLUMNS = ("converged", "converged_episode", "episode", "successes", "total_steps", "last_moves", "cell",
                  "finished", "counter", "streak", "path_hash1", "path_hash2", "path_length")
 """The columns of :attr:`NativeRun.state` (int64 [B, 13]): what an env carries from one episode to the next.
@@ -259,6 +175,8 @@ STATE_COLUMNS = ("converged", "converged_episode", "episode", "successes", "tota
 _COL = {k: i for i, k in enumerate(STATE_COLUMNS)}
 FIRST_CHUNK = 64
 """Episodes of a :class:`NativeRun`'s first chunk in :meth:`NativeRun.run`; later chunks double."""
+TIME_CHECK = 0.25
+"""Seconds a chunk of :meth:`NativeRun.run` aims at under a time limit (the limit is checked between chunks)."""
 
 
 class NativeRun:
@@ -276,7 +194,8 @@ class NativeRun:
         q: float32 [B, S, A] Q-tables; state: int64 [B, 13] (:data:`STATE_COLUMNS`);
         octile: float64 [B] length of the last successful path (NaN if none);
         episodes_done: episodes every unfinished env has run (the chunk frontier);
-        wall_time: seconds spent in the compiled loop.
+        wall_time: seconds spent in the compiled loop;
+        time_cut: whether the time limit stopped :meth:`run`.
 
     Example:
         >>> from iql_torch.world import GridProblem
@@ -320,6 +239,7 @@ class NativeRun:
             problem.reward.to(torch.float32).contiguous(), _cpu_long(problem.max_steps), slip, seed_t,
             algo_i, algo_f, table, _move_lengths(problem.n_actions), int(problem.width), int(settings.max_episodes),
             int(settings.repeat), bool(settings.stop_on_converge), bool(settings.history),
+            int(settings.max_env_steps or 2**63 - 1),
         )
         self.q = init_q(cfgs, problem.n_cells, problem.n_actions, "cpu", problem=problem)
         # the compiled loop writes the scalar q_init into the illegal slots: a heuristic table's go back after each call
@@ -331,6 +251,7 @@ class NativeRun:
         self.octile = torch.full((b,), float("nan"), dtype=torch.float64)
         self.episodes_done = 0
         self.wall_time = 0.0
+        self.time_cut = False
         self._hist: list[tuple[torch.Tensor, torch.Tensor]] = []
 
     def column(self, name: str) -> torch.Tensor:
@@ -388,20 +309,33 @@ class NativeRun:
         self.episodes_done = last
         return last - first + 1
 
-    def run(self, on_chunk=None) -> TrainResult:
+    def run(self, on_chunk=None, time_left: float | None = None) -> TrainResult:
         """Advance to the end in chunks of :data:`FIRST_CHUNK` episodes, doubling; the :meth:`result`.
 
         ``on_chunk(run)``, if given, is called after each chunk (progress, checkpoints); a
         chunk stops doubling once it takes over half a second then, so calls stay frequent.
+        With the settings' ``time_limit`` (counting :attr:`wall_time` so far), or
+        ``time_left`` seconds for this call, the run stops after the chunk that ends past it
+        (:attr:`time_cut`); chunks then start at 8 episodes and aim at :data:`TIME_CHECK`
+        seconds (at most doubling), so the check comes often. The numbers do not depend
+        on the chunks.
         """
-        n = FIRST_CHUNK
+        deadline = Deadline(time_left) if time_left is not None else Deadline(self.settings.time_limit, self.wall_time)
+        n = FIRST_CHUNK if deadline.limit is None else 8
         while not self.done:
+            if deadline.over():
+                self.time_cut = True
+                break
             t0 = time.perf_counter()
             self.advance(n)
             if on_chunk is not None:
                 on_chunk(self)
-                if time.perf_counter() - t0 > 0.5:
-                    continue
+            dt = time.perf_counter() - t0
+            if deadline.limit is not None:
+                n = max(1, min(2 * n, int(n * TIME_CHECK / max(dt, 1e-6))))
+                continue
+            if on_chunk is not None and dt > 0.5:
+                continue
             n *= 2
         return self.result()
 
@@ -420,11 +354,13 @@ class NativeRun:
         col = lambda k: self.column(k).clone()  # noqa: E731
         tracker = SimpleNamespace(  # what make_result reads of an EpisodeTracker
             converged=self.column("converged") != 0, converged_episode=col("converged_episode"),
-            episodes_run=self.episodes_run, successes=col("successes"), total_steps=col("total_steps"),
+            finished=self.column("finished") != 0, episodes_run=self.episodes_run, successes=col("successes"),
+            total_steps=col("total_steps"),
             last_moves=col("last_moves"), last_octile=self.octile.clone(),
             history=bool(self.settings.history), steps_history=steps_h, success_history=succ_h,
         )
-        return make_result(self.q, self.configs, tracker, self.problem, col("cell"), self.wall_time, self.settings)
+        return make_result(self.q, self.configs, tracker, self.problem, col("cell"), self.wall_time, self.settings,
+                           time_cut=self.time_cut)
 
     def state_dict(self) -> dict:
         """Clones of the state: ``q``, ``state``, ``octile``, the history so far, ``episodes_done``, ``wall_time``."""

@@ -216,6 +216,7 @@ struct Shared {
   std::vector<uint32_t> rule_mask;  // [R, A] candidate bits per reference heading
   std::vector<int> rule_ref;        // 0: goal heading, 1: previous action
   int64_t max_episodes, repeat;
+  int64_t max_env_steps;  // per env, over all episodes (INT64_MAX: none)
   bool stop_on_converge, history;
 };
 
@@ -387,7 +388,8 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
       r = r + p_goal * static_cast<float>(reached);
       ++counter;
       ++t;
-      const bool trunc = (t >= in.max_steps) && !reached;
+      // the step cap, or the step that spends the env's budget of env steps
+      const bool trunc = (t >= in.max_steps || total + t >= sh.max_env_steps) && !reached;
       const uint32_t nlm0 = lm_tab[nc];
       const uint32_t nlm = nlm0 ? nlm0 : all;
       const float* nq = Q + nc * A;
@@ -479,7 +481,7 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
       out.steps_hist[col] = static_cast<int32_t>(t);
       out.succ_hist[col] = reached;
     }
-    if (episode >= sh.max_episodes || (newly && sh.stop_on_converge)) {
+    if (episode >= sh.max_episodes || total >= sh.max_env_steps || (newly && sh.stop_on_converge)) {
       finished = true;
       break;
     }
@@ -538,7 +540,7 @@ std::tuple<at::Tensor, at::Tensor> train(
     const at::Tensor& max_steps, const std::optional<at::Tensor>& slip_prob, const at::Tensor& seeds,
     const at::Tensor& algo_int, const at::Tensor& algo_float, const at::Tensor& rules, const at::Tensor& move_len,
     int64_t width,
-    int64_t max_episodes, int64_t repeat, bool stop_on_converge, bool history, const at::Tensor& q,
+    int64_t max_episodes, int64_t repeat, bool stop_on_converge, bool history, int64_t max_env_steps, const at::Tensor& q,
     const at::Tensor& state, const at::Tensor& octile, int64_t first, int64_t last) {
   TORCH_CHECK(next_cell.dim() == 3 && legal.sizes() == next_cell.sizes(), "next_cell and legal must be [M, S, A]");
   const int64_t M = next_cell.size(0), S = next_cell.size(1), A = next_cell.size(2);
@@ -567,6 +569,7 @@ std::tuple<at::Tensor, at::Tensor> train(
   if (start_candidates.has_value()) chk(*start_candidates, at::kBool, {B, S}, "start_candidates");
   if (slip_prob.has_value()) chk(*slip_prob, at::kFloat, {B}, "slip_prob");
   TORCH_CHECK(max_episodes >= 1 && repeat >= 1, "max_episodes and repeat must be >= 1");
+  TORCH_CHECK(max_env_steps >= 1, "max_env_steps must be >= 1");
   TORCH_CHECK(first >= 1 && first <= last && last <= max_episodes, "need 1 <= first <= last <= max_episodes");
   chk(q, at::kFloat, {B, S, A}, "q");
   chk(state, at::kLong, {B, ST_N}, "state");
@@ -598,6 +601,7 @@ std::tuple<at::Tensor, at::Tensor> train(
   sh.move_len = move_len.data_ptr<double>();
   sh.max_episodes = max_episodes;
   sh.repeat = repeat;
+  sh.max_env_steps = max_env_steps;
   sh.stop_on_converge = stop_on_converge;
   sh.history = history;
   const int64_t R = rules.size(0);
@@ -693,7 +697,7 @@ TORCH_LIBRARY(iql_torch_native, m) {
       "train(Tensor next_cell, Tensor legal, Tensor map_index, Tensor start_cell, Tensor goal_cell, "
       "Tensor? start_candidates, Tensor reward, Tensor max_steps, Tensor? slip_prob, Tensor seeds, "
       "Tensor algo_int, Tensor algo_float, Tensor rules, Tensor move_len, int width, int max_episodes, int repeat, "
-      "bool stop_on_converge, bool history, Tensor(a!) q, Tensor(b!) state, Tensor(c!) octile, int first, "
+      "bool stop_on_converge, bool history, int max_env_steps, Tensor(a!) q, Tensor(b!) state, Tensor(c!) octile, int first, "
       "int last) -> (Tensor, Tensor)");
 }
 
