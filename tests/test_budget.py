@@ -7,7 +7,7 @@ import torch
 
 from iql_torch.learn import ALGOS
 from iql_torch.rl import GridWorldEnv, train_torchrl
-from iql_torch.train import FusedTrainer, NativeRun, TrainSettings, native_available, train_batch
+from iql_torch.train import FusedTrainer, NativeRun, TrainSettings, native_available, train_batch, train_checkpointed
 from iql_torch.train.native import train_native
 from iql_torch.world import GridProblem
 
@@ -176,3 +176,32 @@ def test_resume_under_a_step_budget_is_exact():
         b = NativeRun(p, algos, s, seeds=1)
         b.load_state_dict(a.state_dict())
         assert_same(b.run(), whole)
+
+
+@pytest.mark.parametrize("backend, budget", [("torch", 150), ("native", 900)])  # native: past its first chunk
+def test_checkpoint_files_resume_a_step_budget_exactly_and_honour_a_time_limit(tmp_path, backend, budget):
+    if backend == "native" and not native_available():
+        pytest.skip("the native trainer is not available")
+    p = GridProblem.build(MAZE, starts=(0, 0), goals=(5, 4), batch_size=2)
+    s = TrainSettings(max_episodes=40, repeat=2, stop_on_converge=False, max_env_steps=budget)
+    ck, algos = tmp_path / "ck.pt", ["sarsa", "iql"]
+    whole = FusedTrainer(p, algos, s, seed=1, backend=backend).run()  # the same numbers on both (tests above)
+    assert whole.metrics["total_steps"].tolist() == [budget, budget]
+    r0, _ = train_checkpointed(p, algos, s, 1, checkpoint=ck, every=50, run_config={}, stop_after=60, backend=backend)
+    r1, _ = train_checkpointed(p, algos, s, 1, checkpoint=ck, every=50, run_config={}, resume=True, backend=backend)
+    assert r0 is None
+    assert_same(r1, whole, settings=False)
+    cut = TrainSettings(max_episodes=3000, stop_on_converge=False, time_limit=1e-3)
+    r, tr = train_checkpointed(_slow(), ["cql", "iql"], cut, 0, checkpoint=tmp_path / "t.pt", every=10**6,
+                               run_config={}, backend=backend)
+    assert r.time_cut and r.metrics["time_limited"].tolist() == [True, True] and not tr.done
+
+
+def test_a_goal_reached_on_the_budgets_last_step_is_a_success_and_is_swept():
+    env = GridWorldEnv(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=[1])
+    one = FusedTrainer(env.problem, "iql", TrainSettings(max_episodes=1), seed=3, backend="torch").run()
+    n = int(one.metrics["total_steps"][0])
+    assert one.metrics["successes"].tolist() == [1]  # episode 1 reaches the goal in n steps
+    res = _drivers(env, "iql", TrainSettings(max_episodes=50, max_env_steps=n), seed=3)
+    for name, r in res.items():  # the budget ends the run exactly where max_episodes=1 did: swept, a success
+        assert_same(r, one, settings=False), name

@@ -26,7 +26,7 @@ from .batch import _done_text, _torch_progress
 from .loop import FusedTrainer
 from .native import STATE_COLUMNS, NativeRun
 from .results import TrainResult
-from .settings import TrainSettings, per_env_seeds
+from .settings import Deadline, TrainSettings, per_env_seeds
 
 __all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint", "check_checkpoint_config", "train_checkpointed",
            "TrainingInterrupted", "validate_state", "q_init_record"]
@@ -305,6 +305,8 @@ def train_checkpointed(
     ``run_config`` and whose backend must be this one); the final numbers equal an
     uninterrupted run's exactly, on either backend. ``stop_after`` stops once that many
     steps were taken in this call (an interruption, for tests); the result is then None.
+    The settings' ``time_limit`` (training time, a resumed run's before included) ends the
+    run with its result (``time_cut``) after the chunk that passes it.
     Ctrl-C, or a KeyboardInterrupt raised by ``progress``, writes a checkpoint of the
     state after the last chunk and raises :class:`TrainingInterrupted`.
 
@@ -349,13 +351,14 @@ def train_checkpointed(
         (lambda: progress(trainer.progress(), _native_text(trainer))) if used == "native"
         else (lambda: progress(*_torch_progress(trainer))))
     begin = saved = trainer.steps_done
+    deadline = Deadline(settings.time_limit, trainer.wall_time)  # the batch's time limit, resumed runs' time included
     on_disk = data is not None  # a checkpoint of this run is on disk
     chunk = NATIVE_FIRST_CHUNK
     consistent = True  # False while a chunk runs: a KeyboardInterrupt then may leave a half-done step
     with _deferred_sigint() as sigint:
         try:
             report()
-            while not trainer.done:
+            while not trainer.done and not trainer.time_cut:
                 if stop_after is not None and trainer.steps_done - begin >= stop_after:
                     break
                 consistent = False
@@ -364,6 +367,7 @@ def train_checkpointed(
                     trainer.advance(chunk)
                     if time.perf_counter() - t0 < 0.5:
                         chunk *= 2
+                    trainer.time_cut = deadline.over() and not trainer.done  # the torch loop's own advance checks
                 else:
                     n = min(TORCH_PIECE, every - (trainer.steps_done - saved))
                     if stop_after is not None:
@@ -384,7 +388,7 @@ def train_checkpointed(
                 raise
             raise TrainingInterrupted(Path(checkpoint), saved) from None
     save_checkpoint(checkpoint, trainer, run_config)
-    if not trainer.done:
+    if not trainer.done and not trainer.time_cut:
         return None, trainer
     res = trainer.result()
     if progress is not None:

@@ -395,7 +395,7 @@ class FusedTrainer:
         s = self.build()
         start = time.perf_counter()
         self._deadline = Deadline(self.settings.time_limit, s.wall_time)
-        if self._over_time():
+        if not self.done and self._over_time():
             return 0
         if self.sync_every == 0:
             n = self._advance_host(max_steps, progress, check_every)
