@@ -205,3 +205,17 @@ def test_a_goal_reached_on_the_budgets_last_step_is_a_success_and_is_swept():
     res = _drivers(env, "iql", TrainSettings(max_episodes=50, max_env_steps=n), seed=3)
     for name, r in res.items():  # the budget ends the run exactly where max_episodes=1 did: swept, a success
         assert_same(r, one, settings=False), name
+
+
+def test_progress_counts_the_share_of_the_step_budget_where_it_is_more():
+    p = GridProblem.build(torch.zeros(1, 20, dtype=torch.bool), starts=(0, 0), goals=(19, 0), max_steps=3)
+    s = TrainSettings(max_episodes=1000, max_env_steps=30)  # 10 episodes of 3 steps
+    if native_available():
+        run = NativeRun(p, "cql", s, seeds=0)
+        run.advance(4)  # 4 episodes: 4 / 1000 of the episodes, 12 / 30 of the steps
+        assert run.progress() == pytest.approx(0.4)
+    seen = []
+    env = GridWorldEnv(torch.zeros(1, 20, dtype=torch.bool), starts=(0, 0), goals=(19, 0), max_steps=3)
+    train_torchrl(env, "cql", s, seed=0, progress=lambda f, text: seen.append(f), progress_every=3)
+    # every 3 steps: 3 / 30 of the budget (not 1 / 1000 of the episodes), ..., 27 / 30, then done
+    assert seen == pytest.approx([0.0] + [k / 10 for k in range(1, 10)] + [1.0])

@@ -340,6 +340,9 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
 def _progress(tracker) -> tuple[float, str]:
     """(fraction of the episode budget used, mean over envs; a finished env counts 1, text)."""
     e = tracker.max_episodes
-    frac = torch.where(tracker.finished, 1.0, (tracker.episode - 1).clamp(0, e).to(torch.float64) / e)
+    used = (tracker.episode - 1).clamp(0, e).to(torch.float64) / e
+    if tracker.max_env_steps is not None:  # or the share of the step budget, where more
+        used = torch.maximum(used, tracker.total_steps.to(torch.float64) / tracker.max_env_steps)
+    frac = torch.where(tracker.finished, 1.0, used)
     return float(frac.mean()), (f"runs finished {int(tracker.finished.sum())}/{tracker.finished.numel()}, "
                                 f"converged {int(tracker.converged.sum())}")

@@ -218,7 +218,10 @@ def train_batch(
 def _torch_progress(trainer: FusedTrainer) -> tuple[float, str]:
     tr = trainer.tracker
     e = tr.max_episodes
-    frac = torch.where(tr.finished, 1.0, (tr.episode - 1).clamp(0, e).to(torch.float64) / e)
+    used = (tr.episode - 1).clamp(0, e).to(torch.float64) / e
+    if tr.max_env_steps is not None:  # or the share of the step budget, where more
+        used = torch.maximum(used, tr.total_steps.to(torch.float64) / tr.max_env_steps)
+    frac = torch.where(tr.finished, 1.0, used)
     done = int(tr.finished.sum())
     return float(frac.mean()), f"runs finished {done}/{tr.finished.numel()}, converged {int(tr.converged.sum())}"
 

@@ -275,9 +275,13 @@ class NativeRun:
         return int(self.column("total_steps").max()) if self.problem.batch else 0
 
     def progress(self) -> float:
-        """The share of the run done: finished envs count 1, the others episodes run / budget."""
-        e = self.settings.max_episodes
-        frac = torch.where(self.column("finished") != 0, 1.0, self.episodes_run.to(torch.float64) / e)
+        """The share of the run done: finished envs count 1, the others episodes run / budget
+        (or env steps / ``max_env_steps`` where more)."""
+        e, n = self.settings.max_episodes, self.settings.max_env_steps
+        used = self.episodes_run.to(torch.float64) / e
+        if n is not None:
+            used = torch.maximum(used, self.column("total_steps").to(torch.float64) / n)
+        frac = torch.where(self.column("finished") != 0, 1.0, used)
         return float(frac.mean()) if frac.numel() else 1.0
 
     def advance(self, episodes: int) -> int:
