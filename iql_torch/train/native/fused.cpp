@@ -220,6 +220,7 @@ struct Shared {
   std::vector<uint32_t> rule_mask;  // [R, A] candidate bits per reference heading
   std::vector<int> rule_ref;        // 0: goal heading, 1: previous action
   int64_t max_episodes, repeat;
+  int64_t max_env_steps;  // per env, over all episodes (INT64_MAX: none)
   bool stop_on_converge, history;
 };
 
@@ -409,7 +410,8 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
       if (in.phi) r = (r + gamma * (reached ? 0.0f : in.phi[nc])) - in.phi[cell];  // the learner's reward
       ++counter;
       ++t;
-      const bool trunc = (t >= in.max_steps) && !reached;
+      // the step cap, or the step that spends the env's budget of env steps
+      const bool trunc = (t >= in.max_steps || total + t >= sh.max_env_steps) && !reached;
       const uint32_t nlm0 = lm_tab[nc];
       const uint32_t nlm = nlm0 ? nlm0 : all;
       const float* nq = Q + nc * A;
@@ -520,7 +522,7 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
       out.steps_hist[col] = static_cast<int32_t>(t);
       out.succ_hist[col] = reached;
     }
-    if (episode >= sh.max_episodes || (newly && sh.stop_on_converge)) {
+    if (episode >= sh.max_episodes || total >= sh.max_env_steps || (newly && sh.stop_on_converge)) {
       finished = true;
       break;
     }
@@ -579,7 +581,7 @@ std::tuple<at::Tensor, at::Tensor> train(
     const at::Tensor& max_steps, const std::optional<at::Tensor>& slip_prob, const at::Tensor& seeds,
     const at::Tensor& algo_int, const at::Tensor& algo_float, const at::Tensor& rules, const at::Tensor& move_len,
     int64_t width,
-    int64_t max_episodes, int64_t repeat, bool stop_on_converge, bool history,
+    int64_t max_episodes, int64_t repeat, bool stop_on_converge, bool history, int64_t max_env_steps,
     const std::optional<at::Tensor>& potential, const at::Tensor& q,
     const at::Tensor& state, const at::Tensor& octile, int64_t first, int64_t last, const at::Tensor& trace_len,
     const at::Tensor& trace_off, const at::Tensor& trace_w) {
@@ -611,6 +613,7 @@ std::tuple<at::Tensor, at::Tensor> train(
   if (slip_prob.has_value()) chk(*slip_prob, at::kFloat, {B}, "slip_prob");
   if (potential.has_value()) chk(*potential, at::kFloat, {B, S}, "potential");
   TORCH_CHECK(max_episodes >= 1 && repeat >= 1, "max_episodes and repeat must be >= 1");
+  TORCH_CHECK(max_env_steps >= 1, "max_env_steps must be >= 1");
   TORCH_CHECK(first >= 1 && first <= last && last <= max_episodes, "need 1 <= first <= last <= max_episodes");
   chk(q, at::kFloat, {B, S, A}, "q");
   chk(state, at::kLong, {B, ST_N}, "state");
@@ -646,6 +649,7 @@ std::tuple<at::Tensor, at::Tensor> train(
   sh.move_len = move_len.data_ptr<double>();
   sh.max_episodes = max_episodes;
   sh.repeat = repeat;
+  sh.max_env_steps = max_env_steps;
   sh.stop_on_converge = stop_on_converge;
   sh.history = history;
   const int64_t R = rules.size(0);
@@ -751,8 +755,8 @@ TORCH_LIBRARY(iql_torch_native, m) {
       "train(Tensor next_cell, Tensor legal, Tensor map_index, Tensor start_cell, Tensor goal_cell, "
       "Tensor? start_candidates, Tensor reward, Tensor max_steps, Tensor? slip_prob, Tensor seeds, "
       "Tensor algo_int, Tensor algo_float, Tensor rules, Tensor move_len, int width, int max_episodes, int repeat, "
-      "bool stop_on_converge, bool history, Tensor? potential, Tensor(a!) q, Tensor(b!) state, Tensor(c!) octile, int first, "
-      "int last, Tensor trace_len, Tensor trace_off, Tensor trace_w) -> (Tensor, Tensor)");
+      "bool stop_on_converge, bool history, int max_env_steps, Tensor? potential, Tensor(a!) q, Tensor(b!) state, "
+      "Tensor(c!) octile, int first, int last, Tensor trace_len, Tensor trace_off, Tensor trace_w) -> (Tensor, Tensor)");
 }
 
 TORCH_LIBRARY_IMPL(iql_torch_native, CPU, m) { m.impl("train", &train); }
