@@ -10,6 +10,7 @@ Modules:
 * :mod:`~iql_torch.core.grid` -- actions, transition tables, the grid step, rewards.
 * :mod:`~iql_torch.core.explore` -- epsilon schedules, the heuristic rule set, action selection.
 * :mod:`~iql_torch.core.td` -- Q-learning, SARSA and Expected-SARSA targets and updates.
+* :mod:`~iql_torch.core.planning` -- Dyna-Q and prioritized sweeping on a learned model.
 * :mod:`~iql_torch.core.backtrack` -- the memory matrix and the batched reverse sweep.
 * :mod:`~iql_torch.core.ebu` -- Episodic Backward Update targets over padded episodes (neural learners).
 * :mod:`~iql_torch.core.tracking` -- visit counts, path hashes and the paper's stop rule.

@@ -55,6 +55,7 @@ class Lane(enum.IntEnum):
     MAP_GOAL = 9  #: the goal on a freshly drawn random map (world.pools)
     MAP_START = 10  #: the start in the goal's component on a freshly drawn random map (world.pools)
     MAP_ROW = 11  #: which (map, start, goal) row of a map-file pool a reset plays (world.pools)
+    PLAN = 12  #: Dyna-Q's visited pair of a planning step (core.planning: keyed by counter * N + j)
 
 
 def _mix32(x: torch.Tensor) -> torch.Tensor:

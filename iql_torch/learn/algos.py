@@ -23,6 +23,7 @@ from typing import Sequence
 import torch
 
 from iql_torch.core.explore import Schedule
+from iql_torch.core.planning import PLANNERS
 from iql_torch.core.td import UPDATE_RULES
 
 __all__ = ["AlgoConfig", "ALGOS", "ABLATIONS", "Q_HEURISTICS", "resolve_algos", "per_env", "per_env_field"]
@@ -53,6 +54,14 @@ class AlgoConfig:
             env's map and goal: ``"octile"`` (Q0 = -(move cost + discounted octile distance
             of the next cell), an upper bound on the optimal Q) or ``"exact"`` (the same with
             the planner's distances); see :mod:`iql_torch.learn.qinit`.
+        planning_steps: planning updates after each real step (0, the default: none).
+            Each env learns a deterministic model of the transitions it took and backs
+            pairs up with the Q-learning (max) backup on it, whatever ``update`` is
+            (SARSA plans with the max backup too); see :mod:`iql_torch.core.planning`.
+        planning: which pairs: ``"prioritized"`` (prioritized sweeping, Moore & Atkeson
+            1993) or ``"random"`` (Dyna-Q, Sutton 1990: uniform over the visited pairs).
+        planning_threshold: prioritized sweeping's theta: a pair is queued only if its
+            TD error exceeds it (>= 0).
 
     Example:
         >>> ALGOS["iql"].schedule.kind, ALGOS["cql"].schedule.kind
@@ -72,6 +81,9 @@ class AlgoConfig:
     alpha: float = 0.1
     gamma: float = 0.99
     q_init: "float | str" = 0.0
+    planning_steps: int = 0
+    planning: str = "prioritized"
+    planning_threshold: float = 1e-4
 
     def __post_init__(self):
         if self.update not in UPDATE_RULES:
@@ -96,6 +108,14 @@ class AlgoConfig:
                              f"got {self.q_init!r}")
         elif not math.isfinite(self.q_init):
             raise ValueError(f"q_init must be finite, got {self.q_init}")
+        if isinstance(self.planning_steps, bool) or not isinstance(self.planning_steps, int) \
+                or self.planning_steps < 0:
+            raise ValueError(f"planning_steps must be an int >= 0, got {self.planning_steps!r}")
+        if self.planning not in PLANNERS:
+            raise ValueError(f"unknown planning {self.planning!r}; choose from {sorted(PLANNERS)}")
+        if isinstance(self.planning_threshold, bool) or not isinstance(self.planning_threshold, (int, float)) \
+                or not 0.0 <= self.planning_threshold < math.inf:
+            raise ValueError(f"planning_threshold must be a finite number >= 0, got {self.planning_threshold!r}")
         if self.backtracking and self.update != "q_learning":
             raise ValueError("backtracking sweeps use the Q-learning update; set update='q_learning'")
 

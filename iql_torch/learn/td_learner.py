@@ -1,5 +1,6 @@
-"""The TD learner: online TD updates (Q-learning, SARSA, Expected SARSA) and the
-backtracking memory with its reverse sweep, per env.
+"""The TD learner: online TD updates (Q-learning, SARSA, Expected SARSA), the
+backtracking memory with its reverse sweep, and model-based planning (Dyna-Q,
+prioritized sweeping: :mod:`iql_torch.core.planning`), per env.
 
 Example:
     >>> from iql_torch.learn import ALGOS
@@ -16,6 +17,7 @@ import torch
 from iql_torch.core.backtrack import ChainMemory, reverse_sweep
 from iql_torch.core.bits import bit_tables
 from iql_torch.core.inplace import put_
+from iql_torch.core.planning import PLANNERS, PlanModel, plan_step, push, random_pairs, record
 from iql_torch.core.td import UPDATE_RULES, expected_sarsa_target, q_learning_target, sarsa_target, td_update
 from .algos import AlgoConfig, per_env, per_env_field
 
@@ -32,6 +34,9 @@ class TDLearner:
         record: keep the chains here (the fused trainer). The TorchRL pipeline passes
             False: its ``Backtracking`` module cuts them from the collected data and the
             ``TabularLearner`` hands them to :meth:`sweep`.
+        n_cells, n_actions: the table's shape, to allocate the planning model (``planner``,
+            a :class:`~iql_torch.core.planning.PlanModel`) up front when some env plans
+            (else on the first :meth:`observe`).
 
     Example:
         >>> from iql_torch.learn import ALGOS
@@ -45,7 +50,7 @@ class TDLearner:
     """
 
     def __init__(self, configs: Sequence[AlgoConfig], memory_capacity: int, device=None, record: bool = True,
-                 n_cells: int | None = None):
+                 n_cells: int | None = None, n_actions: int | None = None):
         b = len(configs)
         self.alpha = per_env_field(configs, "alpha", torch.float32, device)
         self.gamma = per_env_field(configs, "gamma", torch.float32, device)
@@ -64,6 +69,20 @@ class TDLearner:
         self._is_sarsa = self.rule == UPDATE_RULES["sarsa"]
         self._is_expected = self.rule == UPDATE_RULES["expected_sarsa"]
         self._base: dict = {}
+        # planning (the model is learner state: a public field, so checkpoints carry it)
+        self.max_planning = max(c.planning_steps for c in configs) if b else 0
+        self.planner: PlanModel | None = None
+        if self.max_planning:
+            self._plan_n = per_env_field(configs, "planning_steps", torch.int64, device)
+            kind = per_env(configs, lambda c: PLANNERS[c.planning], torch.int64, device)
+            self._plans = self._plan_n > 0
+            self._prio = self._plans & (kind == PLANNERS["prioritized"])
+            self._random = self._plans & (kind == PLANNERS["random"])
+            self._any_prio, self._any_random = bool(self._prio.any()), bool(self._random.any())
+            self._theta = per_env_field(configs, "planning_threshold", torch.float32, device)
+            self._device = device
+            if n_cells is not None and n_actions is not None:
+                self.planner = PlanModel.empty(b, n_cells, n_actions, device)
         # may observe() read a mask on the host to skip work? (see EpisodeTracker.host_sync)
         self.host_sync = torch.device(device or "cpu").type == "cpu"
 
@@ -191,6 +210,51 @@ class TDLearner:
         self._put(q, flat, cell, action, torch.where(now, td_update(old, target, self.alpha), old))
         if self.record:
             self.memory.append(mask & self.backtrack, cell, action, reward)
+        if self.max_planning:
+            self._learn_model(q, mask, cell * q.shape[-1] + action, next_cell, reward, terminated, (t_q - old).abs())
+
+    def _learn_model(self, q, mask, k, next_cell, reward, terminated, p) -> None:
+        """Record the transition in the planning envs' model; prioritized sweeping queues
+        (s, a) with its Q-learning TD error ``p`` (the real update's error for Q-learning)."""
+        if self.planner is None:
+            self.planner = PlanModel.empty(q.shape[0], q.shape[1], q.shape[2], self._device)
+        m = mask & self._plans
+        record(self.planner, m, k, next_cell, reward, terminated)
+        if self._any_prio:
+            push(self.planner, m & self._prio, k, p, self._theta)
+
+    def plan(self, q: torch.Tensor, mask: torch.Tensor, counter: torch.Tensor, seed: torch.Tensor,
+             legal: torch.Tensor, map_index: torch.Tensor, width: int) -> None:
+        """The planning updates after a real step (:meth:`observe`) of the ``mask`` envs, in place.
+
+        Env b does ``planning_steps`` updates ``j = 0, 1, ...``: Dyna-Q's with the pair
+        drawn at key ``counter[b] * planning_steps + j`` (``counter``: the step counter
+        after the step), prioritized sweeping's from its queue. Always the Q-learning
+        backup, for SARSA and Expected SARSA too. ``legal``: bool [M, S, A], ``map_index``
+        int64 [B], ``width`` the grid's. Nothing to do (returns at once) without planning.
+
+        Example:
+            >>> from iql_torch.learn import ALGOS
+            >>> ln = TDLearner([ALGOS["cql"].replace(planning_steps=1, alpha=1.0)], 1, n_cells=2, n_actions=1)
+            >>> q = torch.zeros(1, 2, 1); legal = torch.ones(1, 2, 1, dtype=torch.bool); on = torch.tensor([True])
+            >>> z = torch.tensor([0])
+            >>> ln.observe(q, on, z, z, torch.tensor([-1.0]), torch.tensor([1]), torch.tensor([False]),
+            ...            torch.tensor([False]), legal[0, [1]], torch.tensor([0.0]))
+            >>> q[0, 1, 0] = -5.0   # as if learnt elsewhere: (0, 0) is queued with |delta| = 1
+            >>> ln.plan(q, on, torch.tensor([1]), torch.tensor([0]), legal, z, 2)
+            >>> round(q[0, 0, 0].item(), 4)   # -1 + 0.99 * -5
+            -5.95
+        """
+        if not self.max_planning or self.planner is None:
+            return
+        m = self.planner
+        for j in range(self.max_planning):
+            on = mask & (j < self._plan_n)
+            if self._any_random:
+                k = random_pairs(m, seed, counter * self._plan_n + j)
+                plan_step(q, m, on & self._random, legal, map_index, width, self.alpha, self.gamma, self._theta, k=k)
+            if self._any_prio:
+                plan_step(q, m, on & self._prio, legal, map_index, width, self.alpha, self.gamma, self._theta)
 
     def sweep(
         self, q: torch.Tensor, rows: torch.Tensor, legal_table: torch.Tensor, map_index: torch.Tensor,

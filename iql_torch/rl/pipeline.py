@@ -82,7 +82,8 @@ class TabularLearner:
         self.exploration, self.backtracking = exploration, backtracking
         self.in_keys = resolve_keys(self.IN_ROLES, in_keys, "TabularLearner in_keys")
         self._in = dict(zip(self.IN_ROLES, self.in_keys))
-        self.learner = TDLearner(configs, 1, q.table.device, record=False)
+        self.learner = TDLearner(configs, 1, q.table.device, record=False, n_cells=q.table.shape[1],
+                                 n_actions=q.table.shape[2])
         if self.learner.any_backtrack and backtracking is None:
             raise ValueError("some configs use backtracking: pass the pipeline's Backtracking (the chains module)")
         needs_eps = self.learner.any_expected or self.learner.any_sarsa
@@ -134,6 +135,10 @@ class TabularLearner:
             q, live, s, a, nxt[k["reward"]].reshape(b), nxt[k["observation"]],
             nxt[k["terminated"]].reshape(b), nxt[k["truncated"]].reshape(b), nxt[k["action_mask"]], eps,
         )
+        if self.learner.max_planning:  # the counter after the step keys Dyna-Q's draws
+            require_keys(nxt, ["rng"], "TabularLearner (planning)", writer="GridWorldEnv")
+            rng = nxt["rng"].reshape(b, 2)
+            self.learner.plan(q, live, rng[:, 1], rng[:, 0], self.tables.legal, self.map_index, self.tables.width)
         if self.backtracking is None:
             return chains
         if chains is None:

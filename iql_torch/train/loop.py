@@ -312,6 +312,7 @@ class FusedTrainer:
         # Q(s, a) as read before the step; SARSA's deferred update may have changed it since
         q_sa = None if ln.any_sarsa else q_row.gather(1, a.unsqueeze(1)).squeeze(1)
         ln.observe(s.q, act, cell, a, out.reward, nxt, term, trunc, None, eps, next_bits=next_bits, q_sa=q_sa)
+        ln.plan(s.q, act, s.counter, self.seed, p.tables.legal, p.map_index, p.width)
         tr.step(act, a, nxt, out.moved)
         s.cell = torch.where(act, nxt, cell)
         done = act & (term | trunc)

@@ -93,7 +93,8 @@ class LoopState:
         tracker: the :class:`~iql_torch.learn.EpisodeTracker` (visits, path
             identity, the stop rule, metrics).
         learner: the :class:`~iql_torch.learn.TDLearner` (SARSA's pending update,
-            the backtracking chains; its per-env step sizes ride along).
+            the backtracking chains, the planning model and queue when some env plans;
+            its per-env step sizes ride along).
         steps_done: lockstep steps taken.
         wall_time: seconds spent training.
 
@@ -145,7 +146,7 @@ class LoopState:
             phase=torch.full((b,), int(Phase.ACTING), dtype=torch.int8, device=dev),
             sweep_pos=torch.full((b,), -1, dtype=torch.int64, device=dev),
             tracker=tracker,
-            learner=TDLearner(configs, cap, dev, n_cells=problem.n_cells),
+            learner=TDLearner(configs, cap, dev, n_cells=problem.n_cells, n_actions=problem.n_actions),
         )
 
     def tensors(self) -> list[Slot]:

@@ -54,10 +54,12 @@ import torch
 from iql_torch.learn import AlgoConfig, MemoryLimitError, has_heuristic_init, illegal_slots, init_q, resolve_algos
 from iql_torch.core.explore import SCHEDULES, HeuristicRules, KeepHeading, TowardGoal
 from iql_torch.core.grid import build_tables, step_cells
+from iql_torch.core.planning import PLANNERS
 from iql_torch.core.td import UPDATE_RULES
 from iql_torch.world import GridProblem
 from ..results import TrainResult, make_result
 from ..settings import TrainSettings, available_memory, per_env_seeds
+from .planning import load_model, model_args, model_state, new_model
 
 __all__ = ["available", "load_error", "train_native", "NativeRun", "STATE_COLUMNS", "rule_table", "build_dir",
            "unsupported"]
@@ -203,16 +205,11 @@ def rule_table(rules: HeuristicRules | None) -> torch.Tensor:
 
 
 def _algo_tensors(configs: Sequence[AlgoConfig]) -> tuple[torch.Tensor, torch.Tensor]:
-    ints = [
-        [UPDATE_RULES[c.update], int(c.backtracking), int(c.heuristic), int(c.staged), int(c.heuristic_episodes)]
-        for c in configs
-    ]
-    floats = [
-        [c.alpha, c.gamma, 0.0 if isinstance(c.q_init, str) else c.q_init, c.eps_final, SCHEDULES[c.schedule.kind], c.schedule.eps0, c.schedule.eps_min,
-         c.schedule.decay]
-        for c in configs
-    ]
-    return torch.tensor(ints, dtype=torch.int64).reshape(-1, 5), torch.tensor(floats, dtype=torch.float32).reshape(-1, 8)
+    ints = [[UPDATE_RULES[c.update], int(c.backtracking), int(c.heuristic), int(c.staged), int(c.heuristic_episodes),
+             c.planning_steps, PLANNERS[c.planning]] for c in configs]
+    floats = [[c.alpha, c.gamma, 0.0 if isinstance(c.q_init, str) else c.q_init, c.eps_final, SCHEDULES[c.schedule.kind],
+               c.schedule.eps0, c.schedule.eps_min, c.schedule.decay, c.planning_threshold] for c in configs]
+    return torch.tensor(ints, dtype=torch.int64).reshape(-1, 7), torch.tensor(floats, dtype=torch.float32).reshape(-1, 9)
 
 
 def _move_lengths(n_actions: int) -> torch.Tensor:
@@ -329,6 +326,7 @@ class NativeRun:
         self.state[:, _COL["last_moves"]] = -1
         self.state[:, _COL["episode"]] = 1
         self.octile = torch.full((b,), float("nan"), dtype=torch.float64)
+        self.plan = new_model(cfgs, problem.n_cells, problem.n_actions)  # the planning model (None: no env plans)
         self.episodes_done = 0
         self.wall_time = 0.0
         self._hist: list[tuple[torch.Tensor, torch.Tensor]] = []
@@ -378,7 +376,8 @@ class NativeRun:
                     f"the per-episode history of {self.problem.batch} runs x {last - first + 1} more episodes needs "
                     f"{need / 1e9:.2f} GB but {avail / 1e9:.2f} GB is available ({where}): lower --episodes or --seeds")
         t0 = time.perf_counter()
-        steps, succ = torch.ops.iql_torch_native.train(*self._inputs, self.q, self.state, self.octile, first, last)
+        steps, succ = torch.ops.iql_torch_native.train(*self._inputs, self.q, self.state, self.octile, first, last,
+                                                     *model_args(self.plan))
         if self._illegal_q0 is not None:
             slots, values = self._illegal_q0
             self.q.view(-1)[slots] = values
@@ -431,12 +430,13 @@ class NativeRun:
         steps_h, succ_h = self.history()
         return {"q": self.q.clone(), "state": self.state.clone(), "octile": self.octile.clone(),
                 "steps_history": steps_h.clone(), "success_history": succ_h.clone(),
-                "episodes_done": int(self.episodes_done), "wall_time": float(self.wall_time)}
+                "episodes_done": int(self.episodes_done), "wall_time": float(self.wall_time), **model_state(self.plan)}
 
     def load_state_dict(self, state: dict) -> None:
         """Continue from :meth:`state_dict` output (keys, dtypes and shapes checked; see
         :func:`~iql_torch.train.validate_state` for the ranges)."""
-        expected = {"q", "state", "octile", "steps_history", "success_history", "episodes_done", "wall_time"}
+        expected = {"q", "state", "octile", "steps_history", "success_history", "episodes_done", "wall_time",
+                    *model_state(self.plan)}
         if set(state) != expected:
             raise ValueError(f"checkpoint keys do not match: missing {sorted(expected - set(state))}, "
                              f"unexpected {sorted(set(state) - expected)}")
@@ -450,6 +450,7 @@ class NativeRun:
             if not isinstance(v, torch.Tensor) or v.dtype != dt or tuple(v.shape) != shape:
                 got = f"{v.dtype} {tuple(v.shape)}" if isinstance(v, torch.Tensor) else type(v).__name__
                 raise ValueError(f"checkpoint entry {k}: {got} does not match {dt} {shape}")
+        load_model(self.plan, state, self.problem.n_cells)
         self.q = state["q"].clone().contiguous()
         self.state = state["state"].clone().contiguous()
         self.octile = state["octile"].clone().contiguous()

@@ -13,6 +13,10 @@
 //   target   = r + gamma * max_legal Q(s')        (r + 0 at the goal)
 //   Q(s, a) += alpha * (target - Q(s, a))
 //   epsilon schedules in double, cast to float; Expected-SARSA expectation in double.
+// Planning (core/planning.py): after each real update, planning_steps Q-learning backups
+// on the env's learned model (Dyna-Q: a uniform visited pair; prioritized sweeping: a
+// binary heap with lazy deletion keyed (priority desc, index asc) over the dense
+// priority table, so it pops what torch's argmax picks).
 //
 // Registered as torch.ops.iql_torch_native.train (see iql_torch/native/__init__.py).
 
@@ -188,7 +192,29 @@ struct Algo {
   int64_t heuristic_episodes;
   float alpha, gamma, q_init, eps_final;
   float kind, eps0, eps_min, decay;  // the schedule's float32 [4] as core.explore
+  int64_t plan_n;   // planning steps per real step (0: none)
+  int plan_kind;    // 0: prioritized sweeping, 1: Dyna-Q (core.planning.PLANNERS)
+  float theta;      // prioritized sweeping's threshold
 };
+
+constexpr int PLAN_PRIORITIZED = 0, PLAN_LANE = 12;
+
+// uniform(seed, counter, lane) of core/rng.py, uncached (the planning lane).
+inline float uniform_at(int64_t seed, int64_t counter, int lane) {
+  const uint64_t s32 = static_cast<uint64_t>((seed ^ (seed >> 32)) & static_cast<int64_t>(M32));
+  const uint64_t k = mix32(static_cast<uint64_t>(((counter >> 32) + static_cast<int64_t>(lane + 1) * GOLD) &
+                                                 static_cast<int64_t>(M32)));
+  uint64_t h = mix32((static_cast<uint64_t>(counter) & M32) ^ k);
+  h = mix32(h ^ s32);
+  return static_cast<float>(static_cast<int64_t>(h >> 8)) * (1.0f / 16777216.0f);
+}
+
+// a queue entry: pops the largest priority, ties to the smallest index
+struct PEntry {
+  float p;
+  int64_t k;
+};
+inline bool pe_less(const PEntry& x, const PEntry& y) { return x.p < y.p || (x.p == y.p && x.k > y.k); }
 
 // Explorer.epsilon for one env: stages, then epsilon_at in double, cast to float.
 inline float epsilon(const Algo& g, int64_t episode, bool converged) {
@@ -240,6 +266,13 @@ struct EnvOut {
   int32_t* steps_hist;  // [last - first + 1]: episodes first..last
   bool* succ_hist;
   int64_t first, last;
+  // the planning model (core.planning.PlanModel's rows, [S * A] each; nullptr without planning)
+  int64_t* pnext;
+  float* preward;
+  bool* pterm;
+  int64_t* pvis;
+  int64_t* pcount;
+  float* pprio;
 };
 
 struct Scratch {
@@ -249,6 +282,7 @@ struct Scratch {
   std::vector<int32_t> mem_s;
   std::vector<uint8_t> mem_a;
   std::vector<float> mem_r;
+  std::vector<PEntry> heap;
 };
 
 template <int A, int RULE, bool HEUR>
@@ -309,6 +343,74 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
   int64_t last_moves = st[ST_LAST_MOVES], successes = st[ST_SUCCESSES], total = st[ST_TOTAL];
   double last_oct = *out.last_octile;
   int64_t cell = st[ST_CELL];
+  const int64_t plan_n = out.pnext ? g.plan_n : 0;
+  const bool prio = plan_n > 0 && g.plan_kind == PLAN_PRIORITIZED;
+  const int64_t H = S / W;
+  std::vector<PEntry>& heap = sc.heap;
+  heap.clear();
+  if (prio) {  // the queue from the dense table (deterministic: the table alone decides every pop)
+    for (int64_t k = 0; k < S * A; ++k)
+      if (out.pprio[k] > 0.0f) heap.push_back(PEntry{out.pprio[k], k});
+    std::make_heap(heap.begin(), heap.end(), pe_less);
+  }
+  auto queue = [&](int64_t k, float p) {  // P = max(P, p) if p > theta
+    if (p > g.theta && p > out.pprio[k]) {
+      out.pprio[k] = p;
+      heap.push_back(PEntry{p, k});
+      std::push_heap(heap.begin(), heap.end(), pe_less);
+    }
+  };
+  auto backup = [&](int64_t k) {  // the Q-learning backup of pair k on the model
+    float target;
+    if (out.pterm[k]) {
+      target = out.preward[k] + 0.0f;
+    } else {
+      target = out.preward[k] + gamma * max_row<A>(Q + out.pnext[k] * A);
+    }
+    float& qo = Q[k];
+    qo = qo + alpha * (target - qo);
+  };
+  auto plan = [&]() {
+    for (int64_t j = 0; j < plan_n; ++j) {
+      if (!prio) {
+        const int64_t n = *out.pcount;
+        if (n <= 0) continue;
+        int64_t i = static_cast<int64_t>(uniform_at(in.seed, counter * plan_n + j, PLAN_LANE) * static_cast<float>(n));
+        if (i > n - 1) i = n - 1;
+        const int64_t k = out.pvis[i];
+        if (out.pnext[k] >= 0) backup(k);
+        continue;
+      }
+      int64_t k = -1;
+      while (!heap.empty()) {
+        std::pop_heap(heap.begin(), heap.end(), pe_less);
+        const PEntry e = heap.back();
+        heap.pop_back();
+        if (e.p == out.pprio[e.k] && e.p > 0.0f) {
+          k = e.k;
+          break;
+        }
+      }
+      if (k < 0) continue;  // nothing queued
+      out.pprio[k] = 0.0f;
+      if (out.pnext[k] < 0) continue;
+      backup(k);
+      const int64_t s = k / A, y = s / W, x = s % W;
+      const float v = max_row<A>(Q + s * A);
+      for (int64_t dy = -1; dy <= 1; ++dy)
+        for (int64_t dx = -1; dx <= 1; ++dx) {
+          const int64_t py = y + dy, px = x + dx;
+          if (py < 0 || py >= H || px < 0 || px >= W) continue;
+          const int64_t pc = py * W + px;
+          for (int a2 = 0; a2 < A; ++a2) {
+            const int64_t kp = pc * A + a2;
+            if (out.pnext[kp] != s) continue;
+            const float t = out.pterm[kp] ? out.preward[kp] + 0.0f : out.preward[kp] + gamma * v;
+            queue(kp, std::fabs(t - Q[kp]));
+          }
+        }
+    }
+  };
 
   while (true) {
     // ---- reset (GridProblem.reset_cells, EpisodeTracker.start)
@@ -418,9 +520,27 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
           target = r + gamma * mx;
         }
       }
+      float tq = 0.0f, q_old = 0.0f;
+      if (plan_n > 0) {  // the Q-learning target and Q(s, a) before the update (the queue's error)
+        q_old = qrow[a];
+        if constexpr (RULE == RULE_Q_LEARNING) {
+          tq = target;
+        } else {
+          tq = reached ? r + 0.0f : r + gamma * max_row<A>(nq);
+        }
+      }
       if (now) {
         float& qo = qrow[a];
         qo = qo + alpha * (target - qo);
+      }
+      if (plan_n > 0) {
+        const int64_t k = cell * A + a;
+        if (out.pnext[k] < 0) out.pvis[(*out.pcount)++] = k;
+        out.pnext[k] = nc;
+        out.preward[k] = r;
+        out.pterm[k] = reached;
+        if (prio) queue(k, std::fabs(tq - q_old));
+        plan();
       }
       if (bt) {
         if (mlen == sc.mem_s.size()) {
@@ -440,7 +560,7 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
       ++plen;
       oct += bumped ? 0.0 : len[ex];
       // the row of nc is unchanged since its argmax was taken unless this step updated it
-      greedy_next = nc != cell ? am : -1;
+      greedy_next = nc != cell && plan_n == 0 ? am : -1;
       cell = nc;
       if (reached || trunc) break;
     }
@@ -539,7 +659,10 @@ std::tuple<at::Tensor, at::Tensor> train(
     const at::Tensor& algo_int, const at::Tensor& algo_float, const at::Tensor& rules, const at::Tensor& move_len,
     int64_t width,
     int64_t max_episodes, int64_t repeat, bool stop_on_converge, bool history, const at::Tensor& q,
-    const at::Tensor& state, const at::Tensor& octile, int64_t first, int64_t last) {
+    const at::Tensor& state, const at::Tensor& octile, int64_t first, int64_t last,
+    const std::optional<at::Tensor>& plan_next, const std::optional<at::Tensor>& plan_reward,
+    const std::optional<at::Tensor>& plan_terminal, const std::optional<at::Tensor>& plan_visited,
+    const std::optional<at::Tensor>& plan_count, const std::optional<at::Tensor>& plan_priority) {
   TORCH_CHECK(next_cell.dim() == 3 && legal.sizes() == next_cell.sizes(), "next_cell and legal must be [M, S, A]");
   const int64_t M = next_cell.size(0), S = next_cell.size(1), A = next_cell.size(2);
   TORCH_CHECK(A == 4 || A == 8, "the native trainer supports 4 or 8 actions, got ", A);
@@ -559,8 +682,8 @@ std::tuple<at::Tensor, at::Tensor> train(
   chk(reward, at::kFloat, {B, 4}, "reward");
   chk(max_steps, at::kLong, {B}, "max_steps");
   chk(seeds, at::kLong, {B}, "seeds");
-  chk(algo_int, at::kLong, {B, 5}, "algo_int");
-  chk(algo_float, at::kFloat, {B, 8}, "algo_float");
+  chk(algo_int, at::kLong, {B, 7}, "algo_int");
+  chk(algo_float, at::kFloat, {B, 9}, "algo_float");
   TORCH_CHECK(rules.dim() == 2 && rules.size(1) == 2, "rules must be [R, 2]");
   chk(rules, at::kLong, {rules.size(0), 2}, "rules");
   chk(move_len, at::kDouble, {A}, "move_len");
@@ -571,6 +694,28 @@ std::tuple<at::Tensor, at::Tensor> train(
   chk(q, at::kFloat, {B, S, A}, "q");
   chk(state, at::kLong, {B, ST_N}, "state");
   chk(octile, at::kDouble, {B}, "octile");
+  const bool planning = plan_next.has_value();
+  if (planning) {
+    TORCH_CHECK(plan_reward.has_value() && plan_terminal.has_value() && plan_visited.has_value() &&
+                plan_count.has_value() && plan_priority.has_value(), "the planning model needs all six tensors");
+    chk(*plan_next, at::kLong, {B, S * A}, "plan_next");
+    chk(*plan_reward, at::kFloat, {B, S * A}, "plan_reward");
+    chk(*plan_terminal, at::kBool, {B, S * A}, "plan_terminal");
+    chk(*plan_visited, at::kLong, {B, S * A}, "plan_visited");
+    chk(*plan_count, at::kLong, {B}, "plan_count");
+    chk(*plan_priority, at::kFloat, {B, S * A}, "plan_priority");
+    const int64_t* pn = plan_next->data_ptr<int64_t>();
+    const int64_t* pv = plan_visited->data_ptr<int64_t>();
+    const int64_t* pc = plan_count->data_ptr<int64_t>();
+    for (int64_t b = 0; b < B; ++b) {
+      TORCH_CHECK(pc[b] >= 0 && pc[b] <= S * A, "env ", b, ": plan_count out of range");
+      for (int64_t k = 0; k < S * A; ++k) {
+        TORCH_CHECK(pn[b * S * A + k] >= -1 && pn[b * S * A + k] < S, "env ", b, ": plan_next out of range");
+        if (k < pc[b]) TORCH_CHECK(pv[b * S * A + k] >= 0 && pv[b * S * A + k] < S * A, "env ", b,
+                                   ": plan_visited out of range");
+      }
+    }
+  }
 
   // tables: int32 next cells and legal bitmasks per (map, cell)
   const int64_t* nc64 = next_cell.data_ptr<int64_t>();
@@ -633,7 +778,9 @@ std::tuple<at::Tensor, at::Tensor> train(
     TORCH_CHECK(st[b] < S, "env ", b, ": start_cell out of range");
     TORCH_CHECK(st[b] >= 0 || cands != nullptr, "env ", b, ": a random start needs start_candidates");
     TORCH_CHECK(ms[b] >= 1, "env ", b, ": max_steps must be >= 1");
-    TORCH_CHECK(ai[b * 5] >= 0 && ai[b * 5] <= 2, "env ", b, ": unknown update rule");
+    TORCH_CHECK(ai[b * 7] >= 0 && ai[b * 7] <= 2, "env ", b, ": unknown update rule");
+    TORCH_CHECK(ai[b * 7 + 5] >= 0 && (ai[b * 7 + 5] == 0 || planning), "env ", b,
+                ": planning_steps > 0 needs the planning model");
   }
   int64_t* sp = state.data_ptr<int64_t>();
   for (int64_t b = 0; b < B; ++b) {
@@ -667,10 +814,11 @@ std::tuple<at::Tensor, at::Tensor> train(
         for (int i = 0; i < 4; ++i) in.rp[i] = rw[b * 4 + i];
         in.slip = slip ? slip[b] : 0.0f;
         in.cands = cands ? cands + b * S : nullptr;
-        const int64_t* ib = ai + b * 5;
-        const float* fb = af + b * 8;
+        const int64_t* ib = ai + b * 7;
+        const float* fb = af + b * 9;
         in.algo = Algo{static_cast<int>(ib[0]), ib[1] != 0, ib[2] != 0, ib[3] != 0, ib[4],
-                       fb[0], fb[1], fb[2], fb[3], fb[4], fb[5], fb[6], fb[7]};
+                       fb[0], fb[1], fb[2], fb[3], fb[4], fb[5], fb[6], fb[7],
+                       ib[5], static_cast<int>(ib[6]), fb[8]};
         EnvOut out;
         out.q = qp + b * S * A;
         out.st = sp + b * ST_N;
@@ -679,6 +827,13 @@ std::tuple<at::Tensor, at::Tensor> train(
         out.succ_hist = ssp + b * EH;
         out.first = first;
         out.last = last;
+        const int64_t K = S * A;
+        out.pnext = planning ? plan_next->data_ptr<int64_t>() + b * K : nullptr;
+        out.preward = planning ? plan_reward->data_ptr<float>() + b * K : nullptr;
+        out.pterm = planning ? plan_terminal->data_ptr<bool>() + b * K : nullptr;
+        out.pvis = planning ? plan_visited->data_ptr<int64_t>() + b * K : nullptr;
+        out.pcount = planning ? plan_count->data_ptr<int64_t>() + b : nullptr;
+        out.pprio = planning ? plan_priority->data_ptr<float>() + b * K : nullptr;
         dispatch(sh, in, out, sc);
       }
     }
@@ -694,7 +849,8 @@ TORCH_LIBRARY(iql_torch_native, m) {
       "Tensor? start_candidates, Tensor reward, Tensor max_steps, Tensor? slip_prob, Tensor seeds, "
       "Tensor algo_int, Tensor algo_float, Tensor rules, Tensor move_len, int width, int max_episodes, int repeat, "
       "bool stop_on_converge, bool history, Tensor(a!) q, Tensor(b!) state, Tensor(c!) octile, int first, "
-      "int last) -> (Tensor, Tensor)");
+      "int last, Tensor(d!)? plan_next=None, Tensor(e!)? plan_reward=None, Tensor(f!)? plan_terminal=None, "
+      "Tensor(g!)? plan_visited=None, Tensor(h!)? plan_count=None, Tensor(i!)? plan_priority=None) -> (Tensor, Tensor)");
 }
 
 TORCH_LIBRARY_IMPL(iql_torch_native, CPU, m) { m.impl("train", &train); }
