@@ -17,7 +17,7 @@ from iql_torch.core.rng import Lane, uniform_scalar  # noqa: E402
 from iql_torch.learn import ALGOS, AlgoConfig, TDLearner  # noqa: E402
 from iql_torch.rl import GridWorldEnv, train_torchrl  # noqa: E402
 from iql_torch.train import FusedTrainer, TrainSettings  # noqa: E402
-from iql_torch.train import native  # noqa: E402
+from iql_torch.train import native, validate_state  # noqa: E402
 from iql_torch.world import GridProblem  # noqa: E402
 
 from helpers import assert_same_result as assert_same, grid  # noqa: E402
@@ -289,12 +289,16 @@ def test_torchrl_pipeline_equals_fused_trainer():
 # ------------------------------------------------------------------ (7) exact resume
 def test_torch_loop_resumes_exactly_mid_run():
     p = problem(5)
-    s = TrainSettings(max_episodes=4)
+    s = TrainSettings(max_episodes=3)
     whole = FusedTrainer(p, mix(), s, seed=2, backend="torch").run()
     a = FusedTrainer(p, mix(), s, seed=2, backend="torch")
-    a.run(max_steps=25)
+    a.run(max_steps=20)
     sd = a.state_dict()
     assert "learner.planner.priority" in sd and int(sd["learner.planner.count"].min()) > 0
+    validate_state("torch", sd, p, s)  # -1 (unknown) is a valid model entry
+    bad = {**sd, "learner.planner.visited": sd["learner.planner.visited"] + 10 ** 6}
+    with pytest.raises(ValueError, match="learner.planner.visited"):
+        validate_state("torch", bad, p, s)
     b = FusedTrainer(p, mix(), s, seed=2, backend="torch", sync_every=2)
     b.load_state_dict(sd)
     assert_same(b.run(), whole)
@@ -310,6 +314,7 @@ def test_native_chunks_and_checkpoints_resume_exactly():
     a.advance(2)
     sd = a.state_dict()
     assert "plan.priority" in sd
+    validate_state("native", sd, p, s)
     b = native.NativeRun(p, mix(), s, seeds=6)
     b.load_state_dict(sd)
     assert_same(b.run(), whole)
@@ -317,3 +322,12 @@ def test_native_chunks_and_checkpoints_resume_exactly():
     bad["plan.next"] = sd["plan.next"] + 100
     with pytest.raises(ValueError, match="plan.next"):
         native.NativeRun(p, mix(), s, seeds=6).load_state_dict(bad)
+
+
+def test_the_pipeline_refuses_planning_on_a_pool_of_goals():
+    from iql_torch.rl import make_pipeline
+
+    env = GridWorldEnv(WALLS, starts=None, goals=None, batch_size=[1])
+    with pytest.raises(NotImplementedError, match="planning"):
+        make_pipeline(env, ALGOS["cql"].replace(planning_steps=1))
+    make_pipeline(env, ALGOS["cql"])  # without planning it runs

@@ -271,6 +271,8 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
     learner = None
     if isinstance(q_module, TabularQ):
         problem = base_env.problem
+        if any(c.planning_steps for c in configs):  # the model is of one map and goal
+            problem.check_fixed_goals("planning (planning_steps > 0)")
         learner = TabularLearner(q_module, configs, problem.tables, problem.map_index, exploration, chains)
     return Pipeline(env, policy, q_module, exploration, tracking, chains, learner, configs, settings)
 

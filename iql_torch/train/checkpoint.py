@@ -170,8 +170,10 @@ _TORCH_RANGES = {
     "tracker.prev_action": (0, "A-1"), "tracker.converged_episode": (-1, "E"), "tracker.last_moves": (-1, None),
     "tracker.path.h1": (0, None), "learner.memory.states": (0, "S-1"), "learner.memory.actions": (0, "A-1"),
     "learner.memory.length": (0, "L"), "learner.pending_state": (0, "S-1"), "learner.pending_action": (0, "A-1"),
-    "learner.rule": (0, 2),
+    "learner.rule": (0, 2), "learner.planner.next": (-1, "S-1"), "learner.planner.visited": (0, "K-1"),
+    "learner.planner.count": (0, "K"),
 }
+_NATIVE_PLAN_RANGES = {"plan.next": (-1, "S-1"), "plan.visited": (0, "K-1"), "plan.count": (0, "K")}
 _NATIVE_RANGES = {
     "converged": (0, 1), "converged_episode": (-1, "E"), "episode": (1, "E"), "last_moves": (-1, None),
     "cell": (0, "S-1"), "finished": (0, 1),
@@ -220,7 +222,7 @@ def validate_state(backend: str, state: dict, problem: GridProblem, settings: Tr
     """
     s, a, e = problem.n_cells, problem.n_actions, settings.max_episodes
     cap = int(problem.max_steps.max()) if problem.batch else 1
-    sizes = {"S-1": s - 1, "A-1": a - 1, "E": e, "L": cap + 1}
+    sizes = {"S-1": s - 1, "A-1": a - 1, "E": e, "L": cap + 1, "K-1": s * a - 1, "K": s * a}
     size = lambda h: sizes.get(h, h)  # noqa: E731 -- a name, or a number / None as it is
     for k in ("steps_done", "episodes_done"):
         if k in state:
@@ -247,7 +249,7 @@ def validate_state(backend: str, state: dict, problem: GridProblem, settings: Tr
                 raise ValueError(f"{path}: checkpoint entry state (episode) disagrees with episodes_done {done}: "
                                  "a damaged or edited file")
             continue
-        lo, hi = (_TORCH_RANGES if backend == "torch" else {}).get(k, (0, None))
+        lo, hi = (_TORCH_RANGES if backend == "torch" else _NATIVE_PLAN_RANGES).get(k, (0, None))
         _check_tensor(path, k, v, lo, size(hi))
 
 
