@@ -331,3 +331,13 @@ def test_the_pipeline_refuses_planning_on_a_pool_of_goals():
     with pytest.raises(NotImplementedError, match="planning"):
         make_pipeline(env, ALGOS["cql"].replace(planning_steps=1))
     make_pipeline(env, ALGOS["cql"])  # without planning it runs
+
+
+@needs_native
+def test_native_equals_torch_on_a_long_run_of_a_tiny_map():
+    # many queue pushes on few pairs: the native heap drops its stale entries now and then
+    p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=2)
+    cfgs = [ALGOS["cql"].replace(planning_steps=4, planning_threshold=0.0, alpha=0.3),
+            ALGOS["iql"].replace(planning_steps=4, planning_threshold=0.0, alpha=0.3)]
+    s = TrainSettings(max_episodes=60, stop_on_converge=False)
+    assert_same(FusedTrainer(p, cfgs, s, seed=1, backend="torch").run(), native.train_native(p, cfgs, s, seeds=1))

@@ -348,14 +348,18 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
   const int64_t H = S / W;
   std::vector<PEntry>& heap = sc.heap;
   heap.clear();
-  if (prio) {  // the queue from the dense table (deterministic: the table alone decides every pop)
+  // the queue from the dense table (deterministic: the table alone decides every pop)
+  auto rebuild = [&]() {
+    heap.clear();
     for (int64_t k = 0; k < S * A; ++k)
       if (out.pprio[k] > 0.0f) heap.push_back(PEntry{out.pprio[k], k});
     std::make_heap(heap.begin(), heap.end(), pe_less);
-  }
+  };
+  if (prio) rebuild();
   auto queue = [&](int64_t k, float p) {  // P = max(P, p) if p > theta
     if (p > g.theta && p > out.pprio[k]) {
       out.pprio[k] = p;
+      if (heap.size() >= static_cast<size_t>(4 * S * A)) rebuild();  // drop the stale entries
       heap.push_back(PEntry{p, k});
       std::push_heap(heap.begin(), heap.end(), pe_less);
     }
