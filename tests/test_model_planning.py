@@ -40,7 +40,8 @@ def problem(batch, **kw):
 def mix():
     return [ALGOS["cql"].replace(planning_steps=3), ALGOS["iql"].replace(planning_steps=2, planning="random"),
             ALGOS["iql"].replace(planning_steps=3), ALGOS["cql"].replace(planning_steps=2, planning="random"),
-            ALGOS["sarsa"].replace(planning_steps=2, planning_threshold=0.01)]
+            ALGOS["sarsa"].replace(planning_steps=2, planning_threshold=0.01),
+            ALGOS["cql"].replace(update="expected_sarsa", planning_steps=2, planning="random")]
 
 
 # ------------------------------------------------------------------ (8) bad input
@@ -261,7 +262,7 @@ def test_prioritized_sweeping_reaches_value_iteration_on_the_visited_model():
 
 # ------------------------------------------------------------------ drivers agree
 def test_sync_free_mode_equals_host_mode():
-    p = problem(5)
+    p = problem(6)
     s = TrainSettings(max_episodes=3)
     a = FusedTrainer(p, mix(), s, seed=1, backend="torch").run()
     b = FusedTrainer(p, mix(), s, seed=1, backend="torch", sync_every=3).run()
@@ -270,7 +271,7 @@ def test_sync_free_mode_equals_host_mode():
 
 @needs_native
 def test_native_equals_torch_for_both_planners_with_cql_iql_and_sarsa():
-    p = problem(5, slip_prob=0.1)
+    p = problem(6, slip_prob=0.1)
     s = TrainSettings(max_episodes=5)
     a = FusedTrainer(p, mix(), s, seed=7, backend="torch").run()
     b = native.train_native(p, mix(), s, seeds=7)
@@ -288,7 +289,7 @@ def test_torchrl_pipeline_equals_fused_trainer():
 
 # ------------------------------------------------------------------ (7) exact resume
 def test_torch_loop_resumes_exactly_mid_run():
-    p = problem(5)
+    p = problem(6)
     s = TrainSettings(max_episodes=3)
     whole = FusedTrainer(p, mix(), s, seed=2, backend="torch").run()
     a = FusedTrainer(p, mix(), s, seed=2, backend="torch")
@@ -306,7 +307,7 @@ def test_torch_loop_resumes_exactly_mid_run():
 
 @needs_native
 def test_native_chunks_and_checkpoints_resume_exactly():
-    p = problem(5)
+    p = problem(6)
     s = TrainSettings(max_episodes=12)
     whole = native.train_native(p, mix(), s, seeds=6)
     a = native.NativeRun(p, mix(), s, seeds=6)
@@ -331,6 +332,27 @@ def test_the_pipeline_refuses_planning_on_a_pool_of_goals():
     with pytest.raises(NotImplementedError, match="planning"):
         make_pipeline(env, ALGOS["cql"].replace(planning_steps=1))
     make_pipeline(env, ALGOS["cql"])  # without planning it runs
+
+
+def test_the_pipeline_refuses_planning_with_a_network():
+    from tensordict.nn import TensorDictModule
+
+    from iql_torch.rl import make_pipeline
+
+    env = GridWorldEnv(WALLS, starts=(0, 0), goals=(4, 3), batch_size=[1])
+    net = TensorDictModule(torch.nn.Embedding(20, 8), in_keys=["observation"], out_keys=["action_value"])
+    with pytest.raises(ValueError, match="planning_steps > 0 plans on a Q-table"):
+        make_pipeline(env, ALGOS["cql"].replace(planning_steps=2), q_module=net)
+
+
+def test_planning_envs_leave_the_others_of_their_batch_alone():
+    p2, p1 = problem(2), problem(1)
+    s = TrainSettings(max_episodes=4)
+    both = FusedTrainer(p2, [ALGOS["cql"].replace(planning_steps=3), ALGOS["sarsa"]], s, seed=[5, 6],
+                        backend="torch").run()
+    alone = FusedTrainer(p1, "sarsa", s, seed=[6], backend="torch").run()
+    assert torch.equal(both.q[1], alone.q[0])
+    assert both.metrics["total_steps"][1] == alone.metrics["total_steps"][0]
 
 
 @needs_native

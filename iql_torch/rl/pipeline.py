@@ -237,7 +237,10 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
     if q_module is None:
         q_module = TabularQ.create(configs, base_env.n_cells, base_env.n_actions, device=dev,
                                    problem=base_env.problem)
-    elif not isinstance(q_module, TensorDictModuleBase):
+    elif not isinstance(q_module, TabularQ) and any(c.planning_steps for c in configs):
+        raise ValueError("make_pipeline: planning_steps > 0 plans on a Q-table (the TabularLearner); "
+                         "a network's learner does not plan: set planning_steps=0")
+    if not isinstance(q_module, TensorDictModuleBase):
         raise TypeError(f"make_pipeline: q_module must be a TensorDictModule writing 'action_value', got "
                         f"{type(q_module).__name__} (wrap a network: TensorDictModule(net, in_keys=[...], "
                         "out_keys=['action_value']))")
