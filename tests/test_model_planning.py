@@ -363,3 +363,16 @@ def test_native_equals_torch_on_a_long_run_of_a_tiny_map():
             ALGOS["iql"].replace(planning_steps=4, planning_threshold=0.0, alpha=0.3)]
     s = TrainSettings(max_episodes=60, stop_on_converge=False)
     assert_same(FusedTrainer(p, cfgs, s, seed=1, backend="torch").run(), native.train_native(p, cfgs, s, seeds=1))
+
+
+def test_a_checkpoint_file_resumes_a_planning_run_exactly(tmp_path):
+    from iql_torch.train import train_checkpointed
+
+    p = problem(3)
+    cfgs = [ALGOS["cql"].replace(planning_steps=3), ALGOS["iql"].replace(planning_steps=2, planning="random"), "sarsa"]
+    s = TrainSettings(max_episodes=4)
+    whole, _ = train_checkpointed(p, cfgs, s, 0, checkpoint=tmp_path / "w.pt", every=10, run_config={})
+    r0, _ = train_checkpointed(p, cfgs, s, 0, checkpoint=tmp_path / "ck.pt", every=10, run_config={}, stop_after=30)
+    assert r0 is None  # stopped part-way, the model in the file
+    r1, _ = train_checkpointed(p, cfgs, s, 0, checkpoint=tmp_path / "ck.pt", every=10, run_config={}, resume=True)
+    assert_same(r1, whole)

@@ -272,8 +272,8 @@ class NativeRun:
     Attributes:
         q: float32 [B, S, A] Q-tables; state: int64 [B, 13] (:data:`STATE_COLUMNS`);
         octile: float64 [B] length of the last successful path (NaN if none);
-        episodes_done: episodes every unfinished env has run (the chunk frontier);
-        wall_time: seconds spent in the compiled loop.
+        episodes_done: episodes every unfinished env has run (the chunk frontier); wall_time: seconds
+        spent in the compiled loop; plan: the planning model (:mod:`.planning`; None if no env plans).
 
     Example:
         >>> from iql_torch.world import GridProblem
