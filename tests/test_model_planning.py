@@ -376,3 +376,18 @@ def test_a_checkpoint_file_resumes_a_planning_run_exactly(tmp_path):
     assert r0 is None  # stopped part-way, the model in the file
     r1, _ = train_checkpointed(p, cfgs, s, 0, checkpoint=tmp_path / "ck.pt", every=10, run_config={}, resume=True)
     assert_same(r1, whole)
+
+
+def test_a_batch_of_maps_plans_on_each_envs_own_map():
+    other = WALLS.clone()
+    other[0, 1:4] = True
+    p = GridProblem.build(torch.stack([WALLS, other]), starts=(0, 0), goals=(4, 3))
+    cfgs = [ALGOS["cql"].replace(planning_steps=3), ALGOS["cql"].replace(planning_steps=3)]
+    s = TrainSettings(max_episodes=4)
+    both = FusedTrainer(p, cfgs, s, seed=[1, 2], backend="torch").run()
+    for b, obs in enumerate((WALLS, other)):
+        alone = FusedTrainer(GridProblem.build(obs, starts=(0, 0), goals=(4, 3)), cfgs[b], s, seed=[b + 1],
+                             backend="torch").run()
+        assert torch.equal(both.q[b], alone.q[0])
+    if native.available():
+        assert_same(both, native.train_native(p, cfgs, s, seeds=[1, 2]))
