@@ -186,6 +186,7 @@ def run_bench(
             "octile": octile, "gap": gap, "converged": bool(m["converged"][k]),
             "converged_episode": int(m["converged_episode"][k]) if bool(m["converged"][k]) else None,
             "episodes": int(m["episodes"][k]), "env_steps": int(m["total_steps"][k]),
+            **({"time_limited": bool(m["time_limited"][k])} if "time_limited" in m else {}),
         })
     trained = [r for r in out_rows if r["trained"]]
     ok = [r for r in trained if r["reached"]]

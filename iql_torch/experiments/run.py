@@ -42,11 +42,12 @@ from iql_torch.world import GridProblem
 
 from .inputs import endpoints, map_digest, optimum, resolve_map
 from .records import run_records, summarise
-from .settings import DEFAULT_ALPHA, ReproduceSettings
+from .settings import DEFAULT_ALPHA, LEARNER_OPTIONS, ReproduceSettings, dataclass_defaults
 
 __all__ = ["algo_configs", "Reproduction", "Prepared", "prepare", "finish", "run_reproduction"]
 
 _ALGO = ALGOS["cql"]  # the shipped configs' gamma and q_init
+_REP_DEFAULTS = dataclass_defaults(ReproduceSettings)
 
 
 def algo_configs(names: Iterable[str], alpha: float = DEFAULT_ALPHA, gamma: float = _ALGO.gamma,
@@ -171,8 +172,12 @@ class Prepared:
             (False, [0, 0], [1, 0], 256)
         """
         d = self.settings.as_dict()
-        for k in ("device", "backend", "chunks", "capture"):
+        # a time limit may change on resume (it does not fix the numbers of the steps taken)
+        for k in ("device", "backend", "chunks", "capture", "time_limit"):
             d.pop(k, None)
+        for k in (*LEARNER_OPTIONS, "max_env_steps"):  # at their defaults: as in checkpoints that predate them
+            if d.get(k) == _REP_DEFAULTS[k]:
+                d.pop(k)
         d.update(map_sha256_16=map_digest(self.grid_map), start=list(self.start), goal=list(self.goal),
                  max_steps=int(self.problem.max_steps.max()))
         return d

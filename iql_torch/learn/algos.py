@@ -23,6 +23,7 @@ from typing import Sequence
 import torch
 
 from iql_torch.core.explore import Schedule
+from iql_torch.core.planning import PLANNERS
 from iql_torch.core.td import UPDATE_RULES
 
 __all__ = ["AlgoConfig", "ALGOS", "ABLATIONS", "Q_HEURISTICS", "resolve_algos", "per_env", "per_env_field"]
@@ -60,9 +61,14 @@ class AlgoConfig:
             0, the default, is plain Q-learning): each TD error also updates the
             episode's earlier state-action pairs since the last exploratory action,
             weighted ``(gamma * lambda) ** age``; see :mod:`iql_torch.core.traces`.
-        planning_steps: planning updates per real step from a learned model (0: none).
-        planning: ``"prioritized"`` (prioritized sweeping) or ``"random"`` (Dyna-Q).
-        planning_threshold: the priority below which prioritized sweeping queues nothing.
+        planning_steps: planning updates after each real step (0, the default: none).
+            Each env learns a deterministic model of the transitions it took and backs
+            pairs up with the Q-learning (max) backup on it, whatever ``update`` is
+            (SARSA plans with the max backup too); see :mod:`iql_torch.core.planning`.
+        planning: which pairs: ``"prioritized"`` (prioritized sweeping, Moore & Atkeson
+            1993) or ``"random"`` (Dyna-Q, Sutton 1990: uniform over the visited pairs).
+        planning_threshold: prioritized sweeping's theta: a pair is queued only if its
+            TD error exceeds it (>= 0).
 
     Example:
         >>> ALGOS["iql"].schedule.kind, ALGOS["cql"].schedule.kind
@@ -120,6 +126,14 @@ class AlgoConfig:
                              "them: set update='q_learning' or trace_lambda=0")
         if self.shaping is not None and self.shaping not in Q_HEURISTICS:
             raise ValueError(f"shaping must be None, {' or '.join(map(repr, Q_HEURISTICS))}, got {self.shaping!r}")
+        if isinstance(self.planning_steps, bool) or not isinstance(self.planning_steps, int) \
+                or self.planning_steps < 0:
+            raise ValueError(f"planning_steps must be an int >= 0, got {self.planning_steps!r}")
+        if self.planning not in PLANNERS:
+            raise ValueError(f"unknown planning {self.planning!r}; choose from {sorted(PLANNERS)}")
+        if isinstance(self.planning_threshold, bool) or not isinstance(self.planning_threshold, (int, float)) \
+                or not 0.0 <= self.planning_threshold < math.inf:
+            raise ValueError(f"planning_threshold must be a finite number >= 0, got {self.planning_threshold!r}")
         if self.backtracking and self.update != "q_learning":
             raise ValueError("backtracking sweeps use the Q-learning update; set update='q_learning'")
 

@@ -90,7 +90,7 @@ class TabularLearner:
         self.in_keys = resolve_keys(self.IN_ROLES, in_keys, "TabularLearner in_keys")
         self._in = dict(zip(self.IN_ROLES, self.in_keys))
         self.learner = TDLearner(configs, 1, q.table.device, record=False, n_cells=q.table.shape[1],
-                                 trace_cap=max_steps, problem=problem)
+                                 trace_cap=max_steps, problem=problem, n_actions=q.table.shape[2])
         if self.learner.any_backtrack and backtracking is None:
             raise ValueError("some configs use backtracking: pass the pipeline's Backtracking (the chains module)")
         needs_eps = self.learner.any_expected or self.learner.any_sarsa
@@ -143,6 +143,10 @@ class TabularLearner:
             nxt[k["terminated"]].reshape(b), nxt[k["truncated"]].reshape(b), nxt[k["action_mask"]], eps,
             legal_here=step.get(k["action_mask"], None) if self.learner.any_trace else None,
         )
+        if self.learner.max_planning:  # the counter after the step keys Dyna-Q's draws
+            require_keys(nxt, ["rng"], "TabularLearner (planning)", writer="GridWorldEnv")
+            rng = nxt["rng"].reshape(b, 2)
+            self.learner.plan(q, live, rng[:, 1], rng[:, 0], self.tables.legal, self.map_index, self.tables.width)
         if self.backtracking is None:
             return chains
         if chains is None:
@@ -244,7 +248,10 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
     if q_module is None:
         q_module = TabularQ.create(configs, base_env.n_cells, base_env.n_actions, device=dev,
                                    problem=base_env.problem)
-    elif not isinstance(q_module, TensorDictModuleBase):
+    elif not isinstance(q_module, TabularQ) and any(c.planning_steps for c in configs):
+        raise ValueError("make_pipeline: planning_steps > 0 plans on a Q-table (the TabularLearner); "
+                         "a network's learner does not plan: set planning_steps=0")
+    if not isinstance(q_module, TensorDictModuleBase):
         raise TypeError(f"make_pipeline: q_module must be a TensorDictModule writing 'action_value', got "
                         f"{type(q_module).__name__} (wrap a network: TensorDictModule(net, in_keys=[...], "
                         "out_keys=['action_value']))")
@@ -278,6 +285,8 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
     learner = None
     if isinstance(q_module, TabularQ):
         problem = base_env.problem
+        if any(c.planning_steps for c in configs):  # the model is of one map and goal
+            problem.check_fixed_goals("planning (planning_steps > 0)")
         learner = TabularLearner(q_module, configs, problem.tables, problem.map_index, exploration, chains,
                                  max_steps=int(problem.max_steps.max()), problem=problem)
     return Pipeline(env, policy, q_module, exploration, tracking, chains, learner, configs, settings)

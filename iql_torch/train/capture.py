@@ -25,7 +25,7 @@ from typing import Callable, Iterable
 
 import torch
 
-__all__ = ["CapturedBlock", "pin", "restore", "held_tensors", "CAPTURE_MODES"]
+__all__ = ["CapturedBlock", "SyncFreeBlocks", "pin", "restore", "held_tensors", "CAPTURE_MODES"]
 
 CAPTURE_MODES = ("cuda-graph", "compile")
 """How a block can be captured (``FusedTrainer(capture=...)``; None: eager)."""
@@ -159,3 +159,47 @@ class CapturedBlock:
         with torch.cuda.graph(graph):
             self.block()
         return graph.replay
+
+
+class SyncFreeBlocks:
+    """The sync-free mode's blocks, eager or captured: the part of
+    :class:`~iql_torch.train.FusedTrainer` that runs ``sync_every`` steps and their booking
+    as one unit (a mixin: it uses the trainer's state, tables, ``_step`` and ``_book``).
+
+    Example:
+        >>> from iql_torch.train import FusedTrainer
+        >>> issubclass(FusedTrainer, SyncFreeBlocks)
+        True
+    """
+
+    def _block(self) -> None:
+        """``sync_every`` steps and the booking that ends them, with every state tensor
+        written back into the tensor object it started in (fixed addresses, what a CUDA
+        graph replays)."""
+        self._tables.eps = None
+        for _ in range(self.sync_every):
+            self._step()
+        self._book()
+        self._restore()
+
+    def _restore(self) -> None:
+        """Move state that an eager step rebound back into the pinned tensors."""
+        restore(self._pins)
+        self._tables.eps = None
+
+    def _block_inputs(self) -> list[torch.Tensor]:
+        """Every tensor a block reads: the state, the seeds, the problem and its tables, the
+        step's tables, and what the explorer, learner and tracker hold."""
+        s, f = self.state, self._tables
+        return [t for _, _, _, t in s.tensors()] + [self.seed] + held_tensors(
+            self.problem, self.problem.tables, f, f.headings, f.heuristic, self.explorer, s.learner, s.tracker)
+
+    def _run_block(self) -> None:
+        """Advance one block of ``sync_every`` steps with the captured block (built on first use)."""
+        if self._pins is None:
+            self._pins = pin(self.state.tensors())
+        if self._captured is None:
+            self._captured = CapturedBlock(self._block, self.capture, self.problem.device, self._block_inputs,
+                                           self.compile_backend)
+        self._captured()  # the first call(s) warm up eagerly
+        self.state.steps_done += self.sync_every

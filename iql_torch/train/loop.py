@@ -36,7 +36,7 @@ from iql_torch.learn import AlgoConfig, EpisodeTracker, Explorer, TDLearner, res
 from iql_torch.world import GridProblem
 
 from .backend import BACKENDS, resolve_backend
-from .capture import CAPTURE_MODES, CapturedBlock, held_tensors, pin, restore
+from .capture import CAPTURE_MODES, SyncFreeBlocks
 from .native import train_native
 from .results import TrainResult, make_result
 from .settings import CHECK_EVERY, SYNC_EVERY, Deadline, TrainSettings, per_env_seeds
@@ -51,7 +51,7 @@ ENDED, ENDED_AT_GOAL = int(Phase.ENDED), int(Phase.ENDED_AT_GOAL)
 _NATIVE_DONE = "this trainer already ran natively; its step-by-step state is not available"
 
 
-class FusedTrainer:
+class FusedTrainer(SyncFreeBlocks):
     """Train a batch of tabular learners in one fused loop.
 
     Args:
@@ -135,7 +135,7 @@ class FusedTrainer:
         self.native_result: TrainResult | None = None
         self._tables: StepTables | None = None  # the step's lookup tables, built with the state
         self._pins: list | None = None  # the state's storage, fixed when a block is first captured
-        self._captured: CapturedBlock | None = None
+        self._captured = None  # the CapturedBlock, built on first use
         self.time_cut = False  # the settings' time_limit stopped the run
 
     # -- the state ------------------------------------------------------------------
@@ -316,43 +316,11 @@ class FusedTrainer:
         q_sa = None if ln.any_sarsa else q_row.gather(1, a.unsqueeze(1)).squeeze(1)
         ln.observe(s.q, act, cell, a, out.reward, nxt, term, trunc, None, eps, next_bits=next_bits, q_sa=q_sa,
                    bits_here=bits, q_here=q_row)
+        ln.plan(s.q, act, s.counter, self.seed, p.tables.legal, p.map_index, p.width)
         tr.step(act, a, nxt, out.moved)
         s.cell = torch.where(act, nxt, cell)
         done = act & (term | trunc)
         s.phase.masked_fill_(done, ENDED).masked_fill_(done & term, ENDED_AT_GOAL)
-
-    # -- the sync-free block, eager or captured ----------------------------------------
-    def _block(self) -> None:
-        """``sync_every`` steps and the booking that ends them, with every state tensor
-        written back into the tensor object it started in (fixed addresses, what a CUDA
-        graph replays)."""
-        self._tables.eps = None
-        for _ in range(self.sync_every):
-            self._step()
-        self._book()
-        self._restore()
-
-    def _restore(self) -> None:
-        """Move state that an eager step rebound back into the pinned tensors."""
-        restore(self._pins)
-        self._tables.eps = None
-
-    def _block_inputs(self) -> list[torch.Tensor]:
-        """Every tensor a block reads: the state, the seeds, the problem and its tables, the
-        step's tables, and what the explorer, learner and tracker hold."""
-        s, f = self.state, self._tables
-        return [t for _, _, _, t in s.tensors()] + [self.seed] + held_tensors(
-            self.problem, self.problem.tables, f, f.headings, f.heuristic, self.explorer, s.learner, s.tracker)
-
-    def _run_block(self) -> None:
-        """Advance one block of ``sync_every`` steps with the captured block (built on first use)."""
-        if self._pins is None:
-            self._pins = pin(self.state.tensors())
-        if self._captured is None:
-            self._captured = CapturedBlock(self._block, self.capture, self.problem.device, self._block_inputs,
-                                           self.compile_backend)
-        self._captured()  # the first call(s) warm up eagerly
-        self.state.steps_done += self.sync_every
 
     def run(self, max_steps: int | None = None, progress: Callable[["FusedTrainer"], None] | None = None,
             check_every: int = CHECK_EVERY) -> TrainResult:

@@ -58,6 +58,7 @@ from iql_torch.world import GridProblem
 from ..results import TrainResult, make_result
 from ..settings import Deadline, TrainSettings, available_memory, per_env_seeds
 from .inputs import _algo_tensors, _cpu_long, _move_lengths, rule_table, unsupported
+from .planning import load_model, model_args, model_state, new_model
 
 __all__ = ["available", "load_error", "train_native", "NativeRun", "STATE_COLUMNS", "rule_table", "build_dir",
            "unsupported"]
@@ -196,7 +197,8 @@ class NativeRun:
         octile: float64 [B] length of the last successful path (NaN if none);
         episodes_done: episodes every unfinished env has run (the chunk frontier);
         wall_time: seconds spent in the compiled loop;
-        time_cut: whether the time limit stopped :meth:`run`.
+        time_cut: whether the time limit stopped :meth:`run`;
+        plan: the planning model (:mod:`.planning`; None if no env plans).
 
     Example:
         >>> from iql_torch.world import GridProblem
@@ -252,6 +254,7 @@ class NativeRun:
         self.state[:, _COL["last_moves"]] = -1
         self.state[:, _COL["episode"]] = 1
         self.octile = torch.full((b,), float("nan"), dtype=torch.float64)
+        self.plan = new_model(cfgs, problem.n_cells, problem.n_actions)  # the planning model (None: no env plans)
         self.episodes_done = 0
         self.wall_time = 0.0
         self.time_cut = False
@@ -306,7 +309,8 @@ class NativeRun:
                     f"the per-episode history of {self.problem.batch} runs x {last - first + 1} more episodes needs "
                     f"{need / 1e9:.2f} GB but {avail / 1e9:.2f} GB is available ({where}): lower --episodes or --seeds")
         t0 = time.perf_counter()
-        steps, succ = torch.ops.iql_torch_native.train(*self._inputs, self.q, self.state, self.octile, first, last, *self._traces)
+        steps, succ = torch.ops.iql_torch_native.train(*self._inputs, self.q, self.state, self.octile, first, last,
+                                                     *self._traces, *model_args(self.plan))
         if self._illegal_q0 is not None:
             slots, values = self._illegal_q0
             self.q.view(-1)[slots] = values
@@ -374,12 +378,13 @@ class NativeRun:
         steps_h, succ_h = self.history()
         return {"q": self.q.clone(), "state": self.state.clone(), "octile": self.octile.clone(),
                 "steps_history": steps_h.clone(), "success_history": succ_h.clone(),
-                "episodes_done": int(self.episodes_done), "wall_time": float(self.wall_time)}
+                "episodes_done": int(self.episodes_done), "wall_time": float(self.wall_time), **model_state(self.plan)}
 
     def load_state_dict(self, state: dict) -> None:
         """Continue from :meth:`state_dict` output (keys, dtypes and shapes checked; see
         :func:`~iql_torch.train.validate_state` for the ranges)."""
-        expected = {"q", "state", "octile", "steps_history", "success_history", "episodes_done", "wall_time"}
+        expected = {"q", "state", "octile", "steps_history", "success_history", "episodes_done", "wall_time",
+                    *model_state(self.plan)}
         if set(state) != expected:
             raise ValueError(f"checkpoint keys do not match: missing {sorted(expected - set(state))}, "
                              f"unexpected {sorted(set(state) - expected)}")
@@ -393,6 +398,7 @@ class NativeRun:
             if not isinstance(v, torch.Tensor) or v.dtype != dt or tuple(v.shape) != shape:
                 got = f"{v.dtype} {tuple(v.shape)}" if isinstance(v, torch.Tensor) else type(v).__name__
                 raise ValueError(f"checkpoint entry {k}: {got} does not match {dt} {shape}")
+        load_model(self.plan, state, self.problem.n_cells)
         self.q = state["q"].clone().contiguous()
         self.state = state["state"].clone().contiguous()
         self.octile = state["octile"].clone().contiguous()

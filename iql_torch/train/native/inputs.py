@@ -13,6 +13,7 @@ import torch
 
 from iql_torch.core.explore import SCHEDULES, HeuristicRules, KeepHeading, TowardGoal
 from iql_torch.core.grid import build_tables, step_cells
+from iql_torch.core.planning import PLANNERS
 from iql_torch.core.td import UPDATE_RULES
 from iql_torch.learn import AlgoConfig
 from iql_torch.world import GridProblem
@@ -57,15 +58,15 @@ def rule_table(rules: HeuristicRules | None) -> torch.Tensor:
 def _algo_tensors(configs: Sequence[AlgoConfig]) -> tuple[torch.Tensor, torch.Tensor]:
     ints = [
         [UPDATE_RULES[c.update], int(c.backtracking), int(c.heuristic), int(c.staged), int(c.heuristic_episodes),
-         int(c.shaping is not None)]
+         int(c.shaping is not None), c.planning_steps, PLANNERS[c.planning]]
         for c in configs
     ]
     floats = [
         [c.alpha, c.gamma, 0.0 if isinstance(c.q_init, str) else c.q_init, c.eps_final, SCHEDULES[c.schedule.kind], c.schedule.eps0, c.schedule.eps_min,
-         c.schedule.decay]
+         c.schedule.decay, c.planning_threshold]
         for c in configs
     ]
-    return torch.tensor(ints, dtype=torch.int64).reshape(-1, 6), torch.tensor(floats, dtype=torch.float32).reshape(-1, 8)
+    return torch.tensor(ints, dtype=torch.int64).reshape(-1, 8), torch.tensor(floats, dtype=torch.float32).reshape(-1, 9)
 
 
 def _move_lengths(n_actions: int) -> torch.Tensor:
