@@ -11,11 +11,12 @@ import torch
 torch.set_num_threads(1)
 
 from iql_torch.cli import main  # noqa: E402
-from iql_torch.experiments import ReproduceSettings, algo_configs, run_bench  # noqa: E402
+from iql_torch.experiments import algo_configs, run_bench  # noqa: E402
 from iql_torch.train import TrainSettings, train_batch  # noqa: E402
 from iql_torch.world import GridProblem, load_shipped  # noqa: E402
 
-BENCH = ["bench-maps", "--map", "room-32-32-4", "--rows", "3", "--episodes", "60", "--quiet", "--backend", "torch"]
+BENCH = ["bench-maps", "--map", "room-32-32-4", "--rows", "3", "--episodes", "60", "--max-steps", "300", "--quiet"]
+API = dict(map_spec="room-32-32-4", rows=3, episodes=60, max_steps=300)
 
 
 def _bench(tmp_path, *extra):
@@ -39,7 +40,7 @@ def test_a_learner_option_reaches_the_configs(tmp_path, flag, value, key):
     assert res["settings"][key] == (value if key == "shaping" else type(base["settings"][key])(value))
     # the command's numbers are the Python API's for the same option ...
     kw = {key: res["settings"][key]}
-    api = run_bench(map_spec="room-32-32-4", rows=3, episodes=60, backend="torch", **kw)
+    api = run_bench(**API, **kw)
     assert _trained(res) == _trained(api)
     # ... and the option changed the learning
     assert _trained(res) != _trained(base)
@@ -49,8 +50,7 @@ def test_the_planning_kind_reaches_the_configs(tmp_path):
     pri = _bench(tmp_path, "--planning-steps", "3")
     rnd = _bench(tmp_path, "--planning-steps", "3", "--planning", "random")
     assert (pri["settings"]["planning"], rnd["settings"]["planning"]) == ("prioritized", "random")
-    assert _trained(rnd) == _trained(run_bench(map_spec="room-32-32-4", rows=3, episodes=60, backend="torch",
-                                               planning_steps=3, planning="random"))
+    assert _trained(rnd) == _trained(run_bench(**API, planning_steps=3, planning="random"))
     assert _trained(pri) != _trained(rnd)
 
 
@@ -76,7 +76,7 @@ def test_a_time_limit_stops_the_batch_and_says_which_rows(tmp_path):
 
 def test_reproduce_records_the_options_and_trains_with_them(tmp_path):
     out = tmp_path / "rep"
-    args = ["reproduce", "--map", "empty-8-8", "--seeds", "2", "--algos", "cql,iql", "--episodes", "40",
+    args = ["reproduce", "--map", "empty-8-8", "--start", "0,0", "--goal", "7,5", "--seeds", "2", "--algos", "cql,iql", "--episodes", "40",
             "--trace-lambda", "0.5", "--max-env-steps", "300", "--quiet", "--no-figures", "--backend", "torch",
             "--out", str(out)]
     assert main(args) == 0
@@ -84,9 +84,9 @@ def test_reproduce_records_the_options_and_trains_with_them(tmp_path):
     assert res["settings"]["trace_lambda"] == 0.5 and res["settings"]["max_env_steps"] == 300
     assert res["algo_configs"]["iql"]["trace_lambda"] == 0.5
     # the same batch through the Python API
-    m, scen = load_shipped("empty-8-8")
+    m, _ = load_shipped("empty-8-8")
     cfgs = algo_configs(["cql", "cql", "iql", "iql"], trace_lambda=0.5)
-    p = GridProblem.build(m, starts=scen[0].start, goals=scen[0].goal, batch_size=4)
+    p = GridProblem.build(m, starts=(0, 0), goals=(7, 5), batch_size=4)
     r = train_batch(p, cfgs, TrainSettings(max_episodes=40, max_env_steps=300), [0, 1, 0, 1], backend="torch").result
     assert [run["total_steps"] for run in res["runs"]] == r.metrics["total_steps"].tolist()
     assert max(r.metrics["total_steps"].tolist()) <= 300

@@ -114,7 +114,7 @@ def results_dict(rep: Reproduction) -> dict:
     """
     s = rep.settings
     m = rep.grid_map
-    configs = algo_configs(s.algo_names(), s.alpha, s.gamma, s.q_init)
+    configs = algo_configs(s.algo_names(), s.alpha, s.gamma, s.q_init, **s.learner_options())
     return {
         "format": "iql_torch.reproduce/1",
         "settings": {**s.as_dict(), "algo_names": s.algo_names(), "max_steps_effective": rep.max_steps},
