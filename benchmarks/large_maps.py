@@ -34,6 +34,9 @@ ROOT = HERE.parent
 
 MAPS = ["empty-32-32", "maze-32-32-2", "random-32-32-10", "room-32-32-4", "random-64-64-10", "Boston_2_256"]
 
+#: the best combination found: a deterministic map wants alpha 1, and gamma 1 makes the
+#: learned values the path costs themselves (no discount to flatten a long row's values)
+BEST = "best: IQL + octile init + prioritized sweeping, gamma 1, alpha 1"
 #: label -> run_bench keywords (on top of the common ones)
 LEARNERS = {
     "CQL": dict(algo="cql"),
@@ -45,6 +48,8 @@ LEARNERS = {
                                                     planning="prioritized"),
     "IQL + octile init + prioritized sweeping, gamma 1": dict(algo="iql", q_init="octile", planning_steps=10,
                                                               planning="prioritized", gamma=1.0),
+    "IQL + octile shaping": dict(algo="iql", shaping="octile"),
+    BEST: dict(algo="iql", q_init="octile", planning_steps=10, planning="prioritized", gamma=1.0, alpha=1.0),
 }
 
 
@@ -129,6 +134,8 @@ def main(argv=None) -> int:
     ap.add_argument("--curves", action="store_true", help="success against env-step budgets instead")
     ap.add_argument("--budgets", default="1e4,3e4,1e5,3e5,1e6,3e6")
     ap.add_argument("--curve-maps", default="random-64-64-10,Boston_2_256")
+    ap.add_argument("--curve-learners", default="IQL,IQL + octile init,IQL + octile init + prioritized sweeping,"
+                    + BEST, help="the learners of --curves")
     ap.add_argument("--json", default=None)
     ap.add_argument("--markdown", default=None)
     ap.add_argument("--figure", default=None)
@@ -146,6 +153,8 @@ def main(argv=None) -> int:
         folder = Path(tmp)
         if args.curves:
             stems = [s.strip() for s in args.curve_maps.split(",")]
+            if args.learners == "all":
+                learners = [s.strip() for s in args.curve_learners.split(",")]
             curves = []
             for b in [int(float(x)) for x in args.budgets.split(",")]:
                 for rec in run(stems, learners, args.rows, b, folder, quiet=True):

@@ -65,6 +65,7 @@ def test_a_budget_that_cuts_mid_episode_gives_the_same_numbers_on_every_driver(a
     assert bool((free.metrics["total_steps"] > 97).all())  # the budget did bind
 
 
+@pytest.mark.slow  # a second check of what the default tests cover (CI runs it)
 def test_sarsa_and_a_converged_env_under_a_budget_on_every_driver():
     # SARSA bootstraps a truncation on the expected value: the cut step must be a truncation
     # everywhere; with repeat=1 an env converges at its first success (stop_on_converge off)
@@ -81,6 +82,7 @@ def test_sarsa_and_a_converged_env_under_a_budget_on_every_driver():
 
 
 @pytest.mark.parametrize("episodes, torchrl", [(12, False), (2, True)])
+@pytest.mark.slow  # a second check of what the default tests cover (CI runs it)
 def test_a_budget_larger_than_needed_gives_exactly_todays_results(episodes, torchrl):
     env = GridWorldEnv(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=[3])
     algos, base = ["cql", "iql", "sarsa"], dict(max_episodes=episodes, repeat=3)
@@ -123,6 +125,7 @@ def test_a_tiny_time_limit_stops_the_torchrl_pipeline():
     assert bool((r.metrics["episodes"] < 3000).all())
 
 
+@pytest.mark.slow  # a second check of what the default tests cover (CI runs it)
 def test_a_generous_time_limit_gives_todays_results_and_no_time_limited_env():
     env = GridWorldEnv(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=[2])
     base = dict(max_episodes=2, repeat=3)

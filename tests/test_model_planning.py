@@ -261,6 +261,7 @@ def test_prioritized_sweeping_reaches_value_iteration_on_the_visited_model():
 
 
 # ------------------------------------------------------------------ drivers agree
+@pytest.mark.slow  # a second check of what the default tests cover (CI runs it)
 def test_sync_free_mode_equals_host_mode():
     p = problem(6)
     s = TrainSettings(max_episodes=3)
@@ -288,6 +289,7 @@ def test_torchrl_pipeline_equals_fused_trainer():
 
 
 # ------------------------------------------------------------------ (7) exact resume
+@pytest.mark.slow  # a second check of what the default tests cover (CI runs it)
 def test_torch_loop_resumes_exactly_mid_run():
     p = problem(6)
     s = TrainSettings(max_episodes=3)
@@ -356,6 +358,7 @@ def test_planning_envs_leave_the_others_of_their_batch_alone():
 
 
 @needs_native
+@pytest.mark.slow  # a second check of what the default tests cover (CI runs it)
 def test_native_equals_torch_on_a_long_run_of_a_tiny_map():
     # many queue pushes on few pairs: the native heap drops its stale entries now and then
     p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=2)
@@ -365,6 +368,7 @@ def test_native_equals_torch_on_a_long_run_of_a_tiny_map():
     assert_same(FusedTrainer(p, cfgs, s, seed=1, backend="torch").run(), native.train_native(p, cfgs, s, seeds=1))
 
 
+@pytest.mark.slow  # a second check of what the default tests cover (CI runs it)
 def test_a_checkpoint_file_resumes_a_planning_run_exactly(tmp_path):
     from iql_torch.train import train_checkpointed
 
@@ -378,6 +382,7 @@ def test_a_checkpoint_file_resumes_a_planning_run_exactly(tmp_path):
     assert_same(r1, whole)
 
 
+@pytest.mark.slow  # a second check of what the default tests cover (CI runs it)
 def test_a_batch_of_maps_plans_on_each_envs_own_map():
     other = WALLS.clone()
     other[0, 1:4] = True

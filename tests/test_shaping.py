@@ -165,6 +165,7 @@ def test_native_equals_torch_with_shaping(n_actions):
 
 
 @pytest.mark.parametrize("backend", ["torch", "native"])
+@pytest.mark.slow  # a second check of what the default tests cover (CI runs it)
 def test_checkpoint_resume_with_shaping_is_exact(tmp_path, backend):
     from iql_torch.train import train_checkpointed
 
