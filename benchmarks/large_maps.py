@@ -6,6 +6,8 @@ Usage::
         [--max-env-steps 2000000] [--json benchmarks/results/large-maps.json] [--markdown FILE]
     .venv/bin/python benchmarks/large_maps.py --curves [--budgets 1e4,3e4,...] [--curve-maps Boston_2_256,random-64-64-10]
         [--json benchmarks/results/large-maps-curves.json] [--figure docs/figures/large_maps_success.png]
+    .venv/bin/python benchmarks/large_maps.py --report benchmarks/results/large-maps.json[,MORE.json]
+    .venv/bin/python benchmarks/large_maps.py --plot-only benchmarks/results/large-maps-curves.json --figure FILE
 
 For each map, ``--rows`` scenario rows spread over its scenario file (rows ``0, k, 2k, ...``
 with ``k = len(rows) // N``: every bucket of optimal lengths, not only the short first ones),
@@ -49,12 +51,14 @@ LEARNERS = {
     "IQL + octile init + prioritized sweeping, gamma 1": dict(algo="iql", q_init="octile", planning_steps=10,
                                                               planning="prioritized", gamma=1.0),
     "IQL + octile shaping": dict(algo="iql", shaping="octile"),
+    "IQL + octile init, gamma 1, alpha 1": dict(algo="iql", q_init="octile", gamma=1.0, alpha=1.0),
     BEST: dict(algo="iql", q_init="octile", planning_steps=10, planning="prioritized", gamma=1.0, alpha=1.0),
 }
 
 
-def spread_rows(stem: str, n: int, folder: Path) -> Path:
-    """A ``.scen`` file in ``folder`` with ``n`` rows of ``stem``'s shipped scenario file, spread evenly."""
+def spread_rows(stem: str, n: int, folder: Path) -> tuple[Path, int]:
+    """A ``.scen`` file in ``folder`` with ``n`` rows of ``stem``'s shipped scenario file, spread
+    evenly (all of them if it has no more than ``n``), and its number of rows."""
     from iql_torch.world import load_shipped, save_scenarios
 
     _, rows = load_shipped(stem)
@@ -62,7 +66,7 @@ def spread_rows(stem: str, n: int, folder: Path) -> Path:
     picked = rows[::k][:n]
     path = folder / f"{stem}-spread-{n}.scen"
     save_scenarios(path, picked)
-    return path
+    return path, len(picked)
 
 
 def run(stems, learners, rows: int, max_env_steps: int | None, folder: Path, quiet: bool = False) -> list[dict]:
@@ -72,15 +76,19 @@ def run(stems, learners, rows: int, max_env_steps: int | None, folder: Path, qui
 
     out = []
     for stem in stems:
-        scen = spread_rows(stem, rows, folder)
+        scen, n = spread_rows(stem, rows, folder)
         for label in learners:
             kw = dict(LEARNERS[label])
             t0 = time.perf_counter()
-            res = run_bench(map_spec=str(shipped_path(stem)), scen=str(scen), rows=rows, backend="native",
+            res = run_bench(map_spec=str(shipped_path(stem)), scen=str(scen), rows=n, backend="native",
                             max_env_steps=max_env_steps, **kw)
             o = res["overall"]
             rec = {"map": stem, "learner": label, "settings": res["settings"], "overall": o,
-                   "env_steps": sum(r["env_steps"] for r in res["rows"]), "wall_s": time.perf_counter() - t0}
+                   "env_steps": sum(r["env_steps"] for r in res["rows"]), "wall_s": time.perf_counter() - t0,
+                   # the rows not solved within 1% of the optimum
+                   "off_rows": [{k: r[k] for k in ("row", "start", "goal", "optimum", "reached", "gap", "episodes",
+                                                   "env_steps")}
+                                for r in res["rows"] if r["trained"] and not (r["reached"] and r["gap"] <= 0.01)]}
             out.append(rec)
             if not quiet:
                 print(_line(rec), flush=True)
@@ -97,6 +105,33 @@ def _line(rec: dict) -> str:
 
 HEAD = ("| map | learner | success | within 1% | mean gap | env steps | env steps / row | training s |\n"
         "| --- | --- | --- | --- | --- | --- | --- | --- |")
+
+
+def report(records: list[dict]) -> str:
+    """Markdown matrices (learners x maps) of rows within 1% of optimal, env steps per row and
+    training seconds, from the records of :func:`run`."""
+    stems = list(dict.fromkeys(r["map"] for r in records))
+    labels = list(dict.fromkeys(r["learner"] for r in records))
+    at = {(r["map"], r["learner"]): r for r in records}
+
+    def matrix(title, cell):
+        head = f"| {title} | " + " | ".join(stems) + " |\n| --- |" + " --- |" * len(stems)
+        lines = [f"| {lab} | " + " | ".join(cell(at[(s, lab)]) if (s, lab) in at else "" for s in stems) + " |"
+                 for lab in labels]
+        return head + "\n" + "\n".join(lines)
+
+    def within(r):
+        o = r["overall"]
+        return f"{o['within_1pct']}/{o['trained_rows']}"
+
+    def per_row(r):
+        return f"{r['env_steps'] // max(1, r['overall']['trained_rows']):,}"
+
+    def secs(r):
+        return f"{r['overall']['batch_wall_s']:.2f}"
+
+    return "\n\n".join([matrix("rows within 1% of optimal", within), matrix("env steps per row", per_row),
+                        matrix("training s", secs)])
 
 
 def plot(curves: list[dict], path: Path) -> None:
@@ -119,33 +154,45 @@ def plot(curves: list[dict], path: Path) -> None:
         ax.set_ylabel("rows solved within 1% of optimal")
         ax.set_title(stem)
         ax.grid(alpha=0.3)
-    axes[0][-1].legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
+    handles, names = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=2, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--rows", type=int, default=32)
+    ap.add_argument("--rows", type=int, default=32, help="rows per map, spread over its scenario file (at most all)")
     ap.add_argument("--maps", default="all", help="comma-separated shipped map names (default: all of MAPS)")
-    ap.add_argument("--learners", default="all", help="comma-separated labels of LEARNERS (default: all)")
+    ap.add_argument("--learners", default="all", help="labels of LEARNERS separated by ';' (default: all)")
     ap.add_argument("--max-env-steps", type=int, default=2_000_000, help="env-step budget per row (0: none)")
     ap.add_argument("--curves", action="store_true", help="success against env-step budgets instead")
     ap.add_argument("--budgets", default="1e4,3e4,1e5,3e5,1e6,3e6")
     ap.add_argument("--curve-maps", default="random-64-64-10,Boston_2_256")
-    ap.add_argument("--curve-learners", default="IQL,IQL + octile init,IQL + octile init + prioritized sweeping,"
-                    + BEST, help="the learners of --curves")
+    ap.add_argument("--curve-learners", default=";".join(["IQL", "IQL + octile init",
+                                                           "IQL + octile init + prioritized sweeping", BEST]),
+                    help="the learners of --curves, separated by ';'")
     ap.add_argument("--json", default=None)
     ap.add_argument("--markdown", default=None)
     ap.add_argument("--figure", default=None)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--plot-only", default=None, metavar="JSON", help="draw --figure from an earlier --curves JSON")
+    ap.add_argument("--report", default=None, metavar="JSON",
+                    help="print the markdown matrices of an earlier run's JSON (its 'results') and exit")
     args = ap.parse_args(argv)
+    if args.plot_only:
+        plot(json.loads(Path(args.plot_only).read_text())["curves"], Path(args.figure or "large_maps_success.png"))
+        return 0
+    if args.report:
+        recs = [r for f in args.report.split(",") for r in json.loads(Path(f).read_text())["results"]]
+        print(report(recs))
+        return 0
     import torch
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    learners = list(LEARNERS) if args.learners == "all" else [s.strip() for s in args.learners.split(",")]
+    learners = list(LEARNERS) if args.learners == "all" else [s.strip() for s in args.learners.split(";")]
     unknown = [x for x in learners if x not in LEARNERS]
     if unknown:
         ap.error(f"unknown learner(s) {unknown}; choose from {list(LEARNERS)}")
@@ -154,7 +201,7 @@ def main(argv=None) -> int:
         if args.curves:
             stems = [s.strip() for s in args.curve_maps.split(",")]
             if args.learners == "all":
-                learners = [s.strip() for s in args.curve_learners.split(",")]
+                learners = [s.strip() for s in args.curve_learners.split(";")]
             curves = []
             for b in [int(float(x)) for x in args.budgets.split(",")]:
                 for rec in run(stems, learners, args.rows, b, folder, quiet=True):
