@@ -69,3 +69,21 @@ def test_a_combined_run_resumes_exactly_in_native_chunks():
     again.load_state_dict(part.state_dict())
     again.advance(5)
     assert_same_result(again.result(), whole.result())
+
+
+def test_the_memory_estimate_counts_the_planning_model_and_the_traces():
+    from iql_torch.learn import MemoryLimitError
+    from iql_torch.train import check_memory, estimate_memory
+
+    p = GridProblem.build(MAZE, starts=(0, 0), goals=(5, 4), batch_size=2, max_steps=40)
+    s, a = p.n_cells, p.n_actions
+    plain = estimate_memory(p, SETTINGS, "torch", configs=[IQL, IQL])
+    assert "model" not in plain and "traces" not in plain
+    est = estimate_memory(p, SETTINGS, "torch", configs=[IQL.replace(planning_steps=2, trace_lambda=0.5), IQL])
+    assert est["model"] == 2 * s * a * 25  # next, visited (int64), reward, priority (float32), terminal (bool)
+    window = 10  # the smallest k with (0.99 * 0.5) ** k < 1e-3
+    assert 0.495 ** window < 1e-3 <= 0.495 ** (window - 1)
+    assert est["traces"] == 2 * (window * 24 + s * 8)
+    assert est["total"] == plain["total"] + est["model"] + est["traces"]
+    with pytest.raises(MemoryLimitError, match="lower --seeds, the map's size or --planning-steps 0"):
+        check_memory(p, SETTINGS, "torch", limit=plain["total"] + 1, configs=[IQL.replace(planning_steps=2)] * 2)

@@ -99,13 +99,15 @@ def capture_kwargs(capture: str, backend: str = "auto") -> dict:
     return {"sync_every": SYNC_EVERY, "capture": capture}
 
 
-def plan_run(problem: GridProblem, settings: TrainSettings, backend: str = "auto", capture: str = "none") -> tuple[str, dict]:
+def plan_run(problem: GridProblem, settings: TrainSettings, backend: str = "auto", capture: str = "none",
+             configs=None) -> tuple[str, dict]:
     """``(backend used, FusedTrainer capture keywords)`` for a run, after its memory check.
 
     What :func:`~iql_torch.train.train_batch` and :func:`~iql_torch.train.train_checkpointed`
     both decide: a capture mode means the torch loop (and is an error with
     ``backend="native"``), else :func:`resolve_backend`; then
-    :func:`~iql_torch.train.check_memory` refuses a run that does not fit.
+    :func:`~iql_torch.train.check_memory` refuses a run that does not fit (``configs``: the
+    run's AlgoConfigs, which add the planning model and traces to the estimate).
 
     Example:
         >>> import torch
@@ -117,5 +119,5 @@ def plan_run(problem: GridProblem, settings: TrainSettings, backend: str = "auto
     problem.check_fixed_goals("train_batch")
     graph = capture_kwargs(capture, backend)
     used = resolve_backend("torch" if graph else backend, problem)
-    check_memory(problem, settings, used, torch.get_num_threads())
+    check_memory(problem, settings, used, torch.get_num_threads(), configs=configs)
     return used, graph

@@ -171,7 +171,7 @@ def train_batch(
     b = problem.batch
     cfgs = resolve_algos(list(configs) if not isinstance(configs, (str, AlgoConfig)) else configs, b)
     seed_t = per_env_seeds(seeds, b).cpu()
-    used, graph = plan_run(problem, settings, backend, capture)
+    used, graph = plan_run(problem, settings, backend, capture, configs=cfgs)
     if used == "torch":
         trainer = FusedTrainer(problem, cfgs, settings, seed=seed_t.tolist(), backend="torch", **graph)
         cb = None

@@ -331,7 +331,7 @@ def train_checkpointed(
         check_checkpoint_config(data["config"], run_config, checkpoint)
         if backend == "auto" and capture == "none":  # a captured run is the torch loop
             backend = data["backend"]
-    used, graph = plan_run(problem, settings, backend, capture)
+    used, graph = plan_run(problem, settings, backend, capture, configs=resolve_algos(configs, problem.batch))
     if data is not None and "q_init" in data:
         now = q_init_record(resolve_algos(configs, problem.batch))
         if data["q_init"] != now:

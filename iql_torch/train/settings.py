@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import torch
 
-from iql_torch.learn import HISTORY_CHUNK, MemoryLimitError
+from iql_torch.learn import HISTORY_CHUNK, MemoryLimitError, trace_tables
 
 __all__ = ["TrainSettings", "Deadline", "per_env_seeds", "SYNC_EVERY", "CHECK_EVERY", "DEFAULT_THREADS", "usable_cpus",
            "bounded_threads", "estimate_memory", "available_memory", "check_memory"]
@@ -189,14 +189,18 @@ def per_env_seeds(seed, batch: int, device=None) -> torch.Tensor:
 
 
 
-def estimate_memory(problem, settings: TrainSettings, backend: str, threads: int = 1) -> dict[str, int]:
+def estimate_memory(problem, settings: TrainSettings, backend: str, threads: int = 1,
+                    configs=None) -> dict[str, int]:
     """Bytes a run allocates to train ``problem`` on ``backend`` (``torch`` / ``native``), by part.
 
     Parts: ``q`` (Q-tables, and the result's copy), ``chains`` (backtracking memory: torch
     per env, native per thread), ``visits`` (per-episode visit counts), ``history`` (the
     first chunk of per-episode history; it grows with the episodes run, see
     :class:`~iql_torch.learn.EpisodeTracker`), ``per_env`` (counters, metrics),
-    ``tables`` (the native trainer's own copy of the step tables) and ``total``.
+    ``tables`` (the native trainer's own copy of the step tables) and ``total``; given the
+    run's ``configs`` (AlgoConfigs), also ``model`` (the planning model of
+    ``planning_steps > 0``: 25 bytes per env, cell and action, and the native loop's heaps)
+    and ``traces`` (Watkins traces' ring buffers, torch loop).
 
     Example:
         >>> import torch
@@ -223,6 +227,13 @@ def estimate_memory(problem, settings: TrainSettings, backend: str, threads: int
         out["visits"] = w * s * 9  # visits, headings and start cells of each thread
         out["per_env"] = b * 16 * 8
         out["tables"] = m * s * (a * 4 + 1)
+    if configs is not None:
+        configs = list(configs)
+        if any(c.planning_steps for c in configs):
+            out["model"] = b * s * a * 25 + (max(1, min(threads, b)) * 4 * s * a * 16 if backend == "native" else 0)
+        if backend == "torch" and any(c.trace_lambda > 0 for c in configs):
+            window = int(trace_tables(configs, cap)[0].max())
+            out["traces"] = b * (window * 24 + s * 8)
     out["total"] = sum(out.values())
     return out
 
@@ -284,11 +295,12 @@ def _gb(n: int) -> str:
 
 _DRIVERS = {"q": "--seeds, the algorithms and the map's size", "chains": "--seeds and --max-steps",
             "visits": "--seeds and the map's size", "history": "--seeds", "per_env": "--seeds",
-            "tables": "the map's size"}
+            "tables": "the map's size", "model": "--seeds, the map's size or --planning-steps 0",
+            "traces": "--seeds, the map's size or --trace-lambda"}
 
 
 def check_memory(problem, settings: TrainSettings, backend: str, threads: int = 1,
-                 limit: int | None = None) -> dict[str, int]:
+                 limit: int | None = None, configs=None) -> dict[str, int]:
     """Raise :class:`~iql_torch.learn.MemoryLimitError` (one line: the estimate, what is
     available, the options that drive it) if :func:`estimate_memory` exceeds ``limit``
     (bytes; default :func:`available_memory`); else return the estimate.
@@ -302,7 +314,7 @@ def check_memory(problem, settings: TrainSettings, backend: str, threads: int = 
         ...
         iql_torch.learn.tracker.MemoryLimitError: this run needs about 0.04 MB (q-tables 0.03 MB, ...) but 0.00 MB is available (the limit given): lower --seeds, the algorithms and the map's size
     """
-    est = estimate_memory(problem, settings, backend, threads)
+    est = estimate_memory(problem, settings, backend, threads, configs)
     avail, where = (limit, "the limit given") if limit is not None else available_memory()
     if avail is not None and est["total"] > avail:
         parts = sorted(((v, k) for k, v in est.items() if k != "total" and v), reverse=True)
