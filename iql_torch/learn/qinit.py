@@ -78,7 +78,7 @@ from iql_torch.world import distance_to_goal
 from .algos import ALGOS, Q_HEURISTICS, AlgoConfig, distinct_configs, per_env, per_env_field
 
 __all__ = ["init_q", "has_heuristic_init", "heuristic_q", "discounted_steps", "illegal_slots", "value_bound",
-           "goal_distances"]
+           "goal_distances", "heuristic_envs"]
 
 SQRT2 = math.sqrt(2.0)
 
@@ -188,6 +188,38 @@ def _round_up(q: torch.Tensor) -> torch.Tensor:
     return torch.where(q32.double() < q, torch.nextafter(q32, torch.tensor(math.inf)), q32)
 
 
+def heuristic_envs(problem, configs: Sequence[AlgoConfig], field: str, noun: str,
+                   instead: str) -> tuple[list, torch.Tensor, torch.Tensor]:
+    """``(configs, kinds, envs)``: the configs as a list (one per env, checked), each env's index
+    into :data:`~iql_torch.learn.Q_HEURISTICS` of its config's ``field`` (``q_init`` or
+    ``shaping``; -1 where it names none) and the int64 indices of the envs that name one. A
+    problem that draws every episode's goal is refused for them (the ``noun`` built towards a
+    fixed goal; ``instead``: what to use).
+
+    Example:
+        >>> from iql_torch.world import GridProblem
+        >>> p = GridProblem.build(torch.zeros(1, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 0), batch_size=2)
+        >>> _, kinds, envs = heuristic_envs(p, [AlgoConfig(), AlgoConfig(q_init="exact")], "q_init", "table", "0")
+        >>> kinds.tolist(), envs.tolist()
+        ([-1, 1], [1])
+    """
+    configs = list(configs)
+    if len(configs) != problem.batch:
+        raise ValueError(f"got {len(configs)} algorithm configs for a batch of {problem.batch}")
+
+    def kind(c):
+        v = getattr(c, field)
+        return Q_HEURISTICS.index(v) if isinstance(v, str) else -1
+
+    kinds = per_env(configs, kind, torch.int64, None)
+    envs = (kinds >= 0).nonzero().flatten()
+    if envs.numel() and problem.random_goal:
+        e = int(envs[0])
+        raise ValueError(f"{field}={getattr(configs[e], field)!r} (env {e}) builds a {noun} towards each env's fixed "
+                         f"goal, but this problem draws every episode's goal (a pool of pairs or maps): use {instead}")
+    return configs, kinds, envs
+
+
 def heuristic_q(problem, configs: Sequence[AlgoConfig], device=None) -> torch.Tensor:
     """float32 [B, S, A] initial Q-tables of ``problem`` (a GridProblem): each config's scalar
     ``q_init``, or the heuristic table of ``q_init="octile"`` / ``"exact"`` (see the module).
@@ -202,20 +234,11 @@ def heuristic_q(problem, configs: Sequence[AlgoConfig], device=None) -> torch.Te
         >>> q[0, 0].unique().tolist(), round(q[1, 0, 7].item(), 4)   # the diagonal into the goal
         ([-3.0], -1.4142)
     """
-    configs = list(configs)
+    configs, kinds, heur = heuristic_envs(problem, configs, "q_init", "table", "a scalar q_init")
     b, n_cells, n_actions = problem.batch, problem.n_cells, problem.n_actions
-    if len(configs) != b:
-        raise ValueError(f"got {len(configs)} algorithm configs for a batch of {b}")
     dev = problem.device if device is None else device
     scalar = per_env(configs, lambda c: 0.0 if isinstance(c.q_init, str) else c.q_init, torch.float32, None)
     q = scalar.view(-1, 1, 1).expand(b, n_cells, n_actions).contiguous()
-    kinds = per_env(configs, lambda c: Q_HEURISTICS.index(c.q_init) if isinstance(c.q_init, str) else -1,
-                    torch.int64, None)
-    heur = (kinds >= 0).nonzero().flatten()
-    if heur.numel() and problem.random_goal:
-        c = configs[int(heur[0])]
-        raise ValueError(f"q_init={c.q_init!r} (env {int(heur[0])}) builds a table towards each env's fixed goal, but "
-                         "this problem draws every episode's goal (a pool of pairs or maps): use a scalar q_init")
     if heur.numel():
         gamma = per_env(configs, lambda c: c.gamma, torch.float64, None)
         slip = problem.slip_prob

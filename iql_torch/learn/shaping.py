@@ -30,7 +30,7 @@ from typing import Sequence
 import torch
 
 from .algos import Q_HEURISTICS, AlgoConfig, per_env
-from .qinit import goal_distances, value_bound
+from .qinit import goal_distances, heuristic_envs, value_bound
 
 __all__ = ["potential_table", "has_shaping", "shaped_reward"]
 
@@ -59,18 +59,9 @@ def potential_table(problem, configs: Sequence[AlgoConfig], device=None) -> torc
         >>> potential_table(p, [AlgoConfig(), AlgoConfig(shaping="octile", gamma=0.5)]).tolist()
         [[0.0, 0.0], [-1.0, -0.0]]
     """
-    configs = list(configs)
-    b, n_cells = problem.batch, problem.n_cells
-    if len(configs) != b:
-        raise ValueError(f"got {len(configs)} algorithm configs for a batch of {b}")
+    configs, kinds, on = heuristic_envs(problem, configs, "shaping", "potential", "shaping=None")
     dev = problem.device if device is None else device
-    phi = torch.zeros(b, n_cells, dtype=torch.float32)
-    kinds = per_env(configs, lambda c: -1 if c.shaping is None else Q_HEURISTICS.index(c.shaping), torch.int64, None)
-    on = (kinds >= 0).nonzero().flatten()
-    if on.numel() and problem.random_goal:
-        c = configs[int(on[0])]
-        raise ValueError(f"shaping={c.shaping!r} (env {int(on[0])}) builds a potential towards each env's fixed goal, "
-                         "but this problem draws every episode's goal (a pool of pairs or maps): use shaping=None")
+    phi = torch.zeros(problem.batch, problem.n_cells, dtype=torch.float32)
     if on.numel():
         gamma = per_env(configs, lambda c: c.gamma, torch.float64, None)
         key = torch.stack([problem.map_index.cpu().double(), problem.goal_cell.cpu().double(), gamma,
