@@ -14,6 +14,17 @@ import torch
 torch.set_num_threads(1)
 
 
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Every test starts on one torch thread: a command run in a test (the native backend's
+    ``--threads`` default is every CPU) must not leave the next tests on two."""
+    if torch.get_num_threads() != 1:
+        torch.set_num_threads(1)
+    yield
+    if torch.get_num_threads() != 1:
+        torch.set_num_threads(1)
+
+
 def pytest_addoption(parser):
     parser.addoption("--run-slow", action="store_true", default=False,
                      help="also run the tests marked slow (CI=true or IQL_TORCH_SLOW=1 do the same)")
