@@ -366,7 +366,8 @@ def test_shared_fields_agree_with_scenarios():
         assert bool(torch.isinf(d[:, m.obstacles]).all())
 
 
-@pytest.mark.parametrize("scen_name", [n for n in shipped_names() if n.endswith(".scen")])
+@pytest.mark.parametrize("scen_name", [pytest.param(n, marks=pytest.mark.slow) if n.startswith("Boston") else n
+                                       for n in shipped_names() if n.endswith(".scen")])  # Boston's 860 rows: seconds
 def test_every_shipped_scenario_row(scen_name):
     stem = scen_name.split("-random-1")[0].split("-even-1")[0].removesuffix(".scen")
     m, rows = load_shipped(stem)
