@@ -108,8 +108,8 @@ HEAD = ("| map | learner | success | within 1% | mean gap | env steps | env step
 
 
 def report(records: list[dict]) -> str:
-    """Markdown matrices (learners x maps) of rows within 1% of optimal, env steps per row and
-    training seconds, from the records of :func:`run`."""
+    """Markdown matrices (learners x maps) of rows within 1% of optimal, rows solved with their
+    mean optimality gap, env steps per row and training seconds, from the records of :func:`run`."""
     stems = list(dict.fromkeys(r["map"] for r in records))
     labels = list(dict.fromkeys(r["learner"] for r in records))
     at = {(r["map"], r["learner"]): r for r in records}
@@ -124,13 +124,19 @@ def report(records: list[dict]) -> str:
         o = r["overall"]
         return f"{o['within_1pct']}/{o['trained_rows']}"
 
+    def solved(r):
+        o = r["overall"]
+        gap = "-" if o["mean_gap"] is None else f"{100 * o['mean_gap']:.2f}%"
+        return f"{o['successes']}/{o['trained_rows']}, {gap}"
+
     def per_row(r):
         return f"{r['env_steps'] // max(1, r['overall']['trained_rows']):,}"
 
     def secs(r):
         return f"{r['overall']['batch_wall_s']:.2f}"
 
-    return "\n\n".join([matrix("rows within 1% of optimal", within), matrix("env steps per row", per_row),
+    return "\n\n".join([matrix("rows within 1% of optimal", within), matrix("rows solved, mean gap", solved),
+                        matrix("env steps per row", per_row),
                         matrix("training s", secs)])
 
 
