@@ -155,7 +155,7 @@ def make_net(s: NeuralSettings, height: int, width: int):
     if s.net == "conv":
         return ConvQ(s.n_actions, channels=s.conv_channels)
     if s.net == "vin":
-        return VINQ(s.n_actions, k=s.vin_k, hidden=s.vin_hidden)
+        return VINQ(s.n_actions, k=s.vin_k, hidden=s.vin_hidden, init=s.vin_init)
     return OneHotQ(height * width, s.n_actions, goal_width=width)
 
 

@@ -39,7 +39,10 @@ from iql_torch.core.grid import RewardConfig, action_deltas
 
 from .keys import resolve_keys
 
-__all__ = ["ConvQNet", "ConvQ", "VINQNet", "VINQ"]
+__all__ = ["ConvQNet", "ConvQ", "VINQNet", "VINQ", "VIN_INITS"]
+
+#: :class:`VINQNet`'s ``init`` choices.
+VIN_INITS = ("default", "shifts")
 
 
 def _flatten(grid: torch.Tensor, position: torch.Tensor, who: str):
@@ -118,6 +121,10 @@ class VINQNet(nn.Module):
         r_channels: channels of the reward image R.
         q_channels: channels of Q (V is their max); default ``n_actions + 1``.
         pad_value: V's value before the first iteration and off the map.
+        init: ``"default"`` (PyTorch's initialisation of every layer) or ``"shifts"``: a
+            structural prior for learning from scratch, see :meth:`init_shifts` (the
+            transition kernel starts as the moves of value iteration, the head reads them
+            out; the reward net keeps PyTorch's random initialisation and is learned).
 
     Example:
         >>> net = VINQNet(n_actions=8, k=4, hidden=4)
@@ -127,8 +134,10 @@ class VINQNet(nn.Module):
     """
 
     def __init__(self, n_actions: int = 8, k: int = 20, hidden: int = 16, r_channels: int = 2,
-                 q_channels: int | None = None, pad_value: float = -10.0):
+                 q_channels: int | None = None, pad_value: float = -10.0, init: str = "default"):
         super().__init__()
+        if init not in VIN_INITS:
+            raise ValueError(f"VINQNet: init must be one of {list(VIN_INITS)}, got {init!r}")
         q_channels = n_actions + 1 if q_channels is None else int(q_channels)
         for name, v in (("n_actions", n_actions), ("k", k), ("hidden", hidden), ("r_channels", r_channels),
                         ("q_channels", q_channels)):
@@ -136,11 +145,54 @@ class VINQNet(nn.Module):
                 raise ValueError(f"VINQNet: {name} must be an int >= 1, got {v!r}")
         self.config = {"n_actions": n_actions, "k": k, "hidden": hidden, "r_channels": r_channels,
                        "q_channels": q_channels, "pad_value": float(pad_value)}
+        if init != "default":  # (the default's config stays what it was: old checkpoints load alike)
+            self.config["init"] = init
         self.k = k
         self.reward = nn.Sequential(nn.Conv2d(3, hidden, 3, padding=1), nn.ReLU(), nn.Conv2d(hidden, r_channels, 1))
         self.q = nn.Conv2d(r_channels + 1, q_channels, 3)  # no padding: R and V are padded by hand
         self.head = nn.Linear(q_channels, n_actions)
         self.register_buffer("pad_value", torch.tensor(float(pad_value)))
+        if init == "shifts":
+            self.init_shifts()
+
+    @torch.no_grad()
+    def init_shifts(self) -> "VINQNet":
+        """Start the transition kernel as value iteration's moves; the reward net stays as it is (returns self).
+
+        Action channel a (move (dr, dc)) becomes ``Q_a(s) = R_0(s) + V(s + (dr, dc))`` (weight
+        1 on V at the target cell and on the first reward channel at the cell itself, 0
+        elsewhere, bias 0); a channel past the actions, if any, is ``R_1(s)`` (the "stay /
+        terminal" channel: what lets V be high at the goal), and the head starts as the
+        identity from the action channels to the actions (``action_value[a] = Q_a`` at the
+        agent's cell). Every weight stays trainable. Unlike :meth:`set_planner_weights`
+        nothing about the env's costs, obstacles or goal is set: the reward image R is
+        still the randomly initialised reward net, learned from the env's returns.
+
+        Needs ``q_channels >= n_actions``; a second reward channel for the stay channel.
+
+        Example:
+            >>> net = VINQNet(n_actions=4, k=2, hidden=4, init="shifts")
+            >>> net.q.weight[0, -1].tolist()          # move 0 = north: V one row up
+            [[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+            >>> net.head.weight.tolist()[1][:5]
+            [0.0, 1.0, 0.0, 0.0, 0.0]
+        """
+        A, C = self.head.out_features, self.q.out_channels
+        rc = self.q.in_channels - 1
+        if C < A:
+            raise ValueError(f"init_shifts needs q_channels >= n_actions = {A}, got {C}")
+        self.q.weight.zero_()
+        self.q.bias.zero_()
+        dr, dc = action_deltas(A)
+        for a in range(A):
+            self.q.weight[a, rc, 1 + int(dr[a]), 1 + int(dc[a])] = 1.0  # V of the target cell
+            self.q.weight[a, 0, 1, 1] = 1.0  # the reward of the cell itself
+        for c in range(A, C):
+            self.q.weight[c, min(1, rc - 1), 1, 1] = 1.0  # R_1 (R_0 when R has one channel)
+        self.head.weight.zero_()
+        self.head.bias.zero_()
+        self.head.weight[:, :A] = torch.eye(A)
+        return self
 
     def plan(self, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(Q [N, q_channels, H, W], V [N, H, W])`` after ``k`` iterations, for maps [N, 3, H, W]."""
@@ -237,7 +289,7 @@ class VINQ(TensorDictModule):
     """``(map, position) -> action_value`` through a :class:`VINQNet`.
 
     Args:
-        n_actions, k, hidden, r_channels, q_channels, pad_value: see :class:`VINQNet`.
+        n_actions, k, hidden, r_channels, q_channels, pad_value, init: see :class:`VINQNet`.
         in_keys, out_keys: for the roles ``("map", "position")`` and ``("action_value",)``.
 
     Example:
@@ -248,8 +300,9 @@ class VINQ(TensorDictModule):
     """
 
     def __init__(self, n_actions: int = 8, k: int = 20, hidden: int = 16, r_channels: int = 2,
-                 q_channels: int | None = None, pad_value: float = -10.0, in_keys=None, out_keys=None):
-        super().__init__(VINQNet(n_actions, k, hidden, r_channels, q_channels, pad_value),
+                 q_channels: int | None = None, pad_value: float = -10.0, init: str = "default", in_keys=None,
+                 out_keys=None):
+        super().__init__(VINQNet(n_actions, k, hidden, r_channels, q_channels, pad_value, init),
                          in_keys=resolve_keys(("map", "position"), in_keys, "VINQ in_keys"),
                          out_keys=resolve_keys(("action_value",), out_keys, "VINQ out_keys"))
 

@@ -34,7 +34,9 @@ class NeuralSettings:
             (:class:`OneHotQ` over (cell, goal)) on a fixed map; ``"conv"`` (:class:`ConvQ`)
             or ``"vin"`` (:class:`VINQ`) on a pool. ``hidden``: the MLP's layer sizes;
             ``conv_channels``: ConvQ's 3x3 layers; ``vin_k``, ``vin_hidden``: VINQ's
-            iterations and reward-layer channels.
+            iterations and reward-layer channels; ``vin_init``: ``"default"`` or
+            ``"shifts"`` (the transition kernel starts as value iteration's moves, the
+            reward net learned from scratch: :meth:`VINQNet.init_shifts`).
         algo: ``"dqn"``, ``"ebu"`` (the Episodic Backward Update) or ``"iql"`` (EBU with
             staged exploration: neural IQL).
         exploration: ``"egreedy"`` or ``"staged"``; None: staged for iql, egreedy otherwise.
@@ -83,6 +85,7 @@ class NeuralSettings:
     conv_channels: tuple = (32, 32, 32)
     vin_k: int = 20
     vin_hidden: int = 16
+    vin_init: str = "default"
     algo: str = "dqn"
     exploration: str | None = None
     frames: int = 40_000
@@ -114,7 +117,8 @@ class NeuralSettings:
         self.hidden = tuple(self.hidden)
         self.conv_channels = tuple(self.conv_channels)
         choices = {"net": ("mlp", "onehot", "conv", "vin"), "algo": ("dqn", "ebu", "iql"), "optimizer": ("adam", "sgd"),
-                   "exploration": (None, "egreedy", "staged")}
+                   "exploration": (None, "egreedy", "staged"),
+                   "vin_init": ("default", "shifts")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 shown = [a for a in allowed if a is not None]
