@@ -104,3 +104,14 @@ def test_the_envs_position_is_the_agents_channel_cell():
         td = env.step(td.set("action", env.action_spec.rand()))["next"]
         moved += int((td["position"] != before).any(-1).sum())
     assert moved > 0  # the agent channel followed real moves
+
+
+@pytest.mark.slow
+def test_a_short_vin_run_with_the_prior_beats_a_random_policy_on_held_out_maps():
+    """4096 frames of VIN + DQN with init="shifts" on random 8x8 pools: well above the random policy (0.58 vs 0.40
+    when measured; the default init was at 0.06-0.28 in the same budget)."""
+    from iql_torch.rl import train_neural
+
+    r = train_neural(NeuralSettings(pool="random:8x8:0.2", net="vin", algo="dqn", vin_k=16, vin_init="shifts",
+                                    frames=4096, updates_per_batch=16, eval_every=2048, n_eval=64))
+    assert r.final_success > r.random_success + 0.1

@@ -172,7 +172,7 @@ class VINQNet(nn.Module):
 
         Example:
             >>> net = VINQNet(n_actions=4, k=2, hidden=4, init="shifts")
-            >>> net.q.weight[0, -1].tolist()          # move 0 = north: V one row up
+            >>> net.q.weight[1, -1].tolist()          # move 1 = north (dr, dc) = (-1, 0): V one row up
             [[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
             >>> net.head.weight.tolist()[1][:5]
             [0.0, 1.0, 0.0, 0.0, 0.0]

@@ -1,0 +1,154 @@
+"""Map-conditioned planners on freshly drawn random maps: held-out success and optimality gap.
+
+Usage::
+
+    .venv/bin/python benchmarks/neural_planner.py [--quick] [--sizes 8,16] [--seeds 0,1,2]
+        [--variants "VIN + DQN,VIN + neural IQL"] [--json benchmarks/results/neural-planner.json]
+
+Every run is one :func:`iql_torch.rl.train_neural` call on a pool ``random:NxN:0.2`` (every
+env draws a fresh map, start and goal at each reset) with :data:`COMMON` settings, the size's
+(:data:`SIZES`) and its variant's (:data:`VARIANTS`), then a greedy evaluation on ``n_eval``
+held-out draws (streams no training env uses): success = reaching the goal within the step
+cap, gap = mean ``length / optimum - 1`` over the successes (the exact planner's optimum).
+The random policy's success on the same draws is printed beside it. Runs go one after the
+other in this process (``torch.set_num_threads(1)``); wall time is this process's, frames
+are env steps.
+
+``--quick``: 8x8 only, seed 0, a quarter of the frames (a smoke test of the command, ~1 min).
+
+Writes the JSON (``settings``, ``sizes``, ``variants``, one record per run: ``size``,
+``variant``, ``seed``, ``curve`` [(frames, success, gap)], ``final_success``, ``final_gap``,
+``random_success``, ``frames``, ``wall_s``, ``updates``) after every run and prints the
+table (mean +- std over seeds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(ROOT))  # this checkout's iql_torch, whatever is installed
+
+#: shared by every run (NeuralSettings fields)
+COMMON = dict(num_envs=16, frames_per_batch=64, updates_per_batch=16, lr=1e-3, gamma=0.99, target_update=100,
+              eps_start=1.0, eps_end=0.05, eps_decay=0.5, n_eval=200)
+#: per map size: NeuralSettings (frames, the VIN's iterations >= the longest path in moves, the step cap),
+#: the default seeds and the variants left out by default (what fitted the CPU time we had)
+SIZES = {8: dict(settings=dict(frames=8192, vin_k=16, max_steps=64), seeds=(0, 1), skip=()),
+         16: dict(settings=dict(frames=4096, vin_k=32, max_steps=128), seeds=(0,), skip=("VIN (default init) + DQN",)),
+         32: dict(settings=dict(frames=8192, vin_k=64, max_steps=256, capacity=20_000), seeds=(0,),
+                  skip=("VIN (default init) + DQN",))}
+#: label -> NeuralSettings overrides
+VARIANTS = {
+    "Conv + DQN": dict(net="conv", algo="dqn"),
+    "VIN (default init) + DQN": dict(net="vin", algo="dqn", vin_init="default"),
+    "VIN + DQN": dict(net="vin", algo="dqn", vin_init="shifts"),
+    "VIN + neural IQL": dict(net="vin", algo="iql", vin_init="shifts"),
+}
+
+
+def run_one(size: int, variant: str, seed: int, frames_scale: float = 1.0, frames: int | None = None) -> dict:
+    """One train_neural run on ``random:{size}x{size}:0.2``; its record."""
+    import torch
+
+    from iql_torch.rl import NeuralSettings, train_neural
+
+    torch.set_num_threads(1)
+    sz = dict(SIZES[size]["settings"])
+    sz["frames"] = max(COMMON["frames_per_batch"], int((frames or sz["frames"]) * frames_scale))
+    kw = {**COMMON, **sz, **VARIANTS[variant], "pool": f"random:{size}x{size}:0.2", "seed": seed,
+          "eval_every": sz["frames"] // 4}
+    if kw["net"] != "vin":
+        kw.pop("vin_k")
+    t0 = time.perf_counter()
+    r = train_neural(NeuralSettings(**kw))
+    wall = time.perf_counter() - t0
+    rec = r.to_json()
+    gap = "-" if math.isnan(r.final_gap) else f"{100 * r.final_gap:.1f} %"
+    print(f"  {size}x{size} {variant:26} seed {seed}: success {r.final_success:.3f} (random {r.random_success:.3f}), "
+          f"gap {gap}, {r.frames} frames, {wall:.0f} s", flush=True)
+    return {"size": size, "variant": variant, "seed": seed, "curve": rec["curve"], "final_success": r.final_success,
+            "final_gap": rec["final_gap"], "random_success": r.random_success, "frames": r.frames, "wall_s": wall,
+            "updates": r.updates, "settings": rec["settings"]}
+
+
+def summary(records: list[dict]) -> list[dict]:
+    """Per (size, variant): success and gap mean / std over seeds, the random policy, frames and wall per run."""
+    rows = []
+    for size in sorted({r["size"] for r in records}):
+        for v in VARIANTS:
+            rs = [r for r in records if r["size"] == size and r["variant"] == v]
+            if not rs:
+                continue
+            fs = [r["final_success"] for r in rs]
+            gs = [r["final_gap"] for r in rs if r["final_gap"] is not None]
+            rows.append({"size": size, "variant": v, "seeds": len(rs), "success": statistics.mean(fs),
+                         "success_std": statistics.stdev(fs) if len(fs) > 1 else 0.0,
+                         "gap": statistics.mean(gs) if gs else None,
+                         "random": statistics.mean(r["random_success"] for r in rs), "frames": rs[0]["frames"],
+                         "wall_s": statistics.mean(r["wall_s"] for r in rs)})
+    return rows
+
+
+def print_table(rows: list[dict]) -> None:
+    print("| maps | net + algo | held-out success (mean ± std) | mean gap | seeds | random policy | frames | wall / run |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        gap = "-" if r["gap"] is None else f"{100 * r['gap']:.1f} %"
+        print(f"| {r['size']}x{r['size']} | {r['variant']} | {r['success']:.3f} ± {r['success_std']:.3f} | {gap} | "
+              f"{r['seeds']} | {r['random']:.3f} | {r['frames']} | {r['wall_s']:.0f} s |")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="8x8, seed 0, a quarter of the frames")
+    ap.add_argument("--sizes", default="8,16", help=f"comma-separated map sides from {list(SIZES)}")
+    ap.add_argument("--seeds", help="comma-separated seeds for every size (default: each size's, see SIZES)")
+    ap.add_argument("--variants", help="comma-separated subset of: " + ", ".join(VARIANTS))
+    ap.add_argument("--frames", type=int, help="override every size's frames")
+    ap.add_argument("--json", help="default benchmarks/results/neural-planner[-quick].json")
+    args = ap.parse_args(argv)
+    sizes = [8] if args.quick else [int(s) for s in args.sizes.split(",")]
+    given = None if args.seeds is None else [int(s) for s in args.seeds.split(",")]
+    seeds = {size: [0] if args.quick else (given or list(SIZES[size]["seeds"])) for size in sizes}
+    bad = [s for s in sizes if s not in SIZES]
+    if bad:
+        raise SystemExit(f"--sizes: no settings for {bad}; choose from {list(SIZES)}")
+    variants = list(VARIANTS) if not args.variants else [v.strip() for v in args.variants.split(",")]
+    bad = [v for v in variants if v not in VARIANTS]
+    if bad:
+        raise SystemExit(f"--variants: unknown {bad}; choose from {list(VARIANTS)}")
+    scale = 0.25 if args.quick else 1.0
+    path = Path(args.json or ROOT / f"benchmarks/results/neural-planner{'-quick' if args.quick else ''}.json")
+    command = "benchmarks/neural_planner.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    jobs = [(size, v, s) for size in sizes for s in seeds[size] for v in variants
+            if args.variants or v not in SIZES[size]["skip"]]
+    print(f"{len(jobs)} runs, one at a time", flush=True)
+    t0, records = time.perf_counter(), []
+
+    def write(done: bool) -> None:  # after every run, so a cut-short grid keeps what it finished
+        out = {"command": command, "complete": done, "settings": COMMON, "sizes": {s: SIZES[s] for s in sizes},
+               "variants": VARIANTS, "seeds": seeds, "frames_scale": scale,
+               "frames_override": args.frames, "total_wall_s": time.perf_counter() - t0,
+               "summary": summary(records), "runs": records}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(out, indent=1) + "\n")
+
+    for size, v, s in jobs:
+        records.append(run_one(size, v, s, scale, args.frames))
+        write(False)
+    write(True)
+    print_table(summary(records))
+    print(f"total wall {time.perf_counter() - t0:.0f} s; wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
