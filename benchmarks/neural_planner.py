@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/neural_planner.py [--quick] [--sizes 8,16] [--seeds 0,1,2]
-        [--variants "VIN + DQN,VIN + neural IQL"] [--json benchmarks/results/neural-planner.json]
+        [--variants "VIN + DQN,VIN + neural IQL"] [--frames N] [--json benchmarks/results/neural-planner.json]
 
 Every run is one :func:`iql_torch.rl.train_neural` call on a pool ``random:NxN:0.2`` (every
 env draws a fresh map, start and goal at each reset) with :data:`COMMON` settings, the size's
