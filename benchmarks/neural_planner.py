@@ -14,7 +14,7 @@ The random policy's success on the same draws is printed beside it. Runs go one 
 other in this process (``torch.set_num_threads(1)``); wall time is this process's, frames
 are env steps.
 
-``--quick``: 8x8 only, seed 0, a quarter of the frames (a smoke test of the command, ~1 min).
+``--quick``: 8x8 only, seed 0, a quarter of the frames (a smoke test of the command, a few minutes).
 
 Writes the JSON (``settings``, ``sizes``, ``variants``, one record per run: ``size``,
 ``variant``, ``seed``, ``curve`` [(frames, success, gap)], ``final_success``, ``final_gap``,
