@@ -115,3 +115,19 @@ def test_a_short_vin_run_with_the_prior_beats_a_random_policy_on_held_out_maps()
     r = train_neural(NeuralSettings(pool="random:8x8:0.2", net="vin", algo="dqn", vin_k=16, vin_init="shifts",
                                     frames=4096, updates_per_batch=16, eval_every=2048, n_eval=64))
     assert r.final_success > r.random_success + 0.1
+
+
+def test_the_command_line_takes_the_vin_prior(tmp_path, capsys):
+    import json
+
+    from iql_torch.cli import main
+
+    out = tmp_path / "o"
+    argv = ["train-neural", "--pool", "random:6x6:0.2", "--net", "vin", "--vin-k", "6", "--vin-init", "shifts",
+            "--algo", "dqn", "--frames", "64", "--envs", "4", "--frames-per-batch", "32", "--n-eval", "4",
+            "--batch-size", "8", "--max-steps", "8", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    assert json.loads((out / "results.json").read_text())["settings"]["vin_init"] == "shifts"
+    capsys.readouterr()
+    assert main([*argv[:-3], "--vin-init", "zeros", "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    assert "--vin-init" in capsys.readouterr().err

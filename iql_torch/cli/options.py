@@ -264,6 +264,8 @@ def _neural_options() -> list[Opt]:
         ("--conv-channels", neural_value("sizes"), "the conv net's 3x3 layer channels", "C,C"),
         ("--vin-k", int_value(1), "the VIN's value-iteration steps", "K"),
         ("--vin-hidden", int_value(1), "the VIN's reward-layer channels", "N"),
+        ("--vin-init", choice_value("default", "shifts"), "the VIN's initial weights: default (PyTorch's) or shifts "
+         "(the transition kernel starts as value iteration's moves; the reward net is learned)", None),
         ("--algo", choice_value("dqn", "ebu", "iql"), "dqn, ebu (Episodic Backward Update), iql (EBU + staged)", None),
         ("--exploration", lambda v: None if v in (None, "none", "None") else choice_value("egreedy", "staged")(v),
          "egreedy or staged (default: staged for iql, egreedy otherwise)", None),
