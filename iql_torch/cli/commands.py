@@ -369,6 +369,11 @@ def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) ->
     if opts["json"]:
         check_out_file(opts["json"], "--json")
     policy = load_policy(opts["checkpoint"], device=opts["device"])
+    if opts["vin_k"] is not None:
+        if not hasattr(policy, "with_k"):
+            raise ValueError(f"--vin-k applies to a VIN policy; {opts['checkpoint']} holds a "
+                             f"{type(policy).__name__}")
+        policy.with_k(opts["vin_k"])
     n_actions = policy.config["n_actions"]
     if opts["pool"] is not None:
         pool = parse_pool(opts["pool"], n_actions=n_actions, pad=opts["pad"])

@@ -207,6 +207,9 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--episodes", int_value(1), 100, "--pool: episodes, one per env (env i seeded SEED+i)", metavar="N"),
         Opt("--seed", int_value(0), 0, "--pool: base seed"),
         Opt("--max-steps", int_value(1), None, "step cap per episode (default 4*H*W)", metavar="N"),
+        Opt("--vin-k", int_value(1), None, "a VIN policy: plan with K value-iteration passes (default: its training "
+            "K; at least the longest path in moves, e.g. 2 x the side on larger maps than it was trained on)",
+            metavar="K"),
         Opt("--device", device_value, "cpu", "torch device"),
         Opt("--tabular-episodes", int_value(1), None, "also train tabular IQL on each row's own map for up to E episodes "
             "and report it beside the policy (a yardstick; default: skip)", metavar="E"),
@@ -294,6 +297,9 @@ def _neural_options() -> list[Opt]:
         ("--seed", int_value(), "seed (net init, env streams, replay sampling)", None),
         ("--device", device_value, "torch device", None),
         ("--checkpoint-every", n_int(1), "frames between checkpoints (one at the end and on Ctrl-C anyway)", "N"),
+        ("--init-from", lambda v: None if v in (None, "none", "None") else str_value(v),
+         "start from the net weights of this train-neural checkpoint or policy file (same net and layer sizes; "
+         "larger maps and another --vin-k allowed: a curriculum)", "FILE"),
     ]
     opts = []
     for flag, conv, text, meta in rows:

@@ -27,7 +27,8 @@ from pathlib import Path
 
 import torch
 
-from iql_torch.rl import NEURAL_CHECKPOINT_FORMAT, ConvQ, MapPoolEnv, NeuralSettings, VINQ, make_net, path_gaps
+from iql_torch.rl import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, ConvQ, MapPoolEnv, NeuralSettings, VINQ, make_net, \
+    path_gaps
 from iql_torch.train import TrainSettings, train_batch
 from iql_torch.world import GridProblem, MapFilePool, parse_pool, path_length, shortest_path_lengths
 
@@ -39,7 +40,6 @@ from .run import algo_configs
 __all__ = ["POLICY_FORMAT", "save_policy", "load_policy", "scenario_pool", "tabular_yardstick", "evaluate_policy",
            "format_evaluation"]
 
-POLICY_FORMAT = "iql_torch.policy/1"
 _NETS = {"conv": ConvQ, "vin": VINQ}
 
 
@@ -300,7 +300,8 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
     return {
         "format": "iql_torch.evaluate/1",
         "settings": {"pool": pool.spec, "episodes": B, "seed": seed, "max_steps": cap, "reward": str(reward),
-                     "n_actions": p.n_actions, "corner_cutting": cc, "greedy": "best legal action, lowest index on ties"},
+                     "n_actions": p.n_actions, "corner_cutting": cc, "greedy": "best legal action, lowest index on ties",
+                     "policy": dict(policy.config) if isinstance(getattr(policy, "config", None), dict) else None},
         "rows": rows,
         "overall": overall,
         "environment": environment_info(str(env.device), "torch"),

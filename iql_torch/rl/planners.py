@@ -311,6 +311,23 @@ class VINQ(TensorDictModule):
         """The constructor keywords of the network."""
         return dict(self.module.config)
 
+    def with_k(self, k: int) -> "VINQ":
+        """Plan with ``k`` value-iteration passes from now on (returns self; the weights stay).
+
+        Every pass shares the same weights, so a net trained with one ``k`` runs with
+        another: at least the longest path in moves of the maps it plans on (a VIN trained
+        on 8x8 maps with ``k = 16`` needs about 32 on 16x16 ones, ``evaluate --vin-k``).
+
+        Example:
+            >>> VINQ(8, k=16).with_k(32).config["k"]
+            32
+        """
+        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+            raise ValueError(f"VINQ.with_k: k must be an int >= 1, got {k!r}")
+        self.module.k = k
+        self.module.config["k"] = k
+        return self
+
     @classmethod
     def planner(cls, n_actions: int = 8, k: int = 64, *, corner_cutting: bool = False, reward="octile",
                 big: float = 1e4, **kwargs) -> "VINQ":

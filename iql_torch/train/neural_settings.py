@@ -63,6 +63,10 @@ class NeuralSettings:
         seed: seeds the net's initialisation, env b's stream (``seed + b``) and the replay sampler.
         device: where the env, nets and buffers live.
         checkpoint_every: frames between checkpoints (None: at the end only; needs an out dir).
+        init_from: None (fresh weights) or a file whose net weights start this run: a
+            ``train-neural`` checkpoint or a ``save_policy`` file of the same net and layer
+            sizes. The maps may be larger and VIN's ``vin_k`` other (the passes share their
+            weights): a curriculum, e.g. 8x8 maps first, then 16x16 (docs/neural.md).
 
     Example:
         >>> s = NeuralSettings(algo="iql", frames=640)
@@ -112,6 +116,7 @@ class NeuralSettings:
     seed: int = 0
     device: str = "cpu"
     checkpoint_every: int | None = None
+    init_from: str | None = None
 
     def __post_init__(self):
         self.hidden = tuple(self.hidden)
@@ -172,6 +177,8 @@ class NeuralSettings:
                              f"in (0, 1) (soft update tau), got {tu!r}")
         if isinstance(tu, float) and tu >= 1:
             self.target_update = int(tu)
+        if self.init_from is not None and (not isinstance(self.init_from, str) or not self.init_from.strip()):
+            raise ValueError(f"NeuralSettings.init_from must be None or a file path, got {self.init_from!r}")
         if self.double_dqn and self.algo != "dqn":
             raise ValueError("NeuralSettings.double_dqn applies to algo='dqn' only")
 
