@@ -4,6 +4,7 @@ Usage::
 
     .venv/bin/python benchmarks/neural_planner.py [--quick] [--sizes 8,16] [--seeds 0,1,2]
         [--variants "VIN + DQN,VIN + neural IQL"] [--frames N] [--json benchmarks/results/neural-planner.json]
+        [--out DIR]
 
 Every run is one :func:`iql_torch.rl.train_neural` call on a pool ``random:NxN:0.2`` (every
 env draws a fresh map, start and goal at each reset) with :data:`COMMON` settings, the size's
@@ -14,11 +15,18 @@ The random policy's success on the same draws is printed beside it. Runs go one 
 other in this process (``torch.set_num_threads(1)``); wall time is this process's, frames
 are env steps.
 
+A curriculum variant (``"VIN + neural IQL from 8x8"``) starts from the net of an 8x8
+``"VIN + neural IQL"`` run of 32768 frames and the same seed (``NeuralSettings.init_from``;
+the VIN with the size's ``vin_k``, learning rate 2e-4 and epsilon from 0.5 here): its
+frames, wall time and updates count both stages, its curve's first point is the 8x8 net on
+this size's held-out maps before any training here, and its record's ``first`` names the
+first stage. ``--frames`` sets the second stage's frames only.
+
 ``--quick``: 8x8 only, seed 0, a quarter of the frames (a smoke test of the command, a few minutes).
 
 Writes the JSON (``settings``, ``sizes``, ``variants``, one record per run: ``size``,
 ``variant``, ``seed``, ``curve`` [(frames, success, gap)], ``final_success``, ``final_gap``,
-``random_success``, ``frames``, ``wall_s``, ``updates``) after every run and prints the
+``random_success``, ``frames``, ``wall_s``, ``updates``, ``first``) after every run and prints the
 table (mean +- std over seeds).
 """
 
@@ -41,7 +49,8 @@ COMMON = dict(num_envs=16, frames_per_batch=64, updates_per_batch=16, lr=1e-3, g
               eps_start=1.0, eps_end=0.05, eps_decay=0.5, n_eval=200)
 #: per map size: NeuralSettings (frames, the VIN's iterations >= the longest path in moves, the step cap),
 #: the default seeds and the variants left out by default (what fitted the CPU time we had)
-SIZES = {8: dict(settings=dict(frames=8192, vin_k=16, max_steps=64), seeds=(0, 1), skip=()),
+SIZES = {8: dict(settings=dict(frames=8192, vin_k=16, max_steps=64), seeds=(0, 1),
+                 skip=("VIN + neural IQL from 8x8",)),
          16: dict(settings=dict(frames=4096, vin_k=32, max_steps=128), seeds=(0,), skip=("VIN (default init) + DQN",)),
          32: dict(settings=dict(frames=8192, vin_k=64, max_steps=256, capacity=20_000), seeds=(0,),
                   skip=("VIN (default init) + DQN",))}
@@ -51,32 +60,62 @@ VARIANTS = {
     "VIN (default init) + DQN": dict(net="vin", algo="dqn", vin_init="default"),
     "VIN + DQN": dict(net="vin", algo="dqn", vin_init="shifts"),
     "VIN + neural IQL": dict(net="vin", algo="iql", vin_init="shifts"),
+    # a curriculum: a longer 8x8 run of "VIN + neural IQL" (same seed), then this size from its net (init_from),
+    # fine-tuned gently (a lower learning rate, epsilon from 0.5: the net already plans); frames and wall count
+    # both stages; the curve's first point is the 8x8 net on these maps, untrained here
+    "VIN + neural IQL from 8x8": dict(net="vin", algo="iql", vin_init="shifts", lr=2e-4, eps_start=0.5,
+                                        first=dict(size=8, variant="VIN + neural IQL", frames=32768)),
 }
 
 
-def run_one(size: int, variant: str, seed: int, frames_scale: float = 1.0, frames: int | None = None) -> dict:
-    """One train_neural run on ``random:{size}x{size}:0.2``; its record."""
+def run_one(size: int, variant: str, seed: int, frames_scale: float = 1.0, frames: int | None = None,
+            firsts: dict | None = None, out: Path | None = None) -> dict:
+    """One train_neural run on ``random:{size}x{size}:0.2``; its record.
+
+    A variant with ``first=dict(size=, variant=, frames=)`` starts from the net of that run (same seed),
+    trained first (or taken from ``firsts``, ``{(size, variant, frames, seed): (record,
+    checkpoint)}``, where it is also kept); its record counts both stages' frames and wall time. ``out``:
+    the run's directory (its checkpoint), None for none.
+    """
+    import tempfile
+
     import torch
 
     from iql_torch.rl import NeuralSettings, train_neural
 
     torch.set_num_threads(1)
+    firsts = {} if firsts is None else firsts
     sz = dict(SIZES[size]["settings"])
     sz["frames"] = max(COMMON["frames_per_batch"], int((frames or sz["frames"]) * frames_scale))
     kw = {**COMMON, **sz, **VARIANTS[variant], "pool": f"random:{size}x{size}:0.2", "seed": seed,
           "eval_every": sz["frames"] // 4}
+    first = kw.pop("first", None)
+    base = None
+    if first is not None:
+        key = (first["size"], first["variant"], first["frames"], seed)
+        if key not in firsts:
+            tmp = Path(tempfile.mkdtemp(prefix="neural-planner-"))
+            # (the first stage runs its own frames, whatever --frames says for this one)
+            firsts[key] = (run_one(first["size"], first["variant"], seed, frames_scale, first["frames"], firsts,
+                                   out=tmp), tmp / "checkpoint.pt")
+        base, kw["init_from"] = firsts[key][0], str(firsts[key][1])
     if kw["net"] != "vin":
         kw.pop("vin_k")
     t0 = time.perf_counter()
-    r = train_neural(NeuralSettings(**kw))
+    r = train_neural(NeuralSettings(**kw), out=out)
     wall = time.perf_counter() - t0
     rec = r.to_json()
     gap = "-" if math.isnan(r.final_gap) else f"{100 * r.final_gap:.1f} %"
+    total_frames = r.frames + (base["frames"] if base else 0)
+    total_wall = wall + (base["wall_s"] if base else 0.0)
     print(f"  {size}x{size} {variant:26} seed {seed}: success {r.final_success:.3f} (random {r.random_success:.3f}), "
-          f"gap {gap}, {r.frames} frames, {wall:.0f} s", flush=True)
+          f"gap {gap}, {total_frames} frames, {total_wall:.0f} s", flush=True)
     return {"size": size, "variant": variant, "seed": seed, "curve": rec["curve"], "final_success": r.final_success,
-            "final_gap": rec["final_gap"], "random_success": r.random_success, "frames": r.frames, "wall_s": wall,
-            "updates": r.updates, "settings": rec["settings"]}
+            "final_gap": rec["final_gap"], "random_success": r.random_success, "frames": total_frames,
+            "wall_s": total_wall, "updates": r.updates + (base["updates"] if base else 0), "settings": rec["settings"],
+            "first": None if base is None else {"size": base["size"], "variant": base["variant"],
+                                                 "frames": base["frames"], "wall_s": base["wall_s"],
+                                                 "final_success": base["final_success"]}}
 
 
 def summary(records: list[dict]) -> list[dict]:
@@ -114,6 +153,8 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", help="comma-separated subset of: " + ", ".join(VARIANTS))
     ap.add_argument("--frames", type=int, help="override every size's frames")
     ap.add_argument("--json", help="default benchmarks/results/neural-planner[-quick].json")
+    ap.add_argument("--out", help="keep each run's train-neural directory (results.json, checkpoint.pt: the net, "
+                    "for `iql-torch evaluate`) under DIR/SIZExSIZE-VARIANT-seedS")
     args = ap.parse_args(argv)
     sizes = [8] if args.quick else [int(s) for s in args.sizes.split(",")]
     given = None if args.seeds is None else [int(s) for s in args.seeds.split(",")]
@@ -141,8 +182,10 @@ def main(argv=None) -> int:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(out, indent=1) + "\n")
 
+    firsts = {}  # the first stages of the curriculum variants, run once per seed (run_one)
     for size, v, s in jobs:
-        records.append(run_one(size, v, s, scale, args.frames))
+        out = None if args.out is None else Path(args.out) / f"{size}x{size}-{v.replace(' ', '_')}-seed{s}"
+        records.append(run_one(size, v, s, scale, args.frames, firsts, out=out))
         write(False)
     write(True)
     print_table(summary(records))

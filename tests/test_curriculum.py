@@ -128,9 +128,10 @@ def test_the_benchmarks_curriculum_counts_both_stages(monkeypatch):
 
     monkeypatch.setitem(neural_planner.COMMON, "n_eval", 8)
     firsts = {}
-    rec = neural_planner.run_one(16, "VIN + neural IQL, 8x8 first", 0, frames_scale=1 / 64, frames=None, firsts=firsts)
+    rec = neural_planner.run_one(16, "VIN + neural IQL from 8x8", 0, frames_scale=1 / 64, frames=None, firsts=firsts)
     (first, ck), = firsts.values()
-    assert first["size"] == 8 and first["variant"] == "VIN + neural IQL" and first["frames"] == 128 and ck.is_file()
+    assert first["size"] == 8 and first["variant"] == "VIN + neural IQL" and first["frames"] == 32768 // 64
+    assert ck.is_file()
     assert rec["settings"]["init_from"] == str(ck) and rec["settings"]["vin_k"] == 32
     assert rec["frames"] == first["frames"] + 64 and rec["wall_s"] > first["wall_s"]
     assert rec["first"] == {k: first[k] for k in ("size", "variant", "frames", "wall_s", "final_success")}
