@@ -83,6 +83,7 @@ __all__ = [
     "masked_q_actor", "dqn_loss", "EBULoss", "transition_buffer", "episode_buffer", "NeuralLearner",
     "MapPoolEnv", "MapObservation", "map_channels", "ConvQ", "ConvQNet", "VINQ", "VINQNet",
     "FrameEpsilon", "Evaluation", "evaluate_greedy", "random_policy", "random_success_rate", "NeuralSettings",
-    "evaluate_pool_greedy", "path_gaps", "pool_optimum", "make_net", "load_start_weights", "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT", "EVAL_SEED_OFFSET",
+    "evaluate_pool_greedy", "path_gaps", "pool_optimum", "make_net", "load_start_weights", "NEURAL_CHECKPOINT_FORMAT",
+    "POLICY_FORMAT", "EVAL_SEED_OFFSET",
     "NeuralResult", "train_neural",
 ]
