@@ -331,9 +331,10 @@ def train_checkpointed(
         check_checkpoint_config(data["config"], run_config, checkpoint)
         if backend == "auto" and capture == "none":  # a captured run is the torch loop
             backend = data["backend"]
-    used, graph = plan_run(problem, settings, backend, capture, configs=resolve_algos(configs, problem.batch))
+    cfgs = resolve_algos(configs, problem.batch)
+    used, graph = plan_run(problem, settings, backend, capture, configs=cfgs)
     if data is not None and "q_init" in data:
-        now = q_init_record(resolve_algos(configs, problem.batch))
+        now = q_init_record(cfgs)
         if data["q_init"] != now:
             raise ValueError(f"{checkpoint} was written by a run with q_init {data['q_init']}; this run has {now}")
     if data is not None and data["backend"] != used:
