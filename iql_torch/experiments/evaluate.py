@@ -28,7 +28,7 @@ from pathlib import Path
 import torch
 
 from iql_torch.rl import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, ConvQ, MapPoolEnv, NeuralSettings, VINQ, make_net, \
-    path_gaps
+    path_gaps, read_net_file
 from iql_torch.train import TrainSettings, train_batch
 from iql_torch.world import GridProblem, MapFilePool, parse_pool, path_length, shortest_path_lengths
 
@@ -85,15 +85,10 @@ def load_policy(path, device=None):
         ValueError: .../x.pt: not a policy file (...)
     """
     path = Path(path)
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise
-    except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file
-        obj = _train_neural_checkpoint(path)
-        if obj is None:
-            raise ValueError(f"{path}: not a policy file ({type(e).__name__}: "
-                             f"{str(e).splitlines()[0] if str(e) else ''})") from None
+    obj, err = read_net_file(path)
+    if obj is None:
+        raise ValueError(f"{path}: not a policy file ({type(err).__name__}: "
+                         f"{str(err).splitlines()[0] if str(err) else ''})")
     if isinstance(obj, dict) and obj.get("format") == NEURAL_CHECKPOINT_FORMAT:
         return _net_of_checkpoint(obj, path, device)
     if not isinstance(obj, dict) or obj.get("format") != POLICY_FORMAT:
@@ -108,15 +103,6 @@ def load_policy(path, device=None):
     except (KeyError, TypeError, RuntimeError) as e:
         raise ValueError(f"{path}: a broken {kind} policy file ({type(e).__name__}: {e})") from None
     return net.to(device).eval() if device is not None else net.eval()
-
-
-def _train_neural_checkpoint(path: Path):
-    """A ``train-neural`` checkpoint's dict (a full pickle: load only your own), or None for another file."""
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception:  # noqa: BLE001 - not a checkpoint either
-        return None
-    return obj if isinstance(obj, dict) and obj.get("format") == NEURAL_CHECKPOINT_FORMAT else None
 
 
 def _net_of_checkpoint(obj: dict, path: Path, device=None):

@@ -61,7 +61,8 @@ from .chains import Backtracking
 from .env import EnvState, GridWorldEnv
 from .episodes import pad_chains, split_chains
 from .driver import (
-    NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, NeuralResult, NeuralSettings, load_start_weights, make_net, train_neural,
+    NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, NeuralResult, NeuralSettings, load_start_weights, make_net, read_net_file,
+    train_neural,
 )
 from .evaluation import (EVAL_SEED_OFFSET, Evaluation, evaluate_greedy, evaluate_pool_greedy, path_gaps, pool_optimum,
                          random_policy, random_success_rate)
@@ -83,7 +84,7 @@ __all__ = [
     "masked_q_actor", "dqn_loss", "EBULoss", "transition_buffer", "episode_buffer", "NeuralLearner",
     "MapPoolEnv", "MapObservation", "map_channels", "ConvQ", "ConvQNet", "VINQ", "VINQNet",
     "FrameEpsilon", "Evaluation", "evaluate_greedy", "random_policy", "random_success_rate", "NeuralSettings",
-    "evaluate_pool_greedy", "path_gaps", "pool_optimum", "make_net", "load_start_weights", "NEURAL_CHECKPOINT_FORMAT",
-    "POLICY_FORMAT", "EVAL_SEED_OFFSET",
+    "evaluate_pool_greedy", "path_gaps", "pool_optimum", "make_net", "read_net_file", "load_start_weights",
+    "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT", "EVAL_SEED_OFFSET",
     "NeuralResult", "train_neural",
 ]

@@ -53,17 +53,15 @@ from .evaluation import (EVAL_SEED_OFFSET, evaluate_greedy, evaluate_pool_greedy
                          random_success_rate)
 from .exploration import FrameEpsilon
 from .nets import GoalMLP, OneHotQ
+from .netfiles import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, load_start_weights, read_net_file
 from .neural import NeuralLearner
 from .pipeline import make_pipeline
 from .planners import ConvQ, VINQ
 from .pool_env import MapPoolEnv
 
-__all__ = ["NeuralSettings", "NeuralResult", "train_neural", "make_net", "load_start_weights", "CHECKPOINT_NAME",
-           "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT"]
+__all__ = ["NeuralSettings", "NeuralResult", "train_neural", "make_net", "read_net_file", "load_start_weights",
+           "CHECKPOINT_NAME", "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT"]
 
-NEURAL_CHECKPOINT_FORMAT = "iql_torch.train-neural/1"
-#: the format of :func:`iql_torch.experiments.save_policy` files (a net's kind, config and weights, plain data)
-POLICY_FORMAT = "iql_torch.policy/1"
 CHECKPOINT_NAME = "checkpoint.pt"
 # settings a resumed run may change (the rest must match the checkpoint's)
 _RESUMABLE = ("frames", "checkpoint_every", "eval_every")
@@ -160,58 +158,6 @@ def make_net(s: NeuralSettings, height: int, width: int):
     if s.net == "vin":
         return VINQ(s.n_actions, k=s.vin_k, hidden=s.vin_hidden, init=s.vin_init)
     return OneHotQ(height * width, s.n_actions, goal_width=width)
-
-
-def load_start_weights(net, path, kind: str):
-    """Copy the net weights of ``path`` into ``net`` (a ``kind`` net: ``"conv"``, ``"vin"``...); returns ``net``.
-
-    ``path``: a ``train-neural`` checkpoint (a full pickle: unpickled only after the safe
-    load fails; load only your own) or a ``save_policy`` file, of a ``kind`` net with the
-    same layer sizes. What the weights do not fix may differ: the map size (the nets are
-    fully convolutional) and VIN's number of passes ``k`` (one set of weights for every
-    pass). What :attr:`NeuralSettings.init_from` does at the start of a run.
-
-    Raises ``FileNotFoundError``, or a ``ValueError`` naming the file: not one of those
-    formats, another kind of net, or other layer sizes.
-
-    Example:
-        >>> import tempfile
-        >>> from pathlib import Path
-        >>> from iql_torch.experiments import save_policy
-        >>> from iql_torch.rl import VINQ
-        >>> small = VINQ(8, k=16, hidden=4, init="shifts")
-        >>> p = save_policy(small, Path(tempfile.mkdtemp()) / "vin8.pt")
-        >>> big = load_start_weights(VINQ(8, k=32, hidden=4), p, "vin")
-        >>> torch.equal(big.module.q.weight, small.module.q.weight), big.module.k
-        (True, 32)
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"init_from: no file at {p}")
-    try:
-        obj = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception:  # noqa: BLE001 - a train-neural checkpoint is a full pickle
-        try:
-            obj = torch.load(p, map_location="cpu", weights_only=False)
-        except Exception as e:  # noqa: BLE001 - a truncated or foreign file
-            raise ValueError(f"init_from: {p} is not a readable checkpoint or policy file "
-                             f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
-    fmt = obj.get("format") if isinstance(obj, dict) else None
-    if fmt == NEURAL_CHECKPOINT_FORMAT and isinstance(obj.get("net"), dict):
-        weights, saved_kind = obj["net"], (obj.get("settings") or {}).get("net")
-    elif fmt == POLICY_FORMAT:
-        weights, saved_kind = obj.get("state_dict"), obj.get("net")
-    else:
-        raise ValueError(f"init_from: {p} is neither a train-neural checkpoint nor a policy file (format {fmt!r})")
-    if saved_kind != kind:
-        raise ValueError(f"init_from: {p} holds a {saved_kind!r} net; this run trains a {kind!r} net")
-    try:
-        net.load_state_dict(weights)
-    except (RuntimeError, TypeError, AttributeError) as e:
-        first = str(e).strip().splitlines()
-        raise ValueError(f"init_from: the {kind} net of {p} does not fit this run's (other layer sizes?): "
-                         f"{' '.join(x.strip() for x in first[:3])}") from None
-    return net
 
 
 # ---------------------------------------------------------------------- checkpoints
