@@ -61,9 +61,13 @@ def _reference_vi(grid_map, goal, k, n_actions, corner_cutting):
 
 
 # ----------------------------------------------------------------------------- the hand-set VIN
+SHAPES = [("pad", "learned"), ("frame", "learned"), ("pad", "goal"), ("frame", "goal")]
+
+
+@pytest.mark.parametrize("boundary,terminal", SHAPES)
 @pytest.mark.parametrize("n_actions,corner_cutting", [(8, False), (8, True), (4, False)])
-def test_planner_vin_equals_the_planners_distances(n_actions, corner_cutting):
-    vin = VINQ.planner(n_actions, k=60, corner_cutting=corner_cutting)
+def test_planner_vin_equals_the_planners_distances(n_actions, corner_cutting, boundary, terminal):
+    vin = VINQ.planner(n_actions, k=60, corner_cutting=corner_cutting, boundary=boundary, terminal=terminal)
     _, v = vin.module.plan(_grid(ROOMS, GOAL))
     v = v[0].detach().double()
     free = [(x, y) for y in range(ROOMS.height) for x in range(ROOMS.width) if ROOMS.is_free(x, y)]
@@ -81,11 +85,13 @@ def test_planner_vin_equals_the_planners_distances(n_actions, corner_cutting):
     assert (v[blocked] <= -BIG / 2).all()
 
 
+@pytest.mark.parametrize("boundary,terminal", SHAPES)
 @pytest.mark.parametrize("k", [1, 3, 6])
-def test_k_iterations_are_k_steps_of_value_iteration(k):
+def test_k_iterations_are_k_steps_of_value_iteration(k, boundary, terminal):
     for n_actions, cc in ((8, False), (8, True), (4, False)):
         with torch.no_grad():
-            _, v = VINQ.planner(n_actions, k=k, corner_cutting=cc).module.plan(_grid(ROOMS, GOAL))
+            _, v = VINQ.planner(n_actions, k=k, corner_cutting=cc, boundary=boundary,
+                                terminal=terminal).module.plan(_grid(ROOMS, GOAL))
         ref = _reference_vi(ROOMS, GOAL, k, n_actions, cc)
         fin = torch.isfinite(ref)
         assert torch.allclose(-v[0].double()[fin], ref[fin], atol=1e-4)
@@ -93,14 +99,15 @@ def test_k_iterations_are_k_steps_of_value_iteration(k):
         assert 1 < int(fin.sum()) < ROOMS.n_free  # some cells are beyond k moves
 
 
-def test_planner_action_values_are_reward_plus_next_value():
+@pytest.mark.parametrize("boundary,terminal", SHAPES)
+def test_planner_action_values_are_reward_plus_next_value(boundary, terminal):
     k = 40
-    vin = VINQ.planner(8, k=k)
+    vin = VINQ.planner(8, k=k, boundary=boundary, terminal=terminal)
     t = build_tables(ROOMS.obstacles)
     W = ROOMS.width
     cost = move_lengths(8).tolist()
     with torch.no_grad():
-        _, v_prev = VINQ.planner(8, k=k - 1).module.plan(_grid(ROOMS, GOAL))
+        _, v_prev = VINQ.planner(8, k=k - 1, boundary=boundary, terminal=terminal).module.plan(_grid(ROOMS, GOAL))
     for agent in [(0, 0), (2, 2), (7, 6), (4, 3)]:
         td = TensorDict({"map": _grid(ROOMS, GOAL, agent), "position": torch.tensor([agent])}, [1])
         with torch.no_grad():
@@ -220,6 +227,31 @@ def test_evaluate_numbers_on_a_hand_made_policy():
     assert r["reached"] and r["steps"] == 4 and r["moves"] == 4 and r["optimum"] == 2.0
     assert r["octile"] == pytest.approx(2 + 2 * math.sqrt(2)) and r["gap"] == pytest.approx(math.sqrt(2))
     assert res["overall"]["mean_gap"] == pytest.approx(math.sqrt(2)) and res["overall"]["optimal_rows"] == 0
+
+
+class _Recording(nn.Module):
+    """Prefers east; records the batch size of every call."""
+
+    def __init__(self):
+        super().__init__()
+        self.sizes = []
+
+    def forward(self, position):
+        self.sizes.append(int(position.shape[0]))
+        q = torch.zeros(*position.shape[:-1], 8)
+        q[..., 0] = 1.0
+        return q
+
+
+def test_evaluate_calls_the_policy_on_the_running_envs_only():
+    # a 1x5 corridor going east from x = 0, 1, 2, 3 to the goal at x = 4: the envs finish after
+    # 4, 3, 2, 1 steps, so the policy sees 4, 3, 2, 1 envs; the numbers are those of each row alone
+    corridor = GridMap.from_ascii(".....", name="corridor")
+    pool = MapFilePool.from_maps([corridor], [[((x, 0), (4, 0)) for x in range(4)]], pick="seed")
+    rec = _Recording()
+    res = evaluate_policy(TensorDictModule(rec, in_keys=["position"], out_keys=["action_value"]), pool)
+    assert rec.sizes == [4, 3, 2, 1]
+    assert [r["steps"] for r in res["rows"]] == [4, 3, 2, 1] and all(r["gap"] == 0.0 for r in res["rows"])
 
 
 class _PreferList(nn.Module):

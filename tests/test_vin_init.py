@@ -12,8 +12,13 @@ from iql_torch.rl import NeuralSettings, VINQ, VINQNet  # noqa: E402
 from iql_torch.rl.driver import make_net  # noqa: E402
 
 
-def _reference_plan(reward: torch.Tensor, k: int, pad: float, n_actions: int):
-    """Value iteration with the shift kernel, cell by cell: Q_a(s) = R0(s) + V(s + d_a), Q_stay(s) = R1(s)."""
+def _reference_plan(reward: torch.Tensor, k: int, pad: float, n_actions: int, replicate: bool = False,
+                    goal=None, discount: float = 1.0):
+    """Value iteration with the shift kernel, cell by cell: Q_a(s) = R0(s) + V(s + d_a), Q_stay(s) = R1(s).
+
+    Off the grid V is ``pad`` or, with ``replicate``, V of the nearest cell; with ``goal`` ([H, W]
+    bool) the stay channel enters V at the goal only; ``discount`` multiplies V.
+    """
     H, W = reward.shape[-2:]
     dr, dc = action_deltas(n_actions)
     v = [[pad] * W for _ in range(H)]
@@ -23,11 +28,27 @@ def _reference_plan(reward: torch.Tensor, k: int, pad: float, n_actions: int):
             for x in range(W):
                 for a in range(n_actions):
                     ty, tx = y + int(dr[a]), x + int(dc[a])
-                    nv = v[ty][tx] if 0 <= ty < H and 0 <= tx < W else pad
-                    q[a][y][x] = float(reward[0, y, x]) + nv
+                    if 0 <= ty < H and 0 <= tx < W:
+                        nv = v[ty][tx]
+                    else:
+                        nv = v[min(max(ty, 0), H - 1)][min(max(tx, 0), W - 1)] if replicate else pad
+                    q[a][y][x] = float(reward[0, y, x]) + discount * nv
                 q[n_actions][y][x] = float(reward[1, y, x])
-        v = [[max(q[c][y][x] for c in range(n_actions + 1)) for x in range(W)] for y in range(H)]
+        n_in = lambda y, x: n_actions + 1 if goal is None or bool(goal[y, x]) else n_actions  # noqa: E731
+        v = [[max(q[c][y][x] for c in range(n_in(y, x))) for x in range(W)] for y in range(H)]
     return torch.tensor(q), torch.tensor(v)
+
+
+def _frame(grid: torch.Tensor) -> torch.Tensor:
+    """[1, 3, H, W] -> [1, 3, H + 2, W + 2] with a ring of blocked cells (written out by hand)."""
+    H, W = grid.shape[-2:]
+    out = torch.zeros(1, 3, H + 2, W + 2)
+    out[:, :, 1:-1, 1:-1] = grid
+    for y in range(H + 2):
+        for x in range(W + 2):
+            if y in (0, H + 1) or x in (0, W + 1):
+                out[0, 0, y, x] = 1.0
+    return out
 
 
 @pytest.mark.parametrize("n_actions", [4, 8])
@@ -45,6 +66,106 @@ def test_shifts_init_is_value_iteration_over_the_learned_reward(n_actions):
     with torch.no_grad():
         out = net(grid, torch.tensor([[6, 1]]))
     torch.testing.assert_close(out[0], q_ref[:n_actions, 1, 6], rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("boundary,terminal", [("frame", "learned"), ("pad", "goal"), ("frame", "goal")])
+def test_frame_and_goal_terminal_against_the_reference(boundary, terminal):
+    torch.manual_seed(4)
+    net = VINQNet(8, k=5, hidden=5, init="shifts", boundary=boundary, terminal=terminal)
+    grid = (torch.rand(1, 3, 5, 7) < 0.3).float()
+    grid[0, 1] = 0.0
+    grid[0, 1, 3, 2] = 1.0  # the goal at (x, y) = (2, 3)
+    framed = _frame(grid) if boundary == "frame" else grid
+    with torch.no_grad():
+        q, v = net.plan(grid)
+        reward = net.reward(framed)[0]
+    goal = framed[0, 1] > 0.5 if terminal == "goal" else None
+    q_ref, v_ref = _reference_plan(reward, 5, -10.0, 8, replicate=boundary == "frame", goal=goal)
+    if boundary == "frame":  # plan() returns the map's cells
+        q_ref, v_ref = q_ref[:, 1:-1, 1:-1], v_ref[1:-1, 1:-1]
+    assert q.shape == (1, 9, 5, 7) and v.shape == (1, 5, 7)
+    torch.testing.assert_close(q[0], q_ref, rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(v[0], v_ref, rtol=1e-5, atol=1e-4)
+    with torch.no_grad():
+        out = net(grid, torch.tensor([[6, 1]]))
+    torch.testing.assert_close(out[0], q_ref[:8, 1, 6], rtol=1e-5, atol=1e-4)
+    assert net.config["boundary"] == boundary if boundary != "pad" else "boundary" not in net.config
+    assert net.config["terminal"] == terminal if terminal != "learned" else "terminal" not in net.config
+
+
+@pytest.mark.parametrize("kernel", ["learned", "fixed"])
+def test_discounted_passes_against_the_reference(kernel):
+    torch.manual_seed(5)
+    net = VINQNet(8, k=6, hidden=5, init="shifts", boundary="frame", terminal="goal", kernel=kernel, discount=0.9)
+    grid = (torch.rand(1, 3, 6, 5) < 0.25).float()
+    grid[0, 1] = 0.0
+    grid[0, 1, 4, 1] = 1.0
+    with torch.no_grad():
+        q, v = net.plan(grid)
+        framed = _frame(grid)
+        reward = net.reward(framed)[0]
+    q_ref, v_ref = _reference_plan(reward, 6, -10.0, 8, replicate=True, goal=framed[0, 1] > 0.5, discount=0.9)
+    torch.testing.assert_close(v[0], v_ref[1:-1, 1:-1], rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(q[0], q_ref[:, 1:-1, 1:-1], rtol=1e-5, atol=1e-4)
+    assert net.config["discount"] == 0.9 and (net.config.get("kernel", "learned") == kernel)
+
+
+def test_a_fixed_kernel_stays_fixed_under_training():
+    torch.manual_seed(6)
+    net = VINQNet(8, k=4, hidden=4, init="shifts", boundary="frame", terminal="goal", kernel="fixed", discount=0.99)
+    v_part = net.q.weight[:, -1:].detach().clone()
+    r_part = net.q.weight[:, :-1].detach().clone()
+    opt = torch.optim.Adam(net.parameters(), lr=0.1)
+    grid = (torch.rand(4, 3, 6, 6) < 0.3).float()
+    for _ in range(3):
+        opt.zero_grad()
+        net(grid, torch.zeros(4, 2, dtype=torch.long)).square().sum().backward()
+        assert float(net.q.weight.grad[:, -1:].abs().max()) == 0.0
+        opt.step()
+    assert torch.equal(net.q.weight[:, -1:], v_part) and torch.equal(net.fixed_v_kernel, v_part)
+    assert not torch.equal(net.q.weight[:, :-1], r_part)  # the rest learns
+    # the kernel is value iteration's moves times the discount: channel a reads V at s + d_a
+    dr, dc = action_deltas(8)
+    for a in range(8):
+        expect = torch.zeros(3, 3)
+        expect[1 + int(dr[a]), 1 + int(dc[a])] = 0.99
+        assert torch.equal(v_part[a, 0], expect)
+    assert float(v_part[8].abs().sum()) == 0.0  # the stay channel reads no V
+    with pytest.raises(ValueError, match="discount"):
+        VINQNet(8, k=2, discount=0.0)
+    with pytest.raises(ValueError, match="kernel"):
+        VINQNet(8, k=2, kernel="frozen")
+
+
+@pytest.mark.parametrize("boundary,terminal", [("pad", "learned"), ("frame", "learned"), ("pad", "goal"),
+                                               ("frame", "goal")])
+def test_floors_under_v_and_their_removal(boundary, terminal):
+    """A constant reward (R0 = -1 per move, stay channel R1 = -5) on an empty 12x12 map, goal (0, 0).
+
+    Value iteration gives V(s) = -5 - (moves to the goal) = -5 - max(x, y). The stay channel
+    everywhere floors V at -5 (``learned``); the pad floors V near the edge at -1 - 10
+    (``pad``); ``frame`` + ``goal`` leave the exact values.
+    """
+    net = VINQNet(8, k=30, hidden=2, init="shifts", boundary=boundary, terminal=terminal)
+    with torch.no_grad():
+        for p in net.reward.parameters():
+            p.zero_()
+        net.reward[2].bias.copy_(torch.tensor([-1.0, -5.0]))
+        grid = torch.zeros(1, 3, 12, 12)
+        grid[0, 1, 0, 0] = 1.0
+        _, v = net.plan(grid)
+    y, x = torch.meshgrid(torch.arange(12), torch.arange(12), indexing="ij")
+    exact = -5.0 - torch.maximum(x, y).float()
+    if terminal == "learned":
+        expected = torch.full((12, 12), -5.0)  # the stay channel is the floor and also the best value
+    elif boundary == "pad":
+        # the edge cells bump off the map: -1 + pad; a cell d steps from the edge: -11 - d
+        edge = torch.minimum(torch.minimum(x, y), torch.minimum(11 - x, 11 - y)).float()
+        expected = torch.maximum(exact, -11.0 - edge)
+    else:
+        expected = exact
+    torch.testing.assert_close(v[0], expected)
+    assert bool((expected != exact).any()) == ((boundary, terminal) != ("frame", "goal"))
 
 
 def test_shifts_init_leaves_the_reward_net_as_the_default_draws_it():
@@ -66,6 +187,10 @@ def test_bad_init_and_too_few_q_channels_are_refused():
         VINQNet(8, q_channels=4, init="shifts")
     with pytest.raises(ValueError, match="vin_init"):
         NeuralSettings(pool="random:8x8:0.2", net="vin", vin_init="zeros")
+    for field, bad in (("vin_boundary", "wrap"), ("vin_terminal", "none"), ("vin_kernel", "frozen"),
+                       ("vin_discount", 0.0), ("vin_discount", 1.5)):
+        with pytest.raises(ValueError, match=field):
+            NeuralSettings(pool="random:8x8:0.2", net="vin", **{field: bad})
 
 
 def test_settings_vin_init_reaches_the_net():
@@ -73,6 +198,12 @@ def test_settings_vin_init_reaches_the_net():
     net = make_net(s, 8, 8)
     assert isinstance(net, VINQ) and net.config["init"] == "shifts"
     assert torch.equal(net.module.head.weight[:, :8], torch.eye(8))
+    s = NeuralSettings(pool="random:8x8:0.2", net="vin", vin_k=3, vin_hidden=4, vin_init="shifts", frames=64,
+                       vin_boundary="frame", vin_terminal="goal", vin_kernel="fixed", vin_discount=0.99)
+    net = make_net(s, 8, 8)
+    assert {k: net.config[k] for k in ("boundary", "terminal", "kernel", "discount")} == {
+        "boundary": "frame", "terminal": "goal", "kernel": "fixed", "discount": 0.99}
+    assert float(net.module.fixed_v_kernel.max()) == pytest.approx(0.99)
 
 
 def test_read_out_cell_is_the_agents_x_y_on_a_non_square_map():
@@ -131,3 +262,21 @@ def test_the_command_line_takes_the_vin_prior(tmp_path, capsys):
     capsys.readouterr()
     assert main([*argv[:-3], "--vin-init", "zeros", "--out", str(tmp_path / "x"), "--quiet"]) == 2
     assert "--vin-init" in capsys.readouterr().err
+    # the VIN-Bellman shape from the command line, and a policy file of it loads as that net
+    out2 = tmp_path / "b"
+    assert main([*argv[:-3], "--vin-boundary", "frame", "--vin-terminal", "goal", "--vin-kernel", "fixed",
+                 "--vin-discount", "0.99", "--out", str(out2), "--quiet"]) == 0
+    settings = json.loads((out2 / "results.json").read_text())["settings"]
+    assert (settings["vin_boundary"], settings["vin_terminal"], settings["vin_kernel"], settings["vin_discount"]) == (
+        "frame", "goal", "fixed", 0.99)
+    from iql_torch.experiments import load_policy, save_policy
+
+    pol = load_policy(out2 / "checkpoint.pt")
+    again = load_policy(save_policy(pol, tmp_path / "p.pt"))
+    assert again.config == pol.config and again.config["kernel"] == "fixed"
+    grid = torch.zeros(1, 3, 6, 6)
+    grid[0, 1, 5, 5] = 1.0
+    with torch.no_grad():
+        torch.testing.assert_close(again.module.plan(grid)[1], pol.module.plan(grid)[1])
+    assert main([*argv[:-3], "--vin-kernel", "frozen", "--out", str(tmp_path / "y"), "--quiet"]) == 2
+    assert "--vin-kernel" in capsys.readouterr().err

@@ -269,6 +269,14 @@ def _neural_options() -> list[Opt]:
         ("--vin-hidden", int_value(1), "the VIN's reward-layer channels", "N"),
         ("--vin-init", choice_value("default", "shifts"), "the VIN's initial weights: default (PyTorch's) or shifts "
          "(the transition kernel starts as value iteration's moves; the reward net is learned)", None),
+        ("--vin-boundary", choice_value("pad", "frame"), "what the VIN's V reads past the map: pad (a constant) or "
+         "frame (a ring of blocked cells, then the ring's own values)", None),
+        ("--vin-terminal", choice_value("learned", "goal"), "the VIN's stay channel enters V everywhere (learned) or "
+         "at the goal only (goal)", None),
+        ("--vin-kernel", choice_value("learned", "fixed"), "the VIN's weights on V: learned, or fixed to value "
+         "iteration's moves times --vin-discount", None),
+        ("--vin-discount", float_value(0.0, 1.0, lo_open=True), "the VIN's weight on V in each pass (the shifts "
+         "init, the fixed kernel); e.g. --gamma", None),
         ("--algo", choice_value("dqn", "ebu", "iql"), "dqn, ebu (Episodic Backward Update), iql (EBU + staged)", None),
         ("--exploration", lambda v: None if v in (None, "none", "None") else choice_value("egreedy", "staged")(v),
          "egreedy or staged (default: staged for iql, egreedy otherwise)", None),

@@ -156,7 +156,8 @@ def make_net(s: NeuralSettings, height: int, width: int):
     if s.net == "conv":
         return ConvQ(s.n_actions, channels=s.conv_channels)
     if s.net == "vin":
-        return VINQ(s.n_actions, k=s.vin_k, hidden=s.vin_hidden, init=s.vin_init)
+        return VINQ(s.n_actions, k=s.vin_k, hidden=s.vin_hidden, init=s.vin_init, boundary=s.vin_boundary,
+                    terminal=s.vin_terminal, kernel=s.vin_kernel, discount=s.vin_discount)
     return OneHotQ(height * width, s.n_actions, goal_width=width)
 
 

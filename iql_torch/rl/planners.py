@@ -39,10 +39,16 @@ from iql_torch.core.grid import RewardConfig, action_deltas
 
 from .keys import resolve_keys
 
-__all__ = ["ConvQNet", "ConvQ", "VINQNet", "VINQ", "VIN_INITS"]
+__all__ = ["ConvQNet", "ConvQ", "VINQNet", "VINQ", "VIN_INITS", "VIN_BOUNDARIES", "VIN_TERMINALS", "VIN_KERNELS"]
 
 #: :class:`VINQNet`'s ``init`` choices.
 VIN_INITS = ("default", "shifts")
+#: :class:`VINQNet`'s ``boundary`` choices: what V reads past the map's edge.
+VIN_BOUNDARIES = ("pad", "frame")
+#: :class:`VINQNet`'s ``terminal`` choices: where the channels past the actions enter V.
+VIN_TERMINALS = ("learned", "goal")
+#: :class:`VINQNet`'s ``kernel`` choices: the transition kernel (the weights on V) learned or fixed.
+VIN_KERNELS = ("learned", "fixed")
 
 
 def _flatten(grid: torch.Tensor, position: torch.Tensor, who: str):
@@ -65,6 +71,16 @@ def _flatten(grid: torch.Tensor, position: torch.Tensor, who: str):
     else:  # no host sync on accelerators
         torch._assert_async(~off.any(), f"{who}: a position is off the {W}x{H} map")
     return lead, grid.reshape(-1, 3, H, W).to(torch.float32), pos
+
+
+def _framed(x: torch.Tensor) -> torch.Tensor:
+    """Maps [N, 3, H, W] in one ring of blocked cells: [N, 3, H + 2, W + 2]."""
+    framed = F.pad(x, (1, 1, 1, 1))
+    framed[:, 0, 0, :] = 1.0
+    framed[:, 0, -1, :] = 1.0
+    framed[:, 0, :, 0] = 1.0
+    framed[:, 0, :, -1] = 1.0
+    return framed
 
 
 def _at(q: torch.Tensor, position: torch.Tensor, offset: int = 0) -> torch.Tensor:
@@ -102,12 +118,7 @@ class ConvQNet(nn.Module):
     def forward(self, grid: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
         """Action values [..., A] at ``position`` ((x, y) [..., 2]) on ``grid`` [..., 3, H, W]."""
         lead, x, pos = _flatten(grid, position, "ConvQNet")
-        framed = F.pad(x, (1, 1, 1, 1))
-        framed[:, 0, 0, :] = 1.0
-        framed[:, 0, -1, :] = 1.0
-        framed[:, 0, :, 0] = 1.0
-        framed[:, 0, :, -1] = 1.0
-        q = self.body(framed)
+        q = self.body(_framed(x))
         return _at(q, pos, 1).reshape(*lead, -1)
 
 
@@ -125,6 +136,26 @@ class VINQNet(nn.Module):
             structural prior for learning from scratch, see :meth:`init_shifts` (the
             transition kernel starts as the moves of value iteration, the head reads them
             out; the reward net keeps PyTorch's random initialisation and is learned).
+        boundary: ``"pad"`` (V is ``pad_value`` off the map, R is 0 there) or ``"frame"``:
+            the map is framed by one ring of blocked cells (an edge looks like a wall to the
+            reward net, as in :class:`ConvQNet`) and V past the ring repeats the ring's own
+            values (replicate padding), so no constant enters an iteration but the first.
+        terminal: ``"learned"`` (every Q channel enters ``V = max``) or ``"goal"``: the
+            channels past the actions (the stay / terminal channel) enter V only at the goal
+            cell (the map's goal channel), as in value iteration, where the goal is the one
+            terminal state. With ``"pad"`` and ``"learned"`` a net trained on small maps
+            learns a floor (the pad off the map, the stay channel) that its values never go
+            below there; on larger maps, with longer paths, the floor hides the goal's
+            direction (docs/neural.md, "Floors"). ``"frame"`` and ``"goal"`` remove both.
+        kernel: ``"learned"`` (every weight of the pass is trained) or ``"fixed"``: the weights
+            on V are value iteration's moves times ``discount`` and stay so (the action
+            channel a reads ``discount * V(s + d_a)``, the channels past the actions none);
+            what is learned is the reward image, its weights in the pass and the head. A
+            learned kernel drifts from the moves, and ``V = max`` then favours the channels
+            whose weights on V sum below 1: V contracts with every pass and flattens with
+            the distance to the goal (docs/neural.md).
+        discount: the weight on V of :meth:`init_shifts` and of the fixed kernel (the
+            training's gamma makes each pass a discounted Bellman backup); 1 by default.
 
     Example:
         >>> net = VINQNet(n_actions=8, k=4, hidden=4)
@@ -134,10 +165,15 @@ class VINQNet(nn.Module):
     """
 
     def __init__(self, n_actions: int = 8, k: int = 20, hidden: int = 16, r_channels: int = 2,
-                 q_channels: int | None = None, pad_value: float = -10.0, init: str = "default"):
+                 q_channels: int | None = None, pad_value: float = -10.0, init: str = "default",
+                 boundary: str = "pad", terminal: str = "learned", kernel: str = "learned", discount: float = 1.0):
         super().__init__()
-        if init not in VIN_INITS:
-            raise ValueError(f"VINQNet: init must be one of {list(VIN_INITS)}, got {init!r}")
+        for name, v, allowed in (("init", init, VIN_INITS), ("boundary", boundary, VIN_BOUNDARIES),
+                                 ("terminal", terminal, VIN_TERMINALS), ("kernel", kernel, VIN_KERNELS)):
+            if v not in allowed:
+                raise ValueError(f"VINQNet: {name} must be one of {list(allowed)}, got {v!r}")
+        if isinstance(discount, bool) or not isinstance(discount, (int, float)) or not 0.0 < discount <= 1.0:
+            raise ValueError(f"VINQNet: discount must be a number in (0, 1], got {discount!r}")
         q_channels = n_actions + 1 if q_channels is None else int(q_channels)
         for name, v in (("n_actions", n_actions), ("k", k), ("hidden", hidden), ("r_channels", r_channels),
                         ("q_channels", q_channels)):
@@ -145,22 +181,40 @@ class VINQNet(nn.Module):
                 raise ValueError(f"VINQNet: {name} must be an int >= 1, got {v!r}")
         self.config = {"n_actions": n_actions, "k": k, "hidden": hidden, "r_channels": r_channels,
                        "q_channels": q_channels, "pad_value": float(pad_value)}
-        if init != "default":  # (the default's config stays what it was: old checkpoints load alike)
-            self.config["init"] = init
+        # (a default stays out of the config, as it was before the option: old checkpoints load alike)
+        for name, v, default in (("init", init, "default"), ("boundary", boundary, "pad"),
+                                 ("terminal", terminal, "learned"), ("kernel", kernel, "learned"),
+                                 ("discount", float(discount), 1.0)):
+            if v != default:
+                self.config[name] = v
         self.k = k
+        self.boundary, self.terminal, self.kernel, self.discount = boundary, terminal, kernel, float(discount)
         self.reward = nn.Sequential(nn.Conv2d(3, hidden, 3, padding=1), nn.ReLU(), nn.Conv2d(hidden, r_channels, 1))
         self.q = nn.Conv2d(r_channels + 1, q_channels, 3)  # no padding: R and V are padded by hand
         self.head = nn.Linear(q_channels, n_actions)
         self.register_buffer("pad_value", torch.tensor(float(pad_value)))
         if init == "shifts":
             self.init_shifts()
+        if kernel == "fixed":  # (not in the state dict: it is the config's; q.weight holds a copy)
+            self.register_buffer("fixed_v_kernel", self._move_kernel(), persistent=False)
+            with torch.no_grad():
+                self.q.weight[:, -1:] = self.fixed_v_kernel
+
+    def _move_kernel(self) -> torch.Tensor:
+        """[q_channels, 1, 3, 3]: ``discount`` on V of the move's target cell for each action channel, 0 elsewhere."""
+        A, C = self.head.out_features, self.q.out_channels
+        w = torch.zeros(C, 1, 3, 3)
+        dr, dc = action_deltas(A)
+        for a in range(min(A, C)):
+            w[a, 0, 1 + int(dr[a]), 1 + int(dc[a])] = self.discount
+        return w
 
     @torch.no_grad()
     def init_shifts(self) -> "VINQNet":
         """Start the transition kernel as value iteration's moves; the reward net stays as it is (returns self).
 
-        Action channel a (move (dr, dc)) becomes ``Q_a(s) = R_0(s) + V(s + (dr, dc))`` (weight
-        1 on V at the target cell and on the first reward channel at the cell itself, 0
+        Action channel a (move (dr, dc)) becomes ``Q_a(s) = R_0(s) + discount * V(s + (dr, dc))``
+        (weight ``discount`` on V at the target cell, 1 on the first reward channel at the cell itself, 0
         elsewhere, bias 0); a channel past the actions, if any, is ``R_1(s)`` (the "stay /
         terminal" channel: what lets V be high at the goal), and the head starts as the
         identity from the action channels to the actions (``action_value[a] = Q_a`` at the
@@ -185,7 +239,7 @@ class VINQNet(nn.Module):
         self.q.bias.zero_()
         dr, dc = action_deltas(A)
         for a in range(A):
-            self.q.weight[a, rc, 1 + int(dr[a]), 1 + int(dc[a])] = 1.0  # V of the target cell
+            self.q.weight[a, rc, 1 + int(dr[a]), 1 + int(dc[a])] = self.discount  # V of the target cell
             self.q.weight[a, 0, 1, 1] = 1.0  # the reward of the cell itself
         for c in range(A, C):
             self.q.weight[c, min(1, rc - 1), 1, 1] = 1.0  # R_1 (R_0 when R has one channel)
@@ -197,15 +251,33 @@ class VINQNet(nn.Module):
     def plan(self, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(Q [N, q_channels, H, W], V [N, H, W])`` after ``k`` iterations, for maps [N, 3, H, W]."""
         grid = grid.to(self.q.weight.dtype)
-        r = F.pad(self.reward(grid), (1, 1, 1, 1))
+        if self.boundary == "frame":
+            grid = _framed(grid)
         N, _, H, W = grid.shape
+        if self.boundary == "frame":
+            r = F.pad(self.reward(grid), (1, 1, 1, 1), mode="replicate")
+        else:
+            r = F.pad(self.reward(grid), (1, 1, 1, 1))
+            inside = F.pad(torch.ones(H, W, dtype=torch.bool, device=grid.device), (1, 1, 1, 1))
+        stay = None
+        if self.terminal == "goal":  # the channels past the actions, kept only at the goal
+            A = self.head.out_features
+            stay = (torch.arange(self.q.out_channels, device=grid.device) >= A).view(1, -1, 1, 1) & \
+                (grid[:, 1:2] <= 0.5)
         v = self.pad_value.expand(N, H, W)
-        inside = F.pad(torch.ones(H, W, dtype=torch.bool, device=grid.device), (1, 1, 1, 1))
         q = None
         for _ in range(self.k + 1):  # a first pass (what R alone gives: V is pad_value), then k iterations
-            vp = torch.where(inside, F.pad(v, (1, 1, 1, 1)), self.pad_value)  # exact, and no host read
-            q = self.q(torch.cat((r, vp.unsqueeze(1)), 1))
-            v = q.max(1).values
+            if self.boundary == "frame":
+                vp = F.pad(v.unsqueeze(1), (1, 1, 1, 1), mode="replicate")
+            else:
+                vp = torch.where(inside, F.pad(v, (1, 1, 1, 1)), self.pad_value).unsqueeze(1)  # exact, no host read
+            if self.kernel == "fixed":
+                q = F.conv2d(r, self.q.weight[:, :-1], self.q.bias) + F.conv2d(vp, self.fixed_v_kernel)
+            else:
+                q = self.q(torch.cat((r, vp), 1))
+            v = (q if stay is None else q.masked_fill(stay, float("-inf"))).max(1).values
+        if self.boundary == "frame":  # the map's cells, without the ring
+            return q[..., 1:-1, 1:-1], v[..., 1:-1, 1:-1]
         return q, v
 
     def forward(self, grid: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
@@ -289,7 +361,8 @@ class VINQ(TensorDictModule):
     """``(map, position) -> action_value`` through a :class:`VINQNet`.
 
     Args:
-        n_actions, k, hidden, r_channels, q_channels, pad_value, init: see :class:`VINQNet`.
+        n_actions, k, hidden, r_channels, q_channels, pad_value, init, boundary, terminal, kernel, discount: see
+            :class:`VINQNet`.
         in_keys, out_keys: for the roles ``("map", "position")`` and ``("action_value",)``.
 
     Example:
@@ -300,9 +373,11 @@ class VINQ(TensorDictModule):
     """
 
     def __init__(self, n_actions: int = 8, k: int = 20, hidden: int = 16, r_channels: int = 2,
-                 q_channels: int | None = None, pad_value: float = -10.0, init: str = "default", in_keys=None,
-                 out_keys=None):
-        super().__init__(VINQNet(n_actions, k, hidden, r_channels, q_channels, pad_value, init),
+                 q_channels: int | None = None, pad_value: float = -10.0, init: str = "default",
+                 boundary: str = "pad", terminal: str = "learned", kernel: str = "learned", discount: float = 1.0,
+                 in_keys=None, out_keys=None):
+        super().__init__(VINQNet(n_actions, k, hidden, r_channels, q_channels, pad_value, init, boundary, terminal,
+                                 kernel, discount),
                          in_keys=resolve_keys(("map", "position"), in_keys, "VINQ in_keys"),
                          out_keys=resolve_keys(("action_value",), out_keys, "VINQ out_keys"))
 

@@ -36,7 +36,13 @@ class NeuralSettings:
             ``conv_channels``: ConvQ's 3x3 layers; ``vin_k``, ``vin_hidden``: VINQ's
             iterations and reward-layer channels; ``vin_init``: ``"default"`` or
             ``"shifts"`` (the transition kernel starts as value iteration's moves, the
-            reward net learned from scratch: :meth:`VINQNet.init_shifts`).
+            reward net learned from scratch: :meth:`VINQNet.init_shifts`);
+            ``vin_boundary`` (``"pad"`` / ``"frame"``) and ``vin_terminal``
+            (``"learned"`` / ``"goal"``): :class:`VINQNet`'s ``boundary`` and ``terminal``
+            (``"frame"`` + ``"goal"``: no floor under V, what larger maps need);
+            ``vin_kernel`` (``"learned"`` / ``"fixed"``) and ``vin_discount`` (in (0, 1]):
+            its ``kernel`` and ``discount`` (``"fixed"`` with ``vin_discount = gamma``: each
+            pass a discounted Bellman backup over the learned reward image).
         algo: ``"dqn"``, ``"ebu"`` (the Episodic Backward Update) or ``"iql"`` (EBU with
             staged exploration: neural IQL).
         exploration: ``"egreedy"`` or ``"staged"``; None: staged for iql, egreedy otherwise.
@@ -90,6 +96,10 @@ class NeuralSettings:
     vin_k: int = 20
     vin_hidden: int = 16
     vin_init: str = "default"
+    vin_boundary: str = "pad"
+    vin_terminal: str = "learned"
+    vin_kernel: str = "learned"
+    vin_discount: float = 1.0
     algo: str = "dqn"
     exploration: str | None = None
     frames: int = 40_000
@@ -123,7 +133,8 @@ class NeuralSettings:
         self.conv_channels = tuple(self.conv_channels)
         choices = {"net": ("mlp", "onehot", "conv", "vin"), "algo": ("dqn", "ebu", "iql"), "optimizer": ("adam", "sgd"),
                    "exploration": (None, "egreedy", "staged"),
-                   "vin_init": ("default", "shifts")}
+                   "vin_init": ("default", "shifts"), "vin_boundary": ("pad", "frame"),
+                   "vin_terminal": ("learned", "goal"), "vin_kernel": ("learned", "fixed")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 shown = [a for a in allowed if a is not None]
@@ -163,7 +174,7 @@ class NeuralSettings:
                              f"num_envs ({self.num_envs}): each batch is num_envs envs x T steps")
         for name, lo, hi, lo_open in (("lr", 0.0, None, True), ("gamma", 0.0, 1.0, False), ("beta", 0.0, 1.0, False),
                                       ("eps_start", 0.0, 1.0, False), ("eps_end", 0.0, 1.0, False),
-                                      ("eps_decay", 0.0, 1.0, True)):
+                                      ("eps_decay", 0.0, 1.0, True), ("vin_discount", 0.0, 1.0, True)):
             v = getattr(self, name)
             ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and \
                 (v > lo if lo_open else v >= lo) and (hi is None or v <= hi)
