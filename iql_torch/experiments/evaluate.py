@@ -189,7 +189,7 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
     Args:
         policy: a module that reads the env's keys (``"map"``, ``"position"``, ...) and
             writes ``value_key`` [B, A]; the action is the best legal one (lowest index on
-            ties).
+            ties). Each step it sees the envs still running only (B shrinks as they finish).
         pool: a map pool or a :func:`~iql_torch.world.parse_pool` spec. A
             :class:`~iql_torch.world.MapFilePool` with ``pick="seed"`` plays each of its
             rows once (``episodes`` defaults to their number, ``seed`` to 0: env b plays
@@ -231,12 +231,17 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
     steps = torch.zeros(B, dtype=torch.int64, device=env.device)
     straight = torch.zeros_like(steps)
     diagonal = torch.zeros_like(steps)
+    action = torch.zeros(B, dtype=torch.int64, device=env.device)
     for _ in range(cap):
-        out = policy(td.clone())
+        # the policy sees the envs still running only (a finished env's action is never taken)
+        idx = active.nonzero().squeeze(-1)
+        sub = td[idx]
+        out = policy(sub.clone())
         if value_key not in out.keys():
             raise KeyError(f"evaluate_policy: the policy wrote no {value_key!r} (it wrote {sorted(out.keys())})")
-        q = out.get(value_key).masked_fill(~td["action_mask"], -math.inf)
-        td["action"] = q.argmax(-1)
+        q = out.get(value_key).masked_fill(~sub["action_mask"], -math.inf)
+        action = action.index_put((idx,), q.argmax(-1))
+        td["action"] = action
         td["_step"] = active
         nxt = env.step(td)["next"]
         moved = nxt["moved"]
