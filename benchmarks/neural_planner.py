@@ -36,6 +36,7 @@ import argparse
 import json
 import math
 import statistics
+import tempfile
 import sys
 import time
 from pathlib import Path
@@ -54,7 +55,12 @@ SIZES = {8: dict(settings=dict(frames=8192, vin_k=16, max_steps=64), seeds=(0, 1
          16: dict(settings=dict(frames=4096, vin_k=32, max_steps=128), seeds=(0,), skip=("VIN (default init) + DQN",)),
          32: dict(settings=dict(frames=8192, vin_k=64, max_steps=256, capacity=20_000), seeds=(0,),
                   skip=("VIN (default init) + DQN",))}
-#: label -> NeuralSettings overrides
+#: the VIN-Bellman net (NeuralSettings fields)
+BELLMAN = dict(net="vin", vin_init="shifts", vin_boundary="frame", vin_terminal="goal", vin_kernel="fixed",
+               vin_discount=COMMON["gamma"])
+#: label -> NeuralSettings overrides (and ``frames``: the run's, instead of the size's; ``evals``: held-out
+#: evaluations after the one at frame 0, default 4; ``first``: a curriculum's previous stage; ``sizes``: the
+#: only map sizes it runs at, named or not)
 VARIANTS = {
     "Conv + DQN": dict(net="conv", algo="dqn"),
     "VIN (default init) + DQN": dict(net="vin", algo="dqn", vin_init="default"),
@@ -65,20 +71,47 @@ VARIANTS = {
     # both stages; the curve's first point is the 8x8 net on these maps, untrained here
     "VIN + neural IQL from 8x8": dict(net="vin", algo="iql", vin_init="shifts", lr=2e-4, eps_start=0.5,
                                         first=dict(size=8, variant="VIN + neural IQL", frames=32768)),
+    # "VIN-Bellman": VINQNet(boundary="frame", terminal="goal", kernel="fixed", discount=gamma): no floor under V and
+    # every pass a discounted Bellman backup over the learned reward image (docs/neural.md, "Floors and a drifting
+    # kernel"); a curriculum 8x8 -> 16x16 -> 32x32 of it, each stage from the last one's net
+    "VIN (frame + goal) + neural IQL": dict(net="vin", algo="iql", vin_init="shifts", vin_boundary="frame",
+                                           vin_terminal="goal", sizes=(8,)),
+    "VIN-Bellman + DQN": dict(BELLMAN, algo="dqn", frames=16384, sizes=(8,)),
+    "VIN-Bellman + neural IQL": dict(BELLMAN, algo="iql", frames=16384, sizes=(8,)),
+    "VIN-Bellman + DQN from 8x8": dict(BELLMAN, algo="dqn", lr=2e-4, eps_start=0.5, frames=2048, sizes=(16,),
+                                       first=dict(size=8, variant="VIN-Bellman + DQN", frames=16384)),
+    "VIN-Bellman + neural IQL from 8x8": dict(BELLMAN, algo="iql", lr=2e-4, eps_start=0.5, frames=2048, sizes=(16,),
+                                              first=dict(size=8, variant="VIN-Bellman + neural IQL", frames=16384)),
+    "VIN-Bellman + neural IQL from 16x16": dict(
+        BELLMAN, algo="iql", lr=2e-4, eps_start=0.5, frames=1024, evals=1, sizes=(32,),
+        first=dict(size=16, variant="VIN-Bellman + neural IQL from 8x8", frames=2048)),
 }
+#: run only when named in --variants (the default grid stays the table it was)
+NAMED_ONLY = tuple(v for v in VARIANTS if v.startswith(("VIN (frame", "VIN-Bellman")))
+
+
+def run_dir(root: Path, size: int, variant: str, frames: int, seed: int) -> Path:
+    """Where a run keeps its train-neural directory under ``root`` (``--out``)."""
+    return root / f"{size}x{size}-{variant.replace(' ', '_')}-{frames}f-seed{seed}"
+
+
+def stage_frames(size: int, variant: str, frames_scale: float = 1.0, frames: int | None = None) -> int:
+    """The frames a run makes: ``frames``, else its variant's, else its size's (times ``frames_scale``)."""
+    n = frames or VARIANTS[variant].get("frames") or SIZES[size]["settings"]["frames"]
+    return max(COMMON["frames_per_batch"], int(n * frames_scale))
 
 
 def run_one(size: int, variant: str, seed: int, frames_scale: float = 1.0, frames: int | None = None,
-            firsts: dict | None = None, out: Path | None = None) -> dict:
-    """One train_neural run on ``random:{size}x{size}:0.2``; its record.
+            firsts: dict | None = None, out: Path | None = None, stages: Path | None = None) -> dict:
+    """One train_neural run on ``random:{size}x{size}:0.2``; its record (also ``out/record.json``).
 
     A variant with ``first=dict(size=, variant=, frames=)`` starts from the net of that run (same seed),
     trained first (or taken from ``firsts``, ``{(size, variant, frames, seed): (record,
-    checkpoint)}``, where it is also kept); its record counts both stages' frames and wall time. ``out``:
+    checkpoint)}``, where it is also kept) in its :func:`run_dir` under ``stages`` (a temporary
+    one if None; a directory that holds the stage's ``record.json`` and checkpoint from an
+    earlier call is reused); its record counts every stage's frames and wall time. ``out``:
     the run's directory (its checkpoint), None for none.
     """
-    import tempfile
-
     import torch
 
     from iql_torch.rl import NeuralSettings, train_neural
@@ -86,18 +119,27 @@ def run_one(size: int, variant: str, seed: int, frames_scale: float = 1.0, frame
     torch.set_num_threads(1)
     firsts = {} if firsts is None else firsts
     sz = dict(SIZES[size]["settings"])
-    sz["frames"] = max(COMMON["frames_per_batch"], int((frames or sz["frames"]) * frames_scale))
-    kw = {**COMMON, **sz, **VARIANTS[variant], "pool": f"random:{size}x{size}:0.2", "seed": seed,
-          "eval_every": sz["frames"] // 4}
+    sz["frames"] = stage_frames(size, variant, frames_scale, frames)
+    var = {k: v for k, v in VARIANTS[variant].items() if k not in ("frames", "evals", "sizes")}
+    kw = {**COMMON, **sz, **var, "pool": f"random:{size}x{size}:0.2", "seed": seed,
+          "eval_every": max(1, sz["frames"] // VARIANTS[variant].get("evals", 4))}
     first = kw.pop("first", None)
     base = None
     if first is not None:
-        key = (first["size"], first["variant"], first["frames"], seed)
+        eff = stage_frames(first["size"], first["variant"], frames_scale, first["frames"])  # the frames it runs
+        key = (first["size"], first["variant"], eff, seed)
         if key not in firsts:
-            tmp = Path(tempfile.mkdtemp(prefix="neural-planner-"))
-            # (the first stage runs its own frames, whatever --frames says for this one)
-            firsts[key] = (run_one(first["size"], first["variant"], seed, frames_scale, first["frames"], firsts,
-                                   out=tmp), tmp / "checkpoint.pt")
+            if stages is None:
+                stages = Path(tempfile.mkdtemp(prefix="neural-planner-"))
+            d = run_dir(stages, first["size"], first["variant"], eff, seed)
+            done = d / "record.json"  # a first stage a run before this one finished (under --out): reused
+            if done.is_file() and (d / "checkpoint.pt").is_file():
+                print(f"  reusing the first stage in {d}", flush=True)
+                firsts[key] = (json.loads(done.read_text()), d / "checkpoint.pt")
+            else:
+                # (the first stage runs its own frames, whatever --frames says for this one)
+                firsts[key] = (run_one(first["size"], first["variant"], seed, frames_scale, first["frames"], firsts,
+                                       out=d, stages=stages), d / "checkpoint.pt")
         base, kw["init_from"] = firsts[key][0], str(firsts[key][1])
     if kw["net"] != "vin":
         kw.pop("vin_k")
@@ -110,12 +152,17 @@ def run_one(size: int, variant: str, seed: int, frames_scale: float = 1.0, frame
     total_wall = wall + (base["wall_s"] if base else 0.0)
     print(f"  {size}x{size} {variant:26} seed {seed}: success {r.final_success:.3f} (random {r.random_success:.3f}), "
           f"gap {gap}, {total_frames} frames, {total_wall:.0f} s", flush=True)
-    return {"size": size, "variant": variant, "seed": seed, "curve": rec["curve"], "final_success": r.final_success,
-            "final_gap": rec["final_gap"], "random_success": r.random_success, "frames": total_frames,
-            "wall_s": total_wall, "updates": r.updates + (base["updates"] if base else 0), "settings": rec["settings"],
-            "first": None if base is None else {"size": base["size"], "variant": base["variant"],
-                                                 "frames": base["frames"], "wall_s": base["wall_s"],
-                                                 "final_success": base["final_success"]}}
+    record = {"size": size, "variant": variant, "seed": seed, "curve": rec["curve"], "final_success": r.final_success,
+              "final_gap": rec["final_gap"], "random_success": r.random_success, "frames": total_frames,
+              "wall_s": total_wall, "updates": r.updates + (base["updates"] if base else 0),
+              "settings": rec["settings"],
+              "first": None if base is None else {"size": base["size"], "variant": base["variant"],
+                                                   "frames": base["frames"], "wall_s": base["wall_s"],
+                                                   "final_success": base["final_success"], "first": base["first"]}}
+    if out is not None:
+        firsts[(size, variant, sz["frames"], seed)] = (record, Path(out) / "checkpoint.pt")
+        (Path(out) / "record.json").write_text(json.dumps(record, indent=1) + "\n")
+    return record
 
 
 def summary(records: list[dict]) -> list[dict]:
@@ -145,6 +192,44 @@ def print_table(rows: list[dict]) -> None:
               f"{r['seeds']} | {r['random']:.3f} | {r['frames']} | {r['wall_s']:.0f} s |")
 
 
+def plot_curves(records: list[dict], path: Path):
+    """Held-out success against frames, one panel per map size, a line per (variant, seed).
+
+    A curriculum stage's line starts at the frames of the stages before it (its first point
+    is the previous stage's net on this size's maps, untrained here); the dotted line is the
+    random policy. Returns the matplotlib figure.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sizes = sorted({r["size"] for r in records})
+    fig, axes = plt.subplots(1, len(sizes), figsize=(5 * len(sizes), 4), squeeze=False)
+    for ax, size in zip(axes[0], sizes):
+        rs = sorted((r for r in records if r["size"] == size), key=lambda r: (r["variant"], r["seed"]))
+        colours = {v: f"C{i}" for i, v in enumerate(dict.fromkeys(r["variant"] for r in rs))}
+        seen = set()
+        for r in rs:
+            before = r["frames"] - r["curve"][-1][0]  # the earlier stages' frames
+            label = None if r["variant"] in seen else f"{r['variant']} ({sum(x['variant'] == r['variant'] for x in rs)} seeds)"
+            seen.add(r["variant"])
+            ax.plot([before + c[0] for c in r["curve"]], [c[1] for c in r["curve"]], marker="o", ms=3,
+                    color=colours[r["variant"]], label=label)
+        if rs:
+            ax.axhline(statistics.mean(r["random_success"] for r in rs), color="grey", ls=":", label="random policy")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlabel("frames (all stages)")
+        ax.set_ylabel(f"held-out success, fresh {size}x{size} maps")
+        ax.set_title(f"random:{size}x{size}:0.2")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return fig
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="8x8, seed 0, a quarter of the frames")
@@ -154,8 +239,19 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, help="override every size's frames")
     ap.add_argument("--json", help="default benchmarks/results/neural-planner[-quick].json")
     ap.add_argument("--out", help="keep each run's train-neural directory (results.json, checkpoint.pt: the net, "
-                    "for `iql-torch evaluate`) under DIR/SIZExSIZE-VARIANT-seedS")
+                    "for `iql-torch evaluate`, record.json) under DIR/SIZExSIZE-VARIANT-FRAMESf-seedS, a curriculum's "
+                    "first stages too (reused by a later call with the same DIR; without --out they go to a "
+                    "temporary folder, removed at the end)")
+    ap.add_argument("--figure", help="also plot held-out success against frames (PNG) from this run's records")
+    ap.add_argument("--plot", metavar="JSON,JSON", help="no training: plot --figure from these result files")
     args = ap.parse_args(argv)
+    if args.plot:
+        if not args.figure:
+            raise SystemExit("--plot needs --figure PATH")
+        records = [r for f in args.plot.split(",") for r in json.loads(Path(f).read_text())["runs"]]
+        plot_curves(records, Path(args.figure))
+        print(f"wrote {args.figure} ({len(records)} runs)")
+        return 0
     sizes = [8] if args.quick else [int(s) for s in args.sizes.split(",")]
     given = None if args.seeds is None else [int(s) for s in args.seeds.split(",")]
     seeds = {size: [0] if args.quick else (given or list(SIZES[size]["seeds"])) for size in sizes}
@@ -170,7 +266,8 @@ def main(argv=None) -> int:
     path = Path(args.json or ROOT / f"benchmarks/results/neural-planner{'-quick' if args.quick else ''}.json")
     command = "benchmarks/neural_planner.py " + " ".join(argv if argv is not None else sys.argv[1:])
     jobs = [(size, v, s) for size in sizes for s in seeds[size] for v in variants
-            if args.variants or v not in SIZES[size]["skip"]]
+            if size in VARIANTS[v].get("sizes", (size,))
+            and (args.variants or (v not in SIZES[size]["skip"] and v not in NAMED_ONLY))]
     print(f"{len(jobs)} runs, one at a time", flush=True)
     t0, records = time.perf_counter(), []
 
@@ -183,12 +280,21 @@ def main(argv=None) -> int:
         path.write_text(json.dumps(out, indent=1) + "\n")
 
     firsts = {}  # the first stages of the curriculum variants, run once per seed (run_one)
-    for size, v, s in jobs:
-        out = None if args.out is None else Path(args.out) / f"{size}x{size}-{v.replace(' ', '_')}-seed{s}"
-        records.append(run_one(size, v, s, scale, args.frames, firsts, out=out))
-        write(False)
+    with tempfile.TemporaryDirectory(prefix="neural-planner-") as tmp:  # first stages, unless --out keeps them
+        stages = Path(args.out) if args.out is not None else Path(tmp)
+        for size, v, s in jobs:
+            out = None if args.out is None else run_dir(Path(args.out), size, v, stage_frames(size, v, scale,
+                                                                                          args.frames), s)
+            key = (size, v, stage_frames(size, v, scale, args.frames), s)
+            if key in firsts:  # it ran already, as an earlier run's first stage
+                records.append(firsts[key][0])
+            else:
+                records.append(run_one(size, v, s, scale, args.frames, firsts, out=out, stages=stages))
+            write(False)
     write(True)
     print_table(summary(records))
+    if args.figure:
+        plot_curves(records, Path(args.figure))
     print(f"total wall {time.perf_counter() - t0:.0f} s; wrote {path}")
     return 0
 

@@ -118,7 +118,7 @@ def test_the_command_line_curriculum(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_the_benchmarks_curriculum_counts_both_stages(monkeypatch):
+def test_the_benchmarks_curriculum_counts_both_stages(monkeypatch, tmp_path):
     """benchmarks/neural_planner.py's "8x8 first" variant: the 8x8 run, then 16x16 from its net."""
     import sys
     from pathlib import Path
@@ -128,15 +128,43 @@ def test_the_benchmarks_curriculum_counts_both_stages(monkeypatch):
 
     monkeypatch.setitem(neural_planner.COMMON, "n_eval", 8)
     firsts = {}
-    rec = neural_planner.run_one(16, "VIN + neural IQL from 8x8", 0, frames_scale=1 / 64, frames=None, firsts=firsts)
+    rec = neural_planner.run_one(16, "VIN + neural IQL from 8x8", 0, frames_scale=1 / 64, frames=None, firsts=firsts,
+                                 stages=tmp_path)
     (first, ck), = firsts.values()
     assert first["size"] == 8 and first["variant"] == "VIN + neural IQL" and first["frames"] == 32768 // 64
     assert ck.is_file()
     assert rec["settings"]["init_from"] == str(ck) and rec["settings"]["vin_k"] == 32
     assert rec["frames"] == first["frames"] + 64 and rec["wall_s"] > first["wall_s"]
-    assert rec["first"] == {k: first[k] for k in ("size", "variant", "frames", "wall_s", "final_success")}
+    assert rec["first"] == {k: first[k] for k in ("size", "variant", "frames", "wall_s", "final_success", "first")}
+    assert ck.parent == tmp_path / "8x8-VIN_+_neural_IQL-512f-seed0" and first["first"] is None
     # the second stage's first point is the 8x8 net on the 16x16 held-out maps with k = 32, untrained here
     s = neural_planner.SIZES[16]["settings"]
     ev = evaluate_pool_greedy("random:16x16:0.2", masked_q_actor(load_policy(ck).with_k(32)), episodes=8,
                               seed=EVAL_SEED_OFFSET, max_steps=s["max_steps"])
     assert rec["curve"][0][:2] == [0, ev.success]
+
+
+@pytest.mark.slow
+def test_the_benchmarks_three_stages_and_the_reuse_of_a_first_stage(monkeypatch, tmp_path):
+    """VIN-Bellman 8x8 -> 16x16 -> 32x32: every stage from the previous one's net; a later call reuses the stages."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import neural_planner
+
+    monkeypatch.setitem(neural_planner.COMMON, "n_eval", 4)
+    firsts = {}
+    rec = neural_planner.run_one(32, "VIN-Bellman + neural IQL from 16x16", 0, frames_scale=1 / 64, firsts=firsts,
+                                 stages=tmp_path)
+    mid = rec["first"]
+    assert (mid["size"], mid["variant"], mid["frames"]) == (16, "VIN-Bellman + neural IQL from 8x8", 256 + 64)
+    assert (mid["first"]["size"], mid["first"]["frames"]) == (8, 256)
+    assert rec["frames"] == 256 + 64 + 64 and rec["settings"]["vin_kernel"] == "fixed"
+    assert rec["settings"]["init_from"] == str(tmp_path / "16x16-VIN-Bellman_+_neural_IQL_from_8x8-64f-seed0" /
+                                               "checkpoint.pt")
+    # a second call with the same directory trains the last stage only: the first stages' records come back
+    again = neural_planner.run_one(32, "VIN-Bellman + neural IQL from 16x16", 0, frames_scale=1 / 64, firsts={},
+                                   stages=tmp_path)
+    assert again["first"] == rec["first"]
+

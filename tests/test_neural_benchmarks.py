@@ -1,5 +1,5 @@
 """benchmarks/neural.py holds updates per frame equal across drivers and B; neural_evidence.py's
-table and figure say what the records hold."""
+and neural_planner.py's tables and figures say what the records hold."""
 
 import math
 import sys
@@ -12,6 +12,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import neural  # noqa: E402
 import neural_evidence  # noqa: E402
+import neural_planner  # noqa: E402
 
 
 @pytest.mark.parametrize("batch", neural.BATCHES)
@@ -56,3 +57,21 @@ def test_figure_has_one_panel_per_variant_with_seeds_mean_and_baseline(tmp_path)
     mean = [ln for ln in dqn.lines if ln.get_label().startswith("mean")][0]
     assert list(mean.get_ydata()) == pytest.approx([0.0, 0.3, 0.6])
     assert "success" in axes[0].get_ylabel() and axes[0].get_xlabel() == "env frames"
+
+
+def test_planner_curves_start_a_stage_at_the_frames_before_it(tmp_path):
+    pytest.importorskip("matplotlib")
+    rec = lambda size, v, seed, frames, curve: {"size": size, "variant": v, "seed": seed, "frames": frames,  # noqa
+                                                "curve": curve, "random_success": 0.2}
+    records = [rec(8, "A", 0, 100, [[0, 0.1, None], [100, 0.9, 0.05]]),
+               rec(8, "A", 1, 100, [[0, 0.3, None], [100, 0.7, 0.05]]),
+               rec(16, "A from 8x8", 0, 150, [[0, 0.6, 0.1], [25, 0.7, 0.1], [50, 0.8, 0.1]])]
+    fig = neural_planner.plot_curves(records, tmp_path / "c.png")
+    assert (tmp_path / "c.png").stat().st_size > 0
+    ax8, ax16 = fig.axes
+    assert [ax8.get_title(), ax16.get_title()] == ["random:8x8:0.2", "random:16x16:0.2"]
+    lines8 = [ln for ln in ax8.lines if ln.get_linestyle() != ":"]
+    assert len(lines8) == 2 and list(lines8[1].get_ydata()) == [0.3, 0.7]
+    stage = [ln for ln in ax16.lines if ln.get_linestyle() != ":"][0]
+    assert list(stage.get_xdata()) == [100, 125, 150]  # after the 100 frames of the 8x8 stage
+    assert [t.get_text() for t in ax8.get_legend().get_texts()] == ["A (2 seeds)", "random policy"]
