@@ -53,7 +53,7 @@ COMMON = dict(num_envs=16, frames_per_batch=64, updates_per_batch=16, lr=1e-3, g
 SIZES = {8: dict(settings=dict(frames=8192, vin_k=16, max_steps=64), seeds=(0, 1),
                  skip=("VIN + neural IQL from 8x8",)),
          16: dict(settings=dict(frames=4096, vin_k=32, max_steps=128), seeds=(0,), skip=("VIN (default init) + DQN",)),
-         32: dict(settings=dict(frames=8192, vin_k=64, max_steps=256, capacity=20_000), seeds=(0,),
+         32: dict(settings=dict(frames=8192, vin_k=64, max_steps=256), seeds=(0,),
                   skip=("VIN (default init) + DQN",))}
 #: the VIN-Bellman net (NeuralSettings fields)
 BELLMAN = dict(net="vin", vin_init="shifts", vin_boundary="frame", vin_terminal="goal", vin_kernel="fixed",

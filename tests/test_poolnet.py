@@ -208,3 +208,22 @@ def test_a_short_conv_run_beats_a_random_policy_on_held_out_maps():
     r = train_neural(NeuralSettings(pool=POOL, net="conv", algo="dqn", frames=20_000, seed=0, eval_every=5_000))
     rand, n = r.random_success, 64 * 4
     assert r.final_success > rand + 3 * math.sqrt(rand * (1 - rand) / n), (r.final_success, rand)
+
+
+def test_a_replay_that_cannot_fit_is_refused_before_training(monkeypatch, tmp_path):
+    """20 000 episodes of 256 steps of 32x32 maps (~33 GB) under a 1 GB limit: a clear error naming capacity."""
+    from iql_torch.learn import MemoryLimitError
+    from iql_torch.rl import NeuralSettings, train_neural
+    from iql_torch.rl.driver import check_replay_memory, replay_bytes
+
+    monkeypatch.setenv("IQL_TORCH_MAX_MEMORY", "1G")
+    s = NeuralSettings(pool="random:32x32:0.2", net="vin", vin_k=2, algo="iql", capacity=20_000, max_steps=256,
+                       frames=64)
+    with pytest.raises(MemoryLimitError, match=r"capacity 20000 episodes of up to 256 steps.*--capacity"):
+        train_neural(s, tmp_path / "o")
+    assert not (tmp_path / "o" / "checkpoint.pt").exists()
+    # the estimate by hand: 20000 * 256 * (6 * 32 * 32 + 256) bytes; DQN counts transitions
+    assert replay_bytes(s, 32, 32, 256) == 20_000 * 256 * 6400
+    dqn = NeuralSettings(pool="random:32x32:0.2", net="vin", algo="dqn", capacity=1000)
+    assert replay_bytes(dqn, 32, 32, 256) == 1000 * 6400
+    assert check_replay_memory(dqn, 32, 32, 256) == 6_400_000  # 19 MB (three times with checkpoints) fits 1 GB

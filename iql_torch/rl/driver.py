@@ -43,7 +43,8 @@ import torch
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
-from iql_torch.train import NeuralSettings, TrainingInterrupted, TrainSettings
+from iql_torch.learn import MemoryLimitError
+from iql_torch.train import NeuralSettings, TrainingInterrupted, TrainSettings, available_memory
 from iql_torch.world import (GridMap, load_map, load_scenarios, load_shipped, parse_pool, shipped_path,
                              shortest_path_lengths, split_pairs)
 
@@ -142,6 +143,51 @@ def make_pairs(settings: NeuralSettings, grid: GridMap) -> tuple[torch.Tensor, t
     pairs = pairs[order]
     end = None if s.n_train is None else s.n_eval + s.n_train
     return pairs[s.n_eval:end], pairs[:s.n_eval]
+
+
+def replay_bytes(s: NeuralSettings, height: int, width: int, max_steps: int) -> int:
+    """About what the replay's storage takes when full (bytes): every stored step keeps the map
+    channels twice (``map``, ``("next", "map")``, ``6 * H * W`` bytes on a pool) and about 256
+    bytes of positions, actions, rewards and flags; DQN stores ``capacity`` transitions (default
+    100 000), EBU / neural IQL ``capacity`` episodes of ``max_steps`` (default 1000).
+
+    Example:
+        >>> s = NeuralSettings(pool="random:32x32:0.2", net="vin", algo="iql", capacity=1000)
+        >>> round(replay_bytes(s, 32, 32, 256) / 1e9, 2)
+        1.64
+    """
+    per_step = 256 + (6 * height * width if s.pool is not None else 0)
+    if s.algo == "dqn":
+        return (s.capacity or 100_000) * per_step
+    return (s.capacity or 1_000) * max_steps * per_step
+
+
+def check_replay_memory(s: NeuralSettings, height: int, width: int, max_steps: int, checkpoints: bool = True,
+                        limit: int | None = None) -> int:
+    """Refuse (:class:`~iql_torch.learn.MemoryLimitError`, naming ``capacity``) a replay that cannot fit.
+
+    The storage fills page by page, but a checkpoint serialises it whole, and into memory
+    first: with ``checkpoints`` the run needs about three times :func:`replay_bytes`.
+    ``limit``: bytes (default :func:`~iql_torch.train.available_memory`). Returns the estimate.
+
+    Example:
+        >>> s = NeuralSettings(pool="random:32x32:0.2", net="vin", algo="iql", capacity=20_000)
+        >>> check_replay_memory(s, 32, 32, 256, limit=8 * 2**30)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        iql_torch.learn.tracker.MemoryLimitError: train_neural: the replay needs about 33 GB (capacity 20000 episodes of ...
+    """
+    need = replay_bytes(s, height, width, max_steps)
+    total = 3 * need if checkpoints else need
+    avail, where = (limit, "the limit given") if limit is not None else available_memory()
+    if avail is not None and total > avail:
+        what = f"{s.capacity or 100_000} transitions" if s.algo == "dqn" else \
+            f"{s.capacity or 1_000} episodes of up to {max_steps} steps"
+        also = f", about {total / 1e9:.0f} GB while a checkpoint is written" if checkpoints else ""
+        raise MemoryLimitError(f"train_neural: the replay needs about {need / 1e9:.0f} GB (capacity {what}, "
+                               f"{256 + (6 * height * width if s.pool is not None else 0)} bytes a step{also}) but "
+                               f"{avail / 1e9:.1f} GB is available ({where}): lower capacity (--capacity) or max_steps")
+    return need
 
 
 def make_net(s: NeuralSettings, height: int, width: int):
@@ -265,6 +311,7 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
     max_steps = s.max_steps or 4 * (h + w)
     eval_steps = s.eval_max_steps or max_steps
     b = s.num_envs
+    check_replay_memory(s, h, w, max_steps, checkpoints=out is not None)
 
     torch.manual_seed(s.seed)
     if pool is None:
