@@ -205,17 +205,19 @@ def plot_curves(records: list[dict], path: Path):
     import matplotlib.pyplot as plt
 
     sizes = sorted({r["size"] for r in records})
+    # one colour per net + algorithm across the panels (a curriculum's stages share it)
+    family = lambda v: v.split(" from ")[0]  # noqa: E731
+    colours = {f: f"C{i}" for i, f in enumerate(dict.fromkeys(family(r["variant"]) for r in records))}
     fig, axes = plt.subplots(1, len(sizes), figsize=(5 * len(sizes), 4), squeeze=False)
     for ax, size in zip(axes[0], sizes):
         rs = sorted((r for r in records if r["size"] == size), key=lambda r: (r["variant"], r["seed"]))
-        colours = {v: f"C{i}" for i, v in enumerate(dict.fromkeys(r["variant"] for r in rs))}
         seen = set()
         for r in rs:
             before = r["frames"] - r["curve"][-1][0]  # the earlier stages' frames
             label = None if r["variant"] in seen else f"{r['variant']} ({sum(x['variant'] == r['variant'] for x in rs)} seeds)"
             seen.add(r["variant"])
             ax.plot([before + c[0] for c in r["curve"]], [c[1] for c in r["curve"]], marker="o", ms=3,
-                    color=colours[r["variant"]], label=label)
+                    color=colours[family(r["variant"])], label=label)
         if rs:
             ax.axhline(statistics.mean(r["random_success"] for r in rs), color="grey", ls=":", label="random policy")
         ax.set_ylim(-0.02, 1.02)
