@@ -55,7 +55,7 @@ from .evaluation import (EVAL_SEED_OFFSET, evaluate_greedy, evaluate_pool_greedy
 from .exploration import FrameEpsilon
 from .nets import GoalMLP, OneHotQ
 from .netfiles import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, load_start_weights, read_net_file
-from .neural import NeuralLearner
+from .neural import DEFAULT_CAPACITY, NeuralLearner
 from .pipeline import make_pipeline
 from .planners import ConvQ, VINQ
 from .pool_env import MapPoolEnv
@@ -156,10 +156,13 @@ def replay_bytes(s: NeuralSettings, height: int, width: int, max_steps: int) -> 
         >>> round(replay_bytes(s, 32, 32, 256) / 1e9, 2)
         1.64
     """
-    per_step = 256 + (6 * height * width if s.pool is not None else 0)
-    if s.algo == "dqn":
-        return (s.capacity or 100_000) * per_step
-    return (s.capacity or 1_000) * max_steps * per_step
+    algo = "dqn" if s.algo == "dqn" else "ebu"
+    capacity = s.capacity or DEFAULT_CAPACITY[algo]
+    return capacity * (1 if algo == "dqn" else max_steps) * _step_bytes(s, height, width)
+
+
+def _step_bytes(s: NeuralSettings, height: int, width: int) -> int:
+    return 256 + (6 * height * width if s.pool is not None else 0)
 
 
 def check_replay_memory(s: NeuralSettings, height: int, width: int, max_steps: int, checkpoints: bool = True,
@@ -181,11 +184,11 @@ def check_replay_memory(s: NeuralSettings, height: int, width: int, max_steps: i
     total = 3 * need if checkpoints else need
     avail, where = (limit, "the limit given") if limit is not None else available_memory()
     if avail is not None and total > avail:
-        what = f"{s.capacity or 100_000} transitions" if s.algo == "dqn" else \
-            f"{s.capacity or 1_000} episodes of up to {max_steps} steps"
+        what = f"{s.capacity or DEFAULT_CAPACITY['dqn']} transitions" if s.algo == "dqn" else \
+            f"{s.capacity or DEFAULT_CAPACITY['ebu']} episodes of up to {max_steps} steps"
         also = f", about {total / 1e9:.0f} GB while a checkpoint is written" if checkpoints else ""
         raise MemoryLimitError(f"train_neural: the replay needs about {need / 1e9:.0f} GB (capacity {what}, "
-                               f"{256 + (6 * height * width if s.pool is not None else 0)} bytes a step{also}) but "
+                               f"{_step_bytes(s, height, width)} bytes a step{also}) but "
                                f"{avail / 1e9:.1f} GB is available ({where}): lower capacity (--capacity) or max_steps")
     return need
 

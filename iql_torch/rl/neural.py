@@ -48,6 +48,9 @@ from .losses import EBULoss, dqn_loss, episode_buffer, transition_buffer
 
 __all__ = ["NeuralLearner"]
 
+#: the replay capacity when none is given: transitions for ``"dqn"``, whole episodes for ``"ebu"``
+DEFAULT_CAPACITY = {"dqn": 100_000, "ebu": 1_000}
+
 _CHAIN_KEYS = ("episode_id", "env_index", "chain_step")
 
 
@@ -94,7 +97,7 @@ class NeuralLearner:
             raise ValueError("NeuralLearner: double_dqn applies to algo='dqn' only")
         self.algo, self.net, self.max_len, self.batch_size, self.updates = algo, net, max_len, batch_size, 0
         if capacity is None:
-            capacity = 100_000 if algo == "dqn" else 1_000
+            capacity = DEFAULT_CAPACITY[algo]
         self.generator = torch.Generator(device="cpu").manual_seed(int(seed))
         if algo == "dqn":
             self.loss = dqn_loss(net, gamma, double_dqn=double_dqn, reduction=reduction or "mean")
