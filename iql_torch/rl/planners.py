@@ -202,12 +202,23 @@ class VINQNet(nn.Module):
 
     def _move_kernel(self) -> torch.Tensor:
         """[q_channels, 1, 3, 3]: ``discount`` on V of the move's target cell for each action channel, 0 elsewhere."""
-        A, C = self.head.out_features, self.q.out_channels
-        w = torch.zeros(C, 1, 3, 3)
-        dr, dc = action_deltas(A)
-        for a in range(min(A, C)):
-            w[a, 0, 1 + int(dr[a]), 1 + int(dc[a])] = self.discount
+        w = torch.zeros(self.q.out_channels, 1, 3, 3)
+        for a, (i, j) in enumerate(self._move_targets()):
+            w[a, 0, i, j] = self.discount
         return w
+
+    def _move_targets(self) -> list[tuple[int, int]]:
+        """For each action channel, the (row, column) in a 3x3 window of its move's target cell."""
+        A, C = self.head.out_features, self.q.out_channels
+        dr, dc = action_deltas(A)
+        return [(1 + int(dr[a]), 1 + int(dc[a])) for a in range(min(A, C))]
+
+    def _fixed_v_term(self, vp: torch.Tensor, rest: torch.Tensor | None) -> torch.Tensor:
+        """``conv2d(vp, fixed_v_kernel)`` as shifted slices ([N, 1, H + 2, W + 2] -> [N, C, H, W]): the same
+        values (one non-zero weight per channel), without a convolution and its backward in every pass."""
+        H, W = vp.shape[-2] - 2, vp.shape[-1] - 2
+        parts = [vp[:, :, i:i + H, j:j + W] for i, j in self._move_targets()]
+        return torch.cat(parts if rest is None else parts + [rest], 1) * self.discount
 
     @torch.no_grad()
     def init_shifts(self) -> "VINQNet":
@@ -266,13 +277,17 @@ class VINQNet(nn.Module):
                 (grid[:, 1:2] <= 0.5)
         v = self.pad_value.expand(N, H, W)
         q = None
+        if self.kernel == "fixed":  # R's part of the pass is the same in every pass: computed once
+            q_r = F.conv2d(r, self.q.weight[:, :-1], self.q.bias)
+            n_rest = self.q.out_channels - len(self._move_targets())
+            rest = q_r.new_zeros(N, n_rest, H, W) if n_rest else None
         for _ in range(self.k + 1):  # a first pass (what R alone gives: V is pad_value), then k iterations
             if self.boundary == "frame":
                 vp = F.pad(v.unsqueeze(1), (1, 1, 1, 1), mode="replicate")
             else:
                 vp = torch.where(inside, F.pad(v, (1, 1, 1, 1)), self.pad_value).unsqueeze(1)  # exact, no host read
             if self.kernel == "fixed":
-                q = F.conv2d(r, self.q.weight[:, :-1], self.q.bias) + F.conv2d(vp, self.fixed_v_kernel)
+                q = q_r + self._fixed_v_term(vp, rest)
             else:
                 q = self.q(torch.cat((r, vp), 1))
             v = (q if stay is None else q.masked_fill(stay, float("-inf"))).max(1).values
