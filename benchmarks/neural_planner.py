@@ -26,7 +26,7 @@ first stage. ``--frames`` sets the second stage's frames only.
 
 Writes the JSON (``settings``, ``sizes``, ``variants``, one record per run: ``size``,
 ``variant``, ``seed``, ``curve`` [(frames, success, gap)], ``final_success``, ``final_gap``,
-``random_success``, ``frames``, ``wall_s``, ``updates``, ``first``) after every run and prints the
+``random_success``, ``frames``, ``wall_s``, ``cpu_s``, ``updates``, ``first``) after every run and prints the
 table (mean +- std over seeds).
 """
 
@@ -82,6 +82,10 @@ VARIANTS = {
                                        first=dict(size=8, variant="VIN-Bellman + DQN", frames=16384)),
     "VIN-Bellman + neural IQL from 8x8": dict(BELLMAN, algo="iql", lr=2e-4, eps_start=0.5, frames=2048, sizes=(16,),
                                               first=dict(size=8, variant="VIN-Bellman + neural IQL", frames=16384)),
+    # the frames of the pad VIN's curriculum ("VIN + neural IQL from 8x8"): 32 768 on 8x8, then 4096 on 16x16
+    "VIN-Bellman + neural IQL from 8x8 (32k + 4k)": dict(
+        BELLMAN, algo="iql", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
+        first=dict(size=8, variant="VIN-Bellman + neural IQL", frames=32768)),
     "VIN-Bellman + neural IQL from 16x16": dict(
         BELLMAN, algo="iql", lr=2e-4, eps_start=0.5, frames=1024, evals=1, sizes=(32,),
         first=dict(size=16, variant="VIN-Bellman + neural IQL from 8x8", frames=2048)),
@@ -143,21 +147,26 @@ def run_one(size: int, variant: str, seed: int, frames_scale: float = 1.0, frame
         base, kw["init_from"] = firsts[key][0], str(firsts[key][1])
     if kw["net"] != "vin":
         kw.pop("vin_k")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     r = train_neural(NeuralSettings(**kw), out=out)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     rec = r.to_json()
     gap = "-" if math.isnan(r.final_gap) else f"{100 * r.final_gap:.1f} %"
     total_frames = r.frames + (base["frames"] if base else 0)
     total_wall = wall + (base["wall_s"] if base else 0.0)
+    # CPU time (this process, one thread): what the run costs whatever else shares the machine (None where a
+    # first stage was recorded without it)
+    total_cpu = None if base and base.get("cpu_s") is None else cpu + (base["cpu_s"] if base else 0.0)
     print(f"  {size}x{size} {variant:26} seed {seed}: success {r.final_success:.3f} (random {r.random_success:.3f}), "
-          f"gap {gap}, {total_frames} frames, {total_wall:.0f} s", flush=True)
+          f"gap {gap}, {total_frames} frames, {total_wall:.0f} s"
+          + ("" if total_cpu is None else f" ({total_cpu:.0f} s CPU)"), flush=True)
     record = {"size": size, "variant": variant, "seed": seed, "curve": rec["curve"], "final_success": r.final_success,
               "final_gap": rec["final_gap"], "random_success": r.random_success, "frames": total_frames,
-              "wall_s": total_wall, "updates": r.updates + (base["updates"] if base else 0),
+              "wall_s": total_wall, "cpu_s": total_cpu, "updates": r.updates + (base["updates"] if base else 0),
               "settings": rec["settings"],
               "first": None if base is None else {"size": base["size"], "variant": base["variant"],
                                                    "frames": base["frames"], "wall_s": base["wall_s"],
+                                                   "cpu_s": base.get("cpu_s"),
                                                    "final_success": base["final_success"], "first": base["first"]}}
     if out is not None:
         firsts[(size, variant, sz["frames"], seed)] = (record, Path(out) / "checkpoint.pt")
@@ -166,7 +175,8 @@ def run_one(size: int, variant: str, seed: int, frames_scale: float = 1.0, frame
 
 
 def summary(records: list[dict]) -> list[dict]:
-    """Per (size, variant): success and gap mean / std over seeds, the random policy, frames and wall per run."""
+    """Per (size, variant): success and gap mean / std over seeds, the random policy, frames, wall and CPU time
+    per run (CPU None where a record has none)."""
     rows = []
     for size in sorted({r["size"] for r in records}):
         for v in VARIANTS:
@@ -179,17 +189,21 @@ def summary(records: list[dict]) -> list[dict]:
                          "success_std": statistics.stdev(fs) if len(fs) > 1 else 0.0,
                          "gap": statistics.mean(gs) if gs else None,
                          "random": statistics.mean(r["random_success"] for r in rs), "frames": rs[0]["frames"],
-                         "wall_s": statistics.mean(r["wall_s"] for r in rs)})
+                         "wall_s": statistics.mean(r["wall_s"] for r in rs),
+                         "cpu_s": None if any(r.get("cpu_s") is None for r in rs)
+                         else statistics.mean(r["cpu_s"] for r in rs)})
     return rows
 
 
 def print_table(rows: list[dict]) -> None:
-    print("| maps | net + algo | held-out success (mean ± std) | mean gap | seeds | random policy | frames | wall / run |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| maps | net + algo | held-out success (mean ± std) | mean gap | seeds | random policy | frames | wall / run "
+          "| CPU / run |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         gap = "-" if r["gap"] is None else f"{100 * r['gap']:.1f} %"
         print(f"| {r['size']}x{r['size']} | {r['variant']} | {r['success']:.3f} ± {r['success_std']:.3f} | {gap} | "
-              f"{r['seeds']} | {r['random']:.3f} | {r['frames']} | {r['wall_s']:.0f} s |")
+              f"{r['seeds']} | {r['random']:.3f} | {r['frames']} | {r['wall_s']:.0f} s | "
+              + ("-" if r["cpu_s"] is None else f"{r['cpu_s']:.0f} s") + " |")
 
 
 def plot_curves(records: list[dict], path: Path):

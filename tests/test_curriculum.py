@@ -135,7 +135,9 @@ def test_the_benchmarks_curriculum_counts_both_stages(monkeypatch, tmp_path):
     assert ck.is_file()
     assert rec["settings"]["init_from"] == str(ck) and rec["settings"]["vin_k"] == 32
     assert rec["frames"] == first["frames"] + 64 and rec["wall_s"] > first["wall_s"]
-    assert rec["first"] == {k: first[k] for k in ("size", "variant", "frames", "wall_s", "final_success", "first")}
+    assert rec["first"] == {k: first[k] for k in ("size", "variant", "frames", "wall_s", "cpu_s", "final_success",
+                                                  "first")}
+    assert 0 < first["cpu_s"] < rec["cpu_s"]  # CPU time counts both stages too
     assert ck.parent == tmp_path / "8x8-VIN_+_neural_IQL-512f-seed0" and first["first"] is None
     # the second stage's first point is the 8x8 net on the 16x16 held-out maps with k = 32, untrained here
     s = neural_planner.SIZES[16]["settings"]

@@ -75,3 +75,17 @@ def test_planner_curves_start_a_stage_at_the_frames_before_it(tmp_path):
     stage = [ln for ln in ax16.lines if ln.get_linestyle() != ":"][0]
     assert list(stage.get_xdata()) == [100, 125, 150]  # after the 100 frames of the 8x8 stage
     assert [t.get_text() for t in ax8.get_legend().get_texts()] == ["A (2 seeds)", "random policy"]
+
+
+def test_planner_summary_means_wall_and_cpu_over_seeds(capsys):
+    rec = lambda seed, success, gap, cpu: {"size": 16, "variant": "VIN + DQN", "seed": seed,  # noqa: E731
+                                           "final_success": success, "final_gap": gap, "random_success": 0.2,
+                                           "frames": 64, "wall_s": 10.0 * (seed + 1), "cpu_s": cpu}
+    (row,) = neural_planner.summary([rec(0, 0.9, 0.02, 4.0), rec(1, 0.7, 0.04, 8.0)])
+    assert row["success"] == pytest.approx(0.8) and row["success_std"] == pytest.approx(math.sqrt(0.02))
+    assert (row["gap"], row["wall_s"], row["cpu_s"], row["seeds"]) == (pytest.approx(0.03), 15.0, 6.0, 2)
+    (old,) = neural_planner.summary([rec(0, 0.9, None, 4.0), {**rec(1, 0.7, None, 0.0), "cpu_s": None}])
+    assert old["cpu_s"] is None and old["gap"] is None  # a record without CPU time: none claimed
+    neural_planner.print_table([row, old])
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[2].endswith("| 15 s | 6 s |") and lines[3].endswith("| 15 s | - |")
