@@ -86,6 +86,9 @@ VARIANTS = {
     "VIN-Bellman + neural IQL from 8x8 (32k + 4k)": dict(
         BELLMAN, algo="iql", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
         first=dict(size=8, variant="VIN-Bellman + neural IQL", frames=32768)),
+    "VIN-Bellman + DQN from 8x8 (32k + 4k)": dict(
+        BELLMAN, algo="dqn", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
+        first=dict(size=8, variant="VIN-Bellman + DQN", frames=32768)),
     "VIN-Bellman + neural IQL from 16x16": dict(
         BELLMAN, algo="iql", lr=2e-4, eps_start=0.5, frames=1024, evals=1, sizes=(32,),
         first=dict(size=16, variant="VIN-Bellman + neural IQL from 8x8", frames=2048)),
