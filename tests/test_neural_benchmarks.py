@@ -13,6 +13,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import neural  # noqa: E402
 import neural_evidence  # noqa: E402
 import neural_planner  # noqa: E402
+import vin_pass  # noqa: E402
 
 
 @pytest.mark.parametrize("batch", neural.BATCHES)
@@ -89,3 +90,17 @@ def test_planner_summary_means_wall_and_cpu_over_seeds(capsys):
     neural_planner.print_table([row, old])
     lines = capsys.readouterr().out.splitlines()
     assert lines[2].endswith("| 15 s | 6 s |") and lines[3].endswith("| 15 s | - |")
+
+
+def test_vin_pass_times_each_shape_at_each_size(tmp_path, monkeypatch, capsys):
+    import json
+
+    monkeypatch.setattr(sys, "argv", ["vin_pass.py", "--sizes", "4,5", "--batch", "3", "--repeats", "2",
+                                      "--json", str(tmp_path / "p.json")])
+    vin_pass.main()
+    out = json.loads((tmp_path / "p.json").read_text())
+    assert [(r["size"], r["shape"], r["k"]) for r in out["rows"]] == [
+        (s, shape, 2 * s) for s in (4, 5) for shape in ("pad", "frame + goal", "VIN-Bellman")]
+    assert all(r["ms_per_update"] > 0 and r["batch"] == 3 for r in out["rows"]) and out["threads"] == 1
+    assert len(capsys.readouterr().out.splitlines()) == 1 + 6 + 1  # header, a row each, "wrote"
+    assert vin_pass.SHAPES["VIN-Bellman"]["kernel"] == "fixed" and vin_pass.SHAPES["pad"] == {}
