@@ -97,6 +97,7 @@ def test_compiled_block_traces_whole_and_gives_the_host_loops_numbers(backend, m
     assert t.done and bool((t.state.phase == Phase.FINISHED).all())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("first, then", [(4, 0), (0, 4), (1, 3)])
 def test_checkpoints_move_between_loops_mid_sweep(first, then, mixed_host_run):
     # stop while chains are part-swept (sync-free) or queued (host loop); resume in the other loop

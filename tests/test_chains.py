@@ -211,6 +211,7 @@ def test_qvalue_actor_takes_the_batched_action_spec():
     assert all(o.tolist() == [6, 0] for o in outs)
 
 
+@pytest.mark.slow
 def test_train_torchrl_takes_a_starting_table():
     env = GridWorldEnv(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=[1])
     s = TrainSettings(max_episodes=50)

@@ -42,6 +42,7 @@ def assert_same_result(a, b):
     assert torch.equal(a.greedy.cells, b.greedy.cells) and torch.equal(a.greedy.reached, b.greedy.reached)
 
 
+@pytest.mark.slow
 @needs_native
 @pytest.mark.parametrize("cuts", [(1, 5), (13, 2), (3, 40)])
 def test_native_run_resumed_twice_equals_an_uninterrupted_run_and_the_torch_loop(cuts):
@@ -158,6 +159,7 @@ def python_sigint():
     signal.signal(signal.SIGINT, old)
 
 
+@pytest.mark.slow
 @needs_native
 @pytest.mark.parametrize("backend, at, real_signal", [("native", 3, False), ("native", 2, True), ("torch", 4, False)])  # real Ctrl-C at call 2: after the first chunk, mid-run whatever the chunk timing (call 5 can be the final report)
 def test_ctrl_c_writes_a_checkpoint_and_prints_the_resume_command(tmp_path, capsys, monkeypatch, backend, at,

@@ -354,6 +354,7 @@ def test_help_shows_the_defaults(capsys, monkeypatch, command):
             assert blocks[o.flag].endswith(f"(default: {d})"), blocks[o.flag]
 
 
+@pytest.mark.slow
 def test_a_default_changed_in_the_dataclasses_changes_everywhere():
     # a fresh interpreter: change the defaults where they are defined, then import the rest
     code = """if True:

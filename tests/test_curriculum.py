@@ -58,6 +58,7 @@ def test_a_run_from_a_smaller_maps_net_first_evaluates_that_net_with_the_new_k(t
     assert r.settings["init_from"] == s.init_from and r.updates > 0
 
 
+@pytest.mark.slow
 def test_resume_keeps_its_own_weights_without_the_source_file(tmp_path):
     src = tmp_path / "src.pt"
     save_policy(load_policy(_small(tmp_path)), src)

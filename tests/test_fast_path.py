@@ -128,6 +128,7 @@ def test_compact_chain_memory_and_sorted_sweep_equal_a_plain_sweep():
 
 
 # 3 is also run (after a checkpoint) by test_capture's test_checkpoints_move_between_loops_mid_sweep[1-3]
+@pytest.mark.slow
 @pytest.mark.parametrize("sync_every", [1, pytest.param(3, marks=pytest.mark.slow), 8])
 def test_sync_free_bookkeeping_gives_the_same_results(sync_every, mixed_host_run):
     got = FusedTrainer(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch",
@@ -142,6 +143,7 @@ def test_sync_every_validation_and_default():
         FusedTrainer(p, "cql", sync_every=-1)
 
 
+@pytest.mark.slow
 def test_advance_and_checkpoint_state_skip_private_caches(mixed_host_run):
     p = mixed_problem()
     t = FusedTrainer(p, ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch")

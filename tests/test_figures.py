@@ -60,6 +60,7 @@ def test_steps_figure_panels_share_one_episode_axis_and_the_legend_is_above_them
     assert axes[-1].get_xlabel() == "episode"
 
 
+@pytest.mark.slow
 def test_ablation_figure_has_reference_panels(rep, tmp_path):
     abl = ["iql-no-backtracking", "iql-no-heuristic", "iql-cql-epsilon", "cql-2x-alpha"]
     fig = steps_figure(rep, abl, references=["iql", "cql"])

@@ -267,6 +267,7 @@ def test_a_failed_write_names_the_file_and_leaves_no_temporary(capsys, tmp_path,
     assert _leftovers(tmp_path) == [] and not (tmp_path / "r.json").exists()
 
 
+@pytest.mark.slow
 def test_a_file_size_limit_gives_one_line_and_no_temporary(tmp_path):
     """A real failing write: ``ulimit -f`` (RLIMIT_FSIZE) of 2 KiB, so results.json cannot be written."""
     def limit():

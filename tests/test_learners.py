@@ -123,6 +123,7 @@ def test_truncation_slip_random_start_and_paper_reward():
     assert not bool(res.metrics["success_history"][:, :60].all())  # some episodes were truncated
 
 
+@pytest.mark.slow
 def test_four_actions_corner_cutting_per_env_maps_and_no_stop():
     maze2 = [row[:] for row in MAZE]
     maze2[2][3] = 1
@@ -176,6 +177,7 @@ def test_iql_learns_the_optimal_path_on_an_open_grid():
     assert iql.float().mean() < cql.float().mean()
 
 
+@pytest.mark.slow
 def test_converged_env_stops_learning_while_others_go_on():
     starts, goals = [(0, 0)] * 2, [(4, 3)] * 2
     t = FusedTrainer(problem([OPEN], starts, goals), ["iql", "cql"], TrainSettings(max_episodes=3000), seed=0,

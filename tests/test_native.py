@@ -89,12 +89,14 @@ def test_all_algorithms_8_actions_no_corner_cutting():
     assert bool((r.metrics["success_history"].sum(1) > 0).all())
 
 
+@pytest.mark.slow
 def test_all_algorithms_4_actions_corner_cutting_slip_no_stop():
     n = len(ALL)
     p = problem(MAP_A, 4, True, starts=cell(0, 4), goals=cell(5, 0), batch=n, max_steps=50, slip=0.2)
     both(p, ALL, TrainSettings(max_episodes=80, stop_on_converge=False, repeat=3), seed=5)
 
 
+@pytest.mark.slow
 def test_random_starts_per_env_maps_and_goals_8_actions_corner_cutting():
     obs = torch.stack([MAP_A, MAP_B])
     algos = ["iql", "cql", "sarsa", ESARSA, "iql-no-heuristic", "iql"]
@@ -125,6 +127,7 @@ def test_truncations_and_no_history():
     both(p, ALL, TrainSettings(max_episodes=60), seed=8)
 
 
+@pytest.mark.slow
 def test_schedules_stages_and_hyperparameters():
     cfgs = [
         ALGOS["iql"].replace(name="lin", schedule=Schedule("linear", 0.9, 0.05, 30.0), heuristic_episodes=3),
@@ -141,12 +144,14 @@ def test_schedules_stages_and_hyperparameters():
     both(p, cfgs, TrainSettings(max_episodes=50, repeat=1, stop_on_converge=False), seed=22)
 
 
+@pytest.mark.slow
 def test_mixed_rewards_per_env():
     p = problem(MAP_A, 8, True, starts=cell(0, 0), goals=cell(5, 4), batch=4, max_steps=40)
     p.reward = reward_params(["octile", "paper", "octile", "paper"], 4)
     both(p, ["cql", "sarsa", "iql", ESARSA], TrainSettings(max_episodes=60))
 
 
+@pytest.mark.slow
 def test_supported_custom_rule_sets():
     p = problem(MAP_A, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=3, max_steps=40)
     rules = HeuristicRules([KeepHeading(0), TowardGoal(3), TowardGoal(1)])
@@ -204,6 +209,7 @@ def test_paper_scale_iql_converges_to_the_shortest_path():
     assert r.greedy.moves[:2].tolist() == [9, 9]
 
 
+@pytest.mark.slow
 def test_a_native_run_never_builds_the_torch_loops_state():
     p = GridProblem.build(MAP_A, starts=(0, 0), goals=(5, 4), batch_size=3)
     s = TrainSettings(max_episodes=60)
@@ -220,6 +226,7 @@ def test_a_native_run_never_builds_the_torch_loops_state():
     assert torch.equal(ref.run().q, res.q)
 
 
+@pytest.mark.slow
 def test_one_backend_choice_for_the_trainer_and_batches():
     from iql_torch.train import NativeUnavailable, resolve_backend, train_batch
 

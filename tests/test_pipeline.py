@@ -144,6 +144,7 @@ def test_learner_rejects_multi_step_batches():
         pipe.learner.update(td)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n_actions,cc", [(4, False), (8, True)])
 def test_torchrl_driver_equals_fused_with_4_actions_corner_cutting_and_per_env_maps(n_actions, cc):
     maze2 = MAZE.clone()

@@ -58,6 +58,7 @@ def test_an_env_alone_equals_the_same_env_in_a_batch(pool):
     assert len({tuple(t["map"][0, 0].flatten().tolist()) for t in runs}) > 1 or pool != "random:6x7:0.3"
 
 
+@pytest.mark.slow
 def test_random_pool_draws_are_valid_and_blocked_at_the_density():
     pool = RandomMapPool(16, 16, 0.2)
     n = 300

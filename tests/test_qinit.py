@@ -152,6 +152,7 @@ def test_scalar_inits_are_unchanged_and_bad_inits_are_refused():
         heuristic_q(rewarded, [AlgoConfig(q_init="octile")])
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not native.available(), reason="native trainer unavailable")
 @pytest.mark.parametrize("n_actions,cc,slip", [(8, False, None), (4, True, 0.1)])
 def test_native_equals_torch_with_heuristic_inits(n_actions, cc, slip):

@@ -59,6 +59,7 @@ def _problem(batch):
 CFGS = ["cql", "sarsa", "iql", "iql-no-heuristic"]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not native.available(), reason="native backend unavailable")
 def test_native_sub_batches_equal_one_torch_batch():
     p = _problem(8)
@@ -102,6 +103,7 @@ def test_checkpoint_resume_equals_an_uninterrupted_run(tmp_path):
         train_checkpointed(p, algos, s, seeds, checkpoint=ck, every=10, run_config={"x": 2}, resume=True)
 
 
+@pytest.mark.slow
 def test_cli_train_resume_matches_uninterrupted(tmp_path, capsys):
     base = ["train", "--map", "empty-8-8", "--start", "0,0", "--goal", "3,2", "--algo", "iql", "--seeds", "2",
             "--episodes", "25", "--quiet"]
@@ -233,6 +235,7 @@ def test_own_wall_time_only_where_measured():
     assert BatchRun(None, "torch", 4.0, [(list(range(4)), 4.0)]).own_wall_per_env([0, 1]) is None
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not native.available(), reason="native trainer unavailable")
 def test_sub_batches_that_ran_different_episode_counts_merge_into_the_one_batch_result():
     """IQL converges early, CQL runs its whole budget: their sub-batches' histories differ in width."""

@@ -320,6 +320,7 @@ def _running_shard_pids() -> list[int]:
     return out
 
 
+@pytest.mark.slow
 def test_a_killed_ray_worker_fails_its_shard_and_resume_finishes_the_same_table(ray_cluster, tmp_path):
     f = _write(tmp_path, SLOW + "[ray]\nmax_retries = 0\n")
     whole = run_sweep(f, tmp_path / "whole", ray="none")

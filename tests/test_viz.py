@@ -143,6 +143,7 @@ def test_episode_gif_has_one_frame_per_cell_of_the_greedy_episode(tmp_path):
     assert im.n_frames == 2
 
 
+@pytest.mark.slow
 def test_learning_snapshots_are_the_batch_run_s_q_tables_every_n_episodes(tmp_path):
     p = GridProblem.build(_obstacles(), starts=(0, 0), goals=(4, 3), batch_size=3)
     s = TrainSettings(max_episodes=25)
@@ -227,6 +228,7 @@ def test_render_errors_are_one_line_and_status_2(train_run, tmp_path, capsys):
     assert "other per-run records" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_render_draws_a_reproduce_run_and_bench_maps_draws_its_rows(tmp_path, capsys):
     rep = tmp_path / "rep"
     assert main(["reproduce", "--map", "empty-8-8", "--seeds", "2", "--episodes", "30", "--quiet", "--out",
