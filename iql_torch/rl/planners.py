@@ -213,11 +213,13 @@ class VINQNet(nn.Module):
         dr, dc = action_deltas(A)
         return [(1 + int(dr[a]), 1 + int(dc[a])) for a in range(min(A, C))]
 
-    def _fixed_v_term(self, vp: torch.Tensor, rest: torch.Tensor | None) -> torch.Tensor:
-        """``conv2d(vp, fixed_v_kernel)`` as shifted slices ([N, 1, H + 2, W + 2] -> [N, C, H, W]): the same
-        values (one non-zero weight per channel), without a convolution and its backward in every pass."""
+    def _fixed_v_term(self, vp: torch.Tensor, targets: list[tuple[int, int]],
+                      rest: torch.Tensor | None) -> torch.Tensor:
+        """``conv2d(vp, fixed_v_kernel)`` as shifted slices ([N, 1, H + 2, W + 2] -> [N, C, H, W]; ``targets``:
+        :meth:`_move_targets`, ``rest``: zeros for the channels past them): the same values (one non-zero weight
+        per channel), without a convolution and its backward in every pass."""
         H, W = vp.shape[-2] - 2, vp.shape[-1] - 2
-        parts = [vp[:, :, i:i + H, j:j + W] for i, j in self._move_targets()]
+        parts = [vp[:, :, i:i + H, j:j + W] for i, j in targets]
         return torch.cat(parts if rest is None else parts + [rest], 1) * self.discount
 
     @torch.no_grad()
@@ -279,7 +281,8 @@ class VINQNet(nn.Module):
         q = None
         if self.kernel == "fixed":  # R's part of the pass is the same in every pass: computed once
             q_r = F.conv2d(r, self.q.weight[:, :-1], self.q.bias)
-            n_rest = self.q.out_channels - len(self._move_targets())
+            targets = self._move_targets()  # (once, not in every pass)
+            n_rest = self.q.out_channels - len(targets)
             rest = q_r.new_zeros(N, n_rest, H, W) if n_rest else None
         for _ in range(self.k + 1):  # a first pass (what R alone gives: V is pad_value), then k iterations
             if self.boundary == "frame":
@@ -287,7 +290,7 @@ class VINQNet(nn.Module):
             else:
                 vp = torch.where(inside, F.pad(v, (1, 1, 1, 1)), self.pad_value).unsqueeze(1)  # exact, no host read
             if self.kernel == "fixed":
-                q = q_r + self._fixed_v_term(vp, rest)
+                q = q_r + self._fixed_v_term(vp, targets, rest)
             else:
                 q = self.q(torch.cat((r, vp), 1))
             v = (q if stay is None else q.masked_fill(stay, float("-inf"))).max(1).values
