@@ -129,7 +129,7 @@ def test_compact_chain_memory_and_sorted_sweep_equal_a_plain_sweep():
 
 # 3 is also run (after a checkpoint) by test_capture's test_checkpoints_move_between_loops_mid_sweep[1-3]
 @pytest.mark.slow
-@pytest.mark.parametrize("sync_every", [1, pytest.param(3, marks=pytest.mark.slow), 8])
+@pytest.mark.parametrize("sync_every", [1, 3, 8])  # (every case slow: the mark above)
 def test_sync_free_bookkeeping_gives_the_same_results(sync_every, mixed_host_run):
     got = FusedTrainer(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch",
                        sync_every=sync_every).run(check_every=5)

@@ -137,7 +137,6 @@ def test_a_fixed_kernel_stays_fixed_under_training():
         VINQNet(8, k=2, kernel="frozen")
 
 
-
 @pytest.mark.parametrize("boundary", ["pad", "frame"])
 @pytest.mark.parametrize("q_channels", [8, 9, 10])
 def test_the_fixed_kernel_pass_equals_the_convolution_it_replaces(boundary, q_channels):
@@ -152,23 +151,25 @@ def test_the_fixed_kernel_pass_equals_the_convolution_it_replaces(boundary, q_ch
     grid[:, 1] = 0.0
     grid[torch.arange(3), 1, torch.tensor([0, 2, 5]), torch.tensor([6, 3, 0])] = 1.0
     vp = torch.randn(3, 1, 8, 9)
-    torch.testing.assert_close(fixed._fixed_v_term(vp, torch.zeros(3, q_channels - 8, 6, 7) if q_channels > 8
-                                                   else None),
+    torch.testing.assert_close(fixed._fixed_v_term(vp, fixed._move_targets(),
+                                                   torch.zeros(3, q_channels - 8, 6, 7) if q_channels > 8 else None),
                                torch.nn.functional.conv2d(vp, fixed.fixed_v_kernel), rtol=0, atol=1e-6)
     weights = torch.linspace(-1, 1, 7)  # a loss that weighs the columns apart
-    for net in (fixed, learned):
+    out = {}  # net -> (Q, V, gradients by parameter; of q.weight the reward part only)
+    for name, net in (("fixed", fixed), ("learned", learned)):
         net.zero_grad()
         q, v = net.plan(grid)
         ((q.sum(1) * weights).sum() + v.sum()).backward()
-        net._out = (q.detach(), v.detach(), {n: p.grad.clone() for n, p in net.named_parameters()
-                                             if p.grad is not None and n != "q.weight"})
-        net._out[2]["q.weight[:, :-1]"] = net.q.weight.grad[:, :-1].clone()
-    torch.testing.assert_close(fixed._out[0], learned._out[0], rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(fixed._out[1], learned._out[1], rtol=1e-5, atol=1e-5)
-    assert fixed._out[2].keys() == learned._out[2].keys() and len(fixed._out[2]) == 6
-    for name, g in fixed._out[2].items():
-        torch.testing.assert_close(g, learned._out[2][name], rtol=1e-4, atol=1e-4, msg=name)
+        grads = {n: p.grad.clone() for n, p in net.named_parameters() if p.grad is not None and n != "q.weight"}
+        grads["q.weight[:, :-1]"] = net.q.weight.grad[:, :-1].clone()
+        out[name] = (q.detach(), v.detach(), grads)
+    torch.testing.assert_close(out["fixed"][0], out["learned"][0], rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(out["fixed"][1], out["learned"][1], rtol=1e-5, atol=1e-5)
+    assert out["fixed"][2].keys() == out["learned"][2].keys() and len(out["fixed"][2]) == 6
+    for name, g in out["fixed"][2].items():
+        torch.testing.assert_close(g, out["learned"][2][name], rtol=1e-4, atol=1e-4, msg=name)
     assert float(fixed.q.weight.grad[:, -1:].abs().max()) == 0.0  # the kernel itself gets none
+
 
 @pytest.mark.parametrize("boundary,terminal", [("pad", "learned"), ("frame", "learned"), ("pad", "goal"),
                                                ("frame", "goal")])
