@@ -89,12 +89,35 @@ VARIANTS = {
     "VIN-Bellman + DQN from 8x8 (32k + 4k)": dict(
         BELLMAN, algo="dqn", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
         first=dict(size=8, variant="VIN-Bellman + DQN", frames=32768)),
+    "VIN-Bellman + EBU": dict(BELLMAN, algo="ebu", frames=16384, sizes=(8,)),
+    # EBU: neural IQL's backward update with plain epsilon-greedy exploration (no staged exploration)
+    "VIN-Bellman + EBU from 8x8 (32k + 4k)": dict(
+        BELLMAN, algo="ebu", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
+        first=dict(size=8, variant="VIN-Bellman + EBU", frames=32768)),
+    # the reactive conv net (three 3x3 layers: it sees 7x7 around each cell) through the same curriculum
+    "Conv + neural IQL": dict(net="conv", algo="iql", sizes=(8,)),
+    "Conv + DQN from 8x8 (32k + 4k)": dict(
+        net="conv", algo="dqn", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
+        first=dict(size=8, variant="Conv + DQN", frames=32768)),
+    "Conv + neural IQL from 8x8 (32k + 4k)": dict(
+        net="conv", algo="iql", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
+        first=dict(size=8, variant="Conv + neural IQL", frames=32768)),
     "VIN-Bellman + neural IQL from 16x16": dict(
         BELLMAN, algo="iql", lr=2e-4, eps_start=0.5, frames=1024, evals=1, sizes=(32,),
         first=dict(size=16, variant="VIN-Bellman + neural IQL from 8x8", frames=2048)),
 }
 #: run only when named in --variants (the default grid stays the table it was)
-NAMED_ONLY = tuple(v for v in VARIANTS if v.startswith(("VIN (frame", "VIN-Bellman")))
+NAMED_ONLY = tuple(v for v in VARIANTS if v.startswith(("VIN (frame", "VIN-Bellman")) or "(32k + 4k)" in v
+                   or v == "Conv + neural IQL")
+
+
+def grid(sizes: list[int], seeds: dict[int, list[int]], variants: list[str] | None = None) -> list[tuple]:
+    """The runs of one call, ``(size, variant, seed)`` in order: the named ``variants`` at the sizes each runs at,
+    or (None) the default table's, every variant but a size's ``skip`` and :data:`NAMED_ONLY`."""
+    named = variants is not None
+    return [(size, v, s) for size in sizes for s in seeds[size] for v in (variants if named else VARIANTS)
+            if size in VARIANTS[v].get("sizes", (size,))
+            and (named or (v not in SIZES[size]["skip"] and v not in NAMED_ONLY))]
 
 
 def run_dir(root: Path, size: int, variant: str, frames: int, seed: int) -> Path:
@@ -284,9 +307,7 @@ def main(argv=None) -> int:
     scale = 0.25 if args.quick else 1.0
     path = Path(args.json or ROOT / f"benchmarks/results/neural-planner{'-quick' if args.quick else ''}.json")
     command = "benchmarks/neural_planner.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    jobs = [(size, v, s) for size in sizes for s in seeds[size] for v in variants
-            if size in VARIANTS[v].get("sizes", (size,))
-            and (args.variants or (v not in SIZES[size]["skip"] and v not in NAMED_ONLY))]
+    jobs = grid(sizes, seeds, variants if args.variants else None)
     print(f"{len(jobs)} runs, one at a time", flush=True)
     t0, records = time.perf_counter(), []
 

@@ -171,3 +171,25 @@ def test_the_benchmarks_three_stages_and_the_reuse_of_a_first_stage(monkeypatch,
                                    stages=tmp_path)
     assert again["first"] == rec["first"]
 
+
+
+@pytest.mark.slow
+def test_the_benchmarks_conv_curriculum_carries_the_conv_net_to_16x16(monkeypatch, tmp_path):
+    """The reactive conv net through the same curriculum: its 8x8 net, untrained on 16x16, is the second stage's start."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import neural_planner
+
+    monkeypatch.setitem(neural_planner.COMMON, "n_eval", 16)
+    firsts = {}
+    rec = neural_planner.run_one(16, "Conv + DQN from 8x8 (32k + 4k)", 0, frames_scale=1 / 512, firsts=firsts,
+                                 stages=tmp_path)
+    (first, ck), = firsts.values()
+    assert (first["size"], first["variant"], first["frames"]) == (8, "Conv + DQN", 64)
+    assert isinstance(load_policy(ck), ConvQ) and rec["settings"]["net"] == "conv"
+    assert rec["settings"]["init_from"] == str(ck) and rec["frames"] == 64 + 64
+    ev = evaluate_pool_greedy("random:16x16:0.2", masked_q_actor(load_policy(ck)), episodes=16, seed=EVAL_SEED_OFFSET,
+                              max_steps=neural_planner.SIZES[16]["settings"]["max_steps"])
+    assert rec["curve"][0][:2] == [0, ev.success] and 0 < ev.success < 1  # 16 draws: neither none nor all solved

@@ -104,3 +104,24 @@ def test_vin_pass_times_each_shape_at_each_size(tmp_path, monkeypatch, capsys):
     assert all(r["ms_per_update"] > 0 and r["batch"] == 3 for r in out["rows"]) and out["threads"] == 1
     assert len(capsys.readouterr().out.splitlines()) == 1 + 6 + 1  # header, a row each, "wrote"
     assert vin_pass.SHAPES["VIN-Bellman"]["kernel"] == "fixed" and vin_pass.SHAPES["pad"] == {}
+
+
+def test_planner_curricula_continue_their_first_stage_and_stay_out_of_the_default_grid():
+    for name, v in neural_planner.VARIANTS.items():
+        first = v.get("first")
+        if first is None:
+            continue
+        prev = neural_planner.VARIANTS[first["variant"]]
+        assert first["size"] in prev.get("sizes", (first["size"],)), name  # the first stage runs at its size
+        # the same net and algorithm as the stage before it (a curriculum trains one net further)
+        assert (v["net"], v["algo"]) == (prev["net"], prev["algo"]), name
+        assert v.get("vin_kernel") == prev.get("vin_kernel") and v.get("vin_init") == prev.get("vin_init"), name
+    seeds = {8: [0, 1], 16: [0]}
+    default = neural_planner.grid([8, 16], seeds)
+    assert not {v for _, v, _ in default} & set(neural_planner.NAMED_ONLY)
+    assert (16, "Conv + DQN", 0) in default and (8, "Conv + DQN", 1) in default
+    assert not [j for j in default if "(32k + 4k)" in j[1] or j[1] == "Conv + neural IQL"]
+    # named variants run only at their sizes, whatever --sizes lists
+    named = neural_planner.grid([8, 16], seeds, ["Conv + DQN from 8x8 (32k + 4k)", "Conv + neural IQL"])
+    assert named == [(8, "Conv + neural IQL", 0), (8, "Conv + neural IQL", 1),
+                     (16, "Conv + DQN from 8x8 (32k + 4k)", 0)]
