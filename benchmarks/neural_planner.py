@@ -96,19 +96,23 @@ VARIANTS = {
         first=dict(size=8, variant="VIN-Bellman + EBU", frames=32768)),
     # the reactive conv net (three 3x3 layers: it sees 7x7 around each cell) through the same curriculum
     "Conv + neural IQL": dict(net="conv", algo="iql", sizes=(8,)),
+    "Conv + EBU": dict(net="conv", algo="ebu", sizes=(8,)),
     "Conv + DQN from 8x8 (32k + 4k)": dict(
         net="conv", algo="dqn", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
         first=dict(size=8, variant="Conv + DQN", frames=32768)),
     "Conv + neural IQL from 8x8 (32k + 4k)": dict(
         net="conv", algo="iql", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
         first=dict(size=8, variant="Conv + neural IQL", frames=32768)),
+    "Conv + EBU from 8x8 (32k + 4k)": dict(
+        net="conv", algo="ebu", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
+        first=dict(size=8, variant="Conv + EBU", frames=32768)),
     "VIN-Bellman + neural IQL from 16x16": dict(
         BELLMAN, algo="iql", lr=2e-4, eps_start=0.5, frames=1024, evals=1, sizes=(32,),
         first=dict(size=16, variant="VIN-Bellman + neural IQL from 8x8", frames=2048)),
 }
 #: run only when named in --variants (the default grid stays the table it was)
 NAMED_ONLY = tuple(v for v in VARIANTS if v.startswith(("VIN (frame", "VIN-Bellman")) or "(32k + 4k)" in v
-                   or v == "Conv + neural IQL")
+                   or v in ("Conv + neural IQL", "Conv + EBU"))
 
 
 def grid(sizes: list[int], seeds: dict[int, list[int]], variants: list[str] | None = None) -> list[tuple]:

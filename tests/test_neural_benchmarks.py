@@ -120,7 +120,7 @@ def test_planner_curricula_continue_their_first_stage_and_stay_out_of_the_defaul
     default = neural_planner.grid([8, 16], seeds)
     assert not {v for _, v, _ in default} & set(neural_planner.NAMED_ONLY)
     assert (16, "Conv + DQN", 0) in default and (8, "Conv + DQN", 1) in default
-    assert not [j for j in default if "(32k + 4k)" in j[1] or j[1] == "Conv + neural IQL"]
+    assert not [j for j in default if "(32k + 4k)" in j[1] or j[1] in ("Conv + neural IQL", "Conv + EBU")]
     # named variants run only at their sizes, whatever --sizes lists
     named = neural_planner.grid([8, 16], seeds, ["Conv + DQN from 8x8 (32k + 4k)", "Conv + neural IQL"])
     assert named == [(8, "Conv + neural IQL", 0), (8, "Conv + neural IQL", 1),
