@@ -236,6 +236,18 @@ def print_table(rows: list[dict]) -> None:
               + ("-" if r["cpu_s"] is None else f"{r['cpu_s']:.0f} s") + " |")
 
 
+def load_records(paths) -> list[dict]:
+    """The run records in result files: a benchmark JSON's ``runs``, or one run's ``record.json`` (a curriculum's
+    first stage under ``--out``, e.g. the 8x8 stage of a 16x16 run)."""
+    records = []
+    for p in paths:
+        d = json.loads(Path(p).read_text())
+        if "runs" not in d and not {"size", "variant", "seed", "curve"} <= d.keys():
+            raise SystemExit(f"{p}: neither a neural_planner.py result (runs) nor a run's record.json")
+        records += d["runs"] if "runs" in d else [d]
+    return records
+
+
 def plot_curves(records: list[dict], path: Path):
     """Held-out success against frames, one panel per map size, a line per (variant, seed).
 
@@ -289,12 +301,13 @@ def main(argv=None) -> int:
                     "first stages too (reused by a later call with the same DIR; without --out they go to a "
                     "temporary folder, removed at the end)")
     ap.add_argument("--figure", help="also plot held-out success against frames (PNG) from this run's records")
-    ap.add_argument("--plot", metavar="JSON,JSON", help="no training: plot --figure from these result files")
+    ap.add_argument("--plot", metavar="JSON,JSON", help="no training: plot --figure from these result files "
+                    "(this script's JSON, or a run's record.json under --out)")
     args = ap.parse_args(argv)
     if args.plot:
         if not args.figure:
             raise SystemExit("--plot needs --figure PATH")
-        records = [r for f in args.plot.split(",") for r in json.loads(Path(f).read_text())["runs"]]
+        records = load_records(args.plot.split(","))
         plot_curves(records, Path(args.figure))
         print(f"wrote {args.figure} ({len(records)} runs)")
         return 0

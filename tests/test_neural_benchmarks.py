@@ -125,3 +125,17 @@ def test_planner_curricula_continue_their_first_stage_and_stay_out_of_the_defaul
     named = neural_planner.grid([8, 16], seeds, ["Conv + DQN from 8x8 (32k + 4k)", "Conv + neural IQL"])
     assert named == [(8, "Conv + neural IQL", 0), (8, "Conv + neural IQL", 1),
                      (16, "Conv + DQN from 8x8 (32k + 4k)", 0)]
+
+
+def test_planner_plot_reads_benchmark_results_and_single_run_records(tmp_path):
+    import json
+
+    run = {"size": 8, "variant": "A", "seed": 0, "frames": 10, "curve": [[0, 0.1, None], [10, 0.5, 0.1]],
+           "random_success": 0.2}
+    (tmp_path / "bench.json").write_text(json.dumps({"runs": [run, {**run, "seed": 1}]}))
+    (tmp_path / "record.json").write_text(json.dumps({**run, "size": 16}))
+    got = neural_planner.load_records([tmp_path / "bench.json", tmp_path / "record.json"])
+    assert [(r["size"], r["seed"]) for r in got] == [(8, 0), (8, 1), (16, 0)]
+    (tmp_path / "other.json").write_text(json.dumps({"curve": []}))  # e.g. train-neural's results.json
+    with pytest.raises(SystemExit, match="other.json: neither"):
+        neural_planner.load_records([tmp_path / "other.json"])
