@@ -281,7 +281,7 @@ def plot_curves(records: list[dict], path: Path):
         ax.set_ylabel(f"held-out success, fresh {size}x{size} maps")
         ax.set_title(f"random:{size}x{size}:0.2")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
