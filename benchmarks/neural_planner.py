@@ -89,8 +89,8 @@ VARIANTS = {
     "VIN-Bellman + DQN from 8x8 (32k + 4k)": dict(
         BELLMAN, algo="dqn", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
         first=dict(size=8, variant="VIN-Bellman + DQN", frames=32768)),
-    "VIN-Bellman + EBU": dict(BELLMAN, algo="ebu", frames=16384, sizes=(8,)),
     # EBU: neural IQL's backward update with plain epsilon-greedy exploration (no staged exploration)
+    "VIN-Bellman + EBU": dict(BELLMAN, algo="ebu", frames=16384, sizes=(8,)),
     "VIN-Bellman + EBU from 8x8 (32k + 4k)": dict(
         BELLMAN, algo="ebu", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
         first=dict(size=8, variant="VIN-Bellman + EBU", frames=32768)),
