@@ -58,6 +58,14 @@ SIZES = {8: dict(settings=dict(frames=8192, vin_k=16, max_steps=64), seeds=(0, 1
 #: the VIN-Bellman net (NeuralSettings fields)
 BELLMAN = dict(net="vin", vin_init="shifts", vin_boundary="frame", vin_terminal="goal", vin_kernel="fixed",
                vin_discount=COMMON["gamma"])
+
+
+def _from_8x8_32k(first: str, **net) -> dict:
+    """The 32k + 4k curriculum's 16x16 stage: 4096 frames from the net of ``first``'s 32 768-frame 8x8 run, fine-tuned
+    gently (learning rate 2e-4, epsilon from 0.5); ``net``: the net and algorithm (those of ``first``)."""
+    return dict(net, lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,), first=dict(size=8, variant=first, frames=32768))
+
+
 #: label -> NeuralSettings overrides (and ``frames``: the run's, instead of the size's; ``evals``: held-out
 #: evaluations after the one at frame 0, default 4; ``first``: a curriculum's previous stage; ``sizes``: the
 #: only map sizes it runs at, named or not)
@@ -83,29 +91,17 @@ VARIANTS = {
     "VIN-Bellman + neural IQL from 8x8": dict(BELLMAN, algo="iql", lr=2e-4, eps_start=0.5, frames=2048, sizes=(16,),
                                               first=dict(size=8, variant="VIN-Bellman + neural IQL", frames=16384)),
     # the frames of the pad VIN's curriculum ("VIN + neural IQL from 8x8"): 32 768 on 8x8, then 4096 on 16x16
-    "VIN-Bellman + neural IQL from 8x8 (32k + 4k)": dict(
-        BELLMAN, algo="iql", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
-        first=dict(size=8, variant="VIN-Bellman + neural IQL", frames=32768)),
-    "VIN-Bellman + DQN from 8x8 (32k + 4k)": dict(
-        BELLMAN, algo="dqn", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
-        first=dict(size=8, variant="VIN-Bellman + DQN", frames=32768)),
+    "VIN-Bellman + neural IQL from 8x8 (32k + 4k)": _from_8x8_32k("VIN-Bellman + neural IQL", **BELLMAN, algo="iql"),
+    "VIN-Bellman + DQN from 8x8 (32k + 4k)": _from_8x8_32k("VIN-Bellman + DQN", **BELLMAN, algo="dqn"),
     # EBU: neural IQL's backward update with plain epsilon-greedy exploration (no staged exploration)
     "VIN-Bellman + EBU": dict(BELLMAN, algo="ebu", frames=16384, sizes=(8,)),
-    "VIN-Bellman + EBU from 8x8 (32k + 4k)": dict(
-        BELLMAN, algo="ebu", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
-        first=dict(size=8, variant="VIN-Bellman + EBU", frames=32768)),
+    "VIN-Bellman + EBU from 8x8 (32k + 4k)": _from_8x8_32k("VIN-Bellman + EBU", **BELLMAN, algo="ebu"),
     # the reactive conv net (three 3x3 layers: it sees 7x7 around each cell) through the same curriculum
     "Conv + neural IQL": dict(net="conv", algo="iql", sizes=(8,)),
     "Conv + EBU": dict(net="conv", algo="ebu", sizes=(8,)),
-    "Conv + DQN from 8x8 (32k + 4k)": dict(
-        net="conv", algo="dqn", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
-        first=dict(size=8, variant="Conv + DQN", frames=32768)),
-    "Conv + neural IQL from 8x8 (32k + 4k)": dict(
-        net="conv", algo="iql", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
-        first=dict(size=8, variant="Conv + neural IQL", frames=32768)),
-    "Conv + EBU from 8x8 (32k + 4k)": dict(
-        net="conv", algo="ebu", lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,),
-        first=dict(size=8, variant="Conv + EBU", frames=32768)),
+    "Conv + DQN from 8x8 (32k + 4k)": _from_8x8_32k("Conv + DQN", net="conv", algo="dqn"),
+    "Conv + neural IQL from 8x8 (32k + 4k)": _from_8x8_32k("Conv + neural IQL", net="conv", algo="iql"),
+    "Conv + EBU from 8x8 (32k + 4k)": _from_8x8_32k("Conv + EBU", net="conv", algo="ebu"),
     "VIN-Bellman + neural IQL from 16x16": dict(
         BELLMAN, algo="iql", lr=2e-4, eps_start=0.5, frames=1024, evals=1, sizes=(32,),
         first=dict(size=16, variant="VIN-Bellman + neural IQL from 8x8", frames=2048)),

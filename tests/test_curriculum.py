@@ -31,6 +31,17 @@ def _small(tmp_path, net="vin"):
     return out / "checkpoint.pt"
 
 
+def _benchmark():
+    """benchmarks/neural_planner.py, imported from this checkout."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import neural_planner
+
+    return neural_planner
+
+
 def _equal_weights(a, b) -> bool:
     sa, sb = a.state_dict(), b.state_dict()
     return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
@@ -121,12 +132,7 @@ def test_the_command_line_curriculum(tmp_path, capsys):
 @pytest.mark.slow
 def test_the_benchmarks_curriculum_counts_both_stages(monkeypatch, tmp_path):
     """benchmarks/neural_planner.py's "8x8 first" variant: the 8x8 run, then 16x16 from its net."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import neural_planner
-
+    neural_planner = _benchmark()
     monkeypatch.setitem(neural_planner.COMMON, "n_eval", 8)
     firsts = {}
     rec = neural_planner.run_one(16, "VIN + neural IQL from 8x8", 0, frames_scale=1 / 64, frames=None, firsts=firsts,
@@ -150,12 +156,7 @@ def test_the_benchmarks_curriculum_counts_both_stages(monkeypatch, tmp_path):
 @pytest.mark.slow
 def test_the_benchmarks_three_stages_and_the_reuse_of_a_first_stage(monkeypatch, tmp_path):
     """VIN-Bellman 8x8 -> 16x16 -> 32x32: every stage from the previous one's net; a later call reuses the stages."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import neural_planner
-
+    neural_planner = _benchmark()
     monkeypatch.setitem(neural_planner.COMMON, "n_eval", 4)
     firsts = {}
     rec = neural_planner.run_one(32, "VIN-Bellman + neural IQL from 16x16", 0, frames_scale=1 / 64, firsts=firsts,
@@ -172,16 +173,10 @@ def test_the_benchmarks_three_stages_and_the_reuse_of_a_first_stage(monkeypatch,
     assert again["first"] == rec["first"]
 
 
-
 @pytest.mark.slow
 def test_the_benchmarks_conv_curriculum_carries_the_conv_net_to_16x16(monkeypatch, tmp_path):
     """The reactive conv net through the same curriculum: its 8x8 net, untrained on 16x16, is the second stage's start."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import neural_planner
-
+    neural_planner = _benchmark()
     monkeypatch.setitem(neural_planner.COMMON, "n_eval", 16)
     firsts = {}
     rec = neural_planner.run_one(16, "Conv + DQN from 8x8 (32k + 4k)", 0, frames_scale=1 / 512, firsts=firsts,
