@@ -243,7 +243,9 @@ def _leftovers(d):
 
 
 def test_a_failed_write_names_the_file_and_leaves_no_temporary(capsys, tmp_path, monkeypatch):
-    real = atomic._write_all
+    from iql_torch.core import files
+
+    real = files._write_all
     failed = []
 
     def full_disk(fd, data):
@@ -253,7 +255,7 @@ def test_a_failed_write_names_the_file_and_leaves_no_temporary(capsys, tmp_path,
             raise OSError(errno.EFBIG, "File too large")
         real(fd, data)
 
-    monkeypatch.setattr(atomic, "_write_all", full_disk)
+    monkeypatch.setattr(files, "_write_all", full_disk)
     out = tmp_path / "o"
     (tmp_path / "o").mkdir()
     (out / "table1.md").write_text("old\n")

@@ -15,4 +15,5 @@ Modules:
 * :mod:`~iql_torch.core.ebu` -- Episodic Backward Update targets over padded episodes (neural learners).
 * :mod:`~iql_torch.core.tracking` -- visit counts, path hashes and the paper's stop rule.
 * :mod:`~iql_torch.core.inplace` -- the scattered in-place write (eager- and compile-friendly).
+* :mod:`~iql_torch.core.files` -- atomic writes, regular files only, torch files read without running code.
 """
