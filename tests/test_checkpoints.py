@@ -254,8 +254,8 @@ def test_a_run_beyond_the_memory_is_refused_in_one_line(tmp_path, capsys, monkey
     monkeypatch.setenv("IQL_TORCH_MAX_MEMORY", "1M")
     assert main(["train", "--map", "paper-25-25", "--seeds", "200", "--quiet", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "this run needs about" in err and "--seeds" in err, err
-    assert "1.05 MB is available (IQL_TORCH_MAX_MEMORY)" in err
+    assert len(err.splitlines()) == 1 and "needs about" in err and "--seeds" in err, err
+    assert "the limit is 1.05 MB (IQL_TORCH_MAX_MEMORY)" in err
 
 
 @pytest.mark.parametrize("backend", ["native", "torch"])

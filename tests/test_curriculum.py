@@ -94,7 +94,7 @@ def test_mismatches_are_refused_naming_the_file(tmp_path):
         load_start_weights(VINQ(8, k=6, hidden=5), ck, "vin")
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="bad.pt is not a readable checkpoint or policy file"):
+    with pytest.raises(ValueError, match="bad.pt: not a readable checkpoint or policy file"):
         load_start_weights(VINQ(8, k=6, hidden=4), bad, "vin")
     torch.save({"format": "something else"}, bad)
     with pytest.raises(ValueError, match="neither a train-neural checkpoint nor a policy file"):

@@ -26,7 +26,7 @@ def _tiny(**kw) -> NeuralSettings:
 
 
 def _ck(path):
-    return torch.load(path / "checkpoint.pt", map_location="cpu", weights_only=False)
+    return torch.load(path / "checkpoint.pt", map_location="cpu", weights_only=True)
 
 
 def _same_curve(a, b) -> bool:

@@ -32,7 +32,7 @@ def _same_curve(a, b) -> bool:
 
 
 def _ck(path):
-    return torch.load(path / "checkpoint.pt", map_location="cpu", weights_only=False)
+    return torch.load(path / "checkpoint.pt", map_location="cpu", weights_only=True)
 
 
 # ---------------------------------------------------------------------- settings
@@ -97,9 +97,9 @@ def test_tiny_run_writes_results_csv_and_checkpoint(tmp_path):
     assert data["frames"] == 256 and data["settings"]["algo"] == "iql" and len(data["curve"]) == 3
     assert data["final_success"] == r.final_success and 0.0 <= r.random_success <= 1.0
     rows = (tmp_path / "log" / "scalars" / "eval_success.csv").read_text().split()
-    assert [int(x.split(",")[0]) for x in rows] == [0, 128, 256]
+    assert rows[0] == "frames,eval_success" and [int(x.split(",")[0]) for x in rows[1:]] == [0, 128, 256]
     ck = _ck(tmp_path)
-    assert ck["format"] == "iql_torch.train-neural/1" and ck["frames"] == 256
+    assert ck["format"] == "iql_torch.train-neural/2" and ck["frames"] == 256
     assert r.updates == ck["learner"]["updates"] > 0
     with pytest.raises(ValueError, match="algo"):  # a resume with other settings names them
         train_neural(_tiny(algo="dqn"), tmp_path, resume=True)
@@ -119,7 +119,7 @@ def test_exact_resume(tmp_path, algo):
         assert torch.equal(v, cb["learner"]["loss"][k]), k
     for k, v in ca["env_state"].items():
         assert torch.equal(v, cb["env_state"][k]), k
-    assert torch.equal(ca["tracker"].episode, cb["tracker"].episode)
+    assert torch.equal(ca["tracker"]["episode"], cb["tracker"]["episode"])
 
 
 def test_ctrl_c_writes_a_checkpoint_that_resumes_exactly(tmp_path):

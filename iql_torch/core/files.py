@@ -182,8 +182,9 @@ def open_regular(path, what: str = "file", max_bytes: int = MAX_TORCH_FILE_BYTES
     return f
 
 
-def load_torch_file(path, what: str = "torch file", max_bytes: int = MAX_TORCH_FILE_BYTES):
-    """What ``torch.load(path, weights_only=True)`` reads: tensors and plain containers, on the CPU.
+def load_torch_file(path, what: str = "torch file", max_bytes: int = MAX_TORCH_FILE_BYTES, map_location="cpu"):
+    """What ``torch.load(path, weights_only=True)`` reads: tensors and plain containers (on
+    ``map_location``; None: where they were saved).
 
     Only a regular file is read (:func:`open_regular`). Nothing in the file runs: a file that
     needs arbitrary unpickling (a pickled object of any class, in any of torch's formats or
@@ -201,23 +202,29 @@ def load_torch_file(path, what: str = "torch file", max_bytes: int = MAX_TORCH_F
         iql_torch.core.files.FileRefused: ...evil.pt: not a checkpoint: it needs arbitrary unpickling (...), refused
     """
     with open_regular(path, what, max_bytes) as f:
+        head = f.read(2)
+        f.seek(0)
         try:
             with warnings.catch_warnings():  # torch's note on a pickle protocol it did not write
                 warnings.simplefilter("ignore", UserWarning)
-                return torch.load(f, map_location="cpu", weights_only=True)
+                return torch.load(f, map_location=map_location, weights_only=True)
         except Exception as e:  # noqa: BLE001 - torch raises many types for a foreign or damaged file
             text = str(e)
-            if "Weights only load failed" in text or "weights_only" in text:
-                why = _unsafe_reason(text)
+            why = _unsafe_reason(text, head)
+            if why is not None:
                 raise FileRefused(f"{path}: not a {what}: it needs arbitrary unpickling ({why}), refused") from None
             first = text.strip().splitlines()[0] if text.strip() else ""
+            if "Weights only load failed" in text:
+                first = "not a file torch wrote"
             raise FileRefused(f"{path}: not a readable {what} ({type(e).__name__}: {first})") from None
 
 
-def _unsafe_reason(text: str) -> str:
-    """The part of torch's weights-only refusal that names what the file asked for."""
+def _unsafe_reason(text: str, head: bytes) -> "str | None":
+    """What in a file the weights-only load refused, if the file asks for code (None: it is merely unreadable)."""
     for line in text.splitlines():
         line = line.strip()
-        if line.startswith(("WeightsUnpickler error:", "Unsupported global:", "Unsupported operand")):
-            return line.removeprefix("WeightsUnpickler error:").strip().rstrip(".")[:200]
-    return "an object that is not plain data"
+        if "GLOBAL" in line or line.lower().startswith("unsupported global"):
+            return line.rstrip(".")[:200]
+    if "Weights only load failed" in text and head[:1] == b"\x80":  # a pickle stream the safe loader cannot read
+        return "a pickle of objects, not of plain data"
+    return None

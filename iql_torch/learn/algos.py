@@ -23,6 +23,7 @@ from typing import Sequence
 import torch
 
 from iql_torch.core.explore import Schedule
+from iql_torch.core.numeric import float32_problem
 from iql_torch.core.planning import PLANNERS
 from iql_torch.core.td import UPDATE_RULES
 
@@ -136,6 +137,10 @@ class AlgoConfig:
             raise ValueError(f"planning_threshold must be a finite number >= 0, got {self.planning_threshold!r}")
         if self.backtracking and self.update != "q_learning":
             raise ValueError("backtracking sweeps use the Q-learning update; set update='q_learning'")
+        for name in ("alpha", "gamma", "eps_final", "q_init", "trace_lambda", "planning_threshold"):
+            v = getattr(self, name)  # each becomes a float32 tensor: no overflow to inf, no nonzero value lost
+            if not isinstance(v, str) and float32_problem(v):
+                raise ValueError(f"{name} = {v!r} is {float32_problem(v)}")
 
     def replace(self, **changes) -> "AlgoConfig":
         """A copy with some fields changed (``schedule`` may be given as a dict of its fields).

@@ -64,12 +64,13 @@ from .driver import (
     NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, NeuralResult, NeuralSettings, load_start_weights, make_net, read_net_file,
     train_neural,
 )
+from .netfiles import NET_LIMITS, check_net_config, check_weights
 from .evaluation import (EVAL_SEED_OFFSET, Evaluation, evaluate_greedy, evaluate_pool_greedy, path_gaps, pool_optimum,
                          random_policy, random_success_rate)
 from .exploration import EpsilonGreedy, Exploration, FrameEpsilon, StagedExploration
 from .losses import EBULoss, dqn_loss, episode_buffer, masked_q_actor, transition_buffer
 from .nets import GoalMLP, GoalMLPNet, OneHotQ, OneHotQNet
-from .neural import NeuralLearner
+from .neural import DivergedError, NeuralLearner
 from .planners import ConvQ, ConvQNet, VINQ, VINQNet
 from .pool_env import MapObservation, MapPoolEnv, map_channels
 from .pipeline import Pipeline, TabularLearner, make_pipeline, train_torchrl
@@ -81,10 +82,10 @@ __all__ = [
     "GridWorldEnv", "EnvState", "GridSpecs", "grid_specs", "QTable", "TabularQ", "Exploration", "EpsilonGreedy",
     "StagedExploration", "EpisodeTracking", "Backtracking", "TabularLearner", "Pipeline", "make_pipeline",
     "train_torchrl", "QValueActor", "split_chains", "pad_chains", "GoalMLP", "GoalMLPNet", "OneHotQ", "OneHotQNet",
-    "masked_q_actor", "dqn_loss", "EBULoss", "transition_buffer", "episode_buffer", "NeuralLearner",
+    "masked_q_actor", "dqn_loss", "EBULoss", "transition_buffer", "episode_buffer", "NeuralLearner", "DivergedError",
     "MapPoolEnv", "MapObservation", "map_channels", "ConvQ", "ConvQNet", "VINQ", "VINQNet",
     "FrameEpsilon", "Evaluation", "evaluate_greedy", "random_policy", "random_success_rate", "NeuralSettings",
     "evaluate_pool_greedy", "path_gaps", "pool_optimum", "make_net", "read_net_file", "load_start_weights",
-    "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT", "EVAL_SEED_OFFSET",
+    "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT", "EVAL_SEED_OFFSET", "NET_LIMITS", "check_net_config", "check_weights",
     "NeuralResult", "train_neural",
 ]

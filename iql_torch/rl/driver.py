@@ -19,18 +19,18 @@ Checkpoints (``out/checkpoint.pt``, written atomically every ``checkpoint_every`
 the end and on Ctrl-C) hold the learner (nets, optimizer, target, replay, sampler), the
 chains still running (:class:`Backtracking`), the episode tracker, the env's state and the
 global torch RNG: ``train_neural(resume=True)`` continues bit for bit (N frames = N/2,
-checkpoint, N/2 more, on the CPU). The checkpoint is a pickle (``torch.load(...,
-weights_only=False)``): load only your own.
+checkpoint, N/2 more, on the CPU), its CSV logs cut back to the checkpoint's frame first.
+A checkpoint is plain data (tensors, dicts, lists, numbers, strings), read with
+``torch.load(weights_only=True)`` and checked (:func:`~iql_torch.rl.netfiles.read_neural_checkpoint`)
+before a resume uses it. One run at a time holds an out folder (:func:`~iql_torch.rl.rundir.out_lock`).
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import io
 import json
 import math
-import os
 import signal
 import threading
 import time
@@ -43,8 +43,9 @@ import torch
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
+from iql_torch.core.files import FileRefused, write_atomic
 from iql_torch.learn import MemoryLimitError
-from iql_torch.train import NeuralSettings, TrainingInterrupted, TrainSettings, available_memory
+from iql_torch.train import NeuralSettings, TrainingInterrupted, TrainSettings, available_memory, check_neural_run
 from iql_torch.world import (GridMap, load_map, load_scenarios, load_shipped, parse_pool, shipped_path,
                              shortest_path_lengths, split_pairs)
 
@@ -54,18 +55,18 @@ from .evaluation import (EVAL_SEED_OFFSET, evaluate_greedy, evaluate_pool_greedy
                          random_success_rate)
 from .exploration import FrameEpsilon
 from .nets import GoalMLP, OneHotQ
-from .netfiles import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, load_start_weights, read_net_file
+from .netfiles import (NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, check_neural_state, load_start_weights,
+                       load_tracker_state, read_net_file, read_neural_checkpoint, tracker_state)
 from .neural import DEFAULT_CAPACITY, NeuralLearner
 from .pipeline import make_pipeline
 from .planners import ConvQ, VINQ
 from .pool_env import MapPoolEnv
+from .rundir import out_lock, prepare_logs
 
 __all__ = ["NeuralSettings", "NeuralResult", "train_neural", "make_net", "read_net_file", "load_start_weights",
            "CHECKPOINT_NAME", "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
-# settings a resumed run may change (the rest must match the checkpoint's)
-_RESUMABLE = ("frames", "checkpoint_every", "eval_every")
 
 
 @dataclass
@@ -212,39 +213,14 @@ def make_net(s: NeuralSettings, height: int, width: int):
 
 # ---------------------------------------------------------------------- checkpoints
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def _settings_dict(s: NeuralSettings) -> dict:
     return dataclasses.asdict(s)
 
 
-def _load_checkpoint(path: Path, s: NeuralSettings) -> dict:
-    if not path.is_file():
-        raise FileNotFoundError(f"resume: no checkpoint at {path}")
-    try:
-        data = torch.load(path, weights_only=False)  # tensors back where they were saved (settings.device)
-    except Exception as e:  # a truncated or foreign file
-        raise ValueError(f"resume: {path} is not a readable checkpoint ({type(e).__name__}: {e})") from None
-    if not isinstance(data, dict) or data.get("format") != NEURAL_CHECKPOINT_FORMAT:
-        raise ValueError(f"resume: {path} is not a train_neural checkpoint (format {NEURAL_CHECKPOINT_FORMAT})")
-    saved, now = data["settings"], _settings_dict(s)
-    defaults = _settings_dict(NeuralSettings())  # a field added since the checkpoint was written: its default
-    diff = [k for k in now if k not in _RESUMABLE and saved.get(k, defaults[k]) != now[k]]
-    if diff:
-        raise ValueError(f"resume: the settings differ from the checkpoint's in {diff} (saved: "
-                         f"{ {k: saved.get(k) for k in diff} }); only {list(_RESUMABLE)} may change")
-    return data
+def _restore_failed(path, e: Exception) -> FileRefused:
+    first = str(e).strip().splitlines()
+    return FileRefused(f"{path}: an invalid or tampered train-neural checkpoint: its state does not fit this run "
+                       f"({type(e).__name__}: {' '.join(x.strip() for x in first[:2])})")
 
 
 @contextmanager
@@ -286,22 +262,30 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
     Raises ``TrainingInterrupted`` (a ``KeyboardInterrupt``) on Ctrl-C, after writing a
     checkpoint (with ``out``).
 
+    Raises ``ValueError`` naming the folder when another run holds ``out`` (a lock file in it).
+
     Example:
         >>> r = train_neural(NeuralSettings(frames=256, num_envs=4, frames_per_batch=32, n_eval=8, eval_every=128,
         ...                                 hidden=(16,), batch_size=8))
         >>> [f for f, _, _ in r.curve], r.frames, 0.0 <= r.final_success <= 1.0
         ([0, 128, 256], 256, True)
     """
-    from torchrl.collectors import Collector
-
     s = settings or NeuralSettings()
     out = None if out is None else Path(out)
     if (resume or s.checkpoint_every) and out is None:
         raise ValueError("train_neural: resume and checkpoint_every need an out directory")
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+    if out is None:
+        return _train(s, None, resume, progress, tensorboard, stop_after)
+    out.mkdir(parents=True, exist_ok=True)
+    with out_lock(out):
+        return _train(s, out, resume, progress, tensorboard, stop_after)
+
+
+def _train(s: NeuralSettings, out: Path | None, resume: bool, progress, tensorboard: bool, stop_after) -> NeuralResult:
+    from torchrl.collectors import Collector
+
     ck_path = None if out is None else out / CHECKPOINT_NAME
-    saved = _load_checkpoint(ck_path, s) if resume else None
+    saved = read_neural_checkpoint(ck_path, s) if resume else None
     dev = torch.device(s.device)
     rules = dict(n_actions=s.n_actions, corner_cutting=s.corner_cutting)
     pool = None if s.pool is None else parse_pool(s.pool, **rules)
@@ -314,6 +298,7 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
     max_steps = s.max_steps or 4 * (h + w)
     eval_steps = s.eval_max_steps or max_steps
     b = s.num_envs
+    check_neural_run(s, h, w, max_steps, eval_steps, s.capacity or DEFAULT_CAPACITY["dqn" if s.algo == "dqn" else "ebu"])
     check_replay_memory(s, h, w, max_steps, checkpoints=out is not None)
 
     torch.manual_seed(s.seed)
@@ -363,19 +348,28 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
     eval_every = s.eval_every or max(s.frames // 10, s.frames_per_batch)
     frames, wall, curve = 0, 0.0, []
     if saved is not None:
-        learner.load_state_dict(saved["learner"])
-        bt.load_state_dict(saved["backtracking"])
-        pipe.tracking.resume(saved["tracker"])
-        if pool is None:
-            base.restore(EnvState(**saved["env_state"]), saved["moved"])
-        else:
-            base.restore(EnvState(**saved["env_state"]), saved["moved"], map_counter=saved["map_counter"])
-        torch.set_rng_state(saved["torch_rng"])
+        check_neural_state(saved, ck_path, h * w, max_steps)
+        try:
+            learner.load_state_dict(saved["learner"])
+            bt.load_state_dict(saved["backtracking"])
+            load_tracker_state(pipe.tracking.tracker, saved["tracker"], ck_path)
+            pipe.tracking.resume(pipe.tracking.tracker)
+            if pool is None:
+                base.restore(EnvState(**saved["env_state"]), saved["moved"])
+            else:
+                base.restore(EnvState(**saved["env_state"]), saved["moved"], map_counter=saved["map_counter"])
+            torch.set_rng_state(saved["torch_rng"])
+        except FileRefused:
+            raise
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError) as e:
+            raise _restore_failed(ck_path, e) from None
         frames, wall, curve = int(saved["frames"]), float(saved["wall"]), [tuple(c) for c in saved["curve"]]
         random_rate = float(saved["random_success"])
     else:
         random_rate = random_rate_now()
         curve.append((0, *evaluate()))
+    if out is not None:
+        prepare_logs(out, None if saved is None else frames)
     loggers = _loggers(out, tensorboard)
     if saved is None:
         _log(loggers, curve[-1], 0)
@@ -384,7 +378,7 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
     def state() -> dict:
         return {"format": NEURAL_CHECKPOINT_FORMAT, "settings": _settings_dict(s), "frames": frames, "wall": wall,
                 "curve": curve, "random_success": random_rate, "learner": learner.state_dict(),
-                "backtracking": bt.state_dict(), "tracker": copy.deepcopy(pipe.tracking.tracker),
+                "backtracking": bt.state_dict(), "tracker": tracker_state(pipe.tracking.tracker),
                 "env_state": base.state._asdict(), "moved": moved.clone(), "torch_rng": torch.get_rng_state(),
                 "map_counter": None if pool is None else base.map_counter.clone(),
                 "net": {k: v.detach().clone() for k, v in net.state_dict().items()}}
@@ -393,7 +387,7 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
         if ck_path is not None:
             buf = io.BytesIO()
             torch.save(state(), buf)
-            _write_atomic(ck_path, buf.getvalue())
+            write_atomic(ck_path, buf.getvalue())  # "cannot write PATH: reason", no temporary file left
 
     reported = [-1]
 
@@ -453,7 +447,7 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
     result = NeuralResult(curve, random_rate, frames, wall, frames / wall if wall > 0 else float("nan"),
                           learner.updates, _settings_dict(s))
     if out is not None:
-        _write_atomic(out / "results.json", (json.dumps(result.to_json(), indent=2) + "\n").encode())
+        write_atomic(out / "results.json", (json.dumps(result.to_json(), indent=2) + "\n").encode())
     report()
     return result
 

@@ -38,6 +38,8 @@ Example:
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -46,7 +48,18 @@ from torchrl.objectives import HardUpdate, SoftUpdate
 from .episodes import pad_chains
 from .losses import EBULoss, dqn_loss, episode_buffer, transition_buffer
 
-__all__ = ["NeuralLearner"]
+__all__ = ["NeuralLearner", "DivergedError"]
+
+
+class DivergedError(ValueError):
+    """The loss of an update became NaN or infinite (a learning rate too large for the net): training stops.
+
+    A ValueError, so the command line prints it as one line.
+
+    Example:
+        >>> str(DivergedError("the loss became nan at update 3"))
+        'the loss became nan at update 3'
+    """
 
 #: the replay capacity when none is given: transitions for ``"dqn"``, whole episodes for ``"ebu"``
 DEFAULT_CAPACITY = {"dqn": 100_000, "ebu": 1_000}
@@ -182,7 +195,12 @@ class NeuralLearner:
         self.optimizer.step()
         self.target.step()
         self.updates += 1
-        return float(loss.detach())
+        value = float(loss.detach())  # the one host sync of an update, checked for free
+        if not math.isfinite(value):
+            group = self.optimizer.param_groups[0]
+            raise DivergedError(f"the loss became {value} at update {self.updates} ({type(self.optimizer).__name__}, "
+                                f"learning rate {group['lr']:g}): the training diverged; lower the learning rate (--lr)")
+        return value
 
     def state_dict(self) -> dict:
         """Everything :meth:`load_state_dict` needs for an exact resume (see the module docstring)."""

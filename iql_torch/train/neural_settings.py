@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from iql_torch.core.numeric import float32_problem
+
 __all__ = ["NeuralSettings"]
 
 
@@ -181,6 +183,8 @@ class NeuralSettings:
             if not ok:
                 span = f"({lo}, {hi}]" if lo_open else f"[{lo}, {hi}]"
                 raise ValueError(f"NeuralSettings.{name} must lie in {span if hi is not None else '> 0'}, got {v!r}")
+            if float32_problem(v):  # the optimizer and the targets compute in float32
+                raise ValueError(f"NeuralSettings.{name} = {v!r} is {float32_problem(v)}")
         tu = self.target_update
         if isinstance(tu, bool) or not isinstance(tu, (int, float)) or tu <= 0 or \
                 (isinstance(tu, float) and tu >= 1 and not tu.is_integer()):

@@ -22,8 +22,11 @@ import torch
 
 from iql_torch.learn import HISTORY_CHUNK, MemoryLimitError, trace_tables
 
+from .limits import available_memory, check_bytes, check_work, format_bytes
+
 __all__ = ["TrainSettings", "Deadline", "per_env_seeds", "SYNC_EVERY", "CHECK_EVERY", "DEFAULT_THREADS", "usable_cpus",
-           "bounded_threads", "estimate_memory", "available_memory", "check_memory"]
+           "bounded_threads", "estimate_memory", "available_memory", "check_memory", "check_run_size",
+           "check_planning_work"]
 
 SYNC_EVERY = 8
 """The sync-free mode's block length: steps between two bookings of episode ends. The
@@ -211,8 +214,12 @@ def estimate_memory(problem, settings: TrainSettings, backend: str, threads: int
         (True, True)
     """
     b, s, a = problem.batch, problem.n_cells, problem.n_actions
-    m = problem.tables.n_maps
     cap = int(problem.max_steps.max()) if b else 1
+    return _estimate(b, s, a, problem.tables.n_maps, cap, settings, backend, threads, configs)
+
+
+def _estimate(b: int, s: int, a: int, m: int, cap: int, settings: TrainSettings, backend: str, threads: int,
+              configs) -> dict[str, int]:
     h = min(settings.max_episodes, HISTORY_CHUNK) if settings.history else 0
     small_cells = s <= 32767
     out = {"q": 2 * b * s * a * 4, "history": b * h * 5}
@@ -238,59 +245,7 @@ def estimate_memory(problem, settings: TrainSettings, backend: str, threads: int
     return out
 
 
-def _read_int(path: str) -> int | None:
-    try:
-        with open(path, encoding="ascii") as f:
-            v = f.read().strip()
-    except OSError:
-        return None
-    return int(v) if v.isdigit() else None
-
-
-def _parse_bytes(text: str) -> int:
-    t = text.strip().upper().removesuffix("B")
-    mult = {"K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}.get(t[-1:], 1)
-    try:
-        v = float(t[:-1] if mult > 1 else t)
-    except ValueError:
-        raise ValueError(f"IQL_TORCH_MAX_MEMORY must be a size like 2G or 500M, got {text!r}") from None
-    if not v > 0:
-        raise ValueError(f"IQL_TORCH_MAX_MEMORY must be positive, got {text!r}")
-    return int(v * mult)
-
-
-def available_memory() -> tuple[int | None, str]:
-    """``(bytes, source)``: what a run may allocate; None where nothing is known.
-
-    The least of ``$IQL_TORCH_MAX_MEMORY`` (e.g. ``2G``), ``MemAvailable`` of
-    ``/proc/meminfo`` and the cgroup's ``memory.max`` less ``memory.current``.
-
-    Example:
-        >>> n, where = available_memory()
-        >>> n is None or n > 0
-        True
-    """
-    found: list[tuple[int, str]] = []
-    env = os.environ.get("IQL_TORCH_MAX_MEMORY")
-    if env:
-        found.append((_parse_bytes(env), "IQL_TORCH_MAX_MEMORY"))
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    found.append((int(line.split()[1]) * 1024, "MemAvailable in /proc/meminfo"))
-    except (OSError, ValueError, IndexError):
-        pass
-    lim, cur = _read_int("/sys/fs/cgroup/memory.max"), _read_int("/sys/fs/cgroup/memory.current")
-    if lim is not None and cur is not None:
-        found.append((max(0, lim - cur), "the cgroup's memory.max"))
-    if not found:
-        return None, "unknown"
-    return min(found)
-
-
-def _gb(n: int) -> str:
-    return f"{n / 1e9:.2f} GB" if n >= 1e7 else f"{n / 1e6:.2f} MB"
+_gb = format_bytes
 
 
 _DRIVERS = {"q": "--seeds, the algorithms and the map's size", "chains": "--seeds and --max-steps",
@@ -322,3 +277,66 @@ def check_memory(problem, settings: TrainSettings, backend: str, threads: int = 
         raise MemoryLimitError(f"this run needs about {_gb(est['total'])} ({text}) but {_gb(avail)} is available ({where}): "
                           f"lower {_DRIVERS[parts[0][1]]}")
     return est
+
+
+PY_BYTES_PER_ENV = 400
+"""What building a batch costs per env beside the estimate's tensors: the per-env Python
+lists of configs and seeds, and the problem's per-env tensors (measured: about 250 bytes)."""
+
+
+def check_run_size(batch: int, n_cells: int, n_actions: int, max_steps: int, settings: TrainSettings, configs,
+                   option: str = "--seeds", threads: int = 1) -> dict[str, int]:
+    """Refuse a batch of ``batch`` envs before it is built: its memory and its planning work.
+
+    What :func:`check_memory` checks once the problem exists, from the sizes alone (the least
+    of both backends' estimates, plus :data:`PY_BYTES_PER_ENV` per env), so that nothing per
+    env is allocated first; ``configs``: the run's distinct AlgoConfigs. The planning work
+    (:func:`~iql_torch.train.limits.check_work`) is the env-step budget (``batch`` x
+    ``max_episodes`` x ``max_steps``, or ``max_env_steps`` per env) x ``planning_steps`` x
+    ``n_actions``. ``option``: what the message names (``--seeds``, ``--rows``). Returns the
+    memory estimate.
+
+    Example:
+        >>> from iql_torch.learn import ALGOS
+        >>> check_run_size(10**9, 64, 8, 256, TrainSettings(), [ALGOS["iql"]])  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        iql_torch.learn.tracker.MemoryLimitError: --seeds: a batch of 1000000000 envs (q-tables 4096.00 GB, ...) needs about ... but the limit is ...
+        >>> check_run_size(5, 4096, 8, 16384, TrainSettings(max_episodes=3),
+        ...                [ALGOS["iql"].replace(planning_steps=10**6)])  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        iql_torch.train.limits.WorkLimitError: --planning-steps: 5 envs x up to 49152 env steps x 1000000 planning updates x 8 actions needs about 2e+12 operations but the limit is ...
+    """
+    configs = list(configs)
+    cap = max(1, int(max_steps))
+    ests = [_estimate(batch, n_cells, n_actions, 1, cap, settings, be, threads, configs) for be in ("torch", "native")]
+    est = min(ests, key=lambda e: e["total"])
+    need = est["total"] + batch * PY_BYTES_PER_ENV
+    parts = sorted(((v, k) for k, v in est.items() if k != "total" and v), reverse=True)
+    text = ", ".join(f"{'q-tables' if k == 'q' else k.replace('_', ' ')} {_gb(v)}" for v, k in parts[:3])
+    check_bytes(option, need, f"a batch of {batch} envs ({text})", f"{option}, the algorithms or the map's size")
+    check_planning_work(batch, n_actions, cap, settings, configs)
+    return est
+
+
+def check_planning_work(batch: int, n_actions: int, max_steps: int, settings: TrainSettings, configs) -> int:
+    """Refuse (:class:`~iql_torch.train.limits.WorkLimitError`, naming ``--planning-steps``) a run
+    whose planning could exceed the work limit: ``batch`` x the env-step budget per env
+    (``max_episodes`` x ``max_steps``, or ``max_env_steps``) x ``planning_steps`` x ``n_actions``.
+    Returns that count (0 without planning).
+
+    Example:
+        >>> from iql_torch.learn import ALGOS
+        >>> check_planning_work(5, 8, 256, TrainSettings(max_episodes=3), [ALGOS["iql"].replace(planning_steps=10)])
+        307200
+    """
+    plan = max((c.planning_steps for c in configs), default=0)
+    if not plan:
+        return 0
+    per_env = settings.max_episodes * max(1, int(max_steps))
+    if settings.max_env_steps is not None:
+        per_env = min(per_env, settings.max_env_steps)
+    return check_work("--planning-steps", batch * per_env * plan * n_actions,
+                      f"{batch} envs x up to {per_env} env steps x {plan} planning updates x {n_actions} actions",
+                      "--planning-steps, --episodes or --max-env-steps")
