@@ -104,7 +104,8 @@ def test_reproduce_is_deterministic(tmp_path, capsys):
 
 
 def test_reproduce_prints_a_summary(tmp_path, capsys):
-    rc, out, err = run_cli(capsys, "reproduce", *TINY, "--algos", "iql", "--no-figures", "--out", str(tmp_path))
+    loud = [a for a in TINY if a != "--quiet"]  # --quiet prints one line per algorithm instead of the table
+    rc, out, err = run_cli(capsys, "reproduce", *loud, "--algos", "iql", "--no-figures", "--out", str(tmp_path))
     assert rc == 0
     lines = out.splitlines()
     assert lines[0].startswith("empty-8-8: start (0, 0), goal (3, 2), optimum 3.828 (3 moves); 2 seeds x 1 algorithm "
@@ -117,7 +118,7 @@ def test_reproduce_prints_a_summary(tmp_path, capsys):
     assert lines[5] == (f"wrote 5 files to {tmp_path}/: table1.md, table1.csv, results.json, config.toml, "
                         "history.npz")
     assert len(lines) == 6
-    assert err == ""  # --quiet
+    assert all(line.startswith("reproduce ") for line in err.splitlines())  # the progress only
 
 
 def test_config_file_precedence(tmp_path, capsys):
@@ -233,7 +234,7 @@ def test_console_script_exit_status_without_traceback():
 def test_bench_maps_optimum_matches_the_scen(tmp_path, capsys):
     js = tmp_path / "b.json"
     rc, out, err = run_cli(capsys, "bench-maps", "--scen", str(ROOT / "envs" / "random-32-32-10-random-1.scen"),
-                           "--rows", "3", "--episodes", "30", "--quiet", "--json", str(js))
+                           "--rows", "3", "--episodes", "30", "--json", str(js))
     assert rc == 0, err
     res = json.loads(js.read_text())
     assert res["map"]["name"] == "random-32-32-10" and len(res["rows"]) == 3
@@ -252,7 +253,7 @@ def test_bench_maps_optimum_matches_the_scen(tmp_path, capsys):
 
 def test_demo_prints_the_path(capsys):
     rc, out, err = run_cli(capsys, "demo", "--map", "empty-8-8", "--start", "0,0", "--goal", "3,2",
-                           "--episodes", "400", "--quiet")
+                           "--episodes", "400")  # not --quiet: that leaves the map out
     assert rc == 0, err
     head, *grid = out.splitlines()
     assert head.startswith("IQL on empty-8-8 (8x8), seed 0: converged at episode ")
@@ -347,11 +348,11 @@ def test_help_shows_the_defaults(capsys, monkeypatch, command):
     for o in OPTIONS[command]:
         if o.hidden:
             assert o.flag not in blocks
-        elif o.default is None or o.default is False:  # nothing to show: the help as written
-            assert blocks[o.flag].endswith(o.help), blocks[o.flag]
+        elif o.default is None or o.default is False:  # nothing to show: the help as written (and any choices)
+            assert re.search(re.escape(o.help) + r"( \(choices: [^()]*\))?$", blocks[o.flag]), blocks[o.flag]
         else:
             d = ",".join(map(str, o.default)) if isinstance(o.default, tuple) else o.default
-            assert blocks[o.flag].endswith(f"(default: {d})"), blocks[o.flag]
+            assert re.search(rf"[(;] ?default: {re.escape(str(d))}\)$", blocks[o.flag]), blocks[o.flag]
 
 
 @pytest.mark.slow

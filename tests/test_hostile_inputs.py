@@ -40,6 +40,12 @@ def scen(*rows, name="m.map"):
 
 SQ2 = 2**0.5
 BENCH = "bench-maps --map {d}/m.map --scen {d}/s.scen --episodes 60 --quiet --backend torch"
+TABLE = BENCH.replace(" --quiet", "")  # --quiet leaves the table out
+
+
+def _not_progress(err: str) -> list[str]:
+    """stderr's lines but the progress bar's (``bench-maps  50.0% ...``)."""
+    return [ln for ln in err.splitlines() if not ln.startswith("bench-maps ")]
 
 # (case id, argv, {file name: content}, substring of the one-line error)
 ERRORS = [
@@ -286,11 +292,11 @@ def test_a_file_size_limit_gives_one_line_and_no_temporary(tmp_path):
 
 def test_scenario_warnings_show_on_stderr_in_the_table_and_in_the_json(capsys, tmp_path):
     files = {"m.map": MAP5, "s.scen": scen((0, 0, 3, 3, 99), (0, 0, 1, 0, 1), name="o.map")}
-    rc, out, err = _run(capsys, tmp_path, BENCH + " --rows 2 --json {d}/r.json", files)
+    rc, out, err = _run(capsys, tmp_path, TABLE + " --rows 2 --json {d}/r.json", files)
     assert rc == 0, err
     want = [f"{tmp_path}/s.scen: its rows name map 'o', not the map used, 'm'",
             f"{tmp_path}/s.scen row 0: optimal_length 99 differs from the map's shortest path 4.2426"]
-    assert err.splitlines() == [f"iql-torch: warning: {w}" for w in want]
+    assert _not_progress(err) == [f"iql-torch: warning: {w}" for w in want]
     assert [ln for ln in out.splitlines() if ln.startswith("warning: ")] == [f"warning: {w}" for w in want]
     table = out.splitlines()[3:5]
     assert table[0].split()[6:8] == ["99.000", "!"] and table[1].split()[6] == "1.000" and "!" not in table[1]
@@ -302,8 +308,8 @@ def test_scenario_warnings_show_on_stderr_in_the_table_and_in_the_json(capsys, t
 
 def test_rows_whose_start_is_the_goal_are_trivially_solved_and_not_trained(capsys, tmp_path):
     files = {"m.map": MAP5, "s.scen": scen((1, 1, 1, 1, 0), (0, 0, 1, 0, 1), (4, 4, 4, 4, 0), (0, 0, 3, 3, 3 * SQ2))}
-    rc, out, err = _run(capsys, tmp_path, BENCH + " --rows 4 --seed 5 --json {d}/r.json", files)
-    assert rc == 0 and err == "", err
+    rc, out, err = _run(capsys, tmp_path, TABLE + " --rows 4 --seed 5 --json {d}/r.json", files)
+    assert rc == 0 and _not_progress(err) == [], err
     res = json.loads((tmp_path / "r.json").read_text())
     rows = res["rows"]
     assert [r["trained"] for r in rows] == [False, True, False, True]
@@ -444,7 +450,7 @@ def test_greedy_rollout_stops_at_a_loop_and_matches_the_full_rollout_where_it_re
 
 def test_a_wide_map_is_printed_only_on_request(capsys, tmp_path):
     files = {"w.txt": "SG" + "." * 98 + "\n" + "." * 100 + "\n"}
-    argv = "demo --map {d}/w.txt --episodes 20 --max-steps 50 --quiet --backend torch"
+    argv = "demo --map {d}/w.txt --episodes 20 --max-steps 50 --backend torch"
     rc, out, err = _run(capsys, tmp_path, argv, files)
     assert rc == 0, err
     assert out.splitlines()[1:] == ["(the 100x2 map is wider than 80 columns: not printed; --print-map prints it)"]

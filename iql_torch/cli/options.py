@@ -20,15 +20,19 @@ import inspect
 import re
 import sys
 
+from iql_torch.core.planning import PLANNERS
 from iql_torch.experiments import ReproduceSettings, dataclass_defaults, run_bench
+from iql_torch.train import BACKENDS, CAPTURES
 from iql_torch.viz import learning_snapshots
 
+from .report import QUIET_HELP
 from .values import (
     Opt, bool_value, choice_value, device_value, float_value, indices_value, int_value,
-    names_value, neural_value, q_init_value, shaping_value, str_value, xy_value,
+    names_value, neural_value, path_value, pool_value, q_init_value, shaping_value, str_value, xy_value,
 )
 
-__all__ = ["PROG", "COMMANDS", "OWN_CONFIG_COMMANDS", "UsageError", "Opt", "OPTIONS", "build_parser", "resolve_options"]
+__all__ = ["PROG", "COMMANDS", "OWN_CONFIG_COMMANDS", "UsageError", "Opt", "OPTIONS", "CONFLICTS", "NEEDS", "build_parser",
+           "resolve_options", "check_conflicts"]
 
 #: the program's name in messages and ``--help``
 PROG = "iql-torch"
@@ -94,46 +98,48 @@ def _hyper() -> list[Opt]:
             "(0: one-step Q-learning; Q-learning algorithms only)", metavar="L"),
         Opt("--planning-steps", int_value(0), _REP["planning_steps"], "planning updates per real step from a learned "
             "model of the visited transitions (0: none)", metavar="N"),
-        Opt("--planning", choice_value("prioritized", "random"), _REP["planning"], "what the planning updates pick: "
+        Opt("--planning", choice_value(*PLANNERS), _REP["planning"], "what the planning updates pick: "
             "prioritized sweeping (largest TD error first, then its predecessors) or random visited pairs (Dyna-Q)"),
         Opt("--max-env-steps", int_value(1), _REP["max_env_steps"], "budget of env steps per run, over all its "
             "episodes (default: none)", metavar="N"),
-        Opt("--time-limit", float_value(0.0, None, lo_open=True), _REP["time_limit"], "wall-clock budget of the "
-            "training, in seconds, for the whole batch (default: none; results then depend on the machine)",
+        Opt("--time-limit", float_value(0.0, None, lo_open=True, f32=False), _REP["time_limit"], "wall-clock budget of "
+            "the training, in seconds, for the whole batch (default: none; results then depend on the machine)",
             metavar="SECONDS"),
         Opt("--reward", choice_value("octile", "paper"), _REP["reward"], "reward preset: octile (-1 / -sqrt2 per move, "
             "-5 bump) or paper (+1 goal, -0.01 move, -1 bump)"),
         Opt("--max-steps", int_value(1), _REP["max_steps"], "step cap per episode (default 4*H*W)", metavar="N"),
         Opt("--device", device_value, _REP["device"], "torch device of the batch (the native backend is CPU only)"),
-        Opt("--backend", choice_value("auto", "torch", "native"), _REP["backend"],
+        Opt("--backend", choice_value(*BACKENDS), _REP["backend"],
             "auto: the compiled native trainer when it builds (CPU), else torch; numbers are identical"),
-        Opt("--capture", choice_value("none", "cuda-graph", "compile"), _REP["capture"],
+        Opt("--capture", choice_value(*CAPTURES), _REP["capture"],
             "torch backend: run sync-free blocks of 8 steps as a CUDA graph (CUDA only) or torch.compile'd "
             "(minutes to compile); selects the torch backend; numbers are identical"),
         Opt("--threads", int_value(1), None, "torch / native threads, at most the CPUs usable (default: every usable "
             "CPU on the native backend, 1 on torch, as measured by benchmarks/threads.py)", metavar="N"),
-        Opt("--quiet", bool_value, False, "no progress bar", flag_only=True),
+        Opt("--quiet", bool_value, False, QUIET_HELP, flag_only=True),
     ]
 
 
 def _where() -> list[Opt]:
     return [
-        Opt("--map", str_value, None, "a shipped map name (see envs/) or a path to a .map / ASCII map file", metavar="MAP"),
+        Opt("--map", path_value, None, "a shipped map name (see envs/) or a path to a .map / ASCII map file (default: "
+            f"the map --scen names, else {_REP['map']})", metavar="MAP"),
         Opt("--start", xy_value, None, "start cell X,Y (default: the first row of the map's .scen)", metavar="X,Y"),
         Opt("--goal", xy_value, None, "goal cell X,Y", metavar="X,Y"),
     ]
 
 
 def _options() -> dict[str, list[Opt]]:
-    rep = [Opt("--map", str_value, _REP["map"], "a shipped map name (see envs/) or a path to a .map / ASCII map file",
+    rep = [Opt("--map", path_value, _REP["map"], "a shipped map name (see envs/) or a path to a .map / ASCII map file",
                metavar="MAP")] + _where()[1:] + [
-        Opt("--seeds", int_value(1), _REP["seeds"], "runs per algorithm; run i of every algorithm uses seed SEED+i",
-            metavar="N"),
-        Opt("--seed", int_value(), _REP["seed"], "base seed"),
+        Opt("--seeds", int_value(1), _REP["seeds"], "how many runs per algorithm (a count, not a seed: --seed S "
+            "is the first seed); run i of every algorithm uses seed S+i", metavar="N"),
+        Opt("--seed", int_value(), _REP["seed"], "the first seed S (not a count: --seeds N is how many runs)",
+            metavar="S"),
         Opt("--algos", names_value, tuple(_REP["algos"]), "comma-separated algorithms", metavar="A,B"),
         Opt("--ablations", bool_value, _REP["ablations"], "also run IQL without backtracking / without the heuristic / "
             "with CQL's epsilon, and CQL with twice the learning rate, in the same batch", flag_only=True),
-        Opt("--out", str_value, "results/reproduce", "output folder", metavar="DIR"),
+        Opt("--out", path_value, "results/reproduce", "output folder", metavar="DIR"),
         Opt("--chunks", int_value(1), _REP["chunks"], "native backend: train the batch as K sub-batches one after "
             "another (1: the whole batch as one native run); a multiple of the number of algorithms also times each "
             "algorithm; the numbers do not depend on it", metavar="K"),
@@ -141,66 +147,70 @@ def _options() -> dict[str, list[Opt]]:
     ] + _hyper()
     train = _where() + [
         Opt("--algo", str_value, "iql", "algorithm: cql, sarsa, iql or an ablation name"),
-        Opt("--scen", str_value, None, "take start and goal from this .scen file (with --row)", metavar="FILE"),
+        Opt("--scen", path_value, None, "take start and goal from this .scen file (with --row)", metavar="FILE"),
         Opt("--row", int_value(0), 0, "0-based row of --scen", metavar="N"),
-        Opt("--seeds", int_value(1), 5, "runs (seeds SEED..SEED+N-1), trained as one batch", metavar="N"),
-        Opt("--seed", int_value(), _REP["seed"], "base seed"),
-        Opt("--out", str_value, "results/train", "output folder", metavar="DIR"),
-        Opt("--checkpoint", str_value, None, "write a checkpoint here, on either backend (default with --checkpoint-every "
+        Opt("--seeds", int_value(1), 5, "how many runs (a count, not a seed: --seed S is the first seed), seeds "
+            "S..S+N-1, trained as one batch", metavar="N"),
+        Opt("--seed", int_value(), _REP["seed"], "the first seed S (not a count: --seeds N is how many runs)",
+            metavar="S"),
+        Opt("--out", path_value, "results/train", "output folder", metavar="DIR"),
+        Opt("--checkpoint", path_value, None, "write a checkpoint here, on either backend (default with --checkpoint-every "
             "or --resume: OUT/checkpoint.pt); Ctrl-C writes a last one", metavar="FILE"),
         Opt("--checkpoint-every", int_value(1), None, "steps between checkpoints (default 20000; native: at the first "
             "chunk of episodes past it)", metavar="STEPS"),
         Opt("--resume", bool_value, False, "continue from --checkpoint (its config and backend must match)", flag_only=True),
+        Opt("--tensorboard", bool_value, False, "also write the learning curves to TensorBoard (OUT/tb; needs "
+            "tensorboard: pip install -e '.[tensorboard]'); OUT/curves.csv is written anyway", flag_only=True),
         Opt("--stop-after", int_value(1), None, "stop after this many steps (simulates an interruption)", hidden=True,
             config=False),
     ] + _hyper()
     bench = [
-        Opt("--map", str_value, None, "a shipped map name or a .map path (default: the map named in --scen)", metavar="MAP"),
-        Opt("--scen", str_value, None, "scenario file (default: the shipped map's)", metavar="FILE"),
-        Opt("--maps", str_value, None, "several maps, one batch each, on their own .scen files: comma-separated files, "
+        Opt("--map", path_value, None, "a shipped map name or a .map path (default: the map named in --scen)", metavar="MAP"),
+        Opt("--scen", path_value, None, "scenario file (default: the shipped map's)", metavar="FILE"),
+        Opt("--maps", path_value, None, "several maps, one batch each, on their own .scen files: comma-separated files, "
             "glob patterns ('envs/*.map') or shipped names; a per-map table and totals", metavar="GLOBS"),
         Opt("--rows", int_value(1), _BENCH["rows"], "use the first N scenario rows (one batch element each)", metavar="N"),
         Opt("--algo", str_value, _BENCH["algo"], "algorithm"),
         Opt("--seed", int_value(), _BENCH["seed"], "base seed (row i uses SEED+i)"),
-        Opt("--json", str_value, None, "also write the results as JSON here", metavar="FILE"),
+        Opt("--json", path_value, None, "also write the results as JSON here", metavar="FILE"),
         Opt("--strict", bool_value, _BENCH["strict"], "a scenario file naming another map, or an optimal_length the map's "
             "shortest path disagrees with, is an error (default: a warning)", flag_only=True),
     ] + _hyper()
     demo = [
-        Opt("--map", str_value, _REP["map"], "a shipped map name or a map path", metavar="MAP"),
+        Opt("--map", path_value, _REP["map"], "a shipped map name or a map path", metavar="MAP"),
         Opt("--start", xy_value, None, "start cell X,Y", metavar="X,Y"),
         Opt("--goal", xy_value, None, "goal cell X,Y", metavar="X,Y"),
         Opt("--seed", int_value(), _REP["seed"], "seed"),
         Opt("--print-map", bool_value, False, "print the map with the path even when it is wider than 80 columns",
             flag_only=True),
     ] + _hyper()
-    figures = Opt("--figures", str_value, None, "draw each row's learned path against the optimum, one PNG per row in "
+    figures = Opt("--figures", path_value, None, "draw each row's learned path against the optimum, one PNG per row in "
                   "this folder", metavar="DIR")
     bench.insert(1 + next(i for i, o in enumerate(bench) if o.flag == "--json"), figures)
     render = [
-        Opt("--run", str_value, None, "a folder written by reproduce or train (its results.json): the run is trained "
+        Opt("--run", path_value, None, "a folder written by reproduce or train (its results.json): the run is trained "
             "again from it, exactly (the saved runs keep no Q-tables)", metavar="DIR"),
-        Opt("--checkpoint", str_value, None, "a train checkpoint: its Q-tables as they are", metavar="FILE"),
+        Opt("--checkpoint", path_value, None, "a train checkpoint: its Q-tables as they are", metavar="FILE"),
         Opt("--what", choice_value("heatmap", "arrows", "paths", "episode", "learning"), "heatmap",
             "heatmap: state values; arrows: greedy actions; paths: learned path vs optimum (PNG or SVG); "
             "episode: the greedy episode; learning: values and greedy path every --every episodes (GIF)"),
-        Opt("--out", str_value, None, "the picture to write (.png / .svg, or .gif for episode and learning)",
+        Opt("--out", path_value, None, "the picture to write (.png / .svg, or .gif for episode and learning)",
             metavar="FILE"),
         Opt("--envs", indices_value, (0,), "envs of the batch to draw, one panel each (episode and learning: one env; "
             "reproduce runs are algorithm-major: env a*seeds+i is run i of algorithm a)", metavar="I,J"),
         Opt("--every", int_value(1), _SNAP["every"], "learning: episodes between two frames", metavar="N"),
-        Opt("--map", str_value, None, "the run's map, where the name or path it was given is not found from here",
+        Opt("--map", path_value, None, "the run's map, where the name or path it was given is not found from here",
             metavar="MAP"),
-        Opt("--quiet", bool_value, False, "no progress notes", flag_only=True),
+        Opt("--quiet", bool_value, False, QUIET_HELP, flag_only=True),
     ]
     # --- evaluate (map-conditioned policies on map pools; additive block) ---
     evaluate = [
-        Opt("--checkpoint", str_value, None,
+        Opt("--checkpoint", path_value, None,
             "the policy to judge: a save_policy file or a train-neural checkpoint (conv/vin on a pool)", metavar="FILE"),
-        Opt("--map", str_value, None, "a shipped map name or a .map path (its scenario rows, or --scen's)", metavar="MAP"),
-        Opt("--scen", str_value, None, "scenario file (default: the map's own)", metavar="FILE"),
+        Opt("--map", path_value, None, "a shipped map name or a .map path (its scenario rows, or --scen's)", metavar="MAP"),
+        Opt("--scen", path_value, None, "scenario file (default: the map's own)", metavar="FILE"),
         Opt("--rows", int_value(1), None, "the first N scenario rows (default: all)", metavar="N"),
-        Opt("--pool", str_value, None, "instead of --map: random:HxW:DENSITY (fresh random maps), a folder or a "
+        Opt("--pool", pool_value, None, "instead of --map: random:HxW:DENSITY (fresh random maps), a folder or a "
             "comma-separated list of .map files (their .scen rows drawn at random)", metavar="SPEC"),
         Opt("--pad", bool_value, False, "--pool of map files: pad smaller maps to the largest with blocked cells",
             flag_only=True),
@@ -213,7 +223,8 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--device", device_value, "cpu", "torch device"),
         Opt("--tabular-episodes", int_value(1), None, "also train tabular IQL on each row's own map for up to E episodes "
             "and report it beside the policy (a yardstick; default: skip)", metavar="E"),
-        Opt("--json", str_value, None, "also write the results as JSON here", metavar="FILE"),
+        Opt("--json", path_value, None, "also write the results as JSON here", metavar="FILE"),
+        Opt("--quiet", bool_value, False, QUIET_HELP, flag_only=True),
     ]
     return {"reproduce": rep, "train": train, "train-neural": _neural_options(), "bench-maps": bench, "demo": demo,
             "render": render, "evaluate": evaluate, **_sweep_options()}
@@ -235,12 +246,12 @@ def _sweep_options() -> dict[str, list[Opt]]:
     return {"sweep": [
         Opt("--ray", _ray_target, "local", "where the shards run: local (a Ray started here), auto (the running "
             "cluster), a cluster ADDRESS, or none (in-process, no Ray needed)", metavar="WHERE"),
-        Opt("--out", str_value, "results/sweep", "output folder (shards/, results.csv or .parquet, summary.csv)",
+        Opt("--out", path_value, "results/sweep", "output folder (shards/, results.csv or .parquet, summary.csv)",
             metavar="DIR"),
         Opt("--resume", bool_value, False, "finish the sweep in --out: only the shards missing there run", flag_only=True),
         Opt("--workers", int_value(1), None, "--ray local: the CPUs the local Ray starts with (default: all)",
             metavar="N"),
-        Opt("--quiet", bool_value, False, "no progress bar", flag_only=True),
+        Opt("--quiet", bool_value, False, QUIET_HELP, flag_only=True),
     ]}
 
 
@@ -253,12 +264,12 @@ def _neural_options() -> list[Opt]:
     d = dataclass_defaults(NeuralSettings)
     n_int = lambda lo: (lambda v: None if v in (None, "none", "None") else int_value(lo)(v))  # noqa: E731
     rows = [  # flag (field), converter, help, metavar
-        ("--map", str_value, "a shipped map name or a .map path", "MAP"),
-        ("--scen", str_value, "take the (start, goal) pairs from this .scen (default: every valid pair)", "FILE"),
+        ("--map", path_value, "a shipped map name or a .map path", "MAP"),
+        ("--scen", path_value, "take the (start, goal) pairs from this .scen (default: every valid pair)", "FILE"),
         ("--n-eval", int_value(1), "held-out (start, goal) pairs for the evaluation", "N"),
         ("--n-train", n_int(1), "training pairs (default: all the others)", "N"),
         ("--pairs-seed", int_value(), "seed of the train / held-out split", None),
-        ("--pool", lambda v: None if v in (None, "none", "None") else str_value(v),
+        ("--pool", lambda v: None if v in (None, "none", "None") else pool_value(v),
          "train on a map pool (random:HxW:DENSITY, a folder or comma-separated .map files; needs --net conv|vin); "
          "held-out: fresh draws", "SPEC"),
         ("--net", choice_value("mlp", "onehot", "conv", "vin"),
@@ -305,7 +316,7 @@ def _neural_options() -> list[Opt]:
         ("--seed", int_value(), "seed (net init, env streams, replay sampling)", None),
         ("--device", device_value, "torch device", None),
         ("--checkpoint-every", n_int(1), "frames between checkpoints (one at the end and on Ctrl-C anyway)", "N"),
-        ("--init-from", lambda v: None if v in (None, "none", "None") else str_value(v),
+        ("--init-from", lambda v: None if v in (None, "none", "None") else path_value(v),
          "start from the net weights of this train-neural checkpoint or policy file (same net and layer sizes; "
          "larger maps and another --vin-k allowed: a curriculum)", "FILE"),
     ]
@@ -315,12 +326,12 @@ def _neural_options() -> list[Opt]:
         default = d[name or flag[2:].replace("-", "_")]
         opts.append(Opt(flag, conv, default, text, flag_only=meta is True, metavar=None if meta is True else meta))
     return opts + [
-        Opt("--out", str_value, "results/train-neural", "output folder (results.json, log/, checkpoint.pt)", metavar="DIR"),
+        Opt("--out", path_value, "results/train-neural", "output folder (results.json, log/, checkpoint.pt)", metavar="DIR"),
         Opt("--resume", bool_value, False, "continue from OUT/checkpoint.pt (same settings; --frames may grow)",
             flag_only=True),
-        Opt("--tensorboard", bool_value, False, "also log to TensorBoard (OUT/tb; needs tensorboard)", flag_only=True),
+        Opt("--tensorboard", bool_value, False, "also log to TensorBoard (OUT/tb; needs tensorboard: pip install -e '.[tensorboard]')", flag_only=True),
         Opt("--threads", int_value(1), 1, "torch threads", metavar="N"),
-        Opt("--quiet", bool_value, False, "no progress bar", flag_only=True),
+        Opt("--quiet", bool_value, False, QUIET_HELP, flag_only=True),
     ]
 
 
@@ -339,6 +350,36 @@ _HELP = {
 }
 
 
+def option_help(o: Opt) -> str:
+    """An option's ``--help`` text: its help, then its converter's choices and its default, where it has them.
+
+    Example:
+        >>> option_help(Opt("--backend", choice_value("auto", "torch"), "auto", "which trainer"))
+        'which trainer (choices: auto, torch; default: auto)'
+        >>> option_help(Opt("--seeds", int_value(1), 5, "runs")), option_help(Opt("--x", str_value, None, "x"))
+        ('runs (default: 5)', 'x')
+    """
+    d = ",".join(map(str, o.default)) if isinstance(o.default, tuple) else o.default
+    extra = [f"choices: {', '.join(map(str, o.conv.choices))}"] if getattr(o.conv, "choices", None) else []
+    extra += [] if d is None or d is False else [f"default: {d}"]
+    return f"{o.help} ({'; '.join(extra)})" if extra else o.help
+
+
+def package_version() -> str:
+    """The installed package's version (what ``iql-torch --version`` prints).
+
+    Example:
+        >>> package_version()
+        '0.1.0'
+    """
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("iql_torch")
+    except PackageNotFoundError:  # a checkout on PYTHONPATH, not installed
+        return "unknown (not installed: pip install -e .)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (every option's default is left out, so explicit flags can be told apart).
 
@@ -347,15 +388,14 @@ def build_parser() -> argparse.ArgumentParser:
         {'command': 'reproduce', 'seeds': 3}
     """
     top = _Parser(prog=PROG, description="Batched tabular Q-learning path planning: CQL, SARSA and the paper's IQL.")
+    top.add_argument("--version", action="version", version=f"{PROG} {package_version()}")
     sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
         p = sub.add_parser(name, help=_HELP[name], description=_HELP[name])
-        p.add_argument("--config", type=str_value, default=argparse.SUPPRESS, metavar="FILE",
+        p.add_argument("--config", type=path_value, default=argparse.SUPPRESS, metavar="FILE",
                        help="TOML (or YAML) config file: defaults < config < flags")
         for o in OPTIONS[name]:
-            d = ",".join(map(str, o.default)) if isinstance(o.default, tuple) else o.default
-            shown = o.help if d is None or d is False else f"{o.help} (default: {d})"
-            h = argparse.SUPPRESS if o.hidden else shown
+            h = argparse.SUPPRESS if o.hidden else option_help(o)
             if o.flag_only:
                 p.add_argument(o.flag, action="store_true", default=argparse.SUPPRESS, help=h)
             else:
@@ -404,4 +444,45 @@ def resolve_options(command: str, explicit: dict, config_path: str | None = None
                 raise ConfigError(f"{config_path}: option {k}: {e}") from None
             from_file.append(k)
     opts.update(explicit)
+    try:
+        check_conflicts(command, {*explicit, *from_file}, from_file)
+    except ValueError as e:
+        if "(from the config file)" not in str(e):
+            raise
+        raise ConfigError(f"{config_path}: {e}") from None
     return opts, from_file
+
+
+#: per command, options that cannot be given together (one of them would be ignored): (option, others, why)
+CONFLICTS = {
+    "train": [("row", ("start", "goal"), "--row picks a scenario row, --start/--goal give the cells themselves"),
+              ("scen", ("start", "goal"), "--scen gives the cells of its --row")],
+    "bench-maps": [("figures", ("maps",), "--figures draws the rows of one map; --maps runs several")],
+    "train-neural": [("pool", ("map", "scen", "n_train", "pairs_seed"), "a pool draws its own maps and pairs")],
+}
+#: per command, options that apply only together with another: (option, the one it needs, why)
+NEEDS = {
+    "evaluate": [(k, "pool", "with --map/--scen each scenario row is one episode") for k in ("pad", "episodes", "seed")],
+}
+
+
+def check_conflicts(command: str, given: "set[str]", from_file: "list[str]" = ()) -> None:
+    """ValueError where the options ``given`` (flags or config keys) hold a :data:`CONFLICTS` pair or
+    lack what a :data:`NEEDS` option needs.
+
+    Example:
+        >>> check_conflicts("train", {"row", "start"})
+        Traceback (most recent call last):
+        ...
+        ValueError: --row and --start cannot be given together: --row picks a scenario row, --start/--goal give the cells themselves
+    """
+    def name(k):
+        return f"--{k.replace('_', '-')}" + (" (from the config file)" if k in from_file else "")
+
+    for k, others, why in CONFLICTS.get(command, ()):
+        hit = [o for o in others if o in given]
+        if k in given and hit:
+            raise ValueError(f"{name(k)} and {name(hit[0])} cannot be given together: {why}")
+    for k, need, why in NEEDS.get(command, ()):
+        if k in given and need not in given:
+            raise ValueError(f"{name(k)} applies to --{need} only: {why}")

@@ -17,14 +17,24 @@ import os
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from iql_torch.core.numeric import float32_problem
+
 __all__ = ["INT64_MIN", "INT64_MAX", "Opt", "int_value", "float_value", "q_init_value", "shaping_value", "choice_value", "xy_value",
-           "names_value", "indices_value", "str_value", "device_value", "bool_value", "neural_value"]
+           "names_value", "indices_value", "str_value", "path_value", "pool_value", "device_value", "bool_value",
+           "neural_value"]
 
 
 # Each accepts a command-line string or a value from a config file; ``conv.kind`` says which
 # TOML types a config file may give (numbers must be numbers there, not strings).
 #: the range of every integer option: what the int64 tensors and the native code hold
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+
+
+def _ascii(v, want: str):
+    """``v`` unchanged, unless it is text with non-ASCII characters (``int()`` takes ``"٣"`` for 3)."""
+    if isinstance(v, str) and not v.isascii():
+        raise argparse.ArgumentTypeError(f"expected {want} in ASCII digits, got {v!r}")
+    return v
 
 
 def int_value(lo: int | None = None, hi: int = INT64_MAX):
@@ -34,7 +44,7 @@ def int_value(lo: int | None = None, hi: int = INT64_MAX):
         if isinstance(v, bool) or isinstance(v, float):
             raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}")
         try:
-            x = int(v)
+            x = int(_ascii(v, "an integer"))
         except (TypeError, ValueError):
             raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}") from None
         if x < lo_:
@@ -48,12 +58,21 @@ def int_value(lo: int | None = None, hi: int = INT64_MAX):
     return conv
 
 
-def float_value(lo: float | None = None, hi: float | None = None, lo_open: bool = False):
+def float_value(lo: float | None = None, hi: float | None = None, lo_open: bool = False, f32: bool = True):
+    """A number in [lo, hi] (``lo_open``: (lo, hi]); ``f32``: one that a float32 tensor holds (no overflow to inf, no
+    nonzero value flushed to 0), as every learning setting becomes one.
+
+    Example:
+        >>> float_value(0.0, 1.0)("1e-46")
+        Traceback (most recent call last):
+        ...
+        argparse.ArgumentTypeError: 1e-46 is too small for float32 (nonzero values below 1.2e-38 become 0 or denormal)
+    """
     def conv(v):
         if isinstance(v, bool):
             raise argparse.ArgumentTypeError(f"expected a number, got {v!r}")
         try:
-            x = float(v)
+            x = float(_ascii(v, "a number"))
         except (TypeError, ValueError):
             raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from None
         if not math.isfinite(x):
@@ -61,6 +80,9 @@ def float_value(lo: float | None = None, hi: float | None = None, lo_open: bool 
         if (lo is not None and (x < lo or (lo_open and x == lo))) or (hi is not None and x > hi):
             rng = f"{'(' if lo_open else '['}{lo}, {hi}]"
             raise argparse.ArgumentTypeError(f"must lie in {rng}, got {v!r}")
+        why = float32_problem(x) if f32 else None
+        if why:
+            raise argparse.ArgumentTypeError(f"{v} is {why}")
         return x
 
     conv.__name__ = "float"
@@ -74,7 +96,9 @@ def q_init_value(v):
         return 0.0 if v.strip().lower() == "zero" else v.strip().lower()
     try:
         return float_value()(v)
-    except argparse.ArgumentTypeError:
+    except argparse.ArgumentTypeError as e:
+        if "float32" in str(e):  # a number, but one float32 cannot hold
+            raise
         raise argparse.ArgumentTypeError(f"expected octile, exact, zero or a finite number, got {v!r}") from None
 
 
@@ -99,14 +123,16 @@ def choice_value(*choices: str):
         return v
 
     conv.__name__ = "choice"
+    conv.choices = choices  # --help lists them
     return conv
 
 
 def xy_value(v):
     """``"X,Y"`` or ``[x, y]`` -> (x, y)."""
-    parts = v.replace(" ", "").split(",") if isinstance(v, str) else v
-    try:
-        if not isinstance(parts, (list, tuple)) or len(parts) != 2 or any(isinstance(p, (bool, float)) for p in parts):
+    parts = _ascii(v, "a cell X,Y").replace(" ", "").split(",") if isinstance(v, str) else v
+    try:  # a list (a config file's) holds two integers, not strings
+        if not isinstance(parts, (list, tuple)) or len(parts) != 2 or any(isinstance(p, (bool, float)) for p in parts) \
+                or (not isinstance(v, str) and not all(isinstance(p, int) for p in parts)):
             raise ValueError
         x, y = int(parts[0]), int(parts[1])
     except (TypeError, ValueError):
@@ -126,9 +152,11 @@ def names_value(v):
 
 def indices_value(v):
     """``"0,3"``, ``3`` or ``[0, 3]`` -> (0, 3): env indices (ints >= 0)."""
-    items = [s.strip() for s in v.split(",")] if isinstance(v, str) else [v] if isinstance(v, int) else v
+    items = [s.strip() for s in _ascii(v, "env indices").split(",")] if isinstance(v, str) else \
+        [v] if isinstance(v, int) else v
     try:
-        if not isinstance(items, (list, tuple)) or not items or any(isinstance(i, (bool, float)) for i in items):
+        if not isinstance(items, (list, tuple)) or not items or any(isinstance(i, (bool, float)) for i in items) or \
+                (not isinstance(v, str) and not all(isinstance(i, int) for i in items)):
             raise ValueError
         out = tuple(int(i) for i in items)
     except (TypeError, ValueError):
@@ -139,9 +167,39 @@ def indices_value(v):
 
 
 def str_value(v):
+    """A non-empty string (a name, or a path: see :func:`path_value`)."""
     if not isinstance(v, (str, os.PathLike)):
         raise argparse.ArgumentTypeError(f"expected a string, got {v!r}")
+    if not os.fspath(v).strip():
+        raise argparse.ArgumentTypeError(f"an empty value, got {os.fspath(v)!r}")
     return os.fspath(v)
+
+
+def path_value(v):
+    """A file or folder path: a non-empty string (``""`` would mean the current folder, or nowhere).
+
+    Example:
+        >>> path_value("")
+        Traceback (most recent call last):
+        ...
+        argparse.ArgumentTypeError: an empty path
+    """
+    if isinstance(v, (str, os.PathLike)) and not os.fspath(v).strip():
+        raise argparse.ArgumentTypeError("an empty path" if not os.fspath(v) else f"an empty path: {os.fspath(v)!r}")
+    return str_value(v)
+
+
+def pool_value(v):
+    """A map pool spec (``--pool``): ``random:HxW:DENSITY`` is checked here, a folder or files when read."""
+    v = path_value(v)
+    if v.startswith("random:"):
+        from iql_torch.world import parse_pool
+
+        try:
+            parse_pool(v)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    return v
 
 
 def device_value(v):
@@ -217,9 +275,10 @@ def neural_value(kind: str):
             if x >= 1 and not x.is_integer():
                 raise argparse.ArgumentTypeError(f"an int >= 1 (hard update) or a float in (0, 1) (tau), got {v!r}")
             return int(x) if x >= 1 else x
-        parts = v.replace(" ", "").split(",") if isinstance(v, str) else v  # "sizes": "128,128" -> (128, 128)
+        parts = _ascii(v, "integers").replace(" ", "").split(",") if isinstance(v, str) else v  # "128,128"
         try:
-            if not isinstance(parts, (list, tuple)) or not parts or any(isinstance(p, (bool, float)) for p in parts):
+            if not isinstance(parts, (list, tuple)) or not parts or any(isinstance(p, (bool, float)) for p in parts) \
+                    or (not isinstance(v, str) and not all(isinstance(p, int) for p in parts)):
                 raise ValueError
             out = tuple(int(p) for p in parts)
         except (TypeError, ValueError):
@@ -231,6 +290,7 @@ def neural_value(kind: str):
     conv.__name__ = "int"
     if kind == "moves":
         conv.kind = "int"
+        conv.choices = (4, 8)  # --help lists them
     return conv
 
 

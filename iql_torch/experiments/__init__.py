@@ -12,6 +12,7 @@ Modules, lowest first:
 * ``figures`` -- Fig. 2 (greedy paths) and Figs. 3-5 (steps per episode);
 * ``configfile`` -- read TOML/YAML config files, write TOML;
 * ``outputs`` -- ``results.json`` and every other file a run writes, atomically;
+* ``curves`` -- per-episode learning curves of a tabular batch (CSV, TensorBoard);
 * ``bench_maps`` -- a learner on the rows of a Moving AI scenario file;
 * ``bench_multi`` -- the same on many maps at once (per-map records and totals).
 * ``evaluate`` -- a map-conditioned policy on a map pool against the planner; policy files.
@@ -27,6 +28,9 @@ Example:
 from .atomic import check_out_dir, check_out_file, write_atomic
 from .bench_maps import format_bench, resolve_bench_inputs, run_bench, scenario_warnings
 from .bench_multi import expand_maps, format_bench_maps, run_bench_maps
+from .curves import (
+    CURVE_COLUMNS, curve_rows, curves_csv_text, tensorboard_writer_class, write_curves_csv, write_curves_tensorboard,
+)
 from .configfile import (
     MAX_CONFIG_BYTES, ConfigError, dump_toml, load_config_file, loads_toml, normalise_keys, read_config_bytes,
     section_for, write_toml,

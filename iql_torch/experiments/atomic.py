@@ -57,6 +57,8 @@ def check_out_dir(path, what: str = "--out") -> Path:
         ...
         NotADirectoryError: [Errno 20] --out .../f/out: .../f is a file, not a folder
     """
+    if not os.fspath(path).strip():
+        raise ValueError(f"{what}: an empty path")
     path = Path(path)
     base = _first_existing(path)
     if not base.is_dir():
@@ -75,9 +77,13 @@ def check_out_file(path, what: str = "--json") -> Path:
         ...
         IsADirectoryError: [Errno 21] --json ...: is a folder, not a file
     """
+    if not os.fspath(path).strip():
+        raise ValueError(f"{what}: an empty path")
     path = Path(path)
     if path.is_dir():
         raise IsADirectoryError(errno.EISDIR, f"{what} {path}: is a folder, not a file")
+    if path.exists() and not os.access(path, os.W_OK):  # replacing it would go past its permissions
+        raise PermissionError(errno.EACCES, f"{what}: cannot write {path}: Permission denied (a read-only file)")
     if path.exists() and (_in_place(path) or not path.is_file()):
         return path  # a device or a pipe (/dev/stdout): written in place
     base = _first_existing(Path(os.path.realpath(path)).parent)

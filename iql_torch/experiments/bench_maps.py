@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from iql_torch.train import TrainSettings, train_batch
+from iql_torch.train import TrainSettings, check_run_size, train_batch
 from iql_torch.world import GridProblem, load_scenarios, path_length, scenario_file_beside, shortest_path_lengths
 
 from .inputs import map_spec_for_scen, resolve_map, resolve_scen
@@ -142,6 +142,12 @@ def run_bench(
     n = len(sc)
     starts = [s.start for s in sc]
     goals = [s.goal for s in sc]
+    budget = TrainSettings(max_episodes=episodes, repeat=repeat, max_env_steps=max_env_steps, time_limit=time_limit)
+    one = algo_configs([algo], alpha, gamma, q_init, shaping=shaping, trace_lambda=trace_lambda,
+                       planning_steps=planning_steps, planning=planning)
+    check_run_size(sum(1 for a, b in zip(starts, goals) if a != b), grid_map.height * grid_map.width, 8,
+                   max_steps or 4 * grid_map.height * grid_map.width, budget,
+                   [one[0].replace(**overrides)] if overrides else one, option="--rows")  # before the optima
     opt = shortest_path_lengths(grid_map, starts, goals).tolist()
     warnings, row_warn = scenario_warnings(grid_map, sc, opt, scen_source, first_row)
     if strict and warnings:
@@ -157,7 +163,6 @@ def run_bench(
                             planning_steps=planning_steps, planning=planning)
         if overrides:
             cfgs = [cfgs[0].replace(**overrides)] * len(todo)
-        budget = TrainSettings(max_episodes=episodes, repeat=repeat, max_env_steps=max_env_steps, time_limit=time_limit)
         batch = train_batch(problem, cfgs, budget,
                             [seeds[i] for i in todo], backend=backend, progress=progress, capture=capture)  # one batch
         g, m = batch.result.greedy, batch.result.metrics

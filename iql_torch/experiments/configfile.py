@@ -40,7 +40,7 @@ else:  # pragma: no cover - Python 3.10
     except ImportError:  # pragma: no cover
         _toml = None
 
-__all__ = ["ConfigError", "MAX_CONFIG_BYTES", "read_config_bytes", "load_config_file", "loads_toml", "dump_toml", "write_toml", "section_for", "normalise_keys"]
+__all__ = ["ConfigError", "MAX_CONFIG_BYTES", "MAX_CONFIG_DEPTH", "check_depth", "read_config_bytes", "load_config_file", "loads_toml", "dump_toml", "write_toml", "section_for", "normalise_keys"]
 
 
 class ConfigError(ValueError):
@@ -70,6 +70,30 @@ def loads_toml(text: str) -> dict:
         return _toml.loads(text)
     except _toml.TOMLDecodeError as e:
         raise ConfigError(f"invalid TOML: {e}") from None
+    except RecursionError:  # the parser recurses into nested arrays and inline tables
+        raise ConfigError(f"invalid TOML: nested more than {MAX_CONFIG_DEPTH} levels deep") from None
+
+
+#: the deepest nesting of tables and arrays a config file may hold (an option is a value, a list or a table of them)
+MAX_CONFIG_DEPTH = 16
+
+
+def check_depth(data, max_depth: int = MAX_CONFIG_DEPTH) -> None:
+    """ConfigError where ``data`` nests dicts and lists more than ``max_depth`` levels deep (looked at without recursion).
+
+    Example:
+        >>> check_depth({"a": [[1]]}), check_depth({"a": [[1]]}, 2)
+        Traceback (most recent call last):
+        ...
+        iql_torch.experiments.configfile.ConfigError: nested more than 2 levels deep
+    """
+    todo = [(data, 0)]
+    while todo:
+        v, d = todo.pop()
+        if isinstance(v, (dict, list, tuple)):
+            if d >= max_depth:
+                raise ConfigError(f"nested more than {max_depth} levels deep")
+            todo += [(x, d + 1) for x in (v.values() if isinstance(v, dict) else v)]
 
 
 #: the largest config file read (a config file is a few lines; this stops /dev/zero-like inputs)
@@ -132,6 +156,8 @@ def load_config_file(path: str | os.PathLike) -> dict:
             data = yaml.safe_load(text)
         except yaml.YAMLError as e:
             raise ConfigError(f"{path}: invalid YAML: {str(e).splitlines()[0]}") from None
+        except RecursionError:
+            raise ConfigError(f"{path}: invalid YAML: nested more than {MAX_CONFIG_DEPTH} levels deep") from None
         data = {} if data is None else data
     else:
         try:
@@ -140,6 +166,10 @@ def load_config_file(path: str | os.PathLike) -> dict:
             raise ConfigError(f"{path}: {e}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: the top level of a config file must be a table of options, got {type(data).__name__}")
+    try:
+        check_depth(data)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
     return data
 
 

@@ -27,8 +27,9 @@ from pathlib import Path
 
 import torch
 
-from iql_torch.rl import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, ConvQ, MapPoolEnv, NeuralSettings, VINQ, make_net, \
-    path_gaps, read_net_file
+from iql_torch.core.files import FileRefused
+from iql_torch.rl import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, ConvQ, MapPoolEnv, NeuralSettings, VINQ, \
+    check_net_config, check_weights, make_net, path_gaps, read_net_file
 from iql_torch.train import TrainSettings, train_batch
 from iql_torch.world import GridProblem, MapFilePool, parse_pool, path_length, shortest_path_lengths
 
@@ -69,11 +70,15 @@ def save_policy(net, path) -> Path:
 def load_policy(path, device=None):
     """The network :func:`save_policy` wrote to ``path``, or a ``train-neural`` checkpoint's (in eval mode, on ``device``).
 
-    A ``train-neural`` checkpoint (``OUT/checkpoint.pt`` of a ``conv`` / ``vin`` run on a
-    pool) is a full pickle: it is unpickled (``weights_only=False``) only after the safe
-    load fails, and its net is rebuilt from the saved settings: load only your own.
+    Both are plain data read with ``torch.load(weights_only=True)``
+    (:func:`~iql_torch.rl.read_net_file`: nothing in the file runs); a ``train-neural``
+    checkpoint's net (``OUT/checkpoint.pt`` of a ``conv`` / ``vin`` run on a pool) is rebuilt
+    from its saved settings. The net's config is checked against
+    :data:`~iql_torch.rl.netfiles.NET_LIMITS` before the net is built, its weights for
+    shape and finite values.
 
-    Raises a ``ValueError`` naming the file for anything but a policy file of this format.
+    Raises a ``ValueError`` naming the file for anything but a policy file of this format
+    (or a checkpoint), and for a file that needs arbitrary unpickling (refused, never run).
 
     Example:
         >>> import tempfile
@@ -82,43 +87,53 @@ def load_policy(path, device=None):
         >>> load_policy(p)  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         ...
-        ValueError: .../x.pt: not a policy file (...)
+        iql_torch.core.files.FileRefused: .../x.pt: not a readable policy file (...)
     """
     path = Path(path)
-    obj, err = read_net_file(path)
-    if obj is None:
-        raise ValueError(f"{path}: not a policy file ({type(err).__name__}: "
-                         f"{str(err).splitlines()[0] if str(err) else ''})")
-    if isinstance(obj, dict) and obj.get("format") == NEURAL_CHECKPOINT_FORMAT:
+    obj = read_net_file(path, "policy file")
+    if obj["format"] == NEURAL_CHECKPOINT_FORMAT:
         return _net_of_checkpoint(obj, path, device)
-    if not isinstance(obj, dict) or obj.get("format") != POLICY_FORMAT:
-        got = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
-        raise ValueError(f"{path}: not a policy file (format {got!r}, expected {POLICY_FORMAT!r})")
     kind = obj.get("net")
     if kind not in _NETS:
-        raise ValueError(f"{path}: unknown net {kind!r} (known: {sorted(_NETS)})")
+        raise FileRefused(f"{path}: unknown net {kind!r} (known: {sorted(_NETS)})")
+    config = check_net_config(kind, obj.get("config"), path)
+    keys = {k: obj.get(k) for k in ("in_keys", "out_keys")}
+    for k, v in keys.items():
+        if not isinstance(v, list) or not all(isinstance(x, (str, tuple, list)) for x in v):
+            raise FileRefused(f"{path}: a {kind} policy file whose {k} is {v!r}, not a list of keys")
+    check_weights(obj.get("state_dict"), path, f"{kind} net weights")
     try:
-        net = _NETS[kind](**obj["config"], in_keys=obj["in_keys"], out_keys=obj["out_keys"])
+        net = _NETS[kind](**config, **keys)
         net.load_state_dict(obj["state_dict"])
-    except (KeyError, TypeError, RuntimeError) as e:
-        raise ValueError(f"{path}: a broken {kind} policy file ({type(e).__name__}: {e})") from None
+    except (KeyError, TypeError, RuntimeError, ValueError) as e:
+        first = " ".join(x.strip() for x in str(e).strip().splitlines()[:2])
+        raise FileRefused(f"{path}: a broken {kind} policy file ({type(e).__name__}: {first})") from None
     return net.to(device).eval() if device is not None else net.eval()
 
 
 def _net_of_checkpoint(obj: dict, path: Path, device=None):
     """The online net of a ``train-neural`` checkpoint, rebuilt from its settings (conv / vin nets only)."""
+    saved = obj.get("settings")
+    if not isinstance(saved, dict):
+        raise FileRefused(f"{path}: an invalid or tampered train-neural checkpoint: "
+                          f"{'no settings in it' if saved is None else 'its settings are not a dict'}")
     try:
-        settings = NeuralSettings(**obj["settings"])
-        weights = obj["net"]
-    except (KeyError, TypeError, ValueError) as e:
-        raise ValueError(f"{path}: a train-neural checkpoint without its settings or net weights (written before "
-                         f"they were saved? {type(e).__name__}: {e})") from None
+        settings = NeuralSettings(**saved)
+    except (TypeError, ValueError) as e:
+        raise FileRefused(f"{path}: an invalid or tampered train-neural checkpoint: its settings: {e}") from None
     if settings.net not in _NETS:
-        raise ValueError(f"{path}: a train-neural checkpoint of a {settings.net!r} net on one map: evaluate runs the "
-                         f"map-conditioned nets {sorted(_NETS)} (its held-out numbers are in results.json)")
-    pool = parse_pool(settings.pool, n_actions=settings.n_actions, corner_cutting=settings.corner_cutting)
-    net = make_net(settings, pool.height, pool.width)
-    net.load_state_dict(weights)
+        raise FileRefused(f"{path}: a train-neural checkpoint of a {settings.net!r} net on one map: evaluate runs the "
+                          f"map-conditioned nets {sorted(_NETS)} (its held-out numbers are in results.json)")
+    sizes = {"channels": list(settings.conv_channels)} if settings.net == "conv" else \
+        {"k": settings.vin_k, "hidden": settings.vin_hidden}
+    check_net_config(settings.net, {"n_actions": settings.n_actions, **sizes}, path)  # before any allocation
+    net = make_net(settings, 1, 1)  # conv and vin nets are fully convolutional: no map size in their weights
+    weights = check_weights(obj.get("net"), path, f"{settings.net} net weights")
+    try:
+        net.load_state_dict(weights)
+    except (KeyError, TypeError, RuntimeError) as e:
+        first = " ".join(x.strip() for x in str(e).strip().splitlines()[:2])
+        raise FileRefused(f"{path}: its {settings.net} net weights do not fit its settings ({first})") from None
     return net.to(device).eval() if device is not None else net.eval()
 
 

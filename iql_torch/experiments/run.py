@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
 from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig, resolve_algos
-from iql_torch.train import BatchRun, TrainSettings, train_batch
+from iql_torch.train import BatchRun, TrainSettings, check_run_size, train_batch
 from iql_torch.world import GridProblem
 
 from .inputs import endpoints, map_digest, optimum, resolve_map
@@ -195,6 +195,11 @@ def prepare(settings: ReproduceSettings) -> Prepared:
     start, goal = endpoints(grid_map, scen, settings.start, settings.goal)
     names = settings.algo_names()
     n = settings.seeds
+    ts = TrainSettings(max_episodes=settings.episodes, repeat=settings.repeat, max_env_steps=settings.max_env_steps,
+                       time_limit=settings.time_limit)
+    cap = settings.max_steps or 4 * grid_map.height * grid_map.width
+    distinct = algo_configs(names, settings.alpha, settings.gamma, settings.q_init, **settings.learner_options())
+    check_run_size(n * len(names), grid_map.height * grid_map.width, 8, cap, ts, distinct)  # before any per-env list
     cfgs = algo_configs([a for a in names for _ in range(n)], settings.alpha, settings.gamma, settings.q_init,
                         **settings.learner_options())
     seeds = [settings.seed + i for _ in names for i in range(n)]
@@ -203,8 +208,6 @@ def prepare(settings: ReproduceSettings) -> Prepared:
         max_steps=settings.max_steps, device=settings.device,
     )
     opt = optimum(grid_map, start, goal)
-    ts = TrainSettings(max_episodes=settings.episodes, repeat=settings.repeat, max_env_steps=settings.max_env_steps,
-                       time_limit=settings.time_limit)
     groups = [list(range(k * n, (k + 1) * n)) for k in range(len(names))]
     return Prepared(settings, grid_map, scen, source, start, goal, names, cfgs, seeds, problem, opt, ts, groups)
 

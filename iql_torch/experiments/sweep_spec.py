@@ -13,6 +13,11 @@ a hash of its canonical settings (with the map's and its scenario file's content
 the same shard has the same id on any machine, in any folder, in any sweep file.
 Row ``r`` with seed ``s`` trains with the env seed ``s * ROW_SEED_STRIDE + r``.
 
+The grid's size is worked out from its axes before any per-shard list is built: past
+:data:`MAX_SHARDS` shards or :data:`MAX_RUNS` runs (table rows) it is refused in one line
+naming every axis and its length. Only regular files of at most :data:`MAX_MAP_BYTES` are
+read as maps and scenario files (a FIFO or a device that a glob matches is named and refused).
+
 Example:
     >>> import pathlib, tempfile
     >>> p = pathlib.Path(tempfile.mkdtemp()) / "s.toml"
@@ -32,9 +37,12 @@ import itertools
 import json
 import math
 import os
+import reprlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from iql_torch.core.files import open_regular
+from iql_torch.core.numeric import float32_problem
 from iql_torch.learn import ABLATIONS, ALGOS
 from iql_torch.world import load_scenarios, scenario_file_beside, shipped_names, shipped_path
 
@@ -43,26 +51,41 @@ from .configfile import ConfigError, load_config_file
 from .run import algo_configs
 from .settings import ReproduceSettings, dataclass_defaults
 
-__all__ = ["SHARD_FORMAT", "ROW_SEED_STRIDE", "HYPER_KEYS", "SweepSpec", "Shard", "load_sweep", "parse_sweep",
-           "plan_shards", "shard_id"]
+__all__ = ["SHARD_FORMAT", "ROW_SEED_STRIDE", "HYPER_KEYS", "MAX_SHARDS", "MAX_RUNS", "MAX_MAP_BYTES", "SweepSpec",
+           "Shard", "check_grid", "load_sweep", "parse_sweep", "plan_shards", "shard_id"]
 
 #: the format tag of a shard's settings and of its JSON file
 SHARD_FORMAT = "iql_torch.sweep-shard/1"
 #: row r with seed s trains with env seed ``s * ROW_SEED_STRIDE + r`` (seed 0: row r's bench-maps seed)
 ROW_SEED_STRIDE = 2**20
+#: the most shards a sweep may have (the plan holds a dict per shard, and plan.json a line)
+MAX_SHARDS = 100_000
+#: the most runs (results table rows, all held in memory at the end) a sweep may have
+MAX_RUNS = 1_000_000
+#: the largest map or scenario file a sweep reads
+MAX_MAP_BYTES = 64 << 20
 _REP = dataclass_defaults(ReproduceSettings)
+_SHORT = reprlib.Repr()
+_SHORT.maxlevel, _SHORT.maxlist, _SHORT.maxstring, _SHORT.maxother = 3, 8, 60, 60
+
+
+def _r(v) -> str:
+    """``repr(v)``, cut short (a hostile file's value may be huge or deeply nested)."""
+    return _SHORT.repr(v)
 
 
 def _num(lo=None, hi=None, lo_open=False, integer=False):
     """A checker: a TOML number (an integer where ``integer``) in [lo, hi] (``lo_open``: (lo, hi])."""
     def check(v):
         if isinstance(v, bool) or not isinstance(v, int if integer else (int, float)):
-            got = f"the string {v!r}" if isinstance(v, str) else f"{type(v).__name__} {v!r}"
+            got = f"the string {_r(v)}" if isinstance(v, str) else f"{type(v).__name__} {_r(v)}"
             raise ValueError(f"expected {'an integer' if integer else 'a number'}, got {got}")
-        if not integer and not math.isfinite(v):
-            raise ValueError(f"expected a finite number, got {v!r}")
+        if not integer and not math.isfinite(v if isinstance(v, float) or abs(v) < 2**1023 else math.inf):
+            raise ValueError(f"expected a finite number, got {_r(v)}")
+        if not integer and float32_problem(v):  # every learning setting becomes a float32 tensor
+            raise ValueError(f"{_r(v)} is {float32_problem(v)}")
         if (lo is not None and (v < lo or (lo_open and v == lo))) or (hi is not None and v > hi):
-            raise ValueError(f"must lie in {'(' if lo_open else '['}{lo}, {hi}], got {v!r}")
+            raise ValueError(f"must lie in {'(' if lo_open else '['}{lo}, {hi}], got {_r(v)}")
         return v if integer else float(v)
     return check
 
@@ -70,7 +93,7 @@ def _num(lo=None, hi=None, lo_open=False, integer=False):
 def _choice(*names):
     def check(v):
         if v not in names:
-            raise ValueError(f"choose from {', '.join(names)}; got {v!r}")
+            raise ValueError(f"choose from {', '.join(names)}; got {_r(v)}")
         return v
     return check
 
@@ -155,17 +178,17 @@ def parse_sweep(data: dict, source: str = "<sweep>", base: "str | os.PathLike" =
         raise _err(source, "maps", "missing: give a list of map files, globs or shipped names")
     maps = [d["maps"]] if isinstance(d["maps"], str) else d["maps"]
     if not isinstance(maps, list) or not maps or not all(isinstance(m, str) and m for m in maps):
-        raise _err(source, "maps", f"expected a list of map files, globs or shipped names, got {d['maps']!r}")
+        raise _err(source, "maps", f"expected a list of map files, globs or shipped names, got {_r(d['maps'])}")
     algos = d.get("algos", ["iql"])
     algos = [algos] if isinstance(algos, str) else algos
     table = {**ALGOS, **ABLATIONS}
     if not isinstance(algos, list) or not algos or not all(isinstance(a, str) for a in algos):
-        raise _err(source, "algos", f"expected a list of algorithm names, got {algos!r}")
+        raise _err(source, "algos", f"expected a list of algorithm names, got {_r(algos)}")
     for a in algos:
         if a not in table:
             raise _err(source, "algos", f"unknown algorithm {a!r}; choose from {', '.join(table)}")
     if len(set(algos)) != len(algos):
-        raise _err(source, "algos", f"an algorithm is listed twice: {algos!r}")
+        raise _err(source, "algos", f"an algorithm is listed twice: {_r(algos)}")
     axes = {}
     for k, check in HYPER_KEYS.items():
         if k not in d:
@@ -178,7 +201,7 @@ def parse_sweep(data: dict, source: str = "<sweep>", base: "str | os.PathLike" =
         except ValueError as e:
             raise _err(source, k, str(e)) from None
         if len(set(axes[k])) != len(axes[k]):
-            raise _err(source, k, f"a value is listed twice: {d[k]!r}")
+            raise _err(source, k, f"a value is listed twice: {_r(d[k])}")
     rows = d.get("rows", 8)
     if rows != "all":
         try:
@@ -190,7 +213,7 @@ def parse_sweep(data: dict, source: str = "<sweep>", base: "str | os.PathLike" =
         if isinstance(seeds, list):
             seeds = tuple(_num(0, 2**42, integer=True)(s) for s in seeds)
             if not seeds or len(set(seeds)) != len(seeds):
-                raise ValueError(f"expected distinct seeds, got {list(seeds)!r}")
+                raise ValueError(f"expected distinct seeds, got {_r(list(seeds))}")
         else:
             seeds = tuple(range(_num(1, 2**20, integer=True)(seeds)))
     except ValueError as e:
@@ -203,11 +226,17 @@ def parse_sweep(data: dict, source: str = "<sweep>", base: "str | os.PathLike" =
                 out[k] = check(d[k])
             except ValueError as e:
                 raise _err(source, k, str(e)) from None
+    if out.get("table") == "parquet":
+        try:
+            import pyarrow.parquet  # noqa: F401
+        except ImportError:
+            raise _err(source, "table", "'parquet' needs pyarrow, not installed here: from the checkout, "
+                                        ".venv/bin/pip install -e \".[parquet]\" (or table = \"csv\")") from None
     if "device" in d and (not isinstance(d["device"], str) or not d["device"]):
-        raise _err(source, "device", f"expected a device name (cpu, cuda, auto), got {d['device']!r}")
+        raise _err(source, "device", f"expected a device name (cpu, cuda, auto), got {_r(d['device'])}")
     ray = d.get("ray", {})
     if not isinstance(ray, dict):
-        raise _err(source, "ray", f"expected a table ([ray]), got {ray!r}")
+        raise _err(source, "ray", f"expected a table ([ray]), got {_r(ray)}")
     ray_opts = {}
     for k, v in ray.items():
         k2 = str(k).replace("-", "_")
@@ -219,9 +248,42 @@ def parse_sweep(data: dict, source: str = "<sweep>", base: "str | os.PathLike" =
             raise ConfigError(f"{source}: key 'ray.{k}': {e}") from None
     spec = SweepSpec(tuple(maps), tuple(algos), axes, None if rows == "all" else rows, seeds, ray=ray_opts,
                      device=d.get("device", "cpu"), base=os.fspath(base), source=source, **out)
+    check_grid(spec)  # before the grid's configs are built one by one
     for _ in _combos(spec, source):  # every config of the grid can be built
         pass
     return spec
+
+
+def check_grid(spec: SweepSpec, maps: "list[tuple[int, int]] | None" = None) -> tuple[int, int]:
+    """``(shards, runs)`` of the grid, or a :class:`ConfigError` past :data:`MAX_SHARDS` or :data:`MAX_RUNS`
+    naming every axis and its length.
+
+    ``maps``: ``(rows, shards per seed)`` of each map found; None: before the ``maps`` entries
+    are expanded, so each counts as one map of one row (the counts are lower bounds).
+
+    Example:
+        >>> spec = parse_sweep({"maps": ["shipped:empty-8-8"], "alpha": [0.1, 0.2], "seeds": 3})
+        >>> check_grid(spec, [(8, 1), (5, 1)])
+        (12, 78)
+        >>> check_grid(parse_sweep({"maps": ["x.map"]}), [(10**6, 1)] * 2)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        iql_torch.experiments.configfile.ConfigError: <sweep>: the grid has 2 shards but 2,000,000 runs (algos 1 x maps 2 x seeds 1 x 2,000,000 rows in 2 shards per seed), more than a sweep may have ...
+    """
+    combos = len(spec.algos) * math.prod(len(v) for v in spec.axes.values())
+    lower = maps is None
+    rows, chunks = (len(spec.maps), len(spec.maps)) if lower else (sum(m[0] for m in maps), sum(m[1] for m in maps))
+    shards, runs = combos * len(spec.seeds) * chunks, combos * len(spec.seeds) * rows
+    if shards > MAX_SHARDS or runs > MAX_RUNS:
+        axes = [f"algos {len(spec.algos)}", *(f"{k} {len(v)}" for k, v in spec.axes.items()),
+                f"maps {'entries ' if lower else ''}{len(spec.maps) if lower else len(maps)}", f"seeds {len(spec.seeds)}"]
+        axes.append(f"rows {'all' if spec.rows is None else spec.rows} per map, {spec.rows_per_shard} per shard" if lower
+                    else f"{rows:,} rows in {chunks:,} shards per seed")
+        least = "at least " if lower else ""
+        raise ConfigError(f"{spec.source}: the grid has {least}{shards:,} shards {'and' if shards > MAX_SHARDS else 'but'} "
+                          f"{least}{runs:,} runs ({' x '.join(axes)}), more than a sweep may have ({MAX_SHARDS:,} "
+                          f"shards, {MAX_RUNS:,} runs): shorten an axis or split the sweep into several files")
+    return shards, runs
 
 
 def load_sweep(path: "str | os.PathLike") -> SweepSpec:
@@ -235,7 +297,11 @@ def load_sweep(path: "str | os.PathLike") -> SweepSpec:
         >>> s.seeds, s.ray
         ((3, 5), {'num_cpus': 2.0})
     """
-    return parse_sweep(load_config_file(path), str(path), ".")
+    try:
+        data = load_config_file(path)
+    except RecursionError:  # the TOML parser recurses once per level of nesting
+        raise ConfigError(f"{path}: nested too deeply for a sweep file (its values are numbers, names or lists of them)") from None
+    return parse_sweep(data, str(path), ".")
 
 
 def _combos(spec: SweepSpec, source: str):
@@ -256,8 +322,15 @@ def _combos(spec: SweepSpec, source: str):
             yield algo, hp, over, cfg
 
 
-def _file_hash(p: "Path | None") -> "str | None":
-    return None if p is None else hashlib.sha256(p.read_bytes()).hexdigest()[:16]
+def _file_hash(p: "Path | None", what: str, source: str) -> "str | None":
+    """The content hash of a map or scenario file, read only if it is a regular file of at most MAX_MAP_BYTES."""
+    if p is None:
+        return None
+    try:
+        with open_regular(p, what, MAX_MAP_BYTES) as f:
+            return hashlib.sha256(f.read(MAX_MAP_BYTES + 1)).hexdigest()[:16]
+    except ValueError as e:  # not a regular file, or too large
+        raise _err(source, "maps", str(e)) from None
 
 
 def _expand_maps(spec: SweepSpec) -> list[tuple[Path, str]]:
@@ -270,8 +343,8 @@ def _expand_maps(spec: SweepSpec) -> list[tuple[Path, str]]:
             hits = [(shipped_path(n), n) for n in sorted(n for n in names if fnmatch.fnmatch(n, m[8:]))]
         elif any(c in m for c in "*?["):
             hits = [(Path(h), None) for h in sorted(_glob.glob(os.path.join(spec.base, m)))]
-        elif os.path.isfile(os.path.join(spec.base, m)):
-            hits = [(Path(spec.base, m), None)]
+        elif os.path.exists(os.path.join(spec.base, m)) and not os.path.isdir(os.path.join(spec.base, m)):
+            hits = [(Path(spec.base, m), None)]  # a FIFO or a device too: refused, by name, when read
         elif "/" not in m and os.sep not in m and m in shipped_names() and not m.endswith(".scen"):
             hits = [(shipped_path(m), m)]
         else:
@@ -358,12 +431,17 @@ def plan_shards(spec: SweepSpec) -> list[Shard]:
         >>> [s.settings["rows"] for s in plan_shards(spec)], plan_shards(spec)[0].settings["seed"]
         ([[0, 2], [2, 4], [4, 5]], 7)
     """
+    found = _expand_maps(spec)
+    check_grid(spec, [(1, 1)] * len(found))  # before any file is read
     maps = []
-    for p, load_as in _expand_maps(spec):
+    for p, load_as in found:
+        msha = _file_hash(p, "map file", spec.source)
+        ssha = _file_hash(scenario_file_beside(p), "scenario file", spec.source)
         n = _row_count(p)
         want = (n or 1) if spec.rows is None else spec.rows if n is None else min(spec.rows, n)
         step = want if n is None else spec.rows_per_shard  # uncountable rows: one shard, to report the error once
-        maps.append((p, load_as, want, step, _file_hash(p), _file_hash(scenario_file_beside(p))))
+        maps.append((p, load_as, want, step, msha, ssha))
+    check_grid(spec, [(m[2], -(-m[2] // m[3])) for m in maps])
     keys = set()
     out = []
     for algo, hp, over, cfg in _combos(spec, spec.source):

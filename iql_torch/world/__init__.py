@@ -27,7 +27,7 @@ from .formats import ASCII_BLOCKED, ASCII_FREE, ASCII_MARKERS, MOVINGAI_BLOCKED,
 from .gridmap import GridMap, load_ascii, load_map
 from .planner import distance_to_goal, neighbor_moves, octile_distance, path_length, shortest_path, shortest_path_lengths
 from .pairs import PairPool, all_pairs, split_pairs
-from .pools import MapFilePool, PoolDraw, RandomMapPool, parse_pool
+from .pools import MapFilePool, PoolDraw, PoolDrawError, RandomMapPool, parse_pool
 from .problem import GridProblem
 from .render import AGENT, FREE, GOAL, OBSTACLE, PATH_COLOURS, START, render_ascii, render_rgb, save_png
 from .scenarios import Scenario, load_scenarios, save_scenarios

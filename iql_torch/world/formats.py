@@ -27,6 +27,8 @@ from typing import Sequence
 
 import torch
 
+from iql_torch.core.numeric import ascii_int
+
 from .errors import MapFormatError
 
 __all__ = ["MOVINGAI_FREE", "MOVINGAI_BLOCKED", "ASCII_FREE", "ASCII_BLOCKED", "ASCII_MARKERS"]
@@ -101,9 +103,9 @@ def _header_int(label: str, lineno: int, line: str, key: str) -> int:
     if len(parts) != 2 or parts[0].lower() != key:
         raise MapFormatError(label, lineno, f"expected '{key} <integer>', got {line.strip()!r}")
     try:
-        value = int(parts[1])
+        value = ascii_int(parts[1])
     except ValueError:
-        raise MapFormatError(label, lineno, f"{key} {parts[1]!r} is not an integer") from None
+        raise MapFormatError(label, lineno, f"{key} {parts[1]!r} is not an integer (ASCII digits)") from None
     if value < 1:
         raise MapFormatError(label, lineno, f"{key} must be positive, got {value}")
     return value

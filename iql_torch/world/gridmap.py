@@ -24,6 +24,8 @@ from typing import Sequence, Union
 
 import torch
 
+from iql_torch.core.files import write_atomic
+
 from .errors import EndpointError
 from .formats import _is_ascii_file, _parse_ascii, _parse_movingai
 from .validate import _as_cell
@@ -205,9 +207,7 @@ class GridMap:
             >>> load_map(p) == GridMap.from_ascii(".#\\n..", name="t")
             True
         """
-        path = Path(path)
-        path.write_text(self.to_movingai(), encoding="ascii")
-        return path
+        return write_atomic(Path(path), self.to_movingai().encode("ascii"))
 
     # ------------------------------------------------------------ construction
     @classmethod

@@ -45,6 +45,7 @@ from typing import NamedTuple
 
 import torch
 
+from iql_torch.core.numeric import ascii_float, ascii_int
 from iql_torch.core.rng import Lane, uniform
 
 from .gridmap import GridMap, load_map
@@ -52,7 +53,7 @@ from .pairs import check_pairs, drawable_cells, move_labels, parse_pairs, pick_i
 from .scenarios import load_scenarios
 from .shipped import scenario_file_beside
 
-__all__ = ["PoolDraw", "RandomMapPool", "MapFilePool", "parse_pool"]
+__all__ = ["PoolDraw", "PoolDrawError", "RandomMapPool", "MapFilePool", "parse_pool"]
 
 MAX_TRIES = 16  #: at most this many redraws of a random map per reset (4 bits of the cell key)
 _CELL_BITS = 24
@@ -137,7 +138,7 @@ class RandomMapPool:
     def draw(self, seed: torch.Tensor, counter: torch.Tensor) -> PoolDraw:
         """A map and a (start, goal) pair for each env from ``uniform(seed, counter, ...)``.
 
-        Raises a ``RuntimeError`` when ``max_tries`` maps in a row have no two connected
+        Raises :class:`PoolDrawError` when ``max_tries`` maps in a row have no two connected
         free cells (a density near 1).
         """
         _check_seed_counter(seed, counter)
@@ -170,9 +171,22 @@ class RandomMapPool:
                 goal[b], start[b] = comp[i], comp[pos]
             todo = torch.tensor(left, dtype=torch.int64, device=dev)
         if todo.numel():
-            raise RuntimeError(f"RandomMapPool {self.spec}: {self.max_tries} maps in a row without two connected free "
+            raise PoolDrawError(f"RandomMapPool {self.spec}: {self.max_tries} maps in a row without two connected free "
                                f"cells (env {int(todo[0])}); lower the density")
         return PoolDraw(obstacles.view(B, H, W), start, goal, torch.full((B,), -1, dtype=torch.int64, device=dev))
+
+
+class PoolDrawError(ValueError, RuntimeError):
+    """A random pool that drew ``max_tries`` maps in a row without two connected free cells: its density is too high.
+
+    A ValueError (one line at the command line) and a RuntimeError.
+
+    Example:
+        >>> RandomMapPool(1, 2, 0.99, max_tries=1).draw(torch.arange(1), torch.zeros(1, dtype=torch.int64))
+        Traceback (most recent call last):
+        ...
+        iql_torch.world.pools.PoolDrawError: RandomMapPool random:1x2:0.99: 1 maps in a row without two connected free cells (env 0); lower the density
+    """
 
 
 @dataclass(frozen=True)
@@ -360,10 +374,16 @@ def parse_pool(spec, *, n_actions: int = 8, corner_cutting: bool = False, pad: b
             raise bad
         h, w = parts[1].split("x")
         try:
-            height, width, density = int(h), int(w), float(parts[2])
+            height, width, density = ascii_int(h), ascii_int(w), ascii_float(parts[2])
         except ValueError:
             raise bad from None
         if height < 1 or width < 1 or not 0.0 <= density < 1.0:
             raise bad
-        return RandomMapPool(height, width, density, n_actions, corner_cutting, **kwargs)
+        pool = RandomMapPool(height, width, density, n_actions, corner_cutting, **kwargs)
+        pairs = (height * (width - 1) + width * (height - 1)) * (1.0 - density) ** 2
+        if pairs < 1.0:  # then most draws have no start and goal; at >= 1, 16 failed draws in a row are ~1e-7
+            raise ValueError(f"pool spec {spec!r}: at density {density:g} a {height}x{width} map has {pairs:.2g} pairs "
+                             f"of free neighbour cells on average, too few to draw a start and a goal; lower the "
+                             f"density")
+        return pool
     return MapFilePool.from_files(_map_files(spec), n_actions=n_actions, corner_cutting=corner_cutting, pad=pad, **kwargs)

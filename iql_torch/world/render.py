@@ -20,11 +20,14 @@ Example:
 
 from __future__ import annotations
 
+import io
 import os
 from typing import Iterable
 
 import numpy as np
 import torch
+
+from iql_torch.core.files import write_atomic
 
 __all__ = [
     "FREE",
@@ -257,5 +260,7 @@ def save_png(path: str | os.PathLike, rgb: np.ndarray) -> str:
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[-1] != 3:
         raise ValueError(f"rgb must be a uint8 array [H, W, 3], got {rgb.dtype} {rgb.shape}")
     path = os.fspath(path)
-    Image.fromarray(rgb).save(path, format="PNG")
+    buf = io.BytesIO()
+    Image.fromarray(rgb).save(buf, format="PNG")
+    write_atomic(path, buf.getvalue())  # a failure: "cannot write PATH: reason", no temporary file left
     return path

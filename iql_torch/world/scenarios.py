@@ -1,7 +1,8 @@
 """Benchmark scenarios: :class:`Scenario` rows of Moving AI ``.scen`` files, read and written.
 
 Both styles are read: ``version 1`` (tab-separated) and the older ``version 1.0`` or
-no-version-line (whitespace-separated) one; :func:`save_scenarios` writes ``version 1``.
+no-version-line (whitespace-separated) one; any other version is refused (its layout is
+not known here). :func:`save_scenarios` writes ``version 1``.
 
 Example:
     >>> import tempfile, os
@@ -18,6 +19,9 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Union
+
+from iql_torch.core.files import write_atomic
+from iql_torch.core.numeric import ascii_float, ascii_int
 
 from .errors import EndpointError, MapFormatError
 from .gridmap import GridMap
@@ -85,6 +89,8 @@ class Scenario:
 
 _SCEN_FIELDS = ("bucket", "map", "width", "height", "start_x", "start_y", "goal_x", "goal_y", "optimal_length")
 _VERSION_RE = re.compile(r"^version\s+(\S+)\s*$", re.IGNORECASE)
+#: the Moving AI scenario versions read, and whether each is tab-separated
+_VERSIONS = {"1": True, "1.0": False}
 
 
 def load_scenarios(path: PathLike, grid_map: GridMap | None = None) -> list[Scenario]:
@@ -118,10 +124,10 @@ def load_scenarios(path: PathLike, grid_map: GridMap | None = None) -> list[Scen
             match = _VERSION_RE.match(line)
             if match:
                 version = match.group(1)
-                try:
-                    tab_style = float(version) >= 1.0 and version != "1.0"
-                except ValueError:
-                    raise MapFormatError(label, lineno, f"unknown scenario version {version!r}") from None
+                if version not in _VERSIONS:
+                    raise MapFormatError(label, lineno, f"unknown scenario version {version!r} (known: "
+                                                        f"{', '.join(_VERSIONS)})")
+                tab_style = _VERSIONS[version]
                 continue
             if line.lower().startswith("version"):
                 raise MapFormatError(label, lineno, f"malformed version line {line!r}")
@@ -133,11 +139,11 @@ def load_scenarios(path: PathLike, grid_map: GridMap | None = None) -> list[Scen
             if key in ("map", "optimal_length"):
                 continue
             try:
-                ints[key] = int(value)
+                ints[key] = ascii_int(value)
             except ValueError:
                 raise MapFormatError(label, lineno, f"field {key} {value!r} is not an integer") from None
         try:
-            optimal = float(fields[8])
+            optimal = ascii_float(fields[8])
         except ValueError:
             raise MapFormatError(label, lineno, f"field optimal_length {fields[8]!r} is not a number") from None
         if not math.isfinite(optimal) or optimal < 0:
@@ -179,6 +185,4 @@ def save_scenarios(path: PathLike, scenarios: Iterable[Scenario]) -> Path:
         >>> load_scenarios(p) == [sc]
         True
     """
-    path = Path(path)
-    path.write_text("version 1\n" + "".join(s.to_line() + "\n" for s in scenarios), encoding="ascii")
-    return path
+    return write_atomic(Path(path), ("version 1\n" + "".join(s.to_line() + "\n" for s in scenarios)).encode("ascii"))
