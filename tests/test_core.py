@@ -4,6 +4,8 @@ import dataclasses
 import math
 import pickle
 
+import warnings
+
 import pytest
 import torch
 
@@ -303,8 +305,13 @@ def test_auto_backend_runs_custom_rules_on_torch():
     p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=2)
     s = TrainSettings(max_episodes=20, repeat=2)
     rules = HeuristicRules([_north, TowardGoal(1)])
+    from iql_torch.train import SlowBackendWarning, native_available
+
     auto = FusedTrainer(p, "iql", s, seed=3, rules=rules, backend="auto")
-    res = auto.run()
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        res = auto.run()
+    assert [type(x.message) for x in w] == ([SlowBackendWarning] if native_available() else [])
     ref = FusedTrainer(p, "iql", s, seed=3, rules=rules, backend="torch").run()
     assert auto.native_result is None and torch.equal(res.q, ref.q)
     with pytest.raises(NotImplementedError, match="_north"):

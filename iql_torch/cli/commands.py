@@ -17,10 +17,11 @@ import json
 import sys
 from pathlib import Path
 
-from iql_torch.experiments import LEARNER_OPTIONS, ReproduceSettings, dataclass_defaults
+from iql_torch.experiments import LEARNER_OPTIONS, ReproduceSettings, dataclass_defaults, tensorboard_writer_class
 
 from .options import COMMANDS, OPTIONS, PROG
 from .render import cmd_render
+from .report import algo_lines, neural_summary, quiet_bench, write_train_curves
 
 __all__ = ["run_command"]
 
@@ -120,10 +121,9 @@ def _cmd_reproduce(opts: dict, config_file: "tuple[str, bytes] | None" = None) -
     print(f"{rep.grid_map.name}: start {tuple(rep.start)}, goal {tuple(rep.goal)}, optimum {rep.optimum['octile']:.3f} "
           f"({plural(rep.optimum['moves'], 'move')}); {plural(settings.seeds, 'seed')} x "
           f"{plural(len(settings.algo_names()), 'algorithm')} {how} on {rep.batch.backend} ({settings.device})")
-    print(format_table(rep, rep.summary, markdown=False))
-    if rep.ablation_summary:
-        print()
-        print(format_table(rep, rep.ablation_summary, markdown=False))
+    tables = [t for t in (rep.summary, rep.ablation_summary) if t]  # --quiet: one line per algorithm instead
+    print("\n".join(algo_lines(t) for t in tables) if opts["quiet"]
+          else "\n\n".join(format_table(rep, t, markdown=False) for t in tables))
     print(f"batch training wall time {t['batch_wall_s']:.2f} s ({t['per_run_amortized_s'] * 1000:.1f} ms per run, "
           f"amortized); total {t['total_s']:.1f} s")
     print(f"wrote {plural(len(files), 'file')} to {opts['out']}/: {', '.join(p.name for p in files)}")
@@ -203,6 +203,8 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
 
     _threads(opts)
     check_out_dir(opts["out"], "--out")  # before any training, not after it
+    if opts["tensorboard"]:
+        tensorboard_writer_class()  # missing: one error line now, not after the training
     ck_path = _checkpoint_path(opts)
     grid_map, source, start, goal = _train_endpoints(opts)
     backend = opts["backend"]
@@ -260,10 +262,12 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
     print(f"{grid_map.name}: {opts['algo']}, start {tuple(start)}, goal {tuple(goal)}, optimum "
           f"{rep.optimum['octile']:.3f} ({plural(rep.optimum['moves'], 'move')}); "
           f"{plural(settings.seeds, 'seed')} in one batch on {batch.backend}")
-    print(format_table(rep, rep.summary, markdown=False))
-    print(f"greedy path of seed {settings.seed}:")
-    _print_path(rep, 0)
-    print(f"wrote {out / 'results.json'}")
+    curves = write_train_curves(rep, out, opts["tensorboard"])
+    print(algo_lines(rep.summary) if opts["quiet"] else format_table(rep, rep.summary, markdown=False))
+    if not opts["quiet"]:
+        print(f"greedy path of seed {settings.seed}:")
+        _print_path(rep, 0)
+    print(f"wrote {', '.join(str(p) for p in [out / 'results.json', *curves])}")
     return 0
 
 
@@ -290,7 +294,7 @@ def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) 
     bar.close()
     for w in res["warnings"]:
         _note(f"warning: {w}")
-    print(format_bench(res))
+    print(quiet_bench(format_bench(res), len(res["rows"])) if opts["quiet"] else format_bench(res))
     if opts["json"]:
         _write_json(opts["json"], {k: v for k, v in res.items() if k != "paths"})
     if opts["figures"]:
@@ -323,7 +327,8 @@ def _bench_many(opts: dict) -> int:
     for m in res["maps"]:
         for w in m["warnings"]:
             _note(f"warning: {w}")
-    print(format_bench_maps(res))
+    text = format_bench_maps(res)
+    print("\n".join(text.splitlines()[::len(text.splitlines()) - 1]) if opts["quiet"] else text)  # title, totals
     if opts["json"]:
         _write_json(opts["json"], res)
     return 0
@@ -349,7 +354,8 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
     print(f"IQL on {rep.grid_map.name} ({rep.grid_map.width}x{rep.grid_map.height}), seed {settings.seed}: {conv} "
           f"in {batch.wall_time:.2f} s on {batch.backend}; learned path: {got} "
           f"(optimum {rep.optimum['octile']:.3f}, {plural(rep.optimum['moves'], 'move')})")
-    _print_path(rep, 0, opts["print_map"])
+    if not opts["quiet"]:
+        _print_path(rep, 0, opts["print_map"])
     return 0
 
 
@@ -400,7 +406,7 @@ def _cmd_sweep(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
     spec = load_sweep(opts["config"])  # a bad file fails here, naming the key
     if opts["ray"] == "none":  # in-process: this process's threads (Ray workers set their own)
         _threads({"backend": spec.backend, "device": spec.device})
-    bar = ProgressBar("sweep", quiet=opts["quiet"], lines=10)
+    bar = ProgressBar("sweep", quiet=opts["quiet"])
 
     def failed(f):
         s = f["settings"]
@@ -418,8 +424,9 @@ def _cmd_sweep(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
         return 130
     bar.close()
     for n in res.notes:
-        _note(n)
-    print(format_sweep_summary(res.summary))
+        _note(n, opts["quiet"])
+    if not opts["quiet"]:
+        print(format_sweep_summary(res.summary))
     print(f"{plural(res.shards, 'shard')}: {res.ran} run now, {res.reused} finished before, {len(res.failed)} failed; "
           f"{plural(res.rows, 'row')} in {res.table} ({res.rows_per_s:.1f} rows/s); {res.wall_s:.1f} s")
     return 1 if res.failed else 0
@@ -462,14 +469,7 @@ def _cmd_train_neural(opts: dict, config_file: "tuple[str, bytes] | None" = None
                          f"continue with:\n  {_neural_resume_command(opts)}\n")
         return 130
     bar.close()
-    gap = "n/a" if r.final_gap != r.final_gap else f"{r.final_gap:.3f}"
-    where = settings.map if settings.pool is None else f"pool {settings.pool}"
-    print(f"{where}: {settings.algo} ({settings.resolved_exploration()}), {settings.net} net, "
-          f"{r.frames} frames on {settings.num_envs} envs, {r.fps:.0f} frames/s ({r.wall:.1f} s)")
-    held = "pairs" if settings.pool is None else "maps"
-    print(f"greedy success on {settings.n_eval} held-out {held}: {r.final_success:.3f} (random policy: "
-          f"{r.random_success:.3f}); mean optimality gap of the successes: {gap}")
-    print(f"wrote {Path(out) / 'results.json'}, {Path(out) / 'log'}, {ck}")
+    print("\n".join(neural_summary(settings, r, out)))
     return 0
 
 
@@ -488,7 +488,6 @@ def run_command(command: str, opts: dict, config_file: "tuple[str, bytes] | None
         >>> opts, _ = resolve_options("demo", {"map": "empty-8-8", "episodes": 30, "backend": "torch", "quiet": True})
         >>> run_command("demo", opts)  # doctest: +ELLIPSIS
         IQL on empty-8-8 (8x8), seed 0: ... on torch; learned path: 1 move, length 1.000 (optimum 1.000, 1 move)
-        ...
         0
     """
     if command not in _COMMANDS:

@@ -5,6 +5,9 @@ Modules, lowest first (a module imports only those before it):
 
 * :mod:`.neural_settings` -- :class:`NeuralSettings`, the settings of the neural driver
   (:func:`iql_torch.rl.train_neural`; torch-free, so the command line reads its defaults);
+* :mod:`.limits` -- the memory and work limits every estimate before work is checked against
+  (:func:`check_bytes`, :func:`check_work`, :func:`available_memory`, :func:`work_limit`);
+* :mod:`.neural_limits` -- :func:`check_neural_run`, a neural run's estimates before it starts;
 * :mod:`.settings` -- :class:`TrainSettings` (the run's defaults), :func:`per_env_seeds`,
   :data:`SYNC_EVERY`, :data:`CHECK_EVERY`, :func:`bounded_threads`, :func:`check_memory`;
 * :mod:`.results` -- :class:`TrainResult` and :func:`make_result` (every driver reports alike);
@@ -27,7 +30,9 @@ Example:
     [True, True]
 """
 
-from .backend import NativeUnavailable, capture_kwargs, plan_run, resolve_backend
+from .backend import (
+    BACKENDS, CAPTURES, NativeUnavailable, SlowBackendWarning, capture_kwargs, plan_run, resolve_backend,
+)
 from .batch import BatchRun, subset_problem, train_batch
 from .checkpoint import (
     CHECKPOINT_FORMAT, TrainingInterrupted, check_checkpoint_config, load_checkpoint, q_init_record, save_checkpoint,
@@ -36,10 +41,12 @@ from .checkpoint import (
 from .loop import FusedTrainer
 from .native import NativeRun
 from .neural_settings import NeuralSettings
+from .neural_limits import check_neural_run, net_cost
 from .native import available as native_available
 from .results import TrainResult, make_result
 from .settings import (
     CHECK_EVERY, DEFAULT_THREADS, SYNC_EVERY, Deadline, TrainSettings, available_memory, bounded_threads, check_memory,
-    estimate_memory, per_env_seeds, usable_cpus,
+    check_planning_work, check_run_size, estimate_memory, per_env_seeds, usable_cpus,
 )
+from .limits import WORK_LIMIT, WorkLimitError, check_bytes, check_work, format_bytes, work_limit
 from .state import LoopState, Phase

@@ -14,15 +14,18 @@ Example:
 
 from __future__ import annotations
 
+import warnings
+
 from iql_torch.core.explore import HeuristicRules
 from iql_torch.world import GridProblem
 
 from .native import available, load_error, unsupported
 import torch
 
-from .settings import SYNC_EVERY, TrainSettings, check_memory
+from .settings import SYNC_EVERY, TrainSettings, check_memory, check_planning_work
 
-__all__ = ["resolve_backend", "capture_kwargs", "plan_run", "NativeUnavailable", "BACKENDS", "CAPTURES"]
+__all__ = ["resolve_backend", "capture_kwargs", "plan_run", "NativeUnavailable", "SlowBackendWarning", "BACKENDS",
+           "CAPTURES"]
 
 BACKENDS = ("auto", "torch", "native")
 """The backend names: ``torch`` (the lockstep loop), ``native`` (the compiled per-env loop), ``auto``."""
@@ -43,13 +46,31 @@ class NativeUnavailable(ValueError, NotImplementedError):
     """
 
 
+class SlowBackendWarning(RuntimeWarning):
+    """``backend="auto"`` runs the torch loop where the native trainer would have run but for
+    the heuristic rule set (a custom rule): same numbers, much slower on the CPU.
+
+    Example:
+        >>> issubclass(SlowBackendWarning, RuntimeWarning)
+        True
+    """
+
+
+#: what the torch loop costs against the native trainer on a small CPU batch (docs/recipes.md's 6x4 map, 2 runs
+#: of 150 episodes, one thread: about 10 s against 0.03 s)
+TORCH_LOOP_COST = "on small CPU batches 100x slower or more (a 6x4 map: about 10 s against 0.03 s)"
+
+
 def resolve_backend(backend: str, problem: GridProblem, rules: HeuristicRules | None = None) -> str:
     """``"native"`` or ``"torch"``: what ``backend`` means for this problem (and rule set).
 
     ``torch`` is torch. ``auto`` is native when the native trainer can run the batch
     (a CPU problem, 4 or 8 actions, a rule set it encodes: see
     :func:`~iql_torch.train.native.unsupported`) and its extension builds here; else
-    torch (same numbers). ``native`` is native or an error.
+    torch (same numbers). ``native`` is native or an error. When ``auto`` falls back to
+    torch only because of ``rules`` (a custom rule the native code does not run), it says so
+    with a :class:`SlowBackendWarning` (pass ``backend="torch"`` to choose the loop and
+    silence it).
 
     Raises:
         ValueError: an unknown name.
@@ -59,8 +80,13 @@ def resolve_backend(backend: str, problem: GridProblem, rules: HeuristicRules | 
         >>> import torch
         >>> from iql_torch.core.explore import HeuristicRules
         >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
-        >>> resolve_backend("torch", p), resolve_backend("auto", p, HeuristicRules([lambda ctx: ctx.legal]))
+        >>> import warnings
+        >>> with warnings.catch_warnings(record=True) as w:
+        ...     warnings.simplefilter("always")
+        ...     resolve_backend("torch", p), resolve_backend("auto", p, HeuristicRules([lambda ctx: ctx.legal]))
         ('torch', 'torch')
+        >>> [type(x.message).__name__ for x in w] == (["SlowBackendWarning"] if available() else [])
+        True
         >>> resolve_backend("native", p.to("meta"))
         Traceback (most recent call last):
         ...
@@ -76,6 +102,10 @@ def resolve_backend(backend: str, problem: GridProblem, rules: HeuristicRules | 
     if why is None:
         return "native"
     if backend == "auto":
+        if rules is not None and available() and unsupported(problem) is None:  # the rules alone rule native out
+            warnings.warn(f"backend auto runs the torch loop, not the native trainer: {why}; the same numbers, "
+                          f"{TORCH_LOOP_COST} (backend='torch' chooses it and silences this)", SlowBackendWarning,
+                          stacklevel=2)
         return "torch"
     raise NativeUnavailable(f"{why} (use --backend torch)")
 
@@ -120,4 +150,6 @@ def plan_run(problem: GridProblem, settings: TrainSettings, backend: str = "auto
     graph = capture_kwargs(capture, backend)
     used = resolve_backend("torch" if graph else backend, problem)
     check_memory(problem, settings, used, torch.get_num_threads(), configs=configs)
+    if configs is not None and problem.batch:
+        check_planning_work(problem.batch, problem.n_actions, int(problem.max_steps.max()), settings, configs)
     return used, graph

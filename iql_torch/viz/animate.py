@@ -25,6 +25,7 @@ Example:
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -32,9 +33,10 @@ import torch
 
 from iql_torch.learn import resolve_algos
 from iql_torch.train import FusedTrainer, NativeRun, TrainSettings, per_env_seeds, resolve_backend, subset_problem
+from iql_torch.core.files import write_atomic
 from iql_torch.world import AGENT, GridProblem
 
-from .figures import PANEL_INCHES, rgb_fraction, frame_axes, greedy_or_none, draw_endpoints, env_endpoints, new_figure
+from .figures import PANEL_INCHES, make_parent, rgb_fraction, frame_axes, greedy_or_none, draw_endpoints, env_endpoints, new_figure
 from .values import action_values, env_list, state_values
 
 __all__ = ["save_gif", "visit_counts", "episode_gif", "learning_snapshots", "learning_gif", "Snapshot"]
@@ -71,11 +73,11 @@ def save_gif(frames, path, fps: float = 4.0, hold_last: float = 1.0) -> Path:
     durations = [ms] * len(frames)
     durations[-1] += int(round(1000 * max(0.0, hold_last)))
     images = [Image.fromarray(f) for f in frames]
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-    images[0].save(path, format="GIF", save_all=True, append_images=images[1:], duration=durations, loop=0,
+    make_parent(path)
+    buf = io.BytesIO()
+    images[0].save(buf, format="GIF", save_all=True, append_images=images[1:], duration=durations, loop=0,
                    optimize=False, disposal=1)
-    return path
+    return write_atomic(path, buf.getvalue())
 
 
 def visit_counts(cells, n_cells: int) -> torch.Tensor:

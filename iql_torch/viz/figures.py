@@ -21,13 +21,15 @@ Example:
 
 from __future__ import annotations
 
+import io
 import math
-import os
+import textwrap
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from iql_torch.core.files import write_atomic
 from iql_torch.core.grid import action_deltas
 from iql_torch.learn import greedy_paths
 from iql_torch.world import GOAL, PATH_COLOURS, START, EndpointError, GridProblem, render_rgb, shortest_path
@@ -74,11 +76,28 @@ def save_figure(fig, path, dpi: int | None = None) -> Path:
     fmt = path.suffix.lower().lstrip(".")
     if fmt not in ("png", "svg"):
         raise ValueError(f"save_figure: {path.name}: give a .png or .svg file name")
-    if path.parent and not path.parent.exists():
+    make_parent(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format=fmt, dpi=dpi or fig.dpi, metadata={"Software": None} if fmt == "png" else {"Date": None})
+    return write_atomic(path, buf.getvalue())  # a failure: "cannot write PATH: reason", no temporary file left
+
+
+def make_parent(path: Path) -> None:
+    """Make the folder of the file ``path`` (OSError ``cannot write PATH: reason`` where it cannot be made).
+
+    Example:
+        >>> import tempfile
+        >>> f = Path(tempfile.mkdtemp()) / "f"
+        >>> _ = f.write_text("x")
+        >>> make_parent(f / "sub" / "a.png")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        NotADirectoryError: [Errno 20] cannot write .../f/sub/a.png: Not a directory
+    """
+    try:
         path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(os.fspath(path), format=fmt, dpi=dpi or fig.dpi, metadata={"Software": None} if fmt == "png" else
-                {"Date": None})
-    return path
+    except OSError as e:
+        raise type(e)(e.errno, f"cannot write {path}: {e.strerror or e}") from None
 
 
 def env_endpoints(problem: GridProblem, b: int) -> tuple[np.ndarray, tuple | None, tuple | None]:
@@ -126,14 +145,27 @@ def _labels(labels, envs) -> list[str]:
     return [str(x) for x in labels]
 
 
-def _panels(problem: GridProblem, n: int, extra: float = 0.0, panel: float = PANEL_INCHES):
-    """A figure with ``n`` panels in a grid (each ``panel`` inches wide, plus ``extra`` for a colour bar)."""
+def _panels(problem: GridProblem, n: int, extra: float = 0.0, panel: float = PANEL_INCHES, below: float = 0.0):
+    """A figure with ``n`` panels in a grid (each ``panel`` inches wide, plus ``extra`` for a colour bar
+    and ``below`` inches under each row, e.g. for a legend). A row is never lower than its
+    title, tick labels and ``below`` need, however wide the map."""
     cols = n if n <= 3 else math.ceil(math.sqrt(n))  # up to three in a row, then a square-ish grid
     rows = math.ceil(n / cols)
     h = panel * problem.height / problem.width
-    fig = new_figure(cols * (panel + extra), rows * (h + 0.45))
+    fig = new_figure(cols * (panel + extra), rows * (max(h, 0.3) + 0.45 + below))
     axes = [fig.add_subplot(rows, cols, k + 1) for k in range(n)]
     return fig, axes
+
+
+def panel_title(ax, text: str, panel: float = PANEL_INCHES) -> None:
+    """Set a panel's title (8 pt), wrapped to lines that fit a panel ``panel`` inches wide.
+
+    Example:
+        >>> ax = new_figure(2, 2).add_subplot()
+        >>> panel_title(ax, "a rather long label: learned path vs optimum", panel=1.5); ax.get_title().splitlines()
+        ['a rather long label:', 'learned path vs optimum']
+    """
+    ax.set_title(textwrap.fill(text, width=max(16, int(panel * 72 / 4.6)), break_long_words=False), fontsize=8)
 
 
 def rgb_fraction(rgb) -> tuple:
@@ -273,7 +305,7 @@ def arrows_figure(source, problem: GridProblem, envs=None, *, labels=None, panel
                   dr[heading].numpy().astype(float), angles="xy", scale_units="xy", scale=1.6, pivot="middle",
                   color="#1f4e9a", width=0.004 * max(1.0, 16 / max(problem.width, problem.height)), zorder=3)
         draw_endpoints(ax, start, goal)
-        ax.set_title(f"{label}: greedy action per cell", fontsize=8)
+        panel_title(ax, f"{label}: greedy action per cell", panel)
     return fig
 
 
@@ -312,7 +344,7 @@ def visits_figure(counts, problem: GridProblem, envs=None, *, labels=None, cmap:
         frame_axes(ax, problem.height, problem.width, grid=False)
         draw_endpoints(ax, start, goal)
         fig.colorbar(im, ax=ax, shrink=0.85, label="visits")
-        ax.set_title(f"{label}: visits", fontsize=8)
+        panel_title(ax, f"{label}: visits", panel)
     return fig
 
 
@@ -347,7 +379,7 @@ def path_figure(problem: GridProblem, envs=None, *, source=None, learned=None, l
         paths = [[tuple(int(v) for v in c) for c in p] for p in learned]
         if len(paths) != len(envs):
             raise ValueError(f"path_figure: {len(paths)} learned paths for {len(envs)} envs")
-    fig, axes = _panels(problem, len(envs), panel=panel)
+    fig, axes = _panels(problem, len(envs), panel=panel, below=0.4)
     colour = rgb_fraction(PATH_COLOURS[0])
     for ax, b, label, path in zip(axes, envs, _labels(labels, envs), paths):
         obs, start, goal = env_endpoints(problem, b)
@@ -362,6 +394,6 @@ def path_figure(problem: GridProblem, envs=None, *, source=None, learned=None, l
         if path and not reached:
             ax.plot([path[-1][0]], [path[-1][1]], "x", color=colour, ms=9, mew=2.2, zorder=4)
         draw_endpoints(ax, start, goal)
-        ax.set_title(f"{label}: learned path vs optimum", fontsize=8)
+        panel_title(ax, f"{label}: learned path vs optimum", panel)
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.02), fontsize=7, frameon=False)
     return fig
