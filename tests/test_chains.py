@@ -234,7 +234,9 @@ def test_multi_sync_collector_chains_all_reach_the_learner():
                                    total_frames=2 * bw * 5 * 6, num_threads=1, auto_register_policy_transforms=False)
     n_ended, frames = 0, 0
     try:
+        collector.set_seed(3)  # distinct workers: seeds 3, 4 and 5, 6
         for td in collector:
+            assert td["rng"][:, :, 0, 0].tolist() == [[3, 4], [5, 6]]
             assert td.shape == (2, bw, 5)  # workers, envs, steps
             n_ended += int((td["next", "done"].squeeze(-1) & td["learning"]).sum())
             frames += td.numel()

@@ -230,10 +230,14 @@ def test_multi_process_collector_runs_the_pipeline(policy):
     collector = MultiSyncCollector([pipe.env, pipe.env], actor, frames_per_batch=8, total_frames=24, num_threads=1,
                                    auto_register_policy_transforms=False)
     try:
+        assert collector.set_seed(10) == 14  # TorchRL's chain: worker 0's envs seeds 10, 11, worker 1's 12, 13
         batches = list(collector)
     finally:
         collector.shutdown()
     assert len(batches) == 3
+    assert batches[0]["rng"][..., 0, 0].tolist() == [[10, 11], [12, 13]]
+    if policy == "iql":  # distinct workers: their random actions differ
+        assert any(not torch.equal(td[0]["action"], td[1]["action"]) for td in batches)
     for td in batches:
         assert td.shape == (2, 2, 2)  # workers, envs, steps
         assert (td["visits"] >= 1).all() and td["episode"].min() >= 1

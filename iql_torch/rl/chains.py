@@ -7,6 +7,13 @@ across calls, and returns each episode that ended (terminated or truncated) with
 whole, as one flat TensorDict ``[N]`` ready for ``ReplayBuffer.extend``: every key of the
 collected transitions plus ``episode_id``, ``env_index`` and ``chain_step`` (int64 [N]).
 Episodes are contiguous and in time order. Nothing is dropped whatever ``frames_per_batch``.
+
+Which running episode a step extends: on data that holds every env at once (``env.rollout``,
+a ``Collector``, a ``MultiSyncCollector``'s ``[W, B_w, T]``) the env index; on batches that
+hold only some of the envs (a ``MultiAsyncCollector`` yields one worker's ``[B_w, T]`` at a
+time, workers in any order) the trajectory id TorchRL's collectors write,
+``("collector", "traj_ids")`` (unique across workers: they draw from one shared pool), so
+a chain never mixes two workers' steps whatever their order and batch sizes.
 """
 
 from __future__ import annotations
@@ -20,6 +27,56 @@ from .keys import require_keys, resolve_keys
 __all__ = ["Backtracking"]
 
 _SEP = "/"
+_NO_TRAJ = (" (a call with fewer envs, e.g. one MultiAsyncCollector worker's batch, is keyed by the collector's "
+            "trajectory ids: collect with track_traj_ids=True, the default)")
+
+
+class _TrajSlots(torch.nn.Module):
+    """Which running-episode slot each trajectory id holds (for batches of some workers' envs only)."""
+
+    def __init__(self, batch: int, device=None):
+        super().__init__()
+        full = torch.full((batch,), -1, dtype=torch.int64, device=device)
+        self.register_buffer("traj", full)  # the trajectory id in each slot (-1: free)
+        self.register_buffer("last_use", torch.zeros_like(full))  # the call that last extended it
+        self.register_buffer("origin", full.clone())  # the env index (in its worker's batch) it came from
+        self.calls = 1
+
+    def slots(self, ids: torch.Tensor, length: torch.Tensor, rec: torch.Tensor, cap: int) -> torch.Tensor:
+        """Each row's slot (-1: a row that neither continues an episode nor records); new ids get free slots."""
+        traj, n_slots = self.traj, self.traj.numel()
+        ids = ids.to(traj.device).contiguous()
+        srt, perm = traj.sort()
+        pos = torch.searchsorted(srt, ids).clamp_max(n_slots - 1)
+        found = (srt[pos] == ids) & (ids >= 0)
+        slot = torch.where(found, perm[pos], -1)
+        new = ~found & rec
+        k = int(new.sum())
+        if k:
+            free = (traj < 0).nonzero().flatten()
+            if free.numel() < k:  # trajectories their collector dropped unended: the least recently extended
+                used = torch.zeros(n_slots, dtype=torch.bool, device=traj.device)
+                used[slot[found]] = True
+                cand = (~used & (traj >= 0)).nonzero().flatten()
+                evict = cand[self.last_use[cand].argsort(stable=True)][: k - free.numel()]
+                if free.numel() + evict.numel() < k:
+                    raise ValueError(f"Backtracking: more than batch={n_slots} episodes running at once; give "
+                                     "batch= the number of envs over all workers")
+                length[evict] = 0
+                free = torch.cat([free, evict])
+            slot[new] = free[:k]
+            traj[slot[new]] = ids[new]
+        self.last_use[slot[slot >= 0]] = self.calls
+        return slot
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs):
+        absent = [name for name in self._buffers if prefix + name not in state_dict]
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                                      error_msgs)
+        for name in absent:  # a state saved before trajectory keying: nothing keyed was running
+            if prefix + name in missing_keys:
+                missing_keys.remove(prefix + name)
 
 
 class Backtracking(Transform):
@@ -37,9 +94,18 @@ class Backtracking(Transform):
             it is True, written by ``EpisodeTracking``); default: the role names.
         out_keys: the keys added to the chains, for :attr:`OUT_ROLES` =
             ``("episode_id", "env_index", "chain_step")``.
+        traj_key: the trajectory-id key (default ``("collector", "traj_ids")``, what TorchRL's
+            collectors write with ``track_traj_ids=True``, their default), read only when a
+            call holds fewer than ``batch`` envs: then ``batch`` is the number of envs over all
+            workers (the most episodes running at once), running episodes are keyed by
+            trajectory id, ``env_index`` is the env's index in its worker's batch and
+            ``record`` must be the same for every worker. A trajectory that is dropped by
+            its collector without ending (a collector ``reset()`` or ``set_seed()``) is
+            dropped here too, when its slot is needed.
 
     ``episode_id`` is ``env_index * 2**32 + k`` for the env's k-th ended episode (0-based),
-    unique within a run (``SliceSampler(traj_key="episode_id")``). Running episodes stay
+    unique within a run (``SliceSampler(traj_key="episode_id")``; with trajectory ids, the
+    running-episode slot in place of the env index). Running episodes stay
     in the module and are part of its ``state_dict()``. It is no env transform any more:
     putting it in a ``TransformedEnv`` raises a ``TypeError`` saying where it goes.
 
@@ -59,7 +125,7 @@ class Backtracking(Transform):
     OUT_ROLES = ("episode_id", "env_index", "chain_step")
 
     def __init__(self, batch: "int | torch.Tensor", capacity: int, record: torch.Tensor | None = None, *,
-                 in_keys=None, out_keys=None, device=None):
+                 in_keys=None, out_keys=None, device=None, traj_key=("collector", "traj_ids")):
         if isinstance(batch, torch.Tensor):  # Backtracking(record, capacity)
             if record is not None:
                 raise ValueError("Backtracking: give record once (batch=B, record=mask)")
@@ -79,6 +145,11 @@ class Backtracking(Transform):
         self.register_buffer("record", record)
         self.register_buffer("length", torch.zeros(batch, dtype=torch.int64, device=record.device))
         self.register_buffer("episodes", torch.zeros(batch, dtype=torch.int64, device=record.device))
+        self.traj_key = traj_key
+        self._keyed = _TrajSlots(batch, record.device)  # used only for calls holding fewer than batch envs
+        # each env's last trajectory id (-1: unknown; not saved: a resumed run's collector numbers afresh)
+        self.register_buffer("_last_traj", torch.full((batch,), -1, dtype=torch.int64, device=record.device),
+                             persistent=False)
         self.buffer: TensorDictBase | None = None  # [B, capacity + 1] on first use (column capacity: scratch)
 
     # ------------------------------------------------------------------ no env transform
@@ -91,16 +162,24 @@ class Backtracking(Transform):
     # ------------------------------------------------------------------ the work
     def _as_env_time(self, td: TensorDictBase) -> TensorDictBase:
         b = self.batch
+        if td.batch_dims >= 1 and td.shape[:max(1, td.batch_dims - 1)].numel() < b \
+                and td.get(self.traj_key, None) is not None:  # some workers' envs: keyed by trajectory
+            n = td.shape[:max(1, td.batch_dims - 1)].numel()
+            return td.reshape(n, 1) if td.batch_dims == 1 else td.reshape(n, td.shape[-1])
         if td.batch_dims == 1:
             if td.shape[0] != b:
-                raise ValueError(f"Backtracking: expected [{b}] or [{b}, T] transitions, got {tuple(td.shape)}")
+                raise ValueError(f"Backtracking: expected [{b}] or [{b}, T] transitions, got {tuple(td.shape)}"
+                                 f"{_NO_TRAJ if td.shape[0] < b else ''}")
             return td.unsqueeze(1)
         if td.batch_dims < 1 or td.shape[:-1].numel() != b:
+            short = td.batch_dims >= 1 and td.shape[:-1].numel() < b
             raise ValueError(f"Backtracking: expected [{b}] or [{b}, T] (or [W, {b} // W, T]) transitions, "
-                             f"got {tuple(td.shape)}")
+                             f"got {tuple(td.shape)}{_NO_TRAJ if short else ''}")
         return td.reshape(b, td.shape[-1])
 
     def _allocate(self, step: TensorDictBase) -> None:
+        if step.shape[0] != self.batch:  # one worker's envs: its first row as the template
+            step = step[:1]
         self._set_buffer(step.unsqueeze(1).expand(self.batch, self.capacity + 1).clone())
 
     def _set_buffer(self, buffer: TensorDictBase) -> None:
@@ -142,37 +221,80 @@ class Backtracking(Transform):
         """
         require_keys(tensordict, [("next", self._in["done"])], "Backtracking", writer="GridWorldEnv")
         td = self._as_env_time(tensordict)
+        workers = tensordict.shape[0] if tensordict.batch_dims == 3 else None
         if self.buffer is None:
             if td.shape[1] == 0:  # nothing to read the keys off
                 raise ValueError(f"Backtracking: the first transitions must hold at least one step, got "
                                  f"{tuple(tensordict.shape)}")
             self._allocate(td[:, 0])
-        out = [c for t in range(td.shape[1]) if (c := self._record(td[:, t])) is not None]
+        if td.shape[0] < self.batch:  # some workers' envs: each step's slots from its trajectory ids
+            rec = self._worker_record(td.shape[0])
+            out = []
+            self._keyed.calls = int(self._keyed.last_use.max()) + 1
+            for t in range(td.shape[1]):
+                step = td[:, t]
+                slots = self._keyed.slots(step.get(self.traj_key).reshape(-1), self.length, rec, self.capacity)
+                if (c := self._record(step, slots, rec)) is not None:
+                    out.append(c)
+        else:
+            out = [c for t in range(td.shape[1]) if (c := self._record(td[:, t], workers=workers)) is not None]
         if not out:
             if self._empty is None:
                 self._empty = self._gather(torch.zeros(0, dtype=torch.int64, device=self.length.device))
             return self._empty.clone()
         return torch.cat(out) if len(out) > 1 else out[0]
 
-    def _record(self, step: TensorDictBase) -> TensorDictBase | None:
-        b, cap, k = self.batch, self.capacity, self._in
+    def _worker_record(self, n: int) -> torch.Tensor:
+        """``record`` for one worker's n envs (the same for every worker, or an error)."""
+        if self.batch % n or not bool((self.record.view(-1, n) == self.record[:n]).all()):
+            raise ValueError(f"Backtracking: a batch of {n} envs keyed by trajectory id needs a record that is "
+                             f"the same for every worker's {n} envs (batch={self.batch})")
+        return self.record[:n]
+
+    def _record(self, step: TensorDictBase, slots: torch.Tensor | None = None, record=None,
+                workers: int | None = None) -> TensorDictBase | None:
+        cap, k = self.capacity, self._in
+        n = step.shape[0]
         learning = step.get(k["learning"], None)
-        rec = self.record if learning is None else self.record & learning.reshape(b).to(torch.bool)
-        full = rec & (self.length >= cap)
+        record = self.record if record is None else record
+        rec = record if learning is None else record & learning.reshape(n).to(torch.bool)
+        rows = torch.arange(n, device=self.length.device) if slots is None else slots.clamp_min(0)
+        length = self.length if slots is None else self.length[rows]
+        full = rec & (length >= cap)
         if bool(full.any()):
             env = int(full.nonzero()[0])
-            raise ValueError(f"Backtracking: env {env}'s episode is longer than capacity={cap}; "
+            if slots is not None:
+                who = (f"trajectory {int(step.get(self.traj_key).reshape(-1)[env])} (env {env} of a {n}-env batch "
+                       "from one worker)")
+            elif workers is not None:
+                who = f"worker {env // (n // workers)}'s env {env % (n // workers)} (env {env})"
+            else:
+                who = f"env {env}'s episode"
+            raise ValueError(f"Backtracking: {who} is longer than capacity={cap}; "
                              "give the env's step cap (int(env.problem.max_steps.max()))")
-        rows = torch.arange(b, device=self.length.device)
-        pos = torch.where(rec, self.length, cap)  # column cap: scratch for envs that do not record
+        if slots is None and (ids := step.get(self.traj_key, None)) is not None:
+            self._check_same_trajectory(ids.reshape(n).to(self.length.device), workers)
+        pos = torch.where(rec, length, cap)  # column cap: scratch for envs that do not record
         for key, leaf in zip(self._keys, self._leaves):
             value = step.get(key, None)
             if value is None:
                 raise KeyError(f"Backtracking: the collected transitions lack key {key!r} that earlier calls "
                                "had (collect the same keys every time)")
             leaf[rows, pos] = value
+        done = step["next", k["done"]].reshape(n).to(torch.bool)
+        if slots is not None:
+            self.length[rows[rec]] += 1
+            self._keyed.origin[rows[rec]] = rec.nonzero().flatten()
+            if not bool(done.any()):
+                return None
+            ended = rows[done & rec & (self.length[rows] > 0)]
+            chains = self._gather(ended, self._keyed.origin[ended]) if ended.numel() else None
+            over = rows[done & (slots >= 0)]
+            self.length[over] = 0
+            self.episodes[over] += 1
+            self._keyed.traj[over] = -1
+            return chains
         self.length += rec.to(torch.int64)
-        done = step["next", k["done"]].reshape(b).to(torch.bool)
         if not bool(done.any()):
             return None
         ended = (done & rec & (self.length > 0)).nonzero().flatten()
@@ -181,7 +303,20 @@ class Backtracking(Transform):
         self.episodes += done.to(torch.int64)
         return chains
 
-    def _gather(self, envs: torch.Tensor) -> TensorDictBase:
+    def _check_same_trajectory(self, ids: torch.Tensor, workers: int | None) -> None:
+        """A running episode continues only with its own trajectory id (else two workers' envs share an index)."""
+        last = self._last_traj
+        bad = (last >= 0) & (self.length > 0) & (ids != last)
+        if bool(bad.any()):
+            env = int(bad.nonzero()[0])
+            raise ValueError(
+                f"Backtracking: env {env}'s running episode (trajectory {int(last[env])}) continues as trajectory "
+                f"{int(ids[env])}: the batches come from several workers whose envs share this index (give batch= "
+                f"the number of envs over all workers, W * B_w, so that each worker's batch is keyed by trajectory "
+                f"id), or the collector was reset mid-episode (start a new Backtracking)")
+        last.copy_(ids)
+
+    def _gather(self, envs: torch.Tensor, env_index: torch.Tensor | None = None) -> TensorDictBase:
         lens = self.length[envs]
         rows = torch.repeat_interleave(envs, lens)
         starts = torch.repeat_interleave(lens.cumsum(0) - lens, lens)
@@ -189,7 +324,7 @@ class Backtracking(Transform):
         chains = self.buffer[rows, cols]
         o = self._out
         chains.set(o["episode_id"], rows * 2**32 + self.episodes[rows])
-        chains.set(o["env_index"], rows)
+        chains.set(o["env_index"], rows if env_index is None else torch.repeat_interleave(env_index, lens))
         chains.set(o["chain_step"], cols)
         return chains
 

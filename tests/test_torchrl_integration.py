@@ -1,0 +1,170 @@
+"""The library under stock TorchRL: async workers' chains, per-worker seeds, frame-counted exploration, specs."""
+
+import random
+
+import pytest
+import torch
+from torchrl.collectors import Collector
+from torchrl.collectors.utils import _TrajectoryPool
+
+from iql_torch.rl import Backtracking, GridWorldEnv, make_pipeline
+from iql_torch.train import TrainSettings
+
+from helpers import MAZE
+
+SEEDS = (0, 100, 200)
+
+
+def _worker_env(seed, bw=2, max_steps=7):
+    env = GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[bw], max_steps=max_steps, seed=seed)
+    return make_pipeline(env, "iql", TrainSettings(max_episodes=10**6))
+
+
+def _episodes_per_env(batches):
+    """{rng seed: [[(obs, action, next obs), ...] per ended episode]} from each env's data in time order."""
+    steps = {}
+    for td in batches:
+        for e in range(td.shape[0]):
+            for t in range(td.shape[1]):
+                row = td[e, t]
+                steps.setdefault(int(row["rng"][0]), []).append(
+                    (int(row["observation"]), int(row["action"]), int(row["next", "observation"]),
+                     bool(row["next", "done"])))
+    out = {}
+    for seed, seq in steps.items():
+        cur = []
+        for o, a, n, d in seq:
+            cur.append((o, a, n))
+            if d:
+                out.setdefault(seed, []).append(cur)
+                cur = []
+    return out
+
+
+def _chains_per_env(chains):
+    out, ids = {}, chains["episode_id"]
+    starts = torch.cat([torch.tensor([True]), ids[1:] != ids[:-1]]).nonzero().flatten().tolist() + [len(ids)]
+    for a, z in zip(starts[:-1], starts[1:]):
+        c = chains[a:z]
+        seeds = c["rng"][:, 0].unique().tolist()
+        assert len(seeds) == 1, f"a chain mixes the envs seeded {seeds}"
+        assert c["chain_step"].tolist() == list(range(z - a))
+        assert torch.equal(c["next", "observation"][:-1], c["observation"][1:])  # a connected path
+        out.setdefault(seeds[0], []).append([(int(o), int(x), int(n)) for o, x, n in zip(
+            c["observation"], c["action"], c["next", "observation"])])
+    return out
+
+
+def test_interleaved_workers_chains_are_each_one_envs_episodes():
+    """Three workers (one trajectory pool, as a multi-process collector shares), batches of 2, 3 and 5 steps
+    yielded in a random order: every chain is exactly one ended episode of one worker's env."""
+    pool = _TrajectoryPool()
+    collectors = [Collector(_worker_env(s).env, _worker_env(s).policy, frames_per_batch=2 * t, total_frames=-1,
+                            auto_register_policy_transforms=False, traj_pool=pool)
+                  for s, t in zip(SEEDS, (2, 3, 5))]
+    iters = [iter(c) for c in collectors]
+    order = random.Random(0).choices(range(3), k=40)
+    bt = Backtracking(6, capacity=7)
+    batches, parts = [], []
+    for w in order:
+        td = next(iters[w])
+        assert td.shape[0] == 2 and (td["rng"][:, :, 0] // 100 == w).all()
+        batches.append(td)
+        parts.append(bt(td))
+    for c in collectors:
+        c.shutdown()
+    chains = torch.cat(parts)
+    got, want = _chains_per_env(chains), _episodes_per_env(batches)
+    assert sorted(got) == sorted(want) == [0, 1, 100, 101, 200, 201]
+    assert got == want and sum(map(len, got.values())) > 30
+    assert chains["episode_id"].unique().numel() == sum(map(len, got.values()))
+    assert set(chains["env_index"].tolist()) == {0, 1}  # the env's index in its worker's batch
+
+
+def test_one_env_keyed_batches_raise_for_a_real_overlong_episode_only():
+    pool = _TrajectoryPool()
+    pipes = [_worker_env(s, bw=1, max_steps=7) for s in SEEDS[:2]]
+    collectors = [Collector(p.env, p.policy, frames_per_batch=3, total_frames=-1, auto_register_policy_transforms=False,
+                            traj_pool=pool) for p in pipes]
+    bt = Backtracking(2, capacity=7)
+    for i in range(10):  # 10 x 3 steps per worker, episodes of up to 7: fits
+        for it in map(iter, collectors):
+            bt(next(it))
+    small = Backtracking(2, capacity=2)
+    with pytest.raises(ValueError, match=r"trajectory \d+ \(env 0 of a 1-env batch from one worker\) is longer "
+                                         "than capacity=2"):
+        for i in range(10):
+            for c in collectors:
+                small(next(iter(c)))
+    for c in collectors:
+        c.shutdown()
+
+
+def test_a_short_batch_without_trajectory_ids_says_what_it_needs():
+    env = GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[2])
+    td = env.rollout(3, break_when_any_done=False)
+    with pytest.raises(ValueError, match="track_traj_ids=True"):
+        Backtracking(4, capacity=7)(td)
+
+
+def test_multi_sync_data_overlong_episode_names_the_worker():
+    envs = [GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), batch_size=[2], seed=s) for s in (0, 100)]
+    td = torch.stack([e.rollout(4, lambda td: td.set("action", torch.zeros(2, dtype=torch.int64)),
+                                break_when_any_done=False) for e in envs])  # [W, B_w, T], never done
+    with pytest.raises(ValueError, match=r"worker 0's env 0 \(env 0\) is longer than capacity=3"):
+        Backtracking(4, capacity=3)(td)
+
+
+def test_two_workers_batches_in_one_too_small_backtracking_are_refused_not_spliced():
+    pool = _TrajectoryPool()
+    pipes = [_worker_env(s) for s in SEEDS[:2]]
+    collectors = [Collector(p.env, p.policy, frames_per_batch=6, total_frames=-1, auto_register_policy_transforms=False,
+                            traj_pool=pool) for p in pipes]
+    its = [iter(c) for c in collectors]
+    bt = Backtracking(2, capacity=7)  # one worker's envs: the old splicing set-up
+    with pytest.raises(ValueError, match=r"continues as trajectory \d+: the batches come from several workers.*"
+                                         r"W \* B_w"):
+        for _ in range(5):
+            for it in its:
+                bt(next(it))
+    for c in collectors:
+        c.shutdown()
+
+
+@pytest.mark.slow  # three spawned workers import torch and TorchRL: ~30 s on 2 shared cores
+def test_multi_async_collector_chains_follow_one_workers_rollout():
+    from torchrl.collectors import MultiAsyncCollector
+
+    pipes = [_worker_env(s) for s in SEEDS]
+    collector = MultiAsyncCollector([p.env for p in pipes], pipes[0].policy, frames_per_batch=6, total_frames=6 * 30,
+                                    num_threads=1, auto_register_policy_transforms=False)
+    bt = Backtracking(3 * 2, capacity=7)
+    batches, parts = [], []
+    try:
+        for td in collector:
+            batches.append(td.clone())
+            parts.append(bt(td))
+    finally:
+        collector.shutdown()
+    got, want = _chains_per_env(torch.cat(parts)), _episodes_per_env(batches)
+    assert sorted(got) == [0, 1, 100, 101, 200, 201] and got == want
+
+
+@pytest.mark.parametrize("batched", ["serial", pytest.param("parallel", marks=pytest.mark.slow)])
+def test_batched_envs_seed_every_sub_env_distinctly(batched):
+    """TorchRL's seeding chain: worker i of a batch seeded s gets s + i * B (GridWorldEnv.set_seed returns s + B)."""
+    from torchrl.envs import ParallelEnv, SerialEnv
+
+    cls = SerialEnv if batched == "serial" else ParallelEnv
+    env = cls(2, _make_three, **({} if batched == "serial" else {"mp_start_method": "spawn"}))
+    try:
+        assert env.set_seed(7) == 13
+        td = env.rollout(6, break_when_any_done=False)
+    finally:
+        env.close()
+    assert td["rng"][..., 0, 0].tolist() == [[7, 8, 9], [10, 11, 12]]
+    assert not torch.equal(td[0]["observation"], td[1]["observation"])  # the workers' random starts differ
+
+
+def _make_three():
+    return GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[3])
