@@ -14,7 +14,7 @@ The same sweep file runs, each time into a fresh folder:
 ``rows/s`` is the rows (one run each) over the run's wall time, from the first shard to the
 last table written; for Ray it includes each worker's first import of torch and iql_torch,
 not the start of Ray itself (``ray start s``). Every run's table must be the same bytes as
-the first's (``same table``). Needs Ray (``pip install iql_torch[ray]``).
+the first's (``same table``). Needs Ray (``pip install -e '.[ray]'`` from the checkout).
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ import pytest
 
 from iql_torch.cli import main
 from iql_torch.experiments import (
-    RAY_MISSING, ROW_SEED_STRIDE, ReproduceSettings, load_sweep, parse_sweep, plan_shards, read_table, run_bench, run_sweep,
+    RAY_ABSENT_NOTE, RAY_MISSING, ROW_SEED_STRIDE, ReproduceSettings, load_sweep, parse_sweep, plan_shards, read_table, run_bench, run_sweep,
 )
 from iql_torch.world import shipped_path
 
@@ -247,7 +247,7 @@ def test_a_bad_sweep_file_is_one_line_naming_the_key(tmp_path, capsys, text, key
     assert not (tmp_path / "out").exists()
 
 
-def test_without_ray_the_error_is_one_line_saying_how_to_install_it(tmp_path, capsys, monkeypatch):
+def _hide_ray(monkeypatch):
     real = builtins.__import__
 
     def no_ray(name, *a, **k):
@@ -256,10 +256,47 @@ def test_without_ray_the_error_is_one_line_saying_how_to_install_it(tmp_path, ca
         return real(name, *a, **k)
 
     monkeypatch.setattr(builtins, "__import__", no_ray)
+
+
+@pytest.mark.parametrize("ask", [["--ray", "local"], ["--ray", "auto"], ["--workers", "2"]])
+def test_asking_for_ray_without_it_is_one_line_saying_how_to_install_it(tmp_path, capsys, monkeypatch, ask):
+    _hide_ray(monkeypatch)
+    f = _write(tmp_path, SMALL)
+    assert main(["sweep", "--config", str(f), "--out", str(tmp_path / "out"), *ask]) == 2
+    assert capsys.readouterr().err == f"iql-torch: error: {RAY_MISSING}\n"
+    assert "pip install -e '.[ray]'" in RAY_MISSING and not (tmp_path / "out").exists()
+
+
+def test_without_ray_and_without_ray_option_the_sweep_runs_in_process_with_a_note(tmp_path, capsys, monkeypatch):
+    _hide_ray(monkeypatch)
+    f = _write(tmp_path, SMALL)
+    assert main(["sweep", "--config", str(f), "--out", str(tmp_path / "out")]) == 0
+    out, err = capsys.readouterr()
+    assert err.count(RAY_ABSENT_NOTE) == 1 and "--ray none" in RAY_ABSENT_NOTE and "pip install -e '.[ray]'" in err
+    # the same table as an explicit in-process run
+    ref = run_sweep(f, tmp_path / "ref", ray="none")
+    assert read_table(tmp_path / "out" / ref.table.name) == read_table(ref.table) and ref.rows > 0
+    assert main(["sweep", "--config", str(f), "--out", str(tmp_path / "q"), "--quiet"]) == 0
+    assert RAY_ABSENT_NOTE not in capsys.readouterr().err  # --quiet: no note
+
+
+def test_with_ray_importable_the_default_is_a_local_ray(tmp_path, capsys, monkeypatch):
+    import types
+
+    import iql_torch.experiments as ex
+
+    seen = []
+
+    def fake_run_sweep(spec, out, *, ray, **kw):
+        seen.append(ray)
+        raise ValueError("stop here")
+
+    monkeypatch.setitem(sys.modules, "ray", types.ModuleType("ray"))
+    monkeypatch.setattr(ex, "run_sweep", fake_run_sweep)
     f = _write(tmp_path, SMALL)
     assert main(["sweep", "--config", str(f), "--out", str(tmp_path / "out")]) == 2
-    assert capsys.readouterr().err == f"iql-torch: error: {RAY_MISSING}\n"
-    assert "pip install iql_torch[ray]" in RAY_MISSING and not (tmp_path / "out").exists()
+    assert main(["sweep", "--config", str(f), "--out", str(tmp_path / "out"), "--ray", "none"]) == 2
+    assert seen == ["local", "none"] and RAY_ABSENT_NOTE not in capsys.readouterr().err
 
 
 def test_sweep_needs_its_file(tmp_path, capsys):
@@ -273,7 +310,7 @@ def _ray():
         import ray  # required (CI): a missing Ray fails here instead of skipping
 
         return ray
-    return pytest.importorskip("ray", reason="Ray is not installed (pip install iql_torch[ray])")
+    return pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[ray]')")
 
 
 @pytest.mark.skipif(os.environ.get("IQL_TORCH_REQUIRE_RAY", "") in ("", "0"), reason="IQL_TORCH_REQUIRE_RAY is not set")

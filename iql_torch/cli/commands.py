@@ -400,10 +400,16 @@ def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) ->
 def _cmd_sweep(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     """Run a sweep file's missing shards; the summary on stdout, failed shards on stderr (exit 1 if any)."""
     from iql_torch.experiments import ProgressBar, format_sweep_summary, load_sweep, plural, run_sweep
+    from iql_torch.experiments.sweep import default_ray
 
     if opts.get("config") is None:
         raise ValueError("sweep needs its sweep file: iql-torch sweep --config SWEEP.toml (see docs/sweeps.md)")
     spec = load_sweep(opts["config"])  # a bad file fails here, naming the key
+    if opts["ray"] is None:  # no --ray: a local Ray where it imports, else in-process (--workers asks for Ray)
+        where, note = ("local", None) if opts["workers"] is not None else default_ray()
+        opts = {**opts, "ray": where}
+        if note:
+            _note(note, opts["quiet"])
     if opts["ray"] == "none":  # in-process: this process's threads (Ray workers set their own)
         _threads({"backend": spec.backend, "device": spec.device})
     bar = ProgressBar("sweep", quiet=opts["quiet"])

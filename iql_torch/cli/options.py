@@ -244,8 +244,9 @@ def _ray_target(v):
 
 def _sweep_options() -> dict[str, list[Opt]]:
     return {"sweep": [
-        Opt("--ray", _ray_target, "local", "where the shards run: local (a Ray started here), auto (the running "
-            "cluster), a cluster ADDRESS, or none (in-process, no Ray needed)", metavar="WHERE"),
+        Opt("--ray", _ray_target, None, "where the shards run: local (a Ray started here), auto (the running "
+            "cluster), a cluster ADDRESS, or none (in-process, no Ray needed) (default: local where Ray is "
+            "installed, else none, with a note)", metavar="WHERE"),
         Opt("--out", path_value, "results/sweep", "output folder (shards/, results.csv or .parquet, summary.csv)",
             metavar="DIR"),
         Opt("--resume", bool_value, False, "finish the sweep in --out: only the shards missing there run", flag_only=True),

@@ -45,7 +45,7 @@ from .progress import ProgressBar
 from .records import run_records, summarise
 from .run import Prepared, Reproduction, algo_configs, finish, prepare, run_reproduction
 from .sweep import (
-    RAY_MISSING, TABLE_COLUMNS_SWEEP, SweepResult, format_sweep_summary, import_ray, read_table, run_shard, run_sweep,
+    RAY_ABSENT_NOTE, RAY_MISSING, TABLE_COLUMNS_SWEEP, SweepResult, format_sweep_summary, import_ray, read_table, run_shard, run_sweep,
     summarise_sweep,
 )
 from .sweep_spec import HYPER_KEYS, ROW_SEED_STRIDE, SHARD_FORMAT, Shard, SweepSpec, load_sweep, parse_sweep, plan_shards, shard_id

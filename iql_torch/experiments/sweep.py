@@ -37,11 +37,14 @@ from .atomic import check_out_dir, write_atomic
 from .bench_maps import run_bench
 from .sweep_spec import HYPER_KEYS, ROW_SEED_STRIDE, SHARD_FORMAT, Shard, SweepSpec, load_sweep, plan_shards, shard_id
 
-__all__ = ["RAY_MISSING", "TABLE_COLUMNS_SWEEP", "SweepResult", "import_ray", "run_shard", "run_sweep", "read_table",
+__all__ = ["RAY_MISSING", "RAY_ABSENT_NOTE", "default_ray", "TABLE_COLUMNS_SWEEP", "SweepResult", "import_ray", "run_shard", "run_sweep", "read_table",
            "summarise_sweep", "format_sweep_summary"]
 
 #: the one-line error when Ray is asked for but not installed
-RAY_MISSING = "Ray is not installed: pip install iql_torch[ray] (or --ray none runs the shards in-process)"
+RAY_MISSING = "Ray is not installed: pip install -e '.[ray]' from the checkout (or --ray none runs the shards in-process)"
+#: the note when ``iql-torch sweep`` is given no ``--ray`` and Ray does not import
+RAY_ABSENT_NOTE = ("Ray is not installed: the shards run in-process (--ray none); pip install -e '.[ray]' "
+                   "from the checkout runs them on a local Ray")
 _FIRST = ["shard", "algo", "alpha", "gamma", "q_init", "episodes", "repeat", "reward", "max_steps"]
 _ROW = ["map", "seed", "row", "env_seed", "start_x", "start_y", "goal_x", "goal_y", "optimum", "scen_optimal",
         "trained", "reached", "moves", "octile", "gap", "converged", "converged_episode", "episodes_run", "env_steps"]
@@ -67,6 +70,22 @@ def import_ray():
     except ImportError:
         raise ValueError(RAY_MISSING) from None
     return ray
+
+
+def default_ray() -> "tuple[str, str | None]":
+    """Where a sweep runs when no ``--ray`` is given: ``("local", None)`` where Ray imports, else
+    ``("none", RAY_ABSENT_NOTE)`` (in-process, with the note to print).
+
+    Example:
+        >>> where, note = default_ray()
+        >>> (where, note) in {("local", None), ("none", RAY_ABSENT_NOTE)}
+        True
+    """
+    try:
+        import_ray()
+    except ValueError:
+        return "none", RAY_ABSENT_NOTE
+    return "local", None
 
 
 def _columns(spec: SweepSpec) -> list[str]:
