@@ -105,6 +105,19 @@ def test_tiny_run_writes_results_csv_and_checkpoint(tmp_path):
         train_neural(_tiny(algo="dqn"), tmp_path, resume=True)
 
 
+def test_resumed_logs_keep_one_header_and_no_rows_past_the_checkpoint(tmp_path):
+    s = _tiny(frames=256)
+    train_neural(s, tmp_path, stop_after=100)  # checkpoint at 128
+    f = tmp_path / "log" / "scalars" / "eval_success.csv"
+    f.write_text(f.read_text() + "192,0.5\n")  # a row a killed run wrote after its checkpoint
+    train_neural(s, tmp_path, resume=True)
+    rows = f.read_text().splitlines()
+    assert rows[0] == "frames,eval_success" and [int(r.split(",")[0]) for r in rows[1:]] == [0, 128, 256]
+    loss = (tmp_path / "log" / "scalars" / "loss.csv").read_text().splitlines()
+    steps = [int(r.split(",")[0]) for r in loss[1:]]
+    assert loss[0] == "frames,loss" and steps == sorted(steps) and len(steps) == len(set(steps)) > 0
+
+
 @pytest.mark.parametrize("algo", ["dqn", "ebu"])
 def test_exact_resume(tmp_path, algo):
     s = _tiny(algo=algo, frames=256)
