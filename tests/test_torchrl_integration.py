@@ -168,3 +168,28 @@ def test_batched_envs_seed_every_sub_env_distinctly(batched):
 
 def _make_three():
     return GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[3])
+
+
+def test_frame_epsilon_continues_across_a_collector_reseed():
+    """The schedule counts the policy's own exploring calls: collector.set_seed() mid-run (which restarts every
+    env's step counter) leaves epsilon where it was."""
+    from iql_torch.rl import FrameEpsilon
+
+    env = GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[2], seed=0)
+    explore = FrameEpsilon(1.0, 0.05, decay_steps=20, batch=2, width=env.width)
+    pipe = make_pipeline(env, "cql", TrainSettings(max_episodes=10**6), exploration=explore)
+    collector = Collector(pipe.env, pipe.policy, frames_per_batch=2 * 5, total_frames=-1,
+                          auto_register_policy_transforms=False)
+    explore.frames = 0  # the collector's set-up may call the policy once
+    it = iter(collector)
+    try:
+        for _ in range(3):
+            td = next(it)
+        assert explore.frames == 15 and td["rng"][:, -1, 1].tolist() == [14, 14]
+        assert explore.epsilon(td[:, -1]).tolist() == pytest.approx([1 - 0.95 * 15 / 20] * 2)
+        collector.set_seed(123)
+        td = next(it)
+    finally:
+        collector.shutdown()
+    assert td["rng"][:, -1].tolist() == [[123, 4], [124, 4]]  # the envs' counters restarted ...
+    assert explore.frames == 20 and explore.epsilon(td[:, -1]).tolist() == pytest.approx([0.05, 0.05])  # ... not it

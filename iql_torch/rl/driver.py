@@ -407,6 +407,7 @@ def _train(s: NeuralSettings, out: Path | None, resume: bool, progress, tensorbo
     if frames < s.frames:
         collector = Collector(pipe.env, pipe.policy, frames_per_batch=s.frames_per_batch, total_frames=-1,
                               auto_register_policy_transforms=False, track_traj_ids=False)
+        explore.frames = frames // b  # each env's steps so far (the collector's set-up may have called the policy)
     try:
         with _deferred_sigint() as sigint:
             it = iter(collector) if collector is not None else iter(())

@@ -191,11 +191,16 @@ class StagedExploration(Exploration):
 
 
 class FrameEpsilon(Exploration):
-    """Epsilon decaying linearly over each env's own steps: a schedule over frames (for networks).
+    """Epsilon decaying linearly over the frames this module has explored: a schedule over frames (for networks).
 
-    ``eps = eps_start + (eps_end - eps_start) * min(1, steps / decay_steps)``, with
-    ``steps`` the env's step count since seeding (its ``"rng"`` counter, so nothing to
-    checkpoint). ``staged=True`` keeps the paper's stage 1 and heuristic random actions
+    ``eps = eps_start + (eps_end - eps_start) * min(1, frames / decay_steps)``, with
+    ``frames`` the number of exploring calls so far (:attr:`frames`, a buffer in the
+    module's ``state_dict``): every call picks one action per env, so after ``n`` calls each
+    env has taken ``n`` steps under the schedule. The count belongs to the policy, not to
+    the env: reseeding the env (``collector.set_seed(...)``, ``env.set_seed(...)``) or
+    resetting it does not restart the schedule. Greedy calls (a deterministic exploration
+    type, as in an evaluation) do not count. ``staged=True`` keeps the paper's stage 1 and
+    heuristic random actions
     (epsilon 1 in the first ``heuristic_episodes`` episodes, random moves drawn by the
     heuristic rules while a state was repeated fewer than 3 times) but replaces the
     per-episode ``eps0 / i`` of stage 2 and the stop rule's stage 3 by this schedule. Both
@@ -209,11 +214,15 @@ class FrameEpsilon(Exploration):
     Example:
         >>> from tensordict import TensorDict
         >>> m = FrameEpsilon(1.0, 0.1, decay_steps=10, batch=3, width=4)
-        >>> td = TensorDict({"rng": torch.tensor([[0, 0], [0, 5], [0, 50]])}, [3])
+        >>> td = TensorDict({"episode": torch.tensor([1, 2, 3])}, [3])
         >>> [round(e, 3) for e in m.epsilon(td).tolist()]
-        [1.0, 0.55, 0.1]
+        [1.0, 1.0, 1.0]
+        >>> m.frames = 5
+        >>> [round(e, 3) for e in m.epsilon(td).tolist()]
+        [0.55, 0.55, 0.55]
         >>> s = FrameEpsilon(1.0, 0.1, decay_steps=10, staged=True, heuristic_episodes=2, batch=3, width=4)
-        >>> [round(e, 3) for e in s.epsilon(td.set("episode", torch.tensor([1, 2, 3]))).tolist()]
+        >>> s.frames = 50
+        >>> [round(e, 3) for e in s.epsilon(td).tolist()]
         [1.0, 1.0, 0.1]
     """
 
@@ -230,13 +239,59 @@ class FrameEpsilon(Exploration):
                          in_keys=in_keys, out_keys=out_keys)
         self.eps_start, self.eps_end, self.decay_steps = float(eps_start), float(eps_end), float(decay_steps)
         self.staged, self.heuristic_episodes = bool(staged), int(heuristic_episodes)
+        self.register_buffer("_frames", torch.zeros((), dtype=torch.int64, device=device))
+
+    @property
+    def frames(self) -> int:
+        """The exploring calls so far (each env's steps under the schedule); settable, e.g. on a resume.
+
+        Example:
+            >>> m = FrameEpsilon(1.0, 0.1, decay_steps=10, batch=1, width=4)
+            >>> m.frames = 3
+            >>> m.frames, m.state_dict()["_frames"].item()
+            (3, 3)
+        """
+        return int(self._frames)
+
+    @frames.setter
+    def frames(self, value: int) -> None:
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise ValueError(f"FrameEpsilon.frames must be an int >= 0, got {value!r}")
+        self._frames.fill_(value)
 
     def epsilon(self, td: TensorDictBase) -> torch.Tensor:
-        """Each env's epsilon from its step count (and, staged, its episode index)."""
-        self._require(td, ("rng", "episode") if self.staged else ("rng",))
-        steps = td[self._in["rng"]][..., 1].to(torch.float64)
-        frac = (steps / self.decay_steps).clamp_max(1.0)
-        eps = self.eps_start + (self.eps_end - self.eps_start) * frac
+        """Each env's epsilon from the frames explored so far (and, staged, its episode index).
+
+        Example:
+            >>> from tensordict import TensorDict
+            >>> FrameEpsilon(0.5, 0.1, decay_steps=4, batch=2, width=3).epsilon(TensorDict({}, [2])).tolist()
+            [0.5, 0.5]
+        """
+        if self.staged:
+            self._require(td, ("episode",))
+        frac = (self._frames.to(torch.float64) / self.decay_steps).clamp_max(1.0)
+        eps = (self.eps_start + (self.eps_end - self.eps_start) * frac).expand(td.batch_size)
         if self.staged:
             eps = torch.where(td[self._in["episode"]] <= self.heuristic_episodes, 1.0, eps)
         return eps.to(torch.float32)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        """Choose the actions (as :meth:`Exploration.forward`), then count the frame unless greedy.
+
+        Example:
+            >>> from tensordict import TensorDict
+            >>> m = FrameEpsilon(1.0, 0.0, decay_steps=4, batch=1, width=3, n_actions=4)
+            >>> td = TensorDict({"action_value": torch.tensor([[0., 2., 0., 0.]]),
+            ...     "action_mask": torch.ones(1, 4, dtype=torch.bool), "observation": torch.tensor([0]),
+            ...     "goal": torch.tensor([[2, 0]]), "rng": torch.zeros(1, 2, dtype=torch.int64),
+            ...     "episode": torch.tensor([1]), "converged": torch.tensor([False]),
+            ...     "visits": torch.tensor([1]), "prev_action": torch.tensor([0])}, batch_size=[1])
+            >>> for _ in range(3):
+            ...     _ = m(td)
+            >>> m.frames
+            3
+        """
+        out = super().forward(td)
+        if exploration_type() not in (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN):
+            self._frames.add_(1)
+        return out
