@@ -1,17 +1,23 @@
 """pytest set-up shared by tests/ and the doctests in iql_torch/.
 
 * One thread: two OpenMP threads on two shared cores can stall badly.
+* ``iql_torch/gym.py`` (the optional ``gymnasium`` extra) is left out of the doctests where
+  gymnasium is not installed.
 * Tests marked ``slow`` (long statistical or end-to-end checks, compile tests) are skipped
   in the default run, which stays a few minutes; ``--run-slow`` (or ``CI=true``, as CI
   sets it, or ``IQL_TORCH_SLOW=1``) runs them too.
 """
 
+import importlib.util
 import os
 
 import pytest
 import torch
 
 torch.set_num_threads(1)
+
+# iql_torch/gym.py needs the optional gymnasium extra: its doctests run only where it is installed
+collect_ignore = [] if importlib.util.find_spec("gymnasium") else ["iql_torch/gym.py"]
 
 
 @pytest.fixture(autouse=True)

@@ -21,6 +21,7 @@ nav:
   - Larger maps: large-maps.md
   - Sweeps: sweeps.md
   - Neural Q-learning: neural.md
+  - Gymnasium: gymnasium.md
   - API reference:
       - core: api/core.md
       - world: api/world.md

@@ -1,7 +1,7 @@
 """The package's rooms and the rule of which may import which.
 
-``core < world < learn < train < viz < rl < experiments < cli``: a module imports only its own
-room and the rooms below it. Across rooms it goes through the room's package (its public
+``core < world < learn < train < viz < rl < gym < experiments < cli``: a module imports only its
+own room and the rooms below it (``gym`` is one module, the optional Gymnasium door over ``rl``). Across rooms it goes through the room's package (its public
 names), except ``core``, whose submodules are its API. No import cycles, counting the
 imports inside functions too. The core, world, learn and train rooms import torch (and
 numpy) alone: TorchRL stays in ``rl``.
@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "iql_torch"
-ROOMS = ["core", "world", "learn", "train", "viz", "rl", "experiments", "cli"]
+ROOMS = ["core", "world", "learn", "train", "viz", "rl", "gym", "experiments", "cli"]
 RANK = {r: i for i, r in enumerate(ROOMS)}
 MAX_LINES = 500
 
