@@ -1,4 +1,4 @@
-"""The tabular learners of issue #12 on every shipped map from 32x32 up to Boston_2_256.
+"""The tabular learners on every shipped map from 32x32 up to Boston_2_256.
 
 Usage::
 

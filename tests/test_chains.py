@@ -1,4 +1,4 @@
-"""Reverse chains as data (issue #10): Backtracking on collected transitions, the pluggable Q module."""
+"""Reverse chains as data: Backtracking on collected transitions, the pluggable Q module."""
 
 import pickle
 

@@ -1,4 +1,4 @@
-"""A curriculum of map sizes (issue #11): ``init_from`` starts a run from another run's net, ``--vin-k`` plans deeper.
+"""A curriculum of map sizes: ``init_from`` starts a run from another run's net, ``--vin-k`` plans deeper.
 
 The nets are fully convolutional and a VIN's passes share their weights, so a net trained on
 small maps runs on larger ones with more passes. The checks: the weights arrive unchanged, a

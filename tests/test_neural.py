@@ -1,4 +1,4 @@
-"""Neural learning parts of issue #10: the EBU recursion, chains padding, nets, losses, learner."""
+"""Neural learning parts: the EBU recursion, chains padding, nets, losses, learner."""
 
 import io
 import pickle

@@ -1,4 +1,4 @@
-"""train_neural on map pools (issue #11): settings, a tiny run, exact resume, evaluate on its checkpoint."""
+"""train_neural on map pools: settings, a tiny run, exact resume, evaluate on its checkpoint."""
 
 from __future__ import annotations
 
@@ -203,7 +203,7 @@ def test_a_short_conv_run_beats_a_random_policy_on_held_out_maps():
     greedy success on 64 held-out maps beats a random policy's (4 episodes per map) by 3 binomial SE.
 
     Measured: 0.625 against 0.402 (the margin asks for > 0.494). The VIN with neural IQL did not
-    get there in 20 000 or 40 000 frames (0.48, 0.39): see the #11 report.
+    get there in 20 000 or 40 000 frames (0.48, 0.39; docs/neural.md).
     """
     r = train_neural(NeuralSettings(pool=POOL, net="conv", algo="dqn", frames=20_000, seed=0, eval_every=5_000))
     rand, n = r.random_success, 64 * 4

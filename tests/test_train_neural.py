@@ -1,4 +1,4 @@
-"""train_neural (issue #10): settings checks, files written, exact resume, evaluation, the CLI, learning."""
+"""train_neural: settings checks, files written, exact resume, evaluation, the CLI, learning."""
 
 from __future__ import annotations
 

@@ -442,7 +442,7 @@ _COMMANDS = {"reproduce": _cmd_reproduce, "train": _cmd_train, "bench-maps": _cm
              "render": cmd_render, "evaluate": _cmd_evaluate, "sweep": _cmd_sweep}
 
 
-# ----------------------------------------------------------------------------- train-neural (issue #10)
+# ----------------------------------------------------------------------------- train-neural
 _NEURAL_RENAMED = {"envs": "num_envs"}  # option -> NeuralSettings field
 _NEURAL_RUN_ONLY = ("out", "resume", "tensorboard", "threads", "quiet")
 

@@ -256,7 +256,7 @@ def _sweep_options() -> dict[str, list[Opt]]:
     ]}
 
 
-# ----------------------------------------------------------------------------- train-neural (issue #10)
+# ----------------------------------------------------------------------------- train-neural
 # Its defaults are NeuralSettings' (iql_torch.train: torch-free, so no TorchRL import here).
 
 def _neural_options() -> list[Opt]:

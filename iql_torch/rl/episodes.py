@@ -2,7 +2,7 @@
 
 ``chains`` is a TensorDict [N] of transitions grouped by episode (contiguous, time order),
 with int64 ``"episode_id"``, ``"env_index"`` and ``"chain_step"`` (0-based position in the
-episode) -- what ``Backtracking`` hands over (see the chains contract of issue #10).
+episode) -- what ``Backtracking`` hands over (the chains contract).
 
 Example:
     >>> import torch
