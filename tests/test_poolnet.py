@@ -172,11 +172,19 @@ def test_evaluate_on_a_checkpoint_equals_the_runs_own_evaluation(tmp_path, capsy
     capsys.readouterr()
 
 
-def test_evaluate_refuses_a_fixed_map_checkpoint(tmp_path):
-    train_neural(NeuralSettings(frames=64, num_envs=4, frames_per_batch=32, n_eval=4, hidden=(8,), batch_size=8,
-                                max_steps=8), tmp_path)
-    with pytest.raises(ValueError, match="'mlp' net"):
-        load_policy(tmp_path / "checkpoint.pt")
+def test_a_fixed_map_checkpoint_loads_for_its_map_and_needs_that_map(tmp_path):
+    from iql_torch.experiments import policy_map_size
+    from iql_torch.rl import GoalMLP
+
+    s = NeuralSettings(frames=64, num_envs=4, frames_per_batch=32, n_eval=4, hidden=(8,), batch_size=8, max_steps=8)
+    train_neural(s, tmp_path)
+    net = load_policy(tmp_path / "checkpoint.pt")
+    assert isinstance(net, GoalMLP) and policy_map_size(net) == (8, 8) and s.map == "empty-8-8"
+    ck = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    ck["settings"]["map"] = str(tmp_path / "gone.map")
+    torch.save(ck, tmp_path / "moved.pt")
+    with pytest.raises(ValueError, match="trained on the map .*gone.map.*cannot be read here"):
+        load_policy(tmp_path / "moved.pt")
 
 
 def test_cli_train_neural_on_a_pool(tmp_path, capsys):

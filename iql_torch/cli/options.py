@@ -206,7 +206,8 @@ def _options() -> dict[str, list[Opt]]:
     # --- evaluate (map-conditioned policies on map pools; additive block) ---
     evaluate = [
         Opt("--checkpoint", path_value, None,
-            "the policy to judge: a save_policy file or a train-neural checkpoint (conv/vin on a pool)", metavar="FILE"),
+            "the policy to judge: a save_policy file or a train-neural checkpoint (a conv / vin net plays any map, an "
+            "mlp / onehot net maps of its training map's size)", metavar="FILE"),
         Opt("--map", path_value, None, "a shipped map name or a .map path (its scenario rows, or --scen's)", metavar="MAP"),
         Opt("--scen", path_value, None, "scenario file (default: the map's own)", metavar="FILE"),
         Opt("--rows", int_value(1), None, "the first N scenario rows (default: all)", metavar="N"),
@@ -346,7 +347,7 @@ _HELP = {
     "bench-maps": "learned path vs optimum on the rows of a .scen file",
     "demo": "a few seconds of IQL on a shipped map, printed as ASCII",
     "render": "pictures of a saved run: value heatmap, policy arrows, paths, episode and learning GIFs",
-    "evaluate": "a map-conditioned policy's greedy paths vs the planner on scenario rows or fresh random maps",
+    "evaluate": "a trained net's greedy paths vs the planner on scenario rows or fresh random maps",
     "sweep": "a grid of algorithms x hyperparameters x maps x seeds from a sweep file, on Ray or in-process",
 }
 

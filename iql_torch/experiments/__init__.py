@@ -36,7 +36,8 @@ from .configfile import (
     section_for, write_toml,
 )
 from .evaluate import (
-    POLICY_FORMAT, evaluate_policy, format_evaluation, load_policy, save_policy, scenario_pool, tabular_yardstick,
+    POLICY_FORMAT, evaluate_policy, format_evaluation, load_policy, policy_map_size, save_policy, scenario_pool,
+    tabular_yardstick,
 )
 from .figures import paths_figure, plot_bench_paths, plot_paths, plot_policies, plot_steps, steps_figure
 from .inputs import endpoints, map_digest, map_spec_for_scen, optimum, resolve_map, resolve_scen

@@ -7,9 +7,14 @@ and compares each path with the planner's optimum
 follows bench-maps' layout: ``rows`` (one record per episode) and ``overall``
 (``success_rate`` and ``mean_gap`` as fractions, the gap ``octile / optimum - 1`` over
 the successful rows, ``mean_steps`` and ``worst_steps`` over them too).
-:func:`save_policy` / :func:`load_policy` store a :class:`~iql_torch.rl.ConvQ` or
-:class:`~iql_torch.rl.VINQ` as a tagged file of plain tensors (read with
-``torch.load(weights_only=True)``).
+:func:`save_policy` / :func:`load_policy` store any net ``train-neural`` trains (a
+:class:`~iql_torch.rl.ConvQ`, :class:`~iql_torch.rl.VINQ`, :class:`~iql_torch.rl.GoalMLP`
+or :class:`~iql_torch.rl.OneHotQ`) as a tagged file of plain tensors (read with
+``torch.load(weights_only=True)``); :func:`load_policy` reads a ``train-neural``
+checkpoint's net too. The conv and VIN nets read the map, so they play any map; a
+goal-conditioned MLP or one-hot net knows one map only (its coordinates scaled by that
+map's size, or a table of its cells) and plays maps of that size only
+(:func:`policy_map_size`).
 
 Example:
     >>> from iql_torch.rl import VINQ
@@ -28,27 +33,76 @@ from pathlib import Path
 import torch
 
 from iql_torch.core.files import FileRefused
-from iql_torch.rl import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, ConvQ, MapPoolEnv, NeuralSettings, VINQ, \
-    check_net_config, check_weights, make_net, path_gaps, read_net_file
+from torch import nn
+
+from iql_torch.rl import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, ConvQ, GoalMLP, MapPoolEnv, NeuralSettings, OneHotQ, \
+    VINQ, check_net_config, check_weights, make_net, path_gaps, read_net_file
 from iql_torch.train import TrainSettings, train_batch
-from iql_torch.world import GridProblem, MapFilePool, parse_pool, path_length, shortest_path_lengths
+from iql_torch.world import GridProblem, MapFilePool, load_map, load_shipped, parse_pool, path_length, \
+    shortest_path_lengths
 
 from .atomic import write_atomic
 from .bench_maps import resolve_bench_inputs
 from .outputs import environment_info
 from .run import algo_configs
 
-__all__ = ["POLICY_FORMAT", "save_policy", "load_policy", "scenario_pool", "tabular_yardstick", "evaluate_policy",
+__all__ = ["POLICY_FORMAT", "save_policy", "load_policy", "policy_map_size", "scenario_pool", "tabular_yardstick", "evaluate_policy",
            "format_evaluation"]
 
-_NETS = {"conv": ConvQ, "vin": VINQ}
+_NETS = {"conv": ConvQ, "vin": VINQ, "mlp": GoalMLP, "onehot": OneHotQ}
+
+
+def _kind_and_config(net) -> tuple[str, dict]:
+    """A net's kind (a key of ``_NETS``) and its constructor keywords (``net.config``; built for MLP / one-hot nets)."""
+    kind = next((k for k, c in _NETS.items() if type(net) is c), None)
+    if kind is None:
+        raise TypeError(f"save_policy: net must be a ConvQ, VINQ, GoalMLP or OneHotQ, got {type(net).__name__}")
+    if kind in ("conv", "vin"):
+        return kind, dict(net.config)
+    m = net.module
+    if kind == "onehot":
+        return kind, {"n_cells": m.n_cells, "n_actions": int(m.weight.shape[1]), "goal_width": m.goal_width,
+                      "bias": m.bias is not None}
+    if not all(isinstance(layer, (nn.Linear, nn.ReLU)) for layer in m.mlp):
+        raise TypeError("save_policy: a GoalMLP is saved with ReLU activations only")
+    lin = [layer for layer in m.mlp if isinstance(layer, nn.Linear)]
+    h, w = policy_map_size(net)
+    return kind, {"height": h, "width": w, "n_actions": lin[-1].out_features,
+                  "hidden": [layer.out_features for layer in lin[:-1]], "scale": m.scale}
+
+
+def policy_map_size(net) -> "tuple[int, int] | None":
+    """``(height, width)`` of the maps a net can play, or None for the map-reading conv and VIN nets.
+
+    A :class:`~iql_torch.rl.GoalMLP` scales coordinates by its training map's size and a
+    goal-conditioned :class:`~iql_torch.rl.OneHotQ` is a table over that map's cells, so
+    each plays maps of that size only (:func:`evaluate_policy` refuses others).
+
+    Example:
+        >>> policy_map_size(OneHotQ(6 * 4, 8, goal_width=4)), policy_map_size(GoalMLP(5, 7, 8, hidden=(4,)))
+        ((6, 4), (5, 7))
+        >>> policy_map_size(ConvQ(8)) is None
+        True
+    """
+    config = getattr(net, "config", None)
+    if isinstance(net, GoalMLP):
+        if isinstance(config, dict) and "height" in config:
+            return int(config["height"]), int(config["width"])
+        ext = net.module.extent.tolist()  # [max(W - 1, 1), max(H - 1, 1)]
+        return int(ext[1]) + 1, int(ext[0]) + 1
+    if isinstance(net, OneHotQ):
+        m = net.module
+        return (m.n_cells // m.goal_width, m.goal_width) if m.goal_width else (m.n_cells, 1)
+    return None
 
 
 def save_policy(net, path) -> Path:
-    """Write ``net`` (a :class:`~iql_torch.rl.ConvQ` or :class:`~iql_torch.rl.VINQ`) to ``path`` atomically.
+    """Write ``net`` (a :class:`~iql_torch.rl.ConvQ`, :class:`~iql_torch.rl.VINQ`,
+    :class:`~iql_torch.rl.GoalMLP` or :class:`~iql_torch.rl.OneHotQ`) to ``path`` atomically.
 
     The file holds a dict of plain data: ``format`` (:data:`POLICY_FORMAT`), ``net``
-    (``"conv"`` / ``"vin"``), ``config`` (the constructor keywords), ``in_keys``,
+    (``"conv"`` / ``"vin"`` / ``"mlp"`` / ``"onehot"``), ``config`` (the constructor
+    keywords; an MLP's include its map's ``height`` and ``width``), ``in_keys``,
     ``out_keys`` and the ``state_dict`` (CPU tensors). Returns the path.
 
     Example:
@@ -56,12 +110,13 @@ def save_policy(net, path) -> Path:
         >>> p = save_policy(VINQ(8, k=3), Path(tempfile.mkdtemp()) / "vin.pt")
         >>> type(load_policy(p)).__name__, load_policy(p).config["k"]
         ('VINQ', 3)
+        >>> q = save_policy(OneHotQ(16, 8, goal_width=4), Path(tempfile.mkdtemp()) / "onehot.pt")
+        >>> load_policy(q).config
+        {'n_cells': 16, 'n_actions': 8, 'goal_width': 4, 'bias': False}
     """
-    kind = next((k for k, c in _NETS.items() if type(net) is c), None)
-    if kind is None:
-        raise TypeError(f"save_policy: net must be a ConvQ or a VINQ, got {type(net).__name__}")
+    kind, config = _kind_and_config(net)
     buf = io.BytesIO()
-    torch.save({"format": POLICY_FORMAT, "net": kind, "config": net.config, "in_keys": list(net.in_keys),
+    torch.save({"format": POLICY_FORMAT, "net": kind, "config": config, "in_keys": list(net.in_keys),
                 "out_keys": list(net.out_keys),
                 "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}}, buf)
     return write_atomic(path, buf.getvalue())
@@ -72,8 +127,9 @@ def load_policy(path, device=None):
 
     Both are plain data read with ``torch.load(weights_only=True)``
     (:func:`~iql_torch.rl.read_net_file`: nothing in the file runs); a ``train-neural``
-    checkpoint's net (``OUT/checkpoint.pt`` of a ``conv`` / ``vin`` run on a pool) is rebuilt
-    from its saved settings. The net's config is checked against
+    checkpoint's net (``OUT/checkpoint.pt``: a ``conv`` / ``vin`` run on a pool, or an
+    ``mlp`` / ``onehot`` run on one map, whose map is read again for its size) is rebuilt
+    from its saved settings. The net's ``config`` holds its constructor keywords. The net's config is checked against
     :data:`~iql_torch.rl.netfiles.NET_LIMITS` before the net is built, its weights for
     shape and finite values.
 
@@ -101,18 +157,27 @@ def load_policy(path, device=None):
     for k, v in keys.items():
         if not isinstance(v, list) or not all(isinstance(x, (str, tuple, list)) for x in v):
             raise FileRefused(f"{path}: a {kind} policy file whose {k} is {v!r}, not a list of keys")
-    check_weights(obj.get("state_dict"), path, f"{kind} net weights")
+    weights = check_weights(obj.get("state_dict"), path, f"{kind} net weights")
+    if kind == "onehot":  # the table's size from the config must be the weights' before it is allocated
+        n, w, a = config["n_cells"], config.get("goal_width"), config["n_actions"]
+        want = [n * n if w is not None else n, a]
+        got = list(weights["module.weight"].shape) if "module.weight" in weights else None
+        if got != want:
+            raise FileRefused(f"{path}: a broken onehot policy file (its config asks for a {want} table, its "
+                              f"weights hold {got})")
     try:
         net = _NETS[kind](**config, **keys)
-        net.load_state_dict(obj["state_dict"])
+        net.load_state_dict(weights)
     except (KeyError, TypeError, RuntimeError, ValueError) as e:
         first = " ".join(x.strip() for x in str(e).strip().splitlines()[:2])
         raise FileRefused(f"{path}: a broken {kind} policy file ({type(e).__name__}: {first})") from None
+    if kind in ("mlp", "onehot"):
+        net.config = config
     return net.to(device).eval() if device is not None else net.eval()
 
 
 def _net_of_checkpoint(obj: dict, path: Path, device=None):
-    """The online net of a ``train-neural`` checkpoint, rebuilt from its settings (conv / vin nets only)."""
+    """The online net of a ``train-neural`` checkpoint, rebuilt from its settings."""
     saved = obj.get("settings")
     if not isinstance(saved, dict):
         raise FileRefused(f"{path}: an invalid or tampered train-neural checkpoint: "
@@ -122,19 +187,44 @@ def _net_of_checkpoint(obj: dict, path: Path, device=None):
     except (TypeError, ValueError) as e:
         raise FileRefused(f"{path}: an invalid or tampered train-neural checkpoint: its settings: {e}") from None
     if settings.net not in _NETS:
-        raise FileRefused(f"{path}: a train-neural checkpoint of a {settings.net!r} net on one map: evaluate runs the "
-                          f"map-conditioned nets {sorted(_NETS)} (its held-out numbers are in results.json)")
-    sizes = {"channels": list(settings.conv_channels)} if settings.net == "conv" else \
-        {"k": settings.vin_k, "hidden": settings.vin_hidden}
-    check_net_config(settings.net, {"n_actions": settings.n_actions, **sizes}, path)  # before any allocation
-    net = make_net(settings, 1, 1)  # conv and vin nets are fully convolutional: no map size in their weights
+        raise FileRefused(f"{path}: a train-neural checkpoint of an unknown net {settings.net!r} (known: "
+                          f"{sorted(_NETS)})")
     weights = check_weights(obj.get("net"), path, f"{settings.net} net weights")
+    if settings.net in ("mlp", "onehot"):  # one map's net: its size from the map it trained on
+        height, width = _map_size(settings.map, path)
+        if settings.net == "onehot":
+            want = [(height * width) ** 2, settings.n_actions]
+            got = list(weights["module.weight"].shape) if "module.weight" in weights else None
+            if got != want:
+                raise FileRefused(f"{path}: its onehot net weights hold a {got} table, not the {want} of its map "
+                                  f"{settings.map} ({width} wide, {height} high)")
+        else:
+            check_net_config("mlp", {"n_actions": settings.n_actions, "hidden": list(settings.hidden)}, path)
+        net = make_net(settings, height, width)
+    else:
+        sizes = {"channels": list(settings.conv_channels)} if settings.net == "conv" else \
+            {"k": settings.vin_k, "hidden": settings.vin_hidden}
+        check_net_config(settings.net, {"n_actions": settings.n_actions, **sizes}, path)  # before any allocation
+        net = make_net(settings, 1, 1)  # conv and vin nets are fully convolutional: no map size in their weights
     try:
         net.load_state_dict(weights)
     except (KeyError, TypeError, RuntimeError) as e:
         first = " ".join(x.strip() for x in str(e).strip().splitlines()[:2])
         raise FileRefused(f"{path}: its {settings.net} net weights do not fit its settings ({first})") from None
+    if settings.net in ("mlp", "onehot"):
+        net.config = _kind_and_config(net)[1]
     return net.to(device).eval() if device is not None else net.eval()
+
+
+def _map_size(name: str, path: Path) -> tuple[int, int]:
+    """``(height, width)`` of a checkpoint's training map (a ``.map`` file or a shipped name), else FileRefused."""
+    try:
+        p = Path(name)
+        grid = load_map(p) if p.suffix == ".map" and p.is_file() else load_shipped(name)[0]
+    except (OSError, ValueError) as e:
+        raise FileRefused(f"{path}: its net was trained on the map {name!r}, which cannot be read here ({e}); its "
+                          f"size fixes the net's") from None
+    return grid.height, grid.width
 
 
 def scenario_pool(map_spec=None, scen=None, rows: int | None = None, *, n_actions: int = 8,
@@ -205,6 +295,8 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
         policy: a module that reads the env's keys (``"map"``, ``"position"``, ...) and
             writes ``value_key`` [B, A]; the action is the best legal one (lowest index on
             ties). Each step it sees the envs still running only (B shrinks as they finish).
+            An MLP or one-hot net plays maps of its training map's size only
+            (:func:`policy_map_size`; a ValueError names both sizes).
         pool: a map pool or a :func:`~iql_torch.world.parse_pool` spec. A
             :class:`~iql_torch.world.MapFilePool` with ``pick="seed"`` plays each of its
             rows once (``episodes`` defaults to their number, ``seed`` to 0: env b plays
@@ -236,8 +328,13 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
     env = MapPoolEnv(pool, episodes, reward=reward, max_steps=max_steps, seed=seed, device=device)
-    td = env.reset()
     p = env.problem
+    fixed, here = policy_map_size(policy), tuple(p.obstacles.shape[-2:])
+    if fixed is not None and fixed != here:
+        kind = "onehot" if isinstance(policy, OneHotQ) else "mlp"
+        raise ValueError(f"a {kind} net plays maps of its training map's size only ({fixed[1]} wide, {fixed[0]} high); "
+                         f"{pool.spec} has maps {here[1]} wide, {here[0]} high")
+    td = env.reset()
     obstacles = p.obstacles.cpu().clone()
     start, goal = env.state.cell.cpu(), env.state.goal.cpu()
     B, W, cap = episodes, env.width, int(p.max_steps.max())

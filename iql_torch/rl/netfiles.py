@@ -31,8 +31,8 @@ NEURAL_CHECKPOINT_FORMAT = "iql_torch.train-neural/2"
 #: the format of :func:`iql_torch.experiments.save_policy` files (a net's kind, config and weights, plain data)
 POLICY_FORMAT = "iql_torch.policy/1"
 #: the largest sizes a net file's config may ask for (a file is refused past them, before any allocation):
-#: VIN passes ``k``, channels of any layer, conv layers
-NET_LIMITS = {"k": 100_000, "channels": 4096, "layers": 64}
+#: VIN passes ``k``, channels (or MLP units) of any layer, conv (or MLP) layers, map cells
+NET_LIMITS = {"k": 100_000, "channels": 4096, "layers": 64, "cells": 1 << 20}
 
 _CHECKPOINT_KEYS = ("settings", "frames", "wall", "curve", "random_success", "learner", "backtracking", "tracker",
                     "env_state", "moved", "torch_rng", "map_counter", "net")
@@ -100,7 +100,8 @@ def _finite(path, where: str, key: str, v: torch.Tensor, nan_ok: bool = False) -
 
 
 def check_net_config(kind: str, config, path) -> dict:
-    """``config`` (a conv / vin net's constructor keywords, as a policy file holds them) if it is within bounds.
+    """``config`` (a conv / vin / mlp / onehot net's constructor keywords, as a policy file holds them) if it is
+    within bounds.
 
     The sizes must be ints >= 1 and at most :data:`NET_LIMITS` (so a file cannot ask for a
     net that fills the memory or a VIN that plans for hours); ``n_actions`` 4 or 8. The net's
@@ -116,12 +117,17 @@ def check_net_config(kind: str, config, path) -> dict:
         raise FileRefused(f"{path}: a {kind} policy whose config is a {type(config).__name__}, not a dict")
     known = {"conv": {"n_actions", "channels"},
              "vin": {"n_actions", "k", "hidden", "r_channels", "q_channels", "pad_value", "init", "boundary", "terminal",
-                     "kernel", "discount"}}
+                     "kernel", "discount"},
+             "mlp": {"height", "width", "n_actions", "hidden", "scale"},
+             "onehot": {"n_cells", "n_actions", "goal_width", "bias"}}
     extra = sorted(set(config) - known.get(kind, set()), key=str)
     if extra:
         raise FileRefused(f"{path}: a {kind} policy whose config has unknown keys {extra}")
     if config.get("n_actions", 8) not in (4, 8) or isinstance(config.get("n_actions"), bool):
         raise FileRefused(f"{path}: a {kind} policy whose config n_actions is {config.get('n_actions')!r}, not 4 or 8")
+    if kind in ("mlp", "onehot"):
+        _check_one_map_config(kind, config, path)
+        return config
     sizes = [("k", config.get("k", 1), NET_LIMITS["k"]), ("hidden", config.get("hidden", 1), NET_LIMITS["channels"]),
              ("r_channels", config.get("r_channels", 1), NET_LIMITS["channels"]),
              ("q_channels", config.get("q_channels", 1), NET_LIMITS["channels"])]
@@ -140,6 +146,37 @@ def check_net_config(kind: str, config, path) -> dict:
         if v > hi:
             raise FileRefused(f"{path}: a {kind} policy whose config {name} is {v}: past the limit {hi}")
     return config
+
+
+def _check_one_map_config(kind: str, config: dict, path) -> None:
+    """The bounds of an mlp / onehot config (map sizes, MLP layers, the table's goal width)."""
+    def size(name, v, hi):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise FileRefused(f"{path}: a {kind} policy whose config {name} is {v!r}, not an int >= 1")
+        if v > hi:
+            raise FileRefused(f"{path}: a {kind} policy whose config {name} is {v}: past the limit {hi}")
+
+    if kind == "onehot":
+        size("n_cells", config.get("n_cells"), NET_LIMITS["cells"])
+        w = config.get("goal_width")
+        if w is not None:
+            size("goal_width", w, NET_LIMITS["cells"])
+            if config["n_cells"] % w:
+                raise FileRefused(f"{path}: a onehot policy whose config goal_width {w} does not divide n_cells "
+                                  f"{config['n_cells']}")
+        if not isinstance(config.get("bias", False), bool):
+            raise FileRefused(f"{path}: a onehot policy whose config bias is {config.get('bias')!r}, not true or false")
+        return
+    for name in ("height", "width"):
+        if name in config:
+            size(name, config[name], NET_LIMITS["cells"])
+    hidden = config.get("hidden", (64, 64))
+    if not isinstance(hidden, (list, tuple)) or len(hidden) > NET_LIMITS["layers"]:
+        raise FileRefused(f"{path}: a mlp policy whose config hidden is {hidden!r}: 0 to {NET_LIMITS['layers']} layers")
+    for i, h in enumerate(hidden):
+        size(f"hidden[{i}]", h, NET_LIMITS["channels"])
+    if config.get("scale", "unit") not in ("unit", "symmetric"):
+        raise FileRefused(f"{path}: a mlp policy whose config scale is {config.get('scale')!r}, not unit or symmetric")
 
 
 def load_start_weights(net, path, kind: str):
