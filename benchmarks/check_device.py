@@ -66,7 +66,7 @@ def check_env(device, batch: int, steps: int = 300) -> list[str]:
     from iql_torch.rl import GridWorldEnv
 
     grid = GridMap.from_ascii(MAP)
-    envs = [GridWorldEnv(grid, goals=(9, 6), batch_size=batch, slip_prob=0.1, max_steps=40, device=d)
+    envs = [GridWorldEnv(grid, goals=(9, 6), batch_size=batch, slip_prob=0.1, max_steps=40, seed=0, device=d)
             for d in ("cpu", device)]
     gen = torch.Generator().manual_seed(0)
     actions = torch.randint(0, 8, (steps, batch), generator=gen)

@@ -227,7 +227,7 @@ def test_observations_xy_and_flat_cell():
         ".#...",
         ".....",
     )  # H = 3, W = 5
-    env = GridWorldEnv(obs, starts=[(4, 0), (0, 2)], goals=[(3, 2), (4, 1)])
+    env = GridWorldEnv(obs, starts=[(4, 0), (0, 2)], goals=[(3, 2), (4, 1)], seed=0)
     td = env.reset()
     assert td["position"].tolist() == [[4, 0], [0, 2]]
     assert td["goal"].tolist() == [[3, 2], [4, 1]]

@@ -218,10 +218,13 @@ def test_pickles(name):
 @pytest.mark.slow  # about 25 s on 2 shared cores: each spawned worker imports torch and TorchRL
 @pytest.mark.parametrize("policy", ["iql", "greedy"])
 def test_multi_process_collector_runs_the_pipeline(policy):
-    """Two worker processes (TorchRL's default start method, spawn) each step a copy of the pipeline's env."""
+    """Two worker processes (TorchRL's default start method, spawn) each step a copy of the pipeline's env.
+
+    No seed given anywhere: the unseeded env's two copies draw distinct streams in their workers (random
+    starts and, for the exploring policy, random actions), so the workers' data differ."""
     from torchrl.collectors import MultiSyncCollector
 
-    env = GridWorldEnv(torch.zeros(3, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 2), batch_size=[2])
+    env = GridWorldEnv(torch.zeros(3, 4, dtype=torch.bool), starts=None, goals=(3, 2), batch_size=[2])
     pipe = make_pipeline(env, ["cql", "iql"])
     if policy == "iql":
         actor = pipe.policy
@@ -230,13 +233,15 @@ def test_multi_process_collector_runs_the_pipeline(policy):
     collector = MultiSyncCollector([pipe.env, pipe.env], actor, frames_per_batch=8, total_frames=24, num_threads=1,
                                    auto_register_policy_transforms=False)
     try:
-        assert collector.set_seed(10) == 14  # TorchRL's chain: worker 0's envs seeds 10, 11, worker 1's 12, 13
         batches = list(collector)
     finally:
         collector.shutdown()
     assert len(batches) == 3
-    assert batches[0]["rng"][..., 0, 0].tolist() == [[10, 11], [12, 13]]
-    if policy == "iql":  # distinct workers: their random actions differ
+    seeds = batches[0]["rng"][..., 0, 0]  # [workers, envs]: each worker's envs seeded base, base + 1
+    assert (seeds[:, 1] == seeds[:, 0] + 1).all() and seeds.unique().numel() == 4
+    assert seeds[0, 0] != env.state.rng_seed[0]  # neither worker kept the parent's streams
+    assert any(not torch.equal(td[0]["observation"], td[1]["observation"]) for td in batches)
+    if policy == "iql":
         assert any(not torch.equal(td[0]["action"], td[1]["action"]) for td in batches)
     for td in batches:
         assert td.shape == (2, 2, 2)  # workers, envs, steps

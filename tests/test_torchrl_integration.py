@@ -193,3 +193,63 @@ def test_frame_epsilon_continues_across_a_collector_reseed():
         collector.shutdown()
     assert td["rng"][:, -1].tolist() == [[123, 4], [124, 4]]  # the envs' counters restarted ...
     assert explore.frames == 20 and explore.epsilon(td[:, -1]).tolist() == pytest.approx([0.05, 0.05])  # ... not it
+
+
+def test_unseeded_envs_and_sub_envs_draw_distinct_streams(monkeypatch):
+    import itertools
+
+    from torchrl.envs import SerialEnv
+
+    import iql_torch.rl.env as env_mod
+
+    a, b = (GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[3]) for _ in range(2))
+    sa, sb = a.state.rng_seed, b.state.rng_seed
+    assert torch.equal(sa, sa[0] + torch.arange(3)) and torch.equal(sb, sb[0] + torch.arange(3))
+    assert sa[0] != sb[0]
+    assert not torch.equal(a.rollout(8, break_when_any_done=False)["observation"],
+                           b.rollout(8, break_when_any_done=False)["observation"])
+    serial = SerialEnv(2, _make_three)
+    seeds = serial.rollout(2, break_when_any_done=False)["rng"][..., 0, 0]  # no set_seed anywhere
+    serial.close()
+    assert seeds.unique().numel() == 6
+    # reproducible: the same torch seed and order of construction give the same bases
+    bases = []
+    for _ in range(2):
+        monkeypatch.setattr(env_mod, "_BUILT_UNSEEDED", itertools.count())
+        torch.manual_seed(5)
+        bases.append([int(GridWorldEnv(MAZE, goals=(5, 4)).state.rng_seed[0]) for _ in range(2)])
+    assert bases[0] == bases[1] and bases[0][0] != bases[0][1]
+    torch.manual_seed(6)
+    monkeypatch.setattr(env_mod, "_BUILT_UNSEEDED", itertools.count())
+    assert int(GridWorldEnv(MAZE, goals=(5, 4)).state.rng_seed[0]) != bases[0][0]
+
+
+def _seed_in_child(blob, queue):
+    import pickle
+
+    queue.put(pickle.loads(blob).state.rng_seed.tolist())
+
+
+def test_an_unseeded_env_sent_to_two_processes_gets_two_streams():
+    """What a collector does with one env instance given for two workers: each unpickled copy redraws;
+    a seeded env keeps its seeds."""
+    import multiprocessing
+    import pickle
+
+    ctx = multiprocessing.get_context("fork")
+    unseeded = GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[2])
+    seeded = GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[2], seed=40)
+    got = {}
+    for name, env in (("unseeded", unseeded), ("seeded", seeded)):
+        blob, queue = pickle.dumps(env), ctx.Queue()
+        procs = [ctx.Process(target=_seed_in_child, args=(blob, queue)) for _ in range(2)]
+        for p in procs:
+            p.start()
+        got[name] = sorted(queue.get(timeout=60) for _ in procs)
+        for p in procs:
+            p.join(timeout=60)
+    (s0, s1) = got["unseeded"]
+    assert s0[1] == s0[0] + 1 and s1[1] == s1[0] + 1 and s0[0] != s1[0]
+    assert unseeded.state.rng_seed.tolist() not in got["unseeded"]
+    assert got["seeded"] == [[40, 41], [40, 41]]
+    assert pickle.loads(pickle.dumps(unseeded)).state.rng_seed.tolist() == unseeded.state.rng_seed.tolist()

@@ -58,7 +58,7 @@ Example:
 
 from .actors import QValueActor
 from .chains import Backtracking
-from .env import EnvState, GridWorldEnv
+from .env import EnvState, GridWorldEnv, unseeded_base
 from .episodes import pad_chains, split_chains
 from .driver import (
     NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, NeuralResult, NeuralSettings, load_start_weights, make_net, read_net_file,
@@ -87,5 +87,5 @@ __all__ = [
     "FrameEpsilon", "Evaluation", "evaluate_greedy", "random_policy", "random_success_rate", "NeuralSettings",
     "evaluate_pool_greedy", "path_gaps", "pool_optimum", "make_net", "read_net_file", "load_start_weights",
     "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT", "EVAL_SEED_OFFSET", "NET_LIMITS", "check_net_config", "check_weights",
-    "NeuralResult", "train_neural",
+    "NeuralResult", "train_neural", "unseeded_base",
 ]

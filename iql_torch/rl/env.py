@@ -32,6 +32,11 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import itertools
+import multiprocessing
+import os
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
@@ -43,7 +48,29 @@ from iql_torch.world import GridProblem, render_ascii, render_rgb
 from .envstate import EnvState
 from .specs import grid_specs
 
-__all__ = ["EnvState", "GridWorldEnv"]
+__all__ = ["EnvState", "GridWorldEnv", "unseeded_base"]
+
+_BUILT_UNSEEDED = itertools.count()
+
+
+def unseeded_base() -> int:
+    """The base seed of an env built with ``seed=None``: distinct per env, process and torch seed.
+
+    A hash of torch's seed (:func:`torch.initial_seed`, set by :func:`torch.manual_seed`), the
+    multiprocessing identity of the process (empty in the main process; one index per
+    worker that a collector or a ``ParallelEnv`` starts) and how many unseeded envs this
+    process has built before. So every unseeded env, in every worker, draws its own
+    streams, and a script that calls ``torch.manual_seed`` builds the same ones on every
+    run. It reads no random generator (nothing else's draws change). A value in
+    ``[0, 2**48)``.
+
+    Example:
+        >>> a, b = unseeded_base(), unseeded_base()
+        >>> a != b, 0 <= a < 2**48
+        (True, True)
+    """
+    key = (torch.initial_seed(), tuple(multiprocessing.current_process()._identity), next(_BUILT_UNSEEDED))
+    return int.from_bytes(hashlib.blake2b(repr(key).encode(), digest_size=6).digest(), "little")
 
 
 class GridWorldEnv(EnvBase):
@@ -88,7 +115,12 @@ class GridWorldEnv(EnvBase):
         slip_prob: probability that a move turns to a neighbouring heading, a float or
             one per env (default 0: deterministic).
         seed: an int (env b's random stream is seeded ``seed + b``) or B ints, one per
-            env (see :meth:`set_seed`).
+            env (see :meth:`set_seed`). None (default): ``unseeded_base() + b``, a base of
+            its own for every env built (see :func:`unseeded_base`), so two workers of a
+            collector, or two sub-envs of a ``SerialEnv`` / ``ParallelEnv``, never share a
+            stream. Seeding the collector or the batched env (``set_seed(s)``) then gives
+            TorchRL's chain: each env gets the seed the previous one returned (``s + B``
+            after a batch of B).
         device: where all buffers live; defaults to the map tensor's device, else CPU.
 
     Raises:
@@ -151,7 +183,7 @@ class GridWorldEnv(EnvBase):
         reward="octile",
         max_steps=None,
         slip_prob=0.0,
-        seed=0,
+        seed=None,
         device=None,
         pairs=None,
     ):
@@ -163,12 +195,34 @@ class GridWorldEnv(EnvBase):
         self._problem = problem
         self._derive()
         B, dev = problem.batch, problem.device
-        seeds = per_env_seeds(seed, B, dev)
+        # an unseeded env sent to another process (a collector's or ParallelEnv's worker)
+        # draws a base of its own there (see __setstate__)
+        self._unseeded_in = os.getpid() if seed is None else None
+        seeds = per_env_seeds(unseeded_base() if seed is None else seed, B, dev)
         zeros = torch.zeros(B, dtype=torch.int64, device=dev)
         cell, goal = problem.reset_episode(None, seeds, zeros)
         self._state = EnvState(cell=cell, t=zeros, rng_seed=seeds, rng_counter=zeros, episode_start=cell, goal=goal)
         specs = grid_specs(B, problem.height, problem.width, problem.n_actions, dev)
         self.observation_spec, self.action_spec, self.reward_spec, self.full_done_spec = specs
+
+    def __setstate__(self, state) -> None:
+        """Unpickling: an env built unseeded and never seeded since draws fresh streams in a new process.
+
+        So the copies of one unseeded env that a ``MultiSyncCollector`` or a
+        ``ParallelEnv`` sends to its workers do not share a stream. A copy in the same
+        process (``copy.deepcopy``) keeps the streams; a seeded env always does.
+
+        Example:
+            >>> import pickle, torch
+            >>> env = GridWorldEnv(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1), seed=3)
+            >>> pickle.loads(pickle.dumps(env)).state.rng_seed.tolist()
+            [3]
+        """
+        super().__setstate__(state)
+        built_in = self.__dict__.get("_unseeded_in")
+        if built_in is not None and built_in != os.getpid():
+            self.set_seeds(per_env_seeds(unseeded_base(), self.batch_size[0], self.device))
+            self._unseeded_in = os.getpid()  # still unseeded by the user: its own copies redraw too
 
     def _derive(self) -> None:
         """Lookups derived from the problem (never copies of its fields)."""
@@ -326,6 +380,7 @@ class GridWorldEnv(EnvBase):
         """
         b = self.batch_size[0]
         self._state = EnvState.checked(state, b, self.device)
+        self._unseeded_in = None
         moved = torch.zeros(b, device=self.device) if moved is None else torch.as_tensor(moved, device=self.device)
         self._restored = moved.to(torch.float32).reshape(b).clone()
 
@@ -422,6 +477,7 @@ class GridWorldEnv(EnvBase):
         """
         seeds = per_env_seeds(seeds, self.batch_size[0], self.device)
         self._state = self._state._replace(rng_seed=seeds.clone(), rng_counter=torch.zeros_like(seeds))
+        self._unseeded_in = None
 
     # ------------------------------------------------------------------ device
 

@@ -132,7 +132,7 @@ def evaluate_greedy(grid_map, pairs, policy, *, max_steps: int, n_actions: int =
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
     e = pairs.shape[0]
-    env = GridWorldEnv(grid_map, starts=pairs[:, 0], goals=pairs[:, 1], batch_size=e, n_actions=n_actions,
+    env = GridWorldEnv(grid_map, starts=pairs[:, 0], goals=pairs[:, 1], batch_size=e, n_actions=n_actions, seed=0,
                        corner_cutting=corner_cutting, reward=reward, max_steps=max_steps, device=device)
     with torch.no_grad(), set_exploration_type(exploration_type):
         td = env.rollout(max_steps, policy, break_when_all_done=True, break_when_any_done=False)

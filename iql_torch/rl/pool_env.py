@@ -46,7 +46,7 @@ from iql_torch.core.grid import build_tables
 from iql_torch.train import per_env_seeds
 from iql_torch.world import GridProblem, MapFilePool, RandomMapPool, parse_pool
 
-from .env import EnvState, GridWorldEnv
+from .env import EnvState, GridWorldEnv, unseeded_base
 from .keys import resolve_keys
 from .specs import grid_specs
 
@@ -101,7 +101,7 @@ class MapPoolEnv(GridWorldEnv):
         (0, torch.Size([2, 4, 4]), [0, 1])
     """
 
-    def __init__(self, pool, batch_size: int = 1, *, reward="octile", max_steps=None, slip_prob=0.0, seed=0,
+    def __init__(self, pool, batch_size: int = 1, *, reward="octile", max_steps=None, slip_prob=0.0, seed=None,
                  device=None, map_key: str = "map"):
         pool = parse_pool(pool)
         if not isinstance(pool, (RandomMapPool, MapFilePool)):
@@ -111,7 +111,7 @@ class MapPoolEnv(GridWorldEnv):
         if not isinstance(map_key, str) or not map_key:
             raise ValueError(f"map_key must be a non-empty string, got {map_key!r}")
         B = batch_size
-        seeds = per_env_seeds(seed, B)
+        seeds = per_env_seeds(unseeded_base() if seed is None else seed, B)
         zeros = torch.zeros(B, dtype=torch.int64)
         d = pool.draw(seeds, zeros)
         W = pool.width
