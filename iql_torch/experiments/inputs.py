@@ -33,8 +33,10 @@ __all__ = ["resolve_map", "resolve_scen", "map_spec_for_scen", "map_digest", "en
 def _marker_scenario(path: Path, grid_map):
     """A one-row scenario from an ASCII map's ``S`` and ``G`` markers, or None.
 
-    None for a Moving AI file, and for an ASCII file without both markers.
+    None for a Moving AI file, a ROS map YAML file, and an ASCII file without both markers.
     """
+    if path.suffix.lower() in (".yaml", ".yml"):
+        return None
     text = path.read_text(encoding="utf-8-sig", errors="replace")
     first = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")
     if first.lower().startswith("type"):  # a Moving AI header: load_map read it as one
@@ -73,7 +75,7 @@ def resolve_map(spec) -> tuple[object, list, str]:
         return spec, [], f"GridMap:{spec.name}"
     s = os.fspath(spec)
     p = Path(s)
-    looks_like_path = p.suffix in (".map", ".txt", ".ascii") or os.sep in s or "/" in s
+    looks_like_path = p.suffix in (".map", ".txt", ".ascii", ".yaml", ".yml") or os.sep in s or "/" in s
     if p.is_file():
         grid_map = load_map(p)
         scen = scenario_file_beside(p)

@@ -15,6 +15,7 @@ Modules, lowest first:
 * ``pools``: map pools, each episode's (map, start, goal) (:class:`RandomMapPool`, :class:`MapFilePool`, :func:`parse_pool`).
 * ``problem``: :class:`GridProblem`, a batch of start/goal problems as tensors.
 * ``render``: RGB arrays, PNG files and ASCII art of maps, agents and paths.
+* ``ros``: ROS map_server occupancy grids (YAML + PGM / PNG) in metres (:func:`load_ros_map`, :func:`read_occupancy`).
 
 Example:
     >>> from iql_torch.world import GridMap, shortest_path_lengths
@@ -29,6 +30,7 @@ from .planner import distance_to_goal, neighbor_moves, octile_distance, path_len
 from .pairs import PairPool, all_pairs, split_pairs
 from .pools import MapFilePool, PoolDraw, PoolDrawError, RandomMapPool, parse_pool
 from .problem import GridProblem
+from .ros import RosMapInfo, load_ros_map, read_map_yaml, read_occupancy
 from .render import AGENT, FREE, GOAL, OBSTACLE, PATH_COLOURS, START, render_ascii, render_rgb, save_png
 from .scenarios import Scenario, load_scenarios, save_scenarios
 from .shipped import load_shipped, scenario_file_beside, shipped_names, shipped_path

@@ -18,6 +18,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence, Union
@@ -44,6 +45,12 @@ class GridMap:
     copied on construction and must not be modified afterwards.  Two maps are
     equal when their names and obstacle grids are equal; maps are hashable.
 
+    A map read from a ROS occupancy grid also knows where it lies in metres:
+    ``resolution`` (metres per cell side, ``None`` for a grid in cells only) and
+    ``origin`` ``(x, y, yaw)``, the map-frame pose of the lower-left corner of the
+    bottom row (the last row; row 0 is the top, the highest y).  Equality ignores
+    them.  :meth:`cell_to_world` and :meth:`world_to_cell` convert.
+
     Example:
         >>> m = GridMap(torch.tensor([[False, True], [False, False]]), name="tiny")
         >>> (m.height, m.width, m.n_cells, m.is_free(1, 0), m.cell_index(1, 1), m.cell_xy(3))
@@ -55,6 +62,8 @@ class GridMap:
 
     obstacles: torch.Tensor
     name: str = "map"
+    resolution: float | None = field(default=None, compare=False)
+    origin: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0), compare=False)
     _hash: int = field(default=0, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -68,6 +77,7 @@ class GridMap:
         obs = obs.detach().to(device="cpu").clone().contiguous()
         object.__setattr__(self, "obstacles", obs)
         object.__setattr__(self, "name", str(self.name))
+        _check_geometry(self)
         object.__setattr__(self, "_hash", hash((self.name, tuple(obs.shape), obs.numpy().tobytes())))
 
     # ------------------------------------------------------------------ basics
@@ -159,6 +169,63 @@ class GridMap:
         if not 0 <= index < self.n_cells:
             raise ValueError(f"cell index {index} is outside [0, {self.n_cells}) for map {self.name!r}")
         return (index % self.width, index // self.width)
+
+    # ------------------------------------------------------------------ metres
+    def _metres(self) -> float:
+        if self.resolution is None:
+            raise ValueError(f"map {self.name!r} has no resolution in metres (a ROS map .yaml has one)")
+        return self.resolution
+
+    def cell_to_world(self, x: int, y: int) -> tuple[float, float]:
+        """The map-frame point ``(x, y)`` in metres of the centre of cell ``(x, y)``.
+
+        ValueError off the grid, or for a map without a resolution.
+
+        Example:
+            >>> m = GridMap(torch.zeros(2, 3, dtype=torch.bool), resolution=0.5, origin=(-1.0, 2.0, 0.0))
+            >>> m.cell_to_world(0, 1), m.cell_to_world(2, 0)
+            ((-0.75, 2.25), (0.25, 2.75))
+        """
+        res = self._metres()
+        self.cell_index(x, y)  # on the grid
+        return _local_to_world(self, (x + 0.5) * res, (self.height - y - 0.5) * res)
+
+    def world_to_cell(self, x: float, y: float) -> Cell:
+        """The cell ``(x, y)`` that holds the map-frame point ``(x, y)`` in metres.
+
+        A point on a cell border belongs to the cell right / above it.  ValueError
+        (naming the point and the map's extent) off the map, or without a resolution.
+
+        Example:
+            >>> m = GridMap(torch.zeros(2, 3, dtype=torch.bool), resolution=0.5, origin=(-1.0, 2.0, 0.0))
+            >>> m.world_to_cell(-0.75, 2.25), m.world_to_cell(0.4, 2.9)
+            ((0, 1), (2, 0))
+            >>> m.world_to_cell(0.6, 2.5)
+            Traceback (most recent call last):
+            ...
+            ValueError: point (0.6, 2.5) m is off the map 'map' (x in [-1, 0.5), y in [2, 3) m)
+        """
+        res = self._metres()
+        ox, oy, yaw = self.origin
+        dx, dy = float(x) - ox, float(y) - oy
+        c, s = math.cos(yaw), math.sin(yaw)
+        lx, ly = c * dx + s * dy, -s * dx + c * dy  # the point in the map's own axes
+        col, up = math.floor(lx / res + 1e-9), math.floor(ly / res + 1e-9)
+        if not (0 <= col < self.width and 0 <= up < self.height):
+            where = (f"x in [{ox:g}, {ox + self.width * res:g}), y in [{oy:g}, {oy + self.height * res:g}) m"
+                     if yaw == 0.0 else f"{self.width * res:g} x {self.height * res:g} m at origin {self.origin}")
+            raise ValueError(f"point ({float(x):g}, {float(y):g}) m is off the map {self.name!r} ({where})")
+        return (col, self.height - 1 - up)
+
+    def cells_to_world(self, cells) -> list[tuple[float, float]]:
+        """:meth:`cell_to_world` of each cell of a path ``[(x, y), ...]``.
+
+        Example:
+            >>> m = GridMap(torch.zeros(2, 2, dtype=torch.bool), resolution=1.0)
+            >>> m.cells_to_world([(0, 1), (1, 0)])
+            [(0.5, 0.5), (1.5, 1.5)]
+        """
+        return [self.cell_to_world(*_as_cell(c, "cell")) for c in cells]
 
     # ----------------------------------------------------------------- writing
     def to_ascii(self, start: Cell | None = None, goal: Cell | None = None) -> str:
@@ -309,6 +376,31 @@ class GridMap:
             )
 
 
+def _check_geometry(m: GridMap) -> None:
+    """Check and normalise ``resolution`` (None or a positive finite float) and ``origin`` (3 finite floats)."""
+    res = m.resolution
+    if res is not None:
+        if isinstance(res, bool) or not isinstance(res, (int, float)) or not (math.isfinite(res) and res > 0):
+            raise ValueError(f"resolution must be a positive number of metres per cell, got {res!r}")
+        object.__setattr__(m, "resolution", float(res))
+    try:
+        origin = tuple(float(v) for v in m.origin)
+    except (TypeError, ValueError):
+        origin = ()
+    if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
+        raise ValueError(f"origin must be three finite numbers (x, y, yaw), got {m.origin!r}")
+    object.__setattr__(m, "origin", origin)
+
+
+def _local_to_world(m: GridMap, lx: float, ly: float) -> tuple[float, float]:
+    """A point in the map's own axes (metres from its lower-left corner) in the map frame."""
+    ox, oy, yaw = m.origin
+    if yaw == 0.0:
+        return (ox + lx, oy + ly)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (ox + c * lx - s * ly, oy + s * lx + c * ly)
+
+
 def _reachable(free: torch.Tensor, start: Cell, goal: Cell, *, corner_cutting: bool) -> bool:
     """Is ``goal`` connected to ``start`` through free cells (``free`` [H, W] bool)?"""
     (sx, sy), (gx, gy) = start, goal
@@ -376,7 +468,9 @@ def component_labels(free: torch.Tensor, *, corner_cutting: bool = False) -> tor
 def load_map(path: PathLike) -> GridMap:
     """Load a map file; ``name`` is the file stem.
 
-    Moving AI format unless the file is ASCII: ``.txt``/``.ascii`` files, and
+    A ``.yaml`` / ``.yml`` file is a ROS map_server occupancy grid (its image read,
+    unknown cells blocked, resolution and origin kept: :func:`~iql_torch.world.ros.load_ros_map`).
+    Otherwise Moving AI format unless the file is ASCII: ``.txt``/``.ascii`` files, and
     files whose first non-blank line is not a ``type ...`` header (for ``.map``
     files: whose first line is already a row of ``.#@SG``).  Raises
     MapFormatError (file and line) on malformed input.  ASCII ``S``/``G`` markers
@@ -389,6 +483,10 @@ def load_map(path: PathLike) -> GridMap:
         ('empty-8-8', 8, 8, 64)
     """
     path = Path(path)
+    if path.suffix.lower() in (".yaml", ".yml"):
+        from .ros import load_ros_map
+
+        return load_ros_map(path)
     lines = path.read_text(encoding="utf-8-sig", errors="replace").splitlines()
     if _is_ascii_file(path, lines):
         return GridMap(_parse_ascii(lines, label=str(path))[0], name=path.stem)

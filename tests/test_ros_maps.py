@@ -1,0 +1,186 @@
+"""ROS map_server occupancy grids: the YAML + image reader, metres, the footprint, paths out."""
+
+from __future__ import annotations
+
+import math
+import random
+import re
+
+import numpy as np
+import pytest
+import torch
+
+from iql_torch.cli import main
+from iql_torch.world import GridMap, MapFormatError, load_map, load_ros_map, read_map_yaml, read_occupancy
+
+THRESH = "occupied_thresh: 0.65\nfree_thresh: 0.196\n"
+
+
+def _yaml(tmp_path, image="m.pgm", resolution="0.05", origin="[-1.0, 2.0, 0.0]", negate="0", extra="",
+          thresh=THRESH, name="m.yaml"):
+    f = tmp_path / name
+    f.write_text(f"image: {image}\nresolution: {resolution}\norigin: {origin}\nnegate: {negate}\n{thresh}{extra}")
+    return f
+
+
+def _p5(tmp_path, rows, name="m.pgm"):
+    a = np.asarray(rows, dtype=np.uint8)
+    f = tmp_path / name
+    f.write_bytes(f"P5\n# CREATOR: hand\n{a.shape[1]} {a.shape[0]}\n255\n".encode() + a.tobytes())
+    return f
+
+
+# pixel values and, by hand, occ = 1 - v/255 against occupied 0.65 / free 0.196:
+# 0 -> 1.0 occupied; 89 -> 0.65098 occupied; 90 -> 0.64706 between; 128 -> 0.49804 between;
+# 204 -> 0.2 between; 205 -> 0.196078 between (just above free_thresh); 206 -> 0.19216 free; 254, 255 free
+ROW = [0, 89, 90, 128, 204, 205, 206, 254, 255]
+
+
+def test_trinary_mode_thresholds_and_unknown_cells(tmp_path):
+    _p5(tmp_path, [ROW, ROW[::-1]])
+    f = _yaml(tmp_path)
+    occ, info = read_occupancy(f)
+    want = [100, 100, -1, -1, -1, -1, 0, 0, 0]
+    assert occ.dtype == torch.int8 and occ.tolist() == [want, want[::-1]]
+    assert info.mode == "trinary" and info.resolution == 0.05 and info.origin == (-1.0, 2.0, 0.0)
+    m = load_map(f)  # load_map routes .yaml here
+    assert m.obstacles.tolist()[0] == [True] * 6 + [False] * 3  # unknown cells blocked
+    assert load_ros_map(f, unknown="free").obstacles.tolist()[0] == [True, True] + [False] * 7
+    assert (m.resolution, m.origin, m.name) == (0.05, (-1.0, 2.0, 0.0), "m")
+
+
+def test_negate_swaps_black_and_white(tmp_path):
+    _p5(tmp_path, [ROW])
+    # negate: occ = v/255: 0 free; 89 -> 0.349 between; 204 -> 0.8 occupied; 255 occupied
+    occ, _ = read_occupancy(_yaml(tmp_path, negate="1"))
+    assert occ.tolist() == [[0, -1, -1, -1, 100, 100, 100, 100, 100]]
+
+
+def test_scale_mode_grades_the_cells_between_the_thresholds(tmp_path):
+    _p5(tmp_path, [ROW])
+    occ, _ = read_occupancy(_yaml(tmp_path, extra="mode: scale\n"))
+    # int(1 + 98 * (occ - 0.196) / 0.454): 90 -> 98.37, 128 -> 66.20, 204 -> 1.86, 205 -> 1.02
+    assert occ.tolist() == [[100, 100, 98, 66, 1, 1, 0, 0, 0]]
+    m = load_ros_map(_yaml(tmp_path, extra="mode: scale\n"), unknown="free")
+    assert m.obstacles.tolist() == [[True, True] + [False] * 7]
+    assert load_map(_yaml(tmp_path, extra="mode: scale\n")).obstacles.tolist() == [[True] * 6 + [False] * 3]
+
+
+def test_raw_mode_reads_percentages(tmp_path):
+    _p5(tmp_path, [[0, 19, 20, 65, 66, 100, 101, 255]])
+    f = _yaml(tmp_path, extra="mode: raw\n")
+    occ, _ = read_occupancy(f)
+    assert occ.tolist() == [[0, 19, 20, 65, 66, 100, -1, -1]]
+    # 0.19 < free 0.196 free; 0.20 and 0.65 between the thresholds (unknown); 0.66 and 1.0 occupied
+    assert load_map(f).obstacles.tolist() == [[False, False, True, True, True, True, True, True]]
+    assert load_ros_map(f, unknown="free").obstacles.tolist() == [[False, False, False, False, True, True, False,
+                                                                  False]]
+
+
+def test_ascii_pgm_and_png_with_alpha(tmp_path):
+    from PIL import Image
+
+    (tmp_path / "a.pgm").write_text("P2\n# a comment\n3 2\n15\n0 15 8\n15 15 15\n")  # maxval 15
+    occ, _ = read_occupancy(_yaml(tmp_path, image="a.pgm"))
+    assert occ.tolist() == [[100, 0, -1], [0, 0, 0]]  # 8/15: occ 0.467, between
+    rgba = np.array([[[254, 254, 254, 255], [254, 254, 254, 0], [0, 0, 0, 255], [128, 128, 128, 255],
+                      [128, 128, 128, 0]]], dtype=np.uint8)
+    Image.fromarray(rgba, "RGBA").save(tmp_path / "a.png")
+    # trinary averages the alpha channel in (as map_server does): (3 * 254 + 0) / 4 = 190.5 -> occ 0.253, unknown;
+    # (3 * 128 + 255) / 4 = 159.75 -> occ 0.374, unknown; (3 * 128 + 0) / 4 = 96 -> occ 0.624, unknown
+    assert read_occupancy(_yaml(tmp_path, image="a.png"))[0].tolist() == [[0, -1, 100, -1, -1]]
+    # scale: colour channels only (254: free, even transparent); 128 graded 66, or unknown where transparent
+    assert read_occupancy(_yaml(tmp_path, image="a.png", extra="mode: scale\n"))[0].tolist() == [[0, 0, 100, 66, -1]]
+    Image.fromarray(np.array([[10, 200], [240, 30]], dtype=np.uint8), "L").save(tmp_path / "g.png")
+    assert load_map(_yaml(tmp_path, image="g.png")).obstacles.tolist() == [[True, True], [False, True]]
+
+
+def test_yaml_block_lists_quotes_comments_and_absolute_image(tmp_path):
+    img = _p5(tmp_path, [[0, 255]])
+    f = tmp_path / "b.yaml"
+    f.write_text(f"# saved by hand\n---\nimage: '{img}'  # absolute\nresolution: 5e-2\norigin:\n  - -1\n  - 2.5\n"
+                 "  - 0\nnegate: false\noccupied_thresh: 0.65\nfree_thresh: 0.196\nmode: \"trinary\"\n")
+    info = read_map_yaml(f)
+    assert (info.image, info.resolution, info.origin, info.negate) == (img, 0.05, (-1.0, 2.5, 0.0), False)
+
+
+BAD_FIELDS = [
+    ("resolution", {"resolution": "abc"}, r"m\.yaml:2: resolution: expected a number, got 'abc'"),
+    ("resolution <= 0", {"resolution": "0"}, r"m\.yaml:2: resolution: expected metres per cell > 0"),
+    ("resolution inf", {"resolution": ".inf"}, r"m\.yaml:2: resolution: expected a number"),
+    ("origin short", {"origin": "[1, 2]"}, r"m\.yaml:3: origin: expected \[x, y, yaw\], got \['1', '2'\]"),
+    ("origin text", {"origin": "[1, b, 0]"}, r"m\.yaml:3: origin: expected a number, got 'b'"),
+    ("origin open", {"origin": "[1, 2, 0"}, r"m\.yaml:3: origin: unterminated list"),
+    ("negate", {"negate": "2"}, r"m\.yaml:4: negate: expected 0 or 1, got '2'"),
+    ("threshold", {"thresh": "occupied_thresh: 1.2\nfree_thresh: 0.1\n"},
+     r"m\.yaml:5: occupied_thresh: expected a probability in \[0, 1\], got '1\.2'"),
+    ("thresholds crossed", {"thresh": "occupied_thresh: 0.2\nfree_thresh: 0.3\n"},
+     r"m\.yaml:6: free_thresh 0\.3 is above occupied_thresh 0\.2"),
+    ("mode", {"extra": "mode: fancy\n"}, r"m\.yaml:7: mode: expected one of trinary, scale, raw, got 'fancy'"),
+    ("unknown key", {"extra": "ocupied: 1\n"}, r"m\.yaml:7: unknown field 'ocupied'"),
+    ("repeated", {"extra": "negate: 1\n"}, r"m\.yaml:7: negate: given twice \(first on line 4\)"),
+    ("missing", {"thresh": "occupied_thresh: 0.65\n"}, r"m\.yaml: missing field free_thresh"),
+    ("not yaml", {"extra": "just words\n"}, r"m\.yaml:7: expected 'key: value', got 'just words'"),
+    ("missing image", {"image": "gone.pgm"}, r"m\.yaml:1: image: .*gone\.pgm is not found"),
+]
+
+
+@pytest.mark.parametrize("what,kw,message", BAD_FIELDS, ids=[b[0] for b in BAD_FIELDS])
+def test_malformed_fields_are_one_line_errors_naming_file_and_field(tmp_path, capsys, what, kw, message):
+    _p5(tmp_path, [[0, 255]])
+    f = _yaml(tmp_path, **kw)
+    with pytest.raises(MapFormatError, match=message):
+        load_map(f)
+    assert main(["demo", "--map", str(f), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("iql-torch: error: ") and err.count("\n") == 1
+    assert re.search(message, err)
+
+
+def test_image_size_mismatch_and_garbage(tmp_path):
+    (tmp_path / "m.pgm").write_bytes(b"P5\n4 3\n255\n" + bytes(11))
+    with pytest.raises(MapFormatError, match=r"m\.pgm: image size mismatch: 4x3 needs 12 bytes of pixels, the file "
+                                             r"has 11"):
+        load_map(_yaml(tmp_path))
+    (tmp_path / "m.pgm").write_bytes(b"P2\n2 2\n255\n0 0 0\n")
+    with pytest.raises(MapFormatError, match=r"image size mismatch: 2x2 needs 4 pixel values, the file has 3"):
+        load_map(_yaml(tmp_path))
+    (tmp_path / "m.pgm").write_bytes(b"not an image at all")
+    with pytest.raises(MapFormatError, match=r"m\.pgm: not a readable PGM or PNG image"):
+        load_map(_yaml(tmp_path))
+
+
+# ---------------------------------------------------------------------- metres
+def test_the_image_top_row_is_the_highest_y(tmp_path):
+    _p5(tmp_path, [[255, 255, 0], [255, 255, 255]])  # occupied pixel: top row, right column
+    m = load_map(_yaml(tmp_path, resolution="0.5", origin="[-1.0, 2.0, 0.0]"))
+    # lower-left corner (-1, 2); 3 x 2 cells of 0.5 m: x in [-1, 0.5), y in [2, 3)
+    assert m.obstacles[0, 2] and m.world_to_cell(0.25, 2.75) == (2, 0) and m.world_to_cell(-0.9, 2.1) == (0, 1)
+    assert m.cell_to_world(2, 0) == (0.25, 2.75)
+    for x, y in ((0.5, 2.5), (-1.01, 2.5), (0.0, 3.0), (0.0, 1.99)):
+        with pytest.raises(ValueError, match=r"is off the map 'm' \(x in \[-1, 0\.5\), y in \[2, 3\) m\)"):
+            m.world_to_cell(x, y)
+
+
+def test_world_cell_round_trips_with_a_rotated_origin():
+    rng = random.Random(3)
+    for _ in range(20):
+        h, w = rng.randint(1, 9), rng.randint(1, 9)
+        res = rng.choice([0.05, 0.1, 0.25, 1.0])
+        origin = (rng.uniform(-5, 5), rng.uniform(-5, 5), rng.choice([0.0, 0.3, -1.2, math.pi / 2]))
+        m = GridMap(torch.zeros(h, w, dtype=torch.bool), resolution=res, origin=origin)
+        for y in range(h):
+            for x in range(w):
+                px, py = m.cell_to_world(x, y)
+                assert m.world_to_cell(px, py) == (x, y)
+                # a point a little off the centre stays in the cell; the centre is res/2 from each side
+                c, s = math.cos(origin[2]), math.sin(origin[2])
+                assert m.world_to_cell(px + 0.4 * res * c, py + 0.4 * res * s) == (x, y)
+        # the lower-left corner of the bottom-left cell sits on the origin
+        cx, cy = m.cell_to_world(0, h - 1)
+        lx, ly = (cx - origin[0]), (cy - origin[1])
+        assert math.isclose(math.hypot(lx, ly), res * math.sqrt(0.5), rel_tol=1e-9)
+    with pytest.raises(ValueError, match="has no resolution in metres"):
+        GridMap.from_ascii("..").cell_to_world(0, 0)
+    with pytest.raises(ValueError, match="resolution must be a positive number"):
+        GridMap(torch.zeros(1, 1, dtype=torch.bool), resolution=-1.0)
