@@ -11,7 +11,10 @@ import pytest
 import torch
 
 from iql_torch.cli import main
-from iql_torch.world import GridMap, MapFormatError, load_map, load_ros_map, read_map_yaml, read_occupancy
+from iql_torch.world import (
+    EndpointError, GridMap, MapFormatError, crop_to_free, inflate, load_map, load_ros_map, point_cell, read_map_yaml,
+    read_occupancy, resample, squared_distance_within,
+)
 
 THRESH = "occupied_thresh: 0.65\nfree_thresh: 0.196\n"
 
@@ -184,3 +187,77 @@ def test_world_cell_round_trips_with_a_rotated_origin():
         GridMap.from_ascii("..").cell_to_world(0, 0)
     with pytest.raises(ValueError, match="resolution must be a positive number"):
         GridMap(torch.zeros(1, 1, dtype=torch.bool), resolution=-1.0)
+
+
+# ------------------------------------------------------------------- footprint
+def _brute_inflate(obs: torch.Tensor, r_cells: float) -> torch.Tensor:
+    """Every cell against every blocked cell, centre to centre (the reference)."""
+    h, w = obs.shape
+    blocked = [(y, x) for y in range(h) for x in range(w) if obs[y, x]]
+    out = torch.zeros(h, w, dtype=torch.bool)
+    for y in range(h):
+        for x in range(w):
+            out[y, x] = any((y - by) ** 2 + (x - bx) ** 2 <= r_cells * r_cells + 1e-9 for by, bx in blocked)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_inflation_matches_brute_force(seed):
+    g = torch.Generator().manual_seed(seed)
+    h, w = int(torch.randint(1, 14, (1,), generator=g)), int(torch.randint(1, 14, (1,), generator=g))
+    obs = torch.rand(h, w, generator=g) < [0.02, 0.05, 0.1, 0.3, 0.0, 1.0][seed]
+    m = GridMap(obs, resolution=0.05)
+    for radius in (0.0, 0.04, 0.05, 0.0707, 0.071, 0.1, 0.112, 0.15, 0.25, 0.6):
+        assert torch.equal(inflate(m, radius).obstacles, _brute_inflate(obs, radius / 0.05)), (seed, radius)
+    # the distances themselves, where they are within reach
+    d2 = squared_distance_within(obs, 3)
+    for y in range(h):
+        for x in range(w):
+            best = min([(y - by) ** 2 + (x - bx) ** 2 for by in range(h) for bx in range(w) if obs[by, bx]
+                        and abs(x - bx) <= 3], default=math.inf)
+            assert d2[y, x] == best
+
+
+def test_resample_blocks_a_coarse_cell_when_any_fine_cell_is():
+    g = torch.Generator().manual_seed(5)
+    obs = torch.rand(7, 10, generator=g) < 0.08
+    m = GridMap(obs, resolution=0.05, origin=(1.0, -2.0, 0.0))
+    r = resample(m, 0.15)
+    assert (r.height, r.width, r.resolution, r.origin) == (3, 4, 0.15, (1.0, -2.0, 0.0))
+    for cy in range(3):
+        for cx in range(4):  # the fine cells whose centres fall in the coarse cell; off the map counts as blocked
+            x0, y0 = r.cell_to_world(cx, cy)
+            fine = [(x0 + dx * 0.05, y0 + dy * 0.05) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+            want = False
+            for px, py in fine:
+                try:
+                    want |= not m.is_free(*m.world_to_cell(px, py))
+                except ValueError:
+                    want = True
+            assert bool(r.obstacles[cy, cx]) == want, (cx, cy)
+    with pytest.raises(ValueError, match=r"0\.12 m is not a whole multiple of the map's 0\.05 m per cell"):
+        resample(m, 0.12)
+
+
+def test_crop_keeps_every_cell_in_place_in_metres():
+    obs = torch.ones(8, 9, dtype=torch.bool)
+    obs[2:5, 3:7] = False
+    m = GridMap(obs, resolution=0.1, origin=(-3.0, 4.0, 0.4))
+    c = crop_to_free(m, margin=1)
+    assert (c.height, c.width) == (5, 6)
+    for y in range(c.height):
+        for x in range(c.width):
+            px, py = c.cell_to_world(x, y)
+            assert bool(c.obstacles[y, x]) == bool(m.obstacles[m.world_to_cell(px, py)[::-1]])
+            assert all(math.isclose(a, b, abs_tol=1e-9) for a, b in zip((px, py), m.cell_to_world(x + 2, y + 1)))
+
+
+def test_point_cell_names_the_cell_of_an_obstacle_or_off_map_point():
+    m = GridMap(torch.tensor([[False, True], [False, False]]), resolution=0.5, origin=(0.0, 0.0, 0.0), name="m")
+    assert point_cell(m, (0.1, 0.1)) == (0, 1)
+    with pytest.raises(EndpointError, match=r"^goal \(0\.75, 0\.8\) m is in cell \(1, 0\) of map 'm', which is "
+                                            r"blocked") as e:
+        point_cell(m, (0.75, 0.8), "goal")
+    assert e.value.cell == (1, 0)
+    with pytest.raises(EndpointError, match=r"^start point \(2, 0\) m is off the map 'm'"):
+        point_cell(m, (2.0, 0.0))
