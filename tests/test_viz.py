@@ -122,11 +122,14 @@ def test_figures_have_the_pixel_size_of_their_panels(tmp_path):
     p = GridProblem.build(_obstacles(), starts=(0, 0), goals=(4, 3), batch_size=4)
     q = torch.zeros(4, 20, 8)
     h = 4.0 * 4 / 5  # a 4.0-inch panel of a 5 x 4 map
-    # two envs side by side (panel + 0.9 in of colour bar each); four in a 2 x 2 grid
+    # two envs side by side (panel + 0.2 in of axis labels each, one 0.9 in colour bar shared);
+    # four in a 2 x 2 grid; with a colour bar per panel: panel + 0.2 + 0.9 in each
     f = viz.save_figure(viz.heatmap_figure(q, p, envs=[0, 1]), tmp_path / "two.png")
-    assert Image.open(f).size == (int(2 * 4.9 * 100), int(round((h + 0.45) * 100)))
+    assert Image.open(f).size == (int(round((2 * 4.2 + 0.9) * 100)), int(round((h + 0.65) * 100)))
+    f = viz.save_figure(viz.heatmap_figure(q, p, envs=[0, 1], shared_scale=False), tmp_path / "own.png")
+    assert Image.open(f).size == (int(round(2 * 5.1 * 100)), int(round((h + 0.65) * 100)))
     f = viz.save_figure(viz.arrows_figure(q, p, envs=[0, 1, 2, 3]), tmp_path / "four.png")
-    assert Image.open(f).size == (800, int(round(2 * (h + 0.45) * 100)))
+    assert Image.open(f).size == (840, int(round(2 * (h + 0.65) * 100)))
     svg = viz.save_figure(viz.path_figure(p, source=q), tmp_path / "p.svg").read_text()
     assert svg.lstrip().startswith("<?xml") and "<svg" in svg
 
@@ -183,7 +186,7 @@ def test_render_draws_a_saved_run_from_the_command_line(train_run, tmp_path, cap
         assert main(["render", "--run", str(train_run), "--what", what, "--envs", "1", "--out",
                      str(tmp_path / name), "--quiet"]) == 0
     assert "wrote" in capsys.readouterr().out
-    assert Image.open(tmp_path / "h.png").size == (490, 445)  # one 4-inch panel and its colour bar, 100 dpi
+    assert Image.open(tmp_path / "h.png").size == (510, 465)  # one 4-inch panel, axis labels, colour bar, 100 dpi
     assert main(["render", "--run", str(train_run), "--what", "learning", "--every", "10", "--out",
                  str(tmp_path / "l.gif"), "--quiet"]) == 0
     assert 3 <= Image.open(tmp_path / "l.gif").n_frames <= 6  # 0, 10, ..., 40 episodes (fewer if it converged)

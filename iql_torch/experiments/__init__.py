@@ -39,7 +39,8 @@ from .evaluate import (
     POLICY_FORMAT, evaluate_policy, format_evaluation, load_policy, policy_map_size, save_policy, scenario_pool,
     tabular_yardstick,
 )
-from .figures import paths_figure, plot_bench_paths, plot_paths, plot_policies, plot_steps, steps_figure
+from .figures import (paths_figure, plot_bench_paths, plot_paths, plot_policies, plot_steps, policy_figures, steps_figure,
+                      updated_cells)
 from .inputs import endpoints, map_digest, map_spec_for_scen, optimum, resolve_map, resolve_scen
 from .outputs import copy_config_file, environment_info, json_clean, results_dict, write_outputs
 from .progress import ProgressBar

@@ -23,15 +23,19 @@ import io
 from pathlib import Path
 from typing import Sequence
 
+import torch
+
 from iql_torch.learn import ABLATIONS
+from iql_torch.learn.qinit import init_q
 from iql_torch.viz import arrows_figure, heatmap_figure, new_figure, path_figure
 from iql_torch.world import GOAL, PATH_COLOURS, START, GridProblem, render_rgb
 
 from .atomic import write_atomic
-from .run import Reproduction
+from .run import Reproduction, prepare
 from .tables import plural
 
-__all__ = ["paths_figure", "plot_paths", "plot_steps", "steps_figure", "plot_policies", "plot_bench_paths"]
+__all__ = ["paths_figure", "plot_paths", "plot_steps", "steps_figure", "plot_policies", "policy_figures", "updated_cells",
+           "plot_bench_paths"]
 
 
 def _figure(width: float, height: float):
@@ -252,9 +256,11 @@ def steps_figure(rep: Reproduction, algos: Sequence[str], seed_index: int = 0, s
 
 
 def plot_policies(rep: Reproduction, out_dir, seed_index: int = 0) -> list[Path]:
-    """``fig_values.png`` (state values, max over legal actions of Q, with the greedy path) and
-    ``fig_policy.png`` (the greedy action per cell) of seed ``seed_index`` of every algorithm,
-    one panel each, in ``out_dir``. Returns the two paths.
+    """``fig_values.png`` (state values, max over legal actions of Q, with the greedy path; one
+    colour scale for every algorithm's panel) and ``fig_policy.png`` (the greedy action per
+    cell the learner visited: cells whose Q-values never left their initial values get a grey
+    dot, no arrow) of seed ``seed_index`` of every algorithm, one panel each, in ``out_dir``.
+    Returns the two paths.
 
     Example:
         >>> import tempfile
@@ -263,15 +269,46 @@ def plot_policies(rep: Reproduction, out_dir, seed_index: int = 0) -> list[Path]
         >>> [p.name for p in plot_policies(rep, tempfile.mkdtemp())]
         ['fig_values.png', 'fig_policy.png']
     """
+    values, policy = policy_figures(rep, seed_index)
+    out = Path(out_dir)
+    return [_save_png(values, out / "fig_values.png"), _save_png(policy, out / "fig_policy.png")]
+
+
+def policy_figures(rep: Reproduction, seed_index: int = 0) -> tuple:
+    """The figures of :func:`plot_policies` (values, policy), not saved.
+
+    Example:
+        >>> from iql_torch.experiments import ReproduceSettings, run_reproduction
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=1, episodes=20, algos=("cql", "iql")))
+        >>> values, policy = policy_figures(rep)
+        >>> [ax.images[0].get_clim() == values.axes[0].images[0].get_clim() for ax in values.axes[:2]]
+        [True, True]
+    """
     names = rep.settings.algo_names()
     seed_index = min(max(0, seed_index), rep.settings.seeds - 1)
     envs = [_env_index(rep, a, seed_index) for a in names]
     labels = [f"{a}, seed {rep.settings.seed + seed_index}" for a in names]
     problem = GridProblem.build(rep.grid_map, starts=rep.start, goals=rep.goal, batch_size=len(rep.runs))
     q = rep.batch.result.q
-    out = Path(out_dir)
-    return [_save_png(heatmap_figure(q, problem, envs, labels=labels), out / "fig_values.png"),
-            _save_png(arrows_figure(q, problem, envs, labels=labels), out / "fig_policy.png")]
+    return (heatmap_figure(q, problem, envs, labels=labels),
+            arrows_figure(q, problem, envs, labels=labels, visited=updated_cells(rep)))
+
+
+def updated_cells(rep: Reproduction) -> torch.Tensor:
+    """bool [B, S]: the cells where env b's final Q-values differ from its initial table (the
+    cells its learner visited and updated); the rest kept the initial values.
+
+    Example:
+        >>> from iql_torch.experiments import ReproduceSettings, run_reproduction
+        >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=1, episodes=1, algos=("cql",)))
+        >>> seen = updated_cells(rep)
+        >>> seen.shape, 0 < int(seen.sum()) < 64
+        (torch.Size([1, 64]), True)
+    """
+    prep = prepare(rep.settings)
+    q = rep.batch.result.q.detach().cpu()
+    q0 = init_q(prep.configs, q.shape[1], q.shape[2], problem=prep.problem).cpu()
+    return (q != q0).any(-1)
 
 
 def plot_bench_paths(res: dict, grid_map, out_dir) -> list[Path]:

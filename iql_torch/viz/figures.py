@@ -145,16 +145,37 @@ def _labels(labels, envs) -> list[str]:
     return [str(x) for x in labels]
 
 
-def _panels(problem: GridProblem, n: int, extra: float = 0.0, panel: float = PANEL_INCHES, below: float = 0.0):
+#: inches a panel's axis labels take: under it (x) and left of it (y)
+AXIS_LABEL_INCHES = 0.2
+
+
+def _panels(problem: GridProblem, n: int, extra: float = 0.0, panel: float = PANEL_INCHES, below: float = 0.0,
+            side: float = 0.0, axis_labels: bool = False):
     """A figure with ``n`` panels in a grid (each ``panel`` inches wide, plus ``extra`` for a colour bar
-    and ``below`` inches under each row, e.g. for a legend). A row is never lower than its
-    title, tick labels and ``below`` need, however wide the map."""
+    and ``below`` inches under each row, e.g. for a legend; ``side`` inches once at the right,
+    for a colour bar shared by all panels; with ``axis_labels``, room for them). A row is never
+    lower than its title, tick labels and ``below`` need, however wide the map."""
     cols = n if n <= 3 else math.ceil(math.sqrt(n))  # up to three in a row, then a square-ish grid
     rows = math.ceil(n / cols)
     h = panel * problem.height / problem.width
-    fig = new_figure(cols * (panel + extra), rows * (max(h, 0.3) + 0.45 + below))
+    lab = AXIS_LABEL_INCHES if axis_labels else 0.0
+    fig = new_figure(cols * (panel + extra + lab) + side, rows * (max(h, 0.3) + 0.45 + below + lab))
     axes = [fig.add_subplot(rows, cols, k + 1) for k in range(n)]
+    if axis_labels:
+        for ax in axes:
+            label_axes(ax)
     return fig, axes
+
+
+def label_axes(ax) -> None:
+    """Name a map panel's axes: ``x (column)`` and ``y (row)`` (7 pt).
+
+    Example:
+        >>> ax = new_figure(2, 2).add_subplot(); label_axes(ax); ax.get_xlabel(), ax.get_ylabel()
+        ('x (column)', 'y (row)')
+    """
+    ax.set_xlabel("x (column)", fontsize=7)
+    ax.set_ylabel("y (row)", fontsize=7)
 
 
 def panel_title(ax, text: str, panel: float = PANEL_INCHES) -> None:
@@ -237,12 +258,15 @@ def greedy_or_none(q: torch.Tensor, problem: GridProblem):
 
 
 def heatmap_figure(source, problem: GridProblem, envs=None, *, labels=None, path: bool = True,
-                   cmap: str = "viridis", panel: float = PANEL_INCHES):
+                   cmap: str = "viridis", panel: float = PANEL_INCHES, shared_scale: bool = True):
     """State values ``max over legal actions of Q`` over the map, one panel per env.
 
     Blocked cells are black; start (red dot) and goal (yellow square) are marked; with
     ``path`` the greedy rollout from the start is drawn in white. ``source``: a Q-table,
-    a result or a callable (see :mod:`iql_torch.viz.values`).
+    a result or a callable (see :mod:`iql_torch.viz.values`). With ``shared_scale`` (the
+    default) every panel uses one colour scale, from the least to the greatest finite value
+    of all panels, with one colour bar for them all, so panels compare by colour; else each
+    panel has its own scale and bar. The axes are labelled ``x (column)`` and ``y (row)``.
 
     Example:
         >>> import torch
@@ -252,36 +276,53 @@ def heatmap_figure(source, problem: GridProblem, envs=None, *, labels=None, path
         >>> ax = fig.axes[0]
         >>> ax.get_title(), ax.images[0].get_array().tolist() == state_values(q, p)[0].tolist()
         ('a: V(s) = max over legal a of Q(s, a)', True)
+        >>> [a.images[0].get_clim() for a in fig.axes[:2]]  # one scale over both panels: 7 .. 92
+        [(7.0, 92.0), (7.0, 92.0)]
     """
     import matplotlib
+    from matplotlib.colors import Normalize
 
     envs = env_list(envs, problem.batch)
     q = action_values(source, problem)
     v = state_values(q, problem)
     g = greedy_or_none(q, problem) if path else None
-    fig, axes = _panels(problem, len(envs), extra=0.9, panel=panel)
+    norm = None
+    if shared_scale:
+        drawn = v[envs].numpy()
+        finite = drawn[np.isfinite(drawn)]
+        norm = Normalize(float(finite.min()), float(finite.max())) if finite.size else Normalize()
+    fig, axes = _panels(problem, len(envs), extra=0.0 if shared_scale else 0.9, panel=panel,
+                        side=0.9 if shared_scale else 0.0, axis_labels=True)
     cm = matplotlib.colormaps[cmap].with_extremes(bad="black")
     for ax, b, label in zip(axes, envs, _labels(labels, envs)):
         obs, start, goal = env_endpoints(problem, b)
         vals = np.ma.masked_invalid(v[b].numpy())
-        im = ax.imshow(vals, cmap=cm, extent=(-0.5, problem.width - 0.5, problem.height - 0.5, -0.5),
+        im = ax.imshow(vals, cmap=cm, norm=norm, extent=(-0.5, problem.width - 0.5, problem.height - 0.5, -0.5),
                        interpolation="nearest", zorder=0)
         frame_axes(ax, problem.height, problem.width, grid=False)
         if g is not None:
             _line(ax, g.path(b, problem.width), "white", lw=1.6, alpha=0.9, zorder=5)
         draw_endpoints(ax, start, goal)
-        fig.colorbar(im, ax=ax, shrink=0.85, label="V(s)")
-        ax.set_title(f"{label}: V(s) = max over legal a of Q(s, a)", fontsize=8)
+        if not shared_scale:
+            fig.colorbar(im, ax=ax, shrink=0.85, label="V(s)")
+        panel_title(ax, f"{label}: V(s) = max over legal a of Q(s, a)", panel)
+    if shared_scale:
+        fig.colorbar(im, ax=axes, shrink=0.85, label="V(s), one scale for every panel")
     return fig
 
 
-def arrows_figure(source, problem: GridProblem, envs=None, *, labels=None, panel: float = PANEL_INCHES):
+def arrows_figure(source, problem: GridProblem, envs=None, *, labels=None, panel: float = PANEL_INCHES,
+                  visited=None):
     """The greedy policy: one arrow per free cell pointing along its greedy heading.
 
     The headings are :func:`~iql_torch.viz.greedy_actions` (masked argmax, lowest index
     on ties); the quiver of a panel has ``U = d_col`` and ``V = d_row`` of each arrow's
     heading in map coordinates (``y`` is the row, pointing down), so heading ``a`` is
-    ``action_deltas()[1][a], action_deltas()[0][a]``.
+    ``action_deltas()[1][a], action_deltas()[0][a]``. ``visited``: bool ``[S]``,
+    ``[B, S]`` or ``[B, H, W]``, the cells the learner visited (e.g. those whose Q-values
+    left their initial values): the others get no arrow (their heading is only the initial
+    table's tie-break) but a small grey dot, and the title says so. The axes are labelled
+    ``x (column)`` and ``y (row)``.
 
     Example:
         >>> import torch
@@ -290,22 +331,41 @@ def arrows_figure(source, problem: GridProblem, envs=None, *, labels=None, panel
         >>> qv, = arrows_figure(q, p).axes[0].collections
         >>> qv.U.tolist(), qv.V.tolist()
         ([1.0, 1.0], [0.0, 0.0])
+        >>> dots, qv = arrows_figure(q, p, visited=torch.tensor([True, False, False])).axes[0].collections
+        >>> qv.U.tolist(), dots.get_offsets().tolist()    # cell 1 unvisited: a dot, no arrow
+        ([1.0], [[1.0, 0.0]])
     """
     envs = env_list(envs, problem.batch)
     acts = greedy_actions(source, problem)
     dr, dc = action_deltas(problem.n_actions)
-    fig, axes = _panels(problem, len(envs), panel=panel)
+    seen = None
+    if visited is not None:
+        seen = torch.as_tensor(visited).detach().cpu().to(torch.bool)
+        if seen.dim() == 1:
+            seen = seen.unsqueeze(0)
+        seen = seen.reshape(seen.shape[0], -1)
+        if seen.shape[1] != problem.n_cells or seen.shape[0] not in (1, problem.batch):
+            raise ValueError(f"visited: expected [S], [B, S] or [B, H, W] with S = {problem.n_cells} and B = "
+                             f"{problem.batch}, got {tuple(torch.as_tensor(visited).shape)}")
+        seen = seen.expand(problem.batch, -1).reshape(problem.batch, problem.height, problem.width)
+    fig, axes = _panels(problem, len(envs), panel=panel, axis_labels=True)
     for ax, b, label in zip(axes, envs, _labels(labels, envs)):
         obs, start, goal = env_endpoints(problem, b)
         _draw_map(ax, obs)
         a = acts[b]
+        if seen is not None:
+            never = (a >= 0) & ~seen[b]
+            a = torch.where(never, torch.full_like(a, -1), a)
+            nr, nc = never.nonzero(as_tuple=True)
+            ax.scatter(nc.numpy().astype(float), nr.numpy().astype(float), s=4, color="0.6", zorder=3)
         rows, cols = (a >= 0).nonzero(as_tuple=True)
         heading = a[rows, cols]
         ax.quiver(cols.numpy().astype(float), rows.numpy().astype(float), dc[heading].numpy().astype(float),
                   dr[heading].numpy().astype(float), angles="xy", scale_units="xy", scale=1.6, pivot="middle",
                   color="#1f4e9a", width=0.004 * max(1.0, 16 / max(problem.width, problem.height)), zorder=3)
         draw_endpoints(ax, start, goal)
-        panel_title(ax, f"{label}: greedy action per cell", panel)
+        what = "greedy action per cell" if seen is None else "greedy action per visited cell (grey dot: never visited)"
+        panel_title(ax, f"{label}: {what}", panel)
     return fig
 
 
