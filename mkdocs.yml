@@ -48,6 +48,7 @@ plugins:
           options:
             extensions:
               - scripts/griffe_examples.py:DoctestExamples
+              - scripts/griffe_roles.py:SphinxRoles
             docstring_style: google
             docstring_options:
               # the docstrings document grouped parameters ("alpha, gamma: ...") and leave types to the
