@@ -261,3 +261,61 @@ def test_point_cell_names_the_cell_of_an_obstacle_or_off_map_point():
     assert e.value.cell == (1, 0)
     with pytest.raises(EndpointError, match=r"^start point \(2, 0\) m is off the map 'm'"):
         point_cell(m, (2.0, 0.0))
+
+
+# ------------------------------------------------------------------------- CLI
+def _room(tmp_path, wall=5):
+    """A 10 x 6 map at 0.5 m from (-2, -1): a wall in column 4, rows 0..wall-1 (a gap below it)."""
+    a = np.full((6, 10), 254, dtype=np.uint8)
+    a[:wall, 4] = 0
+    _p5(tmp_path, a)
+    return _yaml(tmp_path, resolution="0.5", origin="[-2.0, -1.0, 0.0]")
+
+
+def test_train_takes_the_endpoints_in_metres(tmp_path, capsys):
+    import json
+
+    f = _room(tmp_path)
+    out = tmp_path / "out"
+    argv = ["train", "--map", str(f), "--start-xy", "-1.6,1.9", "--goal-xy", "2.4,1.9", "--episodes", "400",
+            "--seeds", "1", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    d = json.loads((out / "results.json").read_text())
+    # x = -2 + 0.5 * col: -1.6 -> col 0, 2.4 -> col 8; y = -1 + 0.5 * (5 - row): 1.9 -> row 0
+    assert d["map"]["start"] == [0, 0] and d["map"]["goal"] == [8, 0]
+    capsys.readouterr()
+    assert main(argv[:4] + ["0.1,1.9"] + argv[5:]) == 2  # x = 0.1: column 4, the wall
+    assert capsys.readouterr().err == ("iql-torch: error: start (0.1, 1.9) m is in cell (4, 0) of map 'm', which is "
+                                       "blocked (an obstacle, or within the robot's radius of one)\n")
+    assert main(argv[:6] + ["9,1.9"] + argv[7:]) == 2
+    assert "goal point (9, 1.9) m is off the map 'm' (x in [-2, 3), y in [-1, 2) m)" in capsys.readouterr().err
+    # a robot of radius 0.5 m: the cells next to the wall are blocked, the start cell with them
+    assert main(["demo", "--map", str(f), "--start-xy", "-0.3,1.9", "--goal-xy", "2.4,1.9", "--robot-radius", "0.5",
+                 "--quiet"]) == 2
+    assert "start (-0.3, 1.9) m is in cell (3, 0) of map 'm', which is blocked" in capsys.readouterr().err
+    # column 2 is 1 m from the wall, free; but the 0.5 m gap under the wall is too narrow for the robot
+    assert main(["demo", "--map", str(f), "--start-xy", "-0.8,1.9", "--goal-xy", "2.4,1.9", "--robot-radius", "0.5",
+                 "--episodes", "50", "--quiet"]) == 2
+    assert "goal (x, y) = (8, 0) is unreachable from start (x, y) = (2, 0)" in capsys.readouterr().err
+    assert main(["demo", "--map", str(f), "--start-xy", "-0.8,1.9", "--goal-xy", "2.4,1.9", "--robot-radius", "0.2",
+                 "--episodes", "50", "--quiet"]) == 0  # 0.2 m: less than a cell, nothing inflated
+
+
+def test_demo_plans_on_the_inflated_coarse_cropped_grid(tmp_path, capsys):
+    f = _room(tmp_path, wall=4)
+    assert main(["demo", "--map", str(f), "--start-xy", "-1.6,1.9", "--goal-xy", "2.4,1.9", "--plan-resolution",
+                 "1.0", "--episodes", "300", "--quiet"]) == 0
+    # 1 m cells: 5 x 3; fine columns 4 and 5 pair into coarse column 2, blocked in the two top rows:
+    # start (0, 0), goal (4, 0), the optimum down, under the wall and up without cutting its corners:
+    # (1, 1), (1, 2), (2, 2), (3, 2), (4, 1), (4, 0): 4 straight + 2 diagonal moves
+    out = capsys.readouterr().out
+    assert "IQL on m (5x3)" in out and "(optimum 6.828, 6 moves)" in out
+    assert main(["demo", "--map", str(f), "--start-xy", "-1.6,1.9", "--goal-xy", "2.4,1.9", "--plan-resolution",
+                 "1.0", "--robot-radius", "0.5", "--crop", "--episodes", "300", "--quiet"]) == 2
+    # inflated by one fine cell first, the gap's top row is blocked, and with it coarse row 2 under the wall
+    assert "goal (x, y) = (4, 0) is unreachable from start (x, y) = (0, 0)" in capsys.readouterr().err
+    assert main(["demo", "--map", str(f), "--start-xy", "-1.6,1.9", "--start", "0,0", "--quiet"]) == 2
+    assert "--start-xy and --start cannot be given together" in capsys.readouterr().err
+    assert main(["demo", "--map", str(f), "--plan-resolution", "0.7", "--quiet"]) == 2
+    assert "the planning resolution 0.7 m is not a whole multiple of the map's 0.5 m per cell" in \
+        capsys.readouterr().err

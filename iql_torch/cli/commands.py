@@ -130,8 +130,33 @@ def _cmd_reproduce(opts: dict, config_file: "tuple[str, bytes] | None" = None) -
     return 0
 
 
+def _robot_endpoints(opts: dict, grid_map, start, goal, from_scen: bool = False):
+    """The map after --robot-radius / --plan-resolution / --crop, and the cells of --start-xy / --goal-xy."""
+    from iql_torch.world import point_cell, robot_map
+
+    if opts.get("robot_radius") or opts.get("plan_resolution") is not None or opts.get("crop"):
+        if from_scen:
+            raise ValueError("the scenario rows are cells of the map as loaded; with --robot-radius, "
+                             "--plan-resolution or --crop give --start-xy/--goal-xy (or --start/--goal)")
+        grid_map = robot_map(grid_map, radius=opts["robot_radius"], resolution=opts["plan_resolution"],
+                             crop=opts["crop"])
+    for k in ("start", "goal"):
+        if opts.get(f"{k}_xy") is not None:
+            cell = point_cell(grid_map, opts[f"{k}_xy"], k)
+            start, goal = (cell, goal) if k == "start" else (start, cell)
+    return grid_map, start, goal
+
+
 def _train_endpoints(opts: dict):
-    """Map, start and goal for train: --start/--goal, or --scen row --row, or the map's own .scen."""
+    """Map, start and goal for train: --start/--goal, or --scen row --row, or the map's own .scen (then the
+    robot options: :func:`_robot_endpoints`)."""
+    grid_map, source, start, goal, from_scen = _scen_endpoints(opts)
+    grid_map, start, goal = _robot_endpoints(opts, grid_map, start, goal, from_scen)
+    return grid_map, source, start, goal
+
+
+def _scen_endpoints(opts: dict):
+    """Map, source, start, goal and whether the endpoints came from scenario rows."""
     from iql_torch.experiments import map_spec_for_scen, plural, resolve_map, resolve_scen
     from iql_torch.world import load_scenarios
 
@@ -151,13 +176,14 @@ def _train_endpoints(opts: dict):
         if opts["row"] >= len(scen):
             raise ValueError(f"--row {opts['row']} is past the end of {opts['scen']} ({plural(len(scen), 'row')})")
         sc = scen[opts["row"]]
-        return grid_map, source, sc.start, sc.goal
-    if opts["start"] is None and opts["goal"] is None and own_scen:
+        return grid_map, source, sc.start, sc.goal, True
+    given = [opts[k] for k in ("start", "goal", "start_xy", "goal_xy")]
+    if all(v is None for v in given) and own_scen:
         if opts["row"] >= len(own_scen):
             raise ValueError(f"--row {opts['row']} is past the end of the map's scenarios "
                              f"({plural(len(own_scen), 'row')})")
-        return grid_map, source, own_scen[opts["row"]].start, own_scen[opts["row"]].goal
-    return grid_map, source, opts["start"], opts["goal"]
+        return grid_map, source, own_scen[opts["row"]].start, own_scen[opts["row"]].goal, True
+    return grid_map, source, opts["start"], opts["goal"], False
 
 
 DEFAULT_CHECKPOINT_EVERY = 20000
@@ -339,7 +365,16 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
     from iql_torch.train import train_batch
 
     _threads(opts)
-    settings = _settings(opts, seeds=1, algos=("iql",), ablations=False)
+    over = {}
+    if any(opts[k] for k in ("start_xy", "goal_xy", "robot_radius", "plan_resolution", "crop")):
+        from iql_torch.experiments import resolve_map
+
+        grid_map, scen, _ = resolve_map(opts["map"])
+        start, goal = opts["start"], opts["goal"]
+        from_scen = start is None and goal is None and opts["start_xy"] is None and opts["goal_xy"] is None
+        grid_map, start, goal = _robot_endpoints(opts, grid_map, start, goal, from_scen and bool(scen))
+        over = {"map": grid_map, "start": start, "goal": goal}
+    settings = _settings(opts, seeds=1, algos=("iql",), ablations=False, **over)
     prep = prepare(settings)
     bar = ProgressBar("demo", quiet=opts["quiet"])
     batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=opts["backend"],

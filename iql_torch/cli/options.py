@@ -28,7 +28,7 @@ from iql_torch.viz import learning_snapshots
 from .report import QUIET_HELP
 from .values import (
     Opt, bool_value, choice_value, device_value, float_value, indices_value, int_value,
-    names_value, neural_value, path_value, pool_value, q_init_value, shaping_value, str_value, xy_value,
+    names_value, neural_value, path_value, point_value, pool_value, q_init_value, shaping_value, str_value, xy_value,
 )
 
 __all__ = ["PROG", "COMMANDS", "OWN_CONFIG_COMMANDS", "UsageError", "Opt", "OPTIONS", "CONFLICTS", "NEEDS", "build_parser",
@@ -129,6 +129,22 @@ def _where() -> list[Opt]:
     ]
 
 
+def _robot() -> list[Opt]:
+    """The options of a robot on a map in metres (a ROS map .yaml): endpoints in metres, its footprint."""
+    return [
+        Opt("--start-xy", point_value, None, "start point X,Y in metres in the map frame (a map with a resolution: "
+            "a ROS map .yaml)", metavar="X,Y"),
+        Opt("--goal-xy", point_value, None, "goal point X,Y in metres", metavar="X,Y"),
+        Opt("--robot-radius", float_value(0.0, None, f32=False), 0.0, "inflate the obstacles by this radius in "
+            "metres (the robot's footprint; 0: none)", metavar="M"),
+        Opt("--plan-resolution", float_value(0.0, None, lo_open=True, f32=False), None, "plan on cells of this "
+            "size in metres, a whole multiple of the map's (a coarse cell is blocked when any fine cell is; "
+            "default: the map's)", metavar="M"),
+        Opt("--crop", bool_value, False, "plan on the bounding box of the free cells (cuts a SLAM map's unknown "
+            "border; cells keep their place in metres)", flag_only=True),
+    ]
+
+
 def _options() -> dict[str, list[Opt]]:
     rep = [Opt("--map", path_value, _REP["map"], "a shipped map name (see envs/) or a path to a .map / ASCII map file",
                metavar="MAP")] + _where()[1:] + [
@@ -145,7 +161,7 @@ def _options() -> dict[str, list[Opt]]:
             "algorithm; the numbers do not depend on it", metavar="K"),
         Opt("--no-figures", bool_value, False, "skip the PNG figures", flag_only=True),
     ] + _hyper()
-    train = _where() + [
+    train = _where() + _robot() + [
         Opt("--algo", str_value, "iql", "algorithm: cql, sarsa, iql or an ablation name"),
         Opt("--scen", path_value, None, "take start and goal from this .scen file (with --row)", metavar="FILE"),
         Opt("--row", int_value(0), 0, "0-based row of --scen", metavar="N"),
@@ -180,6 +196,7 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--map", path_value, _REP["map"], "a shipped map name or a map path", metavar="MAP"),
         Opt("--start", xy_value, None, "start cell X,Y", metavar="X,Y"),
         Opt("--goal", xy_value, None, "goal cell X,Y", metavar="X,Y"),
+        *_robot(),
         Opt("--seed", int_value(), _REP["seed"], "seed"),
         Opt("--print-map", bool_value, False, "print the map with the path even when it is wider than 80 columns",
             flag_only=True),
@@ -455,10 +472,13 @@ def resolve_options(command: str, explicit: dict, config_path: str | None = None
     return opts, from_file
 
 
+_XY_CONFLICTS = [(f"{k}_xy", (k,), f"--{k}-xy gives the {k} in metres, --{k} as a cell") for k in ("start", "goal")]
 #: per command, options that cannot be given together (one of them would be ignored): (option, others, why)
 CONFLICTS = {
     "train": [("row", ("start", "goal"), "--row picks a scenario row, --start/--goal give the cells themselves"),
-              ("scen", ("start", "goal"), "--scen gives the cells of its --row")],
+              ("scen", ("start", "goal"), "--scen gives the cells of its --row")] + _XY_CONFLICTS + [
+              (k, ("start_xy", "goal_xy"), "--start-xy/--goal-xy give the endpoints themselves") for k in ("row", "scen")],
+    "demo": _XY_CONFLICTS,
     "bench-maps": [("figures", ("maps",), "--figures draws the rows of one map; --maps runs several")],
     "train-neural": [("pool", ("map", "scen", "n_train", "pairs_seed"), "a pool draws its own maps and pairs")],
 }

@@ -142,6 +142,25 @@ def xy_value(v):
     return x, y
 
 
+def point_value(v):
+    """``"X,Y"`` or ``[x, y]`` -> (x, y): a point in metres (two finite numbers).
+
+    Example:
+        >>> point_value("-1.5, 2"), point_value([0, 0.25])
+        ((-1.5, 2.0), (0.0, 0.25))
+    """
+    parts = _ascii(v, "a point X,Y").split(",") if isinstance(v, str) else v
+    try:
+        if not isinstance(parts, (list, tuple)) or len(parts) != 2 or any(isinstance(p, bool) for p in parts):
+            raise ValueError
+        x, y = (float(p.strip()) if isinstance(p, str) else float(p) for p in parts)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected a point X,Y in metres (two numbers), got {v!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise argparse.ArgumentTypeError(f"a point's coordinates must be finite, got {v!r}")
+    return x, y
+
+
 def names_value(v):
     """``"a,b"`` or ``["a", "b"]`` -> ("a", "b")."""
     items = [s.strip() for s in v.split(",")] if isinstance(v, str) else v
