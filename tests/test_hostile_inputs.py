@@ -38,6 +38,23 @@ def scen(*rows, name="m.map"):
     return "version 1\n" + "".join(f"0\t{name}\t5\t5\t{a}\t{b}\t{c}\t{d}\t{o}\n" for a, b, c, d, o in rows)
 
 
+NEURAL = "--frames 64 --envs 4 --frames-per-batch 32 --batch-size 16 --n-eval 4 --quiet --out {d}/o"
+EV = "evaluate --checkpoint {d}/p.pt --quiet"
+SWEEP = 'algos = ["iql"]\nrows = 1\nepisodes = 20\n'
+
+
+def _policy_bytes() -> bytes:
+    """A save_policy file of a tiny conv net, as bytes."""
+    import tempfile
+    from iql_torch.experiments import save_policy
+    from iql_torch.rl import ConvQ
+
+    torch.manual_seed(0)
+    with tempfile.TemporaryDirectory() as d:
+        return save_policy(ConvQ(8, channels=(4,)), Path(d) / "p.pt").read_bytes()
+
+
+POLICY = _policy_bytes()
 SQ2 = 2**0.5
 BENCH = "bench-maps --map {d}/m.map --scen {d}/s.scen --episodes 60 --quiet --backend torch"
 TABLE = BENCH.replace(" --quiet", "")  # --quiet leaves the table out
@@ -149,6 +166,76 @@ ERRORS = [
     ("resume-without-checkpoint", "train --map empty-8-8 --resume --quiet --out {d}/o", {},
      "checkpoint.pt to resume (--resume continues --checkpoint FILE, default OUT/checkpoint.pt)"),
     ("no-command-option", "train --bogus", {}, "unrecognized arguments: --bogus"),
+    # 6. sizes and work estimated before anything is built, naming the option
+    ("seeds-1e8", f"train {TINY} --seeds 100000000", {}, "--seeds: a batch of 100000000 envs"),
+    ("seeds-int64-max", f"train {TINY} --seeds {I64}", {}, f"--seeds: a batch of {I64} envs"),
+    ("reproduce-seeds-ablations", f"reproduce {TINY} --seeds 10000000 --ablations", {}, "--seeds: a batch of 70000000 envs"),
+    ("planning-1e6-torch", f"train {TINY} --episodes 3 --planning-steps 1000000", {},
+     "--planning-steps: 1 envs x up to 768 env steps x 1000000 planning updates x 8 actions, on the torch loop"),
+    ("planning-int64-max", f"train {TINY} --episodes 3 --planning-steps {I64}", {}, "--planning-steps: 1 envs x"),
+    ("vin-k-int64-max", f"train-neural --pool random:8x8:0.1 --net vin --vin-k {I64} {NEURAL}", {}, "--vin-k: 64 frames x"),
+    ("eval-max-steps-int64-max", f"train-neural --eval-max-steps {I64} {NEURAL}", {}, "--eval-max-steps: "),
+    ("updates-per-batch-int64-max", f"train-neural --updates-per-batch {I64} {NEURAL}", {}, "--updates-per-batch: 2 batches x"),
+    ("envs-1e9", f"train-neural {NEURAL} --envs 1000000000 --frames-per-batch 1000000000 --frames 1000000000", {},
+     "--envs: 1000000000 envs of 512 bytes each needs about 512.00 GB"),
+    ("evaluate-episodes-1e9", EV + " --pool random:8x8:0.1 --episodes 1000000000", {"p.pt": POLICY},
+     "--episodes: 1000000000 envs on 8x8 maps"),
+    ("evaluate-pool-4000", EV + " --pool random:4000x4000:0.2 --episodes 2", {"p.pt": POLICY},
+     "--pool: 2 episodes x up to 64000000 steps on 4000x4000 maps"),
+    ("evaluate-pool-dense", EV + " --pool random:8x8:0.99 --episodes 2", {"p.pt": POLICY},
+     "argument --pool: pool spec 'random:8x8:0.99': at density 0.99 a 8x8 map has 0.011 pairs"),
+    ("render-envs-400", "render --run {d} --out {d}/x.png --quiet --envs " + ",".join(["0"] * 400), {},
+     "--envs: 400 envs, one panel each; a picture draws at most 64"),
+    ("capacity-below-batch", f"train-neural {NEURAL} --capacity 1", {},
+     "--capacity: a replay of 1 transitions never holds a batch of --batch-size 16"),
+    ("sgd-diverges", f"train-neural {NEURAL} --frames 512 --optimizer sgd --lr 1e10", {},
+     "(SGD, learning rate 1e+10): the training diverged; lower the learning rate (--lr)"),
+    # 7. values float32 cannot hold, non-ASCII digits, conflicting options, empty paths
+    ("q-init-overflow", f"train {TINY} --q-init 1e39", {}, "argument --q-init: 1e39 is beyond float32's range"),
+    ("q-init-overflow-negative", f"train {TINY} --q-init -1e39", {}, "argument --q-init: -1e39 is beyond float32's range"),
+    ("q-init-1e308", f"train {TINY} --q-init 1e308", {}, "argument --q-init: 1e308 is beyond float32's range"),
+    ("alpha-underflow", f"train {TINY} --alpha 1e-46", {}, "argument --alpha: 1e-46 is too small for float32"),
+    ("alpha-1e-300", f"train {TINY} --alpha 1e-300", {}, "argument --alpha: 1e-300 is too small for float32"),
+    ("lr-1e308", f"train-neural {NEURAL} --lr 1e308", {}, "argument --lr: 1e308 is beyond float32's range"),
+    ("start-fullwidth-digits", "train --map empty-8-8 --start \uff11,\uff10 --goal 3,2 --quiet", {},
+     "argument --start: expected a cell X,Y in ASCII digits, got '\uff11,\uff10'"),
+    ("seed-arabic-digit", f"train {TINY} --seed \u0663", {}, "argument --seed: expected an integer in ASCII digits"),
+    ("map-height-arabic-digit", "train --map {d}/h.map --quiet", {"h.map": MAP5.replace("height 5", "height \u0665")},
+     "h.map:2: height '\u0665' is not an integer (ASCII digits)"),
+    ("row-with-start", "train --map empty-8-8 --row 5 --start 0,0 --goal 3,2 --quiet", {},
+     "--row and --start cannot be given together"),
+    ("scen-version-2", BENCH + " --rows 1", {"m.map": MAP5, "s.scen": scen((0, 0, 3, 3, 1)).replace("version 1", "version 2")},
+     "s.scen:1: unknown scenario version '2' (known: 1, 1.0)"),
+    ("scen-version-nan", BENCH + " --rows 1", {"m.map": MAP5, "s.scen": scen((0, 0, 3, 3, 1)).replace("1\n", "nan\n", 1)},
+     "s.scen:1: unknown scenario version 'nan'"),
+    ("scen-version-inf", BENCH + " --rows 1", {"m.map": MAP5, "s.scen": scen((0, 0, 3, 3, 1)).replace("1\n", "inf\n", 1)},
+     "s.scen:1: unknown scenario version 'inf'"),
+    ("json-empty", "bench-maps --map empty-8-8 --rows 1 --quiet --json=", {}, "argument --json: an empty path"),
+    ("figures-empty", "bench-maps --map empty-8-8 --rows 1 --quiet --figures=", {}, "argument --figures: an empty path"),
+    ("out-empty", "train --map empty-8-8 --episodes 3 --quiet --out=", {}, "argument --out: an empty path"),
+    ("config-start-strings", "train --config {d}/c.toml", {"c.toml": 'start = ["0", "0"]\ngoal = [3, 2]\n'},
+     "option start: expected a cell X,Y (two integers), got ['0', '0']"),
+    ("config-deeply-nested", "train --config {d}/c.toml", {"c.toml": "a = " + "[" * 2000 + "]" * 2000 + "\n"},
+     "invalid TOML: nested more than 16 levels deep"),
+    ("sweep-q-init-overflow", "sweep --config {d}/s.toml --ray none --out {d}/o --quiet",
+     {"s.toml": 'maps = ["shipped:empty-8-8"]\nq_init = 1e39\n' + SWEEP}, "key 'q_init': 1e+39 is beyond float32's range"),
+    # 8. only regular files read: a FIFO or a device is one line, never a hang
+    ("evaluate-checkpoint-fifo", EV + " --pool random:8x8:0.1 --episodes 2", {"p.pt": FIFO},
+     "p.pt: a policy file must be a regular file, not a FIFO"),
+    ("evaluate-checkpoint-dev-zero", "evaluate --checkpoint /dev/zero --pool random:8x8:0.1 --episodes 2 --quiet", {},
+     "/dev/zero: a policy file must be a regular file, not a character device"),
+    ("evaluate-checkpoint-dev-urandom", "evaluate --checkpoint /dev/urandom --pool random:8x8:0.1 --episodes 2 --quiet",
+     {}, "/dev/urandom: a policy file must be a regular file, not a character device"),
+    ("init-from-fifo", f"train-neural {NEURAL} --init-from {{d}}/p.pt", {"p.pt": FIFO},
+     "p.pt: a checkpoint or policy file must be a regular file, not a FIFO"),
+    ("neural-resume-fifo", f"train-neural {NEURAL} --resume", {"o/checkpoint.pt": FIFO},
+     "o/checkpoint.pt: a train-neural checkpoint must be a regular file, not a FIFO"),
+    ("sweep-glob-fifo", "sweep --config {d}/s.toml --ray none --out {d}/o --quiet",
+     {"s.toml": 'maps = ["{d}/f*"]\n' + SWEEP, "f.map": FIFO}, "f.map: a map file must be a regular file, not a FIFO"),
+    ("sweep-dev-urandom", "sweep --config {d}/s.toml --ray none --out {d}/o --quiet",
+     {"s.toml": 'maps = ["/dev/urandom"]\n' + SWEEP}, "/dev/urandom: a map file must be a regular file, not a character"),
+    ("sweep-dev-zero", "sweep --config {d}/s.toml --ray none --out {d}/o --quiet",
+     {"s.toml": 'maps = ["/dev/zero"]\n' + SWEEP}, "/dev/zero: a map file must be a regular file, not a character"),
 ]
 
 # (case id, argv, files, substring of stdout): inputs that must run, and run right
@@ -175,6 +262,9 @@ ACCEPTED = [
 def _files(d, files):
     for name, content in files.items():
         p = d / name
+        p.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(content, str):
+            content = content.replace("{d}", str(d))
         if content is FIFO:
             os.mkfifo(p)
         elif isinstance(content, bytes):

@@ -158,6 +158,9 @@ def run_from_checkpoint(path, map_spec=None) -> RunSource:
     return RunSource(prep, q, _labels(prep))
 
 
+#: the most panels one picture draws (``--envs``: one panel each)
+MAX_PANELS = 64
+
 _SUFFIXES = {"heatmap": (".png", ".svg"), "arrows": (".png", ".svg"), "paths": (".png", ".svg"),
              "episode": (".gif",), "learning": (".gif",)}
 
@@ -186,6 +189,8 @@ def cmd_render(opts: dict, config_file=None) -> int:
         raise ValueError(f"--out {out}: --what {what} writes {' or '.join(_SUFFIXES[what])}")
     check_out_file(out, "--out")  # before any training
     envs = list(opts["envs"])
+    if len(envs) > MAX_PANELS:
+        raise ValueError(f"--envs: {len(envs)} envs, one panel each; a picture draws at most {MAX_PANELS}")
     if what in ("episode", "learning") and len(envs) != 1:
         raise ValueError(f"--what {what} draws one env; give one index with --envs")
     if opts["checkpoint"] is not None:

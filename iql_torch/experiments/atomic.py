@@ -82,7 +82,8 @@ def check_out_file(path, what: str = "--json") -> Path:
     path = Path(path)
     if path.is_dir():
         raise IsADirectoryError(errno.EISDIR, f"{what} {path}: is a folder, not a file")
-    if path.exists() and not os.access(path, os.W_OK):  # replacing it would go past its permissions
+    if path.exists() and (not os.access(path, os.W_OK)  # replacing it would go past its permissions
+                          or path.is_file() and not path.stat().st_mode & 0o222):  # (root's too)
         raise PermissionError(errno.EACCES, f"{what}: cannot write {path}: Permission denied (a read-only file)")
     if path.exists() and (_in_place(path) or not path.is_file()):
         return path  # a device or a pipe (/dev/stdout): written in place

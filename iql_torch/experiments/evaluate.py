@@ -37,7 +37,7 @@ from torch import nn
 
 from iql_torch.rl import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, ConvQ, GoalMLP, MapPoolEnv, NeuralSettings, OneHotQ, \
     VINQ, check_net_config, check_weights, make_net, path_gaps, read_net_file
-from iql_torch.train import TrainSettings, train_batch
+from iql_torch.train import TrainSettings, check_bytes, check_work, train_batch
 from iql_torch.world import GridProblem, MapFilePool, load_map, load_shipped, parse_pool, path_length, \
     shortest_path_lengths
 
@@ -47,7 +47,7 @@ from .outputs import environment_info
 from .run import algo_configs
 
 __all__ = ["POLICY_FORMAT", "save_policy", "load_policy", "policy_map_size", "scenario_pool", "tabular_yardstick", "evaluate_policy",
-           "format_evaluation"]
+           "check_evaluation", "format_evaluation"]
 
 _NETS = {"conv": ConvQ, "vin": VINQ, "mlp": GoalMLP, "onehot": OneHotQ}
 
@@ -327,6 +327,7 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
         episodes = pool.rows.shape[0]
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    check_evaluation(policy, pool, episodes, max_steps)
     env = MapPoolEnv(pool, episodes, reward=reward, max_steps=max_steps, seed=seed, device=device)
     p = env.problem
     fixed, here = policy_map_size(policy), tuple(p.obstacles.shape[-2:])
@@ -409,6 +410,44 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
         "overall": overall,
         "environment": environment_info(str(env.device), "torch"),
     }
+
+
+def check_evaluation(policy, pool, episodes: int, max_steps: int | None = None) -> int:
+    """Refuse an evaluation whose envs or forwards would exceed the memory or work limit, before any env is built.
+
+    The envs: ``episodes`` x the pool's map cells (move tables and map channels); the work:
+    ``episodes`` x up to ``max_steps`` (default ``4 * H * W``) steps x one forward of the
+    policy (a map-reading net: its parameters, and a VIN's ``k`` passes, at every cell),
+    plus the planner's optimum per episode. One line naming ``--episodes`` or ``--pool``
+    (:func:`~iql_torch.train.check_bytes`, :func:`~iql_torch.train.check_work`). Returns the
+    work estimate in operations.
+
+    Example:
+        >>> from iql_torch.rl import ConvQ
+        >>> check_evaluation(ConvQ(8, channels=(4,)), parse_pool("random:8x8:0.1"), 4) > 0
+        True
+        >>> check_evaluation(ConvQ(8, channels=(4,)), parse_pool("random:4000x4000:0.2"), 2)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        iql_torch.train.limits.WorkLimitError: --pool: 2 episodes x up to 64000000 steps on 4000x4000 maps ...
+    """
+    cells, n_actions = pool.height * pool.width, pool.n_actions
+    cap = int(max_steps) if max_steps is not None else 4 * cells
+    option = "--episodes" if episodes >= cells else "--pool"
+    per_env = 512 + 10 * cells * n_actions + 6 * cells  # state, move tables, map channels
+    check_bytes(option, episodes * per_env, f"{episodes} envs on {pool.height}x{pool.width} maps of {per_env} bytes "
+                f"each", "--episodes or the pool's map size")
+    params = sum(t.numel() for t in policy.parameters()) if isinstance(policy, nn.Module) else 1
+    if isinstance(policy, OneHotQ):
+        fwd = n_actions  # a table look-up
+    elif policy_map_size(policy) is not None:
+        fwd = params
+    else:  # a map-reading net: its weights at every cell, a VIN's value-iteration passes again each
+        k = getattr(getattr(policy, "module", policy), "k", 0)
+        fwd = cells * (params + (k if isinstance(k, int) else 0) * 18 * n_actions)
+    return check_work(option, episodes * (cap * fwd + 16 * cells * n_actions),
+                      f"{episodes} episodes x up to {cap} steps on {pool.height}x{pool.width} maps x {fwd} "
+                      f"multiply-adds a forward", "--episodes, --max-steps, the pool's map size or the net's")
 
 
 def format_evaluation(res: dict) -> str:

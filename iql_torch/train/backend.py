@@ -151,5 +151,6 @@ def plan_run(problem: GridProblem, settings: TrainSettings, backend: str = "auto
     used = resolve_backend("torch" if graph else backend, problem)
     check_memory(problem, settings, used, torch.get_num_threads(), configs=configs)
     if configs is not None and problem.batch:
-        check_planning_work(problem.batch, problem.n_actions, int(problem.max_steps.max()), settings, configs)
+        check_planning_work(problem.batch, problem.n_actions, int(problem.max_steps.max()), settings, configs,
+                            used)
     return used, graph

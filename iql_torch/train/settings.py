@@ -320,16 +320,29 @@ def check_run_size(batch: int, n_cells: int, n_actions: int, max_steps: int, set
     return est
 
 
-def check_planning_work(batch: int, n_actions: int, max_steps: int, settings: TrainSettings, configs) -> int:
+#: what one planning update costs the torch loop beyond its backups, in operations (a Python
+#: iteration of several tensor calls for the whole batch: about 10 us or more on one CPU core)
+TORCH_PLAN_UPDATE_OPS = 10_000
+
+
+def check_planning_work(batch: int, n_actions: int, max_steps: int, settings: TrainSettings, configs,
+                        backend: str = "native") -> int:
     """Refuse (:class:`~iql_torch.train.limits.WorkLimitError`, naming ``--planning-steps``) a run
     whose planning could exceed the work limit: ``batch`` x the env-step budget per env
-    (``max_episodes`` x ``max_steps``, or ``max_env_steps``) x ``planning_steps`` x ``n_actions``.
-    Returns that count (0 without planning).
+    (``max_episodes`` x ``max_steps``, or ``max_env_steps``) x ``planning_steps`` x ``n_actions``;
+    on the torch ``backend`` each of the env-step budget x ``planning_steps`` updates (one
+    Python iteration for the whole batch) adds :data:`TORCH_PLAN_UPDATE_OPS`. Returns that
+    count (0 without planning).
 
     Example:
         >>> from iql_torch.learn import ALGOS
         >>> check_planning_work(5, 8, 256, TrainSettings(max_episodes=3), [ALGOS["iql"].replace(planning_steps=10)])
         307200
+        >>> check_planning_work(5, 8, 256, TrainSettings(max_episodes=3), [ALGOS["iql"].replace(planning_steps=10**6)],
+        ...                     backend="torch")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        iql_torch.train.limits.WorkLimitError: --planning-steps: 5 envs x up to 768 env steps x 1000000 planning updates x 8 actions, on the torch loop 768000000 updates of about 10000 operations each, needs about 8e+12 operations ...
     """
     plan = max((c.planning_steps for c in configs), default=0)
     if not plan:
@@ -337,6 +350,9 @@ def check_planning_work(batch: int, n_actions: int, max_steps: int, settings: Tr
     per_env = settings.max_episodes * max(1, int(max_steps))
     if settings.max_env_steps is not None:
         per_env = min(per_env, settings.max_env_steps)
-    return check_work("--planning-steps", batch * per_env * plan * n_actions,
-                      f"{batch} envs x up to {per_env} env steps x {plan} planning updates x {n_actions} actions",
-                      "--planning-steps, --episodes or --max-env-steps")
+    ops = batch * per_env * plan * n_actions
+    what = f"{batch} envs x up to {per_env} env steps x {plan} planning updates x {n_actions} actions"
+    if backend == "torch":
+        ops += per_env * plan * TORCH_PLAN_UPDATE_OPS
+        what += f", on the torch loop {per_env * plan} updates of about {TORCH_PLAN_UPDATE_OPS} operations each,"
+    return check_work("--planning-steps", ops, what, "--planning-steps, --episodes or --max-env-steps")
