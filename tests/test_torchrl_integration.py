@@ -253,3 +253,17 @@ def test_an_unseeded_env_sent_to_two_processes_gets_two_streams():
     assert unseeded.state.rng_seed.tolist() not in got["unseeded"]
     assert got["seeded"] == [[40, 41], [40, 41]]
     assert pickle.loads(pickle.dumps(unseeded)).state.rng_seed.tolist() == unseeded.state.rng_seed.tolist()
+
+
+def test_an_action_shaped_by_the_batched_spec_is_refused_naming_the_unbatched_spec():
+    from torchrl.modules import QValueActor as StockQValueActor
+
+    env = GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[3], seed=0)
+    assert env.action_spec_unbatched.shape == () and env.action_spec_unbatched.space.n == 8
+    net = torch.nn.Sequential(torch.nn.Embedding(env.n_cells, 8), torch.nn.Linear(8, 8))
+    td = StockQValueActor(net, in_keys=["observation"], spec=env.action_spec_unbatched)(env.reset())
+    assert td["action"].shape == (3,) and env.step(td)["next", "observation"].shape == (3,)  # the one line works
+    bad = env.reset().set("action", torch.zeros(3, 3, dtype=torch.int64))  # what a [B]-as-action-dim module emits
+    with pytest.raises(ValueError, match=r"'action' must have shape \(3,\) or \(3, 1\).*got \(3, 3\).*"
+                                         r"spec=env.action_spec_unbatched"):
+        env.step(bad)

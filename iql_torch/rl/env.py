@@ -397,8 +397,19 @@ class GridWorldEnv(EnvBase):
         else:  # no host sync on accelerators: the check fails the stream asynchronously
             torch._assert_async(~bad.any(), f"actions must lie in [0, {A})")
 
+    def _action(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        """The [B] actions, with a shape error that names the usual cause: a module built on another spec."""
+        try:
+            return self._per_env(tensordict, self._action_key_name)
+        except ValueError as e:
+            B = self.batch_size[0]
+            raise ValueError(f"{e}: a policy built with spec=env.action_spec reads the batch dim B={B} as the "
+                             f"action's own; build TorchRL's QValueActor / QValueModule / EGreedyModule with "
+                             f"spec=env.action_spec_unbatched (one env's Categorical({self.n_actions}), good for "
+                             f"any batch size)") from None
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = self._per_env(tensordict, self._action_key_name)
+        action = self._action(tensordict)
         if action is None:
             raise KeyError(f"GridWorldEnv.step needs an {self._action_key_name!r} entry")
         self._check_actions(action)
