@@ -319,3 +319,52 @@ def test_demo_plans_on_the_inflated_coarse_cropped_grid(tmp_path, capsys):
     assert main(["demo", "--map", str(f), "--plan-resolution", "0.7", "--quiet"]) == 2
     assert "the planning resolution 0.7 m is not a whole multiple of the map's 0.5 m per cell" in \
         capsys.readouterr().err
+
+
+# ------------------------------------------------------------------- paths out
+def test_paths_out_start_and_end_at_the_start_and_goal_in_metres(tmp_path):
+    import json
+
+    f = _room(tmp_path)
+    out = tmp_path / "out"
+    assert main(["train", "--map", str(f), "--start-xy", "-1.6,1.9", "--goal-xy", "2.4,1.1", "--episodes", "600",
+                 "--seeds", "1", "--out", str(out), "--quiet"]) == 0
+    d = json.loads((out / "paths.json").read_text())
+    assert d["frame_id"] == "map" and d["units"] == "m" and set(d["paths"]) == {"optimal", "learned"}
+    res = json.loads((out / "results.json").read_text())
+    for name, pts in d["paths"].items():
+        assert pts[0] == [-1.6, 1.9] and pts[-1] == [2.4, 1.1]
+        cells = res["optimum"]["path"] if name == "optimal" else res["runs"][0]["greedy_path"]
+        # the points between are the cell centres: x = -2 + 0.5 * (col + 0.5), y = -1 + 0.5 * (6 - row - 0.5)
+        assert len(pts) == len(cells)
+        for (x, y), (c, r) in zip(pts[1:-1], cells[1:-1]):
+            assert math.isclose(x, -2 + 0.5 * (c + 0.5)) and math.isclose(y, -1 + 0.5 * (5.5 - r))
+        # CSV and nav_msgs/Path YAML carry the same points
+        rows = [ln.split(",") for ln in (out / "paths.csv").read_text().splitlines()[1:] if ln.startswith(name)]
+        assert [[float(x), float(y)] for _, _, x, y in rows] == pts
+        text = (out / f"path_{name}.yaml").read_text()
+        got = [[float(x), float(y)] for x, y in re.findall(r"position: \{x: ([-\d.e]+), y: ([-\d.e]+), z: 0\.0\}",
+                                                            text)]
+        assert got == pts and text.startswith("header:\n  frame_id: map\n")
+        quats = [(float(z), float(w)) for z, w in re.findall(r"z: ([-\d.e]+), w: ([-\d.e]+)\}", text)]
+        for (z, w), a, b in zip(quats, pts, pts[1:]):  # each pose faces the next point
+            assert math.isclose(2 * math.atan2(z, w), math.atan2(b[1] - a[1], b[0] - a[0]), abs_tol=1e-12)
+    assert (out / "paths.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_save_paths_formats_and_errors(tmp_path):
+    from iql_torch.world import path_ros_yaml, save_paths, world_path
+
+    m = GridMap(torch.zeros(3, 3, dtype=torch.bool), resolution=0.1, origin=(1.0, 2.0, math.pi / 2))
+    pts = world_path(m, [(0, 2), (1, 1), (2, 0)])
+    # yaw 90 degrees: the map's x axis points along the world's y; cell (0, 2) centre is 0.05 m along both
+    assert [tuple(round(v, 12) for v in p) for p in pts] == [(0.95, 2.05), (0.85, 2.15), (0.75, 2.25)]
+    two = path_ros_yaml({"a": pts, "b": pts[:1]})
+    assert two.count("---\n") == 1 and two.count("position:") == 4
+    assert "poses: []" in path_ros_yaml({"none": []})
+    with pytest.raises(ValueError, match=r"p\.txt: a path file is \.csv, \.json or \.yaml / \.yml, got '\.txt'"):
+        save_paths(tmp_path / "p.txt", pts)
+    with pytest.raises(ValueError, match="frame_id must be a plain name"):
+        save_paths(tmp_path / "p.yaml", pts, frame_id="a: b")
+    with pytest.raises(ValueError, match="path 'path' has a point that is not finite"):
+        save_paths(tmp_path / "p.csv", [(0.0, math.nan)])

@@ -21,6 +21,7 @@ from iql_torch.experiments import LEARNER_OPTIONS, ReproduceSettings, dataclass_
 
 from .options import COMMANDS, OPTIONS, PROG
 from .render import cmd_render
+from .endpoints import demo_map, train_endpoints, world_paths
 from .report import algo_lines, neural_summary, quiet_bench, write_train_curves
 
 __all__ = ["run_command"]
@@ -130,62 +131,6 @@ def _cmd_reproduce(opts: dict, config_file: "tuple[str, bytes] | None" = None) -
     return 0
 
 
-def _robot_endpoints(opts: dict, grid_map, start, goal, from_scen: bool = False):
-    """The map after --robot-radius / --plan-resolution / --crop, and the cells of --start-xy / --goal-xy."""
-    from iql_torch.world import point_cell, robot_map
-
-    if opts.get("robot_radius") or opts.get("plan_resolution") is not None or opts.get("crop"):
-        if from_scen:
-            raise ValueError("the scenario rows are cells of the map as loaded; with --robot-radius, "
-                             "--plan-resolution or --crop give --start-xy/--goal-xy (or --start/--goal)")
-        grid_map = robot_map(grid_map, radius=opts["robot_radius"], resolution=opts["plan_resolution"],
-                             crop=opts["crop"])
-    for k in ("start", "goal"):
-        if opts.get(f"{k}_xy") is not None:
-            cell = point_cell(grid_map, opts[f"{k}_xy"], k)
-            start, goal = (cell, goal) if k == "start" else (start, cell)
-    return grid_map, start, goal
-
-
-def _train_endpoints(opts: dict):
-    """Map, start and goal for train: --start/--goal, or --scen row --row, or the map's own .scen (then the
-    robot options: :func:`_robot_endpoints`)."""
-    grid_map, source, start, goal, from_scen = _scen_endpoints(opts)
-    grid_map, start, goal = _robot_endpoints(opts, grid_map, start, goal, from_scen)
-    return grid_map, source, start, goal
-
-
-def _scen_endpoints(opts: dict):
-    """Map, source, start, goal and whether the endpoints came from scenario rows."""
-    from iql_torch.experiments import map_spec_for_scen, plural, resolve_map, resolve_scen
-    from iql_torch.world import load_scenarios
-
-    map_spec = opts["map"]
-    scen = None
-    if opts["scen"] is not None:
-        scen_path = resolve_scen(opts["scen"])
-        if map_spec is None:
-            map_spec = map_spec_for_scen(scen_path)
-    if map_spec is None:
-        map_spec = _REP["map"]
-    grid_map, own_scen, source = resolve_map(map_spec)
-    if opts["scen"] is not None:
-        if opts["start"] is not None or opts["goal"] is not None:
-            raise ValueError("give --scen/--row or --start/--goal, not both")
-        scen = load_scenarios(scen_path, grid_map)
-        if opts["row"] >= len(scen):
-            raise ValueError(f"--row {opts['row']} is past the end of {opts['scen']} ({plural(len(scen), 'row')})")
-        sc = scen[opts["row"]]
-        return grid_map, source, sc.start, sc.goal, True
-    given = [opts[k] for k in ("start", "goal", "start_xy", "goal_xy")]
-    if all(v is None for v in given) and own_scen:
-        if opts["row"] >= len(own_scen):
-            raise ValueError(f"--row {opts['row']} is past the end of the map's scenarios "
-                             f"({plural(len(own_scen), 'row')})")
-        return grid_map, source, own_scen[opts["row"]].start, own_scen[opts["row"]].goal, True
-    return grid_map, source, opts["start"], opts["goal"], False
-
-
 DEFAULT_CHECKPOINT_EVERY = 20000
 """``train --checkpoint-every``'s default: steps between two checkpoints."""
 
@@ -232,7 +177,7 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
     if opts["tensorboard"]:
         tensorboard_writer_class()  # missing: one error line now, not after the training
     ck_path = _checkpoint_path(opts)
-    grid_map, source, start, goal = _train_endpoints(opts)
+    grid_map, source, start, goal, loaded = train_endpoints(opts)
     backend = opts["backend"]
     settings = _settings(opts, map=grid_map, start=start, goal=goal, algos=(opts["algo"],), ablations=False,
                          backend=backend)
@@ -289,6 +234,8 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
           f"{rep.optimum['octile']:.3f} ({plural(rep.optimum['moves'], 'move')}); "
           f"{plural(settings.seeds, 'seed')} in one batch on {batch.backend}")
     curves = write_train_curves(rep, out, opts["tensorboard"])
+    if grid_map.resolution is not None:
+        curves += world_paths(rep, opts, out, loaded)
     print(algo_lines(rep.summary) if opts["quiet"] else format_table(rep, rep.summary, markdown=False))
     if not opts["quiet"]:
         print(f"greedy path of seed {settings.seed}:")
@@ -365,16 +312,7 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
     from iql_torch.train import train_batch
 
     _threads(opts)
-    over = {}
-    if any(opts[k] for k in ("start_xy", "goal_xy", "robot_radius", "plan_resolution", "crop")):
-        from iql_torch.experiments import resolve_map
-
-        grid_map, scen, _ = resolve_map(opts["map"])
-        start, goal = opts["start"], opts["goal"]
-        from_scen = start is None and goal is None and opts["start_xy"] is None and opts["goal_xy"] is None
-        grid_map, start, goal = _robot_endpoints(opts, grid_map, start, goal, from_scen and bool(scen))
-        over = {"map": grid_map, "start": start, "goal": goal}
-    settings = _settings(opts, seeds=1, algos=("iql",), ablations=False, **over)
+    settings = _settings(opts, seeds=1, algos=("iql",), ablations=False, **demo_map(opts))
     prep = prepare(settings)
     bar = ProgressBar("demo", quiet=opts["quiet"])
     batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=opts["backend"],

@@ -26,9 +26,10 @@ from iql_torch.train import BACKENDS, CAPTURES
 from iql_torch.viz import learning_snapshots
 
 from .report import QUIET_HELP
+from .endpoints import robot_options
 from .values import (
     Opt, bool_value, choice_value, device_value, float_value, indices_value, int_value,
-    names_value, neural_value, path_value, point_value, pool_value, q_init_value, shaping_value, str_value, xy_value,
+    names_value, neural_value, path_value, pool_value, q_init_value, shaping_value, str_value, xy_value,
 )
 
 __all__ = ["PROG", "COMMANDS", "OWN_CONFIG_COMMANDS", "UsageError", "Opt", "OPTIONS", "CONFLICTS", "NEEDS", "build_parser",
@@ -129,22 +130,6 @@ def _where() -> list[Opt]:
     ]
 
 
-def _robot() -> list[Opt]:
-    """The options of a robot on a map in metres (a ROS map .yaml): endpoints in metres, its footprint."""
-    return [
-        Opt("--start-xy", point_value, None, "start point X,Y in metres in the map frame (a map with a resolution: "
-            "a ROS map .yaml)", metavar="X,Y"),
-        Opt("--goal-xy", point_value, None, "goal point X,Y in metres", metavar="X,Y"),
-        Opt("--robot-radius", float_value(0.0, None, f32=False), 0.0, "inflate the obstacles by this radius in "
-            "metres (the robot's footprint; 0: none)", metavar="M"),
-        Opt("--plan-resolution", float_value(0.0, None, lo_open=True, f32=False), None, "plan on cells of this "
-            "size in metres, a whole multiple of the map's (a coarse cell is blocked when any fine cell is; "
-            "default: the map's)", metavar="M"),
-        Opt("--crop", bool_value, False, "plan on the bounding box of the free cells (cuts a SLAM map's unknown "
-            "border; cells keep their place in metres)", flag_only=True),
-    ]
-
-
 def _options() -> dict[str, list[Opt]]:
     rep = [Opt("--map", path_value, _REP["map"], "a shipped map name (see envs/) or a path to a .map / ASCII map file",
                metavar="MAP")] + _where()[1:] + [
@@ -161,7 +146,7 @@ def _options() -> dict[str, list[Opt]]:
             "algorithm; the numbers do not depend on it", metavar="K"),
         Opt("--no-figures", bool_value, False, "skip the PNG figures", flag_only=True),
     ] + _hyper()
-    train = _where() + _robot() + [
+    train = _where() + robot_options() + [
         Opt("--algo", str_value, "iql", "algorithm: cql, sarsa, iql or an ablation name"),
         Opt("--scen", path_value, None, "take start and goal from this .scen file (with --row)", metavar="FILE"),
         Opt("--row", int_value(0), 0, "0-based row of --scen", metavar="N"),
@@ -196,7 +181,7 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--map", path_value, _REP["map"], "a shipped map name or a map path", metavar="MAP"),
         Opt("--start", xy_value, None, "start cell X,Y", metavar="X,Y"),
         Opt("--goal", xy_value, None, "goal cell X,Y", metavar="X,Y"),
-        *_robot(),
+        *robot_options(),
         Opt("--seed", int_value(), _REP["seed"], "seed"),
         Opt("--print-map", bool_value, False, "print the map with the path even when it is wider than 80 columns",
             flag_only=True),
@@ -309,7 +294,7 @@ def _neural_options() -> list[Opt]:
          "init, the fixed kernel); e.g. --gamma", None),
         ("--algo", choice_value("dqn", "ebu", "iql"), "dqn, ebu (Episodic Backward Update), iql (EBU + staged)", None),
         ("--exploration", lambda v: None if v in (None, "none", "None") else choice_value("egreedy", "staged")(v),
-         "egreedy or staged (default: staged for iql, egreedy otherwise)", None),
+         "egreedy or staged (default: staged for iql and for dqn on a --map, egreedy for ebu and on a --pool)", None),
         ("--frames", int_value(1), "env steps in all", "N"),
         ("--envs num_envs", int_value(1), "envs B stepped in lockstep", "B"),
         ("--frames-per-batch", int_value(1), "frames per collected batch (a multiple of B)", "N"),

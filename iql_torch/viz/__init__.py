@@ -9,7 +9,8 @@ Modules, lowest first:
   :func:`path_figure` (learned path vs the planner's optimum), one panel per env, and
   :func:`save_figure` (PNG or SVG);
 * ``animate`` -- :func:`episode_gif`, :func:`learning_snapshots`, :func:`learning_gif`,
-  :func:`save_gif`, :func:`visit_counts`.
+  :func:`save_gif`, :func:`visit_counts`;
+* ``world`` -- :func:`world_path_figure`: paths in metres over a map with a resolution (a ROS map).
 
 The room sits above ``train`` (it re-runs one env for the learning snapshots) and below
 ``rl``: a TorchRL module is drawn through a callable, so TorchRL is never imported here.
@@ -31,9 +32,10 @@ from .figures import (
     visits_figure,
 )
 from .values import action_values, env_list, greedy_actions, state_values
+from .world import world_path_figure
 
 __all__ = [
     "action_values", "state_values", "greedy_actions", "env_list", "new_figure", "save_figure", "heatmap_figure",
     "arrows_figure", "visits_figure", "path_figure", "env_endpoints", "optimal_path", "PANEL_INCHES",
-    "episode_gif", "learning_snapshots", "learning_gif", "save_gif", "visit_counts", "Snapshot",
+    "episode_gif", "learning_snapshots", "learning_gif", "save_gif", "visit_counts", "Snapshot", "world_path_figure",
 ]

@@ -6,7 +6,7 @@ Modules, lowest first:
 * ``errors``: :class:`MapFormatError` and :class:`EndpointError`.
 * ``validate``: input checks shared with the env (:func:`is_int`, :func:`parse_per_env`).
 * ``formats``: the Moving AI ``.map`` and plain ASCII text formats (characters, parsers).
-* ``gridmap``: :class:`GridMap` (ASCII / ``.map`` text, random maps, reachability), :func:`load_map`, :func:`load_ascii`.
+* ``gridmap``: :class:`GridMap` (ASCII / ``.map`` text, random maps, reachability, metres).
 * ``scenarios``: :class:`Scenario` rows of ``.scen`` files, :func:`load_scenarios`, :func:`save_scenarios`.
 * ``shipped``: the maps and scenarios shipped in ``envs/`` (:func:`load_shipped`, :func:`shipped_path`, ...).
 * ``solver``: the planner's engine (batched Gauss-Seidel sweeps of the Bellman equations).
@@ -16,7 +16,9 @@ Modules, lowest first:
 * ``problem``: :class:`GridProblem`, a batch of start/goal problems as tensors.
 * ``render``: RGB arrays, PNG files and ASCII art of maps, agents and paths.
 * ``footprint``: a robot's footprint in metres (:func:`inflate`, :func:`resample`, :func:`crop_to_free`, :func:`robot_map`, :func:`point_cell`).
+* ``waypoints``: paths in metres and their files (:func:`world_path`, :func:`save_paths`: CSV, JSON, nav_msgs/Path YAML).
 * ``ros``: ROS map_server occupancy grids (YAML + PGM / PNG) in metres (:func:`load_ros_map`, :func:`read_occupancy`).
+* ``loading``: :func:`load_map` (every map format) and :func:`load_ascii`.
 
 Example:
     >>> from iql_torch.world import GridMap, shortest_path_lengths
@@ -26,12 +28,14 @@ Example:
 
 from .errors import EndpointError, MapFormatError
 from .formats import ASCII_BLOCKED, ASCII_FREE, ASCII_MARKERS, MOVINGAI_BLOCKED, MOVINGAI_FREE
-from .gridmap import GridMap, load_ascii, load_map
+from .gridmap import GridMap
+from .loading import load_ascii, load_map
 from .planner import distance_to_goal, neighbor_moves, octile_distance, path_length, shortest_path, shortest_path_lengths
 from .pairs import PairPool, all_pairs, split_pairs
 from .pools import MapFilePool, PoolDraw, PoolDrawError, RandomMapPool, parse_pool
 from .problem import GridProblem
 from .footprint import crop_to_free, inflate, point_cell, resample, robot_map, squared_distance_within
+from .waypoints import path_csv, path_json, path_ros_yaml, save_paths, world_path
 from .ros import RosMapInfo, load_ros_map, read_map_yaml, read_occupancy
 from .render import AGENT, FREE, GOAL, OBSTACLE, PATH_COLOURS, START, render_ascii, render_rgb, save_png
 from .scenarios import Scenario, load_scenarios, save_scenarios

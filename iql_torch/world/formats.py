@@ -173,7 +173,7 @@ def _looks_like_ascii_row(line: str) -> bool:
 
 
 def _is_ascii_file(path: Path, lines: Sequence[str]) -> bool:
-    """Whether a map file holds the ASCII format (see :func:`~iql_torch.world.gridmap.load_map`)."""
+    """Whether a map file holds the ASCII format (see :func:`~iql_torch.world.loading.load_map`)."""
     first = next((ln.strip() for ln in lines if ln.strip()), "")
     suffix = path.suffix.lower()
     if suffix in (".txt", ".ascii"):

@@ -48,7 +48,8 @@ import torch
 from iql_torch.core.numeric import ascii_float, ascii_int
 from iql_torch.core.rng import Lane, uniform
 
-from .gridmap import GridMap, load_map
+from .gridmap import GridMap
+from .loading import load_map
 from .pairs import check_pairs, drawable_cells, move_labels, parse_pairs, pick_index
 from .scenarios import load_scenarios
 from .shipped import scenario_file_beside

@@ -12,7 +12,8 @@ from __future__ import annotations
 import importlib.resources
 from pathlib import Path
 
-from .gridmap import GridMap, load_map
+from .gridmap import GridMap
+from .loading import load_map
 from .scenarios import Scenario, load_scenarios
 
 __all__ = ["shipped_names", "shipped_path", "scenario_file_beside", "load_shipped"]
