@@ -63,6 +63,9 @@ def test_settings_defaults_resolve():
     assert NeuralSettings(algo="iql").resolved_exploration() == "staged"
     assert NeuralSettings(algo="ebu").resolved_exploration() == "egreedy"
     assert NeuralSettings(algo="dqn", exploration="staged").resolved_exploration() == "staged"
+    assert NeuralSettings().resolved_exploration() == "staged"  # dqn on a fixed map
+    assert NeuralSettings(algo="dqn", exploration="egreedy").resolved_exploration() == "egreedy"
+    assert NeuralSettings(pool="random:8x8:0.2", net="conv").resolved_exploration() == "egreedy"
     assert NeuralSettings(target_update=100.0).target_update == 100 and NeuralSettings(target_update=0.5).target_update == 0.5
     with pytest.raises(ValueError, match="map"):
         train_neural(_tiny(map="no-such-map"))
@@ -255,6 +258,20 @@ def test_cli_train_neural_end_to_end(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------- learning (slow)
+
+@pytest.mark.slow
+def test_the_default_dqn_beats_the_random_policy_on_empty_16_16():
+    """``train-neural --map empty-16-16 --algo dqn``, every other setting the default (40 000 frames).
+
+    With epsilon-greedy exploration this run ended at 0.06 held-out success against the
+    random policy's 0.24; the default (staged for DQN on a fixed map) must beat the random
+    policy by 3 binomial standard errors of its rate (64 pairs x 4 episodes).
+    """
+    r = train_neural(NeuralSettings(map="empty-16-16", algo="dqn"))
+    rand = r.random_success
+    assert r.frames == 40_000 and r.final_success > rand + 3 * math.sqrt(rand * (1 - rand) / 256), \
+        (r.final_success, rand)
+
 
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["dqn", "ebu"])

@@ -47,7 +47,10 @@ class NeuralSettings:
             pass a discounted Bellman backup over the learned reward image).
         algo: ``"dqn"``, ``"ebu"`` (the Episodic Backward Update) or ``"iql"`` (EBU with
             staged exploration: neural IQL).
-        exploration: ``"egreedy"`` or ``"staged"``; None: staged for iql, egreedy otherwise.
+        exploration: ``"egreedy"`` or ``"staged"``; None: staged for iql, and for dqn on a fixed
+            map (the mlp and onehot nets: with egreedy alone few early episodes reach their goal,
+            and DQN stays below the random policy for long, docs/neural.md); egreedy otherwise
+            (ebu, and dqn on a pool).
         frames: env steps in all (rounded up to whole batches); ``num_envs`` B;
             ``frames_per_batch`` (a multiple of B: B envs x T steps per batch).
         lr, optimizer, gamma, beta: learning rate, ``"adam"`` / ``"sgd"``, discount,
@@ -198,8 +201,17 @@ class NeuralSettings:
             raise ValueError("NeuralSettings.double_dqn applies to algo='dqn' only")
 
     def resolved_exploration(self) -> str:
-        """``exploration``, or its default: ``"staged"`` for iql, ``"egreedy"`` otherwise."""
-        return self.exploration or ("staged" if self.algo == "iql" else "egreedy")
+        """``exploration``, or its default: ``"staged"`` for iql and for dqn on a fixed map, else ``"egreedy"``.
+
+        Example:
+            >>> [NeuralSettings(algo=a).resolved_exploration() for a in ("dqn", "ebu", "iql")]
+            ['staged', 'egreedy', 'staged']
+            >>> NeuralSettings(algo="dqn", pool="random:8x8:0.2", net="conv").resolved_exploration()
+            'egreedy'
+        """
+        if self.exploration:
+            return self.exploration
+        return "staged" if self.algo == "iql" or (self.algo == "dqn" and self.pool is None) else "egreedy"
 
     def resolved_batch_size(self) -> int:
         """``batch_size``, or its default: 64 transitions (dqn), 4 episodes (ebu, iql)."""
