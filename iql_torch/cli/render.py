@@ -155,6 +155,11 @@ def run_from_checkpoint(path, map_spec=None) -> RunSource:
     want = (prep.problem.batch, prep.problem.n_cells, prep.problem.n_actions)
     if not isinstance(q, torch.Tensor) or tuple(q.shape) != want:
         raise ValueError(f"--checkpoint {path}: its Q-table is {getattr(q, 'shape', q)!r}, not {want}")
+    bad = ~torch.isfinite(q) if q.is_floating_point() else None
+    if bad is not None and bool(bad.any()):
+        i = int(bad.flatten().nonzero()[0])
+        raise ValueError(f"{path}: checkpoint entry q holds {float(q.flatten()[i])} at flat index {i} (Q-tables must "
+                         f"be finite): a damaged or edited file")
     return RunSource(prep, q, _labels(prep))
 
 

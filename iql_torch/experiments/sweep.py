@@ -26,6 +26,7 @@ import csv
 import io
 import json
 import logging
+import math
 import os
 import socket
 import time
@@ -38,7 +39,7 @@ from .bench_maps import run_bench
 from .sweep_spec import HYPER_KEYS, ROW_SEED_STRIDE, SHARD_FORMAT, Shard, SweepSpec, load_sweep, plan_shards, shard_id
 
 __all__ = ["RAY_MISSING", "RAY_ABSENT_NOTE", "default_ray", "TABLE_COLUMNS_SWEEP", "SweepResult", "import_ray", "run_shard", "run_sweep", "read_table",
-           "summarise_sweep", "format_sweep_summary"]
+           "check_shard_rows", "summarise_sweep", "format_sweep_summary"]
 
 #: the one-line error when Ray is asked for but not installed
 RAY_MISSING = "Ray is not installed: pip install -e '.[ray]' from the checkout (or --ray none runs the shards in-process)"
@@ -203,16 +204,84 @@ def read_table(path: "str | os.PathLike") -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def _load_shard(path: Path, sh: Shard) -> "dict | None":
-    """A shard file's result if it is whole and is this shard's, else None."""
+def _load_shard(path: Path, sh: Shard) -> "tuple[dict | None, str]":
+    """``(a shard file's result, "")`` if it is whole, this shard's and its rows are valid; else ``(None, why)``."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
+    except (OSError, ValueError) as e:
+        return None, f"not readable JSON ({type(e).__name__})"
     ok = (isinstance(data, dict) and data.get("format") == SHARD_FORMAT and data.get("id") == sh.id
           and data.get("settings") == sh.settings and shard_id(data["settings"]) == sh.id
           and isinstance(data.get("table"), list) and len(data["table"]) == sh.n_rows)
-    return data if ok else None
+    if not ok:
+        return None, "not this shard's"
+    why = check_shard_rows(data["table"], sh)
+    return (None, why) if why else (data, "")
+
+
+def _nat(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def _length(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
+
+
+def check_shard_rows(table: list, sh: Shard) -> str:
+    """Why a shard file's ``table`` cannot be this shard's result ("" if it can): every row names
+    the shard, its algorithm, map, seed and its row in order, and holds values of the right
+    kind (counts and cells ints >= 0, lengths finite >= 0, flags true or false, a reached row's
+    path and only a reached row's).
+
+    Example:
+        >>> sh = Shard({"algo": "iql", "map": "m", "seed": 0, "rows": [0, 1], "episodes": 30}, "/m.map", {}, {})
+        >>> row = {"shard": sh.id, "algo": "iql", "map": "m", "seed": 0, "row": 0, "env_seed": 0, "start_x": 0,
+        ...        "start_y": 0, "goal_x": 1, "goal_y": 0, "optimum": 1.0, "trained": True, "reached": True,
+        ...        "moves": 1, "octile": 1.0, "gap": 0.0, "converged": False, "converged_episode": None,
+        ...        "episodes_run": 30, "env_steps": 90}
+        >>> check_shard_rows([row], sh)
+        ''
+        >>> check_shard_rows([{**row, "reached": "banana", "moves": -7}], sh)
+        "row 0: reached is 'banana', not true or false"
+    """
+    st = sh.settings
+    episodes = st.get("episodes")
+    for i, r in enumerate(table):
+        if not isinstance(r, dict):
+            return f"row {i} is a {type(r).__name__}, not a table row"
+        want = {"shard": sh.id, "algo": st.get("algo"), "map": st.get("map"), "seed": st.get("seed"),
+                "row": st["rows"][0] + i}
+        if isinstance(want["seed"], int):
+            want["env_seed"] = want["seed"] * ROW_SEED_STRIDE + want["row"]
+        for k, v in want.items():
+            if r.get(k) != v or type(r.get(k)) is not type(v):
+                return f"row {i}: {k} is {r.get(k)!r}, not this shard's {v!r}"
+        for k in ("trained", "reached", "converged"):
+            if not isinstance(r.get(k), bool):
+                return f"row {i}: {k} is {r.get(k)!r}, not true or false"
+        for k in ("start_x", "start_y", "goal_x", "goal_y", "episodes_run", "env_steps"):
+            if not _nat(r.get(k)):
+                return f"row {i}: {k} is {r.get(k)!r}, not an int >= 0"
+        if isinstance(episodes, int) and r["episodes_run"] > episodes:
+            return f"row {i}: episodes_run is {r['episodes_run']}, more than the shard's {episodes} episodes"
+        if not _length(r.get("optimum")):
+            return f"row {i}: optimum is {r.get('optimum')!r}, not a finite length >= 0"
+        ce = r.get("converged_episode")
+        if ce is not None and not _nat(ce):
+            return f"row {i}: converged_episode is {ce!r}, not an int >= 0 or null"
+        path = {k: r.get(k) for k in ("moves", "octile", "gap")}
+        if not r["reached"]:
+            if any(v is not None for v in path.values()):
+                return f"row {i}: an unreached row with a path ({path})"
+            continue
+        if not _nat(path["moves"]):
+            return f"row {i}: moves is {path['moves']!r}, not an int >= 0"
+        if not _length(path["octile"]):
+            return f"row {i}: octile is {path['octile']!r}, not a finite length >= 0"
+        g = path["gap"]
+        if isinstance(g, bool) or not isinstance(g, (int, float)) or not math.isfinite(g):
+            return f"row {i}: gap is {g!r}, not a finite number"
+    return ""
 
 
 @dataclass
@@ -304,9 +373,9 @@ def run_sweep(sweep, out, *, ray: str = "local", resume: bool = False, workers: 
     done, notes = {}, []
     for sh in shards:
         if sh.id in have:
-            data = _load_shard(have[sh.id], sh)
+            data, why = _load_shard(have[sh.id], sh)
             if data is None:
-                notes.append(f"shard {sh.id}: its file {have[sh.id]} is damaged or not this shard's; run again")
+                notes.append(f"shard {sh.id}: its file {have[sh.id]} is damaged or not this shard's ({why}); run again")
             else:
                 done[sh.id] = data
     reused = len(done)

@@ -18,6 +18,7 @@ from typing import Callable
 
 import torch
 
+from iql_torch.core.files import load_torch_file
 from iql_torch.learn import resolve_algos
 from iql_torch.world import GridProblem
 
@@ -127,17 +128,14 @@ def load_checkpoint(path) -> dict:
         >>> load_checkpoint(bad)  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         ...
-        ValueError: ...ck.pt: not a readable checkpoint (...)
+        iql_torch.core.files.FileRefused: ...ck.pt: not a readable checkpoint (...)
     """
     path = Path(path)
     if path.is_dir():
         raise IsADirectoryError(21, "is a directory, not a checkpoint file (give the checkpoint's file name)", str(path))
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"no checkpoint at {path}")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises several types for a bad file
-        raise ValueError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
+    data = load_torch_file(path, "checkpoint")  # plain data only: a file that needs arbitrary unpickling is refused
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         old = isinstance(data, dict) and str(data.get("format", "")).startswith("iql_torch.train-checkpoint/")
         raise ValueError(f"{path}: not an iql-torch train checkpoint" +
@@ -254,6 +252,22 @@ def validate_state(backend: str, state: dict, problem: GridProblem, settings: Tr
         _check_tensor(path, k, v, lo, size(hi))
 
 
+#: state entries the run's settings fix (the torch loop's per-env alpha, gamma, update rule, backtracking)
+_FIXED_ENTRIES = ("learner.alpha", "learner.gamma", "learner.rule", "learner.backtrack")
+
+
+def _check_fixed_entries(saved: dict, fresh: dict, path) -> None:
+    """A checkpoint's entries that the settings fix must be what this run's settings give (an edit is refused)."""
+    for k in _FIXED_ENTRIES:
+        a, b = saved.get(k), fresh.get(k)
+        if not isinstance(b, torch.Tensor):
+            continue
+        if not isinstance(a, torch.Tensor) or a.shape != b.shape or not torch.equal(a.to(b.dtype), b.cpu()):
+            got = a.tolist() if isinstance(a, torch.Tensor) and a.numel() <= 8 else type(a).__name__
+            raise ValueError(f"{path}: checkpoint entry {k} is {got}, not the {b.tolist() if b.numel() <= 8 else b.shape} "
+                             f"this run's settings give: a damaged or edited file")
+
+
 @contextlib.contextmanager
 def _deferred_sigint():
     """Ctrl-C (SIGINT) sets a flag instead of raising, so training stops between two chunks
@@ -347,6 +361,7 @@ def train_checkpointed(
         trainer = FusedTrainer(problem, configs, settings, seed=seed_list, backend="torch", **graph)
     if data is not None:
         validate_state(used, data["state"], problem, settings, checkpoint)
+        _check_fixed_entries(data["state"], trainer.state_dict(), checkpoint)
         try:
             trainer.load_state_dict(data["state"])
         except (ValueError, KeyError, TypeError) as e:

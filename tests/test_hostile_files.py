@@ -1,0 +1,299 @@
+"""Hostile files: checkpoints and net files that carry code or were tampered with, runs killed
+with SIGKILL and resumed, two runs on one folder, edited sweep shards, failing writes.
+
+Every refusal is one line (exit status 2, ``iql-torch: error: ...``) naming the file, and a
+file's payload never runs: the marker file it would write must not exist afterwards."""
+
+import io
+import json
+import os
+import pickle
+import shlex
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+torch.set_num_threads(1)
+
+from iql_torch.cli import main  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+NEURAL = "--frames 64 --envs 4 --frames-per-batch 32 --batch-size 16 --n-eval 4 --quiet --threads 1"
+TAB = "--map empty-8-8 --start 0,0 --goal 3,2 --seeds 2 --episodes 30 --quiet --backend torch"
+
+
+def _one_line(capsys, argv: str, d: Path) -> str:
+    """Run ``argv`` (``{d}``: the test's folder); assert exit 2 with one ``iql-torch: error:`` line; that line."""
+    rc = main(shlex.split(argv.format(d=d)))
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert rc == 2, (argv, out, err)
+    assert len(lines) == 1 and lines[0].startswith("iql-torch: error: ") and "Traceback" not in err, err
+    return lines[0]
+
+
+# ---------------------------------------------------------------------- payloads
+
+class _Payload:
+    """Unpickling it runs ``touch MARKER`` (os.system): what a crafted checkpoint would do."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {shlex.quote(str(self.marker))}",))
+
+
+def _payload_file(kind: str, path: Path, marker: Path) -> Path:
+    """A file whose unpickling writes ``marker``, as a train-neural checkpoint would look at its top level."""
+    obj = {"format": "iql_torch.train-neural/2", "settings": {}, "net": _Payload(marker)}
+    if kind == "pickle":  # a plain pickle (the highest protocol)
+        path.write_bytes(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
+    elif kind == "pickle0":  # a plain pickle of protocol 0 (text opcodes)
+        path.write_bytes(pickle.dumps(obj, protocol=0))
+    elif kind == "torch-zip":  # torch.save's zip format
+        torch.save(obj, path)
+    elif kind == "torch-legacy":  # torch.save's older, non-zip format
+        torch.save(obj, path, _use_new_zipfile_serialization=False)
+    return path
+
+
+KINDS = ("pickle", "pickle0", "torch-zip", "torch-legacy")
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_each_payload_file_does_run_its_payload_when_unpickled_unsafely(tmp_path, kind):
+    """The payloads are live: an unsafe load writes the marker (so its absence below means something)."""
+    marker = tmp_path / "PWNED"
+    p = _payload_file(kind, tmp_path / "evil.pt", marker)
+    if kind.startswith("pickle"):
+        pickle.loads(p.read_bytes())
+    else:
+        torch.load(p, weights_only=False)
+    assert marker.exists()
+
+
+COMMANDS = {
+    "evaluate": "evaluate --checkpoint {evil} --pool random:8x8:0.1 --episodes 2 --quiet",
+    "init-from": f"train-neural {NEURAL} --init-from {{evil}} --out {{d}}/o",
+    "neural-resume": f"train-neural {NEURAL} --resume --out {{d}}/o",  # {evil} is OUT/checkpoint.pt
+    "train-resume": f"train {TAB} --resume --checkpoint {{evil}} --out {{d}}/t",
+    "render": "render --checkpoint {evil} --out {d}/x.png --quiet",
+}
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_crafted_file_is_refused_and_its_payload_never_runs(capsys, tmp_path, kind, command):
+    marker = tmp_path / "PWNED"
+    evil = tmp_path / "o" / "checkpoint.pt" if command == "neural-resume" else tmp_path / "evil.pt"
+    evil.parent.mkdir(exist_ok=True)
+    _payload_file(kind, evil, marker)
+    line = _one_line(capsys, COMMANDS[command].replace("{evil}", str(evil)), tmp_path)
+    assert str(evil) in line
+    assert "arbitrary unpickling" in line or "not a readable" in line, line
+    assert not marker.exists()
+
+
+# ---------------------------------------------------------------------- tampered train-neural checkpoints
+
+@pytest.fixture(scope="module")
+def neural_checkpoint(tmp_path_factory):
+    """A finished tiny train-neural run's OUT/checkpoint.pt, as plain data."""
+    d = tmp_path_factory.mktemp("neural")
+    assert main(shlex.split(f"train-neural {NEURAL} --checkpoint-every 32 --out {d}")) == 0
+    return torch.load(d / "checkpoint.pt", weights_only=True)
+
+
+def _set(path):
+    """A tamper: set the entry at ``path`` (keys, last one set) to ``value``."""
+    def tamper(data, value):
+        *head, last = path
+        for k in head:
+            data = data[k]
+        if value is _DROP:
+            del data[last]
+        else:
+            data[last] = value
+    return tamper
+
+
+_DROP = object()
+
+
+def _nan_weight(data, _):
+    k = sorted(data["net"])[0]
+    data["net"][k].view(-1)[0] = float("nan")
+
+
+def _inf_moved(data, _):
+    data["moved"][0] = float("inf")
+
+
+TAMPERS = [
+    ("gamma-5", _set(("settings", "gamma")), 5.0, "its settings: NeuralSettings.gamma must lie in [0.0, 1.0], got 5.0"),
+    ("gamma-edited", _set(("settings", "gamma")), 0.5, "resume: the settings differ from the checkpoint's in ['gamma']"),
+    ("lr-overflow", _set(("settings", "lr")), 1e39, "its settings: NeuralSettings.lr = 1e+39 is beyond float32's range"),
+    ("algo-edited", _set(("settings", "algo")), "ebu", "resume: the settings differ from the checkpoint's in ['algo']"),
+    ("no-settings", _set(("settings",)), _DROP, "an invalid or tampered train-neural checkpoint: no 'settings' in it"),
+    ("frames-negative", _set(("frames",)), -32, "frames is -32, not a whole number of batches of 32 frames"),
+    ("frames-odd", _set(("frames",)), 33, "frames is 33, not a whole number of batches of 32 frames"),
+    ("wall-nan", _set(("wall",)), float("nan"), "wall is nan, not a finite number of seconds >= 0"),
+    ("updates-edited", _set(("learner", "updates")), 10**9, "learner updates is 1000000000, not an int in 0..8 (64 frames, 4 updates a batch)"),
+    ("curve-backwards", _set(("curve",)), [(0, 0.0, None), (64, 0.5, 0.0), (32, 0.5, 0.0)], "curve point 2 is"),
+    ("net-nan", _nan_weight, None, "its net weights hold nan (entry "),
+    ("moved-inf", _inf_moved, None, "moved"),
+    ("cell-off-map", _set(("env_state", "cell")), torch.full((4,), 999), "env_state cell holds 999 at flat index 0"),
+]
+
+
+@pytest.mark.parametrize("case,tamper,value,expect", TAMPERS, ids=[t[0] for t in TAMPERS])
+def test_a_tampered_neural_checkpoint_is_refused_naming_the_entry(capsys, tmp_path, neural_checkpoint, case, tamper,
+                                                                  value, expect):
+    import copy
+
+    data = copy.deepcopy(neural_checkpoint)
+    tamper(data, value)
+    (tmp_path / "o").mkdir()
+    ck = tmp_path / "o" / "checkpoint.pt"
+    torch.save(data, ck)
+    line = _one_line(capsys, f"train-neural {NEURAL} --checkpoint-every 32 --frames 128 --resume --out {{d}}/o",
+                     tmp_path)
+    assert expect in line, line
+    assert str(ck) in line or line.startswith("iql-torch: error: resume: the settings differ")
+
+
+def test_evaluate_refuses_a_neural_checkpoint_without_its_settings(capsys, tmp_path, neural_checkpoint):
+    data = {k: v for k, v in neural_checkpoint.items() if k != "settings"}
+    torch.save(data, tmp_path / "ck.pt")
+    line = _one_line(capsys, "evaluate --checkpoint {d}/ck.pt --map empty-8-8 --rows 2 --quiet", tmp_path)
+    assert line == f"iql-torch: error: {tmp_path}/ck.pt: an invalid or tampered train-neural checkpoint: no settings in it"
+
+
+# ---------------------------------------------------------------------- net (policy) files
+
+def _policy(tmp_path, edit=None):
+    from iql_torch.experiments import save_policy
+    from iql_torch.rl import ConvQ, VINQ
+
+    torch.manual_seed(0)
+    p = save_policy(VINQ(8, k=3) if edit == "vin" else ConvQ(8, channels=(4,)), tmp_path / "p.pt")
+    return torch.load(p, weights_only=True), p
+
+
+POLICY_EDITS = [
+    ("kind-conv-says-vin", lambda d: d.update(net="vin"), "a vin policy whose config has unknown keys ['channels']"),
+    ("state-dict-string", lambda d: d.update(state_dict="weights"),
+     "its conv net weights must be a dict of named tensors, got str"),
+    ("weight-shape", lambda d: d["state_dict"].update({k: torch.zeros(3) for k in list(d["state_dict"])[:1]}),
+     "a broken conv policy file (RuntimeError: "),
+    ("weight-nan", lambda d: next(iter(d["state_dict"].values())).view(-1).__setitem__(0, float("nan")),
+     "its conv net weights hold nan (entry "),
+    ("unknown-net", lambda d: d.update(net="transformer"), "unknown net 'transformer'"),
+    ("vin-huge-k", lambda d: d["config"].update(k=10**9), "a vin policy whose config k is 1000000000: past the limit"),
+]
+
+
+@pytest.mark.parametrize("case,edit,expect", POLICY_EDITS, ids=[e[0] for e in POLICY_EDITS])
+def test_a_broken_or_edited_policy_file_is_one_line_naming_it(capsys, tmp_path, case, edit, expect):
+    data, p = _policy(tmp_path, "vin" if case == "vin-huge-k" else None)
+    edit(data)
+    torch.save(data, p)
+    line = _one_line(capsys, "evaluate --checkpoint {d}/p.pt --pool random:8x8:0.1 --episodes 2 --quiet", tmp_path)
+    assert line.startswith(f"iql-torch: error: {p}: ") and expect in line, line
+
+
+def test_init_from_a_net_holding_nan_is_refused(capsys, tmp_path, neural_checkpoint):
+    import copy
+
+    data = copy.deepcopy(neural_checkpoint)
+    _nan_weight(data, None)
+    torch.save(data, tmp_path / "init.pt")
+    line = _one_line(capsys, f"train-neural {NEURAL} --init-from {{d}}/init.pt --out {{d}}/o", tmp_path)
+    assert f"{tmp_path}/init.pt: its net weights hold nan (entry " in line
+
+
+# ---------------------------------------------------------------------- tampered tabular checkpoints
+
+@pytest.fixture(scope="module")
+def tabular_checkpoint(tmp_path_factory):
+    """A tabular train run stopped after 10 steps: its OUT/checkpoint.pt as plain data."""
+    d = tmp_path_factory.mktemp("tab")
+    assert main(shlex.split(f"train {TAB} --out {d} --checkpoint-every 10 --stop-after 10")) == 0
+    return torch.load(d / "checkpoint.pt", weights_only=True)
+
+
+def _q_inf(data, _):
+    data["state"]["q"][0, 0, 0] = float("inf")
+
+
+TAB_TAMPERS = [
+    ("alpha-5", _set(("config", "alpha")), 5.0, "alpha is 5.0 there and 0.1 now"),
+    ("gamma-huge", _set(("config", "gamma")), 1e9, "gamma is 1000000000.0 there and 0.99 now"),
+    ("state-alpha-5", _set(("state", "learner.alpha")), torch.full((2,), 5.0), "learner.alpha"),
+    ("backtracking-switched", _set(("state", "learner.backtrack")), torch.zeros(2, dtype=torch.bool),
+     "learner.backtrack"),
+    ("steps-done-negative", _set(("state", "steps_done")), -5, "steps_done"),
+    ("q-inf", _q_inf, None, "checkpoint entry q holds inf at flat index 0"),
+]
+
+
+@pytest.mark.parametrize("case,tamper,value,expect", TAB_TAMPERS, ids=[t[0] for t in TAB_TAMPERS])
+def test_a_tampered_tabular_checkpoint_is_refused_on_resume(capsys, tmp_path, tabular_checkpoint, case, tamper, value,
+                                                            expect):
+    import copy
+
+    data = copy.deepcopy(tabular_checkpoint)
+    tamper(data, value)
+    torch.save(data, tmp_path / "ck.pt")
+    line = _one_line(capsys, f"train {TAB} --out {{d}}/o --checkpoint {{d}}/ck.pt --resume", tmp_path)
+    assert f"{tmp_path}/ck.pt" in line and expect in line, line
+
+
+def test_render_refuses_a_checkpoint_whose_q_is_inf(capsys, tmp_path, tabular_checkpoint):
+    import copy
+
+    data = copy.deepcopy(tabular_checkpoint)
+    _q_inf(data, None)
+    torch.save(data, tmp_path / "ck.pt")
+    line = _one_line(capsys, "render --checkpoint {d}/ck.pt --out {d}/x.png --quiet", tmp_path)
+    assert f"{tmp_path}/ck.pt" in line and "q holds inf at flat index 0" in line, line
+    assert not (tmp_path / "x.png").exists()
+
+
+# ---------------------------------------------------------------------- sweep shards
+
+SWEEP = 'maps = ["shipped:empty-8-8"]\nalgos = ["iql"]\nrows = 2\nrows_per_shard = 1\nepisodes = 30\ntable = "csv"\n'
+
+
+def test_sweep_resume_runs_an_edited_shard_again_and_says_why(capsys, tmp_path):
+    (tmp_path / "s.toml").write_text(SWEEP)
+    argv = "sweep --config {d}/s.toml --ray none --out {d}/o --quiet"
+    assert main(shlex.split(argv.format(d=tmp_path))) == 0
+    capsys.readouterr()
+    want = (tmp_path / "o" / "results.csv").read_text()
+    shards = sorted((tmp_path / "o" / "shards").glob("*.json"))
+    assert len(shards) == 2
+    edits = [("reached", "banana", "reached is 'banana', not true or false"),
+             ("moves", -7, None), ("env_steps", -1, "env_steps is -1, not an int >= 0"),
+             ("octile", float("inf"), None), ("row", 5, "row is 5, not this shard's ")]
+    for key, value, why in edits:
+        data = json.loads(shards[0].read_text())
+        row = data["table"][0]
+        row[key] = value
+        if key == "moves":  # on a reached row: an int >= 0; on an unreached one: no path at all
+            why = ("moves is -7, not an int >= 0" if row["reached"] else "an unreached row with a path")
+        if key == "octile":
+            why = ("octile is inf, not a finite length >= 0" if row["reached"] else "an unreached row with a path")
+        shards[0].write_text(json.dumps(data))
+        assert main(shlex.split(argv.format(d=tmp_path).replace(" --quiet", "") + " --resume")) == 0
+        out, err = capsys.readouterr()
+        assert f"iql-torch: shard {shards[0].stem}: its file {shards[0]} is damaged or not this shard's (row 0: " \
+               f"{why}" in err, (key, err)
+        assert "2 shards: 1 run now, 1 finished before, 0 failed" in out, out
+        assert (tmp_path / "o" / "results.csv").read_text() == want  # run again: the table of the first run
+        assert json.loads(shards[0].read_text())["table"][0][key] != value
