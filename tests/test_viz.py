@@ -181,6 +181,26 @@ def train_run(tmp_path_factory):
     return out
 
 
+def test_render_arrows_leaves_out_the_cells_the_learner_never_updated(train_run, tmp_path, monkeypatch):
+    from iql_torch.learn import ALGOS
+    from iql_torch.learn.qinit import init_q
+
+    seen = {}
+    real = viz.arrows_figure
+
+    def spy(q, p, envs=None, **kw):
+        seen.update(q=q, p=p, visited=kw.get("visited"))
+        return real(q, p, envs, **kw)
+
+    monkeypatch.setattr(viz, "arrows_figure", spy)
+    assert main(["render", "--checkpoint", str(train_run / "ck.pt"), "--what", "arrows", "--envs", "0,1", "--out",
+                 str(tmp_path / "a.png"), "--quiet"]) == 0
+    q, p, visited = seen["q"], seen["p"], seen["visited"]
+    q0 = init_q([ALGOS["iql"]] * 2, p.n_cells, p.n_actions, problem=p)  # the run: iql, the shipped Q0
+    assert visited is not None and torch.equal(visited, (q != q0).any(-1))
+    assert 0 < int(visited[0].sum()) < p.n_cells  # some cells were never updated
+
+
 def test_render_draws_a_saved_run_from_the_command_line(train_run, tmp_path, capsys):
     for what, name in (("heatmap", "h.png"), ("arrows", "a.svg"), ("paths", "p.png"), ("episode", "e.gif")):
         assert main(["render", "--run", str(train_run), "--what", what, "--envs", "1", "--out",
