@@ -267,3 +267,71 @@ def test_an_action_shaped_by_the_batched_spec_is_refused_naming_the_unbatched_sp
     with pytest.raises(ValueError, match=r"'action' must have shape \(3,\) or \(3, 1\).*got \(3, 3\).*"
                                          r"spec=env.action_spec_unbatched"):
         env.step(bad)
+
+
+class MyQNet(torch.nn.Module):
+    """A user's Q-network over the flat cell and the goal's (x, y)."""
+
+    def __init__(self, n_cells=64, width=8):
+        super().__init__()
+        self.width = width
+        self.cell = torch.nn.Embedding(n_cells, 16)
+        self.goal = torch.nn.Embedding(n_cells, 16)
+        self.head = torch.nn.Linear(16, 8)
+
+    def forward(self, observation, goal):
+        return self.head(torch.relu(self.cell(observation) + self.goal(goal[..., 1] * self.width + goal[..., 0])))
+
+
+def _my_module():
+    from tensordict.nn import TensorDictModule
+
+    return TensorDictModule(MyQNet(), in_keys=["observation", "goal"], out_keys=["action_value"])
+
+
+def _tiny_neural(**kw):
+    from iql_torch.rl import NeuralSettings
+
+    return NeuralSettings(**{**dict(frames=128, num_envs=4, frames_per_batch=32, n_eval=4, eval_every=64,
+                                    batch_size=8, algo="dqn", seed=3), **kw})
+
+
+def test_train_neural_trains_a_user_module_and_records_its_name(tmp_path):
+    import json
+
+    from iql_torch.rl import train_neural
+
+    torch.manual_seed(0)
+    mine = _my_module()
+    before = {k: v.clone() for k, v in mine.state_dict().items()}
+    r = train_neural(_tiny_neural(), tmp_path / "a", q_module=mine)
+    saved = json.loads((tmp_path / "a" / "results.json").read_text())
+    assert saved["settings"]["net"] == r.settings["net"] == "MyQNet" and r.updates > 0
+    assert any(not torch.equal(before[k], v) for k, v in mine.state_dict().items())  # trained in place
+    # an interrupted run resumes with the same module class, to the bit
+    torch.manual_seed(0)
+    train_neural(_tiny_neural(), tmp_path / "b", q_module=_my_module(), stop_after=64)
+    other = _my_module()  # fresh weights: the checkpoint's replace them
+    b = train_neural(_tiny_neural(), tmp_path / "b", q_module=other, resume=True)
+    assert b.to_json()["curve"] == r.to_json()["curve"] and b.updates == r.updates  # (nan gaps as None)
+    assert all(torch.equal(v, other.state_dict()[k]) for k, v in mine.state_dict().items())
+    with pytest.raises(ValueError, match=r"trained with \{'q_module': 'MyQNet'.*pass the same q_module"):
+        train_neural(_tiny_neural(), tmp_path / "b", resume=True)  # the built-in net instead
+
+
+def test_train_neural_takes_a_user_loss_module_and_refuses_what_is_not_one():
+    from torchrl.modules import QValueActor as StockQValueActor
+    from torchrl.objectives import DQNLoss
+
+    from iql_torch.rl import train_neural
+
+    mine = _my_module()
+    loss = DQNLoss(StockQValueActor(mine, spec=GridWorldEnv(MAZE, goals=(5, 4)).action_spec_unbatched),
+                   action_space="categorical", delay_value=True)
+    loss.make_value_estimator(gamma=0.9)
+    r = train_neural(_tiny_neural(target_update=0.1), q_module=mine, loss_module=loss)
+    assert r.settings["net"] == "MyQNet" and r.settings["loss"] == "DQNLoss" and r.updates > 0
+    with pytest.raises(TypeError, match="q_module must be a TensorDictModule writing 'action_value', got MyQNet"):
+        train_neural(_tiny_neural(), q_module=MyQNet())
+    with pytest.raises(TypeError, match="loss_module must be a TorchRL LossModule, got Linear"):
+        train_neural(_tiny_neural(), q_module=mine, loss_module=torch.nn.Linear(2, 2))

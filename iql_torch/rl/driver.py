@@ -242,7 +242,7 @@ def _deferred_sigint():
 
 def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bool = False,
                  progress: Callable[[float, str], None] | None = None, tensorboard: bool = False,
-                 stop_after: int | None = None) -> NeuralResult:
+                 stop_after: int | None = None, q_module=None, loss_module=None) -> NeuralResult:
     """Train a Q-network with a TorchRL ``Collector``; evaluate it on held-out pairs (see the module docstring).
 
     Args:
@@ -258,30 +258,96 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
             return the result so far (an interruption on purpose; ``resume=True`` continues
             it exactly). Changing ``frames`` on resume is allowed, but the epsilon schedule
             follows ``frames``, so only the same settings continue bit for bit.
+        q_module: your own Q-network instead of ``settings.net``'s: any
+            ``TensorDictModule`` writing ``"action_value"`` ``[B, A]`` from the keys the env
+            emits (``"observation"``, ``"position"``, ``"goal"``; ``"map"`` on a pool). It is
+            trained in place (fresh weights are yours to set, e.g. ``torch.manual_seed``
+            before building it). ``results.json`` names its class (``settings.net``, e.g.
+            ``"MyQNet"``: the wrapped module's for a ``TensorDictModule``). A resume needs the
+            same module again (its weights come from the checkpoint, a state_dict).
+        loss_module: your own TorchRL ``LossModule`` over ``q_module`` (default: DQN's
+            ``DQNLoss`` over the legal-action max, or EBU's :class:`EBULoss`, by
+            ``settings.algo``, which still picks the replay: transitions for dqn, whole
+            episodes otherwise). Its output's ``"loss"`` (else the sum of its ``"loss_*"``
+            entries) is minimised over its parameters; a loss with target parameters
+            follows ``settings.target_update``. ``results.json`` names its class
+            (``settings.loss``).
 
     Raises ``TrainingInterrupted`` (a ``KeyboardInterrupt``) on Ctrl-C, after writing a
     checkpoint (with ``out``).
 
-    Raises ``ValueError`` naming the folder when another run holds ``out`` (a lock file in it).
+    Raises ``ValueError`` naming the folder when another run holds ``out`` (a lock file in it),
+    ``TypeError`` / ``ValueError`` for a ``q_module`` that is no ``TensorDictModule`` writing
+    ``"action_value"`` or a ``loss_module`` that is no ``LossModule``.
 
     Example:
         >>> r = train_neural(NeuralSettings(frames=256, num_envs=4, frames_per_batch=32, n_eval=8, eval_every=128,
         ...                                 hidden=(16,), batch_size=8))
         >>> [f for f, _, _ in r.curve], r.frames, 0.0 <= r.final_success <= 1.0
         ([0, 128, 256], 256, True)
+        >>> from tensordict.nn import TensorDictModule
+        >>> class MyQNet(torch.nn.Embedding):
+        ...     pass
+        >>> mine = TensorDictModule(MyQNet(64, 8), in_keys=["observation"], out_keys=["action_value"])
+        >>> r = train_neural(NeuralSettings(frames=64, num_envs=4, frames_per_batch=32, n_eval=4, batch_size=8),
+        ...                  q_module=mine)
+        >>> r.settings["net"], r.frames
+        ('MyQNet', 64)
     """
     s = settings or NeuralSettings()
+    modules = _user_modules(q_module, loss_module, s)
     out = None if out is None else Path(out)
     if (resume or s.checkpoint_every) and out is None:
         raise ValueError("train_neural: resume and checkpoint_every need an out directory")
     if out is None:
-        return _train(s, None, resume, progress, tensorboard, stop_after)
+        return _train(s, None, resume, progress, tensorboard, stop_after, modules)
     out.mkdir(parents=True, exist_ok=True)
     with out_lock(out):
-        return _train(s, out, resume, progress, tensorboard, stop_after)
+        return _train(s, out, resume, progress, tensorboard, stop_after, modules)
 
 
-def _train(s: NeuralSettings, out: Path | None, resume: bool, progress, tensorboard: bool, stop_after) -> NeuralResult:
+def _module_name(module) -> str:
+    """The class name a run records for a user module (the wrapped module's for a ``TensorDictModule``)."""
+    inner = getattr(module, "module", None)
+    return type(inner if isinstance(inner, torch.nn.Module) else module).__name__
+
+
+def _user_modules(q_module, loss_module, s: NeuralSettings) -> dict:
+    """Check a user's Q module and loss; ``{"q": module, "loss": module, "names": {...}}`` (None: the built-ins)."""
+    from tensordict.nn import TensorDictModuleBase
+    from torchrl.objectives import LossModule
+
+    if q_module is not None:
+        if not isinstance(q_module, TensorDictModuleBase):
+            raise TypeError(f"train_neural: q_module must be a TensorDictModule writing 'action_value', got "
+                            f"{type(q_module).__name__} (wrap a network: TensorDictModule(net, in_keys=[...], "
+                            "out_keys=['action_value']))")
+        if "action_value" not in q_module.out_keys:
+            raise ValueError(f"train_neural: q_module must write 'action_value', it writes {list(q_module.out_keys)}")
+        if s.init_from is not None:
+            raise ValueError("train_neural: init_from loads a built-in net's file; set q_module's weights yourself")
+    if loss_module is not None:
+        if not isinstance(loss_module, LossModule):
+            raise TypeError(f"train_neural: loss_module must be a TorchRL LossModule, got {type(loss_module).__name__}")
+        if q_module is None:
+            raise ValueError("train_neural: a loss_module needs the q_module it is built on (q_module=...)")
+    names = {"q_module": None if q_module is None else _module_name(q_module),
+             "loss_module": None if loss_module is None else type(loss_module).__name__}
+    return {"q": q_module, "loss": loss_module, "names": names}
+
+
+def _recorded_settings(s: NeuralSettings, names: dict) -> dict:
+    """The settings as results.json records them: ``net`` / ``loss`` name the user's modules when given."""
+    d = _settings_dict(s)
+    if names["q_module"] is not None:
+        d["net"] = names["q_module"]
+    if names["loss_module"] is not None:
+        d["loss"] = names["loss_module"]
+    return d
+
+
+def _train(s: NeuralSettings, out: Path | None, resume: bool, progress, tensorboard: bool, stop_after,
+           modules: dict) -> NeuralResult:
     from torchrl.collectors import Collector
 
     ck_path = None if out is None else out / CHECKPOINT_NAME
@@ -307,7 +373,12 @@ def _train(s: NeuralSettings, out: Path | None, resume: bool, progress, tensorbo
                             **rules)
     else:
         base = MapPoolEnv(pool, batch_size=b, max_steps=max_steps, seed=s.seed, device=dev)
-    net = make_net(s, h, w).to(dev)
+    net = (make_net(s, h, w) if modules["q"] is None else modules["q"]).to(dev)
+    if saved is not None:
+        then = {k: saved.get(k) for k in modules["names"]}
+        if then != modules["names"]:
+            raise ValueError(f"resume: the checkpoint was trained with {then}, this run has {modules['names']}: "
+                             "pass the same q_module / loss_module again")
     if s.init_from is not None and saved is None:  # (a resumed run has its own weights)
         load_start_weights(net, s.init_from, s.net)
     algo = "dqn" if s.algo == "dqn" else "ebu"
@@ -320,7 +391,8 @@ def _train(s: NeuralSettings, out: Path | None, resume: bool, progress, tensorbo
     bt = pipe.backtracking
     learner = NeuralLearner(net, algo=algo, gamma=s.gamma, beta=s.beta, lr=s.lr, optimizer=s.optimizer,
                             batch_size=s.resolved_batch_size(), capacity=s.capacity, max_len=max_steps,
-                            target_update=s.target_update, double_dqn=s.double_dqn, seed=s.seed, device=dev)
+                            target_update=s.target_update, double_dqn=s.double_dqn, seed=s.seed, device=dev,
+                            loss=modules["loss"])
     greedy = pipe.policy
     if pool is None:
         optimum = shortest_path_lengths(grid, eval_pairs[:, 0], eval_pairs[:, 1], diagonal=s.n_actions == 8,
@@ -381,7 +453,7 @@ def _train(s: NeuralSettings, out: Path | None, resume: bool, progress, tensorbo
                 "backtracking": bt.state_dict(), "tracker": tracker_state(pipe.tracking.tracker),
                 "env_state": base.state._asdict(), "moved": moved.clone(), "torch_rng": torch.get_rng_state(),
                 "map_counter": None if pool is None else base.map_counter.clone(),
-                "net": {k: v.detach().clone() for k, v in net.state_dict().items()}}
+                "net": {k: v.detach().clone() for k, v in net.state_dict().items()}, **modules["names"]}
 
     def checkpoint() -> None:
         if ck_path is not None:
@@ -446,7 +518,7 @@ def _train(s: NeuralSettings, out: Path | None, resume: bool, progress, tensorbo
         curve.append((frames, *evaluate()))
     checkpoint()
     result = NeuralResult(curve, random_rate, frames, wall, frames / wall if wall > 0 else float("nan"),
-                          learner.updates, _settings_dict(s))
+                          learner.updates, _recorded_settings(s, modules["names"]))
     if out is not None:
         write_atomic(out / "results.json", (json.dumps(result.to_json(), indent=2) + "\n").encode())
     report()

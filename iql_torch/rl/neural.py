@@ -67,6 +67,11 @@ DEFAULT_CAPACITY = {"dqn": 100_000, "ebu": 1_000}
 _CHAIN_KEYS = ("episode_id", "env_index", "chain_step")
 
 
+def _has_target(loss) -> bool:
+    """Whether a loss module keeps target parameters (what a target update moves)."""
+    return any(name.startswith("target_") for name in loss._modules)
+
+
 class NeuralLearner:
     """DQN or EBU learning from chains TensorDicts: :meth:`extend` then :meth:`update`.
 
@@ -86,6 +91,10 @@ class NeuralLearner:
         reduction: ``"mean"`` (DQNLoss's squared error mean; default for dqn) or, for ebu,
             ``"sum"`` (default: ``0.5 * sum``) / ``"mean"``.
         seed: the sampling generator's seed.
+        loss: a TorchRL ``LossModule`` of your own over ``net`` instead of the algo's
+            (``algo`` still picks the replay); its ``"loss"`` output (else the sum of its
+            ``"loss_*"`` entries) is minimised; with target parameters it follows
+            ``target_update``, without none is kept.
         store_keys: the keys kept in the buffer: ``"loss"`` (default: what the loss reads,
             plus ``episode_id`` and ``chain_step``, and ``env_index`` where present; chains
             lacking one are an error naming it), ``None`` (every key of the chains, e.g. ``"visits"`` [N, S]
@@ -101,7 +110,7 @@ class NeuralLearner:
                  beta: float = 0.5, lr: float = 1e-3, optimizer: str = "adam", batch_size: int = 32,
                  capacity: int | None = None, max_len: int | None = None, target_update: float = 100,
                  double_dqn: bool = False, reduction: str | None = None, seed: int = 0, device=None,
-                 store_keys="loss"):
+                 store_keys="loss", loss=None):
         if algo not in ("dqn", "ebu"):
             raise ValueError(f"NeuralLearner: algo must be 'dqn' or 'ebu', got {algo!r}")
         if algo == "ebu" and (max_len is None or max_len < 1):
@@ -112,15 +121,19 @@ class NeuralLearner:
         if capacity is None:
             capacity = DEFAULT_CAPACITY[algo]
         self.generator = torch.Generator(device="cpu").manual_seed(int(seed))
-        if algo == "dqn":
+        if loss is not None:
+            self.loss = loss
+        elif algo == "dqn":
             self.loss = dqn_loss(net, gamma, double_dqn=double_dqn, reduction=reduction or "mean")
-            self.buffer = transition_buffer(capacity, batch_size, self.generator, device)
         else:
             self.loss = EBULoss(net, gamma, beta, reduction=reduction or "sum")
-            self.buffer = episode_buffer(capacity, batch_size, self.generator, device)
+        make_buffer = transition_buffer if algo == "dqn" else episode_buffer
+        self.buffer = make_buffer(capacity, batch_size, self.generator, device)
         if isinstance(target_update, bool) or target_update <= 0:
             raise ValueError(f"NeuralLearner: target_update must be an int >= 1 or a float in (0, 1), got {target_update}")
-        if isinstance(target_update, int):
+        if loss is not None and not _has_target(loss):
+            self.target = None
+        elif isinstance(target_update, int):
             # TorchRL's HardUpdate copies on the call after its counter reaches the interval
             self.target = HardUpdate(self.loss, value_network_update_interval=target_update - 1)
         elif target_update < 1:
@@ -130,7 +143,10 @@ class NeuralLearner:
         if isinstance(store_keys, str) and store_keys == "loss":
             store_keys = [k for k in self.loss.in_keys if k != "mask"] + ["episode_id", "chain_step"]
         self.store_keys = None if store_keys is None else list(dict.fromkeys(store_keys))
-        params = list(self.loss.value_network_params.values(True, True))
+        if hasattr(self.loss, "value_network_params"):
+            params = list(self.loss.value_network_params.values(True, True))
+        else:
+            params = list(self.loss.parameters())
         if optimizer == "sgd":
             self.optimizer = torch.optim.SGD(params, lr=lr)
         elif optimizer == "adam":
@@ -189,11 +205,13 @@ class NeuralLearner:
         if self.algo == "ebu":
             used = int(batch.get("mask").any(0).nonzero().max()) + 1  # drop the all-padding tail
             batch = batch[:, :used]
-        loss = self.loss(batch)["loss"]
+        out = self.loss(batch)
+        loss = out["loss"] if "loss" in out.keys() else sum(v for k, v in out.items() if k.startswith("loss_"))
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
-        self.target.step()
+        if self.target is not None:
+            self.target.step()
         self.updates += 1
         value = float(loss.detach())  # the one host sync of an update, checked for free
         if not math.isfinite(value):
