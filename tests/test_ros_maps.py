@@ -368,3 +368,18 @@ def test_save_paths_formats_and_errors(tmp_path):
         save_paths(tmp_path / "p.yaml", pts, frame_id="a: b")
     with pytest.raises(ValueError, match="path 'path' has a point that is not finite"):
         save_paths(tmp_path / "p.csv", [(0.0, math.nan)])
+
+
+# ---------------------------------------------------------------- shipped maps
+def test_the_shipped_ros_maps_load_in_metres():
+    from iql_torch.world import load_shipped, shipped_path, shipped_ros_maps
+
+    assert shipped_ros_maps() == ["nav2-depot", "turtlebot3-world"]
+    tb3, scen = load_shipped("turtlebot3-world")
+    assert (tb3.width, tb3.height, tb3.resolution, tb3.origin, scen) == (384, 384, 0.05, (-10.0, -10.0, 0.0), [])
+    # the arena's nine pillars stand at x, y in {-1.1, 0, 1.1} m; between them the floor is free
+    assert tb3.is_free(*tb3.world_to_cell(-0.55, -0.55)) and not tb3.is_free(*tb3.world_to_cell(1.1, 1.1))
+    assert not tb3.is_free(*tb3.world_to_cell(5.0, 5.0))  # outside the arena: unknown, blocked
+    depot = load_map(shipped_path("nav2-depot"))
+    assert (depot.width, depot.height, depot.resolution, depot.origin) == (604, 307, 0.05, (0.0, 0.0, 0.0))
+    assert shipped_path("nav2-depot.pgm").is_file()

@@ -24,7 +24,7 @@ import torch
 
 from iql_torch.world import (
     GridMap, Scenario, load_ascii, load_map, load_scenarios, load_shipped, path_length, scenario_file_beside,
-    shipped_names, shipped_path, shortest_path, shortest_path_lengths,
+    shipped_names, shipped_path, shipped_ros_maps, shortest_path, shortest_path_lengths,
 )
 
 __all__ = ["resolve_map", "resolve_scen", "map_spec_for_scen", "map_digest", "endpoints", "optimum"]
@@ -91,7 +91,7 @@ def resolve_map(spec) -> tuple[object, list, str]:
             pass
     raise FileNotFoundError(
         f"map {s!r} is neither an existing file nor a shipped map (shipped: "
-        f"{', '.join(n for n in shipped_names() if not n.endswith('.scen'))})"
+        f"{', '.join(n for n in shipped_names() if not n.endswith('.scen'))}; ROS maps: {', '.join(shipped_ros_maps())})"
     )
 
 

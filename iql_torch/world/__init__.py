@@ -39,5 +39,5 @@ from .waypoints import path_csv, path_json, path_ros_yaml, save_paths, world_pat
 from .ros import RosMapInfo, load_ros_map, read_map_yaml, read_occupancy
 from .render import AGENT, FREE, GOAL, OBSTACLE, PATH_COLOURS, START, render_ascii, render_rgb, save_png
 from .scenarios import Scenario, load_scenarios, save_scenarios
-from .shipped import load_shipped, scenario_file_beside, shipped_names, shipped_path
+from .shipped import load_shipped, scenario_file_beside, shipped_names, shipped_path, shipped_ros_maps
 from .validate import is_int, parse_per_env

@@ -16,7 +16,7 @@ from .gridmap import GridMap
 from .loading import load_map
 from .scenarios import Scenario, load_scenarios
 
-__all__ = ["shipped_names", "shipped_path", "scenario_file_beside", "load_shipped"]
+__all__ = ["shipped_names", "shipped_ros_maps", "shipped_path", "scenario_file_beside", "load_shipped"]
 
 
 def _shipped_dirs() -> list[Path]:
@@ -55,10 +55,21 @@ def shipped_names() -> list[str]:
     return sorted(names)
 
 
+def shipped_ros_maps() -> list[str]:
+    """Stems of the shipped ROS maps (``.yaml`` + image), sorted.
+
+    Example:
+        >>> shipped_ros_maps()
+        ['nav2-depot', 'turtlebot3-world']
+    """
+    return sorted({p.stem for d in _shipped_dirs() for p in d.iterdir() if p.suffix == ".yaml"})
+
+
 def shipped_path(name: str) -> Path:
     """Path of a file shipped with the library (the ``envs/`` folder).
 
-    ``name`` is a map stem (``"paper-25-25"`` -> its ``.map``) or a full file name
+    ``name`` is a map stem (``"paper-25-25"`` -> its ``.map``; a ROS map's stem,
+    ``"turtlebot3-world"``, -> its ``.yaml``) or a full file name
     (``"random-32-32-10-random-1.scen"``).  Looks in the source checkout's
     ``envs/`` first, then in the installed package ``iql_torch._envs``.  Raises
     FileNotFoundError listing the available names.
@@ -67,13 +78,18 @@ def shipped_path(name: str) -> Path:
         >>> shipped_path("maze-32-32-2").name
         'maze-32-32-2.map'
     """
-    candidates = [name] if Path(name).suffix in (".map", ".scen", ".md", ".txt") else [name + ".map", name]
+    full = Path(name).suffix in (".map", ".scen", ".md", ".txt", ".yaml", ".pgm")
+    candidates = [name] if full else [name + ".map", name + ".yaml", name]
     for d in _shipped_dirs():
         for c in candidates:
             p = d / c
             if p.is_file():
                 return p
     raise FileNotFoundError(f"no shipped map or scenario named {name!r}; available: {', '.join(shipped_names())}")
+
+
+def _has(name: str) -> bool:
+    return any((d / name).is_file() for d in _shipped_dirs())
 
 
 def scenario_file_beside(map_path) -> Path | None:
@@ -99,15 +115,24 @@ def load_shipped(name: str) -> tuple[GridMap, list[Scenario]]:
     """Load a shipped map and its scenarios.
 
     The scenarios come from the file :func:`scenario_file_beside` finds next to the map
-    (an empty list if none), checked against the map.
+    (an empty list if none), checked against the map.  A shipped ROS map (``.yaml``, not
+    among :func:`shipped_names`, which lists the benchmark maps) has no scenarios.
 
     Example:
         >>> m, scen = load_shipped("random-32-32-10")
         >>> (m.name, len(scen) > 0, scen[0].map_stem)
         ('random-32-32-10', True, 'random-32-32-10')
+        >>> m, scen = load_shipped("turtlebot3-world")
+        >>> (m.width, m.height, m.resolution, m.origin, scen)
+        (384, 384, 0.05, (-10.0, -10.0, 0.0), [])
     """
     stem = name[: -len(".map")] if name.endswith(".map") else name
-    map_path = shipped_path(stem + ".map")
+    try:
+        map_path = shipped_path(stem + ".map")
+    except FileNotFoundError:
+        if name.endswith(".map") or not (stem.endswith(".yaml") or _has(stem + ".yaml")):
+            raise
+        return load_map(shipped_path(stem if stem.endswith(".yaml") else stem + ".yaml")), []
     grid_map = load_map(map_path)
     scen_path = scenario_file_beside(map_path)
     return grid_map, ([] if scen_path is None else load_scenarios(scen_path, grid_map))
