@@ -297,3 +297,108 @@ def test_sweep_resume_runs_an_edited_shard_again_and_says_why(capsys, tmp_path):
         assert "2 shards: 1 run now, 1 finished before, 0 failed" in out, out
         assert (tmp_path / "o" / "results.csv").read_text() == want  # run again: the table of the first run
         assert json.loads(shards[0].read_text())["table"][0][key] != value
+
+
+# ---------------------------------------------------------------------- SIGKILL and resume, the out-folder lock
+
+KILL_ARGS = f"train-neural {NEURAL} --frames 512 --checkpoint-every 128 --eval-every 128"
+
+#: run the CLI in a subprocess that SIGKILLs itself at a chosen point: argv[1] = MODE:N
+_KILLER = r'''
+import os, signal, sys
+mode, n = sys.argv[1].split(":"); n = int(n)
+count = [0]
+def hit():
+    count[0] += 1
+    if count[0] == n:
+        os.kill(os.getpid(), signal.SIGKILL)
+if mode == "loss":  # after the n-th loss row is logged
+    from torchrl.record.loggers import CSVLogger
+    real = CSVLogger.log_scalar
+    def log_scalar(self, name, value, step=None):
+        real(self, name, value, step=step)
+        if name == "loss":
+            hit()
+    CSVLogger.log_scalar = log_scalar
+elif mode == "eval":  # after the n-th evaluation is logged (before that batch's checkpoint)
+    import iql_torch.rl.driver as driver
+    real = driver._log
+    def _log(*a):
+        real(*a)
+        hit()
+    driver._log = _log
+elif mode == "write":  # inside the n-th checkpoint write: its temporary file written, not yet renamed
+    from iql_torch.core import files
+    real = files._write_all
+    def _write_all(fd, data):
+        real(fd, data)
+        if "checkpoint.pt" in os.readlink(f"/proc/self/fd/{fd}"):
+            hit()
+    files._write_all = _write_all
+from iql_torch.cli import main
+sys.exit(main(sys.argv[2:]))
+'''
+
+
+def _logs(out: Path) -> dict:
+    return {p.name: p.read_text() for p in sorted((out / "log" / "scalars").glob("*.csv"))}
+
+
+def _result(out: Path) -> dict:
+    r = json.loads((out / "results.json").read_text())
+    return {k: v for k, v in r.items() if k not in ("wall", "fps")}  # the timings differ from run to run
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("whole")
+    assert main(shlex.split(f"{KILL_ARGS} --out {out}")) == 0
+    return _result(out), _logs(out)
+
+
+@pytest.mark.parametrize("point", ["loss:6", pytest.param("eval:3", marks=pytest.mark.slow),
+                                   pytest.param("write:2", marks=pytest.mark.slow),
+                                   pytest.param("loss:14", marks=pytest.mark.slow)])
+def test_train_neural_killed_and_resumed_equals_the_uninterrupted_run_logs_included(capsys, tmp_path, uninterrupted,
+                                                                                    point):
+    out = tmp_path / "o"
+    argv = [sys.executable, "-c", _KILLER, point, *shlex.split(f"{KILL_ARGS} --out {out}")]
+    r = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert r.returncode == -signal.SIGKILL, (r.returncode, r.stderr)
+    assert (out / "checkpoint.pt").is_file() and not (out / "results.json").exists()
+    killed = _logs(out)
+    if point.startswith("write:"):
+        assert [p.name.split(".")[1] for p in out.glob("*.tmp")] == ["checkpoint"]
+    assert main(shlex.split(f"{KILL_ARGS} --out {out} --resume")) == 0, capsys.readouterr().err
+    result, logs = uninterrupted
+    assert _result(out) == result
+    assert {"eval_success.csv", "loss.csv"} <= set(logs)
+    assert _logs(out) == logs
+    for name, text in logs.items():
+        frames = [int(line.split(",")[0]) for line in text.splitlines()[1:]]
+        assert frames == sorted(set(frames))  # the frames column never goes back nor repeats
+        assert frames or name == "eval_gap.csv"  # (a gap is logged only once a held-out goal is reached)
+    assert not list(out.rglob("*.tmp"))  # a temporary file the kill left (write:2) is gone too
+    if point == "loss:6":  # the killed run had logged past its checkpoint (frame 128): those rows were cut
+        assert killed["loss.csv"] != logs["loss.csv"] and "192," in killed["loss.csv"]
+
+
+def test_two_runs_on_one_out_folder_are_refused_by_its_lock(capsys, tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\nfrom pathlib import Path\nfrom iql_torch.rl.rundir import out_lock\n"
+         "with out_lock(Path(sys.argv[1])):\n    print('held', flush=True)\n    time.sleep(300)\n", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline() == "held\n"
+        line = _one_line(capsys, f"train-neural {NEURAL} --out {{d}}/o", tmp_path)
+        assert line == (f"iql-torch: error: train_neural: {out} is in use by another train-neural run (it holds "
+                        f"{out}/.train-neural.lock); wait for it or choose another out folder")
+        assert not (out / "results.json").exists() and not (out / "log").exists()
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait(timeout=60)
+    assert main(shlex.split(f"train-neural {NEURAL} --out {out}")) == 0  # a killed run holds no lock
+    assert (out / "results.json").is_file()

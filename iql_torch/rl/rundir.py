@@ -70,7 +70,9 @@ def out_lock(out: Path):
 def prepare_logs(out: Path, frames: int | None) -> None:
     """Set up ``out/log/scalars/*.csv`` before a run logs: a fresh run (``frames`` None) starts each
     with its header row only; a resumed one keeps the header and the rows of frames up to
-    ``frames`` (the checkpoint's), so rows written after it (by a run killed later) go.
+    ``frames`` (the checkpoint's), so rows written after it (by a run killed later) go. The
+    temporary file of a checkpoint or ``results.json`` that a killed run was writing goes too
+    (the caller holds :func:`out_lock`).
 
     Example:
         >>> import tempfile
@@ -81,6 +83,9 @@ def prepare_logs(out: Path, frames: int | None) -> None:
         >>> prepare_logs(d, 64); f.read_text()
         'frames,loss\\n64,0.5\\n'
     """
+    for stale in Path(out).glob(".*.tmp"):  # a killed run's half-written checkpoint or results (the lock is held)
+        if stale.is_file() and stale.name.startswith((".checkpoint.pt.", ".results.json.")):
+            stale.unlink(missing_ok=True)
     scalars = Path(out) / "log" / "scalars"
     scalars.mkdir(parents=True, exist_ok=True)
     for name in LOG_SCALARS:
