@@ -372,8 +372,7 @@ def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) ->
 # ----------------------------------------------------------------------------- sweep (additive block)
 def _cmd_sweep(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     """Run a sweep file's missing shards; the summary on stdout, failed shards on stderr (exit 1 if any)."""
-    from iql_torch.experiments import ProgressBar, format_sweep_summary, load_sweep, plural, run_sweep
-    from iql_torch.experiments.sweep import default_ray
+    from iql_torch.experiments import ProgressBar, default_ray, format_sweep_summary, load_sweep, plural, run_sweep
 
     if opts.get("config") is None:
         raise ValueError("sweep needs its sweep file: iql-torch sweep --config SWEEP.toml (see docs/sweeps.md)")

@@ -212,7 +212,7 @@ def cmd_render(opts: dict, config_file=None) -> int:
     if what == "heatmap":
         viz.save_figure(viz.heatmap_figure(src.q, p, envs, labels=labels), out)
     elif what == "arrows":  # arrows only where the learner updated Q (the rest kept the initial table)
-        from iql_torch.learn.qinit import init_q
+        from iql_torch.learn import init_q
 
         q0 = init_q(src.prep.configs, p.n_cells, p.n_actions, problem=p)
         visited = (src.q.detach().cpu() != q0.cpu()).any(-1)

@@ -39,16 +39,16 @@ from .evaluate import (
     POLICY_FORMAT, evaluate_policy, format_evaluation, load_policy, policy_map_size, save_policy, scenario_pool,
     tabular_yardstick,
 )
-from .figures import (paths_figure, plot_bench_paths, plot_paths, plot_policies, plot_steps, policy_figures, steps_figure,
-                      updated_cells)
+from .figures import (paths_figure, plot_bench_paths, plot_paths, plot_policies, plot_steps, policy_figures,
+                      steps_figure, updated_cells)
 from .inputs import endpoints, map_digest, map_spec_for_scen, optimum, resolve_map, resolve_scen
 from .outputs import copy_config_file, environment_info, json_clean, results_dict, write_outputs
 from .progress import ProgressBar
 from .records import run_records, summarise
 from .run import Prepared, Reproduction, algo_configs, finish, prepare, run_reproduction
 from .sweep import (
-    RAY_ABSENT_NOTE, RAY_MISSING, TABLE_COLUMNS_SWEEP, SweepResult, format_sweep_summary, import_ray, read_table, run_shard, run_sweep,
-    summarise_sweep,
+    RAY_ABSENT_NOTE, RAY_MISSING, TABLE_COLUMNS_SWEEP, SweepResult, default_ray, format_sweep_summary, import_ray,
+    read_table, run_shard, run_sweep, summarise_sweep,
 )
 from .sweep_spec import HYPER_KEYS, ROW_SEED_STRIDE, SHARD_FORMAT, Shard, SweepSpec, load_sweep, parse_sweep, plan_shards, shard_id
 from .settings import DEFAULT_ALPHA, LEARNER_OPTIONS, MAIN_ALGOS, PAPER_TABLE1, ReproduceSettings, dataclass_defaults

@@ -25,8 +25,7 @@ from typing import Sequence
 
 import torch
 
-from iql_torch.learn import ABLATIONS
-from iql_torch.learn.qinit import init_q
+from iql_torch.learn import ABLATIONS, init_q
 from iql_torch.viz import arrows_figure, heatmap_figure, new_figure, path_figure
 from iql_torch.world import GOAL, PATH_COLOURS, START, GridProblem, render_rgb
 
