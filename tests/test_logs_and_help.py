@@ -281,6 +281,10 @@ def test_the_summary_says_when_the_net_is_worse_than_random():
     assert len(lines) == 4 and lines[3].startswith("wrote ")
     assert len(neural_summary(SETTINGS, _result(0.5, 0.238), "o")) == 3
     assert worse_than_random(0.238, 0.238) is None and worse_than_random(float("nan"), 0.2) is None
+    staged = NS(**{**vars(SETTINGS), "resolved_exploration": lambda: "staged"})
+    line = neural_summary(staged, _result(0.0625, 0.238), "o")[2]  # no advice to use what the run used
+    assert line.startswith("worse than the random policy") and "--exploration" not in line and "--frames" in line
+    assert "--exploration staged" in lines[2]
 
 
 def test_train_neural_prints_the_line(tmp_path, capsys, monkeypatch):

@@ -78,20 +78,25 @@ def write_train_curves(rep, out, tensorboard: bool = False) -> list[Path]:
     return files
 
 
-def worse_than_random(final: float, random: float) -> str | None:
+def worse_than_random(final: float, random: float, exploration: str = "egreedy") -> str | None:
     """The summary's warning line when the net's held-out success is below the random policy's, else None.
+
+    ``exploration``: the run's; ``--exploration staged`` is suggested only to a run that did not use it.
 
     Example:
         >>> print(worse_than_random(0.0625, 0.238))  # doctest: +ELLIPSIS
         worse than the random policy (0.062 < 0.238): the greedy net reaches fewer held-out goals than ...
         >>> worse_than_random(0.5, 0.238) is None
         True
+        >>> "--exploration" in worse_than_random(0.0625, 0.238, "staged")
+        False
     """
     if math.isnan(final) or math.isnan(random) or final >= random:
         return None
+    tries = "more --frames, --algo iql (EBU with staged exploration) or --exploration staged" \
+        if exploration != "staged" else "more --frames (staged exploration is on)"
     return (f"worse than the random policy ({final:.3f} < {random:.3f}): the greedy net reaches fewer held-out goals "
-            "than uniformly random moves; try more --frames, --algo iql (EBU with staged exploration) or "
-            "--exploration staged, and read the success curve in OUT/log")
+            f"than uniformly random moves; try {tries}, and read the success curve in OUT/log")
 
 
 def neural_summary(settings, r, out) -> list[str]:
@@ -115,7 +120,7 @@ def neural_summary(settings, r, out) -> list[str]:
              f"{r.frames} frames on {settings.num_envs} envs, {r.fps:.0f} frames/s ({r.wall:.1f} s)",
              f"greedy success on {settings.n_eval} held-out {held}: {r.final_success:.3f} (random policy: "
              f"{r.random_success:.3f}); mean optimality gap of the successes: {gap}"]
-    worse = worse_than_random(r.final_success, r.random_success)
+    worse = worse_than_random(r.final_success, r.random_success, settings.resolved_exploration())
     if worse is not None:
         lines.append(worse)
     lines.append(f"wrote {Path(out) / 'results.json'}, {Path(out) / 'log'}, {Path(out) / 'checkpoint.pt'}")
