@@ -19,6 +19,7 @@ nav:
   - Environment: environment.md
   - Performance: performance.md
   - Larger maps: large-maps.md
+  - Robot maps: robot-maps.md
   - Sweeps: sweeps.md
   - Neural Q-learning: neural.md
   - Gymnasium: gymnasium.md
