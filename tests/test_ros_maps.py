@@ -383,3 +383,19 @@ def test_the_shipped_ros_maps_load_in_metres():
     depot = load_map(shipped_path("nav2-depot"))
     assert (depot.width, depot.height, depot.resolution, depot.origin) == (604, 307, 0.05, (0.0, 0.0, 0.0))
     assert shipped_path("nav2-depot.pgm").is_file()
+
+
+def test_add_boxes_blocks_the_cells_whose_centres_lie_in_a_box():
+    from iql_torch.world import add_boxes
+
+    for yaw in (0.0, 0.7):
+        m = GridMap(torch.zeros(6, 7, dtype=torch.bool), resolution=0.25, origin=(-1.0, 0.5, yaw), name="m")
+        box = (-0.6, 0.7, 0.1, 1.3)
+        b = add_boxes(m, [box])
+        for y in range(6):
+            for x in range(7):
+                px, py = m.cell_to_world(x, y)
+                assert bool(b.obstacles[y, x]) == (box[0] <= px <= box[2] and box[1] <= py <= box[3]), (yaw, x, y)
+        assert b.n_free < m.n_free and (b.width, b.height, b.origin) == (m.width, m.height, m.origin)
+    with pytest.raises(ValueError, match=r"a box needs finite xmin <= xmax"):
+        add_boxes(m, [(1.0, 0.0, 0.0, 1.0)])

@@ -15,7 +15,7 @@ Modules, lowest first:
 * ``pools``: map pools, each episode's (map, start, goal) (:class:`RandomMapPool`, :class:`MapFilePool`, :func:`parse_pool`).
 * ``problem``: :class:`GridProblem`, a batch of start/goal problems as tensors.
 * ``render``: RGB arrays, PNG files and ASCII art of maps, agents and paths.
-* ``footprint``: a robot's footprint in metres (:func:`inflate`, :func:`resample`, :func:`crop_to_free`, :func:`robot_map`, :func:`point_cell`).
+* ``footprint``: a robot's footprint in metres (:func:`inflate`, :func:`resample`, :func:`crop_to_free`, :func:`robot_map`, :func:`point_cell`, :func:`add_boxes`).
 * ``waypoints``: paths in metres and their files (:func:`world_path`, :func:`save_paths`: CSV, JSON, nav_msgs/Path YAML).
 * ``ros``: ROS map_server occupancy grids (YAML + PGM / PNG) in metres (:func:`load_ros_map`, :func:`read_occupancy`).
 * ``loading``: :func:`load_map` (every map format) and :func:`load_ascii`.
@@ -34,7 +34,7 @@ from .planner import distance_to_goal, neighbor_moves, octile_distance, path_len
 from .pairs import PairPool, all_pairs, split_pairs
 from .pools import MapFilePool, PoolDraw, PoolDrawError, RandomMapPool, parse_pool
 from .problem import GridProblem
-from .footprint import crop_to_free, inflate, point_cell, resample, robot_map, squared_distance_within
+from .footprint import add_boxes, crop_to_free, inflate, point_cell, resample, robot_map, squared_distance_within
 from .waypoints import path_csv, path_json, path_ros_yaml, save_paths, world_path
 from .ros import RosMapInfo, load_ros_map, read_map_yaml, read_occupancy
 from .render import AGENT, FREE, GOAL, OBSTACLE, PATH_COLOURS, START, render_ascii, render_rgb, save_png

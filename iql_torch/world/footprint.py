@@ -10,6 +10,7 @@
   origin moved so every cell keeps its place in metres.
 * :func:`robot_map`: the three in order (inflate at the fine resolution, then coarsen).
 * :func:`point_cell`: the free cell of a start or goal given in metres, or a clear error.
+* :func:`add_boxes`: obstacles added after the fact, boxes in metres (a map that changed).
 
 Example:
     >>> import torch
@@ -37,7 +38,7 @@ import torch
 from .errors import EndpointError
 from .gridmap import GridMap
 
-__all__ = ["squared_distance_within", "inflate", "resample", "crop_to_free", "robot_map", "point_cell"]
+__all__ = ["squared_distance_within", "inflate", "resample", "crop_to_free", "robot_map", "point_cell", "add_boxes"]
 
 
 def _metres(grid_map: GridMap, what: str) -> float:
@@ -213,3 +214,35 @@ def point_cell(grid_map: GridMap, xy, what: str = "start") -> tuple[int, int]:
         raise EndpointError(f"{what} ({x:g}, {y:g}) m is in cell {cell} of map {grid_map.name!r}, which is blocked "
                             "(an obstacle, or within the robot's radius of one)", endpoint=what, cell=cell)
     return cell
+
+
+def add_boxes(grid_map: GridMap, boxes) -> GridMap:
+    """The map with every cell whose centre lies in one of ``boxes`` blocked.
+
+    A box is ``(xmin, ymin, xmax, ymax)`` in metres in the map frame (edges included).
+    Name, size, resolution and origin are kept, so a learner's Q-table of the old map
+    fits the new one.
+
+    Example:
+        >>> m = GridMap(torch.zeros(2, 3, dtype=torch.bool), resolution=1.0, name="m")
+        >>> add_boxes(m, [(0.9, 0.0, 2.0, 1.2)]).obstacles.int().tolist()
+        [[0, 0, 0], [0, 1, 0]]
+    """
+    res = _metres(grid_map, "add_boxes")
+    h, w = grid_map.height, grid_map.width
+    ox, oy, yaw = grid_map.origin
+    lx = (torch.arange(w, dtype=torch.float64) + 0.5) * res
+    ly = (h - torch.arange(h, dtype=torch.float64) - 0.5) * res
+    lx, ly = lx.view(1, w).expand(h, w), ly.view(h, 1).expand(h, w)
+    c, s = math.cos(yaw), math.sin(yaw)
+    x, y = ox + c * lx - s * ly, oy + s * lx + c * ly  # every cell centre in the map frame
+    blocked = grid_map.obstacles.clone()
+    for box in boxes:
+        try:
+            x0, y0, x1, y1 = (float(v) for v in box)
+        except (TypeError, ValueError):
+            raise ValueError(f"a box is (xmin, ymin, xmax, ymax) in metres, got {box!r}") from None
+        if not all(math.isfinite(v) for v in (x0, y0, x1, y1)) or x0 > x1 or y0 > y1:
+            raise ValueError(f"a box needs finite xmin <= xmax and ymin <= ymax, got {box!r}")
+        blocked |= (x >= x0 - 1e-9) & (x <= x1 + 1e-9) & (y >= y0 - 1e-9) & (y <= y1 + 1e-9)
+    return GridMap(blocked, name=grid_map.name, resolution=res, origin=grid_map.origin)
