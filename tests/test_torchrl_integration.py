@@ -335,3 +335,74 @@ def test_train_neural_takes_a_user_loss_module_and_refuses_what_is_not_one():
         train_neural(_tiny_neural(), q_module=MyQNet())
     with pytest.raises(TypeError, match="loss_module must be a TorchRL LossModule, got Linear"):
         train_neural(_tiny_neural(), q_module=mine, loss_module=torch.nn.Linear(2, 2))
+
+
+def test_the_fixed_goal_task_runs_every_episode_to_its_goal(tmp_path):
+    from iql_torch.rl import NeuralSettings, train_neural
+    from iql_torch.rl.driver import _load_grid, fixed_goal_pairs
+
+    grid = _load_grid("empty-8-8")
+    pairs = fixed_goal_pairs(NeuralSettings(goal=(7, 7), n_eval=100), grid)  # fewer starts than n_eval: all 63
+    assert pairs.shape == (63, 2, 2) and (pairs[:, 1] == torch.tensor([7, 7])).all()
+    assert len({tuple(p) for p in pairs[:, 0].tolist()}) == 63 and [7, 7] not in pairs[:, 0].tolist()
+    assert fixed_goal_pairs(NeuralSettings(goal=(7, 7), start=(0, 3)), grid).tolist() == [[[0, 3], [7, 7]]]
+    with pytest.raises(ValueError, match=r"goal \(8, 0\) is not a free cell of empty-8-8"):
+        fixed_goal_pairs(NeuralSettings(goal=(8, 0)), grid)
+    for kw in (dict(goal=(7, 7)), dict(goal=(7, 7), start=(0, 3))):
+        r = train_neural(_tiny_neural(**kw), tmp_path / str(len(kw)))
+        ck = torch.load(tmp_path / str(len(kw)) / "checkpoint.pt", weights_only=True)
+        assert (ck["env_state"]["goal"] == 63).all() and r.settings["goal"] == (7, 7)
+        starts = ck["env_state"]["episode_start"]
+        assert (starts == 24).all() if "start" in kw else starts.unique().numel() > 1
+
+
+@pytest.mark.slow  # about 30 s on 2 shared cores
+def test_the_fixed_goal_task_learns_empty_8_8s_optimal_paths():
+    from iql_torch.rl import NeuralSettings, train_neural
+
+    r = train_neural(NeuralSettings(goal=(7, 7), n_eval=16, net="mlp", hidden=(64,), algo="dqn", exploration="egreedy",
+                                    lr=3e-3, frames=12288, updates_per_batch=8, num_envs=8, frames_per_batch=64,
+                                    eval_every=4096))
+    assert r.final_success == 1.0 and r.final_gap == 0.0  # 16 starts, each on an octile-shortest path
+
+
+def test_prioritized_replay_sets_the_sampled_transitions_priorities_to_their_td_errors():
+    from tensordict.nn import TensorDictModule
+
+    from iql_torch.rl import NeuralLearner
+
+    env = GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[4], seed=0)
+    torch.manual_seed(0)
+    legal = lambda td: td.set("action", torch.multinomial(td["action_mask"].float(), 1).squeeze(-1))  # noqa: E731
+    chains = env.rollout(12, legal, break_when_any_done=False).reshape(-1)  # legal moves, as exploration makes
+    chains["episode_id"], chains["chain_step"] = torch.arange(48), torch.zeros(48, dtype=torch.int64)
+    net = TensorDictModule(MyQNet(env.n_cells, env.width), in_keys=["observation", "goal"], out_keys=["action_value"])
+    ln = NeuralLearner(net, algo="dqn", gamma=0.9, batch_size=16, capacity=64,
+                       prioritized=(1.0, 0.5), seed=0)
+    ln.extend(chains)
+    sampler = ln.buffer.sampler
+    assert torch.equal(sampler.priorities[:48], torch.ones(48, dtype=torch.float64))  # new items: the max, 1
+    seen, sample = {}, ln.buffer.sample
+    ln.buffer.sample = lambda **kw: seen.setdefault("out", sample(**kw))
+    ln.update()
+    batch, info = seen["out"]
+    assert (batch["priority_weight"] > 0).all() and (batch["priority_weight"] <= 1).all()
+    want = batch["td_error"].detach().reshape(-1).double() + 1e-8  # alpha 1: p = |td| + eps
+    assert torch.allclose(sampler.priorities[info["index"]], want)
+    untouched = torch.ones(64, dtype=torch.bool)
+    untouched[info["index"]] = False
+    assert (sampler.priorities[:48][untouched[:48]] == 1).all() and not torch.allclose(want, torch.ones_like(want))
+
+
+def test_train_neural_with_prioritized_replay_resumes_exactly(tmp_path):
+    from iql_torch.rl import train_neural
+
+    s = _tiny_neural(prioritized=True, priority_alpha=0.7, priority_beta=0.5)
+    a = train_neural(s, tmp_path / "a")
+    train_neural(s, tmp_path / "b", stop_after=64)
+    b = train_neural(s, tmp_path / "b", resume=True)
+    assert a.to_json()["curve"] == b.to_json()["curve"] and a.updates == b.updates > 0
+    ka, kb = (torch.load(tmp_path / x / "checkpoint.pt", weights_only=True) for x in "ab")
+    pa = ka["learner"]["buffer"]["_sampler"]["priority"]
+    assert torch.equal(pa, kb["learner"]["buffer"]["_sampler"]["priority"])
+    assert pa[:128].unique().numel() > 2  # updated from the TD errors, not the initial 1s

@@ -323,6 +323,15 @@ def _neural_options() -> list[Opt]:
         ("--init-from", lambda v: None if v in (None, "none", "None") else path_value(v),
          "start from the net weights of this train-neural checkpoint or policy file (same net and layer sizes; "
          "larger maps and another --vin-k allowed: a curriculum)", "FILE"),
+        ("--goal", lambda v: None if v in (None, "none", "None") else xy_value(v),
+         "the fixed-goal task on --map: every episode runs to this cell (random starts, or --start); the "
+         "evaluation plays --n-eval starts (default: the goal-conditioned pairs task)", "X,Y"),
+        ("--start", lambda v: None if v in (None, "none", "None") else xy_value(v),
+         "with --goal: every episode starts at this cell", "X,Y"),
+        ("--prioritized", bool_value, "prioritized replay (dqn): transitions drawn by their last TD error "
+         "(TorchRL's PrioritizedSampler)", True),
+        ("--priority-alpha", float_value(0.0), "prioritized replay: how much the TD error counts (0: uniform)", None),
+        ("--priority-beta", float_value(0.0, 1.0), "prioritized replay: importance-weight exponent", None),
     ]
     opts = []
     for flag, conv, text, meta in rows:

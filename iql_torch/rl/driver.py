@@ -130,6 +130,8 @@ def make_pairs(settings: NeuralSettings, grid: GridMap) -> tuple[torch.Tensor, t
         (4032, torch.Size([10, 2, 2]))
     """
     s = settings
+    if s.goal is not None:
+        return None, fixed_goal_pairs(s, grid)
     if s.scen is None:
         return split_pairs(grid, s.n_eval, s.pairs_seed, n_train=s.n_train, n_actions=s.n_actions,
                            corner_cutting=s.corner_cutting)
@@ -144,6 +146,35 @@ def make_pairs(settings: NeuralSettings, grid: GridMap) -> tuple[torch.Tensor, t
     pairs = pairs[order]
     end = None if s.n_train is None else s.n_eval + s.n_train
     return pairs[s.n_eval:end], pairs[:s.n_eval]
+
+
+def fixed_goal_pairs(settings: NeuralSettings, grid: GridMap) -> torch.Tensor:
+    """The evaluation pairs [E, 2, 2] of the fixed-goal task (``settings.goal``): ``settings.start``
+    alone when given, else ``n_eval`` of the starts that reach the goal (all when fewer), drawn with
+    ``pairs_seed``, in cell order.
+
+    Example:
+        >>> s = NeuralSettings(goal=(7, 7), n_eval=3, frames=64)
+        >>> fixed_goal_pairs(s, _load_grid(s.map)).tolist()
+        [[[1, 4], [7, 7]], [[5, 6], [7, 7]], [[6, 7], [7, 7]]]
+        >>> fixed_goal_pairs(NeuralSettings(goal=(7, 7), start=(0, 0), frames=64), _load_grid(s.map)).tolist()
+        [[[0, 0], [7, 7]]]
+    """
+    s, goal = settings, tuple(settings.goal)
+    if s.start is not None:
+        return torch.tensor([[s.start, goal]], dtype=torch.int64)
+    w = grid.width
+    free = grid.free.flatten().nonzero().flatten().tolist()
+    cells = [(c % w, c // w) for c in free if (c % w, c // w) != goal]
+    if not cells or not 0 <= goal[0] < w or not 0 <= goal[1] < grid.height or (goal[1] * w + goal[0]) not in free:
+        raise ValueError(f"NeuralSettings.goal {goal} is not a free cell of {s.map} ({w}x{grid.height})")
+    lengths = shortest_path_lengths(grid, cells, [goal] * len(cells), diagonal=s.n_actions == 8,
+                                    corner_cutting=s.corner_cutting)
+    starts = [c for c, d in zip(cells, lengths.tolist()) if math.isfinite(d)]
+    if not starts:
+        raise ValueError(f"NeuralSettings.goal {goal}: no cell of {s.map} reaches it")
+    order = torch.randperm(len(starts), generator=torch.Generator().manual_seed(s.pairs_seed))[:s.n_eval]
+    return torch.tensor([[starts[i], goal] for i in sorted(order.tolist())], dtype=torch.int64)
 
 
 def replay_bytes(s: NeuralSettings, height: int, width: int, max_steps: int) -> int:
@@ -369,8 +400,8 @@ def _train(s: NeuralSettings, out: Path | None, resume: bool, progress, tensorbo
 
     torch.manual_seed(s.seed)
     if pool is None:
-        base = GridWorldEnv(grid, pairs=train_pairs, batch_size=b, max_steps=max_steps, seed=s.seed, device=dev,
-                            **rules)
+        task = dict(pairs=train_pairs) if s.goal is None else dict(starts=s.start, goals=s.goal)
+        base = GridWorldEnv(grid, **task, batch_size=b, max_steps=max_steps, seed=s.seed, device=dev, **rules)
     else:
         base = MapPoolEnv(pool, batch_size=b, max_steps=max_steps, seed=s.seed, device=dev)
     net = (make_net(s, h, w) if modules["q"] is None else modules["q"]).to(dev)
@@ -392,7 +423,8 @@ def _train(s: NeuralSettings, out: Path | None, resume: bool, progress, tensorbo
     learner = NeuralLearner(net, algo=algo, gamma=s.gamma, beta=s.beta, lr=s.lr, optimizer=s.optimizer,
                             batch_size=s.resolved_batch_size(), capacity=s.capacity, max_len=max_steps,
                             target_update=s.target_update, double_dqn=s.double_dqn, seed=s.seed, device=dev,
-                            loss=modules["loss"])
+                            loss=modules["loss"],
+                            prioritized=(s.priority_alpha, s.priority_beta) if s.prioritized else None)
     greedy = pipe.policy
     if pool is None:
         optimum = shortest_path_lengths(grid, eval_pairs[:, 0], eval_pairs[:, 1], diagonal=s.n_actions == 8,

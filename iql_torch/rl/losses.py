@@ -35,13 +35,14 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictParams, TensorDictSequential
 from tensordict.utils import NestedKey
 from torchrl.data import LazyTensorStorage, ReplayBuffer
-from torchrl.data.replay_buffers.samplers import RandomSampler
+from torchrl.data.replay_buffers.samplers import PrioritizedSampler, RandomSampler, Sampler
 from torchrl.modules import QValueModule
 from torchrl.objectives import DQNLoss, LossModule
 
 from iql_torch.core.ebu import ebu_targets
 
-__all__ = ["masked_q_actor", "dqn_loss", "EBULoss", "transition_buffer", "episode_buffer"]
+__all__ = ["masked_q_actor", "dqn_loss", "EBULoss", "transition_buffer", "episode_buffer", "TorchPrioritizedSampler",
+           "prioritized_sampler"]
 
 
 def masked_q_actor(net: TensorDictModuleBase, action_value_key: NestedKey = "action_value",
@@ -179,11 +180,92 @@ class EBULoss(LossModule):
         return TensorDict(loss=loss, target=y)
 
 
+class TorchPrioritizedSampler(Sampler):
+    """Proportional prioritized sampling in plain torch: TorchRL's ``PrioritizedSampler`` rules
+    without its C++ segment tree (used when that extension does not load).
+
+    An item is drawn with probability ``p_i / sum(p)``, ``p_i = (|priority_i| + eps) ** alpha``;
+    new items get the largest priority seen so far (1 at first); the importance weight is
+    ``(N P(i)) ** -beta`` over the largest one possible, ``(N min P) ** -beta``. Draws come from
+    the buffer's generator (``torch.multinomial``); the priorities are in ``state_dict()``.
+
+    Example:
+        >>> sm = TorchPrioritizedSampler(4, alpha=1.0, beta=1.0)
+        >>> sm.extend(torch.arange(4)); sm.update_priority(torch.tensor([0, 1, 2, 3]), torch.tensor([0., 0., 0., 3.]))
+        >>> [round(p, 6) for p in sm.priorities.tolist()]
+        [0.0, 0.0, 0.0, 3.0]
+    """
+
+    def __init__(self, max_capacity: int, alpha: float, beta: float, eps: float = 1e-8):
+        self._alpha, self._beta, self._eps = float(alpha), float(beta), float(eps)
+        self._p = torch.zeros(int(max_capacity), dtype=torch.float64)
+        self._max = 1.0
+
+    @property
+    def priorities(self) -> torch.Tensor:
+        """The stored ``p_i = (|priority| + eps) ** alpha`` of every slot (a copy; 0 for empty slots)."""
+        return self._p.clone()
+
+    def extend(self, index: torch.Tensor) -> None:
+        self._p[torch.as_tensor(index).cpu().long().reshape(-1)] = self._max ** self._alpha
+
+    def add(self, index: int) -> None:
+        self.extend(torch.tensor([int(index)]))
+
+    def update_priority(self, index, priority, *, storage=None) -> None:
+        index = torch.as_tensor(index).cpu().long().reshape(-1)
+        priority = torch.as_tensor(priority).detach().cpu().to(torch.float64).abs().reshape(-1) + self._eps
+        self._p[index] = priority.expand(index.shape) ** self._alpha
+        self._max = max(self._max, float(priority.max()))
+
+    def sample(self, storage, batch_size: int):
+        n = len(storage)
+        p = self._p[:n]
+        index = torch.multinomial(p, batch_size, replacement=True, generator=self._rng)
+        prob = p / p.sum()
+        weight = (n * prob[index]) ** -self._beta / (n * prob.min()) ** -self._beta
+        return index, {"priority_weight": weight.to(torch.float32)}
+
+    def state_dict(self) -> dict:
+        return {"priority": self._p.clone(), "max_priority": self._max}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self._p = state_dict["priority"].to(torch.float64).clone()
+        self._max = float(state_dict["max_priority"])
+
+    def _empty(self) -> None:
+        self._p.zero_()
+        self._max = 1.0
+
+    def dumps(self, path) -> None:
+        torch.save(self.state_dict(), f"{path}/sampler.pt")
+
+    def loads(self, path) -> None:
+        self.load_state_dict(torch.load(f"{path}/sampler.pt", weights_only=True))
+
+
+def prioritized_sampler(capacity: int, alpha: float, beta: float) -> Sampler:
+    """TorchRL's ``PrioritizedSampler``, or :class:`TorchPrioritizedSampler` where its C++ extension
+    does not load (a TorchRL build for another torch).
+
+    Example:
+        >>> type(prioritized_sampler(8, 0.6, 0.4)).__name__ in ("PrioritizedSampler", "TorchPrioritizedSampler")
+        True
+    """
+    try:
+        return PrioritizedSampler(capacity, alpha=float(alpha), beta=float(beta))
+    except RuntimeError:  # "SumSegmentTreeFp32 is not available"
+        return TorchPrioritizedSampler(capacity, alpha, beta)
+
+
 def transition_buffer(capacity: int, batch_size: int, generator: torch.Generator | None = None,
-                      device=None) -> ReplayBuffer:
+                      device=None, prioritized: tuple[float, float] | None = None) -> ReplayBuffer:
     """A ``ReplayBuffer`` of single transitions (``LazyTensorStorage``, uniform sampling with ``generator``).
 
     ``extend`` it with a chains TensorDict [N]; ``sample()`` returns [batch_size].
+    ``prioritized=(alpha, beta)``: TorchRL's ``PrioritizedSampler`` instead (new items get
+    the largest priority so far; ``sample(return_info=True)`` gives their ``"index"`` and
+    ``"priority_weight"``, ``update_priority(index, td_error)`` sets them).
 
     Example:
         >>> from tensordict import TensorDict
@@ -191,10 +273,19 @@ def transition_buffer(capacity: int, batch_size: int, generator: torch.Generator
         >>> _ = rb.extend(TensorDict({"x": torch.arange(10)}, [10]))
         >>> rb.sample().batch_size
         torch.Size([4])
+        >>> per = transition_buffer(100, 4, torch.Generator().manual_seed(0), prioritized=(0.6, 0.4))
+        >>> _ = per.extend(TensorDict({"x": torch.arange(10)}, [10]))
+        >>> batch, info = per.sample(return_info=True)
+        >>> sorted(info), info["index"].shape
+        (['index', 'priority_weight'], torch.Size([4]))
     """
     if capacity < 1 or batch_size < 1:
         raise ValueError(f"transition_buffer: capacity and batch_size must be >= 1, got {capacity}, {batch_size}")
-    return ReplayBuffer(storage=LazyTensorStorage(capacity, device=device or "cpu"), sampler=RandomSampler(),
+    if prioritized is None:
+        sampler = RandomSampler()
+    else:
+        sampler = prioritized_sampler(capacity, *prioritized)
+    return ReplayBuffer(storage=LazyTensorStorage(capacity, device=device or "cpu"), sampler=sampler,
                         batch_size=batch_size, generator=generator)
 
 

@@ -95,6 +95,9 @@ class NeuralLearner:
             (``algo`` still picks the replay); its ``"loss"`` output (else the sum of its
             ``"loss_*"`` entries) is minimised; with target parameters it follows
             ``target_update``, without none is kept.
+        prioritized: ``(alpha, beta)`` for prioritized replay (dqn only: TorchRL's
+            ``PrioritizedSampler``); after every update the sampled transitions' priorities
+            become the loss's ``"td_error"``, and the loss weighs them by ``"priority_weight"``.
         store_keys: the keys kept in the buffer: ``"loss"`` (default: what the loss reads,
             plus ``episode_id`` and ``chain_step``, and ``env_index`` where present; chains
             lacking one are an error naming it), ``None`` (every key of the chains, e.g. ``"visits"`` [N, S]
@@ -110,13 +113,16 @@ class NeuralLearner:
                  beta: float = 0.5, lr: float = 1e-3, optimizer: str = "adam", batch_size: int = 32,
                  capacity: int | None = None, max_len: int | None = None, target_update: float = 100,
                  double_dqn: bool = False, reduction: str | None = None, seed: int = 0, device=None,
-                 store_keys="loss", loss=None):
+                 store_keys="loss", loss=None, prioritized: tuple[float, float] | None = None):
         if algo not in ("dqn", "ebu"):
             raise ValueError(f"NeuralLearner: algo must be 'dqn' or 'ebu', got {algo!r}")
         if algo == "ebu" and (max_len is None or max_len < 1):
             raise ValueError(f"NeuralLearner: algo='ebu' needs max_len >= 1 (the padded episode length), got {max_len}")
         if double_dqn and algo != "dqn":
             raise ValueError("NeuralLearner: double_dqn applies to algo='dqn' only")
+        if prioritized is not None and algo != "dqn":
+            raise ValueError("NeuralLearner: prioritized replay applies to algo='dqn' only")
+        self.prioritized = prioritized
         self.algo, self.net, self.max_len, self.batch_size, self.updates = algo, net, max_len, batch_size, 0
         if capacity is None:
             capacity = DEFAULT_CAPACITY[algo]
@@ -127,8 +133,10 @@ class NeuralLearner:
             self.loss = dqn_loss(net, gamma, double_dqn=double_dqn, reduction=reduction or "mean")
         else:
             self.loss = EBULoss(net, gamma, beta, reduction=reduction or "sum")
-        make_buffer = transition_buffer if algo == "dqn" else episode_buffer
-        self.buffer = make_buffer(capacity, batch_size, self.generator, device)
+        if algo == "dqn":
+            self.buffer = transition_buffer(capacity, batch_size, self.generator, device, prioritized=prioritized)
+        else:
+            self.buffer = episode_buffer(capacity, batch_size, self.generator, device)
         if isinstance(target_update, bool) or target_update <= 0:
             raise ValueError(f"NeuralLearner: target_update must be an int >= 1 or a float in (0, 1), got {target_update}")
         if loss is not None and not _has_target(loss):
@@ -201,7 +209,11 @@ class NeuralLearner:
         """
         if not self.ready():
             raise RuntimeError(f"NeuralLearner.update: the buffer holds {len(self.buffer)} items, fewer than a batch")
-        batch = self.buffer.sample()
+        if self.prioritized is not None:
+            batch, info = self.buffer.sample(return_info=True)
+            batch.set("priority_weight", info["priority_weight"].to(batch.device, torch.float32))
+        else:
+            batch = self.buffer.sample()
         if self.algo == "ebu":
             used = int(batch.get("mask").any(0).nonzero().max()) + 1  # drop the all-padding tail
             batch = batch[:, :used]
@@ -212,6 +224,12 @@ class NeuralLearner:
         self.optimizer.step()
         if self.target is not None:
             self.target.step()
+        if self.prioritized is not None:
+            td_error = batch.get("td_error", None)
+            if td_error is None:
+                raise ValueError(f"NeuralLearner: prioritized replay needs the loss to write 'td_error' "
+                                 f"({type(self.loss).__name__} does not)")
+            self.buffer.update_priority(info["index"], td_error.detach().reshape(-1))
         self.updates += 1
         value = float(loss.detach())  # the one host sync of an update, checked for free
         if not math.isfinite(value):

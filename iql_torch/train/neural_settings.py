@@ -78,6 +78,15 @@ class NeuralSettings:
             ``train-neural`` checkpoint or a ``save_policy`` file of the same net and layer
             sizes. The maps may be larger and VIN's ``vin_k`` other (the passes share their
             weights): a curriculum, e.g. 8x8 maps first, then 16x16 (docs/neural.md).
+        goal, start: the fixed-goal task on ``map``: ``goal=(x, y)`` makes every episode
+            run to that goal, from a random start (uniform over the cells that reach it)
+            or, with ``start=(x, y)`` too, from that start; the evaluation plays ``n_eval``
+            of the starts that reach the goal (drawn with ``pairs_seed``; all of them when
+            fewer; just ``start`` when given). None (default): the goal-conditioned pairs task.
+        prioritized: prioritized replay (TorchRL's ``PrioritizedSampler``, dqn only): a
+            transition is drawn with probability ``p ** priority_alpha``, ``p`` its last TD
+            error (``DQNLoss``'s ``td_error``, updated after every update), and its loss weighted
+            by the importance weight with exponent ``priority_beta``.
 
     Example:
         >>> s = NeuralSettings(algo="iql", frames=640)
@@ -132,6 +141,11 @@ class NeuralSettings:
     device: str = "cpu"
     checkpoint_every: int | None = None
     init_from: str | None = None
+    goal: tuple | None = None
+    start: tuple | None = None
+    prioritized: bool = False
+    priority_alpha: float = 0.6
+    priority_beta: float = 0.4
 
     def __post_init__(self):
         self.hidden = tuple(self.hidden)
@@ -199,6 +213,35 @@ class NeuralSettings:
             raise ValueError(f"NeuralSettings.init_from must be None or a file path, got {self.init_from!r}")
         if self.double_dqn and self.algo != "dqn":
             raise ValueError("NeuralSettings.double_dqn applies to algo='dqn' only")
+        self._check_task()
+        self._check_replay()
+
+    def _check_task(self) -> None:
+        for name in ("goal", "start"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            v = tuple(v) if isinstance(v, (list, tuple)) else v
+            if not isinstance(v, tuple) or len(v) != 2 or \
+                    any(isinstance(c, bool) or not isinstance(c, int) or c < 0 for c in v):
+                raise ValueError(f"NeuralSettings.{name} must be None or a cell (x, y) of two ints >= 0, got {v!r}")
+            setattr(self, name, v)
+        if self.start is not None and self.goal is None:
+            raise ValueError("NeuralSettings.start needs a goal (the fixed-goal task): give goal=(x, y) too")
+        if self.goal is not None and (self.pool is not None or self.scen is not None):
+            raise ValueError("NeuralSettings.goal is a fixed-goal task on map: it does not go with pool or scen")
+
+    def _check_replay(self) -> None:
+        if not isinstance(self.prioritized, bool):
+            raise ValueError(f"NeuralSettings.prioritized must be True or False, got {self.prioritized!r}")
+        if self.prioritized and self.algo != "dqn":
+            raise ValueError("NeuralSettings.prioritized applies to algo='dqn' only (its replay of single transitions)")
+        for name, hi in (("priority_alpha", None), ("priority_beta", 1.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or \
+                    (hi is not None and v > hi):
+                raise ValueError(f"NeuralSettings.{name} must lie in [0, {hi if hi is not None else 'inf)'}"
+                                 f"{']' if hi is not None else ''}, got {v!r}")
 
     def resolved_exploration(self) -> str:
         """``exploration``, or its default: ``"staged"`` for iql and for dqn on a fixed map, else ``"egreedy"``.
