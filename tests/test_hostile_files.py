@@ -402,3 +402,90 @@ def test_two_runs_on_one_out_folder_are_refused_by_its_lock(capsys, tmp_path):
         holder.wait(timeout=60)
     assert main(shlex.split(f"train-neural {NEURAL} --out {out}")) == 0  # a killed run holds no lock
     assert (out / "results.json").is_file()
+
+
+# ---------------------------------------------------------------------- failing writes
+
+@pytest.mark.parametrize("argv", [f"train {TAB} --checkpoint-every 5 --out {{d}}/o",
+                                  f"train-neural {NEURAL} --frames 128 --checkpoint-every 32 --out {{d}}/o"],
+                         ids=["train", "train-neural"])
+def test_a_failed_checkpoint_write_is_one_line_naming_it_with_no_temporary_left(capsys, tmp_path, monkeypatch, argv):
+    import errno
+
+    from iql_torch.core import files
+
+    real = files._write_all
+
+    def full_disk(fd, data):
+        if ".checkpoint.pt." in os.readlink(f"/proc/self/fd/{fd}"):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(fd, data)
+
+    monkeypatch.setattr(files, "_write_all", full_disk)
+    line = _one_line(capsys, argv, tmp_path)
+    assert line == f"iql-torch: error: cannot write {tmp_path}/o/checkpoint.pt: No space left on device"
+    assert not list(tmp_path.rglob("*.tmp")) and not (tmp_path / "o" / "checkpoint.pt").exists()
+
+
+@pytest.mark.slow
+def test_a_file_size_limit_during_a_neural_checkpoint_is_one_line(tmp_path):
+    """A real failing write: ``ulimit -f`` of 256 KiB, past which the checkpoint (its replay) cannot go."""
+    import resource
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (256 << 10, 256 << 10))
+
+    out = tmp_path / "o"
+    argv = [sys.executable, "-m", "iql_torch.cli", *shlex.split(f"train-neural {NEURAL} --frames 2048 --envs 16 "
+                                                                f"--frames-per-batch 256 --checkpoint-every 256 --out {out}")]
+    r = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, preexec_fn=limit, timeout=300,
+                       env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().splitlines()[-1] == f"iql-torch: error: cannot write {out}/checkpoint.pt: File too large"
+    assert not list(out.rglob("*.tmp"))
+
+
+def test_a_checkpoint_under_a_file_or_in_proc_is_refused_before_training(capsys, tmp_path):
+    (tmp_path / "f").write_text("x")
+    line = _one_line(capsys, f"train {TAB} --checkpoint {{d}}/f/ck.pt --out {{d}}/o", tmp_path)
+    assert line == f"iql-torch: error: --checkpoint {tmp_path}/f/ck.pt: {tmp_path}/f is a file, not a folder"
+    line = _one_line(capsys, f"train {TAB} --checkpoint /proc/ck.pt --out {{d}}/o", tmp_path)
+    assert line.startswith("iql-torch: error: --checkpoint /proc/ck.pt: cannot write in /proc")
+    assert not (tmp_path / "o").exists() or not list((tmp_path / "o").iterdir())
+
+
+# ---------------------------------------------------------------------- evaluations that would run to their step cap
+
+def test_an_evaluation_stops_a_greedy_loop_with_the_result_of_running_to_the_cap(monkeypatch):
+    from iql_torch.experiments import evaluate as ev
+    from iql_torch.rl import ConvQ
+
+    torch.manual_seed(3)
+    net = ConvQ(8, channels=(4,)).eval()  # untrained: most of its greedy paths loop
+    fast = ev.evaluate_policy(net, "random:8x8:0.2", episodes=12, seed=1)
+    monkeypatch.setattr(ev, "_reads_cells_only", lambda policy: False)  # every episode to its end, as before
+    full = ev.evaluate_policy(net, "random:8x8:0.2", episodes=12, seed=1)
+    unreached = [r for r in full["rows"] if not r["reached"]]
+    assert len(unreached) >= 3 and all(r["steps"] == full["settings"]["max_steps"] for r in unreached)
+    assert fast["rows"] == full["rows"]
+    drop = ("total_s",)
+    assert {k: v for k, v in fast["overall"].items() if k not in drop} == \
+        {k: v for k, v in full["overall"].items() if k not in drop}
+
+
+def test_a_conv_policy_on_a_64x64_map_is_evaluated_in_seconds(capsys, tmp_path):
+    """Four rows of random-64-64-10 (a step cap of 16384): the untrained net's loops end at their first revisit."""
+    import time
+
+    from iql_torch.experiments import save_policy
+    from iql_torch.rl import ConvQ
+
+    torch.manual_seed(0)
+    save_policy(ConvQ(8, channels=(4,)), tmp_path / "p.pt")
+    t0 = time.perf_counter()
+    assert main(shlex.split(f"evaluate --checkpoint {tmp_path}/p.pt --map random-64-64-10 --rows 4 --quiet "
+                            f"--json {tmp_path}/r.json")) == 0
+    assert time.perf_counter() - t0 < 60
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert res["overall"]["rows"] == 4 and res["settings"]["max_steps"] == 16384
+    assert all(r["steps"] == 16384 for r in res["rows"] if not r["reached"])

@@ -190,6 +190,9 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
             raise ValueError(f"--checkpoint {ck} is a directory; give a file name (e.g. {ck / 'checkpoint.pt'})")
         if ck.exists() and not opts["resume"]:
             raise ValueError(f"checkpoint {ck} exists: pass --resume to continue it, or remove it")
+        from iql_torch.experiments import check_out_file
+
+        check_out_file(ck, "--checkpoint")  # a file under a file, or in a folder not writable: now, not after training
         run_config = {**prep.run_config(), "map": grid_map.name, "command": "train"}
         if opts["resume"]:
             if not ck.exists():

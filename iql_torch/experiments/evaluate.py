@@ -345,6 +345,12 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
     straight = torch.zeros_like(steps)
     diagonal = torch.zeros_like(steps)
     action = torch.zeros(B, dtype=torch.int64, device=env.device)
+    # a policy of what the cell alone fixes (the map, the position, the goal) that comes back to a cell is in
+    # a loop it never leaves: that episode ends now as it would at its step cap (unreached, steps = the cap)
+    seen = torch.zeros(B, p.n_cells, dtype=torch.bool, device=env.device) if _reads_cells_only(policy) else None
+    every = torch.arange(B, device=env.device)
+    if seen is not None:
+        seen[every, env.state.cell] = True
     for _ in range(cap):
         # the policy sees the envs still running only (a finished env's action is never taken)
         idx = active.nonzero().squeeze(-1)
@@ -364,6 +370,15 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
         reached |= active & nxt["terminated"].reshape(B)
         active = active & ~nxt["done"].reshape(B)
         td = nxt.exclude("_step")
+        if seen is not None:
+            run = active.nonzero().squeeze(-1)
+            cell = env.state.cell[run]
+            again = seen[run, cell]
+            seen[run, cell] = True
+            if bool(again.any()):
+                looped = run[again]
+                steps[looped] = p.max_steps.to(steps.device).expand(B)[looped]
+                active[looped] = False
         if not bool(active.any()):
             break
     cc, diag = p.tables.corner_cutting, p.n_actions == 8
@@ -410,6 +425,17 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
         "overall": overall,
         "environment": environment_info(str(env.device), "torch"),
     }
+
+
+#: the env keys the cell fixes (with the env's map and goal): a policy reading only these is a function of the cell
+_CELL_KEYS = {"map", "position", "goal", "observation", "action_mask"}
+
+
+def _reads_cells_only(policy) -> bool:
+    """Whether ``policy`` (a TensorDictModule) reads only :data:`_CELL_KEYS`: its greedy path is then a
+    function of the cell, and a cell visited again means a loop."""
+    keys = getattr(policy, "in_keys", None)
+    return isinstance(keys, (list, tuple)) and bool(keys) and all(isinstance(k, str) and k in _CELL_KEYS for k in keys)
 
 
 def check_evaluation(policy, pool, episodes: int, max_steps: int | None = None) -> int:

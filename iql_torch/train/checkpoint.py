@@ -9,7 +9,7 @@ so many steps, and on Ctrl-C writes a last one and raises :class:`TrainingInterr
 from __future__ import annotations
 
 import contextlib
-import os
+import io
 import signal
 import threading
 import time
@@ -18,7 +18,7 @@ from typing import Callable
 
 import torch
 
-from iql_torch.core.files import load_torch_file
+from iql_torch.core.files import load_torch_file, write_atomic
 from iql_torch.learn import resolve_algos
 from iql_torch.world import GridProblem
 
@@ -67,8 +67,9 @@ def save_checkpoint(path, trainer: "FusedTrainer | NativeRun", config: dict) -> 
     """Write the trainer's ``state_dict()``, its backend, the run's config and its configs' ``q_init``
     (:func:`q_init_record`) atomically.
 
-    The file is written beside ``path`` under a temporary name, then renamed; a failed
-    write removes the temporary file and raises OSError naming ``path``.
+    The file is written beside ``path`` under a temporary name, then renamed
+    (:func:`~iql_torch.core.files.write_atomic`); a failed write removes the temporary file
+    and raises OSError ``cannot write PATH: reason``.
 
     Example:
         >>> import tempfile, torch
@@ -81,21 +82,15 @@ def save_checkpoint(path, trainer: "FusedTrainer | NativeRun", config: dict) -> 
     path = Path(path)
     if path.is_dir():
         raise IsADirectoryError(21, "is a directory, not a checkpoint file", str(path))
-    if path.parent and not path.parent.exists():
+    try:
         path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    except OSError as e:
+        raise type(e)(e.errno, f"cannot write {path}: {e.strerror or e}") from None
     data = {"format": CHECKPOINT_FORMAT, "backend": _backend_of(trainer), "config": config,
             "q_init": q_init_record(trainer.configs), "state": trainer.state_dict()}
-    try:
-        torch.save(data, tmp)
-        os.replace(tmp, path)
-    except BaseException as e:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        if isinstance(e, OSError):
-            raise OSError(e.errno, f"could not write the checkpoint ({e.strerror or e})", str(path)) from None
-        raise
-    return path
+    buf = io.BytesIO()
+    torch.save(data, buf)
+    return write_atomic(path, buf.getvalue())
 
 
 def q_init_record(configs) -> list:
