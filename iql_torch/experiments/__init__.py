@@ -17,6 +17,7 @@ Modules, lowest first:
 * ``bench_multi`` -- the same on many maps at once (per-map records and totals).
 * ``evaluate`` -- a map-conditioned policy on a map pool against the planner; policy files.
 * ``sweep_spec`` -- a sweep file (grids of algorithms x hyperparameters x maps x seeds) and its shards;
+* ``sweep_table`` -- a sweep's results table (columns, CSV / Parquet, shard rows checked) and its summary;
 * ``sweep`` -- run a sweep's shards in-process or on Ray, resumably, into one results table.
 
 Example:
@@ -46,10 +47,8 @@ from .outputs import copy_config_file, environment_info, json_clean, results_dic
 from .progress import ProgressBar
 from .records import run_records, summarise
 from .run import Prepared, Reproduction, algo_configs, finish, prepare, run_reproduction
-from .sweep import (
-    RAY_ABSENT_NOTE, RAY_MISSING, TABLE_COLUMNS_SWEEP, SweepResult, default_ray, format_sweep_summary, import_ray,
-    read_table, run_shard, run_sweep, summarise_sweep,
-)
+from .sweep import RAY_ABSENT_NOTE, RAY_MISSING, SweepResult, default_ray, import_ray, run_shard, run_sweep
+from .sweep_table import TABLE_COLUMNS_SWEEP, check_shard_rows, format_sweep_summary, read_table, summarise_sweep
 from .sweep_spec import HYPER_KEYS, ROW_SEED_STRIDE, SHARD_FORMAT, Shard, SweepSpec, load_sweep, parse_sweep, plan_shards, shard_id
 from .settings import DEFAULT_ALPHA, LEARNER_OPTIONS, MAIN_ALGOS, PAPER_TABLE1, ReproduceSettings, dataclass_defaults
 from .tables import TABLE_COLUMNS, csv_text, format_table, markdown_report, plural, table_rows
