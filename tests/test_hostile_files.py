@@ -489,3 +489,52 @@ def test_a_conv_policy_on_a_64x64_map_is_evaluated_in_seconds(capsys, tmp_path):
     res = json.loads((tmp_path / "r.json").read_text())
     assert res["overall"]["rows"] == 4 and res["settings"]["max_steps"] == 16384
     assert all(r["steps"] == 16384 for r in res["rows"] if not r["reached"])
+
+
+# ---------------------------------------------------------------------- the rest of the round's inputs
+
+def test_a_read_only_json_is_refused_before_the_run_and_kept(capsys, tmp_path):
+    ro = tmp_path / "r.json"
+    ro.write_text("old\n")
+    ro.chmod(0o444)
+    line = _one_line(capsys, "bench-maps --map empty-8-8 --rows 1 --episodes 20 --quiet --json {d}/r.json", tmp_path)
+    assert line == f"iql-torch: error: --json: cannot write {ro}: Permission denied (a read-only file)"
+    assert ro.read_text() == "old\n" and not ro.stat().st_mode & 0o222
+
+
+def test_bench_maps_refuses_100k_boston_rows_before_any_optimum(capsys, tmp_path, monkeypatch):
+    import iql_torch.experiments.bench_maps as bm
+
+    boston = ROOT / "envs" / "Boston_2_256.map"
+    rows = (ROOT / "envs" / "Boston_2_256.map.scen").read_text().splitlines()[1:]
+    (tmp_path / "b.scen").write_text("version 1\n" + "\n".join(rows[i % len(rows)] for i in range(100_000)) + "\n")
+
+    def no_optimum(*a, **k):
+        raise AssertionError("an optimum was computed before the size check")
+
+    monkeypatch.setattr(bm, "shortest_path_lengths", no_optimum)
+    line = _one_line(capsys, f"bench-maps --map {boston} --scen {{d}}/b.scen --rows 100000 --episodes 3 --quiet",
+                     tmp_path)
+    big = [rows[i % len(rows)].split("\t") for i in range(100_000)]
+    trained = sum(1 for f in big if f[4:6] != f[6:8])  # rows whose start is the goal are not trained
+    assert 99_000 < trained < 100_000
+    gb = trained * 256 * 256 * 8 * 8 / 1e9  # q-tables: cells x 8 actions x 8 bytes per env
+    assert line.startswith(f"iql-torch: error: --rows: a batch of {trained} envs (q-tables {gb:.2f} GB"), line
+
+
+@pytest.mark.parametrize("value", ["inf", "1e400", "nan", "-5"])
+def test_a_memory_limit_variable_that_is_no_finite_size_is_one_line(capsys, tmp_path, monkeypatch, value):
+    monkeypatch.setenv("IQL_TORCH_MAX_MEMORY", value)
+    line = _one_line(capsys, f"train {TAB} --out {{d}}/o", tmp_path)
+    assert line == (f"iql-torch: error: IQL_TORCH_MAX_MEMORY must be a finite positive number (at most 2**63), "
+                    f"got {value.upper()!r}") or ("IQL_TORCH_MAX_MEMORY" in line and value.upper() in line), line
+
+
+def test_a_parquet_table_without_pyarrow_is_one_line_before_any_shard(capsys, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # "import pyarrow" raises ImportError, installed or not
+    monkeypatch.setitem(sys.modules, "pyarrow.parquet", None)
+    (tmp_path / "s.toml").write_text(SWEEP.replace('table = "csv"', 'table = "parquet"'))
+    line = _one_line(capsys, "sweep --config {d}/s.toml --ray none --out {d}/o --quiet", tmp_path)
+    assert line == (f"iql-torch: error: {tmp_path}/s.toml: key 'table': 'parquet' needs pyarrow, not installed here: "
+                    "from the checkout, .venv/bin/pip install -e \".[parquet]\" (or table = \"csv\")")
+    assert not (tmp_path / "o" / "shards").exists()
