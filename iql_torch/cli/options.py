@@ -198,7 +198,7 @@ def _options() -> dict[str, list[Opt]]:
             "episode: the greedy episode; learning: values and greedy path every --every episodes (GIF)"),
         Opt("--out", path_value, None, "the picture to write (.png / .svg, or .gif for episode and learning)",
             metavar="FILE"),
-        Opt("--envs", indices_value, (0,), "envs of the batch to draw, one panel each (episode and learning: one env; "
+        Opt("--envs", indices_value, (0,), "envs of the batch to draw, one panel each, at most 64 (episode and learning: one env; "
             "reproduce runs are algorithm-major: env a*seeds+i is run i of algorithm a)", metavar="I,J"),
         Opt("--every", int_value(1), _SNAP["every"], "learning: episodes between two frames", metavar="N"),
         Opt("--map", path_value, None, "the run's map, where the name or path it was given is not found from here",
