@@ -399,3 +399,21 @@ def test_add_boxes_blocks_the_cells_whose_centres_lie_in_a_box():
         assert b.n_free < m.n_free and (b.width, b.height, b.origin) == (m.width, m.height, m.origin)
     with pytest.raises(ValueError, match=r"a box needs finite xmin <= xmax"):
         add_boxes(m, [(1.0, 0.0, 0.0, 1.0)])
+
+
+def test_the_changed_map_benchmark_warm_starts_from_the_learned_table():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import changed_map
+
+    m = GridMap(torch.tensor([[False] * 6, [False, True, True, True, True, False], [False] * 6]), resolution=0.5)
+    r = changed_map.run_variant(m, m, (0, 0), (5, 2), "iql", {}, seeds=2)
+    # on an unchanged map, learning from scratch again repeats the first run exactly (same seeds) ...
+    assert r["scratch"] == {**r["old"], "wall_s": r["scratch"]["wall_s"]}
+    # ... and the warm start, greedy from the first step, needs only the stop rule's repeats
+    assert r["warm"]["optimal"] == 2 and r["warm"]["env_steps_mean"] < r["scratch"]["env_steps_mean"] / 2
+    assert r["warm"]["episode_mean"] <= 2 * 10
+    old, new, s, g, box = changed_map.maps()
+    assert new.n_free < old.n_free and (new.width, new.height) == (old.width, old.height)
