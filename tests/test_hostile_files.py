@@ -538,3 +538,15 @@ def test_a_parquet_table_without_pyarrow_is_one_line_before_any_shard(capsys, tm
     assert line == (f"iql-torch: error: {tmp_path}/s.toml: key 'table': 'parquet' needs pyarrow, not installed here: "
                     "from the checkout, .venv/bin/pip install -e \".[parquet]\" (or table = \"csv\")")
     assert not (tmp_path / "o" / "shards").exists()
+
+
+def test_a_diverged_run_is_one_line_on_the_real_stderr(tmp_path):
+    """Through a real process: nothing else (no TorchRL INFO note) reaches stderr before the error line."""
+    argv = [sys.executable, "-m", "iql_torch.cli",
+            *shlex.split(f"train-neural {NEURAL} --frames 256 --optimizer sgd --lr 1e10 --out {tmp_path}/o")]
+    r = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert r.returncode == 2 and r.stdout == "", (r.stdout, r.stderr)
+    assert r.stderr.endswith("\n") and r.stderr.count("\n") == 1, r.stderr
+    assert r.stderr.startswith("iql-torch: error: the loss became inf at update ")
+    assert "(SGD, learning rate 1e+10): the training diverged; lower the learning rate (--lr)" in r.stderr

@@ -168,6 +168,7 @@ ERRORS = [
     ("no-command-option", "train --bogus", {}, "unrecognized arguments: --bogus"),
     # 6. sizes and work estimated before anything is built, naming the option
     ("seeds-1e8", f"train {TINY} --seeds 100000000", {}, "--seeds: a batch of 100000000 envs"),
+    ("seeds-1e12", f"train {TINY} --seeds 1000000000000", {}, "--seeds: a batch of 1000000000000 envs"),
     ("seeds-int64-max", f"train {TINY} --seeds {I64}", {}, f"--seeds: a batch of {I64} envs"),
     ("reproduce-seeds-ablations", f"reproduce {TINY} --seeds 10000000 --ablations", {}, "--seeds: a batch of 70000000 envs"),
     ("planning-1e6-torch", f"train {TINY} --episodes 3 --planning-steps 1000000", {},
@@ -200,6 +201,7 @@ ERRORS = [
     ("sweep-millions-of-shards", "sweep --config {d}/s.toml --ray none --out {d}/o --quiet",
      {"s.toml": 'maps = ["shipped:empty-8-8"]\nalgos = ["iql"]\nrows = 32\nrows_per_shard = 1\nseeds = 1048576\n'},
      "the grid has at least 1,048,576 shards and at least 1,048,576 runs (algos 1 x maps entries 1 x seeds 1048576"),
+    ("neural-out-under-file", "train-neural --frames 64 --quiet --out {d}/f/o", {"f": "x"}, "/f is a file, not a folder"),
     # 7. values float32 cannot hold, non-ASCII digits, conflicting options, empty paths
     ("q-init-overflow", f"train {TINY} --q-init 1e39", {}, "argument --q-init: 1e39 is beyond float32's range"),
     ("q-init-overflow-negative", f"train {TINY} --q-init -1e39", {}, "argument --q-init: -1e39 is beyond float32's range"),

@@ -35,6 +35,7 @@ Example:
 
 from __future__ import annotations
 
+import logging
 import sys
 
 from iql_torch.experiments import read_config_bytes
@@ -60,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         >>> main(["train", "--alpha", "2"])
         2
     """
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # its INFO notes (storage set-up) are not the CLI's output
     parser = build_parser()
     try:
         ns = parser.parse_args(argv)
