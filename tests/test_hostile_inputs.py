@@ -182,7 +182,7 @@ ERRORS = [
     ("evaluate-episodes-1e9", EV + " --pool random:8x8:0.1 --episodes 1000000000", {"p.pt": POLICY},
      "--episodes: 1000000000 envs on 8x8 maps"),
     ("evaluate-pool-4000", EV + " --pool random:4000x4000:0.2 --episodes 2", {"p.pt": POLICY},
-     "--pool: 2 episodes x up to 64000000 steps on 4000x4000 maps"),
+     "--pool: 2 episodes x about 16000 steps on 4000x4000 maps"),
     ("evaluate-pool-dense", EV + " --pool random:8x8:0.99 --episodes 2", {"p.pt": POLICY},
      "argument --pool: pool spec 'random:8x8:0.99': at density 0.99 a 8x8 map has 0.011 pairs"),
     ("render-envs-400", "render --run {d} --out {d}/x.png --quiet --envs " + ",".join(["0"] * 400), {},

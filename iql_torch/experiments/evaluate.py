@@ -363,7 +363,7 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
         td["action"] = action
         td["_step"] = active
         nxt = env.step(td)["next"]
-        moved = nxt["moved"]
+        moved = env.last_moved
         steps += active.long()
         straight += (active & (moved > 0) & (moved < 1.2)).long()
         diagonal += (active & (moved > 1.2)).long()
@@ -442,9 +442,12 @@ def check_evaluation(policy, pool, episodes: int, max_steps: int | None = None) 
     """Refuse an evaluation whose envs or forwards would exceed the memory or work limit, before any env is built.
 
     The envs: ``episodes`` x the pool's map cells (move tables and map channels); the work:
-    ``episodes`` x up to ``max_steps`` (default ``4 * H * W``) steps x one forward of the
-    policy (a map-reading net: its parameters, and a VIN's ``k`` passes, at every cell),
-    plus the planner's optimum per episode. One line naming ``--episodes`` or ``--pool``
+    ``episodes`` x the steps of a typical episode x one forward of the policy (a map-reading
+    net: its parameters, and a VIN's ``k`` passes, at every cell), plus the planner's optimum
+    per episode. A typical episode is ``2 * (H + W)`` steps, or ``max_steps`` (default
+    ``4 * H * W``) if fewer: a greedy path that reaches its goal is rarely longer, and one that
+    loops ends at its first revisit (not an upper bound, then: the step cap in every episode
+    would refuse ordinary evaluations). One line naming ``--episodes`` or ``--pool``
     (:func:`~iql_torch.train.check_bytes`, :func:`~iql_torch.train.check_work`). Returns the
     work estimate in operations.
 
@@ -455,10 +458,11 @@ def check_evaluation(policy, pool, episodes: int, max_steps: int | None = None) 
         >>> check_evaluation(ConvQ(8, channels=(4,)), parse_pool("random:4000x4000:0.2"), 2)  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         ...
-        iql_torch.train.limits.WorkLimitError: --pool: 2 episodes x up to 64000000 steps on 4000x4000 maps ...
+        iql_torch.train.limits.WorkLimitError: --pool: 2 episodes x about 16000 steps on 4000x4000 maps ...
     """
     cells, n_actions = pool.height * pool.width, pool.n_actions
     cap = int(max_steps) if max_steps is not None else 4 * cells
+    steps = min(cap, 2 * (pool.height + pool.width))
     option = "--episodes" if episodes >= cells else "--pool"
     per_env = 512 + 10 * cells * n_actions + 6 * cells  # state, move tables, map channels
     check_bytes(option, episodes * per_env, f"{episodes} envs on {pool.height}x{pool.width} maps of {per_env} bytes "
@@ -471,8 +475,8 @@ def check_evaluation(policy, pool, episodes: int, max_steps: int | None = None) 
     else:  # a map-reading net: its weights at every cell, a VIN's value-iteration passes again each
         k = getattr(getattr(policy, "module", policy), "k", 0)
         fwd = cells * (params + (k if isinstance(k, int) else 0) * 18 * n_actions)
-    return check_work(option, episodes * (cap * fwd + 16 * cells * n_actions),
-                      f"{episodes} episodes x up to {cap} steps on {pool.height}x{pool.width} maps x {fwd} "
+    return check_work(option, episodes * (steps * fwd + 16 * cells * n_actions),
+                      f"{episodes} episodes x about {steps} steps on {pool.height}x{pool.width} maps x {fwd} "
                       f"multiply-adds a forward", "--episodes, --max-steps, the pool's map size or the net's")
 
 
