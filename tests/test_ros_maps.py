@@ -417,3 +417,10 @@ def test_the_changed_map_benchmark_warm_starts_from_the_learned_table():
     assert r["warm"]["episode_mean"] <= 2 * 10
     old, new, s, g, box = changed_map.maps()
     assert new.n_free < old.n_free and (new.width, new.height) == (old.width, old.height)
+
+
+def test_a_ros_map_without_endpoints_names_the_metre_options(tmp_path, capsys):
+    assert main(["demo", "--map", str(_room(tmp_path)), "--quiet"]) == 2
+    assert capsys.readouterr().err == (
+        "iql-torch: error: map 'm' has no scenario (no .scen file beside it, and no S and G markers if it is an "
+        "ASCII map): give --start X,Y and --goal X,Y (train, demo: or --start-xy and --goal-xy in metres)\n")

@@ -159,8 +159,9 @@ def endpoints(grid_map, scenarios, start=None, goal=None) -> tuple[tuple[int, in
         raise ValueError("give both --start and --goal, or neither (to use the map's first scenario row)")
     if start is None:
         if not scenarios:
+            metres = " (train, demo: or --start-xy and --goal-xy in metres)" if grid_map.resolution else ""
             raise ValueError(f"map {grid_map.name!r} has no scenario (no .scen file beside it, and no S and G "
-                             "markers if it is an ASCII map): give --start X,Y and --goal X,Y")
+                             f"markers if it is an ASCII map): give --start X,Y and --goal X,Y{metres}")
         return tuple(scenarios[0].start), tuple(scenarios[0].goal)
     return tuple(int(v) for v in start), tuple(int(v) for v in goal)
 
