@@ -424,3 +424,12 @@ def test_a_ros_map_without_endpoints_names_the_metre_options(tmp_path, capsys):
     assert capsys.readouterr().err == (
         "iql-torch: error: map 'm' has no scenario (no .scen file beside it, and no S and G markers if it is an "
         "ASCII map): give --start X,Y and --goal X,Y (train, demo: or --start-xy and --goal-xy in metres)\n")
+
+
+def test_a_16_bit_pgm_is_scaled_by_its_maxval(tmp_path):
+    # maxval 1000, big-endian words: 0 -> occ 1 (occupied), 500 -> 0.5 (between), 1000 -> 0 (free)
+    (tmp_path / "w.pgm").write_bytes(b"P5 3 1 1000\n" + np.array([0, 500, 1000], dtype=">u2").tobytes())
+    assert read_occupancy(_yaml(tmp_path, image="w.pgm"))[0].tolist() == [[100, -1, 0]]
+    (tmp_path / "w.pgm").write_bytes(b"P5 3 1 1000\n" + np.array([0, 500, 1001], dtype=">u2").tobytes())
+    with pytest.raises(MapFormatError, match="a pixel value is above the PGM maxval 1000"):
+        read_occupancy(_yaml(tmp_path, image="w.pgm"))
