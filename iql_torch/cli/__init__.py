@@ -2,6 +2,10 @@
 
 Modules, lowest first:
 
+* ``values`` -- the option values' converters (:class:`~iql_torch.cli.values.Opt`: one option's flag, converter, default, help);
+* ``report`` -- what the commands print besides their tables (the ``--quiet`` rule, result lines, summaries);
+* ``endpoints`` -- ``train`` / ``demo``'s map and endpoints, in cells or in metres, and the robot's footprint;
+* ``conflicts`` -- options that cannot be given together, or apply only with another;
 * ``options`` -- every command's options (:data:`OPTIONS`), the parser and defaults < config < flags;
 * ``render`` -- ``iql-torch render`` and the saved runs it draws from (:func:`~iql_torch.cli.render.cmd_render`);
 * ``commands`` -- the commands themselves (:func:`run_command`);

@@ -25,8 +25,9 @@ from iql_torch.experiments import ReproduceSettings, dataclass_defaults, run_ben
 from iql_torch.train import BACKENDS, CAPTURES
 from iql_torch.viz import learning_snapshots
 
-from .report import QUIET_HELP
+from .conflicts import CONFLICTS, NEEDS, check_conflicts
 from .endpoints import robot_options
+from .report import QUIET_HELP
 from .values import (
     Opt, bool_value, choice_value, device_value, float_value, indices_value, int_value,
     names_value, neural_value, path_value, pool_value, q_init_value, shaping_value, str_value, xy_value,
@@ -464,41 +465,3 @@ def resolve_options(command: str, explicit: dict, config_path: str | None = None
             raise
         raise ConfigError(f"{config_path}: {e}") from None
     return opts, from_file
-
-
-_XY_CONFLICTS = [(f"{k}_xy", (k,), f"--{k}-xy gives the {k} in metres, --{k} as a cell") for k in ("start", "goal")]
-#: per command, options that cannot be given together (one of them would be ignored): (option, others, why)
-CONFLICTS = {
-    "train": [("row", ("start", "goal"), "--row picks a scenario row, --start/--goal give the cells themselves"),
-              ("scen", ("start", "goal"), "--scen gives the cells of its --row")] + _XY_CONFLICTS + [
-              (k, ("start_xy", "goal_xy"), "--start-xy/--goal-xy give the endpoints themselves") for k in ("row", "scen")],
-    "demo": _XY_CONFLICTS,
-    "bench-maps": [("figures", ("maps",), "--figures draws the rows of one map; --maps runs several")],
-    "train-neural": [("pool", ("map", "scen", "n_train", "pairs_seed"), "a pool draws its own maps and pairs")],
-}
-#: per command, options that apply only together with another: (option, the one it needs, why)
-NEEDS = {
-    "evaluate": [(k, "pool", "with --map/--scen each scenario row is one episode") for k in ("pad", "episodes", "seed")],
-}
-
-
-def check_conflicts(command: str, given: "set[str]", from_file: "list[str]" = ()) -> None:
-    """ValueError where the options ``given`` (flags or config keys) hold a :data:`CONFLICTS` pair or
-    lack what a :data:`NEEDS` option needs.
-
-    Example:
-        >>> check_conflicts("train", {"row", "start"})
-        Traceback (most recent call last):
-        ...
-        ValueError: --row and --start cannot be given together: --row picks a scenario row, --start/--goal give the cells themselves
-    """
-    def name(k):
-        return f"--{k.replace('_', '-')}" + (" (from the config file)" if k in from_file else "")
-
-    for k, others, why in CONFLICTS.get(command, ()):
-        hit = [o for o in others if o in given]
-        if k in given and hit:
-            raise ValueError(f"{name(k)} and {name(hit[0])} cannot be given together: {why}")
-    for k, need, why in NEEDS.get(command, ()):
-        if k in given and need not in given:
-            raise ValueError(f"{name(k)} applies to --{need} only: {why}")
