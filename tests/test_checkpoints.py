@@ -322,22 +322,24 @@ def test_cli_reports_a_tampered_checkpoint_in_one_line(tmp_path, capsys):
 
 
 def test_a_failed_checkpoint_write_names_the_path_and_leaves_no_temporary(tmp_path, monkeypatch, capsys):
-    def full(obj, f, *a, **k):
-        with open(f, "wb") as fh:
-            fh.write(b"partial")
+    import os
+
+    from iql_torch.core import files
+
+    def full(fd, data):  # the disk fills half-way through the temporary file
+        os.write(fd, data[: len(data) // 2])
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(torch, "save", full)
+    monkeypatch.setattr(files, "_write_all", full)
     ck = tmp_path / "ck.pt"
-    with pytest.raises(OSError, match="could not write the checkpoint") as e:
+    with pytest.raises(OSError, match=f"^\\[Errno 28\\] cannot write {ck}: No space left on device$"):
         train_checkpointed(_problem(), ALGOS, TrainSettings(max_episodes=20), SEEDS, checkpoint=ck, every=10,
                            run_config={}, backend="torch")
-    assert e.value.filename == str(ck) and "No space left" in str(e.value)
     assert list(tmp_path.iterdir()) == []
     assert main(TRAIN + ["--episodes", "20", "--checkpoint", str(ck), "--out", str(tmp_path / "o")]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.endswith(f"{ck}: could not write the checkpoint (No space left on device)") and "\n" not in err
-    assert not (tmp_path / "ck.pt.tmp").exists() and not ck.exists()
+    err = capsys.readouterr().err
+    assert err == f"iql-torch: error: cannot write {ck}: No space left on device\n"
+    assert sorted(p.name for p in tmp_path.rglob("*")) in ([], ["o"]) and not ck.exists()  # no temporary file
 
 
 def test_checkpointed_training_refuses_a_capture_mode_on_the_native_backend(tmp_path):
