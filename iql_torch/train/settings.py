@@ -320,9 +320,10 @@ def check_run_size(batch: int, n_cells: int, n_actions: int, max_steps: int, set
     return est
 
 
-#: what one planning update costs the torch loop beyond its backups, in operations (a Python
-#: iteration of several tensor calls for the whole batch: about 10 us or more on one CPU core)
-TORCH_PLAN_UPDATE_OPS = 10_000
+#: what one planning update of the torch loop (a Python iteration of several tensor calls for the
+#: whole batch) adds, in operations: counted low (its cost is 10 us or more on one CPU core) because
+#: the env-step budget it multiplies is an upper bound that episodes ending at their goal rarely reach
+TORCH_PLAN_UPDATE_OPS = 2_000
 
 
 def check_planning_work(batch: int, n_actions: int, max_steps: int, settings: TrainSettings, configs,
@@ -342,7 +343,7 @@ def check_planning_work(batch: int, n_actions: int, max_steps: int, settings: Tr
         ...                     backend="torch")  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         ...
-        iql_torch.train.limits.WorkLimitError: --planning-steps: 5 envs x up to 768 env steps x 1000000 planning updates x 8 actions, on the torch loop 768000000 updates of about 10000 operations each, needs about 8e+12 operations ...
+        iql_torch.train.limits.WorkLimitError: --planning-steps: 5 envs x up to 768 env steps x 1000000 planning updates x 8 actions, on the torch loop 768000000 updates of about 2000 operations each, needs about 2e+12 operations ...
     """
     plan = max((c.planning_steps for c in configs), default=0)
     if not plan:
