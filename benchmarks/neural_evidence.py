@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/neural_evidence.py [--seeds 0,1,2] [--jobs 2] [--frames N]
-        [--json benchmarks/results/neural-evidence.json] [--figure docs/figures/neural_success.png]
+        [--json results/neural-evidence.json] [--figure docs/figures/neural_success.png]
     .venv/bin/python benchmarks/neural_evidence.py --plot-only benchmarks/results/neural-evidence.json
 
 Every run is one :func:`iql_torch.rl.train_neural` call with :data:`COMMON` settings plus
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="runs at once (processes)")
     ap.add_argument("--frames", type=int, help=f"override frames (default {COMMON['frames']})")
     ap.add_argument("--eval-every", type=int, help=f"override eval_every (default {COMMON['eval_every']})")
-    ap.add_argument("--json", default=str(ROOT / "benchmarks/results/neural-evidence.json"))
+    ap.add_argument("--json", default=str(ROOT / "results/neural-evidence.json"))
     ap.add_argument("--figure", default=str(ROOT / "docs/figures/neural_success.png"))
     ap.add_argument("--plot-only", metavar="JSON", help="redraw the figure and table from a JSON written before")
     args = ap.parse_args(argv)

@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/neural_planner.py [--quick] [--sizes 8,16] [--seeds 0,1,2]
-        [--variants "VIN + DQN,VIN + neural IQL"] [--frames N] [--json benchmarks/results/neural-planner.json]
+        [--variants "VIN + DQN,VIN + neural IQL"] [--frames N] [--json results/neural-planner.json]
         [--out DIR]
 
 Every run is one :func:`iql_torch.rl.train_neural` call on a pool ``random:NxN:0.2`` (every
@@ -33,6 +33,7 @@ table (mean +- std over seeds).
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import math
 import statistics
@@ -232,15 +233,32 @@ def print_table(rows: list[dict]) -> None:
               + ("-" if r["cpu_s"] is None else f"{r['cpu_s']:.0f} s") + " |")
 
 
+def _runs(d: dict) -> list[dict] | None:
+    """A benchmark JSON's ``runs``, or a run's ``record.json`` as a list of one; None for anything else."""
+    if "runs" in d:
+        return d["runs"]
+    return [d] if {"size", "variant", "seed", "curve"} <= d.keys() else None
+
+
 def load_records(paths) -> list[dict]:
-    """The run records in result files: a benchmark JSON's ``runs``, or one run's ``record.json`` (a curriculum's
-    first stage under ``--out``, e.g. the 8x8 stage of a 16x16 run)."""
+    """The run records in result files: a benchmark JSON's ``runs``, one run's ``record.json`` (a curriculum's
+    first stage under ``--out``, e.g. the 8x8 stage of a 16x16 run), or a ``bundle.py`` summary
+    (``FILE.json``: every run record in it; ``FILE.json:GLOB``: those of the files whose names match)."""
     records = []
     for p in paths:
-        d = json.loads(Path(p).read_text())
-        if "runs" not in d and not {"size", "variant", "seed", "curve"} <= d.keys():
+        path, pattern = (str(p).split(".json:", 1)[0] + ".json", str(p).split(".json:", 1)[1]) \
+            if ".json:" in str(p) else (str(p), "")
+        d = json.loads(Path(path).read_text())
+        if d.get("format") == "iql_torch.bundle/1":
+            found = [r for name, f in d["files"].items() if fnmatch.fnmatch(name, pattern or "*")
+                     for r in (_runs(f) or [])]
+            if not found:
+                raise SystemExit(f"{p}: no neural_planner.py runs in that summary")
+            records += found
+            continue
+        if _runs(d) is None:
             raise SystemExit(f"{p}: neither a neural_planner.py result (runs) nor a run's record.json")
-        records += d["runs"] if "runs" in d else [d]
+        records += _runs(d)
     return records
 
 
@@ -291,7 +309,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", help="comma-separated seeds for every size (default: each size's, see SIZES)")
     ap.add_argument("--variants", help="comma-separated subset of: " + ", ".join(VARIANTS))
     ap.add_argument("--frames", type=int, help="override every size's frames")
-    ap.add_argument("--json", help="default benchmarks/results/neural-planner[-quick].json")
+    ap.add_argument("--json", help="default results/neural-planner[-quick].json")
     ap.add_argument("--out", help="keep each run's train-neural directory (results.json, checkpoint.pt: the net, "
                     "for `iql-torch evaluate`, record.json) under DIR/SIZExSIZE-VARIANT-FRAMESf-seedS, a curriculum's "
                     "first stages too (reused by a later call with the same DIR; without --out they go to a "
@@ -318,7 +336,7 @@ def main(argv=None) -> int:
     if bad:
         raise SystemExit(f"--variants: unknown {bad}; choose from {list(VARIANTS)}")
     scale = 0.25 if args.quick else 1.0
-    path = Path(args.json or ROOT / f"benchmarks/results/neural-planner{'-quick' if args.quick else ''}.json")
+    path = Path(args.json or ROOT / f"results/neural-planner{'-quick' if args.quick else ''}.json")
     command = "benchmarks/neural_planner.py " + " ".join(argv if argv is not None else sys.argv[1:])
     jobs = grid(sizes, seeds, variants if args.variants else None)
     print(f"{len(jobs)} runs, one at a time", flush=True)
