@@ -78,9 +78,12 @@ def check_env(device, batch: int, steps: int = 300) -> list[str]:
             td["action"] = actions[i].to(e.device)
             outs.append(e.step_and_maybe_reset(td))
         (out_c, td_c), (out_d, td_d) = outs
-        for key in ("observation", "position", "action_mask", "rng"):
+        for key in ("observation", "position", "action_mask"):
             if not torch.equal(td_c[key], td_d[key].cpu()):
                 bad.append(f"env step {i}: {key}")
+        for key in ("rng_seed", "rng_counter"):  # the random streams (env state, not observations)
+            if not torch.equal(getattr(envs[0].state, key), getattr(envs[1].state, key).cpu()):
+                bad.append(f"env step {i}: state {key}")
         for key in ("reward", "done", "terminated", "truncated", "observation"):
             if not torch.equal(out_c["next", key], out_d["next", key].cpu()):
                 bad.append(f"env step {i}: next {key}")

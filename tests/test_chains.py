@@ -12,7 +12,7 @@ from torchrl.envs import TransformedEnv
 
 from iql_torch.learn import ALGOS
 from iql_torch.rl import (
-    Backtracking, EpisodeTracking, EpsilonGreedy, GridWorldEnv, QValueActor, StagedExploration, TabularQ,
+    Backtracking, Bookkeeping, EpisodeTracking, EpsilonGreedy, GridWorldEnv, QValueActor, StagedExploration, TabularQ,
     make_pipeline, train_torchrl,
 )
 from iql_torch.train import TrainSettings
@@ -36,7 +36,8 @@ def _episodes_by_hand(td):
 
 
 def _random_rollout(b=3, steps=60, max_steps=7, seed=0):
-    env = GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[b], max_steps=max_steps, seed=seed)
+    env = TransformedEnv(GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[b], max_steps=max_steps,
+                                      seed=seed), Bookkeeping())  # "rng" and "moved" in the data too
     torch.manual_seed(seed)
     return env, env.rollout(steps, break_when_any_done=False)
 
@@ -192,7 +193,7 @@ def test_missing_keys_name_the_key_and_the_module():
     td = q(env.reset())
     for m in (StagedExploration(batch=2, width=env.width), EpsilonGreedy(batch=2, width=env.width)):
         name = type(m).__name__
-        with pytest.raises(KeyError, match=f"{name} needs key 'episode' \\(written by EpisodeTracking\\): "
+        with pytest.raises(KeyError, match=f"{name} needs key 'rng' \\(written by EpisodeTracking\\): "
                                            "add EpisodeTracking to the env's transforms"):
             m(td.clone())
     with pytest.raises(KeyError, match="needs key 'action_value'"):

@@ -9,7 +9,7 @@ torch.set_num_threads(1)
 from hypothesis import HealthCheck, assume, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
-from torchrl.envs.utils import RandomPolicy, check_env_specs  # noqa: E402
+from torchrl.envs.utils import RandomPolicy, check_env_specs, step_mdp  # noqa: E402
 
 from iql_torch.world import planner as planning  # noqa: E402
 from iql_torch.core.grid import SQRT2, RewardConfig, action_deltas, slip_actions  # noqa: E402
@@ -28,10 +28,13 @@ def open_grid(h: int, w: int) -> torch.Tensor:
 
 
 def step(env: GridWorldEnv, actions) -> TensorDict:
-    """One env.step with the given actions (one int for all envs, or one per env); the 'next' td."""
+    """One env.step with the given actions (one int for all envs, or one per env); the 'next' td, with the env's
+    book-keeping beside it (``"moved"``: env.last_moved, ``"rng"``: its state's key; no observations)."""
     a = torch.as_tensor(actions, dtype=torch.int64).expand(env.batch_size).clone()
     td = TensorDict({"action": a}, batch_size=env.batch_size)
-    return env.step(td)["next"]
+    out = env.step(td)["next"]
+    assert "moved" not in out.keys() and "rng" not in out.keys()
+    return out.set("moved", env.last_moved).set("rng", torch.stack((env.state.rng_seed, env.state.rng_counter), -1))
 
 
 def reward(td) -> list:
@@ -232,8 +235,8 @@ def test_observations_xy_and_flat_cell():
     assert td["position"].tolist() == [[4, 0], [0, 2]]
     assert td["goal"].tolist() == [[3, 2], [4, 1]]
     assert td["observation"].tolist() == [0 * 5 + 4, 2 * 5 + 0]
-    assert td["moved"].tolist() == [0.0, 0.0]
-    assert td["rng"].tolist() == [[0, 0], [1, 0]]
+    assert env.last_moved.tolist() == [0.0, 0.0]
+    assert env.state.rng_seed.tolist() == [0, 1] and env.state.rng_counter.tolist() == [0, 0]
     assert env.problem.goal_cell.tolist() == [2 * 5 + 3, 1 * 5 + 4]
     assert env.problem.start_cell.tolist() == [4, 10]
     out = step(env, [SW, NE])
@@ -274,7 +277,7 @@ def test_action_mask_transform_gives_masked_sampling():
     check_env_specs(env)
     r = env.rollout(80, break_when_any_done=False)
     assert r["action_mask"].gather(-1, r["action"].unsqueeze(-1)).all()
-    assert (r["next", "moved"] > 0).all()  # so no move ever bumps
+    assert (r["next", "position"] != r["position"]).any(-1).all()  # so no move ever bumps
     # the base env's own spec is unmasked: all headings are sampled
     r = base.rollout(80, break_when_any_done=False)
     assert not r["action_mask"].gather(-1, r["action"].unsqueeze(-1)).all()
@@ -469,7 +472,7 @@ def test_check_env_specs(kwargs):
     check_env_specs(env)
     spec = env.observation_spec
     B = env.batch_size[0]
-    assert set(spec.keys()) == {"observation", "position", "goal", "action_mask", "rng", "moved"}
+    assert set(spec.keys()) == {"observation", "position", "goal", "action_mask"}  # the agent's view only
     assert spec["observation"].shape == (B,) and spec["observation"].space.n == 12
     assert spec["position"].shape == (B, 2) and spec["action_mask"].shape == (B, env.n_actions)
     assert env.action_spec.shape == (B,) and env.action_spec.dtype == torch.int64
@@ -764,7 +767,9 @@ def test_property_never_in_obstacle_off_grid_or_cutting_corners(mg, n_actions, c
     for a in actions:
         prev = td["position"].clone()
         td["action"] = torch.full((3,), a % n_actions)
-        full, td = env.step_and_maybe_reset(td)
+        full = env.step(td)
+        moved = env.last_moved  # (a reset zeroes it)
+        td = env.maybe_reset(step_mdp(full))
         nxt = full["next", "position"]
         x, y = nxt[:, 0], nxt[:, 1]
         assert ((x >= 0) & (x < w) & (y >= 0) & (y < h)).all()
@@ -778,7 +783,7 @@ def test_property_never_in_obstacle_off_grid_or_cutting_corners(mg, n_actions, c
             px, py = prev[diag].T
             assert not obs[py, px + dx[diag]].any() and not obs[py + dy[diag], px].any()
         length = torch.where(diag, SQRT2, ((dx != 0) | (dy != 0)).float())
-        assert full["next", "moved"].tolist() == pytest.approx(length.tolist())
+        assert moved.tolist() == pytest.approx(length.tolist())
         assert (td["action_mask"].any(-1)).all()
 
 

@@ -28,6 +28,15 @@ def _reachable(grid_map, start, goal):
     return math.isfinite(float(shortest_path_lengths(grid_map, [start], [goal])[0]))
 
 
+def _kept(env):
+    """The env with its book-keeping ("rng", "moved") published, as the policy below reads "rng"."""
+    from torchrl.envs import TransformedEnv
+
+    from iql_torch.rl import Bookkeeping
+
+    return TransformedEnv(env, Bookkeeping())
+
+
 def _policy(td):
     """A batch-independent deterministic policy (a function of each env's own observation)."""
     td["action"] = (td["observation"] * 5 + td["goal"][..., 0] + td["rng"][..., 1]) % 8
@@ -65,7 +74,7 @@ def test_all_pairs_draw_follows_the_documented_distribution():
 
 def test_random_pairs_are_always_valid_on_two_components():
     env = GridWorldEnv(TWO, batch_size=64, seed=0, max_steps=3)
-    roll = env.rollout(20, _policy, break_when_any_done=False)
+    roll = _kept(env).rollout(20, _policy, break_when_any_done=False)
     start = roll["position"][:, 0]
     goals = roll["goal"]
     seen = set()
@@ -94,18 +103,22 @@ def test_same_seed_same_draws_and_alone_equals_in_batch():
     pool = torch.tensor([[[0, 0], [3, 3]], [[3, 0], [0, 3]], [[1, 2], [2, 1]], [[0, 3], [3, 1]]])
     obs = torch.zeros(4, 4, dtype=torch.bool)
     kw = dict(max_steps=4, slip_prob=0.2)
-    batch = GridWorldEnv(obs, pairs=pool, batch_size=5, seed=10, **kw).rollout(40, _policy, break_when_any_done=False)
-    again = GridWorldEnv(obs, pairs=pool, batch_size=5, seed=10, **kw).rollout(40, _policy, break_when_any_done=False)
+    batch = _kept(GridWorldEnv(obs, pairs=pool, batch_size=5, seed=10, **kw)).rollout(
+        40, _policy, break_when_any_done=False)
+    again = _kept(GridWorldEnv(obs, pairs=pool, batch_size=5, seed=10, **kw)).rollout(
+        40, _policy, break_when_any_done=False)
     for key in ("position", "goal", ("next", "reward"), ("next", "done")):
         assert torch.equal(batch[key], again[key])
     assert len({tuple(g) for g in batch["goal"].reshape(-1, 2).tolist()}) == 4  # several episodes, all goals
     for b in (0, 3):
-        alone = GridWorldEnv(obs, pairs=pool, seed=10 + b, **kw).rollout(40, _policy, break_when_any_done=False)
+        alone = _kept(GridWorldEnv(obs, pairs=pool, seed=10 + b, **kw)).rollout(
+            40, _policy, break_when_any_done=False)
         for key in ("position", "goal", "rng", ("next", "reward"), ("next", "done")):
             assert torch.equal(alone[key][0], batch[key][b]), (b, key)
     for b in (1, 4):  # the all-pairs draw too
-        whole = GridWorldEnv(TWO, batch_size=5, seed=2, max_steps=3).rollout(30, _policy, break_when_any_done=False)
-        alone = GridWorldEnv(TWO, seed=2 + b, max_steps=3).rollout(30, _policy, break_when_any_done=False)
+        whole = _kept(GridWorldEnv(TWO, batch_size=5, seed=2, max_steps=3)).rollout(
+            30, _policy, break_when_any_done=False)
+        alone = _kept(GridWorldEnv(TWO, seed=2 + b, max_steps=3)).rollout(30, _policy, break_when_any_done=False)
         assert torch.equal(alone["goal"][0], whole["goal"][b]) and torch.equal(alone["position"][0], whole["position"][b])
 
 
@@ -180,7 +193,7 @@ def test_check_env_specs_with_pools_and_state_snapshots():
     check_env_specs(env2)
     snap = env2.state
     before = snap.goal.clone()
-    env2.rollout(10, _policy, break_when_any_done=False)
+    _kept(env2).rollout(10, _policy, break_when_any_done=False)
     assert torch.equal(snap.goal, before)  # a snapshot stays as taken
     assert set(env2.state.goal.tolist()) <= {5, 1}
 

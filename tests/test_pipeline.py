@@ -185,6 +185,7 @@ def _pieces() -> dict:
 def _policy_input(env) -> TensorDict:
     td = env.reset()
     td.update({"action_value": torch.tensor([[0.0, 1.0] + [0.0] * 6] * 2), "episode": torch.tensor([1, 1]),
+               "rng": torch.stack((env.state.rng_seed, env.state.rng_counter), -1),
                "converged": torch.tensor([F, F]), "visits": torch.tensor([1, 1]), "prev_action": torch.tensor([0, 0])})
     return td
 

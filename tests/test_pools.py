@@ -33,7 +33,7 @@ def _run(env: MapPoolEnv, steps: int):
     for k in range(steps):
         td["action"] = _actions(k, seeds)
         out = env.step(td)["next"]
-        seen.append(out.clone())
+        seen.append(out.clone().set("rng", torch.stack((env.state.rng_seed, env.state.rng_counter), -1)))
         done = out["done"].reshape(-1)
         td = out
         if bool(done.any()):

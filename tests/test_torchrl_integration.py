@@ -167,7 +167,11 @@ def test_batched_envs_seed_every_sub_env_distinctly(batched):
 
 
 def _make_three():
-    return GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[3])
+    from torchrl.envs import TransformedEnv
+
+    from iql_torch.rl import Bookkeeping
+
+    return TransformedEnv(GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[3]), Bookkeeping())  # "rng" too
 
 
 def test_frame_epsilon_continues_across_a_collector_reseed():
@@ -406,3 +410,32 @@ def test_train_neural_with_prioritized_replay_resumes_exactly(tmp_path):
     pa = ka["learner"]["buffer"]["_sampler"]["priority"]
     assert torch.equal(pa, kb["learner"]["buffer"]["_sampler"]["priority"])
     assert pa[:128].unique().numel() > 2  # updated from the TD errors, not the initial 1s
+
+
+@pytest.mark.parametrize("b", [1, 7, 64])
+def test_the_observation_spec_is_the_observations_and_stock_cat_tensors_gives_a_clean_input(b):
+    from torchrl.envs import CatTensors, TransformedEnv
+    from torchrl.envs.utils import check_env_specs
+
+    from iql_torch.rl import Bookkeeping, EpisodeTracking
+
+    env = GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[b], slip_prob=0.2, seed=1)
+    check_env_specs(env)
+    assert set(env.observation_spec.keys(True, True)) == {"observation", "position", "goal", "action_mask"}
+    # the (x, y) observations (the flat cell is a [B] index: an embedding's input), concatenated by the stock transform
+    keys = [k for k, spec in env.observation_spec.items() if spec.shape[-1:] == (2,)]
+    assert keys == ["position", "goal"]
+    cat = TransformedEnv(env, CatTensors(in_keys=keys, out_key="x", del_keys=False))
+    check_env_specs(cat)
+    td = cat.rollout(5, break_when_any_done=False)
+    assert td["x"].shape == (b, 5, 4) and "rng" not in td.keys() and "moved" not in td.keys()
+    assert torch.equal(td["x"], torch.cat([td["goal"], td["position"]], -1))  # (CatTensors sorts its keys)
+    # the book-keeping, published by a transform, follows the env's state
+    for t in (Bookkeeping(), EpisodeTracking.for_env(env)):
+        kept = TransformedEnv(GridWorldEnv(MAZE, starts=None, goals=(5, 4), batch_size=[b], slip_prob=0.2, seed=1), t)
+        r = kept.rollout(5, break_when_any_done=False)
+        check_env_specs(kept)
+        assert r["next", "rng"][..., 0].eq(1 + torch.arange(b).unsqueeze(-1)).all()
+        assert r["next", "rng"][:, :, 1].tolist() == [[1, 2, 3, 4, 5]] * b
+        step = (r["next", "position"] - r["position"]).abs().sum(-1)
+        assert torch.equal(r["next", "moved"] > 1.2, step == 2) and torch.equal(r["next", "moved"] == 0, step == 0)

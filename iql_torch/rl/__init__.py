@@ -76,7 +76,7 @@ from .pool_env import MapObservation, MapPoolEnv, map_channels
 from .pipeline import Pipeline, TabularLearner, make_pipeline, train_torchrl
 from .specs import GridSpecs, grid_specs
 from .tabular import QTable, TabularQ
-from .transforms import EpisodeTracking
+from .transforms import Bookkeeping, EpisodeTracking
 
 __all__ = [
     "GridWorldEnv", "EnvState", "GridSpecs", "grid_specs", "QTable", "TabularQ", "Exploration", "EpsilonGreedy",
@@ -87,5 +87,5 @@ __all__ = [
     "FrameEpsilon", "Evaluation", "evaluate_greedy", "random_policy", "random_success_rate", "NeuralSettings",
     "evaluate_pool_greedy", "path_gaps", "pool_optimum", "make_net", "read_net_file", "load_start_weights",
     "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT", "EVAL_SEED_OFFSET", "NET_LIMITS", "check_net_config", "check_weights",
-    "NeuralResult", "train_neural", "unseeded_base",
+    "NeuralResult", "train_neural", "unseeded_base", "Bookkeeping",
 ]

@@ -266,6 +266,22 @@ class GridWorldEnv(EnvBase):
         return self._state
 
     @property
+    def last_moved(self) -> torch.Tensor:
+        """float32 ``[B]``: the Euclidean length each env moved in the last step (0 on a bump, at
+        a reset and for envs a partial step left standing). Book-keeping, not an observation:
+        :class:`~iql_torch.rl.EpisodeTracking` publishes it as ``"moved"``.
+
+        Example:
+            >>> import torch
+            >>> env = GridWorldEnv(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
+            >>> _ = env.step(env.reset().set("action", torch.tensor([7])))
+            >>> [round(m, 4) for m in env.last_moved.tolist()]
+            [1.4142]
+        """
+        moved = getattr(self, "_last_moved", None)
+        return torch.zeros(self.batch_size, device=self.device) if moved is None else moved.clone()
+
+    @property
     def height(self) -> int:
         """The grid's height H (rows).
 
@@ -327,8 +343,6 @@ class GridWorldEnv(EnvBase):
         source["position"] = self._xy[cell]
         source["goal"] = self._xy[s.goal]  # a gather: never hands out the state's buffers
         source["action_mask"] = _grid.legal_actions(self._mask_tables, p.map_index, cell)
-        source["rng"] = torch.stack((s.rng_seed, s.rng_counter), -1)
-        source["moved"] = moved
         return TensorDict(source, batch_size=self.batch_size, device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, *, seed=None, **kwargs) -> TensorDictBase:
@@ -339,9 +353,12 @@ class GridWorldEnv(EnvBase):
         mask = self._per_env(tensordict, "_reset")
         pending, self._restored = getattr(self, "_restored", None), None
         if pending is not None and mask is None:  # the first full reset after restore(): the state as is
+            self._last_moved = pending
             return self._observe(self._state.cell, pending, self._no_done())
         self._start_episodes(mask)  # then nobody has moved yet
-        return self._observe(self._state.cell, torch.zeros(self.batch_size, dtype=torch.float32, device=self.device), self._no_done())
+        zero = torch.zeros(self.batch_size, dtype=torch.float32, device=self.device)
+        self._last_moved = zero if mask is None else self.last_moved.masked_fill(mask.to(torch.bool), 0.0)
+        return self._observe(self._state.cell, zero, self._no_done())
 
     def _start_episodes(self, mask: torch.Tensor | None) -> None:
         """New episodes for the envs in ``mask`` (None: all): cell, step count, start and goal."""
@@ -433,6 +450,7 @@ class GridWorldEnv(EnvBase):
         else:
             truncated = _grid.truncated(t, p.max_steps, reached)
         self._state = s._replace(cell=nxt, t=t, rng_counter=counter)
+        self._last_moved = moved  # book-keeping, not an observation (see last_moved)
         done = reached | truncated
         return self._observe(
             nxt,

@@ -4,7 +4,7 @@
 A batched :class:`~iql_torch.rl.GridWorldEnv` with one env per pair (fixed start and
 goal) runs one episode each (``break_when_all_done``): an env succeeds when its episode
 terminates at the goal within ``max_steps``; its path length is the sum of its moves
-(``"moved"``: 1 straight, sqrt(2) diagonal, 0 on a bump) until then, and the gap is
+(from the positions: 1 straight, sqrt(2) diagonal, 0 on a bump) until then, and the gap is
 ``length / optimum - 1`` against the exact planner (:func:`iql_torch.world.shortest_path_lengths`).
 :func:`path_gaps` is that rule, the one implementation (``iql_torch.experiments.evaluate_policy``
 uses it too): the length is counted in float64 from the straight and diagonal moves.
@@ -66,9 +66,9 @@ def _score(td, e: int, optimum: torch.Tensor) -> Evaluation:
     done = nxt["done"].reshape(e, -1)
     before = (done.cumsum(1) - done.to(torch.int64)) == 0  # steps of the first episode (the later ones are copies)
     reached = (nxt["terminated"].reshape(e, -1) & before).any(1).cpu()
-    moved = nxt["moved"].reshape(e, -1)
-    straight = (before & (moved > 0) & (moved < 1.2)).sum(1).cpu()
-    diagonal = (before & (moved > 1.2)).sum(1).cpu()
+    step = (nxt["position"] - td["position"]).abs().sum(-1).reshape(e, -1)  # 1 straight, 2 diagonal, 0 a bump
+    straight = (before & (step == 1)).sum(1).cpu()
+    diagonal = (before & (step == 2)).sum(1).cpu()
     optimum = torch.as_tensor(optimum, dtype=torch.float64).cpu()
     length, gap = path_gaps(straight, diagonal, optimum)
     length = torch.where(reached, length, float("nan"))

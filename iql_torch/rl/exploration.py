@@ -2,9 +2,9 @@
 
 The modules call :class:`iql_torch.learn.Explorer`, the one implementation of action
 selection that the fused trainer uses too. They read the per-env random-stream key
-``"rng"`` written by :class:`~iql_torch.rl.GridWorldEnv`, and the episode state
-(``"episode"``, ``"converged"``, ``"visits"``, ``"prev_action"``) written by the
-:class:`~iql_torch.rl.EpisodeTracking` transform; ``in_keys`` / ``out_keys`` rename them
+``"rng"`` (the :class:`~iql_torch.rl.GridWorldEnv`'s, published by the
+:class:`~iql_torch.rl.EpisodeTracking` transform: it is no observation) and the episode
+state (``"episode"``, ``"converged"``, ``"visits"``, ``"prev_action"``) that transform writes; ``in_keys`` / ``out_keys`` rename them
 (see :mod:`iql_torch.rl.keys`). Under ``ExplorationType.DETERMINISTIC`` (or MODE / MEAN)
 they act greedily.
 """
@@ -27,7 +27,7 @@ __all__ = ["Exploration", "EpsilonGreedy", "StagedExploration", "FrameEpsilon"]
 
 # who writes each role's key (named in the error when a key is missing)
 _WRITERS = {"action_value": "the Q module (TabularQ or a network writing 'action_value')", "action_mask": "GridWorldEnv",
-            "observation": "GridWorldEnv", "goal": "GridWorldEnv", "rng": "GridWorldEnv", "episode": "EpisodeTracking",
+            "observation": "GridWorldEnv", "goal": "GridWorldEnv", "rng": "EpisodeTracking", "episode": "EpisodeTracking",
             "converged": "EpisodeTracking", "visits": "EpisodeTracking", "prev_action": "EpisodeTracking"}
 
 

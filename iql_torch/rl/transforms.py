@@ -18,8 +18,73 @@ from torchrl.envs.transforms import Transform
 from iql_torch.learn import EpisodeTracker
 
 from .keys import resolve_keys
+from .specs import bookkeeping_specs
 
-__all__ = ["EpisodeTracking"]
+__all__ = ["EpisodeTracking", "Bookkeeping"]
+
+
+def _publish(parent, td: TensorDictBase, moved_key="moved") -> TensorDictBase:
+    """Write the base env's book-keeping (``"rng"``, ``moved_key``) into ``td``, where the base is a GridWorldEnv."""
+    from .env import GridWorldEnv
+
+    env = None if parent is None else parent.base_env
+    if isinstance(env, GridWorldEnv):
+        s = env.state
+        td.set("rng", torch.stack((s.rng_seed, s.rng_counter), -1))
+        td.set(moved_key, env.last_moved)
+    return td
+
+
+class Bookkeeping(Transform):
+    """Publish a :class:`~iql_torch.rl.GridWorldEnv`'s book-keeping as keys: ``"rng"`` and ``"moved"``.
+
+    The env's observation spec holds its observations only; its random-stream key
+    (``(rng_seed, rng_counter)``, int64 ``[B, 2]``) and the last step's length (float32
+    ``[B]``) stay in its state. This transform writes them at every reset and step, and adds
+    their specs to the transformed env's observation spec, for code that reads them off the
+    data (:class:`EpisodeTracking` publishes them too, so ``make_pipeline``'s env needs no
+    extra transform).
+
+    Example:
+        >>> import torch
+        >>> from torchrl.envs import TransformedEnv
+        >>> from iql_torch.rl import GridWorldEnv
+        >>> base = GridWorldEnv(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1), seed=5)
+        >>> env = TransformedEnv(base, Bookkeeping())
+        >>> "rng" in base.observation_spec.keys(), "rng" in env.observation_spec.keys()
+        (False, True)
+        >>> out = env.rollout(2, lambda td: td.set("action", torch.tensor([7])))
+        >>> out["next", "rng"][0].tolist(), [round(m, 3) for m in out["next", "moved"][0].tolist()]
+        ([[5, 1], [5, 2]], [1.414, 0.0])
+    """
+
+    def __init__(self):
+        super().__init__(in_keys=[], out_keys=["rng", "moved"])
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return _publish(self.parent, tensordict_reset)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return _publish(self.parent, next_tensordict)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        """Add the specs of ``"rng"`` and ``"moved"`` (:func:`~iql_torch.rl.specs.bookkeeping_specs`).
+
+        Example:
+            >>> import torch
+            >>> from torchrl.envs import TransformedEnv
+            >>> from iql_torch.rl import GridWorldEnv
+            >>> env = TransformedEnv(GridWorldEnv(torch.zeros(2, 2, dtype=torch.bool), goals=(1, 1)), Bookkeeping())
+            >>> env.observation_spec["rng"].shape
+            torch.Size([1, 2])
+        """
+        for key, spec in bookkeeping_specs(observation_spec.shape[0], observation_spec.device).items():
+            observation_spec[key] = spec
+        return observation_spec
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """A no-op: the transform acts on env steps and resets only."""
+        return tensordict
 
 
 def _mask(td: TensorDictBase | None, batch: int, device) -> torch.Tensor:
@@ -32,7 +97,11 @@ def _mask(td: TensorDictBase | None, batch: int, device) -> torch.Tensor:
 class EpisodeTracking(Transform):
     """Per-env episode index, visit counts, previous action and the paper's stop rule.
 
-    Writes, at every reset and step: ``episode`` (1-based), ``converged``, ``visits``
+    Publishes the env's book-keeping, which its observation spec leaves out: ``"rng"``
+    (each env's ``(rng_seed, rng_counter)``, what the exploration modules draw with) and
+    the ``moved`` role's key (the last step's length, ``env.last_moved``), read off the
+    :class:`~iql_torch.rl.GridWorldEnv` at the base of the transformed env. Then it writes,
+    at every reset and step: ``episode`` (1-based), ``converged``, ``visits``
     (visits to the current cell in this episode, this one included), ``prev_action``
     (the goal heading at an episode's start) and ``learning`` (False once the env has
     finished: converged with ``stop_on_converge``, or out of episodes). An env that has
@@ -131,7 +200,11 @@ class EpisodeTracking(Transform):
             raise ValueError(f"EpisodeTracking.resume needs an EpisodeTracker of batch {self.batch}")
         self.tracker, self._resuming = tracker, True
 
+    def _publish(self, td: TensorDictBase) -> TensorDictBase:
+        return _publish(self.parent, td, self._in["moved"])
+
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        tensordict_reset = self._publish(tensordict_reset)
         tr, k = self.tracker, self._in
         resuming, self._resuming = getattr(self, "_resuming", False), False
         if resuming and (tensordict is None or tensordict.get("_reset", None) is None):
@@ -142,6 +215,7 @@ class EpisodeTracking(Transform):
         return self._write(tensordict_reset)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        next_tensordict = self._publish(next_tensordict)
         tr, k = self.tracker, self._in
         live = ~tr.finished
         term = next_tensordict[k["terminated"]].reshape(self.batch)
@@ -175,6 +249,9 @@ class EpisodeTracking(Transform):
             (torch.int64, 8)
         """
         b, dev, k = (self.batch,), observation_spec.device, self._out
+        keep = bookkeeping_specs(self.batch, dev)
+        observation_spec["rng"] = keep["rng"]
+        observation_spec[self._in["moved"]] = keep["moved"]
         observation_spec[k["episode"]] = Unbounded(shape=b, dtype=torch.int64, device=dev)
         observation_spec[k["converged"]] = Binary(n=self.batch, shape=b, dtype=torch.bool, device=dev)
         observation_spec[k["visits"]] = Unbounded(shape=b, dtype=torch.int64, device=dev)
