@@ -9,7 +9,7 @@ with one record per (driver, B): ``driver``, ``batch``, ``frames_per_s`` (median
 repeats), ``rates`` (every repeat), ``seconds`` (median wall time of the timed part),
 ``frames``, ``updates`` (done in the timed part, median), ``updates_per_frame`` and, for
 ``train_neural``, ``ratio_vs_torchrl`` (its rate over the stock loop's at the same B,
-measured in the same run). ``--json`` never overwrites a file under ``benchmarks/results/``
+measured in the same run). ``--json`` never overwrites a file under the ignored ``results/``
 or one git tracks (see ``throughput.py``).
 
 Workload: the shipped ``random-32-32-10`` map, goal-conditioned over the training part of

@@ -5,8 +5,8 @@ Usage::
     .venv/bin/python benchmarks/throughput.py [--quick] [--json [FILE]] [--device cpu|cuda] [--batches 1,32,...]
                                               [--algos cql,sarsa,iql] [--sections plain,torch,native,torchrl,reproduce,env]
 
-Prints a table and (``--json FILE``; ``--json`` alone: a new, time-stamped file under
-``benchmarks/results/``; an existing file there, or any file git tracks, is never
+Prints a table and (``--json FILE``; ``--json`` alone: a new, time-stamped file under the
+ignored ``results/``; an existing file there, or any file git tracks, is never
 overwritten) writes ``{"machine": {...}, "records": [...]}`` with one record
 per measurement: ``section, algo, driver, batch, device, env_steps_per_s`` (median over
 repeats), ``rates`` (every repeat), ``repeats, threads, seconds`` (median wall time of the
@@ -16,7 +16,7 @@ the plain loop of the same algorithm, measured in the same run) and a ``note``.
 Workload: the shipped ``paper-25-25`` map and its scenario row (the paper's reproduction
 problem; step cap 4 * H * W = 2500), octile rewards, seed 0, every env the same problem.
 
-* ``plain``: ``benchmarks/plain_loop.py``, one env at a time in plain Python (floats,
+* ``plain``: ``iql_torch/experiments/plain_loop.py``, one env at a time in plain Python (floats,
   lists, ``random``), run to the stop rule or 3000 episodes: the baseline.
 * ``torch``: ``FusedTrainer(backend="torch")`` in each ``--torch-modes`` mode (``host``:
   ``sync_every=0``; ``sync8``: sync-free blocks of 8 steps with in-lockstep sweeps;
@@ -64,11 +64,11 @@ from pathlib import Path
 import torch
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
+RESULTS = HERE.parent / "results"  # ignored by git: new records land there
 sys.path.insert(0, str(HERE))
 
-from plain_loop import run_plain  # noqa: E402
-
+from iql_torch.experiments.atomic import record_target  # noqa: E402
+from iql_torch.experiments.plain_loop import run_plain  # noqa: E402
 from iql_torch.world import load_shipped  # noqa: E402
 from iql_torch.world import GridProblem  # noqa: E402
 from iql_torch.train import FusedTrainer, TrainSettings  # noqa: E402
@@ -474,46 +474,13 @@ def machine() -> dict:
     return info
 
 
-def _tracked(path: Path) -> bool:
+def json_target(arg: str | None) -> Path | None:
+    """Where ``--json`` writes (:func:`iql_torch.experiments.atomic.record_target` under ``RESULTS``);
+    a measurement record is never overwritten: the command stops before measuring."""
     try:
-        return subprocess.run(["git", "ls-files", "--error-unmatch", path.name], cwd=path.resolve().parent,
-                              capture_output=True).returncode == 0
-    except OSError:  # no git: nothing is tracked
-        return False
-
-
-def json_target(arg: str | None, *, results: Path = RESULTS, now: float | None = None) -> Path | None:
-    """Where ``--json`` writes: ``None`` (no ``--json``), a new time-stamped file under
-    ``results`` (``--json`` alone), or the given path, unless that would overwrite a
-    measurement record (an existing file under ``results``, or a file git tracks).
-
-    Example:
-        >>> import tempfile
-        >>> d = Path(tempfile.mkdtemp())
-        >>> json_target("", results=d, now=0).name
-        'throughput-19700101-000000.json'
-        >>> (d / "old.json").write_text("{}")
-        2
-        >>> json_target(str(d / "old.json"), results=d)
-        Traceback (most recent call last):
-        ...
-        SystemExit: --json: old.json is a measurement record (under results/ or tracked by git); write a new file
-    """
-    if arg is None:
-        return None
-    if arg == "":
-        stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(time.time() if now is None else now))
-        path = results / f"throughput-{stamp}.json"
-        n = 1
-        while path.exists():
-            n += 1
-            path = results / f"throughput-{stamp}-{n}.json"
-        return path
-    path = Path(arg)
-    if path.exists() and (path.resolve().parent == results.resolve() or _tracked(path)):
-        raise SystemExit(f"--json: {path.name} is a measurement record (under results/ or tracked by git); "
-                         "write a new file")
-    return path
+        return record_target(arg, results=RESULTS)
+    except FileExistsError as e:
+        raise SystemExit(f"--json: {e}") from None
 
 
 def main(argv=None) -> int:
@@ -521,7 +488,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="one repeat, B = 1 and 1024 only, short runs, no env section (131 s on a 2-core "
                          "shared VM with other jobs running)")
     ap.add_argument("--json", nargs="?", const="", metavar="FILE",
-                    help="write the records to FILE (alone: a new file under benchmarks/results/); never "
+                    help="write the records to FILE (alone: a new file under results/); never "
                          "overwrites a file there or one git tracks")
     ap.add_argument("--device", default="cpu", help="device of the torch loop and TorchRL rows (default cpu)")
     ap.add_argument("--batches", help="comma-separated batch sizes (default 1,32,1024,16384,65536)")

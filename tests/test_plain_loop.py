@@ -1,4 +1,4 @@
-"""``benchmarks/plain_loop.py`` (the plain-Python speed baseline) follows the library's rules.
+"""``iql_torch.experiments.plain_loop`` (the plain-Python speed baseline) follows the library's rules.
 
 It draws from ``random.Random`` and computes in float64, so its runs are not the library's
 draw for draw; what is checked is that its update rules are the library's and that its runs
@@ -7,18 +7,15 @@ follow the same distribution (means within a few standard errors over many seeds
 
 import math
 import statistics
-import sys
-from pathlib import Path
 
 import pytest
 import torch
 
 from iql_torch.core.td import expected_sarsa_target
+from iql_torch.experiments import plain_loop
+from iql_torch.experiments.plain_loop import expected_value, run_plain
 from iql_torch.train import FusedTrainer, TrainSettings
 from iql_torch.world import GridProblem, load_shipped
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from plain_loop import expected_value, run_plain  # noqa: E402
 
 torch.set_num_threads(1)
 
@@ -59,8 +56,6 @@ def test_plain_loop_runs_follow_the_librarys_distribution(algo, max_steps):
 
 @pytest.mark.parametrize("algo", ["sarsa", "cql"])
 def test_sarsa_bootstraps_on_the_expected_value_at_every_truncation_and_only_there(monkeypatch, algo):
-    import plain_loop
-
     calls = []
     real = plain_loop.expected_value
     monkeypatch.setattr(plain_loop, "expected_value", lambda *a: calls.append(a) or real(*a))

@@ -19,6 +19,7 @@ Modules, lowest first:
 * ``sweep_spec`` -- a sweep file (grids of algorithms x hyperparameters x maps x seeds) and its shards;
 * ``sweep_table`` -- a sweep's results table (columns, CSV / Parquet, shard rows checked) and its summary;
 * ``sweep`` -- run a sweep's shards in-process or on Ray, resumably, into one results table.
+* ``plain_loop`` -- the speed baseline: one env at a time in plain Python, the library's rules.
 
 Example:
     >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, algos=("iql",)))

@@ -3,7 +3,8 @@
 * :func:`write_atomic` -- text or bytes into a temporary file beside the target, then
   renamed over it; a failure names the path and removes the temporary file;
 * :func:`check_out_dir`, :func:`check_out_file` -- an output folder / file that can be
-  written, checked before any training (so a bad ``--out`` or ``--json`` wastes no run).
+  written, checked before any training (so a bad ``--out`` or ``--json`` wastes no run);
+* :func:`record_target` -- where a benchmark's ``--json`` writes, never over a measurement record.
 
 Example:
     >>> import tempfile
@@ -16,12 +17,14 @@ from __future__ import annotations
 
 import errno
 import os
+import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 from iql_torch.core.files import _in_place, write_atomic  # the one atomic writer (checkpoints use it too)
 
-__all__ = ["write_atomic", "check_out_dir", "check_out_file"]
+__all__ = ["write_atomic", "check_out_dir", "check_out_file", "record_target"]
 
 
 def _writable_dir(d: Path, what: str) -> None:
@@ -91,4 +94,47 @@ def check_out_file(path, what: str = "--json") -> Path:
     if not base.is_dir():
         raise NotADirectoryError(errno.ENOTDIR, f"{what} {path}: {base} is a file, not a folder")
     _writable_dir(base, f"{what} {path}")
+    return path
+
+
+def _tracked(path: Path) -> bool:
+    try:
+        return subprocess.run(["git", "ls-files", "--error-unmatch", path.name], cwd=path.resolve().parent,
+                              capture_output=True).returncode == 0
+    except OSError:  # no git: nothing is tracked
+        return False
+
+
+def record_target(arg: str | None, *, results: Path, now: float | None = None, stem: str = "throughput") -> Path | None:
+    """Where a benchmark's ``--json`` writes: ``None`` (no ``--json``), a new time-stamped file
+    ``STEM-YYYYmmdd-HHMMSS.json`` under ``results`` (``--json`` alone), or the given path,
+    unless that would overwrite a measurement record (an existing file under ``results``, or
+    a file git tracks): then ``FileExistsError``.
+
+    Example:
+        >>> d = Path(tempfile.mkdtemp())
+        >>> record_target("", results=d, now=0).name
+        'throughput-19700101-000000.json'
+        >>> (d / "old.json").write_text("{}")
+        2
+        >>> record_target(str(d / "old.json"), results=d)
+        Traceback (most recent call last):
+        ...
+        FileExistsError: old.json is a measurement record (under results/ or tracked by git); write a new file
+    """
+    if arg is None:
+        return None
+    results = Path(results)
+    if arg == "":
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(time.time() if now is None else now))
+        path = results / f"{stem}-{stamp}.json"
+        n = 1
+        while path.exists():
+            n += 1
+            path = results / f"{stem}-{stamp}-{n}.json"
+        return path
+    path = Path(arg)
+    if path.exists() and (path.resolve().parent == results.resolve() or _tracked(path)):
+        raise FileExistsError(f"{path.name} is a measurement record (under results/ or tracked by git); "
+                              "write a new file")
     return path

@@ -8,8 +8,8 @@ on purpose: Python floats (float64) instead of float32, and ``random.Random(seed
 of the library's counter-based per-env streams, so its numbers follow the same distribution
 but not the same draws (``tests/reference.py`` is the bit-exact reference; it emulates
 float32 with numpy scalars and is several times slower). ``tests/test_plain_loop.py``
-checks that the two agree in distribution. Used by ``throughput.py`` for the "plain" rows
-and the ratios.
+checks that the two agree in distribution. Used by ``benchmarks/throughput.py`` for the "plain"
+rows and the ratios.
 
 Example:
     >>> from iql_torch.world import load_shipped
