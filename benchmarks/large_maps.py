@@ -59,11 +59,9 @@ LEARNERS = {
 def spread_rows(stem: str, n: int, folder: Path) -> tuple[Path, int]:
     """A ``.scen`` file in ``folder`` with ``n`` rows of ``stem``'s shipped scenario file, spread
     evenly (all of them if it has no more than ``n``), and its number of rows."""
-    from iql_torch.world import load_shipped, save_scenarios
+    from iql_torch.world import load_shipped, save_scenarios, spread_rows
 
-    _, rows = load_shipped(stem)
-    k = max(1, len(rows) // n)
-    picked = rows[::k][:n]
+    picked = spread_rows(load_shipped(stem)[1], n)
     path = folder / f"{stem}-spread-{n}.scen"
     save_scenarios(path, picked)
     return path, len(picked)

@@ -7,7 +7,8 @@ Modules, lowest first:
 * ``validate``: input checks shared with the env (:func:`is_int`, :func:`parse_per_env`).
 * ``formats``: the Moving AI ``.map`` and plain ASCII text formats (characters, parsers).
 * ``gridmap``: :class:`GridMap` (ASCII / ``.map`` text, random maps, reachability, metres).
-* ``scenarios``: :class:`Scenario` rows of ``.scen`` files, :func:`load_scenarios`, :func:`save_scenarios`.
+* ``scenarios``: :class:`Scenario` rows of ``.scen`` files, :func:`load_scenarios`, :func:`save_scenarios`,
+  :func:`spread_rows`.
 * ``shipped``: the maps and scenarios shipped in ``envs/`` (:func:`load_shipped`, :func:`shipped_path`, ...).
 * ``solver``: the planner's engine (batched Gauss-Seidel sweeps of the Bellman equations).
 * ``planner``: exact shortest paths (:func:`distance_to_goal`, :func:`shortest_path_lengths`, ...).
@@ -38,6 +39,6 @@ from .footprint import add_boxes, crop_to_free, inflate, point_cell, resample, r
 from .waypoints import path_csv, path_json, path_ros_yaml, save_paths, world_path
 from .ros import RosMapInfo, load_ros_map, read_map_yaml, read_occupancy
 from .render import AGENT, FREE, GOAL, OBSTACLE, PATH_COLOURS, START, render_ascii, render_rgb, save_png
-from .scenarios import Scenario, load_scenarios, save_scenarios
+from .scenarios import Scenario, load_scenarios, save_scenarios, spread_rows
 from .shipped import load_shipped, scenario_file_beside, shipped_names, shipped_path, shipped_ros_maps
 from .validate import is_int, parse_per_env

@@ -18,7 +18,7 @@ import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Union
+from typing import Iterable, Sequence, Union
 
 from iql_torch.core.files import write_atomic
 from iql_torch.core.numeric import ascii_float, ascii_int
@@ -26,7 +26,7 @@ from iql_torch.core.numeric import ascii_float, ascii_int
 from .errors import EndpointError, MapFormatError
 from .gridmap import GridMap
 
-__all__ = ["Scenario", "load_scenarios", "save_scenarios"]
+__all__ = ["Scenario", "load_scenarios", "save_scenarios", "spread_rows"]
 
 PathLike = Union[str, Path]
 Cell = tuple[int, int]
@@ -186,3 +186,17 @@ def save_scenarios(path: PathLike, scenarios: Iterable[Scenario]) -> Path:
         True
     """
     return write_atomic(Path(path), ("version 1\n" + "".join(s.to_line() + "\n" for s in scenarios)).encode("ascii"))
+
+
+def spread_rows(rows: Sequence, n: int) -> list:
+    """``n`` of ``rows`` spread evenly: every ``len(rows) // n``-th from the first (all of them if
+    there are no more than ``n``).
+
+    Example:
+        >>> spread_rows(list(range(10)), 3), spread_rows(list(range(4)), 9)
+        ([0, 3, 6], [0, 1, 2, 3])
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"spread_rows: n must be a positive integer, got {n!r}")
+    k = max(1, len(rows) // n)
+    return list(rows[::k][:n])
