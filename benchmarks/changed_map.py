@@ -15,20 +15,42 @@ on the old map (the moves into the new obstacles reset to their initial values).
 per algorithm and variant: env steps on the changed map until the stop rule (mean over the
 seeds), episodes, and how many seeds' final greedy paths are optimal on the changed map.
 Prints a Markdown table (docs/robot-maps.md).
+
+With ``--nets DIR`` (or ``--net FILE``) it also measures the map-conditioned nets re-planning
+with no training at all, on the old and the changed map (``--no-tabular``: that section alone)::
+
+    python benchmarks/changed_map.py --no-tabular --nets DIR [--save-net FILE] [--pairs 64] [--nets-json FILE]
+    python benchmarks/changed_map.py --no-tabular --net FILE [--pairs 64] [--nets-json FILE]
+
+Two VIN policies play one greedy episode per start/goal pair (``evaluate_policy``): the
+hand-set planner (``VINQ.planner``, exact value iteration) as the reference, and a learned
+VIN-Bellman net, trained once by benchmarks/neural_planner.py's ``VIN-Bellman + neural IQL
+from 8x8`` curriculum (16 384 frames on random 8x8 maps, then 2048 on 16x16 ones, seed 0)
+into ``DIR`` and reused from there by later calls (``--save-net``: also write the net alone,
+a small policy file; ``--net``: evaluate such a file, or a ``train-neural`` checkpoint,
+instead of training).  Both plan with ``k`` passes, ``k`` at
+least the longest optimal path in moves of the pairs (:func:`vin_passes`); the pairs are the
+start and goal above and ``--pairs`` random ones (:func:`random_pairs`), the same on both
+maps.  Zero env steps of training on either map.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
+import sys
+import time
+from pathlib import Path
 
 import torch
 
 from iql_torch.experiments import ReproduceSettings, finish, prepare
 from iql_torch.learn import illegal_slots
 from iql_torch.train import BatchRun, NativeRun, train_batch
-from iql_torch.world import add_boxes, load_shipped, path_length, point_cell, robot_map, shortest_path
+from iql_torch.world import (MapFilePool, add_boxes, distance_to_goal, load_shipped, path_length, point_cell,
+                             robot_map, shortest_path)
 
 MAP, RADIUS, RESOLUTION = "turtlebot3-world", 0.15, 0.2
 START, GOAL = (-2.0, -0.5), (1.8, 0.5)
@@ -42,6 +64,8 @@ VARIANTS = [
     ("iql", "iql", {}),
     ("iql + octile init + planning 5", "iql", {"q_init": "octile", "planning_steps": 5}),
 ]
+#: the learned net: benchmarks/neural_planner.py's curriculum variant, its map size, frames and seed
+NET_VARIANT, NET_SIZE, NET_FRAMES, NET_SEED = "VIN-Bellman + neural IQL from 8x8", 16, 2048, 0
 
 
 def maps():
@@ -95,21 +119,145 @@ def table(rows) -> str:
     return "\n".join(out)
 
 
+def random_pairs(grid, s, n: int, seed: int = 0) -> list:
+    """``n`` random ``(start, goal)`` cell pairs (start != goal) of the cells ``grid`` connects to ``s``."""
+    reach = torch.isfinite(distance_to_goal(grid, [s])[0]).nonzero().flip(-1)  # (x, y) cells
+    gen = torch.Generator().manual_seed(seed)
+    pairs = []
+    while len(pairs) < n:
+        a, b = torch.randint(reach.shape[0], (2,), generator=gen).tolist()
+        if a != b:
+            pairs.append((tuple(reach[a].tolist()), tuple(reach[b].tolist())))
+    return pairs
+
+
+def vin_passes(grids, pairs) -> int:
+    """The most moves of an optimal path over ``pairs`` on each of ``grids`` (a VIN plans them exactly with
+    that many passes)."""
+    return max(len(shortest_path(m, a, b)) - 1 for m in grids for a, b in pairs)
+
+
+def learned_net(root: Path):
+    """The curriculum's 16x16 checkpoint under ``root`` (trained there first unless a run left it) and its record."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import neural_planner as npl
+
+    d = npl.run_dir(root, NET_SIZE, NET_VARIANT, NET_FRAMES, NET_SEED)
+    if not ((d / "record.json").is_file() and (d / "checkpoint.pt").is_file()):
+        print(f"training {NET_VARIANT!r} (seed {NET_SEED}) into {d}", flush=True)
+        # the 16x16 stage's estimate (about 1.05e12 operations) is just over the default work limit
+        os.environ.setdefault("IQL_TORCH_MAX_WORK", "1e13")
+        npl.run_one(NET_SIZE, NET_VARIANT, NET_SEED, out=d, stages=root)
+    return d / "checkpoint.pt", json.loads((d / "record.json").read_text())
+
+
+def _eval_summary(res) -> dict:
+    rows, o = res["rows"], res["overall"]
+    first = rows[0]
+    rand = rows[1:]
+    ok = [r for r in rand if r["reached"]]
+    return {"case": {k: first[k] for k in ("start", "goal", "optimum", "reached", "octile", "gap")},
+            "pairs": len(rand), "success_rate": len(ok) / len(rand),
+            "mean_gap": statistics.mean(r["gap"] for r in ok) if ok else None,
+            "optimal_rows": sum(r["gap"] < 1e-6 for r in ok), "wall_s": o["total_s"], "rows": rows}
+
+
+def run_nets(old, new, s, g, n_pairs: int, root: Path | None = None, net_file: Path | None = None,
+             save_net: Path | None = None, vin_k: int | None = None) -> dict:
+    """The planner and the learned VIN on ``old`` and ``new``, no training on either: per net and map, the docs'
+    case and the random pairs' success rate, mean gap and wall time. The learned net: ``net_file``, else the
+    curriculum's under ``root`` (:func:`learned_net`; ``save_net``: also written alone there), planning with
+    ``vin_k`` passes (None: the pairs' bound, or the passes it trained with if more)."""
+    from iql_torch.experiments import evaluate_policy, load_policy, save_policy
+    from iql_torch.rl import VINQ
+
+    pairs = [(s, g)] + random_pairs(new, s, n_pairs)
+    k = vin_passes([old, new], pairs)
+    if net_file is not None:
+        ckpt, record = net_file, None
+    else:
+        ckpt, record = learned_net(root)
+    learned = load_policy(ckpt)
+    if save_net is not None:
+        save_policy(learned, save_net)
+    k_net = max(k, learned.config["k"]) if vin_k is None else vin_k  # never fewer passes than it trained with
+    nets = {"planner": VINQ.planner(8, k=k), "learned": learned.with_k(k_net)}
+    out = {"k": k, "k_learned": k_net, "pairs": [[list(a), list(b)] for a, b in pairs], "checkpoint": str(ckpt),
+           "net_record": None if record is None else {
+               x: record[x] for x in ("variant", "seed", "frames", "wall_s", "cpu_s", "final_success", "final_gap",
+                                      "settings", "first")},
+           "training_env_steps_on_these_maps": 0, "results": {}}
+    for name, net in nets.items():
+        for label, grid in (("old", old), ("new", new)):
+            pool = MapFilePool.from_maps([grid], [pairs], pick="seed")
+            t0 = time.perf_counter()
+            res = evaluate_policy(net, pool)
+            summ = _eval_summary(res)
+            summ["call_wall_s"] = time.perf_counter() - t0
+            summ["k"] = net.config["k"]
+            out["results"][f"{name}/{label}"] = summ
+    return out
+
+
+def nets_table(res) -> str:
+    out = [f"| net | passes k | map | the case above: reached, gap | {len(res['pairs']) - 1} random pairs: "
+           "success, mean gap, optimal | wall |", "| --- | --- | --- | --- | --- | --- |"]
+    for key, r in res["results"].items():
+        name, label = key.split("/")
+        c = r["case"]
+        case = f"yes, {100 * c['gap']:.1f} %" if c["reached"] else "no"
+        gap = "-" if r["mean_gap"] is None else f"{100 * r['mean_gap']:.1f} %"
+        out.append(f"| {name} | {r['k']} | {'changed' if label == 'new' else 'original'} | {case} | "
+                   f"{100 * r['success_rate']:.1f} %, {gap}, {r['optimal_rows']}/{r['pairs']} | {r['wall_s']:.2f} s |")
+    return "\n".join(out)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--json", default=None, help="also write the rows as JSON here")
+    ap.add_argument("--nets", metavar="DIR", default=None,
+                    help="also measure the map-conditioned nets with no training (the learned one trained into DIR "
+                    "unless DIR holds it)")
+    ap.add_argument("--net", metavar="FILE", default=None,
+                    help="like --nets, the learned net read from this policy file or checkpoint (no training)")
+    ap.add_argument("--save-net", metavar="FILE", default=None, help="with --nets: also write the learned net here")
+    ap.add_argument("--vin-k", type=int, default=None,
+                    help="the learned net's passes (default: the pairs' longest optimal path in moves, or the "
+                    "passes it trained with if more)")
+    ap.add_argument("--pairs", type=int, default=64, help="random start/goal pairs for --nets (default 64)")
+    ap.add_argument("--nets-json", default=None, help="write the --nets results as JSON here")
+    ap.add_argument("--no-tabular", action="store_true", help="skip the tabular learners (with --nets)")
     args = ap.parse_args(argv)
+    if args.nets and args.net:
+        ap.error("--nets and --net: give one")
+    if args.no_tabular and not (args.nets or args.net):
+        ap.error("--no-tabular needs --nets DIR or --net FILE")
+    if args.save_net and not args.nets:
+        ap.error("--save-net needs --nets DIR")
+    if args.vin_k is not None and args.vin_k < 1:
+        ap.error(f"--vin-k must be >= 1, got {args.vin_k}")
+    if args.pairs < 1:
+        ap.error(f"--pairs must be >= 1, got {args.pairs}")
     torch.set_num_threads(1)
     old, new, s, g, box = maps()
     po, pn = shortest_path(old, s, g), shortest_path(new, s, g)
     print(f"{MAP} at {RESOLUTION:g} m ({old.width}x{old.height}), box ({', '.join(f'{v:.2f}' for v in box)}) m: "
           f"optimum {path_length(po) * RESOLUTION:.2f} m before, {path_length(pn) * RESOLUTION:.2f} m after")
-    rows = {name: run_variant(old, new, s, g, algo, over, args.seeds) for name, algo, over in VARIANTS}
-    print(table(rows))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"box": box, "rows": rows}, f, indent=1)
+    if not args.no_tabular:
+        rows = {name: run_variant(old, new, s, g, algo, over, args.seeds) for name, algo, over in VARIANTS}
+        print(table(rows))
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"box": box, "rows": rows}, f, indent=1)
+    if args.nets or args.net:
+        res = run_nets(old, new, s, g, args.pairs, root=args.nets and Path(args.nets),
+                       net_file=args.net and Path(args.net), save_net=args.save_net and Path(args.save_net),
+                       vin_k=args.vin_k)
+        print(nets_table(res))
+        if args.nets_json:
+            with open(args.nets_json, "w") as f:
+                json.dump({"box": box, **res}, f, indent=1)
     return 0
 
 

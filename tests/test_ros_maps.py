@@ -419,6 +419,30 @@ def test_the_changed_map_benchmark_warm_starts_from_the_learned_table():
     assert new.n_free < old.n_free and (new.width, new.height) == (old.width, old.height)
 
 
+def test_the_changed_map_benchmark_replans_with_a_net_file_and_no_training(tmp_path):
+    import sys
+    from pathlib import Path
+
+    from iql_torch.experiments import save_policy
+    from iql_torch.rl import VINQ
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import changed_map
+
+    old = GridMap.from_ascii("......\n.####.\n......")
+    new = GridMap.from_ascii("...#..\n.####.\n......")  # (0, 0) -> (5, 0): down, along the bottom, up
+    net = save_policy(VINQ.planner(8, k=4), tmp_path / "planner.pt")  # too few passes alone: run_nets raises k
+    res = changed_map.run_nets(old, new, (0, 0), (5, 0), 8, net_file=net)
+    assert res["k"] >= 9 and res["k_learned"] == res["k"] and res["training_env_steps_on_these_maps"] == 0
+    starts_goals = [tuple(map(tuple, p)) for p in res["pairs"]]
+    assert starts_goals[0] == ((0, 0), (5, 0)) and len(starts_goals) == 9
+    assert all(a != b and new.is_free(*a) and new.is_free(*b) for a, b in starts_goals)
+    for key, optimum in (("planner/old", 5.0), ("planner/new", 9.0), ("learned/old", 5.0), ("learned/new", 9.0)):
+        r = res["results"][key]
+        assert r["case"]["optimum"] == optimum and r["case"]["octile"] == optimum, key
+        assert r["success_rate"] == 1.0 and r["mean_gap"] == 0.0 and r["optimal_rows"] == 8, key
+
+
 def test_a_ros_map_without_endpoints_names_the_metre_options(tmp_path, capsys):
     assert main(["demo", "--map", str(_room(tmp_path)), "--quiet"]) == 2
     assert capsys.readouterr().err == (
