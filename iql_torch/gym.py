@@ -23,8 +23,10 @@ chosen by ``observation``:
 ``info["action_mask"]`` (bool ``[A]``, ``[num_envs, A]`` for the vector env) marks the
 headings that change cell, the env's ``"action_mask"``. Seeding: ``reset(seed=s)`` seeds
 the env's own stream (env b of a vector env gets ``s + b``) and starts an episode, so
-random starts (``start=None``) repeat exactly; ``reset()`` goes on with the stream. The
-first reset without a seed uses the stream of the ``seed`` keyword (default 0).
+random starts (``start=None``) repeat exactly; ``reset()`` goes on with the stream. Before
+any ``reset(seed=...)`` the stream is the ``seed`` keyword's, or, without one, the env's own
+unseeded stream (distinct for every env built, the same on every run of a script that calls
+``torch.manual_seed``: see :class:`~iql_torch.rl.GridWorldEnv`).
 
 Example:
     >>> from iql_torch.world import load_shipped
