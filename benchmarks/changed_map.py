@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import sys
 import time
@@ -145,8 +144,6 @@ def learned_net(root: Path):
     d = npl.run_dir(root, NET_SIZE, NET_VARIANT, NET_FRAMES, NET_SEED)
     if not ((d / "record.json").is_file() and (d / "checkpoint.pt").is_file()):
         print(f"training {NET_VARIANT!r} (seed {NET_SEED}) into {d}", flush=True)
-        # the 16x16 stage's estimate (about 1.05e12 operations) is just over the default work limit
-        os.environ.setdefault("IQL_TORCH_MAX_WORK", "1e13")
         npl.run_one(NET_SIZE, NET_VARIANT, NET_SEED, out=d, stages=root)
     return d / "checkpoint.pt", json.loads((d / "record.json").read_text())
 

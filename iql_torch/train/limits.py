@@ -29,9 +29,11 @@ from iql_torch.learn import MemoryLimitError
 __all__ = ["WORK_LIMIT", "WorkLimitError", "available_memory", "work_limit", "check_bytes", "check_work",
            "format_bytes"]
 
-WORK_LIMIT = 10**12
-"""The default work limit in operations (``$IQL_TORCH_MAX_WORK`` replaces it): about an
-quarter of an hour or more of the fastest loop on one CPU core (roughly 1e9 operations a second)."""
+WORK_LIMIT = 10**13
+"""The default work limit in operations (``$IQL_TORCH_MAX_WORK`` replaces it): about three
+hours or more of the fastest loop on one CPU core (roughly 1e9 operations a second). The
+estimates are upper bounds (every episode to its step cap): docs/neural.md's 16x16
+curriculum stage, about 3 minutes of a core, is estimated at about 1e12."""
 
 
 class WorkLimitError(ValueError):

@@ -303,10 +303,10 @@ def check_run_size(batch: int, n_cells: int, n_actions: int, max_steps: int, set
         ...
         iql_torch.learn.tracker.MemoryLimitError: --seeds: a batch of 1000000000 envs (q-tables 4096.00 GB, ...) needs about ... but the limit is ...
         >>> check_run_size(5, 4096, 8, 16384, TrainSettings(max_episodes=3),
-        ...                [ALGOS["iql"].replace(planning_steps=10**6)])  # doctest: +ELLIPSIS
+        ...                [ALGOS["iql"].replace(planning_steps=10**7)])  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         ...
-        iql_torch.train.limits.WorkLimitError: --planning-steps: 5 envs x up to 49152 env steps x 1000000 planning updates x 8 actions needs about 2e+12 operations but the limit is ...
+        iql_torch.train.limits.WorkLimitError: --planning-steps: 5 envs x up to 49152 env steps x 10000000 planning updates x 8 actions needs about 2e+13 operations but the limit is ...
     """
     configs = list(configs)
     cap = max(1, int(max_steps))
@@ -321,9 +321,10 @@ def check_run_size(batch: int, n_cells: int, n_actions: int, max_steps: int, set
 
 
 #: what one planning update of the torch loop (a Python iteration of several tensor calls for the
-#: whole batch) adds, in operations: counted low (its cost is 10 us or more on one CPU core) because
-#: the env-step budget it multiplies is an upper bound that episodes ending at their goal rarely reach
-TORCH_PLAN_UPDATE_OPS = 2_000
+#: whole batch) adds, in operations: counted low (measured about 85 us on one CPU core, 1000 planning
+#: steps over 3 episodes of the hostile-input table's 8x8 case in 65 s) because the env-step budget
+#: it multiplies is an upper bound that episodes ending at their goal rarely reach
+TORCH_PLAN_UPDATE_OPS = 20_000
 
 
 def check_planning_work(batch: int, n_actions: int, max_steps: int, settings: TrainSettings, configs,
@@ -343,7 +344,7 @@ def check_planning_work(batch: int, n_actions: int, max_steps: int, settings: Tr
         ...                     backend="torch")  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         ...
-        iql_torch.train.limits.WorkLimitError: --planning-steps: 5 envs x up to 768 env steps x 1000000 planning updates x 8 actions, on the torch loop 768000000 updates of about 2000 operations each, needs about 2e+12 operations ...
+        iql_torch.train.limits.WorkLimitError: --planning-steps: 5 envs x up to 768 env steps x 1000000 planning updates x 8 actions, on the torch loop 768000000 updates of about 20000 operations each, needs about 2e+13 operations ...
     """
     plan = max((c.planning_steps for c in configs), default=0)
     if not plan:
