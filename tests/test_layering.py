@@ -1,10 +1,12 @@
 """The package's rooms and the rule of which may import which.
 
 ``core < world < learn < train < viz < rl < gym < experiments < cli``: a module imports only its
-own room and the rooms below it (``gym`` is one module, the optional Gymnasium door over ``rl``). Across rooms it goes through the room's package (its public
-names), except ``core``, whose submodules are its API. No import cycles, counting the
+own room and the rooms below it (``gym`` is one module, the optional Gymnasium door over ``rl``).
+Across rooms it goes through the room's package (its public names), except ``core``, whose
+submodules are its API. No import cycles, counting the
 imports inside functions too. The core, world, learn and train rooms import torch (and
-numpy) alone: TorchRL stays in ``rl``.
+numpy) alone: TorchRL stays in ``rl``. Sizes: at most ~400 lines of code a module and ~80 a
+function (docstrings, comments and blank lines not counted); split by concept.
 """
 
 import ast
@@ -17,7 +19,16 @@ import pytest
 PKG = Path(__file__).resolve().parents[1] / "iql_torch"
 ROOMS = ["core", "world", "learn", "train", "viz", "rl", "gym", "experiments", "cli"]
 RANK = {r: i for i, r in enumerate(ROOMS)}
-MAX_LINES = 500
+MAX_CODE_LINES = 400  # per module: lines of code, docstrings, comments and blank lines not counted
+MAX_FUNCTION_LINES = 80  # per function, counted alike
+# functions still over MAX_FUNCTION_LINES, each with the most code lines it may have: they may only shrink
+LONG_FUNCTIONS = {
+    "iql_torch.rl.driver._train": 168, "iql_torch.world.problem.build": 139, "iql_torch.experiments.evaluate.evaluate_policy": 106,
+    "iql_torch.cli.options._options": 100, "iql_torch.world.solver._solve": 97,
+    "iql_torch.train.checkpoint.train_checkpointed": 91, "iql_torch.experiments.sweep_spec.parse_sweep": 84,
+    "iql_torch.cli.options._neural_options": 83, "iql_torch.experiments.bench_maps.run_bench": 135,
+    "iql_torch.experiments.sweep.run_sweep": 87, "iql_torch.experiments.plain_loop.run_plain": 85,
+}
 
 
 def _modules() -> dict[str, Path]:
@@ -112,10 +123,46 @@ def test_no_import_cycles_lazy_ones_included():
     assert cycles == [], "import cycles:\n" + "\n".join(" -> ".join(c) for c in cycles)
 
 
+def code_lines(source: str) -> tuple[set[int], dict[str, int]]:
+    """(the line numbers of code in ``source``, {function name: its code lines}): docstrings,
+    comments and blank lines are not code.
+
+    Example:
+        >>> lines, funcs = code_lines("def f():\\n    # c\\n\\n    return 1\\n")
+        >>> sorted(lines), funcs
+        ([1, 4], {'f': 2})
+    """
+    tree = ast.parse(source)
+    text = source.splitlines()
+    docs = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body:
+            first = node.body[0]
+            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) and isinstance(first.value.value, str):
+                docs.update(range(first.lineno, first.end_lineno + 1))
+    code = {i for i, ln in enumerate(text, 1) if ln.strip() and not ln.strip().startswith("#") and i not in docs}
+    funcs = {}
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            n = len(code & set(range(node.lineno, node.end_lineno + 1)))
+            funcs[node.name] = max(n, funcs.get(node.name, 0))
+    return code, funcs
+
+
 @pytest.mark.parametrize("name", sorted(_modules()))
-def test_no_module_over_500_lines(name):
-    n = len(_modules()[name].read_text(encoding="utf-8").splitlines())
-    assert n <= MAX_LINES, f"{name} has {n} lines (split it: at most ~{MAX_LINES})"
+def test_no_module_over_400_code_lines_and_no_long_function(name):
+    code, funcs = code_lines(_modules()[name].read_text(encoding="utf-8"))
+    assert len(code) <= MAX_CODE_LINES, f"{name} has {len(code)} lines of code (split it by concept: at most ~{MAX_CODE_LINES})"
+    for f, n in funcs.items():
+        most = LONG_FUNCTIONS.get(f"{name}.{f}", MAX_FUNCTION_LINES)
+        assert n <= most, f"{name}.{f} has {n} lines of code (at most {most}: split it)"
+
+
+def test_the_size_rules_count_code_not_docstrings():
+    src = '"""' + "doc\n" * 600 + '"""\n' + "x = 1\n" * 3 + "def f():\n" + "    y = 2\n" * 90
+    code, funcs = code_lines(src)
+    assert len(code) == 3 + 1 + 90 and funcs == {"f": 91}
+    assert all(n > MAX_FUNCTION_LINES for n in LONG_FUNCTIONS.values())  # an entry that shrank below goes
 
 
 def test_torch_only_rooms_do_not_import_torchrl_or_tensordict():
