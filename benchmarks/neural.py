@@ -47,7 +47,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import statistics
 import sys
 import tempfile
 import time
@@ -61,27 +60,14 @@ sys.path.insert(0, str(HERE))
 
 from throughput import json_target, machine  # noqa: E402
 
-from iql_torch.rl import GoalMLP, GridWorldEnv, NeuralSettings, train_neural  # noqa: E402
+from iql_torch.rl import GoalMLP, GridWorldEnv, train_neural  # noqa: E402
 from iql_torch.rl.driver import make_pairs  # noqa: E402
 from iql_torch.world import load_shipped  # noqa: E402
 
-MAP = "random-32-32-10"
-BATCHES = (1, 4, 16, 64, 256)
-FRAMES_PER_UPDATE = 32
-BATCH_SIZE = 128
-TARGET_UPDATE = 10
-HIDDEN = (128, 128)
-N_EVAL = 8
-MAX_STEPS = 128  # 4 * (H + W) / 2, as in neural_evidence.py
-
-
-def settings(batch: int, frames: int, seed: int = 0) -> NeuralSettings:
-    fpb = max(FRAMES_PER_UPDATE, batch)
-    return NeuralSettings(map=MAP, n_eval=N_EVAL, hidden=HIDDEN, algo="dqn", exploration="egreedy", frames=frames,
-                          max_steps=MAX_STEPS,
-                          num_envs=batch, frames_per_batch=fpb, updates_per_batch=fpb // FRAMES_PER_UPDATE,
-                          batch_size=BATCH_SIZE, target_update=TARGET_UPDATE, lr=1e-3, gamma=0.99,
-                          eps_decay=1.0, eval_every=10**9, seed=seed)
+from iql_torch.experiments.neural_speed import (  # noqa: E402  (the workload; tested there)
+    BATCH_SIZE, BATCHES, FRAMES_PER_UPDATE, HIDDEN, MAP, MAX_STEPS, N_EVAL, TARGET_UPDATE, settings,
+)
+from iql_torch.experiments.neural_speed import record as _record  # noqa: E402
 
 
 def bench_train_neural(batch: int, warm: int, frames: int, repeats: int) -> dict:
@@ -165,12 +151,7 @@ def bench_torchrl(batch: int, warm: int, frames: int, repeats: int, seed: int = 
 
 
 def record(driver: str, batch: int, rates, secs, frames: int, upd, **extra) -> dict:
-    fpb = max(FRAMES_PER_UPDATE, batch)
-    return {"driver": driver, "batch": batch, "frames_per_s": statistics.median(rates), "rates": rates,
-            "repeats": len(rates), "seconds": statistics.median(secs), "frames": frames,
-            "frames_per_batch": fpb, "updates_per_batch": fpb // FRAMES_PER_UPDATE,
-            "updates": statistics.median(upd), "updates_per_frame": statistics.median(upd) / frames,
-            "threads": torch.get_num_threads(), **extra}
+    return _record(driver, batch, rates, secs, frames, upd, threads=torch.get_num_threads(), **extra)
 
 
 def horizon(warm: int, frames: int) -> int:

@@ -66,7 +66,8 @@ def main() -> None:
             print(f"{size:>5} {name:14} {2 * size:>3} {ms:>12.1f}", flush=True)
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"batch": a.batch, "repeats": a.repeats, "threads": 1, "rows": rows}, f, indent=1)
+            json.dump({"batch": a.batch, "repeats": a.repeats, "threads": 1, "shapes": SHAPES, "rows": rows}, f,
+                      indent=1)
         print(f"wrote {a.json}")
 
 

@@ -32,14 +32,10 @@ def _small(tmp_path, net="vin"):
 
 
 def _benchmark():
-    """benchmarks/neural_planner.py, imported from this checkout."""
-    import sys
-    from pathlib import Path
+    """The settings and runs of benchmarks/neural_planner.py."""
+    from iql_torch.experiments import planner_bench
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import neural_planner
-
-    return neural_planner
+    return planner_bench
 
 
 def _equal_weights(a, b) -> bool:

@@ -1,19 +1,21 @@
-"""benchmarks/neural.py holds updates per frame equal across drivers and B; neural_evidence.py's
-and neural_planner.py's tables and figures say what the records hold."""
+"""The neural benchmarks' pieces: benchmarks/neural.py's workload holds updates per frame equal
+across drivers and B (``experiments.neural_speed``); neural_evidence.py's and neural_planner.py's
+tables and figures say what the records hold (``experiments.evidence_bench``,
+``experiments.planner_bench``); vin_pass.py, run as a command, times each shape at each size."""
 
+import json
 import math
+import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
+from iql_torch.experiments import evidence_bench as neural_evidence
+from iql_torch.experiments import neural_speed as neural
+from iql_torch.experiments import planner_bench as neural_planner
 
-import neural  # noqa: E402
-import neural_evidence  # noqa: E402
-import neural_planner  # noqa: E402
-import vin_pass  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("batch", neural.BATCHES)
@@ -21,9 +23,9 @@ def test_updates_per_frame_are_the_same_at_every_batch(batch):
     s = neural.settings(batch, 10_000)
     assert s.frames_per_batch % s.num_envs == 0
     assert s.updates_per_batch / s.frames_per_batch == 1 / neural.FRAMES_PER_UPDATE
-    rec = neural.record("x", batch, [1.0, 3.0, 2.0], [4.0, 5.0, 6.0], 6400, [200, 200, 200])
+    rec = neural.record("x", batch, [1.0, 3.0, 2.0], [4.0, 5.0, 6.0], 6400, [200, 200, 200], threads=1)
     assert rec["frames_per_s"] == 2.0 and rec["seconds"] == 5.0
-    assert rec["updates_per_frame"] == 200 / 6400 == 1 / neural.FRAMES_PER_UPDATE
+    assert rec["updates_per_frame"] == 200 / 6400 == 1 / neural.FRAMES_PER_UPDATE and rec["threads"] == 1
 
 
 def _runs():
@@ -92,18 +94,17 @@ def test_planner_summary_means_wall_and_cpu_over_seeds(capsys):
     assert lines[2].endswith("| 15 s | 6 s |") and lines[3].endswith("| 15 s | - |")
 
 
-def test_vin_pass_times_each_shape_at_each_size(tmp_path, monkeypatch, capsys):
-    import json
-
-    monkeypatch.setattr(sys, "argv", ["vin_pass.py", "--sizes", "4,5", "--batch", "3", "--repeats", "2",
-                                      "--json", str(tmp_path / "p.json")])
-    vin_pass.main()
+def test_vin_pass_times_each_shape_at_each_size(tmp_path):
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "vin_pass.py"), "--sizes", "4,5", "--batch", "3",
+                           "--repeats", "2", "--json", str(tmp_path / "p.json")], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
     out = json.loads((tmp_path / "p.json").read_text())
     assert [(r["size"], r["shape"], r["k"]) for r in out["rows"]] == [
         (s, shape, 2 * s) for s in (4, 5) for shape in ("pad", "frame + goal", "VIN-Bellman")]
     assert all(r["ms_per_update"] > 0 and r["batch"] == 3 for r in out["rows"]) and out["threads"] == 1
-    assert len(capsys.readouterr().out.splitlines()) == 1 + 6 + 1  # header, a row each, "wrote"
-    assert vin_pass.SHAPES["VIN-Bellman"]["kernel"] == "fixed" and vin_pass.SHAPES["pad"] == {}
+    assert len(proc.stdout.splitlines()) == 1 + 6 + 1  # header, a row each, "wrote"
+    assert out["shapes"]["VIN-Bellman"]["kernel"] == "fixed" and out["shapes"]["pad"] == {}
 
 
 def test_planner_curricula_continue_their_first_stage_and_stay_out_of_the_default_grid():
@@ -128,8 +129,6 @@ def test_planner_curricula_continue_their_first_stage_and_stay_out_of_the_defaul
 
 
 def test_planner_plot_reads_benchmark_results_and_single_run_records(tmp_path):
-    import json
-
     run = {"size": 8, "variant": "A", "seed": 0, "frames": 10, "curve": [[0, 0.1, None], [10, 0.5, 0.1]],
            "random_success": 0.2}
     (tmp_path / "bench.json").write_text(json.dumps({"runs": [run, {**run, "seed": 1}]}))
@@ -139,3 +138,12 @@ def test_planner_plot_reads_benchmark_results_and_single_run_records(tmp_path):
     (tmp_path / "other.json").write_text(json.dumps({"curve": []}))  # e.g. train-neural's results.json
     with pytest.raises(SystemExit, match="other.json: neither"):
         neural_planner.load_records([tmp_path / "other.json"])
+    # a bundle.py summary: every run record in it, or those of the entries a glob names
+    files = {"a-seed0.json": {"runs": [run]}, "b-eval.json": {"rows_reached": "1"},
+             "c-seed1-8x8-stage.json": {**run, "seed": 1}}
+    bundle = {"format": "iql_torch.bundle/1", "files": files}
+    (tmp_path / "s.json").write_text(json.dumps(bundle))
+    assert [r["seed"] for r in neural_planner.load_records([tmp_path / "s.json"])] == [0, 1]
+    assert [r["seed"] for r in neural_planner.load_records([f"{tmp_path / 's.json'}:c-*"])] == [1]
+    with pytest.raises(SystemExit, match="no neural_planner.py runs in that summary"):
+        neural_planner.load_records([f"{tmp_path / 's.json'}:b-*"])

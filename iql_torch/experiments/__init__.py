@@ -20,6 +20,8 @@ Modules, lowest first:
 * ``sweep_table`` -- a sweep's results table (columns, CSV / Parquet, shard rows checked) and its summary;
 * ``sweep`` -- run a sweep's shards in-process or on Ray, resumably, into one results table.
 * ``plain_loop`` -- the speed baseline: one env at a time in plain Python, the library's rules.
+* ``planner_bench``, ``evidence_bench``, ``neural_speed`` -- the settings, runs, tables and figures of the
+  neural benchmarks (``benchmarks/neural_planner.py``, ``neural_evidence.py``, ``neural.py``).
 
 Example:
     >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, algos=("iql",)))
