@@ -1,6 +1,7 @@
 """The TorchRL-native pipeline: modules, transforms, Collector; same numbers as the fused driver."""
 
 import pickle
+from pathlib import Path
 
 import pytest
 import torch
@@ -85,6 +86,16 @@ def test_tabular_q_with_torchrl_qvalue_module_and_deterministic_exploration():
 T, F = True, False
 
 
+class _Payload:
+    """Unpickling it would write a marker file."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def __reduce__(self):
+        return (Path.touch, (Path(self.path),))
+
+
 def test_tabular_q_save_load_and_errors(tmp_path):
     q = TabularQ.create(["cql", ALGOS["iql"].replace(q_init=-3.0)], n_cells=5, n_actions=8)
     assert q.table[1].unique().tolist() == [-3.0]
@@ -94,6 +105,18 @@ def test_tabular_q_save_load_and_errors(tmp_path):
     torch.save({"x": 1}, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="not a TabularQ file"):
         TabularQ.load(tmp_path / "bad.pt")
+    torch.save({"format": "iql_torch.TabularQ/1", "table": torch.full((1, 2, 8), float("inf"))}, tmp_path / "inf.pt")
+    with pytest.raises(ValueError, match="inf.pt: its Q-table holds values that are not finite"):
+        TabularQ.load(tmp_path / "inf.pt")
+    marker = tmp_path / "ran"
+    (tmp_path / "evil.pt").write_bytes(pickle.dumps(_Payload(str(marker))))
+    with pytest.raises(ValueError, match="arbitrary unpickling"):
+        TabularQ.load(tmp_path / "evil.pt")
+    assert not marker.exists()
+    (tmp_path / "dir").mkdir()
+    with pytest.raises(OSError, match="cannot write"):
+        q.save(tmp_path / "dir")
+    assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
     with pytest.raises(TypeError, match="int64"):
         q(TensorDict({"observation": torch.tensor([0.0, 1.0])}, batch_size=[2]))
     with pytest.raises(ValueError, match="batch"):

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from iql_torch.core.files import FileRefused, load_torch_file, write_atomic
 from iql_torch.learn import AlgoConfig, init_q, resolve_algos
 
 from .keys import resolve_keys
@@ -113,10 +115,9 @@ class TabularQ(TensorDictModule):
             >>> TabularQ(torch.ones(1, 2, 4)).save(f); os.path.exists(f)
             True
         """
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        torch.save({"format": "iql_torch.TabularQ/1", "table": self.table.detach().cpu()}, tmp)
-        tmp.replace(path)
+        buf = io.BytesIO()
+        torch.save({"format": "iql_torch.TabularQ/1", "table": self.table.detach().cpu()}, buf)
+        write_atomic(Path(path), buf.getvalue())  # "cannot write PATH: reason", no temporary file left
 
     @classmethod
     def load(cls, path, device=None) -> "TabularQ":
@@ -129,7 +130,11 @@ class TabularQ(TensorDictModule):
             >>> TabularQ.load(f).table.sum().item()
             8.0
         """
-        data = torch.load(path, map_location="cpu", weights_only=True)
-        if not isinstance(data, dict) or data.get("format") != "iql_torch.TabularQ/1":
-            raise ValueError(f"{path}: not a TabularQ file written by TabularQ.save")
-        return cls(data["table"].to(device))
+        data = load_torch_file(path, "TabularQ file")  # regular files only; nothing in them runs
+        table = data.get("table") if isinstance(data, dict) else None
+        if not isinstance(data, dict) or data.get("format") != "iql_torch.TabularQ/1" or \
+                not isinstance(table, torch.Tensor) or table.dim() != 3 or not table.is_floating_point():
+            raise FileRefused(f"{path}: not a TabularQ file written by TabularQ.save")
+        if not bool(torch.isfinite(table).all()):
+            raise FileRefused(f"{path}: its Q-table holds values that are not finite: a damaged or edited file")
+        return cls(table.to(device))
