@@ -29,27 +29,22 @@ from 8x8`` curriculum (16 384 frames on random 8x8 maps, then 2048 on 16x16 ones
 into ``DIR`` and reused from there by later calls (``--save-net``: also write the net alone,
 a small policy file; ``--net``: evaluate such a file, or a ``train-neural`` checkpoint,
 instead of training).  Both plan with ``k`` passes, ``k`` at
-least the longest optimal path in moves of the pairs (:func:`vin_passes`); the pairs are the
-start and goal above and ``--pairs`` random ones (:func:`random_pairs`), the same on both
-maps.  Zero env steps of training on either map.
+least the longest optimal path in moves of the pairs; the pairs are the start and goal above
+and ``--pairs`` random ones, the same on both maps (iql_torch.experiments.changed_map).
+Zero env steps of training on either map.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import torch
 
-from iql_torch.experiments import ReproduceSettings, finish, prepare
-from iql_torch.learn import illegal_slots
-from iql_torch.train import BatchRun, NativeRun, train_batch
-from iql_torch.world import (MapFilePool, add_boxes, distance_to_goal, load_shipped, path_length, point_cell,
-                             robot_map, shortest_path)
+from iql_torch.experiments.changed_map import replan, retrain
+from iql_torch.world import add_boxes, load_shipped, path_length, point_cell, robot_map, shortest_path
 
 MAP, RADIUS, RESOLUTION = "turtlebot3-world", 0.15, 0.2
 START, GOAL = (-2.0, -0.5), (1.8, 0.5)
@@ -77,33 +72,6 @@ def maps():
     return old, add_boxes(old, [box]), s, g, box
 
 
-def _summary(rep, wall: float) -> dict:
-    runs = rep.runs
-    conv = [r["converged_episode"] for r in runs if r["converged"]]
-    return {"env_steps_mean": statistics.mean(r["total_steps"] for r in runs),
-            "episode_mean": statistics.mean(conv) if conv else None, "converged": len(conv),
-            "optimal": sum(r["greedy_optimal"] for r in runs), "runs": len(runs), "wall_s": wall}
-
-
-def run_variant(old, new, s, g, algo, over, seeds) -> dict:
-    """One learner: trained on ``old``, then on ``new`` from scratch and warm-started."""
-    kw = dict(start=s, goal=g, seeds=seeds, algos=(algo,), ablations=False, **over)
-    prep_old = prepare(ReproduceSettings(map=old, **kw))
-    first = train_batch(prep_old.problem, prep_old.configs, prep_old.train_settings, prep_old.seeds, backend="auto")
-    prep = prepare(ReproduceSettings(map=new, **kw))
-    scratch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend="auto")
-    run = NativeRun(prep.problem, prep.configs, prep.train_settings, prep.seeds)
-    q = first.result.q.clone()
-    idx, val = illegal_slots(prep.problem, run.q)  # the new map's illegal moves keep their initial values
-    q.view(-1)[idx] = val
-    run.q.copy_(q)
-    res = run.run()
-    warm = BatchRun(res, "native", res.wall_time, [(list(range(prep.problem.batch)), res.wall_time)])
-    return {"old": _summary(finish(prep_old, first), first.wall_time),
-            "scratch": _summary(finish(prep, scratch), scratch.wall_time),
-            "warm": _summary(finish(prep, warm), warm.wall_time)}
-
-
 def table(rows) -> str:
     out = ["| learner | on the old map: env steps | changed map, scratch: env steps (episodes), optimal | "
            "warm start: env steps (episodes), optimal | warm / scratch |", "| --- | --- | --- | --- | --- |"]
@@ -118,24 +86,6 @@ def table(rows) -> str:
     return "\n".join(out)
 
 
-def random_pairs(grid, s, n: int, seed: int = 0) -> list:
-    """``n`` random ``(start, goal)`` cell pairs (start != goal) of the cells ``grid`` connects to ``s``."""
-    reach = torch.isfinite(distance_to_goal(grid, [s])[0]).nonzero().flip(-1)  # (x, y) cells
-    gen = torch.Generator().manual_seed(seed)
-    pairs = []
-    while len(pairs) < n:
-        a, b = torch.randint(reach.shape[0], (2,), generator=gen).tolist()
-        if a != b:
-            pairs.append((tuple(reach[a].tolist()), tuple(reach[b].tolist())))
-    return pairs
-
-
-def vin_passes(grids, pairs) -> int:
-    """The most moves of an optimal path over ``pairs`` on each of ``grids`` (a VIN plans them exactly with
-    that many passes)."""
-    return max(len(shortest_path(m, a, b)) - 1 for m in grids for a, b in pairs)
-
-
 def learned_net(root: Path):
     """The curriculum's 16x16 checkpoint under ``root`` (trained there first unless a run left it) and its record."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -148,52 +98,22 @@ def learned_net(root: Path):
     return d / "checkpoint.pt", json.loads((d / "record.json").read_text())
 
 
-def _eval_summary(res) -> dict:
-    rows, o = res["rows"], res["overall"]
-    first = rows[0]
-    rand = rows[1:]
-    ok = [r for r in rand if r["reached"]]
-    return {"case": {k: first[k] for k in ("start", "goal", "optimum", "reached", "octile", "gap")},
-            "pairs": len(rand), "success_rate": len(ok) / len(rand),
-            "mean_gap": statistics.mean(r["gap"] for r in ok) if ok else None,
-            "optimal_rows": sum(r["gap"] < 1e-6 for r in ok), "wall_s": o["total_s"], "rows": rows}
-
-
 def run_nets(old, new, s, g, n_pairs: int, root: Path | None = None, net_file: Path | None = None,
              save_net: Path | None = None, vin_k: int | None = None) -> dict:
-    """The planner and the learned VIN on ``old`` and ``new``, no training on either: per net and map, the docs'
-    case and the random pairs' success rate, mean gap and wall time. The learned net: ``net_file``, else the
-    curriculum's under ``root`` (:func:`learned_net`; ``save_net``: also written alone there), planning with
-    ``vin_k`` passes (None: the pairs' bound, or the passes it trained with if more)."""
-    from iql_torch.experiments import evaluate_policy, load_policy, save_policy
-    from iql_torch.rl import VINQ
+    """:func:`~iql_torch.experiments.changed_map.replan` with the learned net of ``net_file``, else the
+    curriculum's under ``root`` (:func:`learned_net`; ``save_net``: also written alone there)."""
+    from iql_torch.experiments import load_policy, save_policy
 
-    pairs = [(s, g)] + random_pairs(new, s, n_pairs)
-    k = vin_passes([old, new], pairs)
-    if net_file is not None:
-        ckpt, record = net_file, None
-    else:
-        ckpt, record = learned_net(root)
+    ckpt, record = (net_file, None) if net_file is not None else learned_net(root)
     learned = load_policy(ckpt)
     if save_net is not None:
         save_policy(learned, save_net)
-    k_net = max(k, learned.config["k"]) if vin_k is None else vin_k  # never fewer passes than it trained with
-    nets = {"planner": VINQ.planner(8, k=k), "learned": learned.with_k(k_net)}
-    out = {"k": k, "k_learned": k_net, "pairs": [[list(a), list(b)] for a, b in pairs], "checkpoint": str(ckpt),
-           "net_record": None if record is None else {
-               x: record[x] for x in ("variant", "seed", "frames", "wall_s", "cpu_s", "final_success", "final_gap",
-                                      "settings", "first")},
-           "training_env_steps_on_these_maps": 0, "results": {}}
-    for name, net in nets.items():
-        for label, grid in (("old", old), ("new", new)):
-            pool = MapFilePool.from_maps([grid], [pairs], pick="seed")
-            t0 = time.perf_counter()
-            res = evaluate_policy(net, pool)
-            summ = _eval_summary(res)
-            summ["call_wall_s"] = time.perf_counter() - t0
-            summ["k"] = net.config["k"]
-            out["results"][f"{name}/{label}"] = summ
-    return out
+    res = replan(old, new, s, g, n_pairs, learned, vin_k)
+    return {"k": res["k"], "k_learned": res["k_learned"], "pairs": res["pairs"], "checkpoint": str(ckpt),
+            "net_record": None if record is None else {
+                x: record[x] for x in ("variant", "seed", "frames", "wall_s", "cpu_s", "final_success", "final_gap",
+                                       "settings", "first")},
+            "training_env_steps_on_these_maps": 0, "results": res["results"]}
 
 
 def nets_table(res) -> str:
@@ -242,7 +162,7 @@ def main(argv=None) -> int:
     print(f"{MAP} at {RESOLUTION:g} m ({old.width}x{old.height}), box ({', '.join(f'{v:.2f}' for v in box)}) m: "
           f"optimum {path_length(po) * RESOLUTION:.2f} m before, {path_length(pn) * RESOLUTION:.2f} m after")
     if not args.no_tabular:
-        rows = {name: run_variant(old, new, s, g, algo, over, args.seeds) for name, algo, over in VARIANTS}
+        rows = {name: retrain(old, new, s, g, algo, over, args.seeds) for name, algo, over in VARIANTS}
         print(table(rows))
         if args.json:
             with open(args.json, "w") as f:

@@ -401,39 +401,28 @@ def test_add_boxes_blocks_the_cells_whose_centres_lie_in_a_box():
         add_boxes(m, [(1.0, 0.0, 0.0, 1.0)])
 
 
-def test_the_changed_map_benchmark_warm_starts_from_the_learned_table():
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import changed_map
+def test_a_changed_map_retrain_warm_starts_from_the_learned_table():
+    from iql_torch.experiments.changed_map import retrain
 
     m = GridMap(torch.tensor([[False] * 6, [False, True, True, True, True, False], [False] * 6]), resolution=0.5)
-    r = changed_map.run_variant(m, m, (0, 0), (5, 2), "iql", {}, seeds=2)
+    r = retrain(m, m, (0, 0), (5, 2), "iql", {}, seeds=2)
     # on an unchanged map, learning from scratch again repeats the first run exactly (same seeds) ...
     assert r["scratch"] == {**r["old"], "wall_s": r["scratch"]["wall_s"]}
     # ... and the warm start, greedy from the first step, needs only the stop rule's repeats
     assert r["warm"]["optimal"] == 2 and r["warm"]["env_steps_mean"] < r["scratch"]["env_steps_mean"] / 2
     assert r["warm"]["episode_mean"] <= 2 * 10
-    old, new, s, g, box = changed_map.maps()
-    assert new.n_free < old.n_free and (new.width, new.height) == (old.width, old.height)
 
 
-def test_the_changed_map_benchmark_replans_with_a_net_file_and_no_training(tmp_path):
-    import sys
-    from pathlib import Path
-
-    from iql_torch.experiments import save_policy
+def test_a_changed_map_replan_with_a_net_file_needs_no_training(tmp_path):
+    from iql_torch.experiments import load_policy, save_policy
+    from iql_torch.experiments.changed_map import replan
     from iql_torch.rl import VINQ
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import changed_map
 
     old = GridMap.from_ascii("......\n.####.\n......")
     new = GridMap.from_ascii("...#..\n.####.\n......")  # (0, 0) -> (5, 0): down, along the bottom, up
-    net = save_policy(VINQ.planner(8, k=4), tmp_path / "planner.pt")  # too few passes alone: run_nets raises k
-    res = changed_map.run_nets(old, new, (0, 0), (5, 0), 8, net_file=net)
-    assert res["k"] >= 9 and res["k_learned"] == res["k"] and res["training_env_steps_on_these_maps"] == 0
+    net = save_policy(VINQ.planner(8, k=4), tmp_path / "planner.pt")  # too few passes alone: replan raises k
+    res = replan(old, new, (0, 0), (5, 0), 8, load_policy(net))
+    assert res["k"] >= 9 and res["k_learned"] == res["k"]
     starts_goals = [tuple(map(tuple, p)) for p in res["pairs"]]
     assert starts_goals[0] == ((0, 0), (5, 0)) and len(starts_goals) == 9
     assert all(a != b and new.is_free(*a) and new.is_free(*b) for a, b in starts_goals)

@@ -16,6 +16,7 @@ Modules, lowest first:
 * ``bench_maps`` -- a learner on the rows of a Moving AI scenario file;
 * ``bench_multi`` -- the same on many maps at once (per-map records and totals).
 * ``evaluate`` -- a map-conditioned policy on a map pool against the planner; policy files.
+* ``changed_map`` -- a map that changed after training: learners trained again, nets re-planning;
 * ``sweep_spec`` -- a sweep file (grids of algorithms x hyperparameters x maps x seeds) and its shards;
 * ``sweep_table`` -- a sweep's results table (columns, CSV / Parquet, shard rows checked) and its summary;
 * ``sweep`` -- run a sweep's shards in-process or on Ray, resumably, into one results table.
