@@ -15,6 +15,8 @@ the random-number definition; these helpers use the library freely.
 
 from __future__ import annotations
 
+import re
+
 import torch
 
 from iql_torch.learn import ALGOS
@@ -73,3 +75,18 @@ def assert_same_result(r1: TrainResult, r2: TrainResult, *, settings: bool = Tru
         assert torch.equal(getattr(r1.greedy, f), getattr(r2.greedy, f)), f
     if settings:
         assert r1.settings == r2.settings
+
+
+def help_blocks(text: str) -> dict:
+    """``--help`` output as {flag: its whole entry, wrapped lines joined}."""
+    blocks, flag = {}, None
+    for line in text.splitlines():
+        m = re.match(r"  (--[a-z-]+)", line)
+        if m:
+            flag = m.group(1)
+            blocks[flag] = line
+        elif flag and line.startswith("     "):
+            blocks[flag] += " " + line.strip()
+        else:
+            flag = None
+    return blocks

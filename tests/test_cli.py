@@ -20,6 +20,8 @@ from iql_torch.learn import ABLATIONS, ALGOS  # noqa: E402
 from iql_torch.cli import COMMANDS, OPTIONS, build_parser, main, resolve_options  # noqa: E402
 from iql_torch.experiments import TABLE_COLUMNS, ConfigError, ReproduceSettings, load_config_file  # noqa: E402
 
+from helpers import help_blocks  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--map", "empty-8-8", "--start", "0,0", "--goal", "3,2", "--seeds", "2", "--episodes", "60", "--quiet"]
 
@@ -321,21 +323,6 @@ def test_cli_defaults_are_the_config_dataclasses_defaults(command):
     assert shared <= set(opts)
     for k in shared:
         assert opts[k] == getattr(rep, k), k
-
-
-def help_blocks(text: str) -> dict:
-    """``--help`` output as {flag: its whole entry, wrapped lines joined}."""
-    blocks, flag = {}, None
-    for line in text.splitlines():
-        m = re.match(r"  (--[a-z-]+)", line)
-        if m:
-            flag = m.group(1)
-            blocks[flag] = line
-        elif flag and line.startswith("     "):
-            blocks[flag] += " " + line.strip()
-        else:
-            flag = None
-    return blocks
 
 
 @pytest.mark.parametrize("command", COMMANDS)

@@ -25,6 +25,8 @@ from iql_torch.experiments import CURVE_COLUMNS, ProgressBar, ReproduceSettings,
 from iql_torch.train import BACKENDS, CAPTURES, FusedTrainer, SlowBackendWarning, TrainSettings, native_available  # noqa: E402
 from iql_torch.world import GridProblem  # noqa: E402
 
+from helpers import help_blocks  # noqa: E402
+
 TRAIN = ["train", "--map", "empty-8-8", "--start", "0,0", "--goal", "3,2", "--seeds", "3", "--episodes", "60"]
 
 
@@ -195,25 +197,11 @@ def test_train_tensorboard_missing_is_one_error_line_before_any_training(tmp_pat
 
 
 # ----------------------------------------------------------------------------- --help and --version
-def _help_blocks(text: str) -> dict:
-    blocks, flag = {}, None
-    for line in text.splitlines():
-        m = re.match(r"  (--[a-z-]+)", line)
-        if m:
-            flag = m.group(1)
-            blocks[flag] = line
-        elif flag and line.startswith("     "):
-            blocks[flag] += " " + line.strip()
-        else:
-            flag = None
-    return blocks
-
-
 @pytest.mark.parametrize("command", COMMANDS)
 def test_every_option_shows_its_choices_and_its_default(capsys, monkeypatch, command):
     monkeypatch.setenv("COLUMNS", "400")
     assert main([command, "--help"]) == 0
-    blocks = _help_blocks(capsys.readouterr().out)
+    blocks = help_blocks(capsys.readouterr().out)
     for o in OPTIONS[command]:
         if o.hidden:
             continue
@@ -229,14 +217,14 @@ def test_every_option_shows_its_choices_and_its_default(capsys, monkeypatch, com
 def test_the_choices_come_from_where_they_are_defined(capsys, monkeypatch):
     monkeypatch.setenv("COLUMNS", "400")
     assert main(["train", "--help"]) == 0
-    b = _help_blocks(capsys.readouterr().out)
+    b = help_blocks(capsys.readouterr().out)
     assert f"choices: {', '.join(BACKENDS)}; default: auto" in b["--backend"]
     assert f"choices: {', '.join(CAPTURES)}; default: none" in b["--capture"]
     assert "choices: prioritized, random" in b["--planning"]
     assert f"else {ReproduceSettings().map})" in b["--map"]  # the map train uses without --map / --scen
     assert "--seed S is the first seed" in b["--seeds"] and "--seeds N is how many runs" in b["--seed"]
     assert main(["train-neural", "--help"]) == 0
-    b = _help_blocks(capsys.readouterr().out)
+    b = help_blocks(capsys.readouterr().out)
     assert "choices: mlp, onehot, conv, vin" in b["--net"] and "choices: adam, sgd" in b["--optimizer"]
     assert "choices: 4, 8" in b["--n-actions"]
 
