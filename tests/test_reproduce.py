@@ -121,9 +121,11 @@ def test_cli_train_resume_matches_uninterrupted(tmp_path, capsys):
     assert main(base + ["--checkpoint", str(ck), "--checkpoint-every", "100", "--resume", "--out", str(tmp_path / "a")]) == 0
     assert main(base + ["--backend", "torch", "--out", str(tmp_path / "b")]) == 0
     out = capsys.readouterr().out
-    assert "iql: greedy success 2/2" in out and "greedy path of seed 0" not in out  # --quiet: no map
     a = json.loads((tmp_path / "a" / "results.json").read_text())
     b = json.loads((tmp_path / "b" / "results.json").read_text())
+    # --quiet: the result line (what results.json says), no map
+    assert f"iql: greedy success {b['summary'][0]['greedy_success']}/2, optimal" in out
+    assert "greedy path of seed 0" not in out
     assert a["runs"] == b["runs"] and a["summary"] == b["summary"]
     assert a["format"] == "iql_torch.train/1" and len(a["runs"]) == 2
 

@@ -1,7 +1,7 @@
 """The checks an evaluation (:func:`~iql_torch.experiments.evaluate_policy`) makes before it builds
 an env: :func:`check_evaluation` (its envs' memory and its forwards' work against the limits),
-and whether a policy reads only what the cell fixes (then a greedy episode that comes back to
-a cell is in a loop, and ends there).
+and whether a policy is one of the library's nets reading only what the cell fixes (then a
+greedy episode that comes back to a cell is in a loop, and ends there).
 
 Example:
     >>> from iql_torch.rl import ConvQ
@@ -13,22 +13,27 @@ from __future__ import annotations
 
 from torch import nn
 
-from iql_torch.rl import GoalMLP, OneHotQ
+from iql_torch.rl import ConvQ, GoalMLP, OneHotQ, VINQ
 from iql_torch.train import check_bytes, check_work
 from iql_torch.world import parse_pool
 
 __all__ = ["check_evaluation"]
 
 
+#: the library's nets: their forward is a function of its inputs (no random draws, no state)
+_DETERMINISTIC = (ConvQ, VINQ, GoalMLP, OneHotQ)
 #: the env keys the cell fixes (with the env's map and goal): a policy reading only these is a function of the cell
 _CELL_KEYS = {"map", "position", "goal", "observation", "action_mask"}
 
 
 def _reads_cells_only(policy) -> bool:
-    """Whether ``policy`` (a TensorDictModule) reads only :data:`_CELL_KEYS`: its greedy path is then a
-    function of the cell, and a cell visited again means a loop."""
+    """Whether ``policy`` is one of the library's nets (deterministic forwards) reading only
+    :data:`_CELL_KEYS`: its greedy path is then a function of the cell, and a cell visited again
+    means a loop. Any other module (one that draws random numbers, keeps a state...) is
+    stepped to its step cap."""
     keys = getattr(policy, "in_keys", None)
-    return isinstance(keys, (list, tuple)) and bool(keys) and all(isinstance(k, str) and k in _CELL_KEYS for k in keys)
+    return isinstance(policy, _DETERMINISTIC) and isinstance(keys, (list, tuple)) and bool(keys) and \
+        all(isinstance(k, str) and k in _CELL_KEYS for k in keys)
 
 
 def check_evaluation(policy, pool, episodes: int, max_steps: int | None = None) -> int:
