@@ -356,7 +356,8 @@ def uninterrupted(tmp_path_factory):
     return _result(out), _logs(out)
 
 
-@pytest.mark.parametrize("point", ["loss:6", pytest.param("eval:3", marks=pytest.mark.slow),
+@pytest.mark.parametrize("point", [pytest.param("loss:6", marks=pytest.mark.slow),
+                                   pytest.param("eval:3", marks=pytest.mark.slow),
                                    pytest.param("write:2", marks=pytest.mark.slow),
                                    pytest.param("loss:14", marks=pytest.mark.slow)])
 def test_train_neural_killed_and_resumed_equals_the_uninterrupted_run_logs_included(capsys, tmp_path, uninterrupted,
@@ -384,6 +385,7 @@ def test_train_neural_killed_and_resumed_equals_the_uninterrupted_run_logs_inclu
         assert killed["loss.csv"] != logs["loss.csv"] and "192," in killed["loss.csv"]
 
 
+@pytest.mark.slow  # two train-neural processes: about 4 s
 def test_two_runs_on_one_out_folder_are_refused_by_its_lock(capsys, tmp_path):
     out = tmp_path / "o"
     out.mkdir()
@@ -536,6 +538,7 @@ def test_a_parquet_table_without_pyarrow_is_one_line_before_any_shard(capsys, tm
     assert not (tmp_path / "o" / "shards").exists()
 
 
+@pytest.mark.slow  # a train-neural subprocess: about 5 s
 def test_a_diverged_run_is_one_line_on_the_real_stderr(tmp_path):
     """Through a real process: nothing else (no TorchRL INFO note) reaches stderr before the error line."""
     argv = [sys.executable, "-m", "iql_torch.cli",

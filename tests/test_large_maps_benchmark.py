@@ -28,6 +28,7 @@ def test_spread_rows_take_every_kth_row():
         spread_rows(small, 0)
 
 
+@pytest.mark.slow  # the benchmark script as a subprocess: about 5 s
 def test_a_tiny_run_is_bench_maps_numbers_and_reports(tmp_path):
     out = tmp_path / "r.json"
     label = "IQL + octile init"

@@ -94,6 +94,7 @@ def test_planner_summary_means_wall_and_cpu_over_seeds(capsys):
     assert lines[2].endswith("| 15 s | 6 s |") and lines[3].endswith("| 15 s | - |")
 
 
+@pytest.mark.slow  # the benchmark script as a subprocess: about 4 s
 def test_vin_pass_times_each_shape_at_each_size(tmp_path):
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "vin_pass.py"), "--sizes", "4,5", "--batch", "3",
                            "--repeats", "2", "--json", str(tmp_path / "p.json")], capture_output=True, text=True,

@@ -38,6 +38,7 @@ def test_an_existing_record_or_a_tracked_file_is_refused(tmp_path):
     assert record_target(str(tmp_path / "old.json"), results=tmp_path / "r") == tmp_path / "old.json"
 
 
+@pytest.mark.slow  # a subprocess importing torch: about 5 s
 def test_the_command_refuses_before_measuring():
     if subprocess.run(["git", "ls-files", "--error-unmatch", RECORD.name], cwd=RECORD.parent,
                       capture_output=True).returncode:
