@@ -11,6 +11,8 @@ Example:
 
 from __future__ import annotations
 
+from iql_torch.experiments import ConfigError
+
 __all__ = ["CONFLICTS", "NEEDS", "check_conflicts"]
 
 _XY_CONFLICTS = [(f"{k}_xy", (k,), f"--{k}-xy gives the {k} in metres, --{k} as a cell") for k in ("start", "goal")]
@@ -29,9 +31,10 @@ NEEDS = {
 }
 
 
-def check_conflicts(command: str, given: "set[str]", from_file: "list[str]" = ()) -> None:
+def check_conflicts(command: str, given: "set[str]", from_file: "list[str]" = (), config_path: str | None = None) -> None:
     """ValueError where the options ``given`` (flags or config keys) hold a :data:`CONFLICTS` pair or
-    lack what a :data:`NEEDS` option needs.
+    lack what a :data:`NEEDS` option needs; a :class:`~iql_torch.experiments.ConfigError` naming
+    ``config_path`` where one of the options involved came from the config file (``from_file``).
 
     Example:
         >>> check_conflicts("train", {"row", "start"})
@@ -42,10 +45,15 @@ def check_conflicts(command: str, given: "set[str]", from_file: "list[str]" = ()
     def name(k):
         return f"--{k.replace('_', '-')}" + (" (from the config file)" if k in from_file else "")
 
+    def refuse(keys, text):
+        if config_path is not None and any(k in from_file for k in keys):
+            raise ConfigError(f"{config_path}: {text}")
+        raise ValueError(text)
+
     for k, others, why in CONFLICTS.get(command, ()):
         hit = [o for o in others if o in given]
         if k in given and hit:
-            raise ValueError(f"{name(k)} and {name(hit[0])} cannot be given together: {why}")
+            refuse((k, hit[0]), f"{name(k)} and {name(hit[0])} cannot be given together: {why}")
     for k, need, why in NEEDS.get(command, ()):
         if k in given and need not in given:
-            raise ValueError(f"{name(k)} applies to --{need} only: {why}")
+            refuse((k,), f"{name(k)} applies to --{need} only: {why}")

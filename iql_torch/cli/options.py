@@ -458,10 +458,5 @@ def resolve_options(command: str, explicit: dict, config_path: str | None = None
                 raise ConfigError(f"{config_path}: option {k}: {e}") from None
             from_file.append(k)
     opts.update(explicit)
-    try:
-        check_conflicts(command, {*explicit, *from_file}, from_file)
-    except ValueError as e:
-        if "(from the config file)" not in str(e):
-            raise
-        raise ConfigError(f"{config_path}: {e}") from None
+    check_conflicts(command, {*explicit, *from_file}, from_file, config_path)
     return opts, from_file

@@ -245,7 +245,11 @@ def _estimate(b: int, s: int, a: int, m: int, cap: int, settings: TrainSettings,
     return out
 
 
-_gb = format_bytes
+def _largest_parts(est: dict, most: int | None = None) -> tuple[list[tuple[int, str]], str]:
+    """An estimate's non-zero parts, largest first, and their text for a message ("q-tables 8.00 MB, ...")."""
+    parts = sorted(((v, k) for k, v in est.items() if k != "total" and v), reverse=True)
+    text = ", ".join(f"{'q-tables' if k == 'q' else k.replace('_', ' ')} {format_bytes(v)}" for v, k in parts[:most])
+    return parts, text
 
 
 _DRIVERS = {"q": "--seeds, the algorithms and the map's size", "chains": "--seeds and --max-steps",
@@ -272,10 +276,9 @@ def check_memory(problem, settings: TrainSettings, backend: str, threads: int = 
     est = estimate_memory(problem, settings, backend, threads, configs)
     avail, where = (limit, "the limit given") if limit is not None else available_memory()
     if avail is not None and est["total"] > avail:
-        parts = sorted(((v, k) for k, v in est.items() if k != "total" and v), reverse=True)
-        text = ", ".join(f"{'q-tables' if k == 'q' else k.replace('_', ' ')} {_gb(v)}" for v, k in parts)
-        raise MemoryLimitError(f"this run needs about {_gb(est['total'])} ({text}) but {_gb(avail)} is available ({where}): "
-                          f"lower {_DRIVERS[parts[0][1]]}")
+        parts, text = _largest_parts(est)
+        raise MemoryLimitError(f"this run needs about {format_bytes(est['total'])} ({text}) but {format_bytes(avail)} is "
+                               f"available ({where}): lower {_DRIVERS[parts[0][1]]}")
     return est
 
 
@@ -313,8 +316,7 @@ def check_run_size(batch: int, n_cells: int, n_actions: int, max_steps: int, set
     ests = [_estimate(batch, n_cells, n_actions, 1, cap, settings, be, threads, configs) for be in ("torch", "native")]
     est = min(ests, key=lambda e: e["total"])
     need = est["total"] + batch * PY_BYTES_PER_ENV
-    parts = sorted(((v, k) for k, v in est.items() if k != "total" and v), reverse=True)
-    text = ", ".join(f"{'q-tables' if k == 'q' else k.replace('_', ' ')} {_gb(v)}" for v, k in parts[:3])
+    _, text = _largest_parts(est, 3)
     check_bytes(option, need, f"a batch of {batch} envs ({text})", f"{option}, the algorithms or the map's size")
     check_planning_work(batch, n_actions, cap, settings, configs)
     return est
