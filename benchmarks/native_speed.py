@@ -1,4 +1,4 @@
-"""Env-steps/s of the native trainer vs the pure-torch FusedTrainer, and the paper-scale run time.
+"""Env-steps/s of the native trainer vs the pure-torch TorchLoop, and the paper-scale run time.
 
 Usage: ``python benchmarks/native_speed.py [--quick]``. Prints a table; medians of a few repeats.
 The map is a seeded 25x25 grid with ~20 % obstacles, start (2, 2), goal 21 moves away.
@@ -18,7 +18,7 @@ import torch
 from iql_torch.train import native
 from iql_torch.core.grid import build_tables, reward_params
 from iql_torch.world import GridProblem
-from iql_torch.train import FusedTrainer, TrainSettings
+from iql_torch.train import TorchLoop, TrainSettings
 
 H = W = 25
 START = (2, 2)
@@ -80,7 +80,7 @@ def native_rate(p, algo, threads, repeats, episodes=3000):
 
 def torch_rate(p, algo, threads, lock_steps=150):
     torch.set_num_threads(threads)
-    tr = FusedTrainer(p, algo, TrainSettings(max_episodes=3000), seed=0)
+    tr = TorchLoop(p, algo, TrainSettings(max_episodes=3000), seed=0)
     tr.run(max_steps=10)  # warm up
     s0 = int(tr.tracker.total_steps.sum())
     t0 = time.perf_counter()

@@ -3,7 +3,7 @@
 Usage: ``python benchmarks/profile_step.py [--algo iql] [--batch 16384] [--steps 100] [--device cpu]``
 
 Trains from scratch on ``paper-25-25`` (as ``throughput.py`` does), warms up for 10 steps,
-then times ``--steps`` lockstep steps of :meth:`FusedTrainer.advance` twice: once with
+then times ``--steps`` lockstep steps of :meth:`TorchLoop.advance` twice: once with
 wall-clock timers around each part of the step (action selection, environment
 transition, TD update, chain append, episode tracking, episode ends and resets, reverse
 sweeps), once under ``torch.profiler`` for the aten-op table. Eager CPU ops are
@@ -21,13 +21,13 @@ import torch
 import iql_torch.train.loop as loop_mod
 from iql_torch.world import load_shipped
 from iql_torch.world import GridProblem
-from iql_torch.train import FusedTrainer, TrainSettings
+from iql_torch.train import TorchLoop, TrainSettings
 
 
 def trainer(algo, batch, device):
     grid, scen = load_shipped("paper-25-25")
     p = GridProblem.build(grid, starts=scen[0].start, goals=scen[0].goal, batch_size=batch, device=device)
-    tr = FusedTrainer(p, algo, TrainSettings(max_episodes=50), seed=0, backend="torch")
+    tr = TorchLoop(p, algo, TrainSettings(max_episodes=50), seed=0, backend="torch")
     tr.advance(10)
     return tr
 

@@ -4,9 +4,9 @@ Usage::
 
     python benchmarks/threads.py [--batches 5,90] [--threads 1,2] [--repeats 3] [--torch-steps 300]
 
-* ``native``: :class:`~iql_torch.train.NativeRun` of IQL, B seeds, to the end (3000-episode
+* ``native``: :class:`~iql_torch.train.NativeLoop` of IQL, B seeds, to the end (3000-episode
   budget); env-steps / s over the whole run.
-* ``torch``: ``FusedTrainer(backend="torch").advance(N)`` of IQL from scratch (the early,
+* ``torch``: ``TorchLoop(backend="torch").advance(N)`` of IQL from scratch (the early,
   long-episode phase) after 32 warm-up steps; live env-steps / s.
 
 Prints one row per (backend, batch, threads): the median rate over the repeats.
@@ -21,18 +21,18 @@ import time
 import torch
 
 from iql_torch.experiments import ReproduceSettings, prepare
-from iql_torch.train import FusedTrainer, NativeRun
+from iql_torch.train import TorchLoop, NativeLoop
 
 
 def _native(prep) -> float:
-    run = NativeRun(prep.problem, prep.configs, prep.train_settings, prep.seeds)
+    run = NativeLoop(prep.problem, prep.configs, prep.train_settings, prep.seeds)
     t0 = time.perf_counter()
     res = run.run()
     return float(res.metrics["total_steps"].sum()) / (time.perf_counter() - t0)
 
 
 def _torch(prep, steps: int) -> float:
-    t = FusedTrainer(prep.problem, prep.configs, prep.train_settings, seed=prep.seeds, backend="torch")
+    t = TorchLoop(prep.problem, prep.configs, prep.train_settings, seed=prep.seeds, backend="torch")
     t.advance(32)
     before = int(t.tracker.total_steps.sum())
     t0 = time.perf_counter()

@@ -37,7 +37,7 @@ problem = GridProblem.build(grid_map, starts=start, goals=goal, batch_size=len(c
 
 # 3. Train everything at once. The stop rule (TrainSettings' repeat, 10 as in the paper):
 #    the same successful path 10 times in a row.
-#    (FusedTrainer(problem, configs, settings, seed=seeds).run() is the pure-torch path.)
+#    (TorchLoop(problem, configs, settings, seed=seeds).run() is the pure-torch path.)
 #    On the native backend each algorithm's runs form one sub-batch (`groups`), which gives
 #    per-algorithm times; the numbers are the same however the batch is split.
 settings = TrainSettings(max_episodes=args.episodes)

@@ -14,7 +14,7 @@ from iql_torch.experiments import ProgressBar
 from iql_torch.learn import ALGOS
 from iql_torch.rl import GridWorldEnv, make_pipeline
 from iql_torch.world import load_shipped
-from iql_torch.train import FusedTrainer, TrainSettings
+from iql_torch.train import TorchLoop, TrainSettings
 
 torch.set_num_threads(1)
 
@@ -60,5 +60,5 @@ moves = [int(h.nonzero()[0]) + 1 if bool(h.any()) else None for h in hit]
 print("greedy moves to the goal:", moves, "optimal octile lengths:", [r.optimal_length for r in rows])
 
 # 5. the fused trainer: same seeds, same numbers
-fused = FusedTrainer(env.problem, algos, settings, seed=0, backend="torch").run()
+fused = TorchLoop(env.problem, algos, settings, seed=0, backend="torch").run()
 print("fused trainer gives the same Q-tables:", torch.equal(fused.q, pipe.q.table))

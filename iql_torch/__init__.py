@@ -2,17 +2,17 @@
 
 The package is laid out in rooms, each importing only the rooms below it:
 ``core`` (pure tensor functions) < ``world`` (maps, planner, problem) < ``learn``
-(algorithm configs, explorer, tracker, TD learner) < ``train`` (the fused loop, native
+(algorithm configs, explorer, tracker, TD learner) < ``train`` (the torch loop, native
 backend, checkpoints) < ``rl`` (the TorchRL shell) < ``experiments`` < ``cli``.
 
 The names most scripts need are importable from here; each is loaded on first use, so
 ``import iql_torch`` stays cheap and pulls in TorchRL only when a TorchRL name is used.
 
 Example:
-    >>> from iql_torch import FusedTrainer, GridProblem, TrainSettings, load_shipped
+    >>> from iql_torch import TorchLoop, GridProblem, TrainSettings, load_shipped
     >>> grid, rows = load_shipped("empty-8-8")
     >>> p = GridProblem.build(grid, starts=rows[0].start, goals=rows[0].goal, batch_size=2)
-    >>> r = FusedTrainer(p, ["cql", "iql"], TrainSettings(max_episodes=50), seed=0).run()
+    >>> r = TorchLoop(p, ["cql", "iql"], TrainSettings(max_episodes=50), seed=0).run()
     >>> r.algos
     ['cql', 'iql']
 """
@@ -28,7 +28,7 @@ _LAZY = {
               "load_scenarios", "load_shipped", "shipped_names", "shortest_path", "shortest_path_lengths",
               "render_ascii", "render_rgb"),
     "learn": ("AlgoConfig", "ALGOS", "ABLATIONS"),
-    "train": ("FusedTrainer", "TrainSettings", "TrainResult", "train_batch", "NeuralSettings"),
+    "train": ("TorchLoop", "TrainSettings", "TrainResult", "train_batch", "NeuralSettings"),
     "rl": ("GridWorldEnv", "TabularQ", "EpsilonGreedy", "StagedExploration", "EpisodeTracking", "Backtracking",
            "make_pipeline", "train_torchrl", "train_neural"),
     "experiments": ("ReproduceSettings", "run_reproduction", "write_outputs"),

@@ -20,7 +20,7 @@ import re
 import torch
 
 from iql_torch.learn import ALGOS
-from iql_torch.train import FusedTrainer, TrainResult, TrainSettings
+from iql_torch.train import TorchLoop, TrainResult, TrainSettings
 from iql_torch.world import GridProblem
 
 
@@ -53,7 +53,7 @@ def mixed_problem() -> GridProblem:
 
 def mixed_host_run() -> TrainResult:
     """:data:`ALGO_MIX` on :func:`mixed_problem` in the default host loop (torch backend)."""
-    return FusedTrainer(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch").run()
+    return TorchLoop(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch").run()
 
 
 def assert_same_result(r1: TrainResult, r2: TrainResult, *, settings: bool = True) -> None:

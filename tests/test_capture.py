@@ -1,7 +1,7 @@
 """The sync-free loop: in-lockstep reverse sweeps and captured blocks give the host loop's numbers.
 
 ``sweep_position`` (one chain position per env per call) against ``reverse_sweep`` and a
-hand-computed chain; ``FusedTrainer(sync_every=k, capture="compile")`` traced whole by
+hand-computed chain; ``TorchLoop(sync_every=k, capture="compile")`` traced whole by
 ``torch.compile(fullgraph=True)`` (which fails on any host sync, ``.item()``, ``bool()``
 or data-dependent shape inside a block: the property a CUDA graph needs) against the
 default host loop. ``capture="cuda-graph"`` needs CUDA; ``benchmarks/check_device.py``
@@ -14,7 +14,7 @@ import torch
 from iql_torch.core.backtrack import ChainMemory, reverse_sweep, sweep_position
 from iql_torch.core.bits import pack
 from iql_torch.world import GridProblem
-from iql_torch.train import FusedTrainer, Phase, TrainSettings
+from iql_torch.train import TorchLoop, Phase, TrainSettings
 
 from helpers import ALGO_MIX, MIXED_SEED, MIXED_SETTINGS, assert_same_result, mixed_problem
 
@@ -81,9 +81,9 @@ def test_sweep_position_rejects_a_non_contiguous_table():
                        torch.tensor([0.1]), torch.tensor([0.9]))
 
 
-def _trainer(**kw) -> FusedTrainer:
+def _trainer(**kw) -> TorchLoop:
     """A trainer of the mixed batch, the ``mixed_host_run`` fixture's inputs (torch backend)."""
-    return FusedTrainer(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch", **kw)
+    return TorchLoop(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch", **kw)
 
 
 @pytest.mark.slow  # 10-20 s on 2 shared cores: tracing the block
@@ -131,7 +131,7 @@ def test_partial_captured_runs_mix_blocks_and_single_steps_and_resume_exactly(mi
 
 def test_sync_free_mode_sweeps_in_the_lockstep():
     p = GridProblem.build(torch.zeros(1, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 0))
-    t = FusedTrainer(p, "iql-no-heuristic", TrainSettings(max_episodes=50), seed=0, backend="torch",
+    t = TorchLoop(p, "iql-no-heuristic", TrainSettings(max_episodes=50), seed=0, backend="torch",
                      sync_every=1)
     assert t.inline_sweeps
     s = t.build()
@@ -149,13 +149,13 @@ def test_sync_free_mode_sweeps_in_the_lockstep():
 def test_capture_validation():
     p = mixed_problem()
     with pytest.raises(ValueError, match="sync_every >= 1"):
-        FusedTrainer(p, "cql", capture="compile")
+        TorchLoop(p, "cql", capture="compile")
     with pytest.raises(ValueError, match="CUDA"):
-        FusedTrainer(p, "cql", sync_every=8, capture="cuda-graph")
+        TorchLoop(p, "cql", sync_every=8, capture="cuda-graph")
     with pytest.raises(ValueError, match="capture must be"):
-        FusedTrainer(p, "cql", sync_every=8, capture="graphs")
+        TorchLoop(p, "cql", sync_every=8, capture="graphs")
     with pytest.raises(ValueError, match="sync_every"):
-        FusedTrainer(p, "cql", sync_every=True)
+        TorchLoop(p, "cql", sync_every=True)
 
 
 @pytest.mark.slow  # 6-8 s on 2 shared cores: tracing the block (a compile test)

@@ -13,7 +13,7 @@ torch.set_num_threads(1)
 from iql_torch.cli import main  # noqa: E402
 from iql_torch.train import native  # noqa: E402
 from iql_torch.train import (  # noqa: E402
-    FusedTrainer, NativeRun, TrainingInterrupted, TrainSettings, load_checkpoint, train_checkpointed,
+    TorchLoop, NativeLoop, TrainingInterrupted, TrainSettings, load_checkpoint, train_checkpointed,
 )
 from iql_torch.world import GridProblem  # noqa: E402
 
@@ -48,15 +48,15 @@ def assert_same_result(a, b):
 def test_native_run_resumed_twice_equals_an_uninterrupted_run_and_the_torch_loop(cuts):
     p, s = _problem(), TrainSettings(max_episodes=60, repeat=3)
     ref = native.train_native(p, ALGOS, s, SEEDS)
-    torch_ref = FusedTrainer(p, ALGOS, s, seed=SEEDS, backend="torch").run()
+    torch_ref = TorchLoop(p, ALGOS, s, seed=SEEDS, backend="torch").run()
     assert_same_result(ref, torch_ref)
-    a = NativeRun(p, ALGOS, s, SEEDS)
+    a = NativeLoop(p, ALGOS, s, SEEDS)
     a.advance(cuts[0])
-    b = NativeRun(p, ALGOS, s, SEEDS)  # a fresh process, from the first interruption
+    b = NativeLoop(p, ALGOS, s, SEEDS)  # a fresh process, from the first interruption
     b.load_state_dict(a.state_dict())
     assert b.episodes_done == cuts[0] and b.steps_done == a.steps_done > 0
     b.advance(cuts[1])
-    c = NativeRun(p, ALGOS, s, SEEDS)
+    c = NativeLoop(p, ALGOS, s, SEEDS)
     c.load_state_dict(b.state_dict())
     res = c.run()
     assert_same_result(ref, res)
@@ -84,7 +84,7 @@ def test_train_checkpointed_native_stops_and_resumes_exactly(tmp_path):
     ck = tmp_path / "ck.pt"
     r0, t0 = train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck, every=50, run_config={"x": 1}, stop_after=200,
                                 backend="native")
-    assert r0 is None and isinstance(t0, NativeRun) and 200 <= t0.steps_done and not t0.done
+    assert r0 is None and isinstance(t0, NativeLoop) and 200 <= t0.steps_done and not t0.done
     d = load_checkpoint(ck)
     assert d["backend"] == "native" and d["state"]["episodes_done"] == t0.episodes_done
     r1, t1 = train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck, every=50, run_config={"x": 1}, stop_after=1,
@@ -110,7 +110,7 @@ def test_a_checkpoint_of_one_backend_is_refused_by_the_other(tmp_path):
     with pytest.raises(ValueError, match="written by the torch backend; this run uses native .*--backend torch"):
         train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_t, every=10, run_config={}, resume=True, backend="native")
     r, t = train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_t, every=10, run_config={}, resume=True, backend="auto")
-    assert isinstance(t, FusedTrainer) and t.done
+    assert isinstance(t, TorchLoop) and t.done
 
 
 TRAIN = ["train", "--map", "empty-8-8", "--start", "0,0", "--goal", "6,5", "--algo", "iql", "--seeds", "3",
@@ -237,11 +237,11 @@ def test_the_memory_estimate_matches_the_state_allocated(backend):
     p, s = prep.problem, prep.train_settings
     est = estimate_memory(p, s, backend)
     if backend == "torch":
-        t = FusedTrainer(p, prep.configs, s, seed=prep.seeds, backend="torch")
+        t = TorchLoop(p, prep.configs, s, seed=prep.seeds, backend="torch")
         measured = _state_bytes(v for _, _, _, v in t.build().tensors())
         state_est = est["total"]
     else:
-        r = NativeRun(p, prep.configs, s, prep.seeds)
+        r = NativeLoop(p, prep.configs, s, prep.seeds)
         r.advance(64)
         measured = _state_bytes([r.q, r.state, r.octile, *r.history()])
         measured += p.tables.n_maps * p.n_cells * (p.n_actions * 4 + 1)  # the C++ copy of the step tables

@@ -299,7 +299,7 @@ def test_native_rule_table_reads_the_rule_objects():
 
 
 def test_auto_backend_runs_custom_rules_on_torch():
-    from iql_torch.train import FusedTrainer, TrainSettings
+    from iql_torch.train import TorchLoop, TrainSettings
     from iql_torch.world import GridProblem
 
     p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=2)
@@ -307,15 +307,15 @@ def test_auto_backend_runs_custom_rules_on_torch():
     rules = HeuristicRules([_north, TowardGoal(1)])
     from iql_torch.train import SlowBackendWarning, native_available
 
-    auto = FusedTrainer(p, "iql", s, seed=3, rules=rules, backend="auto")
+    auto = TorchLoop(p, "iql", s, seed=3, rules=rules, backend="auto")
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
         res = auto.run()
     assert [type(x.message) for x in w] == ([SlowBackendWarning] if native_available() else [])
-    ref = FusedTrainer(p, "iql", s, seed=3, rules=rules, backend="torch").run()
+    ref = TorchLoop(p, "iql", s, seed=3, rules=rules, backend="torch").run()
     assert auto.native_result is None and torch.equal(res.q, ref.q)
     with pytest.raises(NotImplementedError, match="_north"):
-        FusedTrainer(p, "iql", s, seed=3, rules=rules, backend="native").run()
+        TorchLoop(p, "iql", s, seed=3, rules=rules, backend="native").run()
 
 
 def test_masked_argmax_ties_and_mask():

@@ -171,7 +171,7 @@ def test_torch_only_rooms_do_not_import_torchrl_or_tensordict():
         "import iql_torch.core.rng, iql_torch.core.grid, iql_torch.core.explore, iql_torch.core.td\n"
         "import iql_torch.core.backtrack, iql_torch.core.tracking\n"
         "import iql_torch.world, iql_torch.learn, iql_torch.train, iql_torch.train.native, iql_torch.viz\n"
-        "from iql_torch import FusedTrainer, GridProblem, load_shipped\n"
+        "from iql_torch import TorchLoop, GridProblem, load_shipped\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('torchrl', 'tensordict'))\n"
         "print(','.join(bad))\n"
     )

@@ -15,7 +15,7 @@ from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig, EpisodeTracker, resolv
 from iql_torch.core.explore import Schedule
 from iql_torch.core.grid import build_tables, reward_params
 from iql_torch.world import GridProblem
-from iql_torch.train import FusedTrainer, Phase, TrainSettings
+from iql_torch.train import TorchLoop, Phase, TrainSettings
 
 import helpers
 from helpers import assert_same_result
@@ -71,7 +71,7 @@ def problem(blocked_list, starts, goals, *, n_actions=8, cc=False, reward="octil
 
 def check_against_reference(p, blocked_list, starts, goals, algos, settings, seed, *, n_actions=8, cc=False,
                             reward="octile", max_steps=None, slip=0.0):
-    res = FusedTrainer(p, algos, settings, seed=seed, backend="torch").run()
+    res = TorchLoop(p, algos, settings, seed=seed, backend="torch").run()
     configs = resolve_algos(algos, p.batch)
     for b, c in enumerate(configs):
         blocked = blocked_list[b if len(blocked_list) > 1 else 0]
@@ -139,9 +139,9 @@ def test_four_actions_corner_cutting_per_env_maps_and_no_stop():
 
 def test_env_alone_equals_env_in_a_batch():
     starts, goals = [(0, 0)] * 4, [(5, 4)] * 4
-    batch = FusedTrainer(problem([MAZE], starts, goals), ["cql", "iql", "sarsa", "iql"],
+    batch = TorchLoop(problem([MAZE], starts, goals), ["cql", "iql", "sarsa", "iql"],
                          TrainSettings(max_episodes=60), seed=[5, 6, 7, 8], backend="torch").run()
-    alone = FusedTrainer(problem([MAZE], starts[:1], goals[:1]), "iql", TrainSettings(max_episodes=60), seed=[8], backend="torch").run()
+    alone = TorchLoop(problem([MAZE], starts[:1], goals[:1]), "iql", TrainSettings(max_episodes=60), seed=[8], backend="torch").run()
     assert torch.equal(batch.q[3], alone.q[0])
     for k, v in batch.metrics.items():  # every metric, its history included
         assert torch.equal(v[3].nan_to_num(-7.0), alone.metrics[k][0].nan_to_num(-7.0)), k
@@ -157,7 +157,7 @@ def test_sweep_timing_does_not_change_results():
     starts, goals = [(0, 0)] * 6, [(5, 4)] * 6
     algos = ["iql", "cql", "iql", "sarsa", "iql", "iql-no-heuristic"]
     runs = [
-        FusedTrainer(problem([MAZE], starts, goals), algos, TrainSettings(max_episodes=60, sweep_fraction=f), seed=2,
+        TorchLoop(problem([MAZE], starts, goals), algos, TrainSettings(max_episodes=60, sweep_fraction=f), seed=2,
                      backend="torch").run()
         for f in (0.0, 1.0)
     ]
@@ -168,7 +168,7 @@ def test_sweep_timing_does_not_change_results():
 def test_iql_learns_the_optimal_path_on_an_open_grid():
     # 4x5 open grid from (0,0) to (4,3): octile optimum 3 diagonals + 1 straight
     starts, goals = [(0, 0)] * 4, [(4, 3)] * 4
-    res = FusedTrainer(problem([OPEN], starts, goals), ["iql", "cql", "iql", "cql"],
+    res = TorchLoop(problem([OPEN], starts, goals), ["iql", "cql", "iql", "cql"],
                        TrainSettings(max_episodes=3000), seed=0).run()
     assert res.metrics["converged"].all()
     assert res.greedy.reached.all()
@@ -180,7 +180,7 @@ def test_iql_learns_the_optimal_path_on_an_open_grid():
 @pytest.mark.slow
 def test_converged_env_stops_learning_while_others_go_on():
     starts, goals = [(0, 0)] * 2, [(4, 3)] * 2
-    t = FusedTrainer(problem([OPEN], starts, goals), ["iql", "cql"], TrainSettings(max_episodes=3000), seed=0,
+    t = TorchLoop(problem([OPEN], starts, goals), ["iql", "cql"], TrainSettings(max_episodes=3000), seed=0,
                      backend="torch")
     while not bool(t.tracker.finished[0]):
         t.advance(1)  # the host loop: one step, and a waiting sweep done at once
@@ -229,11 +229,11 @@ def test_auto_backend_gives_the_torch_numbers():
     starts, goals = [(0, 0)] * 3, [(5, 4)] * 3
     p = problem([MAZE], starts, goals)
     s = TrainSettings(max_episodes=30, repeat=3)  # tests/test_native.py checks the two backends at length
-    auto = FusedTrainer(p, ["cql", "iql", "sarsa"], s, seed=4, backend="auto").run()
-    ref = FusedTrainer(p, ["cql", "iql", "sarsa"], s, seed=4, backend="torch").run()
+    auto = TorchLoop(p, ["cql", "iql", "sarsa"], s, seed=4, backend="auto").run()
+    ref = TorchLoop(p, ["cql", "iql", "sarsa"], s, seed=4, backend="torch").run()
     assert_same_result(auto, ref)
     with pytest.raises(ValueError, match="backend"):
-        FusedTrainer(p, "cql", s, backend="cuda")
+        TorchLoop(p, "cql", s, backend="cuda")
 
 
 def test_discounted_optimum_on_the_paper_map_is_the_shortest_path():

@@ -1,4 +1,4 @@
-"""The native (C++) per-env trainer against the pure-torch FusedTrainer: bit-identical
+"""The native (C++) per-env trainer against the pure-torch TorchLoop: bit-identical
 Q-tables and metrics on tiny hand-made maps, independence of batch and thread count,
 and clean refusals of what the native path does not run."""
 
@@ -15,7 +15,7 @@ from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig  # noqa: E402
 from iql_torch.core.explore import HeuristicRules, KeepHeading, Schedule, TowardGoal  # noqa: E402
 from iql_torch.core.grid import build_tables, reward_params  # noqa: E402
 from iql_torch.world import GridProblem, shortest_path_lengths  # noqa: E402
-from iql_torch.train import FusedTrainer, TrainSettings  # noqa: E402
+from iql_torch.train import TorchLoop, TrainSettings  # noqa: E402
 
 from helpers import assert_same_result as assert_same, grid  # noqa: E402
 
@@ -75,7 +75,7 @@ def grid_problem(tables, **fields) -> GridProblem:
 
 
 def both(p, algos, settings, seed=0, rules=None):
-    r1 = FusedTrainer(p, algos, settings, seed=seed, rules=rules, backend="torch").run()
+    r1 = TorchLoop(p, algos, settings, seed=seed, rules=rules, backend="torch").run()
     r2 = native.train_native(p, algos, settings, seed, rules=rules)
     assert_same(r1, r2)
     return r2
@@ -213,14 +213,14 @@ def test_paper_scale_iql_converges_to_the_shortest_path():
 def test_a_native_run_never_builds_the_torch_loops_state():
     p = GridProblem.build(MAP_A, starts=(0, 0), goals=(5, 4), batch_size=3)
     s = TrainSettings(max_episodes=60)
-    t = FusedTrainer(p, ["cql", "iql", "sarsa"], s, seed=4)
+    t = TorchLoop(p, ["cql", "iql", "sarsa"], s, seed=4)
     res = t.run()
     assert t.native_result is res and t.result() is res and t.done and t.run() is res
     assert t.state is None  # Q-table, chains, history, visits: never allocated
     assert t.q is res.q and t.wall_time == res.wall_time  # handed over, not copied
     with pytest.raises(RuntimeError, match="natively"):
         t.step()
-    ref = FusedTrainer(p, ["cql", "iql", "sarsa"], s, seed=4, backend="torch")
+    ref = TorchLoop(p, ["cql", "iql", "sarsa"], s, seed=4, backend="torch")
     assert ref.state is None
     assert ref.q.shape == (3, p.n_cells, 8) and ref.state is not None  # first access builds the state
     assert torch.equal(ref.run().q, res.q)
@@ -241,11 +241,11 @@ def test_one_backend_choice_for_the_trainer_and_batches():
         with pytest.raises(ValueError, match="use --backend torch"):
             resolve_backend("native", *bad)
     with pytest.raises(NativeUnavailable, match="use --backend torch"):
-        FusedTrainer(p, ["iql", "cql"], s, seed=1, rules=custom, backend="native").run()
-    auto = FusedTrainer(p, ["iql", "cql"], s, seed=1, rules=custom)  # custom rules: auto falls back to torch
+        TorchLoop(p, ["iql", "cql"], s, seed=1, rules=custom, backend="native").run()
+    auto = TorchLoop(p, ["iql", "cql"], s, seed=1, rules=custom)  # custom rules: auto falls back to torch
     got = auto.run()
     assert auto.native_result is None and auto.state is not None
-    assert_same(got, FusedTrainer(p, ["iql", "cql"], s, seed=1, rules=custom, backend="torch").run())
-    native_run = FusedTrainer(p, ["iql", "cql"], s, seed=1)
+    assert_same(got, TorchLoop(p, ["iql", "cql"], s, seed=1, rules=custom, backend="torch").run())
+    native_run = TorchLoop(p, ["iql", "cql"], s, seed=1)
     assert_same(native_run.run(), train_batch(p, ["iql", "cql"], s, 1, backend="auto").result)
     assert native_run.native_result is not None

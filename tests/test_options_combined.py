@@ -9,7 +9,7 @@ import torch
 torch.set_num_threads(1)
 
 from iql_torch.learn import ALGOS  # noqa: E402
-from iql_torch.train import FusedTrainer, TrainSettings, native  # noqa: E402
+from iql_torch.train import TorchLoop, TrainSettings, native  # noqa: E402
 from iql_torch.world import GridProblem  # noqa: E402
 
 from helpers import MAZE, assert_same_result  # noqa: E402
@@ -34,16 +34,16 @@ def _env():
 
 
 def _host():
-    return FusedTrainer(_env().problem, CONFIGS, SETTINGS, seed=5, backend="torch").run()
+    return TorchLoop(_env().problem, CONFIGS, SETTINGS, seed=5, backend="torch").run()
 
 
 def test_every_option_at_once_native_equals_torch():
     host = _host()
     if native.available():
-        assert_same_result(FusedTrainer(_env().problem, CONFIGS, SETTINGS, seed=5, backend="native").run(), host)
+        assert_same_result(TorchLoop(_env().problem, CONFIGS, SETTINGS, seed=5, backend="native").run(), host)
     # the plain IQL env is today's IQL, whatever its batch holds
     one = GridProblem.build(MAZE, starts=(0, 0), goals=GOALS[5], max_steps=40)
-    alone = FusedTrainer(one, [IQL], SETTINGS, seed=10, backend="torch").run()  # env 5 of seed 5: seed 10
+    alone = TorchLoop(one, [IQL], SETTINGS, seed=10, backend="torch").run()  # env 5 of seed 5: seed 10
     assert torch.equal(alone.q[0], host.q[5])
     assert int(host.metrics["total_steps"].max()) == 300  # some env spent the budget
 
@@ -54,18 +54,18 @@ def test_every_option_at_once_in_the_sync_free_mode_and_the_torchrl_pipeline():
 
     host = _host()
     env = _env()
-    assert_same_result(FusedTrainer(env.problem, CONFIGS, SETTINGS, seed=5, backend="torch", sync_every=3).run(), host)
+    assert_same_result(TorchLoop(env.problem, CONFIGS, SETTINGS, seed=5, backend="torch", sync_every=3).run(), host)
     assert_same_result(train_torchrl(env, CONFIGS, SETTINGS, seed=5), host)
 
 
 @pytest.mark.skipif(not native.available(), reason="native trainer unavailable")
 def test_a_combined_run_resumes_exactly_in_native_chunks():
     env = _env()
-    whole = native.NativeRun(env.problem, CONFIGS, SETTINGS, 5)
+    whole = native.NativeLoop(env.problem, CONFIGS, SETTINGS, 5)
     whole.advance(12)
-    part = native.NativeRun(env.problem, CONFIGS, SETTINGS, 5)
+    part = native.NativeLoop(env.problem, CONFIGS, SETTINGS, 5)
     part.advance(7)
-    again = native.NativeRun(env.problem, CONFIGS, SETTINGS, 5)
+    again = native.NativeLoop(env.problem, CONFIGS, SETTINGS, 5)
     again.load_state_dict(part.state_dict())
     again.advance(5)
     assert_same_result(again.result(), whole.result())

@@ -14,7 +14,7 @@ import torch
 from iql_torch.core.td import expected_sarsa_target
 from iql_torch.experiments import plain_loop
 from iql_torch.experiments.plain_loop import expected_value, run_plain
-from iql_torch.train import FusedTrainer, TrainSettings
+from iql_torch.train import TorchLoop, TrainSettings
 from iql_torch.world import GridProblem, load_shipped
 
 torch.set_num_threads(1)
@@ -47,7 +47,7 @@ def test_plain_loop_runs_follow_the_librarys_distribution(algo, max_steps):
                        max_steps=max_steps) for s in range(n)]
     cap = {} if max_steps is None else {"max_steps": max_steps}
     p = GridProblem.build(grid, starts=row.start, goals=row.goal, batch_size=n, **cap)
-    lib = FusedTrainer(p, algo, TrainSettings(max_episodes=episodes, history=False), seed=1000).run().metrics
+    lib = TorchLoop(p, algo, TrainSettings(max_episodes=episodes, history=False), seed=1000).run().metrics
     for key in ("total_steps", "episodes"):
         z = _z([float(r[key]) for r in plain], lib[key].double().tolist())
         assert z < 4.5, f"{algo} {key}: plain and library means differ by {z:.1f} standard errors"

@@ -19,7 +19,7 @@ from iql_torch.world import GridMap  # noqa: E402
 from iql_torch.world import GridProblem  # noqa: E402
 from iql_torch.experiments import ProgressBar, ReproduceSettings, algo_configs, prepare, run_reproduction, summarise
 from iql_torch.train import load_checkpoint, subset_problem, train_batch, train_checkpointed
-from iql_torch.train import FusedTrainer, TrainSettings  # noqa: E402
+from iql_torch.train import TorchLoop, TrainSettings  # noqa: E402
 
 from helpers import assert_same_result  # noqa: E402
 
@@ -87,7 +87,7 @@ def test_checkpoint_resume_equals_an_uninterrupted_run(tmp_path):
     p = _problem(3)
     s = TrainSettings(max_episodes=25)
     algos, seeds = ["iql", "cql", "sarsa"], [4, 5, 6]
-    ref = FusedTrainer(p, algos, s, seed=seeds, backend="torch").run()
+    ref = TorchLoop(p, algos, s, seed=seeds, backend="torch").run()
     ck = tmp_path / "ck.pt"
     r0, t0 = train_checkpointed(p, algos, s, seeds, checkpoint=ck, every=97, run_config={"x": 1}, stop_after=300)
     assert r0 is None and t0.steps_done == 300 and ck.is_file()

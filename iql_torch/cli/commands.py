@@ -170,7 +170,7 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
         ProgressBar, check_out_dir, copy_config_file, finish, format_table, json_clean, plural, prepare, results_dict,
         write_atomic, write_toml,
     )
-    from iql_torch.train import BatchRun, NativeRun, TrainingInterrupted, load_checkpoint, train_batch, train_checkpointed
+    from iql_torch.train import BatchRun, NativeLoop, TrainingInterrupted, load_checkpoint, train_batch, train_checkpointed
 
     _threads(opts)
     check_out_dir(opts["out"], "--out")  # before any training, not after it
@@ -216,7 +216,7 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
             print(f"stopped after {trainer.steps_done} steps; checkpoint {ck} written; continue with:\n"
                   f"  {_resume_command(opts, ck)}")
             return 0
-        used = "native" if isinstance(trainer, NativeRun) else "torch"
+        used = "native" if isinstance(trainer, NativeLoop) else "torch"
         batch = BatchRun(result, used, result.wall_time, [(list(range(prep.problem.batch)), result.wall_time)])
     else:
         batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=backend,

@@ -27,7 +27,7 @@ import time
 import torch
 
 from iql_torch.learn import illegal_slots
-from iql_torch.train import BatchRun, NativeRun, train_batch
+from iql_torch.train import BatchRun, NativeLoop, train_batch
 from iql_torch.world import MapFilePool, distance_to_goal, shortest_path
 
 from .evaluate import evaluate_policy
@@ -65,7 +65,7 @@ def retrain(old, new, start, goal, algo: str, overrides: dict, seeds: int) -> di
     first = train_batch(prep_old.problem, prep_old.configs, prep_old.train_settings, prep_old.seeds, backend="auto")
     prep = prepare(ReproduceSettings(map=new, **kw))
     scratch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend="auto")
-    run = NativeRun(prep.problem, prep.configs, prep.train_settings, prep.seeds)
+    run = NativeLoop(prep.problem, prep.configs, prep.train_settings, prep.seeds)
     q = first.result.q.clone()
     idx, val = illegal_slots(prep.problem, run.q)  # the new map's illegal moves keep their initial values
     q.view(-1)[idx] = val

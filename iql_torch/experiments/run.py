@@ -10,7 +10,7 @@
 
 :func:`~iql_torch.train.resolve_backend` is the one place that picks the backend. By default
 the whole batch is ONE batched run on every backend: one lockstep
-:class:`~iql_torch.train.FusedTrainer` on torch, one native call on the native backend.
+:class:`~iql_torch.train.TorchLoop` on torch, one native call on the native backend.
 The native trainer runs in chunks of episodes and reports progress after each; ``chunks``
 (``--chunks K``) asks for K sub-batches run one after another. Envs are independent (each
 env's random stream is keyed by its own seed and step counter), so the numbers are

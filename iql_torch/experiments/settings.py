@@ -105,7 +105,7 @@ class ReproduceSettings:
             contiguous parts. The numbers do not depend on it; the torch backend ignores it.
         capture: ``"none"``, ``"cuda-graph"`` or ``"compile"``: the torch backend runs
             sync-free blocks of 8 steps captured (see
-            :class:`~iql_torch.train.FusedTrainer`); same numbers. Anything but
+            :class:`~iql_torch.train.TorchLoop`); same numbers. Anything but
             ``"none"`` selects the torch backend under ``backend="auto"``.
 
     Example:

@@ -1,4 +1,4 @@
-"""Training drivers (torch only): the fused torch loop, captured blocks, checkpoints, the
+"""Training drivers (torch only): the torch loop, captured blocks, checkpoints, the
 native backend and the ONE place that picks a backend.
 
 Modules, lowest first (a module imports only those before it):
@@ -11,13 +11,13 @@ Modules, lowest first (a module imports only those before it):
 * :mod:`.settings` -- :class:`TrainSettings` (the run's defaults), :func:`per_env_seeds`,
   :data:`SYNC_EVERY`, :data:`CHECK_EVERY`, :func:`bounded_threads`, :func:`check_memory`;
 * :mod:`.results` -- :class:`TrainResult` and :func:`make_result` (every driver reports alike);
-* :mod:`.native` -- the compiled per-env trainer (:func:`~.native.train_native`, :class:`NativeRun`: in
+* :mod:`.native` -- the compiled per-env trainer (:func:`~.native.train_native`, :class:`NativeLoop`: in
   chunks of episodes, its state in and out);
 * :mod:`.backend` -- :func:`resolve_backend` (torch or native), :func:`capture_kwargs`,
   :class:`NativeUnavailable`;
 * :mod:`.state` -- :class:`LoopState` (the torch loop's state, its checkpoint) and :class:`Phase`;
 * :mod:`.capture` -- captured sync-free blocks (CUDA graphs, ``torch.compile``);
-* :mod:`.loop` -- :class:`FusedTrainer`, the lockstep torch loop;
+* :mod:`.loop` -- :class:`TorchLoop`, the lockstep torch loop;
 * :mod:`.batch` -- :func:`train_batch` (a batch on the chosen backend, in sub-batches);
 * :mod:`.checkpoint` -- checkpoint files of either backend and :func:`train_checkpointed`.
 
@@ -25,7 +25,7 @@ Example:
     >>> import torch
     >>> from iql_torch.world import GridProblem
     >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=2)
-    >>> r = FusedTrainer(p, ["cql", "iql"], TrainSettings(max_episodes=200), seed=0).run()
+    >>> r = TorchLoop(p, ["cql", "iql"], TrainSettings(max_episodes=200), seed=0).run()
     >>> r.greedy.reached.tolist()
     [True, True]
 """
@@ -38,8 +38,8 @@ from .checkpoint import (
     CHECKPOINT_FORMAT, TrainingInterrupted, check_checkpoint_config, load_checkpoint, q_init_record, save_checkpoint,
     train_checkpointed, validate_state,
 )
-from .loop import FusedTrainer
-from .native import NativeRun
+from .loop import TorchLoop
+from .native import NativeLoop
 from .neural_settings import NeuralSettings
 from .neural_limits import check_neural_run, net_cost
 from .native import available as native_available

@@ -1,6 +1,6 @@
 """The ONE place that picks a backend: :func:`resolve_backend` (torch or native).
 
-:class:`~iql_torch.train.FusedTrainer` (its ``backend=`` argument) and
+:class:`~iql_torch.train.TorchLoop` (its ``backend=`` argument) and
 :func:`~iql_torch.train.train_batch` both ask :func:`resolve_backend`;
 :func:`capture_kwargs` turns a ``--capture`` choice into the torch loop's keywords.
 
@@ -111,7 +111,7 @@ def resolve_backend(backend: str, problem: GridProblem, rules: HeuristicRules | 
 
 
 def capture_kwargs(capture: str, backend: str = "auto") -> dict:
-    """:class:`~iql_torch.train.FusedTrainer` keywords for a ``--capture`` choice (``{}`` for none).
+    """:class:`~iql_torch.train.TorchLoop` keywords for a ``--capture`` choice (``{}`` for none).
 
     A captured run is the torch loop's sync-free mode in blocks of
     :data:`~iql_torch.train.SYNC_EVERY` steps.
@@ -131,7 +131,7 @@ def capture_kwargs(capture: str, backend: str = "auto") -> dict:
 
 def plan_run(problem: GridProblem, settings: TrainSettings, backend: str = "auto", capture: str = "none",
              configs=None) -> tuple[str, dict]:
-    """``(backend used, FusedTrainer capture keywords)`` for a run, after its memory check.
+    """``(backend used, TorchLoop capture keywords)`` for a run, after its memory check.
 
     What :func:`~iql_torch.train.train_batch` and :func:`~iql_torch.train.train_checkpointed`
     both decide: a capture mode means the torch loop (and is an error with

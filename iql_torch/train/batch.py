@@ -18,8 +18,8 @@ from iql_torch.learn import AlgoConfig, GreedyPaths, resolve_algos
 from iql_torch.world import GridProblem
 
 from .backend import plan_run
-from .loop import FusedTrainer
-from .native import NativeRun
+from .loop import TorchLoop
+from .native import NativeLoop
 from .results import TrainResult
 from .settings import Deadline, TrainSettings, per_env_seeds
 
@@ -142,7 +142,7 @@ def train_batch(
     """Train a batch on the chosen backend; identical numbers on either.
 
     Args:
-        problem, configs, settings, seeds: as for :class:`~iql_torch.train.FusedTrainer`.
+        problem, configs, settings, seeds: as for :class:`~iql_torch.train.TorchLoop`.
         backend: ``auto`` / ``torch`` / ``native`` (see :func:`resolve_backend`).
         progress: ``progress(fraction, text)``, called now and then.
         groups: env index groups (e.g. one per algorithm); on the native backend each
@@ -173,7 +173,7 @@ def train_batch(
     seed_t = per_env_seeds(seeds, b).cpu()
     used, graph = plan_run(problem, settings, backend, capture, configs=cfgs)
     if used == "torch":
-        trainer = FusedTrainer(problem, cfgs, settings, seed=seed_t.tolist(), backend="torch", **graph)
+        trainer = TorchLoop(problem, cfgs, settings, seed=seed_t.tolist(), backend="torch", **graph)
         cb = None
         if progress is not None:
             progress(0.0, "")
@@ -197,7 +197,7 @@ def train_batch(
     for part in parts:
         sub = subset_problem(problem, part)
         t0 = time.perf_counter()
-        run = NativeRun(sub, [cfgs[i] for i in part], settings, seeds=seed_t[part].tolist())
+        run = NativeLoop(sub, [cfgs[i] for i in part], settings, seeds=seed_t[part].tolist())
         on_chunk = None
         if progress is not None:
             def on_chunk(nr, done=done, converged=converged, n=len(part)):
@@ -215,7 +215,7 @@ def train_batch(
     return BatchRun(res, "native", res.wall_time, times)
 
 
-def _torch_progress(trainer: FusedTrainer) -> tuple[float, str]:
+def _torch_progress(trainer: TorchLoop) -> tuple[float, str]:
     tr = trainer.tracker
     e = tr.max_episodes
     used = (tr.episode - 1).clamp(0, e).to(torch.float64) / e

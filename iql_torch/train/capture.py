@@ -28,7 +28,7 @@ import torch
 __all__ = ["CapturedBlock", "SyncFreeBlocks", "pin", "restore", "held_tensors", "CAPTURE_MODES"]
 
 CAPTURE_MODES = ("cuda-graph", "compile")
-"""How a block can be captured (``FusedTrainer(capture=...)``; None: eager)."""
+"""How a block can be captured (``TorchLoop(capture=...)``; None: eager)."""
 
 Pins = list[tuple[object, str, torch.Tensor]]
 
@@ -163,12 +163,12 @@ class CapturedBlock:
 
 class SyncFreeBlocks:
     """The sync-free mode's blocks, eager or captured: the part of
-    :class:`~iql_torch.train.FusedTrainer` that runs ``sync_every`` steps and their booking
+    :class:`~iql_torch.train.TorchLoop` that runs ``sync_every`` steps and their booking
     as one unit (a mixin: it uses the trainer's state, tables, ``_step`` and ``_book``).
 
     Example:
-        >>> from iql_torch.train import FusedTrainer
-        >>> issubclass(FusedTrainer, SyncFreeBlocks)
+        >>> from iql_torch.train import TorchLoop
+        >>> issubclass(TorchLoop, SyncFreeBlocks)
         True
     """
 

@@ -1,7 +1,7 @@
 """Checkpoints of either backend: atomic writes, format checks and checkpointed training.
 
-A checkpoint holds one backend's state: the torch loop's (:meth:`FusedTrainer.state_dict`)
-or the native run's (:meth:`~iql_torch.train.native.NativeRun.state_dict`); the other
+A checkpoint holds one backend's state: the torch loop's (:meth:`TorchLoop.state_dict`)
+or the native run's (:meth:`~iql_torch.train.native.NativeLoop.state_dict`); the other
 backend refuses it. :func:`train_checkpointed` trains on either, writes a checkpoint every
 so many steps, and on Ctrl-C writes a last one and raises :class:`TrainingInterrupted`.
 """
@@ -24,8 +24,8 @@ from iql_torch.world import GridProblem
 
 from .backend import plan_run
 from .batch import _done_text, _torch_progress
-from .loop import FusedTrainer
-from .native import STATE_COLUMNS, NativeRun
+from .loop import TorchLoop
+from .native import STATE_COLUMNS, NativeLoop
 from .results import TrainResult
 from .settings import Deadline, TrainSettings, per_env_seeds
 
@@ -60,10 +60,10 @@ class TrainingInterrupted(KeyboardInterrupt):
 
 
 def _backend_of(trainer) -> str:
-    return "native" if isinstance(trainer, NativeRun) else "torch"
+    return "native" if isinstance(trainer, NativeLoop) else "torch"
 
 
-def save_checkpoint(path, trainer: "FusedTrainer | NativeRun", config: dict) -> Path:
+def save_checkpoint(path, trainer: "TorchLoop | NativeLoop", config: dict) -> Path:
     """Write the trainer's ``state_dict()``, its backend, the run's config and its configs' ``q_init``
     (:func:`q_init_record`) atomically.
 
@@ -74,7 +74,7 @@ def save_checkpoint(path, trainer: "FusedTrainer | NativeRun", config: dict) -> 
     Example:
         >>> import tempfile, torch
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
-        >>> t = FusedTrainer(p, "iql", backend="torch"); _ = t.run(max_steps=5)
+        >>> t = TorchLoop(p, "iql", backend="torch"); _ = t.run(max_steps=5)
         >>> f = save_checkpoint(Path(tempfile.mkdtemp()) / "ck.pt", t, {"algo": "iql"})
         >>> d = load_checkpoint(f); d["backend"], d["state"]["steps_done"]
         ('torch', 5)
@@ -207,7 +207,7 @@ def validate_state(backend: str, state: dict, problem: GridProblem, settings: Tr
     Example:
         >>> import torch
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
-        >>> t = FusedTrainer(p, "iql", backend="torch"); _ = t.run(max_steps=5)
+        >>> t = TorchLoop(p, "iql", backend="torch"); _ = t.run(max_steps=5)
         >>> st = t.state_dict(); st["cell"][0] = 9
         >>> validate_state("torch", st, p, TrainSettings(), "ck.pt")
         Traceback (most recent call last):
@@ -285,7 +285,7 @@ def _deferred_sigint():
         signal.signal(signal.SIGINT, old)
 
 
-def _native_text(run: NativeRun) -> str:
+def _native_text(run: NativeLoop) -> str:
     f, c = run.column("finished"), run.column("converged")
     return (f"episode {run.episodes_done}/{run.settings.max_episodes}, runs finished {int((f != 0).sum())}/{f.numel()}, "
             f"converged {int((c != 0).sum())}")
@@ -305,7 +305,7 @@ def train_checkpointed(
     progress: "Callable[[float, str], None] | None" = None,
     capture: str = "none",
     backend: str = "torch",
-) -> "tuple[TrainResult | None, FusedTrainer | NativeRun]":
+) -> "tuple[TrainResult | None, TorchLoop | NativeLoop]":
     """Train on either backend, writing a checkpoint every ``every`` steps; exact resume.
 
     ``backend``: ``torch`` (the lockstep loop; ``every`` counts lockstep steps, progress
@@ -328,7 +328,7 @@ def train_checkpointed(
         >>> s = TrainSettings(max_episodes=20); ck = Path(tempfile.mkdtemp()) / "ck.pt"
         >>> r0, _ = train_checkpointed(p, ["iql"], s, 0, checkpoint=ck, every=25, run_config={}, stop_after=60)
         >>> r1, _ = train_checkpointed(p, ["iql"], s, 0, checkpoint=ck, every=50, run_config={}, resume=True)
-        >>> ref = FusedTrainer(p, "iql", s, seed=0, backend="torch").run()
+        >>> ref = TorchLoop(p, "iql", s, seed=0, backend="torch").run()
         >>> r0 is None, bool(torch.equal(r1.q, ref.q))
         (True, True)
     """
@@ -351,9 +351,9 @@ def train_checkpointed(
                          f"(resume it with --backend {data['backend']})")
     seed_list = per_env_seeds(seeds, problem.batch).tolist()
     if used == "native":
-        trainer = NativeRun(problem, configs, settings, seed_list)
+        trainer = NativeLoop(problem, configs, settings, seed_list)
     else:
-        trainer = FusedTrainer(problem, configs, settings, seed=seed_list, backend="torch", **graph)
+        trainer = TorchLoop(problem, configs, settings, seed=seed_list, backend="torch", **graph)
     if data is not None:
         validate_state(used, data["state"], problem, settings, checkpoint)
         _check_fixed_entries(data["state"], trainer.state_dict(), checkpoint)

@@ -1,6 +1,6 @@
-"""The fused batched trainer: the same core functions, called directly on tensors.
+"""The torch loop: a batch of tabular learners in lockstep, the core functions called directly on tensors.
 
-:class:`FusedTrainer` runs a whole batch of tabular learners (any mix of CQL, SARSA,
+:class:`TorchLoop` runs a whole batch of tabular learners (any mix of CQL, SARSA,
 IQL and ablations, seeds, maps, starts and goals) in lockstep with no TensorDict work
 per step. It calls exactly the functions the TorchRL shell calls
 (:func:`~iql_torch.core.grid.transition`, :class:`~iql_torch.learn.Explorer`,
@@ -17,7 +17,7 @@ Example:
     >>> import torch
     >>> from iql_torch.world import GridProblem
     >>> p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=2)
-    >>> res = FusedTrainer(p, ["cql", "iql"], TrainSettings(max_episodes=300), seed=0).run()
+    >>> res = TorchLoop(p, ["cql", "iql"], TrainSettings(max_episodes=300), seed=0).run()
     >>> res.greedy.reached.tolist()
     [True, True]
 """
@@ -42,7 +42,7 @@ from .results import TrainResult, make_result
 from .settings import CHECK_EVERY, SYNC_EVERY, Deadline, TrainSettings, per_env_seeds
 from .state import LoopState, Phase, StepTables
 
-__all__ = ["FusedTrainer"]
+__all__ = ["TorchLoop"]
 
 # the phases as plain ints: torch.compile traces these, not enum members
 ACTING, FINISHED, SWEEPING, SWEPT = int(Phase.ACTING), int(Phase.FINISHED), int(Phase.SWEEPING), int(Phase.SWEPT)
@@ -51,8 +51,8 @@ ENDED, ENDED_AT_GOAL = int(Phase.ENDED), int(Phase.ENDED_AT_GOAL)
 _NATIVE_DONE = "this trainer already ran natively; its step-by-step state is not available"
 
 
-class FusedTrainer(SyncFreeBlocks):
-    """Train a batch of tabular learners in one fused loop.
+class TorchLoop(SyncFreeBlocks):
+    """Train a batch of tabular learners in lockstep on plain tensors (the torch loop).
 
     Args:
         problem: the batch of grid problems (:class:`~iql_torch.world.problem.GridProblem`).
@@ -89,7 +89,7 @@ class FusedTrainer(SyncFreeBlocks):
 
     Example:
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
-        >>> t = FusedTrainer(p, "iql", TrainSettings(max_episodes=200), seed=1)
+        >>> t = TorchLoop(p, "iql", TrainSettings(max_episodes=200), seed=1)
         >>> r = t.run()
         >>> bool(r.metrics["converged"][0]), r.greedy.moves.tolist()
         (True, [2])
@@ -109,7 +109,7 @@ class FusedTrainer(SyncFreeBlocks):
     ):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be 'auto', 'torch' or 'native', got {backend!r}")
-        problem.check_fixed_goals("the fused trainer")
+        problem.check_fixed_goals("the torch loop")
         if sync_every is None:
             sync_every = 0 if problem.device.type == "cpu" else SYNC_EVERY
         if isinstance(sync_every, bool) or int(sync_every) != sync_every or sync_every < 0:
@@ -145,7 +145,7 @@ class FusedTrainer(SyncFreeBlocks):
 
         Example:
             >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
-            >>> t = FusedTrainer(p, "iql", backend="torch")
+            >>> t = TorchLoop(p, "iql", backend="torch")
             >>> t.state is None, t.build() is t.build() is t.state, t.state.phase.tolist()
             (True, True, [0])
         """
@@ -269,7 +269,7 @@ class FusedTrainer(SyncFreeBlocks):
 
         Example:
             >>> p = GridProblem.build(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1))
-            >>> t = FusedTrainer(p, "cql", backend="torch"); t.step()
+            >>> t = TorchLoop(p, "cql", backend="torch"); t.step()
             >>> t.steps_done, t.state.counter.tolist()
             (1, [1])
         """
@@ -322,7 +322,7 @@ class FusedTrainer(SyncFreeBlocks):
         done = act & (term | trunc)
         s.phase.masked_fill_(done, ENDED).masked_fill_(done & term, ENDED_AT_GOAL)
 
-    def run(self, max_steps: int | None = None, progress: Callable[["FusedTrainer"], None] | None = None,
+    def run(self, max_steps: int | None = None, progress: Callable[["TorchLoop"], None] | None = None,
             check_every: int = CHECK_EVERY) -> TrainResult:
         """Train until every env has finished (or ``max_steps`` lockstep steps).
 
@@ -333,7 +333,7 @@ class FusedTrainer(SyncFreeBlocks):
 
         Example:
             >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
-            >>> t = FusedTrainer(p, "iql", TrainSettings(max_episodes=30), backend="torch")
+            >>> t = TorchLoop(p, "iql", TrainSettings(max_episodes=30), backend="torch")
             >>> _ = t.run(max_steps=10); t.steps_done, t.done
             (10, False)
             >>> t.run().greedy.reached.tolist(), t.done
@@ -347,7 +347,7 @@ class FusedTrainer(SyncFreeBlocks):
         self.advance(max_steps, progress, check_every)
         return self.result()
 
-    def advance(self, max_steps: int | None = None, progress: Callable[["FusedTrainer"], None] | None = None,
+    def advance(self, max_steps: int | None = None, progress: Callable[["TorchLoop"], None] | None = None,
                 check_every: int = CHECK_EVERY) -> int:
         """:meth:`run` without the final :meth:`result` (the torch loop only); returns the steps taken.
 
@@ -358,7 +358,7 @@ class FusedTrainer(SyncFreeBlocks):
 
         Example:
             >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
-            >>> FusedTrainer(p, "iql", backend="torch", sync_every=4).advance(6)
+            >>> TorchLoop(p, "iql", backend="torch", sync_every=4).advance(6)
             6
         """
         s = self.build()
@@ -438,8 +438,8 @@ class FusedTrainer(SyncFreeBlocks):
 
         Example:
             >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
-            >>> a = FusedTrainer(p, "iql", seed=0); _ = a.run(max_steps=20)
-            >>> b = FusedTrainer(p, "iql", seed=0); b.load_state_dict(a.state_dict())
+            >>> a = TorchLoop(p, "iql", seed=0); _ = a.run(max_steps=20)
+            >>> b = TorchLoop(p, "iql", seed=0); b.load_state_dict(a.state_dict())
             >>> bool(torch.equal(a.q, b.q)) and a.steps_done == b.steps_done
             True
         """

@@ -46,9 +46,9 @@ class TrainResult:
 
     Example:
         >>> from iql_torch.world import GridProblem
-        >>> from iql_torch.train import FusedTrainer
+        >>> from iql_torch.train import TorchLoop
         >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
-        >>> r = FusedTrainer(p, "iql", TrainSettings(max_episodes=5), backend="torch").run()
+        >>> r = TorchLoop(p, "iql", TrainSettings(max_episodes=5), backend="torch").run()
         >>> r.algos, sorted(r.metrics)[:3], r.q.shape
         (['iql'], ['converged', 'converged_episode', 'episodes'], torch.Size([1, 4, 8]))
     """

@@ -17,10 +17,10 @@ The room sits above ``train`` (it re-runs one env for the learning snapshots) an
 
 Example:
     >>> import torch
-    >>> from iql_torch.train import FusedTrainer, TrainSettings
+    >>> from iql_torch.train import TorchLoop, TrainSettings
     >>> from iql_torch.world import GridProblem
     >>> p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3))
-    >>> r = FusedTrainer(p, "iql", TrainSettings(max_episodes=100), seed=0).run()
+    >>> r = TorchLoop(p, "iql", TrainSettings(max_episodes=100), seed=0).run()
     >>> greedy_actions(r, p)[0, 3, 3].item(), tuple(state_values(r, p).shape)   # no action at the goal
     (-1, (1, 4, 4))
     >>> fig = heatmap_figure(r, p)

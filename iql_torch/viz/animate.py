@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from iql_torch.learn import resolve_algos
-from iql_torch.train import FusedTrainer, NativeRun, TrainSettings, per_env_seeds, resolve_backend, subset_problem
+from iql_torch.train import TorchLoop, NativeLoop, TrainSettings, per_env_seeds, resolve_backend, subset_problem
 from iql_torch.core.files import write_atomic
 from iql_torch.world import AGENT, GridProblem
 
@@ -213,7 +213,7 @@ def learning_snapshots(problem: GridProblem, configs, settings: TrainSettings | 
     """Q-tables of env ``env`` after 0, N, 2N, ... episodes and at its end (``every`` = N).
 
     Trains env ``env`` of the batch alone, again, with its own config and seed (``configs``
-    and ``seeds`` as for :class:`~iql_torch.train.FusedTrainer`, for the whole batch): its
+    and ``seeds`` as for :class:`~iql_torch.train.TorchLoop`, for the whole batch): its
     numbers are those it had in the batch. On the native backend a snapshot is taken
     exactly every N episodes; on the torch loop after the first step at which N more
     episodes have ended (the snapshot's ``episodes`` says which).
@@ -234,13 +234,13 @@ def learning_snapshots(problem: GridProblem, configs, settings: TrainSettings | 
     used = resolve_backend(backend, sub)
     snaps = []
     if used == "native":
-        run = NativeRun(sub, cfg, settings, seed)
+        run = NativeLoop(sub, cfg, settings, seed)
         snaps.append(Snapshot(0, run.q[0].clone()))
         while not run.done:
             run.advance(every)
             snaps.append(Snapshot(int(run.episodes_run[0]), run.q[0].clone()))
         return snaps
-    trainer = FusedTrainer(sub, cfg, settings, seed=seed, backend="torch")
+    trainer = TorchLoop(sub, cfg, settings, seed=seed, backend="torch")
     snaps.append(Snapshot(0, trainer.q[0].clone()))
     mark = every
     while not trainer.done:

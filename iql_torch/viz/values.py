@@ -4,7 +4,7 @@ A *value source* is anything that maps observations to action values:
 
 * a Q-table tensor ``[S, A]`` (one env) or ``[B, S, A]`` (a batch);
 * an object with a ``q`` tensor attribute (a :class:`~iql_torch.train.TrainResult`, a
-  :class:`~iql_torch.train.FusedTrainer`, a :class:`~iql_torch.train.NativeRun`);
+  :class:`~iql_torch.train.TorchLoop`, a :class:`~iql_torch.train.NativeLoop`);
 * a callable ``f(cells) -> action values``: it gets int64 ``cells [B, S]`` (every flat
   cell ``row * width + col`` of the map, for each env of the problem) and returns
   ``[B, S, A]`` (a neural Q-network, a TorchRL module behind a one-line adapter, see the

@@ -1,6 +1,6 @@
-"""A native (C++) per-env trainer that gives the same numbers as :class:`~iql_torch.train.FusedTrainer`.
+"""A native (C++) per-env trainer that gives the same numbers as :class:`~iql_torch.train.TorchLoop`.
 
-The pure-torch fused trainer advances a whole batch in lockstep and pays a few hundred
+The torch loop (:class:`~iql_torch.train.TorchLoop`) advances a whole batch in lockstep and pays a few hundred
 microseconds of operator overhead per step. Here each env is instead trained on
 its own by a compiled loop (``fused.cpp``) with its Q-table in cache,
 envs spread over threads (``torch.get_num_threads()``). Because every random draw is
@@ -14,13 +14,13 @@ a folder of ``$IQL_TORCH_NATIVE_DIR`` (default ``~/.cache/iql_torch/native``) ke
 source hash and the torch version (:func:`build_dir`; built in a temporary folder, then
 renamed), and registered as the operator ``torch.ops.iql_torch_native.train``.
 
-Supported: everything the fused trainer runs on the CPU with the default heuristic rule
+Supported: everything the torch loop runs on the CPU with the default heuristic rule
 set or any rule set built from :class:`~iql_torch.core.explore.TowardGoal` and
 :class:`~iql_torch.core.explore.KeepHeading`. Anything else (other rules, a non-CPU
 problem) raises :class:`NotImplementedError` so callers can fall back to torch.
 
-:class:`NativeRun` runs in chunks of episodes and hands its state (tensors) in and out:
-progress between chunks, checkpoints (:meth:`NativeRun.state_dict`) and exact resume.
+:class:`NativeLoop` runs in chunks of episodes and hands its state (tensors) in and out:
+progress between chunks, checkpoints (:meth:`NativeLoop.state_dict`) and exact resume.
 
 Example:
     >>> import torch
@@ -60,7 +60,7 @@ from ..settings import Deadline, TrainSettings, available_memory, per_env_seeds
 from .inputs import _algo_tensors, _cpu_long, _move_lengths, rule_table, unsupported
 from .planning import load_model, model_args, model_state, new_model
 
-__all__ = ["available", "load_error", "train_native", "NativeRun", "STATE_COLUMNS", "rule_table", "build_dir",
+__all__ = ["available", "load_error", "train_native", "NativeLoop", "STATE_COLUMNS", "rule_table", "build_dir",
            "unsupported"]
 
 _SOURCE = Path(__file__).with_name("fused.cpp")
@@ -171,17 +171,17 @@ def load_error() -> BaseException | None:
 
 STATE_COLUMNS = ("converged", "converged_episode", "episode", "successes", "total_steps", "last_moves", "cell",
                  "finished", "counter", "streak", "path_hash1", "path_hash2", "path_length")
-"""The columns of :attr:`NativeRun.state` (int64 [B, 13]): what an env carries from one episode to the next.
+"""The columns of :attr:`NativeLoop.state` (int64 [B, 13]): what an env carries from one episode to the next.
 ``episode`` is the next episode to run (the last one run once ``finished``), as the torch tracker counts."""
 
 _COL = {k: i for i, k in enumerate(STATE_COLUMNS)}
 FIRST_CHUNK = 64
-"""Episodes of a :class:`NativeRun`'s first chunk in :meth:`NativeRun.run`; later chunks double."""
+"""Episodes of a :class:`NativeLoop`'s first chunk in :meth:`NativeLoop.run`; later chunks double."""
 TIME_CHECK = 0.25
-"""Seconds a chunk of :meth:`NativeRun.run` aims at under a time limit (the limit is checked between chunks)."""
+"""Seconds a chunk of :meth:`NativeLoop.run` aims at under a time limit (the limit is checked between chunks)."""
 
 
-class NativeRun:
+class NativeLoop:
     """A native training run in chunks of episodes, its state held as tensors.
 
     :meth:`advance` runs every unfinished env through the next ``episodes`` episodes (one
@@ -205,8 +205,8 @@ class NativeRun:
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=2)
         >>> s = TrainSettings(max_episodes=40)
         >>> if available():
-        ...     a = NativeRun(p, ["cql", "iql"], s, seeds=3); _ = a.advance(7)
-        ...     b = NativeRun(p, ["cql", "iql"], s, seeds=3); b.load_state_dict(a.state_dict())
+        ...     a = NativeLoop(p, ["cql", "iql"], s, seeds=3); _ = a.advance(7)
+        ...     b = NativeLoop(p, ["cql", "iql"], s, seeds=3); b.load_state_dict(a.state_dict())
         ...     ok = bool(torch.equal(b.run().q, train_native(p, ["cql", "iql"], s, seeds=3).q))
         ...     print(a.episodes_done, ok)
         ... else:
@@ -414,9 +414,9 @@ def train_native(
     seeds=0,
     rules: HeuristicRules | None = None,
 ) -> TrainResult:
-    """Train every env of ``problem`` to completion natively; the same result as ``FusedTrainer(...).run()``.
+    """Train every env of ``problem`` to completion natively; the same result as ``TorchLoop(...).run()``.
 
-    A :class:`NativeRun` run to its end (in chunks of episodes that double).
+    A :class:`NativeLoop` run to its end (in chunks of episodes that double).
 
     Args:
         problem: a CPU :class:`~iql_torch.world.problem.GridProblem`.
@@ -445,4 +445,4 @@ def train_native(
         ...     print(True, [2])
         True [2]
     """
-    return NativeRun(problem, configs, settings, seeds, rules).run()
+    return NativeLoop(problem, configs, settings, seeds, rules).run()

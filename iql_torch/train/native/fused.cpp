@@ -1,4 +1,4 @@
-// Native per-env trainer for iql_torch: the same numbers as the pure-torch FusedTrainer.
+// Native per-env trainer for iql_torch: the same numbers as the pure-torch TorchLoop.
 //
 // Each env is trained on its own (no lockstep), with its Q-table in cache, from the state
 // it was left in (Q, the int64 state row of ST_* columns, the last octile) up to a given
