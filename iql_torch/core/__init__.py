@@ -16,4 +16,5 @@ Modules:
 * :mod:`~iql_torch.core.tracking` -- visit counts, path hashes and the paper's stop rule.
 * :mod:`~iql_torch.core.inplace` -- the scattered in-place write (eager- and compile-friendly).
 * :mod:`~iql_torch.core.files` -- atomic writes, regular files only, torch files read without running code.
+* :mod:`~iql_torch.core.schema` -- settings declared once (help, choices, bounds) and checked from them (stdlib only).
 """
