@@ -1,6 +1,7 @@
 """Training budgets other than episodes: ``max_env_steps`` (per env, exact) and ``time_limit`` (per batch)."""
 
 import math
+import re
 
 import pytest
 import torch
@@ -139,20 +140,20 @@ def test_a_generous_time_limit_gives_todays_results_and_no_time_limited_env():
 
 
 @pytest.mark.parametrize("kw, msg", [
-    (dict(max_env_steps=0), "max_env_steps must be None or an int >= 1"),
-    (dict(max_env_steps=-3), "max_env_steps must be None or an int >= 1"),
-    (dict(max_env_steps=2.5), "max_env_steps must be None or an int >= 1"),
-    (dict(max_env_steps=True), "max_env_steps must be None or an int >= 1"),
-    (dict(max_env_steps="7"), "max_env_steps must be None or an int >= 1"),
-    (dict(time_limit=0), "time_limit must be None or a finite number of seconds > 0"),
-    (dict(time_limit=-1.0), "time_limit must be None or a finite number of seconds > 0"),
-    (dict(time_limit=math.inf), "time_limit must be None or a finite number of seconds > 0"),
-    (dict(time_limit=math.nan), "time_limit must be None or a finite number of seconds > 0"),
-    (dict(time_limit=True), "time_limit must be None or a finite number of seconds > 0"),
-    (dict(time_limit="1"), "time_limit must be None or a finite number of seconds > 0"),
+    (dict(max_env_steps=0), "max_env_steps must be None or an integer in [1, 2**62], got"),
+    (dict(max_env_steps=-3), "max_env_steps must be None or an integer in [1, 2**62], got"),
+    (dict(max_env_steps=2.5), "max_env_steps must be None or an integer in [1, 2**62], got"),
+    (dict(max_env_steps=True), "max_env_steps must be None or an integer in [1, 2**62], got"),
+    (dict(max_env_steps="7"), "max_env_steps must be None or an integer in [1, 2**62], got"),
+    (dict(time_limit=0), "time_limit must be None or a number > 0, got"),
+    (dict(time_limit=-1.0), "time_limit must be None or a number > 0, got"),
+    (dict(time_limit=math.inf), "time_limit must be None or a number > 0, got"),
+    (dict(time_limit=math.nan), "time_limit must be None or a number > 0, got"),
+    (dict(time_limit=True), "time_limit must be None or a number > 0, got"),
+    (dict(time_limit="1"), "time_limit must be None or a number > 0, got"),
 ])
 def test_bad_budgets_are_rejected_with_clear_messages(kw, msg):
-    with pytest.raises(ValueError, match=msg.replace("(", r"\(")):
+    with pytest.raises(ValueError, match=re.escape(msg)):
         TrainSettings(**kw)
 
 

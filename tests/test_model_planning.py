@@ -46,13 +46,13 @@ def mix():
 
 # ------------------------------------------------------------------ (8) bad input
 @pytest.mark.parametrize("kw, msg", [
-    ({"planning_steps": -1}, "planning_steps must be an int >= 0"),
-    ({"planning_steps": 1.5}, "planning_steps must be an int >= 0"),
-    ({"planning_steps": True}, "planning_steps must be an int >= 0"),
-    ({"planning": "sweep"}, "unknown planning 'sweep'"),
-    ({"planning_threshold": -0.1}, "planning_threshold must be a finite number >= 0"),
-    ({"planning_threshold": float("nan")}, "planning_threshold must be a finite number >= 0"),
-    ({"planning_threshold": "1"}, "planning_threshold must be a finite number >= 0"),
+    ({"planning_steps": -1}, "planning_steps must be an integer >= 0, got"),
+    ({"planning_steps": 1.5}, "planning_steps must be an integer >= 0, got"),
+    ({"planning_steps": True}, "planning_steps must be an integer >= 0, got"),
+    ({"planning": "sweep"}, "planning must be one of prioritized, random, got the string 'sweep'"),
+    ({"planning_threshold": -0.1}, "planning_threshold must be a number >= 0, got"),
+    ({"planning_threshold": float("nan")}, "planning_threshold must be a number >= 0, got"),
+    ({"planning_threshold": "1"}, "planning_threshold must be a number >= 0, got"),
 ])
 def test_bad_planning_options_are_refused(kw, msg):
     with pytest.raises(ValueError, match=msg):

@@ -141,9 +141,9 @@ def test_scalar_inits_are_unchanged_and_bad_inits_are_refused():
     assert torch.equal(heuristic_q(p, cfgs), q)  # the same scalar fill, whichever function builds it
     mixed = heuristic_q(p, [cfgs[1], ALGOS["iql"].replace(q_init="octile"), cfgs[1]])
     assert torch.equal(mixed[0], q[1]) and torch.equal(mixed[2], q[1]) and not torch.equal(mixed[1], q[1])
-    with pytest.raises(ValueError, match="q_init must be a number, 'zero', 'octile' or 'exact', got 'manhattan'"):
+    with pytest.raises(ValueError, match="q_init must be a number or one of octile, exact, zero, got the string 'manhattan'"):
         AlgoConfig(q_init="manhattan")
-    with pytest.raises(ValueError, match="q_init must be finite"):
+    with pytest.raises(ValueError, match="q_init must be a number or one of octile, exact, zero, got inf"):
         AlgoConfig(q_init=math.inf)
     with pytest.raises(ValueError, match="needs the problem"):
         init_q([ALGOS["iql"].replace(q_init="octile")], 30, 8)

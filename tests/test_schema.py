@@ -38,7 +38,7 @@ class Learn:
     ("steps", 2**63, "steps must be an integer >= 0 in the int64 range, got 9223372036854775808"),
     ("rule", "expected", "rule must be one of q, sarsa, got the string 'expected'"),
     ("cap", 0, "cap must be None or an integer >= 1, got 0"),
-    ("q0", "exact", "q0 must be a number or one of octile, got the string 'exact'"),
+    ("q0", "exact", "q0 must be a number or one of octile, zero, got the string 'exact'"),
 ])
 def test_a_bad_value_is_one_line_naming_the_setting_and_what_it_may_be(name, value, message):
     with pytest.raises(SettingError) as e:
@@ -101,3 +101,12 @@ def test_the_schema_imports_no_torch():
     code = "import sys, iql_torch.core.schema; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_bounds_keep_their_written_form_and_exact_integers():
+    @dataclasses.dataclass
+    class Budget:
+        n: "int | None" = setting(None, kind="int", help="budget", bounds="[1, 2**62]")
+    assert check_value(Budget, "n", 2**62) == 2**62
+    with pytest.raises(SettingError, match=r"^n must be None or an integer in \[1, 2\*\*62\], got 4611686018427387905$"):
+        check_value(Budget, "n", 2**62 + 1)

@@ -196,7 +196,7 @@ def test_torchrl_pipeline_equals_fused_with_shaping():
 
 
 def test_bad_shaping_is_refused():
-    with pytest.raises(ValueError, match="shaping must be None, 'octile' or 'exact', got 'foo'"):
+    with pytest.raises(ValueError, match="shaping must be None or one of octile, exact, got the string 'foo'"):
         AlgoConfig(shaping="foo")
     rewarded = GridProblem.build(MAZE, starts=(0, 0), goals=(5, 4), reward=[RewardConfig(straight=0.5)])
     cfg = [AlgoConfig(shaping="octile")]

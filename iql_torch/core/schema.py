@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import re
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
@@ -58,20 +59,25 @@ class SettingError(ValueError):
     """
 
 
+def _bound(text: str):
+    """A bound's text as a number: ``"1"`` -> 1, ``"0.5"`` -> 0.5, ``"2**62"`` -> 4611686018427387904."""
+    base, _, power = text.partition("**")
+    return int(base) ** int(power) if power else int(text) if text.lstrip("-").isdigit() else float(text)
+
+
 def _parse_bounds(text: str | None) -> tuple:
-    """``"(0, 1]"`` -> ``(0.0, 1.0, True, False)``: lo, hi (None: unbounded), lo_open, hi_open."""
+    """``"(0, 1]"`` -> ``(0, 1, True, False)``: lo, hi (None: unbounded), lo_open, hi_open."""
     if text is None:
         return None, None, False, False
     m = _BOUNDS.match(text)
-    if not m:
-        raise ValueError(f"bounds must look like '(0, 1]' or '[0, inf)', got {text!r}")
-    lo = None if m.group(2) in ("", "-inf") else float(m.group(2))
-    hi = None if m.group(3) in ("", "inf") else float(m.group(3))
+    try:
+        if not m:
+            raise ValueError
+        lo = None if m.group(2) in ("", "-inf") else _bound(m.group(2))
+        hi = None if m.group(3) in ("", "inf") else _bound(m.group(3))
+    except ValueError:
+        raise ValueError(f"bounds must look like '(0, 1]', '[0, inf)' or '[1, 2**62]', got {text!r}") from None
     return lo, hi, m.group(1) == "(", m.group(4) == ")"
-
-
-def _num(x: float) -> str:
-    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else repr(x)
 
 
 @dataclass(frozen=True)
@@ -121,18 +127,21 @@ class Spec:
             ('an integer >= 0', 'None or one of a, b')
         """
         lo, hi, lo_open, hi_open = _parse_bounds(self.bounds)
+        m = _BOUNDS.match(self.bounds or "")
+        lo_t, hi_t = (m.group(2), m.group(3)) if m else (None, None)
         if self.kind == "bool":
             out = "true or false"
         elif self.kind in ("int", "float"):
             out = "an integer" if self.kind == "int" else "a number"
             if lo is not None and hi is not None:
-                out += f" in {'(' if lo_open else '['}{_num(lo)}, {_num(hi)}{')' if hi_open else ']'}"
+                out += f" in {'(' if lo_open else '['}{lo_t}, {hi_t}{')' if hi_open else ']'}"
             elif lo is not None:
-                out += f" {'>' if lo_open else '>='} {_num(lo)}"
+                out += f" {'>' if lo_open else '>='} {lo_t}"
             elif hi is not None:
-                out += f" {'<' if hi_open else '<='} {_num(hi)}"
-            if self.choices:
-                out += f" or one of {', '.join(map(str, self.choices))}"
+                out += f" {'<' if hi_open else '<='} {hi_t}"
+            names = (*(self.choices or ()), *(self.aliases or ()))
+            if names:
+                out += f" or one of {', '.join(map(str, names))}"
         elif self.choices:
             out = f"one of {', '.join(map(str, self.choices))}"
         else:
@@ -237,7 +246,7 @@ def check_value(cls_or_spec, name: str, value: Any, *, text: bool = False) -> An
         >>> check_value(s, "q_init", "x")
         Traceback (most recent call last):
         ...
-        iql_torch.core.schema.SettingError: q_init must be a number or one of octile, exact, got the string 'x'
+        iql_torch.core.schema.SettingError: q_init must be a number or one of octile, exact, zero, got the string 'x'
     """
     spec = cls_or_spec if isinstance(cls_or_spec, Spec) else spec_of(cls_or_spec, name)
     v = value
@@ -264,8 +273,9 @@ def check_value(cls_or_spec, name: str, value: Any, *, text: bool = False) -> An
         if not isinstance(v, str) or not v.strip():
             raise bad
         return v
-    if isinstance(v, bool) or not isinstance(v, int if spec.kind == "int" else (int, float)):
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral if spec.kind == "int" else numbers.Real):
         raise bad
+    v = int(v) if spec.kind == "int" else v if isinstance(v, (int, float)) else float(v)
     if spec.kind == "float" and not math.isfinite(v if isinstance(v, float) or abs(v) < 2**1023 else math.inf):
         raise bad
     lo, hi, lo_open, hi_open = _parse_bounds(spec.bounds)

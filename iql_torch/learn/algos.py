@@ -15,16 +15,15 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import math
 import operator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
 
 import torch
 
 from iql_torch.core.explore import Schedule
-from iql_torch.core.numeric import float32_problem
 from iql_torch.core.planning import PLANNERS
+from iql_torch.core.schema import check_fields, setting
 from iql_torch.core.td import UPDATE_RULES
 
 __all__ = ["AlgoConfig", "ALGOS", "ABLATIONS", "Q_HEURISTICS", "resolve_algos", "per_env", "per_env_field"]
@@ -37,6 +36,9 @@ Q_HEURISTICS = ("octile", "exact")
 class AlgoConfig:
     """One learner's settings; its field defaults are the algorithms' defaults (classic
     Q-learning's config, ``ALGOS["cql"]``) and the one place they are written down.
+    Each field is a :func:`~iql_torch.core.schema.setting`: its help, choices and bounds
+    are declared beside its default, and the command line, config files and sweep files
+    read them from there (a field added here is an option of each).
 
     Attributes:
         name: a label for reports.
@@ -78,69 +80,43 @@ class AlgoConfig:
         0.2
     """
 
-    name: str = "cql"
-    update: str = "q_learning"
-    backtracking: bool = False
-    heuristic: bool = False
-    staged: bool = False
-    schedule: Schedule = field(default_factory=Schedule)  # the Schedule dataclass holds its defaults
-    heuristic_episodes: int = 1
-    eps_final: float = 0.0
-    alpha: float = 0.1
-    gamma: float = 0.99
-    q_init: "float | str" = 0.0
-    shaping: "str | None" = None
-    trace_lambda: float = 0.0
-    planning_steps: int = 0
-    planning: str = "prioritized"
-    planning_threshold: float = 1e-4
+    name: str = setting("cql", help="a label for reports", cli=False, sweep=False)
+    update: str = setting("q_learning", help="the TD update rule", choices=UPDATE_RULES, cli=False, sweep=False)
+    backtracking: bool = setting(False, help="sweep the episode's chain in reverse at the goal", cli=False, sweep=False)
+    heuristic: bool = setting(False, help="heuristic random actions in rarely repeated states", cli=False, sweep=False)
+    staged: bool = setting(False, help="the paper's three exploration stages", cli=False, sweep=False)
+    schedule: Schedule = setting(help="the epsilon schedule", default_factory=Schedule, cli=False, sweep=False)
+    heuristic_episodes: int = setting(1, help="stage 1's length in episodes (staged configs)", bounds="[0, inf)",
+                                      cli=False)
+    eps_final: float = setting(0.0, help="epsilon in stage 3 (staged configs)", bounds="[0, 1]", cli=False)
+    alpha: float = setting(0.1, help="learning rate (the cql-2x-alpha ablation uses twice it)", bounds="(0, 1]")
+    gamma: float = setting(0.99, help="discount (gamma = 1 breaks the stop rule on open grids: see docs)",
+                           bounds="[0, 1]")
+    q_init: "float | str" = setting(
+        0.0, help="initial Q: a value (0 is optimistic under negative rewards), zero, octile (-(move cost + "
+        "discounted octile distance to the goal), an optimistic bound) or exact (the same with the planner's "
+        "distances)", choices=Q_HEURISTICS, aliases={"zero": 0.0}, metavar="octile|zero|VALUE|exact")
+    shaping: "str | None" = setting(
+        None, kind="str", help="potential-based reward shaping with the octile or exact bound as the potential "
+        "(none: off); the same greedy policies as the matching initialisation", choices=Q_HEURISTICS,
+        metavar="none|octile|exact")
+    trace_lambda: float = setting(0.0, help="Watkins Q(lambda) with replacing traces (0: one-step Q-learning; "
+                                  "Q-learning algorithms only)", bounds="[0, 1]", metavar="L")
+    planning_steps: int = setting(0, help="planning updates per real step from a learned model of the visited "
+                                  "transitions (0: none)", bounds="[0, inf)", metavar="N")
+    planning: str = setting("prioritized", help="what the planning updates pick: prioritized sweeping (largest TD "
+                            "error first, then its predecessors) or random visited pairs (Dyna-Q)", choices=PLANNERS)
+    planning_threshold: float = setting(1e-4, help="prioritized sweeping's theta: a pair is queued only if its TD "
+                                        "error exceeds it", bounds="[0, inf)", cli=False)
 
     def __post_init__(self):
-        if self.update not in UPDATE_RULES:
-            raise ValueError(f"unknown update rule {self.update!r}; choose from {sorted(UPDATE_RULES)}")
-        if not 0.0 < self.alpha <= 1.0:
-            raise ValueError(f"alpha must lie in (0, 1], got {self.alpha}")
-        if not 0.0 <= self.gamma <= 1.0:
-            raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
-        if not 0.0 <= self.eps_final <= 1.0:
-            raise ValueError(f"eps_final must lie in [0, 1], got {self.eps_final}")
-        if isinstance(self.heuristic_episodes, bool) or not isinstance(self.heuristic_episodes, int) \
-                or self.heuristic_episodes < 0:
-            raise ValueError(f"heuristic_episodes must be an int >= 0, got {self.heuristic_episodes!r}")
-        if isinstance(self.q_init, str):
-            if self.q_init == "zero":
-                object.__setattr__(self, "q_init", 0.0)
-            elif self.q_init not in Q_HEURISTICS:
-                raise ValueError(f"q_init must be a number, 'zero', {' or '.join(map(repr, Q_HEURISTICS))}, "
-                                 f"got {self.q_init!r}")
-        elif isinstance(self.q_init, bool) or not isinstance(self.q_init, (int, float)):
-            raise ValueError(f"q_init must be a number, 'zero', {' or '.join(map(repr, Q_HEURISTICS))}, "
-                             f"got {self.q_init!r}")
-        elif not math.isfinite(self.q_init):
-            raise ValueError(f"q_init must be finite, got {self.q_init}")
-        if isinstance(self.trace_lambda, bool) or not isinstance(self.trace_lambda, (int, float)) \
-                or not 0.0 <= self.trace_lambda <= 1.0:
-            raise ValueError(f"trace_lambda must be a number in [0, 1], got {self.trace_lambda!r}")
+        check_fields(self)  # each field's kind, choices and bounds, as declared above
         if self.trace_lambda > 0.0 and self.update != "q_learning":
             raise ValueError(f"trace_lambda={self.trace_lambda} asks for Watkins Q(lambda) traces, a Q-learning "
                              f"method (they are cut at exploratory actions); update={self.update!r} cannot use "
                              "them: set update='q_learning' or trace_lambda=0")
-        if self.shaping is not None and self.shaping not in Q_HEURISTICS:
-            raise ValueError(f"shaping must be None, {' or '.join(map(repr, Q_HEURISTICS))}, got {self.shaping!r}")
-        if isinstance(self.planning_steps, bool) or not isinstance(self.planning_steps, int) \
-                or self.planning_steps < 0:
-            raise ValueError(f"planning_steps must be an int >= 0, got {self.planning_steps!r}")
-        if self.planning not in PLANNERS:
-            raise ValueError(f"unknown planning {self.planning!r}; choose from {sorted(PLANNERS)}")
-        if isinstance(self.planning_threshold, bool) or not isinstance(self.planning_threshold, (int, float)) \
-                or not 0.0 <= self.planning_threshold < math.inf:
-            raise ValueError(f"planning_threshold must be a finite number >= 0, got {self.planning_threshold!r}")
         if self.backtracking and self.update != "q_learning":
             raise ValueError("backtracking sweeps use the Q-learning update; set update='q_learning'")
-        for name in ("alpha", "gamma", "eps_final", "q_init", "trace_lambda", "planning_threshold"):
-            v = getattr(self, name)  # each becomes a float32 tensor: no overflow to inf, no nonzero value lost
-            if not isinstance(v, str) and float32_problem(v):
-                raise ValueError(f"{name} = {v!r} is {float32_problem(v)}")
 
     def replace(self, **changes) -> "AlgoConfig":
         """A copy with some fields changed (``schedule`` may be given as a dict of its fields).

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import torch
 
+from iql_torch.core.schema import check_fields, setting
 from iql_torch.learn import HISTORY_CHUNK, MemoryLimitError, trace_tables
 
 from .limits import available_memory, check_bytes, check_work, format_bytes
@@ -115,40 +116,29 @@ class TrainSettings:
         >>> TrainSettings(repeat=0)
         Traceback (most recent call last):
         ...
-        ValueError: repeat must be an int >= 1, got 0
+        iql_torch.core.schema.SettingError: repeat must be an integer >= 1, got 0
         >>> TrainSettings(max_env_steps=0)
         Traceback (most recent call last):
         ...
-        ValueError: max_env_steps must be None or an int >= 1 (at most 2**62), got 0
+        iql_torch.core.schema.SettingError: max_env_steps must be None or an integer in [1, 2**62], got 0
     """
 
-    max_episodes: int = 3000
-    repeat: int = 10
-    stop_on_converge: bool = True
-    history: bool = True
-    sweep_fraction: float = 0.25
-    max_env_steps: int | None = None
-    time_limit: float | None = None
+    max_episodes: int = setting(3000, help="episode budget per run", bounds="[1, inf)", flag="--episodes", metavar="E")
+    repeat: int = setting(10, help="stop rule: this many identical successful paths in a row", bounds="[1, inf)",
+                          metavar="N")
+    stop_on_converge: bool = setting(True, help="an env that converged stops learning", cli=False, sweep=False)
+    history: bool = setting(True, help="record steps and success of every episode", cli=False, sweep=False)
+    sweep_fraction: float = setting(0.25, help="share of waiting envs that triggers a sweep (speed only)",
+                                    bounds="[0, 1]", f32=False, cli=False, sweep=False)
+    max_env_steps: int | None = setting(None, kind="int", help="budget of env steps per run, over all its episodes "
+                                        "(default: none)", bounds="[1, 2**62]", metavar="N",
+                                        sweep=False)
+    time_limit: float | None = setting(None, kind="float", help="wall-clock budget of the training, in seconds, for "
+                                       "the whole batch (default: none; results then depend on the machine)",
+                                       bounds="(0, inf)", f32=False, metavar="SECONDS", sweep=False)
 
     def __post_init__(self):
-        for name in ("max_episodes", "repeat"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
-            if v > 2**63 - 1:
-                raise ValueError(f"{name} must be <= {2**63 - 1} (int64), got {v}")
-        if not 0.0 <= self.sweep_fraction <= 1.0:
-            raise ValueError(f"sweep_fraction must lie in [0, 1], got {self.sweep_fraction}")
-        n = self.max_env_steps
-        if n is not None and (isinstance(n, bool) or not isinstance(n, numbers.Integral) or not 1 <= n <= 2**62):
-            raise ValueError(f"max_env_steps must be None or an int >= 1 (at most 2**62), got {n!r}")
-        t = self.time_limit
-        if t is not None and (isinstance(t, bool) or not isinstance(t, numbers.Real) or not 0 < t < float("inf")):
-            raise ValueError(f"time_limit must be None or a finite number of seconds > 0, got {t!r}")
-        if n is not None:
-            object.__setattr__(self, "max_env_steps", int(n))
-        if t is not None:
-            object.__setattr__(self, "time_limit", float(t))
+        check_fields(self)  # each field's kind and bounds, as declared above
 
 
 class Deadline:
