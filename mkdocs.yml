@@ -12,26 +12,32 @@ theme:
     - content.code.copy
 nav:
   - Home: index.md
-  - Getting started: getting-started.md
-  - Recipes: recipes.md
-  - Design: design.md
-  - Reproduction: reproduction.md
-  - Environment: environment.md
-  - Performance: performance.md
-  - Larger maps: large-maps.md
-  - Robot maps: robot-maps.md
-  - Sweeps: sweeps.md
-  - Neural Q-learning: neural.md
-  - Gymnasium: gymnasium.md
-  - API reference:
-      - core: api/core.md
-      - world: api/world.md
-      - learn: api/learn.md
-      - train: api/train.md
-      - viz: api/viz.md
-      - rl: api/rl.md
-      - experiments: api/experiments.md
-      - cli: api/cli.md
+  - Tutorial:
+      - Getting started: getting-started.md
+  - How-to:
+      - Recipes: recipes.md
+      - Larger maps: large-maps.md
+      - Neural Q-learning: neural.md
+      - Sweeps: sweeps.md
+      - Robot maps: robot-maps.md
+      - Gymnasium: gymnasium.md
+  - Reference:
+      - Environment and rewards: environment.md
+      - API:
+          - core: api/core.md
+          - world: api/world.md
+          - learn: api/learn.md
+          - train: api/train.md
+          - viz: api/viz.md
+          - rl: api/rl.md
+          - experiments: api/experiments.md
+          - cli: api/cli.md
+  - Explanation:
+      - Design: design.md
+      - Reproduction: reproduction.md
+  - Results:
+      - Performance: performance.md
+      - Larger maps: large-maps-results.md
 markdown_extensions:
   - admonition
   - tables

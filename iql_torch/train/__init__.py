@@ -11,21 +11,22 @@ Modules, lowest first (a module imports only those before it):
 * :mod:`.settings` -- :class:`TrainSettings` (the run's defaults), :func:`per_env_seeds`,
   :data:`SYNC_EVERY`, :data:`CHECK_EVERY`, :func:`bounded_threads`, :func:`check_memory`;
 * :mod:`.results` -- :class:`TrainResult` and :func:`make_result` (every driver reports alike);
-* :mod:`.native` -- the compiled per-env trainer (:func:`~.native.train_native`, :class:`NativeLoop`: in
-  chunks of episodes, its state in and out);
+* :mod:`.native` -- :class:`NativeLoop`, the compiled per-env loop (in chunks of episodes, its state in
+  and out);
 * :mod:`.backend` -- :func:`resolve_backend` (torch or native), :func:`capture_kwargs`,
   :class:`NativeUnavailable`;
 * :mod:`.state` -- :class:`LoopState` (the torch loop's state, its checkpoint) and :class:`Phase`;
 * :mod:`.capture` -- captured sync-free blocks (CUDA graphs, ``torch.compile``);
 * :mod:`.loop` -- :class:`TorchLoop`, the lockstep torch loop;
-* :mod:`.batch` -- :func:`train_batch` (a batch on the chosen backend, in sub-batches);
-* :mod:`.checkpoint` -- checkpoint files of either backend and :func:`train_checkpointed`.
+* :mod:`.checkpoint` -- checkpoint files of either backend;
+* :mod:`.tabular` -- :func:`train_tabular`, THE way to train tabular learners (either loop, in
+  sub-batches or with checkpoints: :class:`Checkpoint`), over the :class:`TrainLoop` protocol.
 
 Example:
     >>> import torch
     >>> from iql_torch.world import GridProblem
     >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=2)
-    >>> r = TorchLoop(p, ["cql", "iql"], TrainSettings(max_episodes=200), seed=0).run()
+    >>> r = train_tabular(p, ["cql", "iql"], TrainSettings(max_episodes=200), seed=0)
     >>> r.greedy.reached.tolist()
     [True, True]
 """
@@ -33,10 +34,9 @@ Example:
 from .backend import (
     BACKENDS, CAPTURES, NativeUnavailable, SlowBackendWarning, capture_kwargs, plan_run, resolve_backend,
 )
-from .batch import BatchRun, subset_problem, train_batch
 from .checkpoint import (
     CHECKPOINT_FORMAT, TrainingInterrupted, check_checkpoint_config, load_checkpoint, q_init_record, save_checkpoint,
-    train_checkpointed, validate_state,
+    validate_state,
 )
 from .loop import TorchLoop
 from .native import NativeLoop
@@ -50,3 +50,4 @@ from .settings import (
 )
 from .limits import WORK_LIMIT, WorkLimitError, check_bytes, check_work, format_bytes, work_limit
 from .state import LoopState, Phase
+from .tabular import Checkpoint, TrainLoop, subset_problem, train_tabular

@@ -20,7 +20,8 @@ set or any rule set built from :class:`~iql_torch.core.explore.TowardGoal` and
 problem) raises :class:`NotImplementedError` so callers can fall back to torch.
 
 :class:`NativeLoop` runs in chunks of episodes and hands its state (tensors) in and out:
-progress between chunks, checkpoints (:meth:`NativeLoop.state_dict`) and exact resume.
+progress between chunks, checkpoints (:meth:`NativeLoop.state_dict`) and exact resume. It is
+the second :class:`~iql_torch.train.TrainLoop` behind :func:`~iql_torch.train.train_tabular`.
 
 Example:
     >>> import torch
@@ -28,7 +29,7 @@ Example:
     >>> from iql_torch.train import TrainSettings
     >>> p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=2)
     >>> if available():
-    ...     res = train_native(p, ["cql", "iql"], TrainSettings(max_episodes=300), seeds=0)
+    ...     res = NativeLoop(p, ["cql", "iql"], TrainSettings(max_episodes=300), seed=0).run()
     ...     print(res.greedy.reached.tolist())
     ... else:
     ...     print([True, True])
@@ -60,7 +61,7 @@ from ..settings import Deadline, TrainSettings, available_memory, per_env_seeds
 from .inputs import _algo_tensors, _cpu_long, _move_lengths, rule_table, unsupported
 from .planning import load_model, model_args, model_state, new_model
 
-__all__ = ["available", "load_error", "train_native", "NativeLoop", "STATE_COLUMNS", "rule_table", "build_dir",
+__all__ = ["available", "load_error", "NativeLoop", "STATE_COLUMNS", "rule_table", "build_dir",
            "unsupported"]
 
 _SOURCE = Path(__file__).with_name("fused.cpp")
@@ -190,7 +191,20 @@ class NativeLoop:
     Q-tables, the per-env :data:`STATE_COLUMNS`, the last octile lengths, the history so
     far) goes in and out between chunks, so a run stopped after any chunk and resumed
     with :meth:`load_state_dict` ends bit-identical to an uninterrupted one (and to the
-    torch trainer). Arguments as for :func:`train_native`.
+    torch loop).
+
+    Args:
+        problem: a CPU :class:`~iql_torch.world.problem.GridProblem`.
+        configs: algorithm name(s) or :class:`~iql_torch.learn.AlgoConfig` (one, or one per env).
+        settings: :class:`~iql_torch.train.TrainSettings` (``sweep_fraction`` is irrelevant here).
+        seed: an int (env b gets ``seed + b``) or per-env int seeds.
+        rules: the heuristic rule set (None: the default); only ``TowardGoal`` /
+            ``KeepHeading`` rules are supported.
+
+    Raises:
+        NotImplementedError: the native loop cannot run this (non-CPU problem, custom
+            heuristic rules, more than 8 actions): the torch loop can.
+        RuntimeError: the extension failed to build (see :func:`load_error`).
 
     Attributes:
         q: float32 [B, S, A] Q-tables; state: int64 [B, 13] (:data:`STATE_COLUMNS`);
@@ -205,9 +219,9 @@ class NativeLoop:
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=2)
         >>> s = TrainSettings(max_episodes=40)
         >>> if available():
-        ...     a = NativeLoop(p, ["cql", "iql"], s, seeds=3); _ = a.advance(7)
-        ...     b = NativeLoop(p, ["cql", "iql"], s, seeds=3); b.load_state_dict(a.state_dict())
-        ...     ok = bool(torch.equal(b.run().q, train_native(p, ["cql", "iql"], s, seeds=3).q))
+        ...     a = NativeLoop(p, ["cql", "iql"], s, seed=3); _ = a.advance(7)
+        ...     b = NativeLoop(p, ["cql", "iql"], s, seed=3); b.load_state_dict(a.state_dict())
+        ...     ok = bool(torch.equal(b.run().q, NativeLoop(p, ["cql", "iql"], s, seed=3).run().q))
         ...     print(a.episodes_done, ok)
         ... else:
         ...     print(7, True)
@@ -215,7 +229,7 @@ class NativeLoop:
     """
 
     def __init__(self, problem: GridProblem, configs: "str | AlgoConfig | Sequence[str | AlgoConfig]" = "iql",
-                 settings: TrainSettings | None = None, seeds=0, rules: HeuristicRules | None = None):
+                 settings: TrainSettings | None = None, seed=0, rules: HeuristicRules | None = None):
         self.settings = settings = settings or TrainSettings()
         problem.check_fixed_goals("the native loop")
         why = unsupported(problem, rules)
@@ -224,7 +238,7 @@ class NativeLoop:
         self.problem = problem
         b = problem.batch
         self.configs = cfgs = resolve_algos(configs, b)
-        seed_t = per_env_seeds(seeds, b).cpu().contiguous()
+        seed_t = per_env_seeds(seed, b).cpu().contiguous()
         table = rule_table(rules)
         if not available():
             raise RuntimeError(f"the native trainer is not available: {load_error()!r}")
@@ -260,6 +274,9 @@ class NativeLoop:
         self.time_cut = False
         self._hist: list[tuple[torch.Tensor, torch.Tensor]] = []
 
+    def start(self) -> None:
+        """Nothing to do: the state is allocated with the loop (the protocol's first call)."""
+
     def column(self, name: str) -> torch.Tensor:
         """The [B] column ``name`` of :data:`STATE_COLUMNS` (a view of :attr:`state`)."""
         return self.state[:, _COL[name]]
@@ -280,25 +297,29 @@ class NativeLoop:
         """The most env-steps any env has taken (what the torch loop's lockstep steps count)."""
         return int(self.column("total_steps").max()) if self.problem.batch else 0
 
-    def progress(self) -> float:
-        """The share of the run done: finished envs count 1, the others episodes run / budget
-        (or env steps / ``max_env_steps`` where more)."""
+    def progress(self) -> tuple[float, str]:
+        """``(fraction, text)``: the share of the run done (finished envs count 1, the others
+        episodes run / budget, or env steps / ``max_env_steps`` where more) and a line for a
+        progress bar."""
         e, n = self.settings.max_episodes, self.settings.max_env_steps
         used = self.episodes_run.to(torch.float64) / e
         if n is not None:
             used = torch.maximum(used, self.column("total_steps").to(torch.float64) / n)
         frac = torch.where(self.column("finished") != 0, 1.0, used)
-        return float(frac.mean()) if frac.numel() else 1.0
+        f, c = self.column("finished"), self.column("converged")
+        return (float(frac.mean()) if frac.numel() else 1.0,
+                f"episode {self.episodes_done}/{e}, runs finished {int((f != 0).sum())}/{f.numel()}, "
+                f"converged {int((c != 0).sum())}")
 
-    def advance(self, episodes: int) -> int:
+    def advance(self, episodes: int) -> bool:
         """Run every unfinished env through the next ``episodes`` episodes (fewer at the budget's end).
 
-        Returns the episodes the frontier moved (0 when done).
+        Returns whether every env has finished.
         """
         if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
             raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
         if self.done:
-            return 0
+            return True
         first = self.episodes_done + 1
         last = min(self.settings.max_episodes, self.episodes_done + episodes)
         need = self.problem.batch * (last - first + 1) * 5 * 2 if self.settings.history else 0  # + the concatenation
@@ -318,12 +339,12 @@ class NativeLoop:
         if self.settings.history:
             self._hist.append((steps, succ))
         self.episodes_done = last
-        return last - first + 1
+        return self.done
 
-    def run(self, on_chunk=None, time_left: float | None = None) -> TrainResult:
+    def run(self, progress=None, time_left: float | None = None) -> TrainResult:
         """Advance to the end in chunks of :data:`FIRST_CHUNK` episodes, doubling; the :meth:`result`.
 
-        ``on_chunk(run)``, if given, is called after each chunk (progress, checkpoints); a
+        ``progress(fraction, text)`` (:meth:`progress`), if given, is called after each chunk; a
         chunk stops doubling once it takes over half a second then, so calls stay frequent.
         With the settings' ``time_limit`` (counting :attr:`wall_time` so far), or
         ``time_left`` seconds for this call, the run stops after the chunk that ends past it
@@ -339,13 +360,13 @@ class NativeLoop:
                 break
             t0 = time.perf_counter()
             self.advance(n)
-            if on_chunk is not None:
-                on_chunk(self)
+            if progress is not None:
+                progress(*self.progress())
             dt = time.perf_counter() - t0
             if deadline.limit is not None:
                 n = max(1, min(2 * n, int(n * TIME_CHECK / max(dt, 1e-6))))
                 continue
-            if on_chunk is not None and dt > 0.5:
+            if progress is not None and dt > 0.5:
                 continue
             n *= 2
         return self.result()
@@ -360,7 +381,7 @@ class NativeLoop:
         return self._hist[0]
 
     def result(self) -> TrainResult:
-        """The :class:`~iql_torch.train.TrainResult` of the run (as the torch trainer's, once done)."""
+        """The :class:`~iql_torch.train.TrainResult` of the run (as the torch loop's, once done)."""
         steps_h, succ_h = self.history() if self.settings.history else (None, None)
         col = lambda k: self.column(k).clone()  # noqa: E731
         tracker = SimpleNamespace(  # what make_result reads of an EpisodeTracker
@@ -371,7 +392,7 @@ class NativeLoop:
             history=bool(self.settings.history), steps_history=steps_h, success_history=succ_h,
         )
         return make_result(self.q, self.configs, tracker, self.problem, col("cell"), self.wall_time, self.settings,
-                           time_cut=self.time_cut)
+                           time_cut=self.time_cut, backend="native")
 
     def state_dict(self) -> dict:
         """Clones of the state: ``q``, ``state``, ``octile``, the history so far, ``episodes_done``, ``wall_time``."""
@@ -406,43 +427,3 @@ class NativeLoop:
         self.episodes_done = n
         self.wall_time = float(state["wall_time"])
 
-
-def train_native(
-    problem: GridProblem,
-    configs: "str | AlgoConfig | Sequence[str | AlgoConfig]" = "iql",
-    settings: TrainSettings | None = None,
-    seeds=0,
-    rules: HeuristicRules | None = None,
-) -> TrainResult:
-    """Train every env of ``problem`` to completion natively; the same result as ``TorchLoop(...).run()``.
-
-    A :class:`NativeLoop` run to its end (in chunks of episodes that double).
-
-    Args:
-        problem: a CPU :class:`~iql_torch.world.problem.GridProblem`.
-        configs: algorithm name(s) or :class:`~iql_torch.learn.AlgoConfig` (one, or one per env).
-        settings: :class:`~iql_torch.train.TrainSettings` (``sweep_fraction`` is irrelevant here).
-        seeds: an int (env b gets ``seeds + b``) or per-env int seeds.
-        rules: the heuristic rule set (None: the default); only ``TowardGoal`` /
-            ``KeepHeading`` rules are supported.
-
-    Returns:
-        a :class:`~iql_torch.train.TrainResult` with the same fields, dtypes and values
-        as the torch trainer's (``wall_time`` is the native training time).
-
-    Raises:
-        NotImplementedError: the native path cannot run this (non-CPU problem, custom
-            heuristic rules, more than 8 actions) -- fall back to the torch trainer.
-        RuntimeError: the extension failed to build (see :func:`load_error`).
-
-    Example:
-        >>> from iql_torch.world import GridProblem
-        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
-        >>> if available():
-        ...     r = train_native(p, "iql", TrainSettings(max_episodes=200), seeds=1)
-        ...     print(bool(r.metrics["converged"][0]), r.greedy.moves.tolist())
-        ... else:
-        ...     print(True, [2])
-        True [2]
-    """
-    return NativeLoop(problem, configs, settings, seeds, rules).run()
