@@ -441,7 +441,7 @@ def test_rows_whose_start_is_the_goal_are_trivially_solved_and_not_trained(capsy
         assert [ref[k] for k in keys] == [rows[i][k] for k in keys]
 
 
-def test_the_native_build_folder_is_keyed_by_source_hash_and_torch_version(tmp_path, monkeypatch):
+def test_the_native_build_folder_is_keyed_by_source_and_layout_hash_and_torch_version(tmp_path, monkeypatch):
     import hashlib
 
     monkeypatch.setenv("IQL_TORCH_NATIVE_DIR", str(tmp_path))
@@ -450,7 +450,8 @@ def test_the_native_build_folder_is_keyed_by_source_hash_and_torch_version(tmp_p
     monkeypatch.setattr(native, "_SOURCE", src)
     a = native.build_dir()
     assert a.parent == tmp_path
-    assert a.name.startswith(hashlib.sha256(b"int a;" + "\0".join(native._FLAGS).encode()).hexdigest()[:16] + "-torch")
+    key = b"int a;\0" + native.header_hash().encode() + b"\0" + "\0".join(native._FLAGS).encode()
+    assert a.name.startswith(hashlib.sha256(key).hexdigest()[:16] + "-torch")
     assert native.build_dir() == a  # stable
     src.write_bytes(b"int b;")
     b = native.build_dir()

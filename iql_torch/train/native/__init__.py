@@ -11,8 +11,11 @@ order envs run in.
 
 The extension is JIT-compiled on first use with ``torch.utils.cpp_extension.load`` into
 a folder of ``$IQL_TORCH_NATIVE_DIR`` (default ``~/.cache/iql_torch/native``) keyed by the
-source hash and the torch version (:func:`build_dir`; built in a temporary folder, then
-renamed), and registered as the operator ``torch.ops.iql_torch_native.train``.
+source hash, the generated layout header (:mod:`.layout`) and the torch version
+(:func:`build_dir`; built in a temporary folder, then renamed), and registered as the
+operator ``torch.ops.iql_torch_native.train(problem, algos, run, settings)``: three named
+groups of tensors and one of integers (:func:`~.inputs.op_groups`, :func:`~.inputs.run_group`),
+each checked by name, dtype and shape at the boundary.
 
 Supported: everything the torch loop runs on the CPU with the default heuristic rule
 set or any rule set built from :class:`~iql_torch.core.explore.TowardGoal` and
@@ -52,14 +55,14 @@ from typing import Sequence
 
 import torch
 
-from iql_torch.learn import (AlgoConfig, MemoryLimitError, has_heuristic_init, has_shaping, illegal_slots, init_q,
-                             potential_table, resolve_algos, trace_tables)
+from iql_torch.learn import AlgoConfig, MemoryLimitError, has_heuristic_init, illegal_slots, init_q, resolve_algos
 from iql_torch.core.explore import HeuristicRules
 from iql_torch.world import GridProblem
 from ..results import TrainResult, make_result
 from ..settings import Deadline, TrainSettings, available_memory, per_env_seeds
-from .inputs import _algo_tensors, _cpu_long, _move_lengths, rule_table, unsupported
-from .planning import load_model, model_args, model_state, new_model
+from .inputs import op_groups, rule_table, run_group, unsupported
+from .layout import STATE, header, header_hash
+from .planning import load_model, model_state, new_model
 
 __all__ = ["available", "load_error", "NativeLoop", "STATE_COLUMNS", "rule_table", "build_dir",
            "unsupported"]
@@ -73,15 +76,16 @@ _state: dict = {"loaded": False, "error": None}
 
 
 _LIB = "iql_torch_native.so"  # what torch.utils.cpp_extension.load names the library
+_HEADER = "iql_layout.h"  # the generated layout header fused.cpp includes
 
 
 def build_dir() -> Path:
     """Where the extension is built and cached: one folder per build key under
     ``$IQL_TORCH_NATIVE_DIR`` (default ``~/.cache/iql_torch/native``).
 
-    The key is a hash of ``fused.cpp`` and the compiler flags, the torch version and the
-    Python tag, so checkouts with other sources or another torch never rebuild (or load)
-    each other's library.
+    The key is a hash of ``fused.cpp``, the generated layout header (:func:`~.layout.header`)
+    and the compiler flags, the torch version and the Python tag, so checkouts with other
+    sources, another layout or another torch never rebuild (or load) each other's library.
 
     Example:
         >>> d = build_dir()
@@ -90,7 +94,8 @@ def build_dir() -> Path:
     """
     env = os.environ.get("IQL_TORCH_NATIVE_DIR")
     root = Path(env) if env else Path.home() / ".cache" / "iql_torch" / "native"
-    h = hashlib.sha256(_SOURCE.read_bytes() + "\0".join(_FLAGS).encode()).hexdigest()[:16]
+    key = _SOURCE.read_bytes() + b"\0" + header_hash().encode() + b"\0" + "\0".join(_FLAGS).encode()
+    h = hashlib.sha256(key).hexdigest()[:16]
     tag = re.sub(r"[^A-Za-z0-9._-]", "_", f"{h}-torch{torch.__version__}-{sys.implementation.cache_tag}")
     return root / tag
 
@@ -104,10 +109,12 @@ def _build(d: Path) -> None:
     d.parent.mkdir(parents=True, exist_ok=True)
     tmp: Path | None = Path(tempfile.mkdtemp(dir=d.parent, prefix=f".{d.name}.build-"))
     try:
+        (tmp / _HEADER).write_text(header(), encoding="utf-8")
         load(
             name="iql_torch_native",
             sources=[str(_SOURCE)],
             extra_cflags=_FLAGS,
+            extra_include_paths=[str(tmp)],
             extra_ldflags=["-fopenmp"],
             build_directory=str(tmp),
             is_python_module=False,
@@ -170,8 +177,7 @@ def load_error() -> BaseException | None:
     return _state["error"]
 
 
-STATE_COLUMNS = ("converged", "converged_episode", "episode", "successes", "total_steps", "last_moves", "cell",
-                 "finished", "counter", "streak", "path_hash1", "path_hash2", "path_length")
+STATE_COLUMNS = STATE.names
 """The columns of :attr:`NativeLoop.state` (int64 [B, 13]): what an env carries from one episode to the next.
 ``episode`` is the next episode to run (the last one run once ``finished``), as the torch tracker counts."""
 
@@ -239,27 +245,9 @@ class NativeLoop:
         b = problem.batch
         self.configs = cfgs = resolve_algos(configs, b)
         seed_t = per_env_seeds(seed, b).cpu().contiguous()
-        table = rule_table(rules)
         if not available():
             raise RuntimeError(f"the native trainer is not available: {load_error()!r}")
-        algo_i, algo_f = _algo_tensors(cfgs)
-        t = problem.tables
-        cands = problem.start_candidates
-        if cands is not None:
-            cands = cands.to(torch.bool).contiguous()
-        slip = problem.slip_prob
-        if slip is not None:
-            slip = slip.to(torch.float32).contiguous()
-        self._inputs = (
-            _cpu_long(t.next_cell), t.legal.to(torch.bool).contiguous(), _cpu_long(problem.map_index),
-            _cpu_long(problem.start_cell), _cpu_long(problem.goal_cell), cands,
-            problem.reward.to(torch.float32).contiguous(), _cpu_long(problem.max_steps), slip, seed_t,
-            algo_i, algo_f, table, _move_lengths(problem.n_actions), int(problem.width), int(settings.max_episodes),
-            int(settings.repeat), bool(settings.stop_on_converge), bool(settings.history),
-            int(settings.max_env_steps or 2**63 - 1),
-            potential_table(problem, cfgs, "cpu").contiguous() if has_shaping(cfgs) else None,  # AlgoConfig.shaping
-        )
-        self._traces = trace_tables(cfgs, int(problem.max_steps.max()) if b else 1)  # Watkins traces: the torch learner's tables
+        self._groups = op_groups(problem, cfgs, settings, seed_t, rules)  # the op's problem, algos and settings
         self.q = init_q(cfgs, problem.n_cells, problem.n_actions, "cpu", problem=problem)
         # the compiled loop writes the scalar q_init into the illegal slots: a heuristic table's go back after each call
         self._illegal_q0 = illegal_slots(problem, self.q) if has_heuristic_init(cfgs) else None
@@ -330,8 +318,10 @@ class NativeLoop:
                     f"the per-episode history of {self.problem.batch} runs x {last - first + 1} more episodes needs "
                     f"{need / 1e9:.2f} GB but {avail / 1e9:.2f} GB is available ({where}): lower --episodes or --seeds")
         t0 = time.perf_counter()
-        steps, succ = torch.ops.iql_torch_native.train(*self._inputs, self.q, self.state, self.octile, first, last,
-                                                     *self._traces, *model_args(self.plan))
+        g = self._groups
+        steps, succ = torch.ops.iql_torch_native.train(
+            g["problem"], g["algos"], run_group(self.q, self.state, self.octile, self.plan),
+            {**g["settings"], "first": first, "last": last})
         if self._illegal_q0 is not None:
             slots, values = self._illegal_q0
             self.q.view(-1)[slots] = values

@@ -21,9 +21,20 @@
 // binary heap with lazy deletion keyed (priority desc, index asc) over the dense
 // priority table, so it pops what torch's argmax picks).
 //
-// Registered as torch.ops.iql_torch_native.train (see iql_torch/native/__init__.py).
+// Everything shared with Python -- packed columns (AI_*, AF_*, ST_*, RW_*, RL_*), enums (UPDATE_*,
+// PLANNER_*, SCHEDULE_*, RULE_KIND_*, LANE_*), constants and the op's tensor groups -- comes from
+// iql_layout.h, generated from iql_torch/train/native/layout.py into the build folder.
+//
+// The per-env loop (EnvLoop) mirrors the torch loop (iql_torch/train/loop.py): reset (the
+// episode start), step (select, apply_pending, transition, observe, plan, track) and book
+// (the reverse sweep, the stop rule, the metrics).
+//
+// Registered as torch.ops.iql_torch_native.train(problem, algos, run, settings) (see
+// iql_torch/train/native/__init__.py): three dicts of tensors and one of ints, each checked
+// against layout's TensorSpecs by name, dtype and shape.
 
 #include <ATen/Parallel.h>
+#include <ATen/core/Dict.h>
 #include <ATen/core/Tensor.h>
 #include <ATen/ops/empty.h>
 #include <ATen/ops/zeros.h>
@@ -34,7 +45,8 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
-#include <optional>
+#include <map>
+#include <string>
 #include <tuple>
 #include <vector>
 
@@ -42,24 +54,19 @@
 #include <emmintrin.h>
 #endif
 
+#include "iql_layout.h"
+
 namespace {
 
-constexpr uint64_t M32 = 0xFFFFFFFFull;
-constexpr uint64_t MUL = 0x45D9F3Bull;
-constexpr int64_t GOLD = 0x9E3779B;
-enum Lane { EXPLORE = 0, CHOICE = 1, SLIP = 2, SLIP_DIR = 3, START = 4 };
+using namespace layout;
 
-constexpr uint64_t P1 = 1000003ull, M1 = 2147483647ull;
-constexpr uint64_t P2 = 999983ull, M2 = 2147483629ull;
-
-constexpr int RULE_Q_LEARNING = 0, RULE_SARSA = 1, RULE_EXPECTED_SARSA = 2;
-constexpr int REPEAT_LIMIT = 3;
+constexpr int CACHED_LANES = LANE_START + 1;  // the lanes of a step's draws, keyed once per counter >> 32
 
 inline uint64_t mix32(uint64_t x) {
   x ^= x >> 16;
-  x = (x * MUL) & M32;
+  x = (x * RNG_MUL) & RNG_M32;
   x ^= x >> 16;
-  x = (x * MUL) & M32;
+  x = (x * RNG_MUL) & RNG_M32;
   return x ^ (x >> 16);
 }
 
@@ -67,18 +74,19 @@ inline uint64_t mix32(uint64_t x) {
 struct Rng {
   uint64_t seed32;
   int64_t hi = -1;
-  uint64_t k[5];
+  uint64_t k[CACHED_LANES];
 
-  explicit Rng(int64_t seed) : seed32(static_cast<uint64_t>((seed ^ (seed >> 32)) & static_cast<int64_t>(M32))) {}
+  explicit Rng(int64_t seed) : seed32(static_cast<uint64_t>((seed ^ (seed >> 32)) & static_cast<int64_t>(RNG_M32))) {}
 
   inline float operator()(int64_t counter, int lane) {
     const int64_t h_hi = counter >> 32;
     if (h_hi != hi) {
       hi = h_hi;
-      for (int l = 0; l < 5; ++l)
-        k[l] = mix32(static_cast<uint64_t>((h_hi + static_cast<int64_t>(l + 1) * GOLD) & static_cast<int64_t>(M32)));
+      for (int l = 0; l < CACHED_LANES; ++l)
+        k[l] = mix32(static_cast<uint64_t>((h_hi + static_cast<int64_t>(l + 1) * RNG_GOLD) &
+                                           static_cast<int64_t>(RNG_M32)));
     }
-    uint64_t h = mix32((static_cast<uint64_t>(counter) & M32) ^ k[lane]);
+    uint64_t h = mix32((static_cast<uint64_t>(counter) & RNG_M32) ^ k[lane]);
     h = mix32(h ^ seed32);
     return static_cast<float>(static_cast<int64_t>(h >> 8)) * (1.0f / 16777216.0f);
   }
@@ -195,20 +203,41 @@ struct Algo {
   int64_t heuristic_episodes;
   bool shaping;
   float alpha, gamma, q_init, eps_final;
-  float kind, eps0, eps_min, decay;  // the schedule's float32 [4] as core.explore
+  float schedule, eps0, eps_min, decay;  // the schedule's float32 [4] as core.explore
   int64_t plan_n;   // planning steps per real step (0: none)
-  int plan_kind;    // 0: prioritized sweeping, 1: Dyna-Q (core.planning.PLANNERS)
+  int planner;      // PLANNER_*
   float theta;      // prioritized sweeping's threshold
 };
 
-constexpr int PLAN_PRIORITIZED = 0, PLAN_LANE = 12;
+// an env's AlgoConfig from its AI_* / AF_* rows
+inline Algo read_algo(const int64_t* ib, const float* fb) {
+  Algo g;
+  g.rule = static_cast<int>(ib[AI_UPDATE_RULE]);
+  g.backtracking = ib[AI_BACKTRACKING] != 0;
+  g.heuristic = ib[AI_HEURISTIC] != 0;
+  g.staged = ib[AI_STAGED] != 0;
+  g.heuristic_episodes = ib[AI_HEURISTIC_EPISODES];
+  g.shaping = ib[AI_SHAPING] != 0;
+  g.alpha = fb[AF_ALPHA];
+  g.gamma = fb[AF_GAMMA];
+  g.q_init = fb[AF_Q_INIT];
+  g.eps_final = fb[AF_EPS_FINAL];
+  g.schedule = fb[AF_SCHEDULE];
+  g.eps0 = fb[AF_EPS0];
+  g.eps_min = fb[AF_EPS_MIN];
+  g.decay = fb[AF_DECAY];
+  g.plan_n = ib[AI_PLANNING_STEPS];
+  g.planner = static_cast<int>(ib[AI_PLANNER]);
+  g.theta = fb[AF_PLANNING_THRESHOLD];
+  return g;
+}
 
 // uniform(seed, counter, lane) of core/rng.py, uncached (the planning lane).
 inline float uniform_at(int64_t seed, int64_t counter, int lane) {
-  const uint64_t s32 = static_cast<uint64_t>((seed ^ (seed >> 32)) & static_cast<int64_t>(M32));
-  const uint64_t k = mix32(static_cast<uint64_t>(((counter >> 32) + static_cast<int64_t>(lane + 1) * GOLD) &
-                                                 static_cast<int64_t>(M32)));
-  uint64_t h = mix32((static_cast<uint64_t>(counter) & M32) ^ k);
+  const uint64_t s32 = static_cast<uint64_t>((seed ^ (seed >> 32)) & static_cast<int64_t>(RNG_M32));
+  const uint64_t k = mix32(static_cast<uint64_t>(((counter >> 32) + static_cast<int64_t>(lane + 1) * RNG_GOLD) &
+                                                 static_cast<int64_t>(RNG_M32)));
+  uint64_t h = mix32((static_cast<uint64_t>(counter) & RNG_M32) ^ k);
   h = mix32(h ^ s32);
   return static_cast<float>(static_cast<int64_t>(h >> 8)) * (1.0f / 16777216.0f);
 }
@@ -224,13 +253,13 @@ inline bool pe_less(const PEntry& x, const PEntry& y) { return x.p < y.p || (x.p
 inline float epsilon(const Algo& g, int64_t episode, bool converged) {
   if (g.staged && converged) return g.eps_final;
   if (g.staged && episode <= g.heuristic_episodes) return 1.0f;
-  const double kind = g.kind, e0 = g.eps0, emin = g.eps_min, dec = g.decay;
+  const double kind = g.schedule, e0 = g.eps0, emin = g.eps_min, dec = g.decay;
   const double i = std::max(static_cast<double>(episode), 1.0);
   double eps;
-  if (kind == 0.0) return static_cast<float>(e0);
-  if (kind == 1.0)
+  if (kind == SCHEDULE_CONSTANT) return static_cast<float>(e0);
+  if (kind == SCHEDULE_LINEAR)
     eps = e0 - (e0 - emin) * std::min((i - 1.0) / std::max(dec, 1.0), 1.0);
-  else if (kind == 2.0)
+  else if (kind == SCHEDULE_MULTIPLICATIVE)
     eps = e0 * std::pow(dec, i - 1.0);
   else
     eps = e0 / i;
@@ -239,12 +268,12 @@ inline float epsilon(const Algo& g, int64_t episode, bool converged) {
 }
 
 struct Shared {
-  int64_t S, A, W, E;
+  int64_t S, A, W;
   const int32_t* next;    // [M, S, A]
   const uint8_t* lmask;   // [M, S] legal bits
   const double* move_len;  // [A]
   std::vector<uint32_t> rule_mask;  // [R, A] candidate bits per reference heading
-  std::vector<int> rule_ref;        // 0: goal heading, 1: previous action
+  std::vector<int> rule_ref;        // RULE_KIND_*: the goal heading or the previous action
   int64_t max_episodes, repeat;
   int64_t max_env_steps;  // per env, over all episodes (INT64_MAX: none)
   bool stop_on_converge, history;
@@ -252,7 +281,7 @@ struct Shared {
 
 struct EnvIn {
   int64_t map, start, goal, max_steps, seed;
-  float rp[4];  // goal, straight, diagonal, bump
+  float rp[RW_STRIDE];  // RW_* reward parameters
   float slip;
   const bool* cands;  // [S] or nullptr
   const float* phi;   // [S] shaping potential, or nullptr (no shaping)
@@ -261,15 +290,9 @@ struct EnvIn {
   const float* tw;    // [tlen] trace weights (gamma * lambda) ** age
 };
 
-// the columns of the int64 [B, ST_N] state: what an env carries from one episode to the next
-enum StateCol {
-  ST_CONVERGED = 0, ST_CONV_EP, ST_EPISODE, ST_SUCCESSES, ST_TOTAL, ST_LAST_MOVES, ST_CELL, ST_FINISHED,
-  ST_COUNTER, ST_STREAK, ST_SH1, ST_SH2, ST_SLEN, ST_N
-};
-
 struct EnvOut {
   float* q;             // [S, A], updated in place
-  int64_t* st;          // [ST_N], updated in place
+  int64_t* st;          // [ST_STRIDE], updated in place
   double* last_octile;  // updated in place
   int32_t* steps_hist;  // [last - first + 1]: episodes first..last
   bool* succ_hist;
@@ -297,148 +320,158 @@ struct Scratch {
   std::vector<PEntry> heap;
 };
 
+// what one step did (core.grid.transition): the next cell, the executed heading, the reward
+struct Move {
+  int64_t next;
+  int executed;
+  bool bumped, reached;
+  float reward;
+};
+
+// One env's training from its state row up to episode out.last: the torch loop's phases for
+// a single env (reset, step, book), with the planner and the trace as parts of the step.
 template <int A, int RULE, bool HEUR>
-void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
-  const int64_t S = sh.S, W = sh.W;
-  const uint32_t all = (1u << A) - 1u;
-  const int32_t* nxt = sh.next + in.map * S * A;
-  const uint8_t* lm_tab = sh.lmask + in.map * S;
-  const Algo& g = in.algo;
-  const float alpha = g.alpha, gamma = g.gamma;
-  const float p_goal = in.rp[0], p_straight = in.rp[1], p_diag = in.rp[2], p_bump = in.rp[3];
+struct EnvLoop {
+  static constexpr uint32_t ALL = (1u << A) - 1u;
+  const Shared& sh;
+  const EnvIn& in;
+  EnvOut& out;
+  Scratch& sc;
+  const Algo& g;
+  const int64_t S, W, H;
+  const int32_t* nxt;
+  const uint8_t* lm_tab;
+  float* Q;
   double len[A];  // the length step_cells reports for each heading, as the tracker sums it
-  for (int a = 0; a < A; ++a) len[a] = sh.move_len[a];
-  const bool slips = in.slip > 0.0f;
-  constexpr bool heur = HEUR;
-  const bool bt = g.backtracking;
-  const int R = static_cast<int>(sh.rule_ref.size());
+  const int R;
+  const int64_t TL;      // the trace window (0: no traces)
+  const int64_t plan_n;  // planning steps per real step (0: no planning)
+  const bool prio;       // prioritized sweeping (else Dyna-Q)
+  Rng rng;
+  // carried from episode to episode (the ST_* columns)
+  int64_t counter, episode, conv_ep, streak, slen, last_moves, successes, total, cell;
+  bool converged, finished = false;
+  uint64_t sh1, sh2;
+  double last_oct;
+  int64_t tn = 0, tstart = 0;  // the next trace index, the first live one
+  // the episode in progress
+  int prev = 0, greedy_next = -1;  // greedy_next: argmax of Q(cell) while still valid
+  int64_t vh = 1, plen = 1, t = 0;
+  uint64_t h1 = 0, h2 = 0;
+  double oct = 0.0;
+  bool pending = false, reached = false;  // pending: SARSA's deferred update of (ps, pa, pr)
+  int64_t ps = 0;
+  int pa = 0;
+  float pr = 0.0f, eps = 0.0f;
+  size_t mlen = 0;
 
-  int64_t* st = out.st;
-  if (st[ST_FINISHED] || st[ST_EPISODE] > out.last) return;
-  float* Q = out.q;
-  for (int64_t c = 0; c < S; ++c) {
-    const uint32_t m = lm_tab[c] ? lm_tab[c] : all;
-    for (int a = 0; a < A; ++a)
-      if (!((m >> a) & 1u)) Q[c * A + a] = NEG_INF;
+  EnvLoop(const Shared& sh_, const EnvIn& in_, EnvOut& out_, Scratch& sc_)
+      : sh(sh_), in(in_), out(out_), sc(sc_), g(in_.algo), S(sh_.S), W(sh_.W), H(sh_.S / sh_.W),
+        nxt(sh_.next + in_.map * sh_.S * A), lm_tab(sh_.lmask + in_.map * sh_.S), Q(out_.q),
+        R(static_cast<int>(sh_.rule_ref.size())), TL(RULE == UPDATE_Q_LEARNING ? in_.tlen : 0),
+        plan_n(out_.pnext ? in_.algo.plan_n : 0), prio(plan_n > 0 && in_.algo.planner == PLANNER_PRIORITIZED),
+        rng(in_.seed) {
+    for (int a = 0; a < A; ++a) len[a] = sh.move_len[a];
+    load();
+    mask_illegal(NEG_INF);
+    prepare();
   }
-  Rng rng(in.seed);
 
-  if (heur) {
-    sc.visits.assign(S, 0);
-    sc.heading.assign(S, -1);
+  void load() {
+    const int64_t* st = out.st;
+    counter = st[ST_COUNTER];
+    episode = st[ST_EPISODE];
+    converged = st[ST_CONVERGED] != 0;
+    conv_ep = st[ST_CONVERGED_EPISODE];
+    streak = st[ST_STREAK];
+    sh1 = static_cast<uint64_t>(st[ST_PATH_HASH1]);
+    sh2 = static_cast<uint64_t>(st[ST_PATH_HASH2]);
+    slen = st[ST_PATH_LENGTH];
+    last_moves = st[ST_LAST_MOVES];
+    successes = st[ST_SUCCESSES];
+    total = st[ST_TOTAL_STEPS];
+    last_oct = *out.last_octile;
+    cell = st[ST_CELL];
   }
-  auto heading = [&](int64_t c) -> int {
+
+  void store() {
+    int64_t* st = out.st;
+    st[ST_CONVERGED] = converged;
+    st[ST_CONVERGED_EPISODE] = conv_ep;
+    st[ST_EPISODE] = episode;
+    st[ST_SUCCESSES] = successes;
+    st[ST_TOTAL_STEPS] = total;
+    st[ST_LAST_MOVES] = last_moves;
+    st[ST_CELL] = cell;
+    st[ST_FINISHED] = finished;
+    st[ST_COUNTER] = counter;
+    st[ST_STREAK] = streak;
+    st[ST_PATH_HASH1] = static_cast<int64_t>(sh1);
+    st[ST_PATH_HASH2] = static_cast<int64_t>(sh2);
+    st[ST_PATH_LENGTH] = slen;
+    *out.last_octile = last_oct;
+  }
+
+  // The working table holds -inf in the illegal slots of every cell with a legal move (never
+  // updated: every action taken there is legal), so torch's masked argmax / max are plain ones;
+  // at the end they go back to q_init.
+  void mask_illegal(float v) {
+    for (int64_t c = 0; c < S; ++c) {
+      const uint32_t m = lm_tab[c] ? lm_tab[c] : ALL;
+      for (int a = 0; a < A; ++a)
+        if (!((m >> a) & 1u)) Q[c * A + a] = v;
+    }
+  }
+
+  // the scratch this env's algorithm needs: visit counts, start cells, the trace, the memory, the queue
+  void prepare() {
+    if (HEUR) {
+      sc.visits.assign(S, 0);
+      sc.heading.assign(S, -1);
+    }
+    if (in.start < 0) {
+      sc.start_cells.clear();
+      for (int64_t c = 0; c < S; ++c)
+        if (in.cands[c]) sc.start_cells.push_back(static_cast<int32_t>(c));
+    }
+    if (TL > 0) {
+      sc.tr_s.assign(static_cast<size_t>(TL), 0);
+      sc.tr_a.assign(static_cast<size_t>(TL), 0);
+      sc.tr_i.assign(static_cast<size_t>(TL), -1);
+      sc.tr_enter.assign(static_cast<size_t>(S), -1);
+    }
+    if (g.backtracking) {
+      const size_t cap = static_cast<size_t>(std::min<int64_t>(in.max_steps, 1 << 16));
+      sc.mem_s.resize(cap);
+      sc.mem_a.resize(cap);
+      sc.mem_r.resize(cap);
+    }
+    sc.heap.clear();
+    if (prio) rebuild_queue();
+  }
+
+  int heading(int64_t c) {
     int8_t h = sc.heading[c];
     if (h < 0) {
       h = static_cast<int8_t>(goal_heading(c, in.goal, W, A));
       sc.heading[c] = h;
     }
     return h;
-  };
-  if (in.start < 0) {
-    sc.start_cells.clear();
-    for (int64_t c = 0; c < S; ++c)
-      if (in.cands[c]) sc.start_cells.push_back(static_cast<int32_t>(c));
-  }
-  const int64_t TL = RULE == RULE_Q_LEARNING ? in.tlen : 0;
-  const bool tr = TL > 0;
-  int64_t tn = 0, tstart = 0;  // the next trace index, the first live one
-  if (tr) {
-    sc.tr_s.assign(static_cast<size_t>(TL), 0);
-    sc.tr_a.assign(static_cast<size_t>(TL), 0);
-    sc.tr_i.assign(static_cast<size_t>(TL), -1);
-    sc.tr_enter.assign(static_cast<size_t>(S), -1);
-  }
-  if (bt) {
-    const size_t cap = static_cast<size_t>(std::min<int64_t>(in.max_steps, 1 << 16));
-    sc.mem_s.resize(cap);
-    sc.mem_a.resize(cap);
-    sc.mem_r.resize(cap);
   }
 
-  int64_t counter = st[ST_COUNTER], episode = st[ST_EPISODE];
-  bool converged = st[ST_CONVERGED] != 0, finished = false;
-  int64_t conv_ep = st[ST_CONV_EP], streak = st[ST_STREAK];
-  uint64_t sh1 = static_cast<uint64_t>(st[ST_SH1]), sh2 = static_cast<uint64_t>(st[ST_SH2]);
-  int64_t slen = st[ST_SLEN];
-  int64_t last_moves = st[ST_LAST_MOVES], successes = st[ST_SUCCESSES], total = st[ST_TOTAL];
-  double last_oct = *out.last_octile;
-  int64_t cell = st[ST_CELL];
-  const int64_t plan_n = out.pnext ? g.plan_n : 0;
-  const bool prio = plan_n > 0 && g.plan_kind == PLAN_PRIORITIZED;
-  const int64_t H = S / W;
-  std::vector<PEntry>& heap = sc.heap;
-  heap.clear();
-  // the queue from the dense table (deterministic: the table alone decides every pop)
-  auto rebuild = [&]() {
-    heap.clear();
-    for (int64_t k = 0; k < S * A; ++k)
-      if (out.pprio[k] > 0.0f) heap.push_back(PEntry{out.pprio[k], k});
-    std::make_heap(heap.begin(), heap.end(), pe_less);
-  };
-  if (prio) rebuild();
-  auto queue = [&](int64_t k, float p) {  // P = max(P, p) if p > theta
-    if (p > g.theta && p > out.pprio[k]) {
-      out.pprio[k] = p;
-      if (heap.size() >= static_cast<size_t>(4 * S * A)) rebuild();  // drop the stale entries
-      heap.push_back(PEntry{p, k});
-      std::push_heap(heap.begin(), heap.end(), pe_less);
-    }
-  };
-  auto backup = [&](int64_t k) {  // the Q-learning backup of pair k on the model
-    float target;
-    if (out.pterm[k]) {
-      target = out.preward[k] + 0.0f;
-    } else {
-      target = out.preward[k] + gamma * max_row<A>(Q + out.pnext[k] * A);
-    }
-    float& qo = Q[k];
-    qo = qo + alpha * (target - qo);
-  };
-  auto plan = [&]() {
-    for (int64_t j = 0; j < plan_n; ++j) {
-      if (!prio) {
-        const int64_t n = *out.pcount;
-        if (n <= 0) continue;
-        int64_t i = static_cast<int64_t>(uniform_at(in.seed, counter * plan_n + j, PLAN_LANE) * static_cast<float>(n));
-        if (i > n - 1) i = n - 1;
-        const int64_t k = out.pvis[i];
-        if (out.pnext[k] >= 0) backup(k);
-        continue;
+  void run() {
+    while (true) {
+      reset();
+      while (!step()) {
       }
-      int64_t k = -1;
-      while (!heap.empty()) {
-        std::pop_heap(heap.begin(), heap.end(), pe_less);
-        const PEntry e = heap.back();
-        heap.pop_back();
-        if (e.p == out.pprio[e.k] && e.p > 0.0f) {
-          k = e.k;
-          break;
-        }
-      }
-      if (k < 0) continue;  // nothing queued
-      out.pprio[k] = 0.0f;
-      if (out.pnext[k] < 0) continue;
-      backup(k);
-      const int64_t s = k / A, y = s / W, x = s % W;
-      const float v = max_row<A>(Q + s * A);
-      for (int64_t dy = -1; dy <= 1; ++dy)
-        for (int64_t dx = -1; dx <= 1; ++dx) {
-          const int64_t py = y + dy, px = x + dx;
-          if (py < 0 || py >= H || px < 0 || px >= W) continue;
-          const int64_t pc = py * W + px;
-          for (int a2 = 0; a2 < A; ++a2) {
-            const int64_t kp = pc * A + a2;
-            if (out.pnext[kp] != s) continue;
-            const float t = out.pterm[kp] ? out.preward[kp] + 0.0f : out.preward[kp] + gamma * v;
-            queue(kp, std::fabs(t - Q[kp]));
-          }
-        }
+      if (!book()) break;
     }
-  };
+    mask_illegal(g.q_init);
+    store();
+  }
 
-  while (true) {
-    // ---- reset (GridProblem.reset_cells, EpisodeTracker.start)
+  // ---- reset (GridProblem.reset_cells, EpisodeTracker.start, TDLearner.forget)
+  void reset() {
     if (in.start >= 0) {
       cell = in.start;
     } else {
@@ -446,186 +479,307 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
       if (n == 0) {
         cell = 0;
       } else {
-        int64_t k = static_cast<int64_t>(rng(counter, START) * static_cast<float>(n));
+        int64_t k = static_cast<int64_t>(rng(counter, LANE_START) * static_cast<float>(n));
         if (k > n - 1) k = n - 1;
         cell = sc.start_cells[k];
       }
     }
-    int prev = 0;
-    int64_t vh = 1;
-    if (heur) {
+    prev = 0;
+    vh = 1;
+    if (HEUR) {
       std::fill(sc.visits.begin(), sc.visits.end(), 0);
       sc.visits[cell] = 1;
       prev = heading(cell);
     }
-    uint64_t h1 = static_cast<uint64_t>(cell + 1) % M1, h2 = static_cast<uint64_t>(cell + 1) % M2;
-    int64_t plen = 1;
-    int64_t t = 0;
-    double oct = 0.0;
-    bool pending = false;
-    int64_t ps = 0;
-    int pa = 0;
-    float pr = 0.0f;
-    size_t mlen = 0;
-    int greedy_next = -1;  // argmax of Q(cell) when still valid (Q-learning: from the last target)
-    const float eps = epsilon(g, episode, converged);
-    bool reached = false;
+    h1 = static_cast<uint64_t>(cell + 1) % HASH_M1;
+    h2 = static_cast<uint64_t>(cell + 1) % HASH_M2;
+    plen = 1;
+    t = 0;
+    oct = 0.0;
+    pending = false;
+    ps = 0;
+    pa = 0;
+    pr = 0.0f;
+    mlen = 0;
+    greedy_next = -1;
+    eps = epsilon(g, episode, converged);
+    reached = false;
     tstart = tn;  // the trace is cleared at every episode end
+  }
 
-    // ---- steps
-    while (true) {
-      const uint32_t lm = lm_tab[cell];
-      float* qrow = Q + cell * A;
-      int a;
-      if (rng(counter, EXPLORE) < eps) {
-        uint32_t cand = lm;
-        if (heur && vh - 1 < REPEAT_LIMIT) {
-          const int ag = heading(cell);
-          for (int r = 0; r < R; ++r) {
-            const int ref = sh.rule_ref[r] == 0 ? ag : prev;
-            const uint32_t m = sh.rule_mask[r * A + ref] & lm;
-            if (m) {
-              cand = m;
-              break;
-            }
+  // ---- one step (TorchLoop._step); true when the episode ended
+  bool step() {
+    const uint32_t lm = lm_tab[cell];
+    float* qrow = Q + cell * A;
+    const int a = select(lm, qrow);
+    if (pending) apply_pending(qrow[a]);
+    const Move mv = transition(a, lm);
+    ++counter;
+    ++t;
+    // the step cap, or the step that spends the env's budget of env steps
+    const bool trunc = (t >= in.max_steps || total + t >= sh.max_env_steps) && !mv.reached;
+    reached = mv.reached;
+    const int am = observe(a, qrow, mv, trunc);
+    if (g.backtracking) remember(a, mv.reward);
+    track(a, mv, am);
+    return mv.reached || trunc;
+  }
+
+  // Explorer.select: epsilon-greedy, the random action from the first rule with a legal candidate
+  int select(uint32_t lm, const float* qrow) {
+    if (rng(counter, LANE_EXPLORE) < eps) {
+      uint32_t cand = lm;
+      if (HEUR && vh - 1 < REPEAT_LIMIT) {
+        const int ag = heading(cell);
+        for (int r = 0; r < R; ++r) {
+          const int ref = sh.rule_ref[r] == RULE_KIND_TOWARD_GOAL ? ag : prev;
+          const uint32_t m = sh.rule_mask[r * A + ref] & lm;
+          if (m) {
+            cand = m;
+            break;
           }
         }
-        if (!cand) cand = all;
-        a = choose_bit(cand, rng(counter, CHOICE));
-      } else {
-        a = greedy_next >= 0 ? greedy_next : argmax_row<A>(qrow);
       }
-      if (pending) {  // SARSA's deferred update
-        const float target = pr + gamma * qrow[a];
-        float& qo = Q[ps * A + pa];
-        qo = qo + alpha * (target - qo);
-        pending = false;
-      }
-      int ex = a;
-      if (slips && rng(counter, SLIP) < in.slip) {
-        const int turn = rng(counter, SLIP_DIR) < 0.5f ? -1 : 1;
-        ex = ((a + turn) % A + A) % A;
-      }
-      const int64_t nc = nxt[cell * A + ex];
-      const bool bumped = !((lm >> ex) & 1u);
-      reached = nc == in.goal;
-      const bool is_diag = (A == 8) && (ex & 1);
-      float r = is_diag ? p_diag : p_straight;
-      r = r + p_bump * static_cast<float>(bumped);
-      r = r + p_goal * static_cast<float>(reached);
-      if (in.phi) r = (r + gamma * (reached ? 0.0f : in.phi[nc])) - in.phi[cell];  // the learner's reward
-      ++counter;
-      ++t;
-      // the step cap, or the step that spends the env's budget of env steps
-      const bool trunc = (t >= in.max_steps || total + t >= sh.max_env_steps) && !reached;
-      const uint32_t nlm0 = lm_tab[nc];
-      const uint32_t nlm = nlm0 ? nlm0 : all;
-      const float* nq = Q + nc * A;
-      float target;
-      bool now = true;
-      int am = -1;
-      if constexpr (RULE == RULE_SARSA) {
-        if (reached) {
-          target = r;
-        } else if (trunc) {
-          target = r + gamma * expected_value(nq, nlm, eps);
-        } else {
-          now = false;
-          pending = true;
-          ps = cell;
-          pa = a;
-          pr = r;
-          target = 0.0f;
-        }
-      } else if constexpr (RULE == RULE_EXPECTED_SARSA) {
-        target = reached ? r + 0.0f : r + gamma * expected_value(nq, nlm, eps);
-      } else {
-        if (reached) {
-          target = r + 0.0f;
-        } else {
-          float mx;
-          am = argmax_max_row<A>(nq, mx);
-          target = r + gamma * mx;
-        }
-      }
-      float tq = 0.0f, q_old = 0.0f;
-      if (plan_n > 0) {  // the Q-learning target and Q(s, a) before the update (the queue's error)
-        q_old = qrow[a];
-        if constexpr (RULE == RULE_Q_LEARNING) {
-          tq = target;
-        } else {
-          tq = reached ? r + 0.0f : r + gamma * max_row<A>(nq);
-        }
-      }
-      if (tr) {  // Watkins Q(lambda): Q-learning's update, then the trace's
-        float& qo = qrow[a];
-        if (qo < max_row<A>(qrow)) tstart = tn;  // not greedy: the trace is cut
-        const float d = alpha * (target - qo);
-        qo = qo + d;
-        sc.tr_enter[cell] = tn;  // replacing: older entries of this state leave
-        const int64_t slot = tn % TL;
-        sc.tr_s[slot] = static_cast<int32_t>(cell);
-        sc.tr_a[slot] = static_cast<uint8_t>(a);
-        sc.tr_i[slot] = tn;
-        const int64_t n_old = std::min<int64_t>(TL - 1, tn - tstart);
-        for (int64_t k = 1; k <= n_old; ++k) {
-          const int64_t j = (tn - k) % TL;
-          const int64_t sj = sc.tr_s[j];
-          if (sc.tr_enter[sj] != tn - k) continue;  // replaced by a later visit of its state
-          float& qj = Q[sj * A + sc.tr_a[j]];
-          qj = qj + d * in.tw[k];
-        }
-        ++tn;
-      } else if (now) {
-        float& qo = qrow[a];
-        qo = qo + alpha * (target - qo);
-      }
-      if (plan_n > 0) {
-        const int64_t k = cell * A + a;
-        if (out.pnext[k] < 0) out.pvis[(*out.pcount)++] = k;
-        out.pnext[k] = nc;
-        out.preward[k] = r;
-        out.pterm[k] = reached;
-        if (prio) queue(k, std::fabs(tq - q_old));
-        plan();
-      }
-      if (bt) {
-        if (mlen == sc.mem_s.size()) {
-          sc.mem_s.resize(2 * mlen + 1);
-          sc.mem_a.resize(2 * mlen + 1);
-          sc.mem_r.resize(2 * mlen + 1);
-        }
-        sc.mem_s[mlen] = static_cast<int32_t>(cell);
-        sc.mem_a[mlen] = static_cast<uint8_t>(a);
-        sc.mem_r[mlen] = r;
-        ++mlen;
-      }
-      prev = a;
-      if (heur) vh = ++sc.visits[nc];
-      h1 = (h1 * P1 + static_cast<uint64_t>(nc + 1)) % M1;
-      h2 = (h2 * P2 + static_cast<uint64_t>(nc + 1)) % M2;
-      ++plen;
-      oct += bumped ? 0.0 : len[ex];
-      // the row of nc is unchanged since its argmax was taken unless this step updated it
-      greedy_next = nc != cell && !tr && plan_n == 0 ? am : -1;  // (a trace or a planning update may have changed any row)
-      cell = nc;
-      if (reached || trunc) break;
+      if (!cand) cand = ALL;
+      return choose_bit(cand, rng(counter, LANE_CHOICE));
     }
+    return greedy_next >= 0 ? greedy_next : argmax_row<A>(qrow);
+  }
 
-    // ---- episode end: reverse sweep (Alg. 2), stop rule, metrics
-    total += t;
-    if (reached && bt && mlen > 0) {
-      for (size_t k = mlen; k-- > 0;) {
-        float target;
-        if (k == mlen - 1) {
-          target = sc.mem_r[k] + 0.0f;
-        } else {
-          target = sc.mem_r[k] + gamma * max_row<A>(Q + static_cast<int64_t>(sc.mem_s[k + 1]) * A);
-        }
-        float& qo = Q[static_cast<int64_t>(sc.mem_s[k]) * A + sc.mem_a[k]];
-        qo = qo + alpha * (target - qo);
+  // TDLearner.apply_pending: SARSA's deferred update, now that the next action is known
+  void apply_pending(float q_next) {
+    const float target = pr + g.gamma * q_next;
+    float& qo = Q[ps * A + pa];
+    qo = qo + g.alpha * (target - qo);
+    pending = false;
+  }
+
+
+  // core.grid.transition: slip, move, reward (then the learner's shaping)
+  Move transition(int a, uint32_t lm) {
+    int ex = a;
+    if (in.slip > 0.0f && rng(counter, LANE_SLIP) < in.slip) {
+      const int turn = rng(counter, LANE_SLIP_DIR) < 0.5f ? -1 : 1;
+      ex = ((a + turn) % A + A) % A;
+    }
+    Move mv;
+    mv.next = nxt[cell * A + ex];
+    mv.executed = ex;
+    mv.bumped = !((lm >> ex) & 1u);
+    mv.reached = mv.next == in.goal;
+    const bool is_diag = (A == 8) && (ex & 1);
+    float r = is_diag ? in.rp[RW_DIAGONAL] : in.rp[RW_STRAIGHT];
+    r = r + in.rp[RW_BUMP] * static_cast<float>(mv.bumped);
+    r = r + in.rp[RW_GOAL] * static_cast<float>(mv.reached);
+    if (in.phi) r = (r + g.gamma * (mv.reached ? 0.0f : in.phi[mv.next])) - in.phi[cell];  // the learner's reward
+    mv.reward = r;
+    return mv;
+  }
+
+  // TDLearner.observe: the rule's target and update (SARSA defers it), the trace, the planner;
+  // returns the argmax of the next row where the Q-learning target took it (else -1)
+  int observe(int a, float* qrow, const Move& mv, bool trunc) {
+    const float* nq = Q + mv.next * A;
+    int am = -1;
+    bool now = true;
+    const float target = rule_target(a, mv, trunc, nq, now, am);
+    float tq = 0.0f, q_old = 0.0f;
+    if (plan_n > 0) {  // the Q-learning target and Q(s, a) before the update (the queue's error)
+      q_old = qrow[a];
+      if constexpr (RULE == UPDATE_Q_LEARNING) {
+        tq = target;
+      } else {
+        tq = mv.reached ? mv.reward + 0.0f : mv.reward + g.gamma * max_row<A>(nq);
       }
     }
+    if (TL > 0) {
+      trace_update(a, qrow, target);
+    } else if (now) {
+      float& qo = qrow[a];
+      qo = qo + g.alpha * (target - qo);
+    }
+    if (plan_n > 0) {
+      model_update(cell * A + a, mv, std::fabs(tq - q_old));
+      plan();
+    }
+    return am;
+  }
+
+  // the update rule's target (core.td); SARSA off the episode's end defers it (now = false)
+  float rule_target(int a, const Move& mv, bool trunc, const float* nq, bool& now, int& am) {
+    const float r = mv.reward;
+    if constexpr (RULE == UPDATE_SARSA) {
+      if (mv.reached) return r;
+      if (trunc) return r + g.gamma * expected_value(nq, next_bits(mv.next), eps);
+      now = false;
+      pending = true;
+      ps = cell;
+      pa = a;
+      pr = r;
+      return 0.0f;
+    } else if constexpr (RULE == UPDATE_EXPECTED_SARSA) {
+      return mv.reached ? r + 0.0f : r + g.gamma * expected_value(nq, next_bits(mv.next), eps);
+    } else {
+      if (mv.reached) return r + 0.0f;
+      float mx;
+      am = argmax_max_row<A>(nq, mx);
+      return r + g.gamma * mx;
+    }
+  }
+
+  uint32_t next_bits(int64_t c) const {
+    const uint32_t m = lm_tab[c];
+    return m ? m : ALL;
+  }
+
+  // Watkins Q(lambda) (core/traces.py): Q-learning's update, then the trace's
+  void trace_update(int a, float* qrow, float target) {
+    float& qo = qrow[a];
+    if (qo < max_row<A>(qrow)) tstart = tn;  // not greedy: the trace is cut
+    const float d = g.alpha * (target - qo);
+    qo = qo + d;
+    sc.tr_enter[cell] = tn;  // replacing: older entries of this state leave
+    const int64_t slot = tn % TL;
+    sc.tr_s[slot] = static_cast<int32_t>(cell);
+    sc.tr_a[slot] = static_cast<uint8_t>(a);
+    sc.tr_i[slot] = tn;
+    const int64_t n_old = std::min<int64_t>(TL - 1, tn - tstart);
+    for (int64_t k = 1; k <= n_old; ++k) {
+      const int64_t j = (tn - k) % TL;
+      const int64_t sj = sc.tr_s[j];
+      if (sc.tr_enter[sj] != tn - k) continue;  // replaced by a later visit of its state
+      float& qj = Q[sj * A + sc.tr_a[j]];
+      qj = qj + d * in.tw[k];
+    }
+    ++tn;
+  }
+
+  // ---- the planner (core.planning): the learned model, its queue, the backups
+  void model_update(int64_t k, const Move& mv, float error) {
+    if (out.pnext[k] < 0) out.pvis[(*out.pcount)++] = k;
+    out.pnext[k] = mv.next;
+    out.preward[k] = mv.reward;
+    out.pterm[k] = mv.reached;
+    if (prio) queue(k, error);
+  }
+
+  // the queue from the dense table (deterministic: the table alone decides every pop)
+  void rebuild_queue() {
+    std::vector<PEntry>& heap = sc.heap;
+    heap.clear();
+    for (int64_t k = 0; k < S * A; ++k)
+      if (out.pprio[k] > 0.0f) heap.push_back(PEntry{out.pprio[k], k});
+    std::make_heap(heap.begin(), heap.end(), pe_less);
+  }
+
+  void queue(int64_t k, float p) {  // P = max(P, p) if p > theta
+    if (p > g.theta && p > out.pprio[k]) {
+      out.pprio[k] = p;
+      if (sc.heap.size() >= static_cast<size_t>(4 * S * A)) rebuild_queue();  // drop the stale entries
+      sc.heap.push_back(PEntry{p, k});
+      std::push_heap(sc.heap.begin(), sc.heap.end(), pe_less);
+    }
+  }
+
+  // the highest live entry of the queue (-1: none)
+  int64_t pop_queue() {
+    std::vector<PEntry>& heap = sc.heap;
+    while (!heap.empty()) {
+      std::pop_heap(heap.begin(), heap.end(), pe_less);
+      const PEntry e = heap.back();
+      heap.pop_back();
+      if (e.p == out.pprio[e.k] && e.p > 0.0f) return e.k;
+    }
+    return -1;
+  }
+
+  void backup(int64_t k) {  // the Q-learning backup of pair k on the model
+    float target;
+    if (out.pterm[k]) {
+      target = out.preward[k] + 0.0f;
+    } else {
+      target = out.preward[k] + g.gamma * max_row<A>(Q + out.pnext[k] * A);
+    }
+    float& qo = Q[k];
+    qo = qo + g.alpha * (target - qo);
+  }
+
+  void plan() {
+    for (int64_t j = 0; j < plan_n; ++j) {
+      if (!prio) {
+        plan_random(j);
+        continue;
+      }
+      const int64_t k = pop_queue();
+      if (k < 0) continue;  // nothing queued
+      out.pprio[k] = 0.0f;
+      if (out.pnext[k] < 0) continue;
+      backup(k);
+      queue_predecessors(k / A);
+    }
+  }
+
+  // Dyna-Q: a uniform visited pair (Lane.PLAN at counter * N + j)
+  void plan_random(int64_t j) {
+    const int64_t n = *out.pcount;
+    if (n <= 0) return;
+    int64_t i = static_cast<int64_t>(uniform_at(in.seed, counter * plan_n + j, LANE_PLAN) * static_cast<float>(n));
+    if (i > n - 1) i = n - 1;
+    const int64_t k = out.pvis[i];
+    if (out.pnext[k] >= 0) backup(k);
+  }
+
+  // prioritized sweeping: queue the modelled pairs that lead into s (from its 3x3 neighbourhood)
+  void queue_predecessors(int64_t s) {
+    const int64_t y = s / W, x = s % W;
+    const float v = max_row<A>(Q + s * A);
+    for (int64_t dy = -1; dy <= 1; ++dy)
+      for (int64_t dx = -1; dx <= 1; ++dx) {
+        const int64_t py = y + dy, px = x + dx;
+        if (py < 0 || py >= H || px < 0 || px >= W) continue;
+        const int64_t pc = py * W + px;
+        for (int a2 = 0; a2 < A; ++a2) {
+          const int64_t kp = pc * A + a2;
+          if (out.pnext[kp] != s) continue;
+          const float t2 = out.pterm[kp] ? out.preward[kp] + 0.0f : out.preward[kp] + g.gamma * v;
+          queue(kp, std::fabs(t2 - Q[kp]));
+        }
+      }
+  }
+
+  // TDLearner's backtracking memory (Alg. 2's chain)
+  void remember(int a, float r) {
+    if (mlen == sc.mem_s.size()) {
+      sc.mem_s.resize(2 * mlen + 1);
+      sc.mem_a.resize(2 * mlen + 1);
+      sc.mem_r.resize(2 * mlen + 1);
+    }
+    sc.mem_s[mlen] = static_cast<int32_t>(cell);
+    sc.mem_a[mlen] = static_cast<uint8_t>(a);
+    sc.mem_r[mlen] = r;
+    ++mlen;
+  }
+
+  // EpisodeTracker.step: the previous action, visits, the path hash and its octile length
+  void track(int a, const Move& mv, int am) {
+    const int64_t nc = mv.next;
+    prev = a;
+    if (HEUR) vh = ++sc.visits[nc];
+    h1 = (h1 * HASH_P1 + static_cast<uint64_t>(nc + 1)) % HASH_M1;
+    h2 = (h2 * HASH_P2 + static_cast<uint64_t>(nc + 1)) % HASH_M2;
+    ++plen;
+    oct += mv.bumped ? 0.0 : len[mv.executed];
+    // the row of nc is unchanged since its argmax was taken unless this step updated it
+    // (a trace or a planning update may have changed any row)
+    greedy_next = nc != cell && TL == 0 && plan_n == 0 ? am : -1;
+    cell = nc;
+  }
+
+  // ---- the episode's end (TorchLoop._book): the reverse sweep, the stop rule, the metrics;
+  // false once the env stops (finished, or the chunk's last episode is done)
+  bool book() {
+    total += t;
+    if (reached && g.backtracking && mlen > 0) sweep();
     const bool same = h1 == sh1 && h2 == sh2 && plen == slen && streak > 0;
     streak = reached ? (same ? streak + 1 : 1) : 0;
     if (reached) {
@@ -648,44 +802,45 @@ void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
     }
     if (episode >= sh.max_episodes || total >= sh.max_env_steps || (newly && sh.stop_on_converge)) {
       finished = true;
-      break;
+      return false;
     }
     ++episode;
-    if (episode > out.last) break;
+    return episode <= out.last;
   }
-  for (int64_t c = 0; c < S; ++c) {  // the illegal slots were never updated: back to q_init
-    const uint32_t m = lm_tab[c] ? lm_tab[c] : all;
-    for (int a = 0; a < A; ++a)
-      if (!((m >> a) & 1u)) Q[c * A + a] = g.q_init;
+
+  // TDLearner.sweep (Alg. 2): the chain's backups from its last transition back to its first
+  void sweep() {
+    for (size_t k = mlen; k-- > 0;) {
+      float target;
+      if (k == mlen - 1) {
+        target = sc.mem_r[k] + 0.0f;
+      } else {
+        target = sc.mem_r[k] + g.gamma * max_row<A>(Q + static_cast<int64_t>(sc.mem_s[k + 1]) * A);
+      }
+      float& qo = Q[static_cast<int64_t>(sc.mem_s[k]) * A + sc.mem_a[k]];
+      qo = qo + g.alpha * (target - qo);
+    }
   }
-  st[ST_CONVERGED] = converged;
-  st[ST_CONV_EP] = conv_ep;
-  st[ST_EPISODE] = episode;
-  st[ST_SUCCESSES] = successes;
-  st[ST_TOTAL] = total;
-  st[ST_LAST_MOVES] = last_moves;
-  st[ST_CELL] = cell;
-  st[ST_FINISHED] = finished;
-  st[ST_COUNTER] = counter;
-  st[ST_STREAK] = streak;
-  st[ST_SH1] = static_cast<int64_t>(sh1);
-  st[ST_SH2] = static_cast<int64_t>(sh2);
-  st[ST_SLEN] = slen;
-  *out.last_octile = last_oct;
+};
+
+template <int A, int RULE, bool HEUR>
+void run_env(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
+  if (out.st[ST_FINISHED] || out.st[ST_EPISODE] > out.last) return;
+  EnvLoop<A, RULE, HEUR>(sh, in, out, sc).run();
 }
 
 template <int A>
 void dispatch_a(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
   const bool h = in.algo.heuristic;
   switch (in.algo.rule) {
-    case RULE_SARSA:
-      return h ? run_env<A, RULE_SARSA, true>(sh, in, out, sc) : run_env<A, RULE_SARSA, false>(sh, in, out, sc);
-    case RULE_EXPECTED_SARSA:
-      return h ? run_env<A, RULE_EXPECTED_SARSA, true>(sh, in, out, sc)
-               : run_env<A, RULE_EXPECTED_SARSA, false>(sh, in, out, sc);
+    case UPDATE_SARSA:
+      return h ? run_env<A, UPDATE_SARSA, true>(sh, in, out, sc) : run_env<A, UPDATE_SARSA, false>(sh, in, out, sc);
+    case UPDATE_EXPECTED_SARSA:
+      return h ? run_env<A, UPDATE_EXPECTED_SARSA, true>(sh, in, out, sc)
+               : run_env<A, UPDATE_EXPECTED_SARSA, false>(sh, in, out, sc);
     default:
-      return h ? run_env<A, RULE_Q_LEARNING, true>(sh, in, out, sc)
-               : run_env<A, RULE_Q_LEARNING, false>(sh, in, out, sc);
+      return h ? run_env<A, UPDATE_Q_LEARNING, true>(sh, in, out, sc)
+               : run_env<A, UPDATE_Q_LEARNING, false>(sh, in, out, sc);
   }
 }
 
@@ -696,211 +851,296 @@ void dispatch(const Shared& sh, const EnvIn& in, EnvOut& out, Scratch& sc) {
     dispatch_a<4>(sh, in, out, sc);
 }
 
-// Advance every unfinished env from its state (q, state, octile: updated in place) through
-// episode `last` at most; returns the history of episodes first..last ([B, last - first + 1],
-// zeros where an env ran no such episode; [B, 0] without history).
-std::tuple<at::Tensor, at::Tensor> train(
-    const at::Tensor& next_cell, const at::Tensor& legal, const at::Tensor& map_index, const at::Tensor& start_cell,
-    const at::Tensor& goal_cell, const std::optional<at::Tensor>& start_candidates, const at::Tensor& reward,
-    const at::Tensor& max_steps, const std::optional<at::Tensor>& slip_prob, const at::Tensor& seeds,
-    const at::Tensor& algo_int, const at::Tensor& algo_float, const at::Tensor& rules, const at::Tensor& move_len,
-    int64_t width,
-    int64_t max_episodes, int64_t repeat, bool stop_on_converge, bool history, int64_t max_env_steps,
-    const std::optional<at::Tensor>& potential, const at::Tensor& q,
-    const at::Tensor& state, const at::Tensor& octile, int64_t first, int64_t last, const at::Tensor& trace_len,
-    const at::Tensor& trace_off, const at::Tensor& trace_w,
-    const std::optional<at::Tensor>& plan_next, const std::optional<at::Tensor>& plan_reward,
-    const std::optional<at::Tensor>& plan_terminal, const std::optional<at::Tensor>& plan_visited,
-    const std::optional<at::Tensor>& plan_count, const std::optional<at::Tensor>& plan_priority) {
-  TORCH_CHECK(next_cell.dim() == 3 && legal.sizes() == next_cell.sizes(), "next_cell and legal must be [M, S, A]");
-  const int64_t M = next_cell.size(0), S = next_cell.size(1), A = next_cell.size(2);
-  TORCH_CHECK(A == 4 || A == 8, "the native trainer supports 4 or 8 actions, got ", A);
-  TORCH_CHECK(width >= 1 && S % width == 0, "width must divide the number of cells");
-  const int64_t B = goal_cell.size(0);
-  auto chk = [&](const at::Tensor& t, at::ScalarType dt, std::vector<int64_t> shape, const char* name) {
-    TORCH_CHECK(t.device().is_cpu(), name, " must be on the CPU");
-    TORCH_CHECK(t.scalar_type() == dt, name, " has dtype ", t.scalar_type(), ", expected ", dt);
-    TORCH_CHECK(t.sizes() == at::IntArrayRef(shape), name, " has shape ", t.sizes(), ", expected ", at::IntArrayRef(shape));
-    TORCH_CHECK(t.is_contiguous(), name, " must be contiguous");
-  };
-  chk(next_cell, at::kLong, {M, S, A}, "next_cell");
-  chk(legal, at::kBool, {M, S, A}, "legal");
-  chk(map_index, at::kLong, {B}, "map_index");
-  chk(start_cell, at::kLong, {B}, "start_cell");
-  chk(goal_cell, at::kLong, {B}, "goal_cell");
-  chk(reward, at::kFloat, {B, 4}, "reward");
-  chk(max_steps, at::kLong, {B}, "max_steps");
-  chk(seeds, at::kLong, {B}, "seeds");
-  chk(algo_int, at::kLong, {B, 8}, "algo_int");
-  chk(algo_float, at::kFloat, {B, 9}, "algo_float");
-  TORCH_CHECK(rules.dim() == 2 && rules.size(1) == 2, "rules must be [R, 2]");
-  chk(rules, at::kLong, {rules.size(0), 2}, "rules");
-  chk(move_len, at::kDouble, {A}, "move_len");
-  if (start_candidates.has_value()) chk(*start_candidates, at::kBool, {B, S}, "start_candidates");
-  if (slip_prob.has_value()) chk(*slip_prob, at::kFloat, {B}, "slip_prob");
-  if (potential.has_value()) chk(*potential, at::kFloat, {B, S}, "potential");
-  TORCH_CHECK(max_episodes >= 1 && repeat >= 1, "max_episodes and repeat must be >= 1");
-  TORCH_CHECK(max_env_steps >= 1, "max_env_steps must be >= 1");
-  TORCH_CHECK(first >= 1 && first <= last && last <= max_episodes, "need 1 <= first <= last <= max_episodes");
-  chk(q, at::kFloat, {B, S, A}, "q");
-  chk(state, at::kLong, {B, ST_N}, "state");
-  chk(octile, at::kDouble, {B}, "octile");
-  chk(trace_len, at::kLong, {B}, "trace_len");
-  chk(trace_off, at::kLong, {B}, "trace_off");
-  TORCH_CHECK(trace_w.dim() == 1, "trace_w must be 1-d");
-  chk(trace_w, at::kFloat, {trace_w.size(0)}, "trace_w");
-  const bool planning = plan_next.has_value();
-  if (planning) {
-    TORCH_CHECK(plan_reward.has_value() && plan_terminal.has_value() && plan_visited.has_value() &&
-                plan_count.has_value() && plan_priority.has_value(), "the planning model needs all six tensors");
-    chk(*plan_next, at::kLong, {B, S * A}, "plan_next");
-    chk(*plan_reward, at::kFloat, {B, S * A}, "plan_reward");
-    chk(*plan_terminal, at::kBool, {B, S * A}, "plan_terminal");
-    chk(*plan_visited, at::kLong, {B, S * A}, "plan_visited");
-    chk(*plan_count, at::kLong, {B}, "plan_count");
-    chk(*plan_priority, at::kFloat, {B, S * A}, "plan_priority");
-    const int64_t* pn = plan_next->data_ptr<int64_t>();
-    const int64_t* pv = plan_visited->data_ptr<int64_t>();
-    const int64_t* pc = plan_count->data_ptr<int64_t>();
-    for (int64_t b = 0; b < B; ++b) {
-      TORCH_CHECK(pc[b] >= 0 && pc[b] <= S * A, "env ", b, ": plan_count out of range");
-      for (int64_t k = 0; k < S * A; ++k) {
-        TORCH_CHECK(pn[b * S * A + k] >= -1 && pn[b * S * A + k] < S, "env ", b, ": plan_next out of range");
-        if (k < pc[b]) TORCH_CHECK(pv[b * S * A + k] >= 0 && pv[b * S * A + k] < S * A, "env ", b,
-                                   ": plan_visited out of range");
-      }
+// ---- the op's boundary: groups checked against layout's TensorSpecs
+
+using Group = c10::Dict<std::string, at::Tensor>;
+using Dims = std::map<std::string, int64_t>;
+
+// a shape symbol's size: an int, a product ("S*A") of bound symbols, or a symbol (bound to
+// `seen` where it first appears)
+int64_t dim_size(const std::string& sym, Dims& dims, int64_t seen, const std::string& what) {
+  if (!sym.empty() && sym[0] >= '0' && sym[0] <= '9') return std::stoll(sym);
+  const size_t star = sym.find('*');
+  if (star != std::string::npos)
+    return dim_size(sym.substr(0, star), dims, -1, what) * dim_size(sym.substr(star + 1), dims, -1, what);
+  const auto it = dims.find(sym);
+  if (it != dims.end()) return it->second;
+  TORCH_CHECK_VALUE(seen >= 0, "native train: ", what, ": the size ", sym, " is not known yet");
+  dims[sym] = seen;
+  return seen;
+}
+
+void check_tensor(const at::Tensor& t, const TensorSpec& s, Dims& dims) {
+  const std::string what = std::string(s.group) + "['" + s.name + "']";
+  TORCH_CHECK_VALUE(t.defined() && t.device().is_cpu(), "native train: ", what, " must be a CPU tensor");
+  TORCH_CHECK_VALUE(t.scalar_type() == s.dtype, "native train: ", what, " has dtype ", t.scalar_type(),
+                    ", expected ", s.dtype);
+  const std::string shape(s.shape);
+  std::vector<std::string> syms;
+  for (size_t i = 0;;) {
+    const size_t j = shape.find(',', i);
+    syms.push_back(shape.substr(i, j == std::string::npos ? std::string::npos : j - i));
+    if (j == std::string::npos) break;
+    i = j + 1;
+  }
+  TORCH_CHECK_VALUE(t.dim() == static_cast<int64_t>(syms.size()), "native train: ", what, " has shape ", t.sizes(),
+                    ", expected [", s.shape, "]");
+  std::vector<int64_t> want;
+  for (size_t i = 0; i < syms.size(); ++i) want.push_back(dim_size(syms[i], dims, t.size(i), what));
+  TORCH_CHECK_VALUE(t.sizes() == at::IntArrayRef(want), "native train: ", what, " has shape ", t.sizes(),
+                    ", expected [", s.shape, "] = ", at::IntArrayRef(want));
+  TORCH_CHECK_VALUE(t.is_contiguous(), "native train: ", what, " must be contiguous");
+}
+
+// the group's tensors in layout order (undefined where an optional one is left out)
+template <size_t N>
+std::vector<at::Tensor> take_group(const Group& d, const TensorSpec (&specs)[N], Dims& dims) {
+  for (const auto& kv : d) {
+    bool known = false;
+    for (const TensorSpec& s : specs) known = known || kv.key() == s.name;
+    TORCH_CHECK_VALUE(known, "native train: ", specs[0].group, " has an unknown tensor '", kv.key(), "'");
+  }
+  std::vector<at::Tensor> out(N);
+  for (size_t i = 0; i < N; ++i) {
+    const auto it = d.find(specs[i].name);
+    if (it == d.end()) {
+      TORCH_CHECK_VALUE(specs[i].optional, "native train: ", specs[i].group, " lacks the tensor '", specs[i].name, "'");
+      continue;
+    }
+    check_tensor(it->value(), specs[i], dims);
+    out[i] = it->value();
+  }
+  return out;
+}
+
+std::vector<int64_t> take_settings(const c10::Dict<std::string, int64_t>& d) {
+  for (const auto& kv : d) {
+    bool known = false;
+    for (const char* n : SETTING_NAMES) known = known || kv.key() == n;
+    TORCH_CHECK_VALUE(known, "native train: settings has an unknown entry '", kv.key(), "'");
+  }
+  std::vector<int64_t> out(SET_N);
+  for (int i = 0; i < SET_N; ++i) {
+    const auto it = d.find(SETTING_NAMES[i]);
+    TORCH_CHECK_VALUE(it != d.end(), "native train: settings lacks '", SETTING_NAMES[i], "'");
+    out[i] = it->value();
+  }
+  return out;
+}
+
+template <typename T>
+T* ptr(const std::vector<at::Tensor>& g, int i) {
+  return g[i].defined() ? g[i].data_ptr<T>() : nullptr;
+}
+
+// the checked groups and their sizes
+struct Inputs {
+  std::vector<at::Tensor> p, a, r;
+  std::vector<int64_t> set;
+  int64_t M, S, A, B, K;
+  bool planning;
+};
+
+Inputs check_inputs(const Group& problem, const Group& algos, const Group& run,
+                    const c10::Dict<std::string, int64_t>& settings) {
+  Dims dims;
+  Inputs in;
+  in.p = take_group(problem, PROBLEM_TENSORS, dims);
+  in.a = take_group(algos, ALGOS_TENSORS, dims);
+  in.r = take_group(run, RUN_TENSORS, dims);
+  in.set = take_settings(settings);
+  in.M = dims.at("M");
+  in.S = dims.at("S");
+  in.A = dims.at("A");
+  in.B = dims.at("B");
+  in.K = in.S * in.A;
+  TORCH_CHECK_VALUE(in.A == 4 || in.A == 8, "the native trainer supports 4 or 8 actions, got ", in.A);
+  const int64_t* s = in.set.data();
+  TORCH_CHECK_VALUE(s[SET_WIDTH] >= 1 && in.S % s[SET_WIDTH] == 0, "width must divide the number of cells");
+  TORCH_CHECK_VALUE(s[SET_MAX_EPISODES] >= 1 && s[SET_REPEAT] >= 1, "max_episodes and repeat must be >= 1");
+  TORCH_CHECK_VALUE(s[SET_MAX_ENV_STEPS] >= 1, "max_env_steps must be >= 1");
+  TORCH_CHECK_VALUE(s[SET_FIRST] >= 1 && s[SET_FIRST] <= s[SET_LAST] && s[SET_LAST] <= s[SET_MAX_EPISODES],
+                    "need 1 <= first <= last <= max_episodes");
+  int n_plan = 0;
+  for (int i = RUN_PLAN_NEXT; i <= RUN_PLAN_PRIORITY; ++i) n_plan += in.r[i].defined();
+  TORCH_CHECK_VALUE(n_plan == 0 || n_plan == RUN_PLAN_PRIORITY - RUN_PLAN_NEXT + 1,
+                    "the planning model needs all six tensors");
+  in.planning = n_plan > 0;
+  return in;
+}
+
+void check_model(const Inputs& in) {
+  const int64_t B = in.B, S = in.S, K = in.K;
+  const int64_t* pn = ptr<int64_t>(in.r, RUN_PLAN_NEXT);
+  const int64_t* pv = ptr<int64_t>(in.r, RUN_PLAN_VISITED);
+  const int64_t* pc = ptr<int64_t>(in.r, RUN_PLAN_COUNT);
+  for (int64_t b = 0; b < B; ++b) {
+    TORCH_CHECK(pc[b] >= 0 && pc[b] <= K, "env ", b, ": plan_count out of range");
+    for (int64_t k = 0; k < K; ++k) {
+      TORCH_CHECK(pn[b * K + k] >= -1 && pn[b * K + k] < S, "env ", b, ": plan_next out of range");
+      if (k < pc[b]) TORCH_CHECK(pv[b * K + k] >= 0 && pv[b * K + k] < K, "env ", b, ": plan_visited out of range");
     }
   }
+}
 
-  // tables: int32 next cells and legal bitmasks per (map, cell)
-  const int64_t* nc64 = next_cell.data_ptr<int64_t>();
-  const bool* lg = legal.data_ptr<bool>();
-  std::vector<int32_t> next32(static_cast<size_t>(M * S * A));
-  std::vector<uint8_t> lmask(static_cast<size_t>(M * S));
-  for (int64_t i = 0; i < M * S; ++i) {
+// each env's rows in range, its state row runnable from episode `first`
+void check_envs(const Inputs& in) {
+  const int64_t* mi = ptr<int64_t>(in.p, PROBLEM_MAP_INDEX);
+  const int64_t* st = ptr<int64_t>(in.p, PROBLEM_START_CELL);
+  const int64_t* gc = ptr<int64_t>(in.p, PROBLEM_GOAL_CELL);
+  const int64_t* ms = ptr<int64_t>(in.p, PROBLEM_MAX_STEPS);
+  const bool* cands = ptr<bool>(in.p, PROBLEM_START_CANDIDATES);
+  const int64_t* ai = ptr<int64_t>(in.a, ALGOS_ALGO_INT);
+  const int64_t* tl = ptr<int64_t>(in.a, ALGOS_TRACE_LEN);
+  const int64_t* to = ptr<int64_t>(in.a, ALGOS_TRACE_OFF);
+  const int64_t n_tw = in.a[ALGOS_TRACE_W].size(0);
+  const bool pot = in.a[ALGOS_POTENTIAL].defined();
+  const int64_t* sp = ptr<int64_t>(in.r, RUN_STATE);
+  const int64_t first = in.set[SET_FIRST], max_episodes = in.set[SET_MAX_EPISODES];
+  for (int64_t b = 0; b < in.B; ++b) {
+    const int64_t* ib = ai + b * AI_STRIDE;
+    TORCH_CHECK(mi[b] >= 0 && mi[b] < in.M, "env ", b, ": map_index out of range");
+    TORCH_CHECK(gc[b] >= 0 && gc[b] < in.S, "env ", b, ": goal_cell out of range");
+    TORCH_CHECK(st[b] < in.S, "env ", b, ": start_cell out of range");
+    TORCH_CHECK(st[b] >= 0 || cands != nullptr, "env ", b, ": a random start needs start_candidates");
+    TORCH_CHECK(ms[b] >= 1, "env ", b, ": max_steps must be >= 1");
+    TORCH_CHECK(ib[AI_UPDATE_RULE] >= UPDATE_Q_LEARNING && ib[AI_UPDATE_RULE] <= UPDATE_EXPECTED_SARSA, "env ", b,
+                ": unknown update rule");
+    TORCH_CHECK(!ib[AI_SHAPING] || pot, "env ", b, ": shaping needs the potential");
+    TORCH_CHECK(tl[b] >= 0 && to[b] >= 0 && to[b] + tl[b] <= n_tw, "env ", b, ": trace table out of range");
+    TORCH_CHECK(tl[b] == 0 || ib[AI_UPDATE_RULE] == UPDATE_Q_LEARNING, "env ", b,
+                ": Watkins traces need the Q-learning rule");
+    TORCH_CHECK(ib[AI_PLANNING_STEPS] >= 0 && (ib[AI_PLANNING_STEPS] == 0 || in.planning), "env ", b,
+                ": planning_steps > 0 needs the planning model");
+    const int64_t* s = sp + b * ST_STRIDE;
+    TORCH_CHECK(s[ST_FINISHED] || (s[ST_EPISODE] >= first && s[ST_EPISODE] <= max_episodes), "env ", b,
+                ": its next episode ", s[ST_EPISODE], " is not in ", first, "..", max_episodes);
+    TORCH_CHECK(s[ST_CELL] >= 0 && s[ST_CELL] < in.S && s[ST_COUNTER] >= 0, "env ", b, ": state out of range");
+  }
+}
+
+// the maps as int32 next cells and legal bitmasks per (map, cell)
+void build_maps(const Inputs& in, std::vector<int32_t>& next32, std::vector<uint8_t>& lmask) {
+  const int64_t MS = in.M * in.S, A = in.A;
+  const int64_t* nc64 = ptr<int64_t>(in.p, PROBLEM_NEXT_CELL);
+  const bool* lg = ptr<bool>(in.p, PROBLEM_LEGAL);
+  next32.resize(static_cast<size_t>(MS * A));
+  lmask.resize(static_cast<size_t>(MS));
+  for (int64_t i = 0; i < MS; ++i) {
     uint32_t m = 0;
     for (int64_t a = 0; a < A; ++a) {
       const int64_t v = nc64[i * A + a];
-      TORCH_CHECK(v >= 0 && v < S, "next_cell out of range");
+      TORCH_CHECK(v >= 0 && v < in.S, "next_cell out of range");
       next32[i * A + a] = static_cast<int32_t>(v);
       if (lg[i * A + a]) m |= 1u << a;
     }
     lmask[i] = static_cast<uint8_t>(m);
   }
+}
 
-  Shared sh;
-  sh.S = S;
-  sh.A = A;
-  sh.W = width;
-  sh.E = max_episodes;
-  sh.next = next32.data();
-  sh.lmask = lmask.data();
-  sh.move_len = move_len.data_ptr<double>();
-  sh.max_episodes = max_episodes;
-  sh.repeat = repeat;
-  sh.max_env_steps = max_env_steps;
-  sh.stop_on_converge = stop_on_converge;
-  sh.history = history;
-  const int64_t R = rules.size(0);
+// the heuristic rules as candidate masks per reference heading
+void build_rules(const Inputs& in, Shared& sh) {
+  const at::Tensor& rules = in.a[ALGOS_RULES];
+  const int64_t R = rules.size(0), A = in.A;
   const int64_t* rl = rules.data_ptr<int64_t>();
   sh.rule_mask.assign(static_cast<size_t>(R * A), 0u);
   for (int64_t r = 0; r < R; ++r) {
-    const int64_t kind = rl[2 * r], param = rl[2 * r + 1];
-    TORCH_CHECK(kind == 0 || kind == 1, "rule kind must be 0 (TowardGoal) or 1 (KeepHeading)");
+    const int64_t kind = rl[r * RL_STRIDE + RL_KIND], param = rl[r * RL_STRIDE + RL_PARAM];
+    TORCH_CHECK(kind == RULE_KIND_TOWARD_GOAL || kind == RULE_KIND_KEEP_HEADING,
+                "rule kind must be 0 (TowardGoal) or 1 (KeepHeading)");
     sh.rule_ref.push_back(static_cast<int>(kind));
     for (int h = 0; h < A; ++h) {
       uint32_t m = 0;
       for (int a = 0; a < A; ++a) {
         const int d = circ(a, h, static_cast<int>(A));
-        if (kind == 0 ? d == param : d <= param) m |= 1u << a;
+        if (kind == RULE_KIND_TOWARD_GOAL ? d == param : d <= param) m |= 1u << a;
       }
       sh.rule_mask[r * A + h] = m;
     }
   }
+}
 
-  const int64_t* mi = map_index.data_ptr<int64_t>();
-  const int64_t* st = start_cell.data_ptr<int64_t>();
-  const int64_t* gc = goal_cell.data_ptr<int64_t>();
-  const float* rw = reward.data_ptr<float>();
-  const int64_t* ms = max_steps.data_ptr<int64_t>();
-  const int64_t* sd = seeds.data_ptr<int64_t>();
-  const int64_t* ai = algo_int.data_ptr<int64_t>();
-  const float* af = algo_float.data_ptr<float>();
-  const bool* cands = start_candidates.has_value() ? start_candidates->data_ptr<bool>() : nullptr;
-  const float* slip = slip_prob.has_value() ? slip_prob->data_ptr<float>() : nullptr;
-  const int64_t* tl = trace_len.data_ptr<int64_t>();
-  const int64_t* to = trace_off.data_ptr<int64_t>();
-  const float* twp = trace_w.data_ptr<float>();
-  const float* pot = potential.has_value() ? potential->data_ptr<float>() : nullptr;
-  for (int64_t b = 0; b < B; ++b) {
-    TORCH_CHECK(mi[b] >= 0 && mi[b] < M, "env ", b, ": map_index out of range");
-    TORCH_CHECK(gc[b] >= 0 && gc[b] < S, "env ", b, ": goal_cell out of range");
-    TORCH_CHECK(st[b] < S, "env ", b, ": start_cell out of range");
-    TORCH_CHECK(st[b] >= 0 || cands != nullptr, "env ", b, ": a random start needs start_candidates");
-    TORCH_CHECK(ms[b] >= 1, "env ", b, ": max_steps must be >= 1");
-    TORCH_CHECK(ai[b * 8] >= 0 && ai[b * 8] <= 2, "env ", b, ": unknown update rule");
-    TORCH_CHECK(!ai[b * 8 + 5] || pot != nullptr, "env ", b, ": shaping needs the potential");
-    TORCH_CHECK(tl[b] >= 0 && to[b] >= 0 && to[b] + tl[b] <= trace_w.size(0), "env ", b, ": trace table out of range");
-    TORCH_CHECK(tl[b] == 0 || ai[b * 8] == RULE_Q_LEARNING, "env ", b, ": Watkins traces need the Q-learning rule");
-    TORCH_CHECK(ai[b * 8 + 6] >= 0 && (ai[b * 8 + 6] == 0 || planning), "env ", b,
-                ": planning_steps > 0 needs the planning model");
-  }
-  int64_t* sp = state.data_ptr<int64_t>();
-  for (int64_t b = 0; b < B; ++b) {
-    const int64_t* s = sp + b * ST_N;
-    TORCH_CHECK(s[ST_FINISHED] || (s[ST_EPISODE] >= first && s[ST_EPISODE] <= max_episodes),
-                "env ", b, ": its next episode ", s[ST_EPISODE], " is not in ", first, "..", max_episodes);
-    TORCH_CHECK(s[ST_CELL] >= 0 && s[ST_CELL] < S && s[ST_COUNTER] >= 0, "env ", b, ": state out of range");
-  }
+EnvIn env_in(const Inputs& in, int64_t b) {
+  const int64_t* ai = ptr<int64_t>(in.a, ALGOS_ALGO_INT);
+  const float* af = ptr<float>(in.a, ALGOS_ALGO_FLOAT);
+  const float* rw = ptr<float>(in.p, PROBLEM_REWARD);
+  const bool* cands = ptr<bool>(in.p, PROBLEM_START_CANDIDATES);
+  const float* slip = ptr<float>(in.p, PROBLEM_SLIP_PROB);
+  const float* pot = ptr<float>(in.a, ALGOS_POTENTIAL);
+  EnvIn e;
+  e.map = ptr<int64_t>(in.p, PROBLEM_MAP_INDEX)[b];
+  e.start = ptr<int64_t>(in.p, PROBLEM_START_CELL)[b];
+  e.goal = ptr<int64_t>(in.p, PROBLEM_GOAL_CELL)[b];
+  e.max_steps = ptr<int64_t>(in.p, PROBLEM_MAX_STEPS)[b];
+  e.seed = ptr<int64_t>(in.p, PROBLEM_SEEDS)[b];
+  for (int i = 0; i < RW_STRIDE; ++i) e.rp[i] = rw[b * RW_STRIDE + i];
+  e.slip = slip ? slip[b] : 0.0f;
+  e.cands = cands ? cands + b * in.S : nullptr;
+  e.algo = read_algo(ai + b * AI_STRIDE, af + b * AF_STRIDE);
+  e.tlen = ptr<int64_t>(in.a, ALGOS_TRACE_LEN)[b];
+  e.tw = ptr<float>(in.a, ALGOS_TRACE_W) + ptr<int64_t>(in.a, ALGOS_TRACE_OFF)[b];
+  e.phi = e.algo.shaping ? pot + b * in.S : nullptr;
+  return e;
+}
 
-  auto fopt = at::TensorOptions().device(at::kCPU);
-  const int64_t EH = history ? last - first + 1 : 0;
-  at::Tensor steps_hist = at::zeros({B, EH}, fopt.dtype(at::kInt));
-  at::Tensor succ_hist = at::zeros({B, EH}, fopt.dtype(at::kBool));
-  float* qp = q.data_ptr<float>();
-  double* op = octile.data_ptr<double>();
-  int32_t* shp = steps_hist.data_ptr<int32_t>();
-  bool* ssp = succ_hist.data_ptr<bool>();
+EnvOut env_out(const Inputs& in, int64_t b, at::Tensor& steps_hist, at::Tensor& succ_hist) {
+  const int64_t K = in.K, EH = steps_hist.size(1);
+  const bool pl = in.planning;
+  EnvOut o;
+  o.q = ptr<float>(in.r, RUN_Q) + b * K;
+  o.st = ptr<int64_t>(in.r, RUN_STATE) + b * ST_STRIDE;
+  o.last_octile = ptr<double>(in.r, RUN_OCTILE) + b;
+  o.steps_hist = steps_hist.data_ptr<int32_t>() + b * EH;
+  o.succ_hist = succ_hist.data_ptr<bool>() + b * EH;
+  o.first = in.set[SET_FIRST];
+  o.last = in.set[SET_LAST];
+  o.pnext = pl ? ptr<int64_t>(in.r, RUN_PLAN_NEXT) + b * K : nullptr;
+  o.preward = pl ? ptr<float>(in.r, RUN_PLAN_REWARD) + b * K : nullptr;
+  o.pterm = pl ? ptr<bool>(in.r, RUN_PLAN_TERMINAL) + b * K : nullptr;
+  o.pvis = pl ? ptr<int64_t>(in.r, RUN_PLAN_VISITED) + b * K : nullptr;
+  o.pcount = pl ? ptr<int64_t>(in.r, RUN_PLAN_COUNT) + b : nullptr;
+  o.pprio = pl ? ptr<float>(in.r, RUN_PLAN_PRIORITY) + b * K : nullptr;
+  return o;
+}
 
+// Advance every unfinished env from its state (the run group: updated in place) through
+// episode `last` at most; returns the history of episodes first..last ([B, last - first + 1],
+// zeros where an env ran no such episode; [B, 0] without history).
+std::tuple<at::Tensor, at::Tensor> train(Group problem, Group algos, Group run,
+                                         c10::Dict<std::string, int64_t> settings) {
+  const Inputs in = check_inputs(problem, algos, run, settings);
+  if (in.planning) check_model(in);
+  check_envs(in);
+  std::vector<int32_t> next32;
+  std::vector<uint8_t> lmask;
+  build_maps(in, next32, lmask);
+  Shared sh;
+  sh.S = in.S;
+  sh.A = in.A;
+  sh.W = in.set[SET_WIDTH];
+  sh.next = next32.data();
+  sh.lmask = lmask.data();
+  sh.move_len = ptr<double>(in.p, PROBLEM_MOVE_LEN);
+  sh.max_episodes = in.set[SET_MAX_EPISODES];
+  sh.repeat = in.set[SET_REPEAT];
+  sh.max_env_steps = in.set[SET_MAX_ENV_STEPS];
+  sh.stop_on_converge = in.set[SET_STOP_ON_CONVERGE] != 0;
+  sh.history = in.set[SET_HISTORY] != 0;
+  build_rules(in, sh);
+
+  const int64_t B = in.B, EH = sh.history ? in.set[SET_LAST] - in.set[SET_FIRST] + 1 : 0;
+  auto opt = at::TensorOptions().device(at::kCPU);
+  at::Tensor steps_hist = at::zeros({B, EH}, opt.dtype(at::kInt));
+  at::Tensor succ_hist = at::zeros({B, EH}, opt.dtype(at::kBool));
   std::atomic<int64_t> next_env{0};
   const int64_t n_workers = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), B));
   at::parallel_for(0, n_workers, 1, [&](int64_t w0, int64_t w1) {
     for (int64_t w = w0; w < w1; ++w) {
       Scratch sc;
       for (int64_t b = next_env.fetch_add(1); b < B; b = next_env.fetch_add(1)) {
-        EnvIn in;
-        in.map = mi[b];
-        in.start = st[b];
-        in.goal = gc[b];
-        in.max_steps = ms[b];
-        in.seed = sd[b];
-        for (int i = 0; i < 4; ++i) in.rp[i] = rw[b * 4 + i];
-        in.slip = slip ? slip[b] : 0.0f;
-        in.cands = cands ? cands + b * S : nullptr;
-        const int64_t* ib = ai + b * 8;
-        const float* fb = af + b * 9;
-        in.algo = Algo{static_cast<int>(ib[0]), ib[1] != 0, ib[2] != 0, ib[3] != 0, ib[4], ib[5] != 0,
-                       fb[0], fb[1], fb[2], fb[3], fb[4], fb[5], fb[6], fb[7],
-                       ib[6], static_cast<int>(ib[7]), fb[8]};
-        in.tlen = tl[b];
-        in.tw = twp + to[b];
-        in.phi = in.algo.shaping ? pot + b * S : nullptr;
-        EnvOut out;
-        out.q = qp + b * S * A;
-        out.st = sp + b * ST_N;
-        out.last_octile = op + b;
-        out.steps_hist = shp + b * EH;
-        out.succ_hist = ssp + b * EH;
-        out.first = first;
-        out.last = last;
-        const int64_t K = S * A;
-        out.pnext = planning ? plan_next->data_ptr<int64_t>() + b * K : nullptr;
-        out.preward = planning ? plan_reward->data_ptr<float>() + b * K : nullptr;
-        out.pterm = planning ? plan_terminal->data_ptr<bool>() + b * K : nullptr;
-        out.pvis = planning ? plan_visited->data_ptr<int64_t>() + b * K : nullptr;
-        out.pcount = planning ? plan_count->data_ptr<int64_t>() + b : nullptr;
-        out.pprio = planning ? plan_priority->data_ptr<float>() + b * K : nullptr;
-        dispatch(sh, in, out, sc);
+        const EnvIn e = env_in(in, b);
+        EnvOut o = env_out(in, b, steps_hist, succ_hist);
+        dispatch(sh, e, o, sc);
       }
     }
   });
@@ -910,14 +1150,9 @@ std::tuple<at::Tensor, at::Tensor> train(
 }  // namespace
 
 TORCH_LIBRARY(iql_torch_native, m) {
-  m.def(
-      "train(Tensor next_cell, Tensor legal, Tensor map_index, Tensor start_cell, Tensor goal_cell, "
-      "Tensor? start_candidates, Tensor reward, Tensor max_steps, Tensor? slip_prob, Tensor seeds, "
-      "Tensor algo_int, Tensor algo_float, Tensor rules, Tensor move_len, int width, int max_episodes, int repeat, "
-      "bool stop_on_converge, bool history, int max_env_steps, Tensor? potential, Tensor(a!) q, Tensor(b!) state, "
-      "Tensor(c!) octile, int first, int last, Tensor trace_len, Tensor trace_off, Tensor trace_w, "
-      "Tensor(d!)? plan_next=None, Tensor(e!)? plan_reward=None, Tensor(f!)? plan_terminal=None, "
-      "Tensor(g!)? plan_visited=None, Tensor(h!)? plan_count=None, Tensor(i!)? plan_priority=None) -> (Tensor, Tensor)");
+  // the groups are dicts (checked by name in train), so the op has no tensor argument to dispatch
+  // on: one kernel for every key; the run group's tensors are updated in place
+  m.def("train(Dict(str, Tensor) problem, Dict(str, Tensor) algos, Dict(str, Tensor) run, "
+        "Dict(str, int) settings) -> (Tensor, Tensor)",
+        &train);
 }
-
-TORCH_LIBRARY_IMPL(iql_torch_native, CPU, m) { m.impl("train", &train); }

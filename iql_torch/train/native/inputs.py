@@ -1,4 +1,5 @@
-"""The native trainer's inputs: rule tables, per-env algorithm tensors, what it cannot run.
+"""The native loop's inputs: the op's tensor groups (packed with :mod:`.layout`), rule tables,
+what it cannot run.
 
 Example:
     >>> rule_table(None).shape
@@ -11,22 +12,23 @@ from typing import Sequence
 
 import torch
 
-from iql_torch.core.explore import SCHEDULES, HeuristicRules, KeepHeading, TowardGoal
+from iql_torch.core.explore import HeuristicRules, KeepHeading, TowardGoal
 from iql_torch.core.grid import build_tables, step_cells
-from iql_torch.core.planning import PLANNERS
-from iql_torch.core.td import UPDATE_RULES
-from iql_torch.learn import AlgoConfig
+from iql_torch.learn import AlgoConfig, has_shaping, potential_table, trace_tables
 from iql_torch.world import GridProblem
+from ..settings import TrainSettings
+from .layout import ALGO_FLOAT, ALGO_INT, RULE, RULE_KINDS, SETTINGS
+from .planning import PLAN_FIELDS
 
-__all__ = ["rule_table", "unsupported"]
+__all__ = ["rule_table", "unsupported", "op_groups", "run_group"]
 
 
 def rule_table(rules: HeuristicRules | None) -> torch.Tensor:
-    """int64 [R, 2] (kind, parameter) of a heuristic rule set the native code can run.
+    """int64 [R, 2] (:data:`~.layout.RULE`: kind, parameter) of a heuristic rule set the native code can run.
 
-    Kind 0 is :class:`~iql_torch.core.explore.TowardGoal` (parameter: ``offset``), kind 1
-    :class:`~iql_torch.core.explore.KeepHeading` (parameter: ``spread``); ``None`` means
-    the default rule set.
+    Kind 0 (:data:`~.layout.RULE_KINDS`) is :class:`~iql_torch.core.explore.TowardGoal`
+    (parameter: ``offset``), kind 1 :class:`~iql_torch.core.explore.KeepHeading`
+    (parameter: ``spread``); ``None`` means the default rule set.
 
     Raises:
         NotImplementedError: any other rule (e.g. a custom function): use the torch backend.
@@ -44,29 +46,64 @@ def rule_table(rules: HeuristicRules | None) -> torch.Tensor:
     for r in seq:
         # exact types: a subclass may compute something else in __call__
         if type(r) is TowardGoal:
-            out.append((0, r.offset))
+            out.append((RULE_KINDS["toward_goal"], r.offset))
         elif type(r) is KeepHeading:
-            out.append((1, r.spread))
+            out.append((RULE_KINDS["keep_heading"], r.spread))
         else:
             raise NotImplementedError(
                 f"the native trainer runs only TowardGoal/KeepHeading rules, not {getattr(r, '__name__', None) or r!r}; "
                 "use the torch backend for custom heuristics"
             )
-    return torch.tensor(out, dtype=torch.int64).reshape(-1, 2)
+    return torch.tensor(out, dtype=RULE.dtype).reshape(-1, RULE.stride)
 
 
-def _algo_tensors(configs: Sequence[AlgoConfig]) -> tuple[torch.Tensor, torch.Tensor]:
-    ints = [
-        [UPDATE_RULES[c.update], int(c.backtracking), int(c.heuristic), int(c.staged), int(c.heuristic_episodes),
-         int(c.shaping is not None), c.planning_steps, PLANNERS[c.planning]]
-        for c in configs
-    ]
-    floats = [
-        [c.alpha, c.gamma, 0.0 if isinstance(c.q_init, str) else c.q_init, c.eps_final, SCHEDULES[c.schedule.kind], c.schedule.eps0, c.schedule.eps_min,
-         c.schedule.decay, c.planning_threshold]
-        for c in configs
-    ]
-    return torch.tensor(ints, dtype=torch.int64).reshape(-1, 8), torch.tensor(floats, dtype=torch.float32).reshape(-1, 9)
+def op_groups(problem: GridProblem, configs: Sequence[AlgoConfig], settings: TrainSettings, seeds: torch.Tensor,
+              rules: HeuristicRules | None) -> dict:
+    """The op's fixed groups for a run: ``problem`` and ``algos`` (tensors, :data:`~.layout.GROUPS`)
+    and ``settings`` (ints, :data:`~.layout.SETTINGS`, with ``first`` / ``last`` set per chunk).
+
+    Example:
+        >>> from iql_torch.learn import ALGOS
+        >>> p = GridProblem.build(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1))
+        >>> g = op_groups(p, [ALGOS["iql"]], TrainSettings(max_episodes=5), torch.zeros(1, dtype=torch.int64), None)
+        >>> sorted(g["problem"])[:3], g["algos"]["algo_int"].shape, g["settings"]["max_episodes"]
+        (['goal_cell', 'legal', 'map_index'], torch.Size([1, 8]), 5)
+    """
+    t = problem.tables
+    prob = {
+        "next_cell": _cpu_long(t.next_cell), "legal": t.legal.to(torch.bool).contiguous(),
+        "map_index": _cpu_long(problem.map_index), "start_cell": _cpu_long(problem.start_cell),
+        "goal_cell": _cpu_long(problem.goal_cell), "reward": problem.reward.to(torch.float32).contiguous(),
+        "max_steps": _cpu_long(problem.max_steps), "seeds": _cpu_long(seeds),
+        "move_len": _move_lengths(problem.n_actions),
+    }
+    if problem.start_candidates is not None:
+        prob["start_candidates"] = problem.start_candidates.to(torch.bool).contiguous()
+    if problem.slip_prob is not None:
+        prob["slip_prob"] = problem.slip_prob.to(torch.float32).contiguous()
+    trace_len, trace_off, trace_w = trace_tables(configs, int(problem.max_steps.max()) if problem.batch else 1)
+    algos = {"algo_int": ALGO_INT.pack(configs), "algo_float": ALGO_FLOAT.pack(configs), "rules": rule_table(rules),
+             "trace_len": trace_len, "trace_off": trace_off, "trace_w": trace_w}
+    if has_shaping(configs):
+        algos["potential"] = potential_table(problem, configs, "cpu").contiguous()
+    values = {"width": problem.width, "max_episodes": settings.max_episodes, "repeat": settings.repeat,
+              "stop_on_converge": settings.stop_on_converge, "history": settings.history,
+              "max_env_steps": settings.max_env_steps or 2**63 - 1, "first": 1, "last": 1}
+    return {"problem": prob, "algos": algos, "settings": {k: int(values[k]) for k in SETTINGS}}
+
+
+def run_group(q: torch.Tensor, state: torch.Tensor, octile: torch.Tensor, plan: dict | None) -> dict:
+    """The op's ``run`` group, updated in place: Q-tables, state rows, octile lengths and the
+    planning model's tensors (``plan_<field>``; none without planning).
+
+    Example:
+        >>> sorted(run_group(torch.zeros(1, 2, 4), torch.zeros(1, 13, dtype=torch.int64), torch.zeros(1), None))
+        ['octile', 'q', 'state']
+    """
+    out = {"q": q, "state": state, "octile": octile}
+    if plan is not None:
+        out.update({f"plan_{f}": plan[f] for f in PLAN_FIELDS})
+    return out
 
 
 def _move_lengths(n_actions: int) -> torch.Tensor:

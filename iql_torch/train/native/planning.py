@@ -17,9 +17,9 @@ import torch
 
 from iql_torch.core.planning import PlanModel
 
-__all__ = ["PLAN_FIELDS", "new_model", "model_args", "model_state", "load_model"]
+__all__ = ["PLAN_FIELDS", "new_model", "model_state", "load_model"]
 
-#: the model's fields, in the order the compiled loop takes them
+#: the model's fields (the op's ``run`` group names them ``plan_<field>``)
 PLAN_FIELDS = ("next", "reward", "terminal", "visited", "count", "priority")
 
 
@@ -35,16 +35,6 @@ def new_model(configs, n_cells: int, n_actions: int) -> dict | None:
         return None
     m = PlanModel.empty(len(configs), n_cells, n_actions, "cpu")
     return {f: getattr(m, f) for f in PLAN_FIELDS}
-
-
-def model_args(model: dict | None) -> list:
-    """The compiled loop's six trailing arguments (Nones without planning).
-
-    Example:
-        >>> model_args(None)
-        [None, None, None, None, None, None]
-    """
-    return [None] * len(PLAN_FIELDS) if model is None else [model[f] for f in PLAN_FIELDS]
 
 
 def model_state(model: dict | None) -> dict:
