@@ -93,12 +93,12 @@ def test_reproduce_records_the_options_and_trains_with_them(tmp_path):
 
 
 @pytest.mark.parametrize("argv,message", [
-    (["--trace-lambda", "1.5"], "--trace-lambda: must lie in [0.0, 1.0]"),
-    (["--shaping", "manhattan"], "--shaping: expected none, octile or exact"),
-    (["--planning", "sometimes"], "--planning"),
-    (["--planning-steps", "-1"], "--planning-steps"),
-    (["--max-env-steps", "0"], "--max-env-steps"),
-    (["--time-limit", "0"], "--time-limit"),
+    (["--trace-lambda", "1.5"], "--trace-lambda: trace_lambda must be a number in [0, 1], got 1.5"),
+    (["--shaping", "manhattan"], "--shaping: shaping must be None or one of octile, exact, got 'manhattan'"),
+    (["--planning", "sometimes"], "--planning: planning must be one of prioritized, random, got 'sometimes'"),
+    (["--planning-steps", "-1"], "--planning-steps: planning_steps must be an integer >= 0, got -1"),
+    (["--max-env-steps", "0"], "--max-env-steps: max_env_steps must be None or an integer in [1, 2**62], got 0"),
+    (["--time-limit", "0"], "--time-limit: time_limit must be None or a number > 0, got 0.0"),
 ])
 def test_bad_values_are_usage_errors(capsys, argv, message):
     assert main([*BENCH, *argv]) == 2

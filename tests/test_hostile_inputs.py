@@ -67,11 +67,11 @@ def _not_progress(err: str) -> list[str]:
 # (case id, argv, {file name: content}, substring of the one-line error)
 ERRORS = [
     # 1. integers beyond int64, named by their option
-    ("episodes-huge", f"train {TINY} --episodes {BIG}", {}, "argument --episodes: must be <= 9223372036854775807"),
-    ("repeat-huge", f"train {TINY} --repeat {BIG}", {}, "argument --repeat: must be <="),
+    ("episodes-huge", f"train {TINY} --episodes {BIG}", {}, "argument --episodes: episodes must be an integer >= 1 in the int64 range, got 99999999999999999999"),
+    ("repeat-huge", f"train {TINY} --repeat {BIG}", {}, "argument --repeat: repeat must be an integer >= 1 in the int64 range, got"),
     ("seed-huge", f"train {TINY} --seed {BIG}", {}, "argument --seed: must be <="),
     ("seed-tiny", f"train {TINY} --seed -{BIG}", {}, "argument --seed: must be >= -9223372036854775808"),
-    ("max-steps-huge", f"train {TINY} --max-steps {BIG}", {}, "argument --max-steps: must be <="),
+    ("max-steps-huge", f"train {TINY} --max-steps {BIG}", {}, "argument --max-steps: max_steps must be None or an integer >= 1 in the int64 range, got"),
     ("seeds-huge", f"reproduce {TINY} --seeds {BIG}", {}, "argument --seeds: must be <="),
     ("rows-huge", f"bench-maps --map empty-8-8 --quiet --rows {BIG}", {}, "argument --rows: must be <="),
     ("chunks-huge", f"reproduce {TINY} --chunks {BIG}", {}, "argument --chunks: must be <="),
@@ -80,7 +80,7 @@ ERRORS = [
     ("start-huge", f"train {TINY} --start {BIG},0", {}, "argument --start: a cell's coordinates must fit in int64"),
     ("seed-plus-seeds", f"train {TINY} --seed {I64} --seeds 2", {}, "past the int64 range of seeds"),
     ("episodes-huge-config", "train --config {d}/c.toml", {"c.toml": f"episodes = {BIG}\n"},
-     "option episodes: must be <= 9223372036854775807"),
+     "option episodes: episodes must be an integer >= 1 in the int64 range, got 99999999999999999999"),
     # 2. output targets, checked before any training
     ("out-is-file", f"reproduce {TINY} --out {{d}}/f", {"f": "x"}, "/f is a file, not a folder"),
     ("out-under-file", f"reproduce {TINY} --out {{d}}/f/out", {"f": "x"}, "/f is a file, not a folder"),
@@ -91,17 +91,17 @@ ERRORS = [
      "/f is a file, not a folder"),
     ("json-unwritable", "bench-maps --map empty-8-8 --rows 1 --quiet --json /proc/r.json", {}, "cannot write in /proc"),
     ("max-steps-huge-config", "train --config {d}/c.toml", {"c.toml": f"max-steps = {I64}1\n"},
-     "option max_steps: must be <="),
+     "option max_steps: max_steps must be None or an integer >= 1 in the int64 range, got"),
     # 3. config files: public options only, typed values, regular files of a bounded size
     ("config-stop-after", "train --config {d}/c.toml", {"c.toml": "stop-after = 5\n"}, "unknown option 'stop_after'"),
     ("config-alpha-string", "train --config {d}/c.toml", {"c.toml": 'alpha = "0.1"\n'},
-     "option alpha: expected a number, got the string '0.1'"),
+     "option alpha: alpha must be a number in (0, 1], got the string '0.1'"),
     ("config-episodes-string", "reproduce --config {d}/c.toml", {"c.toml": 'episodes = "30"\n'},
-     "option episodes: expected an integer, got the string '30'"),
+     "option episodes: episodes must be an integer >= 1, got the string '30'"),
     ("config-seeds-float", "reproduce --config {d}/c.toml", {"c.toml": "seeds = 2.0\n"},
      "option seeds: expected an integer, got 2.0"),
     ("config-gamma-bool", "train --config {d}/c.toml", {"c.toml": "gamma = true\n"},
-     "option gamma: expected a number, got bool True"),
+     "option gamma: gamma must be a number in [0, 1], got True"),
     ("config-quiet-string", "train --config {d}/c.toml", {"c.toml": 'quiet = "yes"\n'},
      "option quiet: expected true or false"),
     ("config-fifo", "train --config {d}/c.toml", {"c.toml": FIFO}, "must be a regular file, not a FIFO"),
@@ -126,17 +126,17 @@ ERRORS = [
     ("start-one-number", "train --map empty-8-8 --start -1 --goal 3,2 --quiet", {},
      "argument --start: expected a cell X,Y (two integers), got '-1'"),
     # already clear before this table: kept so that they stay so
-    ("q-init-nan", "train --map empty-8-8 --q-init nan --quiet", {}, "argument --q-init: expected octile, exact, zero or a finite number, got 'nan'"),
-    ("q-init-inf", "train --map empty-8-8 --q-init -inf --quiet", {}, "argument --q-init: expected octile, exact, zero or a finite number, got '-inf'"),
-    ("alpha-nan-config", "train --config {d}/c.toml", {"c.toml": "alpha = nan\n"}, "option alpha: must be a finite"),
-    ("gamma-above-1", "train --map empty-8-8 --gamma 1.5", {}, "argument --gamma: must lie in [0.0, 1.0]"),
-    ("alpha-zero", "train --map empty-8-8 --alpha 0", {}, "argument --alpha: must lie in (0.0, 1.0]"),
-    ("episodes-zero", "train --map empty-8-8 --episodes 0", {}, "argument --episodes: must be >= 1, got 0"),
+    ("q-init-nan", "train --map empty-8-8 --q-init nan --quiet", {}, "argument --q-init: q_init must be a number or one of octile, exact, zero, got nan"),
+    ("q-init-inf", "train --map empty-8-8 --q-init -inf --quiet", {}, "argument --q-init: q_init must be a number or one of octile, exact, zero, got -inf"),
+    ("alpha-nan-config", "train --config {d}/c.toml", {"c.toml": "alpha = nan\n"}, "option alpha: alpha must be a number in (0, 1], got nan"),
+    ("gamma-above-1", "train --map empty-8-8 --gamma 1.5", {}, "argument --gamma: gamma must be a number in [0, 1], got 1.5"),
+    ("alpha-zero", "train --map empty-8-8 --alpha 0", {}, "argument --alpha: alpha must be a number in (0, 1], got 0.0"),
+    ("episodes-zero", "train --map empty-8-8 --episodes 0", {}, "argument --episodes: episodes must be an integer >= 1, got 0"),
     ("seeds-text", "reproduce --seeds x", {}, "argument --seeds: expected an integer, got 'x'"),
     ("rows-zero", "bench-maps --map empty-8-8 --rows 0", {}, "argument --rows: must be >= 1"),
     ("rows-past-end", "bench-maps --map empty-8-8 --rows 9999 --quiet", {}, "more than the 32 rows"),
     ("goal-three-numbers", "train --map empty-8-8 --start 0,0 --goal 0,0,0", {}, "argument --goal: expected a cell X,Y"),
-    ("reward-unknown", "demo --map empty-8-8 --reward foo", {}, "argument --reward: choose from octile, paper"),
+    ("reward-unknown", "demo --map empty-8-8 --reward foo", {}, "argument --reward: reward must be one of octile, paper, got 'foo'"),
     ("algo-unknown", "train --map empty-8-8 --algo nope --quiet", {}, "unknown algorithm 'nope'"),
     ("algos-empty", "reproduce --algos ,,", {}, "argument --algos: expected comma-separated names"),
     ("device-unknown", "train --map empty-8-8 --device tpu", {}, "argument --device: unknown device 'tpu'"),
@@ -203,11 +203,11 @@ ERRORS = [
      "the grid has at least 1,048,576 shards and at least 1,048,576 runs (algos 1 x maps entries 1 x seeds 1048576"),
     ("neural-out-under-file", "train-neural --frames 64 --quiet --out {d}/f/o", {"f": "x"}, "/f is a file, not a folder"),
     # 7. values float32 cannot hold, non-ASCII digits, conflicting options, empty paths
-    ("q-init-overflow", f"train {TINY} --q-init 1e39", {}, "argument --q-init: 1e39 is beyond float32's range"),
-    ("q-init-overflow-negative", f"train {TINY} --q-init -1e39", {}, "argument --q-init: -1e39 is beyond float32's range"),
-    ("q-init-1e308", f"train {TINY} --q-init 1e308", {}, "argument --q-init: 1e308 is beyond float32's range"),
-    ("alpha-underflow", f"train {TINY} --alpha 1e-46", {}, "argument --alpha: 1e-46 is too small for float32"),
-    ("alpha-1e-300", f"train {TINY} --alpha 1e-300", {}, "argument --alpha: 1e-300 is too small for float32"),
+    ("q-init-overflow", f"train {TINY} --q-init 1e39", {}, "argument --q-init: q_init = 1e+39 is beyond float32's range"),
+    ("q-init-overflow-negative", f"train {TINY} --q-init -1e39", {}, "argument --q-init: q_init = -1e+39 is beyond float32's range"),
+    ("q-init-1e308", f"train {TINY} --q-init 1e308", {}, "argument --q-init: q_init = 1e+308 is beyond float32's range"),
+    ("alpha-underflow", f"train {TINY} --alpha 1e-46", {}, "argument --alpha: alpha = 1e-46 is too small for float32"),
+    ("alpha-1e-300", f"train {TINY} --alpha 1e-300", {}, "argument --alpha: alpha = 1e-300 is too small for float32"),
     ("lr-1e308", f"train-neural {NEURAL} --lr 1e308", {}, "argument --lr: 1e308 is beyond float32's range"),
     ("start-fullwidth-digits", "train --map empty-8-8 --start \uff11,\uff10 --goal 3,2 --quiet", {},
      "argument --start: expected a cell X,Y in ASCII digits, got '\uff11,\uff10'"),
@@ -317,9 +317,11 @@ def test_api_constructors_name_an_integer_beyond_int64():
     from iql_torch.experiments import ReproduceSettings, run_bench
     from iql_torch.world import GridProblem
 
-    for name in ("seeds", "seed", "episodes", "repeat", "chunks", "max_steps"):
+    for name in ("seeds", "seed", "episodes", "repeat", "chunks"):
         with pytest.raises(ValueError, match=f"^{name} must be an integer in the int64 range"):
             ReproduceSettings(**{name: 2**64})
+    with pytest.raises(ValueError, match=r"^max_steps must be None or an integer >= 1 in the int64 range"):
+        ReproduceSettings(max_steps=2**64)
     with pytest.raises(ValueError, match="past the int64 range"):
         ReproduceSettings(seed=2**63 - 1, seeds=2)
     ReproduceSettings(seed=2**63 - 1, seeds=1)  # the last seed that fits
@@ -333,7 +335,7 @@ def test_api_constructors_name_an_integer_beyond_int64():
     from iql_torch.train import TrainSettings
 
     for name in ("max_episodes", "repeat"):
-        with pytest.raises(ValueError, match=f"^{name} must be <= {2**63 - 1}"):
+        with pytest.raises(ValueError, match=f"^{name} must be an integer >= 1 in the int64 range, got {2**63}$"):
             TrainSettings(**{name: 2**63})
     assert TrainSettings(max_episodes=2**63 - 1).max_episodes == 2**63 - 1
 

@@ -20,9 +20,10 @@ import inspect
 import re
 import sys
 
-from iql_torch.core.planning import PLANNERS
+from iql_torch.core.schema import cli_options
 from iql_torch.experiments import ReproduceSettings, dataclass_defaults, run_bench
-from iql_torch.train import BACKENDS, CAPTURES
+from iql_torch.learn import AlgoConfig
+from iql_torch.train import TrainSettings
 from iql_torch.viz import learning_snapshots
 
 from .conflicts import CONFLICTS, NEEDS, check_conflicts
@@ -30,11 +31,11 @@ from .endpoints import robot_options
 from .report import QUIET_HELP
 from .values import (
     Opt, bool_value, choice_value, device_value, float_value, indices_value, int_value,
-    names_value, neural_value, path_value, pool_value, q_init_value, shaping_value, str_value, xy_value,
+    names_value, neural_value, path_value, pool_value, spec_value, str_value, xy_value,
 )
 
 __all__ = ["PROG", "COMMANDS", "OWN_CONFIG_COMMANDS", "UsageError", "Opt", "OPTIONS", "CONFLICTS", "NEEDS", "build_parser",
-           "resolve_options", "check_conflicts"]
+           "resolve_options", "check_conflicts", "command_options", "declared_options"]
 
 #: the program's name in messages and ``--help``
 PROG = "iql-torch"
@@ -81,41 +82,23 @@ _BENCH = {k: p.default for k, p in inspect.signature(run_bench).parameters.items
 _SNAP = {k: p.default for k, p in inspect.signature(learning_snapshots).parameters.items()}
 
 
-def _hyper() -> list[Opt]:
+def declared_options(cls, **convs) -> list[Opt]:
+    """The options of a settings dataclass's declared fields (:func:`~iql_torch.core.schema.cli_options`):
+    flag, default, help and checks all read from the fields (``convs``: a stricter command-line
+    converter for some, e.g. a device that must exist here).
+
+    Example:
+        >>> [(o.flag, o.default) for o in declared_options(TrainSettings)]
+        [('--episodes', 3000), ('--repeat', 10), ('--max-env-steps', None), ('--time-limit', None)]
+    """
+    return [Opt(o.flag, convs.get(o.name) or spec_value(o.spec, o.flag[2:].replace("-", "_")), o.default, o.spec.help,
+                flag_only=o.spec.kind == "bool", metavar=o.metavar) for o in cli_options(cls)]
+
+
+def _hyper(algo_cls=AlgoConfig) -> list[Opt]:
     return [
-        Opt("--episodes", int_value(1), _REP["episodes"], "episode budget per run", metavar="E"),
-        Opt("--repeat", int_value(1), _REP["repeat"], "stop rule: this many identical successful paths in a row",
-            metavar="N"),
-        Opt("--alpha", float_value(0.0, 1.0, lo_open=True), _REP["alpha"],
-            "learning rate (the cql-2x-alpha ablation uses twice it)"),
-        Opt("--gamma", float_value(0.0, 1.0), _REP["gamma"],
-            "discount (gamma = 1 breaks the stop rule on open grids: see docs)"),
-        Opt("--q-init", q_init_value, _REP["q_init"], "initial Q: a value (0 is optimistic under negative rewards), zero, "
-            "octile (-(move cost + discounted octile distance to the goal), an optimistic bound) or exact (the same "
-            "with the planner's distances)", metavar="octile|zero|VALUE|exact"),
-        Opt("--shaping", shaping_value, _REP["shaping"], "potential-based reward shaping with the octile or exact "
-            "bound as the potential (none: off); the same greedy policies as the matching initialisation",
-            metavar="none|octile|exact"),
-        Opt("--trace-lambda", float_value(0.0, 1.0), _REP["trace_lambda"], "Watkins Q(lambda) with replacing traces "
-            "(0: one-step Q-learning; Q-learning algorithms only)", metavar="L"),
-        Opt("--planning-steps", int_value(0), _REP["planning_steps"], "planning updates per real step from a learned "
-            "model of the visited transitions (0: none)", metavar="N"),
-        Opt("--planning", choice_value(*PLANNERS), _REP["planning"], "what the planning updates pick: "
-            "prioritized sweeping (largest TD error first, then its predecessors) or random visited pairs (Dyna-Q)"),
-        Opt("--max-env-steps", int_value(1), _REP["max_env_steps"], "budget of env steps per run, over all its "
-            "episodes (default: none)", metavar="N"),
-        Opt("--time-limit", float_value(0.0, None, lo_open=True, f32=False), _REP["time_limit"], "wall-clock budget of "
-            "the training, in seconds, for the whole batch (default: none; results then depend on the machine)",
-            metavar="SECONDS"),
-        Opt("--reward", choice_value("octile", "paper"), _REP["reward"], "reward preset: octile (-1 / -sqrt2 per move, "
-            "-5 bump) or paper (+1 goal, -0.01 move, -1 bump)"),
-        Opt("--max-steps", int_value(1), _REP["max_steps"], "step cap per episode (default 4*H*W)", metavar="N"),
-        Opt("--device", device_value, _REP["device"], "torch device of the batch (the native backend is CPU only)"),
-        Opt("--backend", choice_value(*BACKENDS), _REP["backend"],
-            "auto: the compiled native trainer when it builds (CPU), else torch; numbers are identical"),
-        Opt("--capture", choice_value(*CAPTURES), _REP["capture"],
-            "torch backend: run sync-free blocks of 8 steps as a CUDA graph (CUDA only) or torch.compile'd "
-            "(minutes to compile); selects the torch backend; numbers are identical"),
+        *declared_options(TrainSettings), *declared_options(algo_cls),
+        *declared_options(ReproduceSettings, device=device_value),
         Opt("--threads", int_value(1), None, "torch / native threads, at most the CPUs usable (default: every usable "
             "CPU on the native backend, 1 on torch, as measured by benchmarks/threads.py)", metavar="N"),
         Opt("--quiet", bool_value, False, QUIET_HELP, flag_only=True),
@@ -131,7 +114,14 @@ def _where() -> list[Opt]:
     ]
 
 
-def _options() -> dict[str, list[Opt]]:
+def command_options(algo_cls=AlgoConfig) -> dict[str, list[Opt]]:
+    """Every command's options, the learner's read from ``algo_cls`` (:class:`~iql_torch.learn.AlgoConfig`
+    or a subclass with more fields).
+
+    Example:
+        >>> "--planning-steps" in [o.flag for o in command_options()["train"]]
+        True
+    """
     rep = [Opt("--map", path_value, _REP["map"], "a shipped map name (see envs/) or a path to a .map / ASCII map file",
                metavar="MAP")] + _where()[1:] + [
         Opt("--seeds", int_value(1), _REP["seeds"], "how many runs per algorithm (a count, not a seed: --seed S "
@@ -146,7 +136,7 @@ def _options() -> dict[str, list[Opt]]:
             "another (1: the whole batch as one native run); a multiple of the number of algorithms also times each "
             "algorithm; the numbers do not depend on it", metavar="K"),
         Opt("--no-figures", bool_value, False, "skip the PNG figures", flag_only=True),
-    ] + _hyper()
+    ] + _hyper(algo_cls)
     train = _where() + robot_options() + [
         Opt("--algo", str_value, "iql", "algorithm: cql, sarsa, iql or an ablation name"),
         Opt("--scen", path_value, None, "take start and goal from this .scen file (with --row)", metavar="FILE"),
@@ -165,7 +155,7 @@ def _options() -> dict[str, list[Opt]]:
             "tensorboard: pip install -e '.[tensorboard]'); OUT/curves.csv is written anyway", flag_only=True),
         Opt("--stop-after", int_value(1), None, "stop after this many steps (simulates an interruption)", hidden=True,
             config=False),
-    ] + _hyper()
+    ] + _hyper(algo_cls)
     bench = [
         Opt("--map", path_value, None, "a shipped map name or a .map path (default: the map named in --scen)", metavar="MAP"),
         Opt("--scen", path_value, None, "scenario file (default: the shipped map's)", metavar="FILE"),
@@ -177,7 +167,7 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--json", path_value, None, "also write the results as JSON here", metavar="FILE"),
         Opt("--strict", bool_value, _BENCH["strict"], "a scenario file naming another map, or an optimal_length the map's "
             "shortest path disagrees with, is an error (default: a warning)", flag_only=True),
-    ] + _hyper()
+    ] + _hyper(algo_cls)
     demo = [
         Opt("--map", path_value, _REP["map"], "a shipped map name or a map path", metavar="MAP"),
         Opt("--start", xy_value, None, "start cell X,Y", metavar="X,Y"),
@@ -186,7 +176,7 @@ def _options() -> dict[str, list[Opt]]:
         Opt("--seed", int_value(), _REP["seed"], "seed"),
         Opt("--print-map", bool_value, False, "print the map with the path even when it is wider than 80 columns",
             flag_only=True),
-    ] + _hyper()
+    ] + _hyper(algo_cls)
     figures = Opt("--figures", path_value, None, "draw each row's learned path against the optimum, one PNG per row in "
                   "this folder", metavar="DIR")
     bench.insert(1 + next(i for i, o in enumerate(bench) if o.flag == "--json"), figures)
@@ -350,7 +340,7 @@ def _neural_options() -> list[Opt]:
 
 
 #: every command's options, in --help order
-OPTIONS = _options()
+OPTIONS = command_options()
 
 _HELP = {
     "reproduce": "the paper's Table I and Figs. 2-5 in one batched run",
@@ -394,8 +384,9 @@ def package_version() -> str:
         return "unknown (not installed: pip install -e .)"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (every option's default is left out, so explicit flags can be told apart).
+def build_parser(options: "dict[str, list[Opt]] | None" = None) -> argparse.ArgumentParser:
+    """The argument parser of ``options`` (default :data:`OPTIONS`; every option's default is left
+    out, so explicit flags can be told apart).
 
     Example:
         >>> vars(build_parser().parse_args(["reproduce", "--seeds", "3"]))
@@ -408,7 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=_HELP[name], description=_HELP[name])
         p.add_argument("--config", type=path_value, default=argparse.SUPPRESS, metavar="FILE",
                        help="TOML (or YAML) config file: defaults < config < flags")
-        for o in OPTIONS[name]:
+        for o in (options or OPTIONS)[name]:
             h = argparse.SUPPRESS if o.hidden else option_help(o)
             if o.flag_only:
                 p.add_argument(o.flag, action="store_true", default=argparse.SUPPRESS, help=h)
@@ -417,8 +408,9 @@ def build_parser() -> argparse.ArgumentParser:
     return top
 
 
-def resolve_options(command: str, explicit: dict, config_path: str | None = None) -> tuple[dict, list[str]]:
-    """Merge defaults < config file < explicit flags for one command.
+def resolve_options(command: str, explicit: dict, config_path: str | None = None,
+                    options: "dict[str, list[Opt]] | None" = None) -> tuple[dict, list[str]]:
+    """Merge defaults < config file < explicit flags for one command (``options``: default :data:`OPTIONS`).
 
     Returns the options dict and which keys came from the config file. Flat keys that
     only another command knows are ignored (one file may serve several commands); keys
@@ -432,13 +424,14 @@ def resolve_options(command: str, explicit: dict, config_path: str | None = None
     """
     from iql_torch.experiments import ConfigError, load_config_file, normalise_keys, section_for
 
-    specs = {o.dest: o for o in OPTIONS[command]}
+    options = options or OPTIONS
+    specs = {o.dest: o for o in options[command]}
     opts = {k: o.default for k, o in specs.items()}
     from_file = []
     if config_path is not None:
         raw = load_config_file(config_path)
         data = section_for(raw, command, set(COMMANDS))
-        elsewhere = {o.dest for c in COMMANDS if c != command for o in OPTIONS[c]}
+        elsewhere = {o.dest for c in COMMANDS if c != command for o in options[c]}
         own_table = raw.get(command)
         own = normalise_keys(own_table) if isinstance(own_table, dict) else {}
         for k, v in data.items():
@@ -447,13 +440,13 @@ def resolve_options(command: str, explicit: dict, config_path: str | None = None
             if k not in specs or not specs[k].config or specs[k].hidden:
                 known = ", ".join(sorted(s for s in specs if specs[s].config and not specs[s].hidden))
                 raise ConfigError(f"{config_path}: unknown option {k!r} for '{command}' (known: {known})")
-            kind = getattr(specs[k].conv, "kind", None)
+            kind = None if hasattr(specs[k].conv, "from_config") else getattr(specs[k].conv, "kind", None)
             if kind in ("int", "float") and (isinstance(v, bool) or not isinstance(v, (int, float))):
                 want = "an integer" if kind == "int" else "a number"
                 got = f"the string {v!r}" if isinstance(v, str) else f"{type(v).__name__} {v!r}"
                 raise ConfigError(f"{config_path}: option {k}: expected {want}, got {got}")
             try:
-                opts[k] = specs[k].conv(v)
+                opts[k] = getattr(specs[k].conv, "from_config", specs[k].conv)(v)
             except argparse.ArgumentTypeError as e:
                 raise ConfigError(f"{config_path}: option {k}: {e}") from None
             from_file.append(k)

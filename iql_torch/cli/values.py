@@ -21,7 +21,7 @@ from iql_torch.core.numeric import float32_problem
 
 __all__ = ["INT64_MIN", "INT64_MAX", "Opt", "int_value", "float_value", "q_init_value", "shaping_value", "choice_value", "xy_value",
            "names_value", "indices_value", "str_value", "path_value", "pool_value", "device_value", "bool_value",
-           "neural_value"]
+           "neural_value", "spec_value"]
 
 
 # Each accepts a command-line string or a value from a config file; ``conv.kind`` says which
@@ -247,6 +247,40 @@ def bool_value(v):
     if isinstance(v, bool):
         return v
     raise argparse.ArgumentTypeError(f"expected true or false, got {v!r}")
+
+
+def spec_value(spec, name: str):
+    """The converter of a declared setting (:func:`~iql_torch.core.schema.setting`): a command-line
+    word, or a config file's value (``conv.from_config``: numbers must be numbers there), checked
+    as its settings class checks it, with the same message.
+
+    Example:
+        >>> from iql_torch.learn import AlgoConfig
+        >>> from iql_torch.core.schema import spec_of
+        >>> conv = spec_value(spec_of(AlgoConfig, "alpha"), "alpha")
+        >>> conv("0.5"), conv.kind
+        (0.5, 'float')
+        >>> conv.from_config("0.5")
+        Traceback (most recent call last):
+        ...
+        argparse.ArgumentTypeError: alpha must be a number in (0, 1], got the string '0.5'
+    """
+    from iql_torch.core.schema import SettingError, check_value
+
+    def check(v, text):
+        try:
+            return check_value(spec, name, v, text=text)
+        except SettingError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+
+    def conv(v):
+        return check(v, isinstance(v, str))
+
+    conv.from_config = lambda v: check(v, False)
+    conv.__name__ = conv.kind = spec.kind
+    if spec.choices and not spec.metavar:
+        conv.choices = spec.choices  # --help lists them (a metavar such as none|octile|exact already does)
+    return conv
 
 
 # ----------------------------------------------------------------------------- options

@@ -42,7 +42,7 @@ from typing import Any, Callable, Mapping
 
 from .numeric import float32_problem
 
-__all__ = ["SettingError", "Spec", "Option", "setting", "specs", "spec_of", "check_value", "check_fields",
+__all__ = ["SettingError", "Spec", "Option", "setting", "specs", "spec_of", "key_of", "check_value", "check_fields",
            "cli_options", "check_table", "check_axis", "describe"]
 
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
@@ -205,6 +205,18 @@ def spec_of(cls, name: str) -> Spec:
     return s[name][0]
 
 
+def key_of(cls, name: str) -> str:
+    """The key of field ``name`` on the command line (as a flag), in config files and sweep files.
+
+    Example:
+        >>> from dataclasses import make_dataclass
+        >>> key_of(make_dataclass("C", [("max_episodes", int, setting(9, help="n", flag="--episodes"))]), "max_episodes")
+        'episodes'
+    """
+    spec = spec_of(cls, name)
+    return spec.flag[2:].replace("-", "_") if spec.flag else name
+
+
 def _got(v, text: bool) -> str:
     r = repr(v) if len(repr(v)) <= 60 else repr(v)[:57] + "..."
     return f"the string {r}" if isinstance(v, str) and not text else r
@@ -250,9 +262,9 @@ def check_value(cls_or_spec, name: str, value: Any, *, text: bool = False) -> An
     """
     spec = cls_or_spec if isinstance(cls_or_spec, Spec) else spec_of(cls_or_spec, name)
     v = value
+    if spec.none and isinstance(v, str) and v.strip().lower() == "none":
+        return None  # TOML has no null: "none" is how a file (or a command line) says None
     if text and isinstance(v, str):
-        if spec.none and v.strip().lower() == "none":
-            return None
         v = _from_text(spec, v)
     if v is None and spec.none:
         return None
@@ -312,7 +324,8 @@ class Option:
     """One command-line option derived from a setting (:func:`cli_options`).
 
     Attributes:
-        flag, name: ``--trace-lambda`` and the field ``trace_lambda``.
+        flag, name: ``--trace-lambda`` and the field ``trace_lambda``; the option's key (in
+            messages, config files and sweep files) is the flag's name, ``trace_lambda``.
         default: the field's default.
         help: the help text with the choices and the default.
         metavar: ``--help``'s placeholder (None: argparse's).
@@ -334,7 +347,7 @@ class Option:
 
 
 def _help(spec: Spec, default: Any) -> str:
-    extra = [f"choices: {', '.join(map(str, spec.choices))}"] if spec.choices else []
+    extra = [f"choices: {', '.join(map(str, spec.choices))}"] if spec.choices and not spec.metavar else []
     if default is not None and default is not False and spec.kind != "bool":
         extra.append(f"default: {','.join(map(str, default)) if isinstance(default, tuple) else default}")
     return f"{spec.help} ({'; '.join(extra)})" if extra else spec.help
@@ -357,11 +370,12 @@ def cli_options(cls, defaults: Mapping[str, Any] | None = None) -> list[Option]:
             continue
         default = (defaults or {}).get(name, default)
 
-        def parse(v, _name=name, _spec=spec):
-            return check_value(_spec, _name, v, text=isinstance(v, str))
+        flag = spec.flag or "--" + name.replace("_", "-")
 
-        out.append(Option(spec.flag or "--" + name.replace("_", "-"), name, default, _help(spec, default),
-                          spec.metavar, parse, spec))
+        def parse(v, _key=flag[2:].replace("-", "_"), _spec=spec):  # messages name the key the user wrote
+            return check_value(_spec, _key, v, text=isinstance(v, str))
+
+        out.append(Option(flag, name, default, _help(spec, default), spec.metavar, parse, spec))
     return out
 
 

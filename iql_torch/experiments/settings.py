@@ -22,8 +22,10 @@ import os
 from dataclasses import dataclass
 from typing import Any, Sequence
 
+from iql_torch.core.grid import REWARD_PRESETS
+from iql_torch.core.schema import check_fields, setting
 from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig
-from iql_torch.train import TrainSettings, capture_kwargs
+from iql_torch.train import BACKENDS, CAPTURES, TrainSettings, capture_kwargs
 
 __all__ = ["PAPER_TABLE1", "DEFAULT_ALPHA", "MAIN_ALGOS", "LEARNER_OPTIONS", "ReproduceSettings", "dataclass_defaults"]
 
@@ -70,6 +72,10 @@ _ALGO = ALGOS["cql"]  # the shipped configs' alpha, gamma and q_init
 @dataclass
 class ReproduceSettings:
     """Every setting of one reproduction run (the CLI's options, less output and verbosity).
+
+    The run options (``reward``, ``max_steps``, ``device``, ``backend``, ``capture``) are
+    declared here with :func:`~iql_torch.core.schema.setting`, as the learner's are in
+    :class:`~iql_torch.learn.AlgoConfig` and the budgets in :class:`~iql_torch.train.TrainSettings`.
 
     Attributes:
         map: a shipped map name (``"paper-25-25"``), a path to a ``.map`` / ASCII file,
@@ -131,31 +137,33 @@ class ReproduceSettings:
     planning: str = _ALGO.planning
     max_env_steps: "int | None" = _TRAIN["max_env_steps"]
     time_limit: "float | None" = _TRAIN["time_limit"]
-    reward: str = "octile"
-    max_steps: int | None = None
-    device: str = "cpu"
-    backend: str = "auto"
+    reward: str = setting("octile", help="reward preset: octile (-1 / -sqrt2 per move, -5 bump) or paper (+1 goal, "
+                          "-0.01 move, -1 bump)", choices=REWARD_PRESETS)
+    max_steps: int | None = setting(None, kind="int", help="step cap per episode (default 4*H*W)", bounds="[1, inf)",
+                                    metavar="N")
+    device: str = setting("cpu", help="torch device of the batch (the native backend is CPU only)", sweep=False)
+    backend: str = setting("auto", help="auto: the compiled native trainer when it builds (CPU), else torch; numbers "
+                           "are identical", choices=BACKENDS, sweep=False)
     chunks: int = 1
-    capture: str = "none"
+    capture: str = setting("none", help="torch backend: run sync-free blocks of 8 steps as a CUDA graph (CUDA only) "
+                           "or torch.compile'd (minutes to compile); selects the torch backend; numbers are identical",
+                           choices=CAPTURES, sweep=False)
 
     def __post_init__(self):
         self.algos = tuple(self.algos)
-        for name in ("seeds", "seed", "episodes", "repeat", "chunks", "max_steps"):
+        check_fields(self)  # the run options: reward, max_steps, device, backend, capture
+        for name in ("seeds", "seed", "episodes", "repeat", "chunks"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not -(2**63) <= v < 2**63):
                 raise ValueError(f"{name} must be an integer in the int64 range, got {v!r}")
         if self.seed + self.seeds - 1 >= 2**63:
             raise ValueError(f"seed {self.seed} + seeds {self.seeds} - 1 is past the int64 range of seeds")
-        if self.max_steps is not None and self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
         if self.seeds < 1:
             raise ValueError(f"seeds must be >= 1, got {self.seeds}")
         if self.episodes < 1 or self.repeat < 1:
             raise ValueError(f"episodes and repeat must be >= 1, got {self.episodes}, {self.repeat}")
         if not self.algos:
             raise ValueError("give at least one algorithm")
-        if self.backend not in ("auto", "torch", "native"):
-            raise ValueError(f"backend must be auto, torch or native, got {self.backend!r}")
         if self.chunks < 1:
             raise ValueError(f"chunks must be >= 1, got {self.chunks}")
         capture_kwargs(self.capture, self.backend)  # validates
