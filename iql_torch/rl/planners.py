@@ -38,6 +38,7 @@ from torch import nn
 from iql_torch.core.grid import RewardConfig, action_deltas
 
 from .keys import resolve_keys
+from .vin_passes import channel_max, fixed_passes
 
 __all__ = ["ConvQNet", "ConvQ", "VINQNet", "VINQ", "VIN_INITS", "VIN_BOUNDARIES", "VIN_TERMINALS", "VIN_KERNELS"]
 
@@ -278,13 +279,20 @@ class VINQNet(nn.Module):
             stay = (torch.arange(self.q.out_channels, device=grid.device) >= A).view(1, -1, 1, 1) & \
                 (grid[:, 1:2] <= 0.5)
         v = self.pad_value.expand(N, H, W)
-        q = None
+        q, passes = None, self.k + 1  # a first pass (what R alone gives: V is pad_value), then k iterations
         if self.kernel == "fixed":  # R's part of the pass is the same in every pass: computed once
             q_r = F.conv2d(r, self.q.weight[:, :-1], self.q.bias)
             targets = self._move_targets()  # (once, not in every pass)
             n_rest = self.q.out_channels - len(targets)
             rest = q_r.new_zeros(N, n_rest, H, W) if n_rest else None
-        for _ in range(self.k + 1):  # a first pass (what R alone gives: V is pad_value), then k iterations
+            q_rest = q_r[:, len(targets):] + 0.0 if n_rest else None  # what _fixed_v_term gives them
+            if stay is not None and n_rest:
+                q_rest = q_rest.masked_fill(stay[:, len(targets):], float("-inf"))
+            # all passes but the last without their Q channels (the last one's Q is the plan's)
+            v = fixed_passes(q_r[:, :len(targets)], q_rest, self.k, targets, self.discount, self.boundary,
+                             self.pad_value)
+            passes = 1
+        for _ in range(passes):
             if self.boundary == "frame":
                 vp = F.pad(v.unsqueeze(1), (1, 1, 1, 1), mode="replicate")
             else:
@@ -293,7 +301,8 @@ class VINQNet(nn.Module):
                 q = q_r + self._fixed_v_term(vp, targets, rest)
             else:
                 q = self.q(torch.cat((r, vp), 1))
-            v = (q if stay is None else q.masked_fill(stay, float("-inf"))).max(1).values
+            q_max = q if stay is None else q.masked_fill(stay, float("-inf"))
+            v = channel_max(q_max) if self.kernel == "fixed" else q_max.max(1).values
         if self.boundary == "frame":  # the map's cells, without the ring
             return q[..., 1:-1, 1:-1], v[..., 1:-1, 1:-1]
         return q, v

@@ -1,0 +1,183 @@
+"""The fixed-kernel VIN's value-iteration passes without materialising Q in every pass: :func:`fixed_passes`.
+
+With ``kernel="fixed"`` (:class:`~iql_torch.rl.VINQNet`) a pass is
+``V'(s) = max_c (Q_R[c](s) + discount * V(s + d_c))``: the reward part ``Q_R`` is the same in
+every pass, action channel ``c`` reads V one move away, the channels past the actions read no V.
+Here each pass writes its candidates into one preallocated buffer and reduces it with the same
+``max`` over the channels (the same values bit for bit, the same arg-max on ties: the lowest
+channel), keeping only the arg-max. The backward routes the gradient through it: to ``Q_R`` at
+the winning channel and, times ``discount``, to V at the winning move's target cell, two
+scatters over the map per pass instead of the backward of a pass's channels.
+
+Example:
+    >>> import torch
+    >>> q_r = torch.tensor([[[[0.0, 0.0, 5.0]], [[0.0, 0.0, 0.0]]]], requires_grad=True)  # west, east; 1x3
+    >>> v = fixed_passes(q_r, None, 2, [(1, 0), (1, 2)], 1.0, "pad", torch.tensor(-1.0))
+    >>> v.tolist()
+    [[[-1.0, 4.0, 4.0]]]
+    >>> v.sum().backward(); q_r.grad.tolist()     # pass 2 picks west, east, west; pass 1 west everywhere
+    [[[[1.0, 1.0, 2.0]], [[0.0, 1.0, 0.0]]]]
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["fixed_passes", "channel_max"]
+
+
+def _first_index(buf: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """uint8 [N, H, W]: the first channel of ``buf`` [N, C, H, W] at its max ``v`` (no NaN): the run of channels below.
+
+    (The comparison written as 0/1 floats: on the CPU about three times faster than into bools.)"""
+    below = torch.lt(buf, v.unsqueeze(1), out=torch.empty_like(buf))
+    run = below[:, 0].clone()
+    idx = run.clone()
+    for c in range(1, buf.shape[1] - 1):
+        run *= below[:, c]
+        idx += run
+    return idx.to(torch.uint8)
+
+
+def _first_max(buf: torch.Tensor, v: torch.Tensor, idx: torch.Tensor | None) -> None:
+    """``v, idx = buf.max(1)`` (values [N, H, W]; the first best channel, uint8 [N, H, W]) for ``buf`` without NaN.
+
+    Faster on the CPU than ``max`` with indices: ``amax``, then :func:`_first_index` if ``idx``
+    is given, or to read a zero back (``amax`` may return either zero of a tie of 0.0 and -0.0,
+    ``max`` the first)."""
+    torch.amax(buf, 1, out=v)
+    zero = bool((v == 0).any())
+    if idx is None and not zero:
+        return
+    first = _first_index(buf, v)
+    if idx is not None:
+        idx.copy_(first)
+    if zero:
+        torch.gather(buf, 1, first.long().unsqueeze(1), out=v.unsqueeze(1))
+
+
+class _FirstMax(torch.autograd.Function):
+    """``q.max(1).values`` on the CPU (see :func:`_first_max`); the index is found in the backward, if one runs."""
+
+    @staticmethod
+    def forward(ctx, q):
+        v = q.new_empty(q.shape[0], *q.shape[2:])
+        _first_max(q, v, None)
+        ctx.save_for_backward(q, v)
+        return v
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g):
+        q, v = ctx.saved_tensors
+        return torch.zeros_like(q).scatter_(1, _first_index(q, v).long().unsqueeze(1), g.unsqueeze(1))
+
+
+def channel_max(q: torch.Tensor) -> torch.Tensor:
+    """``q.max(1).values`` ([N, C, H, W] -> [N, H, W]), the same values and gradient, cheaper on the CPU.
+
+    Example:
+        >>> channel_max(torch.tensor([[[[1.0]], [[3.0]], [[3.0]]]])).tolist()
+        [[[3.0]]]
+    """
+    if q.device.type != "cpu" or q.shape[1] > 255 or bool(q.amax().isnan()):  # (amax carries a NaN)
+        return q.max(1).values
+    if torch.is_grad_enabled() and q.requires_grad:
+        return _FirstMax.apply(q)
+    v = q.new_empty(q.shape[0], *q.shape[2:])
+    _first_max(q, v, None)
+    return v
+
+
+def _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, keep):
+    """The passes' forward: V [N, H, W] after ``passes`` passes from ``pad_value``; the arg-max of each if ``keep``."""
+    N, n_act, H, W = q_act.shape
+    C = n_act + (0 if q_rest is None else q_rest.shape[1])
+    buf = q_act.new_empty(N, C, H, W)
+    if q_rest is not None:  # the channels past the moves read no V: the same in every pass
+        buf[:, n_act:] = q_rest
+    vp = q_act.new_empty(N, H + 2, W + 2)
+    vp.copy_(pad_value.expand_as(vp))  # V before the first pass, and off the map with "pad"
+    vd = torch.empty_like(vp)
+    v = q_act.new_empty(N, H, W)
+    # finite Q_R and pad (the channels past the moves may be -inf) keep every candidate finite or +inf: no NaN
+    fast = q_act.device.type == "cpu" and C <= 255
+    if fast:  # (aminmax and amax carry a NaN)
+        ends = torch.stack((*torch.aminmax(q_act), pad_value.to(q_act.dtype).reshape(())))
+        fast = bool(torch.isfinite(ends).all()) and (q_rest is None or not bool(q_rest.amax().isnan()))
+    idx = torch.empty(passes if keep else int(not fast), N, H, W, dtype=torch.uint8 if fast else torch.int64,
+                      device=q_act.device)
+    for t in range(passes):
+        torch.mul(vp, discount, out=vd)
+        for c, (i, j) in enumerate(targets):
+            torch.add(q_act[:, c], vd[:, i:i + H, j:j + W], out=buf[:, c])
+        if fast:
+            _first_max(buf, v, idx[t] if keep else None)
+        else:
+            torch.max(buf, 1, out=(v, idx[t if keep else 0]))
+        vp[:, 1:-1, 1:-1] = v
+        if boundary == "frame":  # replicate padding (rows, then columns: the corners too)
+            vp[:, 0], vp[:, -1] = vp[:, 1], vp[:, -2]
+            vp[:, :, 0], vp[:, :, -1] = vp[:, :, 1], vp[:, :, -2]
+    return v, (idx if keep else None)
+
+
+class _FixedPasses(torch.autograd.Function):
+    """:func:`fixed_passes` with its backward through the kept arg-max of every pass."""
+
+    @staticmethod
+    def forward(ctx, q_act, q_rest, passes, targets, discount, boundary, pad_value):
+        v, idx = _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, True)
+        ctx.idx, ctx.targets, ctx.discount, ctx.boundary = idx, targets, discount, boundary
+        ctx.n_rest = 0 if q_rest is None else q_rest.shape[1]
+        return v
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_v):
+        idx, targets, d = ctx.idx, ctx.targets, ctx.discount
+        P, N, H, W = idx.shape
+        n_act, HW, Wp = len(targets), H * W, W + 2
+        C, dummy = n_act + ctx.n_rest, (H + 2) * Wp  # a channel past the moves sends V's gradient nowhere
+        cell = (torch.arange(H, device=idx.device).view(H, 1) * Wp + torch.arange(W, device=idx.device)).view(1, HW)
+        shift = torch.tensor([i * Wp + j for i, j in targets] + [0] * ctx.n_rest, device=idx.device).view(C, 1)
+        into = torch.where(torch.arange(C, device=idx.device).view(C, 1) < n_act, cell + shift, dummy)
+        into = into.view(-1)  # [C x HW]: channel c's V cell of each cell, in padded V (the dummy past them)
+        flat = (torch.arange(HW, device=idx.device)).view(1, 1, HW)
+        g_q = g_v.new_zeros(N, C, HW)
+        g_vp = g_v.new_empty(N, dummy + 1)
+        g = g_v.reshape(N, 1, HW)
+        for t in range(P - 1, -1, -1):
+            won = idx[t].view(N, 1, HW).long()
+            g_q.scatter_add_(1, won, g)
+            if t == 0:  # the first pass reads the constant pad_value
+                break
+            g_vp.zero_()
+            g_vp.scatter_add_(1, torch.take(into, won * HW + flat).view(N, HW), g.view(N, HW) * d)
+            gp = g_vp[:, :dummy].view(N, H + 2, Wp)
+            if ctx.boundary == "frame":  # replicate padding's backward: the ring folds onto the edge cells
+                gp[:, 1] += gp[:, 0]
+                gp[:, -2] += gp[:, -1]
+                gp[:, :, 1] += gp[:, :, 0]
+                gp[:, :, -2] += gp[:, :, -1]
+            g = gp[:, 1:-1, 1:-1].reshape(N, 1, HW)
+        g_q = g_q.view(N, C, H, W)
+        return g_q[:, :n_act], (g_q[:, n_act:] if ctx.n_rest else None), None, None, None, None, None
+
+
+def fixed_passes(q_act: torch.Tensor, q_rest: torch.Tensor | None, passes: int, targets, discount: float,
+                 boundary: str, pad_value: torch.Tensor) -> torch.Tensor:
+    """V [N, H, W] after ``passes`` fixed-kernel passes from V = ``pad_value`` (see the module docstring).
+
+    ``q_act`` [N, A, H, W]: the reward part of each move's channel; ``q_rest`` [N, C - A, H, W] or None:
+    the channels past the moves as they enter the max (-inf where they may not); ``targets``: each move's
+    (row, column) in a 3x3 window; ``boundary``: what V reads off the map, ``"pad"`` (``pad_value``) or
+    ``"frame"`` (the edge's own values). Differentiable in ``q_act`` and ``q_rest``.
+
+    Example:
+        >>> fixed_passes(torch.zeros(1, 1, 2, 2), None, 3, [(1, 2)], 0.5, "frame", torch.tensor(-8.0)).tolist()
+        [[[-1.0, -1.0], [-1.0, -1.0]]]
+    """
+    if torch.is_grad_enabled() and (q_act.requires_grad or (q_rest is not None and q_rest.requires_grad)):
+        return _FixedPasses.apply(q_act, q_rest, passes, list(targets), float(discount), boundary, pad_value)
+    return _run(q_act, q_rest, passes, list(targets), float(discount), boundary, pad_value, False)[0]
