@@ -230,7 +230,7 @@ ERRORS = [
     ("config-deeply-nested", "train --config {d}/c.toml", {"c.toml": "a = " + "[" * 2000 + "]" * 2000 + "\n"},
      "invalid TOML: nested more than 16 levels deep"),
     ("sweep-q-init-overflow", "sweep --config {d}/s.toml --ray none --out {d}/o --quiet",
-     {"s.toml": 'maps = ["shipped:empty-8-8"]\nq_init = 1e39\n' + SWEEP}, "key 'q_init': 1e+39 is beyond float32's range"),
+     {"s.toml": 'maps = ["shipped:empty-8-8"]\nq_init = 1e39\n' + SWEEP}, "key 'q_init': q_init = 1e+39 is beyond float32's range"),
     # 8. only regular files read: a FIFO or a device is one line, never a hang
     ("evaluate-checkpoint-fifo", EV + " --pool random:8x8:0.1 --episodes 2", {"p.pt": FIFO},
      "p.pt: a policy file must be a regular file, not a FIFO"),

@@ -228,7 +228,7 @@ def test_a_malformed_map_is_reported_with_its_settings_and_the_others_finish(tmp
 
 
 @pytest.mark.parametrize("text, key", [
-    ('maps = ["shipped:empty-8-8"]\nalpha = "0.1"\n', "key 'alpha': expected a number, got the string '0.1'"),
+    ('maps = ["shipped:empty-8-8"]\nalpha = "0.1"\n', "key 'alpha': alpha must be a number in (0, 1], got the string '0.1'"),
     ('maps = ["shipped:empty-8-8"]\nalpah = 0.1\n', "unknown key 'alpah'"),
     ('maps = ["shipped:empty-8-8"]\nseeds = [1, 1]\n', "key 'seeds'"),
     ('maps = ["shipped:empty-8-8"]\nrows = 0\n', "key 'rows': must lie in [1,"),

@@ -30,6 +30,7 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import fnmatch
 import glob as _glob
 import hashlib
@@ -43,7 +44,9 @@ from pathlib import Path
 
 from iql_torch.core.files import open_regular
 from iql_torch.core.numeric import float32_problem
-from iql_torch.learn import ABLATIONS, ALGOS
+from iql_torch.core.schema import check_value, key_of, specs
+from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig
+from iql_torch.train import BACKENDS, TrainSettings
 from iql_torch.world import load_scenarios, scenario_file_beside, shipped_names, shipped_path
 
 from .bench_maps import resolve_bench_inputs
@@ -51,7 +54,7 @@ from .configfile import ConfigError, load_config_file
 from .run import algo_configs
 from .settings import ReproduceSettings, dataclass_defaults
 
-__all__ = ["SHARD_FORMAT", "ROW_SEED_STRIDE", "HYPER_KEYS", "MAX_SHARDS", "MAX_RUNS", "MAX_MAP_BYTES", "SweepSpec",
+__all__ = ["SHARD_FORMAT", "ROW_SEED_STRIDE", "HYPER_KEYS", "hyper_keys", "MAX_SHARDS", "MAX_RUNS", "MAX_MAP_BYTES", "SweepSpec",
            "Shard", "check_grid", "load_sweep", "parse_sweep", "plan_shards", "shard_id"]
 
 #: the format tag of a shard's settings and of its JSON file
@@ -98,19 +101,40 @@ def _choice(*names):
     return check
 
 
+_SCHEDULE_KEYS = {"schedule": _choice("constant", "linear", "multiplicative", "inverse"),
+                  "eps0": _num(0.0, 1.0), "eps_min": _num(0.0, 1.0), "decay": _num(0.0, lo_open=True)}
+_RUN_KEYS = ("alpha", "gamma", "q_init")  # given to algo_configs; the learner's other fields are overrides
+
+
+def hyper_keys(algo_cls=AlgoConfig) -> dict:
+    """The hyperparameter keys of a sweep file, each with its checker (one value -> the value, or a
+    ValueError): every declared sweepable setting of ``algo_cls`` (:class:`~iql_torch.learn.AlgoConfig`
+    or a subclass), :class:`~iql_torch.train.TrainSettings` and :class:`~iql_torch.experiments.ReproduceSettings`
+    (checked by its declaration), then the epsilon schedule's keys.
+
+    Example:
+        >>> keys = hyper_keys()
+        >>> [k for k in ("alpha", "planning_steps", "episodes", "reward", "eps0") if k in keys]
+        ['alpha', 'planning_steps', 'episodes', 'reward', 'eps0']
+        >>> keys["alpha"](1.5)
+        Traceback (most recent call last):
+        ...
+        iql_torch.core.schema.SettingError: alpha must be a number in (0, 1], got 1.5
+    """
+    out = {}
+    for cls in (algo_cls, TrainSettings, ReproduceSettings):
+        for name, (spec, _) in specs(cls).items():
+            if spec.sweep:
+                key = key_of(cls, name)
+                out[key] = lambda v, _spec=spec, _key=key: check_value(_spec, _key, v)
+    return {**out, **_SCHEDULE_KEYS}
+
+
 #: the hyperparameter keys: each may be one value or a list (an axis); None = the algorithm's own
-HYPER_KEYS = {
-    "alpha": _num(0.0, 1.0, lo_open=True), "gamma": _num(0.0, 1.0), "q_init": _num(),
-    "episodes": _num(1, 2**63 - 1, integer=True), "repeat": _num(1, 2**63 - 1, integer=True),
-    "reward": _choice("octile", "paper"), "max_steps": _num(1, 2**63 - 1, integer=True),
-    "eps_final": _num(0.0, 1.0), "heuristic_episodes": _num(0, 2**63 - 1, integer=True),
-    "schedule": _choice("constant", "linear", "multiplicative", "inverse"),
-    "eps0": _num(0.0, 1.0), "eps_min": _num(0.0, 1.0), "decay": _num(0.0, lo_open=True),
-}
+HYPER_KEYS = hyper_keys()
 _HYPER_DEFAULTS = {"alpha": _REP["alpha"], "gamma": _REP["gamma"], "q_init": _REP["q_init"],
                    "episodes": _REP["episodes"], "repeat": _REP["repeat"], "reward": _REP["reward"]}
-_OVERRIDES = ("eps_final", "heuristic_episodes")  # AlgoConfig fields; schedule/eps0/eps_min/decay: its Schedule's
-_SCHEDULE = {"schedule": "kind", "eps0": "eps0", "eps_min": "eps_min", "decay": "decay"}
+_SCHEDULE = {"schedule": "kind", "eps0": "eps0", "eps_min": "eps_min", "decay": "decay"}  # the Schedule's fields
 _RAY_KEYS = {"num_cpus": _num(0.0), "num_gpus": _num(0.0), "memory": _num(0, integer=True),
              "max_retries": _num(0, 100, integer=True)}
 _OTHER = ("maps", "algos", "rows", "seeds", "rows_per_shard", "backend", "device", "table", "ray")
@@ -133,6 +157,7 @@ class SweepSpec:
         ray: task options.
         base: the folder relative ``maps`` are read from.
         source: the file.
+        algo_cls: the learner's config class whose fields are the sweep's learner keys.
 
     Example:
         >>> parse_sweep({"maps": ["shipped:empty-8-8"], "seeds": 2}).seeds
@@ -151,14 +176,17 @@ class SweepSpec:
     ray: dict = field(default_factory=dict)
     base: str = "."
     source: str = "<sweep>"
+    algo_cls: type = field(default=AlgoConfig, repr=False)
 
 
 def _err(src: str, key: str, msg: str) -> ConfigError:
     return ConfigError(f"{src}: key {key!r}: {msg}")
 
 
-def parse_sweep(data: dict, source: str = "<sweep>", base: "str | os.PathLike" = ".") -> SweepSpec:
-    """A :class:`SweepSpec` from a sweep file's table (keys with dashes or underscores).
+def parse_sweep(data: dict, source: str = "<sweep>", base: "str | os.PathLike" = ".",
+                algo_cls: type = AlgoConfig) -> SweepSpec:
+    """A :class:`SweepSpec` from a sweep file's table (keys with dashes or underscores; the learner's
+    keys are ``algo_cls``' declared fields, :func:`hyper_keys`).
 
     Raises:
         ConfigError: an unknown key, or a value of the wrong type or range, naming the key.
@@ -167,10 +195,11 @@ def parse_sweep(data: dict, source: str = "<sweep>", base: "str | os.PathLike" =
         >>> parse_sweep({"maps": ["x.map"], "alpha": "0.1"}, "s.toml")
         Traceback (most recent call last):
         ...
-        iql_torch.experiments.configfile.ConfigError: s.toml: key 'alpha': expected a number, got the string '0.1'
+        iql_torch.experiments.configfile.ConfigError: s.toml: key 'alpha': alpha must be a number in (0, 1], got the string '0.1'
     """
     d = {str(k).replace("-", "_"): v for k, v in data.items()}
-    known = sorted([*HYPER_KEYS, *_OTHER])
+    hyper = hyper_keys(algo_cls)
+    known = sorted([*hyper, *_OTHER])
     for k in d:
         if k not in known:
             raise ConfigError(f"{source}: unknown key {k!r} (known: {', '.join(known)})")
@@ -190,7 +219,7 @@ def parse_sweep(data: dict, source: str = "<sweep>", base: "str | os.PathLike" =
     if len(set(algos)) != len(algos):
         raise _err(source, "algos", f"an algorithm is listed twice: {_r(algos)}")
     axes = {}
-    for k, check in HYPER_KEYS.items():
+    for k, check in hyper.items():
         if k not in d:
             continue
         vals = d[k] if isinstance(d[k], list) else [d[k]]
@@ -220,7 +249,7 @@ def parse_sweep(data: dict, source: str = "<sweep>", base: "str | os.PathLike" =
         raise _err(source, "seeds", f"{e} (a count, or a list of seeds in [0, 2**42])") from None
     out = {}
     for k, check in (("rows_per_shard", _num(1, 2**20, integer=True)),
-                     ("backend", _choice("auto", "torch", "native")), ("table", _choice("auto", "csv", "parquet"))):
+                     ("backend", _choice(*BACKENDS)), ("table", _choice("auto", "csv", "parquet"))):
         if k in d:
             try:
                 out[k] = check(d[k])
@@ -247,7 +276,7 @@ def parse_sweep(data: dict, source: str = "<sweep>", base: "str | os.PathLike" =
         except ValueError as e:
             raise ConfigError(f"{source}: key 'ray.{k}': {e}") from None
     spec = SweepSpec(tuple(maps), tuple(algos), axes, None if rows == "all" else rows, seeds, ray=ray_opts,
-                     device=d.get("device", "cpu"), base=os.fspath(base), source=source, **out)
+                     device=d.get("device", "cpu"), base=os.fspath(base), source=source, algo_cls=algo_cls, **out)
     check_grid(spec)  # before the grid's configs are built one by one
     for _ in _combos(spec, source):  # every config of the grid can be built
         pass
@@ -307,15 +336,19 @@ def load_sweep(path: "str | os.PathLike") -> SweepSpec:
 def _combos(spec: SweepSpec, source: str):
     """``(algo, axis values, effective AlgoConfig)`` for every algorithm x hyperparameter point."""
     keys = list(spec.axes)
+    learner = [key_of(spec.algo_cls, n) for n, (s, _) in specs(spec.algo_cls).items() if s.sweep]
+    overrides = [k for k in learner if k not in _RUN_KEYS]
     for algo in spec.algos:
         for point in itertools.product(*(spec.axes[k] for k in keys)):
             hp = {**_HYPER_DEFAULTS, **dict(zip(keys, point))}
-            over = {k: hp[k] for k in _OVERRIDES if k in hp}
+            over = {k: hp[k] for k in overrides if k in hp}
             sched = {v: hp[k] for k, v in _SCHEDULE.items() if k in hp}
             if sched:
                 over["schedule"] = sched
             try:
                 cfg = algo_configs([algo], hp["alpha"], hp["gamma"], hp["q_init"])[0]
+                if type(cfg) is not spec.algo_cls:  # a subclass with more fields: its defaults for them
+                    cfg = spec.algo_cls(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)})
                 cfg = cfg.replace(**over) if over else cfg
             except ValueError as e:
                 raise ConfigError(f"{source}: keys {', '.join(keys) or 'algos'} give {algo} a bad config: {e}") from None

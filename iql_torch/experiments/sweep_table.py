@@ -58,13 +58,26 @@ def _csv(rows: list[dict], cols: list[str], header: bool = True) -> str:
     return buf.getvalue()
 
 
+def _arrow_type(col: str, rows: list[dict]) -> str:
+    """A column's Parquet type: its own (``_TYPES``), else read from its values (an axis of any
+    declared setting); a number column given a name (``q_init = "octile"``) is text."""
+    vals = [r.get(col) for r in rows if r.get(col) is not None]
+    if any(isinstance(v, str) for v in vals):
+        return "string"
+    if col in _TYPES:
+        return _TYPES[col]
+    if vals and all(isinstance(v, bool) for v in vals):
+        return "bool_"
+    return "float64" if any(isinstance(v, float) for v in vals) else "int64"
+
+
 def _write_table(path: Path, rows: list[dict], cols: list[str]) -> Path:
     if path.suffix == ".csv":
         return write_atomic(path, _csv(rows, cols))
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    arrays = {c: pa.array([r.get(c) for r in rows], type=getattr(pa, _TYPES.get(c, "int64"))()) for c in cols}
+    arrays = {c: pa.array([r.get(c) for r in rows], type=getattr(pa, _arrow_type(c, rows))()) for c in cols}
     buf = pa.BufferOutputStream()
     pq.write_table(pa.table(arrays), buf)
     return write_atomic(path, buf.getvalue().to_pybytes())
