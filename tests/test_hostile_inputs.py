@@ -317,8 +317,11 @@ def test_api_constructors_name_an_integer_beyond_int64():
     from iql_torch.experiments import ReproduceSettings, run_bench
     from iql_torch.world import GridProblem
 
-    for name in ("seeds", "seed", "episodes", "repeat", "chunks"):
+    for name in ("seeds", "seed", "chunks"):
         with pytest.raises(ValueError, match=f"^{name} must be an integer in the int64 range"):
+            ReproduceSettings(**{name: 2**64})
+    for name in ("episodes", "repeat"):  # checked as TrainSettings declares them
+        with pytest.raises(ValueError, match=f"^{name} must be an integer >= 1 in the int64 range, got {2**64}$"):
             ReproduceSettings(**{name: 2**64})
     with pytest.raises(ValueError, match=r"^max_steps must be None or an integer >= 1 in the int64 range"):
         ReproduceSettings(max_steps=2**64)

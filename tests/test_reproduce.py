@@ -194,10 +194,13 @@ def test_settings_validation():
         ReproduceSettings(algos=("iql", "iql"))
     with pytest.raises(ValueError, match="seeds"):
         ReproduceSettings(seeds=0)
-    with pytest.raises(ValueError, match="episodes and repeat"):
+    with pytest.raises(ValueError, match="^repeat must be an integer >= 1, got 0$"):
         ReproduceSettings(repeat=0)
-    with pytest.raises(ValueError, match="backend"):
+    with pytest.raises(ValueError, match="^backend must be one of auto, torch, native, got the string 'gpu'$"):
         ReproduceSettings(backend="gpu")
+    with pytest.raises(ValueError, match=r"^alpha must be a number in \(0, 1\], got 1.5$"):  # as AlgoConfig says it
+        ReproduceSettings(alpha=1.5)
+    assert ReproduceSettings(q_init="zero").q_init == 0.0
     with pytest.raises(ValueError, match="chunks"):
         ReproduceSettings(chunks=0)
     with pytest.raises(ValueError, match="at least one"):

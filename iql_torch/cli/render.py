@@ -29,15 +29,13 @@ from pathlib import Path
 
 import torch
 
-from iql_torch.experiments import ReproduceSettings
+from iql_torch.experiments import RESULT_KEYS, ReproduceSettings
 
 from .options import PROG
 
 __all__ = ["RunSource", "run_from_results", "run_from_checkpoint", "cmd_render"]
 
-_KEEP = ("start", "goal", "seeds", "seed", "algos", "ablations", "episodes", "repeat", "alpha", "gamma", "q_init",
-         "shaping", "trace_lambda", "planning_steps", "planning", "max_env_steps", "reward",
-         "max_steps")  # the settings that determine the numbers (a time limit does not: it is left out)
+_KEEP = RESULT_KEYS  # the settings that determine the numbers (a time limit does not: it is left out)
 
 
 @dataclass

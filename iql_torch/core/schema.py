@@ -96,6 +96,8 @@ class Spec:
         flag: the command-line flag (default ``--`` + the name with dashes).
         metavar: ``--help``'s placeholder.
         cli, sweep: whether the command line / a sweep file offers it.
+        result: whether it changes a run's numbers (a time limit, a device or a backend
+            does not), so a saved run records it to be trained again.
 
     Example:
         >>> Spec("learning rate", "float", bounds="(0, 1]").what()
@@ -113,6 +115,7 @@ class Spec:
     metavar: str | None = None
     cli: bool = True
     sweep: bool = True
+    result: bool = True
 
     def __post_init__(self):
         if self.kind not in _KINDS:
@@ -152,7 +155,7 @@ class Spec:
 def setting(default: Any = dataclasses.MISSING, *, help: str, kind: str | None = None, choices=None,
             bounds: str | None = None, none: bool = False, aliases: Mapping[str, Any] | None = None, f32: bool = True,
             flag: str | None = None, metavar: str | None = None, cli: bool = True, sweep: bool = True,
-            default_factory: Callable[[], Any] | Any = dataclasses.MISSING) -> Any:
+            result: bool = True, default_factory: Callable[[], Any] | Any = dataclasses.MISSING) -> Any:
     """A dataclass field carrying its :class:`Spec` (``kind`` read from the default's type when not given).
 
     Example:
@@ -165,7 +168,7 @@ def setting(default: Any = dataclasses.MISSING, *, help: str, kind: str | None =
         kind = next((k for t, k in ((bool, "bool"), (int, "int"), (float, "float"), (str, "str"))
                      if isinstance(sample, t)), "any")
     spec = Spec(help, kind, None if choices is None else tuple(choices), bounds, none or default is None and
-                default is not dataclasses.MISSING, aliases, f32, flag, metavar, cli, sweep)
+                default is not dataclasses.MISSING, aliases, f32, flag, metavar, cli, sweep, result)
     return dataclasses.field(default=default, default_factory=default_factory, metadata={"schema": spec})
 
 

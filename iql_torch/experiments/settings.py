@@ -23,11 +23,12 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 from iql_torch.core.grid import REWARD_PRESETS
-from iql_torch.core.schema import check_fields, setting
+from iql_torch.core.schema import check_fields, check_value, key_of, setting, specs
 from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig
 from iql_torch.train import BACKENDS, CAPTURES, TrainSettings, capture_kwargs
 
-__all__ = ["PAPER_TABLE1", "DEFAULT_ALPHA", "MAIN_ALGOS", "LEARNER_OPTIONS", "ReproduceSettings", "dataclass_defaults"]
+__all__ = ["PAPER_TABLE1", "DEFAULT_ALPHA", "MAIN_ALGOS", "LEARNER_OPTIONS", "RESULT_KEYS", "ReproduceSettings",
+           "dataclass_defaults"]
 
 #: the paper's Table I (its own 25x25 map, Python 3.6, one run after another)
 PAPER_TABLE1 = {
@@ -40,8 +41,10 @@ PAPER_TABLE1 = {
 DEFAULT_ALPHA = ALGOS["cql"].alpha
 #: the paper's three algorithms, the default of ``--algos``
 MAIN_ALGOS = ("cql", "sarsa", "iql")
-#: the AlgoConfig fields the commands set for every algorithm beside alpha, gamma and q_init
-LEARNER_OPTIONS = ("shaping", "trace_lambda", "planning_steps", "planning")
+#: the AlgoConfig fields the commands set for every algorithm beside alpha, gamma and q_init (its command-line ones)
+LEARNER_OPTIONS = tuple(n for n, (s, _) in specs(AlgoConfig).items() if s.cli and n not in ("alpha", "gamma", "q_init"))
+#: the learner's and the budgets' settings a reproduction copies, by key, each checked by its own declaration
+_BORROWED = {key_of(cls, n): s for cls in (TrainSettings, AlgoConfig) for n, (s, _) in specs(cls).items() if s.cli}
 
 
 def dataclass_defaults(cls) -> dict[str, Any]:
@@ -141,18 +144,21 @@ class ReproduceSettings:
                           "-0.01 move, -1 bump)", choices=REWARD_PRESETS)
     max_steps: int | None = setting(None, kind="int", help="step cap per episode (default 4*H*W)", bounds="[1, inf)",
                                     metavar="N")
-    device: str = setting("cpu", help="torch device of the batch (the native backend is CPU only)", sweep=False)
+    device: str = setting("cpu", help="torch device of the batch (the native backend is CPU only)", sweep=False,
+                          result=False)
     backend: str = setting("auto", help="auto: the compiled native trainer when it builds (CPU), else torch; numbers "
-                           "are identical", choices=BACKENDS, sweep=False)
+                           "are identical", choices=BACKENDS, sweep=False, result=False)
     chunks: int = 1
     capture: str = setting("none", help="torch backend: run sync-free blocks of 8 steps as a CUDA graph (CUDA only) "
                            "or torch.compile'd (minutes to compile); selects the torch backend; numbers are identical",
-                           choices=CAPTURES, sweep=False)
+                           choices=CAPTURES, sweep=False, result=False)
 
     def __post_init__(self):
         self.algos = tuple(self.algos)
         check_fields(self)  # the run options: reward, max_steps, device, backend, capture
-        for name in ("seeds", "seed", "episodes", "repeat", "chunks"):
+        for key, spec in _BORROWED.items():  # episodes, alpha, ...: as TrainSettings / AlgoConfig declare them
+            setattr(self, key, check_value(spec, key, getattr(self, key)))
+        for name in ("seeds", "seed", "chunks"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not -(2**63) <= v < 2**63):
                 raise ValueError(f"{name} must be an integer in the int64 range, got {v!r}")
@@ -160,16 +166,11 @@ class ReproduceSettings:
             raise ValueError(f"seed {self.seed} + seeds {self.seeds} - 1 is past the int64 range of seeds")
         if self.seeds < 1:
             raise ValueError(f"seeds must be >= 1, got {self.seeds}")
-        if self.episodes < 1 or self.repeat < 1:
-            raise ValueError(f"episodes and repeat must be >= 1, got {self.episodes}, {self.repeat}")
         if not self.algos:
             raise ValueError("give at least one algorithm")
         if self.chunks < 1:
             raise ValueError(f"chunks must be >= 1, got {self.chunks}")
         capture_kwargs(self.capture, self.backend)  # validates
-        self.q_init = AlgoConfig(q_init=self.q_init).q_init  # validates; "zero" -> 0.0
-        AlgoConfig(**self.learner_options())  # validates the learners' options
-        TrainSettings(max_env_steps=self.max_env_steps, time_limit=self.time_limit)  # validates the budgets
         known = {**ALGOS, **ABLATIONS}
         for a in self.algo_names():
             if a not in known:
@@ -213,3 +214,10 @@ class ReproduceSettings:
         for k in ("start", "goal"):
             d[k] = None if d[k] is None else list(d[k])
         return d
+
+
+#: the :class:`ReproduceSettings` fields that determine a run's numbers: what ``render`` reads back from a
+#: saved run to train it again (the declared settings that change results, and the run's inputs)
+RESULT_KEYS = ("start", "goal", "seeds", "seed", "algos", "ablations",
+               *(k for k, s in {**_BORROWED, **{n: s for n, (s, _) in specs(ReproduceSettings).items()}}.items()
+                 if s.result))

@@ -183,6 +183,24 @@ def _err(src: str, key: str, msg: str) -> ConfigError:
     return ConfigError(f"{src}: key {key!r}: {msg}")
 
 
+def _axes(d: dict, hyper: dict, source: str) -> dict:
+    """The hyperparameter axes of a sweep file's table: key -> tuple of checked, distinct values."""
+    axes = {}
+    for k, check in hyper.items():
+        if k not in d:
+            continue
+        vals = d[k] if isinstance(d[k], list) else [d[k]]
+        if not vals:
+            raise _err(source, k, "an empty list")
+        try:
+            axes[k] = tuple(check(v) for v in vals)
+        except ValueError as e:
+            raise _err(source, k, str(e)) from None
+        if len(set(axes[k])) != len(axes[k]):
+            raise _err(source, k, f"a value is listed twice: {_r(d[k])}")
+    return axes
+
+
 def parse_sweep(data: dict, source: str = "<sweep>", base: "str | os.PathLike" = ".",
                 algo_cls: type = AlgoConfig) -> SweepSpec:
     """A :class:`SweepSpec` from a sweep file's table (keys with dashes or underscores; the learner's
@@ -218,19 +236,7 @@ def parse_sweep(data: dict, source: str = "<sweep>", base: "str | os.PathLike" =
             raise _err(source, "algos", f"unknown algorithm {a!r}; choose from {', '.join(table)}")
     if len(set(algos)) != len(algos):
         raise _err(source, "algos", f"an algorithm is listed twice: {_r(algos)}")
-    axes = {}
-    for k, check in hyper.items():
-        if k not in d:
-            continue
-        vals = d[k] if isinstance(d[k], list) else [d[k]]
-        if not vals:
-            raise _err(source, k, "an empty list")
-        try:
-            axes[k] = tuple(check(v) for v in vals)
-        except ValueError as e:
-            raise _err(source, k, str(e)) from None
-        if len(set(axes[k])) != len(axes[k]):
-            raise _err(source, k, f"a value is listed twice: {_r(d[k])}")
+    axes = _axes(d, hyper, source)
     rows = d.get("rows", 8)
     if rows != "all":
         try:

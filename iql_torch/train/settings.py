@@ -135,7 +135,8 @@ class TrainSettings:
                                         sweep=False)
     time_limit: float | None = setting(None, kind="float", help="wall-clock budget of the training, in seconds, for "
                                        "the whole batch (default: none; results then depend on the machine)",
-                                       bounds="(0, inf)", f32=False, metavar="SECONDS", sweep=False)
+                                       bounds="(0, inf)", f32=False, metavar="SECONDS", sweep=False,
+                                       result=False)
 
     def __post_init__(self):
         check_fields(self)  # each field's kind and bounds, as declared above
