@@ -3,7 +3,7 @@
 :func:`evaluate_policy` plays one greedy episode per env of a
 :class:`~iql_torch.rl.MapPoolEnv` (freshly drawn random maps, or the rows of map files)
 and compares each path with the planner's optimum
-(:func:`~iql_torch.world.shortest_path_lengths`, the env's move rules). The result
+(:func:`~iql_torch.world.row_path_lengths`, the env's move rules). The result
 follows bench-maps' layout: ``rows`` (one record per episode) and ``overall``
 (``success_rate`` and ``mean_gap`` as fractions, the gap ``octile / optimum - 1`` over
 the successful rows, ``mean_steps`` and ``worst_steps`` over them too).
@@ -39,7 +39,7 @@ from iql_torch.rl import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, ConvQ, GoalMLP
     VINQ, check_net_config, check_weights, make_net, path_gaps, read_net_file
 from iql_torch.train import TrainSettings, train_batch
 from iql_torch.world import GridProblem, MapFilePool, load_map, load_shipped, parse_pool, path_length, \
-    shortest_path_lengths
+    row_path_lengths
 
 from .atomic import write_atomic
 from .bench_maps import resolve_bench_inputs
@@ -385,9 +385,10 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
     cc, diag = p.tables.corner_cutting, p.n_actions == 8
     xy = lambda c: [int(c) % W, int(c) // W]  # noqa: E731
     rows = []
+    optima = row_path_lengths(obstacles, [xy(c) for c in start], [xy(c) for c in goal], diagonal=diag,
+                              corner_cutting=cc).tolist()  # rows on one map in a few batched searches
     for b in range(B):
-        s, g = xy(start[b]), xy(goal[b])
-        opt = float(shortest_path_lengths(obstacles[b], [s], [g], diagonal=diag, corner_cutting=cc)[0])
+        s, g, opt = xy(start[b]), xy(goal[b]), optima[b]
         ok = bool(reached[b])
         octile = float(path_gaps(straight[b:b + 1].cpu(), diagonal[b:b + 1].cpu(), [opt])[0][0]) if ok else None
         row = int(env.map_row[b])

@@ -31,7 +31,8 @@ from .errors import EndpointError, MapFormatError
 from .formats import ASCII_BLOCKED, ASCII_FREE, ASCII_MARKERS, MOVINGAI_BLOCKED, MOVINGAI_FREE
 from .gridmap import GridMap
 from .loading import load_ascii, load_map
-from .planner import distance_to_goal, neighbor_moves, octile_distance, path_length, shortest_path, shortest_path_lengths
+from .planner import distance_to_goal, neighbor_moves, octile_distance, path_length, row_path_lengths, shortest_path, \
+    shortest_path_lengths
 from .pairs import PairPool, all_pairs, split_pairs
 from .pools import MapFilePool, PoolDraw, PoolDrawError, RandomMapPool, parse_pool
 from .problem import GridProblem

@@ -35,6 +35,7 @@ __all__ = [
     "SQRT2",
     "distance_to_goal",
     "shortest_path_lengths",
+    "row_path_lengths",
     "shortest_path",
     "path_length",
     "octile_distance",
@@ -224,6 +225,52 @@ def shortest_path_lengths(
     graph = _Graph.build(obstacles, diagonal, corner_cutting)
     result[todo] = _solve(graph, targets, s, pair_target)
     return result
+
+
+def row_path_lengths(obstacles: torch.Tensor, starts, goals, *, diagonal: bool = True,
+                     corner_cutting: bool = False) -> torch.Tensor:
+    """Each row's shortest path length on its own map: float64 ``[N]``, as one :func:`shortest_path_lengths` per row.
+
+    ``obstacles`` bool ``[N, H, W]`` (row i's map), ``starts`` / ``goals`` ``(x, y)`` ``[N, 2]``.
+    Rows on equal maps are solved together, in groups where no start and no goal repeats: each
+    goal is then a search of its own with its one start, as in a call for that row alone (the
+    same numbers, bit for bit), and a pool of scenario rows on one map costs a few batched
+    searches instead of one per row.
+
+    Example:
+        >>> obs = torch.zeros(3, 2, 3, dtype=torch.bool); obs[2, 0, 1] = True     # row 2: (1, 0) blocked
+        >>> row_path_lengths(obs, [(0, 0), (0, 0), (0, 0)], [(2, 0), (2, 1), (2, 0)]).tolist()
+        [2.0, 2.414213562373095, 4.0]
+    """
+    obstacles = torch.as_tensor(obstacles)
+    if obstacles.ndim != 3 or obstacles.dtype != torch.bool:
+        raise ValueError(f"obstacles must be bool [N, H, W], got {obstacles.dtype} {tuple(obstacles.shape)}")
+    n, height, width = obstacles.shape
+    s = _as_cells(starts, "starts", height, width)
+    g = _as_cells(goals, "goals", height, width)
+    if s.shape[0] != n or g.shape[0] != n:
+        raise ValueError(f"{n} maps need {n} starts and goals, got {s.shape[0]} and {g.shape[0]}")
+    obs = obstacles.cpu()
+    maps: dict[bytes, list[list[int]]] = {}  # a map's bytes -> its groups of rows
+    used: dict[bytes, list[tuple[set, set]]] = {}
+    for i in range(n):
+        key = obs[i].numpy().tobytes()
+        groups, seen = maps.setdefault(key, []), used.setdefault(key, [])
+        a, b = tuple(s[i].tolist()), tuple(g[i].tolist())
+        j = next((j for j, (ss, gg) in enumerate(seen) if a not in ss and b not in gg), len(groups))
+        if j == len(groups):
+            groups.append([])
+            seen.append((set(), set()))
+        groups[j].append(i)
+        seen[j][0].add(a)
+        seen[j][1].add(b)
+    out = torch.empty(n, dtype=torch.float64)
+    for groups in maps.values():
+        for rows in groups:
+            idx = torch.tensor(rows)
+            out[idx] = shortest_path_lengths(obs[rows[0]], s[idx], g[idx], diagonal=diagonal,
+                                             corner_cutting=corner_cutting)
+    return out
 
 
 def shortest_path(
