@@ -25,7 +25,7 @@ import torch
 from iql_torch.learn import ALGOS
 from iql_torch.world import GridMap
 from iql_torch.world import GridProblem
-from iql_torch.train import SYNC_EVERY, TorchLoop, TrainSettings
+from iql_torch.train import SYNC_EVERY, TorchLoop, TrainSettings, train_tabular
 
 MAP = """\
 ..........
@@ -110,7 +110,7 @@ def main(argv=None) -> int:
     settings = TrainSettings(max_episodes=args.episodes, repeat=4)
     algos = [ALGO_MIX[i % len(ALGO_MIX)] for i in range(args.batch)]
     t0 = time.perf_counter()
-    ref = TorchLoop(problem("cpu", args.batch), algos, settings, seed=3, backend="torch", sync_every=0).run()
+    ref = TorchLoop(problem("cpu", args.batch), algos, settings, seed=3, sync_every=0).run()
     t_cpu = time.perf_counter() - t0
     outcome = {"device": str(dev), "batch": args.batch, "episodes": args.episodes, "checks": {}}
     ok = True
@@ -119,8 +119,8 @@ def main(argv=None) -> int:
         runs.append((SYNC_EVERY, capture))
     for sync_every, capture in runs:
         t0 = time.perf_counter()
-        got = TorchLoop(problem(dev, args.batch), algos, settings, seed=3, backend="torch",
-                           sync_every=sync_every, capture=capture, compile_backend=args.compile_backend).run()
+        got = TorchLoop(problem(dev, args.batch), algos, settings, seed=3,
+                        sync_every=sync_every, capture=capture, compile_backend=args.compile_backend).run()
         dt = time.perf_counter() - t0
         bad = compare(ref, got)
         name = f"fused torch on {dev} (sync_every={sync_every}" + (f", capture={capture})" if capture else ")")
@@ -132,7 +132,7 @@ def main(argv=None) -> int:
     from iql_torch.train import native
 
     if native.available():
-        nat = TorchLoop(problem("cpu", args.batch), algos, settings, seed=3, backend="native").run()
+        nat = train_tabular(problem("cpu", args.batch), algos, settings, seed=3, backend="native")
         bad = compare(ref, nat)
         outcome["checks"]["native on cpu"] = {"equal": not bad, "differs": bad}
         print(f"{'PASS' if not bad else 'FAIL'}  native (cpu) == torch loop (cpu)" + ("" if not bad else f": {bad}"))

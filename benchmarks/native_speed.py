@@ -18,7 +18,7 @@ import torch
 from iql_torch.train import native
 from iql_torch.core.grid import build_tables, reward_params
 from iql_torch.world import GridProblem
-from iql_torch.train import TorchLoop, TrainSettings
+from iql_torch.train import TorchLoop, TrainSettings, train_tabular
 
 H = W = 25
 START = (2, 2)
@@ -71,7 +71,7 @@ def native_rate(p, algo, threads, repeats, episodes=3000):
     torch.set_num_threads(threads)
 
     def once():
-        r = native.train_native(p, algo, TrainSettings(max_episodes=episodes), seeds=0)
+        r = train_tabular(p, algo, TrainSettings(max_episodes=episodes), seed=0, backend="native")
         return r.wall_time, int(r.metrics["total_steps"].sum())
 
     t, steps = med(once, repeats)
@@ -115,7 +115,7 @@ def main():
         torch.set_num_threads(thr)
         times = []
         for _ in range(reps):
-            r = native.train_native(p, algos, TrainSettings(max_episodes=3000), seeds=seeds)
+            r = train_tabular(p, algos, TrainSettings(max_episodes=3000), seed=seeds, backend="native")
             times.append(r.wall_time)
         steps = int(r.metrics["total_steps"].sum())
         conv = r.metrics["converged"].view(3, 30).sum(1).tolist()

@@ -3,7 +3,7 @@
 Usage: ``python benchmarks/profile_step.py [--algo iql] [--batch 16384] [--steps 100] [--device cpu]``
 
 Trains from scratch on ``paper-25-25`` (as ``throughput.py`` does), warms up for 10 steps,
-then times ``--steps`` lockstep steps of :meth:`TorchLoop.advance` twice: once with
+then times ``--steps`` lockstep steps of :meth:`TorchLoop.run_steps` twice: once with
 wall-clock timers around each part of the step (action selection, environment
 transition, TD update, chain append, episode tracking, episode ends and resets, reverse
 sweeps), once under ``torch.profiler`` for the aten-op table. Eager CPU ops are
@@ -27,8 +27,8 @@ from iql_torch.train import TorchLoop, TrainSettings
 def trainer(algo, batch, device):
     grid, scen = load_shipped("paper-25-25")
     p = GridProblem.build(grid, starts=scen[0].start, goals=scen[0].goal, batch_size=batch, device=device)
-    tr = TorchLoop(p, algo, TrainSettings(max_episodes=50), seed=0, backend="torch")
-    tr.advance(10)
+    tr = TorchLoop(p, algo, TrainSettings(max_episodes=50), seed=0)
+    tr.run_steps(10)
     return tr
 
 
@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     s0 = int(tr.tracker.total_steps.sum())
     sync()
     t0 = time.perf_counter()
-    tr.advance(args.steps)
+    tr.run_steps(args.steps)
     sync()
     total = time.perf_counter() - t0
     steps = int(tr.tracker.total_steps.sum()) - s0
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
     tr = trainer(args.algo, args.batch, dev)
     acts = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if dev.type == "cuda" else [])
     with profile(activities=acts, record_shapes=True) as prof:
-        tr.advance(args.steps)
+        tr.run_steps(args.steps)
         sync()
     key = "self_cuda_time_total" if dev.type == "cuda" else "self_cpu_time_total"
     print(prof.key_averages(group_by_input_shape=True).table(sort_by=key, row_limit=args.ops, max_name_column_width=28,

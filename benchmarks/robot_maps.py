@@ -25,7 +25,7 @@ import time
 import torch
 
 from iql_torch.experiments import ReproduceSettings, finish, prepare
-from iql_torch.train import train_batch
+from iql_torch.train import train_tabular
 from iql_torch.world import load_shipped, point_cell, robot_map, shortest_path, world_path
 
 #: (map, start (m), goal (m), planning resolutions (m))
@@ -56,7 +56,7 @@ def run_case(name, start_xy, goal_xy, resolution, seeds: int, algos) -> dict:
         settings = ReproduceSettings(map=m, start=s, goal=g, seeds=seeds, algos=(algo,), ablations=False,
                                      episodes=EPISODES)
         prep = prepare(settings)
-        batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend="auto")
+        batch = train_tabular(prep.problem, prep.configs, prep.train_settings, seed=prep.seeds, backend="auto")
         rep = finish(prep, batch)
         runs = rep.runs
         lengths = [_metres(world_path(m, r["greedy_path"], start_xy=start_xy, goal_xy=goal_xy))

@@ -6,7 +6,7 @@ Usage::
 
 * ``native``: :class:`~iql_torch.train.NativeLoop` of IQL, B seeds, to the end (3000-episode
   budget); env-steps / s over the whole run.
-* ``torch``: ``TorchLoop(backend="torch").advance(N)`` of IQL from scratch (the early,
+* ``torch``: ``TorchLoop.run_steps(N)`` of IQL from scratch (the early,
   long-episode phase) after 32 warm-up steps; live env-steps / s.
 
 Prints one row per (backend, batch, threads): the median rate over the repeats.
@@ -32,11 +32,11 @@ def _native(prep) -> float:
 
 
 def _torch(prep, steps: int) -> float:
-    t = TorchLoop(prep.problem, prep.configs, prep.train_settings, seed=prep.seeds, backend="torch")
-    t.advance(32)
+    t = TorchLoop(prep.problem, prep.configs, prep.train_settings, seed=prep.seeds)
+    t.run_steps(32)
     before = int(t.tracker.total_steps.sum())
     t0 = time.perf_counter()
-    t.advance(steps)
+    t.run_steps(steps)
     return (int(t.tracker.total_steps.sum()) - before) / (time.perf_counter() - t0)
 
 

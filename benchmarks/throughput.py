@@ -18,15 +18,15 @@ problem; step cap 4 * H * W = 2500), octile rewards, seed 0, every env the same 
 
 * ``plain``: ``iql_torch/experiments/plain_loop.py``, one env at a time in plain Python (floats,
   lists, ``random``), run to the stop rule or 3000 episodes: the baseline.
-* ``torch``: ``TorchLoop(backend="torch")`` in each ``--torch-modes`` mode (``host``:
+* ``torch``: ``TorchLoop`` in each ``--torch-modes`` mode (``host``:
   ``sync_every=0``; ``sync8``: sync-free blocks of 8 steps with in-lockstep sweeps;
   ``cuda-graph`` / ``compile``: those blocks captured, see ``TorchLoop(capture=...)``);
   after ``WARM`` (at least 4 blocks, which include the capture; its time is the record's
-  ``warmup_s``) and 4 more blocks, a timed :meth:`~iql_torch.train.TorchLoop.advance`
+  ``warmup_s``) and 4 more blocks, a timed :meth:`~iql_torch.train.TorchLoop.run_steps`
   of N steps (N sized to ~``--target`` s), counting the env-steps actually taken (live,
   non-waiting envs; reverse sweeps included for IQL). Training from scratch, so this is
   the early, long-episode phase.
-* ``native``: ``TorchLoop(backend="native")`` trains to completion with an episode
+* ``native``: ``train_tabular(backend="native")`` trains to completion with an episode
   budget per batch size (``NATIVE_EPISODES``); env-steps from ``metrics["total_steps"]``,
   time = the native call.
 * ``torchrl``: ``GridWorldEnv.step`` and ``step_and_maybe_reset`` with random actions, a
@@ -71,7 +71,7 @@ from iql_torch.experiments.atomic import record_target  # noqa: E402
 from iql_torch.experiments.plain_loop import run_plain  # noqa: E402
 from iql_torch.world import load_shipped  # noqa: E402
 from iql_torch.world import GridProblem  # noqa: E402
-from iql_torch.train import TorchLoop, TrainSettings  # noqa: E402
+from iql_torch.train import TorchLoop, TrainSettings, train_tabular  # noqa: E402
 
 MAP = "paper-25-25"
 BATCHES = (1, 32, 1024, 16384, 65536)
@@ -142,7 +142,7 @@ class PeakMem:
 def state_mb(trainer: TorchLoop) -> float:
     """Bytes of the trainer's state tensors (Q, episode state, chains, history), in MB."""
     seen, total = set(), 0
-    for _, _, _, v in trainer.build().tensors():
+    for _, _, _, v in trainer.start().tensors():
         if v.data_ptr() not in seen:
             seen.add(v.data_ptr())
             total += v.numel() * v.element_size()
@@ -184,10 +184,10 @@ def bench_plain(algos, repeats):
 
 
 def advance(tr: TorchLoop, n: int) -> None:
-    """``tr.advance(n)``; for trainers older than ``advance`` (before/after comparisons with
+    """``tr.run_steps(n)``; for trainers older than ``run_steps`` (before/after comparisons with
     ``PYTHONPATH=<old checkout>``), the same loop: ``run()``'s without the final result."""
-    if hasattr(tr, "advance"):
-        tr.advance(n)
+    if hasattr(tr, "run_steps"):
+        tr.run_steps(n)
         return
     frac, any_bt = tr.settings.sweep_fraction, tr.learner.any_backtrack
     live = int((~tr.tracker.finished).sum())
@@ -227,7 +227,7 @@ def bench_torch(algos, batches, device, repeats, target, mode="host"):
             for _ in range(repeats):
                 with PeakMem(device) as pm:
                     p = problem(b, device)
-                    tr = TorchLoop(p, algo, TrainSettings(max_episodes=TORCH_EPISODES), seed=0, backend="torch",
+                    tr = TorchLoop(p, algo, TrainSettings(max_episodes=TORCH_EPISODES), seed=0,
                                       **kwargs)
                     t_setup = time.perf_counter()
                     advance(tr, warm)  # first calls: table set-up, first touch of the Q-table, capture
@@ -273,7 +273,7 @@ def bench_native(algos, batches, repeats):
             for _ in range(reps):
                 with PeakMem("cpu") as pm:
                     p = problem(b)
-                    res = TorchLoop(p, algo, TrainSettings(max_episodes=e), seed=0, backend="native").run()
+                    res = train_tabular(p, algo, TrainSettings(max_episodes=e), seed=0, backend="native")
                 steps = int(res.metrics["total_steps"].sum())
                 rates.append(steps / res.wall_time)
                 secs.append(res.wall_time)

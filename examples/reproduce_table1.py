@@ -12,7 +12,7 @@ import statistics
 
 from iql_torch.experiments import MAIN_ALGOS, PAPER_TABLE1, ReproduceSettings
 from iql_torch.learn import ALGOS
-from iql_torch.train import TrainSettings, train_batch
+from iql_torch.train import TrainSettings, train_tabular
 from iql_torch.world import GridProblem, load_shipped, path_length, render_ascii, shortest_path
 
 # the defaults are the library's: 30 seeds (ReproduceSettings), 3000 episodes (TrainSettings)
@@ -42,9 +42,8 @@ problem = GridProblem.build(grid_map, starts=start, goals=goal, batch_size=len(c
 #    per-algorithm times; the numbers are the same however the batch is split.
 settings = TrainSettings(max_episodes=args.episodes)
 groups = [list(range(k * args.seeds, (k + 1) * args.seeds)) for k in range(len(algos))]
-batch = train_batch(problem, configs, settings, seeds, backend=args.backend, groups=groups)
-result = batch.result
-print(f"trained {len(configs)} runs in {batch.wall_time:.2f} s on the {batch.backend} backend")
+result = train_tabular(problem, configs, settings, seed=seeds, backend=args.backend, groups=groups)
+print(f"trained {len(configs)} runs in {result.wall_time:.2f} s on the {result.backend} backend")
 
 # 4. Table I: final path of the greedy policy, episodes at convergence, time per run.
 paper = {a: (f"{p['final_path']}", "failed" if p["episodes"] is None else f"{p['episodes']}", f"{p['time_s']:g} s")
@@ -56,7 +55,7 @@ for k, algo in enumerate(algos):
     moves = [int(result.greedy.moves[i]) for i in reached]
     octile = [float(result.greedy.octile[i]) for i in reached]
     conv = [int(result.metrics["converged_episode"][i]) for i in idx if bool(result.metrics["converged"][i])]
-    ms = 1000 * batch.wall_per_env(idx)  # amortized over the batch
+    ms = 1000 * result.wall_per_env(idx)  # amortized over the batch
     ep = f"{statistics.fmean(conv):.0f}" if conv else "-"
     path_m = f"{statistics.fmean(moves):.2f}" if moves else "-"
     path_o = f"{statistics.fmean(octile):.2f}" if octile else "-"

@@ -60,5 +60,5 @@ moves = [int(h.nonzero()[0]) + 1 if bool(h.any()) else None for h in hit]
 print("greedy moves to the goal:", moves, "optimal octile lengths:", [r.optimal_length for r in rows])
 
 # 5. the fused trainer: same seeds, same numbers
-fused = TorchLoop(env.problem, algos, settings, seed=0, backend="torch").run()
+fused = TorchLoop(env.problem, algos, settings, seed=0).run()
 print("fused trainer gives the same Q-tables:", torch.equal(fused.q, pipe.q.table))

@@ -9,10 +9,10 @@ The names most scripts need are importable from here; each is loaded on first us
 ``import iql_torch`` stays cheap and pulls in TorchRL only when a TorchRL name is used.
 
 Example:
-    >>> from iql_torch import TorchLoop, GridProblem, TrainSettings, load_shipped
+    >>> from iql_torch import GridProblem, TrainSettings, load_shipped, train_tabular
     >>> grid, rows = load_shipped("empty-8-8")
     >>> p = GridProblem.build(grid, starts=rows[0].start, goals=rows[0].goal, batch_size=2)
-    >>> r = TorchLoop(p, ["cql", "iql"], TrainSettings(max_episodes=50), seed=0).run()
+    >>> r = train_tabular(p, ["cql", "iql"], TrainSettings(max_episodes=50), seed=0)
     >>> r.algos
     ['cql', 'iql']
 """
@@ -28,7 +28,7 @@ _LAZY = {
               "load_scenarios", "load_shipped", "shipped_names", "shortest_path", "shortest_path_lengths",
               "render_ascii", "render_rgb"),
     "learn": ("AlgoConfig", "ALGOS", "ABLATIONS"),
-    "train": ("TorchLoop", "TrainSettings", "TrainResult", "train_batch", "NeuralSettings"),
+    "train": ("train_tabular", "TorchLoop", "TrainSettings", "TrainResult", "NeuralSettings"),
     "rl": ("GridWorldEnv", "TabularQ", "EpsilonGreedy", "StagedExploration", "EpisodeTracking", "Backtracking",
            "make_pipeline", "train_torchrl", "train_neural"),
     "experiments": ("ReproduceSettings", "run_reproduction", "write_outputs"),

@@ -53,7 +53,7 @@ def mixed_problem() -> GridProblem:
 
 def mixed_host_run() -> TrainResult:
     """:data:`ALGO_MIX` on :func:`mixed_problem` in the default host loop (torch backend)."""
-    return TorchLoop(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch").run()
+    return TorchLoop(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED).run()
 
 
 def assert_same_result(r1: TrainResult, r2: TrainResult, *, settings: bool = True) -> None:

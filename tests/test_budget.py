@@ -8,8 +8,7 @@ import torch
 
 from iql_torch.learn import ALGOS
 from iql_torch.rl import GridWorldEnv, train_torchrl
-from iql_torch.train import TorchLoop, NativeLoop, TrainSettings, native_available, train_batch, train_checkpointed
-from iql_torch.train.native import train_native
+from iql_torch.train import Checkpoint, NativeLoop, TorchLoop, TrainSettings, native_available, train_tabular
 from iql_torch.world import GridProblem
 
 from helpers import MAZE, assert_same_result as assert_same
@@ -21,12 +20,12 @@ native = pytest.mark.skipif(not native_available(), reason="the native trainer i
 def _drivers(env, algos, s, seed, torchrl=True):
     """The result of every driver: torch host, torch sync-free, native (if available), TorchRL (if asked)."""
     p = env.problem
-    out = {"host": TorchLoop(p, algos, s, seed=seed, backend="torch", sync_every=0).run(),
-           "sync-free": TorchLoop(p, algos, s, seed=seed, backend="torch", sync_every=3).run()}
+    out = {"host": TorchLoop(p, algos, s, seed=seed, sync_every=0).run(),
+           "sync-free": TorchLoop(p, algos, s, seed=seed, sync_every=3).run()}
     if torchrl:  # TorchRL steps in Python (~1 ms a step): small runs only
         out["torchrl"] = train_torchrl(env, algos, s, seed=seed)
     if native_available():
-        out["native"] = train_native(p, algos, s, seeds=seed)
+        out["native"] = train_tabular(p, algos, s, seed=seed, backend="native")
     return out
 
 
@@ -36,14 +35,14 @@ def test_a_step_budget_cuts_the_third_episode_of_a_capped_corridor_by_hand():
     p = GridProblem.build(torch.zeros(1, 20, dtype=torch.bool), starts=(0, 0), goals=(19, 0), max_steps=3)
     s = TrainSettings(max_episodes=50, max_env_steps=7)
     for sync in (0, 2):
-        t = TorchLoop(p, "cql", s, seed=4, backend="torch", sync_every=sync)
+        t = TorchLoop(p, "cql", s, seed=4, sync_every=sync)
         r = t.run()
         m = r.metrics
         assert m["episodes"].tolist() == [3] and m["total_steps"].tolist() == [7]
         assert m["steps_history"].tolist() == [[3, 3, 1]] and m["success_history"].tolist() == [[False] * 3]
         assert m["successes"].tolist() == [0] and m["converged"].tolist() == [False] and t.done
     # Q-learning bootstraps a truncation like any step: the Q-table is that of 7 unbudgeted steps
-    free = TorchLoop(p, "cql", TrainSettings(max_episodes=50), seed=4, backend="torch", sync_every=0)
+    free = TorchLoop(p, "cql", TrainSettings(max_episodes=50), seed=4, sync_every=0)
     free.run(max_steps=7)
     assert torch.equal(r.q, free.q) and not torch.equal(r.q, torch.zeros_like(r.q))
 
@@ -62,7 +61,7 @@ def test_a_budget_that_cuts_mid_episode_gives_the_same_numbers_on_every_driver(a
     last = m["episodes"] - 1
     assert not bool(m["success_history"][torch.arange(2), last].any())  # the last episode was cut
     free = TorchLoop(env.problem, algos, TrainSettings(max_episodes=40, repeat=2, stop_on_converge=False),
-                        seed=[3, 8], backend="torch").run()
+                        seed=[3, 8]).run()
     assert bool((free.metrics["total_steps"] > 97).all())  # the budget did bind
 
 
@@ -102,7 +101,7 @@ def _slow(b=2):
 def test_a_tiny_time_limit_stops_the_torch_loop_and_reports_the_envs():
     s = TrainSettings(max_episodes=3000, stop_on_converge=False, time_limit=1e-3)
     for sync in (0, 4):
-        r = TorchLoop(_slow(), ["cql", "iql"], s, seed=0, backend="torch", sync_every=sync).run()
+        r = TorchLoop(_slow(), ["cql", "iql"], s, seed=0, sync_every=sync).run()
         assert r.time_cut and r.metrics["time_limited"].tolist() == [True, True]
         assert bool((r.metrics["episodes"] < 3000).all())
         assert r.greedy.cells.shape[0] == 2  # the greedy rollouts are evaluated as usual
@@ -111,12 +110,12 @@ def test_a_tiny_time_limit_stops_the_torch_loop_and_reports_the_envs():
 @native
 def test_a_tiny_time_limit_stops_the_native_run_between_chunks():
     s = TrainSettings(max_episodes=200000, stop_on_converge=False, time_limit=1e-3)
-    r = train_native(_slow(), ["cql", "iql"], s, seeds=0)
+    r = train_tabular(_slow(), ["cql", "iql"], s, seed=0, backend="native")
     assert r.time_cut and r.metrics["time_limited"].tolist() == [True, True]
     assert bool((r.metrics["episodes"] < 200000).all()) and r.metrics["episodes"].tolist()[0] >= 8
     # a batch in sub-batches shares one limit: the later ones get no time left
-    b = train_batch(_slow(3), ["cql", "iql", "sarsa"], s, 0, backend="native", groups=[[0], [1], [2]])
-    assert b.result.time_cut and b.result.metrics["time_limited"].tolist() == [True] * 3
+    b = train_tabular(_slow(3), ["cql", "iql", "sarsa"], s, seed=0, backend="native", groups=[[0], [1], [2]])
+    assert b.time_cut and b.metrics["time_limited"].tolist() == [True] * 3
 
 
 def test_a_tiny_time_limit_stops_the_torchrl_pipeline():
@@ -166,18 +165,18 @@ def test_resume_under_a_step_budget_is_exact():
     p = GridProblem.build(MAZE, starts=(0, 0), goals=(5, 4), batch_size=2)
     s = TrainSettings(max_episodes=40, repeat=2, stop_on_converge=False, max_env_steps=120)
     algos = ["sarsa", "iql"]
-    whole = TorchLoop(p, algos, s, seed=1, backend="torch").run()
+    whole = TorchLoop(p, algos, s, seed=1).run()
     for sync in (0, 5):
-        a = TorchLoop(p, algos, s, seed=1, backend="torch", sync_every=sync)
+        a = TorchLoop(p, algos, s, seed=1, sync_every=sync)
         a.run(max_steps=57)
-        b = TorchLoop(p, algos, s, seed=1, backend="torch", sync_every=sync)
+        b = TorchLoop(p, algos, s, seed=1, sync_every=sync)
         b.load_state_dict(a.state_dict())
         r = b.run()
         assert_same(r, whole)
     if native_available():
-        a = NativeLoop(p, algos, s, seeds=1)
+        a = NativeLoop(p, algos, s, seed=1)
         a.advance(3)
-        b = NativeLoop(p, algos, s, seeds=1)
+        b = NativeLoop(p, algos, s, seed=1)
         b.load_state_dict(a.state_dict())
         assert_same(b.run(), whole)
 
@@ -189,21 +188,21 @@ def test_checkpoint_files_resume_a_step_budget_exactly_and_honour_a_time_limit(t
     p = GridProblem.build(MAZE, starts=(0, 0), goals=(5, 4), batch_size=2)
     s = TrainSettings(max_episodes=40, repeat=2, stop_on_converge=False, max_env_steps=budget)
     ck, algos = tmp_path / "ck.pt", ["sarsa", "iql"]
-    whole = TorchLoop(p, algos, s, seed=1, backend=backend).run()  # the same numbers on both (tests above)
+    whole = train_tabular(p, algos, s, seed=1, backend=backend)  # the same numbers on both (tests above)
     assert whole.metrics["total_steps"].tolist() == [budget, budget]
-    r0, _ = train_checkpointed(p, algos, s, 1, checkpoint=ck, every=50, run_config={}, stop_after=60, backend=backend)
-    r1, _ = train_checkpointed(p, algos, s, 1, checkpoint=ck, every=50, run_config={}, resume=True, backend=backend)
-    assert r0 is None
+    r0 = train_tabular(p, algos, s, seed=1, checkpoint=Checkpoint(ck, every=50, stop_after=60), backend=backend)
+    r1 = train_tabular(p, algos, s, seed=1, checkpoint=Checkpoint(ck, every=50, resume=True), backend=backend)
+    assert r0.stopped and not r1.stopped
     assert_same(r1, whole, settings=False)
     cut = TrainSettings(max_episodes=3000, stop_on_converge=False, time_limit=1e-3)
-    r, tr = train_checkpointed(_slow(), ["cql", "iql"], cut, 0, checkpoint=tmp_path / "t.pt", every=10**6,
-                               run_config={}, backend=backend)
-    assert r.time_cut and r.metrics["time_limited"].tolist() == [True, True] and not tr.done
+    r = train_tabular(_slow(), ["cql", "iql"], cut, seed=0, checkpoint=Checkpoint(tmp_path / "t.pt", every=10**6),
+                      backend=backend)
+    assert r.time_cut and r.metrics["time_limited"].tolist() == [True, True] and not r.stopped
 
 
 def test_a_goal_reached_on_the_budgets_last_step_is_a_success_and_is_swept():
     env = GridWorldEnv(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=[1])
-    one = TorchLoop(env.problem, "iql", TrainSettings(max_episodes=1), seed=3, backend="torch").run()
+    one = TorchLoop(env.problem, "iql", TrainSettings(max_episodes=1), seed=3).run()
     n = int(one.metrics["total_steps"][0])
     assert one.metrics["successes"].tolist() == [1]  # episode 1 reaches the goal in n steps
     res = _drivers(env, "iql", TrainSettings(max_episodes=50, max_env_steps=n), seed=3)
@@ -215,9 +214,9 @@ def test_progress_counts_the_share_of_the_step_budget_where_it_is_more():
     p = GridProblem.build(torch.zeros(1, 20, dtype=torch.bool), starts=(0, 0), goals=(19, 0), max_steps=3)
     s = TrainSettings(max_episodes=1000, max_env_steps=30)  # 10 episodes of 3 steps
     if native_available():
-        run = NativeLoop(p, "cql", s, seeds=0)
+        run = NativeLoop(p, "cql", s, seed=0)
         run.advance(4)  # 4 episodes: 4 / 1000 of the episodes, 12 / 30 of the steps
-        assert run.progress() == pytest.approx(0.4)
+        assert run.progress()[0] == pytest.approx(0.4)
     seen = []
     env = GridWorldEnv(torch.zeros(1, 20, dtype=torch.bool), starts=(0, 0), goals=(19, 0), max_steps=3)
     train_torchrl(env, "cql", s, seed=0, progress=lambda f, text: seen.append(f), progress_every=3)

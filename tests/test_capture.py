@@ -83,7 +83,7 @@ def test_sweep_position_rejects_a_non_contiguous_table():
 
 def _trainer(**kw) -> TorchLoop:
     """A trainer of the mixed batch, the ``mixed_host_run`` fixture's inputs (torch backend)."""
-    return TorchLoop(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch", **kw)
+    return TorchLoop(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, **kw)
 
 
 @pytest.mark.slow  # 10-20 s on 2 shared cores: tracing the block
@@ -119,8 +119,8 @@ def test_checkpoints_move_between_loops_mid_sweep(first, then, mixed_host_run):
 def test_partial_captured_runs_mix_blocks_and_single_steps_and_resume_exactly(mixed_host_run):
     torch._dynamo.reset()
     t = _trainer(sync_every=4, capture="compile", compile_backend="eager")
-    assert t.advance(7) == 7  # one warm-up block, then single steps: 7 is not a multiple of 4
-    assert t.advance(30) == 30  # three eager steps to realign, then captured blocks
+    assert t.run_steps(7) == 7  # one warm-up block, then single steps: 7 is not a multiple of 4
+    assert t.run_steps(30) == 30  # three eager steps to realign, then captured blocks
     state = t.state_dict()
     assert "sweep_pos" in state and "phase" in state
     u = _trainer()  # resumed in the host loop
@@ -131,10 +131,10 @@ def test_partial_captured_runs_mix_blocks_and_single_steps_and_resume_exactly(mi
 
 def test_sync_free_mode_sweeps_in_the_lockstep():
     p = GridProblem.build(torch.zeros(1, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 0))
-    t = TorchLoop(p, "iql-no-heuristic", TrainSettings(max_episodes=50), seed=0, backend="torch",
+    t = TorchLoop(p, "iql-no-heuristic", TrainSettings(max_episodes=50), seed=0,
                      sync_every=1)
     assert t.inline_sweeps
-    s = t.build()
+    s = t.start()
     while int(s.phase[0]) != Phase.SWEEPING:  # first episode reaches the goal: its chain waits
         t.step()
     n = int(t.learner.memory.length[0])
@@ -163,15 +163,15 @@ def test_captured_blocks_keep_every_state_tensor_at_its_address():
     # what a CUDA graph replay relies on: a block reads and writes the same storage each time
     torch._dynamo.reset()
     t = _trainer(sync_every=4, capture="compile", compile_backend="eager")
-    t.advance(4)  # the warm-up block fixes the addresses
+    t.run_steps(4)  # the warm-up block fixes the addresses
     before = {key: v.data_ptr() for key, _, _, v in t.state.tensors()}
     assert len(before) > 20 and {"q", "phase", "sweep_pos", "tracker.episode", "learner.memory.states"} <= set(before)
     reachable = _tensor_attributes(t)
     assert len(reachable) > 60 and "t._tables.legal_bits" in reachable
     for _ in range(3):
-        t.advance(4)
+        t.run_steps(4)
         t.step()  # an eager step in between is moved back too
-        t.advance(3)
+        t.run_steps(3)
         assert {key: v.data_ptr() for key, _, _, v in t.state.tensors()} == before
     # and no tensor anywhere in the trainer (tables, caches, the problem) was swapped for another
     after = _tensor_attributes(t)

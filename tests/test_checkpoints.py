@@ -13,7 +13,7 @@ torch.set_num_threads(1)
 from iql_torch.cli import main  # noqa: E402
 from iql_torch.train import native  # noqa: E402
 from iql_torch.train import (  # noqa: E402
-    TorchLoop, NativeLoop, TrainingInterrupted, TrainSettings, load_checkpoint, train_checkpointed,
+    Checkpoint, TorchLoop, NativeLoop, TrainingInterrupted, TrainSettings, load_checkpoint, train_tabular,
 )
 from iql_torch.world import GridProblem  # noqa: E402
 
@@ -47,8 +47,8 @@ def assert_same_result(a, b):
 @pytest.mark.parametrize("cuts", [(1, 5), (13, 2), (3, 40)])
 def test_native_run_resumed_twice_equals_an_uninterrupted_run_and_the_torch_loop(cuts):
     p, s = _problem(), TrainSettings(max_episodes=60, repeat=3)
-    ref = native.train_native(p, ALGOS, s, SEEDS)
-    torch_ref = TorchLoop(p, ALGOS, s, seed=SEEDS, backend="torch").run()
+    ref = train_tabular(p, ALGOS, s, seed=SEEDS, backend="native")
+    torch_ref = TorchLoop(p, ALGOS, s, seed=SEEDS).run()
     assert_same_result(ref, torch_ref)
     a = NativeLoop(p, ALGOS, s, SEEDS)
     a.advance(cuts[0])
@@ -68,32 +68,32 @@ def test_native_run_resumed_twice_equals_an_uninterrupted_run_and_the_torch_loop
 @needs_native
 def test_native_history_grows_with_the_episodes_run_not_the_budget():
     p = _problem(2)
-    r = native.train_native(p, ["iql", "iql"], TrainSettings(max_episodes=2**31 - 1, repeat=3), [1, 2])
+    r = train_tabular(p, ["iql", "iql"], TrainSettings(max_episodes=2**31 - 1, repeat=3), seed=[1, 2], backend="native")
     n = int(r.metrics["episodes"].max())
     assert bool(r.metrics["converged"].all()) and n < 500
     assert r.metrics["steps_history"].shape == (2, n) and r.metrics["success_history"].shape == (2, n)
     # the same columns as a run with a budget just large enough
-    small = native.train_native(p, ["iql", "iql"], TrainSettings(max_episodes=n, repeat=3), [1, 2])
+    small = train_tabular(p, ["iql", "iql"], TrainSettings(max_episodes=n, repeat=3), seed=[1, 2], backend="native")
     assert torch.equal(small.metrics["steps_history"], r.metrics["steps_history"])
 
 
 @needs_native
-def test_train_checkpointed_native_stops_and_resumes_exactly(tmp_path):
+def test_checkpointed_native_training_stops_and_resumes_exactly(tmp_path):
     p, s = _problem(), TrainSettings(max_episodes=80, repeat=3)
-    ref = native.train_native(p, ALGOS, s, SEEDS)
+    ref = train_tabular(p, ALGOS, s, seed=SEEDS, backend="native")
     ck = tmp_path / "ck.pt"
-    r0, t0 = train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck, every=50, run_config={"x": 1}, stop_after=200,
-                                backend="native")
-    assert r0 is None and isinstance(t0, NativeLoop) and 200 <= t0.steps_done and not t0.done
+    r0 = train_tabular(p, ALGOS, s, seed=SEEDS, checkpoint=Checkpoint(ck, every=50, config={"x": 1}, stop_after=200),
+                       backend="native")
     d = load_checkpoint(ck)
-    assert d["backend"] == "native" and d["state"]["episodes_done"] == t0.episodes_done
-    r1, t1 = train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck, every=50, run_config={"x": 1}, stop_after=1,
-                                resume=True, backend="auto")  # auto: the checkpoint's backend
-    assert r1 is None and t1.episodes_done > t0.episodes_done
+    assert r0.stopped and r0.backend == "native" and 200 <= int(r0.metrics["total_steps"].max())
+    assert d["backend"] == "native" and d["state"]["episodes_done"] == int(r0.metrics["episodes"].max())
+    r1 = train_tabular(p, ALGOS, s, seed=SEEDS, backend="auto",  # auto: the checkpoint's backend
+                       checkpoint=Checkpoint(ck, every=50, resume=True, config={"x": 1}, stop_after=1))
+    assert r1.stopped and load_checkpoint(ck)["state"]["episodes_done"] > d["state"]["episodes_done"]
     seen = []
-    r2, t2 = train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck, every=50, run_config={"x": 1}, resume=True,
-                                backend="native", progress=lambda f, t: seen.append((f, t)))
-    assert t2.done
+    r2 = train_tabular(p, ALGOS, s, seed=SEEDS, checkpoint=Checkpoint(ck, every=50, resume=True, config={"x": 1}),
+                       backend="native", progress=lambda f, t: seen.append((f, t)))
+    assert not r2.stopped
     assert_same_result(ref, r2)
     assert seen[-1][0] == 1.0 and len(seen) >= 3 and all("episode" in t for _, t in seen[:-1])
     assert [f for f, _ in seen] == sorted(f for f, _ in seen)
@@ -103,14 +103,14 @@ def test_train_checkpointed_native_stops_and_resumes_exactly(tmp_path):
 def test_a_checkpoint_of_one_backend_is_refused_by_the_other(tmp_path):
     p, s = _problem(), TrainSettings(max_episodes=30)
     ck_n, ck_t = tmp_path / "n.pt", tmp_path / "t.pt"
-    train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_n, every=10, run_config={}, stop_after=30, backend="native")
-    train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_t, every=10, run_config={}, stop_after=30, backend="torch")
+    train_tabular(p, ALGOS, s, seed=SEEDS, checkpoint=Checkpoint(ck_n, every=10, stop_after=30), backend="native")
+    train_tabular(p, ALGOS, s, seed=SEEDS, checkpoint=Checkpoint(ck_t, every=10, stop_after=30), backend="torch")
     with pytest.raises(ValueError, match="written by the native backend; this run uses torch .*--backend native"):
-        train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_n, every=10, run_config={}, resume=True, backend="torch")
+        train_tabular(p, ALGOS, s, seed=SEEDS, checkpoint=Checkpoint(ck_n, every=10, resume=True), backend="torch")
     with pytest.raises(ValueError, match="written by the torch backend; this run uses native .*--backend torch"):
-        train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_t, every=10, run_config={}, resume=True, backend="native")
-    r, t = train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck_t, every=10, run_config={}, resume=True, backend="auto")
-    assert isinstance(t, TorchLoop) and t.done
+        train_tabular(p, ALGOS, s, seed=SEEDS, checkpoint=Checkpoint(ck_t, every=10, resume=True), backend="native")
+    r = train_tabular(p, ALGOS, s, seed=SEEDS, checkpoint=Checkpoint(ck_t, every=10, resume=True), backend="auto")
+    assert r.backend == "torch" and not r.stopped
 
 
 TRAIN = ["train", "--map", "empty-8-8", "--start", "0,0", "--goal", "6,5", "--algo", "iql", "--seeds", "3",
@@ -237,8 +237,8 @@ def test_the_memory_estimate_matches_the_state_allocated(backend):
     p, s = prep.problem, prep.train_settings
     est = estimate_memory(p, s, backend)
     if backend == "torch":
-        t = TorchLoop(p, prep.configs, s, seed=prep.seeds, backend="torch")
-        measured = _state_bytes(v for _, _, _, v in t.build().tensors())
+        t = TorchLoop(p, prep.configs, s, seed=prep.seeds)
+        measured = _state_bytes(v for _, _, _, v in t.start().tensors())
         state_est = est["total"]
     else:
         r = NativeLoop(p, prep.configs, s, prep.seeds)
@@ -303,10 +303,10 @@ def test_a_tampered_checkpoint_is_refused_naming_the_entry(tmp_path, backend, ch
         pytest.skip("native trainer unavailable")
     p, s = _problem(), TrainSettings(max_episodes=40)
     ck = tmp_path / "ck.pt"
-    train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck, every=1000, run_config={}, stop_after=40, backend=backend)
+    train_tabular(p, ALGOS, s, seed=SEEDS, checkpoint=Checkpoint(ck, every=1000, stop_after=40), backend=backend)
     _tamper(ck, change)
     with pytest.raises(ValueError) as e:
-        train_checkpointed(p, ALGOS, s, SEEDS, checkpoint=ck, every=1000, run_config={}, resume=True, backend=backend)
+        train_tabular(p, ALGOS, s, seed=SEEDS, checkpoint=Checkpoint(ck, every=1000, resume=True), backend=backend)
     msg = str(e.value)
     assert named in msg and str(ck) in msg and "\n" not in msg, msg
 
@@ -333,8 +333,8 @@ def test_a_failed_checkpoint_write_names_the_path_and_leaves_no_temporary(tmp_pa
     monkeypatch.setattr(files, "_write_all", full)
     ck = tmp_path / "ck.pt"
     with pytest.raises(OSError, match=f"^\\[Errno 28\\] cannot write {ck}: No space left on device$"):
-        train_checkpointed(_problem(), ALGOS, TrainSettings(max_episodes=20), SEEDS, checkpoint=ck, every=10,
-                           run_config={}, backend="torch")
+        train_tabular(_problem(), ALGOS, TrainSettings(max_episodes=20), seed=SEEDS, checkpoint=Checkpoint(ck, every=10),
+                      backend="torch")
     assert list(tmp_path.iterdir()) == []
     assert main(TRAIN + ["--episodes", "20", "--checkpoint", str(ck), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
@@ -343,12 +343,11 @@ def test_a_failed_checkpoint_write_names_the_path_and_leaves_no_temporary(tmp_pa
 
 
 def test_checkpointed_training_refuses_a_capture_mode_on_the_native_backend(tmp_path):
-    """As train_batch does: a captured run is the torch loop, so asking for native too is an error."""
-    from iql_torch.train import train_batch
+    """As without checkpoints: a captured run is the torch loop, so asking for native too is an error."""
 
     p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
-    for run in (lambda: train_batch(p, ["iql"], TrainSettings(max_episodes=5), 0, backend="native", capture="compile"),
-                lambda: train_checkpointed(p, ["iql"], TrainSettings(max_episodes=5), 0, checkpoint=tmp_path / "ck.pt",
-                                           every=10, run_config={}, backend="native", capture="compile")):
+    for run in (lambda: train_tabular(p, ["iql"], TrainSettings(max_episodes=5), seed=0, backend="native", capture="compile"),
+                lambda: train_tabular(p, ["iql"], TrainSettings(max_episodes=5), seed=0, backend="native",
+                                      capture="compile", checkpoint=Checkpoint(tmp_path / "ck.pt", every=10))):
         with pytest.raises(ValueError, match="capture=compile is a torch-backend mode; the backend is native"):
             run()

@@ -12,7 +12,7 @@ torch.set_num_threads(1)
 
 from iql_torch.cli import main  # noqa: E402
 from iql_torch.experiments import algo_configs, run_bench  # noqa: E402
-from iql_torch.train import TrainSettings, train_batch  # noqa: E402
+from iql_torch.train import TrainSettings, train_tabular  # noqa: E402
 from iql_torch.world import GridProblem, load_shipped  # noqa: E402
 
 BENCH = ["bench-maps", "--map", "room-32-32-4", "--rows", "3", "--episodes", "60", "--max-steps", "300", "--quiet"]
@@ -87,7 +87,7 @@ def test_reproduce_records_the_options_and_trains_with_them(tmp_path):
     m, _ = load_shipped("empty-8-8")
     cfgs = algo_configs(["cql", "cql", "iql", "iql"], trace_lambda=0.5)
     p = GridProblem.build(m, starts=(0, 0), goals=(7, 5), batch_size=4)
-    r = train_batch(p, cfgs, TrainSettings(max_episodes=40, max_env_steps=300), [0, 1, 0, 1], backend="torch").result
+    r = train_tabular(p, cfgs, TrainSettings(max_episodes=40, max_env_steps=300), seed=[0, 1, 0, 1], backend="torch")
     assert [run["total_steps"] for run in res["runs"]] == r.metrics["total_steps"].tolist()
     assert max(r.metrics["total_steps"].tolist()) <= 300
 

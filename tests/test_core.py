@@ -299,7 +299,7 @@ def test_native_rule_table_reads_the_rule_objects():
 
 
 def test_auto_backend_runs_custom_rules_on_torch():
-    from iql_torch.train import TorchLoop, TrainSettings
+    from iql_torch.train import TorchLoop, TrainSettings, train_tabular
     from iql_torch.world import GridProblem
 
     p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3), batch_size=2)
@@ -307,15 +307,14 @@ def test_auto_backend_runs_custom_rules_on_torch():
     rules = HeuristicRules([_north, TowardGoal(1)])
     from iql_torch.train import SlowBackendWarning, native_available
 
-    auto = TorchLoop(p, "iql", s, seed=3, rules=rules, backend="auto")
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        res = auto.run()
+        res = train_tabular(p, "iql", s, seed=3, rules=rules, backend="auto")
     assert [type(x.message) for x in w] == ([SlowBackendWarning] if native_available() else [])
-    ref = TorchLoop(p, "iql", s, seed=3, rules=rules, backend="torch").run()
-    assert auto.native_result is None and torch.equal(res.q, ref.q)
+    ref = TorchLoop(p, "iql", s, seed=3, rules=rules).run()
+    assert res.backend == "torch" and torch.equal(res.q, ref.q)
     with pytest.raises(NotImplementedError, match="_north"):
-        TorchLoop(p, "iql", s, seed=3, rules=rules, backend="native").run()
+        train_tabular(p, "iql", s, seed=3, rules=rules, backend="native")
 
 
 def test_masked_argmax_ties_and_mask():

@@ -11,7 +11,7 @@ from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 from iql_torch.core.rng import Lane, uniform  # noqa: E402
 from iql_torch.rl import GridWorldEnv, make_pipeline  # noqa: E402
-from iql_torch.train import TorchLoop, NativeLoop, TrainSettings, train_batch  # noqa: E402
+from iql_torch.train import TorchLoop, NativeLoop, TrainSettings, train_tabular  # noqa: E402
 from iql_torch.world import EndpointError, GridMap, GridProblem, PairPool, all_pairs, shortest_path_lengths, split_pairs  # noqa: E402
 
 # two components: the left block {(0,0),(1,0),(0,1),(1,1)} and the right column {(3,0),(3,1),(3,2)}
@@ -239,11 +239,11 @@ def test_bad_pool_arguments():
     assert GridWorldEnv(two_maps, starts=(0, 0), goals=(2, 2)).state.goal.tolist() == [8, 8]
 
 
-def test_fused_trainer_and_train_batch_refuse_pools():
+def test_the_training_loops_and_train_tabular_refuse_pools():
     p = GridProblem.build(torch.zeros(2, 3, dtype=torch.bool), pairs=[[(0, 0), (2, 1)]])
     runs = (
-        lambda: TorchLoop(p, "iql", backend="torch"),
-        lambda: train_batch(p, "iql", TrainSettings(max_episodes=2), 0),
+        lambda: TorchLoop(p, "iql"),
+        lambda: train_tabular(p, "iql", TrainSettings(max_episodes=2), seed=0),
         lambda: NativeLoop(p, "iql", TrainSettings(max_episodes=2), 0),
     )
     for run in runs:

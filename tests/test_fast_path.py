@@ -131,7 +131,7 @@ def test_compact_chain_memory_and_sorted_sweep_equal_a_plain_sweep():
 @pytest.mark.slow
 @pytest.mark.parametrize("sync_every", [1, 3, 8])  # (every case slow: the mark above)
 def test_sync_free_bookkeeping_gives_the_same_results(sync_every, mixed_host_run):
-    got = TorchLoop(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch",
+    got = TorchLoop(mixed_problem(), ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED,
                        sync_every=sync_every).run(check_every=5)
     assert_same_result(got, mixed_host_run)
 
@@ -146,11 +146,11 @@ def test_sync_every_validation_and_default():
 @pytest.mark.slow
 def test_advance_and_checkpoint_state_skip_private_caches(mixed_host_run):
     p = mixed_problem()
-    t = TorchLoop(p, ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch")
-    assert t.advance(50) == 50 and t.steps_done == 50 and not t.done
+    t = TorchLoop(p, ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED)
+    assert t.run_steps(50) == 50 and t.steps_done == 50 and not t.done
     keys = t.state_dict()
     assert not any(part.startswith("_") for k in keys for part in k.split("."))
-    u = TorchLoop(p, ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED, backend="torch")
+    u = TorchLoop(p, ALGO_MIX, MIXED_SETTINGS, seed=MIXED_SEED)
     u.load_state_dict(keys)
     assert u.steps_done == 50
     # resumed from step 50, it ends where the uninterrupted run ends

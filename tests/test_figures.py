@@ -47,7 +47,7 @@ def test_steps_figure_panels_share_one_episode_axis_and_the_legend_is_above_them
     axes = _main_axes(fig)
     assert [ax.get_title().split(":")[0] for ax in axes] == ["cql", "sarsa", "iql"]
     assert len(fig.axes) == 6  # each panel and its "runs learning" twin
-    eps = rep.batch.result.metrics["episodes"]
+    eps = rep.result.metrics["episodes"]
     iql_last = int(eps[2 * 3: 3 * 3].max())
     assert iql_last < 60 == int(eps[:3].max())  # the premise: IQL stops early, CQL does not
     assert {ax.get_xlim() for ax in axes} == {(1.0, 60.0)}
@@ -91,7 +91,7 @@ def test_value_figure_shares_one_colour_scale_with_one_bar_and_labelled_axes(sho
     values, _ = policy_figures(rep)
     panels = [ax for ax in values.axes if ax.images and ax.get_title()]
     assert [ax.get_title().split(",")[0] for ax in panels] == ["cql", "sarsa", "iql"]
-    q = rep.batch.result.q
+    q = rep.result.q
     p = GridProblem.build(rep.grid_map, starts=rep.start, goals=rep.goal, batch_size=q.shape[0])
     v = state_values(q, p)  # one seed: env b is algorithm b
     finite = v[v.isfinite()]
@@ -114,7 +114,7 @@ def test_policy_figure_draws_no_arrow_in_a_cell_the_learner_never_updated(short_
     rep = short_rep
     _, policy = policy_figures(rep)
     seen = updated_cells(rep)
-    q = rep.batch.result.q
+    q = rep.result.q
     p = GridProblem.build(rep.grid_map, starts=rep.start, goals=rep.goal, batch_size=q.shape[0])
     acts = greedy_actions(q, p).reshape(q.shape[0], -1)  # -1: blocked cells (and none to take)
     w = rep.grid_map.width

@@ -15,7 +15,7 @@ from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig, EpisodeTracker, resolv
 from iql_torch.core.explore import Schedule
 from iql_torch.core.grid import build_tables, reward_params
 from iql_torch.world import GridProblem
-from iql_torch.train import TorchLoop, Phase, TrainSettings
+from iql_torch.train import TorchLoop, Phase, TrainSettings, train_tabular
 
 import helpers
 from helpers import assert_same_result
@@ -71,7 +71,7 @@ def problem(blocked_list, starts, goals, *, n_actions=8, cc=False, reward="octil
 
 def check_against_reference(p, blocked_list, starts, goals, algos, settings, seed, *, n_actions=8, cc=False,
                             reward="octile", max_steps=None, slip=0.0):
-    res = TorchLoop(p, algos, settings, seed=seed, backend="torch").run()
+    res = TorchLoop(p, algos, settings, seed=seed).run()
     configs = resolve_algos(algos, p.batch)
     for b, c in enumerate(configs):
         blocked = blocked_list[b if len(blocked_list) > 1 else 0]
@@ -140,8 +140,8 @@ def test_four_actions_corner_cutting_per_env_maps_and_no_stop():
 def test_env_alone_equals_env_in_a_batch():
     starts, goals = [(0, 0)] * 4, [(5, 4)] * 4
     batch = TorchLoop(problem([MAZE], starts, goals), ["cql", "iql", "sarsa", "iql"],
-                         TrainSettings(max_episodes=60), seed=[5, 6, 7, 8], backend="torch").run()
-    alone = TorchLoop(problem([MAZE], starts[:1], goals[:1]), "iql", TrainSettings(max_episodes=60), seed=[8], backend="torch").run()
+                         TrainSettings(max_episodes=60), seed=[5, 6, 7, 8]).run()
+    alone = TorchLoop(problem([MAZE], starts[:1], goals[:1]), "iql", TrainSettings(max_episodes=60), seed=[8]).run()
     assert torch.equal(batch.q[3], alone.q[0])
     for k, v in batch.metrics.items():  # every metric, its history included
         assert torch.equal(v[3].nan_to_num(-7.0), alone.metrics[k][0].nan_to_num(-7.0)), k
@@ -157,8 +157,7 @@ def test_sweep_timing_does_not_change_results():
     starts, goals = [(0, 0)] * 6, [(5, 4)] * 6
     algos = ["iql", "cql", "iql", "sarsa", "iql", "iql-no-heuristic"]
     runs = [
-        TorchLoop(problem([MAZE], starts, goals), algos, TrainSettings(max_episodes=60, sweep_fraction=f), seed=2,
-                     backend="torch").run()
+        TorchLoop(problem([MAZE], starts, goals), algos, TrainSettings(max_episodes=60, sweep_fraction=f), seed=2).run()
         for f in (0.0, 1.0)
     ]
     assert runs[0].settings["sweep_fraction"] == 0.0 and runs[1].settings["sweep_fraction"] == 1.0
@@ -180,16 +179,15 @@ def test_iql_learns_the_optimal_path_on_an_open_grid():
 @pytest.mark.slow
 def test_converged_env_stops_learning_while_others_go_on():
     starts, goals = [(0, 0)] * 2, [(4, 3)] * 2
-    t = TorchLoop(problem([OPEN], starts, goals), ["iql", "cql"], TrainSettings(max_episodes=3000), seed=0,
-                     backend="torch")
+    t = TorchLoop(problem([OPEN], starts, goals), ["iql", "cql"], TrainSettings(max_episodes=3000), seed=0)
     while not bool(t.tracker.finished[0]):
-        t.advance(1)  # the host loop: one step, and a waiting sweep done at once
+        t.run_steps(1)  # the host loop: one step, and a waiting sweep done at once
     s = t.state
     assert bool(t.tracker.converged[0]) and int(s.phase[0]) == Phase.FINISHED
     assert not bool(t.tracker.finished[1]) and int(s.phase[1]) == Phase.ACTING
     q_frozen, q_other = t.q[0].clone(), t.q[1].clone()
     counter, episodes = s.counter.clone(), t.tracker.episode.clone()
-    assert t.advance(200) == 200
+    assert t.run_steps(200) == 200
     assert not bool(t.tracker.finished[1])  # the other env learned all along
     assert torch.equal(t.q[0], q_frozen)  # not one entry of the converged env's table moved
     assert int(s.counter[0]) == int(counter[0]) and int(t.tracker.episode[0]) == int(episodes[0])
@@ -229,11 +227,11 @@ def test_auto_backend_gives_the_torch_numbers():
     starts, goals = [(0, 0)] * 3, [(5, 4)] * 3
     p = problem([MAZE], starts, goals)
     s = TrainSettings(max_episodes=30, repeat=3)  # tests/test_native.py checks the two backends at length
-    auto = TorchLoop(p, ["cql", "iql", "sarsa"], s, seed=4, backend="auto").run()
-    ref = TorchLoop(p, ["cql", "iql", "sarsa"], s, seed=4, backend="torch").run()
+    auto = train_tabular(p, ["cql", "iql", "sarsa"], s, seed=4, backend="auto")
+    ref = TorchLoop(p, ["cql", "iql", "sarsa"], s, seed=4).run()
     assert_same_result(auto, ref)
     with pytest.raises(ValueError, match="backend"):
-        TorchLoop(p, "cql", s, backend="cuda")
+        train_tabular(p, "cql", s, backend="cuda")
 
 
 def test_discounted_optimum_on_the_paper_map_is_the_shortest_path():

@@ -22,7 +22,9 @@ from iql_torch.cli import COMMANDS, OPTIONS, build_parser, main  # noqa: E402
 from iql_torch.cli.report import QUIET_HELP, neural_summary, worse_than_random  # noqa: E402
 from iql_torch.core.explore import HeuristicRules, TowardGoal  # noqa: E402
 from iql_torch.experiments import CURVE_COLUMNS, ProgressBar, ReproduceSettings, curve_rows  # noqa: E402
-from iql_torch.train import BACKENDS, CAPTURES, TorchLoop, SlowBackendWarning, TrainSettings, native_available  # noqa: E402
+from iql_torch.train import (  # noqa: E402
+    BACKENDS, CAPTURES, SlowBackendWarning, TorchLoop, TrainSettings, native_available, train_tabular,
+)
 from iql_torch.world import GridProblem  # noqa: E402
 
 from helpers import help_blocks  # noqa: E402
@@ -147,7 +149,7 @@ def test_train_writes_the_learning_curves_the_result_recorded(tmp_path, capsys):
 
 def test_curve_rows_are_the_history_tensors():
     p = GridProblem.build(torch.zeros(3, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 2), batch_size=2)
-    r = TorchLoop(p, ["cql", "iql"], TrainSettings(max_episodes=40), seed=[3, 4], backend="torch").run()
+    r = TorchLoop(p, ["cql", "iql"], TrainSettings(max_episodes=40), seed=[3, 4]).run()
     rows = list(curve_rows(r, [3, 4]))
     m = r.metrics
     for b in range(2):
@@ -246,12 +248,12 @@ def test_auto_says_when_a_custom_rule_drops_it_to_the_torch_loop():
     p = GridProblem.build(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1))
     custom, built_in = HeuristicRules([_legal, TowardGoal(0)]), HeuristicRules([TowardGoal(0)])
     with pytest.warns(SlowBackendWarning, match=r"torch loop, not the native trainer: .*_legal.*100x slower"):
-        r = TorchLoop(p, "iql", TrainSettings(max_episodes=5), rules=custom).run()
+        r = train_tabular(p, "iql", TrainSettings(max_episodes=5), rules=custom)
     assert r.greedy.reached.numel() == 1
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no warning: the built-in rules (native), or the torch loop chosen
-        TorchLoop(p, "iql", TrainSettings(max_episodes=5), rules=built_in).run()
-        TorchLoop(p, "iql", TrainSettings(max_episodes=5), rules=custom, backend="torch").run()
+        train_tabular(p, "iql", TrainSettings(max_episodes=5), rules=built_in)
+        train_tabular(p, "iql", TrainSettings(max_episodes=5), rules=custom, backend="torch")
 
 
 # ----------------------------------------------------------------------------- worse than random

@@ -16,7 +16,7 @@ from iql_torch.core.planning import PlanModel, plan_step, push, record  # noqa: 
 from iql_torch.core.rng import Lane, uniform_scalar  # noqa: E402
 from iql_torch.learn import ALGOS, AlgoConfig, TDLearner  # noqa: E402
 from iql_torch.rl import GridWorldEnv, train_torchrl  # noqa: E402
-from iql_torch.train import TorchLoop, TrainSettings  # noqa: E402
+from iql_torch.train import Checkpoint, TorchLoop, TrainSettings, train_tabular  # noqa: E402
 from iql_torch.train import native, validate_state  # noqa: E402
 from iql_torch.world import GridProblem  # noqa: E402
 
@@ -65,13 +65,13 @@ def test_planning_steps_zero_changes_nothing_torch():
     s = TrainSettings(max_episodes=6)
     off = [c.replace(planning_steps=0, planning="random", planning_threshold=0.5) for c in
            (ALGOS["cql"], ALGOS["iql"], ALGOS["sarsa"])]
-    a = TorchLoop(p, ["cql", "iql", "sarsa"], s, seed=2, backend="torch")
-    b = TorchLoop(p, off, s, seed=2, backend="torch")
+    a = TorchLoop(p, ["cql", "iql", "sarsa"], s, seed=2)
+    b = TorchLoop(p, off, s, seed=2)
     assert_same(a.run(), b.run(), settings=False)
     assert b.state.learner.planner is None
     assert set(a.state_dict()) == set(b.state_dict()) and not any("plan" in k for k in b.state_dict())
     # and planning does change the run (the comparison above can fail)
-    c = TorchLoop(p, [x.replace(planning_steps=2) for x in off], s, seed=2, backend="torch")
+    c = TorchLoop(p, [x.replace(planning_steps=2) for x in off], s, seed=2)
     assert not torch.equal(c.run().q, a.q)
 
 
@@ -80,7 +80,7 @@ def test_planning_steps_zero_changes_nothing_native():
     p = problem(2)
     s = TrainSettings(max_episodes=15)
     off = [ALGOS["cql"].replace(planning_steps=0, planning="random"), ALGOS["iql"].replace(planning_threshold=3.0)]
-    a, b = native.NativeLoop(p, ["cql", "iql"], s, seeds=4), native.NativeLoop(p, off, s, seeds=4)
+    a, b = native.NativeLoop(p, ["cql", "iql"], s, seed=4), native.NativeLoop(p, off, s, seed=4)
     assert_same(a.run(), b.run(), settings=False)
     assert b.plan is None and set(a.state_dict()) == set(b.state_dict())
 
@@ -233,7 +233,7 @@ def test_batched_planners_equal_a_sequential_reference():
 def test_prioritized_sweeping_reaches_value_iteration_on_the_visited_model():
     cfg = ALGOS["cql"].replace(alpha=1.0, gamma=0.9, planning_steps=30, planning_threshold=0.0)
     p = problem(1, max_steps=40)
-    tr = TorchLoop(p, cfg, TrainSettings(max_episodes=2, stop_on_converge=False), seed=5, backend="torch")
+    tr = TorchLoop(p, cfg, TrainSettings(max_episodes=2, stop_on_converge=False), seed=5)
     tr.run()
     m, q = tr.state.learner.planner, tr.q[0].double()
     n = int(m.count[0])
@@ -265,8 +265,8 @@ def test_prioritized_sweeping_reaches_value_iteration_on_the_visited_model():
 def test_sync_free_mode_equals_host_mode():
     p = problem(6)
     s = TrainSettings(max_episodes=3)
-    a = TorchLoop(p, mix(), s, seed=1, backend="torch").run()
-    b = TorchLoop(p, mix(), s, seed=1, backend="torch", sync_every=3).run()
+    a = TorchLoop(p, mix(), s, seed=1).run()
+    b = TorchLoop(p, mix(), s, seed=1, sync_every=3).run()
     assert_same(a, b)
 
 
@@ -274,8 +274,8 @@ def test_sync_free_mode_equals_host_mode():
 def test_native_equals_torch_for_both_planners_with_cql_iql_and_sarsa():
     p = problem(6, slip_prob=0.1)
     s = TrainSettings(max_episodes=5)
-    a = TorchLoop(p, mix(), s, seed=7, backend="torch").run()
-    b = native.train_native(p, mix(), s, seeds=7)
+    a = TorchLoop(p, mix(), s, seed=7).run()
+    b = train_tabular(p, mix(), s, seed=7, backend="native")
     assert_same(a, b)
 
 
@@ -284,7 +284,7 @@ def test_torchrl_pipeline_equals_fused_trainer():
     env = GridWorldEnv(WALLS, starts=(0, 0), goals=(4, 3), batch_size=[2])
     s = TrainSettings(max_episodes=3)
     r_rl = train_torchrl(env, cfgs, s, seed=3)
-    r_fused = TorchLoop(env.problem, cfgs, s, seed=3, backend="torch").run()
+    r_fused = TorchLoop(env.problem, cfgs, s, seed=3).run()
     assert_same(r_rl, r_fused)
 
 
@@ -293,8 +293,8 @@ def test_torchrl_pipeline_equals_fused_trainer():
 def test_torch_loop_resumes_exactly_mid_run():
     p = problem(6)
     s = TrainSettings(max_episodes=3)
-    whole = TorchLoop(p, mix(), s, seed=2, backend="torch").run()
-    a = TorchLoop(p, mix(), s, seed=2, backend="torch")
+    whole = TorchLoop(p, mix(), s, seed=2).run()
+    a = TorchLoop(p, mix(), s, seed=2)
     a.run(max_steps=20)
     sd = a.state_dict()
     assert "learner.planner.priority" in sd and int(sd["learner.planner.count"].min()) > 0
@@ -302,7 +302,7 @@ def test_torch_loop_resumes_exactly_mid_run():
     bad = {**sd, "learner.planner.visited": sd["learner.planner.visited"] + 10 ** 6}
     with pytest.raises(ValueError, match="learner.planner.visited"):
         validate_state("torch", bad, p, s)
-    b = TorchLoop(p, mix(), s, seed=2, backend="torch", sync_every=2)
+    b = TorchLoop(p, mix(), s, seed=2, sync_every=2)
     b.load_state_dict(sd)
     assert_same(b.run(), whole)
 
@@ -311,20 +311,20 @@ def test_torch_loop_resumes_exactly_mid_run():
 def test_native_chunks_and_checkpoints_resume_exactly():
     p = problem(6)
     s = TrainSettings(max_episodes=12)
-    whole = native.train_native(p, mix(), s, seeds=6)
-    a = native.NativeLoop(p, mix(), s, seeds=6)
+    whole = train_tabular(p, mix(), s, seed=6, backend="native")
+    a = native.NativeLoop(p, mix(), s, seed=6)
     a.advance(3)
     a.advance(2)
     sd = a.state_dict()
     assert "plan.priority" in sd
     validate_state("native", sd, p, s)
-    b = native.NativeLoop(p, mix(), s, seeds=6)
+    b = native.NativeLoop(p, mix(), s, seed=6)
     b.load_state_dict(sd)
     assert_same(b.run(), whole)
     bad = dict(sd)
     bad["plan.next"] = sd["plan.next"] + 100
     with pytest.raises(ValueError, match="plan.next"):
-        native.NativeLoop(p, mix(), s, seeds=6).load_state_dict(bad)
+        native.NativeLoop(p, mix(), s, seed=6).load_state_dict(bad)
 
 
 def test_the_pipeline_refuses_planning_on_a_pool_of_goals():
@@ -350,9 +350,8 @@ def test_the_pipeline_refuses_planning_with_a_network():
 def test_planning_envs_leave_the_others_of_their_batch_alone():
     p2, p1 = problem(2), problem(1)
     s = TrainSettings(max_episodes=4)
-    both = TorchLoop(p2, [ALGOS["cql"].replace(planning_steps=3), ALGOS["sarsa"]], s, seed=[5, 6],
-                        backend="torch").run()
-    alone = TorchLoop(p1, "sarsa", s, seed=[6], backend="torch").run()
+    both = TorchLoop(p2, [ALGOS["cql"].replace(planning_steps=3), ALGOS["sarsa"]], s, seed=[5, 6]).run()
+    alone = TorchLoop(p1, "sarsa", s, seed=[6]).run()
     assert torch.equal(both.q[1], alone.q[0])
     assert both.metrics["total_steps"][1] == alone.metrics["total_steps"][0]
 
@@ -365,20 +364,18 @@ def test_native_equals_torch_on_a_long_run_of_a_tiny_map():
     cfgs = [ALGOS["cql"].replace(planning_steps=4, planning_threshold=0.0, alpha=0.3),
             ALGOS["iql"].replace(planning_steps=4, planning_threshold=0.0, alpha=0.3)]
     s = TrainSettings(max_episodes=60, stop_on_converge=False)
-    assert_same(TorchLoop(p, cfgs, s, seed=1, backend="torch").run(), native.train_native(p, cfgs, s, seeds=1))
+    assert_same(TorchLoop(p, cfgs, s, seed=1).run(), train_tabular(p, cfgs, s, seed=1, backend="native"))
 
 
 @pytest.mark.slow  # a second check of what the default tests cover (CI runs it)
 def test_a_checkpoint_file_resumes_a_planning_run_exactly(tmp_path):
-    from iql_torch.train import train_checkpointed
-
     p = problem(3)
     cfgs = [ALGOS["cql"].replace(planning_steps=3), ALGOS["iql"].replace(planning_steps=2, planning="random"), "sarsa"]
     s = TrainSettings(max_episodes=4)
-    whole, _ = train_checkpointed(p, cfgs, s, 0, checkpoint=tmp_path / "w.pt", every=10, run_config={})
-    r0, _ = train_checkpointed(p, cfgs, s, 0, checkpoint=tmp_path / "ck.pt", every=10, run_config={}, stop_after=30)
-    assert r0 is None  # stopped part-way, the model in the file
-    r1, _ = train_checkpointed(p, cfgs, s, 0, checkpoint=tmp_path / "ck.pt", every=10, run_config={}, resume=True)
+    whole = train_tabular(p, cfgs, s, seed=0, checkpoint=Checkpoint(tmp_path / "w.pt", every=10), backend="torch")
+    r0 = train_tabular(p, cfgs, s, seed=0, checkpoint=Checkpoint(tmp_path / "ck.pt", every=10, stop_after=30), backend="torch")
+    assert r0.stopped  # stopped part-way, the model in the file
+    r1 = train_tabular(p, cfgs, s, seed=0, checkpoint=Checkpoint(tmp_path / "ck.pt", every=10, resume=True), backend="torch")
     assert_same(r1, whole)
 
 
@@ -389,10 +386,9 @@ def test_a_batch_of_maps_plans_on_each_envs_own_map():
     p = GridProblem.build(torch.stack([WALLS, other]), starts=(0, 0), goals=(4, 3))
     cfgs = [ALGOS["cql"].replace(planning_steps=3), ALGOS["cql"].replace(planning_steps=3)]
     s = TrainSettings(max_episodes=4)
-    both = TorchLoop(p, cfgs, s, seed=[1, 2], backend="torch").run()
+    both = TorchLoop(p, cfgs, s, seed=[1, 2]).run()
     for b, obs in enumerate((WALLS, other)):
-        alone = TorchLoop(GridProblem.build(obs, starts=(0, 0), goals=(4, 3)), cfgs[b], s, seed=[b + 1],
-                             backend="torch").run()
+        alone = TorchLoop(GridProblem.build(obs, starts=(0, 0), goals=(4, 3)), cfgs[b], s, seed=[b + 1]).run()
         assert torch.equal(both.q[b], alone.q[0])
     if native.available():
-        assert_same(both, native.train_native(p, cfgs, s, seeds=[1, 2]))
+        assert_same(both, train_tabular(p, cfgs, s, seed=[1, 2], backend="native"))

@@ -15,7 +15,7 @@ from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig  # noqa: E402
 from iql_torch.core.explore import HeuristicRules, KeepHeading, Schedule, TowardGoal  # noqa: E402
 from iql_torch.core.grid import build_tables, reward_params  # noqa: E402
 from iql_torch.world import GridProblem, shortest_path_lengths  # noqa: E402
-from iql_torch.train import TorchLoop, TrainSettings  # noqa: E402
+from iql_torch.train import TorchLoop, TrainSettings, train_tabular  # noqa: E402
 
 from helpers import assert_same_result as assert_same, grid  # noqa: E402
 
@@ -75,8 +75,8 @@ def grid_problem(tables, **fields) -> GridProblem:
 
 
 def both(p, algos, settings, seed=0, rules=None):
-    r1 = TorchLoop(p, algos, settings, seed=seed, rules=rules, backend="torch").run()
-    r2 = native.train_native(p, algos, settings, seed, rules=rules)
+    r1 = TorchLoop(p, algos, settings, seed=seed, rules=rules).run()
+    r2 = train_tabular(p, algos, settings, seed=seed, rules=rules, backend="native")
     assert_same(r1, r2)
     return r2
 
@@ -165,22 +165,22 @@ def test_independent_of_batch_composition_and_threads():
     p = problem(MAP_A, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=n, max_steps=50, slip=0.1)
     s = TrainSettings(max_episodes=80)
     seeds = torch.arange(n) * 7 + 100
-    full = native.train_native(p, algos, s, seeds)
+    full = train_tabular(p, algos, s, seed=seeds, backend="native")
     old = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
-        two = native.train_native(p, algos, s, seeds)
+        two = train_tabular(p, algos, s, seed=seeds, backend="native")
     finally:
         torch.set_num_threads(old)
     assert_same(full, two)
     for b in (0, 3, n - 1):
         pb = problem(MAP_A, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=1, max_steps=50, slip=0.1)
-        alone = native.train_native(pb, [algos[b]], s, seeds[b : b + 1])
+        alone = train_tabular(pb, [algos[b]], s, seed=seeds[b : b + 1], backend="native")
         assert torch.equal(alone.q[0], full.q[b])
         for k, v in full.metrics.items():
             assert torch.equal(alone.metrics[k][0].nan_to_num(), v[b].nan_to_num()), k
     # reversed batch order gives the reversed results
-    rev = native.train_native(p, algos[::-1], s, seeds.flip(0))
+    rev = train_tabular(p, algos[::-1], s, seed=seeds.flip(0), backend="native")
     assert torch.equal(rev.q.flip(0), full.q)
 
 
@@ -188,18 +188,18 @@ def test_refuses_what_it_cannot_run():
     p = problem(MAP_A, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=1)
     custom = HeuristicRules([lambda ctx: ctx.legal])
     with pytest.raises(NotImplementedError, match="TowardGoal"):
-        native.train_native(p, "iql", TrainSettings(max_episodes=5), 0, rules=custom)
+        train_tabular(p, "iql", TrainSettings(max_episodes=5), seed=0, rules=custom, backend="native")
     with pytest.raises(NotImplementedError, match="CPU"):
-        native.train_native(p.to("meta"), "iql", TrainSettings(max_episodes=5), 0)
+        train_tabular(p.to("meta"), "iql", TrainSettings(max_episodes=5), seed=0, backend="native")
     with pytest.raises(ValueError, match="unknown algorithm 'nope'"):
-        native.train_native(p, "nope", TrainSettings(max_episodes=5), 0)
+        train_tabular(p, "nope", TrainSettings(max_episodes=5), seed=0, backend="native")
 
 
 def test_paper_scale_iql_converges_to_the_shortest_path():
     obs = torch.zeros(12, 12, dtype=torch.bool)
     obs[3:9, 6] = True
     p = problem(obs, 8, False, starts=cell(1, 5, 12), goals=cell(10, 6, 12), batch=3, max_steps=4 * 144)
-    r = native.train_native(p, ["iql", "iql", "cql"], TrainSettings(max_episodes=3000), seeds=0)
+    r = train_tabular(p, ["iql", "iql", "cql"], TrainSettings(max_episodes=3000), seed=0, backend="native")
     assert bool(r.metrics["converged"][:2].all())
     assert bool(r.greedy.reached[:2].all())
     # the planner's optimum around the wall: 7 diagonals and 2 straight moves, no corner cut
@@ -210,17 +210,12 @@ def test_paper_scale_iql_converges_to_the_shortest_path():
 
 
 @pytest.mark.slow
-def test_a_native_run_never_builds_the_torch_loops_state():
+def test_auto_trains_natively_and_the_torch_loop_allocates_its_state_on_first_use():
     p = GridProblem.build(MAP_A, starts=(0, 0), goals=(5, 4), batch_size=3)
     s = TrainSettings(max_episodes=60)
-    t = TorchLoop(p, ["cql", "iql", "sarsa"], s, seed=4)
-    res = t.run()
-    assert t.native_result is res and t.result() is res and t.done and t.run() is res
-    assert t.state is None  # Q-table, chains, history, visits: never allocated
-    assert t.q is res.q and t.wall_time == res.wall_time  # handed over, not copied
-    with pytest.raises(RuntimeError, match="natively"):
-        t.step()
-    ref = TorchLoop(p, ["cql", "iql", "sarsa"], s, seed=4, backend="torch")
+    res = train_tabular(p, ["cql", "iql", "sarsa"], s, seed=4)
+    assert res.backend == "native" and res.chunk_times == [([0, 1, 2], res.wall_time)]
+    ref = TorchLoop(p, ["cql", "iql", "sarsa"], s, seed=4)
     assert ref.state is None
     assert ref.q.shape == (3, p.n_cells, 8) and ref.state is not None  # first access builds the state
     assert torch.equal(ref.run().q, res.q)
@@ -228,7 +223,7 @@ def test_a_native_run_never_builds_the_torch_loops_state():
 
 @pytest.mark.slow
 def test_one_backend_choice_for_the_trainer_and_batches():
-    from iql_torch.train import NativeUnavailable, resolve_backend, train_batch
+    from iql_torch.train import NativeUnavailable, SlowBackendWarning, resolve_backend
 
     p = GridProblem.build(MAP_A, starts=(0, 0), goals=(5, 4), batch_size=2)
     custom = HeuristicRules([lambda ctx: ctx.legal])
@@ -241,11 +236,11 @@ def test_one_backend_choice_for_the_trainer_and_batches():
         with pytest.raises(ValueError, match="use --backend torch"):
             resolve_backend("native", *bad)
     with pytest.raises(NativeUnavailable, match="use --backend torch"):
-        TorchLoop(p, ["iql", "cql"], s, seed=1, rules=custom, backend="native").run()
-    auto = TorchLoop(p, ["iql", "cql"], s, seed=1, rules=custom)  # custom rules: auto falls back to torch
-    got = auto.run()
-    assert auto.native_result is None and auto.state is not None
-    assert_same(got, TorchLoop(p, ["iql", "cql"], s, seed=1, rules=custom, backend="torch").run())
-    native_run = TorchLoop(p, ["iql", "cql"], s, seed=1)
-    assert_same(native_run.run(), train_batch(p, ["iql", "cql"], s, 1, backend="auto").result)
-    assert native_run.native_result is not None
+        train_tabular(p, ["iql", "cql"], s, seed=1, rules=custom, backend="native")
+    with pytest.warns(SlowBackendWarning):  # custom rules: auto falls back to torch
+        auto = train_tabular(p, ["iql", "cql"], s, seed=1, rules=custom)
+    assert auto.backend == "torch"
+    assert_same(auto, TorchLoop(p, ["iql", "cql"], s, seed=1, rules=custom).run())
+    nat = train_tabular(p, ["iql", "cql"], s, seed=1, backend="auto")
+    assert nat.backend == "native"
+    assert_same(nat, TorchLoop(p, ["iql", "cql"], s, seed=1).run())

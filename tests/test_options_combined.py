@@ -9,7 +9,7 @@ import torch
 torch.set_num_threads(1)
 
 from iql_torch.learn import ALGOS  # noqa: E402
-from iql_torch.train import TorchLoop, TrainSettings, native  # noqa: E402
+from iql_torch.train import TorchLoop, TrainSettings, native, train_tabular  # noqa: E402
 from iql_torch.world import GridProblem  # noqa: E402
 
 from helpers import MAZE, assert_same_result  # noqa: E402
@@ -34,16 +34,16 @@ def _env():
 
 
 def _host():
-    return TorchLoop(_env().problem, CONFIGS, SETTINGS, seed=5, backend="torch").run()
+    return TorchLoop(_env().problem, CONFIGS, SETTINGS, seed=5).run()
 
 
 def test_every_option_at_once_native_equals_torch():
     host = _host()
     if native.available():
-        assert_same_result(TorchLoop(_env().problem, CONFIGS, SETTINGS, seed=5, backend="native").run(), host)
+        assert_same_result(train_tabular(_env().problem, CONFIGS, SETTINGS, seed=5, backend="native"), host)
     # the plain IQL env is today's IQL, whatever its batch holds
     one = GridProblem.build(MAZE, starts=(0, 0), goals=GOALS[5], max_steps=40)
-    alone = TorchLoop(one, [IQL], SETTINGS, seed=10, backend="torch").run()  # env 5 of seed 5: seed 10
+    alone = TorchLoop(one, [IQL], SETTINGS, seed=10).run()  # env 5 of seed 5: seed 10
     assert torch.equal(alone.q[0], host.q[5])
     assert int(host.metrics["total_steps"].max()) == 300  # some env spent the budget
 
@@ -54,7 +54,7 @@ def test_every_option_at_once_in_the_sync_free_mode_and_the_torchrl_pipeline():
 
     host = _host()
     env = _env()
-    assert_same_result(TorchLoop(env.problem, CONFIGS, SETTINGS, seed=5, backend="torch", sync_every=3).run(), host)
+    assert_same_result(TorchLoop(env.problem, CONFIGS, SETTINGS, seed=5, sync_every=3).run(), host)
     assert_same_result(train_torchrl(env, CONFIGS, SETTINGS, seed=5), host)
 
 

@@ -13,7 +13,7 @@ from torchrl.envs.utils import check_env_specs  # noqa: E402
 from iql_torch.core.grid import build_tables  # noqa: E402
 from iql_torch.core.rng import Lane, uniform  # noqa: E402
 from iql_torch.rl import GridWorldEnv, MapPoolEnv, map_channels  # noqa: E402
-from iql_torch.train import TorchLoop, TrainSettings, train_batch  # noqa: E402
+from iql_torch.train import NativeLoop, TorchLoop, TrainSettings, train_tabular  # noqa: E402
 from iql_torch.world import EndpointError, GridMap, MapFilePool, RandomMapPool, parse_pool, shipped_path, shortest_path_lengths  # noqa: E402,E501
 from iql_torch.world.pairs import drawable_cells, move_labels  # noqa: E402
 
@@ -174,11 +174,11 @@ def test_check_env_specs_passes(pool):
 
 def test_trainers_refuse_a_map_pool_problem():
     env = MapPoolEnv("random:4x4:0.1", batch_size=2)
-    for backend in ("torch", "native"):
+    for loop in (TorchLoop, NativeLoop):
         with pytest.raises(NotImplementedError, match="map pool"):
-            TorchLoop(env.problem, "iql", backend=backend)
+            loop(env.problem, "iql")
     with pytest.raises(NotImplementedError, match="map pool"):
-        train_batch(env.problem, "iql", TrainSettings(max_episodes=2), 0)
+        train_tabular(env.problem, "iql", TrainSettings(max_episodes=2), seed=0)
 
 
 def test_fixed_map_env_unchanged_by_the_pool_code():

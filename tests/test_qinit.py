@@ -11,7 +11,7 @@ torch.set_num_threads(1)
 
 from iql_torch.core.grid import SQRT2, RewardConfig  # noqa: E402
 from iql_torch.learn import ALGOS, AlgoConfig, greedy_paths, heuristic_q, init_q  # noqa: E402
-from iql_torch.train import TorchLoop, TrainSettings, native  # noqa: E402
+from iql_torch.train import TorchLoop, TrainSettings, native, train_tabular  # noqa: E402
 from iql_torch.world import GridMap, GridProblem, distance_to_goal, shortest_path_lengths  # noqa: E402
 
 from helpers import MAZE, assert_same_result as assert_same  # noqa: E402
@@ -160,8 +160,8 @@ def test_native_equals_torch_with_heuristic_inits(n_actions, cc, slip):
                           slip_prob=0.0 if slip is None else slip, corner_cutting=cc, n_actions=n_actions)
     algos = [ALGOS[a].replace(q_init=k) for k in ("octile", "exact", -3.0) for a in ("cql", "sarsa", "iql")]
     s = TrainSettings(max_episodes=30, repeat=3)
-    r1 = TorchLoop(p, algos, s, seed=4, backend="torch").run()
-    r2 = native.train_native(p, algos, s, 4)
+    r1 = TorchLoop(p, algos, s, seed=4).run()
+    r2 = train_tabular(p, algos, s, seed=4, backend="native")
     assert_same(r1, r2)
     # chunked native runs (the illegal slots written back after every call) end the same
     run = native.NativeLoop(p, algos, s, 4)
@@ -178,7 +178,7 @@ def test_torchrl_pipeline_starts_from_the_heuristic_table():
     pipe = make_pipeline(env, algos)
     assert torch.equal(pipe.q.table, heuristic_q(env.problem, algos))
     s = TrainSettings(max_episodes=3, repeat=3)
-    assert_same(train_torchrl(env, algos, s, seed=2), TorchLoop(env.problem, algos, s, seed=2, backend="torch").run())
+    assert_same(train_torchrl(env, algos, s, seed=2), TorchLoop(env.problem, algos, s, seed=2).run())
 
 
 
@@ -213,7 +213,7 @@ def test_cli_q_init_option_results_and_checkpoints_record_it(tmp_path, capsys):
 
 @pytest.mark.parametrize("backend", ["torch", "native"])
 def test_checkpoints_record_the_init_and_resume_it_exactly(tmp_path, backend):
-    from iql_torch.train import load_checkpoint, train_checkpointed
+    from iql_torch.train import Checkpoint, load_checkpoint
 
     if backend == "native" and not native.available():
         pytest.skip("native trainer unavailable")
@@ -221,13 +221,12 @@ def test_checkpoints_record_the_init_and_resume_it_exactly(tmp_path, backend):
     algos = [ALGOS["iql"].replace(q_init="octile"), ALGOS["cql"].replace(q_init="exact")]
     s = TrainSettings(max_episodes=10, repeat=3)
     ck = tmp_path / "ck.pt"
-    r0, _ = train_checkpointed(p, algos, s, 1, checkpoint=ck, every=20, run_config={}, stop_after=30, backend=backend)
-    assert r0 is None and load_checkpoint(ck)["q_init"] == ["octile", "exact"]
+    r0 = train_tabular(p, algos, s, seed=1, checkpoint=Checkpoint(ck, every=20, stop_after=30), backend=backend)
+    assert r0.stopped and load_checkpoint(ck)["q_init"] == ["octile", "exact"]
     with pytest.raises(ValueError, match=r"q_init \['octile', 'exact'\]; this run has \[0.0\]"):
-        train_checkpointed(p, ["iql", "cql"], s, 1, checkpoint=ck, every=40, run_config={}, resume=True,
-                           backend=backend)
-    r1, _ = train_checkpointed(p, algos, s, 1, checkpoint=ck, every=40, run_config={}, resume=True, backend=backend)
-    assert_same(r1, TorchLoop(p, algos, s, seed=1, backend="torch").run())
+        train_tabular(p, ["iql", "cql"], s, seed=1, checkpoint=Checkpoint(ck, every=40, resume=True), backend=backend)
+    r1 = train_tabular(p, algos, s, seed=1, checkpoint=Checkpoint(ck, every=40, resume=True), backend=backend)
+    assert_same(r1, TorchLoop(p, algos, s, seed=1).run())
 
 
 def test_torch_loop_from_a_heuristic_table_equals_the_plain_reference():
@@ -238,7 +237,7 @@ def test_torch_loop_from_a_heuristic_table_equals_the_plain_reference():
     algos = [ALGOS[a].replace(q_init=k) for a in ("cql", "sarsa", "iql") for k in ("octile", "exact")]
     p = GridProblem.build(MAZE, starts=(0, 0), goals=(5, 4), batch_size=len(algos))
     s = TrainSettings(max_episodes=40, repeat=3)
-    res = TorchLoop(p, algos, s, seed=5, backend="torch").run()
+    res = TorchLoop(p, algos, s, seed=5).run()
     q0 = heuristic_q(p, algos)
     for b, c in enumerate(algos):
         sch = c.schedule

@@ -18,7 +18,7 @@ from iql_torch.experiments import dump_toml, loads_toml  # noqa: E402
 from iql_torch.world import GridMap  # noqa: E402
 from iql_torch.world import GridProblem  # noqa: E402
 from iql_torch.experiments import ProgressBar, ReproduceSettings, algo_configs, prepare, run_reproduction, summarise
-from iql_torch.train import load_checkpoint, subset_problem, train_batch, train_checkpointed
+from iql_torch.train import Checkpoint, TrainResult, load_checkpoint, subset_problem, train_tabular
 from iql_torch.train import TorchLoop, TrainSettings  # noqa: E402
 
 from helpers import assert_same_result  # noqa: E402
@@ -65,21 +65,22 @@ def test_native_sub_batches_equal_one_torch_batch():
     p = _problem(8)
     algos = [a for a in CFGS for _ in range(2)]
     s = TrainSettings(max_episodes=40)
-    ref = train_batch(p, algos, s, [0, 1] * 4, backend="torch")
-    one = train_batch(p, algos, s, [0, 1] * 4, backend="native")
-    split = train_batch(p, algos, s, [0, 1] * 4, backend="native", groups=[[0, 1, 2], [3, 4, 5, 6, 7]], chunks=2)
+    ref = train_tabular(p, algos, s, seed=[0, 1] * 4, backend="torch")
+    one = train_tabular(p, algos, s, seed=[0, 1] * 4, backend="native")
+    split = train_tabular(p, algos, s, seed=[0, 1] * 4, backend="native", groups=[[0, 1, 2], [3, 4, 5, 6, 7]],
+                          chunks=2)
     assert ref.backend == "torch" and one.backend == split.backend == "native"
     assert len(split.chunk_times) == 4
-    assert_same_result(ref.result, one.result)
-    assert_same_result(ref.result, split.result)
+    assert_same_result(ref, one)
+    assert_same_result(ref, split)
 
 
 def test_torch_progress_callback_reaches_one():
     seen = []
-    r = train_batch(_problem(2), ["iql", "cql"], TrainSettings(max_episodes=15), 0, backend="torch",
-                    progress=lambda f, t: seen.append(f))
+    r = train_tabular(_problem(2), ["iql", "cql"], TrainSettings(max_episodes=15), seed=0, backend="torch",
+                      progress=lambda f, t: seen.append(f))
     assert seen[0] == 0.0 and seen[-1] == 1.0 and all(0.0 <= f <= 1.0 for f in seen)
-    m = r.result.metrics  # the last call came when every env had finished: its budget run out, or converged
+    m = r.metrics  # the last call came when every env had finished: its budget run out, or converged
     assert bool(((m["episodes"] == 15) | m["converged"]).all())
 
 
@@ -87,20 +88,20 @@ def test_checkpoint_resume_equals_an_uninterrupted_run(tmp_path):
     p = _problem(3)
     s = TrainSettings(max_episodes=25)
     algos, seeds = ["iql", "cql", "sarsa"], [4, 5, 6]
-    ref = TorchLoop(p, algos, s, seed=seeds, backend="torch").run()
+    ref = TorchLoop(p, algos, s, seed=seeds).run()
     ck = tmp_path / "ck.pt"
-    r0, t0 = train_checkpointed(p, algos, s, seeds, checkpoint=ck, every=97, run_config={"x": 1}, stop_after=300)
-    assert r0 is None and t0.steps_done == 300 and ck.is_file()
+    r0 = train_tabular(p, algos, s, seed=seeds, checkpoint=Checkpoint(ck, every=97, config={"x": 1}, stop_after=300), backend="torch")
+    first = load_checkpoint(ck)["state"]["steps_done"]  # at the end of the chunk of episodes that passes 300 steps
+    assert r0.stopped and ck.is_file() and 300 <= first < int(p.max_steps.max()) * 25
     assert not (tmp_path / "ck.pt.tmp").exists()
-    assert load_checkpoint(ck)["state"]["steps_done"] == 300
-    r1, t1 = train_checkpointed(p, algos, s, seeds, checkpoint=ck, every=500, run_config={"x": 1}, resume=True,
-                                stop_after=200)  # a second interruption
-    assert r1 is None and t1.steps_done == 500 and load_checkpoint(ck)["state"]["steps_done"] == 500
-    r2, t2 = train_checkpointed(p, algos, s, seeds, checkpoint=ck, every=500, run_config={"x": 1}, resume=True)
-    assert t2.done
+    r1 = train_tabular(p, algos, s, seed=seeds,  # a second interruption
+                       checkpoint=Checkpoint(ck, every=500, resume=True, config={"x": 1}, stop_after=200), backend="torch")
+    assert r1.stopped and load_checkpoint(ck)["state"]["steps_done"] >= first + 200
+    r2 = train_tabular(p, algos, s, seed=seeds, checkpoint=Checkpoint(ck, every=500, resume=True, config={"x": 1}), backend="torch")
+    assert not r2.stopped
     assert_same_result(ref, r2)
     with pytest.raises(ValueError, match="x is 1 there and 2 now"):
-        train_checkpointed(p, algos, s, seeds, checkpoint=ck, every=10, run_config={"x": 2}, resume=True)
+        train_tabular(p, algos, s, seed=seeds, checkpoint=Checkpoint(ck, every=10, resume=True, config={"x": 2}), backend="torch")
 
 
 @pytest.mark.slow
@@ -212,12 +213,12 @@ def test_native_reproduction_is_one_call_by_default_and_chunks_give_the_same_num
     base = dict(map=OPEN5, start=(0, 0), goal=(4, 3), seeds=3, episodes=60, backend="native")
     seen = []
     one = run_reproduction(ReproduceSettings(**base), progress=lambda f, t: seen.append(f))
-    assert one.timing["sub_batches"] == 1 and [c[0] for c in one.batch.chunk_times] == [list(range(9))]
+    assert one.timing["sub_batches"] == 1 and [c[0] for c in one.result.chunk_times] == [list(range(9))]
     assert seen[0] == 0.0 and seen[-1] == 1.0 and seen == sorted(seen)  # one native run: progress per chunk
     assert one.timing["per_algo_s"] == {"cql": None, "sarsa": None, "iql": None}  # not measured
     assert {one.time_per_run(a) for a in ("cql", "sarsa", "iql")} == {(one.timing["per_run_amortized_s"], "batch")}
     per_algo = run_reproduction(ReproduceSettings(**base, chunks=3))
-    assert [c[0] for c in per_algo.batch.chunk_times] == [[0, 1, 2], [3, 4, 5], [6, 7, 8]]
+    assert [c[0] for c in per_algo.result.chunk_times] == [[0, 1, 2], [3, 4, 5], [6, 7, 8]]
     assert all(per_algo.time_per_run(a)[1] == "algorithm" for a in ("cql", "sarsa", "iql"))
     six = run_reproduction(ReproduceSettings(**base, chunks=6))
     assert six.timing["sub_batches"] == 6 and all(v is not None for v in six.timing["per_algo_s"].values())
@@ -225,19 +226,17 @@ def test_native_reproduction_is_one_call_by_default_and_chunks_give_the_same_num
     assert mixed.timing["sub_batches"] == 4
     assert [mixed.time_per_run(a)[1] for a in ("cql", "sarsa", "iql")] == ["algorithm", "batch", "batch"]
     for r in (per_algo, six, mixed):
-        assert_same_result(one.batch.result, r.batch.result)
+        assert_same_result(one.result, r.result)
         assert r.runs == one.runs and r.summary == one.summary
 
 
 def test_own_wall_time_only_where_measured():
-    from iql_torch.train import BatchRun
-
-    b = BatchRun(None, "native", 6.0, [([0, 1, 2], 3.0), ([3, 4], 1.0), ([5, 6], 2.0)])
+    b = TrainResult(None, [], {}, None, 6.0, backend="native", chunk_times=[([0, 1, 2], 3.0), ([3, 4], 1.0), ([5, 6], 2.0)])
     assert b.own_wall_per_env([0, 1, 2]) == 1.0
     assert b.own_wall_per_env([3, 4, 5, 6]) == 0.75
     assert b.own_wall_per_env([3, 4, 5]) is None           # shares [5, 6] with env 6
     assert b.wall_per_env([5]) == 1.0                        # the amortized share is always known
-    assert BatchRun(None, "torch", 4.0, [(list(range(4)), 4.0)]).own_wall_per_env([0, 1]) is None
+    assert TrainResult(None, [], {}, None, 4.0, chunk_times=[(list(range(4)), 4.0)]).own_wall_per_env([0, 1]) is None
 
 
 @pytest.mark.slow
@@ -249,9 +248,9 @@ def test_sub_batches_that_ran_different_episode_counts_merge_into_the_one_batch_
     grid, rows = load_shipped("empty-8-8")
     p = GridProblem.build(grid, starts=rows[0].start, goals=rows[0].goal, batch_size=4)
     algos, s = ["iql", "cql", "iql", "cql"], TrainSettings(max_episodes=400)
-    one = train_batch(p, algos, s, 0, backend="native").result
-    parts = train_batch(p, algos, s, 0, backend="native", groups=[[0, 2], [1, 3]]).result
-    torch_run = train_batch(p, algos, s, 0, backend="torch").result
+    one = train_tabular(p, algos, s, seed=0, backend="native")
+    parts = train_tabular(p, algos, s, seed=0, backend="native", groups=[[0, 2], [1, 3]])
+    torch_run = train_tabular(p, algos, s, seed=0, backend="torch")
     iql_eps, cql_eps = parts.metrics["episodes"][[0, 2]], parts.metrics["episodes"][[1, 3]]
     assert int(iql_eps.max()) < int(cql_eps.max())  # the two sub-batches' histories differ in width
     assert parts.metrics["steps_history"].shape == (4, int(cql_eps.max()))

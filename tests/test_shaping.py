@@ -11,7 +11,7 @@ torch.set_num_threads(1)
 
 from iql_torch.core.grid import RewardConfig, transition, truncated  # noqa: E402
 from iql_torch.learn import ALGOS, AlgoConfig, TDLearner, greedy_paths, potential_table  # noqa: E402
-from iql_torch.train import TorchLoop, TrainSettings, native  # noqa: E402
+from iql_torch.train import TorchLoop, TrainSettings, native, train_tabular  # noqa: E402
 from iql_torch.world import GridMap, GridProblem, shortest_path_lengths  # noqa: E402
 
 from helpers import MAZE, assert_same_result as assert_same  # noqa: E402
@@ -109,7 +109,7 @@ def test_shaped_iql_finds_the_octile_inits_optimal_path():
     opt = shortest_path_lengths(m, starts, goals)
     p = GridProblem.build(m, starts=starts * 2, goals=goals * 2)
     algos = [ALGOS["iql"].replace(shaping="octile")] * 2 + [ALGOS["iql"].replace(q_init="octile")] * 2
-    res = TorchLoop(p, algos, TrainSettings(max_episodes=300, repeat=5), seed=2, backend="torch").run()
+    res = TorchLoop(p, algos, TrainSettings(max_episodes=300, repeat=5), seed=2).run()
     paths = greedy_paths(res.q, p)
     assert bool(paths.reached.all())
     assert torch.allclose(paths.octile, torch.cat([opt, opt]), atol=1e-9)
@@ -133,9 +133,9 @@ def _mixed():
 def test_torch_loop_modes_agree_and_shaping_changes_only_the_shaped_envs():
     p, algos = _mixed()
     s = TrainSettings(max_episodes=10, repeat=3)
-    r0 = TorchLoop(p, algos, s, seed=4, backend="torch").run()
-    assert_same(r0, TorchLoop(p, algos, s, seed=4, backend="torch", sync_every=1).run())
-    ru = TorchLoop(p, [a.replace(shaping=None) for a in algos], s, seed=4, backend="torch").run()
+    r0 = TorchLoop(p, algos, s, seed=4).run()
+    assert_same(r0, TorchLoop(p, algos, s, seed=4, sync_every=1).run())
+    ru = TorchLoop(p, [a.replace(shaping=None) for a in algos], s, seed=4).run()
     assert torch.equal(r0.q[5], ru.q[5])  # the unshaped env of the batch: untouched
     assert not any(torch.equal(r0.q[i], ru.q[i]) for i in range(5))
 
@@ -144,8 +144,8 @@ def test_torch_loop_modes_agree_and_shaping_changes_only_the_shaped_envs():
 def test_captured_block_with_shaping_gives_the_host_loops_numbers():
     p, algos = _mixed()
     s = TrainSettings(max_episodes=10, repeat=3)
-    r0 = TorchLoop(p, algos, s, seed=4, backend="torch").run()
-    assert_same(TorchLoop(p, algos, s, seed=4, backend="torch", sync_every=4, capture="compile",
+    r0 = TorchLoop(p, algos, s, seed=4).run()
+    assert_same(TorchLoop(p, algos, s, seed=4, sync_every=4, capture="compile",
                              compile_backend="eager").run(), r0)
 
 
@@ -156,8 +156,8 @@ def test_native_equals_torch_with_shaping(n_actions):
     if n_actions == 4:
         p = GridProblem.build(MAZE, starts=(0, 0), goals=(5, 4), n_actions=4, batch_size=len(algos))
     s = TrainSettings(max_episodes=25, repeat=3)
-    r1 = TorchLoop(p, algos, s, seed=4, backend="torch").run()
-    assert_same(native.train_native(p, algos, s, 4), r1)
+    r1 = TorchLoop(p, algos, s, seed=4).run()
+    assert_same(train_tabular(p, algos, s, seed=4, backend="native"), r1)
     run = native.NativeLoop(p, algos, s, 4)
     while not run.done:
         run.advance(4)
@@ -167,7 +167,7 @@ def test_native_equals_torch_with_shaping(n_actions):
 @pytest.mark.parametrize("backend", ["torch", "native"])
 @pytest.mark.slow  # a second check of what the default tests cover (CI runs it)
 def test_checkpoint_resume_with_shaping_is_exact(tmp_path, backend):
-    from iql_torch.train import train_checkpointed
+    from iql_torch.train import Checkpoint
 
     if backend == "native" and not native.available():
         pytest.skip("native trainer unavailable")
@@ -175,10 +175,10 @@ def test_checkpoint_resume_with_shaping_is_exact(tmp_path, backend):
     algos = [ALGOS["iql"].replace(shaping="octile"), ALGOS["sarsa"].replace(shaping="exact")]
     s = TrainSettings(max_episodes=12, repeat=3)
     ck = tmp_path / "ck.pt"
-    r0, _ = train_checkpointed(p, algos, s, 1, checkpoint=ck, every=20, run_config={}, stop_after=30, backend=backend)
-    assert r0 is None
-    r1, _ = train_checkpointed(p, algos, s, 1, checkpoint=ck, every=40, run_config={}, resume=True, backend=backend)
-    assert_same(r1, TorchLoop(p, algos, s, seed=1, backend="torch").run())
+    r0 = train_tabular(p, algos, s, seed=1, checkpoint=Checkpoint(ck, every=20, stop_after=30), backend=backend)
+    assert r0.stopped
+    r1 = train_tabular(p, algos, s, seed=1, checkpoint=Checkpoint(ck, every=40, resume=True), backend=backend)
+    assert_same(r1, TorchLoop(p, algos, s, seed=1).run())
 
 
 def test_torchrl_pipeline_equals_fused_with_shaping():
@@ -189,9 +189,9 @@ def test_torchrl_pipeline_equals_fused_with_shaping():
     env = GridWorldEnv(MAZE, starts=(0, 0), goals=[(5, 4), (5, 0), (0, 4)], batch_size=[3], max_steps=20)
     s = TrainSettings(max_episodes=4, repeat=3)
     r_rl = train_torchrl(env, algos, s, seed=2)
-    r_fused = TorchLoop(env.problem, algos, s, seed=2, backend="torch").run()
+    r_fused = TorchLoop(env.problem, algos, s, seed=2).run()
     assert_same(r_rl, r_fused)
-    unshaped = TorchLoop(env.problem, [a.replace(shaping=None) for a in algos], s, seed=2, backend="torch").run()
+    unshaped = TorchLoop(env.problem, [a.replace(shaping=None) for a in algos], s, seed=2).run()
     assert not torch.equal(r_rl.q[0], unshaped.q[0])
 
 
@@ -203,7 +203,7 @@ def test_bad_shaping_is_refused():
     with pytest.raises(ValueError, match="shaping='octile' needs negative step rewards"):
         potential_table(rewarded, cfg)
     with pytest.raises(ValueError, match="shaping='octile' needs negative step rewards"):
-        TorchLoop(rewarded, cfg, backend="torch").run()
+        TorchLoop(rewarded, cfg).run()
     with pytest.raises(ValueError, match="needs the problem"):
         TDLearner(cfg, 4)
     pairs = GridProblem.build(MAZE, pairs=[((0, 0), (5, 4)), ((0, 4), (5, 0))])

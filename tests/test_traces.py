@@ -15,7 +15,7 @@ import torch
 from iql_torch.core.traces import TRACE_CUTOFF, trace_weights, trace_window
 from iql_torch.learn import ALGOS, AlgoConfig, TDLearner
 from iql_torch.rl import GridWorldEnv, train_torchrl
-from iql_torch.train import TorchLoop, TrainSettings, native
+from iql_torch.train import TorchLoop, TrainSettings, native, train_tabular
 from iql_torch.train.checkpoint import validate_state
 from iql_torch.world import GridProblem
 
@@ -39,11 +39,11 @@ def _maze(batch):
 def test_lambda_zero_is_plain_q_learning_bit_for_bit(backend):
     zero = [ALGOS[n].replace(trace_lambda=0.0) for n in ("cql", "iql")]
     p = _maze(2)
-    r0 = TorchLoop(p, zero, SHORT, seed=4, backend=backend).run()
-    r1 = TorchLoop(p, ["cql", "iql"], SHORT, seed=4, backend=backend).run()
+    r0 = train_tabular(p, zero, SHORT, seed=4, backend=backend)
+    r1 = train_tabular(p, ["cql", "iql"], SHORT, seed=4, backend=backend)
     assert_same_result(r0, r1)
-    t0 = TorchLoop(p, zero, SHORT, seed=4, backend="torch")
-    t1 = TorchLoop(p, ["cql", "iql"], SHORT, seed=4, backend="torch")
+    t0 = TorchLoop(p, zero, SHORT, seed=4)
+    t1 = TorchLoop(p, ["cql", "iql"], SHORT, seed=4)
     assert t0.learner.trace is None and t0.state_dict().keys() == t1.state_dict().keys()  # no new state
 
 
@@ -171,10 +171,10 @@ def test_batched_traces_equal_a_sequential_reference_on_a_random_walk():
 def test_native_equals_torch_with_traces():
     algos = [CQL9, IQL9, "cql", ALGOS["iql"].replace(heuristic=False, trace_lambda=0.5)]
     p = _maze(len(algos))
-    rt = TorchLoop(p, algos, SETTINGS, seed=3, backend="torch").run()
-    rn = TorchLoop(p, algos, SETTINGS, seed=3, backend="native").run()
+    rt = TorchLoop(p, algos, SETTINGS, seed=3).run()
+    rn = train_tabular(p, algos, SETTINGS, seed=3, backend="native")
     assert_same_result(rt, rn)
-    plain = TorchLoop(_maze(2), ["cql", "iql"], SETTINGS, seed=3, backend="torch").run()
+    plain = TorchLoop(_maze(2), ["cql", "iql"], SETTINGS, seed=3).run()
     assert not torch.equal(rt.q[:2], plain.q)  # the traces did something
 
 
@@ -182,8 +182,8 @@ def test_sync_free_mode_equals_host_mode_with_traces():
     p = GridProblem.build(MAZE, starts=None, goals=[(5, 4), (0, 4), (5, 0)], slip_prob=0.1, max_steps=15)
     algos = [CQL9, IQL9, "sarsa"]
     s = TrainSettings(max_episodes=15, repeat=2)
-    r0 = TorchLoop(p, algos, s, seed=[1, 2, 3], backend="torch").run()
-    r1 = TorchLoop(p, algos, s, seed=[1, 2, 3], backend="torch", sync_every=3).run()
+    r0 = TorchLoop(p, algos, s, seed=[1, 2, 3]).run()
+    r1 = TorchLoop(p, algos, s, seed=[1, 2, 3], sync_every=3).run()
     assert_same_result(r0, r1)
 
 
@@ -191,8 +191,8 @@ def test_sync_free_mode_equals_host_mode_with_traces():
 def test_compiled_block_with_traces_traces_whole_and_gives_the_host_loops_numbers():
     p = _maze(2)
     s = TrainSettings(max_episodes=6, repeat=2)
-    r0 = TorchLoop(p, [CQL9, IQL9], s, seed=1, backend="torch").run()
-    t = TorchLoop(p, [CQL9, IQL9], s, seed=1, backend="torch", sync_every=4, capture="compile",
+    r0 = TorchLoop(p, [CQL9, IQL9], s, seed=1).run()
+    t = TorchLoop(p, [CQL9, IQL9], s, seed=1, sync_every=4, capture="compile",
                      compile_backend="eager")
     r1 = t.run()
     assert t._captured.captured  # fullgraph: the traces' step has no host sync
@@ -206,7 +206,7 @@ def test_torchrl_pipeline_equals_fused_trainer_with_traces():
     env = GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), max_steps=20, batch_size=[len(algos)])
     s = TrainSettings(max_episodes=6, repeat=2)
     assert_same_result(train_torchrl(env, algos, s, seed=7),
-                       TorchLoop(env.problem, algos, s, seed=7, backend="torch").run())
+                       TorchLoop(env.problem, algos, s, seed=7).run())
 
 
 # -- (6) resume mid-episode ---------------------------------------------------------------------
@@ -214,13 +214,13 @@ def test_torchrl_pipeline_equals_fused_trainer_with_traces():
 @pytest.mark.parametrize("sync_every", [0, 4])
 def test_resume_mid_episode_is_exact(sync_every):
     p = _maze(2)
-    full = TorchLoop(p, [CQL9, IQL9], SHORT, seed=6, backend="torch", sync_every=sync_every).run()
-    a = TorchLoop(p, [CQL9, IQL9], SHORT, seed=6, backend="torch", sync_every=sync_every)
+    full = TorchLoop(p, [CQL9, IQL9], SHORT, seed=6, sync_every=sync_every).run()
+    a = TorchLoop(p, [CQL9, IQL9], SHORT, seed=6, sync_every=sync_every)
     a.run(max_steps=30)
     st = a.state_dict()
     assert bool((st["t"] > 1).any()) and bool((st["learner.trace.count"] > st["learner.trace.start"] + 1).any())
     validate_state("torch", st, p, SHORT)
-    b = TorchLoop(p, [CQL9, IQL9], SHORT, seed=6, backend="torch", sync_every=sync_every)
+    b = TorchLoop(p, [CQL9, IQL9], SHORT, seed=6, sync_every=sync_every)
     b.load_state_dict(st)
     assert_same_result(b.run(), full)
 

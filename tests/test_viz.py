@@ -94,7 +94,7 @@ def test_arrows_are_the_greedy_actions_with_the_lowest_index_on_ties(table):
 
 def test_a_callable_and_a_result_give_the_table_s_pictures():
     p = GridProblem.build(_obstacles(), starts=(0, 0), goals=(4, 3), batch_size=2)
-    r = TorchLoop(p, ["cql", "iql"], TrainSettings(max_episodes=30), seed=0, backend="torch").run()
+    r = TorchLoop(p, ["cql", "iql"], TrainSettings(max_episodes=30), seed=0).run()
     module = lambda cells: r.q[torch.arange(2)[:, None], cells]  # noqa: E731 -- cells [B, S] -> [B, S, A]
     for source in (r, module):
         for b in (0, 1):
@@ -150,14 +150,13 @@ def test_episode_gif_has_one_frame_per_cell_of_the_greedy_episode(tmp_path):
 def test_learning_snapshots_are_the_batch_run_s_q_tables_every_n_episodes(tmp_path):
     p = GridProblem.build(_obstacles(), starts=(0, 0), goals=(4, 3), batch_size=3)
     s = TrainSettings(max_episodes=25)
-    ref = TorchLoop(p, ["cql", "sarsa", "iql"], s, seed=[5, 6, 7], backend="torch").run()
+    ref = TorchLoop(p, ["cql", "sarsa", "iql"], s, seed=[5, 6, 7]).run()
     for backend in ("auto", "torch"):
         snaps = viz.learning_snapshots(p, ["cql", "sarsa", "iql"], s, [5, 6, 7], env=2, every=10, backend=backend)
         eps = [x.episodes for x in snaps]
         last = int(ref.metrics["episodes"][2])
         assert eps[0] == 0 and eps[-1] == last and eps == sorted(set(eps))
-        if backend == "auto":  # the native loop (when built) advances in exact chunks of episodes
-            assert set(eps[1:-1]) <= {10, 20}
+        assert set(eps[1:-1]) <= {10, 20}  # either loop advances in exact chunks of episodes
         assert torch.equal(snaps[-1].q, ref.q[2])
         assert torch.equal(snaps[0].q, torch.zeros(20, 8))  # Q0 = 0 before the first episode
     gif = viz.learning_gif(snaps, p, tmp_path / "l.gif", env=2, dpi=40)

@@ -99,7 +99,7 @@ def _print_path(rep, index: int, print_map: bool = False) -> None:
         print(f"(the {m.width}x{m.height} map is wider than {PRINT_MAP_COLUMNS} columns: not printed; "
               f"--print-map prints it)")
         return
-    g = rep.batch.result.greedy
+    g = rep.result.greedy
     path = g.path(index, m.width)
     print(render_ascii(m, start=rep.start, goal=rep.goal, paths=[path]))
 
@@ -121,7 +121,7 @@ def _cmd_reproduce(opts: dict, config_file: "tuple[str, bytes] | None" = None) -
     how = "in one batched run" if k == 1 else f"in {k} sub-batches, one after another,"
     print(f"{rep.grid_map.name}: start {tuple(rep.start)}, goal {tuple(rep.goal)}, optimum {rep.optimum['octile']:.3f} "
           f"({plural(rep.optimum['moves'], 'move')}); {plural(settings.seeds, 'seed')} x "
-          f"{plural(len(settings.algo_names()), 'algorithm')} {how} on {rep.batch.backend} ({settings.device})")
+          f"{plural(len(settings.algo_names()), 'algorithm')} {how} on {rep.result.backend} ({settings.device})")
     tables = [t for t in (rep.summary, rep.ablation_summary) if t]  # --quiet: one line per algorithm instead
     print("\n".join(algo_lines(t) for t in tables) if opts["quiet"]
           else "\n\n".join(format_table(rep, t, markdown=False) for t in tables))
@@ -133,6 +133,11 @@ def _cmd_reproduce(opts: dict, config_file: "tuple[str, bytes] | None" = None) -
 
 DEFAULT_CHECKPOINT_EVERY = 20000
 """``train --checkpoint-every``'s default: steps between two checkpoints."""
+
+
+def _capture(opts: dict) -> str | None:
+    """``--capture``'s choice as the library spells it (``none`` is None)."""
+    return None if opts["capture"] == "none" else opts["capture"]
 
 
 def _checkpoint_path(opts: dict) -> "Path | None":
@@ -170,7 +175,7 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
         ProgressBar, check_out_dir, copy_config_file, finish, format_table, json_clean, plural, prepare, results_dict,
         write_atomic, write_toml,
     )
-    from iql_torch.train import BatchRun, NativeLoop, TrainingInterrupted, load_checkpoint, train_batch, train_checkpointed
+    from iql_torch.train import Checkpoint, TrainingInterrupted, load_checkpoint, train_tabular
 
     _threads(opts)
     check_out_dir(opts["out"], "--out")  # before any training, not after it
@@ -184,6 +189,7 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
     prep = prepare(settings)
     prep.map_source = source
     bar = ProgressBar("train", quiet=opts["quiet"])
+    checkpoint = None
     if ck_path is not None:
         ck = ck_path
         if ck.is_dir():
@@ -199,30 +205,24 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
                 raise ValueError(f"no checkpoint at {ck} to resume (--resume continues --checkpoint FILE, "
                                  "default OUT/checkpoint.pt)")
             load_checkpoint(ck)  # a clear error for a damaged or foreign file before any work
-        try:
-            result, trainer = train_checkpointed(
-                prep.problem, prep.configs, prep.train_settings, prep.seeds, checkpoint=ck,
-                every=opts["checkpoint_every"] or DEFAULT_CHECKPOINT_EVERY, run_config=run_config,
-                resume=opts["resume"], stop_after=opts["stop_after"], progress=bar, capture=opts["capture"],
-                backend=backend,
-            )
-        except TrainingInterrupted as e:
-            bar.close()
-            sys.stderr.write(f"\n{PROG}: interrupted after {e.steps_done} steps; checkpoint {e.checkpoint} written; "
-                             f"continue with:\n  {_resume_command(opts, ck)}\n")
-            return 130
+        checkpoint = Checkpoint(ck, every=opts["checkpoint_every"] or DEFAULT_CHECKPOINT_EVERY, resume=opts["resume"],
+                                config=run_config, stop_after=opts["stop_after"])
+    try:
+        result = train_tabular(prep.problem, prep.configs, prep.train_settings, seed=prep.seeds, backend=backend,
+                               progress=bar, capture=_capture(opts), checkpoint=checkpoint)  # one batched run
+    except TrainingInterrupted as e:
         bar.close()
-        if result is None:
-            print(f"stopped after {trainer.steps_done} steps; checkpoint {ck} written; continue with:\n"
-                  f"  {_resume_command(opts, ck)}")
-            return 0
-        used = "native" if isinstance(trainer, NativeLoop) else "torch"
-        batch = BatchRun(result, used, result.wall_time, [(list(range(prep.problem.batch)), result.wall_time)])
-    else:
-        batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=backend,
-                            progress=bar, capture=opts["capture"])  # one batched run
-        bar.close()
-    rep = finish(prep, batch)
+        sys.stderr.write(f"\n{PROG}: interrupted after {e.steps_done} steps; checkpoint {e.checkpoint} written; "
+                         f"continue with:\n  {_resume_command(opts, ck_path)}\n")
+        return 130
+    bar.close()
+    if result.stopped:
+        # the torch loop's lockstep steps, or the native loop's busiest env's steps
+        steps = load_checkpoint(ck_path)["state"].get("steps_done", int(result.metrics["total_steps"].max()))
+        print(f"stopped after {steps} steps; checkpoint {ck_path} written; continue with:\n"
+              f"  {_resume_command(opts, ck_path)}")
+        return 0
+    rep = finish(prep, result)
     out = Path(opts["out"])
     out.mkdir(parents=True, exist_ok=True)
     data = results_dict(rep)
@@ -235,7 +235,7 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
     write_toml(out / "config.toml", _saved_config({**opts, "map": source.removeprefix("shipped:")}), header=header)
     print(f"{grid_map.name}: {opts['algo']}, start {tuple(start)}, goal {tuple(goal)}, optimum "
           f"{rep.optimum['octile']:.3f} ({plural(rep.optimum['moves'], 'move')}); "
-          f"{plural(settings.seeds, 'seed')} in one batch on {batch.backend}")
+          f"{plural(settings.seeds, 'seed')} in one batch on {result.backend}")
     curves = write_train_curves(rep, out, opts["tensorboard"])
     if grid_map.resolution is not None:
         curves += world_paths(rep, opts, out, loaded)
@@ -312,14 +312,14 @@ def _bench_many(opts: dict) -> int:
 
 def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     from iql_torch.experiments import ProgressBar, finish, plural, prepare
-    from iql_torch.train import train_batch
+    from iql_torch.train import train_tabular
 
     _threads(opts)
     settings = _settings(opts, seeds=1, algos=("iql",), ablations=False, **demo_map(opts))
     prep = prepare(settings)
     bar = ProgressBar("demo", quiet=opts["quiet"])
-    batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=opts["backend"],
-                        progress=bar, capture=opts["capture"])
+    batch = train_tabular(prep.problem, prep.configs, prep.train_settings, seed=prep.seeds, backend=opts["backend"],
+                          progress=bar, capture=_capture(opts))
     bar.close()
     rep = finish(prep, batch)
     r = rep.runs[0]

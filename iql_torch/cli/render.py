@@ -63,15 +63,15 @@ class RunSource:
         """Train the prepared batch again; its Q-tables (``q``), after checking that the
         re-run's per-run records equal the saved ``records`` (ValueError if not)."""
         from iql_torch.experiments import finish, json_clean
-        from iql_torch.train import train_batch
+        from iql_torch.train import train_tabular
 
         prep = self.prep
-        batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, progress=progress)
+        batch = train_tabular(prep.problem, prep.configs, prep.train_settings, seed=prep.seeds, progress=progress)
         runs = json.loads(json.dumps(json_clean(finish(prep, batch).runs)))
         if self.records is not None and runs != self.records:
             raise ValueError(f"{self.where}: training the run again gave other per-run records than the saved "
                              "ones (another version of iql_torch, or an edited file)")
-        self.q = batch.result.q
+        self.q = batch.q
         return self.q
 
 

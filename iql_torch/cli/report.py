@@ -69,7 +69,7 @@ def write_train_curves(rep, out, tensorboard: bool = False) -> list[Path]:
     """
     from iql_torch.experiments import write_curves_csv, write_curves_tensorboard
 
-    result, out = rep.batch.result, Path(out)
+    result, out = rep.result, Path(out)
     if "steps_history" not in result.metrics:
         return []
     files = [write_curves_csv(result, rep.seeds, out / "curves.csv")]

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from iql_torch.train import TrainSettings, check_run_size, train_batch
+from iql_torch.train import TrainSettings, check_run_size, train_tabular
 from iql_torch.world import GridProblem, load_scenarios, path_length, scenario_file_beside, shortest_path_lengths
 
 from .inputs import map_spec_for_scen, resolve_map, resolve_scen
@@ -163,9 +163,9 @@ def run_bench(
                             planning_steps=planning_steps, planning=planning)
         if overrides:
             cfgs = [cfgs[0].replace(**overrides)] * len(todo)
-        batch = train_batch(problem, cfgs, budget,
-                            [seeds[i] for i in todo], backend=backend, progress=progress, capture=capture)  # one batch
-        g, m = batch.result.greedy, batch.result.metrics
+        batch = train_tabular(problem, cfgs, budget, seed=[seeds[i] for i in todo], backend=backend, progress=progress,
+                              capture=None if capture == "none" else capture)  # one batch ("none": the command line's)
+        g, m = batch.greedy, batch.metrics
         cap, backend_used, wall = int(problem.max_steps.max()), batch.backend, batch.wall_time
     else:
         cap = 4 * grid_map.width * grid_map.height if max_steps is None else max_steps

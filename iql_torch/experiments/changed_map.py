@@ -27,7 +27,7 @@ import time
 import torch
 
 from iql_torch.learn import illegal_slots
-from iql_torch.train import BatchRun, NativeLoop, train_batch
+from iql_torch.train import NativeLoop, train_tabular
 from iql_torch.world import MapFilePool, distance_to_goal, shortest_path
 
 from .evaluate import evaluate_policy
@@ -62,16 +62,15 @@ def retrain(old, new, start, goal, algo: str, overrides: dict, seeds: int) -> di
     """
     kw = dict(start=start, goal=goal, seeds=seeds, algos=(algo,), ablations=False, **overrides)
     prep_old = prepare(ReproduceSettings(map=old, **kw))
-    first = train_batch(prep_old.problem, prep_old.configs, prep_old.train_settings, prep_old.seeds, backend="auto")
+    first = train_tabular(prep_old.problem, prep_old.configs, prep_old.train_settings, seed=prep_old.seeds)
     prep = prepare(ReproduceSettings(map=new, **kw))
-    scratch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend="auto")
+    scratch = train_tabular(prep.problem, prep.configs, prep.train_settings, seed=prep.seeds)
     run = NativeLoop(prep.problem, prep.configs, prep.train_settings, prep.seeds)
-    q = first.result.q.clone()
+    q = first.q.clone()
     idx, val = illegal_slots(prep.problem, run.q)  # the new map's illegal moves keep their initial values
     q.view(-1)[idx] = val
     run.q.copy_(q)
-    res = run.run()
-    warm = BatchRun(res, "native", res.wall_time, [(list(range(prep.problem.batch)), res.wall_time)])
+    warm = run.run()
     return {"old": _summary(finish(prep_old, first), first.wall_time),
             "scratch": _summary(finish(prep, scratch), scratch.wall_time),
             "warm": _summary(finish(prep, warm), warm.wall_time)}

@@ -12,7 +12,7 @@ Example:
     >>> from iql_torch.train import TorchLoop, TrainSettings
     >>> from iql_torch.world import GridProblem
     >>> p = GridProblem.build(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1), batch_size=2)
-    >>> r = TorchLoop(p, "iql", TrainSettings(max_episodes=3), seed=[4, 5], backend="torch").run()
+    >>> r = TorchLoop(p, "iql", TrainSettings(max_episodes=3), seed=[4, 5]).run()
     >>> rows = list(csv.DictReader(io.StringIO(curves_csv_text(r, [4, 5]))))
     >>> list(rows[0]), [(x["run"], x["seed"], x["episode"]) for x in rows[:2]]
     (['run', 'algo', 'seed', 'episode', 'steps', 'reached_goal'], [('0', '4', '1'), ('0', '4', '2')])

@@ -37,7 +37,7 @@ from torch import nn
 
 from iql_torch.rl import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, ConvQ, GoalMLP, MapPoolEnv, NeuralSettings, OneHotQ, \
     VINQ, check_net_config, check_weights, make_net, path_gaps, read_net_file
-from iql_torch.train import TrainSettings, train_batch
+from iql_torch.train import TrainSettings, train_tabular
 from iql_torch.world import GridProblem, MapFilePool, load_map, load_shipped, parse_pool, path_length, \
     row_path_lengths
 
@@ -260,7 +260,7 @@ def tabular_yardstick(obstacles, starts, goals, optimum, *, episodes: int = 3000
                       reward="octile", max_steps=None, n_actions: int = 8, corner_cutting: bool = False) -> list[dict]:
     """A tabular learner trained on each row's own map, start and goal: its greedy path vs ``optimum``.
 
-    All rows train as one batch (:func:`~iql_torch.train.train_batch`, row i seeded
+    All rows train as one batch (:func:`~iql_torch.train.train_tabular`, row i seeded
     ``seed + i``, the reproduction's hyperparameters); ``obstacles`` bool [N, H, W],
     ``starts`` / ``goals`` N (x, y) cells, ``optimum`` N lengths. Returns per row
     ``reached``, ``octile``, ``gap`` (None when not reached) and ``episodes`` (trained).
@@ -274,9 +274,9 @@ def tabular_yardstick(obstacles, starts, goals, optimum, *, episodes: int = 3000
     problem = GridProblem.build(obstacles, starts=[tuple(s) for s in starts], goals=[tuple(g) for g in goals],
                                 reward=reward, max_steps=max_steps, n_actions=n_actions, corner_cutting=corner_cutting)
     n = problem.batch
-    batch = train_batch(problem, algo_configs([algo] * n), TrainSettings(max_episodes=episodes),
-                        [seed + i for i in range(n)])
-    g, m = batch.result.greedy, batch.result.metrics
+    res = train_tabular(problem, algo_configs([algo] * n), TrainSettings(max_episodes=episodes),
+                        seed=[seed + i for i in range(n)])
+    g, m = res.greedy, res.metrics
     out = []
     for k in range(n):
         ok = bool(g.reached[k])

@@ -101,7 +101,7 @@ def paths_figure(rep: Reproduction, algos: Sequence[str] | None = None, seed_ind
     m = rep.grid_map
     algos = [a for a in rep.settings.algo_names() if a not in ABLATIONS] if algos is None else list(algos)
     seed_index = min(max(0, seed_index), rep.settings.seeds - 1)
-    g = rep.batch.result.greedy
+    g = rep.result.greedy
     fig = _figure(6.4, 6.4 * m.height / m.width + 0.9)
     ax = fig.add_subplot()
     ax.imshow(render_rgb(m, scale=1), extent=(-0.5, m.width - 0.5, m.height - 0.5, -0.5), interpolation="nearest")
@@ -189,7 +189,7 @@ def steps_figure(rep: Reproduction, algos: Sequence[str], seed_index: int = 0, s
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    m = rep.batch.result.metrics
+    m = rep.result.metrics
     hist = m["steps_history"].numpy()
     eps = m["episodes"].numpy()
     n = rep.settings.seeds
@@ -288,7 +288,7 @@ def policy_figures(rep: Reproduction, seed_index: int = 0) -> tuple:
     envs = [_env_index(rep, a, seed_index) for a in names]
     labels = [f"{a}, seed {rep.settings.seed + seed_index}" for a in names]
     problem = GridProblem.build(rep.grid_map, starts=rep.start, goals=rep.goal, batch_size=len(rep.runs))
-    q = rep.batch.result.q
+    q = rep.result.q
     return (heatmap_figure(q, problem, envs, labels=labels),
             arrows_figure(q, problem, envs, labels=labels, visited=updated_cells(rep)))
 
@@ -305,7 +305,7 @@ def updated_cells(rep: Reproduction) -> torch.Tensor:
         (torch.Size([1, 64]), True)
     """
     prep = prepare(rep.settings)
-    q = rep.batch.result.q.detach().cpu()
+    q = rep.result.q.detach().cpu()
     q0 = init_q(prep.configs, q.shape[1], q.shape[2], problem=prep.problem).cpu()
     return (q != q0).any(-1)
 

@@ -126,7 +126,7 @@ def results_dict(rep: Reproduction) -> dict:
         "summary": rep.summary,
         "ablation_summary": rep.ablation_summary,
         "runs": rep.runs,
-        "environment": environment_info(s.device, rep.batch.backend),
+        "environment": environment_info(s.device, rep.result.backend),
         "timing": rep.timing,
     }
 
@@ -211,12 +211,12 @@ def write_outputs(rep: Reproduction, out_dir, *, config: dict | None = None, fig
     cfg = config if config is not None else rep.settings.as_dict()
     write_toml(out / "config.toml", cfg, header=header)
     written.append(out / "config.toml")
-    m = rep.batch.result.metrics
+    m = rep.result.metrics
     if "steps_history" in m:
         buf = io.BytesIO()
         np.savez_compressed(
             buf, steps=m["steps_history"].numpy(), success=m["success_history"].numpy(),
-            episodes=m["episodes"].numpy(), algos=np.array(rep.batch.result.algos), seeds=np.array(rep.seeds),
+            episodes=m["episodes"].numpy(), algos=np.array(rep.result.algos), seeds=np.array(rep.seeds),
         )
         write_atomic(out / "history.npz", buf.getvalue())
         written.append(out / "history.npz")

@@ -38,11 +38,11 @@ def run_records(result: TrainResult, seeds: Sequence[int], width: int, opt_octil
 
     Example:
         >>> import torch
-        >>> from iql_torch.train import TrainSettings, train_batch
+        >>> from iql_torch.train import TrainSettings, train_tabular
         >>> from iql_torch.world import GridProblem
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1), batch_size=2)
-        >>> b = train_batch(p, ["iql", "cql"], TrainSettings(max_episodes=100), [7, 7], backend="torch")
-        >>> r = run_records(b.result, [7, 7], 3, 1 + 2 ** 0.5)
+        >>> b = train_tabular(p, ["iql", "cql"], TrainSettings(max_episodes=100), seed=[7, 7], backend="torch")
+        >>> r = run_records(b, [7, 7], 3, 1 + 2 ** 0.5)
         >>> [(x["algo"], x["seed"], x["greedy_moves"], x["greedy_optimal"]) for x in r]
         [('iql', 7, 2, True), ('cql', 7, 2, True)]
     """

@@ -6,7 +6,7 @@
   ``base + i`` for run i of every algorithm, so runs are paired across algorithms): a
   :class:`Prepared`;
 * :func:`finish` -- a trained batch's records, summaries and timings: a :class:`Reproduction`;
-* :func:`run_reproduction` -- the two around :func:`~iql_torch.train.train_batch`.
+* :func:`run_reproduction` -- the two around :func:`~iql_torch.train.train_tabular`.
 
 :func:`~iql_torch.train.resolve_backend` is the one place that picks the backend. By default
 the whole batch is ONE batched run on every backend: one lockstep
@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
 from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig, resolve_algos
-from iql_torch.train import BatchRun, TrainSettings, check_run_size, train_batch
+from iql_torch.train import TrainResult, TrainSettings, check_run_size, train_tabular
 from iql_torch.world import GridProblem
 
 from .inputs import endpoints, map_digest, optimum, resolve_map
@@ -84,7 +84,7 @@ class Reproduction:
         settings: the :class:`ReproduceSettings`.
         grid_map, start, goal, map_source: the problem.
         optimum: the planner's shortest path (:func:`optimum`).
-        batch: the :class:`BatchRun` (Q-tables, metrics, histories, wall times).
+        result: the :class:`~iql_torch.train.TrainResult` (Q-tables, metrics, histories, wall times).
         seeds: per-env seeds.
         runs: :func:`run_records` output, one per env (algorithm-major).
         summary: :func:`summarise` output for the main algorithms, ``ablation_summary``
@@ -111,7 +111,7 @@ class Reproduction:
     goal: tuple
     map_source: str
     optimum: dict
-    batch: BatchRun
+    result: TrainResult
     seeds: list
     runs: list
     summary: list
@@ -127,7 +127,7 @@ class Reproduction:
 
         Example:
             >>> rep = run_reproduction(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, chunks=3))
-            >>> native = rep.batch.backend == "native"  # the torch backend ignores chunks
+            >>> native = rep.result.backend == "native"  # the torch backend ignores chunks
             >>> rep.time_per_run("cql")[1] == ("algorithm" if native else "batch")
             True
         """
@@ -212,27 +212,27 @@ def prepare(settings: ReproduceSettings) -> Prepared:
     return Prepared(settings, grid_map, scen, source, start, goal, names, cfgs, seeds, problem, opt, ts, groups)
 
 
-def finish(prep: Prepared, batch: BatchRun) -> Reproduction:
+def finish(prep: Prepared, result: TrainResult) -> Reproduction:
     """Per-run records, per-algorithm summaries and timings of a trained batch.
 
     Example:
         >>> prep = prepare(ReproduceSettings(map="empty-8-8", seeds=2, episodes=30, algos=("iql",)))
-        >>> batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend="torch")
-        >>> rep = finish(prep, batch)
+        >>> result = train_tabular(prep.problem, prep.configs, prep.train_settings, seed=prep.seeds, backend="torch")
+        >>> rep = finish(prep, result)
         >>> rep.summary[0]["algo"], rep.summary[0]["runs"], rep.time_per_run("iql")[1]
         ('iql', 2, 'algorithm')
     """
-    runs = run_records(batch.result, prep.seeds, prep.grid_map.width, prep.optimum["octile"])
+    runs = run_records(result, prep.seeds, prep.grid_map.width, prep.optimum["octile"])
     main = [a for a in prep.names if a not in ABLATIONS]
     abl = [a for a in prep.names if a in ABLATIONS]
     timing = {
-        "batch_wall_s": batch.wall_time,
-        "per_run_amortized_s": batch.wall_time / len(prep.configs),
-        "per_algo_s": {a: batch.own_wall_per_env(g) for a, g in zip(prep.names, prep.groups)},
+        "batch_wall_s": result.wall_time,
+        "per_run_amortized_s": result.wall_time / len(prep.configs),
+        "per_algo_s": {a: result.own_wall_per_env(g) for a, g in zip(prep.names, prep.groups)},
         "total_s": time.perf_counter() - prep.t_start,
-        "sub_batches": len(batch.chunk_times),
+        "sub_batches": len(result.chunk_times),
     }
-    return Reproduction(prep.settings, prep.grid_map, prep.start, prep.goal, prep.map_source, prep.optimum, batch,
+    return Reproduction(prep.settings, prep.grid_map, prep.start, prep.goal, prep.map_source, prep.optimum, result,
                         prep.seeds, runs, summarise(runs, main), summarise(runs, abl), timing,
                         int(prep.problem.max_steps.max()))
 
@@ -251,13 +251,14 @@ def run_reproduction(settings: ReproduceSettings, progress: "Callable[[float, st
     """
     prep = prepare(settings)
     groups, per_group = _chunking(prep.groups, settings.chunks)
-    batch = train_batch(prep.problem, prep.configs, prep.train_settings, prep.seeds, backend=settings.backend,
-                        progress=progress, groups=groups, chunks=per_group, capture=settings.capture)
-    return finish(prep, batch)
+    capture = None if settings.capture == "none" else settings.capture  # "none": the command line's spelling
+    result = train_tabular(prep.problem, prep.configs, prep.train_settings, seed=prep.seeds, backend=settings.backend,
+                           progress=progress, groups=groups, chunks=per_group, capture=capture)
+    return finish(prep, result)
 
 
 def _chunking(groups: list, chunks: int) -> tuple[list | None, int]:
-    """``(groups, chunks per group)`` for :func:`train_batch` from a total sub-batch count.
+    """``(groups, chunks per group)`` for :func:`~iql_torch.train.train_tabular` from a total sub-batch count.
 
     1: one batch; a multiple of the number of algorithms: each algorithm's runs split
     evenly; anything else: contiguous parts of the whole batch.

@@ -106,7 +106,7 @@ class ReproduceSettings:
         reward: ``"octile"`` or ``"paper"`` (see :class:`~iql_torch.core.grid.RewardConfig`).
         max_steps: the step cap per episode (None: 4 * H * W).
         device: torch device of the batch.
-        backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`~iql_torch.train.train_batch`).
+        backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`~iql_torch.train.train_tabular`).
         chunks: native backend: train the batch as this many sub-batches, one after
             another (1, the default: the whole batch as one native run, in chunks of episodes). A multiple of
             the number of algorithms splits each algorithm's runs evenly, which also
@@ -170,7 +170,7 @@ class ReproduceSettings:
             raise ValueError("give at least one algorithm")
         if self.chunks < 1:
             raise ValueError(f"chunks must be >= 1, got {self.chunks}")
-        capture_kwargs(self.capture, self.backend)  # validates
+        capture_kwargs(None if self.capture == "none" else self.capture, self.backend)  # validates ("none": None)
         known = {**ALGOS, **ABLATIONS}
         for a in self.algo_names():
             if a not in known:

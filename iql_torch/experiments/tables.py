@@ -135,7 +135,7 @@ def _timing_note(rep: Reproduction, summary) -> str:
     else:
         what = ("*Time / run* is each algorithm's own training time / its runs where its runs had sub-batches of "
                 f"their own, else (marked *amortized*) the batch time / the {b} runs.")
-    return f"- Training took {t['batch_wall_s']:.2f} s on `{rep.batch.backend}` ({s.device}) as {how}. {what}"
+    return f"- Training took {t['batch_wall_s']:.2f} s on `{rep.result.backend}` ({s.device}) as {how}. {what}"
 
 
 def markdown_report(rep: Reproduction, summary: Sequence[dict], title: str, paper: bool = False) -> str:

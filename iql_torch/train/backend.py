@@ -1,8 +1,7 @@
 """The ONE place that picks a backend: :func:`resolve_backend` (torch or native).
 
-:class:`~iql_torch.train.TorchLoop` (its ``backend=`` argument) and
-:func:`~iql_torch.train.train_batch` both ask :func:`resolve_backend`;
-:func:`capture_kwargs` turns a ``--capture`` choice into the torch loop's keywords.
+:func:`~iql_torch.train.train_tabular` asks :func:`resolve_backend` (through
+:func:`plan_run`); :func:`capture_kwargs` turns a capture mode into the torch loop's keywords.
 
 Example:
     >>> import torch
@@ -31,14 +30,14 @@ BACKENDS = ("auto", "torch", "native")
 """The backend names: ``torch`` (the lockstep loop), ``native`` (the compiled per-env loop), ``auto``."""
 
 CAPTURES = ("none", "cuda-graph", "compile")
-"""The ``--capture`` choices of the torch loop's sync-free blocks."""
+"""The command line's ``--capture`` choices of the torch loop's sync-free blocks (``none`` is None in the library)."""
 
 
 class NativeUnavailable(ValueError, NotImplementedError):
     """``backend="native"`` was asked for and cannot run here (the message says why).
 
     A ValueError (a usage error: the CLI reports it as one) and a NotImplementedError
-    (what :func:`~iql_torch.train.native.train_native` raises for a batch it does not run).
+    (what :class:`~iql_torch.train.NativeLoop` raises for a batch it does not run).
 
     Example:
         >>> issubclass(NativeUnavailable, ValueError) and issubclass(NativeUnavailable, NotImplementedError)
@@ -110,32 +109,32 @@ def resolve_backend(backend: str, problem: GridProblem, rules: HeuristicRules | 
     raise NativeUnavailable(f"{why} (use --backend torch)")
 
 
-def capture_kwargs(capture: str, backend: str = "auto") -> dict:
-    """:class:`~iql_torch.train.TorchLoop` keywords for a ``--capture`` choice (``{}`` for none).
+def capture_kwargs(capture: str | None, backend: str = "auto") -> dict:
+    """:class:`~iql_torch.train.TorchLoop` keywords for a capture mode (``{}`` for None).
 
     A captured run is the torch loop's sync-free mode in blocks of
     :data:`~iql_torch.train.SYNC_EVERY` steps.
 
     Example:
-        >>> capture_kwargs("none"), capture_kwargs("cuda-graph")
+        >>> capture_kwargs(None), capture_kwargs("cuda-graph")
         ({}, {'sync_every': 8, 'capture': 'cuda-graph'})
     """
-    if capture not in CAPTURES:
-        raise ValueError(f"capture must be none, cuda-graph or compile, got {capture!r}")
-    if capture == "none":
+    if capture is not None and capture not in CAPTURES[1:]:
+        raise ValueError(f"capture must be None, 'cuda-graph' or 'compile', got {capture!r}")
+    if capture is None:
         return {}
     if backend == "native":
         raise ValueError(f"capture={capture} is a torch-backend mode; the backend is native")
     return {"sync_every": SYNC_EVERY, "capture": capture}
 
 
-def plan_run(problem: GridProblem, settings: TrainSettings, backend: str = "auto", capture: str = "none",
-             configs=None) -> tuple[str, dict]:
+def plan_run(problem: GridProblem, settings: TrainSettings, backend: str = "auto", capture: str | None = None,
+             configs=None, rules: HeuristicRules | None = None) -> tuple[str, dict]:
     """``(backend used, TorchLoop capture keywords)`` for a run, after its memory check.
 
-    What :func:`~iql_torch.train.train_batch` and :func:`~iql_torch.train.train_checkpointed`
-    both decide: a capture mode means the torch loop (and is an error with
-    ``backend="native"``), else :func:`resolve_backend`; then
+    What :func:`~iql_torch.train.train_tabular` decides: a capture mode means the torch
+    loop (and is an error with ``backend="native"``), else :func:`resolve_backend` (for
+    ``rules``); then
     :func:`~iql_torch.train.check_memory` refuses a run that does not fit (``configs``: the
     run's AlgoConfigs, which add the planning model and traces to the estimate).
 
@@ -146,9 +145,9 @@ def plan_run(problem: GridProblem, settings: TrainSettings, backend: str = "auto
         >>> plan_run(p, TrainSettings(), "torch"), plan_run(p, TrainSettings(), "auto", "compile")[0]
         (('torch', {}), 'torch')
     """
-    problem.check_fixed_goals("train_batch")
+    problem.check_fixed_goals("train_tabular")
     graph = capture_kwargs(capture, backend)
-    used = resolve_backend("torch" if graph else backend, problem)
+    used = resolve_backend("torch" if graph else backend, problem, rules)
     check_memory(problem, settings, used, torch.get_num_threads(), configs=configs)
     if configs is not None and problem.batch:
         check_planning_work(problem.batch, problem.n_actions, int(problem.max_steps.max()), settings, configs,

@@ -1,9 +1,9 @@
-"""Checkpoints of either backend: atomic writes, format checks and checkpointed training.
+"""Checkpoints of either backend: atomic writes and format checks.
 
 A checkpoint holds one backend's state: the torch loop's (:meth:`TorchLoop.state_dict`)
-or the native run's (:meth:`~iql_torch.train.native.NativeLoop.state_dict`); the other
-backend refuses it. :func:`train_checkpointed` trains on either, writes a checkpoint every
-so many steps, and on Ctrl-C writes a last one and raises :class:`TrainingInterrupted`.
+or the native loop's (:meth:`~iql_torch.train.native.NativeLoop.state_dict`); the other
+backend refuses it. :func:`~iql_torch.train.train_tabular` with a ``checkpoint`` writes
+them every so many steps, and on Ctrl-C a last one before raising :class:`TrainingInterrupted`.
 """
 
 from __future__ import annotations
@@ -12,39 +12,26 @@ import contextlib
 import io
 import signal
 import threading
-import time
 from pathlib import Path
-from typing import Callable
 
 import torch
 
 from iql_torch.core.files import load_torch_file, write_atomic
-from iql_torch.learn import resolve_algos
 from iql_torch.world import GridProblem
 
-from .backend import plan_run
-from .batch import _done_text, _torch_progress
 from .loop import TorchLoop
 from .native import STATE_COLUMNS, NativeLoop
-from .results import TrainResult
-from .settings import Deadline, TrainSettings, per_env_seeds
+from .settings import TrainSettings
 
-__all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint", "check_checkpoint_config", "train_checkpointed",
+__all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint", "check_checkpoint_config",
            "TrainingInterrupted", "validate_state", "q_init_record"]
 
 # 2: compact chain/visit dtypes, ended flags; 3: sweep_pos; 4: the LoopState fields (one phase per env);
 # 5: the backend ("torch" or "native") and the native run's state
 CHECKPOINT_FORMAT = "iql_torch.train-checkpoint/5"
 
-NATIVE_FIRST_CHUNK = 8
-"""Episodes of the first chunk of a checkpointed native run; later chunks double while one takes under 0.5 s."""
-
-TORCH_PIECE = 256
-"""Lockstep steps of the torch loop between two progress calls (and Ctrl-C checks) of :func:`train_checkpointed`."""
-
-
 class TrainingInterrupted(KeyboardInterrupt):
-    """Ctrl-C stopped :func:`train_checkpointed`; a checkpoint of the state was written first.
+    """Ctrl-C stopped a checkpointed :func:`~iql_torch.train.train_tabular`; a checkpoint of the state was written first.
 
     Attributes: ``checkpoint`` (its path) and ``steps_done`` (steps trained so far).
 
@@ -74,7 +61,7 @@ def save_checkpoint(path, trainer: "TorchLoop | NativeLoop", config: dict) -> Pa
     Example:
         >>> import tempfile, torch
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
-        >>> t = TorchLoop(p, "iql", backend="torch"); _ = t.run(max_steps=5)
+        >>> t = TorchLoop(p, "iql"); _ = t.run(max_steps=5)
         >>> f = save_checkpoint(Path(tempfile.mkdtemp()) / "ck.pt", t, {"algo": "iql"})
         >>> d = load_checkpoint(f); d["backend"], d["state"]["steps_done"]
         ('torch', 5)
@@ -207,7 +194,7 @@ def validate_state(backend: str, state: dict, problem: GridProblem, settings: Tr
     Example:
         >>> import torch
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
-        >>> t = TorchLoop(p, "iql", backend="torch"); _ = t.run(max_steps=5)
+        >>> t = TorchLoop(p, "iql"); _ = t.run(max_steps=5)
         >>> st = t.state_dict(); st["cell"][0] = 9
         >>> validate_state("torch", st, p, TrainSettings(), "ck.pt")
         Traceback (most recent call last):
@@ -283,128 +270,3 @@ def _deferred_sigint():
         yield flag
     finally:
         signal.signal(signal.SIGINT, old)
-
-
-def _native_text(run: NativeLoop) -> str:
-    f, c = run.column("finished"), run.column("converged")
-    return (f"episode {run.episodes_done}/{run.settings.max_episodes}, runs finished {int((f != 0).sum())}/{f.numel()}, "
-            f"converged {int((c != 0).sum())}")
-
-
-def train_checkpointed(
-    problem: GridProblem,
-    configs,
-    settings: TrainSettings,
-    seeds,
-    *,
-    checkpoint,
-    every: int,
-    run_config: dict,
-    resume: bool = False,
-    stop_after: int | None = None,
-    progress: "Callable[[float, str], None] | None" = None,
-    capture: str = "none",
-    backend: str = "torch",
-) -> "tuple[TrainResult | None, TorchLoop | NativeLoop]":
-    """Train on either backend, writing a checkpoint every ``every`` steps; exact resume.
-
-    ``backend``: ``torch`` (the lockstep loop; ``every`` counts lockstep steps, progress
-    every :data:`TORCH_PIECE` steps), ``native`` (chunks of episodes that double from
-    :data:`NATIVE_FIRST_CHUNK` while one takes under half a second; a checkpoint at the first chunk end
-    after ``every`` more steps of the busiest env; progress per chunk) or ``auto``
-    (:func:`~iql_torch.train.resolve_backend`; on ``resume``, the checkpoint's backend).
-    With ``resume`` the run starts from ``checkpoint`` (whose config must equal
-    ``run_config`` and whose backend must be this one); the final numbers equal an
-    uninterrupted run's exactly, on either backend. ``stop_after`` stops once that many
-    steps were taken in this call (an interruption, for tests); the result is then None.
-    The settings' ``time_limit`` (training time, a resumed run's before included) ends the
-    run with its result (``time_cut``) after the chunk that passes it.
-    Ctrl-C, or a KeyboardInterrupt raised by ``progress``, writes a checkpoint of the
-    state after the last chunk and raises :class:`TrainingInterrupted`.
-
-    Example:
-        >>> import tempfile, torch
-        >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
-        >>> s = TrainSettings(max_episodes=20); ck = Path(tempfile.mkdtemp()) / "ck.pt"
-        >>> r0, _ = train_checkpointed(p, ["iql"], s, 0, checkpoint=ck, every=25, run_config={}, stop_after=60)
-        >>> r1, _ = train_checkpointed(p, ["iql"], s, 0, checkpoint=ck, every=50, run_config={}, resume=True)
-        >>> ref = TorchLoop(p, "iql", s, seed=0, backend="torch").run()
-        >>> r0 is None, bool(torch.equal(r1.q, ref.q))
-        (True, True)
-    """
-    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
-        raise ValueError(f"checkpoint-every must be >= 1 step, got {every}")
-    data = None
-    if resume:
-        data = load_checkpoint(checkpoint)
-        check_checkpoint_config(data["config"], run_config, checkpoint)
-        if backend == "auto" and capture == "none":  # a captured run is the torch loop
-            backend = data["backend"]
-    cfgs = resolve_algos(configs, problem.batch)
-    used, graph = plan_run(problem, settings, backend, capture, configs=cfgs)
-    if data is not None and "q_init" in data:
-        now = q_init_record(cfgs)
-        if data["q_init"] != now:
-            raise ValueError(f"{checkpoint} was written by a run with q_init {data['q_init']}; this run has {now}")
-    if data is not None and data["backend"] != used:
-        raise ValueError(f"{checkpoint} was written by the {data['backend']} backend; this run uses {used} "
-                         f"(resume it with --backend {data['backend']})")
-    seed_list = per_env_seeds(seeds, problem.batch).tolist()
-    if used == "native":
-        trainer = NativeLoop(problem, configs, settings, seed_list)
-    else:
-        trainer = TorchLoop(problem, configs, settings, seed=seed_list, backend="torch", **graph)
-    if data is not None:
-        validate_state(used, data["state"], problem, settings, checkpoint)
-        _check_fixed_entries(data["state"], trainer.state_dict(), checkpoint)
-        try:
-            trainer.load_state_dict(data["state"])
-        except (ValueError, KeyError, TypeError) as e:
-            raise ValueError(f"{checkpoint}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
-    report = (lambda: None) if progress is None else (  # noqa: E731
-        (lambda: progress(trainer.progress(), _native_text(trainer))) if used == "native"
-        else (lambda: progress(*_torch_progress(trainer))))
-    begin = saved = trainer.steps_done
-    deadline = Deadline(settings.time_limit, trainer.wall_time)  # the batch's time limit, resumed runs' time included
-    on_disk = data is not None  # a checkpoint of this run is on disk
-    chunk = NATIVE_FIRST_CHUNK
-    consistent = True  # False while a chunk runs: a KeyboardInterrupt then may leave a half-done step
-    with _deferred_sigint() as sigint:
-        try:
-            report()
-            while not trainer.done and not trainer.time_cut:
-                if stop_after is not None and trainer.steps_done - begin >= stop_after:
-                    break
-                consistent = False
-                if used == "native":
-                    t0 = time.perf_counter()
-                    trainer.advance(chunk)
-                    if time.perf_counter() - t0 < 0.5:
-                        chunk *= 2
-                    trainer.time_cut = deadline.over() and not trainer.done  # the torch loop's own advance checks
-                else:
-                    n = min(TORCH_PIECE, every - (trainer.steps_done - saved))
-                    if stop_after is not None:
-                        n = min(n, stop_after - (trainer.steps_done - begin))
-                    trainer.advance(max(n, 1))
-                consistent = True
-                if trainer.steps_done - saved >= every:
-                    save_checkpoint(checkpoint, trainer, run_config)
-                    saved, on_disk = trainer.steps_done, True
-                report()
-                if sigint:
-                    raise KeyboardInterrupt
-        except KeyboardInterrupt:
-            if consistent:
-                save_checkpoint(checkpoint, trainer, run_config)
-                saved, on_disk = trainer.steps_done, True
-            if not on_disk:
-                raise
-            raise TrainingInterrupted(Path(checkpoint), saved) from None
-    save_checkpoint(checkpoint, trainer, run_config)
-    if not trainer.done and not trainer.time_cut:
-        return None, trainer
-    res = trainer.result()
-    if progress is not None:
-        progress(1.0, _done_text(res.metrics["converged"], problem.batch))
-    return res, trainer

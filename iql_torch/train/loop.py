@@ -35,9 +35,7 @@ from iql_torch.core.grid import transition, truncated
 from iql_torch.learn import AlgoConfig, EpisodeTracker, Explorer, TDLearner, resolve_algos
 from iql_torch.world import GridProblem
 
-from .backend import BACKENDS, resolve_backend
 from .capture import CAPTURE_MODES, SyncFreeBlocks
-from .native import train_native
 from .results import TrainResult, make_result
 from .settings import CHECK_EVERY, SYNC_EVERY, Deadline, TrainSettings, per_env_seeds
 from .state import LoopState, Phase, StepTables
@@ -47,8 +45,6 @@ __all__ = ["TorchLoop"]
 # the phases as plain ints: torch.compile traces these, not enum members
 ACTING, FINISHED, SWEEPING, SWEPT = int(Phase.ACTING), int(Phase.FINISHED), int(Phase.SWEEPING), int(Phase.SWEPT)
 ENDED, ENDED_AT_GOAL = int(Phase.ENDED), int(Phase.ENDED_AT_GOAL)
-
-_NATIVE_DONE = "this trainer already ran natively; its step-by-step state is not available"
 
 
 class TorchLoop(SyncFreeBlocks):
@@ -61,9 +57,6 @@ class TorchLoop(SyncFreeBlocks):
         settings: :class:`~iql_torch.train.TrainSettings`.
         seed: an int (env b gets ``seed + b``) or per-env seeds.
         rules: the heuristic rule set (default: the reconstruction of the paper's).
-        backend: ``"torch"`` (the lockstep loop over core functions), ``"native"``
-            (a compiled per-env loop, CPU only, same numbers) or ``"auto"``; what they
-            mean for this run is :func:`~iql_torch.train.resolve_backend`'s choice.
         sync_every: how the torch loop talks to the host. ``0``: after every step it
             asks whether an episode ended (a host sync; cheap on the CPU) and books it at
             once; envs that reached the goal with backtracking wait and are swept
@@ -72,7 +65,7 @@ class TorchLoop(SyncFreeBlocks):
             wait, masked, and are booked together every ``k`` steps; an env that reached
             the goal sweeps its chain one position per step
             (:func:`~iql_torch.core.backtrack.sweep_position`) while the others act; and
-            :meth:`run` only checks for termination every ``check_every`` steps (what a
+            :meth:`run_steps` only checks for termination every ``check_every`` steps (what a
             GPU wants). Waiting does not change an env's numbers (its random stream is
             keyed by its own step counter), so every setting gives the same final
             results; only the lockstep position of each env after a partial run differs.
@@ -84,8 +77,10 @@ class TorchLoop(SyncFreeBlocks):
         compile_backend: the ``torch.compile`` backend for ``capture="compile"``
             (default ``"inductor"``; ``"eager"`` only checks that a block traces whole).
 
-    The torch loop's state (Q-table, chains, tracker: up to GBs at large B) is built by
-    :meth:`build` on first use, so a run handed to the native backend never holds it.
+    It is one of the two :class:`~iql_torch.train.TrainLoop` implementations behind
+    :func:`~iql_torch.train.train_tabular` (the other: the native loop). Its state
+    (Q-table, chains, tracker: up to GBs at large B) is allocated by :meth:`start`, on
+    first use.
 
     Example:
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
@@ -102,13 +97,10 @@ class TorchLoop(SyncFreeBlocks):
         settings: TrainSettings | None = None,
         seed=0,
         rules: HeuristicRules | None = None,
-        backend: str = "auto",
         sync_every: int | None = None,
         capture: str | None = None,
         compile_backend: str = "inductor",
     ):
-        if backend not in BACKENDS:
-            raise ValueError(f"backend must be 'auto', 'torch' or 'native', got {backend!r}")
         problem.check_fixed_goals("the torch loop")
         if sync_every is None:
             sync_every = 0 if problem.device.type == "cpu" else SYNC_EVERY
@@ -123,7 +115,6 @@ class TorchLoop(SyncFreeBlocks):
         self.problem = problem
         self.settings = settings or TrainSettings()
         self.rules = rules
-        self.backend = backend
         self.sync_every = int(sync_every)
         self.capture, self.compile_backend = capture, compile_backend
         self.configs = resolve_algos(algos, problem.batch)
@@ -131,28 +122,25 @@ class TorchLoop(SyncFreeBlocks):
         self.explorer = Explorer(self.configs, problem.n_actions, rules, problem.device)
         # sync-free mode: backtracking envs sweep in the lockstep, one chain position per step
         self.inline_sweeps = self.sync_every > 0 and any(c.backtracking for c in self.configs)
-        self.state: LoopState | None = None  # built by build()
-        self.native_result: TrainResult | None = None
+        self.state: LoopState | None = None  # allocated by start()
         self._tables: StepTables | None = None  # the step's lookup tables, built with the state
         self._pins: list | None = None  # the state's storage, fixed when a block is first captured
         self._captured = None  # the CapturedBlock, built on first use
         self.time_cut = False  # the settings' time_limit stopped the run
 
     # -- the state ------------------------------------------------------------------
-    def build(self) -> LoopState:
+    def start(self) -> LoopState:
         """The torch loop's state: allocated on the first call (every env starts its first
         episode), then the same object.
 
         Example:
             >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
-            >>> t = TorchLoop(p, "iql", backend="torch")
-            >>> t.state is None, t.build() is t.build() is t.state, t.state.phase.tolist()
+            >>> t = TorchLoop(p, "iql")
+            >>> t.state is None, t.start() is t.start() is t.state, t.state.phase.tolist()
             (True, True, [0])
         """
         if self.state is not None:
             return self.state
-        if self.native_result is not None:
-            raise RuntimeError(_NATIVE_DONE)
         p = self.problem
         self._tables = StepTables.build(p, self.explorer)
         s = self.state = LoopState.new(p, self.configs, self.settings, count_visits=self.explorer.any_heuristic,
@@ -167,29 +155,32 @@ class TorchLoop(SyncFreeBlocks):
 
     @property
     def q(self) -> torch.Tensor:
-        """The Q-tables [B, S, A] (after a native run: its result's)."""
-        return self.native_result.q if self.native_result is not None else self.build().q
+        """The Q-tables [B, S, A]."""
+        return self.start().q
+
+    @property
+    def episodes_run(self) -> torch.Tensor:
+        """int64 [B] episodes each env has completed."""
+        return self.start().tracker.episodes_run
 
     @property
     def tracker(self) -> EpisodeTracker:
         """The state's :class:`~iql_torch.learn.EpisodeTracker` (episode indices, metrics, stop rule)."""
-        return self.build().tracker
+        return self.start().tracker
 
     @property
     def learner(self) -> TDLearner:
         """The state's :class:`~iql_torch.learn.TDLearner` (pending updates, chains)."""
-        return self.build().learner
+        return self.start().learner
 
     @property
     def steps_done(self) -> int:
-        """Lockstep steps taken by the torch loop (0 before it and after a native run)."""
+        """Lockstep steps taken so far."""
         return 0 if self.state is None else self.state.steps_done
 
     @property
     def wall_time(self) -> float:
-        """Seconds of training so far (a native run's own time)."""
-        if self.native_result is not None:
-            return self.native_result.wall_time
+        """Seconds of training so far."""
         return 0.0 if self.state is None else self.state.wall_time
 
     # -- one implementation of the episode boundary -------------------------------
@@ -269,11 +260,11 @@ class TorchLoop(SyncFreeBlocks):
 
         Example:
             >>> p = GridProblem.build(torch.zeros(2, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 1))
-            >>> t = TorchLoop(p, "cql", backend="torch"); t.step()
+            >>> t = TorchLoop(p, "cql"); t.step()
             >>> t.steps_done, t.state.counter.tolist()
             (1, [1])
         """
-        s = self.build()
+        s = self.start()
         self._step()
         s.steps_done += 1
         if self.sync_every == 0:
@@ -322,34 +313,73 @@ class TorchLoop(SyncFreeBlocks):
         done = act & (term | trunc)
         s.phase.masked_fill_(done, ENDED).masked_fill_(done & term, ENDED_AT_GOAL)
 
-    def run(self, max_steps: int | None = None, progress: Callable[["TorchLoop"], None] | None = None,
+    def run(self, max_steps: int | None = None, progress: "Callable[[float, str], None] | None" = None,
             check_every: int = CHECK_EVERY) -> TrainResult:
-        """Train until every env has finished (or ``max_steps`` lockstep steps).
+        """Train until every env has finished (or ``max_steps`` lockstep steps); the :meth:`result`.
 
-        A fresh run to the end goes to the backend :func:`~iql_torch.train.resolve_backend`
-        picks (``auto``: native on the CPU when it can run the batch; same numbers, no
-        progress calls); partial runs (``max_steps``) and resumed runs use the torch
-        loop. ``progress`` (if given) is called, and ``time_limit`` checked, every ``check_every`` torch steps.
+        ``progress(fraction, text)`` (if given) is called, and ``time_limit`` checked, every
+        ``check_every`` steps.
 
         Example:
             >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
-            >>> t = TorchLoop(p, "iql", TrainSettings(max_episodes=30), backend="torch")
+            >>> t = TorchLoop(p, "iql", TrainSettings(max_episodes=30))
             >>> _ = t.run(max_steps=10); t.steps_done, t.done
             (10, False)
             >>> t.run().greedy.reached.tolist(), t.done
             ([True], True)
         """
-        if self.native_result is not None and max_steps is None:
-            return self.native_result
-        if self.steps_done == 0 and max_steps is None and resolve_backend(self.backend, self.problem, self.rules) == "native":
-            self.native_result = train_native(self.problem, self.configs, self.settings, self.seed, self.rules)
-            return self.native_result
-        self.advance(max_steps, progress, check_every)
+        self.run_steps(max_steps, progress, check_every)
         return self.result()
 
-    def advance(self, max_steps: int | None = None, progress: Callable[["TorchLoop"], None] | None = None,
-                check_every: int = CHECK_EVERY) -> int:
-        """:meth:`run` without the final :meth:`result` (the torch loop only); returns the steps taken.
+    def advance(self, episodes: int) -> bool:
+        """Step until every env still learning has run ``episodes`` more episodes than the
+        slowest one had (or has finished, or the time limit passed); whether all are done.
+
+        The host loop checks after every step, so the slowest env stops exactly there; faster
+        envs may run more in the meantime. The numbers do not depend on where a run is cut
+        (each env's random stream is keyed by its own step counter).
+
+        Example:
+            >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2))
+            >>> t = TorchLoop(p, "cql", TrainSettings(max_episodes=20))
+            >>> t.advance(3), int(t.tracker.episodes_run[0]) >= 3
+            (False, True)
+        """
+        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+            raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+        target = self._frontier() + episodes
+        while not self.done and not self.time_cut and self._frontier() < target:
+            self.run_steps(max(self.sync_every, 1))
+        return self.done
+
+    def _frontier(self) -> int:
+        """Episodes run by the slowest env still learning (the budget when none is)."""
+        tr = self.start().tracker
+        left = ~tr.finished
+        return int(tr.episodes_run[left].min()) if bool(left.any()) else self.settings.max_episodes
+
+    def progress(self) -> tuple[float, str]:
+        """``(fraction, text)``: the share of the run done (finished envs count 1, the others
+        episodes run / budget, or env steps / ``max_env_steps`` where more) and a line for a
+        progress bar.
+
+        Example:
+            >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
+            >>> TorchLoop(p, "iql", TrainSettings(max_episodes=4)).progress()
+            (0.0, 'runs finished 0/1, converged 0')
+        """
+        tr = self.tracker
+        e = tr.max_episodes
+        used = (tr.episode - 1).clamp(0, e).to(torch.float64) / e
+        if tr.max_env_steps is not None:  # or the share of the step budget, where more
+            used = torch.maximum(used, tr.total_steps.to(torch.float64) / tr.max_env_steps)
+        frac = torch.where(tr.finished, 1.0, used)
+        done = int(tr.finished.sum())
+        return float(frac.mean()), f"runs finished {done}/{tr.finished.numel()}, converged {int(tr.converged.sum())}"
+
+    def run_steps(self, max_steps: int | None = None, progress: "Callable[[float, str], None] | None" = None,
+                  check_every: int = CHECK_EVERY) -> int:
+        """:meth:`run` without the final :meth:`result`; returns the lockstep steps taken.
 
         The host loop (``sync_every=0``) sweeps waiting envs as :meth:`run` does, and any
         still waiting at the end. The sync-free loop books what ended at the end, and
@@ -358,18 +388,19 @@ class TorchLoop(SyncFreeBlocks):
 
         Example:
             >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
-            >>> TorchLoop(p, "iql", backend="torch", sync_every=4).advance(6)
+            >>> TorchLoop(p, "iql", sync_every=4).run_steps(6)
             6
         """
-        s = self.build()
+        s = self.start()
         start = time.perf_counter()
         self._deadline = Deadline(self.settings.time_limit, s.wall_time)
         if not self.done and self._over_time():
             return 0
+        report = None if progress is None else (lambda: progress(*self.progress()))  # noqa: E731
         if self.sync_every == 0:
-            n = self._advance_host(max_steps, progress, check_every)
+            n = self._advance_host(max_steps, report, check_every)
         else:
-            n = self._advance_sync_free(max_steps, progress, check_every)
+            n = self._advance_sync_free(max_steps, report, check_every)
         s.wall_time += time.perf_counter() - start
         return n
 
@@ -395,7 +426,7 @@ class TorchLoop(SyncFreeBlocks):
             if n % check_every == 0:
                 live = int((~s.tracker.finished).sum())
                 if progress is not None:
-                    progress(self)
+                    progress()
                 if live and self._over_time():
                     break
         if any_bt and bool(((s.phase == SWEEPING) | (s.phase == SWEPT)).any()):
@@ -419,7 +450,7 @@ class TorchLoop(SyncFreeBlocks):
             if crossed:
                 live = int((self.state.phase != FINISHED).sum())  # envs learning or sweeping
                 if progress is not None:
-                    progress(self)
+                    progress()
                 if live and self._over_time():
                     break
         # book what ended since the last booking (sweeps in progress go on in the next call)
@@ -443,27 +474,23 @@ class TorchLoop(SyncFreeBlocks):
             >>> bool(torch.equal(a.q, b.q)) and a.steps_done == b.steps_done
             True
         """
-        return {"seed": self.seed.clone(), **self.build().state_dict()}
+        return {"seed": self.seed.clone(), **self.start().state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
         """Restore :meth:`state_dict` output (keys, shapes and seeds must match this trainer's),
         in place: pinned storage stays pinned."""
         if not torch.equal(state["seed"].to(self.seed.device), self.seed):
             raise ValueError("checkpoint seeds differ from this trainer's seeds")
-        self.build().load_state_dict({k: v for k, v in state.items() if k != "seed"})
+        self.start().load_state_dict({k: v for k, v in state.items() if k != "seed"})
         self._tables.eps = None
 
     @property
     def done(self) -> bool:
         """Whether every env has finished learning (and its last sweep)."""
-        if self.native_result is not None:
-            return True
-        return bool((self.build().phase == FINISHED).all())
+        return bool((self.start().phase == FINISHED).all())
 
     def result(self) -> TrainResult:
         """Metrics of the run so far and greedy rollouts of the current Q-tables."""
-        if self.native_result is not None:
-            return self.native_result
-        s = self.build()
+        s = self.start()
         return make_result(s.q, self.configs, s.tracker, self.problem, s.cell, s.wall_time, self.settings,
                            time_cut=self.time_cut)

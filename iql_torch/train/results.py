@@ -15,6 +15,7 @@ Example:
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import Iterable
 
 import torch
 
@@ -43,12 +44,17 @@ class TrainResult:
         wall_time: seconds of training (without the final rollout).
         settings: the run's :class:`~iql_torch.train.TrainSettings` as a dict.
         time_cut: whether the time limit stopped the run (``settings["time_limit"]``).
+        backend: the loop that trained it, ``"torch"`` or ``"native"``.
+        chunk_times: ``[(env indices, seconds), ...]``, one per sub-batch trained on its
+            own (one entry when the batch ran as one run; empty if not recorded).
+        stopped: the run was stopped before its end (a checkpoint's ``stop_after``): the
+            result of the state so far, which its checkpoint continues.
 
     Example:
         >>> from iql_torch.world import GridProblem
         >>> from iql_torch.train import TorchLoop
         >>> p = GridProblem.build(torch.zeros(2, 2, dtype=torch.bool), starts=(0, 0), goals=(1, 1))
-        >>> r = TorchLoop(p, "iql", TrainSettings(max_episodes=5), backend="torch").run()
+        >>> r = TorchLoop(p, "iql", TrainSettings(max_episodes=5)).run()
         >>> r.algos, sorted(r.metrics)[:3], r.q.shape
         (['iql'], ['converged', 'converged_episode', 'episodes'], torch.Size([1, 4, 8]))
     """
@@ -60,10 +66,56 @@ class TrainResult:
     wall_time: float
     settings: dict = field(default_factory=dict)
     time_cut: bool = False
+    backend: str = "torch"
+    chunk_times: list = field(default_factory=list)
+    stopped: bool = False
+
+    def wall_per_env(self, index: Iterable[int]) -> float:
+        """Seconds per env over envs ``index``: their sub-batches' time, shared out per env.
+
+        With one sub-batch this is the batch's time / B for every env (amortized).
+
+        Example:
+            >>> r = TrainResult(None, [], {}, None, 3.0, chunk_times=[([0, 1], 1.0), ([2, 3], 2.0)])
+            >>> r.wall_per_env([2, 3]), r.wall_per_env([0])
+            (1.0, 0.5)
+        """
+        want = set(int(i) for i in index)
+        t = n = 0.0
+        for envs, secs in self.chunk_times:
+            k = len(want.intersection(envs))
+            if k:
+                t += secs * k / len(envs)
+                n += k
+        return t / n if n else float("nan")
+
+    def own_wall_per_env(self, index: Iterable[int]) -> float | None:
+        """Seconds per env of envs ``index`` when they were trained on their own, else None.
+
+        "On their own": every sub-batch holding one of them holds none of the other envs;
+        the result is then those sub-batches' time / the envs (a measured time). None when
+        they shared a sub-batch with other envs (e.g. one batched run of several
+        algorithms), where only the amortized :meth:`wall_per_env` is known.
+
+        Example:
+            >>> r = TrainResult(None, [], {}, None, 3.0, chunk_times=[([0, 1, 2, 3], 3.0)])
+            >>> r.own_wall_per_env([0, 1]), r.own_wall_per_env([0, 1, 2, 3])
+            (None, 0.75)
+        """
+        want = set(int(i) for i in index)
+        t = 0.0
+        for envs, secs in self.chunk_times:
+            hit = want.intersection(envs)
+            if hit and len(hit) != len(envs):
+                return None
+            if hit:
+                t += secs
+        return t / len(want) if want else None
 
 
 def make_result(q, configs, tracker, problem: GridProblem, cell, wall_time: float,
-                settings: TrainSettings, copy: bool = True, time_cut: bool = False) -> TrainResult:
+                settings: TrainSettings, copy: bool = True, time_cut: bool = False,
+                backend: str = "torch") -> TrainResult:
     """Assemble a :class:`TrainResult` (shared by every driver, so all report alike).
 
     ``tracker`` is an :class:`~iql_torch.learn.EpisodeTracker` or anything with
@@ -72,7 +124,7 @@ def make_result(q, configs, tracker, problem: GridProblem, cell, wall_time: floa
     driver-independent choice). ``copy=False`` hands the given tensors over instead of
     cloning them (a driver whose state ends with the run). ``time_cut``: the time limit
     stopped the run; with ``settings.time_limit`` the metric ``time_limited`` is then
-    the envs not ``tracker.finished`` (else all False).
+    the envs not ``tracker.finished`` (else all False). ``backend``: the loop's name.
 
     Example:
         >>> from iql_torch.learn import EpisodeTracker, resolve_algos
@@ -105,4 +157,5 @@ def make_result(q, configs, tracker, problem: GridProblem, cell, wall_time: floa
     if bool((start < 0).any()):
         start = torch.where(start < 0, problem.start_candidates.to(torch.int8).argmax(-1), start)
     greedy = greedy_paths(q, problem, start)
-    return TrainResult(keep(q), [c.name for c in configs], m, greedy, wall_time, asdict(settings), time_cut)
+    return TrainResult(keep(q), [c.name for c in configs], m, greedy, wall_time, asdict(settings), time_cut, backend,
+                       [(list(range(problem.batch)), wall_time)])

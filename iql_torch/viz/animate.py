@@ -208,19 +208,18 @@ class Snapshot:
         return f"Snapshot(episodes={self.episodes}, q={tuple(self.q.shape)})"
 
 
-def learning_snapshots(problem: GridProblem, configs, settings: TrainSettings | None = None, seeds=0, env: int = 0,
+def learning_snapshots(problem: GridProblem, algos, settings: TrainSettings | None = None, seed=0, env: int = 0,
                        every: int = 50, backend: str = "auto") -> list[Snapshot]:
     """Q-tables of env ``env`` after 0, N, 2N, ... episodes and at its end (``every`` = N).
 
-    Trains env ``env`` of the batch alone, again, with its own config and seed (``configs``
-    and ``seeds`` as for :class:`~iql_torch.train.TorchLoop`, for the whole batch): its
-    numbers are those it had in the batch. On the native backend a snapshot is taken
-    exactly every N episodes; on the torch loop after the first step at which N more
-    episodes have ended (the snapshot's ``episodes`` says which).
+    Trains env ``env`` of the batch alone, again, with its own config and seed (``algos``
+    and ``seed`` as for :func:`~iql_torch.train.train_tabular`, for the whole batch): its
+    numbers are those it had in the batch. Either loop (:class:`~iql_torch.train.TrainLoop`)
+    is advanced N episodes at a time.
 
     Example:
         >>> p = GridProblem.build(torch.zeros(3, 3, dtype=torch.bool), starts=(0, 0), goals=(2, 2), batch_size=2)
-        >>> snaps = learning_snapshots(p, ["cql", "iql"], TrainSettings(max_episodes=30), seeds=0, env=1, every=10)
+        >>> snaps = learning_snapshots(p, ["cql", "iql"], TrainSettings(max_episodes=30), seed=0, env=1, every=10)
         >>> [s.episodes for s in snaps][:3], tuple(snaps[-1].q.shape)
         ([0, 10, 20], (9, 8))
     """
@@ -228,27 +227,16 @@ def learning_snapshots(problem: GridProblem, configs, settings: TrainSettings | 
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ValueError(f"every must be an int >= 1 (episodes between snapshots), got {every!r}")
     settings = settings or TrainSettings()
-    cfg = [resolve_algos(configs, problem.batch)[b]]
-    seed = [int(per_env_seeds(seeds, problem.batch)[b])]
+    cfg = [resolve_algos(algos, problem.batch)[b]]
+    one_seed = [int(per_env_seeds(seed, problem.batch)[b])]
     sub = subset_problem(problem, [b]).to("cpu")
-    used = resolve_backend(backend, sub)
-    snaps = []
-    if used == "native":
-        run = NativeLoop(sub, cfg, settings, seed)
-        snaps.append(Snapshot(0, run.q[0].clone()))
-        while not run.done:
-            run.advance(every)
-            snaps.append(Snapshot(int(run.episodes_run[0]), run.q[0].clone()))
-        return snaps
-    trainer = TorchLoop(sub, cfg, settings, seed=seed, backend="torch")
-    snaps.append(Snapshot(0, trainer.q[0].clone()))
-    mark = every
-    while not trainer.done:
-        trainer.advance(1)
-        done = int(trainer.tracker.episodes_run[0])
-        if done >= mark or trainer.done:
-            snaps.append(Snapshot(done, trainer.q[0].clone()))
-            mark = (done // every + 1) * every
+    loop = NativeLoop(sub, cfg, settings, one_seed) if resolve_backend(backend, sub) == "native" else \
+        TorchLoop(sub, cfg, settings, seed=one_seed)
+    loop.start()
+    snaps = [Snapshot(0, loop.q[0].clone())]
+    while not loop.done:
+        loop.advance(every)
+        snaps.append(Snapshot(int(loop.episodes_run[0]), loop.q[0].clone()))
     return snaps
 
 
