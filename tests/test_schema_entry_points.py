@@ -71,3 +71,11 @@ def test_the_new_field_is_a_sweep_axis_that_reaches_each_shards_config():
     assert str(e.value) == f"s.toml: key 'temperature': {MESSAGE}"
     with pytest.raises(ConfigError, match="unknown key 'temperature'"):
         parse_sweep({"maps": ["shipped:empty-8-8"], "temperature": 2.0}, "s.toml")
+
+
+def test_every_declared_sweepable_learner_setting_is_an_axis():
+    spec = parse_sweep({"maps": ["shipped:empty-8-8"], "rows": 1, "planning_steps": [0, 3], "q_init": "octile"})
+    shards = plan_shards(spec)
+    assert [(s.settings["config"]["planning_steps"], s.settings["config"]["q_init"]) for s in shards] == \
+        [(0, "octile"), (3, "octile")]
+    assert [s.overrides for s in shards] == [{"planning_steps": 0}, {"planning_steps": 3}]

@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 from iql_torch.core.numeric import float32_problem
 
-__all__ = ["INT64_MIN", "INT64_MAX", "Opt", "int_value", "float_value", "q_init_value", "shaping_value", "choice_value", "xy_value",
+__all__ = ["INT64_MIN", "INT64_MAX", "Opt", "int_value", "float_value", "choice_value", "xy_value",
            "names_value", "indices_value", "str_value", "path_value", "pool_value", "device_value", "bool_value",
            "neural_value", "spec_value"]
 
@@ -88,32 +88,6 @@ def float_value(lo: float | None = None, hi: float | None = None, lo_open: bool 
     conv.__name__ = "float"
     conv.kind = "float"
     return conv
-
-
-def q_init_value(v):
-    """``--q-init``: ``octile``, ``exact``, ``zero`` (0.0) or a finite number (a number or a name in config files)."""
-    if isinstance(v, str) and v.strip().lower() in ("octile", "exact", "zero"):
-        return 0.0 if v.strip().lower() == "zero" else v.strip().lower()
-    try:
-        return float_value()(v)
-    except argparse.ArgumentTypeError as e:
-        if "float32" in str(e):  # a number, but one float32 cannot hold
-            raise
-        raise argparse.ArgumentTypeError(f"expected octile, exact, zero or a finite number, got {v!r}") from None
-
-
-def shaping_value(v):
-    """``--shaping``: ``none`` (None, off), ``octile`` or ``exact`` (None also in config files).
-
-    Example:
-        >>> shaping_value("octile"), shaping_value("none"), shaping_value(None)
-        ('octile', None, None)
-    """
-    if v is None:
-        return None
-    if isinstance(v, str) and v.strip().lower() in ("none", "octile", "exact"):
-        return None if v.strip().lower() == "none" else v.strip().lower()
-    raise argparse.ArgumentTypeError(f"expected none, octile or exact, got {v!r}")
 
 
 def choice_value(*choices: str):
