@@ -26,34 +26,34 @@ import torch
 __all__ = ["fixed_passes", "channel_max"]
 
 
-def _first_index(buf: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """uint8 [N, H, W]: the first channel of ``buf`` [N, C, H, W] at its max ``v`` (no NaN): the run of channels below.
+def _first_index(buf: torch.Tensor, v: torch.Tensor, dim: int) -> torch.Tensor:
+    """uint8: the first channel (dim ``dim``) of ``buf`` at its max ``v`` (no NaN): the run of channels below it.
 
     (The comparison written as 0/1 floats: on the CPU about three times faster than into bools.)"""
-    below = torch.lt(buf, v.unsqueeze(1), out=torch.empty_like(buf))
-    run = below[:, 0].clone()
+    below = torch.lt(buf, v.unsqueeze(dim), out=torch.empty_like(buf))
+    run = below.select(dim, 0).clone()
     idx = run.clone()
-    for c in range(1, buf.shape[1] - 1):
-        run *= below[:, c]
+    for c in range(1, buf.shape[dim] - 1):
+        run *= below.select(dim, c)
         idx += run
     return idx.to(torch.uint8)
 
 
-def _first_max(buf: torch.Tensor, v: torch.Tensor, idx: torch.Tensor | None) -> None:
-    """``v, idx = buf.max(1)`` (values [N, H, W]; the first best channel, uint8 [N, H, W]) for ``buf`` without NaN.
+def _first_max(buf: torch.Tensor, v: torch.Tensor, idx: torch.Tensor | None, dim: int) -> None:
+    """``v, idx = buf.max(dim)`` (the first best channel, uint8) for ``buf`` without NaN, into ``v`` and ``idx``.
 
     Faster on the CPU than ``max`` with indices: ``amax``, then :func:`_first_index` if ``idx``
     is given, or to read a zero back (``amax`` may return either zero of a tie of 0.0 and -0.0,
     ``max`` the first)."""
-    torch.amax(buf, 1, out=v)
-    zero = bool((v == 0).any())
+    torch.amax(buf, dim, out=v)
+    zero = bool(v.abs().amin() == 0)
     if idx is None and not zero:
         return
-    first = _first_index(buf, v)
+    first = _first_index(buf, v, dim)
     if idx is not None:
         idx.copy_(first)
     if zero:
-        torch.gather(buf, 1, first.long().unsqueeze(1), out=v.unsqueeze(1))
+        torch.gather(buf, dim, first.long().unsqueeze(dim), out=v.unsqueeze(dim))
 
 
 class _FirstMax(torch.autograd.Function):
@@ -62,7 +62,7 @@ class _FirstMax(torch.autograd.Function):
     @staticmethod
     def forward(ctx, q):
         v = q.new_empty(q.shape[0], *q.shape[2:])
-        _first_max(q, v, None)
+        _first_max(q, v, None, 1)
         ctx.save_for_backward(q, v)
         return v
 
@@ -70,7 +70,7 @@ class _FirstMax(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, g):
         q, v = ctx.saved_tensors
-        return torch.zeros_like(q).scatter_(1, _first_index(q, v).long().unsqueeze(1), g.unsqueeze(1))
+        return torch.zeros_like(q).scatter_(1, _first_index(q, v, 1).long().unsqueeze(1), g.unsqueeze(1))
 
 
 def channel_max(q: torch.Tensor) -> torch.Tensor:
@@ -80,46 +80,48 @@ def channel_max(q: torch.Tensor) -> torch.Tensor:
         >>> channel_max(torch.tensor([[[[1.0]], [[3.0]], [[3.0]]]])).tolist()
         [[[3.0]]]
     """
-    if q.device.type != "cpu" or q.shape[1] > 255 or bool(q.amax().isnan()):  # (amax carries a NaN)
+    if q.device.type != "cpu" or q.shape[1] > 255 or not q.numel() or bool(q.amax().isnan()):  # (amax carries NaN)
         return q.max(1).values
     if torch.is_grad_enabled() and q.requires_grad:
         return _FirstMax.apply(q)
     v = q.new_empty(q.shape[0], *q.shape[2:])
-    _first_max(q, v, None)
+    _first_max(q, v, None, 1)
     return v
 
 
 def _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, keep):
-    """The passes' forward: V [N, H, W] after ``passes`` passes from ``pad_value``; the arg-max of each if ``keep``."""
+    """The passes' forward: V [N, H, W] after ``passes`` passes from ``pad_value``; the arg-max of each if ``keep``
+    (uint8 or int64 [passes, H, W, N]: the passes run with the batch last, where the shifted reads are contiguous)."""
     N, n_act, H, W = q_act.shape
     C = n_act + (0 if q_rest is None else q_rest.shape[1])
-    buf = q_act.new_empty(N, C, H, W)
+    qa = q_act.permute(1, 2, 3, 0).contiguous()  # [A, H, W, N]
+    buf = q_act.new_empty(C, H, W, N)
     if q_rest is not None:  # the channels past the moves read no V: the same in every pass
-        buf[:, n_act:] = q_rest
-    vp = q_act.new_empty(N, H + 2, W + 2)
+        buf[n_act:] = q_rest.permute(1, 2, 3, 0)
+    vp = q_act.new_empty(H + 2, W + 2, N)
     vp.copy_(pad_value.expand_as(vp))  # V before the first pass, and off the map with "pad"
     vd = torch.empty_like(vp)
-    v = q_act.new_empty(N, H, W)
+    v = q_act.new_empty(H, W, N)
     # finite Q_R and pad (the channels past the moves may be -inf) keep every candidate finite or +inf: no NaN
-    fast = q_act.device.type == "cpu" and C <= 255
+    fast = q_act.device.type == "cpu" and C <= 255 and q_act.numel() > 0
     if fast:  # (aminmax and amax carry a NaN)
-        ends = torch.stack((*torch.aminmax(q_act), pad_value.to(q_act.dtype).reshape(())))
+        ends = torch.stack((*torch.aminmax(qa), pad_value.to(q_act.dtype).reshape(())))
         fast = bool(torch.isfinite(ends).all()) and (q_rest is None or not bool(q_rest.amax().isnan()))
-    idx = torch.empty(passes if keep else int(not fast), N, H, W, dtype=torch.uint8 if fast else torch.int64,
+    idx = torch.empty(passes if keep else int(not fast), H, W, N, dtype=torch.uint8 if fast else torch.int64,
                       device=q_act.device)
     for t in range(passes):
         torch.mul(vp, discount, out=vd)
         for c, (i, j) in enumerate(targets):
-            torch.add(q_act[:, c], vd[:, i:i + H, j:j + W], out=buf[:, c])
+            torch.add(qa[c], vd[i:i + H, j:j + W], out=buf[c])
         if fast:
-            _first_max(buf, v, idx[t] if keep else None)
+            _first_max(buf, v, idx[t] if keep else None, 0)
         else:
-            torch.max(buf, 1, out=(v, idx[t if keep else 0]))
-        vp[:, 1:-1, 1:-1] = v
+            torch.max(buf, 0, out=(v, idx[t if keep else 0]))
+        vp[1:-1, 1:-1] = v
         if boundary == "frame":  # replicate padding (rows, then columns: the corners too)
+            vp[0], vp[-1] = vp[1], vp[-2]
             vp[:, 0], vp[:, -1] = vp[:, 1], vp[:, -2]
-            vp[:, :, 0], vp[:, :, -1] = vp[:, :, 1], vp[:, :, -2]
-    return v, (idx if keep else None)
+    return v.permute(2, 0, 1).contiguous(), (idx if keep else None)
 
 
 class _FixedPasses(torch.autograd.Function):
@@ -136,32 +138,33 @@ class _FixedPasses(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_v):
         idx, targets, d = ctx.idx, ctx.targets, ctx.discount
-        P, N, H, W = idx.shape
-        n_act, HW, Wp = len(targets), H * W, W + 2
-        C, dummy = n_act + ctx.n_rest, (H + 2) * Wp  # a channel past the moves sends V's gradient nowhere
-        cell = (torch.arange(H, device=idx.device).view(H, 1) * Wp + torch.arange(W, device=idx.device)).view(1, HW)
-        shift = torch.tensor([i * Wp + j for i, j in targets] + [0] * ctx.n_rest, device=idx.device).view(C, 1)
-        into = torch.where(torch.arange(C, device=idx.device).view(C, 1) < n_act, cell + shift, dummy)
-        into = into.view(-1)  # [C x HW]: channel c's V cell of each cell, in padded V (the dummy past them)
-        flat = (torch.arange(HW, device=idx.device)).view(1, 1, HW)
-        g_q = g_v.new_zeros(N, C, HW)
-        g_vp = g_v.new_empty(N, dummy + 1)
-        g = g_v.reshape(N, 1, HW)
+        P, H, W, N = idx.shape
+        n_act, L, Wp, dev = len(targets), H * W * N, W + 2, idx.device
+        C, dummy = n_act + ctx.n_rest, (H + 2) * Wp * N  # a channel past the moves sends V's gradient nowhere
+        # into[c, (h, w, n)]: where channel c reads V in the padded [H + 2, W + 2, N] (the dummy past the moves)
+        cell = (torch.arange(H, device=dev).view(H, 1) * Wp + torch.arange(W, device=dev)).view(1, H, W, 1)
+        shift = torch.tensor([i * Wp + j for i, j in targets], device=dev).view(n_act, 1, 1, 1)
+        into = torch.full((C, H, W, N), dummy, dtype=torch.int64, device=dev)
+        into[:n_act] = (cell + shift) * N + torch.arange(N, device=dev)
+        into = into.view(C, L)
+        g_q = g_v.new_zeros(C, L)
+        g_vp = g_v.new_empty(dummy + 1)
+        g = g_v.permute(1, 2, 0).reshape(1, L)
         for t in range(P - 1, -1, -1):
-            won = idx[t].view(N, 1, HW).long()
-            g_q.scatter_add_(1, won, g)
+            won = idx[t].view(1, L).long()
+            g_q.scatter_add_(0, won, g)
             if t == 0:  # the first pass reads the constant pad_value
                 break
             g_vp.zero_()
-            g_vp.scatter_add_(1, torch.take(into, won * HW + flat).view(N, HW), g.view(N, HW) * d)
-            gp = g_vp[:, :dummy].view(N, H + 2, Wp)
+            g_vp.scatter_add_(0, torch.gather(into, 0, won).view(L), g.view(L) * d)
+            gp = g_vp[:dummy].view(H + 2, Wp, N)
             if ctx.boundary == "frame":  # replicate padding's backward: the ring folds onto the edge cells
+                gp[1] += gp[0]
+                gp[-2] += gp[-1]
                 gp[:, 1] += gp[:, 0]
                 gp[:, -2] += gp[:, -1]
-                gp[:, :, 1] += gp[:, :, 0]
-                gp[:, :, -2] += gp[:, :, -1]
-            g = gp[:, 1:-1, 1:-1].reshape(N, 1, HW)
-        g_q = g_q.view(N, C, H, W)
+            g = gp[1:-1, 1:-1].reshape(1, L)
+        g_q = g_q.view(C, H, W, N).permute(3, 0, 1, 2)
         return g_q[:, :n_act], (g_q[:, n_act:] if ctx.n_rest else None), None, None, None, None, None
 
 
