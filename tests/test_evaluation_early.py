@@ -64,3 +64,12 @@ def test_early_stops_give_the_full_cap_rollouts_rows():
     for r in early["rows"]:  # each optimum is the planner's own for the row
         grid = MapPoolEnv("random:7x7:0.2", 1, seed=5 + r["row"]).problem.obstacles[0]
         assert r["optimum"] == float(shortest_path_lengths(grid, [r["start"]], [r["goal"]])[0])
+
+
+def test_pool_optimum_is_the_planners_length_of_each_draw():
+    from iql_torch.rl import pool_optimum
+    got = pool_optimum("random:6x6:0.2", episodes=5, seed=2)
+    env = MapPoolEnv("random:6x6:0.2", 5, seed=2)
+    xy = [(int(c) % 6, int(c) // 6) for c in env.state.cell], [(int(c) % 6, int(c) // 6) for c in env.state.goal]
+    want = torch.cat([shortest_path_lengths(env.problem.obstacles[i], [xy[0][i]], [xy[1][i]]) for i in range(5)])
+    assert torch.equal(got, want)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from iql_torch.world import shortest_path_lengths
+from iql_torch.world import row_path_lengths, shortest_path_lengths
 
 from .env import GridWorldEnv
 from .pool_env import MapPoolEnv
@@ -145,10 +145,10 @@ def evaluate_greedy(grid_map, pairs, policy, *, max_steps: int, n_actions: int =
 def _optimum(env: MapPoolEnv) -> torch.Tensor:
     """float64 [B]: the planner's shortest path length of each env's current map, start and goal."""
     p, w = env.problem, env.width
-    obstacles, start, goal = p.obstacles.cpu(), env.state.cell.cpu(), env.state.goal.cpu()
     xy = lambda c: (int(c) % w, int(c) // w)  # noqa: E731
-    return torch.cat([shortest_path_lengths(obstacles[i], [xy(start[i])], [xy(goal[i])], diagonal=p.n_actions == 8,
-                                            corner_cutting=p.tables.corner_cutting) for i in range(p.batch)])
+    return row_path_lengths(p.obstacles.cpu(), [xy(c) for c in env.state.cell.cpu()],
+                            [xy(c) for c in env.state.goal.cpu()], diagonal=p.n_actions == 8,
+                            corner_cutting=p.tables.corner_cutting)
 
 
 def pool_optimum(pool, *, episodes: int, seed) -> torch.Tensor:
