@@ -42,7 +42,7 @@ from typing import Any, Callable, Mapping
 
 from .numeric import float32_problem
 
-__all__ = ["SettingError", "Spec", "Option", "setting", "specs", "spec_of", "key_of", "check_value", "check_fields",
+__all__ = ["SettingError", "Spec", "Option", "setting", "specs", "spec_of", "key_of", "from_keys", "check_value", "check_fields",
            "cli_options", "check_table", "check_axis", "describe"]
 
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
@@ -218,6 +218,26 @@ def key_of(cls, name: str) -> str:
     """
     spec = spec_of(cls, name)
     return spec.flag[2:].replace("-", "_") if spec.flag else name
+
+
+def from_keys(cls, values: Mapping[str, Any]):
+    """An instance of ``cls`` from the command-line settings among ``values`` (by key: ``episodes``
+    for ``max_episodes``); the fields not given, and those the command line does not offer, at
+    their defaults.
+
+    Example:
+        >>> from dataclasses import make_dataclass
+        >>> C = make_dataclass("C", [("max_episodes", int, setting(9, help="n", flag="--episodes")),
+        ...                          ("p", float, setting(0.5, help="p"))])
+        >>> from_keys(C, {"episodes": 3, "seed": 7})
+        C(max_episodes=3, p=0.5)
+    """
+    given = {}
+    for name, (spec, _) in specs(cls).items():
+        key = key_of(cls, name)
+        if spec.cli and key in values:
+            given[name] = values[key]
+    return cls(**given)
 
 
 def _got(v, text: bool) -> str:

@@ -55,5 +55,5 @@ from .sweep import RAY_ABSENT_NOTE, RAY_MISSING, SweepResult, default_ray, impor
 from .sweep_table import TABLE_COLUMNS_SWEEP, check_shard_rows, format_sweep_summary, read_table, summarise_sweep
 from .sweep_spec import HYPER_KEYS, ROW_SEED_STRIDE, SHARD_FORMAT, Shard, SweepSpec, load_sweep, parse_sweep, plan_shards, shard_id
 from .settings import (DEFAULT_ALPHA, LEARNER_OPTIONS, MAIN_ALGOS, PAPER_TABLE1, RESULT_KEYS, ReproduceSettings,
-                       dataclass_defaults)
+                       dataclass_defaults, settings_record)
 from .tables import TABLE_COLUMNS, csv_text, format_table, markdown_report, plural, table_rows

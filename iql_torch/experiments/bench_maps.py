@@ -9,7 +9,7 @@ the goal and when the stop rule fired; overall, the success rate and the mean re
 optimality gap ``octile / optimum - 1`` over the successful rows.
 
 Example:
-    >>> res = run_bench(map_spec="empty-8-8", rows=3, episodes=400)
+    >>> res = run_bench(map_spec="empty-8-8", rows=3, train=TrainSettings(max_episodes=400))
     >>> res["overall"]["rows"], [r["optimum_matches_scen"] for r in res["rows"]]
     (3, [True, True, True])
 """
@@ -21,15 +21,16 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from iql_torch.learn import AlgoConfig
 from iql_torch.train import TrainSettings, check_run_size, train_tabular
 from iql_torch.world import GridProblem, load_scenarios, path_length, scenario_file_beside, shortest_path_lengths
 
 from .inputs import map_spec_for_scen, resolve_map, resolve_scen
 from .outputs import environment_info
 from .run import algo_configs
-from .settings import ReproduceSettings, dataclass_defaults
+from .settings import LEARNER_OPTIONS, ReproduceSettings, dataclass_defaults, settings_record
 
-_DEFAULTS = dataclass_defaults(ReproduceSettings)  # episodes, repeat, alpha, gamma, q_init, ... as reproduce's
+_DEFAULTS = dataclass_defaults(ReproduceSettings)  # the run options (reward, device, backend, capture) as reproduce's
 
 __all__ = ["resolve_bench_inputs", "run_bench", "format_bench", "scenario_warnings"]
 
@@ -72,25 +73,16 @@ def run_bench(
     scen=None,
     rows: int = 10,
     algo: str = "iql",
-    episodes: int = _DEFAULTS["episodes"],
     seed: int = 0,
     *,
-    repeat: int = _DEFAULTS["repeat"],
-    alpha: float = _DEFAULTS["alpha"],
-    gamma: float = _DEFAULTS["gamma"],
-    q_init: "float | str" = _DEFAULTS["q_init"],
-    shaping: "str | None" = _DEFAULTS["shaping"],
-    trace_lambda: float = _DEFAULTS["trace_lambda"],
-    planning_steps: int = _DEFAULTS["planning_steps"],
-    planning: str = _DEFAULTS["planning"],
-    max_env_steps: "int | None" = _DEFAULTS["max_env_steps"],
-    time_limit: "float | None" = _DEFAULTS["time_limit"],
+    learner: "AlgoConfig | None" = None,
+    train: "TrainSettings | None" = None,
     reward: str = _DEFAULTS["reward"],
     max_steps: int | None = None,
     device: str = _DEFAULTS["device"],
     backend: str = _DEFAULTS["backend"],
-    progress: "Callable[[float, str], None] | None" = None,
     capture: str = _DEFAULTS["capture"],
+    progress: "Callable[[float, str], None] | None" = None,
     strict: bool = False,
     keep_paths: bool = False,
     first_row: int = 0,
@@ -104,25 +96,25 @@ def run_bench(
     ``mean_gap`` over the trained rows, ...). A row whose start is its goal is solved
     trivially (0 moves, ``trained`` False) and not trained. ``strict``: any warning is a
     ValueError, before training. ``first_row``: start at this 0-based row (row i still uses seed
-    ``seed + i``, so a row's numbers do not depend on where a run starts). ``overrides``: fields of
-    :class:`~iql_torch.learn.AlgoConfig` set after ``alpha``, ``gamma`` and ``q_init`` (e.g.
-    ``{"eps_final": 0.01, "schedule": {"eps0": 0.5}}``). ``shaping``, ``trace_lambda``,
-    ``planning_steps`` and ``planning`` are AlgoConfig fields too; ``max_env_steps`` (per row)
-    and ``time_limit`` (seconds, the whole batch) are budgets beside ``episodes`` (see
-    :class:`~iql_torch.train.TrainSettings`). The hyperparameters default to
-    :class:`~iql_torch.experiments.ReproduceSettings`' (which reads them from the config
-    dataclasses). ``keep_paths`` adds ``paths``: each row's greedy path as (x, y) cells
-    (``[start]`` for a trivial row; not JSON output, for figures).
+    ``seed + i``, so a row's numbers do not depend on where a run starts). ``learner``: an
+    :class:`~iql_torch.learn.AlgoConfig` whose command-line settings (``alpha``, ``gamma``,
+    ``q_init``, ``shaping``, ``trace_lambda``, ``planning_steps``, ``planning``, ...) the named
+    ``algo`` takes, alpha rescaled as :func:`~iql_torch.experiments.algo_configs` does (None: the
+    defaults); ``train``: the budgets and the stop rule, a :class:`~iql_torch.train.TrainSettings`
+    (None: its defaults); ``overrides``: more AlgoConfig fields set after those (e.g.
+    ``{"eps_final": 0.01, "schedule": {"eps0": 0.5}}``). ``keep_paths`` adds ``paths``: each
+    row's greedy path as (x, y) cells (``[start]`` for a trivial row; not JSON output, for figures).
 
     Example:
-        >>> res = run_bench(map_spec="empty-8-8", rows=2, episodes=200)
+        >>> res = run_bench(map_spec="empty-8-8", rows=2, train=TrainSettings(max_episodes=200))
         >>> [(r["start"], r["goal"], r["optimum"], r["reached"]) for r in res["rows"]]
         [([0, 0], [1, 0], 1.0, True), ([5, 3], [5, 6], 3.0, True)]
         >>> res["overall"]["success_rate"], res["map"]["scen"]
         (1.0, 'shipped:empty-8-8')
     """
-    for name, v in (("rows", rows), ("episodes", episodes), ("seed", seed), ("repeat", repeat), ("max_steps", max_steps),
-                    ("first_row", first_row)):
+    learner = AlgoConfig() if learner is None else learner
+    train = TrainSettings() if train is None else train
+    for name, v in (("rows", rows), ("seed", seed), ("max_steps", max_steps), ("first_row", first_row)):
         if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not -(2**63) <= v < 2**63):
             raise ValueError(f"{name} must be an integer in the int64 range, got {v!r}")
     if rows < 1:
@@ -142,12 +134,11 @@ def run_bench(
     n = len(sc)
     starts = [s.start for s in sc]
     goals = [s.goal for s in sc]
-    budget = TrainSettings(max_episodes=episodes, repeat=repeat, max_env_steps=max_env_steps, time_limit=time_limit)
-    one = algo_configs([algo], alpha, gamma, q_init, shaping=shaping, trace_lambda=trace_lambda,
-                       planning_steps=planning_steps, planning=planning)
+    shared = {k: getattr(learner, k) for k in ("alpha", "gamma", "q_init", *LEARNER_OPTIONS)}
+    one = algo_configs([algo], **shared)
+    one = [one[0].replace(**overrides)] if overrides else one
     check_run_size(sum(1 for a, b in zip(starts, goals) if a != b), grid_map.height * grid_map.width, 8,
-                   max_steps or 4 * grid_map.height * grid_map.width, budget,
-                   [one[0].replace(**overrides)] if overrides else one, option="--rows")  # before the optima
+                   max_steps or 4 * grid_map.height * grid_map.width, train, one, option="--rows")  # before the optima
     opt = shortest_path_lengths(grid_map, starts, goals).tolist()
     warnings, row_warn = scenario_warnings(grid_map, sc, opt, scen_source, first_row)
     if strict and warnings:
@@ -159,11 +150,7 @@ def run_bench(
     if todo:
         problem = GridProblem.build(grid_map, starts=[starts[i] for i in todo], goals=[goals[i] for i in todo],
                                     reward=reward, max_steps=max_steps, device=device)
-        cfgs = algo_configs([algo] * len(todo), alpha, gamma, q_init, shaping=shaping, trace_lambda=trace_lambda,
-                            planning_steps=planning_steps, planning=planning)
-        if overrides:
-            cfgs = [cfgs[0].replace(**overrides)] * len(todo)
-        batch = train_tabular(problem, cfgs, budget, seed=[seeds[i] for i in todo], backend=backend, progress=progress,
+        batch = train_tabular(problem, one * len(todo), train, seed=[seeds[i] for i in todo], backend=backend, progress=progress,
                               capture=None if capture == "none" else capture)  # one batch ("none": the command line's)
         g, m = batch.greedy, batch.metrics
         cap, backend_used, wall = int(problem.max_steps.max()), batch.backend, batch.wall_time
@@ -212,11 +199,8 @@ def run_bench(
     }
     out = {
         "format": "iql_torch.bench-maps/1",
-        "settings": {"algo": algo, "rows": n, "episodes": episodes, "seed": seed, "repeat": repeat, "alpha": alpha,
-                     "gamma": gamma, "q_init": q_init, "shaping": shaping, "trace_lambda": trace_lambda,
-                     "planning_steps": planning_steps, "planning": planning, "max_env_steps": max_env_steps,
-                     "time_limit": time_limit, "reward": reward, "max_steps": cap, "device": str(device),
-                     "backend": backend_used, "strict": strict},
+        "settings": {"algo": algo, "rows": n, "seed": seed, **settings_record(train), **shared, "reward": reward,
+                     "max_steps": cap, "device": str(device), "backend": backend_used, "strict": strict},
         "map": {"name": grid_map.name, "source": map_source, "scen": scen_source, "width": grid_map.width,
                 "height": grid_map.height, "blocked_fraction": grid_map.blocked_fraction},
         "warnings": warnings,

@@ -9,7 +9,8 @@ the success rate is successes / trained rows and the mean gap the mean over ever
 successful row of every map.
 
 Example:
-    >>> res = run_bench_maps("empty-8-8,empty-16-16", rows=2, episodes=200)
+    >>> from iql_torch.train import TrainSettings
+    >>> res = run_bench_maps("empty-8-8,empty-16-16", rows=2, train=TrainSettings(max_episodes=200))
     >>> [m["map"] for m in res["per_map"]], res["totals"]["trained_rows"]
     (['empty-8-8', 'empty-16-16'], 4)
     >>> res["totals"]["successes"] == sum(m["successes"] for m in res["per_map"])
@@ -72,11 +73,12 @@ def run_bench_maps(
 
     Every map and its scenario file are resolved before any training: a map without a
     scenario file is a ValueError naming it. ``progress_for(map_name)`` gives each map's
-    progress callback; ``kwargs`` go to :func:`run_bench` (``episodes``, ``seed``,
-    ``q_init``, ``backend``, ...).
+    progress callback; ``kwargs`` go to :func:`run_bench` (``seed``, ``learner``,
+    ``train``, ``backend``, ...).
 
     Example:
-        >>> res = run_bench_maps("empty-8-8", rows=2, episodes=100)
+        >>> from iql_torch.train import TrainSettings
+        >>> res = run_bench_maps("empty-8-8", rows=2, train=TrainSettings(max_episodes=100))
         >>> res["format"], len(res["maps"]), res["maps"][0]["overall"]["rows"]
         ('iql_torch.bench-maps-multi/1', 1, 2)
     """

@@ -385,10 +385,9 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
     cc, diag = p.tables.corner_cutting, p.n_actions == 8
     xy = lambda c: [int(c) % W, int(c) // W]  # noqa: E731
     rows = []
-    optima = row_path_lengths(obstacles, [xy(c) for c in start], [xy(c) for c in goal], diagonal=diag,
-                              corner_cutting=cc).tolist()  # rows on one map in a few batched searches
+    optima = row_path_lengths(obstacles, list(map(xy, start)), list(map(xy, goal)), diagonal=diag, corner_cutting=cc)
     for b in range(B):
-        s, g, opt = xy(start[b]), xy(goal[b]), optima[b]
+        s, g, opt = xy(start[b]), xy(goal[b]), float(optima[b])
         ok = bool(reached[b])
         octile = float(path_gaps(straight[b:b + 1].cpu(), diagonal[b:b + 1].cpu(), [opt])[0][0]) if ok else None
         row = int(env.map_row[b])

@@ -28,7 +28,7 @@ from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig
 from iql_torch.train import BACKENDS, CAPTURES, TrainSettings, capture_kwargs
 
 __all__ = ["PAPER_TABLE1", "DEFAULT_ALPHA", "MAIN_ALGOS", "LEARNER_OPTIONS", "RESULT_KEYS", "ReproduceSettings",
-           "dataclass_defaults"]
+           "dataclass_defaults", "settings_record"]
 
 #: the paper's Table I (its own 25x25 map, Python 3.6, one run after another)
 PAPER_TABLE1 = {
@@ -66,6 +66,16 @@ def dataclass_defaults(cls) -> dict[str, Any]:
         elif f.default_factory is not dataclasses.MISSING:
             out[f.name] = f.default_factory()
     return out
+
+
+def settings_record(obj) -> dict:
+    """The command-line settings of a declared settings object, by key: what a saved run records.
+
+    Example:
+        >>> settings_record(TrainSettings(max_episodes=50))
+        {'episodes': 50, 'repeat': 10, 'max_env_steps': None, 'time_limit': None}
+    """
+    return {key_of(type(obj), n): getattr(obj, n) for n, (s, _) in specs(obj).items() if s.cli}
 
 
 _TRAIN = dataclass_defaults(TrainSettings)
