@@ -70,6 +70,8 @@ def spread_rows(stem: str, n: int, folder: Path) -> tuple[Path, int]:
 def run(stems, learners, rows: int, max_env_steps: int | None, folder: Path, quiet: bool = False) -> list[dict]:
     """One run_bench per (map, learner); their records."""
     from iql_torch.experiments import run_bench
+    from iql_torch.learn import AlgoConfig
+    from iql_torch.train import TrainSettings
     from iql_torch.world import shipped_path
 
     out = []
@@ -79,7 +81,7 @@ def run(stems, learners, rows: int, max_env_steps: int | None, folder: Path, qui
             kw = dict(LEARNERS[label])
             t0 = time.perf_counter()
             res = run_bench(map_spec=str(shipped_path(stem)), scen=str(scen), rows=n, backend="native",
-                            max_env_steps=max_env_steps, **kw)
+                            algo=kw.pop("algo"), learner=AlgoConfig(**kw), train=TrainSettings(max_env_steps=max_env_steps))
             o = res["overall"]
             rec = {"map": stem, "learner": label, "settings": res["settings"], "overall": o,
                    "env_steps": sum(r["env_steps"] for r in res["rows"]), "wall_s": time.perf_counter() - t0,

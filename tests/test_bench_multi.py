@@ -10,6 +10,7 @@ torch.set_num_threads(1)
 
 from iql_torch.cli import main  # noqa: E402
 from iql_torch.experiments import expand_maps, run_bench, run_bench_maps  # noqa: E402
+from iql_torch.train import TrainSettings  # noqa: E402
 from iql_torch.world import shipped_path  # noqa: E402
 
 
@@ -39,7 +40,7 @@ def test_the_glob_takes_the_map_files_sorted_and_once(maps_dir):
 
 def test_a_map_without_a_scen_is_a_clear_error_before_any_training(maps_dir, capsys):
     with pytest.raises(ValueError, match=r"alone\.map: map 'alone' has no scenario file beside it; with --maps"):
-        run_bench_maps(f"{maps_dir}/*.map,{maps_dir}/lone/*.map", rows=2, episodes=5)
+        run_bench_maps(f"{maps_dir}/*.map,{maps_dir}/lone/*.map", rows=2, train=TrainSettings(max_episodes=5))
     assert main(["bench-maps", "--maps", f"{maps_dir}/lone/*.map", "--quiet"]) == 2
     assert "has no scenario file beside it" in capsys.readouterr().err
     with pytest.raises(ValueError, match="not both"):
@@ -66,5 +67,5 @@ def test_totals_are_the_sums_and_means_of_the_per_map_rows(maps_dir, tmp_path, c
     assert t["batch_wall_s"] == pytest.approx(sum(m["overall"]["batch_wall_s"] for m in res["maps"]))
     assert "total (2 maps)" in text and f"{t['env_steps']:,}" in text
     # each map's record is what the single-map form gives for that map (timings aside)
-    one = run_bench(map_spec=str(maps_dir / "empty-8-8.map"), rows=3, episodes=150)
+    one = run_bench(map_spec=str(maps_dir / "empty-8-8.map"), rows=3, train=TrainSettings(max_episodes=150))
     assert one["rows"] == res["maps"][1]["rows"]

@@ -11,12 +11,13 @@ import torch
 torch.set_num_threads(1)
 
 from iql_torch.cli import main  # noqa: E402
+from iql_torch.learn import AlgoConfig  # noqa: E402
 from iql_torch.experiments import algo_configs, run_bench  # noqa: E402
 from iql_torch.train import TrainSettings, train_tabular  # noqa: E402
 from iql_torch.world import GridProblem, load_shipped  # noqa: E402
 
 BENCH = ["bench-maps", "--map", "room-32-32-4", "--rows", "3", "--episodes", "60", "--max-steps", "300", "--quiet"]
-API = dict(map_spec="room-32-32-4", rows=3, episodes=60, max_steps=300)
+API = dict(map_spec="room-32-32-4", rows=3, train=TrainSettings(max_episodes=60), max_steps=300)
 
 
 def _bench(tmp_path, *extra):
@@ -40,7 +41,7 @@ def test_a_learner_option_reaches_the_configs(tmp_path, flag, value, key):
     assert res["settings"][key] == (value if key == "shaping" else type(base["settings"][key])(value))
     # the command's numbers are the Python API's for the same option ...
     kw = {key: res["settings"][key]}
-    api = run_bench(**API, **kw)
+    api = run_bench(**API, learner=AlgoConfig(**kw))
     assert _trained(res) == _trained(api)
     # ... and the option changed the learning
     assert _trained(res) != _trained(base)
@@ -50,7 +51,7 @@ def test_the_planning_kind_reaches_the_configs(tmp_path):
     pri = _bench(tmp_path, "--planning-steps", "3")
     rnd = _bench(tmp_path, "--planning-steps", "3", "--planning", "random")
     assert (pri["settings"]["planning"], rnd["settings"]["planning"]) == ("prioritized", "random")
-    assert _trained(rnd) == _trained(run_bench(**API, planning_steps=3, planning="random"))
+    assert _trained(rnd) == _trained(run_bench(**API, learner=AlgoConfig(planning_steps=3, planning="random")))
     assert _trained(pri) != _trained(rnd)
 
 

@@ -20,7 +20,7 @@ import torch
 torch.set_num_threads(1)
 
 import iql_torch.experiments as experiments  # noqa: E402
-from iql_torch.train import native  # noqa: E402
+from iql_torch.train import TrainSettings, native  # noqa: E402
 from iql_torch.cli import main  # noqa: E402
 from iql_torch.experiments import atomic  # noqa: E402
 
@@ -333,9 +333,8 @@ def test_api_constructors_name_an_integer_beyond_int64():
         GridProblem.build(free, starts=(0, 0), goals=(2, 1), max_steps=2**63)
     with pytest.raises(ValueError, match=r"starts\[0\]: coordinates must fit in int64"):
         GridProblem.build(free, starts=(2**64, 0), goals=(2, 1))
-    with pytest.raises(ValueError, match="^episodes must be an integer in the int64 range"):
-        run_bench(map_spec="empty-8-8", rows=1, episodes=2**64)
-    from iql_torch.train import TrainSettings
+    with pytest.raises(ValueError, match="^seed must be an integer in the int64 range"):
+        run_bench(map_spec="empty-8-8", rows=1, seed=2**64)
 
     for name in ("max_episodes", "repeat"):
         with pytest.raises(ValueError, match=f"^{name} must be an integer >= 1 in the int64 range, got {2**63}$"):
@@ -440,8 +439,8 @@ def test_rows_whose_start_is_the_goal_are_trivially_solved_and_not_trained(capsy
 
     for i in (1, 3):
         (tmp_path / "t.scen").write_text(scen(files["s.scen"].splitlines()[i + 1].split("\t")[4:8] + [rows[i]["scen_optimal"]]))
-        ref = run_bench(map_spec=str(tmp_path / "m.map"), scen=str(tmp_path / "t.scen"), rows=1, episodes=60,
-                        seed=5 + i, backend="torch")["rows"][0]
+        ref = run_bench(map_spec=str(tmp_path / "m.map"), scen=str(tmp_path / "t.scen"), rows=1,
+                        train=TrainSettings(max_episodes=60), seed=5 + i, backend="torch")["rows"][0]
         keys = ("env_steps", "episodes", "converged_episode", "reached", "moves", "octile")
         assert [ref[k] for k in keys] == [rows[i][k] for k in keys]
 

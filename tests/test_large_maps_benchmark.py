@@ -10,6 +10,8 @@ import pytest
 import torch
 
 from iql_torch.experiments import run_bench
+from iql_torch.learn import AlgoConfig
+from iql_torch.train import TrainSettings
 from iql_torch.world import load_shipped, save_scenarios, spread_rows
 
 torch.set_num_threads(1)
@@ -39,8 +41,9 @@ def test_a_tiny_run_is_bench_maps_numbers_and_reports(tmp_path):
     data = json.loads(out.read_text())
     rec = data["results"][0]
     scen = save_scenarios(tmp_path / "spread.scen", spread_rows(load_shipped("room-32-32-4")[1], 3))
-    want = run_bench(map_spec="room-32-32-4", scen=str(scen), rows=3, backend="native", max_env_steps=4000,
-                     **data["learners"][label])
+    kw = dict(data["learners"][label])
+    want = run_bench(map_spec="room-32-32-4", scen=str(scen), rows=3, backend="native", algo=kw.pop("algo"),
+                     learner=AlgoConfig(**kw), train=TrainSettings(max_env_steps=4000))
     assert rec["overall"]["successes"] == want["overall"]["successes"]
     assert rec["env_steps"] == sum(r["env_steps"] for r in want["rows"]) <= 3 * 4000
     assert len(rec["off_rows"]) == 3 - want["overall"]["within_1pct"]

@@ -328,10 +328,11 @@ def test_evaluate_command(tmp_path, capsys):
 
 def test_tabular_yardstick_is_bench_maps_on_the_same_rows():
     from iql_torch.experiments import run_bench
+    from iql_torch.train import TrainSettings
 
     vin = VINQ.planner(8, k=20)
     res = evaluate_policy(vin, scenario_pool("empty-8-8", rows=5), tabular_episodes=300)
-    bench = run_bench(map_spec="empty-8-8", rows=5, episodes=300, seed=0)
+    bench = run_bench(map_spec="empty-8-8", rows=5, train=TrainSettings(max_episodes=300), seed=0)
     for r, b in zip(res["rows"], bench["rows"], strict=True):
         assert (r["start"], r["goal"]) == (b["start"], b["goal"])
         t = r["tabular"]

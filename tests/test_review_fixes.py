@@ -75,9 +75,10 @@ def test_map_networks_refuse_a_position_off_the_map():
 def test_bench_maps_multi_names_a_bad_rows(rows):
     # a string used to die in `len(scenarios) < rows` with "'<' not supported between ..."
     from iql_torch.experiments import run_bench_maps
+    from iql_torch.train import TrainSettings
 
     with pytest.raises(ValueError, match=rf"rows must be an int >= 1, got {rows!r}"):
-        run_bench_maps("empty-8-8", rows=rows, episodes=10)
+        run_bench_maps("empty-8-8", rows=rows, train=TrainSettings(max_episodes=10))
 
 
 def test_one_hot_q_refuses_cells_and_goals_off_the_table():

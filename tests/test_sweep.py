@@ -19,6 +19,7 @@ from iql_torch.cli import main
 from iql_torch.experiments import (
     RAY_ABSENT_NOTE, RAY_MISSING, ROW_SEED_STRIDE, ReproduceSettings, load_sweep, parse_sweep, plan_shards, read_table, run_bench, run_sweep,
 )
+from iql_torch.train import TrainSettings
 from iql_torch.world import shipped_path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -108,7 +109,8 @@ def test_table_rows_are_bench_maps_rows_with_the_row_seeds(reference):
     rows = read_table(out / "results.csv")
     assert res.rows == len(rows) == 2 * 2 * 2 * 3 and res.failed == [] and res.ran == 16
     for algo, seed in (("iql", 1), ("cql", 0)):
-        ref = run_bench(map_spec="empty-16-16", rows=3, algo=algo, episodes=200, seed=seed * ROW_SEED_STRIDE)
+        ref = run_bench(map_spec="empty-16-16", rows=3, algo=algo, train=TrainSettings(max_episodes=200),
+                        seed=seed * ROW_SEED_STRIDE)
         got = [r for r in rows if r["algo"] == algo and r["map"] == "empty-16-16" and r["seed"] == str(seed)]
         assert [int(r["row"]) for r in got] == [0, 1, 2]
         for g, b in zip(got, ref["rows"]):
@@ -133,7 +135,8 @@ def test_algo_config_axes_reach_the_learner(tmp_path):
     rows = read_table(res.table)
     assert list(rows[0])[9] == "eps0" and [r["eps0"] for r in rows] == ["0.0", "0.0", "1.0", "1.0"]
     for eps0 in (0.0, 1.0):
-        ref = run_bench(map_spec="empty-16-16", rows=2, algo="cql", episodes=150, overrides={"schedule": {"eps0": eps0}})
+        ref = run_bench(map_spec="empty-16-16", rows=2, algo="cql", train=TrainSettings(max_episodes=150),
+                        overrides={"schedule": {"eps0": eps0}})
         got = [r for r in rows if r["eps0"] == repr(eps0)]
         assert [int(r["env_steps"]) for r in got] == [b["env_steps"] for b in ref["rows"]]
     assert [r["env_steps"] for r in rows[:2]] != [r["env_steps"] for r in rows[2:]]

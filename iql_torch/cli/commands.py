@@ -17,7 +17,10 @@ import json
 import sys
 from pathlib import Path
 
-from iql_torch.experiments import LEARNER_OPTIONS, ReproduceSettings, dataclass_defaults, tensorboard_writer_class
+from iql_torch.core.schema import from_keys
+from iql_torch.experiments import ReproduceSettings, dataclass_defaults, tensorboard_writer_class
+from iql_torch.learn import AlgoConfig
+from iql_torch.train import TrainSettings
 
 from .options import COMMANDS, OPTIONS, PROG
 from .render import cmd_render
@@ -72,9 +75,11 @@ def _settings(opts: dict, **over):
     return ReproduceSettings(**kw)
 
 
-def _learning(opts: dict) -> dict:
-    """The learner options and budgets of ``opts`` (what run_bench takes by name)."""
-    return {k: opts[k] for k in (*LEARNER_OPTIONS, "max_env_steps", "time_limit")}
+def _bench_settings(opts: dict) -> dict:
+    """run_bench's settings from ``opts``: the learner's and the budgets' as their config objects,
+    and the run options."""
+    return {"learner": from_keys(AlgoConfig, opts), "train": from_keys(TrainSettings, opts),
+            **{k: opts[k] for k in ("reward", "max_steps", "device", "backend", "capture")}}
 
 
 def _saved_config(opts: dict) -> dict:
@@ -261,11 +266,8 @@ def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) 
         return _bench_many(opts)
     bar = ProgressBar("bench-maps", quiet=opts["quiet"])
     res = run_bench(
-        map_spec=opts["map"], scen=opts["scen"], rows=opts["rows"], algo=opts["algo"], episodes=opts["episodes"],
-        seed=opts["seed"], repeat=opts["repeat"], alpha=opts["alpha"], gamma=opts["gamma"], q_init=opts["q_init"],
-        reward=opts["reward"], max_steps=opts["max_steps"], device=opts["device"], backend=opts["backend"],
-        progress=bar, capture=opts["capture"], strict=opts["strict"], keep_paths=opts["figures"] is not None,
-        **_learning(opts),
+        map_spec=opts["map"], scen=opts["scen"], rows=opts["rows"], algo=opts["algo"], seed=opts["seed"],
+        progress=bar, strict=opts["strict"], keep_paths=opts["figures"] is not None, **_bench_settings(opts),
     )
     bar.close()
     for w in res["warnings"]:
@@ -293,10 +295,7 @@ def _bench_many(opts: dict) -> int:
 
     res = run_bench_maps(
         opts["maps"], rows=opts["rows"], algo=opts["algo"], progress_for=progress_for, map_spec=opts["map"],
-        scen=opts["scen"], episodes=opts["episodes"], seed=opts["seed"], repeat=opts["repeat"], alpha=opts["alpha"],
-        gamma=opts["gamma"], q_init=opts["q_init"], reward=opts["reward"], max_steps=opts["max_steps"],
-        device=opts["device"], backend=opts["backend"], capture=opts["capture"], strict=opts["strict"],
-        **_learning(opts),
+        scen=opts["scen"], seed=opts["seed"], strict=opts["strict"], **_bench_settings(opts),
     )
     for b in bars:
         b.close()

@@ -318,7 +318,8 @@ def plot_bench_paths(res: dict, grid_map, out_dir) -> list[Path]:
     Example:
         >>> import tempfile
         >>> from iql_torch.experiments import resolve_bench_inputs, run_bench
-        >>> res = run_bench(map_spec="empty-8-8", rows=2, episodes=50, keep_paths=True)
+        >>> from iql_torch.train import TrainSettings
+        >>> res = run_bench(map_spec="empty-8-8", rows=2, train=TrainSettings(max_episodes=50), keep_paths=True)
         >>> [p.name for p in plot_bench_paths(res, resolve_bench_inputs("empty-8-8")[0], tempfile.mkdtemp())]
         ['row000.png', 'row001.png']
     """

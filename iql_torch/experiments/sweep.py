@@ -30,6 +30,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from iql_torch.core.schema import from_keys
+from iql_torch.learn import AlgoConfig
+from iql_torch.train import TrainSettings
+
 from .atomic import check_out_dir, write_atomic
 from .bench_maps import run_bench
 from .sweep_spec import ROW_SEED_STRIDE, SHARD_FORMAT, Shard, SweepSpec, load_sweep, plan_shards
@@ -107,10 +111,10 @@ def run_shard(task: dict) -> dict:
 
             device = "cuda" if torch.cuda.is_available() else "cpu"
         r0, r1 = s["rows"]
-        res = run_bench(map_spec=task["map_path"], rows=r1 - r0, first_row=r0, algo=s["algo"], episodes=hp["episodes"],
-                        seed=s["seed"] * ROW_SEED_STRIDE, repeat=hp["repeat"], alpha=hp["alpha"], gamma=hp["gamma"],
-                        q_init=hp["q_init"], reward=hp["reward"], max_steps=hp.get("max_steps"), device=device,
-                        backend=task.get("backend", "auto"), overrides=task["overrides"] or None)
+        res = run_bench(map_spec=task["map_path"], rows=r1 - r0, first_row=r0, algo=s["algo"],
+                        seed=s["seed"] * ROW_SEED_STRIDE, learner=from_keys(AlgoConfig, hp),
+                        train=from_keys(TrainSettings, hp), reward=hp["reward"], max_steps=hp.get("max_steps"),
+                        device=device, backend=task.get("backend", "auto"), overrides=task["overrides"] or None)
     except Exception as e:  # noqa: BLE001 -- a shard's failure is reported, the sweep goes on
         msg = str(e).splitlines()[0] if str(e) else ""
         return {"format": SHARD_FORMAT, "id": task["id"], "error": f"{type(e).__name__}: {msg}",
