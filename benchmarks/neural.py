@@ -61,7 +61,7 @@ sys.path.insert(0, str(HERE))
 from throughput import json_target, machine  # noqa: E402
 
 from iql_torch.rl import GoalMLP, GridWorldEnv, train_neural  # noqa: E402
-from iql_torch.rl.driver import make_pairs  # noqa: E402
+from iql_torch.rl.tasks import make_pairs  # noqa: E402
 from iql_torch.world import load_shipped  # noqa: E402
 
 from iql_torch.experiments.neural_speed import (  # noqa: E402  (the workload; tested there)
@@ -104,15 +104,16 @@ def bench_torchrl(batch: int, warm: int, frames: int, repeats: int, seed: int = 
     spec = env.full_action_spec  # TorchRL's QValueActor needs the composite spec on a batched env
     actor = QValueActor(net, in_keys=["position", "goal"], spec=spec, action_space="categorical",
                         action_mask_key="action_mask")
-    greedy = EGreedyModule(spec, eps_init=s.eps_start, eps_end=s.eps_end, annealing_num_steps=s.frames,
+    greedy = EGreedyModule(spec, eps_init=s.exploration.eps_start, eps_end=s.exploration.eps_end,
+                           annealing_num_steps=s.collection.frames,
                            action_mask_key="action_mask")
     policy = TensorDictSequential(actor, greedy)
-    fpb, upb = s.frames_per_batch, s.updates_per_batch
+    fpb, upb = s.collection.frames_per_batch, s.algo.updates_per_batch
     collector = Collector(env, policy, frames_per_batch=fpb, total_frames=-1)
     rb = ReplayBuffer(storage=LazyTensorStorage(100_000), batch_size=BATCH_SIZE)
     loss = DQNLoss(actor, action_space="categorical", delay_value=True)
-    loss.make_value_estimator(gamma=s.gamma)
-    optim = torch.optim.Adam(loss.parameters(), lr=s.lr)
+    loss.make_value_estimator(gamma=s.algo.gamma)
+    optim = torch.optim.Adam(loss.parameters(), lr=s.algo.lr)
     updater = HardUpdate(loss, value_network_update_interval=TARGET_UPDATE)
     it = iter(collector)
     state = {"frames": 0, "updates": 0}

@@ -23,9 +23,10 @@ import argparse
 import torch
 from torchrl.collectors import Collector
 
-from iql_torch import NeuralSettings, TrainSettings, load_shipped
+from iql_torch import TrainSettings, load_shipped
 from iql_torch.rl import (FrameEpsilon, GoalMLP, GridWorldEnv, NeuralLearner, evaluate_greedy, make_pipeline,
                           random_success_rate)
+from iql_torch.train import DQN, EBU
 from iql_torch.world import split_pairs
 
 parser = argparse.ArgumentParser()
@@ -35,7 +36,7 @@ parser.add_argument("--seed", type=int, default=0)
 args = parser.parse_args()
 torch.set_num_threads(1)
 torch.manual_seed(args.seed)
-defaults = NeuralSettings(algo=args.algo)  # the driver's defaults: lr, gamma, batch sizes, ...
+algo = DQN() if args.algo == "dqn" else EBU()  # the driver's defaults: lr, gamma, batch sizes, ...
 
 # 1. the map and its (start, goal) pairs: 64 held out, every other valid pair trains
 grid, _ = load_shipped("empty-8-8")
@@ -51,9 +52,7 @@ pipe = make_pipeline(env, "cql", TrainSettings(max_episodes=2**62, stop_on_conve
                      q_module=net, exploration=explore, backtracking=True)
 
 # 3. the learner: a replay buffer of transitions (dqn) or whole episodes (ebu), a target net
-learner = NeuralLearner(net, algo=args.algo, gamma=defaults.gamma, beta=defaults.beta, lr=defaults.lr,
-                        batch_size=defaults.resolved_batch_size(), max_len=max_steps,
-                        target_update=defaults.target_update, seed=args.seed)
+learner = NeuralLearner(net, **algo.learner_kwargs(), max_len=max_steps, seed=args.seed)
 
 # 4. collect, cut the batch into ended episodes, learn
 collector = Collector(pipe.env, pipe.policy, frames_per_batch=4 * B, total_frames=args.frames,
@@ -61,7 +60,7 @@ collector = Collector(pipe.env, pipe.policy, frames_per_batch=4 * B, total_frame
 for td in collector:                      # td: [B, 4] (envs x steps)
     learner.extend(pipe.backtracking(td))  # every episode that ended in td, whole
     if learner.ready():
-        for _ in range(defaults.updates_per_batch):
+        for _ in range(algo.updates_per_batch):
             learner.update()
 collector.shutdown()
 

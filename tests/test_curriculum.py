@@ -18,16 +18,22 @@ import torch
 from iql_torch.experiments import evaluate_policy, load_policy, save_policy
 from iql_torch.rl import (EVAL_SEED_OFFSET, ConvQ, NeuralSettings, VINQ, evaluate_pool_greedy, load_start_weights,
                           masked_q_actor, train_neural)
+from iql_torch.train import RunIO
 
 SMALL, LARGE = "random:6x6:0.2", "random:8x8:0.2"
-TINY = dict(frames=256, num_envs=4, frames_per_batch=32, n_eval=16, eval_every=128, vin_hidden=4, conv_channels=(8,),
+TINY = dict(frames=256, envs=4, frames_per_batch=32, n_eval=16, eval_every=128, vin_hidden=4, conv_channels=(8,),
             algo="iql", batch_size=2)
+
+
+def _settings(**kw) -> NeuralSettings:
+    """Settings from train-neural's options (their CLI names), TINY's by default."""
+    return NeuralSettings.from_options({**TINY, **kw})
 
 
 def _small(tmp_path, net="vin"):
     """A short run on 6x6 maps (k = 6); its checkpoint."""
     out = tmp_path / f"small-{net}"
-    train_neural(NeuralSettings(pool=SMALL, net=net, vin_k=6, max_steps=12, seed=3, **TINY), out)
+    train_neural(_settings(pool=SMALL, net=net, vin_k=6, max_steps=12, seed=3), out)
     return out / "checkpoint.pt"
 
 
@@ -54,22 +60,22 @@ def test_the_weights_arrive_unchanged_and_the_new_k_stays(tmp_path):
 
 def test_a_run_from_a_smaller_maps_net_first_evaluates_that_net_with_the_new_k(tmp_path):
     src = load_policy(_small(tmp_path))
-    s = NeuralSettings(pool=LARGE, net="vin", vin_k=16, max_steps=16, seed=5, init_from=str(tmp_path / "small-vin" /
-                                                                                         "checkpoint.pt"), **TINY)
+    s = _settings(pool=LARGE, net="vin", vin_k=16, max_steps=16, seed=5,
+                  init_from=str(tmp_path / "small-vin" / "checkpoint.pt"))
     r = train_neural(s)
-    ev = evaluate_pool_greedy(LARGE, masked_q_actor(src.with_k(16)), episodes=s.n_eval, seed=s.seed + EVAL_SEED_OFFSET,
-                              max_steps=s.max_steps)
+    ev = evaluate_pool_greedy(LARGE, masked_q_actor(src.with_k(16)), episodes=16, seed=5 + EVAL_SEED_OFFSET,
+                              max_steps=16)
     assert ev.reached.any() and not ev.reached.all()  # a comparison with both outcomes in it
     f0, success0, gap0 = r.curve[0]
     assert f0 == 0 and success0 == ev.success and (gap0 == ev.gap or (math.isnan(gap0) and math.isnan(ev.gap)))
-    assert r.settings["init_from"] == s.init_from and r.updates > 0
+    assert r.settings["io"]["init_from"] == s.io.init_from and r.updates > 0
 
 
 @pytest.mark.slow
 def test_resume_keeps_its_own_weights_without_the_source_file(tmp_path):
     src = tmp_path / "src.pt"
     save_policy(load_policy(_small(tmp_path)), src)
-    s = NeuralSettings(pool=LARGE, net="vin", vin_k=16, max_steps=16, init_from=str(src), **TINY)
+    s = _settings(pool=LARGE, net="vin", vin_k=16, max_steps=16, init_from=str(src))
     a = train_neural(s, tmp_path / "a")
     assert train_neural(s, tmp_path / "b", stop_after=100).frames == 128
     src.unlink()  # a resumed run reads its checkpoint, not the start file
@@ -96,8 +102,8 @@ def test_mismatches_are_refused_naming_the_file(tmp_path):
     with pytest.raises(ValueError, match="neither a train-neural checkpoint nor a policy file"):
         load_start_weights(VINQ(8, k=6, hidden=4), bad, "vin")
     for v in ("", "  ", 3):
-        with pytest.raises(ValueError, match="init_from"):
-            NeuralSettings(pool=LARGE, net="vin", init_from=v)
+        with pytest.raises(ValueError, match="RunIO.init_from must be None or a file path"):
+            RunIO(init_from=v)
     with pytest.raises(ValueError, match="k must be an int >= 1"):
         VINQ(8, k=6).with_k(0)
 
@@ -110,7 +116,7 @@ def test_the_command_line_curriculum(tmp_path, capsys):
     assert main(["train-neural", "--pool", LARGE, "--net", "vin", "--vin-k", "16", "--vin-hidden", "4", "--algo", "iql",
                  "--frames", "64", "--envs", "4", "--frames-per-batch", "32", "--n-eval", "4", "--batch-size", "2",
                  "--max-steps", "16", "--init-from", str(ck), "--out", str(out), "--quiet"]) == 0
-    assert json.loads((out / "results.json").read_text())["settings"]["init_from"] == str(ck)
+    assert json.loads((out / "results.json").read_text())["settings"]["io"]["init_from"] == str(ck)
     # evaluate the small-maps net on the larger maps with more passes: what evaluate_policy gives with_k(16)
     js = tmp_path / "e.json"
     assert main(["evaluate", "--checkpoint", str(ck), "--pool", LARGE, "--episodes", "8", "--seed", "2",
@@ -136,7 +142,7 @@ def test_the_benchmarks_curriculum_counts_both_stages(monkeypatch, tmp_path):
     (first, ck), = firsts.values()
     assert first["size"] == 8 and first["variant"] == "VIN + neural IQL" and first["frames"] == 32768 // 64
     assert ck.is_file()
-    assert rec["settings"]["init_from"] == str(ck) and rec["settings"]["vin_k"] == 32
+    assert rec["settings"]["io"]["init_from"] == str(ck) and rec["settings"]["net"]["k"] == 32
     assert rec["frames"] == first["frames"] + 64 and rec["wall_s"] > first["wall_s"]
     assert rec["first"] == {k: first[k] for k in ("size", "variant", "frames", "wall_s", "cpu_s", "final_success",
                                                   "first")}
@@ -160,8 +166,8 @@ def test_the_benchmarks_three_stages_and_the_reuse_of_a_first_stage(monkeypatch,
     mid = rec["first"]
     assert (mid["size"], mid["variant"], mid["frames"]) == (16, "VIN-Bellman + neural IQL from 8x8", 256 + 64)
     assert (mid["first"]["size"], mid["first"]["frames"]) == (8, 256)
-    assert rec["frames"] == 256 + 64 + 64 and rec["settings"]["vin_kernel"] == "fixed"
-    assert rec["settings"]["init_from"] == str(tmp_path / "16x16-VIN-Bellman_+_neural_IQL_from_8x8-64f-seed0" /
+    assert rec["frames"] == 256 + 64 + 64 and rec["settings"]["net"]["kernel"] == "fixed"
+    assert rec["settings"]["io"]["init_from"] == str(tmp_path / "16x16-VIN-Bellman_+_neural_IQL_from_8x8-64f-seed0" /
                                                "checkpoint.pt")
     # a second call with the same directory trains the last stage only: the first stages' records come back
     again = neural_planner.run_one(32, "VIN-Bellman + neural IQL from 16x16", 0, frames_scale=1 / 64, firsts={},
@@ -179,8 +185,8 @@ def test_the_benchmarks_conv_curriculum_carries_the_conv_net_to_16x16(monkeypatc
                                  stages=tmp_path)
     (first, ck), = firsts.values()
     assert (first["size"], first["variant"], first["frames"]) == (8, "Conv + DQN", 64)
-    assert isinstance(load_policy(ck), ConvQ) and rec["settings"]["net"] == "conv"
-    assert rec["settings"]["init_from"] == str(ck) and rec["frames"] == 64 + 64
+    assert isinstance(load_policy(ck), ConvQ) and rec["settings"]["net"]["kind"] == "conv"
+    assert rec["settings"]["io"]["init_from"] == str(ck) and rec["frames"] == 64 + 64
     ev = evaluate_pool_greedy("random:16x16:0.2", masked_q_actor(load_policy(ck)), episodes=16, seed=EVAL_SEED_OFFSET,
                               max_steps=neural_planner.SIZES[16]["settings"]["max_steps"])
     assert rec["curve"][0][:2] == [0, ev.success] and 0 < ev.success < 1  # 16 draws: neither none nor all solved

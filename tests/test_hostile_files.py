@@ -135,10 +135,18 @@ def _inf_moved(data, _):
 
 
 TAMPERS = [
-    ("gamma-5", _set(("settings", "gamma")), 5.0, "its settings: NeuralSettings.gamma must lie in [0.0, 1.0], got 5.0"),
-    ("gamma-edited", _set(("settings", "gamma")), 0.5, "resume: the settings differ from the checkpoint's in ['gamma']"),
-    ("lr-overflow", _set(("settings", "lr")), 1e39, "its settings: NeuralSettings.lr = 1e+39 is beyond float32's range"),
-    ("algo-edited", _set(("settings", "algo")), "ebu", "resume: the settings differ from the checkpoint's in ['algo']"),
+    ("gamma-5", _set(("settings", "algo", "gamma")), 5.0,
+     "its settings: DQN.gamma must be a number in [0, 1], got 5.0"),
+    ("gamma-edited", _set(("settings", "algo", "gamma")), 0.5,
+     "resume: the settings differ from the checkpoint's in ['algo.gamma']"),
+    ("lr-overflow", _set(("settings", "algo", "lr")), 1e39, "its settings: DQN.lr = 1e+39 is beyond float32's range"),
+    ("algo-edited", _set(("settings", "algo", "kind")), "ebu",
+     "its settings: algo: unknown field(s) ['double', 'prioritized', 'priority_alpha', 'priority_beta'] of EBU"),
+    ("hidden-edited", _set(("settings", "net", "hidden")), (8,), "resume: the settings differ from the checkpoint's in "
+     "['net.hidden']"),
+    ("part-unknown", _set(("settings", "planner")), {}, "its settings: unknown settings part(s) ['planner']"),
+    ("net-kind-unknown", _set(("settings", "net", "kind")), "transformer",
+     "its settings: net: kind must be one of mlp, onehot, conv, vin, got 'transformer'"),
     ("no-settings", _set(("settings",)), _DROP, "an invalid or tampered train-neural checkpoint: no 'settings' in it"),
     ("frames-negative", _set(("frames",)), -32, "frames is -32, not a whole number of batches of 32 frames"),
     ("frames-odd", _set(("frames",)), 33, "frames is 33, not a whole number of batches of 32 frames"),

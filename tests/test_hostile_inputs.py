@@ -208,7 +208,7 @@ ERRORS = [
     ("q-init-1e308", f"train {TINY} --q-init 1e308", {}, "argument --q-init: q_init = 1e+308 is beyond float32's range"),
     ("alpha-underflow", f"train {TINY} --alpha 1e-46", {}, "argument --alpha: alpha = 1e-46 is too small for float32"),
     ("alpha-1e-300", f"train {TINY} --alpha 1e-300", {}, "argument --alpha: alpha = 1e-300 is too small for float32"),
-    ("lr-1e308", f"train-neural {NEURAL} --lr 1e308", {}, "argument --lr: 1e308 is beyond float32's range"),
+    ("lr-1e308", f"train-neural {NEURAL} --lr 1e308", {}, "argument --lr: lr = 1e+308 is beyond float32's range"),
     ("start-fullwidth-digits", "train --map empty-8-8 --start \uff11,\uff10 --goal 3,2 --quiet", {},
      "argument --start: expected a cell X,Y in ASCII digits, got '\uff11,\uff10'"),
     ("seed-arabic-digit", f"train {TINY} --seed \u0663", {}, "argument --seed: expected an integer in ASCII digits"),

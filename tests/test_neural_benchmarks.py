@@ -21,8 +21,9 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.mark.parametrize("batch", neural.BATCHES)
 def test_updates_per_frame_are_the_same_at_every_batch(batch):
     s = neural.settings(batch, 10_000)
-    assert s.frames_per_batch % s.num_envs == 0
-    assert s.updates_per_batch / s.frames_per_batch == 1 / neural.FRAMES_PER_UPDATE
+    c = s.collection
+    assert c.frames_per_batch % c.num_envs == 0
+    assert s.algo.updates_per_batch / c.frames_per_batch == 1 / neural.FRAMES_PER_UPDATE
     rec = neural.record("x", batch, [1.0, 3.0, 2.0], [4.0, 5.0, 6.0], 6400, [200, 200, 200], threads=1)
     assert rec["frames_per_s"] == 2.0 and rec["seconds"] == 5.0
     assert rec["updates_per_frame"] == 200 / 6400 == 1 / neural.FRAMES_PER_UPDATE and rec["threads"] == 1
@@ -148,3 +149,19 @@ def test_planner_plot_reads_benchmark_results_and_single_run_records(tmp_path):
     assert [r["seed"] for r in neural_planner.load_records([f"{tmp_path / 's.json'}:c-*"])] == [1]
     with pytest.raises(SystemExit, match="no neural_planner.py runs in that summary"):
         neural_planner.load_records([f"{tmp_path / 's.json'}:b-*"])
+
+
+def test_every_benchmark_run_is_valid_train_neural_options():
+    """The benchmarks' settings are train-neural options: each variant at each size builds its NeuralSettings."""
+    from iql_torch.train import NeuralSettings
+
+    for size, spec in neural_planner.SIZES.items():
+        for name, v in neural_planner.VARIANTS.items():
+            kw = {k: x for k, x in v.items() if k not in ("frames", "evals", "sizes", "first")}
+            s = NeuralSettings.from_options({**neural_planner.COMMON, **spec["settings"], **kw,
+                                             "pool": f"random:{size}x{size}:0.2"})
+            assert s.net.kind == v["net"] and s.algo.kind == v["algo"] and s.task.spec.startswith(f"random:{size}x")
+            assert s.collection.num_envs == neural_planner.COMMON["envs"], name
+    for name, v in neural_evidence.VARIANTS.items():
+        s = NeuralSettings.from_options({**neural_evidence.COMMON, **v})
+        assert s.algo.kind == v["algo"] and s.exploration.mode == v["exploration"] and s.net.hidden == (128, 128)

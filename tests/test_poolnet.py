@@ -11,18 +11,20 @@ import torch
 from iql_torch.experiments import evaluate_policy, load_policy, save_policy
 from iql_torch.rl import (EVAL_SEED_OFFSET, MapPoolEnv, NeuralSettings, VINQ, evaluate_pool_greedy, masked_q_actor,
                           path_gaps, pool_optimum, random_policy, train_neural)
+from iql_torch.train import DQN, Collection, ConvNet, Evaluation, MLPNet, NeuralIQL, PoolTask, VINNet
 from iql_torch.world import shortest_path_lengths
 
 POOL = "random:8x8:0.2"
-TINY = dict(pool=POOL, frames=256, num_envs=4, frames_per_batch=32, n_eval=16, eval_every=128, max_steps=16,
+TINY = dict(pool=POOL, frames=256, envs=4, frames_per_batch=32, n_eval=16, eval_every=128, max_steps=16,
             conv_channels=(8,), vin_k=6, vin_hidden=4)
 
 
 def _tiny(**kw) -> NeuralSettings:
+    """Tiny pool settings from train-neural's options (their CLI names)."""
     kw = {**TINY, **kw}
     kw.setdefault("net", "vin")
     kw.setdefault("batch_size", 8 if kw.get("algo", "dqn") == "dqn" else 2)
-    return NeuralSettings(**kw)
+    return NeuralSettings.from_options(kw)
 
 
 def _ck(path):
@@ -42,15 +44,15 @@ def _same_curve(a, b) -> bool:
     (dict(pool=POOL, net="onehot"), ["'onehot'", POOL]),
     (dict(net="conv"), ["'conv'", "pool"]),
     (dict(net="vin"), ["'vin'", "pool"]),
-    (dict(pool="", net="vin"), ["pool"]),
-    (dict(pool=3, net="vin"), ["pool"]),
-    (dict(pool=POOL, net="conv", conv_channels=()), ["conv_channels"]),
-    (dict(pool=POOL, net="vin", vin_k=0), ["vin_k"]),
-    (dict(pool=POOL, net="vin", vin_hidden=0), ["vin_hidden"]),
+    (dict(pool="", net="vin"), ["PoolTask.spec", "''"]),
+    (dict(pool=3, net="vin"), ["PoolTask.spec", "3"]),
+    (dict(pool=POOL, net="conv", conv_channels=()), ["ConvNet.channels"]),
+    (dict(pool=POOL, net="vin", vin_k=0), ["VINNet.k"]),
+    (dict(pool=POOL, net="vin", vin_hidden=0), ["VINNet.hidden"]),
 ])
 def test_settings_refuse_pool_and_net_mismatches_naming_both(kw, words):
     with pytest.raises(ValueError) as e:
-        NeuralSettings(**kw)
+        NeuralSettings.from_options(kw)
     for w in words:
         assert w in str(e.value), (w, str(e.value))
 
@@ -90,9 +92,9 @@ def test_held_out_draws_the_planner_solves_and_evaluate_policy_agrees():
 
 def test_held_out_seeds_are_no_training_stream():
     # training env b: seed + b; held-out env i: seed + 2**40 + i (map counter 0): no (seed, counter) in common
-    s = _tiny(num_envs=4)
-    train_seeds = set(range(s.seed, s.seed + s.num_envs))
-    eval_seeds = set(range(s.seed + EVAL_SEED_OFFSET, s.seed + EVAL_SEED_OFFSET + s.n_eval))
+    s = _tiny(envs=4)
+    train_seeds = set(range(s.seed, s.seed + s.collection.num_envs))
+    eval_seeds = set(range(s.seed + EVAL_SEED_OFFSET, s.seed + EVAL_SEED_OFFSET + s.evaluation.n_eval))
     assert not train_seeds & eval_seeds
     a = MapPoolEnv(POOL, 4, seed=s.seed).reset()["map"]
     b = MapPoolEnv(POOL, 4, seed=s.seed + EVAL_SEED_OFFSET).reset()["map"]
@@ -106,7 +108,7 @@ def test_tiny_pool_run_writes_held_out_results(tmp_path, net, algo):
     r = train_neural(_tiny(net=net, algo=algo), tmp_path)
     data = json.loads((tmp_path / "results.json").read_text())
     assert [f for f, _, _ in data["curve"]] == [0, 128, 256] and data["frames"] == 256
-    assert data["settings"]["pool"] == POOL and data["settings"]["net"] == net
+    assert data["settings"]["task"] == {"kind": "pool", "spec": POOL} and data["settings"]["net"]["kind"] == net
     assert 0.0 <= data["final_success"] <= 1.0 and data["final_success"] == r.final_success
     assert 0.0 < r.random_success < 1.0 and r.updates > 0
     ck = _ck(tmp_path)
@@ -153,20 +155,20 @@ def test_evaluate_on_a_checkpoint_equals_the_runs_own_evaluation(tmp_path, capsy
     s = _tiny(net="vin", algo="iql", seed=1)
     r = train_neural(s, tmp_path / "run")
     net = load_policy(tmp_path / "run" / "checkpoint.pt")
-    assert type(net) is VINQ and net.config["k"] == s.vin_k
-    seed, steps = s.seed + EVAL_SEED_OFFSET, s.max_steps
-    ev = evaluate_pool_greedy(POOL, masked_q_actor(net), episodes=s.n_eval, seed=seed, max_steps=steps)
+    assert type(net) is VINQ and net.config["k"] == s.net.k == 6
+    seed, steps, n_eval = s.seed + EVAL_SEED_OFFSET, s.collection.max_steps, s.evaluation.n_eval
+    ev = evaluate_pool_greedy(POOL, masked_q_actor(net), episodes=n_eval, seed=seed, max_steps=steps)
     assert ev.reached.any() and not ev.reached.all()  # a comparison with both outcomes in it
     assert (ev.success, ev.gap) == (r.final_success, r.final_gap) or (math.isnan(ev.gap) and math.isnan(r.final_gap))
     # evaluate (the command's function) on the checkpoint and on the same net as a save_policy file
     for ck in (tmp_path / "run" / "checkpoint.pt", save_policy(net, tmp_path / "net.pt")):
-        res = evaluate_policy(load_policy(ck), POOL, episodes=s.n_eval, seed=seed, max_steps=steps)
+        res = evaluate_policy(load_policy(ck), POOL, episodes=n_eval, seed=seed, max_steps=steps)
         assert [row["reached"] for row in res["rows"]] == ev.reached.tolist()
         assert res["overall"]["success_rate"] == r.final_success
         if ev.reached.any():
             assert res["overall"]["mean_gap"] == pytest.approx(r.final_gap, rel=1e-12, abs=1e-15)
         out = tmp_path / f"{ck.stem}.json"
-        assert main(["evaluate", "--checkpoint", str(ck), "--pool", POOL, "--episodes", str(s.n_eval),
+        assert main(["evaluate", "--checkpoint", str(ck), "--pool", POOL, "--episodes", str(n_eval),
                      "--seed", str(seed), "--max-steps", str(steps), "--json", str(out)]) == 0
         assert json.loads(out.read_text())["overall"]["success_rate"] == r.final_success
     capsys.readouterr()
@@ -176,12 +178,13 @@ def test_a_fixed_map_checkpoint_loads_for_its_map_and_needs_that_map(tmp_path):
     from iql_torch.experiments import policy_map_size
     from iql_torch.rl import GoalMLP
 
-    s = NeuralSettings(frames=64, num_envs=4, frames_per_batch=32, n_eval=4, hidden=(8,), batch_size=8, max_steps=8)
+    s = NeuralSettings(net=MLPNet(hidden=(8,)), algo=DQN(batch_size=8), evaluation=Evaluation(n_eval=4),
+                       collection=Collection(frames=64, num_envs=4, frames_per_batch=32, max_steps=8))
     train_neural(s, tmp_path)
     net = load_policy(tmp_path / "checkpoint.pt")
-    assert isinstance(net, GoalMLP) and policy_map_size(net) == (8, 8) and s.map == "empty-8-8"
+    assert isinstance(net, GoalMLP) and policy_map_size(net) == (8, 8) and s.task.map == "empty-8-8"
     ck = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
-    ck["settings"]["map"] = str(tmp_path / "gone.map")
+    ck["settings"]["task"]["map"] = str(tmp_path / "gone.map")
     torch.save(ck, tmp_path / "moved.pt")
     with pytest.raises(ValueError, match="trained on the map .*gone.map.*cannot be read here"):
         load_policy(tmp_path / "moved.pt")
@@ -198,7 +201,7 @@ def test_cli_train_neural_on_a_pool(tmp_path, capsys):
     text = capsys.readouterr().out
     assert f"pool {POOL}: dqn" in text and "4 held-out maps" in text
     data = json.loads((out / "results.json").read_text())
-    assert data["settings"]["pool"] == POOL and data["settings"]["conv_channels"] == [8]
+    assert data["settings"]["task"]["spec"] == POOL and data["settings"]["net"] == {"kind": "conv", "channels": [8]}
     assert main(["train-neural", "--pool", POOL, "--net", "mlp", "--out", str(tmp_path / "x")]) == 2
     assert "'mlp'" in capsys.readouterr().err
 
@@ -213,7 +216,8 @@ def test_a_short_conv_run_beats_a_random_policy_on_held_out_maps():
     Measured: 0.625 against 0.402 (the margin asks for > 0.494). The VIN with neural IQL did not
     get there in 20 000 or 40 000 frames (0.48, 0.39; docs/neural.md).
     """
-    r = train_neural(NeuralSettings(pool=POOL, net="conv", algo="dqn", frames=20_000, seed=0, eval_every=5_000))
+    r = train_neural(NeuralSettings(task=PoolTask(POOL), net=ConvNet(), collection=Collection(frames=20_000), seed=0,
+                                    evaluation=Evaluation(every=5_000)))
     rand, n = r.random_success, 64 * 4
     assert r.final_success > rand + 3 * math.sqrt(rand * (1 - rand) / n), (r.final_success, rand)
 
@@ -225,13 +229,13 @@ def test_a_replay_that_cannot_fit_is_refused_before_training(monkeypatch, tmp_pa
     from iql_torch.rl.driver import check_replay_memory, replay_bytes
 
     monkeypatch.setenv("IQL_TORCH_MAX_MEMORY", "1G")
-    s = NeuralSettings(pool="random:32x32:0.2", net="vin", vin_k=2, algo="iql", capacity=20_000, max_steps=256,
-                       frames=64)
+    s = NeuralSettings(task=PoolTask("random:32x32:0.2"), net=VINNet(k=2), algo=NeuralIQL(capacity=20_000),
+                       collection=Collection(max_steps=256, frames=64))
     with pytest.raises(MemoryLimitError, match=r"capacity 20000 episodes of up to 256 steps.*--capacity"):
         train_neural(s, tmp_path / "o")
     assert not (tmp_path / "o" / "checkpoint.pt").exists()
     # the estimate by hand: 20000 * 256 * (6 * 32 * 32 + 256) bytes; DQN counts transitions
     assert replay_bytes(s, 32, 32, 256) == 20_000 * 256 * 6400
-    dqn = NeuralSettings(pool="random:32x32:0.2", net="vin", algo="dqn", capacity=1000)
+    dqn = NeuralSettings(task=PoolTask("random:32x32:0.2"), net=VINNet(), algo=DQN(capacity=1000))
     assert replay_bytes(dqn, 32, 32, 256) == 1000 * 6400
     assert check_replay_memory(dqn, 32, 32, 256) == 6_400_000  # 19 MB (three times with checkpoints) fits 1 GB

@@ -296,8 +296,8 @@ def _my_module():
 def _tiny_neural(**kw):
     from iql_torch.rl import NeuralSettings
 
-    return NeuralSettings(**{**dict(frames=128, num_envs=4, frames_per_batch=32, n_eval=4, eval_every=64,
-                                    batch_size=8, algo="dqn", seed=3), **kw})
+    return NeuralSettings.from_options({**dict(frames=128, envs=4, frames_per_batch=32, n_eval=4, eval_every=64,
+                                               batch_size=8, algo="dqn", seed=3), **kw})
 
 
 def test_train_neural_trains_a_user_module_and_records_its_name(tmp_path):
@@ -310,7 +310,7 @@ def test_train_neural_trains_a_user_module_and_records_its_name(tmp_path):
     before = {k: v.clone() for k, v in mine.state_dict().items()}
     r = train_neural(_tiny_neural(), tmp_path / "a", q_module=mine)
     saved = json.loads((tmp_path / "a" / "results.json").read_text())
-    assert saved["settings"]["net"] == r.settings["net"] == "MyQNet" and r.updates > 0
+    assert saved["settings"]["net"] == r.settings["net"] == {"kind": "MyQNet"} and r.updates > 0
     assert any(not torch.equal(before[k], v) for k, v in mine.state_dict().items())  # trained in place
     # an interrupted run resumes with the same module class, to the bit
     torch.manual_seed(0)
@@ -334,7 +334,7 @@ def test_train_neural_takes_a_user_loss_module_and_refuses_what_is_not_one():
                    action_space="categorical", delay_value=True)
     loss.make_value_estimator(gamma=0.9)
     r = train_neural(_tiny_neural(target_update=0.1), q_module=mine, loss_module=loss)
-    assert r.settings["net"] == "MyQNet" and r.settings["loss"] == "DQNLoss" and r.updates > 0
+    assert r.settings["net"] == {"kind": "MyQNet"} and r.settings["loss"] == "DQNLoss" and r.updates > 0
     with pytest.raises(TypeError, match="q_module must be a TensorDictModule writing 'action_value', got MyQNet"):
         train_neural(_tiny_neural(), q_module=MyQNet())
     with pytest.raises(TypeError, match="loss_module must be a TorchRL LossModule, got Linear"):
@@ -343,19 +343,22 @@ def test_train_neural_takes_a_user_loss_module_and_refuses_what_is_not_one():
 
 def test_the_fixed_goal_task_runs_every_episode_to_its_goal(tmp_path):
     from iql_torch.rl import NeuralSettings, train_neural
-    from iql_torch.rl.driver import _load_grid, fixed_goal_pairs
+    from iql_torch.rl.tasks import fixed_goal_pairs, load_grid
+    from iql_torch.train import Evaluation, MapTask
 
-    grid = _load_grid("empty-8-8")
-    pairs = fixed_goal_pairs(NeuralSettings(goal=(7, 7), n_eval=100), grid)  # fewer starts than n_eval: all 63
+    grid = load_grid("empty-8-8")
+    pairs = fixed_goal_pairs(NeuralSettings(task=MapTask(goal=(7, 7)), evaluation=Evaluation(n_eval=100)),
+                             grid)  # fewer starts than n_eval: all 63
     assert pairs.shape == (63, 2, 2) and (pairs[:, 1] == torch.tensor([7, 7])).all()
     assert len({tuple(p) for p in pairs[:, 0].tolist()}) == 63 and [7, 7] not in pairs[:, 0].tolist()
-    assert fixed_goal_pairs(NeuralSettings(goal=(7, 7), start=(0, 3)), grid).tolist() == [[[0, 3], [7, 7]]]
+    assert fixed_goal_pairs(NeuralSettings(task=MapTask(goal=(7, 7), start=(0, 3))), grid).tolist() == [
+        [[0, 3], [7, 7]]]
     with pytest.raises(ValueError, match=r"goal \(8, 0\) is not a free cell of empty-8-8"):
-        fixed_goal_pairs(NeuralSettings(goal=(8, 0)), grid)
+        fixed_goal_pairs(NeuralSettings(task=MapTask(goal=(8, 0))), grid)
     for kw in (dict(goal=(7, 7)), dict(goal=(7, 7), start=(0, 3))):
         r = train_neural(_tiny_neural(**kw), tmp_path / str(len(kw)))
         ck = torch.load(tmp_path / str(len(kw)) / "checkpoint.pt", weights_only=True)
-        assert (ck["env_state"]["goal"] == 63).all() and r.settings["goal"] == (7, 7)
+        assert (ck["env_state"]["goal"] == 63).all() and r.settings["task"]["goal"] == (7, 7)
         starts = ck["env_state"]["episode_start"]
         assert (starts == 24).all() if "start" in kw else starts.unique().numel() > 1
 
@@ -363,10 +366,12 @@ def test_the_fixed_goal_task_runs_every_episode_to_its_goal(tmp_path):
 @pytest.mark.slow  # about 30 s on 2 shared cores
 def test_the_fixed_goal_task_learns_empty_8_8s_optimal_paths():
     from iql_torch.rl import NeuralSettings, train_neural
+    from iql_torch.train import DQN, Collection, Evaluation, Exploration, MapTask, MLPNet
 
-    r = train_neural(NeuralSettings(goal=(7, 7), n_eval=16, net="mlp", hidden=(64,), algo="dqn", exploration="egreedy",
-                                    lr=3e-3, frames=12288, updates_per_batch=8, num_envs=8, frames_per_batch=64,
-                                    eval_every=4096))
+    r = train_neural(NeuralSettings(task=MapTask(goal=(7, 7)), net=MLPNet(hidden=(64,)),
+                                    algo=DQN(lr=3e-3, updates_per_batch=8), exploration=Exploration(mode="egreedy"),
+                                    collection=Collection(frames=12288, num_envs=8, frames_per_batch=64),
+                                    evaluation=Evaluation(n_eval=16, every=4096)))
     assert r.final_success == 1.0 and r.final_gap == 0.0  # 16 starts, each on an octile-shortest path
 
 

@@ -13,16 +13,18 @@ import torch
 from iql_torch.core.grid import step_cells
 from iql_torch.rl import (GridWorldEnv, NeuralSettings, OneHotQ, evaluate_greedy, masked_q_actor, random_success_rate,
                           train_neural)
-from iql_torch.train import TrainingInterrupted
+from iql_torch.train import (DQN, EBU, Collection, ConvNet, Evaluation, Exploration, MapTask, NeuralIQL, PoolTask,
+                             TrainingInterrupted)
 from iql_torch.world import GridMap, distance_to_goal, load_shipped, split_pairs
 
-TINY = dict(frames=256, num_envs=4, frames_per_batch=32, n_eval=8, eval_every=128, hidden=(16,), max_steps=12)
+TINY = dict(frames=256, envs=4, frames_per_batch=32, n_eval=8, eval_every=128, hidden=(16,), max_steps=12)
 
 
 def _tiny(**kw) -> NeuralSettings:
+    """Tiny settings from train-neural's options (their CLI names)."""
     kw = {**TINY, **kw}
     kw.setdefault("batch_size", 8 if kw.get("algo", "dqn") == "dqn" else 2)
-    return NeuralSettings(**kw)
+    return NeuralSettings.from_options(kw)
 
 
 def _same_curve(a, b) -> bool:
@@ -40,9 +42,9 @@ def _ck(path):
 @pytest.mark.parametrize("kw, words", [
     (dict(algo="sarsa"), "algo"),
     (dict(net="cnn"), "net"),
-    (dict(exploration="boltzmann"), "exploration"),
-    (dict(num_envs=0), "num_envs"),
-    (dict(num_envs=3, frames_per_batch=32), "multiple of num_envs"),
+    (dict(exploration="boltzmann"), "mode must be None or one of egreedy, staged"),
+    (dict(envs=0), "num_envs"),
+    (dict(envs=3, frames_per_batch=32), "multiple of num_envs"),
     (dict(frames=0), "frames"),
     (dict(target_update=1.5), "target_update"),
     (dict(target_update=0), "target_update"),
@@ -56,37 +58,40 @@ def _ck(path):
 ])
 def test_settings_refuse_bad_values_naming_them(kw, words):
     with pytest.raises(ValueError, match=words):
-        NeuralSettings(**kw)
+        NeuralSettings.from_options(kw)
 
 
 def test_settings_defaults_resolve():
-    assert NeuralSettings(algo="iql").resolved_exploration() == "staged"
-    assert NeuralSettings(algo="ebu").resolved_exploration() == "egreedy"
-    assert NeuralSettings(algo="dqn", exploration="staged").resolved_exploration() == "staged"
+    assert NeuralSettings(algo=NeuralIQL()).resolved_exploration() == "staged"
+    assert NeuralSettings(algo=EBU()).resolved_exploration() == "egreedy"
+    assert NeuralSettings(algo=DQN(), exploration=Exploration(mode="staged")).resolved_exploration() == "staged"
     assert NeuralSettings().resolved_exploration() == "staged"  # dqn on a fixed map
-    assert NeuralSettings(algo="dqn", exploration="egreedy").resolved_exploration() == "egreedy"
-    assert NeuralSettings(pool="random:8x8:0.2", net="conv").resolved_exploration() == "egreedy"
-    assert NeuralSettings(target_update=100.0).target_update == 100 and NeuralSettings(target_update=0.5).target_update == 0.5
+    assert NeuralSettings(exploration=Exploration(mode="egreedy")).resolved_exploration() == "egreedy"
+    assert NeuralSettings(task=PoolTask("random:8x8:0.2"), net=ConvNet()).resolved_exploration() == "egreedy"
+    assert DQN(target_update=100.0).target_update == 100 and DQN(target_update=0.5).target_update == 0.5
+    assert (DQN().resolved_batch_size(), NeuralIQL().resolved_batch_size()) == (64, 4)
     with pytest.raises(ValueError, match="map"):
         train_neural(_tiny(map="no-such-map"))
 
 
 def test_pairs_from_the_map_or_a_scenario_file():
-    from iql_torch.rl.driver import make_pairs
+    from iql_torch.rl.tasks import make_pairs
     from iql_torch.world import load_scenarios, shipped_path
 
     grid, _ = load_shipped("empty-8-8")
-    train, held = make_pairs(NeuralSettings(n_eval=10), grid)
+    train, held = make_pairs(NeuralSettings(evaluation=Evaluation(n_eval=10)), grid)
     assert held.shape == (10, 2, 2) and train.shape[0] == 64 * 63 - 10
     seen = {tuple(p.flatten().tolist()) for p in train}
     assert not any(tuple(p.flatten().tolist()) in seen for p in held)
     rows = load_scenarios(shipped_path("empty-8-8-even-1.scen"), grid)
     scen = {(r.start, r.goal) for r in rows if r.start != r.goal}
-    train, held = make_pairs(NeuralSettings(scen="empty-8-8-even-1.scen", n_eval=5, n_train=20), grid)
+    scen_task = MapTask(scen="empty-8-8-even-1.scen", n_train=20)
+    train, held = make_pairs(NeuralSettings(task=scen_task, evaluation=Evaluation(n_eval=5)), grid)
     got = [(tuple(s), tuple(g)) for s, g in torch.cat((train, held)).tolist()]
     assert held.shape[0] == 5 and train.shape[0] == 20 and len(set(got)) == 25 and set(got) <= scen
     with pytest.raises(ValueError, match="scen"):
-        make_pairs(NeuralSettings(scen="empty-8-8-even-1.scen", n_eval=len(scen)), grid)
+        make_pairs(NeuralSettings(task=MapTask(scen="empty-8-8-even-1.scen"), evaluation=Evaluation(n_eval=len(scen))),
+                   grid)
 
 
 # ---------------------------------------------------------------------- a run and its files
@@ -97,7 +102,7 @@ def test_tiny_run_writes_results_csv_and_checkpoint(tmp_path):
     assert [f for f, _, _ in r.curve] == [0, 128, 256] and r.frames == 256
     assert seen[0] == 0.0 and seen[-1] == 1.0 and seen == sorted(seen)
     data = json.loads((tmp_path / "results.json").read_text())
-    assert data["frames"] == 256 and data["settings"]["algo"] == "iql" and len(data["curve"]) == 3
+    assert data["frames"] == 256 and data["settings"]["algo"]["kind"] == "iql" and len(data["curve"]) == 3
     assert data["final_success"] == r.final_success and 0.0 <= r.random_success <= 1.0
     rows = (tmp_path / "log" / "scalars" / "eval_success.csv").read_text().split()
     assert rows[0] == "frames,eval_success" and [int(x.split(",")[0]) for x in rows[1:]] == [0, 128, 256]
@@ -226,15 +231,18 @@ def test_random_success_rate():
 # ---------------------------------------------------------------------- the command line
 
 def test_cli_train_neural_defaults_are_neural_settings():
-    import dataclasses
-
     from iql_torch.cli import build_parser, resolve_options
+    from iql_torch.train import VINNet
 
     assert vars(build_parser().parse_args(["train-neural"])) == {"command": "train-neural"}
     opts, _ = resolve_options("train-neural", {})
-    want = dataclasses.asdict(NeuralSettings())
-    got = {{"envs": "num_envs"}.get(k, k): v for k, v in opts.items()}
-    assert {k: got[k] for k in want} == want
+    run_only = ("out", "resume", "tensorboard", "threads", "quiet")
+    assert NeuralSettings.from_options({k: v for k, v in opts.items() if k not in run_only}) == NeuralSettings()
+    assert (opts["vin_k"], opts["vin_init"], opts["envs"], opts["beta"], opts["pool"]) == (
+        VINNet().k, VINNet().init, Collection().num_envs, EBU().beta, None)
+    opts, _ = resolve_options("train-neural", {"pool": "random:8x8:0.2", "net": "vin", "vin_k": 3, "algo": "iql"})
+    s = NeuralSettings.from_options({k: v for k, v in opts.items() if k not in run_only})
+    assert s.task == PoolTask("random:8x8:0.2") and s.net == VINNet(k=3) and s.algo == NeuralIQL()
 
 
 def test_cli_train_neural_end_to_end(tmp_path, capsys):
@@ -248,7 +256,8 @@ def test_cli_train_neural_end_to_end(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "greedy success on 8 held-out pairs" in text and "random policy" in text and "128 frames" in text
     data = json.loads((out / "results.json").read_text())
-    assert data["settings"]["net"] == "onehot" and data["settings"]["num_envs"] == 4 and data["frames"] == 128
+    assert data["settings"]["net"] == {"kind": "onehot"} and data["settings"]["collection"]["num_envs"] == 4
+    assert data["frames"] == 128
     assert (out / "checkpoint.pt").is_file() and (out / "log" / "scalars" / "eval_success.csv").is_file()
     assert main(argv) == 2  # the checkpoint exists: --resume or another --out
     assert "--resume" in capsys.readouterr().err
@@ -267,7 +276,7 @@ def test_the_default_dqn_beats_the_random_policy_on_empty_16_16():
     random policy's 0.24; the default (staged for DQN on a fixed map) must beat the random
     policy by 3 binomial standard errors of its rate (64 pairs x 4 episodes).
     """
-    r = train_neural(NeuralSettings(map="empty-16-16", algo="dqn"))
+    r = train_neural(NeuralSettings(task=MapTask("empty-16-16"), algo=DQN()))
     rand = r.random_success
     assert r.frames == 40_000 and r.final_success > rand + 3 * math.sqrt(rand * (1 - rand) / 256), \
         (r.final_success, rand)
@@ -283,7 +292,8 @@ def test_short_runs_beat_a_random_policy(algo):
     """
     rates, rand = [], None
     for seed in range(3):
-        r = train_neural(NeuralSettings(algo=algo, frames=30_000, eval_every=30_000, seed=seed))
+        r = train_neural(NeuralSettings(algo=DQN() if algo == "dqn" else EBU(), collection=Collection(frames=30_000),
+                                        evaluation=Evaluation(every=30_000), seed=seed))
         rates.append(r.final_success)
         rand = r.random_success
     n = 64 * 4

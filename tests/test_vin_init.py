@@ -8,8 +8,8 @@ torch.set_num_threads(1)
 from tensordict import TensorDict  # noqa: E402
 
 from iql_torch.core.grid import action_deltas  # noqa: E402
-from iql_torch.rl import NeuralSettings, VINQ, VINQNet  # noqa: E402
-from iql_torch.rl.driver import make_net  # noqa: E402
+from iql_torch.rl import NeuralSettings, VINQ, VINQNet, make_net  # noqa: E402
+from iql_torch.train import DQN, Collection, Evaluation, PoolTask, VINNet  # noqa: E402
 
 
 def _reference_plan(reward: torch.Tensor, k: int, pad: float, n_actions: int, replicate: bool = False,
@@ -219,21 +219,22 @@ def test_bad_init_and_too_few_q_channels_are_refused():
         VINQNet(8, init="planner")
     with pytest.raises(ValueError, match="q_channels >= n_actions"):
         VINQNet(8, q_channels=4, init="shifts")
-    with pytest.raises(ValueError, match="vin_init"):
-        NeuralSettings(pool="random:8x8:0.2", net="vin", vin_init="zeros")
-    for field, bad in (("vin_boundary", "wrap"), ("vin_terminal", "none"), ("vin_kernel", "frozen"),
-                       ("vin_discount", 0.0), ("vin_discount", 1.5)):
-        with pytest.raises(ValueError, match=field):
-            NeuralSettings(pool="random:8x8:0.2", net="vin", **{field: bad})
+    with pytest.raises(ValueError, match="VINNet.init must be one of default, shifts"):
+        VINNet(init="zeros")
+    for field, bad in (("boundary", "wrap"), ("terminal", "none"), ("kernel", "frozen"), ("discount", 0.0),
+                       ("discount", 1.5)):
+        with pytest.raises(ValueError, match=f"VINNet.{field} must be"):
+            VINNet(**{field: bad})
 
 
 def test_settings_vin_init_reaches_the_net():
-    s = NeuralSettings(pool="random:8x8:0.2", net="vin", vin_k=3, vin_hidden=4, vin_init="shifts", frames=64)
+    pool = PoolTask("random:8x8:0.2")
+    s = NeuralSettings(task=pool, net=VINNet(k=3, hidden=4, init="shifts"))
     net = make_net(s, 8, 8)
     assert isinstance(net, VINQ) and net.config["init"] == "shifts"
     assert torch.equal(net.module.head.weight[:, :8], torch.eye(8))
-    s = NeuralSettings(pool="random:8x8:0.2", net="vin", vin_k=3, vin_hidden=4, vin_init="shifts", frames=64,
-                       vin_boundary="frame", vin_terminal="goal", vin_kernel="fixed", vin_discount=0.99)
+    s = NeuralSettings(task=pool, net=VINNet(k=3, hidden=4, init="shifts", boundary="frame", terminal="goal",
+                                             kernel="fixed", discount=0.99))
     net = make_net(s, 8, 8)
     assert {k: net.config[k] for k in ("boundary", "terminal", "kernel", "discount")} == {
         "boundary": "frame", "terminal": "goal", "kernel": "fixed", "discount": 0.99}
@@ -277,8 +278,9 @@ def test_a_short_vin_run_with_the_prior_beats_a_random_policy_on_held_out_maps()
     when measured; the default init was at 0.06-0.28 in the same budget)."""
     from iql_torch.rl import train_neural
 
-    r = train_neural(NeuralSettings(pool="random:8x8:0.2", net="vin", algo="dqn", vin_k=16, vin_init="shifts",
-                                    frames=4096, updates_per_batch=16, eval_every=2048, n_eval=64))
+    r = train_neural(NeuralSettings(task=PoolTask("random:8x8:0.2"), net=VINNet(k=16, init="shifts"),
+                                    algo=DQN(updates_per_batch=16), collection=Collection(frames=4096),
+                                    evaluation=Evaluation(every=2048, n_eval=64)))
     assert r.final_success > r.random_success + 0.1
 
 
@@ -292,7 +294,7 @@ def test_the_command_line_takes_the_vin_prior(tmp_path, capsys):
             "--algo", "dqn", "--frames", "64", "--envs", "4", "--frames-per-batch", "32", "--n-eval", "4",
             "--batch-size", "8", "--max-steps", "8", "--out", str(out), "--quiet"]
     assert main(argv) == 0
-    assert json.loads((out / "results.json").read_text())["settings"]["vin_init"] == "shifts"
+    assert json.loads((out / "results.json").read_text())["settings"]["net"]["init"] == "shifts"
     capsys.readouterr()
     assert main([*argv[:-3], "--vin-init", "zeros", "--out", str(tmp_path / "x"), "--quiet"]) == 2
     assert "--vin-init" in capsys.readouterr().err
@@ -300,9 +302,9 @@ def test_the_command_line_takes_the_vin_prior(tmp_path, capsys):
     out2 = tmp_path / "b"
     assert main([*argv[:-3], "--vin-boundary", "frame", "--vin-terminal", "goal", "--vin-kernel", "fixed",
                  "--vin-discount", "0.99", "--out", str(out2), "--quiet"]) == 0
-    settings = json.loads((out2 / "results.json").read_text())["settings"]
-    assert (settings["vin_boundary"], settings["vin_terminal"], settings["vin_kernel"], settings["vin_discount"]) == (
-        "frame", "goal", "fixed", 0.99)
+    net = json.loads((out2 / "results.json").read_text())["settings"]["net"]
+    assert (net["kind"], net["boundary"], net["terminal"], net["kernel"], net["discount"]) == (
+        "vin", "frame", "goal", "fixed", 0.99)
     from iql_torch.experiments import load_policy, save_policy
 
     pol = load_policy(out2 / "checkpoint.pt")

@@ -417,7 +417,6 @@ _COMMANDS = {"reproduce": _cmd_reproduce, "train": _cmd_train, "bench-maps": _cm
 
 
 # ----------------------------------------------------------------------------- train-neural
-_NEURAL_RENAMED = {"envs": "num_envs"}  # option -> NeuralSettings field
 _NEURAL_RUN_ONLY = ("out", "resume", "tensorboard", "threads", "quiet")
 
 
@@ -435,8 +434,7 @@ def _cmd_train_neural(opts: dict, config_file: "tuple[str, bytes] | None" = None
 
     torch.set_num_threads(opts["threads"])
     out = check_out_dir(opts["out"], "--out")
-    fields = {_NEURAL_RENAMED.get(k, k): v for k, v in opts.items() if k not in _NEURAL_RUN_ONLY}
-    settings = NeuralSettings(**fields)
+    settings = NeuralSettings.from_options({k: v for k, v in opts.items() if k not in _NEURAL_RUN_ONLY})
     ck = Path(out) / "checkpoint.pt"
     if ck.exists() and not opts["resume"]:
         raise ValueError(f"checkpoint {ck} exists: pass --resume to continue it, or choose another --out")

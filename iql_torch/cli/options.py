@@ -30,7 +30,7 @@ from .conflicts import CONFLICTS, NEEDS, check_conflicts
 from .endpoints import robot_options
 from .report import QUIET_HELP
 from .values import (
-    Opt, bool_value, choice_value, device_value, float_value, indices_value, int_value,
+    Opt, bool_value, choice_value, device_value, indices_value, int_value,
     names_value, neural_value, path_value, pool_value, spec_value, str_value, xy_value,
 )
 
@@ -251,84 +251,24 @@ def _sweep_options() -> dict[str, list[Opt]]:
 
 
 # ----------------------------------------------------------------------------- train-neural
-# Its defaults are NeuralSettings' (iql_torch.train: torch-free, so no TorchRL import here).
+# Its options, defaults and help are the fields of NeuralSettings' parts (iql_torch.train: torch-free,
+# so no TorchRL import here).
 
 def _neural_options() -> list[Opt]:
     from iql_torch.train import NeuralSettings
 
-    d = dataclass_defaults(NeuralSettings)
-    n_int = lambda lo: (lambda v: None if v in (None, "none", "None") else int_value(lo)(v))  # noqa: E731
-    rows = [  # flag (field), converter, help, metavar
-        ("--map", path_value, "a shipped map name or a .map path", "MAP"),
-        ("--scen", path_value, "take the (start, goal) pairs from this .scen (default: every valid pair)", "FILE"),
-        ("--n-eval", int_value(1), "held-out (start, goal) pairs for the evaluation", "N"),
-        ("--n-train", n_int(1), "training pairs (default: all the others)", "N"),
-        ("--pairs-seed", int_value(), "seed of the train / held-out split", None),
-        ("--pool", lambda v: None if v in (None, "none", "None") else pool_value(v),
-         "train on a map pool (random:HxW:DENSITY, a folder or comma-separated .map files; needs --net conv|vin); "
-         "held-out: fresh draws", "SPEC"),
-        ("--net", choice_value("mlp", "onehot", "conv", "vin"),
-         "Q-network: mlp (position, goal) or onehot (cell, goal) on one map; conv or vin (map channels) on a pool", None),
-        ("--hidden", neural_value("sizes"), "the MLP's hidden layer sizes", "H,H"),
-        ("--conv-channels", neural_value("sizes"), "the conv net's 3x3 layer channels", "C,C"),
-        ("--vin-k", int_value(1), "the VIN's value-iteration steps", "K"),
-        ("--vin-hidden", int_value(1), "the VIN's reward-layer channels", "N"),
-        ("--vin-init", choice_value("default", "shifts"), "the VIN's initial weights: default (PyTorch's) or shifts "
-         "(the transition kernel starts as value iteration's moves; the reward net is learned)", None),
-        ("--vin-boundary", choice_value("pad", "frame"), "what the VIN's V reads past the map: pad (a constant) or "
-         "frame (a ring of blocked cells, then the ring's own values)", None),
-        ("--vin-terminal", choice_value("learned", "goal"), "the VIN's stay channel enters V everywhere (learned) or "
-         "at the goal only (goal)", None),
-        ("--vin-kernel", choice_value("learned", "fixed"), "the VIN's weights on V: learned, or fixed to value "
-         "iteration's moves times --vin-discount", None),
-        ("--vin-discount", float_value(0.0, 1.0, lo_open=True), "the VIN's weight on V in each pass (the shifts "
-         "init, the fixed kernel); e.g. --gamma", None),
-        ("--algo", choice_value("dqn", "ebu", "iql"), "dqn, ebu (Episodic Backward Update), iql (EBU + staged)", None),
-        ("--exploration", lambda v: None if v in (None, "none", "None") else choice_value("egreedy", "staged")(v),
-         "egreedy or staged (default: staged for iql and for dqn on a --map, egreedy for ebu and on a --pool)", None),
-        ("--frames", int_value(1), "env steps in all", "N"),
-        ("--envs num_envs", int_value(1), "envs B stepped in lockstep", "B"),
-        ("--frames-per-batch", int_value(1), "frames per collected batch (a multiple of B)", "N"),
-        ("--lr", float_value(0.0, lo_open=True), "learning rate", None),
-        ("--optimizer", choice_value("adam", "sgd"), "optimizer", None),
-        ("--gamma", float_value(0.0, 1.0), "discount", None),
-        ("--beta", float_value(0.0, 1.0), "EBU's diffusion factor (0: one-step DQN targets)", None),
-        ("--batch-size", n_int(1), "transitions (dqn) / episodes (ebu, iql) per update (default: 64 / 4)", "N"),
-        ("--updates-per-batch", int_value(1), "gradient steps per collected batch", "N"),
-        ("--target-update", neural_value("target"), "int n: hard target update every n; float in (0, 1): soft tau",
-         "N|TAU"),
-        ("--capacity", n_int(1), "replay capacity (transitions / episodes)", "N"),
-        ("--double-dqn", bool_value, "double-DQN targets (dqn)", True),
-        ("--eps-start", float_value(0.0, 1.0), "epsilon at the start", None),
-        ("--eps-end", float_value(0.0, 1.0), "epsilon after the decay", None),
-        ("--eps-decay", float_value(0.0, 1.0, lo_open=True), "fraction of the frames over which epsilon falls", None),
-        ("--heuristic-episodes", int_value(0), "staged: episodes of stage 1 (epsilon 1)", "N"),
-        ("--max-steps", n_int(1), "step cap per episode (default 4*(H+W))", "N"),
-        ("--eval-every", n_int(1), "frames between evaluations (default frames/10)", "N"),
-        ("--eval-max-steps", n_int(1), "step cap of an evaluation episode (default --max-steps)", "N"),
-        ("--n-actions", neural_value("moves"), "moves: 8 headings or 4", None),
-        ("--corner-cutting", bool_value, "allow diagonal moves past a blocked neighbour", True),
-        ("--seed", int_value(), "seed (net init, env streams, replay sampling)", None),
-        ("--device", device_value, "torch device", None),
-        ("--checkpoint-every", n_int(1), "frames between checkpoints (one at the end and on Ctrl-C anyway)", "N"),
-        ("--init-from", lambda v: None if v in (None, "none", "None") else path_value(v),
-         "start from the net weights of this train-neural checkpoint or policy file (same net and layer sizes; "
-         "larger maps and another --vin-k allowed: a curriculum)", "FILE"),
-        ("--goal", lambda v: None if v in (None, "none", "None") else xy_value(v),
-         "the fixed-goal task on --map: every episode runs to this cell (random starts, or --start); the "
-         "evaluation plays --n-eval starts (default: the goal-conditioned pairs task)", "X,Y"),
-        ("--start", lambda v: None if v in (None, "none", "None") else xy_value(v),
-         "with --goal: every episode starts at this cell", "X,Y"),
-        ("--prioritized", bool_value, "prioritized replay (dqn): transitions drawn by their last TD error "
-         "(TorchRL's PrioritizedSampler)", True),
-        ("--priority-alpha", float_value(0.0), "prioritized replay: how much the TD error counts (0: uniform)", None),
-        ("--priority-beta", float_value(0.0, 1.0), "prioritized replay: importance-weight exponent", None),
-    ]
+    none_or = lambda conv: (lambda v: None if v in (None, "none", "None") else conv(v))  # noqa: E731
+    special = {  # dest -> converter, where a value is more than its declared kind
+        "map": path_value, "scen": none_or(path_value), "pool": none_or(pool_value), "hidden": neural_value("sizes"),
+        "conv_channels": neural_value("sizes"), "target_update": neural_value("target"),
+        "n_actions": neural_value("moves"), "device": device_value, "init_from": none_or(path_value),
+        "goal": none_or(xy_value), "start": none_or(xy_value),
+    }
     opts = []
-    for flag, conv, text, meta in rows:
-        flag, _, name = flag.partition(" ")
-        default = d[name or flag[2:].replace("-", "_")]
-        opts.append(Opt(flag, conv, default, text, flag_only=meta is True, metavar=None if meta is True else meta))
+    for dest, (spec, default, *_) in NeuralSettings.option_specs().items():
+        conv = bool_value if spec.kind == "bool" else special.get(dest) or spec_value(spec, dest)
+        opts.append(Opt("--" + dest.replace("_", "-"), conv, default, spec.help, flag_only=spec.kind == "bool",
+                        metavar=spec.metavar))
     return opts + [
         Opt("--out", path_value, "results/train-neural", "output folder (results.json, log/, checkpoint.pt)", metavar="DIR"),
         Opt("--resume", bool_value, False, "continue from OUT/checkpoint.pt (same settings; --frames may grow)",

@@ -105,8 +105,9 @@ def neural_summary(settings, r, out) -> list[str]:
 
     Example:
         >>> from types import SimpleNamespace as NS
-        >>> s = NS(map="empty-16-16", pool=None, algo="dqn", net="mlp", num_envs=8, n_eval=8,
-        ...        resolved_exploration=lambda: "egreedy")
+        >>> from iql_torch.train import Collection, Evaluation, Exploration, MapTask, NeuralSettings
+        >>> s = NeuralSettings(task=MapTask("empty-16-16"), collection=Collection(num_envs=8),
+        ...                    evaluation=Evaluation(n_eval=8), exploration=Exploration(mode="egreedy"))
         >>> r = NS(frames=40000, fps=900.0, wall=44.4, final_success=0.062, random_success=0.238, final_gap=float("nan"))
         >>> lines = neural_summary(s, r, "out")
         >>> print(lines[1]); print(lines[2][:47])
@@ -114,11 +115,11 @@ def neural_summary(settings, r, out) -> list[str]:
         worse than the random policy (0.062 < 0.238): t
     """
     gap = "n/a" if r.final_gap != r.final_gap else f"{r.final_gap:.3f}"
-    where = settings.map if settings.pool is None else f"pool {settings.pool}"
-    held = "pairs" if settings.pool is None else "maps"
-    lines = [f"{where}: {settings.algo} ({settings.resolved_exploration()}), {settings.net} net, "
-             f"{r.frames} frames on {settings.num_envs} envs, {r.fps:.0f} frames/s ({r.wall:.1f} s)",
-             f"greedy success on {settings.n_eval} held-out {held}: {r.final_success:.3f} (random policy: "
+    task = settings.task
+    where, held = (task.map, "pairs") if task.kind == "map" else (f"pool {task.spec}", "maps")
+    lines = [f"{where}: {settings.algo.kind} ({settings.resolved_exploration()}), {settings.net.kind} net, "
+             f"{r.frames} frames on {settings.collection.num_envs} envs, {r.fps:.0f} frames/s ({r.wall:.1f} s)",
+             f"greedy success on {settings.evaluation.n_eval} held-out {held}: {r.final_success:.3f} (random policy: "
              f"{r.random_success:.3f}); mean optimality gap of the successes: {gap}"]
     worse = worse_than_random(r.final_success, r.random_success, settings.resolved_exploration())
     if worse is not None:

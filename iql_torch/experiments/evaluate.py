@@ -184,37 +184,34 @@ def _net_of_checkpoint(obj: dict, path: Path, device=None):
         raise FileRefused(f"{path}: an invalid or tampered train-neural checkpoint: "
                           f"{'no settings in it' if saved is None else 'its settings are not a dict'}")
     try:
-        settings = NeuralSettings(**saved)
+        settings = NeuralSettings.from_record(saved)
     except (TypeError, ValueError) as e:
         raise FileRefused(f"{path}: an invalid or tampered train-neural checkpoint: its settings: {e}") from None
-    if settings.net not in _NETS:
-        raise FileRefused(f"{path}: a train-neural checkpoint of an unknown net {settings.net!r} (known: "
-                          f"{sorted(_NETS)})")
-    weights = check_weights(obj.get("net"), path, f"{settings.net} net weights")
-    if settings.net in ("mlp", "onehot"):  # one map's net: its size from the map it trained on
-        height, width = _map_size(settings.map, path)
-        if settings.net == "onehot":
-            want = [(height * width) ** 2, settings.n_actions]
+    net, n_actions = settings.net, settings.collection.n_actions
+    weights = check_weights(obj.get("net"), path, f"{net.kind} net weights")
+    if not net.on_pool:  # one map's net: its size from the map it trained on
+        height, width = _map_size(settings.task.map, path)
+        if net.kind == "onehot":
+            want = [(height * width) ** 2, n_actions]
             got = list(weights["module.weight"].shape) if "module.weight" in weights else None
             if got != want:
                 raise FileRefused(f"{path}: its onehot net weights hold a {got} table, not the {want} of its map "
-                                  f"{settings.map} ({width} wide, {height} high)")
+                                  f"{settings.task.map} ({width} wide, {height} high)")
         else:
-            check_net_config("mlp", {"n_actions": settings.n_actions, "hidden": list(settings.hidden)}, path)
-        net = make_net(settings, height, width)
+            check_net_config("mlp", {"n_actions": n_actions, "hidden": list(net.hidden)}, path)
+        q = make_net(settings, height, width)
     else:
-        sizes = {"channels": list(settings.conv_channels)} if settings.net == "conv" else \
-            {"k": settings.vin_k, "hidden": settings.vin_hidden}
-        check_net_config(settings.net, {"n_actions": settings.n_actions, **sizes}, path)  # before any allocation
-        net = make_net(settings, 1, 1)  # conv and vin nets are fully convolutional: no map size in their weights
+        sizes = {"channels": list(net.channels)} if net.kind == "conv" else {"k": net.k, "hidden": net.hidden}
+        check_net_config(net.kind, {"n_actions": n_actions, **sizes}, path)  # before any allocation
+        q = make_net(settings, 1, 1)  # conv and vin nets are fully convolutional: no map size in their weights
     try:
-        net.load_state_dict(weights)
+        q.load_state_dict(weights)
     except (KeyError, TypeError, RuntimeError) as e:
         first = " ".join(x.strip() for x in str(e).strip().splitlines()[:2])
-        raise FileRefused(f"{path}: its {settings.net} net weights do not fit its settings ({first})") from None
-    if settings.net in ("mlp", "onehot"):
-        net.config = _kind_and_config(net)[1]
-    return net.to(device).eval() if device is not None else net.eval()
+        raise FileRefused(f"{path}: its {net.kind} net weights do not fit its settings ({first})") from None
+    if not net.on_pool:
+        q.config = _kind_and_config(q)[1]
+    return q.to(device).eval() if device is not None else q.eval()
 
 
 def _map_size(name: str, path: Path) -> tuple[int, int]:

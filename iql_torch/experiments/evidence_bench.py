@@ -16,11 +16,11 @@ import statistics
 import time
 from pathlib import Path
 
-#: shared by every run (NeuralSettings fields)
+#: shared by every run (train-neural options: NeuralSettings.from_options)
 COMMON = dict(map="random-32-32-10", n_eval=200, pairs_seed=0, net="mlp", hidden=(128, 128), frames=250_000,
-              num_envs=32, frames_per_batch=64, updates_per_batch=2, target_update=10, lr=1e-3, gamma=0.99,
+              envs=32, frames_per_batch=64, updates_per_batch=2, target_update=10, lr=1e-3, gamma=0.99,
               beta=0.5, eps_start=1.0, eps_end=0.05, eps_decay=0.5, max_steps=128, eval_every=25_000)
-#: the four variants: (label, NeuralSettings overrides)
+#: the four variants: (label, train-neural option overrides)
 VARIANTS = {
     "DQN": dict(algo="dqn", exploration="egreedy", batch_size=256),
     "DQN + staged": dict(algo="dqn", exploration="staged", batch_size=256),
@@ -30,7 +30,7 @@ VARIANTS = {
 
 
 def run_one(job: tuple[str, int, dict]) -> dict:
-    """One train_neural run in this process, ``job = (variant, seed, NeuralSettings overrides)``; its record.
+    """One train_neural run in this process, ``job = (variant, seed, train-neural option overrides)``; its record.
 
     Example (250 000 frames by default: minutes, so not run here):
         >>> rec = run_one(("DQN", 0, {"frames": 64, "eval_every": 64}))  # doctest: +SKIP
@@ -45,7 +45,7 @@ def run_one(job: tuple[str, int, dict]) -> dict:
     torch.set_num_threads(1)
     kw = {**COMMON, **VARIANTS[variant], **overrides, "seed": seed}
     c0, t0 = time.process_time(), time.perf_counter()
-    r = train_neural(NeuralSettings(**kw))
+    r = train_neural(NeuralSettings.from_options(kw))
     cpu, wall = time.process_time() - c0, time.perf_counter() - t0
     rec = r.to_json()
     print(f"  {variant:26} seed {seed}: final success {r.final_success:.3f} (random {r.random_success:.3f}), "

@@ -6,7 +6,8 @@ updates per frame are equal across drivers and batch sizes.
 
 Example:
     >>> s = settings(256, 10_000)
-    >>> s.num_envs, s.frames_per_batch, s.updates_per_batch, s.updates_per_batch / s.frames_per_batch
+    >>> c = s.collection
+    >>> c.num_envs, c.frames_per_batch, s.algo.updates_per_batch, s.algo.updates_per_batch / c.frames_per_batch
     (256, 256, 8, 0.03125)
 """
 
@@ -29,17 +30,19 @@ def settings(batch: int, frames: int, seed: int = 0):
 
     Example:
         >>> s = settings(1, 4096)
-        >>> s.num_envs, s.frames_per_batch, s.updates_per_batch, s.algo, s.exploration
-        (1, 32, 1, 'dqn', 'egreedy')
+        >>> s.collection.num_envs, s.collection.frames_per_batch, s.algo.updates_per_batch, s.algo.kind
+        (1, 32, 1, 'dqn')
     """
-    from iql_torch.rl import NeuralSettings
+    from iql_torch.train import DQN, Collection, Evaluation, Exploration, MapTask, MLPNet, NeuralSettings
 
     fpb = max(FRAMES_PER_UPDATE, batch)
-    return NeuralSettings(map=MAP, n_eval=N_EVAL, hidden=HIDDEN, algo="dqn", exploration="egreedy", frames=frames,
-                          max_steps=MAX_STEPS,
-                          num_envs=batch, frames_per_batch=fpb, updates_per_batch=fpb // FRAMES_PER_UPDATE,
-                          batch_size=BATCH_SIZE, target_update=TARGET_UPDATE, lr=1e-3, gamma=0.99,
-                          eps_decay=1.0, eval_every=10**9, seed=seed)
+    return NeuralSettings(task=MapTask(MAP), net=MLPNet(hidden=HIDDEN),
+                          algo=DQN(updates_per_batch=fpb // FRAMES_PER_UPDATE, batch_size=BATCH_SIZE,
+                                   target_update=TARGET_UPDATE, lr=1e-3, gamma=0.99),
+                          exploration=Exploration(mode="egreedy", eps_decay=1.0),
+                          collection=Collection(frames=frames, num_envs=batch, frames_per_batch=fpb,
+                                                max_steps=MAX_STEPS),
+                          evaluation=Evaluation(n_eval=N_EVAL, every=10**9), seed=seed)
 
 
 def record(driver: str, batch: int, rates, secs, frames: int, upd, *, threads: int, **extra) -> dict:

@@ -24,17 +24,17 @@ from pathlib import Path
 
 BUNDLE_FORMAT = "iql_torch.bundle/1"
 
-#: shared by every run (NeuralSettings fields)
-COMMON = dict(num_envs=16, frames_per_batch=64, updates_per_batch=16, lr=1e-3, gamma=0.99, target_update=100,
+#: shared by every run (train-neural options: NeuralSettings.from_options)
+COMMON = dict(envs=16, frames_per_batch=64, updates_per_batch=16, lr=1e-3, gamma=0.99, target_update=100,
               eps_start=1.0, eps_end=0.05, eps_decay=0.5, n_eval=200)
-#: per map size: NeuralSettings (frames, the VIN's iterations >= the longest path in moves, the step cap),
+#: per map size: train-neural options (frames, the VIN's iterations >= the longest path in moves, the step cap),
 #: the default seeds and the variants left out by default (what fitted the CPU time we had)
 SIZES = {8: dict(settings=dict(frames=8192, vin_k=16, max_steps=64), seeds=(0, 1),
                  skip=("VIN + neural IQL from 8x8",)),
          16: dict(settings=dict(frames=4096, vin_k=32, max_steps=128), seeds=(0,), skip=("VIN (default init) + DQN",)),
          32: dict(settings=dict(frames=8192, vin_k=64, max_steps=256), seeds=(0,),
                   skip=("VIN (default init) + DQN",))}
-#: the VIN-Bellman net (NeuralSettings fields)
+#: the VIN-Bellman net (train-neural options)
 BELLMAN = dict(net="vin", vin_init="shifts", vin_boundary="frame", vin_terminal="goal", vin_kernel="fixed",
                vin_discount=COMMON["gamma"])
 
@@ -45,7 +45,7 @@ def _from_8x8_32k(first: str, **net) -> dict:
     return dict(net, lr=2e-4, eps_start=0.5, frames=4096, sizes=(16,), first=dict(size=8, variant=first, frames=32768))
 
 
-#: label -> NeuralSettings overrides (and ``frames``: the run's, instead of the size's; ``evals``: held-out
+#: label -> train-neural option overrides (and ``frames``: the run's, instead of the size's; ``evals``: held-out
 #: evaluations after the one at frame 0, default 4; ``first``: a curriculum's previous stage; ``sizes``: the
 #: only map sizes it runs at, named or not)
 VARIANTS = {
@@ -177,7 +177,7 @@ def run_one(size: int, variant: str, seed: int, frames_scale: float = 1.0, frame
     if kw["net"] != "vin":
         kw.pop("vin_k")
     t0, c0 = time.perf_counter(), time.process_time()
-    r = train_neural(NeuralSettings(**kw), out=out)
+    r = train_neural(NeuralSettings.from_options(kw), out=out)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     rec = r.to_json()
     gap = "-" if math.isnan(r.final_gap) else f"{100 * r.final_gap:.1f} %"

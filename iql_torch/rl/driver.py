@@ -1,19 +1,19 @@
 """The neural driver: :func:`train_neural` (DQN, EBU or neural IQL over a TorchRL ``Collector``).
 
-One dataclass holds the run (:class:`NeuralSettings`, CleanRL style). The loop::
+The settings are parts (:class:`NeuralSettings`: task, net, algorithm, exploration, collection,
+evaluation, I/O); the task at run time (:func:`~iql_torch.rl.tasks.task_run`: one map's pairs, a
+fixed goal or a map pool) builds the env, the held-out evaluation and the random baseline. The loop::
 
-    env = TransformedEnv(GridWorldEnv(map, pairs=train_pairs), EpisodeTracking)   # a pair per episode
+    env = TransformedEnv(task.make_env(B, max_steps), EpisodeTracking)   # a pair or a pool draw per episode
     policy = make_pipeline(env, ..., q_module=net, exploration=FrameEpsilon(...)).policy
-    for td in Collector(env, policy, frames_per_batch, total_frames=-1):          # td [B, T]
-        learner.extend(backtracking(td))         # every ended episode, whole (chains)
-        for _ in range(updates_per_batch): learner.update()      # once the buffer holds a batch
-        every eval_every frames: the greedy policy on the held-out pairs (env.rollout)
+    for td in Collector(env, policy, frames_per_batch, total_frames=-1):  # td [B, T]   collect
+        learner.extend(backtracking(td))         # every ended episode, whole           cut chains
+        for _ in range(updates_per_batch): learner.update()   # once the buffer holds a batch: learn
+        every eval_every frames: task.evaluate(greedy policy)                          # evaluate
+        every checkpoint_every frames: out/checkpoint.pt                               # checkpoint
 
-With ``settings.pool`` the env is a :class:`MapPoolEnv` (every reset draws a map, start and
-goal; ``net`` ``"conv"`` or ``"vin"``) and the evaluation plays ``n_eval`` held-out draws
-(:func:`evaluate_pool_greedy`, env i seeded ``seed + EVAL_SEED_OFFSET + i``: no training
-env's stream). The replay then stores the map channels per transition (``"map"`` and
-``("next", "map")``: ``6 * H * W`` bytes, allocated for the whole capacity at the first write).
+On a pool the replay stores the map channels per transition (``"map"`` and ``("next", "map")``:
+``6 * H * W`` bytes, allocated for the whole capacity at the first write).
 
 Checkpoints (``out/checkpoint.pt``, written atomically every ``checkpoint_every`` frames, at
 the end and on Ctrl-C) hold the learner (nets, optimizer, target, replay, sampler), the
@@ -40,19 +40,11 @@ from pathlib import Path
 from typing import Callable
 
 import torch
-from torchrl.envs import TransformedEnv
-from torchrl.envs.utils import ExplorationType
 
 from iql_torch.core.files import FileRefused, write_atomic
 from iql_torch.learn import MemoryLimitError
 from iql_torch.train import NeuralSettings, TrainingInterrupted, TrainSettings, available_memory, check_neural_run
-from iql_torch.world import (GridMap, load_map, load_scenarios, load_shipped, parse_pool, shipped_path,
-                             shortest_path_lengths, split_pairs)
 
-from .chains import Backtracking
-from .env import EnvState, GridWorldEnv
-from .evaluation import (EVAL_SEED_OFFSET, evaluate_greedy, evaluate_pool_greedy, pool_optimum, random_policy,
-                         random_success_rate)
 from .exploration import FrameEpsilon
 from .nets import GoalMLP, OneHotQ
 from .netfiles import (NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, check_neural_state, load_start_weights,
@@ -60,8 +52,8 @@ from .netfiles import (NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, check_neural_sta
 from .neural import DEFAULT_CAPACITY, NeuralLearner
 from .pipeline import make_pipeline
 from .planners import ConvQ, VINQ
-from .pool_env import MapPoolEnv
 from .rundir import out_lock, prepare_logs
+from .tasks import task_run
 
 __all__ = ["NeuralSettings", "NeuralResult", "train_neural", "make_net", "read_net_file", "load_start_weights",
            "CHECKPOINT_NAME", "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT"]
@@ -104,77 +96,22 @@ class NeuralResult:
         d = dataclasses.asdict(self)
         d["curve"] = [[int(f), fix(float(s)), fix(float(g))] for f, s, g in self.curve]
         d["final_gap"] = fix(d["final_gap"])
-        d["settings"] = {k: list(v) if isinstance(v, tuple) else v for k, v in self.settings.items()}
+        d["settings"] = _plain(self.settings)
         return d
 
 
-# ---------------------------------------------------------------------- inputs
-
-def _load_grid(name: str) -> GridMap:
-    p = Path(name)
-    if p.suffix == ".map" and p.is_file():
-        return load_map(p)
-    try:
-        return load_shipped(name)[0]
-    except FileNotFoundError as e:
-        raise ValueError(f"NeuralSettings.map: {name!r} is neither a .map file nor a shipped map ({e})") from None
+def _plain(v):
+    """Tuples as lists, all the way down (JSON's shape of a settings record)."""
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    return [_plain(x) for x in v] if isinstance(v, (tuple, list)) else v
 
 
-def make_pairs(settings: NeuralSettings, grid: GridMap) -> tuple[torch.Tensor, torch.Tensor]:
-    """(train, held-out) (start, goal) pairs [., 2, 2] of (x, y) for ``settings``.
+# ---------------------------------------------------------------------- sizes and nets
 
-    Example:
-        >>> s = NeuralSettings(n_eval=10, frames=64)
-        >>> train, held_out = make_pairs(s, _load_grid(s.map))
-        >>> train.shape[0] + held_out.shape[0], held_out.shape    # 64 cells: 64 * 63 pairs
-        (4032, torch.Size([10, 2, 2]))
-    """
-    s = settings
-    if s.goal is not None:
-        return None, fixed_goal_pairs(s, grid)
-    if s.scen is None:
-        return split_pairs(grid, s.n_eval, s.pairs_seed, n_train=s.n_train, n_actions=s.n_actions,
-                           corner_cutting=s.corner_cutting)
-    path = Path(s.scen) if Path(s.scen).is_file() else shipped_path(s.scen)
-    rows = load_scenarios(path, grid)
-    pairs = torch.tensor([[sc.start, sc.goal] for sc in rows if sc.start != sc.goal], dtype=torch.int64)
-    need = s.n_eval + (s.n_train or 1)
-    if pairs.shape[0] < need:
-        raise ValueError(f"NeuralSettings.scen: {path.name} has {pairs.shape[0]} usable pairs, fewer than n_eval + "
-                         f"n_train = {need}")
-    order = torch.randperm(pairs.shape[0], generator=torch.Generator().manual_seed(s.pairs_seed))
-    pairs = pairs[order]
-    end = None if s.n_train is None else s.n_eval + s.n_train
-    return pairs[s.n_eval:end], pairs[:s.n_eval]
-
-
-def fixed_goal_pairs(settings: NeuralSettings, grid: GridMap) -> torch.Tensor:
-    """The evaluation pairs [E, 2, 2] of the fixed-goal task (``settings.goal``): ``settings.start``
-    alone when given, else ``n_eval`` of the starts that reach the goal (all when fewer), drawn with
-    ``pairs_seed``, in cell order.
-
-    Example:
-        >>> s = NeuralSettings(goal=(7, 7), n_eval=3, frames=64)
-        >>> fixed_goal_pairs(s, _load_grid(s.map)).tolist()
-        [[[1, 4], [7, 7]], [[5, 6], [7, 7]], [[6, 7], [7, 7]]]
-        >>> fixed_goal_pairs(NeuralSettings(goal=(7, 7), start=(0, 0), frames=64), _load_grid(s.map)).tolist()
-        [[[0, 0], [7, 7]]]
-    """
-    s, goal = settings, tuple(settings.goal)
-    if s.start is not None:
-        return torch.tensor([[s.start, goal]], dtype=torch.int64)
-    w = grid.width
-    free = grid.free.flatten().nonzero().flatten().tolist()
-    cells = [(c % w, c // w) for c in free if (c % w, c // w) != goal]
-    if not cells or not 0 <= goal[0] < w or not 0 <= goal[1] < grid.height or (goal[1] * w + goal[0]) not in free:
-        raise ValueError(f"NeuralSettings.goal {goal} is not a free cell of {s.map} ({w}x{grid.height})")
-    lengths = shortest_path_lengths(grid, cells, [goal] * len(cells), diagonal=s.n_actions == 8,
-                                    corner_cutting=s.corner_cutting)
-    starts = [c for c, d in zip(cells, lengths.tolist()) if math.isfinite(d)]
-    if not starts:
-        raise ValueError(f"NeuralSettings.goal {goal}: no cell of {s.map} reaches it")
-    order = torch.randperm(len(starts), generator=torch.Generator().manual_seed(s.pairs_seed))[:s.n_eval]
-    return torch.tensor([[starts[i], goal] for i in sorted(order.tolist())], dtype=torch.int64)
+def _replay(s: NeuralSettings) -> str:
+    """The replay's unit: ``"dqn"`` (transitions) or ``"ebu"`` (whole episodes: EBU, neural IQL)."""
+    return "dqn" if s.algo.kind == "dqn" else "ebu"
 
 
 def replay_bytes(s: NeuralSettings, height: int, width: int, max_steps: int) -> int:
@@ -184,17 +121,18 @@ def replay_bytes(s: NeuralSettings, height: int, width: int, max_steps: int) -> 
     100 000), EBU / neural IQL ``capacity`` episodes of ``max_steps`` (default 1000).
 
     Example:
-        >>> s = NeuralSettings(pool="random:32x32:0.2", net="vin", algo="iql", capacity=1000)
+        >>> from iql_torch.train import NeuralIQL, PoolTask, VINNet
+        >>> s = NeuralSettings(task=PoolTask("random:32x32:0.2"), net=VINNet(), algo=NeuralIQL(capacity=1000))
         >>> round(replay_bytes(s, 32, 32, 256) / 1e9, 2)
         1.64
     """
-    algo = "dqn" if s.algo == "dqn" else "ebu"
-    capacity = s.capacity or DEFAULT_CAPACITY[algo]
+    algo = _replay(s)
+    capacity = s.algo.capacity or DEFAULT_CAPACITY[algo]
     return capacity * (1 if algo == "dqn" else max_steps) * _step_bytes(s, height, width)
 
 
 def _step_bytes(s: NeuralSettings, height: int, width: int) -> int:
-    return 256 + (6 * height * width if s.pool is not None else 0)
+    return 256 + (6 * height * width if s.task.kind == "pool" else 0)
 
 
 def check_replay_memory(s: NeuralSettings, height: int, width: int, max_steps: int, checkpoints: bool = True,
@@ -206,7 +144,8 @@ def check_replay_memory(s: NeuralSettings, height: int, width: int, max_steps: i
     ``limit``: bytes (default :func:`~iql_torch.train.available_memory`). Returns the estimate.
 
     Example:
-        >>> s = NeuralSettings(pool="random:32x32:0.2", net="vin", algo="iql", capacity=20_000)
+        >>> from iql_torch.train import NeuralIQL, PoolTask, VINNet
+        >>> s = NeuralSettings(task=PoolTask("random:32x32:0.2"), net=VINNet(), algo=NeuralIQL(capacity=20_000))
         >>> check_replay_memory(s, 32, 32, 256, limit=8 * 2**30)  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         ...
@@ -216,8 +155,9 @@ def check_replay_memory(s: NeuralSettings, height: int, width: int, max_steps: i
     total = 3 * need if checkpoints else need
     avail, where = (limit, "the limit given") if limit is not None else available_memory()
     if avail is not None and total > avail:
-        what = f"{s.capacity or DEFAULT_CAPACITY['dqn']} transitions" if s.algo == "dqn" else \
-            f"{s.capacity or DEFAULT_CAPACITY['ebu']} episodes of up to {max_steps} steps"
+        algo = _replay(s)
+        capacity = s.algo.capacity or DEFAULT_CAPACITY[algo]
+        what = f"{capacity} transitions" if algo == "dqn" else f"{capacity} episodes of up to {max_steps} steps"
         also = f", about {total / 1e9:.0f} GB while a checkpoint is written" if checkpoints else ""
         raise MemoryLimitError(f"train_neural: the replay needs about {need / 1e9:.0f} GB (capacity {what}, "
                                f"{_step_bytes(s, height, width)} bytes a step{also}) but "
@@ -229,24 +169,22 @@ def make_net(s: NeuralSettings, height: int, width: int):
     """The Q-network of ``s.net`` for ``height x width`` maps (fresh weights from the global torch RNG).
 
     Example:
-        >>> type(make_net(NeuralSettings(pool="random:8x8:0.2", net="vin", vin_k=5, frames=64), 8, 8)).__name__
+        >>> from iql_torch.train import PoolTask, VINNet
+        >>> type(make_net(NeuralSettings(task=PoolTask("random:8x8:0.2"), net=VINNet(k=5)), 8, 8)).__name__
         'VINQ'
     """
-    if s.net == "mlp":
-        return GoalMLP(height, width, s.n_actions, hidden=s.hidden)
-    if s.net == "conv":
-        return ConvQ(s.n_actions, channels=s.conv_channels)
-    if s.net == "vin":
-        return VINQ(s.n_actions, k=s.vin_k, hidden=s.vin_hidden, init=s.vin_init, boundary=s.vin_boundary,
-                    terminal=s.vin_terminal, kernel=s.vin_kernel, discount=s.vin_discount)
-    return OneHotQ(height * width, s.n_actions, goal_width=width)
+    net, a = s.net, s.collection.n_actions
+    if net.kind == "mlp":
+        return GoalMLP(height, width, a, hidden=net.hidden)
+    if net.kind == "conv":
+        return ConvQ(a, channels=net.channels)
+    if net.kind == "vin":
+        return VINQ(a, k=net.k, hidden=net.hidden, init=net.init, boundary=net.boundary, terminal=net.terminal,
+                    kernel=net.kernel, discount=net.discount)
+    return OneHotQ(height * width, a, goal_width=width)
 
 
 # ---------------------------------------------------------------------- checkpoints
-
-def _settings_dict(s: NeuralSettings) -> dict:
-    return dataclasses.asdict(s)
-
 
 def _restore_failed(path, e: Exception) -> FileRefused:
     first = str(e).strip().splitlines()
@@ -281,19 +219,19 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
         out: a directory for ``results.json``, the CSV log (``log/scalars/*.csv``, TorchRL's
             ``CSVLogger``), TensorBoard events (``tensorboard=True``, when installed) and
             ``checkpoint.pt``; None: nothing is written (and no checkpoints).
-        resume: continue from ``out/checkpoint.pt`` (the same settings but ``frames``,
-            ``eval_every``, ``checkpoint_every``).
+        resume: continue from ``out/checkpoint.pt`` (the same settings but ``collection.frames``,
+            ``evaluation.every``, ``io.checkpoint_every``).
         progress: called as ``progress(fraction, text)`` at the start, after every
             evaluation and at the end (``iql_torch.experiments.ProgressBar`` is one).
         stop_after: stop at the first batch past this many frames, write the checkpoint and
             return the result so far (an interruption on purpose; ``resume=True`` continues
-            it exactly). Changing ``frames`` on resume is allowed, but the epsilon schedule
+            it exactly). Changing ``collection.frames`` on resume is allowed, but the epsilon schedule
             follows ``frames``, so only the same settings continue bit for bit.
         q_module: your own Q-network instead of ``settings.net``'s: any
             ``TensorDictModule`` writing ``"action_value"`` ``[B, A]`` from the keys the env
             emits (``"observation"``, ``"position"``, ``"goal"``; ``"map"`` on a pool). It is
             trained in place (fresh weights are yours to set, e.g. ``torch.manual_seed``
-            before building it). ``results.json`` names its class (``settings.net``, e.g.
+            before building it). ``results.json`` names its class (``settings.net.kind``, e.g.
             ``"MyQNet"``: the wrapped module's for a ``TensorDictModule``). A resume needs the
             same module again (its weights come from the checkpoint, a state_dict).
         loss_module: your own TorchRL ``LossModule`` over ``q_module`` (default: DQN's
@@ -301,7 +239,7 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
             ``settings.algo``, which still picks the replay: transitions for dqn, whole
             episodes otherwise). Its output's ``"loss"`` (else the sum of its ``"loss_*"``
             entries) is minimised over its parameters; a loss with target parameters
-            follows ``settings.target_update``. ``results.json`` names its class
+            follows ``settings.algo.target_update``. ``results.json`` names its class
             (``settings.loss``).
 
     Raises ``TrainingInterrupted`` (a ``KeyboardInterrupt``) on Ctrl-C, after writing a
@@ -312,23 +250,26 @@ def train_neural(settings: NeuralSettings | None = None, out=None, *, resume: bo
     ``"action_value"`` or a ``loss_module`` that is no ``LossModule``.
 
     Example:
-        >>> r = train_neural(NeuralSettings(frames=256, num_envs=4, frames_per_batch=32, n_eval=8, eval_every=128,
-        ...                                 hidden=(16,), batch_size=8))
+        >>> from iql_torch.train import DQN, Collection, Evaluation, MLPNet
+        >>> tiny = dict(collection=Collection(frames=256, num_envs=4, frames_per_batch=32), algo=DQN(batch_size=8))
+        >>> r = train_neural(NeuralSettings(net=MLPNet(hidden=(16,)), evaluation=Evaluation(n_eval=8, every=128),
+        ...                                 **tiny))
         >>> [f for f, _, _ in r.curve], r.frames, 0.0 <= r.final_success <= 1.0
         ([0, 128, 256], 256, True)
         >>> from tensordict.nn import TensorDictModule
         >>> class MyQNet(torch.nn.Embedding):
         ...     pass
         >>> mine = TensorDictModule(MyQNet(64, 8), in_keys=["observation"], out_keys=["action_value"])
-        >>> r = train_neural(NeuralSettings(frames=64, num_envs=4, frames_per_batch=32, n_eval=4, batch_size=8),
-        ...                  q_module=mine)
+        >>> s = NeuralSettings(collection=Collection(frames=64, num_envs=4, frames_per_batch=32),
+        ...                    evaluation=Evaluation(n_eval=4), algo=DQN(batch_size=8))
+        >>> r = train_neural(s, q_module=mine)
         >>> r.settings["net"], r.frames
-        ('MyQNet', 64)
+        ({'kind': 'MyQNet'}, 64)
     """
     s = settings or NeuralSettings()
     modules = _user_modules(q_module, loss_module, s)
     out = None if out is None else Path(out)
-    if (resume or s.checkpoint_every) and out is None:
+    if (resume or s.io.checkpoint_every) and out is None:
         raise ValueError("train_neural: resume and checkpoint_every need an out directory")
     if out is None:
         return _train(s, None, resume, progress, tensorboard, stop_after, modules)
@@ -355,7 +296,7 @@ def _user_modules(q_module, loss_module, s: NeuralSettings) -> dict:
                             "out_keys=['action_value']))")
         if "action_value" not in q_module.out_keys:
             raise ValueError(f"train_neural: q_module must write 'action_value', it writes {list(q_module.out_keys)}")
-        if s.init_from is not None:
+        if s.io.init_from is not None:
             raise ValueError("train_neural: init_from loads a built-in net's file; set q_module's weights yourself")
     if loss_module is not None:
         if not isinstance(loss_module, LossModule):
@@ -369,191 +310,196 @@ def _user_modules(q_module, loss_module, s: NeuralSettings) -> dict:
 
 def _recorded_settings(s: NeuralSettings, names: dict) -> dict:
     """The settings as results.json records them: ``net`` / ``loss`` name the user's modules when given."""
-    d = _settings_dict(s)
+    d = s.to_record()
     if names["q_module"] is not None:
-        d["net"] = names["q_module"]
+        d["net"] = {"kind": names["q_module"]}
     if names["loss_module"] is not None:
         d["loss"] = names["loss_module"]
     return d
 
 
-def _train(s: NeuralSettings, out: Path | None, resume: bool, progress, tensorboard: bool, stop_after,
-           modules: dict) -> NeuralResult:
-    from torchrl.collectors import Collector
-
-    ck_path = None if out is None else out / CHECKPOINT_NAME
-    saved = read_neural_checkpoint(ck_path, s) if resume else None
-    dev = torch.device(s.device)
-    rules = dict(n_actions=s.n_actions, corner_cutting=s.corner_cutting)
-    pool = None if s.pool is None else parse_pool(s.pool, **rules)
-    if pool is None:
-        grid = _load_grid(s.map)
-        train_pairs, eval_pairs = make_pairs(s, grid)
-        h, w = grid.height, grid.width
-    else:
-        h, w = pool.height, pool.width
-    max_steps = s.max_steps or 4 * (h + w)
-    eval_steps = s.eval_max_steps or max_steps
-    b = s.num_envs
-    check_neural_run(s, h, w, max_steps, eval_steps, s.capacity or DEFAULT_CAPACITY["dqn" if s.algo == "dqn" else "ebu"])
-    check_replay_memory(s, h, w, max_steps, checkpoints=out is not None)
-
-    torch.manual_seed(s.seed)
-    if pool is None:
-        task = dict(pairs=train_pairs) if s.goal is None else dict(starts=s.start, goals=s.goal)
-        base = GridWorldEnv(grid, **task, batch_size=b, max_steps=max_steps, seed=s.seed, device=dev, **rules)
-    else:
-        base = MapPoolEnv(pool, batch_size=b, max_steps=max_steps, seed=s.seed, device=dev)
-    net = (make_net(s, h, w) if modules["q"] is None else modules["q"]).to(dev)
+def _q_net(s: NeuralSettings, modules: dict, saved: dict | None, height: int, width: int, device):
+    """The run's Q-network: the user's or ``s.net``'s (``init_from``'s weights on a fresh run)."""
+    net = (make_net(s, height, width) if modules["q"] is None else modules["q"]).to(device)
     if saved is not None:
         then = {k: saved.get(k) for k in modules["names"]}
         if then != modules["names"]:
             raise ValueError(f"resume: the checkpoint was trained with {then}, this run has {modules['names']}: "
                              "pass the same q_module / loss_module again")
-    if s.init_from is not None and saved is None:  # (a resumed run has its own weights)
-        load_start_weights(net, s.init_from, s.net)
-    algo = "dqn" if s.algo == "dqn" else "ebu"
-    staged = s.resolved_exploration() == "staged"
-    explore = FrameEpsilon(s.eps_start, s.eps_end, max(1.0, s.eps_decay * s.frames / b), staged=staged,
-                           heuristic_episodes=s.heuristic_episodes, batch=b, width=w, n_actions=s.n_actions, device=dev)
-    tsettings = TrainSettings(max_episodes=2**62, stop_on_converge=False, history=False)
-    pipe = make_pipeline(base, "iql" if staged else "cql", tsettings, q_module=net, exploration=explore,
-                         backtracking=True)
-    bt = pipe.backtracking
-    learner = NeuralLearner(net, algo=algo, gamma=s.gamma, beta=s.beta, lr=s.lr, optimizer=s.optimizer,
-                            batch_size=s.resolved_batch_size(), capacity=s.capacity, max_len=max_steps,
-                            target_update=s.target_update, double_dqn=s.double_dqn, seed=s.seed, device=dev,
-                            loss=modules["loss"],
-                            prioritized=(s.priority_alpha, s.priority_beta) if s.prioritized else None)
-    greedy = pipe.policy
-    if pool is None:
-        optimum = shortest_path_lengths(grid, eval_pairs[:, 0], eval_pairs[:, 1], diagonal=s.n_actions == 8,
-                                        corner_cutting=s.corner_cutting)
-    else:  # held-out draws: env i seeded seed + EVAL_SEED_OFFSET + i, map counter 0 (no training env's stream)
-        eval_seed = s.seed + EVAL_SEED_OFFSET
-        optimum = pool_optimum(pool, episodes=s.n_eval, seed=eval_seed)
+    if s.io.init_from is not None and saved is None:  # (a resumed run has its own weights)
+        load_start_weights(net, s.io.init_from, s.net.kind)
+    return net
 
-    def evaluate() -> tuple[float, float]:
-        if pool is None:
-            ev = evaluate_greedy(grid, eval_pairs, greedy, max_steps=eval_steps, device=dev, optimum=optimum, **rules)
-        else:
-            ev = evaluate_pool_greedy(pool, greedy, episodes=s.n_eval, seed=eval_seed, max_steps=eval_steps,
-                                      device=dev, optimum=optimum)
-        return ev.success, ev.gap
 
-    def random_rate_now() -> float:
-        if pool is None:
-            return random_success_rate(grid, eval_pairs, max_steps=eval_steps, seed=s.seed, repeats=4, **rules)
-        seeds = (eval_seed + torch.arange(s.n_eval)).repeat(4)
-        return evaluate_pool_greedy(pool, random_policy(s.seed), episodes=4 * s.n_eval, seed=seeds,
-                                    max_steps=eval_steps, device=dev, optimum=optimum.repeat(4),
-                                    exploration_type=ExplorationType.RANDOM).success
+class _Run:
+    """One run's live parts (task, env, net, pipeline, learner) and counters (frames, wall, curve)."""
 
-    eval_every = s.eval_every or max(s.frames // 10, s.frames_per_batch)
-    frames, wall, curve = 0, 0.0, []
-    if saved is not None:
-        check_neural_state(saved, ck_path, h * w, max_steps)
+    def __init__(self, s: NeuralSettings, modules: dict, saved: dict | None, checkpoints: bool):
+        self.s, self.names, dev = s, modules["names"], torch.device(s.io.device)
+        self.task = task = task_run(s)
+        h, w, c, b = task.height, task.width, s.collection, s.collection.num_envs
+        self.max_steps = c.max_steps or 4 * (h + w)
+        eval_steps = s.evaluation.max_steps or self.max_steps
+        check_neural_run(s, h, w, self.max_steps, eval_steps, s.algo.capacity or DEFAULT_CAPACITY[_replay(s)])
+        check_replay_memory(s, h, w, self.max_steps, checkpoints=checkpoints)
+        torch.manual_seed(s.seed)
+        self.env = task.make_env(b, self.max_steps, dev)
+        self.net = _q_net(s, modules, saved, h, w, dev)
+        e, staged = s.exploration, s.resolved_exploration() == "staged"
+        self.explore = FrameEpsilon(e.eps_start, e.eps_end, max(1.0, e.eps_decay * c.frames / b), staged=staged,
+                                    heuristic_episodes=e.heuristic_episodes, batch=b, width=w, n_actions=c.n_actions,
+                                    device=dev)
+        tsettings = TrainSettings(max_episodes=2**62, stop_on_converge=False, history=False)
+        self.pipe = make_pipeline(self.env, "iql" if staged else "cql", tsettings, q_module=self.net,
+                                  exploration=self.explore, backtracking=True)
+        self.learner = NeuralLearner(self.net, **s.algo.learner_kwargs(), max_len=self.max_steps, seed=s.seed,
+                                     device=dev, loss=modules["loss"])
+        task.prepare_eval(eval_steps, dev)
+        self.frames, self.wall, self.curve, self.reported = 0, 0.0, [], -1
+        self.t0 = time.perf_counter()
+
+    def begin(self) -> None:
+        """A fresh run: the random baseline and the evaluation at frame 0."""
+        self.random_rate = self.task.random_rate()
+        self.curve.append((0, *self.task.evaluate(self.pipe.policy)))
+
+    def restore(self, saved: dict, path) -> None:
+        """Continue a checkpoint: every state back, bit for bit (FileRefused naming ``path`` if it does not fit)."""
+        check_neural_state(saved, path, self.task.height * self.task.width, self.max_steps)
         try:
-            learner.load_state_dict(saved["learner"])
-            bt.load_state_dict(saved["backtracking"])
-            load_tracker_state(pipe.tracking.tracker, saved["tracker"], ck_path)
-            pipe.tracking.resume(pipe.tracking.tracker)
-            if pool is None:
-                base.restore(EnvState(**saved["env_state"]), saved["moved"])
-            else:
-                base.restore(EnvState(**saved["env_state"]), saved["moved"], map_counter=saved["map_counter"])
+            self.learner.load_state_dict(saved["learner"])
+            self.pipe.backtracking.load_state_dict(saved["backtracking"])
+            load_tracker_state(self.pipe.tracking.tracker, saved["tracker"], path)
+            self.pipe.tracking.resume(self.pipe.tracking.tracker)
+            self.task.restore(self.env, saved)
             torch.set_rng_state(saved["torch_rng"])
         except FileRefused:
             raise
         except (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError) as e:
-            raise _restore_failed(ck_path, e) from None
-        frames, wall, curve = int(saved["frames"]), float(saved["wall"]), [tuple(c) for c in saved["curve"]]
-        random_rate = float(saved["random_success"])
-    else:
-        random_rate = random_rate_now()
-        curve.append((0, *evaluate()))
+            raise _restore_failed(path, e) from None
+        self.frames, self.wall = int(saved["frames"]), float(saved["wall"])
+        self.curve, self.random_rate = [tuple(c) for c in saved["curve"]], float(saved["random_success"])
+
+    def collector(self):
+        """The TorchRL ``Collector`` over the pipeline, continuing at ``frames`` (None: nothing left to collect)."""
+        from torchrl.collectors import Collector
+
+        c = self.s.collection
+        if self.frames >= c.frames:
+            return None
+        col = Collector(self.pipe.env, self.pipe.policy, frames_per_batch=c.frames_per_batch, total_frames=-1,
+                        auto_register_policy_transforms=False, track_traj_ids=False)
+        self.explore.frames = self.frames // c.num_envs  # each env's steps so far (the set-up may call the policy)
+        return col
+
+    def learn(self, td, loggers) -> None:
+        """One collected batch: its ended episodes' chains into the replay, then the updates."""
+        self.learner.extend(self.pipe.backtracking(td))
+        if self.learner.ready():
+            for _ in range(self.s.algo.updates_per_batch):
+                loss = self.learner.update()
+            for lg in loggers:
+                lg.log_scalar("loss", loss, step=self.frames + td.numel())
+        b = self.s.collection.num_envs
+        last = td[:, -1]["next"]
+        self.moved = torch.where(last["done"].reshape(b), 0.0, last["moved"].reshape(b))
+        self.frames += td.numel()
+
+    def evaluate(self, loggers) -> None:
+        """The greedy policy on the held-out set now: a point of the curve."""
+        self.curve.append((self.frames, *self.task.evaluate(self.pipe.policy)))
+        _log(loggers, self.curve[-1], self.frames)
+
+    def tick(self) -> None:
+        """Add the time since the last tick to ``wall``."""
+        now = time.perf_counter()
+        self.wall, self.t0 = self.wall + now - self.t0, now
+
+    def state(self) -> dict:
+        """The checkpoint: plain data (tensors, dicts, lists, numbers, strings)."""
+        tracking = self.pipe.tracking
+        return {"format": NEURAL_CHECKPOINT_FORMAT, "settings": self.s.to_record(), "frames": self.frames,
+                "wall": self.wall, "curve": self.curve, "random_success": self.random_rate,
+                "learner": self.learner.state_dict(), "backtracking": self.pipe.backtracking.state_dict(),
+                "tracker": tracker_state(tracking.tracker), "env_state": self.env.state._asdict(),
+                "moved": self.moved.clone(), "torch_rng": torch.get_rng_state(), **self.task.env_state(self.env),
+                "net": {k: v.detach().clone() for k, v in self.net.state_dict().items()}, **self.names}
+
+    def checkpoint(self, path) -> None:
+        """Write :meth:`state` to ``path`` atomically ("cannot write PATH: reason", no temporary file left)."""
+        if path is not None:
+            buf = io.BytesIO()
+            torch.save(self.state(), buf)
+            write_atomic(path, buf.getvalue())
+
+    def report(self, progress) -> None:
+        """``progress(fraction, text)`` once per frame count."""
+        if progress is not None and self.reported != self.frames:
+            self.reported, total, succ = self.frames, self.s.collection.frames, self.curve[-1][1]
+            progress(min(1.0, self.frames / total), f"frames {self.frames}/{total}, held-out success {succ:.2f} "
+                                                    f"(random {self.random_rate:.2f})")
+
+    def result(self) -> NeuralResult:
+        """What the run reports."""
+        return NeuralResult(self.curve, self.random_rate, self.frames, self.wall,
+                            self.frames / self.wall if self.wall > 0 else float("nan"), self.learner.updates,
+                            _recorded_settings(self.s, self.names))
+
+
+def _next(frames: int, every: int | None) -> int | None:
+    return None if every is None else (frames // every + 1) * every
+
+
+def _train(s: NeuralSettings, out: Path | None, resume: bool, progress, tensorboard: bool, stop_after,
+           modules: dict) -> NeuralResult:
+    ck_path = None if out is None else out / CHECKPOINT_NAME
+    saved = read_neural_checkpoint(ck_path, s) if resume else None
+    run = _Run(s, modules, saved, checkpoints=out is not None)
+    run.restore(saved, ck_path) if saved is not None else run.begin()
     if out is not None:
-        prepare_logs(out, None if saved is None else frames)
+        prepare_logs(out, None if saved is None else run.frames)
     loggers = _loggers(out, tensorboard)
     if saved is None:
-        _log(loggers, curve[-1], 0)
-    moved = torch.zeros(b, device=dev)
-
-    def state() -> dict:
-        return {"format": NEURAL_CHECKPOINT_FORMAT, "settings": _settings_dict(s), "frames": frames, "wall": wall,
-                "curve": curve, "random_success": random_rate, "learner": learner.state_dict(),
-                "backtracking": bt.state_dict(), "tracker": tracker_state(pipe.tracking.tracker),
-                "env_state": base.state._asdict(), "moved": moved.clone(), "torch_rng": torch.get_rng_state(),
-                "map_counter": None if pool is None else base.map_counter.clone(),
-                "net": {k: v.detach().clone() for k, v in net.state_dict().items()}, **modules["names"]}
-
-    def checkpoint() -> None:
-        if ck_path is not None:
-            buf = io.BytesIO()
-            torch.save(state(), buf)
-            write_atomic(ck_path, buf.getvalue())  # "cannot write PATH: reason", no temporary file left
-
-    reported = [-1]
-
-    def report() -> None:
-        if progress is not None and reported[0] != frames:
-            reported[0] = frames
-            f, succ, gap = curve[-1]
-            progress(min(1.0, frames / s.frames), f"frames {frames}/{s.frames}, held-out success {succ:.2f} "
-                                                   f"(random {random_rate:.2f})")
-
-    report()
-    next_eval = (frames // eval_every + 1) * eval_every
-    ck_every = s.checkpoint_every
-    next_ck = None if ck_every is None else (frames // ck_every + 1) * ck_every
-    start = time.perf_counter()
-    collector = None
-    if frames < s.frames:
-        collector = Collector(pipe.env, pipe.policy, frames_per_batch=s.frames_per_batch, total_frames=-1,
-                              auto_register_policy_transforms=False, track_traj_ids=False)
-        explore.frames = frames // b  # each env's steps so far (the collector's set-up may have called the policy)
+        _log(loggers, run.curve[-1], 0)
+    run.moved = torch.zeros(s.collection.num_envs, device=torch.device(s.io.device))
+    run.report(progress)
+    total, ck_every = s.collection.frames, s.io.checkpoint_every
+    eval_every = s.evaluation.every or max(total // 10, s.collection.frames_per_batch)
+    next_eval, next_ck = _next(run.frames, eval_every), _next(run.frames, ck_every)
+    run.t0 = time.perf_counter()
+    collector = run.collector()
     try:
         with _deferred_sigint() as sigint:
-            it = iter(collector) if collector is not None else iter(())
-            stop = s.frames if stop_after is None else min(s.frames, int(stop_after))
-            while frames < stop:
-                td = next(it)
-                learner.extend(bt(td))
-                if learner.ready():
-                    for _ in range(s.updates_per_batch):
-                        loss = learner.update()
-                    for lg in loggers:
-                        lg.log_scalar("loss", loss, step=frames + td.numel())
-                last = td[:, -1]["next"]
-                moved = torch.where(last["done"].reshape(b), 0.0, last["moved"].reshape(b))
-                frames += td.numel()
-                if frames >= next_eval or frames >= s.frames:
-                    curve.append((frames, *evaluate()))
-                    _log(loggers, curve[-1], frames)
-                    next_eval = (frames // eval_every + 1) * eval_every
-                    report()
-                if next_ck is not None and frames >= next_ck and frames < s.frames:
-                    wall, start = wall + time.perf_counter() - start, time.perf_counter()
-                    checkpoint()
-                    next_ck = (frames // ck_every + 1) * ck_every
+            batches = iter(collector) if collector is not None else iter(())
+            stop = total if stop_after is None else min(total, int(stop_after))
+            while run.frames < stop:
+                run.learn(next(batches), loggers)
+                if run.frames >= next_eval or run.frames >= total:
+                    run.evaluate(loggers)
+                    next_eval = _next(run.frames, eval_every)
+                    run.report(progress)
+                if next_ck is not None and next_ck <= run.frames < total:
+                    run.tick()
+                    run.checkpoint(ck_path)
+                    next_ck = _next(run.frames, ck_every)
                 if sigint:
                     if ck_path is None:
-                        raise KeyboardInterrupt(f"interrupted after {frames} frames (no out directory: no checkpoint)")
-                    wall, start = wall + time.perf_counter() - start, time.perf_counter()
-                    checkpoint()
-                    raise TrainingInterrupted(ck_path, frames)
+                        raise KeyboardInterrupt(f"interrupted after {run.frames} frames (no out directory: no "
+                                                "checkpoint)")
+                    run.tick()
+                    run.checkpoint(ck_path)
+                    raise TrainingInterrupted(ck_path, run.frames)
     finally:
         if collector is not None:
             collector.shutdown()
-    wall += time.perf_counter() - start
-    if curve[-1][0] != frames and frames >= s.frames:
-        curve.append((frames, *evaluate()))
-    checkpoint()
-    result = NeuralResult(curve, random_rate, frames, wall, frames / wall if wall > 0 else float("nan"),
-                          learner.updates, _recorded_settings(s, modules["names"]))
+    run.tick()
+    if run.curve[-1][0] != run.frames and run.frames >= total:
+        run.evaluate([])
+    run.checkpoint(ck_path)
+    result = run.result()
     if out is not None:
         write_atomic(out / "results.json", (json.dumps(result.to_json(), indent=2) + "\n").encode())
-    report()
+    run.report(progress)
     return result
 
 

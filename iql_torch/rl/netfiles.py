@@ -8,7 +8,7 @@ tensors, finite), a net's config (:func:`check_net_config`: its kind's keys with
 :data:`NET_LIMITS`), a checkpoint's settings (rebuilt as a :class:`NeuralSettings`, so the
 same bounds as the command line's hold) and its counters and tensors
 (:func:`read_neural_checkpoint`, :func:`check_neural_state`). :func:`load_start_weights`
-copies a file's net weights into a net of the same layers (``NeuralSettings.init_from``).
+copies a file's net weights into a net of the same layers (``RunIO.init_from``).
 """
 
 from __future__ import annotations
@@ -185,7 +185,7 @@ def load_start_weights(net, path, kind: str):
     ``path``: a ``train-neural`` checkpoint or a ``save_policy`` file, of a ``kind`` net with
     the same layer sizes. What the weights do not fix may differ: the map size (the nets are
     fully convolutional) and VIN's number of passes ``k`` (one set of weights for every
-    pass). What :attr:`NeuralSettings.init_from` does at the start of a run.
+    pass). What ``RunIO.init_from`` does at the start of a run.
 
     Raises ``FileNotFoundError``, or a ``ValueError`` naming the file: not one of those
     formats (or a file that needs arbitrary unpickling: refused, never run), another kind of
@@ -210,7 +210,8 @@ def load_start_weights(net, path, kind: str):
         raise FileRefused(f"init_from: {e}") from None
     if obj["format"] == NEURAL_CHECKPOINT_FORMAT:
         settings = obj.get("settings")
-        weights, saved_kind = obj.get("net"), settings.get("net") if isinstance(settings, dict) else None
+        part = settings.get("net") if isinstance(settings, dict) else None
+        weights, saved_kind = obj.get("net"), part.get("kind") if isinstance(part, dict) else None
     else:
         weights, saved_kind = obj.get("state_dict"), obj.get("net")
     if saved_kind != kind:
@@ -317,13 +318,11 @@ def read_neural_checkpoint(path, settings: NeuralSettings | None = None) -> dict
     saved = data["settings"]
     if not isinstance(saved, dict):
         raise _bad(path, f"its settings are a {type(saved).__name__}, not a dict")
-    defaults = dataclasses.asdict(NeuralSettings())  # a field added since the checkpoint was written: its default
-    try:
-        s_saved = NeuralSettings(**{**defaults, **saved})
+    try:  # a field added since the checkpoint was written: its default
+        s = NeuralSettings.from_record(saved)
     except (TypeError, ValueError) as e:
         raise _bad(path, f"its settings: {e}") from None
-    s = s_saved
-    per_batch = s.frames_per_batch
+    per_batch = s.collection.frames_per_batch
     frames, wall, learner = data["frames"], data["wall"], data["learner"]
     if not _int(frames, 0) or frames % per_batch:
         raise _bad(path, f"frames is {frames!r}, not a whole number of batches of {per_batch} frames")
@@ -335,23 +334,32 @@ def read_neural_checkpoint(path, settings: NeuralSettings | None = None) -> dict
     _check_curve(path, data["curve"], frames)
     if not isinstance(learner, dict):
         raise _bad(path, f"its learner state is a {type(learner).__name__}, not a dict")
-    most = frames // per_batch * s.updates_per_batch
+    most = frames // per_batch * s.algo.updates_per_batch
     if not _int(learner.get("updates"), 0, most):
         raise _bad(path, f"learner updates is {learner.get('updates')!r}, not an int in 0..{most} "
-                         f"({frames} frames, {s.updates_per_batch} updates a batch)")
+                         f"({frames} frames, {s.algo.updates_per_batch} updates a batch)")
     tc = learner.get("target_counter")
     if tc is not None and not _int(tc, 0):
         raise _bad(path, f"learner target_counter is {tc!r}, not an int >= 0")
     check_weights(data["net"], path, "net weights")
     if settings is not None:
-        now = dataclasses.asdict(settings)
-        then = dataclasses.asdict(s_saved)
-        diff = [k for k in now if k not in ("frames", "checkpoint_every", "eval_every") and then[k] != now[k]]
+        now, then = _flat_record(settings), _flat_record(s)
+        diff = [k for k in now if k not in _MAY_CHANGE and then.get(k) != now[k]]
         if diff:
             raise FileRefused(f"resume: the settings differ from the checkpoint's in {diff} (saved: "
-                              f"{ {k: then[k] for k in diff} }); only ['frames', 'checkpoint_every', 'eval_every'] "
-                              f"may change")
+                              f"{ {k: then.get(k) for k in diff} }); only {list(_MAY_CHANGE)} may change")
     return data
+
+
+_MAY_CHANGE = ("collection.frames", "io.checkpoint_every", "evaluation.every")
+
+
+def _flat_record(s: NeuralSettings) -> dict:
+    """``{"part.field": value}`` of the settings' record (``"net.kind"``, ``"algo.gamma"``, ``"seed"``)."""
+    out = {}
+    for part, v in s.to_record().items():
+        out.update({f"{part}.{k}": x for k, x in v.items()} if isinstance(v, dict) else {part: v})
+    return out
 
 
 def _check_curve(path, curve, frames: int) -> None:

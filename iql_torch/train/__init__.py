@@ -3,8 +3,10 @@ native backend and the ONE place that picks a backend.
 
 Modules, lowest first (a module imports only those before it):
 
-* :mod:`.neural_settings` -- :class:`NeuralSettings`, the settings of the neural driver
-  (:func:`iql_torch.rl.train_neural`; torch-free, so the command line reads its defaults);
+* :mod:`.neural_parts` -- the parts of a neural run's settings (:class:`MapTask`, :class:`PoolTask`,
+  :class:`MLPNet`, :class:`VINNet`, :class:`DQN`, :class:`EBU`, :class:`NeuralIQL`, ...; torch-free);
+* :mod:`.neural_settings` -- :class:`NeuralSettings`, their composition (the settings of
+  :func:`iql_torch.rl.train_neural`; torch-free, so the command line derives its options);
 * :mod:`.limits` -- the memory and work limits every estimate before work is checked against
   (:func:`check_bytes`, :func:`check_work`, :func:`available_memory`, :func:`work_limit`);
 * :mod:`.neural_limits` -- :func:`check_neural_run`, a neural run's estimates before it starts;
@@ -40,6 +42,10 @@ from .checkpoint import (
 )
 from .loop import TorchLoop
 from .native import NativeLoop
+from .neural_parts import (
+    DQN, EBU, Collection, ConvNet, Evaluation, Exploration, MapTask, MLPNet, NeuralIQL, OneHotNet, PoolTask, RunIO,
+    VINNet,
+)
 from .neural_settings import NeuralSettings
 from .neural_limits import check_neural_run, net_cost
 from .native import available as native_available

@@ -9,7 +9,8 @@ naming the option that drives it. The replay itself is ``check_replay_memory``'s
 (:mod:`iql_torch.rl.driver`).
 
 Example:
-    >>> s = NeuralSettings(frames=640, num_envs=4, frames_per_batch=32)
+    >>> from .neural_parts import Collection
+    >>> s = NeuralSettings(collection=Collection(frames=640, num_envs=4, frames_per_batch=32))
     >>> est = check_neural_run(s, 8, 8, 64, 64, capacity=1000)
     >>> est["work"] > 0 and est["memory"] > 0
     True
@@ -31,25 +32,26 @@ def net_cost(s: NeuralSettings, height: int, width: int) -> tuple[int, int, int,
     ``option``: what sets the net's size (``--hidden``, ``--conv-channels``, ``--vin-k``, the map).
 
     Example:
-        >>> net_cost(NeuralSettings(hidden=(16,)), 8, 8)[:2]
+        >>> from .neural_parts import MLPNet, PoolTask, VINNet
+        >>> net_cost(NeuralSettings(net=MLPNet(hidden=(16,))), 8, 8)[:2]
         (192, 216)
-        >>> net_cost(NeuralSettings(pool="random:8x8:0.2", net="vin", vin_k=10**6), 8, 8)[3]
+        >>> net_cost(NeuralSettings(task=PoolTask("random:8x8:0.2"), net=VINNet(k=10**6)), 8, 8)[3]
         '--vin-k'
     """
-    cells, a = height * width, s.n_actions
-    if s.net == "mlp":
-        sizes = [4, *s.hidden, a]
+    cells, a, net = height * width, s.collection.n_actions, s.net
+    if net.kind == "mlp":
+        sizes = [4, *net.hidden, a]
         macs = sum(i * o for i, o in zip(sizes, sizes[1:]))
         return macs, macs + sum(sizes[1:]), max(sizes), "--hidden"
-    if s.net == "onehot":
+    if net.kind == "onehot":
         return a, cells * cells * a, a, "the map's size"
-    if s.net == "conv":
-        ch = [3, *s.conv_channels]
+    if net.kind == "conv":
+        ch = [3, *net.channels]
         per_cell = sum(9 * i * o for i, o in zip(ch, ch[1:])) + ch[-1] * a
         return cells * per_cell, per_cell, cells * max(ch), "--conv-channels"
-    h = s.vin_hidden
+    h = net.hidden
     per_pass = 9 * a * 2  # a pass: every action's 3x3 kernel over V and R
-    macs = cells * (27 * h + h + per_pass * (s.vin_k + 1))
+    macs = cells * (27 * h + h + per_pass * (net.k + 1))
     return macs, 27 * h + h + 2 * 9 * a + 4 * a, cells * max(h, 2 * a), "--vin-k"
 
 
@@ -61,48 +63,54 @@ def check_neural_run(s: NeuralSettings, height: int, width: int, max_steps: int,
     resolved); below the batch size no update would ever run, which is refused too.
 
     Example:
-        >>> check_neural_run(NeuralSettings(capacity=1, batch_size=8), 8, 8, 64, 64, capacity=1)
+        >>> from .neural_parts import DQN
+        >>> check_neural_run(NeuralSettings(algo=DQN(capacity=1, batch_size=8)), 8, 8, 64, 64, capacity=1)
         Traceback (most recent call last):
         ...
         ValueError: --capacity: a replay of 1 transitions never holds a batch of --batch-size 8: no update would run; raise --capacity or lower --batch-size
-        >>> check_neural_run(NeuralSettings(updates_per_batch=2**63 - 1), 8, 8, 64, 64,
+        >>> check_neural_run(NeuralSettings(algo=DQN(updates_per_batch=2**63 - 1)), 8, 8, 64, 64,
         ...                  capacity=10**5)  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         ...
         iql_torch.train.limits.WorkLimitError: --updates-per-batch: 625 batches x 9223372036854775807 updates ...
     """
-    batch = s.resolved_batch_size()
-    dqn = s.algo == "dqn"
+    batch = s.algo.resolved_batch_size()
+    dqn = s.algo.kind == "dqn"
     unit = "transitions" if dqn else "episodes"
     if capacity < batch:
         raise ValueError(f"--capacity: a replay of {capacity} {unit} never holds a batch of --batch-size {batch}: "
                          f"no update would run; raise --capacity or lower --batch-size")
     cells = height * width
     fwd, params, widest, net_opt = net_cost(s, height, width)
-    pool = s.pool is not None
-    per_env = 512 + (10 * cells * s.n_actions + 6 * cells if pool else 0)  # state, move tables, map channels
+    pool, c, n_eval = s.task.kind == "pool", s.collection, s.evaluation.n_eval
+    per_env = 512 + (10 * cells * c.n_actions + 6 * cells if pool else 0)  # state, move tables, map channels
     step = 256 + (6 * cells if pool else 0)
-    check_bytes("--envs", s.num_envs * per_env, f"{s.num_envs} envs of {per_env} bytes each")
-    check_bytes("--frames-per-batch", 4 * s.frames_per_batch * step,
-                f"a collected batch of {s.frames_per_batch} frames of {4 * step} bytes")
-    check_bytes("--n-eval", 4 * s.n_eval * per_env, f"the evaluation's {4 * s.n_eval} envs of {per_env} bytes")
+    check_bytes("--envs", c.num_envs * per_env, f"{c.num_envs} envs of {per_env} bytes each")
+    check_bytes("--frames-per-batch", 4 * c.frames_per_batch * step,
+                f"a collected batch of {c.frames_per_batch} frames of {4 * step} bytes")
+    check_bytes("--n-eval", 4 * n_eval * per_env, f"the evaluation's {4 * n_eval} envs of {per_env} bytes")
     check_bytes(net_opt, 16 * params, f"the nets' {params} parameters (online, target, optimizer)",
                 f"{net_opt} or the net")
     samples = batch * (1 if dqn else max_steps)
-    act = 12 * samples * widest * max(2, len(s.hidden) + len(s.conv_channels))
+    act = 12 * samples * widest * max(2, _layers(s.net))
     check_bytes("--batch-size", act, f"an update of {samples} transitions ({widest} activations each)")
-    batches = math.ceil(s.frames / s.frames_per_batch)
-    collect = batches * s.frames_per_batch * fwd
-    opt, lower = (net_opt, f"{net_opt} or --frames") if fwd >= s.frames else ("--frames", f"--frames or {net_opt}")
-    work = check_work(opt, collect, f"{batches * s.frames_per_batch} frames x {fwd} multiply-adds a forward", lower)
-    updates = batches * s.updates_per_batch
+    batches = math.ceil(c.frames / c.frames_per_batch)
+    collect = batches * c.frames_per_batch * fwd
+    opt, lower = (net_opt, f"{net_opt} or --frames") if fwd >= c.frames else ("--frames", f"--frames or {net_opt}")
+    work = check_work(opt, collect, f"{batches * c.frames_per_batch} frames x {fwd} multiply-adds a forward", lower)
+    updates = batches * s.algo.updates_per_batch
     work += check_work("--updates-per-batch", updates * samples * 3 * fwd,
-                       f"{batches} batches x {s.updates_per_batch} updates x {samples} transitions x 3 forwards of "
+                       f"{batches} batches x {s.algo.updates_per_batch} updates x {samples} transitions x 3 forwards of "
                        f"{fwd} multiply-adds", "--updates-per-batch, --batch-size, --frames or the net's size")
-    eval_every = s.eval_every or max(s.frames // 10, s.frames_per_batch)
-    evals = s.frames // eval_every + 2
-    work += check_work("--eval-max-steps", evals * s.n_eval * eval_steps * fwd,
-                       f"{evals} evaluations x {s.n_eval} episodes x up to {eval_steps} steps x {fwd} multiply-adds",
+    eval_every = s.evaluation.every or max(c.frames // 10, c.frames_per_batch)
+    evals = c.frames // eval_every + 2
+    work += check_work("--eval-max-steps", evals * n_eval * eval_steps * fwd,
+                       f"{evals} evaluations x {n_eval} episodes x up to {eval_steps} steps x {fwd} multiply-adds",
                        "--eval-max-steps, --n-eval, --eval-every or the net's size")
-    memory = s.num_envs * per_env + 4 * s.frames_per_batch * step + 4 * s.n_eval * per_env + 16 * params + act
+    memory = c.num_envs * per_env + 4 * c.frames_per_batch * step + 4 * n_eval * per_env + 16 * params + act
     return {"memory": memory, "work": work}
+
+
+def _layers(net) -> int:
+    """The layers an activation estimate counts: the MLP's hidden ones, the conv net's, else none."""
+    return len(getattr(net, "hidden", ())) if net.kind == "mlp" else len(getattr(net, "channels", ()))

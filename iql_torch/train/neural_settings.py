@@ -1,261 +1,267 @@
-"""The settings of a neural run (:func:`iql_torch.rl.train_neural`): :class:`NeuralSettings`.
+"""The settings of a neural run (:func:`iql_torch.rl.train_neural`): :class:`NeuralSettings`,
+the composition of its parts (:mod:`iql_torch.train.neural_parts`).
 
-Torch-free on purpose: the command line reads its ``train-neural`` defaults from here
-without importing TorchRL. The driver itself lives in :mod:`iql_torch.rl.driver`
-(``from iql_torch.rl import NeuralSettings`` is this class too).
+Torch-free on purpose: the command line derives its ``train-neural`` options from the parts'
+fields (:data:`OPTION_FIELDS`, :meth:`NeuralSettings.option_specs`, :meth:`NeuralSettings.from_options`) without importing TorchRL.
 """
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
-from iql_torch.core.numeric import float32_problem
+from iql_torch.core.schema import SettingError, Spec, check_fields, setting, specs
 
-__all__ = ["NeuralSettings"]
+from .neural_parts import (ALGOS, DQN, EBU, NETS, TASKS, Collection, ConvNet, Evaluation, Exploration, MapTask,
+                           MLPNet, PoolTask, RunIO, VINNet, _Learner)
+
+__all__ = ["NeuralSettings", "OPTION_FIELDS", "CHOOSERS"]
+
+#: the options that pick a part's class: ``--pool`` (a pool task), ``--net``, ``--algo``
+CHOOSERS = {
+    "pool": Spec("train on a map pool (random:HxW:DENSITY, a folder or comma-separated .map files; needs --net "
+                 "conv|vin); held-out: fresh draws", "str", none=True, metavar="SPEC"),
+    "net": Spec("Q-network: mlp (position, goal) or onehot (cell, goal) on one map; conv or vin (map channels) on a "
+                "pool", "str", choices=tuple(NETS)),
+    "algo": Spec("dqn, ebu (Episodic Backward Update), iql (EBU + staged)", "str", choices=tuple(ALGOS)),
+}
+_CHOSEN = {"pool": None, "net": "mlp", "algo": "dqn"}
+
+#: ``train-neural``'s options in ``--help`` order: (part, its class, field) or (chooser, None, None)
+OPTION_FIELDS = (
+    ("task", MapTask, "map"), ("task", MapTask, "scen"), ("evaluation", Evaluation, "n_eval"),
+    ("task", MapTask, "n_train"), ("task", MapTask, "pairs_seed"), ("pool", None, None), ("net", None, None),
+    ("net", MLPNet, "hidden"), ("net", ConvNet, "channels"), *(("net", VINNet, f) for f in specs(VINNet)),
+    ("algo", None, None), ("exploration", Exploration, "mode"), ("collection", Collection, "frames"),
+    ("collection", Collection, "num_envs"), ("collection", Collection, "frames_per_batch"),
+    *(("algo", EBU if f == "beta" else _Learner, f) for f in ("lr", "optimizer", "gamma", "beta", "batch_size",
+                                                              "updates_per_batch", "target_update", "capacity")),
+    ("algo", DQN, "double"), *(("exploration", Exploration, f) for f in ("eps_start", "eps_end", "eps_decay",
+                                                                         "heuristic_episodes")),
+    ("collection", Collection, "max_steps"), ("evaluation", Evaluation, "every"),
+    ("evaluation", Evaluation, "max_steps"), ("collection", Collection, "n_actions"),
+    ("collection", Collection, "corner_cutting"), ("seed", None, None), ("io", RunIO, "device"),
+    ("io", RunIO, "checkpoint_every"), ("io", RunIO, "init_from"), ("task", MapTask, "goal"),
+    ("task", MapTask, "start"), *(("algo", DQN, f) for f in ("prioritized", "priority_alpha", "priority_beta")),
+)
 
 
-@dataclass
+def _dest(spec: Spec, name: str) -> str:
+    return (spec.flag or "--" + name.replace("_", "-"))[2:].replace("-", "_")
+
+
+def _part_fields(cls) -> set:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
+@dataclass(frozen=True)
 class NeuralSettings:
-    """Every setting of a :func:`train_neural` run; the field defaults are the neural defaults.
+    """A :func:`train_neural` run: a task, a net, an algorithm, exploration, collection, evaluation,
+    I/O and a seed; each part checks its own fields, this class how they fit together.
 
     Attributes:
-        map: a shipped map name (``"empty-8-8"``) or a ``.map`` file path.
-        scen: a ``.scen`` file (path or shipped name): its (start, goal) pairs are the pool
-            (``n_eval`` of them held out); None: every valid pair of the map
-            (:func:`iql_torch.world.split_pairs`).
-        n_eval, n_train, pairs_seed: the held-out pairs' (or, on a pool, maps') count, the
-            training pairs' count (None: all the others) and the split's seed.
-        pool: None (train on ``map``'s pairs) or a map pool spec for
-            :func:`iql_torch.world.parse_pool` (``"random:16x16:0.2"``, a folder or a
-            comma-separated list of ``.map`` files): every env draws its map, start and goal at
-            each reset (:class:`MapPoolEnv`, env b seeded ``seed + b``); the evaluation runs
-            ``n_eval`` held-out draws (env i seeded ``seed + EVAL_SEED_OFFSET + i``, counter 0:
-            never a training draw). ``map``, ``scen``, ``n_train`` and ``pairs_seed`` are then unused.
-        net: ``"mlp"`` (:class:`GoalMLP` over position and goal) or ``"onehot"``
-            (:class:`OneHotQ` over (cell, goal)) on a fixed map; ``"conv"`` (:class:`ConvQ`)
-            or ``"vin"`` (:class:`VINQ`) on a pool. ``hidden``: the MLP's layer sizes;
-            ``conv_channels``: ConvQ's 3x3 layers; ``vin_k``, ``vin_hidden``: VINQ's
-            iterations and reward-layer channels; ``vin_init``: ``"default"`` or
-            ``"shifts"`` (the transition kernel starts as value iteration's moves, the
-            reward net learned from scratch: :meth:`VINQNet.init_shifts`);
-            ``vin_boundary`` (``"pad"`` / ``"frame"``) and ``vin_terminal``
-            (``"learned"`` / ``"goal"``): :class:`VINQNet`'s ``boundary`` and ``terminal``
-            (``"frame"`` + ``"goal"``: no floor under V, what larger maps need);
-            ``vin_kernel`` (``"learned"`` / ``"fixed"``) and ``vin_discount`` (in (0, 1]):
-            its ``kernel`` and ``discount`` (``"fixed"`` with ``vin_discount = gamma``: each
-            pass a discounted Bellman backup over the learned reward image).
-        algo: ``"dqn"``, ``"ebu"`` (the Episodic Backward Update) or ``"iql"`` (EBU with
-            staged exploration: neural IQL).
-        exploration: ``"egreedy"`` or ``"staged"``; None: staged for iql, and for dqn on a fixed
-            map (the mlp and onehot nets: with egreedy alone few early episodes reach their goal,
-            and DQN stays below the random policy for long, docs/neural.md); egreedy otherwise
-            (ebu, and dqn on a pool).
-        frames: env steps in all (rounded up to whole batches); ``num_envs`` B;
-            ``frames_per_batch`` (a multiple of B: B envs x T steps per batch).
-        lr, optimizer, gamma, beta: learning rate, ``"adam"`` / ``"sgd"``, discount,
-            EBU's diffusion factor.
-        batch_size: transitions (dqn) or whole episodes (ebu, iql) per update; None: 64 / 4.
-        updates_per_batch: gradient steps per collected batch (once the buffer holds a batch).
-        target_update: an int n: copy the online net to the target every n updates; a
-            float in (0, 1): a soft update with that tau after every update.
-        capacity: replay capacity (transitions for dqn, episodes for ebu); None: the learner's
-            (100 000 transitions, 1000 episodes). On a pool every stored transition holds
-            ``6 * H * W`` bytes of map channels: lower it for large maps.
-        double_dqn: DQN's double-Q target (dqn only).
-        eps_start, eps_end, eps_decay: epsilon falls linearly from eps_start to eps_end over
-            the first ``eps_decay`` fraction of the frames (:class:`FrameEpsilon`: a schedule
-            over each env's steps, not the paper's ``1 / episode``: see docs/neural.md).
-        heuristic_episodes: staged exploration's stage 1 (epsilon 1) in episodes per env.
-        max_steps: the step cap of an episode; None: ``4 * (H + W)``.
-        eval_every: frames between evaluations (None: frames // 10); ``eval_max_steps``
-            the evaluation episodes' cap (None: max_steps).
-        n_actions, corner_cutting: the move rules.
+        task: :class:`MapTask` (one map's pairs or a fixed goal) or :class:`PoolTask` (a map pool).
+        net: :class:`MLPNet` / :class:`OneHotNet` on a map, :class:`ConvNet` / :class:`VINNet` on a pool.
+        algo: :class:`DQN`, :class:`EBU` or :class:`NeuralIQL` with their learning parameters.
+        exploration, collection, evaluation, io: :class:`Exploration`, :class:`Collection`,
+            :class:`Evaluation`, :class:`RunIO`.
         seed: seeds the net's initialisation, env b's stream (``seed + b``) and the replay sampler.
-        device: where the env, nets and buffers live.
-        checkpoint_every: frames between checkpoints (None: at the end only; needs an out dir).
-        init_from: None (fresh weights) or a file whose net weights start this run: a
-            ``train-neural`` checkpoint or a ``save_policy`` file of the same net and layer
-            sizes. The maps may be larger and VIN's ``vin_k`` other (the passes share their
-            weights): a curriculum, e.g. 8x8 maps first, then 16x16 (docs/neural.md).
-        goal, start: the fixed-goal task on ``map``: ``goal=(x, y)`` makes every episode
-            run to that goal, from a random start (uniform over the cells that reach it)
-            or, with ``start=(x, y)`` too, from that start; the evaluation plays ``n_eval``
-            of the starts that reach the goal (drawn with ``pairs_seed``; all of them when
-            fewer; just ``start`` when given). None (default): the goal-conditioned pairs task.
-        prioritized: prioritized replay (TorchRL's ``PrioritizedSampler``, dqn only): a
-            transition is drawn with probability ``p ** priority_alpha``, ``p`` its last TD
-            error (``DQNLoss``'s ``td_error``, updated after every update), and its loss weighted
-            by the importance weight with exponent ``priority_beta``.
 
     Example:
-        >>> s = NeuralSettings(algo="iql", frames=640)
-        >>> s.resolved_exploration(), s.resolved_batch_size()
+        >>> from iql_torch.train.neural_parts import NeuralIQL
+        >>> s = NeuralSettings(algo=NeuralIQL(), collection=Collection(frames=640))
+        >>> s.resolved_exploration(), s.algo.resolved_batch_size()
         ('staged', 4)
-        >>> NeuralSettings(algo="sarsa")
+        >>> NeuralSettings(task=PoolTask("random:8x8:0.2"))
         Traceback (most recent call last):
         ...
-        ValueError: NeuralSettings.algo must be one of ['dqn', 'ebu', 'iql'], got 'sarsa'
+        iql_torch.core.schema.SettingError: NeuralSettings: net 'mlp' does not fit pool 'random:8x8:0.2' (its maps change every episode): use net conv or vin (ConvNet, VINNet) with a pool
     """
 
-    map: str = "empty-8-8"
-    scen: str | None = None
-    n_eval: int = 64
-    n_train: int | None = None
-    pairs_seed: int = 0
-    pool: str | None = None
-    net: str = "mlp"
-    hidden: tuple = (128, 128)
-    conv_channels: tuple = (32, 32, 32)
-    vin_k: int = 20
-    vin_hidden: int = 16
-    vin_init: str = "default"
-    vin_boundary: str = "pad"
-    vin_terminal: str = "learned"
-    vin_kernel: str = "learned"
-    vin_discount: float = 1.0
-    algo: str = "dqn"
-    exploration: str | None = None
-    frames: int = 40_000
-    num_envs: int = 16
-    frames_per_batch: int = 64
-    lr: float = 1e-3
-    optimizer: str = "adam"
-    gamma: float = 0.99
-    beta: float = 0.5
-    batch_size: int | None = None
-    updates_per_batch: int = 4
-    target_update: float = 100
-    capacity: int | None = None
-    double_dqn: bool = False
-    eps_start: float = 1.0
-    eps_end: float = 0.05
-    eps_decay: float = 0.5
-    heuristic_episodes: int = 1
-    max_steps: int | None = None
-    eval_every: int | None = None
-    eval_max_steps: int | None = None
-    n_actions: int = 8
-    corner_cutting: bool = False
-    seed: int = 0
-    device: str = "cpu"
-    checkpoint_every: int | None = None
-    init_from: str | None = None
-    goal: tuple | None = None
-    start: tuple | None = None
-    prioritized: bool = False
-    priority_alpha: float = 0.6
-    priority_beta: float = 0.4
+    task: MapTask | PoolTask = MapTask()
+    net: Any = MLPNet()
+    algo: DQN | EBU = DQN()
+    exploration: Exploration = Exploration()
+    collection: Collection = Collection()
+    evaluation: Evaluation = Evaluation()
+    io: RunIO = RunIO()
+    seed: int = setting(0, help="seed (net init, env streams, replay sampling)")
 
     def __post_init__(self):
-        self.hidden = tuple(self.hidden)
-        self.conv_channels = tuple(self.conv_channels)
-        choices = {"net": ("mlp", "onehot", "conv", "vin"), "algo": ("dqn", "ebu", "iql"), "optimizer": ("adam", "sgd"),
-                   "exploration": (None, "egreedy", "staged"),
-                   "vin_init": ("default", "shifts"), "vin_boundary": ("pad", "frame"),
-                   "vin_terminal": ("learned", "goal"), "vin_kernel": ("learned", "fixed")}
-        for name, allowed in choices.items():
-            if getattr(self, name) not in allowed:
-                shown = [a for a in allowed if a is not None]
-                raise ValueError(f"NeuralSettings.{name} must be one of {shown}, got {getattr(self, name)!r}")
-        ints = {"n_eval": 1, "pairs_seed": None, "frames": 1, "num_envs": 1, "frames_per_batch": 1,
-                "updates_per_batch": 1, "heuristic_episodes": 0, "seed": None, "n_actions": 4, "vin_k": 1,
-                "vin_hidden": 1}
-        opt_ints = {"n_train": 1, "batch_size": 1, "capacity": 1, "max_steps": 1, "eval_every": 1,
-                    "eval_max_steps": 1, "checkpoint_every": 1}
-        for name, lo in [*ints.items(), *opt_ints.items()]:
-            v = getattr(self, name)
-            if v is None and name in opt_ints:
-                continue
-            if isinstance(v, bool) or not isinstance(v, int) or (lo is not None and v < lo):
-                what = f"an int >= {lo}" if lo is not None else "an int"
-                raise ValueError(f"NeuralSettings.{name} must be {what}{' or None' if name in opt_ints else ''}, "
-                                 f"got {v!r}")
-        if self.n_actions not in (4, 8):
-            raise ValueError(f"NeuralSettings.n_actions must be 4 or 8, got {self.n_actions}")
-        if not self.hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in self.hidden):
-            raise ValueError(f"NeuralSettings.hidden must be one or more layer sizes >= 1, got {self.hidden!r}")
-        if not self.conv_channels or any(isinstance(c, bool) or not isinstance(c, int) or c < 1
-                                         for c in self.conv_channels):
-            raise ValueError(f"NeuralSettings.conv_channels must be one or more channel counts >= 1, "
-                             f"got {self.conv_channels!r}")
-        if self.pool is not None and (not isinstance(self.pool, str) or not self.pool.strip()):
-            raise ValueError(f"NeuralSettings.pool must be None or a pool spec string (random:HxW:DENSITY, a folder "
-                             f"or comma-separated .map files), got {self.pool!r}")
-        if self.pool is not None and self.net in ("mlp", "onehot"):
-            raise ValueError(f"NeuralSettings: net={self.net!r} does not fit pool={self.pool!r} (its maps change "
-                             f"every episode): use net='conv' or net='vin' with a pool")
-        if self.pool is None and self.net in ("conv", "vin"):
-            raise ValueError(f"NeuralSettings: net={self.net!r} reads the map channels of a pool: give pool "
-                             f"(e.g. pool='random:16x16:0.2'), or use net='mlp' / 'onehot' on a fixed map")
-        if self.frames_per_batch % self.num_envs:
-            raise ValueError(f"NeuralSettings.frames_per_batch ({self.frames_per_batch}) must be a multiple of "
-                             f"num_envs ({self.num_envs}): each batch is num_envs envs x T steps")
-        for name, lo, hi, lo_open in (("lr", 0.0, None, True), ("gamma", 0.0, 1.0, False), ("beta", 0.0, 1.0, False),
-                                      ("eps_start", 0.0, 1.0, False), ("eps_end", 0.0, 1.0, False),
-                                      ("eps_decay", 0.0, 1.0, True), ("vin_discount", 0.0, 1.0, True)):
-            v = getattr(self, name)
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and \
-                (v > lo if lo_open else v >= lo) and (hi is None or v <= hi)
-            if not ok:
-                span = f"({lo}, {hi}]" if lo_open else f"[{lo}, {hi}]"
-                raise ValueError(f"NeuralSettings.{name} must lie in {span if hi is not None else '> 0'}, got {v!r}")
-            if float32_problem(v):  # the optimizer and the targets compute in float32
-                raise ValueError(f"NeuralSettings.{name} = {v!r} is {float32_problem(v)}")
-        tu = self.target_update
-        if isinstance(tu, bool) or not isinstance(tu, (int, float)) or tu <= 0 or \
-                (isinstance(tu, float) and tu >= 1 and not tu.is_integer()):
-            raise ValueError(f"NeuralSettings.target_update must be an int >= 1 (hard update every n) or a float "
-                             f"in (0, 1) (soft update tau), got {tu!r}")
-        if isinstance(tu, float) and tu >= 1:
-            self.target_update = int(tu)
-        if self.init_from is not None and (not isinstance(self.init_from, str) or not self.init_from.strip()):
-            raise ValueError(f"NeuralSettings.init_from must be None or a file path, got {self.init_from!r}")
-        if self.double_dqn and self.algo != "dqn":
-            raise ValueError("NeuralSettings.double_dqn applies to algo='dqn' only")
-        self._check_task()
-        self._check_replay()
-
-    def _check_task(self) -> None:
-        for name in ("goal", "start"):
-            v = getattr(self, name)
-            if v is None:
-                continue
-            v = tuple(v) if isinstance(v, (list, tuple)) else v
-            if not isinstance(v, tuple) or len(v) != 2 or \
-                    any(isinstance(c, bool) or not isinstance(c, int) or c < 0 for c in v):
-                raise ValueError(f"NeuralSettings.{name} must be None or a cell (x, y) of two ints >= 0, got {v!r}")
-            setattr(self, name, v)
-        if self.start is not None and self.goal is None:
-            raise ValueError("NeuralSettings.start needs a goal (the fixed-goal task): give goal=(x, y) too")
-        if self.goal is not None and (self.pool is not None or self.scen is not None):
-            raise ValueError("NeuralSettings.goal is a fixed-goal task on map: it does not go with pool or scen")
-
-    def _check_replay(self) -> None:
-        if not isinstance(self.prioritized, bool):
-            raise ValueError(f"NeuralSettings.prioritized must be True or False, got {self.prioritized!r}")
-        if self.prioritized and self.algo != "dqn":
-            raise ValueError("NeuralSettings.prioritized applies to algo='dqn' only (its replay of single transitions)")
-        for name, hi in (("priority_alpha", None), ("priority_beta", 1.0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or \
-                    (hi is not None and v > hi):
-                raise ValueError(f"NeuralSettings.{name} must lie in [0, {hi if hi is not None else 'inf)'}"
-                                 f"{']' if hi is not None else ''}, got {v!r}")
+        for name in (*_CHOSEN_PARTS, *_PLAIN):
+            want = tuple(_CHOSEN_PARTS[name].values()) if name in _CHOSEN_PARTS else (_PLAIN[name],)
+            if type(getattr(self, name)) not in want:
+                raise SettingError(f"NeuralSettings.{name} must be a {' or '.join(c.__name__ for c in want)}, "
+                                   f"got {getattr(self, name)!r}")
+        check_fields(self)
+        pool = self.task.kind == "pool"
+        if pool and not self.net.on_pool:
+            raise SettingError(f"NeuralSettings: net {self.net.kind!r} does not fit pool {self.task.spec!r} (its maps "
+                               "change every episode): use net conv or vin (ConvNet, VINNet) with a pool")
+        if not pool and self.net.on_pool:
+            raise SettingError(f"NeuralSettings: net {self.net.kind!r} reads the map channels of a pool: give a pool "
+                               "(PoolTask('random:16x16:0.2')), or use net mlp / onehot (MLPNet, OneHotNet) on a map")
 
     def resolved_exploration(self) -> str:
-        """``exploration``, or its default: ``"staged"`` for iql and for dqn on a fixed map, else ``"egreedy"``.
+        """``exploration.mode``, or its default: ``"staged"`` for neural IQL and for DQN on a fixed map
+        (with epsilon-greedy alone few early episodes reach their goal there, docs/neural.md), else
+        ``"egreedy"`` (EBU, and DQN on a pool).
 
         Example:
-            >>> [NeuralSettings(algo=a).resolved_exploration() for a in ("dqn", "ebu", "iql")]
+            >>> [NeuralSettings(algo=ALGOS[a]()).resolved_exploration() for a in ("dqn", "ebu", "iql")]
             ['staged', 'egreedy', 'staged']
-            >>> NeuralSettings(algo="dqn", pool="random:8x8:0.2", net="conv").resolved_exploration()
-            'egreedy'
         """
-        if self.exploration:
-            return self.exploration
-        return "staged" if self.algo == "iql" or (self.algo == "dqn" and self.pool is None) else "egreedy"
+        if self.exploration.mode:
+            return self.exploration.mode
+        return "staged" if self.algo.kind == "iql" or (self.algo.kind == "dqn" and self.task.kind == "map") \
+            else "egreedy"
 
-    def resolved_batch_size(self) -> int:
-        """``batch_size``, or its default: 64 transitions (dqn), 4 episodes (ebu, iql)."""
-        return self.batch_size or (64 if self.algo == "dqn" else 4)
+    def replace(self, **parts) -> "NeuralSettings":
+        """A copy with some parts (or part fields, as ``part__field``) replaced.
+
+        Example:
+            >>> NeuralSettings().replace(collection__frames=64, seed=3).collection.frames
+            64
+        """
+        new = {}
+        for key, v in parts.items():
+            part, _, name = key.partition("__")
+            if name:
+                v = dataclasses.replace(new.get(part, getattr(self, part)), **{name: v})
+            new[part] = v
+        return dataclasses.replace(self, **new)
+
+    # ------------------------------------------------------------------ records and options
+
+    def to_record(self) -> dict:
+        """The settings as plain data (what checkpoints and ``results.json`` hold): each part a dict
+        of its fields, with ``"kind"`` for the task, the net and the algorithm.
+
+        Example:
+            >>> r = NeuralSettings().to_record()
+            >>> r["net"], r["algo"]["kind"], r["seed"]
+            ({'kind': 'mlp', 'hidden': (128, 128)}, 'dqn', 0)
+        """
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if dataclasses.is_dataclass(v):
+                kind = {"kind": v.kind} if f.name in _CHOSEN_PARTS else {}
+                v = {**kind, **{g.name: getattr(v, g.name) for g in dataclasses.fields(v)}}
+            out[f.name] = v
+        return out
+
+    @classmethod
+    def from_record(cls, record: dict) -> "NeuralSettings":
+        """Rebuild settings from :meth:`to_record`'s dict, checked as on construction (:class:`SettingError`
+        naming the part and the entry; a field missing from a part: its default).
+
+        Example:
+            >>> r = NeuralSettings(net=MLPNet(hidden=(16,))).to_record()
+            >>> NeuralSettings.from_record(r).net
+            MLPNet(hidden=(16,))
+            >>> NeuralSettings.from_record({**r, "algo": {"kind": "dqn", "gamma": 5.0}})
+            Traceback (most recent call last):
+            ...
+            iql_torch.core.schema.SettingError: DQN.gamma must be a number in [0, 1], got 5.0
+        """
+        if not isinstance(record, dict):
+            raise SettingError(f"the settings are a {type(record).__name__}, not a dict")
+        unknown = sorted(set(map(str, record)) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise SettingError(f"unknown settings part(s) {unknown}")
+        parts = {}
+        for name, v in record.items():
+            if name == "seed":
+                parts[name] = v
+                continue
+            if not isinstance(v, dict):
+                raise SettingError(f"{name}: a {type(v).__name__}, not a dict")
+            fields = dict(v)
+            kinds = _CHOSEN_PARTS.get(name)
+            part_cls = _PLAIN.get(name)
+            if kinds is not None:
+                kind = fields.pop("kind", None)
+                if kind not in kinds:
+                    raise SettingError(f"{name}: kind must be one of {', '.join(kinds)}, got {kind!r}")
+                part_cls = kinds[kind]
+            extra = sorted(set(map(str, fields)) - _part_fields(part_cls))
+            if extra:
+                raise SettingError(f"{name}: unknown field(s) {extra} of {part_cls.__name__}")
+            try:
+                parts[name] = part_cls(**fields)
+            except TypeError as e:
+                raise SettingError(f"{name}: {e}") from None
+        return cls(**parts)
+
+    @staticmethod
+    def option_specs() -> dict[str, tuple[Spec, Any, str, type | None, str | None]]:
+        """``train-neural``'s options: dest -> (spec, default, part, class, field), in ``--help`` order.
+
+        Example:
+            >>> o = NeuralSettings.option_specs()
+            >>> [(d, part, cls.__name__, name) for _, d, part, cls, name in (o["vin_k"], o["envs"])]
+            [(20, 'net', 'VINNet', 'k'), (16, 'collection', 'Collection', 'num_envs')]
+        """
+        out = {}
+        for part, cls, name in OPTION_FIELDS:
+            if cls is None:
+                if part == "seed":
+                    spec, default = specs(NeuralSettings)["seed"]
+                    out["seed"] = (spec, default, "seed", None, None)
+                else:
+                    out[part] = (CHOOSERS[part], _CHOSEN[part], part if part != "pool" else "task", None, None)
+                continue
+            spec, default = specs(cls)[name]
+            out[_dest(spec, name)] = (spec, default, part, cls, name)
+        return out
+
+    @classmethod
+    def from_options(cls, opts: dict) -> "NeuralSettings":
+        """Settings from ``train-neural``'s options (their dests as keys: ``vin_k``, ``envs``...; missing
+        ones: their defaults). ``--pool`` picks a :class:`PoolTask`, ``--net`` and ``--algo`` their
+        classes; an option of another class is not used, but ``--double-dqn`` / ``--prioritized``
+        without dqn and ``--goal`` / ``--start`` with a pool are refused.
+
+        Example:
+            >>> s = NeuralSettings.from_options({"pool": "random:8x8:0.2", "net": "vin", "vin_k": 5, "algo": "iql"})
+            >>> type(s.task).__name__, s.net.k, s.algo.kind
+            ('PoolTask', 5, 'iql')
+            >>> NeuralSettings.from_options({"algo": "sarsa"})
+            Traceback (most recent call last):
+            ...
+            iql_torch.core.schema.SettingError: algo must be one of dqn, ebu, iql, got 'sarsa'
+        """
+        table = cls.option_specs()
+        unknown = sorted(set(opts) - set(table))
+        if unknown:
+            raise SettingError(f"unknown train-neural option(s) {unknown}")
+        get = lambda d: opts.get(d, table[d][1])  # noqa: E731
+        for d in ("net", "algo"):
+            if get(d) not in CHOOSERS[d].choices:
+                raise SettingError(f"{d} must be one of {', '.join(CHOOSERS[d].choices)}, got {get(d)!r}")
+        chosen = {"task": PoolTask if get("pool") is not None else MapTask, "net": NETS[get("net")],
+                  "algo": ALGOS[get("algo")]}
+        if chosen["task"] is PoolTask:
+            for d in ("goal", "start"):
+                if get(d) is not None:
+                    raise SettingError(f"{d} is a fixed-goal task on map: it does not go with pool")
+        if chosen["algo"] is not DQN:
+            for d, why in (("double_dqn", ""), ("prioritized", " (its replay of single transitions)")):
+                if get(d):
+                    raise SettingError(f"{d} applies to algo='dqn' only{why}")
+        fields: dict[str, dict] = {}
+        for d, (_, _, part, owner, name) in table.items():
+            if owner is None or d not in opts:
+                continue
+            if issubclass(chosen.get(part, owner), owner):
+                fields.setdefault(part, {})[name] = opts[d]
+        if chosen["task"] is PoolTask:
+            fields["task"] = {"spec": opts["pool"]}
+        parts = {p: chosen.get(p, _PLAIN.get(p))(**fields.get(p, {})) for p in (*_CHOSEN_PARTS, *_PLAIN)}
+        return cls(**parts, **({"seed": opts["seed"]} if "seed" in opts else {}))
+
+
+_CHOSEN_PARTS = {"task": TASKS, "net": NETS, "algo": ALGOS}
+_PLAIN = {"exploration": Exploration, "collection": Collection, "evaluation": Evaluation, "io": RunIO}
