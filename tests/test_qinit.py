@@ -191,7 +191,7 @@ def test_cli_q_init_option_results_and_checkpoints_record_it(tmp_path, capsys):
     assert (parse("--q-init", "octile"), parse("--q-init", "zero"), parse("--q-init", "-3"), parse("--q-init", "exact")) \
         == ("octile", 0.0, -3.0, "exact")
     assert main(["reproduce", "--q-init", "manhattan"]) == 2
-    assert "--q-init: expected octile, exact, zero or a finite number, got 'manhattan'" in capsys.readouterr().err
+    assert "--q-init: q_init must be a number or one of octile, exact, zero, got 'manhattan'" in capsys.readouterr().err
     tiny = ["--map", "empty-8-8", "--start", "0,0", "--goal", "3,2", "--episodes", "20", "--quiet"]
     assert main(["reproduce", *tiny, "--seeds", "1", "--algos", "iql", "--q-init", "octile", "--no-figures",
                  "--out", str(tmp_path / "rep")]) == 0
