@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 
 import pytest
@@ -72,6 +73,27 @@ def test_settings_defaults_resolve():
     assert (DQN().resolved_batch_size(), NeuralIQL().resolved_batch_size()) == (64, 4)
     with pytest.raises(ValueError, match="map"):
         train_neural(_tiny(map="no-such-map"))
+
+
+def test_a_settings_record_rebuilds_the_same_settings_and_refuses_what_does_not_fit():
+    from iql_torch.train import RunIO, VINNet
+
+    s = NeuralSettings(task=PoolTask("random:6x6:0.3"), net=VINNet(k=5, kernel="fixed", discount=0.9),
+                       algo=NeuralIQL(beta=0.25, target_update=0.5), exploration=Exploration(eps_end=0.1),
+                       collection=Collection(frames=64, num_envs=2, frames_per_batch=8, n_actions=4),
+                       evaluation=Evaluation(n_eval=3, every=16), io=RunIO(checkpoint_every=32), seed=7)
+    rec = s.to_record()
+    assert rec["task"] == {"kind": "pool", "spec": "random:6x6:0.3"} and rec["algo"]["kind"] == "iql"
+    assert rec["net"]["k"] == 5 and rec["collection"]["n_actions"] == 4 and rec["seed"] == 7
+    assert NeuralSettings.from_record(rec) == s
+    assert NeuralSettings.from_record({"seed": 7}) == NeuralSettings(seed=7)  # a part left out: its defaults
+    for bad, words in (({**rec, "net": {**rec["net"], "k": 0}}, "VINNet.k must be an integer >= 1"),
+                       ({**rec, "net": {**rec["net"], "width": 3}}, "net: unknown field(s) ['width'] of VINNet"),
+                       ({**rec, "algo": {"kind": "sarsa"}}, "algo: kind must be one of dqn, ebu, iql"),
+                       ({**rec, "net": {"kind": "mlp"}}, "net 'mlp' does not fit pool 'random:6x6:0.3'"),
+                       ({**rec, "io": [1]}, "io: a list, not a dict")):
+        with pytest.raises(ValueError, match=re.escape(words)):
+            NeuralSettings.from_record(bad)
 
 
 def test_pairs_from_the_map_or_a_scenario_file():

@@ -32,6 +32,8 @@ Modules:
   (TD updates, then the reverse sweep of the chains), :func:`train_torchrl`: the driver.
 * :mod:`~iql_torch.rl.evaluation` -- :func:`evaluate_greedy` (a policy on (start, goal) pairs
   through ``env.rollout``: success rate, optimality gap), :func:`random_success_rate`.
+* :mod:`~iql_torch.rl.tasks` -- a neural run's task at run time (one map's pairs, a fixed goal or
+  a map pool): its env, held-out evaluation and random baseline behind one interface.
 * :mod:`~iql_torch.rl.driver` -- :func:`train_neural` over :class:`NeuralSettings`: DQN, EBU or
   neural IQL in a ``Collector``, evaluation on held-out pairs, loggers, checkpoints, exact resume.
 * :mod:`~iql_torch.rl.actors` -- :class:`QValueActor`, TorchRL's ``QValueActor`` that also

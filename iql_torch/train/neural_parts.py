@@ -331,7 +331,7 @@ class Exploration(_Part):
         iql_torch.core.schema.SettingError: Exploration.eps_decay must be a number in (0, 1], got 0.0
     """
 
-    mode: str | None = setting(None, kind="str", choices=("egreedy", "staged"), help="egreedy or staged (default: "
+    mode: str | None = setting(None, kind="str", choices=("egreedy", "staged"), help="the exploration schedule (default: "
                                "staged for iql and for dqn on a --map, egreedy for ebu and on a --pool)",
                                flag="--exploration")
     eps_start: float = setting(1.0, help="epsilon at the start", bounds="[0, 1]")
