@@ -16,7 +16,7 @@ other in this process (``torch.set_num_threads(1)``); wall time is this process'
 are env steps.
 
 A curriculum variant (``"VIN + neural IQL from 8x8"``) starts from the net of an 8x8
-``"VIN + neural IQL"`` run of 32768 frames and the same seed (``NeuralSettings.init_from``;
+``"VIN + neural IQL"`` run of 32768 frames and the same seed (``RunIO.init_from``;
 the VIN with the size's ``vin_k``, learning rate 2e-4 and epsilon from 0.5 here): its
 frames, wall time and updates count both stages, its curve's first point is the 8x8 net on
 this size's held-out maps before any training here, and its record's ``first`` names the
