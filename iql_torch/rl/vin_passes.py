@@ -26,21 +26,24 @@ import torch
 __all__ = ["fixed_passes", "channel_max"]
 
 
-def _first_index(buf: torch.Tensor, v: torch.Tensor, dim: int) -> torch.Tensor:
-    """uint8: the first channel (dim ``dim``) of ``buf`` at its max ``v`` (no NaN): the run of channels below it.
+def _first_index(buf: torch.Tensor, v: torch.Tensor, dim: int, out: torch.Tensor | None = None) -> torch.Tensor:
+    """int64: the first channel (dim ``dim``) of ``buf`` at its max ``v`` (no NaN): the run of channels below it.
 
     (The comparison written as 0/1 floats: on the CPU about three times faster than into bools.)"""
+    C = buf.shape[dim]
     below = torch.lt(buf, v.unsqueeze(dim), out=torch.empty_like(buf))
-    run = below.select(dim, 0).clone()
-    idx = run.clone()
-    for c in range(1, buf.shape[dim] - 1):
+    if C == 1:
+        return torch.zeros(v.shape, dtype=torch.int64, device=v.device) if out is None else out.zero_()
+    run, count = below.select(dim, 0), below.select(dim, C - 1)  # (the last channel's own test is not needed)
+    count.copy_(run)
+    for c in range(1, C - 1):
         run *= below.select(dim, c)
-        idx += run
-    return idx.to(torch.uint8)
+        count += run
+    return count.long() if out is None else out.copy_(count)
 
 
 def _first_max(buf: torch.Tensor, v: torch.Tensor, idx: torch.Tensor | None, dim: int) -> None:
-    """``v, idx = buf.max(dim)`` (the first best channel, uint8) for ``buf`` without NaN, into ``v`` and ``idx``.
+    """``v, idx = buf.max(dim)`` (the first best channel) for ``buf`` without NaN, into ``v`` and ``idx``.
 
     Faster on the CPU than ``max`` with indices: ``amax``, then :func:`_first_index` if ``idx``
     is given, or to read a zero back (``amax`` may return either zero of a tie of 0.0 and -0.0,
@@ -49,11 +52,9 @@ def _first_max(buf: torch.Tensor, v: torch.Tensor, idx: torch.Tensor | None, dim
     zero = bool(v.abs().amin() == 0)
     if idx is None and not zero:
         return
-    first = _first_index(buf, v, dim)
-    if idx is not None:
-        idx.copy_(first)
+    first = _first_index(buf, v, dim, idx)
     if zero:
-        torch.gather(buf, dim, first.long().unsqueeze(dim), out=v.unsqueeze(dim))
+        torch.gather(buf, dim, first.unsqueeze(dim), out=v.unsqueeze(dim))
 
 
 class _FirstMax(torch.autograd.Function):
@@ -70,7 +71,7 @@ class _FirstMax(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, g):
         q, v = ctx.saved_tensors
-        return torch.zeros_like(q).scatter_(1, _first_index(q, v, 1).long().unsqueeze(1), g.unsqueeze(1))
+        return torch.zeros_like(q).scatter_(1, _first_index(q, v, 1).unsqueeze(1), g.unsqueeze(1))
 
 
 def channel_max(q: torch.Tensor) -> torch.Tensor:
@@ -80,7 +81,7 @@ def channel_max(q: torch.Tensor) -> torch.Tensor:
         >>> channel_max(torch.tensor([[[[1.0]], [[3.0]], [[3.0]]]])).tolist()
         [[[3.0]]]
     """
-    if q.device.type != "cpu" or q.shape[1] > 255 or not q.numel() or bool(q.amax().isnan()):  # (amax carries NaN)
+    if q.device.type != "cpu" or not q.numel() or bool(q.amax().isnan()):  # (amax carries a NaN)
         return q.max(1).values
     if torch.is_grad_enabled() and q.requires_grad:
         return _FirstMax.apply(q)
@@ -91,7 +92,7 @@ def channel_max(q: torch.Tensor) -> torch.Tensor:
 
 def _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, keep):
     """The passes' forward: V [N, H, W] after ``passes`` passes from ``pad_value``; the arg-max of each if ``keep``
-    (uint8 or int64 [passes, H, W, N]: the passes run with the batch last, where the shifted reads are contiguous)."""
+    (int64 [passes, H, W, N]: the passes run with the batch last, where the shifted reads are contiguous)."""
     N, n_act, H, W = q_act.shape
     C = n_act + (0 if q_rest is None else q_rest.shape[1])
     qa = q_act.permute(1, 2, 3, 0).contiguous()  # [A, H, W, N]
@@ -101,14 +102,13 @@ def _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, keep):
     vp = q_act.new_empty(H + 2, W + 2, N)
     vp.copy_(pad_value.expand_as(vp))  # V before the first pass, and off the map with "pad"
     vd = torch.empty_like(vp)
-    v = q_act.new_empty(H, W, N)
+    v = vp[1:-1, 1:-1]  # each pass's V written straight into the padded one
     # finite Q_R and pad (the channels past the moves may be -inf) keep every candidate finite or +inf: no NaN
-    fast = q_act.device.type == "cpu" and C <= 255 and q_act.numel() > 0
+    fast = q_act.device.type == "cpu" and q_act.numel() > 0
     if fast:  # (aminmax and amax carry a NaN)
         ends = torch.stack((*torch.aminmax(qa), pad_value.to(q_act.dtype).reshape(())))
         fast = bool(torch.isfinite(ends).all()) and (q_rest is None or not bool(q_rest.amax().isnan()))
-    idx = torch.empty(passes if keep else int(not fast), H, W, N, dtype=torch.uint8 if fast else torch.int64,
-                      device=q_act.device)
+    idx = torch.empty(passes if keep else int(not fast), H, W, N, dtype=torch.int64, device=q_act.device)
     for t in range(passes):
         torch.mul(vp, discount, out=vd)
         for c, (i, j) in enumerate(targets):
@@ -117,7 +117,6 @@ def _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, keep):
             _first_max(buf, v, idx[t] if keep else None, 0)
         else:
             torch.max(buf, 0, out=(v, idx[t if keep else 0]))
-        vp[1:-1, 1:-1] = v
         if boundary == "frame":  # replicate padding (rows, then columns: the corners too)
             vp[0], vp[-1] = vp[1], vp[-2]
             vp[:, 0], vp[:, -1] = vp[:, 1], vp[:, -2]
@@ -151,7 +150,7 @@ class _FixedPasses(torch.autograd.Function):
         g_vp = g_v.new_empty(dummy + 1)
         g = g_v.permute(1, 2, 0).reshape(1, L)
         for t in range(P - 1, -1, -1):
-            won = idx[t].view(1, L).long()
+            won = idx[t].view(1, L)
             g_q.scatter_add_(0, won, g)
             if t == 0:  # the first pass reads the constant pad_value
                 break
