@@ -50,7 +50,7 @@ class _Payload:
 
 def _payload_file(kind: str, path: Path, marker: Path) -> Path:
     """A file whose unpickling writes ``marker``, as a train-neural checkpoint would look at its top level."""
-    obj = {"format": "iql_torch.train-neural/2", "settings": {}, "net": _Payload(marker)}
+    obj = {"format": "iql_torch.train-neural/3", "settings": {}, "net": _Payload(marker)}
     if kind == "pickle":  # a plain pickle (the highest protocol)
         path.write_bytes(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
     elif kind == "pickle0":  # a plain pickle of protocol 0 (text opcodes)

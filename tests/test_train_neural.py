@@ -129,7 +129,7 @@ def test_tiny_run_writes_results_csv_and_checkpoint(tmp_path):
     rows = (tmp_path / "log" / "scalars" / "eval_success.csv").read_text().split()
     assert rows[0] == "frames,eval_success" and [int(x.split(",")[0]) for x in rows[1:]] == [0, 128, 256]
     ck = _ck(tmp_path)
-    assert ck["format"] == "iql_torch.train-neural/2" and ck["frames"] == 256
+    assert ck["format"] == "iql_torch.train-neural/3" and ck["frames"] == 256
     assert r.updates == ck["learner"]["updates"] > 0
     with pytest.raises(ValueError, match="algo"):  # a resume with other settings names them
         train_neural(_tiny(algo="dqn"), tmp_path, resume=True)

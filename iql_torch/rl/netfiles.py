@@ -27,7 +27,7 @@ __all__ = ["NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT", "NET_LIMITS", "read_net_
            "check_neural_state"]
 
 #: the format of ``train-neural`` checkpoints (``OUT/checkpoint.pt``): plain data only
-NEURAL_CHECKPOINT_FORMAT = "iql_torch.train-neural/2"
+NEURAL_CHECKPOINT_FORMAT = "iql_torch.train-neural/3"
 #: the format of :func:`iql_torch.experiments.save_policy` files (a net's kind, config and weights, plain data)
 POLICY_FORMAT = "iql_torch.policy/1"
 #: the largest sizes a net file's config may ask for (a file is refused past them, before any allocation):
