@@ -4,6 +4,7 @@ the progress bar."""
 
 import io
 import json
+import re
 import math
 
 import pytest
@@ -112,7 +113,8 @@ def test_cli_train_resume_matches_uninterrupted(tmp_path, capsys):
     assert main(base + ["--backend", "torch", "--checkpoint", str(ck), "--checkpoint-every", "100", "--stop-after",
                         "200", "--out", str(tmp_path / "a")]) == 0
     out = capsys.readouterr().out
-    assert "stopped after 200 steps" in out and not (tmp_path / "a" / "results.json").exists()
+    stopped = re.search(r"stopped after (\d+) steps", out)  # at the end of the chunk of episodes past 200 steps
+    assert stopped and int(stopped[1]) >= 200 and not (tmp_path / "a" / "results.json").exists()
     # resuming with a different setting is refused
     assert main(base + ["--alpha", "0.3", "--checkpoint", str(ck), "--resume"]) == 2
     assert f"alpha is {ALGOS['cql'].alpha} there and 0.3 now" in capsys.readouterr().err  # the default alpha there
