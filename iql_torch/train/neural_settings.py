@@ -26,7 +26,7 @@ CHOOSERS = {
                 "pool", "str", choices=tuple(NETS)),
     "algo": Spec("dqn, ebu (Episodic Backward Update), iql (EBU + staged)", "str", choices=tuple(ALGOS)),
 }
-_CHOSEN = {"pool": None, "net": "mlp", "algo": "dqn"}
+_CHOOSER_DEFAULTS = {"pool": None, "net": "mlp", "algo": "dqn"}
 
 #: ``train-neural``'s options in ``--help`` order: (part, its class, field) or (chooser, None, None)
 OPTION_FIELDS = (
@@ -117,21 +117,6 @@ class NeuralSettings:
         return "staged" if self.algo.kind == "iql" or (self.algo.kind == "dqn" and self.task.kind == "map") \
             else "egreedy"
 
-    def replace(self, **parts) -> "NeuralSettings":
-        """A copy with some parts (or part fields, as ``part__field``) replaced.
-
-        Example:
-            >>> NeuralSettings().replace(collection__frames=64, seed=3).collection.frames
-            64
-        """
-        new = {}
-        for key, v in parts.items():
-            part, _, name = key.partition("__")
-            if name:
-                v = dataclasses.replace(new.get(part, getattr(self, part)), **{name: v})
-            new[part] = v
-        return dataclasses.replace(self, **new)
-
     # ------------------------------------------------------------------ records and options
 
     def to_record(self) -> dict:
@@ -211,7 +196,7 @@ class NeuralSettings:
                     spec, default = specs(NeuralSettings)["seed"]
                     out["seed"] = (spec, default, "seed", None, None)
                 else:
-                    out[part] = (CHOOSERS[part], _CHOSEN[part], part if part != "pool" else "task", None, None)
+                    out[part] = (CHOOSERS[part], _CHOOSER_DEFAULTS[part], part if part != "pool" else "task", None, None)
                 continue
             spec, default = specs(cls)[name]
             out[_dest(spec, name)] = (spec, default, part, cls, name)
