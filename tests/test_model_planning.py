@@ -372,10 +372,11 @@ def test_a_checkpoint_file_resumes_a_planning_run_exactly(tmp_path):
     p = problem(3)
     cfgs = [ALGOS["cql"].replace(planning_steps=3), ALGOS["iql"].replace(planning_steps=2, planning="random"), "sarsa"]
     s = TrainSettings(max_episodes=4)
-    whole = train_tabular(p, cfgs, s, seed=0, checkpoint=Checkpoint(tmp_path / "w.pt", every=10), backend="torch")
-    r0 = train_tabular(p, cfgs, s, seed=0, checkpoint=Checkpoint(tmp_path / "ck.pt", every=10, stop_after=30), backend="torch")
+    ck = tmp_path / "ck.pt"
+    whole = train_tabular(p, cfgs, s, seed=0, backend="torch", checkpoint=Checkpoint(tmp_path / "w.pt", every=10))
+    r0 = train_tabular(p, cfgs, s, seed=0, backend="torch", checkpoint=Checkpoint(ck, every=10, stop_after=30))
     assert r0.stopped  # stopped part-way, the model in the file
-    r1 = train_tabular(p, cfgs, s, seed=0, checkpoint=Checkpoint(tmp_path / "ck.pt", every=10, resume=True), backend="torch")
+    r1 = train_tabular(p, cfgs, s, seed=0, backend="torch", checkpoint=Checkpoint(ck, every=10, resume=True))
     assert_same(r1, whole)
 
 

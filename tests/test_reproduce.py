@@ -91,18 +91,19 @@ def test_checkpoint_resume_equals_an_uninterrupted_run(tmp_path):
     algos, seeds = ["iql", "cql", "sarsa"], [4, 5, 6]
     ref = TorchLoop(p, algos, s, seed=seeds).run()
     ck = tmp_path / "ck.pt"
-    r0 = train_tabular(p, algos, s, seed=seeds, checkpoint=Checkpoint(ck, every=97, config={"x": 1}, stop_after=300), backend="torch")
+    run = dict(seed=seeds, backend="torch")
+    r0 = train_tabular(p, algos, s, **run, checkpoint=Checkpoint(ck, every=97, config={"x": 1}, stop_after=300))
     first = load_checkpoint(ck)["state"]["steps_done"]  # at the end of the chunk of episodes that passes 300 steps
     assert r0.stopped and ck.is_file() and 300 <= first < int(p.max_steps.max()) * 25
     assert not (tmp_path / "ck.pt.tmp").exists()
-    r1 = train_tabular(p, algos, s, seed=seeds,  # a second interruption
-                       checkpoint=Checkpoint(ck, every=500, resume=True, config={"x": 1}, stop_after=200), backend="torch")
+    r1 = train_tabular(p, algos, s, **run,  # a second interruption
+                       checkpoint=Checkpoint(ck, every=500, resume=True, config={"x": 1}, stop_after=200))
     assert r1.stopped and load_checkpoint(ck)["state"]["steps_done"] >= first + 200
-    r2 = train_tabular(p, algos, s, seed=seeds, checkpoint=Checkpoint(ck, every=500, resume=True, config={"x": 1}), backend="torch")
+    r2 = train_tabular(p, algos, s, **run, checkpoint=Checkpoint(ck, every=500, resume=True, config={"x": 1}))
     assert not r2.stopped
     assert_same_result(ref, r2)
     with pytest.raises(ValueError, match="x is 1 there and 2 now"):
-        train_tabular(p, algos, s, seed=seeds, checkpoint=Checkpoint(ck, every=10, resume=True, config={"x": 2}), backend="torch")
+        train_tabular(p, algos, s, **run, checkpoint=Checkpoint(ck, every=10, resume=True, config={"x": 2}))
 
 
 @pytest.mark.slow

@@ -122,7 +122,7 @@ def unsupported(problem: GridProblem, rules: HeuristicRules | None = None) -> st
     """Why the native trainer cannot run this batch (None if it can), without building it.
 
     It runs CPU problems with 4 or 8 actions and the heuristic rule sets
-    :func:`rule_table` encodes; :func:`train_native` raises NotImplementedError with
+    :func:`rule_table` encodes; :class:`~iql_torch.train.NativeLoop` raises NotImplementedError with
     this reason, :func:`~iql_torch.train.resolve_backend` falls back to torch on it.
 
     Example:
