@@ -38,6 +38,7 @@ nav:
   - Results:
       - Performance: performance.md
       - Larger maps: large-maps-results.md
+      - Neural Q-learning: neural-results.md
 markdown_extensions:
   - admonition
   - tables
