@@ -328,6 +328,28 @@ struct Move {
   float reward;
 };
 
+// What an env's walk changes as it goes (a local of EnvLoop::run, so it lives in registers):
+// what it carries from episode to episode (the ST_* columns) and the episode in progress.
+struct Walk {
+  Rng rng;
+  int64_t counter, episode, conv_ep, streak, slen, last_moves, successes, total, cell;
+  bool converged, finished = false;
+  uint64_t sh1, sh2;
+  double last_oct;
+  int64_t tn = 0, tstart = 0;  // the next trace index, the first live one
+  int prev = 0, greedy_next = -1;  // greedy_next: argmax of Q(cell) while still valid
+  int64_t vh = 1, plen = 1, t = 0;
+  uint64_t h1 = 0, h2 = 0;
+  double oct = 0.0;
+  bool pending = false, reached = false;  // pending: SARSA's deferred update of (ps, pa, pr)
+  int64_t ps = 0;
+  int pa = 0;
+  float pr = 0.0f, eps = 0.0f;
+  size_t mlen = 0;
+
+  explicit Walk(int64_t seed) : rng(seed) {}
+};
+
 // One env's training from its state row up to episode out.last: the torch loop's phases for
 // a single env (reset, step, book), with the planner and the trace as parts of the step.
 template <int A, int RULE, bool HEUR>
@@ -347,69 +369,59 @@ struct EnvLoop {
   const int64_t TL;      // the trace window (0: no traces)
   const int64_t plan_n;  // planning steps per real step (0: no planning)
   const bool prio;       // prioritized sweeping (else Dyna-Q)
-  Rng rng;
-  // carried from episode to episode (the ST_* columns)
-  int64_t counter, episode, conv_ep, streak, slen, last_moves, successes, total, cell;
-  bool converged, finished = false;
-  uint64_t sh1, sh2;
-  double last_oct;
-  int64_t tn = 0, tstart = 0;  // the next trace index, the first live one
-  // the episode in progress
-  int prev = 0, greedy_next = -1;  // greedy_next: argmax of Q(cell) while still valid
-  int64_t vh = 1, plen = 1, t = 0;
-  uint64_t h1 = 0, h2 = 0;
-  double oct = 0.0;
-  bool pending = false, reached = false;  // pending: SARSA's deferred update of (ps, pa, pr)
-  int64_t ps = 0;
-  int pa = 0;
-  float pr = 0.0f, eps = 0.0f;
-  size_t mlen = 0;
+  // the hot constants, copied out of the inputs (nothing the loop writes aliases them)
+  const float alpha, gamma, p_goal, p_straight, p_diag, p_bump;
+  const bool slips;
+  const int64_t goal, max_steps, max_env_steps;
 
   EnvLoop(const Shared& sh_, const EnvIn& in_, EnvOut& out_, Scratch& sc_)
       : sh(sh_), in(in_), out(out_), sc(sc_), g(in_.algo), S(sh_.S), W(sh_.W), H(sh_.S / sh_.W),
         nxt(sh_.next + in_.map * sh_.S * A), lm_tab(sh_.lmask + in_.map * sh_.S), Q(out_.q),
         R(static_cast<int>(sh_.rule_ref.size())), TL(RULE == UPDATE_Q_LEARNING ? in_.tlen : 0),
         plan_n(out_.pnext ? in_.algo.plan_n : 0), prio(plan_n > 0 && in_.algo.planner == PLANNER_PRIORITIZED),
-        rng(in_.seed) {
+        alpha(in_.algo.alpha), gamma(in_.algo.gamma), p_goal(in_.rp[RW_GOAL]), p_straight(in_.rp[RW_STRAIGHT]),
+        p_diag(in_.rp[RW_DIAGONAL]), p_bump(in_.rp[RW_BUMP]), slips(in_.slip > 0.0f), goal(in_.goal),
+        max_steps(in_.max_steps), max_env_steps(sh_.max_env_steps) {
     for (int a = 0; a < A; ++a) len[a] = sh.move_len[a];
-    load();
     mask_illegal(NEG_INF);
     prepare();
   }
 
-  void load() {
+  Walk load() const {
+    Walk w(in.seed);
     const int64_t* st = out.st;
-    counter = st[ST_COUNTER];
-    episode = st[ST_EPISODE];
-    converged = st[ST_CONVERGED] != 0;
-    conv_ep = st[ST_CONVERGED_EPISODE];
-    streak = st[ST_STREAK];
-    sh1 = static_cast<uint64_t>(st[ST_PATH_HASH1]);
-    sh2 = static_cast<uint64_t>(st[ST_PATH_HASH2]);
-    slen = st[ST_PATH_LENGTH];
-    last_moves = st[ST_LAST_MOVES];
-    successes = st[ST_SUCCESSES];
-    total = st[ST_TOTAL_STEPS];
-    last_oct = *out.last_octile;
-    cell = st[ST_CELL];
+    w.counter = st[ST_COUNTER];
+    w.episode = st[ST_EPISODE];
+    w.converged = st[ST_CONVERGED] != 0;
+    w.conv_ep = st[ST_CONVERGED_EPISODE];
+    w.streak = st[ST_STREAK];
+    w.sh1 = static_cast<uint64_t>(st[ST_PATH_HASH1]);
+    w.sh2 = static_cast<uint64_t>(st[ST_PATH_HASH2]);
+    w.slen = st[ST_PATH_LENGTH];
+    w.last_moves = st[ST_LAST_MOVES];
+    w.successes = st[ST_SUCCESSES];
+    w.total = st[ST_TOTAL_STEPS];
+    w.last_oct = *out.last_octile;
+    w.cell = st[ST_CELL];
+    return w;
   }
 
-  void store() {
+  void store(const Walk& w) {
     int64_t* st = out.st;
-    st[ST_CONVERGED] = converged;
-    st[ST_CONVERGED_EPISODE] = conv_ep;
-    st[ST_EPISODE] = episode;
-    st[ST_SUCCESSES] = successes;
-    st[ST_TOTAL_STEPS] = total;
-    st[ST_LAST_MOVES] = last_moves;
-    st[ST_CELL] = cell;
-    st[ST_FINISHED] = finished;
-    st[ST_COUNTER] = counter;
-    st[ST_STREAK] = streak;
-    st[ST_PATH_HASH1] = static_cast<int64_t>(sh1);
-    st[ST_PATH_HASH2] = static_cast<int64_t>(sh2);
-    st[ST_PATH_LENGTH] = slen;
-    *out.last_octile = last_oct;
+    st[ST_CONVERGED] = w.converged;
+    st[ST_CONVERGED_EPISODE] = w.conv_ep;
+    st[ST_EPISODE] = w.episode;
+    st[ST_SUCCESSES] = w.successes;
+    st[ST_TOTAL_STEPS] = w.total;
+    st[ST_LAST_MOVES] = w.last_moves;
+    st[ST_CELL] = w.cell;
+    st[ST_FINISHED] = w.finished;
+    st[ST_COUNTER] = w.counter;
+    st[ST_STREAK] = w.streak;
+    st[ST_PATH_HASH1] = static_cast<int64_t>(w.sh1);
+    st[ST_PATH_HASH2] = static_cast<int64_t>(w.sh2);
+    st[ST_PATH_LENGTH] = w.slen;
+    *out.last_octile = w.last_oct;
   }
 
   // The working table holds -inf in the illegal slots of every cell with a legal move (never
@@ -460,79 +472,80 @@ struct EnvLoop {
   }
 
   void run() {
+    Walk w = load();
     while (true) {
-      reset();
-      while (!step()) {
+      reset(w);
+      while (!step(w)) {
       }
-      if (!book()) break;
+      if (!book(w)) break;
     }
     mask_illegal(g.q_init);
-    store();
+    store(w);
   }
 
   // ---- reset (GridProblem.reset_cells, EpisodeTracker.start, TDLearner.forget)
-  void reset() {
+  void reset(Walk& w) {
     if (in.start >= 0) {
-      cell = in.start;
+      w.cell = in.start;
     } else {
       const int64_t n = static_cast<int64_t>(sc.start_cells.size());
       if (n == 0) {
-        cell = 0;
+        w.cell = 0;
       } else {
-        int64_t k = static_cast<int64_t>(rng(counter, LANE_START) * static_cast<float>(n));
+        int64_t k = static_cast<int64_t>(w.rng(w.counter, LANE_START) * static_cast<float>(n));
         if (k > n - 1) k = n - 1;
-        cell = sc.start_cells[k];
+        w.cell = sc.start_cells[k];
       }
     }
-    prev = 0;
-    vh = 1;
+    w.prev = 0;
+    w.vh = 1;
     if (HEUR) {
       std::fill(sc.visits.begin(), sc.visits.end(), 0);
-      sc.visits[cell] = 1;
-      prev = heading(cell);
+      sc.visits[w.cell] = 1;
+      w.prev = heading(w.cell);
     }
-    h1 = static_cast<uint64_t>(cell + 1) % HASH_M1;
-    h2 = static_cast<uint64_t>(cell + 1) % HASH_M2;
-    plen = 1;
-    t = 0;
-    oct = 0.0;
-    pending = false;
-    ps = 0;
-    pa = 0;
-    pr = 0.0f;
-    mlen = 0;
-    greedy_next = -1;
-    eps = epsilon(g, episode, converged);
-    reached = false;
-    tstart = tn;  // the trace is cleared at every episode end
+    w.h1 = static_cast<uint64_t>(w.cell + 1) % HASH_M1;
+    w.h2 = static_cast<uint64_t>(w.cell + 1) % HASH_M2;
+    w.plen = 1;
+    w.t = 0;
+    w.oct = 0.0;
+    w.pending = false;
+    w.ps = 0;
+    w.pa = 0;
+    w.pr = 0.0f;
+    w.mlen = 0;
+    w.greedy_next = -1;
+    w.eps = epsilon(g, w.episode, w.converged);
+    w.reached = false;
+    w.tstart = w.tn;  // the trace is cleared at every episode end
   }
 
   // ---- one step (TorchLoop._step); true when the episode ended
-  bool step() {
-    const uint32_t lm = lm_tab[cell];
-    float* qrow = Q + cell * A;
-    const int a = select(lm, qrow);
-    if (pending) apply_pending(qrow[a]);
-    const Move mv = transition(a, lm);
-    ++counter;
-    ++t;
+  bool step(Walk& w) {
+    const uint32_t lm = lm_tab[w.cell];
+    float* qrow = Q + w.cell * A;
+    const int a = select(w, lm, qrow);
+    if (w.pending) apply_pending(w, qrow[a]);
+    const Move mv = transition(w, a, lm);
+    ++w.counter;
+    ++w.t;
     // the step cap, or the step that spends the env's budget of env steps
-    const bool trunc = (t >= in.max_steps || total + t >= sh.max_env_steps) && !mv.reached;
-    reached = mv.reached;
-    const int am = observe(a, qrow, mv, trunc);
-    if (g.backtracking) remember(a, mv.reward);
-    track(a, mv, am);
+    const bool trunc = (w.t >= max_steps || w.total + w.t >= max_env_steps) && !mv.reached;
+    w.reached = mv.reached;
+    const int am = observe(w, a, qrow, mv, trunc);
+    if (g.backtracking) remember(w, a, mv.reward);
+    track(w, a, mv, am);
     return mv.reached || trunc;
   }
 
   // Explorer.select: epsilon-greedy, the random action from the first rule with a legal candidate
-  int select(uint32_t lm, const float* qrow) {
-    if (rng(counter, LANE_EXPLORE) < eps) {
+  int select(Walk& w, uint32_t lm, const float* qrow) {
+    if (w.rng(w.counter, LANE_EXPLORE) < w.eps) {
       uint32_t cand = lm;
-      if (HEUR && vh - 1 < REPEAT_LIMIT) {
-        const int ag = heading(cell);
+      if (HEUR && w.vh - 1 < REPEAT_LIMIT) {
+        const int ag = heading(w.cell);
         for (int r = 0; r < R; ++r) {
-          const int ref = sh.rule_ref[r] == RULE_KIND_TOWARD_GOAL ? ag : prev;
+          const int ref = sh.rule_ref[r] == RULE_KIND_TOWARD_GOAL ? ag : w.prev;
           const uint32_t m = sh.rule_mask[r * A + ref] & lm;
           if (m) {
             cand = m;
@@ -541,89 +554,89 @@ struct EnvLoop {
         }
       }
       if (!cand) cand = ALL;
-      return choose_bit(cand, rng(counter, LANE_CHOICE));
+      return choose_bit(cand, w.rng(w.counter, LANE_CHOICE));
     }
-    return greedy_next >= 0 ? greedy_next : argmax_row<A>(qrow);
+    return w.greedy_next >= 0 ? w.greedy_next : argmax_row<A>(qrow);
   }
 
   // TDLearner.apply_pending: SARSA's deferred update, now that the next action is known
-  void apply_pending(float q_next) {
-    const float target = pr + g.gamma * q_next;
-    float& qo = Q[ps * A + pa];
-    qo = qo + g.alpha * (target - qo);
-    pending = false;
+  void apply_pending(Walk& w, float q_next) {
+    const float target = w.pr + gamma * q_next;
+    float& qo = Q[w.ps * A + w.pa];
+    qo = qo + alpha * (target - qo);
+    w.pending = false;
   }
 
 
   // core.grid.transition: slip, move, reward (then the learner's shaping)
-  Move transition(int a, uint32_t lm) {
+  Move transition(Walk& w, int a, uint32_t lm) {
     int ex = a;
-    if (in.slip > 0.0f && rng(counter, LANE_SLIP) < in.slip) {
-      const int turn = rng(counter, LANE_SLIP_DIR) < 0.5f ? -1 : 1;
+    if (slips && w.rng(w.counter, LANE_SLIP) < in.slip) {
+      const int turn = w.rng(w.counter, LANE_SLIP_DIR) < 0.5f ? -1 : 1;
       ex = ((a + turn) % A + A) % A;
     }
     Move mv;
-    mv.next = nxt[cell * A + ex];
+    mv.next = nxt[w.cell * A + ex];
     mv.executed = ex;
     mv.bumped = !((lm >> ex) & 1u);
-    mv.reached = mv.next == in.goal;
+    mv.reached = mv.next == goal;
     const bool is_diag = (A == 8) && (ex & 1);
-    float r = is_diag ? in.rp[RW_DIAGONAL] : in.rp[RW_STRAIGHT];
-    r = r + in.rp[RW_BUMP] * static_cast<float>(mv.bumped);
-    r = r + in.rp[RW_GOAL] * static_cast<float>(mv.reached);
-    if (in.phi) r = (r + g.gamma * (mv.reached ? 0.0f : in.phi[mv.next])) - in.phi[cell];  // the learner's reward
+    float r = is_diag ? p_diag : p_straight;
+    r = r + p_bump * static_cast<float>(mv.bumped);
+    r = r + p_goal * static_cast<float>(mv.reached);
+    if (in.phi) r = (r + gamma * (mv.reached ? 0.0f : in.phi[mv.next])) - in.phi[w.cell];  // the learner's reward
     mv.reward = r;
     return mv;
   }
 
   // TDLearner.observe: the rule's target and update (SARSA defers it), the trace, the planner;
   // returns the argmax of the next row where the Q-learning target took it (else -1)
-  int observe(int a, float* qrow, const Move& mv, bool trunc) {
+  int observe(Walk& w, int a, float* qrow, const Move& mv, bool trunc) {
     const float* nq = Q + mv.next * A;
     int am = -1;
     bool now = true;
-    const float target = rule_target(a, mv, trunc, nq, now, am);
+    const float target = rule_target(w, a, mv, trunc, nq, now, am);
     float tq = 0.0f, q_old = 0.0f;
     if (plan_n > 0) {  // the Q-learning target and Q(s, a) before the update (the queue's error)
       q_old = qrow[a];
       if constexpr (RULE == UPDATE_Q_LEARNING) {
         tq = target;
       } else {
-        tq = mv.reached ? mv.reward + 0.0f : mv.reward + g.gamma * max_row<A>(nq);
+        tq = mv.reached ? mv.reward + 0.0f : mv.reward + gamma * max_row<A>(nq);
       }
     }
     if (TL > 0) {
-      trace_update(a, qrow, target);
+      trace_update(w, a, qrow, target);
     } else if (now) {
       float& qo = qrow[a];
-      qo = qo + g.alpha * (target - qo);
+      qo = qo + alpha * (target - qo);
     }
     if (plan_n > 0) {
-      model_update(cell * A + a, mv, std::fabs(tq - q_old));
-      plan();
+      model_update(w.cell * A + a, mv, std::fabs(tq - q_old));
+      plan(w);
     }
     return am;
   }
 
   // the update rule's target (core.td); SARSA off the episode's end defers it (now = false)
-  float rule_target(int a, const Move& mv, bool trunc, const float* nq, bool& now, int& am) {
+  float rule_target(Walk& w, int a, const Move& mv, bool trunc, const float* nq, bool& now, int& am) {
     const float r = mv.reward;
     if constexpr (RULE == UPDATE_SARSA) {
       if (mv.reached) return r;
-      if (trunc) return r + g.gamma * expected_value(nq, next_bits(mv.next), eps);
+      if (trunc) return r + gamma * expected_value(nq, next_bits(mv.next), w.eps);
       now = false;
-      pending = true;
-      ps = cell;
-      pa = a;
-      pr = r;
+      w.pending = true;
+      w.ps = w.cell;
+      w.pa = a;
+      w.pr = r;
       return 0.0f;
     } else if constexpr (RULE == UPDATE_EXPECTED_SARSA) {
-      return mv.reached ? r + 0.0f : r + g.gamma * expected_value(nq, next_bits(mv.next), eps);
+      return mv.reached ? r + 0.0f : r + gamma * expected_value(nq, next_bits(mv.next), w.eps);
     } else {
       if (mv.reached) return r + 0.0f;
       float mx;
       am = argmax_max_row<A>(nq, mx);
-      return r + g.gamma * mx;
+      return r + gamma * mx;
     }
   }
 
@@ -633,25 +646,25 @@ struct EnvLoop {
   }
 
   // Watkins Q(lambda) (core/traces.py): Q-learning's update, then the trace's
-  void trace_update(int a, float* qrow, float target) {
+  void trace_update(Walk& w, int a, float* qrow, float target) {
     float& qo = qrow[a];
-    if (qo < max_row<A>(qrow)) tstart = tn;  // not greedy: the trace is cut
-    const float d = g.alpha * (target - qo);
+    if (qo < max_row<A>(qrow)) w.tstart = w.tn;  // not greedy: the trace is cut
+    const float d = alpha * (target - qo);
     qo = qo + d;
-    sc.tr_enter[cell] = tn;  // replacing: older entries of this state leave
-    const int64_t slot = tn % TL;
-    sc.tr_s[slot] = static_cast<int32_t>(cell);
+    sc.tr_enter[w.cell] = w.tn;  // replacing: older entries of this state leave
+    const int64_t slot = w.tn % TL;
+    sc.tr_s[slot] = static_cast<int32_t>(w.cell);
     sc.tr_a[slot] = static_cast<uint8_t>(a);
-    sc.tr_i[slot] = tn;
-    const int64_t n_old = std::min<int64_t>(TL - 1, tn - tstart);
+    sc.tr_i[slot] = w.tn;
+    const int64_t n_old = std::min<int64_t>(TL - 1, w.tn - w.tstart);
     for (int64_t k = 1; k <= n_old; ++k) {
-      const int64_t j = (tn - k) % TL;
+      const int64_t j = (w.tn - k) % TL;
       const int64_t sj = sc.tr_s[j];
-      if (sc.tr_enter[sj] != tn - k) continue;  // replaced by a later visit of its state
+      if (sc.tr_enter[sj] != w.tn - k) continue;  // replaced by a later visit of its state
       float& qj = Q[sj * A + sc.tr_a[j]];
       qj = qj + d * in.tw[k];
     }
-    ++tn;
+    ++w.tn;
   }
 
   // ---- the planner (core.planning): the learned model, its queue, the backups
@@ -698,16 +711,16 @@ struct EnvLoop {
     if (out.pterm[k]) {
       target = out.preward[k] + 0.0f;
     } else {
-      target = out.preward[k] + g.gamma * max_row<A>(Q + out.pnext[k] * A);
+      target = out.preward[k] + gamma * max_row<A>(Q + out.pnext[k] * A);
     }
     float& qo = Q[k];
-    qo = qo + g.alpha * (target - qo);
+    qo = qo + alpha * (target - qo);
   }
 
-  void plan() {
+  void plan(Walk& w) {
     for (int64_t j = 0; j < plan_n; ++j) {
       if (!prio) {
-        plan_random(j);
+        plan_random(w, j);
         continue;
       }
       const int64_t k = pop_queue();
@@ -720,10 +733,10 @@ struct EnvLoop {
   }
 
   // Dyna-Q: a uniform visited pair (Lane.PLAN at counter * N + j)
-  void plan_random(int64_t j) {
+  void plan_random(Walk& w, int64_t j) {
     const int64_t n = *out.pcount;
     if (n <= 0) return;
-    int64_t i = static_cast<int64_t>(uniform_at(in.seed, counter * plan_n + j, LANE_PLAN) * static_cast<float>(n));
+    int64_t i = static_cast<int64_t>(uniform_at(in.seed, w.counter * plan_n + j, LANE_PLAN) * static_cast<float>(n));
     if (i > n - 1) i = n - 1;
     const int64_t k = out.pvis[i];
     if (out.pnext[k] >= 0) backup(k);
@@ -741,84 +754,84 @@ struct EnvLoop {
         for (int a2 = 0; a2 < A; ++a2) {
           const int64_t kp = pc * A + a2;
           if (out.pnext[kp] != s) continue;
-          const float t2 = out.pterm[kp] ? out.preward[kp] + 0.0f : out.preward[kp] + g.gamma * v;
+          const float t2 = out.pterm[kp] ? out.preward[kp] + 0.0f : out.preward[kp] + gamma * v;
           queue(kp, std::fabs(t2 - Q[kp]));
         }
       }
   }
 
   // TDLearner's backtracking memory (Alg. 2's chain)
-  void remember(int a, float r) {
-    if (mlen == sc.mem_s.size()) {
-      sc.mem_s.resize(2 * mlen + 1);
-      sc.mem_a.resize(2 * mlen + 1);
-      sc.mem_r.resize(2 * mlen + 1);
+  void remember(Walk& w, int a, float r) {
+    if (w.mlen == sc.mem_s.size()) {
+      sc.mem_s.resize(2 * w.mlen + 1);
+      sc.mem_a.resize(2 * w.mlen + 1);
+      sc.mem_r.resize(2 * w.mlen + 1);
     }
-    sc.mem_s[mlen] = static_cast<int32_t>(cell);
-    sc.mem_a[mlen] = static_cast<uint8_t>(a);
-    sc.mem_r[mlen] = r;
-    ++mlen;
+    sc.mem_s[w.mlen] = static_cast<int32_t>(w.cell);
+    sc.mem_a[w.mlen] = static_cast<uint8_t>(a);
+    sc.mem_r[w.mlen] = r;
+    ++w.mlen;
   }
 
   // EpisodeTracker.step: the previous action, visits, the path hash and its octile length
-  void track(int a, const Move& mv, int am) {
+  void track(Walk& w, int a, const Move& mv, int am) {
     const int64_t nc = mv.next;
-    prev = a;
-    if (HEUR) vh = ++sc.visits[nc];
-    h1 = (h1 * HASH_P1 + static_cast<uint64_t>(nc + 1)) % HASH_M1;
-    h2 = (h2 * HASH_P2 + static_cast<uint64_t>(nc + 1)) % HASH_M2;
-    ++plen;
-    oct += mv.bumped ? 0.0 : len[mv.executed];
+    w.prev = a;
+    if (HEUR) w.vh = ++sc.visits[nc];
+    w.h1 = (w.h1 * HASH_P1 + static_cast<uint64_t>(nc + 1)) % HASH_M1;
+    w.h2 = (w.h2 * HASH_P2 + static_cast<uint64_t>(nc + 1)) % HASH_M2;
+    ++w.plen;
+    w.oct += mv.bumped ? 0.0 : len[mv.executed];
     // the row of nc is unchanged since its argmax was taken unless this step updated it
     // (a trace or a planning update may have changed any row)
-    greedy_next = nc != cell && TL == 0 && plan_n == 0 ? am : -1;
-    cell = nc;
+    w.greedy_next = nc != w.cell && TL == 0 && plan_n == 0 ? am : -1;
+    w.cell = nc;
   }
 
   // ---- the episode's end (TorchLoop._book): the reverse sweep, the stop rule, the metrics;
   // false once the env stops (finished, or the chunk's last episode is done)
-  bool book() {
-    total += t;
-    if (reached && g.backtracking && mlen > 0) sweep();
-    const bool same = h1 == sh1 && h2 == sh2 && plen == slen && streak > 0;
-    streak = reached ? (same ? streak + 1 : 1) : 0;
-    if (reached) {
-      sh1 = h1;
-      sh2 = h2;
-      slen = plen;
-      last_moves = t;
-      last_oct = oct;
-      ++successes;
+  bool book(Walk& w) {
+    w.total += w.t;
+    if (w.reached && g.backtracking && w.mlen > 0) sweep(w);
+    const bool same = w.h1 == w.sh1 && w.h2 == w.sh2 && w.plen == w.slen && w.streak > 0;
+    w.streak = w.reached ? (same ? w.streak + 1 : 1) : 0;
+    if (w.reached) {
+      w.sh1 = w.h1;
+      w.sh2 = w.h2;
+      w.slen = w.plen;
+      w.last_moves = w.t;
+      w.last_oct = w.oct;
+      ++w.successes;
     }
-    const bool newly = !converged && streak >= sh.repeat;
+    const bool newly = !w.converged && w.streak >= sh.repeat;
     if (newly) {
-      converged = true;
-      conv_ep = episode;
+      w.converged = true;
+      w.conv_ep = w.episode;
     }
     if (sh.history) {
-      const int64_t col = episode - out.first;  // first <= episode <= last (checked by train)
-      out.steps_hist[col] = static_cast<int32_t>(t);
-      out.succ_hist[col] = reached;
+      const int64_t col = w.episode - out.first;  // first <= episode <= last (checked by train)
+      out.steps_hist[col] = static_cast<int32_t>(w.t);
+      out.succ_hist[col] = w.reached;
     }
-    if (episode >= sh.max_episodes || total >= sh.max_env_steps || (newly && sh.stop_on_converge)) {
-      finished = true;
+    if (w.episode >= sh.max_episodes || w.total >= max_env_steps || (newly && sh.stop_on_converge)) {
+      w.finished = true;
       return false;
     }
-    ++episode;
-    return episode <= out.last;
+    ++w.episode;
+    return w.episode <= out.last;
   }
 
   // TDLearner.sweep (Alg. 2): the chain's backups from its last transition back to its first
-  void sweep() {
-    for (size_t k = mlen; k-- > 0;) {
+  void sweep(Walk& w) {
+    for (size_t k = w.mlen; k-- > 0;) {
       float target;
-      if (k == mlen - 1) {
+      if (k == w.mlen - 1) {
         target = sc.mem_r[k] + 0.0f;
       } else {
-        target = sc.mem_r[k] + g.gamma * max_row<A>(Q + static_cast<int64_t>(sc.mem_s[k + 1]) * A);
+        target = sc.mem_r[k] + gamma * max_row<A>(Q + static_cast<int64_t>(sc.mem_s[k + 1]) * A);
       }
       float& qo = Q[static_cast<int64_t>(sc.mem_s[k]) * A + sc.mem_a[k]];
-      qo = qo + g.alpha * (target - qo);
+      qo = qo + alpha * (target - qo);
     }
   }
 };
