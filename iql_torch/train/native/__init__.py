@@ -201,7 +201,7 @@ class NativeLoop:
 
     Args:
         problem: a CPU :class:`~iql_torch.world.problem.GridProblem`.
-        configs: algorithm name(s) or :class:`~iql_torch.learn.AlgoConfig` (one, or one per env).
+        algos: algorithm name(s) or :class:`~iql_torch.learn.AlgoConfig` (one, or one per env).
         settings: :class:`~iql_torch.train.TrainSettings` (``sweep_fraction`` is irrelevant here).
         seed: an int (env b gets ``seed + b``) or per-env int seeds.
         rules: the heuristic rule set (None: the default); only ``TowardGoal`` /
@@ -234,7 +234,7 @@ class NativeLoop:
         7 True
     """
 
-    def __init__(self, problem: GridProblem, configs: "str | AlgoConfig | Sequence[str | AlgoConfig]" = "iql",
+    def __init__(self, problem: GridProblem, algos: "str | AlgoConfig | Sequence[str | AlgoConfig]" = "iql",
                  settings: TrainSettings | None = None, seed=0, rules: HeuristicRules | None = None):
         self.settings = settings = settings or TrainSettings()
         problem.check_fixed_goals("the native loop")
@@ -243,7 +243,7 @@ class NativeLoop:
             raise NotImplementedError(why)
         self.problem = problem
         b = problem.batch
-        self.configs = cfgs = resolve_algos(configs, b)
+        self.configs = cfgs = resolve_algos(algos, b)
         seed_t = per_env_seeds(seed, b).cpu().contiguous()
         if not available():
             raise RuntimeError(f"the native trainer is not available: {load_error()!r}")
