@@ -79,3 +79,19 @@ def test_every_declared_sweepable_learner_setting_is_an_axis():
     assert [(s.settings["config"]["planning_steps"], s.settings["config"]["q_init"]) for s in shards] == \
         [(0, "octile"), (3, "octile")]
     assert [s.overrides for s in shards] == [{"planning_steps": 0}, {"planning_steps": 3}]
+
+
+def test_a_reproduction_takes_the_learner_and_budget_settings_as_declared():
+    from iql_torch.core.schema import cli_options, spec_of
+    from iql_torch.experiments import ReproduceSettings
+    from iql_torch.train import TrainSettings
+
+    rep = ReproduceSettings()
+    for cls in (AlgoConfig, TrainSettings):
+        for o in cli_options(cls):
+            key = o.flag[2:].replace("-", "_")
+            s = spec_of(ReproduceSettings, key)
+            assert (s.help, s.bounds, s.choices, getattr(rep, key)) == (o.spec.help, o.spec.bounds, o.spec.choices,
+                                                                         o.default), key
+    with pytest.raises(ValueError, match=r"^trace_lambda must be a number in \[0, 1\], got 2$"):
+        ReproduceSettings(trace_lambda=2)

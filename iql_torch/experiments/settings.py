@@ -1,11 +1,11 @@
 """The settings of a reproduction, the paper's Table I, and where every default comes from.
 
-Defaults live in ONE place, the config dataclasses below this room: the learning rate,
-discount and initial Q value in :data:`~iql_torch.learn.ALGOS` (its ``cql`` entry, which
-every shipped config shares), the episode budget and the stop rule in
-:class:`~iql_torch.train.TrainSettings`. :class:`ReproduceSettings` reads them at import
-time (:func:`dataclass_defaults`), and the command line reads its defaults from
-:class:`ReproduceSettings`, so changing a default there changes it everywhere.
+Every setting is declared ONCE, with its default, help, choices and bounds
+(:func:`~iql_torch.core.schema.setting`): the learner's in :class:`~iql_torch.learn.AlgoConfig`
+(whose defaults are :data:`~iql_torch.learn.ALGOS`' ``cql`` entry), the episode budget and
+the stop rule in :class:`~iql_torch.train.TrainSettings`, the run options here.
+:class:`ReproduceSettings` takes the command-line settings of the first two as its own
+fields, declarations and all, so a field added there is a reproduction's setting too.
 
 Example:
     >>> from iql_torch.train import TrainSettings
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 from iql_torch.core.grid import REWARD_PRESETS
-from iql_torch.core.schema import check_fields, check_value, key_of, setting, specs
+from iql_torch.core.schema import check_fields, key_of, setting, specs
 from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig
 from iql_torch.train import BACKENDS, CAPTURES, TrainSettings, capture_kwargs
 
@@ -43,8 +43,25 @@ DEFAULT_ALPHA = ALGOS["cql"].alpha
 MAIN_ALGOS = ("cql", "sarsa", "iql")
 #: the AlgoConfig fields the commands set for every algorithm beside alpha, gamma and q_init (its command-line ones)
 LEARNER_OPTIONS = tuple(n for n, (s, _) in specs(AlgoConfig).items() if s.cli and n not in ("alpha", "gamma", "q_init"))
-#: the learner's and the budgets' settings a reproduction copies, by key, each checked by its own declaration
-_BORROWED = {key_of(cls, n): s for cls in (TrainSettings, AlgoConfig) for n, (s, _) in specs(cls).items() if s.cli}
+#: the learner's and the budgets' command-line settings, by key: a reproduction's fields, as they are declared
+_BORROWED = {key_of(cls, n): (s, d) for cls in (TrainSettings, AlgoConfig) for n, (s, d) in specs(cls).items() if s.cli}
+
+
+def _borrowing(cls):
+    """Give the settings class ``cls`` the fields of :data:`_BORROWED` (their declarations, by key:
+    ``episodes`` for ``max_episodes``) before its ``reward`` field; their flags stay the source
+    classes' (a reproduction offers no second copy of them).
+    """
+    ann = {}
+    for k, v in cls.__annotations__.items():
+        if k == "reward":
+            for key, (spec, default) in _BORROWED.items():
+                ann[key] = "Any"
+                setattr(cls, key, dataclasses.field(default=default, metadata={
+                    "schema": dataclasses.replace(spec, flag=None, cli=False, sweep=False)}))
+        ann[k] = v
+    cls.__annotations__ = ann
+    return cls
 
 
 def dataclass_defaults(cls) -> dict[str, Any]:
@@ -78,11 +95,10 @@ def settings_record(obj) -> dict:
     return {key_of(type(obj), n): getattr(obj, n) for n, (s, _) in specs(obj).items() if s.cli}
 
 
-_TRAIN = dataclass_defaults(TrainSettings)
-_ALGO = ALGOS["cql"]  # the shipped configs' alpha, gamma and q_init
 
 
 @dataclass
+@_borrowing
 class ReproduceSettings:
     """Every setting of one reproduction run (the CLI's options, less output and verbosity).
 
@@ -139,17 +155,8 @@ class ReproduceSettings:
     seed: int = 0
     algos: Sequence[str] = MAIN_ALGOS
     ablations: bool = False
-    episodes: int = _TRAIN["max_episodes"]
-    repeat: int = _TRAIN["repeat"]
-    alpha: float = DEFAULT_ALPHA
-    gamma: float = _ALGO.gamma
-    q_init: "float | str" = _ALGO.q_init
-    shaping: "str | None" = _ALGO.shaping
-    trace_lambda: float = _ALGO.trace_lambda
-    planning_steps: int = _ALGO.planning_steps
-    planning: str = _ALGO.planning
-    max_env_steps: "int | None" = _TRAIN["max_env_steps"]
-    time_limit: "float | None" = _TRAIN["time_limit"]
+    # here: episodes, repeat, max_env_steps, time_limit, alpha, gamma, q_init, shaping, trace_lambda,
+    # planning_steps, planning, ...: every command-line setting of TrainSettings and AlgoConfig (_borrowing)
     reward: str = setting("octile", help="reward preset: octile (-1 / -sqrt2 per move, -5 bump) or paper (+1 goal, "
                           "-0.01 move, -1 bump)", choices=REWARD_PRESETS)
     max_steps: int | None = setting(None, kind="int", help="step cap per episode (default 4*H*W)", bounds="[1, inf)",
@@ -165,9 +172,7 @@ class ReproduceSettings:
 
     def __post_init__(self):
         self.algos = tuple(self.algos)
-        check_fields(self)  # the run options: reward, max_steps, device, backend, capture
-        for key, spec in _BORROWED.items():  # episodes, alpha, ...: as TrainSettings / AlgoConfig declare them
-            setattr(self, key, check_value(spec, key, getattr(self, key)))
+        check_fields(self)  # the run options, and the learner's and the budgets' settings as their classes declare them
         for name in ("seeds", "seed", "chunks"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not -(2**63) <= v < 2**63):
@@ -229,5 +234,4 @@ class ReproduceSettings:
 #: the :class:`ReproduceSettings` fields that determine a run's numbers: what ``render`` reads back from a
 #: saved run to train it again (the declared settings that change results, and the run's inputs)
 RESULT_KEYS = ("start", "goal", "seeds", "seed", "algos", "ablations",
-               *(k for k, s in {**_BORROWED, **{n: s for n, (s, _) in specs(ReproduceSettings).items()}}.items()
-                 if s.result))
+               *(k for k, (s, _) in specs(ReproduceSettings).items() if s.result))
