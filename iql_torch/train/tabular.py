@@ -192,10 +192,10 @@ def train_tabular(
         return _train_checkpointed(problem, cfgs, settings, seeds, ck, backend, capture, progress, rules)
     used, graph = plan_run(problem, settings, backend, capture, configs=cfgs, rules=rules)
     if used == "torch":
+        loop = TorchLoop(problem, cfgs, settings, seed=seeds, rules=rules, **graph)  # its checks before any progress
         if progress is not None:
             progress(0.0, "")
-        res = TorchLoop(problem, cfgs, settings, seed=seeds, rules=rules, **graph).run(progress=progress,
-                                                                                      check_every=64)
+        res = loop.run(progress=progress, check_every=64)
         if progress is not None:
             progress(1.0, _done_text(res.metrics["converged"], b))
         return res
