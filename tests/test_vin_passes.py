@@ -128,6 +128,19 @@ def test_non_finite_values_take_the_plain_max_and_agree_with_the_reference():
         grid, _ = _maps(3, 5, 5, seed=5)
         for new, old in zip(net.plan(grid), reference_plan(net, grid)):
             torch.testing.assert_close(new, old, rtol=0, atol=0, equal_nan=True)
+    # with pad -inf the goal's value spreads as a wave (no NaN): the plain max's indices carry the same gradient
+    net = _net(6, False, n_actions=8, k=5, hidden=4, boundary="frame", terminal="goal", pad_value=float("-inf"))
+    grid, _ = _maps(3, 5, 5, seed=6)
+    grads = []
+    for planner in (net.plan, lambda g: reference_plan(net, g)):
+        net.zero_grad()
+        _, v = planner(grid)
+        v.clamp(min=-1e3).sum().backward()  # the cells the wave did not reach: no gradient
+        grads.append([p.grad.clone() for p in net.parameters() if p.grad is not None])
+    assert len(grads[0]) == len(grads[1]) >= 4  # the reward net and the pass's weights on R
+    assert all(bool(torch.isfinite(g).all()) for g in grads[0]) and any(float(g.abs().sum()) > 0 for g in grads[0])
+    for new, old in zip(*grads):
+        torch.testing.assert_close(new, old, rtol=1e-4, atol=1e-4)
 
 
 def test_the_benchmark_times_both_passes_on_equal_plans():
