@@ -236,7 +236,8 @@ def _train_native_parts(problem, cfgs, settings, seeds, rules, progress, groups,
                 fin, conv = int((run.column("finished") != 0).sum()), int((run.column("converged") != 0).sum())
                 progress((done + frac * n) / b, f"episode {run.episodes_done}/{settings.max_episodes}, "
                          f"runs finished {done + fin}/{b}, converged {converged + conv}")
-        r = run.run(on_chunk, time_left=None if deadline.limit is None else deadline.left())
+        # one part keeps its own clock (started once the loop is built); sub-batches share the batch's
+        r = run.run(on_chunk, time_left=None if deadline.limit is None or len(parts) == 1 else deadline.left())
         times.append((part, time.perf_counter() - t0))
         results.append((part, r))
         done += len(part)
