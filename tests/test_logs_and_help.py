@@ -23,7 +23,8 @@ from iql_torch.cli.report import QUIET_HELP, neural_summary, worse_than_random  
 from iql_torch.core.explore import HeuristicRules, TowardGoal  # noqa: E402
 from iql_torch.experiments import CURVE_COLUMNS, ProgressBar, ReproduceSettings, curve_rows  # noqa: E402
 from iql_torch.train import (  # noqa: E402
-    BACKENDS, CAPTURES, SlowBackendWarning, TorchLoop, TrainSettings, native_available, train_tabular,
+    BACKENDS, CAPTURES, Collection, Evaluation, Exploration, MapTask, NeuralSettings, SlowBackendWarning, TorchLoop,
+    TrainSettings, native_available, train_tabular,
 )
 from iql_torch.world import GridProblem  # noqa: E402
 
@@ -257,8 +258,10 @@ def test_auto_says_when_a_custom_rule_drops_it_to_the_torch_loop():
 
 
 # ----------------------------------------------------------------------------- worse than random
-SETTINGS = NS(map="empty-16-16", pool=None, algo="dqn", net="mlp", num_envs=8, n_eval=64,
-              resolved_exploration=lambda: "egreedy")
+SETTINGS = NeuralSettings(task=MapTask("empty-16-16"), collection=Collection(num_envs=8),
+                          evaluation=Evaluation(n_eval=64), exploration=Exploration(mode="egreedy"))
+STAGED = NeuralSettings(task=MapTask("empty-16-16"), collection=Collection(num_envs=8),
+                        evaluation=Evaluation(n_eval=64), exploration=Exploration(mode="staged"))
 
 
 def _result(final, random):
@@ -271,8 +274,7 @@ def test_the_summary_says_when_the_net_is_worse_than_random():
     assert len(lines) == 4 and lines[3].startswith("wrote ")
     assert len(neural_summary(SETTINGS, _result(0.5, 0.238), "o")) == 3
     assert worse_than_random(0.238, 0.238) is None and worse_than_random(float("nan"), 0.2) is None
-    staged = NS(**{**vars(SETTINGS), "resolved_exploration": lambda: "staged"})
-    line = neural_summary(staged, _result(0.0625, 0.238), "o")[2]  # no advice to use what the run used
+    line = neural_summary(STAGED, _result(0.0625, 0.238), "o")[2]  # no advice to use what the run used
     assert line.startswith("worse than the random policy") and "--exploration" not in line and "--frames" in line
     assert "--exploration staged" in lines[2]
 
