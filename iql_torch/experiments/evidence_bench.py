@@ -3,7 +3,7 @@
 * :data:`COMMON`, :data:`VARIANTS` -- goal-conditioned DQN, DQN + staged, EBU and EBU + staged
   (neural IQL) on ``random-32-32-10``;
 * :func:`run_one` -- one ``train_neural`` run; :func:`summary`, :func:`print_table`,
-  :func:`figure` -- the table and the figure of docs/neural.md from the run records.
+  :func:`figure` -- the table and the figure of docs/neural-results.md from the run records.
 
 Example:
     >>> list(VARIANTS)
@@ -78,7 +78,7 @@ def summary(records: list[dict]) -> list[dict]:
 
 
 def print_table(rows: list[dict]) -> None:
-    """Print :func:`summary` rows as the Markdown table of docs/neural.md.
+    """Print :func:`summary` rows as the Markdown table of docs/neural-results.md.
 
     Example:
         >>> print_table([dict(variant="DQN", mean=0.6, std=0.1, seeds=2, random=0.1, frames=20, wall_s=10.0,

@@ -5,7 +5,7 @@
 * :func:`grid`, :func:`run_one` -- the runs of one call, and one ``train_neural`` run (a
   curriculum's first stages too);
 * :func:`summary`, :func:`print_table`, :func:`load_records`, :func:`plot_curves` -- the
-  table and the figure of docs/neural.md from the run records.
+  table and the figure of docs/neural-results.md from the run records.
 
 Example:
     >>> grid([8], {8: [0]})[:2]
@@ -59,8 +59,8 @@ VARIANTS = {
     "VIN + neural IQL from 8x8": dict(net="vin", algo="iql", vin_init="shifts", lr=2e-4, eps_start=0.5,
                                         first=dict(size=8, variant="VIN + neural IQL", frames=32768)),
     # "VIN-Bellman": VINQNet(boundary="frame", terminal="goal", kernel="fixed", discount=gamma): no floor under V and
-    # every pass a discounted Bellman backup over the learned reward image (docs/neural.md, "Floors and a drifting
-    # kernel"); a curriculum 8x8 -> 16x16 -> 32x32 of it, each stage from the last one's net
+    # every pass a discounted Bellman backup over the learned reward image (docs/neural.md, "the VIN-Bellman
+    # options"); a curriculum 8x8 -> 16x16 -> 32x32 of it, each stage from the last one's net
     "VIN (frame + goal) + neural IQL": dict(net="vin", algo="iql", vin_init="shifts", vin_boundary="frame",
                                            vin_terminal="goal", sizes=(8,)),
     "VIN-Bellman + DQN": dict(BELLMAN, algo="dqn", frames=16384, sizes=(8,)),
@@ -232,7 +232,7 @@ def summary(records: list[dict]) -> list[dict]:
 
 
 def print_table(rows: list[dict]) -> None:
-    """Print :func:`summary` rows as the Markdown table of docs/neural.md.
+    """Print :func:`summary` rows as the Markdown table of docs/neural-results.md.
 
     Example:
         >>> print_table([dict(size=8, variant="A", success=0.5, success_std=0.0, gap=0.1, seeds=1, random=0.2,
