@@ -3,14 +3,26 @@
 Usage::
 
     .venv/bin/python benchmarks/neural.py [--quick] [--json FILE] [--batches 1,4,16,64,256] [--repeats 3]
+    .venv/bin/python benchmarks/neural.py --one DRIVER B SEED --json-line   # one measurement
 
-Prints a table and (``--json FILE``) writes ``{"machine": {...}, "workload": {...}, "records": [...]}``
-with one record per (driver, B): ``driver``, ``batch``, ``frames_per_s`` (median over
-repeats), ``rates`` (every repeat), ``seconds`` (median wall time of the timed part),
-``frames``, ``updates`` (done in the timed part, median), ``updates_per_frame`` and, for
-``train_neural``, ``ratio_vs_torchrl`` (its rate over the stock loop's at the same B,
-measured in the same run). ``--json`` never overwrites a file under the ignored ``results/``
-or one git tracks (see ``throughput.py``).
+Protocol: every measurement (one driver, one B, one repeat) runs in a fresh Python process
+(``--one``), so neither driver inherits the other's caches, allocator or JIT state. At each B
+the parent runs ``--repeats`` (default 3) pairs, the stock loop first in even repeats and
+``train_neural`` first in odd ones (``ABBAAB...``); repeat ``r`` uses seed ``r`` for both drivers.
+Both drivers copy the target net after every 10th update (:func:`~iql_torch.experiments.neural_speed.hard_update`
+gives the stock ``HardUpdate`` the rule of ``NeuralLearner``) and store the keys the DQN loss reads
+(:func:`~iql_torch.experiments.neural_speed.loss_keys`; ``train_neural`` adds its ``episode_id`` and
+``chain_step``). The table prints per B each driver's median frames/s with its min-max over the
+repeats, and the ratio of the medians.
+
+``--json FILE`` writes ``{"machine": {...}, "workload": {...}, "summary": [...]}``: ``machine``
+as in ``throughput.py`` plus ``load_average_end`` (the load averages after the last measurement:
+on a shared machine they say how loaded it was) and ``wall_s`` (the whole run's wall time); ``summary`` holds one row per B: ``batch``,
+``frames`` (timed per measurement), ``ratio`` (``train_neural``'s median over the stock loop's) and per driver (``"torchrl-dqn"``,
+``"train_neural"``) ``median``, ``min``, ``max`` (frames/s), ``rates`` (one per repeat, in
+repeat order), ``seconds`` and ``updates`` (medians over the repeats, of the timed part).
+``--json`` never overwrites a file under the ignored ``results/`` or one git tracks (see
+``throughput.py``).
 
 Workload: the shipped ``random-32-32-10`` map, goal-conditioned over the training part of
 ``split_pairs(map, n_eval=8, seed=0)`` (a (start, goal) pair drawn per episode), step cap
@@ -25,8 +37,8 @@ network and the same amount of learning.
 * ``torchrl-dqn``: the loop of TorchRL's DQN tutorial, written with TorchRL's parts only:
   ``Collector`` over the plain ``GridWorldEnv`` (no transform), ``QValueActor`` (the
   network + a masked argmax) followed by ``EGreedyModule`` (annealed per frame),
-  ``ReplayBuffer(LazyTensorStorage)`` extended with every collected frame, ``DQNLoss``
-  (``delay_value=True``), Adam, ``HardUpdate``.
+  ``ReplayBuffer(LazyTensorStorage)`` extended with the loss's keys of every collected frame,
+  ``DQNLoss`` (``delay_value=True``), Adam, ``HardUpdate``.
 * ``train_neural``: :func:`iql_torch.rl.train_neural` with ``algo="dqn"`` (the same env in
   a ``TransformedEnv`` with ``EpisodeTracking``, ``FrameEpsilon``, ``Backtracking`` chains
   into ``NeuralLearner``'s transition buffer, ``DQNLoss`` over the legal-action max).
@@ -35,18 +47,20 @@ Warm-up: ``train_neural`` stores an episode's transitions once it has ended, so 
 updates come only after the first episodes end (up to 128 steps per env); the stock loop
 stores every frame at once. To time both with their buffers ready, each driver first collects
 ``max(1024, 128 B)`` frames (untimed: every env has ended an episode by then;
-``train_neural`` then checkpoints with ``stop_after``), then every repeat times the next ``max(4096, 32 B)`` frames: ``train_neural`` resumes from a copy
-of that checkpoint (``resume=True, stop_after=...``; the time is its reported wall time minus
-the warm-up's, so building and loading are not counted), the stock loop just keeps
-collecting. Both plan for 10x more frames than they run (``horizon``), so epsilon anneals
-alike in both and no greedy evaluation of ``train_neural`` falls in the timed part.
+``train_neural`` then checkpoints with ``stop_after``), then times the next ``max(4096, 32 B)``
+frames (half that with ``--quick``): ``train_neural`` resumes from that checkpoint
+(``resume=True, stop_after=...``; the time is its reported wall time minus the warm-up's, so
+building and loading are not counted), the stock loop just keeps collecting. Both plan for
+10x more frames than they run (``horizon``), so epsilon anneals alike in both and no greedy
+evaluation of ``train_neural`` falls in the timed part.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import shutil
+import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -64,36 +78,31 @@ from iql_torch.rl import GoalMLP, GridWorldEnv, train_neural  # noqa: E402
 from iql_torch.rl.tasks import make_pairs  # noqa: E402
 from iql_torch.world import load_shipped  # noqa: E402
 
-from iql_torch.experiments.neural_speed import (  # noqa: E402  (the workload; tested there)
-    BATCH_SIZE, BATCHES, FRAMES_PER_UPDATE, HIDDEN, MAP, MAX_STEPS, N_EVAL, TARGET_UPDATE, settings,
+from iql_torch.experiments.neural_speed import (  # noqa: E402  (the workload and protocol; tested there)
+    BATCH_SIZE, BATCHES, DRIVERS, FRAMES_PER_UPDATE, HIDDEN, MAP, MAX_STEPS, N_EVAL, TARGET_UPDATE, hard_update, loss_keys,
+    order, settings, summary,
 )
 from iql_torch.experiments.neural_speed import record as _record  # noqa: E402
 
 
-def bench_train_neural(batch: int, warm: int, frames: int, repeats: int) -> dict:
+def bench_train_neural(batch: int, warm: int, frames: int, seed: int) -> dict:
     # the run is planned 10x longer than timed: no evaluation falls in the timed part (stop_after ends it)
-    s = settings(batch, horizon(warm, frames))
-    rates, secs, upd = [], [], []
+    s = settings(batch, horizon(warm, frames), seed)
     with tempfile.TemporaryDirectory() as d:
-        base = Path(d) / "warm"
-        first = train_neural(s, base, stop_after=warm)
-        for i in range(repeats):
-            run = Path(d) / f"r{i}"
-            shutil.copytree(base, run)
-            r = train_neural(s, run, resume=True, stop_after=warm + frames)
-            dt = r.wall - first.wall
-            rates.append((r.frames - first.frames) / dt)
-            secs.append(dt)
-            upd.append(r.updates - first.updates)
-    return record("train_neural", batch, rates, secs, frames, upd)
+        run = Path(d) / "run"
+        first = train_neural(s, run, stop_after=warm)
+        r = train_neural(s, run, resume=True, stop_after=warm + frames)
+    dt = r.wall - first.wall
+    return record("train_neural", batch, [(r.frames - first.frames) / dt], [dt], frames, [r.updates - first.updates],
+                  seed=seed)
 
 
-def bench_torchrl(batch: int, warm: int, frames: int, repeats: int, seed: int = 0) -> dict:
+def bench_torchrl(batch: int, warm: int, frames: int, seed: int) -> dict:
     from tensordict.nn import TensorDictSequential
     from torchrl.collectors import Collector
     from torchrl.data import LazyTensorStorage, ReplayBuffer
     from torchrl.modules import EGreedyModule, QValueActor
-    from torchrl.objectives import DQNLoss, HardUpdate
+    from torchrl.objectives import DQNLoss
 
     s = settings(batch, horizon(warm, frames), seed)  # epsilon anneals over the same horizon as train_neural's
     grid = load_shipped(MAP)[0]
@@ -113,8 +122,9 @@ def bench_torchrl(batch: int, warm: int, frames: int, repeats: int, seed: int = 
     rb = ReplayBuffer(storage=LazyTensorStorage(100_000), batch_size=BATCH_SIZE)
     loss = DQNLoss(actor, action_space="categorical", delay_value=True)
     loss.make_value_estimator(gamma=s.algo.gamma)
+    keys = loss_keys(loss)
     optim = torch.optim.Adam(loss.parameters(), lr=s.algo.lr)
-    updater = HardUpdate(loss, value_network_update_interval=TARGET_UPDATE)
+    updater = hard_update(loss, TARGET_UPDATE)
     it = iter(collector)
     state = {"frames": 0, "updates": 0}
 
@@ -122,7 +132,7 @@ def bench_torchrl(batch: int, warm: int, frames: int, repeats: int, seed: int = 
         goal = state["frames"] + n
         while state["frames"] < goal:
             data = next(it)
-            rb.extend(data.reshape(-1))
+            rb.extend(data.reshape(-1).select(*keys))
             if len(rb) >= BATCH_SIZE:
                 for _ in range(upb):
                     sample = rb.sample()
@@ -135,20 +145,16 @@ def bench_torchrl(batch: int, warm: int, frames: int, repeats: int, seed: int = 
             greedy.step(data.numel())
             state["frames"] += data.numel()
 
-    rates, secs, upd = [], [], []
     try:
         collect(warm)
-        for _ in range(repeats):
-            f0, u0 = state["frames"], state["updates"]
-            t0 = time.perf_counter()
-            collect(frames)
-            dt = time.perf_counter() - t0
-            rates.append((state["frames"] - f0) / dt)
-            secs.append(dt)
-            upd.append(state["updates"] - u0)
+        f0, u0 = state["frames"], state["updates"]
+        t0 = time.perf_counter()
+        collect(frames)
+        dt = time.perf_counter() - t0
     finally:
         collector.shutdown()
-    return record("torchrl-dqn", batch, rates, secs, frames, upd)
+    return record("torchrl-dqn", batch, [(state["frames"] - f0) / dt], [dt], frames, [state["updates"] - u0],
+                  seed=seed)
 
 
 def record(driver: str, batch: int, rates, secs, frames: int, upd, **extra) -> dict:
@@ -165,52 +171,85 @@ def frames_for(batch: int, quick: bool) -> int:
     return n // 2 if quick else n
 
 
-def print_row(r: dict | None) -> None:
-    if r is None:
-        print(f"{'driver':14} {'B':>5} {'frames/s':>10} {'x torchrl':>10} {'upd/frame':>10} {'seconds':>8}")
+def measure_one(driver: str, batch: int, seed: int, quick: bool) -> dict:
+    """One measurement in this process: the warm-up, then one timed part."""
+    torch.set_num_threads(1)
+    warnings.filterwarnings("ignore")
+    warm, frames = max(1024, batch * MAX_STEPS), frames_for(batch, quick)
+    bench = {"torchrl-dqn": bench_torchrl, "train_neural": bench_train_neural}[driver]
+    return bench(batch, warm, frames, seed)
+
+
+def run_one(driver: str, batch: int, seed: int, quick: bool) -> dict:
+    """One measurement in a fresh Python process; its record (the last line it prints)."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--one", driver, str(batch), str(seed), "--json-line"]
+    if quick:
+        cmd.append("--quick")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if out.returncode != 0:
+        raise SystemExit(f"{driver} at B={batch}, seed {seed} failed:\n{out.stderr[-2000:]}")
+    return json.loads([line for line in out.stdout.splitlines() if line.startswith("{")][-1])
+
+
+def print_row(row: dict | None) -> None:
+    if row is None:
+        print(f"{'B':>5} {'stock frames/s':>16} {'(min-max)':>13} {'train_neural':>13} {'(min-max)':>13} "
+              f"{'ratio':>6} {'upd/frame':>10}")
         return
-    ratio = r.get("ratio_vs_torchrl")
-    ratio = f"{ratio:10.2f}" if ratio is not None else f"{'':10}"
-    print(f"{r['driver']:14} {r['batch']:5d} {r['frames_per_s']:10.0f} {ratio} {r['updates_per_frame']:10.4f} "
-          f"{r['seconds']:8.2f}", flush=True)
+    a, b = row["torchrl-dqn"], row["train_neural"]
+    span = lambda d: f"({d['min']:.0f}-{d['max']:.0f})"  # noqa: E731
+    print(f"{row['batch']:5d} {a['median']:16.0f} {span(a):>13} {b['median']:13.0f} {span(b):>13} "
+          f"{row['ratio']:6.2f} {b['updates'] / row['frames']:10.4f}", flush=True)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="one repeat, B = 1, 16 and 256, half-length timed parts")
-    ap.add_argument("--json", metavar="FILE", help="write the records to FILE (never overwrites a record)")
+    ap.add_argument("--quick", action="store_true", help="B = 1, 16 and 256, half-length timed parts")
+    ap.add_argument("--json", metavar="FILE", help="write the summary to FILE (never overwrites a record)")
     ap.add_argument("--batches", help="comma-separated numbers of envs (default 1,4,16,64,256)")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=3, help="pairs of fresh-process measurements per B (default 3)")
+    ap.add_argument("--one", nargs=3, metavar=("DRIVER", "B", "SEED"),
+                    help=f"run one measurement in this process (DRIVER: {' or '.join(DRIVERS)})")
+    ap.add_argument("--json-line", action="store_true", help="with --one: print its record as one JSON line")
     args = ap.parse_args(argv)
+    if args.one is not None:
+        driver, batch, seed = args.one
+        if driver not in DRIVERS:
+            ap.error(f"--one: DRIVER must be one of {', '.join(DRIVERS)}, got {driver!r}")
+        rec = measure_one(driver, int(batch), int(seed), args.quick)
+        print(json.dumps(rec) if args.json_line else rec, flush=True)
+        return 0
+    if args.repeats < 1:
+        ap.error(f"--repeats must be >= 1, got {args.repeats}")
     target = json_target(args.json) if args.json is not None else None
     torch.set_num_threads(1)
-    warnings.filterwarnings("ignore")
     batches = [int(b) for b in args.batches.split(",")] if args.batches else (
         [1, 16, 256] if args.quick else list(BATCHES))
-    repeats = 1 if args.quick else args.repeats
     info = machine()
     print(f"{info['cpu']}, {info['cores']} cores, torch {info['torch']}, torchrl {info.get('torchrl')}, "
-          f"load {info['load_average'][0]:.1f}")
+          f"load {info['load_average'][0]:.1f}; one fresh process per measurement, {args.repeats} repeats, "
+          f"alternated")
     print_row(None)
-    records = []
+    rows, t0 = [], time.perf_counter()
     for b in batches:
-        warm, frames = max(1024, b * MAX_STEPS), frames_for(b, args.quick)
-        base = bench_torchrl(b, warm, frames, repeats)
-        print_row(base)
-        ours = bench_train_neural(b, warm, frames, repeats)
-        ours["ratio_vs_torchrl"] = ours["frames_per_s"] / base["frames_per_s"]
-        print_row(ours)
-        if ours["updates"] != base["updates"]:
-            print(f"  note: B={b}: the drivers made {base['updates']} and {ours['updates']} updates in the timed part")
-        records += [base, ours]
+        runs = [run_one(d, b, r, args.quick) for r in range(args.repeats) for d in order(r)]
+        row = {**summary(runs)[0], "frames": runs[0]["frames"]}
+        print_row(row)
+        rows.append(row)
+    info["load_average_end"], info["wall_s"] = os.getloadavg(), round(time.perf_counter() - t0, 1)
+    print(f"{info['wall_s']:.0f} s in all; load average at the end: "
+          f"{', '.join(f'{x:.1f}' for x in info['load_average_end'])}")
     workload = {"map": MAP, "pairs": f"split_pairs(n_eval={N_EVAL}, seed=0) training part, a pair per episode",
                 "max_steps": MAX_STEPS, "net": f"GoalMLP hidden={list(HIDDEN)}", "optimizer": "adam lr=1e-3",
-                "batch_size": BATCH_SIZE, "target_update": f"hard every {TARGET_UPDATE}",
+                "batch_size": BATCH_SIZE, "target_update": f"hard, after every {TARGET_UPDATE}th update (both)",
                 "frames_per_update": FRAMES_PER_UPDATE, "warmup_frames": "max(1024, 128 B) (untimed)",
-                "repeats": repeats}
+                "timed_frames": "max(4096, 32 B)" + (" / 2" if args.quick else ""), "repeats": args.repeats,
+                "protocol": "a fresh process per measurement; stock first in even repeats, train_neural first "
+                            "in odd ones; seed = repeat"}
     if target is not None:
         target.parent.mkdir(parents=True, exist_ok=True)
-        target.write_text(json.dumps({"machine": info, "workload": workload, "records": records}, indent=2) + "\n")
+        target.write_text(json.dumps({"machine": info, "workload": workload, "summary": rows}, indent=2) + "\n")
         print(f"wrote {target}")
     return 0
 

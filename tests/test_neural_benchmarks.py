@@ -1,5 +1,6 @@
 """The neural benchmarks' pieces: benchmarks/neural.py's workload holds updates per frame equal
-across drivers and B (``experiments.neural_speed``); neural_evidence.py's and neural_planner.py's
+across drivers and B, both drivers copy the target net after the same updates and store the same
+keys, and its summary takes medians, spread and ratio (``experiments.neural_speed``); neural_evidence.py's and neural_planner.py's
 tables and figures say what the records hold (``experiments.evidence_bench``,
 ``experiments.planner_bench``); vin_pass.py, run as a command, times each shape at each size."""
 
@@ -165,3 +166,83 @@ def test_every_benchmark_run_is_valid_train_neural_options():
     for name, v in neural_evidence.VARIANTS.items():
         s = NeuralSettings.from_options({**neural_evidence.COMMON, **v})
         assert s.algo.kind == v["algo"] and s.exploration.mode == v["exploration"] and s.net.hidden == (128, 128)
+
+
+def _transitions(n=4):
+    from tensordict import TensorDict
+    import torch
+
+    obs = torch.arange(n) % 4
+    return TensorDict({"observation": obs, "action": torch.zeros(n, dtype=torch.long),
+                       "action_mask": torch.ones(n, 2, dtype=torch.bool),
+                       "episode_id": torch.zeros(n, dtype=torch.long), "chain_step": torch.arange(n),
+                       "next": {"observation": (obs + 1) % 4, "reward": -torch.ones(n, 1),
+                                "terminated": torch.zeros(n, 1, dtype=torch.bool),
+                                "done": torch.zeros(n, 1, dtype=torch.bool),
+                                "action_mask": torch.ones(n, 2, dtype=torch.bool)}}, [n])
+
+
+def _copies(loss, step, n):
+    """The updates (1-based) after which the target net equals the online net (a copy happened)."""
+    out = []
+    for i in range(1, n + 1):
+        step()
+        if (loss.value_network_params == loss.target_value_network_params).all():
+            out.append(i)
+    return out
+
+
+def test_both_drivers_copy_the_target_after_every_tenth_update():
+    import torch
+    from torchrl.objectives import HardUpdate
+
+    from iql_torch.rl import NeuralLearner
+    from iql_torch.rl.losses import dqn_loss
+    from iql_torch.rl.nets import OneHotQ
+
+    ln = NeuralLearner(OneHotQ(4, 2), algo="dqn", gamma=0.9, lr=0.1, optimizer="sgd", batch_size=2,
+                       target_update=neural.TARGET_UPDATE, store_keys=None)
+    ln.extend(_transitions())
+    library = _copies(ln.loss, ln.update, 30)
+
+    def stock(make_updater):  # the stock loop's update: sample, loss, optimiser step, then the updater
+        torch.manual_seed(0)
+        loss = dqn_loss(OneHotQ(4, 2), gamma=0.9)
+        optim, updater, data = torch.optim.SGD(loss.parameters(), lr=0.1), make_updater(loss), _transitions()
+
+        def step():
+            optim.zero_grad()
+            loss(data[torch.randint(0, 4, (2,))])["loss"].backward()
+            optim.step()
+            updater.step()
+        return _copies(loss, step, 30)
+
+    assert library == [10, 20, 30]
+    assert stock(lambda loss: neural.hard_update(loss, neural.TARGET_UPDATE)) == library
+    # a plain HardUpdate(interval=10) copies after every 11th update
+    assert stock(lambda loss: HardUpdate(loss, value_network_update_interval=10)) == [11, 22]
+
+
+def test_both_drivers_store_the_keys_the_loss_reads():
+    from iql_torch.rl import NeuralLearner
+    from iql_torch.rl.losses import dqn_loss
+    from iql_torch.rl.nets import OneHotQ
+
+    net = OneHotQ(4, 2)
+    stock = neural.loss_keys(dqn_loss(net, gamma=0.9))
+    library = NeuralLearner(net, algo="dqn").store_keys
+    assert set(library) == set(stock) | {"episode_id", "chain_step"}
+    assert {"action", ("next", "reward"), ("next", "observation"), ("next", "action_mask")} <= set(stock)
+
+
+def test_pairs_alternate_and_summary_takes_medians_min_max_and_the_ratio():
+    assert [neural.order(r)[0] for r in range(4)] == ["torchrl-dqn", "train_neural"] * 2
+    runs = [{"driver": d, "batch": b, "frames_per_s": v, "seconds": v / 10, "updates": 64}
+            for b, d, v in [(16, "torchrl-dqn", 50.0), (1, "torchrl-dqn", 10.0), (1, "train_neural", 40.0),
+                            (1, "train_neural", 20.0), (1, "torchrl-dqn", 30.0), (1, "torchrl-dqn", 20.0),
+                            (1, "train_neural", 60.0), (16, "train_neural", 25.0)]]
+    one, sixteen = neural.summary(runs)
+    assert one["batch"] == 1 and sixteen["batch"] == 16
+    assert one["torchrl-dqn"] == {"median": 20.0, "min": 10.0, "max": 30.0, "rates": [10.0, 30.0, 20.0],
+                                  "seconds": 2.0, "updates": 64}
+    assert one["train_neural"]["median"] == 40.0 and one["ratio"] == 2.0 and sixteen["ratio"] == 0.5
