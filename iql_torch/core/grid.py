@@ -213,7 +213,8 @@ def legal_actions(tables: GridTables, map_index: torch.Tensor, cell: torch.Tenso
         >>> legal_actions(t, torch.tensor([0]), torch.tensor([0])).nonzero()[:, 1].tolist()
         [0, 6, 7]
     """
-    return tables.legal[map_index, cell]
+    row = cell if tables.n_maps == 1 else map_index * tables.n_cells + cell  # one map: every index is 0
+    return tables.legal.reshape(-1, tables.n_actions).index_select(0, row)
 
 
 def step_cells(
@@ -241,10 +242,11 @@ def step_cells(
         ([2, 0], [False, True])
     """
     a_n = tables.n_actions
-    flat = (map_index * tables.n_cells + cell) * a_n + action
-    nxt = tables.next_cell.view(-1)[flat]
-    bumped = ~tables.legal.view(-1)[flat]
-    length = tables.lengths[action].masked_fill(bumped, 0.0)
+    row = cell if tables.n_maps == 1 else map_index * tables.n_cells + cell  # one map: every index is 0
+    flat = row * a_n + action
+    nxt = tables.next_cell.view(-1).index_select(0, flat)  # index_select: the fastest gather on the CPU
+    bumped = ~tables.legal.view(-1).index_select(0, flat)
+    length = tables.lengths.index_select(0, action).masked_fill(bumped, 0.0)
     return nxt, bumped, length
 
 
@@ -344,8 +346,8 @@ def transition_reward(
     """
     diag = (action & 1).bool() if n_actions == 8 else torch.zeros_like(bumped)  # odd headings (actions >= 0)
     r = torch.where(diag, params[:, 2], params[:, 1])
-    r = r + params[:, 3] * bumped.to(r.dtype)
-    return r + params[:, 0] * reached.to(r.dtype)
+    r = r + params[:, 3] * bumped  # a bool factor promotes to r's dtype (0 or 1: exact)
+    return r + params[:, 0] * reached
 
 
 class Transition(NamedTuple):

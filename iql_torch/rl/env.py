@@ -232,6 +232,8 @@ class GridWorldEnv(EnvBase):
         self._mask_tables = dataclasses.replace(tables, legal=tables.legal | ~tables.legal.any(-1, keepdim=True))
         rows = torch.arange(tables.n_cells, device=self._problem.device)
         self._xy = torch.stack((rows % tables.width, rows // tables.width), -1)  # cell -> (x, y)
+        # the reward parameters [B, 4] laid out column by column: the step reads whole columns
+        self._reward_cols = self._problem.reward.t().contiguous().t()
 
     # ------------------------------------------------------------------ public views
 
@@ -340,10 +342,11 @@ class GridWorldEnv(EnvBase):
     def _observe(self, cell: torch.Tensor, moved: torch.Tensor, source: dict) -> TensorDict:
         s, p = self._state, self._problem
         source["observation"] = cell.clone()
-        source["position"] = self._xy[cell]
-        source["goal"] = self._xy[s.goal]  # a gather: never hands out the state's buffers
+        source["position"] = self._xy.index_select(0, cell)
+        source["goal"] = self._xy.index_select(0, s.goal)  # a gather: never hands out the state's buffers
         source["action_mask"] = _grid.legal_actions(self._mask_tables, p.map_index, cell)
-        return TensorDict(source, batch_size=self.batch_size, device=self.device)
+        # every entry is built here with the spec's shape, dtype and device: no validation needed
+        return TensorDict._new_unsafe(source, batch_size=self.batch_size, device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, *, seed=None, **kwargs) -> TensorDictBase:
         if kwargs:
@@ -406,13 +409,13 @@ class GridWorldEnv(EnvBase):
         A = self.n_actions
         if action.dtype.is_floating_point or action.dtype == torch.bool or action.dtype.is_complex:
             raise TypeError(f"actions must be integer headings in [0, {A}), got dtype {action.dtype}")
-        bad = (action < 0) | (action >= A)
-        if action.device.type == "cpu":
-            if bool(bad.any()):
-                b = int(bad.nonzero()[0, 0])
+        if action.device.type == "cpu":  # one pass over the actions, then the offender (if any)
+            lo, hi = torch.aminmax(action)
+            if lo < 0 or hi >= A:
+                b = int(((action < 0) | (action >= A)).nonzero()[0, 0])
                 raise ValueError(f"env {b}: action {int(action[b])} is not a heading in [0, {A})")
         else:  # no host sync on accelerators: the check fails the stream asynchronously
-            torch._assert_async(~bad.any(), f"actions must lie in [0, {A})")
+            torch._assert_async(~((action < 0) | (action >= A)).any(), f"actions must lie in [0, {A})")
 
     def _action(self, tensordict: TensorDictBase) -> torch.Tensor | None:
         """The [B] actions, with a shape error that names the usual cause: a module built on another spec."""
@@ -432,7 +435,7 @@ class GridWorldEnv(EnvBase):
         self._check_actions(action)
         s, p = self._state, self._problem
         out = _grid.transition(
-            p.tables, p.map_index, s.cell, action, s.goal, p.reward, p.slip_prob, s.rng_seed, s.rng_counter,
+            p.tables, p.map_index, s.cell, action, s.goal, self._reward_cols, p.slip_prob, s.rng_seed, s.rng_counter,
         )
         nxt, reward, reached, moved = out.next_cell, out.reward, out.terminated, out.moved
         t = s.t + 1
@@ -462,6 +465,13 @@ class GridWorldEnv(EnvBase):
                 "truncated": truncated.unsqueeze(-1),
             },
         )
+
+    def _step_proc_data(self, next_tensordict_out: TensorDictBase) -> TensorDictBase:
+        """:meth:`_step` emits every reward and done key at its spec's shape: nothing to complete
+        (TorchRL's own pass still runs with ``run_type_checks``)."""
+        if self.run_type_checks:
+            return super()._step_proc_data(next_tensordict_out)
+        return next_tensordict_out
 
     # ------------------------------------------------------------------ seeding
 
