@@ -23,6 +23,7 @@ nav:
       - Gymnasium: gymnasium.md
   - Reference:
       - Environment and rewards: environment.md
+      - Command line: command-line.md
       - API:
           - core: api/core.md
           - world: api/world.md
