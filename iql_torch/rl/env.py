@@ -410,8 +410,8 @@ class GridWorldEnv(EnvBase):
         if action.dtype.is_floating_point or action.dtype == torch.bool or action.dtype.is_complex:
             raise TypeError(f"actions must be integer headings in [0, {A}), got dtype {action.dtype}")
         if action.device.type == "cpu":  # one pass over the actions, then the offender (if any)
-            lo, hi = torch.aminmax(action)
-            if lo < 0 or hi >= A:
+            bounds = torch.aminmax(action)
+            if int(bounds.min) < 0 or int(bounds.max) >= A:
                 b = int(((action < 0) | (action >= A)).nonzero()[0, 0])
                 raise ValueError(f"env {b}: action {int(action[b])} is not a heading in [0, {A})")
         else:  # no host sync on accelerators: the check fails the stream asynchronously
