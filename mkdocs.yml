@@ -31,6 +31,7 @@ nav:
           - train: api/train.md
           - viz: api/viz.md
           - rl: api/rl.md
+          - gym: api/gym.md
           - experiments: api/experiments.md
           - cli: api/cli.md
   - Explanation:
