@@ -213,8 +213,7 @@ def test_a_short_conv_run_beats_a_random_policy_on_held_out_maps():
     """DQN with the conv net on random 8x8 pools (20 000 frames, about 50 s on the 2-core shared VM):
     greedy success on 64 held-out maps beats a random policy's (4 episodes per map) by 3 binomial SE.
 
-    Measured: 0.625 against 0.402 (the margin asks for > 0.494). The VIN with neural IQL did not
-    get there in 20 000 or 40 000 frames (0.48, 0.39; docs/neural.md).
+    Measured: 0.625 against 0.402 (the margin asks for > 0.494).
     """
     r = train_neural(NeuralSettings(task=PoolTask(POOL), net=ConvNet(), collection=Collection(frames=20_000), seed=0,
                                     evaluation=Evaluation(every=5_000)))
