@@ -69,15 +69,6 @@ class _TrajSlots(torch.nn.Module):
         self.last_use[slot[slot >= 0]] = self.calls
         return slot
 
-    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
-                              error_msgs):
-        absent = [name for name in self._buffers if prefix + name not in state_dict]
-        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
-                                      error_msgs)
-        for name in absent:  # a state saved before trajectory keying: nothing keyed was running
-            if prefix + name in missing_keys:
-                missing_keys.remove(prefix + name)
-
 
 class Backtracking(Transform):
     """Per-env episode buffers over collected data; ``bt(td)`` returns the episodes that ended, whole.
