@@ -1,32 +1,9 @@
 """A batched grid-world path-planning environment: a thin TorchRL shell over the core.
 
-Every rule lives in :mod:`iql_torch.core`: a step is :func:`~iql_torch.core.grid.transition`
-(slip, move by table lookup, reward, termination) on the tables of the env's
-:class:`~iql_torch.world.GridProblem`, a random start is
-:meth:`GridProblem.reset_episode <iql_torch.world.GridProblem.reset_episode>`, and all
-randomness comes from each env's own ``(seed, counter)`` stream (:mod:`iql_torch.core.rng`)
--- the same calls, on the same streams, as the fused trainer's (:attr:`GridWorldEnv.problem`
-hands it this batch). The problem is the one description of the batch (maps, starts,
-goals, rewards, step caps, slip) and :meth:`GridProblem.build
-<iql_torch.world.GridProblem.build>` its one validation; this module only keeps the
-mutable state (:class:`EnvState`) and speaks TorchRL.
-
-Example:
-    >>> import torch
-    >>> from torchrl.envs.utils import check_env_specs
-    >>> obstacles = torch.zeros(4, 5, dtype=torch.bool)
-    >>> obstacles[1:3, 2] = True                       # a wall in column 2
-    >>> env = GridWorldEnv(obstacles, starts=(0, 0), goals=[(4, 0), (4, 3)])
-    >>> env.batch_size
-    torch.Size([2])
-    >>> check_env_specs(env)
-    >>> td = env.reset()
-    >>> td["position"].tolist(), td["goal"].tolist()
-    ([[0, 0], [0, 0]], [[4, 0], [4, 3]])
-    >>> td["action"] = torch.tensor([0, 7])            # east, south-east
-    >>> out = env.step(td)["next"]
-    >>> out["position"].tolist(), out["reward"].flatten().tolist()
-    ([[1, 0], [1, 1]], [-1.0, -1.4142135381698608])
+Every rule lives in :mod:`iql_torch.core` (a step is :func:`~iql_torch.core.grid.transition`
+on the tables of the env's :class:`~iql_torch.world.GridProblem`, randomness comes from each
+env's own ``(seed, counter)`` stream, :mod:`iql_torch.core.rng`), the same calls as the torch
+loop's; this module keeps the mutable state (:class:`EnvState`) and speaks TorchRL.
 """
 
 from __future__ import annotations
@@ -133,23 +110,11 @@ class GridWorldEnv(EnvBase):
             of pairs on several maps. All of these come from
             :meth:`GridProblem.build <iql_torch.world.GridProblem.build>`.
 
-    Observations, reward, done flags and the action: see :mod:`iql_torch.rl.specs`. An
-    action outside ``[0, A)`` raises a ``ValueError`` naming the env (on an accelerator,
-    through an asynchronous device assert); a bad shape one naming the shape given.
-
-    Random numbers: ``rng_counter[b]`` counts env b's steps since seeding. A step draws
-    its slip numbers ``uniform(rng_seed, rng_counter, Lane.SLIP / Lane.SLIP_DIR)`` with the
-    counter *before* the step, then increments the counter of every stepped env. A reset
-    to a random start draws ``uniform(rng_seed, rng_counter, Lane.START)`` with the current
-    counter and does not increment it; so does a pair draw (lanes ``Lane.PAIR`` and
-    ``Lane.PAIR_START``), whose goal then holds for the episode (``state.goal``, the
-    ``"goal"`` key, the termination and :meth:`render`).
-
-    The public surface beyond TorchRL's is small: :attr:`problem`, :attr:`state`, the
-    sizes :attr:`height`, :attr:`width`, :attr:`n_cells`, :attr:`n_actions`,
-    :meth:`set_seed` / :meth:`set_seeds`, :meth:`cell_to_xy` / :meth:`xy_to_cell`,
-    :meth:`render` and :meth:`to`. Everything else about the batch is read off the problem
-    (``env.problem.tables``, ``.map_index``, ``.goal_cell``, ``.max_steps``, ...).
+    Observations, reward, done flags and the action: see :mod:`iql_torch.rl.specs`; an
+    action outside ``[0, A)`` raises a ``ValueError`` naming the env. A step draws its slip
+    numbers with each env's counter before the step, then increments it; a reset's draws
+    (random start, pair) do not increment it. Everything else about the batch is read off
+    the problem (``env.problem.tables``, ``.map_index``, ``.goal_cell``, ...).
 
     Example:
         >>> import torch
