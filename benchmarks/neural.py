@@ -17,8 +17,9 @@ repeats, and the ratio of the medians.
 
 ``--json FILE`` writes ``{"machine": {...}, "workload": {...}, "summary": [...]}``: ``machine``
 as in ``throughput.py`` plus ``load_average_end`` (the load averages after the last measurement:
-on a shared machine they say how loaded it was) and ``wall_s`` (the whole run's wall time); ``summary`` holds one row per B: ``batch``,
-``frames`` (timed per measurement), ``ratio`` (``train_neural``'s median over the stock loop's) and per driver (``"torchrl-dqn"``,
+on a shared machine they say how loaded it was) and ``wall_s`` (the whole run's wall time);
+``summary`` holds one row per B: ``batch``, ``frames`` (timed per measurement), ``ratio``
+(``train_neural``'s median over the stock loop's) and per driver (``"torchrl-dqn"``,
 ``"train_neural"``) ``median``, ``min``, ``max`` (frames/s), ``rates`` (one per repeat, in
 repeat order), ``seconds`` and ``updates`` (medians over the repeats, of the timed part).
 ``--json`` never overwrites a file under the ignored ``results/`` or one git tracks (see
@@ -79,8 +80,8 @@ from iql_torch.rl.tasks import make_pairs  # noqa: E402
 from iql_torch.world import load_shipped  # noqa: E402
 
 from iql_torch.experiments.neural_speed import (  # noqa: E402  (the workload and protocol; tested there)
-    BATCH_SIZE, BATCHES, DRIVERS, FRAMES_PER_UPDATE, HIDDEN, MAP, MAX_STEPS, N_EVAL, TARGET_UPDATE, hard_update, loss_keys,
-    order, settings, summary,
+    BATCH_SIZE, BATCHES, DRIVERS, FRAMES_PER_UPDATE, HIDDEN, MAP, MAX_STEPS, N_EVAL, TARGET_UPDATE, hard_update,
+    loss_keys, order, settings, summary,
 )
 from iql_torch.experiments.neural_speed import record as _record  # noqa: E402
 

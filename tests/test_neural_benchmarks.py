@@ -1,8 +1,9 @@
 """The neural benchmarks' pieces: benchmarks/neural.py's workload holds updates per frame equal
 across drivers and B, both drivers copy the target net after the same updates and store the same
-keys, and its summary takes medians, spread and ratio (``experiments.neural_speed``); neural_evidence.py's and neural_planner.py's
-tables and figures say what the records hold (``experiments.evidence_bench``,
-``experiments.planner_bench``); vin_pass.py, run as a command, times each shape at each size."""
+keys, and its summary takes medians, spread and ratio (``experiments.neural_speed``);
+neural_evidence.py's and neural_planner.py's tables and figures say what the records hold
+(``experiments.evidence_bench``, ``experiments.planner_bench``); vin_pass.py, run as a command,
+times each shape at each size."""
 
 import json
 import math
