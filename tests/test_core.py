@@ -9,12 +9,14 @@ import warnings
 import pytest
 import torch
 
+from iql_torch.core.choices import Schedule
 from iql_torch.core.backtrack import ChainMemory, reverse_steps, reverse_sweep
 from iql_torch.core.explore import (
     HeuristicContext,
     HeuristicRules,
     KeepHeading,
-    Schedule,
+    schedule_tensor,
+    schedule_value,
     TowardGoal,
     epsilon_at,
     goal_heading,
@@ -121,15 +123,15 @@ def test_sarsa_and_expected_sarsa_by_hand():
 
 # ----------------------------------------------------------------------------- explore
 def test_schedules_by_hand():
-    assert Schedule("inverse", 1.0, 0.0).value(5) == pytest.approx(0.2)
-    assert Schedule("multiplicative", 1.0, 0.01, 0.5).value(3) == pytest.approx(0.25)
-    assert Schedule("multiplicative", 1.0, 0.3, 0.5).value(3) == pytest.approx(0.3)
-    assert Schedule("linear", 1.0, 0.2, 4).value(3) == pytest.approx(0.6)
-    assert Schedule("linear", 1.0, 0.2, 4).value(50) == pytest.approx(0.2)
-    assert Schedule("constant", 0.3).value(1000) == pytest.approx(0.3)
+    assert schedule_value(Schedule("inverse", 1.0, 0.0), 5) == pytest.approx(0.2)
+    assert schedule_value(Schedule("multiplicative", 1.0, 0.01, 0.5), 3) == pytest.approx(0.25)
+    assert schedule_value(Schedule("multiplicative", 1.0, 0.3, 0.5), 3) == pytest.approx(0.3)
+    assert schedule_value(Schedule("linear", 1.0, 0.2, 4), 3) == pytest.approx(0.6)
+    assert schedule_value(Schedule("linear", 1.0, 0.2, 4), 50) == pytest.approx(0.2)
+    assert schedule_value(Schedule("constant", 0.3), 1000) == pytest.approx(0.3)
     with pytest.raises(ValueError, match="unknown epsilon schedule"):
         Schedule("cosine")
-    p = torch.stack([Schedule("inverse").as_tensor(), Schedule("linear", 1.0, 0.0, 2).as_tensor()])
+    p = torch.stack([schedule_tensor(Schedule("inverse")), schedule_tensor(Schedule("linear", 1.0, 0.0, 2))])
     assert epsilon_at(p, torch.tensor([4, 2])).tolist() == [0.25, 0.5]
 
 

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig, EpisodeTracker, resolve_algos
-from iql_torch.core.explore import Schedule
+from iql_torch.core.choices import Schedule
 from iql_torch.core.grid import build_tables, reward_params
 from iql_torch.world import GridProblem
 from iql_torch.train import TorchLoop, Phase, TrainSettings, train_tabular

@@ -12,7 +12,8 @@ torch.set_num_threads(1)
 
 from iql_torch.train import native  # noqa: E402
 from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig  # noqa: E402
-from iql_torch.core.explore import HeuristicRules, KeepHeading, Schedule, TowardGoal  # noqa: E402
+from iql_torch.core.choices import Schedule  # noqa: E402
+from iql_torch.core.explore import HeuristicRules, KeepHeading, TowardGoal  # noqa: E402
 from iql_torch.core.grid import build_tables, reward_params  # noqa: E402
 from iql_torch.world import GridProblem, shortest_path_lengths  # noqa: E402
 from iql_torch.train import TorchLoop, TrainSettings, train_tabular  # noqa: E402

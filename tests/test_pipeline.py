@@ -16,7 +16,7 @@ from iql_torch.rl import (
     Backtracking, EpisodeTracking, EpsilonGreedy, Exploration, StagedExploration, TabularLearner, TabularQ, make_pipeline,
     train_torchrl,
 )
-from iql_torch.core.explore import Schedule
+from iql_torch.core.choices import Schedule
 from iql_torch.train import TorchLoop, TrainSettings
 
 from helpers import MAZE, assert_same_result as assert_same

@@ -1,6 +1,6 @@
 """The functional core: small pure functions over batched tensors.
 
-Everything here imports torch alone. The TorchRL shell (``iql_torch.rl``)
+Everything here imports torch alone (``choices``, ``lazy`` and ``schema``: the standard library only). The TorchRL shell (``iql_torch.rl``)
 and the fused trainer (``iql_torch.train``) both call these
 functions, so each rule has exactly one implementation.
 
@@ -16,5 +16,8 @@ Modules:
 * :mod:`~iql_torch.core.tracking` -- visit counts, path hashes and the paper's stop rule.
 * :mod:`~iql_torch.core.inplace` -- the scattered in-place write (eager- and compile-friendly).
 * :mod:`~iql_torch.core.files` -- atomic writes, regular files only, torch files read without running code.
+* :mod:`~iql_torch.core.choices` -- the settings' named choices (update rules, planners, schedule kinds) and
+  :class:`~iql_torch.core.choices.Schedule` (stdlib only).
+* :mod:`~iql_torch.core.lazy` -- :func:`~iql_torch.core.lazy.lazy_names`: a room's public names loaded on first use.
 * :mod:`~iql_torch.core.schema` -- settings declared once (help, choices, bounds) and checked from them (stdlib only).
 """

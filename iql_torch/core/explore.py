@@ -47,12 +47,13 @@ from typing import Callable, ClassVar, NamedTuple
 
 import torch
 
+from .choices import Schedule
 from .grid import circular_distance
 from .rng import choose_index
 
 __all__ = [
-    "Schedule",
-    "SCHEDULES",
+    "schedule_tensor",
+    "schedule_value",
     "epsilon_at",
     "HeuristicContext",
     "HeuristicRules",
@@ -69,48 +70,26 @@ __all__ = [
 #: Alg. 1: a state repeated fewer than this many times gets a heuristic random action.
 REPEAT_LIMIT = 3
 
-# schedule kinds (int codes so one batch can mix them)
-SCHEDULES = {"constant": 0, "linear": 1, "multiplicative": 2, "inverse": 3}
-
-
-@dataclass(frozen=True)
-class Schedule:
-    """An epsilon schedule over episodes i = 1, 2, ...
-
-    * ``constant``: eps0
-    * ``linear``: eps0 -> eps_min linearly over ``decay`` episodes
-    * ``multiplicative``: max(eps_min, eps0 * decay ** (i - 1))
-    * ``inverse``: max(eps_min, eps0 / i) -- the paper's Alg. 1 ("eps = eps / i")
+def schedule_tensor(schedule: Schedule) -> torch.Tensor:
+    """float32 [4]: a :class:`~iql_torch.core.choices.Schedule` as (kind code, eps0, eps_min, decay).
 
     Example:
-        >>> Schedule("inverse", eps0=1.0).value(4)
+        >>> schedule_tensor(Schedule("inverse", eps0=1.0)).tolist()
+        [3.0, 1.0, 0.009999999776482582, 0.9950000047683716]
+    """
+    return torch.tensor(schedule.as_row(), dtype=torch.float32)
+
+
+def schedule_value(schedule: Schedule, episode: int) -> float:
+    """Epsilon of ``schedule`` in episode ``episode`` (1-based), as a float.
+
+    Example:
+        >>> schedule_value(Schedule("inverse", eps0=1.0), 4)
         0.25
-        >>> Schedule("multiplicative", eps0=1.0, eps_min=0.01, decay=0.995).value(1)
+        >>> schedule_value(Schedule("multiplicative", eps0=1.0, eps_min=0.01, decay=0.995), 1)
         1.0
     """
-
-    kind: str = "multiplicative"
-    eps0: float = 1.0
-    eps_min: float = 0.01
-    decay: float = 0.995
-
-    def __post_init__(self):
-        if self.kind not in SCHEDULES:
-            raise ValueError(f"unknown epsilon schedule {self.kind!r}; choose from {sorted(SCHEDULES)}")
-        if not (0.0 <= self.eps_min <= 1.0 and 0.0 <= self.eps0 <= 1.0):
-            raise ValueError(f"eps0 and eps_min must lie in [0, 1], got {self.eps0}, {self.eps_min}")
-        if self.kind == "linear" and self.decay < 1:
-            raise ValueError("a linear schedule's decay is its length in episodes (>= 1)")
-        if self.kind == "multiplicative" and not 0.0 < self.decay <= 1.0:
-            raise ValueError(f"a multiplicative schedule's decay must lie in (0, 1], got {self.decay}")
-
-    def as_tensor(self) -> torch.Tensor:
-        """float32 [4]: (kind code, eps0, eps_min, decay)."""
-        return torch.tensor([SCHEDULES[self.kind], self.eps0, self.eps_min, self.decay], dtype=torch.float32)
-
-    def value(self, episode: int) -> float:
-        """Epsilon in episode ``episode`` (1-based), as a float."""
-        return float(epsilon_at(self.as_tensor().unsqueeze(0), torch.tensor([episode]))[0])
+    return float(epsilon_at(schedule_tensor(schedule).unsqueeze(0), torch.tensor([episode]))[0])
 
 
 def epsilon_at(params: torch.Tensor, episode: torch.Tensor) -> torch.Tensor:
@@ -119,7 +98,7 @@ def epsilon_at(params: torch.Tensor, episode: torch.Tensor) -> torch.Tensor:
     Computed in float64 and returned as float32.
 
     Example:
-        >>> p = torch.stack([Schedule("inverse").as_tensor(), Schedule("constant", eps0=0.1).as_tensor()])
+        >>> p = torch.stack([schedule_tensor(Schedule("inverse")), schedule_tensor(Schedule("constant", eps0=0.1))])
         >>> epsilon_at(p, torch.tensor([2, 2])).tolist()
         [0.5, 0.10000000149011612]
     """

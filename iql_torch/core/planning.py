@@ -46,10 +46,7 @@ import torch
 from .rng import Lane, uniform
 from .td import masked_max, td_update
 
-__all__ = ["PLANNERS", "PlanModel", "record", "push", "random_pairs", "plan_step"]
-
-#: planner codes (``AlgoConfig.planning``)
-PLANNERS = {"prioritized": 0, "random": 1}
+__all__ = ["PlanModel", "record", "push", "random_pairs", "plan_step"]
 
 
 @dataclass

@@ -28,11 +28,7 @@ __all__ = [
     "sarsa_target",
     "expected_sarsa_target",
     "td_update",
-    "UPDATE_RULES",
 ]
-
-#: update rule codes, so one batch can mix them
-UPDATE_RULES = {"q_learning": 0, "sarsa": 1, "expected_sarsa": 2}
 
 
 def masked_max(q: torch.Tensor, legal: torch.Tensor) -> torch.Tensor:

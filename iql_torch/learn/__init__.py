@@ -14,27 +14,28 @@ ablation) can sit side by side in one batch:
 (:mod:`iql_torch.rl`) wraps the same objects as modules and transforms.
 
 Modules: ``algos`` (:class:`AlgoConfig`, :data:`ALGOS`, :data:`ABLATIONS`,
-:func:`resolve_algos`), ``qinit`` (:func:`init_q`, :func:`heuristic_q`: scalar and
+:func:`resolve_algos`; torch-free), ``vectors`` (:func:`~iql_torch.learn.vectors.per_env`: config fields as per-env tensors), ``qinit`` (:func:`init_q`, :func:`heuristic_q`: scalar and
 heuristic initial Q-tables), ``shaping`` (:func:`potential_table`: the potential of
 reward shaping), ``explorer``, ``tracker``, ``td_learner``,
 ``greedy``.
 
+Each name is loaded on first use, so ``from iql_torch.learn import AlgoConfig`` does not import torch.
+
 Example:
+    >>> from iql_torch.learn import ALGOS, Explorer
     >>> cfgs = [ALGOS["cql"], ALGOS["iql"]]
     >>> Explorer(cfgs, n_actions=8).staged.tolist()
     [False, True]
 """
 
-from .algos import ABLATIONS, ALGOS, Q_HEURISTICS, AlgoConfig, resolve_algos
-from .explorer import Explorer
-from .greedy import GreedyPaths, greedy_paths
-from .qinit import discounted_steps, has_heuristic_init, heuristic_q, illegal_slots, init_q
-from .shaping import has_shaping, potential_table
-from .td_learner import TDLearner, trace_tables
-from .tracker import HISTORY_CHUNK, EpisodeTracker, MemoryLimitError
+from iql_torch.core.lazy import lazy_names
 
-__all__ = [
-    "AlgoConfig", "ALGOS", "ABLATIONS", "resolve_algos", "init_q", "Explorer", "EpisodeTracker", "HISTORY_CHUNK", "MemoryLimitError", "TDLearner",
-    "GreedyPaths", "greedy_paths", "Q_HEURISTICS", "has_heuristic_init", "heuristic_q", "discounted_steps", "illegal_slots",
-    "trace_tables", "potential_table", "has_shaping",
-]
+__getattr__, __dir__, __all__ = lazy_names(__name__, {
+    "algos": ("AlgoConfig", "ALGOS", "ABLATIONS", "Q_HEURISTICS", "resolve_algos"),
+    "explorer": ("Explorer",),
+    "greedy": ("GreedyPaths", "greedy_paths"),
+    "qinit": ("init_q", "heuristic_q", "has_heuristic_init", "discounted_steps", "illegal_slots"),
+    "shaping": ("potential_table", "has_shaping"),
+    "td_learner": ("TDLearner", "trace_tables"),
+    "tracker": ("EpisodeTracker", "HISTORY_CHUNK", "MemoryLimitError"),
+})

@@ -1,32 +1,27 @@
-"""Algorithm configs: :class:`AlgoConfig`, the named configs and per-env vectors of their fields.
+"""Algorithm configs: :class:`AlgoConfig` and the named configs (stdlib only, no torch).
 
 :class:`AlgoConfig` is the one place where the algorithms' defaults live (its field
 defaults, and the named configs :data:`ALGOS` / :data:`ABLATIONS` built from them).
-The learners turn a list of B configs into per-env tensors with :func:`per_env` and
-:func:`per_env_field`, which look at each distinct config object once.
+The learners turn a list of B configs into per-env tensors with
+:func:`~iql_torch.learn.vectors.per_env` (:mod:`iql_torch.learn.vectors`).
 
 Example:
     >>> ALGOS["cql"].alpha, ALGOS["cql"].gamma, ALGOS["iql"].eps_final
     (0.1, 0.99, 0.001)
-    >>> per_env_field(resolve_algos(["cql", "iql"], 2), "backtracking", torch.bool, None).tolist()
+    >>> [c.backtracking for c in resolve_algos(["cql", "iql"], 2)]
     [False, True]
 """
 
 from __future__ import annotations
 
 import dataclasses
-import operator
 from dataclasses import dataclass
 from typing import Sequence
 
-import torch
-
-from iql_torch.core.explore import Schedule
-from iql_torch.core.planning import PLANNERS
+from iql_torch.core.choices import PLANNERS, UPDATE_RULES, Schedule
 from iql_torch.core.schema import check_fields, setting
-from iql_torch.core.td import UPDATE_RULES
 
-__all__ = ["AlgoConfig", "ALGOS", "ABLATIONS", "Q_HEURISTICS", "resolve_algos", "per_env", "per_env_field"]
+__all__ = ["AlgoConfig", "ALGOS", "ABLATIONS", "Q_HEURISTICS", "resolve_algos"]
 
 #: the heuristic initialisations ``AlgoConfig.q_init`` may name (see :mod:`iql_torch.learn.qinit`)
 Q_HEURISTICS = ("octile", "exact")
@@ -174,55 +169,3 @@ def resolve_algos(algos: "str | AlgoConfig | Sequence[str | AlgoConfig]", batch:
     if len(out) != batch:
         raise ValueError(f"got {len(out)} algorithm configs for a batch of {batch}")
     return out
-
-
-_DISTINCT: list = [[], None, None]  # the last (copy of the configs, distinct configs, index tensor)
-
-
-def distinct_configs(configs) -> tuple[list, torch.Tensor]:
-    """The distinct config objects of ``configs`` (by identity) and each env's index into them
-    (learn-internal: ``per_env`` and ``qinit`` share it; the last answer is cached).
-
-    Example:
-        >>> a, b = ALGOS["cql"], ALGOS["iql"]
-        >>> uniq, idx = distinct_configs([a, b, a])
-        >>> [c is a for c in uniq], idx.tolist()
-        ([True, False], [0, 1, 0])
-    """
-    last = _DISTINCT[0]
-    if len(last) == len(configs) and all(map(operator.is_, last, configs)):
-        return _DISTINCT[1], _DISTINCT[2]
-    index: dict = {}
-    uniq: list = []
-    idx = []
-    for c in configs:
-        k = index.get(id(c))
-        if k is None:
-            k = index[id(c)] = len(uniq)
-            uniq.append(c)
-        idx.append(k)
-    out = (uniq, torch.tensor(idx, dtype=torch.int64))
-    _DISTINCT[:] = [list(configs), *out]
-    return out
-
-
-def per_env(configs, row, dtype, device) -> torch.Tensor:
-    """``torch.tensor([row(c) for c in configs])``, built once per distinct config object
-    (a batch of a million envs usually holds a handful of configs).
-
-    Example:
-        >>> per_env([ALGOS["cql"]] * 3, lambda c: [c.alpha, c.gamma], torch.float64, None).shape
-        torch.Size([3, 2])
-    """
-    uniq, idx = distinct_configs(configs)
-    return torch.tensor([row(c) for c in uniq], dtype=dtype)[idx].to(device)
-
-
-def per_env_field(configs, attr, dtype, device) -> torch.Tensor:
-    """Each env's config field ``attr`` as a [B] tensor (:func:`per_env` of ``getattr``).
-
-    Example:
-        >>> per_env_field([ALGOS["cql"], ALGOS["iql"]], "q_init", torch.float32, None).tolist()
-        [0.0, 0.0]
-    """
-    return per_env(configs, lambda c: getattr(c, attr), dtype, device)

@@ -24,7 +24,8 @@ from iql_torch.core.explore import (
 )
 from iql_torch.core.grid import _lanes
 from iql_torch.core.rng import Lane, uniform
-from .algos import AlgoConfig, per_env, per_env_field
+from .algos import AlgoConfig
+from .vectors import per_env, per_env_field
 
 __all__ = ["Explorer"]
 
@@ -51,7 +52,7 @@ class Explorer:
     def __init__(self, configs: Sequence[AlgoConfig], n_actions: int, rules: HeuristicRules | None = None, device=None):
         self.n_actions = n_actions
         self.rules = rules if rules is not None else HeuristicRules.default()
-        self.schedule = per_env(configs, lambda c: c.schedule.as_tensor().tolist(), torch.float32, device)
+        self.schedule = per_env(configs, lambda c: c.schedule.as_row(), torch.float32, device)
         self.staged = per_env_field(configs, "staged", torch.bool, device)
         self.heuristic = per_env_field(configs, "heuristic", torch.bool, device)
         self.heuristic_episodes = per_env_field(configs, "heuristic_episodes", torch.int64, device)

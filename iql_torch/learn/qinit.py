@@ -75,7 +75,8 @@ import torch
 
 from iql_torch.world import distance_to_goal
 
-from .algos import ALGOS, Q_HEURISTICS, AlgoConfig, distinct_configs, per_env, per_env_field
+from .algos import ALGOS, Q_HEURISTICS, AlgoConfig
+from .vectors import distinct_configs, per_env, per_env_field
 
 __all__ = ["init_q", "has_heuristic_init", "heuristic_q", "discounted_steps", "illegal_slots", "value_bound",
            "goal_distances", "heuristic_envs"]

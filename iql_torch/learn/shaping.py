@@ -29,7 +29,8 @@ from typing import Sequence
 
 import torch
 
-from .algos import Q_HEURISTICS, AlgoConfig, per_env
+from .algos import Q_HEURISTICS, AlgoConfig
+from .vectors import per_env
 from .qinit import goal_distances, heuristic_envs, value_bound
 
 __all__ = ["potential_table", "has_shaping", "shaped_reward"]

@@ -18,12 +18,14 @@ import torch
 from iql_torch.core.backtrack import ChainMemory, reverse_sweep
 from iql_torch.core.bits import bit_tables
 from iql_torch.core.inplace import put_
-from iql_torch.core.planning import PLANNERS, PlanModel, plan_step, push, random_pairs, record
+from iql_torch.core.choices import PLANNERS, UPDATE_RULES
+from iql_torch.core.planning import PlanModel, plan_step, push, random_pairs, record
 from iql_torch.core.td import (
-    UPDATE_RULES, expected_sarsa_target, masked_max, q_learning_target, sarsa_target, td_update,
+    expected_sarsa_target, masked_max, q_learning_target, sarsa_target, td_update,
 )
 from iql_torch.core.traces import Trace, trace_step, trace_weights, trace_window
-from .algos import AlgoConfig, distinct_configs, per_env, per_env_field
+from .algos import AlgoConfig
+from .vectors import distinct_configs, per_env, per_env_field
 from .shaping import has_shaping, potential_table, shaped_reward
 
 __all__ = ["TDLearner", "trace_tables"]

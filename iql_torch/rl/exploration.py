@@ -19,7 +19,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from iql_torch.learn import ALGOS, AlgoConfig, Explorer, resolve_algos
-from iql_torch.core.explore import HeuristicRules, Schedule, masked_argmax
+from iql_torch.core.choices import Schedule
+from iql_torch.core.explore import HeuristicRules, masked_argmax
 
 from .keys import require_keys, resolve_keys
 

@@ -25,9 +25,8 @@ import torch
 
 from iql_torch.core import rng as _rng
 from iql_torch.core import tracking as _tracking
-from iql_torch.core.explore import REPEAT_LIMIT, SCHEDULES
-from iql_torch.core.planning import PLANNERS
-from iql_torch.core.td import UPDATE_RULES
+from iql_torch.core.choices import PLANNERS, SCHEDULES, UPDATE_RULES
+from iql_torch.core.explore import REPEAT_LIMIT
 
 __all__ = ["Columns", "TensorSpec", "ALGO_INT", "ALGO_FLOAT", "STATE", "REWARD", "RULE", "RULE_KINDS", "ENUMS",
            "CONSTANTS", "GROUPS", "SETTINGS", "header", "header_hash"]

@@ -1,0 +1,46 @@
+"""A package's public names loaded on first use (stdlib only).
+
+A room's ``__init__`` lists which of its modules defines each name; a name's module is
+imported the first time the name is read, so importing a torch-free name (a settings
+dataclass, a table of choices) does not import the room's tensor modules.
+
+Example:
+    >>> getattr_, dir_, all_ = lazy_names("json", {"decoder": ("JSONDecodeError",)})
+    >>> all_, getattr_("JSONDecodeError").__name__
+    (['JSONDecodeError'], 'JSONDecodeError')
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from typing import Callable, Mapping, Sequence
+
+__all__ = ["lazy_names"]
+
+
+def lazy_names(package: str, table: Mapping[str, Sequence[str]]) -> tuple[Callable, Callable, list[str]]:
+    """``(__getattr__, __dir__, __all__)`` for ``package``, whose module ``table[m]``'s names are read
+    from ``package.m`` on first use (and then kept in the package's namespace).
+
+    Example:
+        >>> getattr_, _, _ = lazy_names("json", {"decoder": ("JSONDecodeError",)})
+        >>> getattr_("nothing")
+        Traceback (most recent call last):
+        ...
+        AttributeError: module 'json' has no attribute 'nothing'
+    """
+    where = {name: module for module, names in table.items() for name in names}
+
+    def __getattr__(name: str):
+        module = where.get(name)
+        if module is None:
+            raise AttributeError(f"module {package!r} has no attribute {name!r}")
+        value = getattr(importlib.import_module(f"{package}.{module}"), name)
+        setattr(sys.modules[package], name, value)
+        return value
+
+    def __dir__() -> list[str]:
+        return sorted(set(vars(sys.modules[package])) | set(where))
+
+    return __getattr__, __dir__, list(where)
