@@ -1,49 +1,13 @@
 """The TorchRL shell: the env, TensorDict modules, transforms and the Collector-based driver.
 
-Modules:
-
-* :mod:`~iql_torch.rl.env` -- :class:`GridWorldEnv`, a batched TorchRL ``EnvBase`` around a
-  :class:`~iql_torch.world.GridProblem`; :mod:`~iql_torch.rl.envstate`: its state snapshot :class:`EnvState`.
-* :mod:`~iql_torch.rl.specs` -- the env's specs and the keys it reads and emits
-  (:func:`grid_specs`, :class:`GridSpecs`).
-* :mod:`~iql_torch.rl.tabular` -- :class:`TabularQ` (over :class:`QTable`), the batched
-  Q-table as a ``TensorDictModule``.
-* :mod:`~iql_torch.rl.exploration` -- :class:`Exploration`, :class:`EpsilonGreedy`,
-  :class:`StagedExploration`: action selection in the policy.
-* :mod:`~iql_torch.rl.episodes` -- :func:`split_chains`, :func:`pad_chains`: whole episodes
-  out of the flat chains layout.
-* :mod:`~iql_torch.rl.nets` -- :class:`GoalMLP`, :class:`OneHotQ`: Q-networks writing
-  ``action_value``.
-* :mod:`~iql_torch.rl.pool_env` -- :class:`MapPoolEnv`: envs that draw their map, start and
-  goal at every reset from a map pool, with the map as channels (:func:`map_channels`);
-  :class:`MapObservation`: the same channels for a fixed-map env, as a transform.
-* :mod:`~iql_torch.rl.planners` -- :class:`ConvQ`, :class:`VINQ` (:meth:`VINQ.planner`: hand-set
-  exact value iteration): map-conditioned Q-networks writing ``action_value``.
-* :mod:`~iql_torch.rl.losses` -- :func:`dqn_loss` (TorchRL's ``DQNLoss`` over the legal
-  actions, :func:`masked_q_actor`), :class:`EBULoss`, :func:`transition_buffer`,
-  :func:`episode_buffer`.
-* :mod:`~iql_torch.rl.neural` -- :class:`NeuralLearner`: DQN / EBU updates from chains.
-* :mod:`~iql_torch.rl.transforms` -- :class:`EpisodeTracking`: env-side per-env episode state.
-* :mod:`~iql_torch.rl.chains` -- :class:`Backtracking`: applied to collected data (``chains =
-  bt(td)``, main process), it returns every ended episode whole as a flat TensorDict
-  (``episode_id``, ``env_index``, ``chain_step`` added) for a replay buffer or a learner.
-* :mod:`~iql_torch.rl.pipeline` -- :func:`make_pipeline` (any Q module writing
-  ``action_value``: the table or a network), :class:`Pipeline`, :class:`TabularLearner`
-  (TD updates, then the reverse sweep of the chains), :func:`train_torchrl`: the driver.
-* :mod:`~iql_torch.rl.evaluation` -- :func:`evaluate_greedy` (a policy on (start, goal) pairs
-  through ``env.rollout``: success rate, optimality gap), :func:`random_success_rate`.
-* :mod:`~iql_torch.rl.tasks` -- a neural run's task at run time (one map's pairs, a fixed goal or
-  a map pool): its env, held-out evaluation and random baseline behind one interface.
-* :mod:`~iql_torch.rl.driver` -- :func:`train_neural` over :class:`NeuralSettings`: DQN, EBU or
-  neural IQL in a ``Collector``, evaluation on held-out pairs, loggers, checkpoints, exact resume.
-* :mod:`~iql_torch.rl.actors` -- :class:`QValueActor`, TorchRL's ``QValueActor`` that also
-  takes the env's batched ``env.action_spec``.
-* :mod:`~iql_torch.rl.keys` -- how every piece above names (and renames) the keys it
-  reads and writes (``in_keys`` / ``out_keys``).
-
-The env, :class:`TabularQ` and the transforms pickle, so they run in TorchRL's
-multi-process collectors; the exploration modules (and so the pipeline's policy) do too
-once their heuristic rules pickle (the default rules are closures today).
+Modules: ``env`` (:class:`GridWorldEnv`, its state :class:`EnvState` in ``envstate``), ``specs``,
+``keys``, ``tabular`` (:class:`TabularQ`), ``exploration``, ``transforms`` (:class:`EpisodeTracking`),
+``chains`` (:class:`Backtracking`: ended episodes whole out of collected data), ``pipeline``
+(:func:`make_pipeline`, :func:`train_torchrl`), ``episodes``, ``nets``, ``pool_env``
+(:class:`MapPoolEnv`), ``planners`` (:class:`ConvQ`, :class:`VINQ`), ``losses``, ``neural``
+(:class:`NeuralLearner`), ``evaluation``, ``tasks``, ``driver`` (:func:`train_neural`), ``actors``.
+The env, :class:`TabularQ`, the transforms and the pipeline's policy pickle, so they run in
+TorchRL's multi-process collectors.
 
 Example:
     >>> import torch
