@@ -2,7 +2,7 @@
 
 Modules, lowest first:
 
-* ``atomic`` -- atomic file writes, output targets checked before a run;
+* ``atomic`` -- output targets checked before a run;
 * ``settings`` -- :class:`ReproduceSettings`, the paper's Table I, where the defaults come from;
 * ``inputs`` -- the map, its scenarios, start and goal, and the planner's optimum;
 * ``records`` -- per-run records and per-algorithm summaries of a trained batch;
@@ -30,7 +30,9 @@ Example:
     ('iql_torch.reproduce/1', '1 move')
 """
 
-from .atomic import check_out_dir, check_out_file, write_atomic
+from iql_torch.core.files import write_atomic
+
+from .atomic import check_out_dir, check_out_file
 from .bench_maps import format_bench, resolve_bench_inputs, run_bench, scenario_warnings
 from .bench_multi import expand_maps, format_bench_maps, run_bench_maps
 from .curves import (

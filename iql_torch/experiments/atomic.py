@@ -1,7 +1,6 @@
-"""Atomic file writes and output targets checked before a run starts.
+"""Output targets checked before a run starts (files are written by
+:func:`iql_torch.core.files.write_atomic`).
 
-* :func:`write_atomic` -- text or bytes into a temporary file beside the target, then
-  renamed over it; a failure names the path and removes the temporary file;
 * :func:`check_out_dir`, :func:`check_out_file` -- an output folder / file that can be
   written, checked before any training (so a bad ``--out`` or ``--json`` wastes no run);
 * :func:`record_target` -- where a benchmark's ``--json`` writes, never over a measurement record.
@@ -9,8 +8,8 @@
 Example:
     >>> import tempfile
     >>> d = Path(tempfile.mkdtemp())
-    >>> write_atomic(d / "a.txt", "hi\\n").read_text(), check_out_dir(d / "new" / "sub") == d / "new" / "sub"
-    ('hi\\n', True)
+    >>> check_out_dir(d / "new" / "sub") == d / "new" / "sub", check_out_file(d / "a.json") == d / "a.json"
+    (True, True)
 """
 
 from __future__ import annotations
@@ -22,9 +21,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from iql_torch.core.files import _in_place, write_atomic  # the one atomic writer (checkpoints use it too)
+from iql_torch.core.files import _in_place
 
-__all__ = ["write_atomic", "check_out_dir", "check_out_file", "record_target"]
+__all__ = ["check_out_dir", "check_out_file", "record_target"]
 
 
 def _writable_dir(d: Path, what: str) -> None:

@@ -30,7 +30,7 @@ import sys
 from pathlib import Path
 from typing import Any, Mapping
 
-from .atomic import write_atomic
+from iql_torch.core.files import write_atomic
 
 if sys.version_info >= (3, 11):
     import tomllib as _toml

@@ -25,7 +25,7 @@ import io
 from pathlib import Path
 from typing import Sequence
 
-from .atomic import write_atomic
+from iql_torch.core.files import write_atomic
 
 __all__ = ["CURVE_COLUMNS", "curve_rows", "curves_csv_text", "write_curves_csv", "write_curves_tensorboard",
            "tensorboard_writer_class"]

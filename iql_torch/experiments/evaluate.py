@@ -41,7 +41,7 @@ from iql_torch.train import TrainSettings, train_tabular
 from iql_torch.world import GridProblem, MapFilePool, load_map, load_shipped, parse_pool, path_length, \
     row_path_lengths
 
-from .atomic import write_atomic
+from iql_torch.core.files import write_atomic
 from .bench_maps import resolve_bench_inputs
 from .eval_limits import _reads_cells_only, check_evaluation
 from .outputs import environment_info

@@ -29,7 +29,7 @@ from iql_torch.learn import ABLATIONS, init_q
 from iql_torch.viz import arrows_figure, heatmap_figure, new_figure, path_figure
 from iql_torch.world import GOAL, PATH_COLOURS, START, GridProblem, render_rgb
 
-from .atomic import write_atomic
+from iql_torch.core.files import write_atomic
 from .run import Reproduction, prepare
 from .tables import plural
 

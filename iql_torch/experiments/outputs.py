@@ -6,7 +6,7 @@ and the figures (Figs. 2-5, the value heatmap and the greedy arrows), each file 
   made JSON-safe by :func:`json_clean`; :func:`environment_info` -- versions and machine;
 * :func:`copy_config_file` -- the config file given, saved verbatim beside the results.
 
-Every file is written by :func:`~iql_torch.experiments.atomic.write_atomic` (a failure
+Every file is written by :func:`~iql_torch.core.files.write_atomic` (a failure
 names the file and leaves no temporary file).
 
 Example:
@@ -34,7 +34,7 @@ import torch
 
 from iql_torch.learn import ABLATIONS
 
-from .atomic import write_atomic
+from iql_torch.core.files import write_atomic
 from .configfile import loads_toml, write_toml
 from .figures import plot_paths, plot_policies, plot_steps
 from .inputs import map_digest

@@ -19,7 +19,7 @@ import math
 import os
 from pathlib import Path
 
-from .atomic import write_atomic
+from iql_torch.core.files import write_atomic
 from .sweep_spec import HYPER_KEYS, ROW_SEED_STRIDE, SHARD_FORMAT, Shard, SweepSpec, shard_id
 
 __all__ = ["TABLE_COLUMNS_SWEEP", "read_table", "check_shard_rows", "summarise_sweep", "format_sweep_summary"]
