@@ -195,22 +195,12 @@ class FrameEpsilon(Exploration):
     """Epsilon decaying linearly over the frames this module has explored: a schedule over frames (for networks).
 
     ``eps = eps_start + (eps_end - eps_start) * min(1, frames / decay_steps)``, with
-    ``frames`` the number of exploring calls so far (:attr:`frames`, a buffer in the
-    module's ``state_dict``): every call picks one action per env, so after ``n`` calls each
-    env has taken ``n`` steps under the schedule. The count belongs to the policy, not to
-    the env: reseeding the env (``collector.set_seed(...)``, ``env.set_seed(...)``) or
-    resetting it does not restart the schedule. Greedy calls (a deterministic exploration
-    type, as in an evaluation) do not count. ``staged=True`` keeps the paper's stage 1 and
-    heuristic random actions
-    (epsilon 1 in the first ``heuristic_episodes`` episodes, random moves drawn by the
-    heuristic rules while a state was repeated fewer than 3 times) but replaces the
-    per-episode ``eps0 / i`` of stage 2 and the stop rule's stage 3 by this schedule. Both
-    are tied to episodes of one fixed task: with a (start, goal) pair drawn per episode the
-    stop rule (the same path 10 times in a row) practically never fires, while with one
-    fixed pair the heuristic's goal-directed moves can fire it early (stage 3, epsilon
-    0.001) before the network has learned; and ``1 / i`` decays at a rate set by the
-    episode lengths. A schedule over frames gives a run the same exploration budget
-    whatever its episodes.
+    ``frames`` the exploring calls so far (:attr:`frames`, in the ``state_dict``): the count
+    belongs to the policy, so reseeding or resetting the env does not restart it, and greedy
+    calls do not count. ``staged=True`` keeps the paper's stage 1 (epsilon 1 in the first
+    ``heuristic_episodes`` episodes) and heuristic random actions, with this schedule in
+    place of stage 2's ``eps0 / i`` and stage 3's stop rule: a run gets the same exploration
+    budget whatever its episodes.
 
     Example:
         >>> from tensordict import TensorDict
