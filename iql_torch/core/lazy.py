@@ -8,6 +8,8 @@ Example:
     >>> getattr_, dir_, all_ = lazy_names("json", {"decoder": ("JSONDecodeError",)})
     >>> all_, getattr_("JSONDecodeError").__name__
     (['JSONDecodeError'], 'JSONDecodeError')
+    >>> lazy_names("json", {"decoder": {"Error": "JSONDecodeError"}})[0]("Error").__name__
+    'JSONDecodeError'
 """
 
 from __future__ import annotations
@@ -19,9 +21,11 @@ from typing import Callable, Mapping, Sequence
 __all__ = ["lazy_names"]
 
 
-def lazy_names(package: str, table: Mapping[str, Sequence[str]]) -> tuple[Callable, Callable, list[str]]:
+def lazy_names(package: str, table: Mapping[str, "Sequence[str] | Mapping[str, str]"]) -> tuple[Callable, Callable,
+                                                                                               list[str]]:
     """``(__getattr__, __dir__, __all__)`` for ``package``, whose module ``table[m]``'s names are read
-    from ``package.m`` on first use (and then kept in the package's namespace).
+    from ``package.m`` on first use (and then kept in the package's namespace); a mapping
+    ``{public name: the module's name}`` in place of the names renames them.
 
     Example:
         >>> getattr_, _, _ = lazy_names("json", {"decoder": ("JSONDecodeError",)})
@@ -30,13 +34,14 @@ def lazy_names(package: str, table: Mapping[str, Sequence[str]]) -> tuple[Callab
         ...
         AttributeError: module 'json' has no attribute 'nothing'
     """
-    where = {name: module for module, names in table.items() for name in names}
+    where = {name: (module, names[name] if isinstance(names, Mapping) else name)
+             for module, names in table.items() for name in names}
 
     def __getattr__(name: str):
-        module = where.get(name)
-        if module is None:
+        if name not in where:
             raise AttributeError(f"module {package!r} has no attribute {name!r}")
-        value = getattr(importlib.import_module(f"{package}.{module}"), name)
+        module, attr = where[name]
+        value = getattr(importlib.import_module(f"{package}.{module}"), attr)
         setattr(sys.modules[package], name, value)
         return value
 

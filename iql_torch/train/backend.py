@@ -1,7 +1,7 @@
 """The ONE place that picks a backend: :func:`resolve_backend` (torch or native).
 
 :func:`~iql_torch.train.train_tabular` asks :func:`resolve_backend` (through
-:func:`plan_run`); :func:`capture_kwargs` turns a capture mode into the torch loop's keywords.
+:func:`plan_run`); :func:`~iql_torch.train.settings.capture_kwargs` turns a capture mode into the torch loop's keywords.
 
 Example:
     >>> import torch
@@ -21,17 +21,10 @@ from iql_torch.world import GridProblem
 from .native import available, load_error, unsupported
 import torch
 
-from .settings import SYNC_EVERY, TrainSettings, check_memory, check_planning_work
+from .settings import BACKENDS, TrainSettings, capture_kwargs
+from .sizing import check_memory, check_planning_work
 
-__all__ = ["resolve_backend", "capture_kwargs", "plan_run", "NativeUnavailable", "SlowBackendWarning", "BACKENDS",
-           "CAPTURES"]
-
-BACKENDS = ("auto", "torch", "native")
-"""The backend names: ``torch`` (the lockstep loop), ``native`` (the compiled per-env loop), ``auto``."""
-
-CAPTURES = ("none", "cuda-graph", "compile")
-"""The command line's ``--capture`` choices of the torch loop's sync-free blocks (``none`` is None in the library)."""
-
+__all__ = ["resolve_backend", "plan_run", "NativeUnavailable", "SlowBackendWarning"]
 
 class NativeUnavailable(ValueError, NotImplementedError):
     """``backend="native"`` was asked for and cannot run here (the message says why).
@@ -107,25 +100,6 @@ def resolve_backend(backend: str, problem: GridProblem, rules: HeuristicRules | 
                           stacklevel=2)
         return "torch"
     raise NativeUnavailable(f"{why} (use --backend torch)")
-
-
-def capture_kwargs(capture: str | None, backend: str = "auto") -> dict:
-    """:class:`~iql_torch.train.TorchLoop` keywords for a capture mode (``{}`` for None).
-
-    A captured run is the torch loop's sync-free mode in blocks of
-    :data:`~iql_torch.train.SYNC_EVERY` steps.
-
-    Example:
-        >>> capture_kwargs(None), capture_kwargs("cuda-graph")
-        ({}, {'sync_every': 8, 'capture': 'cuda-graph'})
-    """
-    if capture is not None and capture not in CAPTURES[1:]:
-        raise ValueError(f"capture must be None, 'cuda-graph' or 'compile', got {capture!r}")
-    if capture is None:
-        return {}
-    if backend == "native":
-        raise ValueError(f"capture={capture} is a torch-backend mode; the backend is native")
-    return {"sync_every": SYNC_EVERY, "capture": capture}
 
 
 def plan_run(problem: GridProblem, settings: TrainSettings, backend: str = "auto", capture: str | None = None,

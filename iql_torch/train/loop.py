@@ -37,7 +37,8 @@ from iql_torch.world import GridProblem
 
 from .capture import CAPTURE_MODES, SyncFreeBlocks
 from .results import TrainResult, make_result
-from .settings import CHECK_EVERY, SYNC_EVERY, Deadline, TrainSettings, per_env_seeds
+from .settings import CHECK_EVERY, SYNC_EVERY, Deadline, TrainSettings
+from .sizing import per_env_seeds
 from .state import LoopState, Phase, StepTables
 
 __all__ = ["TorchLoop"]

@@ -32,7 +32,8 @@ from .checkpoint import (
 from .loop import TorchLoop
 from .native import NativeLoop
 from .results import TrainResult
-from .settings import Deadline, TrainSettings, per_env_seeds
+from .settings import Deadline, TrainSettings
+from .sizing import per_env_seeds
 
 __all__ = ["TrainLoop", "Checkpoint", "train_tabular", "subset_problem"]
 

@@ -59,7 +59,9 @@ from iql_torch.learn import AlgoConfig, MemoryLimitError, has_heuristic_init, il
 from iql_torch.core.explore import HeuristicRules
 from iql_torch.world import GridProblem
 from ..results import TrainResult, make_result
-from ..settings import Deadline, TrainSettings, available_memory, per_env_seeds
+from ..limits import available_memory
+from ..settings import Deadline, TrainSettings
+from ..sizing import per_env_seeds
 from .inputs import op_groups, rule_table, run_group, unsupported
 from .layout import STATE, header, header_hash
 from .planning import load_model, model_state, new_model
