@@ -142,19 +142,12 @@ class VINQNet(nn.Module):
             reward net, as in :class:`ConvQNet`) and V past the ring repeats the ring's own
             values (replicate padding), so no constant enters an iteration but the first.
         terminal: ``"learned"`` (every Q channel enters ``V = max``) or ``"goal"``: the
-            channels past the actions (the stay / terminal channel) enter V only at the goal
-            cell (the map's goal channel), as in value iteration, where the goal is the one
-            terminal state. With ``"pad"`` and ``"learned"`` a net trained on small maps
-            learns a floor (the pad off the map, the stay channel) that its values never go
-            below there; on larger maps, with longer paths, the floor hides the goal's
-            direction (docs/neural.md, "Floors"). ``"frame"`` and ``"goal"`` remove both.
-        kernel: ``"learned"`` (every weight of the pass is trained) or ``"fixed"``: the weights
-            on V are value iteration's moves times ``discount`` and stay so (the action
-            channel a reads ``discount * V(s + d_a)``, the channels past the actions none);
-            what is learned is the reward image, its weights in the pass and the head. A
-            learned kernel drifts from the moves, and ``V = max`` then favours the channels
-            whose weights on V sum below 1: V contracts with every pass and flattens with
-            the distance to the goal (docs/neural.md).
+            channels past the actions enter V only at the goal cell, as in value iteration.
+            ``"frame"`` and ``"goal"`` remove the floor a ``"pad"`` / ``"learned"`` net
+            learns on small maps (docs/neural.md, "Floors").
+        kernel: ``"learned"`` or ``"fixed"``: the weights on V are value iteration's moves
+            times ``discount`` and stay so; what is learned is the reward image, its weights
+            in the pass and the head (a learned kernel contracts V, docs/neural.md).
         discount: the weight on V of :meth:`init_shifts` and of the fixed kernel (the
             training's gamma makes each pass a discounted Bellman backup); 1 by default.
 
