@@ -123,6 +123,13 @@ def _paths(paths, height: int, width: int) -> list[list[tuple[int, int]]]:
     return out
 
 
+def _inputs(grid_map_or_obstacles, agent, start, goal, paths):
+    """The obstacles and the checked agent, start, goal and paths of a picture."""
+    obs = _obstacles(grid_map_or_obstacles)
+    h, w = obs.shape
+    return obs, _xy(agent, "agent", h, w), _xy(start, "start", h, w), _xy(goal, "goal", h, w), _paths(paths, h, w)
+
+
 def render_rgb(
     grid_map_or_obstacles,
     *,
@@ -155,15 +162,11 @@ def render_rgb(
     """
     from PIL import Image, ImageDraw
 
-    obs = _obstacles(grid_map_or_obstacles)
+    obs, agent, start, goal, paths = _inputs(grid_map_or_obstacles, agent, start, goal, paths)
+    h, w = obs.shape
     scale = int(scale)
     if scale < 1:
         raise ValueError(f"scale must be >= 1, got {scale}")
-    h, w = obs.shape
-    agent = _xy(agent, "agent", h, w)
-    start = _xy(start, "start", h, w)
-    goal = _xy(goal, "goal", h, w)
-    paths = _paths(paths, h, w)
 
     cells = np.where(obs[..., None], np.array(OBSTACLE, np.uint8), np.array(FREE, np.uint8))
     rgb = np.repeat(np.repeat(cells.astype(np.uint8), scale, axis=0), scale, axis=1)
@@ -228,13 +231,9 @@ def render_ascii(
         S*.
         ##G
     """
-    obs = _obstacles(grid_map_or_obstacles)
-    h, w = obs.shape
-    agent = _xy(agent, "agent", h, w)
-    start = _xy(start, "start", h, w)
-    goal = _xy(goal, "goal", h, w)
+    obs, agent, start, goal, paths = _inputs(grid_map_or_obstacles, agent, start, goal, paths)
     chars = [["#" if b else "." for b in row] for row in obs.tolist()]
-    for path in _paths(paths, h, w):
+    for path in paths:
         for x, y in path:
             chars[y][x] = "*"
     for cell, ch in ((start, "S"), (goal, "G"), (agent, "A")):
