@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 import operator
 from dataclasses import dataclass
-from typing import Callable, ClassVar, NamedTuple
+from typing import ClassVar, NamedTuple
 
 import torch
 
@@ -133,9 +133,6 @@ class HeuristicContext(NamedTuple):
     prev_action: torch.Tensor
     legal: torch.Tensor
     n_actions: int
-
-
-HeuristicRule = Callable[[HeuristicContext], torch.Tensor]
 
 
 def goal_heading(row, col, goal_row, goal_col, n_actions: int) -> torch.Tensor:
