@@ -12,7 +12,8 @@ from tensordict import TensorDict  # noqa: E402
 from torchrl.envs.utils import RandomPolicy, check_env_specs, step_mdp  # noqa: E402
 
 from iql_torch.world import planner as planning  # noqa: E402
-from iql_torch.core.grid import SQRT2, RewardConfig, action_deltas, slip_actions  # noqa: E402
+from iql_torch.core.choices import RewardConfig  # noqa: E402
+from iql_torch.core.grid import SQRT2, action_deltas, slip_actions  # noqa: E402
 from iql_torch.core.rng import Lane, choose_index, uniform  # noqa: E402
 from iql_torch.rl import GridWorldEnv  # noqa: E402
 from iql_torch.world import EndpointError, GridMap, GridProblem  # noqa: E402

@@ -9,7 +9,8 @@ import torch
 
 torch.set_num_threads(1)
 
-from iql_torch.core.grid import SQRT2, RewardConfig  # noqa: E402
+from iql_torch.core.choices import RewardConfig  # noqa: E402
+from iql_torch.core.grid import SQRT2  # noqa: E402
 from iql_torch.learn import ALGOS, AlgoConfig, greedy_paths, heuristic_q, init_q  # noqa: E402
 from iql_torch.train import TorchLoop, TrainSettings, native, train_tabular  # noqa: E402
 from iql_torch.world import GridMap, GridProblem, distance_to_goal, shortest_path_lengths  # noqa: E402

@@ -9,7 +9,8 @@ import torch
 
 torch.set_num_threads(1)
 
-from iql_torch.core.grid import RewardConfig, transition, truncated  # noqa: E402
+from iql_torch.core.choices import RewardConfig  # noqa: E402
+from iql_torch.core.grid import transition, truncated  # noqa: E402
 from iql_torch.learn import ALGOS, AlgoConfig, TDLearner, greedy_paths, potential_table  # noqa: E402
 from iql_torch.train import TorchLoop, TrainSettings, native, train_tabular  # noqa: E402
 from iql_torch.world import GridMap, GridProblem, shortest_path_lengths  # noqa: E402

@@ -1,4 +1,4 @@
-"""The named choices of the settings and the epsilon schedule's declaration (stdlib only).
+"""The named choices of the settings, the epsilon schedule's and the rewards' declarations (stdlib only).
 
 The settings' dataclasses (:class:`~iql_torch.learn.AlgoConfig` and the rest) name their
 choices from here, so the command line can build its options and check a value without
@@ -14,9 +14,10 @@ Example:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
-__all__ = ["UPDATE_RULES", "PLANNERS", "SCHEDULES", "Schedule"]
+__all__ = ["UPDATE_RULES", "PLANNERS", "SCHEDULES", "Schedule", "RewardConfig", "REWARD_PRESETS"]
 
 #: update rule codes (``AlgoConfig.update``)
 UPDATE_RULES = {"q_learning": 0, "sarsa": 1, "expected_sarsa": 2}
@@ -72,3 +73,55 @@ class Schedule:
             [0.0, 0.5, 0.01, 0.995]
         """
         return [float(SCHEDULES[self.kind]), self.eps0, self.eps_min, self.decay]
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Per-transition rewards: ``straight`` or ``diagonal`` for the attempted move, plus
+    ``bump`` when the move is blocked, plus ``goal`` on reaching the goal.
+
+    Presets (see :data:`REWARD_PRESETS`):
+
+    * ``octile``: -1 straight, -sqrt(2) diagonal, -5 extra on a bump, 0 at the goal.
+      Every return is minus the octile length travelled (plus bump penalties), so the
+      return-maximising path is the octile-shortest path (for gamma -> 1; with
+      gamma = 0.99 the optimum is the same on all shipped maps, see docs).
+    * ``paper``: +1 at the goal, -0.01 per move (straight or diagonal alike), -1 on a bump:
+      the goal reward, bump penalty and small step cost the paper describes. With gamma < 1
+      it prefers the path with fewest moves.
+
+    Example:
+        >>> RewardConfig.preset("octile").diagonal
+        -1.4142135623730951
+    """
+
+    goal: float = 0.0
+    straight: float = -1.0
+    diagonal: float = -math.sqrt(2.0)
+    bump: float = -5.0
+
+    @staticmethod
+    def preset(name: "str | RewardConfig") -> "RewardConfig":
+        """Look a preset up by name (``"octile"`` or ``"paper"``); a config passes through."""
+        if isinstance(name, RewardConfig):
+            return name
+        try:
+            return REWARD_PRESETS[name]
+        except KeyError:
+            raise ValueError(f"unknown reward preset {name!r}; choose from {sorted(REWARD_PRESETS)}") from None
+
+    def as_row(self) -> list[float]:
+        """(goal, straight, diagonal, bump): one env's row of a batch's reward parameters
+        (:func:`~iql_torch.core.grid.reward_params`).
+
+        Example:
+            >>> RewardConfig.preset("paper").as_row()
+            [1.0, -0.01, -0.01, -1.0]
+        """
+        return [self.goal, self.straight, self.diagonal, self.bump]
+
+
+REWARD_PRESETS = {
+    "octile": RewardConfig(goal=0.0, straight=-1.0, diagonal=-math.sqrt(2.0), bump=-5.0),
+    "paper": RewardConfig(goal=1.0, straight=-0.01, diagonal=-0.01, bump=-1.0),
+}

@@ -35,6 +35,7 @@ from typing import NamedTuple
 
 import torch
 
+from .choices import RewardConfig
 from .rng import Lane, choose_index, uniform
 
 __all__ = [
@@ -46,8 +47,6 @@ __all__ = [
     "step_cells",
     "legal_actions",
     "slip_actions",
-    "RewardConfig",
-    "REWARD_PRESETS",
     "reward_params",
     "transition_reward",
     "circular_distance",
@@ -267,52 +266,6 @@ def slip_actions(
     return torch.where(u_slip < slip_prob, (action + turn) % n_actions, action)
 
 
-@dataclass(frozen=True)
-class RewardConfig:
-    """Per-transition rewards: ``straight`` or ``diagonal`` for the attempted move, plus
-    ``bump`` when the move is blocked, plus ``goal`` on reaching the goal.
-
-    Presets (see :data:`REWARD_PRESETS`):
-
-    * ``octile``: -1 straight, -sqrt(2) diagonal, -5 extra on a bump, 0 at the goal.
-      Every return is minus the octile length travelled (plus bump penalties), so the
-      return-maximising path is the octile-shortest path (for gamma -> 1; with
-      gamma = 0.99 the optimum is the same on all shipped maps, see docs).
-    * ``paper``: +1 at the goal, -0.01 per move (straight or diagonal alike), -1 on a bump:
-      the goal reward, bump penalty and small step cost the paper describes. With gamma < 1
-      it prefers the path with fewest moves.
-
-    Example:
-        >>> RewardConfig.preset("octile").diagonal
-        -1.4142135623730951
-    """
-
-    goal: float = 0.0
-    straight: float = -1.0
-    diagonal: float = -SQRT2
-    bump: float = -5.0
-
-    @staticmethod
-    def preset(name: "str | RewardConfig") -> "RewardConfig":
-        """Look a preset up by name (``"octile"`` or ``"paper"``); a config passes through."""
-        if isinstance(name, RewardConfig):
-            return name
-        try:
-            return REWARD_PRESETS[name]
-        except KeyError:
-            raise ValueError(f"unknown reward preset {name!r}; choose from {sorted(REWARD_PRESETS)}") from None
-
-    def as_tensor(self, device=None) -> torch.Tensor:
-        """float32 [4]: (goal, straight, diagonal, bump)."""
-        return torch.tensor([self.goal, self.straight, self.diagonal, self.bump], dtype=torch.float32, device=device)
-
-
-REWARD_PRESETS = {
-    "octile": RewardConfig(goal=0.0, straight=-1.0, diagonal=-SQRT2, bump=-5.0),
-    "paper": RewardConfig(goal=1.0, straight=-0.01, diagonal=-0.01, bump=-1.0),
-}
-
-
 def reward_params(configs, batch: int, device=None) -> torch.Tensor:
     """float32 [B, 4] reward parameters from one config/preset name or one per env.
 
@@ -321,13 +274,13 @@ def reward_params(configs, batch: int, device=None) -> torch.Tensor:
         [0.0, 1.0]
     """
     if isinstance(configs, (str, RewardConfig)):
-        return RewardConfig.preset(configs).as_tensor().expand(batch, 4).contiguous().to(device)
+        return torch.tensor(RewardConfig.preset(configs).as_row(), dtype=torch.float32).expand(batch, 4).contiguous().to(device)
     configs = list(configs)
     if len(configs) != batch:
         raise ValueError(f"got {len(configs)} reward configs for a batch of {batch}")
     rows: dict = {}  # one tensor row per distinct config (batches are large, configs few)
     idx = [rows.setdefault(RewardConfig.preset(c), len(rows)) for c in configs]
-    table = torch.stack([c.as_tensor() for c in rows])
+    table = torch.tensor([c.as_row() for c in rows], dtype=torch.float32)
     return table[torch.tensor(idx, dtype=torch.int64)].to(device)
 
 

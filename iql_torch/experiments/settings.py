@@ -22,7 +22,7 @@ import os
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from iql_torch.core.grid import REWARD_PRESETS
+from iql_torch.core.choices import REWARD_PRESETS
 from iql_torch.core.schema import check_fields, key_of, setting, specs
 from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig
 from iql_torch.train import BACKENDS, CAPTURES, TrainSettings, capture_kwargs
@@ -129,7 +129,7 @@ class ReproduceSettings:
             (``"prioritized"`` sweeping or ``"random"`` Dyna-Q).
         max_env_steps, time_limit: budgets beside ``episodes``: env steps per run, and
             wall-clock seconds for the whole batch (see :class:`~iql_torch.train.TrainSettings`).
-        reward: ``"octile"`` or ``"paper"`` (see :class:`~iql_torch.core.grid.RewardConfig`).
+        reward: ``"octile"`` or ``"paper"`` (see :class:`~iql_torch.core.choices.RewardConfig`).
         max_steps: the step cap per episode (None: 4 * H * W).
         device: torch device of the batch.
         backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`~iql_torch.train.train_tabular`).

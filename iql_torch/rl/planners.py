@@ -35,7 +35,8 @@ import torch.nn.functional as F
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from iql_torch.core.grid import RewardConfig, action_deltas
+from iql_torch.core.choices import RewardConfig
+from iql_torch.core.grid import action_deltas
 
 from .keys import resolve_keys
 from .vin_passes import channel_max, fixed_passes

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from iql_torch.core import grid as _grid
+from iql_torch.core.choices import RewardConfig
 from iql_torch.core.grid import GridTables, draw_cells
 
 from .errors import EndpointError
@@ -356,7 +357,7 @@ class GridProblem:
             if reward_t.dim() != 2 or reward_t.shape[-1] != 4:
                 raise ValueError(f"reward tensor must have shape [4] or [B, 4], got {tuple(reward.shape)}")
             n_reward = reward_t.shape[0]
-        elif isinstance(reward, (str, _grid.RewardConfig)):
+        elif isinstance(reward, (str, RewardConfig)):
             reward_t, n_reward = None, 1
         elif isinstance(reward, (list, tuple)):
             if not reward:
@@ -436,7 +437,7 @@ class GridProblem:
             start_cand = None if start_cand is None else start_cand[group]
 
         if reward_t is None:
-            cfgs = reward if isinstance(reward, (str, _grid.RewardConfig)) else list(reward) * (B if len(reward) == 1 else 1)
+            cfgs = reward if isinstance(reward, (str, RewardConfig)) else list(reward) * (B if len(reward) == 1 else 1)
             reward_t = _grid.reward_params(cfgs, B, device)
         reward_t = reward_t.expand(B, 4).contiguous()
         if not bool(torch.isfinite(reward_t).all()):
