@@ -12,7 +12,8 @@
 
 Example:
     >>> import tempfile, torch
-    >>> p = write_atomic(Path(tempfile.mkdtemp()) / "t.pt", _saved({"w": torch.ones(2)}))
+    >>> p = Path(tempfile.mkdtemp()) / "t.pt"
+    >>> torch.save({"w": torch.ones(2)}, p)
     >>> load_torch_file(p, "weights file")["w"].tolist()
     [1.0, 1.0]
 """
@@ -20,7 +21,6 @@ Example:
 from __future__ import annotations
 
 import errno
-import io
 import os
 import stat
 import sys
@@ -43,12 +43,6 @@ class FileRefused(ValueError):
         >>> isinstance(FileRefused("x"), ValueError)
         True
     """
-
-
-def _saved(obj) -> bytes:
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    return buf.getvalue()
 
 
 # ---------------------------------------------------------------------- writing
