@@ -37,11 +37,6 @@ __all__ = ["paths_figure", "plot_paths", "plot_steps", "steps_figure", "plot_pol
            "plot_bench_paths"]
 
 
-def _figure(width: float, height: float):
-    """A matplotlib Figure drawn by the Agg canvas, at 100 dpi, laid out by the caller."""
-    return new_figure(width, height, 100, layout=None)
-
-
 def _save_png(fig, path, **kw) -> Path:
     """Save a figure as a small palette PNG (256 colours; Pillow ships with matplotlib)."""
     path = Path(path)
@@ -102,7 +97,7 @@ def paths_figure(rep: Reproduction, algos: Sequence[str] | None = None, seed_ind
     algos = [a for a in rep.settings.algo_names() if a not in ABLATIONS] if algos is None else list(algos)
     seed_index = min(max(0, seed_index), rep.settings.seeds - 1)
     g = rep.result.greedy
-    fig = _figure(6.4, 6.4 * m.height / m.width + 0.9)
+    fig = new_figure(6.4, 6.4 * m.height / m.width + 0.9, layout=None)
     ax = fig.add_subplot()
     ax.imshow(render_rgb(m, scale=1), extent=(-0.5, m.width - 0.5, m.height - 0.5, -0.5), interpolation="nearest")
     ax.set_xticks(np.arange(-0.5, m.width, 1), minor=True)
@@ -203,7 +198,7 @@ def steps_figure(rep: Reproduction, algos: Sequence[str], seed_index: int = 0, s
     e_all = max(1, max(int(eps[idx].max()) for idx in rows))  # one episode axis for every panel
     w = smooth if smooth is not None else max(1, e_all // 150)
     per = 2.5 if len(panels) <= 3 else 2.0
-    fig = _figure(7.0, per * len(panels) + 1.2)
+    fig = new_figure(7.0, per * len(panels) + 1.2, layout=None)
     axes = []
     for k, ((algo, ref), idx) in enumerate(zip(panels, rows)):
         ax = fig.add_subplot(len(panels), 1, k + 1, sharex=axes[0] if axes else None)
