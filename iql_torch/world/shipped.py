@@ -88,10 +88,6 @@ def shipped_path(name: str) -> Path:
     raise FileNotFoundError(f"no shipped map or scenario named {name!r}; available: {', '.join(shipped_names())}")
 
 
-def _has(name: str) -> bool:
-    return any((d / name).is_file() for d in _shipped_dirs())
-
-
 def scenario_file_beside(map_path) -> Path | None:
     """The scenario file that goes with a map file, or None.
 
@@ -130,7 +126,8 @@ def load_shipped(name: str) -> tuple[GridMap, list[Scenario]]:
     try:
         map_path = shipped_path(stem + ".map")
     except FileNotFoundError:
-        if name.endswith(".map") or not (stem.endswith(".yaml") or _has(stem + ".yaml")):
+        yaml = stem.endswith(".yaml") or any((d / f"{stem}.yaml").is_file() for d in _shipped_dirs())
+        if name.endswith(".map") or not yaml:
             raise
         return load_map(shipped_path(stem if stem.endswith(".yaml") else stem + ".yaml")), []
     grid_map = load_map(map_path)
