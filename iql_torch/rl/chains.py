@@ -227,6 +227,8 @@ class Backtracking(Transform):
                 slots = self._keyed.slots(step.get(self.traj_key).reshape(-1), self.length, rec, self.capacity)
                 if (c := self._record(step, slots, rec)) is not None:
                     out.append(c)
+        elif td.shape[1] > 1 and (block := self._record_block(td)) is not False:
+            out = [] if block is None else [block]
         else:
             out = [c for t in range(td.shape[1]) if (c := self._record(td[:, t], workers=workers)) is not None]
         if not out:
@@ -241,6 +243,73 @@ class Backtracking(Transform):
             raise ValueError(f"Backtracking: a batch of {n} envs keyed by trajectory id needs a record that is "
                              f"the same for every worker's {n} envs (batch={self.batch})")
         return self.record[:n]
+
+    def _record_block(self, td: TensorDictBase) -> "TensorDictBase | None | bool":
+        """All T steps of ``td`` [B, T] at once: the chains, buffer and counters of :meth:`_record` step by step.
+
+        False where it does not apply (trajectory ids, a missing key, another device, an episode
+        over capacity: the step-by-step path handles those, errors included).
+        """
+        cap, k, dev = self.capacity, self._in, self.length.device
+        n, steps = td.shape
+        values = [td.get(key, None) for key in self._keys]
+        if td.get(self.traj_key, None) is not None or any(v is None or v.device != dev for v in values):
+            return False
+        rec = self.record.unsqueeze(1).expand(n, steps)
+        if (learning := td.get(k["learning"], None)) is not None:
+            rec = rec & learning.reshape(n, steps).to(torch.bool)
+        done = td.get(("next", k["done"])).reshape(n, steps).to(torch.bool)
+        r, d = rec.to(torch.int64), done.to(torch.int64)
+        seg = d.cumsum(1) - d  # the episodes each env ended before step t
+        before = r.cumsum(1) - r
+        start = torch.ones_like(done)
+        start[:, 1:] = done[:, :-1]
+        length = torch.where(seg == 0, self.length.unsqueeze(1), 0) + before - torch.where(start, before, 0).cummax(1).values
+        if bool((rec & (length >= cap)).any()):
+            return False
+        chains = self._block_chains(td, rec, done, seg, length)
+        pos = torch.where(rec, length, cap)
+        last = torch.full((n, cap + 1), -1, dtype=torch.int64, device=dev)  # the last step writing each cell
+        last.scatter_reduce_(1, pos, torch.arange(steps, device=dev).expand(n, steps), "amax")
+        rows, cols = (last >= 0).nonzero(as_tuple=True)
+        at = last[rows, cols]
+        for leaf, value in zip(self._leaves, values):
+            leaf[rows, cols] = value[rows, at]
+        self.length.copy_(torch.where(done[:, -1], 0, length[:, -1] + r[:, -1]))
+        self.episodes += d.sum(1)
+        return chains
+
+    def _block_chains(self, td, rec, done, seg, length) -> TensorDictBase | None:
+        """The episodes ending in the block, in :meth:`_record`'s order (by end step, then env): their
+        steps before the block from the buffer, the others from ``td``."""
+        n, steps = td.shape
+        dev = self.length.device
+        end_t, end_e = (done & rec).t().nonzero(as_tuple=True)  # by step, then env
+        if end_e.numel() == 0:
+            return None
+        end_seg = seg[end_e, end_t]
+        rank = torch.full((n, steps + 1), -1, dtype=torch.int64, device=dev)
+        rank[end_e, end_seg] = torch.arange(end_e.numel(), device=dev)
+        old = torch.where(end_seg == 0, self.length[end_e], 0)  # each chain's steps from earlier calls
+        old_rows = torch.repeat_interleave(end_e, old)
+        old_rank = torch.repeat_interleave(torch.arange(end_e.numel(), device=dev), old)
+        old_cols = torch.arange(old_rows.numel(), device=dev) - torch.repeat_interleave(old.cumsum(0) - old, old)
+        step_rank = rank.gather(1, seg)
+        new_e, new_t = (rec & (step_rank >= 0)).nonzero(as_tuple=True)
+        new_rank, new_cols = step_rank[new_e, new_t], length[new_e, new_t]
+        new = td.select(*self._keys)[new_e, new_t]
+        for key, leaf in zip(self._keys, self._leaves):
+            if new.get(key).dtype != leaf.dtype:
+                new.set(key, new.get(key).to(leaf.dtype))
+        rows, cols = torch.cat([old_rows, new_e]), torch.cat([old_cols, new_cols])
+        order = torch.cat([old_rank, new_rank]).mul(self.capacity + 1).add(cols).argsort()
+        chains = torch.cat([self.buffer[old_rows, old_cols], new])[order]
+        rows, cols, ranks = rows[order], cols[order], torch.cat([old_rank, new_rank])[order]
+        o = self._out
+        chains.set(o["episode_id"], rows * 2**32 + self.episodes[rows] + end_seg[ranks])
+        chains.set(o["env_index"], rows)
+        chains.set(o["chain_step"], cols)
+        return chains
 
     def _record(self, step: TensorDictBase, slots: torch.Tensor | None = None, record=None,
                 workers: int | None = None) -> TensorDictBase | None:
