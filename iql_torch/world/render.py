@@ -60,7 +60,6 @@ PATH_COLOURS = (
     (127, 127, 127),
     (0, 110, 110),
 )
-_GRID_LINE = (200, 200, 200)
 
 
 def _obstacles(grid_map_or_obstacles) -> np.ndarray:
@@ -138,7 +137,6 @@ def render_rgb(
     goal=None,
     paths: Iterable | None = None,
     scale: int = 16,
-    grid_lines: bool = False,
 ) -> np.ndarray:
     """An RGB picture of a map, ``uint8 [H * scale, W * scale, 3]``.
 
@@ -151,7 +149,6 @@ def render_rgb(
             accepted), drawn as polylines through the cell centres, one colour per path
             from :data:`PATH_COLOURS`. A one-cell path is drawn as a dot.
         scale: pixels per cell side.
-        grid_lines: draw light grey cell borders.
 
     Example:
         >>> import torch
@@ -163,7 +160,6 @@ def render_rgb(
     from PIL import Image, ImageDraw
 
     obs, agent, start, goal, paths = _inputs(grid_map_or_obstacles, agent, start, goal, paths)
-    h, w = obs.shape
     scale = int(scale)
     if scale < 1:
         raise ValueError(f"scale must be >= 1, got {scale}")
@@ -177,11 +173,6 @@ def render_rgb(
 
     image = Image.fromarray(rgb)
     draw = ImageDraw.Draw(image)
-    if grid_lines and scale >= 4:
-        for x in range(1, w):
-            draw.line([(x * scale, 0), (x * scale, h * scale - 1)], fill=_GRID_LINE)
-        for y in range(1, h):
-            draw.line([(0, y * scale), (w * scale - 1, y * scale)], fill=_GRID_LINE)
     half = scale // 2
     width = max(1, scale // 4)
     for p, path in enumerate(paths):

@@ -160,7 +160,6 @@ def _solve(
     targets: torch.Tensor,
     sources: torch.Tensor | None = None,
     pair_target: torch.Tensor | None = None,
-    chunk_elements: int | None = None,
 ) -> torch.Tensor:
     """Distances to each target cell (``targets`` [T, 2] as (x, y), all free, unique).
 
@@ -168,7 +167,7 @@ def _solve(
     un-transposes).  With ``sources`` [P, 2] and ``pair_target`` [P] (index into
     ``targets``): the distances [P] from each source to its target.
 
-    Targets stream through one batch of at most ``chunk_elements / (H*W)``
+    Targets stream through one batch of at most ``_CHUNK_ELEMENTS / (H*W)``
     columns; finished columns are dropped and the batch is refilled from the
     queue of targets that prefer the next sweep direction.
     """
@@ -177,7 +176,7 @@ def _solve(
     dev = graph.free.device
     n_targets = int(targets.shape[0])
     t_row, t_col = graph.orient(targets)
-    max_cols = max(1, (chunk_elements or _CHUNK_ELEMENTS) // plane)
+    max_cols = max(1, _CHUNK_ELEMENTS // plane)
     pairs_mode = sources is not None
     if pairs_mode:
         assert pair_target is not None
