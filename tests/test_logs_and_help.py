@@ -175,11 +175,11 @@ class _Writer:
 
 
 def test_train_tensorboard_logs_the_same_curves(tmp_path, capsys, monkeypatch):
-    import iql_torch.cli.commands as commands
+    import iql_torch.experiments as experiments
     import iql_torch.experiments.curves as curves
 
     monkeypatch.setattr(curves, "tensorboard_writer_class", lambda: _Writer)
-    monkeypatch.setattr(commands, "tensorboard_writer_class", lambda: _Writer)
+    monkeypatch.setattr(experiments, "tensorboard_writer_class", lambda: _Writer)  # where the command reads it
     _Writer.scalars = []
     out = tmp_path / "t"
     rc, o, err = run_cli(capsys, *TRAIN, "--seeds", "1", "--quiet", "--tensorboard", "--out", str(out))

@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from iql_torch.core.schema import from_keys
-from iql_torch.experiments import ReproduceSettings, dataclass_defaults, tensorboard_writer_class
+from iql_torch.experiments import ReproduceSettings, dataclass_defaults
 from iql_torch.learn import AlgoConfig
 from iql_torch.train import TrainSettings
 
@@ -178,7 +178,7 @@ def _resume_command(opts: dict, ck: Path) -> str:
 def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     from iql_torch.experiments import (
         ProgressBar, check_out_dir, copy_config_file, finish, format_table, json_clean, plural, prepare, results_dict,
-        write_atomic, write_toml,
+        tensorboard_writer_class, write_atomic, write_toml,
     )
     from iql_torch.train import Checkpoint, TrainingInterrupted, load_checkpoint, train_tabular
 

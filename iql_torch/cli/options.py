@@ -4,7 +4,8 @@ merge of defaults < config file < explicit flags.
 Every default is read from where it is defined, never written again here: the
 hyperparameters' from :class:`~iql_torch.experiments.ReproduceSettings` (which reads
 them from :data:`~iql_torch.learn.ALGOS` and :class:`~iql_torch.train.TrainSettings`),
-bench-maps' own from :func:`~iql_torch.experiments.run_bench`; ``--help`` shows them.
+bench-maps' own from :data:`~iql_torch.experiments.BENCH_DEFAULTS` (:func:`~iql_torch.experiments.run_bench`'s);
+``--help`` shows them. Nothing here imports torch: the commands import what they run.
 
 Example:
     >>> from iql_torch.train import TrainSettings
@@ -16,15 +17,14 @@ Example:
 from __future__ import annotations
 
 import argparse
-import inspect
 import re
 import sys
 
 from iql_torch.core.schema import cli_options
-from iql_torch.experiments import ReproduceSettings, dataclass_defaults, run_bench
+from iql_torch.experiments import BENCH_DEFAULTS, ReproduceSettings, dataclass_defaults
 from iql_torch.learn import AlgoConfig
 from iql_torch.train import TrainSettings
-from iql_torch.viz import learning_snapshots
+from iql_torch.viz import SNAPSHOT_EVERY
 
 from .conflicts import CONFLICTS, NEEDS, check_conflicts
 from .endpoints import robot_options
@@ -76,10 +76,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 # Defaults are read, not written: the hyperparameters' from the config dataclasses (via
-# ReproduceSettings, which reads ALGOS["cql"] and TrainSettings), bench-maps' own from run_bench.
+# ReproduceSettings, which reads ALGOS["cql"] and TrainSettings), bench-maps' own from BENCH_DEFAULTS
+# (run_bench's), render's from the viz room's defaults.
 _REP = dataclass_defaults(ReproduceSettings)
-_BENCH = {k: p.default for k, p in inspect.signature(run_bench).parameters.items()}
-_SNAP = {k: p.default for k, p in inspect.signature(learning_snapshots).parameters.items()}
+_BENCH = BENCH_DEFAULTS
 
 
 def declared_options(cls, **convs) -> list[Opt]:
@@ -191,7 +191,7 @@ def command_options(algo_cls=AlgoConfig) -> dict[str, list[Opt]]:
             metavar="FILE"),
         Opt("--envs", indices_value, (0,), "envs of the batch to draw, one panel each, at most 64 (episode and learning: one env; "
             "reproduce runs are algorithm-major: env a*seeds+i is run i of algorithm a)", metavar="I,J"),
-        Opt("--every", int_value(1), _SNAP["every"], "learning: episodes between two frames", metavar="N"),
+        Opt("--every", int_value(1), SNAPSHOT_EVERY, "learning: episodes between two frames", metavar="N"),
         Opt("--map", path_value, None, "the run's map, where the name or path it was given is not found from here",
             metavar="MAP"),
         Opt("--quiet", bool_value, False, QUIET_HELP, flag_only=True),

@@ -27,8 +27,6 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import torch
-
 from iql_torch.experiments import RESULT_KEYS, ReproduceSettings
 
 from .options import PROG
@@ -141,6 +139,8 @@ def run_from_checkpoint(path, map_spec=None) -> RunSource:
         ...
         FileNotFoundError: no checkpoint at .../none.pt
     """
+    import torch
+
     from iql_torch.experiments import prepare
     from iql_torch.train import load_checkpoint
 

@@ -28,8 +28,6 @@ import tempfile
 import warnings
 from pathlib import Path
 
-import torch
-
 __all__ = ["write_atomic", "open_regular", "load_torch_file", "FileRefused", "MAX_TORCH_FILE_BYTES"]
 
 #: the largest torch file read (checkpoints hold replay buffers: large, but not unbounded)
@@ -195,6 +193,8 @@ def load_torch_file(path, what: str = "torch file", max_bytes: int = MAX_TORCH_F
         ...
         iql_torch.core.files.FileRefused: ...evil.pt: not a checkpoint: it needs arbitrary unpickling (...), refused
     """
+    import torch  # here, not at the top: writing and opening files stays torch-free (the command line's start)
+
     with open_regular(path, what, max_bytes) as f:
         head = f.read(2)
         f.seek(0)

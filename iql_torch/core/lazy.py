@@ -25,7 +25,8 @@ def lazy_names(package: str, table: Mapping[str, "Sequence[str] | Mapping[str, s
                                                                                                list[str]]:
     """``(__getattr__, __dir__, __all__)`` for ``package``, whose module ``table[m]``'s names are read
     from ``package.m`` on first use (and then kept in the package's namespace); a mapping
-    ``{public name: the module's name}`` in place of the names renames them.
+    ``{public name: the module's name}`` in place of the names renames them, and a dotted
+    ``m`` (``"iql_torch.core.files"``) names a module outside the package.
 
     Example:
         >>> getattr_, _, _ = lazy_names("json", {"decoder": ("JSONDecodeError",)})
@@ -41,7 +42,7 @@ def lazy_names(package: str, table: Mapping[str, "Sequence[str] | Mapping[str, s
         if name not in where:
             raise AttributeError(f"module {package!r} has no attribute {name!r}")
         module, attr = where[name]
-        value = getattr(importlib.import_module(f"{package}.{module}"), attr)
+        value = getattr(importlib.import_module(module if "." in module else f"{package}.{module}"), attr)
         setattr(sys.modules[package], name, value)
         return value
 

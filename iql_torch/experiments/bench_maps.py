@@ -28,7 +28,7 @@ from iql_torch.world import GridProblem, load_scenarios, path_length, scenario_f
 from .inputs import map_spec_for_scen, resolve_map, resolve_scen
 from .outputs import environment_info
 from .run import algo_configs
-from .settings import LEARNER_OPTIONS, ReproduceSettings, dataclass_defaults, settings_record
+from .settings import BENCH_DEFAULTS, LEARNER_OPTIONS, ReproduceSettings, dataclass_defaults, settings_record
 
 _DEFAULTS = dataclass_defaults(ReproduceSettings)  # the run options (reward, device, backend, capture) as reproduce's
 
@@ -71,9 +71,9 @@ def resolve_bench_inputs(map_spec=None, scen=None):
 def run_bench(
     map_spec=None,
     scen=None,
-    rows: int = 10,
-    algo: str = "iql",
-    seed: int = 0,
+    rows: int = BENCH_DEFAULTS["rows"],
+    algo: str = BENCH_DEFAULTS["algo"],
+    seed: int = BENCH_DEFAULTS["seed"],
     *,
     learner: "AlgoConfig | None" = None,
     train: "TrainSettings | None" = None,
@@ -83,7 +83,7 @@ def run_bench(
     backend: str = _DEFAULTS["backend"],
     capture: str = _DEFAULTS["capture"],
     progress: "Callable[[float, str], None] | None" = None,
-    strict: bool = False,
+    strict: bool = BENCH_DEFAULTS["strict"],
     keep_paths: bool = False,
     first_row: int = 0,
     overrides: "dict | None" = None,

@@ -28,7 +28,10 @@ from iql_torch.learn import ABLATIONS, ALGOS, AlgoConfig
 from iql_torch.train import BACKENDS, CAPTURES, TrainSettings, capture_kwargs
 
 __all__ = ["PAPER_TABLE1", "DEFAULT_ALPHA", "MAIN_ALGOS", "LEARNER_OPTIONS", "RESULT_KEYS", "ReproduceSettings",
-           "dataclass_defaults", "settings_record"]
+           "dataclass_defaults", "settings_record", "BENCH_DEFAULTS"]
+
+#: bench-maps' own defaults: :func:`~iql_torch.experiments.run_bench`'s ``rows``, ``algo``, ``seed`` and ``strict``
+BENCH_DEFAULTS = {"rows": 10, "algo": "iql", "seed": 0, "strict": False}
 
 #: the paper's Table I (its own 25x25 map, Python 3.6, one run after another)
 PAPER_TABLE1 = {

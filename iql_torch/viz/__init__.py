@@ -10,13 +10,17 @@ Modules, lowest first:
   :func:`save_figure` (PNG or SVG);
 * ``animate`` -- :func:`episode_gif`, :func:`learning_snapshots`, :func:`learning_gif`,
   :func:`save_gif`, :func:`visit_counts`;
-* ``world`` -- :func:`world_path_figure`: paths in metres over a map with a resolution (a ROS map).
+* ``world`` -- :func:`world_path_figure`: paths in metres over a map with a resolution (a ROS map);
+* ``defaults`` -- :data:`SNAPSHOT_EVERY` (torch-free, for the command line).
+
+Each name is loaded on first use.
 
 The room sits above ``train`` (it re-runs one env for the learning snapshots) and below
 ``rl``: a TorchRL module is drawn through a callable, so TorchRL is never imported here.
 
 Example:
     >>> import torch
+    >>> from iql_torch.viz import greedy_actions, heatmap_figure, state_values
     >>> from iql_torch.train import TorchLoop, TrainSettings
     >>> from iql_torch.world import GridProblem
     >>> p = GridProblem.build(torch.zeros(4, 4, dtype=torch.bool), starts=(0, 0), goals=(3, 3))
@@ -26,16 +30,13 @@ Example:
     >>> fig = heatmap_figure(r, p)
 """
 
-from .animate import Snapshot, episode_gif, learning_gif, learning_snapshots, save_gif, visit_counts
-from .figures import (
-    PANEL_INCHES, arrows_figure, env_endpoints, heatmap_figure, new_figure, optimal_path, path_figure, save_figure,
-    visits_figure,
-)
-from .values import action_values, env_list, greedy_actions, state_values
-from .world import world_path_figure
+from iql_torch.core.lazy import lazy_names
 
-__all__ = [
-    "action_values", "state_values", "greedy_actions", "env_list", "new_figure", "save_figure", "heatmap_figure",
-    "arrows_figure", "visits_figure", "path_figure", "env_endpoints", "optimal_path", "PANEL_INCHES",
-    "episode_gif", "learning_snapshots", "learning_gif", "save_gif", "visit_counts", "Snapshot", "world_path_figure",
-]
+__getattr__, __dir__, __all__ = lazy_names(__name__, {
+    "defaults": ("SNAPSHOT_EVERY",),
+    "animate": ("Snapshot", "episode_gif", "learning_gif", "learning_snapshots", "save_gif", "visit_counts"),
+    "figures": ("PANEL_INCHES", "arrows_figure", "env_endpoints", "heatmap_figure", "new_figure", "optimal_path",
+        "path_figure", "save_figure", "visits_figure"),
+    "values": ("action_values", "env_list", "greedy_actions", "state_values"),
+    "world": ("world_path_figure",),
+})

@@ -36,6 +36,7 @@ from iql_torch.train import TorchLoop, NativeLoop, TrainSettings, per_env_seeds,
 from iql_torch.core.files import write_atomic
 from iql_torch.world import AGENT, GridProblem
 
+from .defaults import SNAPSHOT_EVERY
 from .figures import PANEL_INCHES, make_parent, rgb_fraction, frame_axes, greedy_or_none, draw_endpoints, env_endpoints, new_figure
 from .values import action_values, env_list, state_values
 
@@ -209,7 +210,7 @@ class Snapshot:
 
 
 def learning_snapshots(problem: GridProblem, algos, settings: TrainSettings | None = None, seed=0, env: int = 0,
-                       every: int = 50, backend: str = "auto") -> list[Snapshot]:
+                       every: int = SNAPSHOT_EVERY, backend: str = "auto") -> list[Snapshot]:
     """Q-tables of env ``env`` after 0, N, 2N, ... episodes and at its end (``every`` = N).
 
     Trains env ``env`` of the batch alone, again, with its own config and seed (``algos``
