@@ -293,7 +293,7 @@ def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig
 
 
 def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, *, seed=0,
-                  rules: HeuristicRules | None = None, max_batches: int | None = None,
+                  rules: HeuristicRules | None = None,
                   progress: Callable[[float, str], None] | None = None, progress_every: int = 250,
                   q_module: TabularQ | None = None) -> TrainResult:
     """Train a Q-table with a TorchRL ``Collector`` until every env has finished.
@@ -343,7 +343,7 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
     try:
         for i, td in enumerate(collector):
             pipe.learner.update(td)
-            if bool(tracker.finished.all()) or (max_batches is not None and i + 1 >= max_batches):
+            if bool(tracker.finished.all()):
                 break
             if deadline.over():
                 cut = True
