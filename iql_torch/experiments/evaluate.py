@@ -253,9 +253,9 @@ def _gap(octile: float, optimum: float) -> float:
     return float(path_gaps([octile], [0], [optimum])[1][0])
 
 
-def tabular_yardstick(obstacles, starts, goals, optimum, *, episodes: int = 3000, seed: int = 0, algo: str = "iql",
+def tabular_yardstick(obstacles, starts, goals, optimum, *, episodes: int = 3000, seed: int = 0,
                       reward="octile", max_steps=None, n_actions: int = 8, corner_cutting: bool = False) -> list[dict]:
-    """A tabular learner trained on each row's own map, start and goal: its greedy path vs ``optimum``.
+    """Tabular IQL trained on each row's own map, start and goal: its greedy path vs ``optimum``.
 
     All rows train as one batch (:func:`~iql_torch.train.train_tabular`, row i seeded
     ``seed + i``, the reproduction's hyperparameters); ``obstacles`` bool [N, H, W],
@@ -271,7 +271,7 @@ def tabular_yardstick(obstacles, starts, goals, optimum, *, episodes: int = 3000
     problem = GridProblem.build(obstacles, starts=[tuple(s) for s in starts], goals=[tuple(g) for g in goals],
                                 reward=reward, max_steps=max_steps, n_actions=n_actions, corner_cutting=corner_cutting)
     n = problem.batch
-    res = train_tabular(problem, algo_configs([algo] * n), TrainSettings(max_episodes=episodes),
+    res = train_tabular(problem, algo_configs(["iql"] * n), TrainSettings(max_episodes=episodes),
                         seed=[seed + i for i in range(n)])
     g, m = res.greedy, res.metrics
     out = []
@@ -285,8 +285,7 @@ def tabular_yardstick(obstacles, starts, goals, optimum, *, episodes: int = 3000
 
 @torch.no_grad()
 def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *, max_steps: int | None = None,
-                    reward="octile", device=None, value_key="action_value", tabular_episodes: int | None = None,
-                    tabular_algo: str = "iql") -> dict:
+                    reward="octile", device=None, value_key="action_value", tabular_episodes: int | None = None) -> dict:
     """One greedy episode per env on a map pool; per-row and overall numbers against the planner.
 
     Args:
@@ -301,7 +300,7 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
             row ``seed + b``).
         episodes: the number of envs, one episode each (env b seeded ``seed + b``).
         max_steps, reward, device: the env's (``max_steps`` default ``4 * H * W``).
-        tabular_episodes: also train a tabular ``tabular_algo`` on each row's own map for
+        tabular_episodes: also train a tabular IQL on each row's own map for
             up to this many episodes (:func:`tabular_yardstick`) and report it beside the
             policy (``rows[i]["tabular"]``, ``overall["tabular"]``); None: skip.
 
@@ -396,7 +395,7 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
         })
     if tabular_episodes is not None:
         tab = tabular_yardstick(obstacles, [r["start"] for r in rows], [r["goal"] for r in rows],
-                                [r["optimum"] for r in rows], episodes=tabular_episodes, seed=seed, algo=tabular_algo,
+                                [r["optimum"] for r in rows], episodes=tabular_episodes, seed=seed,
                                 reward=reward, max_steps=cap, n_actions=p.n_actions, corner_cutting=cc)
         for r, t in zip(rows, tab):
             r["tabular"] = t
@@ -411,7 +410,7 @@ def evaluate_policy(policy, pool, episodes: int | None = None, seed: int = 0, *,
     }
     if tabular_episodes is not None:
         t_ok = [r["tabular"] for r in rows if r["tabular"]["reached"]]
-        overall["tabular"] = {"algo": tabular_algo, "max_episodes": tabular_episodes, "successes": len(t_ok),
+        overall["tabular"] = {"algo": "iql", "max_episodes": tabular_episodes, "successes": len(t_ok),
                               "success_rate": len(t_ok) / B,
                               "mean_gap": sum(t["gap"] for t in t_ok) / len(t_ok) if t_ok else None}
     return {

@@ -143,7 +143,7 @@ def _moving_average(v, w: int):
     return (c[hi] - c[lo]) / (hi - lo)
 
 
-def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 0, smooth: int | None = None,
+def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 0,
                references: Sequence[str] = ()) -> Path:
     """Figs. 3-5: steps per episode for each algorithm: mean and 10-90 percentile band over
     runs, one run's raw curve, and how many runs are still learning.
@@ -152,7 +152,7 @@ def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 
     titled "reference"), all on the same episode axis; the legend sits above the panels. A run
     that converged stops (the paper's stop rule), so it contributes only up to its last
     episode; late in training the mean and band are over the runs still learning. The mean
-    and band are smoothed over ``smooth`` episodes (default: 1/150 of the longest run); the
+    and band are smoothed over 1/150 of the longest run; the
     one-run curve is raw, as in the paper's figures. Returns the PNG's path.
 
     Example:
@@ -163,11 +163,11 @@ def plot_steps(rep: Reproduction, path, algos: Sequence[str], seed_index: int = 
         >>> png.name, png.stat().st_size > 0
         ('steps.png', True)
     """
-    fig = steps_figure(rep, algos, seed_index, smooth, references)
+    fig = steps_figure(rep, algos, seed_index, references)
     return _save_png(fig, path)
 
 
-def steps_figure(rep: Reproduction, algos: Sequence[str], seed_index: int = 0, smooth: int | None = None,
+def steps_figure(rep: Reproduction, algos: Sequence[str], seed_index: int = 0,
                  references: Sequence[str] = ()):
     """The matplotlib ``Figure`` that :func:`plot_steps` saves (to inspect or save otherwise).
 
@@ -196,7 +196,7 @@ def steps_figure(rep: Reproduction, algos: Sequence[str], seed_index: int = 0, s
     seed_index = min(max(0, seed_index), n - 1)
     rows = [np.arange(names.index(a) * n, (names.index(a) + 1) * n) for a, _ in panels]
     e_all = max(1, max(int(eps[idx].max()) for idx in rows))  # one episode axis for every panel
-    w = smooth if smooth is not None else max(1, e_all // 150)
+    w = max(1, e_all // 150)
     per = 2.5 if len(panels) <= 3 else 2.0
     fig = new_figure(7.0, per * len(panels) + 1.2, layout=None)
     axes = []

@@ -166,7 +166,7 @@ def copy_config_file(out_dir, name: str, content: bytes) -> Path:
 
 
 def write_outputs(rep: Reproduction, out_dir, *, config: dict | None = None, figures: bool = True,
-                  fig_seed_index: int = 0, config_file: "tuple[str, bytes] | None" = None) -> list[Path]:
+                  config_file: "tuple[str, bytes] | None" = None) -> list[Path]:
     """Write tables, ``results.json``, ``config.toml``, ``history.npz`` and figures into ``out_dir``.
 
     ``config`` is the effective configuration to save (default: the settings).
@@ -221,13 +221,12 @@ def write_outputs(rep: Reproduction, out_dir, *, config: dict | None = None, fig
         write_atomic(out / "history.npz", buf.getvalue())
         written.append(out / "history.npz")
     if figures:
-        written.append(plot_paths(rep, out / "fig2_paths.png", seed_index=fig_seed_index))
+        written.append(plot_paths(rep, out / "fig2_paths.png"))
         main = [a for a in rep.settings.algo_names() if a not in ABLATIONS]
-        written.append(plot_steps(rep, out / "fig3_5_steps.png", main, seed_index=fig_seed_index))
+        written.append(plot_steps(rep, out / "fig3_5_steps.png", main))
         abl = [a for a in rep.settings.algo_names() if a in ABLATIONS]
         if abl:
             refs = [a for a in ("iql", "cql") if a in main]  # reference panels above the ablations
-            written.append(plot_steps(rep, out / "fig_ablations_steps.png", abl, seed_index=fig_seed_index,
-                                      references=refs))
-        written += plot_policies(rep, out, seed_index=fig_seed_index)  # value heatmap and greedy arrows
+            written.append(plot_steps(rep, out / "fig_ablations_steps.png", abl, references=refs))
+        written += plot_policies(rep, out)  # value heatmap and greedy arrows
     return written
