@@ -23,7 +23,7 @@ from tensordict import TensorDict, TensorDictBase
 __all__ = ["episode_bounds", "split_chains", "pad_chains"]
 
 
-def episode_bounds(chains: TensorDictBase, episode_key="episode_id", step_key="chain_step"):
+def episode_bounds(chains: TensorDictBase):
     """``(starts, lengths)``, int64 [E]: where each episode of ``chains`` begins and its length.
 
     Raises ``ValueError`` when ``chains`` is not 1-D, lacks a key, or an episode's
@@ -37,11 +37,11 @@ def episode_bounds(chains: TensorDictBase, episode_key="episode_id", step_key="c
     """
     if chains.batch_dims != 1:
         raise ValueError(f"chains must be a TensorDict of batch size [N], got {tuple(chains.batch_size)}")
-    for k in (episode_key, step_key):
+    for k in ("episode_id", "chain_step"):
         if k not in chains.keys(True):
             raise ValueError(f"chains lacks the key {k!r} (the chains layout has 'episode_id', 'env_index', 'chain_step')")
-    ep = chains.get(episode_key).reshape(-1)
-    step = chains.get(step_key).reshape(-1).long()
+    ep = chains.get("episode_id").reshape(-1)
+    step = chains.get("chain_step").reshape(-1).long()
     n = ep.shape[0]
     if n == 0:
         z = torch.zeros(0, dtype=torch.long, device=ep.device)
@@ -53,10 +53,10 @@ def episode_bounds(chains: TensorDictBase, episode_key="episode_id", step_key="c
     expected = torch.arange(n, device=ep.device) - starts.repeat_interleave(lengths)
     if not torch.equal(step, expected):
         bad = int((step != expected).nonzero()[0, 0])
-        raise ValueError(f"chains: {step_key!r} is {int(step[bad])} at row {bad} (episode {int(ep[bad])}), expected "
+        raise ValueError(f"chains: 'chain_step' is {int(step[bad])} at row {bad} (episode {int(ep[bad])}), expected "
                          f"{int(expected[bad])}: episodes must be contiguous, in time order, starting at step 0")
     if torch.unique(ep[starts]).numel() != starts.numel():
-        raise ValueError(f"chains: an {episode_key!r} occurs in two separate groups (episodes must be contiguous)")
+        raise ValueError("chains: an 'episode_id' occurs in two separate groups (episodes must be contiguous)")
     return starts, lengths
 
 
@@ -73,7 +73,7 @@ def split_chains(chains: TensorDictBase) -> list[TensorDictBase]:
     return list(chains.split(lengths.tolist(), 0)) if lengths.numel() else []
 
 
-def pad_chains(chains: TensorDictBase, length: int | None = None, mask_key="mask") -> TensorDictBase:
+def pad_chains(chains: TensorDictBase, length: int | None = None) -> TensorDictBase:
     """The episodes of ``chains`` as a TensorDict [E, L] padded with zeros, plus bool ``mask`` [E, L].
 
     ``L`` is the longest episode, or ``length`` if given (an error if an episode is longer).
@@ -87,8 +87,8 @@ def pad_chains(chains: TensorDictBase, length: int | None = None, mask_key="mask
         >>> p.batch_size, p["r"].tolist()
         (torch.Size([2, 3]), [[1.0, 0.0, 0.0], [2.0, 3.0, 0.0]])
     """
-    if mask_key in chains.keys():
-        raise ValueError(f"chains already has a key {mask_key!r}; pass another mask_key")
+    if "mask" in chains.keys():
+        raise ValueError("chains already has a key 'mask'")
     starts, lengths = episode_bounds(chains)
     longest = int(lengths.max()) if lengths.numel() else 0
     if length is None:
@@ -104,5 +104,5 @@ def pad_chains(chains: TensorDictBase, length: int | None = None, mask_key="mask
         idx = torch.where(mask, starts.unsqueeze(1) + pos, 0)
         out = chains[idx].apply(lambda x: torch.where(mask.view(mask.shape + (1,) * (x.dim() - 2)), x,
                                                       torch.zeros((), dtype=x.dtype, device=x.device)))
-    out.set(mask_key, mask)
+    out.set("mask", mask)
     return out
