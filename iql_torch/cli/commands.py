@@ -111,11 +111,11 @@ def _print_path(rep, index: int, print_map: bool = False) -> None:
 
 # ----------------------------------------------------------------------------- commands
 def _cmd_reproduce(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    settings = _settings(opts)  # bad settings are one error line before torch loads
     from iql_torch.experiments import ProgressBar, check_out_dir, format_table, plural, run_reproduction, write_outputs
 
     check_out_dir(opts["out"], "--out")  # before any training
     _threads(opts)
-    settings = _settings(opts)
     bar = ProgressBar("reproduce", quiet=opts["quiet"])
     rep = run_reproduction(settings, progress=bar)
     bar.close()
@@ -176,6 +176,7 @@ def _resume_command(opts: dict, ck: Path) -> str:
 
 
 def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    _settings(opts, algos=(opts["algo"],), ablations=False)  # a bad algorithm is one error line before torch loads
     from iql_torch.experiments import (
         ProgressBar, check_out_dir, copy_config_file, finish, format_table, json_clean, plural, prepare, results_dict,
         tensorboard_writer_class, write_atomic, write_toml,
@@ -336,17 +337,17 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
 
 # --- evaluate (additive block) ---
 def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
-    from iql_torch.experiments import (
-        check_out_file, evaluate_policy, format_evaluation, load_policy, scenario_pool,
-    )
-    from iql_torch.world import parse_pool
-
     if opts["checkpoint"] is None:
         raise ValueError("evaluate needs --checkpoint FILE")
     if opts["pool"] is not None and (opts["map"] is not None or opts["scen"] is not None or opts["rows"] is not None):
         raise ValueError("give either --pool SPEC or --map/--scen [--rows], not both")
     if opts["pool"] is None and opts["map"] is None and opts["scen"] is None:
         raise ValueError("give --pool SPEC, or --map MAP and/or --scen FILE")
+    from iql_torch.experiments import (
+        check_out_file, evaluate_policy, format_evaluation, load_policy, scenario_pool,
+    )
+    from iql_torch.world import parse_pool
+
     if opts["json"]:
         check_out_file(opts["json"], "--json")
     policy = load_policy(opts["checkpoint"], device=opts["device"])
@@ -374,10 +375,10 @@ def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) ->
 # ----------------------------------------------------------------------------- sweep (additive block)
 def _cmd_sweep(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     """Run a sweep file's missing shards; the summary on stdout, failed shards on stderr (exit 1 if any)."""
-    from iql_torch.experiments import ProgressBar, default_ray, format_sweep_summary, load_sweep, plural, run_sweep
-
     if opts.get("config") is None:
         raise ValueError("sweep needs its sweep file: iql-torch sweep --config SWEEP.toml (see docs/sweeps.md)")
+    from iql_torch.experiments import ProgressBar, default_ray, format_sweep_summary, load_sweep, plural, run_sweep
+
     spec = load_sweep(opts["config"])  # a bad file fails here, naming the key
     if opts["ray"] is None:  # no --ray: a local Ray where it imports, else in-process (--workers asks for Ray)
         where, note = ("local", None) if opts["workers"] is not None else default_ray()

@@ -186,10 +186,10 @@ def pool_value(v):
     """A map pool spec (``--pool``): ``random:HxW:DENSITY`` is checked here, a folder or files when read."""
     v = path_value(v)
     if v.startswith("random:"):
-        from iql_torch.world import parse_pool
+        from iql_torch.world import random_pool_spec
 
         try:
-            parse_pool(v)
+            random_pool_spec(v)
         except ValueError as e:
             raise argparse.ArgumentTypeError(str(e)) from None
     return v

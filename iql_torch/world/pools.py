@@ -45,11 +45,11 @@ from typing import NamedTuple
 
 import torch
 
-from iql_torch.core.numeric import ascii_float, ascii_int
 from iql_torch.core.rng import Lane, uniform
 
 from .gridmap import GridMap
 from .loading import load_map
+from .pool_spec import random_pool_spec
 from .pairs import check_pairs, drawable_cells, move_labels, parse_pairs, pick_index
 from .scenarios import load_scenarios
 from .shipped import scenario_file_beside
@@ -368,23 +368,6 @@ def parse_pool(spec, *, n_actions: int = 8, corner_cutting: bool = False, pad: b
         raise TypeError(f"pool spec must be a string, a path or a list of .map paths, got {type(spec).__name__}")
     spec = os.fspath(spec)
     if spec.startswith("random:"):
-        bad = ValueError(f"pool spec {spec!r}: expected random:HxW:DENSITY (e.g. random:16x16:0.2), with H, W integers "
-                         f">= 1 and DENSITY in [0, 1)")
-        parts = spec.split(":")
-        if len(parts) != 3 or parts[1].count("x") != 1:
-            raise bad
-        h, w = parts[1].split("x")
-        try:
-            height, width, density = ascii_int(h), ascii_int(w), ascii_float(parts[2])
-        except ValueError:
-            raise bad from None
-        if height < 1 or width < 1 or not 0.0 <= density < 1.0:
-            raise bad
-        pool = RandomMapPool(height, width, density, n_actions, corner_cutting, **kwargs)
-        pairs = (height * (width - 1) + width * (height - 1)) * (1.0 - density) ** 2
-        if pairs < 1.0:  # then most draws have no start and goal; at >= 1, 16 failed draws in a row are ~1e-7
-            raise ValueError(f"pool spec {spec!r}: at density {density:g} a {height}x{width} map has {pairs:.2g} pairs "
-                             f"of free neighbour cells on average, too few to draw a start and a goal; lower the "
-                             f"density")
-        return pool
+        height, width, density = random_pool_spec(spec)
+        return RandomMapPool(height, width, density, n_actions, corner_cutting, **kwargs)
     return MapFilePool.from_files(_map_files(spec), n_actions=n_actions, corner_cutting=corner_cutting, pad=pad, **kwargs)
