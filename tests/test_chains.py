@@ -125,7 +125,7 @@ def test_partial_chains_survive_a_checkpoint_and_pickling():
 
 def test_backtracking_in_a_transformed_env_says_where_it_goes():
     env = GridWorldEnv(MAZE, starts=(0, 0), goals=(5, 4), batch_size=[2])
-    with pytest.raises(TypeError, match="no longer an env transform.*chains = backtracking"):
+    with pytest.raises(TypeError, match="not an env transform.*chains = backtracking"):
         TransformedEnv(env, Backtracking(2, capacity=10))
 
 

@@ -76,8 +76,7 @@ class Backtracking(Transform):
     Args:
         batch: the number of envs B (the product of the leading dims of what is collected:
             ``[B]``, ``[B, T]``, or ``[W, B_w, T]`` from a ``MultiSyncCollector`` of W
-            workers, env index ``w * B_w + b``). A bool tensor [B] here is taken as
-            ``record`` (the old ``Backtracking(record, capacity)`` form).
+            workers, env index ``w * B_w + b``).
         capacity: the longest episode (the env's step cap, ``int(env.problem.max_steps.max())``).
         record: bool [B], the envs whose episodes are kept (default: all).
         in_keys: the keys read, for the roles :attr:`IN_ROLES` = ``("done", "learning")``
@@ -115,12 +114,8 @@ class Backtracking(Transform):
     IN_ROLES = ("done", "learning")
     OUT_ROLES = ("episode_id", "env_index", "chain_step")
 
-    def __init__(self, batch: "int | torch.Tensor", capacity: int, record: torch.Tensor | None = None, *,
+    def __init__(self, batch: int, capacity: int, record: torch.Tensor | None = None, *,
                  in_keys=None, out_keys=None, device=None, traj_key=("collector", "traj_ids")):
-        if isinstance(batch, torch.Tensor):  # Backtracking(record, capacity)
-            if record is not None:
-                raise ValueError("Backtracking: give record once (batch=B, record=mask)")
-            record, batch = batch, batch.shape[0]
         if int(capacity) < 1:
             raise ValueError(f"Backtracking: capacity must be >= 1, got {capacity}")
         ins = resolve_keys(self.IN_ROLES, in_keys, "Backtracking in_keys")
@@ -143,10 +138,10 @@ class Backtracking(Transform):
                              persistent=False)
         self.buffer: TensorDictBase | None = None  # [B, capacity + 1] on first use (column capacity: scratch)
 
-    # ------------------------------------------------------------------ no env transform
+    # ------------------------------------------------------------------ not an env transform
     def set_container(self, container) -> None:
         raise TypeError(
-            "Backtracking is no longer an env transform: leave it out of the TransformedEnv and apply it "
+            "Backtracking is not an env transform: leave it out of the TransformedEnv and apply it "
             "to what the collector yields (chains = backtracking(td)), in the main process"
         )
 
