@@ -5,7 +5,9 @@ own room and the rooms below it (``gym`` is one module, the optional Gymnasium d
 Across rooms it goes through the room's package (its public names), except ``core``, whose
 submodules are its API. No import cycles, counting the
 imports inside functions too. The core, world, learn and train rooms import torch (and
-numpy) alone: TorchRL stays in ``rl``. Sizes: at most ~400 lines of code a module and ~80 a
+numpy) alone: TorchRL stays in ``rl``; the modules that declare settings and choices
+(:data:`TORCH_FREE`) and the command line's import no torch, and the room packages load
+their names on first use. Sizes: at most ~400 lines of code a module and ~80 a
 function (docstrings, comments and blank lines not counted); split by concept.
 """
 
@@ -170,12 +172,37 @@ def test_torch_only_rooms_do_not_import_torchrl_or_tensordict():
         "import iql_torch.core.rng, iql_torch.core.grid, iql_torch.core.explore, iql_torch.core.td\n"
         "import iql_torch.core.backtrack, iql_torch.core.tracking\n"
         "import iql_torch.world, iql_torch.learn, iql_torch.train, iql_torch.train.native, iql_torch.viz\n"
+        "for room in (iql_torch.world, iql_torch.learn, iql_torch.train, iql_torch.viz):\n"
+        "    [getattr(room, name) for name in room.__all__]  # every name, loaded on first use\n"
         "from iql_torch import TorchLoop, GridProblem, load_shipped\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('torchrl', 'tensordict'))\n"
         "print(','.join(bad))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "", f"torch-only modules pulled in: {out.stdout.strip()}"
+
+
+#: the modules that declare settings, defaults and choices: the command line builds its options from them
+TORCH_FREE = ["iql_torch.core.choices", "iql_torch.core.lazy", "iql_torch.core.schema", "iql_torch.core.numeric",
+              "iql_torch.core.files", "iql_torch.world.pool_spec", "iql_torch.learn.algos", "iql_torch.train.settings",
+              "iql_torch.train.neural_parts", "iql_torch.train.neural_settings", "iql_torch.viz.defaults",
+              "iql_torch.experiments.settings", "iql_torch.experiments.configfile", "iql_torch.cli.options",
+              "iql_torch.cli.commands", "iql_torch.cli.main"]
+
+
+def test_the_settings_modules_and_the_command_line_import_no_torch():
+    code = (
+        "import importlib, sys\n"
+        f"for name in {TORCH_FREE!r}:\n"
+        "    importlib.import_module(name)\n"
+        "from iql_torch.learn import ALGOS, AlgoConfig\n"
+        "from iql_torch.train import BACKENDS, NeuralSettings, TrainSettings\n"
+        "from iql_torch.experiments import ReproduceSettings\n"
+        "ReproduceSettings(), NeuralSettings(), ALGOS['iql'].replace(alpha=0.5)\n"
+        "print(','.join(sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'numpy', 'torchrl', 'ray'})))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "", f"torch-free modules pulled in: {out.stdout.strip()}"
 
 
 def test_the_shell_does_use_torchrl():
