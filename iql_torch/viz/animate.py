@@ -43,10 +43,10 @@ from .values import action_values, env_list, state_values
 __all__ = ["save_gif", "visit_counts", "episode_gif", "learning_snapshots", "learning_gif", "Snapshot"]
 
 
-def save_gif(frames, path, fps: float = 4.0, hold_last: float = 1.0) -> Path:
+def save_gif(frames, path, fps: float = 4.0) -> Path:
     """Write RGB frames (``uint8 [H, W, 3]`` each, all one size) as a looping GIF; returns the path.
 
-    Every frame lasts ``1 / fps`` s, the last one ``hold_last`` s more.
+    Every frame lasts ``1 / fps`` s, the last one 1 s more.
 
     Example:
         >>> import tempfile
@@ -72,7 +72,7 @@ def save_gif(frames, path, fps: float = 4.0, hold_last: float = 1.0) -> Path:
         raise ValueError(f"save_gif: fps must be > 0, got {fps}")
     ms = max(20, int(round(1000 / fps)))
     durations = [ms] * len(frames)
-    durations[-1] += int(round(1000 * max(0.0, hold_last)))
+    durations[-1] += 1000
     images = [Image.fromarray(f) for f in frames]
     make_parent(path)
     buf = io.BytesIO()

@@ -29,8 +29,7 @@ __all__ = ["world_path_figure", "PATH_STYLES"]
 PATH_STYLES = {"optimal": "tab:green", "learned": "tab:orange"}
 
 
-def world_path_figure(grid_map, paths: Mapping[str, Sequence[tuple[float, float]]], *, background=None,
-                      title: str | None = None, inches: float = 6.0):
+def world_path_figure(grid_map, paths: Mapping[str, Sequence[tuple[float, float]]], *, background=None):
     """A figure of ``paths`` (``{name: [(x, y), ...]}``, metres) over ``grid_map``.
 
     Blocked cells are dark grey, free cells white; with ``background`` (the map before
@@ -52,7 +51,7 @@ def world_path_figure(grid_map, paths: Mapping[str, Sequence[tuple[float, float]
         raise ValueError(f"world_path_figure needs a map with a resolution in metres; map {grid_map.name!r} has none")
     w_m, h_m = grid_map.width * grid_map.resolution, grid_map.height * grid_map.resolution
     aspect = h_m / w_m if w_m else 1.0
-    fig = new_figure(inches, max(2.0, min(3 * inches, inches * aspect + 0.8)))
+    fig = new_figure(6.0, max(2.0, min(18.0, 6.0 * aspect + 0.8)))
     ax = fig.add_subplot(1, 1, 1)
     ox, oy, yaw = grid_map.origin
     frame = Affine2D().rotate(yaw).translate(ox, oy) + ax.transData
@@ -87,7 +86,7 @@ def world_path_figure(grid_map, paths: Mapping[str, Sequence[tuple[float, float]
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(title or f"{grid_map.name}: {grid_map.width}x{grid_map.height} cells of {grid_map.resolution:g} m",
+    ax.set_title(f"{grid_map.name}: {grid_map.width}x{grid_map.height} cells of {grid_map.resolution:g} m",
                  fontsize=10)
     if any(len(p) for p in paths.values()):
         ax.legend(loc="best", fontsize=8)
