@@ -287,10 +287,9 @@ class MapFilePool:
         return cls(obstacles, all_rows, tuple(m.name for m in maps), n_actions, corner_cutting, pick)
 
     @classmethod
-    def from_files(cls, paths, *, scens=None, max_rows: int | None = None, **kwargs) -> "MapFilePool":
-        """A pool from ``.map`` files and their ``.scen`` files (``scens``: one per map;
-        default the scenario file beside each map). ``max_rows``: the first rows of each
-        file only. Other keywords: :meth:`from_maps`'.
+    def from_files(cls, paths, *, max_rows: int | None = None, **kwargs) -> "MapFilePool":
+        """A pool from ``.map`` files and the ``.scen`` file beside each. ``max_rows``: the
+        first rows of each file only. Other keywords: :meth:`from_maps`'.
 
         Raises a ``FileNotFoundError`` naming a map without a scenario file beside it.
 
@@ -301,14 +300,12 @@ class MapFilePool:
             (('empty-8-8',), torch.Size([5, 3]))
         """
         paths = [Path(p) for p in paths]
-        if scens is not None and len(scens) != len(paths):
-            raise ValueError(f"{len(paths)} map files but {len(scens)} scenario files (one per map)")
         maps, rows = [], []
-        for i, p in enumerate(paths):
+        for p in paths:
             m = load_map(p)
-            scen = Path(scens[i]) if scens is not None else scenario_file_beside(p)
+            scen = scenario_file_beside(p)
             if scen is None:
-                raise FileNotFoundError(f"map file {p}: no .scen file beside it (give the scenario files)")
+                raise FileNotFoundError(f"map file {p}: no .scen file beside it")
             sc = [s for s in load_scenarios(scen, m) if s.start != s.goal]  # a start-at-goal row is no problem
             maps.append(m)
             rows.append(sc if max_rows is None else sc[:max_rows])
