@@ -67,7 +67,7 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE.parent / "results"  # ignored by git: new records land there
 sys.path.insert(0, str(HERE))
 
-from iql_torch.experiments.atomic import record_target  # noqa: E402
+from iql_torch.experiments.targets import record_target  # noqa: E402
 from iql_torch.experiments.plain_loop import run_plain  # noqa: E402
 from iql_torch.world import load_shipped  # noqa: E402
 from iql_torch.world import GridProblem  # noqa: E402
@@ -475,7 +475,7 @@ def machine() -> dict:
 
 
 def json_target(arg: str | None) -> Path | None:
-    """Where ``--json`` writes (:func:`iql_torch.experiments.atomic.record_target` under ``RESULTS``);
+    """Where ``--json`` writes (:func:`iql_torch.experiments.targets.record_target` under ``RESULTS``);
     a measurement record is never overwritten: the command stops before measuring."""
     try:
         return record_target(arg, results=RESULTS)

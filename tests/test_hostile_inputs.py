@@ -20,9 +20,9 @@ import torch
 torch.set_num_threads(1)
 
 import iql_torch.experiments as experiments  # noqa: E402
+from iql_torch.core.files import write_atomic  # noqa: E402
 from iql_torch.train import TrainSettings, native  # noqa: E402
 from iql_torch.cli import main  # noqa: E402
-from iql_torch.experiments import atomic  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -574,12 +574,12 @@ def test_atomic_writes_keep_links_and_never_replace_a_device(tmp_path):
     real.write_text("old")
     link = tmp_path / "link.json"
     link.symlink_to(real)
-    atomic.write_atomic(link, "new")
+    write_atomic(link, "new")
     assert link.is_symlink() and real.read_text() == "new"
-    atomic.write_atomic("/dev/null", "x")  # written in place: /dev/null stays a device
+    write_atomic("/dev/null", "x")  # written in place: /dev/null stays a device
     assert Path("/dev/null").is_char_device()
     with pytest.raises(IsADirectoryError, match="cannot write .*: is a folder"):
-        atomic.write_atomic(tmp_path, "x")
+        write_atomic(tmp_path, "x")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["link.json", "real.json"]
 
 

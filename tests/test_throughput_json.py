@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from iql_torch.experiments.atomic import record_target
+from iql_torch.experiments.targets import record_target
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORD = ROOT / "benchmarks" / "results" / "cpu-2core.json"  # tracked: the record docs/performance.md shows

@@ -2,7 +2,7 @@
 
 Modules, lowest first:
 
-* ``atomic`` -- output targets checked before a run;
+* ``targets`` -- output targets checked before a run;
 * ``settings`` -- :class:`ReproduceSettings`, the paper's Table I, where the defaults come from;
 * ``inputs`` -- the map, its scenarios, start and goal, and the planner's optimum;
 * ``records`` -- per-run records and per-algorithm summaries of a trained batch;
@@ -38,7 +38,7 @@ from iql_torch.core.lazy import lazy_names
 
 __getattr__, __dir__, __all__ = lazy_names(__name__, {
     "iql_torch.core.files": ("write_atomic",),
-    "atomic": ("check_out_dir", "check_out_file"),
+    "targets": ("check_out_dir", "check_out_file"),
     "bench_maps": ("format_bench", "resolve_bench_inputs", "run_bench", "scenario_warnings"),
     "bench_multi": ("expand_maps", "format_bench_maps", "run_bench_maps"),
     "curves": ("CURVE_COLUMNS", "curve_rows", "curves_csv_text", "tensorboard_writer_class", "write_curves_csv",

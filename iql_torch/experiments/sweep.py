@@ -35,7 +35,7 @@ from iql_torch.learn import AlgoConfig
 from iql_torch.core.files import write_atomic
 from iql_torch.train import TrainSettings
 
-from .atomic import check_out_dir
+from .targets import check_out_dir
 from .bench_maps import run_bench
 from .sweep_spec import ROW_SEED_STRIDE, SHARD_FORMAT, Shard, SweepSpec, load_sweep, plan_shards
 from .sweep_table import (
