@@ -58,6 +58,7 @@ def test_the_weights_arrive_unchanged_and_the_new_k_stays(tmp_path):
         assert not _equal_weights(VINQ(8, k=12, hidden=4), src)  # fresh weights are others
 
 
+@pytest.mark.slow
 def test_a_run_from_a_smaller_maps_net_first_evaluates_that_net_with_the_new_k(tmp_path):
     src = load_policy(_small(tmp_path))
     s = _settings(pool=LARGE, net="vin", vin_k=16, max_steps=16, seed=5,
@@ -108,6 +109,7 @@ def test_mismatches_are_refused_naming_the_file(tmp_path):
         VINQ(8, k=6).with_k(0)
 
 
+@pytest.mark.slow
 def test_the_command_line_curriculum(tmp_path, capsys):
     from iql_torch.cli import main
 

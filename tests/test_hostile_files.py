@@ -508,6 +508,7 @@ def test_a_read_only_json_is_refused_before_the_run_and_kept(capsys, tmp_path):
     assert ro.read_text() == "old\n" and not ro.stat().st_mode & 0o222
 
 
+@pytest.mark.slow
 def test_bench_maps_refuses_100k_boston_rows_before_any_optimum(capsys, tmp_path, monkeypatch):
     import iql_torch.experiments.bench_maps as bm
 

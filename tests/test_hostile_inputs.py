@@ -416,6 +416,7 @@ def test_scenario_warnings_show_on_stderr_in_the_table_and_in_the_json(capsys, t
     assert [r["optimum_matches_scen"] for r in res["rows"]] == [False, True]
 
 
+@pytest.mark.slow
 def test_rows_whose_start_is_the_goal_are_trivially_solved_and_not_trained(capsys, tmp_path):
     files = {"m.map": MAP5, "s.scen": scen((1, 1, 1, 1, 0), (0, 0, 1, 0, 1), (4, 4, 4, 4, 0), (0, 0, 3, 3, 3 * SQ2))}
     rc, out, err = _run(capsys, tmp_path, TABLE + " --rows 4 --seed 5 --json {d}/r.json", files)

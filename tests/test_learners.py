@@ -137,6 +137,7 @@ def test_four_actions_corner_cutting_per_env_maps_and_no_stop():
         assert (res.metrics["episodes"] == 80).all()  # nobody stopped early
 
 
+@pytest.mark.slow
 def test_env_alone_equals_env_in_a_batch():
     starts, goals = [(0, 0)] * 4, [(5, 4)] * 4
     batch = TorchLoop(problem([MAZE], starts, goals), ["cql", "iql", "sarsa", "iql"],
@@ -164,6 +165,7 @@ def test_sweep_timing_does_not_change_results():
     assert_same_result(runs[1], runs[0], settings=False)  # the one setting that differs
 
 
+@pytest.mark.slow
 def test_iql_learns_the_optimal_path_on_an_open_grid():
     # 4x5 open grid from (0,0) to (4,3): octile optimum 3 diagonals + 1 straight
     starts, goals = [(0, 0)] * 4, [(4, 3)] * 4

@@ -82,6 +82,7 @@ def both(p, algos, settings, seed=0, rules=None):
     return r2
 
 
+@pytest.mark.slow
 def test_all_algorithms_8_actions_no_corner_cutting():
     n = len(ALL)
     p = problem(MAP_A, 8, False, starts=cell(0, 0), goals=cell(5, 4), batch=n, max_steps=60)

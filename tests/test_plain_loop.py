@@ -38,6 +38,7 @@ def _z(a, b):
     return abs(statistics.mean(a) - statistics.mean(b)) / max(se, 1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo,max_steps", [("cql", None), ("sarsa", None), ("iql", None), ("sarsa", 12)])
 def test_plain_loop_runs_follow_the_librarys_distribution(algo, max_steps):
     """64 seeds each; a rule that differed (e.g. another target at a truncation) moves the means."""

@@ -337,7 +337,8 @@ def _map_of(scen: Path) -> Path:
     raise AssertionError(name)
 
 
-@pytest.mark.parametrize("scen_name", [p.name for p in _shared_scen_files()] or ["(no shared maps)"])
+@pytest.mark.parametrize("scen_name", [pytest.param(p.name, marks=pytest.mark.slow) if "Boston" in p.name else p.name
+                                       for p in _shared_scen_files()] or ["(no shared maps)"])
 def test_every_shared_scenario_row(scen_name):
     if not SHARED.is_dir():
         pytest.skip("../shared/maps is not present")

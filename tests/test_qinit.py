@@ -230,6 +230,7 @@ def test_checkpoints_record_the_init_and_resume_it_exactly(tmp_path, backend):
     assert_same(r1, TorchLoop(p, algos, s, seed=1).run())
 
 
+@pytest.mark.slow
 def test_torch_loop_from_a_heuristic_table_equals_the_plain_reference():
     """The plain sequential reference (tests/reference.py) started from the same table."""
     from reference import run_reference

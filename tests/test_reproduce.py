@@ -85,6 +85,7 @@ def test_torch_progress_callback_reaches_one():
     assert bool(((m["episodes"] == 15) | m["converged"]).all())
 
 
+@pytest.mark.slow
 def test_checkpoint_resume_equals_an_uninterrupted_run(tmp_path):
     p = _problem(3)
     s = TrainSettings(max_episodes=25)
