@@ -23,7 +23,7 @@ import torch
 
 from .inplace import put_
 
-__all__ = ["PathHash", "Streak", "count_visit"]
+__all__ = ["PathHash", "Streak", "count_visit", "run_progress"]
 
 _P1, _M1 = 1_000_003, 2_147_483_647
 _P2, _M2 = 999_983, 2_147_483_629
@@ -130,3 +130,25 @@ def count_visit(visits: torch.Tensor, mask: torch.Tensor, cell: torch.Tensor,
     new = visits.view(-1)[flat] + mask.to(visits.dtype)
     put_(visits, (rows, cell), new, flat)
     return new
+
+
+def run_progress(episodes: torch.Tensor, total_steps: torch.Tensor, finished: torch.Tensor, converged: torch.Tensor,
+                 max_episodes: int, max_env_steps: int | None = None) -> tuple[float, str]:
+    """``(fraction, text)`` of a batch of runs for a progress bar: a finished env counts 1, the
+    others episodes run / ``max_episodes`` (or env steps / ``max_env_steps`` where more); the
+    text counts the finished and converged envs. Every loop reports its progress through it.
+
+    Example:
+        >>> t = torch.tensor
+        >>> run_progress(t([2, 4]), t([10, 40]), t([False, True]), t([False, True]), 4)
+        (0.75, 'runs finished 1/2, converged 1')
+        >>> run_progress(t([1]), t([30]), t([False]), t([False]), 4, max_env_steps=60)[0]
+        0.5
+    """
+    used = episodes.clamp(0, max_episodes).to(torch.float64) / max_episodes
+    if max_env_steps is not None:
+        used = torch.maximum(used, total_steps.to(torch.float64) / max_env_steps)
+    finished, converged = finished != 0, converged != 0
+    frac = torch.where(finished, 1.0, used)
+    return (float(frac.mean()) if frac.numel() else 1.0,
+            f"runs finished {int(finished.sum())}/{finished.numel()}, converged {int(converged.sum())}")

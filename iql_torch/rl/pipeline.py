@@ -27,6 +27,7 @@ from torchrl.modules import EGreedyModule, QValueModule
 
 from iql_torch.core.backtrack import ChainMemory
 from iql_torch.core.explore import HeuristicRules
+from iql_torch.core.tracking import run_progress
 from iql_torch.learn import AlgoConfig, TDLearner, resolve_algos
 from iql_torch.train import Deadline, TrainResult, TrainSettings, make_result, per_env_seeds
 
@@ -361,10 +362,5 @@ def train_torchrl(base_env, algos="iql", settings: TrainSettings | None = None, 
 
 def _progress(tracker) -> tuple[float, str]:
     """(fraction of the episode budget used, mean over envs; a finished env counts 1, text)."""
-    e = tracker.max_episodes
-    used = (tracker.episode - 1).clamp(0, e).to(torch.float64) / e
-    if tracker.max_env_steps is not None:  # or the share of the step budget, where more
-        used = torch.maximum(used, tracker.total_steps.to(torch.float64) / tracker.max_env_steps)
-    frac = torch.where(tracker.finished, 1.0, used)
-    return float(frac.mean()), (f"runs finished {int(tracker.finished.sum())}/{tracker.finished.numel()}, "
-                                f"converged {int(tracker.converged.sum())}")
+    return run_progress(tracker.episode - 1, tracker.total_steps, tracker.finished, tracker.converged,
+                        tracker.max_episodes, tracker.max_env_steps)

@@ -32,6 +32,7 @@ import torch
 from iql_torch.core.backtrack import sweep_position
 from iql_torch.core.explore import HeuristicRules
 from iql_torch.core.grid import transition, truncated
+from iql_torch.core.tracking import run_progress
 from iql_torch.learn import AlgoConfig, EpisodeTracker, Explorer, TDLearner, resolve_algos
 from iql_torch.world import GridProblem
 
@@ -370,13 +371,7 @@ class TorchLoop(SyncFreeBlocks):
             (0.0, 'runs finished 0/1, converged 0')
         """
         tr = self.tracker
-        e = tr.max_episodes
-        used = (tr.episode - 1).clamp(0, e).to(torch.float64) / e
-        if tr.max_env_steps is not None:  # or the share of the step budget, where more
-            used = torch.maximum(used, tr.total_steps.to(torch.float64) / tr.max_env_steps)
-        frac = torch.where(tr.finished, 1.0, used)
-        done = int(tr.finished.sum())
-        return float(frac.mean()), f"runs finished {done}/{tr.finished.numel()}, converged {int(tr.converged.sum())}"
+        return run_progress(tr.episode - 1, tr.total_steps, tr.finished, tr.converged, tr.max_episodes, tr.max_env_steps)
 
     def run_steps(self, max_steps: int | None = None, progress: "Callable[[float, str], None] | None" = None,
                   check_every: int = CHECK_EVERY) -> int:

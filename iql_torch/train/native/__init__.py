@@ -57,6 +57,7 @@ import torch
 
 from iql_torch.learn import AlgoConfig, MemoryLimitError, has_heuristic_init, illegal_slots, init_q, resolve_algos
 from iql_torch.core.explore import HeuristicRules
+from iql_torch.core.tracking import run_progress
 from iql_torch.world import GridProblem
 from ..results import TrainResult, make_result
 from ..limits import available_memory
@@ -291,15 +292,10 @@ class NativeLoop:
         """``(fraction, text)``: the share of the run done (finished envs count 1, the others
         episodes run / budget, or env steps / ``max_env_steps`` where more) and a line for a
         progress bar."""
-        e, n = self.settings.max_episodes, self.settings.max_env_steps
-        used = self.episodes_run.to(torch.float64) / e
-        if n is not None:
-            used = torch.maximum(used, self.column("total_steps").to(torch.float64) / n)
-        frac = torch.where(self.column("finished") != 0, 1.0, used)
-        f, c = self.column("finished"), self.column("converged")
-        return (float(frac.mean()) if frac.numel() else 1.0,
-                f"episode {self.episodes_done}/{e}, runs finished {int((f != 0).sum())}/{f.numel()}, "
-                f"converged {int((c != 0).sum())}")
+        e = self.settings.max_episodes
+        frac, text = run_progress(self.episodes_run, self.column("total_steps"), self.column("finished"),
+                                  self.column("converged"), e, self.settings.max_env_steps)
+        return frac, f"episode {self.episodes_done}/{e}, {text}"
 
     def advance(self, episodes: int) -> bool:
         """Run every unfinished env through the next ``episodes`` episodes (fewer at the budget's end).
