@@ -346,11 +346,11 @@ def test_help_shows_the_defaults(capsys, monkeypatch, command):
 def test_a_default_changed_in_the_dataclasses_changes_everywhere():
     # a fresh interpreter: change the defaults where they are defined, then import the rest
     code = """if True:
-        import dataclasses, io, contextlib
-        from iql_torch.learn import ALGOS
+        import io, contextlib
+        from iql_torch.learn import AlgoConfig
         from iql_torch.train import TrainSettings
         TrainSettings.__dataclass_fields__["max_episodes"].default = 1234
-        ALGOS["cql"] = dataclasses.replace(ALGOS["cql"], gamma=0.875)
+        AlgoConfig.__dataclass_fields__["gamma"].default = 0.875
         from iql_torch.experiments import ReproduceSettings
         from iql_torch.cli import main, resolve_options
         s = ReproduceSettings()
