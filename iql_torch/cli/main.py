@@ -36,6 +36,7 @@ Example:
 from __future__ import annotations
 
 import logging
+import os
 import sys
 
 from iql_torch.experiments import read_config_bytes
@@ -61,7 +62,10 @@ def main(argv: list[str] | None = None) -> int:
         >>> main(["train", "--alpha", "2"])
         2
     """
-    logging.getLogger("torchrl").setLevel(logging.WARNING)  # its INFO notes (storage set-up) are not the CLI's output
+    # TorchRL's INFO notes (storage set-up) are not the CLI's output: TorchRL sets its level from
+    # RL_LOGGING_LEVEL when it is imported, which the commands do lazily, after this line
+    os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
     parser = build_parser()
     try:
         ns = parser.parse_args(argv)
