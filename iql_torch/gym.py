@@ -1,32 +1,12 @@
 """Gymnasium environments over :class:`~iql_torch.rl.GridWorldEnv`: the door for Gymnasium and SB3 code.
 
-Needs the optional ``gymnasium`` extra (``pip install -e ".[gymnasium]"``); ``import iql_torch``
-never imports it. Both classes hold a :class:`~iql_torch.rl.GridWorldEnv` and step through
-it, so the dynamics, rewards, termination (goal reached), truncation (``max_steps``, default
-``4 * H * W``), slip and random streams are the library's own:
-
-* :class:`GridGymEnv`: one task, a ``gymnasium.Env`` (a GridWorldEnv of batch 1);
-* :class:`GridVectorEnv`: ``num_envs`` tasks, a ``gymnasium.vector.VectorEnv`` over one batched
-  GridWorldEnv, with Gymnasium's default next-step autoreset (the step after an episode
-  ends resets that env, ignores its action, and reports reward 0 and no done flags).
-
-Spaces. The action is a heading, ``Discrete(A)`` with A = 8 (default) or 4 (``n_actions=4``),
-numbered counter-clockwise from east as in :mod:`iql_torch.core.grid`; an illegal heading is a
-bump (the agent stays and pays the bump penalty), as in the library. The observation is
-chosen by ``observation``:
-
-* ``"xy"`` (default): ``MultiDiscrete([W, H, W, H])``, the agent's and the goal's
-  ``(x, y, goal_x, goal_y)``: the task stays learnable when goals change between episodes;
-* ``"cell"``: ``Discrete(H * W)``, the agent's flat cell ``y * W + x``: enough when the
-  goal is fixed (a tabular learner's state).
-
-``info["action_mask"]`` (bool ``[A]``, ``[num_envs, A]`` for the vector env) marks the
-headings that change cell, the env's ``"action_mask"``. Seeding: ``reset(seed=s)`` seeds
-the env's own stream (env b of a vector env gets ``s + b``) and starts an episode, so
-random starts (``start=None``) repeat exactly; ``reset()`` goes on with the stream. Before
-any ``reset(seed=...)`` the stream is the ``seed`` keyword's, or, without one, the env's own
-unseeded stream (distinct for every env built, the same on every run of a script that calls
-``torch.manual_seed``: see :class:`~iql_torch.rl.GridWorldEnv`).
+Needs the ``gymnasium`` extra; ``import iql_torch`` never imports it. Both classes step a
+:class:`~iql_torch.rl.GridWorldEnv`, so dynamics, rewards, termination, truncation (``max_steps``),
+slips and random streams are the library's own. :class:`GridGymEnv` is one task (batch 1);
+:class:`GridVectorEnv` is ``num_envs`` tasks with Gymnasium's next-step autoreset (the step after
+an episode ends resets that env, ignores its action and reports reward 0, no done flags).
+docs/gymnasium.md describes the spaces (``observation="xy"`` or ``"cell"``), the action masks and
+seeding (before any ``reset(seed=...)``, the ``seed`` keyword's stream or the env's own).
 
 Example:
     >>> from iql_torch.world import load_shipped

@@ -1,28 +1,8 @@
 """Experiments: the paper's reproduction, bench-maps and config files.
 
-Modules, lowest first:
-
-* ``targets`` -- output targets checked before a run;
-* ``settings`` -- :class:`ReproduceSettings`, the paper's Table I, where the defaults come from;
-* ``inputs`` -- the map, its scenarios, start and goal, and the planner's optimum;
-* ``records`` -- per-run records and per-algorithm summaries of a trained batch;
-* ``run`` -- build the one batch, train it, gather the results (:func:`run_reproduction`);
-* ``progress`` -- :class:`ProgressBar`, a plain-text progress bar;
-* ``tables`` -- the tables (Markdown, plain text, CSV) and the text around them;
-* ``figures`` -- Fig. 2 (greedy paths) and Figs. 3-5 (steps per episode);
-* ``configfile`` -- read TOML/YAML config files, write TOML;
-* ``outputs`` -- ``results.json`` and every other file a run writes, atomically;
-* ``curves`` -- per-episode learning curves of a tabular batch (CSV, TensorBoard);
-* ``bench_maps`` -- a learner on the rows of a Moving AI scenario file;
-* ``bench_multi`` -- the same on many maps at once (per-map records and totals).
-* ``evaluate`` -- a map-conditioned policy on a map pool against the planner; policy files.
-* ``changed_map`` -- a map that changed after training: learners trained again, nets re-planning;
-* ``sweep_spec`` -- a sweep file (grids of algorithms x hyperparameters x maps x seeds) and its shards;
-* ``sweep_table`` -- a sweep's results table (columns, CSV / Parquet, shard rows checked) and its summary;
-* ``sweep`` -- run a sweep's shards in-process or on Ray, resumably, into one results table.
-* ``plain_loop`` -- the speed baseline: one env at a time in plain Python, the library's rules.
-* ``planner_bench``, ``evidence_bench``, ``neural_speed`` -- the settings, runs, tables and figures of the
-  neural benchmarks (``benchmarks/neural_planner.py``, ``neural_evidence.py``, ``neural.py``).
+Its modules (docs/design.md maps them) hold the settings (:class:`ReproduceSettings`), the run
+(:func:`run_reproduction`), its records, tables, figures and output files, bench-maps, config
+and sweep files, policy evaluation, the changed-map study and the benchmarks' pieces.
 
 Each name is loaded on first use, so ``from iql_torch.experiments import ReproduceSettings``
 does not import torch.

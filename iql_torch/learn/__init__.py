@@ -9,15 +9,9 @@ ablation) can sit side by side in one batch:
 * :class:`TDLearner` -- online TD updates (Q-learning, SARSA, Expected SARSA) and the
   backtracking memory with its reverse sweep.
 
-:func:`greedy_paths` rolls the learned greedy policies out. The fused trainer
-(:mod:`iql_torch.train`) calls these objects directly on tensors; the TorchRL shell
-(:mod:`iql_torch.rl`) wraps the same objects as modules and transforms.
-
-Modules: ``algos`` (:class:`AlgoConfig`, :data:`ALGOS`, :data:`ABLATIONS`,
-:func:`resolve_algos`; torch-free), ``vectors`` (:func:`~iql_torch.learn.vectors.per_env`: config fields as per-env tensors), ``qinit`` (:func:`init_q`, :func:`heuristic_q`: scalar and
-heuristic initial Q-tables), ``shaping`` (:func:`potential_table`: the potential of
-reward shaping), ``explorer``, ``tracker``, ``td_learner``,
-``greedy``.
+:func:`greedy_paths` rolls the learned greedy policies out; ``algos`` (:class:`AlgoConfig`,
+:data:`ALGOS`, :data:`ABLATIONS`; torch-free), ``vectors``, ``qinit`` and ``shaping`` hold the
+configs, their per-env tensors, initial Q-tables and shaping potentials.
 
 Each name is loaded on first use, so ``from iql_torch.learn import AlgoConfig`` does not import torch.
 

@@ -1,28 +1,11 @@
 """Training drivers (torch only): the torch loop, captured blocks, checkpoints, the
 native backend and the ONE place that picks a backend.
 
-Modules, lowest first (a module imports only those before it):
-
-* :mod:`.neural_parts` -- the parts of a neural run's settings (:class:`MapTask`, :class:`PoolTask`,
-  :class:`MLPNet`, :class:`VINNet`, :class:`DQN`, :class:`EBU`, :class:`NeuralIQL`, ...; torch-free);
-* :mod:`.neural_settings` -- :class:`NeuralSettings`, their composition (the settings of
-  :func:`iql_torch.rl.train_neural`; torch-free, so the command line derives its options);
-* :mod:`.limits` -- the memory and work limits every estimate before work is checked against
-  (:func:`check_bytes`, :func:`check_work`, :func:`available_memory`, :func:`work_limit`);
-* :mod:`.neural_limits` -- :func:`check_neural_run`, a neural run's estimates before it starts;
-* :mod:`.settings` -- :class:`TrainSettings` (the run's defaults), :data:`SYNC_EVERY`, :data:`CHECK_EVERY`,
-  :func:`bounded_threads`, :data:`BACKENDS`, :data:`CAPTURES`, :func:`capture_kwargs` (torch-free);
-* :mod:`.sizing` -- :func:`per_env_seeds`, :func:`check_memory`, :func:`check_run_size`, :func:`check_planning_work`;
-* :mod:`.results` -- :class:`TrainResult` and :func:`make_result` (every driver reports alike);
-* :mod:`.native` -- :class:`NativeLoop`, the compiled per-env loop (in chunks of episodes, its state in
-  and out);
-* :mod:`.backend` -- :func:`resolve_backend` (torch or native), :func:`plan_run`, :class:`NativeUnavailable`;
-* :mod:`.state` -- :class:`LoopState` (the torch loop's state, its checkpoint) and :class:`Phase`;
-* :mod:`.capture` -- captured sync-free blocks (CUDA graphs, ``torch.compile``);
-* :mod:`.loop` -- :class:`TorchLoop`, the lockstep torch loop;
-* :mod:`.checkpoint` -- checkpoint files of either backend;
-* :mod:`.tabular` -- :func:`train_tabular`, THE way to train tabular learners (either loop, in
-  sub-batches or with checkpoints: :class:`Checkpoint`), over the :class:`TrainLoop` protocol.
+Modules, lowest first (a module imports only those before it; docs/design.md maps them): the
+torch-free settings (``neural_parts``, ``neural_settings``, ``settings``) and limits, ``sizing``,
+``results``, ``native``, ``backend`` (THE backend choice), ``state``, ``capture``, ``loop``
+(:class:`TorchLoop`), ``checkpoint`` and ``tabular`` (:func:`train_tabular`, THE way to train
+tabular learners, over the :class:`TrainLoop` protocol).
 
 Each name is loaded on first use, so ``from iql_torch.train import TrainSettings`` does not import torch.
 

@@ -1,17 +1,9 @@
 """Pictures of what a learner learned (matplotlib and Pillow; torch only, no TorchRL).
 
-Modules, lowest first:
-
-* ``values`` -- :func:`action_values` (any value source: a Q-table ``[S, A]`` / ``[B, S, A]``,
-  a result, or a callable ``cells -> action values``), :func:`state_values` (max over the
-  legal actions), :func:`greedy_actions` (masked argmax, lowest index on ties);
-* ``figures`` -- :func:`heatmap_figure`, :func:`arrows_figure`, :func:`visits_figure`,
-  :func:`path_figure` (learned path vs the planner's optimum), one panel per env, and
-  :func:`save_figure` (PNG or SVG);
-* ``animate`` -- :func:`episode_gif`, :func:`learning_snapshots`, :func:`learning_gif`,
-  :func:`save_gif`, :func:`visit_counts`;
-* ``world`` -- :func:`world_path_figure`: paths in metres over a map with a resolution (a ROS map);
-* ``defaults`` -- :data:`SNAPSHOT_EVERY` (torch-free, for the command line).
+``values`` (:func:`action_values` of any value source: a Q-table, a result or a callable
+``cells -> action values``; :func:`state_values`, :func:`greedy_actions`), ``figures``
+(heatmaps, arrows, visits, learned vs optimal path), ``animate`` (GIFs, learning snapshots),
+``world`` (paths in metres) and ``defaults`` (torch-free).
 
 Each name is loaded on first use.
 

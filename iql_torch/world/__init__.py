@@ -1,26 +1,10 @@
 """The world: grid maps, their file formats and scenarios, shipped data, the exact planner,
 the batched problem definition and rendering (torch and numpy only).
 
-Modules, lowest first:
-
-* ``errors``: :class:`MapFormatError` and :class:`EndpointError`.
-* ``validate``: input checks shared with the env (:func:`is_int`, :func:`parse_per_env`).
-* ``formats``: the Moving AI ``.map`` and plain ASCII text formats (characters, parsers).
-* ``gridmap``: :class:`GridMap` (ASCII / ``.map`` text, random maps, reachability, metres).
-* ``scenarios``: :class:`Scenario` rows of ``.scen`` files, :func:`load_scenarios`, :func:`save_scenarios`,
-  :func:`spread_rows`.
-* ``shipped``: the maps and scenarios shipped in ``envs/`` (:func:`load_shipped`, :func:`shipped_path`, ...).
-* ``solver``: the planner's engine (batched Gauss-Seidel sweeps of the Bellman equations).
-* ``planner``: exact shortest paths (:func:`distance_to_goal`, :func:`shortest_path_lengths`, ...).
-* ``pairs``: :class:`PairPool` (per-episode (start, goal) pairs), :func:`all_pairs`, :func:`split_pairs`.
-* ``pool_spec``: :func:`random_pool_spec`, a ``random:HxW:DENSITY`` spec read and checked (no torch).
-* ``pools``: map pools, each episode's (map, start, goal) (:class:`RandomMapPool`, :class:`MapFilePool`, :func:`parse_pool`).
-* ``problem``: :class:`GridProblem`, a batch of start/goal problems as tensors.
-* ``render``: RGB arrays, PNG files and ASCII art of maps, agents and paths.
-* ``footprint``: a robot's footprint in metres (:func:`inflate`, :func:`resample`, :func:`crop_to_free`, :func:`robot_map`, :func:`point_cell`, :func:`add_boxes`).
-* ``waypoints``: paths in metres and their files (:func:`world_path`, :func:`save_paths`: CSV, JSON, nav_msgs/Path YAML).
-* ``ros``: ROS map_server occupancy grids (YAML + PGM / PNG) in metres (:func:`load_ros_map`, :func:`read_occupancy`).
-* ``loading``: :func:`load_map` (every map format) and :func:`load_ascii`.
+Its modules (docs/design.md maps them) hold the map formats (:class:`GridMap`, Moving AI
+``.map``, ROS map_server grids, :func:`load_map`), scenarios and shipped data, the exact planner
+(:func:`shortest_path_lengths`), start/goal pairs and map pools, :class:`GridProblem`, rendering,
+robot footprints and paths in metres.
 
 Each name is loaded on first use.
 
