@@ -4,30 +4,10 @@ One function, :func:`select_actions`, chooses every action in the library (Torch
 modules and the fused trainer alike). Its randomness comes in as uniform numbers drawn
 by :mod:`iql_torch.core.rng`, so it is itself a pure function.
 
-**Staged exploration (the paper's Alg. 1).** Per env:
-
-* stage 1 -- the first ``heuristic_episodes`` episodes: epsilon = 1, every action is a
-  random action drawn by the heuristic;
-* stage 2 -- epsilon follows its schedule (the paper: eps0 / i in episode i);
-* stage 3 -- once the same path has reached the goal ``repeat`` times in a row,
-  epsilon is frozen at ``eps_final`` (very low).
-
-With probability 1 - epsilon the action is the greedy one. Otherwise, following Alg. 1,
-if the current state has been repeated fewer than 3 times in this episode the action is
-drawn by the heuristic rule set, else uniformly among the legal actions.
-
-**The heuristic rule set (a reconstruction).** The text of the paper's rules a)-c) is
-lost; only d) "else a = a-1 / a / a+1" survives. Our default reconstruction, with a_g the
-heading that points most directly at the goal:
-
-a) a_g; b) a_g - 1 or a_g + 1; c) a_g - 2 or a_g + 2; d) a_prev - 1, a_prev or a_prev + 1.
-
-The first rule that offers a legal move wins and its legal moves are drawn uniformly;
-if none does, any legal move is drawn. A rule is any callable of a
-:class:`HeuristicContext` returning a bool mask [B, A]; the built-in ones are small
-frozen dataclasses (:class:`TowardGoal` for a)-c), :class:`KeepHeading` for d)), so a
-rule set (:class:`HeuristicRules`) compares, hashes and pickles, and users can plug in
-their own functions.
+Staged exploration (the paper's Alg. 1) and the reconstructed heuristic rules a)-d) are laid
+out in docs/reproduction.md. A rule is any callable of a :class:`HeuristicContext` returning
+a bool mask [B, A]; the built-in ones are frozen dataclasses (:class:`TowardGoal`,
+:class:`KeepHeading`), so a rule set (:class:`HeuristicRules`) compares, hashes and pickles.
 
 Example:
     >>> import torch

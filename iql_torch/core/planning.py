@@ -2,27 +2,10 @@
 Atkeson 1993), batched over envs, as pure functions on a :class:`PlanModel`.
 
 Each env learns a deterministic model of the transitions it has taken (flat index
-``k = s * A + a``): ``next[b, k]`` (-1 unknown), ``reward[b, k]`` (the last observed
-reward) and ``terminal[b, k]`` (s' was the goal: no bootstrap). A planning update of
-``k`` is the Q-learning backup on the model, in the float32 op order of
-:mod:`~iql_torch.core.td`::
-
-    target = r                                  (terminal)
-           = r + gamma * max_{legal b} Q(s', b) (else)
-    Q(s, a) = Q(s, a) + alpha * (target - Q(s, a))
-
-* Dyna-Q (``"random"``): each planning step backs up a uniformly random previously
-  visited pair: ``visited[b, floor(u * count[b])]`` (first-visit order), ``u`` drawn on
-  :attr:`~iql_torch.core.rng.Lane.PLAN` at key ``counter * N + j``.
-* Prioritized sweeping (``"prioritized"``): ``priority[b, k]`` (0: not queued). A real
-  update with TD error ``delta`` queues ``k`` with ``max(P, |delta|)`` if
-  ``|delta| > theta`` (:func:`push`). A planning step (:func:`plan_step`) pops the
-  largest priority (ties: the smallest ``k``; nothing if none is queued), zeroes it,
-  backs ``k`` up, then queues every model predecessor ``(s_p, a_p)`` of ``s`` (cells
-  within Chebyshev distance 1 of ``s``, ``s`` included, every action, with
-  ``next[s_p, a_p] == s``) with ``|target(s_p, a_p) - Q(s_p, a_p)|`` if over ``theta``.
-
-Nothing here syncs with the host: every choice is a masked tensor op.
+``k = s * A + a``): ``next[b, k]`` (-1 unknown), ``reward[b, k]`` and ``terminal[b, k]``.
+A planning update of ``k`` is the Q-learning backup on the model in the float32 op order of
+:mod:`~iql_torch.core.td`; docs/large-maps.md gives the Dyna-Q draw and the prioritized
+sweeping queue. Nothing here syncs with the host: every choice is a masked tensor op.
 
 Example:
     >>> m = PlanModel.empty(1, 3, 1)

@@ -1,30 +1,20 @@
 """A native (C++) per-env trainer that gives the same numbers as :class:`~iql_torch.train.TorchLoop`.
 
-The torch loop (:class:`~iql_torch.train.TorchLoop`) advances a whole batch in lockstep and pays a few hundred
-microseconds of operator overhead per step. Here each env is instead trained on
-its own by a compiled loop (``fused.cpp``) with its Q-table in cache,
-envs spread over threads (``torch.get_num_threads()``). Because every random draw is
-keyed by the env's own step counter (:mod:`iql_torch.core.rng`) and the float32
-arithmetic is done op by op in the torch code's order, the Q-tables and all metrics are
-bit-identical to the torch trainer's -- whatever the batch, the thread count or the
-order envs run in.
+Each env is trained on its own by a compiled loop (``fused.cpp``) with its Q-table in cache,
+envs spread over threads; every random draw is keyed by the env's own step counter and the
+float32 arithmetic follows the torch code's op order, so Q-tables and metrics are bit-identical
+to the torch loop's whatever the batch, thread count or order (docs/large-maps.md).
 
-The extension is JIT-compiled on first use with ``torch.utils.cpp_extension.load`` into
-a folder of ``$IQL_TORCH_NATIVE_DIR`` (default ``~/.cache/iql_torch/native``) keyed by the
-source hash, the generated layout header (:mod:`.layout`) and the torch version
-(:func:`build_dir`; built in a temporary folder, then renamed), and registered as the
-operator ``torch.ops.iql_torch_native.train(problem, algos, run, settings)``: three named
-groups of tensors and one of integers (:func:`~.inputs.op_groups`, :func:`~.inputs.run_group`),
-each checked by name, dtype and shape at the boundary.
-
-Supported: everything the torch loop runs on the CPU with the default heuristic rule
-set or any rule set built from :class:`~iql_torch.core.explore.TowardGoal` and
-:class:`~iql_torch.core.explore.KeepHeading`. Anything else (other rules, a non-CPU
-problem) raises :class:`NotImplementedError` so callers can fall back to torch.
-
-:class:`NativeLoop` runs in chunks of episodes and hands its state (tensors) in and out:
-progress between chunks, checkpoints (:meth:`NativeLoop.state_dict`) and exact resume. It is
-the second :class:`~iql_torch.train.TrainLoop` behind :func:`~iql_torch.train.train_tabular`.
+The extension is JIT-compiled on first use into a folder of ``$IQL_TORCH_NATIVE_DIR``
+(default ``~/.cache/iql_torch/native``) keyed by the source hash, the generated layout header
+(:mod:`.layout`) and the torch version (:func:`build_dir`), and registered as
+``torch.ops.iql_torch_native.train(problem, algos, run, settings)``: named groups of tensors
+and integers (:func:`~.inputs.op_groups`), checked by name, dtype and shape at the boundary.
+It runs what the torch loop runs on the CPU with rule sets built from
+:class:`~iql_torch.core.explore.TowardGoal` and :class:`~iql_torch.core.explore.KeepHeading`;
+anything else raises :class:`NotImplementedError`. :class:`NativeLoop` runs in chunks of
+episodes with its state in and out (checkpoints, exact resume): the second
+:class:`~iql_torch.train.TrainLoop` behind :func:`~iql_torch.train.train_tabular`.
 
 Example:
     >>> import torch
