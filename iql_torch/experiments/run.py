@@ -1,22 +1,11 @@
 """One reproduction: build the batch, train it, and gather its records and summaries.
 
-* :func:`algo_configs` -- the named configs with the run's alpha, gamma and Q0;
-* :func:`prepare` -- resolve map and endpoints and build ONE
-  :class:`~iql_torch.world.GridProblem` of ``seeds x algorithms`` envs (seed
-  ``base + i`` for run i of every algorithm, so runs are paired across algorithms): a
-  :class:`Prepared`;
-* :func:`finish` -- a trained batch's records, summaries and timings: a :class:`Reproduction`;
-* :func:`run_reproduction` -- the two around :func:`~iql_torch.train.train_tabular`.
-
-:func:`~iql_torch.train.resolve_backend` is the one place that picks the backend. By default
-the whole batch is ONE batched run on every backend: one lockstep
-:class:`~iql_torch.train.TorchLoop` on torch, one native call on the native backend.
-The native trainer runs in chunks of episodes and reports progress after each; ``chunks``
-(``--chunks K``) asks for K sub-batches run one after another. Envs are independent (each
-env's random stream is keyed by its own seed and step counter), so the numbers are
-identical however the batch is split, on either backend. Each algorithm's own wall time is
-known only when its runs had sub-batches of their own; otherwise the reported time per run
-is the batch time / the runs (amortized).
+:func:`prepare` builds ONE :class:`~iql_torch.world.GridProblem` of ``seeds x algorithms``
+envs (seed ``base + i`` for run i of every algorithm, so runs are paired), :func:`finish`
+gathers a trained batch's records, and :func:`run_reproduction` is the two around
+:func:`~iql_torch.train.train_tabular`. The numbers are identical however the batch is split
+(``chunks``) and on either backend; an algorithm's wall time per run is amortized over the
+batch unless its runs had sub-batches of their own.
 
 Example:
     >>> import torch

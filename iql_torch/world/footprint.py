@@ -1,16 +1,8 @@
 """A robot's footprint on a map in metres: obstacle inflation, resampling, cropping, points.
 
-* :func:`inflate`: block every cell whose centre lies within a radius (metres) of an
-  obstacle cell's centre, by a Euclidean distance transform (vectorised: a column pass
-  by running maxima of obstacle rows, then a min over the few column offsets the
-  radius allows), so a disc robot of that radius is a point on the result.
-* :func:`resample`: coarser cells, an integer number of fine cells per side; a coarse
-  cell is blocked when any fine cell in it is (off-map parts count as blocked).
-* :func:`crop_to_free`: the bounding box of the free cells plus a margin, with the
-  origin moved so every cell keeps its place in metres.
-* :func:`robot_map`: the three in order (inflate at the fine resolution, then coarsen).
-* :func:`point_cell`: the free cell of a start or goal given in metres, or a clear error.
-* :func:`add_boxes`: obstacles added after the fact, boxes in metres (a map that changed).
+:func:`inflate` (a disc robot becomes a point), :func:`resample` (coarser cells, blocked
+when any fine cell is), :func:`crop_to_free`, :func:`robot_map` (the three in order),
+:func:`point_cell` (a start or goal in metres) and :func:`add_boxes` (obstacles in metres).
 
 Example:
     >>> import torch

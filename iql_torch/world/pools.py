@@ -5,25 +5,10 @@ A map-conditioned learner trains on many maps and is judged on maps it never saw
 function of the env's own ``(seed, counter)`` stream (:mod:`iql_torch.core.rng`) at the
 reset, so an env alone draws what the same env draws inside a batch.
 
-* :class:`RandomMapPool`: random ``H x W`` maps, each cell blocked with probability
-  ``density`` (independently, as :meth:`GridMap.random <iql_torch.world.GridMap.random>`),
-  solvable by construction: the goal is drawn among the free cells whose component has
-  another cell, the start among the other cells of the goal's component (as
-  :class:`~iql_torch.world.pairs.PairPool` draws all-pairs pools). A map without any
-  two connected free cells is redrawn (``max_tries`` times at most).
-* :class:`MapFilePool`: a list of maps with their (start, goal) rows (Moving AI
-  ``.map`` files with their ``.scen`` rows); every reset plays one row, drawn uniformly.
-  Maps of different sizes are padded to the largest with blocked cells on the right
-  and at the bottom (``pad=True``; cells keep their (x, y)); without ``pad`` they must
-  share one size.
-* :func:`parse_pool`: the command line's pool spec, ``random:HxW:DENSITY``, a folder of
-  ``.map`` files or a comma-separated list of them.
-
-Random numbers of a reset at counter ``n`` (none of them ticks the counter): cell ``c``
-of try ``k`` of a random map is blocked when ``uniform(seed, (n * 16 + k) * 2**24 + c,
-Lane.MAP_CELL) < density`` (so counters below ``2**35`` and maps below ``2**24`` cells);
-the goal and start use lanes ``MAP_GOAL`` and ``MAP_START`` at ``n``; a file pool's row
-``MAP_ROW`` at ``n``.
+:class:`RandomMapPool` draws random ``H x W`` maps (solvable by construction),
+:class:`MapFilePool` plays the rows of map files (padded to one size with ``pad=True``), and
+:func:`parse_pool` reads the command line's pool spec. docs/environment.md gives the random
+numbers a reset draws (lanes ``MAP_CELL``, ``MAP_GOAL``, ``MAP_START``, ``MAP_ROW``).
 
 Example:
     >>> import torch

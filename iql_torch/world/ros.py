@@ -1,30 +1,10 @@
 """ROS ``map_server`` occupancy grids: a YAML file naming a PGM or PNG image.
 
-The YAML holds ``image`` (relative to the YAML's folder unless absolute),
-``resolution`` (metres per cell side), ``origin`` ``[x, y, yaw]`` (the map-frame pose
-of the image's lower-left pixel), ``negate`` (0 / 1), ``occupied_thresh`` and
-``free_thresh`` (probabilities in [0, 1]) and, optionally, ``mode`` (``trinary``,
-the default, ``scale`` or ``raw``).  It is read by a small strict parser of these flat
-keys (``key: value`` lines, ``#`` comments, a ``[x, y, yaw]`` or block list for the
-origin); an unknown, repeated, missing or malformed field is a
-:class:`~iql_torch.world.errors.MapFormatError` naming the file, the line and the field.
-
-Each pixel's occupancy follows ROS 1 ``map_server``: the mean of its channels (in
-``trinary`` mode the alpha channel too; in ``scale`` mode the colour channels only)
-as a shade in [0, 1], ``occ = 1 - shade`` (``shade`` if ``negate``), then
-
-* ``trinary``: ``occ > occupied_thresh`` occupied (100), ``occ < free_thresh`` free (0),
-  else unknown (-1);
-* ``scale``: the same, except that a pixel between the thresholds gets
-  ``int(1 + 98 * ratio)`` with ``ratio`` its place between them, or is unknown
-  where fully transparent;
-* ``raw``: the pixel value itself (``round(shade * 255)``, with ``negate``: of
-  ``1 - shade``), where 0..100 is an occupancy in percent and anything else unknown.
-
-For the planner a cell is blocked when occupied, free when free; an unknown cell (and, in
-``scale`` and ``raw`` modes, one whose occupancy lies between the thresholds) is blocked
-unless ``unknown="free"``.  The image's top row is the map's highest y, which is also
-the grid's row 0: the grid is the image as drawn.
+The YAML's flat keys (``image``, ``resolution``, ``origin``, ``negate``, the thresholds and
+``mode``: ``trinary``, ``scale`` or ``raw``) are read by a small strict parser; a bad field is a
+:class:`~iql_torch.world.errors.MapFormatError` naming the file, the line and the field. Each
+pixel's occupancy follows ROS 1 ``map_server`` (docs/robot-maps.md tabulates the modes); an
+unknown cell is blocked unless ``unknown="free"``, and the grid is the image as drawn.
 
 Example:
     >>> import tempfile, pathlib
