@@ -2,16 +2,10 @@
 everything derived from them (torch-free, stdlib only).
 
 :func:`setting` is a :func:`dataclasses.field` whose metadata holds a :class:`Spec`. The
-readers below take a settings dataclass and work from its fields alone, so a field added
-to a config class reaches every entry point with no other edit:
-
-* :func:`check_value` -- one value, from Python, a config file or the command line
-  (``text=True``), checked and converted, with one message format:
-  ``"alpha must be a number in (0, 1], got 1.5"``;
-* :func:`check_fields` -- every declared field of an instance (a ``__post_init__``'s check);
-* :func:`cli_options` -- the command-line options (flag, default, help with choices and default);
-* :func:`check_table` -- a config file's table of settings (unknown keys refused);
-* :func:`check_axis` -- a sweep axis (one value or a list of distinct values).
+readers work from a settings dataclass's fields alone, so a field added to a config class
+reaches every entry point with no other edit: one value (:func:`check_value`, one message
+format), an instance (:func:`check_fields`), the command line (:func:`cli_options`), a config
+file's table (:func:`check_table`) and a sweep axis (:func:`check_axis`).
 
 Example:
     >>> from dataclasses import dataclass
