@@ -304,14 +304,18 @@ class GridWorldEnv(EnvBase):
             raise ValueError(f"{key!r} must have shape ({B},) or ({B}, 1), one entry per env; got {tuple(value.shape)}")
         return value.reshape(B)
 
-    def _observe(self, cell: torch.Tensor, moved: torch.Tensor, source: dict) -> TensorDict:
+    def _fill(self, cell: torch.Tensor, source: dict) -> dict:
+        """Add the observation tensors of the agents at ``cell`` to ``source`` (plain tensors, no TensorDict)."""
         s, p = self._state, self._problem
         source["observation"] = cell.clone()
         source["position"] = self._xy.index_select(0, cell)
         source["goal"] = self._xy.index_select(0, s.goal)  # a gather: never hands out the state's buffers
         source["action_mask"] = _grid.legal_actions(self._mask_tables, p.map_index, cell)
+        return source
+
+    def _observe(self, cell: torch.Tensor, moved: torch.Tensor, source: dict) -> TensorDict:
         # every entry is built here with the spec's shape, dtype and device: no validation needed
-        return TensorDict._new_unsafe(source, batch_size=self.batch_size, device=self.device)
+        return TensorDict._new_unsafe(self._fill(cell, source), batch_size=self.batch_size, device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, *, seed=None, **kwargs) -> TensorDictBase:
         if kwargs:
@@ -323,10 +327,16 @@ class GridWorldEnv(EnvBase):
         if pending is not None and mask is None:  # the first full reset after restore(): the state as is
             self._last_moved = pending
             return self._observe(self._state.cell, pending, self._no_done())
+        return TensorDict._new_unsafe(self._reset_tensors(mask), batch_size=self.batch_size, device=self.device)
+
+    def _reset_tensors(self, mask: torch.Tensor | None) -> dict:
+        """Start episodes for ``mask`` (None: all); the observation and done tensors after it (a dict)."""
         self._start_episodes(mask)  # then nobody has moved yet
-        zero = torch.zeros(self.batch_size, dtype=torch.float32, device=self.device)
-        self._last_moved = zero if mask is None else self.last_moved.masked_fill(mask.to(torch.bool), 0.0)
-        return self._observe(self._state.cell, zero, self._no_done())
+        if mask is None:
+            self._last_moved = torch.zeros(self.batch_size, dtype=torch.float32, device=self.device)
+        else:
+            self._last_moved = self.last_moved.masked_fill(mask.to(torch.bool), 0.0)
+        return self._fill(self._state.cell, self._no_done())
 
     def _start_episodes(self, mask: torch.Tensor | None) -> None:
         """New episodes for the envs in ``mask`` (None: all): cell, step count, start and goal."""
@@ -398,6 +408,12 @@ class GridWorldEnv(EnvBase):
         if action is None:
             raise KeyError(f"GridWorldEnv.step needs an {self._action_key_name!r} entry")
         self._check_actions(action)
+        source = self._step_tensors(action, self._per_env(tensordict, "_step"))
+        return TensorDict._new_unsafe(source, batch_size=self.batch_size, device=self.device)
+
+    def _step_tensors(self, action: torch.Tensor, stepped: torch.Tensor | None = None) -> dict:
+        """Step every env (``stepped``: only those) by legal [B] actions; the step's tensors (reward, done flags,
+        the observation after it) as a dict."""
         s, p = self._state, self._problem
         out = _grid.transition(
             p.tables, p.map_index, s.cell, action, s.goal, self._reward_cols, p.slip_prob, s.rng_seed, s.rng_counter,
@@ -405,7 +421,6 @@ class GridWorldEnv(EnvBase):
         nxt, reward, reached, moved = out.next_cell, out.reward, out.terminated, out.moved
         t = s.t + 1
         counter = s.rng_counter + 1
-        stepped = self._per_env(tensordict, "_step")
         if stepped is not None:  # partial step: the others stand still
             stepped = stepped.to(torch.bool)
             nxt = torch.where(stepped, nxt, s.cell)
@@ -420,16 +435,9 @@ class GridWorldEnv(EnvBase):
         self._state = s._replace(cell=nxt, t=t, rng_counter=counter)
         self._last_moved = moved  # book-keeping, not an observation (see last_moved)
         done = reached | truncated
-        return self._observe(
-            nxt,
-            moved,
-            {
-                "reward": reward.unsqueeze(-1),
-                "done": done.unsqueeze(-1),
-                "terminated": reached.unsqueeze(-1),
-                "truncated": truncated.unsqueeze(-1),
-            },
-        )
+        source = {"reward": reward.unsqueeze(-1), "done": done.unsqueeze(-1), "terminated": reached.unsqueeze(-1),
+                  "truncated": truncated.unsqueeze(-1)}
+        return self._fill(nxt, source)
 
     def _step_proc_data(self, next_tensordict_out: TensorDictBase) -> TensorDictBase:
         """:meth:`_step` emits every reward and done key at its spec's shape: nothing to complete

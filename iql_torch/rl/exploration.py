@@ -135,14 +135,15 @@ class Exploration(TensorDictModuleBase):
         if greedy:
             td.set(self.action_key, masked_argmax(q, legal))
             return td
-        goal = td[k["goal"]]
-        rng = td[k["rng"]]
-        action = self.explorer.select(
-            q, legal, td[k["observation"]], goal[..., 1] * self.width + goal[..., 0], self.width,
-            td[k["prev_action"]], td[k["visits"]], self.epsilon(td), rng[..., 0], rng[..., 1],
-        )
+        action = self._act(q, legal, td[k["observation"]], td[k["goal"]], td[k["rng"]], td[k["prev_action"]],
+                           td[k["visits"]], self.epsilon(td))
         td.set(self.action_key, action)
         return td
+
+    def _act(self, q, legal, observation, goal, rng, prev_action, visits, eps) -> torch.Tensor:
+        """The exploring choice from the tensors :meth:`forward` reads (``goal`` (x, y), ``rng`` (seed, counter))."""
+        return self.explorer.select(q, legal, observation, goal[..., 1] * self.width + goal[..., 0], self.width,
+                                    prev_action, visits, eps, rng[..., 0], rng[..., 1])
 
 
 class EpsilonGreedy(Exploration):
@@ -260,10 +261,14 @@ class FrameEpsilon(Exploration):
         """
         if self.staged:
             self._require(td, ("episode",))
+        return self._epsilon(td.batch_size, td[self._in["episode"]] if self.staged else None)
+
+    def _epsilon(self, batch_size, episode: torch.Tensor | None) -> torch.Tensor:
+        """:meth:`epsilon` from the batch size and (staged) each env's episode index."""
         frac = (self._frames.to(torch.float64) / self.decay_steps).clamp_max(1.0)
-        eps = (self.eps_start + (self.eps_end - self.eps_start) * frac).expand(td.batch_size)
+        eps = (self.eps_start + (self.eps_end - self.eps_start) * frac).expand(batch_size)
         if self.staged:
-            eps = torch.where(td[self._in["episode"]] <= self.heuristic_episodes, 1.0, eps)
+            eps = torch.where(episode <= self.heuristic_episodes, 1.0, eps)
         return eps.to(torch.float32)
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:

@@ -185,9 +185,9 @@ class MapPoolEnv(GridWorldEnv):
         p.tables.free[idx] = t.free
         self._mask_tables.legal[idx] = t.legal | ~t.legal.any(-1, keepdim=True)
 
-    def _observe(self, cell, moved, source):
+    def _fill(self, cell, source):
         source[self._map_key] = map_channels(self._problem.obstacles, self._state.goal, cell)
-        return super()._observe(cell, moved, source)
+        return super()._fill(cell, source)
 
     def _start_episodes(self, mask: torch.Tensor | None) -> None:
         """New episodes for the envs in ``mask`` (None: all): a map, start and goal drawn for each."""

@@ -167,13 +167,15 @@ class EpisodeTracking(Transform):
                    repeat=s.repeat, stop_on_converge=s.stop_on_converge, history=s.history, device=env.device,
                    max_env_steps=s.max_env_steps, **keys)
 
+    def _values(self) -> dict:
+        """The episode state now, as the tensors :meth:`_write` sets (keyed by role)."""
+        tr = self.tracker
+        return {"episode": tr.episode.clone(), "converged": tr.converged.clone(), "visits": tr.visits_here.clone(),
+                "prev_action": tr.prev_action.clone(), "learning": ~tr.finished}
+
     def _write(self, td: TensorDictBase) -> TensorDictBase:
-        tr, k = self.tracker, self._out
-        td.set(k["episode"], tr.episode.clone())
-        td.set(k["converged"], tr.converged.clone())
-        td.set(k["visits"], tr.visits_here.clone())
-        td.set(k["prev_action"], tr.prev_action.clone())
-        td.set(k["learning"], ~tr.finished)
+        for role, value in self._values().items():
+            td.set(self._out[role], value)
         return td
 
     def resume(self, tracker: EpisodeTracker) -> None:
@@ -209,33 +211,46 @@ class EpisodeTracking(Transform):
         resuming, self._resuming = getattr(self, "_resuming", False), False
         if resuming and (tensordict is None or tensordict.get("_reset", None) is None):
             return self._write(tensordict_reset)
-        mask = _mask(tensordict, self.batch, tr.episode.device) & ~tr.finished
-        goal = tensordict_reset[k["goal"]]
-        tr.start(mask, tensordict_reset[k["observation"]], goal[..., 1] * self.width + goal[..., 0])
+        self._start(_mask(tensordict, self.batch, tr.episode.device), tensordict_reset[k["observation"]],
+                    tensordict_reset[k["goal"]])
         return self._write(tensordict_reset)
+
+    def _start(self, mask: torch.Tensor, observation: torch.Tensor, goal: torch.Tensor) -> None:
+        """Start the episodes of the envs in ``mask`` that have not finished (``goal``: (x, y) [B, 2])."""
+        tr = self.tracker
+        tr.start(mask & ~tr.finished, observation, goal[..., 1] * self.width + goal[..., 0])
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         next_tensordict = self._publish(next_tensordict)
-        tr, k = self.tracker, self._in
-        live = ~tr.finished
-        term = next_tensordict[k["terminated"]].reshape(self.batch)
-        cut = tr.spends_budget(term)
-        tr.step(live, tensordict[k["action"]], next_tensordict[k["observation"]], next_tensordict[k["moved"]])
-        if cut is not None:
-            self._truncate(next_tensordict, cut & live)
-        done = next_tensordict[k["done"]].reshape(self.batch) & live
-        if bool(done.any()):
-            tr.end(done, next_tensordict[k["terminated"]].reshape(self.batch))
+        k, keys = self._in, self._done_keys()
+        done, truncated, cut = self._track(tensordict[k["action"]], next_tensordict[k["observation"]],
+                                           next_tensordict[k["moved"]], next_tensordict[k["terminated"]],
+                                           next_tensordict.get(keys[0]), next_tensordict.get(keys[1], None))
+        if cut:
+            next_tensordict.set(keys[0], done)
+            next_tensordict.set(keys[1], truncated)
         return self._write(next_tensordict)
 
-    def _truncate(self, td: TensorDictBase, cut: torch.Tensor) -> None:
-        """Mark ``cut`` envs' step truncated and done (``done`` / ``truncated`` beside the
-        ``done`` key read, e.g. ``"done"`` and ``"truncated"``)."""
+    def _track(self, action, observation, moved, terminated, done, truncated):
+        """Track one step of every env; ``(done, truncated, cut)``: the done flags with the envs whose step
+        spent their step budget marked done and truncated (``cut``: whether any budget is set)."""
+        tr = self.tracker
+        live = ~tr.finished
+        term = terminated.reshape(self.batch)
+        cut = tr.spends_budget(term)
+        tr.step(live, action, observation, moved)
+        if cut is not None:
+            cut = cut & live
+            done, truncated = done | cut.reshape(done.shape), truncated | cut.reshape(truncated.shape)
+        ended = done.reshape(self.batch) & live
+        if bool(ended.any()):
+            tr.end(ended, term)
+        return done, truncated, cut is not None
+
+    def _done_keys(self) -> tuple:
+        """The ``done`` key read and the ``truncated`` key beside it (e.g. ``"done"`` and ``"truncated"``)."""
         done_key = self._in["done"]
-        trunc_key = (done_key[:-1] + ("truncated",)) if isinstance(done_key, tuple) else "truncated"
-        for key in (done_key, trunc_key):
-            v = td.get(key)
-            td.set(key, v | cut.reshape(v.shape))
+        return done_key, (done_key[:-1] + ("truncated",)) if isinstance(done_key, tuple) else "truncated"
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         """Add the specs of the keys written (:attr:`out_keys`) to the env's observation spec.
