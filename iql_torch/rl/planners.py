@@ -39,7 +39,7 @@ from iql_torch.core.choices import RewardConfig
 from iql_torch.core.grid import action_deltas
 
 from .keys import resolve_keys
-from .vin_passes import channel_max, fixed_passes
+from .vin_passes import _changed, channel_max, converged_passes, fixed_passes
 
 __all__ = ["ConvQNet", "ConvQ", "VINQNet", "VINQ", "VIN_INITS", "VIN_BOUNDARIES", "VIN_TERMINALS", "VIN_KERNELS"]
 
@@ -183,6 +183,11 @@ class VINQNet(nn.Module):
             if v != default:
                 self.config[name] = v
         self.k = k
+        #: evaluation only: the convergence tolerance on V (None: ``k`` passes), the cap on the iterations
+        #: (None: ``4 * (H + W)``) and the iterations each plan took under it (see :meth:`plan`)
+        self.tol: float | None = None
+        self.max_k: int | None = None
+        self.passes_used: list[int] = []
         self.boundary, self.terminal, self.kernel, self.discount = boundary, terminal, kernel, float(discount)
         self.reward = nn.Sequential(nn.Conv2d(3, hidden, 3, padding=1), nn.ReLU(), nn.Conv2d(hidden, r_channels, 1))
         self.q = nn.Conv2d(r_channels + 1, q_channels, 3)  # no padding: R and V are padded by hand
@@ -257,11 +262,17 @@ class VINQNet(nn.Module):
         return self
 
     def plan(self, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(Q [N, q_channels, H, W], V [N, H, W])`` after ``k`` iterations, for maps [N, 3, H, W]."""
+        """``(Q [N, q_channels, H, W], V [N, H, W])`` after ``k`` iterations, for maps [N, 3, H, W].
+
+        With :attr:`tol` set (:meth:`VINQ.until_converged`) the iterations run until one changes V by at
+        most ``tol`` on the free cells of every map of the batch (or :attr:`max_k` iterations, default
+        ``4 * (H + W)``); the iterations it took are appended to :attr:`passes_used`."""
         grid = grid.to(self.q.weight.dtype)
+        H0, W0 = grid.shape[-2:]
         if self.boundary == "frame":
             grid = _framed(grid)
         N, _, H, W = grid.shape
+        inside = None
         if self.boundary == "frame":
             r = F.pad(self.reward(grid), (1, 1, 1, 1), mode="replicate")
         else:
@@ -273,7 +284,9 @@ class VINQNet(nn.Module):
             stay = (torch.arange(self.q.out_channels, device=grid.device) >= A).view(1, -1, 1, 1) & \
                 (grid[:, 1:2] <= 0.5)
         v = self.pad_value.expand(N, H, W)
-        q, passes = None, self.k + 1  # a first pass (what R alone gives: V is pad_value), then k iterations
+        tol, cap = self.tol, (4 * (H0 + W0) if self.max_k is None else self.max_k)
+        free = None if tol is None else grid[:, 0] <= 0.5  # (framed: the ring is blocked, not free)
+        fixed = None
         if self.kernel == "fixed":  # R's part of the pass is the same in every pass: computed once
             q_r = F.conv2d(r, self.q.weight[:, :-1], self.q.bias)
             targets = self._move_targets()  # (once, not in every pass)
@@ -283,22 +296,49 @@ class VINQNet(nn.Module):
             if stay is not None and n_rest:
                 q_rest = q_rest.masked_fill(stay[:, len(targets):], float("-inf"))
             # all passes but the last without their Q channels (the last one's Q is the plan's)
-            v = fixed_passes(q_r[:, :len(targets)], q_rest, self.k, targets, self.discount, self.boundary,
-                             self.pad_value)
-            passes = 1
-        for _ in range(passes):
-            if self.boundary == "frame":
-                vp = F.pad(v.unsqueeze(1), (1, 1, 1, 1), mode="replicate")
+            if tol is None:
+                v = fixed_passes(q_r[:, :len(targets)], q_rest, self.k, targets, self.discount, self.boundary,
+                                 self.pad_value)
             else:
-                vp = torch.where(inside, F.pad(v, (1, 1, 1, 1)), self.pad_value).unsqueeze(1)  # exact, no host read
-            if self.kernel == "fixed":
-                q = q_r + self._fixed_v_term(vp, targets, rest)
-            else:
-                q = self.q(torch.cat((r, vp), 1))
-            q_max = q if stay is None else q.masked_fill(stay, float("-inf"))
-            v = channel_max(q_max) if self.kernel == "fixed" else q_max.max(1).values
+                v, k = converged_passes(q_r[:, :len(targets)], q_rest, cap, targets, self.discount, self.boundary,
+                                        self.pad_value, tol, free)
+                self.passes_used.append(k)
+            fixed = (q_r, targets, rest)
+            q, v = self._pass(r, v, inside, stay, fixed)
+        else:
+            q, v = self._learned_passes(r, v, inside, stay, tol, cap, free)
         if self.boundary == "frame":  # the map's cells, without the ring
             return q[..., 1:-1, 1:-1], v[..., 1:-1, 1:-1]
+        return q, v
+
+    def _pass(self, r, v, inside, stay, fixed):
+        """One pass: (Q, V) from V (``fixed``: the fixed kernel's (Q_R, targets, rest) or None)."""
+        if self.boundary == "frame":
+            vp = F.pad(v.unsqueeze(1), (1, 1, 1, 1), mode="replicate")
+        else:
+            vp = torch.where(inside, F.pad(v, (1, 1, 1, 1)), self.pad_value).unsqueeze(1)  # exact, no host read
+        if fixed is not None:
+            q_r, targets, rest = fixed
+            q = q_r + self._fixed_v_term(vp, targets, rest)
+        else:
+            q = self.q(torch.cat((r, vp), 1))
+        q_max = q if stay is None else q.masked_fill(stay, float("-inf"))
+        return q, (channel_max(q_max) if fixed is not None else q_max.max(1).values)
+
+    def _learned_passes(self, r, v, inside, stay, tol, cap, free):
+        """The learned kernel's passes: ``k + 1``, or with ``tol`` until V converges (at most ``cap + 1``)."""
+        if tol is None:
+            for _ in range(self.k + 1):  # a first pass (what R alone gives: V is pad_value), then k iterations
+                q, v = self._pass(r, v, inside, stay, None)
+            return q, v
+        k = cap
+        for t in range(cap + 1):
+            prev = v
+            q, v = self._pass(r, v, inside, stay, None)
+            if t > 0 and _changed(v, prev, free) <= tol:
+                k = t
+                break
+        self.passes_used.append(k)
         return q, v
 
     def forward(self, grid: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
@@ -422,6 +462,34 @@ class VINQ(TensorDictModule):
             raise ValueError(f"VINQ.with_k: k must be an int >= 1, got {k!r}")
         self.module.k = k
         self.module.config["k"] = k
+        self.module.tol = None
+        return self
+
+    def until_converged(self, tol: float = 1e-3, max_k: int | None = None) -> "VINQ":
+        """Plan with as many passes as the values need from now on (returns self; the weights stay).
+
+        Each plan iterates until one iteration changes V by at most ``tol`` on the free cells of
+        every map of the batch (one rule over the batch: every map runs as long as the slowest),
+        or ``max_k`` iterations (default ``4 * (H + W)`` of the map planned on): what a net
+        trained with a small ``k`` needs to plan as far as a large map's paths. The iterations
+        each plan took are appended to ``module.passes_used``. :meth:`with_k` goes back to a
+        fixed ``k``. For evaluation: training keeps its fixed ``k`` (a fixed kernel's converged
+        passes carry no gradient).
+
+        Example:
+            >>> from tensordict import TensorDict
+            >>> grid = torch.zeros(1, 3, 1, 9); grid[0, 1, 0, 8] = 1.0          # a 9-cell corridor, goal at x = 8
+            >>> td = TensorDict({"map": grid, "position": torch.tensor([[0, 0]])}, [1])
+            >>> net = VINQ.planner(8, k=4).until_converged(tol=0.0)           # 4 passes see 4 cells: too few
+            >>> int(net(td)["action_value"].argmax()), net.module.passes_used   # east; the 9th changes nothing
+            (0, [9])
+        """
+        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not tol >= 0:
+            raise ValueError(f"VINQ.until_converged: tol must be a number >= 0, got {tol!r}")
+        if max_k is not None and (isinstance(max_k, bool) or not isinstance(max_k, int) or max_k < 1):
+            raise ValueError(f"VINQ.until_converged: max_k must be an int >= 1 or None, got {max_k!r}")
+        self.module.tol, self.module.max_k = float(tol), max_k
+        self.module.passes_used = []
         return self
 
     @classmethod

@@ -21,9 +21,11 @@ Example:
 
 from __future__ import annotations
 
+import math
+
 import torch
 
-__all__ = ["fixed_passes", "channel_max"]
+__all__ = ["fixed_passes", "converged_passes", "channel_max"]
 
 
 def _first_index(buf: torch.Tensor, v: torch.Tensor, dim: int, out: torch.Tensor | None = None) -> torch.Tensor:
@@ -90,9 +92,11 @@ def channel_max(q: torch.Tensor) -> torch.Tensor:
     return v
 
 
-def _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, keep):
+def _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, keep, tol=None, free=None):
     """The passes' forward: V [N, H, W] after ``passes`` passes from ``pad_value``; the arg-max of each if ``keep``
-    (int64 [passes, H, W, N]: the passes run with the batch last, where the shifted reads are contiguous)."""
+    (int64 [passes, H, W, N]: the passes run with the batch last, where the shifted reads are contiguous).
+    With ``tol``: stop after the first pass (from the second on) that changes V by at most ``tol`` on the cells of
+    ``free`` (bool [N, H, W]); the third value is the number of passes run."""
     N, n_act, H, W = q_act.shape
     C = n_act + (0 if q_rest is None else q_rest.shape[1])
     qa = q_act.permute(1, 2, 3, 0).contiguous()  # [A, H, W, N]
@@ -109,7 +113,12 @@ def _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, keep):
         ends = torch.stack((*torch.aminmax(qa), pad_value.to(q_act.dtype).reshape(())))
         fast = bool(torch.isfinite(ends).all()) and (q_rest is None or not bool(q_rest.amax().isnan()))
     idx = torch.empty(passes if keep else int(not fast), H, W, N, dtype=torch.int64, device=q_act.device)
+    if tol is not None:
+        prev, free = torch.empty_like(v), free.permute(1, 2, 0)
+    done = passes
     for t in range(passes):
+        if tol is not None:
+            prev.copy_(v)
         torch.mul(vp, discount, out=vd)
         for c, (i, j) in enumerate(targets):
             torch.add(qa[c], vd[i:i + H, j:j + W], out=buf[c])
@@ -120,7 +129,17 @@ def _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, keep):
         if boundary == "frame":  # replicate padding (rows, then columns: the corners too)
             vp[0], vp[-1] = vp[1], vp[-2]
             vp[:, 0], vp[:, -1] = vp[:, 1], vp[:, -2]
-    return v.permute(2, 0, 1).contiguous(), (idx if keep else None)
+        if tol is not None and t > 0 and _changed(v, prev, free) <= tol:
+            done = t + 1
+            break
+    return v.permute(2, 0, 1).contiguous(), (idx if keep else None), done
+
+
+def _changed(v: torch.Tensor, prev: torch.Tensor, free: torch.Tensor) -> float:
+    """max |v - prev| over the cells of ``free`` (0 where there are none; inf where a change is not a number)."""
+    d = torch.where(free, (v.detach() - prev.detach()).abs(), 0.0)
+    m = float(d.amax()) if d.numel() else 0.0
+    return math.inf if math.isnan(m) else m
 
 
 class _FixedPasses(torch.autograd.Function):
@@ -128,7 +147,7 @@ class _FixedPasses(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, q_act, q_rest, passes, targets, discount, boundary, pad_value):
-        v, idx = _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, True)
+        v, idx, _ = _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, True)
         ctx.idx, ctx.targets, ctx.discount, ctx.boundary = idx, targets, discount, boundary
         ctx.n_rest = 0 if q_rest is None else q_rest.shape[1]
         return v
@@ -183,3 +202,25 @@ def fixed_passes(q_act: torch.Tensor, q_rest: torch.Tensor | None, passes: int, 
     if torch.is_grad_enabled() and (q_act.requires_grad or (q_rest is not None and q_rest.requires_grad)):
         return _FixedPasses.apply(q_act, q_rest, passes, list(targets), float(discount), boundary, pad_value)
     return _run(q_act, q_rest, passes, list(targets), float(discount), boundary, pad_value, False)[0]
+
+
+@torch.no_grad()
+def converged_passes(q_act: torch.Tensor, q_rest: torch.Tensor | None, max_passes: int, targets, discount: float,
+                     boundary: str, pad_value: torch.Tensor, tol: float,
+                     free: torch.Tensor) -> tuple[torch.Tensor, int]:
+    """(V [N, H, W], passes): :func:`fixed_passes` until a pass changes V by at most ``tol`` on the cells of
+    ``free`` (bool [N, H, W], over the whole batch: every map's cells), or ``max_passes`` passes. No gradient.
+
+    Inf-minus-inf (a cell at -inf twice) reads as a change that never meets ``tol``.
+
+    Example:
+        >>> q = torch.full((1, 2, 1, 6), -1.0)                        # west, east on a 1x6 row: -1 a move
+        >>> stay = torch.full((1, 1, 1, 6), -torch.inf); stay[..., 5] = 0.0   # the goal at x = 5
+        >>> free = torch.ones(1, 1, 6, dtype=torch.bool)
+        >>> v, n = converged_passes(q, stay, 50, [(1, 0), (1, 2)], 1.0, "frame", torch.tensor(-20.0), 0.0, free)
+        >>> n, v.tolist()                                   # 6 passes bring the goal's news to x = 0, a 7th changes nothing
+        (7, [[[-5.0, -4.0, -3.0, -2.0, -1.0, 0.0]]])
+    """
+    v, _, n = _run(q_act, q_rest, max_passes, list(targets), float(discount), boundary, pad_value, False, float(tol),
+                   free)
+    return v, n
