@@ -162,7 +162,7 @@ def test_save_and_load_policy_round_trip(tmp_path):
     torch.save({"format": "other/1"}, tmp_path / "o.pt")
     with pytest.raises(ValueError, match="format 'other/1'"):
         load_policy(tmp_path / "o.pt")
-    with pytest.raises(TypeError, match="ConvQ, VINQ, GoalMLP or OneHotQ"):
+    with pytest.raises(TypeError, match="ConvQ, VINQ, GPPNQ, DilatedConvQ, GoalMLP or OneHotQ"):
         save_policy(nn.Linear(2, 2), tmp_path / "x.pt")
 
 

@@ -260,7 +260,8 @@ def _neural_options() -> list[Opt]:
     none_or = lambda conv: (lambda v: None if v in (None, "none", "None") else conv(v))  # noqa: E731
     special = {  # dest -> converter, where a value is more than its declared kind
         "map": path_value, "scen": none_or(path_value), "pool": none_or(pool_value), "hidden": neural_value("sizes"),
-        "conv_channels": neural_value("sizes"), "target_update": neural_value("target"),
+        "conv_channels": neural_value("sizes"), "dilated_channels": neural_value("sizes"),
+        "dilated_dilations": none_or(neural_value("sizes")), "target_update": neural_value("target"),
         "n_actions": neural_value("moves"), "device": device_value, "init_from": none_or(path_value),
         "goal": none_or(xy_value), "start": none_or(xy_value),
     }

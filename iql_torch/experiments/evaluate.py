@@ -34,8 +34,8 @@ import torch
 from torch import nn
 
 from iql_torch.core.files import FileRefused, write_atomic
-from iql_torch.rl import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, ConvQ, GoalMLP, MapPoolEnv, NeuralSettings, OneHotQ, \
-    VINQ, check_net_config, check_weights, make_net, path_gaps, read_net_file
+from iql_torch.rl import NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, ConvQ, DilatedConvQ, GoalMLP, GPPNQ, MapPoolEnv, \
+    NeuralSettings, OneHotQ, VINQ, check_net_config, check_weights, make_net, path_gaps, read_net_file
 from iql_torch.train import TrainSettings, check_bytes, check_work, train_tabular
 from iql_torch.world import GridProblem, MapFilePool, load_map, load_shipped, parse_pool, path_length, \
     row_path_lengths
@@ -47,10 +47,10 @@ from .run import algo_configs
 __all__ = ["POLICY_FORMAT", "save_policy", "load_policy", "policy_map_size", "scenario_pool", "tabular_yardstick", "evaluate_policy",
            "check_evaluation", "format_evaluation"]
 
-_NETS = {"conv": ConvQ, "vin": VINQ, "mlp": GoalMLP, "onehot": OneHotQ}
+_NETS = {"conv": ConvQ, "vin": VINQ, "gppn": GPPNQ, "dilated": DilatedConvQ, "mlp": GoalMLP, "onehot": OneHotQ}
 
 #: the library's nets: their forward is a function of its inputs (no random draws, no state)
-_DETERMINISTIC = (ConvQ, VINQ, GoalMLP, OneHotQ)
+_DETERMINISTIC = (ConvQ, VINQ, GPPNQ, DilatedConvQ, GoalMLP, OneHotQ)
 #: the env keys the cell fixes (with the env's map and goal): a policy reading only these is a function of the cell
 _CELL_KEYS = {"map", "position", "goal", "observation", "action_mask"}
 
@@ -111,8 +111,9 @@ def _kind_and_config(net) -> tuple[str, dict]:
     """A net's kind (a key of ``_NETS``) and its constructor keywords (``net.config``; built for MLP / one-hot nets)."""
     kind = next((k for k, c in _NETS.items() if type(net) is c), None)
     if kind is None:
-        raise TypeError(f"save_policy: net must be a ConvQ, VINQ, GoalMLP or OneHotQ, got {type(net).__name__}")
-    if kind in ("conv", "vin"):
+        raise TypeError(f"save_policy: net must be a ConvQ, VINQ, GPPNQ, DilatedConvQ, GoalMLP or OneHotQ, got "
+                        f"{type(net).__name__}")
+    if kind not in ("mlp", "onehot"):
         return kind, dict(net.config)
     m = net.module
     if kind == "onehot":
@@ -255,7 +256,8 @@ def _net_of_checkpoint(obj: dict, path: Path, device=None):
             check_net_config("mlp", {"n_actions": n_actions, "hidden": list(net.hidden)}, path)
         q = make_net(settings, height, width)
     else:
-        sizes = {"channels": list(net.channels)} if net.kind == "conv" else {"k": net.k, "hidden": net.hidden}
+        sizes = {"channels": list(net.channels)} if net.kind in ("conv", "dilated") else {"k": net.k,
+                                                                                           "hidden": net.hidden}
         check_net_config(net.kind, {"n_actions": n_actions, **sizes}, path)  # before any allocation
         q = make_net(settings, 1, 1)  # conv and vin nets are fully convolutional: no map size in their weights
     try:

@@ -38,6 +38,7 @@ from .losses import EBULoss, dqn_loss, episode_buffer, masked_q_actor, transitio
 from .nets import GoalMLP, GoalMLPNet, OneHotQ, OneHotQNet
 from .neural import DivergedError, NeuralLearner
 from .planners import ConvQ, ConvQNet, VINQ, VINQNet
+from .gated import DilatedConvQ, DilatedConvQNet, GPPNQ, GPPNQNet
 from .pool_env import MapObservation, MapPoolEnv, map_channels
 from .pipeline import Pipeline, TabularLearner, make_pipeline, train_torchrl
 from .specs import GridSpecs, grid_specs
@@ -50,6 +51,7 @@ __all__ = [
     "train_torchrl", "QValueActor", "split_chains", "pad_chains", "GoalMLP", "GoalMLPNet", "OneHotQ", "OneHotQNet",
     "masked_q_actor", "dqn_loss", "EBULoss", "transition_buffer", "episode_buffer", "NeuralLearner", "DivergedError",
     "MapPoolEnv", "MapObservation", "map_channels", "ConvQ", "ConvQNet", "VINQ", "VINQNet",
+    "GPPNQ", "GPPNQNet", "DilatedConvQ", "DilatedConvQNet",
     "FrameEpsilon", "Evaluation", "evaluate_greedy", "random_policy", "random_success_rate", "NeuralSettings",
     "evaluate_pool_greedy", "path_gaps", "pool_optimum", "make_net", "read_net_file", "load_start_weights",
     "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT", "EVAL_SEED_OFFSET", "NET_LIMITS", "check_net_config", "check_weights",

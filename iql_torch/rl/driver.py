@@ -51,6 +51,7 @@ from .netfiles import (NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, check_neural_sta
                        load_tracker_state, read_net_file, read_neural_checkpoint, tracker_state)
 from .neural import DEFAULT_CAPACITY, NeuralLearner
 from .pipeline import make_pipeline
+from .gated import DilatedConvQ, GPPNQ
 from .planners import ConvQ, VINQ
 from .rundir import out_lock, prepare_logs
 from .tasks import task_run
@@ -181,6 +182,10 @@ def make_net(s: NeuralSettings, height: int, width: int):
     if net.kind == "vin":
         return VINQ(a, k=net.k, hidden=net.hidden, init=net.init, boundary=net.boundary, terminal=net.terminal,
                     kernel=net.kernel, discount=net.discount)
+    if net.kind == "gppn":
+        return GPPNQ(a, k=net.k, hidden=net.hidden, kernel=net.kernel)
+    if net.kind == "dilated":
+        return DilatedConvQ(a, channels=net.channels, dilations=net.dilations, pool=net.pool)
     return OneHotQ(height * width, a, goal_width=width)
 
 

@@ -118,6 +118,8 @@ def check_net_config(kind: str, config, path) -> dict:
     known = {"conv": {"n_actions", "channels"},
              "vin": {"n_actions", "k", "hidden", "r_channels", "q_channels", "pad_value", "init", "boundary", "terminal",
                      "kernel", "discount"},
+             "gppn": {"n_actions", "k", "hidden", "r_channels", "kernel"},
+             "dilated": {"n_actions", "channels", "dilations", "pool"},
              "mlp": {"height", "width", "n_actions", "hidden", "scale"},
              "onehot": {"n_cells", "n_actions", "goal_width", "bias"}}
     extra = sorted(set(config) - known.get(kind, set()), key=str)
@@ -140,12 +142,26 @@ def check_net_config(kind: str, config, path) -> dict:
         raise FileRefused(f"{path}: a {kind} policy whose config channels is {channels!r}: 1 to "
                           f"{NET_LIMITS['layers']} layers")
     sizes += [(f"channels[{i}]", c, NET_LIMITS["channels"]) for i, c in enumerate(channels)]
+    sizes += _gated_sizes(kind, config, path)
     for name, v, hi in sizes:
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise FileRefused(f"{path}: a {kind} policy whose config {name} is {v!r}, not an int >= 1")
         if v > hi:
             raise FileRefused(f"{path}: a {kind} policy whose config {name} is {v}: past the limit {hi}")
     return config
+
+
+def _gated_sizes(kind: str, config: dict, path) -> list:
+    """The sizes of a gppn config's kernel and a dilated config's dilations (checked as the others are)."""
+    if kind == "gppn":
+        return [("kernel", config.get("kernel", 1), 15)]
+    dilations = config.get("dilations")
+    if kind != "dilated" or dilations is None:
+        return []
+    if not isinstance(dilations, (list, tuple)) or len(dilations) > NET_LIMITS["layers"]:
+        raise FileRefused(f"{path}: a dilated policy whose config dilations is {dilations!r}: 0 to "
+                          f"{NET_LIMITS['layers']} layers")
+    return [(f"dilations[{i}]", d, NET_LIMITS["cells"]) for i, d in enumerate(dilations)]
 
 
 def _check_one_map_config(kind: str, config: dict, path) -> None:

@@ -49,6 +49,16 @@ def net_cost(s: NeuralSettings, height: int, width: int) -> tuple[int, int, int,
         ch = [3, *net.channels]
         per_cell = sum(9 * i * o for i, o in zip(ch, ch[1:])) + ch[-1] * a
         return cells * per_cell, per_cell, cells * max(ch), "--conv-channels"
+    if net.kind == "dilated":  # the 3x3 layers over the framed map, each layer's global branch
+        ch = [2, *net.channels]
+        per_cell = sum(9 * i * o for i, o in zip(ch, ch[1:])) + ch[-1] * a
+        params = per_cell + sum(c * c for c in net.channels)
+        return (height + 2) * (width + 2) * per_cell + params, params, cells * max(ch), "--dilated-channels"
+    if net.kind == "gppn":  # the reward net, k passes of the gates' kernel over [R, h], the 3x3 head
+        h, r = net.hidden, 4
+        gates = net.kernel ** 2 * (r + h) * 4 * h
+        per_cell = 18 * h + h * r + gates * net.k + 9 * h * a
+        return (height + 2) * (width + 2) * per_cell, 18 * h + h * r + gates + 9 * h * a, cells * 6 * h, "--gppn-k"
     h = net.hidden
     per_pass = 9 * a * 2  # a pass: every action's 3x3 kernel over V and R
     macs = cells * (27 * h + h + per_pass * (net.k + 1))

@@ -22,8 +22,8 @@ from typing import ClassVar
 
 from iql_torch.core.schema import SettingError, check_fields, setting
 
-__all__ = ["MapTask", "PoolTask", "MLPNet", "OneHotNet", "ConvNet", "VINNet", "DQN", "EBU", "NeuralIQL", "Exploration",
-           "Collection", "Evaluation", "RunIO", "TASKS", "NETS", "ALGOS"]
+__all__ = ["MapTask", "PoolTask", "MLPNet", "OneHotNet", "ConvNet", "VINNet", "GPPNNet", "DilatedConvNet", "DQN", "EBU",
+           "NeuralIQL", "Exploration", "Collection", "Evaluation", "RunIO", "TASKS", "NETS", "ALGOS"]
 
 
 def _cell(name: str, v):
@@ -204,6 +204,69 @@ class VINNet(_Part):
                           "--vin-discount", choices=("learned", "fixed"), flag="--vin-kernel")
     discount: float = setting(1.0, help="the VIN's weight on V in each pass (the shifts init, the fixed kernel); e.g. "
                               "--gamma", bounds="(0, 1]", flag="--vin-discount")
+
+
+@dataclass(frozen=True)
+class GPPNNet(_Part):
+    """:class:`~iql_torch.rl.GPPNQ`, a gated path-planning network over the map channels (a pool).
+
+    ``k`` passes of a convolutional LSTM cell whose gates are a ``kernel x kernel`` convolution
+    (a pass reaches ``kernel // 2`` cells), ``hidden`` channels of its state.
+
+    Example:
+        >>> GPPNNet(k=6, kernel=3).kernel
+        3
+        >>> GPPNNet(kernel=4)
+        Traceback (most recent call last):
+        ...
+        iql_torch.core.schema.SettingError: GPPNNet.kernel must be odd (a centred kernel), got 4
+    """
+
+    kind: ClassVar[str] = "gppn"
+    on_pool: ClassVar[bool] = True
+    k: int = setting(12, help="the GPPN's passes of its gated cell", bounds="[1, inf)", flag="--gppn-k", metavar="K")
+    hidden: int = setting(16, help="the GPPN's hidden-state channels", bounds="[1, inf)", flag="--gppn-hidden",
+                          metavar="N")
+    kernel: int = setting(5, help="the GPPN's gate kernel size (odd; a pass reaches kernel // 2 cells)",
+                          bounds="[1, 15]", flag="--gppn-kernel", metavar="N")
+
+    def _check(self) -> None:
+        if self.kernel % 2 == 0:
+            raise SettingError(f"kernel must be odd (a centred kernel), got {self.kernel}")
+
+
+@dataclass(frozen=True)
+class DilatedConvNet(_Part):
+    """:class:`~iql_torch.rl.DilatedConvQ`, dilated 3x3 convolutions with a global max branch (a pool).
+
+    ``dilations``: one per layer of ``channels`` (None: 1, 2, 4, ...); ``pool``: ``"max"`` (every
+    layer adds a linear map of its maximum over the map) or ``"none"``.
+
+    Example:
+        >>> DilatedConvNet(channels=(8, 8), dilations=[1, 3]).dilations
+        (1, 3)
+        >>> DilatedConvNet(channels=(8, 8), dilations=(1,))
+        Traceback (most recent call last):
+        ...
+        iql_torch.core.schema.SettingError: DilatedConvNet.dilations must hold one dilation per layer of channels (2), got (1,)
+    """
+
+    kind: ClassVar[str] = "dilated"
+    on_pool: ClassVar[bool] = True
+    channels: tuple = setting((32, 32, 32, 32, 32), help="the dilated net's 3x3 layer channels",
+                              flag="--dilated-channels", metavar="C,C")
+    dilations: tuple | None = setting(None, kind="any", help="each layer's dilation (default 1,2,4,...)",
+                                      flag="--dilated-dilations", metavar="D,D")
+    pool: str = setting("max", help="the dilated net's global branch: max (each layer adds a map of its maximum over "
+                        "the map) or none", choices=("max", "none"), flag="--dilated-pool")
+
+    def _check(self) -> None:
+        object.__setattr__(self, "channels", _sizes("channels", self.channels, "channel counts"))
+        if self.dilations is not None:
+            object.__setattr__(self, "dilations", _sizes("dilations", self.dilations, "dilations"))
+            if len(self.dilations) != len(self.channels):
+                raise SettingError(f"dilations must hold one dilation per layer of channels ({len(self.channels)}), "
+                                   f"got {self.dilations}")
 
 
 # ---------------------------------------------------------------------- algorithms
@@ -416,5 +479,5 @@ class RunIO(_Part):
 
 #: the part classes by kind (what a record's ``"kind"`` names)
 TASKS = {c.kind: c for c in (MapTask, PoolTask)}
-NETS = {c.kind: c for c in (MLPNet, OneHotNet, ConvNet, VINNet)}
+NETS = {c.kind: c for c in (MLPNet, OneHotNet, ConvNet, VINNet, GPPNNet, DilatedConvNet)}
 ALGOS = {c.kind: c for c in (DQN, EBU, NeuralIQL)}

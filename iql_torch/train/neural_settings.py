@@ -13,8 +13,8 @@ from typing import Any
 
 from iql_torch.core.schema import SettingError, Spec, check_fields, setting, specs
 
-from .neural_parts import (ALGOS, DQN, EBU, NETS, TASKS, Collection, ConvNet, Evaluation, Exploration, MapTask,
-                           MLPNet, PoolTask, RunIO, VINNet, _Learner)
+from .neural_parts import (ALGOS, DQN, EBU, NETS, TASKS, Collection, ConvNet, DilatedConvNet, Evaluation, Exploration,
+                           GPPNNet, MapTask, MLPNet, PoolTask, RunIO, VINNet, _Learner)
 
 __all__ = ["NeuralSettings", "OPTION_FIELDS", "CHOOSERS"]
 
@@ -33,6 +33,7 @@ OPTION_FIELDS = (
     ("task", MapTask, "map"), ("task", MapTask, "scen"), ("evaluation", Evaluation, "n_eval"),
     ("task", MapTask, "n_train"), ("task", MapTask, "pairs_seed"), ("pool", None, None), ("net", None, None),
     ("net", MLPNet, "hidden"), ("net", ConvNet, "channels"), *(("net", VINNet, f) for f in specs(VINNet)),
+    *(("net", GPPNNet, f) for f in specs(GPPNNet)), *(("net", DilatedConvNet, f) for f in specs(DilatedConvNet)),
     ("algo", None, None), ("exploration", Exploration, "mode"), ("collection", Collection, "frames"),
     ("collection", Collection, "num_envs"), ("collection", Collection, "frames_per_batch"),
     *(("algo", EBU if f == "beta" else _Learner, f) for f in ("lr", "optimizer", "gamma", "beta", "batch_size",
