@@ -358,21 +358,26 @@ class GridMap:
             ...
             iql_torch.world.errors.EndpointError: goal (2, 0) is unreachable from start (0, 0) on map 'ascii'
         """
-        s = _as_cell(start, "start")
-        g = _as_cell(goal, "goal")
-        for what, (x, y) in (("start", s), ("goal", g)):
-            if not self.in_bounds(x, y):
-                raise EndpointError(
-                    f"{what} ({x}, {y}) is outside the {self.width}x{self.height} map {self.name!r}",
-                    endpoint=what,
-                    cell=(x, y),
-                )
-            if bool(self.obstacles[y, x]):
-                raise EndpointError(f"{what} ({x}, {y}) is on an obstacle", endpoint=what, cell=(x, y))
+        s, g = _free_endpoints(self, start, goal)
         if not _reachable(self.free, s, g, corner_cutting=corner_cutting):
-            raise EndpointError(
-                f"goal {g} is unreachable from start {s} on map {self.name!r}", endpoint="goal", cell=g
-            )
+            raise _unreachable(self, s, g)
+
+
+def _free_endpoints(m: GridMap, start: Cell, goal: Cell) -> tuple[Cell, Cell]:
+    """``(start, goal)`` as cells, or an EndpointError naming the one off the map or on an obstacle."""
+    cells = _as_cell(start, "start"), _as_cell(goal, "goal")
+    for what, (x, y) in zip(("start", "goal"), cells):
+        if not m.in_bounds(x, y):
+            raise EndpointError(f"{what} ({x}, {y}) is outside the {m.width}x{m.height} map {m.name!r}",
+                                endpoint=what, cell=(x, y))
+        if bool(m.obstacles[y, x]):
+            raise EndpointError(f"{what} ({x}, {y}) is on an obstacle", endpoint=what, cell=(x, y))
+    return cells
+
+
+def _unreachable(m: GridMap, start: Cell, goal: Cell) -> EndpointError:
+    """The error for a goal that cannot be reached from the start."""
+    return EndpointError(f"goal {goal} is unreachable from start {start} on map {m.name!r}", endpoint="goal", cell=goal)
 
 
 def _check_geometry(m: GridMap) -> None:

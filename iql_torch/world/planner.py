@@ -26,8 +26,7 @@ from typing import Sequence, Union
 
 import torch
 
-from .errors import EndpointError
-from .gridmap import GridMap
+from .gridmap import GridMap, _free_endpoints, _unreachable
 from .solver import _INF, SQRT2, _Graph, _solve
 from .validate import _as_cell
 
@@ -299,23 +298,10 @@ def shortest_path(
     """
     if not isinstance(grid_map, GridMap):
         grid_map = GridMap(_obstacles_of(grid_map))
-    (sx, sy), (gx, gy) = _as_cell(start, "start"), _as_cell(goal, "goal")
-    for what, (x, y) in (("start", (sx, sy)), ("goal", (gx, gy))):
-        if not grid_map.in_bounds(x, y):
-            raise EndpointError(
-                f"{what} ({x}, {y}) is outside the {grid_map.width}x{grid_map.height} map {grid_map.name!r}",
-                endpoint=what,
-                cell=(x, y),
-            )
-        if not grid_map.is_free(x, y):
-            raise EndpointError(f"{what} ({x}, {y}) is on an obstacle", endpoint=what, cell=(x, y))
+    (sx, sy), (gx, gy) = _free_endpoints(grid_map, start, goal)
     dist = distance_to_goal(grid_map, [(gx, gy)], diagonal=diagonal, corner_cutting=corner_cutting)[0]
     if not math.isfinite(float(dist[sy, sx])):
-        raise EndpointError(
-            f"goal {(gx, gy)} is unreachable from start {(sx, sy)} on map {grid_map.name!r}",
-            endpoint="goal",
-            cell=(gx, gy),
-        )
+        raise _unreachable(grid_map, (sx, sy), (gx, gy))
     d = dist.tolist()
     free = grid_map.free.tolist()
     moves = neighbor_moves(diagonal)
