@@ -1,17 +1,11 @@
 """A sweep file (``iql-torch sweep --config sweep.toml``) and the shards it is cut into.
 
-A sweep file is a flat TOML table: every hyperparameter key takes one value or a list of
-values (a list is an axis of the grid), ``maps`` lists map files, globs (``envs/*.map``,
-relative to the current folder) or shipped names (``shipped:*`` globs them), ``rows`` the
-scenario rows per map (the first N, or ``"all"``), ``seeds`` a count or a list of seeds; an
-optional ``[ray]`` table sets each task's resources. Every key's type and range are checked
-when the file is read: a bad one is a :class:`~iql_torch.experiments.ConfigError` naming it.
-
-The grid ``algos x hyperparameters x maps x seeds`` is cut into :class:`Shard` s of at most
-``rows_per_shard`` consecutive rows of one map with one seed: one batch each. A shard's id is
-a hash of its canonical settings (with the map's and its scenario file's content hashes), so
-the same shard has the same id on any machine, in any folder, in any sweep file.
-Row ``r`` with seed ``s`` trains with the env seed ``s * ROW_SEED_STRIDE + r``.
+docs/sweeps.md lists a sweep file's keys; every key's type and range are checked when the
+file is read (a bad one is a :class:`~iql_torch.experiments.ConfigError` naming it). The grid
+``algos x hyperparameters x maps x seeds`` is cut into :class:`Shard` s of at most
+``rows_per_shard`` consecutive rows of one map with one seed: one batch each. A shard's id is a
+hash of its canonical settings (with the map's and its scenario file's content hashes), the
+same on any machine, in any folder, in any sweep file.
 
 The grid's size is worked out from its axes before any per-shard list is built: past
 :data:`MAX_SHARDS` shards or :data:`MAX_RUNS` runs (table rows) it is refused in one line

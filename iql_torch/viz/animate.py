@@ -1,12 +1,8 @@
 """Animated GIFs (Pillow): an episode on the value heatmap, and the learning progress.
 
-* :func:`episode_gif` -- the agent walking an episode (by default the greedy rollout of the
-  learned values) over the value heatmap, one frame per cell of the episode;
-* :func:`learning_snapshots` -- Q-tables of one env every N episodes, by training that env
-  again on its own with its own seed (its numbers are those of the original batch: an env's
-  trajectory does not depend on its batch); the saved runs keep no per-episode Q-tables;
-* :func:`learning_gif` -- the value heatmap and the greedy path at each snapshot;
-* :func:`save_gif`, :func:`visit_counts`.
+:func:`episode_gif` walks an episode over the value heatmap; :func:`learning_snapshots`
+trains one env again on its own (the same numbers as in its batch) for its Q-tables every N
+episodes, and :func:`learning_gif` draws them.
 
 Frames are drawn on one Agg figure of ``panel`` inches at ``dpi`` (the GIF's pixel size is
 the figure's), updated in place. Pillow ships with matplotlib, so no other package is needed.
