@@ -117,34 +117,16 @@ class ReproduceSettings:
         seed: the base seed.
         algos: algorithm names (``cql``, ``sarsa``, ``iql`` or an ablation name).
         ablations: also run the four :data:`~iql_torch.learn.ABLATIONS` in the same batch.
-        episodes: the episode budget per run (the paper: 3000; default
-            :class:`~iql_torch.train.TrainSettings`' ``max_episodes``).
-        repeat: the stop rule: this many identical successful paths in a row (the paper:
-            10; default :class:`~iql_torch.train.TrainSettings`' ``repeat``).
-        alpha: learning rate (default :data:`DEFAULT_ALPHA`). Configs whose own alpha
-            differs from the default (the ``cql-2x-alpha`` ablation) keep their ratio to it.
-        gamma, q_init: discount and initial Q of every algorithm (default: the shipped
-            configs', ``ALGOS["cql"]``); ``q_init`` is a number or ``"octile"`` / ``"exact"``
-            (a heuristic table, see :mod:`iql_torch.learn.qinit`; ``"zero"`` is 0.0).
-        shaping, trace_lambda, planning_steps, planning: the learners of larger maps, for
-            every algorithm (see :class:`~iql_torch.learn.AlgoConfig` and docs/large-maps.md):
-            potential-based reward shaping, Watkins Q(lambda), planning updates per real step
-            (``"prioritized"`` sweeping or ``"random"`` Dyna-Q).
-        max_env_steps, time_limit: budgets beside ``episodes``: env steps per run, and
-            wall-clock seconds for the whole batch (see :class:`~iql_torch.train.TrainSettings`).
-        reward: ``"octile"`` or ``"paper"`` (see :class:`~iql_torch.core.choices.RewardConfig`).
-        max_steps: the step cap per episode (None: 4 * H * W).
-        device: torch device of the batch.
-        backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`~iql_torch.train.train_tabular`).
+        episodes, repeat, max_env_steps, time_limit, alpha, gamma, q_init, shaping, ...: every
+            command-line setting of :class:`~iql_torch.train.TrainSettings` and
+            :class:`~iql_torch.learn.AlgoConfig`, given to every algorithm (configs whose own
+            alpha differs from :data:`DEFAULT_ALPHA`, ``cql-2x-alpha``, keep their ratio to it).
+        reward, max_steps, device, backend, capture: the run options (their help is declared below).
         chunks: native backend: train the batch as this many sub-batches, one after
             another (1, the default: the whole batch as one native run, in chunks of episodes). A multiple of
             the number of algorithms splits each algorithm's runs evenly, which also
             measures each algorithm's own wall time; other values cut the batch into
             contiguous parts. The numbers do not depend on it; the torch backend ignores it.
-        capture: ``"none"``, ``"cuda-graph"`` or ``"compile"``: the torch backend runs
-            sync-free blocks of 8 steps captured (see
-            :class:`~iql_torch.train.TorchLoop`); same numbers. Anything but
-            ``"none"`` selects the torch backend under ``backend="auto"``.
 
     Example:
         >>> ReproduceSettings(seeds=3, ablations=True).algo_names()

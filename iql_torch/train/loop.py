@@ -53,12 +53,7 @@ class TorchLoop(SyncFreeBlocks):
     """Train a batch of tabular learners in lockstep on plain tensors (the torch loop).
 
     Args:
-        problem: the batch of grid problems (:class:`~iql_torch.world.problem.GridProblem`).
-        algos: a name (``"cql"``, ``"sarsa"``, ``"iql"``, ablation names), an
-            :class:`~iql_torch.learn.AlgoConfig`, or one per env.
-        settings: :class:`~iql_torch.train.TrainSettings`.
-        seed: an int (env b gets ``seed + b``) or per-env seeds.
-        rules: the heuristic rule set (default: the reconstruction of the paper's).
+        problem, algos, settings, seed, rules: as in :func:`~iql_torch.train.train_tabular`.
         sync_every: how the torch loop talks to the host. ``0``: after every step it
             asks whether an episode ended (a host sync; cheap on the CPU) and books it at
             once; envs that reached the goal with backtracking wait and are swept

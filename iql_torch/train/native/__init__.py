@@ -193,12 +193,8 @@ class NativeLoop:
     torch loop).
 
     Args:
-        problem: a CPU :class:`~iql_torch.world.problem.GridProblem`.
-        algos: algorithm name(s) or :class:`~iql_torch.learn.AlgoConfig` (one, or one per env).
-        settings: :class:`~iql_torch.train.TrainSettings` (``sweep_fraction`` is irrelevant here).
-        seed: an int (env b gets ``seed + b``) or per-env int seeds.
-        rules: the heuristic rule set (None: the default); only ``TowardGoal`` /
-            ``KeepHeading`` rules are supported.
+        problem, algos, settings, seed, rules: as in :func:`~iql_torch.train.train_tabular`
+            (a CPU problem; rules built from ``TowardGoal`` / ``KeepHeading`` only).
 
     Raises:
         NotImplementedError: the native loop cannot run this (non-CPU problem, custom
