@@ -44,9 +44,12 @@ _KEYS = ("observation", "position", "goal", "action_mask")  # what the observati
 class _Grid:
     """A GridWorldEnv of ``n`` tasks and the numpy views Gymnasium wants of it."""
 
-    def __init__(self, grid_map, start, goal, n, observation, env_kwargs):
+    def __init__(self, grid_map, start, goal, n, observation, render_mode, env_kwargs):
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {list(OBSERVATIONS)}, got {observation!r}")
+        if render_mode is not None and render_mode not in _RENDER_MODES:
+            raise ValueError(f"render_mode must be None or one of {_RENDER_MODES}, got {render_mode!r}")
+        self.render_mode = render_mode
         self.env = GridWorldEnv(grid_map, starts=start, goals=goal, batch_size=n, **env_kwargs)
         self.observation = observation
         h, w = self.env.height, self.env.width
@@ -89,6 +92,12 @@ class _Grid:
     def mask(td: TensorDict) -> np.ndarray:
         return td["action_mask"].numpy().copy()
 
+    def render(self):
+        """The first env's picture in the render mode (None without one)."""
+        if self.render_mode is None:
+            return None
+        return self.env.render(0, mode="ascii" if self.render_mode == "ansi" else "rgb")
+
 
 class GridGymEnv(gymnasium.Env):
     """One grid path-planning task as a ``gymnasium.Env`` (see the module's notes for the spaces).
@@ -115,9 +124,7 @@ class GridGymEnv(gymnasium.Env):
     metadata = {"render_modes": _RENDER_MODES, "render_fps": 4}
 
     def __init__(self, grid_map, start=None, goal=None, *, observation: str = "xy", render_mode=None, **env_kwargs):
-        if render_mode is not None and render_mode not in _RENDER_MODES:
-            raise ValueError(f"render_mode must be None or one of {_RENDER_MODES}, got {render_mode!r}")
-        self._grid = _Grid(grid_map, start, goal, 1, observation, env_kwargs)
+        self._grid = _Grid(grid_map, start, goal, 1, observation, render_mode, env_kwargs)
         self.observation_space = self._grid.space
         self.action_space = spaces.Discrete(self._grid.env.n_actions)
         self.render_mode = render_mode
@@ -186,9 +193,7 @@ class GridGymEnv(gymnasium.Env):
             A..
             ..G
         """
-        if self.render_mode is None:
-            return None
-        return self._grid.env.render(0, mode="ascii" if self.render_mode == "ansi" else "rgb")
+        return self._grid.render()
 
 
 class GridVectorEnv(VectorEnv):
@@ -219,9 +224,7 @@ class GridVectorEnv(VectorEnv):
                  render_mode=None, **env_kwargs):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
-        if render_mode is not None and render_mode not in _RENDER_MODES:
-            raise ValueError(f"render_mode must be None or one of {_RENDER_MODES}, got {render_mode!r}")
-        self._grid = _Grid(grid_map, start, goal, num_envs, observation, env_kwargs)
+        self._grid = _Grid(grid_map, start, goal, num_envs, observation, render_mode, env_kwargs)
         self.num_envs = num_envs
         self.render_mode = render_mode
         self.single_observation_space = self._grid.space
@@ -298,6 +301,4 @@ class GridVectorEnv(VectorEnv):
             >>> _ = envs.reset(); print(envs.render())
             AG
         """
-        if self.render_mode is None:
-            return None
-        return self._grid.env.render(0, mode="ascii" if self.render_mode == "ansi" else "rgb")
+        return self._grid.render()
