@@ -1,5 +1,6 @@
 """VINQ.until_converged: passes until the values converge, checked against the exact planner's lengths."""
 
+import json
 import math
 
 import pytest
@@ -107,3 +108,34 @@ def test_the_default_cap_is_four_times_the_sides():
 def test_bad_settings_are_named(bad, msg):
     with pytest.raises(ValueError, match=msg):
         VINQ(8, k=2).until_converged(**bad)
+
+
+def test_evaluate_converges_by_default_and_records_the_passes(tmp_path, capsys):
+    from iql_torch.cli import main
+    from iql_torch.experiments import save_policy
+    from iql_torch.rl import ConvQ
+
+    pool, _ = _snake_rows(tmp_path)
+    ck = save_policy(VINQ.planner(8, k=8), tmp_path / "vin.pt")
+    args = ["evaluate", "--checkpoint", str(ck), "--map", str(tmp_path / "snake.map"), "--scen",
+            str(tmp_path / "snake.map.scen"), "--max-steps", "100"]
+    js = tmp_path / "e.json"
+    assert main([*args, "--json", str(js)]) == 0
+    res = json.loads(js.read_text())
+    p = res["settings"]["vin_passes"]
+    assert res["overall"]["successes"] == 1 and p["rule"] == "converge" and p["tol"] == 1e-3
+    # one plan a step; the first sees the goal 30 moves away (31 iterations), the last one move away
+    assert p["plans"] == res["rows"][0]["steps"] == 30 and p["max"] == 31 and p["max_k"] == 4 * 14
+    assert p["capped"] == 0 and "VIN passes until the values converge (tol 0.001): " in capsys.readouterr().out
+    assert main([*args, "--vin-k", "8", "--json", str(js)]) == 0
+    res = json.loads(js.read_text())
+    assert res["overall"]["successes"] == 0 and res["settings"]["vin_passes"] == {"rule": "fixed", "k": 8}
+    assert main([*args, "--vin-max-k", "10", "--json", str(js)]) == 0
+    assert json.loads(js.read_text())["settings"]["vin_passes"]["capped"] > 0
+    conv = save_policy(ConvQ(8, channels=(4,)), tmp_path / "conv.pt")
+    capsys.readouterr()
+    for argv, msg in ((["--vin-k", "8", "--vin-tol", "0.1"], "give one or the other"),
+                      (["--checkpoint", str(conv), "--vin-tol", "0.1"], "apply to a VIN policy"),
+                      (["--vin-tol", "-1"], "--vin-tol")):
+        assert main([*args, *argv]) == 2
+        assert msg in capsys.readouterr().err, argv

@@ -168,8 +168,8 @@ def test_evaluate_on_a_checkpoint_equals_the_runs_own_evaluation(tmp_path, capsy
         if ev.reached.any():
             assert res["overall"]["mean_gap"] == pytest.approx(r.final_gap, rel=1e-12, abs=1e-15)
         out = tmp_path / f"{ck.stem}.json"
-        assert main(["evaluate", "--checkpoint", str(ck), "--pool", POOL, "--episodes", str(n_eval),
-                     "--seed", str(seed), "--max-steps", str(steps), "--json", str(out)]) == 0
+        assert main(["evaluate", "--checkpoint", str(ck), "--pool", POOL, "--episodes", str(n_eval), "--seed",
+                     str(seed), "--max-steps", str(steps), "--vin-k", str(s.net.k), "--json", str(out)]) == 0
         assert json.loads(out.read_text())["overall"]["success_rate"] == r.final_success
     capsys.readouterr()
 

@@ -336,6 +336,33 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
 
 
 # --- evaluate (additive block) ---
+def _vin_passes(policy, opts: dict):
+    """Set a VIN policy's passes (``--vin-k``: fixed; else until the values converge); None for other nets, else a
+    function giving the JSON's record of them after the evaluation."""
+    name, tol, cap = type(policy).__name__, opts["vin_tol"], opts["vin_max_k"]
+    if opts["vin_k"] is not None:
+        if not hasattr(policy, "with_k"):
+            raise ValueError(f"--vin-k applies to a VIN policy; {opts['checkpoint']} holds a {name}")
+        if tol is not None or cap is not None:
+            raise ValueError("--vin-tol and --vin-max-k set the passes when --vin-k does not: give one or the other")
+        policy.with_k(opts["vin_k"])
+        return lambda pool: {"rule": "fixed", "k": opts["vin_k"]}
+    if not hasattr(policy, "until_converged"):
+        if tol is not None or cap is not None:
+            raise ValueError(f"--vin-tol and --vin-max-k apply to a VIN policy; {opts['checkpoint']} holds a {name}")
+        return None
+    policy.until_converged(1e-3 if tol is None else tol, cap)
+
+    def record(pool) -> dict:
+        used, net = policy.module.passes_used, policy.module
+        top = 4 * (pool.height + pool.width) if cap is None else cap
+        return {"rule": "converge", "tol": net.tol, "max_k": top, "trained_k": net.k, "plans": len(used),
+                "min": min(used, default=None), "max": max(used, default=None),
+                "mean": sum(used) / len(used) if used else None, "capped": sum(1 for u in used if u >= top)}
+
+    return record
+
+
 def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     if opts["checkpoint"] is None:
         raise ValueError("evaluate needs --checkpoint FILE")
@@ -351,11 +378,7 @@ def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) ->
     if opts["json"]:
         check_out_file(opts["json"], "--json")
     policy = load_policy(opts["checkpoint"], device=opts["device"])
-    if opts["vin_k"] is not None:
-        if not hasattr(policy, "with_k"):
-            raise ValueError(f"--vin-k applies to a VIN policy; {opts['checkpoint']} holds a "
-                             f"{type(policy).__name__}")
-        policy.with_k(opts["vin_k"])
+    passes = _vin_passes(policy, opts)
     n_actions = policy.config["n_actions"]
     if opts["pool"] is not None:
         pool = parse_pool(opts["pool"], n_actions=n_actions, pad=opts["pad"])
@@ -367,6 +390,11 @@ def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) ->
                               tabular_episodes=opts["tabular_episodes"])
     res["settings"]["checkpoint"] = str(opts["checkpoint"])
     print(format_evaluation(res))
+    if passes is not None:
+        res["settings"]["vin_passes"] = p = passes(pool)
+        if p["rule"] == "converge" and p["plans"]:
+            print(f"VIN passes until the values converge (tol {p['tol']:g}): {p['min']} to {p['max']}, mean "
+                  f"{p['mean']:.1f} over {p['plans']} plans" + (f", {p['capped']} at the cap" if p["capped"] else ""))
     if opts["json"]:
         _write_json(opts["json"], res)
     return 0

@@ -30,7 +30,7 @@ from .conflicts import CONFLICTS, NEEDS, check_conflicts
 from .endpoints import robot_options
 from .report import QUIET_HELP
 from .values import (
-    Opt, bool_value, choice_value, device_value, indices_value, int_value,
+    Opt, bool_value, choice_value, device_value, float_value, indices_value, int_value,
     names_value, neural_value, path_value, pool_value, spec_value, str_value, xy_value,
 )
 
@@ -211,9 +211,14 @@ def command_options(algo_cls=AlgoConfig) -> dict[str, list[Opt]]:
         Opt("--episodes", int_value(1), 100, "--pool: episodes, one per env (env i seeded SEED+i)", metavar="N"),
         Opt("--seed", int_value(0), 0, "--pool: base seed"),
         Opt("--max-steps", int_value(1), None, "step cap per episode (default 4*H*W)", metavar="N"),
-        Opt("--vin-k", int_value(1), None, "a VIN policy: plan with K value-iteration passes (default: its training "
-            "K; at least the longest path in moves, e.g. 2 x the side on larger maps than it was trained on)",
+        Opt("--vin-k", int_value(1), None, "a VIN policy: plan with a fixed K value-iteration passes (default: as "
+            "many as the values need, see --vin-tol; a fixed K should be at least the longest path in moves)",
             metavar="K"),
+        Opt("--vin-tol", float_value(0.0), None, "a VIN policy without --vin-k: iterate until one pass changes the "
+            "values by at most TOL on every map's free cells (default 0.001), at most --vin-max-k passes",
+            metavar="TOL"),
+        Opt("--vin-max-k", int_value(1), None, "a VIN policy without --vin-k: the cap on its passes (default 4 x "
+            "(H + W) of the map)", metavar="N"),
         Opt("--device", device_value, "cpu", "torch device"),
         Opt("--tabular-episodes", int_value(1), None, "also train tabular IQL on each row's own map for up to E episodes "
             "and report it beside the policy (a yardstick; default: skip)", metavar="E"),
