@@ -118,34 +118,24 @@ def run_bench_maps(
     }
 
 
+_COUNTS = ("rows", "trained_rows", "successes", "success_rate", "mean_gap", "optimal_rows", "within_1pct", "converged")
+
+
 def _summary(res: dict) -> dict:
     o = res["overall"]
-    return {
-        "map": res["map"]["name"], "width": res["map"]["width"], "height": res["map"]["height"],
-        "rows": o["rows"], "trained_rows": o["trained_rows"], "successes": o["successes"],
-        "success_rate": o["success_rate"], "mean_gap": o["mean_gap"], "optimal_rows": o["optimal_rows"],
-        "within_1pct": o["within_1pct"], "converged": o["converged"], "env_steps": sum(r["env_steps"] for r in res["rows"]),
-        "batch_wall_s": o["batch_wall_s"], "total_s": o["total_s"],
-    }
+    return {"map": res["map"]["name"], "width": res["map"]["width"], "height": res["map"]["height"],
+            **{k: o[k] for k in _COUNTS}, "env_steps": sum(r["env_steps"] for r in res["rows"]),
+            "batch_wall_s": o["batch_wall_s"], "total_s": o["total_s"]}
 
 
 def _totals(per_map: list[dict], results: list[dict]) -> dict:
+    out = {"maps": len(per_map)}
+    for k in (*_COUNTS, "env_steps", "batch_wall_s"):
+        out[k] = sum(m[k] for m in per_map) if k not in ("success_rate", "mean_gap") else None
     gaps = [r["gap"] for res in results for r in res["rows"] if r["trained"] and r["reached"]]
-    trained = sum(m["trained_rows"] for m in per_map)
-    successes = sum(m["successes"] for m in per_map)
-    return {
-        "maps": len(per_map),
-        "rows": sum(m["rows"] for m in per_map),
-        "trained_rows": trained,
-        "successes": successes,
-        "success_rate": successes / trained if trained else None,
-        "mean_gap": sum(gaps) / len(gaps) if gaps else None,
-        "optimal_rows": sum(m["optimal_rows"] for m in per_map),
-        "within_1pct": sum(m["within_1pct"] for m in per_map),
-        "converged": sum(m["converged"] for m in per_map),
-        "env_steps": sum(m["env_steps"] for m in per_map),
-        "batch_wall_s": sum(m["batch_wall_s"] for m in per_map),
-    }
+    out["success_rate"] = out["successes"] / out["trained_rows"] if out["trained_rows"] else None
+    out["mean_gap"] = sum(gaps) / len(gaps) if gaps else None
+    return out
 
 
 def format_bench_maps(res: dict) -> str:
