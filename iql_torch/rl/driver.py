@@ -386,14 +386,11 @@ class _Run:
         self.curve, self.random_rate = [tuple(c) for c in saved["curve"]], float(saved["random_success"])
 
     def collector(self):
-        """The TorchRL ``Collector`` over the pipeline, continuing at ``frames`` (None: nothing left to collect)."""
-        from torchrl.collectors import Collector
-
+        """The pipeline's collector (``collection.collector``), continuing at ``frames`` (None: nothing left)."""
         c = self.s.collection
         if self.frames >= c.frames:
             return None
-        col = Collector(self.pipe.env, self.pipe.policy, frames_per_batch=c.frames_per_batch, total_frames=-1,
-                        auto_register_policy_transforms=False, track_traj_ids=False)
+        col = self.pipe.collector(c.frames_per_batch, c.collector)
         self.explore.frames = self.frames // c.num_envs  # each env's steps so far (the set-up may call the policy)
         return col
 

@@ -367,7 +367,7 @@ def read_neural_checkpoint(path, settings: NeuralSettings | None = None) -> dict
     return data
 
 
-_MAY_CHANGE = ("collection.frames", "io.checkpoint_every", "evaluation.every")
+_MAY_CHANGE = ("collection.frames", "collection.collector", "io.checkpoint_every", "evaluation.every")
 
 
 def _flat_record(s: NeuralSettings) -> dict:

@@ -208,6 +208,31 @@ class Pipeline:
     configs: list[AlgoConfig]
     settings: TrainSettings
 
+    def collector(self, frames_per_batch: int, kind: str = "fused"):
+        """A collector of ``[B, T]`` blocks (``frames_per_batch`` frames each, endlessly) over this pipeline.
+
+        ``kind="fused"``: a :class:`~iql_torch.rl.fused_collect.FusedCollector` (plain tensor code,
+        the same transitions) where it can collect for the pipeline, else TorchRL's ``Collector``;
+        ``"torchrl"``: the ``Collector`` (``track_traj_ids=False``). Iterate it; ``shutdown()`` ends it.
+
+        Example:
+            >>> from iql_torch.rl import GridWorldEnv
+            >>> pipe = make_pipeline(GridWorldEnv(torch.zeros(2, 2, dtype=torch.bool), goals=(1, 1), batch_size=2), "cql")
+            >>> c = pipe.collector(8)
+            >>> type(c).__name__, next(iter(c)).shape
+            ('FusedCollector', torch.Size([2, 4]))
+        """
+        from .fused_collect import FusedCollector, fused_unsupported
+
+        if kind not in ("fused", "torchrl"):
+            raise ValueError(f"Pipeline.collector: kind must be 'fused' or 'torchrl', got {kind!r}")
+        if kind == "fused" and fused_unsupported(self) is None:
+            return FusedCollector(self, frames_per_batch)
+        from torchrl.collectors import Collector
+
+        return Collector(self.env, self.policy, frames_per_batch=frames_per_batch, total_frames=-1,
+                         auto_register_policy_transforms=False, track_traj_ids=False)
+
 
 def make_pipeline(base_env, algos: "str | AlgoConfig | Sequence[str | AlgoConfig]", settings: TrainSettings | None = None,
                   rules: HeuristicRules | None = None, *, q_module: TensorDictModuleBase | None = None,

@@ -425,6 +425,9 @@ class Collection(_Part):
                                     "4*(H+W))", metavar="N")
     n_actions: int = setting(8, help="moves: 8 headings or 4")
     corner_cutting: bool = setting(False, help="allow diagonal moves past a blocked neighbour")
+    collector: str = setting("fused", help="fused: plain tensor code for the built-in envs and modules (others "
+                             "fall back to torchrl); torchrl: TorchRL's Collector (the same transitions)",
+                             choices=("fused", "torchrl"))
 
     def _check(self) -> None:
         if self.n_actions not in (4, 8):
