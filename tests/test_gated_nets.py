@@ -9,8 +9,7 @@ from iql_torch.core.files import FileRefused
 from iql_torch.core.schema import SettingError
 from iql_torch.experiments import load_policy, save_policy
 from iql_torch.rl import DilatedConvQ, DilatedConvQNet, GPPNQ, GPPNQNet, check_net_config, make_net
-from iql_torch.train import NeuralSettings, PoolTask
-from iql_torch.train.neural_parts import DilatedConvNet, GPPNNet
+from iql_torch.train import DilatedConvNet, GPPNNet, NeuralSettings, PoolTask
 
 torch.set_num_threads(1)
 

@@ -24,8 +24,8 @@ from iql_torch.core.lazy import lazy_names
 __getattr__, __dir__, __all__ = lazy_names(__name__, {
     "settings": ("BACKENDS", "CAPTURES", "CHECK_EVERY", "DEFAULT_THREADS", "SYNC_EVERY", "Deadline", "TrainSettings",
                  "bounded_threads", "capture_kwargs", "usable_cpus"),
-    "neural_parts": ("DQN", "EBU", "Collection", "ConvNet", "Evaluation", "Exploration", "MapTask", "MLPNet", "NeuralIQL",
-                     "OneHotNet", "PoolTask", "RunIO", "VINNet"),
+    "neural_parts": ("DQN", "EBU", "Collection", "ConvNet", "DilatedConvNet", "Evaluation", "Exploration", "GPPNNet",
+                     "MapTask", "MLPNet", "NeuralIQL", "OneHotNet", "PoolTask", "RunIO", "VINNet"),
     "neural_settings": ("NeuralSettings",),
     "limits": ("WORK_LIMIT", "WorkLimitError", "available_memory", "check_bytes", "check_work", "format_bytes",
                "work_limit"),
