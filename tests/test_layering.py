@@ -26,7 +26,7 @@ MAX_FUNCTION_LINES = 80  # per function, counted alike
 # functions still over MAX_FUNCTION_LINES, each with the most code lines it may have: they may only shrink
 LONG_FUNCTIONS = {
     "iql_torch.world.problem.build": 139, "iql_torch.experiments.evaluate.evaluate_policy": 106,
-    "iql_torch.cli.options.command_options": 100, "iql_torch.world.solver._solve": 97,
+    "iql_torch.world.solver._solve": 97,
     "iql_torch.experiments.bench_maps.run_bench": 119,
     "iql_torch.experiments.sweep.run_sweep": 87, "iql_torch.experiments.plain_loop.run_plain": 85,
 }

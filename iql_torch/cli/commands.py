@@ -25,7 +25,8 @@ from iql_torch.train import TrainSettings
 from .options import COMMANDS, OPTIONS, PROG
 from .render import cmd_render
 from .endpoints import demo_map, train_endpoints, world_paths
-from .report import algo_lines, neural_summary, quiet_bench, write_train_curves
+from .neural import cmd_train_neural, vin_passes
+from .report import algo_lines, command_line, quiet_bench, write_train_curves
 
 __all__ = ["run_command"]
 
@@ -154,25 +155,10 @@ def _checkpoint_path(opts: dict) -> "Path | None":
     return None
 
 
-def _command_line(command: str, opts: dict, skip: tuple[str, ...], tail: list[str]) -> str:
-    """``python -m iql_torch.cli COMMAND`` with the non-default options of ``opts`` (not ``skip``), then ``tail``."""
-    import shlex
-
-    args = [sys.executable, "-m", "iql_torch.cli", command]
-    for o in OPTIONS[command]:
-        v = opts.get(o.dest)
-        if o.hidden or o.dest in skip or v is None or v == o.default:
-            continue
-        if o.flag_only:
-            args.append(o.flag)
-        else:
-            args += [o.flag, ",".join(map(str, v)) if isinstance(v, (tuple, list)) else str(v)]
-    return shlex.join(args + tail)
-
-
 def _resume_command(opts: dict, ck: Path) -> str:
     """The command line that continues this train run: its non-default options, --checkpoint and --resume."""
-    return _command_line("train", opts, ("checkpoint", "resume"), ["--checkpoint", str(ck), "--resume"])
+    return command_line("train", OPTIONS["train"], opts, ("checkpoint", "resume"),
+                        ["--checkpoint", str(ck), "--resume"])
 
 
 def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
@@ -336,33 +322,6 @@ def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int
 
 
 # --- evaluate (additive block) ---
-def _vin_passes(policy, opts: dict):
-    """Set a VIN policy's passes (``--vin-k``: fixed; else until the values converge); None for other nets, else a
-    function giving the JSON's record of them after the evaluation."""
-    name, tol, cap = type(policy).__name__, opts["vin_tol"], opts["vin_max_k"]
-    if opts["vin_k"] is not None:
-        if not hasattr(policy, "with_k"):
-            raise ValueError(f"--vin-k applies to a VIN policy; {opts['checkpoint']} holds a {name}")
-        if tol is not None or cap is not None:
-            raise ValueError("--vin-tol and --vin-max-k set the passes when --vin-k does not: give one or the other")
-        policy.with_k(opts["vin_k"])
-        return lambda pool: {"rule": "fixed", "k": opts["vin_k"]}
-    if not hasattr(policy, "until_converged"):
-        if tol is not None or cap is not None:
-            raise ValueError(f"--vin-tol and --vin-max-k apply to a VIN policy; {opts['checkpoint']} holds a {name}")
-        return None
-    policy.until_converged(1e-3 if tol is None else tol, cap)
-
-    def record(pool) -> dict:
-        used, net = policy.module.passes_used, policy.module
-        top = 4 * (pool.height + pool.width) if cap is None else cap
-        return {"rule": "converge", "tol": net.tol, "max_k": top, "trained_k": net.k, "plans": len(used),
-                "min": min(used, default=None), "max": max(used, default=None),
-                "mean": sum(used) / len(used) if used else None, "capped": sum(1 for u in used if u >= top)}
-
-    return record
-
-
 def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     if opts["checkpoint"] is None:
         raise ValueError("evaluate needs --checkpoint FILE")
@@ -378,7 +337,7 @@ def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) ->
     if opts["json"]:
         check_out_file(opts["json"], "--json")
     policy = load_policy(opts["checkpoint"], device=opts["device"])
-    passes = _vin_passes(policy, opts)
+    passes = vin_passes(policy, opts)
     n_actions = policy.config["n_actions"]
     if opts["pool"] is not None:
         pool = parse_pool(opts["pool"], n_actions=n_actions, pad=opts["pad"])
@@ -446,41 +405,7 @@ _COMMANDS = {"reproduce": _cmd_reproduce, "train": _cmd_train, "bench-maps": _cm
 
 
 # ----------------------------------------------------------------------------- train-neural
-_NEURAL_RUN_ONLY = ("out", "resume", "tensorboard", "threads", "quiet")
-
-
-def _neural_resume_command(opts: dict) -> str:
-    """The command line that continues this train-neural run: its non-default options and --resume."""
-    return _command_line("train-neural", opts, ("resume", "quiet"), ["--resume"])
-
-
-def _cmd_train_neural(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
-    import torch
-
-    from iql_torch.experiments import ProgressBar, check_out_dir
-    from iql_torch.rl import NeuralSettings, train_neural
-    from iql_torch.train import TrainingInterrupted
-
-    torch.set_num_threads(opts["threads"])
-    out = check_out_dir(opts["out"], "--out")
-    settings = NeuralSettings.from_options({k: v for k, v in opts.items() if k not in _NEURAL_RUN_ONLY})
-    ck = Path(out) / "checkpoint.pt"
-    if ck.exists() and not opts["resume"]:
-        raise ValueError(f"checkpoint {ck} exists: pass --resume to continue it, or choose another --out")
-    bar = ProgressBar("train-neural", quiet=opts["quiet"])
-    try:
-        r = train_neural(settings, out, resume=opts["resume"], progress=bar, tensorboard=opts["tensorboard"])
-    except TrainingInterrupted as e:
-        bar.close()
-        sys.stderr.write(f"\n{PROG}: interrupted after {e.steps_done} frames; checkpoint {e.checkpoint} written; "
-                         f"continue with:\n  {_neural_resume_command(opts)}\n")
-        return 130
-    bar.close()
-    print("\n".join(neural_summary(settings, r, out)))
-    return 0
-
-
-_COMMANDS["train-neural"] = _cmd_train_neural
+_COMMANDS["train-neural"] = cmd_train_neural
 
 
 def run_command(command: str, opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:

@@ -28,6 +28,7 @@ from iql_torch.viz import SNAPSHOT_EVERY
 
 from .conflicts import CONFLICTS, NEEDS, check_conflicts
 from .endpoints import robot_options
+from .recipe import RECIPES
 from .report import QUIET_HELP
 from .values import (
     Opt, bool_value, choice_value, device_value, float_value, indices_value, int_value,
@@ -196,8 +197,13 @@ def command_options(algo_cls=AlgoConfig) -> dict[str, list[Opt]]:
             metavar="MAP"),
         Opt("--quiet", bool_value, False, QUIET_HELP, flag_only=True),
     ]
-    # --- evaluate (map-conditioned policies on map pools; additive block) ---
-    evaluate = [
+    return {"reproduce": rep, "train": train, "train-neural": _neural_options(), "bench-maps": bench, "demo": demo,
+            "render": render, "evaluate": _evaluate_options(), **_sweep_options()}
+
+
+# --- evaluate (map-conditioned policies on map pools; additive block) ---
+def _evaluate_options() -> list[Opt]:
+    return [
         Opt("--checkpoint", path_value, None,
             "the policy to judge: a save_policy file or a train-neural checkpoint (a conv / vin net plays any map, an "
             "mlp / onehot net maps of its training map's size)", metavar="FILE"),
@@ -225,8 +231,6 @@ def command_options(algo_cls=AlgoConfig) -> dict[str, list[Opt]]:
         Opt("--json", path_value, None, "also write the results as JSON here", metavar="FILE"),
         Opt("--quiet", bool_value, False, QUIET_HELP, flag_only=True),
     ]
-    return {"reproduce": rep, "train": train, "train-neural": _neural_options(), "bench-maps": bench, "demo": demo,
-            "render": render, "evaluate": evaluate, **_sweep_options()}
 
 
 # ----------------------------------------------------------------------------- sweep (additive block)
@@ -281,6 +285,10 @@ def _neural_options() -> list[Opt]:
             flag_only=True),
         Opt("--tensorboard", bool_value, False, "also log to TensorBoard (OUT/tb; needs tensorboard: pip install -e '.[tensorboard]')", flag_only=True),
         Opt("--threads", int_value(1), 1, "torch threads", metavar="N"),
+        Opt("--recipe", choice_value(*RECIPES), None, "a named preset of these flags, in stages: planner = the "
+            "VIN-Bellman curriculum of docs/neural.md (neural IQL on random:8x8:0.2 into OUT/stage-8x8, then on "
+            "random:16x16:0.2 from that net into OUT); a flag given beside it applies to every stage (--init-from: "
+            "the first)", metavar="NAME"),
         Opt("--quiet", bool_value, False, QUIET_HELP, flag_only=True),
     ]
 
@@ -398,4 +406,6 @@ def resolve_options(command: str, explicit: dict, config_path: str | None = None
             from_file.append(k)
     opts.update(explicit)
     check_conflicts(command, {*explicit, *from_file}, from_file, config_path)
+    if "recipe" in specs:  # the options given keep their value in every stage of a recipe
+        opts["given"] = sorted({*explicit, *from_file})
     return opts, from_file

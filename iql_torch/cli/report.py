@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-__all__ = ["QUIET_HELP", "algo_lines", "quiet_bench", "write_train_curves", "neural_summary", "worse_than_random"]
+__all__ = ["QUIET_HELP", "command_line", "algo_lines", "quiet_bench", "write_train_curves", "neural_summary", "worse_than_random"]
 
 #: the help of every command's ``--quiet``
 QUIET_HELP = ("no progress bar, notes, tables or maps: only the result lines (one per algorithm, map or run, and the "
@@ -126,3 +126,27 @@ def neural_summary(settings, r, out) -> list[str]:
         lines.append(worse)
     lines.append(f"wrote {Path(out) / 'results.json'}, {Path(out) / 'log'}, {Path(out) / 'checkpoint.pt'}")
     return lines
+
+
+def command_line(command: str, options, opts: dict, skip: tuple[str, ...], tail: list[str]) -> str:
+    """``python -m iql_torch.cli COMMAND`` with the options of ``opts`` that differ from their defaults in
+    ``options`` (the command's :class:`~iql_torch.cli.Opt` list; not ``skip``), then ``tail``.
+
+    Example:
+        >>> from iql_torch.cli import OPTIONS
+        >>> command_line("demo", OPTIONS["demo"], {"map": "empty-8-8", "quiet": True}, (), ["--x"]).split()[-4:]
+        ['--map', 'empty-8-8', '--quiet', '--x']
+    """
+    import shlex
+    import sys
+
+    args = [sys.executable, "-m", "iql_torch.cli", command]
+    for o in options:
+        v = opts.get(o.dest)
+        if o.hidden or o.dest in skip or v is None or v == o.default:
+            continue
+        if o.flag_only:
+            args.append(o.flag)
+        else:
+            args += [o.flag, ",".join(map(str, v)) if isinstance(v, (tuple, list)) else str(v)]
+    return shlex.join(args + tail)

@@ -257,6 +257,16 @@ def greedy_or_none(q: torch.Tensor, problem: GridProblem):
     return greedy_paths(q, problem.to("cpu"))
 
 
+def _per_env_cells(x, problem: GridProblem, what: str, dtype: torch.dtype) -> torch.Tensor:
+    """``x`` (``[S]``, ``[B, S]`` or ``[B, H, W]``) as a CPU tensor ``[B, S]``; a ValueError naming ``what`` else."""
+    t = torch.as_tensor(x).detach().cpu().to(dtype)
+    t = t.reshape(1 if t.dim() == 1 else t.shape[0], -1)
+    if t.shape[1] != problem.n_cells or t.shape[0] not in (1, problem.batch):
+        raise ValueError(f"{what}: expected [S], [B, S] or [B, H, W] with S = {problem.n_cells} and B = "
+                         f"{problem.batch}, got {tuple(torch.as_tensor(x).shape)}")
+    return t.expand(problem.batch, -1)
+
+
 def heatmap_figure(source, problem: GridProblem, envs=None, *, labels=None, path: bool = True,
                    cmap: str = "viridis", panel: float = PANEL_INCHES, shared_scale: bool = True):
     """State values ``max over legal actions of Q`` over the map, one panel per env.
@@ -340,14 +350,8 @@ def arrows_figure(source, problem: GridProblem, envs=None, *, labels=None, panel
     dr, dc = action_deltas(problem.n_actions)
     seen = None
     if visited is not None:
-        seen = torch.as_tensor(visited).detach().cpu().to(torch.bool)
-        if seen.dim() == 1:
-            seen = seen.unsqueeze(0)
-        seen = seen.reshape(seen.shape[0], -1)
-        if seen.shape[1] != problem.n_cells or seen.shape[0] not in (1, problem.batch):
-            raise ValueError(f"visited: expected [S], [B, S] or [B, H, W] with S = {problem.n_cells} and B = "
-                             f"{problem.batch}, got {tuple(torch.as_tensor(visited).shape)}")
-        seen = seen.expand(problem.batch, -1).reshape(problem.batch, problem.height, problem.width)
+        seen = _per_env_cells(visited, problem, "visited", torch.bool).reshape(problem.batch, problem.height,
+                                                                               problem.width)
     fig, axes = _panels(problem, len(envs), panel=panel, axis_labels=True)
     for ax, b, label in zip(axes, envs, _labels(labels, envs)):
         obs, start, goal = env_endpoints(problem, b)
@@ -386,14 +390,7 @@ def visits_figure(counts, problem: GridProblem, envs=None, *, labels=None, cmap:
     import matplotlib
 
     envs = env_list(envs, problem.batch)
-    c = torch.as_tensor(counts).detach().cpu().to(torch.float64)
-    if c.dim() == 1:
-        c = c.unsqueeze(0).expand(problem.batch, -1)
-    c = c.reshape(c.shape[0], -1)
-    if c.shape[1] != problem.n_cells or c.shape[0] not in (1, problem.batch):
-        raise ValueError(f"counts: expected [S], [B, S] or [B, H, W] with S = {problem.n_cells} and B = "
-                         f"{problem.batch}, got {tuple(torch.as_tensor(counts).shape)}")
-    c = c.expand(problem.batch, -1)
+    c = _per_env_cells(counts, problem, "counts", torch.float64)
     fig, axes = _panels(problem, len(envs), extra=0.9, panel=panel)
     cm = matplotlib.colormaps[cmap].with_extremes(bad="0.6")
     for ax, b, label in zip(axes, envs, _labels(labels, envs)):

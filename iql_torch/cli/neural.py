@@ -1,0 +1,122 @@
+"""``iql-torch train-neural`` (:func:`cmd_train_neural`: one run, or a ``--recipe``'s stages) and ``evaluate``'s
+passes of a VIN policy (:func:`vin_passes`).
+
+Example:
+    >>> from iql_torch.cli import OPTIONS
+    >>> [o.flag for o in OPTIONS["train-neural"] if o.dest == "recipe"]
+    ['--recipe']
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from .options import OPTIONS, PROG
+from .report import command_line, neural_summary
+
+__all__ = ["cmd_train_neural", "vin_passes"]
+
+
+def vin_passes(policy, opts: dict):
+    """``evaluate``'s passes of a VIN policy: ``--vin-k`` fixed, else until the values converge (``--vin-tol``,
+    ``--vin-max-k``). None for other nets, else a function of the pool giving the JSON's record after the run.
+
+    Example:
+        >>> from iql_torch.rl import VINQ
+        >>> net = VINQ(8, k=3)
+        >>> vin_passes(net, {"vin_k": None, "vin_tol": None, "vin_max_k": None, "checkpoint": "v.pt"}) is not None
+        True
+        >>> net.module.tol
+        0.001
+    """
+    name, tol, cap = type(policy).__name__, opts["vin_tol"], opts["vin_max_k"]
+    if opts["vin_k"] is not None:
+        if not hasattr(policy, "with_k"):
+            raise ValueError(f"--vin-k applies to a VIN policy; {opts['checkpoint']} holds a {name}")
+        if tol is not None or cap is not None:
+            raise ValueError("--vin-tol and --vin-max-k set the passes when --vin-k does not: give one or the other")
+        policy.with_k(opts["vin_k"])
+        return lambda pool: {"rule": "fixed", "k": opts["vin_k"]}
+    if not hasattr(policy, "until_converged"):
+        if tol is not None or cap is not None:
+            raise ValueError(f"--vin-tol and --vin-max-k apply to a VIN policy; {opts['checkpoint']} holds a {name}")
+        return None
+    policy.until_converged(1e-3 if tol is None else tol, cap)
+
+    def record(pool) -> dict:
+        used, net = policy.module.passes_used, policy.module
+        top = 4 * (pool.height + pool.width) if cap is None else cap
+        return {"rule": "converge", "tol": net.tol, "max_k": top, "trained_k": net.k, "plans": len(used),
+                "min": min(used, default=None), "max": max(used, default=None),
+                "mean": sum(used) / len(used) if used else None, "capped": sum(1 for u in used if u >= top)}
+
+    return record
+
+
+_NEURAL_RUN_ONLY = ("out", "resume", "tensorboard", "threads", "quiet", "recipe")
+
+
+def _neural_resume_command(opts: dict) -> str:
+    """The command line that continues this train-neural run: its non-default options and --resume."""
+    return command_line("train-neural", OPTIONS["train-neural"], opts, ("resume", "quiet"), ["--resume"])
+
+
+def cmd_train_neural(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    """``iql-torch train-neural``: one run into ``--out``, or the stages of ``--recipe`` (0, 130 if interrupted).
+
+    Example:
+        >>> from iql_torch.cli import resolve_options
+        >>> opts, _ = resolve_options("train-neural", {"recipe": "planner", "resume": True})
+        >>> cmd_train_neural(opts)
+        Traceback (most recent call last):
+        ...
+        ValueError: --resume continues one run: give the stage's own command (printed when a stage is interrupted), not --recipe
+    """
+    import torch
+
+    given = set(opts.pop("given", ()))
+    torch.set_num_threads(opts["threads"])
+    if opts["recipe"] is None:
+        return _train_neural_run(opts)
+    from iql_torch.experiments import check_out_dir
+
+    from .recipe import recipe_stages
+
+    if opts["resume"]:
+        raise ValueError("--resume continues one run: give the stage's own command (printed when a stage is "
+                         "interrupted), not --recipe")
+    check_out_dir(opts["out"], "--out")
+    stages = recipe_stages(opts["recipe"], opts, given, OPTIONS["train-neural"])
+    for i, (where, stage) in enumerate(stages):
+        if not opts["quiet"]:
+            sys.stderr.write(f"{PROG}: --recipe {opts['recipe']}: stage {i + 1} of {len(stages)}: {stage['pool']}, "
+                             f"{stage['frames']} frames, into {where}\n")
+        code = _train_neural_run(stage)
+        if code:
+            return code
+    return 0
+
+
+def _train_neural_run(opts: dict) -> int:
+    """One train-neural run of ``opts`` (into ``opts["out"]``): 0, or 130 when interrupted (its resume line)."""
+    from iql_torch.experiments import ProgressBar, check_out_dir
+    from iql_torch.rl import NeuralSettings, train_neural
+    from iql_torch.train import TrainingInterrupted
+
+    out = check_out_dir(opts["out"], "--out")
+    settings = NeuralSettings.from_options({k: v for k, v in opts.items() if k not in _NEURAL_RUN_ONLY})
+    ck = Path(out) / "checkpoint.pt"
+    if ck.exists() and not opts["resume"]:
+        raise ValueError(f"checkpoint {ck} exists: pass --resume to continue it, or choose another --out")
+    bar = ProgressBar("train-neural", quiet=opts["quiet"])
+    try:
+        r = train_neural(settings, out, resume=opts["resume"], progress=bar, tensorboard=opts["tensorboard"])
+    except TrainingInterrupted as e:
+        bar.close()
+        sys.stderr.write(f"\n{PROG}: interrupted after {e.steps_done} frames; checkpoint {e.checkpoint} written; "
+                         f"continue with:\n  {_neural_resume_command(opts)}\n")
+        return 130
+    bar.close()
+    print("\n".join(neural_summary(settings, r, out)))
+    return 0
