@@ -54,19 +54,11 @@ class TorchLoop(SyncFreeBlocks):
 
     Args:
         problem, algos, settings, seed, rules: as in :func:`~iql_torch.train.train_tabular`.
-        sync_every: how the torch loop talks to the host. ``0``: after every step it
-            asks whether an episode ended (a host sync; cheap on the CPU) and books it at
-            once; envs that reached the goal with backtracking wait and are swept
-            together by :func:`~iql_torch.core.backtrack.reverse_sweep`. ``k >= 1`` (the
-            sync-free mode): no step reads anything on the host; envs whose episode ended
-            wait, masked, and are booked together every ``k`` steps; an env that reached
-            the goal sweeps its chain one position per step
-            (:func:`~iql_torch.core.backtrack.sweep_position`) while the others act; and
-            :meth:`run_steps` only checks for termination every ``check_every`` steps (what a
-            GPU wants). Waiting does not change an env's numbers (its random stream is
-            keyed by its own step counter), so every setting gives the same final
-            results; only the lockstep position of each env after a partial run differs.
-            Default: 0 on the CPU, :data:`~iql_torch.train.SYNC_EVERY` elsewhere.
+        sync_every: ``0``: after every step the loop asks the host whether an episode ended
+            and books it at once (cheap on the CPU); ``k >= 1``: the sync-free mode
+            (docs/design.md): ended episodes are booked together every ``k`` steps and an env
+            at the goal sweeps its chain one position per step. Every setting gives the same
+            final results. Default: 0 on the CPU, :data:`~iql_torch.train.SYNC_EVERY` elsewhere.
         capture: how the sync-free mode runs its blocks of ``sync_every`` steps (and the
             booking that ends each): ``None`` (eager), ``"cuda-graph"`` or ``"compile"``
             (see :class:`~iql_torch.train.capture.CapturedBlock`; one compile per batch
