@@ -1,62 +1,12 @@
 """Heuristic initial Q-tables: ``AlgoConfig(q_init="octile")`` and ``q_init="exact"``.
 
-A heuristic initialisation sets, for every env b, cell s and heading a,
-
-    Q0(s, a) = r(s, a) + gamma * U(s')      (U(goal) = 0: reaching the goal ends the episode)
-
-where ``r(s, a)`` is the move's own reward (straight or diagonal, plus the bump penalty
-for a blocked move, which leaves ``s' = s``; plus the goal reward when ``s'`` is the
-goal) and ``U`` an upper bound on the optimal value V*. With the move's cost
-``c(s, a) = -r(s, a) >= 0`` and ``h = -U`` this is ``Q0 = -(c(s, a) + gamma h(s'))``;
-for gamma = 1 it is ``-(c(s, a) + h(s'))``. Every Q0 is an upper bound on the optimal
-Q*(s, a) of the env's reward config and discount (it is *optimistic*), so the greedy
-policy still explores what it has not disproved.
-
-**The undiscounted bound D.** Write ``cs = -straight``, ``cd = -diagonal`` (both must be
-> 0) and ``M = max(dx, dy)``, ``m = min(dx, dy)`` for the cell's offset from the goal.
-A path with ``n_s`` straight and ``n_d`` diagonal moves (bumps only add cost) covers the
-offset only if ``n_s + n_d >= M`` and ``n_s + 2 n_d >= M + m``; the cheapest such counts
-give the *octile* bound
-
-    D = min(cs (M - m) + cd m,  cd M,  cs (M + m))      (4 actions: D = cs (dx + dy))
-
-(the first term is the usual octile distance when ``cs <= cd <= 2 cs``). One move changes
-``M`` by at most 1 and ``M + m`` by at most 1 (straight) or 2 (diagonal), so
-``D(s) <= c(s, a) + D(s')`` for every move: D is admissible and consistent. The *exact*
-bound is ``max(D, k * d(s))`` with ``d`` the planner's shortest-path length (cost 1 / sqrt2)
-and ``k = min(cs, cd / sqrt2)`` (so ``k * d`` never exceeds a path's cost; with the
-``octile`` rewards it is the true cost to go); it falls back to D where the goal is
-unreachable.
-
-**The discounted form.** Every move costs at least ``c_min = min(cs, cd)`` (4 actions:
-``cs``). With ``[x] = (1 - gamma^x) / (1 - gamma)`` (``x`` itself at gamma = 1), take
-
-    h(s) = c_min [D(s) / c_min].
-
-*Claim:* ``h(s) <= c + gamma h(s')`` for every move of cost c. Proof: with
-``u = c / c_min >= 1`` and ``[u + v] = [u] + gamma^u [v]``, monotonicity of ``[.]`` and
-``D(s) <= c + D(s')`` give ``h(s) <= c_min [u] + gamma^u h(s')``; and ``[u] <= u`` and
-``gamma^u <= gamma`` for ``u >= 1``. Summing the claim along any trajectory
-``s_0, s_1, ..., s_k = goal`` gives ``sum_t gamma^t c_t >= h(s_0)``; a trajectory that never
-reaches the goal costs at least ``c_min / (1 - gamma) >= h(s_0)``. So h is a lower bound on
-the discounted cost of *every* policy (for gamma = 1 it is D). For the ``octile`` rewards
-(``c_min = 1``) it is the discounted return of ``D`` unit steps, ``(1 - gamma^D) / (1 - gamma)``:
-for an optimal path of k straight moves exactly its discounted cost. (The naive form, the
-discounted cost of the octile path itself, is *not* a bound for small gamma: two straight
-moves ``1 + gamma`` beat one diagonal ``sqrt2`` once gamma < sqrt2 - 1.)
-
-**The goal reward.** A positive goal reward ``g`` arrives after at least ``K`` moves
-(``K = M``, 4 actions ``dx + dy``), worth at most ``gamma^(K-1) g``, so
-``U(s) = -h(s) + gamma^(K(s)-1) max(g, 0)``.
-
-**Slips.** With a slip probability > 0 the executed heading may be ``a - 1`` or ``a + 1``;
-Q0(s, a) is then the largest of the three deterministic bounds.
-
-The bound U (:func:`value_bound`) is also the potential of reward shaping
-(``AlgoConfig.shaping``, :mod:`iql_torch.learn.shaping`).
-
-The tables are built in float64, one per distinct (map, goal, rewards, gamma, kind,
-slips), and rounded up to float32 (never below the float64 bound).
+A heuristic initialisation sets ``Q0(s, a) = r(s, a) + gamma * U(s')`` (``U(goal) = 0``),
+with ``r(s, a)`` the move's own reward and ``U`` (:func:`value_bound`) an upper bound on the
+optimal value built from the octile (``"octile"``) or the planner's (``"exact"``) distance, so
+every Q0 is an optimistic upper bound on Q*. docs/large-maps.md derives the bound (the
+undiscounted octile bound D, the discounted form, the goal reward and slips). ``U`` is also
+the potential of reward shaping (:mod:`iql_torch.learn.shaping`). The tables are built in
+float64, one per distinct (map, goal, rewards, gamma, kind, slips), and rounded up to float32.
 
 Example:
     >>> from iql_torch.world import GridProblem

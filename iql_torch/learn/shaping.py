@@ -1,20 +1,11 @@
 """Potential-based reward shaping: ``AlgoConfig(shaping="octile")`` and ``shaping="exact"``.
 
-A shaping learner learns from the shaped reward (Ng, Harada & Russell 1999)
-
-    r' = r + gamma * Phi(s') - Phi(s)        (Phi(s') = 0 when s' is the goal: it ends the episode)
-
-instead of the env's reward r; the env, its rewards and every metric stay unshaped. The
-potential ``Phi`` is the state-value upper bound U(s) of :mod:`iql_torch.learn.qinit`
-(:func:`~iql_torch.learn.qinit.value_bound`: minus the discounted octile, or planner,
-distance, plus the goal-reward term), built in float64 per distinct (map, goal, rewards,
-gamma, kind) and rounded to float32 (:func:`potential_table`).
-
-Any potential leaves the optimal policy unchanged, and (Wiewiora 2003) Q-learning or
-SARSA with shaping from Q0 makes exactly the updates of the unshaped learner from
-``Q0 + Phi(s)``: ``Q_shaped(s, a) = Q_unshaped(s, a) - Phi(s)`` at every step, the same
-greedy policy. ``q_init="octile"`` is a different (tighter) start: the one-step look-ahead
-``r(s, a) + gamma * U(s')``, not ``Phi(s)``.
+A shaping learner learns from ``r' = r + gamma * Phi(s') - Phi(s)`` (Ng, Harada & Russell
+1999; ``Phi = 0`` at the goal) instead of the env's reward; the env, its rewards and every
+metric stay unshaped. The potential is the value bound U of :mod:`iql_torch.learn.qinit`,
+built in float64 per distinct (map, goal, rewards, gamma, kind) and rounded to float32
+(:func:`potential_table`). docs/large-maps.md shows why shaping from Q0 is learning from
+``Q0 + Phi(s)`` (Wiewiora 2003) and how it differs from ``q_init="octile"``.
 
 Example:
     >>> from iql_torch.world import GridProblem
