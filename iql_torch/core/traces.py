@@ -1,22 +1,12 @@
 """Watkins Q(lambda) with replacing traces, batched over envs, as pure functions on a ring buffer.
 
-Per env, at a real step ``(s, a, r, s')`` of an episode (Q-learning's target and
-``delta = target - Q(s, a)``, both with ``Q`` as read before the step):
-
-1. if ``a`` is not greedy at ``s`` (``Q(s, a) < max_legal Q(s, .)``) the trace is cut;
-2. replacing traces: every older entry of state ``s`` leaves the trace, ``(s, a)``
-   enters with age 0;
-3. ``(s, a)`` gets the ordinary update ``Q + alpha * delta`` (the caller's); every older
-   entry ``i`` of age ``k_i >= 1`` gets ``Q += (alpha * delta) * w[k_i]``,
-   ``w[k] = (gamma * lambda) ** k`` (a float32 table, :func:`trace_weights`);
-4. ages grow by one per step; entries of age ``L`` (:func:`trace_window`) drop out; the
-   trace is cleared at every episode end and at a cut.
-
-The trace of env ``b`` is the last ``L_b`` steps of its episode in a ring buffer
-(:class:`Trace`): slot ``n % L_b`` holds the step with trace index ``n`` (a per-env step
-counter that never resets). An entry is live iff its index is at least ``start[b]`` (set
-to the counter at a cut or an episode end) and it is still the last entry of its state
-(``enter[b, state]`` is its index). So one step is O(B * L) work and no host sync.
+docs/large-maps.md defines the update (the cut at a non-greedy action, replacing traces,
+the weights ``w[k] = (gamma * lambda) ** k`` of :func:`trace_weights`, the window
+:func:`trace_window`). The trace of env ``b`` is the last ``L_b`` steps of its episode in a
+ring buffer (:class:`Trace`): slot ``n % L_b`` holds the step with trace index ``n`` (a per-env
+counter that never resets); an entry is live iff its index is at least ``start[b]`` (set at a
+cut or an episode end) and it is still its state's last entry (``enter[b, state]``). One step
+is O(B * L) work and no host sync.
 
 Example:
     >>> trace_window(0.5, 100), trace_weights(0.5, 3).tolist()
