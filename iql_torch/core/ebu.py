@@ -1,19 +1,9 @@
 """Episodic Backward Update (EBU) targets over padded episodes, as one pure batched function.
 
-EBU (Lee, Choi, Chung, "Sample-Efficient Deep Reinforcement Learning via Episodic
-Backward Update", NeurIPS 2019, Alg. 1) samples a whole episode and forms its targets
-from the end backwards, so that the reward at the end reaches the start in one update.
-With ``Qtilde`` a temporary copy of the target net's values at every next state of the
-episode (``next_q``, [E, L, A]):
-
-    y_{L-1} = r_{L-1} + gamma * max_legal Qtilde(s_L, .)     (no bootstrap if s_L is terminal)
-    for k = L-2, ..., 0:
-        Qtilde(s_{k+1}, a_{k+1}) <- beta * y_{k+1} + (1 - beta) * Qtilde(s_{k+1}, a_{k+1})
-        y_k = r_k + gamma * max_legal Qtilde(s_{k+1}, .)      (no bootstrap if s_{k+1} is terminal)
-
-``beta = 0`` gives plain one-step DQN targets; with the target net equal to the online
-net, ``beta = alpha`` and one-hot (tabular) values, the targets are those of the tabular
-backtracking sweep (:func:`iql_torch.core.backtrack.reverse_sweep`) at step size alpha.
+EBU (Lee, Choi, Chung, NeurIPS 2019, Alg. 1) forms a whole episode's targets from the end
+backwards through ``Qtilde``, a temporary copy of the target net's values at every next state
+(``next_q``, [E, L, A]); docs/neural.md writes the recursion out and its tabular special case
+(``beta = alpha``: the backtracking sweep, :func:`iql_torch.core.backtrack.reverse_sweep`).
 
 Revisited states: as in the paper, only the copy of the next state *at position k+1*
 (column k of ``Qtilde``) is modified. An episode that visits a cell twice therefore

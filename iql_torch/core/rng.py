@@ -1,12 +1,9 @@
 """Counter-based random numbers, one independent stream per env.
 
 Every random draw in the library is ``uniform(seed, counter, lane)``: a hash of the env's
-seed, the env's own step counter and a *lane* naming what the draw is for. An env's
-numbers therefore do not depend on which other envs share its batch, on the batch size,
-on the device, or on which driver (TorchRL or fused) runs it. That is what lets an env
-that reached the goal wait, masked, for the next batched reverse sweep without changing
-its own trajectory, and what lets a plain sequential reference reproduce the batched
-code exactly.
+seed, the env's own step counter and a *lane* naming what the draw is for, so an env's
+numbers do not depend on its batch, the device or the driver (docs/design.md's random-number
+protocol).
 
 The hash is three rounds of a 32-bit integer mixer evaluated in int64 arithmetic with
 multipliers below 2**31, so no intermediate product overflows. Outputs are multiples of
