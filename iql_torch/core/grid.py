@@ -1,17 +1,8 @@
 """Grid dynamics as pure batched functions: headings, transition tables, the step, rewards.
 
-Coordinates: public APIs use a cell as (x, y) = (column, row), (0, 0) upper-left, as in
-Moving AI files. Inside, a cell is a flat index ``row * width + col``.
-
-Actions are headings numbered counter-clockwise from east, so ``a - 1`` and ``a + 1``
-(mod A) are the neighbouring headings:
-
-* 8 actions: 0 E, 1 NE, 2 N, 3 NW, 4 W, 5 SW, 6 S, 7 SE (k * 45 degrees);
-* 4 actions: 0 E, 1 N, 2 W, 3 S (k * 90 degrees).
-
-"North" is up, i.e. towards row 0. A blocked or off-grid move leaves the agent in place
-(a *bump*). With ``corner_cutting=False`` (Moving AI's rule, the default) a diagonal move
-is legal only if both orthogonal cells it passes are free.
+Coordinates, the headings (counter-clockwise from east: 0 E, 1 NE, ... 7 SE, or 0 E, 1 N,
+2 W, 3 S with four actions), bumps and the corner rule are laid out in docs/environment.md;
+public APIs use ``(x, y)`` cells, inside a cell is the flat index ``row * width + col``.
 
 The step is a table lookup: :func:`build_tables` precomputes, for each map, the next
 cell of every (cell, action) pair, so the batched step is one gather however many envs

@@ -1,18 +1,12 @@
 """Pools of (start, goal) pairs drawn per episode, and train/eval splits of them (torch only).
 
-A goal-conditioned learner trains on many (start, goal) pairs of one map and is judged
-on pairs it never saw. :class:`PairPool` is the per-episode draw a
-:class:`~iql_torch.world.GridProblem` built with ``pairs=...`` (or with
-``starts=None, goals=None``) makes at every reset; :func:`all_pairs` lists every valid
-pair of a map and :func:`split_pairs` splits them, deterministically, into disjoint
-train and held-out sets.
-
-A pair is *valid* when both cells are free, the start is not the goal and the goal is
-reachable from the start (the same component of
-:func:`~iql_torch.world.gridmap.component_labels`, with the problem's move rules).
-Pairs are given as an integer tensor ``[P, 2, 2]`` of ((x_start, y_start), (x_goal,
-y_goal)) -- the primary form, and what :func:`split_pairs` returns -- or ``[P, 2]`` of
-flat (start, goal) cells ``y * W + x``.
+A goal-conditioned learner trains on many (start, goal) pairs of one map and is judged on
+pairs it never saw (docs/environment.md). :class:`PairPool` is the per-episode draw a
+:class:`~iql_torch.world.GridProblem` built with ``pairs=...`` (or ``starts=None,
+goals=None``) makes at every reset; :func:`all_pairs` lists every valid pair (both cells free,
+distinct, connected) and :func:`split_pairs` splits them into disjoint train and held-out sets.
+Pairs are an integer tensor ``[P, 2, 2]`` of ((x_start, y_start), (x_goal, y_goal)), or
+``[P, 2]`` of flat (start, goal) cells ``y * W + x``.
 
 Example:
     >>> from iql_torch.world import GridMap
