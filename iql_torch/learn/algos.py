@@ -48,23 +48,15 @@ class AlgoConfig:
         eps_final: epsilon in stage 3 (``staged`` configs).
         alpha, gamma: learning rate and discount.
         q_init: initial Q value: a number (0, the default, is optimistic under the negative
-            ``octile`` rewards; ``"zero"`` is read as 0.0), or a heuristic table built from the
-            env's map and goal: ``"octile"`` (Q0 = -(move cost + discounted octile distance
-            of the next cell), an upper bound on the optimal Q) or ``"exact"`` (the same with
-            the planner's distances); see :mod:`iql_torch.learn.qinit`.
-        shaping: potential-based reward shaping (None: off), the learner sees
-            ``r + gamma Phi(s') - Phi(s)`` (``Phi`` = 0 at the goal) with ``Phi`` the state-value
-            bound U of ``"octile"`` or ``"exact"``; see :mod:`iql_torch.learn.shaping`.
-        trace_lambda: Watkins Q(lambda) with replacing traces, in [0, 1] (Q-learning only;
-            0, the default, is plain Q-learning): each TD error also updates the
-            episode's earlier state-action pairs since the last exploratory action,
-            weighted ``(gamma * lambda) ** age``; see :mod:`iql_torch.core.traces`.
-        planning_steps: planning updates after each real step (0, the default: none).
-            Each env learns a deterministic model of the transitions it took and backs
-            pairs up with the Q-learning (max) backup on it, whatever ``update`` is
-            (SARSA plans with the max backup too); see :mod:`iql_torch.core.planning`.
-        planning: which pairs: ``"prioritized"`` (prioritized sweeping, Moore & Atkeson
-            1993) or ``"random"`` (Dyna-Q, Sutton 1990: uniform over the visited pairs).
+            ``octile`` rewards; ``"zero"`` is 0.0), or a heuristic table, ``"octile"`` or
+            ``"exact"`` (:mod:`iql_torch.learn.qinit`).
+        shaping: potential-based reward shaping with the bound of ``"octile"`` or ``"exact"``
+            as the potential (None: off; :mod:`iql_torch.learn.shaping`).
+        trace_lambda: Watkins Q(lambda) with replacing traces, in [0, 1] (Q-learning only; 0:
+            plain Q-learning; :mod:`iql_torch.core.traces`).
+        planning_steps: planning updates after each real step from a learned model, with the
+            max backup whatever ``update`` is (0: none; :mod:`iql_torch.core.planning`).
+        planning: ``"prioritized"`` (prioritized sweeping) or ``"random"`` (Dyna-Q).
         planning_threshold: prioritized sweeping's theta: a pair is queued only if its
             TD error exceeds it (>= 0).
 
