@@ -25,7 +25,7 @@ from iql_torch.train import TrainSettings
 from .options import COMMANDS, OPTIONS, PROG
 from .render import cmd_render
 from .endpoints import demo_map, train_endpoints, world_paths
-from .neural import cmd_train_neural, vin_passes
+from .neural import cmd_train_neural, evaluation_notes, vin_passes
 from .report import algo_lines, command_line, quiet_bench, write_train_curves
 
 __all__ = ["run_command"]
@@ -349,11 +349,7 @@ def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) ->
                               tabular_episodes=opts["tabular_episodes"])
     res["settings"]["checkpoint"] = str(opts["checkpoint"])
     print(format_evaluation(res))
-    if passes is not None:
-        res["settings"]["vin_passes"] = p = passes(pool)
-        if p["rule"] == "converge" and p["plans"]:
-            print(f"VIN passes until the values converge (tol {p['tol']:g}): {p['min']} to {p['max']}, mean "
-                  f"{p['mean']:.1f} over {p['plans']} plans" + (f", {p['capped']} at the cap" if p["capped"] else ""))
+    print("\n".join(evaluation_notes(res, passes, pool)))
     if opts["json"]:
         _write_json(opts["json"], res)
     return 0

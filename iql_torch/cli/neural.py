@@ -15,7 +15,7 @@ from pathlib import Path
 from .options import OPTIONS, PROG
 from .report import command_line, neural_summary
 
-__all__ = ["cmd_train_neural", "vin_passes"]
+__all__ = ["cmd_train_neural", "vin_passes", "evaluation_notes"]
 
 
 def vin_passes(policy, opts: dict):
@@ -60,6 +60,29 @@ _NEURAL_RUN_ONLY = ("out", "resume", "tensorboard", "threads", "quiet", "recipe"
 def _neural_resume_command(opts: dict) -> str:
     """The command line that continues this train-neural run: its non-default options and --resume."""
     return command_line("train-neural", OPTIONS["train-neural"], opts, ("resume", "quiet"), ["--resume"])
+
+
+def evaluation_notes(res: dict, passes, pool) -> list[str]:
+    """Add ``by_length`` (success by optimal length) and a VIN's ``settings.vin_passes`` (``passes``: what
+    :func:`vin_passes` returned) to ``evaluate``'s result ``res``; the lines ``evaluate`` prints for them.
+
+    Example:
+        >>> res = {"rows": [{"optimum": 3.0, "reached": True, "gap": 0.0}], "settings": {}}
+        >>> evaluation_notes(res, None, None), res["by_length"][0]["bucket"]
+        (['success by optimal length: 0-16 1/1'], '0-16')
+    """
+    from iql_torch.experiments import success_by_length
+
+    res["by_length"] = buckets = success_by_length(res["rows"])
+    lines = ["success by optimal length: " + ", ".join(f"{b['bucket']} {b['successes']}/{b['rows']}"
+                                                      for b in buckets if b["rows"])]
+    if passes is not None:
+        res["settings"]["vin_passes"] = p = passes(pool)
+        if p["rule"] == "converge" and p["plans"]:
+            lines.append(f"VIN passes until the values converge (tol {p['tol']:g}): {p['min']} to {p['max']}, mean "
+                         f"{p['mean']:.1f} over {p['plans']} plans" +
+                         (f", {p['capped']} at the cap" if p["capped"] else ""))
+    return lines
 
 
 def cmd_train_neural(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:

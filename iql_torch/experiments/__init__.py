@@ -26,7 +26,7 @@ __getattr__, __dir__, __all__ = lazy_names(__name__, {
     "configfile": ("MAX_CONFIG_BYTES", "ConfigError", "dump_toml", "load_config_file", "loads_toml", "normalise_keys",
         "read_config_bytes", "section_for", "write_toml"),
     "evaluate": ("POLICY_FORMAT", "evaluate_policy", "format_evaluation", "load_policy", "policy_map_size",
-        "save_policy", "scenario_pool", "tabular_yardstick"),
+        "save_policy", "scenario_pool", "tabular_yardstick", "LENGTH_EDGES", "length_table", "success_by_length"),
     "figures": ("paths_figure", "plot_bench_paths", "plot_paths", "plot_policies", "plot_steps", "policy_figures",
         "steps_figure", "updated_cells"),
     "inputs": ("endpoints", "map_digest", "map_spec_for_scen", "optimum", "resolve_map", "resolve_scen"),

@@ -45,7 +45,7 @@ from .outputs import environment_info
 from .run import algo_configs
 
 __all__ = ["POLICY_FORMAT", "save_policy", "load_policy", "policy_map_size", "scenario_pool", "tabular_yardstick", "evaluate_policy",
-           "check_evaluation", "format_evaluation"]
+           "check_evaluation", "format_evaluation", "LENGTH_EDGES", "success_by_length", "length_table"]
 
 _NETS = {"conv": ConvQ, "vin": VINQ, "gppn": GPPNQ, "dilated": DilatedConvQ, "mlp": GoalMLP, "onehot": OneHotQ}
 
@@ -499,3 +499,58 @@ def format_evaluation(res: dict) -> str:
         line += (f"\ntabular {t['algo']} trained on each row's map (up to {t['max_episodes']} episodes): success "
                  f"{t['successes']}/{o['rows']} ({100 * t['success_rate']:.1f}%), mean optimality gap {t_gap}")
     return line
+
+
+#: :func:`success_by_length`'s buckets of the optimal path length: [0, 16), [16, 32), ..., [128, inf)
+LENGTH_EDGES = (0, 16, 32, 48, 64, 128)
+
+
+def success_by_length(rows, edges=LENGTH_EDGES) -> list[dict]:
+    """:func:`evaluate_policy`'s ``rows`` by their optimal length: one dict a bucket ``[lo, hi)`` (the last open).
+
+    Each: ``bucket`` ("0-16", ..., "128+"), ``rows``, ``successes``, ``success_rate`` and ``mean_gap``
+    over its successful rows (None where there are none).
+
+    Example:
+        >>> rows = [{"optimum": 3.0, "reached": True, "gap": 0.0}, {"optimum": 20.5, "reached": False, "gap": None},
+        ...         {"optimum": 140.0, "reached": True, "gap": 0.1}]
+        >>> [(b["bucket"], b["rows"], b["successes"]) for b in success_by_length(rows, (0, 16, 128))]
+        [('0-16', 1, 1), ('16-128', 1, 0), ('128+', 1, 1)]
+    """
+    edges = [float(e) for e in edges]
+    out = []
+    for i, lo in enumerate(edges):
+        hi = edges[i + 1] if i + 1 < len(edges) else math.inf
+        inside = [r for r in rows if lo <= r["optimum"] < hi]
+        ok = [r for r in inside if r["reached"]]
+        out.append({"bucket": f"{lo:g}-{hi:g}" if hi < math.inf else f"{lo:g}+", "rows": len(inside),
+                    "successes": len(ok), "success_rate": len(ok) / len(inside) if inside else None,
+                    "mean_gap": sum(r["gap"] for r in ok) / len(ok) if ok else None})
+    return out
+
+
+def length_table(results: dict, edges=LENGTH_EDGES) -> str:
+    """A Markdown table of success by optimal length: one column per named :func:`evaluate_policy` result.
+
+    ``results``: {column name: result} (results of the same rows). A cell is ``successes/rows (rate %)``.
+
+    Example:
+        >>> res = {"rows": [{"optimum": 3.0, "reached": True, "gap": 0.0}, {"optimum": 20.0, "reached": False}]}
+        >>> print(length_table({"k=8": res}, (0, 16)))
+        | optimal length | rows | k=8 |
+        |---|---:|---:|
+        | 0-16 | 1 | 1/1 (100%) |
+        | 16+ | 1 | 0/1 (0%) |
+        | all | 2 | 1/2 (50%) |
+    """
+    names = list(results)
+    cols = [success_by_length(results[n]["rows"], edges) for n in names]
+    cell = lambda k, n: f"{k}/{n} ({100 * k / n:.0f}%)" if n else "–"  # noqa: E731
+    lines = [f"| optimal length | rows | {' | '.join(names)} |", "|---|---:|" + "---:|" * len(names)]
+    for i, b in enumerate(cols[0]):
+        lines.append(f"| {b['bucket']} | {b['rows']} | " + " | ".join(cell(c[i]["successes"], c[i]["rows"])
+                                                                   for c in cols) + " |")
+    total = [(sum(b["successes"] for b in c), sum(b["rows"] for b in c)) for c in cols]
+    lines.append(f"| all | {total[0][1]} | " + " | ".join(cell(k, n) for k, n in total) + " |")
+    return "\n".join(lines)
+
