@@ -100,7 +100,7 @@ class _Grid:
 
 
 class GridGymEnv(gymnasium.Env):
-    """One grid path-planning task as a ``gymnasium.Env`` (see the module's notes for the spaces).
+    """One grid path-planning task as a ``gymnasium.Env`` (docs/gymnasium.md describes the spaces).
 
     Args:
         grid_map: a :class:`~iql_torch.world.GridMap` or a bool tensor ``[H, W]`` (True = blocked).

@@ -243,7 +243,7 @@ class HeuristicRules:
 
     @classmethod
     def default(cls) -> "HeuristicRules":
-        """Our reconstruction of the paper's rules a)-d) (see the module docstring).
+        """Our reconstruction of the paper's rules a)-d) (docs/reproduction.md).
 
         Example:
             >>> HeuristicRules.default().rules

@@ -82,7 +82,7 @@ class RandomMapPool:
 
     ``n_actions`` and ``corner_cutting`` are the move rules that decide which cells
     connect (use the env's). Each cell is blocked independently with probability
-    ``density`` (to 2**-24); see the module docstring for the exact draws.
+    ``density`` (to 2**-24); docs/environment.md gives the exact draws.
 
     Example:
         >>> pool = RandomMapPool(8, 8, 0.3)
