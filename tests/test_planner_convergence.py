@@ -139,3 +139,15 @@ def test_evaluate_converges_by_default_and_records_the_passes(tmp_path, capsys):
                       (["--vin-tol", "-1"], "--vin-tol")):
         assert main([*args, *argv]) == 2
         assert msg in capsys.readouterr().err, argv
+
+
+def test_the_work_estimate_of_a_converging_vin_counts_its_cap():
+    from iql_torch.experiments.evaluate import check_evaluation
+    from iql_torch.world import parse_pool
+
+    pool = parse_pool("random:10x10:0.2")
+    net = VINQ(8, k=3, hidden=4)
+    fixed = check_evaluation(net, pool, 4)
+    assert check_evaluation(net.until_converged(max_k=3), pool, 4) == fixed
+    per_pass = check_evaluation(net.until_converged(max_k=4), pool, 4) - fixed  # one pass more than k = 3
+    assert per_pass > 0 and check_evaluation(net.until_converged(), pool, 4) == fixed + (4 * 20 - 3) * per_pass

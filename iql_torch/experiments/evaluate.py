@@ -70,7 +70,8 @@ def check_evaluation(policy, pool, episodes: int, max_steps: int | None = None) 
 
     The envs: ``episodes`` x the pool's map cells (move tables and map channels); the work:
     ``episodes`` x the steps of a typical episode x one forward of the policy (a map-reading
-    net: its parameters, and a VIN's ``k`` passes, at every cell), plus the planner's optimum
+    net: its parameters, and a VIN's ``k`` passes, or the cap of its converging ones, at every cell), plus the
+    planner's optimum
     per episode. A typical episode is ``2 * (H + W)`` steps, or ``max_steps`` (default
     ``4 * H * W``) if fewer: a greedy path that reaches its goal is rarely longer, and one that
     loops ends at its first revisit (not an upper bound, then: the step cap in every episode
@@ -100,7 +101,10 @@ def check_evaluation(policy, pool, episodes: int, max_steps: int | None = None) 
     elif isinstance(policy, GoalMLP):
         fwd = params
     else:  # a map-reading net: its weights at every cell, a VIN's value-iteration passes again each
-        k = getattr(getattr(policy, "module", policy), "k", 0)
+        net = getattr(policy, "module", policy)
+        k = getattr(net, "k", 0)
+        if getattr(net, "tol", None) is not None:  # passes until the values converge: at most its cap
+            k = net.max_k or 4 * (pool.height + pool.width)
         fwd = cells * (params + (k if isinstance(k, int) else 0) * 18 * n_actions)
     return check_work(option, episodes * (steps * fwd + 16 * cells * n_actions),
                       f"{episodes} episodes x about {steps} steps on {pool.height}x{pool.width} maps x {fwd} "
