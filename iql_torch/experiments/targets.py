@@ -27,7 +27,9 @@ __all__ = ["check_out_dir", "check_out_file", "record_target"]
 
 
 def _writable_dir(d: Path, what: str) -> None:
-    """OSError unless a file can be created in the existing directory ``d`` (tried, then removed)."""
+    """OSError unless ``d`` exists as a folder in which a file can be created (tried, then removed)."""
+    if not d.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, f"{what}: {d} is a file, not a folder")
     try:
         fd, probe = tempfile.mkstemp(dir=d, prefix=".iql_torch-probe-")
         os.close(fd)
@@ -62,10 +64,7 @@ def check_out_dir(path, what: str = "--out") -> Path:
     if not os.fspath(path).strip():
         raise ValueError(f"{what}: an empty path")
     path = Path(path)
-    base = _first_existing(path)
-    if not base.is_dir():
-        raise NotADirectoryError(errno.ENOTDIR, f"{what} {path}: {base} is a file, not a folder")
-    _writable_dir(base, f"{what} {path}")
+    _writable_dir(_first_existing(path), f"{what} {path}")
     return path
 
 
@@ -89,10 +88,7 @@ def check_out_file(path, what: str = "--json") -> Path:
         raise PermissionError(errno.EACCES, f"{what}: cannot write {path}: Permission denied (a read-only file)")
     if path.exists() and (_in_place(path) or not path.is_file()):
         return path  # a device or a pipe (/dev/stdout): written in place
-    base = _first_existing(Path(os.path.realpath(path)).parent)
-    if not base.is_dir():
-        raise NotADirectoryError(errno.ENOTDIR, f"{what} {path}: {base} is a file, not a folder")
-    _writable_dir(base, f"{what} {path}")
+    _writable_dir(_first_existing(Path(os.path.realpath(path)).parent), f"{what} {path}")
     return path
 
 
