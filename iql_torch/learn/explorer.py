@@ -113,6 +113,35 @@ class Explorer:
             >>> ex.select(q, legal, one, one, 4, one, one, torch.tensor([0.0]), one, one).tolist()  # greedy
             [3]
         """
+        return self.select_drawn(q_values, legal, cell, goal_cell, width, prev_action, visits, eps,
+                                 self.draws(seed, counter))
+
+    def draws(self, seed: torch.Tensor, counter: torch.Tensor) -> torch.Tensor:
+        """The uniform numbers :meth:`select` draws (lanes EXPLORE and CHOICE): float32 ``[..., 2]``.
+
+        ``seed`` and ``counter`` broadcast, so ``draws(seed[:, None], counter[:, None] + arange(T))``
+        gives T steps' draws at once.
+
+        Example:
+            >>> from iql_torch.learn import ALGOS
+            >>> ex = Explorer([ALGOS["cql"]], 8)
+            >>> seed, counter = torch.tensor([5]), torch.tensor([2])
+            >>> torch.equal(ex.draws(seed[:, None], counter[:, None] + torch.arange(3))[:, 1], ex.draws(seed, counter + 1))
+            True
+        """
+        return uniform(seed.unsqueeze(-1), counter.unsqueeze(-1), self._lanes)
+
+    def select_drawn(self, q_values, legal, cell, goal_cell, width: int, prev_action, visits, eps,
+                     u: torch.Tensor) -> torch.Tensor:
+        """:meth:`select` with its draws ``u`` (float32 [B, 2], :meth:`draws`) given.
+
+        Example:
+            >>> from iql_torch.learn import ALGOS
+            >>> ex = Explorer([ALGOS["cql"]], 8)
+            >>> q, one, legal = torch.zeros(1, 8), torch.tensor([1]), torch.ones(1, 8, dtype=torch.bool)
+            >>> ex.select_drawn(q, legal, one, one, 4, one, one, torch.tensor([1.0]), torch.tensor([[0.5, 0.99]])).tolist()
+            [7]
+        """
         heur = use = None
         if self.any_heuristic:
             ctx = HeuristicContext(
@@ -122,7 +151,6 @@ class Explorer:
             )
             heur = self.rules(ctx)
             use = self.heuristic & (visits - 1 < REPEAT_LIMIT)
-        u = uniform(seed.unsqueeze(-1), counter.unsqueeze(-1), self._lanes)
         action, _ = select_actions(q_values, legal, eps, u[:, 0], u[:, 1], heur, use)
         return action
 

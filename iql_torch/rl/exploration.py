@@ -140,10 +140,13 @@ class Exploration(TensorDictModuleBase):
         td.set(self.action_key, action)
         return td
 
-    def _act(self, q, legal, observation, goal, rng, prev_action, visits, eps) -> torch.Tensor:
-        """The exploring choice from the tensors :meth:`forward` reads (``goal`` (x, y), ``rng`` (seed, counter))."""
-        return self.explorer.select(q, legal, observation, goal[..., 1] * self.width + goal[..., 0], self.width,
-                                    prev_action, visits, eps, rng[..., 0], rng[..., 1])
+    def _act(self, q, legal, observation, goal, rng, prev_action, visits, eps, draws=None) -> torch.Tensor:
+        """The exploring choice from the tensors :meth:`forward` reads (``goal`` (x, y), ``rng`` (seed, counter);
+        ``draws``: the explorer's draws for ``rng``, when made beforehand)."""
+        if draws is None:
+            draws = self.explorer.draws(rng[..., 0], rng[..., 1])
+        return self.explorer.select_drawn(q, legal, observation, goal[..., 1] * self.width + goal[..., 0],
+                                          self.width, prev_action, visits, eps, draws)
 
 
 class EpsilonGreedy(Exploration):

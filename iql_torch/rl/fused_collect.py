@@ -114,7 +114,7 @@ class FusedCollector:
         td = self.pipe.env.reset()
         return {k: td.get(k) for k in td.keys()}
 
-    def _policy(self, root: dict) -> None:
+    def _policy(self, root: dict, draws: torch.Tensor) -> None:
         q_module, ex = self.pipe.q, self.pipe.exploration
         q = q_module.module(*[root[k] for k in q_module.in_keys])
         if isinstance(ex, FrameEpsilon):
@@ -122,15 +122,13 @@ class FusedCollector:
         else:
             eps = ex.explorer.epsilon(root["episode"], root["converged"])
         root["action_value"] = q
-        root["action"] = ex._act(q, root["action_mask"], root["observation"], root["goal"], root["rng"],
-                                 root["prev_action"], root["visits"], eps)
+        root["action"] = ex._act(q, root["action_mask"], root["observation"], root["goal"], None,
+                                 root["prev_action"], root["visits"], eps, draws)
         if isinstance(ex, FrameEpsilon):
             ex._frames.add_(1)
 
     def _book(self, out: dict) -> dict:
-        """Add what EpisodeTracking publishes and writes (the env's ``rng`` and ``moved``; the episode state)."""
-        s = self.base.state
-        out["rng"] = torch.stack((s.rng_seed, s.rng_counter), -1)
+        """Add the env's ``moved`` that EpisodeTracking publishes (its ``rng``: :meth:`_block`, for the whole block)."""
         out["moved"] = self.base.last_moved
         return out
 
@@ -162,20 +160,26 @@ class FusedCollector:
             (torch.Size([1, 4]), torch.Size([1, 4]))
         """
         root = self._first() if self._root is None else self._root
+        # every step ticks every env's counter once (a reset does not): the block's draws at once
+        s = self.base.state
+        counters = s.rng_counter.unsqueeze(-1) + torch.arange(self.steps + 1, device=s.rng_counter.device)
+        draws = self.pipe.exploration.explorer.draws(s.rng_seed.unsqueeze(-1), counters[:, :-1])
         roots, nexts = [], []
-        for _ in range(self.steps):
-            self._policy(root)
+        for t in range(self.steps):
+            self._policy(root, draws[:, t])
             nxt, new = self._step(root)
             roots.append(root)
             nexts.append(nxt)
             root = new
         self._root = root
-        return self._block(roots, nexts)
+        return self._block(roots, nexts, torch.stack((s.rng_seed.unsqueeze(-1).expand_as(counters), counters), -1))
 
-    def _block(self, roots: list, nexts: list) -> TensorDict:
+    def _block(self, roots: list, nexts: list, rng: torch.Tensor) -> TensorDict:
+        """The ``[B, T]`` TensorDict of the steps' entries (``rng``: each env's (seed, counter) [B, T + 1, 2])."""
         shape = torch.Size([self.batch, self.steps])
         stack = lambda rows, k: torch.stack([r[k] for r in rows], 1)  # noqa: E731
-        nxt = {k: stack(nexts, k) for k in sorted(nexts[0])}
-        out = {k: stack(roots, k) for k in sorted(roots[0])}
-        out["next"] = TensorDict._new_unsafe(nxt, batch_size=shape)
+        nxt = {k: stack(nexts, k) for k in nexts[0]}
+        out = {k: stack(roots, k) for k in roots[0] if k != "rng"}
+        out["rng"], nxt["rng"] = rng[:, :-1].contiguous(), rng[:, 1:].contiguous()
+        out["next"] = TensorDict._new_unsafe(dict(sorted(nxt.items())), batch_size=shape)
         return TensorDict._new_unsafe(dict(sorted(out.items())), batch_size=shape)
