@@ -14,6 +14,9 @@ from iql_torch.cli import COMMANDS, main
 from helpers import help_blocks
 
 HEAVY = ("torch", "torchrl", "tensordict", "ray")
+#: the maps an unknown --map's error lists (the envs/ folder's)
+_SHIPPED = ("Boston_2_256, empty-16-16, empty-32-32, empty-8-8, maze-32-32-2, paper-25-25, random-32-32-10, "
+            "random-64-64-10, room-32-32-4; ROS maps: nav2-depot, turtlebot3-world")
 
 # runs each command line in one fresh interpreter; after each, the heavy packages loaded so far
 _PROBE = """
@@ -48,6 +51,13 @@ def _cases(bad_config):
         ["train", "--algo", "nope"],
         ["train-neural", "--pool", "random:8x8"],
         ["train", "--config", bad_config],
+        ["bench-maps"],
+        ["demo", "--map", "nope"],
+        ["train", "--map", "maps/nope.map"],
+        ["bench-maps", "--scen", "nope.scen"],
+        ["bench-maps", "--map", "empty-8-8", "--algo", "nope"],
+        ["evaluate", "--checkpoint", "nope.pt", "--map", "empty-8-8"],
+        ["reproduce", "--device", "tpu"],
     ]
 
 
@@ -89,6 +99,15 @@ def test_help_and_argument_errors_import_no_torch_and_print_the_same(capsys, mon
         "iql-torch: error: argument --pool: pool spec 'random:8x8': expected random:HxW:DENSITY (e.g. "
         "random:16x16:0.2), with H, W integers >= 1 and DENSITY in [0, 1) (see 'iql-torch train-neural --help')",
         f"iql-torch: error: {bad_config}: option alpha: alpha must be a number in (0, 1], got 5",
+        "iql-torch: error: give --scen FILE and/or --map MAP",
+        f"iql-torch: error: map 'nope' is neither an existing file nor a shipped map (shipped: {_SHIPPED})",
+        f"iql-torch: error: map 'maps/nope.map' is neither an existing file nor a shipped map (shipped: {_SHIPPED})",
+        "iql-torch: error: no scenario file nope.scen",
+        "iql-torch: error: unknown algorithm 'nope'; choose from ['cql', 'cql-2x-alpha', 'iql', 'iql-cql-epsilon', "
+        "'iql-no-backtracking', 'iql-no-heuristic', 'sarsa']",
+        "iql-torch: error: nope.pt: No such file or directory",
+        "iql-torch: error: argument --device: unknown device 'tpu' (use cpu, cuda, cuda:N or mps) (see 'iql-torch "
+        "reproduce --help')",
     ]
     render = fresh[1 + COMMANDS.index("render")]["out"]
     bench = fresh[1 + COMMANDS.index("bench-maps")]["out"]

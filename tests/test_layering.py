@@ -184,7 +184,8 @@ def test_torch_only_rooms_do_not_import_torchrl_or_tensordict():
 
 #: the modules that declare settings, defaults and choices: the command line builds its options from them
 TORCH_FREE = ["iql_torch.core.choices", "iql_torch.core.lazy", "iql_torch.core.schema", "iql_torch.core.numeric",
-              "iql_torch.core.files", "iql_torch.world.pool_spec", "iql_torch.learn.algos", "iql_torch.train.settings",
+              "iql_torch.core.files", "iql_torch.world.pool_spec", "iql_torch.world.shipped", "iql_torch.learn.algos",
+              "iql_torch.train.settings",
               "iql_torch.train.neural_parts", "iql_torch.train.neural_settings", "iql_torch.viz.defaults",
               "iql_torch.experiments.settings", "iql_torch.experiments.configfile", "iql_torch.cli.options",
               "iql_torch.cli.commands", "iql_torch.cli.main"]

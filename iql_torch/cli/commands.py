@@ -13,18 +13,20 @@ Example:
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import sys
 from pathlib import Path
 
 from iql_torch.core.schema import from_keys
 from iql_torch.experiments import ReproduceSettings, dataclass_defaults
-from iql_torch.learn import AlgoConfig
+from iql_torch.learn import AlgoConfig, resolve_algos
 from iql_torch.train import TrainSettings
 
 from .options import COMMANDS, OPTIONS, PROG
 from .render import cmd_render
-from .endpoints import demo_map, train_endpoints, world_paths
+from .endpoints import check_inputs, demo_map, train_endpoints, world_paths
 from .neural import cmd_train_neural, evaluation_notes, vin_passes
 from .report import algo_lines, command_line, quiet_bench, write_train_curves
 
@@ -112,10 +114,13 @@ def _print_path(rep, index: int, print_map: bool = False) -> None:
 
 # ----------------------------------------------------------------------------- commands
 def _cmd_reproduce(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
-    settings = _settings(opts)  # bad settings are one error line before torch loads
-    from iql_torch.experiments import ProgressBar, check_out_dir, format_table, plural, run_reproduction, write_outputs
+    settings = _settings(opts)  # bad settings, outputs and maps are one error line before torch loads
+    from iql_torch.experiments import check_out_dir
 
     check_out_dir(opts["out"], "--out")  # before any training
+    check_inputs(opts)
+    from iql_torch.experiments import ProgressBar, format_table, plural, run_reproduction, write_outputs
+
     _threads(opts)
     bar = ProgressBar("reproduce", quiet=opts["quiet"])
     rep = run_reproduction(settings, progress=bar)
@@ -163,14 +168,17 @@ def _resume_command(opts: dict, ck: Path) -> str:
 
 def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
     _settings(opts, algos=(opts["algo"],), ablations=False)  # a bad algorithm is one error line before torch loads
+    from iql_torch.experiments import check_out_dir
+
+    check_out_dir(opts["out"], "--out")  # before any training, not after it
+    check_inputs(opts)
     from iql_torch.experiments import (
-        ProgressBar, check_out_dir, copy_config_file, finish, format_table, json_clean, plural, prepare, results_dict,
+        ProgressBar, copy_config_file, finish, format_table, json_clean, plural, prepare, results_dict,
         tensorboard_writer_class, write_atomic, write_toml,
     )
     from iql_torch.train import Checkpoint, TrainingInterrupted, load_checkpoint, train_tabular
 
     _threads(opts)
-    check_out_dir(opts["out"], "--out")  # before any training, not after it
     if opts["tensorboard"]:
         tensorboard_writer_class()  # missing: one error line now, not after the training
     ck_path = _checkpoint_path(opts)
@@ -240,14 +248,16 @@ def _cmd_train(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> in
 
 
 def _cmd_bench_maps(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
-    from iql_torch.experiments import (
-        ProgressBar, check_out_dir, check_out_file, format_bench, run_bench,
-    )
+    from iql_torch.experiments import check_out_dir, check_out_file
 
     if opts["json"]:
         check_out_file(opts["json"], "--json")  # before any training
     if opts["figures"]:
         check_out_dir(opts["figures"], "--figures")
+    check_inputs(opts, need_one=True)
+    resolve_algos(opts["algo"], 1)  # an unknown algorithm: one error line before torch loads
+    from iql_torch.experiments import ProgressBar, format_bench, run_bench
+
     _threads(opts)
     if opts["maps"] is not None:
         return _bench_many(opts)
@@ -297,6 +307,7 @@ def _bench_many(opts: dict) -> int:
 
 
 def _cmd_demo(opts: dict, config_file: "tuple[str, bytes] | None" = None) -> int:
+    check_inputs(opts)
     from iql_torch.experiments import ProgressBar, finish, plural, prepare
     from iql_torch.train import train_tabular
 
@@ -329,6 +340,9 @@ def _cmd_evaluate(opts: dict, config_file: "tuple[str, bytes] | None" = None) ->
         raise ValueError("give either --pool SPEC or --map/--scen [--rows], not both")
     if opts["pool"] is None and opts["map"] is None and opts["scen"] is None:
         raise ValueError("give --pool SPEC, or --map MAP and/or --scen FILE")
+    if not Path(opts["checkpoint"]).exists():
+        raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(opts["checkpoint"]))
+    check_inputs(opts)
     from iql_torch.experiments import (
         check_out_file, evaluate_policy, format_evaluation, load_policy, scenario_pool,
     )

@@ -19,7 +19,8 @@ from .values import Opt, bool_value, float_value, point_value
 
 _REP = dataclass_defaults(ReproduceSettings)
 
-__all__ = ["robot_options", "train_endpoints", "scen_endpoints", "robot_endpoints", "demo_map", "world_paths"]
+__all__ = ["check_inputs", "robot_options", "train_endpoints", "scen_endpoints", "robot_endpoints", "demo_map",
+           "world_paths"]
 
 
 def robot_options() -> list[Opt]:
@@ -41,6 +42,31 @@ def robot_options() -> list[Opt]:
         Opt("--crop", bool_value, False, "plan on the bounding box of the free cells (cuts a SLAM map's unknown "
             "border; cells keep their place in metres)", flag_only=True),
     ]
+
+
+def check_inputs(opts: dict, need_one: bool = False) -> None:
+    """The map and scenario options' errors, before a command loads torch: a ``--map`` that is neither a file
+    nor a shipped map, a ``--scen`` that is neither a file nor a shipped scenario file, and (``need_one``)
+    neither ``--map``, ``--scen`` nor ``--maps``.
+
+    Example:
+        >>> check_inputs({"map": "nope"})  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        FileNotFoundError: map 'nope' is neither an existing file nor a shipped map (shipped: ...
+        >>> check_inputs({"map": None, "scen": None}, need_one=True)
+        Traceback (most recent call last):
+        ...
+        ValueError: give --scen FILE and/or --map MAP
+    """
+    from iql_torch.world import check_map_spec, resolve_scen
+
+    if need_one and all(opts.get(k) is None for k in ("map", "scen", "maps")):
+        raise ValueError("give --scen FILE and/or --map MAP")
+    if opts.get("map") is not None:
+        check_map_spec(opts["map"])
+    if opts.get("scen") is not None:
+        resolve_scen(opts["scen"])
 
 
 def train_endpoints(opts: dict):
@@ -69,8 +95,8 @@ def scen_endpoints(opts: dict):
         >>> scen_endpoints(opts)[1:]
         ('shipped:empty-8-8', (0, 0), (7, 7), False)
     """
-    from iql_torch.experiments import map_spec_for_scen, plural, resolve_map, resolve_scen
-    from iql_torch.world import load_scenarios
+    from iql_torch.experiments import map_spec_for_scen, plural, resolve_map
+    from iql_torch.world import load_scenarios, resolve_scen
 
     map_spec = opts["map"]
     scen = None

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -196,25 +197,30 @@ def pool_value(v):
 
 
 def device_value(v):
-    """A torch device string that exists here (``cpu``, ``cuda``, ``cuda:1``, ``mps``)."""
-    import torch
-
+    """A torch device string that exists here (``cpu``, ``cuda``, ``cuda:1``, ``mps``); torch loads only to
+    ask whether a CUDA or MPS device is there."""
     if not isinstance(v, str):
         raise argparse.ArgumentTypeError(f"expected a device name, got {v!r}")
-    try:
-        d = torch.device(v)
-    except (RuntimeError, ValueError):
-        raise argparse.ArgumentTypeError(f"unknown device {v!r} (e.g. cpu, cuda, cuda:1)") from None
-    if d.type == "cuda":
+    m = _DEVICE.match(v)
+    if m is None:
+        raise argparse.ArgumentTypeError(f"unknown device {v!r} (use cpu, cuda, cuda:N or mps)")
+    kind, index = m.group(1), m.group(2)
+    if kind == "cpu":
+        return v
+    import torch
+
+    if kind == "cuda":
         if not torch.cuda.is_available():
             raise argparse.ArgumentTypeError(f"{v!r}: CUDA is not available in this torch build or machine")
-        if d.index is not None and d.index >= torch.cuda.device_count():
+        if index is not None and int(index) >= torch.cuda.device_count():
             raise argparse.ArgumentTypeError(f"{v!r}: only {torch.cuda.device_count()} CUDA device(s) here")
-    elif d.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+    elif not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
         raise argparse.ArgumentTypeError(f"{v!r}: MPS is not available here")
-    elif d.type not in ("cpu", "cuda", "mps"):
-        raise argparse.ArgumentTypeError(f"unsupported device {v!r} (use cpu, cuda or mps)")
     return v
+
+
+#: the devices the command line takes: cpu, cuda or mps, each with an optional index
+_DEVICE = re.compile(r"^(cpu|cuda|mps)(?::(\d+))?$")
 
 
 def bool_value(v):

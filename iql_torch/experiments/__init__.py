@@ -29,7 +29,7 @@ __getattr__, __dir__, __all__ = lazy_names(__name__, {
         "save_policy", "scenario_pool", "tabular_yardstick", "LENGTH_EDGES", "length_table", "success_by_length"),
     "figures": ("paths_figure", "plot_bench_paths", "plot_paths", "plot_policies", "plot_steps", "policy_figures",
         "steps_figure", "updated_cells"),
-    "inputs": ("endpoints", "map_digest", "map_spec_for_scen", "optimum", "resolve_map", "resolve_scen"),
+    "inputs": ("endpoints", "map_digest", "map_spec_for_scen", "optimum", "resolve_map"),
     "outputs": ("copy_config_file", "environment_info", "json_clean", "results_dict", "write_outputs"),
     "progress": ("ProgressBar",),
     "records": ("run_records", "summarise"),

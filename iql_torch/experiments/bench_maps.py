@@ -23,9 +23,11 @@ from typing import Callable
 
 from iql_torch.learn import AlgoConfig
 from iql_torch.train import TrainSettings, check_run_size, train_tabular
-from iql_torch.world import GridProblem, load_scenarios, path_length, scenario_file_beside, shortest_path_lengths
+from iql_torch.world import (
+    GridProblem, load_scenarios, path_length, resolve_scen, scenario_file_beside, shortest_path_lengths,
+)
 
-from .inputs import map_spec_for_scen, resolve_map, resolve_scen
+from .inputs import map_spec_for_scen, resolve_map
 from .outputs import environment_info
 from .run import algo_configs
 from .settings import BENCH_DEFAULTS, LEARNER_OPTIONS, ReproduceSettings, dataclass_defaults, settings_record

@@ -3,7 +3,7 @@
 * :func:`resolve_map` -- a shipped map name, a map file (its scenarios from the ``.scen``
   file beside it, :func:`~iql_torch.world.scenario_file_beside`, or an ASCII map's ``S``
   and ``G`` markers) or a :class:`~iql_torch.world.GridMap`;
-* :func:`resolve_scen`, :func:`map_spec_for_scen` -- a scenario file and the map it is for;
+* :func:`map_spec_for_scen` -- the map a scenario file (:func:`~iql_torch.world.resolve_scen`) is for;
 * :func:`endpoints` -- start and goal (given, or the first scenario row's);
 * :func:`optimum` -- the planner's exact shortest path; :func:`map_digest` -- a map's short hash.
 
@@ -23,11 +23,11 @@ from pathlib import Path
 import torch
 
 from iql_torch.world import (
-    GridMap, Scenario, load_ascii, load_map, load_scenarios, load_shipped, path_length, scenario_file_beside,
-    shipped_names, shipped_path, shipped_ros_maps, shortest_path, shortest_path_lengths,
+    GridMap, Scenario, check_map_spec, load_ascii, load_map, load_scenarios, load_shipped, path_length,
+    resolve_scen, scenario_file_beside, shortest_path, shortest_path_lengths,
 )
 
-__all__ = ["resolve_map", "resolve_scen", "map_spec_for_scen", "map_digest", "endpoints", "optimum"]
+__all__ = ["resolve_map", "map_spec_for_scen", "map_digest", "endpoints", "optimum"]
 
 
 def _marker_scenario(path: Path, grid_map):
@@ -73,45 +73,18 @@ def resolve_map(spec) -> tuple[object, list, str]:
     """
     if isinstance(spec, GridMap):
         return spec, [], f"GridMap:{spec.name}"
+    check_map_spec(spec)
     s = os.fspath(spec)
     p = Path(s)
-    looks_like_path = p.suffix in (".map", ".txt", ".ascii", ".yaml", ".yml") or os.sep in s or "/" in s
-    if p.is_file():
-        grid_map = load_map(p)
-        scen = scenario_file_beside(p)
-        if scen is not None:
-            return grid_map, load_scenarios(scen, grid_map), str(p)
-        marked = _marker_scenario(p, grid_map)
-        return grid_map, ([] if marked is None else [marked]), str(p)
-    if not looks_like_path:
-        try:
-            grid_map, scen = load_shipped(s)
-            return grid_map, scen, f"shipped:{s}"
-        except FileNotFoundError:
-            pass
-    raise FileNotFoundError(
-        f"map {s!r} is neither an existing file nor a shipped map (shipped: "
-        f"{', '.join(n for n in shipped_names() if not n.endswith('.scen'))}; ROS maps: {', '.join(shipped_ros_maps())})"
-    )
-
-
-def resolve_scen(scen) -> Path:
-    """The path of a scenario file given as a path or a shipped file name.
-
-    Raises:
-        FileNotFoundError: neither an existing file nor a shipped scenario file.
-
-    Example:
-        >>> resolve_scen("empty-8-8-even-1.scen").name
-        'empty-8-8-even-1.scen'
-    """
-    p = Path(scen)
-    if p.is_file():
-        return p
-    try:
-        return shipped_path(str(scen))
-    except FileNotFoundError:
-        raise FileNotFoundError(f"no scenario file {scen}") from None
+    if not p.is_file():
+        grid_map, scen = load_shipped(s)
+        return grid_map, scen, f"shipped:{s}"
+    grid_map = load_map(p)
+    scen = scenario_file_beside(p)
+    if scen is not None:
+        return grid_map, load_scenarios(scen, grid_map), str(p)
+    marked = _marker_scenario(p, grid_map)
+    return grid_map, ([] if marked is None else [marked]), str(p)
 
 
 def map_spec_for_scen(scen_path: Path) -> str:

@@ -33,6 +33,7 @@ __getattr__, __dir__, __all__ = lazy_names(__name__, {
     "ros": ("RosMapInfo", "load_ros_map", "read_map_yaml", "read_occupancy"),
     "render": ("AGENT", "FREE", "GOAL", "OBSTACLE", "PATH_COLOURS", "START", "render_ascii", "render_rgb", "save_png"),
     "scenarios": ("Scenario", "load_scenarios", "save_scenarios", "spread_rows"),
-    "shipped": ("load_shipped", "scenario_file_beside", "shipped_names", "shipped_path", "shipped_ros_maps"),
+    "shipped": ("check_map_spec", "load_shipped", "resolve_scen", "scenario_file_beside", "shipped_names",
+        "shipped_path", "shipped_ros_maps"),
     "validate": ("is_int", "parse_per_env"),
 })

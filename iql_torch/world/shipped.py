@@ -1,5 +1,6 @@
 """The maps and scenario files shipped with the library (the ``envs/`` folder) and how
-a map finds its scenario file.
+a map finds its scenario file. Only :func:`load_shipped` loads torch (the names, paths and
+:func:`check_map_spec` serve the command line's argument checks without it).
 
 Example:
     >>> m, scen = load_shipped("empty-8-8")
@@ -10,13 +11,16 @@ Example:
 from __future__ import annotations
 
 import importlib.resources
+import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from .gridmap import GridMap
-from .loading import load_map
-from .scenarios import Scenario, load_scenarios
+if TYPE_CHECKING:
+    from .gridmap import GridMap
+    from .scenarios import Scenario
 
-__all__ = ["shipped_names", "shipped_ros_maps", "shipped_path", "scenario_file_beside", "load_shipped"]
+__all__ = ["shipped_names", "shipped_ros_maps", "shipped_path", "scenario_file_beside", "check_map_spec",
+           "resolve_scen", "load_shipped"]
 
 
 def _shipped_dirs() -> list[Path]:
@@ -107,6 +111,50 @@ def scenario_file_beside(map_path) -> Path | None:
     return None
 
 
+def check_map_spec(spec) -> None:
+    """Raise FileNotFoundError, naming the shipped maps, unless ``spec`` is an existing file or a
+    shipped map's name (a ``.map`` stem or a ROS map's stem); a name with a map suffix or a
+    path separator is a path. Loads nothing.
+
+    Example:
+        >>> check_map_spec("empty-8-8")
+        >>> check_map_spec("nope")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        FileNotFoundError: map 'nope' is neither an existing file nor a shipped map (shipped: Boston_2_256, ...
+    """
+    s = os.fspath(spec)
+    p = Path(s)
+    if p.is_file():
+        return
+    if not (p.suffix in (".map", ".txt", ".ascii", ".yaml", ".yml") or os.sep in s or "/" in s):
+        if any((d / f"{s}.map").is_file() or (d / f"{s}.yaml").is_file() for d in _shipped_dirs()):
+            return
+    raise FileNotFoundError(
+        f"map {s!r} is neither an existing file nor a shipped map (shipped: "
+        f"{', '.join(n for n in shipped_names() if not n.endswith('.scen'))}; ROS maps: {', '.join(shipped_ros_maps())})"
+    )
+
+
+def resolve_scen(scen) -> Path:
+    """The path of a scenario file given as a path or a shipped file name.
+
+    Raises:
+        FileNotFoundError: neither an existing file nor a shipped scenario file.
+
+    Example:
+        >>> resolve_scen("empty-8-8-even-1.scen").name
+        'empty-8-8-even-1.scen'
+    """
+    p = Path(scen)
+    if p.is_file():
+        return p
+    try:
+        return shipped_path(str(scen))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"no scenario file {scen}") from None
+
+
 def load_shipped(name: str) -> tuple[GridMap, list[Scenario]]:
     """Load a shipped map and its scenarios.
 
@@ -122,6 +170,9 @@ def load_shipped(name: str) -> tuple[GridMap, list[Scenario]]:
         >>> (m.width, m.height, m.resolution, m.origin, scen)
         (384, 384, 0.05, (-10.0, -10.0, 0.0), [])
     """
+    from .loading import load_map
+    from .scenarios import load_scenarios
+
     stem = name[: -len(".map")] if name.endswith(".map") else name
     try:
         map_path = shipped_path(stem + ".map")
