@@ -40,8 +40,9 @@ network and the same amount of learning.
   network + a masked argmax) followed by ``EGreedyModule`` (annealed per frame),
   ``ReplayBuffer(LazyTensorStorage)`` extended with the loss's keys of every collected frame,
   ``DQNLoss`` (``delay_value=True``), Adam, ``HardUpdate``.
-* ``train_neural``: :func:`iql_torch.rl.train_neural` with ``algo="dqn"`` (the same env in
-  a ``TransformedEnv`` with ``EpisodeTracking``, ``FrameEpsilon``, ``Backtracking`` chains
+* ``train_neural``: :func:`iql_torch.rl.train_neural` with ``algo="dqn"`` and its default
+  ``collector="fused"`` (the same env, ``EpisodeTracking`` and ``FrameEpsilon`` stepped as plain
+  tensor code by :class:`~iql_torch.rl.fused_collect.FusedCollector`, ``Backtracking`` chains
   into ``NeuralLearner``'s transition buffer, ``DQNLoss`` over the legal-action max).
 
 Warm-up: ``train_neural`` stores an episode's transitions once it has ended, so its first
@@ -247,7 +248,7 @@ def main(argv=None) -> int:
                 "frames_per_update": FRAMES_PER_UPDATE, "warmup_frames": "max(1024, 128 B) (untimed)",
                 "timed_frames": "max(4096, 32 B)" + (" / 2" if args.quick else ""), "repeats": args.repeats,
                 "protocol": "a fresh process per measurement; stock first in even repeats, train_neural first "
-                            "in odd ones; seed = repeat"}
+                            "in odd ones; seed = repeat", "train_neural_collector": "fused"}
     if target is not None:
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_text(json.dumps({"machine": info, "workload": workload, "summary": rows}, indent=2) + "\n")

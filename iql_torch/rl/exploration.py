@@ -266,9 +266,10 @@ class FrameEpsilon(Exploration):
             self._require(td, ("episode",))
         return self._epsilon(td.batch_size, td[self._in["episode"]] if self.staged else None)
 
-    def _epsilon(self, batch_size, episode: torch.Tensor | None) -> torch.Tensor:
-        """:meth:`epsilon` from the batch size and (staged) each env's episode index."""
-        frac = (self._frames.to(torch.float64) / self.decay_steps).clamp_max(1.0)
+    def _epsilon(self, batch_size, episode: torch.Tensor | None, frames: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`epsilon` from the batch size and (staged) each env's episode index (``frames``: the frame
+        counts to use, broadcast to ``batch_size``; default :attr:`frames`)."""
+        frac = ((self._frames if frames is None else frames).to(torch.float64) / self.decay_steps).clamp_max(1.0)
         eps = (self.eps_start + (self.eps_end - self.eps_start) * frac).expand(batch_size)
         if self.staged:
             eps = torch.where(episode <= self.heuristic_episodes, 1.0, eps)

@@ -114,22 +114,29 @@ class FusedCollector:
         td = self.pipe.env.reset()
         return {k: td.get(k) for k in td.keys()}
 
-    def _policy(self, root: dict, draws: torch.Tensor) -> None:
+    def _epsilons(self) -> torch.Tensor | None:
+        """A frame schedule's epsilon at each step of the block, [T, B] (None: read per step, off the episodes)."""
+        ex = self.pipe.exploration
+        if not isinstance(ex, FrameEpsilon) or ex.staged:
+            return None
+        frames = ex._frames + torch.arange(self.steps, device=ex._frames.device)
+        return ex._epsilon((self.steps, self.batch), None, frames.unsqueeze(-1))
+
+    def _policy(self, root: dict, draws: torch.Tensor, eps: torch.Tensor | None) -> None:
         q_module, ex = self.pipe.q, self.pipe.exploration
         q = q_module.module(*[root[k] for k in q_module.in_keys])
-        if isinstance(ex, FrameEpsilon):
-            eps = ex._epsilon((self.batch,), root["episode"] if ex.staged else None)
-        else:
+        if eps is None and isinstance(ex, FrameEpsilon):  # staged: read off the episodes, step by step
+            eps = ex._epsilon((self.batch,), root["episode"])
+            ex._frames.add_(1)
+        elif eps is None:
             eps = ex.explorer.epsilon(root["episode"], root["converged"])
         root["action_value"] = q
         root["action"] = ex._act(q, root["action_mask"], root["observation"], root["goal"], None,
                                  root["prev_action"], root["visits"], eps, draws)
-        if isinstance(ex, FrameEpsilon):
-            ex._frames.add_(1)
 
     def _book(self, out: dict) -> dict:
         """Add the env's ``moved`` that EpisodeTracking publishes (its ``rng``: :meth:`_block`, for the whole block)."""
-        out["moved"] = self.base.last_moved
+        out["moved"] = self.base._last_moved  # a new tensor at every step and reset
         return out
 
     def _step(self, root: dict) -> tuple[dict, dict]:
@@ -164,14 +171,17 @@ class FusedCollector:
         s = self.base.state
         counters = s.rng_counter.unsqueeze(-1) + torch.arange(self.steps + 1, device=s.rng_counter.device)
         draws = self.pipe.exploration.explorer.draws(s.rng_seed.unsqueeze(-1), counters[:, :-1])
+        epsilons = self._epsilons()
         roots, nexts = [], []
         for t in range(self.steps):
-            self._policy(root, draws[:, t])
+            self._policy(root, draws[:, t], None if epsilons is None else epsilons[t])
             nxt, new = self._step(root)
             roots.append(root)
             nexts.append(nxt)
             root = new
         self._root = root
+        if epsilons is not None:
+            self.pipe.exploration._frames.add_(self.steps)
         return self._block(roots, nexts, torch.stack((s.rng_seed.unsqueeze(-1).expand_as(counters), counters), -1))
 
     def _block(self, roots: list, nexts: list, rng: torch.Tensor) -> TensorDict:
