@@ -146,7 +146,7 @@ TAMPERS = [
      "['net.hidden']"),
     ("part-unknown", _set(("settings", "planner")), {}, "its settings: unknown settings part(s) ['planner']"),
     ("net-kind-unknown", _set(("settings", "net", "kind")), "transformer",
-     "its settings: net: kind must be one of mlp, onehot, conv, vin, got 'transformer'"),
+     "its settings: net: kind must be one of mlp, onehot, conv, vin, gppn, dilated, got 'transformer'"),
     ("no-settings", _set(("settings",)), _DROP, "an invalid or tampered train-neural checkpoint: no 'settings' in it"),
     ("frames-negative", _set(("frames",)), -32, "frames is -32, not a whole number of batches of 32 frames"),
     ("frames-odd", _set(("frames",)), 33, "frames is 33, not a whole number of batches of 32 frames"),

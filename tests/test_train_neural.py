@@ -258,7 +258,7 @@ def test_cli_train_neural_defaults_are_neural_settings():
 
     assert vars(build_parser().parse_args(["train-neural"])) == {"command": "train-neural"}
     opts, _ = resolve_options("train-neural", {})
-    run_only = ("out", "resume", "tensorboard", "threads", "quiet")
+    run_only = ("out", "resume", "tensorboard", "threads", "quiet", "recipe", "given")
     assert NeuralSettings.from_options({k: v for k, v in opts.items() if k not in run_only}) == NeuralSettings()
     assert (opts["vin_k"], opts["vin_init"], opts["envs"], opts["beta"], opts["pool"]) == (
         VINNet().k, VINNet().init, Collection().num_envs, EBU().beta, None)
