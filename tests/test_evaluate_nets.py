@@ -88,3 +88,14 @@ def test_policy_files_of_one_map_nets_are_checked(tmp_path):
     torch.save(data, q)
     with pytest.raises(FileRefused, match="past the limit"):
         load_policy(q)
+
+
+def test_success_by_length_buckets_run_to_256_and_beyond():
+    from iql_torch.experiments import success_by_length
+
+    rows = [{"optimum": 3.0, "reached": True, "gap": 0.0}, {"optimum": 130.5, "reached": True, "gap": 0.2},
+            {"optimum": 255.9, "reached": False, "gap": None}, {"optimum": 300.0, "reached": True, "gap": 0.1}]
+    got = {b["bucket"]: (b["rows"], b["successes"], b["mean_gap"]) for b in success_by_length(rows)}
+    assert list(got) == ["0-16", "16-32", "32-48", "48-64", "64-128", "128-256", "256+"]
+    assert got["0-16"] == (1, 1, 0.0) and got["128-256"] == (2, 1, 0.2) and got["256+"] == (1, 1, 0.1)
+    assert got["64-128"] == (0, 0, None)

@@ -505,14 +505,14 @@ def format_evaluation(res: dict) -> str:
     return line
 
 
-#: :func:`success_by_length`'s buckets of the optimal path length: [0, 16), [16, 32), ..., [128, inf)
-LENGTH_EDGES = (0, 16, 32, 48, 64, 128)
+#: :func:`success_by_length`'s buckets of the optimal path length: [0, 16), [16, 32), ..., [128, 256), [256, inf)
+LENGTH_EDGES = (0, 16, 32, 48, 64, 128, 256)
 
 
 def success_by_length(rows, edges=LENGTH_EDGES) -> list[dict]:
     """:func:`evaluate_policy`'s ``rows`` by their optimal length: one dict a bucket ``[lo, hi)`` (the last open).
 
-    Each: ``bucket`` ("0-16", ..., "128+"), ``rows``, ``successes``, ``success_rate`` and ``mean_gap``
+    Each: ``bucket`` ("0-16", ..., "256+"), ``rows``, ``successes``, ``success_rate`` and ``mean_gap``
     over its successful rows (None where there are none).
 
     Example:
