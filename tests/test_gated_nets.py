@@ -162,3 +162,19 @@ def test_train_neural_checkpoint_of_each_net_plays_in_evaluate(tmp_path, capsys)
                     ["evaluate", "--checkpoint", str(out / "checkpoint.pt"), "--pool", "random:10x10:0.2",
                      "--episodes", "4", "--seed", "5"]) == 0
     assert "success" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("net", [GPPNNet(), DilatedConvNet()])
+def test_the_work_estimate_counts_one_plan_per_map_of_an_update(net):
+    from iql_torch.train import Collection, Evaluation, NeuralIQL
+    from iql_torch.train.neural_limits import check_neural_run, net_cost
+
+    def work(updates):  # the recipe planner's 8x8 stage with this net: 512 batches of 64 frames
+        s = NeuralSettings(task=PoolTask("random:8x8:0.2"), net=net, algo=NeuralIQL(updates_per_batch=updates),
+                           collection=Collection(frames=32768, num_envs=16, frames_per_batch=64),
+                           evaluation=Evaluation(n_eval=200, every=8192))
+        return check_neural_run(s, 8, 8, 64, 64, capacity=1000)["work"], net_cost(s, 8, 8)[0]
+
+    (w16, fwd), (w8, _) = work(16), work(8)
+    # 8 more updates a batch: 512 batches x 8 updates x 4 episodes (one map each) x 3 forwards, not x 64 steps
+    assert w16 - w8 == 512 * 8 * 4 * 3 * fwd

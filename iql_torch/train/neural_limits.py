@@ -109,8 +109,10 @@ def check_neural_run(s: NeuralSettings, height: int, width: int, max_steps: int,
     opt, lower = (net_opt, f"{net_opt} or --frames") if fwd >= c.frames else ("--frames", f"--frames or {net_opt}")
     work = check_work(opt, collect, f"{batches * c.frames_per_batch} frames x {fwd} multiply-adds a forward", lower)
     updates = batches * s.algo.updates_per_batch
-    work += check_work("--updates-per-batch", updates * samples * 3 * fwd,
-                       f"{batches} batches x {s.algo.updates_per_batch} updates x {samples} transitions x 3 forwards of "
+    # the gated nets plan each distinct map of an update once (an episode's rows share theirs): batch plans
+    plans, what = (batch, "maps") if s.net.kind in ("gppn", "dilated") else (samples, "transitions")
+    work += check_work("--updates-per-batch", updates * plans * 3 * fwd,
+                       f"{batches} batches x {s.algo.updates_per_batch} updates x {plans} {what} x 3 forwards of "
                        f"{fwd} multiply-adds", "--updates-per-batch, --batch-size, --frames or the net's size")
     eval_every = s.evaluation.every or max(c.frames // 10, c.frames_per_batch)
     evals = c.frames // eval_every + 2
