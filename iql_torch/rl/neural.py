@@ -45,6 +45,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import HardUpdate, SoftUpdate
 
+from .dqn_plain import PlainDQN, plain_dqn_unsupported
 from .episodes import pad_chains
 from .losses import EBULoss, dqn_loss, episode_buffer, transition_buffer
 
@@ -103,10 +104,15 @@ class NeuralLearner:
             lacking one are an error naming it), ``None`` (every key of the chains, e.g. ``"visits"`` [N, S]
             too: large) or a list of keys.
 
+    The built-in DQN loss (no double DQN, no prioritized replay) over a plain
+    ``TensorDictModule`` is computed on the sampled tensors by :class:`~iql_torch.rl.dqn_plain.PlainDQN`
+    (:attr:`plain`; set it to None to run ``DQNLoss`` itself): the same updates to the bit.
+
     Example:
         >>> from iql_torch.rl.nets import OneHotQ
-        >>> NeuralLearner(OneHotQ(4, 2), algo="dqn", gamma=0.9).algo
-        'dqn'
+        >>> ln = NeuralLearner(OneHotQ(4, 2), algo="dqn", gamma=0.9)
+        >>> ln.algo, type(ln.plain).__name__
+        ('dqn', 'PlainDQN')
     """
 
     def __init__(self, net: TensorDictModuleBase, algo: str = "ebu", gamma: float = 0.99,
@@ -133,6 +139,10 @@ class NeuralLearner:
             self.loss = dqn_loss(net, gamma, double_dqn=double_dqn, reduction=reduction or "mean")
         else:
             self.loss = EBULoss(net, gamma, beta, reduction=reduction or "sum")
+        # its own DQN loss on the sampled tensors: the same updates, without DQNLoss's TensorDict work
+        self.plain = None
+        if loss is None and algo == "dqn" and prioritized is None and plain_dqn_unsupported(self.loss, net) is None:
+            self.plain = PlainDQN(self.loss, net)
         if algo == "dqn":
             self.buffer = transition_buffer(capacity, batch_size, self.generator, device, prioritized=prioritized)
         else:
@@ -217,8 +227,11 @@ class NeuralLearner:
         if self.algo == "ebu":
             used = int(batch.get("mask").any(0).nonzero().max()) + 1  # drop the all-padding tail
             batch = batch[:, :used]
-        out = self.loss(batch)
-        loss = out["loss"] if "loss" in out.keys() else sum(v for k, v in out.items() if k.startswith("loss_"))
+        if self.plain is not None:
+            loss = self.plain.loss(batch)
+        else:
+            out = self.loss(batch)
+            loss = out["loss"] if "loss" in out.keys() else sum(v for k, v in out.items() if k.startswith("loss_"))
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
