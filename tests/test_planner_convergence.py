@@ -151,3 +151,58 @@ def test_the_work_estimate_of_a_converging_vin_counts_its_cap():
     assert check_evaluation(net.until_converged(max_k=3), pool, 4) == fixed
     per_pass = check_evaluation(net.until_converged(max_k=4), pool, 4) - fixed  # one pass more than k = 3
     assert per_pass > 0 and check_evaluation(net.until_converged(), pool, 4) == fixed + (4 * 20 - 3) * per_pass
+
+
+def _cheap_walls_vin(d: int):
+    """A VIN-Bellman (discount 0.99) on a corridor of d + 1 cells between walls, by hand: every move out of a free
+    cell costs 1, out of a blocked cell 0.1 (walls' values, which training never pins down), 0 to stay at the goal."""
+    net = VINQ(8, k=4, hidden=2, init="shifts", boundary="frame", terminal="goal", kernel="fixed", discount=0.99)
+    conv1, conv2 = net.module.reward[0], net.module.reward[2]
+    with torch.no_grad():
+        for p in net.module.reward.parameters():
+            p.zero_()
+        conv1.weight[0, 0, 1, 1] = 1.0  # h0 = blocked
+        conv1.bias[1] = 1.0             # h1 = 1
+        conv2.weight[0, 0] = 0.9        # R0 = 0.9 blocked - 1
+        conv2.weight[0, 1] = -1.0
+    grid = torch.zeros(1, 3, 3, d + 1)
+    grid[0, 0, 0], grid[0, 0, 2] = 1.0, 1.0
+    grid[0, 1, 1, d] = 1.0
+    return net, grid
+
+
+def test_legal_moves_lift_the_floor_a_cheap_wall_puts_under_far_values():
+    from tensordict import TensorDict
+
+    d = 40
+    net, grid = _cheap_walls_vin(d)
+    td = TensorDict({"map": grid, "position": torch.tensor([[0, 1]])}, [1])
+    net.until_converged(tol=1e-6, max_k=2000)
+    with torch.no_grad():
+        _, v = net.module.plan(grid)
+    exact = -(1 - 0.99 ** d) / (1 - 0.99)  # d moves of cost 1 to the goal, discounted: -33.1
+    # the max over every move takes the route over the walls, at 0.1 a move: far above the corridor's value
+    assert exact < -33 and float(v[0, 1, 0]) > -5.0
+    net.legal_moves()
+    with torch.no_grad():
+        _, v = net.module.plan(grid)
+    torch.testing.assert_close(v[0, 1, :d + 1].double(), torch.tensor(
+        [-(1 - 0.99 ** (d - x)) / 0.01 for x in range(d + 1)], dtype=torch.float64), rtol=0, atol=1e-3)
+    assert float(v[0, 1, 0]) == pytest.approx(exact, abs=1e-3)
+    q = net(td.set("position", torch.tensor([[20, 1]])))["action_value"][0]
+    assert float(q[0]) > float(q[4]) + 0.5  # east (0), towards the goal, over west (4): the env's legal moves
+    net.legal_moves(False)
+    assert net.module.legal is None
+
+
+def test_legal_moves_keep_the_exact_planner_and_need_a_fixed_kernel():
+    m = GridMap.from_ascii(SNAKE)
+    net = VINQ.planner(8, k=4, **PLANNERS[1]).until_converged(tol=0.0).legal_moves()
+    with torch.no_grad():
+        _, v = net.module.plan(_grid(m, GOAL))
+    free = [(x, y) for y in range(m.height) for x in range(m.width) if m.is_free(x, y)]
+    exact = shortest_path_lengths(m, free, [GOAL] * len(free))
+    got = torch.tensor([-float(v[0, y, x]) for x, y in free], dtype=torch.float64)
+    torch.testing.assert_close(got, exact, rtol=0, atol=1e-3)
+    with pytest.raises(ValueError, match="VINQ.legal_moves: needs a fixed kernel"):
+        VINQ.planner(8, k=4).legal_moves()

@@ -31,13 +31,18 @@ def vin_passes(policy, opts: dict):
         0.001
     """
     name, tol, cap = type(policy).__name__, opts["vin_tol"], opts["vin_max_k"]
+    if opts.get("vin_legal"):
+        if not hasattr(policy, "legal_moves"):
+            raise ValueError(f"--vin-legal applies to a VIN policy; {opts['checkpoint']} holds a {name}")
+        policy.legal_moves()
+    legal = {"legal": True} if opts.get("vin_legal") else {}  # (the JSON's record: --vin-legal given)
     if opts["vin_k"] is not None:
         if not hasattr(policy, "with_k"):
             raise ValueError(f"--vin-k applies to a VIN policy; {opts['checkpoint']} holds a {name}")
         if tol is not None or cap is not None:
             raise ValueError("--vin-tol and --vin-max-k set the passes when --vin-k does not: give one or the other")
         policy.with_k(opts["vin_k"])
-        return lambda pool: {"rule": "fixed", "k": opts["vin_k"]}
+        return lambda pool: {"rule": "fixed", "k": opts["vin_k"], **legal}
     if not hasattr(policy, "until_converged"):
         if tol is not None or cap is not None:
             raise ValueError(f"--vin-tol and --vin-max-k apply to a VIN policy; {opts['checkpoint']} holds a {name}")
@@ -47,7 +52,7 @@ def vin_passes(policy, opts: dict):
     def record(pool) -> dict:
         used, net = policy.module.passes_used, policy.module
         top = 4 * (pool.height + pool.width) if cap is None else cap
-        return {"rule": "converge", "tol": net.tol, "max_k": top, "trained_k": net.k, "plans": len(used),
+        return {"rule": "converge", "tol": net.tol, "max_k": top, "trained_k": net.k, "plans": len(used), **legal,
                 "min": min(used, default=None), "max": max(used, default=None),
                 "mean": sum(used) / len(used) if used else None, "capped": sum(1 for u in used if u >= top)}
 

@@ -225,6 +225,8 @@ def _evaluate_options() -> list[Opt]:
             metavar="TOL"),
         Opt("--vin-max-k", int_value(1), None, "a VIN policy without --vin-k: the cap on its passes (default 4 x "
             "(H + W) of the map)", metavar="N"),
+        Opt("--vin-legal", bool_value, False, "a VIN policy with a fixed kernel: its value iterations take V's max "
+            "over the legal moves only (no move into a blocked cell or through a blocked corner)", flag_only=True),
         Opt("--device", device_value, "cpu", "torch device"),
         Opt("--tabular-episodes", int_value(1), None, "also train tabular IQL on each row's own map for up to E episodes "
             "and report it beside the policy (a yardstick; default: skip)", metavar="E"),

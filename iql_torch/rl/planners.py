@@ -85,6 +85,29 @@ def _framed(x: torch.Tensor) -> torch.Tensor:
     return framed
 
 
+def legal_moves(blocked: torch.Tensor, n_actions: int = 8, corner_cutting: bool = False) -> torch.Tensor:
+    """Which moves are legal at each cell: ``[N, A, H, W]`` from ``blocked`` ``[N, H, W]`` (off the map: blocked).
+
+    A move is legal when its target cell is free and, for a diagonal without ``corner_cutting``, both
+    cells it passes are free (the env's rule); the cell itself may be blocked.
+
+    Example:
+        >>> blocked = torch.tensor([[[False, True], [False, False]]])
+        >>> legal_moves(blocked, 8)[0, :, 1, 0].tolist()   # from (x, y) = (0, 1): east, north; not the diagonal
+        [True, False, True, False, False, False, False, False]
+    """
+    N, H, W = blocked.shape
+    bp = F.pad(blocked, (1, 1, 1, 1), value=True)
+    dr, dc = action_deltas(n_actions)
+    out = []
+    for i, j in zip(dr.tolist(), dc.tolist()):
+        ok = ~bp[:, 1 + i:1 + i + H, 1 + j:1 + j + W]
+        if i and j and not corner_cutting:
+            ok = ok & ~bp[:, 1 + i:1 + i + H, 1:1 + W] & ~bp[:, 1:1 + H, 1 + j:1 + j + W]
+        out.append(ok)
+    return torch.stack(out, 1)
+
+
 def _at(q: torch.Tensor, position: torch.Tensor, offset: int = 0) -> torch.Tensor:
     """q [N, C, H', W'] read at (x, y) + offset of each row: [N, C]."""
     n = torch.arange(q.shape[0], device=q.device)
@@ -188,6 +211,9 @@ class VINQNet(nn.Module):
         self.tol: float | None = None
         self.max_k: int | None = None
         self.passes_used: list[int] = []
+        #: evaluation only: None, or the env's corner-cutting rule, under which the value iterations take V's max
+        #: over the legal moves only (see :meth:`VINQ.legal_moves`)
+        self.legal: bool | None = None
         self.boundary, self.terminal, self.kernel, self.discount = boundary, terminal, kernel, float(discount)
         self.reward = nn.Sequential(nn.Conv2d(3, hidden, 3, padding=1), nn.ReLU(), nn.Conv2d(hidden, r_channels, 1))
         self.q = nn.Conv2d(r_channels + 1, q_channels, 3)  # no padding: R and V are padded by hand
@@ -290,6 +316,11 @@ class VINQNet(nn.Module):
         if self.kernel == "fixed":  # R's part of the pass is the same in every pass: computed once
             q_r = F.conv2d(r, self.q.weight[:, :-1], self.q.bias)
             targets = self._move_targets()  # (once, not in every pass)
+            q_act, legal = q_r[:, :len(targets)], None
+            if self.legal is not None:  # the plan's Q stays the trained one (q_r); the iterations skip illegal moves
+                legal = legal_moves(grid[:, 0] > 0.5, self.head.out_features, self.legal)[:, :len(targets)]
+                q_act = q_act.masked_fill(~legal, -1e4)
+                free = None if free is None else free & legal.any(1)  # (a free cell with no move never settles)
             n_rest = self.q.out_channels - len(targets)
             rest = q_r.new_zeros(N, n_rest, H, W) if n_rest else None
             q_rest = q_r[:, len(targets):] + 0.0 if n_rest else None  # what _fixed_v_term gives them
@@ -297,14 +328,16 @@ class VINQNet(nn.Module):
                 q_rest = q_rest.masked_fill(stay[:, len(targets):], float("-inf"))
             # all passes but the last without their Q channels (the last one's Q is the plan's)
             if tol is None:
-                v = fixed_passes(q_r[:, :len(targets)], q_rest, self.k, targets, self.discount, self.boundary,
-                                 self.pad_value)
+                v = fixed_passes(q_act, q_rest, self.k, targets, self.discount, self.boundary, self.pad_value)
             else:
-                v, k = converged_passes(q_r[:, :len(targets)], q_rest, cap, targets, self.discount, self.boundary,
-                                        self.pad_value, tol, free)
+                v, k = converged_passes(q_act, q_rest, cap, targets, self.discount, self.boundary, self.pad_value,
+                                        tol, free)
                 self.passes_used.append(k)
             fixed = (q_r, targets, rest)
             q, v = self._pass(r, v, inside, stay, fixed)
+            if legal is not None:  # the plan's V: the last pass's max over the legal moves too
+                skip = torch.cat((~legal, torch.zeros_like(q[:, legal.shape[1]:], dtype=torch.bool)), 1)
+                v = q.masked_fill(skip if stay is None else skip | stay, -1e4).max(1).values
         else:
             q, v = self._learned_passes(r, v, inside, stay, tol, cap, free)
         if self.boundary == "frame":  # the map's cells, without the ring
@@ -490,6 +523,30 @@ class VINQ(TensorDictModule):
             raise ValueError(f"VINQ.until_converged: max_k must be an int >= 1 or None, got {max_k!r}")
         self.module.tol, self.module.max_k = float(tol), max_k
         self.module.passes_used = []
+        return self
+
+    def legal_moves(self, on: bool = True, corner_cutting: bool = False) -> "VINQ":
+        """Take V's max over the legal moves only in the value iterations from now on (returns self; a fixed kernel).
+
+        A trained VIN's max runs over every move, a move into a blocked cell included: the walls' values,
+        which training never pins down (a move into them is never taken), then put a floor under V, and a goal
+        whose value sinks below it is lost. Here a move into a blocked cell (or, without ``corner_cutting``,
+        through a blocked corner) is left out of the iterations' max, as in value iteration over the env's
+        moves; the plan's last pass, which the head reads, is the trained one. For evaluation (``evaluate
+        --vin-legal``); ``on=False`` goes back.
+
+        Example:
+            >>> from tensordict import TensorDict
+            >>> grid = torch.zeros(1, 3, 1, 9); grid[0, 1, 0, 8] = 1.0          # a 9-cell corridor, goal at x = 8
+            >>> td = TensorDict({"map": grid, "position": torch.tensor([[0, 0]])}, [1])
+            >>> net = VINQ.planner(8, k=12, kernel="fixed").legal_moves()
+            >>> int(net(td)["action_value"].argmax()), net.module.legal
+            (0, False)
+        """
+        if self.module.kernel != "fixed":
+            raise ValueError("VINQ.legal_moves: needs a fixed kernel (kernel='fixed'): its passes are value "
+                             "iteration's moves")
+        self.module.legal = bool(corner_cutting) if on else None
         return self
 
     @classmethod
