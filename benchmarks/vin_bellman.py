@@ -12,8 +12,8 @@ step. ``materialised``: every pass builds its Q channels as shifted copies of V 
 max, autograd's backward through all of them (the implementation before
 :mod:`iql_torch.rl.vin_passes`, kept here as the reference); ``kept arg-max``: the library's
 :func:`~iql_torch.rl.vin_passes.fixed_passes`. The two alternate, one warm-up each, on one
-thread; prints the median milliseconds over the repeats and the ratio, and checks that the two
-plans agree bit for bit.
+thread; prints the median milliseconds (wall) over the repeats and the ratio, the ratio of the median
+CPU times (this process's; steadier on a shared machine), and checks that the two plans agree bit for bit.
 """
 
 from __future__ import annotations
@@ -27,13 +27,19 @@ import time
 import torch
 import torch.nn.functional as F
 
-from iql_torch.rl.planners import VINQNet, _framed
+from iql_torch.rl.planners import VINQNet, _at, _flatten, _framed
 
 SHAPE = dict(boundary="frame", terminal="goal", kernel="fixed", discount=0.99)
 
 
 class MaterialisedVIN(VINQNet):
-    """VINQNet with the fixed-kernel plan as it was: k + 1 passes of ``q_r + cat(shifted V) * discount`` and a max."""
+    """VINQNet with the fixed-kernel plan as it was: k + 1 passes of ``q_r + cat(shifted V) * discount`` and a max,
+    the action values read from the whole plan's Q."""
+
+    def forward(self, grid, position):
+        lead, x, pos = _flatten(grid, position, "MaterialisedVIN")
+        q, _ = self.plan(x)
+        return self.head(_at(q, pos)).reshape(*lead, -1)
 
     def plan(self, grid):
         grid = _framed(grid.to(self.q.weight.dtype))
@@ -61,13 +67,13 @@ def batch(size: int, n: int):
     return grid, torch.randint(0, size, (n, 2), generator=g)
 
 
-def update(net, opt, grid, pos, w) -> float:
-    """Seconds of one update: forward, backward of ``(action_value * w).sum()``, an Adam step."""
-    t0 = time.perf_counter()
+def update(net, opt, grid, pos, w) -> tuple[float, float]:
+    """(wall, CPU) seconds of one update: forward, backward of ``(action_value * w).sum()``, an Adam step."""
+    t0, c0 = time.perf_counter(), time.process_time()
     opt.zero_grad()
     (net(grid, pos) * w).sum().backward()
     opt.step()
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def measure(size: int, n: int, repeats: int) -> dict:
@@ -82,16 +88,19 @@ def measure(size: int, n: int, repeats: int) -> dict:
     w = torch.randn(n, 8, generator=torch.Generator().manual_seed(1))
     nets = {"materialised": old, "kept arg-max": new}
     opts = {k: torch.optim.Adam(m.parameters(), lr=1e-3) for k, m in nets.items()}
-    times = {k: [] for k in nets}
+    times, cpus = {k: [] for k in nets}, {k: [] for k in nets}
     for i in range(repeats + 1):
         for k, m in nets.items():
-            s = update(m, opts[k], grid, pos, w)
+            s, c = update(m, opts[k], grid, pos, w)
             if i:
                 times[k].append(s * 1e3)
+                cpus[k].append(c * 1e3)
     ms = {k: statistics.median(v) for k, v in times.items()}
+    cpu = {k: statistics.median(v) for k, v in cpus.items()}
     return {"size": size, "k": 2 * size, "batch": n, "plans_equal": same, "materialised_ms": ms["materialised"],
             "kept_argmax_ms": ms["kept arg-max"], "speedup": ms["materialised"] / ms["kept arg-max"],
-            "spread_ms": {k: [min(v), max(v)] for k, v in times.items()}}
+            "spread_ms": {k: [min(v), max(v)] for k, v in times.items()},
+            "cpu_ms": cpu, "cpu_speedup": cpu["materialised"] / cpu["kept arg-max"]}
 
 
 def main() -> None:
@@ -103,12 +112,13 @@ def main() -> None:
     a = ap.parse_args()
     torch.set_num_threads(1)
     rows = []
-    print(f"{'maps':>7} {'k':>3} {'materialised ms':>16} {'kept arg-max ms':>16} {'speed-up':>9} plans equal")
+    print(f"{'maps':>7} {'k':>3} {'materialised ms':>16} {'kept arg-max ms':>16} {'speed-up':>9} {'CPU speed-up':>13} "
+          "plans equal")
     for size in map(int, a.sizes.split(",")):
         r = measure(size, a.batch, a.repeats)
         rows.append(r)
         print(f"{size:>3}x{size:<3} {r['k']:>3} {r['materialised_ms']:>16.1f} {r['kept_argmax_ms']:>16.1f} "
-              f"{r['speedup']:>8.1f}x {r['plans_equal']}", flush=True)
+              f"{r['speedup']:>8.1f}x {r['cpu_speedup']:>12.1f}x {r['plans_equal']}", flush=True)
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"batch": a.batch, "repeats": a.repeats, "threads": 1, "shape": SHAPE, "optimizer": "Adam",

@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 
 from iql_torch.rl.planners import VINQNet, _at, _framed
-from iql_torch.rl.vin_passes import fixed_passes
+from iql_torch.rl.vin_passes import conv1x1, fixed_passes
 
 torch.set_num_threads(1)
 
@@ -99,6 +99,36 @@ def test_fixed_passes_plan_bit_for_bit_and_gradients_as_the_materialised_passes(
         assert torch.allclose(new, old, rtol=1e-4, atol=1e-4 * max(1.0, float(old.abs().max())))
     if ties:  # the coarse weights did make ties: in some cell the best value is shared by two channels
         assert bool(((q_old == q_old.max(1, keepdim=True).values).sum(1) > 1).any())
+
+
+@pytest.mark.parametrize("case", range(len(CASES)))
+def test_forward_reads_the_plans_q_at_the_agents_cell_bit_for_bit(case):
+    # forward runs the last pass at the agents' cells only: the head sees the plan's Q there to the bit
+    grid, pos = _maps(7, 6, 5 + case % 2, seed=20 + case)
+    net = _net(case, True, hidden=4, **CASES[case])
+    q, _ = reference_plan(net, grid)
+    assert torch.equal(_bits(net(grid, pos)), _bits(net.head(_at(q, pos))))
+    # and the gradients agree with the whole plan's
+    w = torch.randn(7, CASES[case]["n_actions"], generator=torch.Generator().manual_seed(3))
+    grads = []
+    for read in (lambda: net(grid, pos), lambda: net.head(_at(reference_plan(net, grid)[0], pos))):
+        net.zero_grad()
+        (read() * w).sum().backward()
+        grads.append([p.grad.clone() for p in net.parameters()])
+    for new, old in zip(*grads):
+        assert torch.allclose(new, old, rtol=1e-4, atol=1e-4 * max(1.0, float(old.abs().max())))
+
+
+def test_conv1x1_gives_the_convolutions_values_and_gradients():
+    torch.manual_seed(0)
+    conv = torch.nn.Conv2d(5, 3, 1)
+    x = torch.randn(4, 5, 6, 7, requires_grad=True)
+    g = torch.randn(4, 3, 6, 7)
+    out = conv1x1(x, conv)
+    assert torch.equal(out, conv(x))
+    grads = torch.autograd.grad(out, (x, conv.weight, conv.bias), g)
+    for new, old in zip(grads, torch.autograd.grad(conv(x), (x, conv.weight, conv.bias), g)):
+        torch.testing.assert_close(new, old, rtol=1e-5, atol=1e-5)
 
 
 def test_fixed_passes_route_each_cell_to_its_first_best_move_by_hand():

@@ -39,7 +39,7 @@ from iql_torch.core.choices import RewardConfig
 from iql_torch.core.grid import action_deltas
 
 from .keys import resolve_keys
-from .vin_passes import _changed, channel_max, converged_passes, fixed_passes
+from .vin_passes import _changed, channel_max, converged_passes, conv1x1, fixed_passes
 
 __all__ = ["ConvQNet", "ConvQ", "VINQNet", "VINQ", "VIN_INITS", "VIN_BOUNDARIES", "VIN_TERMINALS", "VIN_KERNELS"]
 
@@ -293,63 +293,103 @@ class VINQNet(nn.Module):
         With :attr:`tol` set (:meth:`VINQ.until_converged`) the iterations run until one changes V by at
         most ``tol`` on the free cells of every map of the batch (or :attr:`max_k` iterations, default
         ``4 * (H + W)``); the iterations it took are appended to :attr:`passes_used`."""
-        grid = grid.to(self.q.weight.dtype)
         H0, W0 = grid.shape[-2:]
+        grid, r, inside, stay = self._inputs(grid)
+        N, _, H, W = grid.shape
+        tol, cap = self.tol, (4 * (H0 + W0) if self.max_k is None else self.max_k)
+        free = None if tol is None else grid[:, 0] <= 0.5  # (framed: the ring is blocked, not free)
+        if self.kernel == "fixed":
+            legal = self._legal(grid)
+            v, fixed = self._fixed_v(r, stay, free, cap, legal)
+            q, v = self._pass(r, v, inside, stay, fixed)
+            if legal is not None:  # the plan's V: the last pass's max over the legal moves too
+                skip = torch.cat((~legal, torch.zeros_like(q[:, legal.shape[1]:], dtype=torch.bool)), 1)
+                v = q.masked_fill(skip if stay is None else skip | stay, -1e4).max(1).values
+        else:
+            q, v = self._learned_passes(r, self.pad_value.expand(N, H, W), inside, stay, tol, cap, free)
+        if self.boundary == "frame":  # the map's cells, without the ring
+            return q[..., 1:-1, 1:-1], v[..., 1:-1, 1:-1]
+        return q, v
+
+    def _inputs(self, grid: torch.Tensor):
+        """(the maps as planned: framed with ``"frame"``; R padded by one cell; ``inside``: the map's cells of
+        the padded R with ``"pad"``, else None; ``stay``: with ``"goal"`` the channels past the actions masked
+        off the goal cell, else None)."""
+        grid = grid.to(self.q.weight.dtype)
         if self.boundary == "frame":
             grid = _framed(grid)
-        N, _, H, W = grid.shape
+        if self.kernel == "fixed":  # (the same R, its 1x1 layer's backward as matrix products)
+            r = conv1x1(self.reward[1](self.reward[0](grid)), self.reward[2])
+        else:
+            r = self.reward(grid)
         inside = None
         if self.boundary == "frame":
-            r = F.pad(self.reward(grid), (1, 1, 1, 1), mode="replicate")
+            r = F.pad(r, (1, 1, 1, 1), mode="replicate")
         else:
-            r = F.pad(self.reward(grid), (1, 1, 1, 1))
+            H, W = grid.shape[-2:]
+            r = F.pad(r, (1, 1, 1, 1))
             inside = F.pad(torch.ones(H, W, dtype=torch.bool, device=grid.device), (1, 1, 1, 1))
         stay = None
         if self.terminal == "goal":  # the channels past the actions, kept only at the goal
             A = self.head.out_features
             stay = (torch.arange(self.q.out_channels, device=grid.device) >= A).view(1, -1, 1, 1) & \
                 (grid[:, 1:2] <= 0.5)
-        v = self.pad_value.expand(N, H, W)
-        tol, cap = self.tol, (4 * (H0 + W0) if self.max_k is None else self.max_k)
-        free = None if tol is None else grid[:, 0] <= 0.5  # (framed: the ring is blocked, not free)
-        fixed = None
-        if self.kernel == "fixed":  # R's part of the pass is the same in every pass: computed once
-            q_r = F.conv2d(r, self.q.weight[:, :-1], self.q.bias)
-            targets = self._move_targets()  # (once, not in every pass)
-            q_act, legal = q_r[:, :len(targets)], None
-            if self.legal is not None:  # the plan's Q stays the trained one (q_r); the iterations skip illegal moves
-                legal = legal_moves(grid[:, 0] > 0.5, self.head.out_features, self.legal)[:, :len(targets)]
-                q_act = q_act.masked_fill(~legal, -1e4)
-                free = None if free is None else free & legal.any(1)  # (a free cell with no move never settles)
-            n_rest = self.q.out_channels - len(targets)
-            rest = q_r.new_zeros(N, n_rest, H, W) if n_rest else None
-            q_rest = q_r[:, len(targets):] + 0.0 if n_rest else None  # what _fixed_v_term gives them
-            if stay is not None and n_rest:
-                q_rest = q_rest.masked_fill(stay[:, len(targets):], float("-inf"))
-            # all passes but the last without their Q channels (the last one's Q is the plan's)
-            if tol is None:
-                v = fixed_passes(q_act, q_rest, self.k, targets, self.discount, self.boundary, self.pad_value)
-            else:
-                v, k = converged_passes(q_act, q_rest, cap, targets, self.discount, self.boundary, self.pad_value,
-                                        tol, free)
-                self.passes_used.append(k)
-            fixed = (q_r, targets, rest)
-            q, v = self._pass(r, v, inside, stay, fixed)
-            if legal is not None:  # the plan's V: the last pass's max over the legal moves too
-                skip = torch.cat((~legal, torch.zeros_like(q[:, legal.shape[1]:], dtype=torch.bool)), 1)
-                v = q.masked_fill(skip if stay is None else skip | stay, -1e4).max(1).values
+        return grid, r, inside, stay
+
+    def _legal(self, grid: torch.Tensor) -> torch.Tensor | None:
+        """With :attr:`legal` set, the legal moves [N, A', H, W] of the maps as planned (A': the move channels)."""
+        if self.legal is None:
+            return None
+        return legal_moves(grid[:, 0] > 0.5, self.head.out_features, self.legal)[:, :len(self._move_targets())]
+
+    def _fixed_v(self, r, stay, free, cap, legal=None):
+        """The fixed kernel's passes but the last: (V, (Q_R, targets, rest) for :meth:`_pass`). R's part of a
+        pass is the same in every pass: computed once. ``legal``: the iterations' max over these moves only."""
+        N, H, W = r.shape[0], r.shape[-2] - 2, r.shape[-1] - 2
+        q_r = F.conv2d(r, self.q.weight[:, :-1], self.q.bias)
+        targets = self._move_targets()  # (once, not in every pass)
+        n_rest = self.q.out_channels - len(targets)
+        rest = q_r.new_zeros(N, n_rest, H, W) if n_rest else None
+        q_rest = q_r[:, len(targets):] + 0.0 if n_rest else None  # what _fixed_v_term gives them
+        if stay is not None and n_rest:
+            q_rest = q_rest.masked_fill(stay[:, len(targets):], float("-inf"))
+        q_act = q_r[:, :len(targets)]
+        if legal is not None:  # the plan's Q stays the trained one (q_r); the iterations skip illegal moves
+            q_act = q_act.masked_fill(~legal, -1e4)
+            free = None if free is None else free & legal.any(1)  # (a free cell with no move never settles)
+        if self.tol is None:
+            v = fixed_passes(q_act, q_rest, self.k, targets, self.discount, self.boundary, self.pad_value)
         else:
-            q, v = self._learned_passes(r, v, inside, stay, tol, cap, free)
-        if self.boundary == "frame":  # the map's cells, without the ring
-            return q[..., 1:-1, 1:-1], v[..., 1:-1, 1:-1]
-        return q, v
+            v, k = converged_passes(q_act, q_rest, cap, targets, self.discount, self.boundary, self.pad_value,
+                                    self.tol, free)
+            self.passes_used.append(k)
+        return v, (q_r, targets, rest)
+
+    def _fixed_q_at(self, x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        """Q [N, q_channels] of :meth:`plan` at each map's cell ``pos`` ((x, y) [N, 2]), the same values: the
+        fixed kernel's last pass at those cells only."""
+        grid, r, inside, stay = self._inputs(x)
+        v, (q_r, targets, rest) = self._fixed_v(r, stay, None, None, self._legal(grid))
+        vp = self._padded(v, inside)[:, 0]
+        o = 1 if self.boundary == "frame" else 0  # the ring
+        n = torch.arange(q_r.shape[0], device=q_r.device)
+        y, x_ = pos[:, 1] + o, pos[:, 0] + o
+        ti = torch.tensor([i for i, _ in targets], device=q_r.device)
+        tj = torch.tensor([j for _, j in targets], device=q_r.device)
+        near = vp[n.view(-1, 1), y.view(-1, 1) + ti, x_.view(-1, 1) + tj]  # V at each move's target cell
+        if rest is not None:
+            near = torch.cat((near, rest[:, :, 0, 0]), 1)
+        return q_r[n, :, y, x_] + near * self.discount
+
+    def _padded(self, v: torch.Tensor, inside) -> torch.Tensor:
+        """V [N, H, W] padded by one cell as a pass reads it: [N, 1, H + 2, W + 2]."""
+        if self.boundary == "frame":
+            return F.pad(v.unsqueeze(1), (1, 1, 1, 1), mode="replicate")
+        return torch.where(inside, F.pad(v, (1, 1, 1, 1)), self.pad_value).unsqueeze(1)  # exact, no host read
 
     def _pass(self, r, v, inside, stay, fixed):
         """One pass: (Q, V) from V (``fixed``: the fixed kernel's (Q_R, targets, rest) or None)."""
-        if self.boundary == "frame":
-            vp = F.pad(v.unsqueeze(1), (1, 1, 1, 1), mode="replicate")
-        else:
-            vp = torch.where(inside, F.pad(v, (1, 1, 1, 1)), self.pad_value).unsqueeze(1)  # exact, no host read
+        vp = self._padded(v, inside)
         if fixed is not None:
             q_r, targets, rest = fixed
             q = q_r + self._fixed_v_term(vp, targets, rest)
@@ -377,6 +417,8 @@ class VINQNet(nn.Module):
     def forward(self, grid: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
         """Action values [..., A] at ``position`` ((x, y) [..., 2]) on ``grid`` [..., 3, H, W]."""
         lead, x, pos = _flatten(grid, position, "VINQNet")
+        if self.kernel == "fixed" and self.tol is None:
+            return self.head(self._fixed_q_at(x, pos)).reshape(*lead, -1)
         q, _ = self.plan(x)
         return self.head(_at(q, pos)).reshape(*lead, -1)
 

@@ -5,9 +5,11 @@ With ``kernel="fixed"`` (:class:`~iql_torch.rl.VINQNet`) a pass is
 every pass, action channel ``c`` reads V one move away, the channels past the actions read no V.
 Here each pass writes its candidates into one preallocated buffer and reduces it with the same
 ``max`` over the channels (the same values bit for bit, the same arg-max on ties: the lowest
-channel), keeping only the arg-max. The backward routes the gradient through it: to ``Q_R`` at
-the winning channel and, times ``discount``, to V at the winning move's target cell, two
-scatters over the map per pass instead of the backward of a pass's channels.
+channel), keeping only the arg-max (as a float rank: ``max((candidate == max) * (C - c))``). The
+backward routes the gradient through it: to ``Q_R`` at the winning channel and, times
+``discount``, to V at the winning move's target cell (dense: a mask per pass, a shifted add per
+move) instead of the backward of a pass's channels. :func:`conv1x1` is the reward net's 1x1
+layer with its backward as matrix products.
 
 Example:
     >>> import torch
@@ -24,24 +26,35 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 
-__all__ = ["fixed_passes", "converged_passes", "channel_max"]
+__all__ = ["fixed_passes", "converged_passes", "channel_max", "conv1x1"]
+
+
+def _ranks(buf: torch.Tensor, dim: int) -> torch.Tensor:
+    """float ``C - c`` for each channel ``c`` of ``buf`` along ``dim``, shaped to broadcast against it."""
+    C = buf.shape[dim]
+    shape = [1] * buf.dim()
+    shape[dim] = C
+    return torch.arange(C, 0, -1, dtype=buf.dtype, device=buf.device).view(shape)
+
+
+def _first_rank(buf: torch.Tensor, v: torch.Tensor, dim: int, out: torch.Tensor, ranks: torch.Tensor,
+                scratch: torch.Tensor) -> torch.Tensor:
+    """``C - c`` (float, into ``out``) for the first channel ``c`` (dim ``dim``) of ``buf`` at its max ``v`` (no NaN).
+
+    The max over the channels of ``(buf == v) * ranks`` (``ranks``: :func:`_ranks`; ``scratch``: a buffer like
+    ``buf``): three passes over ``buf``, no index arithmetic."""
+    torch.eq(buf, v.unsqueeze(dim), out=scratch)
+    scratch.mul_(ranks)
+    return torch.amax(scratch, dim, out=out)
 
 
 def _first_index(buf: torch.Tensor, v: torch.Tensor, dim: int, out: torch.Tensor | None = None) -> torch.Tensor:
-    """int64: the first channel (dim ``dim``) of ``buf`` at its max ``v`` (no NaN): the run of channels below it.
-
-    (The comparison written as 0/1 floats: on the CPU about three times faster than into bools.)"""
-    C = buf.shape[dim]
-    below = torch.lt(buf, v.unsqueeze(dim), out=torch.empty_like(buf))
-    if C == 1:
-        return torch.zeros(v.shape, dtype=torch.int64, device=v.device) if out is None else out.zero_()
-    run, count = below.select(dim, 0), below.select(dim, C - 1)  # (the last channel's own test is not needed)
-    count.copy_(run)
-    for c in range(1, C - 1):
-        run *= below.select(dim, c)
-        count += run
-    return count.long() if out is None else out.copy_(count)
+    """int64: the first channel (dim ``dim``) of ``buf`` at its max ``v`` (no NaN), by :func:`_first_rank`."""
+    rank = _first_rank(buf, v, dim, v.new_empty(v.shape), _ranks(buf, dim), torch.empty_like(buf))
+    first = torch.rsub(rank, buf.shape[dim])
+    return first.long() if out is None else out.copy_(first)
 
 
 def _first_max(buf: torch.Tensor, v: torch.Tensor, idx: torch.Tensor | None, dim: int) -> None:
@@ -51,7 +64,7 @@ def _first_max(buf: torch.Tensor, v: torch.Tensor, idx: torch.Tensor | None, dim
     is given, or to read a zero back (``amax`` may return either zero of a tie of 0.0 and -0.0,
     ``max`` the first)."""
     torch.amax(buf, dim, out=v)
-    zero = bool(v.abs().amin() == 0)
+    zero = not bool(v.all())
     if idx is None and not zero:
         return
     first = _first_index(buf, v, dim, idx)
@@ -92,11 +105,51 @@ def channel_max(q: torch.Tensor) -> torch.Tensor:
     return v
 
 
+class _Conv1x1(torch.autograd.Function):
+    """``F.conv2d(x, w, b)`` for a 1x1 ``w`` (the same values), its backward as matrix products: on the CPU many
+    times cheaper than the convolution's backward for the VIN's few channels over many small maps."""
+
+    @staticmethod
+    def forward(ctx, x, w, b):
+        ctx.save_for_backward(x, w)
+        ctx.has_bias = b is not None
+        return F.conv2d(x, w, b)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g):
+        x, w = ctx.saved_tensors
+        (N, ci, H, W), co = x.shape, w.shape[0]
+        gv = g.reshape(N, co, H * W)
+        gx = torch.matmul(w.reshape(co, ci).t(), gv).view(N, ci, H, W) if ctx.needs_input_grad[0] else None
+        gw = None
+        if ctx.needs_input_grad[1]:
+            gw = torch.bmm(gv, x.reshape(N, ci, H * W).transpose(1, 2)).sum(0).view_as(w)
+        gb = g.sum((0, 2, 3)) if ctx.has_bias and ctx.needs_input_grad[2] else None
+        return gx, gw, gb
+
+
+def conv1x1(x: torch.Tensor, conv: torch.nn.Conv2d) -> torch.Tensor:
+    """``conv(x)`` for a 1x1, stride-1, unpadded ``conv`` (the same values bit for bit), with a cheaper backward.
+
+    Example:
+        >>> c = torch.nn.Conv2d(4, 2, 1)
+        >>> x = torch.randn(3, 4, 5, 5, requires_grad=True)
+        >>> torch.equal(conv1x1(x, c), c(x))
+        True
+    """
+    if torch.is_grad_enabled() and x.device.type == "cpu":
+        return _Conv1x1.apply(x, conv.weight, conv.bias)
+    return conv(x)
+
+
 def _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, keep, tol=None, free=None):
-    """The passes' forward: V [N, H, W] after ``passes`` passes from ``pad_value``; the arg-max of each if ``keep``
-    (int64 [passes, H, W, N]: the passes run with the batch last, where the shifted reads are contiguous).
-    With ``tol``: stop after the first pass (from the second on) that changes V by at most ``tol`` on the cells of
-    ``free`` (bool [N, H, W]); the third value is the number of passes run."""
+    """The passes' forward: V [N, H, W] after ``passes`` passes from ``pad_value``; each pass's arg-max if ``keep``
+    ([passes, H, W, N]: the passes run with the batch last, where the shifted reads are contiguous; float
+    ``C - c`` for channel ``c`` where every candidate is finite or +inf, else int64 ``c``) and its encoding
+    ([C, 1, 1, 1]: what channel c's entries read). With ``tol``: stop after the first pass (from the second on)
+    that changes V by at most ``tol`` on the cells of ``free`` (bool [N, H, W]); the last value is the number of
+    passes run."""
     N, n_act, H, W = q_act.shape
     C = n_act + (0 if q_rest is None else q_rest.shape[1])
     qa = q_act.permute(1, 2, 3, 0).contiguous()  # [A, H, W, N]
@@ -112,27 +165,40 @@ def _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, keep, to
     if fast:  # (aminmax and amax carry a NaN)
         ends = torch.stack((*torch.aminmax(qa), pad_value.to(q_act.dtype).reshape(())))
         fast = bool(torch.isfinite(ends).all()) and (q_rest is None or not bool(q_rest.amax().isnan()))
-    idx = torch.empty(passes if keep else int(not fast), H, W, N, dtype=torch.int64, device=q_act.device)
+    ranks = _ranks(buf, 0)
+    idx = q_act.new_empty(passes if keep else 0, H, W, N, dtype=q_act.dtype if fast else torch.int64)
+    first = None if fast or keep else torch.empty(H, W, N, dtype=torch.int64, device=q_act.device)
+    scratch = torch.empty_like(buf) if fast and keep else None
     if tol is not None:
         prev, free = torch.empty_like(v), free.permute(1, 2, 0)
     done = passes
+    # the views every pass reads and writes, made once: each move's candidates, and with "frame" the replicate
+    # padding (rows, then columns: the corners too)
+    moves = [(qa[c], vd[i:i + H, j:j + W], buf[c]) for c, (i, j) in enumerate(targets)]
+    ring = [(vp[0], vp[1]), (vp[-1], vp[-2]), (vp[:, 0], vp[:, 1]), (vp[:, -1], vp[:, -2])] \
+        if boundary == "frame" else []
     for t in range(passes):
         if tol is not None:
             prev.copy_(v)
         torch.mul(vp, discount, out=vd)
-        for c, (i, j) in enumerate(targets):
-            torch.add(qa[c], vd[i:i + H, j:j + W], out=buf[c])
-        if fast:
-            _first_max(buf, v, idx[t] if keep else None, 0)
+        for q_c, v_c, out in moves:
+            torch.add(q_c, v_c, out=out)
+        if not fast:
+            torch.max(buf, 0, out=(v, idx[t] if keep else first))
+        elif keep:
+            torch.amax(buf, 0, out=v)
+            _first_rank(buf, v, 0, idx[t], ranks, scratch)
+            if not bool(v.all()):  # amax may give either zero of a tie of 0.0 and -0.0, max the first
+                torch.gather(buf, 0, torch.rsub(idx[t], C).long().unsqueeze(0), out=v.unsqueeze(0))
         else:
-            torch.max(buf, 0, out=(v, idx[t if keep else 0]))
-        if boundary == "frame":  # replicate padding (rows, then columns: the corners too)
-            vp[0], vp[-1] = vp[1], vp[-2]
-            vp[:, 0], vp[:, -1] = vp[:, 1], vp[:, -2]
+            _first_max(buf, v, None, 0)
+        for edge, inner in ring:
+            edge.copy_(inner)
         if tol is not None and t > 0 and _changed(v, prev, free) <= tol:
             done = t + 1
             break
-    return v.permute(2, 0, 1).contiguous(), (idx if keep else None), done
+    code = ranks if fast else torch.arange(C, device=q_act.device).view(C, 1, 1, 1)
+    return v.permute(2, 0, 1).contiguous(), ((idx, code) if keep else None), done
 
 
 def _changed(v: torch.Tensor, prev: torch.Tensor, free: torch.Tensor) -> float:
@@ -147,42 +213,41 @@ class _FixedPasses(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, q_act, q_rest, passes, targets, discount, boundary, pad_value):
-        v, idx, _ = _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, True)
-        ctx.idx, ctx.targets, ctx.discount, ctx.boundary = idx, targets, discount, boundary
+        v, (idx, code), _ = _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, True)
+        ctx.idx, ctx.code, ctx.targets, ctx.discount, ctx.boundary = idx, code, targets, discount, boundary
         ctx.n_rest = 0 if q_rest is None else q_rest.shape[1]
         return v
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_v):
-        idx, targets, d = ctx.idx, ctx.targets, ctx.discount
+        # dense, pass by pass from the last: won[c] = the gradient where channel c won (0 elsewhere) goes to Q_R[c]
+        # and, times the discount, to V at the move's target cell (a shifted add per move)
+        idx, code, targets, d = ctx.idx, ctx.code, ctx.targets, ctx.discount
         P, H, W, N = idx.shape
-        n_act, L, Wp, dev = len(targets), H * W * N, W + 2, idx.device
-        C, dummy = n_act + ctx.n_rest, (H + 2) * Wp * N  # a channel past the moves sends V's gradient nowhere
-        # into[c, (h, w, n)]: where channel c reads V in the padded [H + 2, W + 2, N] (the dummy past the moves)
-        cell = (torch.arange(H, device=dev).view(H, 1) * Wp + torch.arange(W, device=dev)).view(1, H, W, 1)
-        shift = torch.tensor([i * Wp + j for i, j in targets], device=dev).view(n_act, 1, 1, 1)
-        into = torch.full((C, H, W, N), dummy, dtype=torch.int64, device=dev)
-        into[:n_act] = (cell + shift) * N + torch.arange(N, device=dev)
-        into = into.view(C, L)
-        g_q = g_v.new_zeros(C, L)
-        g_vp = g_v.new_empty(dummy + 1)
-        g = g_v.permute(1, 2, 0).reshape(1, L)
+        C = len(targets) + ctx.n_rest
+        g_q = g_v.new_zeros(C, H, W, N)
+        won = torch.empty_like(g_q)
+        gp = g_v.new_empty(H + 2, W + 2, N)
+        g = g_v.permute(1, 2, 0)
+        moves = [(gp[i:i + H, j:j + W], won[c]) for c, (i, j) in enumerate(targets)]  # (the views, made once)
+        # replicate padding's backward: the ring folds onto the edge cells
+        ring = [(gp[1], gp[0]), (gp[-2], gp[-1]), (gp[:, 1], gp[:, 0]), (gp[:, -2], gp[:, -1])] \
+            if ctx.boundary == "frame" else []
         for t in range(P - 1, -1, -1):
-            won = idx[t].view(1, L)
-            g_q.scatter_add_(0, won, g)
+            torch.eq(idx[t], code, out=won)
+            won.mul_(g)
+            g_q += won
             if t == 0:  # the first pass reads the constant pad_value
                 break
-            g_vp.zero_()
-            g_vp.scatter_add_(0, torch.gather(into, 0, won).view(L), g.view(L) * d)
-            gp = g_vp[:dummy].view(H + 2, Wp, N)
-            if ctx.boundary == "frame":  # replicate padding's backward: the ring folds onto the edge cells
-                gp[1] += gp[0]
-                gp[-2] += gp[-1]
-                gp[:, 1] += gp[:, 0]
-                gp[:, -2] += gp[:, -1]
-            g = gp[1:-1, 1:-1].reshape(1, L)
-        g_q = g_q.view(C, H, W, N).permute(3, 0, 1, 2)
+            gp.zero_()
+            for into, w_c in moves:
+                into.add_(w_c, alpha=d)
+            for edge, ring_c in ring:
+                edge += ring_c
+            g = gp[1:-1, 1:-1]
+        g_q = g_q.permute(3, 0, 1, 2)
+        n_act = len(targets)
         return g_q[:, :n_act], (g_q[:, n_act:] if ctx.n_rest else None), None, None, None, None, None
 
 
