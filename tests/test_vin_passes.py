@@ -135,7 +135,7 @@ def test_fixed_passes_route_each_cell_to_its_first_best_move_by_hand():
     # 1x3 row, channels west and east, pad -1: pass 1 all west (ties go to the lowest channel), V = [-1, -1, 4];
     # pass 2: west [-1, -1, 4], east [-1, 4, -1] -> V = [-1, 4, 4] from west, east, west
     q_r = torch.tensor([[[[0.0, 0.0, 5.0]], [[0.0, 0.0, 0.0]]]], requires_grad=True)
-    v = fixed_passes(q_r, None, 2, [(1, 0), (1, 2)], 1.0, "pad", torch.tensor(-1.0))
+    v = fixed_passes(q_r, 2, [(1, 0), (1, 2)], 1.0, "pad", torch.tensor(-1.0))
     assert v.tolist() == [[[-1.0, 4.0, 4.0]]]
     v.sum().backward()
     # pass 2's winners take one each; their V cells (ring, 2, 1) pass it on to pass 1, which picked west

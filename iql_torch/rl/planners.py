@@ -294,13 +294,14 @@ class VINQNet(nn.Module):
         most ``tol`` on the free cells of every map of the batch (or :attr:`max_k` iterations, default
         ``4 * (H + W)``); the iterations it took are appended to :attr:`passes_used`."""
         H0, W0 = grid.shape[-2:]
-        grid, r, inside, stay = self._inputs(grid)
+        grid, r, inside, off_goal = self._inputs(grid)
+        stay = self._stay(off_goal)
         N, _, H, W = grid.shape
         tol, cap = self.tol, (4 * (H0 + W0) if self.max_k is None else self.max_k)
         free = None if tol is None else grid[:, 0] <= 0.5  # (framed: the ring is blocked, not free)
         if self.kernel == "fixed":
             legal = self._legal(grid)
-            v, fixed = self._fixed_v(r, stay, free, cap, legal)
+            v, fixed = self._fixed_v(r, off_goal, free, cap, legal)
             q, v = self._pass(r, v, inside, stay, fixed)
             if legal is not None:  # the plan's V: the last pass's max over the legal moves too
                 skip = torch.cat((~legal, torch.zeros_like(q[:, legal.shape[1]:], dtype=torch.bool)), 1)
@@ -313,8 +314,8 @@ class VINQNet(nn.Module):
 
     def _inputs(self, grid: torch.Tensor):
         """(the maps as planned: framed with ``"frame"``; R padded by one cell; ``inside``: the map's cells of
-        the padded R with ``"pad"``, else None; ``stay``: with ``"goal"`` the channels past the actions masked
-        off the goal cell, else None)."""
+        the padded R with ``"pad"``, else None; ``off_goal``: with ``"goal"`` the cells but the goal, bool
+        [N, 1, H, W], else None)."""
         grid = grid.to(self.q.weight.dtype)
         if self.boundary == "frame":
             grid = _framed(grid)
@@ -329,12 +330,16 @@ class VINQNet(nn.Module):
             H, W = grid.shape[-2:]
             r = F.pad(r, (1, 1, 1, 1))
             inside = F.pad(torch.ones(H, W, dtype=torch.bool, device=grid.device), (1, 1, 1, 1))
-        stay = None
-        if self.terminal == "goal":  # the channels past the actions, kept only at the goal
-            A = self.head.out_features
-            stay = (torch.arange(self.q.out_channels, device=grid.device) >= A).view(1, -1, 1, 1) & \
-                (grid[:, 1:2] <= 0.5)
-        return grid, r, inside, stay
+        off_goal = grid[:, 1:2] <= 0.5 if self.terminal == "goal" else None
+        return grid, r, inside, off_goal
+
+    def _stay(self, off_goal: torch.Tensor | None) -> torch.Tensor | None:
+        """With ``"goal"``: where a channel is kept out of V = max, bool [N, q_channels, H, W] (the channels past the
+        actions off the goal cell); else None."""
+        if off_goal is None:
+            return None
+        A = self.head.out_features
+        return (torch.arange(self.q.out_channels, device=off_goal.device) >= A).view(1, -1, 1, 1) & off_goal
 
     def _legal(self, grid: torch.Tensor) -> torch.Tensor | None:
         """With :attr:`legal` set, the legal moves [N, A', H, W] of the maps as planned (A': the move channels)."""
@@ -342,7 +347,7 @@ class VINQNet(nn.Module):
             return None
         return legal_moves(grid[:, 0] > 0.5, self.head.out_features, self.legal)[:, :len(self._move_targets())]
 
-    def _fixed_v(self, r, stay, free, cap, legal=None):
+    def _fixed_v(self, r, off_goal, free, cap, legal=None):
         """The fixed kernel's passes but the last: (V, (Q_R, targets, rest) for :meth:`_pass`). R's part of a
         pass is the same in every pass: computed once. ``legal``: the iterations' max over these moves only."""
         N, H, W = r.shape[0], r.shape[-2] - 2, r.shape[-1] - 2
@@ -350,26 +355,23 @@ class VINQNet(nn.Module):
         targets = self._move_targets()  # (once, not in every pass)
         n_rest = self.q.out_channels - len(targets)
         rest = q_r.new_zeros(N, n_rest, H, W) if n_rest else None
-        q_rest = q_r[:, len(targets):] + 0.0 if n_rest else None  # what _fixed_v_term gives them
-        if stay is not None and n_rest:
-            q_rest = q_rest.masked_fill(stay[:, len(targets):], float("-inf"))
-        q_act = q_r[:, :len(targets)]
+        q_in = q_r
         if legal is not None:  # the plan's Q stays the trained one (q_r); the iterations skip illegal moves
-            q_act = q_act.masked_fill(~legal, -1e4)
+            q_in = torch.cat((q_r[:, :len(targets)].masked_fill(~legal, -1e4), q_r[:, len(targets):]), 1)
             free = None if free is None else free & legal.any(1)  # (a free cell with no move never settles)
         if self.tol is None:
-            v = fixed_passes(q_act, q_rest, self.k, targets, self.discount, self.boundary, self.pad_value)
+            v = fixed_passes(q_in, self.k, targets, self.discount, self.boundary, self.pad_value, off_goal)
         else:
-            v, k = converged_passes(q_act, q_rest, cap, targets, self.discount, self.boundary, self.pad_value,
-                                    self.tol, free)
+            v, k = converged_passes(q_in, cap, targets, self.discount, self.boundary, self.pad_value, self.tol, free,
+                                    off_goal)
             self.passes_used.append(k)
         return v, (q_r, targets, rest)
 
     def _fixed_q_at(self, x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
         """Q [N, q_channels] of :meth:`plan` at each map's cell ``pos`` ((x, y) [N, 2]), the same values: the
         fixed kernel's last pass at those cells only."""
-        grid, r, inside, stay = self._inputs(x)
-        v, (q_r, targets, rest) = self._fixed_v(r, stay, None, None, self._legal(grid))
+        grid, r, inside, off_goal = self._inputs(x)
+        v, (q_r, targets, rest) = self._fixed_v(r, off_goal, None, None, self._legal(grid))
         vp = self._padded(v, inside)[:, 0]
         o = 1 if self.boundary == "frame" else 0  # the ring
         n = torch.arange(q_r.shape[0], device=q_r.device)

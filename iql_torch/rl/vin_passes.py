@@ -14,7 +14,7 @@ layer with its backward as matrix products.
 Example:
     >>> import torch
     >>> q_r = torch.tensor([[[[0.0, 0.0, 5.0]], [[0.0, 0.0, 0.0]]]], requires_grad=True)  # west, east; 1x3
-    >>> v = fixed_passes(q_r, None, 2, [(1, 0), (1, 2)], 1.0, "pad", torch.tensor(-1.0))
+    >>> v = fixed_passes(q_r, 2, [(1, 0), (1, 2)], 1.0, "pad", torch.tensor(-1.0))
     >>> v.tolist()
     [[[-1.0, 4.0, 4.0]]]
     >>> v.sum().backward(); q_r.grad.tolist()     # pass 2 picks west, east, west; pass 1 west everywhere
@@ -143,31 +143,32 @@ def conv1x1(x: torch.Tensor, conv: torch.nn.Conv2d) -> torch.Tensor:
     return conv(x)
 
 
-def _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, keep, tol=None, free=None):
+def _run(q_r, off_goal, passes, targets, discount, boundary, pad_value, keep, tol=None, free=None):
     """The passes' forward: V [N, H, W] after ``passes`` passes from ``pad_value``; each pass's arg-max if ``keep``
     ([passes, H, W, N]: the passes run with the batch last, where the shifted reads are contiguous; float
     ``C - c`` for channel ``c`` where every candidate is finite or +inf, else int64 ``c``) and its encoding
     ([C, 1, 1, 1]: what channel c's entries read). With ``tol``: stop after the first pass (from the second on)
     that changes V by at most ``tol`` on the cells of ``free`` (bool [N, H, W]); the last value is the number of
     passes run."""
-    N, n_act, H, W = q_act.shape
-    C = n_act + (0 if q_rest is None else q_rest.shape[1])
-    qa = q_act.permute(1, 2, 3, 0).contiguous()  # [A, H, W, N]
-    buf = q_act.new_empty(C, H, W, N)
-    if q_rest is not None:  # the channels past the moves read no V: the same in every pass
-        buf[n_act:] = q_rest.permute(1, 2, 3, 0)
-    vp = q_act.new_empty(H + 2, W + 2, N)
+    N, C, H, W = q_r.shape
+    n_act = len(targets)
+    qa = q_r.permute(1, 2, 3, 0).contiguous()  # [C, H, W, N]
+    buf = q_r.new_empty(C, H, W, N)
+    if C > n_act:  # the channels past the moves read no V: the same in every pass (+ 0.0: what a pass adds them)
+        torch.add(qa[n_act:], 0.0, out=buf[n_act:])
+        if off_goal is not None:
+            buf[n_act:].masked_fill_(off_goal.permute(1, 2, 3, 0), float("-inf"))
+    vp = q_r.new_empty(H + 2, W + 2, N)
     vp.copy_(pad_value.expand_as(vp))  # V before the first pass, and off the map with "pad"
     vd = torch.empty_like(vp)
     v = vp[1:-1, 1:-1]  # each pass's V written straight into the padded one
-    # finite Q_R and pad (the channels past the moves may be -inf) keep every candidate finite or +inf: no NaN
-    fast = q_act.device.type == "cpu" and q_act.numel() > 0
-    if fast:  # (aminmax and amax carry a NaN)
-        ends = torch.stack((*torch.aminmax(qa), pad_value.to(q_act.dtype).reshape(())))
-        fast = bool(torch.isfinite(ends).all()) and (q_rest is None or not bool(q_rest.amax().isnan()))
+    # finite Q_R and pad (the channels past the moves may be -inf off the goal) keep every candidate finite: no NaN
+    # (a sum that overflows only sends the passes to the plain max: the same values)
+    fast = q_r.device.type == "cpu" and q_r.numel() > 0 and math.isfinite(float(qa.sum())) and \
+        math.isfinite(float(pad_value))
     ranks = _ranks(buf, 0)
-    idx = q_act.new_empty(passes if keep else 0, H, W, N, dtype=q_act.dtype if fast else torch.int64)
-    first = None if fast or keep else torch.empty(H, W, N, dtype=torch.int64, device=q_act.device)
+    idx = q_r.new_empty(passes if keep else 0, H, W, N, dtype=q_r.dtype if fast else torch.int64)
+    first = None if fast or keep else torch.empty(H, W, N, dtype=torch.int64, device=q_r.device)
     scratch = torch.empty_like(buf) if fast and keep else None
     if tol is not None:
         prev, free = torch.empty_like(v), free.permute(1, 2, 0)
@@ -197,7 +198,7 @@ def _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, keep, to
         if tol is not None and t > 0 and _changed(v, prev, free) <= tol:
             done = t + 1
             break
-    code = ranks if fast else torch.arange(C, device=q_act.device).view(C, 1, 1, 1)
+    code = ranks if fast else torch.arange(C, device=q_r.device).view(C, 1, 1, 1)
     return v.permute(2, 0, 1).contiguous(), ((idx, code) if keep else None), done
 
 
@@ -212,10 +213,10 @@ class _FixedPasses(torch.autograd.Function):
     """:func:`fixed_passes` with its backward through the kept arg-max of every pass."""
 
     @staticmethod
-    def forward(ctx, q_act, q_rest, passes, targets, discount, boundary, pad_value):
-        v, (idx, code), _ = _run(q_act, q_rest, passes, targets, discount, boundary, pad_value, True)
+    def forward(ctx, q_r, off_goal, passes, targets, discount, boundary, pad_value):
+        v, (idx, code), _ = _run(q_r, off_goal, passes, targets, discount, boundary, pad_value, True)
         ctx.idx, ctx.code, ctx.targets, ctx.discount, ctx.boundary = idx, code, targets, discount, boundary
-        ctx.n_rest = 0 if q_rest is None else q_rest.shape[1]
+        ctx.C = q_r.shape[1]
         return v
 
     @staticmethod
@@ -225,8 +226,7 @@ class _FixedPasses(torch.autograd.Function):
         # and, times the discount, to V at the move's target cell (a shifted add per move)
         idx, code, targets, d = ctx.idx, ctx.code, ctx.targets, ctx.discount
         P, H, W, N = idx.shape
-        C = len(targets) + ctx.n_rest
-        g_q = g_v.new_zeros(C, H, W, N)
+        g_q = g_v.new_zeros(ctx.C, H, W, N)
         won = torch.empty_like(g_q)
         gp = g_v.new_empty(H + 2, W + 2, N)
         g = g_v.permute(1, 2, 0)
@@ -246,46 +246,44 @@ class _FixedPasses(torch.autograd.Function):
             for edge, ring_c in ring:
                 edge += ring_c
             g = gp[1:-1, 1:-1]
-        g_q = g_q.permute(3, 0, 1, 2)
-        n_act = len(targets)
-        return g_q[:, :n_act], (g_q[:, n_act:] if ctx.n_rest else None), None, None, None, None, None
+        return g_q.permute(3, 0, 1, 2).contiguous(), None, None, None, None, None, None
 
 
-def fixed_passes(q_act: torch.Tensor, q_rest: torch.Tensor | None, passes: int, targets, discount: float,
-                 boundary: str, pad_value: torch.Tensor) -> torch.Tensor:
+def fixed_passes(q_r: torch.Tensor, passes: int, targets, discount: float, boundary: str, pad_value: torch.Tensor,
+                 off_goal: torch.Tensor | None = None) -> torch.Tensor:
     """V [N, H, W] after ``passes`` fixed-kernel passes from V = ``pad_value`` (see the module docstring).
 
-    ``q_act`` [N, A, H, W]: the reward part of each move's channel; ``q_rest`` [N, C - A, H, W] or None:
-    the channels past the moves as they enter the max (-inf where they may not); ``targets``: each move's
-    (row, column) in a 3x3 window; ``boundary``: what V reads off the map, ``"pad"`` (``pad_value``) or
-    ``"frame"`` (the edge's own values). Differentiable in ``q_act`` and ``q_rest``.
+    ``q_r`` [N, C, H, W]: the reward part of each channel, first the moves' (``targets``: each move's (row,
+    column) in a 3x3 window), then the channels past the moves (they read no V); ``off_goal``: None or bool
+    [N, 1, H, W], where the channels past the moves are kept out of the max (-inf); ``boundary``: what V reads
+    off the map, ``"pad"`` (``pad_value``) or ``"frame"`` (the edge's own values). Differentiable in ``q_r``.
 
     Example:
-        >>> fixed_passes(torch.zeros(1, 1, 2, 2), None, 3, [(1, 2)], 0.5, "frame", torch.tensor(-8.0)).tolist()
+        >>> fixed_passes(torch.zeros(1, 1, 2, 2), 3, [(1, 2)], 0.5, "frame", torch.tensor(-8.0)).tolist()
         [[[-1.0, -1.0], [-1.0, -1.0]]]
     """
-    if torch.is_grad_enabled() and (q_act.requires_grad or (q_rest is not None and q_rest.requires_grad)):
-        return _FixedPasses.apply(q_act, q_rest, passes, list(targets), float(discount), boundary, pad_value)
-    return _run(q_act, q_rest, passes, list(targets), float(discount), boundary, pad_value, False)[0]
+    if torch.is_grad_enabled() and q_r.requires_grad:
+        return _FixedPasses.apply(q_r, off_goal, passes, list(targets), float(discount), boundary, pad_value)
+    return _run(q_r, off_goal, passes, list(targets), float(discount), boundary, pad_value, False)[0]
 
 
 @torch.no_grad()
-def converged_passes(q_act: torch.Tensor, q_rest: torch.Tensor | None, max_passes: int, targets, discount: float,
-                     boundary: str, pad_value: torch.Tensor, tol: float,
-                     free: torch.Tensor) -> tuple[torch.Tensor, int]:
+def converged_passes(q_r: torch.Tensor, max_passes: int, targets, discount: float, boundary: str,
+                     pad_value: torch.Tensor, tol: float, free: torch.Tensor,
+                     off_goal: torch.Tensor | None = None) -> tuple[torch.Tensor, int]:
     """(V [N, H, W], passes): :func:`fixed_passes` until a pass changes V by at most ``tol`` on the cells of
     ``free`` (bool [N, H, W], over the whole batch: every map's cells), or ``max_passes`` passes. No gradient.
 
     Inf-minus-inf (a cell at -inf twice) reads as a change that never meets ``tol``.
 
     Example:
-        >>> q = torch.full((1, 2, 1, 6), -1.0)                        # west, east on a 1x6 row: -1 a move
-        >>> stay = torch.full((1, 1, 1, 6), -torch.inf); stay[..., 5] = 0.0   # the goal at x = 5
+        >>> q = torch.full((1, 3, 1, 6), -1.0)                        # west, east on a 1x6 row: -1 a move; stay
+        >>> q[:, 2] = 0.0; off_goal = torch.ones(1, 1, 1, 6, dtype=torch.bool); off_goal[..., 5] = False  # goal x = 5
         >>> free = torch.ones(1, 1, 6, dtype=torch.bool)
-        >>> v, n = converged_passes(q, stay, 50, [(1, 0), (1, 2)], 1.0, "frame", torch.tensor(-20.0), 0.0, free)
+        >>> v, n = converged_passes(q, 50, [(1, 0), (1, 2)], 1.0, "frame", torch.tensor(-20.0), 0.0, free, off_goal)
         >>> n, v.tolist()                                   # 6 passes bring the goal's news to x = 0, a 7th changes nothing
         (7, [[[-5.0, -4.0, -3.0, -2.0, -1.0, 0.0]]])
     """
-    v, _, n = _run(q_act, q_rest, max_passes, list(targets), float(discount), boundary, pad_value, False, float(tol),
+    v, _, n = _run(q_r, off_goal, max_passes, list(targets), float(discount), boundary, pad_value, False, float(tol),
                    free)
     return v, n
