@@ -404,11 +404,7 @@ class GridWorldEnv(EnvBase):
                              f"any batch size)") from None
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = self._action(tensordict)
-        if action is None:
-            raise KeyError(f"GridWorldEnv.step needs an {self._action_key_name!r} entry")
-        self._check_actions(action)
-        source = self._step_tensors(action, self._per_env(tensordict, "_step"))
+        source = self._step_tensors(self._checked_action(tensordict), self._per_env(tensordict, "_step"))
         return TensorDict._new_unsafe(source, batch_size=self.batch_size, device=self.device)
 
     def _step_tensors(self, action: torch.Tensor, stepped: torch.Tensor | None = None) -> dict:
@@ -438,6 +434,72 @@ class GridWorldEnv(EnvBase):
         source = {"reward": reward.unsqueeze(-1), "done": done.unsqueeze(-1), "terminated": reached.unsqueeze(-1),
                   "truncated": truncated.unsqueeze(-1)}
         return self._fill(nxt, source)
+
+    def _step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        """TorchRL's ``step_and_maybe_reset`` (a collector's step), the same outputs, as tensor code.
+
+        For a plain TensorDict of tensors at the env's batch size, with no ``"_step"`` or ``"next"`` entry and no
+        type checks or step-mdp hooks: the step (its ``"next"`` set on ``tensordict``), TorchRL's ``step_mdp``
+        (the root but the reward and old done flags, the next observation and done flags) and the partial reset
+        of the done envs, whose merge (``TensorDict.where`` with ``pad=0`` over every key) becomes the reset's
+        tensors for the env's own keys and a zero fill at the reset envs for the others (all envs done: the
+        others kept). The same random draws as the generic reset. Anything else: TorchRL's own.
+
+        Example:
+            >>> import torch
+            >>> env = GridWorldEnv(torch.zeros(1, 3, dtype=torch.bool), starts=(0, 0), goals=(1, 0), batch_size=2)
+            >>> out, nxt = env.step_and_maybe_reset(env.reset().set("action", torch.tensor([0, 4])))
+            >>> out["next", "done"].view(-1).tolist(), nxt["observation"].tolist(), nxt["action"].tolist()
+            ([True, False], [0, 0], [0, 4])
+        """
+        if not self._plain_input(tensordict):
+            return super()._step_and_maybe_reset(tensordict)
+        source = self._step_tensors(self._checked_action(tensordict))
+        tensordict._set_str("next", TensorDict._new_unsafe(source, batch_size=self.batch_size, device=self.device),
+                            validated=True, inplace=False)
+        dropped, carried = self._step_mdp_keys
+        root = {k: v for k, v in tensordict.items() if k not in dropped}
+        root.update((k, source[k]) for k in carried)
+        done = source["done"]
+        if bool(done.any()):
+            mask = done.view(-1)
+            self._restored = None  # (as a reset does)
+            fresh = self._reset_tensors(mask)
+            if not bool(mask.all()):
+                for k, v in root.items():
+                    if k not in fresh:
+                        root[k] = v.masked_fill(mask.view(-1, *(1,) * (v.dim() - 1)), 0)
+            root.update(fresh)
+        return tensordict, TensorDict._new_unsafe(root, batch_size=self.batch_size, device=self.device)
+
+    def _plain_input(self, tensordict: TensorDictBase) -> bool:
+        """Whether :meth:`_step_and_maybe_reset` may run as tensor code on ``tensordict`` (see there)."""
+        if type(tensordict) is not TensorDict or tensordict.batch_size != self.batch_size or \
+                tensordict.device != self.device or self.run_type_checks or self._post_step_mdp_hooks is not None \
+                or self.__dict__.get("_torchrl_native_autoreset", False):
+            return False
+        if "_step" in tensordict.keys() or "next" in tensordict.keys():
+            return False
+        return all(isinstance(v, torch.Tensor) for v in tensordict.values())
+
+    @property
+    def _step_mdp_keys(self) -> tuple[set, list]:
+        """(the root keys TorchRL's ``step_mdp`` drops, the keys it carries up from ``"next"``: the observations and
+        done flags)."""
+        keys = self.__dict__.get("_step_mdp_key_sets")
+        if keys is None:
+            done = list(self._done_keys_step_mdp)
+            keys = ({"next", "_reset", *done, *self._reward_keys_step_mdp}, [*self._observation_keys_step_mdp, *done])
+            self.__dict__["_step_mdp_key_sets"] = keys
+        return keys
+
+    def _checked_action(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The [B] actions of ``tensordict``, checked (:meth:`_step`'s errors)."""
+        action = self._action(tensordict)
+        if action is None:
+            raise KeyError(f"GridWorldEnv.step needs an {self._action_key_name!r} entry")
+        self._check_actions(action)
+        return action
 
     def _step_proc_data(self, next_tensordict_out: TensorDictBase) -> TensorDictBase:
         """:meth:`_step` emits every reward and done key at its spec's shape: nothing to complete
