@@ -11,11 +11,15 @@ auto-reset of the done envs to their start. Against it, on ``paper-25-25`` with 
 scenario's start and goal (deterministic), the same random actions:
 
 * ``step``: ``env.step(td)`` (the ``"next"`` entry fed back, as ``step_mdp`` would);
-* ``step_and_maybe_reset``: ``env.step_and_maybe_reset(td)``, TorchRL's collector step;
+* ``step_and_maybe_reset``: ``env.step_and_maybe_reset(td)``, TorchRL's collector step (the env's own
+  tensor code for it);
+* ``generic_step_and_maybe_reset``: the same through TorchRL's generic ``EnvBase._step_and_maybe_reset``
+  (``step``, ``step_mdp``, ``maybe_reset`` and its ``TensorDict.where`` merge), the same outputs;
 * ``rollout``: ``env.rollout(steps, break_when_any_done=False)`` per step.
 
 One thread; microseconds per step, the median of ``--repeats`` runs of ``--steps`` steps (after
-a warm-up; the four runs interleaved in each repeat), and each env column's ratio to the plain step.
+a warm-up; the runs interleaved in each repeat), and each env column's ratio to the plain step,
+by wall time and by this process's CPU time (steadier on a shared machine).
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import statistics
 import time
 
 import torch
+from torchrl.envs import EnvBase
 
 from iql_torch.rl import GridWorldEnv
 from iql_torch.world import load_shipped
@@ -68,21 +73,23 @@ def make_env(batch: int) -> GridWorldEnv:
     return GridWorldEnv(grid, starts=scen[0].start, goals=scen[0].goal, batch_size=batch, seed=0)
 
 
-def timed(runs: dict, steps: int, repeats: int) -> dict:
-    """Median microseconds per step of each ``run(steps)`` over ``repeats``, the runs interleaved
+def timed(runs: dict, steps: int, repeats: int) -> tuple[dict, dict]:
+    """Median microseconds per step of each ``run(steps)`` over ``repeats``, wall and CPU, the runs interleaved
     (one of each per repeat, so a busy spell of the machine hits them all), after one warm-up."""
-    times = {name: [] for name in runs}
+    times, cpus = {name: [] for name in runs}, {name: [] for name in runs}
     for i in range(repeats + 1):
         for name, run in runs.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             run(steps if i else min(steps, 20))
             if i:
                 times[name].append((time.perf_counter() - t0) * 1e6 / steps)
-    return {name: statistics.median(v) for name, v in times.items()}
+                cpus[name].append((time.process_time() - c0) * 1e6 / steps)
+    return ({name: statistics.median(v) for name, v in times.items()},
+            {name: statistics.median(v) for name, v in cpus.items()})
 
 
 def measure(batch: int, steps: int, repeats: int) -> dict:
-    """Microseconds per step of the plain step and of the env's three paths at one batch size."""
+    """(wall, CPU) microseconds per step of the plain step and of the env's paths at one batch size."""
     env = make_env(batch)
     tab = plain_tables(env)
     actions = torch.randint(0, env.n_actions, (steps, batch), generator=torch.Generator().manual_seed(0))
@@ -102,10 +109,16 @@ def measure(batch: int, steps: int, repeats: int) -> dict:
         for i in range(n):
             _, td = env.step_and_maybe_reset(td.set("action", actions[i]))
 
+    def generic_step_and_maybe_reset(n):
+        td = env.reset()
+        for i in range(n):
+            _, td = EnvBase._step_and_maybe_reset(env, td.set("action", actions[i]))
+
     def rollout(n):
         env.rollout(n, break_when_any_done=False)
 
-    runs = {"plain": plain, "step": step, "step_and_maybe_reset": step_and_maybe_reset, "rollout": rollout}
+    runs = {"plain": plain, "step": step, "step_and_maybe_reset": step_and_maybe_reset,
+            "generic_step_and_maybe_reset": generic_step_and_maybe_reset, "rollout": rollout}
     return timed(runs, steps, repeats)
 
 
@@ -118,15 +131,22 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     rows = {}
-    print(f"{'B':>6} {'plain us':>9} {'step us':>9} {'x':>5} {'s&mr us':>9} {'x':>5} {'rollout us':>10} {'x':>5}")
+    print(f"{'B':>6} {'plain us':>9} {'step us':>9} {'x':>5} {'s&mr us':>9} {'x':>5} {'generic':>9} {'x':>5} "
+          f"{'rollout us':>10} {'x':>5}   CPU x: step, s&mr, generic, rollout")
     for b in (int(x) for x in args.batches.split(",")):
-        us = measure(b, args.steps, args.repeats)
+        us, cpu = measure(b, args.steps, args.repeats)
         ratio = {k: us[k] / us["plain"] for k in us if k != "plain"}
+        cpu_ratio = {k: cpu[k] / cpu["plain"] for k in cpu if k != "plain"}
         rows[b] = {"us_per_step": {k: round(v, 1) for k, v in us.items()},
-                   "ratio_to_plain": {k: round(v, 2) for k, v in ratio.items()}}
+                   "ratio_to_plain": {k: round(v, 2) for k, v in ratio.items()},
+                   "cpu_us_per_step": {k: round(v, 1) for k, v in cpu.items()},
+                   "cpu_ratio_to_plain": {k: round(v, 2) for k, v in cpu_ratio.items()}}
         print(f"{b:>6} {us['plain']:>9.1f} {us['step']:>9.1f} {ratio['step']:>5.2f} "
               f"{us['step_and_maybe_reset']:>9.1f} {ratio['step_and_maybe_reset']:>5.2f} "
-              f"{us['rollout']:>10.1f} {ratio['rollout']:>5.2f}")
+              f"{us['generic_step_and_maybe_reset']:>9.1f} {ratio['generic_step_and_maybe_reset']:>5.2f} "
+              f"{us['rollout']:>10.1f} {ratio['rollout']:>5.2f}   " +
+              ", ".join(f"{cpu_ratio[k]:.2f}" for k in ("step", "step_and_maybe_reset",
+                                                          "generic_step_and_maybe_reset", "rollout")))
     if args.json:
         meta = {"command": "python benchmarks/env_step.py " + " ".join(argv or []), "threads": 1,
                 "steps": args.steps, "repeats": args.repeats, "map": "paper-25-25", "torch": torch.__version__}
