@@ -3,6 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/neural.py [--quick] [--json FILE] [--batches 1,4,16,64,256] [--repeats 3]
+    .venv/bin/python benchmarks/neural.py --ablation [--json FILE] [--batches ...] [--repeats 3]
     .venv/bin/python benchmarks/neural.py --one DRIVER B SEED --json-line   # one measurement
 
 Protocol: every measurement (one driver, one B, one repeat) runs in a fresh Python process
@@ -45,6 +46,16 @@ network and the same amount of learning.
   tensor code by :class:`~iql_torch.rl.fused_collect.FusedCollector`, ``Backtracking`` chains
   into ``NeuralLearner``'s transition buffer, ``DQNLoss`` over the legal-action max).
 
+``--ablation`` measures, by the same protocol (the order of the variants turned each repeat),
+what ``train_neural``'s fast paths buy: ``train_neural`` (the fused collector and
+:class:`~iql_torch.rl.dqn_plain.PlainDQN`, the defaults), ``train_neural:dqnloss`` (TorchRL's
+``DQNLoss`` itself: passed as the run's ``loss_module``, over a ``q_module`` of the same class and
+seed), ``train_neural:torchrl`` (``collection.collector="torchrl"``: TorchRL's ``Collector``) and
+``train_neural:torchrl+dqnloss`` (both). Its table prints each variant's median frames/s
+(min-max) and the default's ratio to it; its JSON's ``summary`` holds per B each variant's
+``median``, ``min``, ``max``, ``rates``, ``seconds``, ``updates`` and ``ratio`` (the default's median
+over the variant's).
+
 Warm-up: ``train_neural`` stores an episode's transitions once it has ended, so its first
 updates come only after the first episodes end (up to 128 steps per env); the stock loop
 stores every frame at once. To time both with their buffers ready, each driver first collects
@@ -60,8 +71,10 @@ evaluation of ``train_neural`` falls in the timed part.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -87,15 +100,34 @@ from iql_torch.experiments.neural_speed import (  # noqa: E402  (the workload an
 from iql_torch.experiments.neural_speed import record as _record  # noqa: E402
 
 
-def bench_train_neural(batch: int, warm: int, frames: int, seed: int) -> dict:
+#: train_neural's variants for --ablation: (collection.collector, the loss: PlainDQN or DQNLoss itself)
+VARIANTS = {"train_neural": ("fused", "plain"), "train_neural:dqnloss": ("fused", "dqnloss"),
+            "train_neural:torchrl": ("torchrl", "plain"), "train_neural:torchrl+dqnloss": ("torchrl", "dqnloss")}
+
+
+def _modules(s, seed: int, loss: str) -> dict:
+    """No modules (the built-ins), or a GoalMLP and TorchRL's DQNLoss over it (``loss="dqnloss"``)."""
+    if loss == "plain":
+        return {}
+    from iql_torch.rl.driver import make_net
+    from iql_torch.rl.losses import dqn_loss
+
+    torch.manual_seed(seed)
+    net = make_net(s, 32, 32)
+    return {"q_module": net, "loss_module": dqn_loss(net, s.algo.gamma)}
+
+
+def bench_train_neural(batch: int, warm: int, frames: int, seed: int, variant: str = "train_neural") -> dict:
     # the run is planned 10x longer than timed: no evaluation falls in the timed part (stop_after ends it)
+    collector, loss = VARIANTS[variant]
     s = settings(batch, horizon(warm, frames), seed)
+    s = dataclasses.replace(s, collection=dataclasses.replace(s.collection, collector=collector))
     with tempfile.TemporaryDirectory() as d:
         run = Path(d) / "run"
-        first = train_neural(s, run, stop_after=warm)
-        r = train_neural(s, run, resume=True, stop_after=warm + frames)
+        first = train_neural(s, run, stop_after=warm, **_modules(s, seed, loss))
+        r = train_neural(s, run, resume=True, stop_after=warm + frames, **_modules(s, seed, loss))
     dt = r.wall - first.wall
-    return record("train_neural", batch, [(r.frames - first.frames) / dt], [dt], frames, [r.updates - first.updates],
+    return record(variant, batch, [(r.frames - first.frames) / dt], [dt], frames, [r.updates - first.updates],
                   seed=seed)
 
 
@@ -178,8 +210,9 @@ def measure_one(driver: str, batch: int, seed: int, quick: bool) -> dict:
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore")
     warm, frames = max(1024, batch * MAX_STEPS), frames_for(batch, quick)
-    bench = {"torchrl-dqn": bench_torchrl, "train_neural": bench_train_neural}[driver]
-    return bench(batch, warm, frames, seed)
+    if driver == "torchrl-dqn":
+        return bench_torchrl(batch, warm, frames, seed)
+    return bench_train_neural(batch, warm, frames, seed, driver)
 
 
 def run_one(driver: str, batch: int, seed: int, quick: bool) -> dict:
@@ -205,20 +238,46 @@ def print_row(row: dict | None) -> None:
           f"{row['ratio']:6.2f} {b['updates'] / row['frames']:10.4f}", flush=True)
 
 
+ONE = ("torchrl-dqn", *VARIANTS)
+
+
+def ablation_rows(batches, repeats: int, quick: bool) -> list:
+    """--ablation: per B, the variants of :data:`VARIANTS` (fresh processes, the order turned each repeat)."""
+    names, rows = list(VARIANTS), []
+    print(f"{'B':>5} " + " ".join(f"{n.replace('train_neural', 'tn'):>22}" for n in names) + "   default / each")
+    for b in batches:
+        runs = [run_one(d, b, r, quick) for r in range(repeats) for d in names[r % len(names):] + names[:r % len(names)]]
+        row = {"batch": b, "frames": runs[0]["frames"]}
+        for n in names:
+            rates = [x["frames_per_s"] for x in runs if x["driver"] == n]
+            row[n] = {"median": statistics.median(rates), "min": min(rates), "max": max(rates), "rates": rates,
+                      "seconds": statistics.median(x["seconds"] for x in runs if x["driver"] == n),
+                      "updates": statistics.median(x["updates"] for x in runs if x["driver"] == n)}
+        for n in names:
+            row[n]["ratio"] = row["train_neural"]["median"] / row[n]["median"]
+        span = lambda d: f"{d['median']:.0f} ({d['min']:.0f}-{d['max']:.0f})"  # noqa: E731
+        cells = " ".join(f"{span(row[n]):>22}" for n in names)
+        print(f"{b:5d} {cells}   " + " ".join(f"{row[n]['ratio']:.2f}" for n in names[1:]), flush=True)
+        rows.append(row)
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="B = 1, 16 and 256, half-length timed parts")
     ap.add_argument("--json", metavar="FILE", help="write the summary to FILE (never overwrites a record)")
     ap.add_argument("--batches", help="comma-separated numbers of envs (default 1,4,16,64,256)")
     ap.add_argument("--repeats", type=int, default=3, help="pairs of fresh-process measurements per B (default 3)")
+    ap.add_argument("--ablation", action="store_true", help="train_neural with and without its fast paths "
+                    "(the fused collector, PlainDQN) instead of the stock loop")
     ap.add_argument("--one", nargs=3, metavar=("DRIVER", "B", "SEED"),
-                    help=f"run one measurement in this process (DRIVER: {' or '.join(DRIVERS)})")
+                    help=f"run one measurement in this process (DRIVER: {', '.join(ONE)})")
     ap.add_argument("--json-line", action="store_true", help="with --one: print its record as one JSON line")
     args = ap.parse_args(argv)
     if args.one is not None:
         driver, batch, seed = args.one
-        if driver not in DRIVERS:
-            ap.error(f"--one: DRIVER must be one of {', '.join(DRIVERS)}, got {driver!r}")
+        if driver not in ONE:
+            ap.error(f"--one: DRIVER must be one of {', '.join(ONE)}, got {driver!r}")
         rec = measure_one(driver, int(batch), int(seed), args.quick)
         print(json.dumps(rec) if args.json_line else rec, flush=True)
         return 0
@@ -232,9 +291,12 @@ def main(argv=None) -> int:
     print(f"{info['cpu']}, {info['cores']} cores, torch {info['torch']}, torchrl {info.get('torchrl')}, "
           f"load {info['load_average'][0]:.1f}; one fresh process per measurement, {args.repeats} repeats, "
           f"alternated")
-    print_row(None)
     rows, t0 = [], time.perf_counter()
-    for b in batches:
+    if args.ablation:
+        rows = ablation_rows(batches, args.repeats, args.quick)
+    else:
+        print_row(None)
+    for b in [] if args.ablation else batches:
         runs = [run_one(d, b, r, args.quick) for r in range(args.repeats) for d in order(r)]
         row = {**summary(runs)[0], "frames": runs[0]["frames"]}
         print_row(row)
@@ -249,6 +311,9 @@ def main(argv=None) -> int:
                 "timed_frames": "max(4096, 32 B)" + (" / 2" if args.quick else ""), "repeats": args.repeats,
                 "protocol": "a fresh process per measurement; stock first in even repeats, train_neural first "
                             "in odd ones; seed = repeat", "train_neural_collector": "fused"}
+    if args.ablation:
+        workload["protocol"] = "a fresh process per measurement; the variants' order turned each repeat; seed = repeat"
+        workload["variants"] = {n: {"collector": c, "loss": x} for n, (c, x) in VARIANTS.items()}
     if target is not None:
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_text(json.dumps({"machine": info, "workload": workload, "summary": rows}, indent=2) + "\n")

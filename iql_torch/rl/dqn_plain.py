@@ -78,25 +78,34 @@ class PlainDQN:
         self.dqn, self.module, self.in_keys = loss, net.module, list(net.in_keys)
         self.mask_key = loss.value_network[1].action_mask_key
 
-    def _target_values(self, batch: TensorDictBase) -> torch.Tensor:
-        """The target net's value of its legal arg-max at ``"next"``, [N, 1] (as ``QValueModule`` writes it)."""
-        params = {".".join(k[3:]): v for k, v in self.dqn.target_value_network_params.items(True, True)}
-        q = torch.func.functional_call(self.module, params, tuple(batch.get(("next", k)) for k in self.in_keys))
-        q = torch.where(batch.get(("next", self.mask_key)), q, torch.finfo(q.dtype).min)
-        return q.gather(-1, torch.argmax(q, dim=-1).to(torch.long).unsqueeze(-1))
-
     def loss(self, batch: TensorDictBase) -> torch.Tensor:
         """The loss of ``batch`` (a replay sample [N]): the squared TD(0) errors' mean (or sum, by the loss's reduction)."""
-        q = self.module(*[batch.get(k) for k in self.in_keys])
-        q = torch.where(batch.get(self.mask_key), q, torch.finfo(q.dtype).min)
-        action = batch.get("action")
+        nxt = batch.get("next")
+        return self.loss_tensors([batch.get(k) for k in self.in_keys], batch.get(self.mask_key), batch.get("action"),
+                                 [nxt.get(k) for k in self.in_keys], nxt.get(self.mask_key), nxt.get("reward"),
+                                 nxt.get("terminated"))
+
+    def loss_tensors(self, inputs: list, mask, action, next_inputs: list, next_mask, reward, terminated) -> torch.Tensor:
+        """:meth:`loss` from the batch's tensors (the net's inputs and the legal actions, now and at ``"next"``).
+
+        Example:
+            >>> from iql_torch.rl import GoalMLP
+            >>> from iql_torch.rl.losses import dqn_loss
+            >>> net = GoalMLP(3, 3, 4, hidden=(8,)); xy = torch.tensor([[0, 0]]); legal = torch.ones(1, 4, dtype=torch.bool)
+            >>> PlainDQN(dqn_loss(net, 0.9), net).loss_tensors([xy, xy], legal, torch.tensor([2]), [xy, xy], legal,
+            ...                                                 torch.zeros(1, 1), torch.tensor([[True]])).shape
+            torch.Size([])
+        """
+        q = self.module(*inputs)
+        q = torch.where(mask, q, torch.finfo(q.dtype).min)
         if action.ndim != q.ndim:
             action = action.unsqueeze(-1)
         pred = torch.gather(q, -1, index=action).squeeze(-1)
         with torch.no_grad():
-            next_value = self._target_values(batch)
-            not_terminated = (~batch.get(("next", "terminated"))).int()
-            gamma = self.dqn.value_estimator.gamma
-            target = (batch.get(("next", "reward")) + gamma * not_terminated * next_value).squeeze(-1)
+            params = {".".join(k[3:]): v for k, v in self.dqn.target_value_network_params.items(True, True)}
+            nq = torch.func.functional_call(self.module, params, tuple(next_inputs))
+            nq = torch.where(next_mask, nq, torch.finfo(nq.dtype).min)
+            next_value = nq.gather(-1, torch.argmax(nq, dim=-1).to(torch.long).unsqueeze(-1))  # as QValueModule
+            target = (reward + self.dqn.value_estimator.gamma * (~terminated).int() * next_value).squeeze(-1)
         err = F.mse_loss(pred, target, reduction="none")
         return err.mean() if self.dqn.reduction == "mean" else err.sum()
