@@ -189,7 +189,8 @@ def test_legal_moves_lift_the_floor_a_cheap_wall_puts_under_far_values():
     torch.testing.assert_close(v[0, 1, :d + 1].double(), torch.tensor(
         [-(1 - 0.99 ** (d - x)) / 0.01 for x in range(d + 1)], dtype=torch.float64), rtol=0, atol=1e-3)
     assert float(v[0, 1, 0]) == pytest.approx(exact, abs=1e-3)
-    q = net(td.set("position", torch.tensor([[20, 1]])))["action_value"][0]
+    with torch.no_grad():
+        q = net(td.set("position", torch.tensor([[20, 1]])))["action_value"][0]
     assert float(q[0]) > float(q[4]) + 0.5  # east (0), towards the goal, over west (4): the env's legal moves
     net.legal_moves(False)
     assert net.module.legal is None
