@@ -95,6 +95,26 @@ def test_blocks_equal_on_a_map_pool_with_a_conv_net():
     assert bool(torch.stack([s["next", "done"] for s in stock]).any())
 
 
+@pytest.mark.parametrize("batch,fpb", [(1, 1), (3, 3)], ids=["one-env", "one-step-blocks"])
+def test_blocks_equal_on_a_map_pool_with_staged_exploration_one_step_a_block(batch, fpb):
+    # T = 1: every episode ends at a block's end and the next starts in the next block; B = 1: every reset is whole
+    from iql_torch.rl import ConvQ
+
+    def make():
+        env = MapPoolEnv("random:5x5:0.2", batch_size=batch, max_steps=4, seed=7)
+        torch.manual_seed(1)
+        ex = FrameEpsilon(1.0, 0.1, decay_steps=20, staged=True, heuristic_episodes=1, batch=batch, width=5)
+        return make_pipeline(env, "iql", TrainSettings(max_episodes=2**40), q_module=ConvQ(8, channels=(4,)),
+                             exploration=ex, backtracking=True)
+
+    a, b, fused, stock = _pair(make, fpb, 14)
+    for f, s in zip(fused, stock):
+        _assert_same(f, s)
+    assert sum(int(s["next", "done"].sum()) for s in stock) >= 3  # several episodes, each ended inside the test
+    assert torch.equal(a.tracking.tracker.episode, b.tracking.tracker.episode)
+    assert a.exploration.frames == b.exploration.frames == 14  # one lockstep step a block
+
+
 def test_other_pipelines_fall_back_to_the_collector():
     from torchrl.modules import EGreedyModule
 
@@ -111,6 +131,11 @@ def test_other_pipelines_fall_back_to_the_collector():
         FusedCollector(plain, 5)
     with pytest.raises(ValueError, match="kind must be 'fused' or 'torchrl'"):
         plain.collector(4, "fast")
+    for bad in (8.0, "8", True, 0):
+        with pytest.raises(ValueError, match="frames_per_batch must be a positive int"):
+            FusedCollector(plain, bad)
+        with pytest.raises(ValueError, match="Pipeline.collector: frames_per_batch must be a positive int"):
+            plain.collector(bad, "torchrl")
 
 
 def _curve(result):

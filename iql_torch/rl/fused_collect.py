@@ -69,6 +69,19 @@ def fused_unsupported(pipe) -> str | None:
     return None
 
 
+def check_frames_per_batch(frames_per_batch, who: str) -> None:
+    """Refuse a ``frames_per_batch`` that is no positive int, naming ``who`` asks.
+
+    Example:
+        >>> check_frames_per_batch(8.0, "FusedCollector")
+        Traceback (most recent call last):
+        ...
+        ValueError: FusedCollector: frames_per_batch must be a positive int, got 8.0
+    """
+    if isinstance(frames_per_batch, bool) or not isinstance(frames_per_batch, int) or frames_per_batch < 1:
+        raise ValueError(f"{who}: frames_per_batch must be a positive int, got {frames_per_batch!r}")
+
+
 class FusedCollector:
     """Blocks of ``frames_per_batch`` frames (``[B, T]``) for a pipeline over our own env, as a ``Collector`` yields.
 
@@ -77,7 +90,7 @@ class FusedCollector:
     restored env and a resumed tracker continue where they were); each block continues where the
     last one ended. Random numbers come from each env's stream only (the global torch generator is
     not used). Raises ``ValueError`` (saying why) for a pipeline it cannot collect for
-    (:func:`fused_unsupported`), or a ``frames_per_batch`` that is no multiple of the envs.
+    (:func:`fused_unsupported`), or a ``frames_per_batch`` that is no positive multiple of the envs.
 
     Example:
         >>> from iql_torch.rl import GridWorldEnv, make_pipeline
@@ -86,7 +99,8 @@ class FusedCollector:
         ...                                           batch_size=2, seed=4), "cql")
         >>> a, b = make(), make()
         >>> fused = FusedCollector(a, frames_per_batch=8).collect()
-        >>> stock = next(iter(Collector(b.env, b.policy, frames_per_batch=8, total_frames=-1, track_traj_ids=False)))
+        >>> stock = next(iter(Collector(b.env, b.policy, frames_per_batch=8, total_frames=-1, track_traj_ids=False,
+        ...                             auto_register_policy_transforms=False)))
         >>> fused.shape, all(torch.equal(fused[k], stock[k]) for k in stock.keys(True, True))
         (torch.Size([2, 4]), True)
     """
@@ -97,7 +111,8 @@ class FusedCollector:
             raise ValueError(f"FusedCollector: {why}; collect with TorchRL's Collector")
         self.pipe, self.base, self.tracking = pipe, pipe.env.base_env, pipe.tracking
         self.batch = b = self.base.batch_size[0]
-        if frames_per_batch < 1 or frames_per_batch % b:
+        check_frames_per_batch(frames_per_batch, "FusedCollector")
+        if frames_per_batch % b:
             raise ValueError(f"FusedCollector: frames_per_batch ({frames_per_batch}) must be a multiple of the "
                              f"{b} envs")
         self.steps = frames_per_batch // b

@@ -222,10 +222,11 @@ class Pipeline:
             >>> type(c).__name__, next(iter(c)).shape
             ('FusedCollector', torch.Size([2, 4]))
         """
-        from .fused_collect import FusedCollector, fused_unsupported
+        from .fused_collect import FusedCollector, check_frames_per_batch, fused_unsupported
 
         if kind not in ("fused", "torchrl"):
             raise ValueError(f"Pipeline.collector: kind must be 'fused' or 'torchrl', got {kind!r}")
+        check_frames_per_batch(frames_per_batch, "Pipeline.collector")
         if kind == "fused" and fused_unsupported(self) is None:
             return FusedCollector(self, frames_per_batch)
         from torchrl.collectors import Collector
