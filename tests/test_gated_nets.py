@@ -137,6 +137,9 @@ def test_bad_settings_are_refused_in_one_line(capsys):
         GPPNQNet(hidden=0)
     with pytest.raises(ValueError, match="DilatedConvQNet: pool must be one of"):
         DilatedConvQNet(pool="mean")
+    for bad in ({"channels": 32}, {"channels": "32"}, {"channels": (4,), "dilations": 2}):
+        with pytest.raises(ValueError, match="DilatedConvQNet: (channels|dilations) must be a sequence of ints"):
+            DilatedConvQNet(**bad)
     with pytest.raises(FileRefused, match="config kernel is 99: past the limit 15"):
         check_net_config("gppn", {"n_actions": 8, "k": 4, "kernel": 99}, "p.pt")
     with pytest.raises(FileRefused, match=r"config dilations\[1\] is 0, not an int >= 1"):

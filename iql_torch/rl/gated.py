@@ -48,6 +48,12 @@ def _count(who: str, name: str, v, lo: int = 1) -> int:
     return v
 
 
+def _counts(who: str, name: str, v) -> list[int]:
+    if isinstance(v, (str, bytes)) or not isinstance(v, Sequence):
+        raise ValueError(f"{who}: {name} must be a sequence of ints (one a layer), got {v!r}")
+    return [_count(who, name, x) for x in v]
+
+
 def _distinct_maps(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``(maps [U, 3, H + 2, W + 2], index [N])``: the framed obstacle and goal channels (agent channel 0) of
     each distinct map of ``x`` [N, 3, H, W] (0/1, read as ``> 0.5``) and which one each row has."""
@@ -146,11 +152,11 @@ class DilatedConvQNet(_MapPlanner):
                  dilations: Sequence[int] | None = None, pool: str = "max"):
         super().__init__()
         _count("DilatedConvQNet", "n_actions", n_actions)
-        channels = [_count("DilatedConvQNet", "channels", c) for c in channels]
+        channels = _counts("DilatedConvQNet", "channels", channels)
         if not channels:
             raise ValueError("DilatedConvQNet: channels must hold at least one layer")
         dilations = [2 ** i for i in range(len(channels))] if dilations is None else \
-            [_count("DilatedConvQNet", "dilations", d) for d in dilations]
+            _counts("DilatedConvQNet", "dilations", dilations)
         if len(dilations) != len(channels):
             raise ValueError(f"DilatedConvQNet: one dilation per layer: {len(channels)} channels, {len(dilations)} "
                              f"dilations")
