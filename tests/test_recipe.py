@@ -76,3 +76,33 @@ def test_a_tiny_planner_recipe_runs_both_stages(tmp_path, capsys):
     assert one["seed"] == two["seed"] == 3
     text = json.dumps([one, two])
     assert "random:8x8:0.2" in json.dumps(one) and "random:16x16:0.2" in json.dumps(two), text
+
+
+@pytest.mark.parametrize("net", ["gppn", "dilated"])
+def test_a_recipe_with_another_net_trains_that_net_in_every_stage(net):
+    from iql_torch.rl import NeuralSettings
+
+    opts, _ = resolve_options("train-neural", {"recipe": "planner", "net": net, "out": "r"})
+    stages = recipe_stages("planner", opts, opts.pop("given"), OPTIONS["train-neural"])
+    for (where, stage), size, steps in zip(stages, (8, 16), (64, 128)):
+        s = NeuralSettings.from_options({k: v for k, v in stage.items()
+                                         if k not in ("out", "resume", "tensorboard", "threads", "quiet", "recipe")})
+        assert (s.net.kind, s.task.spec, s.collection.max_steps) == (net, f"random:{size}x{size}:0.2", steps)
+        assert not hasattr(s.net, "init")  # the preset's --vin-* flags do not reach another net
+    assert stages[1][1]["init_from"] == "r/stage-8x8/checkpoint.pt"
+
+
+def test_a_later_stage_past_the_work_limit_is_refused_before_any_training(tmp_path, capsys, monkeypatch):
+    from iql_torch.cli import neural
+
+    runs = []
+    monkeypatch.setattr(neural, "_train_neural_run", lambda stage: runs.append(stage["out"]) or 0)
+    # gppn at the preset's size: stage 1 (8x8) fits the default work limit, stage 2's evaluations (16x16) do not
+    assert main(["train-neural", "--recipe", "planner", "--net", "gppn", "--out", str(tmp_path / "g")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("iql-torch: error: --recipe planner, stage 2 (random:16x16:0.2): "
+                                               "--eval-max-steps: 6 evaluations x 200 episodes"), err
+    assert runs == [] and not (tmp_path / "g").exists()
+    assert main(["train-neural", "--recipe", "planner", "--net", "gppn", "--n-eval", "50", "--quiet",
+                 "--out", str(tmp_path / "g")]) == 0
+    assert runs == [str(tmp_path / "g" / "stage-8x8"), str(tmp_path / "g")]

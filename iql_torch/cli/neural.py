@@ -116,6 +116,13 @@ def cmd_train_neural(opts: dict, config_file: "tuple[str, bytes] | None" = None)
                          "interrupted), not --recipe")
     check_out_dir(opts["out"], "--out")
     stages = recipe_stages(opts["recipe"], opts, given, OPTIONS["train-neural"])
+    from iql_torch.rl import check_neural_size
+
+    for i, (_, stage) in enumerate(stages):  # a later stage's bad settings or size: refused before any training
+        try:
+            check_neural_size(_stage_settings(stage))
+        except ValueError as e:
+            raise ValueError(f"--recipe {opts['recipe']}, stage {i + 1} ({stage['pool']}): {e}") from None
     for i, (where, stage) in enumerate(stages):
         if not opts["quiet"]:
             sys.stderr.write(f"{PROG}: --recipe {opts['recipe']}: stage {i + 1} of {len(stages)}: {stage['pool']}, "
@@ -126,14 +133,21 @@ def cmd_train_neural(opts: dict, config_file: "tuple[str, bytes] | None" = None)
     return 0
 
 
+def _stage_settings(opts: dict):
+    """The :class:`~iql_torch.rl.NeuralSettings` of train-neural's resolved options (the run-only ones left out)."""
+    from iql_torch.rl import NeuralSettings
+
+    return NeuralSettings.from_options({k: v for k, v in opts.items() if k not in _NEURAL_RUN_ONLY})
+
+
 def _train_neural_run(opts: dict) -> int:
     """One train-neural run of ``opts`` (into ``opts["out"]``): 0, or 130 when interrupted (its resume line)."""
     from iql_torch.experiments import ProgressBar, check_out_dir
-    from iql_torch.rl import NeuralSettings, train_neural
+    from iql_torch.rl import train_neural
     from iql_torch.train import TrainingInterrupted
 
     out = check_out_dir(opts["out"], "--out")
-    settings = NeuralSettings.from_options({k: v for k, v in opts.items() if k not in _NEURAL_RUN_ONLY})
+    settings = _stage_settings(opts)
     ck = Path(out) / "checkpoint.pt"
     if ck.exists() and not opts["resume"]:
         raise ValueError(f"checkpoint {ck} exists: pass --resume to continue it, or choose another --out")

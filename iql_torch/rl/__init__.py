@@ -27,8 +27,8 @@ from .chains import Backtracking
 from .env import EnvState, GridWorldEnv, unseeded_base
 from .episodes import pad_chains, split_chains
 from .driver import (
-    NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, NeuralResult, NeuralSettings, load_start_weights, make_net, read_net_file,
-    train_neural,
+    NEURAL_CHECKPOINT_FORMAT, POLICY_FORMAT, NeuralResult, NeuralSettings, check_neural_size, load_start_weights,
+    make_net, read_net_file, train_neural,
 )
 from .netfiles import NET_LIMITS, check_net_config, check_weights
 from .evaluation import (EVAL_SEED_OFFSET, Evaluation, evaluate_greedy, evaluate_pool_greedy, path_gaps, pool_optimum,
@@ -55,5 +55,5 @@ __all__ = [
     "FrameEpsilon", "Evaluation", "evaluate_greedy", "random_policy", "random_success_rate", "NeuralSettings",
     "evaluate_pool_greedy", "path_gaps", "pool_optimum", "make_net", "read_net_file", "load_start_weights",
     "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT", "EVAL_SEED_OFFSET", "NET_LIMITS", "check_net_config", "check_weights",
-    "NeuralResult", "train_neural", "unseeded_base", "Bookkeeping",
+    "NeuralResult", "train_neural", "check_neural_size", "unseeded_base", "Bookkeeping",
 ]

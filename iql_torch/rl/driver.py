@@ -56,7 +56,7 @@ from .planners import ConvQ, VINQ
 from .rundir import out_lock, prepare_logs
 from .tasks import task_run
 
-__all__ = ["NeuralSettings", "NeuralResult", "train_neural", "make_net", "read_net_file", "load_start_weights",
+__all__ = ["NeuralSettings", "NeuralResult", "train_neural", "check_neural_size", "make_net", "read_net_file", "load_start_weights",
            "CHECKPOINT_NAME", "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -336,17 +336,41 @@ def _q_net(s: NeuralSettings, modules: dict, saved: dict | None, height: int, wi
     return net
 
 
+def check_neural_size(s: NeuralSettings, checkpoints: bool = True) -> None:
+    """Refuse a run of ``s`` whose work or memory estimate passes its limit, as :func:`train_neural` does
+    before any work (``checkpoints``: the run writes checkpoints; ``WorkLimitError`` / ``MemoryLimitError``
+    naming the option to lower).
+
+    Example:
+        >>> from iql_torch.train import GPPNNet, PoolTask, VINNet
+        >>> check_neural_size(NeuralSettings(task=PoolTask("random:8x8:0.2"), net=VINNet()))
+        >>> check_neural_size(NeuralSettings(task=PoolTask("random:8x8:0.2"), net=GPPNNet()))  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        iql_torch.train.limits.WorkLimitError: --updates-per-batch: 625 batches x 4 updates x 64 maps ...
+    """
+    _sized_task(s, checkpoints)
+
+
+def _sized_task(s: NeuralSettings, checkpoints: bool):
+    """``(the run-time task, the episodes' step cap)`` of ``s``, its work and replay memory checked."""
+    task = task_run(s)
+    h, w = task.height, task.width
+    max_steps = s.collection.max_steps or 4 * (h + w)
+    eval_steps = s.evaluation.max_steps or max_steps
+    check_neural_run(s, h, w, max_steps, eval_steps, s.algo.capacity or DEFAULT_CAPACITY[_replay(s)])
+    check_replay_memory(s, h, w, max_steps, checkpoints=checkpoints)
+    return task, max_steps
+
+
 class _Run:
     """One run's live parts (task, env, net, pipeline, learner) and counters (frames, wall, curve)."""
 
     def __init__(self, s: NeuralSettings, modules: dict, saved: dict | None, checkpoints: bool):
         self.s, self.names, dev = s, modules["names"], torch.device(s.io.device)
-        self.task = task = task_run(s)
+        self.task, self.max_steps = _sized_task(s, checkpoints)
+        task = self.task
         h, w, c, b = task.height, task.width, s.collection, s.collection.num_envs
-        self.max_steps = c.max_steps or 4 * (h + w)
-        eval_steps = s.evaluation.max_steps or self.max_steps
-        check_neural_run(s, h, w, self.max_steps, eval_steps, s.algo.capacity or DEFAULT_CAPACITY[_replay(s)])
-        check_replay_memory(s, h, w, self.max_steps, checkpoints=checkpoints)
         torch.manual_seed(s.seed)
         self.env = task.make_env(b, self.max_steps, dev)
         self.net = _q_net(s, modules, saved, h, w, dev)
@@ -359,7 +383,7 @@ class _Run:
                                   exploration=self.explore, backtracking=True)
         self.learner = NeuralLearner(self.net, **s.algo.learner_kwargs(), max_len=self.max_steps, seed=s.seed,
                                      device=dev, loss=modules["loss"])
-        task.prepare_eval(eval_steps, dev)
+        task.prepare_eval(s.evaluation.max_steps or self.max_steps, dev)
         self.frames, self.wall, self.curve, self.reported = 0, 0.0, [], -1
         self.t0 = time.perf_counter()
 
