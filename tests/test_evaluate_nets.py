@@ -99,3 +99,18 @@ def test_success_by_length_buckets_run_to_256_and_beyond():
     assert list(got) == ["0-16", "16-32", "32-48", "48-64", "64-128", "128-256", "256+"]
     assert got["0-16"] == (1, 1, 0.0) and got["128-256"] == (2, 1, 0.2) and got["256+"] == (1, 1, 0.1)
     assert got["64-128"] == (0, 0, None)
+
+
+def test_length_buckets_refuse_edges_that_drop_rows_and_tables_of_other_rows():
+    from iql_torch.experiments import length_table, success_by_length
+
+    rows = [{"optimum": 3.0, "reached": True, "gap": 0.0}, {"optimum": 20.0, "reached": False, "gap": None}]
+    for bad in ((16, 32), (0, 32, 16), (0, 16, 16), (), ("a",), 5):
+        with pytest.raises(ValueError, match="success_by_length: edges must"):
+            success_by_length(rows, bad)
+    with pytest.raises(ValueError, match="length_table: no results"):
+        length_table({})
+    with pytest.raises(ValueError, match="'b' and 'a' are not results of the same rows"):
+        length_table({"a": {"rows": rows}, "b": {"rows": rows[:1]}})
+    assert length_table({"a": {"rows": rows}, "b": {"rows": rows[::-1]}}, (0, 16)).splitlines()[-1] == \
+        "| all | 2 | 1/2 (50%) | 1/2 (50%) |"

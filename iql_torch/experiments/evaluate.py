@@ -509,6 +509,17 @@ def format_evaluation(res: dict) -> str:
 LENGTH_EDGES = (0, 16, 32, 48, 64, 128, 256)
 
 
+def _length_edges(edges) -> list[float]:
+    """``edges`` as floats, refused unless they rise strictly from 0 (every optimal length in one bucket)."""
+    try:
+        out = [float(e) for e in edges]
+    except (TypeError, ValueError):
+        raise ValueError(f"success_by_length: edges must be numbers rising from 0, got {edges!r}") from None
+    if not out or out[0] != 0 or any(not b > a for a, b in zip(out, out[1:])) or out[-1] == math.inf:
+        raise ValueError(f"success_by_length: edges must rise strictly from 0 (finite), got {list(edges)}")
+    return out
+
+
 def success_by_length(rows, edges=LENGTH_EDGES) -> list[dict]:
     """:func:`evaluate_policy`'s ``rows`` by their optimal length: one dict a bucket ``[lo, hi)`` (the last open).
 
@@ -521,7 +532,7 @@ def success_by_length(rows, edges=LENGTH_EDGES) -> list[dict]:
         >>> [(b["bucket"], b["rows"], b["successes"]) for b in success_by_length(rows, (0, 16, 128))]
         [('0-16', 1, 1), ('16-128', 1, 0), ('128+', 1, 1)]
     """
-    edges = [float(e) for e in edges]
+    edges = _length_edges(edges)
     out = []
     for i, lo in enumerate(edges):
         hi = edges[i + 1] if i + 1 < len(edges) else math.inf
@@ -548,7 +559,13 @@ def length_table(results: dict, edges=LENGTH_EDGES) -> str:
         | all | 2 | 1/2 (50%) |
     """
     names = list(results)
+    if not names:
+        raise ValueError("length_table: no results to tabulate")
     cols = [success_by_length(results[n]["rows"], edges) for n in names]
+    for n, c in zip(names, cols):
+        if [b["rows"] for b in c] != [b["rows"] for b in cols[0]]:
+            raise ValueError(f"length_table: {n!r} and {names[0]!r} are not results of the same rows (their rows "
+                             f"by optimal length differ)")
     cell = lambda k, n: f"{k}/{n} ({100 * k / n:.0f}%)" if n else "–"  # noqa: E731
     lines = [f"| optimal length | rows | {' | '.join(names)} |", "|---|---:|" + "---:|" * len(names)]
     for i, b in enumerate(cols[0]):
