@@ -79,7 +79,21 @@ class PlainDQN:
         self.mask_key = loss.value_network[1].action_mask_key
 
     def loss(self, batch: TensorDictBase) -> torch.Tensor:
-        """The loss of ``batch`` (a replay sample [N]): the squared TD(0) errors' mean (or sum, by the loss's reduction)."""
+        """The loss of ``batch`` (a replay sample [N]): the squared TD(0) errors' mean (or sum, by the loss's reduction).
+
+        Example:
+            >>> from tensordict import TensorDict
+            >>> from iql_torch.rl import GoalMLP
+            >>> from iql_torch.rl.losses import dqn_loss
+            >>> net = GoalMLP(3, 3, 4, hidden=(8,))
+            >>> xy, legal = torch.tensor([[0, 0]]), torch.ones(1, 4, dtype=torch.bool)
+            >>> td = TensorDict({"position": xy, "goal": xy, "action": torch.tensor([2]), "action_mask": legal,
+            ...                  "next": {"position": xy, "goal": xy, "action_mask": legal, "reward": torch.zeros(1, 1),
+            ...                           "terminated": torch.tensor([[True]])}}, [1])
+            >>> q = net.module(xy, xy)[0, 2]
+            >>> torch.equal(PlainDQN(dqn_loss(net, 0.9), net).loss(td), (q - 0.0) ** 2)  # the terminal step's target: 0
+            True
+        """
         nxt = batch.get("next")
         return self.loss_tensors([batch.get(k) for k in self.in_keys], batch.get(self.mask_key), batch.get("action"),
                                  [nxt.get(k) for k in self.in_keys], nxt.get(self.mask_key), nxt.get("reward"),

@@ -56,8 +56,8 @@ from .planners import ConvQ, VINQ
 from .rundir import out_lock, prepare_logs
 from .tasks import task_run
 
-__all__ = ["NeuralSettings", "NeuralResult", "train_neural", "check_neural_size", "make_net", "read_net_file", "load_start_weights",
-           "CHECKPOINT_NAME", "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT"]
+__all__ = ["NeuralSettings", "NeuralResult", "train_neural", "check_neural_size", "make_net", "read_net_file",
+           "load_start_weights", "CHECKPOINT_NAME", "NEURAL_CHECKPOINT_FORMAT", "POLICY_FORMAT"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
 

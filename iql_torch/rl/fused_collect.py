@@ -15,7 +15,7 @@ give the same transitions, block after block.
 
 :func:`fused_unsupported` says why a pipeline needs the ``Collector`` (another env or
 transform, a Q module that is no plain ``TensorDictModule``, an exploration module of
-another kind, renamed keys); :meth:`Pipeline.collect <iql_torch.rl.Pipeline.collect>`
+another kind, renamed keys); :meth:`Pipeline.collector <iql_torch.rl.Pipeline.collector>`
 picks the collector.
 """
 

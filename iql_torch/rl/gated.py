@@ -118,7 +118,12 @@ class GPPNQNet(_MapPlanner):
         self.head = nn.Conv2d(hidden, n_actions, 3, padding=1)
 
     def plan(self, framed: torch.Tensor) -> torch.Tensor:
-        """Action values at every cell [N, A, H', W'] of framed maps [N, 3, H', W'] after ``k`` passes."""
+        """Action values at every cell [N, A, H', W'] of framed maps [N, 3, H', W'] after ``k`` passes.
+
+        Example:
+            >>> GPPNQNet(n_actions=8, k=2, hidden=4).plan(torch.zeros(3, 3, 6, 7)).shape
+            torch.Size([3, 8, 6, 7])
+        """
         r = self.reward(framed[:, :2])
         N, _, H, W = framed.shape
         h = r.new_zeros(N, self.head.in_channels, H, W)
@@ -173,7 +178,12 @@ class DilatedConvQNet(_MapPlanner):
         self.head = nn.Conv2d(d, n_actions, 1)
 
     def plan(self, framed: torch.Tensor) -> torch.Tensor:
-        """Action values at every cell [N, A, H', W'] of framed maps [N, 3, H', W']."""
+        """Action values at every cell [N, A, H', W'] of framed maps [N, 3, H', W'].
+
+        Example:
+            >>> DilatedConvQNet(n_actions=4, channels=(4, 4)).plan(torch.zeros(2, 3, 5, 5)).shape
+            torch.Size([2, 4, 5, 5])
+        """
         x = framed[:, :2]
         for i, conv in enumerate(self.convs):
             x = conv(x)
