@@ -106,3 +106,10 @@ def test_a_later_stage_past_the_work_limit_is_refused_before_any_training(tmp_pa
     assert main(["train-neural", "--recipe", "planner", "--net", "gppn", "--n-eval", "50", "--quiet",
                  "--out", str(tmp_path / "g")]) == 0
     assert runs == [str(tmp_path / "g" / "stage-8x8"), str(tmp_path / "g")]
+    # OUT holds another run's checkpoint: the last stage would refuse it, so nothing trains
+    runs.clear()
+    (tmp_path / "g").mkdir()
+    (tmp_path / "g" / "checkpoint.pt").write_bytes(b"")
+    assert main(["train-neural", "--recipe", "planner", "--out", str(tmp_path / "g")]) == 2
+    assert f"stage 2 (random:16x16:0.2): checkpoint {tmp_path / 'g' / 'checkpoint.pt'} exists" in capsys.readouterr().err
+    assert runs == []

@@ -118,9 +118,10 @@ def cmd_train_neural(opts: dict, config_file: "tuple[str, bytes] | None" = None)
     stages = recipe_stages(opts["recipe"], opts, given, OPTIONS["train-neural"])
     from iql_torch.rl import check_neural_size
 
-    for i, (_, stage) in enumerate(stages):  # a later stage's bad settings or size: refused before any training
+    for i, (_, stage) in enumerate(stages):  # a later stage's bad settings, size or folder: refused before training
         try:
             check_neural_size(_stage_settings(stage))
+            _check_fresh(stage)
         except ValueError as e:
             raise ValueError(f"--recipe {opts['recipe']}, stage {i + 1} ({stage['pool']}): {e}") from None
     for i, (where, stage) in enumerate(stages):
@@ -131,6 +132,13 @@ def cmd_train_neural(opts: dict, config_file: "tuple[str, bytes] | None" = None)
         if code:
             return code
     return 0
+
+
+def _check_fresh(opts: dict) -> None:
+    """Refuse a run into an ``--out`` that holds a checkpoint, unless it resumes it."""
+    ck = Path(opts["out"]) / "checkpoint.pt"
+    if ck.exists() and not opts["resume"]:
+        raise ValueError(f"checkpoint {ck} exists: pass --resume to continue it, or choose another --out")
 
 
 def _stage_settings(opts: dict):
@@ -148,9 +156,7 @@ def _train_neural_run(opts: dict) -> int:
 
     out = check_out_dir(opts["out"], "--out")
     settings = _stage_settings(opts)
-    ck = Path(out) / "checkpoint.pt"
-    if ck.exists() and not opts["resume"]:
-        raise ValueError(f"checkpoint {ck} exists: pass --resume to continue it, or choose another --out")
+    _check_fresh(opts)
     bar = ProgressBar("train-neural", quiet=opts["quiet"])
     try:
         r = train_neural(settings, out, resume=opts["resume"], progress=bar, tensorboard=opts["tensorboard"])
