@@ -130,7 +130,7 @@ def test_the_command_line_curriculum(tmp_path, capsys):
     conv = save_policy(load_policy(_small(tmp_path, "conv")), tmp_path / "conv.pt")
     capsys.readouterr()
     assert main(["evaluate", "--checkpoint", str(conv), "--pool", LARGE, "--episodes", "2", "--vin-k", "16"]) == 2
-    assert "--vin-k applies to a VIN policy" in capsys.readouterr().err
+    assert "--vin-k applies to a VIN or GPPN policy" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -181,3 +181,18 @@ def test_the_work_estimate_counts_one_plan_per_map_of_an_update(net):
     (w16, fwd), (w8, _) = work(16), work(8)
     # 8 more updates a batch: 512 batches x 8 updates x 4 episodes (one map each) x 3 forwards, not x 64 steps
     assert w16 - w8 == 512 * 8 * 4 * 3 * fwd
+
+
+def test_evaluate_passes_of_a_gppn_policy_are_its_gated_passes():
+    from iql_torch.cli.neural import vin_passes
+
+    net = GPPNQ(8, k=3, hidden=4)
+    opts = {"vin_k": 7, "vin_tol": None, "vin_max_k": None, "checkpoint": "g.pt"}
+    assert vin_passes(net, opts)(None) == {"rule": "fixed", "k": 7} and net.module.k == net.config["k"] == 7
+    assert vin_passes(net, {**opts, "vin_k": None}) is None and net.module.k == 7  # no --vin-k: as it is
+    with pytest.raises(ValueError, match="--vin-tol and --vin-max-k apply to a VIN policy; g.pt holds a GPPNQ"):
+        vin_passes(net, {**opts, "vin_k": None, "vin_tol": 0.01})
+    with pytest.raises(ValueError, match="--vin-legal applies to a VIN policy; g.pt holds a GPPNQ"):
+        vin_passes(net, {**opts, "vin_legal": True})
+    with pytest.raises(ValueError, match="--vin-k applies to a VIN or GPPN policy; g.pt holds a DilatedConvQ"):
+        vin_passes(DilatedConvQ(8, channels=(4,)), opts)

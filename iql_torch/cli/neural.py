@@ -38,7 +38,7 @@ def vin_passes(policy, opts: dict):
     legal = {"legal": True} if opts.get("vin_legal") else {}  # (the JSON's record: --vin-legal given)
     if opts["vin_k"] is not None:
         if not hasattr(policy, "with_k"):
-            raise ValueError(f"--vin-k applies to a VIN policy; {opts['checkpoint']} holds a {name}")
+            raise ValueError(f"--vin-k applies to a VIN or GPPN policy; {opts['checkpoint']} holds a {name}")
         if tol is not None or cap is not None:
             raise ValueError("--vin-tol and --vin-max-k set the passes when --vin-k does not: give one or the other")
         policy.with_k(opts["vin_k"])

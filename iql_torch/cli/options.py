@@ -218,7 +218,8 @@ def _evaluate_options() -> list[Opt]:
         Opt("--seed", int_value(0), 0, "--pool: base seed"),
         Opt("--max-steps", int_value(1), None, "step cap per episode (default 4*H*W)", metavar="N"),
         Opt("--vin-k", int_value(1), None, "a VIN policy: plan with a fixed K value-iteration passes (default: as "
-            "many as the values need, see --vin-tol; a fixed K should be at least the longest path in moves)",
+            "many as the values need, see --vin-tol; a fixed K should be at least the longest path in moves); a GPPN "
+            "policy: K passes of its gated cell (default: as trained)",
             metavar="K"),
         Opt("--vin-tol", float_value(0.0), None, "a VIN policy without --vin-k: iterate until one pass changes the "
             "values by at most TOL on every map's free cells (default 0.001), at most --vin-max-k passes",
