@@ -139,10 +139,6 @@ class NeuralLearner:
             self.loss = dqn_loss(net, gamma, double_dqn=double_dqn, reduction=reduction or "mean")
         else:
             self.loss = EBULoss(net, gamma, beta, reduction=reduction or "sum")
-        # its own DQN loss on the sampled tensors: the same updates, without DQNLoss's TensorDict work
-        self.plain = None
-        if loss is None and algo == "dqn" and prioritized is None and plain_dqn_unsupported(self.loss, net) is None:
-            self.plain = PlainDQN(self.loss, net)
         if algo == "dqn":
             self.buffer = transition_buffer(capacity, batch_size, self.generator, device, prioritized=prioritized)
         else:
@@ -158,6 +154,11 @@ class NeuralLearner:
             self.target = SoftUpdate(self.loss, tau=float(target_update))
         else:
             raise ValueError(f"NeuralLearner: target_update must be an int >= 1 or a float in (0, 1), got {target_update}")
+        # its own DQN loss on the sampled tensors: the same updates, without DQNLoss's TensorDict work (made once
+        # the target updater exists: reading the target parameters before that makes TorchRL warn)
+        self.plain = None
+        if loss is None and algo == "dqn" and prioritized is None and plain_dqn_unsupported(self.loss, net) is None:
+            self.plain = PlainDQN(self.loss, net)
         if isinstance(store_keys, str) and store_keys == "loss":
             store_keys = [k for k in self.loss.in_keys if k != "mask"] + ["episode_id", "chain_step"]
         self.store_keys = None if store_keys is None else list(dict.fromkeys(store_keys))
