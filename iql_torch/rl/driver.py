@@ -353,14 +353,15 @@ def check_neural_size(s: NeuralSettings, checkpoints: bool = True) -> None:
 
 
 def _sized_task(s: NeuralSettings, checkpoints: bool):
-    """``(the run-time task, the episodes' step cap)`` of ``s``, its work and replay memory checked."""
+    """``(the run-time task, the episodes' step cap, the evaluations' step cap)`` of ``s``, its work and replay
+    memory checked."""
     task = task_run(s)
     h, w = task.height, task.width
     max_steps = s.collection.max_steps or 4 * (h + w)
     eval_steps = s.evaluation.max_steps or max_steps
     check_neural_run(s, h, w, max_steps, eval_steps, s.algo.capacity or DEFAULT_CAPACITY[_replay(s)])
     check_replay_memory(s, h, w, max_steps, checkpoints=checkpoints)
-    return task, max_steps
+    return task, max_steps, eval_steps
 
 
 class _Run:
@@ -368,8 +369,8 @@ class _Run:
 
     def __init__(self, s: NeuralSettings, modules: dict, saved: dict | None, checkpoints: bool):
         self.s, self.names, dev = s, modules["names"], torch.device(s.io.device)
-        self.task, self.max_steps = _sized_task(s, checkpoints)
-        task = self.task
+        task, self.max_steps, eval_steps = _sized_task(s, checkpoints)
+        self.task = task
         h, w, c, b = task.height, task.width, s.collection, s.collection.num_envs
         torch.manual_seed(s.seed)
         self.env = task.make_env(b, self.max_steps, dev)
@@ -383,7 +384,7 @@ class _Run:
                                   exploration=self.explore, backtracking=True)
         self.learner = NeuralLearner(self.net, **s.algo.learner_kwargs(), max_len=self.max_steps, seed=s.seed,
                                      device=dev, loss=modules["loss"])
-        task.prepare_eval(s.evaluation.max_steps or self.max_steps, dev)
+        task.prepare_eval(eval_steps, dev)
         self.frames, self.wall, self.curve, self.reported = 0, 0.0, [], -1
         self.t0 = time.perf_counter()
 

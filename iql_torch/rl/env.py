@@ -331,6 +331,7 @@ class GridWorldEnv(EnvBase):
 
     def _reset_tensors(self, mask: torch.Tensor | None) -> dict:
         """Start episodes for ``mask`` (None: all); the observation and done tensors after it (a dict)."""
+        self._restored = None  # a restored state waits for the first reset only
         self._start_episodes(mask)  # then nobody has moved yet
         if mask is None:
             self._last_moved = torch.zeros(self.batch_size, dtype=torch.float32, device=self.device)
@@ -463,7 +464,6 @@ class GridWorldEnv(EnvBase):
         done = source["done"]
         if bool(done.any()):
             mask = done.view(-1)
-            self._restored = None  # (as a reset does)
             fresh = self._reset_tensors(mask)
             if not bool(mask.all()):
                 for k, v in root.items():
