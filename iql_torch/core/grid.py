@@ -35,6 +35,7 @@ __all__ = [
     "move_lengths",
     "GridTables",
     "build_tables",
+    "moves_onto_free",
     "step_cells",
     "legal_actions",
     "slip_actions",
@@ -171,19 +172,10 @@ def build_tables(
     m, h, w = obstacles.shape
     device = obstacles.device
     free = ~obstacles
-    # pad with a blocked border so off-grid targets read as blocked
-    pad = torch.zeros(m, h + 2, w + 2, dtype=torch.bool, device=device)
-    pad[:, 1:-1, 1:-1] = free
     rows = torch.arange(h, device=device).view(h, 1).expand(h, w)
     cols = torch.arange(w, device=device).view(1, w).expand(h, w)
     dr, dc = action_deltas(n_actions, device)
-    legal = torch.empty(m, h, w, n_actions, dtype=torch.bool, device=device)
-    for a in range(n_actions):
-        r, c = int(dr[a]), int(dc[a])
-        ok = pad[:, 1 + r : 1 + r + h, 1 + c : 1 + c + w] & free
-        if r != 0 and c != 0 and not corner_cutting:
-            ok = ok & pad[:, 1 + r : 1 + r + h, 1 : 1 + w] & pad[:, 1 : 1 + h, 1 + c : 1 + c + w]
-        legal[..., a] = ok
+    legal = moves_onto_free(obstacles, n_actions, corner_cutting) & free.unsqueeze(-1)
     here = (rows * w + cols).unsqueeze(-1)  # [H, W, 1]
     target = here + (dr * w + dc).view(1, 1, n_actions)
     next_cell = torch.where(legal, target.unsqueeze(0), here.unsqueeze(0))
@@ -193,6 +185,30 @@ def build_tables(
         free.reshape(m, h * w).contiguous(),
         h, w, n_actions, corner_cutting,
     )
+
+
+def moves_onto_free(obstacles: torch.Tensor, n_actions: int = 8, corner_cutting: bool = False) -> torch.Tensor:
+    """Whether each move from each cell lands on a free cell of the map, bool [M, H, W, A] for
+    ``obstacles`` [M, H, W] (True = blocked): off the map counts as blocked, and a diagonal without
+    ``corner_cutting`` also needs both cells it passes free. The move rule of :func:`build_tables`
+    without its check of the start cell (a move from a blocked cell may be True here).
+
+    Example:
+        >>> obs = torch.tensor([[[False, True], [False, False]]])
+        >>> moves_onto_free(obs)[0, 0, 1].nonzero().flatten().tolist()   # from the blocked (0, 1): W, SW, S
+        [4, 5, 6]
+    """
+    m, h, w = obstacles.shape
+    pad = torch.zeros(m, h + 2, w + 2, dtype=torch.bool, device=obstacles.device)
+    pad[:, 1:-1, 1:-1] = ~obstacles  # a blocked border: off-grid targets read as blocked
+    dr, dc = action_deltas(n_actions)
+    out = torch.empty(m, h, w, n_actions, dtype=torch.bool, device=obstacles.device)
+    for a, (r, c) in enumerate(zip(dr.tolist(), dc.tolist())):
+        ok = pad[:, 1 + r : 1 + r + h, 1 + c : 1 + c + w]
+        if r != 0 and c != 0 and not corner_cutting:
+            ok = ok & pad[:, 1 + r : 1 + r + h, 1 : 1 + w] & pad[:, 1 : 1 + h, 1 + c : 1 + c + w]
+        out[..., a] = ok
+    return out
 
 
 def legal_actions(tables: GridTables, map_index: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:

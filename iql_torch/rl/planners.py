@@ -36,7 +36,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from iql_torch.core.choices import RewardConfig
-from iql_torch.core.grid import action_deltas
+from iql_torch.core.grid import action_deltas, moves_onto_free
 
 from .keys import resolve_keys
 from .vin_passes import _changed, channel_max, converged_passes, conv1x1, fixed_passes
@@ -89,23 +89,15 @@ def legal_moves(blocked: torch.Tensor, n_actions: int = 8, corner_cutting: bool 
     """Which moves are legal at each cell: ``[N, A, H, W]`` from ``blocked`` ``[N, H, W]`` (off the map: blocked).
 
     A move is legal when its target cell is free and, for a diagonal without ``corner_cutting``, both
-    cells it passes are free (the env's rule); the cell itself may be blocked.
+    cells it passes are free (the env's rule, :func:`~iql_torch.core.grid.moves_onto_free`); the cell
+    itself may be blocked.
 
     Example:
         >>> blocked = torch.tensor([[[False, True], [False, False]]])
         >>> legal_moves(blocked, 8)[0, :, 1, 0].tolist()   # from (x, y) = (0, 1): east, north; not the diagonal
         [True, False, True, False, False, False, False, False]
     """
-    N, H, W = blocked.shape
-    bp = F.pad(blocked, (1, 1, 1, 1), value=True)
-    dr, dc = action_deltas(n_actions)
-    out = []
-    for i, j in zip(dr.tolist(), dc.tolist()):
-        ok = ~bp[:, 1 + i:1 + i + H, 1 + j:1 + j + W]
-        if i and j and not corner_cutting:
-            ok = ok & ~bp[:, 1 + i:1 + i + H, 1:1 + W] & ~bp[:, 1:1 + H, 1 + j:1 + j + W]
-        out.append(ok)
-    return torch.stack(out, 1)
+    return moves_onto_free(blocked, n_actions, corner_cutting).permute(0, 3, 1, 2).contiguous()
 
 
 def _at(q: torch.Tensor, position: torch.Tensor, offset: int = 0) -> torch.Tensor:
